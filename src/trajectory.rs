@@ -1,0 +1,558 @@
+//! Reference trajectories: pose, velocity and acceleration in the paper's
+//! world frame (z up, yaw CCW) as functions of time. Pure: `sample(t)`.
+
+use crate::frames::{wrap_pi, Vec4};
+use serde::{Deserialize, Serialize};
+use std::f64::consts::PI;
+
+/// One sample of a reference: pose `x_d`, velocity `xdot_d`, acceleration
+/// `xddot_d`, all in the world frame (`[x, y, z, psi]` and derivatives).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Reference {
+    pub pose: Vec4,
+    pub vel: Vec4,
+    pub acc: Vec4,
+}
+
+impl Reference {
+    /// A reference standing still at `pose`.
+    pub fn hold(pose: Vec4) -> Reference {
+        Reference {
+            pose,
+            vel: Vec4::zeros(),
+            acc: Vec4::zeros(),
+        }
+    }
+
+    /// Shift the position part by `offset` (`[dx, dy, dz]`) and yaw by `dpsi`.
+    pub fn shifted(mut self, offset: [f64; 3], dpsi: f64) -> Reference {
+        for (i, o) in offset.iter().enumerate() {
+            self.pose[i] += o;
+        }
+        self.pose[3] = wrap_pi(self.pose[3] + dpsi);
+        self
+    }
+}
+
+fn default_rho() -> f64 {
+    1.75
+}
+fn default_omega() -> f64 {
+    1.0
+}
+fn default_center() -> [f64; 3] {
+    [0.1, -0.2, 1.0]
+}
+fn default_y_scale() -> f64 {
+    1.25
+}
+fn default_z_amp() -> f64 {
+    0.5
+}
+fn default_yaw_amp() -> f64 {
+    PI / 6.0
+}
+
+/// A trajectory description, as written in scenario and mission files
+/// (`kind = "figure8" | "circle" | "hover" | "segment" | "waypoints" | "sequence"`).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(tag = "kind", rename_all = "snake_case", deny_unknown_fields)]
+pub enum Trajectory {
+    /// Eq. 31: `x = rho sin(wt) + cx`, `y = y_scale rho cos(wt/2) + cy`,
+    /// `z = cz + z_amp sin(wt)`, `psi = yaw_amp sin(wt)`. Defaults are the paper's.
+    Figure8 {
+        #[serde(default = "default_rho")]
+        rho: f64,
+        #[serde(default = "default_omega")]
+        omega: f64,
+        #[serde(default = "default_center")]
+        center: [f64; 3],
+        #[serde(default = "default_y_scale")]
+        y_scale: f64,
+        #[serde(default = "default_z_amp")]
+        z_amp: f64,
+        #[serde(default = "default_yaw_amp")]
+        yaw_amp: f64,
+    },
+    /// Horizontal circle of `radius` about `center` at angular rate `omega`;
+    /// yaw fixed at `yaw` or, with `face_tangent`, along the direction of travel.
+    Circle {
+        center: [f64; 3],
+        radius: f64,
+        omega: f64,
+        #[serde(default)]
+        yaw: f64,
+        #[serde(default)]
+        face_tangent: bool,
+    },
+    /// Stand still at `pose` (`[x, y, z, psi]`).
+    Hover { pose: [f64; 4] },
+    /// From `from` to `to` in `duration_s` with minimum-jerk timing (rest to rest).
+    Segment {
+        from: [f64; 4],
+        to: [f64; 4],
+        duration_s: f64,
+    },
+    /// Rest-to-rest minimum-jerk legs through `points`, each leg taking
+    /// `leg_s` seconds followed by `hold_s` seconds of hover.
+    Waypoints {
+        points: Vec<[f64; 4]>,
+        leg_s: f64,
+        #[serde(default)]
+        hold_s: f64,
+    },
+    /// Pieces flown one after the other; each piece's own time starts at 0.
+    Sequence { pieces: Vec<Piece> },
+}
+
+/// One piece of a [`Trajectory::Sequence`].
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Piece {
+    pub duration_s: f64,
+    pub trajectory: Trajectory,
+}
+
+/// Why a trajectory description is unusable.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+#[error("trajectory: {key} = {value}: {reason}")]
+pub struct TrajectoryError {
+    pub key: String,
+    pub value: String,
+    pub reason: String,
+}
+
+fn check(
+    ok: bool,
+    key: &str,
+    value: impl std::fmt::Debug,
+    reason: &str,
+) -> Result<(), TrajectoryError> {
+    if ok {
+        Ok(())
+    } else {
+        Err(TrajectoryError {
+            key: key.to_string(),
+            value: format!("{value:?}"),
+            reason: reason.to_string(),
+        })
+    }
+}
+
+fn finite(v: &[f64]) -> bool {
+    v.iter().all(|x| x.is_finite())
+}
+
+impl Trajectory {
+    /// The paper's figure-eight (eq. 31) at angular rate `omega`.
+    pub fn paper_figure8(omega: f64) -> Trajectory {
+        Trajectory::Figure8 {
+            rho: default_rho(),
+            omega,
+            center: default_center(),
+            y_scale: default_y_scale(),
+            z_amp: default_z_amp(),
+            yaw_amp: default_yaw_amp(),
+        }
+    }
+
+    /// Check every number; refuse NaN/Inf, non-positive durations and empty lists.
+    pub fn validate(&self) -> Result<(), TrajectoryError> {
+        match self {
+            Trajectory::Figure8 {
+                rho,
+                omega,
+                center,
+                y_scale,
+                z_amp,
+                yaw_amp,
+            } => {
+                check(
+                    finite(&[*rho, *y_scale, *z_amp, *yaw_amp]),
+                    "figure8",
+                    (rho, y_scale, z_amp, yaw_amp),
+                    "must be finite",
+                )?;
+                check(
+                    omega.is_finite() && *omega > 0.0,
+                    "omega",
+                    omega,
+                    "must be finite and > 0 rad/s",
+                )?;
+                check(finite(center), "center", center, "must be finite")
+            }
+            Trajectory::Circle {
+                center,
+                radius,
+                omega,
+                yaw,
+                ..
+            } => {
+                check(
+                    finite(center) && yaw.is_finite(),
+                    "center",
+                    center,
+                    "must be finite",
+                )?;
+                check(
+                    radius.is_finite() && *radius > 0.0,
+                    "radius",
+                    radius,
+                    "must be > 0 m",
+                )?;
+                check(
+                    omega.is_finite() && *omega != 0.0,
+                    "omega",
+                    omega,
+                    "must be finite and non-zero",
+                )
+            }
+            Trajectory::Hover { pose } => check(finite(pose), "pose", pose, "must be finite"),
+            Trajectory::Segment {
+                from,
+                to,
+                duration_s,
+            } => {
+                check(
+                    finite(from) && finite(to),
+                    "from/to",
+                    (from, to),
+                    "must be finite",
+                )?;
+                check(
+                    duration_s.is_finite() && *duration_s > 0.0,
+                    "duration_s",
+                    duration_s,
+                    "must be > 0 s",
+                )
+            }
+            Trajectory::Waypoints {
+                points,
+                leg_s,
+                hold_s,
+            } => {
+                check(
+                    !points.is_empty(),
+                    "points",
+                    points,
+                    "needs at least one point",
+                )?;
+                check(
+                    points.iter().all(|p| finite(p)),
+                    "points",
+                    points,
+                    "must be finite",
+                )?;
+                check(
+                    leg_s.is_finite() && *leg_s > 0.0,
+                    "leg_s",
+                    leg_s,
+                    "must be > 0 s",
+                )?;
+                check(
+                    hold_s.is_finite() && *hold_s >= 0.0,
+                    "hold_s",
+                    hold_s,
+                    "must be >= 0 s",
+                )
+            }
+            Trajectory::Sequence { pieces } => {
+                check(
+                    !pieces.is_empty(),
+                    "pieces",
+                    pieces.len(),
+                    "needs at least one piece",
+                )?;
+                for p in pieces {
+                    check(
+                        p.duration_s.is_finite() && p.duration_s > 0.0,
+                        "duration_s",
+                        p.duration_s,
+                        "must be > 0 s",
+                    )?;
+                    p.trajectory.validate()?;
+                }
+                Ok(())
+            }
+        }
+    }
+
+    /// Natural length of the trajectory, if it has one (segments, waypoints, sequences).
+    pub fn duration(&self) -> Option<f64> {
+        match self {
+            Trajectory::Segment { duration_s, .. } => Some(*duration_s),
+            Trajectory::Waypoints {
+                points,
+                leg_s,
+                hold_s,
+            } => Some((points.len().saturating_sub(1)) as f64 * (leg_s + hold_s)),
+            Trajectory::Sequence { pieces } => Some(pieces.iter().map(|p| p.duration_s).sum()),
+            _ => None,
+        }
+    }
+
+    /// Reference at time `t` (s). Before 0 it is the pose at 0 at rest;
+    /// finite trajectories hold their last pose after they end.
+    pub fn sample(&self, t: f64) -> Reference {
+        let t = if t.is_finite() { t.max(0.0) } else { 0.0 };
+        match self {
+            Trajectory::Figure8 {
+                rho,
+                omega,
+                center,
+                y_scale,
+                z_amp,
+                yaw_amp,
+            } => {
+                let w = *omega;
+                let (s1, c1) = (w * t).sin_cos();
+                let (sh, ch) = (0.5 * w * t).sin_cos();
+                let ry = y_scale * rho;
+                Reference {
+                    pose: Vec4::new(
+                        rho * s1 + center[0],
+                        ry * ch + center[1],
+                        center[2] + z_amp * s1,
+                        yaw_amp * s1,
+                    ),
+                    vel: Vec4::new(
+                        rho * w * c1,
+                        -0.5 * ry * w * sh,
+                        z_amp * w * c1,
+                        yaw_amp * w * c1,
+                    ),
+                    acc: Vec4::new(
+                        -rho * w * w * s1,
+                        -0.25 * ry * w * w * ch,
+                        -z_amp * w * w * s1,
+                        -yaw_amp * w * w * s1,
+                    ),
+                }
+            }
+            Trajectory::Circle {
+                center,
+                radius,
+                omega,
+                yaw,
+                face_tangent,
+            } => {
+                let (s, c) = (omega * t).sin_cos();
+                let (r, w) = (*radius, *omega);
+                let (psi, psidot) = if *face_tangent {
+                    (wrap_pi(omega * t + w.signum() * PI / 2.0), w)
+                } else {
+                    (*yaw, 0.0)
+                };
+                Reference {
+                    pose: Vec4::new(center[0] + r * c, center[1] + r * s, center[2], psi),
+                    vel: Vec4::new(-r * w * s, r * w * c, 0.0, psidot),
+                    acc: Vec4::new(-r * w * w * c, -r * w * w * s, 0.0, 0.0),
+                }
+            }
+            Trajectory::Hover { pose } => Reference::hold(Vec4::from(*pose)),
+            Trajectory::Segment {
+                from,
+                to,
+                duration_s,
+            } => min_jerk(from, to, *duration_s, t),
+            Trajectory::Waypoints {
+                points,
+                leg_s,
+                hold_s,
+            } => {
+                if points.len() == 1 {
+                    return Reference::hold(Vec4::from(points[0]));
+                }
+                let period = leg_s + hold_s;
+                let leg = ((t / period).floor() as usize).min(points.len() - 2);
+                let local = t - leg as f64 * period;
+                min_jerk(&points[leg], &points[leg + 1], *leg_s, local)
+            }
+            Trajectory::Sequence { pieces } => {
+                let mut start = 0.0;
+                for (i, p) in pieces.iter().enumerate() {
+                    if t < start + p.duration_s || i == pieces.len() - 1 {
+                        let local = (t - start).min(p.duration_s);
+                        let r = p.trajectory.sample(local);
+                        // After the last piece ends, hold its final pose.
+                        return if t >= start + p.duration_s {
+                            Reference::hold(r.pose)
+                        } else {
+                            r
+                        };
+                    }
+                    start += p.duration_s;
+                }
+                unreachable_hold()
+            }
+        }
+    }
+
+    /// Pose at `t = 0`, where a flight should start the trajectory.
+    pub fn start_pose(&self) -> Vec4 {
+        self.sample(0.0).pose
+    }
+}
+
+fn unreachable_hold() -> Reference {
+    // Sequences are validated non-empty; an empty one holds the origin.
+    Reference::hold(Vec4::zeros())
+}
+
+/// Minimum-jerk rest-to-rest motion; yaw takes the short way round.
+fn min_jerk(from: &[f64; 4], to: &[f64; 4], duration: f64, t: f64) -> Reference {
+    let tau = (t / duration).clamp(0.0, 1.0);
+    let (t2, t3) = (tau * tau, tau * tau * tau);
+    let s = t3 * (10.0 - 15.0 * tau + 6.0 * t2);
+    let ds = 30.0 * t2 * (1.0 - tau) * (1.0 - tau) / duration;
+    let dds = 60.0 * tau * (1.0 - tau) * (1.0 - 2.0 * tau) / (duration * duration);
+    let mut delta = Vec4::from_fn(|i, _| to[i] - from[i]);
+    delta[3] = wrap_pi(delta[3]);
+    let mut pose = Vec4::from(*from) + delta * s;
+    pose[3] = wrap_pi(pose[3]);
+    Reference {
+        pose,
+        vel: delta * ds,
+        acc: delta * dds,
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// Central differences of the pose and velocity match the analytic derivatives.
+    fn check_derivatives(tr: &Trajectory, t_end: f64) {
+        let h = 1e-5;
+        let mut t = 0.05;
+        while t < t_end {
+            let r = tr.sample(t);
+            let (a, b) = (tr.sample(t - h), tr.sample(t + h));
+            let mut dpose = (b.pose - a.pose) / (2.0 * h);
+            dpose[3] = wrap_pi(b.pose[3] - a.pose[3]) / (2.0 * h);
+            let dvel = (b.vel - a.vel) / (2.0 * h);
+            assert!(
+                (dpose - r.vel).norm() < 1e-5,
+                "{tr:?} vel at {t}: {dpose} vs {}",
+                r.vel
+            );
+            assert!(
+                (dvel - r.acc).norm() < 1e-4,
+                "{tr:?} acc at {t}: {dvel} vs {}",
+                r.acc
+            );
+            t += 0.173;
+        }
+    }
+
+    #[test]
+    fn figure8_is_eq31() {
+        let tr = Trajectory::paper_figure8(1.0);
+        let r = tr.sample(0.0);
+        assert!((r.pose - Vec4::new(0.1, 1.25 * 1.75 - 0.2, 1.0, 0.0)).norm() < 1e-12);
+        let t = 2.0f64;
+        let r = tr.sample(t);
+        let expect = Vec4::new(
+            1.75 * t.sin() + 0.1,
+            1.25 * 1.75 * (0.5 * t).cos() - 0.2,
+            1.0 + 0.5 * t.sin(),
+            PI / 6.0 * t.sin(),
+        );
+        assert!((r.pose - expect).norm() < 1e-12);
+        check_derivatives(&tr, 20.0);
+    }
+
+    #[test]
+    fn circle_and_segment_derivatives() {
+        check_derivatives(
+            &Trajectory::Circle {
+                center: [0.0, 0.0, 2.0],
+                radius: 1.5,
+                omega: 0.4,
+                yaw: 0.3,
+                face_tangent: true,
+            },
+            20.0,
+        );
+        check_derivatives(
+            &Trajectory::Segment {
+                from: [0.0, 0.0, 1.0, 3.0],
+                to: [2.0, -1.0, 2.0, -3.0],
+                duration_s: 4.0,
+            },
+            4.0,
+        );
+    }
+
+    #[test]
+    fn segment_is_rest_to_rest_and_short_way_round() {
+        let tr = Trajectory::Segment {
+            from: [0.0, 0.0, 1.0, 3.0],
+            to: [2.0, -1.0, 2.0, -3.0],
+            duration_s: 4.0,
+        };
+        let a = tr.sample(0.0);
+        let b = tr.sample(4.0);
+        assert!(a.vel.norm() < 1e-12 && b.vel.norm() < 1e-12);
+        assert!(a.acc.norm() < 1e-12 && b.acc.norm() < 1e-12);
+        assert!((b.pose - Vec4::new(2.0, -1.0, 2.0, -3.0)).norm() < 1e-9);
+        // 3 -> -3 rad is 0.28 rad through pi, not 6 rad the long way.
+        let mid = tr.sample(2.0).pose[3];
+        assert!(mid.abs() > 3.0, "yaw went the long way: {mid}");
+    }
+
+    #[test]
+    fn sequence_and_waypoints_chain_and_hold() {
+        let tr = Trajectory::Sequence {
+            pieces: vec![
+                Piece {
+                    duration_s: 3.0,
+                    trajectory: Trajectory::Segment {
+                        from: [0.0, 0.0, 0.0, 0.0],
+                        to: [0.0, 0.0, 1.0, 0.0],
+                        duration_s: 3.0,
+                    },
+                },
+                Piece {
+                    duration_s: 2.0,
+                    trajectory: Trajectory::Hover {
+                        pose: [0.0, 0.0, 1.0, 0.0],
+                    },
+                },
+            ],
+        };
+        tr.validate().unwrap();
+        assert_eq!(tr.duration(), Some(5.0));
+        assert!((tr.sample(3.5).pose[2] - 1.0).abs() < 1e-12);
+        assert!((tr.sample(100.0).pose[2] - 1.0).abs() < 1e-12);
+        let wp = Trajectory::Waypoints {
+            points: vec![[0.0; 4], [1.0, 0.0, 1.0, 0.0], [1.0, 1.0, 1.0, 0.0]],
+            leg_s: 2.0,
+            hold_s: 1.0,
+        };
+        assert_eq!(wp.duration(), Some(6.0));
+        assert!((wp.sample(2.5).pose - Vec4::new(1.0, 0.0, 1.0, 0.0)).norm() < 1e-12);
+        assert!((wp.sample(50.0).pose - Vec4::new(1.0, 1.0, 1.0, 0.0)).norm() < 1e-12);
+    }
+
+    #[test]
+    fn validation_refuses_bad_numbers() {
+        assert!(Trajectory::paper_figure8(f64::NAN).validate().is_err());
+        assert!(Trajectory::paper_figure8(-1.0).validate().is_err());
+        let e = Trajectory::Segment {
+            from: [0.0; 4],
+            to: [0.0; 4],
+            duration_s: 0.0,
+        }
+        .validate()
+        .unwrap_err();
+        assert_eq!(e.key, "duration_s");
+    }
+
+    #[test]
+    fn parses_from_toml() {
+        let tr: Trajectory = toml::from_str("kind = \"figure8\"\nomega = 0.5\n").unwrap();
+        assert_eq!(tr, Trajectory::paper_figure8(0.5));
+        assert!(toml::from_str::<Trajectory>("kind = \"figure8\"\nomegaa = 0.5\n").is_err());
+    }
+}
