@@ -5,6 +5,9 @@
 //! The pure core (`frames`, `model`, `control`, `trajectory`, `plant`) does
 //! no I/O and reads no clock; backends, the SITL servers and the runtime do.
 
+pub mod cli;
+pub mod codec;
+pub mod config;
 pub mod control;
 pub mod frames;
 pub mod model;

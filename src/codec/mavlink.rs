@@ -1,0 +1,314 @@
+//! MAVLink framing, apart from any transport: bytes in, checked messages out;
+//! messages in, frames out. Pure (no I/O, no clock).
+//!
+//! Our own scanner (rather than the crate's reader) so that every rejected
+//! byte is counted by cause: garbage between frames, bad CRC, unknown
+//! message id, undecodable payload. Payload encoding and decoding are the
+//! generated code of the `mavlink` crate (common dialect).
+
+use ::mavlink::dialects::common::MavMessage;
+use ::mavlink::{MAVLinkV1MessageRaw, MAVLinkV2MessageRaw, MavHeader, MavlinkVersion, Message};
+
+const STX_V1: u8 = 0xFE;
+const STX_V2: u8 = 0xFD;
+const V1_HEADER: usize = 6; // stx len seq sys comp msgid
+const V2_HEADER: usize = 10; // stx len incompat compat seq sys comp msgid(3)
+const CHECKSUM: usize = 2;
+const SIGNATURE: usize = 13;
+const IFLAG_SIGNED: u8 = 0x01;
+/// Largest frame: v2 header + 255 payload + CRC + signature.
+pub const MAX_FRAME: usize = V2_HEADER + 255 + CHECKSUM + SIGNATURE;
+
+/// Counters of what the decoder accepted and refused.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, serde::Serialize)]
+pub struct DecodeStats {
+    pub frames: u64,
+    pub garbage_bytes: u64,
+    pub bad_crc: u64,
+    pub unknown_message: u64,
+    pub bad_payload: u64,
+}
+
+impl DecodeStats {
+    /// Frames or bytes refused for any reason.
+    pub fn rejected(&self) -> u64 {
+        self.garbage_bytes + self.bad_crc + self.unknown_message + self.bad_payload
+    }
+}
+
+/// One checked frame: header, decoded message, version and the raw bytes
+/// (for telemetry logs).
+#[derive(Debug, Clone)]
+pub struct Frame {
+    pub header: MavHeader,
+    pub version: MavlinkVersion,
+    pub message: MavMessage,
+    pub raw: Vec<u8>,
+}
+
+/// Incremental decoder for a byte stream (TCP, serial) or for datagrams
+/// (call [`FrameDecoder::push`] with each datagram; a frame never spans
+/// datagrams in MAVLink over UDP, so call [`FrameDecoder::clear`] between
+/// datagrams if the peer is untrusted).
+#[derive(Debug, Default)]
+pub struct FrameDecoder {
+    buf: Vec<u8>,
+    start: usize,
+    stats: DecodeStats,
+}
+
+impl FrameDecoder {
+    pub fn new() -> FrameDecoder {
+        FrameDecoder::default()
+    }
+
+    pub fn stats(&self) -> DecodeStats {
+        self.stats
+    }
+
+    /// Append received bytes.
+    pub fn push(&mut self, bytes: &[u8]) {
+        if self.start > 0 && self.start == self.buf.len() {
+            self.buf.clear();
+            self.start = 0;
+        } else if self.start > 4096 {
+            self.buf.drain(..self.start);
+            self.start = 0;
+        }
+        self.buf.extend_from_slice(bytes);
+    }
+
+    /// Drop a partial frame left over (end of a datagram); its bytes count as garbage.
+    pub fn clear(&mut self) {
+        self.stats.garbage_bytes += (self.buf.len() - self.start) as u64;
+        self.buf.clear();
+        self.start = 0;
+    }
+
+    /// The next checked frame, or `None` when more bytes are needed.
+    pub fn next_frame(&mut self) -> Option<Frame> {
+        loop {
+            let pending = &self.buf[self.start..];
+            let Some(stx_at) = pending.iter().position(|b| *b == STX_V1 || *b == STX_V2) else {
+                self.stats.garbage_bytes += pending.len() as u64;
+                self.start = self.buf.len();
+                return None;
+            };
+            self.stats.garbage_bytes += stx_at as u64;
+            self.start += stx_at;
+            let pending = &self.buf[self.start..];
+            let v2 = pending[0] == STX_V2;
+            let header = if v2 { V2_HEADER } else { V1_HEADER };
+            if pending.len() < header {
+                return None;
+            }
+            let len = pending[1] as usize;
+            let signed = v2 && pending[2] & IFLAG_SIGNED != 0;
+            let total = header + len + CHECKSUM + if signed { SIGNATURE } else { 0 };
+            if pending.len() < total {
+                return None;
+            }
+            let msg_id = if v2 {
+                u32::from_le_bytes([pending[7], pending[8], pending[9], 0])
+            } else {
+                pending[5] as u32
+            };
+            let crc_at = header + len;
+            let crc = u16::from_le_bytes([pending[crc_at], pending[crc_at + 1]]);
+            let known = MavMessage::default_message_from_id(msg_id).is_some();
+            let extra = MavMessage::extra_crc(msg_id);
+            if !known {
+                // Without its CRC extra we cannot tell a frame of an unknown
+                // message from a false start byte: count it, resynchronise.
+                self.stats.unknown_message += 1;
+                self.start += 1;
+                continue;
+            }
+            if ::mavlink::calculate_crc(&pending[1..crc_at], extra) != crc {
+                self.stats.bad_crc += 1;
+                // Resynchronise on the next start byte after this one.
+                self.start += 1;
+                continue;
+            }
+            let version = if v2 {
+                MavlinkVersion::V2
+            } else {
+                MavlinkVersion::V1
+            };
+            let hdr = if v2 {
+                MavHeader {
+                    sequence: pending[4],
+                    system_id: pending[5] as _,
+                    component_id: pending[6],
+                }
+            } else {
+                MavHeader {
+                    sequence: pending[2],
+                    system_id: pending[3] as _,
+                    component_id: pending[4],
+                }
+            };
+            let payload = &pending[header..crc_at];
+            let raw = pending[..total].to_vec();
+            self.start += total;
+            match MavMessage::parse(version, msg_id, payload) {
+                Ok(message) => {
+                    self.stats.frames += 1;
+                    return Some(Frame {
+                        header: hdr,
+                        version,
+                        message,
+                        raw,
+                    });
+                }
+                Err(_) => {
+                    self.stats.bad_payload += 1;
+                    continue;
+                }
+            }
+        }
+    }
+}
+
+/// Decode every frame of one datagram (partial frames at its end are garbage).
+pub fn decode_datagram(decoder: &mut FrameDecoder, datagram: &[u8], out: &mut Vec<Frame>) {
+    decoder.push(datagram);
+    while let Some(f) = decoder.next_frame() {
+        out.push(f);
+    }
+    decoder.clear();
+}
+
+/// Serialise `message` as one frame into `out` (replacing its contents).
+pub fn encode_into(
+    version: MavlinkVersion,
+    header: MavHeader,
+    message: &MavMessage,
+    out: &mut Vec<u8>,
+) {
+    out.clear();
+    match version {
+        MavlinkVersion::V2 => {
+            let mut raw = MAVLinkV2MessageRaw::new();
+            raw.serialize_message(header, message);
+            out.extend_from_slice(raw.raw_bytes());
+        }
+        MavlinkVersion::V1 => {
+            let mut raw = MAVLinkV1MessageRaw::new();
+            raw.serialize_message(header, message);
+            out.extend_from_slice(raw.raw_bytes());
+        }
+    }
+}
+
+/// Serialise `message` as one frame.
+pub fn encode(version: MavlinkVersion, header: MavHeader, message: &MavMessage) -> Vec<u8> {
+    let mut out = Vec::with_capacity(64);
+    encode_into(version, header, message, &mut out);
+    out
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use ::mavlink::dialects::common::*;
+
+    fn heartbeat() -> MavMessage {
+        MavMessage::HEARTBEAT(HEARTBEAT_DATA {
+            custom_mode: 6 << 16,
+            mavtype: MavType::MAV_TYPE_QUADROTOR,
+            autopilot: MavAutopilot::MAV_AUTOPILOT_PX4,
+            base_mode: MavModeFlag::MAV_MODE_FLAG_CUSTOM_MODE_ENABLED
+                | MavModeFlag::MAV_MODE_FLAG_SAFETY_ARMED,
+            system_status: MavState::MAV_STATE_ACTIVE,
+            mavlink_version: 3,
+        })
+    }
+
+    fn header() -> MavHeader {
+        MavHeader {
+            sequence: 7,
+            system_id: 1,
+            component_id: 1,
+        }
+    }
+
+    fn setpoint() -> MavMessage {
+        let mut d = SET_POSITION_TARGET_LOCAL_NED_DATA::default();
+        d.vx = 1.5;
+        d.yaw_rate = -0.25;
+        d.type_mask = PositionTargetTypemask::from_bits_truncate(0x05C7);
+        d.coordinate_frame = MavFrame::MAV_FRAME_LOCAL_NED;
+        d.target_system = 1;
+        d.target_component = 1;
+        MavMessage::SET_POSITION_TARGET_LOCAL_NED(d)
+    }
+
+    #[test]
+    fn round_trip_v1_and_v2_at_every_chunk_size() {
+        let mut stream = Vec::new();
+        for v in [MavlinkVersion::V2, MavlinkVersion::V1] {
+            stream.extend(encode(v, header(), &heartbeat()));
+            stream.extend(encode(v, header(), &setpoint()));
+        }
+        for chunk in 1..=stream.len() {
+            let mut d = FrameDecoder::new();
+            let mut got = Vec::new();
+            for c in stream.chunks(chunk) {
+                d.push(c);
+                while let Some(f) = d.next_frame() {
+                    got.push(f);
+                }
+            }
+            assert_eq!(got.len(), 4, "chunk {chunk}");
+            assert_eq!(got[0].message, heartbeat());
+            assert_eq!(got[1].message, setpoint());
+            assert_eq!(got[2].version, MavlinkVersion::V1);
+            assert_eq!(got[0].header, header());
+            assert_eq!(d.stats().rejected(), 0);
+            assert_eq!(
+                got[1].raw,
+                encode(MavlinkVersion::V2, header(), &setpoint())
+            );
+        }
+    }
+
+    #[test]
+    fn garbage_bad_crc_and_unknown_ids_are_counted_and_skipped() {
+        let mut stream = vec![0x00, 0x13, 0x37];
+        let mut bad = encode(MavlinkVersion::V2, header(), &heartbeat());
+        let n = bad.len();
+        bad[n - 1] ^= 0xFF;
+        stream.extend(&bad);
+        // A well-formed v2 frame with an id no dialect here knows.
+        stream.extend([STX_V2, 1, 0, 0, 0, 1, 1, 0xAA, 0xBB, 0x00, 0x42, 0x00, 0x00]);
+        stream.extend(encode(MavlinkVersion::V2, header(), &setpoint()));
+        let mut d = FrameDecoder::new();
+        let mut out = Vec::new();
+        decode_datagram(&mut d, &stream, &mut out);
+        assert_eq!(out.len(), 1);
+        assert_eq!(out[0].message, setpoint());
+        let s = d.stats();
+        assert_eq!(s.bad_crc, 1);
+        assert_eq!(s.unknown_message, 1);
+        assert!(s.garbage_bytes >= 3);
+    }
+
+    #[test]
+    fn random_bytes_never_panic() {
+        let mut x: u64 = 0x9E3779B97F4A7C15;
+        let mut d = FrameDecoder::new();
+        for _ in 0..2000 {
+            let mut chunk = Vec::new();
+            for _ in 0..64 {
+                x ^= x << 13;
+                x ^= x >> 7;
+                x ^= x << 17;
+                chunk.push(if x % 5 == 0 { STX_V2 } else { x as u8 });
+            }
+            d.push(&chunk);
+            while d.next_frame().is_some() {}
+        }
+        assert!(d.stats().rejected() > 0);
+    }
+}

@@ -1,0 +1,3 @@
+//! Wire codecs: bytes <-> typed messages, no I/O.
+
+pub mod mavlink;

@@ -1,0 +1,617 @@
+//! Vehicle profiles and scenarios (`sitl/*.toml`): raw serde structs with
+//! `deny_unknown_fields`, validated once into the typed values the core uses.
+//! An invalid file is refused with the key, the value and the reason.
+
+use crate::control::{AdaptationConfig, ControllerCase, ControllerConfig, Derivative};
+use crate::model::ModelGains;
+use crate::plant::{Integrator, NoiseConfig, ParamStep, PlantConfig, WindConfig};
+use crate::trajectory::Trajectory;
+use serde::{Deserialize, Serialize};
+use std::path::{Path, PathBuf};
+
+/// Why a configuration is refused.
+#[derive(Debug, thiserror::Error)]
+pub enum ConfigError {
+    #[error("{path}: cannot read: {source}")]
+    Read {
+        path: PathBuf,
+        #[source]
+        source: std::io::Error,
+    },
+    #[error("{path}: {message}")]
+    Parse { path: PathBuf, message: String },
+    #[error("{path}: {key} = {value}: {reason}")]
+    Invalid {
+        path: PathBuf,
+        key: String,
+        value: String,
+        reason: String,
+    },
+}
+
+/// A failed check before the file name is known.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Invalid {
+    pub key: String,
+    pub value: String,
+    pub reason: String,
+}
+
+impl Invalid {
+    pub fn new(key: &str, value: impl std::fmt::Debug, reason: &str) -> Invalid {
+        Invalid {
+            key: key.to_string(),
+            value: format!("{value:?}"),
+            reason: reason.to_string(),
+        }
+    }
+
+    pub fn in_file(self, path: &Path) -> ConfigError {
+        ConfigError::Invalid {
+            path: path.to_path_buf(),
+            key: self.key,
+            value: self.value,
+            reason: self.reason,
+        }
+    }
+}
+
+/// `Ok` when `ok`, else an [`Invalid`] naming the key and value.
+pub fn ensure(
+    ok: bool,
+    key: &str,
+    value: impl std::fmt::Debug,
+    reason: &str,
+) -> Result<(), Invalid> {
+    if ok {
+        Ok(())
+    } else {
+        Err(Invalid::new(key, value, reason))
+    }
+}
+
+/// Every entry finite and > 0.
+pub fn ensure_positive(key: &str, v: &[f64]) -> Result<(), Invalid> {
+    ensure(
+        v.iter().all(|x| x.is_finite() && *x > 0.0),
+        key,
+        v,
+        "every entry must be finite and > 0",
+    )
+}
+
+/// Every entry finite and >= 0.
+pub fn ensure_non_negative(key: &str, v: &[f64]) -> Result<(), Invalid> {
+    ensure(
+        v.iter().all(|x| x.is_finite() && *x >= 0.0),
+        key,
+        v,
+        "every entry must be finite and >= 0",
+    )
+}
+
+/// Every entry finite.
+pub fn ensure_finite(key: &str, v: &[f64]) -> Result<(), Invalid> {
+    ensure(
+        v.iter().all(|x| x.is_finite()),
+        key,
+        v,
+        "every entry must be finite",
+    )
+}
+
+/// Read and parse a TOML file into `T` (unknown keys are errors).
+pub fn read_toml<T: serde::de::DeserializeOwned>(path: &Path) -> Result<T, ConfigError> {
+    let text = std::fs::read_to_string(path).map_err(|source| ConfigError::Read {
+        path: path.to_path_buf(),
+        source,
+    })?;
+    parse_toml(&text, path)
+}
+
+/// Parse TOML text; `path` names the source in errors.
+pub fn parse_toml<T: serde::de::DeserializeOwned>(
+    text: &str,
+    path: &Path,
+) -> Result<T, ConfigError> {
+    toml::from_str(text).map_err(|e| ConfigError::Parse {
+        path: path.to_path_buf(),
+        message: e.to_string().trim_end().replace('\n', " | "),
+    })
+}
+
+/// A PX4-style velocity loop: `Ku = v_max / tau`, `Kv = 1 / tau` per axis.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct VelocityLoopFile {
+    pub v_max_mps: f64,
+    pub vz_max_mps: f64,
+    pub yaw_rate_max_radps: f64,
+    /// Time constants `[x, y, z, yaw]` of the closed velocity loop (s).
+    pub tau_s: [f64; 4],
+}
+
+/// `[plant]` of a profile.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct PlantFile {
+    /// Model gains; give either `ku` + `kv`, `xi`, or `velocity_loop`.
+    pub ku: Option<[f64; 4]>,
+    pub kv: Option<[f64; 4]>,
+    pub xi: Option<[f64; 8]>,
+    pub velocity_loop: Option<VelocityLoopFile>,
+    #[serde(default)]
+    pub integrator: Integrator,
+    #[serde(default = "default_substeps")]
+    pub substeps: u32,
+    #[serde(default)]
+    pub initial_pose: [f64; 4],
+    pub lag_tau_s: Option<[f64; 4]>,
+    #[serde(default)]
+    pub delay_s: f64,
+    #[serde(default)]
+    pub ground_contact: bool,
+    #[serde(default)]
+    pub noise: NoiseConfig,
+    #[serde(default)]
+    pub wind: WindConfig,
+    pub param_step: Option<ParamStep>,
+}
+
+fn default_substeps() -> u32 {
+    10
+}
+
+/// `[controller]`: gains and options (the case is chosen per run).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ControllerFile {
+    #[serde(default = "default_rate")]
+    pub rate_hz: f64,
+    #[serde(default = "default_gain")]
+    pub kappa1: [f64; 4],
+    #[serde(default = "default_gain")]
+    pub kappa2: [f64; 4],
+    #[serde(default = "default_gain")]
+    pub kd: [f64; 4],
+    #[serde(default = "default_gamma")]
+    pub gamma: [f64; 8],
+    #[serde(default = "default_xi_init")]
+    pub xi_init: [f64; 8],
+    /// Guess used by the identified case; default: the identified AR.Drone 2.0 model.
+    pub xi_identified: Option<[f64; 8]>,
+    #[serde(default)]
+    pub derivative: Derivative,
+    #[serde(default)]
+    pub adaptation: AdaptationConfig,
+}
+
+impl Default for ControllerFile {
+    fn default() -> Self {
+        ControllerFile {
+            rate_hz: default_rate(),
+            kappa1: default_gain(),
+            kappa2: default_gain(),
+            kd: default_gain(),
+            gamma: default_gamma(),
+            xi_init: default_xi_init(),
+            xi_identified: None,
+            derivative: Derivative::default(),
+            adaptation: AdaptationConfig::default(),
+        }
+    }
+}
+
+fn default_rate() -> f64 {
+    30.0
+}
+fn default_gain() -> [f64; 4] {
+    [1.2; 4]
+}
+fn default_gamma() -> [f64; 8] {
+    [13.0, 12.4, 0.1, 0.1, 2.0, 2.3, 0.8, 0.5]
+}
+fn default_xi_init() -> [f64; 8] {
+    [1.0; 8]
+}
+
+impl ControllerFile {
+    /// Validate into a controller configuration for `case` and the control rate.
+    pub fn resolve(&self, case: ControllerCase) -> Result<(ControllerConfig, f64), Invalid> {
+        ensure(
+            self.rate_hz.is_finite() && (1.0..=1000.0).contains(&self.rate_hz),
+            "controller.rate_hz",
+            self.rate_hz,
+            "must be in [1, 1000] Hz",
+        )?;
+        ensure_positive("controller.kappa1", &self.kappa1)?;
+        ensure_positive("controller.kappa2", &self.kappa2)?;
+        ensure_positive("controller.kd", &self.kd)?;
+        ensure_positive("controller.gamma", &self.gamma)?;
+        ensure_finite("controller.xi_init", &self.xi_init)?;
+        ensure_positive("controller.xi_init[0..4]", &self.xi_init[..4])?;
+        let xi_identified = self
+            .xi_identified
+            .unwrap_or_else(|| ModelGains::ARDRONE2.to_xi().into());
+        ensure_finite("controller.xi_identified", &xi_identified)?;
+        ensure_positive("controller.xi_identified[0..4]", &xi_identified[..4])?;
+        let a = &self.adaptation;
+        ensure(
+            a.enable_after_s.is_finite() && a.enable_after_s >= 0.0,
+            "controller.adaptation.enable_after_s",
+            a.enable_after_s,
+            "must be >= 0 s",
+        )?;
+        ensure_finite("controller.adaptation.xi_min", &a.xi_min)?;
+        ensure_finite("controller.adaptation.xi_max", &a.xi_max)?;
+        ensure(
+            (0..8).all(|j| a.xi_min[j] < a.xi_max[j]),
+            "controller.adaptation.xi_min",
+            a.xi_min,
+            "must be below xi_max entry by entry",
+        )?;
+        ensure_positive("controller.adaptation.xi_min[0..4]", &a.xi_min[..4])?;
+        if a.projection {
+            ensure(
+                (0..8).all(|j| (a.xi_min[j]..=a.xi_max[j]).contains(&self.xi_init[j])),
+                "controller.xi_init",
+                self.xi_init,
+                "must lie inside [xi_min, xi_max] when projection is on",
+            )?;
+        }
+        ensure(
+            a.leakage.is_finite() && a.leakage >= 0.0,
+            "controller.adaptation.leakage",
+            a.leakage,
+            "must be >= 0 1/s",
+        )?;
+        if let Some(p) = a.xi_prior {
+            ensure_finite("controller.adaptation.xi_prior", &p)?;
+        }
+        ensure_non_negative("controller.adaptation.dead_zone", &a.dead_zone)?;
+        Ok((
+            ControllerConfig {
+                case,
+                kappa1: self.kappa1,
+                kappa2: self.kappa2,
+                kd: self.kd,
+                gamma: self.gamma,
+                xi_init: self.xi_init,
+                xi_identified,
+                derivative: self.derivative,
+                adaptation: *a,
+            },
+            self.rate_hz,
+        ))
+    }
+}
+
+/// `[sim]`: what `quadapt sim` runs by default with this scenario.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct SimFile {
+    #[serde(default = "default_duration")]
+    pub duration_s: f64,
+    #[serde(default = "default_omegas")]
+    pub omegas: Vec<f64>,
+}
+
+impl Default for SimFile {
+    fn default() -> Self {
+        SimFile {
+            duration_s: default_duration(),
+            omegas: default_omegas(),
+        }
+    }
+}
+
+fn default_duration() -> f64 {
+    420.0
+}
+fn default_omegas() -> Vec<f64> {
+    vec![0.25, 0.5, 0.75, 1.0]
+}
+
+/// A whole profile file as written.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ProfileFile {
+    pub name: String,
+    #[serde(default)]
+    pub description: String,
+    pub plant: PlantFile,
+    pub command: Option<CommandScale>,
+    #[serde(default)]
+    pub controller: ControllerFile,
+    /// Reference trajectory; the figure-eight's `omega` is replaced by `--omega`.
+    pub reference: Option<Trajectory>,
+    #[serde(default)]
+    pub sim: SimFile,
+}
+
+/// `[command]`: full-scale values mapping `u` in [-1, 1] to body velocity
+/// and yaw rate (u = +-1 is +-v_max).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct CommandScale {
+    pub v_max_mps: f64,
+    pub vz_max_mps: f64,
+    pub yaw_rate_max_radps: f64,
+}
+
+impl CommandScale {
+    /// Per-axis scale `[x, y, z, yaw]`.
+    pub fn per_axis(&self) -> [f64; 4] {
+        [
+            self.v_max_mps,
+            self.v_max_mps,
+            self.vz_max_mps,
+            self.yaw_rate_max_radps,
+        ]
+    }
+
+    pub fn validate(&self, prefix: &str) -> Result<(), Invalid> {
+        ensure_positive(&format!("{prefix}.v_max_mps"), &[self.v_max_mps])?;
+        ensure_positive(&format!("{prefix}.vz_max_mps"), &[self.vz_max_mps])?;
+        ensure_positive(
+            &format!("{prefix}.yaw_rate_max_radps"),
+            &[self.yaw_rate_max_radps],
+        )
+    }
+}
+
+/// A validated profile: the plant, the command scale, the controller
+/// template and the default reference.
+#[derive(Debug, Clone)]
+pub struct Profile {
+    pub name: String,
+    pub description: String,
+    pub plant: PlantConfig,
+    pub command: CommandScale,
+    pub controller: ControllerFile,
+    pub rate_hz: f64,
+    pub reference: Trajectory,
+    pub sim: SimFile,
+    pub source: PathBuf,
+}
+
+impl Profile {
+    /// Read and validate a profile file.
+    pub fn load(path: &Path) -> Result<Profile, ConfigError> {
+        let raw: ProfileFile = read_toml(path)?;
+        Profile::from_file(raw, path).map_err(|e| e.in_file(path))
+    }
+
+    /// Parse and validate profile text (`path` names it in errors).
+    pub fn parse(text: &str, path: &Path) -> Result<Profile, ConfigError> {
+        let raw: ProfileFile = parse_toml(text, path)?;
+        Profile::from_file(raw, path).map_err(|e| e.in_file(path))
+    }
+
+    /// The controller configuration for `case`.
+    pub fn controller_config(&self, case: ControllerCase) -> ControllerConfig {
+        // Validated in `from_file`; resolving again cannot fail.
+        match self.controller.resolve(case) {
+            Ok((c, _)) => c,
+            Err(_) => ControllerConfig::paper(case),
+        }
+    }
+
+    pub fn from_file(raw: ProfileFile, path: &Path) -> Result<Profile, Invalid> {
+        let p = &raw.plant;
+        let (gains, derived_scale) = match (p.ku, p.kv, p.xi, p.velocity_loop) {
+            (Some(ku), Some(kv), None, None) => {
+                ensure_positive("plant.ku", &ku)?;
+                ensure_positive("plant.kv", &kv)?;
+                (ModelGains { ku, kv }, None)
+            }
+            (None, None, Some(xi), None) => {
+                ensure_finite("plant.xi", &xi)?;
+                let g = ModelGains::from_xi(&xi.into())
+                    .ok_or_else(|| Invalid::new("plant.xi", xi, "xi1..xi4 must be > 0"))?;
+                ensure_positive("plant.xi[4..8]", &xi[4..])?;
+                (g, None)
+            }
+            (None, None, None, Some(vl)) => {
+                let scale = CommandScale {
+                    v_max_mps: vl.v_max_mps,
+                    vz_max_mps: vl.vz_max_mps,
+                    yaw_rate_max_radps: vl.yaw_rate_max_radps,
+                };
+                scale.validate("plant.velocity_loop")?;
+                ensure_positive("plant.velocity_loop.tau_s", &vl.tau_s)?;
+                let s = scale.per_axis();
+                (
+                    ModelGains {
+                        ku: std::array::from_fn(|i| s[i] / vl.tau_s[i]),
+                        kv: std::array::from_fn(|i| 1.0 / vl.tau_s[i]),
+                    },
+                    Some(scale),
+                )
+            }
+            _ => {
+                return Err(Invalid::new(
+                    "plant",
+                    "ku/kv/xi/velocity_loop",
+                    "give exactly one of: ku and kv, xi, or [plant.velocity_loop]",
+                ))
+            }
+        };
+        ensure(
+            (1..=10_000).contains(&p.substeps),
+            "plant.substeps",
+            p.substeps,
+            "must be in [1, 10000]",
+        )?;
+        ensure_finite("plant.initial_pose", &p.initial_pose)?;
+        if let Some(lag) = p.lag_tau_s {
+            ensure_positive("plant.lag_tau_s", &lag)?;
+        }
+        ensure(
+            p.delay_s.is_finite() && (0.0..=2.0).contains(&p.delay_s),
+            "plant.delay_s",
+            p.delay_s,
+            "must be in [0, 2] s",
+        )?;
+        ensure_non_negative("plant.noise.pose_std", &p.noise.pose_std)?;
+        ensure_non_negative("plant.noise.vel_std", &p.noise.vel_std)?;
+        ensure_finite("plant.wind.mean_mps", &p.wind.mean_mps)?;
+        ensure_non_negative("plant.wind.gust_std_mps", &[p.wind.gust_std_mps])?;
+        ensure_positive("plant.wind.gust_tau_s", &[p.wind.gust_tau_s])?;
+        if let Some(step) = p.param_step {
+            ensure(
+                step.t_s.is_finite() && step.t_s >= 0.0,
+                "plant.param_step.t_s",
+                step.t_s,
+                "must be >= 0 s",
+            )?;
+            ensure_positive("plant.param_step.ku", &step.ku)?;
+            ensure_positive("plant.param_step.kv", &step.kv)?;
+        }
+        let command = match (raw.command, derived_scale) {
+            (Some(c), _) => {
+                c.validate("command")?;
+                c
+            }
+            (None, Some(s)) => s,
+            // The steady-state speed at full command; x and y share the smaller.
+            (None, None) => {
+                let s = gains.steady_state_speed();
+                CommandScale {
+                    v_max_mps: s[0].min(s[1]),
+                    vz_max_mps: s[2],
+                    yaw_rate_max_radps: s[3],
+                }
+            }
+        };
+        let (_, rate_hz) = raw.controller.resolve(ControllerCase::Adaptive)?;
+        let reference = raw
+            .reference
+            .clone()
+            .unwrap_or_else(|| Trajectory::paper_figure8(1.0));
+        reference.validate().map_err(|e| Invalid {
+            key: format!("reference.{}", e.key),
+            value: e.value,
+            reason: e.reason,
+        })?;
+        ensure(
+            raw.sim.duration_s.is_finite() && raw.sim.duration_s > 0.0,
+            "sim.duration_s",
+            raw.sim.duration_s,
+            "must be > 0 s",
+        )?;
+        ensure(
+            !raw.sim.omegas.is_empty(),
+            "sim.omegas",
+            &raw.sim.omegas,
+            "needs at least one value",
+        )?;
+        ensure_positive("sim.omegas", &raw.sim.omegas)?;
+        Ok(Profile {
+            name: raw.name,
+            description: raw.description,
+            plant: PlantConfig {
+                gains,
+                integrator: p.integrator,
+                substeps: p.substeps,
+                lag_tau_s: p.lag_tau_s,
+                delay_s: p.delay_s,
+                noise: p.noise,
+                wind: p.wind,
+                param_step: p.param_step,
+                ground_contact: p.ground_contact,
+                initial_pose: p.initial_pose,
+            },
+            command,
+            controller: raw.controller,
+            rate_hz,
+            reference,
+            sim: raw.sim,
+            source: path.to_path_buf(),
+        })
+    }
+}
+
+/// Profiles shipped in `sitl/`, embedded so the binary runs from anywhere.
+pub mod embedded {
+    pub const PAPER_SIM: &str = include_str!("../sitl/paper-sim.toml");
+    pub const ARDRONE2: &str = include_str!("../sitl/ardrone2.toml");
+    pub const PX4_X500: &str = include_str!("../sitl/px4-x500.toml");
+
+    /// Text of a shipped profile by its file path (`sitl/NAME.toml`), if it is one.
+    pub fn by_path(path: &std::path::Path) -> Option<&'static str> {
+        match path.file_name()?.to_str()? {
+            "paper-sim.toml" => Some(PAPER_SIM),
+            "ardrone2.toml" => Some(ARDRONE2),
+            "px4-x500.toml" => Some(PX4_X500),
+            _ => None,
+        }
+    }
+}
+
+/// Load a profile from `path`; when the file does not exist and names a
+/// shipped profile (`sitl/paper-sim.toml`, ...), use the embedded copy.
+pub fn load_profile(path: &Path) -> Result<Profile, ConfigError> {
+    if !path.exists() {
+        if let Some(text) = embedded::by_path(path) {
+            return Profile::parse(text, path);
+        }
+    }
+    Profile::load(path)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn shipped_profiles_are_valid() {
+        for (name, text) in [
+            ("paper-sim.toml", embedded::PAPER_SIM),
+            ("ardrone2.toml", embedded::ARDRONE2),
+            ("px4-x500.toml", embedded::PX4_X500),
+        ] {
+            let p = Profile::parse(text, Path::new(name)).unwrap_or_else(|e| panic!("{e}"));
+            assert!(p.rate_hz > 0.0);
+        }
+        let paper = Profile::parse(embedded::PAPER_SIM, Path::new("paper-sim.toml")).unwrap();
+        assert_eq!(paper.plant.gains.ku[0], 14.72);
+        assert_eq!(paper.rate_hz, 30.0);
+        let x500 = Profile::parse(embedded::PX4_X500, Path::new("px4-x500.toml")).unwrap();
+        let ss = x500.plant.gains.steady_state_speed();
+        assert!((ss[0] - x500.command.v_max_mps).abs() < 1e-12);
+    }
+
+    fn refuse(text: &str) -> String {
+        Profile::parse(text, Path::new("t.toml"))
+            .unwrap_err()
+            .to_string()
+    }
+
+    #[test]
+    fn invalid_files_name_key_value_and_reason() {
+        let base = "name = \"t\"\n[plant]\nku = [1.0, 1.0, 1.0, 1.0]\nkv = [1.0, 1.0, 1.0, 1.0]\n";
+        assert!(Profile::parse(base, Path::new("t.toml")).is_ok());
+        let e = refuse(
+            "name = \"t\"\n[plant]\nku = [1.0, -1.0, 1.0, 1.0]\nkv = [1.0, 1.0, 1.0, 1.0]\n",
+        );
+        assert!(
+            e.contains("plant.ku") && e.contains("-1.0") && e.contains("> 0"),
+            "{e}"
+        );
+        let e = refuse(&format!("{base}[controller]\nrate_hz = 0.0\n"));
+        assert!(e.contains("controller.rate_hz") && e.contains("0.0"), "{e}");
+        let e = refuse(&format!(
+            "{base}[controller]\nkappa1 = [1.0, 1.0, nan, 1.0]\n"
+        ));
+        assert!(e.contains("controller.kappa1"), "{e}");
+        let e = refuse(&format!("{base}bogus = 3\n"));
+        assert!(e.contains("bogus"), "{e}");
+        let e = refuse("name = \"t\"\n[plant]\nku = [1.0, 1.0, 1.0, 1.0]\n");
+        assert!(e.contains("exactly one"), "{e}");
+        let e = refuse(&format!(
+            "{base}[controller.adaptation]\nxi_min = [0.0, 0.1, 0.1, 0.1, 0, 0, 0, 0]\n"
+        ));
+        assert!(e.contains("xi_min"), "{e}");
+    }
+}
