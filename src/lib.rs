@@ -2,14 +2,23 @@
 //! al. (2018) for quadrotors, run as an offboard velocity-setpoint generator
 //! beside a PX4 or ArduPilot autopilot, with a built-in SITL vehicle.
 //!
-//! The pure core (`frames`, `model`, `control`, `trajectory`, `plant`) does
-//! no I/O and reads no clock; backends, the SITL servers and the runtime do.
+//! The pure core (`frames`, `model`, `control`, `trajectory`, `plant`,
+//! `codec`) does no I/O and reads no clock; `link`, `backend`, `sitl` and
+//! `runtime` do.
 
+pub mod backend;
 pub mod cli;
 pub mod codec;
+pub mod companion_config;
 pub mod config;
 pub mod control;
 pub mod frames;
+pub mod link;
+pub mod log;
+pub mod mission;
 pub mod model;
 pub mod plant;
+pub mod runtime;
+pub mod sim;
+pub mod sitl;
 pub mod trajectory;

@@ -1,0 +1,1 @@
+//! Vehicle backends: one async trait, one implementation per autopilot.

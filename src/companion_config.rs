@@ -1,0 +1,1 @@
+//! The bridge's configuration file (`config/*.toml`).

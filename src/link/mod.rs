@@ -1,0 +1,1 @@
+//! Links to the autopilot chosen by URL (UDP, TCP, serial).

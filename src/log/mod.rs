@@ -1,0 +1,3 @@
+//! Run logs: `log.csv`, `summary.json`, metrics.
+
+pub mod tlog;

@@ -1,0 +1,1 @@
+//! MAVLink telemetry logs (`.tlog`): big-endian microsecond timestamp + raw frame.

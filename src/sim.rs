@@ -1,0 +1,1 @@
+//! Offline closed loop: plant + controller + reference, no sockets, no clock.

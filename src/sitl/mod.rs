@@ -1,0 +1,1 @@
+//! SITL vehicles: the plant behind the autopilots' wire protocols.
