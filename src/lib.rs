@@ -18,6 +18,7 @@ pub mod log;
 pub mod mission;
 pub mod model;
 pub mod plant;
+pub mod plot;
 pub mod runtime;
 pub mod sim;
 pub mod sitl;

@@ -234,14 +234,15 @@ mod tests {
     }
 
     fn setpoint() -> MavMessage {
-        let mut d = SET_POSITION_TARGET_LOCAL_NED_DATA::default();
-        d.vx = 1.5;
-        d.yaw_rate = -0.25;
-        d.type_mask = PositionTargetTypemask::from_bits_truncate(0x05C7);
-        d.coordinate_frame = MavFrame::MAV_FRAME_LOCAL_NED;
-        d.target_system = 1;
-        d.target_component = 1;
-        MavMessage::SET_POSITION_TARGET_LOCAL_NED(d)
+        MavMessage::SET_POSITION_TARGET_LOCAL_NED(SET_POSITION_TARGET_LOCAL_NED_DATA {
+            vx: 1.5,
+            yaw_rate: -0.25,
+            type_mask: PositionTargetTypemask::from_bits_truncate(0x05C7),
+            coordinate_frame: MavFrame::MAV_FRAME_LOCAL_NED,
+            target_system: 1,
+            target_component: 1,
+            ..Default::default()
+        })
     }
 
     #[test]
