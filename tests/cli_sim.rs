@@ -1,0 +1,139 @@
+//! `quadapt sim` and `quadapt check-config` from the command line: the
+//! paper's claims, the output contract, and refusal of bad input.
+
+mod common;
+
+use serde_json::Value;
+use std::process::Command;
+
+fn sim(args: &[&str]) -> (Value, tempfile::TempDir) {
+    let out = tempfile::tempdir().unwrap();
+    let o = Command::new(common::quadapt_bin())
+        .current_dir(common::root())
+        .args(["sim", "--out"])
+        .arg(out.path())
+        .args(args)
+        .output()
+        .unwrap();
+    assert!(o.status.success(), "sim failed: {}", String::from_utf8_lossy(&o.stderr));
+    let summary: Value = serde_json::from_slice(&std::fs::read(out.path().join("summary.json")).unwrap()).unwrap();
+    (summary, out)
+}
+
+fn run<'a>(s: &'a Value, name: &str) -> &'a Value {
+    s["runs"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .find(|r| r["name"] == name)
+        .unwrap_or_else(|| panic!("no run {name}"))
+}
+
+#[test]
+fn paper_claims_hold_over_420_s() {
+    let (s, dir) = sim(&["--duration", "420", "--json"]);
+    let runs = s["runs"].as_array().unwrap();
+    assert_eq!(runs.len(), 16);
+    for w in ["0.25", "0.5", "0.75", "1"] {
+        let f = |case: &str| run(&s, &format!("{case}_w{w}"))["iae"].as_f64().unwrap();
+        // Claim 1: adaptation always beats the fixed all-ones guess.
+        assert!(
+            f("adaptive") < f("fixed"),
+            "w = {w}: adaptive {} vs fixed {}",
+            f("adaptive"),
+            f("fixed")
+        );
+    }
+    // Claim 2: at w = 1 adaptation beats the (wrong) identified model too, but not at small w.
+    let a1 = run(&s, "adaptive_w1");
+    let i1 = run(&s, "identified_w1");
+    assert!(a1["iae"].as_f64().unwrap() < i1["iae"].as_f64().unwrap());
+    assert!(a1["rms_last60"].as_f64().unwrap() < 0.5 * i1["rms_last60"].as_f64().unwrap());
+    assert!(run(&s, "identified_w0.25")["iae"].as_f64().unwrap() < run(&s, "adaptive_w0.25")["iae"].as_f64().unwrap());
+    // Claim 3: at w = 1 the controller identifies the plant (xi1 = 1/14.72, not the guess 0.2119).
+    let xi = a1["xi_final"].as_array().unwrap();
+    let truth = a1["xi_true"].as_array().unwrap();
+    for j in [0, 1, 2, 3, 6, 7] {
+        let (a, t) = (xi[j].as_f64().unwrap(), truth[j].as_f64().unwrap());
+        assert!((a - t).abs() < 0.1 * t, "xi{}: {a} vs {t}", j + 1);
+    }
+    // The output contract: one log.csv per run with the documented header, and figures.
+    let csv = std::fs::read_to_string(dir.path().join("adaptive_w1/log.csv")).unwrap();
+    assert!(csv.starts_with("t,x,y,z,psi,x_d,y_d,z_d,psi_d,vx_b,vy_b,vz_b,psidot,u1,u2,u3,u4,xi1,"));
+    assert_eq!(csv.lines().count(), 1 + 420 * 30);
+    for f in ["fig3_error_w1.svg", "fig4_xi_w1.svg", "fig5_xy_w1.svg"] {
+        let svg = std::fs::read_to_string(dir.path().join(f)).unwrap();
+        assert!(svg.contains("<path"), "{f} has no lines");
+    }
+}
+
+#[test]
+fn single_case_and_omega_list() {
+    let (s, _dir) = sim(&["--case", "adaptive", "--omega", "0.5,1.0", "--duration", "30", "--no-plots"]);
+    let runs = s["runs"].as_array().unwrap();
+    assert_eq!(runs.len(), 2);
+    for r in runs {
+        assert_eq!(r["case"], "adaptive");
+        assert_eq!(r["duration_s"], 30.0);
+        assert_eq!(r["rate_hz"], 30.0);
+        for key in [
+            "iae",
+            "rms",
+            "rms_last60",
+            "max",
+            "xi_final",
+            "loop_latency_us",
+            "setpoints_sent",
+            "states_received",
+            "failsafes",
+        ] {
+            assert!(r.get(key).is_some(), "missing {key}");
+        }
+    }
+}
+
+#[test]
+fn plot_command_rerenders_a_run() {
+    let (_s, dir) = sim(&["--case", "fixed", "--omega", "1", "--duration", "10", "--no-plots"]);
+    assert!(!dir.path().join("fig3_error_w1.svg").exists());
+    let o = Command::new(common::quadapt_bin()).arg("plot").arg(dir.path()).output().unwrap();
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    assert!(dir.path().join("fig3_error_w1.svg").exists());
+}
+
+#[test]
+fn bad_input_is_refused_with_key_value_and_reason() {
+    let dir = tempfile::tempdir().unwrap();
+    let bad = dir.path().join("bad.toml");
+    std::fs::write(
+        &bad,
+        "name = \"x\"\n[plant]\nku = [1.0, 1.0, 0.0, 1.0]\nkv = [1.0, 1.0, 1.0, 1.0]\n",
+    )
+    .unwrap();
+    for args in [
+        vec!["check-config", bad.to_str().unwrap()],
+        vec!["sim", "--scenario", bad.to_str().unwrap(), "--out", dir.path().to_str().unwrap()],
+    ] {
+        let o = Command::new(common::quadapt_bin()).args(&args).output().unwrap();
+        assert_eq!(o.status.code(), Some(1), "{args:?}");
+        let err = String::from_utf8_lossy(&o.stderr);
+        assert!(err.contains("plant.ku") && err.contains("0.0") && err.contains("> 0"), "{err}");
+    }
+    for args in [["sim", "--omega", "nan"], ["sim", "--case", "nope"], ["sim", "--duration", "-1"]] {
+        let o = Command::new(common::quadapt_bin())
+            .args(args)
+            .arg("--out")
+            .arg(dir.path())
+            .output()
+            .unwrap();
+        assert!(!o.status.success(), "{args:?} was accepted");
+        assert!(!String::from_utf8_lossy(&o.stderr).contains("panicked"));
+    }
+    let o = Command::new(common::quadapt_bin())
+        .current_dir(common::root())
+        .args(["check-config", "sitl/paper-sim.toml"])
+        .output()
+        .unwrap();
+    assert!(o.status.success());
+    assert!(String::from_utf8_lossy(&o.stdout).contains("14.72"));
+}
