@@ -57,12 +57,7 @@ impl Invalid {
 }
 
 /// `Ok` when `ok`, else an [`Invalid`] naming the key and value.
-pub fn ensure(
-    ok: bool,
-    key: &str,
-    value: impl std::fmt::Debug,
-    reason: &str,
-) -> Result<(), Invalid> {
+pub fn ensure(ok: bool, key: &str, value: impl std::fmt::Debug, reason: &str) -> Result<(), Invalid> {
     if ok {
         Ok(())
     } else {
@@ -92,12 +87,7 @@ pub fn ensure_non_negative(key: &str, v: &[f64]) -> Result<(), Invalid> {
 
 /// Every entry finite.
 pub fn ensure_finite(key: &str, v: &[f64]) -> Result<(), Invalid> {
-    ensure(
-        v.iter().all(|x| x.is_finite()),
-        key,
-        v,
-        "every entry must be finite",
-    )
+    ensure(v.iter().all(|x| x.is_finite()), key, v, "every entry must be finite")
 }
 
 /// Read and parse a TOML file into `T` (unknown keys are errors).
@@ -110,10 +100,7 @@ pub fn read_toml<T: serde::de::DeserializeOwned>(path: &Path) -> Result<T, Confi
 }
 
 /// Parse TOML text; `path` names the source in errors.
-pub fn parse_toml<T: serde::de::DeserializeOwned>(
-    text: &str,
-    path: &Path,
-) -> Result<T, ConfigError> {
+pub fn parse_toml<T: serde::de::DeserializeOwned>(text: &str, path: &Path) -> Result<T, ConfigError> {
     toml::from_str(text).map_err(|e| ConfigError::Parse {
         path: path.to_path_buf(),
         message: e.to_string().trim_end().replace('\n', " | "),
@@ -230,9 +217,7 @@ impl ControllerFile {
         ensure_positive("controller.gamma", &self.gamma)?;
         ensure_finite("controller.xi_init", &self.xi_init)?;
         ensure_positive("controller.xi_init[0..4]", &self.xi_init[..4])?;
-        let xi_identified = self
-            .xi_identified
-            .unwrap_or_else(|| ModelGains::ARDRONE2.to_xi().into());
+        let xi_identified = self.xi_identified.unwrap_or_else(|| ModelGains::ARDRONE2.to_xi().into());
         ensure_finite("controller.xi_identified", &xi_identified)?;
         ensure_positive("controller.xi_identified[0..4]", &xi_identified[..4])?;
         let a = &self.adaptation;
@@ -342,21 +327,13 @@ pub struct CommandScale {
 impl CommandScale {
     /// Per-axis scale `[x, y, z, yaw]`.
     pub fn per_axis(&self) -> [f64; 4] {
-        [
-            self.v_max_mps,
-            self.v_max_mps,
-            self.vz_max_mps,
-            self.yaw_rate_max_radps,
-        ]
+        [self.v_max_mps, self.v_max_mps, self.vz_max_mps, self.yaw_rate_max_radps]
     }
 
     pub fn validate(&self, prefix: &str) -> Result<(), Invalid> {
         ensure_positive(&format!("{prefix}.v_max_mps"), &[self.v_max_mps])?;
         ensure_positive(&format!("{prefix}.vz_max_mps"), &[self.vz_max_mps])?;
-        ensure_positive(
-            &format!("{prefix}.yaw_rate_max_radps"),
-            &[self.yaw_rate_max_radps],
-        )
+        ensure_positive(&format!("{prefix}.yaw_rate_max_radps"), &[self.yaw_rate_max_radps])
     }
 }
 
@@ -407,8 +384,7 @@ impl Profile {
             }
             (None, None, Some(xi), None) => {
                 ensure_finite("plant.xi", &xi)?;
-                let g = ModelGains::from_xi(&xi.into())
-                    .ok_or_else(|| Invalid::new("plant.xi", xi, "xi1..xi4 must be > 0"))?;
+                let g = ModelGains::from_xi(&xi.into()).ok_or_else(|| Invalid::new("plant.xi", xi, "xi1..xi4 must be > 0"))?;
                 ensure_positive("plant.xi[4..8]", &xi[4..])?;
                 (g, None)
             }
@@ -485,10 +461,7 @@ impl Profile {
             }
         };
         let (_, rate_hz) = raw.controller.resolve(ControllerCase::Adaptive)?;
-        let reference = raw
-            .reference
-            .clone()
-            .unwrap_or_else(|| Trajectory::paper_figure8(1.0));
+        let reference = raw.reference.clone().unwrap_or_else(|| Trajectory::paper_figure8(1.0));
         reference.validate().map_err(|e| Invalid {
             key: format!("reference.{}", e.key),
             value: e.value,
@@ -583,27 +556,18 @@ mod tests {
     }
 
     fn refuse(text: &str) -> String {
-        Profile::parse(text, Path::new("t.toml"))
-            .unwrap_err()
-            .to_string()
+        Profile::parse(text, Path::new("t.toml")).unwrap_err().to_string()
     }
 
     #[test]
     fn invalid_files_name_key_value_and_reason() {
         let base = "name = \"t\"\n[plant]\nku = [1.0, 1.0, 1.0, 1.0]\nkv = [1.0, 1.0, 1.0, 1.0]\n";
         assert!(Profile::parse(base, Path::new("t.toml")).is_ok());
-        let e = refuse(
-            "name = \"t\"\n[plant]\nku = [1.0, -1.0, 1.0, 1.0]\nkv = [1.0, 1.0, 1.0, 1.0]\n",
-        );
-        assert!(
-            e.contains("plant.ku") && e.contains("-1.0") && e.contains("> 0"),
-            "{e}"
-        );
+        let e = refuse("name = \"t\"\n[plant]\nku = [1.0, -1.0, 1.0, 1.0]\nkv = [1.0, 1.0, 1.0, 1.0]\n");
+        assert!(e.contains("plant.ku") && e.contains("-1.0") && e.contains("> 0"), "{e}");
         let e = refuse(&format!("{base}[controller]\nrate_hz = 0.0\n"));
         assert!(e.contains("controller.rate_hz") && e.contains("0.0"), "{e}");
-        let e = refuse(&format!(
-            "{base}[controller]\nkappa1 = [1.0, 1.0, nan, 1.0]\n"
-        ));
+        let e = refuse(&format!("{base}[controller]\nkappa1 = [1.0, 1.0, nan, 1.0]\n"));
         assert!(e.contains("controller.kappa1"), "{e}");
         let e = refuse(&format!("{base}bogus = 3\n"));
         assert!(e.contains("bogus"), "{e}");

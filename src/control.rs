@@ -245,22 +245,10 @@ impl Controller {
 
     /// One control step of length `dt` (s). Returns a finite command in [-1, 1].
     /// A non-finite state yields a zero command and leaves `xi_hat` untouched.
-    pub fn step(
-        &mut self,
-        dt: f64,
-        state: &VehicleState,
-        reference: &Reference,
-        flags: StepFlags,
-    ) -> ControlOutput {
+    pub fn step(&mut self, dt: f64, state: &VehicleState, reference: &Reference, flags: StepFlags) -> ControlOutput {
         let dt = if dt.is_finite() && dt > 0.0 { dt } else { 0.0 };
         self.t += dt;
-        if !state.is_finite()
-            || !reference
-                .pose
-                .iter()
-                .chain(reference.vel.iter())
-                .all(|v| v.is_finite())
-        {
+        if !state.is_finite() || !reference.pose.iter().chain(reference.vel.iter()).all(|v| v.is_finite()) {
             self.prev_u_k = None;
             return ControlOutput {
                 u: Vec4::zeros(),
@@ -288,17 +276,9 @@ impl Controller {
             apply_diag_pair(&sigma, &state.vel_body, &self.xi_hat)
         };
         let saturated = raw.iter().any(|v| v.abs() > 1.0);
-        let u = Vec4::from_fn(|i, _| {
-            if raw[i].is_finite() {
-                raw[i].clamp(-1.0, 1.0)
-            } else {
-                0.0
-            }
-        });
+        let u = Vec4::from_fn(|i, _| if raw[i].is_finite() { raw[i].clamp(-1.0, 1.0) } else { 0.0 });
 
-        let adapted = self.cfg.case == ControllerCase::Adaptive
-            && dt > 0.0
-            && self.adapt(dt, state, &u_k, &u_k_rate, saturated, flags);
+        let adapted = self.cfg.case == ControllerCase::Adaptive && dt > 0.0 && self.adapt(dt, state, &u_k, &u_k_rate, saturated, flags);
         ControlOutput {
             u,
             u_k,
@@ -310,15 +290,7 @@ impl Controller {
     }
 
     /// Eq. 23 by explicit Euler, with the configured robust options.
-    fn adapt(
-        &mut self,
-        dt: f64,
-        state: &VehicleState,
-        u_k: &Vec4,
-        u_k_rate: &Vec4,
-        saturated: bool,
-        flags: StepFlags,
-    ) -> bool {
+    fn adapt(&mut self, dt: f64, state: &VehicleState, u_k: &Vec4, u_k_rate: &Vec4, saturated: bool, flags: StepFlags) -> bool {
         let a = &self.cfg.adaptation;
         if self.t < a.enable_after_s || flags.stale || (a.freeze_on_saturation && saturated) {
             return false;
@@ -469,10 +441,7 @@ mod tests {
             let out = ctl.step(dt, &s, &traj.sample(t), StepFlags::default());
             assert!(!out.saturated);
             let v = lyap(&(out.u_k - s.vel_body), &xi_before);
-            assert!(
-                v <= prev + 1e-6 * (1.0 + prev.abs()),
-                "V rose at t = {t}: {prev} -> {v}"
-            );
+            assert!(v <= prev + 1e-6 * (1.0 + prev.abs()), "V rose at t = {t}: {prev} -> {v}");
             prev = v;
             last = v;
             plant.step(&out.u, dt);
@@ -497,11 +466,8 @@ mod tests {
             let f = |a: f64, w1: f64, w2: f64, w3: f64| {
                 (
                     a * ((w1 * t).sin() + 0.6 * (w2 * t).sin() + 0.3 * (w3 * t).cos()),
-                    a * (w1 * (w1 * t).cos() + 0.6 * w2 * (w2 * t).cos()
-                        - 0.3 * w3 * (w3 * t).sin()),
-                    a * (-w1 * w1 * (w1 * t).sin()
-                        - 0.6 * w2 * w2 * (w2 * t).sin()
-                        - 0.3 * w3 * w3 * (w3 * t).cos()),
+                    a * (w1 * (w1 * t).cos() + 0.6 * w2 * (w2 * t).cos() - 0.3 * w3 * (w3 * t).sin()),
+                    a * (-w1 * w1 * (w1 * t).sin() - 0.6 * w2 * w2 * (w2 * t).sin() - 0.3 * w3 * w3 * (w3 * t).cos()),
                 )
             };
             let ax = [
@@ -588,12 +554,7 @@ mod tests {
         cfg.adaptation.dead_zone = [10.0; 4];
         let mut ctl = Controller::new(cfg);
         let s = state([0.0; 4], [0.0; 4]);
-        ctl.step(
-            0.1,
-            &s,
-            &Reference::hold(Vec4::new(0.5, 0.2, 0.1, 0.0)),
-            StepFlags::default(),
-        );
+        ctl.step(0.1, &s, &Reference::hold(Vec4::new(0.5, 0.2, 0.1, 0.0)), StepFlags::default());
         assert_eq!(*ctl.xi_hat(), Xi::from([1.0; 8]));
     }
 
@@ -601,12 +562,7 @@ mod tests {
     fn non_finite_state_gives_zero_command() {
         let mut ctl = Controller::new(ControllerConfig::paper(ControllerCase::Adaptive));
         let s = state([f64::NAN, 0.0, 0.0, 0.0], [0.0; 4]);
-        let out = ctl.step(
-            0.03,
-            &s,
-            &Reference::hold(Vec4::zeros()),
-            StepFlags::default(),
-        );
+        let out = ctl.step(0.03, &s, &Reference::hold(Vec4::zeros()), StepFlags::default());
         assert_eq!(out.u, Vec4::zeros());
         assert_eq!(*ctl.xi_hat(), Xi::from([1.0; 8]));
     }

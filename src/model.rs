@@ -33,10 +33,7 @@ impl VehicleState {
 
     /// True when every component is finite.
     pub fn is_finite(&self) -> bool {
-        self.pose
-            .iter()
-            .chain(self.vel_body.iter())
-            .all(|v| v.is_finite())
+        self.pose.iter().chain(self.vel_body.iter()).all(|v| v.is_finite())
     }
 }
 
@@ -127,9 +124,7 @@ mod tests {
     #[test]
     fn identified_xi_matches_paper() {
         let xi = ModelGains::ARDRONE2.to_xi();
-        let paper = [
-            0.2119, 0.1605, 0.3774, 0.4202, 0.0593, 0.0851, 0.9736, 0.6387,
-        ];
+        let paper = [0.2119, 0.1605, 0.3774, 0.4202, 0.0593, 0.0851, 0.9736, 0.6387];
         for i in 0..8 {
             assert!((xi[i] - paper[i]).abs() < 5e-5, "xi{} = {}", i + 1, xi[i]);
         }

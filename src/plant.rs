@@ -116,10 +116,7 @@ impl PlantConfig {
     }
 
     fn is_ideal(&self) -> bool {
-        self.integrator == Integrator::Auto
-            && self.lag_tau_s.is_none()
-            && self.delay_s == 0.0
-            && self.wind.is_calm()
+        self.integrator == Integrator::Auto && self.lag_tau_s.is_none() && self.delay_s == 0.0 && self.wind.is_calm()
     }
 }
 
@@ -146,8 +143,7 @@ impl ExactCache {
         let node_w = [5.0 / 18.0 * dt, 8.0 / 18.0 * dt, 5.0 / 18.0 * dt];
         let decay_end = std::array::from_fn(|i| (-gains.kv[i] * dt).exp());
         let integral_end = std::array::from_fn(|i| (1.0 - decay_end[i]) / gains.kv[i]);
-        let decay_node =
-            std::array::from_fn(|n| std::array::from_fn(|i| (-gains.kv[i] * node_t[n]).exp()));
+        let decay_node = std::array::from_fn(|n| std::array::from_fn(|i| (-gains.kv[i] * node_t[n]).exp()));
         let integral_node = std::array::from_fn(|n| (1.0 - decay_node[n][3]) / gains.kv[3]);
         ExactCache {
             dt,
@@ -257,19 +253,10 @@ impl Plant {
         if !(dt.is_finite() && dt > 0.0) {
             return;
         }
-        let u = Vec4::from_fn(|i, _| {
-            if u[i].is_finite() {
-                u[i].clamp(-1.0, 1.0)
-            } else {
-                0.0
-            }
-        });
+        let u = Vec4::from_fn(|i, _| if u[i].is_finite() { u[i].clamp(-1.0, 1.0) } else { 0.0 });
         if let Some(step) = self.config.param_step {
             if self.t + 0.5 * dt >= step.t_s {
-                self.gains = ModelGains {
-                    ku: step.ku,
-                    kv: step.kv,
-                };
+                self.gains = ModelGains { ku: step.ku, kv: step.kv };
             }
         }
         if self.config.is_ideal() {
@@ -326,11 +313,7 @@ impl Plant {
         let wind = self.wind_world();
         for k in 0..n {
             let tk = self.t + k as f64 * h;
-            let cmd = if self.config.delay_s > 0.0 {
-                self.delayed_command(tk)
-            } else {
-                *u
-            };
+            let cmd = if self.config.delay_s > 0.0 { self.delayed_command(tk) } else { *u };
             let x0 = PlantVector {
                 pose: self.pose,
                 vel: self.vel_body,
@@ -341,18 +324,10 @@ impl Plant {
             let k2 = f(&x0.add(&k1, 0.5 * h));
             let k3 = f(&x0.add(&k2, 0.5 * h));
             let k4 = f(&x0.add(&k3, h));
-            let x1 = x0
-                .add(&k1, h / 6.0)
-                .add(&k2, h / 3.0)
-                .add(&k3, h / 3.0)
-                .add(&k4, h / 6.0);
+            let x1 = x0.add(&k1, h / 6.0).add(&k2, h / 3.0).add(&k3, h / 3.0).add(&k4, h / 6.0);
             self.pose = x1.pose;
             self.vel_body = x1.vel;
-            self.u_effective = if self.config.lag_tau_s.is_some() {
-                x1.u_eff
-            } else {
-                cmd
-            };
+            self.u_effective = if self.config.lag_tau_s.is_some() { x1.u_eff } else { cmd };
             self.apply_ground();
         }
     }
@@ -395,19 +370,10 @@ impl Plant {
             Some(tau) => Vec4::from_fn(|i, _| (cmd[i] - x.u_eff[i]) / tau[i].max(1e-4)),
             None => Vec4::zeros(),
         };
-        let u = if self.config.lag_tau_s.is_some() {
-            x.u_eff
-        } else {
-            *cmd
-        };
+        let u = if self.config.lag_tau_s.is_some() { x.u_eff } else { *cmd };
         // Air velocity in the body frame (yaw rotation only, as the model).
         let (s, c) = x.pose[3].sin_cos();
-        let air = Vec4::new(
-            c * wind[0] + s * wind[1],
-            -s * wind[0] + c * wind[1],
-            wind[2],
-            0.0,
-        );
+        let air = Vec4::new(c * wind[0] + s * wind[1], -s * wind[0] + c * wind[1], wind[2], 0.0);
         let acc = Vec4::from_fn(|i, _| g.ku[i] * u[i] - g.kv[i] * (x.vel[i] - air[i]));
         PlantVector {
             pose: body_to_world(x.pose[3], &x.vel),
@@ -461,12 +427,7 @@ mod tests {
         let mut rk = Plant::new(cfg);
         for k in 0..300 {
             let t = k as f64 / 30.0;
-            let u = Vec4::new(
-                (0.7 * t).sin(),
-                (0.3 * t).cos(),
-                0.5 * (1.1 * t).sin(),
-                0.8 * (0.5 * t).cos(),
-            );
+            let u = Vec4::new((0.7 * t).sin(), (0.3 * t).cos(), 0.5 * (1.1 * t).sin(), 0.8 * (0.5 * t).cos());
             exact.step(&u, 1.0 / 30.0);
             rk.step(&u, 1.0 / 30.0);
         }
@@ -521,10 +482,7 @@ mod tests {
             lagged.step(&Vec4::new(1.0, 0.0, 0.0, 0.0), 0.01);
             plain.step(&Vec4::new(1.0, 0.0, 0.0, 0.0), 0.01);
         }
-        let (a, b) = (
-            lagged.true_state().vel_body[0],
-            plain.true_state().vel_body[0],
-        );
+        let (a, b) = (lagged.true_state().vel_body[0], plain.true_state().vel_body[0]);
         assert!(a > 0.0 && a < 0.5 * b, "lagged {a}, plain {b}");
     }
 

@@ -28,8 +28,7 @@ pub struct Series {
 }
 
 const COLORS: [&str; 9] = [
-    "#1f77b4", "#d62728", "#2ca02c", "#9467bd", "#ff7f0e", "#8c564b", "#e377c2", "#17becf",
-    "#7f7f7f",
+    "#1f77b4", "#d62728", "#2ca02c", "#9467bd", "#ff7f0e", "#8c564b", "#e377c2", "#17becf", "#7f7f7f",
 ];
 const W: f64 = 760.0;
 const H: f64 = 460.0;
@@ -44,9 +43,7 @@ fn thin(points: &[(f64, f64)], max: usize) -> Vec<(f64, f64)> {
         return points.to_vec();
     }
     let step = points.len() as f64 / max as f64;
-    let mut out: Vec<(f64, f64)> = (0..max)
-        .map(|i| points[(i as f64 * step) as usize])
-        .collect();
+    let mut out: Vec<(f64, f64)> = (0..max).map(|i| points[(i as f64 * step) as usize]).collect();
     if let Some(last) = points.last() {
         out.push(*last);
     }
@@ -72,31 +69,18 @@ fn nice_ticks(lo: f64, hi: f64, n: usize) -> Vec<f64> {
 }
 
 fn escape(s: &str) -> String {
-    s.replace('&', "&amp;")
-        .replace('<', "&lt;")
-        .replace('>', "&gt;")
+    s.replace('&', "&amp;").replace('<', "&lt;").replace('>', "&gt;")
 }
 
 /// Render a line chart. With `equal_aspect`, x and y share one scale (paths).
-pub fn line_chart(
-    title: &str,
-    xlabel: &str,
-    ylabel: &str,
-    series: &[Series],
-    equal_aspect: bool,
-) -> String {
+pub fn line_chart(title: &str, xlabel: &str, ylabel: &str, series: &[Series], equal_aspect: bool) -> String {
     let pts = || {
         series
             .iter()
             .flat_map(|s| s.points.iter())
             .filter(|(x, y)| x.is_finite() && y.is_finite())
     };
-    let (mut x0, mut x1, mut y0, mut y1) = (
-        f64::INFINITY,
-        f64::NEG_INFINITY,
-        f64::INFINITY,
-        f64::NEG_INFINITY,
-    );
+    let (mut x0, mut x1, mut y0, mut y1) = (f64::INFINITY, f64::NEG_INFINITY, f64::INFINITY, f64::NEG_INFINITY);
     for &(x, y) in pts() {
         x0 = x0.min(x);
         x1 = x1.max(x);
@@ -193,24 +177,11 @@ pub fn line_chart(
                 pen_down = false;
                 continue;
             }
-            let _ = write!(
-                d,
-                "{}{:.1},{:.1} ",
-                if pen_down { "L" } else { "M" },
-                sx(x),
-                sy(y)
-            );
+            let _ = write!(d, "{}{:.1},{:.1} ", if pen_down { "L" } else { "M" }, sx(x), sy(y));
             pen_down = true;
         }
-        let dash = if s.dashed {
-            r#" stroke-dasharray="6 4""#
-        } else {
-            ""
-        };
-        let _ = writeln!(
-            svg,
-            r#"<path d="{d}" fill="none" stroke="{color}" stroke-width="1.4"{dash}/>"#
-        );
+        let dash = if s.dashed { r#" stroke-dasharray="6 4""# } else { "" };
+        let _ = writeln!(svg, r#"<path d="{d}" fill="none" stroke="{color}" stroke-width="1.4"{dash}/>"#);
         let ly = TOP + 14.0 + 18.0 * i as f64;
         let lx = LEFT + pw + 12.0;
         let _ = writeln!(
@@ -218,13 +189,7 @@ pub fn line_chart(
             r#"<line x1="{lx}" y1="{ly}" x2="{}" y2="{ly}" stroke="{color}" stroke-width="2"{dash}/>"#,
             lx + 22.0
         );
-        let _ = writeln!(
-            svg,
-            r#"<text x="{}" y="{}">{}</text>"#,
-            lx + 28.0,
-            ly + 4.0,
-            escape(&s.name)
-        );
+        let _ = writeln!(svg, r#"<text x="{}" y="{}">{}</text>"#, lx + 28.0, ly + 4.0, escape(&s.name));
     }
     svg.push_str("</svg>\n");
     svg
@@ -256,12 +221,9 @@ fn find_runs(dir: &Path) -> Result<Vec<RunLog>, PlotError> {
     };
     let summary = Summary::read(&dir.join("summary.json")).ok();
     let meta = |name: &str| {
-        summary.as_ref().and_then(|s| {
-            s.runs
-                .iter()
-                .find(|r| r.name == name)
-                .map(|r| (r.case.clone(), Some(r.omega)))
-        })
+        summary
+            .as_ref()
+            .and_then(|s| s.runs.iter().find(|r| r.name == name).map(|r| (r.case.clone(), Some(r.omega))))
     };
     let mut runs = Vec::new();
     let direct = dir.join("log.csv");
@@ -288,12 +250,8 @@ fn find_runs(dir: &Path) -> Result<Vec<RunLog>, PlotError> {
         if !csv.is_file() {
             continue;
         }
-        let name = sub
-            .file_name()
-            .map(|n| n.to_string_lossy().into_owned())
-            .unwrap_or_default();
-        let (case, omega) = meta(&name)
-            .unwrap_or_else(|| (name.split('_').next().unwrap_or("run").to_string(), None));
+        let name = sub.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_default();
+        let (case, omega) = meta(&name).unwrap_or_else(|| (name.split('_').next().unwrap_or("run").to_string(), None));
         runs.push(RunLog {
             name,
             case,
@@ -327,11 +285,7 @@ pub fn render_run(dir: &Path) -> Result<Vec<PathBuf>, PlotError> {
         Ok(())
     };
     for (key, group) in &groups {
-        let suffix = if key.is_empty() {
-            String::new()
-        } else {
-            format!("_{key}")
-        };
+        let suffix = if key.is_empty() { String::new() } else { format!("_{key}") };
         let label = if key.is_empty() {
             String::new()
         } else {
@@ -347,19 +301,10 @@ pub fn render_run(dir: &Path) -> Result<Vec<PathBuf>, PlotError> {
             .collect();
         write(
             format!("fig3_error{suffix}.svg"),
-            line_chart(
-                &format!("Tracking error |e(t)|{label}"),
-                "t [s]",
-                "|e| [m, rad]",
-                &errors,
-                false,
-            ),
+            line_chart(&format!("Tracking error |e(t)|{label}"), "t [s]", "|e| [m, rad]", &errors, false),
         )?;
 
-        if let Some(adaptive) = group
-            .iter()
-            .find(|r| r.case == "adaptive" || r.case == "flight")
-        {
+        if let Some(adaptive) = group.iter().find(|r| r.case == "adaptive" || r.case == "flight") {
             let xi: Vec<Series> = (0..8)
                 .map(|j| Series {
                     name: format!("xi{}", j + 1),
@@ -381,11 +326,7 @@ pub fn render_run(dir: &Path) -> Result<Vec<PathBuf>, PlotError> {
 
         let mut paths = vec![Series {
             name: "reference".to_string(),
-            points: group[0]
-                .rows
-                .iter()
-                .map(|x| (x.reference[0], x.reference[1]))
-                .collect(),
+            points: group[0].rows.iter().map(|x| (x.reference[0], x.reference[1])).collect(),
             dashed: true,
         }];
         paths.extend(group.iter().map(|r| Series {

@@ -66,11 +66,7 @@ pub fn run(profile: &Profile, spec: RunSpec, record: bool) -> RunOutcome {
     let mut plant = Plant::new(profile.plant.clone());
     let mut ctl = Controller::new(profile.controller_config(spec.case));
     let mut metrics = Metrics::with_capacity(ticks);
-    let mut rows = if record {
-        Vec::with_capacity(ticks)
-    } else {
-        Vec::new()
-    };
+    let mut rows = if record { Vec::with_capacity(ticks) } else { Vec::new() };
     for k in 0..ticks {
         let t = k as f64 * dt;
         let measured = plant.measure();
@@ -105,26 +101,14 @@ pub fn run(profile: &Profile, spec: RunSpec, record: bool) -> RunOutcome {
         (*ctl.xi_hat()).into(),
     );
     summary.xi_true = Some(plant.gains().to_xi().into());
-    RunOutcome {
-        spec,
-        summary,
-        rows,
-    }
+    RunOutcome { spec, summary, rows }
 }
 
 /// Run every spec, in parallel over `threads` workers (0 = all cores).
 /// `on_done(count)` is called after each run finishes (for progress).
-pub fn sweep(
-    profile: &Profile,
-    specs: &[RunSpec],
-    record: bool,
-    threads: usize,
-    on_done: &(dyn Fn(usize) + Sync),
-) -> Vec<RunOutcome> {
+pub fn sweep(profile: &Profile, specs: &[RunSpec], record: bool, threads: usize, on_done: &(dyn Fn(usize) + Sync)) -> Vec<RunOutcome> {
     let workers = if threads == 0 {
-        std::thread::available_parallelism()
-            .map(|n| n.get())
-            .unwrap_or(1)
+        std::thread::available_parallelism().map(|n| n.get()).unwrap_or(1)
     } else {
         threads
     }
@@ -219,12 +203,7 @@ mod tests {
             get(ControllerCase::Adaptive),
             get(ControllerCase::Identified),
         );
-        assert!(
-            adaptive.iae < fixed.iae,
-            "adaptive {} vs fixed {}",
-            adaptive.iae,
-            fixed.iae
-        );
+        assert!(adaptive.iae < fixed.iae, "adaptive {} vs fixed {}", adaptive.iae, fixed.iae);
         assert!(
             adaptive.rms_last60 < identified.rms_last60,
             "adaptive {} vs identified {}",

@@ -88,11 +88,7 @@ pub enum Trajectory {
     /// Stand still at `pose` (`[x, y, z, psi]`).
     Hover { pose: [f64; 4] },
     /// From `from` to `to` in `duration_s` with minimum-jerk timing (rest to rest).
-    Segment {
-        from: [f64; 4],
-        to: [f64; 4],
-        duration_s: f64,
-    },
+    Segment { from: [f64; 4], to: [f64; 4], duration_s: f64 },
     /// Rest-to-rest minimum-jerk legs through `points`, each leg taking
     /// `leg_s` seconds followed by `hold_s` seconds of hover.
     Waypoints {
@@ -122,12 +118,7 @@ pub struct TrajectoryError {
     pub reason: String,
 }
 
-fn check(
-    ok: bool,
-    key: &str,
-    value: impl std::fmt::Debug,
-    reason: &str,
-) -> Result<(), TrajectoryError> {
+fn check(ok: bool, key: &str, value: impl std::fmt::Debug, reason: &str) -> Result<(), TrajectoryError> {
     if ok {
         Ok(())
     } else {
@@ -173,12 +164,7 @@ impl Trajectory {
                     (rho, y_scale, z_amp, yaw_amp),
                     "must be finite",
                 )?;
-                check(
-                    omega.is_finite() && *omega > 0.0,
-                    "omega",
-                    omega,
-                    "must be finite and > 0 rad/s",
-                )?;
+                check(omega.is_finite() && *omega > 0.0, "omega", omega, "must be finite and > 0 rad/s")?;
                 check(finite(center), "center", center, "must be finite")
             }
             Trajectory::Circle {
@@ -188,37 +174,13 @@ impl Trajectory {
                 yaw,
                 ..
             } => {
-                check(
-                    finite(center) && yaw.is_finite(),
-                    "center",
-                    center,
-                    "must be finite",
-                )?;
-                check(
-                    radius.is_finite() && *radius > 0.0,
-                    "radius",
-                    radius,
-                    "must be > 0 m",
-                )?;
-                check(
-                    omega.is_finite() && *omega != 0.0,
-                    "omega",
-                    omega,
-                    "must be finite and non-zero",
-                )
+                check(finite(center) && yaw.is_finite(), "center", center, "must be finite")?;
+                check(radius.is_finite() && *radius > 0.0, "radius", radius, "must be > 0 m")?;
+                check(omega.is_finite() && *omega != 0.0, "omega", omega, "must be finite and non-zero")
             }
             Trajectory::Hover { pose } => check(finite(pose), "pose", pose, "must be finite"),
-            Trajectory::Segment {
-                from,
-                to,
-                duration_s,
-            } => {
-                check(
-                    finite(from) && finite(to),
-                    "from/to",
-                    (from, to),
-                    "must be finite",
-                )?;
+            Trajectory::Segment { from, to, duration_s } => {
+                check(finite(from) && finite(to), "from/to", (from, to), "must be finite")?;
                 check(
                     duration_s.is_finite() && *duration_s > 0.0,
                     "duration_s",
@@ -226,43 +188,14 @@ impl Trajectory {
                     "must be > 0 s",
                 )
             }
-            Trajectory::Waypoints {
-                points,
-                leg_s,
-                hold_s,
-            } => {
-                check(
-                    !points.is_empty(),
-                    "points",
-                    points,
-                    "needs at least one point",
-                )?;
-                check(
-                    points.iter().all(|p| finite(p)),
-                    "points",
-                    points,
-                    "must be finite",
-                )?;
-                check(
-                    leg_s.is_finite() && *leg_s > 0.0,
-                    "leg_s",
-                    leg_s,
-                    "must be > 0 s",
-                )?;
-                check(
-                    hold_s.is_finite() && *hold_s >= 0.0,
-                    "hold_s",
-                    hold_s,
-                    "must be >= 0 s",
-                )
+            Trajectory::Waypoints { points, leg_s, hold_s } => {
+                check(!points.is_empty(), "points", points, "needs at least one point")?;
+                check(points.iter().all(|p| finite(p)), "points", points, "must be finite")?;
+                check(leg_s.is_finite() && *leg_s > 0.0, "leg_s", leg_s, "must be > 0 s")?;
+                check(hold_s.is_finite() && *hold_s >= 0.0, "hold_s", hold_s, "must be >= 0 s")
             }
             Trajectory::Sequence { pieces } => {
-                check(
-                    !pieces.is_empty(),
-                    "pieces",
-                    pieces.len(),
-                    "needs at least one piece",
-                )?;
+                check(!pieces.is_empty(), "pieces", pieces.len(), "needs at least one piece")?;
                 for p in pieces {
                     check(
                         p.duration_s.is_finite() && p.duration_s > 0.0,
@@ -281,11 +214,7 @@ impl Trajectory {
     pub fn duration(&self) -> Option<f64> {
         match self {
             Trajectory::Segment { duration_s, .. } => Some(*duration_s),
-            Trajectory::Waypoints {
-                points,
-                leg_s,
-                hold_s,
-            } => Some((points.len().saturating_sub(1)) as f64 * (leg_s + hold_s)),
+            Trajectory::Waypoints { points, leg_s, hold_s } => Some((points.len().saturating_sub(1)) as f64 * (leg_s + hold_s)),
             Trajectory::Sequence { pieces } => Some(pieces.iter().map(|p| p.duration_s).sum()),
             _ => None,
         }
@@ -309,18 +238,8 @@ impl Trajectory {
                 let (sh, ch) = (0.5 * w * t).sin_cos();
                 let ry = y_scale * rho;
                 Reference {
-                    pose: Vec4::new(
-                        rho * s1 + center[0],
-                        ry * ch + center[1],
-                        center[2] + z_amp * s1,
-                        yaw_amp * s1,
-                    ),
-                    vel: Vec4::new(
-                        rho * w * c1,
-                        -0.5 * ry * w * sh,
-                        z_amp * w * c1,
-                        yaw_amp * w * c1,
-                    ),
+                    pose: Vec4::new(rho * s1 + center[0], ry * ch + center[1], center[2] + z_amp * s1, yaw_amp * s1),
+                    vel: Vec4::new(rho * w * c1, -0.5 * ry * w * sh, z_amp * w * c1, yaw_amp * w * c1),
                     acc: Vec4::new(
                         -rho * w * w * s1,
                         -0.25 * ry * w * w * ch,
@@ -350,16 +269,8 @@ impl Trajectory {
                 }
             }
             Trajectory::Hover { pose } => Reference::hold(Vec4::from(*pose)),
-            Trajectory::Segment {
-                from,
-                to,
-                duration_s,
-            } => min_jerk(from, to, *duration_s, t),
-            Trajectory::Waypoints {
-                points,
-                leg_s,
-                hold_s,
-            } => {
+            Trajectory::Segment { from, to, duration_s } => min_jerk(from, to, *duration_s, t),
+            Trajectory::Waypoints { points, leg_s, hold_s } => {
                 if points.len() == 1 {
                     return Reference::hold(Vec4::from(points[0]));
                 }
@@ -375,11 +286,7 @@ impl Trajectory {
                         let local = (t - start).min(p.duration_s);
                         let r = p.trajectory.sample(local);
                         // After the last piece ends, hold its final pose.
-                        return if t >= start + p.duration_s {
-                            Reference::hold(r.pose)
-                        } else {
-                            r
-                        };
+                        return if t >= start + p.duration_s { Reference::hold(r.pose) } else { r };
                     }
                     start += p.duration_s;
                 }
@@ -431,16 +338,8 @@ mod tests {
             let mut dpose = (b.pose - a.pose) / (2.0 * h);
             dpose[3] = wrap_pi(b.pose[3] - a.pose[3]) / (2.0 * h);
             let dvel = (b.vel - a.vel) / (2.0 * h);
-            assert!(
-                (dpose - r.vel).norm() < 1e-5,
-                "{tr:?} vel at {t}: {dpose} vs {}",
-                r.vel
-            );
-            assert!(
-                (dvel - r.acc).norm() < 1e-4,
-                "{tr:?} acc at {t}: {dvel} vs {}",
-                r.acc
-            );
+            assert!((dpose - r.vel).norm() < 1e-5, "{tr:?} vel at {t}: {dpose} vs {}", r.vel);
+            assert!((dvel - r.acc).norm() < 1e-4, "{tr:?} acc at {t}: {dvel} vs {}", r.acc);
             t += 0.173;
         }
     }

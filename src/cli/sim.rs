@@ -55,9 +55,7 @@ pub fn parse_cases(s: &str) -> Result<Vec<ControllerCase>> {
     }
     s.split(',')
         .map(|c| {
-            ControllerCase::parse(c.trim()).with_context(|| {
-                format!("--case {c}: expected kinematic, fixed, adaptive, identified or all")
-            })
+            ControllerCase::parse(c.trim()).with_context(|| format!("--case {c}: expected kinematic, fixed, adaptive, identified or all"))
         })
         .collect()
 }
@@ -88,13 +86,7 @@ pub fn run(a: SimArgs) -> Result<()> {
     }
     let specs: Vec<RunSpec> = cases
         .iter()
-        .flat_map(|&case| {
-            omegas.iter().map(move |&omega| RunSpec {
-                case,
-                omega,
-                duration_s,
-            })
-        })
+        .flat_map(|&case| omegas.iter().map(move |&omega| RunSpec { case, omega, duration_s }))
         .collect();
     let out = a.out.clone().unwrap_or_else(|| default_run_dir("sim"));
     std::fs::create_dir_all(&out).with_context(|| format!("create {}", out.display()))?;
@@ -110,10 +102,7 @@ pub fn run(a: SimArgs) -> Result<()> {
     let started = std::time::Instant::now();
     let outcomes = sweep(&profile, &specs, true, a.threads, &progress);
     if show_progress {
-        eprintln!(
-            "\r  {total}/{total} runs in {:.2} s",
-            started.elapsed().as_secs_f64()
-        );
+        eprintln!("\r  {total}/{total} runs in {:.2} s", started.elapsed().as_secs_f64());
     }
     write_run_logs(&out, &outcomes)?;
     let summary = Summary {
@@ -145,14 +134,11 @@ fn write_run_logs(out: &Path, outcomes: &[RunOutcome]) -> Result<()> {
         let dir = out.join(&o.summary.name);
         std::fs::create_dir_all(&dir).with_context(|| format!("create {}", dir.display()))?;
         let path = dir.join("log.csv");
-        let mut log =
-            CsvLog::create(&path).with_context(|| format!("create {}", path.display()))?;
+        let mut log = CsvLog::create(&path).with_context(|| format!("create {}", path.display()))?;
         for r in &o.rows {
-            log.write(r)
-                .with_context(|| format!("write {}", path.display()))?;
+            log.write(r).with_context(|| format!("write {}", path.display()))?;
         }
-        log.flush()
-            .with_context(|| format!("write {}", path.display()))?;
+        log.flush().with_context(|| format!("write {}", path.display()))?;
     }
     Ok(())
 }
@@ -160,10 +146,7 @@ fn write_run_logs(out: &Path, outcomes: &[RunOutcome]) -> Result<()> {
 /// The comparison table: IAE and rms_last60 per case and omega.
 pub fn print_table(profile: &Profile, s: &Summary) {
     println!("scenario {} ({} Hz)", profile.name, profile.rate_hz);
-    println!(
-        "{:<28} {:>10} {:>8} {:>11} {:>8}",
-        "run", "IAE", "rms", "rms_last60", "max"
-    );
+    println!("{:<28} {:>10} {:>8} {:>11} {:>8}", "run", "IAE", "rms", "rms_last60", "max");
     for r in &s.runs {
         println!(
             "{:<28} {:>10.3} {:>8.4} {:>11.4} {:>8.4}",
@@ -171,12 +154,7 @@ pub fn print_table(profile: &Profile, s: &Summary) {
         );
     }
     for r in s.runs.iter().filter(|r| r.case == "adaptive") {
-        let fmt = |v: &[f64; 8]| {
-            v.iter()
-                .map(|x| format!("{x:7.4}"))
-                .collect::<Vec<_>>()
-                .join(" ")
-        };
+        let fmt = |v: &[f64; 8]| v.iter().map(|x| format!("{x:7.4}")).collect::<Vec<_>>().join(" ");
         println!("xi_final {:<19} {}", r.name, fmt(&r.xi_final));
         if let Some(t) = &r.xi_true {
             println!("xi_true  {:<19} {}", "", fmt(t));
@@ -185,10 +163,8 @@ pub fn print_table(profile: &Profile, s: &Summary) {
 }
 
 pub fn check_config(a: CheckConfigArgs) -> Result<()> {
-    let text =
-        std::fs::read_to_string(&a.file).with_context(|| format!("read {}", a.file.display()))?;
-    let table: toml::Table =
-        toml::from_str(&text).with_context(|| format!("{}: not valid TOML", a.file.display()))?;
+    let text = std::fs::read_to_string(&a.file).with_context(|| format!("read {}", a.file.display()))?;
+    let table: toml::Table = toml::from_str(&text).with_context(|| format!("{}: not valid TOML", a.file.display()))?;
     if table.contains_key("plant") {
         let p = Profile::parse(&text, &a.file)?;
         println!("profile {} ({})", p.name, a.file.display());
@@ -211,8 +187,7 @@ pub fn check_config(a: CheckConfigArgs) -> Result<()> {
 }
 
 pub fn plot(a: PlotArgs) -> Result<()> {
-    let files = crate::plot::render_run(&a.run_dir)
-        .with_context(|| format!("plots in {}", a.run_dir.display()))?;
+    let files = crate::plot::render_run(&a.run_dir).with_context(|| format!("plots in {}", a.run_dir.display()))?;
     for f in files {
         println!("{}", f.display());
     }

@@ -130,11 +130,7 @@ impl FrameDecoder {
                 self.start += 1;
                 continue;
             }
-            let version = if v2 {
-                MavlinkVersion::V2
-            } else {
-                MavlinkVersion::V1
-            };
+            let version = if v2 { MavlinkVersion::V2 } else { MavlinkVersion::V1 };
             let hdr = if v2 {
                 MavHeader {
                     sequence: pending[4],
@@ -180,12 +176,7 @@ pub fn decode_datagram(decoder: &mut FrameDecoder, datagram: &[u8], out: &mut Ve
 }
 
 /// Serialise `message` as one frame into `out` (replacing its contents).
-pub fn encode_into(
-    version: MavlinkVersion,
-    header: MavHeader,
-    message: &MavMessage,
-    out: &mut Vec<u8>,
-) {
+pub fn encode_into(version: MavlinkVersion, header: MavHeader, message: &MavMessage, out: &mut Vec<u8>) {
     out.clear();
     match version {
         MavlinkVersion::V2 => {
@@ -218,8 +209,7 @@ mod tests {
             custom_mode: 6 << 16,
             mavtype: MavType::MAV_TYPE_QUADROTOR,
             autopilot: MavAutopilot::MAV_AUTOPILOT_PX4,
-            base_mode: MavModeFlag::MAV_MODE_FLAG_CUSTOM_MODE_ENABLED
-                | MavModeFlag::MAV_MODE_FLAG_SAFETY_ARMED,
+            base_mode: MavModeFlag::MAV_MODE_FLAG_CUSTOM_MODE_ENABLED | MavModeFlag::MAV_MODE_FLAG_SAFETY_ARMED,
             system_status: MavState::MAV_STATE_ACTIVE,
             mavlink_version: 3,
         })
@@ -267,10 +257,7 @@ mod tests {
             assert_eq!(got[2].version, MavlinkVersion::V1);
             assert_eq!(got[0].header, header());
             assert_eq!(d.stats().rejected(), 0);
-            assert_eq!(
-                got[1].raw,
-                encode(MavlinkVersion::V2, header(), &setpoint())
-            );
+            assert_eq!(got[1].raw, encode(MavlinkVersion::V2, header(), &setpoint()));
         }
     }
 

@@ -52,13 +52,7 @@ impl CsvLog {
         use std::fmt::Write as _;
         self.line.clear();
         let _ = write!(self.line, "{:.4}", r.t);
-        for v in r
-            .pose
-            .iter()
-            .chain(r.reference.iter())
-            .chain(r.vel_body.iter())
-            .chain(r.u.iter())
-        {
+        for v in r.pose.iter().chain(r.reference.iter()).chain(r.vel_body.iter()).chain(r.u.iter()) {
             let _ = write!(self.line, ",{v:.6}");
         }
         for v in r.xi.iter() {
@@ -90,10 +84,7 @@ pub fn read_csv(path: &Path) -> io::Result<Vec<LogRow>> {
     let text = std::fs::read_to_string(path)?;
     let mut rows = Vec::new();
     for line in text.lines().skip(1) {
-        let v: Vec<f64> = line
-            .split(',')
-            .filter_map(|s| s.trim().parse().ok())
-            .collect();
+        let v: Vec<f64> = line.split(',').filter_map(|s| s.trim().parse().ok()).collect();
         if v.len() != 26 {
             continue;
         }
@@ -177,11 +168,7 @@ impl Metrics {
         ErrorMetrics {
             iae: sum * dt,
             rms: (sq / n).sqrt(),
-            rms_last60: if n_last > 0 {
-                (sq_last / n_last as f64).sqrt()
-            } else {
-                0.0
-            },
+            rms_last60: if n_last > 0 { (sq_last / n_last as f64).sqrt() } else { 0.0 },
             max,
         }
     }
@@ -235,15 +222,7 @@ pub struct RunSummary {
 
 impl RunSummary {
     /// A summary with the metrics filled in and the I/O counters at zero.
-    pub fn new(
-        name: String,
-        case: &str,
-        omega: f64,
-        duration_s: f64,
-        rate_hz: f64,
-        m: ErrorMetrics,
-        xi_final: [f64; 8],
-    ) -> RunSummary {
+    pub fn new(name: String, case: &str, omega: f64, duration_s: f64, rate_hz: f64, m: ErrorMetrics, xi_final: [f64; 8]) -> RunSummary {
         RunSummary {
             name,
             case: case.to_string(),

@@ -49,7 +49,9 @@ pub fn python() -> PathBuf {
         let py = venv.join("bin").join("python");
         if std::fs::read_to_string(&stamp).ok().as_deref() != Some(wanted.as_str()) {
             run(Command::new("python3").args(["-m", "venv"]).arg(&venv));
-            run(Command::new(&py).args(["-m", "pip", "install", "--quiet", "--disable-pip-version-check", "-r"]).arg(&reqs));
+            run(Command::new(&py)
+                .args(["-m", "pip", "install", "--quiet", "--disable-pip-version-check", "-r"])
+                .arg(&reqs));
             std::fs::write(&stamp, &wanted).expect("write venv stamp");
         }
         py
@@ -59,15 +61,29 @@ pub fn python() -> PathBuf {
 
 fn run(cmd: &mut Command) {
     let out = cmd.output().unwrap_or_else(|e| panic!("cannot run {cmd:?}: {e}"));
-    assert!(out.status.success(), "{cmd:?} failed:\n{}\n{}", String::from_utf8_lossy(&out.stdout), String::from_utf8_lossy(&out.stderr));
+    assert!(
+        out.status.success(),
+        "{cmd:?} failed:\n{}\n{}",
+        String::from_utf8_lossy(&out.stdout),
+        String::from_utf8_lossy(&out.stderr)
+    );
 }
 
 /// Run a script under `tests/python/` with `args`; panics with its output
 /// unless it exits 0. Returns its standard output.
 pub fn run_python(script: &str, args: &[&str]) -> String {
     let path: &Path = &root().join("tests/python").join(script);
-    let out = Command::new(python()).arg(path).args(args).output().unwrap_or_else(|e| panic!("cannot run {script}: {e}"));
+    let out = Command::new(python())
+        .arg(path)
+        .args(args)
+        .output()
+        .unwrap_or_else(|e| panic!("cannot run {script}: {e}"));
     let stdout = String::from_utf8_lossy(&out.stdout).into_owned();
-    assert!(out.status.success(), "{script} {args:?} failed ({}):\n--- stdout\n{stdout}\n--- stderr\n{}", out.status, String::from_utf8_lossy(&out.stderr));
+    assert!(
+        out.status.success(),
+        "{script} {args:?} failed ({}):\n--- stdout\n{stdout}\n--- stderr\n{}",
+        out.status,
+        String::from_utf8_lossy(&out.stderr)
+    );
     stdout
 }
