@@ -533,6 +533,30 @@ mod tests {
         assert_eq!(p.gains().ku, [2.0; 4]);
     }
 
+    proptest::proptest! {
+        #[test]
+        fn state_stays_finite_for_any_command(
+            u in proptest::array::uniform4(proptest::prop_oneof![-1e9f64..1e9, proptest::strategy::Just(f64::NAN), proptest::strategy::Just(f64::INFINITY)]),
+            dt in proptest::prop_oneof![0.0f64..0.5, proptest::strategy::Just(f64::NAN), proptest::strategy::Just(-1.0)],
+            extras in proptest::bool::ANY,
+        ) {
+            let mut cfg = ideal();
+            if extras {
+                cfg.lag_tau_s = Some([0.05; 4]);
+                cfg.delay_s = 0.05;
+                cfg.wind.gust_std_mps = 1.0;
+                cfg.noise.vel_std = [0.1; 4];
+                cfg.ground_contact = true;
+            }
+            let mut p = Plant::new(cfg);
+            for _ in 0..20 {
+                p.step(&Vec4::from(u), dt);
+                proptest::prop_assert!(p.true_state().is_finite());
+                proptest::prop_assert!(p.measure().is_finite());
+            }
+        }
+    }
+
     #[test]
     fn ground_stops_the_fall() {
         let mut cfg = ideal();
