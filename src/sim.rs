@@ -34,27 +34,9 @@ pub struct RunOutcome {
     pub rows: Vec<LogRow>,
 }
 
-/// The profile's reference at angular rate `omega` (the figure-eight's
-/// `omega` is replaced; other trajectories are flown as written).
+/// The profile's reference at angular rate `omega` (see [`Trajectory::with_omega`]).
 pub fn reference_at(profile: &Profile, omega: f64) -> Trajectory {
-    match profile.reference.clone() {
-        Trajectory::Figure8 {
-            rho,
-            center,
-            y_scale,
-            z_amp,
-            yaw_amp,
-            ..
-        } => Trajectory::Figure8 {
-            rho,
-            omega,
-            center,
-            y_scale,
-            z_amp,
-            yaw_amp,
-        },
-        other => other,
-    }
+    profile.reference.with_omega(omega)
 }
 
 /// Fly one run. The metric `e` uses the true pose (not the noisy measurement

@@ -147,6 +147,17 @@ impl Trajectory {
         }
     }
 
+    /// The same trajectory flown at angular rate `omega` (figure-eight and
+    /// circle); other kinds have no rate and are returned unchanged.
+    pub fn with_omega(&self, new_omega: f64) -> Trajectory {
+        let mut t = self.clone();
+        match &mut t {
+            Trajectory::Figure8 { omega, .. } | Trajectory::Circle { omega, .. } => *omega = new_omega,
+            _ => {}
+        }
+        t
+    }
+
     /// Check every number; refuse NaN/Inf, non-positive durations and empty lists.
     pub fn validate(&self) -> Result<(), TrajectoryError> {
         match self {
