@@ -1,8 +1,146 @@
-//! `quadapt sitl` (work in progress).
+//! `quadapt sitl`: the SITL vehicle in real time behind MAVLink endpoints.
+
+use crate::config::load_profile;
+use crate::sitl::{self, parse_udp_url, px4_ports, FaultConfig, Flavour, SitlOptions, UdpEndpoint};
+use anyhow::{bail, Context};
+use std::io::Write;
+use std::net::SocketAddr;
+use std::path::PathBuf;
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+pub enum VehicleArg {
+    Px4,
+    Ardupilot,
+}
 
 #[derive(Debug, clap::Args)]
-pub struct SitlArgs {}
+pub struct SitlArgs {
+    /// Which autopilot to impersonate.
+    #[arg(long, value_enum, default_value = "px4")]
+    pub vehicle: VehicleArg,
+    /// Vehicle profile (TOML); shipped profiles work from anywhere.
+    #[arg(long, default_value = "sitl/px4-x500.toml")]
+    pub profile: PathBuf,
+    /// Fault profile (TOML), e.g. sitl/faults/lossy.toml.
+    #[arg(long)]
+    pub faults: Option<PathBuf>,
+    /// Offboard-API endpoint: `udpout:HOST:PORT` sends there (default
+    /// 127.0.0.1:14540+N), `udpin:HOST:PORT` binds there and waits.
+    #[arg(long)]
+    pub api: Option<String>,
+    /// Local address of the API endpoint for `udpout` (default 0.0.0.0:14580+N).
+    #[arg(long)]
+    pub api_bind: Option<SocketAddr>,
+    /// Ground-station endpoint (default udpout:127.0.0.1:14550), or `none`.
+    #[arg(long)]
+    pub gcs: Option<String>,
+    /// Local address of the ground-station endpoint (default 0.0.0.0:18570+N).
+    #[arg(long)]
+    pub gcs_bind: Option<SocketAddr>,
+    /// Instance number: offsets the ports as PX4 SITL does; system id N+1.
+    #[arg(long, default_value_t = 0)]
+    pub instance: u16,
+    /// MAVLink system id (default instance + 1).
+    #[arg(long)]
+    pub sysid: Option<u8>,
+    /// Physics rate (Hz).
+    #[arg(long, default_value_t = 250.0)]
+    pub physics_hz: f64,
+    /// Stop after this many seconds (default: run until interrupted).
+    #[arg(long)]
+    pub duration: Option<f64>,
+    /// Print the final counters as JSON on stdout.
+    #[arg(long)]
+    pub json: bool,
+}
 
-pub fn run(_args: SitlArgs) -> anyhow::Result<()> {
-    anyhow::bail!("`quadapt sitl` is not built yet")
+/// (bind, target) of an endpoint from its URL and an explicit bind address.
+fn endpoint(url: &str, bind: Option<SocketAddr>, default_bind: SocketAddr) -> anyhow::Result<(SocketAddr, SocketAddr)> {
+    match parse_udp_url(url)? {
+        UdpEndpoint::Out(target) => Ok((bind.unwrap_or(default_bind), target)),
+        UdpEndpoint::In(local) => {
+            if bind.is_some() {
+                bail!("{url}: udpin already names the local address; drop the --*-bind option");
+            }
+            Ok((local, SocketAddr::from(([0, 0, 0, 0], 0))))
+        }
+    }
+}
+
+pub fn run(args: SitlArgs) -> anyhow::Result<()> {
+    if args.instance > 100 {
+        bail!("--instance {}: at most 100", args.instance);
+    }
+    let (api_port, api_target_port, gcs_port, gcs_target_port) = px4_ports(args.instance);
+    let any = |port: u16| SocketAddr::from(([0, 0, 0, 0], port));
+    let api_url = args.api.clone().unwrap_or_else(|| format!("udpout:127.0.0.1:{api_target_port}"));
+    let (api_bind, api_target) = endpoint(&api_url, args.api_bind, any(api_port)).with_context(|| "--api")?;
+    let gcs_url = args.gcs.clone().unwrap_or_else(|| format!("udpout:127.0.0.1:{gcs_target_port}"));
+    let gcs = if gcs_url == "none" {
+        None
+    } else {
+        Some(endpoint(&gcs_url, args.gcs_bind, any(gcs_port)).with_context(|| "--gcs")?)
+    };
+    let profile = load_profile(&args.profile)?;
+    let faults = match &args.faults {
+        Some(p) => FaultConfig::load(p)?,
+        None => FaultConfig::default(),
+    };
+    let flavour = match args.vehicle {
+        VehicleArg::Px4 => Flavour::Px4,
+        VehicleArg::Ardupilot => Flavour::ArduPilot,
+    };
+    let sysid = match args.sysid {
+        Some(s) => s,
+        None => u8::try_from(args.instance + 1).context("--instance too large for a system id")?,
+    };
+    let mut opts = SitlOptions::new(flavour, profile, api_target);
+    opts.api_bind = api_bind;
+    opts.faults = faults;
+    opts.gcs_bind = gcs.map(|g| g.0);
+    opts.gcs_target = gcs.map(|g| g.1);
+    opts.physics_hz = args.physics_hz;
+    opts.system_id = sysid;
+    let rt = tokio::runtime::Builder::new_current_thread()
+        .enable_all()
+        .build()
+        .context("cannot start the tokio runtime")?;
+    rt.block_on(async move {
+        let handle = sitl::spawn(opts).await?;
+        // First stdout line: where to reach the vehicle (tests read it).
+        let mut out = std::io::stdout().lock();
+        match handle.gcs_local_addr() {
+            Some(g) => writeln!(out, "sitl api={} gcs={}", handle.api_local_addr(), g)?,
+            None => writeln!(out, "sitl api={}", handle.api_local_addr())?,
+        }
+        out.flush()?;
+        drop(out);
+        eprintln!(
+            "quadapt sitl: {:?} sysid {sysid}, api {} -> {api_url}",
+            flavour,
+            handle.api_local_addr()
+        );
+        match args.duration {
+            Some(d) if d.is_finite() && d > 0.0 => {
+                tokio::select! {
+                    _ = tokio::time::sleep(std::time::Duration::from_secs_f64(d)) => {}
+                    r = tokio::signal::ctrl_c() => r.context("waiting for Ctrl-C")?,
+                }
+            }
+            _ => tokio::signal::ctrl_c().await.context("waiting for Ctrl-C")?,
+        }
+        let stats = handle.stats();
+        handle.shutdown().await;
+        if args.json {
+            println!("{}", serde_json::to_string(&stats)?);
+        }
+        eprintln!(
+            "quadapt sitl: {:.1} s simulated, {} datagrams in, {} out, {} inputs rejected",
+            stats.sim_time_s,
+            stats.datagrams_in,
+            stats.datagrams_out,
+            stats.rejected_input()
+        );
+        anyhow::Ok(())
+    })
 }

@@ -1,1 +1,86 @@
-//! SITL vehicles: the plant behind the autopilots' wire protocols.
+//! SITL vehicles: the plant behind the autopilots' wire protocols, so that
+//! the bridge, the demo and the tests fly a real closed loop over UDP.
+//!
+//! - [`vehicle`]: the autopilot state machine (modes, commands, setpoints,
+//!   parameters, failsafes, telemetry), pure, stepped with explicit time;
+//! - [`px4`] / [`ardupilot`]: each flavour's mode encoding and parameters;
+//! - [`telemetry`]: per-link stream scheduler (SET_MESSAGE_INTERVAL);
+//! - [`faults`]: seeded link faults and plant fault overrides;
+//! - [`server`]: the only part with sockets and a clock (tokio UDP).
+
+pub mod ardupilot;
+pub mod faults;
+pub mod params;
+pub mod px4;
+pub mod server;
+pub mod telemetry;
+pub mod url;
+pub mod vehicle;
+
+pub use faults::FaultConfig;
+pub use server::{spawn, SitlHandle, SitlStats};
+pub use url::{parse_udp_url, px4_ports, UdpEndpoint, UrlError};
+
+use crate::config::Profile;
+use std::net::SocketAddr;
+
+/// Which autopilot the SITL impersonates.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Flavour {
+    Px4,
+    ArduPilot,
+}
+
+/// Everything a SITL instance needs.
+#[derive(Debug, Clone)]
+pub struct SitlOptions {
+    pub flavour: Flavour,
+    pub profile: Profile,
+    pub faults: FaultConfig,
+    /// Local address of the offboard-API endpoint (PX4: 14580 + instance).
+    pub api_bind: SocketAddr,
+    /// Where the API endpoint sends before anyone speaks (PX4: 14540 + instance);
+    /// port 0 = send nowhere until a client speaks (`udpin`).
+    pub api_target: SocketAddr,
+    /// Ground-station endpoint (PX4: binds 18570 + instance, sends to 14550).
+    pub gcs_bind: Option<SocketAddr>,
+    pub gcs_target: Option<SocketAddr>,
+    /// Physics rate (Hz), at least 50.
+    pub physics_hz: f64,
+    pub system_id: u8,
+}
+
+impl SitlOptions {
+    /// API endpoint on `127.0.0.1:0` sending to `api_target`, no ground
+    /// station, 250 Hz physics, system id 1, no faults.
+    pub fn new(flavour: Flavour, profile: Profile, api_target: SocketAddr) -> SitlOptions {
+        SitlOptions {
+            flavour,
+            profile,
+            faults: FaultConfig::default(),
+            api_bind: SocketAddr::from(([127, 0, 0, 1], 0)),
+            api_target,
+            gcs_bind: None,
+            gcs_target: None,
+            physics_hz: 250.0,
+            system_id: 1,
+        }
+    }
+}
+
+/// Why a SITL cannot start.
+#[derive(Debug, thiserror::Error)]
+pub enum SitlError {
+    #[error("cannot bind UDP {addr}: {source}")]
+    Bind {
+        addr: SocketAddr,
+        #[source]
+        source: std::io::Error,
+    },
+    #[error("invalid SITL option {key} = {value}: {reason}")]
+    Option {
+        key: &'static str,
+        value: String,
+        reason: &'static str,
+    },
+}
