@@ -1,1 +1,549 @@
-//! The bridge's configuration file (`config/*.toml`).
+//! The bridge's configuration file (`config/*.toml`): raw serde structs with
+//! `deny_unknown_fields`, validated once into [`CompanionConfig`]. An invalid
+//! file is refused with the key, the value and the reason.
+
+use crate::config::{ensure, ensure_finite, ensure_positive, parse_toml, read_toml, ConfigError, ControllerFile, Invalid};
+use crate::control::{ControllerCase, ControllerConfig};
+use crate::link::LinkUrl;
+use serde::{Deserialize, Serialize};
+use std::path::{Path, PathBuf};
+use std::time::Duration;
+
+/// Which autopilot the bridge drives.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
+#[serde(rename_all = "snake_case")]
+pub enum AutopilotKind {
+    /// PX4: OFFBOARD mode.
+    #[default]
+    Px4,
+    /// ArduPilot Copter: GUIDED mode.
+    Ardupilot,
+}
+
+/// Frame of the velocity setpoints.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
+#[serde(rename_all = "snake_case")]
+pub enum SetpointFrame {
+    /// MAV_FRAME_LOCAL_NED: world north-east-down velocity.
+    #[default]
+    LocalNed,
+    /// MAV_FRAME_BODY_NED: velocity in the body frame (forward-right-down).
+    BodyNed,
+}
+
+/// What the bridge asks the autopilot to do when it gives up control.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
+#[serde(rename_all = "snake_case")]
+pub enum StopAction {
+    /// PX4 AUTO.LOITER / ArduPilot LOITER: hover in place.
+    #[default]
+    Hold,
+    /// PX4 AUTO.LAND / ArduPilot LAND.
+    Land,
+}
+
+impl StopAction {
+    pub fn name(self) -> &'static str {
+        match self {
+            StopAction::Hold => "hold",
+            StopAction::Land => "land",
+        }
+    }
+}
+
+/// `[connection]`.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ConnectionFile {
+    pub url: String,
+    #[serde(default)]
+    pub autopilot: AutopilotKind,
+    /// Autopilot system id; absent = taken from the first autopilot HEARTBEAT.
+    pub system_id: Option<u8>,
+    #[serde(default = "default_autopilot_component")]
+    pub component_id: u8,
+    #[serde(default = "default_own_component")]
+    pub own_component_id: u8,
+    #[serde(default = "default_heartbeat_hz")]
+    pub heartbeat_hz: f64,
+    #[serde(default = "default_command_timeout")]
+    pub command_timeout_s: f64,
+    #[serde(default = "default_command_attempts")]
+    pub command_attempts: u32,
+    #[serde(default = "default_in_progress_timeout")]
+    pub in_progress_timeout_s: f64,
+    /// How long to wait for the autopilot's heartbeat and a valid local
+    /// position; 0 = wait forever (a real EKF can take tens of seconds).
+    #[serde(default)]
+    pub wait_timeout_s: f64,
+}
+
+fn default_autopilot_component() -> u8 {
+    1
+}
+fn default_own_component() -> u8 {
+    191
+}
+fn default_heartbeat_hz() -> f64 {
+    1.0
+}
+fn default_command_timeout() -> f64 {
+    0.5
+}
+fn default_command_attempts() -> u32 {
+    4
+}
+fn default_in_progress_timeout() -> f64 {
+    5.0
+}
+
+/// `[streams]`: telemetry rates requested with MAV_CMD_SET_MESSAGE_INTERVAL.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct StreamsFile {
+    /// Hz; absent = the control rate (the controller steps on each new position).
+    pub local_position_hz: Option<f64>,
+    /// Hz; absent = twice the control rate (yaw is fresh when the position lands).
+    pub attitude_hz: Option<f64>,
+}
+
+/// `[command]`: full-scale values for `u = +-1`.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct CommandFile {
+    pub v_max_mps: f64,
+    pub vz_max_mps: f64,
+    pub yaw_rate_max_radps: f64,
+    #[serde(default)]
+    pub frame: SetpointFrame,
+}
+
+/// `[failsafe]`.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct FailsafeFile {
+    #[serde(default = "default_stale_ms")]
+    pub stale_ms: f64,
+    #[serde(default = "default_hold_after")]
+    pub hold_after_s: f64,
+    #[serde(default)]
+    pub stale_action: StopAction,
+    #[serde(default)]
+    pub signal_action: StopAction,
+}
+
+impl Default for FailsafeFile {
+    fn default() -> Self {
+        FailsafeFile {
+            stale_ms: default_stale_ms(),
+            hold_after_s: default_hold_after(),
+            stale_action: StopAction::Hold,
+            signal_action: StopAction::Hold,
+        }
+    }
+}
+
+fn default_stale_ms() -> f64 {
+    300.0
+}
+fn default_hold_after() -> f64 {
+    1.5
+}
+
+/// `[geofence]`: an axis-aligned box in the mission frame (ENU, metres,
+/// relative to where the vehicle stood at the start).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct GeofenceFile {
+    pub min: [f64; 3],
+    pub max: [f64; 3],
+    #[serde(default = "default_lookahead")]
+    pub lookahead_s: f64,
+}
+
+fn default_lookahead() -> f64 {
+    0.5
+}
+
+/// `[flight]`.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct FlightFile {
+    #[serde(default = "default_true")]
+    pub arm: bool,
+    #[serde(default = "default_true")]
+    pub disarm_on_ground: bool,
+    #[serde(default = "default_preflight")]
+    pub preflight_stream_s: f64,
+    #[serde(default = "default_approach_speed")]
+    pub approach_speed_mps: f64,
+    #[serde(default = "default_settle")]
+    pub settle_s: f64,
+    #[serde(default = "default_landing_timeout")]
+    pub landing_timeout_s: f64,
+}
+
+impl Default for FlightFile {
+    fn default() -> Self {
+        FlightFile {
+            arm: true,
+            disarm_on_ground: true,
+            preflight_stream_s: default_preflight(),
+            approach_speed_mps: default_approach_speed(),
+            settle_s: default_settle(),
+            landing_timeout_s: default_landing_timeout(),
+        }
+    }
+}
+
+fn default_true() -> bool {
+    true
+}
+fn default_preflight() -> f64 {
+    1.2
+}
+fn default_approach_speed() -> f64 {
+    0.6
+}
+fn default_settle() -> f64 {
+    1.0
+}
+fn default_landing_timeout() -> f64 {
+    30.0
+}
+
+/// The whole file.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct CompanionFile {
+    pub connection: ConnectionFile,
+    /// `kinematic | fixed | adaptive | identified`.
+    #[serde(default = "default_case")]
+    pub case: String,
+    #[serde(default)]
+    pub streams: Option<StreamsFile>,
+    pub command: CommandFile,
+    #[serde(default)]
+    pub failsafe: FailsafeFile,
+    pub geofence: Option<GeofenceFile>,
+    #[serde(default)]
+    pub flight: FlightFile,
+    #[serde(default)]
+    pub controller: ControllerFile,
+}
+
+fn default_case() -> String {
+    "adaptive".into()
+}
+
+/// Validated geofence.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Geofence {
+    pub min: [f64; 3],
+    pub max: [f64; 3],
+    pub lookahead_s: f64,
+}
+
+/// The validated configuration.
+#[derive(Debug, Clone)]
+pub struct CompanionConfig {
+    pub url: LinkUrl,
+    pub autopilot: AutopilotKind,
+    pub system_id: Option<u8>,
+    pub component_id: u8,
+    pub own_component_id: u8,
+    pub heartbeat_period: Duration,
+    pub command_timeout: Duration,
+    pub command_attempts: u32,
+    pub in_progress_timeout: Duration,
+    pub wait_timeout: Option<Duration>,
+    pub local_position_hz: f64,
+    pub attitude_hz: f64,
+    pub case: ControllerCase,
+    pub controller: ControllerConfig,
+    pub controller_file: ControllerFile,
+    pub rate_hz: f64,
+    /// `[x, y, z, yaw]` full scale for `u = +-1`.
+    pub scale: [f64; 4],
+    pub frame: SetpointFrame,
+    pub stale: Duration,
+    pub hold_after: Duration,
+    pub stale_action: StopAction,
+    pub signal_action: StopAction,
+    pub geofence: Option<Geofence>,
+    pub flight: FlightFile,
+    pub source: PathBuf,
+}
+
+/// Highest control rate the bridge accepts (Hz).
+pub const MAX_RATE_HZ: f64 = 250.0;
+
+impl CompanionConfig {
+    pub fn load(path: &Path) -> Result<CompanionConfig, ConfigError> {
+        let raw: CompanionFile = read_toml(path)?;
+        CompanionConfig::from_file(raw, path).map_err(|e| e.in_file(path))
+    }
+
+    pub fn parse(text: &str, path: &Path) -> Result<CompanionConfig, ConfigError> {
+        let raw: CompanionFile = parse_toml(text, path)?;
+        CompanionConfig::from_file(raw, path).map_err(|e| e.in_file(path))
+    }
+
+    pub fn from_file(raw: CompanionFile, path: &Path) -> Result<CompanionConfig, Invalid> {
+        let c = &raw.connection;
+        let url = LinkUrl::parse(&c.url).map_err(|e| Invalid::new("connection.url", &c.url, &e.to_string()))?;
+        if let Some(id) = c.system_id {
+            ensure(
+                id != 0,
+                "connection.system_id",
+                id,
+                "0 is the broadcast id; give 1..255 or leave it out",
+            )?;
+        }
+        ensure(
+            c.heartbeat_hz.is_finite() && (0.2..=10.0).contains(&c.heartbeat_hz),
+            "connection.heartbeat_hz",
+            c.heartbeat_hz,
+            "must be in [0.2, 10] Hz",
+        )?;
+        ensure(
+            c.command_timeout_s.is_finite() && (0.05..=10.0).contains(&c.command_timeout_s),
+            "connection.command_timeout_s",
+            c.command_timeout_s,
+            "must be in [0.05, 10] s",
+        )?;
+        ensure(
+            (1..=20).contains(&c.command_attempts),
+            "connection.command_attempts",
+            c.command_attempts,
+            "must be in [1, 20]",
+        )?;
+        ensure(
+            c.in_progress_timeout_s.is_finite() && c.in_progress_timeout_s >= c.command_timeout_s,
+            "connection.in_progress_timeout_s",
+            c.in_progress_timeout_s,
+            "must be finite and >= command_timeout_s",
+        )?;
+        ensure(
+            c.wait_timeout_s.is_finite() && c.wait_timeout_s >= 0.0,
+            "connection.wait_timeout_s",
+            c.wait_timeout_s,
+            "must be >= 0 s (0 = wait forever)",
+        )?;
+        let case = ControllerCase::parse(&raw.case)
+            .ok_or_else(|| Invalid::new("case", &raw.case, "must be kinematic, fixed, adaptive or identified"))?;
+        let (controller, rate_hz) = raw.controller.resolve(case)?;
+        ensure(
+            rate_hz <= MAX_RATE_HZ,
+            "controller.rate_hz",
+            rate_hz,
+            "the bridge runs at most 250 Hz",
+        )?;
+        let streams = raw.streams.unwrap_or(StreamsFile {
+            local_position_hz: None,
+            attitude_hz: None,
+        });
+        let local_position_hz = streams.local_position_hz.unwrap_or(rate_hz);
+        let attitude_hz = streams.attitude_hz.unwrap_or((2.0 * rate_hz).min(MAX_RATE_HZ));
+        for (k, v) in [
+            ("streams.local_position_hz", local_position_hz),
+            ("streams.attitude_hz", attitude_hz),
+        ] {
+            ensure(v.is_finite() && (1.0..=500.0).contains(&v), k, v, "must be in [1, 500] Hz")?;
+        }
+        let cmd = &raw.command;
+        ensure_positive("command.v_max_mps", &[cmd.v_max_mps])?;
+        ensure_positive("command.vz_max_mps", &[cmd.vz_max_mps])?;
+        ensure_positive("command.yaw_rate_max_radps", &[cmd.yaw_rate_max_radps])?;
+        let f = &raw.failsafe;
+        ensure(
+            f.stale_ms.is_finite() && (20.0..=10_000.0).contains(&f.stale_ms),
+            "failsafe.stale_ms",
+            f.stale_ms,
+            "must be in [20, 10000] ms",
+        )?;
+        ensure(
+            f.stale_ms >= 2000.0 / local_position_hz,
+            "failsafe.stale_ms",
+            f.stale_ms,
+            "must cover at least two position periods, or every late sample trips it",
+        )?;
+        ensure(
+            f.hold_after_s.is_finite() && (0.0..=60.0).contains(&f.hold_after_s),
+            "failsafe.hold_after_s",
+            f.hold_after_s,
+            "must be in [0, 60] s",
+        )?;
+        let geofence = match raw.geofence {
+            None => None,
+            Some(g) => {
+                ensure_finite("geofence.min", &g.min)?;
+                ensure_finite("geofence.max", &g.max)?;
+                ensure(
+                    (0..3).all(|i| g.min[i] < g.max[i]),
+                    "geofence.min",
+                    g.min,
+                    "must be below geofence.max on every axis",
+                )?;
+                ensure(
+                    g.lookahead_s.is_finite() && (0.05..=5.0).contains(&g.lookahead_s),
+                    "geofence.lookahead_s",
+                    g.lookahead_s,
+                    "must be in [0.05, 5] s",
+                )?;
+                Some(Geofence {
+                    min: g.min,
+                    max: g.max,
+                    lookahead_s: g.lookahead_s,
+                })
+            }
+        };
+        let fl = &raw.flight;
+        ensure(
+            fl.preflight_stream_s.is_finite() && (1.0..=10.0).contains(&fl.preflight_stream_s),
+            "flight.preflight_stream_s",
+            fl.preflight_stream_s,
+            "must be in [1, 10] s (PX4 wants setpoints for about 1 s before OFFBOARD)",
+        )?;
+        ensure_positive("flight.approach_speed_mps", &[fl.approach_speed_mps])?;
+        ensure(
+            fl.approach_speed_mps <= cmd.v_max_mps,
+            "flight.approach_speed_mps",
+            fl.approach_speed_mps,
+            "must not exceed command.v_max_mps",
+        )?;
+        ensure(
+            fl.settle_s.is_finite() && (0.0..=30.0).contains(&fl.settle_s),
+            "flight.settle_s",
+            fl.settle_s,
+            "must be in [0, 30] s",
+        )?;
+        ensure_positive("flight.landing_timeout_s", &[fl.landing_timeout_s])?;
+        Ok(CompanionConfig {
+            url,
+            autopilot: c.autopilot,
+            system_id: c.system_id,
+            component_id: c.component_id,
+            own_component_id: c.own_component_id,
+            heartbeat_period: Duration::from_secs_f64(1.0 / c.heartbeat_hz),
+            command_timeout: Duration::from_secs_f64(c.command_timeout_s),
+            command_attempts: c.command_attempts,
+            in_progress_timeout: Duration::from_secs_f64(c.in_progress_timeout_s),
+            wait_timeout: (c.wait_timeout_s > 0.0).then(|| Duration::from_secs_f64(c.wait_timeout_s)),
+            local_position_hz,
+            attitude_hz,
+            case,
+            controller,
+            controller_file: raw.controller.clone(),
+            rate_hz,
+            scale: [cmd.v_max_mps, cmd.v_max_mps, cmd.vz_max_mps, cmd.yaw_rate_max_radps],
+            frame: cmd.frame,
+            stale: Duration::from_secs_f64(f.stale_ms / 1000.0),
+            hold_after: Duration::from_secs_f64(f.hold_after_s),
+            stale_action: f.stale_action,
+            signal_action: f.signal_action,
+            geofence,
+            flight: *fl,
+            source: path.to_path_buf(),
+        })
+    }
+
+    /// Replace the connection URL (`--connect`).
+    pub fn with_url(mut self, url: LinkUrl) -> CompanionConfig {
+        self.url = url;
+        self
+    }
+
+    /// Fly another controller case (`--case`), same gains.
+    pub fn with_case(mut self, case: ControllerCase) -> Result<CompanionConfig, Invalid> {
+        let (controller, _) = self.controller_file.resolve(case)?;
+        self.case = case;
+        self.controller = controller;
+        Ok(self)
+    }
+
+    /// Start the fixed and adaptive cases from `xi` (a previous flight's `xi.json`).
+    pub fn with_xi_init(mut self, xi: [f64; 8]) -> Result<CompanionConfig, Invalid> {
+        let mut file = self.controller_file.clone();
+        file.xi_init = xi;
+        let (controller, _) = file
+            .resolve(self.case)
+            .map_err(|e| Invalid::new("--xi-init", xi, &format!("{}: {}", e.key, e.reason)))?;
+        self.controller = controller;
+        self.controller_file = file;
+        Ok(self)
+    }
+}
+
+/// Shipped sample configs, embedded so `check-config` and the tests need no
+/// working directory.
+pub mod embedded {
+    pub const PX4_SITL: &str = include_str!("../config/px4-sitl.toml");
+    pub const PX4_SERIAL: &str = include_str!("../config/px4-serial.toml");
+    pub const ARDUPILOT_SITL: &str = include_str!("../config/ardupilot-sitl.toml");
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn shipped_configs_are_valid() {
+        for (name, text) in [
+            ("px4-sitl.toml", embedded::PX4_SITL),
+            ("px4-serial.toml", embedded::PX4_SERIAL),
+            ("ardupilot-sitl.toml", embedded::ARDUPILOT_SITL),
+        ] {
+            let c = CompanionConfig::parse(text, Path::new(name)).unwrap_or_else(|e| panic!("{e}"));
+            assert!(c.rate_hz >= 30.0, "{name}");
+        }
+        let px4 = CompanionConfig::parse(embedded::PX4_SITL, Path::new("px4-sitl.toml")).unwrap();
+        assert_eq!(px4.url, LinkUrl::parse("udpin:127.0.0.1:14540").unwrap());
+        assert_eq!(px4.own_component_id, 191);
+        assert_eq!(px4.command_attempts, 4);
+        let serial = CompanionConfig::parse(embedded::PX4_SERIAL, Path::new("px4-serial.toml")).unwrap();
+        assert!(matches!(serial.url, LinkUrl::Serial { baud: 921_600, .. }));
+        let ap = CompanionConfig::parse(embedded::ARDUPILOT_SITL, Path::new("ardupilot-sitl.toml")).unwrap();
+        assert_eq!(ap.autopilot, AutopilotKind::Ardupilot);
+    }
+
+    fn refuse(extra: &str) -> String {
+        let text = format!(
+            "case = \"adaptive\"\n[connection]\nurl = \"udpin:127.0.0.1:14540\"\n[command]\nv_max_mps = 3.0\nvz_max_mps = 1.5\nyaw_rate_max_radps = 1.75\n{extra}"
+        );
+        match CompanionConfig::parse(&text, Path::new("c.toml")) {
+            Ok(_) => String::new(),
+            Err(e) => e.to_string(),
+        }
+    }
+
+    #[test]
+    fn invalid_values_name_key_value_and_reason() {
+        assert_eq!(refuse(""), "");
+        let e = refuse("[failsafe]\nstale_ms = 5.0\n");
+        assert!(e.contains("failsafe.stale_ms") && e.contains("5.0"), "{e}");
+        let e = refuse("[geofence]\nmin = [0.0, 0.0, 0.0]\nmax = [1.0, -1.0, 1.0]\n");
+        assert!(e.contains("geofence.min") && e.contains("below"), "{e}");
+        let e = refuse("[controller]\nrate_hz = 400.0\n");
+        assert!(e.contains("controller.rate_hz") && e.contains("250"), "{e}");
+        let e = refuse("[flight]\nbogus = 1\n");
+        assert!(e.contains("bogus"), "{e}");
+        let e = refuse("[command.extra]\n");
+        assert!(e.contains("extra"), "{e}");
+        let text = "case = \"fast\"\n[connection]\nurl = \"udpin:127.0.0.1:14540\"\n[command]\nv_max_mps = 3.0\nvz_max_mps = 1.5\nyaw_rate_max_radps = 1.75\n";
+        let e = CompanionConfig::parse(text, Path::new("c.toml")).unwrap_err().to_string();
+        assert!(e.contains("case") && e.contains("fast"), "{e}");
+        let text = "[connection]\nurl = \"udp:nowhere\"\n[command]\nv_max_mps = 3.0\nvz_max_mps = 1.5\nyaw_rate_max_radps = 1.75\n";
+        let e = CompanionConfig::parse(text, Path::new("c.toml")).unwrap_err().to_string();
+        assert!(e.contains("connection.url"), "{e}");
+    }
+
+    #[test]
+    fn xi_init_override_reaches_the_controller() {
+        let c = CompanionConfig::parse(embedded::PX4_SITL, Path::new("px4-sitl.toml")).unwrap();
+        let c = c.with_xi_init([0.2; 8]).unwrap();
+        assert_eq!(c.controller.xi_init, [0.2; 8]);
+        let bad = CompanionConfig::parse(embedded::PX4_SITL, Path::new("px4-sitl.toml")).unwrap();
+        assert!(bad.with_xi_init([f64::NAN; 8]).is_err());
+    }
+}

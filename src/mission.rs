@@ -1,1 +1,240 @@
-//! Mission files: the trajectory a flight follows.
+//! Mission files: the trajectory a flight follows, how long, in which frame,
+//! and what the vehicle does after it (`config/missions/*.toml`).
+//!
+//! ```toml
+//! name = "figure8"
+//! duration_s = 60.0      # s of trajectory tracking
+//! origin = "start"       # positions relative to where the vehicle stood
+//! end = "land"           # land | hold
+//! [trajectory]
+//! kind = "figure8"
+//! omega = 1.0
+//! ```
+
+use crate::config::{ensure, parse_toml, read_toml, ConfigError, Invalid};
+use crate::frames::Vec4;
+use crate::trajectory::{Reference, Trajectory};
+use serde::{Deserialize, Serialize};
+use std::path::{Path, PathBuf};
+
+/// Frame the mission's positions are given in.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
+#[serde(rename_all = "snake_case")]
+pub enum MissionOrigin {
+    /// Offsets from the vehicle's position and heading when the bridge took
+    /// its first valid fix (on the ground, before take-off): the usual case,
+    /// since a local NED origin is wherever the EKF started.
+    #[default]
+    Start,
+    /// The autopilot's local frame itself (ENU of its NED origin).
+    Local,
+}
+
+/// What follows the trajectory.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
+#[serde(rename_all = "snake_case")]
+pub enum MissionEnd {
+    /// Land, then disarm on the ground.
+    #[default]
+    Land,
+    /// Hand over to the autopilot's hold/loiter mode, still flying.
+    Hold,
+}
+
+/// The file as written.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct MissionFile {
+    #[serde(default = "default_name")]
+    pub name: String,
+    #[serde(default)]
+    pub description: String,
+    /// Seconds of tracking; default the trajectory's own length (required
+    /// for the periodic ones: figure8, circle, hover).
+    pub duration_s: Option<f64>,
+    #[serde(default)]
+    pub origin: MissionOrigin,
+    #[serde(default)]
+    pub end: MissionEnd,
+    pub trajectory: Trajectory,
+}
+
+fn default_name() -> String {
+    "flight".into()
+}
+
+/// A validated mission.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Mission {
+    pub name: String,
+    pub description: String,
+    pub duration_s: f64,
+    pub origin: MissionOrigin,
+    pub end: MissionEnd,
+    pub trajectory: Trajectory,
+    pub source: PathBuf,
+}
+
+/// Longest mission accepted (s): a day's battery many times over; catches unit slips.
+pub const MAX_DURATION_S: f64 = 3600.0;
+
+/// Shipped missions, embedded so the demo runs from any directory.
+pub mod embedded {
+    pub const FIGURE8: &str = include_str!("../config/missions/figure8.toml");
+}
+
+impl Mission {
+    pub fn load(path: &Path) -> Result<Mission, ConfigError> {
+        let raw: MissionFile = read_toml(path)?;
+        Mission::from_file(raw, path).map_err(|e| e.in_file(path))
+    }
+
+    pub fn parse(text: &str, path: &Path) -> Result<Mission, ConfigError> {
+        let raw: MissionFile = parse_toml(text, path)?;
+        Mission::from_file(raw, path).map_err(|e| e.in_file(path))
+    }
+
+    pub fn from_file(raw: MissionFile, path: &Path) -> Result<Mission, Invalid> {
+        raw.trajectory.validate().map_err(|e| Invalid {
+            key: format!("trajectory.{}", e.key),
+            value: e.value,
+            reason: e.reason,
+        })?;
+        let duration_s = match (raw.duration_s, raw.trajectory.duration()) {
+            (Some(d), _) => d,
+            (None, Some(d)) => d,
+            (None, None) => {
+                return Err(Invalid::new(
+                    "duration_s",
+                    "absent",
+                    "a periodic trajectory (figure8, circle, hover) needs duration_s",
+                ))
+            }
+        };
+        ensure(
+            duration_s.is_finite() && duration_s > 0.0 && duration_s <= MAX_DURATION_S,
+            "duration_s",
+            duration_s,
+            "must be in (0, 3600] s",
+        )?;
+        Ok(Mission {
+            name: raw.name,
+            description: raw.description,
+            duration_s,
+            origin: raw.origin,
+            end: raw.end,
+            trajectory: raw.trajectory,
+            source: path.to_path_buf(),
+        })
+    }
+
+    /// The paper's figure-eight at `omega` for `duration_s`, 1 m above the start, then land.
+    pub fn figure8(omega: f64, duration_s: f64) -> Mission {
+        Mission {
+            name: "figure8".into(),
+            description: "the paper's figure-eight (eq. 31)".into(),
+            duration_s,
+            origin: MissionOrigin::Start,
+            end: MissionEnd::Land,
+            trajectory: Trajectory::paper_figure8(omega),
+            source: PathBuf::from("figure8"),
+        }
+    }
+
+    /// Angular rate of a figure-eight or circle (for summaries); 0 otherwise.
+    pub fn omega(&self) -> f64 {
+        match &self.trajectory {
+            Trajectory::Figure8 { omega, .. } | Trajectory::Circle { omega, .. } => *omega,
+            _ => 0.0,
+        }
+    }
+
+    /// Replace the omega of a figure-eight or circle (`--omega`).
+    pub fn with_omega(mut self, w: f64) -> Result<Mission, Invalid> {
+        match &mut self.trajectory {
+            Trajectory::Figure8 { omega, .. } | Trajectory::Circle { omega, .. } => *omega = w,
+            _ => return Err(Invalid::new("--omega", w, "only figure8 and circle trajectories have an omega")),
+        }
+        self.trajectory.validate().map_err(|e| Invalid::new("--omega", w, &e.reason))?;
+        Ok(self)
+    }
+}
+
+/// The mission placed in the autopilot's local frame (paper ENU).
+#[derive(Debug, Clone, PartialEq)]
+pub struct PlacedMission {
+    pub trajectory: Trajectory,
+    pub offset: [f64; 3],
+    pub yaw_offset: f64,
+    pub duration_s: f64,
+}
+
+impl PlacedMission {
+    /// Place `mission` given the vehicle's pose at the start.
+    pub fn new(mission: &Mission, start_pose: &Vec4) -> PlacedMission {
+        let (offset, yaw_offset) = match mission.origin {
+            MissionOrigin::Start => ([start_pose[0], start_pose[1], start_pose[2]], start_pose[3]),
+            MissionOrigin::Local => ([0.0; 3], 0.0),
+        };
+        PlacedMission {
+            trajectory: mission.trajectory.clone(),
+            offset,
+            yaw_offset,
+            duration_s: mission.duration_s,
+        }
+    }
+
+    /// Reference at mission time `t` in the local frame.
+    #[inline]
+    pub fn sample(&self, t: f64) -> Reference {
+        self.trajectory.sample(t).shifted(self.offset, self.yaw_offset)
+    }
+
+    /// Where the mission starts, in the local frame.
+    pub fn start_pose(&self) -> Vec4 {
+        self.sample(0.0).pose
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn shipped_figure8_is_the_papers_at_one_metre() {
+        let m = Mission::parse(embedded::FIGURE8, Path::new("figure8.toml")).unwrap();
+        assert_eq!(m.duration_s, 60.0);
+        assert_eq!(m.omega(), 1.0);
+        assert_eq!(m.trajectory, Trajectory::paper_figure8(1.0));
+        assert_eq!(m.end, MissionEnd::Land);
+        // Placed at a vehicle standing at (5, -3, 0.1) facing north (psi = pi/2).
+        let start = Vec4::new(5.0, -3.0, 0.1, std::f64::consts::FRAC_PI_2);
+        let p = PlacedMission::new(&m, &start);
+        let s = p.start_pose();
+        assert!((s[2] - 1.1).abs() < 1e-12, "1 m above the start: {s}");
+        assert!((s[0] - 5.1).abs() < 1e-12);
+        assert!((s[3] - std::f64::consts::FRAC_PI_2).abs() < 1e-12);
+    }
+
+    #[test]
+    fn invalid_missions_are_refused_with_key_value_reason() {
+        let e = Mission::parse("[trajectory]\nkind = \"figure8\"\n", Path::new("m.toml"))
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("duration_s") && e.contains("periodic"), "{e}");
+        let e = Mission::parse("duration_s = -1.0\n[trajectory]\nkind = \"figure8\"\n", Path::new("m.toml"))
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("duration_s") && e.contains("-1.0"), "{e}");
+        let e = Mission::parse(
+            "duration_s = 5.0\nbogus = 1\n[trajectory]\nkind = \"figure8\"\n",
+            Path::new("m.toml"),
+        )
+        .unwrap_err()
+        .to_string();
+        assert!(e.contains("bogus"), "{e}");
+        let seg = "[trajectory]\nkind = \"segment\"\nfrom = [0.0, 0.0, 1.0, 0.0]\nto = [1.0, 0.0, 1.0, 0.0]\nduration_s = 4.0\n";
+        assert_eq!(Mission::parse(seg, Path::new("m.toml")).unwrap().duration_s, 4.0);
+        assert!(Mission::parse(seg, Path::new("m.toml")).unwrap().with_omega(2.0).is_err());
+    }
+}

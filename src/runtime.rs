@@ -1,1 +1,1110 @@
-//! The bridge's control loop: fixed-rate tick, newest state, step, send, failsafes, logs.
+//! The bridge's control loop: newest state, step, send, failsafes, logs.
+//!
+//! Two tasks and a logging thread:
+//! - the **tick** task steps the controller. It waits only on a watch
+//!   channel (new state) and a timer, never on a socket: it steps as soon as
+//!   a new LOCAL_POSITION_NED is published (the position stream is requested
+//!   at the control rate, so the loop runs at `rate_hz` with the least
+//!   latency), decimating a faster stream, and steps on the timer when the
+//!   stream is late, so that stale telemetry is noticed and zero velocity
+//!   goes out at once. Setpoints go out through the link's non-blocking path.
+//! - the **sequencer** walks the flight (wait, stream, mode, arm, climb,
+//!   mission, land, disarm) with async commands, and tells the tick what to
+//!   send through a watch of [`Phase`]; the tick reports back through events.
+//! - the **logger** thread owns `log.csv` and the `.tlog`, fed by a channel,
+//!   so no file write ever happens on the tick or in the receive path.
+
+use crate::backend::{backend_for, AutopilotStatus, BackendError, ClientConfig, FrameTap, MavClient, Mode, Telemetry, Vehicle};
+use crate::companion_config::{CompanionConfig, Geofence, SetpointFrame, StopAction};
+use crate::control::{Controller, ControllerCase, ControllerConfig, StepFlags};
+use crate::frames::{body_to_world, body_velocity_to_ned, flu_to_frd, world_to_body, Vec4};
+use crate::log::tlog::{unix_micros_now, TlogWriter};
+use crate::log::{CsvLog, LatencyStats, LogRow, Metrics, RunSummary, Summary};
+use crate::mission::{Mission, MissionEnd, PlacedMission};
+use crate::model::Xi;
+use crate::trajectory::{Reference, Trajectory};
+use std::io;
+use std::net::SocketAddr;
+use std::path::{Path, PathBuf};
+use std::sync::Arc;
+use std::time::{Duration, Instant};
+use tokio::sync::{mpsc, watch};
+
+/// Why a flight could not run.
+#[derive(Debug, thiserror::Error)]
+pub enum RuntimeError {
+    #[error(transparent)]
+    Backend(#[from] BackendError),
+    #[error("{what} {path}: {source}")]
+    Io {
+        what: &'static str,
+        path: PathBuf,
+        #[source]
+        source: io::Error,
+    },
+    #[error("the control loop stopped unexpectedly")]
+    TickGone,
+}
+
+fn io_err<'a>(what: &'static str, path: &'a Path) -> impl FnOnce(io::Error) -> RuntimeError + 'a {
+    move |source| RuntimeError::Io {
+        what,
+        path: path.to_path_buf(),
+        source,
+    }
+}
+
+// ---------------------------------------------------------------- pure parts
+
+/// When to step: on each new state once the next tick is due (within half
+/// a period), else on a timer half a period after it was due.
+#[derive(Debug, Clone, Copy)]
+pub struct Schedule {
+    period: Duration,
+    next_due: Instant,
+}
+
+impl Schedule {
+    pub fn new(rate_hz: f64, now: Instant) -> Schedule {
+        Schedule {
+            period: Duration::from_secs_f64(1.0 / rate_hz),
+            next_due: now,
+        }
+    }
+
+    /// A new state arrived at `now`: step?
+    pub fn on_state(&mut self, now: Instant) -> bool {
+        if now + self.period / 2 < self.next_due {
+            return false;
+        }
+        self.advance(now);
+        true
+    }
+
+    /// The timer fired at `now` (no fresh state in time): always step.
+    pub fn on_timer(&mut self, now: Instant) {
+        self.advance(now);
+    }
+
+    fn advance(&mut self, now: Instant) {
+        self.next_due += self.period;
+        // Behind by more than half a period (a gap): restart the grid here.
+        if self.next_due + self.period / 2 < now {
+            self.next_due = now + self.period;
+        }
+    }
+
+    /// When the timer should fire if no state comes.
+    pub fn deadline(&self) -> Instant {
+        self.next_due + self.period / 2
+    }
+}
+
+/// Clamp a world (ENU) velocity so that `p + v * lookahead` stays in the box;
+/// outside the box the velocity points back in. Returns whether it changed.
+pub fn geofence_clamp(fence: &Geofence, p: &Vec4, v: &mut Vec4) -> bool {
+    let mut changed = false;
+    let l = fence.lookahead_s;
+    for i in 0..3 {
+        let hi = (fence.max[i] - p[i]) / l;
+        let lo = (fence.min[i] - p[i]) / l;
+        let c = v[i].clamp(lo.min(hi), hi.max(lo));
+        if c != v[i] {
+            v[i] = c;
+            changed = true;
+        }
+    }
+    changed
+}
+
+/// Body velocity command (FLU, m/s and rad/s) to the setpoint's fields in
+/// `frame`: `([vx, vy, vz], yaw_rate)` in NED (LOCAL_NED) or FRD (BODY_NED).
+pub fn setpoint_fields(frame: SetpointFrame, v_body: &Vec4, psi: f64) -> ([f64; 3], f64) {
+    match frame {
+        SetpointFrame::LocalNed => body_velocity_to_ned(v_body, psi),
+        SetpointFrame::BodyNed => {
+            let (_, yaw_rate) = body_velocity_to_ned(&Vec4::new(0.0, 0.0, 0.0, v_body[3]), psi);
+            (flu_to_frd([v_body[0], v_body[1], v_body[2]]), yaw_rate)
+        }
+    }
+}
+
+// ---------------------------------------------------------------- logging
+
+enum LogMsg {
+    Frame(u64, Vec<u8>),
+    Row(LogRow),
+    Flush,
+    Close,
+}
+
+/// The logging thread: `log.csv` and the `.tlog`, flushed every second,
+/// on request and at the end.
+struct Logger {
+    tx: std::sync::mpsc::Sender<LogMsg>,
+    thread: Option<std::thread::JoinHandle<io::Result<u64>>>,
+}
+
+impl Logger {
+    fn start(dir: &Path) -> Result<Logger, RuntimeError> {
+        let csv_path = dir.join("log.csv");
+        let tlog_path = dir.join("flight.tlog");
+        let mut csv = CsvLog::create(&csv_path).map_err(io_err("create", &csv_path))?;
+        let mut tlog = TlogWriter::create(&tlog_path).map_err(io_err("create", &tlog_path))?;
+        let (tx, rx) = std::sync::mpsc::channel::<LogMsg>();
+        let thread = std::thread::Builder::new()
+            .name("flight-log".into())
+            .spawn(move || -> io::Result<u64> {
+                let mut first_error: Option<io::Error> = None;
+                let mut keep = |r: io::Result<()>| {
+                    if let Err(e) = r {
+                        if first_error.is_none() {
+                            tracing::error!(error = %e, "flight log write failed");
+                            first_error = Some(e);
+                        }
+                    }
+                };
+                loop {
+                    match rx.recv_timeout(Duration::from_secs(1)) {
+                        Ok(LogMsg::Frame(ts, bytes)) => keep(tlog.write(ts, &bytes)),
+                        Ok(LogMsg::Row(r)) => keep(csv.write(&r)),
+                        Ok(LogMsg::Flush) | Err(std::sync::mpsc::RecvTimeoutError::Timeout) => {
+                            keep(tlog.flush());
+                            keep(csv.flush());
+                        }
+                        Ok(LogMsg::Close) | Err(std::sync::mpsc::RecvTimeoutError::Disconnected) => break,
+                    }
+                }
+                keep(tlog.flush());
+                keep(csv.flush());
+                match first_error {
+                    Some(e) => Err(e),
+                    None => Ok(tlog.frames()),
+                }
+            })
+            .map_err(io_err("spawn the log thread for", dir))?;
+        Ok(Logger { tx, thread: Some(thread) })
+    }
+
+    fn tap(&self) -> FrameTap {
+        let tx = self.tx.clone();
+        // After Close the thread is gone and late frames (a heartbeat in the
+        // last instant) have nowhere to go; that is the end of the log.
+        Arc::new(move |raw: &[u8]| {
+            let _ = tx.send(LogMsg::Frame(unix_micros_now(), raw.to_vec()));
+        })
+    }
+
+    fn rows(&self) -> std::sync::mpsc::Sender<LogMsg> {
+        self.tx.clone()
+    }
+
+    fn flush(&self) {
+        let _ = self.tx.send(LogMsg::Flush);
+    }
+
+    /// Flush and stop; returns the tlog's frame count or the first write error.
+    fn close(&mut self, dir: &Path) -> Result<u64, RuntimeError> {
+        let _ = self.tx.send(LogMsg::Close);
+        match self.thread.take() {
+            Some(t) => t
+                .join()
+                .map_err(|_| RuntimeError::Io {
+                    what: "log thread panicked writing",
+                    path: dir.to_path_buf(),
+                    source: io::Error::other("panic"),
+                })?
+                .map_err(io_err("write logs in", dir)),
+            None => Ok(0),
+        }
+    }
+}
+
+impl Drop for Logger {
+    fn drop(&mut self) {
+        let _ = self.tx.send(LogMsg::Close);
+        if let Some(t) = self.thread.take() {
+            let _ = t.join();
+        }
+    }
+}
+
+// ---------------------------------------------------------------- tick
+
+/// What the tick sends, set by the sequencer.
+#[derive(Debug, Clone)]
+enum Phase {
+    /// Nothing. `guarded`: the autopilot must stay in the control mode.
+    Silent { guarded: bool },
+    /// Zero velocity (proof of life before OFFBOARD, hover while commanding).
+    Zero { guarded: bool },
+    /// Kinematic tracking of a transfer segment (not logged), then `settle_s` hover.
+    Approach {
+        trajectory: Arc<Trajectory>,
+        t0: Instant,
+        done_after: f64,
+    },
+    /// The mission with the configured controller case, logged.
+    Mission { placed: Arc<PlacedMission>, t0: Instant },
+    /// The tick task ends.
+    Done,
+}
+
+impl Phase {
+    fn guarded(&self) -> bool {
+        match self {
+            Phase::Silent { guarded } | Phase::Zero { guarded } => *guarded,
+            Phase::Approach { .. } | Phase::Mission { .. } => true,
+            Phase::Done => false,
+        }
+    }
+}
+
+/// What the tick reports.
+#[derive(Debug, Clone, PartialEq)]
+enum TickEvent {
+    ApproachDone,
+    MissionDone,
+    /// The autopilot left the control mode (or disarmed) by someone else's hand.
+    ControlLost(String),
+    /// Telemetry stale for longer than `hold_after_s`.
+    StaleHold,
+}
+
+/// A progress sample for displays.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Progress {
+    /// Mission time (s); negative before the mission starts.
+    pub t: f64,
+    pub duration_s: f64,
+    pub e: f64,
+    pub xi_hat: [f64; 8],
+    pub pose: [f64; 4],
+}
+
+struct TickResult {
+    metrics: Metrics,
+    latencies_us: Vec<f64>,
+    setpoints: u64,
+    failsafes: Vec<String>,
+    xi_hat: Xi,
+    mission_time: f64,
+    stale_reactions_ms: Vec<f64>,
+}
+
+struct Tick {
+    vehicle: Arc<Vehicle>,
+    status: watch::Receiver<AutopilotStatus>,
+    cfg: CompanionConfig,
+    controller: Controller,
+    approach: Controller,
+    phase: watch::Receiver<Phase>,
+    events: mpsc::UnboundedSender<TickEvent>,
+    rows: std::sync::mpsc::Sender<LogMsg>,
+    progress: watch::Sender<Option<Progress>>,
+    metrics: Metrics,
+    latencies_us: Vec<f64>,
+    setpoints: u64,
+    failsafes: Vec<String>,
+    stopped: bool,
+    stale_since: Option<Instant>,
+    stale_hold_sent: bool,
+    last_seq: u64,
+    last_mission_step: Option<Instant>,
+    mission_time: f64,
+    approach_done_sent: bool,
+    mission_done_sent: bool,
+    geofence_reported: bool,
+    non_finite_reported: bool,
+    send_error_reported: bool,
+    stale_reactions_ms: Vec<f64>,
+}
+
+impl Tick {
+    fn failsafe(&mut self, what: String) {
+        tracing::warn!("failsafe: {what}");
+        self.failsafes.push(what);
+    }
+
+    fn step(&mut self, now: Instant, telemetry: Option<Telemetry>) {
+        let phase = self.phase.borrow().clone();
+        if self.stopped || matches!(phase, Phase::Done) {
+            return;
+        }
+        let status = self.status.borrow().clone();
+        if phase.guarded() && !(self.vehicle.in_control_mode(&status) && status.armed) {
+            // Someone else took the vehicle: stop at once, never take it back.
+            self.stopped = true;
+            let why = if status.armed {
+                format!(
+                    "mode switched to {} by the pilot or ground station",
+                    self.vehicle.mode_name(&status)
+                )
+            } else {
+                "vehicle disarmed by the pilot or ground station".to_string()
+            };
+            self.failsafe(format!("control_lost: {why}"));
+            let _ = self.events.send(TickEvent::ControlLost(why));
+            return;
+        }
+        if let Phase::Silent { .. } = phase {
+            return;
+        }
+        let Some(tel) = telemetry else { return };
+        let fresh = tel.seq != self.last_seq;
+        self.last_seq = tel.seq;
+        let age = now.saturating_duration_since(tel.arrival);
+        if age > self.cfg.stale {
+            let since = *self.stale_since.get_or_insert_with(|| {
+                // Reaction time: from the moment the state became stale to now.
+                let reaction = age.saturating_sub(self.cfg.stale).as_secs_f64() * 1e3;
+                self.stale_reactions_ms.push(reaction);
+                now
+            });
+            if since == now {
+                self.failsafe(format!(
+                    "telemetry_stale: no state for {:.0} ms; zero velocity, adaptation frozen",
+                    age.as_secs_f64() * 1e3
+                ));
+            }
+            if !self.stale_hold_sent && now.saturating_duration_since(since) >= self.cfg.hold_after {
+                self.stale_hold_sent = true;
+                let _ = self.events.send(TickEvent::StaleHold);
+            }
+            self.controller.reset_derivative();
+            self.approach.reset_derivative();
+            // Time still passes for the mission clock; the loss of it is the failsafe's cost.
+            self.last_mission_step = None;
+            self.send(Vec4::zeros(), &tel, false);
+            return;
+        }
+        if self.stale_since.take().is_some() {
+            tracing::info!("telemetry back");
+        }
+        let v_body = match &phase {
+            Phase::Zero { .. } => Vec4::zeros(),
+            Phase::Approach {
+                trajectory,
+                t0,
+                done_after,
+            } => {
+                let t = now.saturating_duration_since(*t0).as_secs_f64();
+                if t >= *done_after && !self.approach_done_sent {
+                    self.approach_done_sent = true;
+                    let _ = self.events.send(TickEvent::ApproachDone);
+                }
+                let reference = trajectory.sample(t);
+                // The transfer treats the autopilot as a velocity follower:
+                // u_k is the velocity (m/s) itself, within the full scale.
+                let (u_k, err) = self.approach.kinematic(&tel.state, &reference);
+                let _ = self.progress.send(Some(Progress {
+                    t: -1.0,
+                    duration_s: 0.0,
+                    e: err.norm(),
+                    xi_hat: (*self.controller.xi_hat()).into(),
+                    pose: tel.state.pose.into(),
+                }));
+                Vec4::from_fn(|i, _| u_k[i].clamp(-self.cfg.scale[i], self.cfg.scale[i]))
+            }
+            Phase::Mission { placed, t0 } => self.mission_step(now, placed, *t0, &tel),
+            Phase::Silent { .. } | Phase::Done => return,
+        };
+        self.send(v_body, &tel, fresh);
+    }
+
+    fn mission_step(&mut self, now: Instant, placed: &PlacedMission, t0: Instant, tel: &Telemetry) -> Vec4 {
+        let period = 1.0 / self.cfg.rate_hz;
+        let dt = match self.last_mission_step {
+            Some(prev) => now.saturating_duration_since(prev).as_secs_f64().clamp(0.25 * period, 4.0 * period),
+            None => period,
+        };
+        self.last_mission_step = Some(now);
+        let t = now.saturating_duration_since(t0).as_secs_f64();
+        self.mission_time = t.min(placed.duration_s);
+        let reference: Reference = placed.sample(t.min(placed.duration_s));
+        let out = self.controller.step(dt, &tel.state, &reference, StepFlags { stale: false });
+        let xi = *self.controller.xi_hat();
+        if t <= placed.duration_s {
+            self.metrics.push(t, out.error_norm);
+            let row = LogRow {
+                t,
+                pose: tel.state.pose,
+                reference: reference.pose,
+                vel_body: tel.state.vel_body,
+                u: out.u,
+                xi,
+                e: out.error_norm,
+            };
+            // The logger outlives the tick; a send error means it died, which close() reports.
+            let _ = self.rows.send(LogMsg::Row(row));
+            let _ = self.progress.send(Some(Progress {
+                t,
+                duration_s: placed.duration_s,
+                e: out.error_norm,
+                xi_hat: xi.into(),
+                pose: tel.state.pose.into(),
+            }));
+        } else if !self.mission_done_sent {
+            self.mission_done_sent = true;
+            let _ = self.events.send(TickEvent::MissionDone);
+        }
+        Vec4::from_fn(|i, _| out.u[i] * self.cfg.scale[i])
+    }
+
+    /// Geofence, finiteness, frame change, encode, write.
+    fn send(&mut self, mut v_body: Vec4, tel: &Telemetry, fresh: bool) {
+        let psi = tel.state.pose[3];
+        if let Some(fence) = self.cfg.geofence {
+            let mut v_world = body_to_world(psi, &v_body);
+            if geofence_clamp(&fence, &tel.state.pose, &mut v_world) {
+                v_body = world_to_body(psi, &v_world);
+                if !self.geofence_reported {
+                    self.geofence_reported = true;
+                    self.failsafe("geofence: velocity clamped to keep the predicted position inside the box".into());
+                }
+            }
+        }
+        let (mut v, mut yaw_rate) = setpoint_fields(self.cfg.frame, &v_body, psi);
+        if !(v.iter().all(|x| x.is_finite()) && yaw_rate.is_finite()) {
+            v = [0.0; 3];
+            yaw_rate = 0.0;
+            if !self.non_finite_reported {
+                self.non_finite_reported = true;
+                self.failsafe("non_finite_command: zero velocity sent instead".into());
+            }
+        }
+        let msg = self.vehicle.client.velocity_setpoint(self.cfg.frame, v, yaw_rate, tel.time_boot_ms);
+        match self.vehicle.client.send(&msg) {
+            Ok((crate::link::Sent::Written, at)) => {
+                self.setpoints += 1;
+                if fresh {
+                    self.latencies_us
+                        .push(at.saturating_duration_since(tel.arrival).as_secs_f64() * 1e6);
+                }
+            }
+            Ok((crate::link::Sent::Dropped, _)) => {}
+            Err(e) => {
+                if !self.send_error_reported {
+                    self.send_error_reported = true;
+                    tracing::warn!(error = %e, "setpoint not sent (reported once; counted in the link stats)");
+                }
+            }
+        }
+    }
+
+    async fn run(mut self) -> TickResult {
+        let mut telemetry = self.vehicle.client.telemetry();
+        let mut schedule = Schedule::new(self.cfg.rate_hz, Instant::now());
+        let mut phase = self.phase.clone();
+        loop {
+            if matches!(*phase.borrow_and_update(), Phase::Done) {
+                break;
+            }
+            let deadline = tokio::time::Instant::from_std(schedule.deadline());
+            tokio::select! {
+                biased;
+                r = telemetry.changed() => {
+                    if r.is_err() {
+                        break;
+                    }
+                    let now = Instant::now();
+                    if schedule.on_state(now) {
+                        let t = *telemetry.borrow_and_update();
+                        self.step(now, t);
+                    }
+                }
+                _ = tokio::time::sleep_until(deadline) => {
+                    let now = Instant::now();
+                    schedule.on_timer(now);
+                    let t = *telemetry.borrow_and_update();
+                    self.step(now, t);
+                }
+                r = phase.changed() => {
+                    if r.is_err() {
+                        break;
+                    }
+                }
+            }
+        }
+        TickResult {
+            metrics: self.metrics,
+            latencies_us: self.latencies_us,
+            setpoints: self.setpoints,
+            failsafes: self.failsafes,
+            xi_hat: *self.controller.xi_hat(),
+            mission_time: self.mission_time,
+            stale_reactions_ms: self.stale_reactions_ms,
+        }
+    }
+}
+
+// ---------------------------------------------------------------- flight
+
+/// How a flight ended.
+#[derive(Debug, Clone, PartialEq)]
+pub enum Outcome {
+    /// The mission ran to its end and the end behaviour (land/hold) was done.
+    Completed,
+    /// A failsafe or the operator ended it early (the reason).
+    Aborted(String),
+}
+
+/// What a flight produced.
+#[derive(Debug, Clone)]
+pub struct FlightReport {
+    pub outcome: Outcome,
+    pub summary: RunSummary,
+    pub out_dir: PathBuf,
+    /// Reaction times (ms) from telemetry going stale to the zero setpoint.
+    pub stale_reactions_ms: Vec<f64>,
+    pub tlog_frames: u64,
+}
+
+/// Where status lines for a human go.
+pub type SayFn = Arc<dyn Fn(&str) + Send + Sync>;
+
+/// Options of one flight beyond the config and the mission.
+#[derive(Clone, Default)]
+pub struct FlightOptions {
+    /// The plant's true xi, when known (SITL), for the summary.
+    pub xi_true: Option<[f64; 8]>,
+    /// React to SIGINT/SIGTERM (zero velocity, stop action, logs flushed).
+    pub handle_signals: bool,
+    /// Status lines for a human.
+    pub say: Option<SayFn>,
+}
+
+/// A connected bridge, ready to fly.
+pub struct Bridge {
+    cfg: CompanionConfig,
+    vehicle: Arc<Vehicle>,
+    logger: Logger,
+    out_dir: PathBuf,
+    progress_tx: watch::Sender<Option<Progress>>,
+    progress: watch::Receiver<Option<Progress>>,
+}
+
+impl Bridge {
+    /// Create the run directory's logs and open the link (nothing is sent
+    /// to the autopilot yet besides our HEARTBEAT).
+    pub async fn connect(cfg: CompanionConfig, out_dir: &Path) -> Result<Bridge, RuntimeError> {
+        std::fs::create_dir_all(out_dir).map_err(io_err("create", out_dir))?;
+        let logger = Logger::start(out_dir)?;
+        let client = MavClient::connect(ClientConfig::from(&cfg), logger.tap()).await?;
+        let vehicle = Arc::new(Vehicle::new(client, backend_for(cfg.autopilot)));
+        let (progress_tx, progress) = watch::channel(None);
+        Ok(Bridge {
+            cfg,
+            vehicle,
+            logger,
+            out_dir: out_dir.to_path_buf(),
+            progress_tx,
+            progress,
+        })
+    }
+
+    /// Bound local address (UDP in/out, TCP in).
+    pub fn local_addr(&self) -> Option<SocketAddr> {
+        self.vehicle.client.local_addr()
+    }
+
+    /// Live progress samples.
+    pub fn progress(&self) -> watch::Receiver<Option<Progress>> {
+        self.progress.clone()
+    }
+
+    /// Fly `mission`; write `summary.json` and `xi.json`; flush the logs.
+    pub async fn fly(mut self, mission: Mission, opts: FlightOptions) -> Result<FlightReport, RuntimeError> {
+        let say: SayFn = opts.say.clone().unwrap_or_else(|| Arc::new(|s: &str| tracing::info!("{s}")));
+        let (phase_tx, phase_rx) = watch::channel(Phase::Silent { guarded: false });
+        let (events_tx, mut events) = mpsc::unbounded_channel();
+        let mut approach_cfg: ControllerConfig = self.cfg.controller;
+        approach_cfg.case = ControllerCase::Kinematic;
+        let tick = Tick {
+            vehicle: self.vehicle.clone(),
+            status: self.vehicle.client.status(),
+            cfg: self.cfg.clone(),
+            controller: Controller::new(self.cfg.controller),
+            approach: Controller::new(approach_cfg),
+            phase: phase_rx,
+            events: events_tx,
+            rows: self.logger.rows(),
+            progress: self.progress_tx.clone(),
+            metrics: Metrics::with_capacity((mission.duration_s * self.cfg.rate_hz) as usize + 16),
+            latencies_us: Vec::with_capacity((mission.duration_s * self.cfg.rate_hz * 1.5) as usize + 16),
+            setpoints: 0,
+            failsafes: Vec::new(),
+            stopped: false,
+            stale_since: None,
+            stale_hold_sent: false,
+            last_seq: 0,
+            last_mission_step: None,
+            mission_time: 0.0,
+            approach_done_sent: false,
+            mission_done_sent: false,
+            geofence_reported: false,
+            non_finite_reported: false,
+            send_error_reported: false,
+            stale_reactions_ms: Vec::new(),
+        };
+        let tick = tokio::spawn(tick.run());
+
+        let seq = Sequencer {
+            cfg: &self.cfg,
+            vehicle: &self.vehicle,
+            phase: &phase_tx,
+            say: &*say,
+        };
+        let ending = {
+            let flight = seq.run(&mission, &mut events);
+            tokio::pin!(flight);
+            tokio::select! {
+                r = &mut flight => r,
+                s = shutdown_signal(opts.handle_signals) => Ok(Ending::Signal(s)),
+            }
+        };
+        let mut extra_failsafes = Vec::new();
+        let outcome = match ending {
+            Ok(Ending::Completed) => Outcome::Completed,
+            Ok(Ending::ControlLost(why)) => {
+                say(&format!(
+                    "control lost: {why}; the bridge has stopped commanding and will not take it back"
+                ));
+                Outcome::Aborted(format!("control lost: {why}"))
+            }
+            Ok(Ending::StaleHold) => {
+                let action = self.cfg.stale_action;
+                extra_failsafes.push(format!(
+                    "stale_{}: telemetry stale longer than {:.1} s",
+                    action.name(),
+                    self.cfg.hold_after.as_secs_f64()
+                ));
+                say(&format!("telemetry lost: commanding {}", action.name()));
+                if let Err(e) = seq.stop(action).await {
+                    say(&format!("{} command failed: {e}", action.name()));
+                    extra_failsafes.push(format!("stop_command_failed: {e}"));
+                }
+                Outcome::Aborted("telemetry stale".into())
+            }
+            Ok(Ending::Signal(name)) => {
+                let action = self.cfg.signal_action;
+                extra_failsafes.push(format!("signal: {name}; zero velocity, then {}", action.name()));
+                say(&format!("{name}: zero velocity, commanding {}", action.name()));
+                self.logger.flush();
+                let status = self.vehicle.client.status().borrow().clone();
+                if status.armed && self.vehicle.in_control_mode(&status) {
+                    // Zero velocity at once (the tick sends it on its next step).
+                    let _ = phase_tx.send(Phase::Zero { guarded: false });
+                    if let Err(e) = seq.stop(action).await {
+                        say(&format!("{} command failed: {e}", action.name()));
+                        extra_failsafes.push(format!("stop_command_failed: {e}"));
+                    }
+                }
+                Outcome::Aborted(format!("interrupted by {name}"))
+            }
+            Err(e) => {
+                // Leave the vehicle in a safe mode if we were flying it.
+                let status = self.vehicle.client.status().borrow().clone();
+                if status.armed && self.vehicle.in_control_mode(&status) {
+                    let _ = phase_tx.send(Phase::Zero { guarded: false });
+                    if let Err(e2) = seq.stop(StopAction::Hold).await {
+                        tracing::error!(error = %e2, "hold after a failed flight step");
+                    }
+                }
+                let _ = phase_tx.send(Phase::Done);
+                let _ = tick.await;
+                let _ = self.logger.close(&self.out_dir);
+                return Err(e);
+            }
+        };
+        let _ = phase_tx.send(Phase::Done);
+        let result = tick.await.map_err(|_| RuntimeError::TickGone)?;
+        let mut failsafes = result.failsafes;
+        failsafes.extend(extra_failsafes);
+        let metrics = result.metrics.finish(1.0 / self.cfg.rate_hz);
+        let xi_final: [f64; 8] = result.xi_hat.into();
+        let mut summary = RunSummary::new(
+            format!("{}_{}", mission.name, self.cfg.case),
+            self.cfg.case.name(),
+            mission.omega(),
+            result.mission_time,
+            self.cfg.rate_hz,
+            metrics,
+            xi_final,
+        );
+        let mut lat = result.latencies_us;
+        summary.loop_latency_us = LatencyStats::from_samples(&mut lat);
+        summary.setpoints_sent = result.setpoints;
+        summary.states_received = self.vehicle.client.states_received();
+        summary.failsafes = failsafes;
+        summary.xi_true = opts.xi_true;
+        let summary_path = self.out_dir.join("summary.json");
+        Summary {
+            runs: vec![summary.clone()],
+        }
+        .write(&summary_path)
+        .map_err(io_err("write", &summary_path))?;
+        let xi_path = self.out_dir.join("xi.json");
+        write_xi(&xi_path, &xi_final).map_err(io_err("write", &xi_path))?;
+        let tlog_frames = self.logger.close(&self.out_dir)?;
+        Ok(FlightReport {
+            outcome,
+            summary,
+            out_dir: self.out_dir.clone(),
+            stale_reactions_ms: result.stale_reactions_ms,
+            tlog_frames,
+        })
+    }
+}
+
+/// `xi.json`: `{"xi": [8 floats]}`.
+pub fn write_xi(path: &Path, xi: &[f64; 8]) -> io::Result<()> {
+    let text = serde_json::json!({ "xi": xi }).to_string();
+    std::fs::write(path, text + "\n")
+}
+
+/// Read `xi.json` written by [`write_xi`].
+pub fn read_xi(path: &Path) -> io::Result<[f64; 8]> {
+    #[derive(serde::Deserialize)]
+    struct XiFile {
+        xi: [f64; 8],
+    }
+    let text = std::fs::read_to_string(path)?;
+    let f: XiFile = serde_json::from_str(&text).map_err(|e| io::Error::new(io::ErrorKind::InvalidData, e))?;
+    Ok(f.xi)
+}
+
+/// Resolves on SIGINT or SIGTERM (never when `enabled` is false).
+async fn shutdown_signal(enabled: bool) -> &'static str {
+    if !enabled {
+        return std::future::pending().await;
+    }
+    #[cfg(unix)]
+    {
+        use tokio::signal::unix::{signal, SignalKind};
+        match (signal(SignalKind::interrupt()), signal(SignalKind::terminate())) {
+            (Ok(mut int), Ok(mut term)) => tokio::select! {
+                _ = int.recv() => "SIGINT",
+                _ = term.recv() => "SIGTERM",
+            },
+            (Err(e), _) | (_, Err(e)) => {
+                tracing::error!(error = %e, "cannot install signal handlers; Ctrl-C will kill the bridge");
+                std::future::pending().await
+            }
+        }
+    }
+    #[cfg(not(unix))]
+    {
+        match tokio::signal::ctrl_c().await {
+            Ok(()) => "Ctrl-C",
+            Err(_) => std::future::pending().await,
+        }
+    }
+}
+
+enum Ending {
+    Completed,
+    ControlLost(String),
+    StaleHold,
+    Signal(&'static str),
+}
+
+struct Sequencer<'a> {
+    cfg: &'a CompanionConfig,
+    vehicle: &'a Vehicle,
+    phase: &'a watch::Sender<Phase>,
+    say: &'a (dyn Fn(&str) + Send + Sync),
+}
+
+/// A failsafe event cut a step of the sequence short.
+enum Interrupt {
+    Ending(Ending),
+    Error(BackendError),
+}
+
+impl From<BackendError> for Interrupt {
+    fn from(e: BackendError) -> Interrupt {
+        Interrupt::Error(e)
+    }
+}
+
+impl Sequencer<'_> {
+    fn set_phase(&self, p: Phase) {
+        // The tick holds a receiver until the end; a send error means it is gone.
+        let _ = self.phase.send(p);
+    }
+
+    async fn run(&self, mission: &Mission, events: &mut mpsc::UnboundedReceiver<TickEvent>) -> Result<Ending, RuntimeError> {
+        match self.sequence(mission, events).await {
+            Ok(()) => Ok(Ending::Completed),
+            Err(Interrupt::Ending(e)) => Ok(e),
+            Err(Interrupt::Error(e)) => Err(e.into()),
+        }
+    }
+
+    /// Run `fut` unless a tick event ends the flight first; `want` is the
+    /// event that completes it instead (if any).
+    async fn guarded<T>(
+        &self,
+        events: &mut mpsc::UnboundedReceiver<TickEvent>,
+        fut: impl std::future::Future<Output = Result<T, BackendError>>,
+    ) -> Result<T, Interrupt> {
+        tokio::pin!(fut);
+        loop {
+            tokio::select! {
+                r = &mut fut => return r.map_err(Interrupt::Error),
+                ev = events.recv() => match ev {
+                    Some(TickEvent::ControlLost(why)) => return Err(Interrupt::Ending(Ending::ControlLost(why))),
+                    Some(TickEvent::StaleHold) => return Err(Interrupt::Ending(Ending::StaleHold)),
+                    Some(other) => tracing::debug!(?other, "event ignored in this step"),
+                    None => return Err(Interrupt::Error(BackendError::Closed)),
+                }
+            }
+        }
+    }
+
+    async fn wait_event(&self, events: &mut mpsc::UnboundedReceiver<TickEvent>, want: TickEvent) -> Result<(), Interrupt> {
+        loop {
+            match events.recv().await {
+                Some(e) if e == want => return Ok(()),
+                Some(TickEvent::ControlLost(why)) => return Err(Interrupt::Ending(Ending::ControlLost(why))),
+                Some(TickEvent::StaleHold) => return Err(Interrupt::Ending(Ending::StaleHold)),
+                Some(other) => tracing::debug!(?other, "event ignored while waiting"),
+                None => return Err(Interrupt::Error(BackendError::Closed)),
+            }
+        }
+    }
+
+    fn newest(&self) -> Option<Telemetry> {
+        *self.vehicle.client.telemetry().borrow()
+    }
+
+    async fn sequence(&self, mission: &Mission, events: &mut mpsc::UnboundedReceiver<TickEvent>) -> Result<(), Interrupt> {
+        let say = self.say;
+        let first = self
+            .vehicle
+            .wait_ready(self.cfg.wait_timeout, self.cfg.local_position_hz, self.cfg.attitude_hz, say)
+            .await?;
+        let home = first.state.pose;
+        let placed = Arc::new(PlacedMission::new(mission, &home));
+        let start = placed.start_pose();
+        say(&format!(
+            "home at ({:.2}, {:.2}, {:.2}) m, yaw {:.0} deg; mission start at ({:.2}, {:.2}, {:.2}) m",
+            home[0],
+            home[1],
+            home[2],
+            home[3].to_degrees(),
+            start[0],
+            start[1],
+            start[2]
+        ));
+        let takeoff_by_autopilot = self.vehicle.backend.takeoff_params(1.0).is_some();
+        // Proof of life: PX4 refuses OFFBOARD without a recent setpoint stream.
+        if !takeoff_by_autopilot {
+            self.set_phase(Phase::Zero { guarded: false });
+            say(&format!("streaming setpoints for {:.1} s", self.cfg.flight.preflight_stream_s));
+            tokio::time::sleep(Duration::from_secs_f64(self.cfg.flight.preflight_stream_s)).await;
+        }
+        let s = self.vehicle.set_mode(Mode::Control).await?;
+        say(&format!("mode {}", self.vehicle.mode_name(&s)));
+        if self.cfg.flight.arm {
+            self.vehicle.arm().await?;
+            say("armed");
+        } else if !self.vehicle.client.status().borrow().armed {
+            say("waiting for the pilot to arm");
+            self.vehicle.client.wait_status(None, "armed", |s| s.armed).await?;
+            say("armed by the pilot");
+        }
+        if takeoff_by_autopilot {
+            // ArduPilot: its own take-off; setpoints now would cancel it.
+            self.set_phase(Phase::Silent { guarded: true });
+            let height = (start[2] - home[2]).max(0.5);
+            self.guarded(events, self.vehicle.takeoff(height)).await?;
+            say(&format!("taking off to {height:.2} m"));
+            let mut telemetry = self.vehicle.client.telemetry();
+            let target = home[2] + 0.9 * height;
+            let reached = self.guarded(events, async {
+                tokio::time::timeout(
+                    Duration::from_secs(30),
+                    telemetry.wait_for(|t| t.is_some_and(|t| t.state.pose[2] >= target)),
+                )
+                .await
+                .map_err(|_| BackendError::Timeout {
+                    after: Duration::from_secs(30),
+                    what: "the take-off height".into(),
+                })?
+                .map_err(|_| BackendError::Closed)
+                .map(|_| ())
+            });
+            reached.await?;
+        }
+        // Transfer to the start pose with the kinematic law, then settle.
+        let from = self.newest().map(|t| t.state.pose).unwrap_or(home);
+        let dist = ((start[0] - from[0]).powi(2) + (start[1] - from[1]).powi(2) + (start[2] - from[2]).powi(2)).sqrt();
+        let duration = (dist / self.cfg.flight.approach_speed_mps).max(2.0);
+        let segment = Trajectory::Segment {
+            from: from.into(),
+            to: start.into(),
+            duration_s: duration,
+        };
+        say(&format!("climbing to the start pose ({dist:.2} m in {duration:.1} s)"));
+        self.set_phase(Phase::Approach {
+            trajectory: Arc::new(segment),
+            t0: Instant::now(),
+            done_after: duration + self.cfg.flight.settle_s,
+        });
+        self.wait_event(events, TickEvent::ApproachDone).await?;
+        say(&format!(
+            "mission {} ({:.0} s, case {})",
+            mission.name, mission.duration_s, self.cfg.case
+        ));
+        self.set_phase(Phase::Mission {
+            placed: placed.clone(),
+            t0: Instant::now(),
+        });
+        self.wait_event(events, TickEvent::MissionDone).await?;
+        say("mission complete");
+        let action = match mission.end {
+            MissionEnd::Land => StopAction::Land,
+            MissionEnd::Hold => StopAction::Hold,
+        };
+        self.set_phase(Phase::Zero { guarded: true });
+        self.stop(action).await.map_err(Interrupt::Error)?;
+        Ok(())
+    }
+
+    /// Hand over to HOLD or LAND (setpoints stop; no mode guard any more);
+    /// after LAND wait for touchdown and disarm.
+    async fn stop(&self, action: StopAction) -> Result<(), BackendError> {
+        self.set_phase(Phase::Zero { guarded: false });
+        let mode = match action {
+            StopAction::Hold => Mode::Hold,
+            StopAction::Land => Mode::Land,
+        };
+        let s = self.vehicle.set_mode(mode).await?;
+        self.set_phase(Phase::Silent { guarded: false });
+        (self.say)(&format!("mode {}", self.vehicle.mode_name(&s)));
+        if action == StopAction::Hold {
+            return Ok(());
+        }
+        let landed = self
+            .vehicle
+            .client
+            .wait_status(Some(Duration::from_secs_f64(self.cfg.flight.landing_timeout_s)), "touchdown", |s| {
+                s.on_ground() || !s.armed
+            })
+            .await?;
+        (self.say)("landed");
+        if landed.armed && self.cfg.flight.disarm_on_ground {
+            match self.vehicle.disarm().await {
+                Ok(()) => (self.say)("disarmed"),
+                // It may have disarmed itself meanwhile (PX4 COM_DISARM_LAND).
+                Err(e) if !self.vehicle.client.status().borrow().armed => tracing::debug!(error = %e, "disarm raced the autopilot's own"),
+                Err(e) => return Err(e),
+            }
+        } else if !landed.armed {
+            (self.say)("disarmed by the autopilot");
+        }
+        Ok(())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn schedule_steps_at_the_rate_whatever_the_stream_rate() {
+        let t0 = Instant::now();
+        let ms = |x: u64| t0 + Duration::from_millis(x);
+        // 50 Hz stream, 30 Hz control: about 30 steps a second.
+        let mut s = Schedule::new(30.0, t0);
+        let steps = (0..500u64).filter(|k| s.on_state(ms(k * 20))).count();
+        assert!((295..=305).contains(&steps), "{steps}");
+        // Equal rates: every state steps.
+        let mut s = Schedule::new(30.0, t0);
+        let steps = (0..300u64).filter(|k| s.on_state(t0 + Duration::from_micros(k * 33_333))).count();
+        assert_eq!(steps, 300);
+        // No stream: the timer fires half a period after the due time.
+        let mut s = Schedule::new(50.0, t0);
+        assert!(s.on_state(t0));
+        assert_eq!(s.deadline(), ms(30));
+        s.on_timer(ms(30));
+        assert_eq!(s.deadline(), ms(50));
+        // After a long gap the grid restarts instead of bursting.
+        let mut s = Schedule::new(50.0, t0);
+        assert!(s.on_state(ms(5000)));
+        assert!(!s.on_state(ms(5001)));
+    }
+
+    fn fence() -> Geofence {
+        Geofence {
+            min: [-1.0, -1.0, 0.0],
+            max: [1.0, 1.0, 2.0],
+            lookahead_s: 0.5,
+        }
+    }
+
+    #[test]
+    fn geofence_keeps_the_prediction_inside_and_pushes_back_from_outside() {
+        let f = fence();
+        // Inside, slow: untouched.
+        let mut v = Vec4::new(0.5, -0.5, 0.2, 0.3);
+        assert!(!geofence_clamp(&f, &Vec4::new(0.0, 0.0, 1.0, 0.0), &mut v));
+        // Heading for the wall: clamped so p + v L lands on it.
+        let p = Vec4::new(0.8, 0.0, 1.0, 0.0);
+        let mut v = Vec4::new(3.0, 0.0, 0.0, 0.3);
+        assert!(geofence_clamp(&f, &p, &mut v));
+        assert!((p[0] + v[0] * 0.5 - 1.0).abs() < 1e-12);
+        assert_eq!(v[3], 0.3, "yaw rate is not fenced");
+        // Outside: the velocity points back in.
+        let p = Vec4::new(1.5, -2.0, 2.5, 0.0);
+        let mut v = Vec4::new(1.0, -1.0, 1.0, 0.0);
+        geofence_clamp(&f, &p, &mut v);
+        assert!(v[0] < 0.0 && v[1] > 0.0 && v[2] < 0.0, "{v}");
+        // Property: for any p inside and any v, the prediction stays inside.
+        let mut x: u64 = 7;
+        let mut r = || {
+            x ^= x << 13;
+            x ^= x >> 7;
+            x ^= x << 17;
+            (x % 10_000) as f64 / 10_000.0
+        };
+        for _ in 0..10_000 {
+            let p = Vec4::new(r() * 2.0 - 1.0, r() * 2.0 - 1.0, r() * 2.0, 0.0);
+            let mut v = Vec4::new(r() * 20.0 - 10.0, r() * 20.0 - 10.0, r() * 20.0 - 10.0, 0.0);
+            geofence_clamp(&f, &p, &mut v);
+            for i in 0..3 {
+                let q = p[i] + v[i] * 0.5;
+                assert!(q >= f.min[i] - 1e-9 && q <= f.max[i] + 1e-9);
+            }
+        }
+    }
+
+    #[test]
+    fn setpoint_fields_go_through_the_frame_module() {
+        // Facing north (psi = pi/2), forward 1 m/s, left 0.5, up 0.2, CCW yaw 0.1.
+        let v = Vec4::new(1.0, 0.5, 0.2, 0.1);
+        let psi = std::f64::consts::FRAC_PI_2;
+        let (ned, yr) = setpoint_fields(SetpointFrame::LocalNed, &v, psi);
+        // Forward = north, left = west (-east), up = -down; CCW = negative NED rate.
+        assert!((ned[0] - 1.0).abs() < 1e-12 && (ned[1] + 0.5).abs() < 1e-12 && (ned[2] + 0.2).abs() < 1e-12);
+        assert!((yr + 0.1).abs() < 1e-12);
+        let (frd, yr) = setpoint_fields(SetpointFrame::BodyNed, &v, psi);
+        assert_eq!(frd, [1.0, -0.5, -0.2]);
+        assert!((yr + 0.1).abs() < 1e-12);
+    }
+
+    #[test]
+    fn xi_json_round_trips() {
+        let dir = tempfile::tempdir().unwrap();
+        let p = dir.path().join("xi.json");
+        let xi = [0.1, 0.2, 0.3, 0.4, 0.5, 0.6, 0.7, 0.8];
+        write_xi(&p, &xi).unwrap();
+        assert_eq!(read_xi(&p).unwrap(), xi);
+        let text = std::fs::read_to_string(&p).unwrap();
+        assert!(text.starts_with("{\"xi\":["), "{text}");
+        std::fs::write(&p, "{\"xi\": [1, 2]}").unwrap();
+        assert!(read_xi(&p).is_err());
+    }
+}

@@ -1,8 +1,212 @@
-//! `quadapt fly` (work in progress).
+//! `quadapt fly`: the companion-computer bridge.
+
+use crate::companion_config::{embedded as cfg_embedded, CompanionConfig};
+use crate::control::ControllerCase;
+use crate::link::LinkUrl;
+use crate::mission::{embedded as mission_embedded, Mission};
+use crate::runtime::{read_xi, Bridge, FlightOptions, FlightReport, Outcome};
+use anyhow::{bail, Context};
+use std::path::{Path, PathBuf};
+use std::sync::Arc;
+use std::time::Instant;
 
 #[derive(Debug, clap::Args)]
-pub struct FlyArgs {}
+pub struct FlyArgs {
+    /// Bridge configuration (TOML), e.g. config/px4-sitl.toml.
+    #[arg(long)]
+    pub config: PathBuf,
+    /// Mission file (TOML); default the paper's figure-eight (config/missions/figure8.toml).
+    #[arg(long)]
+    pub mission: Option<PathBuf>,
+    /// Connection URL, overriding the config's `connection.url`.
+    #[arg(long)]
+    pub connect: Option<String>,
+    /// Run directory for log.csv, summary.json, flight.tlog, xi.json (default runs/fly-<time>/).
+    #[arg(long)]
+    pub out: Option<PathBuf>,
+    /// Mission duration in seconds, overriding the mission file.
+    #[arg(long)]
+    pub duration: Option<f64>,
+    /// Angular rate of a figure-eight or circle mission (rad/s).
+    #[arg(long)]
+    pub omega: Option<f64>,
+    /// Controller case, overriding the config: kinematic | fixed | adaptive | identified.
+    #[arg(long)]
+    pub case: Option<String>,
+    /// Start xi_hat from a previous flight's xi.json.
+    #[arg(long)]
+    pub xi_init: Option<PathBuf>,
+    /// Print summary.json to stdout.
+    #[arg(long)]
+    pub json: bool,
+}
 
-pub fn run(_args: FlyArgs) -> anyhow::Result<()> {
-    anyhow::bail!("`quadapt fly` is not built yet")
+/// A shipped config or mission when `path` does not exist but names one.
+fn read_or_embedded(path: &Path, shipped: &[(&str, &'static str)]) -> anyhow::Result<String> {
+    if !path.exists() {
+        if let Some(name) = path.file_name().and_then(|n| n.to_str()) {
+            if let Some((_, text)) = shipped.iter().find(|(n, _)| *n == name) {
+                return Ok(text.to_string());
+            }
+        }
+    }
+    std::fs::read_to_string(path).with_context(|| format!("cannot read {}", path.display()))
+}
+
+pub fn load_config(path: &Path) -> anyhow::Result<CompanionConfig> {
+    let text = read_or_embedded(
+        path,
+        &[
+            ("px4-sitl.toml", cfg_embedded::PX4_SITL),
+            ("px4-serial.toml", cfg_embedded::PX4_SERIAL),
+            ("ardupilot-sitl.toml", cfg_embedded::ARDUPILOT_SITL),
+        ],
+    )?;
+    Ok(CompanionConfig::parse(&text, path)?)
+}
+
+pub fn load_mission(path: &Path) -> anyhow::Result<Mission> {
+    let text = read_or_embedded(path, &[("figure8.toml", mission_embedded::FIGURE8)])?;
+    Ok(Mission::parse(&text, path)?)
+}
+
+/// `YYYYMMDD-HHMMSS` (UTC) for default run directory names.
+pub fn timestamp() -> String {
+    let secs = std::time::SystemTime::now()
+        .duration_since(std::time::UNIX_EPOCH)
+        .map(|d| d.as_secs())
+        .unwrap_or(0) as i64;
+    let (days, rem) = (secs.div_euclid(86_400), secs.rem_euclid(86_400));
+    // Civil date from days since 1970-01-01 (H. Hinnant's algorithm).
+    let z = days + 719_468;
+    let era = z.div_euclid(146_097);
+    let doe = z - era * 146_097;
+    let yoe = (doe - doe / 1460 + doe / 36_524 - doe / 146_096) / 365;
+    let doy = doe - (365 * yoe + yoe / 4 - yoe / 100);
+    let mp = (5 * doy + 2) / 153;
+    let d = doy - (153 * mp + 2) / 5 + 1;
+    let m = if mp < 10 { mp + 3 } else { mp - 9 };
+    let y = yoe + era * 400 + if m <= 2 { 1 } else { 0 };
+    format!("{y:04}{m:02}{d:02}-{:02}{:02}{:02}", rem / 3600, rem / 60 % 60, rem % 60)
+}
+
+/// Status lines on stderr with the time since start.
+pub fn status_printer() -> crate::runtime::SayFn {
+    let t0 = Instant::now();
+    Arc::new(move |s: &str| eprintln!("[{:6.1} s] {s}", t0.elapsed().as_secs_f64()))
+}
+
+/// Apply the command-line overrides shared by `fly` and `demo`.
+pub fn apply_overrides(
+    mut cfg: CompanionConfig,
+    mut mission: Mission,
+    case: Option<&str>,
+    duration: Option<f64>,
+    omega: Option<f64>,
+    xi_init: Option<&Path>,
+) -> anyhow::Result<(CompanionConfig, Mission)> {
+    if let Some(c) = case {
+        let case = ControllerCase::parse(c).with_context(|| format!("--case {c:?}: use kinematic, fixed, adaptive or identified"))?;
+        cfg = cfg
+            .with_case(case)
+            .map_err(|e| anyhow::anyhow!("--case: {} = {}: {}", e.key, e.value, e.reason))?;
+    }
+    if let Some(d) = duration {
+        if !(d.is_finite() && d > 0.0 && d <= crate::mission::MAX_DURATION_S) {
+            bail!("--duration {d}: must be in (0, 3600] s");
+        }
+        mission.duration_s = d;
+    }
+    if let Some(w) = omega {
+        mission = mission
+            .with_omega(w)
+            .map_err(|e| anyhow::anyhow!("{} = {}: {}", e.key, e.value, e.reason))?;
+    }
+    if let Some(p) = xi_init {
+        let xi = read_xi(p).with_context(|| format!("--xi-init {}", p.display()))?;
+        cfg = cfg
+            .with_xi_init(xi)
+            .map_err(|e| anyhow::anyhow!("{} = {}: {}", e.key, e.value, e.reason))?;
+    }
+    Ok((cfg, mission))
+}
+
+/// One line per number of the flight's summary.
+pub fn print_report(r: &FlightReport) {
+    let s = &r.summary;
+    eprintln!(
+        "{}: {:.1} s flown, rms {:.3} m, rms_last60 {:.3} m, max {:.3} m, IAE {:.2}; latency p50 {:.0} us p99 {:.0} us; {} setpoints, {} states; failsafes: {}",
+        s.name,
+        s.duration_s,
+        s.rms,
+        s.rms_last60,
+        s.max,
+        s.iae,
+        s.loop_latency_us.p50,
+        s.loop_latency_us.p99,
+        s.setpoints_sent,
+        s.states_received,
+        if s.failsafes.is_empty() { "none".to_string() } else { s.failsafes.join("; ") }
+    );
+    eprintln!("logs in {}", r.out_dir.display());
+}
+
+pub fn run(args: FlyArgs) -> anyhow::Result<()> {
+    let mut cfg = load_config(&args.config)?;
+    if let Some(url) = &args.connect {
+        cfg = cfg.with_url(LinkUrl::parse(url)?);
+    }
+    let mission_path = args
+        .mission
+        .clone()
+        .unwrap_or_else(|| PathBuf::from("config/missions/figure8.toml"));
+    let mission = load_mission(&mission_path)?;
+    let (cfg, mission) = apply_overrides(
+        cfg,
+        mission,
+        args.case.as_deref(),
+        args.duration,
+        args.omega,
+        args.xi_init.as_deref(),
+    )?;
+    let out = args
+        .out
+        .clone()
+        .unwrap_or_else(|| PathBuf::from(format!("runs/fly-{}", timestamp())));
+    let rt = tokio::runtime::Builder::new_multi_thread()
+        .worker_threads(2)
+        .enable_all()
+        .build()
+        .context("cannot start the tokio runtime")?;
+    let say = status_printer();
+    let report = rt.block_on(async {
+        let bridge = Bridge::connect(cfg, &out).await?;
+        if let Some(a) = bridge.local_addr() {
+            say(&format!("link bound on {a}"));
+        }
+        bridge
+            .fly(
+                mission,
+                FlightOptions {
+                    xi_true: None,
+                    handle_signals: true,
+                    say: Some(say.clone()),
+                },
+            )
+            .await
+    })?;
+    if args.json {
+        println!(
+            "{}",
+            crate::log::Summary {
+                runs: vec![report.summary.clone()]
+            }
+            .to_json()
+        );
+    }
+    print_report(&report);
+    match &report.outcome {
+        Outcome::Completed => Ok(()),
+        Outcome::Aborted(why) => bail!("flight aborted: {why} (logs in {})", report.out_dir.display()),
+    }
 }

@@ -1,1 +1,786 @@
 //! Links to the autopilot chosen by URL (UDP, TCP, serial).
+//!
+//! A link owns its socket or device. Received bytes are framed by our codec
+//! (`codec::mavlink`) in the link's own task or thread and handed, with
+//! their arrival instant, to a handler the caller provides; nothing queues
+//! between the socket and the handler, so the arrival time is the time the
+//! bytes left the kernel. Sending never waits: UDP writes with `try_send_to`
+//! straight from the caller; byte streams (TCP, serial) hand the frame to
+//! a writer through an unbounded channel.
+//!
+//! URL forms (MAVLink tooling and MAVSDK): `udpin:HOST:PORT`, `udpout:HOST:PORT`,
+//! `tcpin:HOST:PORT`, `tcpout:HOST:PORT`, `serial:/dev/ttyACM0:921600`, and the
+//! same with `://`; MAVSDK's `udp://[HOST]:PORT` (listen), `tcp://HOST:PORT`
+//! (connect) and `serial:///dev/ttyACM0:921600`.
+
+use crate::codec::mavlink::{decode_datagram, Frame, FrameDecoder};
+use std::net::{SocketAddr, ToSocketAddrs};
+use std::sync::atomic::{AtomicU64, Ordering};
+use std::sync::{Arc, Mutex, RwLock};
+use std::time::{Duration, Instant};
+use tokio::io::{AsyncReadExt, AsyncWriteExt};
+use tokio::net::{TcpListener, TcpStream, UdpSocket};
+use tokio::sync::mpsc;
+
+/// Why a link cannot be opened or used.
+#[derive(Debug, thiserror::Error)]
+pub enum LinkError {
+    #[error("connection URL {url:?}: {reason}")]
+    Url { url: String, reason: String },
+    #[error("{what}: {source}")]
+    Io {
+        what: String,
+        #[source]
+        source: std::io::Error,
+    },
+    #[error("link closed")]
+    Closed,
+}
+
+/// A parsed connection URL.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub enum LinkUrl {
+    /// Listen on a UDP address; replies go to the last sender.
+    UdpIn(SocketAddr),
+    /// Send to a UDP address from an ephemeral port.
+    UdpOut(SocketAddr),
+    /// Accept one TCP client at a time.
+    TcpIn(SocketAddr),
+    /// Connect to a TCP server (reconnects when it goes away).
+    TcpOut(SocketAddr),
+    /// A serial device (reopened when it disappears, as a USB autopilot does on reboot).
+    Serial { path: String, baud: u32 },
+}
+
+/// Default baud rate when a serial URL does not give one (MAVLink telemetry radios).
+pub const DEFAULT_BAUD: u32 = 57_600;
+
+impl std::fmt::Display for LinkUrl {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        match self {
+            LinkUrl::UdpIn(a) => write!(f, "udpin:{a}"),
+            LinkUrl::UdpOut(a) => write!(f, "udpout:{a}"),
+            LinkUrl::TcpIn(a) => write!(f, "tcpin:{a}"),
+            LinkUrl::TcpOut(a) => write!(f, "tcpout:{a}"),
+            LinkUrl::Serial { path, baud } => write!(f, "serial:{path}:{baud}"),
+        }
+    }
+}
+
+impl std::str::FromStr for LinkUrl {
+    type Err = LinkError;
+    fn from_str(s: &str) -> Result<LinkUrl, LinkError> {
+        LinkUrl::parse(s)
+    }
+}
+
+fn url_err(url: &str, reason: impl Into<String>) -> LinkError {
+    LinkError::Url {
+        url: url.to_string(),
+        reason: reason.into(),
+    }
+}
+
+/// `HOST:PORT` to an address; an empty host means every interface when
+/// listening and is refused when connecting.
+fn host_port(url: &str, rest: &str, listen: bool) -> Result<SocketAddr, LinkError> {
+    let (host, port) = rest.rsplit_once(':').ok_or_else(|| url_err(url, "expected HOST:PORT"))?;
+    let port: u16 = port
+        .parse()
+        .map_err(|_| url_err(url, format!("port {port:?} is not a number in 0..65535")))?;
+    let host = host.trim_start_matches('[').trim_end_matches(']');
+    let host = match host {
+        "" if listen => "0.0.0.0",
+        "" => return Err(url_err(url, "a host is needed to connect or send")),
+        h => h,
+    };
+    (host, port)
+        .to_socket_addrs()
+        .map_err(|e| url_err(url, format!("cannot resolve {host:?}: {e}")))?
+        .next()
+        .ok_or_else(|| url_err(url, format!("{host:?} resolves to no address")))
+}
+
+impl LinkUrl {
+    /// Parse a connection URL (see the module documentation for the forms).
+    pub fn parse(url: &str) -> Result<LinkUrl, LinkError> {
+        let url = url.trim();
+        let (scheme, rest) = url
+            .split_once(':')
+            .ok_or_else(|| url_err(url, "expected SCHEME:ADDRESS (udpin:, udpout:, tcpin:, tcpout:, serial:)"))?;
+        let rest = rest.strip_prefix("//").unwrap_or(rest);
+        match scheme {
+            // MAVSDK's `udp://` listens, like `udpin`.
+            "udpin" | "udp" => Ok(LinkUrl::UdpIn(host_port(url, rest, true)?)),
+            "udpout" => Ok(LinkUrl::UdpOut(host_port(url, rest, false)?)),
+            "tcpin" => Ok(LinkUrl::TcpIn(host_port(url, rest, true)?)),
+            // MAVSDK's `tcp://` connects, like `tcpout`.
+            "tcpout" | "tcp" => Ok(LinkUrl::TcpOut(host_port(url, rest, false)?)),
+            "serial" => {
+                let (path, baud) = match rest.rsplit_once(':') {
+                    Some((p, b)) if !b.is_empty() && b.bytes().all(|c| c.is_ascii_digit()) => {
+                        let baud: u32 = b.parse().map_err(|_| url_err(url, format!("baud {b:?} is too large")))?;
+                        (p, baud)
+                    }
+                    _ => (rest, DEFAULT_BAUD),
+                };
+                if path.is_empty() {
+                    return Err(url_err(url, "expected serial:DEVICE[:BAUD]"));
+                }
+                if baud == 0 {
+                    return Err(url_err(url, "baud must be > 0"));
+                }
+                Ok(LinkUrl::Serial {
+                    path: path.to_string(),
+                    baud,
+                })
+            }
+            other => Err(url_err(
+                url,
+                format!("unknown scheme {other:?}: use udpin, udpout, tcpin, tcpout or serial"),
+            )),
+        }
+    }
+}
+
+/// Counters of one link (all monotonic).
+#[derive(Debug, Default)]
+pub struct LinkStats {
+    pub rx_bytes: AtomicU64,
+    pub rx_frames: AtomicU64,
+    pub rx_errors: AtomicU64,
+    pub tx_frames: AtomicU64,
+    /// Frames not sent: socket full, no peer yet, or stream link down.
+    pub tx_dropped: AtomicU64,
+    pub tx_errors: AtomicU64,
+    /// Times a stream link was (re)established.
+    pub connects: AtomicU64,
+}
+
+/// A snapshot of [`LinkStats`].
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, serde::Serialize)]
+pub struct LinkCounters {
+    pub rx_bytes: u64,
+    pub rx_frames: u64,
+    pub rx_errors: u64,
+    pub tx_frames: u64,
+    pub tx_dropped: u64,
+    pub tx_errors: u64,
+    pub connects: u64,
+}
+
+impl LinkStats {
+    pub fn snapshot(&self) -> LinkCounters {
+        let g = |a: &AtomicU64| a.load(Ordering::Relaxed);
+        LinkCounters {
+            rx_bytes: g(&self.rx_bytes),
+            rx_frames: g(&self.rx_frames),
+            rx_errors: g(&self.rx_errors),
+            tx_frames: g(&self.tx_frames),
+            tx_dropped: g(&self.tx_dropped),
+            tx_errors: g(&self.tx_errors),
+            connects: g(&self.connects),
+        }
+    }
+}
+
+/// What became of one frame handed to [`LinkTx::send`].
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Sent {
+    /// Written to the socket (UDP) or queued for the writer (streams).
+    Written,
+    /// Not sent, and not an error: no peer yet (`udpin` before the first
+    /// datagram), the socket buffer is full, or the stream is reconnecting.
+    Dropped,
+}
+
+/// Called with every checked frame and the instant its bytes were read.
+pub type FrameHandler = Box<dyn FnMut(Frame, Instant) + Send + 'static>;
+
+#[derive(Debug)]
+enum TxPath {
+    Udp {
+        socket: Arc<UdpSocket>,
+        peer: Arc<RwLock<Option<SocketAddr>>>,
+    },
+    Stream {
+        queue: mpsc::UnboundedSender<Vec<u8>>,
+        up: Arc<std::sync::atomic::AtomicBool>,
+    },
+}
+
+/// The sending side of a link: cheap to clone, never blocks.
+#[derive(Debug, Clone)]
+pub struct LinkTx {
+    path: Arc<TxPath>,
+    stats: Arc<LinkStats>,
+}
+
+impl LinkTx {
+    /// Send one frame without waiting. An I/O error of the socket is
+    /// returned (and counted); a frame that cannot go out for a transient
+    /// reason is reported as [`Sent::Dropped`] (and counted).
+    pub fn send(&self, frame: &[u8]) -> Result<Sent, LinkError> {
+        match &*self.path {
+            TxPath::Udp { socket, peer } => {
+                let to = *peer.read().unwrap_or_else(|p| p.into_inner());
+                let Some(to) = to else {
+                    self.stats.tx_dropped.fetch_add(1, Ordering::Relaxed);
+                    return Ok(Sent::Dropped);
+                };
+                match socket.try_send_to(frame, to) {
+                    Ok(_) => {
+                        self.stats.tx_frames.fetch_add(1, Ordering::Relaxed);
+                        Ok(Sent::Written)
+                    }
+                    Err(e) if e.kind() == std::io::ErrorKind::WouldBlock => {
+                        self.stats.tx_dropped.fetch_add(1, Ordering::Relaxed);
+                        Ok(Sent::Dropped)
+                    }
+                    Err(source) => {
+                        self.stats.tx_errors.fetch_add(1, Ordering::Relaxed);
+                        Err(LinkError::Io {
+                            what: format!("send to {to}"),
+                            source,
+                        })
+                    }
+                }
+            }
+            TxPath::Stream { queue, up } => {
+                // While the stream is down, old setpoints must not pile up
+                // and burst out on reconnect: drop them here.
+                if !up.load(Ordering::Acquire) {
+                    self.stats.tx_dropped.fetch_add(1, Ordering::Relaxed);
+                    return Ok(Sent::Dropped);
+                }
+                queue.send(frame.to_vec()).map_err(|_| LinkError::Closed)?;
+                self.stats.tx_frames.fetch_add(1, Ordering::Relaxed);
+                Ok(Sent::Written)
+            }
+        }
+    }
+}
+
+/// An open link: its sender, counters and background tasks.
+pub struct Link {
+    tx: LinkTx,
+    stats: Arc<LinkStats>,
+    local_addr: Option<SocketAddr>,
+    tasks: Vec<tokio::task::JoinHandle<()>>,
+    stop: Arc<std::sync::atomic::AtomicBool>,
+    url: LinkUrl,
+}
+
+impl std::fmt::Debug for Link {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("Link")
+            .field("url", &self.url)
+            .field("local_addr", &self.local_addr)
+            .finish()
+    }
+}
+
+impl Drop for Link {
+    fn drop(&mut self) {
+        self.stop.store(true, Ordering::Release);
+        for t in &self.tasks {
+            t.abort();
+        }
+    }
+}
+
+const RECONNECT: Duration = Duration::from_millis(500);
+
+impl Link {
+    /// Open the link and start receiving; must be called inside a tokio runtime.
+    pub async fn open(url: &LinkUrl, handler: FrameHandler) -> Result<Link, LinkError> {
+        let stats = Arc::new(LinkStats::default());
+        let stop = Arc::new(std::sync::atomic::AtomicBool::new(false));
+        let io = |what: String| move |source| LinkError::Io { what, source };
+        match url {
+            LinkUrl::UdpIn(addr) | LinkUrl::UdpOut(addr) => {
+                let listen = matches!(url, LinkUrl::UdpIn(_));
+                let bind = if listen {
+                    *addr
+                } else if addr.ip().is_loopback() {
+                    SocketAddr::new(addr.ip(), 0)
+                } else if addr.is_ipv4() {
+                    "0.0.0.0:0".parse().expect("literal address")
+                } else {
+                    "[::]:0".parse().expect("literal address")
+                };
+                let socket = Arc::new(UdpSocket::bind(bind).await.map_err(io(format!("bind UDP {bind}")))?);
+                let local = socket.local_addr().map_err(io("UDP local address".into()))?;
+                let peer = Arc::new(RwLock::new(if listen { None } else { Some(*addr) }));
+                let task = tokio::spawn(udp_receive(socket.clone(), peer.clone(), listen, handler, stats.clone()));
+                Ok(Link {
+                    tx: LinkTx {
+                        path: Arc::new(TxPath::Udp { socket, peer }),
+                        stats: stats.clone(),
+                    },
+                    stats,
+                    local_addr: Some(local),
+                    tasks: vec![task],
+                    stop,
+                    url: url.clone(),
+                })
+            }
+            LinkUrl::TcpIn(addr) | LinkUrl::TcpOut(addr) => {
+                let (queue, rx) = mpsc::unbounded_channel();
+                let up = Arc::new(std::sync::atomic::AtomicBool::new(false));
+                let (task, local) = if let LinkUrl::TcpIn(_) = url {
+                    let listener = TcpListener::bind(addr).await.map_err(io(format!("listen TCP {addr}")))?;
+                    let local = listener.local_addr().map_err(io("TCP local address".into()))?;
+                    let t = tokio::spawn(tcp_serve(listener, rx, up.clone(), handler, stats.clone()));
+                    (t, Some(local))
+                } else {
+                    let t = tokio::spawn(tcp_connect(*addr, rx, up.clone(), handler, stats.clone()));
+                    (t, None)
+                };
+                Ok(Link {
+                    tx: LinkTx {
+                        path: Arc::new(TxPath::Stream { queue, up }),
+                        stats: stats.clone(),
+                    },
+                    stats,
+                    local_addr: local,
+                    tasks: vec![task],
+                    stop,
+                    url: url.clone(),
+                })
+            }
+            LinkUrl::Serial { path, baud } => {
+                let (queue, rx) = mpsc::unbounded_channel();
+                let up = Arc::new(std::sync::atomic::AtomicBool::new(false));
+                serial_threads(path.clone(), *baud, rx, up.clone(), handler, stats.clone(), stop.clone())?;
+                Ok(Link {
+                    tx: LinkTx {
+                        path: Arc::new(TxPath::Stream { queue, up }),
+                        stats: stats.clone(),
+                    },
+                    stats,
+                    local_addr: None,
+                    tasks: Vec::new(),
+                    stop,
+                    url: url.clone(),
+                })
+            }
+        }
+    }
+
+    pub fn tx(&self) -> LinkTx {
+        self.tx.clone()
+    }
+
+    pub fn stats(&self) -> LinkCounters {
+        self.stats.snapshot()
+    }
+
+    /// Bound address of a UDP socket or TCP listener.
+    pub fn local_addr(&self) -> Option<SocketAddr> {
+        self.local_addr
+    }
+
+    pub fn url(&self) -> &LinkUrl {
+        &self.url
+    }
+}
+
+async fn udp_receive(
+    socket: Arc<UdpSocket>,
+    peer: Arc<RwLock<Option<SocketAddr>>>,
+    listen: bool,
+    mut handler: FrameHandler,
+    stats: Arc<LinkStats>,
+) {
+    let mut buf = vec![0u8; 65_536];
+    let mut decoder = FrameDecoder::new();
+    let mut frames = Vec::new();
+    loop {
+        match socket.recv_from(&mut buf).await {
+            Ok((n, from)) => {
+                let at = Instant::now();
+                stats.rx_bytes.fetch_add(n as u64, Ordering::Relaxed);
+                if listen {
+                    // udpin semantics: reply to the last sender.
+                    let known = *peer.read().unwrap_or_else(|p| p.into_inner());
+                    if known != Some(from) {
+                        if known.is_some() {
+                            tracing::info!(%from, "UDP peer changed");
+                        }
+                        *peer.write().unwrap_or_else(|p| p.into_inner()) = Some(from);
+                    }
+                }
+                decode_datagram(&mut decoder, &buf[..n], &mut frames);
+                for f in frames.drain(..) {
+                    stats.rx_frames.fetch_add(1, Ordering::Relaxed);
+                    handler(f, at);
+                }
+            }
+            Err(e) => {
+                // Not fatal (e.g. ICMP port unreachable reported on Windows,
+                // or a transient ENOBUFS); reported, counted, and retried.
+                stats.rx_errors.fetch_add(1, Ordering::Relaxed);
+                tracing::warn!(error = %e, "UDP receive failed");
+                tokio::time::sleep(Duration::from_millis(20)).await;
+            }
+        }
+    }
+}
+
+/// Serve one connected byte stream until it fails: frames in to the
+/// handler, queued frames out.
+async fn stream_session(
+    stream: TcpStream,
+    queue: &mut mpsc::UnboundedReceiver<Vec<u8>>,
+    up: &std::sync::atomic::AtomicBool,
+    handler: &mut FrameHandler,
+    stats: &LinkStats,
+) -> std::io::Result<()> {
+    stream.set_nodelay(true)?;
+    let (mut rd, mut wr) = stream.into_split();
+    let mut decoder = FrameDecoder::new();
+    let mut buf = vec![0u8; 4096];
+    // Anything queued before this connection is stale.
+    while queue.try_recv().is_ok() {
+        stats.tx_dropped.fetch_add(1, Ordering::Relaxed);
+    }
+    up.store(true, Ordering::Release);
+    stats.connects.fetch_add(1, Ordering::Relaxed);
+    loop {
+        tokio::select! {
+            r = rd.read(&mut buf) => {
+                let n = r?;
+                if n == 0 {
+                    return Err(std::io::Error::new(std::io::ErrorKind::UnexpectedEof, "peer closed the connection"));
+                }
+                let at = Instant::now();
+                stats.rx_bytes.fetch_add(n as u64, Ordering::Relaxed);
+                decoder.push(&buf[..n]);
+                while let Some(f) = decoder.next_frame() {
+                    stats.rx_frames.fetch_add(1, Ordering::Relaxed);
+                    handler(f, at);
+                }
+            }
+            msg = queue.recv() => {
+                match msg {
+                    Some(bytes) => wr.write_all(&bytes).await?,
+                    None => return Ok(()),
+                }
+            }
+        }
+    }
+}
+
+async fn tcp_connect(
+    addr: SocketAddr,
+    mut queue: mpsc::UnboundedReceiver<Vec<u8>>,
+    up: Arc<std::sync::atomic::AtomicBool>,
+    mut handler: FrameHandler,
+    stats: Arc<LinkStats>,
+) {
+    let mut reported = false;
+    loop {
+        match TcpStream::connect(addr).await {
+            Ok(s) => {
+                tracing::info!(%addr, "TCP connected");
+                reported = false;
+                let r = stream_session(s, &mut queue, &up, &mut handler, &stats).await;
+                up.store(false, Ordering::Release);
+                match r {
+                    Ok(()) => return,
+                    Err(e) => {
+                        stats.rx_errors.fetch_add(1, Ordering::Relaxed);
+                        tracing::warn!(%addr, error = %e, "TCP link lost; reconnecting");
+                    }
+                }
+            }
+            Err(e) => {
+                if !reported {
+                    tracing::warn!(%addr, error = %e, "TCP connect failed; retrying every 0.5 s");
+                    reported = true;
+                }
+            }
+        }
+        tokio::time::sleep(RECONNECT).await;
+    }
+}
+
+async fn tcp_serve(
+    listener: TcpListener,
+    mut queue: mpsc::UnboundedReceiver<Vec<u8>>,
+    up: Arc<std::sync::atomic::AtomicBool>,
+    mut handler: FrameHandler,
+    stats: Arc<LinkStats>,
+) {
+    loop {
+        match listener.accept().await {
+            Ok((s, from)) => {
+                tracing::info!(%from, "TCP client connected");
+                let r = stream_session(s, &mut queue, &up, &mut handler, &stats).await;
+                up.store(false, Ordering::Release);
+                match r {
+                    Ok(()) => return,
+                    Err(e) => {
+                        stats.rx_errors.fetch_add(1, Ordering::Relaxed);
+                        tracing::warn!(%from, error = %e, "TCP client lost; waiting for the next");
+                    }
+                }
+            }
+            Err(e) => {
+                stats.rx_errors.fetch_add(1, Ordering::Relaxed);
+                tracing::warn!(error = %e, "TCP accept failed");
+                tokio::time::sleep(RECONNECT).await;
+            }
+        }
+    }
+}
+
+type SharedPort = Arc<Mutex<Option<Box<dyn serialport::SerialPort>>>>;
+
+/// Serial I/O on two plain threads (the `serialport` crate blocks): the
+/// reader owns (re)opening the device; the writer writes through a clone of
+/// the current handle. A device that disappears (USB autopilot rebooting)
+/// is reopened every 0.5 s until it returns.
+fn serial_threads(
+    path: String,
+    baud: u32,
+    mut queue: mpsc::UnboundedReceiver<Vec<u8>>,
+    up: Arc<std::sync::atomic::AtomicBool>,
+    mut handler: FrameHandler,
+    stats: Arc<LinkStats>,
+    stop: Arc<std::sync::atomic::AtomicBool>,
+) -> Result<(), LinkError> {
+    let writer_port: SharedPort = Arc::new(Mutex::new(None));
+    let wp = writer_port.clone();
+    let wstats = stats.clone();
+    let wup = up.clone();
+    std::thread::Builder::new()
+        .name("serial-tx".into())
+        .spawn(move || {
+            while let Some(bytes) = queue.blocking_recv() {
+                let mut guard = wp.lock().unwrap_or_else(|p| p.into_inner());
+                let Some(port) = guard.as_mut() else {
+                    wstats.tx_dropped.fetch_add(1, Ordering::Relaxed);
+                    continue;
+                };
+                if let Err(e) = std::io::Write::write_all(port, &bytes) {
+                    wstats.tx_errors.fetch_add(1, Ordering::Relaxed);
+                    tracing::warn!(error = %e, "serial write failed; waiting for the device");
+                    *guard = None;
+                    wup.store(false, Ordering::Release);
+                }
+            }
+        })
+        .map_err(|source| LinkError::Io {
+            what: "spawn serial writer".into(),
+            source,
+        })?;
+    std::thread::Builder::new()
+        .name("serial-rx".into())
+        .spawn(move || {
+            let mut reported = false;
+            let mut buf = vec![0u8; 4096];
+            while !stop.load(Ordering::Acquire) {
+                let opened = serialport::new(&path, baud)
+                    .timeout(Duration::from_millis(100))
+                    .open()
+                    .and_then(|p| p.try_clone().map(|w| (p, w)));
+                let (mut port, wport) = match opened {
+                    Ok(p) => p,
+                    Err(e) => {
+                        if !reported {
+                            tracing::warn!(%path, error = %e, "cannot open serial device; retrying every 0.5 s");
+                            reported = true;
+                        }
+                        std::thread::sleep(RECONNECT);
+                        continue;
+                    }
+                };
+                reported = false;
+                tracing::info!(%path, baud, "serial device open");
+                *writer_port.lock().unwrap_or_else(|p| p.into_inner()) = Some(wport);
+                up.store(true, Ordering::Release);
+                stats.connects.fetch_add(1, Ordering::Relaxed);
+                let mut decoder = FrameDecoder::new();
+                while !stop.load(Ordering::Acquire) {
+                    match port.read(&mut buf) {
+                        Ok(0) => {
+                            tracing::warn!(%path, "serial device closed; reopening");
+                            break;
+                        }
+                        Ok(n) => {
+                            let at = Instant::now();
+                            stats.rx_bytes.fetch_add(n as u64, Ordering::Relaxed);
+                            decoder.push(&buf[..n]);
+                            while let Some(f) = decoder.next_frame() {
+                                stats.rx_frames.fetch_add(1, Ordering::Relaxed);
+                                handler(f, at);
+                            }
+                        }
+                        Err(e) if e.kind() == std::io::ErrorKind::TimedOut => {}
+                        Err(e) if e.kind() == std::io::ErrorKind::Interrupted => {}
+                        Err(e) => {
+                            stats.rx_errors.fetch_add(1, Ordering::Relaxed);
+                            tracing::warn!(%path, error = %e, "serial read failed; reopening");
+                            break;
+                        }
+                    }
+                }
+                up.store(false, Ordering::Release);
+                *writer_port.lock().unwrap_or_else(|p| p.into_inner()) = None;
+                std::thread::sleep(RECONNECT);
+            }
+        })
+        .map_err(|source| LinkError::Io {
+            what: "spawn serial reader".into(),
+            source,
+        })?;
+    Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn parse(s: &str) -> LinkUrl {
+        LinkUrl::parse(s).unwrap_or_else(|e| panic!("{s}: {e}"))
+    }
+
+    #[test]
+    fn every_url_form_parses() {
+        let a: SocketAddr = "127.0.0.1:14540".parse().unwrap();
+        assert_eq!(parse("udpin:127.0.0.1:14540"), LinkUrl::UdpIn(a));
+        assert_eq!(parse("udpin://127.0.0.1:14540"), LinkUrl::UdpIn(a));
+        assert_eq!(parse("udp://:14540"), LinkUrl::UdpIn("0.0.0.0:14540".parse().unwrap()));
+        assert_eq!(parse("udpin::14540"), LinkUrl::UdpIn("0.0.0.0:14540".parse().unwrap()));
+        assert_eq!(parse("udpout:127.0.0.1:14540"), LinkUrl::UdpOut(a));
+        assert_eq!(parse("udpout://127.0.0.1:14540"), LinkUrl::UdpOut(a));
+        assert_eq!(parse("tcpin:127.0.0.1:14540"), LinkUrl::TcpIn(a));
+        assert_eq!(parse("tcpout:127.0.0.1:14540"), LinkUrl::TcpOut(a));
+        assert_eq!(parse("tcp://127.0.0.1:14540"), LinkUrl::TcpOut(a));
+        assert!(parse("udpout:localhost:14540").to_string().ends_with(":14540"));
+        assert_eq!(
+            parse("serial:/dev/ttyACM0:921600"),
+            LinkUrl::Serial {
+                path: "/dev/ttyACM0".into(),
+                baud: 921_600
+            }
+        );
+        assert_eq!(
+            parse("serial:///dev/ttyACM0:921600"),
+            LinkUrl::Serial {
+                path: "/dev/ttyACM0".into(),
+                baud: 921_600
+            }
+        );
+        assert_eq!(
+            parse("serial:/dev/ttyUSB0"),
+            LinkUrl::Serial {
+                path: "/dev/ttyUSB0".into(),
+                baud: DEFAULT_BAUD
+            }
+        );
+        // Display gives back a parseable URL.
+        for s in ["udpin:127.0.0.1:14540", "tcpout:127.0.0.1:5760", "serial:/dev/ttyACM0:921600"] {
+            assert_eq!(parse(&parse(s).to_string()), parse(s));
+        }
+    }
+
+    #[test]
+    fn bad_urls_are_refused_with_a_reason() {
+        for (s, why) in [
+            ("udpout::14540", "host"),
+            ("udpin:127.0.0.1", "HOST:PORT"),
+            ("udpin:127.0.0.1:99999", "port"),
+            ("http://x:1", "unknown scheme"),
+            ("14540", "SCHEME"),
+            ("serial:", "DEVICE"),
+            ("serial:/dev/x:0", "baud"),
+        ] {
+            let e = LinkUrl::parse(s).unwrap_err().to_string();
+            assert!(e.contains(why), "{s}: {e}");
+        }
+    }
+
+    fn heartbeat_bytes() -> Vec<u8> {
+        use ::mavlink::dialects::common::*;
+        crate::codec::mavlink::encode(
+            ::mavlink::MavlinkVersion::V2,
+            ::mavlink::MavHeader {
+                sequence: 0,
+                system_id: 1,
+                component_id: 1,
+            },
+            &MavMessage::HEARTBEAT(HEARTBEAT_DATA::default()),
+        )
+    }
+
+    fn collector() -> (FrameHandler, std::sync::mpsc::Receiver<Frame>) {
+        let (tx, rx) = std::sync::mpsc::channel();
+        (
+            Box::new(move |f, _| {
+                let _ = tx.send(f);
+            }),
+            rx,
+        )
+    }
+
+    #[tokio::test]
+    async fn udpin_replies_to_the_last_sender() {
+        let (h, _rx) = collector();
+        let link = Link::open(&parse("udpin:127.0.0.1:0"), h).await.unwrap();
+        let addr = link.local_addr().unwrap();
+        // Before any datagram, there is nobody to send to.
+        assert_eq!(link.tx().send(&heartbeat_bytes()).unwrap(), Sent::Dropped);
+        let peer = std::net::UdpSocket::bind("127.0.0.1:0").unwrap();
+        peer.set_read_timeout(Some(Duration::from_secs(2))).unwrap();
+        peer.send_to(&heartbeat_bytes(), addr).unwrap();
+        let t0 = Instant::now();
+        while link.stats().rx_frames == 0 {
+            assert!(t0.elapsed() < Duration::from_secs(2));
+            tokio::time::sleep(Duration::from_millis(5)).await;
+        }
+        assert_eq!(link.tx().send(&heartbeat_bytes()).unwrap(), Sent::Written);
+        let mut buf = [0u8; 512];
+        let (n, from) = peer.recv_from(&mut buf).unwrap();
+        assert_eq!(from, addr);
+        assert_eq!(&buf[..n], &heartbeat_bytes()[..]);
+    }
+
+    async fn next_frame(rx: &std::sync::mpsc::Receiver<Frame>) -> Frame {
+        let t0 = Instant::now();
+        loop {
+            if let Ok(f) = rx.try_recv() {
+                return f;
+            }
+            assert!(t0.elapsed() < Duration::from_secs(2), "no frame within 2 s");
+            tokio::time::sleep(Duration::from_millis(5)).await;
+        }
+    }
+
+    #[tokio::test]
+    async fn tcpout_reconnects_after_the_server_drops_it() {
+        let server = TcpListener::bind("127.0.0.1:0").await.unwrap();
+        let addr = server.local_addr().unwrap();
+        let (h, rx) = collector();
+        let link = Link::open(&LinkUrl::TcpOut(addr), h).await.unwrap();
+        for round in 0..2 {
+            let (mut s, _) = server.accept().await.unwrap();
+            s.write_all(&heartbeat_bytes()).await.unwrap();
+            let got = next_frame(&rx).await;
+            assert!(matches!(got.message, ::mavlink::dialects::common::MavMessage::HEARTBEAT(_)));
+            // And the other way.
+            let t0 = Instant::now();
+            while link.tx().send(&heartbeat_bytes()).unwrap() != Sent::Written {
+                assert!(t0.elapsed() < Duration::from_secs(2), "round {round}");
+                tokio::time::sleep(Duration::from_millis(5)).await;
+            }
+            let mut buf = vec![0u8; heartbeat_bytes().len()];
+            s.read_exact(&mut buf).await.unwrap();
+            assert_eq!(buf, heartbeat_bytes());
+            drop(s);
+        }
+        assert!(link.stats().connects >= 2);
+    }
+}
