@@ -1,8 +1,246 @@
-//! `quadapt demo` (work in progress).
+//! `quadapt demo`: the SITL vehicle and the bridge in one process, over real
+//! loopback UDP, flying the paper's figure-eight; live progress, a summary
+//! table (flight vs the offline simulation of the same profile), logs and plots.
+
+use super::fly::{apply_overrides, print_report, status_printer, timestamp};
+use super::sitl::VehicleArg;
+use crate::companion_config::{embedded, CompanionConfig};
+use crate::config::load_profile;
+use crate::link::LinkUrl;
+use crate::log::{read_csv, CsvLog, LogRow};
+use crate::mission::Mission;
+use crate::runtime::{Bridge, FlightOptions, FlightReport, Outcome, Progress};
+use crate::sim::{self, RunSpec};
+use crate::sitl::{self, Flavour, SitlOptions};
+use anyhow::{bail, Context};
+use std::io::{IsTerminal, Write};
+use std::path::{Path, PathBuf};
+use std::time::Duration;
 
 #[derive(Debug, clap::Args)]
-pub struct DemoArgs {}
+pub struct DemoArgs {
+    /// Length of the figure-eight (s).
+    #[arg(long, default_value_t = 60.0)]
+    pub duration: f64,
+    /// Angular rate of the figure-eight (rad/s).
+    #[arg(long, default_value_t = 1.0)]
+    pub omega: f64,
+    /// Controller case: kinematic | fixed | adaptive | identified.
+    #[arg(long, default_value = "adaptive")]
+    pub case: String,
+    /// Autopilot the SITL impersonates.
+    #[arg(long, value_enum, default_value = "px4")]
+    pub vehicle: VehicleArg,
+    /// Vehicle profile of the SITL (shipped profiles work from anywhere).
+    #[arg(long, default_value = "sitl/px4-x500.toml")]
+    pub profile: PathBuf,
+    /// Start xi_hat from a previous flight's xi.json.
+    #[arg(long)]
+    pub xi_init: Option<PathBuf>,
+    /// Output directory (default runs/demo-<time>/).
+    #[arg(long)]
+    pub out: Option<PathBuf>,
+    /// Skip the SVG plots.
+    #[arg(long)]
+    pub no_plots: bool,
+    /// Print summary.json to stdout instead of the table.
+    #[arg(long)]
+    pub json: bool,
+}
 
-pub fn run(_args: DemoArgs) -> anyhow::Result<()> {
-    anyhow::bail!("`quadapt demo` is not built yet")
+/// RMS of `e` over rows with `t >= from`.
+fn rms_from(rows: &[LogRow], from: f64) -> f64 {
+    let e: Vec<f64> = rows.iter().filter(|r| r.t >= from && r.e.is_finite()).map(|r| r.e).collect();
+    if e.is_empty() {
+        return f64::NAN;
+    }
+    (e.iter().map(|x| x * x).sum::<f64>() / e.len() as f64).sqrt()
+}
+
+fn progress_line(p: &Progress) -> String {
+    if p.t < 0.0 {
+        return format!("climbing to the start pose   |e| = {:.3} m", p.e);
+    }
+    let xi: Vec<String> = p.xi_hat.iter().map(|x| format!("{x:.3}")).collect();
+    format!(
+        "t = {:5.1} / {:.0} s   |e| = {:.3} m   xi_hat = [{}]",
+        p.t,
+        p.duration_s,
+        p.e,
+        xi.join(", ")
+    )
+}
+
+pub fn run(args: DemoArgs) -> anyhow::Result<()> {
+    let profile = load_profile(&args.profile)?;
+    let (flavour, text, name) = match args.vehicle {
+        VehicleArg::Px4 => (Flavour::Px4, embedded::PX4_SITL, "px4-sitl.toml"),
+        VehicleArg::Ardupilot => (Flavour::ArduPilot, embedded::ARDUPILOT_SITL, "ardupilot-sitl.toml"),
+    };
+    // The bridge listens on a port the OS picks; the SITL is told to send there.
+    let cfg = CompanionConfig::parse(text, Path::new(name))?.with_url(LinkUrl::parse("udpin:127.0.0.1:0")?);
+    let mission = Mission::figure8(args.omega, args.duration);
+    let (cfg, mission) = apply_overrides(cfg, mission, Some(&args.case), None, Some(args.omega), args.xi_init.as_deref())?;
+    let case = cfg.case;
+    let out = args
+        .out
+        .clone()
+        .unwrap_or_else(|| PathBuf::from(format!("runs/demo-{}", timestamp())));
+    let rt = tokio::runtime::Builder::new_multi_thread()
+        .worker_threads(2)
+        .enable_all()
+        .build()
+        .context("cannot start the tokio runtime")?;
+    let say = status_printer();
+    let terminal = std::io::stdout().is_terminal();
+    let (report, link_addr): (FlightReport, String) = rt.block_on(async {
+        let bridge = Bridge::connect(cfg, &out).await?;
+        let addr = bridge.local_addr().context("the bridge's UDP socket has no local address")?;
+        let handle = sitl::spawn(SitlOptions::new(flavour, profile.clone(), addr)).await?;
+        say(&format!(
+            "SITL {flavour:?} ({}) on {} -> bridge on udpin:{addr}",
+            profile.name,
+            handle.api_local_addr()
+        ));
+        let xi_true: [f64; 8] = handle.true_xi().into();
+        let mut progress = bridge.progress();
+        let printer = tokio::spawn(async move {
+            // A live line on a terminal; a line every 10 s otherwise (logs, CI).
+            let mut last_print = tokio::time::Instant::now();
+            let every = if terminal {
+                Duration::from_millis(100)
+            } else {
+                Duration::from_secs(10)
+            };
+            loop {
+                tokio::time::sleep(Duration::from_millis(100)).await;
+                if progress.has_changed().is_err() {
+                    break;
+                }
+                let Some(p) = *progress.borrow_and_update() else { continue };
+                if last_print.elapsed() < every {
+                    continue;
+                }
+                last_print = tokio::time::Instant::now();
+                let mut o = std::io::stdout().lock();
+                // stdout gone (a closed pipe) only costs the progress display.
+                let _ = if terminal {
+                    write!(o, "\r\x1b[2K{}", progress_line(&p)).and_then(|_| o.flush())
+                } else {
+                    writeln!(o, "{}", progress_line(&p))
+                };
+            }
+        });
+        let report = bridge
+            .fly(
+                mission,
+                FlightOptions {
+                    xi_true: Some(xi_true),
+                    handle_signals: true,
+                    say: Some(say.clone()),
+                },
+            )
+            .await;
+        printer.abort();
+        if terminal {
+            println!();
+        }
+        handle.shutdown().await;
+        anyhow::Ok((report?, format!("udpin:{addr}")))
+    })?;
+
+    // The same profile, case, omega and duration in the offline simulation.
+    let spec = RunSpec {
+        case,
+        omega: args.omega,
+        duration_s: args.duration,
+    };
+    let offline = sim::run(&profile, spec, true);
+    let sim_dir = out.join(format!("sim-{}", spec.name()));
+    std::fs::create_dir_all(&sim_dir).with_context(|| format!("create {}", sim_dir.display()))?;
+    {
+        let p = sim_dir.join("log.csv");
+        let mut csv = CsvLog::create(&p).with_context(|| format!("create {}", p.display()))?;
+        for r in &offline.rows {
+            csv.write(r).with_context(|| format!("write {}", p.display()))?;
+        }
+        csv.flush().with_context(|| format!("write {}", p.display()))?;
+    }
+    // Both runs in summary.json, so the plots overlay them.
+    let mut sim_summary = offline.summary.clone();
+    sim_summary.name = format!("sim-{}", spec.name());
+    // The plots label series by case: keep the two apart.
+    sim_summary.case = format!("sim-{}", spec.case);
+    let summary_path = out.join("summary.json");
+    crate::log::Summary {
+        runs: vec![report.summary.clone(), sim_summary],
+    }
+    .write(&summary_path)
+    .with_context(|| format!("write {}", summary_path.display()))?;
+    let flight_rows = read_csv(&out.join("log.csv")).context("read the flight's log.csv")?;
+    let half = args.duration / 2.0;
+    let s = &report.summary;
+    let o = &offline.summary;
+    if args.json {
+        println!("{}", crate::log::Summary { runs: vec![s.clone()] }.to_json());
+    } else {
+        println!();
+        println!(
+            "quadapt demo: {flavour:?} SITL ({}) + bridge over {link_addr}, case {case}, omega {} rad/s, {:.0} s at {:.0} Hz",
+            profile.name, args.omega, args.duration, s.rate_hz
+        );
+        println!("{:<28} {:>12} {:>14}", "", "flight", "offline sim");
+        println!("{:<28} {:>12.3} {:>14.3}", "IAE (m s)", s.iae, o.iae);
+        println!("{:<28} {:>12.4} {:>14.4}", "rms |e| (m)", s.rms, o.rms);
+        println!(
+            "{:<28} {:>12.4} {:>14.4}",
+            format!("rms |e|, t >= {half:.0} s (m)"),
+            rms_from(&flight_rows, half),
+            rms_from(&offline.rows, half)
+        );
+        println!("{:<28} {:>12.4} {:>14.4}", "rms_last60 (m)", s.rms_last60, o.rms_last60);
+        println!("{:<28} {:>12.4} {:>14.4}", "max |e| (m)", s.max, o.max);
+        println!(
+            "{:<28} {:>12}",
+            "loop latency p50/p99/max",
+            format!(
+                "{:.0}/{:.0}/{:.0} us",
+                s.loop_latency_us.p50, s.loop_latency_us.p99, s.loop_latency_us.max
+            )
+        );
+        println!("{:<28} {:>12}", "setpoints sent", s.setpoints_sent);
+        println!("{:<28} {:>12}", "states received", s.states_received);
+        println!("{:<6} {:>12} {:>12} {:>14}", "", "xi_hat", "xi_true", "sim xi_hat");
+        let xt = s.xi_true.unwrap_or([f64::NAN; 8]);
+        for j in 0..8 {
+            println!(
+                "{:<6} {:>12.4} {:>12.4} {:>14.4}",
+                format!("xi{}", j + 1),
+                s.xi_final[j],
+                xt[j],
+                o.xi_final[j]
+            );
+        }
+        println!(
+            "failsafes: {}",
+            if s.failsafes.is_empty() {
+                "none".to_string()
+            } else {
+                s.failsafes.join("; ")
+            }
+        );
+        println!("(the offline sim starts on the ground at the origin, the flight at the start pose: compare the second half)");
+    }
+    if !args.no_plots {
+        let files = crate::plot::render_run(&out).context("render the plots")?;
+        eprintln!(
+            "plots: {}",
+            files.iter().map(|p| p.display().to_string()).collect::<Vec<_>>().join(", ")
+        );
+    }
+    print_report(&report);
+    match &report.outcome {
+        Outcome::Completed => Ok(()),
+        Outcome::Aborted(why) => bail!("demo flight aborted: {why}"),
+    }
 }
