@@ -1,0 +1,166 @@
+"""MAVSDK-Python (4.x, in-process C++ library) flies `quadapt sitl`:
+connect, health, arm, take off, offboard velocity, hold, land, disarm.
+
+Usage: sitl_mavsdk.py --port PORT [--vehicle px4|ardupilot]
+Prints one JSON line with the measurements; exits non-zero on any failure.
+"""
+
+import argparse
+import asyncio
+import json
+import sys
+import time
+
+from mavsdk.asyncio import ComponentType, Configuration, Mavsdk
+from mavsdk.asyncio.plugins.action import ActionAsync
+from mavsdk.asyncio.plugins.offboard import OffboardAsync, VelocityNedYaw
+from mavsdk.asyncio.plugins.telemetry import FlightMode, TelemetryAsync
+
+# Commanded velocity (m/s, NED) and the tolerance on the measured mean velocity.
+V_NORTH, V_EAST = 1.0, 0.5
+TOL_MPS = 0.15
+
+
+def fail(msg):
+    print(f"FAIL: {msg}", file=sys.stderr, flush=True)
+    sys.exit(1)
+
+
+async def wait_for(what, predicate, timeout_s, period_s=0.1):
+    deadline = time.monotonic() + timeout_s
+    last = None
+    while time.monotonic() < deadline:
+        last = await predicate()
+        if last:
+            return last
+        await asyncio.sleep(period_s)
+    fail(f"timed out after {timeout_s} s waiting for {what} (last: {last!r})")
+
+
+async def fly(port, vehicle):
+    config = Configuration.create_with_component_type(ComponentType.GROUND_STATION)
+    async with Mavsdk(config) as mavsdk:
+        await mavsdk.add_any_connection(f"udpin://127.0.0.1:{port}")
+        system = await mavsdk.first_autopilot(timeout_s=15.0)
+        if system is None:
+            fail("no autopilot discovered")
+        tel = TelemetryAsync(system)
+        action = ActionAsync(system)
+        offboard = OffboardAsync(system)
+        result = {"vehicle": vehicle}
+
+        async def healthy():
+            return await tel.health_all_ok()
+
+        await wait_for("health_all_ok", healthy, 20.0)
+        health = await tel.health()
+        result["health"] = {
+            k: getattr(health, k)
+            for k in (
+                "is_gyrometer_calibration_ok",
+                "is_accelerometer_calibration_ok",
+                "is_local_position_ok",
+                "is_global_position_ok",
+                "is_home_position_ok",
+                "is_armable",
+            )
+        }
+
+        async def down():
+            return (await tel.position_velocity_ned()).position.down_m
+
+        if vehicle == "ardupilot":
+            # Copter flies offboard in GUIDED: take off from GUIDED.
+            await action.set_takeoff_altitude(2.5)
+        await action.arm()
+
+        async def armed():
+            return await tel.armed()
+
+        await wait_for("armed", armed, 5.0)
+        await action.takeoff()
+
+        async def at_altitude():
+            return await down() < -2.2
+
+        await wait_for("take-off to 2.5 m", at_altitude, 15.0)
+
+        async def in_air():
+            return await tel.in_air()
+
+        await wait_for("in_air", in_air, 5.0)
+        await asyncio.sleep(1.0)
+        result["takeoff_down_m"] = await down()
+        result["mode_after_takeoff"] = (await tel.flight_mode()).name
+
+        # MAVSDK sends one setpoint, then asks for OFFBOARD; it then streams at 20 Hz.
+        # Yaw 90 deg: keep the heading the vehicle booted with (east).
+        await offboard.set_velocity_ned(VelocityNedYaw(0.0, 0.0, 0.0, 90.0))
+        await offboard.start()
+
+        async def offboard_mode():
+            return (await tel.flight_mode()) == FlightMode.OFFBOARD
+
+        if vehicle == "px4":
+            await wait_for("OFFBOARD in HEARTBEAT", offboard_mode, 3.0)
+        await offboard.set_velocity_ned(VelocityNedYaw(V_NORTH, V_EAST, 0.0, 90.0))
+        # Let the velocity loop settle (tau 0.45 s), then measure over 4 s.
+        await asyncio.sleep(2.0)
+        p0 = (await tel.position_velocity_ned()).position
+        t0 = time.monotonic()
+        await asyncio.sleep(4.0)
+        pv = await tel.position_velocity_ned()
+        t1 = time.monotonic()
+        p1 = pv.position
+        vn = (p1.north_m - p0.north_m) / (t1 - t0)
+        ve = (p1.east_m - p0.east_m) / (t1 - t0)
+        result["mean_velocity_ned"] = [vn, ve]
+        result["reported_velocity_ned"] = [pv.velocity.north_m_s, pv.velocity.east_m_s]
+        result["tolerance_mps"] = TOL_MPS
+        if abs(vn - V_NORTH) > TOL_MPS or abs(ve - V_EAST) > TOL_MPS:
+            fail(f"moved at ({vn:.3f}, {ve:.3f}) m/s, commanded ({V_NORTH}, {V_EAST})")
+        if abs(p1.down_m - result["takeoff_down_m"]) > 0.3:
+            fail(f"altitude drifted: {p1.down_m} vs {result['takeoff_down_m']}")
+
+        await offboard.stop()
+
+        async def hold_mode():
+            return (await tel.flight_mode()) == FlightMode.HOLD
+
+        await wait_for("HOLD after offboard.stop()", hold_mode, 3.0)
+        result["mode_after_offboard_stop"] = (await tel.flight_mode()).name
+        # Hold means the vehicle stops.
+        await asyncio.sleep(2.0)
+        v = (await tel.position_velocity_ned()).velocity
+        if abs(v.north_m_s) > 0.2 or abs(v.east_m_s) > 0.2:
+            fail(f"still moving in hold: {v.north_m_s}, {v.east_m_s}")
+
+        await action.land()
+
+        async def landed():
+            return not await tel.in_air()
+
+        await wait_for("landed", landed, 15.0)
+        try:
+            await action.disarm()
+        except Exception as e:  # already disarmed by the land detector is fine
+            result["disarm_note"] = str(e)
+
+        async def disarmed():
+            return not await tel.armed()
+
+        await wait_for("disarmed", disarmed, 8.0)
+        result["home_ok"] = (await tel.health()).is_home_position_ok
+        print(json.dumps(result), flush=True)
+
+
+def main():
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--port", type=int, required=True)
+    ap.add_argument("--vehicle", default="px4", choices=["px4", "ardupilot"])
+    args = ap.parse_args()
+    asyncio.run(asyncio.wait_for(fly(args.port, args.vehicle), timeout=90))
+
+
+if __name__ == "__main__":
+    main()
