@@ -259,10 +259,10 @@ impl Core {
 
     /// Datagrams the uplink fault layer releases now.
     fn release_uplink(&mut self, t: f64, from_of: &[Option<SocketAddr>]) {
-        for link in 0..self.links.len() {
+        for (link, from) in from_of.iter().enumerate().take(self.links.len()) {
             let mut ds = Vec::new();
             self.links[link].up.due(t, &mut ds);
-            let Some(from) = from_of[link] else { continue };
+            let Some(from) = *from else { continue };
             for d in &ds {
                 self.handle_datagram(link, from, d, t);
             }
@@ -469,6 +469,14 @@ fn send_all(core: &mut Core, sockets: [Option<&UdpSocket>; 2]) {
     }
 }
 
+fn publish(core: &Core, shared: &Mutex<Snapshot>) {
+    let snap = core.snapshot();
+    match shared.lock() {
+        Ok(mut s) => *s = snap,
+        Err(p) => *p.into_inner() = snap,
+    }
+}
+
 async fn run(
     mut core: Core,
     api: UdpSocket,
@@ -512,17 +520,15 @@ async fn run(
                 core.release_uplink(sim_t, &last_from[..core.links.len()]);
                 core.telemetry(sim_t);
                 send_all(&mut core, [Some(&api), gcs.as_ref()]);
-                let snap = core.snapshot();
-                match shared.lock() {
-                    Ok(mut s) => *s = snap,
-                    Err(p) => *p.into_inner() = snap,
-                }
+                publish(&core, &shared);
             }
             r = api.recv_from(&mut buf_api) => match r {
                 Ok((n, from)) => {
                     last_from[0] = Some(from);
                     core.on_datagram(0, from, buf_api[..n].to_vec(), sim_t);
                     send_all(&mut core, [Some(&api), gcs.as_ref()]);
+                    // An ACKed command shows in the handle at once.
+                    publish(&core, &shared);
                 }
                 Err(e) => {
                     core.stats.recv_errors += 1;
@@ -534,6 +540,7 @@ async fn run(
                     last_from[1] = Some(from);
                     core.on_datagram(1, from, buf_gcs[..n].to_vec(), sim_t);
                     send_all(&mut core, [Some(&api), gcs.as_ref()]);
+                    publish(&core, &shared);
                 }
                 Err(e) => {
                     core.stats.recv_errors += 1;
@@ -547,12 +554,8 @@ async fn run(
                     if !ok {
                         tracing::info!(mode = %name, ?r, "external mode change refused");
                     }
+                    publish(&core, &shared);
                     let _ = reply.send(ok);
-                    let snap = core.snapshot();
-                    match shared.lock() {
-                        Ok(mut s) => *s = snap,
-                        Err(p) => *p.into_inner() = snap,
-                    }
                 }
                 Some(Control::Shutdown) | None => break,
             },

@@ -297,12 +297,10 @@ impl Vehicle {
             return MavResult::MAV_RESULT_ACCEPTED;
         }
         match mode {
-            Mode::Px4(Px4Mode::Offboard) => {
-                // PX4's offboardCheck: a setpoint younger than COM_OF_LOSS_T
-                // whose estimate (position or velocity: always valid here).
-                if self.target.is_none() || !self.setpoint_fresh(t) {
-                    return MavResult::MAV_RESULT_TEMPORARILY_REJECTED;
-                }
+            // PX4's offboardCheck: a setpoint younger than COM_OF_LOSS_T
+            // whose estimate (position or velocity) is valid: always here.
+            Mode::Px4(Px4Mode::Offboard) if self.target.is_none() || !self.setpoint_fresh(t) => {
+                return MavResult::MAV_RESULT_TEMPORARILY_REJECTED;
             }
             Mode::Px4(Px4Mode::Takeoff) => {
                 if !self.armed {
