@@ -981,8 +981,10 @@ impl Sequencer<'_> {
             StopAction::Hold => Mode::Hold,
             StopAction::Land => Mode::Land,
         };
-        let s = self.vehicle.set_mode(mode).await?;
+        self.vehicle.request_mode(mode).await?;
+        // Accepted: our setpoints have no say any more.
         self.set_phase(Phase::Silent { guarded: false });
+        let s = self.vehicle.wait_mode(mode).await?;
         (self.say)(&format!("mode {}", self.vehicle.mode_name(&s)));
         if action == StopAction::Hold {
             return Ok(());

@@ -599,11 +599,21 @@ impl Vehicle {
 
     /// DO_SET_MODE, then wait until the HEARTBEAT shows the mode (3 s).
     pub async fn set_mode(&self, mode: Mode) -> Result<AutopilotStatus, BackendError> {
+        self.request_mode(mode).await?;
+        self.wait_mode(mode).await
+    }
+
+    /// DO_SET_MODE until ACKed.
+    pub async fn request_mode(&self, mode: Mode) -> Result<(), BackendError> {
         let armed = self.client.status.borrow().armed;
         let p = self.backend.set_mode_params(mode, armed);
         self.client
             .command(MavCmd::MAV_CMD_DO_SET_MODE, [p[0], p[1], p[2], 0.0, 0.0, 0.0, 0.0])
-            .await?;
+            .await
+    }
+
+    /// Wait (3 s) until the HEARTBEAT shows `mode`.
+    pub async fn wait_mode(&self, mode: Mode) -> Result<AutopilotStatus, BackendError> {
         self.client
             .wait_status(Some(Duration::from_secs(3)), &format!("the HEARTBEAT to show {mode:?}"), |s| {
                 self.backend.is_mode(s.custom_mode, mode)

@@ -1,0 +1,155 @@
+//! The bridge (`quadapt fly`) against the SITL (`quadapt sitl`) over real
+//! loopback UDP, PX4 and ArduPilot flavours: the whole sequence from waiting
+//! for the autopilot to disarming on the ground, tracking error bounded near
+//! the offline simulation's, and a tlog that pymavlink reads.
+mod common;
+#[path = "bridge_support.rs"]
+mod support;
+
+use std::time::Duration;
+use support::*;
+
+/// `quadapt sim --scenario sitl/px4-x500.toml --case adaptive --omega 1
+/// --duration 30` gives rms |e| = 0.44 to 0.46 m over its last 10 to 20 s
+/// (0.42 over t >= 10 s of a 20 s run); the flight starts at the start pose
+/// and sees real UDP timing. Bound: the sim figure plus about 40 %.
+const RMS_BOUND_M: f64 = 0.65;
+const MISSION_S: f64 = 22.0;
+
+fn fly_against_sitl(vehicle: &str, config: &str) -> (tempfile::TempDir, FlightLogs, String) {
+    let dir = tempfile::tempdir().unwrap();
+    let port = common::free_udp_port();
+    let url = format!("udpin:127.0.0.1:{port}");
+    let _sitl = sitl_process(vehicle, &format!("udpout:127.0.0.1:{port}"), dir.path());
+    let cfg = config_with(dir.path(), config, &[]);
+    let mission = mission(dir.path(), MISSION_S, "land");
+    let out = dir.path().join("run");
+    let mut fly = fly_process(
+        &[
+            "--config",
+            cfg.to_str().unwrap(),
+            "--mission",
+            mission.to_str().unwrap(),
+            "--connect",
+            &url,
+            "--out",
+            out.to_str().unwrap(),
+            "--json",
+        ],
+        dir.path(),
+    );
+    let status = fly.wait_for(Duration::from_secs(75));
+    let stderr = read(&dir.path().join("fly.stderr"));
+    assert!(status.success(), "quadapt fly failed ({status}):\n{stderr}");
+    // --json prints the same summary as summary.json.
+    let printed: serde_json::Value = serde_json::from_str(&read(&dir.path().join("fly.stdout"))).expect("--json output");
+    let logs = FlightLogs::load(&out);
+    assert_eq!(printed, logs.summary);
+    (dir, logs, stderr)
+}
+
+fn check_tracking_and_wire(logs: &FlightLogs, stderr: &str) {
+    logs.assert_wire_invariants();
+    let run = logs.run();
+    assert!(logs.failsafes().is_empty(), "failsafes: {:?}\n{stderr}", logs.failsafes());
+    assert!((run["duration_s"].as_f64().unwrap() - MISSION_S).abs() < 0.2, "{run}");
+    let rms = logs.rms_from(MISSION_S - 12.0);
+    assert!(rms < RMS_BOUND_M, "rms over the last 12 s = {rms:.3} m (bound {RMS_BOUND_M})");
+    assert!(rms > 0.01, "rms {rms}: a flight cannot track perfectly; the log is wrong");
+    // One row per control step at 30 Hz (the position stream is asked at 30 Hz).
+    let n = logs.rows.len() as f64;
+    assert!(n > 0.85 * 30.0 * MISSION_S && n < 1.1 * 30.0 * MISSION_S, "{n} rows");
+    assert!(run["loop_latency_us"]["p50"].as_f64().unwrap() > 0.0);
+    assert!(run["setpoints_sent"].as_u64().unwrap() as f64 > 30.0 * MISSION_S);
+    assert!(run["states_received"].as_u64().unwrap() as f64 > 30.0 * MISSION_S);
+    let xi: Vec<f64> = run["xi_final"].as_array().unwrap().iter().map(|v| v.as_f64().unwrap()).collect();
+    assert!(
+        xi.iter().all(|x| x.is_finite()) && xi != vec![1.0; 8],
+        "adaptation did not move: {xi:?}"
+    );
+    for line in ["local position valid", "armed", "mission complete", "landed"] {
+        assert!(stderr.contains(line), "no {line:?} in the status lines:\n{stderr}");
+    }
+}
+
+/// pymavlink reads the tlog and finds our HEARTBEATs and setpoints, as many as we count.
+fn check_tlog_with_pymavlink(dir: &std::path::Path, logs: &FlightLogs) {
+    let tlog = dir.join("run").join("flight.tlog");
+    let out = common::run_python("bridge_tlog.py", &[tlog.to_str().unwrap()]);
+    let py: serde_json::Value = serde_json::from_str(out.trim()).expect("bridge_tlog.py JSON");
+    assert_eq!(py["bad"], 0, "{py}");
+    assert_eq!(py["setpoints"].as_u64().unwrap() as usize, logs.setpoints().len(), "{py}");
+    assert_eq!(py["setpoint_masks"], serde_json::json!([1479]), "{py}");
+    assert_eq!(py["setpoint_frames"], serde_json::json!([1]), "LOCAL_NED: {py}");
+    assert!(py["heartbeats_ours"].as_u64().unwrap() >= 20, "{py}");
+    assert!(py["heartbeats_autopilot"].as_u64().unwrap() >= 20, "{py}");
+    assert_eq!(py["messages"].as_u64().unwrap() as usize, logs.tlog.len(), "{py}");
+    // Timestamps are microseconds since the epoch (pymavlink gives seconds).
+    let first = py["first_ts"].as_f64().unwrap();
+    assert!((first - logs.tlog[0].0 as f64 / 1e6).abs() < 1e-3, "{py}");
+}
+
+#[test]
+fn px4_whole_sequence_over_udp_against_quadapt_sitl() {
+    let (dir, logs, stderr) = fly_against_sitl("px4", "px4-sitl.toml");
+    check_tracking_and_wire(&logs, &stderr);
+    let cmds = logs.commands();
+    let find = |id: u32, p: [f32; 3]| cmds.iter().find(|c| c.1 == id && c.2 == p).map(|c| c.0);
+    // Streams requested first.
+    let first_interval = cmds.iter().position(|c| c.1 == 511).expect("SET_MESSAGE_INTERVAL");
+    assert_eq!(first_interval, 0, "{cmds:?}");
+    // OFFBOARD as main mode 6 in param2, after at least 1 s of setpoints.
+    let offboard = find(176, [1.0, 6.0, 0.0])
+        .or(find(176, [129.0, 6.0, 0.0]))
+        .expect("DO_SET_MODE OFFBOARD");
+    let sp = logs.setpoints();
+    let before: Vec<_> = sp.iter().filter(|s| s.0 < offboard).collect();
+    assert!(
+        !before.is_empty() && offboard - before[0].0 >= 1_000_000,
+        "setpoints streamed for less than 1 s before OFFBOARD"
+    );
+    assert!(before.len() >= 25, "{} setpoints before OFFBOARD", before.len());
+    let arm = cmds.iter().find(|c| c.1 == 400 && c.2[0] == 1.0).expect("arm").0;
+    assert!(arm > offboard);
+    let land = find(176, [129.0, 4.0, 6.0]).expect("DO_SET_MODE AUTO.LAND (4, 6) while armed");
+    assert!(land > arm);
+    // Setpoints stop once PX4 lands by itself.
+    assert!(sp.iter().all(|s| s.0 < land + 100_000), "setpoints after LAND");
+    // Disarmed on the ground: by our command or PX4's COM_DISARM_LAND.
+    let modes = logs.modes();
+    assert!(modes.iter().any(|m| m.1 == px4_mode(6, 0)), "never in OFFBOARD");
+    let last = logs
+        .theirs()
+        .filter_map(|(_, f)| match &f.message {
+            ::mavlink::dialects::common::MavMessage::HEARTBEAT(h) => Some(h.base_mode.bits()),
+            _ => None,
+        })
+        .last()
+        .unwrap();
+    assert_eq!(last & 128, 0, "still armed at the end");
+    assert!(stderr.contains("disarmed"), "{stderr}");
+    check_tlog_with_pymavlink(dir.path(), &logs);
+}
+
+#[test]
+fn ardupilot_whole_sequence_over_udp_against_quadapt_sitl() {
+    let (dir, logs, stderr) = fly_against_sitl("ardupilot", "ardupilot-sitl.toml");
+    check_tracking_and_wire(&logs, &stderr);
+    let cmds = logs.commands();
+    let at = |id: u32, p1: f32, p2: f32| cmds.iter().find(|c| c.1 == id && c.2[0] == p1 && c.2[1] == p2).map(|c| c.0);
+    let guided = at(176, 1.0, 4.0).expect("DO_SET_MODE GUIDED (1, 4)");
+    let arm = at(400, 1.0, 0.0).expect("arm");
+    let takeoff = cmds.iter().find(|c| c.1 == 22).expect("NAV_TAKEOFF").0;
+    let land = at(176, 1.0, 9.0).expect("DO_SET_MODE LAND (1, 9)");
+    assert!(guided < arm && arm < takeoff && takeoff < land, "{cmds:?}");
+    // No setpoint while the autopilot's own take-off runs (it would cancel it);
+    // then one every tick, far inside GUID_TIMEOUT (3 s).
+    let sp = logs.setpoints();
+    let flying: Vec<u64> = sp.iter().map(|s| s.0).filter(|t| *t > takeoff && *t < land).collect();
+    assert!(sp.iter().all(|s| s.0 > takeoff), "setpoints before NAV_TAKEOFF");
+    let worst_gap = flying.windows(2).map(|w| w[1] - w[0]).max().unwrap();
+    assert!(worst_gap < 500_000, "setpoint gap {} ms", ms(worst_gap));
+    assert!(logs.modes().iter().any(|m| m.1 == 4), "never in GUIDED");
+    assert!(stderr.contains("disarm"), "{stderr}");
+    check_tlog_with_pymavlink(dir.path(), &logs);
+}

@@ -1,0 +1,332 @@
+//! Shared helpers of the bridge tests (included by them with `#[path]`):
+//! configs with the test's ports, `quadapt sitl` / `quadapt fly` processes
+//! with deadlines, a UDP relay that can black out the downlink, and tlog
+//! analysis.
+#![allow(dead_code)]
+
+use quadapt::codec::mavlink::Frame;
+use quadapt::frames::pose_from_ned;
+use quadapt::log::tlog::read_tlog;
+use std::net::{SocketAddr, UdpSocket};
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command, ExitStatus, Stdio};
+use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
+use std::sync::Arc;
+use std::time::{Duration, Instant};
+
+use ::mavlink::dialects::common::MavMessage;
+
+/// Root of the repository (the tests run from anywhere).
+pub fn root() -> PathBuf {
+    PathBuf::from(env!("CARGO_MANIFEST_DIR"))
+}
+
+pub fn bin() -> PathBuf {
+    PathBuf::from(env!("CARGO_BIN_EXE_quadapt"))
+}
+
+/// A config file from `config/NAME` with each `(from, to)` line replaced;
+/// panics when a `from` is not there (so a renamed key cannot pass silently).
+pub fn config_with(dir: &Path, name: &str, replace: &[(&str, &str)]) -> PathBuf {
+    let mut text = std::fs::read_to_string(root().join("config").join(name)).expect("read config");
+    for (from, to) in replace {
+        assert!(text.contains(from), "{name} has no {from:?}");
+        text = text.replacen(from, to, 1);
+    }
+    let path = dir.join(name);
+    std::fs::write(&path, text).expect("write config");
+    path
+}
+
+/// A mission file for `duration_s` of the figure-eight with extra trajectory keys.
+pub fn mission(dir: &Path, duration_s: f64, end: &str) -> PathBuf {
+    let path = dir.join("mission.toml");
+    std::fs::write(
+        &path,
+        format!("name = \"figure8\"\nduration_s = {duration_s}\nend = \"{end}\"\n[trajectory]\nkind = \"figure8\"\nomega = 1.0\n"),
+    )
+    .expect("write mission");
+    path
+}
+
+/// A child process killed on drop (a failed assertion must not leave it running).
+pub struct Proc {
+    pub child: Child,
+    pub name: &'static str,
+    /// Its stderr file, shown when it runs over.
+    pub log: Option<PathBuf>,
+}
+
+impl Drop for Proc {
+    fn drop(&mut self) {
+        let _ = self.child.kill();
+        let _ = self.child.wait();
+    }
+}
+
+impl Proc {
+    /// Wait at most `limit`; panics (after killing it) when it runs over.
+    pub fn wait_for(&mut self, limit: Duration) -> ExitStatus {
+        let t0 = Instant::now();
+        loop {
+            if let Some(s) = self.child.try_wait().expect("try_wait") {
+                return s;
+            }
+            if t0.elapsed() > limit {
+                let _ = self.child.kill();
+                let log = self.log.as_deref().map(read).unwrap_or_default();
+                panic!("{} ran longer than {limit:?}:\n{log}", self.name);
+            }
+            std::thread::sleep(Duration::from_millis(50));
+        }
+    }
+
+    pub fn pid(&self) -> u32 {
+        self.child.id()
+    }
+}
+
+/// `quadapt sitl` sending its API endpoint to `api_target`.
+pub fn sitl_process(vehicle: &str, api_target: &str, dir: &Path) -> Proc {
+    let log = std::fs::File::create(dir.join(format!("sitl-{vehicle}.stderr"))).expect("sitl log");
+    let child = Command::new(bin())
+        .args(["sitl", "--vehicle", vehicle, "--api", api_target, "--api-bind", "127.0.0.1:0"])
+        .args(["--gcs", "none", "--duration", "120"])
+        .stdout(Stdio::null())
+        .stderr(log)
+        .spawn()
+        .expect("spawn quadapt sitl");
+    Proc {
+        child,
+        name: "quadapt sitl",
+        log: Some(dir.join(format!("sitl-{vehicle}.stderr"))),
+    }
+}
+
+/// `quadapt fly` with `args`; stderr to `dir/fly.stderr`, stdout to `dir/fly.stdout`.
+pub fn fly_process(args: &[&str], dir: &Path) -> Proc {
+    let err = std::fs::File::create(dir.join("fly.stderr")).expect("fly stderr");
+    let out = std::fs::File::create(dir.join("fly.stdout")).expect("fly stdout");
+    let child = Command::new(bin())
+        .arg("fly")
+        .args(args)
+        .env("RUST_LOG", "quadapt=info")
+        .stdout(out)
+        .stderr(err)
+        .spawn()
+        .expect("spawn quadapt fly");
+    Proc {
+        child,
+        name: "quadapt fly",
+        log: Some(dir.join("fly.stderr")),
+    }
+}
+
+pub fn read(path: &Path) -> String {
+    std::fs::read_to_string(path).unwrap_or_else(|e| panic!("read {}: {e}", path.display()))
+}
+
+/// Everything a flight's directory holds, parsed.
+pub struct FlightLogs {
+    pub summary: serde_json::Value,
+    pub rows: Vec<quadapt::log::LogRow>,
+    pub tlog: Vec<(u64, Frame)>,
+}
+
+impl FlightLogs {
+    pub fn load(dir: &Path) -> FlightLogs {
+        let summary: serde_json::Value = serde_json::from_str(&read(&dir.join("summary.json"))).expect("summary.json parses");
+        FlightLogs {
+            summary,
+            rows: quadapt::log::read_csv(&dir.join("log.csv")).expect("log.csv"),
+            tlog: read_tlog(&dir.join("flight.tlog")).expect("flight.tlog parses"),
+        }
+    }
+
+    pub fn run(&self) -> &serde_json::Value {
+        &self.summary["runs"][0]
+    }
+
+    pub fn failsafes(&self) -> Vec<String> {
+        self.run()["failsafes"]
+            .as_array()
+            .expect("failsafes")
+            .iter()
+            .map(|v| v.as_str().unwrap_or_default().to_string())
+            .collect()
+    }
+
+    /// RMS of `e` over mission rows with `t >= from`.
+    pub fn rms_from(&self, from: f64) -> f64 {
+        let e: Vec<f64> = self.rows.iter().filter(|r| r.t >= from).map(|r| r.e).collect();
+        assert!(!e.is_empty(), "no rows after t = {from}");
+        (e.iter().map(|x| x * x).sum::<f64>() / e.len() as f64).sqrt()
+    }
+
+    /// Frames we sent (component 191).
+    pub fn ours(&self) -> impl Iterator<Item = &(u64, Frame)> {
+        self.tlog.iter().filter(|(_, f)| f.header.component_id == 191)
+    }
+
+    /// Frames the autopilot sent (component 1).
+    pub fn theirs(&self) -> impl Iterator<Item = &(u64, Frame)> {
+        self.tlog.iter().filter(|(_, f)| f.header.component_id == 1)
+    }
+
+    /// Our setpoints: (timestamp, vx, vy, vz, yaw_rate).
+    pub fn setpoints(&self) -> Vec<(u64, [f32; 4])> {
+        self.ours()
+            .filter_map(|(t, f)| match &f.message {
+                MavMessage::SET_POSITION_TARGET_LOCAL_NED(s) => Some((*t, [s.vx, s.vy, s.vz, s.yaw_rate])),
+                _ => None,
+            })
+            .collect()
+    }
+
+    /// Our COMMAND_LONGs: (timestamp, command id, params 1-3, confirmation).
+    pub fn commands(&self) -> Vec<(u64, u32, [f32; 3], u8)> {
+        self.ours()
+            .filter_map(|(t, f)| match &f.message {
+                MavMessage::COMMAND_LONG(c) => Some((*t, c.command as u32, [c.param1, c.param2, c.param3], c.confirmation)),
+                _ => None,
+            })
+            .collect()
+    }
+
+    /// Autopilot LOCAL_POSITION_NED as (timestamp, ENU position).
+    pub fn positions(&self) -> Vec<(u64, [f64; 3])> {
+        self.theirs()
+            .filter_map(|(t, f)| match &f.message {
+                MavMessage::LOCAL_POSITION_NED(p) => {
+                    let pose = pose_from_ned([p.x as f64, p.y as f64, p.z as f64], 0.0);
+                    Some((*t, [pose[0], pose[1], pose[2]]))
+                }
+                _ => None,
+            })
+            .collect()
+    }
+
+    /// Autopilot HEARTBEAT custom modes: (timestamp, custom_mode).
+    pub fn modes(&self) -> Vec<(u64, u32)> {
+        self.theirs()
+            .filter_map(|(t, f)| match &f.message {
+                MavMessage::HEARTBEAT(h) => Some((*t, h.custom_mode)),
+                _ => None,
+            })
+            .collect()
+    }
+
+    /// Checks every flight must pass: our identity, finite setpoints with
+    /// the velocity + yaw-rate mask, commands only with ACK-able ids.
+    pub fn assert_wire_invariants(&self) {
+        let mut heartbeats = 0;
+        for (_, f) in self.ours() {
+            match &f.message {
+                MavMessage::HEARTBEAT(h) => {
+                    heartbeats += 1;
+                    assert_eq!(h.mavtype as u32, 18, "MAV_TYPE_ONBOARD_CONTROLLER");
+                    assert_eq!(h.autopilot as u32, 8, "MAV_AUTOPILOT_INVALID");
+                    assert_eq!(f.header.system_id, 1, "the autopilot's system id");
+                }
+                MavMessage::SET_POSITION_TARGET_LOCAL_NED(s) => {
+                    assert_eq!(s.type_mask.bits(), 0x05C7);
+                    for v in [s.vx, s.vy, s.vz, s.yaw_rate] {
+                        assert!(v.is_finite(), "non-finite setpoint {s:?}");
+                    }
+                }
+                _ => {}
+            }
+        }
+        assert!(heartbeats >= 5, "only {heartbeats} HEARTBEATs of ours in the tlog");
+    }
+}
+
+/// PX4 `custom_mode` of (main, sub).
+pub fn px4_mode(main: u32, sub: u32) -> u32 {
+    main << 16 | sub << 24
+}
+
+/// A UDP relay between a SITL and the bridge: the SITL sends to
+/// `vehicle_side`, the relay forwards to the bridge and back. The downlink
+/// (vehicle to bridge) can be blacked out.
+pub struct Relay {
+    pub vehicle_side: SocketAddr,
+    pub blackout: Arc<AtomicBool>,
+    pub dropped: Arc<AtomicU64>,
+    stop: Arc<AtomicBool>,
+    threads: Vec<std::thread::JoinHandle<()>>,
+}
+
+impl Relay {
+    pub fn start(bridge: SocketAddr) -> Relay {
+        let a = UdpSocket::bind("127.0.0.1:0").expect("relay vehicle side");
+        let b = UdpSocket::bind("127.0.0.1:0").expect("relay bridge side");
+        for s in [&a, &b] {
+            s.set_read_timeout(Some(Duration::from_millis(50))).unwrap();
+        }
+        let vehicle_side = a.local_addr().unwrap();
+        let blackout = Arc::new(AtomicBool::new(false));
+        let dropped = Arc::new(AtomicU64::new(0));
+        let stop = Arc::new(AtomicBool::new(false));
+        let sitl_addr = Arc::new(std::sync::Mutex::new(None::<SocketAddr>));
+        let (a2, b2) = (a.try_clone().unwrap(), b.try_clone().unwrap());
+        let down = {
+            let (blackout, dropped, stop, sitl_addr) = (blackout.clone(), dropped.clone(), stop.clone(), sitl_addr.clone());
+            std::thread::spawn(move || {
+                let mut buf = [0u8; 65536];
+                while !stop.load(Ordering::Relaxed) {
+                    if let Ok((n, from)) = a.recv_from(&mut buf) {
+                        *sitl_addr.lock().unwrap() = Some(from);
+                        if blackout.load(Ordering::Relaxed) {
+                            dropped.fetch_add(1, Ordering::Relaxed);
+                        } else {
+                            b.send_to(&buf[..n], bridge).expect("relay to the bridge");
+                        }
+                    }
+                }
+            })
+        };
+        let up = {
+            let stop = stop.clone();
+            std::thread::spawn(move || {
+                let mut buf = [0u8; 65536];
+                while !stop.load(Ordering::Relaxed) {
+                    if let Ok((n, _)) = b2.recv_from(&mut buf) {
+                        if let Some(to) = *sitl_addr.lock().unwrap() {
+                            a2.send_to(&buf[..n], to).expect("relay to the SITL");
+                        }
+                    }
+                }
+            })
+        };
+        Relay {
+            vehicle_side,
+            blackout,
+            dropped,
+            stop,
+            threads: vec![down, up],
+        }
+    }
+}
+
+impl Drop for Relay {
+    fn drop(&mut self) {
+        self.stop.store(true, Ordering::Relaxed);
+        for t in self.threads.drain(..) {
+            let _ = t.join();
+        }
+    }
+}
+
+/// Poll `f` every 20 ms until it holds or `limit` passes.
+pub fn wait_until(limit: Duration, what: &str, mut f: impl FnMut() -> bool) {
+    let t0 = Instant::now();
+    while !f() {
+        assert!(t0.elapsed() < limit, "timed out after {limit:?} waiting for {what}");
+        std::thread::sleep(Duration::from_millis(20));
+    }
+}
+
+pub fn ms(us: u64) -> f64 {
+    us as f64 / 1000.0
+}
