@@ -198,15 +198,22 @@ pub struct LinkFaults {
 
 impl LinkFaults {
     pub fn new(cfg: &FaultConfig, dir: Direction) -> LinkFaults {
+        LinkFaults::for_stream(cfg, dir, 0)
+    }
+
+    /// Faults of endpoint `stream` (each endpoint draws its own sequence).
+    pub fn for_stream(cfg: &FaultConfig, dir: Direction, stream: u64) -> LinkFaults {
         let (link, salt) = match dir {
             Direction::Uplink => (cfg.uplink, 0x5550_4c49_4e4b),
             _ => (cfg.downlink, 0x444f_574e_4c4b),
         };
+        let mut rng = ChaCha8Rng::seed_from_u64(cfg.seed ^ salt);
+        rng.set_stream(stream);
         LinkFaults {
             cfg: link,
             dir,
             blackouts: cfg.blackout.clone(),
-            rng: ChaCha8Rng::seed_from_u64(cfg.seed ^ salt),
+            rng,
             queue: Vec::new(),
             order: 0,
             stats: LinkFaultStats::default(),
@@ -322,6 +329,22 @@ mod tests {
         cfg.seed = 43;
         let (d, _) = run(&cfg, Direction::Uplink, 10_000);
         assert_ne!(a, d);
+    }
+
+    #[test]
+    fn endpoints_draw_their_own_sequences() {
+        let mut cfg = FaultConfig::default();
+        cfg.uplink.loss_pct = 50.0;
+        let mut a = LinkFaults::for_stream(&cfg, Direction::Uplink, 0);
+        let mut b = LinkFaults::for_stream(&cfg, Direction::Uplink, 1);
+        let (mut oa, mut ob) = (Vec::new(), Vec::new());
+        for k in 0..200u8 {
+            a.push(0.0, vec![k]);
+            b.push(0.0, vec![k]);
+        }
+        a.due(1.0, &mut oa);
+        b.due(1.0, &mut ob);
+        assert_ne!(oa, ob);
     }
 
     #[test]

@@ -7,7 +7,7 @@
 //! decoded and handled at once (or queued when uplink faults delay them).
 
 use super::faults::{Direction, LinkFaultStats, LinkFaults};
-use super::telemetry::{Scheduler, ARDUPILOT_DEFAULTS, PX4_ONBOARD_DEFAULTS};
+use super::telemetry::{Scheduler, ARDUPILOT_DEFAULTS, PX4_NORMAL_DEFAULTS, PX4_ONBOARD_DEFAULTS};
 use super::vehicle::{Vehicle, VehicleStats, AUTOPILOT_COMPONENT};
 use super::{Flavour, SitlError, SitlOptions};
 use crate::codec::mavlink::{decode_datagram, encode_into, DecodeStats, Frame, FrameDecoder};
@@ -152,19 +152,22 @@ struct Link {
 }
 
 impl Link {
-    fn new(name: &'static str, target: Option<SocketAddr>, opts: &SitlOptions) -> Link {
+    fn new(index: usize, target: Option<SocketAddr>, opts: &SitlOptions) -> Link {
+        let gcs = index == 1;
         Link {
-            name,
+            name: if gcs { "gcs" } else { "api" },
             target: target.filter(|a| a.port() != 0),
             peer: None,
             decoder: FrameDecoder::new(),
-            sched: Scheduler::new(match opts.flavour {
-                Flavour::Px4 => PX4_ONBOARD_DEFAULTS,
-                Flavour::ArduPilot => ARDUPILOT_DEFAULTS,
+            // PX4 runs the API instance in onboard mode, the GCS one in normal mode.
+            sched: Scheduler::new(match (opts.flavour, gcs) {
+                (Flavour::Px4, false) => PX4_ONBOARD_DEFAULTS,
+                (Flavour::Px4, true) => PX4_NORMAL_DEFAULTS,
+                (Flavour::ArduPilot, _) => ARDUPILOT_DEFAULTS,
             }),
             seq: 0,
-            up: LinkFaults::new(&opts.faults, Direction::Uplink),
-            down: LinkFaults::new(&opts.faults, Direction::Downlink),
+            up: LinkFaults::for_stream(&opts.faults, Direction::Uplink, index as u64),
+            down: LinkFaults::for_stream(&opts.faults, Direction::Downlink, index as u64),
             pending: Vec::with_capacity(MAX_DATAGRAM),
         }
     }
@@ -410,9 +413,9 @@ pub async fn spawn(opts: SitlOptions) -> Result<SitlHandle, SitlError> {
         plant.param_step = Some(s);
     }
     let vehicle = Vehicle::new(opts.flavour, plant, opts.profile.command, opts.system_id);
-    let mut links = vec![Link::new("api", Some(opts.api_target), &opts)];
+    let mut links = vec![Link::new(0, Some(opts.api_target), &opts)];
     if gcs.is_some() {
-        links.push(Link::new("gcs", opts.gcs_target, &opts));
+        links.push(Link::new(1, opts.gcs_target, &opts));
     }
     let core = Core {
         vehicle,

@@ -34,6 +34,22 @@ pub const PX4_ONBOARD_DEFAULTS: &[(u32, f64)] = &[
     (ids::ODOMETRY, 30.0),
 ];
 
+/// PX4's "normal" link profile (the ground-station instance): lower rates.
+pub const PX4_NORMAL_DEFAULTS: &[(u32, f64)] = &[
+    (ids::HEARTBEAT, 1.0),
+    (ids::SYS_STATUS, 1.0),
+    (ids::GPS_RAW_INT, 1.0),
+    (ids::ATTITUDE, 15.0),
+    (ids::ATTITUDE_QUATERNION, 0.0),
+    (ids::LOCAL_POSITION_NED, 1.0),
+    (ids::GLOBAL_POSITION_INT, 5.0),
+    (ids::TIMESYNC, 0.0),
+    (ids::AUTOPILOT_VERSION, 0.0),
+    (ids::HOME_POSITION, 0.5),
+    (ids::EXTENDED_SYS_STATE, 1.0),
+    (ids::ODOMETRY, 0.0),
+];
+
 /// ArduPilot Copter SITL's default stream rates (SRx_ parameters, roughly):
 /// it streams fewer messages and no ODOMETRY unless asked.
 pub const ARDUPILOT_DEFAULTS: &[(u32, f64)] = &[
@@ -148,6 +164,22 @@ impl Scheduler {
         }
     }
 
+    /// ArduPilot's REQUEST_DATA_STREAM: set every stream of a group (0 =
+    /// all but HEARTBEAT) to `rate_hz`, or stop them.
+    pub fn set_group_rate(&mut self, t: f64, group: &[u32], rate_hz: f64, start: bool) {
+        for s in &mut self.streams {
+            let in_group = if group.is_empty() {
+                s.id != ids::HEARTBEAT
+            } else {
+                group.contains(&s.id)
+            };
+            if in_group {
+                s.interval_s = if start { interval_of(rate_hz) } else { None };
+                s.next_due = t;
+            }
+        }
+    }
+
     /// Messages sent so far on stream `id`.
     pub fn sent(&self, id: u32) -> u64 {
         self.streams.iter().find(|s| s.id == id).map_or(0, |s| s.sent)
@@ -199,6 +231,17 @@ mod tests {
         assert_eq!(s.set_interval_us(0.0, ids::ATTITUDE, -5.0), IntervalResult::Denied);
         assert_eq!(s.set_interval_us(0.0, ids::ATTITUDE, f64::NAN), IntervalResult::Denied);
         assert_eq!(s.interval_us(9999), 0);
+    }
+
+    #[test]
+    fn data_stream_groups() {
+        let mut s = Scheduler::new(ARDUPILOT_DEFAULTS);
+        s.set_group_rate(0.0, &[], 4.0, true);
+        assert_eq!(s.interval_us(ids::ODOMETRY), 250_000);
+        assert_eq!(s.interval_us(ids::HEARTBEAT), 1_000_000);
+        s.set_group_rate(0.0, &[ids::ATTITUDE], 0.0, false);
+        assert_eq!(s.interval_us(ids::ATTITUDE), -1);
+        assert_eq!(s.interval_us(ids::ODOMETRY), 250_000);
     }
 
     #[test]

@@ -485,6 +485,25 @@ impl Vehicle {
                     }));
                 }
             }
+            MavMessage::REQUEST_DATA_STREAM(r) if self.flavour == Flavour::ArduPilot => {
+                if !self.for_us(r.target_system, r.target_component) {
+                    self.stats.wrong_target += 1;
+                    return;
+                }
+                // ArduPilot's stream groups (PX4 ignores this message).
+                let group: &[u32] = match r.req_stream_id as u32 {
+                    0 => &[],
+                    2 => &[ids::SYS_STATUS, ids::GPS_RAW_INT],
+                    6 => &[ids::LOCAL_POSITION_NED, ids::GLOBAL_POSITION_INT],
+                    10 => &[ids::ATTITUDE],
+                    12 => &[ids::EXTENDED_SYS_STATE, ids::HOME_POSITION],
+                    _ => {
+                        self.stats.ignored += 1;
+                        return;
+                    }
+                };
+                sched.set_group_rate(t, group, r.req_message_rate as f64, r.start_stop != 0);
+            }
             MavMessage::HEARTBEAT(_) => {}
             _ => self.stats.ignored += 1,
         }
@@ -492,6 +511,7 @@ impl Vehicle {
 
     fn command(&mut self, t: f64, sched: &mut Scheduler, sender: &MavHeader, cmd: MavCmd, p: [f32; 7], out: &mut Vec<MavMessage>) {
         self.stats.commands += 1;
+        tracing::debug!(?cmd, ?p, from = sender.system_id, "command");
         let mut follow_up: Option<MavMessage> = None;
         let result = match cmd {
             MavCmd::MAV_CMD_DO_SET_MODE => self.request_custom_mode(t, px4::param_to_byte(p[0]), p[1], p[2]),
@@ -1607,6 +1627,30 @@ mod tests {
             }
             other => panic!("{other:?}"),
         }
+    }
+
+    #[test]
+    fn ardupilot_request_data_stream_sets_rates() {
+        let mut r = Rig::new(Flavour::ArduPilot);
+        r.send(MavMessage::REQUEST_DATA_STREAM(REQUEST_DATA_STREAM_DATA {
+            req_message_rate: 20,
+            target_system: 1,
+            target_component: 1,
+            req_stream_id: MavDataStream::MAV_DATA_STREAM_POSITION,
+            start_stop: 1,
+        }));
+        assert_eq!(r.sched.interval_us(ids::LOCAL_POSITION_NED), 50_000);
+        // PX4 does not know the message.
+        let mut p = Rig::new(Flavour::Px4);
+        p.send(MavMessage::REQUEST_DATA_STREAM(REQUEST_DATA_STREAM_DATA {
+            req_message_rate: 20,
+            target_system: 1,
+            target_component: 1,
+            req_stream_id: MavDataStream::MAV_DATA_STREAM_POSITION,
+            start_stop: 1,
+        }));
+        assert_eq!(p.sched.interval_us(ids::LOCAL_POSITION_NED), 33_333);
+        assert_eq!(p.v.stats().ignored, 1);
     }
 
     #[test]
