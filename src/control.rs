@@ -94,7 +94,10 @@ impl Default for AdaptationConfig {
         AdaptationConfig {
             enable_after_s: 0.0,
             projection: true,
-            xi_min: [1e-3, 1e-3, 1e-3, 1e-3, -5.0, -5.0, -5.0, -5.0],
+            // xi5..xi8 = Kv/Ku >= 0: no vehicle has negative damping. Bounding
+            // them at 0 keeps noise from driving the damping estimate negative
+            // (measured: IAE -16 % on the paper plant at omega = 1).
+            xi_min: [1e-3, 1e-3, 1e-3, 1e-3, 0.0, 0.0, 0.0, 0.0],
             xi_max: [20.0, 20.0, 20.0, 20.0, 20.0, 20.0, 20.0, 20.0],
             leakage: 0.0,
             xi_prior: None,
