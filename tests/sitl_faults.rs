@@ -374,3 +374,66 @@ async fn plant_fault_override_and_external_mode_change() {
     assert!(h.set_mode_external("OFFBOARD").await);
     h.shutdown().await;
 }
+
+/// Receive datagrams on `sock` for `secs`, returning the decoded messages.
+async fn collect(sock: &UdpSocket, secs: f64) -> Vec<(SocketAddr, MavMessage)> {
+    let mut d = FrameDecoder::new();
+    let mut frames = Vec::new();
+    let mut out = Vec::new();
+    let mut buf = vec![0u8; 65536];
+    let until = Instant::now() + Duration::from_secs_f64(secs);
+    while let Some(left) = until.checked_duration_since(Instant::now()) {
+        let Ok(Ok((n, from))) = tokio::time::timeout(left, sock.recv_from(&mut buf)).await else {
+            break;
+        };
+        frames.clear();
+        decode_datagram(&mut d, &buf[..n], &mut frames);
+        out.extend(frames.drain(..).map(|f| (from, f.message)));
+    }
+    out
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn gcs_endpoint_and_udpin_api() {
+    let gcs = UdpSocket::bind("127.0.0.1:0").await.unwrap();
+    let mut opts = SitlOptions::new(Flavour::Px4, profile(), "0.0.0.0:0".parse().unwrap());
+    // udpin-style API: nobody to send to until a client speaks.
+    opts.gcs_bind = Some("127.0.0.1:0".parse().unwrap());
+    opts.gcs_target = Some(gcs.local_addr().unwrap());
+    let h = sitl::spawn(opts).await.expect("spawn");
+    let gcs_local = h.gcs_local_addr().expect("gcs endpoint");
+    // The ground station gets PX4's normal-mode streams unasked.
+    let got = collect(&gcs, 2.0).await;
+    let count = |name: &str| got.iter().filter(|(_, m)| mavlink::Message::message_name(m) == name).count();
+    assert!(got.iter().all(|(from, _)| *from == gcs_local));
+    assert!((1..=3).contains(&count("HEARTBEAT")), "{}", count("HEARTBEAT"));
+    assert!((20..=40).contains(&count("ATTITUDE")), "{}", count("ATTITUDE"));
+    assert_eq!(count("ODOMETRY"), 0);
+    // Commands from the ground station are answered there.
+    let arm = MavMessage::COMMAND_LONG(COMMAND_LONG_DATA {
+        param1: 1.0,
+        command: MavCmd::MAV_CMD_COMPONENT_ARM_DISARM,
+        target_system: 1,
+        target_component: 1,
+        ..Default::default()
+    });
+    gcs.send_to(&encode(MavlinkVersion::V2, ME, &arm), gcs_local).await.unwrap();
+    let got = collect(&gcs, 0.5).await;
+    assert!(got.iter().any(|(_, m)| matches!(m, MavMessage::COMMAND_ACK(a)
+        if a.result == MavResult::MAV_RESULT_ACCEPTED)));
+    assert!(h.armed());
+    // The API endpoint is silent until a client speaks, then streams to it.
+    let api = UdpSocket::bind("127.0.0.1:0").await.unwrap();
+    assert!(collect(&api, 0.3).await.is_empty());
+    let hb = MavMessage::HEARTBEAT(HEARTBEAT_DATA {
+        mavtype: MavType::MAV_TYPE_ONBOARD_CONTROLLER,
+        autopilot: MavAutopilot::MAV_AUTOPILOT_INVALID,
+        ..Default::default()
+    });
+    let api_addr: SocketAddr = format!("127.0.0.1:{}", h.api_local_addr().port()).parse().unwrap();
+    api.send_to(&encode(MavlinkVersion::V2, ME, &hb), api_addr).await.unwrap();
+    let got = collect(&api, 1.0).await;
+    let n = got.iter().filter(|(_, m)| matches!(m, MavMessage::LOCAL_POSITION_NED(_))).count();
+    assert!((20..=40).contains(&n), "onboard-mode LOCAL_POSITION_NED: {n} in 1 s");
+    h.shutdown().await;
+}
