@@ -159,10 +159,15 @@ pub struct GeofenceFile {
     pub max: [f64; 3],
     #[serde(default = "default_lookahead")]
     pub lookahead_s: f64,
+    #[serde(default = "default_brake")]
+    pub brake_s: f64,
 }
 
 fn default_lookahead() -> f64 {
     0.5
+}
+fn default_brake() -> f64 {
+    0.6
 }
 
 /// `[flight]`.
@@ -242,6 +247,7 @@ pub struct Geofence {
     pub min: [f64; 3],
     pub max: [f64; 3],
     pub lookahead_s: f64,
+    pub brake_s: f64,
 }
 
 /// The validated configuration.
@@ -391,10 +397,17 @@ impl CompanionConfig {
                     g.lookahead_s,
                     "must be in [0.05, 5] s",
                 )?;
+                ensure(
+                    g.brake_s.is_finite() && (0.0..=5.0).contains(&g.brake_s),
+                    "geofence.brake_s",
+                    g.brake_s,
+                    "must be in [0, 5] s",
+                )?;
                 Some(Geofence {
                     min: g.min,
                     max: g.max,
                     lookahead_s: g.lookahead_s,
+                    brake_s: g.brake_s,
                 })
             }
         };

@@ -26,7 +26,7 @@ use crate::trajectory::{Reference, Trajectory};
 use std::io;
 use std::net::SocketAddr;
 use std::path::{Path, PathBuf};
-use std::sync::Arc;
+use std::sync::{Arc, OnceLock};
 use std::time::{Duration, Instant};
 use tokio::sync::{mpsc, watch};
 
@@ -100,14 +100,19 @@ impl Schedule {
     }
 }
 
-/// Clamp a world (ENU) velocity so that `p + v * lookahead` stays in the box;
-/// outside the box the velocity points back in. Returns whether it changed.
-pub fn geofence_clamp(fence: &Geofence, p: &Vec4, v: &mut Vec4) -> bool {
+/// Clamp a world (ENU) velocity command `v` so that the predicted position
+/// `p + v_meas * brake_s + v * lookahead_s` stays in the box: the braking
+/// term is how far the vehicle still travels while its velocity loop
+/// follows the new setpoint, without it a fast vehicle overshoots the wall
+/// by tens of centimetres. Outside the box the command points back in.
+/// Returns whether it changed.
+pub fn geofence_clamp(fence: &Geofence, p: &Vec4, v_meas: &Vec4, v: &mut Vec4) -> bool {
     let mut changed = false;
     let l = fence.lookahead_s;
     for i in 0..3 {
-        let hi = (fence.max[i] - p[i]) / l;
-        let lo = (fence.min[i] - p[i]) / l;
+        let coast = p[i] + v_meas[i] * fence.brake_s;
+        let hi = (fence.max[i] - coast) / l;
+        let lo = (fence.min[i] - coast) / l;
         let c = v[i].clamp(lo.min(hi), hi.max(lo));
         if c != v[i] {
             v[i] = c;
@@ -126,6 +131,16 @@ pub fn setpoint_fields(frame: SetpointFrame, v_body: &Vec4, psi: f64) -> ([f64; 
             let (_, yaw_rate) = body_velocity_to_ned(&Vec4::new(0.0, 0.0, 0.0, v_body[3]), psi);
             (flu_to_frd([v_body[0], v_body[1], v_body[2]]), yaw_rate)
         }
+    }
+}
+
+/// The setpoint itself when every value is finite, else zero velocity
+/// (and `false`): no NaN or Inf ever reaches the autopilot.
+pub fn finite_or_zero(v: [f64; 3], yaw_rate: f64) -> ([f64; 3], f64, bool) {
+    if v.iter().all(|x| x.is_finite()) && yaw_rate.is_finite() {
+        (v, yaw_rate, true)
+    } else {
+        ([0.0; 3], 0.0, false)
     }
 }
 
@@ -314,6 +329,11 @@ struct Tick {
     mission_time: f64,
     approach_done_sent: bool,
     mission_done_sent: bool,
+    /// The geofence in the local frame, once home is known.
+    fence: Arc<OnceLock<Geofence>>,
+    /// Count of zero-velocity setpoints written (the sequencer waits for one
+    /// before it changes mode).
+    zeros_sent: watch::Sender<u64>,
     geofence_reported: bool,
     non_finite_reported: bool,
     send_error_reported: bool,
@@ -454,9 +474,10 @@ impl Tick {
     /// Geofence, finiteness, frame change, encode, write.
     fn send(&mut self, mut v_body: Vec4, tel: &Telemetry, fresh: bool) {
         let psi = tel.state.pose[3];
-        if let Some(fence) = self.cfg.geofence {
+        if let Some(fence) = self.fence.get().copied() {
             let mut v_world = body_to_world(psi, &v_body);
-            if geofence_clamp(&fence, &tel.state.pose, &mut v_world) {
+            let v_meas = body_to_world(psi, &tel.state.vel_body);
+            if geofence_clamp(&fence, &tel.state.pose, &v_meas, &mut v_world) {
                 v_body = world_to_body(psi, &v_world);
                 if !self.geofence_reported {
                     self.geofence_reported = true;
@@ -464,10 +485,9 @@ impl Tick {
                 }
             }
         }
-        let (mut v, mut yaw_rate) = setpoint_fields(self.cfg.frame, &v_body, psi);
-        if !(v.iter().all(|x| x.is_finite()) && yaw_rate.is_finite()) {
-            v = [0.0; 3];
-            yaw_rate = 0.0;
+        let (v, yaw_rate) = setpoint_fields(self.cfg.frame, &v_body, psi);
+        let (v, yaw_rate, finite) = finite_or_zero(v, yaw_rate);
+        if !finite {
             if !self.non_finite_reported {
                 self.non_finite_reported = true;
                 self.failsafe("non_finite_command: zero velocity sent instead".into());
@@ -477,6 +497,9 @@ impl Tick {
         match self.vehicle.client.send(&msg) {
             Ok((crate::link::Sent::Written, at)) => {
                 self.setpoints += 1;
+                if v == [0.0; 3] && yaw_rate == 0.0 {
+                    self.zeros_sent.send_modify(|n| *n += 1);
+                }
                 if fresh {
                     self.latencies_us
                         .push(at.saturating_duration_since(tel.arrival).as_secs_f64() * 1e6);
@@ -618,6 +641,8 @@ impl Bridge {
         let say: SayFn = opts.say.clone().unwrap_or_else(|| Arc::new(|s: &str| tracing::info!("{s}")));
         let (phase_tx, phase_rx) = watch::channel(Phase::Silent { guarded: false });
         let (events_tx, mut events) = mpsc::unbounded_channel();
+        let fence = Arc::new(OnceLock::new());
+        let (zeros_tx, zeros_rx) = watch::channel(0u64);
         let mut approach_cfg: ControllerConfig = self.cfg.controller;
         approach_cfg.case = ControllerCase::Kinematic;
         let tick = Tick {
@@ -642,6 +667,8 @@ impl Bridge {
             mission_time: 0.0,
             approach_done_sent: false,
             mission_done_sent: false,
+            fence: fence.clone(),
+            zeros_sent: zeros_tx,
             geofence_reported: false,
             non_finite_reported: false,
             send_error_reported: false,
@@ -654,6 +681,8 @@ impl Bridge {
             vehicle: &self.vehicle,
             phase: &phase_tx,
             say: &*say,
+            fence: &fence,
+            zeros: zeros_rx,
         };
         let ending = {
             let flight = seq.run(&mission, &mut events);
@@ -814,6 +843,8 @@ struct Sequencer<'a> {
     vehicle: &'a Vehicle,
     phase: &'a watch::Sender<Phase>,
     say: &'a (dyn Fn(&str) + Send + Sync),
+    fence: &'a OnceLock<Geofence>,
+    zeros: watch::Receiver<u64>,
 }
 
 /// A failsafe event cut a step of the sequence short.
@@ -887,6 +918,16 @@ impl Sequencer<'_> {
             .await?;
         let home = first.state.pose;
         let placed = Arc::new(PlacedMission::new(mission, &home));
+        if let Some(f) = self.cfg.geofence {
+            // The box is written relative to the start point, like the mission.
+            let local = Geofence {
+                min: std::array::from_fn(|i| f.min[i] + home[i]),
+                max: std::array::from_fn(|i| f.max[i] + home[i]),
+                lookahead_s: f.lookahead_s,
+                brake_s: f.brake_s,
+            };
+            let _ = self.fence.set(local);
+        }
         let start = placed.start_pose();
         say(&format!(
             "home at ({:.2}, {:.2}, {:.2}) m, yaw {:.0} deg; mission start at ({:.2}, {:.2}, {:.2}) m",
@@ -976,7 +1017,14 @@ impl Sequencer<'_> {
     /// Hand over to HOLD or LAND (setpoints stop; no mode guard any more);
     /// after LAND wait for touchdown and disarm.
     async fn stop(&self, action: StopAction) -> Result<(), BackendError> {
+        let before = *self.zeros.borrow();
         self.set_phase(Phase::Zero { guarded: false });
+        // Zero velocity on the wire before the mode changes. The tick steps
+        // at least once per period; without telemetry it cannot, and the
+        // mode change must not wait for it.
+        let mut zeros = self.zeros.clone();
+        let wait = Duration::from_secs_f64(3.0 / self.cfg.rate_hz);
+        let _ = tokio::time::timeout(wait, zeros.wait_for(|n| *n > before)).await;
         let mode = match action {
             StopAction::Hold => Mode::Hold,
             StopAction::Land => Mode::Land,
@@ -1044,6 +1092,7 @@ mod tests {
             min: [-1.0, -1.0, 0.0],
             max: [1.0, 1.0, 2.0],
             lookahead_s: 0.5,
+            brake_s: 0.0,
         }
     }
 
@@ -1051,19 +1100,30 @@ mod tests {
     fn geofence_keeps_the_prediction_inside_and_pushes_back_from_outside() {
         let f = fence();
         // Inside, slow: untouched.
+        let still = Vec4::zeros();
         let mut v = Vec4::new(0.5, -0.5, 0.2, 0.3);
-        assert!(!geofence_clamp(&f, &Vec4::new(0.0, 0.0, 1.0, 0.0), &mut v));
+        assert!(!geofence_clamp(&f, &Vec4::new(0.0, 0.0, 1.0, 0.0), &still, &mut v));
         // Heading for the wall: clamped so p + v L lands on it.
         let p = Vec4::new(0.8, 0.0, 1.0, 0.0);
         let mut v = Vec4::new(3.0, 0.0, 0.0, 0.3);
-        assert!(geofence_clamp(&f, &p, &mut v));
+        assert!(geofence_clamp(&f, &p, &still, &mut v));
         assert!((p[0] + v[0] * 0.5 - 1.0).abs() < 1e-12);
         assert_eq!(v[3], 0.3, "yaw rate is not fenced");
         // Outside: the velocity points back in.
         let p = Vec4::new(1.5, -2.0, 2.5, 0.0);
         let mut v = Vec4::new(1.0, -1.0, 1.0, 0.0);
-        geofence_clamp(&f, &p, &mut v);
+        geofence_clamp(&f, &p, &still, &mut v);
         assert!(v[0] < 0.0 && v[1] > 0.0 && v[2] < 0.0, "{v}");
+        // Moving fast towards the wall: braking starts before the wall is near.
+        let braking = Geofence { brake_s: 0.6, ..f };
+        let mut v = Vec4::new(2.0, 0.0, 0.0, 0.0);
+        assert!(geofence_clamp(
+            &braking,
+            &Vec4::new(0.0, 0.0, 1.0, 0.0),
+            &Vec4::new(2.0, 0.0, 0.0, 0.0),
+            &mut v
+        ));
+        assert!(v[0] < 0.0, "{v}");
         // Property: for any p inside and any v, the prediction stays inside.
         let mut x: u64 = 7;
         let mut r = || {
@@ -1072,12 +1132,14 @@ mod tests {
             x ^= x << 17;
             (x % 10_000) as f64 / 10_000.0
         };
+        let f = Geofence { brake_s: 0.6, ..f };
         for _ in 0..10_000 {
             let p = Vec4::new(r() * 2.0 - 1.0, r() * 2.0 - 1.0, r() * 2.0, 0.0);
+            let vm = Vec4::new(r() * 6.0 - 3.0, r() * 6.0 - 3.0, r() * 6.0 - 3.0, 0.0);
             let mut v = Vec4::new(r() * 20.0 - 10.0, r() * 20.0 - 10.0, r() * 20.0 - 10.0, 0.0);
-            geofence_clamp(&f, &p, &mut v);
+            geofence_clamp(&f, &p, &vm, &mut v);
             for i in 0..3 {
-                let q = p[i] + v[i] * 0.5;
+                let q = p[i] + vm[i] * 0.6 + v[i] * 0.5;
                 assert!(q >= f.min[i] - 1e-9 && q <= f.max[i] + 1e-9);
             }
         }
@@ -1095,6 +1157,15 @@ mod tests {
         let (frd, yr) = setpoint_fields(SetpointFrame::BodyNed, &v, psi);
         assert_eq!(frd, [1.0, -0.5, -0.2]);
         assert!((yr + 0.1).abs() < 1e-12);
+    }
+
+    #[test]
+    fn non_finite_setpoints_become_zero() {
+        assert_eq!(finite_or_zero([1.0, -2.0, 0.5], 0.1), ([1.0, -2.0, 0.5], 0.1, true));
+        for bad in [f64::NAN, f64::INFINITY, f64::NEG_INFINITY] {
+            assert_eq!(finite_or_zero([1.0, bad, 0.5], 0.1), ([0.0; 3], 0.0, false));
+            assert_eq!(finite_or_zero([1.0, 2.0, 0.5], bad), ([0.0; 3], 0.0, false));
+        }
     }
 
     #[test]

@@ -206,6 +206,16 @@ impl FlightLogs {
             .collect()
     }
 
+    /// Autopilot LOCAL_POSITION_NED velocities as (timestamp, ENU velocity), index-aligned with `positions`.
+    pub fn velocities(&self) -> Vec<(u64, [f64; 3])> {
+        self.theirs()
+            .filter_map(|(t, f)| match &f.message {
+                MavMessage::LOCAL_POSITION_NED(p) => Some((*t, quadapt::frames::ned_to_enu([p.vx as f64, p.vy as f64, p.vz as f64]))),
+                _ => None,
+            })
+            .collect()
+    }
+
     /// Autopilot HEARTBEAT custom modes: (timestamp, custom_mode).
     pub fn modes(&self) -> Vec<(u64, u32)> {
         self.theirs()

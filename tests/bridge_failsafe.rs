@@ -1,0 +1,344 @@
+//! Each failsafe of the bridge, against the SITL over loopback UDP: a
+//! telemetry blackout (reaction time measured from the tlog), a pilot's mode
+//! switch from a pymavlink ground station, the geofence box, and SIGTERM.
+//! The SITL runs in this process (its truth and mode are checked); the bridge
+//! is the `quadapt fly` binary.
+mod common;
+#[path = "bridge_support.rs"]
+mod support;
+
+use ::mavlink::dialects::common::MavMessage;
+use quadapt::config::load_profile;
+use quadapt::sitl::{self, Flavour, SitlHandle, SitlOptions};
+use std::net::SocketAddr;
+use std::path::Path;
+use std::time::{Duration, Instant};
+use support::*;
+
+/// 30 Hz control: one tick.
+const TICK_MS: f64 = 1000.0 / 30.0;
+/// Scheduling slack on 2 shared, noisy cores.
+const SLACK_MS: f64 = 40.0;
+
+fn runtime() -> tokio::runtime::Runtime {
+    tokio::runtime::Builder::new_multi_thread()
+        .worker_threads(1)
+        .enable_all()
+        .build()
+        .unwrap()
+}
+
+fn spawn_sitl(rt: &tokio::runtime::Runtime, api_target: SocketAddr, gcs: Option<(SocketAddr, SocketAddr)>) -> SitlHandle {
+    let profile = load_profile(&root().join("sitl/px4-x500.toml")).unwrap();
+    let mut opts = SitlOptions::new(Flavour::Px4, profile, api_target);
+    if let Some((bind, target)) = gcs {
+        opts.gcs_bind = Some(bind);
+        opts.gcs_target = Some(target);
+    }
+    rt.block_on(sitl::spawn(opts)).expect("SITL starts")
+}
+
+fn fly_args<'a>(cfg: &'a Path, mission: &'a Path, url: &'a str, out: &'a Path) -> Vec<&'a str> {
+    vec![
+        "--config",
+        cfg.to_str().unwrap(),
+        "--mission",
+        mission.to_str().unwrap(),
+        "--connect",
+        url,
+        "--out",
+        out.to_str().unwrap(),
+    ]
+}
+
+fn wait_for_mission(dir: &Path, limit: Duration) -> Instant {
+    wait_until(limit, "the mission to start", || {
+        std::fs::read_to_string(dir.join("fly.stderr"))
+            .map(|s| s.contains("mission figure8"))
+            .unwrap_or(false)
+    });
+    Instant::now()
+}
+
+fn now_us() -> u64 {
+    quadapt::log::tlog::unix_micros_now()
+}
+
+#[test]
+fn telemetry_blackout_of_2_s_zero_velocity_at_once_adaptation_frozen_then_hold() {
+    let dir = tempfile::tempdir().unwrap();
+    let rt = runtime();
+    let port = common::free_udp_port();
+    let relay = Relay::start(SocketAddr::from(([127, 0, 0, 1], port)));
+    let handle = spawn_sitl(&rt, relay.vehicle_side, None);
+    let cfg = config_with(dir.path(), "px4-sitl.toml", &[("hold_after_s = 1.5", "hold_after_s = 0.5")]);
+    let mission = mission(dir.path(), 25.0, "land");
+    let out = dir.path().join("run");
+    let url = format!("udpin:127.0.0.1:{port}");
+    let mut fly = fly_process(&fly_args(&cfg, &mission, &url, &out), dir.path());
+    wait_for_mission(dir.path(), Duration::from_secs(30));
+    std::thread::sleep(Duration::from_secs(4));
+    let blackout_start = now_us();
+    relay.blackout.store(true, std::sync::atomic::Ordering::SeqCst);
+    std::thread::sleep(Duration::from_secs(2));
+    relay.blackout.store(false, std::sync::atomic::Ordering::SeqCst);
+    let blackout_end = now_us();
+    let status = fly.wait_for(Duration::from_secs(30));
+    let stderr = read(&dir.path().join("fly.stderr"));
+    assert!(!status.success(), "a flight ended by the failsafe must not exit 0:\n{stderr}");
+    std::thread::sleep(Duration::from_millis(300));
+    let mode = handle.flight_mode();
+    rt.block_on(handle.shutdown());
+
+    let logs = FlightLogs::load(&out);
+    logs.assert_wire_invariants();
+    let fs = logs.failsafes();
+    assert!(fs.iter().any(|f| f.starts_with("telemetry_stale")), "{fs:?}");
+    assert!(fs.iter().any(|f| f.starts_with("stale_hold")), "{fs:?}");
+    // The last state before the blackout.
+    let last_state = logs.positions().iter().map(|p| p.0).filter(|t| *t < blackout_end).max().unwrap();
+    assert!(last_state >= blackout_start - 100_000 && last_state <= blackout_start + 50_000);
+    let stale_at = last_state + 300_000; // stale_ms
+    let sp = logs.setpoints();
+    let first_zero = sp
+        .iter()
+        .find(|s| s.0 > stale_at && s.1 == [0.0; 4])
+        .expect("a zero setpoint after the state went stale");
+    let reaction_ms = ms(first_zero.0 - stale_at);
+    println!("stale reaction: {reaction_ms:.1} ms after stale_ms (300 ms) expired");
+    assert!(
+        reaction_ms <= TICK_MS + SLACK_MS,
+        "zero velocity {reaction_ms:.1} ms after going stale"
+    );
+    // Nothing but zero between then and the hand-over to HOLD.
+    let cmds = logs.commands();
+    let holds: Vec<_> = cmds.iter().filter(|c| c.1 == 176 && c.2 == [129.0, 4.0, 3.0]).collect();
+    assert!(!holds.is_empty(), "no DO_SET_MODE HOLD in {cmds:?}");
+    let hold_at = holds[0].0;
+    let hold_after_ms = ms(hold_at - stale_at);
+    println!("HOLD commanded {hold_after_ms:.0} ms after going stale (hold_after_s = 0.5)");
+    assert!(
+        (500.0 - 5.0..=500.0 + TICK_MS + SLACK_MS).contains(&hold_after_ms),
+        "{hold_after_ms}"
+    );
+    // Zero velocity until HOLD is confirmed (its ACK was lost in the blackout,
+    // so that is after the resends), then nothing.
+    let last_hold = holds.last().unwrap().0;
+    assert!(
+        sp.iter().filter(|s| s.0 >= first_zero.0).all(|s| s.1 == [0.0; 4]),
+        "a non-zero setpoint after going stale"
+    );
+    assert!(sp.iter().all(|s| s.0 < last_hold + 200_000), "setpoints after HOLD was accepted");
+    // The ACKs were lost in the blackout: resent with the confirmation counter.
+    let confirmations: Vec<u8> = holds.iter().map(|c| c.3).collect();
+    assert_eq!(
+        confirmations,
+        (0..confirmations.len() as u8).collect::<Vec<_>>(),
+        "{confirmations:?}"
+    );
+    assert!(confirmations.len() >= 2, "{confirmations:?}");
+    assert_eq!(mode, "AUTO.LOITER");
+    // Adaptation frozen: no row during the blackout, and xi_final is the last row's.
+    let gap: Vec<_> = logs.rows.windows(2).map(|w| w[1].t - w[0].t).collect();
+    assert!(gap.iter().all(|g| *g < 0.2), "rows continue across the stale period");
+    let last = logs.rows.last().unwrap();
+    let xi_final: Vec<f64> = logs.run()["xi_final"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|v| v.as_f64().unwrap())
+        .collect();
+    for j in 0..8 {
+        assert!(
+            (last.xi[j] - xi_final[j]).abs() < 1e-5,
+            "xi moved while stale: {} vs {}",
+            last.xi[j],
+            xi_final[j]
+        );
+    }
+    assert!(relay.dropped.load(std::sync::atomic::Ordering::SeqCst) > 50);
+}
+
+#[test]
+fn a_pilot_switching_out_of_offboard_stops_the_bridge_within_one_tick() {
+    let dir = tempfile::tempdir().unwrap();
+    let rt = runtime();
+    let port = common::free_udp_port();
+    let gcs_bind = SocketAddr::from(([127, 0, 0, 1], common::free_udp_port()));
+    let pilot_port = common::free_udp_port();
+    let handle = spawn_sitl(
+        &rt,
+        SocketAddr::from(([127, 0, 0, 1], port)),
+        Some((gcs_bind, SocketAddr::from(([127, 0, 0, 1], pilot_port)))),
+    );
+    let pilot = std::process::Command::new(common::python())
+        .arg(root().join("tests/python/bridge_pilot.py"))
+        .args(["--listen", &format!("udpin:127.0.0.1:{pilot_port}"), "--delay", "6", "--watch", "3"])
+        .stdout(std::process::Stdio::piped())
+        .stderr(std::process::Stdio::piped())
+        .spawn()
+        .expect("spawn the pilot");
+    let cfg = config_with(dir.path(), "px4-sitl.toml", &[]);
+    let mission = mission(dir.path(), 40.0, "land");
+    let out = dir.path().join("run");
+    let url = format!("udpin:127.0.0.1:{port}");
+    let mut fly = fly_process(&fly_args(&cfg, &mission, &url, &out), dir.path());
+    let pilot_out = pilot.wait_with_output().expect("pilot");
+    assert!(
+        pilot_out.status.success(),
+        "pilot failed: {}\n{}",
+        String::from_utf8_lossy(&pilot_out.stdout),
+        String::from_utf8_lossy(&pilot_out.stderr)
+    );
+    let pilot: serde_json::Value = serde_json::from_slice(&pilot_out.stdout).expect("pilot JSON");
+    let status = fly.wait_for(Duration::from_secs(20));
+    let stderr = read(&dir.path().join("fly.stderr"));
+    assert!(!status.success(), "{stderr}");
+    let mode = handle.flight_mode();
+    rt.block_on(handle.shutdown());
+    assert_eq!(mode, "POSCTL", "the bridge switched the vehicle back or elsewhere");
+    // The ground station never saw OFFBOARD again.
+    let posctl = pilot["posctl"].as_u64().unwrap();
+    assert!(
+        pilot["modes_after"].as_array().unwrap().iter().all(|m| m.as_u64() == Some(posctl)),
+        "{pilot}"
+    );
+
+    let logs = FlightLogs::load(&out);
+    logs.assert_wire_invariants();
+    let fs = logs.failsafes();
+    assert!(fs.iter().any(|f| f.starts_with("control_lost") && f.contains("POSCTL")), "{fs:?}");
+    // The first HEARTBEAT that told the bridge.
+    let told = logs.modes().iter().find(|m| m.1 == px4_mode(3, 0)).expect("POSCTL heartbeat").0;
+    let after: Vec<u64> = logs.setpoints().iter().map(|s| s.0).filter(|t| *t >= told).collect();
+    println!("setpoints after the POSCTL heartbeat: {after:?} (heartbeat at {told})");
+    assert!(after.len() <= 1, "{} setpoints after the mode switch", after.len());
+    if let Some(t) = after.first() {
+        assert!(ms(t - told) <= TICK_MS + SLACK_MS, "{} ms", ms(t - told));
+    }
+    let cmds = logs.commands();
+    assert!(
+        !cmds.iter().any(|c| c.0 >= told && c.1 == 176),
+        "the bridge commanded a mode after the pilot took over: {cmds:?}"
+    );
+    // The mission was cut short and its log says so.
+    assert!(logs.run()["duration_s"].as_f64().unwrap() < 40.0);
+    assert!(stderr.contains("control lost"), "{stderr}");
+}
+
+#[test]
+fn geofence_box_clamps_every_setpoint_and_the_vehicle_stays_inside() {
+    let dir = tempfile::tempdir().unwrap();
+    let rt = runtime();
+    let port = common::free_udp_port();
+    let handle = std::sync::Arc::new(spawn_sitl(&rt, SocketAddr::from(([127, 0, 0, 1], port)), None));
+    // The figure-eight spans x in [-1.65, 1.85]: a box of +-1 m in x cuts it.
+    let cfg = config_with(
+        dir.path(),
+        "px4-sitl.toml",
+        &[
+            ("min = [-5.0, -5.0, -0.5]", "min = [-1.0, -5.0, -0.5]"),
+            ("max = [5.0, 5.0, 4.0]", "max = [1.0, 5.0, 4.0]"),
+        ],
+    );
+    let mission = mission(dir.path(), 20.0, "land");
+    let out = dir.path().join("run");
+    let url = format!("udpin:127.0.0.1:{port}");
+    let start = handle.truth().pose;
+    let mut fly = fly_process(&fly_args(&cfg, &mission, &url, &out), dir.path());
+    let mut worst = (f64::INFINITY, f64::NEG_INFINITY);
+    let t0 = Instant::now();
+    while fly.child.try_wait().unwrap().is_none() {
+        assert!(t0.elapsed() < Duration::from_secs(60), "the flight did not end");
+        let x = handle.truth().pose[0] - start[0];
+        worst = (worst.0.min(x), worst.1.max(x));
+        std::thread::sleep(Duration::from_millis(10));
+    }
+    let status = fly.wait_for(Duration::from_secs(1));
+    let stderr = read(&dir.path().join("fly.stderr"));
+    assert!(status.success(), "{stderr}");
+    let h = std::sync::Arc::try_unwrap(handle).ok().expect("one handle");
+    rt.block_on(h.shutdown());
+    println!("true x stayed in [{:.3}, {:.3}] m (box +-1.0)", worst.0, worst.1);
+    // Measurement noise and the loop's lag: 10 cm of margin.
+    assert!(worst.0 > -1.1 && worst.1 < 1.1, "{worst:?}");
+    assert!(worst.1 > 0.8, "the box was never approached: {worst:?}");
+
+    let logs = FlightLogs::load(&out);
+    logs.assert_wire_invariants();
+    assert!(logs.failsafes().iter().any(|f| f.starts_with("geofence")), "{:?}", logs.failsafes());
+    // Every setpoint: the newest state before it, coasting for brake_s, plus
+    // the setpoint for lookahead_s, inside the box (x is east; NED vy is east).
+    let pos = logs.positions();
+    let vel = logs.velocities();
+    let home_x = pos[0].1[0];
+    let mut checked = 0;
+    for (t, v) in logs.setpoints() {
+        let Some(k) = pos.iter().rposition(|p| p.0 <= t) else { continue };
+        let q = pos[k].1[0] - home_x + vel[k].1[0] * 0.6 + v[1] as f64 * 0.5;
+        // Home is the first fix the bridge took, within the noise of this one.
+        assert!((-1.0 - 0.05..=1.0 + 0.05).contains(&q), "setpoint at {t} predicts x = {q:.3}");
+        checked += 1;
+    }
+    assert!(checked > 500, "{checked}");
+}
+
+#[test]
+fn sigterm_sends_zero_velocity_holds_and_flushes_the_logs() {
+    let dir = tempfile::tempdir().unwrap();
+    let rt = runtime();
+    let port = common::free_udp_port();
+    let handle = spawn_sitl(&rt, SocketAddr::from(([127, 0, 0, 1], port)), None);
+    let cfg = config_with(dir.path(), "px4-sitl.toml", &[]);
+    let mission = mission(dir.path(), 40.0, "land");
+    let out = dir.path().join("run");
+    let url = format!("udpin:127.0.0.1:{port}");
+    let mut fly = fly_process(&fly_args(&cfg, &mission, &url, &out), dir.path());
+    wait_for_mission(dir.path(), Duration::from_secs(30));
+    std::thread::sleep(Duration::from_secs(3));
+    let killed_at = now_us();
+    // SAFETY: kill(2) on our own child's pid with a valid signal number.
+    let r = unsafe { libc::kill(fly.pid() as libc::pid_t, libc::SIGTERM) };
+    assert_eq!(r, 0, "kill: {}", std::io::Error::last_os_error());
+    let status = fly.wait_for(Duration::from_secs(10));
+    let stderr = read(&dir.path().join("fly.stderr"));
+    assert!(!status.success(), "{stderr}");
+    assert!(
+        status.code().is_some(),
+        "the bridge died of the signal instead of handling it: {status}"
+    );
+    std::thread::sleep(Duration::from_millis(300));
+    let mode = handle.flight_mode();
+    let armed = handle.armed();
+    rt.block_on(handle.shutdown());
+    assert_eq!(mode, "AUTO.LOITER");
+    assert!(armed, "HOLD keeps it flying");
+
+    let logs = FlightLogs::load(&out);
+    logs.assert_wire_invariants();
+    assert!(
+        logs.failsafes().iter().any(|f| f.starts_with("signal: SIGTERM")),
+        "{:?}",
+        logs.failsafes()
+    );
+    let hold = logs
+        .commands()
+        .iter()
+        .find(|c| c.1 == 176 && c.2 == [129.0, 4.0, 3.0])
+        .expect("HOLD after SIGTERM")
+        .0;
+    assert!(hold > killed_at);
+    let sp = logs.setpoints();
+    let last_before_hold = sp.iter().filter(|s| s.0 < hold).last().unwrap();
+    assert_eq!(last_before_hold.1, [0.0; 4], "the last setpoint before HOLD is zero velocity");
+    assert!(last_before_hold.0 > killed_at);
+    // Logs flushed: every row of the 3 s flown is there, and the tlog reaches the ACK of HOLD.
+    let t_last = logs.rows.last().unwrap().t;
+    assert!(t_last > 2.5, "rows up to t = {t_last}");
+    let csv = read(&out.join("log.csv"));
+    assert_eq!(csv.lines().count() - 1, logs.rows.len(), "a partial row in log.csv");
+    assert!(logs
+        .theirs()
+        .any(|(t, f)| *t > hold && matches!(&f.message, MavMessage::COMMAND_ACK(a) if a.command as u32 == 176)));
+    assert!(out.join("xi.json").is_file());
+}
