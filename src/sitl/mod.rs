@@ -7,6 +7,19 @@
 //! - [`telemetry`]: per-link stream scheduler (SET_MESSAGE_INTERVAL);
 //! - [`faults`]: seeded link faults and plant fault overrides;
 //! - [`server`]: the only part with sockets and a clock (tokio UDP).
+//!
+//! Message set (MAVLink 2 out, MAVLink 1 and 2 in):
+//! - handled: HEARTBEAT (peers, ignored), COMMAND_LONG, COMMAND_INT,
+//!   SET_POSITION_TARGET_LOCAL_NED, SET_MODE, PARAM_REQUEST_LIST,
+//!   PARAM_REQUEST_READ, PARAM_SET, TIMESYNC, PING, REQUEST_DATA_STREAM
+//!   (ArduPilot only); anything else is counted and ignored;
+//! - commands: DO_SET_MODE, COMPONENT_ARM_DISARM, NAV_TAKEOFF, NAV_LAND,
+//!   SET_MESSAGE_INTERVAL, GET_MESSAGE_INTERVAL, REQUEST_MESSAGE,
+//!   REQUEST_AUTOPILOT_CAPABILITIES; others get COMMAND_ACK UNSUPPORTED;
+//! - sent: HEARTBEAT, SYS_STATUS, GPS_RAW_INT, ATTITUDE, ATTITUDE_QUATERNION
+//!   (on request), LOCAL_POSITION_NED, GLOBAL_POSITION_INT, ODOMETRY,
+//!   EXTENDED_SYS_STATE, HOME_POSITION, AUTOPILOT_VERSION (on request),
+//!   TIMESYNC, COMMAND_ACK, PARAM_VALUE, MESSAGE_INTERVAL, PING, STATUSTEXT.
 
 pub mod ardupilot;
 pub mod faults;
