@@ -1,0 +1,276 @@
+//! The bridge over byte-stream links: a serial line (a pty pair, with the
+//! device disappearing and returning mid-flight, as a USB autopilot does when
+//! it reboots) and TCP. A relay in the test copies between the stream and the
+//! SITL's UDP endpoint, one MAVLink frame per datagram.
+mod common;
+#[path = "bridge_support.rs"]
+mod support;
+
+use quadapt::codec::mavlink::FrameDecoder;
+use quadapt::config::load_profile;
+use quadapt::sitl::{self, Flavour, SitlHandle, SitlOptions};
+use std::io::{Read, Write};
+use std::net::{SocketAddr, UdpSocket};
+use std::os::fd::{FromRawFd, OwnedFd};
+use std::path::Path;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::Arc;
+use std::time::Duration;
+use support::*;
+
+const MISSION_S: f64 = 18.0;
+/// See tests/bridge_sitl.rs: the offline sim's figure plus about 40 %.
+const RMS_BOUND_M: f64 = 0.65;
+
+fn runtime() -> tokio::runtime::Runtime {
+    tokio::runtime::Builder::new_multi_thread()
+        .worker_threads(1)
+        .enable_all()
+        .build()
+        .unwrap()
+}
+
+fn spawn_sitl(rt: &tokio::runtime::Runtime, api_target: SocketAddr) -> SitlHandle {
+    let profile = load_profile(&root().join("sitl/px4-x500.toml")).unwrap();
+    rt.block_on(sitl::spawn(SitlOptions::new(Flavour::Px4, profile, api_target)))
+        .expect("SITL starts")
+}
+
+/// Copies frames between a byte stream and the SITL's UDP endpoint until
+/// the stream ends or `stop` is set.
+struct StreamRelay {
+    stop: Arc<AtomicBool>,
+    threads: Vec<std::thread::JoinHandle<()>>,
+}
+
+impl StreamRelay {
+    fn start<R, W>(mut rd: R, mut wr: W, udp: &UdpSocket, sitl: Arc<std::sync::Mutex<Option<SocketAddr>>>) -> StreamRelay
+    where
+        R: Read + Send + 'static,
+        W: Write + Send + 'static,
+    {
+        let stop = Arc::new(AtomicBool::new(false));
+        let up_sock = udp.try_clone().unwrap();
+        let down_sock = udp.try_clone().unwrap();
+        let up = {
+            let sitl = sitl.clone();
+            let stop = stop.clone();
+            std::thread::spawn(move || {
+                // Stream -> frames -> one datagram each.
+                let mut dec = FrameDecoder::new();
+                let mut buf = [0u8; 4096];
+                while !stop.load(Ordering::Relaxed) {
+                    let n = match rd.read(&mut buf) {
+                        Err(e) if matches!(e.kind(), std::io::ErrorKind::TimedOut | std::io::ErrorKind::WouldBlock) => continue,
+                        Ok(0) | Err(_) => return, // the other end closed: this relay is done
+                        Ok(n) => n,
+                    };
+                    dec.push(&buf[..n]);
+                    while let Some(f) = dec.next_frame() {
+                        if let Some(to) = *sitl.lock().unwrap() {
+                            up_sock.send_to(&f.raw, to).expect("relay to the SITL");
+                        }
+                    }
+                }
+            })
+        };
+        let down = {
+            let stop = stop.clone();
+            std::thread::spawn(move || {
+                let mut buf = [0u8; 65536];
+                down_sock.set_read_timeout(Some(Duration::from_millis(50))).unwrap();
+                while !stop.load(Ordering::Relaxed) {
+                    if let Ok((n, from)) = down_sock.recv_from(&mut buf) {
+                        *sitl.lock().unwrap() = Some(from);
+                        if wr.write_all(&buf[..n]).is_err() {
+                            return;
+                        }
+                    }
+                }
+            })
+        };
+        StreamRelay {
+            stop,
+            threads: vec![up, down],
+        }
+    }
+
+    /// Stop the UDP side; the stream side ends when its stream closes.
+    fn stop(mut self) -> Vec<std::thread::JoinHandle<()>> {
+        self.stop.store(true, Ordering::Relaxed);
+        std::mem::take(&mut self.threads)
+    }
+}
+
+/// A pty master whose reads time out after 50 ms, so the relay can stop
+/// (and close it: that is the unplug) while the bridge keeps writing.
+struct PtyReader(std::fs::File);
+
+impl Read for PtyReader {
+    fn read(&mut self, buf: &mut [u8]) -> std::io::Result<usize> {
+        use std::os::fd::AsRawFd;
+        let mut fds = libc::pollfd {
+            fd: self.0.as_raw_fd(),
+            events: libc::POLLIN,
+            revents: 0,
+        };
+        // SAFETY: one valid pollfd for the duration of the call.
+        let r = unsafe { libc::poll(&mut fds, 1, 50) };
+        match r {
+            0 => Err(std::io::ErrorKind::TimedOut.into()),
+            r if r < 0 => Err(std::io::Error::last_os_error()),
+            _ => self.0.read(buf),
+        }
+    }
+}
+
+/// A pty pair in raw mode: (master, slave, slave path).
+fn pty() -> (std::fs::File, OwnedFd, String) {
+    let (mut master, mut slave) = (-1, -1);
+    // SAFETY: openpty writes two fds into the out-pointers; name/termios/winsize may be null.
+    let r = unsafe { libc::openpty(&mut master, &mut slave, std::ptr::null_mut(), std::ptr::null(), std::ptr::null()) };
+    assert_eq!(r, 0, "openpty: {}", std::io::Error::last_os_error());
+    // SAFETY: both fds were just returned by openpty and are owned here only.
+    let (master, slave) = unsafe { (std::fs::File::from_raw_fd(master), OwnedFd::from_raw_fd(slave)) };
+    // Raw mode before the bridge opens it: no echo of the SITL's bytes back to it.
+    // SAFETY: termios is plain data; the fd is valid for the calls.
+    unsafe {
+        use std::os::fd::AsRawFd;
+        let mut t: libc::termios = std::mem::zeroed();
+        assert_eq!(libc::tcgetattr(slave.as_raw_fd(), &mut t), 0);
+        libc::cfmakeraw(&mut t);
+        assert_eq!(libc::tcsetattr(slave.as_raw_fd(), libc::TCSANOW, &t), 0);
+    }
+    let path = std::fs::read_link(format!("/proc/self/fd/{}", {
+        use std::os::fd::AsRawFd;
+        slave.as_raw_fd()
+    }))
+    .expect("pty slave path")
+    .to_string_lossy()
+    .into_owned();
+    (master, slave, path)
+}
+
+fn point(link: &Path, target: &str) {
+    let tmp = link.with_extension("new");
+    let _ = std::fs::remove_file(&tmp);
+    std::os::unix::fs::symlink(target, &tmp).unwrap();
+    std::fs::rename(&tmp, link).unwrap();
+}
+
+#[test]
+fn serial_link_over_a_pty_with_the_device_unplugged_and_back_mid_flight() {
+    let dir = tempfile::tempdir().unwrap();
+    let rt = runtime();
+    let udp = UdpSocket::bind("127.0.0.1:0").unwrap();
+    let handle = spawn_sitl(&rt, udp.local_addr().unwrap());
+    let sitl_addr = Arc::new(std::sync::Mutex::new(None));
+    // The device path the bridge opens: a symlink, so the test can "replug"
+    // the autopilot as a new pty behind the same name.
+    let dev = dir.path().join("ttyACM0");
+    let cfg = config_with(dir.path(), "px4-serial.toml", &[("hold_after_s = 1.5", "hold_after_s = 4.0")]);
+    let mission = mission(dir.path(), MISSION_S, "land");
+    let out = dir.path().join("run");
+    let url = format!("serial:{}:921600", dev.display());
+    // The bridge starts before the device exists and must wait for it.
+    let mut fly = fly_process(
+        &[
+            "--config",
+            cfg.to_str().unwrap(),
+            "--mission",
+            mission.to_str().unwrap(),
+            "--connect",
+            &url,
+            "--out",
+            out.to_str().unwrap(),
+        ],
+        dir.path(),
+    );
+    std::thread::sleep(Duration::from_millis(1200));
+    let (master, slave, path) = pty();
+    point(&dev, &path);
+    let relay = StreamRelay::start(PtyReader(master.try_clone().unwrap()), master, &udp, sitl_addr.clone());
+    wait_until(Duration::from_secs(30), "the mission to start", || {
+        std::fs::read_to_string(dir.path().join("fly.stderr"))
+            .map(|s| s.contains("mission figure8"))
+            .unwrap_or(false)
+    });
+    std::thread::sleep(Duration::from_secs(4));
+    // Unplug: the pty goes away (both ends closed), then a new one appears.
+    let threads = relay.stop();
+    drop(slave);
+    for t in threads {
+        t.join().unwrap();
+    }
+    std::fs::remove_file(&dev).unwrap();
+    std::thread::sleep(Duration::from_millis(300));
+    let (master2, slave2, path2) = pty();
+    point(&dev, &path2);
+    let relay2 = StreamRelay::start(PtyReader(master2.try_clone().unwrap()), master2, &udp, sitl_addr);
+    let status = fly.wait_for(Duration::from_secs(45));
+    let stderr = read(&dir.path().join("fly.stderr"));
+    assert!(status.success(), "{stderr}");
+    rt.block_on(handle.shutdown());
+    drop(relay2.stop());
+    drop(slave2);
+
+    assert!(
+        stderr.contains("cannot open serial device"),
+        "the missing device was not reported:\n{stderr}"
+    );
+    assert!(stderr.matches("serial device open").count() >= 2, "not reopened:\n{stderr}");
+    let logs = FlightLogs::load(&out);
+    logs.assert_wire_invariants();
+    let fs = logs.failsafes();
+    // The unplugged second is a stale-telemetry episode, and only that.
+    assert!(fs.iter().all(|f| f.starts_with("telemetry_stale")), "{fs:?}");
+    assert!(!fs.is_empty(), "the unplug went unnoticed");
+    let rms = logs.rms_from(MISSION_S - 8.0);
+    assert!(rms < RMS_BOUND_M, "rms over the last 8 s = {rms:.3} m");
+    assert!(stderr.contains("landed"), "{stderr}");
+}
+
+#[test]
+fn tcp_link_tcpin_with_the_autopilot_connecting() {
+    let dir = tempfile::tempdir().unwrap();
+    let rt = runtime();
+    let udp = UdpSocket::bind("127.0.0.1:0").unwrap();
+    let handle = spawn_sitl(&rt, udp.local_addr().unwrap());
+    let port = common::free_tcp_port();
+    let cfg = config_with(dir.path(), "px4-sitl.toml", &[]);
+    let mission = mission(dir.path(), MISSION_S, "land");
+    let out = dir.path().join("run");
+    let url = format!("tcpin:127.0.0.1:{port}");
+    let mut fly = fly_process(
+        &[
+            "--config",
+            cfg.to_str().unwrap(),
+            "--mission",
+            mission.to_str().unwrap(),
+            "--connect",
+            &url,
+            "--out",
+            out.to_str().unwrap(),
+        ],
+        dir.path(),
+    );
+    let mut stream = None;
+    wait_until(Duration::from_secs(10), "the bridge's TCP listener", || {
+        stream = std::net::TcpStream::connect(("127.0.0.1", port)).ok();
+        stream.is_some()
+    });
+    let stream = stream.unwrap();
+    stream.set_nodelay(true).unwrap();
+    stream.set_read_timeout(Some(Duration::from_millis(50))).unwrap();
+    let relay = StreamRelay::start(stream.try_clone().unwrap(), stream, &udp, Arc::new(std::sync::Mutex::new(None)));
+    let status = fly.wait_for(Duration::from_secs(60));
+    let stderr = read(&dir.path().join("fly.stderr"));
+    assert!(status.success(), "{stderr}");
+    rt.block_on(handle.shutdown());
+    drop(relay.stop());
+    let logs = FlightLogs::load(&out);
+    logs.assert_wire_invariants();
+    assert!(logs.failsafes().is_empty(), "{:?}", logs.failsafes());
+    let rms = logs.rms_from(MISSION_S - 8.0);
+    assert!(rms < RMS_BOUND_M, "rms over the last 8 s = {rms:.3} m");
+}
