@@ -437,3 +437,32 @@ async fn gcs_endpoint_and_udpin_api() {
     assert!((20..=40).contains(&n), "onboard-mode LOCAL_POSITION_NED: {n} in 1 s");
     h.shutdown().await;
 }
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn mavlink1_client_is_answered_in_mavlink1() {
+    let opts = SitlOptions::new(Flavour::Px4, profile(), "0.0.0.0:0".parse().unwrap());
+    let h = sitl::spawn(opts).await.expect("spawn");
+    let client = UdpSocket::bind("127.0.0.1:0").await.unwrap();
+    let vehicle: SocketAddr = format!("127.0.0.1:{}", h.api_local_addr().port()).parse().unwrap();
+    let hb = MavMessage::HEARTBEAT(HEARTBEAT_DATA {
+        mavtype: MavType::MAV_TYPE_GCS,
+        autopilot: MavAutopilot::MAV_AUTOPILOT_INVALID,
+        ..Default::default()
+    });
+    client.send_to(&encode(MavlinkVersion::V1, ME, &hb), vehicle).await.unwrap();
+    let mut buf = vec![0u8; 65536];
+    let mut d = FrameDecoder::new();
+    let mut frames = Vec::new();
+    let until = Instant::now() + Duration::from_secs(1);
+    while let Some(left) = until.checked_duration_since(Instant::now()) {
+        let Ok(Ok((n, _))) = tokio::time::timeout(left, client.recv_from(&mut buf)).await else {
+            break;
+        };
+        decode_datagram(&mut d, &buf[..n], &mut frames);
+    }
+    assert!(frames.len() > 50, "{}", frames.len());
+    assert!(frames.iter().all(|f| f.version == MavlinkVersion::V1));
+    assert!(frames.iter().any(|f| matches!(f.message, MavMessage::LOCAL_POSITION_NED(_))));
+    assert!(!frames.iter().any(|f| matches!(f.message, MavMessage::ODOMETRY(_))));
+    h.shutdown().await;
+}

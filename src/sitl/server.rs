@@ -149,6 +149,10 @@ struct Link {
     down: LinkFaults,
     /// Encoded messages waiting for this tick's datagram.
     pending: Vec<u8>,
+    /// What the peers spoke: a link answers in MAVLink 1 only to a peer that
+    /// never sent MAVLink 2 (PX4's MAV_PROTO_VER = 0 behaviour).
+    heard_v1: bool,
+    heard_v2: bool,
 }
 
 impl Link {
@@ -169,6 +173,16 @@ impl Link {
             up: LinkFaults::for_stream(&opts.faults, Direction::Uplink, index as u64),
             down: LinkFaults::for_stream(&opts.faults, Direction::Downlink, index as u64),
             pending: Vec::with_capacity(MAX_DATAGRAM),
+            heard_v1: false,
+            heard_v2: false,
+        }
+    }
+
+    fn version(&self) -> MavlinkVersion {
+        if self.heard_v1 && !self.heard_v2 {
+            MavlinkVersion::V1
+        } else {
+            MavlinkVersion::V2
         }
     }
 
@@ -218,8 +232,13 @@ impl Core {
 
     /// Queue `msg` on `link`, packing messages into datagrams.
     fn queue(&mut self, link: usize, msg: &MavMessage, t: f64) {
+        let version = self.links[link].version();
+        if version == MavlinkVersion::V1 && mavlink::Message::message_id(msg) > 255 {
+            // MAVLink 1 has no room for the id (ODOMETRY): PX4 skips such streams too.
+            return;
+        }
         let h = self.header(link);
-        encode_into(MavlinkVersion::V2, h, msg, &mut self.scratch);
+        encode_into(version, h, msg, &mut self.scratch);
         let l = &mut self.links[link];
         if l.pending.len() + self.scratch.len() > MAX_DATAGRAM {
             let d = std::mem::take(&mut l.pending);
@@ -289,6 +308,12 @@ impl Core {
             return;
         }
         self.links[link].note_sender(from, t);
+        for f in &self.frames {
+            match f.version {
+                MavlinkVersion::V1 => self.links[link].heard_v1 = true,
+                MavlinkVersion::V2 => self.links[link].heard_v2 = true,
+            }
+        }
         let frames = std::mem::take(&mut self.frames);
         for f in &frames {
             self.replies.clear();
