@@ -1,0 +1,100 @@
+//! `quadapt demo`: the embedded SITL and the bridge over loopback UDP, from
+//! the command line as a user runs it; and `--xi-init` carrying xi_hat from
+//! one flight to the next.
+mod common;
+
+use std::path::Path;
+use std::process::Command;
+
+fn demo(args: &[&str]) -> (String, String) {
+    let out = Command::new(common::quadapt_bin())
+        .arg("demo")
+        .args(args)
+        .output()
+        .expect("run quadapt demo");
+    let stdout = String::from_utf8_lossy(&out.stdout).into_owned();
+    let stderr = String::from_utf8_lossy(&out.stderr).into_owned();
+    assert!(
+        out.status.success(),
+        "quadapt demo {args:?} failed ({}):\n{stdout}\n{stderr}",
+        out.status
+    );
+    (stdout, stderr)
+}
+
+fn xi_of(path: &Path) -> Vec<f64> {
+    let v: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(path).unwrap()).unwrap();
+    v["xi"].as_array().unwrap().iter().map(|x| x.as_f64().unwrap()).collect()
+}
+
+#[test]
+fn demo_flies_the_figure_eight_then_xi_init_starts_the_next_flight_from_its_xi() {
+    let dir = tempfile::tempdir().unwrap();
+    let first = dir.path().join("first");
+    let (stdout, stderr) = demo(&["--duration", "14", "--out", first.to_str().unwrap()]);
+    // The summary table: flight vs offline sim, xi_hat vs the plant's true xi.
+    for needle in ["IAE", "rms |e|", "offline sim", "loop latency", "xi_true", "xi8", "failsafes: none"] {
+        assert!(stdout.contains(needle), "no {needle:?} in the table:\n{stdout}");
+    }
+    // Not a terminal: sparse progress lines, not a carriage-return display.
+    assert!(!stdout.contains('\r'), "{stdout}");
+    assert!(stdout.contains("t = "), "no progress line:\n{stdout}");
+    for f in [
+        "log.csv",
+        "summary.json",
+        "flight.tlog",
+        "xi.json",
+        "fig3_error_w1.svg",
+        "fig4_xi_w1.svg",
+        "fig5_xy_w1.svg",
+    ] {
+        assert!(first.join(f).is_file(), "{f} missing; stderr:\n{stderr}");
+    }
+    let summary: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(first.join("summary.json")).unwrap()).unwrap();
+    let runs = summary["runs"].as_array().unwrap();
+    assert_eq!(runs.len(), 2, "the flight and its offline twin");
+    let flight = &runs[0];
+    assert_eq!(flight["case"], "adaptive");
+    assert_eq!(flight["omega"], 1.0);
+    let xi_true = flight["xi_true"].as_array().expect("xi_true from the SITL's plant");
+    assert_eq!(xi_true.len(), 8);
+    let rms = flight["rms"].as_f64().unwrap();
+    assert!(rms > 0.01 && rms < 1.0, "rms {rms}");
+    let xi1 = xi_of(&first.join("xi.json"));
+    assert_eq!(
+        xi1,
+        flight["xi_final"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .map(|x| x.as_f64().unwrap())
+            .collect::<Vec<_>>()
+    );
+    assert!(xi1.iter().any(|x| (x - 1.0).abs() > 0.2), "adaptation did not move xi: {xi1:?}");
+
+    // The paper's "initial guess for other experiments".
+    let second = dir.path().join("second");
+    let xi_file = first.join("xi.json");
+    demo(&[
+        "--duration",
+        "5",
+        "--no-plots",
+        "--xi-init",
+        xi_file.to_str().unwrap(),
+        "--out",
+        second.to_str().unwrap(),
+    ]);
+    let rows = quadapt::log::read_csv(&second.join("log.csv")).unwrap();
+    let start = rows.first().expect("rows").xi;
+    for j in 0..8 {
+        // One adaptation step separates the first row from xi_init.
+        let tol = 0.05 * xi1[j].abs().max(1.0);
+        assert!(
+            (start[j] - xi1[j]).abs() < tol,
+            "xi{} starts at {} instead of {}",
+            j + 1,
+            start[j],
+            xi1[j]
+        );
+    }
+}
