@@ -487,11 +487,9 @@ impl Tick {
         }
         let (v, yaw_rate) = setpoint_fields(self.cfg.frame, &v_body, psi);
         let (v, yaw_rate, finite) = finite_or_zero(v, yaw_rate);
-        if !finite {
-            if !self.non_finite_reported {
-                self.non_finite_reported = true;
-                self.failsafe("non_finite_command: zero velocity sent instead".into());
-            }
+        if !finite && !self.non_finite_reported {
+            self.non_finite_reported = true;
+            self.failsafe("non_finite_command: zero velocity sent instead".into());
         }
         let msg = self.vehicle.client.velocity_setpoint(self.cfg.frame, v, yaw_rate, tel.time_boot_ms);
         match self.vehicle.client.send(&msg) {

@@ -148,13 +148,8 @@ fn telemetry_blackout_of_2_s_zero_velocity_at_once_adaptation_frozen_then_hold()
         .iter()
         .map(|v| v.as_f64().unwrap())
         .collect();
-    for j in 0..8 {
-        assert!(
-            (last.xi[j] - xi_final[j]).abs() < 1e-5,
-            "xi moved while stale: {} vs {}",
-            last.xi[j],
-            xi_final[j]
-        );
+    for (j, (a, b)) in last.xi.iter().zip(xi_final.iter()).enumerate() {
+        assert!((a - b).abs() < 1e-5, "xi{} moved while stale: {a} vs {b}", j + 1);
     }
     assert!(relay.dropped.load(std::sync::atomic::Ordering::SeqCst) > 50);
 }
@@ -329,7 +324,7 @@ fn sigterm_sends_zero_velocity_holds_and_flushes_the_logs() {
         .0;
     assert!(hold > killed_at);
     let sp = logs.setpoints();
-    let last_before_hold = sp.iter().filter(|s| s.0 < hold).last().unwrap();
+    let last_before_hold = sp.iter().rfind(|s| s.0 < hold).unwrap();
     assert_eq!(last_before_hold.1, [0.0; 4], "the last setpoint before HOLD is zero velocity");
     assert!(last_before_hold.0 > killed_at);
     // Logs flushed: every row of the 3 s flown is there, and the tlog reaches the ACK of HOLD.

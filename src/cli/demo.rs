@@ -212,14 +212,8 @@ pub fn run(args: DemoArgs) -> anyhow::Result<()> {
         println!("{:<28} {:>12}", "states received", s.states_received);
         println!("{:<6} {:>12} {:>12} {:>14}", "", "xi_hat", "xi_true", "sim xi_hat");
         let xt = s.xi_true.unwrap_or([f64::NAN; 8]);
-        for j in 0..8 {
-            println!(
-                "{:<6} {:>12.4} {:>12.4} {:>14.4}",
-                format!("xi{}", j + 1),
-                s.xi_final[j],
-                xt[j],
-                o.xi_final[j]
-            );
+        for (j, ((hat, truth), sim)) in s.xi_final.iter().zip(xt.iter()).zip(o.xi_final.iter()).enumerate() {
+            println!("{:<6} {:>12.4} {:>12.4} {:>14.4}", format!("xi{}", j + 1), hat, truth, sim);
         }
         println!(
             "failsafes: {}",
