@@ -137,6 +137,11 @@ pub struct Vehicle {
     takeoff_alt: f64,
     guided_takeoff: bool,
     meas: VehicleState,
+    /// Roll and pitch (FRD, rad) a multicopter needs for the plant's
+    /// acceleration, and their rates: the plant has no attitude of its own.
+    tilt: [f64; 2],
+    tilt_rate: [f64; 2],
+    prev_vel: Vec4,
     events: Vec<MavMessage>,
     stats: VehicleStats,
     t: f64,
@@ -218,6 +223,9 @@ impl Vehicle {
             takeoff_alt: 0.0,
             guided_takeoff: false,
             meas,
+            tilt: [0.0; 2],
+            tilt_rate: [0.0; 2],
+            prev_vel: Vec4::zeros(),
             events: Vec::new(),
             stats: VehicleStats::default(),
             t: 0.0,
@@ -744,6 +752,7 @@ impl Vehicle {
         self.plant.step(&u, dt);
         self.t = t;
         self.after_step(t);
+        self.update_tilt(dt);
         self.meas = self.plant.measure();
     }
 
@@ -918,6 +927,30 @@ impl Vehicle {
         }
     }
 
+    /// Tilt from the body acceleration (including the turn's centripetal
+    /// part): pitch down to speed up forward, roll right to go right;
+    /// low-passed over 50 ms as an attitude loop would.
+    fn update_tilt(&mut self, dt: f64) {
+        const G: f64 = 9.81;
+        const TAU_S: f64 = 0.05;
+        let v = self.plant.true_state().vel_body;
+        let dv = (v - self.prev_vel) / dt;
+        self.prev_vel = v;
+        let (ax, ay_left) = if self.landed() {
+            (0.0, 0.0)
+        } else {
+            (dv[0] - v[3] * v[1], dv[1] + v[3] * v[0])
+        };
+        let a_frd = flu_to_frd([ax, ay_left, 0.0]);
+        let target = [a_frd[1].atan2(G), -a_frd[0].atan2(G)];
+        let k = dt / (TAU_S + dt);
+        for (i, target) in target.iter().enumerate() {
+            let next = self.tilt[i] + k * (target - self.tilt[i]);
+            self.tilt_rate[i] = (next - self.tilt[i]) / dt;
+            self.tilt[i] = next;
+        }
+    }
+
     // ------------------------------------------------------------------
     // Telemetry
     // ------------------------------------------------------------------
@@ -953,8 +986,18 @@ impl Vehicle {
         let yaw_ned = yaw_enu_to_ned(psi);
         let time_boot_ms = (t * 1000.0) as u32;
         let time_usec = (t * 1e6) as u64;
-        let (half_s, half_c) = (0.5 * yaw_ned).sin_cos();
-        let q = [half_c as f32, 0.0, 0.0, half_s as f32];
+        let [roll, pitch] = self.tilt;
+        let [roll_rate, pitch_rate] = self.tilt_rate.map(|r| r as f32);
+        let (sr, cr) = (0.5 * roll).sin_cos();
+        let (sp, cp) = (0.5 * pitch).sin_cos();
+        let (sy, cy) = (0.5 * yaw_ned).sin_cos();
+        // ZYX Euler angles to a quaternion (w, x, y, z), as MAVLink carries it.
+        let q = [
+            (cr * cp * cy + sr * sp * sy) as f32,
+            (sr * cp * cy - cr * sp * sy) as f32,
+            (cr * sp * cy + sr * cp * sy) as f32,
+            (cr * cp * sy - sr * sp * cy) as f32,
+        ];
         Some(match id {
             ids::HEARTBEAT => {
                 let mut base = MavModeFlag::MAV_MODE_FLAG_CUSTOM_MODE_ENABLED;
@@ -1027,11 +1070,11 @@ impl Vehicle {
             }
             ids::ATTITUDE => MavMessage::ATTITUDE(ATTITUDE_DATA {
                 time_boot_ms,
-                roll: 0.0,
-                pitch: 0.0,
+                roll: roll as f32,
+                pitch: pitch as f32,
                 yaw: yaw_ned as f32,
-                rollspeed: 0.0,
-                pitchspeed: 0.0,
+                rollspeed: roll_rate,
+                pitchspeed: pitch_rate,
                 yawspeed: yaw_rate_ned as f32,
             }),
             ids::ATTITUDE_QUATERNION => MavMessage::ATTITUDE_QUATERNION(ATTITUDE_QUATERNION_DATA {
@@ -1040,8 +1083,8 @@ impl Vehicle {
                 q2: q[1],
                 q3: q[2],
                 q4: q[3],
-                rollspeed: 0.0,
-                pitchspeed: 0.0,
+                rollspeed: roll_rate,
+                pitchspeed: pitch_rate,
                 yawspeed: yaw_rate_ned as f32,
                 repr_offset_q: [0.0; 4],
             }),
@@ -1084,8 +1127,8 @@ impl Vehicle {
                     vx: vb[0] as f32,
                     vy: vb[1] as f32,
                     vz: vb[2] as f32,
-                    rollspeed: 0.0,
-                    pitchspeed: 0.0,
+                    rollspeed: roll_rate,
+                    pitchspeed: pitch_rate,
                     yawspeed: yaw_rate_ned as f32,
                     pose_covariance: pose_cov,
                     velocity_covariance: vel_cov,
@@ -1249,6 +1292,13 @@ mod tests {
             }
         }
 
+        /// Airborne for PX4 (take-off); ArduPilot stays on the ground.
+        fn takeoff_or_skip(&mut self) {
+            if self.v.flavour() == Flavour::Px4 {
+                self.takeoff_and_hover();
+            }
+        }
+
         fn set_mode(&mut self, main: f32, sub: f32) -> MavResult {
             self.cmd(MavCmd::MAV_CMD_DO_SET_MODE, [129.0, main, sub, 0.0, 0.0, 0.0, 0.0])
         }
@@ -1347,6 +1397,41 @@ mod tests {
         assert!((yaw - std::f64::consts::FRAC_PI_2).abs() < 0.05, "yaw {yaw}");
         match r.v.message(r.t, ids::ATTITUDE) {
             Some(MavMessage::ATTITUDE(a)) => assert!(a.yaw.abs() < 0.05, "{a:?}"),
+            other => panic!("{other:?}"),
+        }
+    }
+
+    #[test]
+    fn attitude_tilts_to_accelerate_and_levels_in_steady_flight() {
+        let mut r = Rig::new(Flavour::Px4);
+        r.takeoff_and_hover();
+        let att = |r: &Rig| match r.v.message(r.t, ids::ATTITUDE) {
+            Some(MavMessage::ATTITUDE(a)) => a,
+            other => panic!("{other:?}"),
+        };
+        assert!(att(&r).pitch.abs() < 0.01 && att(&r).roll.abs() < 0.01);
+        // Facing east: east is forward, so speeding up pitches the nose down.
+        let east = velocity_sp(0.0, 2.0, 0.0, std::f32::consts::FRAC_PI_2);
+        r.send(MavMessage::SET_POSITION_TARGET_LOCAL_NED(east.clone()));
+        assert_eq!(r.set_mode(6.0, 0.0), MavResult::MAV_RESULT_ACCEPTED);
+        r.run_streaming(0.3, &east);
+        let a = att(&r);
+        assert!(a.pitch < -0.1 && a.roll.abs() < 0.01, "{a:?}");
+        r.run_streaming(5.0, &east);
+        let a = att(&r);
+        assert!(a.pitch.abs() < 0.01, "{a:?}");
+        // North is to the left: rolling left (negative) to speed up that way.
+        let north = velocity_sp(2.0, 2.0, 0.0, std::f32::consts::FRAC_PI_2);
+        r.run_streaming(0.3, &north);
+        let a = att(&r);
+        assert!(a.roll < -0.1, "{a:?}");
+        match r.v.message(r.t, ids::ATTITUDE_QUATERNION) {
+            Some(MavMessage::ATTITUDE_QUATERNION(q)) => {
+                let n = q.q1 * q.q1 + q.q2 * q.q2 + q.q3 * q.q3 + q.q4 * q.q4;
+                assert!((n - 1.0).abs() < 1e-5, "{q:?}");
+                // The x part carries the (negative) roll.
+                assert!(q.q2 < 0.0, "{q:?}");
+            }
             other => panic!("{other:?}"),
         }
     }
@@ -1651,6 +1736,27 @@ mod tests {
         }));
         assert_eq!(p.sched.interval_us(ids::LOCAL_POSITION_NED), 33_333);
         assert_eq!(p.v.stats().ignored, 1);
+    }
+
+    #[test]
+    fn every_message_of_the_dialect_is_survived() {
+        use mavlink::Message;
+        for flavour in [Flavour::Px4, Flavour::ArduPilot] {
+            let mut r = Rig::new(flavour);
+            r.takeoff_or_skip();
+            for id in 0..20_000u32 {
+                if let Some(m) = MavMessage::default_message_from_id(id) {
+                    r.send(m);
+                    r.t += DT;
+                    r.v.step(r.t, DT);
+                }
+            }
+            assert!(r.v.truth().is_finite());
+            assert!(r.v.truth().pose[2] >= 0.0);
+            for id in 0..20_000u32 {
+                let _ = r.v.message(r.t, id);
+            }
+        }
     }
 
     #[test]
