@@ -121,6 +121,17 @@ fn pymavlink_checks_px4_messages_rates_and_failsafe() {
     assert_eq!(r["rate_after_interval_hz"]["ATTITUDE"], 0.0);
 }
 
+#[test]
+fn pymavlink_checks_ardupilot_copter_conventions() {
+    let port = common::free_udp_port();
+    let _sitl = Sitl::start("ardupilot", port, &[]);
+    let out = common::run_python("sitl_pymavlink_ardupilot.py", &["--port", &port.to_string()]);
+    let r = json_line(&out);
+    eprintln!("{r}");
+    let stop = r["guided_stop_after_s"].as_f64().unwrap();
+    assert!((3.0..=4.5).contains(&stop), "{r}");
+}
+
 /// Default ports follow PX4 SITL: instance N binds 14580+N, sends to 14540+N.
 #[test]
 fn instance_offsets_ports_and_system_id() {
