@@ -230,6 +230,44 @@ async fn thirty_percent_loss_still_follows_streamed_setpoints() {
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn delay_jitter_duplicates_reordering_and_corruption_are_survived() {
+    let link = quadapt::sitl::faults::LinkFaultConfig {
+        loss_pct: 10.0,
+        delay_ms: 20.0,
+        jitter_ms: 15.0,
+        duplicate_pct: 5.0,
+        reorder_pct: 10.0,
+        reorder_hold_ms: 40.0,
+        corrupt_pct: 10.0,
+    };
+    let faults = FaultConfig {
+        seed: 5,
+        uplink: link,
+        downlink: link,
+        ..Default::default()
+    };
+    let (h, c) = start(faults).await;
+    into_offboard(&h, &c).await;
+    tokio::time::sleep(Duration::from_millis(1500)).await;
+    let p0 = h.truth().pose;
+    let t0 = Instant::now();
+    while t0.elapsed() < Duration::from_secs(4) {
+        assert_eq!(h.flight_mode(), "OFFBOARD");
+        tokio::time::sleep(Duration::from_millis(20)).await;
+    }
+    let ve = (h.truth().pose[0] - p0[0]) / t0.elapsed().as_secs_f64();
+    assert!((ve - 1.0).abs() < 0.12, "east {ve} m/s");
+    let s = h.stats();
+    eprintln!("{s:?}");
+    let up = s.uplink_faults;
+    assert!(up.corrupted >= 3 && up.duplicated >= 2 && up.reordered >= 3, "{up:?}");
+    // Corrupted datagrams die at the CRC check (or as garbage), never as messages.
+    assert!(s.decode.bad_crc + s.decode.garbage_bytes + s.decode.unknown_message > 0, "{s:?}");
+    assert_eq!(s.vehicle.failsafes, 0);
+    h.shutdown().await;
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn blackout_longer_than_loss_timeout_falls_back_to_hold() {
     let faults = FaultConfig {
         blackout: vec![Blackout {
