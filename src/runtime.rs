@@ -179,15 +179,27 @@ impl Logger {
                         }
                     }
                 };
-                loop {
-                    match rx.recv_timeout(Duration::from_secs(1)) {
-                        Ok(LogMsg::Frame(ts, bytes)) => keep(tlog.write(ts, &bytes)),
-                        Ok(LogMsg::Row(r)) => keep(csv.write(&r)),
-                        Ok(LogMsg::Flush) | Err(std::sync::mpsc::RecvTimeoutError::Timeout) => {
-                            keep(tlog.flush());
-                            keep(csv.flush());
+                // Polled, not blocking: a sender never has to wake this
+                // thread (a futex call per frame on the control path).
+                let mut last_flush = Instant::now();
+                'run: loop {
+                    std::thread::sleep(Duration::from_millis(20));
+                    loop {
+                        match rx.try_recv() {
+                            Ok(LogMsg::Frame(ts, bytes)) => keep(tlog.write(ts, &bytes)),
+                            Ok(LogMsg::Row(r)) => keep(csv.write(&r)),
+                            Ok(LogMsg::Flush) => {
+                                keep(tlog.flush());
+                                keep(csv.flush());
+                            }
+                            Ok(LogMsg::Close) | Err(std::sync::mpsc::TryRecvError::Disconnected) => break 'run,
+                            Err(std::sync::mpsc::TryRecvError::Empty) => break,
                         }
-                        Ok(LogMsg::Close) | Err(std::sync::mpsc::RecvTimeoutError::Disconnected) => break,
+                    }
+                    if last_flush.elapsed() >= Duration::from_secs(1) {
+                        last_flush = Instant::now();
+                        keep(tlog.flush());
+                        keep(csv.flush());
                     }
                 }
                 keep(tlog.flush());

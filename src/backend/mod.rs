@@ -155,8 +155,15 @@ struct Receiver {
 }
 
 impl Receiver {
-    fn on_frame(&mut self, f: Frame, at: Instant) {
+    /// Handle one frame; true when it published a new state (urgent).
+    fn on_frame(&mut self, f: Frame, at: Instant) -> bool {
+        let urgent = self.dispatch(&f, at);
+        // Logged after the state is published: the tick need not wait for it.
         (self.tap)(&f.raw);
+        urgent
+    }
+
+    fn dispatch(&mut self, f: &Frame, at: Instant) -> bool {
         let sys = f.header.system_id as u8;
         let comp = f.header.component_id;
         let mut target = self.shared.target_system.load(Ordering::Acquire);
@@ -169,9 +176,9 @@ impl Receiver {
             }
         }
         if target == 0 || sys != target || comp != self.cfg.component_id {
-            return;
+            return false;
         }
-        match f.message {
+        match &f.message {
             MavMessage::HEARTBEAT(hb) => {
                 self.status.send_modify(|s| {
                     s.last_heartbeat = Some(at);
@@ -192,13 +199,13 @@ impl Receiver {
             MavMessage::ATTITUDE(a) => self.attitude = Some((a.yaw, a.yawspeed)),
             MavMessage::LOCAL_POSITION_NED(p) => {
                 // Without a heading the body velocity cannot be formed.
-                let Some((yaw, yaw_rate)) = self.attitude else { return };
+                let Some((yaw, yaw_rate)) = self.attitude else { return false };
                 let pose = pose_from_ned([p.x as f64, p.y as f64, p.z as f64], yaw as f64);
                 let vel_body = body_velocity_from_ned([p.vx as f64, p.vy as f64, p.vz as f64], yaw_rate as f64, pose[3]);
                 let state = VehicleState { pose, vel_body };
                 if !state.is_finite() {
                     self.shared.non_finite_states.fetch_add(1, Ordering::Relaxed);
-                    return;
+                    return false;
                 }
                 let seq = self.shared.states.fetch_add(1, Ordering::Relaxed) + 1;
                 self.telemetry.send_replace(Some(Telemetry {
@@ -207,16 +214,17 @@ impl Receiver {
                     seq,
                     time_boot_ms: p.time_boot_ms,
                 }));
+                return true;
             }
             MavMessage::COMMAND_ACK(ack) => {
                 // ACKs addressed to someone else (a ground station's command) are not ours.
                 if ack.target_component != 0 && ack.target_component != self.cfg.own_component_id {
-                    return;
+                    return false;
                 }
                 let waiters = self.shared.acks.lock().unwrap_or_else(|p| p.into_inner());
                 if let Some(w) = waiters.get(&(ack.command as u32)) {
                     // The waiter may have just given up; nothing to report then.
-                    let _ = w.send(ack);
+                    let _ = w.send(ack.clone());
                 }
             }
             MavMessage::STATUSTEXT(t) => {
@@ -225,6 +233,7 @@ impl Receiver {
             }
             _ => {}
         }
+        false
     }
 }
 

@@ -173,8 +173,10 @@ pub fn run(args: FlyArgs) -> anyhow::Result<()> {
         .out
         .clone()
         .unwrap_or_else(|| PathBuf::from(format!("runs/fly-{}", timestamp())));
-    let rt = tokio::runtime::Builder::new_multi_thread()
-        .worker_threads(2)
+    // One thread: the receive task wakes the tick on the same thread (no
+    // cross-thread wake-up on the control path), and the bridge stays at a
+    // percent of a core. Serial I/O has its own threads.
+    let rt = tokio::runtime::Builder::new_current_thread()
         .enable_all()
         .build()
         .context("cannot start the tokio runtime")?;

@@ -195,7 +195,9 @@ pub enum Sent {
 }
 
 /// Called with every checked frame and the instant its bytes were read.
-pub type FrameHandler = Box<dyn FnMut(Frame, Instant) + Send + 'static>;
+/// Returns whether the frame is urgent: the receive task then yields before
+/// reading more, so that whoever it woke (the control tick) runs first.
+pub type FrameHandler = Box<dyn FnMut(Frame, Instant) -> bool + Send + 'static>;
 
 #[derive(Debug)]
 enum TxPath {
@@ -412,9 +414,13 @@ async fn udp_receive(
                     }
                 }
                 decode_datagram(&mut decoder, &buf[..n], &mut frames);
+                let mut urgent = false;
                 for f in frames.drain(..) {
                     stats.rx_frames.fetch_add(1, Ordering::Relaxed);
-                    handler(f, at);
+                    urgent |= handler(f, at);
+                }
+                if urgent {
+                    tokio::task::yield_now().await;
                 }
             }
             Err(e) => {
@@ -457,9 +463,13 @@ async fn stream_session(
                 let at = Instant::now();
                 stats.rx_bytes.fetch_add(n as u64, Ordering::Relaxed);
                 decoder.push(&buf[..n]);
+                let mut urgent = false;
                 while let Some(f) = decoder.next_frame() {
                     stats.rx_frames.fetch_add(1, Ordering::Relaxed);
-                    handler(f, at);
+                    urgent |= handler(f, at);
+                }
+                if urgent {
+                    tokio::task::yield_now().await;
                 }
             }
             msg = queue.recv() => {
@@ -615,7 +625,8 @@ fn serial_threads(
                             decoder.push(&buf[..n]);
                             while let Some(f) = decoder.next_frame() {
                                 stats.rx_frames.fetch_add(1, Ordering::Relaxed);
-                                handler(f, at);
+                                // A thread of its own: nothing to yield to.
+                                let _ = handler(f, at);
                             }
                         }
                         Err(e) if e.kind() == std::io::ErrorKind::TimedOut => {}
@@ -721,6 +732,7 @@ mod tests {
         (
             Box::new(move |f, _| {
                 let _ = tx.send(f);
+                false
             }),
             rx,
         )
