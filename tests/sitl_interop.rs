@@ -174,3 +174,26 @@ fn cpu_use_of_one_instance_is_small() {
     assert!(datagrams > 1000, "{datagrams}");
     assert!(pct < 10.0, "{pct:.2} % of a core");
 }
+
+/// Bad options end with exit code 1 and a message naming what is wrong.
+#[test]
+fn bad_options_are_refused_with_the_reason() {
+    let dir = tempfile::tempdir().unwrap();
+    let faults = dir.path().join("f.toml");
+    std::fs::write(&faults, "[uplink]\nloss_pct = 150.0\n").unwrap();
+    let faults = faults.to_str().unwrap().to_string();
+    for (args, needle) in [
+        (vec!["sitl", "--api", "tcpout:127.0.0.1:5760"], "udpout"),
+        (vec!["sitl", "--gcs", "none", "--faults", faults.as_str()], "uplink.loss_pct"),
+        (
+            vec!["sitl", "--gcs", "none", "--physics-hz", "10", "--api-bind", "127.0.0.1:0"],
+            "physics_hz",
+        ),
+        (vec!["sitl", "--profile", "no/such/profile.toml"], "cannot read"),
+    ] {
+        let out = Command::new(common::quadapt_bin()).args(&args).output().unwrap();
+        let err = String::from_utf8_lossy(&out.stderr);
+        assert_eq!(out.status.code(), Some(1), "{args:?}: {err}");
+        assert!(err.contains(needle), "{args:?}: {err}");
+    }
+}

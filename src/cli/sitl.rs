@@ -26,7 +26,7 @@ pub struct SitlArgs {
     pub faults: Option<PathBuf>,
     /// Offboard-API endpoint: `udpout:HOST:PORT` sends there (default
     /// 127.0.0.1:14540+N), `udpin:HOST:PORT` binds there and waits.
-    #[arg(long)]
+    #[arg(long, visible_alias = "listen")]
     pub api: Option<String>,
     /// Local address of the API endpoint for `udpout` (default 0.0.0.0:14580+N).
     #[arg(long)]
