@@ -74,13 +74,17 @@ fn check_tracking_and_wire(logs: &FlightLogs, stderr: &str) {
 
 /// pymavlink reads the tlog and finds our HEARTBEATs and setpoints, as many as we count.
 fn check_tlog_with_pymavlink(dir: &std::path::Path, logs: &FlightLogs) {
+    check_tlog_frames(dir, logs, 1);
+}
+
+fn check_tlog_frames(dir: &std::path::Path, logs: &FlightLogs, frame: u32) {
     let tlog = dir.join("run").join("flight.tlog");
     let out = common::run_python("bridge_tlog.py", &[tlog.to_str().unwrap()]);
     let py: serde_json::Value = serde_json::from_str(out.trim()).expect("bridge_tlog.py JSON");
     assert_eq!(py["bad"], 0, "{py}");
     assert_eq!(py["setpoints"].as_u64().unwrap() as usize, logs.setpoints().len(), "{py}");
     assert_eq!(py["setpoint_masks"], serde_json::json!([1479]), "{py}");
-    assert_eq!(py["setpoint_frames"], serde_json::json!([1]), "LOCAL_NED: {py}");
+    assert_eq!(py["setpoint_frames"], serde_json::json!([frame]), "{py}");
     assert!(py["heartbeats_ours"].as_u64().unwrap() >= 20, "{py}");
     assert!(py["heartbeats_autopilot"].as_u64().unwrap() >= 20, "{py}");
     assert_eq!(py["messages"].as_u64().unwrap() as usize, logs.tlog.len(), "{py}");
@@ -152,4 +156,80 @@ fn ardupilot_whole_sequence_over_udp_against_quadapt_sitl() {
     assert!(logs.modes().iter().any(|m| m.1 == 4), "never in GUIDED");
     assert!(stderr.contains("disarm"), "{stderr}");
     check_tlog_with_pymavlink(dir.path(), &logs);
+}
+
+#[test]
+fn px4_body_ned_setpoints_fly_the_same_figure() {
+    let dir = tempfile::tempdir().unwrap();
+    let port = common::free_udp_port();
+    let _sitl = sitl_process("px4", &format!("udpout:127.0.0.1:{port}"), dir.path());
+    let cfg = config_with(dir.path(), "px4-sitl.toml", &[("frame = \"local_ned\"", "frame = \"body_ned\"")]);
+    let mission = mission(dir.path(), 14.0, "land");
+    let out = dir.path().join("run");
+    let url = format!("udpin:127.0.0.1:{port}");
+    let mut fly = fly_process(
+        &[
+            "--config",
+            cfg.to_str().unwrap(),
+            "--mission",
+            mission.to_str().unwrap(),
+            "--connect",
+            &url,
+            "--out",
+            out.to_str().unwrap(),
+        ],
+        dir.path(),
+    );
+    let status = fly.wait_for(Duration::from_secs(60));
+    let stderr = read(&dir.path().join("fly.stderr"));
+    assert!(status.success(), "{stderr}");
+    let logs = FlightLogs::load(&out);
+    logs.assert_wire_invariants();
+    assert!(logs.failsafes().is_empty(), "{:?}", logs.failsafes());
+    let rms = logs.rms_from(6.0);
+    assert!(rms < RMS_BOUND_M, "rms {rms:.3} m with BODY_NED setpoints");
+    // MAV_FRAME_BODY_NED = 8.
+    check_tlog_frames(dir.path(), &logs, 8);
+}
+
+/// A real ArduPilot streams LOCAL_POSITION_NED only once its EKF has a
+/// position, tens of seconds after boot: the bridge waits, says so, and flies.
+#[test]
+fn ardupilot_without_a_position_yet_waits_with_a_status_line_then_flies() {
+    let dir = tempfile::tempdir().unwrap();
+    let port = common::free_udp_port();
+    let relay = Relay::start(std::net::SocketAddr::from(([127, 0, 0, 1], port)));
+    relay.hide_position.store(true, std::sync::atomic::Ordering::SeqCst);
+    let _sitl = sitl_process("ardupilot", &format!("udpout:{}", relay.vehicle_side), dir.path());
+    let cfg = config_with(dir.path(), "ardupilot-sitl.toml", &[]);
+    let mission = mission(dir.path(), 6.0, "land");
+    let out = dir.path().join("run");
+    let url = format!("udpin:127.0.0.1:{port}");
+    let mut fly = fly_process(
+        &[
+            "--config",
+            cfg.to_str().unwrap(),
+            "--mission",
+            mission.to_str().unwrap(),
+            "--connect",
+            &url,
+            "--out",
+            out.to_str().unwrap(),
+        ],
+        dir.path(),
+    );
+    std::thread::sleep(Duration::from_secs(12));
+    relay.hide_position.store(false, std::sync::atomic::Ordering::SeqCst);
+    let status = fly.wait_for(Duration::from_secs(50));
+    let stderr = read(&dir.path().join("fly.stderr"));
+    assert!(status.success(), "{stderr}");
+    assert!(stderr.contains("waiting for a valid local position (EKF)"), "{stderr}");
+    assert!(relay.dropped.load(std::sync::atomic::Ordering::SeqCst) > 50);
+    let logs = FlightLogs::load(&out);
+    logs.assert_wire_invariants();
+    // Asked for the streams, and asked again while waiting.
+    let intervals = logs.commands().iter().filter(|c| c.1 == 511).count();
+    assert!(intervals >= 4, "{intervals} SET_MESSAGE_INTERVAL");
+    assert!(logs.failsafes().is_empty(), "{:?}", logs.failsafes());
+    assert!(stderr.contains("landed"), "{stderr}");
 }

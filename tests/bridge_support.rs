@@ -262,6 +262,8 @@ pub fn px4_mode(main: u32, sub: u32) -> u32 {
 pub struct Relay {
     pub vehicle_side: SocketAddr,
     pub blackout: Arc<AtomicBool>,
+    /// Drop LOCAL_POSITION_NED only (an EKF without a position yet).
+    pub hide_position: Arc<AtomicBool>,
     pub dropped: Arc<AtomicU64>,
     stop: Arc<AtomicBool>,
     threads: Vec<std::thread::JoinHandle<()>>,
@@ -276,19 +278,37 @@ impl Relay {
         }
         let vehicle_side = a.local_addr().unwrap();
         let blackout = Arc::new(AtomicBool::new(false));
+        let hide_position = Arc::new(AtomicBool::new(false));
         let dropped = Arc::new(AtomicU64::new(0));
         let stop = Arc::new(AtomicBool::new(false));
         let sitl_addr = Arc::new(std::sync::Mutex::new(None::<SocketAddr>));
         let (a2, b2) = (a.try_clone().unwrap(), b.try_clone().unwrap());
         let down = {
-            let (blackout, dropped, stop, sitl_addr) = (blackout.clone(), dropped.clone(), stop.clone(), sitl_addr.clone());
+            let (blackout, hide, dropped, stop, sitl_addr) = (
+                blackout.clone(),
+                hide_position.clone(),
+                dropped.clone(),
+                stop.clone(),
+                sitl_addr.clone(),
+            );
             std::thread::spawn(move || {
                 let mut buf = [0u8; 65536];
+                let mut dec = quadapt::codec::mavlink::FrameDecoder::new();
+                let mut frames = Vec::new();
                 while !stop.load(Ordering::Relaxed) {
                     if let Ok((n, from)) = a.recv_from(&mut buf) {
                         *sitl_addr.lock().unwrap() = Some(from);
                         if blackout.load(Ordering::Relaxed) {
                             dropped.fetch_add(1, Ordering::Relaxed);
+                        } else if hide.load(Ordering::Relaxed) {
+                            quadapt::codec::mavlink::decode_datagram(&mut dec, &buf[..n], &mut frames);
+                            for f in frames.drain(..) {
+                                if matches!(f.message, MavMessage::LOCAL_POSITION_NED(_)) {
+                                    dropped.fetch_add(1, Ordering::Relaxed);
+                                } else {
+                                    b.send_to(&f.raw, bridge).expect("relay to the bridge");
+                                }
+                            }
                         } else {
                             b.send_to(&buf[..n], bridge).expect("relay to the bridge");
                         }
@@ -312,6 +332,7 @@ impl Relay {
         Relay {
             vehicle_side,
             blackout,
+            hide_position,
             dropped,
             stop,
             threads: vec![down, up],
