@@ -46,6 +46,22 @@ pub struct Frame {
     pub raw: Vec<u8>,
 }
 
+/// A COMMAND_LONG or COMMAND_INT whose command id the dialect does not know.
+/// The typed decoder cannot represent it, yet an autopilot must still answer
+/// it (COMMAND_ACK UNSUPPORTED), so the decoder keeps its addressing here.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct UnknownCommand {
+    pub header: MavHeader,
+    pub version: MavlinkVersion,
+    pub command: u16,
+    pub target_system: u8,
+    pub target_component: u8,
+}
+
+const COMMAND_INT_ID: u32 = 75;
+const COMMAND_LONG_ID: u32 = 76;
+const COMMAND_ACK_ID: u32 = 77;
+
 /// Incremental decoder for a byte stream (TCP, serial) or for datagrams
 /// (call [`FrameDecoder::push`] with each datagram; a frame never spans
 /// datagrams in MAVLink over UDP, so call [`FrameDecoder::clear`] between
@@ -55,6 +71,7 @@ pub struct FrameDecoder {
     buf: Vec<u8>,
     start: usize,
     stats: DecodeStats,
+    unknown_commands: Vec<UnknownCommand>,
 }
 
 impl FrameDecoder {
@@ -64,6 +81,11 @@ impl FrameDecoder {
 
     pub fn stats(&self) -> DecodeStats {
         self.stats
+    }
+
+    /// Move the commands with unknown ids seen so far into `out`.
+    pub fn take_unknown_commands(&mut self, out: &mut Vec<UnknownCommand>) {
+        out.append(&mut self.unknown_commands);
     }
 
     /// Append received bytes.
@@ -159,11 +181,90 @@ impl FrameDecoder {
                 }
                 Err(_) => {
                     self.stats.bad_payload += 1;
+                    if let Some(cmd) = unknown_command(msg_id, hdr, version, payload) {
+                        self.unknown_commands.push(cmd);
+                    }
                     continue;
                 }
             }
         }
     }
+}
+
+/// The addressing of a COMMAND_LONG / COMMAND_INT that failed to decode
+/// because its command id is outside the dialect. Wire layout (fields sorted
+/// by size): COMMAND_LONG = 7 x f32, command u16 @28, target_system @30,
+/// target_component @31; COMMAND_INT = 4 x f32, 2 x i32, f32, command u16 @28,
+/// targets @30, @31. MAVLink 2 trims trailing zero bytes, so read as zero-padded.
+fn unknown_command(msg_id: u32, header: MavHeader, version: MavlinkVersion, payload: &[u8]) -> Option<UnknownCommand> {
+    if msg_id != COMMAND_LONG_ID && msg_id != COMMAND_INT_ID {
+        return None;
+    }
+    let at = |i: usize| payload.get(i).copied().unwrap_or(0);
+    let command = u16::from_le_bytes([at(28), at(29)]);
+    let known = <::mavlink::dialects::common::MavCmd as ::num_traits::FromPrimitive>::from_u16(command).is_some();
+    (!known).then_some(UnknownCommand {
+        header,
+        version,
+        command,
+        target_system: at(30),
+        target_component: at(31),
+    })
+}
+
+/// COMMAND_ACK for a command id the dialect has no name for (the typed
+/// message cannot carry it): `result` is a MAV_RESULT value.
+pub fn encode_unknown_command_ack(header: MavHeader, to: &UnknownCommand, result: u8, out: &mut Vec<u8>) {
+    // Base fields: command u16, result u8; extensions: progress u8,
+    // result_param2 i32, target_system u8, target_component u8.
+    let mut payload = vec![0u8; 10];
+    payload[..2].copy_from_slice(&to.command.to_le_bytes());
+    payload[2] = result;
+    payload[8] = to.header.system_id as u8;
+    payload[9] = to.header.component_id;
+    encode_raw_into(to.version, header, COMMAND_ACK_ID, &payload, out);
+}
+
+/// Frame `payload` of message `msg_id` by hand (MAVLink 1 carries only the base fields).
+fn encode_raw_into(version: MavlinkVersion, header: MavHeader, msg_id: u32, payload: &[u8], out: &mut Vec<u8>) {
+    out.clear();
+    let extra = MavMessage::extra_crc(msg_id);
+    match version {
+        MavlinkVersion::V2 => {
+            let mut len = payload.len();
+            while len > 1 && payload[len - 1] == 0 {
+                len -= 1;
+            }
+            let id = msg_id.to_le_bytes();
+            out.extend_from_slice(&[
+                STX_V2,
+                len as u8,
+                0,
+                0,
+                header.sequence,
+                header.system_id as u8,
+                header.component_id,
+                id[0],
+                id[1],
+                id[2],
+            ]);
+            out.extend_from_slice(&payload[..len]);
+        }
+        MavlinkVersion::V1 => {
+            let len = payload.len().min(3);
+            out.extend_from_slice(&[
+                STX_V1,
+                len as u8,
+                header.sequence,
+                header.system_id as u8,
+                header.component_id,
+                msg_id as u8,
+            ]);
+            out.extend_from_slice(&payload[..len]);
+        }
+    }
+    let crc = ::mavlink::calculate_crc(&out[1..], extra);
+    out.extend_from_slice(&crc.to_le_bytes());
 }
 
 /// Decode every frame of one datagram (partial frames at its end are garbage).
@@ -280,6 +381,54 @@ mod tests {
         assert_eq!(s.bad_crc, 1);
         assert_eq!(s.unknown_message, 1);
         assert!(s.garbage_bytes >= 3);
+    }
+
+    #[test]
+    fn unknown_command_ids_are_kept_and_can_be_acked() {
+        // A COMMAND_LONG for command 42424, which no dialect here names.
+        let mut payload = vec![0u8; 33];
+        payload[28..30].copy_from_slice(&42424u16.to_le_bytes());
+        payload[30] = 1;
+        payload[31] = 1;
+        let gcs = MavHeader {
+            sequence: 3,
+            system_id: 255,
+            component_id: 190,
+        };
+        let mut frame = Vec::new();
+        encode_raw_into(MavlinkVersion::V2, gcs, COMMAND_LONG_ID, &payload, &mut frame);
+        let mut d = FrameDecoder::new();
+        let mut out = Vec::new();
+        decode_datagram(&mut d, &frame, &mut out);
+        assert!(out.is_empty());
+        let mut cmds = Vec::new();
+        d.take_unknown_commands(&mut cmds);
+        assert_eq!(cmds.len(), 1);
+        assert_eq!((cmds[0].command, cmds[0].target_system, cmds[0].target_component), (42424, 1, 1));
+        assert_eq!(cmds[0].header, gcs);
+        // Our raw ACK decodes as a COMMAND_ACK with the right result and target.
+        let mut ack = Vec::new();
+        encode_unknown_command_ack(header(), &cmds[0], 3, &mut ack);
+        let mut d2 = FrameDecoder::new();
+        d2.push(&ack);
+        let f = d2.next_frame();
+        // The typed decoder cannot name command 42424 either: it refuses the
+        // payload, which proves the CRC and framing were right.
+        assert!(f.is_none());
+        assert_eq!(d2.stats().bad_payload, 1);
+        assert_eq!(d2.stats().bad_crc, 0);
+        // A known command id through the same path decodes fully.
+        let known = UnknownCommand { command: 400, ..cmds[0] };
+        encode_unknown_command_ack(header(), &known, 3, &mut ack);
+        d2.push(&ack);
+        match d2.next_frame().map(|f| f.message) {
+            Some(MavMessage::COMMAND_ACK(a)) => {
+                assert_eq!(a.command, MavCmd::MAV_CMD_COMPONENT_ARM_DISARM);
+                assert_eq!(a.result, MavResult::MAV_RESULT_UNSUPPORTED);
+                assert_eq!((a.target_system, a.target_component), (255, 190));
+            }
+            other => panic!("{other:?}"),
+        }
     }
 
     #[test]

@@ -10,9 +10,9 @@ use super::faults::{Direction, LinkFaultStats, LinkFaults};
 use super::telemetry::{Scheduler, ARDUPILOT_DEFAULTS, PX4_NORMAL_DEFAULTS, PX4_ONBOARD_DEFAULTS};
 use super::vehicle::{Vehicle, VehicleStats, AUTOPILOT_COMPONENT};
 use super::{Flavour, SitlError, SitlOptions};
-use crate::codec::mavlink::{decode_datagram, encode_into, DecodeStats, Frame, FrameDecoder};
+use crate::codec::mavlink::{decode_datagram, encode_into, encode_unknown_command_ack, DecodeStats, Frame, FrameDecoder};
 use crate::model::{VehicleState, Xi};
-use mavlink::dialects::common::MavMessage;
+use mavlink::dialects::common::{MavMessage, MavResult};
 use mavlink::{MavHeader, MavlinkVersion};
 use std::net::SocketAddr;
 use std::sync::{Arc, Mutex};
@@ -239,6 +239,11 @@ impl Core {
         }
         let h = self.header(link);
         encode_into(version, h, msg, &mut self.scratch);
+        self.queue_scratch(link, t);
+    }
+
+    /// Append the frame in `scratch` to the link's datagram being built.
+    fn queue_scratch(&mut self, link: usize, t: f64) {
         let l = &mut self.links[link];
         if l.pending.len() + self.scratch.len() > MAX_DATAGRAM {
             let d = std::mem::take(&mut l.pending);
@@ -291,10 +296,27 @@ impl Core {
         }
     }
 
+    /// A command id outside the dialect gets COMMAND_ACK UNSUPPORTED, as PX4
+    /// and ArduPilot answer commands they do not implement.
+    fn answer_unknown_commands(&mut self, link: usize, t: f64) {
+        let mut unknown = Vec::new();
+        self.links[link].decoder.take_unknown_commands(&mut unknown);
+        for cmd in unknown {
+            if cmd.target_system != 0 && cmd.target_system != self.sysid {
+                continue;
+            }
+            tracing::debug!(command = cmd.command, "unknown command id: UNSUPPORTED");
+            let h = self.header(link);
+            encode_unknown_command_ack(h, &cmd, MavResult::MAV_RESULT_UNSUPPORTED as u8, &mut self.scratch);
+            self.queue_scratch(link, t);
+        }
+    }
+
     fn handle_datagram(&mut self, link: usize, from: SocketAddr, bytes: &[u8], t: f64) {
         let before = self.links[link].decoder.stats();
         self.frames.clear();
         decode_datagram(&mut self.links[link].decoder, bytes, &mut self.frames);
+        self.answer_unknown_commands(link, t);
         let after = self.links[link].decoder.stats();
         if after.rejected() > before.rejected() {
             tracing::debug!(

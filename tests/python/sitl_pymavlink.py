@@ -219,6 +219,9 @@ def main():
     check(r == TEMPORARILY_REJECTED, f"OFFBOARD without setpoints: {r}")
     r = c.command(mav.MAV_CMD_DO_REPOSITION)
     check(r == UNSUPPORTED, f"DO_REPOSITION: {r}")
+    # A command id outside every dialect the vehicle knows is still answered.
+    r = c.command(42424)
+    check(r == UNSUPPORTED, f"command 42424 (no such id): {r}")
     r = c.command(mav.MAV_CMD_COMPONENT_ARM_DISARM, 1, target=99)
     check(r is None, "a command for system 99 was answered")
     # The packed word in param2 is cast to a byte (0): ACKed, no change.
