@@ -441,7 +441,7 @@ mod tests {
                 x ^= x << 13;
                 x ^= x >> 7;
                 x ^= x << 17;
-                chunk.push(if x % 5 == 0 { STX_V2 } else { x as u8 });
+                chunk.push(if x.is_multiple_of(5) { STX_V2 } else { x as u8 });
             }
             d.push(&chunk);
             while d.next_frame().is_some() {}
