@@ -467,6 +467,22 @@ impl CompanionConfig {
         self
     }
 
+    /// Fly with other gains (the demo takes the SITL profile's, so that the
+    /// flight and the offline simulation run the same controller).
+    pub fn with_controller(mut self, file: ControllerFile) -> Result<CompanionConfig, Invalid> {
+        let (controller, rate_hz) = file.resolve(self.case)?;
+        ensure(
+            rate_hz <= MAX_RATE_HZ,
+            "controller.rate_hz",
+            rate_hz,
+            "the bridge runs at most 250 Hz",
+        )?;
+        self.controller = controller;
+        self.controller_file = file;
+        self.rate_hz = rate_hz;
+        Ok(self)
+    }
+
     /// Fly another controller case (`--case`), same gains.
     pub fn with_case(mut self, case: ControllerCase) -> Result<CompanionConfig, Invalid> {
         let (controller, _) = self.controller_file.resolve(case)?;

@@ -338,6 +338,8 @@ struct Tick {
     stale_hold_sent: bool,
     last_seq: u64,
     last_mission_step: Option<Instant>,
+    last_sample_ms: Option<u32>,
+    last_sample_seq: u64,
     mission_time: f64,
     approach_done_sent: bool,
     mission_done_sent: bool,
@@ -407,6 +409,7 @@ impl Tick {
             self.approach.reset_derivative();
             // Time still passes for the mission clock; the loss of it is the failsafe's cost.
             self.last_mission_step = None;
+            self.last_sample_ms = None;
             self.send(Vec4::zeros(), &tel, false);
             return;
         }
@@ -446,11 +449,21 @@ impl Tick {
 
     fn mission_step(&mut self, now: Instant, placed: &PlacedMission, t0: Instant, tel: &Telemetry) -> Vec4 {
         let period = 1.0 / self.cfg.rate_hz;
-        let dt = match self.last_mission_step {
-            Some(prev) => now.saturating_duration_since(prev).as_secs_f64().clamp(0.25 * period, 4.0 * period),
-            None => period,
+        // dt between the samples themselves (the autopilot's clock) when the
+        // state is new: the wall-clock gap between ticks carries the network's
+        // jitter, which the backward difference of u_k would turn into noise.
+        let sample_dt = match self.last_sample_ms {
+            Some(prev) if tel.seq != self.last_sample_seq => Some(tel.time_boot_ms.wrapping_sub(prev) as f64 / 1000.0),
+            _ => None,
+        };
+        let dt = match (sample_dt, self.last_mission_step) {
+            (Some(d), _) if (0.25 * period..=4.0 * period).contains(&d) => d,
+            (_, Some(prev)) => now.saturating_duration_since(prev).as_secs_f64().clamp(0.25 * period, 4.0 * period),
+            (_, None) => period,
         };
         self.last_mission_step = Some(now);
+        self.last_sample_ms = Some(tel.time_boot_ms);
+        self.last_sample_seq = tel.seq;
         let t = now.saturating_duration_since(t0).as_secs_f64();
         self.mission_time = t.min(placed.duration_s);
         let reference: Reference = placed.sample(t.min(placed.duration_s));
@@ -674,6 +687,8 @@ impl Bridge {
             stale_hold_sent: false,
             last_seq: 0,
             last_mission_step: None,
+            last_sample_ms: None,
+            last_sample_seq: 0,
             mission_time: 0.0,
             approach_done_sent: false,
             mission_done_sent: false,

@@ -10,11 +10,12 @@ use std::time::Duration;
 use support::*;
 
 /// `quadapt sim --scenario sitl/px4-x500.toml --case adaptive --omega 1
-/// --duration 30` gives rms |e| = 0.44 to 0.46 m over its last 10 to 20 s
-/// (0.42 over t >= 10 s of a 20 s run); the flight starts at the start pose
-/// and sees real UDP timing. Bound: the sim figure plus about 40 %.
+/// --duration 30` gives rms |e| = 0.44 m over t in [8, 18] s and 0.42 m over
+/// [20, 30] s (fixed 0.80, kinematic 1.38, identified 0.18). The flight starts
+/// at the start pose and sees real UDP timing; measured 0.40 to 0.46 m. Bound:
+/// the sim figure plus about 45 %, well below the fixed case.
 const RMS_BOUND_M: f64 = 0.65;
-const MISSION_S: f64 = 22.0;
+const MISSION_S: f64 = 18.0;
 
 fn fly_against_sitl(vehicle: &str, config: &str) -> (tempfile::TempDir, FlightLogs, String) {
     let dir = tempfile::tempdir().unwrap();
@@ -53,8 +54,8 @@ fn check_tracking_and_wire(logs: &FlightLogs, stderr: &str) {
     let run = logs.run();
     assert!(logs.failsafes().is_empty(), "failsafes: {:?}\n{stderr}", logs.failsafes());
     assert!((run["duration_s"].as_f64().unwrap() - MISSION_S).abs() < 0.2, "{run}");
-    let rms = logs.rms_from(MISSION_S - 12.0);
-    assert!(rms < RMS_BOUND_M, "rms over the last 12 s = {rms:.3} m (bound {RMS_BOUND_M})");
+    let rms = logs.rms_from(MISSION_S - 10.0);
+    assert!(rms < RMS_BOUND_M, "rms over the last 10 s = {rms:.3} m (bound {RMS_BOUND_M})");
     assert!(rms > 0.01, "rms {rms}: a flight cannot track perfectly; the log is wrong");
     // One row per control step at 30 Hz (the position stream is asked at 30 Hz).
     let n = logs.rows.len() as f64;

@@ -78,7 +78,10 @@ pub fn run(args: DemoArgs) -> anyhow::Result<()> {
         VehicleArg::Ardupilot => (Flavour::ArduPilot, embedded::ARDUPILOT_SITL, "ardupilot-sitl.toml"),
     };
     // The bridge listens on a port the OS picks; the SITL is told to send there.
-    let cfg = CompanionConfig::parse(text, Path::new(name))?.with_url(LinkUrl::parse("udpin:127.0.0.1:0")?);
+    let cfg = CompanionConfig::parse(text, Path::new(name))?
+        .with_url(LinkUrl::parse("udpin:127.0.0.1:0")?)
+        .with_controller(profile.controller.clone())
+        .map_err(|e| anyhow::anyhow!("{}: {} = {}: {}", args.profile.display(), e.key, e.value, e.reason))?;
     let mission = Mission::figure8(args.omega, args.duration);
     let (cfg, mission) = apply_overrides(cfg, mission, Some(&args.case), None, Some(args.omega), args.xi_init.as_deref())?;
     let case = cfg.case;
