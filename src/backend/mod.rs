@@ -816,4 +816,116 @@ mod tests {
         assert!(telemetry.borrow().is_none());
         assert_eq!(shared.non_finite_states.load(Ordering::Relaxed), 1);
     }
+
+    /// A fake autopilot on a plain socket: answers COMMAND_LONGs as told.
+    fn fake_autopilot() -> std::net::UdpSocket {
+        let s = std::net::UdpSocket::bind("127.0.0.1:0").unwrap();
+        s.set_read_timeout(Some(Duration::from_secs(3))).unwrap();
+        s
+    }
+
+    fn next_command(s: &std::net::UdpSocket) -> (COMMAND_LONG_DATA, std::net::SocketAddr) {
+        let mut buf = [0u8; 512];
+        loop {
+            let (n, from) = s.recv_from(&mut buf).expect("a datagram from the client");
+            let mut d = FrameDecoder::new();
+            d.push(&buf[..n]);
+            while let Some(f) = d.next_frame() {
+                if let MavMessage::COMMAND_LONG(c) = f.message {
+                    return (c, from);
+                }
+            }
+        }
+    }
+
+    fn ack(s: &std::net::UdpSocket, to: std::net::SocketAddr, command: MavCmd, result: MavResult) {
+        let msg = MavMessage::COMMAND_ACK(COMMAND_ACK_DATA {
+            command,
+            result,
+            target_system: 1,
+            target_component: 191,
+            ..Default::default()
+        });
+        let raw = encode(
+            MavlinkVersion::V2,
+            MavHeader {
+                sequence: 0,
+                system_id: 1,
+                component_id: 1,
+            },
+            &msg,
+        );
+        s.send_to(&raw, to).unwrap();
+    }
+
+    #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+    async fn commands_resend_with_confirmation_wait_out_in_progress_and_report_refusal() {
+        let ap = fake_autopilot();
+        let cfg = ClientConfig {
+            url: LinkUrl::UdpOut(ap.local_addr().unwrap()),
+            system_id: Some(1),
+            component_id: 1,
+            own_component_id: 191,
+            heartbeat_period: Duration::from_secs(10),
+            command_timeout: Duration::from_millis(200),
+            command_attempts: 4,
+            in_progress_timeout: Duration::from_secs(2),
+        };
+        let client = Arc::new(MavClient::connect(cfg, Arc::new(|_| {})).await.unwrap());
+        let cmd = MavCmd::MAV_CMD_COMPONENT_ARM_DISARM;
+        // 1: no answer to the first two sends, ACCEPTED to the third.
+        let c = client.clone();
+        let t = tokio::spawn(async move { c.command(cmd, [1.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0]).await });
+        let ap = tokio::task::spawn_blocking(move || {
+            let mut seen = Vec::new();
+            let mut from = None;
+            for _ in 0..3 {
+                let (c, f) = next_command(&ap);
+                seen.push(c.confirmation);
+                from = Some(f);
+            }
+            ack(&ap, from.unwrap(), cmd, MavResult::MAV_RESULT_ACCEPTED);
+            (ap, seen)
+        })
+        .await
+        .unwrap();
+        let (ap, seen) = ap;
+        t.await.unwrap().expect("accepted on the third send");
+        assert_eq!(seen, vec![0, 1, 2]);
+        // 2: IN_PROGRESS then ACCEPTED after 0.6 s: no resend meanwhile.
+        let c = client.clone();
+        let t0 = Instant::now();
+        let t = tokio::spawn(async move { c.command(cmd, [1.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0]).await });
+        let ap = tokio::task::spawn_blocking(move || {
+            let (c, from) = next_command(&ap);
+            assert_eq!(c.confirmation, 0);
+            ack(&ap, from, cmd, MavResult::MAV_RESULT_IN_PROGRESS);
+            ap.set_read_timeout(Some(Duration::from_millis(600))).unwrap();
+            let mut buf = [0u8; 512];
+            assert!(ap.recv_from(&mut buf).is_err(), "resent during IN_PROGRESS");
+            ack(&ap, from, cmd, MavResult::MAV_RESULT_ACCEPTED);
+            ap.set_read_timeout(Some(Duration::from_secs(3))).unwrap();
+            ap
+        })
+        .await
+        .unwrap();
+        t.await.unwrap().expect("accepted after IN_PROGRESS");
+        assert!(t0.elapsed() >= Duration::from_millis(600));
+        // 3: DENIED is an error naming the command and the result.
+        let c = client.clone();
+        let t = tokio::spawn(async move { c.command(cmd, [1.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0]).await });
+        let ap = tokio::task::spawn_blocking(move || {
+            let (_, from) = next_command(&ap);
+            ack(&ap, from, cmd, MavResult::MAV_RESULT_DENIED);
+            ap
+        })
+        .await
+        .unwrap();
+        let e = t.await.unwrap().unwrap_err().to_string();
+        assert!(e.contains("ARM_DISARM") && e.contains("DENIED"), "{e}");
+        // 4: silence: NoAck after all the attempts.
+        let e = client.command(cmd, [0.0; 7]).await.unwrap_err();
+        assert!(matches!(e, BackendError::NoAck { attempts: 4, .. }), "{e}");
+        drop(ap);
+    }
 }
