@@ -169,7 +169,7 @@ impl Receiver {
         let mut target = self.shared.target_system.load(Ordering::Acquire);
         if let MavMessage::HEARTBEAT(hb) = &f.message {
             let is_autopilot = comp == self.cfg.component_id && hb.autopilot != MavAutopilot::MAV_AUTOPILOT_INVALID;
-            if target == 0 && is_autopilot && self.cfg.system_id.map_or(true, |id| id == sys) {
+            if target == 0 && is_autopilot && !matches!(self.cfg.system_id, Some(id) if id != sys) {
                 tracing::info!(system_id = sys, "autopilot discovered");
                 self.shared.target_system.store(sys, Ordering::Release);
                 target = sys;
