@@ -338,6 +338,8 @@ struct Tick {
     stale_hold_sent: bool,
     last_seq: u64,
     last_mission_step: Option<Instant>,
+    /// This step's log row and progress sample, written after the setpoint.
+    pending: Option<(LogRow, Progress)>,
     last_sample_ms: Option<u32>,
     last_sample_seq: u64,
     mission_time: f64,
@@ -445,6 +447,11 @@ impl Tick {
             Phase::Silent { .. } | Phase::Done => return,
         };
         self.send(v_body, &tel, fresh);
+        if let Some((row, progress)) = self.pending.take() {
+            // The logger outlives the tick; a send error means it died, which close() reports.
+            let _ = self.rows.send(LogMsg::Row(row));
+            let _ = self.progress.send(Some(progress));
+        }
     }
 
     fn mission_step(&mut self, now: Instant, placed: &PlacedMission, t0: Instant, tel: &Telemetry) -> Vec4 {
@@ -480,15 +487,17 @@ impl Tick {
                 xi,
                 e: out.error_norm,
             };
-            // The logger outlives the tick; a send error means it died, which close() reports.
-            let _ = self.rows.send(LogMsg::Row(row));
-            let _ = self.progress.send(Some(Progress {
-                t,
-                duration_s: placed.duration_s,
-                e: out.error_norm,
-                xi_hat: xi.into(),
-                pose: tel.state.pose.into(),
-            }));
+            // Logged after the setpoint is on the wire (see `step`).
+            self.pending = Some((
+                row,
+                Progress {
+                    t,
+                    duration_s: placed.duration_s,
+                    e: out.error_norm,
+                    xi_hat: xi.into(),
+                    pose: tel.state.pose.into(),
+                },
+            ));
         } else if !self.mission_done_sent {
             self.mission_done_sent = true;
             let _ = self.events.send(TickEvent::MissionDone);
@@ -687,6 +696,7 @@ impl Bridge {
             stale_hold_sent: false,
             last_seq: 0,
             last_mission_step: None,
+            pending: None,
             last_sample_ms: None,
             last_sample_seq: 0,
             mission_time: 0.0,
