@@ -137,3 +137,33 @@ fn bad_input_is_refused_with_key_value_and_reason() {
     assert!(o.status.success());
     assert!(String::from_utf8_lossy(&o.stdout).contains("14.72"));
 }
+
+#[test]
+fn check_config_reads_every_shipped_file_and_refuses_a_bad_one() {
+    for f in [
+        "sitl/paper-sim.toml",
+        "sitl/ardrone2.toml",
+        "sitl/px4-x500.toml",
+        "config/px4-sitl.toml",
+        "config/px4-serial.toml",
+        "config/ardupilot-sitl.toml",
+        "config/missions/figure8.toml",
+    ] {
+        let o = Command::new(common::quadapt_bin())
+            .current_dir(common::root())
+            .args(["check-config", f])
+            .output()
+            .unwrap();
+        assert!(o.status.success(), "{f}: {}", String::from_utf8_lossy(&o.stderr));
+    }
+    let dir = tempfile::tempdir().unwrap();
+    let bad = dir.path().join("mission.toml");
+    std::fs::write(&bad, "duration_s = -5.0\n[trajectory]\nkind = \"figure8\"\n").unwrap();
+    let o = Command::new(common::quadapt_bin()).arg("check-config").arg(&bad).output().unwrap();
+    assert_eq!(o.status.code(), Some(1));
+    assert!(
+        String::from_utf8_lossy(&o.stderr).contains("duration_s"),
+        "{}",
+        String::from_utf8_lossy(&o.stderr)
+    );
+}

@@ -180,8 +180,20 @@ pub fn check_config(a: CheckConfigArgs) -> Result<()> {
         println!("sim:        {:?}", p.sim);
         return Ok(());
     }
+    if table.contains_key("connection") {
+        let c = crate::companion_config::CompanionConfig::parse(&text, &a.file)?;
+        println!("bridge config ({})", a.file.display());
+        println!("{c:#?}");
+        return Ok(());
+    }
+    if table.contains_key("trajectory") {
+        let m = crate::mission::Mission::parse(&text, &a.file)?;
+        println!("mission {} ({})", m.name, a.file.display());
+        println!("{m:#?}");
+        return Ok(());
+    }
     bail!(
-        "{}: not a vehicle profile (no [plant] table); bridge configs and missions are checked by `quadapt fly --check`",
+        "{}: neither a vehicle profile ([plant]), a bridge config ([connection]) nor a mission ([trajectory])",
         a.file.display()
     )
 }
