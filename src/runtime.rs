@@ -347,9 +347,9 @@ struct Tick {
     mission_done_sent: bool,
     /// The geofence in the local frame, once home is known.
     fence: Arc<OnceLock<Geofence>>,
-    /// Count of zero-velocity setpoints written (the sequencer waits for one
-    /// before it changes mode).
-    zeros_sent: watch::Sender<u64>,
+    /// Setpoints written and whether the last was zero velocity (the
+    /// sequencer waits for a zero one before it changes mode).
+    zeros_sent: watch::Sender<(u64, bool)>,
     geofence_reported: bool,
     non_finite_reported: bool,
     send_error_reported: bool,
@@ -529,9 +529,11 @@ impl Tick {
         match self.vehicle.client.send(&msg) {
             Ok((crate::link::Sent::Written, at)) => {
                 self.setpoints += 1;
-                if v == [0.0; 3] && yaw_rate == 0.0 {
-                    self.zeros_sent.send_modify(|n| *n += 1);
-                }
+                let zero = v == [0.0; 3] && yaw_rate == 0.0;
+                self.zeros_sent.send_modify(|(n, last_zero)| {
+                    *n += 1;
+                    *last_zero = zero;
+                });
                 if fresh {
                     self.latencies_us
                         .push(at.saturating_duration_since(tel.arrival).as_secs_f64() * 1e6);
@@ -674,7 +676,7 @@ impl Bridge {
         let (phase_tx, phase_rx) = watch::channel(Phase::Silent { guarded: false });
         let (events_tx, mut events) = mpsc::unbounded_channel();
         let fence = Arc::new(OnceLock::new());
-        let (zeros_tx, zeros_rx) = watch::channel(0u64);
+        let (zeros_tx, zeros_rx) = watch::channel((0u64, false));
         let mut approach_cfg: ControllerConfig = self.cfg.controller;
         approach_cfg.case = ControllerCase::Kinematic;
         let tick = Tick {
@@ -879,7 +881,7 @@ struct Sequencer<'a> {
     phase: &'a watch::Sender<Phase>,
     say: &'a (dyn Fn(&str) + Send + Sync),
     fence: &'a OnceLock<Geofence>,
-    zeros: watch::Receiver<u64>,
+    zeros: watch::Receiver<(u64, bool)>,
 }
 
 /// A failsafe event cut a step of the sequence short.
@@ -1052,14 +1054,16 @@ impl Sequencer<'_> {
     /// Hand over to HOLD or LAND (setpoints stop; no mode guard any more);
     /// after LAND wait for touchdown and disarm.
     async fn stop(&self, action: StopAction) -> Result<(), BackendError> {
-        let before = *self.zeros.borrow();
+        let (before, already_zero) = *self.zeros.borrow();
         self.set_phase(Phase::Zero { guarded: false });
         // Zero velocity on the wire before the mode changes. The tick steps
         // at least once per period; without telemetry it cannot, and the
         // mode change must not wait for it.
         let mut zeros = self.zeros.clone();
         let wait = Duration::from_secs_f64(3.0 / self.cfg.rate_hz);
-        let _ = tokio::time::timeout(wait, zeros.wait_for(|n| *n > before)).await;
+        if !already_zero {
+            let _ = tokio::time::timeout(wait, zeros.wait_for(|(n, zero)| *n > before && *zero)).await;
+        }
         let mode = match action {
             StopAction::Hold => Mode::Hold,
             StopAction::Land => Mode::Land,

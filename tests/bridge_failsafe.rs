@@ -1,6 +1,6 @@
 //! Each failsafe of the bridge, against the SITL over loopback UDP: a
 //! telemetry blackout (reaction time measured from the tlog), a pilot's mode
-//! switch from a pymavlink ground station, the geofence box, and SIGTERM.
+//! switch from a pymavlink ground station, the geofence box, SIGTERM and SIGINT.
 //! The SITL runs in this process (its truth and mode are checked); the bridge
 //! is the `quadapt fly` binary.
 mod common;
@@ -280,6 +280,15 @@ fn geofence_box_clamps_every_setpoint_and_the_vehicle_stays_inside() {
 
 #[test]
 fn sigterm_sends_zero_velocity_holds_and_flushes_the_logs() {
+    signal_sends_zero_velocity_holds_and_flushes_the_logs(libc::SIGTERM, "SIGTERM");
+}
+
+#[test]
+fn sigint_sends_zero_velocity_holds_and_flushes_the_logs() {
+    signal_sends_zero_velocity_holds_and_flushes_the_logs(libc::SIGINT, "SIGINT");
+}
+
+fn signal_sends_zero_velocity_holds_and_flushes_the_logs(signal: libc::c_int, name: &str) {
     let dir = tempfile::tempdir().unwrap();
     let rt = runtime();
     let port = common::free_udp_port();
@@ -293,7 +302,7 @@ fn sigterm_sends_zero_velocity_holds_and_flushes_the_logs() {
     std::thread::sleep(Duration::from_secs(3));
     let killed_at = now_us();
     // SAFETY: kill(2) on our own child's pid with a valid signal number.
-    let r = unsafe { libc::kill(fly.pid() as libc::pid_t, libc::SIGTERM) };
+    let r = unsafe { libc::kill(fly.pid() as libc::pid_t, signal) };
     assert_eq!(r, 0, "kill: {}", std::io::Error::last_os_error());
     let status = fly.wait_for(Duration::from_secs(10));
     let stderr = read(&dir.path().join("fly.stderr"));
@@ -312,7 +321,7 @@ fn sigterm_sends_zero_velocity_holds_and_flushes_the_logs() {
     let logs = FlightLogs::load(&out);
     logs.assert_wire_invariants();
     assert!(
-        logs.failsafes().iter().any(|f| f.starts_with("signal: SIGTERM")),
+        logs.failsafes().iter().any(|f| f.starts_with(&format!("signal: {name}"))),
         "{:?}",
         logs.failsafes()
     );
@@ -320,7 +329,7 @@ fn sigterm_sends_zero_velocity_holds_and_flushes_the_logs() {
         .commands()
         .iter()
         .find(|c| c.1 == 176 && c.2 == [129.0, 4.0, 3.0])
-        .expect("HOLD after SIGTERM")
+        .expect("HOLD after the signal")
         .0;
     assert!(hold > killed_at);
     let sp = logs.setpoints();
