@@ -412,7 +412,8 @@ impl Tick {
             // Time still passes for the mission clock; the loss of it is the failsafe's cost.
             self.last_mission_step = None;
             self.last_sample_ms = None;
-            self.send(Vec4::zeros(), &tel, false);
+            // Exactly zero: the fence must not steer by a position that old.
+            self.send_velocity(Vec4::zeros(), &tel, false, false);
             return;
         }
         if self.stale_since.take().is_some() {
@@ -505,10 +506,14 @@ impl Tick {
         Vec4::from_fn(|i, _| out.u[i] * self.cfg.scale[i])
     }
 
-    /// Geofence, finiteness, frame change, encode, write.
-    fn send(&mut self, mut v_body: Vec4, tel: &Telemetry, fresh: bool) {
+    fn send(&mut self, v_body: Vec4, tel: &Telemetry, fresh: bool) {
+        self.send_velocity(v_body, tel, fresh, true);
+    }
+
+    /// Geofence (when `fence`), finiteness, frame change, encode, write.
+    fn send_velocity(&mut self, mut v_body: Vec4, tel: &Telemetry, fresh: bool, fence: bool) {
         let psi = tel.state.pose[3];
-        if let Some(fence) = self.fence.get().copied() {
+        if let Some(fence) = self.fence.get().copied().filter(|_| fence) {
             let mut v_world = body_to_world(psi, &v_body);
             let v_meas = body_to_world(psi, &tel.state.vel_body);
             if geofence_clamp(&fence, &tel.state.pose, &v_meas, &mut v_world) {

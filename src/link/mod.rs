@@ -202,7 +202,11 @@ pub type FrameHandler = Box<dyn FnMut(Frame, Instant) -> bool + Send + 'static>;
 #[derive(Debug)]
 enum TxPath {
     Udp {
-        socket: Arc<UdpSocket>,
+        /// A plain non-blocking handle on the same socket: every send is a
+        /// direct syscall (tokio's `try_send_to` answers WouldBlock from its
+        /// readiness cache until the reactor has seen the socket writable,
+        /// which drops the first frames after bind).
+        socket: std::net::UdpSocket,
         peer: Arc<RwLock<Option<SocketAddr>>>,
     },
     Stream {
@@ -230,7 +234,7 @@ impl LinkTx {
                     self.stats.tx_dropped.fetch_add(1, Ordering::Relaxed);
                     return Ok(Sent::Dropped);
                 };
-                match socket.try_send_to(frame, to) {
+                match socket.send_to(frame, to) {
                     Ok(_) => {
                         self.stats.tx_frames.fetch_add(1, Ordering::Relaxed);
                         Ok(Sent::Written)
@@ -311,13 +315,18 @@ impl Link {
                 } else {
                     "[::]:0".parse().expect("literal address")
                 };
-                let socket = Arc::new(UdpSocket::bind(bind).await.map_err(io(format!("bind UDP {bind}")))?);
+                let std_socket = std::net::UdpSocket::bind(bind).map_err(io(format!("bind UDP {bind}")))?;
+                std_socket
+                    .set_nonblocking(true)
+                    .map_err(io(format!("set UDP {bind} non-blocking")))?;
+                let send_socket = std_socket.try_clone().map_err(io(format!("clone UDP {bind}")))?;
+                let socket = Arc::new(UdpSocket::from_std(std_socket).map_err(io(format!("register UDP {bind}")))?);
                 let local = socket.local_addr().map_err(io("UDP local address".into()))?;
                 let peer = Arc::new(RwLock::new(if listen { None } else { Some(*addr) }));
-                let task = tokio::spawn(udp_receive(socket.clone(), peer.clone(), listen, handler, stats.clone()));
+                let task = tokio::spawn(udp_receive(socket, peer.clone(), listen, handler, stats.clone()));
                 Ok(Link {
                     tx: LinkTx {
-                        path: Arc::new(TxPath::Udp { socket, peer }),
+                        path: Arc::new(TxPath::Udp { socket: send_socket, peer }),
                         stats: stats.clone(),
                     },
                     stats,
