@@ -2,7 +2,7 @@
 //! invalid configs and missions named by key, value and reason; a bad URL;
 //! a missing xi.json; and no autopilot within `wait_timeout_s`.
 mod common;
-#[path = "bridge_support.rs"]
+#[path = "common/bridge.rs"]
 mod support;
 
 use std::process::Command;

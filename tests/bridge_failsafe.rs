@@ -4,7 +4,7 @@
 //! The SITL runs in this process (its truth and mode are checked); the bridge
 //! is the `quadapt fly` binary.
 mod common;
-#[path = "bridge_support.rs"]
+#[path = "common/bridge.rs"]
 mod support;
 
 use ::mavlink::dialects::common::MavMessage;

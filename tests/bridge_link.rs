@@ -3,7 +3,7 @@
 //! it reboots) and TCP. A relay in the test copies between the stream and the
 //! SITL's UDP endpoint, one MAVLink frame per datagram.
 mod common;
-#[path = "bridge_support.rs"]
+#[path = "common/bridge.rs"]
 mod support;
 
 use quadapt::codec::mavlink::FrameDecoder;

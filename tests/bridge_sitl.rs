@@ -3,7 +3,7 @@
 //! for the autopilot to disarming on the ground, tracking error bounded near
 //! the offline simulation's, and a tlog that pymavlink reads.
 mod common;
-#[path = "bridge_support.rs"]
+#[path = "common/bridge.rs"]
 mod support;
 
 use std::time::Duration;

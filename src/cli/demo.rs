@@ -189,7 +189,7 @@ pub fn run(args: DemoArgs) -> anyhow::Result<()> {
     } else {
         println!();
         println!(
-            "quadapt demo: {flavour:?} SITL ({}) + bridge over {link_addr}, case {case}, omega {} rad/s, {:.0} s at {:.0} Hz",
+            "quadapt demo: {flavour} SITL ({}) + bridge over {link_addr}, case {case}, omega {} rad/s, {:.0} s at {:.0} Hz",
             profile.name, args.omega, args.duration, s.rate_hz
         );
         println!("{:<28} {:>12} {:>14}", "", "flight", "offline sim");

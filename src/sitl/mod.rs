@@ -44,6 +44,15 @@ pub enum Flavour {
     ArduPilot,
 }
 
+impl std::fmt::Display for Flavour {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(match self {
+            Flavour::Px4 => "PX4",
+            Flavour::ArduPilot => "ArduPilot",
+        })
+    }
+}
+
 /// Everything a SITL instance needs.
 #[derive(Debug, Clone)]
 pub struct SitlOptions {

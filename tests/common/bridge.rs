@@ -1,4 +1,5 @@
-//! Shared helpers of the bridge tests (included by them with `#[path]`):
+//! Shared helpers of the bridge tests (included by them with `#[path]`, so
+//! that this file is not a test crate of its own):
 //! configs with the test's ports, `quadapt sitl` / `quadapt fly` processes
 //! with deadlines, a UDP relay that can black out the downlink, and tlog
 //! analysis.
