@@ -38,19 +38,6 @@ fn spawn_sitl(rt: &tokio::runtime::Runtime, api_target: SocketAddr, gcs: Option<
     rt.block_on(sitl::spawn(opts)).expect("SITL starts")
 }
 
-fn fly_args<'a>(cfg: &'a Path, mission: &'a Path, url: &'a str, out: &'a Path) -> Vec<&'a str> {
-    vec![
-        "--config",
-        cfg.to_str().unwrap(),
-        "--mission",
-        mission.to_str().unwrap(),
-        "--connect",
-        url,
-        "--out",
-        out.to_str().unwrap(),
-    ]
-}
-
 fn wait_for_mission(dir: &Path, limit: Duration) -> Instant {
     wait_until(limit, "the mission to start", || {
         std::fs::read_to_string(dir.join("fly.stderr"))
@@ -75,7 +62,7 @@ fn telemetry_blackout_of_2_s_zero_velocity_at_once_adaptation_frozen_then_hold()
     let mission = mission(dir.path(), 25.0, "land");
     let out = dir.path().join("run");
     let url = format!("udpin:127.0.0.1:{port}");
-    let mut fly = fly_process(&fly_args(&cfg, &mission, &url, &out), dir.path());
+    let mut fly = fly_mission(&cfg, &mission, &url, &out, &[], dir.path());
     wait_for_mission(dir.path(), Duration::from_secs(30));
     std::thread::sleep(Duration::from_secs(4));
     let blackout_start = now_us();
@@ -177,7 +164,7 @@ fn a_pilot_switching_out_of_offboard_stops_the_bridge_within_one_tick() {
     let mission = mission(dir.path(), 40.0, "land");
     let out = dir.path().join("run");
     let url = format!("udpin:127.0.0.1:{port}");
-    let mut fly = fly_process(&fly_args(&cfg, &mission, &url, &out), dir.path());
+    let mut fly = fly_mission(&cfg, &mission, &url, &out, &[], dir.path());
     let pilot_out = pilot.wait_with_output().expect("pilot");
     assert!(
         pilot_out.status.success(),
@@ -240,7 +227,7 @@ fn geofence_box_clamps_every_setpoint_and_the_vehicle_stays_inside() {
     let out = dir.path().join("run");
     let url = format!("udpin:127.0.0.1:{port}");
     let start = handle.truth().pose;
-    let mut fly = fly_process(&fly_args(&cfg, &mission, &url, &out), dir.path());
+    let mut fly = fly_mission(&cfg, &mission, &url, &out, &[], dir.path());
     let mut worst = (f64::INFINITY, f64::NEG_INFINITY);
     let t0 = Instant::now();
     while fly.child.try_wait().unwrap().is_none() {
@@ -297,7 +284,7 @@ fn signal_sends_zero_velocity_holds_and_flushes_the_logs(signal: libc::c_int, na
     let mission = mission(dir.path(), 40.0, "land");
     let out = dir.path().join("run");
     let url = format!("udpin:127.0.0.1:{port}");
-    let mut fly = fly_process(&fly_args(&cfg, &mission, &url, &out), dir.path());
+    let mut fly = fly_mission(&cfg, &mission, &url, &out, &[], dir.path());
     wait_for_mission(dir.path(), Duration::from_secs(30));
     std::thread::sleep(Duration::from_secs(3));
     let killed_at = now_us();

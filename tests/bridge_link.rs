@@ -173,19 +173,7 @@ fn serial_link_over_a_pty_with_the_device_unplugged_and_back_mid_flight() {
     let out = dir.path().join("run");
     let url = format!("serial:{}:921600", dev.display());
     // The bridge starts before the device exists and must wait for it.
-    let mut fly = fly_process(
-        &[
-            "--config",
-            cfg.to_str().unwrap(),
-            "--mission",
-            mission.to_str().unwrap(),
-            "--connect",
-            &url,
-            "--out",
-            out.to_str().unwrap(),
-        ],
-        dir.path(),
-    );
+    let mut fly = fly_mission(&cfg, &mission, &url, &out, &[], dir.path());
     std::thread::sleep(Duration::from_millis(1200));
     let (master, slave, path) = pty();
     point(&dev, &path);
@@ -241,19 +229,7 @@ fn tcp_link_tcpin_with_the_autopilot_connecting() {
     let mission = mission(dir.path(), MISSION_S, "land");
     let out = dir.path().join("run");
     let url = format!("tcpin:127.0.0.1:{port}");
-    let mut fly = fly_process(
-        &[
-            "--config",
-            cfg.to_str().unwrap(),
-            "--mission",
-            mission.to_str().unwrap(),
-            "--connect",
-            &url,
-            "--out",
-            out.to_str().unwrap(),
-        ],
-        dir.path(),
-    );
+    let mut fly = fly_mission(&cfg, &mission, &url, &out, &[], dir.path());
     let mut stream = None;
     wait_until(Duration::from_secs(10), "the bridge's TCP listener", || {
         stream = std::net::TcpStream::connect(("127.0.0.1", port)).ok();

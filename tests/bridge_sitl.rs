@@ -25,20 +25,7 @@ fn fly_against_sitl(vehicle: &str, config: &str) -> (tempfile::TempDir, FlightLo
     let cfg = config_with(dir.path(), config, &[]);
     let mission = mission(dir.path(), MISSION_S, "land");
     let out = dir.path().join("run");
-    let mut fly = fly_process(
-        &[
-            "--config",
-            cfg.to_str().unwrap(),
-            "--mission",
-            mission.to_str().unwrap(),
-            "--connect",
-            &url,
-            "--out",
-            out.to_str().unwrap(),
-            "--json",
-        ],
-        dir.path(),
-    );
+    let mut fly = fly_mission(&cfg, &mission, &url, &out, &["--json"], dir.path());
     let status = fly.wait_for(Duration::from_secs(75));
     let stderr = read(&dir.path().join("fly.stderr"));
     assert!(status.success(), "quadapt fly failed ({status}):\n{stderr}");
@@ -168,19 +155,7 @@ fn px4_body_ned_setpoints_fly_the_same_figure() {
     let mission = mission(dir.path(), 14.0, "land");
     let out = dir.path().join("run");
     let url = format!("udpin:127.0.0.1:{port}");
-    let mut fly = fly_process(
-        &[
-            "--config",
-            cfg.to_str().unwrap(),
-            "--mission",
-            mission.to_str().unwrap(),
-            "--connect",
-            &url,
-            "--out",
-            out.to_str().unwrap(),
-        ],
-        dir.path(),
-    );
+    let mut fly = fly_mission(&cfg, &mission, &url, &out, &[], dir.path());
     let status = fly.wait_for(Duration::from_secs(60));
     let stderr = read(&dir.path().join("fly.stderr"));
     assert!(status.success(), "{stderr}");
@@ -206,19 +181,7 @@ fn ardupilot_without_a_position_yet_waits_with_a_status_line_then_flies() {
     let mission = mission(dir.path(), 6.0, "land");
     let out = dir.path().join("run");
     let url = format!("udpin:127.0.0.1:{port}");
-    let mut fly = fly_process(
-        &[
-            "--config",
-            cfg.to_str().unwrap(),
-            "--mission",
-            mission.to_str().unwrap(),
-            "--connect",
-            &url,
-            "--out",
-            out.to_str().unwrap(),
-        ],
-        dir.path(),
-    );
+    let mut fly = fly_mission(&cfg, &mission, &url, &out, &[], dir.path());
     std::thread::sleep(Duration::from_secs(12));
     relay.hide_position.store(false, std::sync::atomic::Ordering::SeqCst);
     let status = fly.wait_for(Duration::from_secs(50));

@@ -105,6 +105,27 @@ pub fn sitl_process(vehicle: &str, api_target: &str, dir: &Path) -> Proc {
 }
 
 /// `quadapt fly` with `args`; stderr to `dir/fly.stderr`, stdout to `dir/fly.stdout`.
+/// `quadapt fly --config CFG --mission MISSION --connect URL --out OUT` plus
+/// `extra` arguments; output goes to `dir/fly.{stdout,stderr}`.
+pub fn fly_mission(cfg: &Path, mission: &Path, url: &str, out: &Path, extra: &[&str], dir: &Path) -> Proc {
+    let mut args = vec![
+        "--config",
+        path_str(cfg),
+        "--mission",
+        path_str(mission),
+        "--connect",
+        url,
+        "--out",
+        path_str(out),
+    ];
+    args.extend_from_slice(extra);
+    fly_process(&args, dir)
+}
+
+fn path_str(p: &Path) -> &str {
+    p.to_str().expect("test paths are UTF-8")
+}
+
 pub fn fly_process(args: &[&str], dir: &Path) -> Proc {
     let err = std::fs::File::create(dir.join("fly.stderr")).expect("fly stderr");
     let out = std::fs::File::create(dir.join("fly.stdout")).expect("fly stdout");
