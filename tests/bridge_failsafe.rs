@@ -20,14 +20,6 @@ const TICK_MS: f64 = 1000.0 / 30.0;
 /// Scheduling slack on 2 shared, noisy cores.
 const SLACK_MS: f64 = 40.0;
 
-fn runtime() -> tokio::runtime::Runtime {
-    tokio::runtime::Builder::new_multi_thread()
-        .worker_threads(1)
-        .enable_all()
-        .build()
-        .unwrap()
-}
-
 fn spawn_sitl(rt: &tokio::runtime::Runtime, api_target: SocketAddr, gcs: Option<(SocketAddr, SocketAddr)>) -> SitlHandle {
     let profile = load_profile(&root().join("sitl/px4-x500.toml")).unwrap();
     let mut opts = SitlOptions::new(Flavour::Px4, profile, api_target);

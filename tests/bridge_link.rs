@@ -22,14 +22,6 @@ const MISSION_S: f64 = 18.0;
 /// See tests/bridge_sitl.rs: the offline sim's figure plus about 40 %.
 const RMS_BOUND_M: f64 = 0.65;
 
-fn runtime() -> tokio::runtime::Runtime {
-    tokio::runtime::Builder::new_multi_thread()
-        .worker_threads(1)
-        .enable_all()
-        .build()
-        .unwrap()
-}
-
 fn spawn_sitl(rt: &tokio::runtime::Runtime, api_target: SocketAddr) -> SitlHandle {
     let profile = load_profile(&root().join("sitl/px4-x500.toml")).unwrap();
     rt.block_on(sitl::spawn(SitlOptions::new(Flavour::Px4, profile, api_target)))

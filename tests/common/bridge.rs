@@ -105,6 +105,15 @@ pub fn sitl_process(vehicle: &str, api_target: &str, dir: &Path) -> Proc {
 }
 
 /// `quadapt fly` with `args`; stderr to `dir/fly.stderr`, stdout to `dir/fly.stdout`.
+/// A tokio runtime with one worker for an in-process SITL.
+pub fn runtime() -> tokio::runtime::Runtime {
+    tokio::runtime::Builder::new_multi_thread()
+        .worker_threads(1)
+        .enable_all()
+        .build()
+        .expect("tokio runtime")
+}
+
 /// `quadapt fly --config CFG --mission MISSION --connect URL --out OUT` plus
 /// `extra` arguments; output goes to `dir/fly.{stdout,stderr}`.
 pub fn fly_mission(cfg: &Path, mission: &Path, url: &str, out: &Path, extra: &[&str], dir: &Path) -> Proc {
