@@ -250,11 +250,11 @@ pub struct Geofence {
     pub brake_s: f64,
 }
 
-/// The validated configuration.
+/// Identity and command timing of the MAVLink client: the part of
+/// `[connection]` the link and the command protocol need.
 #[derive(Debug, Clone)]
-pub struct CompanionConfig {
+pub struct ClientConfig {
     pub url: LinkUrl,
-    pub autopilot: AutopilotKind,
     pub system_id: Option<u8>,
     pub component_id: u8,
     pub own_component_id: u8,
@@ -262,6 +262,13 @@ pub struct CompanionConfig {
     pub command_timeout: Duration,
     pub command_attempts: u32,
     pub in_progress_timeout: Duration,
+}
+
+/// The validated configuration.
+#[derive(Debug, Clone)]
+pub struct CompanionConfig {
+    pub client: ClientConfig,
+    pub autopilot: AutopilotKind,
     pub wait_timeout: Option<Duration>,
     pub local_position_hz: f64,
     pub attitude_hz: f64,
@@ -433,15 +440,17 @@ impl CompanionConfig {
         )?;
         ensure_positive("flight.landing_timeout_s", &[fl.landing_timeout_s])?;
         Ok(CompanionConfig {
-            url,
+            client: ClientConfig {
+                url,
+                system_id: c.system_id,
+                component_id: c.component_id,
+                own_component_id: c.own_component_id,
+                heartbeat_period: Duration::from_secs_f64(1.0 / c.heartbeat_hz),
+                command_timeout: Duration::from_secs_f64(c.command_timeout_s),
+                command_attempts: c.command_attempts,
+                in_progress_timeout: Duration::from_secs_f64(c.in_progress_timeout_s),
+            },
             autopilot: c.autopilot,
-            system_id: c.system_id,
-            component_id: c.component_id,
-            own_component_id: c.own_component_id,
-            heartbeat_period: Duration::from_secs_f64(1.0 / c.heartbeat_hz),
-            command_timeout: Duration::from_secs_f64(c.command_timeout_s),
-            command_attempts: c.command_attempts,
-            in_progress_timeout: Duration::from_secs_f64(c.in_progress_timeout_s),
             wait_timeout: (c.wait_timeout_s > 0.0).then(|| Duration::from_secs_f64(c.wait_timeout_s)),
             local_position_hz,
             attitude_hz,
@@ -463,7 +472,7 @@ impl CompanionConfig {
 
     /// Replace the connection URL (`--connect`).
     pub fn with_url(mut self, url: LinkUrl) -> CompanionConfig {
-        self.url = url;
+        self.client.url = url;
         self
     }
 
@@ -527,11 +536,11 @@ mod tests {
             assert!(c.rate_hz >= 30.0, "{name}");
         }
         let px4 = CompanionConfig::parse(embedded::PX4_SITL, Path::new("px4-sitl.toml")).unwrap();
-        assert_eq!(px4.url, LinkUrl::parse("udpin:127.0.0.1:14540").unwrap());
-        assert_eq!(px4.own_component_id, 191);
-        assert_eq!(px4.command_attempts, 4);
+        assert_eq!(px4.client.url, LinkUrl::parse("udpin:127.0.0.1:14540").unwrap());
+        assert_eq!(px4.client.own_component_id, 191);
+        assert_eq!(px4.client.command_attempts, 4);
         let serial = CompanionConfig::parse(embedded::PX4_SERIAL, Path::new("px4-serial.toml")).unwrap();
-        assert!(matches!(serial.url, LinkUrl::Serial { baud: 921_600, .. }));
+        assert!(matches!(serial.client.url, LinkUrl::Serial { baud: 921_600, .. }));
         let ap = CompanionConfig::parse(embedded::ARDUPILOT_SITL, Path::new("ardupilot-sitl.toml")).unwrap();
         assert_eq!(ap.autopilot, AutopilotKind::Ardupilot);
     }

@@ -14,7 +14,7 @@
 //! - the **logger** thread owns `log.csv` and the `.tlog`, fed by a channel,
 //!   so no file write ever happens on the tick or in the receive path.
 
-use crate::backend::{backend_for, AutopilotStatus, BackendError, ClientConfig, FrameTap, MavClient, Mode, Telemetry, Vehicle};
+use crate::backend::{backend_for, AutopilotStatus, BackendError, FrameTap, MavClient, Mode, Telemetry, Vehicle};
 use crate::companion_config::{CompanionConfig, Geofence, SetpointFrame, StopAction};
 use crate::control::{Controller, ControllerCase, ControllerConfig, StepFlags};
 use crate::frames::{body_to_world, body_velocity_to_ned, flu_to_frd, world_to_body, Vec4};
@@ -652,7 +652,7 @@ impl Bridge {
     pub async fn connect(cfg: CompanionConfig, out_dir: &Path) -> Result<Bridge, RuntimeError> {
         std::fs::create_dir_all(out_dir).map_err(io_err("create", out_dir))?;
         let logger = Logger::start(out_dir)?;
-        let client = MavClient::connect(ClientConfig::from(&cfg), logger.tap()).await?;
+        let client = MavClient::connect(cfg.client.clone(), logger.tap()).await?;
         let vehicle = Arc::new(Vehicle::new(client, backend_for(cfg.autopilot)));
         let (progress_tx, progress) = watch::channel(None);
         Ok(Bridge {

@@ -14,9 +14,9 @@ pub mod ardupilot;
 pub mod px4;
 
 use crate::codec::mavlink::{encode, Frame};
-use crate::companion_config::{AutopilotKind, CompanionConfig, SetpointFrame};
+use crate::companion_config::{AutopilotKind, SetpointFrame};
 use crate::frames::{body_velocity_from_ned, pose_from_ned};
-use crate::link::{FrameHandler, Link, LinkError, LinkTx, LinkUrl, Sent};
+use crate::link::{FrameHandler, Link, LinkError, LinkTx, Sent};
 use crate::model::VehicleState;
 use ::mavlink::dialects::common::*;
 use ::mavlink::{MavHeader, MavlinkVersion};
@@ -105,33 +105,8 @@ pub fn backend_for(kind: AutopilotKind) -> Box<dyn Backend> {
     }
 }
 
-/// Identity and command timing of the client.
-#[derive(Debug, Clone)]
-pub struct ClientConfig {
-    pub url: LinkUrl,
-    pub system_id: Option<u8>,
-    pub component_id: u8,
-    pub own_component_id: u8,
-    pub heartbeat_period: Duration,
-    pub command_timeout: Duration,
-    pub command_attempts: u32,
-    pub in_progress_timeout: Duration,
-}
-
-impl From<&CompanionConfig> for ClientConfig {
-    fn from(c: &CompanionConfig) -> ClientConfig {
-        ClientConfig {
-            url: c.url.clone(),
-            system_id: c.system_id,
-            component_id: c.component_id,
-            own_component_id: c.own_component_id,
-            heartbeat_period: c.heartbeat_period,
-            command_timeout: c.command_timeout,
-            command_attempts: c.command_attempts,
-            in_progress_timeout: c.in_progress_timeout,
-        }
-    }
-}
+/// Identity and command timing of the client (part of the bridge config).
+pub use crate::companion_config::ClientConfig;
 
 type AckWaiters = Mutex<HashMap<u32, mpsc::UnboundedSender<COMMAND_ACK_DATA>>>;
 
@@ -727,7 +702,7 @@ mod tests {
         let (stx, srx) = watch::channel(AutopilotStatus::default());
         let (ttx, trx) = watch::channel(None);
         let cfg = ClientConfig {
-            url: LinkUrl::parse("udpin:127.0.0.1:0").unwrap(),
+            url: crate::link::LinkUrl::parse("udpin:127.0.0.1:0").unwrap(),
             system_id,
             component_id: 1,
             own_component_id: 191,
@@ -862,7 +837,7 @@ mod tests {
     async fn commands_resend_with_confirmation_wait_out_in_progress_and_report_refusal() {
         let ap = fake_autopilot();
         let cfg = ClientConfig {
-            url: LinkUrl::UdpOut(ap.local_addr().unwrap()),
+            url: crate::link::LinkUrl::UdpOut(ap.local_addr().unwrap()),
             system_id: Some(1),
             component_id: 1,
             own_component_id: 191,
