@@ -7,8 +7,9 @@
 //! Integration: with no extras the model is linear per body axis with the
 //! command held over the step, so velocities and yaw have a closed form and
 //! only the horizontal position needs a quadrature (3-point Gauss-Legendre of
-//! the rotated exact velocity: error far below 1e-9 m per 33 ms step). With
-//! lag, delay or wind the plant falls back to RK4 with `substeps` sub-steps.
+//! the rotated exact velocity; test `exact_matches_fine_rk4`: within 1e-3 m of
+//! RK4 at 200 sub-steps after 300 ticks and 60 m of travel). With lag, delay
+//! or wind the plant falls back to RK4 with `substeps` sub-steps.
 
 use crate::frames::{body_to_world, wrap_pi, Vec4};
 use crate::model::{ModelGains, VehicleState};
