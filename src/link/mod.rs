@@ -445,6 +445,23 @@ async fn udp_receive(
 
 /// Serve one connected byte stream until it fails: frames in to the
 /// handler, queued frames out.
+/// One TCP session, after which the link is down; a lost peer is counted.
+/// `Ok` means our send queue closed: the link itself is being dropped.
+async fn session(
+    stream: TcpStream,
+    queue: &mut mpsc::UnboundedReceiver<Vec<u8>>,
+    up: &std::sync::atomic::AtomicBool,
+    handler: &mut FrameHandler,
+    stats: &LinkStats,
+) -> std::io::Result<()> {
+    let r = stream_session(stream, queue, up, handler, stats).await;
+    up.store(false, Ordering::Release);
+    if r.is_err() {
+        stats.rx_errors.fetch_add(1, Ordering::Relaxed);
+    }
+    r
+}
+
 async fn stream_session(
     stream: TcpStream,
     queue: &mut mpsc::UnboundedReceiver<Vec<u8>>,
@@ -504,14 +521,9 @@ async fn tcp_connect(
             Ok(s) => {
                 tracing::info!(%addr, "TCP connected");
                 reported = false;
-                let r = stream_session(s, &mut queue, &up, &mut handler, &stats).await;
-                up.store(false, Ordering::Release);
-                match r {
+                match session(s, &mut queue, &up, &mut handler, &stats).await {
                     Ok(()) => return,
-                    Err(e) => {
-                        stats.rx_errors.fetch_add(1, Ordering::Relaxed);
-                        tracing::warn!(%addr, error = %e, "TCP link lost; reconnecting");
-                    }
+                    Err(e) => tracing::warn!(%addr, error = %e, "TCP link lost; reconnecting"),
                 }
             }
             Err(e) => {
@@ -536,14 +548,9 @@ async fn tcp_serve(
         match listener.accept().await {
             Ok((s, from)) => {
                 tracing::info!(%from, "TCP client connected");
-                let r = stream_session(s, &mut queue, &up, &mut handler, &stats).await;
-                up.store(false, Ordering::Release);
-                match r {
+                match session(s, &mut queue, &up, &mut handler, &stats).await {
                     Ok(()) => return,
-                    Err(e) => {
-                        stats.rx_errors.fetch_add(1, Ordering::Relaxed);
-                        tracing::warn!(%from, error = %e, "TCP client lost; waiting for the next");
-                    }
+                    Err(e) => tracing::warn!(%from, error = %e, "TCP client lost; waiting for the next"),
                 }
             }
             Err(e) => {
