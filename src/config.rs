@@ -2,9 +2,10 @@
 //! `deny_unknown_fields`, validated once into the typed values the core uses.
 //! An invalid file is refused with the key, the value and the reason.
 
-use crate::control::{AdaptationConfig, ControllerCase, ControllerConfig, Derivative};
+use crate::autopilot::{AutopilotKind, AutopilotParams};
+use crate::control::{AdaptationConfig, ControllerCase, ControllerConfig, Derivative, FeedforwardGains, ModelFrame};
 use crate::model::ModelGains;
-use crate::plant::{Integrator, NoiseConfig, ParamStep, PlantConfig, WindConfig};
+use crate::plant::{Integrator, NoiseConfig, ParamStep, PayloadStep, PlantConfig, WindConfig};
 use crate::trajectory::Trajectory;
 use serde::{Deserialize, Serialize};
 use std::path::{Path, PathBuf};
@@ -143,6 +144,8 @@ pub struct PlantFile {
     #[serde(default)]
     pub wind: WindConfig,
     pub param_step: Option<ParamStep>,
+    /// A payload picked up in flight (mass ratio at a time).
+    pub payload_step: Option<PayloadStep>,
 }
 
 fn default_substeps() -> u32 {
@@ -171,6 +174,19 @@ pub struct ControllerFile {
     pub derivative: Derivative,
     #[serde(default)]
     pub adaptation: AdaptationConfig,
+    /// Frame of the compensator's model: body (the paper's) or world
+    /// (autopilots' velocity loops).
+    #[serde(default)]
+    pub frame: ModelFrame,
+    /// Send an acceleration feed-forward in the setpoint (autopilots that take it).
+    #[serde(default)]
+    pub accel_feedforward: bool,
+    /// Prediction horizon before the law, s (the vehicle's lag and delay).
+    #[serde(default)]
+    pub predict_s: f64,
+    /// Gains of the `feedforward` baseline.
+    #[serde(default)]
+    pub feedforward: FeedforwardGains,
 }
 
 impl Default for ControllerFile {
@@ -185,6 +201,10 @@ impl Default for ControllerFile {
             xi_identified: None,
             derivative: Derivative::default(),
             adaptation: AdaptationConfig::default(),
+            frame: ModelFrame::default(),
+            accel_feedforward: false,
+            predict_s: 0.0,
+            feedforward: FeedforwardGains::default(),
         }
     }
 }
@@ -254,6 +274,40 @@ impl ControllerFile {
             ensure_finite("controller.adaptation.xi_prior", &p)?;
         }
         ensure_non_negative("controller.adaptation.dead_zone", &a.dead_zone)?;
+        let r = &a.rls;
+        ensure(
+            r.forgetting_per_s.is_finite() && r.forgetting_per_s > 0.0 && r.forgetting_per_s <= 1.0,
+            "controller.adaptation.rls.forgetting_per_s",
+            r.forgetting_per_s,
+            "must be in (0, 1]",
+        )?;
+        ensure(
+            r.p0.is_finite() && r.p0 > 0.0 && r.trace_max.is_finite() && r.trace_max >= r.p0 && r.trace_max <= 1e6,
+            "controller.adaptation.rls.p0",
+            [r.p0, r.trace_max],
+            "p0 must be > 0 and trace_max in [p0, 1e6]",
+        )?;
+        ensure(
+            r.filter_tau_s.is_finite() && (1e-3..=10.0).contains(&r.filter_tau_s),
+            "controller.adaptation.rls.filter_tau_s",
+            r.filter_tau_s,
+            "must be in [0.001, 10] s",
+        )?;
+        ensure(
+            r.command_delay_s.is_finite() && (0.0..=2.0).contains(&r.command_delay_s),
+            "controller.adaptation.rls.command_delay_s",
+            r.command_delay_s,
+            "must be in [0, 2] s",
+        )?;
+        ensure_non_negative("controller.adaptation.rls.min_excitation", &r.min_excitation)?;
+        ensure(
+            self.predict_s.is_finite() && (0.0..=1.0).contains(&self.predict_s),
+            "controller.predict_s",
+            self.predict_s,
+            "must be in [0, 1] s",
+        )?;
+        ensure_non_negative("controller.feedforward.kp", &self.feedforward.kp)?;
+        ensure_non_negative("controller.feedforward.ka", &self.feedforward.ka)?;
         Ok((
             ControllerConfig {
                 case,
@@ -265,6 +319,11 @@ impl ControllerFile {
                 xi_identified,
                 derivative: self.derivative,
                 adaptation: *a,
+                frame: self.frame,
+                velocity_scale: None,
+                accel_feedforward: self.accel_feedforward,
+                predict_s: self.predict_s,
+                feedforward: self.feedforward,
             },
             self.rate_hz,
         ))
@@ -312,6 +371,9 @@ pub struct ProfileFile {
     pub reference: Option<Trajectory>,
     #[serde(default)]
     pub sim: SimFile,
+    /// The vehicle flies under an autopilot (`kind = "px4" | "ardupilot"` and
+    /// its parameters; unset keys take that autopilot's defaults).
+    pub autopilot: Option<toml::Table>,
 }
 
 /// `[command]`: full-scale values mapping `u` in [-1, 1] to body velocity
@@ -350,6 +412,9 @@ pub struct Profile {
     pub reference: Trajectory,
     pub sim: SimFile,
     pub source: PathBuf,
+    /// `u` is a velocity setpoint of full scale `command` (a velocity-loop
+    /// or autopilot profile), not the paper's normalised thrust command.
+    pub velocity_commands: bool,
 }
 
 impl Profile {
@@ -365,17 +430,56 @@ impl Profile {
         Profile::from_file(raw, path).map_err(|e| e.in_file(path))
     }
 
+    /// The cases that apply to this vehicle: the paper's four, the
+    /// `feedforward` baseline on velocity-setpoint vehicles and the
+    /// `autopilot` baseline where an autopilot's position controller exists.
+    pub fn cases(&self) -> Vec<ControllerCase> {
+        ControllerCase::WITH_BASELINES
+            .into_iter()
+            .filter(|c| match c {
+                ControllerCase::Feedforward => self.velocity_commands,
+                ControllerCase::Autopilot => self.plant.autopilot.is_some(),
+                _ => true,
+            })
+            .collect()
+    }
+
     /// The controller configuration for `case`.
     pub fn controller_config(&self, case: ControllerCase) -> ControllerConfig {
         // Validated in `from_file`; resolving again cannot fail.
-        match self.controller.resolve(case) {
+        let mut c = match self.controller.resolve(case) {
             Ok((c, _)) => c,
             Err(_) => ControllerConfig::paper(case),
+        };
+        if self.velocity_commands {
+            c.velocity_scale = Some(self.command.per_axis());
         }
+        c
     }
 
     pub fn from_file(raw: ProfileFile, path: &Path) -> Result<Profile, Invalid> {
         let p = &raw.plant;
+        let autopilot = match &raw.autopilot {
+            Some(t) => Some(resolve_autopilot(t)?),
+            None => None,
+        };
+        if autopilot.is_some() {
+            ensure(
+                p.lag_tau_s.is_none() && p.delay_s == 0.0,
+                "plant.lag_tau_s",
+                (p.lag_tau_s, p.delay_s),
+                "under an autopilot the lag and delay are [autopilot] accel_lag_s and delay_s",
+            )?;
+        }
+        if let Some(s) = p.payload_step {
+            ensure(s.t_s.is_finite() && s.t_s >= 0.0, "plant.payload_step.t_s", s.t_s, "must be >= 0 s")?;
+            ensure(
+                s.mass_ratio.is_finite() && (0.2..=5.0).contains(&s.mass_ratio),
+                "plant.payload_step.mass_ratio",
+                s.mass_ratio,
+                "must be in [0.2, 5]",
+            )?;
+        }
         let (gains, derived_scale) = match (p.ku, p.kv, p.xi, p.velocity_loop) {
             (Some(ku), Some(kv), None, None) => {
                 ensure_positive("plant.ku", &ku)?;
@@ -492,6 +596,8 @@ impl Profile {
                 noise: p.noise,
                 wind: p.wind,
                 param_step: p.param_step,
+                payload_step: p.payload_step,
+                autopilot,
                 ground_contact: p.ground_contact,
                 initial_pose: p.initial_pose,
             },
@@ -501,8 +607,30 @@ impl Profile {
             reference,
             sim: raw.sim,
             source: path.to_path_buf(),
+            velocity_commands: p.velocity_loop.is_some() || autopilot.is_some(),
         })
     }
+}
+
+/// `[autopilot]`: the named autopilot's defaults with the file's keys over them.
+pub fn resolve_autopilot(table: &toml::Table) -> Result<AutopilotParams, Invalid> {
+    let kind = match table.get("kind").and_then(|v| v.as_str()) {
+        Some("px4") => AutopilotKind::Px4,
+        Some("ardupilot") => AutopilotKind::ArduPilot,
+        other => return Err(Invalid::new("autopilot.kind", other, "must be \"px4\" or \"ardupilot\"")),
+    };
+    let defaults = AutopilotParams::defaults(kind);
+    let mut merged = toml::Table::try_from(defaults).map_err(|e| Invalid::new("autopilot", "", &e.to_string()))?;
+    for (k, v) in table {
+        merged.insert(k.clone(), v.clone());
+    }
+    let params: AutopilotParams = merged
+        .try_into()
+        .map_err(|e: toml::de::Error| Invalid::new("autopilot", "", e.message()))?;
+    params
+        .check()
+        .map_err(|(k, v, why)| Invalid::new(&format!("autopilot.{k}"), v, why))?;
+    Ok(params)
 }
 
 /// Profiles shipped in `sitl/`, embedded so the binary runs from anywhere.

@@ -1,16 +1,18 @@
 //! The paper's controller: kinematic law (eq. 6), dynamic compensator
 //! (eqs. 10-14) and gradient adaptation (eq. 23), with the robust options the
-//! paper lacks. Pure: every call takes `dt`; no clock, no I/O.
+//! paper lacks, a faster estimator on the same parametrisation, and the two
+//! baselines users already have. Pure: every call takes `dt`; no clock, no I/O.
 //!
 //! The hot path avoids 4 x 8 products: every regressor here is two diagonals,
-//! so `G xi` and `G' e` are done per axis.
+//! so `G xi` and `G' e` are done per axis, and the estimator is four
+//! independent two-parameter least-squares problems.
 
 use crate::frames::{body_to_world, world_to_body, wrap_pi, Vec4};
 use crate::model::{apply_diag_pair, VehicleState, Xi};
 use crate::trajectory::Reference;
 use serde::{Deserialize, Serialize};
 
-/// The four controller cases the paper compares.
+/// The controller cases: the paper's four and two baselines.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize)]
 #[serde(rename_all = "snake_case")]
 pub enum ControllerCase {
@@ -22,14 +24,31 @@ pub enum ControllerCase {
     Adaptive,
     /// Case 4: compensator with the identified `xi`, no adaptation.
     Identified,
+    /// Baseline: velocity `v_d + K_p e` with the reference acceleration as
+    /// the setpoint's feed-forward (or folded in as `K_a a_d`), what a careful
+    /// MAVSDK script sends.
+    Feedforward,
+    /// Baseline: the reference's position, velocity and acceleration to the
+    /// autopilot's own position controller.
+    Autopilot,
 }
 
 impl ControllerCase {
+    /// The paper's four cases.
     pub const ALL: [ControllerCase; 4] = [
         ControllerCase::Kinematic,
         ControllerCase::Fixed,
         ControllerCase::Adaptive,
         ControllerCase::Identified,
+    ];
+    /// The paper's cases and the baselines.
+    pub const WITH_BASELINES: [ControllerCase; 6] = [
+        ControllerCase::Kinematic,
+        ControllerCase::Fixed,
+        ControllerCase::Adaptive,
+        ControllerCase::Identified,
+        ControllerCase::Feedforward,
+        ControllerCase::Autopilot,
     ];
 
     pub fn name(self) -> &'static str {
@@ -38,11 +57,18 @@ impl ControllerCase {
             ControllerCase::Fixed => "fixed",
             ControllerCase::Adaptive => "adaptive",
             ControllerCase::Identified => "identified",
+            ControllerCase::Feedforward => "feedforward",
+            ControllerCase::Autopilot => "autopilot",
         }
     }
 
     pub fn parse(s: &str) -> Option<ControllerCase> {
-        ControllerCase::ALL.into_iter().find(|c| c.name() == s)
+        ControllerCase::WITH_BASELINES.into_iter().find(|c| c.name() == s)
+    }
+
+    /// Uses the dynamic compensator (and so `xi_hat`).
+    pub fn compensated(self) -> bool {
+        matches!(self, ControllerCase::Fixed | ControllerCase::Adaptive | ControllerCase::Identified)
     }
 }
 
@@ -61,6 +87,67 @@ pub enum Derivative {
     BackwardDifference,
     /// Analytic, from the reference's acceleration and the measured velocity.
     Analytic,
+}
+
+/// The frame of the compensator's model (`u = D xddot + eta`).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
+#[serde(rename_all = "snake_case")]
+pub enum ModelFrame {
+    /// The paper's: body velocity, rotating with yaw (the AR.Drone's own
+    /// velocity loop).
+    #[default]
+    Body,
+    /// World velocity: PX4 and ArduPilot close their velocity loops in the
+    /// local frame, so a setpoint does not turn with the vehicle.
+    World,
+}
+
+/// Which law updates `xi_hat`.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
+#[serde(rename_all = "snake_case")]
+pub enum EstimatorKind {
+    /// Eq. 23: `xi_dot = gamma^-1 G' (u_k - v)`, driven by the tracking error.
+    #[default]
+    Gradient,
+    /// Recursive least squares on the prediction error of the filtered model
+    /// `u_f = xi_a a_f + xi_b v_f` per axis, with forgetting.
+    Rls,
+    /// Both: the gradient term of eq. 23 plus the least-squares correction.
+    Composite,
+}
+
+/// Options of the least-squares estimator.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct RlsConfig {
+    /// Forgetting factor per second (0.9 = data 1 s old weigh 0.9); memory
+    /// is about `-1 / ln(forgetting)` s.
+    pub forgetting_per_s: f64,
+    /// Initial covariance (per parameter) and the bound on its trace per axis.
+    pub p0: f64,
+    pub trace_max: f64,
+    /// Time constant of the filter applied alike to the command, the
+    /// velocity and (as its derivative) the acceleration, s.
+    pub filter_tau_s: f64,
+    /// Delay from a command to the vehicle's response, aligned before the
+    /// regression (the autopilot's lag and transport delay), s.
+    pub command_delay_s: f64,
+    /// No update while the filtered regressor's norm is below this, per axis
+    /// (m/s and m/s^2 alike): data without excitation teach nothing but noise.
+    pub min_excitation: [f64; 4],
+}
+
+impl Default for RlsConfig {
+    fn default() -> Self {
+        RlsConfig {
+            forgetting_per_s: 0.9,
+            p0: 10.0,
+            trace_max: 100.0,
+            filter_tau_s: 0.1,
+            command_delay_s: 0.0,
+            min_excitation: [0.05; 4],
+        }
+    }
 }
 
 /// Options of the adaptation law. Defaults: the paper's law plus projection.
@@ -87,6 +174,9 @@ pub struct AdaptationConfig {
     /// Freeze the update on a step whose command saturated (|u_i| >= 1): the
     /// plant did not receive the command the law assumes.
     pub freeze_on_saturation: bool,
+    /// Which law (default: eq. 23).
+    pub estimator: EstimatorKind,
+    pub rls: RlsConfig,
 }
 
 impl Default for AdaptationConfig {
@@ -103,6 +193,32 @@ impl Default for AdaptationConfig {
             xi_prior: None,
             dead_zone: [0.0; 4],
             freeze_on_saturation: false,
+            estimator: EstimatorKind::Gradient,
+            rls: RlsConfig::default(),
+        }
+    }
+}
+
+/// Gains of the `feedforward` baseline.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct FeedforwardGains {
+    /// Position gain per axis `[x, y, z, yaw]`, 1/s.
+    pub kp: [f64; 4],
+    /// Acceleration folded into the velocity (`K_a a_d`, s) when the vehicle
+    /// does not take it in the setpoint.
+    pub ka: [f64; 4],
+    /// Send `a_d` in the setpoint's acceleration fields (PX4 and ArduPilot
+    /// take them) instead of folding it in.
+    pub accel_in_setpoint: bool,
+}
+
+impl Default for FeedforwardGains {
+    fn default() -> Self {
+        FeedforwardGains {
+            kp: [2.0; 4],
+            ka: [0.0; 4],
+            accel_in_setpoint: true,
         }
     }
 }
@@ -122,6 +238,19 @@ pub struct ControllerConfig {
     pub xi_identified: [f64; 8],
     pub derivative: Derivative,
     pub adaptation: AdaptationConfig,
+    pub frame: ModelFrame,
+    /// `Some(full scale)` when `u` is a velocity setpoint (`u = v / scale`,
+    /// per axis): the kinematic and baseline cases then send velocities in
+    /// those units. `None` for the paper's plant, where `u` is the command itself.
+    pub velocity_scale: Option<[f64; 4]>,
+    /// The vehicle takes an acceleration feed-forward in the setpoint: the
+    /// compensated cases send `d/dt u_k` there and keep only the feedback part
+    /// of sigma (`u = D Kd e + eta`); the feedforward case sends `a_d`.
+    pub accel_feedforward: bool,
+    /// Predict the state this far ahead (s) before the law, plus the state's
+    /// age the runtime passes in: the vehicle's lag and delay.
+    pub predict_s: f64,
+    pub feedforward: FeedforwardGains,
 }
 
 impl ControllerConfig {
@@ -137,23 +266,36 @@ impl ControllerConfig {
             xi_identified: crate::model::ModelGains::ARDRONE2.to_xi().into(),
             derivative: Derivative::BackwardDifference,
             adaptation: AdaptationConfig::default(),
+            frame: ModelFrame::Body,
+            velocity_scale: None,
+            accel_feedforward: false,
+            predict_s: 0.0,
+            feedforward: FeedforwardGains::default(),
         }
     }
 }
 
 /// Per-step flags from the runtime.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
 pub struct StepFlags {
     /// The state is older than the staleness limit: command nothing new to learn from.
     pub stale: bool,
+    /// Age of the state at this step (s): added to the prediction horizon.
+    pub state_age_s: f64,
 }
 
 /// What one controller step produced.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct ControlOutput {
-    /// Command in [-1, 1] per axis, always finite.
+    /// Command in [-1, 1] per axis, always finite, in `frame`.
     pub u: Vec4,
-    /// Kinematic command `u_k` (body velocity reference).
+    /// The frame `u` is expressed in (yaw rate is the same in both).
+    pub frame: ModelFrame,
+    /// Acceleration feed-forward for the setpoint, world ENU (m/s^2), finite.
+    pub acc_ff: Option<[f64; 3]>,
+    /// Position and yaw setpoint (world), for the autopilot case.
+    pub position: Option<Vec4>,
+    /// Kinematic command `u_k` (velocity reference in `frame`).
     pub u_k: Vec4,
     /// Pose error `x_d - x` (yaw wrapped).
     pub pose_error: Vec4,
@@ -165,7 +307,90 @@ pub struct ControlOutput {
     pub adapted: bool,
 }
 
-/// The paper's controller with its state (`xi_hat`, previous `u_k`, time).
+impl ControlOutput {
+    fn zero(frame: ModelFrame) -> ControlOutput {
+        ControlOutput {
+            u: Vec4::zeros(),
+            frame,
+            acc_ff: None,
+            position: None,
+            u_k: Vec4::zeros(),
+            pose_error: Vec4::zeros(),
+            error_norm: f64::NAN,
+            saturated: false,
+            adapted: false,
+        }
+    }
+
+    /// `u` in the body frame, at yaw `psi`.
+    pub fn u_body(&self, psi: f64) -> Vec4 {
+        match self.frame {
+            ModelFrame::Body => self.u,
+            ModelFrame::World => world_to_body(psi, &self.u),
+        }
+    }
+
+    /// The setpoint an autopilot receives for this output (world ENU), with
+    /// `u` scaled by the full-scale velocities `scale` `[x, y, z, yaw]`.
+    pub fn setpoint(&self, scale: &[f64; 4], psi: f64) -> crate::autopilot::Setpoint {
+        let w = self.u_world(psi);
+        let v = [w[0] * scale[0], w[1] * scale[1], w[2] * scale[2]];
+        match self.position {
+            Some(p) => crate::autopilot::Setpoint {
+                pos: [Some(p[0]), Some(p[1]), Some(p[2])],
+                vel: v.map(Some),
+                acc: self.acc_ff.map(|a| a.map(Some)).unwrap_or_default(),
+                yaw: Some(p[3]),
+                yaw_rate: None,
+            },
+            None => crate::autopilot::Setpoint::velocity(v, w[3] * scale[3], self.acc_ff),
+        }
+    }
+
+    /// `u` in the world frame, at yaw `psi`.
+    pub fn u_world(&self, psi: f64) -> Vec4 {
+        match self.frame {
+            ModelFrame::Body => body_to_world(psi, &self.u),
+            ModelFrame::World => self.u,
+        }
+    }
+}
+
+/// First-order filters of the command, velocity and feed-forward of one
+/// axis, and the two-parameter least-squares state.
+#[derive(Debug, Clone, Copy, Default)]
+struct AxisRls {
+    u_f: f64,
+    v_f: f64,
+    ff_f: f64,
+    p: [[f64; 2]; 2],
+}
+
+/// The estimator's memory: filters, covariances and the command history
+/// that aligns commands with the response they caused.
+#[derive(Debug, Clone)]
+struct RlsState {
+    axes: [AxisRls; 4],
+    /// Past commands (model-frame, normalised) and feed-forwards, newest last.
+    history: std::collections::VecDeque<(Vec4, Vec4)>,
+    primed: bool,
+}
+
+impl RlsState {
+    fn new(p0: f64) -> RlsState {
+        let mut axes = [AxisRls::default(); 4];
+        for a in &mut axes {
+            a.p = [[p0, 0.0], [0.0, p0]];
+        }
+        RlsState {
+            axes,
+            history: std::collections::VecDeque::new(),
+            primed: false,
+        }
+    }
+}
+
+/// The controller with its state (`xi_hat`, previous `u_k`, time, filters).
 #[derive(Debug, Clone)]
 pub struct Controller {
     cfg: ControllerConfig,
@@ -174,6 +399,13 @@ pub struct Controller {
     gamma_inv: Xi,
     prev_u_k: Option<Vec4>,
     t: f64,
+    /// Filtered velocity (model frame) and its derivative, the acceleration
+    /// estimate used for prediction.
+    vel_f: Option<Vec4>,
+    acc_est: Vec4,
+    rls: RlsState,
+    last_u: Vec4,
+    last_ff: Vec4,
 }
 
 impl Controller {
@@ -185,11 +417,16 @@ impl Controller {
         let xi_prior = cfg.adaptation.xi_prior.map(Xi::from).unwrap_or(xi_hat);
         Controller {
             gamma_inv: Xi::from_fn(|j, _| 1.0 / cfg.gamma[j]),
+            rls: RlsState::new(cfg.adaptation.rls.p0),
             cfg,
             xi_hat,
             xi_prior,
             prev_u_k: None,
             t: 0.0,
+            vel_f: None,
+            acc_est: Vec4::zeros(),
+            last_u: Vec4::zeros(),
+            last_ff: Vec4::zeros(),
         }
     }
 
@@ -206,28 +443,36 @@ impl Controller {
         self.t
     }
 
-    /// Forget the previous `u_k` (after a gap in the state stream), so the
-    /// backward difference does not see a jump as a derivative.
+    /// Forget the previous `u_k` and the filters (after a gap in the state
+    /// stream), so neither the backward difference nor the estimator sees
+    /// a jump as a derivative.
     pub fn reset_derivative(&mut self) {
         self.prev_u_k = None;
+        self.vel_f = None;
+        self.rls.primed = false;
+        self.rls.history.clear();
     }
 
-    /// The kinematic law (eq. 6): `u_k = F^-1 (xdot_d + kappa1 tanh(kappa2 xtilde))`.
+    /// The kinematic law (eq. 6): `u_k = F^-1 (xdot_d + kappa1 tanh(kappa2 xtilde))`,
+    /// in the body frame.
     #[inline]
     pub fn kinematic(&self, state: &VehicleState, reference: &Reference) -> (Vec4, Vec4) {
+        let (world, err) = self.kinematic_world(state, reference);
+        (world_to_body(state.pose[3], &world), err)
+    }
+
+    fn kinematic_world(&self, state: &VehicleState, reference: &Reference) -> (Vec4, Vec4) {
         let mut err = reference.pose - state.pose;
         err[3] = wrap_pi(err[3]);
         let k1 = &self.cfg.kappa1;
         let k2 = &self.cfg.kappa2;
-        let world = Vec4::from_fn(|i, _| reference.vel[i] + k1[i] * (k2[i] * err[i]).tanh());
-        (world_to_body(state.pose[3], &world), err)
+        (Vec4::from_fn(|i, _| reference.vel[i] + k1[i] * (k2[i] * err[i]).tanh()), err)
     }
 
-    /// Analytic `d/dt u_k` along the measured motion.
-    fn kinematic_rate(&self, state: &VehicleState, reference: &Reference, err: &Vec4) -> Vec4 {
-        let psi = state.pose[3];
-        let psidot = state.vel_body[3];
-        let xdot_w = body_to_world(psi, &state.vel_body);
+    /// Analytic `d/dt u_k` along the measured motion, in the world frame,
+    /// with the world-frame `u_k`.
+    fn kinematic_rate_world(&self, state: &VehicleState, reference: &Reference, err: &Vec4) -> (Vec4, Vec4) {
+        let xdot_w = body_to_world(state.pose[3], &state.vel_body);
         let k1 = &self.cfg.kappa1;
         let k2 = &self.cfg.kappa2;
         let mut world = Vec4::zeros();
@@ -238,6 +483,14 @@ impl Controller {
             let err_rate = reference.vel[i] - xdot_w[i];
             world_rate[i] = reference.acc[i] + k1[i] * k2[i] * (1.0 - th * th) * err_rate;
         }
+        (world, world_rate)
+    }
+
+    /// Analytic `d/dt u_k` in the body frame.
+    fn kinematic_rate(&self, state: &VehicleState, reference: &Reference, err: &Vec4) -> Vec4 {
+        let psi = state.pose[3];
+        let psidot = state.vel_body[3];
+        let (world, world_rate) = self.kinematic_rate_world(state, reference, err);
         // d/dt [F(-psi) w] = F(-psi) wdot + psidot dF(-psi)/dpsi w.
         let (s, c) = psi.sin_cos();
         let mut r = world_to_body(psi, &world_rate);
@@ -246,70 +499,239 @@ impl Controller {
         r
     }
 
+    /// Velocity in the model frame.
+    fn model_velocity(&self, state: &VehicleState) -> Vec4 {
+        match self.cfg.frame {
+            ModelFrame::Body => state.vel_body,
+            ModelFrame::World => body_to_world(state.pose[3], &state.vel_body),
+        }
+    }
+
+    /// Update the filtered velocity and the acceleration estimate (model frame).
+    fn filter_velocity(&mut self, dt: f64, v: &Vec4) {
+        let tau = self.cfg.adaptation.rls.filter_tau_s;
+        match self.vel_f {
+            Some(prev) if dt > 0.0 => {
+                let k = dt / (tau + dt);
+                let next = prev + (v - prev) * k;
+                self.acc_est = (v - next) / tau;
+                self.vel_f = Some(next);
+            }
+            Some(_) => {}
+            None => {
+                self.vel_f = Some(*v);
+                self.acc_est = Vec4::zeros();
+            }
+        }
+    }
+
+    /// The state `horizon` s ahead under the estimated acceleration.
+    fn predicted(&self, state: &VehicleState, horizon: f64) -> VehicleState {
+        if !(horizon > 0.0 && horizon.is_finite()) {
+            return *state;
+        }
+        let psi = state.pose[3];
+        let acc_w = match self.cfg.frame {
+            ModelFrame::World => self.acc_est,
+            ModelFrame::Body => body_to_world(psi, &self.acc_est),
+        };
+        let v_w = body_to_world(psi, &state.vel_body);
+        let pose = state.pose + v_w * horizon + acc_w * (0.5 * horizon * horizon);
+        let v_next = v_w + acc_w * horizon;
+        let mut pose = pose;
+        pose[3] = wrap_pi(pose[3]);
+        let out = VehicleState {
+            pose,
+            vel_body: world_to_body(pose[3], &v_next),
+        };
+        if out.is_finite() {
+            out
+        } else {
+            *state
+        }
+    }
+
     /// One control step of length `dt` (s). Returns a finite command in [-1, 1].
     /// A non-finite state yields a zero command and leaves `xi_hat` untouched.
     pub fn step(&mut self, dt: f64, state: &VehicleState, reference: &Reference, flags: StepFlags) -> ControlOutput {
         let dt = if dt.is_finite() && dt > 0.0 { dt } else { 0.0 };
         self.t += dt;
-        if !state.is_finite() || !reference.pose.iter().chain(reference.vel.iter()).all(|v| v.is_finite()) {
-            self.prev_u_k = None;
-            return ControlOutput {
-                u: Vec4::zeros(),
-                u_k: Vec4::zeros(),
-                pose_error: Vec4::zeros(),
-                error_norm: f64::NAN,
-                saturated: false,
-                adapted: false,
-            };
+        let frame = match self.cfg.case {
+            ControllerCase::Feedforward | ControllerCase::Autopilot => ModelFrame::World,
+            _ => self.cfg.frame,
+        };
+        if !state.is_finite()
+            || !reference
+                .pose
+                .iter()
+                .chain(reference.vel.iter())
+                .chain(reference.acc.iter())
+                .all(|v| v.is_finite())
+        {
+            self.reset_derivative();
+            return ControlOutput::zero(frame);
         }
-        let (u_k, err) = self.kinematic(state, reference);
-        let error_norm = err.norm();
+        let v_meas = self.model_velocity(state);
+        self.filter_velocity(dt, &v_meas);
+        let age = if flags.state_age_s.is_finite() {
+            flags.state_age_s.clamp(0.0, 1.0)
+        } else {
+            0.0
+        };
+        let horizon = self.cfg.predict_s + age;
+        let control_state = self.predicted(state, horizon);
+        // The paper's metric uses the measured pose, not the prediction.
+        let mut err_now = reference.pose - state.pose;
+        err_now[3] = wrap_pi(err_now[3]);
+        let error_norm = err_now.norm();
+        let out = match self.cfg.case {
+            ControllerCase::Feedforward => self.feedforward(&control_state, reference),
+            ControllerCase::Autopilot => self.autopilot(reference),
+            _ => self.compensated(dt, &control_state, reference, flags, &v_meas),
+        };
+        ControlOutput {
+            frame,
+            pose_error: err_now,
+            error_norm,
+            ..out
+        }
+    }
+
+    fn scale_down(&self, v: &Vec4) -> Vec4 {
+        match self.cfg.velocity_scale {
+            Some(s) => Vec4::from_fn(|i, _| v[i] / s[i]),
+            None => *v,
+        }
+    }
+
+    fn clamp_command(raw: &Vec4) -> (Vec4, bool) {
+        let saturated = raw.iter().any(|v| v.abs() > 1.0);
+        (
+            Vec4::from_fn(|i, _| if raw[i].is_finite() { raw[i].clamp(-1.0, 1.0) } else { 0.0 }),
+            saturated,
+        )
+    }
+
+    fn finite_acc(a: [f64; 3]) -> Option<[f64; 3]> {
+        a.iter().all(|x| x.is_finite()).then_some(a)
+    }
+
+    fn feedforward(&self, state: &VehicleState, reference: &Reference) -> ControlOutput {
+        let g = &self.cfg.feedforward;
+        let mut err = reference.pose - state.pose;
+        err[3] = wrap_pi(err[3]);
+        let fold = !g.accel_in_setpoint;
+        let v = Vec4::from_fn(|i, _| reference.vel[i] + g.kp[i] * err[i] + if fold { g.ka[i] * reference.acc[i] } else { 0.0 });
+        let (u, saturated) = Self::clamp_command(&self.scale_down(&v));
+        ControlOutput {
+            u,
+            acc_ff: if fold {
+                None
+            } else {
+                Self::finite_acc([reference.acc[0], reference.acc[1], reference.acc[2]])
+            },
+            u_k: v,
+            saturated,
+            ..ControlOutput::zero(ModelFrame::World)
+        }
+    }
+
+    fn autopilot(&self, reference: &Reference) -> ControlOutput {
+        let (u, saturated) = Self::clamp_command(&self.scale_down(&reference.vel));
+        ControlOutput {
+            u,
+            acc_ff: Self::finite_acc([reference.acc[0], reference.acc[1], reference.acc[2]]),
+            position: Some(reference.pose),
+            u_k: reference.vel,
+            saturated,
+            ..ControlOutput::zero(ModelFrame::World)
+        }
+    }
+
+    fn compensated(&mut self, dt: f64, state: &VehicleState, reference: &Reference, flags: StepFlags, v_meas: &Vec4) -> ControlOutput {
+        let (u_k_world, err) = self.kinematic_world(state, reference);
+        let world = self.cfg.frame == ModelFrame::World;
+        let u_k = if world {
+            u_k_world
+        } else {
+            world_to_body(state.pose[3], &u_k_world)
+        };
+        let v = self.model_velocity(state);
         let u_k_rate = match (self.cfg.derivative, self.prev_u_k) {
+            (Derivative::Analytic, _) if world => self.kinematic_rate_world(state, reference, &err).1,
             (Derivative::Analytic, _) => self.kinematic_rate(state, reference, &err),
             (Derivative::BackwardDifference, Some(prev)) if dt > 0.0 => (u_k - prev) / dt,
             _ => Vec4::zeros(),
         };
         self.prev_u_k = Some(u_k);
-
-        let raw = if self.cfg.case == ControllerCase::Kinematic {
-            u_k
+        let ff_model = if self.cfg.accel_feedforward { u_k_rate } else { Vec4::zeros() };
+        let (raw, acc_ff) = if self.cfg.case == ControllerCase::Kinematic {
+            (self.scale_down(&u_k), None)
         } else {
-            let e = u_k - state.vel_body;
-            let sigma = Vec4::from_fn(|i, _| u_k_rate[i] + self.cfg.kd[i] * e[i]);
-            apply_diag_pair(&sigma, &state.vel_body, &self.xi_hat)
+            let e = u_k - v;
+            let sigma = Vec4::from_fn(|i, _| u_k_rate[i] - ff_model[i] + self.cfg.kd[i] * e[i]);
+            let acc_ff = self.cfg.accel_feedforward.then(|| {
+                let w = if world { ff_model } else { body_to_world(state.pose[3], &ff_model) };
+                [w[0], w[1], w[2]]
+            });
+            (apply_diag_pair(&sigma, &v, &self.xi_hat), acc_ff.and_then(Self::finite_acc))
         };
-        let saturated = raw.iter().any(|v| v.abs() > 1.0);
-        let u = Vec4::from_fn(|i, _| if raw[i].is_finite() { raw[i].clamp(-1.0, 1.0) } else { 0.0 });
-
-        let adapted = self.cfg.case == ControllerCase::Adaptive && dt > 0.0 && self.adapt(dt, state, &u_k, &u_k_rate, saturated, flags);
+        let (u, saturated) = Self::clamp_command(&raw);
+        let adapted = self.cfg.case == ControllerCase::Adaptive
+            && dt > 0.0
+            && self.adapt(dt, &v, &u_k, &u_k_rate, &ff_model, saturated, flags, v_meas);
+        self.last_u = u;
+        self.last_ff = ff_model;
         ControlOutput {
             u,
+            acc_ff,
             u_k,
-            pose_error: err,
-            error_norm,
             saturated,
             adapted,
+            ..ControlOutput::zero(self.cfg.frame)
         }
     }
 
-    /// Eq. 23 by explicit Euler, with the configured robust options.
-    fn adapt(&mut self, dt: f64, state: &VehicleState, u_k: &Vec4, u_k_rate: &Vec4, saturated: bool, flags: StepFlags) -> bool {
-        let a = &self.cfg.adaptation;
+    /// The configured law, with the robust options.
+    #[allow(clippy::too_many_arguments)]
+    fn adapt(
+        &mut self,
+        dt: f64,
+        v: &Vec4,
+        u_k: &Vec4,
+        u_k_rate: &Vec4,
+        ff: &Vec4,
+        saturated: bool,
+        flags: StepFlags,
+        v_meas: &Vec4,
+    ) -> bool {
+        let a = self.cfg.adaptation;
+        // The least-squares filters run on every step so that they are
+        // settled when adaptation starts.
+        let rls_step = match a.estimator {
+            EstimatorKind::Gradient => None,
+            _ => Some(self.rls_update(dt, v_meas)),
+        };
         if self.t < a.enable_after_s || flags.stale || (a.freeze_on_saturation && saturated) {
             return false;
         }
-        let mut e = u_k - state.vel_body;
-        for i in 0..4 {
-            if e[i].abs() < a.dead_zone[i] {
-                e[i] = 0.0;
+        let mut next = self.xi_hat;
+        if a.estimator != EstimatorKind::Rls {
+            let mut e = u_k - v;
+            for i in 0..4 {
+                if e[i].abs() < a.dead_zone[i] {
+                    e[i] = 0.0;
+                }
+            }
+            // G' e, column by column: row i of G has sigma_i at i and v_i at i + 4.
+            for i in 0..4 {
+                let sigma = u_k_rate[i] - ff[i] + self.cfg.kd[i] * (u_k[i] - v[i]);
+                next[i] += dt * self.gamma_inv[i] * sigma * e[i];
+                next[i + 4] += dt * self.gamma_inv[i + 4] * v[i] * e[i];
             }
         }
-        // G' e, column by column: row i of G has sigma_i at i and v_i at i + 4.
-        let mut next = self.xi_hat;
-        for i in 0..4 {
-            let sigma = u_k_rate[i] + self.cfg.kd[i] * (u_k[i] - state.vel_body[i]);
-            next[i] += dt * self.gamma_inv[i] * sigma * e[i];
-            next[i + 4] += dt * self.gamma_inv[i + 4] * state.vel_body[i] * e[i];
+        if let Some(Some(delta)) = rls_step {
+            next += delta;
         }
         if a.leakage > 0.0 {
             next -= (self.xi_hat - self.xi_prior) * (a.leakage * dt);
@@ -319,12 +741,82 @@ impl Controller {
                 next[j] = next[j].clamp(a.xi_min[j], a.xi_max[j]);
             }
         }
-        if next.iter().all(|v| v.is_finite()) {
+        if next.iter().all(|v| v.is_finite()) && next != self.xi_hat {
             self.xi_hat = next;
             true
         } else {
             false
         }
+    }
+
+    /// Filter the (delayed) command and the response alike and take one
+    /// least-squares step per axis on `u_f = xi_a (a_f - ff_f) + xi_b v_f`.
+    /// Returns the change of `xi_hat`, or `None` while the filters prime.
+    fn rls_update(&mut self, dt: f64, v_meas: &Vec4) -> Option<Xi> {
+        let c = self.cfg.adaptation.rls;
+        // The command that acts now was sent `command_delay_s` ago.
+        self.rls.history.push_back((self.last_u, self.last_ff));
+        let lag = (c.command_delay_s / dt).round().clamp(0.0, 1000.0) as usize + 1;
+        while self.rls.history.len() > lag {
+            self.rls.history.pop_front();
+        }
+        let (u_applied, ff_applied) = *self.rls.history.front()?;
+        let k = dt / (c.filter_tau_s + dt);
+        if !self.rls.primed {
+            for i in 0..4 {
+                let ax = &mut self.rls.axes[i];
+                ax.u_f = u_applied[i];
+                ax.v_f = v_meas[i];
+                ax.ff_f = ff_applied[i];
+            }
+            self.rls.primed = true;
+            return None;
+        }
+        let lambda = c.forgetting_per_s.powf(dt);
+        let mut delta = Xi::zeros();
+        for i in 0..4 {
+            let ax = &mut self.rls.axes[i];
+            ax.u_f += k * (u_applied[i] - ax.u_f);
+            let v_prev = ax.v_f;
+            ax.v_f += k * (v_meas[i] - ax.v_f);
+            ax.ff_f += k * (ff_applied[i] - ax.ff_f);
+            let a_f = (ax.v_f - v_prev) / dt;
+            let phi = [a_f - ax.ff_f, ax.v_f];
+            if phi[0].hypot(phi[1]) < c.min_excitation[i] {
+                continue;
+            }
+            let theta = [self.xi_hat[i], self.xi_hat[i + 4]];
+            let err = ax.u_f - (theta[0] * phi[0] + theta[1] * phi[1]);
+            let p = ax.p;
+            let pphi = [p[0][0] * phi[0] + p[0][1] * phi[1], p[1][0] * phi[0] + p[1][1] * phi[1]];
+            let denom = lambda + phi[0] * pphi[0] + phi[1] * pphi[1];
+            if !(denom.is_finite() && denom > 0.0) {
+                continue;
+            }
+            let gain = [pphi[0] / denom, pphi[1] / denom];
+            let mut np = [[0.0; 2]; 2];
+            for r in 0..2 {
+                for col in 0..2 {
+                    np[r][col] = (p[r][col] - gain[r] * pphi[col]) / lambda;
+                }
+            }
+            // Symmetric, and bounded so that a quiet stretch cannot wind the
+            // covariance up into a burst of gain when excitation returns.
+            let off = 0.5 * (np[0][1] + np[1][0]);
+            np[0][1] = off;
+            np[1][0] = off;
+            let trace = np[0][0] + np[1][1];
+            if trace > c.trace_max {
+                let s = c.trace_max / trace;
+                np.iter_mut().flatten().for_each(|x| *x *= s);
+            }
+            if np.iter().flatten().all(|x| x.is_finite()) && np[0][0] > 0.0 && np[1][1] > 0.0 {
+                ax.p = np;
+                delta[i] = gain[0] * err;
+                delta[i + 4] = gain[1] * err;
+            }
+        }
+        Some(delta)
     }
 }
 
@@ -544,7 +1036,15 @@ mod tests {
         let r = Reference::hold(Vec4::new(0.5, 0.2, 0.1, 0.0));
         let out = ctl.step(0.5, &s, &r, StepFlags::default());
         assert!(!out.adapted);
-        let out = ctl.step(0.6, &s, &r, StepFlags { stale: true });
+        let out = ctl.step(
+            0.6,
+            &s,
+            &r,
+            StepFlags {
+                stale: true,
+                ..StepFlags::default()
+            },
+        );
         assert!(!out.adapted);
         let out = ctl.step(0.1, &s, &r, StepFlags::default());
         assert!(out.adapted);

@@ -6,6 +6,7 @@
 //! `codec`) does no I/O and reads no clock; `link`, `backend`, `sitl` and
 //! `runtime` do.
 
+pub mod autopilot;
 pub mod backend;
 pub mod cli;
 pub mod codec;

@@ -11,6 +11,7 @@
 //! RK4 at 200 sub-steps after 300 ticks and 60 m of travel). With lag, delay
 //! or wind the plant falls back to RK4 with `substeps` sub-steps.
 
+use crate::autopilot::{AutopilotParams, AutopilotVehicle, Setpoint};
 use crate::frames::{body_to_world, wrap_pi, Vec4};
 use crate::model::{ModelGains, VehicleState};
 use rand::SeedableRng;
@@ -69,6 +70,16 @@ pub struct ParamStep {
     pub kv: [f64; 4],
 }
 
+/// A payload picked up at `t_s`: the mass grows by `mass_ratio`, so the same
+/// command gives `1 / mass_ratio` of the acceleration (both Ku and Kv of the
+/// paper's model scale by it; under an autopilot its integrators must catch up).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct PayloadStep {
+    pub t_s: f64,
+    pub mass_ratio: f64,
+}
+
 /// Which integrator `step` uses.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
 #[serde(rename_all = "snake_case")]
@@ -94,6 +105,11 @@ pub struct PlantConfig {
     pub noise: NoiseConfig,
     pub wind: WindConfig,
     pub param_step: Option<ParamStep>,
+    pub payload_step: Option<PayloadStep>,
+    /// The vehicle flies under an autopilot's position/velocity controller
+    /// (world frame) instead of the paper's body-frame model; it takes
+    /// setpoints through [`Plant::step_setpoint`].
+    pub autopilot: Option<AutopilotParams>,
     /// No flight below z = 0: the vehicle sits on the ground until commanded up.
     pub ground_contact: bool,
     pub initial_pose: [f64; 4],
@@ -111,13 +127,19 @@ impl PlantConfig {
             noise: NoiseConfig::default(),
             wind: WindConfig::default(),
             param_step: None,
+            payload_step: None,
+            autopilot: None,
             ground_contact: false,
             initial_pose,
         }
     }
 
     fn is_ideal(&self) -> bool {
-        self.integrator == Integrator::Auto && self.lag_tau_s.is_none() && self.delay_s == 0.0 && self.wind.is_calm()
+        self.integrator == Integrator::Auto
+            && self.lag_tau_s.is_none()
+            && self.delay_s == 0.0
+            && self.wind.is_calm()
+            && self.payload_step.is_none()
     }
 }
 
@@ -175,6 +197,8 @@ pub struct Plant {
     gust: [f64; 2],
     rng: ChaCha8Rng,
     cache: Option<ExactCache>,
+    autopilot: Option<AutopilotVehicle>,
+    payload_applied: bool,
 }
 
 impl Plant {
@@ -191,7 +215,63 @@ impl Plant {
             gust: [0.0; 2],
             rng: ChaCha8Rng::seed_from_u64(config.noise.seed),
             cache: None,
+            autopilot: config
+                .autopilot
+                .map(|p| AutopilotVehicle::new(p, config.initial_pose, config.ground_contact)),
+            payload_applied: false,
             config,
+        }
+    }
+
+    /// The autopilot model, when the vehicle flies under one.
+    pub fn autopilot(&self) -> Option<&AutopilotVehicle> {
+        self.autopilot.as_ref()
+    }
+
+    /// Change the autopilot's parameters in flight (PARAM_SET).
+    pub fn set_autopilot_params(&mut self, params: AutopilotParams) {
+        if let Some(a) = self.autopilot.as_mut() {
+            a.set_params(params);
+        }
+    }
+
+    /// Advance by `dt` seconds under the autopilot holding setpoint `sp`
+    /// (a vehicle without an autopilot model ignores it). A non-finite
+    /// setpoint is refused and the previous one kept.
+    pub fn step_setpoint(&mut self, sp: &Setpoint, dt: f64) {
+        if !(dt.is_finite() && dt > 0.0) || self.autopilot.is_none() {
+            return;
+        }
+        self.apply_payload(dt);
+        self.advance_gust(dt);
+        let wind = self.wind_world();
+        let n = self.config.substeps.max(1);
+        let h = dt / n as f64;
+        if let Some(a) = self.autopilot.as_mut() {
+            a.set_setpoint(*sp);
+            for _ in 0..n {
+                a.step(h, wind);
+            }
+            let s = a.state();
+            self.pose = s.pose;
+            self.vel_body = s.vel_body;
+        }
+        self.t += dt;
+    }
+
+    fn apply_payload(&mut self, dt: f64) {
+        let Some(step) = self.config.payload_step else { return };
+        if self.payload_applied || self.t + 0.5 * dt < step.t_s {
+            return;
+        }
+        self.payload_applied = true;
+        let r = step.mass_ratio;
+        self.gains = ModelGains {
+            ku: self.gains.ku.map(|k| k / r),
+            kv: self.gains.kv.map(|k| k / r),
+        };
+        if let Some(a) = self.autopilot.as_mut() {
+            a.set_mass_ratio(r);
         }
     }
 
@@ -221,10 +301,16 @@ impl Plant {
     pub fn set_pose(&mut self, pose: Vec4) {
         self.pose = pose;
         self.vel_body = Vec4::zeros();
+        if let Some(a) = self.autopilot.as_mut() {
+            a.reset(pose.into());
+        }
     }
 
     /// True when the vehicle rests on the ground (only with ground contact).
     pub fn on_ground(&self) -> bool {
+        if let Some(a) = &self.autopilot {
+            return a.on_ground();
+        }
         self.config.ground_contact && self.pose[2] <= 0.0 && self.vel_body[2] <= 0.0
     }
 
@@ -255,6 +341,7 @@ impl Plant {
             return;
         }
         let u = Vec4::from_fn(|i, _| if u[i].is_finite() { u[i].clamp(-1.0, 1.0) } else { 0.0 });
+        self.apply_payload(dt);
         if let Some(step) = self.config.param_step {
             if self.t + 0.5 * dt >= step.t_s {
                 self.gains = ModelGains { ku: step.ku, kv: step.kv };

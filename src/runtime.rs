@@ -475,7 +475,7 @@ impl Tick {
         let t = now.saturating_duration_since(t0).as_secs_f64();
         self.mission_time = t.min(placed.duration_s);
         let reference: Reference = placed.sample(t.min(placed.duration_s));
-        let out = self.controller.step(dt, &tel.state, &reference, StepFlags { stale: false });
+        let out = self.controller.step(dt, &tel.state, &reference, StepFlags::default());
         let xi = *self.controller.xi_hat();
         if t <= placed.duration_s {
             self.metrics.push(t, out.error_norm);

@@ -47,6 +47,7 @@ pub fn run(profile: &Profile, spec: RunSpec, record: bool) -> RunOutcome {
     let traj = reference_at(profile, spec.omega);
     let mut plant = Plant::new(profile.plant.clone());
     let mut ctl = Controller::new(profile.controller_config(spec.case));
+    let scale = profile.command.per_axis();
     let mut metrics = Metrics::with_capacity(ticks);
     let mut rows = if record { Vec::with_capacity(ticks) } else { Vec::new() };
     for k in 0..ticks {
@@ -70,7 +71,11 @@ pub fn run(profile: &Profile, spec: RunSpec, record: bool) -> RunOutcome {
                 e,
             });
         }
-        plant.step(&out.u, dt);
+        if profile.plant.autopilot.is_some() {
+            plant.step_setpoint(&out.setpoint(&scale, measured.pose[3]), dt);
+        } else {
+            plant.step(&out.u, dt);
+        }
     }
     let m = metrics.finish(dt);
     let mut summary = RunSummary::new(

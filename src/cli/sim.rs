@@ -49,13 +49,22 @@ pub struct PlotArgs {
 }
 
 /// Parse `--case`.
-pub fn parse_cases(s: &str) -> Result<Vec<ControllerCase>> {
+/// `all` means every case that applies to the vehicle (`applicable`).
+pub fn parse_cases(s: &str, applicable: &[ControllerCase]) -> Result<Vec<ControllerCase>> {
     if s == "all" {
-        return Ok(ControllerCase::ALL.to_vec());
+        return Ok(applicable.to_vec());
     }
     s.split(',')
         .map(|c| {
-            ControllerCase::parse(c.trim()).with_context(|| format!("--case {c}: expected kinematic, fixed, adaptive, identified or all"))
+            let case = ControllerCase::parse(c.trim())
+                .with_context(|| format!("--case {c}: expected kinematic, fixed, adaptive, identified, feedforward, autopilot or all"))?;
+            if !applicable.contains(&case) {
+                bail!(
+                    "--case {c}: does not apply to this vehicle (it takes {})",
+                    applicable.iter().map(|c| c.name()).collect::<Vec<_>>().join(", ")
+                );
+            }
+            Ok(case)
         })
         .collect()
 }
@@ -71,7 +80,7 @@ pub fn default_run_dir(kind: &str) -> PathBuf {
 
 pub fn run(a: SimArgs) -> Result<()> {
     let profile = load_profile(&a.scenario)?;
-    let cases = parse_cases(&a.case)?;
+    let cases = parse_cases(&a.case, &profile.cases())?;
     let omegas = if a.omega.is_empty() {
         profile.sim.omegas.clone()
     } else {

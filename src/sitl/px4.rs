@@ -141,6 +141,12 @@ pub const PARAMS: &[ParamDef] = &[
     ParamDef::float("MPC_XY_P", 0.95, 0.0, 2.0),
     ParamDef::float("MPC_Z_P", 1.0, 0.0, 1.5),
     ParamDef::float("MC_YAW_P", 2.8, 0.0, 5.0),
+    ParamDef::float("MPC_XY_VEL_P_ACC", 1.8, 1.2, 5.0),
+    ParamDef::float("MPC_XY_VEL_I_ACC", 0.4, 0.0, 60.0),
+    ParamDef::float("MPC_Z_VEL_P_ACC", 4.0, 2.0, 15.0),
+    ParamDef::float("MPC_Z_VEL_I_ACC", 2.0, 0.2, 3.0),
+    ParamDef::float("MPC_TILTMAX_AIR", 45.0, 20.0, 89.0),
+    ParamDef::float("MPC_ACC_HOR_MAX", 5.0, 2.0, 15.0),
     ParamDef {
         name: "MAV_SYS_ID",
         default: 1.0,

@@ -15,6 +15,7 @@ use super::params::{param_name, ParamEncoding, Params};
 use super::px4::{self, ModeRequest, Px4Mode};
 use super::telemetry::{ids, IntervalResult, Scheduler};
 use super::Flavour;
+use crate::autopilot::{AutopilotKind, AutopilotParams};
 use crate::config::CommandScale;
 use crate::frames::{
     body_to_world, body_velocity_from_ned, body_velocity_to_ned, enu_to_ned, flu_to_frd, frd_to_flu, ned_to_enu, wrap_pi, yaw_enu_to_ned,
@@ -85,6 +86,8 @@ pub struct Target {
     pub pos: [Option<f64>; 3],
     /// ENU world velocity per axis.
     pub vel: [Option<f64>; 3],
+    /// ENU world acceleration feed-forward per axis.
+    pub acc: [Option<f64>; 3],
     /// ENU yaw (CCW from east).
     pub yaw: Option<f64>,
     /// Paper yaw rate (CCW).
@@ -189,6 +192,44 @@ fn clamp_norm2(v: &mut [f64; 3], max: f64) {
     }
 }
 
+/// The autopilot model's parameters and the firmware parameters that carry
+/// them: `(name, field, firmware units per model unit)`.
+fn model_params(flavour: Flavour, p: &mut AutopilotParams) -> Vec<(&'static str, &mut f64, f64)> {
+    match flavour {
+        Flavour::Px4 => vec![
+            ("MPC_XY_VEL_P_ACC", &mut p.vel_p_xy, 1.0),
+            ("MPC_XY_VEL_I_ACC", &mut p.vel_i_xy, 1.0),
+            ("MPC_Z_VEL_P_ACC", &mut p.vel_p_z, 1.0),
+            ("MPC_Z_VEL_I_ACC", &mut p.vel_i_z, 1.0),
+            ("MPC_TILTMAX_AIR", &mut p.tilt_max_deg, 1.0),
+            ("MPC_ACC_HOR_MAX", &mut p.acc_max_xy, 1.0),
+            ("MPC_XY_P", &mut p.pos_p_xy, 1.0),
+            ("MPC_Z_P", &mut p.pos_p_z, 1.0),
+            ("MPC_XY_VEL_MAX", &mut p.vel_max_xy, 1.0),
+            ("MPC_Z_VEL_MAX_UP", &mut p.vel_max_up, 1.0),
+            ("MPC_Z_VEL_MAX_DN", &mut p.vel_max_down, 1.0),
+            ("MC_YAW_P", &mut p.yaw_p, 1.0),
+        ],
+        Flavour::ArduPilot => vec![
+            ("WPNAV_ACCEL", &mut p.acc_max_xy, 100.0),
+            ("WPNAV_ACCEL_Z", &mut p.acc_max_z, 100.0),
+            ("PSC_JERK_XY", &mut p.jerk_max_xy, 1.0),
+            ("PSC_JERK_Z", &mut p.jerk_max_z, 1.0),
+            ("PSC_POSXY_P", &mut p.pos_p_xy, 1.0),
+            ("PSC_POSZ_P", &mut p.pos_p_z, 1.0),
+            ("PSC_VELXY_P", &mut p.vel_p_xy, 1.0),
+            ("PSC_VELXY_I", &mut p.vel_i_xy, 1.0),
+            ("PSC_VELXY_D", &mut p.vel_d_xy, 1.0),
+            ("PSC_VELZ_P", &mut p.vel_p_z, 1.0),
+            ("ANGLE_MAX", &mut p.tilt_max_deg, 100.0),
+            ("WPNAV_SPEED", &mut p.vel_max_xy, 100.0),
+            ("WPNAV_SPEED_UP", &mut p.vel_max_up, 100.0),
+            ("WPNAV_SPEED_DN", &mut p.vel_max_down, 100.0),
+            ("ATC_ANG_YAW_P", &mut p.yaw_p, 1.0),
+        ],
+    }
+}
+
 impl Vehicle {
     /// A vehicle of `flavour` around a plant (ground contact is forced on:
     /// the SITL never flies below z = 0).
@@ -197,6 +238,23 @@ impl Vehicle {
         if plant.initial_pose[2] < 0.0 {
             plant.initial_pose[2] = 0.0;
         }
+        let kind = match flavour {
+            Flavour::Px4 => AutopilotKind::Px4,
+            Flavour::ArduPilot => AutopilotKind::ArduPilot,
+        };
+        // Every SITL flavour flies under its autopilot's own controller; a
+        // profile written for the other autopilot keeps only its response.
+        let mut model = match plant.autopilot {
+            Some(p) if p.kind == kind => p,
+            Some(p) => AutopilotParams {
+                accel_lag_s: p.accel_lag_s,
+                delay_s: p.delay_s,
+                yaw_rate_tau_s: p.yaw_rate_tau_s,
+                ..AutopilotParams::defaults(kind)
+            },
+            None => AutopilotParams::defaults(kind),
+        };
+        plant.autopilot = Some(model);
         let mut plant = Plant::new(plant);
         let meas = plant.measure();
         let (params, mode) = match flavour {
@@ -231,7 +289,22 @@ impl Vehicle {
             t: 0.0,
         };
         v.params.force("MAV_SYS_ID", sysid as f64);
+        // The firmware parameters start at the profile's vehicle.
+        for (name, field, k) in model_params(flavour, &mut model) {
+            v.params.force(name, *field * k);
+        }
         v
+    }
+
+    /// The autopilot model as the parameters now set it (after PARAM_SET).
+    fn sync_model_params(&mut self) {
+        let Some(mut model) = self.plant.autopilot().map(|a| *a.params()) else {
+            return;
+        };
+        for (name, field, k) in model_params(self.flavour, &mut model) {
+            *field = self.params.get(name) / k;
+        }
+        self.plant.set_autopilot_params(model);
     }
 
     pub fn flavour(&self) -> Flavour {
@@ -457,6 +530,7 @@ impl Vehicle {
                 let name = param_name(&s.param_id[..]);
                 match self.params.set_wire(&name, s.param_value) {
                     Ok(i) => {
+                        self.sync_model_params();
                         if let Some(v) = self.params.value_message(i) {
                             out.push(MavMessage::PARAM_VALUE(v));
                         }
@@ -713,7 +787,8 @@ impl Vehicle {
         let pick = |used: [bool; 3], raw: [f32; 3]| -> [Option<f64>; 3] { std::array::from_fn(|i| used[i].then_some(raw[i] as f64)) };
         let pos_in = pick(pos_used, pos_raw);
         let vel_in = pick(vel_used, vel_raw);
-        let (pos, vel) = if body {
+        let acc_in = pick([acc_used; 3], [sp.afx, sp.afy, sp.afz]);
+        let (pos, vel, acc) = if body {
             // Body FRD -> FLU -> ENU world by the heading (attitude is yaw-only here).
             let rot = |v: [Option<f64>; 3]| -> [Option<f64>; 3] {
                 let b = frd_to_flu(v.map(|x| x.unwrap_or(0.0)));
@@ -724,7 +799,7 @@ impl Vehicle {
             };
             let dp = rot(pos_in);
             let pos = std::array::from_fn(|i| dp[i].map(|d| s.pose[i] + d));
-            (pos, rot(vel_in))
+            (pos, rot(vel_in), rot(acc_in))
         } else {
             let p = enu_from_ned_axes(pos_in);
             let pos = if frame == MAV_FRAME_LOCAL_OFFSET_NED {
@@ -732,11 +807,17 @@ impl Vehicle {
             } else {
                 p
             };
-            (pos, enu_from_ned_axes(vel_in))
+            (pos, enu_from_ned_axes(vel_in), enu_from_ned_axes(acc_in))
         };
         let yaw = yaw_used.then(|| yaw_ned_to_enu(sp.yaw as f64));
         let yaw_rate = rate_used.then(|| body_velocity_from_ned([0.0; 3], sp.yaw_rate as f64, 0.0)[3]);
-        self.target = Some(Target { pos, vel, yaw, yaw_rate });
+        self.target = Some(Target {
+            pos,
+            vel,
+            acc,
+            yaw,
+            yaw_rate,
+        });
         self.last_setpoint_t = t;
         self.stats.setpoints_accepted += 1;
     }
@@ -748,8 +829,14 @@ impl Vehicle {
     /// Advance by `dt` to time `t` (the end of the step).
     pub fn step(&mut self, t: f64, dt: f64) {
         self.failsafes(t - dt);
-        let u = self.command_u();
-        self.plant.step(&u, dt);
+        if self.plant.autopilot().is_some() {
+            if let Some(sp) = self.autopilot_setpoint() {
+                self.plant.step_setpoint(&sp, dt);
+            }
+        } else {
+            let u = self.command_u();
+            self.plant.step(&u, dt);
+        }
         self.t = t;
         self.after_step(t);
         self.update_tilt(dt);
@@ -857,6 +944,42 @@ impl Vehicle {
         clamp_norm2(&mut v, vxy_max);
         v[2] = v[2].clamp(-vz_dn, vz_up);
         (p[3], v, r)
+    }
+
+    /// What the vehicle's own position/velocity controller is asked to
+    /// follow (autopilot plants); `None` while it rests on the ground.
+    fn autopilot_setpoint(&self) -> Option<crate::autopilot::Setpoint> {
+        use crate::autopilot::Setpoint;
+        if !self.armed {
+            // Motors off: a vehicle still in the air falls.
+            return (!self.landed()).then(|| Setpoint::velocity([0.0, 0.0, -5.0], 0.0, None));
+        }
+        let (_, v, r) = self.desired();
+        if self.landed() && v[2] <= 0.05 {
+            // On the ground and not climbing: no sliding, no spinning.
+            return None;
+        }
+        let h = self.hold;
+        let hold_xy_yaw = |vz: f64| Setpoint {
+            pos: [Some(h[0]), Some(h[1]), None],
+            vel: [None, None, Some(vz)],
+            yaw: Some(h[3]),
+            ..Setpoint::default()
+        };
+        Some(match self.behaviour() {
+            Behaviour::Hold => Setpoint::hold(&h),
+            Behaviour::Takeoff | Behaviour::Land => hold_xy_yaw(v[2]),
+            Behaviour::External => match self.target {
+                Some(tg) => Setpoint {
+                    pos: tg.pos,
+                    vel: tg.vel,
+                    acc: tg.acc,
+                    yaw: tg.yaw,
+                    yaw_rate: tg.yaw_rate.or(if tg.yaw.is_none() { Some(r) } else { None }),
+                },
+                None => Setpoint::hold(&h),
+            },
+        })
     }
 
     /// The plant command: the velocity loop's setpoint scaled per axis
