@@ -267,6 +267,10 @@ impl Default for AutopilotParams {
 /// ArduPilot's square-root controller (`sqrt_controller`): linear `p * error`
 /// near zero, `sqrt(2 a (|e| - a / 2p^2))` beyond, never overshooting in `dt`.
 pub fn sqrt_controller(error: f64, p: f64, second_ord_lim: f64, dt: f64) -> f64 {
+    if !(error.is_finite() && p.is_finite() && second_ord_lim.is_finite()) {
+        // No correction from a value that is not a number.
+        return 0.0;
+    }
     let rate = if second_ord_lim <= 0.0 {
         error * p
     } else if p == 0.0 {
@@ -280,7 +284,8 @@ pub fn sqrt_controller(error: f64, p: f64, second_ord_lim: f64, dt: f64) -> f64 
         }
     };
     if dt > 0.0 {
-        rate.clamp(-error.abs() / dt, error.abs() / dt)
+        // Never overshoot the error within one step.
+        rate.max(-error.abs() / dt).min(error.abs() / dt)
     } else {
         rate
     }
@@ -771,6 +776,7 @@ mod tests {
         let far = sqrt_controller(10.0, 2.0, 5.0, 0.0);
         assert!((far - (2.0f64 * 5.0 * (10.0 - 0.625)).sqrt()).abs() < 1e-9);
         assert_eq!(sqrt_controller(0.01, 1000.0, 0.0, 0.01), 1.0);
-        assert!(sqrt_controller(f64::NAN, 1.0, 1.0, 0.01).is_nan());
+        assert_eq!(sqrt_controller(f64::NAN, 1.0, 1.0, 0.01), 0.0);
+        assert_eq!(sqrt_controller(1.0, f64::INFINITY, 1.0, 0.01), 0.0);
     }
 }
