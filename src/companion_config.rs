@@ -343,8 +343,13 @@ impl CompanionConfig {
             c.wait_timeout_s,
             "must be >= 0 s (0 = wait forever)",
         )?;
-        let case = ControllerCase::parse(&raw.case)
-            .ok_or_else(|| Invalid::new("case", &raw.case, "must be kinematic, fixed, adaptive or identified"))?;
+        let case = ControllerCase::parse(&raw.case).ok_or_else(|| {
+            Invalid::new(
+                "case",
+                &raw.case,
+                "must be kinematic, fixed, adaptive, identified, feedforward or autopilot",
+            )
+        })?;
         let (controller, rate_hz) = raw.controller.resolve(case)?;
         ensure(
             rate_hz <= MAX_RATE_HZ,

@@ -134,6 +134,33 @@ pub fn setpoint_fields(frame: SetpointFrame, v_body: &Vec4, psi: f64) -> ([f64; 
     }
 }
 
+/// What a setpoint may carry besides velocity: an acceleration feed-forward
+/// (world ENU, m/s^2) and a position/yaw target (world ENU, the autopilot case).
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub struct SetpointExtras {
+    pub acc_world: Option<[f64; 3]>,
+    pub position: Option<Vec4>,
+}
+
+impl SetpointExtras {
+    /// The setpoint's acceleration fields in `frame` and, in LOCAL_NED only,
+    /// its position (NED) and yaw; anything non-finite is left out.
+    pub fn fields(&self, frame: SetpointFrame, psi: f64) -> (Option<[f64; 3]>, Option<([f64; 3], f64)>) {
+        let acc = self.acc_world.and_then(|a| {
+            let body = world_to_body(psi, &Vec4::new(a[0], a[1], a[2], 0.0));
+            let (f, _) = setpoint_fields(frame, &body, psi);
+            f.iter().all(|x| x.is_finite()).then_some(f)
+        });
+        let position = match (frame, self.position) {
+            (SetpointFrame::LocalNed, Some(p)) if p.iter().all(|x| x.is_finite()) => {
+                Some((crate::frames::enu_to_ned([p[0], p[1], p[2]]), crate::frames::yaw_enu_to_ned(p[3])))
+            }
+            _ => None,
+        };
+        (acc, position)
+    }
+}
+
 /// The setpoint itself when every value is finite, else zero velocity
 /// (and `false`): no NaN or Inf ever reaches the autopilot.
 pub fn finite_or_zero(v: [f64; 3], yaw_rate: f64) -> ([f64; 3], f64, bool) {
@@ -413,12 +440,13 @@ impl Tick {
             self.last_mission_step = None;
             self.last_sample_ms = None;
             // Exactly zero: the fence must not steer by a position that old.
-            self.send_velocity(Vec4::zeros(), &tel, false, false);
+            self.send_velocity(Vec4::zeros(), SetpointExtras::default(), &tel, false, false);
             return;
         }
         if self.stale_since.take().is_some() {
             tracing::info!("telemetry back");
         }
+        let mut extras = SetpointExtras::default();
         let v_body = match &phase {
             Phase::Zero { .. } => Vec4::zeros(),
             Phase::Approach {
@@ -444,10 +472,14 @@ impl Tick {
                 }));
                 Vec4::from_fn(|i, _| u_k[i].clamp(-self.cfg.scale[i], self.cfg.scale[i]))
             }
-            Phase::Mission { placed, t0 } => self.mission_step(now, placed, *t0, &tel),
+            Phase::Mission { placed, t0 } => {
+                let (v, x) = self.mission_step(now, placed, *t0, &tel);
+                extras = x;
+                v
+            }
             Phase::Silent { .. } | Phase::Done => return,
         };
-        self.send(v_body, &tel, fresh);
+        self.send_velocity(v_body, extras, &tel, fresh, true);
         if let Some((row, progress)) = self.pending.take() {
             // The logger outlives the tick; a send error means it died, which close() reports.
             let _ = self.rows.send(LogMsg::Row(row));
@@ -455,7 +487,7 @@ impl Tick {
         }
     }
 
-    fn mission_step(&mut self, now: Instant, placed: &PlacedMission, t0: Instant, tel: &Telemetry) -> Vec4 {
+    fn mission_step(&mut self, now: Instant, placed: &PlacedMission, t0: Instant, tel: &Telemetry) -> (Vec4, SetpointExtras) {
         let period = 1.0 / self.cfg.rate_hz;
         // dt between the samples themselves (the autopilot's clock) when the
         // state is new: the wall-clock gap between ticks carries the network's
@@ -475,7 +507,11 @@ impl Tick {
         let t = now.saturating_duration_since(t0).as_secs_f64();
         self.mission_time = t.min(placed.duration_s);
         let reference: Reference = placed.sample(t.min(placed.duration_s));
-        let out = self.controller.step(dt, &tel.state, &reference, StepFlags::default());
+        let flags = StepFlags {
+            stale: false,
+            state_age_s: now.saturating_duration_since(tel.arrival).as_secs_f64(),
+        };
+        let out = self.controller.step(dt, &tel.state, &reference, flags);
         let xi = *self.controller.xi_hat();
         if t <= placed.duration_s {
             self.metrics.push(t, out.error_norm);
@@ -503,21 +539,29 @@ impl Tick {
             self.mission_done_sent = true;
             let _ = self.events.send(TickEvent::MissionDone);
         }
-        Vec4::from_fn(|i, _| out.u[i] * self.cfg.scale[i])
-    }
-
-    fn send(&mut self, v_body: Vec4, tel: &Telemetry, fresh: bool) {
-        self.send_velocity(v_body, tel, fresh, true);
+        let psi = tel.state.pose[3];
+        let u_body = out.u_body(psi);
+        let extras = SetpointExtras {
+            acc_world: out.acc_ff,
+            position: out.position,
+        };
+        (Vec4::from_fn(|i, _| u_body[i] * self.cfg.scale[i]), extras)
     }
 
     /// Geofence (when `fence`), finiteness, frame change, encode, write.
-    fn send_velocity(&mut self, mut v_body: Vec4, tel: &Telemetry, fresh: bool, fence: bool) {
+    fn send_velocity(&mut self, mut v_body: Vec4, mut extras: SetpointExtras, tel: &Telemetry, fresh: bool, fence: bool) {
         let psi = tel.state.pose[3];
         if let Some(fence) = self.fence.get().copied().filter(|_| fence) {
             let mut v_world = body_to_world(psi, &v_body);
             let v_meas = body_to_world(psi, &tel.state.vel_body);
-            if geofence_clamp(&fence, &tel.state.pose, &v_meas, &mut v_world) {
+            let target_outside = extras
+                .position
+                .is_some_and(|p| (0..3).any(|i| !(fence.min[i]..=fence.max[i]).contains(&p[i])));
+            if geofence_clamp(&fence, &tel.state.pose, &v_meas, &mut v_world) || target_outside {
                 v_body = world_to_body(psi, &v_world);
+                // The fence steers by velocity alone: no position target or
+                // feed-forward may pull the vehicle past it.
+                extras = SetpointExtras::default();
                 if !self.geofence_reported {
                     self.geofence_reported = true;
                     self.failsafe("geofence: velocity clamped to keep the predicted position inside the box".into());
@@ -530,7 +574,11 @@ impl Tick {
             self.non_finite_reported = true;
             self.failsafe("non_finite_command: zero velocity sent instead".into());
         }
-        let msg = self.vehicle.client.velocity_setpoint(self.cfg.frame, v, yaw_rate, tel.time_boot_ms);
+        let (acc, position) = extras.fields(self.cfg.frame, psi);
+        let msg = self
+            .vehicle
+            .client
+            .setpoint(self.cfg.frame, v, yaw_rate, acc, position, tel.time_boot_ms);
         match self.vehicle.client.send(&msg) {
             Ok((crate::link::Sent::Written, at)) => {
                 self.setpoints += 1;
@@ -688,7 +736,11 @@ impl Bridge {
             vehicle: self.vehicle.clone(),
             status: self.vehicle.client.status(),
             cfg: self.cfg.clone(),
-            controller: Controller::new(self.cfg.controller),
+            // On a MAVLink vehicle u is always a velocity setpoint of full scale `scale`.
+            controller: Controller::new(ControllerConfig {
+                velocity_scale: Some(self.cfg.scale),
+                ..self.cfg.controller
+            }),
             approach: Controller::new(approach_cfg),
             phase: phase_rx,
             events: events_tx,
