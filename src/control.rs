@@ -712,11 +712,19 @@ impl Controller {
             EstimatorKind::Gradient => None,
             _ => Some(self.rls_update(dt, v_meas)),
         };
-        if self.t < a.enable_after_s || flags.stale || (a.freeze_on_saturation && saturated) {
+        if self.t < a.enable_after_s || flags.stale {
+            return false;
+        }
+        // A clipped command is not the one the gradient law assumes; the
+        // least-squares term regresses on the command actually sent, so it
+        // keeps learning (and is how a vehicle saturated by a poor initial
+        // guess gets out of it).
+        let gradient_frozen = a.freeze_on_saturation && saturated;
+        if gradient_frozen && a.estimator == EstimatorKind::Gradient {
             return false;
         }
         let mut next = self.xi_hat;
-        if a.estimator != EstimatorKind::Rls {
+        if a.estimator != EstimatorKind::Rls && !gradient_frozen {
             let mut e = u_k - v;
             for i in 0..4 {
                 if e[i].abs() < a.dead_zone[i] {
