@@ -163,12 +163,15 @@ impl AutopilotParams {
         drag_per_s: 0.25,
     };
 
-    /// ArduPilot Copter 4.5+ defaults (PSC_*, WPNAV_*, ANGLE_MAX).
+    /// ArduPilot Copter 4.x defaults (PSC_*, WPNAV_*, ANGLE_MAX). The lag and
+    /// delay are calibrated against Copter's own SITL (tests/autopilot_calibration.rs):
+    /// the attitude loop's feed-forward makes the acceleration answer within
+    /// about 50 ms, and that SITL adds no measurable transport delay.
     pub const ARDUPILOT: AutopilotParams = AutopilotParams {
         kind: AutopilotKind::ArduPilot,
-        accel_lag_s: [0.15, 0.15, 0.1],
+        accel_lag_s: [0.05, 0.05, 0.1],
         yaw_rate_tau_s: 0.2,
-        delay_s: 0.03,
+        delay_s: 0.0,
         tilt_max_deg: 30.0,
         vel_max_xy: 10.0,
         vel_max_up: 2.5,
@@ -575,37 +578,41 @@ impl AutopilotVehicle {
         let vel_in = sp.vel.map(|v| v.unwrap_or(0.0));
         let acc_in = sp.acc.map(|a| a.unwrap_or(0.0));
         // Horizontal shaping.
-        let target_acc_xy = if pos_given {
+        // Horizontal shaping (Copter 4.x `shape_pos_vel_accel_xy` and
+        // `shape_vel_accel_xy`): a position error becomes a velocity
+        // correction of gain PSC_JERK_XY / (2 WPNAV_ACCEL), braking limited to
+        // WPNAV_ACCEL / sqrt(2) for corners; the velocity error becomes an
+        // acceleration of gain PSC_JERK_XY / WPNAV_ACCEL, limited to WPNAV_ACCEL.
+        let kpa = p.jerk_max_xy / p.acc_max_xy;
+        let mut vel_target = [vel_in[0], vel_in[1]];
+        if pos_given {
             let pos_in = [sp.pos[0].unwrap_or(s.pos[0]), sp.pos[1].unwrap_or(s.pos[1])];
-            // shape_pos_vel_accel_xy: velocity correction from position
-            // error (k_v = jerk / accel), acceleration from velocity error.
-            let k_v = p.jerk_max_xy / p.acc_max_xy;
-            let err = [pos_in[0] - s.pos[0], pos_in[1] - s.pos[1]];
-            let corr = sqrt_controller_2d(err, k_v, p.acc_max_xy, dt);
-            let vt = [vel_in[0] + corr[0], vel_in[1] + corr[1]];
-            let mut a = [(vt[0] - s.vel[0]) * k_v, (vt[1] - s.vel[1]) * k_v];
-            limit_norm2(&mut a, p.acc_max_xy);
-            [a[0] + acc_in[0], a[1] + acc_in[1]]
-        } else {
-            let kpa = p.jerk_max_xy / p.acc_max_xy;
-            let mut a = sqrt_controller_2d([vel_in[0] - s.vel[0], vel_in[1] - s.vel[1]], kpa, p.jerk_max_xy, dt);
-            limit_norm2(&mut a, p.acc_max_xy);
-            [a[0] + acc_in[0], a[1] + acc_in[1]]
-        };
+            let mut corr = sqrt_controller_2d(
+                [pos_in[0] - s.pos[0], pos_in[1] - s.pos[1]],
+                0.5 * kpa,
+                p.acc_max_xy * std::f64::consts::FRAC_1_SQRT_2,
+                dt,
+            );
+            limit_norm2(&mut corr, p.vel_max_xy);
+            vel_target[0] += corr[0];
+            vel_target[1] += corr[1];
+        }
+        let mut a = sqrt_controller_2d([vel_target[0] - s.vel[0], vel_target[1] - s.vel[1]], kpa, p.jerk_max_xy, dt);
+        limit_norm2(&mut a, p.acc_max_xy);
+        let target_acc_xy = [a[0] + acc_in[0], a[1] + acc_in[1]];
         // shape_accel_xy: jerk limit.
         let mut da = [target_acc_xy[0] - s.acc[0], target_acc_xy[1] - s.acc[1]];
         limit_norm2(&mut da, p.jerk_max_xy * dt);
         s.acc[0] += da[0];
         s.acc[1] += da[1];
         // Vertical shaping.
-        let target_acc_z = if let Some(z) = sp.pos[2] {
-            let k_v = p.jerk_max_z / p.acc_max_z;
-            let corr = sqrt_controller(z - s.pos[2], k_v, p.acc_max_z, dt);
-            ((vel_in[2] + corr - s.vel[2]) * k_v).clamp(-p.acc_max_z, p.acc_max_z) + acc_in[2]
-        } else {
-            let kpa = p.jerk_max_z / p.acc_max_z;
-            sqrt_controller(vel_in[2] - s.vel[2], kpa, p.jerk_max_z, dt).clamp(-p.acc_max_z, p.acc_max_z) + acc_in[2]
-        };
+        let kpa_z = p.jerk_max_z / p.acc_max_z;
+        let vel_target_z = vel_in[2]
+            + sp.pos[2]
+                .map(|z| sqrt_controller(z - s.pos[2], 0.5 * kpa_z, p.acc_max_z * std::f64::consts::FRAC_1_SQRT_2, dt))
+                .unwrap_or(0.0);
+        let target_acc_z =
+            sqrt_controller(vel_target_z - s.vel[2], kpa_z, p.jerk_max_z, dt).clamp(-p.acc_max_z, p.acc_max_z) + acc_in[2];
         s.acc[2] += (target_acc_z - s.acc[2]).clamp(-p.jerk_max_z * dt, p.jerk_max_z * dt);
         let shaper = *s;
         // Position controller (update_xy_controller / update_z_controller).
