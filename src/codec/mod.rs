@@ -1,3 +1,4 @@
 //! Wire codecs: bytes <-> typed messages, no I/O.
 
+pub mod ardrone;
 pub mod mavlink;
