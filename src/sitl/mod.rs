@@ -6,7 +6,9 @@
 //! - [`px4`] / [`ardupilot`]: each flavour's mode encoding and parameters;
 //! - [`telemetry`]: per-link stream scheduler (SET_MESSAGE_INTERVAL);
 //! - [`faults`]: seeded link faults and plant fault overrides;
-//! - [`server`]: the only part with sockets and a clock (tokio UDP).
+//! - [`server`]: the only part with sockets and a clock (tokio UDP);
+//! - [`ardrone`]: the AR.Drone 2.0 emulator (AT / navdata), its own front-end
+//!   over the same plant.
 //!
 //! Message set (MAVLink 2 out, MAVLink 1 and 2 in):
 //! - handled: HEARTBEAT (peers, ignored), COMMAND_LONG, COMMAND_INT,
@@ -21,6 +23,7 @@
 //!   EXTENDED_SYS_STATE, HOME_POSITION, AUTOPILOT_VERSION (on request),
 //!   TIMESYNC, COMMAND_ACK, PARAM_VALUE, MESSAGE_INTERVAL, PING, STATUSTEXT.
 
+pub mod ardrone;
 pub mod ardupilot;
 pub mod faults;
 pub mod params;

@@ -14,6 +14,6 @@ pub use at::{
     AT_PORT, MAX_DATAGRAM, REF_CONSTANT_BITS, REF_EMERGENCY, REF_TAKEOFF,
 };
 pub use navdata::{
-    ctrl_state, encode_navdata, parse_navdata, state_bits, DemoOption, Navdata, NavdataError, RawOption,
+    ctrl_state, encode_navdata, parse_navdata, state_bits, DemoOption, Navdata, NavdataError, PaperDemo, RawOption,
     NAVDATA_HEADER, NAVDATA_PORT,
 };

@@ -119,6 +119,54 @@ pub struct DemoOption {
     pub drone_camera_trans: [f32; 3],
 }
 
+/// The demo option in the paper's frames: altitude up, heading
+/// counter-clockwise, body velocity forward / left / up; roll and pitch stay
+/// the firmware's (phi > 0 right wing down, theta > 0 nose up), in radians.
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub struct PaperDemo {
+    pub altitude_m: f64,
+    pub psi_rad: f64,
+    pub vel_body_mps: [f64; 3],
+    pub phi_rad: f64,
+    pub theta_rad: f64,
+}
+
+const MDEG_TO_RAD: f64 = std::f64::consts::PI / 180_000.0;
+
+impl DemoOption {
+    /// The demo values in the paper's frames; `None` when one is not finite.
+    pub fn paper(&self) -> Option<PaperDemo> {
+        let p = PaperDemo {
+            altitude_m: self.altitude_mm as f64 / 1000.0,
+            psi_rad: crate::frames::wrap_pi(-(self.psi_mdeg as f64) * MDEG_TO_RAD),
+            vel_body_mps: [
+                self.vx_mmps as f64 / 1000.0,
+                -(self.vy_mmps as f64) / 1000.0,
+                -(self.vz_mmps as f64) / 1000.0,
+            ],
+            phi_rad: self.phi_mdeg as f64 * MDEG_TO_RAD,
+            theta_rad: self.theta_mdeg as f64 * MDEG_TO_RAD,
+        };
+        let all = [p.altitude_m, p.psi_rad, p.phi_rad, p.theta_rad];
+        (all.iter().chain(&p.vel_body_mps).all(|v| v.is_finite())).then_some(p)
+    }
+
+    /// Writes `p` into the attitude, altitude and velocity fields (a
+    /// non-finite value is written as 0).
+    pub fn set_paper(&mut self, p: &PaperDemo) {
+        let f = |v: f64| if v.is_finite() { v as f32 } else { 0.0 };
+        let psi = if p.psi_rad.is_finite() { crate::frames::wrap_pi(p.psi_rad) } else { 0.0 };
+        self.psi_mdeg = f(-psi / MDEG_TO_RAD) + 0.0;
+        self.phi_mdeg = f(p.phi_rad / MDEG_TO_RAD);
+        self.theta_mdeg = f(p.theta_rad / MDEG_TO_RAD);
+        let mm = p.altitude_m * 1000.0;
+        self.altitude_mm = if mm.is_finite() { mm.round().clamp(i32::MIN as f64, i32::MAX as f64) as i32 } else { 0 };
+        self.vx_mmps = f(p.vel_body_mps[0] * 1000.0);
+        self.vy_mmps = f(-p.vel_body_mps[1] * 1000.0) + 0.0;
+        self.vz_mmps = f(-p.vel_body_mps[2] * 1000.0) + 0.0;
+    }
+}
+
 /// Any other option, kept as bytes.
 #[derive(Debug, Clone, PartialEq)]
 pub struct RawOption {
@@ -401,6 +449,27 @@ mod tests {
         assert_eq!(back.options[0].time_seconds(), Some(3.25));
         assert!(back.has(state_bits::FLYING));
         assert_eq!(ctrl_state::major(back.demo.unwrap().ctrl_state), ctrl_state::HOVERING);
+    }
+
+    #[test]
+    fn paper_frames() {
+        let mut d = DemoOption::default();
+        let p = PaperDemo {
+            altitude_m: 0.75,
+            psi_rad: 0.5,
+            vel_body_mps: [1.0, 0.25, -0.5],
+            phi_rad: 0.1,
+            theta_rad: -0.2,
+        };
+        d.set_paper(&p);
+        // Heading clockwise, velocity forward / right / down on the wire.
+        assert!((d.psi_mdeg + 28647.89).abs() < 0.1);
+        assert_eq!((d.altitude_mm, d.vx_mmps, d.vy_mmps, d.vz_mmps), (750, 1000.0, -250.0, 500.0));
+        let back = d.paper().unwrap();
+        assert!((back.psi_rad - 0.5).abs() < 1e-6 && (back.theta_rad + 0.2).abs() < 1e-6);
+        assert_eq!(back.vel_body_mps, [1.0, 0.25, -0.5]);
+        d.vx_mmps = f32::NAN;
+        assert_eq!(d.paper(), None);
     }
 
     #[test]
