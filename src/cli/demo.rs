@@ -76,6 +76,10 @@ pub fn run(args: DemoArgs) -> anyhow::Result<()> {
     let (flavour, text, name) = match args.vehicle {
         VehicleArg::Px4 => (Flavour::Px4, embedded::PX4_SITL, "px4-sitl.toml"),
         VehicleArg::Ardupilot => (Flavour::ArduPilot, embedded::ARDUPILOT_SITL, "ardupilot-sitl.toml"),
+        VehicleArg::Ardrone => anyhow::bail!(
+            "demo --vehicle ardrone: the bridge has no AR.Drone backend yet; \
+             `quadapt sitl --vehicle ardrone` runs the emulator alone"
+        ),
     };
     // The bridge listens on a port the OS picks; the SITL is told to send there.
     let cfg = CompanionConfig::parse(text, Path::new(name))?

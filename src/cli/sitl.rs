@@ -1,16 +1,20 @@
-//! `quadapt sitl`: the SITL vehicle in real time behind MAVLink endpoints.
+//! `quadapt sitl`: the SITL vehicle in real time behind MAVLink endpoints,
+//! or the AR.Drone 2.0 emulator behind AT / navdata (`--vehicle ardrone`).
 
 use crate::config::load_profile;
+use crate::sitl::ardrone::{self, ArDroneOptions};
 use crate::sitl::{self, parse_udp_url, px4_ports, FaultConfig, Flavour, SitlOptions, UdpEndpoint};
 use anyhow::{bail, Context};
 use std::io::Write;
 use std::net::SocketAddr;
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
 pub enum VehicleArg {
     Px4,
     Ardupilot,
+    /// Parrot AR.Drone 2.0: AT commands on UDP 5556, navdata on 5554.
+    Ardrone,
 }
 
 #[derive(Debug, clap::Args)]
@@ -18,9 +22,10 @@ pub struct SitlArgs {
     /// Which autopilot to impersonate.
     #[arg(long, value_enum, default_value = "px4")]
     pub vehicle: VehicleArg,
-    /// Vehicle profile (TOML); shipped profiles work from anywhere.
-    #[arg(long, default_value = "sitl/px4-x500.toml")]
-    pub profile: PathBuf,
+    /// Vehicle profile (TOML); shipped profiles work from anywhere
+    /// (default sitl/px4-x500.toml, sitl/ardrone2.toml for ardrone).
+    #[arg(long)]
+    pub profile: Option<PathBuf>,
     /// Fault profile (TOML), e.g. sitl/faults/lossy.toml.
     #[arg(long)]
     pub faults: Option<PathBuf>,
@@ -52,6 +57,16 @@ pub struct SitlArgs {
     /// Print the final counters as JSON on stdout.
     #[arg(long)]
     pub json: bool,
+    /// ardrone: local address of the AT command socket (port 0 = any free one).
+    #[arg(long, default_value = "127.0.0.1:5556")]
+    pub at_bind: SocketAddr,
+    /// ardrone: local address of the navdata socket (port 0 = any free one).
+    #[arg(long, default_value = "127.0.0.1:5554")]
+    pub navdata_bind: SocketAddr,
+    /// ardrone: send the true pose as MAVLink ATT_POS_MOCAP at 30 Hz to
+    /// `udpout:HOST:PORT`, as a motion-capture bridge would.
+    #[arg(long)]
+    pub mocap: Option<String>,
 }
 
 /// (bind, target) of an endpoint from its URL and an explicit bind address.
@@ -68,6 +83,12 @@ fn endpoint(url: &str, bind: Option<SocketAddr>, default_bind: SocketAddr) -> an
 }
 
 pub fn run(args: SitlArgs) -> anyhow::Result<()> {
+    if args.vehicle == VehicleArg::Ardrone {
+        return run_ardrone(args);
+    }
+    if args.mocap.is_some() {
+        bail!("--mocap: only with --vehicle ardrone (the MAVLink vehicles report their own position)");
+    }
     if args.instance > 100 {
         bail!("--instance {}: at most 100", args.instance);
     }
@@ -81,7 +102,7 @@ pub fn run(args: SitlArgs) -> anyhow::Result<()> {
     } else {
         Some(endpoint(&gcs_url, args.gcs_bind, any(gcs_port)).with_context(|| "--gcs")?)
     };
-    let profile = load_profile(&args.profile)?;
+    let profile = load_profile(args.profile.as_deref().unwrap_or(Path::new("sitl/px4-x500.toml")))?;
     let faults = match &args.faults {
         Some(p) => FaultConfig::load(p)?,
         None => FaultConfig::default(),
@@ -89,6 +110,7 @@ pub fn run(args: SitlArgs) -> anyhow::Result<()> {
     let flavour = match args.vehicle {
         VehicleArg::Px4 => Flavour::Px4,
         VehicleArg::Ardupilot => Flavour::ArduPilot,
+        VehicleArg::Ardrone => unreachable!("handled by run_ardrone"),
     };
     let sysid = match args.sysid {
         Some(s) => s,
@@ -140,6 +162,79 @@ pub fn run(args: SitlArgs) -> anyhow::Result<()> {
             stats.datagrams_in,
             stats.datagrams_out,
             stats.rejected_input()
+        );
+        anyhow::Ok(())
+    })
+}
+
+/// `--vehicle ardrone`: the AR.Drone emulator until `--duration` or Ctrl-C.
+fn run_ardrone(args: SitlArgs) -> anyhow::Result<()> {
+    let mavlink_only = [
+        ("--faults", args.faults.is_some()),
+        ("--api", args.api.is_some()),
+        ("--api-bind", args.api_bind.is_some()),
+        ("--gcs", args.gcs.is_some()),
+        ("--gcs-bind", args.gcs_bind.is_some()),
+        ("--sysid", args.sysid.is_some()),
+        ("--instance", args.instance != 0),
+    ];
+    if let Some((flag, _)) = mavlink_only.iter().find(|(_, set)| *set) {
+        bail!("{flag}: a MAVLink vehicle option; the AR.Drone emulator takes --at-bind, --navdata-bind and --mocap");
+    }
+    let profile = load_profile(args.profile.as_deref().unwrap_or(Path::new("sitl/ardrone2.toml")))?;
+    let mocap_target = match &args.mocap {
+        None => None,
+        Some(url) => match parse_udp_url(url).with_context(|| "--mocap")? {
+            UdpEndpoint::Out(target) => Some(target),
+            UdpEndpoint::In(_) => bail!("--mocap {url}: the pose stream is sent, use udpout:HOST:PORT"),
+        },
+    };
+    let mut opts = ArDroneOptions::loopback(profile);
+    opts.at_bind = args.at_bind;
+    opts.navdata_bind = args.navdata_bind;
+    opts.mocap_target = mocap_target;
+    opts.physics_hz = args.physics_hz;
+    let rt = tokio::runtime::Builder::new_current_thread()
+        .enable_all()
+        .build()
+        .context("cannot start the tokio runtime")?;
+    rt.block_on(async move {
+        let handle = ardrone::spawn(opts).await?;
+        // First stdout line: where to reach the drone (tests read it).
+        let mut out = std::io::stdout().lock();
+        writeln!(out, "sitl at={} navdata={}", handle.at_local_addr(), handle.navdata_local_addr())?;
+        out.flush()?;
+        drop(out);
+        eprintln!(
+            "quadapt sitl: AR.Drone 2.0, AT {} navdata {}{}",
+            handle.at_local_addr(),
+            handle.navdata_local_addr(),
+            match mocap_target {
+                Some(t) => format!(", ATT_POS_MOCAP -> {t}"),
+                None => String::new(),
+            }
+        );
+        match args.duration {
+            Some(d) if d.is_finite() && d > 0.0 => {
+                tokio::select! {
+                    _ = tokio::time::sleep(std::time::Duration::from_secs_f64(d)) => {}
+                    r = tokio::signal::ctrl_c() => r.context("waiting for Ctrl-C")?,
+                }
+            }
+            _ => tokio::signal::ctrl_c().await.context("waiting for Ctrl-C")?,
+        }
+        let stats = handle.stats();
+        handle.shutdown().await;
+        if args.json {
+            println!("{}", serde_json::to_string(&stats)?);
+        }
+        eprintln!(
+            "quadapt sitl: {:.1} s simulated, {} AT commands, {} refused, {} out of sequence, {} navdata sent",
+            stats.sim_time_s,
+            stats.frontend.commands,
+            stats.frontend.rejected,
+            stats.frontend.out_of_sequence,
+            stats.frontend.navdata_sent
         );
         anyhow::Ok(())
     })
