@@ -10,6 +10,7 @@
 //! `tokio::sync::watch`, with the instant its datagram was read, so the
 //! control loop always sees the newest state and can measure its latency.
 
+pub mod ardrone;
 pub mod ardupilot;
 pub mod px4;
 

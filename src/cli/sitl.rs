@@ -230,11 +230,7 @@ fn run_ardrone(args: SitlArgs) -> anyhow::Result<()> {
         }
         eprintln!(
             "quadapt sitl: {:.1} s simulated, {} AT commands, {} refused, {} out of sequence, {} navdata sent",
-            stats.sim_time_s,
-            stats.frontend.commands,
-            stats.frontend.rejected,
-            stats.frontend.out_of_sequence,
-            stats.frontend.navdata_sent
+            stats.sim_time_s, stats.frontend.commands, stats.frontend.rejected, stats.frontend.out_of_sequence, stats.frontend.navdata_sent
         );
         anyhow::Ok(())
     })

@@ -142,10 +142,7 @@ fn quoted(name: &'static str, s: &str) -> Result<String, AtError> {
     if s.chars().all(|c| c.is_ascii() && c != '"' && c != '\r' && c != '\n') {
         Ok(format!("\"{s}\""))
     } else {
-        Err(AtError::BadString {
-            name,
-            text: s.to_string(),
-        })
+        Err(AtError::BadString { name, text: s.to_string() })
     }
 }
 
@@ -170,11 +167,7 @@ impl AtCommand {
         let args = match &self.kind {
             AtKind::Ref { bits } => Some(bits.to_string()),
             AtKind::Pcmd(p) => Some(pcmd_args(name, p)?),
-            AtKind::PcmdMag {
-                pcmd,
-                psi,
-                psi_accuracy,
-            } => Some(format!(
+            AtKind::PcmdMag { pcmd, psi, psi_accuracy } => Some(format!(
                 "{},{},{}",
                 pcmd_args(name, pcmd)?,
                 float_arg(finite(name, 6, *psi)?),
@@ -486,7 +479,12 @@ mod tests {
     #[test]
     fn golden_commands() {
         let cases = [
-            (AtKind::Ref { bits: REF_CONSTANT_BITS | REF_TAKEOFF }, "AT*REF=1,290718208\r"),
+            (
+                AtKind::Ref {
+                    bits: REF_CONSTANT_BITS | REF_TAKEOFF,
+                },
+                "AT*REF=1,290718208\r",
+            ),
             (AtKind::Ref { bits: REF_CONSTANT_BITS }, "AT*REF=1,290717696\r"),
             (
                 AtKind::Pcmd(Pcmd {
@@ -539,7 +537,14 @@ mod tests {
         assert_eq!(v.len(), 4);
         assert_eq!(v[0].as_ref().unwrap().seq, 7);
         assert_eq!(v[1], Err(AtError::Unknown("BOGUS".into())));
-        assert!(matches!(v[2], Err(AtError::ArgCount { name: "PCMD", got: 5, want: 6 })));
+        assert!(matches!(
+            v[2],
+            Err(AtError::ArgCount {
+                name: "PCMD",
+                got: 5,
+                want: 6
+            })
+        ));
         assert_eq!(v[3].as_ref().unwrap().kind, AtKind::Comwdg);
     }
 
@@ -563,8 +568,14 @@ mod tests {
         assert!(matches!(parse_datagram(b"AT*REF=1,0")[..], [Err(AtError::Unterminated(_))]));
         assert!(matches!(parse_datagram(b"REF=1,0\r")[..], [Err(AtError::Malformed(_))]));
         assert!(matches!(parse_datagram(b"AT*REF=x,0\r")[..], [Err(AtError::BadArg { .. })]));
-        assert!(matches!(parse_datagram(b"AT*REF=1,99999999999\r")[..], [Err(AtError::BadArg { .. })]));
-        assert!(matches!(parse_datagram(b"AT*CONFIG=1,key,\"v\"\r")[..], [Err(AtError::BadArg { .. })]));
+        assert!(matches!(
+            parse_datagram(b"AT*REF=1,99999999999\r")[..],
+            [Err(AtError::BadArg { .. })]
+        ));
+        assert!(matches!(
+            parse_datagram(b"AT*CONFIG=1,key,\"v\"\r")[..],
+            [Err(AtError::BadArg { .. })]
+        ));
         // NaN bits (0x7fc00000) in a float argument.
         assert!(matches!(
             parse_datagram(b"AT*PCMD=1,1,2143289344,0,0,0\r")[..],
@@ -622,26 +633,20 @@ mod tests {
     }
 
     fn pcmd() -> impl Strategy<Value = Pcmd> {
-        (any::<i32>(), finite_f32(), finite_f32(), finite_f32(), finite_f32()).prop_map(
-            |(flag, roll, pitch, gaz, yaw)| Pcmd {
-                flag,
-                roll,
-                pitch,
-                gaz,
-                yaw,
-            },
-        )
+        (any::<i32>(), finite_f32(), finite_f32(), finite_f32(), finite_f32()).prop_map(|(flag, roll, pitch, gaz, yaw)| Pcmd {
+            flag,
+            roll,
+            pitch,
+            gaz,
+            yaw,
+        })
     }
 
     fn kind() -> impl Strategy<Value = AtKind> {
         prop_oneof![
             any::<u32>().prop_map(|bits| AtKind::Ref { bits }),
             pcmd().prop_map(AtKind::Pcmd),
-            (pcmd(), finite_f32(), finite_f32()).prop_map(|(pcmd, psi, psi_accuracy)| AtKind::PcmdMag {
-                pcmd,
-                psi,
-                psi_accuracy
-            }),
+            (pcmd(), finite_f32(), finite_f32()).prop_map(|(pcmd, psi, psi_accuracy)| AtKind::PcmdMag { pcmd, psi, psi_accuracy }),
             Just(AtKind::Ftrim),
             Just(AtKind::Comwdg),
             (ascii_string(), ascii_string()).prop_map(|(key, value)| AtKind::Config { key, value }),

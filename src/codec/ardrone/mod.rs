@@ -10,10 +10,10 @@ pub mod at;
 pub mod navdata;
 
 pub use at::{
-    encode_datagram, float_arg, parse_datagram, paper_from_pcmd, pcmd_from_paper, AtCommand, AtError, AtKind, Pcmd,
-    AT_PORT, MAX_DATAGRAM, REF_CONSTANT_BITS, REF_EMERGENCY, REF_TAKEOFF,
+    encode_datagram, float_arg, paper_from_pcmd, parse_datagram, pcmd_from_paper, AtCommand, AtError, AtKind, Pcmd, AT_PORT, MAX_DATAGRAM,
+    REF_CONSTANT_BITS, REF_EMERGENCY, REF_TAKEOFF,
 };
 pub use navdata::{
-    ctrl_state, encode_navdata, parse_navdata, state_bits, DemoOption, Navdata, NavdataError, PaperDemo, RawOption,
-    NAVDATA_HEADER, NAVDATA_PORT,
+    ctrl_state, encode_navdata, parse_navdata, state_bits, DemoOption, Navdata, NavdataError, PaperDemo, RawOption, NAVDATA_HEADER,
+    NAVDATA_PORT,
 };

@@ -155,12 +155,20 @@ impl DemoOption {
     /// non-finite value is written as 0).
     pub fn set_paper(&mut self, p: &PaperDemo) {
         let f = |v: f64| if v.is_finite() { v as f32 } else { 0.0 };
-        let psi = if p.psi_rad.is_finite() { crate::frames::wrap_pi(p.psi_rad) } else { 0.0 };
+        let psi = if p.psi_rad.is_finite() {
+            crate::frames::wrap_pi(p.psi_rad)
+        } else {
+            0.0
+        };
         self.psi_mdeg = f(-psi / MDEG_TO_RAD) + 0.0;
         self.phi_mdeg = f(p.phi_rad / MDEG_TO_RAD);
         self.theta_mdeg = f(p.theta_rad / MDEG_TO_RAD);
         let mm = p.altitude_m * 1000.0;
-        self.altitude_mm = if mm.is_finite() { mm.round().clamp(i32::MIN as f64, i32::MAX as f64) as i32 } else { 0 };
+        self.altitude_mm = if mm.is_finite() {
+            mm.round().clamp(i32::MIN as f64, i32::MAX as f64) as i32
+        } else {
+            0
+        };
         self.vx_mmps = f(p.vel_body_mps[0] * 1000.0);
         self.vy_mmps = f(-p.vel_body_mps[1] * 1000.0) + 0.0;
         self.vz_mmps = f(-p.vel_body_mps[2] * 1000.0) + 0.0;

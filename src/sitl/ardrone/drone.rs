@@ -105,10 +105,7 @@ impl Drone {
 
     /// The motors spin and the drone is off the ground or about to be.
     pub fn flying(&self) -> bool {
-        matches!(
-            self.phase,
-            Phase::TakingOff | Phase::Hovering | Phase::Flying | Phase::Landing
-        )
+        matches!(self.phase, Phase::TakingOff | Phase::Hovering | Phase::Flying | Phase::Landing)
     }
 
     pub fn emergency(&self) -> bool {

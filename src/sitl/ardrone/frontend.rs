@@ -21,8 +21,7 @@
 use super::drone::{Drone, Phase};
 use crate::codec::ardrone::at::{CTRL_ACK_CONTROL_MODE, REF_EMERGENCY, REF_TAKEOFF};
 use crate::codec::ardrone::{
-    ctrl_state, encode_navdata, paper_from_pcmd, parse_datagram, state_bits, AtCommand, AtKind, DemoOption, Navdata,
-    PaperDemo, RawOption,
+    ctrl_state, encode_navdata, paper_from_pcmd, parse_datagram, state_bits, AtCommand, AtKind, DemoOption, Navdata, PaperDemo, RawOption,
 };
 use std::collections::BTreeMap;
 
@@ -265,6 +264,7 @@ pub fn demo_option(drone: &mut Drone) -> DemoOption {
         Phase::Flying => ctrl_state::FLYING,
         Phase::Landing => ctrl_state::LANDING,
     };
+    let on_ground = drone.true_state().pose[2] <= 0.0;
     let s = drone.measure();
     let [phi, theta] = drone.attitude();
     let mut d = DemoOption {
@@ -273,7 +273,8 @@ pub fn demo_option(drone: &mut Drone) -> DemoOption {
         ..DemoOption::default()
     };
     d.set_paper(&PaperDemo {
-        altitude_m: s.pose[2].max(0.0),
+        // The ultrasound reads 0 on the ground, whatever the noise model says.
+        altitude_m: if on_ground { 0.0 } else { s.pose[2].max(0.0) },
         psi_rad: s.pose[3],
         vel_body_mps: [s.vel_body[0], s.vel_body[1], s.vel_body[2]],
         phi_rad: phi,
@@ -347,7 +348,16 @@ mod tests {
     #[test]
     fn pcmd_maps_back_to_the_paper_frame() {
         let (mut fe, mut d) = setup();
-        send(&mut fe, &mut d, &[(1, AtKind::Ref { bits: REF_CONSTANT_BITS | REF_TAKEOFF })]);
+        send(
+            &mut fe,
+            &mut d,
+            &[(
+                1,
+                AtKind::Ref {
+                    bits: REF_CONSTANT_BITS | REF_TAKEOFF,
+                },
+            )],
+        );
         for i in 0..1000 {
             if i % 8 == 0 {
                 send(&mut fe, &mut d, &[(2 + i, AtKind::Pcmd(Pcmd::HOVER))]);
@@ -416,7 +426,10 @@ mod tests {
         send(
             &mut fe,
             &mut d,
-            &[(10, ids("abcd1234", "99999999", "33334444")), (11, config("general:navdata_demo", "TRUE"))],
+            &[
+                (10, ids("abcd1234", "99999999", "33334444")),
+                (11, config("general:navdata_demo", "TRUE")),
+            ],
         );
         send(
             &mut fe,
@@ -433,7 +446,10 @@ mod tests {
         send(
             &mut fe,
             &mut d,
-            &[(15, ids("abcd1234", "11112222", "33334444")), (16, config("general:navdata_demo", "TRUE"))],
+            &[
+                (15, ids("abcd1234", "11112222", "33334444")),
+                (16, config("general:navdata_demo", "TRUE")),
+            ],
         );
         assert!(fe.ack());
         assert_eq!(fe.navdata_mode(), NavdataMode::Demo);

@@ -1,0 +1,169 @@
+//! The AR.Drone client (`backend::ardrone`) against the emulator
+//! (`sitl::ardrone`) over loopback UDP: bootstrap with multiconfig, flat
+//! trim, take-off, a forward command seen in navdata velocity and attitude,
+//! a yaw command seen in the heading, landing, and the emergency cut.
+
+use quadapt::backend::ardrone::{ArDroneClient, ClientConfig, ConfigIds, NavdataSample};
+use quadapt::codec::ardrone::{ctrl_state, state_bits};
+use quadapt::config::load_profile;
+use quadapt::sitl::ardrone::{self, ArDroneHandle, ArDroneOptions, Phase};
+use std::path::Path;
+use std::time::Duration;
+
+async fn emulator() -> ArDroneHandle {
+    let profile = load_profile(Path::new("sitl/ardrone2.toml")).expect("profile");
+    ardrone::spawn(ArDroneOptions::loopback(profile)).await.expect("emulator")
+}
+
+fn config(h: &ArDroneHandle) -> ClientConfig {
+    let mut c = ClientConfig::new(h.at_local_addr().ip());
+    c.at_addr = h.at_local_addr();
+    c.navdata_addr = h.navdata_local_addr();
+    // Two noisy cores: generous, never asserted as a speed.
+    c.timeout = Duration::from_secs(10);
+    c
+}
+
+/// Samples navdata for `d`, returning every datagram seen.
+async fn watch_for(client: &ArDroneClient, d: Duration) -> Vec<NavdataSample> {
+    let mut rx = client.navdata();
+    let mut out = Vec::new();
+    let end = tokio::time::Instant::now() + d;
+    while let Ok(Ok(())) = tokio::time::timeout_at(end, rx.changed()).await {
+        if let Some(s) = rx.borrow_and_update().clone() {
+            out.push(s);
+        }
+    }
+    out
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn take_off_fly_forward_yaw_and_land() {
+    let h = emulator().await;
+    let mut cfg = config(&h);
+    cfg.ids = Some(ConfigIds {
+        session: "5e551011".into(),
+        profile: "0a0b0c0d".into(),
+        application: "9a9a0001".into(),
+    });
+    let client = ArDroneClient::connect(cfg).await.expect("bootstrap");
+    let s = h.stats();
+    assert_eq!(s.navdata_demo, Some(true));
+    assert_eq!(s.frontend.configs_applied, 4, "{s:?}");
+    client.flat_trim().unwrap();
+    client
+        .wait_for("landed navdata", |n| n.control_state() == Some(ctrl_state::LANDED))
+        .await
+        .unwrap();
+    client.take_off();
+    let hover = client
+        .wait_for("hovering", |n| n.control_state() == Some(ctrl_state::HOVERING))
+        .await
+        .unwrap();
+    assert!(hover.navdata.has(state_bits::FLYING));
+    assert!(h.stats().flat_trims >= 1);
+    let alt = hover.navdata.demo.unwrap().altitude_mm;
+    assert!((650..=850).contains(&alt), "altitude after take-off {alt} mm");
+
+    // Forward at 0.3: positive vx on the wire, nose down (theta < 0).
+    client.set_command([0.3, 0.0, 0.0, 0.0]);
+    let seen = watch_for(&client, Duration::from_millis(2500)).await;
+    let last = seen.last().expect("navdata while flying");
+    let demo = last.navdata.demo.unwrap();
+    assert_eq!(last.control_state(), Some(ctrl_state::FLYING));
+    assert!(demo.vx_mmps > 500.0, "vx {} mm/s", demo.vx_mmps);
+    assert!(demo.theta_mdeg < -2000.0, "theta {} mdeg", demo.theta_mdeg);
+    // The stream kept the watchdog quiet although set_command was called once.
+    assert!(seen.iter().all(|n| !n.navdata.has(state_bits::COM_WATCHDOG)));
+    assert!(h.stats().pose[0] > 0.5, "moved forward: {:?}", h.stats().pose);
+
+    // Counter-clockwise yaw in the paper's frame: the wire's heading falls.
+    client.set_command([0.0, 0.0, 0.0, 0.5]);
+    let psi0 = demo.psi_mdeg;
+    let seen = watch_for(&client, Duration::from_millis(1000)).await;
+    let psi1 = seen.last().unwrap().navdata.demo.unwrap().psi_mdeg;
+    assert!(psi1 < psi0 - 10_000.0, "heading {psi0} -> {psi1} mdeg");
+    assert!(h.stats().pose[3] > 0.2);
+
+    client.land();
+    let landed = client
+        .wait_for("landed", |n| {
+            n.control_state() == Some(ctrl_state::LANDED) && !n.navdata.has(state_bits::FLYING)
+        })
+        .await
+        .unwrap();
+    assert_eq!(landed.navdata.demo.unwrap().altitude_mm, 0);
+    assert_eq!(h.stats().phase, Phase::Landed);
+    assert_eq!(h.stats().frontend.rejected, 0);
+    client.shutdown().await;
+    h.shutdown().await;
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn emergency_cuts_the_motors_then_resets() {
+    let h = emulator().await;
+    let mut cfg = config(&h);
+    cfg.navdata_demo = false;
+    let client = ArDroneClient::connect(cfg).await.expect("bootstrap");
+    assert_eq!(h.stats().navdata_demo, Some(false));
+    client.take_off();
+    client
+        .wait_for("hovering", |n| n.control_state() == Some(ctrl_state::HOVERING))
+        .await
+        .unwrap();
+    client.emergency();
+    let cut = client
+        .wait_for("emergency bit", |n| n.navdata.has(state_bits::EMERGENCY))
+        .await
+        .unwrap();
+    assert!(!cut.navdata.has(state_bits::FLYING));
+    // Full navdata carries more than the demo option.
+    assert!(!cut.navdata.has(state_bits::NAVDATA_DEMO));
+    assert!(!cut.navdata.options.is_empty());
+    client
+        .wait_for("on the ground", |n| n.navdata.demo.is_some_and(|d| d.altitude_mm == 0))
+        .await
+        .unwrap();
+    // A new edge on the ground resets the emergency.
+    client.emergency();
+    client
+        .wait_for("emergency cleared", |n| !n.navdata.has(state_bits::EMERGENCY))
+        .await
+        .unwrap();
+    assert_eq!(h.stats().phase, Phase::Landed);
+    client.shutdown().await;
+    h.shutdown().await;
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn silence_trips_the_watchdog_and_the_drone_hovers() {
+    let h = emulator().await;
+    let client = ArDroneClient::connect(config(&h)).await.expect("bootstrap");
+    client.take_off();
+    client
+        .wait_for("hovering", |n| n.control_state() == Some(ctrl_state::HOVERING))
+        .await
+        .unwrap();
+    client.set_command([0.2, 0.0, 0.0, 0.0]);
+    client
+        .wait_for("flying", |n| n.control_state() == Some(ctrl_state::FLYING))
+        .await
+        .unwrap();
+    // The client goes away; a raw navdata listener keeps watching.
+    let nav_addr = h.navdata_local_addr();
+    client.shutdown().await;
+    let sock = tokio::net::UdpSocket::bind("127.0.0.1:0").await.unwrap();
+    sock.send_to(&[1, 0, 0, 0], nav_addr).await.unwrap();
+    let mut buf = [0u8; 2048];
+    let end = tokio::time::Instant::now() + Duration::from_secs(10);
+    let mut hovering_with_watchdog = false;
+    while let Ok(Ok(n)) = tokio::time::timeout_at(end, sock.recv(&mut buf)).await {
+        let nav = quadapt::codec::ardrone::parse_navdata(&buf[..n]).unwrap();
+        if nav.has(state_bits::COM_WATCHDOG) && nav.demo.map(|d| ctrl_state::major(d.ctrl_state)) == Some(ctrl_state::HOVERING) {
+            hovering_with_watchdog = true;
+            break;
+        }
+    }
+    assert!(hovering_with_watchdog, "{:?}", h.stats());
+    h.shutdown().await;
+}
