@@ -167,3 +167,59 @@ async fn silence_trips_the_watchdog_and_the_drone_hovers() {
     assert!(hovering_with_watchdog, "{:?}", h.stats());
     h.shutdown().await;
 }
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn pose_stream_is_att_pos_mocap_of_the_true_pose() {
+    use mavlink::dialects::common::MavMessage;
+    use quadapt::codec::mavlink::{decode_datagram, FrameDecoder};
+    let mocap = tokio::net::UdpSocket::bind("127.0.0.1:0").await.unwrap();
+    let profile = load_profile(Path::new("sitl/ardrone2.toml")).unwrap();
+    let mut opts = ArDroneOptions::loopback(profile);
+    opts.mocap_target = Some(mocap.local_addr().unwrap());
+    let h = ardrone::spawn(opts).await.unwrap();
+    let client = ArDroneClient::connect(config(&h)).await.expect("bootstrap");
+    client.take_off();
+    client
+        .wait_for("hovering", |n| n.control_state() == Some(ctrl_state::HOVERING))
+        .await
+        .unwrap();
+    // Counter-clockwise yaw for a while: the NED yaw of the stream falls.
+    client.set_command([0.0, 0.0, 0.0, 0.5]);
+    tokio::time::sleep(Duration::from_millis(1000)).await;
+    client.hover();
+    tokio::time::sleep(Duration::from_millis(1500)).await;
+    let mut dec = FrameDecoder::new();
+    let mut buf = [0u8; 512];
+    let mut frames = Vec::new();
+    let (mut count, mut last_usec) = (0, None::<u64>);
+    let mut last = None;
+    let end = tokio::time::Instant::now() + Duration::from_millis(500);
+    while let Ok(Ok(n)) = tokio::time::timeout_at(end, mocap.recv(&mut buf)).await {
+        frames.clear();
+        decode_datagram(&mut dec, &buf[..n], &mut frames);
+        for f in &frames {
+            if let MavMessage::ATT_POS_MOCAP(m) = &f.message {
+                assert!(last_usec.is_none_or(|t| m.time_usec > t), "time goes forward");
+                last_usec = Some(m.time_usec);
+                count += 1;
+                last = Some(m.clone());
+            }
+        }
+    }
+    // 30 Hz over half a second, with room for two noisy cores.
+    assert!(count >= 5, "{count} ATT_POS_MOCAP in 0.5 s");
+    let m = last.unwrap();
+    let truth = h.stats().pose;
+    // NED: north = y, east = x, down = -z.
+    assert!((m.x as f64 - truth[1]).abs() < 0.05 && (m.y as f64 - truth[0]).abs() < 0.05);
+    assert!((m.z as f64 + truth[2]).abs() < 0.05, "z {} vs {}", m.z, truth[2]);
+    assert!(m.z < -0.6);
+    // Yaw from the quaternion: NED yaw = pi/2 - ENU yaw.
+    let q = m.q.map(|v| v as f64);
+    let yaw_ned = (2.0 * (q[0] * q[3] + q[1] * q[2])).atan2(1.0 - 2.0 * (q[2] * q[2] + q[3] * q[3]));
+    let expected = quadapt::frames::yaw_enu_to_ned(truth[3]);
+    assert!(quadapt::frames::wrap_pi(yaw_ned - expected).abs() < 0.05, "{yaw_ned} vs {expected}");
+    assert!(truth[3] > 0.2);
+    client.shutdown().await;
+    h.shutdown().await;
+}

@@ -273,13 +273,11 @@ impl Drone {
         };
         self.applied = u;
         self.plant.step(&Vec4::from(u), dt);
-        if self.phase == Phase::Landed || self.phase == Phase::Emergency {
-            if self.plant.on_ground() {
-                // Resting on the ground: no drift from the model's residual speed.
-                let mut pose = self.plant.true_state().pose;
-                pose[2] = 0.0;
-                self.plant.set_pose(pose);
-            }
+        if matches!(self.phase, Phase::Landed | Phase::Emergency) && self.plant.on_ground() {
+            // Resting on the ground: no drift from the model's residual speed.
+            let mut pose = self.plant.true_state().pose;
+            pose[2] = 0.0;
+            self.plant.set_pose(pose);
         }
         // Pitch command is -u_x (nose down to go forward), roll is -u_y.
         let max = self.config.euler_angle_max_rad;
