@@ -73,6 +73,9 @@ async fn take_off_fly_forward_yaw_and_land() {
     assert_eq!(last.control_state(), Some(ctrl_state::FLYING));
     assert!(demo.vx_mmps > 500.0, "vx {} mm/s", demo.vx_mmps);
     assert!(demo.theta_mdeg < -2000.0, "theta {} mdeg", demo.theta_mdeg);
+    // The same in the paper's frames: forward, at the take-off height.
+    let paper = last.paper().unwrap();
+    assert!(paper.vel_body_mps[0] > 0.5 && (0.6..0.9).contains(&paper.altitude_m), "{paper:?}");
     // The stream kept the watchdog quiet although set_command was called once.
     assert!(seen.iter().all(|n| !n.navdata.has(state_bits::COM_WATCHDOG)));
     assert!(h.stats().pose[0] > 0.5, "moved forward: {:?}", h.stats().pose);
@@ -220,6 +223,59 @@ async fn pose_stream_is_att_pos_mocap_of_the_true_pose() {
     let expected = quadapt::frames::yaw_enu_to_ned(truth[3]);
     assert!(quadapt::frames::wrap_pi(yaw_ned - expected).abs() < 0.05, "{yaw_ned} vs {expected}");
     assert!(truth[3] > 0.2);
+    client.shutdown().await;
+    h.shutdown().await;
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn garbage_on_both_ports_is_counted_and_the_drone_still_flies() {
+    let h = emulator().await;
+    let junk = tokio::net::UdpSocket::bind("127.0.0.1:0").await.unwrap();
+    let mut x: u32 = 0x1234_5678;
+    for i in 0..200usize {
+        // xorshift: reproducible junk of every length up to 1500 bytes.
+        let len = (i * 37) % 1500;
+        let bytes: Vec<u8> = (0..len)
+            .map(|_| {
+                x ^= x << 13;
+                x ^= x >> 17;
+                x ^= x << 5;
+                x as u8
+            })
+            .collect();
+        junk.send_to(&bytes, h.at_local_addr()).await.unwrap();
+        if i % 20 == 19 {
+            // Loopback drops a burst beyond the socket buffer; pace it.
+            tokio::time::sleep(Duration::from_millis(5)).await;
+        }
+    }
+    for text in ["AT*REF=1\r", "AT*PCMD=2,1,2143289344,0,0,0\r", "AT*REF=3,290718208", "AT*NOPE=4\r"] {
+        junk.send_to(text.as_bytes(), h.at_local_addr()).await.unwrap();
+    }
+    junk.send_to(&[0u8; 3000], h.at_local_addr()).await.unwrap();
+    // Anything on the navdata port names a client; the real one takes over when it speaks.
+    for bytes in [&[][..], &[0xde, 0xad][..], &[0xff; 600][..]] {
+        junk.send_to(bytes, h.navdata_local_addr()).await.unwrap();
+    }
+    tokio::time::sleep(Duration::from_millis(300)).await;
+    let s = h.stats();
+    // Every datagram that arrived holds at least one refused command (the
+    // empty one holds none).
+    assert!(s.frontend.at_datagrams >= 50, "{s:?}");
+    assert!(s.frontend.rejected + 1 >= s.frontend.at_datagrams, "{s:?}");
+    assert_eq!(s.frontend.commands, 0, "{s:?}");
+    assert_eq!(s.phase, Phase::Landed, "no junk took off");
+    let client = ArDroneClient::connect(config(&h)).await.expect("bootstrap after junk");
+    client.take_off();
+    client
+        .wait_for("hovering", |n| n.control_state() == Some(ctrl_state::HOVERING))
+        .await
+        .unwrap();
+    client.land();
+    client
+        .wait_for("landed", |n| n.control_state() == Some(ctrl_state::LANDED))
+        .await
+        .unwrap();
     client.shutdown().await;
     h.shutdown().await;
 }

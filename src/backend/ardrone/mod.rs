@@ -17,8 +17,8 @@
 
 use crate::codec::ardrone::at::CTRL_ACK_CONTROL_MODE;
 use crate::codec::ardrone::{
-    ctrl_state, encode_datagram, parse_navdata, pcmd_from_paper, state_bits, AtCommand, AtKind, Navdata, Pcmd, AT_PORT, NAVDATA_PORT,
-    REF_CONSTANT_BITS, REF_EMERGENCY, REF_TAKEOFF,
+    ctrl_state, encode_datagram, parse_navdata, pcmd_from_paper, state_bits, AtCommand, AtKind, Navdata, PaperDemo, Pcmd, AT_PORT,
+    NAVDATA_PORT, REF_CONSTANT_BITS, REF_EMERGENCY, REF_TAKEOFF,
 };
 use std::net::{IpAddr, SocketAddr};
 use std::sync::atomic::{AtomicU64, Ordering};
@@ -91,6 +91,12 @@ impl NavdataSample {
     /// The control state (high half of the demo option's word), if sent.
     pub fn control_state(&self) -> Option<u32> {
         self.navdata.demo.map(|d| ctrl_state::major(d.ctrl_state))
+    }
+
+    /// Altitude, heading and body velocity in the paper's frames; `None`
+    /// without a demo option or with a non-finite value in it.
+    pub fn paper(&self) -> Option<PaperDemo> {
+        self.navdata.demo.and_then(|d| d.paper())
     }
 }
 
@@ -394,7 +400,8 @@ async fn send_loop(
             .into_iter()
             .map(|k| {
                 let c = AtCommand::new(seq, k);
-                seq = seq.wrapping_add(1).max(2);
+                // After a wrap, 1 resets the drone's counter.
+                seq = seq.wrapping_add(1).max(1);
                 c
             })
             .collect();

@@ -1,0 +1,80 @@
+//! `quadapt sitl --vehicle ardrone` at the command line: options of the
+//! MAVLink vehicles and bad addresses are refused with the reason, and the
+//! `--json` counters come out at the end of `--duration`.
+
+mod common;
+
+use std::process::Command;
+
+#[test]
+fn bad_options_are_refused_with_the_reason() {
+    let ardrone = [
+        "sitl",
+        "--vehicle",
+        "ardrone",
+        "--at-bind",
+        "127.0.0.1:0",
+        "--navdata-bind",
+        "127.0.0.1:0",
+    ];
+    for (extra, needle) in [
+        (vec!["--faults", "sitl/faults/lossy.toml"], "--faults"),
+        (vec!["--gcs", "none"], "--gcs"),
+        (vec!["--instance", "2"], "--instance"),
+        (vec!["--mocap", "udpin:127.0.0.1:14560"], "udpout"),
+        (vec!["--mocap", "tcpout:127.0.0.1:5760"], "--mocap"),
+        (vec!["--physics-hz", "10"], "physics_hz"),
+        (vec!["--profile", "no/such/profile.toml"], "cannot read"),
+    ] {
+        let out = Command::new(common::quadapt_bin())
+            .args(ardrone)
+            .args(&extra)
+            .current_dir(common::root())
+            .output()
+            .unwrap();
+        let err = String::from_utf8_lossy(&out.stderr);
+        assert_eq!(out.status.code(), Some(1), "{extra:?}: {err}");
+        assert!(err.contains(needle), "{extra:?}: {err}");
+    }
+    // --mocap belongs to the AR.Drone emulator only.
+    let out = Command::new(common::quadapt_bin())
+        .args(["sitl", "--mocap", "udpout:127.0.0.1:14560", "--gcs", "none"])
+        .output()
+        .unwrap();
+    assert_eq!(out.status.code(), Some(1));
+    assert!(String::from_utf8_lossy(&out.stderr).contains("--mocap"));
+}
+
+#[test]
+fn runs_for_its_duration_and_prints_its_counters() {
+    let port = common::free_udp_port();
+    let out = Command::new(common::quadapt_bin())
+        .args([
+            "sitl",
+            "--vehicle",
+            "ardrone",
+            "--at-bind",
+            "127.0.0.1:0",
+            "--navdata-bind",
+            "127.0.0.1:0",
+        ])
+        .args(["--mocap", &format!("udpout:127.0.0.1:{port}"), "--duration", "0.5", "--json"])
+        .current_dir(common::root())
+        .output()
+        .unwrap();
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let stdout = String::from_utf8_lossy(&out.stdout);
+    let mut lines = stdout.lines();
+    let first = lines.next().unwrap();
+    assert!(
+        first.starts_with("sitl at=127.0.0.1:") && first.contains(" navdata=127.0.0.1:"),
+        "{first}"
+    );
+    let stats: serde_json::Value = serde_json::from_str(lines.next().unwrap()).unwrap();
+    assert_eq!(stats["phase"], "Landed");
+    assert!(stats["sim_time_s"].as_f64().unwrap() > 0.3);
+    assert!(stats["mocap_sent"].as_u64().unwrap() >= 1);
+    // No client yet: bootstrap, and the watchdog bit for a drone nobody commands.
+    assert_eq!(stats["navdata_demo"], serde_json::Value::Null);
+    assert_eq!(stats["watchdog"], true);
+}
