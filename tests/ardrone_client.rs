@@ -279,3 +279,75 @@ async fn garbage_on_both_ports_is_counted_and_the_drone_still_flies() {
     client.shutdown().await;
     h.shutdown().await;
 }
+
+/// The client against a fake drone made of two raw sockets: its AT stream
+/// (sequence from 1, REF then PCMD in every datagram, the mapped command
+/// repeated without new calls) and its navdata receiver (junk, bad
+/// checksums and late datagrams are counted and never published).
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn client_stream_and_navdata_filtering_against_a_fake_drone() {
+    use quadapt::codec::ardrone::{encode_navdata, parse_datagram, pcmd_from_paper, AtKind, Navdata};
+    use std::sync::atomic::Ordering;
+    let at = tokio::net::UdpSocket::bind("127.0.0.1:0").await.unwrap();
+    let nav = tokio::net::UdpSocket::bind("127.0.0.1:0").await.unwrap();
+    let mut cfg = ClientConfig::new("127.0.0.1".parse().unwrap());
+    cfg.at_addr = at.local_addr().unwrap();
+    cfg.navdata_addr = nav.local_addr().unwrap();
+    let client = ArDroneClient::start(cfg).await.unwrap();
+    let mut buf = [0u8; 2048];
+    let (n, client_nav) = tokio::time::timeout(Duration::from_secs(10), nav.recv_from(&mut buf))
+        .await
+        .expect("the client asks for navdata")
+        .unwrap();
+    assert_eq!(&buf[..n], &[1, 0, 0, 0]);
+
+    let packet = |seq: u32| {
+        encode_navdata(&Navdata {
+            state: state_bits::NAVDATA_DEMO,
+            sequence: seq,
+            demo: Some(Default::default()),
+            ..Navdata::default()
+        })
+        .unwrap()
+    };
+    let mut bad_sum = packet(6);
+    bad_sum[30] ^= 1;
+    for bytes in [vec![0xAB; 40], packet(5), packet(3), bad_sum, vec![], packet(7)] {
+        nav.send_to(&bytes, client_nav).await.unwrap();
+        tokio::time::sleep(Duration::from_millis(20)).await;
+    }
+    let got = client.wait_for("navdata 7", |s| s.navdata.sequence == 7).await.unwrap();
+    assert!(got.received <= tokio::time::Instant::now());
+    let stats = client.stats();
+    assert_eq!(stats.navdata.load(Ordering::Relaxed), 2);
+    assert_eq!(stats.navdata_out_of_order.load(Ordering::Relaxed), 1);
+    // The empty datagram is no navdata either.
+    assert_eq!(stats.navdata_errors.load(Ordering::Relaxed), 3);
+
+    client.set_command([0.5, 0.25, -0.75, 0.1]);
+    let want = pcmd_from_paper([0.5, 0.25, -0.75, 0.1]);
+    let mut last_seq = 0;
+    let mut with_command = 0;
+    while with_command < 10 {
+        let n = tokio::time::timeout(Duration::from_secs(10), at.recv(&mut buf))
+            .await
+            .expect("AT keeps coming without new calls")
+            .unwrap();
+        let cmds: Vec<_> = parse_datagram(&buf[..n]).into_iter().map(|r| r.unwrap()).collect();
+        assert!(cmds.len() >= 2);
+        if last_seq == 0 {
+            assert_eq!(cmds[0].seq, 1, "the first command resets the drone's counter");
+        }
+        for c in &cmds {
+            assert!(c.seq > last_seq, "sequence strictly increases");
+            last_seq = c.seq;
+        }
+        let [.., AtKind::Ref { .. }, AtKind::Pcmd(p)] = cmds.iter().map(|c| c.kind.clone()).collect::<Vec<_>>()[..] else {
+            panic!("REF then PCMD last: {cmds:?}");
+        };
+        if p == want {
+            with_command += 1;
+        }
+    }
+    client.shutdown().await;
+}
