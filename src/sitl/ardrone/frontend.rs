@@ -14,6 +14,9 @@
 //!   `AT*CONFIG_IDS` naming the active session, profile and application;
 //!   setting an id needs the `AT*CONFIG_IDS` just before it to carry the new
 //!   value;
+//! - `AT*PCMD_MAG` counts as `AT*PCMD` (the model has no magnetometer, so
+//!   its heading arguments are read and not used); `AT*CTRL` modes other
+//!   than 5 (the configuration file on TCP 5559) are accepted and ignored;
 //! - navdata: bootstrap (bit 11, no option) until `general:navdata_demo` is
 //!   configured; then the demo option alone (bit 10) or, with FALSE, the
 //!   full set this emulator has: demo and time.
