@@ -383,6 +383,29 @@ mod tests {
     }
 
     #[test]
+    fn an_empty_battery_lands_and_refuses_take_off() {
+        let profile = crate::config::load_profile(std::path::Path::new("sitl/ardrone2.toml")).unwrap();
+        let config = DroneConfig {
+            battery_drain_pct_per_s: 20.0,
+            ..DroneConfig::default()
+        };
+        let mut d = Drone::new(&profile, config);
+        d.command_received();
+        d.reference(true, false);
+        run(&mut d, 4.1, true);
+        assert!(d.low_battery());
+        assert!(d.battery_pct() > 0.0);
+        run(&mut d, 1.0, true);
+        assert_eq!(d.battery_pct(), 0.0);
+        assert_eq!(d.phase(), Phase::Landing);
+        run(&mut d, 5.0, true);
+        assert_eq!(d.phase(), Phase::Landed);
+        d.reference(false, false);
+        d.reference(true, false);
+        assert_eq!(d.phase(), Phase::Landed);
+    }
+
+    #[test]
     fn flat_trim_on_the_ground_only_and_bad_input_is_safe() {
         let mut d = drone();
         assert!(d.flat_trim());

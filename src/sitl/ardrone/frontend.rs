@@ -458,6 +458,51 @@ mod tests {
         assert_eq!(fe.navdata_mode(), NavdataMode::Demo);
     }
 
+    fn any_kind() -> impl proptest::strategy::Strategy<Value = AtKind> {
+        use proptest::prelude::*;
+        let pcmd = (0i32..4, -2.0f32..2.0, -2.0f32..2.0, -2.0f32..2.0, -2.0f32..2.0).prop_map(|(flag, roll, pitch, gaz, yaw)| Pcmd {
+            flag,
+            roll,
+            pitch,
+            gaz,
+            yaw,
+        });
+        prop_oneof![
+            prop::sample::select(vec![0u32, 512, 256, 768, REF_CONSTANT_BITS | REF_TAKEOFF, REF_CONSTANT_BITS])
+                .prop_map(|bits| AtKind::Ref { bits }),
+            pcmd.prop_map(AtKind::Pcmd),
+            Just(AtKind::Ftrim),
+            Just(AtKind::Comwdg),
+            prop::sample::select(vec!["TRUE", "FALSE"]).prop_map(|v| config("general:navdata_demo", v)),
+            Just(config("custom:session_id", "abcd1234")),
+            Just(ids("abcd1234", DEFAULT_ID, DEFAULT_ID)),
+            (0u32..6).prop_map(|mode| AtKind::Ctrl { mode, arg: 0 }),
+        ]
+    }
+
+    proptest::proptest! {
+        /// Whatever a client sends, in whatever order, nothing panics, the
+        /// state stays finite and above the ground, and every navdata parses.
+        #[test]
+        fn any_command_sequence_is_safe(
+            steps in proptest::collection::vec((0u32..50, any_kind(), 1usize..40), 1..60)
+        ) {
+            let (mut fe, mut d) = setup();
+            for (seq, kind, ticks) in steps {
+                send(&mut fe, &mut d, &[(seq, kind)]);
+                for _ in 0..ticks {
+                    d.step(0.004);
+                }
+                let s = d.true_state();
+                proptest::prop_assert!(s.is_finite());
+                proptest::prop_assert!(s.pose[2] >= 0.0);
+                proptest::prop_assert!(d.applied_command().iter().all(|u| u.abs() <= 1.0));
+                let nav = parse_navdata(&fe.navdata(&mut d)).unwrap();
+                proptest::prop_assert_eq!(nav.has(state_bits::FLYING), d.flying());
+            }
+        }
+    }
+
     #[test]
     fn garbage_is_counted_not_fatal() {
         let (mut fe, mut d) = setup();
