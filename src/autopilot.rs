@@ -611,8 +611,7 @@ impl AutopilotVehicle {
             + sp.pos[2]
                 .map(|z| sqrt_controller(z - s.pos[2], 0.5 * kpa_z, p.acc_max_z * std::f64::consts::FRAC_1_SQRT_2, dt))
                 .unwrap_or(0.0);
-        let target_acc_z =
-            sqrt_controller(vel_target_z - s.vel[2], kpa_z, p.jerk_max_z, dt).clamp(-p.acc_max_z, p.acc_max_z) + acc_in[2];
+        let target_acc_z = sqrt_controller(vel_target_z - s.vel[2], kpa_z, p.jerk_max_z, dt).clamp(-p.acc_max_z, p.acc_max_z) + acc_in[2];
         s.acc[2] += (target_acc_z - s.acc[2]).clamp(-p.jerk_max_z * dt, p.jerk_max_z * dt);
         let shaper = *s;
         // Position controller (update_xy_controller / update_z_controller).

@@ -638,6 +638,8 @@ pub mod embedded {
     pub const PAPER_SIM: &str = include_str!("../sitl/paper-sim.toml");
     pub const ARDRONE2: &str = include_str!("../sitl/ardrone2.toml");
     pub const PX4_X500: &str = include_str!("../sitl/px4-x500.toml");
+    pub const ARDUPILOT_COPTER: &str = include_str!("../sitl/ardupilot-copter.toml");
+    pub const PAPER_RAW: &str = include_str!("../sitl/paper-raw.toml");
 
     /// Text of a shipped profile by its file path (`sitl/NAME.toml`), if it is one.
     pub fn by_path(path: &std::path::Path) -> Option<&'static str> {
@@ -645,6 +647,8 @@ pub mod embedded {
             "paper-sim.toml" => Some(PAPER_SIM),
             "ardrone2.toml" => Some(ARDRONE2),
             "px4-x500.toml" => Some(PX4_X500),
+            "ardupilot-copter.toml" => Some(ARDUPILOT_COPTER),
+            "paper-raw.toml" => Some(PAPER_RAW),
             _ => None,
         }
     }
@@ -671,6 +675,8 @@ mod tests {
             ("paper-sim.toml", embedded::PAPER_SIM),
             ("ardrone2.toml", embedded::ARDRONE2),
             ("px4-x500.toml", embedded::PX4_X500),
+            ("ardupilot-copter.toml", embedded::ARDUPILOT_COPTER),
+            ("paper-raw.toml", embedded::PAPER_RAW),
         ] {
             let p = Profile::parse(text, Path::new(name)).unwrap_or_else(|e| panic!("{e}"));
             assert!(p.rate_hz > 0.0);

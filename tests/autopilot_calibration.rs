@@ -6,8 +6,8 @@
 
 use quadapt::autopilot::{AutopilotParams, Setpoint};
 use quadapt::frames::{wrap_pi, Vec4};
-use quadapt::plant::{Plant, PlantConfig};
 use quadapt::model::ModelGains;
+use quadapt::plant::{Plant, PlantConfig};
 use quadapt::trajectory::Trajectory;
 
 #[derive(Debug, Clone, Copy)]
@@ -54,7 +54,11 @@ fn fly(params: AutopilotParams, law: Law) -> f64 {
             Law::PosVel | Law::PosVelAcc => Setpoint {
                 pos: p3(&r.pose).map(Some),
                 vel: p3(&r.vel).map(Some),
-                acc: if matches!(law, Law::PosVelAcc) { p3(&r.acc).map(Some) } else { [None; 3] },
+                acc: if matches!(law, Law::PosVelAcc) {
+                    p3(&r.acc).map(Some)
+                } else {
+                    [None; 3]
+                },
                 yaw: Some(r.pose[3]),
                 yaw_rate: None,
             },
@@ -83,7 +87,11 @@ fn ardupilot_flavour_follows_setpoints_as_the_firmware_does() {
     if let Ok(extra) = std::env::var("QA_GAINS") {
         for kp in extra.split(',') {
             let kp: f64 = kp.parse().unwrap();
-            println!("Vel({kp}) = {:.3}  VelAcc({kp}) = {:.3}", fly(params, Law::Vel(kp)), fly(params, Law::VelAcc(kp)));
+            println!(
+                "Vel({kp}) = {:.3}  VelAcc({kp}) = {:.3}",
+                fly(params, Law::Vel(kp)),
+                fly(params, Law::VelAcc(kp))
+            );
         }
     }
     let mut report = String::new();
@@ -102,7 +110,10 @@ fn ardupilot_flavour_follows_setpoints_as_the_firmware_does() {
             None => !rms.is_finite() || rms > 2.0,
         };
         ok &= good;
-        report.push_str(&format!("{law:?}: model {rms:.3} m, firmware {firmware:?} {}\n", if good { "ok" } else { "OFF" }));
+        report.push_str(&format!(
+            "{law:?}: model {rms:.3} m, firmware {firmware:?} {}\n",
+            if good { "ok" } else { "OFF" }
+        ));
     }
     println!("{report}");
     assert!(ok, "{report}");

@@ -31,9 +31,10 @@ pub struct DemoArgs {
     /// Autopilot the SITL impersonates.
     #[arg(long, value_enum, default_value = "px4")]
     pub vehicle: VehicleArg,
-    /// Vehicle profile of the SITL (shipped profiles work from anywhere).
-    #[arg(long, default_value = "sitl/px4-x500.toml")]
-    pub profile: PathBuf,
+    /// Vehicle profile of the SITL (shipped profiles work from anywhere;
+    /// default sitl/px4-x500.toml, sitl/ardupilot-copter.toml for ardupilot).
+    #[arg(long)]
+    pub profile: Option<PathBuf>,
     /// Start xi_hat from a previous flight's xi.json.
     #[arg(long)]
     pub xi_init: Option<PathBuf>,
@@ -72,7 +73,13 @@ fn progress_line(p: &Progress) -> String {
 }
 
 pub fn run(args: DemoArgs) -> anyhow::Result<()> {
-    let profile = load_profile(&args.profile)?;
+    let profile_path = args.profile.clone().unwrap_or_else(|| {
+        PathBuf::from(match args.vehicle {
+            VehicleArg::Ardupilot => "sitl/ardupilot-copter.toml",
+            _ => "sitl/px4-x500.toml",
+        })
+    });
+    let profile = load_profile(&profile_path)?;
     let (flavour, text, name) = match args.vehicle {
         VehicleArg::Px4 => (Flavour::Px4, embedded::PX4_SITL, "px4-sitl.toml"),
         VehicleArg::Ardupilot => (Flavour::ArduPilot, embedded::ARDUPILOT_SITL, "ardupilot-sitl.toml"),
@@ -85,7 +92,7 @@ pub fn run(args: DemoArgs) -> anyhow::Result<()> {
     let cfg = CompanionConfig::parse(text, Path::new(name))?
         .with_url(LinkUrl::parse("udpin:127.0.0.1:0")?)
         .with_controller(profile.controller.clone())
-        .map_err(|e| anyhow::anyhow!("{}: {} = {}: {}", args.profile.display(), e.key, e.value, e.reason))?;
+        .map_err(|e| anyhow::anyhow!("{}: {} = {}: {}", profile_path.display(), e.key, e.value, e.reason))?;
     let mission = Mission::figure8(args.omega, args.duration);
     let (cfg, mission) = apply_overrides(cfg, mission, Some(&args.case), None, Some(args.omega), args.xi_init.as_deref())?;
     let case = cfg.case;

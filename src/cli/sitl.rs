@@ -23,7 +23,8 @@ pub struct SitlArgs {
     #[arg(long, value_enum, default_value = "px4")]
     pub vehicle: VehicleArg,
     /// Vehicle profile (TOML); shipped profiles work from anywhere
-    /// (default sitl/px4-x500.toml, sitl/ardrone2.toml for ardrone).
+    /// (default sitl/px4-x500.toml, sitl/ardupilot-copter.toml for
+    /// ardupilot, sitl/ardrone2.toml for ardrone).
     #[arg(long)]
     pub profile: Option<PathBuf>,
     /// Fault profile (TOML), e.g. sitl/faults/lossy.toml.
@@ -102,7 +103,11 @@ pub fn run(args: SitlArgs) -> anyhow::Result<()> {
     } else {
         Some(endpoint(&gcs_url, args.gcs_bind, any(gcs_port)).with_context(|| "--gcs")?)
     };
-    let profile = load_profile(args.profile.as_deref().unwrap_or(Path::new("sitl/px4-x500.toml")))?;
+    let default_profile = match args.vehicle {
+        VehicleArg::Ardupilot => "sitl/ardupilot-copter.toml",
+        _ => "sitl/px4-x500.toml",
+    };
+    let profile = load_profile(args.profile.as_deref().unwrap_or(Path::new(default_profile)))?;
     let faults = match &args.faults {
         Some(p) => FaultConfig::load(p)?,
         None => FaultConfig::default(),
