@@ -2,7 +2,10 @@
 //! `deny_unknown_fields`, validated once into [`CompanionConfig`]. An invalid
 //! file is refused with the key, the value and the reason.
 
-use crate::config::{ensure, ensure_finite, ensure_positive, parse_toml, read_toml, ConfigError, ControllerFile, Invalid};
+use crate::config::{
+    duration_in, ensure, ensure_abs_at_most, ensure_in, ensure_mav_id, ensure_speed_scale, limits, parse_toml, read_toml, ConfigError,
+    ControllerFile, Invalid,
+};
 use crate::control::{ControllerCase, ControllerConfig};
 use crate::link::LinkUrl;
 use serde::{Deserialize, Serialize};
@@ -105,6 +108,10 @@ pub struct StreamsFile {
     pub local_position_hz: Option<f64>,
     /// Hz; absent = twice the control rate (yaw is fresh when the position lands).
     pub attitude_hz: Option<f64>,
+    /// Hz of the message that carries the flight mode (ArduPilot: HEARTBEAT;
+    /// PX4: CURRENT_MODE); absent = the control rate, so that a pilot's
+    /// mode switch stops the setpoints within about one tick.
+    pub mode_hz: Option<f64>,
 }
 
 /// `[command]`: full-scale values for `u = +-1`.
@@ -272,6 +279,9 @@ pub struct CompanionConfig {
     pub wait_timeout: Option<Duration>,
     pub local_position_hz: f64,
     pub attitude_hz: f64,
+    /// Rate asked for the autopilot's mode (HEARTBEAT on ArduPilot,
+    /// CURRENT_MODE on PX4, which refuses a HEARTBEAT interval).
+    pub mode_hz: f64,
     pub case: ControllerCase,
     pub controller: ControllerConfig,
     pub controller_file: ControllerFile,
@@ -285,11 +295,18 @@ pub struct CompanionConfig {
     pub signal_action: StopAction,
     pub geofence: Option<Geofence>,
     pub flight: FlightFile,
+    /// `flight.preflight_stream_s` and `flight.landing_timeout_s`, checked.
+    pub preflight_stream: Duration,
+    pub landing_timeout: Duration,
     pub source: PathBuf,
 }
 
 /// Highest control rate the bridge accepts (Hz).
 pub const MAX_RATE_HZ: f64 = 250.0;
+/// Longest wait after MAV_RESULT_IN_PROGRESS (s).
+pub const MAX_IN_PROGRESS_S: f64 = 600.0;
+/// Longest wait for touchdown after LAND (s).
+pub const MAX_LANDING_S: f64 = 600.0;
 
 impl CompanionConfig {
     pub fn load(path: &Path) -> Result<CompanionConfig, ConfigError> {
@@ -313,36 +330,30 @@ impl CompanionConfig {
                 "0 is the broadcast id; give 1..255 or leave it out",
             )?;
         }
+        ensure_mav_id("connection.component_id", c.component_id)?;
+        ensure_mav_id("connection.own_component_id", c.own_component_id)?;
         ensure(
-            c.heartbeat_hz.is_finite() && (0.2..=10.0).contains(&c.heartbeat_hz),
-            "connection.heartbeat_hz",
-            c.heartbeat_hz,
-            "must be in [0.2, 10] Hz",
+            c.own_component_id != c.component_id,
+            "connection.own_component_id",
+            c.own_component_id,
+            "must differ from connection.component_id (the autopilot's)",
         )?;
-        ensure(
-            c.command_timeout_s.is_finite() && (0.05..=10.0).contains(&c.command_timeout_s),
-            "connection.command_timeout_s",
-            c.command_timeout_s,
-            "must be in [0.05, 10] s",
-        )?;
+        ensure_in("connection.heartbeat_hz", c.heartbeat_hz, 0.2, 10.0, " Hz")?;
+        let heartbeat_period = duration_in("connection.heartbeat_hz", 1.0 / c.heartbeat_hz, 0.1, 5.0)?;
+        let command_timeout = duration_in("connection.command_timeout_s", c.command_timeout_s, 0.05, 10.0)?;
         ensure(
             (1..=20).contains(&c.command_attempts),
             "connection.command_attempts",
             c.command_attempts,
             "must be in [1, 20]",
         )?;
-        ensure(
-            c.in_progress_timeout_s.is_finite() && c.in_progress_timeout_s >= c.command_timeout_s,
+        let in_progress_timeout = duration_in(
             "connection.in_progress_timeout_s",
             c.in_progress_timeout_s,
-            "must be finite and >= command_timeout_s",
+            c.command_timeout_s,
+            MAX_IN_PROGRESS_S,
         )?;
-        ensure(
-            c.wait_timeout_s.is_finite() && c.wait_timeout_s >= 0.0,
-            "connection.wait_timeout_s",
-            c.wait_timeout_s,
-            "must be >= 0 s (0 = wait forever)",
-        )?;
+        let wait_timeout = duration_in("connection.wait_timeout_s", c.wait_timeout_s, 0.0, limits::MAX_DURATION_S)?;
         let case = ControllerCase::parse(&raw.case)
             .ok_or_else(|| Invalid::new("case", &raw.case, "must be kinematic, fixed, adaptive or identified"))?;
         let (controller, rate_hz) = raw.controller.resolve(case)?;
@@ -355,48 +366,48 @@ impl CompanionConfig {
         let streams = raw.streams.unwrap_or(StreamsFile {
             local_position_hz: None,
             attitude_hz: None,
+            mode_hz: None,
         });
         let local_position_hz = streams.local_position_hz.unwrap_or(rate_hz);
         let attitude_hz = streams.attitude_hz.unwrap_or((2.0 * rate_hz).min(MAX_RATE_HZ));
+        let mode_hz = streams.mode_hz.unwrap_or(rate_hz);
         for (k, v) in [
             ("streams.local_position_hz", local_position_hz),
             ("streams.attitude_hz", attitude_hz),
+            ("streams.mode_hz", mode_hz),
         ] {
-            ensure(v.is_finite() && (1.0..=500.0).contains(&v), k, v, "must be in [1, 500] Hz")?;
+            ensure_in(k, v, 1.0, 500.0, " Hz")?;
         }
         let cmd = &raw.command;
-        ensure_positive("command.v_max_mps", &[cmd.v_max_mps])?;
-        ensure_positive("command.vz_max_mps", &[cmd.vz_max_mps])?;
-        ensure_positive("command.yaw_rate_max_radps", &[cmd.yaw_rate_max_radps])?;
+        ensure_speed_scale("command", cmd.v_max_mps, cmd.vz_max_mps, cmd.yaw_rate_max_radps)?;
         let f = &raw.failsafe;
-        ensure(
-            f.stale_ms.is_finite() && (20.0..=10_000.0).contains(&f.stale_ms),
-            "failsafe.stale_ms",
-            f.stale_ms,
-            "must be in [20, 10000] ms",
-        )?;
+        ensure_in("failsafe.stale_ms", f.stale_ms, 20.0, 10_000.0, " ms")?;
         ensure(
             f.stale_ms >= 2000.0 / local_position_hz,
             "failsafe.stale_ms",
             f.stale_ms,
             "must cover at least two position periods, or every late sample trips it",
         )?;
-        ensure(
-            f.hold_after_s.is_finite() && (0.0..=60.0).contains(&f.hold_after_s),
-            "failsafe.hold_after_s",
-            f.hold_after_s,
-            "must be in [0, 60] s",
-        )?;
+        let stale = duration_in("failsafe.stale_ms", f.stale_ms / 1000.0, 0.02, 10.0)?;
+        let hold_after = duration_in("failsafe.hold_after_s", f.hold_after_s, 0.0, 60.0)?;
         let geofence = match raw.geofence {
             None => None,
             Some(g) => {
-                ensure_finite("geofence.min", &g.min)?;
-                ensure_finite("geofence.max", &g.max)?;
+                ensure_abs_at_most("geofence.min", &g.min, limits::MAX_EXTENT_M)?;
+                ensure_abs_at_most("geofence.max", &g.max, limits::MAX_EXTENT_M)?;
                 ensure(
                     (0..3).all(|i| g.min[i] < g.max[i]),
                     "geofence.min",
                     g.min,
                     "must be below geofence.max on every axis",
+                )?;
+                // The box is relative to the start point: a box without it
+                // would clamp every setpoint from the first one on.
+                ensure(
+                    (0..3).all(|i| g.min[i] <= 0.0 && 0.0 <= g.max[i]),
+                    "geofence",
+                    (g.min, g.max),
+                    "must contain the start point [0, 0, 0] (the box is relative to where the vehicle stands)",
                 )?;
                 ensure(
                     g.lookahead_s.is_finite() && (0.05..=5.0).contains(&g.lookahead_s),
@@ -425,47 +436,51 @@ impl CompanionConfig {
             fl.preflight_stream_s,
             "must be in [1, 10] s (PX4 wants setpoints for about 1 s before OFFBOARD)",
         )?;
-        ensure_positive("flight.approach_speed_mps", &[fl.approach_speed_mps])?;
+        let preflight_stream = duration_in("flight.preflight_stream_s", fl.preflight_stream_s, 1.0, 10.0)?;
+        ensure(
+            fl.approach_speed_mps.is_finite() && fl.approach_speed_mps >= 0.05,
+            "flight.approach_speed_mps",
+            fl.approach_speed_mps,
+            "must be at least 0.05 m/s",
+        )?;
         ensure(
             fl.approach_speed_mps <= cmd.v_max_mps,
             "flight.approach_speed_mps",
             fl.approach_speed_mps,
             "must not exceed command.v_max_mps",
         )?;
-        ensure(
-            fl.settle_s.is_finite() && (0.0..=30.0).contains(&fl.settle_s),
-            "flight.settle_s",
-            fl.settle_s,
-            "must be in [0, 30] s",
-        )?;
-        ensure_positive("flight.landing_timeout_s", &[fl.landing_timeout_s])?;
+        ensure_in("flight.settle_s", fl.settle_s, 0.0, 30.0, " s")?;
+        let landing_timeout = duration_in("flight.landing_timeout_s", fl.landing_timeout_s, 1.0, MAX_LANDING_S)?;
         Ok(CompanionConfig {
             client: ClientConfig {
                 url,
                 system_id: c.system_id,
                 component_id: c.component_id,
                 own_component_id: c.own_component_id,
-                heartbeat_period: Duration::from_secs_f64(1.0 / c.heartbeat_hz),
-                command_timeout: Duration::from_secs_f64(c.command_timeout_s),
+                heartbeat_period,
+                command_timeout,
                 command_attempts: c.command_attempts,
-                in_progress_timeout: Duration::from_secs_f64(c.in_progress_timeout_s),
+                in_progress_timeout,
             },
             autopilot: c.autopilot,
-            wait_timeout: (c.wait_timeout_s > 0.0).then(|| Duration::from_secs_f64(c.wait_timeout_s)),
+            wait_timeout: (!wait_timeout.is_zero()).then_some(wait_timeout),
             local_position_hz,
             attitude_hz,
+            mode_hz,
             case,
             controller,
             controller_file: raw.controller.clone(),
             rate_hz,
             scale: [cmd.v_max_mps, cmd.v_max_mps, cmd.vz_max_mps, cmd.yaw_rate_max_radps],
             frame: cmd.frame,
-            stale: Duration::from_secs_f64(f.stale_ms / 1000.0),
-            hold_after: Duration::from_secs_f64(f.hold_after_s),
+            stale,
+            hold_after,
             stale_action: f.stale_action,
             signal_action: f.signal_action,
             geofence,
             flight: *fl,
+            preflight_stream,
+            landing_timeout,
             source: path.to_path_buf(),
         })
     }

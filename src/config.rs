@@ -75,6 +75,26 @@ pub fn ensure_positive(key: &str, v: &[f64]) -> Result<(), Invalid> {
     )
 }
 
+/// Every entry finite, > 0 and at most `max`.
+pub fn ensure_positive_at_most(key: &str, v: &[f64], max: f64) -> Result<(), Invalid> {
+    ensure(
+        v.iter().all(|x| x.is_finite() && *x > 0.0 && *x <= max),
+        key,
+        v,
+        &format!("every entry must be in (0, {max}]"),
+    )
+}
+
+/// Every entry finite with magnitude at most `max`.
+pub fn ensure_abs_at_most(key: &str, v: &[f64], max: f64) -> Result<(), Invalid> {
+    ensure(
+        v.iter().all(|x| x.is_finite() && x.abs() <= max),
+        key,
+        v,
+        &format!("every entry must be finite and within +-{max}"),
+    )
+}
+
 /// Every entry finite and >= 0.
 pub fn ensure_non_negative(key: &str, v: &[f64]) -> Result<(), Invalid> {
     ensure(
@@ -88,6 +108,82 @@ pub fn ensure_non_negative(key: &str, v: &[f64]) -> Result<(), Invalid> {
 /// Every entry finite.
 pub fn ensure_finite(key: &str, v: &[f64]) -> Result<(), Invalid> {
     ensure(v.iter().all(|x| x.is_finite()), key, v, "every entry must be finite")
+}
+
+/// Documented ranges shared by every loader (profiles, bridge configs,
+/// missions, fault files) and the command line. A value outside them is a
+/// unit slip or a typo, refused with the key, the value and the reason.
+pub mod limits {
+    /// Longest duration any key or option takes (s): one day. It also keeps
+    /// every duration far inside what `std::time::Duration` holds.
+    pub const MAX_DURATION_S: f64 = 86_400.0;
+    /// Fastest horizontal speed a multicopter is asked for (m/s).
+    pub const MAX_SPEED_MPS: f64 = 25.0;
+    /// Fastest vertical speed (m/s).
+    pub const MAX_VERTICAL_SPEED_MPS: f64 = 10.0;
+    /// Highest acceleration a trajectory may demand (m/s^2, about 2 g).
+    pub const MAX_ACCEL_MPS2: f64 = 20.0;
+    /// Fastest yaw rate (rad/s, one turn a second).
+    pub const MAX_YAW_RATE_RADPS: f64 = std::f64::consts::TAU;
+    /// Largest distance from the origin a position may have (m).
+    pub const MAX_EXTENT_M: f64 = 10_000.0;
+    /// Largest gain, model coefficient or adaptation weight (dimensionless
+    /// or per second): far beyond any tuning, short of overflowing a step.
+    pub const MAX_GAIN: f64 = 1e6;
+    /// Strongest wind or gust (m/s).
+    pub const MAX_WIND_MPS: f64 = 30.0;
+    /// Baud rates a serial link accepts: the standard termios rates MAVLink
+    /// radios and autopilot UARTs use.
+    pub const BAUD_RATES: &[u32] = &[
+        1_200, 2_400, 4_800, 9_600, 19_200, 38_400, 57_600, 115_200, 230_400, 460_800, 500_000, 576_000, 921_600, 1_000_000, 1_500_000,
+        2_000_000, 3_000_000,
+    ];
+}
+
+/// `v` finite and in `[lo, hi]`; `unit` completes the reason.
+pub fn ensure_in(key: &str, v: f64, lo: f64, hi: f64, unit: &str) -> Result<(), Invalid> {
+    ensure(
+        v.is_finite() && (lo..=hi).contains(&v),
+        key,
+        v,
+        &format!("must be in [{lo}, {hi}]{unit}"),
+    )
+}
+
+/// A duration key in seconds, in `[lo_s, hi_s]` (`hi_s` at most
+/// [`limits::MAX_DURATION_S`]), converted without a panic.
+pub fn duration_in(key: &str, seconds: f64, lo_s: f64, hi_s: f64) -> Result<std::time::Duration, Invalid> {
+    let hi_s = hi_s.min(limits::MAX_DURATION_S);
+    ensure_in(key, seconds, lo_s, hi_s, " s")?;
+    std::time::Duration::try_from_secs_f64(seconds).map_err(|e| Invalid::new(key, seconds, &e.to_string()))
+}
+
+/// A MAVLink system or component id: 1..255 (0 is the broadcast address).
+pub fn ensure_mav_id(key: &str, id: u8) -> Result<(), Invalid> {
+    ensure(id != 0, key, id, "must be in 1..255 (0 is the broadcast id)")
+}
+
+/// A trajectory a multicopter can fly: its peak speeds, acceleration, yaw
+/// rate and extent within [`limits`]. `key` names the trajectory's table.
+pub fn ensure_flyable(key: &str, trajectory: &Trajectory) -> Result<(), Invalid> {
+    let p = trajectory.peak_kinematics();
+    use limits::*;
+    for (what, v, max, unit) in [
+        ("horizontal speed", p.speed_xy, MAX_SPEED_MPS, "m/s"),
+        ("vertical speed", p.speed_z, MAX_VERTICAL_SPEED_MPS, "m/s"),
+        ("acceleration", p.accel, MAX_ACCEL_MPS2, "m/s^2"),
+        ("yaw rate", p.yaw_rate, MAX_YAW_RATE_RADPS, "rad/s"),
+        ("distance from the origin", p.extent, MAX_EXTENT_M, "m"),
+    ] {
+        if !(v.is_finite() && v <= max) {
+            return Err(Invalid {
+                key: key.to_string(),
+                value: format!("{trajectory:?}"),
+                reason: format!("demands a {what} of {v:.4e} {unit}; a multicopter flies at most {max} {unit}"),
+            });
+        }
+    }
+    Ok(())
 }
 
 /// Read and parse a TOML file into `T` (unknown keys are errors).
@@ -211,24 +307,26 @@ impl ControllerFile {
             self.rate_hz,
             "must be in [1, 1000] Hz",
         )?;
-        ensure_positive("controller.kappa1", &self.kappa1)?;
-        ensure_positive("controller.kappa2", &self.kappa2)?;
-        ensure_positive("controller.kd", &self.kd)?;
-        ensure_positive("controller.gamma", &self.gamma)?;
-        ensure_finite("controller.xi_init", &self.xi_init)?;
+        let max = limits::MAX_GAIN;
+        ensure_positive_at_most("controller.kappa1", &self.kappa1, max)?;
+        ensure_positive_at_most("controller.kappa2", &self.kappa2, max)?;
+        ensure_positive_at_most("controller.kd", &self.kd, max)?;
+        ensure_positive_at_most("controller.gamma", &self.gamma, max)?;
+        ensure_abs_at_most("controller.xi_init", &self.xi_init, max)?;
         ensure_positive("controller.xi_init[0..4]", &self.xi_init[..4])?;
         let xi_identified = self.xi_identified.unwrap_or_else(|| ModelGains::ARDRONE2.to_xi().into());
-        ensure_finite("controller.xi_identified", &xi_identified)?;
+        ensure_abs_at_most("controller.xi_identified", &xi_identified, max)?;
         ensure_positive("controller.xi_identified[0..4]", &xi_identified[..4])?;
         let a = &self.adaptation;
-        ensure(
-            a.enable_after_s.is_finite() && a.enable_after_s >= 0.0,
+        ensure_in(
             "controller.adaptation.enable_after_s",
             a.enable_after_s,
-            "must be >= 0 s",
+            0.0,
+            limits::MAX_DURATION_S,
+            " s",
         )?;
-        ensure_finite("controller.adaptation.xi_min", &a.xi_min)?;
-        ensure_finite("controller.adaptation.xi_max", &a.xi_max)?;
+        ensure_abs_at_most("controller.adaptation.xi_min", &a.xi_min, max)?;
+        ensure_abs_at_most("controller.adaptation.xi_max", &a.xi_max, max)?;
         ensure(
             (0..8).all(|j| a.xi_min[j] < a.xi_max[j]),
             "controller.adaptation.xi_min",
@@ -244,16 +342,12 @@ impl ControllerFile {
                 "must lie inside [xi_min, xi_max] when projection is on",
             )?;
         }
-        ensure(
-            a.leakage.is_finite() && a.leakage >= 0.0,
-            "controller.adaptation.leakage",
-            a.leakage,
-            "must be >= 0 1/s",
-        )?;
+        ensure_in("controller.adaptation.leakage", a.leakage, 0.0, max, " 1/s")?;
         if let Some(p) = a.xi_prior {
-            ensure_finite("controller.adaptation.xi_prior", &p)?;
+            ensure_abs_at_most("controller.adaptation.xi_prior", &p, max)?;
         }
         ensure_non_negative("controller.adaptation.dead_zone", &a.dead_zone)?;
+        ensure_abs_at_most("controller.adaptation.dead_zone", &a.dead_zone, 10.0)?;
         Ok((
             ControllerConfig {
                 case,
@@ -331,10 +425,17 @@ impl CommandScale {
     }
 
     pub fn validate(&self, prefix: &str) -> Result<(), Invalid> {
-        ensure_positive(&format!("{prefix}.v_max_mps"), &[self.v_max_mps])?;
-        ensure_positive(&format!("{prefix}.vz_max_mps"), &[self.vz_max_mps])?;
-        ensure_positive(&format!("{prefix}.yaw_rate_max_radps"), &[self.yaw_rate_max_radps])
+        ensure_speed_scale(prefix, self.v_max_mps, self.vz_max_mps, self.yaw_rate_max_radps)
     }
+}
+
+/// Full-scale speeds within what a multicopter can do: `PREFIX.v_max_mps`,
+/// `PREFIX.vz_max_mps`, `PREFIX.yaw_rate_max_radps`.
+pub fn ensure_speed_scale(prefix: &str, v_max: f64, vz_max: f64, yaw_rate_max: f64) -> Result<(), Invalid> {
+    use limits::*;
+    ensure_positive_at_most(&format!("{prefix}.v_max_mps"), &[v_max], MAX_SPEED_MPS)?;
+    ensure_positive_at_most(&format!("{prefix}.vz_max_mps"), &[vz_max], MAX_VERTICAL_SPEED_MPS)?;
+    ensure_positive_at_most(&format!("{prefix}.yaw_rate_max_radps"), &[yaw_rate_max], MAX_YAW_RATE_RADPS)
 }
 
 /// A validated profile: the plant, the command scale, the controller
@@ -378,12 +479,12 @@ impl Profile {
         let p = &raw.plant;
         let (gains, derived_scale) = match (p.ku, p.kv, p.xi, p.velocity_loop) {
             (Some(ku), Some(kv), None, None) => {
-                ensure_positive("plant.ku", &ku)?;
-                ensure_positive("plant.kv", &kv)?;
+                ensure_positive_at_most("plant.ku", &ku, limits::MAX_GAIN)?;
+                ensure_positive_at_most("plant.kv", &kv, limits::MAX_GAIN)?;
                 (ModelGains { ku, kv }, None)
             }
             (None, None, Some(xi), None) => {
-                ensure_finite("plant.xi", &xi)?;
+                ensure_abs_at_most("plant.xi", &xi, limits::MAX_GAIN)?;
                 let g = ModelGains::from_xi(&xi.into()).ok_or_else(|| Invalid::new("plant.xi", xi, "xi1..xi4 must be > 0"))?;
                 ensure_positive("plant.xi[4..8]", &xi[4..])?;
                 (g, None)
@@ -395,7 +496,12 @@ impl Profile {
                     yaw_rate_max_radps: vl.yaw_rate_max_radps,
                 };
                 scale.validate("plant.velocity_loop")?;
-                ensure_positive("plant.velocity_loop.tau_s", &vl.tau_s)?;
+                ensure(
+                    vl.tau_s.iter().all(|t| t.is_finite() && (1e-3..=100.0).contains(t)),
+                    "plant.velocity_loop.tau_s",
+                    vl.tau_s,
+                    "every entry must be in [0.001, 100] s",
+                )?;
                 let s = scale.per_axis();
                 (
                     ModelGains {
@@ -419,9 +525,9 @@ impl Profile {
             p.substeps,
             "must be in [1, 10000]",
         )?;
-        ensure_finite("plant.initial_pose", &p.initial_pose)?;
+        ensure_abs_at_most("plant.initial_pose", &p.initial_pose, limits::MAX_EXTENT_M)?;
         if let Some(lag) = p.lag_tau_s {
-            ensure_positive("plant.lag_tau_s", &lag)?;
+            ensure_positive_at_most("plant.lag_tau_s", &lag, 100.0)?;
         }
         ensure(
             p.delay_s.is_finite() && (0.0..=2.0).contains(&p.delay_s),
@@ -430,19 +536,12 @@ impl Profile {
             "must be in [0, 2] s",
         )?;
         ensure_non_negative("plant.noise.pose_std", &p.noise.pose_std)?;
+        ensure_abs_at_most("plant.noise.pose_std", &p.noise.pose_std, 10.0)?;
         ensure_non_negative("plant.noise.vel_std", &p.noise.vel_std)?;
-        ensure_finite("plant.wind.mean_mps", &p.wind.mean_mps)?;
-        ensure_non_negative("plant.wind.gust_std_mps", &[p.wind.gust_std_mps])?;
-        ensure_positive("plant.wind.gust_tau_s", &[p.wind.gust_tau_s])?;
+        ensure_abs_at_most("plant.noise.vel_std", &p.noise.vel_std, 10.0)?;
+        validate_wind("plant.wind", &p.wind)?;
         if let Some(step) = p.param_step {
-            ensure(
-                step.t_s.is_finite() && step.t_s >= 0.0,
-                "plant.param_step.t_s",
-                step.t_s,
-                "must be >= 0 s",
-            )?;
-            ensure_positive("plant.param_step.ku", &step.ku)?;
-            ensure_positive("plant.param_step.kv", &step.kv)?;
+            validate_param_step("plant.param_step", &step)?;
         }
         let command = match (raw.command, derived_scale) {
             (Some(c), _) => {
@@ -467,11 +566,12 @@ impl Profile {
             value: e.value,
             reason: e.reason,
         })?;
+        ensure_flyable("reference", &reference)?;
         ensure(
-            raw.sim.duration_s.is_finite() && raw.sim.duration_s > 0.0,
+            raw.sim.duration_s.is_finite() && raw.sim.duration_s > 0.0 && raw.sim.duration_s <= limits::MAX_DURATION_S,
             "sim.duration_s",
             raw.sim.duration_s,
-            "must be > 0 s",
+            "must be in (0, 86400] s",
         )?;
         ensure(
             !raw.sim.omegas.is_empty(),
@@ -479,7 +579,10 @@ impl Profile {
             &raw.sim.omegas,
             "needs at least one value",
         )?;
-        ensure_positive("sim.omegas", &raw.sim.omegas)?;
+        ensure_positive_at_most("sim.omegas", &raw.sim.omegas, MAX_OMEGA_RADPS)?;
+        for w in &raw.sim.omegas {
+            ensure_flyable("sim.omegas", &reference.with_omega(*w))?;
+        }
         Ok(Profile {
             name: raw.name,
             description: raw.description,
@@ -503,6 +606,28 @@ impl Profile {
             source: path.to_path_buf(),
         })
     }
+}
+
+/// Highest figure-eight or circle rate a sweep or `--omega` takes (rad/s).
+pub const MAX_OMEGA_RADPS: f64 = 10.0;
+
+/// `[plant.wind]` of a profile or a fault file.
+pub fn validate_wind(prefix: &str, w: &WindConfig) -> Result<(), Invalid> {
+    ensure_abs_at_most(&format!("{prefix}.mean_mps"), &w.mean_mps, limits::MAX_WIND_MPS)?;
+    ensure_in(&format!("{prefix}.gust_std_mps"), w.gust_std_mps, 0.0, limits::MAX_WIND_MPS, " m/s")?;
+    ensure(
+        w.gust_tau_s.is_finite() && w.gust_tau_s > 0.0 && w.gust_tau_s <= 3600.0,
+        &format!("{prefix}.gust_tau_s"),
+        w.gust_tau_s,
+        "must be in (0, 3600] s",
+    )
+}
+
+/// `[plant.param_step]` of a profile or a fault file.
+pub fn validate_param_step(prefix: &str, step: &ParamStep) -> Result<(), Invalid> {
+    ensure_in(&format!("{prefix}.t_s"), step.t_s, 0.0, limits::MAX_DURATION_S, " s")?;
+    ensure_positive_at_most(&format!("{prefix}.ku"), &step.ku, limits::MAX_GAIN)?;
+    ensure_positive_at_most(&format!("{prefix}.kv"), &step.kv, limits::MAX_GAIN)
 }
 
 /// Profiles shipped in `sitl/`, embedded so the binary runs from anywhere.

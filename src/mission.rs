@@ -11,7 +11,7 @@
 //! omega = 1.0
 //! ```
 
-use crate::config::{ensure, parse_toml, read_toml, ConfigError, Invalid};
+use crate::config::{ensure, ensure_flyable, parse_toml, read_toml, ConfigError, Invalid};
 use crate::frames::Vec4;
 use crate::trajectory::{Reference, Trajectory};
 use serde::{Deserialize, Serialize};
@@ -100,6 +100,7 @@ impl Mission {
             value: e.value,
             reason: e.reason,
         })?;
+        ensure_flyable("trajectory", &raw.trajectory)?;
         let duration_s = match (raw.duration_s, raw.trajectory.duration()) {
             (Some(d), _) => d,
             (None, Some(d)) => d,
@@ -156,6 +157,7 @@ impl Mission {
             _ => return Err(Invalid::new("--omega", w, "only figure8 and circle trajectories have an omega")),
         }
         self.trajectory.validate().map_err(|e| Invalid::new("--omega", w, &e.reason))?;
+        ensure_flyable("--omega", &self.trajectory).map_err(|e| Invalid::new("--omega", w, &e.reason))?;
         Ok(self)
     }
 }

@@ -44,6 +44,74 @@ pub enum RuntimeError {
     },
     #[error("the control loop stopped unexpectedly")]
     TickGone,
+    #[error("{path} holds a previous run ({found}); give another --out or --overwrite")]
+    PreviousRun { path: PathBuf, found: String },
+}
+
+/// The files a flight writes into its run directory.
+pub const RUN_FILES: [&str; 4] = ["log.csv", "flight.tlog", "summary.json", "xi.json"];
+
+/// How often the logger flushes `log.csv` and `flight.tlog` to the file
+/// system: a crash or SIGKILL loses at most this much of a flight's logs
+/// (plus the rows of the current 20 ms poll).
+pub const FLUSH_INTERVAL: Duration = Duration::from_secs(1);
+
+/// A flight's output directory. Nothing is created until the flight has
+/// something to write; a directory holding a previous run is refused
+/// unless `overwrite`, and then that run's files are removed only when the
+/// new flight writes its first file, so an aborted start destroys nothing.
+#[derive(Debug)]
+pub struct RunDir {
+    path: PathBuf,
+    overwrite: bool,
+    cleared: std::sync::Mutex<bool>,
+}
+
+impl RunDir {
+    pub fn new(path: &Path, overwrite: bool) -> Result<RunDir, RuntimeError> {
+        let found: Vec<&str> = RUN_FILES.iter().copied().filter(|f| path.join(f).exists()).collect();
+        if !found.is_empty() && !overwrite {
+            return Err(RuntimeError::PreviousRun {
+                path: path.to_path_buf(),
+                found: found.join(", "),
+            });
+        }
+        if path.exists() && !path.is_dir() {
+            return Err(RuntimeError::Io {
+                what: "use as a run directory",
+                path: path.to_path_buf(),
+                source: io::Error::new(io::ErrorKind::AlreadyExists, "not a directory"),
+            });
+        }
+        Ok(RunDir {
+            path: path.to_path_buf(),
+            overwrite,
+            cleared: std::sync::Mutex::new(false),
+        })
+    }
+
+    pub fn path(&self) -> &Path {
+        &self.path
+    }
+
+    /// The path of `name`, with the directory created (and, the first time,
+    /// a previous run's files removed when overwriting).
+    pub fn file(&self, name: &str) -> io::Result<PathBuf> {
+        let mut cleared = self.cleared.lock().unwrap_or_else(|p| p.into_inner());
+        if !*cleared {
+            std::fs::create_dir_all(&self.path)?;
+            if self.overwrite {
+                for f in RUN_FILES {
+                    match std::fs::remove_file(self.path.join(f)) {
+                        Err(e) if e.kind() != io::ErrorKind::NotFound => return Err(e),
+                        _ => {}
+                    }
+                }
+            }
+            *cleared = true;
+        }
+        Ok(self.path.join(name))
+    }
 }
 
 fn io_err<'a>(what: &'static str, path: &'a Path) -> impl FnOnce(io::Error) -> RuntimeError + 'a {
@@ -153,19 +221,43 @@ enum LogMsg {
     Close,
 }
 
-/// The logging thread: `log.csv` and the `.tlog`, flushed every second,
-/// on request and at the end.
+/// The logging thread: `log.csv` and the `.tlog`, each created with its
+/// first record, flushed every [`FLUSH_INTERVAL`], on request and at the end.
 struct Logger {
     tx: std::sync::mpsc::Sender<LogMsg>,
     thread: Option<std::thread::JoinHandle<io::Result<u64>>>,
 }
 
+/// A log file opened with its first record.
+struct Lazy<W> {
+    name: &'static str,
+    open: fn(&Path) -> io::Result<W>,
+    file: Option<W>,
+}
+
+impl<W> Lazy<W> {
+    fn get(&mut self, dir: &RunDir) -> io::Result<&mut W> {
+        if self.file.is_none() {
+            let path = dir.file(self.name)?;
+            self.file = Some((self.open)(&path).map_err(|e| io::Error::new(e.kind(), format!("create {}: {e}", path.display())))?);
+        }
+        Ok(self.file.as_mut().expect("just opened"))
+    }
+}
+
 impl Logger {
-    fn start(dir: &Path) -> Result<Logger, RuntimeError> {
-        let csv_path = dir.join("log.csv");
-        let tlog_path = dir.join("flight.tlog");
-        let mut csv = CsvLog::create(&csv_path).map_err(io_err("create", &csv_path))?;
-        let mut tlog = TlogWriter::create(&tlog_path).map_err(io_err("create", &tlog_path))?;
+    fn start(dir: Arc<RunDir>) -> Result<Logger, RuntimeError> {
+        let mut csv = Lazy {
+            name: "log.csv",
+            open: CsvLog::create,
+            file: None,
+        };
+        let mut tlog = Lazy {
+            name: "flight.tlog",
+            open: TlogWriter::create,
+            file: None,
+        };
+        let spawn_path = dir.path().to_path_buf();
         let (tx, rx) = std::sync::mpsc::channel::<LogMsg>();
         let thread = std::thread::Builder::new()
             .name("flight-log".into())
@@ -182,34 +274,35 @@ impl Logger {
                 // Polled, not blocking: a sender never has to wake this
                 // thread (a futex call per frame on the control path).
                 let mut last_flush = Instant::now();
+                let flush = |csv: &mut Lazy<CsvLog>, tlog: &mut Lazy<TlogWriter>| -> [io::Result<()>; 2] {
+                    [
+                        tlog.file.as_mut().map_or(Ok(()), |f| f.flush()),
+                        csv.file.as_mut().map_or(Ok(()), |f| f.flush()),
+                    ]
+                };
                 'run: loop {
                     std::thread::sleep(Duration::from_millis(20));
                     loop {
                         match rx.try_recv() {
-                            Ok(LogMsg::Frame(ts, bytes)) => keep(tlog.write(ts, &bytes)),
-                            Ok(LogMsg::Row(r)) => keep(csv.write(&r)),
-                            Ok(LogMsg::Flush) => {
-                                keep(tlog.flush());
-                                keep(csv.flush());
-                            }
+                            Ok(LogMsg::Frame(ts, bytes)) => keep(tlog.get(&dir).and_then(|f| f.write(ts, &bytes))),
+                            Ok(LogMsg::Row(r)) => keep(csv.get(&dir).and_then(|f| f.write(&r))),
+                            Ok(LogMsg::Flush) => flush(&mut csv, &mut tlog).into_iter().for_each(&mut keep),
                             Ok(LogMsg::Close) | Err(std::sync::mpsc::TryRecvError::Disconnected) => break 'run,
                             Err(std::sync::mpsc::TryRecvError::Empty) => break,
                         }
                     }
-                    if last_flush.elapsed() >= Duration::from_secs(1) {
+                    if last_flush.elapsed() >= FLUSH_INTERVAL {
                         last_flush = Instant::now();
-                        keep(tlog.flush());
-                        keep(csv.flush());
+                        flush(&mut csv, &mut tlog).into_iter().for_each(&mut keep);
                     }
                 }
-                keep(tlog.flush());
-                keep(csv.flush());
+                flush(&mut csv, &mut tlog).into_iter().for_each(&mut keep);
                 match first_error {
                     Some(e) => Err(e),
-                    None => Ok(tlog.frames()),
+                    None => Ok(tlog.file.as_ref().map_or(0, |f| f.frames())),
                 }
             })
-            .map_err(io_err("spawn the log thread for", dir))?;
+            .map_err(io_err("spawn the log thread for", &spawn_path))?;
         Ok(Logger { tx, thread: Some(thread) })
     }
 
@@ -311,6 +404,7 @@ pub struct Progress {
 
 struct TickResult {
     metrics: Metrics,
+    mission_rows: u64,
     latencies_us: Vec<f64>,
     setpoints: u64,
     failsafes: Vec<String>,
@@ -354,6 +448,10 @@ struct Tick {
     non_finite_reported: bool,
     send_error_reported: bool,
     stale_reactions_ms: Vec<f64>,
+    /// Foreign mode commands seen before the guard began.
+    foreign_seen: u64,
+    /// Mission steps logged.
+    mission_rows: u64,
 }
 
 impl Tick {
@@ -362,25 +460,45 @@ impl Tick {
         self.failsafes.push(what);
     }
 
+    /// Whether the autopilot is still ours to command; when a guarded phase
+    /// finds it is not (a HEARTBEAT or CURRENT_MODE with another mode, a
+    /// disarm, an accepted mode command from someone else), stop at once
+    /// and never take it back.
+    fn still_ours(&mut self, phase: &Phase) -> bool {
+        let status = self.status.borrow().clone();
+        if !phase.guarded() {
+            self.foreign_seen = status.foreign_mode_commands;
+            return true;
+        }
+        let foreign = status.foreign_mode_commands > self.foreign_seen;
+        if !foreign && self.vehicle.in_control_mode(&status) && status.armed {
+            return true;
+        }
+        self.stopped = true;
+        let why = if foreign {
+            format!(
+                "mode command from the pilot or ground station ({})",
+                status.foreign_mode_command.as_deref().unwrap_or("?")
+            )
+        } else if status.armed {
+            format!(
+                "mode switched to {} by the pilot or ground station",
+                self.vehicle.mode_name(&status)
+            )
+        } else {
+            "vehicle disarmed by the pilot or ground station".to_string()
+        };
+        self.failsafe(format!("control_lost: {why}"));
+        let _ = self.events.send(TickEvent::ControlLost(why));
+        false
+    }
+
     fn step(&mut self, now: Instant, telemetry: Option<Telemetry>) {
         let phase = self.phase.borrow().clone();
         if self.stopped || matches!(phase, Phase::Done) {
             return;
         }
-        let status = self.status.borrow().clone();
-        if phase.guarded() && !(self.vehicle.in_control_mode(&status) && status.armed) {
-            // Someone else took the vehicle: stop at once, never take it back.
-            self.stopped = true;
-            let why = if status.armed {
-                format!(
-                    "mode switched to {} by the pilot or ground station",
-                    self.vehicle.mode_name(&status)
-                )
-            } else {
-                "vehicle disarmed by the pilot or ground station".to_string()
-            };
-            self.failsafe(format!("control_lost: {why}"));
-            let _ = self.events.send(TickEvent::ControlLost(why));
+        if !self.still_ours(&phase) {
             return;
         }
         if let Phase::Silent { .. } = phase {
@@ -479,6 +597,7 @@ impl Tick {
         let xi = *self.controller.xi_hat();
         if t <= placed.duration_s {
             self.metrics.push(t, out.error_norm);
+            self.mission_rows += 1;
             let row = LogRow {
                 t,
                 pose: tel.state.pose,
@@ -558,6 +677,7 @@ impl Tick {
         let mut telemetry = self.vehicle.client.telemetry();
         let mut schedule = Schedule::new(self.cfg.rate_hz, Instant::now());
         let mut phase = self.phase.clone();
+        let mut status = self.status.clone();
         loop {
             if matches!(*phase.borrow_and_update(), Phase::Done) {
                 break;
@@ -586,9 +706,21 @@ impl Tick {
                         break;
                     }
                 }
+                // A mode change stops the setpoints now, not at the next tick.
+                r = status.changed() => {
+                    if r.is_err() {
+                        break;
+                    }
+                    status.borrow_and_update();
+                    let p = self.phase.borrow().clone();
+                    if !self.stopped && !matches!(p, Phase::Done) {
+                        self.still_ours(&p);
+                    }
+                }
             }
         }
         TickResult {
+            mission_rows: self.mission_rows,
             metrics: self.metrics,
             latencies_us: self.latencies_us,
             setpoints: self.setpoints,
@@ -641,17 +773,20 @@ pub struct Bridge {
     cfg: CompanionConfig,
     vehicle: Arc<Vehicle>,
     logger: Logger,
+    run_dir: Arc<RunDir>,
     out_dir: PathBuf,
     progress_tx: watch::Sender<Option<Progress>>,
     progress: watch::Receiver<Option<Progress>>,
 }
 
 impl Bridge {
-    /// Create the run directory's logs and open the link (nothing is sent
-    /// to the autopilot yet besides our HEARTBEAT).
-    pub async fn connect(cfg: CompanionConfig, out_dir: &Path) -> Result<Bridge, RuntimeError> {
-        std::fs::create_dir_all(out_dir).map_err(io_err("create", out_dir))?;
-        let logger = Logger::start(out_dir)?;
+    /// Open the link (nothing is sent to the autopilot yet besides our
+    /// HEARTBEAT); the run directory's files appear with their first
+    /// record. A directory holding a previous run is refused unless
+    /// `overwrite` (see [`RunDir`]).
+    pub async fn connect(cfg: CompanionConfig, out_dir: &Path, overwrite: bool) -> Result<Bridge, RuntimeError> {
+        let run_dir = Arc::new(RunDir::new(out_dir, overwrite)?);
+        let logger = Logger::start(run_dir.clone())?;
         let client = MavClient::connect(cfg.client.clone(), logger.tap()).await?;
         let vehicle = Arc::new(Vehicle::new(client, backend_for(cfg.autopilot)));
         let (progress_tx, progress) = watch::channel(None);
@@ -659,6 +794,7 @@ impl Bridge {
             cfg,
             vehicle,
             logger,
+            run_dir,
             out_dir: out_dir.to_path_buf(),
             progress_tx,
             progress,
@@ -715,6 +851,8 @@ impl Bridge {
             non_finite_reported: false,
             send_error_reported: false,
             stale_reactions_ms: Vec::new(),
+            foreign_seen: 0,
+            mission_rows: 0,
         };
         let tick = tokio::spawn(tick.run());
 
@@ -735,6 +873,7 @@ impl Bridge {
             }
         };
         let mut extra_failsafes = Vec::new();
+        let mut failure = None;
         let outcome = match ending {
             Ok(Ending::Completed) => Outcome::Completed,
             Ok(Ending::ControlLost(why)) => {
@@ -782,16 +921,17 @@ impl Bridge {
                         tracing::error!(error = %e2, "hold after a failed flight step");
                     }
                 }
-                let _ = phase_tx.send(Phase::Done);
-                let _ = tick.await;
-                let _ = self.logger.close(&self.out_dir);
-                return Err(e);
+                // What was flown is still written (summary, xi) before the error is returned.
+                extra_failsafes.push(format!("error: {e}"));
+                failure = Some(e);
+                Outcome::Aborted("flight step failed".into())
             }
         };
         let _ = phase_tx.send(Phase::Done);
         let result = tick.await.map_err(|_| RuntimeError::TickGone)?;
         let mut failsafes = result.failsafes;
         failsafes.extend(extra_failsafes);
+        let metrics_rows = result.mission_rows;
         let metrics = result.metrics.finish(1.0 / self.cfg.rate_hz);
         let xi_final: [f64; 8] = result.xi_hat.into();
         let mut summary = RunSummary::new(
@@ -809,15 +949,26 @@ impl Bridge {
         summary.states_received = self.vehicle.client.states_received();
         summary.failsafes = failsafes;
         summary.xi_true = opts.xi_true;
-        let summary_path = self.out_dir.join("summary.json");
-        Summary {
-            runs: vec![summary.clone()],
+        // Nothing to write when the autopilot was never heard: a start
+        // aborted while waiting leaves the directory as it was.
+        let heard = self.vehicle.client.status().borrow().heartbeats > 0 || summary.states_received > 0;
+        if heard {
+            let summary_path = self.run_dir.file("summary.json").map_err(io_err("create", &self.out_dir))?;
+            Summary {
+                runs: vec![summary.clone()],
+            }
+            .write(&summary_path)
+            .map_err(io_err("write", &summary_path))?;
         }
-        .write(&summary_path)
-        .map_err(io_err("write", &summary_path))?;
-        let xi_path = self.out_dir.join("xi.json");
-        write_xi(&xi_path, &xi_final).map_err(io_err("write", &xi_path))?;
+        // Only a flight that adapted has something to teach the next one.
+        if adapted(metrics_rows, &self.cfg.controller.xi_init, &xi_final) {
+            let xi_path = self.run_dir.file("xi.json").map_err(io_err("create", &self.out_dir))?;
+            write_xi(&xi_path, &xi_final).map_err(io_err("write", &xi_path))?;
+        }
         let tlog_frames = self.logger.close(&self.out_dir)?;
+        if let Some(e) = failure {
+            return Err(e);
+        }
         Ok(FlightReport {
             outcome,
             summary,
@@ -828,10 +979,26 @@ impl Bridge {
     }
 }
 
-/// `xi.json`: `{"xi": [8 floats]}`.
+/// Whether a flight adapted: it logged mission steps and xi_hat moved
+/// from where it started (every finite).
+pub fn adapted(mission_rows: u64, xi_init: &[f64; 8], xi_final: &[f64; 8]) -> bool {
+    mission_rows > 0 && xi_final.iter().all(|x| x.is_finite()) && xi_final != xi_init
+}
+
+/// `xi.json`: `{"xi": [8 floats]}`, written atomically (a temporary file
+/// in the same directory, synced, then renamed over the old one), so a
+/// crash leaves the old file or the new one, never half of either.
 pub fn write_xi(path: &Path, xi: &[f64; 8]) -> io::Result<()> {
+    use std::io::Write;
     let text = serde_json::json!({ "xi": xi }).to_string();
-    std::fs::write(path, text + "\n")
+    let tmp = path.with_extension("json.tmp");
+    {
+        let mut f = std::fs::File::create(&tmp)?;
+        f.write_all(text.as_bytes())?;
+        f.write_all(b"\n")?;
+        f.sync_all()?;
+    }
+    std::fs::rename(&tmp, path)
 }
 
 /// Read `xi.json` written by [`write_xi`].
@@ -956,7 +1123,13 @@ impl Sequencer<'_> {
         let say = self.say;
         let first = self
             .vehicle
-            .wait_ready(self.cfg.wait_timeout, self.cfg.local_position_hz, self.cfg.attitude_hz, say)
+            .wait_ready(
+                self.cfg.wait_timeout,
+                self.cfg.local_position_hz,
+                self.cfg.attitude_hz,
+                self.cfg.mode_hz,
+                say,
+            )
             .await?;
         let home = first.state.pose;
         let placed = Arc::new(PlacedMission::new(mission, &home));
@@ -986,7 +1159,7 @@ impl Sequencer<'_> {
         if !takeoff_by_autopilot {
             self.set_phase(Phase::Zero { guarded: false });
             say(&format!("streaming setpoints for {:.1} s", self.cfg.flight.preflight_stream_s));
-            tokio::time::sleep(Duration::from_secs_f64(self.cfg.flight.preflight_stream_s)).await;
+            tokio::time::sleep(self.cfg.preflight_stream).await;
         }
         let s = self.vehicle.set_mode(Mode::Control).await?;
         say(&format!("mode {}", self.vehicle.mode_name(&s)));
@@ -1084,9 +1257,7 @@ impl Sequencer<'_> {
         let landed = self
             .vehicle
             .client
-            .wait_status(Some(Duration::from_secs_f64(self.cfg.flight.landing_timeout_s)), "touchdown", |s| {
-                s.on_ground() || !s.armed
-            })
+            .wait_status(Some(self.cfg.landing_timeout), "touchdown", |s| s.on_ground() || !s.armed)
             .await?;
         (self.say)("landed");
         if landed.armed && self.cfg.flight.disarm_on_ground {

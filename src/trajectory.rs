@@ -312,6 +312,107 @@ impl Trajectory {
     }
 }
 
+/// Upper bounds of what a trajectory demands, in closed form (a sampled
+/// maximum would miss the peaks of a fast figure-eight).
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub struct PeakKinematics {
+    /// Horizontal speed (m/s).
+    pub speed_xy: f64,
+    /// Vertical speed (m/s).
+    pub speed_z: f64,
+    /// Acceleration magnitude (m/s^2).
+    pub accel: f64,
+    /// Yaw rate (rad/s).
+    pub yaw_rate: f64,
+    /// Distance of any position from the origin (m).
+    pub extent: f64,
+}
+
+impl PeakKinematics {
+    fn max(self, o: PeakKinematics) -> PeakKinematics {
+        PeakKinematics {
+            speed_xy: self.speed_xy.max(o.speed_xy),
+            speed_z: self.speed_z.max(o.speed_z),
+            accel: self.accel.max(o.accel),
+            yaw_rate: self.yaw_rate.max(o.yaw_rate),
+            extent: self.extent.max(o.extent),
+        }
+    }
+
+    /// Minimum-jerk rest-to-rest from `a` to `b` in `t` s: peak speed
+    /// 1.875 d / t, peak acceleration 10 / sqrt(3) d / t^2.
+    fn min_jerk(a: &[f64; 4], b: &[f64; 4], t: f64) -> PeakKinematics {
+        let dxy = (b[0] - a[0]).hypot(b[1] - a[1]);
+        let dz = (b[2] - a[2]).abs();
+        let d = dxy.hypot(dz);
+        let dpsi = wrap_pi(b[3] - a[3]).abs();
+        let norm3 = |p: &[f64; 4]| (p[0] * p[0] + p[1] * p[1] + p[2] * p[2]).sqrt();
+        PeakKinematics {
+            speed_xy: 1.875 * dxy / t,
+            speed_z: 1.875 * dz / t,
+            accel: 10.0 / 3f64.sqrt() * d / (t * t),
+            yaw_rate: 1.875 * dpsi / t,
+            extent: norm3(a).max(norm3(b)),
+        }
+    }
+}
+
+impl Trajectory {
+    /// Upper bounds of speed, acceleration, yaw rate and extent (NaN or Inf
+    /// when the description is itself unbounded: callers refuse those).
+    pub fn peak_kinematics(&self) -> PeakKinematics {
+        let norm = |c: &[f64]| c.iter().map(|x| x * x).sum::<f64>().sqrt();
+        match self {
+            Trajectory::Figure8 {
+                rho,
+                omega,
+                center,
+                y_scale,
+                z_amp,
+                yaw_amp,
+            } => {
+                let (w, ry) = (omega.abs(), (y_scale * rho).abs());
+                PeakKinematics {
+                    speed_xy: (rho * w).hypot(ry * w / 2.0),
+                    speed_z: (z_amp * w).abs(),
+                    accel: norm(&[rho * w * w, ry * w * w / 4.0, z_amp * w * w]),
+                    yaw_rate: (yaw_amp * w).abs(),
+                    extent: norm(center) + norm(&[*rho, ry, *z_amp]),
+                }
+            }
+            Trajectory::Circle {
+                center,
+                radius,
+                omega,
+                face_tangent,
+                ..
+            } => PeakKinematics {
+                speed_xy: (radius * omega).abs(),
+                speed_z: 0.0,
+                accel: (radius * omega * omega).abs(),
+                yaw_rate: if *face_tangent { omega.abs() } else { 0.0 },
+                extent: norm(center) + radius.abs(),
+            },
+            Trajectory::Hover { pose } => PeakKinematics {
+                extent: norm(&pose[..3]),
+                ..Default::default()
+            },
+            Trajectory::Segment { from, to, duration_s } => PeakKinematics::min_jerk(from, to, *duration_s),
+            Trajectory::Waypoints { points, leg_s, .. } => {
+                let first = points.first().map(|p| PeakKinematics::min_jerk(p, p, *leg_s)).unwrap_or_default();
+                points
+                    .windows(2)
+                    .map(|w| PeakKinematics::min_jerk(&w[0], &w[1], *leg_s))
+                    .fold(first, PeakKinematics::max)
+            }
+            Trajectory::Sequence { pieces } => pieces
+                .iter()
+                .map(|p| p.trajectory.peak_kinematics())
+                .fold(PeakKinematics::default(), PeakKinematics::max),
+        }
+    }
+}
+
 fn unreachable_hold() -> Reference {
     // Sequences are validated non-empty; an empty one holds the origin.
     Reference::hold(Vec4::zeros())
@@ -338,6 +439,49 @@ fn min_jerk(from: &[f64; 4], to: &[f64; 4], duration: f64, t: f64) -> Reference 
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// The closed-form bounds hold what sampling finds, and are close to it.
+    #[test]
+    fn peak_kinematics_bound_the_sampled_motion() {
+        let cases = [
+            Trajectory::paper_figure8(1.0),
+            Trajectory::paper_figure8(0.3),
+            Trajectory::Circle {
+                center: [1.0, 2.0, 1.5],
+                radius: 2.0,
+                omega: -0.7,
+                yaw: 0.0,
+                face_tangent: true,
+            },
+            Trajectory::Segment {
+                from: [0.0, 0.0, 0.0, 0.0],
+                to: [3.0, -4.0, 2.0, 1.0],
+                duration_s: 5.0,
+            },
+        ];
+        for tr in cases {
+            let p = tr.peak_kinematics();
+            let (mut vxy, mut vz, mut acc, mut yr, mut ext) = (0f64, 0f64, 0f64, 0f64, 0f64);
+            for k in 0..20_000 {
+                let r = tr.sample(k as f64 * 0.001);
+                vxy = vxy.max(r.vel[0].hypot(r.vel[1]));
+                vz = vz.max(r.vel[2].abs());
+                acc = acc.max((r.acc[0].powi(2) + r.acc[1].powi(2) + r.acc[2].powi(2)).sqrt());
+                yr = yr.max(r.vel[3].abs());
+                ext = ext.max((r.pose[0].powi(2) + r.pose[1].powi(2) + r.pose[2].powi(2)).sqrt());
+            }
+            for (what, bound, seen) in [
+                ("speed_xy", p.speed_xy, vxy),
+                ("speed_z", p.speed_z, vz),
+                ("accel", p.accel, acc),
+                ("yaw_rate", p.yaw_rate, yr),
+                ("extent", p.extent, ext),
+            ] {
+                assert!(seen <= bound * (1.0 + 1e-9) + 1e-9, "{tr:?} {what}: {seen} > {bound}");
+                assert!(bound <= 1.6 * seen + 1e-9, "{tr:?} {what}: bound {bound} far above {seen}");
+            }
+        }
+    }
 
     /// Central differences of the pose and velocity match the analytic derivatives.
     fn check_derivatives(tr: &Trajectory, t_end: f64) {

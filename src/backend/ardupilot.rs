@@ -59,6 +59,11 @@ impl Backend for ArduPilot {
     fn takeoff_params(&self, height_m: f64) -> Option<[f32; 7]> {
         Some([0.0, 0.0, 0.0, f32::NAN, 0.0, 0.0, height_m as f32])
     }
+
+    /// HEARTBEAT: ArduPilot takes an interval for it like any message.
+    fn mode_message_id(&self) -> u32 {
+        0
+    }
 }
 
 #[cfg(test)]

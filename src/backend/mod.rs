@@ -16,7 +16,7 @@ pub mod px4;
 use crate::codec::mavlink::{encode, Frame};
 use crate::companion_config::{AutopilotKind, SetpointFrame};
 use crate::frames::{body_velocity_from_ned, pose_from_ned};
-use crate::link::{FrameHandler, Link, LinkError, LinkTx, Sent};
+use crate::link::{FrameHandler, Handled, Link, LinkError, LinkTx, Sent};
 use crate::model::VehicleState;
 use ::mavlink::dialects::common::*;
 use ::mavlink::{MavHeader, MavlinkVersion};
@@ -52,6 +52,12 @@ pub struct AutopilotStatus {
     pub base_mode: u8,
     pub armed: bool,
     pub landed: Option<MavLandedState>,
+    /// Mode commands (DO_SET_MODE, LAND, RTL, ...) the autopilot ACCEPTED
+    /// from someone else, as far as their ACKs reach this link: each one
+    /// means the mode has probably left ours before a HEARTBEAT says so.
+    pub foreign_mode_commands: u64,
+    /// What the last of them was, for the failsafe's message.
+    pub foreign_mode_command: Option<String>,
 }
 
 impl AutopilotStatus {
@@ -95,6 +101,9 @@ pub trait Backend: Send + Sync + 'static {
     /// `Some(params)` when the autopilot takes off by command (ArduPilot's
     /// NAV_TAKEOFF to `height_m`); `None` when the setpoints climb (PX4).
     fn takeoff_params(&self, height_m: f64) -> Option<[f32; 7]>;
+    /// The message carrying the flight mode whose rate this autopilot lets
+    /// a client raise (SET_MESSAGE_INTERVAL).
+    fn mode_message_id(&self) -> u32;
 }
 
 /// Build the backend for `kind`.
@@ -130,12 +139,15 @@ struct Receiver {
 }
 
 impl Receiver {
-    /// Handle one frame; true when it published a new state (urgent).
-    fn on_frame(&mut self, f: Frame, at: Instant) -> bool {
+    /// Handle one frame: urgent when it published a new state or a mode;
+    /// from the peer when the autopilot sent it.
+    fn on_frame(&mut self, f: Frame, at: Instant) -> Handled {
         let urgent = self.dispatch(&f, at);
+        let target = self.shared.target_system.load(Ordering::Acquire);
+        let from_peer = target != 0 && f.header.system_id as u8 == target && f.header.component_id == self.cfg.component_id;
         // Logged after the state is published: the tick need not wait for it.
         (self.tap)(&f.raw);
-        urgent
+        Handled { urgent, from_peer }
     }
 
     fn dispatch(&mut self, f: &Frame, at: Instant) -> bool {
@@ -155,13 +167,28 @@ impl Receiver {
         }
         match &f.message {
             MavMessage::HEARTBEAT(hb) => {
+                let mut changed = false;
                 self.status.send_modify(|s| {
+                    let armed = hb.base_mode.contains(MavModeFlag::MAV_MODE_FLAG_SAFETY_ARMED);
+                    changed = s.custom_mode != hb.custom_mode || s.armed != armed;
                     s.last_heartbeat = Some(at);
                     s.heartbeats += 1;
                     s.system_id = sys;
                     s.custom_mode = hb.custom_mode;
                     s.base_mode = hb.base_mode.bits();
-                    s.armed = hb.base_mode.contains(MavModeFlag::MAV_MODE_FLAG_SAFETY_ARMED);
+                    s.armed = armed;
+                });
+                // A mode change wakes the tick before anything else is read.
+                return changed;
+            }
+            MavMessage::CURRENT_MODE(m) => {
+                // Only once a HEARTBEAT has been seen (the status is whole then).
+                return self.status.send_if_modified(|s| {
+                    let changed = s.last_heartbeat.is_some() && s.custom_mode != m.custom_mode;
+                    if changed {
+                        s.custom_mode = m.custom_mode;
+                    }
+                    changed
                 });
             }
             MavMessage::EXTENDED_SYS_STATE(e) => {
@@ -192,8 +219,21 @@ impl Receiver {
                 return true;
             }
             MavMessage::COMMAND_ACK(ack) => {
-                // ACKs addressed to someone else (a ground station's command) are not ours.
+                // ACKs addressed to someone else (a ground station's command)
+                // are not ours; an accepted mode command among them means
+                // the pilot has taken over.
                 if ack.target_component != 0 && ack.target_component != self.cfg.own_component_id {
+                    if ack.result == MavResult::MAV_RESULT_ACCEPTED && changes_mode(ack.command) {
+                        let what = format!(
+                            "{:?} accepted for system {} component {}",
+                            ack.command, ack.target_system, ack.target_component
+                        );
+                        self.status.send_modify(|s| {
+                            s.foreign_mode_commands += 1;
+                            s.foreign_mode_command = Some(what);
+                        });
+                        return true;
+                    }
                     return false;
                 }
                 let waiters = self.shared.acks.lock().unwrap_or_else(|p| p.into_inner());
@@ -210,6 +250,23 @@ impl Receiver {
         }
         false
     }
+}
+
+/// Commands after whose acceptance the autopilot is no longer in the mode
+/// our setpoints fly (or no longer flying at all).
+fn changes_mode(command: MavCmd) -> bool {
+    matches!(
+        command,
+        MavCmd::MAV_CMD_DO_SET_MODE
+            | MavCmd::MAV_CMD_NAV_LAND
+            | MavCmd::MAV_CMD_NAV_RETURN_TO_LAUNCH
+            | MavCmd::MAV_CMD_NAV_LOITER_UNLIM
+            | MavCmd::MAV_CMD_NAV_TAKEOFF
+            | MavCmd::MAV_CMD_DO_REPOSITION
+            | MavCmd::MAV_CMD_MISSION_START
+            | MavCmd::MAV_CMD_COMPONENT_ARM_DISARM
+            | MavCmd::MAV_CMD_DO_FLIGHTTERMINATION
+    )
 }
 
 /// Removes a command's ACK waiter however the wait ends.
@@ -498,6 +555,7 @@ impl Vehicle {
         timeout: Option<Duration>,
         local_position_hz: f64,
         attitude_hz: f64,
+        mode_hz: f64,
         say: StatusLine<'_>,
     ) -> Result<Telemetry, BackendError> {
         let start = Instant::now();
@@ -542,10 +600,14 @@ impl Vehicle {
                 Err(e) => return Err(e),
             }
         }
+        let mode_id = self.backend.mode_message_id();
+        let mode_name = if mode_id == 0 { "HEARTBEAT" } else { "CURRENT_MODE" };
         let request = || async {
             for (id, hz, name) in [
                 (ATTITUDE_ID, attitude_hz, "ATTITUDE"),
                 (LOCAL_POSITION_NED_ID, local_position_hz, "LOCAL_POSITION_NED"),
+                // A pilot's mode switch is then seen within about one tick.
+                (mode_id, mode_hz, mode_name),
             ] {
                 if let Err(e) = self.client.set_message_interval(id, hz).await {
                     // Not fatal: the default streams may do; the wait below tells.

@@ -82,6 +82,13 @@ impl Backend for Px4 {
         // use MIS_TAKEOFF_ALT and leave OFFBOARD.
         None
     }
+
+    /// CURRENT_MODE: PX4 refuses a HEARTBEAT interval
+    /// (`MavlinkReceiver::set_message_interval`) but streams CURRENT_MODE
+    /// (1.15 and later) at the rate asked, on each vehicle_status update.
+    fn mode_message_id(&self) -> u32 {
+        436
+    }
 }
 
 #[cfg(test)]

@@ -46,6 +46,9 @@ pub struct DemoArgs {
     /// Print summary.json to stdout instead of the table.
     #[arg(long)]
     pub json: bool,
+    /// Replace the previous run in `--out` (refused otherwise).
+    #[arg(long)]
+    pub overwrite: bool,
 }
 
 /// RMS of `e` over rows with `t >= from`.
@@ -83,7 +86,14 @@ pub fn run(args: DemoArgs) -> anyhow::Result<()> {
         .with_controller(profile.controller.clone())
         .map_err(|e| anyhow::anyhow!("{}: {} = {}: {}", args.profile.display(), e.key, e.value, e.reason))?;
     let mission = Mission::figure8(args.omega, args.duration);
-    let (cfg, mission) = apply_overrides(cfg, mission, Some(&args.case), None, Some(args.omega), args.xi_init.as_deref())?;
+    let (cfg, mission) = apply_overrides(
+        cfg,
+        mission,
+        Some(&args.case),
+        Some(args.duration),
+        Some(args.omega),
+        args.xi_init.as_deref(),
+    )?;
     let case = cfg.case;
     let out = args
         .out
@@ -97,7 +107,7 @@ pub fn run(args: DemoArgs) -> anyhow::Result<()> {
     let say = status_printer();
     let terminal = std::io::stdout().is_terminal();
     let (report, link_addr): (FlightReport, String) = rt.block_on(async {
-        let bridge = Bridge::connect(cfg, &out).await?;
+        let bridge = Bridge::connect(cfg, &out, args.overwrite).await?;
         let addr = bridge.local_addr().context("the bridge's UDP socket has no local address")?;
         let handle = sitl::spawn(SitlOptions::new(flavour, profile.clone(), addr)).await?;
         say(&format!(

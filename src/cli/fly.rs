@@ -39,6 +39,10 @@ pub struct FlyArgs {
     /// Print summary.json to stdout.
     #[arg(long)]
     pub json: bool,
+    /// Replace the previous run in `--out` (refused otherwise); its files
+    /// go only when this flight writes its first one.
+    #[arg(long)]
+    pub overwrite: bool,
 }
 
 /// A shipped config or mission when `path` does not exist but names one.
@@ -118,6 +122,11 @@ pub fn apply_overrides(
         mission.duration_s = d;
     }
     if let Some(w) = omega {
+        if !(w.is_finite() && w > 0.0 && w <= crate::config::MAX_OMEGA_RADPS) {
+            bail!("--omega {w}: must be in (0, {}] rad/s", crate::config::MAX_OMEGA_RADPS);
+        }
+    }
+    if let Some(w) = omega {
         mission = mission
             .with_omega(w)
             .map_err(|e| anyhow::anyhow!("{} = {}: {}", e.key, e.value, e.reason))?;
@@ -182,7 +191,7 @@ pub fn run(args: FlyArgs) -> anyhow::Result<()> {
         .context("cannot start the tokio runtime")?;
     let say = status_printer();
     let report = rt.block_on(async {
-        let bridge = Bridge::connect(cfg, &out).await?;
+        let bridge = Bridge::connect(cfg, &out, args.overwrite).await?;
         if let Some(a) = bridge.local_addr() {
             say(&format!("link bound on {a}"));
         }

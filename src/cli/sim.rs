@@ -69,25 +69,34 @@ pub fn default_run_dir(kind: &str) -> PathBuf {
     PathBuf::from("runs").join(format!("{kind}-{secs}"))
 }
 
-pub fn run(a: SimArgs) -> Result<()> {
-    let profile = load_profile(&a.scenario)?;
+/// The runs `a` asks for on `profile`, every option checked first.
+pub fn plan(a: &SimArgs, profile: &Profile) -> Result<Vec<RunSpec>> {
     let cases = parse_cases(&a.case)?;
     let omegas = if a.omega.is_empty() {
         profile.sim.omegas.clone()
     } else {
         a.omega.clone()
     };
-    if let Some(bad) = omegas.iter().find(|w| !(w.is_finite() && **w > 0.0)) {
-        bail!("--omega {bad}: must be finite and > 0 rad/s");
+    let max_w = crate::config::MAX_OMEGA_RADPS;
+    if let Some(bad) = omegas.iter().find(|w| !(w.is_finite() && **w > 0.0 && **w <= max_w)) {
+        bail!("--omega {bad}: must be in (0, {max_w}] rad/s");
     }
     let duration_s = a.duration.unwrap_or(profile.sim.duration_s);
-    if !(duration_s.is_finite() && duration_s > 0.0 && duration_s <= 86_400.0) {
+    if !(duration_s.is_finite() && duration_s > 0.0 && duration_s <= crate::config::limits::MAX_DURATION_S) {
         bail!("--duration {duration_s}: must be in (0, 86400] s");
     }
-    let specs: Vec<RunSpec> = cases
+    if a.threads > 1024 {
+        bail!("--threads {}: at most 1024 (0 = all cores)", a.threads);
+    }
+    Ok(cases
         .iter()
         .flat_map(|&case| omegas.iter().map(move |&omega| RunSpec { case, omega, duration_s }))
-        .collect();
+        .collect())
+}
+
+pub fn run(a: SimArgs) -> Result<()> {
+    let profile = load_profile(&a.scenario)?;
+    let specs = plan(&a, &profile)?;
     let out = a.out.clone().unwrap_or_else(|| default_run_dir("sim"));
     std::fs::create_dir_all(&out).with_context(|| format!("create {}", out.display()))?;
 

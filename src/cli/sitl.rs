@@ -67,10 +67,31 @@ fn endpoint(url: &str, bind: Option<SocketAddr>, default_bind: SocketAddr) -> an
     }
 }
 
-pub fn run(args: SitlArgs) -> anyhow::Result<()> {
-    if args.instance > 100 {
-        bail!("--instance {}: at most 100", args.instance);
+impl SitlArgs {
+    /// Check every number before anything starts: `--duration` as a
+    /// `Duration` (None = until interrupted), `--physics-hz`, `--instance`.
+    pub fn check(&self) -> anyhow::Result<Option<std::time::Duration>> {
+        if self.instance > 100 {
+            bail!("--instance {}: at most 100", self.instance);
+        }
+        if !(self.physics_hz.is_finite() && (50.0..=2000.0).contains(&self.physics_hz)) {
+            bail!("--physics-hz {}: must be in [50, 2000] Hz", self.physics_hz);
+        }
+        if self.sysid == Some(0) {
+            bail!("--sysid 0: must be in 1..255 (0 is the broadcast id)");
+        }
+        match self.duration {
+            None => Ok(None),
+            Some(d) if d > 0.0 => crate::config::duration_in("--duration", d, 0.0, crate::config::limits::MAX_DURATION_S)
+                .map(Some)
+                .map_err(|e| anyhow::anyhow!("{} {}: {}", e.key, e.value, e.reason)),
+            Some(d) => bail!("--duration {d}: must be in (0, 86400] s (leave it out to run until interrupted)"),
+        }
     }
+}
+
+pub fn run(args: SitlArgs) -> anyhow::Result<()> {
+    let run_for = args.check()?;
     let (api_port, api_target_port, gcs_port, gcs_target_port) = px4_ports(args.instance);
     let any = |port: u16| SocketAddr::from(([0, 0, 0, 0], port));
     let api_url = args.api.clone().unwrap_or_else(|| format!("udpout:127.0.0.1:{api_target_port}"));
@@ -120,14 +141,14 @@ pub fn run(args: SitlArgs) -> anyhow::Result<()> {
             flavour,
             handle.api_local_addr()
         );
-        match args.duration {
-            Some(d) if d.is_finite() && d > 0.0 => {
+        match run_for {
+            Some(d) => {
                 tokio::select! {
-                    _ = tokio::time::sleep(std::time::Duration::from_secs_f64(d)) => {}
+                    _ = tokio::time::sleep(d) => {}
                     r = tokio::signal::ctrl_c() => r.context("waiting for Ctrl-C")?,
                 }
             }
-            _ => tokio::signal::ctrl_c().await.context("waiting for Ctrl-C")?,
+            None => tokio::signal::ctrl_c().await.context("waiting for Ctrl-C")?,
         }
         let stats = handle.stats();
         handle.shutdown().await;

@@ -87,7 +87,12 @@ fn host_port(url: &str, rest: &str, listen: bool) -> Result<SocketAddr, LinkErro
     let (host, port) = rest.rsplit_once(':').ok_or_else(|| url_err(url, "expected HOST:PORT"))?;
     let port: u16 = port
         .parse()
-        .map_err(|_| url_err(url, format!("port {port:?} is not a number in 0..65535")))?;
+        .map_err(|_| url_err(url, format!("port {port:?} is not a number in 1..65535")))?;
+    // Listening on port 0 lets the OS choose (tests, the demo); sending or
+    // connecting to port 0 fails on every attempt.
+    if port == 0 && !listen {
+        return Err(url_err(url, "port 0 cannot be sent or connected to: give 1..65535"));
+    }
     let host = host.trim_start_matches('[').trim_end_matches(']');
     let host = match host {
         "" if listen => "0.0.0.0",
@@ -122,13 +127,28 @@ impl LinkUrl {
                         let baud: u32 = b.parse().map_err(|_| url_err(url, format!("baud {b:?} is too large")))?;
                         (p, baud)
                     }
+                    // A word after the last colon is a baud rate mistyped
+                    // ("fast", "57k6"); device names with colons (by-path
+                    // links) have '/', '-' or '.' after theirs.
+                    Some((_, b)) if !b.is_empty() && !b.contains(['/', '-', '.']) => {
+                        return Err(url_err(
+                            url,
+                            format!("baud {b:?} is not a number: use one of {:?}", crate::config::limits::BAUD_RATES),
+                        ))
+                    }
                     _ => (rest, DEFAULT_BAUD),
                 };
                 if path.is_empty() {
                     return Err(url_err(url, "expected serial:DEVICE[:BAUD]"));
                 }
-                if baud == 0 {
-                    return Err(url_err(url, "baud must be > 0"));
+                if !crate::config::limits::BAUD_RATES.contains(&baud) {
+                    return Err(url_err(
+                        url,
+                        format!(
+                            "baud {baud} is not a standard rate: use one of {:?}",
+                            crate::config::limits::BAUD_RATES
+                        ),
+                    ));
                 }
                 Ok(LinkUrl::Serial {
                     path: path.to_string(),
@@ -155,6 +175,9 @@ pub struct LinkStats {
     pub tx_errors: AtomicU64,
     /// Times a stream link was (re)established.
     pub connects: AtomicU64,
+    /// `udpin` datagrams not from the autopilot (garbage, or another
+    /// system or component): counted and ignored, never a reply target.
+    pub rx_foreign: AtomicU64,
 }
 
 /// A snapshot of [`LinkStats`].
@@ -167,6 +190,7 @@ pub struct LinkCounters {
     pub tx_dropped: u64,
     pub tx_errors: u64,
     pub connects: u64,
+    pub rx_foreign: u64,
 }
 
 impl LinkStats {
@@ -180,6 +204,7 @@ impl LinkStats {
             tx_dropped: g(&self.tx_dropped),
             tx_errors: g(&self.tx_errors),
             connects: g(&self.connects),
+            rx_foreign: g(&self.rx_foreign),
         }
     }
 }
@@ -194,10 +219,19 @@ pub enum Sent {
     Dropped,
 }
 
+/// What the handler made of a frame.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+pub struct Handled {
+    /// The receive task yields before reading more, so that whoever the
+    /// frame woke (the control tick) runs first.
+    pub urgent: bool,
+    /// The frame came from the peer the link follows (the autopilot):
+    /// only such a frame makes its sender the `udpin` reply address.
+    pub from_peer: bool,
+}
+
 /// Called with every checked frame and the instant its bytes were read.
-/// Returns whether the frame is urgent: the receive task then yields before
-/// reading more, so that whoever it woke (the control tick) runs first.
-pub type FrameHandler = Box<dyn FnMut(Frame, Instant) -> bool + Send + 'static>;
+pub type FrameHandler = Box<dyn FnMut(Frame, Instant) -> Handled + Send + 'static>;
 
 #[derive(Debug)]
 enum TxPath {
@@ -412,21 +446,29 @@ async fn udp_receive(
             Ok((n, from)) => {
                 let at = Instant::now();
                 stats.rx_bytes.fetch_add(n as u64, Ordering::Relaxed);
+                decode_datagram(&mut decoder, &buf[..n], &mut frames);
+                let mut urgent = false;
+                let mut from_peer = false;
+                for f in frames.drain(..) {
+                    stats.rx_frames.fetch_add(1, Ordering::Relaxed);
+                    let h = handler(f, at);
+                    urgent |= h.urgent;
+                    from_peer |= h.from_peer;
+                }
                 if listen {
-                    // udpin semantics: reply to the last sender.
+                    // udpin: reply to the autopilot, wherever it sends from;
+                    // never to whoever else writes to the port.
                     let known = *peer.read().unwrap_or_else(|p| p.into_inner());
-                    if known != Some(from) {
+                    if from_peer && known != Some(from) {
                         if known.is_some() {
                             tracing::info!(%from, "UDP peer changed");
                         }
                         *peer.write().unwrap_or_else(|p| p.into_inner()) = Some(from);
+                    } else if !from_peer && known != Some(from) {
+                        if stats.rx_foreign.fetch_add(1, Ordering::Relaxed) == 0 {
+                            tracing::warn!(%from, "datagram not from the autopilot ignored (reported once; counted as rx_foreign)");
+                        }
                     }
-                }
-                decode_datagram(&mut decoder, &buf[..n], &mut frames);
-                let mut urgent = false;
-                for f in frames.drain(..) {
-                    stats.rx_frames.fetch_add(1, Ordering::Relaxed);
-                    urgent |= handler(f, at);
                 }
                 if urgent {
                     tokio::task::yield_now().await;
@@ -492,7 +534,7 @@ async fn stream_session(
                 let mut urgent = false;
                 while let Some(f) = decoder.next_frame() {
                     stats.rx_frames.fetch_add(1, Ordering::Relaxed);
-                    urgent |= handler(f, at);
+                    urgent |= handler(f, at).urgent;
                 }
                 if urgent {
                     tokio::task::yield_now().await;
@@ -708,6 +750,15 @@ mod tests {
                 baud: DEFAULT_BAUD
             }
         );
+        // A by-path device name keeps its colons; listening on port 0 lets the OS choose.
+        assert_eq!(
+            parse("serial:/dev/serial/by-path/pci-0000:00:14.0-usb-0:2:1.0-port0"),
+            LinkUrl::Serial {
+                path: "/dev/serial/by-path/pci-0000:00:14.0-usb-0:2:1.0-port0".into(),
+                baud: DEFAULT_BAUD
+            }
+        );
+        assert_eq!(parse("udpin:127.0.0.1:0"), LinkUrl::UdpIn("127.0.0.1:0".parse().unwrap()));
         // Display gives back a parseable URL.
         for s in ["udpin:127.0.0.1:14540", "tcpout:127.0.0.1:5760", "serial:/dev/ttyACM0:921600"] {
             assert_eq!(parse(&parse(s).to_string()), parse(s));
@@ -724,6 +775,10 @@ mod tests {
             ("14540", "SCHEME"),
             ("serial:", "DEVICE"),
             ("serial:/dev/x:0", "baud"),
+            ("serial:/dev/ttyS0:fast", "baud \"fast\" is not a number"),
+            ("serial:/dev/ttyS0:12345", "not a standard rate"),
+            ("udpout:127.0.0.1:0", "port 0"),
+            ("tcpout:127.0.0.1:0", "port 0"),
         ] {
             let e = LinkUrl::parse(s).unwrap_err().to_string();
             assert!(e.contains(why), "{s}: {e}");
@@ -748,7 +803,10 @@ mod tests {
         (
             Box::new(move |f, _| {
                 let _ = tx.send(f);
-                false
+                Handled {
+                    urgent: false,
+                    from_peer: true,
+                }
             }),
             rx,
         )
@@ -774,6 +832,59 @@ mod tests {
         let (n, from) = peer.recv_from(&mut buf).unwrap();
         assert_eq!(from, addr);
         assert_eq!(&buf[..n], &heartbeat_bytes()[..]);
+    }
+
+    /// Only a frame the handler calls the peer's makes its sender the reply
+    /// address: garbage and other systems' frames are counted and ignored.
+    #[tokio::test]
+    async fn udpin_follows_only_the_peer_the_handler_names() {
+        let handler: FrameHandler = Box::new(|f, _| Handled {
+            urgent: false,
+            from_peer: f.header.system_id == 1 && f.header.component_id == 1,
+        });
+        let link = Link::open(&parse("udpin:127.0.0.1:0"), handler).await.unwrap();
+        let addr = link.local_addr().unwrap();
+        let stranger = std::net::UdpSocket::bind("127.0.0.1:0").unwrap();
+        stranger.set_read_timeout(Some(Duration::from_millis(300))).unwrap();
+        let other_system = {
+            use ::mavlink::dialects::common::*;
+            crate::codec::mavlink::encode(
+                ::mavlink::MavlinkVersion::V2,
+                ::mavlink::MavHeader {
+                    sequence: 0,
+                    system_id: 42,
+                    component_id: 1,
+                },
+                &MavMessage::HEARTBEAT(HEARTBEAT_DATA::default()),
+            )
+        };
+        stranger.send_to(b"not mavlink at all", addr).unwrap();
+        stranger.send_to(&other_system, addr).unwrap();
+        let t0 = Instant::now();
+        while link.stats().rx_foreign < 2 {
+            assert!(t0.elapsed() < Duration::from_secs(2), "{:?}", link.stats());
+            tokio::time::sleep(Duration::from_millis(5)).await;
+        }
+        assert_eq!(link.tx().send(&heartbeat_bytes()).unwrap(), Sent::Dropped, "adopted a stranger");
+        let autopilot = std::net::UdpSocket::bind("127.0.0.1:0").unwrap();
+        autopilot.set_read_timeout(Some(Duration::from_secs(2))).unwrap();
+        autopilot.send_to(&heartbeat_bytes(), addr).unwrap();
+        while link.tx().send(&heartbeat_bytes()).unwrap() != Sent::Written {
+            assert!(t0.elapsed() < Duration::from_secs(2));
+            tokio::time::sleep(Duration::from_millis(5)).await;
+        }
+        let mut buf = [0u8; 512];
+        assert!(autopilot.recv_from(&mut buf).is_ok(), "the autopilot got nothing");
+        // The stranger speaking again does not take the link back.
+        stranger.send_to(&other_system, addr).unwrap();
+        stranger.send_to(b"garbage", addr).unwrap();
+        while link.stats().rx_foreign < 4 {
+            assert!(t0.elapsed() < Duration::from_secs(2));
+            tokio::time::sleep(Duration::from_millis(5)).await;
+        }
+        link.tx().send(&heartbeat_bytes()).unwrap();
+        assert!(autopilot.recv_from(&mut buf).is_ok());
+        assert!(stranger.recv_from(&mut buf).is_err(), "the stranger was answered");
     }
 
     async fn next_frame(rx: &std::sync::mpsc::Receiver<Frame>) -> Frame {

@@ -5,7 +5,8 @@
 //! Pure and seeded: time is passed in, randomness comes from a ChaCha
 //! generator per direction, so the same file and seed drop the same packets.
 
-use crate::config::{ensure, ensure_finite, ensure_non_negative, ensure_positive, ConfigError};
+use crate::config::limits::MAX_DURATION_S;
+use crate::config::{ensure, ensure_in, validate_param_step, validate_wind, ConfigError};
 use crate::plant::{ParamStep, WindConfig};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
@@ -139,28 +140,19 @@ impl FaultConfig {
         self.uplink.validate("uplink")?;
         self.downlink.validate("downlink")?;
         for (i, b) in self.blackout.iter().enumerate() {
+            ensure_in(&format!("blackout[{i}].start_s"), b.start_s, 0.0, MAX_DURATION_S, " s")?;
             ensure(
-                b.start_s.is_finite() && b.start_s >= 0.0,
-                &format!("blackout[{i}].start_s"),
-                b.start_s,
-                "must be >= 0 s",
-            )?;
-            ensure(
-                b.duration_s.is_finite() && b.duration_s > 0.0,
+                b.duration_s.is_finite() && b.duration_s > 0.0 && b.duration_s <= MAX_DURATION_S,
                 &format!("blackout[{i}].duration_s"),
                 b.duration_s,
-                "must be > 0 s",
+                "must be in (0, 86400] s",
             )?;
         }
         if let Some(w) = &self.plant.wind {
-            ensure_finite("plant.wind.mean_mps", &w.mean_mps)?;
-            ensure_non_negative("plant.wind.gust_std_mps", &[w.gust_std_mps])?;
-            ensure_positive("plant.wind.gust_tau_s", &[w.gust_tau_s])?;
+            validate_wind("plant.wind", w)?;
         }
         if let Some(s) = &self.plant.param_step {
-            ensure(s.t_s.is_finite() && s.t_s >= 0.0, "plant.param_step.t_s", s.t_s, "must be >= 0 s")?;
-            ensure_positive("plant.param_step.ku", &s.ku)?;
-            ensure_positive("plant.param_step.kv", &s.kv)?;
+            validate_param_step("plant.param_step", s)?;
         }
         Ok(())
     }

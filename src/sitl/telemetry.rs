@@ -16,6 +16,9 @@ pub mod ids {
     pub const HOME_POSITION: u32 = 242;
     pub const EXTENDED_SYS_STATE: u32 = 245;
     pub const ODOMETRY: u32 = 331;
+    /// The flight mode (PX4 1.15 and later); PX4 refuses a HEARTBEAT
+    /// interval, so a companion asks for this one to learn a mode change fast.
+    pub const CURRENT_MODE: u32 = 436;
 }
 
 /// Default stream rates (Hz) of PX4's onboard link profile; 0 = on request only.
@@ -32,6 +35,7 @@ pub const PX4_ONBOARD_DEFAULTS: &[(u32, f64)] = &[
     (ids::HOME_POSITION, 0.5),
     (ids::EXTENDED_SYS_STATE, 5.0),
     (ids::ODOMETRY, 30.0),
+    (ids::CURRENT_MODE, 0.0),
 ];
 
 /// PX4's "normal" link profile (the ground-station instance): lower rates.
@@ -48,6 +52,7 @@ pub const PX4_NORMAL_DEFAULTS: &[(u32, f64)] = &[
     (ids::HOME_POSITION, 0.5),
     (ids::EXTENDED_SYS_STATE, 1.0),
     (ids::ODOMETRY, 0.0),
+    (ids::CURRENT_MODE, 0.0),
 ];
 
 /// ArduPilot Copter SITL's default stream rates (SRx_ parameters, roughly):

@@ -1020,6 +1020,11 @@ impl Vehicle {
                     mavlink_version: 3,
                 })
             }
+            ids::CURRENT_MODE => MavMessage::CURRENT_MODE(CURRENT_MODE_DATA {
+                custom_mode: self.mode.custom_mode(),
+                intended_custom_mode: self.mode.custom_mode(),
+                standard_mode: MavStandardMode::MAV_STANDARD_MODE_NON_STANDARD,
+            }),
             ids::SYS_STATUS => {
                 use MavSysStatusSensor as S;
                 let sensors = S::MAV_SYS_STATUS_SENSOR_3D_GYRO
