@@ -591,6 +591,66 @@ mod tests {
         assert!(e.contains("connection.url"), "{e}");
     }
 
+    /// Every numeric key of a bridge config (the PX4 sample plus the keys
+    /// it leaves at their defaults).
+    fn full_config() -> &'static str {
+        static TEXT: std::sync::OnceLock<String> = std::sync::OnceLock::new();
+        TEXT.get_or_init(|| {
+            embedded::PX4_SITL
+                .replace("# system_id = 1", "system_id = 1")
+                .replace("attitude_hz = 60.0", "attitude_hz = 60.0\nmode_hz = 30.0")
+        })
+    }
+
+    /// Property-test cases (listed in the closing note of issue 12).
+    const CONFIG_CASES: u32 = 5000;
+
+    proptest::proptest! {
+        #![proptest_config(proptest::prelude::ProptestConfig::with_cases(CONFIG_CASES))]
+        #[test]
+        fn every_config_number_is_refused_or_accepted_never_a_panic(
+            text in crate::config::fuzz::mutated(full_config())
+        ) {
+            match CompanionConfig::parse(&text, Path::new("c.toml")) {
+                Ok(c) => {
+                    // Accepted: every duration, rate and id is usable as it stands.
+                    assert!(c.client.command_timeout <= c.client.in_progress_timeout);
+                    assert!(c.landing_timeout >= Duration::from_secs(1));
+                    assert!(c.client.component_id != 0 && c.client.own_component_id != 0);
+                    assert!(c.scale.iter().all(|v| v.is_finite() && *v > 0.0 && *v <= limits::MAX_SPEED_MPS));
+                    assert!((1.0..=500.0).contains(&c.mode_hz));
+                    if let Some(g) = c.geofence {
+                        assert!((0..3).all(|i| g.min[i] <= 0.0 && g.max[i] >= 0.0));
+                    }
+                }
+                Err(e) => crate::config::fuzz::assert_refusal_is_explained(&e),
+            }
+        }
+    }
+
+    /// The rows of issue 12's table that concern the bridge config: each
+    /// was accepted (or panicked) and is now refused with its key.
+    #[test]
+    fn values_that_panicked_or_slipped_through_are_refused_with_their_key() {
+        for (from, to, key) in [
+            ("wait_timeout_s = 0.0", "wait_timeout_s = 1e20", "connection.wait_timeout_s"),
+            ("in_progress_timeout_s = 5.0", "in_progress_timeout_s = 1e20", "connection.in_progress_timeout_s"),
+            ("landing_timeout_s = 30.0", "landing_timeout_s = 1e20", "flight.landing_timeout_s"),
+            ("url = \"udpin:127.0.0.1:14540\"", "url = \"udpout:127.0.0.1:0\"", "port 0"),
+            ("url = \"udpin:127.0.0.1:14540\"", "url = \"serial:/dev/ttyS0:fast\"", "\"fast\" is not a number"),
+            ("v_max_mps = 3.0", "v_max_mps = 1e300", "command.v_max_mps"),
+            ("own_component_id = 191", "own_component_id = 0", "connection.own_component_id"),
+            ("min = [-5.0, -5.0, -0.5]", "min = [1.0, -5.0, -0.5]", "must contain the start point"),
+        ] {
+            assert!(embedded::PX4_SITL.contains(from), "{from}");
+            let text = embedded::PX4_SITL.replacen(from, to, 1);
+            let r = std::panic::catch_unwind(|| CompanionConfig::parse(&text, Path::new("c.toml")));
+            let e = r.unwrap_or_else(|_| panic!("{to}: panicked")).err().map(|e| e.to_string());
+            let e = e.unwrap_or_else(|| panic!("{to}: accepted"));
+            assert!(e.contains(key), "{to}: {e}");
+        }
+    }
+
     #[test]
     fn xi_init_override_reaches_the_controller() {
         let c = CompanionConfig::parse(embedded::PX4_SITL, Path::new("px4-sitl.toml")).unwrap();

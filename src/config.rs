@@ -81,7 +81,7 @@ pub fn ensure_positive_at_most(key: &str, v: &[f64], max: f64) -> Result<(), Inv
         v.iter().all(|x| x.is_finite() && *x > 0.0 && *x <= max),
         key,
         v,
-        &format!("every entry must be in (0, {max}]"),
+        &format!("every entry must be > 0 and at most {max}"),
     )
 }
 
@@ -552,6 +552,9 @@ impl Profile {
             // The steady-state speed at full command; x and y share the smaller.
             (None, None) => {
                 let s = gains.steady_state_speed();
+                // A normalised model (the paper's) may be faster than a
+                // real vehicle; it only has to be a number.
+                ensure_positive("plant.ku / plant.kv (speed at full command)", &s)?;
                 CommandScale {
                     v_max_mps: s[0].min(s[1]),
                     vz_max_mps: s[2],
@@ -658,9 +661,234 @@ pub fn load_profile(path: &Path) -> Result<Profile, ConfigError> {
     Profile::load(path)
 }
 
+/// Property-test support shared by the loaders' tests: every numeric leaf
+/// of a TOML template, replaced by random and extreme values.
+#[cfg(test)]
+pub(crate) mod fuzz {
+    use proptest::prelude::*;
+    use toml::Value;
+
+    /// Paths (`["plant", "ku", "2"]`) of every number in `t`.
+    pub fn numeric_leaves(t: &toml::Table) -> Vec<Vec<String>> {
+        fn walk(v: &Value, path: &mut Vec<String>, out: &mut Vec<Vec<String>>) {
+            match v {
+                Value::Integer(_) | Value::Float(_) => out.push(path.clone()),
+                Value::Array(a) => {
+                    for (i, x) in a.iter().enumerate() {
+                        path.push(i.to_string());
+                        walk(x, path, out);
+                        path.pop();
+                    }
+                }
+                Value::Table(t) => {
+                    for (k, x) in t {
+                        path.push(k.clone());
+                        walk(x, path, out);
+                        path.pop();
+                    }
+                }
+                _ => {}
+            }
+        }
+        let mut out = Vec::new();
+        walk(&Value::Table(t.clone()), &mut Vec::new(), &mut out);
+        out
+    }
+
+    /// Replace the leaf at `path` by `v`.
+    pub fn set_leaf(t: &mut toml::Table, path: &[String], v: Value) {
+        let mut cur: &mut Value = t.get_mut(&path[0]).expect("leaf path");
+        for k in &path[1..] {
+            cur = match cur {
+                Value::Table(t) => t.get_mut(k).expect("leaf path"),
+                Value::Array(a) => &mut a[k.parse::<usize>().expect("index")],
+                _ => unreachable!("a leaf has no children"),
+            };
+        }
+        *cur = v;
+    }
+
+    /// Random and extreme numbers, as a float or an integer.
+    pub fn number() -> impl Strategy<Value = Value> {
+        prop_oneof![
+            prop::sample::select(vec![
+                f64::NAN,
+                f64::INFINITY,
+                f64::NEG_INFINITY,
+                0.0,
+                -0.0,
+                1e20,
+                -1e20,
+                1e300,
+                -1e300,
+                f64::MAX,
+                f64::MIN,
+                f64::MIN_POSITIVE,
+                5e-324,
+                1e-9,
+                -1.0,
+                0.5,
+                1.0,
+                2.0,
+                1e6,
+                86_400.0,
+                86_400.000_001,
+            ])
+            .prop_map(Value::Float),
+            any::<f64>().prop_map(Value::Float),
+            (-1e4f64..1e4).prop_map(Value::Float),
+            prop::sample::select(vec![0i64, -1, 1, 255, 256, 65_535, 65_536, u32::MAX as i64 + 1, i64::MAX, i64::MIN])
+                .prop_map(Value::Integer),
+            (-300i64..300).prop_map(Value::Integer),
+        ]
+    }
+
+    /// `template` with one to three numeric leaves replaced.
+    pub fn mutated(template: &'static str) -> impl Strategy<Value = String> {
+        let base: toml::Table = toml::from_str(template).expect("template parses");
+        let leaves = numeric_leaves(&base);
+        assert!(!leaves.is_empty());
+        prop::collection::vec((0..leaves.len(), number()), 1..=3).prop_map(move |edits| {
+            let mut t = base.clone();
+            for (i, v) in edits {
+                set_leaf(&mut t, &leaves[i], v);
+            }
+            toml::to_string(&t).expect("a table serialises")
+        })
+    }
+
+    /// A refusal names the key, the value and the reason (parse errors,
+    /// such as a float for an integer key, quote the line that holds it).
+    pub fn assert_refusal_is_explained(e: &super::ConfigError) {
+        match e {
+            super::ConfigError::Invalid { key, value, reason, .. } => {
+                assert!(!key.is_empty() && !value.is_empty() && !reason.is_empty(), "{e}")
+            }
+            super::ConfigError::Parse { message, .. } => assert!(!message.is_empty(), "{e}"),
+            super::ConfigError::Read { .. } => panic!("no file is read here: {e}"),
+        }
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
+    use proptest::prelude::*;
+
+    /// Every key of a profile, for the property test.
+    const FULL_PROFILE: &str = r#"
+name = "all-keys"
+[plant]
+initial_pose = [0.0, 0.0, 0.0, 0.0]
+lag_tau_s = [0.08, 0.08, 0.08, 0.05]
+delay_s = 0.02
+substeps = 10
+[plant.velocity_loop]
+v_max_mps = 3.0
+vz_max_mps = 1.5
+yaw_rate_max_radps = 1.75
+tau_s = [0.45, 0.45, 0.3, 0.25]
+[plant.noise]
+pose_std = [0.01, 0.01, 0.01, 0.003]
+vel_std = [0.03, 0.03, 0.03, 0.01]
+seed = 500
+[plant.wind]
+mean_mps = [1.0, 0.5, 0.0]
+gust_std_mps = 0.3
+gust_tau_s = 2.0
+[plant.param_step]
+t_s = 60.0
+ku = [5.5, 5.5, 4.0, 6.0]
+kv = [2.2, 2.2, 3.3, 4.0]
+[command]
+v_max_mps = 3.0
+vz_max_mps = 1.5
+yaw_rate_max_radps = 1.75
+[controller]
+rate_hz = 30.0
+kappa1 = [1.2, 1.2, 1.2, 1.2]
+kappa2 = [1.2, 1.2, 1.2, 1.2]
+kd = [1.2, 1.2, 1.2, 1.2]
+gamma = [13.0, 12.4, 2.0, 2.0, 2.0, 2.3, 0.8, 0.5]
+xi_init = [1.0, 1.0, 1.0, 1.0, 1.0, 1.0, 1.0, 1.0]
+xi_identified = [0.15, 0.15, 0.2, 0.142857, 0.333333, 0.333333, 0.666667, 0.571429]
+[controller.adaptation]
+enable_after_s = 0.0
+xi_min = [0.01, 0.01, 0.01, 0.01, -20.0, -20.0, -20.0, -20.0]
+xi_max = [20.0, 20.0, 20.0, 20.0, 20.0, 20.0, 20.0, 20.0]
+leakage = 0.0
+xi_prior = [1.0, 1.0, 1.0, 1.0, 1.0, 1.0, 1.0, 1.0]
+dead_zone = [0.05, 0.05, 0.05, 0.05]
+[reference]
+kind = "figure8"
+rho = 1.75
+omega = 1.0
+center = [0.1, -0.2, 1.0]
+y_scale = 1.25
+z_amp = 0.5
+yaw_amp = 0.5
+[sim]
+duration_s = 60.0
+omegas = [0.25, 1.0]
+"#;
+
+    /// The same with the plant as `ku`/`kv` and `xi` (the other two forms).
+    const KU_KV_PROFILE: &str = "name = \"k\"\n[plant]\nku = [1.0, 1.0, 1.0, 1.0]\nkv = [1.0, 1.0, 1.0, 1.0]\n";
+    const XI_PROFILE: &str = "name = \"x\"\n[plant]\nxi = [0.5, 0.5, 0.5, 0.5, 0.2, 0.2, 0.2, 0.2]\n";
+
+    /// Property-test cases per template (listed in the closing note of issue 12).
+    pub const PROFILE_CASES: u32 = 3000;
+
+    fn profile_never_panics(text: &str) {
+        match Profile::parse(text, Path::new("p.toml")) {
+            Ok(p) => {
+                // Accepted: the values are usable as they stand.
+                assert!(p.rate_hz.is_finite() && p.rate_hz > 0.0);
+                assert!(p.command.per_axis().iter().all(|v| v.is_finite() && *v > 0.0));
+                let c = p.controller_config(ControllerCase::Adaptive);
+                let _ = crate::control::Controller::new(c);
+                assert!(p.reference.sample(1.0).pose.iter().all(|x| x.is_finite()));
+            }
+            Err(e) => fuzz::assert_refusal_is_explained(&e),
+        }
+    }
+
+    proptest! {
+        #![proptest_config(ProptestConfig::with_cases(PROFILE_CASES))]
+        #[test]
+        fn every_profile_number_is_refused_or_accepted_never_a_panic(
+            full in fuzz::mutated(FULL_PROFILE),
+            kukv in fuzz::mutated(KU_KV_PROFILE),
+            xi in fuzz::mutated(XI_PROFILE),
+        ) {
+            profile_never_panics(&full);
+            profile_never_panics(&kukv);
+            profile_never_panics(&xi);
+        }
+    }
+
+    #[test]
+    fn the_full_template_is_valid_and_covers_every_section() {
+        let p = Profile::parse(FULL_PROFILE, Path::new("p.toml")).unwrap_or_else(|e| panic!("{e}"));
+        assert_eq!(p.sim.omegas, vec![0.25, 1.0]);
+        let t: toml::Table = toml::from_str(FULL_PROFILE).unwrap();
+        assert!(fuzz::numeric_leaves(&t).len() > 80);
+    }
+
+    #[test]
+    fn out_of_range_values_name_the_key() {
+        let base = "name = \"t\"\n[plant]\nku = [1.0, 1.0, 1.0, 1.0]\nkv = [1.0, 1.0, 1.0, 1.0]\n";
+        for (extra, key) in [
+            ("[command]\nv_max_mps = 1e300\nvz_max_mps = 1.0\nyaw_rate_max_radps = 1.0\n", "command.v_max_mps"),
+            ("[sim]\nduration_s = 1e20\n", "sim.duration_s"),
+            ("[reference]\nkind = \"figure8\"\nomega = 1e6\n", "reference"),
+            ("[reference]\nkind = \"figure8\"\nrho = 1e308\n", "reference"),
+            ("[controller.adaptation]\nenable_after_s = 1e20\n", "controller.adaptation.enable_after_s"),
+        ] {
+            let e = refuse(&format!("{base}{extra}"));
+            assert!(e.contains(key), "{extra}: {e}");
+        }
+    }
 
     #[test]
     fn shipped_profiles_are_valid() {

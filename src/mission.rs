@@ -218,6 +218,73 @@ mod tests {
         assert!((s[3] - std::f64::consts::FRAC_PI_2).abs() < 1e-12);
     }
 
+    /// Every numeric key of each trajectory kind, for the property test.
+    const MISSIONS: [&str; 6] = [
+        "duration_s = 60.0\n[trajectory]\nkind = \"figure8\"\nrho = 1.75\nomega = 1.0\ncenter = [0.1, -0.2, 1.0]\ny_scale = 1.25\nz_amp = 0.5\nyaw_amp = 0.5\n",
+        "duration_s = 60.0\n[trajectory]\nkind = \"circle\"\ncenter = [0.0, 0.0, 1.0]\nradius = 1.5\nomega = 0.5\nyaw = 0.3\n",
+        "duration_s = 10.0\n[trajectory]\nkind = \"hover\"\npose = [0.0, 0.0, 1.0, 0.0]\n",
+        "[trajectory]\nkind = \"segment\"\nfrom = [0.0, 0.0, 1.0, 0.0]\nto = [2.0, 1.0, 1.5, 0.5]\nduration_s = 4.0\n",
+        "[trajectory]\nkind = \"waypoints\"\npoints = [[0.0, 0.0, 1.0, 0.0], [1.0, 1.0, 1.0, 0.0], [2.0, 0.0, 2.0, 1.0]]\nleg_s = 3.0\nhold_s = 1.0\n",
+        "duration_s = 20.0\n[trajectory]\nkind = \"sequence\"\n[[trajectory.pieces]]\nduration_s = 5.0\n[trajectory.pieces.trajectory]\nkind = \"hover\"\npose = [0.0, 0.0, 1.0, 0.0]\n[[trajectory.pieces]]\nduration_s = 8.0\n[trajectory.pieces.trajectory]\nkind = \"circle\"\ncenter = [0.0, 0.0, 1.0]\nradius = 1.0\nomega = 0.8\n",
+    ];
+
+    /// Property-test cases per trajectory kind (listed in the closing note of issue 12).
+    const MISSION_CASES: u32 = 2000;
+
+    fn mission_never_panics(text: &str) {
+        match Mission::parse(text, Path::new("m.toml")) {
+            Ok(m) => {
+                // Accepted: it places and samples to finite references.
+                let p = PlacedMission::new(&m, &Vec4::new(1.0, 2.0, 0.0, 0.3));
+                for t in [0.0, 0.5 * m.duration_s, m.duration_s] {
+                    let r = p.sample(t);
+                    assert!(r.pose.iter().chain(r.vel.iter()).chain(r.acc.iter()).all(|x| x.is_finite()), "{m:?}");
+                }
+            }
+            Err(e) => crate::config::fuzz::assert_refusal_is_explained(&e),
+        }
+    }
+
+    proptest::proptest! {
+        #![proptest_config(proptest::prelude::ProptestConfig::with_cases(MISSION_CASES))]
+        #[test]
+        fn every_mission_number_is_refused_or_accepted_never_a_panic(
+            a in crate::config::fuzz::mutated(MISSIONS[0]),
+            b in crate::config::fuzz::mutated(MISSIONS[1]),
+            c in crate::config::fuzz::mutated(MISSIONS[2]),
+            d in crate::config::fuzz::mutated(MISSIONS[3]),
+            e in crate::config::fuzz::mutated(MISSIONS[4]),
+            f in crate::config::fuzz::mutated(MISSIONS[5]),
+        ) {
+            for text in [a, b, c, d, e, f] {
+                mission_never_panics(&text);
+            }
+        }
+    }
+
+    #[test]
+    fn every_template_is_a_valid_mission() {
+        for m in MISSIONS {
+            Mission::parse(m, Path::new("m.toml")).unwrap_or_else(|e| panic!("{m}: {e}"));
+        }
+    }
+
+    #[test]
+    fn trajectories_no_multicopter_can_fly_are_refused() {
+        for (traj, what) in [
+            ("kind = \"figure8\"\nomega = 1e6\n", "horizontal speed"),
+            ("kind = \"figure8\"\nrho = 1e308\n", "speed"),
+            ("kind = \"circle\"\ncenter = [0.0, 0.0, 1.0]\nradius = 3.0\nomega = 5.0\n", "a multicopter flies at most"),
+        ] {
+            let text = format!("duration_s = 10.0\n[trajectory]\n{traj}");
+            let e = Mission::parse(&text, Path::new("m.toml")).unwrap_err().to_string();
+            assert!(e.contains("trajectory") && e.contains(what), "{e}");
+        }
+        let m = Mission::figure8(1.0, 10.0);
+        let e = m.with_omega(1e6).unwrap_err();
+        assert!(e.key == "--omega" && e.reason.contains("at most"), "{e:?}");
+    }
+
     #[test]
     fn invalid_missions_are_refused_with_key_value_reason() {
         let e = Mission::parse("[trajectory]\nkind = \"figure8\"\n", Path::new("m.toml"))

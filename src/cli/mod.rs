@@ -79,6 +79,88 @@ pub fn error_chain(e: &anyhow::Error) -> String {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use proptest::prelude::*;
+
+    /// A number as a user might type it: random, extreme, or not a number.
+    fn typed_number() -> impl Strategy<Value = String> {
+        prop_oneof![
+            prop::sample::select(vec![
+                "nan", "NaN", "inf", "-inf", "1e20", "-5", "0", "-0", "1e308", "1e-320", "86400", "86400.5", "3600", "3600.01", "4294967296",
+                "99999999999999999999", "fast", "",
+            ])
+            .prop_map(str::to_string),
+            any::<f64>().prop_map(|x| x.to_string()),
+            (-1e5f64..1e5).prop_map(|x| x.to_string()),
+            any::<i64>().prop_map(|x| x.to_string()),
+        ]
+    }
+
+    /// Property-test cases per command (listed in the closing note of issue 12).
+    const CLI_CASES: u32 = 2000;
+
+    fn parse(args: &[&str]) -> Option<Command> {
+        // clap refuses what is not a number of the option's type; that is a refusal too.
+        Cli::try_parse_from(std::iter::once("quadapt").chain(args.iter().copied()))
+            .ok()
+            .map(|c| c.command)
+    }
+
+    proptest! {
+        #![proptest_config(ProptestConfig::with_cases(CLI_CASES))]
+        #[test]
+        fn sitl_options_are_refused_or_accepted_never_a_panic(
+            d in typed_number(), hz in typed_number(), inst in typed_number(), sys in typed_number()
+        ) {
+            for args in [
+                vec!["sitl", "--duration", &d],
+                vec!["sitl", "--physics-hz", &hz],
+                vec!["sitl", "--instance", &inst, "--sysid", &sys],
+            ] {
+                if let Some(Command::Sitl(a)) = parse(&args) {
+                    if let Ok(run_for) = a.check() {
+                        if let Some(t) = run_for {
+                            prop_assert!(t > std::time::Duration::ZERO && t.as_secs_f64() <= crate::config::limits::MAX_DURATION_S);
+                        }
+                        prop_assert!((50.0..=2000.0).contains(&a.physics_hz));
+                    }
+                }
+            }
+        }
+
+        #[test]
+        fn fly_and_demo_options_are_refused_or_accepted_never_a_panic(d in typed_number(), w in typed_number()) {
+            let cfg = crate::companion_config::CompanionConfig::parse(
+                crate::companion_config::embedded::PX4_SITL,
+                std::path::Path::new("px4-sitl.toml"),
+            )
+            .unwrap();
+            let mission = crate::mission::Mission::figure8(1.0, 60.0);
+            for args in [vec!["fly", "--config", "c.toml", "--duration", &d, "--omega", &w], vec!["demo", "--duration", &d, "--omega", &w]] {
+                let (duration, omega) = match parse(&args) {
+                    Some(Command::Fly(a)) => (a.duration, a.omega),
+                    Some(Command::Demo(a)) => (Some(a.duration), Some(a.omega)),
+                    _ => continue,
+                };
+                if let Ok((_, m)) = fly::apply_overrides(cfg.clone(), mission.clone(), None, duration, omega, None) {
+                    prop_assert!(m.duration_s > 0.0 && m.duration_s <= crate::mission::MAX_DURATION_S);
+                    prop_assert!(m.omega() > 0.0 && m.omega() <= crate::config::MAX_OMEGA_RADPS);
+                }
+            }
+        }
+
+        #[test]
+        fn sim_options_are_refused_or_accepted_never_a_panic(d in typed_number(), w in typed_number(), threads in typed_number()) {
+            let profile = crate::config::Profile::parse(crate::config::embedded::PAPER_SIM, std::path::Path::new("paper-sim.toml")).unwrap();
+            if let Some(Command::Sim(a)) = parse(&["sim", "--duration", &d, "--omega", &w, "--threads", &threads]) {
+                if let Ok(specs) = sim::plan(&a, &profile) {
+                    for s in specs {
+                        prop_assert!(s.duration_s > 0.0 && s.duration_s <= crate::config::limits::MAX_DURATION_S);
+                        prop_assert!(s.omega > 0.0 && s.omega <= crate::config::MAX_OMEGA_RADPS);
+                    }
+                }
+            }
+        }
+    }
 
     #[test]
     fn an_os_error_is_said_once() {

@@ -82,10 +82,10 @@ impl SitlArgs {
         }
         match self.duration {
             None => Ok(None),
-            Some(d) if d > 0.0 => crate::config::duration_in("--duration", d, 0.0, crate::config::limits::MAX_DURATION_S)
+            Some(d) if d > 0.0 => crate::config::duration_in("--duration", d, 0.001, crate::config::limits::MAX_DURATION_S)
                 .map(Some)
                 .map_err(|e| anyhow::anyhow!("{} {}: {}", e.key, e.value, e.reason)),
-            Some(d) => bail!("--duration {d}: must be in (0, 86400] s (leave it out to run until interrupted)"),
+            Some(d) => bail!("--duration {d}: must be in [0.001, 86400] s (leave it out to run until interrupted)"),
         }
     }
 }

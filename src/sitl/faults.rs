@@ -283,6 +283,28 @@ impl LinkFaults {
 mod tests {
     use super::*;
 
+    /// Property-test cases (listed in the closing note of issue 12).
+    const FAULT_CASES: u32 = 3000;
+
+    proptest::proptest! {
+        #![proptest_config(proptest::prelude::ProptestConfig::with_cases(FAULT_CASES))]
+        #[test]
+        fn every_fault_number_is_refused_or_accepted_never_a_panic(
+            text in crate::config::fuzz::mutated(include_str!("../../sitl/faults/harsh.toml"))
+        ) {
+            match FaultConfig::parse(&text, Path::new("f.toml")) {
+                Ok(cfg) => {
+                    // Accepted: both directions run on it.
+                    for dir in [Direction::Uplink, Direction::Downlink] {
+                        let (out, stats) = run(&cfg, dir, 50);
+                        assert!(out.len() as u64 <= stats.passed);
+                    }
+                }
+                Err(e) => crate::config::fuzz::assert_refusal_is_explained(&e),
+            }
+        }
+    }
+
     fn run(cfg: &FaultConfig, dir: Direction, n: usize) -> (Vec<Vec<u8>>, LinkFaultStats) {
         let mut l = LinkFaults::new(cfg, dir);
         let mut out = Vec::new();
