@@ -79,6 +79,6 @@ fn no_autopilot_within_wait_timeout_fails_after_status_lines() {
     );
     assert!(err.contains("timed out") && err.contains("HEARTBEAT"), "{err}");
     assert!((5.5..15.0).contains(&took), "gave up after {took:.1} s");
-    // Nothing flown, but our HEARTBEATs could not even go out (udpin, no peer): an empty tlog.
-    assert!(out.join("flight.tlog").is_file());
+    // Nothing heard, nothing sent (udpin, no peer): nothing written, not even the directory.
+    assert!(!out.exists(), "a run directory from a flight that never started");
 }

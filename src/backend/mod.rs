@@ -854,6 +854,41 @@ mod tests {
         assert_eq!(shared.non_finite_states.load(Ordering::Relaxed), 1);
     }
 
+    #[test]
+    fn mode_news_is_urgent_and_a_foreign_mode_command_is_counted() {
+        let (mut rx, status, _telemetry, _shared) = receiver(Some(1));
+        let now = Instant::now();
+        let offboard = 6 << 16;
+        assert!(rx.on_frame(frame(1, 1, px4_heartbeat(offboard, true)), now).urgent);
+        assert!(!rx.on_frame(frame(1, 1, px4_heartbeat(offboard, true)), now).urgent, "no news");
+        // CURRENT_MODE carries a mode change before the next HEARTBEAT.
+        let posctl = MavMessage::CURRENT_MODE(CURRENT_MODE_DATA {
+            custom_mode: 3 << 16,
+            intended_custom_mode: 3 << 16,
+            standard_mode: MavStandardMode::MAV_STANDARD_MODE_NON_STANDARD,
+        });
+        let h = rx.on_frame(frame(1, 1, posctl.clone()), now);
+        assert!(h.urgent && h.from_peer);
+        assert_eq!(status.borrow().custom_mode, 3 << 16);
+        // The same from another component is not the autopilot's word.
+        assert!(!rx.on_frame(frame(1, 7, posctl), now).from_peer);
+        // A ground station's accepted DO_SET_MODE: counted; ours (191) and refused ones are not.
+        let ack = |target_component: u8, result: MavResult| {
+            MavMessage::COMMAND_ACK(COMMAND_ACK_DATA {
+                command: MavCmd::MAV_CMD_DO_SET_MODE,
+                result,
+                target_system: 255,
+                target_component,
+                ..Default::default()
+            })
+        };
+        assert!(rx.on_frame(frame(1, 1, ack(190, MavResult::MAV_RESULT_ACCEPTED)), now).urgent);
+        rx.on_frame(frame(1, 1, ack(191, MavResult::MAV_RESULT_ACCEPTED)), now);
+        rx.on_frame(frame(1, 1, ack(190, MavResult::MAV_RESULT_DENIED)), now);
+        assert_eq!(status.borrow().foreign_mode_commands, 1);
+        assert!(status.borrow().foreign_mode_command.as_deref().unwrap().contains("DO_SET_MODE"));
+    }
+
     /// A fake autopilot on a plain socket: answers COMMAND_LONGs as told.
     fn fake_autopilot() -> std::net::UdpSocket {
         let s = std::net::UdpSocket::bind("127.0.0.1:0").unwrap();
