@@ -634,13 +634,25 @@ mod tests {
     fn values_that_panicked_or_slipped_through_are_refused_with_their_key() {
         for (from, to, key) in [
             ("wait_timeout_s = 0.0", "wait_timeout_s = 1e20", "connection.wait_timeout_s"),
-            ("in_progress_timeout_s = 5.0", "in_progress_timeout_s = 1e20", "connection.in_progress_timeout_s"),
+            (
+                "in_progress_timeout_s = 5.0",
+                "in_progress_timeout_s = 1e20",
+                "connection.in_progress_timeout_s",
+            ),
             ("landing_timeout_s = 30.0", "landing_timeout_s = 1e20", "flight.landing_timeout_s"),
             ("url = \"udpin:127.0.0.1:14540\"", "url = \"udpout:127.0.0.1:0\"", "port 0"),
-            ("url = \"udpin:127.0.0.1:14540\"", "url = \"serial:/dev/ttyS0:fast\"", "\"fast\" is not a number"),
+            (
+                "url = \"udpin:127.0.0.1:14540\"",
+                "url = \"serial:/dev/ttyS0:fast\"",
+                "\"fast\" is not a number",
+            ),
             ("v_max_mps = 3.0", "v_max_mps = 1e300", "command.v_max_mps"),
             ("own_component_id = 191", "own_component_id = 0", "connection.own_component_id"),
-            ("min = [-5.0, -5.0, -0.5]", "min = [1.0, -5.0, -0.5]", "must contain the start point"),
+            (
+                "min = [-5.0, -5.0, -0.5]",
+                "min = [1.0, -5.0, -0.5]",
+                "must contain the start point",
+            ),
         ] {
             assert!(embedded::PX4_SITL.contains(from), "{from}");
             let text = embedded::PX4_SITL.replacen(from, to, 1);

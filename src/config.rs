@@ -879,11 +879,17 @@ omegas = [0.25, 1.0]
     fn out_of_range_values_name_the_key() {
         let base = "name = \"t\"\n[plant]\nku = [1.0, 1.0, 1.0, 1.0]\nkv = [1.0, 1.0, 1.0, 1.0]\n";
         for (extra, key) in [
-            ("[command]\nv_max_mps = 1e300\nvz_max_mps = 1.0\nyaw_rate_max_radps = 1.0\n", "command.v_max_mps"),
+            (
+                "[command]\nv_max_mps = 1e300\nvz_max_mps = 1.0\nyaw_rate_max_radps = 1.0\n",
+                "command.v_max_mps",
+            ),
             ("[sim]\nduration_s = 1e20\n", "sim.duration_s"),
             ("[reference]\nkind = \"figure8\"\nomega = 1e6\n", "reference"),
             ("[reference]\nkind = \"figure8\"\nrho = 1e308\n", "reference"),
-            ("[controller.adaptation]\nenable_after_s = 1e20\n", "controller.adaptation.enable_after_s"),
+            (
+                "[controller.adaptation]\nenable_after_s = 1e20\n",
+                "controller.adaptation.enable_after_s",
+            ),
         ] {
             let e = refuse(&format!("{base}{extra}"));
             assert!(e.contains(key), "{extra}: {e}");

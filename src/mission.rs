@@ -238,7 +238,10 @@ mod tests {
                 let p = PlacedMission::new(&m, &Vec4::new(1.0, 2.0, 0.0, 0.3));
                 for t in [0.0, 0.5 * m.duration_s, m.duration_s] {
                     let r = p.sample(t);
-                    assert!(r.pose.iter().chain(r.vel.iter()).chain(r.acc.iter()).all(|x| x.is_finite()), "{m:?}");
+                    assert!(
+                        r.pose.iter().chain(r.vel.iter()).chain(r.acc.iter()).all(|x| x.is_finite()),
+                        "{m:?}"
+                    );
                 }
             }
             Err(e) => crate::config::fuzz::assert_refusal_is_explained(&e),
@@ -274,7 +277,10 @@ mod tests {
         for (traj, what) in [
             ("kind = \"figure8\"\nomega = 1e6\n", "horizontal speed"),
             ("kind = \"figure8\"\nrho = 1e308\n", "speed"),
-            ("kind = \"circle\"\ncenter = [0.0, 0.0, 1.0]\nradius = 3.0\nomega = 5.0\n", "a multicopter flies at most"),
+            (
+                "kind = \"circle\"\ncenter = [0.0, 0.0, 1.0]\nradius = 3.0\nomega = 5.0\n",
+                "a multicopter flies at most",
+            ),
         ] {
             let text = format!("duration_s = 10.0\n[trajectory]\n{traj}");
             let e = Mission::parse(&text, Path::new("m.toml")).unwrap_err().to_string();

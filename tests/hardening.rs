@@ -52,10 +52,18 @@ fn values_that_panicked_or_slipped_through_are_refused_with_key_value_and_reason
     let d = dir.path();
     for (from, to, key) in [
         ("wait_timeout_s = 0.0", "wait_timeout_s = 1e20", "connection.wait_timeout_s"),
-        ("in_progress_timeout_s = 5.0", "in_progress_timeout_s = 1e20", "connection.in_progress_timeout_s"),
+        (
+            "in_progress_timeout_s = 5.0",
+            "in_progress_timeout_s = 1e20",
+            "connection.in_progress_timeout_s",
+        ),
         ("landing_timeout_s = 30.0", "landing_timeout_s = 1e20", "flight.landing_timeout_s"),
         ("url = \"udpin:127.0.0.1:14540\"", "url = \"udpout:127.0.0.1:0\"", "port 0"),
-        ("url = \"udpin:127.0.0.1:14540\"", "url = \"serial:/dev/ttyS0:fast\"", "\"fast\" is not a number"),
+        (
+            "url = \"udpin:127.0.0.1:14540\"",
+            "url = \"serial:/dev/ttyS0:fast\"",
+            "\"fast\" is not a number",
+        ),
         ("v_max_mps = 3.0", "v_max_mps = 1e300", "command.v_max_mps"),
         ("own_component_id = 191", "own_component_id = 0", "connection.own_component_id"),
         ("min = [-5.0, -5.0, -0.5]", "min = [1.0, 1.0, 0.5]", "must contain the start point"),
@@ -260,7 +268,11 @@ fn a_flood_from_a_second_socket_never_steers_the_setpoints_away_from_the_autopil
     let mut fly = fly_mission(&cfg, &mission, &url, &out, &[], dir.path());
     wait_for_line(dir.path(), "waiting for the autopilot's HEARTBEAT", Duration::from_secs(10));
     // The stranger speaks first, and all through the flight.
-    let (stop, sent, answered) = (Arc::new(AtomicBool::new(false)), Arc::new(AtomicU64::new(0)), Arc::new(AtomicU64::new(0)));
+    let (stop, sent, answered) = (
+        Arc::new(AtomicBool::new(false)),
+        Arc::new(AtomicU64::new(0)),
+        Arc::new(AtomicU64::new(0)),
+    );
     let flood = stranger(port, stop.clone(), sent.clone(), answered.clone());
     std::thread::sleep(Duration::from_millis(500));
     let handle = spawn_sitl(&rt, Flavour::Px4, SocketAddr::from(([127, 0, 0, 1], port)));
@@ -287,7 +299,10 @@ fn a_flood_from_a_second_socket_never_steers_the_setpoints_away_from_the_autopil
         "{ours} setpoints sent, {:?} at the SITL",
         stats.vehicle
     );
-    assert!(stderr.contains("not from the autopilot"), "the stranger was not reported:\n{stderr}");
+    assert!(
+        stderr.contains("not from the autopilot"),
+        "the stranger was not reported:\n{stderr}"
+    );
 }
 
 /// A ground station's mode switch, made inside the SITL: the setpoints
@@ -315,10 +330,18 @@ fn setpoints_after_a_mode_switch(flavour: Flavour, config: &str, mode: &str) -> 
     assert_eq!(now_mode, mode, "the bridge took the vehicle back");
     let logs = FlightLogs::load(&out);
     logs.assert_wire_invariants();
-    assert!(logs.failsafes().iter().any(|f| f.starts_with("control_lost")), "{:?}", logs.failsafes());
+    assert!(
+        logs.failsafes().iter().any(|f| f.starts_with("control_lost")),
+        "{:?}",
+        logs.failsafes()
+    );
     let after: Vec<u64> = logs.setpoints().iter().map(|s| s.0).filter(|t| *t >= switched).collect();
     let delay_ms = after.last().map_or(0.0, |t| ms(t - switched));
-    let before = logs.theirs().filter(|(t, _)| *t < switched).filter_map(|(_, f)| mode_of(&f.message)).last();
+    let before = logs
+        .theirs()
+        .filter(|(t, _)| *t < switched)
+        .filter_map(|(_, f)| mode_of(&f.message))
+        .last();
     let seen = logs
         .theirs()
         .filter(|(t, _)| *t >= switched)
@@ -340,16 +363,28 @@ fn mode_of(m: &MavMessage) -> Option<u32> {
 fn a_mode_switch_stops_the_setpoints_within_a_tick_on_px4() {
     let (n, delay, seen) = setpoints_after_a_mode_switch(Flavour::Px4, "px4-sitl.toml", "POSCTL");
     println!("PX4 (CURRENT_MODE at the control rate): mode seen {seen:.1} ms after the switch; {n} setpoints after it, the last at {delay:.1} ms");
-    assert!(seen <= TICK_MS + SLACK_MS, "the new mode reached the bridge {seen:.1} ms after the switch");
-    assert!(n <= 2 && delay <= TICK_MS + SLACK_MS, "{n} setpoints, the last {delay:.1} ms after the switch");
+    assert!(
+        seen <= TICK_MS + SLACK_MS,
+        "the new mode reached the bridge {seen:.1} ms after the switch"
+    );
+    assert!(
+        n <= 2 && delay <= TICK_MS + SLACK_MS,
+        "{n} setpoints, the last {delay:.1} ms after the switch"
+    );
 }
 
 #[test]
 fn a_mode_switch_stops_the_setpoints_within_a_tick_on_ardupilot() {
     let (n, delay, seen) = setpoints_after_a_mode_switch(Flavour::ArduPilot, "ardupilot-sitl.toml", "LOITER");
     println!("ArduPilot (HEARTBEAT at the control rate): mode seen {seen:.1} ms after the switch; {n} setpoints after it, the last at {delay:.1} ms");
-    assert!(seen <= TICK_MS + SLACK_MS, "the new mode reached the bridge {seen:.1} ms after the switch");
-    assert!(n <= 2 && delay <= TICK_MS + SLACK_MS, "{n} setpoints, the last {delay:.1} ms after the switch");
+    assert!(
+        seen <= TICK_MS + SLACK_MS,
+        "the new mode reached the bridge {seen:.1} ms after the switch"
+    );
+    assert!(
+        n <= 2 && delay <= TICK_MS + SLACK_MS,
+        "{n} setpoints, the last {delay:.1} ms after the switch"
+    );
 }
 
 #[test]
@@ -385,7 +420,9 @@ fn sigkill_loses_at_most_the_flush_interval_of_the_logs() {
     let csv_lost = flown - last_t;
     let tlog_lost = (killed_us - last_frame_us) as f64 / 1e6;
     let flush = quadapt::runtime::FLUSH_INTERVAL.as_secs_f64();
-    println!("SIGKILL after {flown:.2} s of mission: log.csv lost {csv_lost:.3} s, flight.tlog lost {tlog_lost:.3} s (flush every {flush} s)");
+    println!(
+        "SIGKILL after {flown:.2} s of mission: log.csv lost {csv_lost:.3} s, flight.tlog lost {tlog_lost:.3} s (flush every {flush} s)"
+    );
     // The stderr poll that timed the mission start is 20 ms coarse.
     assert!(csv_lost <= flush + 0.1, "log.csv lost {csv_lost:.3} s");
     assert!(tlog_lost <= flush + 0.1, "flight.tlog lost {tlog_lost:.3} s");

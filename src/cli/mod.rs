@@ -85,8 +85,24 @@ mod tests {
     fn typed_number() -> impl Strategy<Value = String> {
         prop_oneof![
             prop::sample::select(vec![
-                "nan", "NaN", "inf", "-inf", "1e20", "-5", "0", "-0", "1e308", "1e-320", "86400", "86400.5", "3600", "3600.01", "4294967296",
-                "99999999999999999999", "fast", "",
+                "nan",
+                "NaN",
+                "inf",
+                "-inf",
+                "1e20",
+                "-5",
+                "0",
+                "-0",
+                "1e308",
+                "1e-320",
+                "86400",
+                "86400.5",
+                "3600",
+                "3600.01",
+                "4294967296",
+                "99999999999999999999",
+                "fast",
+                "",
             ])
             .prop_map(str::to_string),
             any::<f64>().prop_map(|x| x.to_string()),

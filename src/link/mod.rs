@@ -464,10 +464,8 @@ async fn udp_receive(
                             tracing::info!(%from, "UDP peer changed");
                         }
                         *peer.write().unwrap_or_else(|p| p.into_inner()) = Some(from);
-                    } else if !from_peer && known != Some(from) {
-                        if stats.rx_foreign.fetch_add(1, Ordering::Relaxed) == 0 {
-                            tracing::warn!(%from, "datagram not from the autopilot ignored (reported once; counted as rx_foreign)");
-                        }
+                    } else if !from_peer && known != Some(from) && stats.rx_foreign.fetch_add(1, Ordering::Relaxed) == 0 {
+                        tracing::warn!(%from, "datagram not from the autopilot ignored (reported once; counted as rx_foreign)");
                     }
                 }
                 if urgent {
