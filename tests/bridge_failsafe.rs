@@ -182,10 +182,19 @@ fn a_pilot_switching_out_of_offboard_stops_the_bridge_within_one_tick() {
     logs.assert_wire_invariants();
     let fs = logs.failsafes();
     assert!(fs.iter().any(|f| f.starts_with("control_lost") && f.contains("POSCTL")), "{fs:?}");
-    // The first HEARTBEAT that told the bridge.
-    let told = logs.modes().iter().find(|m| m.1 == px4_mode(3, 0)).expect("POSCTL heartbeat").0;
+    // The first frame that told the bridge: CURRENT_MODE (asked for at the
+    // control rate) or a HEARTBEAT.
+    let told = logs
+        .theirs()
+        .find(|(_, f)| match &f.message {
+            MavMessage::HEARTBEAT(h) => h.custom_mode == px4_mode(3, 0),
+            MavMessage::CURRENT_MODE(c) => c.custom_mode == px4_mode(3, 0),
+            _ => false,
+        })
+        .expect("a frame showing POSCTL")
+        .0;
     let after: Vec<u64> = logs.setpoints().iter().map(|s| s.0).filter(|t| *t >= told).collect();
-    println!("setpoints after the POSCTL heartbeat: {after:?} (heartbeat at {told})");
+    println!("setpoints after the POSCTL frame: {after:?} (frame at {told})");
     assert!(after.len() <= 1, "{} setpoints after the mode switch", after.len());
     if let Some(t) = after.first() {
         assert!(ms(t - told) <= TICK_MS + SLACK_MS, "{} ms", ms(t - told));
