@@ -127,6 +127,8 @@ mod tests {
         fn sitl_options_are_refused_or_accepted_never_a_panic(
             d in typed_number(), hz in typed_number(), inst in typed_number(), sys in typed_number()
         ) {
+            // --physics-hz and --sysid are the SITL's own to refuse (sitl::spawn,
+            // tested in tests/sitl_interop.rs); here they must only parse or not.
             for args in [
                 vec!["sitl", "--duration", &d],
                 vec!["sitl", "--physics-hz", &hz],
@@ -137,7 +139,6 @@ mod tests {
                         if let Some(t) = run_for {
                             prop_assert!(t > std::time::Duration::ZERO && t.as_secs_f64() <= crate::config::limits::MAX_DURATION_S);
                         }
-                        prop_assert!((50.0..=2000.0).contains(&a.physics_hz));
                     }
                 }
             }

@@ -68,17 +68,12 @@ fn endpoint(url: &str, bind: Option<SocketAddr>, default_bind: SocketAddr) -> an
 }
 
 impl SitlArgs {
-    /// Check every number before anything starts: `--duration` as a
-    /// `Duration` (None = until interrupted), `--physics-hz`, `--instance`.
+    /// Check the numbers the SITL itself does not (it refuses a bad
+    /// `--physics-hz` and `--sysid`): `--duration` as a `Duration` (None =
+    /// until interrupted) and `--instance`.
     pub fn check(&self) -> anyhow::Result<Option<std::time::Duration>> {
         if self.instance > 100 {
             bail!("--instance {}: at most 100", self.instance);
-        }
-        if !(self.physics_hz.is_finite() && (50.0..=2000.0).contains(&self.physics_hz)) {
-            bail!("--physics-hz {}: must be in [50, 2000] Hz", self.physics_hz);
-        }
-        if self.sysid == Some(0) {
-            bail!("--sysid 0: must be in 1..255 (0 is the broadcast id)");
         }
         match self.duration {
             None => Ok(None),
