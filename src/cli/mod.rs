@@ -135,10 +135,8 @@ mod tests {
                 vec!["sitl", "--instance", &inst, "--sysid", &sys],
             ] {
                 if let Some(Command::Sitl(a)) = parse(&args) {
-                    if let Ok(run_for) = a.check() {
-                        if let Some(t) = run_for {
-                            prop_assert!(t > std::time::Duration::ZERO && t.as_secs_f64() <= crate::config::limits::MAX_DURATION_S);
-                        }
+                    if let Ok(Some(t)) = a.check() {
+                        prop_assert!(t > std::time::Duration::ZERO && t.as_secs_f64() <= crate::config::limits::MAX_DURATION_S);
                     }
                 }
             }

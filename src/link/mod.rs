@@ -331,6 +331,11 @@ impl Drop for Link {
 
 const RECONNECT: Duration = Duration::from_millis(500);
 
+/// How long a tcpin client has to send a frame from the autopilot before
+/// it is dropped (a stranger connecting first would otherwise hold the
+/// only session). An autopilot sends a HEARTBEAT every second.
+pub const TCP_VET: Duration = Duration::from_secs(3);
+
 impl Link {
     /// Open the link and start receiving; must be called inside a tokio runtime.
     pub async fn open(url: &LinkUrl, handler: FrameHandler) -> Result<Link, LinkError> {
@@ -487,14 +492,17 @@ async fn udp_receive(
 /// handler, queued frames out.
 /// One TCP session, after which the link is down; a lost peer is counted.
 /// `Ok` means our send queue closed: the link itself is being dropped.
+/// `vet`: how long an accepted client has to send a frame from the peer
+/// (tcpin), else it is dropped so that the autopilot can connect.
 async fn session(
     stream: TcpStream,
     queue: &mut mpsc::UnboundedReceiver<Vec<u8>>,
     up: &std::sync::atomic::AtomicBool,
     handler: &mut FrameHandler,
     stats: &LinkStats,
+    vet: Option<Duration>,
 ) -> std::io::Result<()> {
-    let r = stream_session(stream, queue, up, handler, stats).await;
+    let r = stream_session(stream, queue, up, handler, stats, vet).await;
     up.store(false, Ordering::Release);
     if r.is_err() {
         stats.rx_errors.fetch_add(1, Ordering::Relaxed);
@@ -508,8 +516,11 @@ async fn stream_session(
     up: &std::sync::atomic::AtomicBool,
     handler: &mut FrameHandler,
     stats: &LinkStats,
+    vet: Option<Duration>,
 ) -> std::io::Result<()> {
     stream.set_nodelay(true)?;
+    let vet_deadline = vet.map(|v| tokio::time::Instant::now() + v);
+    let mut heard_peer = vet.is_none();
     let (mut rd, mut wr) = stream.into_split();
     let mut decoder = FrameDecoder::new();
     let mut buf = vec![0u8; 4096];
@@ -517,7 +528,8 @@ async fn stream_session(
     while queue.try_recv().is_ok() {
         stats.tx_dropped.fetch_add(1, Ordering::Relaxed);
     }
-    up.store(true, Ordering::Release);
+    // A client still being vetted hears nothing from us.
+    up.store(heard_peer, Ordering::Release);
     stats.connects.fetch_add(1, Ordering::Relaxed);
     loop {
         tokio::select! {
@@ -532,11 +544,23 @@ async fn stream_session(
                 let mut urgent = false;
                 while let Some(f) = decoder.next_frame() {
                     stats.rx_frames.fetch_add(1, Ordering::Relaxed);
-                    urgent |= handler(f, at).urgent;
+                    let h = handler(f, at);
+                    urgent |= h.urgent;
+                    if h.from_peer && !heard_peer {
+                        heard_peer = true;
+                        up.store(true, Ordering::Release);
+                    }
                 }
                 if urgent {
                     tokio::task::yield_now().await;
                 }
+            }
+            _ = async { tokio::time::sleep_until(vet_deadline.expect("vetting")).await }, if !heard_peer => {
+                stats.rx_foreign.fetch_add(1, Ordering::Relaxed);
+                return Err(std::io::Error::new(
+                    std::io::ErrorKind::PermissionDenied,
+                    "no frame from the autopilot: dropping this client",
+                ));
             }
             msg = queue.recv() => {
                 match msg {
@@ -561,7 +585,7 @@ async fn tcp_connect(
             Ok(s) => {
                 tracing::info!(%addr, "TCP connected");
                 reported = false;
-                match session(s, &mut queue, &up, &mut handler, &stats).await {
+                match session(s, &mut queue, &up, &mut handler, &stats, None).await {
                     Ok(()) => return,
                     Err(e) => tracing::warn!(%addr, error = %e, "TCP link lost; reconnecting"),
                 }
@@ -588,7 +612,7 @@ async fn tcp_serve(
         match listener.accept().await {
             Ok((s, from)) => {
                 tracing::info!(%from, "TCP client connected");
-                match session(s, &mut queue, &up, &mut handler, &stats).await {
+                match session(s, &mut queue, &up, &mut handler, &stats, Some(TCP_VET)).await {
                     Ok(()) => return,
                     Err(e) => tracing::warn!(%from, error = %e, "TCP client lost; waiting for the next"),
                 }
@@ -883,6 +907,48 @@ mod tests {
         link.tx().send(&heartbeat_bytes()).unwrap();
         assert!(autopilot.recv_from(&mut buf).is_ok());
         assert!(stranger.recv_from(&mut buf).is_err(), "the stranger was answered");
+    }
+
+    /// A tcpin client that sends nothing from the autopilot is dropped
+    /// after [`TCP_VET`] and hears nothing meanwhile; the autopilot
+    /// connecting next gets the link.
+    #[tokio::test]
+    async fn tcpin_drops_a_client_that_is_not_the_autopilot() {
+        let handler: FrameHandler = Box::new(|f, _| Handled {
+            urgent: false,
+            from_peer: f.header.system_id == 1 && f.header.component_id == 1,
+        });
+        let link = Link::open(&parse("tcpin:127.0.0.1:0"), handler).await.unwrap();
+        let addr = link.local_addr().unwrap();
+        let mut stranger = TcpStream::connect(addr).await.unwrap();
+        stranger.write_all(b"GET / HTTP/1.0\r\n\r\n").await.unwrap();
+        let t0 = Instant::now();
+        while link.stats().connects == 0 {
+            assert!(t0.elapsed() < Duration::from_secs(2));
+            tokio::time::sleep(Duration::from_millis(5)).await;
+        }
+        assert_eq!(
+            link.tx().send(&heartbeat_bytes()).unwrap(),
+            Sent::Dropped,
+            "a stranger was written to"
+        );
+        let mut buf = [0u8; 64];
+        let n = tokio::time::timeout(TCP_VET + Duration::from_secs(2), stranger.read(&mut buf))
+            .await
+            .expect("the stranger is dropped")
+            .unwrap_or(0);
+        assert_eq!(n, 0, "the stranger got bytes");
+        assert!(t0.elapsed() >= TCP_VET - Duration::from_millis(100));
+        let mut autopilot = TcpStream::connect(addr).await.unwrap();
+        autopilot.write_all(&heartbeat_bytes()).await.unwrap();
+        while link.tx().send(&heartbeat_bytes()).unwrap() != Sent::Written {
+            assert!(t0.elapsed() < TCP_VET + Duration::from_secs(4));
+            tokio::time::sleep(Duration::from_millis(5)).await;
+        }
+        let mut got = vec![0u8; heartbeat_bytes().len()];
+        autopilot.read_exact(&mut got).await.unwrap();
+        assert_eq!(got, heartbeat_bytes());
+        assert!(link.stats().rx_foreign >= 1);
     }
 
     async fn next_frame(rx: &std::sync::mpsc::Receiver<Frame>) -> Frame {
