@@ -131,6 +131,23 @@ pub fn apply_overrides(
             .with_omega(w)
             .map_err(|e| anyhow::anyhow!("{} = {}: {}", e.key, e.value, e.reason))?;
     }
+    // The fence contains the start point (checked with the config); the
+    // mission's own start must be inside it too, or the climb to it is
+    // clamped at the wall.
+    if let (Some(g), crate::mission::MissionOrigin::Start) = (cfg.geofence, mission.origin) {
+        let p = mission.trajectory.start_pose();
+        if !(0..3).all(|i| (g.min[i]..=g.max[i]).contains(&p[i])) {
+            bail!(
+                "mission {} starts at [{:.2}, {:.2}, {:.2}] m from the start point, outside geofence [{:?}, {:?}]",
+                mission.name,
+                p[0],
+                p[1],
+                p[2],
+                g.min,
+                g.max
+            );
+        }
+    }
     if let Some(p) = xi_init {
         let xi = read_xi(p).with_context(|| format!("--xi-init {}", p.display()))?;
         cfg = cfg

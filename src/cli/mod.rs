@@ -178,6 +178,20 @@ mod tests {
     }
 
     #[test]
+    fn a_mission_starting_outside_the_geofence_is_refused() {
+        let text = crate::companion_config::embedded::PX4_SITL.replace("max = [5.0, 5.0, 4.0]", "max = [5.0, 1.0, 4.0]");
+        let cfg = crate::companion_config::CompanionConfig::parse(&text, std::path::Path::new("c.toml")).unwrap();
+        // The paper's figure-eight starts 1.99 m along y from the start point.
+        let mission = crate::mission::Mission::figure8(1.0, 60.0);
+        let e = fly::apply_overrides(cfg.clone(), mission.clone(), None, None, None, None).unwrap_err();
+        assert!(e.to_string().contains("outside geofence"), "{e}");
+        let ok =
+            crate::companion_config::CompanionConfig::parse(crate::companion_config::embedded::PX4_SITL, std::path::Path::new("c.toml"))
+                .unwrap();
+        assert!(fly::apply_overrides(ok, mission, None, None, None, None).is_ok());
+    }
+
+    #[test]
     fn an_os_error_is_said_once() {
         let taken = std::net::UdpSocket::bind("127.0.0.1:0").unwrap();
         let addr = taken.local_addr().unwrap();
