@@ -76,6 +76,26 @@ pub fn ensure_positive(key: &str, v: &[f64]) -> Result<(), Invalid> {
     )
 }
 
+/// Every entry finite, > 0 and at most `max`.
+pub fn ensure_positive_at_most(key: &str, v: &[f64], max: f64) -> Result<(), Invalid> {
+    ensure(
+        v.iter().all(|x| x.is_finite() && *x > 0.0 && *x <= max),
+        key,
+        v,
+        &format!("every entry must be > 0 and at most {max}"),
+    )
+}
+
+/// Every entry finite with magnitude at most `max`.
+pub fn ensure_abs_at_most(key: &str, v: &[f64], max: f64) -> Result<(), Invalid> {
+    ensure(
+        v.iter().all(|x| x.is_finite() && x.abs() <= max),
+        key,
+        v,
+        &format!("every entry must be finite and within +-{max}"),
+    )
+}
+
 /// Every entry finite and >= 0.
 pub fn ensure_non_negative(key: &str, v: &[f64]) -> Result<(), Invalid> {
     ensure(
@@ -89,6 +109,82 @@ pub fn ensure_non_negative(key: &str, v: &[f64]) -> Result<(), Invalid> {
 /// Every entry finite.
 pub fn ensure_finite(key: &str, v: &[f64]) -> Result<(), Invalid> {
     ensure(v.iter().all(|x| x.is_finite()), key, v, "every entry must be finite")
+}
+
+/// Documented ranges shared by every loader (profiles, bridge configs,
+/// missions, fault files) and the command line. A value outside them is a
+/// unit slip or a typo, refused with the key, the value and the reason.
+pub mod limits {
+    /// Longest duration any key or option takes (s): one day. It also keeps
+    /// every duration far inside what `std::time::Duration` holds.
+    pub const MAX_DURATION_S: f64 = 86_400.0;
+    /// Fastest horizontal speed a multicopter is asked for (m/s).
+    pub const MAX_SPEED_MPS: f64 = 25.0;
+    /// Fastest vertical speed (m/s).
+    pub const MAX_VERTICAL_SPEED_MPS: f64 = 10.0;
+    /// Highest acceleration a trajectory may demand (m/s^2, about 2 g).
+    pub const MAX_ACCEL_MPS2: f64 = 20.0;
+    /// Fastest yaw rate (rad/s, one turn a second).
+    pub const MAX_YAW_RATE_RADPS: f64 = std::f64::consts::TAU;
+    /// Largest distance from the origin a position may have (m).
+    pub const MAX_EXTENT_M: f64 = 10_000.0;
+    /// Largest gain, model coefficient or adaptation weight (dimensionless
+    /// or per second): far beyond any tuning, short of overflowing a step.
+    pub const MAX_GAIN: f64 = 1e6;
+    /// Strongest wind or gust (m/s).
+    pub const MAX_WIND_MPS: f64 = 30.0;
+    /// Baud rates a serial link accepts: the standard termios rates MAVLink
+    /// radios and autopilot UARTs use.
+    pub const BAUD_RATES: &[u32] = &[
+        1_200, 2_400, 4_800, 9_600, 19_200, 38_400, 57_600, 115_200, 230_400, 460_800, 500_000, 576_000, 921_600, 1_000_000, 1_500_000,
+        2_000_000, 3_000_000,
+    ];
+}
+
+/// `v` finite and in `[lo, hi]`; `unit` completes the reason.
+pub fn ensure_in(key: &str, v: f64, lo: f64, hi: f64, unit: &str) -> Result<(), Invalid> {
+    ensure(
+        v.is_finite() && (lo..=hi).contains(&v),
+        key,
+        v,
+        &format!("must be in [{lo}, {hi}]{unit}"),
+    )
+}
+
+/// A duration key in seconds, in `[lo_s, hi_s]` (`hi_s` at most
+/// [`limits::MAX_DURATION_S`]), converted without a panic.
+pub fn duration_in(key: &str, seconds: f64, lo_s: f64, hi_s: f64) -> Result<std::time::Duration, Invalid> {
+    let hi_s = hi_s.min(limits::MAX_DURATION_S);
+    ensure_in(key, seconds, lo_s, hi_s, " s")?;
+    std::time::Duration::try_from_secs_f64(seconds).map_err(|e| Invalid::new(key, seconds, &e.to_string()))
+}
+
+/// A MAVLink system or component id: 1..255 (0 is the broadcast address).
+pub fn ensure_mav_id(key: &str, id: u8) -> Result<(), Invalid> {
+    ensure(id != 0, key, id, "must be in 1..255 (0 is the broadcast id)")
+}
+
+/// A trajectory a multicopter can fly: its peak speeds, acceleration, yaw
+/// rate and extent within [`limits`]. `key` names the trajectory's table.
+pub fn ensure_flyable(key: &str, trajectory: &Trajectory) -> Result<(), Invalid> {
+    let p = trajectory.peak_kinematics();
+    use limits::*;
+    for (what, v, max, unit) in [
+        ("horizontal speed", p.speed_xy, MAX_SPEED_MPS, "m/s"),
+        ("vertical speed", p.speed_z, MAX_VERTICAL_SPEED_MPS, "m/s"),
+        ("acceleration", p.accel, MAX_ACCEL_MPS2, "m/s^2"),
+        ("yaw rate", p.yaw_rate, MAX_YAW_RATE_RADPS, "rad/s"),
+        ("distance from the origin", p.extent, MAX_EXTENT_M, "m"),
+    ] {
+        if !(v.is_finite() && v <= max) {
+            return Err(Invalid {
+                key: key.to_string(),
+                value: format!("{trajectory:?}"),
+                reason: format!("demands a {what} of {v:.4e} {unit}; a multicopter flies at most {max} {unit}"),
+            });
+        }
+    }
+    Ok(())
 }
 
 /// Read and parse a TOML file into `T` (unknown keys are errors).
@@ -231,24 +327,26 @@ impl ControllerFile {
             self.rate_hz,
             "must be in [1, 1000] Hz",
         )?;
-        ensure_positive("controller.kappa1", &self.kappa1)?;
-        ensure_positive("controller.kappa2", &self.kappa2)?;
-        ensure_positive("controller.kd", &self.kd)?;
-        ensure_positive("controller.gamma", &self.gamma)?;
-        ensure_finite("controller.xi_init", &self.xi_init)?;
+        let max = limits::MAX_GAIN;
+        ensure_positive_at_most("controller.kappa1", &self.kappa1, max)?;
+        ensure_positive_at_most("controller.kappa2", &self.kappa2, max)?;
+        ensure_positive_at_most("controller.kd", &self.kd, max)?;
+        ensure_positive_at_most("controller.gamma", &self.gamma, max)?;
+        ensure_abs_at_most("controller.xi_init", &self.xi_init, max)?;
         ensure_positive("controller.xi_init[0..4]", &self.xi_init[..4])?;
         let xi_identified = self.xi_identified.unwrap_or_else(|| ModelGains::ARDRONE2.to_xi().into());
-        ensure_finite("controller.xi_identified", &xi_identified)?;
+        ensure_abs_at_most("controller.xi_identified", &xi_identified, max)?;
         ensure_positive("controller.xi_identified[0..4]", &xi_identified[..4])?;
         let a = &self.adaptation;
-        ensure(
-            a.enable_after_s.is_finite() && a.enable_after_s >= 0.0,
+        ensure_in(
             "controller.adaptation.enable_after_s",
             a.enable_after_s,
-            "must be >= 0 s",
+            0.0,
+            limits::MAX_DURATION_S,
+            " s",
         )?;
-        ensure_finite("controller.adaptation.xi_min", &a.xi_min)?;
-        ensure_finite("controller.adaptation.xi_max", &a.xi_max)?;
+        ensure_abs_at_most("controller.adaptation.xi_min", &a.xi_min, max)?;
+        ensure_abs_at_most("controller.adaptation.xi_max", &a.xi_max, max)?;
         ensure(
             (0..8).all(|j| a.xi_min[j] < a.xi_max[j]),
             "controller.adaptation.xi_min",
@@ -264,14 +362,9 @@ impl ControllerFile {
                 "must lie inside [xi_min, xi_max] when projection is on",
             )?;
         }
-        ensure(
-            a.leakage.is_finite() && a.leakage >= 0.0,
-            "controller.adaptation.leakage",
-            a.leakage,
-            "must be >= 0 1/s",
-        )?;
+        ensure_in("controller.adaptation.leakage", a.leakage, 0.0, max, " 1/s")?;
         if let Some(p) = a.xi_prior {
-            ensure_finite("controller.adaptation.xi_prior", &p)?;
+            ensure_abs_at_most("controller.adaptation.xi_prior", &p, max)?;
         }
         ensure_non_negative("controller.adaptation.dead_zone", &a.dead_zone)?;
         let r = &a.rls;
@@ -308,6 +401,7 @@ impl ControllerFile {
         )?;
         ensure_non_negative("controller.feedforward.kp", &self.feedforward.kp)?;
         ensure_non_negative("controller.feedforward.ka", &self.feedforward.ka)?;
+        ensure_abs_at_most("controller.adaptation.dead_zone", &a.dead_zone, 10.0)?;
         Ok((
             ControllerConfig {
                 case,
@@ -393,10 +487,17 @@ impl CommandScale {
     }
 
     pub fn validate(&self, prefix: &str) -> Result<(), Invalid> {
-        ensure_positive(&format!("{prefix}.v_max_mps"), &[self.v_max_mps])?;
-        ensure_positive(&format!("{prefix}.vz_max_mps"), &[self.vz_max_mps])?;
-        ensure_positive(&format!("{prefix}.yaw_rate_max_radps"), &[self.yaw_rate_max_radps])
+        ensure_speed_scale(prefix, self.v_max_mps, self.vz_max_mps, self.yaw_rate_max_radps)
     }
+}
+
+/// Full-scale speeds within what a multicopter can do: `PREFIX.v_max_mps`,
+/// `PREFIX.vz_max_mps`, `PREFIX.yaw_rate_max_radps`.
+pub fn ensure_speed_scale(prefix: &str, v_max: f64, vz_max: f64, yaw_rate_max: f64) -> Result<(), Invalid> {
+    use limits::*;
+    ensure_positive_at_most(&format!("{prefix}.v_max_mps"), &[v_max], MAX_SPEED_MPS)?;
+    ensure_positive_at_most(&format!("{prefix}.vz_max_mps"), &[vz_max], MAX_VERTICAL_SPEED_MPS)?;
+    ensure_positive_at_most(&format!("{prefix}.yaw_rate_max_radps"), &[yaw_rate_max], MAX_YAW_RATE_RADPS)
 }
 
 /// A validated profile: the plant, the command scale, the controller
@@ -482,12 +583,12 @@ impl Profile {
         }
         let (gains, derived_scale) = match (p.ku, p.kv, p.xi, p.velocity_loop) {
             (Some(ku), Some(kv), None, None) => {
-                ensure_positive("plant.ku", &ku)?;
-                ensure_positive("plant.kv", &kv)?;
+                ensure_positive_at_most("plant.ku", &ku, limits::MAX_GAIN)?;
+                ensure_positive_at_most("plant.kv", &kv, limits::MAX_GAIN)?;
                 (ModelGains { ku, kv }, None)
             }
             (None, None, Some(xi), None) => {
-                ensure_finite("plant.xi", &xi)?;
+                ensure_abs_at_most("plant.xi", &xi, limits::MAX_GAIN)?;
                 let g = ModelGains::from_xi(&xi.into()).ok_or_else(|| Invalid::new("plant.xi", xi, "xi1..xi4 must be > 0"))?;
                 ensure_positive("plant.xi[4..8]", &xi[4..])?;
                 (g, None)
@@ -499,7 +600,12 @@ impl Profile {
                     yaw_rate_max_radps: vl.yaw_rate_max_radps,
                 };
                 scale.validate("plant.velocity_loop")?;
-                ensure_positive("plant.velocity_loop.tau_s", &vl.tau_s)?;
+                ensure(
+                    vl.tau_s.iter().all(|t| t.is_finite() && (1e-3..=100.0).contains(t)),
+                    "plant.velocity_loop.tau_s",
+                    vl.tau_s,
+                    "every entry must be in [0.001, 100] s",
+                )?;
                 let s = scale.per_axis();
                 (
                     ModelGains {
@@ -523,9 +629,9 @@ impl Profile {
             p.substeps,
             "must be in [1, 10000]",
         )?;
-        ensure_finite("plant.initial_pose", &p.initial_pose)?;
+        ensure_abs_at_most("plant.initial_pose", &p.initial_pose, limits::MAX_EXTENT_M)?;
         if let Some(lag) = p.lag_tau_s {
-            ensure_positive("plant.lag_tau_s", &lag)?;
+            ensure_positive_at_most("plant.lag_tau_s", &lag, 100.0)?;
         }
         ensure(
             p.delay_s.is_finite() && (0.0..=2.0).contains(&p.delay_s),
@@ -534,19 +640,12 @@ impl Profile {
             "must be in [0, 2] s",
         )?;
         ensure_non_negative("plant.noise.pose_std", &p.noise.pose_std)?;
+        ensure_abs_at_most("plant.noise.pose_std", &p.noise.pose_std, 10.0)?;
         ensure_non_negative("plant.noise.vel_std", &p.noise.vel_std)?;
-        ensure_finite("plant.wind.mean_mps", &p.wind.mean_mps)?;
-        ensure_non_negative("plant.wind.gust_std_mps", &[p.wind.gust_std_mps])?;
-        ensure_positive("plant.wind.gust_tau_s", &[p.wind.gust_tau_s])?;
+        ensure_abs_at_most("plant.noise.vel_std", &p.noise.vel_std, 10.0)?;
+        validate_wind("plant.wind", &p.wind)?;
         if let Some(step) = p.param_step {
-            ensure(
-                step.t_s.is_finite() && step.t_s >= 0.0,
-                "plant.param_step.t_s",
-                step.t_s,
-                "must be >= 0 s",
-            )?;
-            ensure_positive("plant.param_step.ku", &step.ku)?;
-            ensure_positive("plant.param_step.kv", &step.kv)?;
+            validate_param_step("plant.param_step", &step)?;
         }
         let command = match (raw.command, derived_scale) {
             (Some(c), _) => {
@@ -557,6 +656,9 @@ impl Profile {
             // The steady-state speed at full command; x and y share the smaller.
             (None, None) => {
                 let s = gains.steady_state_speed();
+                // A normalised model (the paper's) may be faster than a
+                // real vehicle; it only has to be a number.
+                ensure_positive("plant.ku / plant.kv (speed at full command)", &s)?;
                 CommandScale {
                     v_max_mps: s[0].min(s[1]),
                     vz_max_mps: s[2],
@@ -571,11 +673,12 @@ impl Profile {
             value: e.value,
             reason: e.reason,
         })?;
+        ensure_flyable("reference", &reference)?;
         ensure(
-            raw.sim.duration_s.is_finite() && raw.sim.duration_s > 0.0,
+            raw.sim.duration_s.is_finite() && raw.sim.duration_s > 0.0 && raw.sim.duration_s <= limits::MAX_DURATION_S,
             "sim.duration_s",
             raw.sim.duration_s,
-            "must be > 0 s",
+            "must be in (0, 86400] s",
         )?;
         ensure(
             !raw.sim.omegas.is_empty(),
@@ -583,7 +686,10 @@ impl Profile {
             &raw.sim.omegas,
             "needs at least one value",
         )?;
-        ensure_positive("sim.omegas", &raw.sim.omegas)?;
+        ensure_positive_at_most("sim.omegas", &raw.sim.omegas, MAX_OMEGA_RADPS)?;
+        for w in &raw.sim.omegas {
+            ensure_flyable("sim.omegas", &reference.with_omega(*w))?;
+        }
         Ok(Profile {
             name: raw.name,
             description: raw.description,
@@ -633,6 +739,28 @@ pub fn resolve_autopilot(table: &toml::Table) -> Result<AutopilotParams, Invalid
     Ok(params)
 }
 
+/// Highest figure-eight or circle rate a sweep or `--omega` takes (rad/s).
+pub const MAX_OMEGA_RADPS: f64 = 10.0;
+
+/// `[plant.wind]` of a profile or a fault file.
+pub fn validate_wind(prefix: &str, w: &WindConfig) -> Result<(), Invalid> {
+    ensure_abs_at_most(&format!("{prefix}.mean_mps"), &w.mean_mps, limits::MAX_WIND_MPS)?;
+    ensure_in(&format!("{prefix}.gust_std_mps"), w.gust_std_mps, 0.0, limits::MAX_WIND_MPS, " m/s")?;
+    ensure(
+        w.gust_tau_s.is_finite() && w.gust_tau_s > 0.0 && w.gust_tau_s <= 3600.0,
+        &format!("{prefix}.gust_tau_s"),
+        w.gust_tau_s,
+        "must be in (0, 3600] s",
+    )
+}
+
+/// `[plant.param_step]` of a profile or a fault file.
+pub fn validate_param_step(prefix: &str, step: &ParamStep) -> Result<(), Invalid> {
+    ensure_in(&format!("{prefix}.t_s"), step.t_s, 0.0, limits::MAX_DURATION_S, " s")?;
+    ensure_positive_at_most(&format!("{prefix}.ku"), &step.ku, limits::MAX_GAIN)?;
+    ensure_positive_at_most(&format!("{prefix}.kv"), &step.kv, limits::MAX_GAIN)
+}
+
 /// Profiles shipped in `sitl/`, embedded so the binary runs from anywhere.
 pub mod embedded {
     pub const PAPER_SIM: &str = include_str!("../sitl/paper-sim.toml");
@@ -665,9 +793,240 @@ pub fn load_profile(path: &Path) -> Result<Profile, ConfigError> {
     Profile::load(path)
 }
 
+/// Property-test support shared by the loaders' tests: every numeric leaf
+/// of a TOML template, replaced by random and extreme values.
+#[cfg(test)]
+pub(crate) mod fuzz {
+    use proptest::prelude::*;
+    use toml::Value;
+
+    /// Paths (`["plant", "ku", "2"]`) of every number in `t`.
+    pub fn numeric_leaves(t: &toml::Table) -> Vec<Vec<String>> {
+        fn walk(v: &Value, path: &mut Vec<String>, out: &mut Vec<Vec<String>>) {
+            match v {
+                Value::Integer(_) | Value::Float(_) => out.push(path.clone()),
+                Value::Array(a) => {
+                    for (i, x) in a.iter().enumerate() {
+                        path.push(i.to_string());
+                        walk(x, path, out);
+                        path.pop();
+                    }
+                }
+                Value::Table(t) => {
+                    for (k, x) in t {
+                        path.push(k.clone());
+                        walk(x, path, out);
+                        path.pop();
+                    }
+                }
+                _ => {}
+            }
+        }
+        let mut out = Vec::new();
+        walk(&Value::Table(t.clone()), &mut Vec::new(), &mut out);
+        out
+    }
+
+    /// Replace the leaf at `path` by `v`.
+    pub fn set_leaf(t: &mut toml::Table, path: &[String], v: Value) {
+        let mut cur: &mut Value = t.get_mut(&path[0]).expect("leaf path");
+        for k in &path[1..] {
+            cur = match cur {
+                Value::Table(t) => t.get_mut(k).expect("leaf path"),
+                Value::Array(a) => &mut a[k.parse::<usize>().expect("index")],
+                _ => unreachable!("a leaf has no children"),
+            };
+        }
+        *cur = v;
+    }
+
+    /// Random and extreme numbers, as a float or an integer.
+    pub fn number() -> impl Strategy<Value = Value> {
+        prop_oneof![
+            prop::sample::select(vec![
+                f64::NAN,
+                f64::INFINITY,
+                f64::NEG_INFINITY,
+                0.0,
+                -0.0,
+                1e20,
+                -1e20,
+                1e300,
+                -1e300,
+                f64::MAX,
+                f64::MIN,
+                f64::MIN_POSITIVE,
+                5e-324,
+                1e-9,
+                -1.0,
+                0.5,
+                1.0,
+                2.0,
+                1e6,
+                86_400.0,
+                86_400.000_001,
+            ])
+            .prop_map(Value::Float),
+            any::<f64>().prop_map(Value::Float),
+            (-1e4f64..1e4).prop_map(Value::Float),
+            prop::sample::select(vec![0i64, -1, 1, 255, 256, 65_535, 65_536, u32::MAX as i64 + 1, i64::MAX, i64::MIN])
+                .prop_map(Value::Integer),
+            (-300i64..300).prop_map(Value::Integer),
+        ]
+    }
+
+    /// `template` with one to three numeric leaves replaced.
+    pub fn mutated(template: &'static str) -> impl Strategy<Value = String> {
+        let base: toml::Table = toml::from_str(template).expect("template parses");
+        let leaves = numeric_leaves(&base);
+        assert!(!leaves.is_empty());
+        prop::collection::vec((0..leaves.len(), number()), 1..=3).prop_map(move |edits| {
+            let mut t = base.clone();
+            for (i, v) in edits {
+                set_leaf(&mut t, &leaves[i], v);
+            }
+            toml::to_string(&t).expect("a table serialises")
+        })
+    }
+
+    /// A refusal names the key, the value and the reason (parse errors,
+    /// such as a float for an integer key, quote the line that holds it).
+    pub fn assert_refusal_is_explained(e: &super::ConfigError) {
+        match e {
+            super::ConfigError::Invalid { key, value, reason, .. } => {
+                assert!(!key.is_empty() && !value.is_empty() && !reason.is_empty(), "{e}")
+            }
+            super::ConfigError::Parse { message, .. } => assert!(!message.is_empty(), "{e}"),
+            super::ConfigError::Read { .. } => panic!("no file is read here: {e}"),
+        }
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
+    use proptest::prelude::*;
+
+    /// Every key of a profile, for the property test.
+    const FULL_PROFILE: &str = r#"
+name = "all-keys"
+[plant]
+initial_pose = [0.0, 0.0, 0.0, 0.0]
+lag_tau_s = [0.08, 0.08, 0.08, 0.05]
+delay_s = 0.02
+substeps = 10
+[plant.velocity_loop]
+v_max_mps = 3.0
+vz_max_mps = 1.5
+yaw_rate_max_radps = 1.75
+tau_s = [0.45, 0.45, 0.3, 0.25]
+[plant.noise]
+pose_std = [0.01, 0.01, 0.01, 0.003]
+vel_std = [0.03, 0.03, 0.03, 0.01]
+seed = 500
+[plant.wind]
+mean_mps = [1.0, 0.5, 0.0]
+gust_std_mps = 0.3
+gust_tau_s = 2.0
+[plant.param_step]
+t_s = 60.0
+ku = [5.5, 5.5, 4.0, 6.0]
+kv = [2.2, 2.2, 3.3, 4.0]
+[command]
+v_max_mps = 3.0
+vz_max_mps = 1.5
+yaw_rate_max_radps = 1.75
+[controller]
+rate_hz = 30.0
+kappa1 = [1.2, 1.2, 1.2, 1.2]
+kappa2 = [1.2, 1.2, 1.2, 1.2]
+kd = [1.2, 1.2, 1.2, 1.2]
+gamma = [13.0, 12.4, 2.0, 2.0, 2.0, 2.3, 0.8, 0.5]
+xi_init = [1.0, 1.0, 1.0, 1.0, 1.0, 1.0, 1.0, 1.0]
+xi_identified = [0.15, 0.15, 0.2, 0.142857, 0.333333, 0.333333, 0.666667, 0.571429]
+[controller.adaptation]
+enable_after_s = 0.0
+xi_min = [0.01, 0.01, 0.01, 0.01, -20.0, -20.0, -20.0, -20.0]
+xi_max = [20.0, 20.0, 20.0, 20.0, 20.0, 20.0, 20.0, 20.0]
+leakage = 0.0
+xi_prior = [1.0, 1.0, 1.0, 1.0, 1.0, 1.0, 1.0, 1.0]
+dead_zone = [0.05, 0.05, 0.05, 0.05]
+[reference]
+kind = "figure8"
+rho = 1.75
+omega = 1.0
+center = [0.1, -0.2, 1.0]
+y_scale = 1.25
+z_amp = 0.5
+yaw_amp = 0.5
+[sim]
+duration_s = 60.0
+omegas = [0.25, 1.0]
+"#;
+
+    /// The same with the plant as `ku`/`kv` and `xi` (the other two forms).
+    const KU_KV_PROFILE: &str = "name = \"k\"\n[plant]\nku = [1.0, 1.0, 1.0, 1.0]\nkv = [1.0, 1.0, 1.0, 1.0]\n";
+    const XI_PROFILE: &str = "name = \"x\"\n[plant]\nxi = [0.5, 0.5, 0.5, 0.5, 0.2, 0.2, 0.2, 0.2]\n";
+
+    /// Property-test cases per template (listed in the closing note of issue 12).
+    pub const PROFILE_CASES: u32 = 3000;
+
+    fn profile_never_panics(text: &str) {
+        match Profile::parse(text, Path::new("p.toml")) {
+            Ok(p) => {
+                // Accepted: the values are usable as they stand.
+                assert!(p.rate_hz.is_finite() && p.rate_hz > 0.0);
+                assert!(p.command.per_axis().iter().all(|v| v.is_finite() && *v > 0.0));
+                let c = p.controller_config(ControllerCase::Adaptive);
+                let _ = crate::control::Controller::new(c);
+                assert!(p.reference.sample(1.0).pose.iter().all(|x| x.is_finite()));
+            }
+            Err(e) => fuzz::assert_refusal_is_explained(&e),
+        }
+    }
+
+    proptest! {
+        #![proptest_config(ProptestConfig::with_cases(PROFILE_CASES))]
+        #[test]
+        fn every_profile_number_is_refused_or_accepted_never_a_panic(
+            full in fuzz::mutated(FULL_PROFILE),
+            kukv in fuzz::mutated(KU_KV_PROFILE),
+            xi in fuzz::mutated(XI_PROFILE),
+        ) {
+            profile_never_panics(&full);
+            profile_never_panics(&kukv);
+            profile_never_panics(&xi);
+        }
+    }
+
+    #[test]
+    fn the_full_template_is_valid_and_covers_every_section() {
+        let p = Profile::parse(FULL_PROFILE, Path::new("p.toml")).unwrap_or_else(|e| panic!("{e}"));
+        assert_eq!(p.sim.omegas, vec![0.25, 1.0]);
+        let t: toml::Table = toml::from_str(FULL_PROFILE).unwrap();
+        assert!(fuzz::numeric_leaves(&t).len() > 80);
+    }
+
+    #[test]
+    fn out_of_range_values_name_the_key() {
+        let base = "name = \"t\"\n[plant]\nku = [1.0, 1.0, 1.0, 1.0]\nkv = [1.0, 1.0, 1.0, 1.0]\n";
+        for (extra, key) in [
+            (
+                "[command]\nv_max_mps = 1e300\nvz_max_mps = 1.0\nyaw_rate_max_radps = 1.0\n",
+                "command.v_max_mps",
+            ),
+            ("[sim]\nduration_s = 1e20\n", "sim.duration_s"),
+            ("[reference]\nkind = \"figure8\"\nomega = 1e6\n", "reference"),
+            ("[reference]\nkind = \"figure8\"\nrho = 1e308\n", "reference"),
+            (
+                "[controller.adaptation]\nenable_after_s = 1e20\n",
+                "controller.adaptation.enable_after_s",
+            ),
+        ] {
+            let e = refuse(&format!("{base}{extra}"));
+            assert!(e.contains(key), "{extra}: {e}");
+        }
+    }
 
     #[test]
     fn shipped_profiles_are_valid() {

@@ -39,6 +39,10 @@ pub struct FlyArgs {
     /// Print summary.json to stdout.
     #[arg(long)]
     pub json: bool,
+    /// Replace the previous run in `--out` (refused otherwise); its files
+    /// go only when this flight writes its first one.
+    #[arg(long)]
+    pub overwrite: bool,
 }
 
 /// A shipped config or mission when `path` does not exist but names one.
@@ -118,9 +122,31 @@ pub fn apply_overrides(
         mission.duration_s = d;
     }
     if let Some(w) = omega {
+        if !(w.is_finite() && w > 0.0 && w <= crate::config::MAX_OMEGA_RADPS) {
+            bail!("--omega {w}: must be in (0, {}] rad/s", crate::config::MAX_OMEGA_RADPS);
+        }
+    }
+    if let Some(w) = omega {
         mission = mission
             .with_omega(w)
             .map_err(|e| anyhow::anyhow!("{} = {}: {}", e.key, e.value, e.reason))?;
+    }
+    // The fence contains the start point (checked with the config); the
+    // mission's own start must be inside it too, or the climb to it is
+    // clamped at the wall.
+    if let (Some(g), crate::mission::MissionOrigin::Start) = (cfg.geofence, mission.origin) {
+        let p = mission.trajectory.start_pose();
+        if !(0..3).all(|i| (g.min[i]..=g.max[i]).contains(&p[i])) {
+            bail!(
+                "mission {} starts at [{:.2}, {:.2}, {:.2}] m from the start point, outside geofence [{:?}, {:?}]",
+                mission.name,
+                p[0],
+                p[1],
+                p[2],
+                g.min,
+                g.max
+            );
+        }
     }
     if let Some(p) = xi_init {
         let xi = read_xi(p).with_context(|| format!("--xi-init {}", p.display()))?;
@@ -182,7 +208,7 @@ pub fn run(args: FlyArgs) -> anyhow::Result<()> {
         .context("cannot start the tokio runtime")?;
     let say = status_printer();
     let report = rt.block_on(async {
-        let bridge = Bridge::connect(cfg, &out).await?;
+        let bridge = Bridge::connect(cfg, &out, args.overwrite).await?;
         if let Some(a) = bridge.local_addr() {
             say(&format!("link bound on {a}"));
         }

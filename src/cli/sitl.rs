@@ -83,6 +83,24 @@ fn endpoint(url: &str, bind: Option<SocketAddr>, default_bind: SocketAddr) -> an
     }
 }
 
+impl SitlArgs {
+    /// Check the numbers the SITL itself does not (it refuses a bad
+    /// `--physics-hz` and `--sysid`): `--duration` as a `Duration` (None =
+    /// until interrupted) and `--instance`.
+    pub fn check(&self) -> anyhow::Result<Option<std::time::Duration>> {
+        if self.instance > 100 {
+            bail!("--instance {}: at most 100", self.instance);
+        }
+        match self.duration {
+            None => Ok(None),
+            Some(d) if d > 0.0 => crate::config::duration_in("--duration", d, 0.001, crate::config::limits::MAX_DURATION_S)
+                .map(Some)
+                .map_err(|e| anyhow::anyhow!("{} {}: {}", e.key, e.value, e.reason)),
+            Some(d) => bail!("--duration {d}: must be in [0.001, 86400] s (leave it out to run until interrupted)"),
+        }
+    }
+}
+
 pub fn run(args: SitlArgs) -> anyhow::Result<()> {
     if args.vehicle == VehicleArg::Ardrone {
         return run_ardrone(args);
@@ -90,9 +108,7 @@ pub fn run(args: SitlArgs) -> anyhow::Result<()> {
     if args.mocap.is_some() {
         bail!("--mocap: only with --vehicle ardrone (the MAVLink vehicles report their own position)");
     }
-    if args.instance > 100 {
-        bail!("--instance {}: at most 100", args.instance);
-    }
+    let run_for = args.check()?;
     let (api_port, api_target_port, gcs_port, gcs_target_port) = px4_ports(args.instance);
     let any = |port: u16| SocketAddr::from(([0, 0, 0, 0], port));
     let api_url = args.api.clone().unwrap_or_else(|| format!("udpout:127.0.0.1:{api_target_port}"));
@@ -147,14 +163,14 @@ pub fn run(args: SitlArgs) -> anyhow::Result<()> {
             flavour,
             handle.api_local_addr()
         );
-        match args.duration {
-            Some(d) if d.is_finite() && d > 0.0 => {
+        match run_for {
+            Some(d) => {
                 tokio::select! {
-                    _ = tokio::time::sleep(std::time::Duration::from_secs_f64(d)) => {}
+                    _ = tokio::time::sleep(d) => {}
                     r = tokio::signal::ctrl_c() => r.context("waiting for Ctrl-C")?,
                 }
             }
-            _ => tokio::signal::ctrl_c().await.context("waiting for Ctrl-C")?,
+            None => tokio::signal::ctrl_c().await.context("waiting for Ctrl-C")?,
         }
         let stats = handle.stats();
         handle.shutdown().await;
