@@ -1,13 +1,15 @@
 //! Run logs: `log.csv` (one row per control step), `summary.json`, and the
 //! error metrics of DESIGN.md.
 
+pub mod fixed;
 pub mod tlog;
 
 use crate::frames::Vec4;
 use crate::model::Xi;
 use serde::{Deserialize, Serialize};
+use std::collections::VecDeque;
 use std::fs::File;
-use std::io::{self, BufWriter, Write};
+use std::io::{self, Write};
 use std::path::Path;
 
 /// Header of `log.csv`; the column order is part of the output contract.
@@ -25,43 +27,78 @@ pub struct LogRow {
     pub e: f64,
 }
 
-/// `log.csv` writer. Buffered, flushed every `FLUSH_EVERY` rows and on drop,
-/// so a crash loses at most a second or so of rows.
+/// Digits after the point in `log.csv`: `t` to 0.1 ms, every other column
+/// to 1e-6 (1 um, 1 urad, 1e-6 of a command or a model parameter); the
+/// column's unit and meaning are those of DESIGN.md.
+pub const CSV_T_DECIMALS: usize = 4;
+pub const CSV_DECIMALS: usize = 6;
+
+/// Append one `log.csv` line (with its newline) for `r` to `out`.
+pub fn push_csv_row(out: &mut Vec<u8>, r: &LogRow) {
+    fixed::push_fixed(out, r.t, CSV_T_DECIMALS);
+    for v in r.pose.iter().chain(r.reference.iter()).chain(r.vel_body.iter()).chain(r.u.iter()) {
+        out.push(b',');
+        fixed::push_fixed(out, *v, CSV_DECIMALS);
+    }
+    for v in r.xi.iter() {
+        out.push(b',');
+        fixed::push_fixed(out, *v, CSV_DECIMALS);
+    }
+    out.push(b',');
+    fixed::push_fixed(out, r.e, CSV_DECIMALS);
+    out.push(b'\n');
+}
+
+/// `log.csv` writer. Whole rows only ever reach the file. A flight log
+/// ([`CsvLog::create`]) is written out every `FLUSH_EVERY` rows and on
+/// [`CsvLog::flush`] and drop, so a crash loses at most a second or so of
+/// rows; a bulk log ([`CsvLog::create_bulk`], offline runs) is written out
+/// in large blocks, at disk speed.
 pub struct CsvLog {
-    out: BufWriter<File>,
+    file: File,
+    buf: Vec<u8>,
+    /// Rows between write-outs; 0 = only when `buf` reaches `block`.
+    flush_every: usize,
+    block: usize,
     rows_since_flush: usize,
-    line: String,
 }
 
 const FLUSH_EVERY: usize = 32;
+/// Write-out size of a bulk log: large enough that the system calls cost
+/// nothing next to the formatting.
+const BULK_BLOCK: usize = 256 * 1024;
 
 impl CsvLog {
-    /// Create (truncate) `path` and write the header.
+    /// Create (truncate) `path` and write the header; written out every
+    /// `FLUSH_EVERY` rows.
     pub fn create(path: &Path) -> io::Result<CsvLog> {
-        let mut out = BufWriter::new(File::create(path)?);
-        writeln!(out, "{CSV_HEADER}")?;
-        out.flush()?;
+        CsvLog::open(path, FLUSH_EVERY, 8 * 1024)
+    }
+
+    /// Create (truncate) `path` and write the header; rows are written out
+    /// in blocks of `BULK_BLOCK` bytes and at [`CsvLog::flush`] or drop.
+    pub fn create_bulk(path: &Path) -> io::Result<CsvLog> {
+        CsvLog::open(path, 0, BULK_BLOCK)
+    }
+
+    fn open(path: &Path, flush_every: usize, block: usize) -> io::Result<CsvLog> {
+        let mut file = File::create(path)?;
+        file.write_all(CSV_HEADER.as_bytes())?;
+        file.write_all(b"\n")?;
         Ok(CsvLog {
-            out,
+            file,
+            // Room for one more row past the block, so a row never reallocates.
+            buf: Vec::with_capacity(block + 1024),
+            flush_every,
+            block,
             rows_since_flush: 0,
-            line: String::with_capacity(512),
         })
     }
 
     pub fn write(&mut self, r: &LogRow) -> io::Result<()> {
-        use std::fmt::Write as _;
-        self.line.clear();
-        let _ = write!(self.line, "{:.4}", r.t);
-        for v in r.pose.iter().chain(r.reference.iter()).chain(r.vel_body.iter()).chain(r.u.iter()) {
-            let _ = write!(self.line, ",{v:.6}");
-        }
-        for v in r.xi.iter() {
-            let _ = write!(self.line, ",{v:.6}");
-        }
-        let _ = writeln!(self.line, ",{:.6}", r.e);
-        self.out.write_all(self.line.as_bytes())?;
+        push_csv_row(&mut self.buf, r);
         self.rows_since_flush += 1;
-        if self.rows_since_flush >= FLUSH_EVERY {
+        if (self.flush_every > 0 && self.rows_since_flush >= self.flush_every) || self.buf.len() >= self.block {
             self.flush()?;
         }
         Ok(())
@@ -69,27 +106,57 @@ impl CsvLog {
 
     pub fn flush(&mut self) -> io::Result<()> {
         self.rows_since_flush = 0;
-        self.out.flush()
+        let result = self.file.write_all(&self.buf);
+        // Dropped either way: after an error the file's tail is unknown, and
+        // keeping the rows would only grow the buffer without bound.
+        self.buf.clear();
+        result
     }
 }
 
 impl Drop for CsvLog {
     fn drop(&mut self) {
-        let _ = self.out.flush();
+        let _ = self.flush();
     }
 }
 
 /// Read a `log.csv` back (for plots). Rows that do not parse are skipped.
 pub fn read_csv(path: &Path) -> io::Result<Vec<LogRow>> {
-    let text = std::fs::read_to_string(path)?;
     let mut rows = Vec::new();
-    for line in text.lines().skip(1) {
-        let v: Vec<f64> = line.split(',').filter_map(|s| s.trim().parse().ok()).collect();
-        if v.len() != 26 {
+    for_each_csv_row(path, |r| rows.push(*r))?;
+    Ok(rows)
+}
+
+/// Stream the rows of a `log.csv` to `f` without holding the file in
+/// memory; returns how many rows parsed. Rows that do not parse (not 26
+/// numbers) are skipped.
+pub fn for_each_csv_row(path: &Path, mut f: impl FnMut(&LogRow)) -> io::Result<u64> {
+    use std::io::BufRead as _;
+    let mut reader = io::BufReader::with_capacity(256 * 1024, File::open(path)?);
+    let mut line = String::new();
+    let mut parsed = 0;
+    // The header.
+    if reader.read_line(&mut line)? == 0 {
+        return Ok(0);
+    }
+    loop {
+        line.clear();
+        if reader.read_line(&mut line)? == 0 {
+            return Ok(parsed);
+        }
+        let mut v = [0.0f64; 26];
+        let mut n = 0;
+        for x in line.split(',').filter_map(|s| s.trim().parse::<f64>().ok()) {
+            if n < v.len() {
+                v[n] = x;
+            }
+            n += 1;
+        }
+        if n != v.len() {
             continue;
         }
         let v4 = |i: usize| Vec4::new(v[i], v[i + 1], v[i + 2], v[i + 3]);
-        rows.push(LogRow {
+        f(&LogRow {
             t: v[0],
             pose: v4(1),
             reference: v4(5),
@@ -98,8 +165,8 @@ pub fn read_csv(path: &Path) -> io::Result<Vec<LogRow>> {
             xi: Xi::from_fn(|j, _| v[17 + j]),
             e: v[25],
         });
+        parsed += 1;
     }
-    Ok(rows)
 }
 
 /// Error metrics of a run (DESIGN.md).
@@ -114,10 +181,24 @@ pub struct ErrorMetrics {
     pub max: f64,
 }
 
-/// Accumulates `e(t)` samples at the control ticks.
+/// Length of the window of `rms_last60` (s).
+const LAST_WINDOW_S: f64 = 60.0;
+
+/// Accumulates `e(t)` samples at the control ticks, in memory that does not
+/// grow with the run: running sums for IAE, RMS and max, and the samples of
+/// the last 60 s for `rms_last60`. The sums are taken in the order the
+/// samples came, so the results are those of summing the whole series.
+/// Samples are expected in non-decreasing `t` (a sample older than the
+/// window's start when it arrives never counts as "last 60 s").
 #[derive(Debug, Clone, Default)]
 pub struct Metrics {
-    samples: Vec<(f64, f64)>,
+    count: usize,
+    sum: f64,
+    sum_sq: f64,
+    max: f64,
+    t_last: f64,
+    /// `(t, e)` with `t > t_newest - 60`.
+    last_window: VecDeque<(f64, f64)>,
 }
 
 impl Metrics {
@@ -125,51 +206,58 @@ impl Metrics {
         Metrics::default()
     }
 
+    /// `n` is the expected number of samples: only the last 60 s of them are
+    /// kept, so it bounds what is reserved, never what is used.
     pub fn with_capacity(n: usize) -> Metrics {
         Metrics {
-            samples: Vec::with_capacity(n),
+            last_window: VecDeque::with_capacity(n.min(4096)),
+            ..Metrics::default()
         }
     }
 
     /// Record `e` at time `t`; non-finite samples are ignored.
     #[inline]
     pub fn push(&mut self, t: f64, e: f64) {
-        if e.is_finite() && t.is_finite() {
-            self.samples.push((t, e));
+        if !(e.is_finite() && t.is_finite()) {
+            return;
         }
+        self.count += 1;
+        self.sum += e;
+        self.sum_sq += e * e;
+        self.max = self.max.max(e);
+        self.t_last = t;
+        let cutoff = t - LAST_WINDOW_S;
+        while self.last_window.front().is_some_and(|&(t0, _)| t0 <= cutoff) {
+            self.last_window.pop_front();
+        }
+        self.last_window.push_back((t, e));
     }
 
     pub fn len(&self) -> usize {
-        self.samples.len()
+        self.count
     }
 
     pub fn is_empty(&self) -> bool {
-        self.samples.is_empty()
+        self.count == 0
     }
 
     /// Metrics with each sample weighted by the tick length `dt`.
     pub fn finish(&self, dt: f64) -> ErrorMetrics {
-        let Some(&(t_end, _)) = self.samples.last() else {
+        if self.count == 0 {
             return ErrorMetrics::default();
-        };
-        let (mut sum, mut sq, mut max) = (0.0, 0.0, 0.0f64);
-        let (mut sq_last, mut n_last) = (0.0, 0usize);
-        let cutoff = t_end - 60.0;
-        for &(t, e) in &self.samples {
-            sum += e;
-            sq += e * e;
-            max = max.max(e);
-            if t > cutoff {
-                sq_last += e * e;
-                n_last += 1;
-            }
         }
-        let n = self.samples.len() as f64;
+        let cutoff = self.t_last - LAST_WINDOW_S;
+        let (mut sq_last, mut n_last) = (0.0, 0usize);
+        for &(_, e) in self.last_window.iter().filter(|(t, _)| *t > cutoff) {
+            sq_last += e * e;
+            n_last += 1;
+        }
+        let n = self.count as f64;
         ErrorMetrics {
-            iae: sum * dt,
-            rms: (sq / n).sqrt(),
+            iae: self.sum * dt,
+            rms: (self.sum_sq / n).sqrt(),
             rms_last60: if n_last > 0 { (sq_last / n_last as f64).sqrt() } else { 0.0 },
-            max,
+            max: self.max,
         }
     }
 }
@@ -291,6 +379,144 @@ mod tests {
         assert!((r.rms_last60 - 2.0).abs() < 1e-12);
         assert_eq!(r.max, 2.0);
         assert!((r.rms - ((1000.0 + 4.0 * 600.0) / 1600.0f64).sqrt()).abs() < 1e-12);
+    }
+
+    /// The whole-series algorithm `Metrics` replaced (every sample kept).
+    fn metrics_of_the_whole_series(samples: &[(f64, f64)], dt: f64) -> ErrorMetrics {
+        let samples: Vec<(f64, f64)> = samples.iter().copied().filter(|(t, e)| t.is_finite() && e.is_finite()).collect();
+        let Some(&(t_end, _)) = samples.last() else {
+            return ErrorMetrics::default();
+        };
+        let (mut sum, mut sq, mut max) = (0.0, 0.0, 0.0f64);
+        let (mut sq_last, mut n_last) = (0.0, 0usize);
+        let cutoff = t_end - 60.0;
+        for &(t, e) in &samples {
+            sum += e;
+            sq += e * e;
+            max = max.max(e);
+            if t > cutoff {
+                sq_last += e * e;
+                n_last += 1;
+            }
+        }
+        let n = samples.len() as f64;
+        ErrorMetrics {
+            iae: sum * dt,
+            rms: (sq / n).sqrt(),
+            rms_last60: if n_last > 0 { (sq_last / n_last as f64).sqrt() } else { 0.0 },
+            max,
+        }
+    }
+
+    #[test]
+    fn bounded_metrics_equal_the_whole_series_bit_for_bit() {
+        use rand::{Rng, SeedableRng};
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(11);
+        for (rate_hz, duration_s) in [
+            (30.0, 0.5),
+            (30.0, 59.9),
+            (30.0, 60.0),
+            (30.0, 61.0),
+            (30.0, 420.0),
+            (250.0, 300.0),
+            (7.0, 1000.0),
+        ] {
+            let dt = 1.0 / rate_hz;
+            let ticks = (duration_s * rate_hz) as usize;
+            let samples: Vec<(f64, f64)> = (0..ticks)
+                .map(|k| {
+                    let e = match rng.gen_range(0..100) {
+                        0 => f64::NAN,
+                        1 => f64::INFINITY,
+                        _ => rng.gen_range(0.0..3.0f64).powi(3),
+                    };
+                    (k as f64 * dt, e)
+                })
+                .collect();
+            let mut m = Metrics::with_capacity(ticks);
+            for &(t, e) in &samples {
+                m.push(t, e);
+            }
+            let (got, want) = (m.finish(dt), metrics_of_the_whole_series(&samples, dt));
+            for (a, b) in [
+                (got.iae, want.iae),
+                (got.rms, want.rms),
+                (got.rms_last60, want.rms_last60),
+                (got.max, want.max),
+            ] {
+                assert_eq!(a.to_bits(), b.to_bits(), "{rate_hz} Hz, {duration_s} s: {got:?} vs {want:?}");
+            }
+            // Only the last 60 s are held, however long the run.
+            assert!(m.last_window.len() <= (60.0 * rate_hz) as usize + 1, "{}", m.last_window.len());
+        }
+        assert_eq!(Metrics::new().finish(0.1), ErrorMetrics::default());
+    }
+
+    #[test]
+    fn csv_rows_are_what_core_fmt_printed() {
+        use rand::{Rng, SeedableRng};
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(3);
+        let mut v4 = || Vec4::from_fn(|_, _| rng.gen_range(-50.0..50.0));
+        for k in 0..2000 {
+            let r = LogRow {
+                t: k as f64 / 30.0,
+                pose: v4(),
+                reference: v4(),
+                vel_body: v4(),
+                u: Vec4::new(-0.0, 1e-9, f64::NAN, 0.0078125),
+                xi: Xi::from_fn(|j, _| 1.0 / (j as f64 + 14.72)),
+                e: k as f64 * 1e-3,
+            };
+            // The formatting `log.csv` had before the fixed-point writer.
+            let mut want = format!("{:.4}", r.t);
+            for v in r
+                .pose
+                .iter()
+                .chain(r.reference.iter())
+                .chain(r.vel_body.iter())
+                .chain(r.u.iter())
+                .chain(r.xi.iter())
+            {
+                want.push_str(&format!(",{v:.6}"));
+            }
+            want.push_str(&format!(",{:.6}\n", r.e));
+            let mut got = Vec::new();
+            push_csv_row(&mut got, &r);
+            assert_eq!(String::from_utf8(got).unwrap(), want);
+        }
+    }
+
+    #[test]
+    fn flight_log_reaches_the_file_in_whole_rows_every_32() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("log.csv");
+        let row = |k: usize| LogRow {
+            t: k as f64,
+            pose: Vec4::new(1.0, 2.0, 3.0, 0.5),
+            reference: Vec4::zeros(),
+            vel_body: Vec4::zeros(),
+            u: Vec4::zeros(),
+            xi: Xi::from_element(1.0),
+            e: 0.25,
+        };
+        let mut log = CsvLog::create(&path).unwrap();
+        let lines = || std::fs::read_to_string(&path).unwrap().lines().count();
+        assert_eq!(lines(), 1, "the header is on disk at once");
+        for k in 0..40 {
+            log.write(&row(k)).unwrap();
+        }
+        assert_eq!(lines(), 1 + 32);
+        log.flush().unwrap();
+        assert_eq!(lines(), 1 + 40);
+        let mut bulk = CsvLog::create_bulk(&path).unwrap();
+        for k in 0..100 {
+            bulk.write(&row(k)).unwrap();
+        }
+        assert_eq!(lines(), 1, "a bulk log writes in blocks");
+        drop(bulk);
+        let back = read_csv(&path).unwrap();
+        assert_eq!(back.len(), 100);
+        assert_eq!(back[99], row(99));
     }
 
     #[test]
