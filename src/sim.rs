@@ -39,16 +39,49 @@ pub fn reference_at(profile: &Profile, omega: f64) -> Trajectory {
     profile.reference.with_omega(omega)
 }
 
-/// Fly one run. The metric `e` uses the true pose (not the noisy measurement
-/// the controller sees), sampled at the control ticks.
+/// Where the rows of a run go, one per control step, as they are made: a
+/// run holds no rows itself, so its memory does not grow with its duration.
+pub trait RowSink {
+    fn push(&mut self, row: &LogRow);
+}
+
+/// Drops every row (summary only).
+pub struct NoRows;
+
+impl RowSink for NoRows {
+    #[inline]
+    fn push(&mut self, _: &LogRow) {}
+}
+
+/// Keeps every row (short runs, tests).
+impl RowSink for Vec<LogRow> {
+    #[inline]
+    fn push(&mut self, row: &LogRow) {
+        Vec::push(self, *row);
+    }
+}
+
+/// Fly one run; `rows` holds every row when `record` is set. Memory grows
+/// with the duration when recording: stream long runs with [`run_with`].
 pub fn run(profile: &Profile, spec: RunSpec, record: bool) -> RunOutcome {
+    if !record {
+        return run_with(profile, spec, &mut NoRows);
+    }
+    let mut rows = Vec::new();
+    let outcome = run_with(profile, spec, &mut rows);
+    RunOutcome { rows, ..outcome }
+}
+
+/// Fly one run, handing each row to `sink` (the outcome's `rows` stay
+/// empty). The metric `e` uses the true pose (not the noisy measurement the
+/// controller sees), sampled at the control ticks.
+pub fn run_with<S: RowSink>(profile: &Profile, spec: RunSpec, sink: &mut S) -> RunOutcome {
     let dt = 1.0 / profile.rate_hz;
     let ticks = (spec.duration_s * profile.rate_hz).round() as usize;
     let traj = reference_at(profile, spec.omega);
     let mut plant = Plant::new(profile.plant.clone());
     let mut ctl = Controller::new(profile.controller_config(spec.case));
     let mut metrics = Metrics::with_capacity(ticks);
-    let mut rows = if record { Vec::with_capacity(ticks) } else { Vec::new() };
     for k in 0..ticks {
         let t = k as f64 * dt;
         let measured = plant.measure();
@@ -59,17 +92,15 @@ pub fn run(profile: &Profile, spec: RunSpec, record: bool) -> RunOutcome {
         err[3] = wrap_pi(err[3]);
         let e = err.norm();
         metrics.push(t, e);
-        if record {
-            rows.push(LogRow {
-                t,
-                pose: truth.pose,
-                reference: reference.pose,
-                vel_body: truth.vel_body,
-                u: out.u,
-                xi: *ctl.xi_hat(),
-                e,
-            });
-        }
+        sink.push(&LogRow {
+            t,
+            pose: truth.pose,
+            reference: reference.pose,
+            vel_body: truth.vel_body,
+            u: out.u,
+            xi: *ctl.xi_hat(),
+            e,
+        });
         plant.step(&out.u, dt);
     }
     let m = metrics.finish(dt);
@@ -83,24 +114,61 @@ pub fn run(profile: &Profile, spec: RunSpec, record: bool) -> RunOutcome {
         (*ctl.xi_hat()).into(),
     );
     summary.xi_true = Some(plant.gains().to_xi().into());
-    RunOutcome { spec, summary, rows }
+    RunOutcome {
+        spec,
+        summary,
+        rows: Vec::new(),
+    }
 }
 
 /// Run every spec, in parallel over `threads` workers (0 = all cores).
 /// `on_done(count)` is called after each run finishes (for progress).
 pub fn sweep(profile: &Profile, specs: &[RunSpec], record: bool, threads: usize, on_done: &(dyn Fn(usize) + Sync)) -> Vec<RunOutcome> {
+    let fly = |spec: RunSpec| run(profile, spec, record);
+    sweep_runs(specs, threads, &fly, on_done)
+}
+
+/// [`sweep`] with each run streaming its rows into its own sink, made by
+/// `make_sink(index)` in the worker that flies the run; returns each
+/// outcome with its sink, in the order of `specs`.
+pub fn sweep_with<S: RowSink>(
+    profile: &Profile,
+    specs: &[RunSpec],
+    threads: usize,
+    make_sink: &(dyn Fn(usize) -> S + Sync),
+    on_done: &(dyn Fn(usize) + Sync),
+) -> Vec<(RunOutcome, S)>
+where
+    S: Send,
+{
+    let indexed: Vec<(usize, RunSpec)> = specs.iter().copied().enumerate().collect();
+    let fly = |(i, spec): (usize, RunSpec)| {
+        let mut sink = make_sink(i);
+        let outcome = run_with(profile, spec, &mut sink);
+        (outcome, sink)
+    };
+    sweep_runs(&indexed, threads, &fly, on_done)
+}
+
+/// `fly` every item over `threads` workers (0 = all cores), results in the
+/// items' order.
+fn sweep_runs<I, R>(items: &[I], threads: usize, fly: &(dyn Fn(I) -> R + Sync), on_done: &(dyn Fn(usize) + Sync)) -> Vec<R>
+where
+    I: Copy + Sync,
+    R: Send,
+{
     let workers = if threads == 0 {
         std::thread::available_parallelism().map(|n| n.get()).unwrap_or(1)
     } else {
         threads
     }
-    .clamp(1, specs.len().max(1));
+    .clamp(1, items.len().max(1));
     if workers == 1 {
-        return specs
+        return items
             .iter()
             .enumerate()
-            .map(|(i, s)| {
-                let r = run(profile, *s, record);
+            .map(|(i, item)| {
+                let r = fly(*item);
                 on_done(i + 1);
                 r
             })
@@ -108,7 +176,7 @@ pub fn sweep(profile: &Profile, specs: &[RunSpec], record: bool, threads: usize,
     }
     let next = AtomicUsize::new(0);
     let done = AtomicUsize::new(0);
-    let mut results: Vec<Option<RunOutcome>> = vec![None; specs.len()];
+    let mut results: Vec<Option<R>> = (0..items.len()).map(|_| None).collect();
     std::thread::scope(|scope| {
         let handles: Vec<_> = (0..workers)
             .map(|_| {
@@ -116,10 +184,10 @@ pub fn sweep(profile: &Profile, specs: &[RunSpec], record: bool, threads: usize,
                     let mut mine = Vec::new();
                     loop {
                         let i = next.fetch_add(1, Ordering::Relaxed);
-                        if i >= specs.len() {
+                        if i >= items.len() {
                             break;
                         }
-                        mine.push((i, run(profile, specs[i], record)));
+                        mine.push((i, fly(items[i])));
                         on_done(done.fetch_add(1, Ordering::Relaxed) + 1);
                     }
                     mine
@@ -162,6 +230,53 @@ mod tests {
             let single = run(&p, *s, true);
             assert_eq!(r.summary, single.summary);
             assert_eq!(single.rows.len(), 900);
+        }
+    }
+
+    /// Counts rows and keeps the last one: what a streaming writer sees.
+    struct Tally {
+        index: usize,
+        rows: usize,
+        last: Option<LogRow>,
+    }
+
+    impl RowSink for Tally {
+        fn push(&mut self, row: &LogRow) {
+            self.rows += 1;
+            self.last = Some(*row);
+        }
+    }
+
+    #[test]
+    fn streamed_rows_are_the_recorded_rows() {
+        let p = paper();
+        let specs: Vec<RunSpec> = [0.5, 1.0]
+            .iter()
+            .map(|&omega| RunSpec {
+                case: ControllerCase::Adaptive,
+                omega,
+                duration_s: 20.0,
+            })
+            .collect();
+        let streamed = sweep_with(
+            &p,
+            &specs,
+            2,
+            &|index| Tally {
+                index,
+                rows: 0,
+                last: None,
+            },
+            &|_| {},
+        );
+        assert_eq!(streamed.len(), 2);
+        for (i, ((outcome, tally), spec)) in streamed.iter().zip(&specs).enumerate() {
+            let recorded = run(&p, *spec, true);
+            assert_eq!(tally.index, i);
+            assert!(outcome.rows.is_empty(), "a streamed run holds no rows");
+            assert_eq!(outcome.summary, recorded.summary);
+            assert_eq!(tally.rows, recorded.rows.len());
+            assert_eq!(tally.last, recorded.rows.last().copied());
         }
     }
 
