@@ -3,7 +3,7 @@
 //! (Fig. 5). Written by hand rather than through a plotting crate: line
 //! charts are all we need, and SVG needs no fonts or system libraries.
 
-use crate::log::{read_csv, LogRow, Summary};
+use crate::log::{for_each_csv_row, LogRow, Summary};
 use std::collections::BTreeMap;
 use std::fmt::Write as _;
 use std::path::{Path, PathBuf};
@@ -37,17 +37,266 @@ const RIGHT: f64 = 170.0;
 const TOP: f64 = 40.0;
 const BOTTOM: f64 = 55.0;
 
-/// Keep at most `max` points, evenly spaced (plots of 12 600-row logs stay small).
-fn thin(points: &[(f64, f64)], max: usize) -> Vec<(f64, f64)> {
-    if points.len() <= max {
+/// Points a time series keeps in a figure: two per horizontal pixel of the
+/// plot area, more than a line can show.
+pub const SERIES_POINTS: usize = 1200;
+/// Points an XY path keeps: paths fold over themselves (one loop per
+/// period), so they get more.
+pub const PATH_POINTS: usize = 3000;
+
+/// Largest-triangle-three-buckets (Steinarsson, "Downsampling Time Series
+/// for Visual Representation", 2013): keeps the first and last point and,
+/// from each of `threshold - 2` equal buckets of the rest, the point that
+/// spans the largest triangle with the point kept before it and the mean of
+/// the next bucket, so peaks and turns survive where even spacing loses
+/// them. Points must be finite (see [`decimate`] for series with gaps).
+pub fn lttb(points: &[(f64, f64)], threshold: usize) -> Vec<(f64, f64)> {
+    let n = points.len();
+    if n <= threshold || n <= 2 {
         return points.to_vec();
     }
-    let step = points.len() as f64 / max as f64;
-    let mut out: Vec<(f64, f64)> = (0..max).map(|i| points[(i as f64 * step) as usize]).collect();
-    if let Some(last) = points.last() {
-        out.push(*last);
+    if threshold < 3 {
+        return vec![points[0], points[n - 1]];
+    }
+    let every = (n - 2) as f64 / (threshold - 2) as f64;
+    let mut out = Vec::with_capacity(threshold);
+    out.push(points[0]);
+    let mut a = points[0];
+    for i in 0..threshold - 2 {
+        let start = (i as f64 * every) as usize + 1;
+        let end = (((i + 1) as f64 * every) as usize + 1).min(n - 1);
+        let next_end = (((i + 2) as f64 * every) as usize + 1).min(n);
+        let next = &points[end..next_end];
+        let (mut mx, mut my) = (0.0, 0.0);
+        for &(x, y) in next {
+            mx += x;
+            my += y;
+        }
+        let k = next.len().max(1) as f64;
+        let (mx, my) = (mx / k, my / k);
+        let mut best = points[start];
+        let mut best_area = -1.0;
+        for &p in &points[start..end.max(start + 1)] {
+            // Twice the triangle's area; the factor does not change the pick.
+            let area = ((a.0 - mx) * (p.1 - a.1) - (a.0 - p.0) * (my - a.1)).abs();
+            if area > best_area {
+                best_area = area;
+                best = p;
+            }
+        }
+        out.push(best);
+        a = best;
+    }
+    out.push(points[n - 1]);
+    out
+}
+
+/// At most about `max` points of `points` for a chart: [`lttb`] on each
+/// run of finite points, each run getting a share of `max` by its length;
+/// a non-finite point between runs is kept as one `(NaN, NaN)` (the chart
+/// lifts the pen there).
+pub fn decimate(points: &[(f64, f64)], max: usize) -> Vec<(f64, f64)> {
+    let finite = |p: &(f64, f64)| p.0.is_finite() && p.1.is_finite();
+    let total = points.iter().filter(|p| finite(p)).count();
+    if total <= max {
+        return points.to_vec();
+    }
+    let mut out = Vec::with_capacity(max + 16);
+    let mut first_run = true;
+    for run in points.split(|p| !finite(p)).filter(|r| !r.is_empty()) {
+        if !first_run {
+            out.push((f64::NAN, f64::NAN));
+        }
+        first_run = false;
+        let share = ((max as f64 * run.len() as f64 / total as f64).round() as usize).max(2);
+        out.extend(lttb(run, share));
     }
     out
+}
+
+/// A point of a stream, with its position in it.
+#[derive(Debug, Clone, Copy)]
+struct Sample {
+    seq: u64,
+    x: f64,
+    y: f64,
+}
+
+/// What a bucket of consecutive samples keeps: its first and last point
+/// and its extremes on both axes (for a time series, min and max of y: the
+/// M4 aggregation, which draws the same pixels as every sample would at
+/// one bucket per pixel column), and where it first lost the signal.
+#[derive(Debug, Clone, Copy)]
+struct Bucket {
+    first: Sample,
+    last: Sample,
+    min_x: Sample,
+    max_x: Sample,
+    min_y: Sample,
+    max_y: Sample,
+}
+
+impl Bucket {
+    fn of(s: Sample) -> Bucket {
+        Bucket {
+            first: s,
+            last: s,
+            min_x: s,
+            max_x: s,
+            min_y: s,
+            max_y: s,
+        }
+    }
+
+    fn add(&mut self, s: Sample) {
+        *self = self.merge(&Bucket::of(s));
+    }
+
+    /// `self` then `later`; ties keep the earlier point.
+    fn merge(mut self, later: &Bucket) -> Bucket {
+        self.last = later.last;
+        if later.min_x.x < self.min_x.x {
+            self.min_x = later.min_x;
+        }
+        if later.max_x.x > self.max_x.x {
+            self.max_x = later.max_x;
+        }
+        if later.min_y.y < self.min_y.y {
+            self.min_y = later.min_y;
+        }
+        if later.max_y.y > self.max_y.y {
+            self.max_y = later.max_y;
+        }
+        self
+    }
+}
+
+/// One slot of a [`Decimator`]: the bucket's points (none if every sample
+/// was non-finite) and the first non-finite sample in it.
+#[derive(Debug, Clone, Copy, Default)]
+struct Slot {
+    points: Option<Bucket>,
+    gap_at: Option<u64>,
+}
+
+impl Slot {
+    fn merge(self, later: &Slot) -> Slot {
+        Slot {
+            points: match (self.points, later.points) {
+                (Some(a), Some(b)) => Some(a.merge(&b)),
+                (a, b) => a.or(b),
+            },
+            gap_at: self.gap_at.or(later.gap_at),
+        }
+    }
+}
+
+/// Slots a [`Decimator`] holds at most; when full, neighbours merge in
+/// pairs and the bucket width doubles.
+const SLOTS: usize = 1024;
+
+/// A series of any length reduced, as it streams past, to at most
+/// [`SLOTS`] buckets of equal width, so what it holds is bounded whatever
+/// the run's duration; [`Decimator::points`] then hands the survivors to
+/// [`decimate`].
+#[derive(Debug, Clone)]
+pub struct Decimator {
+    slots: Vec<Slot>,
+    open: Slot,
+    /// Samples per slot.
+    width: u64,
+    in_open: u64,
+    seq: u64,
+}
+
+impl Default for Decimator {
+    fn default() -> Self {
+        Decimator::new()
+    }
+}
+
+impl Decimator {
+    pub fn new() -> Decimator {
+        Decimator {
+            slots: Vec::with_capacity(SLOTS),
+            open: Slot::default(),
+            width: 1,
+            in_open: 0,
+            seq: 0,
+        }
+    }
+
+    /// Samples seen.
+    pub fn len(&self) -> u64 {
+        self.seq
+    }
+
+    pub fn is_empty(&self) -> bool {
+        self.seq == 0
+    }
+
+    #[inline]
+    pub fn push(&mut self, x: f64, y: f64) {
+        let s = Sample { seq: self.seq, x, y };
+        self.seq += 1;
+        if x.is_finite() && y.is_finite() {
+            match &mut self.open.points {
+                Some(b) => b.add(s),
+                None => self.open.points = Some(Bucket::of(s)),
+            }
+        } else if self.open.gap_at.is_none() {
+            self.open.gap_at = Some(s.seq);
+        }
+        self.in_open += 1;
+        if self.in_open == self.width {
+            self.slots.push(std::mem::take(&mut self.open));
+            self.in_open = 0;
+            if self.slots.len() == SLOTS {
+                self.compact();
+            }
+        }
+    }
+
+    fn compact(&mut self) {
+        let merged: Vec<Slot> = self
+            .slots
+            .chunks(2)
+            .map(|p| if p.len() == 2 { p[0].merge(&p[1]) } else { p[0] })
+            .collect();
+        self.slots = merged;
+        self.width *= 2;
+    }
+
+    /// The kept points in stream order, gaps as `(NaN, NaN)`, decimated to
+    /// at most about `max`.
+    pub fn points(&self, max: usize) -> Vec<(f64, f64)> {
+        let mut out: Vec<(f64, f64)> = Vec::with_capacity(6 * (self.slots.len() + 1));
+        let mut kept: Vec<Sample> = Vec::with_capacity(7);
+        for slot in self.slots.iter().chain(std::iter::once(&self.open)) {
+            kept.clear();
+            if let Some(b) = slot.points {
+                kept.extend([b.first, b.min_x, b.max_x, b.min_y, b.max_y, b.last]);
+            }
+            if let Some(at) = slot.gap_at {
+                kept.push(Sample {
+                    seq: at,
+                    x: f64::NAN,
+                    y: f64::NAN,
+                });
+            }
+            kept.sort_by_key(|s| s.seq);
+            kept.dedup_by_key(|s| s.seq);
+            for s in &kept {
+                let gap = !(s.x.is_finite() && s.y.is_finite());
+                // One pen lift per gap.
+                if gap && out.last().is_some_and(|p| !p.0.is_finite()) {
+                    continue;
+                }
+                out.push((s.x, s.y));
+            }
+        }
+        decimate(&out, max)
+    }
 }
 
 fn nice_ticks(lo: f64, hi: f64, n: usize) -> Vec<f64> {
@@ -172,7 +421,7 @@ pub fn line_chart(title: &str, xlabel: &str, ylabel: &str, series: &[Series], eq
         let color = COLORS[i % COLORS.len()];
         let mut d = String::new();
         let mut pen_down = false;
-        for &(x, y) in &thin(&s.points, 3000) {
+        for &(x, y) in &decimate(&s.points, PATH_POINTS) {
             if !(x.is_finite() && y.is_finite()) {
                 pen_down = false;
                 continue;
@@ -205,16 +454,61 @@ fn fmt_tick(t: f64) -> String {
     }
 }
 
-/// A run found on disk: its name, omega and case (from summary.json when
-/// present) and its rows.
-struct RunLog {
-    name: String,
-    case: String,
-    omega: Option<f64>,
-    rows: Vec<LogRow>,
+/// The figures' series of one run, decimated as its rows stream past (from
+/// a simulation or from a `log.csv`), in memory that does not grow with the
+/// run's duration.
+#[derive(Debug, Clone)]
+pub struct RunTraces {
+    pub name: String,
+    pub case: String,
+    pub omega: Option<f64>,
+    error: Decimator,
+    xi: [Decimator; 8],
+    path: Decimator,
+    reference: Decimator,
 }
 
-fn find_runs(dir: &Path) -> Result<Vec<RunLog>, PlotError> {
+impl RunTraces {
+    pub fn new(name: String, case: String, omega: Option<f64>) -> RunTraces {
+        RunTraces {
+            name,
+            case,
+            omega,
+            error: Decimator::new(),
+            xi: std::array::from_fn(|_| Decimator::new()),
+            path: Decimator::new(),
+            reference: Decimator::new(),
+        }
+    }
+
+    #[inline]
+    pub fn push(&mut self, r: &LogRow) {
+        self.error.push(r.t, r.e);
+        for (d, v) in self.xi.iter_mut().zip(r.xi.iter()) {
+            d.push(r.t, *v);
+        }
+        self.path.push(r.pose[0], r.pose[1]);
+        self.reference.push(r.reference[0], r.reference[1]);
+    }
+
+    /// Rows seen.
+    pub fn len(&self) -> u64 {
+        self.error.len()
+    }
+
+    pub fn is_empty(&self) -> bool {
+        self.error.is_empty()
+    }
+}
+
+impl crate::sim::RowSink for RunTraces {
+    #[inline]
+    fn push(&mut self, row: &LogRow) {
+        RunTraces::push(self, row);
+    }
+}
+
+fn find_runs(dir: &Path) -> Result<Vec<RunTraces>, PlotError> {
     let io = |path: &Path| {
         let path = path.to_path_buf();
         move |source| PlotError::Io { path, source }
@@ -225,6 +519,11 @@ fn find_runs(dir: &Path) -> Result<Vec<RunLog>, PlotError> {
             .as_ref()
             .and_then(|s| s.runs.iter().find(|r| r.name == name).map(|r| (r.case.clone(), Some(r.omega))))
     };
+    let read = |name: String, case: String, omega: Option<f64>, csv: &Path| -> Result<RunTraces, PlotError> {
+        let mut traces = RunTraces::new(name, case, omega);
+        for_each_csv_row(csv, |r| traces.push(r)).map_err(io(csv))?;
+        Ok(traces)
+    };
     let mut runs = Vec::new();
     let direct = dir.join("log.csv");
     if direct.is_file() {
@@ -233,12 +532,7 @@ fn find_runs(dir: &Path) -> Result<Vec<RunLog>, PlotError> {
             .and_then(|s| s.runs.first().map(|r| r.name.clone()))
             .unwrap_or_else(|| "flight".to_string());
         let (case, omega) = meta(&name).unwrap_or(("flight".to_string(), None));
-        runs.push(RunLog {
-            name,
-            case,
-            omega,
-            rows: read_csv(&direct).map_err(io(&direct))?,
-        });
+        runs.push(read(name, case, omega, &direct)?);
     }
     let mut entries: Vec<PathBuf> = std::fs::read_dir(dir)
         .map_err(io(dir))?
@@ -252,12 +546,7 @@ fn find_runs(dir: &Path) -> Result<Vec<RunLog>, PlotError> {
         }
         let name = sub.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_default();
         let (case, omega) = meta(&name).unwrap_or_else(|| (name.split('_').next().unwrap_or("run").to_string(), None));
-        runs.push(RunLog {
-            name,
-            case,
-            omega,
-            rows: read_csv(&csv).map_err(io(&csv))?,
-        });
+        runs.push(read(name, case, omega, &csv)?);
     }
     if runs.is_empty() {
         return Err(PlotError::NoLogs(dir.to_path_buf()));
@@ -265,12 +554,18 @@ fn find_runs(dir: &Path) -> Result<Vec<RunLog>, PlotError> {
     Ok(runs)
 }
 
-/// Render Fig. 3-5 style plots for the run directory `dir`; returns the files written.
+/// Render Fig. 3-5 style plots for the run directory `dir` from its
+/// `log.csv` files; returns the files written.
 pub fn render_run(dir: &Path) -> Result<Vec<PathBuf>, PlotError> {
     let runs = find_runs(dir)?;
+    render_traces(dir, &runs)
+}
+
+/// Render Fig. 3-5 style plots of `runs` into `dir`; returns the files written.
+pub fn render_traces(dir: &Path, runs: &[RunTraces]) -> Result<Vec<PathBuf>, PlotError> {
     // Group by omega (as text, so 0.25 and 0.250 do not split); unknown omega in one group.
-    let mut groups: BTreeMap<String, Vec<&RunLog>> = BTreeMap::new();
-    for r in &runs {
+    let mut groups: BTreeMap<String, Vec<&RunTraces>> = BTreeMap::new();
+    for r in runs {
         let key = r.omega.map(|w| format!("w{w}")).unwrap_or_default();
         groups.entry(key).or_default().push(r);
     }
@@ -295,7 +590,7 @@ pub fn render_run(dir: &Path) -> Result<Vec<PathBuf>, PlotError> {
             .iter()
             .map(|r| Series {
                 name: r.case.clone(),
-                points: r.rows.iter().map(|x| (x.t, x.e)).collect(),
+                points: r.error.points(SERIES_POINTS),
                 dashed: false,
             })
             .collect();
@@ -305,10 +600,13 @@ pub fn render_run(dir: &Path) -> Result<Vec<PathBuf>, PlotError> {
         )?;
 
         if let Some(adaptive) = group.iter().find(|r| r.case == "adaptive" || r.case == "flight") {
-            let xi: Vec<Series> = (0..8)
-                .map(|j| Series {
+            let xi: Vec<Series> = adaptive
+                .xi
+                .iter()
+                .enumerate()
+                .map(|(j, d)| Series {
                     name: format!("xi{}", j + 1),
-                    points: adaptive.rows.iter().map(|x| (x.t, x.xi[j])).collect(),
+                    points: d.points(SERIES_POINTS),
                     dashed: false,
                 })
                 .collect();
@@ -326,12 +624,12 @@ pub fn render_run(dir: &Path) -> Result<Vec<PathBuf>, PlotError> {
 
         let mut paths = vec![Series {
             name: "reference".to_string(),
-            points: group[0].rows.iter().map(|x| (x.reference[0], x.reference[1])).collect(),
+            points: group[0].reference.points(PATH_POINTS),
             dashed: true,
         }];
         paths.extend(group.iter().map(|r| Series {
             name: r.case.clone(),
-            points: r.rows.iter().map(|x| (x.pose[0], x.pose[1])).collect(),
+            points: r.path.points(PATH_POINTS),
             dashed: false,
         }));
         write(
@@ -367,6 +665,84 @@ mod tests {
         assert!(!svg.contains("NaN"));
         let empty = line_chart("t", "x", "y", &[], false);
         assert!(empty.contains("</svg>"));
+    }
+
+    #[test]
+    fn lttb_picks_the_largest_triangles() {
+        // Worked by hand: every = 2; bucket 1 = {(1,1), (2,0)} against the
+        // mean (3.5, 2.5) of the next: areas 1 and 5 -> (2,0); bucket 2 =
+        // {(3,5), (4,0)} against (5,0): areas 15 and 0 -> (3,5).
+        let p = [(0.0, 0.0), (1.0, 1.0), (2.0, 0.0), (3.0, 5.0), (4.0, 0.0), (5.0, 0.0)];
+        assert_eq!(lttb(&p, 4), vec![(0.0, 0.0), (2.0, 0.0), (3.0, 5.0), (5.0, 0.0)]);
+        assert_eq!(lttb(&p, 6), p.to_vec());
+        assert_eq!(lttb(&p, 100), p.to_vec());
+        assert_eq!(lttb(&p, 2), vec![(0.0, 0.0), (5.0, 0.0)]);
+        assert!(lttb(&[], 10).is_empty());
+    }
+
+    #[test]
+    fn lttb_keeps_a_spike_that_even_spacing_drops() {
+        let mut p: Vec<(f64, f64)> = (0..10_000).map(|k| (k as f64, (k as f64 * 0.01).sin())).collect();
+        p[4567].1 = 10.0;
+        let kept = lttb(&p, 200);
+        assert_eq!(kept.len(), 200);
+        assert_eq!(kept.first(), p.first());
+        assert_eq!(kept.last(), p.last());
+        assert!(kept.windows(2).all(|w| w[0].0 < w[1].0), "in order, no repeats");
+        assert!(kept.iter().all(|k| p[k.0 as usize] == *k), "only input points");
+        assert!(kept.contains(&(4567.0, 10.0)), "the spike survives");
+        // Evenly spaced picks (what the figures used before) miss it.
+        assert!(!(0..200).any(|i| i * 50 == 4567));
+    }
+
+    #[test]
+    fn decimate_lifts_the_pen_once_per_gap() {
+        let mut p: Vec<(f64, f64)> = (0..5000).map(|k| (k as f64, (k % 7) as f64)).collect();
+        for q in &mut p[2000..2010] {
+            q.1 = f64::NAN;
+        }
+        let d = decimate(&p, 500);
+        assert_eq!(d.iter().filter(|q| q.1.is_nan()).count(), 1);
+        assert!(d.len() <= 520, "{}", d.len());
+        let gap = d.iter().position(|q| q.1.is_nan()).unwrap();
+        assert_eq!(d[gap - 1], p[1999]);
+        assert_eq!(d[gap + 1], p[2010]);
+        assert_eq!(decimate(&p[..100], 500), p[..100].to_vec());
+    }
+
+    #[test]
+    fn streaming_decimator_is_bounded_and_keeps_what_a_figure_shows() {
+        // Short series pass through untouched.
+        let mut short = Decimator::new();
+        let pts: Vec<(f64, f64)> = (0..500).map(|k| (k as f64, (k as f64).sqrt())).collect();
+        for &(x, y) in &pts {
+            short.push(x, y);
+        }
+        assert_eq!(short.points(SERIES_POINTS), pts);
+
+        // A day at 30 Hz: bounded slots; first, last, extremes kept; in order.
+        let n = 86_400 * 30;
+        let mut d = Decimator::new();
+        for k in 0..n {
+            let t = k as f64 / 30.0;
+            let y = match k {
+                1_000_003 => 7.5,
+                2_000_011 => -7.5,
+                _ => (t * 0.3).sin(),
+            };
+            d.push(t, if (1_500_000..1_500_100).contains(&k) { f64::NAN } else { y });
+        }
+        assert_eq!(d.len(), n);
+        assert!(d.slots.len() < SLOTS, "{} slots", d.slots.len());
+        let out = d.points(SERIES_POINTS);
+        assert!(out.len() <= SERIES_POINTS + 8, "{}", out.len());
+        assert_eq!(out.first(), Some(&(0.0, 0.0)));
+        assert_eq!(out.last().map(|p| p.0), Some((n - 1) as f64 / 30.0));
+        assert!(out.contains(&(1_000_003.0 / 30.0, 7.5)), "the maximum survives");
+        assert!(out.contains(&(2_000_011.0 / 30.0, -7.5)), "the minimum survives");
+        assert_eq!(out.iter().filter(|p| p.1.is_nan()).count(), 1, "one pen lift for the gap");
+        let finite: Vec<f64> = out.iter().filter(|p| p.0.is_finite()).map(|p| p.0).collect();
+        assert!(finite.windows(2).all(|w| w[0] < w[1]));
     }
 
     #[test]
