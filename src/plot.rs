@@ -217,10 +217,17 @@ impl Default for Decimator {
 
 impl Decimator {
     pub fn new() -> Decimator {
+        Decimator::with_expected(0)
+    }
+
+    /// For a series of about `n` samples: buckets start wide enough that
+    /// they never need merging (any `n` is fine; it only saves work).
+    pub fn with_expected(n: u64) -> Decimator {
+        let width = n.div_ceil(SLOTS as u64 - 1).max(1);
         Decimator {
-            slots: Vec::with_capacity(SLOTS),
+            slots: Vec::with_capacity((n / width) as usize),
             open: Slot::default(),
-            width: 1,
+            width,
             in_open: 0,
             seq: 0,
         }
@@ -419,16 +426,21 @@ pub fn line_chart(title: &str, xlabel: &str, ylabel: &str, series: &[Series], eq
     );
     for (i, s) in series.iter().enumerate() {
         let color = COLORS[i % COLORS.len()];
-        let mut d = String::new();
+        let mut d: Vec<u8> = Vec::new();
         let mut pen_down = false;
         for &(x, y) in &decimate(&s.points, PATH_POINTS) {
             if !(x.is_finite() && y.is_finite()) {
                 pen_down = false;
                 continue;
             }
-            let _ = write!(d, "{}{:.1},{:.1} ", if pen_down { "L" } else { "M" }, sx(x), sy(y));
+            d.push(if pen_down { b'L' } else { b'M' });
+            push_coordinate(&mut d, sx(x));
+            d.push(b',');
+            push_coordinate(&mut d, sy(y));
+            d.push(b' ');
             pen_down = true;
         }
+        let d = String::from_utf8_lossy(&d);
         let dash = if s.dashed { r#" stroke-dasharray="6 4""# } else { "" };
         let _ = writeln!(svg, r#"<path d="{d}" fill="none" stroke="{color}" stroke-width="1.4"{dash}/>"#);
         let ly = TOP + 14.0 + 18.0 * i as f64;
@@ -442,6 +454,17 @@ pub fn line_chart(title: &str, xlabel: &str, ylabel: &str, series: &[Series], eq
     }
     svg.push_str("</svg>\n");
     svg
+}
+
+/// An SVG coordinate to 0.1 px (what `{:.1}` prints, without its cost).
+fn push_coordinate(out: &mut Vec<u8>, v: f64) {
+    if crate::log::fixed::fits_fast(v) {
+        let mut buf = [0u8; crate::log::fixed::FAST_FIELD_MAX];
+        let end = crate::log::fixed::write_fast::<1>(&mut buf, 0, v);
+        out.extend_from_slice(&buf[..end]);
+    } else {
+        crate::log::fixed::push_fixed(out, v, 1);
+    }
 }
 
 fn fmt_tick(t: f64) -> String {
@@ -463,32 +486,60 @@ pub struct RunTraces {
     pub case: String,
     pub omega: Option<f64>,
     error: Decimator,
-    xi: [Decimator; 8],
+    /// None when the run's figures do not show them (see [`RunTraces::without_xi`]).
+    xi: Option<Box<[Decimator; 8]>>,
     path: Decimator,
-    reference: Decimator,
+    reference: Option<Decimator>,
 }
 
 impl RunTraces {
     pub fn new(name: String, case: String, omega: Option<f64>) -> RunTraces {
+        RunTraces::with_expected_rows(name, case, omega, 0)
+    }
+
+    /// For a run of about `rows` rows (see [`Decimator::with_expected`]).
+    pub fn with_expected_rows(name: String, case: String, omega: Option<f64>, rows: u64) -> RunTraces {
+        let d = Decimator::with_expected(rows);
         RunTraces {
             name,
             case,
             omega,
-            error: Decimator::new(),
-            xi: std::array::from_fn(|_| Decimator::new()),
-            path: Decimator::new(),
-            reference: Decimator::new(),
+            error: d.clone(),
+            xi: Some(Box::new(std::array::from_fn(|_| d.clone()))),
+            path: d.clone(),
+            reference: Some(d),
         }
+    }
+
+    /// Skip xi_hat(t): Fig. 4 shows it for the adaptive run (or a flight) only.
+    pub fn without_xi(mut self) -> RunTraces {
+        self.xi = None;
+        self
+    }
+
+    /// Skip the reference path: Fig. 5 draws it from one run per omega.
+    pub fn without_reference(mut self) -> RunTraces {
+        self.reference = None;
+        self
+    }
+
+    /// Whether Fig. 4 takes xi_hat(t) from a run of this case.
+    pub fn shows_xi(case: &str) -> bool {
+        case == "adaptive" || case == "flight"
     }
 
     #[inline]
     pub fn push(&mut self, r: &LogRow) {
         self.error.push(r.t, r.e);
-        for (d, v) in self.xi.iter_mut().zip(r.xi.iter()) {
-            d.push(r.t, *v);
+        if let Some(xi) = &mut self.xi {
+            for (d, v) in xi.iter_mut().zip(r.xi.iter()) {
+                d.push(r.t, *v);
+            }
         }
         self.path.push(r.pose[0], r.pose[1]);
-        self.reference.push(r.reference[0], r.reference[1]);
+        if let Some(reference) = &mut self.reference {
+            reference.push(r.reference[0], r.reference[1]);
+        }
     }
 
     /// Rows seen.
@@ -599,9 +650,12 @@ pub fn render_traces(dir: &Path, runs: &[RunTraces]) -> Result<Vec<PathBuf>, Plo
             line_chart(&format!("Tracking error |e(t)|{label}"), "t [s]", "|e| [m, rad]", &errors, false),
         )?;
 
-        if let Some(adaptive) = group.iter().find(|r| r.case == "adaptive" || r.case == "flight") {
-            let xi: Vec<Series> = adaptive
-                .xi
+        if let Some((adaptive, xi)) = group
+            .iter()
+            .filter(|r| RunTraces::shows_xi(&r.case))
+            .find_map(|r| r.xi.as_ref().map(|xi| (r, xi)))
+        {
+            let xi: Vec<Series> = xi
                 .iter()
                 .enumerate()
                 .map(|(j, d)| Series {
@@ -622,11 +676,16 @@ pub fn render_traces(dir: &Path, runs: &[RunTraces]) -> Result<Vec<PathBuf>, Plo
             )?;
         }
 
-        let mut paths = vec![Series {
-            name: "reference".to_string(),
-            points: group[0].reference.points(PATH_POINTS),
-            dashed: true,
-        }];
+        let mut paths: Vec<Series> = group
+            .iter()
+            .find_map(|r| r.reference.as_ref())
+            .map(|reference| Series {
+                name: "reference".to_string(),
+                points: reference.points(PATH_POINTS),
+                dashed: true,
+            })
+            .into_iter()
+            .collect();
         paths.extend(group.iter().map(|r| Series {
             name: r.case.clone(),
             points: r.path.points(PATH_POINTS),
@@ -734,6 +793,14 @@ mod tests {
         }
         assert_eq!(d.len(), n);
         assert!(d.slots.len() < SLOTS, "{} slots", d.slots.len());
+        // Sized from the start, the buckets never merge and keep as much.
+        let mut sized = Decimator::with_expected(n);
+        for k in 0..n {
+            sized.push(k as f64, if k == 1_000_003 { 7.5 } else { 0.0 });
+        }
+        assert_eq!(sized.width, n.div_ceil(SLOTS as u64 - 1), "never merged");
+        assert_eq!(sized.slots.len() as u64, n / sized.width);
+        assert!(sized.points(SERIES_POINTS).contains(&(1_000_003.0, 7.5)));
         let out = d.points(SERIES_POINTS);
         assert!(out.len() <= SERIES_POINTS + 8, "{}", out.len());
         assert_eq!(out.first(), Some(&(0.0, 0.0)));

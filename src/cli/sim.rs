@@ -2,8 +2,9 @@
 
 use crate::config::{load_profile, Profile};
 use crate::control::ControllerCase;
-use crate::log::{CsvLog, Summary};
-use crate::sim::{sweep, RunOutcome, RunSpec};
+use crate::log::{CsvLog, LogRow, Summary};
+use crate::plot::RunTraces;
+use crate::sim::{sweep_with, RowSink, RunSpec};
 use anyhow::{bail, Context, Result};
 use std::io::{IsTerminal, Write};
 use std::path::{Path, PathBuf};
@@ -34,6 +35,10 @@ pub struct SimArgs {
     /// Skip the SVG plots.
     #[arg(long)]
     pub no_plots: bool,
+    /// Write every N-th control step to log.csv (the first step always);
+    /// summary.json and the figures still use every step.
+    #[arg(long, default_value_t = 1, value_parser = clap::value_parser!(u64).range(1..))]
+    pub log_every: u64,
 }
 
 #[derive(Debug, clap::Args)]
@@ -100,21 +105,38 @@ pub fn run(a: SimArgs) -> Result<()> {
         }
     };
     let started = std::time::Instant::now();
-    let outcomes = sweep(&profile, &specs, true, a.threads, &progress);
+    // Which traces the figures draw: xi_hat(t) of the adaptive runs, the
+    // reference of the first run of each omega.
+    let traces_of = |i: usize| {
+        let spec = &specs[i];
+        let rows = (spec.duration_s * profile.rate_hz).round() as u64;
+        let t = RunTraces::with_expected_rows(spec.name(), spec.case.name().to_string(), Some(spec.omega), rows);
+        let t = if RunTraces::shows_xi(spec.case.name()) { t } else { t.without_xi() };
+        let first_of_omega = specs.iter().position(|s| format!("{}", s.omega) == format!("{}", spec.omega)) == Some(i);
+        if first_of_omega {
+            t
+        } else {
+            t.without_reference()
+        }
+    };
+    let make_recorder = |i: usize| RunRecorder::open(&out, &specs[i], a.log_every, (!a.no_plots).then(|| traces_of(i)));
+    let outcomes = sweep_with(&profile, &specs, a.threads, &make_recorder, &progress);
     if show_progress {
         eprintln!("\r  {total}/{total} runs in {:.2} s", started.elapsed().as_secs_f64());
     }
-    write_run_logs(&out, &outcomes)?;
-    let summary = Summary {
-        runs: outcomes.iter().map(|o| o.summary.clone()).collect(),
-    };
+    let mut summary = Summary { runs: Vec::new() };
+    let mut traces = Vec::new();
+    for (outcome, recorder) in outcomes {
+        traces.extend(recorder.finish()?);
+        summary.runs.push(outcome.summary);
+    }
     summary
         .write(&out.join("summary.json"))
         .with_context(|| format!("write {}", out.join("summary.json").display()))?;
     let plots = if a.no_plots {
         Vec::new()
     } else {
-        crate::plot::render_run(&out).with_context(|| format!("plots in {}", out.display()))?
+        crate::plot::render_traces(&out, &traces).with_context(|| format!("plots in {}", out.display()))?
     };
     if a.json {
         println!("{}", summary.to_json());
@@ -129,18 +151,66 @@ pub fn run(a: SimArgs) -> Result<()> {
     Ok(())
 }
 
-fn write_run_logs(out: &Path, outcomes: &[RunOutcome]) -> Result<()> {
-    for o in outcomes {
-        let dir = out.join(&o.summary.name);
-        std::fs::create_dir_all(&dir).with_context(|| format!("create {}", dir.display()))?;
+/// One run's sink: its `log.csv` (every `log_every`-th row, written as the
+/// run goes) and its figures' traces. A write error is kept and reported
+/// after the sweep; the run itself carries on (its summary is still good).
+struct RunRecorder {
+    path: PathBuf,
+    csv: Option<CsvLog>,
+    error: Option<std::io::Error>,
+    log_every: u64,
+    seen: u64,
+    traces: Option<RunTraces>,
+}
+
+impl RunRecorder {
+    fn open(out: &Path, spec: &RunSpec, log_every: u64, traces: Option<RunTraces>) -> RunRecorder {
+        let dir = out.join(spec.name());
         let path = dir.join("log.csv");
-        let mut log = CsvLog::create(&path).with_context(|| format!("create {}", path.display()))?;
-        for r in &o.rows {
-            log.write(r).with_context(|| format!("write {}", path.display()))?;
+        let (csv, error) = match std::fs::create_dir_all(&dir).and_then(|()| CsvLog::create_bulk(&path)) {
+            Ok(csv) => (Some(csv), None),
+            Err(e) => (None, Some(e)),
+        };
+        RunRecorder {
+            path,
+            csv,
+            error,
+            log_every,
+            seen: 0,
+            traces,
         }
-        log.flush().with_context(|| format!("write {}", path.display()))?;
     }
-    Ok(())
+
+    /// The log written out to its end, then the traces.
+    fn finish(mut self) -> Result<Option<RunTraces>> {
+        if let Some(mut csv) = self.csv.take() {
+            if let Err(e) = csv.flush() {
+                self.error.get_or_insert(e);
+            }
+        }
+        match self.error {
+            Some(e) => Err(e).with_context(|| format!("write {}", self.path.display())),
+            None => Ok(self.traces),
+        }
+    }
+}
+
+impl RowSink for RunRecorder {
+    #[inline]
+    fn push(&mut self, row: &LogRow) {
+        if self.seen % self.log_every == 0 {
+            if let Some(csv) = &mut self.csv {
+                if let Err(e) = csv.write(row) {
+                    self.error = Some(e);
+                    self.csv = None;
+                }
+            }
+        }
+        self.seen += 1;
+        if let Some(t) = &mut self.traces {
+            t.push(row);
+        }
+    }
 }
 
 /// The comparison table: IAE and rms_last60 per case and omega.

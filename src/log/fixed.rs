@@ -82,26 +82,106 @@ pub fn push_fixed(out: &mut Vec<u8>, v: f64, decimals: usize) {
     }
 }
 
-/// Append the decimal digits of `n`.
+/// Longest field [`write_fast`] writes: sign, 12 integer digits, point, 6
+/// decimals.
+pub const FAST_FIELD_MAX: usize = 20;
+
+/// Whether [`write_fast`] can print `v` (finite and below 1e12 in magnitude).
 #[inline]
-fn push_u64(out: &mut Vec<u8>, mut n: u64) {
-    let mut buf = [0u8; 20];
-    let mut i = buf.len();
+pub fn fits_fast(v: f64) -> bool {
+    v.abs() < FAST_LIMIT
+}
+
+/// Write `v` with `D` (at most 6) decimals at `buf[pos..]`, returning the
+/// position after it; `v` must pass [`fits_fast`] and `buf` must have
+/// [`FAST_FIELD_MAX`] bytes from `pos`. The same bytes as [`push_fixed`],
+/// with the divisions by constants and no call per field.
+#[inline]
+pub fn write_fast<const D: usize>(buf: &mut [u8], mut pos: usize, v: f64) -> usize {
+    const { assert!(D <= 6) };
+    debug_assert!(fits_fast(v));
+    let bits = v.to_bits();
+    let biased_exp = ((bits >> 52) & 0x7ff) as i32;
+    let fraction = bits & ((1u64 << 52) - 1);
+    let (mantissa, shift) = if biased_exp == 0 {
+        (fraction, 1074u32)
+    } else {
+        (fraction | (1u64 << 52), (1075 - biased_exp) as u32)
+    };
+    let scale = POW10[D];
+    let units = if shift >= 128 {
+        0u64
+    } else {
+        let scaled = mantissa as u128 * scale as u128;
+        let q = scaled >> shift;
+        let rem = scaled & ((1u128 << shift) - 1);
+        let half = 1u128 << (shift - 1);
+        // Below 1e12 * 1e6 < 2^63: the quotient fits.
+        (q + (rem > half || (rem == half && q & 1 == 1)) as u128) as u64
+    };
+    if bits >> 63 == 1 {
+        buf[pos] = b'-';
+        pos += 1;
+    }
+    pos = write_u64(buf, pos, units / scale);
+    if D > 0 {
+        buf[pos] = b'.';
+        pos += 1;
+        let mut frac = units % scale;
+        let mut i = pos + D;
+        let end = i;
+        while i >= pos + 2 {
+            let pair = (frac % 100) as usize * 2;
+            frac /= 100;
+            i -= 2;
+            buf[i] = PAIRS[pair];
+            buf[i + 1] = PAIRS[pair + 1];
+        }
+        if i > pos {
+            buf[pos] = b'0' + (frac % 10) as u8;
+        }
+        pos = end;
+    }
+    pos
+}
+
+/// Write the decimal digits of `n` at `buf[pos..]`; returns the end.
+#[inline]
+fn write_u64(buf: &mut [u8], pos: usize, n: u64) -> usize {
+    if n < 10 {
+        buf[pos] = b'0' + n as u8;
+        return pos + 1;
+    }
+    let mut tmp = [0u8; 20];
+    let mut i = tmp.len();
+    let mut n = n;
     while n >= 100 {
         let pair = (n % 100) as usize * 2;
         n /= 100;
         i -= 2;
-        buf[i..i + 2].copy_from_slice(&PAIRS[pair..pair + 2]);
+        tmp[i] = PAIRS[pair];
+        tmp[i + 1] = PAIRS[pair + 1];
     }
     if n >= 10 {
         let pair = n as usize * 2;
         i -= 2;
-        buf[i..i + 2].copy_from_slice(&PAIRS[pair..pair + 2]);
+        tmp[i] = PAIRS[pair];
+        tmp[i + 1] = PAIRS[pair + 1];
     } else {
         i -= 1;
-        buf[i] = b'0' + n as u8;
+        tmp[i] = b'0' + n as u8;
     }
-    out.extend_from_slice(&buf[i..]);
+    let len = tmp.len() - i;
+    buf[pos..pos + len].copy_from_slice(&tmp[i..]);
+    pos + len
+}
+
+/// Append the decimal digits of `n`.
+#[inline]
+fn push_u64(out: &mut Vec<u8>, n: u64) {
+    let mut buf = [0u8; 20];
+    let end = write_u64(&mut buf, 0, n);
+    out.extend_from_slice(&buf[..end]);
 }
 
 /// Append `n` (< 10^width) as exactly `width` digits, zero-padded.
@@ -192,6 +272,28 @@ mod tests {
             let v = f64::from_bits(rng.gen());
             check_one(v, rng.gen_range(0..=MAX_DECIMALS));
         }
+    }
+
+    fn fast_field<const D: usize>(v: f64) -> String {
+        let mut buf = [0u8; FAST_FIELD_MAX];
+        let end = write_fast::<D>(&mut buf, 0, v);
+        String::from_utf8(buf[..end].to_vec()).unwrap()
+    }
+
+    #[test]
+    fn the_field_writer_matches_std() {
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(9);
+        let mut values: Vec<f64> = (-4096..=4096).map(|k| k as f64 / 1024.0).collect();
+        values.extend([0.0, -0.0, 5e-324, -1e-9, 0.0078125, 999_999_999_999.999_9, -999_999_999_999.5]);
+        values.extend((0..200_000).map(|_| 10f64.powf(rng.gen_range(-12.0..12.0)) * if rng.gen() { 1.0 } else { -1.0 }));
+        for v in values.into_iter().filter(|v| fits_fast(*v)) {
+            assert_eq!(fast_field::<0>(v), format!("{v:.0}"), "{v:e}");
+            assert_eq!(fast_field::<1>(v), format!("{v:.1}"), "{v:e}");
+            assert_eq!(fast_field::<4>(v), format!("{v:.4}"), "{v:e}");
+            assert_eq!(fast_field::<6>(v), format!("{v:.6}"), "{v:e}");
+            assert!(fast_field::<6>(v).len() <= FAST_FIELD_MAX);
+        }
+        assert!(!fits_fast(f64::NAN) && !fits_fast(1e12) && !fits_fast(f64::NEG_INFINITY));
     }
 
     fn check_one(v: f64, d: usize) {

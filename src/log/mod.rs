@@ -33,20 +33,56 @@ pub struct LogRow {
 pub const CSV_T_DECIMALS: usize = 4;
 pub const CSV_DECIMALS: usize = 6;
 
+/// Longest line the fast path of [`push_csv_row`] writes.
+const FAST_ROW_MAX: usize = 26 * (fixed::FAST_FIELD_MAX + 1);
+
 /// Append one `log.csv` line (with its newline) for `r` to `out`.
+#[inline]
 pub fn push_csv_row(out: &mut Vec<u8>, r: &LogRow) {
-    fixed::push_fixed(out, r.t, CSV_T_DECIMALS);
-    for v in r.pose.iter().chain(r.reference.iter()).chain(r.vel_body.iter()).chain(r.u.iter()) {
-        out.push(b',');
-        fixed::push_fixed(out, *v, CSV_DECIMALS);
+    let values = || {
+        std::iter::once(r.t)
+            .chain(
+                r.pose
+                    .iter()
+                    .chain(r.reference.iter())
+                    .chain(r.vel_body.iter())
+                    .chain(r.u.iter())
+                    .chain(r.xi.iter())
+                    .copied(),
+            )
+            .chain(std::iter::once(r.e))
+    };
+    if !values().all(fixed::fits_fast) {
+        // NaN, infinities or huge values: the general (slower) formatter.
+        let mut first = true;
+        for (i, v) in values().enumerate() {
+            if !first {
+                out.push(b',');
+            }
+            first = false;
+            fixed::push_fixed(out, v, if i == 0 { CSV_T_DECIMALS } else { CSV_DECIMALS });
+        }
+        out.push(b'\n');
+        return;
     }
-    for v in r.xi.iter() {
-        out.push(b',');
-        fixed::push_fixed(out, *v, CSV_DECIMALS);
+    // One copy per row from a stack buffer: no call and no capacity check per field.
+    let mut line = [0u8; FAST_ROW_MAX];
+    let mut pos = fixed::write_fast::<CSV_T_DECIMALS>(&mut line, 0, r.t);
+    for v in r
+        .pose
+        .iter()
+        .chain(r.reference.iter())
+        .chain(r.vel_body.iter())
+        .chain(r.u.iter())
+        .chain(r.xi.iter())
+    {
+        line[pos] = b',';
+        pos = fixed::write_fast::<CSV_DECIMALS>(&mut line, pos + 1, *v);
     }
-    out.push(b',');
-    fixed::push_fixed(out, r.e, CSV_DECIMALS);
-    out.push(b'\n');
+    line[pos] = b',';
+    pos = fixed::write_fast::<CSV_DECIMALS>(&mut line, pos + 1, r.e);
+    line[pos] = b'\n';
+    out.extend_from_slice(&line[..pos + 1]);
 }
 
 /// `log.csv` writer. Whole rows only ever reach the file. A flight log
@@ -463,7 +499,8 @@ mod tests {
                 pose: v4(),
                 reference: v4(),
                 vel_body: v4(),
-                u: Vec4::new(-0.0, 1e-9, f64::NAN, 0.0078125),
+                // Odd rows take the fast path, even rows the general one (NaN).
+                u: Vec4::new(-0.0, 1e-9, if k % 2 == 0 { f64::NAN } else { -3.25 }, 0.0078125),
                 xi: Xi::from_fn(|j, _| 1.0 / (j as f64 + 14.72)),
                 e: k as f64 * 1e-3,
             };
