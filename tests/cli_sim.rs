@@ -167,3 +167,30 @@ fn check_config_reads_every_shipped_file_and_refuses_a_bad_one() {
         String::from_utf8_lossy(&o.stderr)
     );
 }
+
+#[test]
+fn log_every_thins_the_log_but_not_the_summary() {
+    let args = ["--case", "adaptive,fixed", "--omega", "1", "--duration", "60", "--no-plots"];
+    let (full, full_dir) = sim(&args);
+    let (thin, thin_dir) = sim(&[&args[..], &["--log-every", "30"]].concat());
+    assert_eq!(full, thin, "summary.json depends on every step, not on what is logged");
+    for run in ["adaptive_w1", "fixed_w1"] {
+        let full_rows = quadapt::log::read_csv(&full_dir.path().join(run).join("log.csv")).unwrap();
+        let thin_rows = quadapt::log::read_csv(&thin_dir.path().join(run).join("log.csv")).unwrap();
+        assert_eq!(full_rows.len(), 1800);
+        assert_eq!(thin_rows.len(), 60);
+        // Steps 0, 30, 60, ...: the same rows, in order.
+        let every_30th: Vec<_> = full_rows.iter().step_by(30).copied().collect();
+        assert_eq!(thin_rows, every_30th);
+    }
+    let dir = tempfile::tempdir().unwrap();
+    for bad in ["0", "-1", "x"] {
+        let o = Command::new(common::quadapt_bin())
+            .args(["sim", "--duration", "1", &format!("--log-every={bad}"), "--out"])
+            .arg(dir.path())
+            .output()
+            .unwrap();
+        assert!(!o.status.success(), "--log-every {bad} was accepted");
+        assert!(String::from_utf8_lossy(&o.stderr).contains("--log-every"));
+    }
+}
