@@ -131,16 +131,13 @@ pub fn sweep(profile: &Profile, specs: &[RunSpec], record: bool, threads: usize,
 /// [`sweep`] with each run streaming its rows into its own sink, made by
 /// `make_sink(index)` in the worker that flies the run; returns each
 /// outcome with its sink, in the order of `specs`.
-pub fn sweep_with<S: RowSink>(
+pub fn sweep_with<S: RowSink + Send>(
     profile: &Profile,
     specs: &[RunSpec],
     threads: usize,
     make_sink: &(dyn Fn(usize) -> S + Sync),
     on_done: &(dyn Fn(usize) + Sync),
-) -> Vec<(RunOutcome, S)>
-where
-    S: Send,
-{
+) -> Vec<(RunOutcome, S)> {
     let indexed: Vec<(usize, RunSpec)> = specs.iter().copied().enumerate().collect();
     let fly = |(i, spec): (usize, RunSpec)| {
         let mut sink = make_sink(i);

@@ -13,6 +13,8 @@ use std::process::Command;
 /// accounting of that child alone (wait4), and its output directory.
 fn sim_peak_rss_kb(args: &[&str]) -> (i64, tempfile::TempDir) {
     let out = tempfile::tempdir().unwrap();
+    // Reaped by wait4 below, which also reports the child's rusage.
+    #[allow(clippy::zombie_processes)]
     let child = Command::new(common::quadapt_bin())
         .current_dir(common::root())
         .args(["sim", "--out"])

@@ -198,7 +198,7 @@ impl RunRecorder {
 impl RowSink for RunRecorder {
     #[inline]
     fn push(&mut self, row: &LogRow) {
-        if self.seen % self.log_every == 0 {
+        if self.seen.is_multiple_of(self.log_every) {
             if let Some(csv) = &mut self.csv {
                 if let Err(e) = csv.write(row) {
                     self.error = Some(e);

@@ -41,7 +41,7 @@ const PAIRS: &[u8; 200] = b"0001020304050607080910111213141516171819\
 #[inline]
 pub fn push_fixed(out: &mut Vec<u8>, v: f64, decimals: usize) {
     let decimals = decimals.min(MAX_DECIMALS);
-    if !(v.abs() < FAST_LIMIT) {
+    if !fits_fast(v) {
         // NaN, infinities and huge values: rare, and std is exact there too.
         let _ = write!(out, "{v:.decimals$}");
         return;
