@@ -191,9 +191,12 @@ impl Slot {
     }
 }
 
-/// Slots a [`Decimator`] holds at most; when full, neighbours merge in
-/// pairs and the bucket width doubles.
+/// Slots a [`Decimator`] of a time series holds at most; when full,
+/// neighbours merge in pairs and the bucket width doubles.
 const SLOTS: usize = 1024;
+/// Slots for an XY path: its kept points are LTTB's only candidates, and a
+/// path folds over itself, so it needs narrower buckets to stay smooth.
+const PATH_SLOTS: usize = 4096;
 
 /// A series of any length reduced, as it streams past, to at most
 /// [`SLOTS`] buckets of equal width, so what it holds is bounded whatever
@@ -202,6 +205,8 @@ const SLOTS: usize = 1024;
 #[derive(Debug, Clone)]
 pub struct Decimator {
     slots: Vec<Slot>,
+    /// Most slots before a merge.
+    max_slots: usize,
     open: Slot,
     /// Samples per slot.
     width: u64,
@@ -223,8 +228,18 @@ impl Decimator {
     /// For a series of about `n` samples: buckets start wide enough that
     /// they never need merging (any `n` is fine; it only saves work).
     pub fn with_expected(n: u64) -> Decimator {
-        let width = n.div_ceil(SLOTS as u64 - 1).max(1);
+        Decimator::sized(n, SLOTS)
+    }
+
+    /// For an XY path of about `n` samples (more, narrower buckets).
+    pub fn path_with_expected(n: u64) -> Decimator {
+        Decimator::sized(n, PATH_SLOTS)
+    }
+
+    fn sized(n: u64, max_slots: usize) -> Decimator {
+        let width = n.div_ceil(max_slots as u64 - 1).max(1);
         Decimator {
+            max_slots,
             slots: Vec::with_capacity((n / width) as usize),
             open: Slot::default(),
             width,
@@ -258,7 +273,7 @@ impl Decimator {
         if self.in_open == self.width {
             self.slots.push(std::mem::take(&mut self.open));
             self.in_open = 0;
-            if self.slots.len() == SLOTS {
+            if self.slots.len() == self.max_slots {
                 self.compact();
             }
         }
@@ -500,14 +515,15 @@ impl RunTraces {
     /// For a run of about `rows` rows (see [`Decimator::with_expected`]).
     pub fn with_expected_rows(name: String, case: String, omega: Option<f64>, rows: u64) -> RunTraces {
         let d = Decimator::with_expected(rows);
+        let path = Decimator::path_with_expected(rows);
         RunTraces {
             name,
             case,
             omega,
             error: d.clone(),
             xi: Some(Box::new(std::array::from_fn(|_| d.clone()))),
-            path: d.clone(),
-            reference: Some(d),
+            path: path.clone(),
+            reference: Some(path),
         }
     }
 

@@ -130,6 +130,9 @@ pub fn run(a: SimArgs) -> Result<()> {
         traces.extend(recorder.finish()?);
         summary.runs.push(outcome.summary);
     }
+    // The order `quadapt plot` finds them in (run directories by name), so
+    // both draw each case in the same colour.
+    traces.sort_by(|a, b| a.name.cmp(&b.name));
     summary
         .write(&out.join("summary.json"))
         .with_context(|| format!("write {}", out.join("summary.json").display()))?;
