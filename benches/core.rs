@@ -5,8 +5,11 @@ use criterion::{black_box, criterion_group, criterion_main, Criterion};
 use quadapt::config::{embedded, Profile};
 use quadapt::control::{Controller, ControllerCase, ControllerConfig, StepFlags};
 use quadapt::frames::Vec4;
+use quadapt::log::{push_csv_row, LogRow};
+use quadapt::model::Xi;
 use quadapt::model::{ModelGains, VehicleState};
 use quadapt::plant::{Integrator, Plant, PlantConfig};
+use quadapt::plot::{lttb, Decimator};
 use quadapt::sim::{sweep, RunSpec};
 use quadapt::trajectory::Trajectory;
 use std::path::Path;
@@ -79,5 +82,38 @@ fn paper_sweep(c: &mut Criterion) {
     g.finish();
 }
 
-criterion_group!(benches, controller_step, plant_step, paper_sweep);
+/// One `log.csv` row (26 fixed-precision numbers) and one figure's worth of
+/// decimation: the output side of `quadapt sim`.
+fn output(c: &mut Criterion) {
+    let row = LogRow {
+        t: 123.4667,
+        pose: Vec4::new(1.234567, -2.5, 0.75, 0.031),
+        reference: Vec4::new(1.3, -2.45, 0.8, 0.0),
+        vel_body: Vec4::new(0.51, -0.02, 0.003, -0.4),
+        u: Vec4::new(0.2, -0.1, 0.05, 0.3),
+        xi: Xi::from([0.0679, 0.1605, 0.3774, 0.4202, 0.019, 0.0851, 0.9736, 0.6387]),
+        e: 0.0451,
+    };
+    let mut buf = Vec::with_capacity(1 << 16);
+    c.bench_function("csv_row_26_fields", |b| {
+        b.iter(|| {
+            buf.clear();
+            push_csv_row(&mut buf, black_box(&row));
+            black_box(buf.len())
+        })
+    });
+    let series: Vec<(f64, f64)> = (0..12_600).map(|k| (k as f64 / 30.0, (k as f64 * 0.01).sin())).collect();
+    c.bench_function("lttb_12600_to_1200", |b| b.iter(|| black_box(lttb(black_box(&series), 1200))));
+    c.bench_function("decimator_12600_samples", |b| {
+        b.iter(|| {
+            let mut d = Decimator::with_expected(12_600);
+            for &(x, y) in &series {
+                d.push(x, y);
+            }
+            black_box(d.points(1200))
+        })
+    });
+}
+
+criterion_group!(benches, controller_step, plant_step, paper_sweep, output);
 criterion_main!(benches);

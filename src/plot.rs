@@ -148,8 +148,21 @@ impl Bucket {
         }
     }
 
+    #[inline]
     fn add(&mut self, s: Sample) {
-        *self = self.merge(&Bucket::of(s));
+        self.last = s;
+        if s.x < self.min_x.x {
+            self.min_x = s;
+        }
+        if s.x > self.max_x.x {
+            self.max_x = s;
+        }
+        if s.y < self.min_y.y {
+            self.min_y = s;
+        }
+        if s.y > self.max_y.y {
+            self.max_y = s;
+        }
     }
 
     /// `self` then `later`; ties keep the earlier point.

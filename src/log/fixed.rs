@@ -101,23 +101,10 @@ pub fn write_fast<const D: usize>(buf: &mut [u8], mut pos: usize, v: f64) -> usi
     const { assert!(D <= 6) };
     debug_assert!(fits_fast(v));
     let bits = v.to_bits();
-    let biased_exp = ((bits >> 52) & 0x7ff) as i32;
-    let fraction = bits & ((1u64 << 52) - 1);
-    let (mantissa, shift) = if biased_exp == 0 {
-        (fraction, 1074u32)
-    } else {
-        (fraction | (1u64 << 52), (1075 - biased_exp) as u32)
-    };
     let scale = POW10[D];
-    let units = if shift >= 128 {
-        0u64
-    } else {
-        let scaled = mantissa as u128 * scale as u128;
-        let q = scaled >> shift;
-        let rem = scaled & ((1u128 << shift) - 1);
-        let half = 1u128 << (shift - 1);
-        // Below 1e12 * 1e6 < 2^63: the quotient fits.
-        (q + (rem > half || (rem == half && q & 1 == 1)) as u128) as u64
+    let units = match rounded_by_float(v.abs(), scale) {
+        Some(units) => units,
+        None => exact_units(bits, scale),
     };
     if bits >> 63 == 1 {
         buf[pos] = b'-';
@@ -145,35 +132,73 @@ pub fn write_fast<const D: usize>(buf: &mut [u8], mut pos: usize, v: f64) -> usi
     pos
 }
 
+/// `round_half_even(a * scale)` for finite `a >= 0` by one float multiply, when that is
+/// provably the exact decimal rounding: `a * scale` is below 2^40, so the
+/// product's error (half an ulp, at most 2^-13) cannot move the fraction
+/// across one half unless it lies within 2^-10 of it. None otherwise.
+#[inline]
+fn rounded_by_float(a: f64, scale: u64) -> Option<u64> {
+    const FLOAT_LIMIT: f64 = (1u64 << 40) as f64;
+    let scaled = a * scale as f64;
+    if scaled >= FLOAT_LIMIT {
+        return None;
+    }
+    let floor = scaled.floor();
+    let frac = scaled - floor;
+    if (frac - 0.5).abs() <= 1.0 / 1024.0 {
+        return None;
+    }
+    Some(floor as u64 + (frac > 0.5) as u64)
+}
+
+/// `round_half_even(v * scale)` for |v| < 1e12, exactly, from the bits.
+#[inline]
+fn exact_units(bits: u64, scale: u64) -> u64 {
+    let biased_exp = ((bits >> 52) & 0x7ff) as i32;
+    let fraction = bits & ((1u64 << 52) - 1);
+    let (mantissa, shift) = if biased_exp == 0 {
+        (fraction, 1074u32)
+    } else {
+        (fraction | (1u64 << 52), (1075 - biased_exp) as u32)
+    };
+    if shift >= 128 {
+        return 0;
+    }
+    let scaled = mantissa as u128 * scale as u128;
+    let q = scaled >> shift;
+    let rem = scaled & ((1u128 << shift) - 1);
+    let half = 1u128 << (shift - 1);
+    // Below 1e12 * 1e6 < 2^63: the quotient fits.
+    (q + (rem > half || (rem == half && q & 1 == 1)) as u128) as u64
+}
+
 /// Write the decimal digits of `n` at `buf[pos..]`; returns the end.
+/// Digits go straight to their place, back to front (no copy).
 #[inline]
 fn write_u64(buf: &mut [u8], pos: usize, n: u64) -> usize {
     if n < 10 {
         buf[pos] = b'0' + n as u8;
         return pos + 1;
     }
-    let mut tmp = [0u8; 20];
-    let mut i = tmp.len();
+    let digits = n.ilog10() as usize + 1;
+    let end = pos + digits;
+    let mut i = end;
     let mut n = n;
     while n >= 100 {
         let pair = (n % 100) as usize * 2;
         n /= 100;
         i -= 2;
-        tmp[i] = PAIRS[pair];
-        tmp[i + 1] = PAIRS[pair + 1];
+        buf[i] = PAIRS[pair];
+        buf[i + 1] = PAIRS[pair + 1];
     }
     if n >= 10 {
         let pair = n as usize * 2;
-        i -= 2;
-        tmp[i] = PAIRS[pair];
-        tmp[i + 1] = PAIRS[pair + 1];
+        buf[i - 2] = PAIRS[pair];
+        buf[i - 1] = PAIRS[pair + 1];
     } else {
-        i -= 1;
-        tmp[i] = b'0' + n as u8;
+        buf[i - 1] = b'0' + n as u8;
     }
-    let len = tmp.len() - i;
-    buf[pos..pos + len].copy_from_slice(&tmp[i..]);
-    pos + len
+    end
 }
 
 /// Append the decimal digits of `n`.

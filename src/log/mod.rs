@@ -36,51 +36,46 @@ pub const CSV_DECIMALS: usize = 6;
 /// Longest line the fast path of [`push_csv_row`] writes.
 const FAST_ROW_MAX: usize = 26 * (fixed::FAST_FIELD_MAX + 1);
 
+/// The 26 numbers of a row in `CSV_HEADER` order.
+#[inline]
+fn csv_values(r: &LogRow) -> [f64; 26] {
+    let mut v = [0.0; 26];
+    v[0] = r.t;
+    for i in 0..4 {
+        v[1 + i] = r.pose[i];
+        v[5 + i] = r.reference[i];
+        v[9 + i] = r.vel_body[i];
+        v[13 + i] = r.u[i];
+    }
+    for (slot, x) in v[17..25].iter_mut().zip(r.xi.iter()) {
+        *slot = *x;
+    }
+    v[25] = r.e;
+    v
+}
+
 /// Append one `log.csv` line (with its newline) for `r` to `out`.
 #[inline]
 pub fn push_csv_row(out: &mut Vec<u8>, r: &LogRow) {
-    let values = || {
-        std::iter::once(r.t)
-            .chain(
-                r.pose
-                    .iter()
-                    .chain(r.reference.iter())
-                    .chain(r.vel_body.iter())
-                    .chain(r.u.iter())
-                    .chain(r.xi.iter())
-                    .copied(),
-            )
-            .chain(std::iter::once(r.e))
-    };
-    if !values().all(fixed::fits_fast) {
+    let values = csv_values(r);
+    if !values.iter().all(|v| fixed::fits_fast(*v)) {
         // NaN, infinities or huge values: the general (slower) formatter.
-        let mut first = true;
-        for (i, v) in values().enumerate() {
-            if !first {
+        for (i, v) in values.iter().enumerate() {
+            if i > 0 {
                 out.push(b',');
             }
-            first = false;
-            fixed::push_fixed(out, v, if i == 0 { CSV_T_DECIMALS } else { CSV_DECIMALS });
+            fixed::push_fixed(out, *v, if i == 0 { CSV_T_DECIMALS } else { CSV_DECIMALS });
         }
         out.push(b'\n');
         return;
     }
     // One copy per row from a stack buffer: no call and no capacity check per field.
     let mut line = [0u8; FAST_ROW_MAX];
-    let mut pos = fixed::write_fast::<CSV_T_DECIMALS>(&mut line, 0, r.t);
-    for v in r
-        .pose
-        .iter()
-        .chain(r.reference.iter())
-        .chain(r.vel_body.iter())
-        .chain(r.u.iter())
-        .chain(r.xi.iter())
-    {
+    let mut pos = fixed::write_fast::<CSV_T_DECIMALS>(&mut line, 0, values[0]);
+    for v in &values[1..] {
         line[pos] = b',';
         pos = fixed::write_fast::<CSV_DECIMALS>(&mut line, pos + 1, *v);
     }
-    line[pos] = b',';
-    pos = fixed::write_fast::<CSV_DECIMALS>(&mut line, pos + 1, r.e);
     line[pos] = b'\n';
     out.extend_from_slice(&line[..pos + 1]);
 }
