@@ -194,3 +194,30 @@ fn log_every_thins_the_log_but_not_the_summary() {
         assert!(String::from_utf8_lossy(&o.stderr).contains("--log-every"));
     }
 }
+
+#[test]
+fn a_log_that_cannot_be_written_is_an_error_not_a_panic() {
+    let out = tempfile::tempdir().unwrap();
+    // A full disk: log.csv of the run is /dev/full.
+    std::fs::create_dir(out.path().join("adaptive_w1")).unwrap();
+    std::os::unix::fs::symlink("/dev/full", out.path().join("adaptive_w1/log.csv")).unwrap();
+    // No directory for the other run: a file stands where it would go.
+    std::fs::write(out.path().join("fixed_w1"), b"").unwrap();
+    let o = Command::new(common::quadapt_bin())
+        .current_dir(common::root())
+        .args(["sim", "--case", "adaptive,fixed", "--omega", "1", "--duration", "5", "--out"])
+        .arg(out.path())
+        .output()
+        .unwrap();
+    assert_eq!(o.status.code(), Some(1));
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(
+        err.contains("adaptive_w1/log.csv") && err.contains("No space left on device"),
+        "{err}"
+    );
+    assert!(!err.contains("panicked"), "{err}");
+    assert!(
+        !out.path().join("summary.json").exists(),
+        "no summary for runs whose logs were lost"
+    );
+}

@@ -160,7 +160,8 @@ pub fn run(a: SimArgs) -> Result<()> {
 struct RunRecorder {
     path: PathBuf,
     csv: Option<CsvLog>,
-    error: Option<std::io::Error>,
+    /// What failed ("create" or "write") and how.
+    error: Option<(&'static str, std::io::Error)>,
     log_every: u64,
     seen: u64,
     traces: Option<RunTraces>,
@@ -172,7 +173,7 @@ impl RunRecorder {
         let path = dir.join("log.csv");
         let (csv, error) = match std::fs::create_dir_all(&dir).and_then(|()| CsvLog::create_bulk(&path)) {
             Ok(csv) => (Some(csv), None),
-            Err(e) => (None, Some(e)),
+            Err(e) => (None, Some(("create", e))),
         };
         RunRecorder {
             path,
@@ -188,11 +189,11 @@ impl RunRecorder {
     fn finish(mut self) -> Result<Option<RunTraces>> {
         if let Some(mut csv) = self.csv.take() {
             if let Err(e) = csv.flush() {
-                self.error.get_or_insert(e);
+                self.error.get_or_insert(("write", e));
             }
         }
         match self.error {
-            Some(e) => Err(e).with_context(|| format!("write {}", self.path.display())),
+            Some((what, e)) => Err(e).with_context(|| format!("{what} {}", self.path.display())),
             None => Ok(self.traces),
         }
     }
@@ -204,7 +205,7 @@ impl RowSink for RunRecorder {
         if self.seen.is_multiple_of(self.log_every) {
             if let Some(csv) = &mut self.csv {
                 if let Err(e) = csv.write(row) {
-                    self.error = Some(e);
+                    self.error = Some(("write", e));
                     self.csv = None;
                 }
             }
