@@ -649,6 +649,41 @@ pub fn render_traces(dir: &Path, runs: &[RunTraces]) -> Result<Vec<PathBuf>, Plo
         let key = r.omega.map(|w| format!("w{w}")).unwrap_or_default();
         groups.entry(key).or_default().push(r);
     }
+    let groups: Vec<(String, Vec<&RunTraces>)> = groups.into_iter().collect();
+    // Groups are independent: render them over the cores, in order.
+    let workers = std::thread::available_parallelism()
+        .map(|n| n.get())
+        .unwrap_or(1)
+        .clamp(1, groups.len().max(1));
+    let per_worker = groups.len().div_ceil(workers).max(1);
+    let results: Vec<Result<Vec<PathBuf>, PlotError>> = std::thread::scope(|scope| {
+        let handles: Vec<_> = groups
+            .chunks(per_worker)
+            .map(|chunk| {
+                scope.spawn(move || {
+                    let mut files = Vec::new();
+                    for (key, group) in chunk {
+                        files.extend(render_group(dir, key, group)?);
+                    }
+                    Ok(files)
+                })
+            })
+            .collect();
+        // A worker only panics on a bug; re-raise it rather than hide it.
+        handles
+            .into_iter()
+            .map(|h| h.join().unwrap_or_else(|p| std::panic::resume_unwind(p)))
+            .collect()
+    });
+    let mut written = Vec::new();
+    for r in results {
+        written.extend(r?);
+    }
+    Ok(written)
+}
+
+/// Fig. 3-5 of one omega group (`key` = "w1", or "" when omega is unknown).
+fn render_group(dir: &Path, key: &str, group: &[&RunTraces]) -> Result<Vec<PathBuf>, PlotError> {
     let mut written = Vec::new();
     let mut write = |file: String, svg: String| -> Result<(), PlotError> {
         let path = dir.join(file);
@@ -659,72 +694,70 @@ pub fn render_traces(dir: &Path, runs: &[RunTraces]) -> Result<Vec<PathBuf>, Plo
         written.push(path);
         Ok(())
     };
-    for (key, group) in &groups {
-        let suffix = if key.is_empty() { String::new() } else { format!("_{key}") };
-        let label = if key.is_empty() {
-            String::new()
-        } else {
-            format!(" (omega = {} rad/s)", &key[1..])
-        };
-        let errors: Vec<Series> = group
+    let suffix = if key.is_empty() { String::new() } else { format!("_{key}") };
+    let label = if key.is_empty() {
+        String::new()
+    } else {
+        format!(" (omega = {} rad/s)", &key[1..])
+    };
+    let errors: Vec<Series> = group
+        .iter()
+        .map(|r| Series {
+            name: r.case.clone(),
+            points: r.error.points(SERIES_POINTS),
+            dashed: false,
+        })
+        .collect();
+    write(
+        format!("fig3_error{suffix}.svg"),
+        line_chart(&format!("Tracking error |e(t)|{label}"), "t [s]", "|e| [m, rad]", &errors, false),
+    )?;
+
+    if let Some((adaptive, xi)) = group
+        .iter()
+        .filter(|r| RunTraces::shows_xi(&r.case))
+        .find_map(|r| r.xi.as_ref().map(|xi| (r, xi)))
+    {
+        let xi: Vec<Series> = xi
             .iter()
-            .map(|r| Series {
-                name: r.case.clone(),
-                points: r.error.points(SERIES_POINTS),
+            .enumerate()
+            .map(|(j, d)| Series {
+                name: format!("xi{}", j + 1),
+                points: d.points(SERIES_POINTS),
                 dashed: false,
             })
             .collect();
         write(
-            format!("fig3_error{suffix}.svg"),
-            line_chart(&format!("Tracking error |e(t)|{label}"), "t [s]", "|e| [m, rad]", &errors, false),
-        )?;
-
-        if let Some((adaptive, xi)) = group
-            .iter()
-            .filter(|r| RunTraces::shows_xi(&r.case))
-            .find_map(|r| r.xi.as_ref().map(|xi| (r, xi)))
-        {
-            let xi: Vec<Series> = xi
-                .iter()
-                .enumerate()
-                .map(|(j, d)| Series {
-                    name: format!("xi{}", j + 1),
-                    points: d.points(SERIES_POINTS),
-                    dashed: false,
-                })
-                .collect();
-            write(
-                format!("fig4_xi{suffix}.svg"),
-                line_chart(
-                    &format!("Adapted parameters xi_hat(t), {}{label}", adaptive.name),
-                    "t [s]",
-                    "xi_hat",
-                    &xi,
-                    false,
-                ),
-            )?;
-        }
-
-        let mut paths: Vec<Series> = group
-            .iter()
-            .find_map(|r| r.reference.as_ref())
-            .map(|reference| Series {
-                name: "reference".to_string(),
-                points: reference.points(PATH_POINTS),
-                dashed: true,
-            })
-            .into_iter()
-            .collect();
-        paths.extend(group.iter().map(|r| Series {
-            name: r.case.clone(),
-            points: r.path.points(PATH_POINTS),
-            dashed: false,
-        }));
-        write(
-            format!("fig5_xy{suffix}.svg"),
-            line_chart(&format!("XY path{label}"), "x [m]", "y [m]", &paths, true),
+            format!("fig4_xi{suffix}.svg"),
+            line_chart(
+                &format!("Adapted parameters xi_hat(t), {}{label}", adaptive.name),
+                "t [s]",
+                "xi_hat",
+                &xi,
+                false,
+            ),
         )?;
     }
+
+    let mut paths: Vec<Series> = group
+        .iter()
+        .find_map(|r| r.reference.as_ref())
+        .map(|reference| Series {
+            name: "reference".to_string(),
+            points: reference.points(PATH_POINTS),
+            dashed: true,
+        })
+        .into_iter()
+        .collect();
+    paths.extend(group.iter().map(|r| Series {
+        name: r.case.clone(),
+        points: r.path.points(PATH_POINTS),
+        dashed: false,
+    }));
+    write(
+        format!("fig5_xy{suffix}.svg"),
+        line_chart(&format!("XY path{label}"), "x [m]", "y [m]", &paths, true),
+    )?;
     Ok(written)
 }
 
