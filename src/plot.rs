@@ -3,7 +3,7 @@
 //! (Fig. 5). Written by hand rather than through a plotting crate: line
 //! charts are all we need, and SVG needs no fonts or system libraries.
 
-use crate::log::{read_csv, LogRow, Summary};
+use crate::log::{for_each_csv_row, LogRow, Summary};
 use std::collections::BTreeMap;
 use std::fmt::Write as _;
 use std::path::{Path, PathBuf};
@@ -37,17 +37,301 @@ const RIGHT: f64 = 170.0;
 const TOP: f64 = 40.0;
 const BOTTOM: f64 = 55.0;
 
-/// Keep at most `max` points, evenly spaced (plots of 12 600-row logs stay small).
-fn thin(points: &[(f64, f64)], max: usize) -> Vec<(f64, f64)> {
-    if points.len() <= max {
+/// Points a time series keeps in a figure: two per horizontal pixel of the
+/// plot area, more than a line can show.
+pub const SERIES_POINTS: usize = 1200;
+/// Points an XY path keeps: paths fold over themselves (one loop per
+/// period), so they get more.
+pub const PATH_POINTS: usize = 3000;
+
+/// Largest-triangle-three-buckets (Steinarsson, "Downsampling Time Series
+/// for Visual Representation", 2013): keeps the first and last point and,
+/// from each of `threshold - 2` equal buckets of the rest, the point that
+/// spans the largest triangle with the point kept before it and the mean of
+/// the next bucket, so peaks and turns survive where even spacing loses
+/// them. Points must be finite (see [`decimate`] for series with gaps).
+pub fn lttb(points: &[(f64, f64)], threshold: usize) -> Vec<(f64, f64)> {
+    let n = points.len();
+    if n <= threshold || n <= 2 {
         return points.to_vec();
     }
-    let step = points.len() as f64 / max as f64;
-    let mut out: Vec<(f64, f64)> = (0..max).map(|i| points[(i as f64 * step) as usize]).collect();
-    if let Some(last) = points.last() {
-        out.push(*last);
+    if threshold < 3 {
+        return vec![points[0], points[n - 1]];
+    }
+    let every = (n - 2) as f64 / (threshold - 2) as f64;
+    let mut out = Vec::with_capacity(threshold);
+    out.push(points[0]);
+    let mut a = points[0];
+    for i in 0..threshold - 2 {
+        let start = (i as f64 * every) as usize + 1;
+        let end = (((i + 1) as f64 * every) as usize + 1).min(n - 1);
+        let next_end = (((i + 2) as f64 * every) as usize + 1).min(n);
+        let next = &points[end..next_end];
+        let (mut mx, mut my) = (0.0, 0.0);
+        for &(x, y) in next {
+            mx += x;
+            my += y;
+        }
+        let k = next.len().max(1) as f64;
+        let (mx, my) = (mx / k, my / k);
+        let mut best = points[start];
+        let mut best_area = -1.0;
+        for &p in &points[start..end.max(start + 1)] {
+            // Twice the triangle's area; the factor does not change the pick.
+            let area = ((a.0 - mx) * (p.1 - a.1) - (a.0 - p.0) * (my - a.1)).abs();
+            if area > best_area {
+                best_area = area;
+                best = p;
+            }
+        }
+        out.push(best);
+        a = best;
+    }
+    out.push(points[n - 1]);
+    out
+}
+
+/// At most about `max` points of `points` for a chart: [`lttb`] on each
+/// run of finite points, each run getting a share of `max` by its length;
+/// a non-finite point between runs is kept as one `(NaN, NaN)` (the chart
+/// lifts the pen there).
+pub fn decimate(points: &[(f64, f64)], max: usize) -> Vec<(f64, f64)> {
+    let finite = |p: &(f64, f64)| p.0.is_finite() && p.1.is_finite();
+    let total = points.iter().filter(|p| finite(p)).count();
+    if total <= max {
+        return points.to_vec();
+    }
+    let mut out = Vec::with_capacity(max + 16);
+    let mut first_run = true;
+    for run in points.split(|p| !finite(p)).filter(|r| !r.is_empty()) {
+        if !first_run {
+            out.push((f64::NAN, f64::NAN));
+        }
+        first_run = false;
+        let share = ((max as f64 * run.len() as f64 / total as f64).round() as usize).max(2);
+        out.extend(lttb(run, share));
     }
     out
+}
+
+/// A point of a stream, with its position in it.
+#[derive(Debug, Clone, Copy)]
+struct Sample {
+    seq: u64,
+    x: f64,
+    y: f64,
+}
+
+/// What a bucket of consecutive samples keeps: its first and last point
+/// and its extremes on both axes (for a time series, min and max of y: the
+/// M4 aggregation, which draws the same pixels as every sample would at
+/// one bucket per pixel column), and where it first lost the signal.
+#[derive(Debug, Clone, Copy)]
+struct Bucket {
+    first: Sample,
+    last: Sample,
+    min_x: Sample,
+    max_x: Sample,
+    min_y: Sample,
+    max_y: Sample,
+}
+
+impl Bucket {
+    fn of(s: Sample) -> Bucket {
+        Bucket {
+            first: s,
+            last: s,
+            min_x: s,
+            max_x: s,
+            min_y: s,
+            max_y: s,
+        }
+    }
+
+    #[inline]
+    fn add(&mut self, s: Sample) {
+        self.last = s;
+        if s.x < self.min_x.x {
+            self.min_x = s;
+        }
+        if s.x > self.max_x.x {
+            self.max_x = s;
+        }
+        if s.y < self.min_y.y {
+            self.min_y = s;
+        }
+        if s.y > self.max_y.y {
+            self.max_y = s;
+        }
+    }
+
+    /// `self` then `later`; ties keep the earlier point.
+    fn merge(mut self, later: &Bucket) -> Bucket {
+        self.last = later.last;
+        if later.min_x.x < self.min_x.x {
+            self.min_x = later.min_x;
+        }
+        if later.max_x.x > self.max_x.x {
+            self.max_x = later.max_x;
+        }
+        if later.min_y.y < self.min_y.y {
+            self.min_y = later.min_y;
+        }
+        if later.max_y.y > self.max_y.y {
+            self.max_y = later.max_y;
+        }
+        self
+    }
+}
+
+/// One slot of a [`Decimator`]: the bucket's points (none if every sample
+/// was non-finite) and the first non-finite sample in it.
+#[derive(Debug, Clone, Copy, Default)]
+struct Slot {
+    points: Option<Bucket>,
+    gap_at: Option<u64>,
+}
+
+impl Slot {
+    fn merge(self, later: &Slot) -> Slot {
+        Slot {
+            points: match (self.points, later.points) {
+                (Some(a), Some(b)) => Some(a.merge(&b)),
+                (a, b) => a.or(b),
+            },
+            gap_at: self.gap_at.or(later.gap_at),
+        }
+    }
+}
+
+/// Slots a [`Decimator`] of a time series holds at most; when full,
+/// neighbours merge in pairs and the bucket width doubles.
+const SLOTS: usize = 1024;
+/// Slots for an XY path: its kept points are LTTB's only candidates, and a
+/// path folds over itself, so it needs narrower buckets to stay smooth.
+const PATH_SLOTS: usize = 4096;
+
+/// A series of any length reduced, as it streams past, to at most
+/// [`SLOTS`] buckets of equal width, so what it holds is bounded whatever
+/// the run's duration; [`Decimator::points`] then hands the survivors to
+/// [`decimate`].
+#[derive(Debug, Clone)]
+pub struct Decimator {
+    slots: Vec<Slot>,
+    /// Most slots before a merge.
+    max_slots: usize,
+    open: Slot,
+    /// Samples per slot.
+    width: u64,
+    in_open: u64,
+    seq: u64,
+}
+
+impl Default for Decimator {
+    fn default() -> Self {
+        Decimator::new()
+    }
+}
+
+impl Decimator {
+    pub fn new() -> Decimator {
+        Decimator::with_expected(0)
+    }
+
+    /// For a series of about `n` samples: buckets start wide enough that
+    /// they never need merging (any `n` is fine; it only saves work).
+    pub fn with_expected(n: u64) -> Decimator {
+        Decimator::sized(n, SLOTS)
+    }
+
+    /// For an XY path of about `n` samples (more, narrower buckets).
+    pub fn path_with_expected(n: u64) -> Decimator {
+        Decimator::sized(n, PATH_SLOTS)
+    }
+
+    fn sized(n: u64, max_slots: usize) -> Decimator {
+        let width = n.div_ceil(max_slots as u64 - 1).max(1);
+        Decimator {
+            max_slots,
+            slots: Vec::with_capacity((n / width) as usize),
+            open: Slot::default(),
+            width,
+            in_open: 0,
+            seq: 0,
+        }
+    }
+
+    /// Samples seen.
+    pub fn len(&self) -> u64 {
+        self.seq
+    }
+
+    pub fn is_empty(&self) -> bool {
+        self.seq == 0
+    }
+
+    #[inline]
+    pub fn push(&mut self, x: f64, y: f64) {
+        let s = Sample { seq: self.seq, x, y };
+        self.seq += 1;
+        if x.is_finite() && y.is_finite() {
+            match &mut self.open.points {
+                Some(b) => b.add(s),
+                None => self.open.points = Some(Bucket::of(s)),
+            }
+        } else if self.open.gap_at.is_none() {
+            self.open.gap_at = Some(s.seq);
+        }
+        self.in_open += 1;
+        if self.in_open == self.width {
+            self.slots.push(std::mem::take(&mut self.open));
+            self.in_open = 0;
+            if self.slots.len() == self.max_slots {
+                self.compact();
+            }
+        }
+    }
+
+    fn compact(&mut self) {
+        let merged: Vec<Slot> = self
+            .slots
+            .chunks(2)
+            .map(|p| if p.len() == 2 { p[0].merge(&p[1]) } else { p[0] })
+            .collect();
+        self.slots = merged;
+        self.width *= 2;
+    }
+
+    /// The kept points in stream order, gaps as `(NaN, NaN)`, decimated to
+    /// at most about `max`.
+    pub fn points(&self, max: usize) -> Vec<(f64, f64)> {
+        let mut out: Vec<(f64, f64)> = Vec::with_capacity(6 * (self.slots.len() + 1));
+        let mut kept: Vec<Sample> = Vec::with_capacity(7);
+        for slot in self.slots.iter().chain(std::iter::once(&self.open)) {
+            kept.clear();
+            if let Some(b) = slot.points {
+                kept.extend([b.first, b.min_x, b.max_x, b.min_y, b.max_y, b.last]);
+            }
+            if let Some(at) = slot.gap_at {
+                kept.push(Sample {
+                    seq: at,
+                    x: f64::NAN,
+                    y: f64::NAN,
+                });
+            }
+            kept.sort_by_key(|s| s.seq);
+            kept.dedup_by_key(|s| s.seq);
+            for s in &kept {
+                let gap = !(s.x.is_finite() && s.y.is_finite());
+                // One pen lift per gap.
+                if gap && out.last().is_some_and(|p| !p.0.is_finite()) {
+                    continue;
+                }
+                out.push((s.x, s.y));
+            }
+        }
+        decimate(&out, max)
+    }
 }
 
 fn nice_ticks(lo: f64, hi: f64, n: usize) -> Vec<f64> {
@@ -170,16 +454,21 @@ pub fn line_chart(title: &str, xlabel: &str, ylabel: &str, series: &[Series], eq
     );
     for (i, s) in series.iter().enumerate() {
         let color = COLORS[i % COLORS.len()];
-        let mut d = String::new();
+        let mut d: Vec<u8> = Vec::new();
         let mut pen_down = false;
-        for &(x, y) in &thin(&s.points, 3000) {
+        for &(x, y) in &decimate(&s.points, PATH_POINTS) {
             if !(x.is_finite() && y.is_finite()) {
                 pen_down = false;
                 continue;
             }
-            let _ = write!(d, "{}{:.1},{:.1} ", if pen_down { "L" } else { "M" }, sx(x), sy(y));
+            d.push(if pen_down { b'L' } else { b'M' });
+            push_coordinate(&mut d, sx(x));
+            d.push(b',');
+            push_coordinate(&mut d, sy(y));
+            d.push(b' ');
             pen_down = true;
         }
+        let d = String::from_utf8_lossy(&d);
         let dash = if s.dashed { r#" stroke-dasharray="6 4""# } else { "" };
         let _ = writeln!(svg, r#"<path d="{d}" fill="none" stroke="{color}" stroke-width="1.4"{dash}/>"#);
         let ly = TOP + 14.0 + 18.0 * i as f64;
@@ -195,6 +484,17 @@ pub fn line_chart(title: &str, xlabel: &str, ylabel: &str, series: &[Series], eq
     svg
 }
 
+/// An SVG coordinate to 0.1 px (what `{:.1}` prints, without its cost).
+fn push_coordinate(out: &mut Vec<u8>, v: f64) {
+    if crate::log::fixed::fits_fast(v) {
+        let mut buf = [0u8; crate::log::fixed::FAST_FIELD_MAX];
+        let end = crate::log::fixed::write_fast::<1>(&mut buf, 0, v);
+        out.extend_from_slice(&buf[..end]);
+    } else {
+        crate::log::fixed::push_fixed(out, v, 1);
+    }
+}
+
 fn fmt_tick(t: f64) -> String {
     let s = format!("{t:.3}");
     let s = s.trim_end_matches('0').trim_end_matches('.');
@@ -205,16 +505,90 @@ fn fmt_tick(t: f64) -> String {
     }
 }
 
-/// A run found on disk: its name, omega and case (from summary.json when
-/// present) and its rows.
-struct RunLog {
-    name: String,
-    case: String,
-    omega: Option<f64>,
-    rows: Vec<LogRow>,
+/// The figures' series of one run, decimated as its rows stream past (from
+/// a simulation or from a `log.csv`), in memory that does not grow with the
+/// run's duration.
+#[derive(Debug, Clone)]
+pub struct RunTraces {
+    pub name: String,
+    pub case: String,
+    pub omega: Option<f64>,
+    error: Decimator,
+    /// None when the run's figures do not show them (see [`RunTraces::without_xi`]).
+    xi: Option<Box<[Decimator; 8]>>,
+    path: Decimator,
+    reference: Option<Decimator>,
 }
 
-fn find_runs(dir: &Path) -> Result<Vec<RunLog>, PlotError> {
+impl RunTraces {
+    pub fn new(name: String, case: String, omega: Option<f64>) -> RunTraces {
+        RunTraces::with_expected_rows(name, case, omega, 0)
+    }
+
+    /// For a run of about `rows` rows (see [`Decimator::with_expected`]).
+    pub fn with_expected_rows(name: String, case: String, omega: Option<f64>, rows: u64) -> RunTraces {
+        let d = Decimator::with_expected(rows);
+        let path = Decimator::path_with_expected(rows);
+        RunTraces {
+            name,
+            case,
+            omega,
+            error: d.clone(),
+            xi: Some(Box::new(std::array::from_fn(|_| d.clone()))),
+            path: path.clone(),
+            reference: Some(path),
+        }
+    }
+
+    /// Skip xi_hat(t): Fig. 4 shows it for the adaptive run (or a flight) only.
+    pub fn without_xi(mut self) -> RunTraces {
+        self.xi = None;
+        self
+    }
+
+    /// Skip the reference path: Fig. 5 draws it from one run per omega.
+    pub fn without_reference(mut self) -> RunTraces {
+        self.reference = None;
+        self
+    }
+
+    /// Whether Fig. 4 takes xi_hat(t) from a run of this case.
+    pub fn shows_xi(case: &str) -> bool {
+        case == "adaptive" || case == "flight"
+    }
+
+    #[inline]
+    pub fn push(&mut self, r: &LogRow) {
+        self.error.push(r.t, r.e);
+        if let Some(xi) = &mut self.xi {
+            for (d, v) in xi.iter_mut().zip(r.xi.iter()) {
+                d.push(r.t, *v);
+            }
+        }
+        self.path.push(r.pose[0], r.pose[1]);
+        if let Some(reference) = &mut self.reference {
+            reference.push(r.reference[0], r.reference[1]);
+        }
+    }
+
+    /// Rows seen.
+    pub fn len(&self) -> u64 {
+        self.error.len()
+    }
+
+    pub fn is_empty(&self) -> bool {
+        self.error.is_empty()
+    }
+}
+
+impl crate::sim::RowSink for RunTraces {
+    #[inline]
+    fn push(&mut self, row: &LogRow) {
+        RunTraces::push(self, row);
+    }
+}
+
+fn find_runs(dir: &Path) -> Result<Vec<RunTraces>, PlotError> {
     let io = |path: &Path| {
         let path = path.to_path_buf();
         move |source| PlotError::Io { path, source }
@@ -225,6 +599,11 @@ fn find_runs(dir: &Path) -> Result<Vec<RunLog>, PlotError> {
             .as_ref()
             .and_then(|s| s.runs.iter().find(|r| r.name == name).map(|r| (r.case.clone(), Some(r.omega))))
     };
+    let read = |name: String, case: String, omega: Option<f64>, csv: &Path| -> Result<RunTraces, PlotError> {
+        let mut traces = RunTraces::new(name, case, omega);
+        for_each_csv_row(csv, |r| traces.push(r)).map_err(io(csv))?;
+        Ok(traces)
+    };
     let mut runs = Vec::new();
     let direct = dir.join("log.csv");
     if direct.is_file() {
@@ -233,12 +612,7 @@ fn find_runs(dir: &Path) -> Result<Vec<RunLog>, PlotError> {
             .and_then(|s| s.runs.first().map(|r| r.name.clone()))
             .unwrap_or_else(|| "flight".to_string());
         let (case, omega) = meta(&name).unwrap_or(("flight".to_string(), None));
-        runs.push(RunLog {
-            name,
-            case,
-            omega,
-            rows: read_csv(&direct).map_err(io(&direct))?,
-        });
+        runs.push(read(name, case, omega, &direct)?);
     }
     let mut entries: Vec<PathBuf> = std::fs::read_dir(dir)
         .map_err(io(dir))?
@@ -252,12 +626,7 @@ fn find_runs(dir: &Path) -> Result<Vec<RunLog>, PlotError> {
         }
         let name = sub.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_default();
         let (case, omega) = meta(&name).unwrap_or_else(|| (name.split('_').next().unwrap_or("run").to_string(), None));
-        runs.push(RunLog {
-            name,
-            case,
-            omega,
-            rows: read_csv(&csv).map_err(io(&csv))?,
-        });
+        runs.push(read(name, case, omega, &csv)?);
     }
     if runs.is_empty() {
         return Err(PlotError::NoLogs(dir.to_path_buf()));
@@ -265,15 +634,56 @@ fn find_runs(dir: &Path) -> Result<Vec<RunLog>, PlotError> {
     Ok(runs)
 }
 
-/// Render Fig. 3-5 style plots for the run directory `dir`; returns the files written.
+/// Render Fig. 3-5 style plots for the run directory `dir` from its
+/// `log.csv` files; returns the files written.
 pub fn render_run(dir: &Path) -> Result<Vec<PathBuf>, PlotError> {
     let runs = find_runs(dir)?;
+    render_traces(dir, &runs)
+}
+
+/// Render Fig. 3-5 style plots of `runs` into `dir`; returns the files written.
+pub fn render_traces(dir: &Path, runs: &[RunTraces]) -> Result<Vec<PathBuf>, PlotError> {
     // Group by omega (as text, so 0.25 and 0.250 do not split); unknown omega in one group.
-    let mut groups: BTreeMap<String, Vec<&RunLog>> = BTreeMap::new();
-    for r in &runs {
+    let mut groups: BTreeMap<String, Vec<&RunTraces>> = BTreeMap::new();
+    for r in runs {
         let key = r.omega.map(|w| format!("w{w}")).unwrap_or_default();
         groups.entry(key).or_default().push(r);
     }
+    let groups: Vec<(String, Vec<&RunTraces>)> = groups.into_iter().collect();
+    // Groups are independent: render them over the cores, in order.
+    let workers = std::thread::available_parallelism()
+        .map(|n| n.get())
+        .unwrap_or(1)
+        .clamp(1, groups.len().max(1));
+    let per_worker = groups.len().div_ceil(workers).max(1);
+    let results: Vec<Result<Vec<PathBuf>, PlotError>> = std::thread::scope(|scope| {
+        let handles: Vec<_> = groups
+            .chunks(per_worker)
+            .map(|chunk| {
+                scope.spawn(move || {
+                    let mut files = Vec::new();
+                    for (key, group) in chunk {
+                        files.extend(render_group(dir, key, group)?);
+                    }
+                    Ok(files)
+                })
+            })
+            .collect();
+        // A worker only panics on a bug; re-raise it rather than hide it.
+        handles
+            .into_iter()
+            .map(|h| h.join().unwrap_or_else(|p| std::panic::resume_unwind(p)))
+            .collect()
+    });
+    let mut written = Vec::new();
+    for r in results {
+        written.extend(r?);
+    }
+    Ok(written)
+}
+
+/// Fig. 3-5 of one omega group (`key` = "w1", or "" when omega is unknown).
+fn render_group(dir: &Path, key: &str, group: &[&RunTraces]) -> Result<Vec<PathBuf>, PlotError> {
     let mut written = Vec::new();
     let mut write = |file: String, svg: String| -> Result<(), PlotError> {
         let path = dir.join(file);
@@ -284,61 +694,70 @@ pub fn render_run(dir: &Path) -> Result<Vec<PathBuf>, PlotError> {
         written.push(path);
         Ok(())
     };
-    for (key, group) in &groups {
-        let suffix = if key.is_empty() { String::new() } else { format!("_{key}") };
-        let label = if key.is_empty() {
-            String::new()
-        } else {
-            format!(" (omega = {} rad/s)", &key[1..])
-        };
-        let errors: Vec<Series> = group
+    let suffix = if key.is_empty() { String::new() } else { format!("_{key}") };
+    let label = if key.is_empty() {
+        String::new()
+    } else {
+        format!(" (omega = {} rad/s)", &key[1..])
+    };
+    let errors: Vec<Series> = group
+        .iter()
+        .map(|r| Series {
+            name: r.case.clone(),
+            points: r.error.points(SERIES_POINTS),
+            dashed: false,
+        })
+        .collect();
+    write(
+        format!("fig3_error{suffix}.svg"),
+        line_chart(&format!("Tracking error |e(t)|{label}"), "t [s]", "|e| [m, rad]", &errors, false),
+    )?;
+
+    if let Some((adaptive, xi)) = group
+        .iter()
+        .filter(|r| RunTraces::shows_xi(&r.case))
+        .find_map(|r| r.xi.as_ref().map(|xi| (r, xi)))
+    {
+        let xi: Vec<Series> = xi
             .iter()
-            .map(|r| Series {
-                name: r.case.clone(),
-                points: r.rows.iter().map(|x| (x.t, x.e)).collect(),
+            .enumerate()
+            .map(|(j, d)| Series {
+                name: format!("xi{}", j + 1),
+                points: d.points(SERIES_POINTS),
                 dashed: false,
             })
             .collect();
         write(
-            format!("fig3_error{suffix}.svg"),
-            line_chart(&format!("Tracking error |e(t)|{label}"), "t [s]", "|e| [m, rad]", &errors, false),
-        )?;
-
-        if let Some(adaptive) = group.iter().find(|r| r.case == "adaptive" || r.case == "flight") {
-            let xi: Vec<Series> = (0..8)
-                .map(|j| Series {
-                    name: format!("xi{}", j + 1),
-                    points: adaptive.rows.iter().map(|x| (x.t, x.xi[j])).collect(),
-                    dashed: false,
-                })
-                .collect();
-            write(
-                format!("fig4_xi{suffix}.svg"),
-                line_chart(
-                    &format!("Adapted parameters xi_hat(t), {}{label}", adaptive.name),
-                    "t [s]",
-                    "xi_hat",
-                    &xi,
-                    false,
-                ),
-            )?;
-        }
-
-        let mut paths = vec![Series {
-            name: "reference".to_string(),
-            points: group[0].rows.iter().map(|x| (x.reference[0], x.reference[1])).collect(),
-            dashed: true,
-        }];
-        paths.extend(group.iter().map(|r| Series {
-            name: r.case.clone(),
-            points: r.rows.iter().map(|x| (x.pose[0], x.pose[1])).collect(),
-            dashed: false,
-        }));
-        write(
-            format!("fig5_xy{suffix}.svg"),
-            line_chart(&format!("XY path{label}"), "x [m]", "y [m]", &paths, true),
+            format!("fig4_xi{suffix}.svg"),
+            line_chart(
+                &format!("Adapted parameters xi_hat(t), {}{label}", adaptive.name),
+                "t [s]",
+                "xi_hat",
+                &xi,
+                false,
+            ),
         )?;
     }
+
+    let mut paths: Vec<Series> = group
+        .iter()
+        .find_map(|r| r.reference.as_ref())
+        .map(|reference| Series {
+            name: "reference".to_string(),
+            points: reference.points(PATH_POINTS),
+            dashed: true,
+        })
+        .into_iter()
+        .collect();
+    paths.extend(group.iter().map(|r| Series {
+        name: r.case.clone(),
+        points: r.path.points(PATH_POINTS),
+        dashed: false,
+    }));
+    write(
+        format!("fig5_xy{suffix}.svg"),
+        line_chart(&format!("XY path{label}"), "x [m]", "y [m]", &paths, true),
+    )?;
     Ok(written)
 }
 
@@ -367,6 +786,92 @@ mod tests {
         assert!(!svg.contains("NaN"));
         let empty = line_chart("t", "x", "y", &[], false);
         assert!(empty.contains("</svg>"));
+    }
+
+    #[test]
+    fn lttb_picks_the_largest_triangles() {
+        // Worked by hand: every = 2; bucket 1 = {(1,1), (2,0)} against the
+        // mean (3.5, 2.5) of the next: areas 1 and 5 -> (2,0); bucket 2 =
+        // {(3,5), (4,0)} against (5,0): areas 15 and 0 -> (3,5).
+        let p = [(0.0, 0.0), (1.0, 1.0), (2.0, 0.0), (3.0, 5.0), (4.0, 0.0), (5.0, 0.0)];
+        assert_eq!(lttb(&p, 4), vec![(0.0, 0.0), (2.0, 0.0), (3.0, 5.0), (5.0, 0.0)]);
+        assert_eq!(lttb(&p, 6), p.to_vec());
+        assert_eq!(lttb(&p, 100), p.to_vec());
+        assert_eq!(lttb(&p, 2), vec![(0.0, 0.0), (5.0, 0.0)]);
+        assert!(lttb(&[], 10).is_empty());
+    }
+
+    #[test]
+    fn lttb_keeps_a_spike_that_even_spacing_drops() {
+        let mut p: Vec<(f64, f64)> = (0..10_000).map(|k| (k as f64, (k as f64 * 0.01).sin())).collect();
+        p[4567].1 = 10.0;
+        let kept = lttb(&p, 200);
+        assert_eq!(kept.len(), 200);
+        assert_eq!(kept.first(), p.first());
+        assert_eq!(kept.last(), p.last());
+        assert!(kept.windows(2).all(|w| w[0].0 < w[1].0), "in order, no repeats");
+        assert!(kept.iter().all(|k| p[k.0 as usize] == *k), "only input points");
+        assert!(kept.contains(&(4567.0, 10.0)), "the spike survives");
+        // Evenly spaced picks (what the figures used before) miss it.
+        assert!(!(0..200).any(|i| i * 50 == 4567));
+    }
+
+    #[test]
+    fn decimate_lifts_the_pen_once_per_gap() {
+        let mut p: Vec<(f64, f64)> = (0..5000).map(|k| (k as f64, (k % 7) as f64)).collect();
+        for q in &mut p[2000..2010] {
+            q.1 = f64::NAN;
+        }
+        let d = decimate(&p, 500);
+        assert_eq!(d.iter().filter(|q| q.1.is_nan()).count(), 1);
+        assert!(d.len() <= 520, "{}", d.len());
+        let gap = d.iter().position(|q| q.1.is_nan()).unwrap();
+        assert_eq!(d[gap - 1], p[1999]);
+        assert_eq!(d[gap + 1], p[2010]);
+        assert_eq!(decimate(&p[..100], 500), p[..100].to_vec());
+    }
+
+    #[test]
+    fn streaming_decimator_is_bounded_and_keeps_what_a_figure_shows() {
+        // Short series pass through untouched.
+        let mut short = Decimator::new();
+        let pts: Vec<(f64, f64)> = (0..500).map(|k| (k as f64, (k as f64).sqrt())).collect();
+        for &(x, y) in &pts {
+            short.push(x, y);
+        }
+        assert_eq!(short.points(SERIES_POINTS), pts);
+
+        // A day at 30 Hz: bounded slots; first, last, extremes kept; in order.
+        let n = 86_400 * 30;
+        let mut d = Decimator::new();
+        for k in 0..n {
+            let t = k as f64 / 30.0;
+            let y = match k {
+                1_000_003 => 7.5,
+                2_000_011 => -7.5,
+                _ => (t * 0.3).sin(),
+            };
+            d.push(t, if (1_500_000..1_500_100).contains(&k) { f64::NAN } else { y });
+        }
+        assert_eq!(d.len(), n);
+        assert!(d.slots.len() < SLOTS, "{} slots", d.slots.len());
+        // Sized from the start, the buckets never merge and keep as much.
+        let mut sized = Decimator::with_expected(n);
+        for k in 0..n {
+            sized.push(k as f64, if k == 1_000_003 { 7.5 } else { 0.0 });
+        }
+        assert_eq!(sized.width, n.div_ceil(SLOTS as u64 - 1), "never merged");
+        assert_eq!(sized.slots.len() as u64, n / sized.width);
+        assert!(sized.points(SERIES_POINTS).contains(&(1_000_003.0, 7.5)));
+        let out = d.points(SERIES_POINTS);
+        assert!(out.len() <= SERIES_POINTS + 8, "{}", out.len());
+        assert_eq!(out.first(), Some(&(0.0, 0.0)));
+        assert_eq!(out.last().map(|p| p.0), Some((n - 1) as f64 / 30.0));
+        assert!(out.contains(&(1_000_003.0 / 30.0, 7.5)), "the maximum survives");
+        assert!(out.contains(&(2_000_011.0 / 30.0, -7.5)), "the minimum survives");
+        assert_eq!(out.iter().filter(|p| p.1.is_nan()).count(), 1, "one pen lift for the gap");
+        let finite: Vec<f64> = out.iter().filter(|p| p.0.is_finite()).map(|p| p.0).collect();
+        assert!(finite.windows(2).all(|w| w[0] < w[1]));
     }
 
     #[test]
