@@ -536,12 +536,11 @@ impl AutopilotVehicle {
     fn px4_control(&mut self, dt: f64) -> ([f64; 3], f64) {
         let p = self.params;
         let sp = self.input;
-        let mut vel_sp = [0.0; 3];
-        for i in 0..3 {
+        let mut vel_sp: [f64; 3] = std::array::from_fn(|i| {
             let kp = if i < 2 { p.pos_p_xy } else { p.pos_p_z };
             let fb = sp.pos[i].map(|x| kp * (x - self.pos[i])).unwrap_or(0.0);
-            vel_sp[i] = fb + sp.vel[i].unwrap_or(0.0);
-        }
+            fb + sp.vel[i].unwrap_or(0.0)
+        });
         let mut xy = [vel_sp[0], vel_sp[1]];
         limit_norm2(&mut xy, p.vel_max_xy);
         vel_sp[0] = xy[0];

@@ -202,6 +202,9 @@ pub fn setpoint_fields(frame: SetpointFrame, v_body: &Vec4, psi: f64) -> ([f64; 
     }
 }
 
+/// A position target in NED (m) and its yaw (rad, NED).
+pub type PositionTargetNed = ([f64; 3], f64);
+
 /// What a setpoint may carry besides velocity: an acceleration feed-forward
 /// (world ENU, m/s^2) and a position/yaw target (world ENU, the autopilot case).
 #[derive(Debug, Clone, Copy, PartialEq, Default)]
@@ -213,7 +216,7 @@ pub struct SetpointExtras {
 impl SetpointExtras {
     /// The setpoint's acceleration fields in `frame` and, in LOCAL_NED only,
     /// its position (NED) and yaw; anything non-finite is left out.
-    pub fn fields(&self, frame: SetpointFrame, psi: f64) -> (Option<[f64; 3]>, Option<([f64; 3], f64)>) {
+    pub fn fields(&self, frame: SetpointFrame, psi: f64) -> (Option<[f64; 3]>, Option<PositionTargetNed>) {
         let acc = self.acc_world.and_then(|a| {
             let body = world_to_body(psi, &Vec4::new(a[0], a[1], a[2], 0.0));
             let (f, _) = setpoint_fields(frame, &body, psi);

@@ -420,7 +420,6 @@ impl MavClient {
                 #[allow(deprecated)]
                 SetpointFrame::BodyNed => MavFrame::MAV_FRAME_BODY_NED,
             },
-            ..Default::default()
         })
     }
 
