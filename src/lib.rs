@@ -14,6 +14,7 @@ pub mod companion_config;
 pub mod config;
 pub mod control;
 pub mod frames;
+pub mod identify;
 pub mod link;
 pub mod log;
 pub mod mission;

@@ -4,6 +4,7 @@ use clap::{Parser, Subcommand};
 
 pub mod demo;
 pub mod fly;
+pub mod identify;
 pub mod sim;
 pub mod sitl;
 
@@ -29,6 +30,8 @@ pub enum Command {
     CheckConfig(sim::CheckConfigArgs),
     /// Render the plots of a run directory from its logs.
     Plot(sim::PlotArgs),
+    /// Least-squares identification of xi from a run's log.csv.
+    Identify(identify::IdentifyArgs),
 }
 
 /// Parse the command line, run, and turn the outcome into an exit code.
@@ -48,6 +51,7 @@ pub fn main() -> std::process::ExitCode {
         Command::Fly(a) => fly::run(a),
         Command::CheckConfig(a) => sim::check_config(a),
         Command::Plot(a) => sim::plot(a),
+        Command::Identify(a) => identify::run(a),
     };
     match result {
         Ok(()) => std::process::ExitCode::SUCCESS,
