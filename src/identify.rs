@@ -410,7 +410,10 @@ fn fit_axis(uf: &[f64], accel: &[f64], vel: &[f64], start: usize, delays: &[f64]
     let ci95_white = [Z95 * (s2 * inv[0][0]).sqrt(), Z95 * (s2 * inv[1][1]).sqrt()];
     let (hac, hac_lags) = newey_west(accel, vel, &res, &inv);
     let ci95 = [Z95 * hac[0].sqrt(), Z95 * hac[1].sqrt()];
-    if !(xi.iter().chain(&ci95).chain(&ci95_white).all(|x| x.is_finite())) {
+    let residual_rms = (rss / rows as f64).sqrt();
+    let fit = if syy > 0.0 { 1.0 - rss / syy } else { 0.0 };
+    let scalars = [residual_rms, fit, command_rms, correlation];
+    if !(xi.iter().chain(&ci95).chain(&ci95_white).chain(&scalars).all(|x| x.is_finite())) {
         return Err(NotIdentified {
             reason: "the least-squares solution is not finite (regressors degenerate)".into(),
         });
@@ -421,9 +424,9 @@ fn fit_axis(uf: &[f64], accel: &[f64], vel: &[f64], start: usize, delays: &[f64]
         ci95_white,
         hac_lags,
         delay_s: d * period,
-        residual_rms: (rss / rows as f64).sqrt(),
+        residual_rms,
         command_rms,
-        fit: if syy > 0.0 { 1.0 - rss / syy } else { 0.0 },
+        fit,
         regressor_correlation: correlation,
         rows,
     })
@@ -774,6 +777,54 @@ mod tests {
         }
         let id = identify(&samples, &IdentifyOptions::default()).unwrap();
         assert_recovers(&id, &g.to_xi(), 0.02);
+    }
+
+    /// A number a corrupt log might hold.
+    fn any_value() -> impl proptest::strategy::Strategy<Value = f64> {
+        use proptest::prelude::*;
+        prop_oneof![
+            8 => -2.0f64..2.0,
+            1 => prop::sample::select(vec![f64::NAN, f64::INFINITY, -f64::INFINITY, 1e300, -1e300, 0.0, 1e-310]),
+            1 => any::<f64>(),
+        ]
+    }
+
+    proptest::proptest! {
+        #![proptest_config(proptest::prelude::ProptestConfig::with_cases(300))]
+        #[test]
+        fn any_input_is_a_result_never_a_panic(
+            rows in proptest::collection::vec((0.0f64..0.1, any_value(), any_value(), any_value()), 0..500),
+            dt_odd in any_value(),
+            cutoff in any_value(),
+            delay in any_value(),
+            clean in proptest::bool::ANY,
+        ) {
+            // Half the cases finite throughout (huge values kept), so the
+            // fit itself runs on garbage too.
+            let f = |v: f64| if clean && !v.is_finite() { 0.5 } else { v };
+            let rows: Vec<(f64, f64, f64, f64)> = rows.iter().map(|&(dt, a, b, c)| (dt, f(a), f(b), f(c))).collect();
+            let mut t = 0.0;
+            let samples: Vec<Sample> = rows
+                .iter()
+                .enumerate()
+                .map(|(k, &(dt, a, b, c))| {
+                    t += if k == 7 { f(dt_odd) } else { dt };
+                    Sample { t, psi: c, vel_body: Vec4::new(a, b, a * b, c), u: Vec4::new(b, a, c, a - c) }
+                })
+                .collect();
+            for opts in [
+                IdentifyOptions::default(),
+                IdentifyOptions { cutoff_hz: cutoff.abs(), max_delay_s: delay.abs(), frame: ModelFrame::World },
+            ] {
+                if let Ok(id) = identify(&samples, &opts) {
+                    for f in id.axes.iter().flatten() {
+                        proptest::prop_assert!(f.xi.iter().chain(&f.ci95).all(|x| x.is_finite()));
+                        proptest::prop_assert!(f.residual_rms.is_finite() && f.fit.is_finite());
+                        proptest::prop_assert!(f.delay_s >= 0.0 && f.delay_s <= opts.max_delay_s + 1e-9);
+                    }
+                }
+            }
+        }
     }
 
     #[test]
