@@ -90,6 +90,8 @@ const MIN_ACCEL_RMS: f64 = 1e-4;
 const MIN_VELOCITY_RMS: f64 = 1e-4;
 /// Two-sided 95 % normal quantile (the rows number in the hundreds at least).
 const Z95: f64 = 1.959_964;
+/// 95 % quantile of the chi-square distribution with one degree of freedom.
+const CHI2_1_95: f64 = 3.841_459;
 
 #[derive(Debug, thiserror::Error, PartialEq)]
 pub enum IdentifyError {
@@ -115,14 +117,18 @@ pub enum IdentifyError {
 pub struct AxisFit {
     /// `[xi_i, xi_{i+4}]`.
     pub xi: [f64; 2],
-    /// Half-widths of the 95 % intervals (Newey-West).
+    /// Half-widths of the 95 % intervals: Newey-West at the chosen delay,
+    /// widened by how far the estimate moves over `delay_range_s`.
     pub ci95: [f64; 2],
-    /// Half-widths of the textbook intervals (white residuals assumed).
+    /// Half-widths of the textbook intervals (white residuals, delay known).
     pub ci95_white: [f64; 2],
     /// Lags of the Newey-West sum.
     pub hac_lags: usize,
     /// The command-to-response delay with the smallest residual (s).
     pub delay_s: f64,
+    /// The delays the data cannot tell from it at 95 % (s); `ci95` covers
+    /// the estimates over them.
+    pub delay_range_s: [f64; 2],
     /// RMS of the residual `u_f - Phi xi` (command units).
     pub residual_rms: f64,
     /// RMS of the filtered command, for scale.
@@ -391,10 +397,13 @@ fn fit_axis(uf: &[f64], accel: &[f64], vel: &[f64], start: usize, delays: &[f64]
         (xi, res)
     };
     let mut best: Option<(f64, [f64; 2], Vec<f64>, Vec<f64>, f64)> = None;
+    // (delay, rss, xi) of every candidate.
+    let mut scan = Vec::with_capacity(delays.len());
     for &d in delays {
         let y = delayed(d);
         let (xi, res) = solve(&y);
         let rss: f64 = res.iter().map(|e| e * e).sum();
+        scan.push((d, rss, xi));
         if best.as_ref().is_none_or(|b| rss < b.0) {
             best = Some((rss, xi, res, y, d));
         }
@@ -408,8 +417,21 @@ fn fit_axis(uf: &[f64], accel: &[f64], vel: &[f64], start: usize, delays: &[f64]
     let dof = rows.saturating_sub(2).max(1) as f64;
     let s2 = rss / dof;
     let ci95_white = [Z95 * (s2 * inv[0][0]).sqrt(), Z95 * (s2 * inv[1][1]).sqrt()];
-    let (hac, hac_lags) = newey_west(accel, vel, &res, &inv);
-    let ci95 = [Z95 * hac[0].sqrt(), Z95 * hac[1].sqrt()];
+    let (hac, hac_lags, inflation) = newey_west(accel, vel, &res, &inv);
+    // The delays the data cannot tell from the best (profile likelihood:
+    // N_eff ln(RSS_d / RSS_min) within the 95 % chi-square of one degree of
+    // freedom, N_eff the rows over the residuals' variance inflation). A
+    // short lag and a longer delay look alike at low frequency, so the
+    // intervals widen by how far xi moves over those delays.
+    let n_eff = rows as f64 / inflation;
+    let plausible_rss = rss * (CHI2_1_95 / n_eff).exp();
+    let plausible: Vec<&(f64, f64, [f64; 2])> = scan.iter().filter(|c| c.1 <= plausible_rss).collect();
+    let delay_range_s = [
+        plausible.iter().map(|c| c.0).fold(d, f64::min) * period,
+        plausible.iter().map(|c| c.0).fold(d, f64::max) * period,
+    ];
+    let spread: [f64; 2] = std::array::from_fn(|j| plausible.iter().map(|c| (c.2[j] - xi[j]).abs()).fold(0.0, f64::max));
+    let ci95 = [Z95 * hac[0].sqrt() + spread[0], Z95 * hac[1].sqrt() + spread[1]];
     let residual_rms = (rss / rows as f64).sqrt();
     let fit = if syy > 0.0 { 1.0 - rss / syy } else { 0.0 };
     let scalars = [residual_rms, fit, command_rms, correlation];
@@ -424,6 +446,7 @@ fn fit_axis(uf: &[f64], accel: &[f64], vel: &[f64], start: usize, delays: &[f64]
         ci95_white,
         hac_lags,
         delay_s: d * period,
+        delay_range_s,
         residual_rms,
         command_rms,
         fit,
@@ -438,23 +461,34 @@ fn dot3(a: &[f64], b: &[f64]) -> (f64, f64, f64) {
         .fold((0.0, 0.0, 0.0), |(aa, ab, bb), (x, y)| (aa + x * x, ab + x * y, bb + y * y))
 }
 
-/// Diagonal of the Newey-West covariance of the two estimates, and the lags
-/// used: as many as the residuals' autocorrelation stays above 0.05 (at
-/// least 1, at most a tenth of the rows).
-fn newey_west(accel: &[f64], vel: &[f64], res: &[f64], inv: &[[f64; 2]; 2]) -> ([f64; 2], usize) {
+/// Diagonal of the Newey-West covariance of the two estimates, the lags
+/// used (as many as the residuals' autocorrelation stays above 0.05: at
+/// least 1, at most a tenth of the rows), and the residuals' variance
+/// inflation `1 + 2 sum w_l rho_l` over those lags (Bartlett weights).
+fn newey_west(accel: &[f64], vel: &[f64], res: &[f64], inv: &[[f64; 2]; 2]) -> ([f64; 2], usize, f64) {
     let n = res.len();
     let r0: f64 = res.iter().map(|e| e * e).sum();
     let max_lags = (n / 10).max(1);
     let mut lags = max_lags;
+    let mut rho = Vec::new();
     if r0 > 0.0 {
         for l in 1..=max_lags {
             let rl: f64 = (l..n).map(|k| res[k] * res[k - l]).sum();
+            rho.push(rl / r0);
             if rl / r0 < 0.05 {
                 lags = l;
                 break;
             }
         }
     }
+    let inflation = 1.0
+        + 2.0
+            * rho
+                .iter()
+                .enumerate()
+                .map(|(i, r)| (1.0 - (i + 1) as f64 / (lags as f64 + 1.0)) * r)
+                .sum::<f64>();
+    let inflation = if inflation.is_finite() { inflation.max(1.0) } else { 1.0 };
     // Scores h_k = phi_k e_k.
     let h: Vec<[f64; 2]> = (0..n).map(|k| [accel[k] * res[k], vel[k] * res[k]]).collect();
     let mut s = [[0.0; 2]; 2];
@@ -486,7 +520,7 @@ fn newey_west(accel: &[f64], vel: &[f64], res: &[f64], inv: &[[f64; 2]; 2]) -> (
         }
         (acc * scale).max(0.0)
     };
-    ([var(0), var(1)], lags)
+    ([var(0), var(1)], lags, inflation)
 }
 
 /// A second-order section `y = (b0 x + b1 x' + b2 x'') - a1 y' - a2 y''`.

@@ -278,6 +278,7 @@ pub fn report_json(
         "ci95_white": per_param(&|f| f.ci95_white),
         "determined": determined,
         "delay_s": per_axis(&|f| f.delay_s),
+        "delay_range_s": id.axes.iter().map(|a| a.as_ref().map_or(Value::Null, |f| json!(f.delay_range_s))).collect::<Vec<_>>(),
         "residual_rms": per_axis(&|f| f.residual_rms),
         "command_rms": per_axis(&|f| f.command_rms),
         "fit": per_axis(&|f| f.fit),
@@ -321,7 +322,7 @@ fn print_table(log: &Path, id: &Identification, frame: FrameArg, rows: usize, xi
     );
     let opt = |x: Option<&[f64; 8]>, p: usize| x.map_or("-".to_string(), |x| format!("{:.4}", x[p]));
     println!(
-        "{:<4} {:<5} {:>10} {:>9} {:>10} {:>9} {:>8} {:>10} {:>8}",
+        "{:<4} {:<5} {:>10} {:>9} {:>10} {:>9} {:>9} {:>10} {:>8}",
         "axis", "param", "identified", "+-95%", "xi_hat", "xi_true", "delay_s", "resid_rms", "fit"
     );
     for (i, a) in id.axes.iter().enumerate() {
@@ -334,12 +335,18 @@ fn print_table(log: &Path, id: &Identification, frame: FrameArg, rows: usize, xi
                             format!("{:.2e}", f.residual_rms),
                             format!("{:.2}%", 100.0 * f.fit),
                         )
+                    } else if f.delay_range_s[1] > f.delay_range_s[0] {
+                        (
+                            format!("{:.2}-{:.2}", f.delay_range_s[0], f.delay_range_s[1]),
+                            String::new(),
+                            String::new(),
+                        )
                     } else {
                         Default::default()
                     };
                     let flag = if f.determined()[j] && f.physical() { "" } else { " ?" };
                     println!(
-                        "{:<4} xi{:<3} {:>10.4} {:>9.1e} {:>10} {:>9} {:>8} {:>10} {:>8}{flag}",
+                        "{:<4} xi{:<3} {:>10.4} {:>9.1e} {:>10} {:>9} {:>9} {:>10} {:>8}{flag}",
                         if j == 0 { AXES[i] } else { "" },
                         p + 1,
                         f.xi[j],
@@ -362,6 +369,9 @@ fn print_table(log: &Path, id: &Identification, frame: FrameArg, rows: usize, xi
         .any(|f| !(f.determined().iter().all(|d| *d) && f.physical()))
     {
         println!("? : interval wider than half the value, or a non-positive gain: not determined by this flight");
+    }
+    if id.axes.iter().flatten().any(|f| f.delay_range_s[1] > f.delay_range_s[0]) {
+        println!("delay a-b: the delays the log cannot tell apart at 95 %; the intervals cover the estimates over them");
     }
 }
 
