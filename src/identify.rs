@@ -396,23 +396,23 @@ fn fit_axis(uf: &[f64], accel: &[f64], vel: &[f64], start: usize, delays: &[f64]
         let res: Vec<f64> = (0..rows).map(|r| y[r] - xi[0] * accel[r] - xi[1] * vel[r]).collect();
         (xi, res)
     };
-    let mut best: Option<(f64, [f64; 2], Vec<f64>, Vec<f64>, f64)> = None;
     // (delay, rss, xi) of every candidate.
-    let mut scan = Vec::with_capacity(delays.len());
-    for &d in delays {
-        let y = delayed(d);
-        let (xi, res) = solve(&y);
-        let rss: f64 = res.iter().map(|e| e * e).sum();
-        scan.push((d, rss, xi));
-        if best.as_ref().is_none_or(|b| rss < b.0) {
-            best = Some((rss, xi, res, y, d));
-        }
-    }
-    let Some((rss, xi, res, y, d)) = best else {
+    let scan: Vec<(f64, f64, [f64; 2])> = delays
+        .iter()
+        .map(|&d| {
+            let (xi, res) = solve(&delayed(d));
+            (d, res.iter().map(|e| e * e).sum::<f64>(), xi)
+        })
+        .collect();
+    // The first of the smallest finite residuals.
+    let Some(&(d, _, _)) = scan.iter().filter(|c| c.1.is_finite()).reduce(|b, c| if c.1 < b.1 { c } else { b }) else {
         return Err(NotIdentified {
-            reason: "no candidate delay".into(),
+            reason: "no candidate delay gives a finite residual".into(),
         });
     };
+    let y = delayed(d);
+    let (xi, res) = solve(&y);
+    let rss: f64 = res.iter().map(|e| e * e).sum();
     let syy: f64 = y.iter().map(|v| v * v).sum();
     let dof = rows.saturating_sub(2).max(1) as f64;
     let s2 = rss / dof;
