@@ -11,7 +11,8 @@
 //! filtered velocity. Over one tick, with the command held,
 //! `v_{k+1} - v_k = Ku u_k T - Kv integral(v)`; the integral is taken by the
 //! trapezoid `T (v_k + v_{k+1}) / 2`, so a noise-free first-order plant is
-//! recovered to the trapezoid's error (below 1e-4 relative at 30 Hz).
+//! recovered to the trapezoid's error, `(Kv T)^2 / 12` relative (6e-4 on
+//! the paper's z axis at 30 Hz, below 1e-4 on the others).
 //!
 //! The command reaches the vehicle late (link, estimator, attitude loop):
 //! each axis is fitted for every candidate delay `0..max_delay_s` in quarter
@@ -24,8 +25,11 @@
 //! intervals use the Newey-West (Bartlett) covariance
 //! `(Phi' Phi)^-1 S (Phi' Phi)^-1`, S summing the residual-weighted regressor
 //! products over the lags the residuals stay correlated; the textbook
-//! interval is reported beside it. They measure the estimate's spread for
-//! the chosen delay, not two biases: noise in the measured velocity enters
+//! interval is reported beside it. At low frequency a short lag and a
+//! longer delay look alike, so the intervals are widened by how far the
+//! estimate moves over the delays the log cannot tell from the best at
+//! 95 % (profile likelihood). They measure the estimate's spread, not
+//! three biases: the trapezoid's above; noise in the measured velocity enters
 //! the regressors (errors in variables: the gains come out low, by a share
 //! growing as the cut-off cubed), and a vehicle that is not first order
 //! (an autopilot's attitude lag, a PI vertical loop) has no true xi, only a

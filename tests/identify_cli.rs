@@ -63,7 +63,8 @@ fn the_paper_run_is_identified_exactly_and_agrees_with_the_adaptive_estimate() {
     );
     for j in 0..8 {
         // The plant is the model (no noise, no delay): within 0.5 % of the
-        // truth (measured: 0.05 %, xi3, the trapezoid's error).
+        // truth (measured: 0.057 % on xi3, the trapezoid's (Kv T)^2 / 12;
+        // 0.007 % at most on the others).
         assert!(
             (xi[j] - xi_true[j]).abs() < 0.005 * xi_true[j],
             "xi{}: {} vs true {}",
@@ -72,7 +73,7 @@ fn the_paper_run_is_identified_exactly_and_agrees_with_the_adaptive_estimate() {
             xi_true[j]
         );
         // And within 10 % of what adaptation reached in 420 s (measured:
-        // 4.7 % at most, xi6; the estimate still converging).
+        // 4.9 % at most, xi6; the estimate still converging).
         assert!(
             (xi[j] - xi_final[j]).abs() < 0.10 * xi_final[j],
             "xi{}: {} vs xi_final {}",
