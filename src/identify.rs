@@ -262,10 +262,11 @@ pub fn identify(samples: &[Sample], opts: &IdentifyOptions) -> Result<Identifica
     let trim_s = 1.6 / opts.cutoff_hz;
     let trim = (trim_s / period).ceil() as usize;
     let max_delay_ticks = opts.max_delay_s / period;
-    let delay_lead = max_delay_ticks.ceil() as usize + 1;
-    let start = trim + delay_lead;
+    let delay_lead = (max_delay_ticks.ceil() as usize).saturating_add(1);
+    // Saturating: a log of absurd time stamps makes these huge, not wrapped.
+    let start = trim.saturating_add(delay_lead);
     // Regression rows k in start..end use v_f[k + 1].
-    let end = n.saturating_sub(trim + 1);
+    let end = n.saturating_sub(trim.saturating_add(1));
     if end <= start || end - start < MIN_ROWS {
         return Err(too_short(trim_s));
     }
@@ -772,6 +773,13 @@ mod tests {
             identify(&back, &opts),
             Err(IdentifyError::TimeNotIncreasing { row: 10, .. })
         ));
+        // Stamps 1e-20 s apart: the filter's edges span more rows than
+        // usize holds (once an index overflow).
+        let tiny: Vec<Sample> = good.iter().enumerate().map(|(k, s)| Sample { t: k as f64 * 1e-20, ..*s }).collect();
+        for max_delay_s in [0.0, 0.3] {
+            let o = IdentifyOptions { max_delay_s, ..opts };
+            assert!(matches!(identify(&tiny, &o), Err(IdentifyError::TooShort { .. })));
+        }
         let mut gap = good.clone();
         gap.drain(300..400);
         assert!(matches!(identify(&gap, &opts), Err(IdentifyError::Gap { .. })));
