@@ -153,6 +153,8 @@ fn read_log(path: &Path, from: f64, to: f64) -> Result<LogSamples> {
             Ok(v) => bail!("{} line {number}: {} fields, expected 26", path.display(), v.len()),
             Err(e) => bail!("{} line {number}: {e}", path.display()),
         };
+        // The flight's final estimate whatever the window.
+        out.xi_hat_final = Some(std::array::from_fn(|j| v[17 + j]));
         let t = v[0];
         if t < from || t > to {
             continue;
@@ -164,7 +166,6 @@ fn read_log(path: &Path, from: f64, to: f64) -> Result<LogSamples> {
             vel_body: v4(9),
             u: v4(13),
         });
-        out.xi_hat_final = Some(std::array::from_fn(|j| v[17 + j]));
     }
 }
 
@@ -392,6 +393,24 @@ mod tests {
         assert!(p.ends_with("fixed_w1/log.csv"));
         assert!(locate_log(dir.path(), Some("nope")).is_err());
         assert!(locate_log(&dir.path().join("missing"), None).is_err());
+    }
+
+    #[test]
+    fn a_time_window_keeps_the_flights_final_estimate() {
+        let dir = tempfile::tempdir().unwrap();
+        let p = dir.path().join("log.csv");
+        let rows: String = (0..10)
+            .map(|k| {
+                let mut v = vec![format!("{k}.0")];
+                v.extend((1..26).map(|c| format!("{}", k * 100 + c)));
+                v.join(",") + "\n"
+            })
+            .collect();
+        std::fs::write(&p, format!("{CSV_HEADER}\n{rows}")).unwrap();
+        let r = read_log(&p, 2.0, 5.0).unwrap();
+        assert_eq!(r.samples.iter().map(|s| s.t).collect::<Vec<_>>(), [2.0, 3.0, 4.0, 5.0]);
+        assert_eq!(r.samples[0].u[0], 213.0);
+        assert_eq!(r.xi_hat_final.unwrap()[0], 917.0);
     }
 
     #[test]
