@@ -212,10 +212,11 @@ fn a_flight_directory_is_identified_in_place() {
     assert!(flight.join("identified.json").is_file());
     let xi_true = floats(&id["xi_true"]);
     assert_eq!(floats(&id["xi_hat_final"]).len(), 8);
-    let xi = floats(&id["xi"]);
-    // Measured on a quiet machine: xi5 +3.3 %, xi6 +3.4 %, xi7 -6.6 %, xi8
-    // +2.9 %. The split of the lag between xi1..xi4 and the delay is not
-    // determined by 30 s at omega = 1 (their intervals say so).
+    let xi = floats(&id["xi_fitted"]);
+    // Measured: xi5 +3.3 %, xi6 +3.4 %, xi7 -6.6 %, xi8 +2.9 %. The split of
+    // the lag between xi1..xi4 and the delay is not determined by 30 s at
+    // omega = 1 (their intervals say so; xi3 even came out negative, so
+    // `xi` kept the flight's xi3, xi7).
     for (j, tol) in [(4, 0.10), (5, 0.10), (6, 0.15), (7, 0.10)] {
         assert!(
             (xi[j] - xi_true[j]).abs() < tol * xi_true[j],
@@ -225,5 +226,7 @@ fn a_flight_directory_is_identified_in_place() {
             xi_true[j]
         );
     }
-    assert_eq!(quadapt::runtime::read_xi(&flight.join("identified.json")).unwrap().to_vec(), xi);
+    let usable = quadapt::runtime::read_xi(&flight.join("identified.json")).unwrap();
+    assert_eq!(usable.to_vec(), floats(&id["xi"]));
+    assert!(usable[..4].iter().all(|x| *x > 0.0), "{usable:?}");
 }

@@ -220,8 +220,9 @@ pub fn run(a: IdentifyArgs) -> Result<()> {
 
 /// `identified.json`: `xi` as in `xi.json` (so it serves as `--xi-init`),
 /// then the intervals, residuals and delays per axis. An axis that could not
-/// be identified keeps the flight's final xi_hat in `xi` and is listed in
-/// `not_identified`.
+/// be identified (or whose gain came out non-positive) keeps the flight's
+/// final xi_hat in `xi` and is listed in `not_identified`; `xi_fitted` has
+/// the least-squares values as they came (null where there is no fit).
 pub fn report_json(
     log: &Path,
     id: &Identification,
@@ -275,6 +276,7 @@ pub fn report_json(
         .collect();
     let mut v = json!({
         "xi": xi,
+        "xi_fitted": per_param(&|f| f.xi),
         "ci95": per_param(&|f| f.ci95),
         "ci95_white": per_param(&|f| f.ci95_white),
         "determined": determined,
