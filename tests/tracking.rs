@@ -49,14 +49,25 @@ fn on_the_px4_vehicle_adaptive_beats_both_baselines_and_identifies_xi() {
     // Over the whole minute, from the ground 2.2 m away: measured 0.265
     // against 0.563 for the paper's law on this vehicle before.
     assert!(adaptive.summary.rms <= 0.6 * 0.563, "{}", adaptive.summary.rms);
-    assert!(adaptive.summary.rms <= 1.02 * ff.summary.rms, "{} vs {}", adaptive.summary.rms, ff.summary.rms);
+    assert!(
+        adaptive.summary.rms <= 1.02 * ff.summary.rms,
+        "{} vs {}",
+        adaptive.summary.rms,
+        ff.summary.rms
+    );
     // The estimates land on the vehicle's first-order equivalent where the
     // figure-eight excites it (x, yaw and the damping terms; z and y inertia
     // are excited less and absorb the attitude lag).
     let xi = adaptive.summary.xi_final;
     let truth = adaptive.summary.xi_true.unwrap();
     for j in [0, 3, 4, 5, 7] {
-        assert!((xi[j] - truth[j]).abs() <= 0.1 * truth[j], "xi{} = {} vs {}", j + 1, xi[j], truth[j]);
+        assert!(
+            (xi[j] - truth[j]).abs() <= 0.1 * truth[j],
+            "xi{} = {} vs {}",
+            j + 1,
+            xi[j],
+            truth[j]
+        );
     }
 }
 
@@ -64,10 +75,14 @@ fn on_the_px4_vehicle_adaptive_beats_both_baselines_and_identifies_xi() {
 fn off_nominal_the_adaptive_case_earns_its_keep() {
     // The baselines keep their nominal tuning: the vehicle changed, not the law.
     let slow = variant("px4-x500.toml", |s| {
-        s.replace("vel_p_xy = 2.2222", "vel_p_xy = 1.1111").replace("vel_p_z = 3.3333", "vel_p_z = 1.6667")
+        s.replace("vel_p_xy = 2.2222", "vel_p_xy = 1.1111")
+            .replace("vel_p_z = 3.3333", "vel_p_z = 1.6667")
     });
     let payload = variant("px4-x500.toml", |s| {
-        s.replace("[plant.noise]", "[plant.payload_step]\nt_s = 30.0\nmass_ratio = 1.5\n\n[plant.noise]")
+        s.replace(
+            "[plant.noise]",
+            "[plant.payload_step]\nt_s = 30.0\nmass_ratio = 1.5\n\n[plant.noise]",
+        )
     });
     for (what, p, ratio) in [("velocity loop twice as slow", slow, 0.7), ("50 % payload at 30 s", payload, 0.7)] {
         let a = rms_from(&fly(&p, ControllerCase::Adaptive, 60.0), 30.0);
@@ -82,12 +97,23 @@ fn off_nominal_the_adaptive_case_earns_its_keep() {
 #[test]
 fn a_payload_step_is_recovered_within_ten_seconds_with_bounded_estimates() {
     let p = variant("px4-x500.toml", |s| {
-        s.replace("[plant.noise]", "[plant.payload_step]\nt_s = 30.0\nmass_ratio = 1.5\n\n[plant.noise]")
+        s.replace(
+            "[plant.noise]",
+            "[plant.payload_step]\nt_s = 30.0\nmass_ratio = 1.5\n\n[plant.noise]",
+        )
     });
     let o = fly(&p, ControllerCase::Adaptive, 60.0);
-    let before = o.rows.iter().filter(|r| (20.0..30.0).contains(&r.t)).map(|r| r.e).fold(0.0, f64::max);
+    let before = o
+        .rows
+        .iter()
+        .filter(|r| (20.0..30.0).contains(&r.t))
+        .map(|r| r.e)
+        .fold(0.0, f64::max);
     let after = o.rows.iter().filter(|r| r.t >= 40.0).map(|r| r.e).fold(0.0, f64::max);
-    assert!(after <= 2.0 * before.max(0.05), "peak error 10 s after the step {after}, before it {before}");
+    assert!(
+        after <= 2.0 * before.max(0.05),
+        "peak error 10 s after the step {after}, before it {before}"
+    );
     let a = p.controller.adaptation;
     for j in 0..8 {
         let at_bound = o
@@ -95,7 +121,11 @@ fn a_payload_step_is_recovered_within_ten_seconds_with_bounded_estimates() {
             .iter()
             .filter(|r| r.xi[j] <= a.xi_min[j] + 1e-9 || r.xi[j] >= a.xi_max[j] - 1e-9)
             .count();
-        assert!((at_bound as f64) < 0.05 * o.rows.len() as f64, "xi{} at a bound for {at_bound} steps", j + 1);
+        assert!(
+            (at_bound as f64) < 0.05 * o.rows.len() as f64,
+            "xi{} at a bound for {at_bound} steps",
+            j + 1
+        );
     }
 }
 
@@ -111,7 +141,12 @@ fn the_kinematic_case_sends_velocities_in_the_vehicles_units() {
     let out = ctl.step(1.0 / 30.0, &state, &r, Default::default());
     let scale = p.command.per_axis();
     for i in 0..4 {
-        assert!((out.u[i] * scale[i] - r.vel[i]).abs() < 1e-9, "axis {i}: {} vs {}", out.u[i] * scale[i], r.vel[i]);
+        assert!(
+            (out.u[i] * scale[i] - r.vel[i]).abs() < 1e-9,
+            "axis {i}: {} vs {}",
+            out.u[i] * scale[i],
+            r.vel[i]
+        );
     }
 }
 

@@ -6,6 +6,7 @@ use super::fly::{apply_overrides, print_report, status_printer, timestamp};
 use super::sitl::VehicleArg;
 use crate::companion_config::{embedded, CompanionConfig};
 use crate::config::load_profile;
+use crate::control::ControllerCase;
 use crate::link::LinkUrl;
 use crate::log::{read_csv, CsvLog, LogRow};
 use crate::mission::Mission;
@@ -47,6 +48,10 @@ pub struct DemoArgs {
     /// Print summary.json to stdout instead of the table.
     #[arg(long)]
     pub json: bool,
+    /// Fly only the chosen case, not also the feedforward and autopilot
+    /// baselines beside it (each on its own SITL vehicle of the same profile).
+    #[arg(long)]
+    pub no_baselines: bool,
     /// Replace the previous run in `--out` (refused otherwise).
     #[arg(long)]
     pub overwrite: bool,
@@ -73,6 +78,58 @@ fn progress_line(p: &Progress) -> String {
         p.e,
         xi.join(", ")
     )
+}
+
+/// Run `futures` concurrently on this task, results in order.
+async fn futures_join_all<F: std::future::Future>(futures: impl IntoIterator<Item = F>) -> Vec<F::Output> {
+    let mut pinned: Vec<std::pin::Pin<Box<F>>> = futures.into_iter().map(Box::pin).collect();
+    let mut out: Vec<Option<F::Output>> = (0..pinned.len()).map(|_| None).collect();
+    std::future::poll_fn(|cx| {
+        let mut pending = false;
+        for (i, f) in pinned.iter_mut().enumerate() {
+            if out[i].is_none() {
+                match f.as_mut().poll(cx) {
+                    std::task::Poll::Ready(v) => out[i] = Some(v),
+                    std::task::Poll::Pending => pending = true,
+                }
+            }
+        }
+        if pending {
+            std::task::Poll::Pending
+        } else {
+            std::task::Poll::Ready(())
+        }
+    })
+    .await;
+    out.into_iter().flatten().collect()
+}
+
+/// One baseline flight: its own SITL vehicle of `profile` and its own
+/// bridge, quietly, into `out`.
+async fn fly_baseline(
+    cfg: CompanionConfig,
+    profile: &crate::config::Profile,
+    flavour: Flavour,
+    mission: Mission,
+    out: PathBuf,
+    overwrite: bool,
+) -> anyhow::Result<FlightReport> {
+    let bridge = Bridge::connect(cfg, &out, overwrite).await?;
+    let addr = bridge.local_addr().context("the bridge's UDP socket has no local address")?;
+    let handle = sitl::spawn(SitlOptions::new(flavour, profile.clone(), addr)).await?;
+    let xi_true: [f64; 8] = handle.true_xi().into();
+    let report = bridge
+        .fly(
+            mission,
+            FlightOptions {
+                xi_true: Some(xi_true),
+                handle_signals: false,
+                say: None,
+            },
+        )
+        .await;
+    handle.shutdown().await;
+    Ok(report?)
 }
 
 pub fn run(args: DemoArgs) -> anyhow::Result<()> {
@@ -117,61 +174,82 @@ pub fn run(args: DemoArgs) -> anyhow::Result<()> {
         .context("cannot start the tokio runtime")?;
     let say = status_printer();
     let terminal = std::io::stdout().is_terminal();
-    let (report, link_addr): (FlightReport, String) = rt.block_on(async {
-        let bridge = Bridge::connect(cfg, &out, args.overwrite).await?;
-        let addr = bridge.local_addr().context("the bridge's UDP socket has no local address")?;
-        let handle = sitl::spawn(SitlOptions::new(flavour, profile.clone(), addr)).await?;
-        say(&format!(
-            "SITL {flavour:?} ({}) on {} -> bridge on udpin:{addr}",
-            profile.name,
-            handle.api_local_addr()
+    // The baselines users already have, flown at the same time on vehicles
+    // of the same profile: the comparison comes from one run.
+    let baseline_cases: Vec<ControllerCase> = if args.no_baselines || !case.compensated() {
+        Vec::new()
+    } else {
+        vec![ControllerCase::Feedforward, ControllerCase::Autopilot]
+    };
+    let mut baseline_cfgs = Vec::new();
+    for c in &baseline_cases {
+        baseline_cfgs.push((
+            *c,
+            cfg.clone().with_case(*c).map_err(|e| anyhow::anyhow!("{}: {}", e.key, e.reason))?,
         ));
-        let xi_true: [f64; 8] = handle.true_xi().into();
-        let mut progress = bridge.progress();
-        let printer = tokio::spawn(async move {
-            // A live line on a terminal; a line every 10 s otherwise (logs, CI).
-            let mut last_print = tokio::time::Instant::now();
-            let every = if terminal {
-                Duration::from_millis(100)
-            } else {
-                Duration::from_secs(10)
-            };
-            loop {
-                tokio::time::sleep(Duration::from_millis(100)).await;
-                if progress.has_changed().is_err() {
-                    break;
-                }
-                let Some(p) = *progress.borrow_and_update() else { continue };
-                if last_print.elapsed() < every {
-                    continue;
-                }
-                last_print = tokio::time::Instant::now();
-                let mut o = std::io::stdout().lock();
-                // stdout gone (a closed pipe) only costs the progress display.
-                let _ = if terminal {
-                    write!(o, "\r\x1b[2K{}", progress_line(&p)).and_then(|_| o.flush())
+    }
+    let baseline_mission = mission.clone();
+    let (report, link_addr, baselines): (FlightReport, String, Vec<(ControllerCase, anyhow::Result<FlightReport>)>) =
+        rt.block_on(async {
+            let baseline_flights = futures_join_all(baseline_cfgs.into_iter().map(|(c, bcfg)| {
+                let profile = &profile;
+                let mission = baseline_mission.clone();
+                let dir = out.join(c.name());
+                async move { (c, fly_baseline(bcfg, profile, flavour, mission, dir, args.overwrite).await) }
+            }));
+            let bridge = Bridge::connect(cfg, &out, args.overwrite).await?;
+            let addr = bridge.local_addr().context("the bridge's UDP socket has no local address")?;
+            let handle = sitl::spawn(SitlOptions::new(flavour, profile.clone(), addr)).await?;
+            say(&format!(
+                "SITL {flavour:?} ({}) on {} -> bridge on udpin:{addr}",
+                profile.name,
+                handle.api_local_addr()
+            ));
+            let xi_true: [f64; 8] = handle.true_xi().into();
+            let mut progress = bridge.progress();
+            let printer = tokio::spawn(async move {
+                // A live line on a terminal; a line every 10 s otherwise (logs, CI).
+                let mut last_print = tokio::time::Instant::now();
+                let every = if terminal {
+                    Duration::from_millis(100)
                 } else {
-                    writeln!(o, "{}", progress_line(&p))
+                    Duration::from_secs(10)
                 };
-            }
-        });
-        let report = bridge
-            .fly(
+                loop {
+                    tokio::time::sleep(Duration::from_millis(100)).await;
+                    if progress.has_changed().is_err() {
+                        break;
+                    }
+                    let Some(p) = *progress.borrow_and_update() else { continue };
+                    if last_print.elapsed() < every {
+                        continue;
+                    }
+                    last_print = tokio::time::Instant::now();
+                    let mut o = std::io::stdout().lock();
+                    // stdout gone (a closed pipe) only costs the progress display.
+                    let _ = if terminal {
+                        write!(o, "\r\x1b[2K{}", progress_line(&p)).and_then(|_| o.flush())
+                    } else {
+                        writeln!(o, "{}", progress_line(&p))
+                    };
+                }
+            });
+            let main_flight = bridge.fly(
                 mission,
                 FlightOptions {
                     xi_true: Some(xi_true),
                     handle_signals: true,
                     say: Some(say.clone()),
                 },
-            )
-            .await;
-        printer.abort();
-        if terminal {
-            println!();
-        }
-        handle.shutdown().await;
-        anyhow::Ok((report?, format!("udpin:{addr}")))
-    })?;
+            );
+            let (report, baselines) = tokio::join!(main_flight, baseline_flights);
+            printer.abort();
+            if terminal {
+                println!();
+            }
+            handle.shutdown().await;
+            anyhow::Ok((report?, format!("udpin:{addr}"), baselines))
+        })?;
 
     // The same profile, case, omega and duration in the offline simulation.
     let spec = RunSpec {
@@ -196,11 +274,11 @@ pub fn run(args: DemoArgs) -> anyhow::Result<()> {
     // The plots label series by case: keep the two apart.
     sim_summary.case = format!("sim-{}", spec.case);
     let summary_path = out.join("summary.json");
-    crate::log::Summary {
-        runs: vec![report.summary.clone(), sim_summary],
-    }
-    .write(&summary_path)
-    .with_context(|| format!("write {}", summary_path.display()))?;
+    let mut runs = vec![report.summary.clone(), sim_summary];
+    runs.extend(baselines.iter().filter_map(|(_, r)| r.as_ref().ok()).map(|r| r.summary.clone()));
+    crate::log::Summary { runs }
+        .write(&summary_path)
+        .with_context(|| format!("write {}", summary_path.display()))?;
     let flight_rows = read_csv(&out.join("log.csv")).context("read the flight's log.csv")?;
     let half = args.duration / 2.0;
     let s = &report.summary;
@@ -248,6 +326,21 @@ pub fn run(args: DemoArgs) -> anyhow::Result<()> {
             }
         );
         println!("(the offline sim starts on the ground at the origin, the flight at the start pose: compare the second half)");
+        if !baselines.is_empty() {
+            println!();
+            println!("flown at the same time, each on its own SITL vehicle of this profile:");
+            println!("{:<16} {:>10} {:>18}", "case", "rms (m)", format!("rms t >= {half:.0} s (m)"));
+            println!("{:<16} {:>10.4} {:>18.4}", case.name(), s.rms, rms_from(&flight_rows, half));
+            for (c, r) in &baselines {
+                match r {
+                    Ok(r) => {
+                        let rows = read_csv(&out.join(c.name()).join("log.csv")).unwrap_or_default();
+                        println!("{:<16} {:>10.4} {:>18.4}", c.name(), r.summary.rms, rms_from(&rows, half));
+                    }
+                    Err(e) => println!("{:<16} failed: {e:#}", c.name()),
+                }
+            }
+        }
     }
     if !args.no_plots {
         let files = crate::plot::render_run(&out).context("render the plots")?;
