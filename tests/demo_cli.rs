@@ -22,6 +22,13 @@ fn demo(args: &[&str]) -> (String, String) {
     (stdout, stderr)
 }
 
+fn second_half_rms(log: &Path, from: f64) -> f64 {
+    let rows = quadapt::log::read_csv(log).unwrap_or_else(|e| panic!("{}: {e}", log.display()));
+    let e: Vec<f64> = rows.iter().filter(|r| r.t >= from).map(|r| r.e).collect();
+    assert!(!e.is_empty(), "{}: no rows after {from} s", log.display());
+    (e.iter().map(|x| x * x).sum::<f64>() / e.len() as f64).sqrt()
+}
+
 fn xi_of(path: &Path) -> Vec<f64> {
     let v: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(path).unwrap()).unwrap();
     v["xi"].as_array().unwrap().iter().map(|x| x.as_f64().unwrap()).collect()
@@ -52,7 +59,17 @@ fn demo_flies_the_figure_eight_then_xi_init_starts_the_next_flight_from_its_xi()
     }
     let summary: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(first.join("summary.json")).unwrap()).unwrap();
     let runs = summary["runs"].as_array().unwrap();
-    assert_eq!(runs.len(), 2, "the flight and its offline twin");
+    assert_eq!(runs.len(), 4, "the flight, its offline twin and the two baselines");
+    assert_eq!(runs[2]["case"], "feedforward");
+    assert_eq!(runs[3]["case"], "autopilot");
+    for needle in ["flown at the same time", "feedforward", "autopilot"] {
+        assert!(stdout.contains(needle), "no {needle:?} in the table:\n{stdout}");
+    }
+    // The same ordering as offline: adaptation beats the autopilot's own
+    // position controller over the second half (offline 0.03 against 0.18 m).
+    let half = |dir: &Path| second_half_rms(&dir.join("log.csv"), 7.0);
+    let (a, q) = (half(&first), half(&first.join("autopilot")));
+    assert!(a < q, "adaptive {a} m, autopilot {q} m over the second half");
     let flight = &runs[0];
     assert_eq!(flight["case"], "adaptive");
     assert_eq!(flight["omega"], 1.0);
@@ -79,6 +96,7 @@ fn demo_flies_the_figure_eight_then_xi_init_starts_the_next_flight_from_its_xi()
         "--duration",
         "5",
         "--no-plots",
+        "--no-baselines",
         "--xi-init",
         xi_file.to_str().unwrap(),
         "--out",
@@ -97,4 +115,27 @@ fn demo_flies_the_figure_eight_then_xi_init_starts_the_next_flight_from_its_xi()
             xi1[j]
         );
     }
+}
+
+#[test]
+fn on_the_ardupilot_vehicle_the_demo_ranks_the_cases_as_the_offline_sim_does() {
+    // Offline (sitl/ardupilot-copter.toml, 60 s): adaptive 0.05 m over the
+    // second half, feedforward 0.09, autopilot 0.15. From all ones the
+    // estimates need about 30 s to settle on this vehicle (the compensator
+    // with xi = 1 is unstable under ArduPilot's shaping): compare after that.
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("ap");
+    let (stdout, _) = demo(&[
+        "--vehicle",
+        "ardupilot",
+        "--duration",
+        "45",
+        "--no-plots",
+        "--out",
+        out.to_str().unwrap(),
+    ]);
+    let a = second_half_rms(&out.join("log.csv"), 32.0);
+    let f = second_half_rms(&out.join("feedforward").join("log.csv"), 32.0);
+    let q = second_half_rms(&out.join("autopilot").join("log.csv"), 32.0);
+    assert!(a < f && a < q, "adaptive {a}, feedforward {f}, autopilot {q}:\n{stdout}");
 }
