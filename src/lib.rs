@@ -13,6 +13,7 @@ pub mod codec;
 pub mod companion_config;
 pub mod config;
 pub mod control;
+pub mod feasibility;
 pub mod frames;
 pub mod link;
 pub mod log;

@@ -82,3 +82,25 @@ fn no_autopilot_within_wait_timeout_fails_after_status_lines() {
     // Nothing heard, nothing sent (udpin, no peer): nothing written, not even the directory.
     assert!(!out.exists(), "a run directory from a flight that never started");
 }
+
+#[test]
+fn a_mission_faster_than_the_command_scale_is_refused_before_connecting() {
+    let dir = tempfile::tempdir().unwrap();
+    let mission = mission(dir.path(), 10.0, "land");
+    let cfg = config_with(dir.path(), "px4-sitl.toml", &[]);
+    let out = dir.path().join("run");
+    // omega 2: 4.1 m/s peak against v_max_mps = 3 (and 7.6 m/s^2).
+    let (ok, err) = fly(&[
+        "--config",
+        cfg.to_str().unwrap(),
+        "--mission",
+        mission.to_str().unwrap(),
+        "--omega",
+        "2",
+        "--out",
+        out.to_str().unwrap(),
+    ]);
+    assert!(!ok && err.contains("not feasible") && err.contains("command.v_max_mps"), "{err}");
+    assert!(err.contains("MPC_ACC_HOR_MAX"), "no acceleration warning:\n{err}");
+    assert!(!out.exists(), "a refused flight leaves no run directory");
+}

@@ -110,7 +110,8 @@ pub fn apply_overrides(
     xi_init: Option<&Path>,
 ) -> anyhow::Result<(CompanionConfig, Mission)> {
     if let Some(c) = case {
-        let case = ControllerCase::parse(c).with_context(|| format!("--case {c:?}: use kinematic, fixed, adaptive or identified"))?;
+        let case = ControllerCase::parse(c)
+            .with_context(|| format!("--case {c:?}: use kinematic, fixed, adaptive, identified, feedforward or autopilot"))?;
         cfg = cfg
             .with_case(case)
             .map_err(|e| anyhow::anyhow!("--case: {} = {}: {}", e.key, e.value, e.reason))?;
@@ -147,6 +148,19 @@ pub fn apply_overrides(
                 g.max
             );
         }
+    }
+    // What the mission demands against the command scale and the autopilot's
+    // default limits (the bridge does not read its parameters before flight).
+    let autopilot = crate::autopilot::AutopilotParams::defaults(match cfg.autopilot {
+        crate::companion_config::AutopilotKind::Px4 => crate::autopilot::AutopilotKind::Px4,
+        crate::companion_config::AutopilotKind::Ardupilot => crate::autopilot::AutopilotKind::ArduPilot,
+    });
+    let findings = crate::feasibility::check(&mission.trajectory.peak_kinematics(), &cfg.scale, Some(&autopilot));
+    for f in findings.iter().filter(|f| f.severity == crate::feasibility::Severity::Warn) {
+        tracing::warn!("mission {}: {f} (default limits assumed)", mission.name);
+    }
+    if let Some(f) = findings.iter().find(|f| f.severity == crate::feasibility::Severity::Refuse) {
+        bail!("mission {} is not feasible: {f}", mission.name);
     }
     if let Some(p) = xi_init {
         let xi = read_xi(p).with_context(|| format!("--xi-init {}", p.display()))?;

@@ -111,6 +111,17 @@ pub fn plan(a: &SimArgs, profile: &Profile) -> Result<Vec<RunSpec>> {
 pub fn run(a: SimArgs) -> Result<()> {
     let profile = load_profile(&a.scenario)?;
     let specs = plan(&a, &profile)?;
+    if profile.velocity_commands {
+        // Offline the flight runs anyway: say what a real one would refuse.
+        let mut omegas: Vec<f64> = specs.iter().map(|s| s.omega).collect();
+        omegas.dedup();
+        for w in omegas {
+            let peak = profile.reference.with_omega(w).peak_kinematics();
+            for f in crate::feasibility::check(&peak, &profile.command.per_axis(), profile.plant.autopilot.as_ref()) {
+                eprintln!("warning: omega {w}: {f}");
+            }
+        }
+    }
     let out = a.out.clone().unwrap_or_else(|| default_run_dir("sim"));
     std::fs::create_dir_all(&out).with_context(|| format!("create {}", out.display()))?;
 
