@@ -140,13 +140,9 @@ fn the_kinematic_case_sends_velocities_in_the_vehicles_units() {
     let state = quadapt::model::VehicleState::at_rest(r.pose);
     let out = ctl.step(1.0 / 30.0, &state, &r, Default::default());
     let scale = p.command.per_axis();
-    for i in 0..4 {
-        assert!(
-            (out.u[i] * scale[i] - r.vel[i]).abs() < 1e-9,
-            "axis {i}: {} vs {}",
-            out.u[i] * scale[i],
-            r.vel[i]
-        );
+    for (i, s) in scale.iter().enumerate() {
+        let asked = out.u[i] * s;
+        assert!((asked - r.vel[i]).abs() < 1e-9, "axis {i}: {asked} vs {}", r.vel[i]);
     }
 }
 
