@@ -242,7 +242,7 @@ impl Plant {
         if !(dt.is_finite() && dt > 0.0) || self.autopilot.is_none() {
             return;
         }
-        self.apply_payload(dt);
+        self.apply_autopilot_steps(dt);
         self.advance_gust(dt);
         let wind = self.wind_world();
         let n = self.config.substeps.max(1);
@@ -257,6 +257,30 @@ impl Plant {
             self.vel_body = s.vel_body;
         }
         self.t += dt;
+    }
+
+    /// Time passes under the autopilot with the vehicle resting (motors
+    /// idle on the ground): steps of the model still happen on time.
+    pub fn idle(&mut self, dt: f64) {
+        if dt.is_finite() && dt > 0.0 {
+            self.apply_autopilot_steps(dt);
+            self.t += dt;
+        }
+    }
+
+    fn apply_autopilot_steps(&mut self, dt: f64) {
+        self.apply_payload(dt);
+        if let Some(step) = self.config.param_step {
+            if self.t + 0.5 * dt >= step.t_s && self.gains.ku != step.ku {
+                // Under an autopilot the model's step is a change of the
+                // thrust per command: the response scales by the new Ku.
+                let ratio = self.config.gains.ku[0] / step.ku[0];
+                self.gains = ModelGains { ku: step.ku, kv: step.kv };
+                if let Some(a) = self.autopilot.as_mut() {
+                    a.set_mass_ratio(ratio);
+                }
+            }
+        }
     }
 
     fn apply_payload(&mut self, dt: f64) {

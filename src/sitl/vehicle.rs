@@ -830,8 +830,9 @@ impl Vehicle {
     pub fn step(&mut self, t: f64, dt: f64) {
         self.failsafes(t - dt);
         if self.plant.autopilot().is_some() {
-            if let Some(sp) = self.autopilot_setpoint() {
-                self.plant.step_setpoint(&sp, dt);
+            match self.autopilot_setpoint() {
+                Some(sp) => self.plant.step_setpoint(&sp, dt),
+                None => self.plant.idle(dt),
             }
         } else {
             let u = self.command_u();
@@ -968,7 +969,10 @@ impl Vehicle {
         };
         Some(match self.behaviour() {
             Behaviour::Hold => Setpoint::hold(&h),
-            Behaviour::Takeoff | Behaviour::Land => hold_xy_yaw(v[2]),
+            // Both autopilots climb to a position target, which they reach
+            // without the overshoot a velocity climb would leave.
+            Behaviour::Takeoff => Setpoint::hold(&Vec4::new(h[0], h[1], self.takeoff_alt, h[3])),
+            Behaviour::Land => hold_xy_yaw(v[2]),
             Behaviour::External => match self.target {
                 Some(tg) => Setpoint {
                     pos: tg.pos,
