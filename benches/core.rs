@@ -43,7 +43,33 @@ fn controller_step(c: &mut Criterion) {
             ))
         })
     });
+    // The autopilot profiles' default: world frame, composite estimator
+    // (eq. 23 plus four two-parameter least-squares steps).
+    let x500 = Profile::parse(embedded::PX4_X500, Path::new("px4-x500.toml")).expect("shipped profile");
+    let mut ctl = Controller::new(x500.controller_config(ControllerCase::Adaptive));
+    c.bench_function("controller_step_composite_world", |b| {
+        b.iter(|| {
+            black_box(ctl.step(
+                black_box(1.0 / 30.0),
+                black_box(&state),
+                black_box(&reference),
+                StepFlags::default(),
+            ))
+        })
+    });
     c.bench_function("trajectory_sample_figure8", |b| b.iter(|| black_box(traj.sample(black_box(12.3)))));
+}
+
+fn autopilot_step(c: &mut Criterion) {
+    use quadapt::autopilot::{AutopilotParams, AutopilotVehicle, Setpoint};
+    for (name, params) in [
+        ("autopilot_step_px4_4ms", AutopilotParams::PX4),
+        ("autopilot_step_ardupilot_4ms", AutopilotParams::ARDUPILOT),
+    ] {
+        let mut v = AutopilotVehicle::new(params, [0.0, 0.0, 2.0, 0.0], false);
+        v.set_setpoint(Setpoint::velocity([1.0, 0.5, 0.1], 0.2, Some([0.3, 0.0, 0.0])));
+        c.bench_function(name, |b| b.iter(|| v.step(black_box(1.0 / 250.0), black_box([0.0; 3]))));
+    }
 }
 
 fn plant_step(c: &mut Criterion) {
@@ -115,5 +141,5 @@ fn output(c: &mut Criterion) {
     });
 }
 
-criterion_group!(benches, controller_step, plant_step, paper_sweep, output);
+criterion_group!(benches, controller_step, autopilot_step, plant_step, paper_sweep, output);
 criterion_main!(benches);

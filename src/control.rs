@@ -374,6 +374,8 @@ struct RlsState {
     /// Past commands (model-frame, normalised) and feed-forwards, newest last.
     history: std::collections::VecDeque<(Vec4, Vec4)>,
     primed: bool,
+    /// `forgetting_per_s ^ dt` for the last `dt` (a `powf` per step otherwise).
+    lambda: (f64, f64),
 }
 
 impl RlsState {
@@ -386,6 +388,7 @@ impl RlsState {
             axes,
             history: std::collections::VecDeque::new(),
             primed: false,
+            lambda: (f64::NAN, 1.0),
         }
     }
 }
@@ -572,13 +575,19 @@ impl Controller {
             return ControlOutput::zero(frame);
         }
         let v_meas = self.model_velocity(state);
-        self.filter_velocity(dt, &v_meas);
-        let age = if flags.state_age_s.is_finite() {
-            flags.state_age_s.clamp(0.0, 1.0)
+        // Prediction (and the acceleration estimate it needs) only when asked
+        // for: the state's age alone is microseconds on a companion computer.
+        let horizon = if self.cfg.predict_s > 0.0 {
+            self.filter_velocity(dt, &v_meas);
+            let age = if flags.state_age_s.is_finite() {
+                flags.state_age_s.clamp(0.0, 1.0)
+            } else {
+                0.0
+            };
+            self.cfg.predict_s + age
         } else {
             0.0
         };
-        let horizon = self.cfg.predict_s + age;
         let control_state = self.predicted(state, horizon);
         // The paper's metric uses the measured pose, not the prediction.
         let mut err_now = reference.pose - state.pose;
@@ -780,7 +789,10 @@ impl Controller {
             self.rls.primed = true;
             return None;
         }
-        let lambda = c.forgetting_per_s.powf(dt);
+        if self.rls.lambda.0 != dt {
+            self.rls.lambda = (dt, c.forgetting_per_s.powf(dt));
+        }
+        let lambda = self.rls.lambda.1;
         let mut delta = Xi::zeros();
         for i in 0..4 {
             let ax = &mut self.rls.axes[i];
