@@ -84,7 +84,18 @@ fn off_nominal_the_adaptive_case_earns_its_keep() {
             "[plant.payload_step]\nt_s = 30.0\nmass_ratio = 1.5\n\n[plant.noise]",
         )
     });
-    for (what, p, ratio) in [("velocity loop twice as slow", slow, 0.7), ("50 % payload at 30 s", payload, 0.7)] {
+    let wind = variant("px4-x500.toml", |s| {
+        s.replace(
+            "[plant.noise]",
+            "[plant.wind]\nmean_mps = [1.5, 0.5, 0.0]\ngust_std_mps = 0.7\ngust_tau_s = 2.0\n\n[plant.noise]",
+        )
+    });
+    // Measured: 0.023 / 0.086 (slow), 0.119 / 0.188 (payload), 0.037 / 0.062 (wind).
+    for (what, p, ratio) in [
+        ("velocity loop twice as slow", slow, 0.7),
+        ("50 % payload at 30 s", payload, 0.7),
+        ("1.6 m/s wind with 0.7 m/s gusts", wind, 0.7),
+    ] {
         let a = rms_from(&fly(&p, ControllerCase::Adaptive, 60.0), 30.0);
         let best = [ControllerCase::Feedforward, ControllerCase::Autopilot]
             .into_iter()
