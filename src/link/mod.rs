@@ -446,6 +446,7 @@ async fn udp_receive(
     let mut buf = vec![0u8; 65_536];
     let mut decoder = FrameDecoder::new();
     let mut frames = Vec::new();
+    let mut foreign_reported = false;
     loop {
         match socket.recv_from(&mut buf).await {
             Ok((n, from)) => {
@@ -454,6 +455,7 @@ async fn udp_receive(
                 decode_datagram(&mut decoder, &buf[..n], &mut frames);
                 let mut urgent = false;
                 let mut from_peer = false;
+                let garbage = frames.is_empty();
                 for f in frames.drain(..) {
                     stats.rx_frames.fetch_add(1, Ordering::Relaxed);
                     let h = handler(f, at);
@@ -469,8 +471,15 @@ async fn udp_receive(
                             tracing::info!(%from, "UDP peer changed");
                         }
                         *peer.write().unwrap_or_else(|p| p.into_inner()) = Some(from);
-                    } else if !from_peer && known != Some(from) && stats.rx_foreign.fetch_add(1, Ordering::Relaxed) == 0 {
-                        tracing::warn!(%from, "datagram not from the autopilot ignored (reported once; counted as rx_foreign)");
+                    } else if !from_peer && known != Some(from) {
+                        stats.rx_foreign.fetch_add(1, Ordering::Relaxed);
+                        // Before the autopilot is heard its own first frames
+                        // look foreign too: warn about garbage at once, about
+                        // other MAVLink senders once the autopilot is known.
+                        if (garbage || known.is_some()) && !foreign_reported {
+                            foreign_reported = true;
+                            tracing::warn!(%from, "datagram not from the autopilot ignored (reported once; counted as rx_foreign)");
+                        }
                     }
                 }
                 if urgent {
