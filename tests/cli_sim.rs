@@ -221,3 +221,29 @@ fn a_log_that_cannot_be_written_is_an_error_not_a_panic() {
         "no summary for runs whose logs were lost"
     );
 }
+
+#[test]
+fn a_previous_run_is_kept_unless_overwrite_is_given() {
+    let (_, dir) = sim(&["--case", "adaptive", "--omega", "1", "--duration", "5", "--no-plots"]);
+    let summary = dir.path().join("summary.json");
+    let before = std::fs::read(&summary).unwrap();
+    let again = |extra: &[&str]| {
+        Command::new(common::quadapt_bin())
+            .current_dir(common::root())
+            .args(["sim", "--case", "fixed", "--omega", "1", "--duration", "5", "--no-plots", "--out"])
+            .arg(dir.path())
+            .args(extra)
+            .output()
+            .unwrap()
+    };
+    let o = again(&[]);
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(
+        !o.status.success() && err.contains("previous run") && err.contains("--overwrite"),
+        "{err}"
+    );
+    assert_eq!(std::fs::read(&summary).unwrap(), before, "the refused run touched summary.json");
+    let o = again(&["--overwrite"]);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    assert_ne!(std::fs::read(&summary).unwrap(), before);
+}

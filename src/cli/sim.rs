@@ -26,6 +26,9 @@ pub struct SimArgs {
     /// Output directory (default `runs/sim-<unix time>`).
     #[arg(long)]
     pub out: Option<PathBuf>,
+    /// Replace a previous run in `--out` (refused otherwise).
+    #[arg(long)]
+    pub overwrite: bool,
     /// Print summary.json to stdout instead of the table.
     #[arg(long)]
     pub json: bool,
@@ -123,6 +126,12 @@ pub fn run(a: SimArgs) -> Result<()> {
         }
     }
     let out = a.out.clone().unwrap_or_else(|| default_run_dir("sim"));
+    if out.join("summary.json").exists() && !a.overwrite {
+        bail!(
+            "{} holds a previous run (summary.json); give another --out or --overwrite",
+            out.display()
+        );
+    }
     std::fs::create_dir_all(&out).with_context(|| format!("create {}", out.display()))?;
 
     let show_progress = std::io::stderr().is_terminal() && specs.len() > 1;

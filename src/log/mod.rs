@@ -160,7 +160,7 @@ pub fn read_csv(path: &Path) -> io::Result<Vec<LogRow>> {
 
 /// Stream the rows of a `log.csv` to `f` without holding the file in
 /// memory; returns how many rows parsed. Rows that do not parse (not 26
-/// numbers) are skipped.
+/// numbers, or a last line torn by a crash, without its newline) are skipped.
 pub fn for_each_csv_row(path: &Path, mut f: impl FnMut(&LogRow)) -> io::Result<u64> {
     use std::io::BufRead as _;
     let mut reader = io::BufReader::with_capacity(256 * 1024, File::open(path)?);
@@ -183,7 +183,8 @@ pub fn for_each_csv_row(path: &Path, mut f: impl FnMut(&LogRow)) -> io::Result<u
             }
             n += 1;
         }
-        if n != v.len() {
+        // A row without its newline was torn by a crash mid-write.
+        if n != v.len() || !line.ends_with('\n') {
             continue;
         }
         let v4 = |i: usize| Vec4::new(v[i], v[i + 1], v[i + 2], v[i + 3]);
@@ -395,6 +396,19 @@ impl Summary {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn a_last_row_torn_by_a_crash_is_skipped() {
+        let dir = tempfile::tempdir().unwrap();
+        let p = dir.path().join("log.csv");
+        let row: Vec<String> = (0..26).map(|i| format!("{i}.5")).collect();
+        let whole = row.join(",");
+        // The torn row still has 26 numbers: only its missing newline tells.
+        std::fs::write(&p, format!("{CSV_HEADER}\n{whole}\n{whole}\n{}", &whole[..whole.len() - 1])).unwrap();
+        let rows = read_csv(&p).unwrap();
+        assert_eq!(rows.len(), 2);
+        assert_eq!(rows[1].e, 25.5);
+    }
 
     #[test]
     fn metrics_of_a_known_signal() {
