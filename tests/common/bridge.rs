@@ -89,10 +89,16 @@ impl Proc {
 
 /// `quadapt sitl` sending its API endpoint to `api_target`.
 pub fn sitl_process(vehicle: &str, api_target: &str, dir: &Path) -> Proc {
+    sitl_process_with(vehicle, api_target, dir, &[])
+}
+
+/// `quadapt sitl` with `extra` options (a fault file, say).
+pub fn sitl_process_with(vehicle: &str, api_target: &str, dir: &Path, extra: &[&str]) -> Proc {
     let log = std::fs::File::create(dir.join(format!("sitl-{vehicle}.stderr"))).expect("sitl log");
     let child = Command::new(bin())
         .args(["sitl", "--vehicle", vehicle, "--api", api_target, "--api-bind", "127.0.0.1:0"])
         .args(["--gcs", "none", "--duration", "120"])
+        .args(extra)
         .stdout(Stdio::null())
         .stderr(log)
         .spawn()
