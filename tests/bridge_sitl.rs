@@ -9,11 +9,11 @@ mod support;
 use std::time::Duration;
 use support::*;
 
-/// `quadapt sim --scenario sitl/px4-x500.toml --case adaptive --omega 1
-/// --duration 30` gives rms |e| = 0.44 m over t in [8, 18] s and 0.42 m over
-/// [20, 30] s (fixed 0.80, kinematic 1.38, identified 0.18). The flight starts
-/// at the start pose and sees real UDP timing; measured 0.40 to 0.46 m. Bound:
-/// the sim figure plus about 45 %, well below the fixed case.
+/// A loose bound that catches a broken loop on both autopilots over an
+/// 18 s mission: on PX4 the flight tracks at about 0.03 m by then, on
+/// ArduPilot the estimates are still converging from all ones (they need
+/// about 30 s there). The controller's figures are held by tests/tracking.rs
+/// (offline) and tests/demo_cli.rs (the cases ranked in flight).
 const RMS_BOUND_M: f64 = 0.65;
 const MISSION_S: f64 = 18.0;
 
