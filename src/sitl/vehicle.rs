@@ -969,8 +969,9 @@ impl Vehicle {
         };
         Some(match self.behaviour() {
             Behaviour::Hold => Setpoint::hold(&h),
-            // Both autopilots climb to a position target, which they reach
-            // without the overshoot a velocity climb would leave.
+            // PX4 climbs at MPC_TKO_SPEED; Copter climbs to a position
+            // target, which its shaping reaches without overshoot.
+            Behaviour::Takeoff if self.flavour == Flavour::Px4 => hold_xy_yaw(v[2]),
             Behaviour::Takeoff => Setpoint::hold(&Vec4::new(h[0], h[1], self.takeoff_alt, h[3])),
             Behaviour::Land => hold_xy_yaw(v[2]),
             Behaviour::External => match self.target {
