@@ -14,10 +14,10 @@
 //! - the **logger** thread owns `log.csv` and the `.tlog`, fed by a channel,
 //!   so no file write ever happens on the tick or in the receive path.
 
-use crate::backend::{backend_for, AutopilotStatus, BackendError, FrameTap, MavClient, Mode, Telemetry, Vehicle};
-use crate::companion_config::{CompanionConfig, Geofence, SetpointFrame, StopAction};
+use crate::backend::{BackendError, Command, FrameTap, ReadyOptions, StatusWatch, TakeoffStyle, Telemetry, Vehicle};
+use crate::companion_config::{CompanionConfig, Geofence, StopAction};
 use crate::control::{Controller, ControllerCase, ControllerConfig, StepFlags};
-use crate::frames::{body_to_world, body_velocity_to_ned, flu_to_frd, world_to_body, Vec4};
+use crate::frames::{body_to_world, world_to_body, Vec4};
 use crate::log::tlog::{unix_micros_now, TlogWriter};
 use crate::log::{CsvLog, LatencyStats, LogRow, Metrics, RunSummary, Summary};
 use crate::mission::{Mission, MissionEnd, PlacedMission};
@@ -190,47 +190,7 @@ pub fn geofence_clamp(fence: &Geofence, p: &Vec4, v_meas: &Vec4, v: &mut Vec4) -
     changed
 }
 
-/// Body velocity command (FLU, m/s and rad/s) to the setpoint's fields in
-/// `frame`: `([vx, vy, vz], yaw_rate)` in NED (LOCAL_NED) or FRD (BODY_NED).
-pub fn setpoint_fields(frame: SetpointFrame, v_body: &Vec4, psi: f64) -> ([f64; 3], f64) {
-    match frame {
-        SetpointFrame::LocalNed => body_velocity_to_ned(v_body, psi),
-        SetpointFrame::BodyNed => {
-            let (_, yaw_rate) = body_velocity_to_ned(&Vec4::new(0.0, 0.0, 0.0, v_body[3]), psi);
-            (flu_to_frd([v_body[0], v_body[1], v_body[2]]), yaw_rate)
-        }
-    }
-}
-
-/// A position target in NED (m) and its yaw (rad, NED).
-pub type PositionTargetNed = ([f64; 3], f64);
-
-/// What a setpoint may carry besides velocity: an acceleration feed-forward
-/// (world ENU, m/s^2) and a position/yaw target (world ENU, the autopilot case).
-#[derive(Debug, Clone, Copy, PartialEq, Default)]
-pub struct SetpointExtras {
-    pub acc_world: Option<[f64; 3]>,
-    pub position: Option<Vec4>,
-}
-
-impl SetpointExtras {
-    /// The setpoint's acceleration fields in `frame` and, in LOCAL_NED only,
-    /// its position (NED) and yaw; anything non-finite is left out.
-    pub fn fields(&self, frame: SetpointFrame, psi: f64) -> (Option<[f64; 3]>, Option<PositionTargetNed>) {
-        let acc = self.acc_world.and_then(|a| {
-            let body = world_to_body(psi, &Vec4::new(a[0], a[1], a[2], 0.0));
-            let (f, _) = setpoint_fields(frame, &body, psi);
-            f.iter().all(|x| x.is_finite()).then_some(f)
-        });
-        let position = match (frame, self.position) {
-            (SetpointFrame::LocalNed, Some(p)) if p.iter().all(|x| x.is_finite()) => {
-                Some((crate::frames::enu_to_ned([p[0], p[1], p[2]]), crate::frames::yaw_enu_to_ned(p[3])))
-            }
-            _ => None,
-        };
-        (acc, position)
-    }
-}
+pub use crate::backend::SetpointExtras;
 
 /// The setpoint itself when every value is finite, else zero velocity
 /// (and `false`): no NaN or Inf ever reaches the autopilot.
@@ -445,7 +405,7 @@ struct TickResult {
 
 struct Tick {
     vehicle: Arc<Vehicle>,
-    status: watch::Receiver<AutopilotStatus>,
+    status: StatusWatch,
     cfg: CompanionConfig,
     controller: Controller,
     approach: Controller,
@@ -495,13 +455,13 @@ impl Tick {
     /// disarm, an accepted mode command from someone else), stop at once
     /// and never take it back.
     fn still_ours(&mut self, phase: &Phase) -> bool {
-        let status = self.status.borrow().clone();
+        let status = self.status.current();
         if !phase.guarded() {
             self.foreign_seen = status.foreign_mode_commands;
             return true;
         }
         let foreign = status.foreign_mode_commands > self.foreign_seen;
-        if !foreign && self.vehicle.in_control_mode(&status) && status.armed {
+        if !foreign && status.in_control && status.armed {
             return true;
         }
         self.stopped = true;
@@ -511,10 +471,7 @@ impl Tick {
                 status.foreign_mode_command.as_deref().unwrap_or("?")
             )
         } else if status.armed {
-            format!(
-                "mode switched to {} by the pilot or ground station",
-                self.vehicle.mode_name(&status)
-            )
+            format!("mode switched to {} by the pilot or ground station", status.mode)
         } else {
             "vehicle disarmed by the pilot or ground station".to_string()
         };
@@ -690,21 +647,30 @@ impl Tick {
                 }
             }
         }
-        let (v, yaw_rate) = setpoint_fields(self.cfg.frame, &v_body, psi);
-        let (v, yaw_rate, finite) = finite_or_zero(v, yaw_rate);
-        if !finite && !self.non_finite_reported {
-            self.non_finite_reported = true;
-            self.failsafe("non_finite_command: zero velocity sent instead".into());
+        let (v, yaw_rate, finite) = finite_or_zero([v_body[0], v_body[1], v_body[2]], v_body[3]);
+        if !finite {
+            extras = SetpointExtras::default();
+            if !self.non_finite_reported {
+                self.non_finite_reported = true;
+                self.failsafe("non_finite_command: zero velocity sent instead".into());
+            }
         }
-        let (acc, position) = extras.fields(self.cfg.frame, psi);
-        let msg = self
-            .vehicle
-            .client
-            .setpoint(self.cfg.frame, v, yaw_rate, acc, position, tel.time_boot_ms);
-        match self.vehicle.client.send(&msg) {
-            Ok((crate::link::Sent::Written, at)) => {
+        let cmd = Command {
+            v_body: Vec4::new(v[0], v[1], v[2], yaw_rate),
+            extras,
+            psi,
+            time_boot_ms: tel.time_boot_ms,
+        };
+        let zero = v == [0.0; 3] && yaw_rate == 0.0;
+        // Zero velocity is the vehicle's hold: the AR.Drone's own hover.
+        let sent = if zero && extras == SetpointExtras::default() {
+            self.vehicle.send_hover(psi, tel.time_boot_ms)
+        } else {
+            self.vehicle.send_command(&cmd)
+        };
+        match sent {
+            Ok(Some(at)) => {
                 self.setpoints += 1;
-                let zero = v == [0.0; 3] && yaw_rate == 0.0;
                 self.zeros_sent.send_modify(|(n, last_zero)| {
                     *n += 1;
                     *last_zero = zero;
@@ -714,7 +680,7 @@ impl Tick {
                         .push(at.saturating_duration_since(tel.arrival).as_secs_f64() * 1e6);
                 }
             }
-            Ok((crate::link::Sent::Dropped, _)) => {}
+            Ok(None) => {}
             Err(e) => {
                 if !self.send_error_reported {
                     self.send_error_reported = true;
@@ -725,10 +691,10 @@ impl Tick {
     }
 
     async fn run(mut self) -> TickResult {
-        let mut telemetry = self.vehicle.client.telemetry();
+        let mut telemetry = self.vehicle.telemetry();
         let mut schedule = Schedule::new(self.cfg.rate_hz, Instant::now());
         let mut phase = self.phase.clone();
-        let mut status = self.status.clone();
+        let mut status = self.vehicle.status();
         loop {
             if matches!(*phase.borrow_and_update(), Phase::Done) {
                 break;
@@ -762,7 +728,7 @@ impl Tick {
                     if r.is_err() {
                         break;
                     }
-                    status.borrow_and_update();
+                    status.mark_seen();
                     let p = self.phase.borrow().clone();
                     if !self.stopped && !matches!(p, Phase::Done) {
                         self.still_ours(&p);
@@ -838,8 +804,7 @@ impl Bridge {
     pub async fn connect(cfg: CompanionConfig, out_dir: &Path, overwrite: bool) -> Result<Bridge, RuntimeError> {
         let run_dir = Arc::new(RunDir::new(out_dir, overwrite)?);
         let logger = Logger::start(run_dir.clone())?;
-        let client = MavClient::connect(cfg.client.clone(), logger.tap()).await?;
-        let vehicle = Arc::new(Vehicle::new(client, backend_for(cfg.autopilot)));
+        let vehicle = Arc::new(Vehicle::connect(&cfg, logger.tap()).await?);
         let (progress_tx, progress) = watch::channel(None);
         Ok(Bridge {
             cfg,
@@ -854,7 +819,7 @@ impl Bridge {
 
     /// Bound local address (UDP in/out, TCP in).
     pub fn local_addr(&self) -> Option<SocketAddr> {
-        self.vehicle.client.local_addr()
+        self.vehicle.local_addr()
     }
 
     /// Live progress samples.
@@ -873,7 +838,7 @@ impl Bridge {
         approach_cfg.case = ControllerCase::Kinematic;
         let tick = Tick {
             vehicle: self.vehicle.clone(),
-            status: self.vehicle.client.status(),
+            status: self.vehicle.status(),
             cfg: self.cfg.clone(),
             // On a MAVLink vehicle u is always a velocity setpoint of full scale `scale`.
             controller: Controller::new(ControllerConfig {
@@ -956,8 +921,8 @@ impl Bridge {
                 extra_failsafes.push(format!("signal: {name}; zero velocity, then {}", action.name()));
                 say(&format!("{name}: zero velocity, commanding {}", action.name()));
                 self.logger.flush();
-                let status = self.vehicle.client.status().borrow().clone();
-                if status.armed && self.vehicle.in_control_mode(&status) {
+                let status = self.vehicle.current_status();
+                if status.armed && status.in_control {
                     // Zero velocity at once (the tick sends it on its next step).
                     let _ = phase_tx.send(Phase::Zero { guarded: false });
                     if let Err(e) = seq.stop(action).await {
@@ -969,8 +934,8 @@ impl Bridge {
             }
             Err(e) => {
                 // Leave the vehicle in a safe mode if we were flying it.
-                let status = self.vehicle.client.status().borrow().clone();
-                if status.armed && self.vehicle.in_control_mode(&status) {
+                let status = self.vehicle.current_status();
+                if status.armed && status.in_control {
                     let _ = phase_tx.send(Phase::Zero { guarded: false });
                     if let Err(e2) = seq.stop(StopAction::Hold).await {
                         tracing::error!(error = %e2, "hold after a failed flight step");
@@ -1001,12 +966,12 @@ impl Bridge {
         let mut lat = result.latencies_us;
         summary.loop_latency_us = LatencyStats::from_samples(&mut lat);
         summary.setpoints_sent = result.setpoints;
-        summary.states_received = self.vehicle.client.states_received();
+        summary.states_received = self.vehicle.states_received();
         summary.failsafes = failsafes;
         summary.xi_true = opts.xi_true;
         // Nothing to write when the autopilot was never heard: a start
         // aborted while waiting leaves the directory as it was.
-        let heard = self.vehicle.client.status().borrow().heartbeats > 0 || summary.states_received > 0;
+        let heard = self.vehicle.current_status().heard || summary.states_received > 0;
         if heard {
             let summary_path = self.run_dir.file("summary.json").map_err(io_err("create", &self.out_dir))?;
             Summary {
@@ -1171,21 +1136,18 @@ impl Sequencer<'_> {
     }
 
     fn newest(&self) -> Option<Telemetry> {
-        *self.vehicle.client.telemetry().borrow()
+        *self.vehicle.telemetry().borrow()
     }
 
     async fn sequence(&self, mission: &Mission, events: &mut mpsc::UnboundedReceiver<TickEvent>) -> Result<(), Interrupt> {
         let say = self.say;
-        let first = self
-            .vehicle
-            .wait_ready(
-                self.cfg.wait_timeout,
-                self.cfg.local_position_hz,
-                self.cfg.attitude_hz,
-                self.cfg.mode_hz,
-                say,
-            )
-            .await?;
+        let ready = ReadyOptions {
+            timeout: self.cfg.wait_timeout,
+            position_hz: self.cfg.local_position_hz,
+            attitude_hz: self.cfg.attitude_hz,
+            mode_hz: self.cfg.mode_hz,
+        };
+        let first = self.vehicle.wait_ready(ready, say).await?;
         let home = first.state.pose;
         let placed = Arc::new(PlacedMission::new(mission, &home));
         if let Some(f) = self.cfg.geofence {
@@ -1209,30 +1171,38 @@ impl Sequencer<'_> {
             start[1],
             start[2]
         ));
-        let takeoff_by_autopilot = self.vehicle.backend.takeoff_params(1.0).is_some();
+        let style = self.vehicle.takeoff_style();
         // Proof of life: PX4 refuses OFFBOARD without a recent setpoint stream.
-        if !takeoff_by_autopilot {
+        if style == TakeoffStyle::Setpoints {
             self.set_phase(Phase::Zero { guarded: false });
             say(&format!("streaming setpoints for {:.1} s", self.cfg.flight.preflight_stream_s));
             tokio::time::sleep(self.cfg.preflight_stream).await;
         }
-        let s = self.vehicle.set_mode(Mode::Control).await?;
-        say(&format!("mode {}", self.vehicle.mode_name(&s)));
+        let mode = self.vehicle.take_control().await?;
+        say(&format!("mode {mode}"));
         if self.cfg.flight.arm {
             self.vehicle.arm().await?;
             say("armed");
-        } else if !self.vehicle.client.status().borrow().armed {
+        } else if !self.vehicle.current_status().armed {
             say("waiting for the pilot to arm");
-            self.vehicle.client.wait_status(None, "armed", |s| s.armed).await?;
+            self.vehicle.wait_armed().await?;
             say("armed by the pilot");
         }
-        if takeoff_by_autopilot {
+        if style == TakeoffStyle::OwnHover {
+            // AR.Drone: its own take-off to its own hover height (the
+            // firmware holds it while the take-off bit is set).
+            self.set_phase(Phase::Zero { guarded: false });
+            say("taking off");
+            self.guarded(events, self.vehicle.take_off(start[2] - home[2])).await?;
+            say("hovering");
+        }
+        if style == TakeoffStyle::ToHeight {
             // ArduPilot: its own take-off; setpoints now would cancel it.
             self.set_phase(Phase::Silent { guarded: true });
             let height = (start[2] - home[2]).max(0.5);
-            self.guarded(events, self.vehicle.takeoff(height)).await?;
+            self.guarded(events, self.vehicle.take_off(height)).await?;
             say(&format!("taking off to {height:.2} m"));
-            let mut telemetry = self.vehicle.client.telemetry();
+            let mut telemetry = self.vehicle.telemetry();
             let target = home[2] + 0.9 * height;
             let reached = self.guarded(events, async {
                 tokio::time::timeout(
@@ -1297,29 +1267,21 @@ impl Sequencer<'_> {
         if !already_zero {
             let _ = tokio::time::timeout(wait, zeros.wait_for(|(n, zero)| *n > before && *zero)).await;
         }
-        let mode = match action {
-            StopAction::Hold => Mode::Hold,
-            StopAction::Land => Mode::Land,
-        };
-        self.vehicle.request_mode(mode).await?;
+        self.vehicle.request_stop(action).await?;
         // Accepted: our setpoints have no say any more.
         self.set_phase(Phase::Silent { guarded: false });
-        let s = self.vehicle.wait_mode(mode).await?;
-        (self.say)(&format!("mode {}", self.vehicle.mode_name(&s)));
+        let mode = self.vehicle.wait_stop(action).await?;
+        (self.say)(&format!("mode {mode}"));
         if action == StopAction::Hold {
             return Ok(());
         }
-        let landed = self
-            .vehicle
-            .client
-            .wait_status(Some(self.cfg.landing_timeout), "touchdown", |s| s.on_ground() || !s.armed)
-            .await?;
+        let landed = self.vehicle.wait_landed(self.cfg.landing_timeout).await?;
         (self.say)("landed");
         if landed.armed && self.cfg.flight.disarm_on_ground {
             match self.vehicle.disarm().await {
                 Ok(()) => (self.say)("disarmed"),
                 // It may have disarmed itself meanwhile (PX4 COM_DISARM_LAND).
-                Err(e) if !self.vehicle.client.status().borrow().armed => tracing::debug!(error = %e, "disarm raced the autopilot's own"),
+                Err(e) if !self.vehicle.current_status().armed => tracing::debug!(error = %e, "disarm raced the autopilot's own"),
                 Err(e) => return Err(e),
             }
         } else if !landed.armed {
@@ -1413,20 +1375,6 @@ mod tests {
                 assert!(q >= f.min[i] - 1e-9 && q <= f.max[i] + 1e-9);
             }
         }
-    }
-
-    #[test]
-    fn setpoint_fields_go_through_the_frame_module() {
-        // Facing north (psi = pi/2), forward 1 m/s, left 0.5, up 0.2, CCW yaw 0.1.
-        let v = Vec4::new(1.0, 0.5, 0.2, 0.1);
-        let psi = std::f64::consts::FRAC_PI_2;
-        let (ned, yr) = setpoint_fields(SetpointFrame::LocalNed, &v, psi);
-        // Forward = north, left = west (-east), up = -down; CCW = negative NED rate.
-        assert!((ned[0] - 1.0).abs() < 1e-12 && (ned[1] + 0.5).abs() < 1e-12 && (ned[2] + 0.2).abs() < 1e-12);
-        assert!((yr + 0.1).abs() < 1e-12);
-        let (frd, yr) = setpoint_fields(SetpointFrame::BodyNed, &v, psi);
-        assert_eq!(frd, [1.0, -0.5, -0.2]);
-        assert!((yr + 0.1).abs() < 1e-12);
     }
 
     #[test]
