@@ -79,6 +79,62 @@ pub struct ConnectionFile {
     /// position; 0 = wait forever (a real EKF can take tens of seconds).
     #[serde(default)]
     pub wait_timeout_s: f64,
+    /// AR.Drone only (`url = "ardrone:HOST"`): where the external pose
+    /// stream (MAVLink ATT_POS_MOCAP, VISION_POSITION_ESTIMATE or ODOMETRY) arrives.
+    pub pose_url: Option<String>,
+    /// AR.Drone only: demo navdata (~15 Hz, default true) or full (~200 Hz).
+    #[serde(default = "default_navdata_demo")]
+    pub navdata_demo: bool,
+}
+
+fn default_navdata_demo() -> bool {
+    true
+}
+
+/// Where the AR.Drone is: `ardrone:HOST`, its standard ports (AT 5556,
+/// navdata 5554) overridable as `ardrone:HOST?at=PORT&navdata=PORT`.
+#[derive(Debug, Clone, PartialEq)]
+pub struct ArDroneConnection {
+    pub host: std::net::IpAddr,
+    pub at_port: u16,
+    pub navdata_port: u16,
+    pub navdata_demo: bool,
+}
+
+impl ArDroneConnection {
+    /// Parse `ardrone:HOST[?at=PORT&navdata=PORT]`; `None` when `url` is not
+    /// an `ardrone:` URL at all.
+    pub fn parse(url: &str) -> Option<Result<ArDroneConnection, String>> {
+        let rest = url.strip_prefix("ardrone:")?;
+        Some(Self::parse_rest(rest))
+    }
+
+    fn parse_rest(rest: &str) -> Result<ArDroneConnection, String> {
+        let (host, query) = rest.split_once('?').unwrap_or((rest, ""));
+        let host: std::net::IpAddr = host
+            .parse()
+            .map_err(|_| format!("{host:?} is not an IP address (give ardrone:192.168.1.1)"))?;
+        let mut c = ArDroneConnection {
+            host,
+            at_port: crate::codec::ardrone::AT_PORT,
+            navdata_port: crate::codec::ardrone::NAVDATA_PORT,
+            navdata_demo: true,
+        };
+        for kv in query.split('&').filter(|kv| !kv.is_empty()) {
+            let (k, v) = kv.split_once('=').ok_or_else(|| format!("{kv:?}: give key=value"))?;
+            let port: u16 = v
+                .parse()
+                .ok()
+                .filter(|p| *p != 0)
+                .ok_or_else(|| format!("{k}={v}: a port is 1..65535"))?;
+            match k {
+                "at" => c.at_port = port,
+                "navdata" => c.navdata_port = port,
+                _ => return Err(format!("{k:?}: the keys are at and navdata")),
+            }
+        }
+        Ok(c)
+    }
 }
 
 fn default_autopilot_component() -> u8 {
@@ -276,6 +332,9 @@ pub struct ClientConfig {
 pub struct CompanionConfig {
     pub client: ClientConfig,
     pub autopilot: AutopilotKind,
+    /// `Some` when `connection.url` is `ardrone:HOST`; `client.url` is then
+    /// the pose stream's.
+    pub ardrone: Option<ArDroneConnection>,
     pub wait_timeout: Option<Duration>,
     pub local_position_hz: f64,
     pub attitude_hz: f64,
@@ -321,7 +380,35 @@ impl CompanionConfig {
 
     pub fn from_file(raw: CompanionFile, path: &Path) -> Result<CompanionConfig, Invalid> {
         let c = &raw.connection;
-        let url = LinkUrl::parse(&c.url).map_err(|e| Invalid::new("connection.url", &c.url, &e.to_string()))?;
+        let ardrone = match ArDroneConnection::parse(&c.url) {
+            None => None,
+            Some(r) => Some(r.map_err(|e| Invalid::new("connection.url", &c.url, &e))?),
+        };
+        let url = match (&ardrone, &c.pose_url) {
+            (None, None) => LinkUrl::parse(&c.url).map_err(|e| Invalid::new("connection.url", &c.url, &e.to_string()))?,
+            (None, Some(p)) => return Err(Invalid::new("connection.pose_url", p, "only with url = \"ardrone:HOST\"")),
+            (Some(_), None) => {
+                return Err(Invalid::new(
+                    "connection.pose_url",
+                    "(missing)",
+                    "required with an AR.Drone: the udpin:HOST:PORT where the motion-capture pose arrives",
+                ))
+            }
+            (Some(_), Some(p)) => match LinkUrl::parse(p).map_err(|e| Invalid::new("connection.pose_url", p, &e.to_string()))? {
+                u @ LinkUrl::UdpIn(_) => u,
+                _ => {
+                    return Err(Invalid::new(
+                        "connection.pose_url",
+                        p,
+                        "the pose stream is received: give udpin:HOST:PORT",
+                    ))
+                }
+            },
+        };
+        let ardrone = ardrone.map(|a| ArDroneConnection {
+            navdata_demo: c.navdata_demo,
+            ..a
+        });
         if let Some(id) = c.system_id {
             ensure(
                 id != 0,
@@ -468,6 +555,7 @@ impl CompanionConfig {
                 in_progress_timeout,
             },
             autopilot: c.autopilot,
+            ardrone,
             wait_timeout: (!wait_timeout.is_zero()).then_some(wait_timeout),
             local_position_hz,
             attitude_hz,
@@ -488,6 +576,24 @@ impl CompanionConfig {
             landing_timeout,
             source: path.to_path_buf(),
         })
+    }
+
+    /// Fly the AR.Drone at `conn` instead (`--connect ardrone:HOST`); the
+    /// config must name the pose stream (`connection.pose_url`).
+    pub fn with_ardrone(mut self, conn: ArDroneConnection) -> Result<CompanionConfig, Invalid> {
+        let demo = self.ardrone.as_ref().is_none_or(|a| a.navdata_demo);
+        if self.ardrone.is_none() {
+            return Err(Invalid::new(
+                "connection.pose_url",
+                "(missing)",
+                "an AR.Drone needs the pose stream: use a config with url = \"ardrone:HOST\" and pose_url",
+            ));
+        }
+        self.ardrone = Some(ArDroneConnection {
+            navdata_demo: demo,
+            ..conn
+        });
+        Ok(self)
     }
 
     /// Replace the connection URL (`--connect`).
@@ -539,11 +645,53 @@ pub mod embedded {
     pub const PX4_SITL: &str = include_str!("../config/px4-sitl.toml");
     pub const PX4_SERIAL: &str = include_str!("../config/px4-serial.toml");
     pub const ARDUPILOT_SITL: &str = include_str!("../config/ardupilot-sitl.toml");
+    pub const ARDRONE: &str = include_str!("../config/ardrone.toml");
 }
 
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn ardrone_urls_ports_and_the_pose_stream() {
+        let c = ArDroneConnection::parse("ardrone:192.168.1.1").unwrap().unwrap();
+        assert_eq!((c.at_port, c.navdata_port), (5556, 5554));
+        let c = ArDroneConnection::parse("ardrone:127.0.0.1?at=7000&navdata=7001").unwrap().unwrap();
+        assert_eq!((c.host.to_string().as_str(), c.at_port, c.navdata_port), ("127.0.0.1", 7000, 7001));
+        assert!(ArDroneConnection::parse("udpin:127.0.0.1:14540").is_none());
+        for (bad, needle) in [
+            ("ardrone:drone.local", "IP address"),
+            ("ardrone:127.0.0.1?at=0", "1..65535"),
+            ("ardrone:127.0.0.1?at=x", "1..65535"),
+            ("ardrone:127.0.0.1?video=5555", "at and navdata"),
+            ("ardrone:127.0.0.1?at", "key=value"),
+        ] {
+            let e = ArDroneConnection::parse(bad).unwrap().unwrap_err();
+            assert!(e.contains(needle), "{bad}: {e}");
+        }
+        let shipped = CompanionConfig::parse(embedded::ARDRONE, Path::new("ardrone.toml")).unwrap();
+        let a = shipped.ardrone.as_ref().expect("an AR.Drone");
+        assert!(a.navdata_demo);
+        assert_eq!(shipped.client.url, LinkUrl::parse("udpin:0.0.0.0:14560").unwrap());
+        // The pose stream is required, received, and only for an AR.Drone.
+        let without = embedded::ARDRONE.replace("pose_url = \"udpin:0.0.0.0:14560\"", "");
+        let e = CompanionConfig::parse(&without, Path::new("a.toml")).unwrap_err().to_string();
+        assert!(e.contains("connection.pose_url") && e.contains("required"), "{e}");
+        let sent = embedded::ARDRONE.replace("pose_url = \"udpin:0.0.0.0:14560\"", "pose_url = \"udpout:127.0.0.1:14560\"");
+        let e = CompanionConfig::parse(&sent, Path::new("a.toml")).unwrap_err().to_string();
+        assert!(e.contains("udpin"), "{e}");
+        let mavlink = embedded::ARDRONE.replace("url = \"ardrone:192.168.1.1\"", "url = \"udpin:127.0.0.1:14540\"");
+        let e = CompanionConfig::parse(&mavlink, Path::new("a.toml")).unwrap_err().to_string();
+        assert!(e.contains("only with"), "{e}");
+        // --connect ardrone:... keeps the pose stream; a MAVLink config has none.
+        let moved = shipped.with_ardrone(ArDroneConnection::parse("ardrone:127.0.0.1?at=1&navdata=2").unwrap().unwrap());
+        assert_eq!(moved.unwrap().ardrone.unwrap().navdata_port, 2);
+        let px4 = CompanionConfig::parse(embedded::PX4_SITL, Path::new("px4-sitl.toml")).unwrap();
+        assert!(px4.ardrone.is_none());
+        assert!(px4
+            .with_ardrone(ArDroneConnection::parse("ardrone:127.0.0.1").unwrap().unwrap())
+            .is_err());
+    }
 
     #[test]
     fn shipped_configs_are_valid() {

@@ -840,9 +840,14 @@ impl Bridge {
             vehicle: self.vehicle.clone(),
             status: self.vehicle.status(),
             cfg: self.cfg.clone(),
-            // On a MAVLink vehicle u is always a velocity setpoint of full scale `scale`.
+            // On an autopilot u is always a velocity setpoint of full scale
+            // `scale`; the AR.Drone takes the paper's u itself.
             controller: Controller::new(ControllerConfig {
-                velocity_scale: Some(self.cfg.scale),
+                velocity_scale: if self.vehicle.command_is_velocity() {
+                    Some(self.cfg.scale)
+                } else {
+                    self.cfg.controller.velocity_scale
+                },
                 ..self.cfg.controller
             }),
             approach: Controller::new(approach_cfg),
@@ -925,7 +930,24 @@ impl Bridge {
                 if status.armed && status.in_control {
                     // Zero velocity at once (the tick sends it on its next step).
                     let _ = phase_tx.send(Phase::Zero { guarded: false });
-                    if let Err(e) = seq.stop(action).await {
+                    // A second interrupt while stopping: the operator wants the motors off.
+                    let stopped = {
+                        let stop = seq.stop(action);
+                        tokio::pin!(stop);
+                        tokio::select! {
+                            r = &mut stop => Some(r),
+                            s = shutdown_signal(opts.handle_signals) => {
+                                extra_failsafes.push(format!("signal: second {s}; emergency"));
+                                say(&format!("second {s}: emergency"));
+                                if let Err(e) = self.vehicle.emergency().await {
+                                    say(&format!("emergency refused: {e}"));
+                                    extra_failsafes.push(format!("emergency_failed: {e}"));
+                                }
+                                None
+                            }
+                        }
+                    };
+                    if let Some(Err(e)) = stopped {
                         say(&format!("{} command failed: {e}", action.name()));
                         extra_failsafes.push(format!("stop_command_failed: {e}"));
                     }

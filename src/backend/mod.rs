@@ -38,6 +38,8 @@ pub enum BackendError {
     Timeout { after: Duration, what: String },
     #[error("the link's receiver stopped")]
     Closed,
+    #[error(transparent)]
+    ArDrone(#[from] ardrone::ClientError),
     #[error("{0}")]
     Unsupported(String),
 }
@@ -130,6 +132,7 @@ pub struct StatusWatch {
 
 enum StatusInner {
     Mavlink(mavlink::MavStatusWatch),
+    ArDrone(ardrone::ArStatusWatch),
 }
 
 impl StatusWatch {
@@ -137,6 +140,7 @@ impl StatusWatch {
     pub fn current(&self) -> VehicleStatus {
         match &self.inner {
             StatusInner::Mavlink(w) => w.current(),
+            StatusInner::ArDrone(w) => w.current(),
         }
     }
 
@@ -144,6 +148,7 @@ impl StatusWatch {
     pub async fn changed(&mut self) -> Result<(), BackendError> {
         match &mut self.inner {
             StatusInner::Mavlink(w) => w.changed().await,
+            StatusInner::ArDrone(w) => w.changed().await,
         }
     }
 
@@ -151,6 +156,7 @@ impl StatusWatch {
     pub fn mark_seen(&mut self) {
         match &mut self.inner {
             StatusInner::Mavlink(w) => w.mark_seen(),
+            StatusInner::ArDrone(w) => w.mark_seen(),
         }
     }
 }
@@ -158,12 +164,14 @@ impl StatusWatch {
 /// The vehicle the bridge flies.
 pub enum Vehicle {
     Mavlink(mavlink::MavVehicle),
+    ArDrone(ardrone::ArDroneVehicle),
 }
 
 macro_rules! each {
     ($self:expr, $v:ident => $e:expr) => {
         match $self {
             Vehicle::Mavlink($v) => $e,
+            Vehicle::ArDrone($v) => $e,
         }
     };
 }
@@ -172,6 +180,10 @@ impl Vehicle {
     /// Open the link `cfg` names (nothing is sent to the vehicle yet but a
     /// MAVLink HEARTBEAT); every frame in and out goes to `tap`.
     pub async fn connect(cfg: &CompanionConfig, tap: FrameTap) -> Result<Vehicle, BackendError> {
+        if let Some(conn) = &cfg.ardrone {
+            let v = ardrone::ArDroneVehicle::connect(conn, &cfg.client.url, cfg.scale, tap).await?;
+            return Ok(Vehicle::ArDrone(v));
+        }
         let client = mavlink::MavClient::connect(cfg.client.clone(), tap).await?;
         Ok(Vehicle::Mavlink(mavlink::MavVehicle::new(
             client,
@@ -188,6 +200,7 @@ impl Vehicle {
     pub fn status(&self) -> StatusWatch {
         let inner = match self {
             Vehicle::Mavlink(v) => StatusInner::Mavlink(v.status_watch()),
+            Vehicle::ArDrone(v) => StatusInner::ArDrone(v.status_watch()),
         };
         StatusWatch { inner }
     }
@@ -204,6 +217,13 @@ impl Vehicle {
     /// Bound local address of the link (or of the pose stream).
     pub fn local_addr(&self) -> Option<SocketAddr> {
         each!(self, v => v.local_addr())
+    }
+
+    /// Whether the vehicle takes `u` as a velocity setpoint (an autopilot's
+    /// velocity loop: u = +-1 is the full-scale speed), or as the paper's
+    /// normalised command itself (the AR.Drone's tilt, climb and yaw rate).
+    pub fn command_is_velocity(&self) -> bool {
+        matches!(self, Vehicle::Mavlink(_))
     }
 
     pub fn takeoff_style(&self) -> TakeoffStyle {

@@ -64,6 +64,7 @@ pub fn load_config(path: &Path) -> anyhow::Result<CompanionConfig> {
             ("px4-sitl.toml", cfg_embedded::PX4_SITL),
             ("px4-serial.toml", cfg_embedded::PX4_SERIAL),
             ("ardupilot-sitl.toml", cfg_embedded::ARDUPILOT_SITL),
+            ("ardrone.toml", cfg_embedded::ARDRONE),
         ],
     )?;
     Ok(CompanionConfig::parse(&text, path)?)
@@ -180,7 +181,14 @@ pub fn print_report(r: &FlightReport) {
 pub fn run(args: FlyArgs) -> anyhow::Result<()> {
     let mut cfg = load_config(&args.config)?;
     if let Some(url) = &args.connect {
-        cfg = cfg.with_url(LinkUrl::parse(url)?);
+        cfg = match crate::companion_config::ArDroneConnection::parse(url) {
+            Some(conn) => {
+                let conn = conn.map_err(|e| anyhow::anyhow!("--connect {url}: {e}"))?;
+                cfg.with_ardrone(conn)
+                    .map_err(|e| anyhow::anyhow!("--connect {url}: {} = {}: {}", e.key, e.value, e.reason))?
+            }
+            None => cfg.with_url(LinkUrl::parse(url)?),
+        };
     }
     let mission_path = args
         .mission

@@ -1,4 +1,5 @@
-//! AR.Drone 2.0 client: the wire side of the future `ardrone:HOST` backend.
+//! AR.Drone 2.0 backend: the client (this file) and the vehicle the
+//! runtime flies ([`vehicle`]: the client plus an external pose stream).
 //!
 //! - an AT sender task that owns the command socket and the sequence
 //!   counter and sends `AT*REF` + `AT*PCMD` every 30 ms whatever the control
@@ -14,6 +15,11 @@
 //!
 //! The paper's command goes through [`pcmd_from_paper`] (pitch = -u_x,
 //! roll = -u_y, gaz = u_z, yaw = -u_psi, clamped, NaN sent as 0).
+
+pub mod pose;
+pub mod vehicle;
+
+pub use vehicle::{ArDroneVehicle, ArStatusWatch};
 
 use crate::codec::ardrone::at::CTRL_ACK_CONTROL_MODE;
 use crate::codec::ardrone::{
@@ -164,11 +170,17 @@ impl ArDroneClient {
         })
     }
 
-    /// [`start`](Self::start), then the navdata bootstrap: first navdata,
-    /// multiconfig ids if configured, `general:navdata_demo`, and navdata
-    /// with options.
+    /// [`start`](Self::start), then [`bootstrap`](Self::bootstrap).
     pub async fn connect(config: ClientConfig) -> Result<ArDroneClient, ClientError> {
         let client = ArDroneClient::start(config).await?;
+        client.bootstrap().await?;
+        Ok(client)
+    }
+
+    /// The navdata bootstrap: first navdata, multiconfig ids if
+    /// configured, `general:navdata_demo`, and navdata with options.
+    pub async fn bootstrap(&self) -> Result<(), ClientError> {
+        let client = self;
         client.wait_for("navdata", |_| true).await?;
         if let Some(ids) = client.config.ids.clone() {
             client.configure("custom:session_id", &ids.session).await?;
@@ -182,7 +194,7 @@ impl ArDroneClient {
                 !s.navdata.has(state_bits::NAVDATA_BOOTSTRAP) && s.navdata.demo.is_some()
             })
             .await?;
-        Ok(client)
+        Ok(())
     }
 
     /// The newest navdata and its arrival instant.
