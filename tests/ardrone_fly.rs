@@ -1,0 +1,225 @@
+//! `quadapt fly --config config/ardrone.toml` against `quadapt sitl
+//! --vehicle ardrone --mocap ...`, both real processes on loopback: the
+//! figure-eight (adaptive, omega = 1, 30 s) tracks as the offline `sim` of
+//! the same profile does, and a 2 s cut of the pose stream makes the bridge
+//! hover, then land or (with a longer `hold_after_s`) resume the mission.
+//!
+//! Measured on this machine: rms |e| over t in [15, 30] s = 0.403 m flown
+//! against 0.407 m offline (the sim starts on the ground 2.2 m from the
+//! reference, the flight at the start pose: the first half differs).
+mod common;
+#[path = "common/bridge.rs"]
+mod support;
+
+use std::io::{BufRead, BufReader};
+use std::net::SocketAddr;
+use std::path::{Path, PathBuf};
+use std::process::{Command, Stdio};
+use std::time::Duration;
+use support::*;
+
+const MISSION_S: f64 = 30.0;
+/// The window compared with the sim: after both transients.
+const FROM_S: f64 = 15.0;
+
+/// The emulator with its pose stream sent to `mocap`; returns it and its AT
+/// and navdata addresses (its first stdout line).
+fn emulator(mocap: SocketAddr, dir: &Path) -> (Proc, SocketAddr, SocketAddr) {
+    let log = std::fs::File::create(dir.join("sitl.stderr")).unwrap();
+    let mut child = Command::new(bin())
+        .args([
+            "sitl",
+            "--vehicle",
+            "ardrone",
+            "--at-bind",
+            "127.0.0.1:0",
+            "--navdata-bind",
+            "127.0.0.1:0",
+        ])
+        .args(["--mocap", &format!("udpout:{mocap}"), "--duration", "150"])
+        .current_dir(root())
+        .stdout(Stdio::piped())
+        .stderr(log)
+        .spawn()
+        .expect("spawn quadapt sitl");
+    let mut line = String::new();
+    BufReader::new(child.stdout.take().unwrap()).read_line(&mut line).unwrap();
+    let addr = |key: &str| -> SocketAddr {
+        let v = line.split_whitespace().find_map(|w| w.strip_prefix(key)).expect(key);
+        v.parse().expect("an address")
+    };
+    let (at, navdata) = (addr("at="), addr("navdata="));
+    let p = Proc {
+        child,
+        name: "quadapt sitl --vehicle ardrone",
+        log: Some(dir.join("sitl.stderr")),
+    };
+    (p, at, navdata)
+}
+
+/// config/ardrone.toml pointed at the emulator, the pose stream on `pose_port`.
+fn config(dir: &Path, at: SocketAddr, navdata: SocketAddr, pose_port: u16, hold_after_s: &str) -> PathBuf {
+    config_with(
+        dir,
+        "ardrone.toml",
+        &[
+            (
+                "url = \"ardrone:192.168.1.1\"",
+                &format!("url = \"ardrone:127.0.0.1?at={}&navdata={}\"", at.port(), navdata.port()),
+            ),
+            (
+                "pose_url = \"udpin:0.0.0.0:14560\"",
+                &format!("pose_url = \"udpin:127.0.0.1:{pose_port}\""),
+            ),
+            ("wait_timeout_s = 0.0", "wait_timeout_s = 20.0"),
+            ("hold_after_s = 1.5", &format!("hold_after_s = {hold_after_s}")),
+        ],
+    )
+}
+
+fn fly(cfg: &Path, dir: &Path) -> Proc {
+    let mission = mission(dir, MISSION_S, "land");
+    let out = dir.join("run");
+    fly_process(
+        &[
+            "--config",
+            cfg.to_str().unwrap(),
+            "--mission",
+            mission.to_str().unwrap(),
+            "--out",
+            out.to_str().unwrap(),
+            "--case",
+            "adaptive",
+        ],
+        dir,
+    )
+}
+
+/// rms |e| of `quadapt sim` on sitl/ardrone2.toml with the flight's
+/// controller (adaptation from t = 0, as config/ardrone.toml has it) over
+/// the same window; and of the profile as shipped (adaptation switched on
+/// at 37.64 s as in the paper's flight, so never within 30 s).
+fn sim_rms(dir: &Path) -> (f64, f64) {
+    let shipped = read(&root().join("sitl/ardrone2.toml"));
+    let from_start = shipped.replace("enable_after_s = 37.64", "enable_after_s = 0.0");
+    assert_ne!(shipped, from_start, "sitl/ardrone2.toml no longer sets enable_after_s = 37.64");
+    let mut rms = Vec::new();
+    for (name, text) in [("from_start", from_start), ("shipped", shipped)] {
+        let scenario = dir.join(format!("ardrone2-{name}.toml"));
+        std::fs::write(&scenario, text).unwrap();
+        let out = dir.join(format!("sim-{name}"));
+        let st = Command::new(bin())
+            .args([
+                "sim",
+                "--scenario",
+                scenario.to_str().unwrap(),
+                "--case",
+                "adaptive",
+                "--omega",
+                "1",
+            ])
+            .args(["--duration", &MISSION_S.to_string(), "--no-plots", "--out", out.to_str().unwrap()])
+            .stdout(Stdio::null())
+            .status()
+            .unwrap();
+        assert!(st.success());
+        let rows = quadapt::log::read_csv(&out.join("adaptive_w1/log.csv")).unwrap();
+        let e: Vec<f64> = rows.iter().filter(|r| r.t >= FROM_S).map(|r| r.e).collect();
+        rms.push((e.iter().map(|x| x * x).sum::<f64>() / e.len() as f64).sqrt());
+    }
+    (rms[0], rms[1])
+}
+
+#[test]
+fn figure_eight_tracks_as_the_offline_sim() {
+    let dir = tempfile::tempdir().unwrap();
+    let pose_port = common::free_udp_port();
+    let (mut sitl, at, navdata) = emulator(SocketAddr::from(([127, 0, 0, 1], pose_port)), dir.path());
+    let cfg = config(dir.path(), at, navdata, pose_port, "1.5");
+    let mut bridge = fly(&cfg, dir.path());
+    let st = bridge.wait_for(Duration::from_secs(120));
+    let stderr = read(&dir.path().join("fly.stderr"));
+    assert!(st.success(), "{stderr}");
+    for needle in ["flat trim", "hovering", "mission figure8", "mission complete", "landed"] {
+        assert!(stderr.contains(needle), "{needle}: {stderr}");
+    }
+    let logs = FlightLogs::load(&dir.path().join("run"));
+    assert_eq!(logs.failsafes(), Vec::<String>::new());
+    // One state per pose at 30 Hz: the mission steps at the pose rate.
+    let rows = logs.rows.len() as f64;
+    assert!(rows > 0.8 * MISSION_S * 30.0 && rows < 1.1 * MISSION_S * 30.0, "{rows} rows");
+    let flown = logs.rms_from(FROM_S);
+    let (offline, shipped) = sim_rms(dir.path());
+    eprintln!(
+        "rms |e| over t >= {FROM_S} s: flown {flown:.3} m, offline sim {offline:.3} m (profile as shipped, no adaptation before 37.64 s: {shipped:.3} m)"
+    );
+    assert!(
+        (flown - offline).abs() <= 0.25 * offline,
+        "flown {flown:.3} m vs offline {offline:.3} m: more than 25 % apart"
+    );
+    // The emulator landed it: its counters at SIGINT say so.
+    let _ = Command::new("kill").args(["-INT", &sitl.pid().to_string()]).status();
+    sitl.wait_for(Duration::from_secs(10));
+    let sitl_err = read(&dir.path().join("sitl.stderr"));
+    assert!(sitl_err.contains("AT commands, 0 refused"), "{sitl_err}");
+}
+
+/// The pose stream cut for 2 s, 6 s into the mission, through a relay.
+fn fly_with_a_cut(hold_after_s: &str) -> (tempfile::TempDir, std::process::ExitStatus, String) {
+    let dir = tempfile::tempdir().unwrap();
+    let pose_port = common::free_udp_port();
+    let relay = Relay::start(SocketAddr::from(([127, 0, 0, 1], pose_port)));
+    let (_sitl, at, navdata) = emulator(relay.vehicle_side, dir.path());
+    let cfg = config(dir.path(), at, navdata, pose_port, hold_after_s);
+    let mut bridge = fly(&cfg, dir.path());
+    let stderr_path = dir.path().join("fly.stderr");
+    wait_until(Duration::from_secs(60), "the mission to start", || {
+        std::fs::read_to_string(&stderr_path)
+            .unwrap_or_default()
+            .contains("mission figure8")
+    });
+    std::thread::sleep(Duration::from_secs(6));
+    relay.blackout.store(true, std::sync::atomic::Ordering::Relaxed);
+    std::thread::sleep(Duration::from_secs(2));
+    relay.blackout.store(false, std::sync::atomic::Ordering::Relaxed);
+    assert!(
+        relay.dropped.load(std::sync::atomic::Ordering::Relaxed) >= 45,
+        "the cut dropped too few poses"
+    );
+    let st = bridge.wait_for(Duration::from_secs(120));
+    let stderr = read(&stderr_path);
+    (dir, st, stderr)
+}
+
+#[test]
+fn a_pose_cut_hovers_then_lands() {
+    let (dir, st, stderr) = fly_with_a_cut("1.5");
+    assert!(!st.success(), "{stderr}");
+    assert!(stderr.contains("flight aborted: telemetry stale"), "{stderr}");
+    assert!(
+        stderr.contains("telemetry lost: commanding land") && stderr.contains("landed"),
+        "{stderr}"
+    );
+    let logs = FlightLogs::load(&dir.path().join("run"));
+    let f = logs.failsafes();
+    assert!(f.iter().any(|s| s.starts_with("telemetry_stale")), "{f:?}");
+    assert!(f.iter().any(|s| s.starts_with("stale_land")), "{f:?}");
+    // The mission stopped within the cut: nothing logged after it.
+    let last = logs.rows.last().map_or(0.0, |r| r.t);
+    assert!(last > 5.0 && last < 9.0, "last mission row at {last:.2} s");
+}
+
+#[test]
+fn a_pose_cut_shorter_than_hold_after_resumes_the_mission() {
+    let (dir, st, stderr) = fly_with_a_cut("3.0");
+    assert!(st.success(), "{stderr}");
+    assert!(stderr.contains("mission complete"), "{stderr}");
+    let logs = FlightLogs::load(&dir.path().join("run"));
+    let f = logs.failsafes();
+    assert_eq!(f.len(), 1, "{f:?}");
+    assert!(f[0].starts_with("telemetry_stale"), "{f:?}");
+    // Steps stopped during the cut and came back after it.
+    let gap = logs.rows.windows(2).map(|w| w[1].t - w[0].t).fold(0.0f64, f64::max);
+    assert!((1.5..3.0).contains(&gap), "longest gap between mission rows {gap:.2} s");
+    assert!(logs.rows.last().unwrap().t > MISSION_S - 1.0);
+}
