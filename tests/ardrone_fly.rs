@@ -223,3 +223,49 @@ fn a_pose_cut_shorter_than_hold_after_resumes_the_mission() {
     assert!((1.5..3.0).contains(&gap), "longest gap between mission rows {gap:.2} s");
     assert!(logs.rows.last().unwrap().t > MISSION_S - 1.0);
 }
+
+/// `quadapt demo --vehicle ardrone`: the emulator and the bridge in one
+/// process, the profile's own controller, the flight beside its offline twin.
+#[test]
+fn demo_flies_the_emulator_beside_its_offline_twin() {
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("demo");
+    let run = Command::new(bin())
+        .args([
+            "demo",
+            "--vehicle",
+            "ardrone",
+            "--duration",
+            "20",
+            "--no-plots",
+            "--out",
+            out.to_str().unwrap(),
+        ])
+        .current_dir(dir.path())
+        .output()
+        .unwrap();
+    let stdout = String::from_utf8_lossy(&run.stdout);
+    let stderr = String::from_utf8_lossy(&run.stderr);
+    assert!(run.status.success(), "{stdout}\n{stderr}");
+    for needle in ["AR.Drone 2.0 emulator", "offline sim", "xi_true", "failsafes: none"] {
+        assert!(stdout.contains(needle), "{needle}: {stdout}");
+    }
+    let summary: serde_json::Value = serde_json::from_str(&read(&out.join("summary.json"))).unwrap();
+    assert_eq!(summary["runs"].as_array().unwrap().len(), 2);
+    let sim_dir = std::fs::read_dir(&out)
+        .unwrap()
+        .map(|e| e.unwrap().path())
+        .find(|p| p.file_name().unwrap().to_string_lossy().starts_with("sim-"))
+        .expect("the offline twin's directory");
+    let rms = |p: &Path| {
+        let rows = quadapt::log::read_csv(&p.join("log.csv")).unwrap();
+        let e: Vec<f64> = rows.iter().filter(|r| r.t >= 10.0).map(|r| r.e).collect();
+        (e.iter().map(|x| x * x).sum::<f64>() / e.len() as f64).sqrt()
+    };
+    let (flown, offline) = (rms(&out), rms(&sim_dir));
+    eprintln!("demo: rms |e| over t >= 10 s flown {flown:.3} m, offline {offline:.3} m");
+    assert!(
+        (flown - offline).abs() <= 0.25 * offline,
+        "flown {flown:.3} m vs offline {offline:.3} m"
+    );
+}

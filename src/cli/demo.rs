@@ -79,17 +79,21 @@ pub fn run(args: DemoArgs) -> anyhow::Result<()> {
     let profile_path = args.profile.clone().unwrap_or_else(|| {
         PathBuf::from(match args.vehicle {
             VehicleArg::Ardupilot => "sitl/ardupilot-copter.toml",
-            _ => "sitl/px4-x500.toml",
+            VehicleArg::Ardrone => "sitl/ardrone2.toml",
+            VehicleArg::Px4 => "sitl/px4-x500.toml",
         })
     });
     let profile = load_profile(&profile_path)?;
+    // `None`: the AR.Drone emulator, flown over AT/navdata with its
+    // motion-capture pose stream sent to the bridge.
     let (flavour, text, name) = match args.vehicle {
-        VehicleArg::Px4 => (Flavour::Px4, embedded::PX4_SITL, "px4-sitl.toml"),
-        VehicleArg::Ardupilot => (Flavour::ArduPilot, embedded::ARDUPILOT_SITL, "ardupilot-sitl.toml"),
-        VehicleArg::Ardrone => anyhow::bail!(
-            "demo --vehicle ardrone: the bridge has no AR.Drone backend yet; \
-             `quadapt sitl --vehicle ardrone` runs the emulator alone"
-        ),
+        VehicleArg::Px4 => (Some(Flavour::Px4), embedded::PX4_SITL, "px4-sitl.toml"),
+        VehicleArg::Ardupilot => (Some(Flavour::ArduPilot), embedded::ARDUPILOT_SITL, "ardupilot-sitl.toml"),
+        VehicleArg::Ardrone => (None, embedded::ARDRONE, "ardrone.toml"),
+    };
+    let vehicle_name = match flavour {
+        Some(f) => format!("{f} SITL"),
+        None => "AR.Drone 2.0 emulator".to_string(),
     };
     // The bridge listens on a port the OS picks; the SITL is told to send there.
     let cfg = CompanionConfig::parse(text, Path::new(name))?
@@ -118,6 +122,38 @@ pub fn run(args: DemoArgs) -> anyhow::Result<()> {
     let say = status_printer();
     let terminal = std::io::stdout().is_terminal();
     let (report, link_addr): (FlightReport, String) = rt.block_on(async {
+        let Some(flavour) = flavour else {
+            // The pose port first: the emulator is told where to send, the
+            // bridge where the drone is.
+            let pose_port = std::net::UdpSocket::bind("127.0.0.1:0")
+                .and_then(|s| s.local_addr())
+                .context("no free loopback UDP port for the pose stream")?
+                .port();
+            let pose = std::net::SocketAddr::from(([127, 0, 0, 1], pose_port));
+            let mut opts = sitl::ardrone::ArDroneOptions::loopback(profile.clone());
+            opts.mocap_target = Some(pose);
+            let handle = sitl::ardrone::spawn(opts).await?;
+            let conn = crate::companion_config::ArDroneConnection {
+                host: handle.at_local_addr().ip(),
+                at_port: handle.at_local_addr().port(),
+                navdata_port: handle.navdata_local_addr().port(),
+                navdata_demo: true,
+            };
+            let cfg = cfg
+                .with_url(LinkUrl::UdpIn(pose))
+                .with_ardrone(conn.clone())
+                .map_err(|e| anyhow::anyhow!("{} = {}: {}", e.key, e.value, e.reason))?;
+            let bridge = Bridge::connect(cfg, &out, args.overwrite).await?;
+            say(&format!(
+                "AR.Drone emulator ({}) AT {} navdata {} -> ATT_POS_MOCAP to the bridge on udpin:{pose}",
+                profile.name,
+                handle.at_local_addr(),
+                handle.navdata_local_addr()
+            ));
+            let report = fly_with_progress(bridge, mission, None, say.clone(), terminal).await;
+            handle.shutdown().await;
+            return anyhow::Ok((report?, format!("ardrone:{} + udpin:{pose}", handle_addr_text(&conn))));
+        };
         let bridge = Bridge::connect(cfg, &out, args.overwrite).await?;
         let addr = bridge.local_addr().context("the bridge's UDP socket has no local address")?;
         let handle = sitl::spawn(SitlOptions::new(flavour, profile.clone(), addr)).await?;
@@ -127,6 +163,26 @@ pub fn run(args: DemoArgs) -> anyhow::Result<()> {
             handle.api_local_addr()
         ));
         let xi_true: [f64; 8] = handle.true_xi().into();
+        let report = fly_with_progress(bridge, mission, Some(xi_true), say.clone(), terminal).await;
+        handle.shutdown().await;
+        anyhow::Ok((report?, format!("udpin:{addr}")))
+    })?;
+    finish(&args, &profile, case, &vehicle_name, &out, report, link_addr)
+}
+
+fn handle_addr_text(c: &crate::companion_config::ArDroneConnection) -> String {
+    format!("{}?at={}&navdata={}", c.host, c.at_port, c.navdata_port)
+}
+
+/// Fly with a live progress line (a line every 10 s when not on a terminal).
+async fn fly_with_progress(
+    bridge: Bridge,
+    mission: Mission,
+    xi_true: Option<[f64; 8]>,
+    say: crate::runtime::SayFn,
+    terminal: bool,
+) -> Result<FlightReport, crate::runtime::RuntimeError> {
+    {
         let mut progress = bridge.progress();
         let printer = tokio::spawn(async move {
             // A live line on a terminal; a line every 10 s otherwise (logs, CI).
@@ -159,9 +215,9 @@ pub fn run(args: DemoArgs) -> anyhow::Result<()> {
             .fly(
                 mission,
                 FlightOptions {
-                    xi_true: Some(xi_true),
+                    xi_true,
                     handle_signals: true,
-                    say: Some(say.clone()),
+                    say: Some(say),
                 },
             )
             .await;
@@ -169,17 +225,27 @@ pub fn run(args: DemoArgs) -> anyhow::Result<()> {
         if terminal {
             println!();
         }
-        handle.shutdown().await;
-        anyhow::Ok((report?, format!("udpin:{addr}")))
-    })?;
+        report
+    }
+}
 
+/// The offline simulation of the same profile, the table, the plots.
+fn finish(
+    args: &DemoArgs,
+    profile: &crate::config::Profile,
+    case: crate::control::ControllerCase,
+    vehicle_name: &str,
+    out: &Path,
+    report: FlightReport,
+    link_addr: String,
+) -> anyhow::Result<()> {
     // The same profile, case, omega and duration in the offline simulation.
     let spec = RunSpec {
         case,
         omega: args.omega,
         duration_s: args.duration,
     };
-    let offline = sim::run(&profile, spec, true);
+    let offline = sim::run(profile, spec, true);
     let sim_dir = out.join(format!("sim-{}", spec.name()));
     std::fs::create_dir_all(&sim_dir).with_context(|| format!("create {}", sim_dir.display()))?;
     {
@@ -210,7 +276,7 @@ pub fn run(args: DemoArgs) -> anyhow::Result<()> {
     } else {
         println!();
         println!(
-            "quadapt demo: {flavour} SITL ({}) + bridge over {link_addr}, case {case}, omega {} rad/s, {:.0} s at {:.0} Hz",
+            "quadapt demo: {vehicle_name} ({}) + bridge over {link_addr}, case {case}, omega {} rad/s, {:.0} s at {:.0} Hz",
             profile.name, args.omega, args.duration, s.rate_hz
         );
         println!("{:<28} {:>12} {:>14}", "", "flight", "offline sim");
@@ -235,7 +301,8 @@ pub fn run(args: DemoArgs) -> anyhow::Result<()> {
         println!("{:<28} {:>12}", "setpoints sent", s.setpoints_sent);
         println!("{:<28} {:>12}", "states received", s.states_received);
         println!("{:<6} {:>12} {:>12} {:>14}", "", "xi_hat", "xi_true", "sim xi_hat");
-        let xt = s.xi_true.unwrap_or([f64::NAN; 8]);
+        // The emulator does not report its plant; the sim of the same profile does.
+        let xt = s.xi_true.or(o.xi_true).unwrap_or([f64::NAN; 8]);
         for (j, ((hat, truth), sim)) in s.xi_final.iter().zip(xt.iter()).zip(o.xi_final.iter()).enumerate() {
             println!("{:<6} {:>12.4} {:>12.4} {:>14.4}", format!("xi{}", j + 1), hat, truth, sim);
         }
@@ -250,7 +317,7 @@ pub fn run(args: DemoArgs) -> anyhow::Result<()> {
         println!("(the offline sim starts on the ground at the origin, the flight at the start pose: compare the second half)");
     }
     if !args.no_plots {
-        let files = crate::plot::render_run(&out).context("render the plots")?;
+        let files = crate::plot::render_run(out).context("render the plots")?;
         eprintln!(
             "plots: {}",
             files.iter().map(|p| p.display().to_string()).collect::<Vec<_>>().join(", ")
