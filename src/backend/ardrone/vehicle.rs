@@ -136,6 +136,11 @@ impl Fusion {
         };
         let Some(p) = pose_of(&f.message) else { return not_ours };
         self.stats.poses.fetch_add(1, Ordering::Relaxed);
+        // A pose makes its sender the stream's source, published or not.
+        let not_published = Handled {
+            urgent: false,
+            from_peer: true,
+        };
         let pose = pose_from_ned(p.p_ned, p.yaw_ned);
         // The source's clock when it has one: network jitter stays out of dt.
         let t = if p.time_us > 0 {
@@ -157,7 +162,7 @@ impl Fusion {
         };
         let Some(v) = vel else {
             self.stats.without_navdata.fetch_add(1, Ordering::Relaxed);
-            return not_ours;
+            return not_published;
         };
         let state = VehicleState {
             pose,
@@ -165,7 +170,7 @@ impl Fusion {
         };
         if !state.is_finite() {
             self.stats.non_finite.fetch_add(1, Ordering::Relaxed);
-            return not_ours;
+            return not_published;
         }
         let seq = self.states.fetch_add(1, Ordering::Relaxed) + 1;
         self.tx.send_replace(Some(Telemetry {
