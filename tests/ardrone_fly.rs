@@ -25,6 +25,12 @@ const FROM_S: f64 = 15.0;
 /// The emulator with its pose stream sent to `mocap`; returns it and its AT
 /// and navdata addresses (its first stdout line).
 fn emulator(mocap: SocketAddr, dir: &Path) -> (Proc, SocketAddr, SocketAddr) {
+    let (p, at, navdata, _) = emulator_with(mocap, dir, &[]);
+    (p, at, navdata)
+}
+
+/// [`emulator`] with `extra` arguments; also returns the rest of its stdout.
+fn emulator_with(mocap: SocketAddr, dir: &Path, extra: &[&str]) -> (Proc, SocketAddr, SocketAddr, BufReader<std::process::ChildStdout>) {
     let log = std::fs::File::create(dir.join("sitl.stderr")).unwrap();
     let mut child = Command::new(bin())
         .args([
@@ -37,13 +43,15 @@ fn emulator(mocap: SocketAddr, dir: &Path) -> (Proc, SocketAddr, SocketAddr) {
             "127.0.0.1:0",
         ])
         .args(["--mocap", &format!("udpout:{mocap}"), "--duration", "150"])
+        .args(extra)
         .current_dir(root())
         .stdout(Stdio::piped())
         .stderr(log)
         .spawn()
         .expect("spawn quadapt sitl");
     let mut line = String::new();
-    BufReader::new(child.stdout.take().unwrap()).read_line(&mut line).unwrap();
+    let mut stdout = BufReader::new(child.stdout.take().unwrap());
+    stdout.read_line(&mut line).unwrap();
     let addr = |key: &str| -> SocketAddr {
         let v = line.split_whitespace().find_map(|w| w.strip_prefix(key)).expect(key);
         v.parse().expect("an address")
@@ -54,7 +62,7 @@ fn emulator(mocap: SocketAddr, dir: &Path) -> (Proc, SocketAddr, SocketAddr) {
         name: "quadapt sitl --vehicle ardrone",
         log: Some(dir.join("sitl.stderr")),
     };
-    (p, at, navdata)
+    (p, at, navdata, stdout)
 }
 
 /// config/ardrone.toml pointed at the emulator, the pose stream on `pose_port`.
@@ -268,4 +276,48 @@ fn demo_flies_the_emulator_beside_its_offline_twin() {
         (flown - offline).abs() <= 0.25 * offline,
         "flown {flown:.3} m vs offline {offline:.3} m"
     );
+}
+
+fn interrupt(pid: u32) {
+    let st = Command::new("kill").args(["-INT", &pid.to_string()]).status().unwrap();
+    assert!(st.success());
+}
+
+/// SIGINT: hover, then land; a second SIGINT while landing: the emergency
+/// bit, and the emulated drone's motors stop.
+#[test]
+fn a_second_sigint_cuts_the_motors() {
+    let dir = tempfile::tempdir().unwrap();
+    let pose_port = common::free_udp_port();
+    let (mut sitl, at, navdata, mut sitl_out) = emulator_with(SocketAddr::from(([127, 0, 0, 1], pose_port)), dir.path(), &["--json"]);
+    let cfg = config(dir.path(), at, navdata, pose_port, "1.5");
+    let mut bridge = fly(&cfg, dir.path());
+    let stderr_path = dir.path().join("fly.stderr");
+    wait_until(Duration::from_secs(60), "the mission to start", || {
+        std::fs::read_to_string(&stderr_path)
+            .unwrap_or_default()
+            .contains("mission figure8")
+    });
+    std::thread::sleep(Duration::from_secs(2));
+    interrupt(bridge.pid());
+    wait_until(Duration::from_secs(5), "the first SIGINT's land", || {
+        std::fs::read_to_string(&stderr_path)
+            .unwrap_or_default()
+            .contains("SIGINT: zero velocity, commanding land")
+    });
+    interrupt(bridge.pid());
+    let st = bridge.wait_for(Duration::from_secs(30));
+    let stderr = read(&stderr_path);
+    assert!(!st.success(), "{stderr}");
+    assert!(stderr.contains("second SIGINT: emergency"), "{stderr}");
+    let logs = FlightLogs::load(&dir.path().join("run"));
+    let f = logs.failsafes();
+    assert!(f.iter().any(|s| s == "signal: second SIGINT; emergency"), "{f:?}");
+    // The emulator's own account: motors cut.
+    interrupt(sitl.pid());
+    sitl.wait_for(Duration::from_secs(10));
+    let mut json = String::new();
+    sitl_out.read_line(&mut json).unwrap();
+    let stats: serde_json::Value = serde_json::from_str(&json).unwrap_or_else(|e| panic!("{e}: {json:?}"));
+    assert_eq!(stats["phase"], "Emergency", "{stats}");
 }

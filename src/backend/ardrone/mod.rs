@@ -37,7 +37,7 @@ use tokio::time::{Instant, MissedTickBehavior};
 /// The SDK's command period.
 pub const COMMAND_PERIOD: Duration = Duration::from_millis(30);
 /// Datagrams sent with the emergency bit set, so that one loss does not hide the edge.
-const EMERGENCY_SENDS: u32 = 5;
+pub const EMERGENCY_SENDS: u32 = 5;
 
 /// Multiconfig ids (8 hex digits each in the SDK).
 #[derive(Debug, Clone, PartialEq, Eq)]

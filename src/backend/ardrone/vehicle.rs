@@ -369,11 +369,22 @@ impl ArDroneVehicle {
         Ok(())
     }
 
-    /// The emergency bit's rising edge: motors cut.
+    /// The emergency bit's rising edge: motors cut. Returns once the
+    /// datagrams carrying it are out (the process may exit right after).
     pub async fn emergency(&self) -> Result<(), BackendError> {
         self.takeoff.store(false, Ordering::Release);
+        let before = self.client.stats().at_datagrams.load(Ordering::Relaxed);
         self.client.emergency();
-        Ok(())
+        let sent = tokio::time::timeout(Duration::from_secs(1), async {
+            while self.client.stats().at_datagrams.load(Ordering::Relaxed) < before + u64::from(super::EMERGENCY_SENDS) {
+                tokio::time::sleep(Duration::from_millis(5)).await;
+            }
+        })
+        .await;
+        sent.map_err(|_| BackendError::Timeout {
+            after: Duration::from_secs(1),
+            what: "the emergency datagrams to go out".into(),
+        })
     }
 
     /// `u = v / scale` as PCMD (clamped to [-1, 1] by the codec).
