@@ -2,10 +2,11 @@
 //! --vehicle ardrone --mocap ...`, both real processes on loopback: the
 //! figure-eight (adaptive, omega = 1, 30 s) tracks as the offline `sim` of
 //! the same profile does, and a 2 s cut of the pose stream makes the bridge
-//! hover, then land or (with a longer `hold_after_s`) resume the mission.
+//! hover, then land or (with a longer `hold_after_s`) resume the mission; a
+//! second SIGINT cuts the motors; `quadapt demo --vehicle ardrone`.
 //!
-//! Measured on this machine: rms |e| over t in [15, 30] s = 0.403 m flown
-//! against 0.407 m offline (the sim starts on the ground 2.2 m from the
+//! Measured on this machine: rms |e| over t in [15, 30] s = 0.403-0.409 m
+//! flown against 0.407 m offline (the sim starts on the ground 2.2 m from the
 //! reference, the flight at the start pose: the first half differs).
 mod common;
 #[path = "common/bridge.rs"]
