@@ -177,7 +177,12 @@ impl Fusion {
             state,
             arrival: at,
             seq,
-            time_boot_ms: ((t * 1000.0) as u64 & 0xFFFF_FFFF) as u32,
+            // Wraps like an autopilot's time_boot_ms (the runtime takes differences).
+            time_boot_ms: if p.time_us > 0 {
+                (p.time_us / 1000) as u32
+            } else {
+                at.saturating_duration_since(self.start).as_millis() as u32
+            },
         }));
         Handled {
             urgent: true,
@@ -436,6 +441,67 @@ mod tests {
             },
             received: tokio::time::Instant::now(),
         }
+    }
+
+    fn mocap_frame(time_usec: u64, x: f32, yaw_ned: f32) -> crate::codec::mavlink::Frame {
+        use ::mavlink::dialects::common::{MavMessage, ATT_POS_MOCAP_DATA};
+        let (s, c) = (yaw_ned * 0.5).sin_cos();
+        let msg = MavMessage::ATT_POS_MOCAP(ATT_POS_MOCAP_DATA {
+            time_usec,
+            q: [c, 0.0, 0.0, s],
+            x,
+            ..Default::default()
+        });
+        let header = ::mavlink::MavHeader {
+            system_id: 1,
+            component_id: 197,
+            sequence: 0,
+        };
+        let raw = crate::codec::mavlink::encode(::mavlink::MavlinkVersion::V2, header, &msg);
+        let mut d = crate::codec::mavlink::FrameDecoder::new();
+        d.push(&raw);
+        d.next_frame().expect("a frame")
+    }
+
+    #[tokio::test]
+    async fn each_pose_is_fused_with_fresh_navdata_or_not_published() {
+        let (nav_tx, nav) = watch::channel(None);
+        let (tx, telemetry) = watch::channel(None);
+        let stats = Arc::new(PoseStats::default());
+        let mut fusion = Fusion {
+            nav,
+            tx,
+            tap: Arc::new(|_| {}),
+            states: Arc::new(AtomicU64::new(0)),
+            stats: stats.clone(),
+            start: Instant::now(),
+            previous: None,
+        };
+        // No navdata yet: the pose names its source but is not published.
+        let h = fusion.on_frame(mocap_frame(1_000_000, 1.0, 0.0), Instant::now());
+        assert!(h.from_peer && !h.urgent);
+        assert!(telemetry.borrow().is_none());
+        assert_eq!(stats.without_navdata.load(Ordering::Relaxed), 1);
+        // Navdata: forward 0.5 m/s (mm/s in the demo option).
+        let mut s = sample(state_bits::FLYING, ctrl_state::FLYING);
+        if let Some(d) = s.navdata.demo.as_mut() {
+            d.vx_mmps = 500.0;
+        }
+        nav_tx.send_replace(Some(s));
+        // 0.1 s later (source clock) the NED yaw is 0.05 rad more: CCW rate -0.5 rad/s.
+        assert!(fusion.on_frame(mocap_frame(1_100_000, 2.0, 0.05), Instant::now()).urgent);
+        let t = telemetry.borrow().expect("published");
+        // NED x north is ENU y; NED yaw 0.05 is paper psi pi/2 - 0.05.
+        assert!((t.state.pose[1] - 2.0).abs() < 1e-6);
+        assert!((t.state.pose[3] - (std::f64::consts::FRAC_PI_2 - 0.05)).abs() < 1e-5);
+        assert!((t.state.vel_body[0] - 0.5).abs() < 1e-9);
+        assert!((t.state.vel_body[3] + 0.5).abs() < 1e-3, "{}", t.state.vel_body[3]);
+        assert_eq!((t.seq, t.time_boot_ms), (1, 1100));
+        // Navdata older than NAVDATA_FRESH no longer vouches for the velocity.
+        let late = Instant::now() + NAVDATA_FRESH + Duration::from_millis(50);
+        assert!(!fusion.on_frame(mocap_frame(1_200_000, 2.0, 0.05), late).urgent);
+        assert_eq!(telemetry.borrow().unwrap().seq, 1);
+        assert_eq!(stats.without_navdata.load(Ordering::Relaxed), 2);
     }
 
     #[test]
