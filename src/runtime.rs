@@ -1,13 +1,17 @@
 //! The bridge's control loop: newest state, step, send, failsafes, logs.
 //!
+//! It drives a [`Vehicle`] (the seam in `backend`) and knows nothing of the
+//! wire: the same loop flies PX4, ArduPilot and the AR.Drone.
+//!
 //! Two tasks and a logging thread:
 //! - the **tick** task steps the controller. It waits only on a watch
 //!   channel (new state) and a timer, never on a socket: it steps as soon as
-//!   a new LOCAL_POSITION_NED is published (the position stream is requested
-//!   at the control rate, so the loop runs at `rate_hz` with the least
-//!   latency), decimating a faster stream, and steps on the timer when the
-//!   stream is late, so that stale telemetry is noticed and zero velocity
-//!   goes out at once. Setpoints go out through the link's non-blocking path.
+//!   a new state is published (an autopilot's LOCAL_POSITION_NED, requested
+//!   at the control rate; an AR.Drone's motion-capture pose), so the loop
+//!   runs at `rate_hz` with the least latency, decimating a faster stream,
+//!   and steps on the timer when the stream is late, so that stale telemetry
+//!   is noticed and zero velocity (the vehicle's hover) goes out at once.
+//!   Commands go out through the vehicle's non-blocking path.
 //! - the **sequencer** walks the flight (wait, stream, mode, arm, climb,
 //!   mission, land, disarm) with async commands, and tells the tick what to
 //!   send through a watch of [`Phase`]; the tick reports back through events.
@@ -1307,7 +1311,7 @@ impl Sequencer<'_> {
                 Err(e) => return Err(e),
             }
         } else if !landed.armed {
-            (self.say)("disarmed by the autopilot");
+            (self.say)("disarmed by the vehicle");
         }
         Ok(())
     }
