@@ -84,16 +84,6 @@ fn ardupilot_flavour_follows_setpoints_as_the_firmware_does() {
         Ok(text) => quadapt::config::resolve_autopilot(&text.parse().expect("TOML")).expect("valid [autopilot]"),
         Err(_) => AutopilotParams::ARDUPILOT,
     };
-    if let Ok(extra) = std::env::var("QA_GAINS") {
-        for kp in extra.split(',') {
-            let kp: f64 = kp.parse().unwrap();
-            println!(
-                "Vel({kp}) = {:.3}  VelAcc({kp}) = {:.3}",
-                fly(params, Law::Vel(kp)),
-                fly(params, Law::VelAcc(kp))
-            );
-        }
-    }
     let mut report = String::new();
     let mut ok = true;
     for (law, firmware) in FIRMWARE {
