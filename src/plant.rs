@@ -242,7 +242,7 @@ impl Plant {
         if !(dt.is_finite() && dt > 0.0) || self.autopilot.is_none() {
             return;
         }
-        self.apply_autopilot_steps(dt);
+        self.apply_model_steps(dt);
         self.advance_gust(dt);
         let wind = self.wind_world();
         let n = self.config.substeps.max(1);
@@ -263,19 +263,22 @@ impl Plant {
     /// idle on the ground): steps of the model still happen on time.
     pub fn idle(&mut self, dt: f64) {
         if dt.is_finite() && dt > 0.0 {
-            self.apply_autopilot_steps(dt);
+            self.apply_model_steps(dt);
             self.t += dt;
         }
     }
 
-    fn apply_autopilot_steps(&mut self, dt: f64) {
+    fn apply_model_steps(&mut self, dt: f64) {
         self.apply_payload(dt);
         if let Some(step) = self.config.param_step {
-            if self.t + 0.5 * dt >= step.t_s && self.gains.ku != step.ku {
+            let stepped = ModelGains { ku: step.ku, kv: step.kv };
+            if self.t + 0.5 * dt >= step.t_s && self.gains != stepped {
                 // Under an autopilot the model's step is a change of the
                 // thrust per command: the response scales by the new Ku.
+                // (A payload after it is overridden, as the step says the
+                // model is this from now on.)
                 let ratio = self.config.gains.ku[0] / step.ku[0];
-                self.gains = ModelGains { ku: step.ku, kv: step.kv };
+                self.gains = stepped;
                 if let Some(a) = self.autopilot.as_mut() {
                     a.set_mass_ratio(ratio);
                 }
@@ -365,12 +368,7 @@ impl Plant {
             return;
         }
         let u = Vec4::from_fn(|i, _| if u[i].is_finite() { u[i].clamp(-1.0, 1.0) } else { 0.0 });
-        self.apply_payload(dt);
-        if let Some(step) = self.config.param_step {
-            if self.t + 0.5 * dt >= step.t_s {
-                self.gains = ModelGains { ku: step.ku, kv: step.kv };
-            }
-        }
+        self.apply_model_steps(dt);
         if self.config.is_ideal() {
             self.step_exact(&u, dt);
         } else {

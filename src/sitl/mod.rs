@@ -38,6 +38,15 @@ pub use server::{spawn, SitlHandle, SitlStats};
 pub use url::{parse_udp_url, px4_ports, UdpEndpoint, UrlError};
 
 use crate::config::Profile;
+
+/// Replace the snapshot the servers share with their handles; a poisoned
+/// lock (a panicked reader) is overwritten all the same.
+pub(crate) fn store<T>(shared: &std::sync::Mutex<T>, value: T) {
+    match shared.lock() {
+        Ok(mut s) => *s = value,
+        Err(p) => *p.into_inner() = value,
+    }
+}
 use std::net::SocketAddr;
 
 /// Which autopilot the SITL impersonates.

@@ -520,11 +520,7 @@ fn send_all(core: &mut Core, sockets: [Option<&UdpSocket>; 2]) {
 }
 
 fn publish(core: &Core, shared: &Mutex<Snapshot>) {
-    let snap = core.snapshot();
-    match shared.lock() {
-        Ok(mut s) => *s = snap,
-        Err(p) => *p.into_inner() = snap,
-    }
+    crate::sitl::store(shared, core.snapshot());
 }
 
 async fn run(

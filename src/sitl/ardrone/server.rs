@@ -226,11 +226,7 @@ pub fn mocap_message(drone: &Drone, time_usec: u64) -> MavMessage {
 }
 
 fn publish(core: &Core, shared: &Mutex<ArDroneStats>) {
-    let snap = core.snapshot();
-    match shared.lock() {
-        Ok(mut s) => *s = snap,
-        Err(p) => *p.into_inner() = snap,
-    }
+    crate::sitl::store(shared, core.snapshot());
 }
 
 async fn run(
