@@ -3,15 +3,15 @@
 
 use criterion::{black_box, criterion_group, criterion_main, Criterion};
 use quadapt::config::{embedded, Profile};
-use quadapt::control::{Controller, ControllerCase, ControllerConfig, StepFlags};
-use quadapt::frames::Vec4;
+use quadapt::core::control::{Controller, ControllerCase, ControllerConfig, StepFlags};
+use quadapt::core::frames::Vec4;
+use quadapt::core::model::Xi;
+use quadapt::core::model::{ModelGains, VehicleState};
+use quadapt::core::plant::{Integrator, Plant, PlantConfig};
+use quadapt::core::trajectory::Trajectory;
 use quadapt::log::{push_csv_row, LogRow};
-use quadapt::model::Xi;
-use quadapt::model::{ModelGains, VehicleState};
-use quadapt::plant::{Integrator, Plant, PlantConfig};
 use quadapt::plot::{lttb, Decimator};
 use quadapt::sim::{sweep, RunSpec};
-use quadapt::trajectory::Trajectory;
 use std::path::Path;
 
 fn controller_step(c: &mut Criterion) {
@@ -61,7 +61,7 @@ fn controller_step(c: &mut Criterion) {
 }
 
 fn autopilot_step(c: &mut Criterion) {
-    use quadapt::autopilot::{AutopilotParams, AutopilotVehicle, Setpoint};
+    use quadapt::core::autopilot::{AutopilotParams, AutopilotVehicle, Setpoint};
     for (name, params) in [
         ("autopilot_step_px4_4ms", AutopilotParams::PX4),
         ("autopilot_step_ardupilot_4ms", AutopilotParams::ARDUPILOT),

@@ -3,11 +3,11 @@
 //! in parallel across cores.
 
 use crate::config::Profile;
-use crate::control::{Controller, ControllerCase, StepFlags};
-use crate::frames::wrap_pi;
+use crate::core::control::{Controller, ControllerCase, StepFlags};
+use crate::core::frames::wrap_pi;
+use crate::core::plant::Plant;
+use crate::core::trajectory::Trajectory;
 use crate::log::{LogRow, Metrics, RunSummary};
-use crate::plant::Plant;
-use crate::trajectory::Trajectory;
 use std::sync::atomic::{AtomicUsize, Ordering};
 
 /// One run of a sweep.

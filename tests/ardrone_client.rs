@@ -220,8 +220,11 @@ async fn pose_stream_is_att_pos_mocap_of_the_true_pose() {
     // Yaw from the quaternion: NED yaw = pi/2 - ENU yaw.
     let q = m.q.map(|v| v as f64);
     let yaw_ned = (2.0 * (q[0] * q[3] + q[1] * q[2])).atan2(1.0 - 2.0 * (q[2] * q[2] + q[3] * q[3]));
-    let expected = quadapt::frames::yaw_enu_to_ned(truth[3]);
-    assert!(quadapt::frames::wrap_pi(yaw_ned - expected).abs() < 0.05, "{yaw_ned} vs {expected}");
+    let expected = quadapt::core::frames::yaw_enu_to_ned(truth[3]);
+    assert!(
+        quadapt::core::frames::wrap_pi(yaw_ned - expected).abs() < 0.05,
+        "{yaw_ned} vs {expected}"
+    );
     assert!(truth[3] > 0.2);
     client.shutdown().await;
     h.shutdown().await;

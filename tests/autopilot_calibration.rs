@@ -4,11 +4,11 @@
 //! through the model. Firmware figures (measured on ArduPilot Copter SITL
 //! with its own physics): see `FIRMWARE` below.
 
-use quadapt::autopilot::{AutopilotParams, Setpoint};
-use quadapt::frames::{wrap_pi, Vec4};
-use quadapt::model::ModelGains;
-use quadapt::plant::{Plant, PlantConfig};
-use quadapt::trajectory::Trajectory;
+use quadapt::core::autopilot::{AutopilotParams, Setpoint};
+use quadapt::core::frames::{wrap_pi, Vec4};
+use quadapt::core::model::ModelGains;
+use quadapt::core::plant::{Plant, PlantConfig};
+use quadapt::core::trajectory::Trajectory;
 
 #[derive(Debug, Clone, Copy)]
 enum Law {

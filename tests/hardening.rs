@@ -419,7 +419,7 @@ fn sigkill_loses_at_most_the_flush_interval_of_the_logs() {
     let last_frame_us = tlog.last().expect("frames").0;
     let csv_lost = flown - last_t;
     let tlog_lost = (killed_us - last_frame_us) as f64 / 1e6;
-    let flush = quadapt::runtime::FLUSH_INTERVAL.as_secs_f64();
+    let flush = quadapt::bridge::FLUSH_INTERVAL.as_secs_f64();
     println!(
         "SIGKILL after {flown:.2} s of mission: log.csv lost {csv_lost:.3} s, flight.tlog lost {tlog_lost:.3} s (flush every {flush} s)"
     );

@@ -91,7 +91,7 @@ fn the_paper_run_is_identified_exactly_and_agrees_with_the_adaptive_estimate() {
     let file = dir.path().join("adaptive_w1").join("identified.json");
     let written: Value = serde_json::from_slice(&std::fs::read(&file).unwrap()).unwrap();
     assert_eq!(written, id);
-    assert_eq!(quadapt::runtime::read_xi(&file).unwrap().to_vec(), xi);
+    assert_eq!(quadapt::bridge::read_xi(&file).unwrap().to_vec(), xi);
     // And as a profile's xi_identified.
     let text = std::fs::read_to_string(common::root().join("sitl/paper-sim.toml")).unwrap();
     let line = text.lines().find(|l| l.starts_with("xi_identified")).unwrap();
@@ -226,7 +226,7 @@ fn a_flight_directory_is_identified_in_place() {
             xi_true[j]
         );
     }
-    let usable = quadapt::runtime::read_xi(&flight.join("identified.json")).unwrap();
+    let usable = quadapt::bridge::read_xi(&flight.join("identified.json")).unwrap();
     assert_eq!(usable.to_vec(), floats(&id["xi"]));
     assert!(usable[..4].iter().all(|x| *x > 0.0), "{usable:?}");
 }

@@ -8,7 +8,7 @@ use mavlink::dialects::common::*;
 use mavlink::{MavHeader, MavlinkVersion};
 use quadapt::codec::mavlink::{decode_datagram, encode, FrameDecoder};
 use quadapt::config::{load_profile, Profile};
-use quadapt::plant::ParamStep;
+use quadapt::core::plant::ParamStep;
 use quadapt::sitl::faults::{Blackout, Direction};
 use quadapt::sitl::{self, FaultConfig, Flavour, SitlHandle, SitlOptions};
 use std::net::SocketAddr;
@@ -405,7 +405,7 @@ async fn plant_fault_override_and_external_mode_change() {
     assert_eq!(h.flight_mode(), "POSCTL");
     assert!(!h.set_mode_external("NO_SUCH_MODE").await);
     wait_until("payload step", 3.0, || h.stats().sim_time_s > 1.1).await;
-    let xi1 = quadapt::model::ModelGains { ku: step.ku, kv: step.kv }.to_xi();
+    let xi1 = quadapt::core::model::ModelGains { ku: step.ku, kv: step.kv }.to_xi();
     assert!((h.true_xi() - xi1).norm() < 1e-12, "{}", h.true_xi());
     c.stream(Some(velocity_east(0.0)));
     tokio::time::sleep(Duration::from_millis(200)).await;

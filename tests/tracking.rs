@@ -4,7 +4,7 @@
 //! it, and the paper reproduction on the raw eq. 23.
 
 use quadapt::config::{load_profile, Profile};
-use quadapt::control::ControllerCase;
+use quadapt::core::control::ControllerCase;
 use quadapt::sim::{run, RunOutcome, RunSpec};
 use std::path::Path;
 
@@ -145,10 +145,10 @@ fn the_kinematic_case_sends_velocities_in_the_vehicles_units() {
     // On a velocity-loop vehicle u = u_k / v_max: the vehicle is asked for
     // u_k m/s, not v_max times it. At rest on the reference, u_k = v_d.
     let p = profile("sitl/px4-x500.toml");
-    let mut ctl = quadapt::control::Controller::new(p.controller_config(ControllerCase::Kinematic));
+    let mut ctl = quadapt::core::control::Controller::new(p.controller_config(ControllerCase::Kinematic));
     let traj = p.reference.with_omega(1.0);
     let r = traj.sample(0.0);
-    let state = quadapt::model::VehicleState::at_rest(r.pose);
+    let state = quadapt::core::model::VehicleState::at_rest(r.pose);
     let out = ctl.step(1.0 / 30.0, &state, &r, Default::default());
     let scale = p.command.per_axis();
     for (i, s) in scale.iter().enumerate() {

@@ -16,10 +16,10 @@
 pub mod ardrone;
 pub mod mavlink;
 
-use crate::companion_config::{CompanionConfig, StopAction};
-use crate::frames::Vec4;
+use crate::config::companion::{CompanionConfig, StopAction};
+use crate::core::frames::Vec4;
+use crate::core::model::VehicleState;
 use crate::link::LinkError;
-use crate::model::VehicleState;
 use std::net::SocketAddr;
 use std::sync::Arc;
 use std::time::{Duration, Instant};

@@ -4,13 +4,13 @@
 
 use super::fly::{apply_overrides, print_report, status_printer, timestamp};
 use super::sitl::VehicleArg;
-use crate::companion_config::{embedded, CompanionConfig};
+use crate::bridge::mission::Mission;
+use crate::bridge::{Bridge, FlightOptions, FlightReport, Outcome, Progress};
+use crate::config::companion::{embedded, CompanionConfig};
 use crate::config::load_profile;
-use crate::control::ControllerCase;
+use crate::core::control::ControllerCase;
 use crate::link::LinkUrl;
 use crate::log::{read_csv, CsvLog, LogRow};
-use crate::mission::Mission;
-use crate::runtime::{Bridge, FlightOptions, FlightReport, Outcome, Progress};
 use crate::sim::{self, RunSpec};
 use crate::sitl::{self, Flavour, SitlOptions};
 use anyhow::{bail, Context};
@@ -207,7 +207,7 @@ pub fn run(args: DemoArgs) -> anyhow::Result<()> {
             let mut opts = sitl::ardrone::ArDroneOptions::loopback(profile.clone());
             opts.mocap_target = Some(pose);
             let handle = sitl::ardrone::spawn(opts).await?;
-            let conn = crate::companion_config::ArDroneConnection {
+            let conn = crate::config::companion::ArDroneConnection {
                 host: handle.at_local_addr().ip(),
                 at_port: handle.at_local_addr().port(),
                 navdata_port: handle.navdata_local_addr().port(),
@@ -251,7 +251,7 @@ pub fn run(args: DemoArgs) -> anyhow::Result<()> {
     finish(&args, &profile, case, &vehicle_name, &out, report, link_addr, &baselines)
 }
 
-fn handle_addr_text(c: &crate::companion_config::ArDroneConnection) -> String {
+fn handle_addr_text(c: &crate::config::companion::ArDroneConnection) -> String {
     format!("{}?at={}&navdata={}", c.host, c.at_port, c.navdata_port)
 }
 
@@ -260,9 +260,9 @@ async fn fly_with_progress(
     bridge: Bridge,
     mission: Mission,
     xi_true: Option<[f64; 8]>,
-    say: crate::runtime::SayFn,
+    say: crate::bridge::SayFn,
     terminal: bool,
-) -> Result<FlightReport, crate::runtime::RuntimeError> {
+) -> Result<FlightReport, crate::bridge::RuntimeError> {
     {
         let mut progress = bridge.progress();
         let printer = tokio::spawn(async move {

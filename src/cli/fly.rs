@@ -1,10 +1,10 @@
 //! `quadapt fly`: the companion-computer bridge.
 
-use crate::companion_config::{embedded as cfg_embedded, CompanionConfig};
-use crate::control::ControllerCase;
+use crate::bridge::mission::{embedded as mission_embedded, Mission};
+use crate::bridge::{read_xi, Bridge, FlightOptions, FlightReport, Outcome};
+use crate::config::companion::{embedded as cfg_embedded, CompanionConfig};
+use crate::core::control::ControllerCase;
 use crate::link::LinkUrl;
-use crate::mission::{embedded as mission_embedded, Mission};
-use crate::runtime::{read_xi, Bridge, FlightOptions, FlightReport, Outcome};
 use anyhow::{bail, Context};
 use std::path::{Path, PathBuf};
 use std::sync::Arc;
@@ -96,7 +96,7 @@ pub fn timestamp() -> String {
 }
 
 /// Status lines on stderr with the time since start.
-pub fn status_printer() -> crate::runtime::SayFn {
+pub fn status_printer() -> crate::bridge::SayFn {
     let t0 = Instant::now();
     Arc::new(move |s: &str| eprintln!("[{:6.1} s] {s}", t0.elapsed().as_secs_f64()))
 }
@@ -118,7 +118,7 @@ pub fn apply_overrides(
             .map_err(|e| anyhow::anyhow!("--case: {} = {}: {}", e.key, e.value, e.reason))?;
     }
     if let Some(d) = duration {
-        if !(d.is_finite() && d > 0.0 && d <= crate::mission::MAX_DURATION_S) {
+        if !(d.is_finite() && d > 0.0 && d <= crate::bridge::mission::MAX_DURATION_S) {
             bail!("--duration {d}: must be in (0, 3600] s");
         }
         mission.duration_s = d;
@@ -136,7 +136,7 @@ pub fn apply_overrides(
     // The fence contains the start point (checked with the config); the
     // mission's own start must be inside it too, or the climb to it is
     // clamped at the wall.
-    if let (Some(g), crate::mission::MissionOrigin::Start) = (cfg.geofence, mission.origin) {
+    if let (Some(g), crate::bridge::mission::MissionOrigin::Start) = (cfg.geofence, mission.origin) {
         let p = mission.trajectory.start_pose();
         if !(0..3).all(|i| (g.min[i]..=g.max[i]).contains(&p[i])) {
             bail!(
@@ -152,15 +152,15 @@ pub fn apply_overrides(
     }
     // What the mission demands against the command scale and the autopilot's
     // default limits (the bridge does not read its parameters before flight).
-    let autopilot = crate::autopilot::AutopilotParams::defaults(match cfg.autopilot {
-        crate::companion_config::AutopilotKind::Px4 => crate::autopilot::AutopilotKind::Px4,
-        crate::companion_config::AutopilotKind::Ardupilot => crate::autopilot::AutopilotKind::ArduPilot,
+    let autopilot = crate::core::autopilot::AutopilotParams::defaults(match cfg.autopilot {
+        crate::config::companion::AutopilotKind::Px4 => crate::core::autopilot::AutopilotKind::Px4,
+        crate::config::companion::AutopilotKind::Ardupilot => crate::core::autopilot::AutopilotKind::ArduPilot,
     });
-    let findings = crate::feasibility::check(&mission.trajectory.peak_kinematics(), &cfg.scale, Some(&autopilot));
-    for f in findings.iter().filter(|f| f.severity == crate::feasibility::Severity::Warn) {
+    let findings = crate::core::feasibility::check(&mission.trajectory.peak_kinematics(), &cfg.scale, Some(&autopilot));
+    for f in findings.iter().filter(|f| f.severity == crate::core::feasibility::Severity::Warn) {
         tracing::warn!("mission {}: {f} (default limits assumed)", mission.name);
     }
-    if let Some(f) = findings.iter().find(|f| f.severity == crate::feasibility::Severity::Refuse) {
+    if let Some(f) = findings.iter().find(|f| f.severity == crate::core::feasibility::Severity::Refuse) {
         bail!("mission {} is not feasible: {f}", mission.name);
     }
     if let Some(p) = xi_init {
@@ -195,7 +195,7 @@ pub fn print_report(r: &FlightReport) {
 pub fn run(args: FlyArgs) -> anyhow::Result<()> {
     let mut cfg = load_config(&args.config)?;
     if let Some(url) = &args.connect {
-        cfg = match crate::companion_config::ArDroneConnection::parse(url) {
+        cfg = match crate::config::companion::ArDroneConnection::parse(url) {
             Some(conn) => {
                 let conn = conn.map_err(|e| anyhow::anyhow!("--connect {url}: {e}"))?;
                 cfg.with_ardrone(conn)

@@ -2,8 +2,8 @@
 //! `log.csv` (src/identify.rs), compared with the run's final xi_hat and,
 //! when the run's summary knows it, the true xi; writes `identified.json`.
 
-use crate::control::ModelFrame;
-use crate::identify::{identify, AxisFit, Identification, IdentifyOptions, Sample};
+use crate::core::control::ModelFrame;
+use crate::core::identify::{identify, AxisFit, Identification, IdentifyOptions, Sample};
 use crate::log::{Summary, CSV_HEADER};
 use anyhow::{bail, Context, Result};
 use std::io::BufRead;
@@ -21,10 +21,10 @@ pub struct IdentifyArgs {
     #[arg(long, value_enum, default_value = "body")]
     pub frame: FrameArg,
     /// Cut-off of the Butterworth low-pass applied to u and v alike (Hz).
-    #[arg(long, default_value_t = crate::identify::DEFAULT_CUTOFF_HZ)]
+    #[arg(long, default_value_t = crate::core::identify::DEFAULT_CUTOFF_HZ)]
     pub cutoff_hz: f64,
     /// Longest command-to-response delay scanned (s).
-    #[arg(long, default_value_t = crate::identify::DEFAULT_MAX_DELAY_S)]
+    #[arg(long, default_value_t = crate::core::identify::DEFAULT_MAX_DELAY_S)]
     pub max_delay: f64,
     /// Use only rows from this time on (s).
     #[arg(long)]
@@ -159,7 +159,7 @@ fn read_log(path: &Path, from: f64, to: f64) -> Result<LogSamples> {
         if t < from || t > to {
             continue;
         }
-        let v4 = |i: usize| crate::frames::Vec4::new(v[i], v[i + 1], v[i + 2], v[i + 3]);
+        let v4 = |i: usize| crate::core::frames::Vec4::new(v[i], v[i + 1], v[i + 2], v[i + 3]);
         out.samples.push(Sample {
             t,
             psi: v[4],

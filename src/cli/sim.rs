@@ -1,7 +1,7 @@
 //! `quadapt sim`, `quadapt check-config`, `quadapt plot`.
 
 use crate::config::{load_profile, Profile};
-use crate::control::ControllerCase;
+use crate::core::control::ControllerCase;
 use crate::log::{CsvLog, LogRow, Summary};
 use crate::plot::RunTraces;
 use crate::sim::{sweep_with, RowSink, RunSpec};
@@ -120,7 +120,7 @@ pub fn run(a: SimArgs) -> Result<()> {
         omegas.dedup();
         for w in omegas {
             let peak = profile.reference.with_omega(w).peak_kinematics();
-            for f in crate::feasibility::check(&peak, &profile.command.per_axis(), profile.plant.autopilot.as_ref()) {
+            for f in crate::core::feasibility::check(&peak, &profile.command.per_axis(), profile.plant.autopilot.as_ref()) {
                 eprintln!("warning: omega {w}: {f}");
             }
         }
@@ -293,13 +293,13 @@ pub fn check_config(a: CheckConfigArgs) -> Result<()> {
         return Ok(());
     }
     if table.contains_key("connection") {
-        let c = crate::companion_config::CompanionConfig::parse(&text, &a.file)?;
+        let c = crate::config::companion::CompanionConfig::parse(&text, &a.file)?;
         println!("bridge config ({})", a.file.display());
         println!("{c:#?}");
         return Ok(());
     }
     if table.contains_key("trajectory") {
-        let m = crate::mission::Mission::parse(&text, &a.file)?;
+        let m = crate::bridge::mission::Mission::parse(&text, &a.file)?;
         println!("mission {} ({})", m.name, a.file.display());
         println!("{m:#?}");
         return Ok(());

@@ -4,8 +4,8 @@
 pub mod fixed;
 pub mod tlog;
 
-use crate::frames::Vec4;
-use crate::model::Xi;
+use crate::core::frames::Vec4;
+use crate::core::model::Xi;
 use serde::{Deserialize, Serialize};
 use std::collections::VecDeque;
 use std::fs::File;

@@ -7,7 +7,7 @@
 
 use crate::config::limits::MAX_DURATION_S;
 use crate::config::{ensure, ensure_in, validate_param_step, validate_wind, ConfigError};
-use crate::plant::{ParamStep, WindConfig};
+use crate::core::plant::{ParamStep, WindConfig};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};

@@ -11,7 +11,7 @@ use super::telemetry::{Scheduler, ARDUPILOT_DEFAULTS, PX4_NORMAL_DEFAULTS, PX4_O
 use super::vehicle::{Vehicle, VehicleStats, AUTOPILOT_COMPONENT};
 use super::{Flavour, SitlError, SitlOptions};
 use crate::codec::mavlink::{decode_datagram, encode_into, encode_unknown_command_ack, DecodeStats, Frame, FrameDecoder};
-use crate::model::{VehicleState, Xi};
+use crate::core::model::{VehicleState, Xi};
 use mavlink::dialects::common::{MavMessage, MavResult};
 use mavlink::{MavHeader, MavlinkVersion};
 use std::net::SocketAddr;

@@ -4,7 +4,7 @@
 //!
 //! Frames: the plant works in the paper frame (ENU world, z up, yaw CCW,
 //! body FLU); everything on the wire is NED/FRD. All conversions go through
-//! `crate::frames`.
+//! `crate::core::frames`.
 
 // PX4 and MAVSDK still speak what the dialect marks deprecated (PING,
 // SET_MODE, MAV_FRAME_BODY_NED, GET_MESSAGE_INTERVAL): a stand-in must too.
@@ -15,14 +15,14 @@ use super::params::{param_name, ParamEncoding, Params};
 use super::px4::{self, ModeRequest, Px4Mode};
 use super::telemetry::{ids, IntervalResult, Scheduler};
 use super::Flavour;
-use crate::autopilot::{AutopilotKind, AutopilotParams};
 use crate::config::CommandScale;
-use crate::frames::{
+use crate::core::autopilot::{AutopilotKind, AutopilotParams};
+use crate::core::frames::{
     body_to_world, body_velocity_from_ned, body_velocity_to_ned, enu_to_ned, flu_to_frd, frd_to_flu, ned_to_enu, wrap_pi, yaw_enu_to_ned,
     yaw_ned_to_enu, Vec4,
 };
-use crate::model::{VehicleState, Xi};
-use crate::plant::{Plant, PlantConfig};
+use crate::core::model::{VehicleState, Xi};
+use crate::core::plant::{Plant, PlantConfig};
 use mavlink::dialects::common::*;
 use mavlink::MavHeader;
 
@@ -949,8 +949,8 @@ impl Vehicle {
 
     /// What the vehicle's own position/velocity controller is asked to
     /// follow (autopilot plants); `None` while it rests on the ground.
-    fn autopilot_setpoint(&self) -> Option<crate::autopilot::Setpoint> {
-        use crate::autopilot::Setpoint;
+    fn autopilot_setpoint(&self) -> Option<crate::core::autopilot::Setpoint> {
+        use crate::core::autopilot::Setpoint;
         if !self.armed {
             // Motors off: a vehicle still in the air falls.
             return (!self.landed()).then(|| Setpoint::velocity([0.0, 0.0, -5.0], 0.0, None));
@@ -1003,7 +1003,7 @@ impl Vehicle {
             // On the ground and not climbing: no sliding, no spinning.
             return Vec4::zeros();
         }
-        let body = crate::frames::world_to_body(psi, &Vec4::new(v[0], v[1], v[2], r));
+        let body = crate::core::frames::world_to_body(psi, &Vec4::new(v[0], v[1], v[2], r));
         Vec4::from_fn(|i, _| (body[i] / self.scale[i]).clamp(-1.0, 1.0))
     }
 

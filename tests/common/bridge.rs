@@ -6,7 +6,7 @@
 #![allow(dead_code)]
 
 use quadapt::codec::mavlink::Frame;
-use quadapt::frames::pose_from_ned;
+use quadapt::core::frames::pose_from_ned;
 use quadapt::log::tlog::read_tlog;
 use std::net::{SocketAddr, UdpSocket};
 use std::path::{Path, PathBuf};
@@ -247,7 +247,7 @@ impl FlightLogs {
     pub fn velocities(&self) -> Vec<(u64, [f64; 3])> {
         self.theirs()
             .filter_map(|(t, f)| match &f.message {
-                MavMessage::LOCAL_POSITION_NED(p) => Some((*t, quadapt::frames::ned_to_enu([p.vx as f64, p.vy as f64, p.vz as f64]))),
+                MavMessage::LOCAL_POSITION_NED(p) => Some((*t, quadapt::core::frames::ned_to_enu([p.vx as f64, p.vy as f64, p.vz as f64]))),
                 _ => None,
             })
             .collect()

@@ -5,7 +5,7 @@
 //! every control tick.
 
 use super::{Backend, Mode};
-use crate::companion_config::AutopilotKind;
+use crate::config::companion::AutopilotKind;
 
 pub const STABILIZE: u32 = 0;
 pub const ALT_HOLD: u32 = 2;

@@ -17,10 +17,10 @@ pub mod setpoint;
 
 use super::{BackendError, Command, FrameTap, ReadyOptions, SetpointExtras, StatusLine, TakeoffStyle, Telemetry, VehicleStatus};
 use crate::codec::mavlink::{encode, Frame};
-use crate::companion_config::{AutopilotKind, SetpointFrame, StopAction};
-use crate::frames::{body_velocity_from_ned, pose_from_ned};
+use crate::config::companion::{AutopilotKind, SetpointFrame, StopAction};
+use crate::core::frames::{body_velocity_from_ned, pose_from_ned};
+use crate::core::model::VehicleState;
 use crate::link::{FrameHandler, Handled, Link, LinkTx, Sent};
-use crate::model::VehicleState;
 use ::mavlink::dialects::common::*;
 use ::mavlink::{MavHeader, MavlinkVersion};
 use std::collections::HashMap;
@@ -89,7 +89,7 @@ pub fn backend_for(kind: AutopilotKind) -> Box<dyn Backend> {
 }
 
 /// Identity and command timing of the client (part of the bridge config).
-pub use crate::companion_config::ClientConfig;
+pub use crate::config::companion::ClientConfig;
 
 type AckWaiters = Mutex<HashMap<u32, mpsc::UnboundedSender<COMMAND_ACK_DATA>>>;
 
@@ -686,7 +686,7 @@ impl MavVehicle {
     /// Zero velocity.
     pub fn send_hover(&self, psi: f64, time_boot_ms: u32) -> Result<Option<Instant>, BackendError> {
         self.send_command(&Command {
-            v_body: crate::frames::Vec4::zeros(),
+            v_body: crate::core::frames::Vec4::zeros(),
             extras: SetpointExtras::default(),
             psi,
             time_boot_ms,

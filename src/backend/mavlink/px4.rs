@@ -3,7 +3,7 @@
 //! (PX4 casts each to a byte, so the packed word would be read as 0).
 
 use super::{Backend, Mode};
-use crate::companion_config::AutopilotKind;
+use crate::config::companion::AutopilotKind;
 
 /// Main modes.
 pub const MAIN_POSCTL: u8 = 3;

@@ -1,8 +1,8 @@
 //! The paper's body-frame command as SET_POSITION_TARGET_LOCAL_NED fields.
 
 use crate::backend::SetpointExtras;
-use crate::companion_config::SetpointFrame;
-use crate::frames::{body_velocity_to_ned, flu_to_frd, world_to_body, Vec4};
+use crate::config::companion::SetpointFrame;
+use crate::core::frames::{body_velocity_to_ned, flu_to_frd, world_to_body, Vec4};
 
 /// A position target in NED (m) and its yaw (rad, NED).
 pub type PositionTargetNed = ([f64; 3], f64);
@@ -28,9 +28,10 @@ pub fn extras_fields(extras: &SetpointExtras, frame: SetpointFrame, psi: f64) ->
         f.iter().all(|x| x.is_finite()).then_some(f)
     });
     let position = match (frame, extras.position) {
-        (SetpointFrame::LocalNed, Some(p)) if p.iter().all(|x| x.is_finite()) => {
-            Some((crate::frames::enu_to_ned([p[0], p[1], p[2]]), crate::frames::yaw_enu_to_ned(p[3])))
-        }
+        (SetpointFrame::LocalNed, Some(p)) if p.iter().all(|x| x.is_finite()) => Some((
+            crate::core::frames::enu_to_ned([p[0], p[1], p[2]]),
+            crate::core::frames::yaw_enu_to_ned(p[3]),
+        )),
         _ => None,
     };
     (acc, position)

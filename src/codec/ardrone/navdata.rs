@@ -138,7 +138,7 @@ impl DemoOption {
     pub fn paper(&self) -> Option<PaperDemo> {
         let p = PaperDemo {
             altitude_m: self.altitude_mm as f64 / 1000.0,
-            psi_rad: crate::frames::wrap_pi(-(self.psi_mdeg as f64) * MDEG_TO_RAD),
+            psi_rad: crate::core::frames::wrap_pi(-(self.psi_mdeg as f64) * MDEG_TO_RAD),
             vel_body_mps: [
                 self.vx_mmps as f64 / 1000.0,
                 -(self.vy_mmps as f64) / 1000.0,
@@ -156,7 +156,7 @@ impl DemoOption {
     pub fn set_paper(&mut self, p: &PaperDemo) {
         let f = |v: f64| if v.is_finite() { v as f32 } else { 0.0 };
         let psi = if p.psi_rad.is_finite() {
-            crate::frames::wrap_pi(p.psi_rad)
+            crate::core::frames::wrap_pi(p.psi_rad)
         } else {
             0.0
         };

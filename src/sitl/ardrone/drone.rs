@@ -5,9 +5,9 @@
 //! inputs; nothing here knows a byte of the wire.
 
 use crate::config::Profile;
-use crate::frames::Vec4;
-use crate::model::VehicleState;
-use crate::plant::Plant;
+use crate::core::frames::Vec4;
+use crate::core::model::VehicleState;
+use crate::core::plant::Plant;
 
 /// Flight phase; maps one to one onto the navdata control states.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize)]

@@ -6,7 +6,7 @@ use super::drone::{Drone, DroneConfig, Phase};
 use super::frontend::{FrontEnd, FrontEndStats, NavdataMode};
 use crate::codec::mavlink::encode;
 use crate::config::Profile;
-use crate::frames::{enu_to_ned, yaw_enu_to_ned};
+use crate::core::frames::{enu_to_ned, yaw_enu_to_ned};
 use crate::sitl::SitlError;
 use mavlink::dialects::common::{MavMessage, ATT_POS_MOCAP_DATA};
 use mavlink::{MavHeader, MavlinkVersion};

@@ -7,9 +7,9 @@
 //! so `G xi` and `G' e` are done per axis, and the estimator is four
 //! independent two-parameter least-squares problems.
 
-use crate::frames::{body_to_world, world_to_body, wrap_pi, Vec4};
-use crate::model::{apply_diag_pair, VehicleState, Xi};
-use crate::trajectory::Reference;
+use crate::core::frames::{body_to_world, world_to_body, wrap_pi, Vec4};
+use crate::core::model::{apply_diag_pair, VehicleState, Xi};
+use crate::core::trajectory::Reference;
 use serde::{Deserialize, Serialize};
 
 /// The controller cases: the paper's four and two baselines.
@@ -263,7 +263,7 @@ impl ControllerConfig {
             kd: [1.2; 4],
             gamma: [13.0, 12.4, 0.1, 0.1, 2.0, 2.3, 0.8, 0.5],
             xi_init: [1.0; 8],
-            xi_identified: crate::model::ModelGains::ARDRONE2.to_xi().into(),
+            xi_identified: crate::core::model::ModelGains::ARDRONE2.to_xi().into(),
             derivative: Derivative::BackwardDifference,
             adaptation: AdaptationConfig::default(),
             frame: ModelFrame::Body,
@@ -332,18 +332,18 @@ impl ControlOutput {
 
     /// The setpoint an autopilot receives for this output (world ENU), with
     /// `u` scaled by the full-scale velocities `scale` `[x, y, z, yaw]`.
-    pub fn setpoint(&self, scale: &[f64; 4], psi: f64) -> crate::autopilot::Setpoint {
+    pub fn setpoint(&self, scale: &[f64; 4], psi: f64) -> crate::core::autopilot::Setpoint {
         let w = self.u_world(psi);
         let v = [w[0] * scale[0], w[1] * scale[1], w[2] * scale[2]];
         match self.position {
-            Some(p) => crate::autopilot::Setpoint {
+            Some(p) => crate::core::autopilot::Setpoint {
                 pos: [Some(p[0]), Some(p[1]), Some(p[2])],
                 vel: v.map(Some),
                 acc: self.acc_ff.map(|a| a.map(Some)).unwrap_or_default(),
                 yaw: Some(p[3]),
                 yaw_rate: None,
             },
-            None => crate::autopilot::Setpoint::velocity(v, w[3] * scale[3], self.acc_ff),
+            None => crate::core::autopilot::Setpoint::velocity(v, w[3] * scale[3], self.acc_ff),
         }
     }
 
@@ -843,9 +843,9 @@ impl Controller {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::model::ModelGains;
-    use crate::plant::{NoiseConfig, Plant, PlantConfig};
-    use crate::trajectory::Trajectory;
+    use crate::core::model::ModelGains;
+    use crate::core::plant::{NoiseConfig, Plant, PlantConfig};
+    use crate::core::trajectory::Trajectory;
     use proptest::prelude::*;
 
     fn state(pose: [f64; 4], vel: [f64; 4]) -> VehicleState {
@@ -866,7 +866,7 @@ mod tests {
         };
         let (u_k, err) = c.kinematic(&s, &r);
         let world = Vec4::new(0.1 + 1.2 * (1.2f64).tanh(), 0.2, 0.0, 0.0);
-        let expect = crate::frames::f_inverse(0.5) * world;
+        let expect = crate::core::frames::f_inverse(0.5) * world;
         assert!((u_k - expect).norm() < 1e-12);
         assert!((err - Vec4::new(1.0, 0.0, 0.0, 0.0)).norm() < 1e-12);
     }

@@ -2,8 +2,8 @@
 //! command scale lets the bridge ask for and what the autopilot will do with
 //! it. Pure: numbers in, findings out.
 
-use crate::autopilot::{AutopilotKind, AutopilotParams};
-use crate::trajectory::PeakKinematics;
+use crate::core::autopilot::{AutopilotKind, AutopilotParams};
+use crate::core::trajectory::PeakKinematics;
 
 /// How serious a finding is.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -104,7 +104,7 @@ pub fn check(peak: &PeakKinematics, scale: &[f64; 4], autopilot: Option<&Autopil
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::trajectory::Trajectory;
+    use crate::core::trajectory::Trajectory;
 
     const X500: [f64; 4] = [3.0, 3.0, 1.5, 1.75];
 

@@ -1,7 +1,7 @@
 //! Reference trajectories: pose, velocity and acceleration in the paper's
 //! world frame (z up, yaw CCW) as functions of time. Pure: `sample(t)`.
 
-use crate::frames::{wrap_pi, Vec4};
+use crate::core::frames::{wrap_pi, Vec4};
 use serde::{Deserialize, Serialize};
 use std::f64::consts::PI;
 

@@ -2,11 +2,11 @@
 //! `deny_unknown_fields`, validated once into the typed values the core uses.
 //! An invalid file is refused with the key, the value and the reason.
 
-use crate::autopilot::{AutopilotKind, AutopilotParams};
-use crate::control::{AdaptationConfig, ControllerCase, ControllerConfig, Derivative, FeedforwardGains, ModelFrame};
-use crate::model::ModelGains;
-use crate::plant::{Integrator, NoiseConfig, ParamStep, PayloadStep, PlantConfig, WindConfig};
-use crate::trajectory::Trajectory;
+use crate::core::autopilot::{AutopilotKind, AutopilotParams};
+use crate::core::control::{AdaptationConfig, ControllerCase, ControllerConfig, Derivative, FeedforwardGains, ModelFrame};
+use crate::core::model::ModelGains;
+use crate::core::plant::{Integrator, NoiseConfig, ParamStep, PayloadStep, PlantConfig, WindConfig};
+use crate::core::trajectory::Trajectory;
 use serde::{Deserialize, Serialize};
 use std::path::{Path, PathBuf};
 
@@ -114,6 +114,8 @@ pub fn ensure_finite(key: &str, v: &[f64]) -> Result<(), Invalid> {
 /// Documented ranges shared by every loader (profiles, bridge configs,
 /// missions, fault files) and the command line. A value outside them is a
 /// unit slip or a typo, refused with the key, the value and the reason.
+pub mod companion;
+
 pub mod limits {
     /// Longest duration any key or option takes (s): one day. It also keeps
     /// every duration far inside what `std::time::Duration` holds.
@@ -763,11 +765,11 @@ pub fn validate_param_step(prefix: &str, step: &ParamStep) -> Result<(), Invalid
 
 /// Profiles shipped in `sitl/`, embedded so the binary runs from anywhere.
 pub mod embedded {
-    pub const PAPER_SIM: &str = include_str!("../sitl/paper-sim.toml");
-    pub const ARDRONE2: &str = include_str!("../sitl/ardrone2.toml");
-    pub const PX4_X500: &str = include_str!("../sitl/px4-x500.toml");
-    pub const ARDUPILOT_COPTER: &str = include_str!("../sitl/ardupilot-copter.toml");
-    pub const PAPER_RAW: &str = include_str!("../sitl/paper-raw.toml");
+    pub const PAPER_SIM: &str = include_str!("../../sitl/paper-sim.toml");
+    pub const ARDRONE2: &str = include_str!("../../sitl/ardrone2.toml");
+    pub const PX4_X500: &str = include_str!("../../sitl/px4-x500.toml");
+    pub const ARDUPILOT_COPTER: &str = include_str!("../../sitl/ardupilot-copter.toml");
+    pub const PAPER_RAW: &str = include_str!("../../sitl/paper-raw.toml");
 
     /// Text of a shipped profile by its file path (`sitl/NAME.toml`), if it is one.
     pub fn by_path(path: &std::path::Path) -> Option<&'static str> {
@@ -978,7 +980,7 @@ omegas = [0.25, 1.0]
                 assert!(p.rate_hz.is_finite() && p.rate_hz > 0.0);
                 assert!(p.command.per_axis().iter().all(|v| v.is_finite() && *v > 0.0));
                 let c = p.controller_config(ControllerCase::Adaptive);
-                let _ = crate::control::Controller::new(c);
+                let _ = crate::core::control::Controller::new(c);
                 assert!(p.reference.sample(1.0).pose.iter().all(|x| x.is_finite()));
             }
             Err(e) => fuzz::assert_refusal_is_explained(&e),

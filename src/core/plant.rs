@@ -11,9 +11,9 @@
 //! RK4 at 200 sub-steps after 300 ticks and 60 m of travel). With lag, delay
 //! or wind the plant falls back to RK4 with `substeps` sub-steps.
 
-use crate::autopilot::{AutopilotParams, AutopilotVehicle, Setpoint};
-use crate::frames::{body_to_world, wrap_pi, Vec4};
-use crate::model::{ModelGains, VehicleState};
+use crate::core::autopilot::{AutopilotParams, AutopilotVehicle, Setpoint};
+use crate::core::frames::{body_to_world, wrap_pi, Vec4};
+use crate::core::model::{ModelGains, VehicleState};
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 use rand_distr::{Distribution, StandardNormal};

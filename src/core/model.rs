@@ -5,7 +5,7 @@
 //! `Kv = diag(k2, k4, k6, k8)`. Inverted, `u = M xi` with
 //! `xi = [1/k1, 1/k3, 1/k5, 1/k7, k2/k1, k4/k3, k6/k5, k8/k7]`.
 
-use crate::frames::Vec4;
+use crate::core::frames::Vec4;
 use nalgebra::{SMatrix, SVector};
 use serde::{Deserialize, Serialize};
 

@@ -18,15 +18,17 @@
 //! - the **logger** thread owns `log.csv` and the `.tlog`, fed by a channel,
 //!   so no file write ever happens on the tick or in the receive path.
 
+pub mod mission;
+
 use crate::backend::{BackendError, Command, FrameTap, ReadyOptions, StatusWatch, TakeoffStyle, Telemetry, Vehicle};
-use crate::companion_config::{CompanionConfig, Geofence, StopAction};
-use crate::control::{Controller, ControllerCase, ControllerConfig, StepFlags};
-use crate::frames::{body_to_world, world_to_body, Vec4};
+use crate::bridge::mission::{Mission, MissionEnd, PlacedMission};
+use crate::config::companion::{CompanionConfig, Geofence, StopAction};
+use crate::core::control::{Controller, ControllerCase, ControllerConfig, StepFlags};
+use crate::core::frames::{body_to_world, world_to_body, Vec4};
+use crate::core::model::Xi;
+use crate::core::trajectory::{Reference, Trajectory};
 use crate::log::tlog::{unix_micros_now, TlogWriter};
 use crate::log::{CsvLog, LatencyStats, LogRow, Metrics, RunSummary, Summary};
-use crate::mission::{Mission, MissionEnd, PlacedMission};
-use crate::model::Xi;
-use crate::trajectory::{Reference, Trajectory};
 use std::io;
 use std::net::SocketAddr;
 use std::path::{Path, PathBuf};

@@ -12,8 +12,8 @@
 //! ```
 
 use crate::config::{ensure, ensure_flyable, parse_toml, read_toml, ConfigError, Invalid};
-use crate::frames::Vec4;
-use crate::trajectory::{Reference, Trajectory};
+use crate::core::frames::Vec4;
+use crate::core::trajectory::{Reference, Trajectory};
 use serde::{Deserialize, Serialize};
 use std::path::{Path, PathBuf};
 
@@ -80,7 +80,7 @@ pub const MAX_DURATION_S: f64 = 3600.0;
 
 /// Shipped missions, embedded so the demo runs from any directory.
 pub mod embedded {
-    pub const FIGURE8: &str = include_str!("../config/missions/figure8.toml");
+    pub const FIGURE8: &str = include_str!("../../config/missions/figure8.toml");
 }
 
 impl Mission {

@@ -27,8 +27,8 @@
 //! Position setpoints are shaped the same way with `shape_pos_vel_accel`.
 //! Vertically the same with WPNAV_ACCEL_Z, PSC_JERK_Z, PSC_POSZ_P, PSC_VELZ_P.
 
-use crate::frames::{wrap_pi, Vec4};
-use crate::model::VehicleState;
+use crate::core::frames::{wrap_pi, Vec4};
+use crate::core::model::VehicleState;
 use serde::{Deserialize, Serialize};
 use std::collections::VecDeque;
 
@@ -399,7 +399,7 @@ impl AutopilotVehicle {
         let world = Vec4::new(self.vel[0], self.vel[1], self.vel[2], self.yaw_rate);
         VehicleState {
             pose: Vec4::new(self.pos[0], self.pos[1], self.pos[2], self.yaw),
-            vel_body: crate::frames::world_to_body(self.yaw, &world),
+            vel_body: crate::core::frames::world_to_body(self.yaw, &world),
         }
     }
 

@@ -37,8 +37,8 @@
 //!
 //! Pure: no I/O, no clock; the CLI (`quadapt identify`) reads the log.
 
-use crate::control::ModelFrame;
-use crate::frames::{body_to_world, Vec4};
+use crate::core::control::ModelFrame;
+use crate::core::frames::{body_to_world, Vec4};
 
 /// One log row as the identification needs it.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -577,7 +577,7 @@ impl Biquad {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::model::ModelGains;
+    use crate::core::model::ModelGains;
     use rand::{Rng, SeedableRng};
     use rand_distr::{Distribution, Normal};
 
@@ -621,7 +621,7 @@ mod tests {
         out
     }
 
-    fn assert_recovers(id: &Identification, xi: &crate::model::Xi, rel_tol: f64) {
+    fn assert_recovers(id: &Identification, xi: &crate::core::model::Xi, rel_tol: f64) {
         for i in 0..4 {
             let f = id.axes[i].as_ref().unwrap_or_else(|e| panic!("axis {i}: {}", e.reason));
             for (j, p) in [i, i + 4].into_iter().enumerate() {
@@ -726,7 +726,7 @@ mod tests {
                 let psi = 0.4 * s.t;
                 Sample {
                     psi,
-                    vel_body: crate::frames::world_to_body(psi, &s.vel_body),
+                    vel_body: crate::core::frames::world_to_body(psi, &s.vel_body),
                     ..*s
                 }
             })

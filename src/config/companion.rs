@@ -6,7 +6,7 @@ use crate::config::{
     duration_in, ensure, ensure_abs_at_most, ensure_in, ensure_mav_id, ensure_speed_scale, limits, parse_toml, read_toml, ConfigError,
     ControllerFile, Invalid,
 };
-use crate::control::{ControllerCase, ControllerConfig};
+use crate::core::control::{ControllerCase, ControllerConfig};
 use crate::link::LinkUrl;
 use serde::{Deserialize, Serialize};
 use std::path::{Path, PathBuf};
@@ -642,10 +642,10 @@ impl CompanionConfig {
 /// Shipped sample configs, embedded so `check-config` and the tests need no
 /// working directory.
 pub mod embedded {
-    pub const PX4_SITL: &str = include_str!("../config/px4-sitl.toml");
-    pub const PX4_SERIAL: &str = include_str!("../config/px4-serial.toml");
-    pub const ARDUPILOT_SITL: &str = include_str!("../config/ardupilot-sitl.toml");
-    pub const ARDRONE: &str = include_str!("../config/ardrone.toml");
+    pub const PX4_SITL: &str = include_str!("../../config/px4-sitl.toml");
+    pub const PX4_SERIAL: &str = include_str!("../../config/px4-serial.toml");
+    pub const ARDUPILOT_SITL: &str = include_str!("../../config/ardupilot-sitl.toml");
+    pub const ARDRONE: &str = include_str!("../../config/ardrone.toml");
 }
 
 #[cfg(test)]
