@@ -79,7 +79,11 @@ pub fn run_with<S: RowSink>(profile: &Profile, spec: RunSpec, sink: &mut S) -> R
     let dt = 1.0 / profile.rate_hz;
     let ticks = (spec.duration_s * profile.rate_hz).round() as usize;
     let traj = reference_at(profile, spec.omega);
-    let mut plant = Plant::new(profile.plant.clone());
+    let mut plant_cfg = profile.plant.clone();
+    if profile.start_on_reference {
+        plant_cfg.initial_pose = traj.sample(0.0).pose.into();
+    }
+    let mut plant = Plant::new(plant_cfg);
     let mut ctl = Controller::new(profile.controller_config(spec.case));
     let scale = profile.command.per_axis();
     let mut metrics = Metrics::with_capacity(ticks);
@@ -210,10 +214,29 @@ where
 mod tests {
     use super::*;
     use crate::config::embedded;
+    use crate::core::frames::Vec4;
     use std::path::Path;
 
     fn paper() -> Profile {
         Profile::parse(embedded::PAPER_SIM, Path::new("paper-sim.toml")).unwrap()
+    }
+
+    #[test]
+    fn a_run_can_start_hovering_on_the_reference_as_fly_does() {
+        let mut p = Profile::parse(embedded::PX4_X500, Path::new("px4-x500.toml")).unwrap();
+        let spec = RunSpec {
+            case: ControllerCase::Feedforward,
+            omega: 1.0,
+            duration_s: 1.0,
+        };
+        let start = p.reference.with_omega(1.0).sample(0.0).pose;
+        p.start_on_reference = true;
+        let first = run(&p, spec, true).rows[0];
+        assert!((first.pose - start).norm() < 1e-9, "{} vs {start}", first.pose);
+        assert_eq!(first.vel_body, Vec4::zeros());
+        p.start_on_reference = false;
+        let first = run(&p, spec, true).rows[0];
+        assert_eq!(first.pose, Vec4::from(p.plant.initial_pose));
     }
 
     #[test]

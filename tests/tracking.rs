@@ -71,6 +71,38 @@ fn on_the_px4_vehicle_adaptive_beats_both_baselines_and_identifies_xi() {
     }
 }
 
+/// ArduPilot's shaped velocity loop is not first order: adaptation needs
+/// about 15 s there (the 60 s flight's whole rms is not asserted against the
+/// baselines, see the README), after which it tracks best.
+#[test]
+fn on_the_ardupilot_vehicle_adaptive_tracks_best_once_converged() {
+    let p = profile("sitl/ardupilot-copter.toml");
+    let adaptive = fly(&p, ControllerCase::Adaptive, 300.0);
+    let ff = fly(&p, ControllerCase::Feedforward, 300.0);
+    let ap = fly(&p, ControllerCase::Autopilot, 300.0);
+    let second_half = |o: &RunOutcome| rms_from(o, 150.0);
+    let (a, f, q) = (second_half(&adaptive), second_half(&ff), second_half(&ap));
+    assert!(a <= 0.08, "adaptive second half {a}");
+    assert!(a <= 0.7 * f.min(q), "adaptive {a}, feedforward {f}, autopilot {q}");
+    let (a, f, q) = (adaptive.summary.rms, ff.summary.rms, ap.summary.rms);
+    assert!(a <= f && a <= q, "whole 300 s: adaptive {a}, feedforward {f}, autopilot {q}");
+    // The estimates settle (not a random walk): the last minute moves less
+    // than 10 % of each value. They are not compared with the profile's
+    // first-order equivalent, which the shaped loop is not.
+    let at = |t: f64| adaptive.rows.iter().find(|r| r.t >= t).map(|r| r.xi).unwrap();
+    let (early, late) = (at(240.0), at(299.0));
+    for j in 0..8 {
+        assert!(
+            (late[j] - early[j]).abs() <= 0.1 * late[j].abs(),
+            "xi{} moved from {} to {} in the last minute",
+            j + 1,
+            early[j],
+            late[j]
+        );
+        assert!(late[j].is_finite() && late[j] > 0.0, "xi{} = {}", j + 1, late[j]);
+    }
+}
+
 #[test]
 fn off_nominal_the_adaptive_case_earns_its_keep() {
     // The baselines keep their nominal tuning: the vehicle changed, not the law.

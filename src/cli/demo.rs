@@ -26,7 +26,7 @@ pub struct DemoArgs {
     /// Angular rate of the figure-eight (rad/s).
     #[arg(long, default_value_t = 1.0)]
     pub omega: f64,
-    /// Controller case: kinematic | fixed | adaptive | identified.
+    /// Controller case: kinematic | fixed | adaptive | identified | feedforward | autopilot.
     #[arg(long, default_value = "adaptive")]
     pub case: String,
     /// Autopilot the SITL impersonates.
@@ -397,7 +397,9 @@ fn finish(
                 s.failsafes.join("; ")
             }
         );
-        println!("(the offline sim starts on the ground at the origin, the flight at the start pose: compare the second half)");
+        if !profile.start_on_reference {
+            println!("(the offline sim starts on the ground at the origin, the flight at the start pose: compare the second half)");
+        }
         if !baselines.is_empty() {
             println!();
             println!("flown at the same time, each on its own SITL vehicle of this profile:");

@@ -30,7 +30,7 @@ pub struct FlyArgs {
     /// Angular rate of a figure-eight or circle mission (rad/s).
     #[arg(long)]
     pub omega: Option<f64>,
-    /// Controller case, overriding the config: kinematic | fixed | adaptive | identified.
+    /// Controller case, overriding the config: kinematic | fixed | adaptive | identified | feedforward | autopilot.
     #[arg(long)]
     pub case: Option<String>,
     /// Start xi_hat from a previous flight's xi.json.

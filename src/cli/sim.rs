@@ -11,7 +11,7 @@ use std::path::{Path, PathBuf};
 
 #[derive(Debug, clap::Args)]
 pub struct SimArgs {
-    /// Controller case: kinematic, fixed, adaptive, identified or all.
+    /// Controller case: kinematic, fixed, adaptive, identified, feedforward, autopilot or all (the paper four and both baselines).
     #[arg(long, default_value = "all")]
     pub case: String,
     /// Angular rates of the figure-eight (rad/s), comma-separated; default: the scenario's list.

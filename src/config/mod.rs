@@ -232,6 +232,11 @@ pub struct PlantFile {
     pub substeps: u32,
     #[serde(default)]
     pub initial_pose: [f64; 4],
+    /// Start hovering at rest at the reference's first pose instead of at
+    /// `initial_pose`: how `fly` starts a mission, after its take-off and
+    /// approach, so that `sim` compares laws on the flight users fly.
+    #[serde(default)]
+    pub start_on_reference: bool,
     pub lag_tau_s: Option<[f64; 4]>,
     #[serde(default)]
     pub delay_s: f64,
@@ -518,6 +523,8 @@ pub struct Profile {
     /// `u` is a velocity setpoint of full scale `command` (a velocity-loop
     /// or autopilot profile), not the paper's normalised thrust command.
     pub velocity_commands: bool,
+    /// The run starts at rest at the reference's first pose (`plant.start_on_reference`).
+    pub start_on_reference: bool,
 }
 
 impl Profile {
@@ -716,6 +723,7 @@ impl Profile {
             sim: raw.sim,
             source: path.to_path_buf(),
             velocity_commands: p.velocity_loop.is_some() || autopilot.is_some(),
+            start_on_reference: p.start_on_reference,
         })
     }
 }
