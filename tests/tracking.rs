@@ -71,12 +71,26 @@ fn on_the_px4_vehicle_adaptive_beats_both_baselines_and_identifies_xi() {
     }
 }
 
-/// ArduPilot's shaped velocity loop is not first order: adaptation needs
-/// about 15 s there (the 60 s flight's whole rms is not asserted against the
-/// baselines, see the README), after which it tracks best.
+/// ArduPilot's shaped velocity loop is not first order; with the clip
+/// hold-off adaptation settles within about 10 s and tracks best.
 #[test]
 fn on_the_ardupilot_vehicle_adaptive_tracks_best_once_converged() {
     let p = profile("sitl/ardupilot-copter.toml");
+    let (a, f, q) = (
+        fly(&p, ControllerCase::Adaptive, 60.0).summary.rms,
+        fly(&p, ControllerCase::Feedforward, 60.0).summary.rms,
+        fly(&p, ControllerCase::Autopilot, 60.0).summary.rms,
+    );
+    assert!(a <= 1.02 * f && a <= q, "whole 60 s: adaptive {a}, feedforward {f}, autopilot {q}");
+    // From the paper's all-ones start the commands clip for seconds: the
+    // hold-off must not keep it there (it escapes after 2 s of clipping).
+    let ones = variant("ardupilot-copter.toml", |s| {
+        let i = s.find("\nxi_init = ").expect("xi_init in the profile") + 1;
+        let j = i + s[i..].find('\n').unwrap();
+        format!("{}xi_init = [1.0, 1.0, 1.0, 1.0, 1.0, 1.0, 1.0, 1.0]{}", &s[..i], &s[j..])
+    });
+    let from_ones = rms_from(&fly(&ones, ControllerCase::Adaptive, 60.0), 30.0);
+    assert!(from_ones <= 0.08, "from xi = 1, second half {from_ones}");
     let adaptive = fly(&p, ControllerCase::Adaptive, 300.0);
     let ff = fly(&p, ControllerCase::Feedforward, 300.0);
     let ap = fly(&p, ControllerCase::Autopilot, 300.0);

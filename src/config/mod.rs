@@ -374,6 +374,13 @@ impl ControllerFile {
             ensure_abs_at_most("controller.adaptation.xi_prior", &p, max)?;
         }
         ensure_non_negative("controller.adaptation.dead_zone", &a.dead_zone)?;
+        ensure_in("controller.adaptation.clip_holdoff_s", a.clip_holdoff_s, 0.0, 10.0, " s")?;
+        ensure(
+            a.clip_escape_s.is_finite() && a.clip_escape_s > 0.0 && a.clip_escape_s <= 60.0,
+            "controller.adaptation.clip_escape_s",
+            a.clip_escape_s,
+            "must be in (0, 60] s",
+        )?;
         let r = &a.rls;
         ensure(
             r.forgetting_per_s.is_finite() && r.forgetting_per_s > 0.0 && r.forgetting_per_s <= 1.0,

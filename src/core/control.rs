@@ -174,6 +174,19 @@ pub struct AdaptationConfig {
     /// Freeze the update on a step whose command saturated (|u_i| >= 1): the
     /// plant did not receive the command the law assumes.
     pub freeze_on_saturation: bool,
+    /// With `freeze_on_saturation`, per axis, learn nothing (neither term)
+    /// for this long after the command acting on the axis was clipped
+    /// (composite and rls estimators; 0 = off). A clipped command asks for
+    /// more than full scale, where an autopilot's own acceleration and jerk
+    /// limits shape the response and the first-order model does not hold:
+    /// what follows for about the autopilot's response time teaches wrong
+    /// parameters, and they take the forgetting time to unlearn.
+    pub clip_holdoff_s: f64,
+    /// ... unless the axis has been clipped for longer than this (net of
+    /// the time unclipped): then the model is too wrong for its commands to
+    /// fit, and least squares on the commands actually sent is how a poor
+    /// initial guess gets out of saturation.
+    pub clip_escape_s: f64,
     /// Which law (default: eq. 23).
     pub estimator: EstimatorKind,
     pub rls: RlsConfig,
@@ -193,6 +206,8 @@ impl Default for AdaptationConfig {
             xi_prior: None,
             dead_zone: [0.0; 4],
             freeze_on_saturation: false,
+            clip_holdoff_s: 0.0,
+            clip_escape_s: 2.0,
             estimator: EstimatorKind::Gradient,
             rls: RlsConfig::default(),
         }
@@ -364,7 +379,32 @@ struct AxisRls {
     v_f: f64,
     ff_f: f64,
     p: [[f64; 2]; 2],
+    /// Time since the command acting on this axis was last clipped (s).
+    since_clipped_s: f64,
+    /// Time clipped, less the time unclipped since, floored at 0 (s).
+    clipped_for_s: f64,
 }
+
+impl AxisRls {
+    /// Account one step of the command acting on the axis.
+    fn track_clipping(&mut self, u_applied: f64, dt: f64) {
+        if u_applied.abs() >= CLIPPED {
+            self.since_clipped_s = 0.0;
+            self.clipped_for_s += dt;
+        } else {
+            self.since_clipped_s += dt;
+            self.clipped_for_s = (self.clipped_for_s - dt).max(0.0);
+        }
+    }
+
+    /// Within the hold-off after a clipped command, and not persistently clipped.
+    fn held_off(&self, holdoff_s: f64, escape_s: f64) -> bool {
+        self.since_clipped_s < holdoff_s && self.clipped_for_s <= escape_s
+    }
+}
+
+/// |u_i| of a command that was clipped to the normalised range.
+const CLIPPED: f64 = 1.0;
 
 /// The estimator's memory: filters, covariances and the command history
 /// that aligns commands with the response they caused.
@@ -383,6 +423,7 @@ impl RlsState {
         let mut axes = [AxisRls::default(); 4];
         for a in &mut axes {
             a.p = [[p0, 0.0], [0.0, p0]];
+            a.since_clipped_s = f64::INFINITY;
         }
         RlsState {
             axes,
@@ -742,6 +783,13 @@ impl Controller {
             }
             // G' e, column by column: row i of G has sigma_i at i and v_i at i + 4.
             for i in 0..4 {
+                if a.freeze_on_saturation
+                    && a.clip_holdoff_s > 0.0
+                    && a.estimator != EstimatorKind::Gradient
+                    && self.rls.axes[i].held_off(a.clip_holdoff_s, a.clip_escape_s)
+                {
+                    continue;
+                }
                 let sigma = u_k_rate[i] - ff[i] + self.cfg.kd[i] * (u_k[i] - v[i]);
                 next[i] += dt * self.gamma_inv[i] * sigma * e[i];
                 next[i + 4] += dt * self.gamma_inv[i + 4] * v[i] * e[i];
@@ -771,6 +819,12 @@ impl Controller {
     /// Returns the change of `xi_hat`, or `None` while the filters prime.
     fn rls_update(&mut self, dt: f64, v_meas: &Vec4) -> Option<Xi> {
         let c = self.cfg.adaptation.rls;
+        let a = self.cfg.adaptation;
+        let (holdoff, escape) = if a.freeze_on_saturation {
+            (a.clip_holdoff_s, a.clip_escape_s)
+        } else {
+            (0.0, 0.0)
+        };
         // The command that acts now was sent `command_delay_s` ago.
         self.rls.history.push_back((self.last_u, self.last_ff));
         let lag = (c.command_delay_s / dt).round().clamp(0.0, 1000.0) as usize + 1;
@@ -801,6 +855,10 @@ impl Controller {
             ax.v_f += k * (v_meas[i] - ax.v_f);
             ax.ff_f += k * (ff_applied[i] - ax.ff_f);
             let a_f = (ax.v_f - v_prev) / dt;
+            ax.track_clipping(u_applied[i], dt);
+            if holdoff > 0.0 && ax.held_off(holdoff, escape) {
+                continue;
+            }
             let phi = [a_f - ax.ff_f, ax.v_f];
             if phi[0].hypot(phi[1]) < c.min_excitation[i] {
                 continue;
@@ -853,6 +911,39 @@ mod tests {
             pose: Vec4::from(pose),
             vel_body: Vec4::from(vel),
         }
+    }
+
+    #[test]
+    fn clip_hold_off_ends_after_its_time_or_when_clipping_persists() {
+        let dt = 0.1;
+        let mut ax = AxisRls {
+            since_clipped_s: f64::INFINITY,
+            ..AxisRls::default()
+        };
+        assert!(!ax.held_off(1.0, 2.0), "never clipped");
+        for _ in 0..5 {
+            ax.track_clipping(1.0, dt);
+        }
+        assert!(ax.held_off(1.0, 2.0), "just clipped");
+        for _ in 0..9 {
+            ax.track_clipping(0.5, dt);
+        }
+        assert!(ax.held_off(1.0, 2.0), "0.9 s after");
+        ax.track_clipping(-0.5, dt);
+        ax.track_clipping(-0.5, dt);
+        assert!(!ax.held_off(1.0, 2.0), "1.1 s after");
+        for _ in 0..25 {
+            ax.track_clipping(-1.0, dt);
+        }
+        assert!(!ax.held_off(1.0, 2.0), "clipped 2.5 s: learn to get out");
+        for _ in 0..3 {
+            ax.track_clipping(0.0, dt);
+        }
+        assert!(!ax.held_off(1.0, 2.0), "2.2 s net clipped: still escaping");
+        for _ in 0..3 {
+            ax.track_clipping(0.0, dt);
+        }
+        assert!(ax.held_off(1.0, 2.0), "1.9 s net, 0.6 s after: held off again");
     }
 
     #[test]
