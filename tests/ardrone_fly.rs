@@ -322,3 +322,79 @@ fn a_second_sigint_cuts_the_motors() {
     let stats: serde_json::Value = serde_json::from_str(&json).unwrap_or_else(|e| panic!("{e}: {json:?}"));
     assert_eq!(stats["phase"], "Emergency", "{stats}");
 }
+
+/// Without a pose stream the bridge dead-reckons from navdata: it flies the
+/// figure-eight and lands, and its drift is measured against the emulator's
+/// true pose (its motion-capture stream, received here and nowhere else).
+#[test]
+fn without_a_pose_stream_it_dead_reckons_and_the_drift_is_measured() {
+    use quadapt::backend::ardrone::pose::pose_of;
+    use quadapt::codec::mavlink::{decode_datagram, FrameDecoder};
+    let dir = tempfile::tempdir().unwrap();
+    let truth_socket = std::net::UdpSocket::bind("127.0.0.1:0").unwrap();
+    truth_socket.set_read_timeout(Some(Duration::from_millis(200))).unwrap();
+    let truth_addr = truth_socket.local_addr().unwrap();
+    let last_truth = std::sync::Arc::new(std::sync::Mutex::new(None::<[f64; 2]>));
+    let stop = std::sync::Arc::new(std::sync::atomic::AtomicBool::new(false));
+    let reader = {
+        let (last_truth, stop) = (last_truth.clone(), stop.clone());
+        std::thread::spawn(move || {
+            let (mut dec, mut frames, mut buf) = (FrameDecoder::new(), Vec::new(), [0u8; 512]);
+            while !stop.load(std::sync::atomic::Ordering::Relaxed) {
+                let Ok(n) = truth_socket.recv(&mut buf) else { continue };
+                frames.clear();
+                decode_datagram(&mut dec, &buf[..n], &mut frames);
+                for f in &frames {
+                    if let Some(p) = pose_of(&f.message) {
+                        // NED north/east to the paper's x (east) / y (north).
+                        *last_truth.lock().unwrap() = Some([p.p_ned[1], p.p_ned[0]]);
+                    }
+                }
+            }
+        })
+    };
+    let (mut sitl, at, navdata) = emulator(truth_addr, dir.path());
+    let cfg = config_with(
+        dir.path(),
+        "ardrone.toml",
+        &[
+            (
+                "url = \"ardrone:192.168.1.1\"",
+                &format!("url = \"ardrone:127.0.0.1?at={}&navdata={}\"", at.port(), navdata.port()),
+            ),
+            ("pose_url = \"udpin:0.0.0.0:14560\"", ""),
+            ("wait_timeout_s = 0.0", "wait_timeout_s = 20.0"),
+        ],
+    );
+    let mut bridge = fly(&cfg, dir.path());
+    let st = bridge.wait_for(Duration::from_secs(120));
+    let stderr = read(&dir.path().join("fly.stderr"));
+    assert!(st.success(), "{stderr}");
+    for needle in ["dead-reckoned from navdata", "mission complete", "landed"] {
+        assert!(stderr.contains(needle), "{needle}: {stderr}");
+    }
+    // No MAVLink flows without a pose stream, so no flight.tlog is written.
+    let run = dir.path().join("run");
+    assert!(!run.join("flight.tlog").exists());
+    let logs = FlightLogs {
+        summary: serde_json::from_str(&read(&run.join("summary.json"))).unwrap(),
+        rows: quadapt::log::read_csv(&run.join("log.csv")).unwrap(),
+        tlog: Vec::new(),
+    };
+    assert_eq!(logs.failsafes(), Vec::<String>::new());
+    // Landed in place: the last estimate against where the drone really is.
+    std::thread::sleep(Duration::from_millis(500));
+    stop.store(true, std::sync::atomic::Ordering::Relaxed);
+    reader.join().unwrap();
+    let truth = last_truth.lock().unwrap().expect("the emulator's true pose");
+    let last = logs.rows.last().expect("mission rows");
+    let drift = ((last.pose[0] - truth[0]).powi(2) + (last.pose[1] - truth[1]).powi(2)).sqrt();
+    let flown = logs.rms_from(FROM_S);
+    eprintln!(
+        "dead reckoning: horizontal drift {drift:.3} m after {:.0} s of mission (rms |e| of the estimate {flown:.3} m)",
+        last.t
+    );
+    assert!(drift.is_finite() && drift < 1.0, "drift {drift:.3} m");
+    let _ = Command::new("kill").args(["-INT", &sitl.pid().to_string()]).status();
+    sitl.wait_for(Duration::from_secs(10));
+}

@@ -181,7 +181,7 @@ impl Vehicle {
     /// MAVLink HEARTBEAT); every frame in and out goes to `tap`.
     pub async fn connect(cfg: &CompanionConfig, tap: FrameTap) -> Result<Vehicle, BackendError> {
         if let Some(conn) = &cfg.ardrone {
-            let v = ardrone::ArDroneVehicle::connect(conn, &cfg.client.url, cfg.scale, tap).await?;
+            let v = ardrone::ArDroneVehicle::connect(conn, (!conn.dead_reckoning).then_some(&cfg.client.url), cfg.scale, tap).await?;
             return Ok(Vehicle::ArDrone(v));
         }
         let client = mavlink::MavClient::connect(cfg.client.clone(), tap).await?;

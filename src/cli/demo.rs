@@ -212,6 +212,7 @@ pub fn run(args: DemoArgs) -> anyhow::Result<()> {
                 at_port: handle.at_local_addr().port(),
                 navdata_port: handle.navdata_local_addr().port(),
                 navdata_demo: true,
+                dead_reckoning: false,
             };
             let cfg = cfg
                 .with_url(LinkUrl::UdpIn(pose))

@@ -99,6 +99,9 @@ pub struct ArDroneConnection {
     pub at_port: u16,
     pub navdata_port: u16,
     pub navdata_demo: bool,
+    /// No pose stream (`connection.pose_url` absent): the pose is
+    /// dead-reckoned from navdata, and `client.url` is not used.
+    pub dead_reckoning: bool,
 }
 
 impl ArDroneConnection {
@@ -119,6 +122,7 @@ impl ArDroneConnection {
             at_port: crate::codec::ardrone::AT_PORT,
             navdata_port: crate::codec::ardrone::NAVDATA_PORT,
             navdata_demo: true,
+            dead_reckoning: false,
         };
         for kv in query.split('&').filter(|kv| !kv.is_empty()) {
             let (k, v) = kv.split_once('=').ok_or_else(|| format!("{kv:?}: give key=value"))?;
@@ -387,13 +391,8 @@ impl CompanionConfig {
         let url = match (&ardrone, &c.pose_url) {
             (None, None) => LinkUrl::parse(&c.url).map_err(|e| Invalid::new("connection.url", &c.url, &e.to_string()))?,
             (None, Some(p)) => return Err(Invalid::new("connection.pose_url", p, "only with url = \"ardrone:HOST\"")),
-            (Some(_), None) => {
-                return Err(Invalid::new(
-                    "connection.pose_url",
-                    "(missing)",
-                    "required with an AR.Drone: the udpin:HOST:PORT where the motion-capture pose arrives",
-                ))
-            }
+            // Dead reckoning: no socket is opened for the pose.
+            (Some(_), None) => LinkUrl::UdpIn(std::net::SocketAddr::from(([127, 0, 0, 1], 0))),
             (Some(_), Some(p)) => match LinkUrl::parse(p).map_err(|e| Invalid::new("connection.pose_url", p, &e.to_string()))? {
                 u @ LinkUrl::UdpIn(_) => u,
                 _ => {
@@ -407,6 +406,7 @@ impl CompanionConfig {
         };
         let ardrone = ardrone.map(|a| ArDroneConnection {
             navdata_demo: c.navdata_demo,
+            dead_reckoning: c.pose_url.is_none(),
             ..a
         });
         if let Some(id) = c.system_id {
@@ -586,11 +586,13 @@ impl CompanionConfig {
             return Err(Invalid::new(
                 "connection.pose_url",
                 "(missing)",
-                "an AR.Drone needs the pose stream: use a config with url = \"ardrone:HOST\" and pose_url",
+                "an AR.Drone needs an AR.Drone config: url = \"ardrone:HOST\" (and pose_url for motion capture)",
             ));
         }
+        let dead_reckoning = self.ardrone.as_ref().is_some_and(|a| a.dead_reckoning);
         self.ardrone = Some(ArDroneConnection {
             navdata_demo: demo,
+            dead_reckoning,
             ..conn
         });
         Ok(self)
@@ -673,10 +675,12 @@ mod tests {
         let a = shipped.ardrone.as_ref().expect("an AR.Drone");
         assert!(a.navdata_demo);
         assert_eq!(shipped.client.url, LinkUrl::parse("udpin:0.0.0.0:14560").unwrap());
-        // The pose stream is required, received, and only for an AR.Drone.
+        assert!(!a.dead_reckoning);
+        // Without a pose stream the pose is dead-reckoned; the stream is
+        // received, and only for an AR.Drone.
         let without = embedded::ARDRONE.replace("pose_url = \"udpin:0.0.0.0:14560\"", "");
-        let e = CompanionConfig::parse(&without, Path::new("a.toml")).unwrap_err().to_string();
-        assert!(e.contains("connection.pose_url") && e.contains("required"), "{e}");
+        let dr = CompanionConfig::parse(&without, Path::new("a.toml")).unwrap();
+        assert!(dr.ardrone.unwrap().dead_reckoning);
         let sent = embedded::ARDRONE.replace("pose_url = \"udpin:0.0.0.0:14560\"", "pose_url = \"udpout:127.0.0.1:14560\"");
         let e = CompanionConfig::parse(&sent, Path::new("a.toml")).unwrap_err().to_string();
         assert!(e.contains("udpin"), "{e}");

@@ -16,6 +16,7 @@
 //! The paper's command goes through [`pcmd_from_paper`] (pitch = -u_x,
 //! roll = -u_y, gaz = u_z, yaw = -u_psi, clamped, NaN sent as 0).
 
+pub mod dead_reckoning;
 pub mod pose;
 pub mod vehicle;
 

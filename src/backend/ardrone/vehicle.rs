@@ -16,6 +16,7 @@
 //! roll = -u_y, gaz = u_z, yaw = -u_psi); zero is the firmware's hover
 //! (PCMD flag 0). The AT stream repeats the newest command every 30 ms.
 
+use super::dead_reckoning::DeadReckoner;
 use super::pose::pose_of;
 use super::{ArDroneClient, ClientConfig, ClientError, NavdataSample};
 use crate::backend::{BackendError, Command, FrameTap, ReadyOptions, StatusLine, TakeoffStyle, Telemetry, VehicleStatus};
@@ -35,6 +36,10 @@ pub const NAVDATA_FRESH: Duration = Duration::from_millis(300);
 /// How long the take-off may take to reach the hover.
 pub const TAKEOFF_TIMEOUT: Duration = Duration::from_secs(15);
 
+/// Said when a flight starts without a pose stream.
+pub const DEAD_RECKONING_WARNING: &str = "no pose stream (connection.pose_url): the pose is dead-reckoned from navdata \
+     velocity and yaw, and its horizontal position drifts without bound (see README, AR.Drone)";
+
 /// Counters of the pose stream.
 #[derive(Debug, Default)]
 pub struct PoseStats {
@@ -48,13 +53,71 @@ pub struct PoseStats {
 /// The AR.Drone and its pose stream.
 pub struct ArDroneVehicle {
     client: ArDroneClient,
-    pose_link: Link,
+    pose: PoseSource,
     telemetry: watch::Receiver<Option<Telemetry>>,
     /// We hold the take-off bit (the drone flies for us).
     takeoff: Arc<AtomicBool>,
     scale: [f64; 4],
     states: Arc<AtomicU64>,
     pub pose_stats: Arc<PoseStats>,
+}
+
+/// Where the pose comes from.
+enum PoseSource {
+    /// Motion capture (or any MAVLink pose) on a link, fused with navdata.
+    Stream(Link),
+    /// Navdata alone, integrated by a task (aborted on drop).
+    DeadReckoning(tokio::task::JoinHandle<()>),
+}
+
+impl PoseSource {
+    fn describe(&self) -> String {
+        match self {
+            PoseSource::Stream(link) => format!("the pose stream on {}", link.url()),
+            PoseSource::DeadReckoning(_) => "dead reckoning from navdata".to_string(),
+        }
+    }
+}
+
+impl Drop for PoseSource {
+    fn drop(&mut self) {
+        if let PoseSource::DeadReckoning(task) = self {
+            task.abort();
+        }
+    }
+}
+
+/// Publishes a dead-reckoned state for every fresh navdata sample.
+async fn dead_reckon(
+    mut nav: watch::Receiver<Option<NavdataSample>>,
+    tx: watch::Sender<Option<Telemetry>>,
+    states: Arc<AtomicU64>,
+    stats: Arc<PoseStats>,
+) {
+    let start = Instant::now();
+    let mut dr = DeadReckoner::new();
+    while nav.changed().await.is_ok() {
+        let Some((at, demo)) = nav
+            .borrow_and_update()
+            .as_ref()
+            .and_then(|s| s.paper().map(|d| (s.received.into_std(), d)))
+        else {
+            continue;
+        };
+        let t = at.saturating_duration_since(start).as_secs_f64();
+        let Some(state) = dr.update(t, &demo) else {
+            stats.non_finite.fetch_add(1, Ordering::Relaxed);
+            continue;
+        };
+        stats.poses.fetch_add(1, Ordering::Relaxed);
+        let seq = states.fetch_add(1, Ordering::Relaxed) + 1;
+        tx.send_replace(Some(Telemetry {
+            state,
+            arrival: at,
+            seq,
+            time_boot_ms: at.saturating_duration_since(start).as_millis() as u32,
+        }));
+    }
 }
 
 /// The navdata watch seen as the seam's [`VehicleStatus`].
@@ -193,10 +256,11 @@ impl Fusion {
 
 impl ArDroneVehicle {
     /// Open the AT and navdata sockets (the AT stream starts: landed,
-    /// hover) and the pose stream's socket; no bootstrap yet.
+    /// hover) and the pose stream's socket, or without one start dead
+    /// reckoning from navdata; no bootstrap yet.
     pub async fn connect(
         conn: &ArDroneConnection,
-        pose_url: &LinkUrl,
+        pose_url: Option<&LinkUrl>,
         scale: [f64; 4],
         tap: FrameTap,
     ) -> Result<ArDroneVehicle, BackendError> {
@@ -208,20 +272,25 @@ impl ArDroneVehicle {
         let (tx, telemetry) = watch::channel(None);
         let states = Arc::new(AtomicU64::new(0));
         let pose_stats = Arc::new(PoseStats::default());
-        let mut fusion = Fusion {
-            nav: client.navdata(),
-            tx,
-            tap,
-            states: states.clone(),
-            stats: pose_stats.clone(),
-            start: Instant::now(),
-            previous: None,
+        let pose = match pose_url {
+            Some(url) => {
+                let mut fusion = Fusion {
+                    nav: client.navdata(),
+                    tx,
+                    tap,
+                    states: states.clone(),
+                    stats: pose_stats.clone(),
+                    start: Instant::now(),
+                    previous: None,
+                };
+                let handler: FrameHandler = Box::new(move |f, at| fusion.on_frame(f, at));
+                PoseSource::Stream(Link::open(url, handler).await?)
+            }
+            None => PoseSource::DeadReckoning(tokio::spawn(dead_reckon(client.navdata(), tx, states.clone(), pose_stats.clone()))),
         };
-        let handler: FrameHandler = Box::new(move |f, at| fusion.on_frame(f, at));
-        let pose_link = Link::open(pose_url, handler).await?;
         Ok(ArDroneVehicle {
             client,
-            pose_link,
+            pose,
             telemetry,
             takeoff: Arc::new(AtomicBool::new(false)),
             scale,
@@ -250,7 +319,10 @@ impl ArDroneVehicle {
     }
 
     pub fn local_addr(&self) -> Option<SocketAddr> {
-        self.pose_link.local_addr()
+        match &self.pose {
+            PoseSource::Stream(link) => link.local_addr(),
+            PoseSource::DeadReckoning(_) => None,
+        }
     }
 
     pub fn takeoff_style(&self) -> TakeoffStyle {
@@ -283,25 +355,28 @@ impl ArDroneVehicle {
             self.status_watch().current().mode,
             battery.map_or("?".to_string(), |b| b.to_string())
         ));
-        say(&format!("waiting for the pose stream on {}", self.pose_link.url()));
+        if let PoseSource::DeadReckoning(_) = self.pose {
+            say(DEAD_RECKONING_WARNING);
+        }
+        say(&format!("waiting for {}", self.pose.describe()));
         let mut telemetry = self.telemetry.clone();
         loop {
             if let Some(t) = *telemetry.borrow_and_update() {
-                say("pose stream and navdata fused");
+                say(&format!("first state from {}", self.pose.describe()));
                 return Ok(t);
             }
             if expired() {
                 return Err(BackendError::Timeout {
                     after: opts.timeout.unwrap_or_default(),
-                    what: format!("a pose on {} with fresh navdata", self.pose_link.url()),
+                    what: format!("a state from {} with fresh navdata", self.pose.describe()),
                 });
             }
             match tokio::time::timeout(Duration::from_secs(5), telemetry.changed()).await {
                 Ok(Ok(())) => {}
                 Ok(Err(_)) => return Err(BackendError::Closed),
                 Err(_) => say(&format!(
-                    "no pose yet on {} ({} poses without fresh navdata)",
-                    self.pose_link.url(),
+                    "no state yet from {} ({} poses without fresh navdata)",
+                    self.pose.describe(),
                     self.pose_stats.without_navdata.load(Ordering::Relaxed)
                 )),
             }
