@@ -5,7 +5,8 @@
 //! `core` (frames, model, control laws and estimators, trajectories, plant,
 //! autopilot models) and `codec` do no I/O and read no clock; `link`,
 //! `backend`, `bridge`, `sitl` and the CLI do. `bridge` knows no wire type:
-//! it drives the one vehicle interface of `backend`.
+//! it drives the one vehicle interface of `backend`. `web` serves the
+//! read-only live and replay page.
 
 pub mod backend;
 pub mod bridge;
@@ -18,3 +19,4 @@ pub mod log;
 pub mod plot;
 pub mod sim;
 pub mod sitl;
+pub mod web;

@@ -29,6 +29,7 @@ use crate::core::model::Xi;
 use crate::core::trajectory::{Reference, Trajectory};
 use crate::log::tlog::{unix_micros_now, TlogWriter};
 use crate::log::{CsvLog, LatencyStats, LogRow, Metrics, RunSummary, Summary};
+use crate::web::{LiveFeed, RowPublisher};
 use std::io;
 use std::net::SocketAddr;
 use std::path::{Path, PathBuf};
@@ -242,7 +243,8 @@ impl<W> Lazy<W> {
 }
 
 impl Logger {
-    fn start(dir: Arc<RunDir>) -> Result<Logger, RuntimeError> {
+    /// `live`: the display feed, published from this thread at its own rate.
+    fn start(dir: Arc<RunDir>, live: LiveFeed) -> Result<Logger, RuntimeError> {
         let mut csv = Lazy {
             name: "log.csv",
             open: CsvLog::create,
@@ -270,6 +272,7 @@ impl Logger {
                 // Polled, not blocking: a sender never has to wake this
                 // thread (a futex call per frame on the control path).
                 let mut last_flush = Instant::now();
+                let mut live = RowPublisher::new(live);
                 let flush = |csv: &mut Lazy<CsvLog>, tlog: &mut Lazy<TlogWriter>| -> [io::Result<()>; 2] {
                     [
                         tlog.file.as_mut().map_or(Ok(()), |f| f.flush()),
@@ -281,12 +284,16 @@ impl Logger {
                     loop {
                         match rx.try_recv() {
                             Ok(LogMsg::Frame(ts, bytes)) => keep(tlog.get(&dir).and_then(|f| f.write(ts, &bytes))),
-                            Ok(LogMsg::Row(r)) => keep(csv.get(&dir).and_then(|f| f.write(&r))),
+                            Ok(LogMsg::Row(r)) => {
+                                live.offer(&r);
+                                keep(csv.get(&dir).and_then(|f| f.write(&r)))
+                            }
                             Ok(LogMsg::Flush) => flush(&mut csv, &mut tlog).into_iter().for_each(&mut keep),
                             Ok(LogMsg::Close) | Err(std::sync::mpsc::TryRecvError::Disconnected) => break 'run,
                             Err(std::sync::mpsc::TryRecvError::Empty) => break,
                         }
                     }
+                    live.poll(Instant::now());
                     if last_flush.elapsed() >= FLUSH_INTERVAL {
                         last_flush = Instant::now();
                         flush(&mut csv, &mut tlog).into_iter().for_each(&mut keep);
@@ -367,6 +374,18 @@ enum Phase {
 }
 
 impl Phase {
+    /// What the web view shows.
+    fn name(&self) -> &'static str {
+        match self {
+            Phase::Silent { guarded: false } => "waiting",
+            Phase::Silent { guarded: true } => "silent",
+            Phase::Zero { .. } => "hover",
+            Phase::Approach { .. } => "approach",
+            Phase::Mission { .. } => "mission",
+            Phase::Done => "done",
+        }
+    }
+
     fn guarded(&self) -> bool {
         match self {
             Phase::Silent { guarded } | Phase::Zero { guarded } => *guarded,
@@ -800,6 +819,18 @@ pub struct Bridge {
     out_dir: PathBuf,
     progress_tx: watch::Sender<Option<Progress>>,
     progress: watch::Receiver<Option<Progress>>,
+    live: LiveFeed,
+}
+
+/// Show each phase on the live feed until the flight ends.
+async fn follow_phase(mut phase: watch::Receiver<Phase>, live: LiveFeed) {
+    loop {
+        let name = phase.borrow_and_update().name();
+        live.set_phase(name);
+        if phase.changed().await.is_err() {
+            break;
+        }
+    }
 }
 
 impl Bridge {
@@ -809,7 +840,8 @@ impl Bridge {
     /// `overwrite` (see [`RunDir`]).
     pub async fn connect(cfg: CompanionConfig, out_dir: &Path, overwrite: bool) -> Result<Bridge, RuntimeError> {
         let run_dir = Arc::new(RunDir::new(out_dir, overwrite)?);
-        let logger = Logger::start(run_dir.clone())?;
+        let live = LiveFeed::new();
+        let logger = Logger::start(run_dir.clone(), live.clone())?;
         let vehicle = Arc::new(Vehicle::connect(&cfg, logger.tap()).await?);
         let (progress_tx, progress) = watch::channel(None);
         Ok(Bridge {
@@ -820,6 +852,7 @@ impl Bridge {
             out_dir: out_dir.to_path_buf(),
             progress_tx,
             progress,
+            live,
         })
     }
 
@@ -833,10 +866,25 @@ impl Bridge {
         self.progress.clone()
     }
 
+    /// The display feed (samples at 10 Hz from the logging thread, the
+    /// phase, the status lines as events) for the web view.
+    pub fn live(&self) -> LiveFeed {
+        self.live.clone()
+    }
+
     /// Fly `mission`; write `summary.json` and `xi.json`; flush the logs.
     pub async fn fly(mut self, mission: Mission, opts: FlightOptions) -> Result<FlightReport, RuntimeError> {
         let say: SayFn = opts.say.clone().unwrap_or_else(|| Arc::new(|s: &str| tracing::info!("{s}")));
+        // Status lines are the live view's event timeline too.
+        let say: SayFn = {
+            let live = self.live.clone();
+            Arc::new(move |s: &str| {
+                live.push_event("status", s);
+                say(s)
+            })
+        };
         let (phase_tx, phase_rx) = watch::channel(Phase::Silent { guarded: false });
+        let phase_follower = tokio::spawn(follow_phase(phase_rx.clone(), self.live.clone()));
         let (events_tx, mut events) = mpsc::unbounded_channel();
         let fence = Arc::new(OnceLock::new());
         let (zeros_tx, zeros_rx) = watch::channel((0u64, false));
@@ -1014,6 +1062,15 @@ impl Bridge {
             write_xi(&xi_path, &xi_final).map_err(io_err("write", &xi_path))?;
         }
         let tlog_frames = self.logger.close(&self.out_dir)?;
+        phase_follower.abort();
+        self.live.set_phase(
+            match &outcome {
+                Outcome::Completed => "completed".to_string(),
+                Outcome::Aborted(why) => format!("aborted: {why}"),
+            }
+            .as_str(),
+        );
+        self.live.close();
         if let Some(e) = failure {
             return Err(e);
         }

@@ -55,6 +55,8 @@ pub struct DemoArgs {
     /// Replace the previous run in `--out` (refused otherwise).
     #[arg(long)]
     pub overwrite: bool,
+    #[command(flatten)]
+    pub web: super::web::WebArgs,
 }
 
 /// RMS of `e` over rows with `t >= from`.
@@ -133,6 +135,7 @@ async fn fly_baseline(
 }
 
 pub fn run(args: DemoArgs) -> anyhow::Result<()> {
+    args.web.check()?;
     let profile_path = args.profile.clone().unwrap_or_else(|| {
         PathBuf::from(match args.vehicle {
             VehicleArg::Ardupilot => "sitl/ardupilot-copter.toml",
@@ -224,6 +227,9 @@ pub fn run(args: DemoArgs) -> anyhow::Result<()> {
                 handle.at_local_addr(),
                 handle.navdata_local_addr()
             ));
+            let _web = args
+                .web
+                .start_for_bridge(&bridge, format!("demo {}", out.display()), None, mission.duration_s)?;
             let report = fly_with_progress(bridge, mission, None, say.clone(), terminal).await;
             handle.shutdown().await;
             return anyhow::Ok((report?, format!("ardrone:{} + udpin:{pose}", handle_addr_text(&conn)), Vec::new()));
@@ -237,6 +243,9 @@ pub fn run(args: DemoArgs) -> anyhow::Result<()> {
             handle.api_local_addr()
         ));
         let xi_true: [f64; 8] = handle.true_xi().into();
+        let _web = args
+            .web
+            .start_for_bridge(&bridge, format!("demo {}", out.display()), Some(xi_true), mission.duration_s)?;
         let baseline_flights = futures_join_all(baseline_cfgs.into_iter().map(|(c, bcfg)| {
             let profile = &profile;
             let mission = baseline_mission.clone();

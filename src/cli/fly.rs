@@ -43,6 +43,8 @@ pub struct FlyArgs {
     /// go only when this flight writes its first one.
     #[arg(long)]
     pub overwrite: bool,
+    #[command(flatten)]
+    pub web: super::web::WebArgs,
 }
 
 /// A shipped config or mission when `path` does not exist but names one.
@@ -193,6 +195,7 @@ pub fn print_report(r: &FlightReport) {
 }
 
 pub fn run(args: FlyArgs) -> anyhow::Result<()> {
+    args.web.check()?;
     let mut cfg = load_config(&args.config)?;
     if let Some(url) = &args.connect {
         cfg = match crate::config::companion::ArDroneConnection::parse(url) {
@@ -234,7 +237,10 @@ pub fn run(args: FlyArgs) -> anyhow::Result<()> {
         if let Some(a) = bridge.local_addr() {
             say(&format!("link bound on {a}"));
         }
-        bridge
+        let _web = args
+            .web
+            .start_for_bridge(&bridge, format!("fly {}", out.display()), None, mission.duration_s)?;
+        let report = bridge
             .fly(
                 mission,
                 FlightOptions {
@@ -243,7 +249,8 @@ pub fn run(args: FlyArgs) -> anyhow::Result<()> {
                     say: Some(say.clone()),
                 },
             )
-            .await
+            .await?;
+        anyhow::Ok(report)
     })?;
     if args.json {
         println!(

@@ -7,6 +7,7 @@ pub mod fly;
 pub mod identify;
 pub mod sim;
 pub mod sitl;
+pub mod web;
 
 /// Adaptive dynamic trajectory tracking for quadrotors.
 #[derive(Debug, Parser)]
@@ -32,6 +33,8 @@ pub enum Command {
     Plot(sim::PlotArgs),
     /// Least-squares identification of xi from a run's log.csv.
     Identify(identify::IdentifyArgs),
+    /// Serve the web view of a finished run directory (replay).
+    View(web::ViewArgs),
 }
 
 /// Parse the command line, run, and turn the outcome into an exit code.
@@ -52,6 +55,7 @@ pub fn main() -> std::process::ExitCode {
         Command::CheckConfig(a) => sim::check_config(a),
         Command::Plot(a) => sim::plot(a),
         Command::Identify(a) => identify::run(a),
+        Command::View(a) => web::view(a),
     };
     match result {
         Ok(()) => std::process::ExitCode::SUCCESS,

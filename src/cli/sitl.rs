@@ -68,6 +68,8 @@ pub struct SitlArgs {
     /// `udpout:HOST:PORT`, as a motion-capture bridge would.
     #[arg(long)]
     pub mocap: Option<String>,
+    #[command(flatten)]
+    pub web: super::web::WebArgs,
 }
 
 /// (bind, target) of an endpoint from its URL and an explicit bind address.
@@ -105,6 +107,7 @@ pub fn run(args: SitlArgs) -> anyhow::Result<()> {
     if args.vehicle == VehicleArg::Ardrone {
         return run_ardrone(args);
     }
+    args.web.check()?;
     if args.mocap.is_some() {
         bail!("--mocap: only with --vehicle ardrone (the MAVLink vehicles report their own position)");
     }
@@ -163,14 +166,35 @@ pub fn run(args: SitlArgs) -> anyhow::Result<()> {
             flavour,
             handle.api_local_addr()
         );
+        // The vehicle's truth on the web view: what the bridge cannot see.
+        let feed = args.web.web.map(|_| crate::web::LiveFeed::new());
+        let _web = match &feed {
+            Some(f) => args.web.start(
+                crate::web::WebInfo {
+                    mode: "live",
+                    title: format!("{flavour} SITL sysid {sysid}, api {}", handle.api_local_addr()),
+                    source: "sitl truth".into(),
+                    xi_true: Some(handle.true_xi().into()),
+                    xi_identified: None,
+                    duration_s: None,
+                },
+                crate::web::WebSource::Live(f.clone()),
+            )?,
+            None => None,
+        };
+        let truth = super::web::publish_truth(&handle, feed);
         match run_for {
             Some(d) => {
                 tokio::select! {
                     _ = tokio::time::sleep(d) => {}
                     r = tokio::signal::ctrl_c() => r.context("waiting for Ctrl-C")?,
+                    _ = truth => {}
                 }
             }
-            None => tokio::signal::ctrl_c().await.context("waiting for Ctrl-C")?,
+            None => tokio::select! {
+                r = tokio::signal::ctrl_c() => r.context("waiting for Ctrl-C")?,
+                _ = truth => {}
+            },
         }
         let stats = handle.stats();
         handle.shutdown().await;
@@ -199,6 +223,9 @@ fn run_ardrone(args: SitlArgs) -> anyhow::Result<()> {
         ("--sysid", args.sysid.is_some()),
         ("--instance", args.instance != 0),
     ];
+    if args.web.web.is_some() {
+        bail!("--web: the AR.Drone emulator does not publish its truth to the view yet; `quadapt demo --vehicle ardrone --web ADDR` shows its flight");
+    }
     if let Some((flag, _)) = mavlink_only.iter().find(|(_, set)| *set) {
         bail!("{flag}: a MAVLink vehicle option; the AR.Drone emulator takes --at-bind, --navdata-bind and --mocap");
     }
