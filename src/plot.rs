@@ -1,7 +1,9 @@
 //! Figures like the paper's, as self-contained SVG: |e(t)| of every case
-//! (Fig. 3), xi_hat(t) (Fig. 4) and the XY path against the reference
-//! (Fig. 5). Written by hand rather than through a plotting crate: line
-//! charts are all we need, and SVG needs no fonts or system libraries.
+//! (Fig. 3, on a linear or a log10 axis), xi_hat(t) (Fig. 4; and one panel
+//! per parameter with the plant's true xi and an identified xi beside it,
+//! `fig4_xi_panels*.svg`) and the XY path against the reference (Fig. 5).
+//! Written by hand rather than through a plotting crate: line charts are
+//! all we need, and SVG needs no fonts or system libraries.
 
 use crate::log::{for_each_csv_row, LogRow, Summary};
 use std::collections::BTreeMap;
@@ -18,6 +20,22 @@ pub enum PlotError {
     },
     #[error("{0}: no log.csv found (looked in the directory and one level down)")]
     NoLogs(PathBuf),
+}
+
+/// How a chart draws its y axis.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub enum YScale {
+    #[default]
+    Linear,
+    /// log10: values at or below zero are gaps; ticks at the decades.
+    Log,
+}
+
+/// Which figures a run gets beyond the default ones.
+#[derive(Debug, Clone, Copy, Default)]
+pub struct PlotOptions {
+    /// Fig. 3, |e(t)|, on a log10 axis (small errors late in a run show).
+    pub log_error: bool,
 }
 
 /// One line of a chart.
@@ -358,6 +376,40 @@ fn escape(s: &str) -> String {
 
 /// Render a line chart. With `equal_aspect`, x and y share one scale (paths).
 pub fn line_chart(title: &str, xlabel: &str, ylabel: &str, series: &[Series], equal_aspect: bool) -> String {
+    chart(title, xlabel, ylabel, series, equal_aspect, YScale::Linear)
+}
+
+/// `10^k` as a tick label: plain where short (0.001, 100), else 1e-5.
+fn fmt_decade(k: f64) -> String {
+    let k = k.round() as i32;
+    if (-4..=5).contains(&k) {
+        fmt_tick(10f64.powi(k)).trim_end_matches('.').to_string()
+    } else {
+        format!("1e{k}")
+    }
+}
+
+/// Render a line chart with the y axis on `y_scale`.
+pub fn chart(title: &str, xlabel: &str, ylabel: &str, series: &[Series], equal_aspect: bool, y_scale: YScale) -> String {
+    let logged: Vec<Series>;
+    let series = match y_scale {
+        YScale::Linear => series,
+        YScale::Log => {
+            logged = series
+                .iter()
+                .map(|s| Series {
+                    name: s.name.clone(),
+                    points: s
+                        .points
+                        .iter()
+                        .map(|&(x, y)| (x, if y > 0.0 && y.is_finite() { y.log10() } else { f64::NAN }))
+                        .collect(),
+                    dashed: s.dashed,
+                })
+                .collect();
+            &logged
+        }
+    };
     let pts = || {
         series
             .iter()
@@ -419,7 +471,35 @@ pub fn line_chart(title: &str, xlabel: &str, ylabel: &str, series: &[Series], eq
             fmt_tick(t)
         );
     }
-    for t in nice_ticks(y0, y1, 6) {
+    let y_ticks = match y_scale {
+        YScale::Linear => nice_ticks(y0, y1, 6),
+        YScale::Log => {
+            // The decades, thinned to at most 8; minor lines at 2..9 of each.
+            let (lo, hi) = (y0.ceil() as i64, y1.floor() as i64);
+            let every = ((hi - lo) / 8 + 1).max(1);
+            for k in (y0.floor() as i64)..=(hi.max(lo)) {
+                for m in 2..10 {
+                    let v = k as f64 + (m as f64).log10();
+                    if (y0..=y1).contains(&v) {
+                        let _ = writeln!(
+                            svg,
+                            r##"<line x1="{LEFT}" y1="{:.1}" x2="{:.1}" y2="{:.1}" stroke="#f3f3f3"/>"##,
+                            sy(v),
+                            LEFT + pw,
+                            sy(v)
+                        );
+                    }
+                }
+            }
+            let decades: Vec<f64> = (lo..=hi).filter(|k| (k - lo) % every == 0).map(|k| k as f64).collect();
+            if decades.len() >= 2 {
+                decades
+            } else {
+                nice_ticks(y0, y1, 4)
+            }
+        }
+    };
+    for t in y_ticks {
         let y = sy(t);
         let _ = writeln!(
             svg,
@@ -431,7 +511,11 @@ pub fn line_chart(title: &str, xlabel: &str, ylabel: &str, series: &[Series], eq
             r#"<text x="{:.1}" y="{:.1}" text-anchor="end">{}</text>"#,
             LEFT - 6.0,
             y + 4.0,
-            fmt_tick(t)
+            match y_scale {
+                YScale::Linear => fmt_tick(t),
+                YScale::Log if (t - t.round()).abs() < 1e-9 => fmt_decade(t),
+                YScale::Log => fmt_tick(10f64.powf(t)),
+            }
         );
     }
     let _ = writeln!(
@@ -505,6 +589,55 @@ fn fmt_tick(t: f64) -> String {
     }
 }
 
+/// One panel per parameter, two columns: xi_hat_j(t) with the plant's true
+/// xi_j and an identified xi_j beside it as dashed lines, each on its own
+/// scale (the eight span two decades).
+pub fn xi_panels(title: &str, xi_hat: &[Vec<(f64, f64)>], xi_true: Option<&[f64; 8]>, xi_identified: Option<&[f64; 8]>) -> String {
+    const COLS: usize = 2;
+    let rows = xi_hat.len().div_ceil(COLS);
+    let (width, height) = (COLS as f64 * W, 40.0 + rows as f64 * H);
+    let mut svg = String::new();
+    let _ = writeln!(
+        svg,
+        r#"<svg xmlns="http://www.w3.org/2000/svg" width="{width}" height="{height}" viewBox="0 0 {width} {height}" font-family="sans-serif" font-size="12">"#
+    );
+    let _ = writeln!(svg, r#"<rect width="100%" height="100%" fill="white"/>"#);
+    let _ = writeln!(
+        svg,
+        r#"<text x="{}" y="26" text-anchor="middle" font-size="18">{}</text>"#,
+        width / 2.0,
+        escape(title)
+    );
+    for (j, hat) in xi_hat.iter().enumerate() {
+        let finite_t = || hat.iter().map(|p| p.0).filter(|t| t.is_finite());
+        let (t0, t1) = (
+            finite_t().fold(f64::INFINITY, f64::min),
+            finite_t().fold(f64::NEG_INFINITY, f64::max),
+        );
+        let constant = |name: &str, v: f64| Series {
+            name: format!("{name} {}", fmt_tick(v)),
+            points: if t0 <= t1 { vec![(t0, v), (t1, v)] } else { Vec::new() },
+            dashed: true,
+        };
+        let mut series = vec![Series {
+            name: format!("xi{}_hat", j + 1),
+            points: hat.clone(),
+            dashed: false,
+        }];
+        series.extend(xi_true.map(|x| constant("true", x[j])));
+        series.extend(xi_identified.map(|x| constant("identified", x[j])));
+        let panel = line_chart(&format!("xi{}", j + 1), "t [s]", &format!("xi{}", j + 1), &series, false);
+        let (x, y) = ((j % COLS) as f64 * W, 40.0 + (j / COLS) as f64 * H);
+        svg.push_str(&panel.replacen(
+            "<svg xmlns=\"http://www.w3.org/2000/svg\" ",
+            &format!("<svg x=\"{x}\" y=\"{y}\" "),
+            1,
+        ));
+    }
+    svg.push_str("</svg>\n");
+    svg
+}
+
 /// The figures' series of one run, decimated as its rows stream past (from
 /// a simulation or from a `log.csv`), in memory that does not grow with the
 /// run's duration.
@@ -518,6 +651,10 @@ pub struct RunTraces {
     xi: Option<Box<[Decimator; 8]>>,
     path: Decimator,
     reference: Option<Decimator>,
+    /// The plant's true xi (summary.json), drawn beside xi_hat.
+    pub xi_true: Option<[f64; 8]>,
+    /// An identified xi (identified.json beside the log), drawn beside xi_hat.
+    pub xi_identified: Option<[f64; 8]>,
 }
 
 impl RunTraces {
@@ -537,6 +674,8 @@ impl RunTraces {
             xi: Some(Box::new(std::array::from_fn(|_| d.clone()))),
             path: path.clone(),
             reference: Some(path),
+            xi_true: None,
+            xi_identified: None,
         }
     }
 
@@ -601,6 +740,10 @@ fn find_runs(dir: &Path) -> Result<Vec<RunTraces>, PlotError> {
     };
     let read = |name: String, case: String, omega: Option<f64>, csv: &Path| -> Result<RunTraces, PlotError> {
         let mut traces = RunTraces::new(name, case, omega);
+        traces.xi_true = summary
+            .as_ref()
+            .and_then(|s| s.runs.iter().find(|r| r.name == traces.name).and_then(|r| r.xi_true));
+        traces.xi_identified = csv.parent().and_then(|d| read_identified(&d.join("identified.json")));
         for_each_csv_row(csv, |r| traces.push(r)).map_err(io(csv))?;
         Ok(traces)
     };
@@ -634,15 +777,32 @@ fn find_runs(dir: &Path) -> Result<Vec<RunTraces>, PlotError> {
     Ok(runs)
 }
 
+/// `xi` of an `identified.json` (identify's output), when present and whole.
+fn read_identified(path: &Path) -> Option<[f64; 8]> {
+    let v: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(path).ok()?).ok()?;
+    let xi: Vec<f64> = v.get("xi")?.as_array()?.iter().filter_map(|x| x.as_f64()).collect();
+    <[f64; 8]>::try_from(xi).ok()
+}
+
 /// Render Fig. 3-5 style plots for the run directory `dir` from its
 /// `log.csv` files; returns the files written.
 pub fn render_run(dir: &Path) -> Result<Vec<PathBuf>, PlotError> {
+    render_run_with(dir, PlotOptions::default())
+}
+
+/// [`render_run`] with options.
+pub fn render_run_with(dir: &Path, opts: PlotOptions) -> Result<Vec<PathBuf>, PlotError> {
     let runs = find_runs(dir)?;
-    render_traces(dir, &runs)
+    render_traces_with(dir, &runs, opts)
 }
 
 /// Render Fig. 3-5 style plots of `runs` into `dir`; returns the files written.
 pub fn render_traces(dir: &Path, runs: &[RunTraces]) -> Result<Vec<PathBuf>, PlotError> {
+    render_traces_with(dir, runs, PlotOptions::default())
+}
+
+/// [`render_traces`] with options.
+pub fn render_traces_with(dir: &Path, runs: &[RunTraces], opts: PlotOptions) -> Result<Vec<PathBuf>, PlotError> {
     // Group by omega (as text, so 0.25 and 0.250 do not split); unknown omega in one group.
     let mut groups: BTreeMap<String, Vec<&RunTraces>> = BTreeMap::new();
     for r in runs {
@@ -663,7 +823,7 @@ pub fn render_traces(dir: &Path, runs: &[RunTraces]) -> Result<Vec<PathBuf>, Plo
                 scope.spawn(move || {
                     let mut files = Vec::new();
                     for (key, group) in chunk {
-                        files.extend(render_group(dir, key, group)?);
+                        files.extend(render_group(dir, key, group, opts)?);
                     }
                     Ok(files)
                 })
@@ -683,7 +843,7 @@ pub fn render_traces(dir: &Path, runs: &[RunTraces]) -> Result<Vec<PathBuf>, Plo
 }
 
 /// Fig. 3-5 of one omega group (`key` = "w1", or "" when omega is unknown).
-fn render_group(dir: &Path, key: &str, group: &[&RunTraces]) -> Result<Vec<PathBuf>, PlotError> {
+fn render_group(dir: &Path, key: &str, group: &[&RunTraces], opts: PlotOptions) -> Result<Vec<PathBuf>, PlotError> {
     let mut written = Vec::new();
     let mut write = |file: String, svg: String| -> Result<(), PlotError> {
         let path = dir.join(file);
@@ -708,9 +868,21 @@ fn render_group(dir: &Path, key: &str, group: &[&RunTraces]) -> Result<Vec<PathB
             dashed: false,
         })
         .collect();
+    let (scale, scale_label) = if opts.log_error {
+        (YScale::Log, ", log scale")
+    } else {
+        (YScale::Linear, "")
+    };
     write(
         format!("fig3_error{suffix}.svg"),
-        line_chart(&format!("Tracking error |e(t)|{label}"), "t [s]", "|e| [m, rad]", &errors, false),
+        chart(
+            &format!("Tracking error |e(t)|{label}{scale_label}"),
+            "t [s]",
+            "|e| [m, rad]",
+            &errors,
+            false,
+            scale,
+        ),
     )?;
 
     if let Some((adaptive, xi)) = group
@@ -718,12 +890,23 @@ fn render_group(dir: &Path, key: &str, group: &[&RunTraces]) -> Result<Vec<PathB
         .filter(|r| RunTraces::shows_xi(&r.case))
         .find_map(|r| r.xi.as_ref().map(|xi| (r, xi)))
     {
-        let xi: Vec<Series> = xi
-            .iter()
+        let xi_points: Vec<Vec<(f64, f64)>> = xi.iter().map(|d| d.points(SERIES_POINTS)).collect();
+        let truth = adaptive.xi_true.or_else(|| group.iter().find_map(|r| r.xi_true));
+        write(
+            format!("fig4_xi_panels{suffix}.svg"),
+            xi_panels(
+                &format!("xi_hat(t) beside the true and identified xi, {}{label}", adaptive.name),
+                &xi_points,
+                truth.as_ref(),
+                adaptive.xi_identified.as_ref(),
+            ),
+        )?;
+        let xi: Vec<Series> = xi_points
+            .into_iter()
             .enumerate()
-            .map(|(j, d)| Series {
+            .map(|(j, points)| Series {
                 name: format!("xi{}", j + 1),
-                points: d.points(SERIES_POINTS),
+                points,
                 dashed: false,
             })
             .collect();
@@ -786,6 +969,80 @@ mod tests {
         assert!(!svg.contains("NaN"));
         let empty = line_chart("t", "x", "y", &[], false);
         assert!(empty.contains("</svg>"));
+    }
+
+    #[test]
+    fn a_log_axis_labels_the_decades_and_leaves_gaps_for_non_positive_values() {
+        let s = vec![Series {
+            name: "|e|".into(),
+            points: vec![(0.0, 2.0), (1.0, 0.0), (2.0, 0.004), (3.0, -1.0), (4.0, 0.05), (5.0, f64::INFINITY)],
+            dashed: false,
+        }];
+        let svg = chart("e", "t", "|e|", &s, false, YScale::Log);
+        for label in [">0.01<", ">0.1<", ">1<"] {
+            assert!(svg.contains(label), "{label} missing:\n{svg}");
+        }
+        assert!(!svg.contains("NaN") && !svg.contains("inf"));
+        // Three finite positive points, each alone between gaps: three pen-downs.
+        let path = svg.lines().find(|l| l.starts_with("<path")).unwrap();
+        assert_eq!(path.matches('M').count(), 3, "{path}");
+        assert_eq!(path.matches('L').count(), 0, "{path}");
+        assert_eq!(fmt_decade(-3.0), "0.001");
+        assert_eq!(fmt_decade(2.0), "100");
+        assert_eq!(fmt_decade(-7.0), "1e-7");
+        // The linear chart of the same data is what line_chart draws.
+        assert_eq!(
+            chart("e", "t", "|e|", &s, false, YScale::Linear),
+            line_chart("e", "t", "|e|", &s, false)
+        );
+    }
+
+    #[test]
+    fn xi_panels_draw_each_estimate_beside_the_true_and_identified_value() {
+        let hat: Vec<Vec<(f64, f64)>> = (0..8).map(|j| vec![(0.0, 1.0), (10.0, 0.1 * (j + 1) as f64)]).collect();
+        let truth = [0.15, 0.15, 0.2, 0.142857, 0.333333, 0.333333, 0.666667, 0.571429];
+        let ident = [0.16; 8];
+        let svg = xi_panels("xi", &hat, Some(&truth), Some(&ident));
+        assert_eq!(svg.matches("<svg").count(), 9, "one outer and eight panels");
+        assert_eq!(svg.matches("<path").count(), 24, "xi_hat, true and identified in each");
+        assert!(svg.contains("true 0.667") && svg.contains("identified 0.16"));
+        assert_eq!(svg.matches("stroke-dasharray").count(), 2 * 2 * 8, "dashed line and legend swatch");
+        let bare = xi_panels("xi", &hat, None, None);
+        assert_eq!(bare.matches("<path").count(), 8);
+    }
+
+    #[test]
+    fn a_run_directory_gets_its_true_and_identified_xi_drawn() {
+        let dir = tempfile::tempdir().unwrap();
+        let mut csv = crate::log::CsvLog::create(&dir.path().join("log.csv")).unwrap();
+        for k in 0..300 {
+            let t = k as f64 / 30.0;
+            csv.write(&LogRow {
+                t,
+                pose: crate::core::frames::Vec4::new(t.cos(), t.sin(), 1.0, 0.0),
+                reference: crate::core::frames::Vec4::new(t.cos(), t.sin(), 1.0, 0.0),
+                vel_body: crate::core::frames::Vec4::zeros(),
+                u: crate::core::frames::Vec4::zeros(),
+                xi: crate::core::model::Xi::repeat(1.0 - 0.002 * k as f64),
+                e: 0.5 * (-t).exp(),
+            })
+            .unwrap();
+        }
+        csv.flush().unwrap();
+        let mut run = crate::log::RunSummary::new("flight1".into(), "flight", 1.0, 10.0, 30.0, Default::default(), [0.4; 8]);
+        run.xi_true = Some([0.25; 8]);
+        Summary { runs: vec![run] }.write(&dir.path().join("summary.json")).unwrap();
+        std::fs::write(dir.path().join("identified.json"), r#"{"xi":[0.3,0.3,0.3,0.3,0.3,0.3,0.3,0.3]}"#).unwrap();
+        let files = render_run_with(dir.path(), PlotOptions { log_error: true }).unwrap();
+        let names: Vec<String> = files
+            .iter()
+            .map(|f| f.file_name().unwrap().to_string_lossy().into_owned())
+            .collect();
+        assert!(names.contains(&"fig4_xi_panels_w1.svg".to_string()), "{names:?}");
+        let panels = std::fs::read_to_string(dir.path().join("fig4_xi_panels_w1.svg")).unwrap();
+        assert!(panels.contains("true 0.25") && panels.contains("identified 0.3"));
+        let fig3 = std::fs::read_to_string(dir.path().join("fig3_error_w1.svg")).unwrap();
+        assert!(fig3.contains("log scale") && fig3.contains(">0.01<"), "the log-scale |e(t)|");
     }
 
     #[test]

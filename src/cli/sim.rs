@@ -54,6 +54,9 @@ pub struct CheckConfigArgs {
 pub struct PlotArgs {
     /// A run directory holding `log.csv` files (directly or one level down).
     pub run_dir: PathBuf,
+    /// Draw |e(t)| (fig3) on a log10 axis.
+    #[arg(long)]
+    pub log_error: bool,
 }
 
 /// Parse `--case`.
@@ -165,7 +168,11 @@ pub fn run(a: SimArgs) -> Result<()> {
     let mut summary = Summary { runs: Vec::new() };
     let mut traces = Vec::new();
     for (outcome, recorder) in outcomes {
-        traces.extend(recorder.finish()?);
+        let xi_true = outcome.summary.xi_true;
+        traces.extend(recorder.finish()?.into_iter().map(|mut t| {
+            t.xi_true = xi_true;
+            t
+        }));
         summary.runs.push(outcome.summary);
     }
     // The order `quadapt plot` finds them in (run directories by name), so
@@ -311,7 +318,8 @@ pub fn check_config(a: CheckConfigArgs) -> Result<()> {
 }
 
 pub fn plot(a: PlotArgs) -> Result<()> {
-    let files = crate::plot::render_run(&a.run_dir).with_context(|| format!("plots in {}", a.run_dir.display()))?;
+    let opts = crate::plot::PlotOptions { log_error: a.log_error };
+    let files = crate::plot::render_run_with(&a.run_dir, opts).with_context(|| format!("plots in {}", a.run_dir.display()))?;
     for f in files {
         println!("{}", f.display());
     }

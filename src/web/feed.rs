@@ -279,9 +279,10 @@ mod tests {
         }
         let d = feed.read_since(0, 0);
         assert_eq!(d.samples.len(), 10, "one publication per 100 ms");
-        // Each is the newest offered before its poll.
+        // Each is the newest offered before its poll: the poll at 100 ms
+        // publishes the row of 80 ms (rows come every 40 ms here).
         assert_eq!(d.samples[0].t, 0.0);
-        assert!((d.samples[1].t - 0.2).abs() < 1e-9, "{:?}", d.samples[1]);
+        assert!((d.samples[1].t - 0.08).abs() < 1e-9, "{:?}", d.samples[1]);
         assert_eq!(d.next_sample, 10);
         assert!(feed.read_since(10, d.next_event).samples.is_empty());
     }

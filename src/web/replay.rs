@@ -51,7 +51,7 @@ pub fn load(path: &Path) -> Result<(WebInfo, LiveDelta), ReplayError> {
     let mut k = 0usize;
     let mut last = None;
     for_each_csv_row(&log, |r| {
-        if k % stride == 0 {
+        if k.is_multiple_of(stride) {
             samples.push(LiveSample::from_row(r));
             last = None;
         } else {
