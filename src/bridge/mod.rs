@@ -840,7 +840,8 @@ impl Bridge {
     /// `overwrite` (see [`RunDir`]).
     pub async fn connect(cfg: CompanionConfig, out_dir: &Path, overwrite: bool) -> Result<Bridge, RuntimeError> {
         let run_dir = Arc::new(RunDir::new(out_dir, overwrite)?);
-        let live = LiveFeed::new();
+        // Records only once a display asks for it (`Bridge::live`).
+        let live = LiveFeed::dormant();
         let logger = Logger::start(run_dir.clone(), live.clone())?;
         let vehicle = Arc::new(Vehicle::connect(&cfg, logger.tap()).await?);
         let (progress_tx, progress) = watch::channel(None);
@@ -867,8 +868,10 @@ impl Bridge {
     }
 
     /// The display feed (samples at 10 Hz from the logging thread, the
-    /// phase, the status lines as events) for the web view.
+    /// phase, the status lines as events) for the web view; it records from
+    /// this call on.
     pub fn live(&self) -> LiveFeed {
+        self.live.wake();
         self.live.clone()
     }
 

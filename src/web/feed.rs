@@ -9,6 +9,7 @@
 
 use crate::log::LogRow;
 use serde::Serialize;
+use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::{Arc, Mutex, MutexGuard};
 use std::time::{Duration, Instant};
 use tokio::sync::watch;
@@ -74,6 +75,8 @@ struct FeedState {
 }
 
 struct Inner {
+    /// A dormant feed records nothing (a flight nobody watches keeps no history).
+    awake: AtomicBool,
     started: Instant,
     state: Mutex<FeedState>,
     generation: watch::Sender<u64>,
@@ -110,10 +113,19 @@ impl Default for LiveFeed {
 }
 
 impl LiveFeed {
+    /// A feed that records from now on.
     pub fn new() -> LiveFeed {
+        let feed = LiveFeed::dormant();
+        feed.wake();
+        feed
+    }
+
+    /// A feed that records nothing until [`LiveFeed::wake`].
+    pub fn dormant() -> LiveFeed {
         let (generation, _) = watch::channel(0);
         LiveFeed {
             inner: Arc::new(Inner {
+                awake: AtomicBool::new(false),
                 started: Instant::now(),
                 state: Mutex::new(FeedState {
                     phase: "starting".into(),
@@ -122,6 +134,15 @@ impl LiveFeed {
                 generation,
             }),
         }
+    }
+
+    /// Start recording (a display attached).
+    pub fn wake(&self) {
+        self.inner.awake.store(true, Ordering::Relaxed);
+    }
+
+    fn awake(&self) -> bool {
+        self.inner.awake.load(Ordering::Relaxed)
     }
 
     fn state(&self) -> MutexGuard<'_, FeedState> {
@@ -135,6 +156,9 @@ impl LiveFeed {
 
     /// Add one sample (the publisher's side; see [`RowPublisher`]).
     pub fn publish(&self, s: LiveSample) {
+        if !self.awake() {
+            return;
+        }
         {
             let mut st = self.state();
             if st.samples.len() >= HISTORY_CAP {
@@ -149,6 +173,9 @@ impl LiveFeed {
 
     /// The flight phase shown on the page; a change is also an event.
     pub fn set_phase(&self, phase: &str) {
+        if !self.awake() {
+            return;
+        }
         let changed = {
             let mut st = self.state();
             let changed = st.phase != phase;
@@ -162,6 +189,9 @@ impl LiveFeed {
 
     /// Add an entry to the event timeline.
     pub fn push_event(&self, kind: &str, text: &str) {
+        if !self.awake() {
+            return;
+        }
         let t_s = self.inner.started.elapsed().as_secs_f64();
         {
             let mut st = self.state();
@@ -308,6 +338,17 @@ mod tests {
         assert!(again.samples.is_empty() && again.events.is_empty());
         feed.close();
         assert!(feed.read_since(d.next_sample, d.next_event).closed);
+    }
+
+    #[test]
+    fn a_dormant_feed_keeps_nothing_until_woken() {
+        let feed = LiveFeed::dormant();
+        feed.publish(LiveSample::from_row(&row(1.0)));
+        feed.push_event("status", "x");
+        assert!(feed.read_since(0, 0).samples.is_empty() && feed.read_since(0, 0).events.is_empty());
+        feed.wake();
+        feed.publish(LiveSample::from_row(&row(2.0)));
+        assert_eq!(feed.read_since(0, 0).samples.len(), 1);
     }
 
     #[test]
