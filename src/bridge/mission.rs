@@ -11,7 +11,8 @@
 //! omega = 1.0
 //! ```
 
-use crate::config::{ensure, ensure_flyable, parse_toml, read_toml, ConfigError, Invalid};
+use crate::bridge::segments::{SegmentFile, Timeline};
+use crate::config::{ensure, ensure_flyable, parse_toml, ConfigError, Invalid};
 use crate::core::frames::Vec4;
 use crate::core::trajectory::{Reference, Trajectory};
 use serde::{Deserialize, Serialize};
@@ -54,9 +55,14 @@ pub struct MissionFile {
     pub duration_s: Option<f64>,
     #[serde(default)]
     pub origin: MissionOrigin,
+    /// `land | hold`; a segment mission ends as its last segment says
+    /// (`land`, or hold), and an `end` that contradicts it is refused.
+    pub end: Option<MissionEnd>,
+    /// The single-trajectory form; or give `[[segment]]`s instead.
+    pub trajectory: Option<Trajectory>,
+    /// The segment form (`bridge::segments`).
     #[serde(default)]
-    pub end: MissionEnd,
-    pub trajectory: Trajectory,
+    pub segment: Vec<SegmentFile>,
 }
 
 fn default_name() -> String {
@@ -72,7 +78,47 @@ pub struct Mission {
     pub origin: MissionOrigin,
     pub end: MissionEnd,
     pub trajectory: Trajectory,
+    /// What applies when (segment missions; `None` for the single-trajectory form).
+    pub timeline: Option<Timeline>,
     pub source: PathBuf,
+}
+
+/// A [`MissionFile`] with its form resolved.
+struct ResolvedFile {
+    name: String,
+    description: String,
+    duration_s: Option<f64>,
+    origin: MissionOrigin,
+    end: MissionEnd,
+    trajectory: Trajectory,
+    timeline: Option<Timeline>,
+}
+
+/// The line (1-based) of `segment[i]`'s `key` in `text`, or of its
+/// `[[segment]]` header, for keys the segment loader names.
+fn segment_line(text: &str, key: &str) -> Option<usize> {
+    let rest = key.strip_prefix("segment[")?;
+    let (index, field) = rest.split_once(']')?;
+    let index: usize = index.parse().ok()?;
+    let field = field.trim_start_matches('.');
+    let headers: Vec<usize> = text
+        .lines()
+        .enumerate()
+        .filter(|(_, l)| l.trim_start().starts_with("[[segment]]"))
+        .map(|(n, _)| n)
+        .collect();
+    let start = *headers.get(index)?;
+    let end = headers.get(index + 1).copied().unwrap_or(usize::MAX);
+    let found = text
+        .lines()
+        .enumerate()
+        .skip(start + 1)
+        .take_while(|(n, _)| *n < end)
+        .find(|(_, l)| {
+            let l = l.trim_start();
+            !field.is_empty() && l.starts_with(field) && l[field.len()..].trim_start().starts_with('=')
+        });
+    Some(found.map_or(start, |(n, _)| n) + 1)
 }
 
 /// Longest mission accepted (s): a day's battery many times over; catches unit slips.
@@ -81,20 +127,85 @@ pub const MAX_DURATION_S: f64 = 3600.0;
 /// Shipped missions, embedded so the demo runs from any directory.
 pub mod embedded {
     pub const FIGURE8: &str = include_str!("../../config/missions/figure8.toml");
+    pub const FIGURE8_W025: &str = include_str!("../../config/missions/paper-figure8-w025.toml");
+    pub const FIGURE8_W05: &str = include_str!("../../config/missions/paper-figure8-w05.toml");
+    pub const FIGURE8_W1: &str = include_str!("../../config/missions/paper-figure8-w1.toml");
+    pub const FLIGHT_EXPERIMENT: &str = include_str!("../../config/missions/paper-flight-experiment.toml");
+    pub const TOUR: &str = include_str!("../../config/missions/segments-tour.toml");
+    /// Every shipped mission by file name (what `mission list` and a
+    /// start-by-name on a waiting bridge offer when no directory is given).
+    pub const ALL: [(&str, &str); 6] = [
+        ("figure8.toml", FIGURE8),
+        ("paper-figure8-w025.toml", FIGURE8_W025),
+        ("paper-figure8-w05.toml", FIGURE8_W05),
+        ("paper-figure8-w1.toml", FIGURE8_W1),
+        ("paper-flight-experiment.toml", FLIGHT_EXPERIMENT),
+        ("segments-tour.toml", TOUR),
+    ];
 }
 
 impl Mission {
     pub fn load(path: &Path) -> Result<Mission, ConfigError> {
-        let raw: MissionFile = read_toml(path)?;
-        Mission::from_file(raw, path).map_err(|e| e.in_file(path))
+        let text = std::fs::read_to_string(path).map_err(|source| ConfigError::Read {
+            path: path.to_path_buf(),
+            source,
+        })?;
+        Mission::parse(&text, path)
     }
 
+    /// Parse a mission; a refused segment is named with its line (`FILE:LINE`).
     pub fn parse(text: &str, path: &Path) -> Result<Mission, ConfigError> {
         let raw: MissionFile = parse_toml(text, path)?;
-        Mission::from_file(raw, path).map_err(|e| e.in_file(path))
+        Mission::from_file(raw, path).map_err(|e| {
+            let at = segment_line(text, &e.key).map(|l| PathBuf::from(format!("{}:{l}", path.display())));
+            e.in_file(at.as_deref().unwrap_or(path))
+        })
     }
 
     pub fn from_file(raw: MissionFile, path: &Path) -> Result<Mission, Invalid> {
+        let (trajectory, timeline) = match (raw.trajectory, raw.segment.is_empty()) {
+            (Some(t), true) => (t, None),
+            (None, false) => {
+                ensure(
+                    raw.duration_s.is_none(),
+                    "duration_s",
+                    raw.duration_s,
+                    "a segment mission takes its length from its segments",
+                )?;
+                let (t, tl) = crate::bridge::segments::resolve(&raw.segment)?;
+                (t, Some(tl))
+            }
+            (Some(_), false) => {
+                return Err(Invalid::new(
+                    "segment",
+                    "with [trajectory]",
+                    "give [trajectory] or [[segment]]s, not both",
+                ))
+            }
+            (None, true) => return Err(Invalid::new("trajectory", "absent", "give a [trajectory] table or [[segment]]s")),
+        };
+        let end = match (&timeline, raw.end) {
+            (None, e) => e.unwrap_or_default(),
+            (Some(tl), e) => {
+                let said = if tl.lands { MissionEnd::Land } else { MissionEnd::Hold };
+                ensure(
+                    e.is_none_or(|e| e == said),
+                    "end",
+                    e,
+                    "a segment mission ends as its last segment says: land, or hold without one",
+                )?;
+                said
+            }
+        };
+        let raw = ResolvedFile {
+            name: raw.name,
+            description: raw.description,
+            duration_s: raw.duration_s,
+            origin: raw.origin,
+            end,
+            trajectory,
+            timeline,
+        };
         raw.trajectory.validate().map_err(|e| Invalid {
             key: format!("trajectory.{}", e.key),
             value: e.value,
@@ -125,6 +236,7 @@ impl Mission {
             origin: raw.origin,
             end: raw.end,
             trajectory: raw.trajectory,
+            timeline: raw.timeline,
             source: path.to_path_buf(),
         })
     }
@@ -138,6 +250,7 @@ impl Mission {
             origin: MissionOrigin::Start,
             end: MissionEnd::Land,
             trajectory: Trajectory::paper_figure8(omega),
+            timeline: None,
             source: PathBuf::from("figure8"),
         }
     }
@@ -289,6 +402,35 @@ mod tests {
         let m = Mission::figure8(1.0, 10.0);
         let e = m.with_omega(1e6).unwrap_err();
         assert!(e.key == "--omega" && e.reason.contains("at most"), "{e:?}");
+    }
+
+    #[test]
+    fn a_refused_segment_is_named_with_file_line_key_and_reason() {
+        let text =
+            "name = \"m\"\n[[segment]]\nkind = \"hover\"\nduration_s = 2.0\n[[segment]]\nkind = \"figure8\"\nomega = 1.0\ncycles = -1.0\n";
+        let e = Mission::parse(text, Path::new("m.toml")).unwrap_err().to_string();
+        assert!(e.starts_with("m.toml:8: segment[1].cycles = -1.0: "), "{e}");
+        let m = Mission::parse(&text.replace("-1.0", "1.0"), Path::new("m.toml")).unwrap();
+        assert_eq!(m.end, MissionEnd::Hold, "no land segment: hold");
+        assert!(m.timeline.is_some());
+        let e = Mission::parse(&format!("end = \"land\"\n{}", text.replace("-1.0", "1.0")), Path::new("m.toml"))
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("end") && e.contains("last segment"), "{e}");
+        let e = Mission::parse("duration_s = 3.0\n", Path::new("m.toml")).unwrap_err().to_string();
+        assert!(e.contains("[[segment]]"), "{e}");
+    }
+
+    #[test]
+    fn every_shipped_mission_loads() {
+        for (name, text) in embedded::ALL {
+            let m = Mission::parse(text, Path::new(name)).unwrap_or_else(|e| panic!("{name}: {e}"));
+            assert!(m.duration_s > 0.0);
+        }
+        let m = Mission::parse(embedded::FLIGHT_EXPERIMENT, Path::new("x.toml")).unwrap();
+        let tl = m.timeline.unwrap();
+        let on = tl.entries.iter().find(|e| e.adaptation == Some(true)).unwrap();
+        assert!((on.start_s - 37.64).abs() < 1e-9, "{}", tl.render());
     }
 
     #[test]

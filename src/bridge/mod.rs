@@ -19,6 +19,7 @@
 //!   so no file write ever happens on the tick or in the receive path.
 
 pub mod mission;
+pub mod segments;
 
 use crate::backend::{BackendError, Command, FrameTap, ReadyOptions, StatusWatch, TakeoffStyle, Telemetry, Vehicle};
 use crate::bridge::mission::{Mission, MissionEnd, PlacedMission};

@@ -298,14 +298,23 @@ pub fn check_config(a: CheckConfigArgs) -> Result<()> {
         println!("{c:#?}");
         return Ok(());
     }
-    if table.contains_key("trajectory") {
+    if table.contains_key("trajectory") || table.contains_key("segment") {
         let m = crate::bridge::mission::Mission::parse(&text, &a.file)?;
         println!("mission {} ({})", m.name, a.file.display());
-        println!("{m:#?}");
+        match &m.timeline {
+            Some(tl) => {
+                println!(
+                    "{:.2} s, origin {:?}, end {:?}; timeline (mission time):",
+                    m.duration_s, m.origin, m.end
+                );
+                print!("{}", tl.render());
+            }
+            None => println!("{m:#?}"),
+        }
         return Ok(());
     }
     bail!(
-        "{}: neither a vehicle profile ([plant]), a bridge config ([connection]) nor a mission ([trajectory])",
+        "{}: neither a vehicle profile ([plant]), a bridge config ([connection]) nor a mission ([trajectory] or [[segment]])",
         a.file.display()
     )
 }

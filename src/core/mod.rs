@@ -4,6 +4,7 @@
 //! tested alone and `sim` runs it as fast as the CPU allows.
 
 pub mod autopilot;
+pub mod blend;
 pub mod control;
 pub mod feasibility;
 pub mod frames;

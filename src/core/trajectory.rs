@@ -99,6 +99,22 @@ pub enum Trajectory {
     },
     /// Pieces flown one after the other; each piece's own time starts at 0.
     Sequence { pieces: Vec<Piece> },
+    /// Quintic from one full state (pose, velocity, acceleration) to
+    /// another in `duration_s`: the continuity blend missions insert between
+    /// segments that do not meet in pose and velocity (`core::blend`).
+    Blend {
+        from: [f64; 4],
+        from_vel: [f64; 4],
+        from_acc: [f64; 4],
+        to: [f64; 4],
+        to_vel: [f64; 4],
+        to_acc: [f64; 4],
+        duration_s: f64,
+    },
+    /// `trajectory` started `phase_s` seconds into its own clock, so that a
+    /// figure-eight split into segments (the paper's experiment switches
+    /// adaptation on at 37.64 s) carries on where the previous piece stopped.
+    Phased { phase_s: f64, trajectory: Box<Trajectory> },
 }
 
 /// One piece of a [`Trajectory::Sequence`].
@@ -218,6 +234,37 @@ impl Trajectory {
                 }
                 Ok(())
             }
+            Trajectory::Blend {
+                from,
+                from_vel,
+                from_acc,
+                to,
+                to_vel,
+                to_acc,
+                duration_s,
+            } => {
+                check(
+                    [from, from_vel, from_acc, to, to_vel, to_acc].iter().all(|v| finite(&v[..])),
+                    "blend",
+                    (from, to),
+                    "must be finite",
+                )?;
+                check(
+                    duration_s.is_finite() && *duration_s > 0.0,
+                    "duration_s",
+                    duration_s,
+                    "must be > 0 s",
+                )
+            }
+            Trajectory::Phased { phase_s, trajectory } => {
+                check(
+                    phase_s.is_finite() && *phase_s >= 0.0,
+                    "phase_s",
+                    phase_s,
+                    "must be finite and >= 0 s",
+                )?;
+                trajectory.validate()
+            }
         }
     }
 
@@ -227,6 +274,8 @@ impl Trajectory {
             Trajectory::Segment { duration_s, .. } => Some(*duration_s),
             Trajectory::Waypoints { points, leg_s, hold_s } => Some((points.len().saturating_sub(1)) as f64 * (leg_s + hold_s)),
             Trajectory::Sequence { pieces } => Some(pieces.iter().map(|p| p.duration_s).sum()),
+            Trajectory::Blend { duration_s, .. } => Some(*duration_s),
+            Trajectory::Phased { phase_s, trajectory } => trajectory.duration().map(|d| (d - phase_s).max(0.0)),
             _ => None,
         }
     }
@@ -303,6 +352,21 @@ impl Trajectory {
                 }
                 unreachable_hold()
             }
+            Trajectory::Blend {
+                from,
+                from_vel,
+                from_acc,
+                to,
+                to_vel,
+                to_acc,
+                duration_s,
+            } => crate::core::blend::Quintic::new(
+                &crate::core::blend::State::new(*from, *from_vel, *from_acc),
+                &crate::core::blend::State::new(*to, *to_vel, *to_acc),
+                *duration_s,
+            )
+            .sample(t),
+            Trajectory::Phased { phase_s, trajectory } => trajectory.sample(t + phase_s),
         }
     }
 
@@ -409,6 +473,31 @@ impl Trajectory {
                 .iter()
                 .map(|p| p.trajectory.peak_kinematics())
                 .fold(PeakKinematics::default(), PeakKinematics::max),
+            Trajectory::Blend {
+                from,
+                from_vel,
+                from_acc,
+                to,
+                to_vel,
+                to_acc,
+                duration_s,
+            } => {
+                let q = crate::core::blend::Quintic::new(
+                    &crate::core::blend::State::new(*from, *from_vel, *from_acc),
+                    &crate::core::blend::State::new(*to, *to_vel, *to_acc),
+                    *duration_s,
+                );
+                let b = q.bounds();
+                PeakKinematics {
+                    speed_xy: b.vel[0].hypot(b.vel[1]),
+                    speed_z: b.vel[2],
+                    accel: norm(&b.acc[..3]),
+                    yaw_rate: b.vel[3],
+                    extent: norm(&b.pos[..3]),
+                }
+            }
+            // Its phase only moves where the periodic pattern starts.
+            Trajectory::Phased { trajectory, .. } => trajectory.peak_kinematics(),
         }
     }
 }
