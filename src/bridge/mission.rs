@@ -282,6 +282,8 @@ pub struct PlacedMission {
     pub offset: [f64; 3],
     pub yaw_offset: f64,
     pub duration_s: f64,
+    /// What applies when (segment missions).
+    pub timeline: Option<std::sync::Arc<Timeline>>,
 }
 
 impl PlacedMission {
@@ -296,6 +298,7 @@ impl PlacedMission {
             offset,
             yaw_offset,
             duration_s: mission.duration_s,
+            timeline: mission.timeline.clone().map(std::sync::Arc::new),
         }
     }
 

@@ -18,8 +18,11 @@
 //! - the **logger** thread owns `log.csv` and the `.tlog`, fed by a channel,
 //!   so no file write ever happens on the tick or in the receive path.
 
+pub mod control;
+pub mod gcs;
 pub mod mission;
 pub mod segments;
+pub mod signing;
 
 use crate::backend::{BackendError, Command, FrameTap, ReadyOptions, StatusWatch, TakeoffStyle, Telemetry, Vehicle};
 use crate::bridge::mission::{Mission, MissionEnd, PlacedMission};
@@ -397,6 +400,8 @@ pub struct Progress {
     pub e: f64,
     pub xi_hat: [f64; 8],
     pub pose: [f64; 4],
+    /// The reference pose at `t` (the pose itself before the mission).
+    pub reference: [f64; 4],
 }
 
 struct TickResult {
@@ -449,6 +454,10 @@ struct Tick {
     foreign_seen: u64,
     /// Mission steps logged.
     mission_rows: u64,
+    /// The mission's timeline and a ground station's overrides (`bridge::control`).
+    cursor: control::TimelineCursor,
+    flight_control: Option<control::FlightControl>,
+    announce: Option<control::Announce>,
 }
 
 impl Tick {
@@ -554,6 +563,7 @@ impl Tick {
                     e: err.norm(),
                     xi_hat: (*self.controller.xi_hat()).into(),
                     pose: tel.state.pose.into(),
+                    reference: reference.pose.into(),
                 }));
                 Vec4::from_fn(|i, _| u_k[i].clamp(-self.cfg.scale[i], self.cfg.scale[i]))
             }
@@ -592,6 +602,14 @@ impl Tick {
         let t = now.saturating_duration_since(t0).as_secs_f64();
         self.mission_time = t.min(placed.duration_s);
         let reference: Reference = placed.sample(t.min(placed.duration_s));
+        let speed_limit = self.cursor.apply(
+            t,
+            placed.timeline.as_deref(),
+            self.cfg.case,
+            &mut self.controller,
+            self.flight_control.as_ref(),
+            self.announce.as_ref(),
+        );
         let flags = StepFlags {
             stale: false,
             state_age_s: now.saturating_duration_since(tel.arrival).as_secs_f64(),
@@ -619,6 +637,7 @@ impl Tick {
                     e: out.error_norm,
                     xi_hat: xi.into(),
                     pose: tel.state.pose.into(),
+                    reference: reference.pose.into(),
                 },
             ));
         } else if !self.mission_done_sent {
@@ -631,7 +650,16 @@ impl Tick {
             acc_world: out.acc_ff,
             position: out.position,
         };
-        (Vec4::from_fn(|i, _| u_body[i] * self.cfg.scale[i]), extras)
+        let mut v = Vec4::from_fn(|i, _| u_body[i] * self.cfg.scale[i]);
+        if let Some(max) = speed_limit {
+            // The segment's limit, on the horizontal speed (the same in body and world frames).
+            let mut xy = [v[0], v[1]];
+            if control::limit_horizontal_speed(&mut xy, max) {
+                v[0] = xy[0];
+                v[1] = xy[1];
+            }
+        }
+        (v, extras)
     }
 
     /// Geofence (when `fence`), finiteness, frame change, encode, write.
@@ -790,6 +818,8 @@ pub struct FlightOptions {
     pub handle_signals: bool,
     /// Status lines for a human.
     pub say: Option<SayFn>,
+    /// A ground station's abort and adaptation switch (`bridge::control`).
+    pub control: Option<control::FlightControl>,
 }
 
 /// A connected bridge, ready to fly.
@@ -813,6 +843,32 @@ impl Bridge {
         let logger = Logger::start(run_dir.clone())?;
         let vehicle = Arc::new(Vehicle::connect(&cfg, logger.tap()).await?);
         let (progress_tx, progress) = watch::channel(None);
+        Ok(Bridge {
+            cfg,
+            vehicle,
+            logger,
+            run_dir,
+            out_dir: out_dir.to_path_buf(),
+            progress_tx,
+            progress,
+        })
+    }
+
+    /// A bridge for one flight on a vehicle that stays connected between
+    /// flights (`quadapt fly` waiting for a ground station's start): the
+    /// flight's logger takes over `tap`, its progress goes to `progress`.
+    pub fn attach(
+        cfg: CompanionConfig,
+        vehicle: Arc<Vehicle>,
+        tap: &gcs::TapSlot,
+        progress_tx: watch::Sender<Option<Progress>>,
+        out_dir: &Path,
+        overwrite: bool,
+    ) -> Result<Bridge, RuntimeError> {
+        let run_dir = Arc::new(RunDir::new(out_dir, overwrite)?);
+        let logger = Logger::start(run_dir.clone())?;
+        tap.set(Some(logger.tap()));
+        let progress = progress_tx.subscribe();
         Ok(Bridge {
             cfg,
             vehicle,
@@ -885,6 +941,9 @@ impl Bridge {
             stale_reactions_ms: Vec::new(),
             foreign_seen: 0,
             mission_rows: 0,
+            cursor: control::TimelineCursor::default(),
+            flight_control: opts.control.clone(),
+            announce: opts.say.clone(),
         };
         let tick = tokio::spawn(tick.run());
 
@@ -899,9 +958,21 @@ impl Bridge {
         let ending = {
             let flight = seq.run(&mission, &mut events);
             tokio::pin!(flight);
+            let mut abort = opts.control.as_ref().map(|c| c.abort.clone());
+            let aborted = async {
+                match abort.as_mut() {
+                    Some(a) => {
+                        if a.wait_for(|on| *on).await.is_err() {
+                            std::future::pending::<()>().await
+                        }
+                    }
+                    None => std::future::pending().await,
+                }
+            };
             tokio::select! {
                 r = &mut flight => r,
                 s = shutdown_signal(opts.handle_signals) => Ok(Ending::Signal(s)),
+                _ = aborted => Ok(Ending::Abort),
             }
         };
         let mut extra_failsafes = Vec::new();
@@ -913,6 +984,19 @@ impl Bridge {
                     "control lost: {why}; the bridge has stopped commanding and will not take it back"
                 ));
                 Outcome::Aborted(format!("control lost: {why}"))
+            }
+            Ok(Ending::Abort) => {
+                extra_failsafes.push("abort: ground-station command; zero velocity, then hold".into());
+                say("abort by command: zero velocity, commanding hold");
+                let status = self.vehicle.current_status();
+                if status.armed && status.in_control {
+                    let _ = phase_tx.send(Phase::Zero { guarded: false });
+                    if let Err(e) = seq.stop(StopAction::Hold).await {
+                        say(&format!("hold command failed: {e}"));
+                        extra_failsafes.push(format!("stop_command_failed: {e}"));
+                    }
+                }
+                Outcome::Aborted("aborted by command".into())
             }
             Ok(Ending::StaleHold) => {
                 let action = self.cfg.stale_action;
@@ -1091,6 +1175,8 @@ async fn shutdown_signal(enabled: bool) -> &'static str {
 
 enum Ending {
     Completed,
+    /// A ground station's abort command: zero velocity, then hold.
+    Abort,
     ControlLost(String),
     StaleHold,
     Signal(&'static str),

@@ -122,6 +122,7 @@ async fn fly_baseline(
         .fly(
             mission,
             FlightOptions {
+                control: None,
                 xi_true: Some(xi_true),
                 handle_signals: false,
                 say: None,
@@ -296,6 +297,7 @@ async fn fly_with_progress(
             .fly(
                 mission,
                 FlightOptions {
+                    control: None,
                     xi_true,
                     handle_signals: true,
                     say: Some(say),

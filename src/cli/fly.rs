@@ -15,7 +15,9 @@ pub struct FlyArgs {
     /// Bridge configuration (TOML), e.g. config/px4-sitl.toml.
     #[arg(long)]
     pub config: PathBuf,
-    /// Mission file (TOML); default the paper's figure-eight (config/missions/figure8.toml).
+    /// Mission file (TOML). Without it: with `[[gcs]]` endpoints configured the
+    /// bridge waits for a ground station's start command; otherwise it flies
+    /// the paper's figure-eight (config/missions/figure8.toml).
     #[arg(long)]
     pub mission: Option<PathBuf>,
     /// Connection URL, overriding the config's `connection.url`.
@@ -204,6 +206,15 @@ pub fn run(args: FlyArgs) -> anyhow::Result<()> {
             None => cfg.with_url(LinkUrl::parse(url)?),
         };
     }
+    // With ground stations configured the vehicle stays connected and
+    // routed; without --mission the bridge waits for a start command.
+    if !cfg.ground.endpoints.is_empty() {
+        let once = match &args.mission {
+            Some(p) => Some(load_mission(p)?),
+            None => None,
+        };
+        return super::fly_wait::run(args, cfg, once);
+    }
     let mission_path = args
         .mission
         .clone()
@@ -238,6 +249,7 @@ pub fn run(args: FlyArgs) -> anyhow::Result<()> {
             .fly(
                 mission,
                 FlightOptions {
+                    control: None,
                     xi_true: None,
                     handle_signals: true,
                     say: Some(say.clone()),

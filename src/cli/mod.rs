@@ -4,7 +4,9 @@ use clap::{Parser, Subcommand};
 
 pub mod demo;
 pub mod fly;
+mod fly_wait;
 pub mod identify;
+pub mod mission;
 pub mod sim;
 pub mod sitl;
 
@@ -26,6 +28,8 @@ pub enum Command {
     Sitl(sitl::SitlArgs),
     /// The companion-computer bridge: fly a mission through an autopilot.
     Fly(fly::FlyArgs),
+    /// Ground-station side: list, start, abort, status or watch a mission on a running bridge.
+    Mission(mission::MissionArgs),
     /// Validate a profile, config or mission file and print the resolved values.
     CheckConfig(sim::CheckConfigArgs),
     /// Render the plots of a run directory from its logs.
@@ -49,6 +53,7 @@ pub fn main() -> std::process::ExitCode {
         Command::Sim(a) => sim::run(a),
         Command::Sitl(a) => sitl::run(a),
         Command::Fly(a) => fly::run(a),
+        Command::Mission(a) => mission::run(a),
         Command::CheckConfig(a) => sim::check_config(a),
         Command::Plot(a) => sim::plot(a),
         Command::Identify(a) => identify::run(a),

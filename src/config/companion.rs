@@ -298,6 +298,11 @@ pub struct CompanionFile {
     pub flight: FlightFile,
     #[serde(default)]
     pub controller: ControllerFile,
+    /// Ground-station endpoints the bridge routes to (`config::ground`).
+    #[serde(default)]
+    pub gcs: Vec<crate::config::ground::GcsEndpointFile>,
+    #[serde(default)]
+    pub ground: crate::config::ground::GroundFile,
 }
 
 fn default_case() -> String {
@@ -357,6 +362,8 @@ pub struct CompanionConfig {
     /// `flight.preflight_stream_s` and `flight.landing_timeout_s`, checked.
     pub preflight_stream: Duration,
     pub landing_timeout: Duration,
+    /// Ground-station routing, commands and telemetry (`[[gcs]]`, `[ground]`).
+    pub ground: crate::config::ground::GroundConfig,
     pub source: PathBuf,
 }
 
@@ -543,6 +550,14 @@ impl CompanionConfig {
         )?;
         ensure_in("flight.settle_s", fl.settle_s, 0.0, 30.0, " s")?;
         let landing_timeout = duration_in("flight.landing_timeout_s", fl.landing_timeout_s, 1.0, MAX_LANDING_S)?;
+        let ground = crate::config::ground::GroundConfig::from_file(&raw.gcs, &raw.ground)?;
+        if ardrone.is_some() && !ground.endpoints.is_empty() {
+            return Err(Invalid::new(
+                "gcs",
+                raw.gcs.len(),
+                "ground-station routing needs a MAVLink autopilot, not an AR.Drone",
+            ));
+        }
         Ok(CompanionConfig {
             client: ClientConfig {
                 url,
@@ -574,6 +589,7 @@ impl CompanionConfig {
             flight: *fl,
             preflight_stream,
             landing_timeout,
+            ground,
             source: path.to_path_buf(),
         })
     }

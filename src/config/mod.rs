@@ -115,6 +115,7 @@ pub fn ensure_finite(key: &str, v: &[f64]) -> Result<(), Invalid> {
 /// missions, fault files) and the command line. A value outside them is a
 /// unit slip or a typo, refused with the key, the value and the reason.
 pub mod companion;
+pub mod ground;
 
 pub mod limits {
     /// Longest duration any key or option takes (s): one day. It also keeps

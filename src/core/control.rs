@@ -409,6 +409,8 @@ pub struct Controller {
     rls: RlsState,
     last_u: Vec4,
     last_ff: Vec4,
+    /// Adaptation allowed (a mission segment or a ground station may hold it).
+    adaptation_on: bool,
 }
 
 impl Controller {
@@ -430,7 +432,28 @@ impl Controller {
             acc_est: Vec4::zeros(),
             last_u: Vec4::zeros(),
             last_ff: Vec4::zeros(),
+            adaptation_on: true,
         }
+    }
+
+    /// Switch the controller case in flight (a mission segment): `xi_hat`
+    /// carries over, except that the identified case flies `xi_identified`.
+    pub fn set_case(&mut self, case: ControllerCase) {
+        if case == ControllerCase::Identified && self.cfg.case != ControllerCase::Identified {
+            self.xi_hat = Xi::from(self.cfg.xi_identified);
+        }
+        self.cfg.case = case;
+    }
+
+    /// Allow or hold adaptation (the adaptive case then flies with `xi_hat`
+    /// frozen where it is; the least-squares filters keep running, so they
+    /// are settled when it is allowed again).
+    pub fn set_adaptation(&mut self, on: bool) {
+        self.adaptation_on = on;
+    }
+
+    pub fn adaptation_on(&self) -> bool {
+        self.adaptation_on
     }
 
     pub fn config(&self) -> &ControllerConfig {
@@ -721,7 +744,7 @@ impl Controller {
             EstimatorKind::Gradient => None,
             _ => Some(self.rls_update(dt, v_meas)),
         };
-        if self.t < a.enable_after_s || flags.stale {
+        if self.t < a.enable_after_s || flags.stale || !self.adaptation_on {
             return false;
         }
         // A clipped command is not the one the gradient law assumes; the
@@ -1069,6 +1092,24 @@ mod tests {
         let out = ctl.step(0.1, &s, &r, StepFlags::default());
         assert!(out.adapted);
         assert_ne!(*ctl.xi_hat(), Xi::from([1.0; 8]));
+    }
+
+    #[test]
+    fn adaptation_held_and_case_switched_in_flight() {
+        let mut ctl = Controller::new(ControllerConfig::paper(ControllerCase::Adaptive));
+        let s = state([0.0; 4], [0.1, 0.0, 0.0, 0.0]);
+        let r = Reference::hold(Vec4::new(0.5, 0.2, 0.1, 0.0));
+        ctl.set_adaptation(false);
+        assert!(!ctl.step(0.1, &s, &r, StepFlags::default()).adapted);
+        assert_eq!(*ctl.xi_hat(), Xi::from([1.0; 8]), "held");
+        ctl.set_adaptation(true);
+        assert!(ctl.step(0.1, &s, &r, StepFlags::default()).adapted);
+        let learned = *ctl.xi_hat();
+        ctl.set_case(ControllerCase::Fixed);
+        assert!(!ctl.step(0.1, &s, &r, StepFlags::default()).adapted);
+        assert_eq!(*ctl.xi_hat(), learned, "fixed keeps what was learned");
+        ctl.set_case(ControllerCase::Identified);
+        assert_eq!(*ctl.xi_hat(), Xi::from(ctl.config().xi_identified));
     }
 
     #[test]

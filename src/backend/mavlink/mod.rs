@@ -100,7 +100,13 @@ struct Shared {
     acks: AckWaiters,
     states: AtomicU64,
     non_finite_states: AtomicU64,
+    /// Sees every checked frame read from the autopilot's link (the
+    /// ground-station router, `link::router`); set once routing starts.
+    observer: Mutex<Option<FrameObserver>>,
 }
+
+/// Called with every checked frame the autopilot's link delivers.
+pub type FrameObserver = Arc<dyn Fn(&Frame) + Send + Sync>;
 
 /// Receive-side state, run inside the link's reader.
 struct Receiver {
@@ -117,6 +123,9 @@ impl Receiver {
     /// from the peer when the autopilot sent it.
     fn on_frame(&mut self, f: Frame, at: Instant) -> Handled {
         let urgent = self.dispatch(&f, at);
+        if let Some(o) = self.shared.observer.lock().unwrap_or_else(|p| p.into_inner()).as_ref() {
+            o(&f);
+        }
         let target = self.shared.target_system.load(Ordering::Acquire);
         let from_peer = target != 0 && f.header.system_id as u8 == target && f.header.component_id == self.cfg.component_id;
         // Logged after the state is published: the tick need not wait for it.
@@ -282,6 +291,7 @@ impl MavClient {
             acks: Mutex::new(HashMap::new()),
             states: AtomicU64::new(0),
             non_finite_states: AtomicU64::new(0),
+            observer: Mutex::new(None),
         });
         let (status_tx, status) = watch::channel(AutopilotStatus::default());
         let (telemetry_tx, telemetry) = watch::channel(None);
@@ -315,6 +325,16 @@ impl MavClient {
 
     pub fn link(&self) -> &Link {
         &self.link
+    }
+
+    /// Route every frame read from the autopilot's link to `observer` too.
+    pub fn set_observer(&self, observer: FrameObserver) {
+        *self.shared.observer.lock().unwrap_or_else(|p| p.into_inner()) = Some(observer);
+    }
+
+    /// Write a frame as it is (a ground station's, routed) to the autopilot.
+    pub fn send_raw(&self, frame: &[u8]) -> Result<Sent, crate::link::LinkError> {
+        self.tx.send(frame)
     }
 
     pub fn status(&self) -> watch::Receiver<AutopilotStatus> {

@@ -1,0 +1,367 @@
+//! MAVLink 2 message signing on ground-station links (the MAVLink signing
+//! spec): a 13-byte block after the CRC, link id, a 48-bit timestamp in
+//! 10 us units since 2015-01-01 UTC, and the first 48 bits of
+//! SHA-256(secret key, header, payload, CRC, link id, timestamp). Frames are
+//! accepted only with a valid signature whose timestamp is newer than the
+//! last one of its (system, component, link) stream, and for a new stream
+//! not more than a minute older than the newest timestamp seen.
+//!
+//! The crate's own signing (`mav2-message-signing`) needs `sha2`, which this
+//! build does not carry; SHA-256 here is FIPS 180-4, tested on its vectors
+//! and against pymavlink's signed frames (`tests/gcs_mission.rs`).
+
+use std::collections::HashMap;
+use std::path::{Path, PathBuf};
+
+const SIGNATURE_LEN: usize = 13;
+const HEADER_LEN: usize = 10;
+const IFLAG_SIGNED: u8 = 0x01;
+/// 2015-01-01T00:00:00Z in Unix seconds.
+const EPOCH_2015_S: u64 = 1_420_070_400;
+/// A new stream may start at most this far (10 us units: 60 s) behind.
+const NEW_STREAM_WINDOW: u64 = 6_000_000;
+
+/// Why a key file is refused.
+#[derive(Debug, thiserror::Error)]
+pub enum SigningError {
+    #[error("signing key {path}: {source}")]
+    Read {
+        path: PathBuf,
+        #[source]
+        source: std::io::Error,
+    },
+    #[error("signing key {path} is readable by group or others (mode {mode:o}); chmod 600 it")]
+    Permissions { path: PathBuf, mode: u32 },
+    #[error("signing key {path}: {reason}")]
+    Format { path: PathBuf, reason: String },
+}
+
+/// Read a 32-byte key: the raw bytes, or 64 hex digits (whitespace ignored).
+/// Refused when the file is readable by group or others.
+pub fn read_key(path: &Path) -> Result<[u8; 32], SigningError> {
+    let meta = std::fs::metadata(path).map_err(|source| SigningError::Read {
+        path: path.to_path_buf(),
+        source,
+    })?;
+    #[cfg(unix)]
+    {
+        use std::os::unix::fs::PermissionsExt;
+        let mode = meta.permissions().mode() & 0o777;
+        if mode & 0o077 != 0 {
+            return Err(SigningError::Permissions {
+                path: path.to_path_buf(),
+                mode,
+            });
+        }
+    }
+    let bytes = std::fs::read(path).map_err(|source| SigningError::Read {
+        path: path.to_path_buf(),
+        source,
+    })?;
+    parse_key(&bytes).map_err(|reason| SigningError::Format {
+        path: path.to_path_buf(),
+        reason,
+    })
+}
+
+fn parse_key(bytes: &[u8]) -> Result<[u8; 32], String> {
+    if bytes.len() == 32 {
+        let mut k = [0u8; 32];
+        k.copy_from_slice(bytes);
+        return Ok(k);
+    }
+    let text: String = String::from_utf8_lossy(bytes).chars().filter(|c| !c.is_whitespace()).collect();
+    if text.len() != 64 || !text.chars().all(|c| c.is_ascii_hexdigit()) {
+        return Err(format!("{} bytes: give 32 raw bytes or 64 hex digits", bytes.len()));
+    }
+    let mut k = [0u8; 32];
+    for (i, b) in k.iter_mut().enumerate() {
+        *b = u8::from_str_radix(&text[2 * i..2 * i + 2], 16).map_err(|e| e.to_string())?;
+    }
+    Ok(k)
+}
+
+/// Signing timestamp (10 us since 2015) of a Unix time in microseconds.
+pub fn timestamp_of_unix_micros(us: u64) -> u64 {
+    us.saturating_sub(EPOCH_2015_S * 1_000_000) / 10
+}
+
+fn signature(key: &[u8; 32], frame_to_timestamp: &[u8]) -> [u8; 6] {
+    let mut h = Sha256::new();
+    h.update(key);
+    h.update(frame_to_timestamp);
+    let d = h.finish();
+    let mut s = [0u8; 6];
+    s.copy_from_slice(&d[..6]);
+    s
+}
+
+/// Signs our frames (monotonic timestamps, one link id).
+#[derive(Debug, Clone)]
+pub struct Signer {
+    key: [u8; 32],
+    link_id: u8,
+    last: u64,
+}
+
+impl Signer {
+    pub fn new(key: [u8; 32], link_id: u8) -> Signer {
+        Signer { key, link_id, last: 0 }
+    }
+
+    /// Turn an unsigned MAVLink 2 frame into a signed one (flag set, CRC
+    /// recomputed, block appended). Other frames are left as they are.
+    pub fn sign(&mut self, frame: &mut Vec<u8>, unix_micros: u64) {
+        if frame.len() < HEADER_LEN + 2 || frame[0] != 0xFD || frame[2] & IFLAG_SIGNED != 0 {
+            return;
+        }
+        let len = frame[1] as usize;
+        let crc_at = HEADER_LEN + len;
+        if frame.len() != crc_at + 2 {
+            return;
+        }
+        let id = u32::from_le_bytes([frame[7], frame[8], frame[9], 0]);
+        let extra = <::mavlink::dialects::common::MavMessage as ::mavlink::Message>::extra_crc(id);
+        frame[2] |= IFLAG_SIGNED;
+        let crc = ::mavlink::calculate_crc(&frame[1..crc_at], extra);
+        frame[crc_at..crc_at + 2].copy_from_slice(&crc.to_le_bytes());
+        let ts = timestamp_of_unix_micros(unix_micros).max(self.last + 1);
+        self.last = ts;
+        frame.push(self.link_id);
+        frame.extend_from_slice(&ts.to_le_bytes()[..6]);
+        let sig = signature(&self.key, frame);
+        frame.extend_from_slice(&sig);
+    }
+}
+
+/// What a received frame's signature says.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Verdict {
+    Valid,
+    Unsigned,
+    BadSignature,
+    Replayed,
+}
+
+/// Checks received frames: signature, then timestamp per stream.
+#[derive(Debug, Clone)]
+pub struct Verifier {
+    key: [u8; 32],
+    streams: HashMap<(u8, u8, u8), u64>,
+    newest: u64,
+}
+
+impl Verifier {
+    pub fn new(key: [u8; 32]) -> Verifier {
+        Verifier {
+            key,
+            streams: HashMap::new(),
+            newest: 0,
+        }
+    }
+
+    /// Check one whole frame (as the decoder returns it: with its signature block).
+    pub fn check(&mut self, frame: &[u8]) -> Verdict {
+        if frame.len() < HEADER_LEN + 2 + SIGNATURE_LEN || frame[0] != 0xFD || frame[2] & IFLAG_SIGNED == 0 {
+            return Verdict::Unsigned;
+        }
+        let sig_at = frame.len() - 6;
+        if signature(&self.key, &frame[..sig_at]) != frame[sig_at..] {
+            return Verdict::BadSignature;
+        }
+        let link = frame[sig_at - 7];
+        let mut ts_bytes = [0u8; 8];
+        ts_bytes[..6].copy_from_slice(&frame[sig_at - 6..sig_at]);
+        let ts = u64::from_le_bytes(ts_bytes);
+        let stream = (frame[5], frame[6], link);
+        match self.streams.get(&stream) {
+            Some(last) if ts <= *last => return Verdict::Replayed,
+            None if ts + NEW_STREAM_WINDOW < self.newest => return Verdict::Replayed,
+            _ => {}
+        }
+        self.streams.insert(stream, ts);
+        self.newest = self.newest.max(ts);
+        Verdict::Valid
+    }
+}
+
+/// SHA-256 (FIPS 180-4).
+struct Sha256 {
+    state: [u32; 8],
+    buf: Vec<u8>,
+    len: u64,
+}
+
+const K: [u32; 64] = [
+    0x428a2f98, 0x71374491, 0xb5c0fbcf, 0xe9b5dba5, 0x3956c25b, 0x59f111f1, 0x923f82a4, 0xab1c5ed5, 0xd807aa98, 0x12835b01, 0x243185be,
+    0x550c7dc3, 0x72be5d74, 0x80deb1fe, 0x9bdc06a7, 0xc19bf174, 0xe49b69c1, 0xefbe4786, 0x0fc19dc6, 0x240ca1cc, 0x2de92c6f, 0x4a7484aa,
+    0x5cb0a9dc, 0x76f988da, 0x983e5152, 0xa831c66d, 0xb00327c8, 0xbf597fc7, 0xc6e00bf3, 0xd5a79147, 0x06ca6351, 0x14292967, 0x27b70a85,
+    0x2e1b2138, 0x4d2c6dfc, 0x53380d13, 0x650a7354, 0x766a0abb, 0x81c2c92e, 0x92722c85, 0xa2bfe8a1, 0xa81a664b, 0xc24b8b70, 0xc76c51a3,
+    0xd192e819, 0xd6990624, 0xf40e3585, 0x106aa070, 0x19a4c116, 0x1e376c08, 0x2748774c, 0x34b0bcb5, 0x391c0cb3, 0x4ed8aa4a, 0x5b9cca4f,
+    0x682e6ff3, 0x748f82ee, 0x78a5636f, 0x84c87814, 0x8cc70208, 0x90befffa, 0xa4506ceb, 0xbef9a3f7, 0xc67178f2,
+];
+
+impl Sha256 {
+    fn new() -> Sha256 {
+        Sha256 {
+            state: [
+                0x6a09e667, 0xbb67ae85, 0x3c6ef372, 0xa54ff53a, 0x510e527f, 0x9b05688c, 0x1f83d9ab, 0x5be0cd19,
+            ],
+            buf: Vec::with_capacity(64),
+            len: 0,
+        }
+    }
+
+    fn update(&mut self, data: &[u8]) {
+        self.len += data.len() as u64;
+        for &b in data {
+            self.buf.push(b);
+            if self.buf.len() == 64 {
+                let block: [u8; 64] = self.buf[..].try_into().expect("64 bytes");
+                self.compress(&block);
+                self.buf.clear();
+            }
+        }
+    }
+
+    fn compress(&mut self, block: &[u8; 64]) {
+        let mut w = [0u32; 64];
+        for i in 0..16 {
+            w[i] = u32::from_be_bytes([block[4 * i], block[4 * i + 1], block[4 * i + 2], block[4 * i + 3]]);
+        }
+        for i in 16..64 {
+            let s0 = w[i - 15].rotate_right(7) ^ w[i - 15].rotate_right(18) ^ (w[i - 15] >> 3);
+            let s1 = w[i - 2].rotate_right(17) ^ w[i - 2].rotate_right(19) ^ (w[i - 2] >> 10);
+            w[i] = w[i - 16].wrapping_add(s0).wrapping_add(w[i - 7]).wrapping_add(s1);
+        }
+        let mut v = self.state;
+        for i in 0..64 {
+            let s1 = v[4].rotate_right(6) ^ v[4].rotate_right(11) ^ v[4].rotate_right(25);
+            let ch = (v[4] & v[5]) ^ (!v[4] & v[6]);
+            let t1 = v[7].wrapping_add(s1).wrapping_add(ch).wrapping_add(K[i]).wrapping_add(w[i]);
+            let s0 = v[0].rotate_right(2) ^ v[0].rotate_right(13) ^ v[0].rotate_right(22);
+            let maj = (v[0] & v[1]) ^ (v[0] & v[2]) ^ (v[1] & v[2]);
+            let t2 = s0.wrapping_add(maj);
+            v = [t1.wrapping_add(t2), v[0], v[1], v[2], v[3].wrapping_add(t1), v[4], v[5], v[6]];
+        }
+        for (s, x) in self.state.iter_mut().zip(v) {
+            *s = s.wrapping_add(x);
+        }
+    }
+
+    fn finish(mut self) -> [u8; 32] {
+        let bits = self.len.wrapping_mul(8);
+        let mut pad = vec![0x80u8];
+        while (self.buf.len() + pad.len()) % 64 != 56 {
+            pad.push(0);
+        }
+        pad.extend_from_slice(&bits.to_be_bytes());
+        let len = self.len;
+        self.update(&pad);
+        self.len = len;
+        let mut out = [0u8; 32];
+        for (i, s) in self.state.iter().enumerate() {
+            out[4 * i..4 * i + 4].copy_from_slice(&s.to_be_bytes());
+        }
+        out
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use ::mavlink::dialects::common::*;
+
+    fn hex(d: &[u8]) -> String {
+        d.iter().map(|b| format!("{b:02x}")).collect()
+    }
+
+    fn sha(data: &[u8]) -> String {
+        let mut h = Sha256::new();
+        h.update(data);
+        hex(&h.finish())
+    }
+
+    #[test]
+    fn sha256_matches_the_fips_vectors() {
+        assert_eq!(sha(b""), "e3b0c44298fc1c149afbf4c8996fb92427ae41e4649b934ca495991b7852b855");
+        assert_eq!(sha(b"abc"), "ba7816bf8f01cfea414140de5dae2223b00361a396177a9cb410ff61f20015ad");
+        assert_eq!(
+            sha(b"abcdbcdecdefdefgefghfghighijhijkijkljklmklmnlmnomnopnopq"),
+            "248d6a61d20638b8e5c026930c3e6039a33ce45964ff2167f6ecedd419db06c1"
+        );
+        assert_eq!(
+            sha(&vec![b'a'; 1_000_000]),
+            "cdc76e5c9914fb9281a1c7e284d73e67f1809a48a497200e046d39ccc7112cd0"
+        );
+    }
+
+    fn command_frame() -> Vec<u8> {
+        crate::codec::mavlink::encode(
+            ::mavlink::MavlinkVersion::V2,
+            ::mavlink::MavHeader {
+                system_id: 255,
+                component_id: 190,
+                sequence: 7,
+            },
+            &MavMessage::COMMAND_LONG(COMMAND_LONG_DATA {
+                command: MavCmd::MAV_CMD_USER_5,
+                target_system: 1,
+                target_component: 191,
+                ..Default::default()
+            }),
+        )
+    }
+
+    #[test]
+    fn signed_frames_verify_and_tampering_or_replay_is_refused() {
+        let key = [7u8; 32];
+        let mut signer = Signer::new(key, 3);
+        let mut verifier = Verifier::new(key);
+        let t = (EPOCH_2015_S + 100_000_000) * 1_000_000;
+        let mut f = command_frame();
+        assert_eq!(verifier.check(&f), Verdict::Unsigned);
+        signer.sign(&mut f, t);
+        assert_eq!(f.len(), command_frame().len() + SIGNATURE_LEN);
+        // Our decoder accepts the signed frame (CRC recomputed with the flag).
+        let mut d = crate::codec::mavlink::FrameDecoder::new();
+        let mut out = Vec::new();
+        crate::codec::mavlink::decode_datagram(&mut d, &f, &mut out);
+        assert_eq!(out.len(), 1, "{:?}", d.stats());
+        assert_eq!(verifier.check(&f), Verdict::Valid);
+        assert_eq!(verifier.check(&f), Verdict::Replayed, "the same frame again");
+        let mut g = command_frame();
+        signer.sign(&mut g, t);
+        assert_eq!(verifier.check(&g), Verdict::Valid, "the next timestamp");
+        let mut bad = command_frame();
+        Signer::new([8u8; 32], 3).sign(&mut bad, t + 10_000_000);
+        assert_eq!(verifier.check(&bad), Verdict::BadSignature);
+        let mut flipped = g.clone();
+        let n = flipped.len();
+        flipped[n - 1] ^= 1;
+        assert_eq!(verifier.check(&flipped), Verdict::BadSignature);
+        // A new stream (another link id) far in the past: a replay of an old capture.
+        let mut old = command_frame();
+        Signer::new(key, 9).sign(&mut old, t - 120_000_000);
+        assert_eq!(verifier.check(&old), Verdict::Replayed);
+    }
+
+    #[test]
+    fn key_files_readable_by_others_are_refused() {
+        let dir = tempfile::tempdir().unwrap();
+        let p = dir.path().join("key");
+        std::fs::write(&p, "00112233445566778899aabbccddeeff00112233445566778899aabbccddeeff\n").unwrap();
+        #[cfg(unix)]
+        {
+            use std::os::unix::fs::PermissionsExt;
+            std::fs::set_permissions(&p, std::fs::Permissions::from_mode(0o644)).unwrap();
+            let e = read_key(&p).unwrap_err().to_string();
+            assert!(e.contains("chmod 600"), "{e}");
+            std::fs::set_permissions(&p, std::fs::Permissions::from_mode(0o600)).unwrap();
+        }
+        let k = read_key(&p).unwrap();
+        assert_eq!(k[1], 0x11);
+        std::fs::write(&p, "short").unwrap();
+        assert!(read_key(&p).unwrap_err().to_string().contains("64 hex digits"));
+    }
+}

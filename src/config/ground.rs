@@ -1,0 +1,180 @@
+//! `[[gcs]]` and `[ground]` of a bridge config: the ground-station endpoints
+//! the bridge routes to, who may command it, its telemetry rate and MAVLink 2
+//! signing. Validated into [`GroundConfig`].
+
+use crate::config::{ensure, ensure_in, ensure_mav_id, Invalid};
+use crate::link::LinkUrl;
+use serde::{Deserialize, Serialize};
+use std::path::PathBuf;
+
+/// One `[[gcs]]` endpoint as written.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct GcsEndpointFile {
+    /// `udpin:HOST:PORT` (serves every ground station that sends to it) or `udpout:HOST:PORT`.
+    pub url: String,
+    /// Only these message ids go out to this endpoint (default: all).
+    #[serde(default)]
+    pub allow_out: Vec<u32>,
+    /// These message ids never go out to this endpoint (default: none).
+    #[serde(default)]
+    pub block_out: Vec<u32>,
+}
+
+/// `[ground]` as written.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct GroundFile {
+    /// System ids whose commands the bridge takes (default [255]: QGroundControl, MAVProxy, pymavlink).
+    #[serde(default = "default_allowed")]
+    pub allowed_system_ids: Vec<u8>,
+    /// NAMED_VALUE_FLOAT err, xi1..xi8 and DEBUG_VECT rate, Hz (default 5; 0 = off).
+    #[serde(default = "default_telemetry_hz")]
+    pub telemetry_hz: f64,
+    /// MAVLink 2 signing secret (32 bytes, or 64 hex digits) for ground-station
+    /// links; the file must not be readable by group or others. Absent: no signing.
+    #[serde(default)]
+    pub signing_key_file: Option<PathBuf>,
+    /// Link id our own signed frames carry (default 1).
+    #[serde(default = "default_link_id")]
+    pub signing_link_id: u8,
+    /// Where `mission start NAME|INDEX` finds missions (default config/missions; the
+    /// shipped ones are always offered).
+    #[serde(default)]
+    pub missions_dir: Option<PathBuf>,
+}
+
+impl Default for GroundFile {
+    fn default() -> Self {
+        GroundFile {
+            allowed_system_ids: default_allowed(),
+            telemetry_hz: default_telemetry_hz(),
+            signing_key_file: None,
+            signing_link_id: default_link_id(),
+            missions_dir: None,
+        }
+    }
+}
+
+fn default_allowed() -> Vec<u8> {
+    vec![255]
+}
+fn default_telemetry_hz() -> f64 {
+    5.0
+}
+fn default_link_id() -> u8 {
+    1
+}
+
+/// A validated endpoint.
+#[derive(Debug, Clone, PartialEq)]
+pub struct GcsEndpoint {
+    pub url: LinkUrl,
+    pub allow_out: Vec<u32>,
+    pub block_out: Vec<u32>,
+}
+
+impl GcsEndpoint {
+    /// Whether a frame of message `id` may go out to this endpoint.
+    pub fn passes(&self, id: u32) -> bool {
+        (self.allow_out.is_empty() || self.allow_out.contains(&id)) && !self.block_out.contains(&id)
+    }
+}
+
+/// The validated ground-station side of the bridge.
+#[derive(Debug, Clone, PartialEq)]
+pub struct GroundConfig {
+    pub endpoints: Vec<GcsEndpoint>,
+    pub allowed_system_ids: Vec<u8>,
+    pub telemetry_hz: f64,
+    pub signing_key_file: Option<PathBuf>,
+    pub signing_link_id: u8,
+    pub missions_dir: Option<PathBuf>,
+}
+
+impl Default for GroundConfig {
+    fn default() -> Self {
+        GroundConfig::from_file(&[], &GroundFile::default()).expect("the defaults are valid")
+    }
+}
+
+impl GroundConfig {
+    pub fn from_file(gcs: &[GcsEndpointFile], ground: &GroundFile) -> Result<GroundConfig, Invalid> {
+        let mut endpoints = Vec::new();
+        for (i, g) in gcs.iter().enumerate() {
+            let key = format!("gcs[{i}].url");
+            let url = LinkUrl::parse(&g.url).map_err(|e| Invalid::new(&key, &g.url, &e.to_string()))?;
+            ensure(
+                matches!(url, LinkUrl::UdpIn(_) | LinkUrl::UdpOut(_)),
+                &key,
+                &g.url,
+                "ground-station endpoints are udpin:HOST:PORT or udpout:HOST:PORT",
+            )?;
+            ensure(
+                !endpoints.iter().any(|e: &GcsEndpoint| e.url == url),
+                &key,
+                &g.url,
+                "listed twice: frames would go out twice",
+            )?;
+            endpoints.push(GcsEndpoint {
+                url,
+                allow_out: g.allow_out.clone(),
+                block_out: g.block_out.clone(),
+            });
+        }
+        for id in &ground.allowed_system_ids {
+            ensure_mav_id("ground.allowed_system_ids", *id)?;
+        }
+        if ground.telemetry_hz != 0.0 {
+            ensure_in("ground.telemetry_hz", ground.telemetry_hz, 0.1, 50.0, " Hz")?;
+        }
+        Ok(GroundConfig {
+            endpoints,
+            allowed_system_ids: ground.allowed_system_ids.clone(),
+            telemetry_hz: ground.telemetry_hz,
+            signing_key_file: ground.signing_key_file.clone(),
+            signing_link_id: ground.signing_link_id,
+            missions_dir: ground.missions_dir.clone(),
+        })
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn endpoints_and_ids_are_checked() {
+        let ok = GroundConfig::from_file(
+            &[GcsEndpointFile {
+                url: "udpin:127.0.0.1:14550".into(),
+                allow_out: vec![],
+                block_out: vec![30],
+            }],
+            &GroundFile::default(),
+        )
+        .unwrap();
+        assert!(ok.endpoints[0].passes(0) && !ok.endpoints[0].passes(30));
+        for (url, why) in [("tcpin:127.0.0.1:5760", "udpin"), ("bogus", "SCHEME")] {
+            let e = GroundConfig::from_file(
+                &[GcsEndpointFile {
+                    url: url.into(),
+                    allow_out: vec![],
+                    block_out: vec![],
+                }],
+                &GroundFile::default(),
+            )
+            .unwrap_err();
+            assert!(e.key == "gcs[0].url" && e.reason.contains(why), "{e:?}");
+        }
+        let e = GroundConfig::from_file(
+            &[],
+            &GroundFile {
+                allowed_system_ids: vec![0],
+                ..GroundFile::default()
+            },
+        )
+        .unwrap_err();
+        assert_eq!(e.key, "ground.allowed_system_ids");
+    }
+}

@@ -1,0 +1,255 @@
+//! MAVLink routing between endpoints, as mavlink-router does it.
+//!
+//! Every endpoint (the autopilot's link, each ground-station endpoint, the
+//! bridge itself) is a number. The table learns which systems and
+//! components are heard on which endpoint; a frame then goes
+//! - to every endpoint that has heard its target system (and component,
+//!   when the target component is not 0), when it has a target;
+//! - to every endpoint, when it is a broadcast (no target, or target 0);
+//! - never back to the endpoint it came from, and at most once to each
+//!   (so no loops and no duplicates). A frame whose target nobody has
+//!   heard yet is not sent anywhere (mavlink-router's behaviour: the
+//!   target will be heard before it is expected to answer).
+//!
+//! The table is pure (no I/O, no clock: the caller passes the time for
+//! expiry). [`UdpEndpoint`] is a ground-station socket serving several peers.
+
+use std::collections::HashMap;
+use std::net::SocketAddr;
+use std::sync::atomic::{AtomicU64, Ordering};
+use std::sync::{Arc, Mutex};
+use std::time::{Duration, Instant};
+use tokio::net::UdpSocket;
+
+/// Which endpoints hear which (system, component).
+#[derive(Debug, Default, Clone)]
+pub struct RoutingTable {
+    /// (system, component) -> endpoint -> last heard.
+    seen: HashMap<(u8, u8), HashMap<usize, Instant>>,
+}
+
+/// How long a (system, component) stays routed to an endpoint without being heard.
+pub const ROUTE_EXPIRY: Duration = Duration::from_secs(10);
+
+impl RoutingTable {
+    pub fn new() -> RoutingTable {
+        RoutingTable::default()
+    }
+
+    /// `endpoint` has just heard (system, component).
+    pub fn learn(&mut self, endpoint: usize, system: u8, component: u8, now: Instant) {
+        self.seen.entry((system, component)).or_default().insert(endpoint, now);
+    }
+
+    /// Forget routes not heard for [`ROUTE_EXPIRY`] (an endpoint that went away).
+    pub fn expire(&mut self, now: Instant) {
+        for eps in self.seen.values_mut() {
+            eps.retain(|_, at| now.saturating_duration_since(*at) < ROUTE_EXPIRY);
+        }
+        self.seen.retain(|_, eps| !eps.is_empty());
+    }
+
+    /// Whether (system, component) has been heard on `endpoint`.
+    pub fn heard_on(&self, endpoint: usize, system: u8, component: u8) -> bool {
+        self.seen.get(&(system, component)).is_some_and(|e| e.contains_key(&endpoint))
+    }
+
+    /// The endpoints out of `all` a frame from `source` addressed to
+    /// (`target_system`, `target_component`) goes to (0 = broadcast),
+    /// each once, never `source`.
+    pub fn destinations(&self, source: usize, target: Option<(u8, u8)>, all: &[usize]) -> Vec<usize> {
+        let mut out: Vec<usize> = match target {
+            None | Some((0, _)) => all.to_vec(),
+            Some((sys, comp)) => all
+                .iter()
+                .copied()
+                .filter(|ep| {
+                    self.seen
+                        .iter()
+                        .any(|((s, c), eps)| *s == sys && (comp == 0 || *c == comp) && eps.contains_key(ep))
+                })
+                .collect(),
+        };
+        out.retain(|ep| *ep != source);
+        out.sort_unstable();
+        out.dedup();
+        out
+    }
+}
+
+/// Counters of one ground-station endpoint.
+#[derive(Debug, Default)]
+pub struct EndpointStats {
+    pub rx_frames: AtomicU64,
+    pub tx_frames: AtomicU64,
+    pub tx_errors: AtomicU64,
+    pub peers: AtomicU64,
+}
+
+/// A ground-station UDP endpoint: `udpin` serves every peer that has sent
+/// a datagram within [`PEER_EXPIRY`] (QGroundControl, MAVProxy and a
+/// script at once); `udpout` sends to one fixed address.
+#[derive(Debug)]
+pub struct UdpEndpoint {
+    socket: Arc<UdpSocket>,
+    send: std::net::UdpSocket,
+    listen: bool,
+    fixed: Option<SocketAddr>,
+    peers: Mutex<HashMap<SocketAddr, Instant>>,
+    pub stats: EndpointStats,
+}
+
+/// How long a `udpin` peer keeps receiving without sending.
+pub const PEER_EXPIRY: Duration = Duration::from_secs(10);
+
+impl UdpEndpoint {
+    /// Bind `udpin:` at `addr`, or a local socket for `udpout:` to `addr`.
+    pub fn open(addr: SocketAddr, listen: bool) -> std::io::Result<Arc<UdpEndpoint>> {
+        let bind: SocketAddr = if listen {
+            addr
+        } else if addr.ip().is_loopback() {
+            SocketAddr::new(addr.ip(), 0)
+        } else {
+            "0.0.0.0:0".parse().expect("literal address")
+        };
+        let std_socket = std::net::UdpSocket::bind(bind)?;
+        std_socket.set_nonblocking(true)?;
+        let send = std_socket.try_clone()?;
+        let socket = Arc::new(UdpSocket::from_std(std_socket)?);
+        Ok(Arc::new(UdpEndpoint {
+            socket,
+            send,
+            listen,
+            fixed: (!listen).then_some(addr),
+            peers: Mutex::new(HashMap::new()),
+            stats: EndpointStats::default(),
+        }))
+    }
+
+    pub fn local_addr(&self) -> Option<SocketAddr> {
+        self.socket.local_addr().ok()
+    }
+
+    /// Receive one datagram; the sender becomes (or stays) a peer.
+    pub async fn recv(&self, buf: &mut [u8]) -> std::io::Result<(usize, SocketAddr)> {
+        let (n, from) = self.socket.recv_from(buf).await?;
+        if self.listen {
+            let mut peers = self.peers.lock().unwrap_or_else(|p| p.into_inner());
+            if peers.insert(from, Instant::now()).is_none() {
+                tracing::info!(%from, "ground station connected");
+                self.stats.peers.store(peers.len() as u64, Ordering::Relaxed);
+            }
+        }
+        Ok((n, from))
+    }
+
+    /// Send a frame to every live peer (never waits; errors are counted).
+    pub fn send(&self, frame: &[u8]) {
+        let targets: Vec<SocketAddr> = match self.fixed {
+            Some(a) => vec![a],
+            None => {
+                let mut peers = self.peers.lock().unwrap_or_else(|p| p.into_inner());
+                let now = Instant::now();
+                let before = peers.len();
+                peers.retain(|_, at| now.saturating_duration_since(*at) < PEER_EXPIRY);
+                if peers.len() != before {
+                    tracing::info!("ground station gone quiet; no longer sent to");
+                    self.stats.peers.store(peers.len() as u64, Ordering::Relaxed);
+                }
+                peers.keys().copied().collect()
+            }
+        };
+        for to in targets {
+            match self.send.send_to(frame, to) {
+                Ok(_) => {
+                    self.stats.tx_frames.fetch_add(1, Ordering::Relaxed);
+                }
+                Err(_) => {
+                    // A peer that went away (ICMP unreachable) or a full buffer: counted, not fatal.
+                    self.stats.tx_errors.fetch_add(1, Ordering::Relaxed);
+                }
+            }
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    const AUTOPILOT: usize = 0;
+    const BRIDGE: usize = 1;
+    const QGC: usize = 2;
+    const MAVPROXY: usize = 3;
+    const ALL: [usize; 4] = [AUTOPILOT, BRIDGE, QGC, MAVPROXY];
+
+    fn table() -> RoutingTable {
+        let t0 = Instant::now();
+        let mut t = RoutingTable::new();
+        t.learn(AUTOPILOT, 1, 1, t0);
+        t.learn(BRIDGE, 1, 191, t0);
+        t.learn(QGC, 255, 190, t0);
+        t.learn(MAVPROXY, 254, 190, t0);
+        t
+    }
+
+    #[test]
+    fn broadcasts_reach_everyone_but_the_sender_once() {
+        let t = table();
+        assert_eq!(t.destinations(AUTOPILOT, None, &ALL), vec![BRIDGE, QGC, MAVPROXY]);
+        assert_eq!(t.destinations(QGC, Some((0, 0)), &ALL), vec![AUTOPILOT, BRIDGE, MAVPROXY]);
+        // The same endpoint listed twice is still sent to once.
+        assert_eq!(t.destinations(QGC, None, &[AUTOPILOT, AUTOPILOT, QGC]), vec![AUTOPILOT]);
+    }
+
+    #[test]
+    fn targeted_frames_go_only_where_the_target_was_heard() {
+        let t = table();
+        // A ground station's PARAM_SET to the autopilot.
+        assert_eq!(t.destinations(QGC, Some((1, 1)), &ALL), vec![AUTOPILOT]);
+        // A command to the bridge's component stays local.
+        assert_eq!(t.destinations(QGC, Some((1, 191)), &ALL), vec![BRIDGE]);
+        // Component 0: every component of the system.
+        assert_eq!(t.destinations(QGC, Some((1, 0)), &ALL), vec![AUTOPILOT, BRIDGE]);
+        // The autopilot's ACK to one ground station does not reach the other.
+        assert_eq!(t.destinations(AUTOPILOT, Some((255, 190)), &ALL), vec![QGC]);
+        // Nobody has heard system 42: nowhere.
+        assert!(t.destinations(QGC, Some((42, 1)), &ALL).is_empty());
+        // Never back where it came from, even when the target was heard there.
+        assert!(t.destinations(AUTOPILOT, Some((1, 1)), &ALL).is_empty());
+    }
+
+    #[test]
+    fn routes_expire_when_an_endpoint_goes_quiet() {
+        let t0 = Instant::now();
+        let mut t = RoutingTable::new();
+        t.learn(QGC, 255, 190, t0);
+        t.learn(MAVPROXY, 255, 190, t0 + Duration::from_secs(8));
+        t.expire(t0 + Duration::from_secs(12));
+        assert!(!t.heard_on(QGC, 255, 190));
+        assert!(t.heard_on(MAVPROXY, 255, 190));
+        assert_eq!(t.destinations(AUTOPILOT, Some((255, 190)), &ALL), vec![MAVPROXY]);
+    }
+
+    #[tokio::test]
+    async fn udpin_serves_every_peer_that_spoke() {
+        let ep = UdpEndpoint::open("127.0.0.1:0".parse().unwrap(), true).unwrap();
+        let addr = ep.local_addr().unwrap();
+        let a = std::net::UdpSocket::bind("127.0.0.1:0").unwrap();
+        let b = std::net::UdpSocket::bind("127.0.0.1:0").unwrap();
+        for s in [&a, &b] {
+            s.set_read_timeout(Some(Duration::from_secs(2))).unwrap();
+            s.send_to(b"hi", addr).unwrap();
+        }
+        let mut buf = [0u8; 16];
+        for _ in 0..2 {
+            ep.recv(&mut buf).await.unwrap();
+        }
+        ep.send(b"frame");
+        for s in [&a, &b] {
+            let (n, from) = s.recv_from(&mut buf).unwrap();
+            assert_eq!((&buf[..n], from), (&b"frame"[..], addr));
+        }
+        assert_eq!(ep.stats.tx_frames.load(Ordering::Relaxed), 2);
+    }
+}
