@@ -374,10 +374,13 @@ impl Inner {
         (1..=self.endpoints.len()).collect()
     }
 
-    fn send_to_endpoint(&self, index: usize, msg_id: u32, raw: &[u8]) {
+    fn send_to_endpoint(&self, index: usize, msg_id: u32, raw: &[u8], target: Option<(u8, u8)>) {
         if let Some((ep, cfg)) = self.endpoints.get(index.wrapping_sub(1)) {
             if cfg.passes(msg_id) {
-                ep.send(raw);
+                match target {
+                    Some(t) => ep.send_to(raw, t),
+                    None => ep.send(raw),
+                }
             }
         }
     }
@@ -393,7 +396,7 @@ impl Inner {
         };
         let id = f.message.message_id();
         for d in dests {
-            self.send_to_endpoint(d, id, &f.raw);
+            self.send_to_endpoint(d, id, &f.raw, target);
         }
     }
 
@@ -433,7 +436,7 @@ impl Inner {
                     }
                 }
             } else {
-                self.send_to_endpoint(d, id, &f.raw);
+                self.send_to_endpoint(d, id, &f.raw, target);
             }
         }
     }
@@ -469,7 +472,7 @@ impl Inner {
             }
         };
         for d in dests {
-            self.send_to_endpoint(d, msg.message_id(), &bytes);
+            self.send_to_endpoint(d, msg.message_id(), &bytes, to);
         }
     }
 
@@ -688,10 +691,11 @@ async fn receive_loop(inner: Arc<Inner>, k: usize) {
     let mut frames = Vec::new();
     loop {
         match ep.recv(&mut buf).await {
-            Ok((n, _from)) => {
+            Ok((n, from)) => {
                 decode_datagram(&mut decoder, &buf[..n], &mut frames);
                 for f in frames.drain(..) {
                     ep.stats.rx_frames.fetch_add(1, Ordering::Relaxed);
+                    ep.learn_peer(f.header.system_id as u8, f.header.component_id, from);
                     inner.from_gcs(k, f);
                 }
             }

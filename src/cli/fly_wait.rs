@@ -150,13 +150,11 @@ pub fn run(args: FlyArgs, cfg: CompanionConfig, once: Option<Mission>) -> anyhow
                     print_report(&r);
                     let s = &r.summary;
                     let completed = r.outcome == Outcome::Completed;
-                    let how = match &r.outcome {
-                        Outcome::Completed => "completed".to_string(),
-                        Outcome::Aborted(why) => format!("aborted ({why})"),
-                    };
+                    // One STATUSTEXT (50 characters) for a short name; the why was said before.
+                    let how = if completed { "completed" } else { "aborted" };
                     gs.flight_ended(
                         completed,
-                        &format!("result {name} {how}: rms {:.3} m, IAE {:.2}, max {:.3} m", s.rms, s.iae, s.max),
+                        &format!("result {name} {how}: rms {:.3} m IAE {:.2}", s.rms, s.iae),
                         Some(s.xi_final),
                     );
                     if args.json {

@@ -31,6 +31,9 @@ pub struct MissionArgs {
     /// Our system id (must be in the bridge's ground.allowed_system_ids).
     #[arg(long, default_value_t = 255)]
     pub system_id: u8,
+    /// MAVLink 2 signing key (the bridge's `ground.signing_key_file`): sign what we send.
+    #[arg(long)]
+    pub key_file: Option<std::path::PathBuf>,
     /// Give up after this long without the bridge's answer, s.
     #[arg(long, default_value_t = 10.0)]
     pub timeout: f64,
@@ -42,6 +45,7 @@ struct Client {
     sys: u8,
     seq: u8,
     bridge: (u8, u8),
+    signer: Option<crate::bridge::signing::Signer>,
 }
 
 impl Client {
@@ -52,7 +56,15 @@ impl Client {
             sequence: self.seq,
         };
         self.seq = self.seq.wrapping_add(1);
-        self.link.tx().send(&encode(MavlinkVersion::V2, h, msg))?;
+        let mut bytes = encode(MavlinkVersion::V2, h, msg);
+        if let Some(s) = &mut self.signer {
+            let us = std::time::SystemTime::now()
+                .duration_since(std::time::UNIX_EPOCH)
+                .map(|d| d.as_micros() as u64)
+                .unwrap_or(0);
+            s.sign(&mut bytes, us);
+        }
+        self.link.tx().send(&bytes)?;
         Ok(())
     }
 
@@ -204,6 +216,10 @@ pub fn run(a: MissionArgs) -> anyhow::Result<()> {
         bail!("--timeout {}: must be in (0, 3600] s", a.timeout);
     }
     let timeout = Duration::from_secs_f64(a.timeout);
+    let signer = match &a.key_file {
+        Some(p) => Some(crate::bridge::signing::Signer::new(crate::bridge::signing::read_key(p)?, 2)),
+        None => None,
+    };
     let rt = tokio::runtime::Builder::new_current_thread()
         .enable_all()
         .build()
@@ -224,6 +240,7 @@ pub fn run(a: MissionArgs) -> anyhow::Result<()> {
             sys: a.system_id,
             seq: 0,
             bridge: (0, 0),
+            signer,
         };
         c.find_bridge(timeout).await?;
         let linger = Duration::from_millis(600);

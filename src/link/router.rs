@@ -96,6 +96,9 @@ pub struct UdpEndpoint {
     listen: bool,
     fixed: Option<SocketAddr>,
     peers: Mutex<HashMap<SocketAddr, Instant>>,
+    /// Which peer each (system, component) speaks from, so that a frame
+    /// addressed to one ground station is not sent to the others.
+    peer_of: Mutex<HashMap<(u8, u8), SocketAddr>>,
     pub stats: EndpointStats,
 }
 
@@ -122,6 +125,7 @@ impl UdpEndpoint {
             listen,
             fixed: (!listen).then_some(addr),
             peers: Mutex::new(HashMap::new()),
+            peer_of: Mutex::new(HashMap::new()),
             stats: EndpointStats::default(),
         }))
     }
@@ -141,6 +145,45 @@ impl UdpEndpoint {
             }
         }
         Ok((n, from))
+    }
+
+    /// (system, component) was heard from `peer`.
+    pub fn learn_peer(&self, system: u8, component: u8, peer: SocketAddr) {
+        if self.listen {
+            self.peer_of
+                .lock()
+                .unwrap_or_else(|p| p.into_inner())
+                .insert((system, component), peer);
+        }
+    }
+
+    /// Send a frame addressed to (system, component): to the peer it was
+    /// heard from when known and live, else to every peer.
+    pub fn send_to(&self, frame: &[u8], target: (u8, u8)) {
+        if self.listen && target.0 != 0 {
+            let peer = {
+                let map = self.peer_of.lock().unwrap_or_else(|p| p.into_inner());
+                match target.1 {
+                    0 => map.iter().find(|((s, _), _)| *s == target.0).map(|(_, a)| *a),
+                    c => map.get(&(target.0, c)).copied(),
+                }
+            };
+            let live = peer.filter(|p| {
+                self.peers
+                    .lock()
+                    .unwrap_or_else(|x| x.into_inner())
+                    .get(p)
+                    .is_some_and(|at| at.elapsed() < PEER_EXPIRY)
+            });
+            if let Some(p) = live {
+                match self.send.send_to(frame, p) {
+                    Ok(_) => self.stats.tx_frames.fetch_add(1, Ordering::Relaxed),
+                    Err(_) => self.stats.tx_errors.fetch_add(1, Ordering::Relaxed),
+                };
+                return;
+            }
+        }
+        self.send(frame);
     }
 
     /// Send a frame to every live peer (never waits; errors are counted).
@@ -251,5 +294,12 @@ mod tests {
             assert_eq!((&buf[..n], from), (&b"frame"[..], addr));
         }
         assert_eq!(ep.stats.tx_frames.load(Ordering::Relaxed), 2);
+        // A frame addressed to the system heard from `b` goes to `b` alone.
+        ep.learn_peer(42, 190, b.local_addr().unwrap());
+        ep.send_to(b"only-b", (42, 190));
+        let (n, _) = b.recv_from(&mut buf).unwrap();
+        assert_eq!(&buf[..n], b"only-b");
+        a.set_read_timeout(Some(Duration::from_millis(200))).unwrap();
+        assert!(a.recv_from(&mut buf).is_err(), "a got b's frame");
     }
 }

@@ -1,0 +1,148 @@
+//! Ground stations through the bridge: `quadapt sitl` + `quadapt fly --config F`
+//! (no mission: it waits), a pymavlink ground station on the routed endpoint
+//! (tests/python/gcs_routed.py), then `quadapt mission` doing the same.
+
+mod common;
+#[path = "common/bridge.rs"]
+mod support;
+
+use std::process::Command;
+use std::time::Duration;
+use support::*;
+
+const MISSION: &str = "name = \"gcs-test\"\n\
+[[segment]]\nkind = \"takeoff\"\nheight_m = 1.0\n\
+[[segment]]\nkind = \"hover\"\nduration_s = 1.0\n\
+[[segment]]\nkind = \"figure8\"\nomega = 1.0\nduration_s = 12.0\n\
+[[segment]]\nkind = \"land\"\n";
+
+fn quadapt_mission(args: &[&str]) -> (bool, String, String) {
+    let out = Command::new(bin()).arg("mission").args(args).output().expect("run quadapt mission");
+    (
+        out.status.success(),
+        String::from_utf8_lossy(&out.stdout).into_owned(),
+        String::from_utf8_lossy(&out.stderr).into_owned(),
+    )
+}
+
+#[test]
+fn a_ground_station_commands_the_autopilot_and_the_bridge_through_the_router() {
+    let dir = tempfile::tempdir().unwrap();
+    let d = dir.path();
+    let api = common::free_udp_port();
+    let gcs = common::free_udp_port();
+    let missions = d.join("missions");
+    std::fs::create_dir_all(&missions).unwrap();
+    std::fs::write(missions.join("gcs-test.toml"), MISSION).unwrap();
+    let key = d.join("signing.key");
+    std::fs::write(&key, "6b6579206f66207468652067726f756e642073746174696f6e2074657374732e\n").unwrap();
+    // World-readable first: refused at start-up with the reason.
+    #[cfg(unix)]
+    {
+        use std::os::unix::fs::PermissionsExt;
+        std::fs::set_permissions(&key, std::fs::Permissions::from_mode(0o644)).unwrap();
+    }
+    let cfg = config_with(
+        d,
+        "px4-sitl.toml",
+        &[("url = \"udpin:127.0.0.1:14540\"", &format!("url = \"udpin:127.0.0.1:{api}\""))],
+    );
+    let mut text = std::fs::read_to_string(&cfg).unwrap();
+    text.push_str(&format!(
+        "\n[[gcs]]\nurl = \"udpin:127.0.0.1:{gcs}\"\n\n[ground]\nallowed_system_ids = [255]\ntelemetry_hz = 5.0\nsigning_key_file = \"{}\"\nmissions_dir = \"{}\"\n",
+        key.display(),
+        missions.display()
+    ));
+    std::fs::write(&cfg, text).unwrap();
+    let out = d.join("runs");
+    let mut refused = fly_process(&["--config", cfg.to_str().unwrap(), "--out", out.to_str().unwrap()], d);
+    let status = refused.wait_for(Duration::from_secs(10));
+    let err = read(&d.join("fly.stderr"));
+    assert!(!status.success() && err.contains("chmod 600"), "{err}");
+    #[cfg(unix)]
+    {
+        use std::os::unix::fs::PermissionsExt;
+        std::fs::set_permissions(&key, std::fs::Permissions::from_mode(0o600)).unwrap();
+    }
+
+    let _sitl = sitl_process("px4", &format!("udpout:127.0.0.1:{api}"), d);
+    let mut fly = fly_process(&["--config", cfg.to_str().unwrap(), "--out", out.to_str().unwrap()], d);
+    let py = Command::new(common::python())
+        .arg(root().join("tests/python/gcs_routed.py"))
+        .args(["--connect", &format!("udpout:127.0.0.1:{gcs}"), "--mission", "gcs-test", "--key"])
+        .arg(&key)
+        .output()
+        .expect("run the pymavlink ground station");
+    let fly_log = read(&d.join("fly.stderr"));
+    assert!(
+        py.status.success(),
+        "pymavlink: {}\n{}\nfly:\n{fly_log}",
+        String::from_utf8_lossy(&py.stdout),
+        String::from_utf8_lossy(&py.stderr)
+    );
+    let r: serde_json::Value = serde_json::from_slice(&py.stdout).expect("JSON from the ground station");
+    eprintln!("{r}");
+    // Through the router: the autopilot's frames, parameters, arming.
+    assert_eq!(r["bridge_type"], 18, "MAV_TYPE_ONBOARD_CONTROLLER");
+    assert_eq!(r["local_position"], true);
+    assert_eq!(r["param_before"], 1.0);
+    assert_eq!(r["param_after"], 1.5);
+    assert_eq!(r["arm_ack"], 0);
+    assert_eq!(r["disarm_ack"], 0);
+    // Who may command: refused, counted, never acted on; a signed one accepted.
+    assert_eq!(r["unlisted_ack"], 2, "MAV_RESULT_DENIED to an unlisted system id");
+    assert!(
+        r["unsigned_ack"].is_null() && r["wrong_key_ack"].is_null() && r["replayed_ack"].is_null(),
+        "{r}"
+    );
+    assert_eq!(r["signed_ack"], 0);
+    assert_eq!(r["status"], "status: idle; refused 4");
+    for what in [
+        "system id not in ground.allowed_system_ids",
+        "unsigned command refused",
+        "badly signed command refused",
+        "replayed command refused",
+    ] {
+        assert!(fly_log.contains(what), "{what} not logged:\n{fly_log}");
+    }
+    // A mission by command, its telemetry, the abort and the hold.
+    assert_eq!(r["start_ack"], 5, "IN_PROGRESS");
+    let names: Vec<String> = r["named_values"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|v| v.as_str().unwrap().to_string())
+        .collect();
+    for n in ["err", "xi1", "xi2", "xi3", "xi4", "xi5", "xi6", "xi7", "xi8", "DEBUG_VECT:pos_err"] {
+        assert!(names.contains(&n.to_string()), "{n} missing: {names:?}");
+    }
+    assert_eq!(r["abort_ack"], 0);
+    assert_eq!(r["hold_armed"], true, "holding in the air");
+    assert!(r["result"].as_str().unwrap().contains("aborted"), "{r}");
+
+    // `quadapt mission` does the same, signed.
+    let url = format!("udpout:127.0.0.1:{gcs}");
+    let k = key.to_str().unwrap();
+    let (ok, stdout, stderr) = quadapt_mission(&["list", "--connect", &url, "--key-file", k]);
+    assert!(ok && stdout.contains(": gcs-test ("), "{stdout}{stderr}");
+    let (ok, stdout, stderr) = quadapt_mission(&["start", "gcs-test", "--connect", &url, "--key-file", k]);
+    assert!(ok && stdout.contains("started gcs-test"), "{stdout}{stderr}");
+    let (ok, stdout, stderr) = quadapt_mission(&["status", "--connect", &url, "--key-file", k]);
+    assert!(ok && stdout.contains("status: flying gcs-test"), "{stdout}{stderr}");
+    std::thread::sleep(Duration::from_secs(6));
+    let (ok, stdout, stderr) = quadapt_mission(&["abort", "--connect", &url, "--key-file", k]);
+    assert!(ok, "{stdout}{stderr}");
+    // Unsigned from the same tool: refused (no answer).
+    let (ok, _, stderr) = quadapt_mission(&["status", "--connect", &url, "--timeout", "3"]);
+    assert!(!ok && stderr.contains("no COMMAND_ACK"), "{stderr}");
+    std::thread::sleep(Duration::from_secs(2));
+    let _ = fly.child.kill();
+    let _ = fly.child.wait();
+    let fly_log = read(&d.join("fly.stderr"));
+    assert_eq!(fly_log.matches("] abort by command").count(), 2, "{fly_log}");
+    // Each flight has its own run directory with its summary.
+    for run in ["01-gcs-test", "02-gcs-test"] {
+        let s: serde_json::Value = serde_json::from_str(&read(&out.join(run).join("summary.json"))).unwrap();
+        assert!(s["runs"][0]["failsafes"].to_string().contains("abort"), "{s}");
+    }
+}

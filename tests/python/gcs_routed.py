@@ -1,0 +1,153 @@
+"""A pymavlink ground station on the bridge's routed endpoint (`quadapt fly`
+waiting, `quadapt sitl` behind it). Checks, in order: the autopilot's
+HEARTBEAT and LOCAL_POSITION_NED arrive through the bridge; a parameter is
+read and set through it; the autopilot arms and disarms through it;
+commands from an unlisted system id, unsigned, wrongly signed and replayed
+are refused; a signed one is accepted; a mission started by command streams
+err and xi1..xi8; an abort half-way leaves the vehicle holding. Prints JSON."""
+import argparse
+import os
+import json
+import time
+
+# MAVLink 2 (pymavlink speaks 1 by default): signing needs it.
+os.environ["MAVLINK20"] = "1"
+from pymavlink import mavutil  # noqa: E402
+from pymavlink.dialects.v20 import common as mavlink2  # noqa: E402
+
+USER_1, USER_2, USER_5 = 31010, 31011, 31014
+HOLD = (4 << 16) | (3 << 24)
+
+
+def conn(url, sysid, key=None):
+    m = mavutil.mavlink_connection(url, source_system=sysid, source_component=190, dialect="common")
+    if key is not None:
+        m.setup_signing(key, sign_outgoing=True, link_id=1, allow_unsigned_callback=lambda *_: True)
+    return m
+
+
+def beat(m):
+    m.mav.heartbeat_send(mavutil.mavlink.MAV_TYPE_GCS, mavutil.mavlink.MAV_AUTOPILOT_INVALID, 0, 0, 0)
+
+
+def wait(m, pred, timeout, what, types=None):
+    end = time.time() + timeout
+    last_beat = 0
+    while time.time() < end:
+        if time.time() - last_beat > 0.5:
+            beat(m)
+            last_beat = time.time()
+        msg = m.recv_match(type=types, blocking=True, timeout=0.2)
+        if msg is not None and pred(msg):
+            return msg
+    raise SystemExit(f"timed out waiting for {what}")
+
+
+def ack_for(m, comp, cmd, timeout=2.0):
+    end = time.time() + timeout
+    while time.time() < end:
+        msg = m.recv_match(type="COMMAND_ACK", blocking=True, timeout=0.2)
+        # Addressed to this ground station (ACKs to the others may pass by).
+        mine = msg is not None and msg.target_system in (0, m.mav.srcSystem)
+        if mine and msg.get_srcComponent() == comp and msg.command == cmd:
+            return msg.result
+    return None
+
+
+def main():
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--connect", required=True)
+    ap.add_argument("--key", required=True)
+    ap.add_argument("--mission", required=True)
+    a = ap.parse_args()
+    key = bytes.fromhex(open(a.key).read().strip())
+    out = {}
+    m = conn(a.connect, 255, key)
+    hb = wait(m, lambda x: x.get_type() == "HEARTBEAT" and x.get_srcComponent() == 1, 10, "the autopilot's HEARTBEAT")
+    sysid = hb.get_srcSystem()
+    bridge = wait(m, lambda x: x.get_type() == "HEARTBEAT" and x.get_srcComponent() == 191, 5, "the bridge's HEARTBEAT")
+    out["bridge_type"] = bridge.type
+    wait(m, lambda x: x.get_type() == "LOCAL_POSITION_NED" and x.get_srcComponent() == 1, 5, "LOCAL_POSITION_NED")
+    out["local_position"] = True
+    # Parameters through the bridge.
+    m.mav.param_request_read_send(sysid, 1, b"COM_OF_LOSS_T", -1)
+    p = wait(m, lambda x: x.get_type() == "PARAM_VALUE" and x.param_id == "COM_OF_LOSS_T", 3, "PARAM_VALUE")
+    out["param_before"] = p.param_value
+    m.mav.param_set_send(sysid, 1, b"COM_OF_LOSS_T", 1.5, mavutil.mavlink.MAV_PARAM_TYPE_REAL32)
+    p = wait(m, lambda x: x.get_type() == "PARAM_VALUE" and x.param_id == "COM_OF_LOSS_T" and abs(x.param_value - 1.5) < 1e-6, 3, "PARAM_VALUE 1.5")
+    out["param_after"] = p.param_value
+    m.mav.param_set_send(sysid, 1, b"COM_OF_LOSS_T", 1.0, mavutil.mavlink.MAV_PARAM_TYPE_REAL32)
+    # Arm and disarm through it.
+    m.mav.command_long_send(sysid, 1, 400, 0, 1, 0, 0, 0, 0, 0, 0)
+    out["arm_ack"] = ack_for(m, 1, 400)
+    wait(m, lambda x: x.get_type() == "HEARTBEAT" and x.get_srcComponent() == 1 and x.base_mode & 128, 3, "armed")
+    m.mav.command_long_send(sysid, 1, 400, 0, 0, 0, 0, 0, 0, 0, 0)
+    out["disarm_ack"] = ack_for(m, 1, 400)
+    wait(m, lambda x: x.get_type() == "HEARTBEAT" and x.get_srcComponent() == 1 and not x.base_mode & 128, 3, "disarmed")
+    # Who may command.
+    stranger = conn(a.connect, 77, key)
+    beat(stranger)
+    time.sleep(0.3)
+    stranger.mav.command_long_send(sysid, 191, USER_5, 0, 0, 0, 0, 0, 0, 0, 0)
+    out["unlisted_ack"] = ack_for(stranger, 191, USER_5)
+    unsigned = conn(a.connect, 255)
+    beat(unsigned)
+    unsigned.mav.command_long_send(sysid, 191, USER_5, 0, 0, 0, 0, 0, 0, 0, 0)
+    out["unsigned_ack"] = ack_for(unsigned, 191, USER_5, 1.0)
+    wrong = conn(a.connect, 255, bytes(32))
+    wrong.mav.command_long_send(sysid, 191, USER_5, 0, 0, 0, 0, 0, 0, 0, 0)
+    out["wrong_key_ack"] = ack_for(wrong, 191, USER_5, 1.0)
+    # A signed command, then the very same bytes again (a replay).
+    msg = mavlink2.MAVLink_command_long_message(sysid, 191, USER_5, 0, 0, 0, 0, 0, 0, 0, 0)
+    buf = msg.pack(m.mav)
+    m.write(buf)
+    out["signed_ack"] = ack_for(m, 191, USER_5)
+    m.write(buf)
+    out["replayed_ack"] = ack_for(m, 191, USER_5, 1.0)
+    # The status line counts the refusals.
+    m.mav.command_long_send(sysid, 191, USER_5, 0, 0, 0, 0, 0, 0, 0, 0)
+    st = wait(m, lambda x: x.get_type() == "STATUSTEXT" and x.text.startswith("status:"), 3, "status")
+    out["status"] = st.text
+    # Missions: find ours, start it, watch, abort half-way.
+    m.mav.command_long_send(sysid, 191, USER_5, 0, 1, 0, 0, 0, 0, 0, 0)
+    index = None
+    end = time.time() + 3
+    while time.time() < end and index is None:
+        t = m.recv_match(type="STATUSTEXT", blocking=True, timeout=0.2)
+        if t is not None and t.text.startswith("mission ") and t.text.split(": ", 1)[1].startswith(a.mission + " "):
+            index = int(t.text[len("mission "):].split(":")[0])
+    if index is None:
+        raise SystemExit(f"mission {a.mission} not listed")
+    m.mav.command_long_send(sysid, 191, USER_1, 0, index, 0, 0, 0, 0, 0, 0)
+    out["start_ack"] = ack_for(m, 191, USER_1)
+    names = set()
+    errs = []
+    end = time.time() + 40
+    while time.time() < end:
+        v = wait(m, lambda x: x.get_srcComponent() == 191, 40, "telemetry", ["NAMED_VALUE_FLOAT", "DEBUG_VECT"])
+        if v.get_type() == "NAMED_VALUE_FLOAT":
+            names.add(v.name)
+            if v.name == "err":
+                errs.append(v.value)
+        else:
+            names.add("DEBUG_VECT:" + v.name)
+        # Half-way through the 12 s mission (telemetry at 5 Hz, the climb first).
+        if len(errs) >= 30 and len(names) >= 10:
+            break
+    out["named_values"] = sorted(names)
+    out["err_samples"] = len(errs)
+    m.mav.command_long_send(sysid, 191, USER_2, 0, 0, 0, 0, 0, 0, 0, 0)
+    out["abort_ack"] = ack_for(m, 191, USER_2)
+    # The HOLD and the result, in whichever order they come.
+    end = time.time() + 8
+    while time.time() < end and ("hold_armed" not in out or "result" not in out):
+        x = wait(m, lambda x: x.get_type() in ("HEARTBEAT", "STATUSTEXT"), 8, "HOLD and the result")
+        if x.get_type() == "HEARTBEAT" and x.get_srcComponent() == 1 and x.custom_mode == HOLD:
+            out["hold_armed"] = bool(x.base_mode & 128)
+        elif x.get_type() == "STATUSTEXT" and x.text.startswith("result "):
+            out["result"] = x.text
+    print(json.dumps(out))
+
+
+if __name__ == "__main__":
+    main()
