@@ -65,7 +65,7 @@ fn a_ground_station_commands_the_autopilot_and_the_bridge_through_the_router() {
         std::fs::set_permissions(&key, std::fs::Permissions::from_mode(0o600)).unwrap();
     }
 
-    let _sitl = sitl_process("px4", &format!("udpout:127.0.0.1:{api}"), d);
+    let sitl = sitl_process("px4", &format!("udpout:127.0.0.1:{api}"), d);
     let mut fly = fly_process(&["--config", cfg.to_str().unwrap(), "--out", out.to_str().unwrap()], d);
     let py = Command::new(common::python())
         .arg(root().join("tests/python/gcs_routed.py"))
@@ -120,7 +120,11 @@ fn a_ground_station_commands_the_autopilot_and_the_bridge_through_the_router() {
     assert_eq!(r["hold_armed"], true, "holding in the air");
     assert!(r["result"].as_str().unwrap().contains("aborted"), "{r}");
 
-    // `quadapt mission` does the same, signed.
+    // The autopilot reboots (a new process, from another port); the waiting
+    // bridge flies the next mission on it. `quadapt mission` does the same, signed.
+    drop(sitl);
+    std::thread::sleep(Duration::from_millis(500));
+    let _sitl = sitl_process("px4", &format!("udpout:127.0.0.1:{api}"), d);
     let url = format!("udpout:127.0.0.1:{gcs}");
     let k = key.to_str().unwrap();
     let (ok, stdout, stderr) = quadapt_mission(&["list", "--connect", &url, "--key-file", k]);
@@ -140,6 +144,11 @@ fn a_ground_station_commands_the_autopilot_and_the_bridge_through_the_router() {
     let _ = fly.child.wait();
     let fly_log = read(&d.join("fly.stderr"));
     assert_eq!(fly_log.matches("] abort by command").count(), 2, "{fly_log}");
+    assert_eq!(
+        fly_log.matches("] autopilot px4 found").count(),
+        2,
+        "found again after the reboot: {fly_log}"
+    );
     // Each flight has its own run directory with its summary.
     for run in ["01-gcs-test", "02-gcs-test"] {
         let s: serde_json::Value = serde_json::from_str(&read(&out.join(run).join("summary.json"))).unwrap();

@@ -287,7 +287,7 @@ impl GroundStation {
             let weak = Arc::downgrade(&inner);
             v.client.set_observer(Arc::new(move |f: &Frame| {
                 if let Some(inner) = weak.upgrade() {
-                    inner.from_autopilot(f);
+                    inner.route_from_autopilot(f);
                 }
             }));
         }
@@ -386,7 +386,7 @@ impl Inner {
     }
 
     /// A frame read from the autopilot's link: to the ground stations it is for.
-    fn from_autopilot(&self, f: &Frame) {
+    fn route_from_autopilot(&self, f: &Frame) {
         let now = Instant::now();
         let target = target_of(&f.message);
         let dests = {
@@ -401,7 +401,7 @@ impl Inner {
     }
 
     /// A frame from ground-station endpoint `k`: ours to handle, or routed on.
-    fn from_gcs(&self, k: usize, f: Frame) {
+    fn route_from_gcs(&self, k: usize, f: Frame) {
         let index = k + 1;
         let now = Instant::now();
         let sys = f.header.system_id as u8;
@@ -696,7 +696,7 @@ async fn receive_loop(inner: Arc<Inner>, k: usize) {
                 for f in frames.drain(..) {
                     ep.stats.rx_frames.fetch_add(1, Ordering::Relaxed);
                     ep.learn_peer(f.header.system_id as u8, f.header.component_id, from);
-                    inner.from_gcs(k, f);
+                    inner.route_from_gcs(k, f);
                 }
             }
             Err(e) => {

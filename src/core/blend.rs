@@ -119,8 +119,8 @@ impl Quintic {
                 b.acc[i] = b.acc[i].max(a.abs());
             }
         }
-        for i in 0..4 {
-            let acc = b.acc[i] + 0.5 * h * jerk[i];
+        for (i, j) in jerk.iter().enumerate() {
+            let acc = b.acc[i] + 0.5 * h * j;
             b.pos[i] += 0.5 * h * (b.vel[i] + 0.5 * h * acc);
             b.vel[i] += 0.5 * h * acc;
             b.acc[i] = acc;

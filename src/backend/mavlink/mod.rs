@@ -925,6 +925,7 @@ mod tests {
             acks: Mutex::new(HashMap::new()),
             states: AtomicU64::new(0),
             non_finite_states: AtomicU64::new(0),
+            observer: Mutex::new(None),
         });
         let (stx, srx) = watch::channel(AutopilotStatus::default());
         let (ttx, trx) = watch::channel(None);
