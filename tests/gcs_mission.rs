@@ -95,7 +95,7 @@ fn a_ground_station_commands_the_autopilot_and_the_bridge_through_the_router() {
         r["unsigned_ack"].is_null() && r["wrong_key_ack"].is_null() && r["replayed_ack"].is_null(),
         "{r}"
     );
-    assert_eq!(r["signed_ack"], 0);
+    assert_eq!(r["signed_ack"], 0, "{fly_log}");
     assert_eq!(r["status"], "status: idle; refused 4");
     for what in [
         "system id not in ground.allowed_system_ids",
@@ -129,6 +129,24 @@ fn a_ground_station_commands_the_autopilot_and_the_bridge_through_the_router() {
     let k = key.to_str().unwrap();
     let (ok, stdout, stderr) = quadapt_mission(&["list", "--connect", &url, "--key-file", k]);
     assert!(ok && stdout.contains(": gcs-test ("), "{stdout}{stderr}");
+    // MAVProxy on the same routed endpoint during the second flight (headless; its own
+    // mav.tlog records what it received). Signing on the bridge signs our
+    // frames; MAVProxy without the key still parses them.
+    let mavproxy_dir = d.join("mavproxy");
+    std::fs::create_dir_all(&mavproxy_dir).unwrap();
+    let mut mavproxy = Proc {
+        child: Command::new(common::python())
+            .args(["-m", "MAVProxy.mavproxy", "--non-interactive", "--nowait", "--source-system", "254"])
+            .arg(format!("--master=udpout:127.0.0.1:{gcs}"))
+            .current_dir(&mavproxy_dir)
+            .stdin(std::process::Stdio::null())
+            .stdout(std::fs::File::create(d.join("mavproxy.out")).unwrap())
+            .stderr(std::fs::File::create(d.join("mavproxy.err")).unwrap())
+            .spawn()
+            .expect("spawn MAVProxy (pip MAVProxy, tests/python/requirements.txt)"),
+        name: "MAVProxy",
+        log: Some(d.join("mavproxy.err")),
+    };
     let (ok, stdout, stderr) = quadapt_mission(&["start", "gcs-test", "--connect", &url, "--key-file", k]);
     assert!(ok && stdout.contains("started gcs-test"), "{stdout}{stderr}");
     let (ok, stdout, stderr) = quadapt_mission(&["status", "--connect", &url, "--key-file", k]);
@@ -136,6 +154,26 @@ fn a_ground_station_commands_the_autopilot_and_the_bridge_through_the_router() {
     std::thread::sleep(Duration::from_secs(6));
     let (ok, stdout, stderr) = quadapt_mission(&["abort", "--connect", &url, "--key-file", k]);
     assert!(ok, "{stdout}{stderr}");
+    // MAVProxy listed the bridge as a component and received its named values.
+    let _ = mavproxy.child.kill();
+    let _ = mavproxy.child.wait();
+    let said = read(&d.join("mavproxy.out"));
+    assert!(
+        said.contains("Detected vehicle 1:191"),
+        "MAVProxy:\n{said}\n{}",
+        read(&d.join("mavproxy.err"))
+    );
+    let tlog = quadapt::log::tlog::read_tlog(&mavproxy_dir.join("mav.tlog")).expect("MAVProxy's mav.tlog");
+    let mut seen = std::collections::BTreeSet::new();
+    for (_, f) in &tlog {
+        if let (::mavlink::dialects::common::MavMessage::NAMED_VALUE_FLOAT(v), 191) = (&f.message, f.header.component_id) {
+            seen.insert(v.name.to_str().unwrap_or("").trim_end_matches('\0').to_string());
+        }
+    }
+    for n in ["err", "xi1", "xi8"] {
+        assert!(seen.contains(n), "MAVProxy saw {seen:?}");
+    }
+
     // Unsigned from the same tool: refused (no answer).
     let (ok, _, stderr) = quadapt_mission(&["status", "--connect", &url, "--timeout", "3"]);
     assert!(!ok && stderr.contains("no COMMAND_ACK"), "{stderr}");

@@ -98,10 +98,16 @@ def main():
     wrong.mav.command_long_send(sysid, 191, USER_5, 0, 0, 0, 0, 0, 0, 0, 0)
     out["wrong_key_ack"] = ack_for(wrong, 191, USER_5, 1.0)
     # A signed command, then the very same bytes again (a replay).
-    msg = mavlink2.MAVLink_command_long_message(sysid, 191, USER_5, 0, 0, 0, 0, 0, 0, 0, 0)
-    buf = msg.pack(m.mav)
-    m.write(buf)
-    out["signed_ack"] = ack_for(m, 191, USER_5)
+    # Resent with `confirmation` counting up, as the command protocol does.
+    out["signed_ack"] = None
+    for attempt in range(3):
+        msg = mavlink2.MAVLink_command_long_message(sysid, 191, USER_5, attempt, 0, 0, 0, 0, 0, 0, 0)
+        buf = msg.pack(m.mav)
+        m.write(buf)
+        out["signed_ack"] = ack_for(m, 191, USER_5)
+        out["signed_attempts"] = attempt + 1
+        if out["signed_ack"] is not None:
+            break
     m.write(buf)
     out["replayed_ack"] = ack_for(m, 191, USER_5, 1.0)
     # The status line counts the refusals.
