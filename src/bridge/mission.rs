@@ -335,13 +335,14 @@ mod tests {
     }
 
     /// Every numeric key of each trajectory kind, for the property test.
-    const MISSIONS: [&str; 6] = [
+    const MISSIONS: [&str; 7] = [
         "duration_s = 60.0\n[trajectory]\nkind = \"figure8\"\nrho = 1.75\nomega = 1.0\ncenter = [0.1, -0.2, 1.0]\ny_scale = 1.25\nz_amp = 0.5\nyaw_amp = 0.5\n",
         "duration_s = 60.0\n[trajectory]\nkind = \"circle\"\ncenter = [0.0, 0.0, 1.0]\nradius = 1.5\nomega = 0.5\nyaw = 0.3\n",
         "duration_s = 10.0\n[trajectory]\nkind = \"hover\"\npose = [0.0, 0.0, 1.0, 0.0]\n",
         "[trajectory]\nkind = \"segment\"\nfrom = [0.0, 0.0, 1.0, 0.0]\nto = [2.0, 1.0, 1.5, 0.5]\nduration_s = 4.0\n",
         "[trajectory]\nkind = \"waypoints\"\npoints = [[0.0, 0.0, 1.0, 0.0], [1.0, 1.0, 1.0, 0.0], [2.0, 0.0, 2.0, 1.0]]\nleg_s = 3.0\nhold_s = 1.0\n",
         "duration_s = 20.0\n[trajectory]\nkind = \"sequence\"\n[[trajectory.pieces]]\nduration_s = 5.0\n[trajectory.pieces.trajectory]\nkind = \"hover\"\npose = [0.0, 0.0, 1.0, 0.0]\n[[trajectory.pieces]]\nduration_s = 8.0\n[trajectory.pieces.trajectory]\nkind = \"circle\"\ncenter = [0.0, 0.0, 1.0]\nradius = 1.0\nomega = 0.8\n",
+        "[[segment]]\nkind = \"takeoff\"\nheight_m = 1.0\n[[segment]]\nkind = \"hover\"\nduration_s = 1.0\n[[segment]]\nkind = \"goto\"\npose = [1.0, 0.5, 1.2, 0.3]\nspeed_mps = 0.8\n[[segment]]\nkind = \"figure8\"\nomega = 0.5\ncycles = 0.5\nmax_speed_mps = 2.0\n[[segment]]\nkind = \"circle\"\ncenter = [0.0, 0.0, 1.0]\nradius = 1.0\nomega = 0.4\nduration_s = 5.0\ngeofence = { min = [-2.0, -2.0, 0.0], max = [2.0, 2.0, 3.0] }\n[[segment]]\nkind = \"waypoints\"\npoints = [[0.0, 0.0, 1.0, 0.0], [1.0, 0.0, 1.0, 0.0]]\nleg_s = 2.0\nhold_s = 0.5\nblend_s = 2.0\n[[segment]]\nkind = \"land\"\n",
     ];
 
     /// Property-test cases per trajectory kind (listed in the closing note of issue 12).
@@ -374,8 +375,9 @@ mod tests {
             d in crate::config::fuzz::mutated(MISSIONS[3]),
             e in crate::config::fuzz::mutated(MISSIONS[4]),
             f in crate::config::fuzz::mutated(MISSIONS[5]),
+            g in crate::config::fuzz::mutated(MISSIONS[6]),
         ) {
-            for text in [a, b, c, d, e, f] {
+            for text in [a, b, c, d, e, f, g] {
                 mission_never_panics(&text);
             }
         }

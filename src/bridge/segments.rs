@@ -251,8 +251,15 @@ fn present(s: &SegmentFile) -> Vec<&'static str> {
     v
 }
 
+/// A positive number of at most an hour's worth (s, cycles, m/s): a
+/// mission is at most `mission::MAX_DURATION_S` long anyway.
 fn positive(k: String, v: f64) -> Result<f64, Invalid> {
-    ensure(v.is_finite() && v > 0.0, &k, v, "must be finite and > 0")?;
+    ensure(
+        v.is_finite() && v > 0.0 && v <= crate::bridge::mission::MAX_DURATION_S,
+        &k,
+        v,
+        "must be finite, > 0 and at most 3600",
+    )?;
     Ok(v)
 }
 
