@@ -63,6 +63,30 @@ pub struct LinkStats {
     /// `udpin` datagrams not from the autopilot (garbage, or another
     /// system or component): counted and ignored, never a reply target.
     pub rx_foreign: AtomicU64,
+    /// Frames whose checksum failed (noise, a wrong baud rate, a second
+    /// writer on the line).
+    pub rx_bad_crc: AtomicU64,
+    /// Bytes outside any frame.
+    pub rx_garbage_bytes: AtomicU64,
+}
+
+/// Carries a decoder's rejection counters into the link's stats.
+#[derive(Debug, Default)]
+pub(crate) struct DecodeTally {
+    bad_crc: u64,
+    garbage: u64,
+}
+
+impl DecodeTally {
+    pub(crate) fn update(&mut self, decoder: &FrameDecoder, stats: &LinkStats) {
+        let d = decoder.stats();
+        stats.rx_bad_crc.fetch_add(d.bad_crc.saturating_sub(self.bad_crc), Ordering::Relaxed);
+        stats
+            .rx_garbage_bytes
+            .fetch_add(d.garbage_bytes.saturating_sub(self.garbage), Ordering::Relaxed);
+        self.bad_crc = d.bad_crc;
+        self.garbage = d.garbage_bytes;
+    }
 }
 
 /// A snapshot of [`LinkStats`].
@@ -76,6 +100,8 @@ pub struct LinkCounters {
     pub tx_errors: u64,
     pub connects: u64,
     pub rx_foreign: u64,
+    pub rx_bad_crc: u64,
+    pub rx_garbage_bytes: u64,
 }
 
 impl LinkStats {
@@ -90,6 +116,8 @@ impl LinkStats {
             tx_errors: g(&self.tx_errors),
             connects: g(&self.connects),
             rx_foreign: g(&self.rx_foreign),
+            rx_bad_crc: g(&self.rx_bad_crc),
+            rx_garbage_bytes: g(&self.rx_garbage_bytes),
         }
     }
 }

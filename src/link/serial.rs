@@ -69,6 +69,7 @@ pub(super) fn serial_threads(
                 up.store(true, Ordering::Release);
                 stats.connects.fetch_add(1, Ordering::Relaxed);
                 let mut decoder = FrameDecoder::new();
+                let mut tally = DecodeTally::default();
                 while !stop.load(Ordering::Acquire) {
                     match port.read(&mut buf) {
                         Ok(0) => {
@@ -84,6 +85,7 @@ pub(super) fn serial_threads(
                                 // A thread of its own: nothing to yield to.
                                 let _ = handler(f, at);
                             }
+                            tally.update(&decoder, &stats);
                         }
                         Err(e) if e.kind() == std::io::ErrorKind::TimedOut => {}
                         Err(e) if e.kind() == std::io::ErrorKind::Interrupted => {}

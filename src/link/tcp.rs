@@ -38,6 +38,7 @@ pub(super) async fn stream_session(
     let mut heard_peer = vet.is_none();
     let (mut rd, mut wr) = stream.into_split();
     let mut decoder = FrameDecoder::new();
+    let mut tally = DecodeTally::default();
     let mut buf = vec![0u8; 4096];
     // Anything queued before this connection is stale.
     while queue.try_recv().is_ok() {
@@ -66,6 +67,7 @@ pub(super) async fn stream_session(
                         up.store(true, Ordering::Release);
                     }
                 }
+                tally.update(&decoder, stats);
                 if urgent {
                     tokio::task::yield_now().await;
                 }

@@ -11,6 +11,7 @@ pub(super) async fn udp_receive(
 ) {
     let mut buf = vec![0u8; 65_536];
     let mut decoder = FrameDecoder::new();
+    let mut tally = DecodeTally::default();
     let mut frames = Vec::new();
     let mut foreign_reported = false;
     loop {
@@ -19,6 +20,7 @@ pub(super) async fn udp_receive(
                 let at = Instant::now();
                 stats.rx_bytes.fetch_add(n as u64, Ordering::Relaxed);
                 decode_datagram(&mut decoder, &buf[..n], &mut frames);
+                tally.update(&decoder, &stats);
                 let mut urgent = false;
                 let mut from_peer = false;
                 let garbage = frames.is_empty();

@@ -92,6 +92,12 @@ pub const PARAMS: &[ParamDef] = &[
     ParamDef::float("ANGLE_MAX", 3000.0, 1000.0, 8000.0),
     ParamDef::int("DISARM_DELAY", 10.0, 0.0, 127.0),
     ParamDef::float("PILOT_TKOFF_ALT", 0.0, 0.0, 1000.0),
+    // What `quadapt doctor` reads (Copter 4.5's defaults; 4.7 renames
+    // SYSID_MYGCS to MAV_GCS_SYSID).
+    ParamDef::int("GUID_OPTIONS", 0.0, 0.0, 255.0),
+    ParamDef::int("FS_GCS_ENABLE", 0.0, 0.0, 7.0),
+    ParamDef::float("FS_GCS_TIMEOUT", 5.0, 2.0, 120.0),
+    ParamDef::int("SYSID_MYGCS", 255.0, 1.0, 255.0),
 ];
 
 #[cfg(test)]

@@ -110,6 +110,38 @@ pub struct PlantFaults {
     pub param_step: Option<ParamStep>,
 }
 
+/// The autopilot's own set-up faults: what `quadapt doctor` must find
+/// before a flight (`[vehicle]` of a fault file). `Default` is a vehicle
+/// ready for offboard work with the autopilot's default parameters.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct VehicleFaults {
+    /// Parameters set at boot, as a saved parameter file would (name = value;
+    /// integers as plain numbers). Unknown names and out-of-range values are
+    /// refused when the SITL starts.
+    pub params: std::collections::BTreeMap<String, f64>,
+    /// false: the estimator has no position (no GPS, no vision): no
+    /// LOCAL_POSITION_NED, and PX4 refuses OFFBOARD.
+    pub position_estimate: bool,
+    /// ArduPilot: the EKF has an origin at boot. false: no local position
+    /// until a SET_GPS_GLOBAL_ORIGIN arrives (indoor flight without GPS).
+    pub ekf_origin: bool,
+    /// Pre-arm failures, each announced as a STATUSTEXT every 5 s and
+    /// refusing arming ("PreArm: ..." as ArduPilot words them).
+    pub prearm_failures: Vec<String>,
+}
+
+impl Default for VehicleFaults {
+    fn default() -> VehicleFaults {
+        VehicleFaults {
+            params: Default::default(),
+            position_estimate: true,
+            ekf_origin: true,
+            prearm_failures: Vec::new(),
+        }
+    }
+}
+
 /// A fault profile (`sitl/faults/*.toml`). `Default` injects nothing.
 #[derive(Debug, Clone, PartialEq, Default, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
@@ -119,6 +151,7 @@ pub struct FaultConfig {
     pub downlink: LinkFaultConfig,
     pub blackout: Vec<Blackout>,
     pub plant: PlantFaults,
+    pub vehicle: VehicleFaults,
 }
 
 impl FaultConfig {
@@ -153,6 +186,17 @@ impl FaultConfig {
         }
         if let Some(s) = &self.plant.param_step {
             validate_param_step("plant.param_step", s)?;
+        }
+        for (name, v) in &self.vehicle.params {
+            ensure(v.is_finite(), &format!("vehicle.params.{name}"), *v, "must be a finite number")?;
+        }
+        for (i, text) in self.vehicle.prearm_failures.iter().enumerate() {
+            ensure(
+                !text.is_empty() && text.len() <= 50,
+                &format!("vehicle.prearm_failures[{i}]"),
+                text.len() as f64,
+                "must be 1 to 50 characters (one STATUSTEXT)",
+            )?;
         }
         Ok(())
     }

@@ -147,6 +147,20 @@ pub const PARAMS: &[ParamDef] = &[
     ParamDef::float("MPC_Z_VEL_I_ACC", 2.0, 0.2, 3.0),
     ParamDef::float("MPC_TILTMAX_AIR", 45.0, 20.0, 89.0),
     ParamDef::float("MPC_ACC_HOR_MAX", 5.0, 2.0, 15.0),
+    // What `quadapt doctor` reads (PX4's defaults): 0 drops every
+    // SET_POSITION_TARGET_* from a companion.
+    ParamDef::int("MAV_FWDEXTSP", 1.0, 0.0, 1.0),
+    // Instance 0 is the ground-station link (Normal), 1 the companion's (Onboard).
+    ParamDef::int("MAV_0_MODE", 0.0, 0.0, 13.0),
+    ParamDef::int("MAV_1_MODE", 2.0, 0.0, 13.0),
+    ParamDef::int("MAV_0_FORWARD", 1.0, 0.0, 1.0),
+    ParamDef::int("MAV_1_FORWARD", 0.0, 0.0, 1.0),
+    // Bits: 1 mission, 2 hold, 4 offboard (exempt from the RC / data-link loss failsafe).
+    ParamDef::int("COM_RCL_EXCEPT", 0.0, 0.0, 7.0),
+    ParamDef::int("COM_DLL_EXCEPT", 0.0, 0.0, 7.0),
+    ParamDef::int("COM_RC_IN_MODE", 3.0, 0.0, 4.0),
+    ParamDef::int("NAV_RCL_ACT", 2.0, 0.0, 6.0),
+    ParamDef::int("NAV_DLL_ACT", 0.0, 0.0, 6.0),
     ParamDef {
         name: "MAV_SYS_ID",
         default: 1.0,

@@ -459,7 +459,14 @@ pub async fn spawn(opts: SitlOptions) -> Result<SitlHandle, SitlError> {
     if let Some(s) = opts.faults.plant.param_step {
         plant.param_step = Some(s);
     }
-    let vehicle = Vehicle::new(opts.flavour, plant, opts.profile.command, opts.system_id);
+    let mut vehicle = Vehicle::new(opts.flavour, plant, opts.profile.command, opts.system_id);
+    if let Err(e) = vehicle.apply_faults(&opts.faults.vehicle) {
+        return Err(SitlError::Option {
+            key: "faults.vehicle.params",
+            value: e.to_string(),
+            reason: "not a parameter of this autopilot flavour, or out of its range",
+        });
+    }
     let mut links = vec![Link::new(0, Some(opts.api_target), &opts)];
     if gcs.is_some() {
         links.push(Link::new(1, opts.gcs_target, &opts));

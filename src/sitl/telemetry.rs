@@ -11,6 +11,8 @@ pub mod ids {
     pub const ATTITUDE_QUATERNION: u32 = 31;
     pub const LOCAL_POSITION_NED: u32 = 32;
     pub const GLOBAL_POSITION_INT: u32 = 33;
+    /// On request only (REQUEST_MESSAGE): present once the EKF has an origin.
+    pub const GPS_GLOBAL_ORIGIN: u32 = 49;
     pub const TIMESYNC: u32 = 111;
     pub const AUTOPILOT_VERSION: u32 = 148;
     pub const HOME_POSITION: u32 = 242;

@@ -117,6 +117,8 @@ pub struct VehicleStats {
     pub wrong_target: u64,
     /// Messages this vehicle does not act on.
     pub ignored: u64,
+    /// PX4 with MAV_FWDEXTSP = 0 drops setpoints before the controller.
+    pub setpoints_not_forwarded: u64,
     pub failsafes: u64,
     pub auto_disarms: u64,
 }
@@ -148,6 +150,11 @@ pub struct Vehicle {
     events: Vec<MavMessage>,
     stats: VehicleStats,
     t: f64,
+    /// Set-up faults (`[vehicle]` of a fault file).
+    position_estimate: bool,
+    ekf_origin: bool,
+    prearm_failures: Vec<String>,
+    last_prearm_t: f64,
 }
 
 /// Build a COMMAND_ACK to `sender`.
@@ -287,6 +294,10 @@ impl Vehicle {
             events: Vec::new(),
             stats: VehicleStats::default(),
             t: 0.0,
+            position_estimate: true,
+            ekf_origin: true,
+            prearm_failures: Vec::new(),
+            last_prearm_t: f64::NEG_INFINITY,
         };
         v.params.force("MAV_SYS_ID", sysid as f64);
         // The firmware parameters start at the profile's vehicle.
@@ -294,6 +305,24 @@ impl Vehicle {
             v.params.force(name, *field * k);
         }
         v
+    }
+
+    /// Apply a fault file's `[vehicle]` section: parameters, estimator and
+    /// pre-arm state.
+    pub fn apply_faults(&mut self, f: &crate::sitl::faults::VehicleFaults) -> Result<(), super::params::ParamError> {
+        for (name, value) in &f.params {
+            self.params.set(name, *value)?;
+        }
+        self.sync_model_params();
+        self.position_estimate = f.position_estimate;
+        self.ekf_origin = f.ekf_origin;
+        self.prearm_failures = f.prearm_failures.clone();
+        Ok(())
+    }
+
+    /// The estimator has a local position (ArduPilot: and an EKF origin).
+    pub fn has_position(&self) -> bool {
+        self.position_estimate && (self.flavour == Flavour::Px4 || self.ekf_origin)
     }
 
     /// The autopilot model as the parameters now set it (after PARAM_SET).
@@ -379,9 +408,24 @@ impl Vehicle {
         }
         match mode {
             // PX4's offboardCheck: a setpoint younger than COM_OF_LOSS_T
-            // whose estimate (position or velocity) is valid: always here.
-            Mode::Px4(Px4Mode::Offboard) if self.target.is_none() || !self.setpoint_fresh(t) => {
+            // whose estimate (position or velocity) is valid; PX4 says why.
+            Mode::Px4(Px4Mode::Offboard) if !self.has_position() => {
+                self.events.push(statustext(
+                    MavSeverity::MAV_SEVERITY_CRITICAL,
+                    "Switching to Offboard is currently not available: no local position",
+                ));
                 return MavResult::MAV_RESULT_TEMPORARILY_REJECTED;
+            }
+            Mode::Px4(Px4Mode::Offboard) if self.target.is_none() || !self.setpoint_fresh(t) => {
+                self.events.push(statustext(
+                    MavSeverity::MAV_SEVERITY_CRITICAL,
+                    "Switching to Offboard is currently not available: no offboard signal",
+                ));
+                return MavResult::MAV_RESULT_TEMPORARILY_REJECTED;
+            }
+            Mode::Copter(CopterMode::Guided) if !self.has_position() => {
+                self.events.push(statustext(MavSeverity::MAV_SEVERITY_WARNING, "Mode change to GUIDED failed: requires position"));
+                return MavResult::MAV_RESULT_FAILED;
             }
             Mode::Px4(Px4Mode::Takeoff) => {
                 if !self.armed {
@@ -586,6 +630,16 @@ impl Vehicle {
                 };
                 sched.set_group_rate(t, group, r.req_message_rate as f64, r.start_stop != 0);
             }
+            MavMessage::SET_GPS_GLOBAL_ORIGIN(o) if self.flavour == Flavour::ArduPilot => {
+                if o.target_system != 0 && o.target_system != self.sysid {
+                    self.stats.wrong_target += 1;
+                    return;
+                }
+                if !self.ekf_origin {
+                    self.ekf_origin = true;
+                    out.push(statustext(MavSeverity::MAV_SEVERITY_INFO, "EKF3 IMU0 origin set"));
+                }
+            }
             MavMessage::HEARTBEAT(_) => {}
             _ => self.stats.ignored += 1,
         }
@@ -665,6 +719,11 @@ impl Vehicle {
             if self.behaviour() == Behaviour::Land && !force {
                 return MavResult::MAV_RESULT_DENIED;
             }
+            if !self.prearm_failures.is_empty() && !force {
+                let text = self.prearm_failures[0].clone();
+                self.events.push(statustext(MavSeverity::MAV_SEVERITY_CRITICAL, &text));
+                return MavResult::MAV_RESULT_DENIED;
+            }
             if let Mode::Px4(Px4Mode::Offboard) = self.mode {
                 if !self.setpoint_fresh(t) && !force {
                     return MavResult::MAV_RESULT_DENIED;
@@ -739,6 +798,11 @@ impl Vehicle {
         use MavFrame::*;
         if self.flavour == Flavour::ArduPilot && self.mode != Mode::Copter(CopterMode::Guided) {
             self.stats.setpoints_wrong_mode += 1;
+            return;
+        }
+        // PX4's mavlink receiver drops external setpoints unless MAV_FWDEXTSP = 1.
+        if self.flavour == Flavour::Px4 && self.params.get("MAV_FWDEXTSP") != 1.0 {
+            self.stats.setpoints_not_forwarded += 1;
             return;
         }
         let frame = sp.coordinate_frame;
@@ -1008,6 +1072,12 @@ impl Vehicle {
     }
 
     fn after_step(&mut self, t: f64) {
+        if !self.prearm_failures.is_empty() && !self.armed && t - self.last_prearm_t >= 5.0 {
+            self.last_prearm_t = t;
+            for text in &self.prearm_failures {
+                self.events.push(statustext(MavSeverity::MAV_SEVERITY_CRITICAL, text));
+            }
+        }
         let z = self.plant.true_state().pose[2];
         if self.behaviour() == Behaviour::Takeoff && z >= self.takeoff_alt - TAKEOFF_DONE_M {
             match self.flavour {
@@ -1126,7 +1196,23 @@ impl Vehicle {
             (cr * sp * cy + sr * cp * sy) as f32,
             (cr * cp * sy - sr * sp * cy) as f32,
         ];
+        let position_message = matches!(
+            id,
+            ids::LOCAL_POSITION_NED | ids::GLOBAL_POSITION_INT | ids::ODOMETRY | ids::HOME_POSITION | ids::GPS_GLOBAL_ORIGIN
+        );
+        if position_message && !self.has_position() {
+            return None;
+        }
         Some(match id {
+            ids::GPS_GLOBAL_ORIGIN => {
+                let (latitude, longitude, altitude) = self.global([0.0; 3]);
+                MavMessage::GPS_GLOBAL_ORIGIN(GPS_GLOBAL_ORIGIN_DATA {
+                    latitude,
+                    longitude,
+                    altitude,
+                    time_usec,
+                })
+            }
             ids::HEARTBEAT => {
                 let mut base = MavModeFlag::MAV_MODE_FLAG_CUSTOM_MODE_ENABLED;
                 if self.armed {
