@@ -12,6 +12,7 @@ pub mod bridge;
 pub mod cli;
 pub mod codec;
 pub mod config;
+pub mod doctor;
 pub mod core;
 pub mod link;
 pub mod log;

@@ -3,6 +3,7 @@
 use clap::{Parser, Subcommand};
 
 pub mod demo;
+pub mod doctor;
 pub mod fly;
 pub mod identify;
 pub mod sim;
@@ -26,6 +27,8 @@ pub enum Command {
     Sitl(sitl::SitlArgs),
     /// The companion-computer bridge: fly a mission through an autopilot.
     Fly(fly::FlyArgs),
+    /// Preflight checks of a vehicle and a config, each with its fix (never arms).
+    Doctor(doctor::DoctorArgs),
     /// Validate a profile, config or mission file and print the resolved values.
     CheckConfig(sim::CheckConfigArgs),
     /// Render the plots of a run directory from its logs.
@@ -49,6 +52,7 @@ pub fn main() -> std::process::ExitCode {
         Command::Sim(a) => sim::run(a),
         Command::Sitl(a) => sitl::run(a),
         Command::Fly(a) => fly::run(a),
+        Command::Doctor(a) => doctor::run(a),
         Command::CheckConfig(a) => sim::check_config(a),
         Command::Plot(a) => sim::plot(a),
         Command::Identify(a) => identify::run(a),

@@ -694,6 +694,13 @@ impl Vehicle {
                     None => MavResult::MAV_RESULT_UNSUPPORTED,
                 }
             }
+            MavCmd::MAV_CMD_RUN_PREARM_CHECKS => {
+                // The result of each check comes as a STATUSTEXT.
+                for text in &self.prearm_failures {
+                    self.events.push(statustext(MavSeverity::MAV_SEVERITY_CRITICAL, text));
+                }
+                MavResult::MAV_RESULT_ACCEPTED
+            }
             MavCmd::MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES => {
                 follow_up = self.message(t, ids::AUTOPILOT_VERSION);
                 MavResult::MAV_RESULT_ACCEPTED
