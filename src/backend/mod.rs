@@ -219,6 +219,14 @@ impl Vehicle {
         each!(self, v => v.local_addr())
     }
 
+    /// Link round trips measured so far (ms; MAVLink TIMESYNC, none for the AR.Drone).
+    pub fn link_rtt_ms(&self) -> Vec<f64> {
+        match self {
+            Vehicle::Mavlink(v) => v.client.rtt_samples(),
+            Vehicle::ArDrone(_) => Vec::new(),
+        }
+    }
+
     /// Whether the vehicle takes `u` as a velocity setpoint (an autopilot's
     /// velocity loop: u = +-1 is the full-scale speed), or as the paper's
     /// normalised command itself (the AR.Drone's tilt, climb and yaw rate).

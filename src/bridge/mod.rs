@@ -18,6 +18,7 @@
 //! - the **logger** thread owns `log.csv` and the `.tlog`, fed by a channel,
 //!   so no file write ever happens on the tick or in the receive path.
 
+pub mod events;
 pub mod mission;
 
 use crate::backend::{BackendError, Command, FrameTap, ReadyOptions, StatusWatch, TakeoffStyle, Telemetry, Vehicle};
@@ -28,7 +29,9 @@ use crate::core::frames::{body_to_world, world_to_body, Vec4};
 use crate::core::model::Xi;
 use crate::core::trajectory::{Reference, Trajectory};
 use crate::log::tlog::{unix_micros_now, TlogWriter};
+use crate::log::timing::TimingSamples;
 use crate::log::{CsvLog, LatencyStats, LogRow, Metrics, RunSummary, Summary};
+use events::{EventKind, EventLog};
 use std::io;
 use std::net::SocketAddr;
 use std::path::{Path, PathBuf};
@@ -55,7 +58,7 @@ pub enum RuntimeError {
 }
 
 /// The files a flight writes into its run directory.
-pub const RUN_FILES: [&str; 4] = ["log.csv", "flight.tlog", "summary.json", "xi.json"];
+pub const RUN_FILES: [&str; 5] = ["log.csv", "flight.tlog", "summary.json", "xi.json", "events.jsonl"];
 
 /// How often the logger flushes `log.csv` and `flight.tlog` to the file
 /// system: a crash or SIGKILL loses at most this much of a flight's logs
@@ -407,9 +410,16 @@ struct TickResult {
     xi_hat: Xi,
     mission_time: f64,
     stale_reactions_ms: Vec<f64>,
+    timing: TimingSamples,
 }
 
+/// How often the tick reports live timing on the timeline.
+const TIMING_EVERY: Duration = Duration::from_secs(5);
+
 struct Tick {
+    timeline: EventLog,
+    timing: TimingSamples,
+    last_timing: Instant,
     vehicle: Arc<Vehicle>,
     status: StatusWatch,
     cfg: CompanionConfig,
@@ -482,6 +492,7 @@ impl Tick {
             "vehicle disarmed by the pilot or ground station".to_string()
         };
         self.failsafe(format!("control_lost: {why}"));
+        self.timeline.emit(EventKind::PilotTakeover { why: why.clone() });
         let _ = self.events.send(TickEvent::ControlLost(why));
         false
     }
@@ -513,6 +524,15 @@ impl Tick {
                     "telemetry_stale: no state for {:.0} ms; zero velocity, adaptation frozen",
                     age.as_secs_f64() * 1e3
                 ));
+                self.timeline.emit(EventKind::Failsafe {
+                    cause: format!(
+                        "telemetry stale: no state for {:.0} ms (stale_ms {:.0})",
+                        age.as_secs_f64() * 1e3,
+                        self.cfg.stale.as_secs_f64() * 1e3
+                    ),
+                    reaction: "zero velocity, adaptation frozen".into(),
+                    reaction_ms: self.stale_reactions_ms.last().copied(),
+                });
             }
             if !self.stale_hold_sent && now.saturating_duration_since(since) >= self.cfg.hold_after {
                 self.stale_hold_sent = true;
@@ -527,8 +547,17 @@ impl Tick {
             self.send_velocity(Vec4::zeros(), SetpointExtras::default(), &tel, false, false);
             return;
         }
-        if self.stale_since.take().is_some() {
+        if let Some(since) = self.stale_since.take() {
             tracing::info!("telemetry back");
+            let stale_ms = (now.saturating_duration_since(since) + self.cfg.stale).as_secs_f64() * 1e3;
+            self.timeline.emit(EventKind::TelemetryBack { stale_ms });
+        }
+        self.timing.on_state_used(age.as_secs_f64() * 1e3);
+        if now.saturating_duration_since(self.last_timing) >= TIMING_EVERY {
+            self.last_timing = now;
+            if let Some(live) = self.timing.window(self.vehicle.link_rtt_ms().last().copied()) {
+                self.timeline.emit(live);
+            }
         }
         let mut extras = SetpointExtras::default();
         let v_body = match &phase {
@@ -650,6 +679,11 @@ impl Tick {
                 if !self.geofence_reported {
                     self.geofence_reported = true;
                     self.failsafe("geofence: velocity clamped to keep the predicted position inside the box".into());
+                    self.timeline.emit(EventKind::Failsafe {
+                        cause: "geofence: the predicted position would leave the box".into(),
+                        reaction: "velocity clamped (reported once)".into(),
+                        reaction_ms: None,
+                    });
                 }
             }
         }
@@ -659,6 +693,11 @@ impl Tick {
             if !self.non_finite_reported {
                 self.non_finite_reported = true;
                 self.failsafe("non_finite_command: zero velocity sent instead".into());
+                self.timeline.emit(EventKind::Failsafe {
+                    cause: "non-finite command from the controller".into(),
+                    reaction: "zero velocity sent instead (reported once)".into(),
+                    reaction_ms: None,
+                });
             }
         }
         let cmd = Command {
@@ -677,6 +716,7 @@ impl Tick {
         match sent {
             Ok(Some(at)) => {
                 self.setpoints += 1;
+                self.timing.on_send(at);
                 self.zeros_sent.send_modify(|(n, last_zero)| {
                     *n += 1;
                     *last_zero = zero;
@@ -751,6 +791,7 @@ impl Tick {
             xi_hat: *self.controller.xi_hat(),
             mission_time: self.mission_time,
             stale_reactions_ms: self.stale_reactions_ms,
+            timing: self.timing,
         }
     }
 }
@@ -800,6 +841,7 @@ pub struct Bridge {
     out_dir: PathBuf,
     progress_tx: watch::Sender<Option<Progress>>,
     progress: watch::Receiver<Option<Progress>>,
+    timeline: EventLog,
 }
 
 impl Bridge {
@@ -812,6 +854,7 @@ impl Bridge {
         let logger = Logger::start(run_dir.clone())?;
         let vehicle = Arc::new(Vehicle::connect(&cfg, logger.tap()).await?);
         let (progress_tx, progress) = watch::channel(None);
+        let timeline = EventLog::start(run_dir.clone()).map_err(io_err("start the event log for", out_dir))?;
         Ok(Bridge {
             cfg,
             vehicle,
@@ -820,7 +863,13 @@ impl Bridge {
             out_dir: out_dir.to_path_buf(),
             progress_tx,
             progress,
+            timeline,
         })
+    }
+
+    /// The flight's timeline: subscribe for live events (`events.jsonl` gets them all).
+    pub fn events(&self) -> EventLog {
+        self.timeline.clone()
     }
 
     /// Bound local address (UDP in/out, TCP in).
@@ -836,6 +885,11 @@ impl Bridge {
     /// Fly `mission`; write `summary.json` and `xi.json`; flush the logs.
     pub async fn fly(mut self, mission: Mission, opts: FlightOptions) -> Result<FlightReport, RuntimeError> {
         let say: SayFn = opts.say.clone().unwrap_or_else(|| Arc::new(|s: &str| tracing::info!("{s}")));
+        {
+            let say = say.clone();
+            self.timeline.print_with(Arc::new(move |s: &str| say(&format!("event: {s}"))));
+        }
+        let timeline = self.timeline.clone();
         let (phase_tx, phase_rx) = watch::channel(Phase::Silent { guarded: false });
         let (events_tx, mut events) = mpsc::unbounded_channel();
         let fence = Arc::new(OnceLock::new());
@@ -843,6 +897,9 @@ impl Bridge {
         let mut approach_cfg: ControllerConfig = self.cfg.controller;
         approach_cfg.case = ControllerCase::Kinematic;
         let tick = Tick {
+            timeline: timeline.clone(),
+            timing: TimingSamples::default(),
+            last_timing: Instant::now(),
             vehicle: self.vehicle.clone(),
             status: self.vehicle.status(),
             cfg: self.cfg.clone(),
@@ -894,6 +951,7 @@ impl Bridge {
             say: &*say,
             fence: &fence,
             zeros: zeros_rx,
+            timeline: &timeline,
         };
         let ending = {
             let flight = seq.run(&mission, &mut events);
@@ -921,7 +979,20 @@ impl Bridge {
                     self.cfg.hold_after.as_secs_f64()
                 ));
                 say(&format!("telemetry lost: commanding {}", action.name()));
-                if let Err(e) = seq.stop(action).await {
+                let asked = Instant::now();
+                let stopped = seq.stop(action).await;
+                timeline.emit(EventKind::Failsafe {
+                    cause: format!(
+                        "telemetry stale for longer than hold_after_s = {:.1} s",
+                        self.cfg.hold_after.as_secs_f64()
+                    ),
+                    reaction: match &stopped {
+                        Ok(()) => format!("{} commanded and confirmed", action.name()),
+                        Err(e) => format!("{} command failed: {e}", action.name()),
+                    },
+                    reaction_ms: Some(asked.elapsed().as_secs_f64() * 1e3),
+                });
+                if let Err(e) = stopped {
                     say(&format!("{} command failed: {e}", action.name()));
                     extra_failsafes.push(format!("stop_command_failed: {e}"));
                 }
@@ -930,6 +1001,11 @@ impl Bridge {
             Ok(Ending::Signal(name)) => {
                 let action = self.cfg.signal_action;
                 extra_failsafes.push(format!("signal: {name}; zero velocity, then {}", action.name()));
+                timeline.emit(EventKind::Failsafe {
+                    cause: format!("operator {name}"),
+                    reaction: format!("zero velocity, then {}", action.name()),
+                    reaction_ms: None,
+                });
                 say(&format!("{name}: zero velocity, commanding {}", action.name()));
                 self.logger.flush();
                 let status = self.vehicle.current_status();
@@ -961,6 +1037,9 @@ impl Bridge {
                 Outcome::Aborted(format!("interrupted by {name}"))
             }
             Err(e) => {
+                if let RuntimeError::Backend(BackendError::Refused { command, result }) = &e {
+                    timeline.emit(events::refusal(command, result));
+                }
                 // Leave the vehicle in a safe mode if we were flying it.
                 let status = self.vehicle.current_status();
                 if status.armed && status.in_control {
@@ -997,6 +1076,13 @@ impl Bridge {
         summary.states_received = self.vehicle.states_received();
         summary.failsafes = failsafes;
         summary.xi_true = opts.xi_true;
+        summary.timing = Some(result.timing.finish(&self.vehicle.link_rtt_ms()));
+        timeline.emit(EventKind::Ended {
+            outcome: match &outcome {
+                Outcome::Completed => "completed".into(),
+                Outcome::Aborted(why) => format!("aborted: {why}"),
+            },
+        });
         // Nothing to write when the autopilot was never heard: a start
         // aborted while waiting leaves the directory as it was.
         let heard = self.vehicle.current_status().heard || summary.states_received > 0;
@@ -1014,6 +1100,7 @@ impl Bridge {
             write_xi(&xi_path, &xi_final).map_err(io_err("write", &xi_path))?;
         }
         let tlog_frames = self.logger.close(&self.out_dir)?;
+        timeline.close().map_err(io_err("write events.jsonl in", &self.out_dir))?;
         if let Some(e) = failure {
             return Err(e);
         }
@@ -1102,6 +1189,7 @@ struct Sequencer<'a> {
     say: &'a (dyn Fn(&str) + Send + Sync),
     fence: &'a OnceLock<Geofence>,
     zeros: watch::Receiver<(u64, bool)>,
+    timeline: &'a EventLog,
 }
 
 /// A failsafe event cut a step of the sequence short.
@@ -1177,6 +1265,13 @@ impl Sequencer<'_> {
         };
         let first = self.vehicle.wait_ready(ready, say).await?;
         let home = first.state.pose;
+        let status = self.vehicle.current_status();
+        self.timeline.emit(EventKind::LinkUp {
+            detail: format!(
+                "vehicle heard in mode {}, first state at ({:.2}, {:.2}, {:.2}) m",
+                status.mode, home[0], home[1], home[2]
+            ),
+        });
         let placed = Arc::new(PlacedMission::new(mission, &home));
         if let Some(f) = self.cfg.geofence {
             // The box is written relative to the start point, like the mission.
@@ -1203,24 +1298,31 @@ impl Sequencer<'_> {
         // Proof of life: PX4 refuses OFFBOARD without a recent setpoint stream.
         if style == TakeoffStyle::Setpoints {
             self.set_phase(Phase::Zero { guarded: false });
+            self.timeline.emit(EventKind::StreamStarted { rate_hz: self.cfg.rate_hz });
             say(&format!("streaming setpoints for {:.1} s", self.cfg.flight.preflight_stream_s));
             tokio::time::sleep(self.cfg.preflight_stream).await;
         }
         let mode = self.vehicle.take_control().await?;
         say(&format!("mode {mode}"));
+        self.timeline.emit(EventKind::ModeConfirmed { mode });
         if self.cfg.flight.arm {
             self.vehicle.arm().await?;
             say("armed");
+            self.timeline.emit(EventKind::Armed { by: "the bridge".into() });
         } else if !self.vehicle.current_status().armed {
             say("waiting for the pilot to arm");
             self.vehicle.wait_armed().await?;
             say("armed by the pilot");
+            self.timeline.emit(EventKind::Armed { by: "the pilot".into() });
         }
         if style == TakeoffStyle::OwnHover {
             // AR.Drone: its own take-off to its own hover height (the
             // firmware holds it while the take-off bit is set).
             self.set_phase(Phase::Zero { guarded: false });
             say("taking off");
+            self.timeline.emit(EventKind::TakeOff {
+                height_m: start[2] - home[2],
+            });
             self.guarded(events, self.vehicle.take_off(start[2] - home[2])).await?;
             say("hovering");
         }
@@ -1230,6 +1332,7 @@ impl Sequencer<'_> {
             let height = (start[2] - home[2]).max(0.5);
             self.guarded(events, self.vehicle.take_off(height)).await?;
             say(&format!("taking off to {height:.2} m"));
+            self.timeline.emit(EventKind::TakeOff { height_m: height });
             let mut telemetry = self.vehicle.telemetry();
             let target = home[2] + 0.9 * height;
             let reached = self.guarded(events, async {
@@ -1257,6 +1360,10 @@ impl Sequencer<'_> {
             duration_s: duration,
         };
         say(&format!("climbing to the start pose ({dist:.2} m in {duration:.1} s)"));
+        self.timeline.emit(EventKind::Phase {
+            phase: "climb".into(),
+            detail: format!("to the start pose, {dist:.2} m in {duration:.1} s"),
+        });
         self.set_phase(Phase::Approach {
             trajectory: Arc::new(segment),
             t0: Instant::now(),
@@ -1271,8 +1378,16 @@ impl Sequencer<'_> {
             placed: placed.clone(),
             t0: Instant::now(),
         });
+        self.timeline.emit(EventKind::Phase {
+            phase: "mission".into(),
+            detail: format!("{} ({:.0} s, case {})", mission.name, mission.duration_s, self.cfg.case),
+        });
         self.wait_event(events, TickEvent::MissionDone).await?;
         say("mission complete");
+        self.timeline.emit(EventKind::Phase {
+            phase: "mission_complete".into(),
+            detail: mission.name.clone(),
+        });
         let action = match mission.end {
             MissionEnd::Land => StopAction::Land,
             MissionEnd::Hold => StopAction::Hold,
@@ -1300,20 +1415,26 @@ impl Sequencer<'_> {
         self.set_phase(Phase::Silent { guarded: false });
         let mode = self.vehicle.wait_stop(action).await?;
         (self.say)(&format!("mode {mode}"));
+        self.timeline.emit(EventKind::Stopping { mode });
         if action == StopAction::Hold {
             return Ok(());
         }
         let landed = self.vehicle.wait_landed(self.cfg.landing_timeout).await?;
         (self.say)("landed");
+        self.timeline.emit(EventKind::Landed);
         if landed.armed && self.cfg.flight.disarm_on_ground {
             match self.vehicle.disarm().await {
-                Ok(()) => (self.say)("disarmed"),
+                Ok(()) => {
+                    (self.say)("disarmed");
+                    self.timeline.emit(EventKind::Disarmed { by: "the bridge".into() });
+                }
                 // It may have disarmed itself meanwhile (PX4 COM_DISARM_LAND).
                 Err(e) if !self.vehicle.current_status().armed => tracing::debug!(error = %e, "disarm raced the autopilot's own"),
                 Err(e) => return Err(e),
             }
         } else if !landed.armed {
             (self.say)("disarmed by the vehicle");
+            self.timeline.emit(EventKind::Disarmed { by: "the vehicle".into() });
         }
         Ok(())
     }

@@ -465,6 +465,11 @@ pub async fn probe(cfg: &CompanionConfig, opts: &ProbeOptions) -> Result<Observa
             measured_hz: *s.counts.get(&id).unwrap_or(&0) as f64 / window,
         })
         .collect();
+    // A request read before the autopilot's first HEARTBEAT may be its own.
+    if let Some(ap) = &s.obs.autopilot {
+        let me = (ap.system_id, ap.component_id);
+        s.obs.timesync_peers.retain(|p| *p != me);
+    }
     s.obs.link = s.link.stats();
     s.obs.elapsed_s = t0.elapsed().as_secs_f64();
     Ok(s.obs)

@@ -2,6 +2,7 @@
 //! error metrics of DESIGN.md.
 
 pub mod fixed;
+pub mod timing;
 pub mod tlog;
 
 use crate::core::frames::Vec4;
@@ -338,6 +339,9 @@ pub struct RunSummary {
     /// The simulated plant's true xi at the end of the run, when known.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub xi_true: Option<[f64; 8]>,
+    /// Flights: setpoint rate and jitter, state age, link round trip.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub timing: Option<timing::Timing>,
 }
 
 impl RunSummary {
@@ -359,6 +363,7 @@ impl RunSummary {
             states_received: 0,
             failsafes: Vec::new(),
             xi_true: None,
+            timing: None,
         }
     }
 }

@@ -100,7 +100,18 @@ struct Shared {
     acks: AckWaiters,
     states: AtomicU64,
     non_finite_states: AtomicU64,
+    /// TIMESYNC: our requests' ts1 (ns since `epoch`) and the round trips (ms).
+    epoch: Instant,
+    timesync_out: Mutex<std::collections::VecDeque<i64>>,
+    rtt_ms: Mutex<Vec<f64>>,
+    /// Recent STATUSTEXTs of the autopilot, to explain a refusal.
+    texts: Mutex<std::collections::VecDeque<(Instant, String)>>,
 }
+
+/// STATUSTEXTs kept to explain a refused command.
+const RECENT_TEXTS: usize = 16;
+/// How long after a refusal the autopilot's explanation may still arrive.
+pub const REFUSAL_TEXT_WAIT: Duration = Duration::from_millis(150);
 
 /// Receive-side state, run inside the link's reader.
 struct Receiver {
@@ -217,8 +228,24 @@ impl Receiver {
                 }
             }
             MavMessage::STATUSTEXT(t) => {
-                let text = t.text.to_str().unwrap_or("<not UTF-8>");
+                let text = t.text.to_str().unwrap_or("<not UTF-8>").trim_end_matches('\0');
                 tracing::info!(severity = ?t.severity, "autopilot: {text}");
+                let mut texts = self.shared.texts.lock().unwrap_or_else(|p| p.into_inner());
+                if texts.len() == RECENT_TEXTS {
+                    texts.pop_front();
+                }
+                texts.push_back((at, text.to_string()));
+            }
+            MavMessage::TIMESYNC(ts) if ts.tc1 != 0 => {
+                let mut out = self.shared.timesync_out.lock().unwrap_or_else(|p| p.into_inner());
+                if let Some(i) = out.iter().position(|x| *x == ts.ts1) {
+                    out.remove(i);
+                    let now_ns = at.saturating_duration_since(self.shared.epoch).as_nanos() as i64;
+                    let rtt = (now_ns - ts.ts1) as f64 / 1e6;
+                    if rtt.is_finite() && rtt >= 0.0 {
+                        self.shared.rtt_ms.lock().unwrap_or_else(|p| p.into_inner()).push(rtt);
+                    }
+                }
             }
             _ => {}
         }
@@ -282,6 +309,10 @@ impl MavClient {
             acks: Mutex::new(HashMap::new()),
             states: AtomicU64::new(0),
             non_finite_states: AtomicU64::new(0),
+            epoch: Instant::now(),
+            timesync_out: Mutex::new(std::collections::VecDeque::new()),
+            rtt_ms: Mutex::new(Vec::new()),
+            texts: Mutex::new(std::collections::VecDeque::new()),
         });
         let (status_tx, status) = watch::channel(AutopilotStatus::default());
         let (telemetry_tx, telemetry) = watch::channel(None);
@@ -331,6 +362,17 @@ impl MavClient {
 
     pub fn non_finite_states(&self) -> u64 {
         self.shared.non_finite_states.load(Ordering::Relaxed)
+    }
+
+    /// Link round trips measured by TIMESYNC so far (ms).
+    pub fn rtt_samples(&self) -> Vec<f64> {
+        self.shared.rtt_ms.lock().unwrap_or_else(|p| p.into_inner()).clone()
+    }
+
+    /// The autopilot's STATUSTEXTs since `since`.
+    pub fn texts_since(&self, since: Instant) -> Vec<String> {
+        let texts = self.shared.texts.lock().unwrap_or_else(|p| p.into_inner());
+        texts.iter().filter(|(at, _)| *at >= since).map(|(_, t)| t.clone()).collect()
     }
 
     /// Autopilot system id, 0 while unknown.
@@ -408,6 +450,7 @@ impl MavClient {
             acks: &self.shared.acks,
             id,
         };
+        let started = Instant::now();
         for attempt in 0..self.cfg.command_attempts {
             let msg = MavMessage::COMMAND_LONG(COMMAND_LONG_DATA {
                 param1: params[0],
@@ -434,10 +477,20 @@ impl MavClient {
                             deadline = tokio::time::Instant::now() + self.cfg.in_progress_timeout;
                         }
                         r => {
-                            return Err(BackendError::Refused {
-                                command: name,
-                                result: format!("{r:?}"),
-                            })
+                            // The autopilot says why in a STATUSTEXT sent with
+                            // (or just after) the ACK.
+                            tokio::time::sleep(REFUSAL_TEXT_WAIT).await;
+                            let texts = self.texts_since(started);
+                            let code = format!("{r:?}");
+                            let mut result = format!(
+                                "{}: {}",
+                                code.trim_start_matches("MAV_RESULT_"),
+                                crate::doctor::words::command_result(&code)
+                            );
+                            if !texts.is_empty() {
+                                result.push_str(&format!("; the autopilot said \"{}\"", texts.join("\"; \"")));
+                            }
+                            return Err(BackendError::Refused { command: name, result });
                         }
                     },
                     Ok(None) => return Err(BackendError::Closed),
@@ -531,6 +584,27 @@ async fn heartbeat_loop(tx: LinkTx, shared: Arc<Shared>, cfg: ClientConfig, tap:
         tick.tick().await;
         if let Err(e) = send_with(&tx, &shared, &cfg, &tap, &msg) {
             tracing::warn!(error = %e, "HEARTBEAT not sent");
+        }
+        // A TIMESYNC request with each HEARTBEAT: the link's round trip.
+        let target = shared.target_system.load(Ordering::Acquire);
+        if target != 0 {
+            let ts1 = (shared.epoch.elapsed().as_nanos() as i64).max(1);
+            {
+                let mut out = shared.timesync_out.lock().unwrap_or_else(|p| p.into_inner());
+                if out.len() == 8 {
+                    out.pop_front();
+                }
+                out.push_back(ts1);
+            }
+            let req = MavMessage::TIMESYNC(TIMESYNC_DATA {
+                tc1: 0,
+                ts1,
+                target_system: target,
+                target_component: cfg.component_id,
+            });
+            if let Err(e) = send_with(&tx, &shared, &cfg, &tap, &req) {
+                tracing::debug!(error = %e, "TIMESYNC not sent");
+            }
         }
     }
 }
@@ -905,6 +979,10 @@ mod tests {
             acks: Mutex::new(HashMap::new()),
             states: AtomicU64::new(0),
             non_finite_states: AtomicU64::new(0),
+            epoch: Instant::now(),
+            timesync_out: Mutex::new(std::collections::VecDeque::new()),
+            rtt_ms: Mutex::new(Vec::new()),
+            texts: Mutex::new(std::collections::VecDeque::new()),
         });
         let (stx, srx) = watch::channel(AutopilotStatus::default());
         let (ttx, trx) = watch::channel(None);
