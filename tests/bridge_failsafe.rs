@@ -131,6 +131,37 @@ fn telemetry_blackout_of_2_s_zero_velocity_at_once_adaptation_frozen_then_hold()
         assert!((a - b).abs() < 1e-5, "xi{} moved while stale: {a} vs {b}", j + 1);
     }
     assert!(relay.dropped.load(std::sync::atomic::Ordering::SeqCst) > 50);
+    // The timeline explains it: the failsafe with its cause and reaction time, in order.
+    let events: Vec<serde_json::Value> = read(&out.join("events.jsonl"))
+        .lines()
+        .map(|l| serde_json::from_str(l).expect("events.jsonl: one JSON object a line"))
+        .collect();
+    let kinds: Vec<&str> = events.iter().map(|e| e["event"].as_str().unwrap_or("?")).collect();
+    let at = |k: &str| kinds.iter().position(|x| *x == k).unwrap_or_else(|| panic!("no {k} in {kinds:?}"));
+    assert!(at("link_up") < at("stream_started") && at("stream_started") < at("mode_confirmed"), "{kinds:?}");
+    assert!(at("mode_confirmed") < at("armed") && at("armed") < at("phase") && at("phase") < at("failsafe"), "{kinds:?}");
+    let stale = events
+        .iter()
+        .find(|e| e["event"] == "failsafe" && e["cause"].as_str().unwrap_or("").starts_with("telemetry stale: no state"))
+        .unwrap_or_else(|| panic!("no stale failsafe in {kinds:?}"));
+    let reaction = stale["reaction_ms"].as_f64().expect("a reaction time");
+    println!("events.jsonl: {} -> {} in {reaction:.1} ms", stale["cause"], stale["reaction"]);
+    assert!((0.0..=TICK_MS + SLACK_MS).contains(&reaction), "{stale}");
+    assert!(stale["reaction"].as_str().unwrap().contains("zero velocity"), "{stale}");
+    let hold = events
+        .iter()
+        .find(|e| e["event"] == "failsafe" && e["cause"].as_str().unwrap_or("").contains("hold_after_s"))
+        .unwrap_or_else(|| panic!("no hold failsafe in {kinds:?}"));
+    assert!(hold["reaction"].as_str().unwrap().contains("hold"), "{hold}");
+    assert!(hold["reaction_ms"].as_f64().is_some_and(|r| r >= 0.0), "{hold}");
+    assert!(at("failsafe") < at("ended"), "{kinds:?}");
+    assert!(events.windows(2).all(|w| w[0]["t_s"].as_f64() <= w[1]["t_s"].as_f64()), "time goes forward");
+    // Timing telemetry in the summary: the setpoint stream and the link's round trip.
+    let timing = &logs.run()["timing"];
+    let rate = timing["setpoint_rate_hz"].as_f64().expect("timing.setpoint_rate_hz");
+    assert!((20.0..=40.0).contains(&rate), "{timing}");
+    assert!(timing["link_rtt_samples"].as_u64().unwrap() >= 3, "{timing}");
+    assert!(timing["state_age_ms"]["p50"].as_f64().unwrap() < TICK_MS, "{timing}");
 }
 
 #[test]

@@ -412,14 +412,14 @@ impl Vehicle {
             Mode::Px4(Px4Mode::Offboard) if !self.has_position() => {
                 self.events.push(statustext(
                     MavSeverity::MAV_SEVERITY_CRITICAL,
-                    "Switching to Offboard is currently not available: no local position",
+                    "Offboard not available: no local position",
                 ));
                 return MavResult::MAV_RESULT_TEMPORARILY_REJECTED;
             }
             Mode::Px4(Px4Mode::Offboard) if self.target.is_none() || !self.setpoint_fresh(t) => {
                 self.events.push(statustext(
                     MavSeverity::MAV_SEVERITY_CRITICAL,
-                    "Switching to Offboard is currently not available: no offboard signal",
+                    "Offboard not available: no offboard signal",
                 ));
                 return MavResult::MAV_RESULT_TEMPORARILY_REJECTED;
             }
