@@ -39,10 +39,18 @@ fn a_refused_offboard_is_decoded_with_the_vehicles_message() {
     assert_eq!(refused["command"], "MAV_CMD_DO_SET_MODE");
     assert_eq!(refused["result"], "TEMPORARILY_REJECTED");
     assert!(refused["meaning"].as_str().unwrap().contains("not ready"), "{refused}");
-    let said: Vec<&str> = refused["statustext"].as_array().unwrap().iter().filter_map(|t| t.as_str()).collect();
+    let said: Vec<&str> = refused["statustext"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .filter_map(|t| t.as_str())
+        .collect();
     assert!(said.iter().any(|t| t.contains("no offboard signal")), "{refused}");
     // The same words reach the operator.
-    assert!(stderr.contains("no offboard signal") && stderr.contains("refused for now"), "{stderr}");
+    assert!(
+        stderr.contains("no offboard signal") && stderr.contains("refused for now"),
+        "{stderr}"
+    );
     // The stream started before the refusal, and the flight's end is recorded.
     let kinds: Vec<&str> = events.iter().map(|e| e["event"].as_str().unwrap()).collect();
     let at = |k: &str| kinds.iter().position(|x| *x == k).unwrap_or_else(|| panic!("no {k} in {kinds:?}"));

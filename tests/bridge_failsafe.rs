@@ -138,8 +138,14 @@ fn telemetry_blackout_of_2_s_zero_velocity_at_once_adaptation_frozen_then_hold()
         .collect();
     let kinds: Vec<&str> = events.iter().map(|e| e["event"].as_str().unwrap_or("?")).collect();
     let at = |k: &str| kinds.iter().position(|x| *x == k).unwrap_or_else(|| panic!("no {k} in {kinds:?}"));
-    assert!(at("link_up") < at("stream_started") && at("stream_started") < at("mode_confirmed"), "{kinds:?}");
-    assert!(at("mode_confirmed") < at("armed") && at("armed") < at("phase") && at("phase") < at("failsafe"), "{kinds:?}");
+    assert!(
+        at("link_up") < at("stream_started") && at("stream_started") < at("mode_confirmed"),
+        "{kinds:?}"
+    );
+    assert!(
+        at("mode_confirmed") < at("armed") && at("armed") < at("phase") && at("phase") < at("failsafe"),
+        "{kinds:?}"
+    );
     let stale = events
         .iter()
         .find(|e| e["event"] == "failsafe" && e["cause"].as_str().unwrap_or("").starts_with("telemetry stale: no state"))
@@ -155,7 +161,10 @@ fn telemetry_blackout_of_2_s_zero_velocity_at_once_adaptation_frozen_then_hold()
     assert!(hold["reaction"].as_str().unwrap().contains("hold"), "{hold}");
     assert!(hold["reaction_ms"].as_f64().is_some_and(|r| r >= 0.0), "{hold}");
     assert!(at("failsafe") < at("ended"), "{kinds:?}");
-    assert!(events.windows(2).all(|w| w[0]["t_s"].as_f64() <= w[1]["t_s"].as_f64()), "time goes forward");
+    assert!(
+        events.windows(2).all(|w| w[0]["t_s"].as_f64() <= w[1]["t_s"].as_f64()),
+        "time goes forward"
+    );
     // Timing telemetry in the summary: the setpoint stream and the link's round trip.
     let timing = &logs.run()["timing"];
     let rate = timing["setpoint_rate_hz"].as_f64().expect("timing.setpoint_rate_hz");

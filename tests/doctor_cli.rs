@@ -34,7 +34,11 @@ fn sitl(vehicle: &str, faults: Option<&str>, api: &str) -> (Sitl, String) {
     if let Some(f) = faults {
         cmd.arg("--faults").arg(root().join(f));
     }
-    let mut child = cmd.stdout(Stdio::piped()).stderr(Stdio::null()).spawn().expect("start quadapt sitl");
+    let mut child = cmd
+        .stdout(Stdio::piped())
+        .stderr(Stdio::null())
+        .spawn()
+        .expect("start quadapt sitl");
     let mut line = String::new();
     BufReader::new(child.stdout.take().expect("stdout"))
         .read_line(&mut line)
@@ -54,7 +58,18 @@ fn sitl(vehicle: &str, faults: Option<&str>, api: &str) -> (Sitl, String) {
 fn doctor(config: &str, connect: &str, extra: &[&str]) -> (bool, serde_json::Value) {
     let out = Command::new(quadapt_bin())
         .current_dir(root())
-        .args(["doctor", "--json", "--config", config, "--connect", connect, "--wait", "4", "--window", "1.5"])
+        .args([
+            "doctor",
+            "--json",
+            "--config",
+            config,
+            "--connect",
+            connect,
+            "--wait",
+            "4",
+            "--window",
+            "1.5",
+        ])
         .args(extra)
         .output()
         .expect("run quadapt doctor");
@@ -106,7 +121,10 @@ fn expect_all_pass(name: &str, ok: bool, report: &serde_json::Value) {
         .collect();
     assert!(bad.is_empty(), "{name}: not every check passed: {bad:#?}");
     assert!(ok, "{name}: doctor exited non-zero with every check passing");
-    assert!(report["checks"].as_array().unwrap().len() >= 15, "{name}: too few checks: {report:#}");
+    assert!(
+        report["checks"].as_array().unwrap().len() >= 15,
+        "{name}: too few checks: {report:#}"
+    );
 }
 
 /// A pty pair in raw mode: (master, slave (kept open), slave path).
@@ -234,7 +252,12 @@ fn wrong_baud_case() -> (bool, serde_json::Value) {
 #[test]
 fn doctor_fails_each_bad_setting_with_its_fix_and_passes_the_good_profiles() {
     type Case = (&'static str, Box<dyn FnOnce() -> (bool, serde_json::Value) + Send>);
-    fn against(vehicle: &'static str, faults: Option<&'static str>, config: &'static str, extra: &'static [&'static str]) -> Box<dyn FnOnce() -> (bool, serde_json::Value) + Send> {
+    fn against(
+        vehicle: &'static str,
+        faults: Option<&'static str>,
+        config: &'static str,
+        extra: &'static [&'static str],
+    ) -> Box<dyn FnOnce() -> (bool, serde_json::Value) + Send> {
         Box::new(move || {
             let (_s, addr) = sitl(vehicle, faults, "udpin:127.0.0.1:0");
             doctor(config, &format!("udpout:{addr}"), extra)
@@ -245,11 +268,21 @@ fn doctor_fails_each_bad_setting_with_its_fix_and_passes_the_good_profiles() {
         ("ardupilot-good", against("ardupilot", None, "config/ardupilot-sitl.toml", &[])),
         (
             "setpoints-dropped",
-            against("px4", Some("sitl/faults/setup/px4-setpoints-dropped.toml"), "config/px4-sitl.toml", &[]),
+            against(
+                "px4",
+                Some("sitl/faults/setup/px4-setpoints-dropped.toml"),
+                "config/px4-sitl.toml",
+                &[],
+            ),
         ),
         (
             "rc-exception",
-            against("px4", Some("sitl/faults/setup/px4-rc-exception-wrong.toml"), "config/px4-sitl.toml", &[]),
+            against(
+                "px4",
+                Some("sitl/faults/setup/px4-rc-exception-wrong.toml"),
+                "config/px4-sitl.toml",
+                &[],
+            ),
         ),
         (
             "no-position",
@@ -257,7 +290,12 @@ fn doctor_fails_each_bad_setting_with_its_fix_and_passes_the_good_profiles() {
         ),
         (
             "no-ekf-origin",
-            against("ardupilot", Some("sitl/faults/setup/ardupilot-no-ekf-origin.toml"), "config/ardupilot-sitl.toml", &[]),
+            against(
+                "ardupilot",
+                Some("sitl/faults/setup/ardupilot-no-ekf-origin.toml"),
+                "config/ardupilot-sitl.toml",
+                &[],
+            ),
         ),
         (
             "ekf-origin-offered",
@@ -270,15 +308,17 @@ fn doctor_fails_each_bad_setting_with_its_fix_and_passes_the_good_profiles() {
         ),
         (
             "prearm",
-            against("ardupilot", Some("sitl/faults/setup/ardupilot-prearm.toml"), "config/ardupilot-sitl.toml", &[]),
+            against(
+                "ardupilot",
+                Some("sitl/faults/setup/ardupilot-prearm.toml"),
+                "config/ardupilot-sitl.toml",
+                &[],
+            ),
         ),
         ("mission-too-fast", against("px4", None, "config/px4-sitl.toml", &["--omega", "2"])),
         ("wrong-baud", Box::new(wrong_baud_case)),
     ];
-    let handles: Vec<_> = cases
-        .into_iter()
-        .map(|(name, f)| (name, std::thread::spawn(f)))
-        .collect();
+    let handles: Vec<_> = cases.into_iter().map(|(name, f)| (name, std::thread::spawn(f))).collect();
     for (name, h) in handles {
         let (ok, r) = h.join().unwrap_or_else(|_| panic!("case {name} panicked"));
         match name {
@@ -302,7 +342,10 @@ fn doctor_fails_each_bad_setting_with_its_fix_and_passes_the_good_profiles() {
             }
             "prearm" => {
                 expect_fail(name, ok, &r, "ardupilot.prearm", "ARMING_CHECK");
-                assert!(check(&r, "ardupilot.prearm")["detail"].as_str().unwrap().contains("Compass not calibrated"));
+                assert!(check(&r, "ardupilot.prearm")["detail"]
+                    .as_str()
+                    .unwrap()
+                    .contains("Compass not calibrated"));
             }
             "mission-too-fast" => {
                 expect_fail(name, ok, &r, "mission.limits", "command.v_max_mps");

@@ -18,15 +18,28 @@ use tokio::sync::broadcast;
 #[serde(tag = "event", rename_all = "snake_case")]
 pub enum EventKind {
     /// The vehicle is heard and its first state arrived.
-    LinkUp { detail: String },
+    LinkUp {
+        detail: String,
+    },
     /// Setpoints stream (proof of life before the control mode).
-    StreamStarted { rate_hz: f64 },
+    StreamStarted {
+        rate_hz: f64,
+    },
     /// The vehicle's HEARTBEAT shows the mode.
-    ModeConfirmed { mode: String },
-    Armed { by: String },
-    TakeOff { height_m: f64 },
+    ModeConfirmed {
+        mode: String,
+    },
+    Armed {
+        by: String,
+    },
+    TakeOff {
+        height_m: f64,
+    },
     /// A phase of the flight began: `climb`, `mission`, `mission_complete`.
-    Phase { phase: String, detail: String },
+    Phase {
+        phase: String,
+        detail: String,
+    },
     /// A failsafe: its cause, what the bridge did, and how long that took
     /// from the cause (ms), when it is measurable.
     Failsafe {
@@ -36,9 +49,13 @@ pub enum EventKind {
         reaction_ms: Option<f64>,
     },
     /// Telemetry is fresh again after a stale period.
-    TelemetryBack { stale_ms: f64 },
+    TelemetryBack {
+        stale_ms: f64,
+    },
     /// The pilot or a ground station took the vehicle.
-    PilotTakeover { why: String },
+    PilotTakeover {
+        why: String,
+    },
     /// A command the vehicle refused: the ACK's result in words and the
     /// STATUSTEXT it sent with it.
     Refused {
@@ -48,9 +65,13 @@ pub enum EventKind {
         statustext: Vec<String>,
     },
     /// The stop mode (HOLD / LAND) confirmed.
-    Stopping { mode: String },
+    Stopping {
+        mode: String,
+    },
     Landed,
-    Disarmed { by: String },
+    Disarmed {
+        by: String,
+    },
     /// Live timing over the last window.
     Timing {
         setpoint_hz: f64,
@@ -61,7 +82,9 @@ pub enum EventKind {
         rtt_ms: Option<f64>,
     },
     /// The flight ended.
-    Ended { outcome: String },
+    Ended {
+        outcome: String,
+    },
 }
 
 impl EventKind {

@@ -28,8 +28,8 @@ use crate::core::control::{Controller, ControllerCase, ControllerConfig, StepFla
 use crate::core::frames::{body_to_world, world_to_body, Vec4};
 use crate::core::model::Xi;
 use crate::core::trajectory::{Reference, Trajectory};
-use crate::log::tlog::{unix_micros_now, TlogWriter};
 use crate::log::timing::TimingSamples;
+use crate::log::tlog::{unix_micros_now, TlogWriter};
 use crate::log::{CsvLog, LatencyStats, LogRow, Metrics, RunSummary, Summary};
 use events::{EventKind, EventLog};
 use std::io;

@@ -58,7 +58,11 @@ pub fn link_checks(obs: &Observation, cfg: &CompanionConfig) -> Vec<Check> {
     let serial = matches!(cfg.client.url, LinkUrl::Serial { .. });
     let frames = obs.frames_v1 + obs.frames_v2;
     let bad = l.rx_bad_crc;
-    let crc_share = if frames + bad > 0 { bad as f64 / (frames + bad) as f64 } else { 0.0 };
+    let crc_share = if frames + bad > 0 {
+        bad as f64 / (frames + bad) as f64
+    } else {
+        0.0
+    };
     if obs.autopilot.is_none() {
         let secs = obs.elapsed_s;
         let (detail, fix) = if l.rx_bytes == 0 {
@@ -121,7 +125,10 @@ pub fn link_checks(obs: &Observation, cfg: &CompanionConfig) -> Vec<Check> {
     if obs.frames_v2 == 0 {
         out.push(Check::warn(
             "link.version",
-            format!("MAVLink 1 only ({} frames): no message id above 255 (ODOMETRY, CURRENT_MODE)", obs.frames_v1),
+            format!(
+                "MAVLink 1 only ({} frames): no message id above 255 (ODOMETRY, CURRENT_MODE)",
+                obs.frames_v1
+            ),
             "switch the link to MAVLink 2: PX4 MAV_PROTO_VER = 2, ArduPilot SERIALn_PROTOCOL = 2",
         ));
     } else {
@@ -134,10 +141,7 @@ pub fn link_checks(obs: &Observation, cfg: &CompanionConfig) -> Vec<Check> {
     match cfg.client.system_id {
         Some(id) if id != ap.system_id => out.push(Check::fail(
             "link.heartbeat",
-            format!(
-                "the autopilot is system {} but the config expects {id}",
-                ap.system_id
-            ),
+            format!("the autopilot is system {} but the config expects {id}", ap.system_id),
             format!("set [connection] system_id = {} (or leave it out to discover it)", ap.system_id),
         )),
         _ => out.push(Check::pass(
@@ -260,7 +264,10 @@ fn firmware_check(obs: &Observation, id: &str) -> Check {
 pub fn px4_checks(obs: &Observation, cfg: &CompanionConfig) -> Vec<Check> {
     let mut out = vec![firmware_check(obs, "px4.firmware")];
     match int(obs, "MAV_FWDEXTSP") {
-        Some(1) => out.push(Check::pass("px4.MAV_FWDEXTSP", "1: external setpoints are forwarded to the controller")),
+        Some(1) => out.push(Check::pass(
+            "px4.MAV_FWDEXTSP",
+            "1: external setpoints are forwarded to the controller",
+        )),
         Some(v) => out.push(Check::fail(
             "px4.MAV_FWDEXTSP",
             format!("{v}: PX4 drops every SET_POSITION_TARGET_LOCAL_NED from the companion; OFFBOARD never sees a setpoint"),
@@ -273,7 +280,10 @@ pub fn px4_checks(obs: &Observation, cfg: &CompanionConfig) -> Vec<Check> {
     match int(obs, &mode_name) {
         Some(2) | Some(11) => out.push(Check::pass(
             format!("px4.{mode_name}"),
-            format!("{}: the companion's link streams at onboard rates", words::px4_mavlink_mode(int(obs, &mode_name).unwrap_or(2))),
+            format!(
+                "{}: the companion's link streams at onboard rates",
+                words::px4_mavlink_mode(int(obs, &mode_name).unwrap_or(2))
+            ),
         )),
         Some(v) => out.push(Check::warn(
             format!("px4.{mode_name}"),
@@ -328,12 +338,12 @@ pub fn px4_checks(obs: &Observation, cfg: &CompanionConfig) -> Vec<Check> {
     let rc_mode = int(obs, "COM_RC_IN_MODE");
     match int(obs, "COM_RCL_EXCEPT") {
         Some(v) => {
-            let detail = format!(
-                "{v} ({}): modes exempt from the RC-loss failsafe",
-                words::exception_bits(v)
-            );
+            let detail = format!("{v} ({}): modes exempt from the RC-loss failsafe", words::exception_bits(v));
             if rc_mode == Some(4) {
-                out.push(Check::pass("px4.COM_RCL_EXCEPT", format!("{detail}; stick input is disabled, so no RC loss")));
+                out.push(Check::pass(
+                    "px4.COM_RCL_EXCEPT",
+                    format!("{detail}; stick input is disabled, so no RC loss"),
+                ));
             } else if v != 0 && v & words::OFFBOARD_EXCEPTION_BIT == 0 {
                 out.push(Check::fail(
                     "px4.COM_RCL_EXCEPT",
@@ -346,7 +356,10 @@ pub fn px4_checks(obs: &Observation, cfg: &CompanionConfig) -> Vec<Check> {
                     ),
                 ));
             } else if v & words::OFFBOARD_EXCEPTION_BIT != 0 {
-                out.push(Check::pass("px4.COM_RCL_EXCEPT", format!("{detail}: an RC loss does not end OFFBOARD")));
+                out.push(Check::pass(
+                    "px4.COM_RCL_EXCEPT",
+                    format!("{detail}: an RC loss does not end OFFBOARD"),
+                ));
             } else {
                 out.push(Check::pass(
                     "px4.COM_RCL_EXCEPT",
@@ -363,11 +376,17 @@ pub fn px4_checks(obs: &Observation, cfg: &CompanionConfig) -> Vec<Check> {
                 "{v} ({}): exempt from the ground-station link-loss failsafe, but not Offboard",
                 words::exception_bits(v)
             ),
-            format!("param set COM_DLL_EXCEPT {} (Offboard is value 4)", v | words::OFFBOARD_EXCEPTION_BIT),
+            format!(
+                "param set COM_DLL_EXCEPT {} (Offboard is value 4)",
+                v | words::OFFBOARD_EXCEPTION_BIT
+            ),
         )),
         Some(v) => out.push(Check::pass(
             "px4.COM_DLL_EXCEPT",
-            format!("{v} ({}): modes exempt from the ground-station link-loss failsafe", words::exception_bits(v)),
+            format!(
+                "{v} ({}): modes exempt from the ground-station link-loss failsafe",
+                words::exception_bits(v)
+            ),
         )),
         None => out.push(missing("px4.COM_DLL_EXCEPT", "COM_DLL_EXCEPT")),
     }
@@ -410,7 +429,10 @@ pub fn ardupilot_checks(obs: &Observation, cfg: &CompanionConfig) -> Vec<Check> 
     match int(obs, "GUID_OPTIONS") {
         Some(v) if v & (16 | 32) != 0 => out.push(Check::warn(
             "ardupilot.GUID_OPTIONS",
-            format!("{v} ({}): velocity setpoints are flown without the position/velocity loop", words::guid_options(v)),
+            format!(
+                "{v} ({}): velocity setpoints are flown without the position/velocity loop",
+                words::guid_options(v)
+            ),
             format!("param set GUID_OPTIONS {}", v & !(16 | 32)),
         )),
         Some(v) => out.push(Check::pass("ardupilot.GUID_OPTIONS", format!("{v} ({})", words::guid_options(v)))),
@@ -518,7 +540,11 @@ pub fn stream_checks(obs: &Observation, cfg: &CompanionConfig) -> Vec<Check> {
                     (s.measured_hz * 0.9).floor().max(1.0)
                 )
             };
-            out.push(Check::fail(id, format!("{detail}: below half the control rate {:.0} Hz", needed), fix));
+            out.push(Check::fail(
+                id,
+                format!("{detail}: below half the control rate {:.0} Hz", needed),
+                fix,
+            ));
         } else if s.measured_hz < STREAM_WARN_SHARE * s.requested_hz {
             out.push(Check::warn(
                 id,

@@ -401,10 +401,14 @@ pub async fn probe(cfg: &CompanionConfig, opts: &ProbeOptions) -> Result<Observa
     let kind = s.obs.kind.unwrap_or(cfg.autopilot);
     s.timesync();
     let ver = s
-        .command_acked(MavCmd::MAV_CMD_REQUEST_MESSAGE, [AUTOPILOT_VERSION_ID as f32, 0., 0., 0., 0., 0., 0.])
+        .command_acked(
+            MavCmd::MAV_CMD_REQUEST_MESSAGE,
+            [AUTOPILOT_VERSION_ID as f32, 0., 0., 0., 0., 0., 0.],
+        )
         .await;
     if ver.is_some() && s.obs.firmware.is_none() {
-        s.pump_until(Instant::now() + Duration::from_millis(300), |o| o.firmware.is_some()).await;
+        s.pump_until(Instant::now() + Duration::from_millis(300), |o| o.firmware.is_some())
+            .await;
     }
     let names = wanted_params(kind, opts.mav_instance);
     // ArduPilot's ground-station id: MAV_GCS_SYSID from 4.7, SYSID_MYGCS before.
@@ -426,8 +430,11 @@ pub async fn probe(cfg: &CompanionConfig, opts: &ProbeOptions) -> Result<Observa
             }));
             s.obs.origin_sent = true;
         }
-        s.command_acked(MavCmd::MAV_CMD_REQUEST_MESSAGE, [GPS_GLOBAL_ORIGIN_ID as f32, 0., 0., 0., 0., 0., 0.])
-            .await;
+        s.command_acked(
+            MavCmd::MAV_CMD_REQUEST_MESSAGE,
+            [GPS_GLOBAL_ORIGIN_ID as f32, 0., 0., 0., 0., 0., 0.],
+        )
+        .await;
         // Its pre-arm checks report through STATUSTEXT.
         s.command_acked(MavCmd::MAV_CMD_RUN_PREARM_CHECKS, [0.0; 7]).await;
     }

@@ -80,7 +80,9 @@ pub(crate) struct DecodeTally {
 impl DecodeTally {
     pub(crate) fn update(&mut self, decoder: &FrameDecoder, stats: &LinkStats) {
         let d = decoder.stats();
-        stats.rx_bad_crc.fetch_add(d.bad_crc.saturating_sub(self.bad_crc), Ordering::Relaxed);
+        stats
+            .rx_bad_crc
+            .fetch_add(d.bad_crc.saturating_sub(self.bad_crc), Ordering::Relaxed);
         stats
             .rx_garbage_bytes
             .fetch_add(d.garbage_bytes.saturating_sub(self.garbage), Ordering::Relaxed);

@@ -424,7 +424,10 @@ impl Vehicle {
                 return MavResult::MAV_RESULT_TEMPORARILY_REJECTED;
             }
             Mode::Copter(CopterMode::Guided) if !self.has_position() => {
-                self.events.push(statustext(MavSeverity::MAV_SEVERITY_WARNING, "Mode change to GUIDED failed: requires position"));
+                self.events.push(statustext(
+                    MavSeverity::MAV_SEVERITY_WARNING,
+                    "Mode change to GUIDED failed: requires position",
+                ));
                 return MavResult::MAV_RESULT_FAILED;
             }
             Mode::Px4(Px4Mode::Takeoff) => {
