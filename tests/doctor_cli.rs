@@ -111,7 +111,7 @@ fn expect_fail(name: &str, ok: bool, report: &serde_json::Value, id: &str, fix: 
     assert!(!ok, "{name}: doctor exited 0 with a FAIL");
 }
 
-fn expect_all_pass(name: &str, ok: bool, report: &serde_json::Value) {
+fn expect_all_pass(name: &str, ok: bool, report: &serde_json::Value, at_least: usize) {
     let bad: Vec<String> = report["checks"]
         .as_array()
         .expect("checks")
@@ -122,7 +122,7 @@ fn expect_all_pass(name: &str, ok: bool, report: &serde_json::Value) {
     assert!(bad.is_empty(), "{name}: not every check passed: {bad:#?}");
     assert!(ok, "{name}: doctor exited non-zero with every check passing");
     assert!(
-        report["checks"].as_array().unwrap().len() >= 15,
+        report["checks"].as_array().unwrap().len() >= at_least,
         "{name}: too few checks: {report:#}"
     );
 }
@@ -249,6 +249,70 @@ fn wrong_baud_case() -> (bool, serde_json::Value) {
     r
 }
 
+/// The AR.Drone emulator, with its motion-capture stream when `mocap`;
+/// doctor with a config pointing at both.
+fn ardrone_case(mocap: bool) -> (bool, serde_json::Value) {
+    let pose_port = free_udp_port();
+    let mut cmd = Command::new(quadapt_bin());
+    cmd.args([
+        "sitl",
+        "--vehicle",
+        "ardrone",
+        "--at-bind",
+        "127.0.0.1:0",
+        "--navdata-bind",
+        "127.0.0.1:0",
+    ])
+    .args(["--duration", "60"]);
+    if mocap {
+        cmd.args(["--mocap", &format!("udpout:127.0.0.1:{pose_port}")]);
+    }
+    let mut child = cmd
+        .stdout(Stdio::piped())
+        .stderr(Stdio::null())
+        .spawn()
+        .expect("start the emulator");
+    let mut line = String::new();
+    BufReader::new(child.stdout.take().expect("stdout"))
+        .read_line(&mut line)
+        .expect("the emulator's first line");
+    let _emulator = Sitl(child);
+    let port_of = |key: &str| -> String {
+        let rest = line.split(key).nth(1).unwrap_or_else(|| panic!("no {key} in {line:?}"));
+        rest.split_whitespace().next().unwrap().rsplit(':').next().unwrap().to_string()
+    };
+    let (at, navdata) = (port_of("at="), port_of("navdata="));
+    let dir = tempfile::tempdir().unwrap();
+    let text = std::fs::read_to_string(root().join("config/ardrone.toml"))
+        .unwrap()
+        .replacen(
+            "url = \"ardrone:192.168.1.1\"",
+            &format!("url = \"ardrone:127.0.0.1?at={at}&navdata={navdata}\""),
+            1,
+        )
+        .replacen(
+            "pose_url = \"udpin:0.0.0.0:14560\"",
+            &format!("pose_url = \"udpin:127.0.0.1:{pose_port}\""),
+            1,
+        );
+    assert!(
+        text.contains(&format!("at={at}")) && text.contains(&format!("127.0.0.1:{pose_port}")),
+        "config/ardrone.toml changed its keys"
+    );
+    let cfg = dir.path().join("ardrone.toml");
+    std::fs::write(&cfg, text).unwrap();
+    let out = Command::new(quadapt_bin())
+        .current_dir(root())
+        .args(["doctor", "--json", "--window", "1.5", "--config"])
+        .arg(&cfg)
+        .output()
+        .expect("run quadapt doctor");
+    let stdout = String::from_utf8_lossy(&out.stdout);
+    let json =
+        serde_json::from_str(&stdout).unwrap_or_else(|e| panic!("no JSON ({e}): {stdout}\n{}", String::from_utf8_lossy(&out.stderr)));
+    (out.status.success(), json)
+}
+
 #[test]
 fn doctor_fails_each_bad_setting_with_its_fix_and_passes_the_good_profiles() {
     type Case = (&'static str, Box<dyn FnOnce() -> (bool, serde_json::Value) + Send>);
@@ -317,12 +381,19 @@ fn doctor_fails_each_bad_setting_with_its_fix_and_passes_the_good_profiles() {
         ),
         ("mission-too-fast", against("px4", None, "config/px4-sitl.toml", &["--omega", "2"])),
         ("wrong-baud", Box::new(wrong_baud_case)),
+        ("ardrone-good", Box::new(|| ardrone_case(true))),
+        ("ardrone-no-pose", Box::new(|| ardrone_case(false))),
     ];
     let handles: Vec<_> = cases.into_iter().map(|(name, f)| (name, std::thread::spawn(f))).collect();
     for (name, h) in handles {
         let (ok, r) = h.join().unwrap_or_else(|_| panic!("case {name} panicked"));
         match name {
-            "px4-good" | "ardupilot-good" | "ekf-origin-offered" => expect_all_pass(name, ok, &r),
+            "px4-good" | "ardupilot-good" | "ekf-origin-offered" => expect_all_pass(name, ok, &r, 15),
+            "ardrone-good" => expect_all_pass(name, ok, &r, 6),
+            "ardrone-no-pose" => {
+                expect_fail(name, ok, &r, "ardrone.pose", "--mocap");
+                assert_eq!(failed(&r), ["ardrone.pose"], "{name}: only the pose stream fails");
+            }
             "setpoints-dropped" => {
                 expect_fail(name, ok, &r, "px4.MAV_FWDEXTSP", "param set MAV_FWDEXTSP 1");
                 assert_eq!(failed(&r), ["px4.MAV_FWDEXTSP"], "{name}: only that check fails");

@@ -57,10 +57,14 @@ pub fn run(args: DoctorArgs) -> anyhow::Result<()> {
     let config = args.config.clone().unwrap_or_else(|| PathBuf::from("config/px4-sitl.toml"));
     let mut cfg = load_config(&config)?;
     if let Some(url) = &args.connect {
-        cfg = cfg.with_url(LinkUrl::parse(url)?);
-    }
-    if cfg.ardrone.is_some() {
-        bail!("doctor checks MAVLink autopilots; for an AR.Drone use `quadapt fly --config {}` (it reports navdata, config acknowledgement and the pose stream while waiting)", config.display());
+        cfg = match crate::config::companion::ArDroneConnection::parse(url) {
+            Some(conn) => {
+                let conn = conn.map_err(|e| anyhow::anyhow!("--connect {url}: {e}"))?;
+                cfg.with_ardrone(conn)
+                    .map_err(|e| anyhow::anyhow!("--connect {url}: {} = {}: {}", e.key, e.value, e.reason))?
+            }
+            None => cfg.with_url(LinkUrl::parse(url)?),
+        };
     }
     for (name, v, max) in [("--wait", args.wait, 600.0), ("--window", args.window, 60.0)] {
         if !(v.is_finite() && v >= 0.2 && v <= max) {
@@ -90,9 +94,25 @@ pub fn run(args: DoctorArgs) -> anyhow::Result<()> {
         .enable_all()
         .build()
         .context("cannot start the tokio runtime")?;
-    eprintln!("doctor: connecting to {} (never arms, never changes modes)", cfg.client.url);
-    let obs = rt.block_on(doctor::probe(&cfg, &opts))?;
-    let report = doctor::evaluate(&obs, &cfg, Some(&mission));
+    let report = match cfg.ardrone.clone() {
+        Some(conn) => {
+            eprintln!("doctor: AR.Drone at {}, poses on {} (never takes off)", conn.host, cfg.client.url);
+            let obs = rt.block_on(doctor::ardrone::probe(&cfg, &conn, opts.window))?;
+            let mut report = doctor::ardrone::evaluate(&obs, &cfg, &conn);
+            report.checks.extend(doctor::checks::mission_checks(
+                &doctor::Observation::default(),
+                &cfg,
+                &mission,
+                false,
+            ));
+            report
+        }
+        None => {
+            eprintln!("doctor: connecting to {} (never arms, never changes modes)", cfg.client.url);
+            let obs = rt.block_on(doctor::probe(&cfg, &opts))?;
+            doctor::evaluate(&obs, &cfg, Some(&mission))
+        }
+    };
     if args.json {
         println!("{}", report.to_json());
         eprint!("{}", report.to_text());

@@ -31,7 +31,7 @@ pub fn evaluate(obs: &Observation, cfg: &CompanionConfig, mission: Option<&Missi
         checks.extend(stream_checks(obs, cfg));
     }
     if let Some(m) = mission {
-        checks.extend(mission_checks(obs, cfg, m));
+        checks.extend(mission_checks(obs, cfg, m, true));
     }
     Report { checks }
 }
@@ -613,14 +613,19 @@ pub fn peak_jerk_xy(placed: &PlacedMission) -> f64 {
     peak
 }
 
-pub fn mission_checks(obs: &Observation, cfg: &CompanionConfig, mission: &Mission) -> Vec<Check> {
+/// `autopilot`: check against an autopilot's limits too (not for the AR.Drone).
+pub fn mission_checks(obs: &Observation, cfg: &CompanionConfig, mission: &Mission, autopilot: bool) -> Vec<Check> {
     let mut out = Vec::new();
     let kind = obs.kind.unwrap_or(cfg.autopilot);
     let read = !obs.params.is_empty();
     let ap = limits_from(obs, kind);
     let peak = mission.trajectory.peak_kinematics();
-    let findings = feasibility::check(&peak, &cfg.scale, Some(&ap));
-    let source = if read { "the vehicle's parameters" } else { "default limits" };
+    let findings = feasibility::check(&peak, &cfg.scale, Some(&ap).filter(|_| autopilot));
+    let source = match (autopilot, read) {
+        (false, _) => "no autopilot limits",
+        (true, true) => "the vehicle's parameters",
+        (true, false) => "default limits",
+    };
     let id = "mission.limits";
     let summary = format!(
         "{}: peak {:.2} m/s horizontal, {:.2} m/s vertical, {:.2} m/s^2, {:.2} rad/s yaw against command scale {:?} and {source}",
@@ -633,7 +638,7 @@ pub fn mission_checks(obs: &Observation, cfg: &CompanionConfig, mission: &Missio
     }
     // The setpoint shaping: ArduPilot jerk-limits every velocity change.
     let placed = PlacedMission::new(mission, &Vec4::zeros());
-    if kind == AutopilotKind::Ardupilot {
+    if autopilot && kind == AutopilotKind::Ardupilot {
         let jerk = peak_jerk_xy(&placed);
         let detail = format!(
             "peak jerk {jerk:.2} m/s^3 against PSC_JERK_XY {:.2} m/s^3; peak acceleration {:.2} m/s^2 against WPNAV_ACCEL {:.0} cm/s^2",

@@ -10,6 +10,7 @@
 //!   mission) to one [`Check`] per line, PASS / WARN / FAIL with the fix;
 //! - [`words`]: parameter values and command results said in words.
 
+pub mod ardrone;
 pub mod checks;
 pub mod probe;
 pub mod words;
