@@ -156,7 +156,7 @@ mod tests {
             std::path::Path::new("ardrone.toml"),
         )
         .unwrap();
-        let conn = cfg.ardrone.unwrap();
+        let conn = cfg.ardrone.clone().unwrap();
         let good = ArObservation {
             navdata_heard: true,
             navdata_hz: 15.0,
