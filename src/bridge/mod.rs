@@ -1001,11 +1001,14 @@ impl Bridge {
             Ok(Ending::Signal(name)) => {
                 let action = self.cfg.signal_action;
                 extra_failsafes.push(format!("signal: {name}; zero velocity, then {}", action.name()));
-                timeline.emit(EventKind::Failsafe {
-                    cause: format!("operator {name}"),
-                    reaction: format!("zero velocity, then {}", action.name()),
-                    reaction_ms: None,
-                });
+                // A start that heard nothing writes nothing (see RunDir).
+                if self.vehicle.current_status().heard {
+                    timeline.emit(EventKind::Failsafe {
+                        cause: format!("operator {name}"),
+                        reaction: format!("zero velocity, then {}", action.name()),
+                        reaction_ms: None,
+                    });
+                }
                 say(&format!("{name}: zero velocity, commanding {}", action.name()));
                 self.logger.flush();
                 let status = self.vehicle.current_status();
@@ -1077,16 +1080,16 @@ impl Bridge {
         summary.failsafes = failsafes;
         summary.xi_true = opts.xi_true;
         summary.timing = Some(result.timing.finish(&self.vehicle.link_rtt_ms()));
-        timeline.emit(EventKind::Ended {
-            outcome: match &outcome {
-                Outcome::Completed => "completed".into(),
-                Outcome::Aborted(why) => format!("aborted: {why}"),
-            },
-        });
         // Nothing to write when the autopilot was never heard: a start
         // aborted while waiting leaves the directory as it was.
         let heard = self.vehicle.current_status().heard || summary.states_received > 0;
         if heard {
+            timeline.emit(EventKind::Ended {
+                outcome: match &outcome {
+                    Outcome::Completed => "completed".into(),
+                    Outcome::Aborted(why) => format!("aborted: {why}"),
+                },
+            });
             let summary_path = self.run_dir.file("summary.json").map_err(io_err("create", &self.out_dir))?;
             Summary {
                 runs: vec![summary.clone()],

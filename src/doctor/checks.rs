@@ -699,3 +699,58 @@ pub fn mission_checks(obs: &Observation, cfg: &CompanionConfig, mission: &Missio
 pub fn flight_allowed(report: &Report) -> bool {
     !report.checks.iter().any(|c| c.verdict == Verdict::Fail)
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::config::companion::embedded;
+    use crate::link::LinkCounters;
+
+    fn serial_cfg() -> CompanionConfig {
+        CompanionConfig::parse(embedded::PX4_SERIAL, std::path::Path::new("px4-serial.toml")).unwrap()
+    }
+
+    #[test]
+    fn silence_is_wiring_and_bytes_without_frames_is_the_baud_rate() {
+        let cfg = serial_cfg();
+        let silent = Observation {
+            elapsed_s: 5.0,
+            ..Default::default()
+        };
+        let c = &link_checks(&silent, &cfg)[0];
+        assert_eq!((c.id.as_str(), c.verdict), ("link.frames", Verdict::Fail));
+        assert!(c.fix.as_deref().unwrap().contains("TX"), "{c:?}");
+        let noise = Observation {
+            link: LinkCounters {
+                rx_bytes: 4000,
+                rx_garbage_bytes: 3900,
+                ..Default::default()
+            },
+            elapsed_s: 5.0,
+            ..Default::default()
+        };
+        let c = &link_checks(&noise, &cfg)[0];
+        assert_eq!(c.verdict, Verdict::Fail);
+        assert!(c.detail.contains("4000 bytes but no valid MAVLink frame"), "{c:?}");
+        assert!(c.fix.as_deref().unwrap().contains("baud"), "{c:?}");
+    }
+
+    #[test]
+    fn rc_exception_bits_decide_the_verdict() {
+        let cfg = serial_cfg();
+        let with = |bits: f64, rc_mode: f64| {
+            let mut obs = Observation::default();
+            obs.params.insert("COM_RCL_EXCEPT".into(), bits);
+            obs.params.insert("COM_RC_IN_MODE".into(), rc_mode);
+            px4_checks(&obs, &cfg).into_iter().find(|c| c.id == "px4.COM_RCL_EXCEPT").unwrap()
+        };
+        assert_eq!(with(0.0, 3.0).verdict, Verdict::Pass);
+        assert_eq!(with(4.0, 3.0).verdict, Verdict::Pass);
+        assert_eq!(with(6.0, 3.0).verdict, Verdict::Pass);
+        let wrong = with(2.0, 3.0);
+        assert_eq!(wrong.verdict, Verdict::Fail);
+        assert!(wrong.fix.unwrap().starts_with("param set COM_RCL_EXCEPT 6"));
+        // No sticks at all: no RC loss to be exempt from.
+        assert_eq!(with(2.0, 4.0).verdict, Verdict::Pass);
+    }
+}
