@@ -14,6 +14,7 @@ pub mod cli;
 pub mod codec;
 pub mod config;
 pub mod core;
+pub mod doctor;
 pub mod link;
 pub mod log;
 pub mod plot;

@@ -3,6 +3,7 @@
 use clap::{Parser, Subcommand};
 
 pub mod demo;
+pub mod doctor;
 pub mod fly;
 mod fly_wait;
 pub mod identify;
@@ -31,6 +32,8 @@ pub enum Command {
     Fly(fly::FlyArgs),
     /// Ground-station side: list, start, abort, status or watch a mission on a running bridge.
     Mission(mission::MissionArgs),
+    /// Preflight checks of a vehicle and a config, each with its fix (never arms).
+    Doctor(doctor::DoctorArgs),
     /// Validate a profile, config or mission file and print the resolved values.
     CheckConfig(sim::CheckConfigArgs),
     /// Render the plots of a run directory from its logs.
@@ -57,6 +60,7 @@ pub fn main() -> std::process::ExitCode {
         Command::Sitl(a) => sitl::run(a),
         Command::Fly(a) => fly::run(a),
         Command::Mission(a) => mission::run(a),
+        Command::Doctor(a) => doctor::run(a),
         Command::CheckConfig(a) => sim::check_config(a),
         Command::Plot(a) => sim::plot(a),
         Command::Identify(a) => identify::run(a),
