@@ -8,8 +8,10 @@
 //! it drives the one vehicle interface of `backend`.
 
 pub mod backend;
+pub mod bench;
 pub mod bridge;
 pub mod cli;
+pub mod clock;
 pub mod codec;
 pub mod config;
 pub mod core;

@@ -698,7 +698,7 @@ impl Tick {
 
     async fn run(mut self) -> TickResult {
         let mut telemetry = self.vehicle.telemetry();
-        let mut schedule = Schedule::new(self.cfg.rate_hz, Instant::now());
+        let mut schedule = Schedule::new(self.cfg.rate_hz, crate::clock::now());
         let mut phase = self.phase.clone();
         let mut status = self.vehicle.status();
         loop {
@@ -712,14 +712,14 @@ impl Tick {
                     if r.is_err() {
                         break;
                     }
-                    let now = Instant::now();
+                    let now = crate::clock::now();
                     if schedule.on_state(now) {
                         let t = *telemetry.borrow_and_update();
                         self.step(now, t);
                     }
                 }
                 _ = tokio::time::sleep_until(deadline) => {
-                    let now = Instant::now();
+                    let now = crate::clock::now();
                     schedule.on_timer(now);
                     let t = *telemetry.borrow_and_update();
                     self.step(now, t);
@@ -1259,7 +1259,7 @@ impl Sequencer<'_> {
         say(&format!("climbing to the start pose ({dist:.2} m in {duration:.1} s)"));
         self.set_phase(Phase::Approach {
             trajectory: Arc::new(segment),
-            t0: Instant::now(),
+            t0: crate::clock::now(),
             done_after: duration + self.cfg.flight.settle_s,
         });
         self.wait_event(events, TickEvent::ApproachDone).await?;
@@ -1269,7 +1269,7 @@ impl Sequencer<'_> {
         ));
         self.set_phase(Phase::Mission {
             placed: placed.clone(),
-            t0: Instant::now(),
+            t0: crate::clock::now(),
         });
         self.wait_event(events, TickEvent::MissionDone).await?;
         say("mission complete");

@@ -2,6 +2,9 @@
 
 use clap::{Parser, Subcommand};
 
+pub mod bench;
+pub mod bench_perf;
+pub mod bench_soak;
 pub mod demo;
 pub mod fly;
 pub mod identify;
@@ -32,6 +35,8 @@ pub enum Command {
     Plot(sim::PlotArgs),
     /// Least-squares identification of xi from a run's log.csv.
     Identify(identify::IdentifyArgs),
+    /// Measurements: medians of speed and resources; `faults`, `soak`, `scale`.
+    Bench(bench::BenchArgs),
 }
 
 /// Parse the command line, run, and turn the outcome into an exit code.
@@ -52,6 +57,7 @@ pub fn main() -> std::process::ExitCode {
         Command::CheckConfig(a) => sim::check_config(a),
         Command::Plot(a) => sim::plot(a),
         Command::Identify(a) => identify::run(a),
+        Command::Bench(a) => bench::run(a),
     };
     match result {
         Ok(()) => std::process::ExitCode::SUCCESS,

@@ -53,7 +53,7 @@ pub(super) async fn stream_session(
                 if n == 0 {
                     return Err(std::io::Error::new(std::io::ErrorKind::UnexpectedEof, "peer closed the connection"));
                 }
-                let at = Instant::now();
+                let at = crate::clock::now();
                 stats.rx_bytes.fetch_add(n as u64, Ordering::Relaxed);
                 decoder.push(&buf[..n]);
                 let mut urgent = false;

@@ -16,7 +16,7 @@ pub(super) async fn udp_receive(
     loop {
         match socket.recv_from(&mut buf).await {
             Ok((n, from)) => {
-                let at = Instant::now();
+                let at = crate::clock::now();
                 stats.rx_bytes.fetch_add(n as u64, Ordering::Relaxed);
                 decode_datagram(&mut decoder, &buf[..n], &mut frames);
                 let mut urgent = false;

@@ -509,7 +509,7 @@ fn send_with(tx: &LinkTx, shared: &Shared, cfg: &ClientConfig, tap: &FrameTap, m
     };
     let bytes = encode(MavlinkVersion::V2, header, msg);
     let sent = tx.send(&bytes)?;
-    let at = Instant::now();
+    let at = crate::clock::now();
     if sent == Sent::Written {
         tap(&bytes);
     }
@@ -703,13 +703,13 @@ impl MavVehicle {
         mode_hz: f64,
         say: StatusLine<'_>,
     ) -> Result<Telemetry, BackendError> {
-        let start = Instant::now();
+        let start = crate::clock::now();
         let deadline = timeout.map(|t| start + t);
         let left = |what: &str| -> Result<Duration, BackendError> {
             match deadline {
                 None => Ok(Duration::from_secs(5)),
                 Some(d) => {
-                    let now = Instant::now();
+                    let now = crate::clock::now();
                     if now >= d {
                         Err(BackendError::Timeout {
                             after: timeout.unwrap_or_default(),
@@ -740,7 +740,7 @@ impl MavVehicle {
                 }
                 Err(BackendError::Timeout { .. }) => say(&format!(
                     "still waiting for the autopilot's HEARTBEAT ({:.0} s)",
-                    start.elapsed().as_secs_f64()
+                    crate::clock::since(start).as_secs_f64()
                 )),
                 Err(e) => return Err(e),
             }
@@ -762,7 +762,7 @@ impl MavVehicle {
         };
         request().await;
         let mut telemetry = self.client.telemetry();
-        let mut last_request = Instant::now();
+        let mut last_request = crate::clock::now();
         loop {
             if let Some(t) = *telemetry.borrow_and_update() {
                 say("local position valid");
@@ -775,13 +775,13 @@ impl MavVehicle {
                 Err(_) => {
                     say(&format!(
                         "waiting for a valid local position (EKF): no LOCAL_POSITION_NED yet after {:.0} s",
-                        start.elapsed().as_secs_f64()
+                        crate::clock::since(start).as_secs_f64()
                     ));
                     // ArduPilot streams only when asked and may have been
                     // rebooting when we asked: ask again now and then.
-                    if last_request.elapsed() >= Duration::from_secs(10) {
+                    if crate::clock::since(last_request) >= Duration::from_secs(10) {
                         request().await;
-                        last_request = Instant::now();
+                        last_request = crate::clock::now();
                     }
                 }
             }
