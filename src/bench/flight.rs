@@ -77,6 +77,8 @@ pub struct FlightSpec {
     /// Control rate (Hz); `None` keeps the config's 30 Hz.
     pub rate_hz: Option<f64>,
     pub physics_hz: f64,
+    /// Sample memory, rate and estimates every this many seconds (soak).
+    pub sample_every_s: Option<f64>,
 }
 
 impl FlightSpec {
@@ -89,6 +91,7 @@ impl FlightSpec {
             omega: 1.0,
             rate_hz: None,
             physics_hz: 250.0,
+            sample_every_s: None,
         }
     }
 }
@@ -134,6 +137,13 @@ pub struct FlightResult {
     /// SITL time at the mission's start (s), for placing timed faults.
     pub mission_start_sitl_s: Option<f64>,
     pub sim_time_s: f64,
+    /// Gaps between logged mission steps of two control periods or more (a
+    /// step lost; a late state alone is stepped by the timer half a period on).
+    pub missed_ticks: u64,
+    /// SITL physics ticks that had to catch up (the process ran late).
+    pub sitl_late_ticks: u64,
+    #[serde(skip_serializing_if = "Vec::is_empty")]
+    pub samples: Vec<Sample>,
     /// Not part of the outcome (differs between repeats).
     #[serde(skip)]
     pub wall_s: f64,
@@ -145,10 +155,29 @@ impl FlightResult {
     pub fn outcome_eq(&self, other: &FlightResult) -> bool {
         let mut a = self.clone();
         a.wall_s = 0.0;
+        a.samples.iter_mut().for_each(|s| s.wall_s = 0.0);
         let mut b = other.clone();
         b.wall_s = 0.0;
+        b.samples.iter_mut().for_each(|s| s.wall_s = 0.0);
         a == b
     }
+}
+
+/// A periodic look at a long flight.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct Sample {
+    /// SITL time (s).
+    pub sim_s: f64,
+    /// Mission time (s; negative before the mission).
+    pub mission_s: f64,
+    /// Resident memory of the whole process (kB).
+    pub rss_kb: u64,
+    /// Setpoints the vehicle accepted so far.
+    pub setpoints_accepted: u64,
+    /// Wall time since the flight began (s).
+    pub wall_s: f64,
+    pub e: f64,
+    pub xi_hat: [f64; 8],
 }
 
 /// Failure to set a flight up (a flight that goes wrong is a result).
@@ -203,6 +232,7 @@ pub fn fly(spec: &FlightSpec, clock: ClockKind, out: &Path) -> Result<FlightResu
 pub async fn fly_async(spec: &FlightSpec, clock: ClockKind, out: &Path) -> Result<FlightResult, BenchError> {
     let (profile, cfg) = px4_setup(spec.rate_hz)?;
     let (xi_min, xi_max) = (cfg.controller.adaptation.xi_min, cfg.controller.adaptation.xi_max);
+    let rate_hz = cfg.rate_hz;
     let metronome = (clock == ClockKind::Simulated).then(|| {
         tokio::spawn(async {
             let mut tick = tokio::time::interval(Duration::from_millis(1));
@@ -234,14 +264,34 @@ pub async fn fly_async(spec: &FlightSpec, clock: ClockKind, out: &Path) -> Resul
     let mut events = spec.events.clone();
     let mut mission_start_sitl_s = None;
     let mut retired_stats = Vec::new();
+    let wall0 = Instant::now();
+    let mut samples = Vec::new();
+    let mut last_progress: Option<Progress> = None;
+    let sample_every = Duration::from_secs_f64(spec.sample_every_s.unwrap_or(3600.0).max(0.1));
+    let mut sampler = tokio::time::interval(sample_every);
+    sampler.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Delay);
     let report = loop {
         tokio::select! {
             r = &mut flight => break r,
+            _ = sampler.tick(), if spec.sample_every_s.is_some() => {
+                let st = handle.stats();
+                let p = last_progress.or(*progress.borrow());
+                samples.push(Sample {
+                    sim_s: st.sim_time_s,
+                    mission_s: p.map_or(-1.0, |p| p.t),
+                    rss_kb: super::rss_kb().unwrap_or(0),
+                    setpoints_accepted: st.vehicle.setpoints_accepted,
+                    wall_s: wall0.elapsed().as_secs_f64(),
+                    e: p.map_or(0.0, |p| p.e),
+                    xi_hat: p.map_or([0.0; 8], |p| p.xi_hat),
+                });
+            }
             c = progress.changed(), if !(events.is_empty() && mission_start_sitl_s.is_some()) => {
                 if c.is_err() {
                     break (&mut flight).await;
                 }
                 let Some(p) = *progress.borrow_and_update() else { continue };
+                last_progress = Some(p);
                 if p.t >= 0.0 && mission_start_sitl_s.is_none() {
                     mission_start_sitl_s = Some(handle.stats().sim_time_s);
                 }
@@ -280,7 +330,27 @@ pub async fn fly_async(spec: &FlightSpec, clock: ClockKind, out: &Path) -> Resul
     if let Some(m) = metronome {
         m.abort();
     }
-    let report = report?;
+    // A flight step that failed (a command unanswered under loss) is a
+    // result too: the bridge wrote its summary before returning the error.
+    let (ended, summary, stale_reactions) = match report {
+        Ok(r) => (
+            match &r.outcome {
+                Outcome::Completed => "completed".to_string(),
+                Outcome::Aborted(why) => format!("aborted: {why}"),
+            },
+            r.summary,
+            r.stale_reactions_ms,
+        ),
+        Err(crate::bridge::RuntimeError::Backend(e)) => {
+            let summary = crate::log::Summary::read(&out.join("summary.json"))
+                .ok()
+                .and_then(|s| s.runs.into_iter().next())
+                .ok_or_else(|| BenchError::Setup(format!("{e} (and no summary.json)")))?;
+            // The reactions are in the failsafe list only as text; none here.
+            (format!("error: {e}"), summary, Vec::new())
+        }
+        Err(e) => return Err(e.into()),
+    };
     let mut all_stats = retired_stats;
     all_stats.push(stats_end);
     let mut uplink = LinkFaultStats::default();
@@ -310,22 +380,21 @@ pub async fn fly_async(spec: &FlightSpec, clock: ClockKind, out: &Path) -> Resul
         }
         on_bound += any as u64;
     }
-    let half = report.summary.duration_s / 2.0;
+    let half = summary.duration_s / 2.0;
     let tail: Vec<f64> = rows.iter().filter(|r| r.t >= half).map(|r| r.e).collect();
     let rms_last_half = if tail.is_empty() {
         f64::NAN
     } else {
         (tail.iter().map(|e| e * e).sum::<f64>() / tail.len() as f64).sqrt()
     };
+    let period = 1.0 / rate_hz;
+    let missed_ticks = rows.windows(2).filter(|w| w[1].t - w[0].t > 1.9 * period).count() as u64;
     let non_finite_sent = count_non_finite_setpoints(&out.join("flight.tlog"));
-    let s = &report.summary;
+    let s = &summary;
     Ok(FlightResult {
         name: spec.name.clone(),
         clock,
-        ended: match &report.outcome {
-            Outcome::Completed => "completed".into(),
-            Outcome::Aborted(why) => format!("aborted: {why}"),
-        },
+        ended,
         final_mode,
         armed_at_end,
         setpoints_sent: s.setpoints_sent,
@@ -338,8 +407,8 @@ pub async fn fly_async(spec: &FlightSpec, clock: ClockKind, out: &Path) -> Resul
             on_bound as f64 / rows.len() as f64
         },
         xi_final: s.xi_final,
-        stale_events: report.stale_reactions_ms.len(),
-        stale_reaction_ms_max: report.stale_reactions_ms.iter().copied().reduce(f64::max),
+        stale_events: stale_reactions.len(),
+        stale_reaction_ms_max: stale_reactions.iter().copied().reduce(f64::max),
         failsafes: s.failsafes.clone(),
         mission_time_s: s.duration_s,
         rows: rows.len() as u64,
@@ -352,6 +421,9 @@ pub async fn fly_async(spec: &FlightSpec, clock: ClockKind, out: &Path) -> Resul
         vehicle_rejected_input: rejected,
         mission_start_sitl_s,
         sim_time_s: all_stats.iter().map(|s| s.sim_time_s).sum(),
+        missed_ticks,
+        sitl_late_ticks: all_stats.iter().map(|s| s.late_ticks).sum(),
+        samples,
         wall_s: 0.0,
     })
 }

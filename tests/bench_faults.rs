@@ -1,0 +1,93 @@
+//! `quadapt bench faults --short` and a short soak, both on the simulated
+//! clock: every cell holds the invariants (no NaN/Inf setpoint, xi_hat in
+//! its bounds, a zero setpoint within a period of the state going stale),
+//! ends the way its fault calls for, and repeats exactly; one real-time
+//! cell agrees with its simulated twin.
+mod common;
+
+use std::process::Command;
+
+fn bench(args: &[&str]) -> serde_json::Value {
+    let out = Command::new(common::quadapt_bin())
+        .arg("bench")
+        .args(args)
+        .output()
+        .expect("run quadapt bench");
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(out.status.success(), "quadapt bench {args:?} failed:\n{stderr}");
+    serde_json::from_slice(&out.stdout).unwrap_or_else(|e| panic!("{e}: {}", String::from_utf8_lossy(&out.stdout)))
+}
+
+#[test]
+fn the_short_fault_matrix_holds_its_invariants_repeats_exactly_and_agrees_with_real_time() {
+    // --check fails the command on a broken invariant, --repeat-check on a
+    // simulated cell that does not repeat; the real-time cell is the clean one.
+    let cells = bench(&[
+        "faults",
+        "--short",
+        "--duration",
+        "20",
+        "--repeat-check",
+        "--check",
+        "--real-time-cell",
+        "clean",
+        "--json",
+    ]);
+    let cells = cells.as_array().expect("one result per cell");
+    let by = |name: &str, clock: &str| {
+        cells
+            .iter()
+            .find(|c| c["name"] == name && c["clock"] == clock)
+            .unwrap_or_else(|| panic!("no {clock} cell {name}"))
+    };
+    for c in cells {
+        assert_eq!(c["non_finite_setpoints"], 0, "{c}");
+        assert_eq!(c["xi_in_bounds"], true, "{c}");
+        assert!(c["setpoints_sent"].as_u64().unwrap() > 100, "{c}");
+    }
+    for name in ["clean", "loss30", "delay150", "corrupt"] {
+        assert_eq!(by(name, "simulated")["ended"], "completed", "{name}");
+    }
+    // Corrupted datagrams are caught by the CRC check, not acted on.
+    let corrupt = by("corrupt", "simulated");
+    assert!(corrupt["uplink"]["corrupted"].as_u64().unwrap() > 10, "{corrupt}");
+    assert!(corrupt["vehicle_rejected_input"].as_u64().unwrap() > 0, "{corrupt}");
+    // The blackout: stale, zero velocity, then HOLD after hold_after_s.
+    let b = by("blackout2s", "simulated");
+    assert_eq!(b["ended"], "aborted: telemetry stale", "{b}");
+    assert!(b["stale_events"].as_u64().unwrap() >= 1, "{b}");
+    assert_eq!(b["final_mode"], "AUTO.LOITER", "{b}");
+    // The reboot: the fresh autopilot is disarmed on the ground; the bridge
+    // stops commanding and does not take it back.
+    let r = by("reboot", "simulated");
+    assert!(r["ended"].as_str().unwrap().starts_with("aborted: control lost"), "{r}");
+    assert!(r["stale_events"].as_u64().unwrap() >= 1, "{r}");
+    // Real time and simulated time fly the same flight: same ending, the
+    // same number of mission steps within 3 %, rms within a factor of 1.5
+    // (a loaded 2-core machine adds its own delays to the real one).
+    let (sim, rt) = (by("clean", "simulated"), by("clean", "real-time"));
+    assert_eq!(sim["ended"], rt["ended"]);
+    let rows = |c: &serde_json::Value| c["rows"].as_f64().unwrap();
+    assert!((rows(rt) / rows(sim) - 1.0).abs() < 0.03, "rows {} vs {}", rows(rt), rows(sim));
+    let rms = |c: &serde_json::Value| c["rms"].as_f64().unwrap();
+    assert!(
+        rms(rt) / rms(sim) < 1.5 && rms(sim) / rms(rt) < 1.5,
+        "rms {} vs {}",
+        rms(rt),
+        rms(sim)
+    );
+}
+
+#[test]
+fn ten_simulated_minutes_of_soak_keep_rate_memory_and_estimates_steady() {
+    let r = bench(&["soak", "--duration", "600", "--sample-every", "30", "--check", "--json"]);
+    let f = &r["flight"];
+    assert_eq!(f["ended"], "completed", "{r}");
+    assert_eq!(f["non_finite_setpoints"], 0);
+    assert!(f["samples"].as_array().unwrap().len() >= 19, "{r}");
+    // --check held the rate band and the memory bound; say what was seen.
+    println!(
+        "rate {}..{} Hz, RSS {} -> {} kB",
+        r["rate_min_hz"], r["rate_max_hz"], r["rss_start_kb"], r["rss_end_kb"]
+    );
+}
