@@ -20,3 +20,4 @@ pub mod log;
 pub mod plot;
 pub mod sim;
 pub mod sitl;
+pub mod sweep;

@@ -10,6 +10,7 @@ pub mod fly;
 pub mod identify;
 pub mod sim;
 pub mod sitl;
+pub mod sweep;
 
 /// Adaptive dynamic trajectory tracking for quadrotors.
 #[derive(Debug, Parser)]
@@ -37,6 +38,8 @@ pub enum Command {
     Identify(identify::IdentifyArgs),
     /// Measurements: medians of speed and resources; `faults`, `soak`, `scale`.
     Bench(bench::BenchArgs),
+    /// A grid or Monte Carlo campaign of offline runs, shardable; `sweep merge` joins the shards.
+    Sweep(sweep::SweepArgs),
 }
 
 /// Parse the command line, run, and turn the outcome into an exit code.
@@ -58,6 +61,7 @@ pub fn main() -> std::process::ExitCode {
         Command::Plot(a) => sim::plot(a),
         Command::Identify(a) => identify::run(a),
         Command::Bench(a) => bench::run(a),
+        Command::Sweep(a) => sweep::run(a),
     };
     match result {
         Ok(()) => std::process::ExitCode::SUCCESS,

@@ -1,0 +1,94 @@
+//! `quadapt sweep FILE [--shard I/N]` and `quadapt sweep merge`.
+
+use crate::sweep::{merge, preamble, run_shard, Campaign, Shard};
+use anyhow::{bail, Context};
+use std::path::PathBuf;
+
+#[derive(Debug, clap::Args)]
+#[command(args_conflicts_with_subcommands = true)]
+pub struct SweepArgs {
+    #[command(subcommand)]
+    pub merge: Option<SweepCommand>,
+    /// The campaign file (examples/campaigns/*.toml).
+    pub file: Option<PathBuf>,
+    /// Run only shard I of N (0-based: a Slurm array task id or a
+    /// Kubernetes JOB_COMPLETION_INDEX); the runs with index % N == I.
+    #[arg(long, default_value = "0/1")]
+    pub shard: String,
+    /// Worker threads (0 = all cores).
+    #[arg(long, default_value_t = 0)]
+    pub threads: usize,
+    /// Where the shard's table goes (default: stdout).
+    #[arg(long)]
+    pub out: Option<PathBuf>,
+}
+
+#[derive(Debug, clap::Subcommand)]
+pub enum SweepCommand {
+    /// Merge shard tables into the campaign's table (refuses gaps, repeats and mixed campaigns).
+    Merge {
+        /// The shard tables.
+        #[arg(required = true)]
+        parts: Vec<PathBuf>,
+        /// Where the merged table goes (default: stdout).
+        #[arg(long)]
+        out: Option<PathBuf>,
+    },
+}
+
+fn write_out(out: &Option<PathBuf>, text: &str) -> anyhow::Result<()> {
+    match out {
+        Some(p) => {
+            if let Some(dir) = p.parent().filter(|d| !d.as_os_str().is_empty()) {
+                std::fs::create_dir_all(dir).with_context(|| format!("create {}", dir.display()))?;
+            }
+            // Written whole, then renamed: a killed job leaves no half table.
+            let tmp = p.with_extension("partial");
+            std::fs::write(&tmp, text).with_context(|| format!("write {}", tmp.display()))?;
+            std::fs::rename(&tmp, p).with_context(|| format!("rename to {}", p.display()))?;
+            Ok(())
+        }
+        None => {
+            print!("{text}");
+            Ok(())
+        }
+    }
+}
+
+pub fn run(args: SweepArgs) -> anyhow::Result<()> {
+    if let Some(SweepCommand::Merge { parts, out }) = &args.merge {
+        let mut texts = Vec::new();
+        for p in parts {
+            texts.push((
+                p.display().to_string(),
+                std::fs::read_to_string(p).with_context(|| format!("read {}", p.display()))?,
+            ));
+        }
+        let merged = merge(&texts)?;
+        let runs = merged.lines().count().saturating_sub(2);
+        write_out(out, &merged)?;
+        eprintln!("merged {} parts: {runs} runs", parts.len());
+        return Ok(());
+    }
+    let Some(file) = &args.file else {
+        bail!("give a campaign file (quadapt sweep FILE) or `quadapt sweep merge PARTS...`");
+    };
+    let text = std::fs::read_to_string(file).with_context(|| format!("read {}", file.display()))?;
+    let campaign = Campaign::parse(&text, file)?;
+    let shard = Shard::parse(&args.shard)?;
+    let mine = (0..campaign.total_runs()).filter(|i| shard.holds(*i)).count() as u64;
+    let started = std::time::Instant::now();
+    let table = run_shard(&campaign, shard, args.threads, &|n| {
+        if n % 100 == 0 || n == mine {
+            eprint!("\r  {n}/{mine} runs");
+        }
+    })?;
+    eprintln!(
+        "\r  {mine} runs of {} (shard {}/{}) in {:.2} s",
+        campaign.total_runs(),
+        shard.index,
+        shard.count,
+        started.elapsed().as_secs_f64()
+    );
+    write_out(&args.out, &(preamble(&campaign, &text, shard) + &table))
+}
