@@ -213,6 +213,11 @@ pub fn px4_setup(rate_hz: Option<f64>) -> Result<(Profile, CompanionConfig), Ben
         .with_url(LinkUrl::parse("udpin:127.0.0.1:0").map_err(setup("url"))?)
         .with_controller(file)
         .map_err(|e| BenchError::Setup(format!("{} = {}: {}", e.key, e.value, e.reason)))?;
+    let mut cfg = cfg;
+    if let Some(hz) = rate_hz {
+        // The state stream at the control rate, as the shipped config does at 30 Hz.
+        cfg.local_position_hz = hz;
+    }
     Ok((profile, cfg))
 }
 

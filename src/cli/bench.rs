@@ -19,6 +19,12 @@ pub struct BenchArgs {
     /// Where the flights' logs go (default: a temporary directory).
     #[arg(long)]
     pub out: Option<PathBuf>,
+    /// Mission length of each real-time latency flight (s).
+    #[arg(long, default_value_t = 20.0)]
+    pub flight_s: f64,
+    /// Control rates of the latency flights (Hz).
+    #[arg(long, value_delimiter = ',', default_values_t = vec![30.0, 50.0, 250.0])]
+    pub rates: Vec<f64>,
 }
 
 #[derive(Debug, clap::Subcommand)]
@@ -110,7 +116,15 @@ pub fn run(args: BenchArgs) -> anyhow::Result<()> {
         Some(BenchCommand::Faults(a)) => faults(a),
         Some(BenchCommand::Soak(a)) => crate::cli::bench_soak::soak(a),
         Some(BenchCommand::Scale(a)) => crate::cli::bench_soak::scale(a),
-        None => crate::cli::bench_perf::perf(args.repeats, args.json, &args.out),
+        None => {
+            if !(args.flight_s.is_finite() && (5.0..=3600.0).contains(&args.flight_s)) {
+                bail!("--flight-s {} must be in [5, 3600] s", args.flight_s);
+            }
+            if let Some(hz) = args.rates.iter().find(|h| !(h.is_finite() && (1.0..=250.0).contains(*h))) {
+                bail!("--rates: {hz} Hz must be in [1, 250]");
+            }
+            crate::cli::bench_perf::perf_with(args.repeats, args.json, &args.out, &args.rates, args.flight_s)
+        }
     }
 }
 

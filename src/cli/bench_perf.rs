@@ -1,5 +1,159 @@
-//! `quadapt bench`: medians.
+//! `quadapt bench`: medians of the controller step, the paper sweep as a
+//! whole process, and real-time flights at 30/50/250 Hz (state -> setpoint
+//! latency inside the bridge, CPU and RSS of the process holding bridge and
+//! SITL), optionally the pairs one machine serves.
 
-pub fn perf(_repeats: usize, _json: bool, _out: &Option<std::path::PathBuf>) -> anyhow::Result<()> {
-    anyhow::bail!("todo")
+use super::bench::out_dir;
+use crate::bench::flight::{fly, ClockKind, FlightSpec};
+use crate::bench::{cpu_s, median, rss_kb};
+use crate::config::Profile;
+use crate::core::control::{Controller, ControllerCase, StepFlags};
+use crate::core::model::VehicleState;
+use crate::core::trajectory::Trajectory;
+use anyhow::{bail, Context};
+use std::path::{Path, PathBuf};
+use std::time::Instant;
+
+/// Nanoseconds per adaptive controller step (one median-able sample).
+pub fn controller_step_ns(steps: u32) -> anyhow::Result<f64> {
+    let profile = Profile::parse(crate::config::embedded::PAPER_SIM, Path::new("paper-sim.toml"))?;
+    let mut ctl = Controller::new(profile.controller_config(ControllerCase::Adaptive));
+    let traj = Trajectory::paper_figure8(1.0);
+    let dt = 1.0 / profile.rate_hz;
+    let mut state = VehicleState::at_rest(traj.sample(0.0).pose);
+    let t0 = Instant::now();
+    let mut sink = 0.0;
+    for k in 0..steps {
+        let t = k as f64 * dt;
+        let r = traj.sample(t);
+        let out = ctl.step(dt, &state, &r, StepFlags::default());
+        // Follow the reference loosely so the law sees a moving error.
+        state.pose = r.pose + out.u * 1e-3;
+        sink += out.u[0];
+    }
+    let ns = t0.elapsed().as_secs_f64() * 1e9 / steps as f64;
+    std::hint::black_box(sink);
+    Ok(ns)
+}
+
+/// Wall time (s) of `quadapt sim` for the paper's 16 runs, logs and figures
+/// included, as a whole process.
+pub fn paper_sweep_s(dir: &Path) -> anyhow::Result<f64> {
+    let exe = std::env::current_exe().context("where is quadapt")?;
+    let t0 = Instant::now();
+    let out = std::process::Command::new(exe)
+        .args(["sim", "--overwrite", "--out"])
+        .arg(dir)
+        .stdout(std::process::Stdio::null())
+        .stderr(std::process::Stdio::piped())
+        .output()
+        .context("run quadapt sim")?;
+    let s = t0.elapsed().as_secs_f64();
+    if !out.status.success() {
+        bail!("quadapt sim failed: {}", String::from_utf8_lossy(&out.stderr));
+    }
+    Ok(s)
+}
+
+#[derive(Debug, Clone, serde::Serialize)]
+pub struct RatePoint {
+    pub rate_hz: f64,
+    pub flights: usize,
+    /// Medians over the flights of each flight's p50, p99 and max (us).
+    pub latency_p50_us: f64,
+    pub latency_p99_us: f64,
+    pub latency_max_us: f64,
+    /// CPU of the process (bridge + SITL) over the flight, % of one core.
+    pub cpu_pct: f64,
+    pub rss_kb: u64,
+    pub missed_ticks: u64,
+}
+
+#[derive(Debug, Clone, serde::Serialize)]
+pub struct PerfReport {
+    pub controller_step_ns: f64,
+    pub paper_sweep_s: f64,
+    pub rates: Vec<RatePoint>,
+    pub repeats: usize,
+    pub cores: usize,
+}
+
+pub fn perf_with(repeats: usize, json: bool, out: &Option<PathBuf>, rates: &[f64], flight_s: f64) -> anyhow::Result<()> {
+    if repeats == 0 || repeats > 100 {
+        bail!("--repeats {repeats} must be in [1, 100]");
+    }
+    let (root, _keep) = out_dir(out)?;
+    let say = |s: &str| {
+        if !json {
+            eprintln!("{s}");
+        }
+    };
+    let mut step: Vec<f64> = (0..repeats).map(|_| controller_step_ns(200_000)).collect::<anyhow::Result<_>>()?;
+    let step = median(&mut step);
+    say(&format!("  controller step      {step:.0} ns (median of {repeats})"));
+    let mut sweep: Vec<f64> = (0..repeats)
+        .map(|k| paper_sweep_s(&root.join(format!("sweep{k}"))))
+        .collect::<anyhow::Result<_>>()?;
+    let sweep = median(&mut sweep);
+    say(&format!("  paper sweep          {sweep:.3} s whole process (median of {repeats})"));
+    let mut points = Vec::new();
+    for &hz in rates {
+        let (mut p50, mut p99, mut max, mut cpu) = (Vec::new(), Vec::new(), Vec::new(), Vec::new());
+        let mut rss = 0;
+        let mut missed = 0;
+        let flights = repeats.min(3);
+        for k in 0..flights {
+            let mut spec = FlightSpec::new(&format!("rate{hz}"), flight_s);
+            spec.rate_hz = Some(hz);
+            let c0 = cpu_s().unwrap_or(0.0);
+            let r = fly(&spec, ClockKind::RealTime, &root.join(format!("rate{hz}-{k}")))?;
+            let c1 = cpu_s().unwrap_or(0.0);
+            p50.push(r.latency_us[0]);
+            p99.push(r.latency_us[1]);
+            max.push(r.latency_us[2]);
+            cpu.push((c1 - c0) / r.wall_s * 100.0);
+            rss = rss.max(rss_kb().unwrap_or(0));
+            missed += r.missed_ticks;
+        }
+        let p = RatePoint {
+            rate_hz: hz,
+            flights,
+            latency_p50_us: median(&mut p50),
+            latency_p99_us: median(&mut p99),
+            latency_max_us: median(&mut max),
+            cpu_pct: median(&mut cpu),
+            rss_kb: rss,
+            missed_ticks: missed,
+        };
+        say(&format!(
+            "  {:>3.0} Hz              latency p50 {:.0} us, p99 {:.0} us, max {:.0} us; CPU {:.1} %; RSS {} kB; missed ticks {} ({} flights)",
+            hz, p.latency_p50_us, p.latency_p99_us, p.latency_max_us, p.cpu_pct, p.rss_kb, p.missed_ticks, flights
+        ));
+        points.push(p);
+    }
+    let report = PerfReport {
+        controller_step_ns: step,
+        paper_sweep_s: sweep,
+        rates: points,
+        repeats,
+        cores: std::thread::available_parallelism().map_or(1, |n| n.get()),
+    };
+    if json {
+        println!("{}", serde_json::to_string_pretty(&report)?);
+    } else {
+        println!("| measurement | median |\n| --- | --- |");
+        println!("| controller step (adaptive) | {:.0} ns |", report.controller_step_ns);
+        println!(
+            "| paper sweep, 16 runs, logs + figures, whole process | {:.3} s |",
+            report.paper_sweep_s
+        );
+        for p in &report.rates {
+            println!(
+                "| {:.0} Hz: latency p50 / p99 / max | {:.0} / {:.0} / {:.0} us |\n| {:.0} Hz: CPU (bridge + SITL, one process) / RSS | {:.1} % / {} kB |",
+                p.rate_hz, p.latency_p50_us, p.latency_p99_us, p.latency_max_us, p.rate_hz, p.cpu_pct, p.rss_kb
+            );
+        }
+        println!("(pairs per machine: quadapt bench scale)");
+    }
+    Ok(())
 }

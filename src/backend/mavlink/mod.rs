@@ -12,6 +12,7 @@
 //! control loop always sees the newest state and can measure its latency.
 
 pub mod ardupilot;
+pub mod offline;
 pub mod px4;
 pub mod setpoint;
 
