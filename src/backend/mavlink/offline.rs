@@ -115,7 +115,7 @@ mod tests {
         let d: Vec<&[u8]> = f.iter().map(|x| x.as_slice()).collect();
         let r = receive(px4_client(), &d);
         assert_eq!(r.frames, 3);
-        assert!(r.status.heard);
+        assert_eq!(r.status.heartbeats, 1);
         assert_eq!(r.states, 1);
         assert!(r.telemetry.is_some());
     }
