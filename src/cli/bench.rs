@@ -184,7 +184,7 @@ fn faults(a: FaultsArgs) -> anyhow::Result<()> {
             .and_then(|r| r.mission_start_sitl_s)
             .unwrap_or(8.0);
         let spec = crate::bench::faults::cell_spec(&c, a.duration, a.seed, start)?;
-        let rt = crate::bench::flight::fly(&spec, ClockKind::RealTime, &root.join("real-time").join(&c.name))?;
+        let rt = crate::bench::flight::fly(&spec, ClockKind::RealTime, &root.join("real-time").join(c.name))?;
         print(&rt);
         problems.extend(violations(&rt, stale_ms, rate_hz));
         results.push(rt);
