@@ -54,6 +54,14 @@ fn four_shards_merged_equal_the_unsharded_campaign() {
         "{}",
         String::from_utf8_lossy(&out.stderr)
     );
+    // A device as --out is written to, not replaced by a file.
+    let out = quadapt(&["sweep", c, "--shard", "0/4", "--out", "/dev/null"]);
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    #[cfg(unix)]
+    {
+        use std::os::unix::fs::FileTypeExt;
+        assert!(std::fs::metadata("/dev/null").unwrap().file_type().is_char_device());
+    }
     // A bad shard is refused before anything runs.
     let out = quadapt(&["sweep", c, "--shard", "4/4"]);
     assert!(!out.status.success());

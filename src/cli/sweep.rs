@@ -42,8 +42,14 @@ fn write_out(out: &Option<PathBuf>, text: &str) -> anyhow::Result<()> {
             if let Some(dir) = p.parent().filter(|d| !d.as_os_str().is_empty()) {
                 std::fs::create_dir_all(dir).with_context(|| format!("create {}", dir.display()))?;
             }
-            // Written whole, then renamed: a killed job leaves no half table.
-            let tmp = p.with_extension("partial");
+            // A device or a pipe (/dev/null, /dev/stdout) is written to, never
+            // renamed over.
+            if std::fs::metadata(p).is_ok_and(|m| !m.is_file()) {
+                return std::fs::write(p, text).with_context(|| format!("write {}", p.display()));
+            }
+            // A file is written whole, then renamed: a killed job leaves no half table.
+            let name = p.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_default();
+            let tmp = p.with_file_name(format!(".{name}.partial"));
             std::fs::write(&tmp, text).with_context(|| format!("write {}", tmp.display()))?;
             std::fs::rename(&tmp, p).with_context(|| format!("rename to {}", p.display()))?;
             Ok(())
