@@ -42,6 +42,13 @@ pub enum Command {
     Sweep(sweep::SweepArgs),
 }
 
+impl Cli {
+    /// Parse `args` (without the program name).
+    pub fn try_parse_from_args(args: &[&str]) -> Result<Cli, clap::Error> {
+        Cli::try_parse_from(std::iter::once("quadapt").chain(args.iter().copied()))
+    }
+}
+
 /// Parse the command line, run, and turn the outcome into an exit code.
 pub fn main() -> std::process::ExitCode {
     let cli = Cli::parse();

@@ -98,3 +98,19 @@ pub fn run(args: SweepArgs) -> anyhow::Result<()> {
     );
     write_out(&args.out, &(preamble(&campaign, &text, shard) + &table))
 }
+
+#[cfg(test)]
+mod tests {
+    use clap::CommandFactory;
+
+    #[test]
+    fn the_command_line_is_consistent_and_sweep_takes_a_file_or_merge() {
+        crate::cli::Cli::command().debug_assert();
+        let parse = |args: &[&str]| crate::cli::Cli::try_parse_from_args(args);
+        assert!(parse(&["sweep", "c.toml", "--shard", "1/4"]).is_ok());
+        assert!(parse(&["sweep", "merge", "a.csv", "b.csv", "--out", "m.csv"]).is_ok());
+        assert!(parse(&["sweep", "merge"]).is_err(), "merge needs parts");
+        assert!(parse(&["bench", "faults", "--short", "--check"]).is_ok());
+        assert!(parse(&["bench", "--repeats", "3"]).is_ok());
+    }
+}
