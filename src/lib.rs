@@ -9,8 +9,10 @@
 //! read-only live and replay page.
 
 pub mod backend;
+pub mod bench;
 pub mod bridge;
 pub mod cli;
+pub mod clock;
 pub mod codec;
 pub mod config;
 pub mod core;
@@ -20,4 +22,5 @@ pub mod log;
 pub mod plot;
 pub mod sim;
 pub mod sitl;
+pub mod sweep;
 pub mod web;

@@ -199,7 +199,7 @@ impl EventLog {
         let (tx, _) = broadcast::channel(SUBSCRIBER_BACKLOG);
         Ok(EventLog {
             inner: Arc::new(Inner {
-                t0: Instant::now(),
+                t0: crate::clock::now(),
                 tx,
                 file,
                 writer: Mutex::new(Some(writer)),
@@ -230,7 +230,7 @@ impl EventLog {
             .map(|d| d.as_millis() as u64)
             .unwrap_or(0);
         let ev = Event {
-            t_s: self.inner.t0.elapsed().as_secs_f64(),
+            t_s: crate::clock::since(self.inner.t0).as_secs_f64(),
             unix_ms,
             kind,
         };

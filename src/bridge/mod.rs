@@ -786,7 +786,7 @@ impl Tick {
 
     async fn run(mut self) -> TickResult {
         let mut telemetry = self.vehicle.telemetry();
-        let mut schedule = Schedule::new(self.cfg.rate_hz, Instant::now());
+        let mut schedule = Schedule::new(self.cfg.rate_hz, crate::clock::now());
         let mut phase = self.phase.clone();
         let mut status = self.vehicle.status();
         loop {
@@ -800,14 +800,14 @@ impl Tick {
                     if r.is_err() {
                         break;
                     }
-                    let now = Instant::now();
+                    let now = crate::clock::now();
                     if schedule.on_state(now) {
                         let t = *telemetry.borrow_and_update();
                         self.step(now, t);
                     }
                 }
                 _ = tokio::time::sleep_until(deadline) => {
-                    let now = Instant::now();
+                    let now = crate::clock::now();
                     schedule.on_timer(now);
                     let t = *telemetry.borrow_and_update();
                     self.step(now, t);
@@ -1011,7 +1011,7 @@ impl Bridge {
         let tick = Tick {
             timeline: timeline.clone(),
             timing: TimingSamples::default(),
-            last_timing: Instant::now(),
+            last_timing: crate::clock::now(),
             vehicle: self.vehicle.clone(),
             status: self.vehicle.status(),
             cfg: self.cfg.clone(),
@@ -1119,7 +1119,7 @@ impl Bridge {
                     self.cfg.hold_after.as_secs_f64()
                 ));
                 say(&format!("telemetry lost: commanding {}", action.name()));
-                let asked = Instant::now();
+                let asked = crate::clock::now();
                 let stopped = seq.stop(action).await;
                 timeline.emit(EventKind::Failsafe {
                     cause: format!(
@@ -1130,7 +1130,7 @@ impl Bridge {
                         Ok(()) => format!("{} commanded and confirmed", action.name()),
                         Err(e) => format!("{} command failed: {e}", action.name()),
                     },
-                    reaction_ms: Some(asked.elapsed().as_secs_f64() * 1e3),
+                    reaction_ms: Some(crate::clock::since(asked).as_secs_f64() * 1e3),
                 });
                 if let Err(e) = stopped {
                     say(&format!("{} command failed: {e}", action.name()));
@@ -1520,7 +1520,7 @@ impl Sequencer<'_> {
         });
         self.set_phase(Phase::Approach {
             trajectory: Arc::new(segment),
-            t0: Instant::now(),
+            t0: crate::clock::now(),
             done_after: duration + self.cfg.flight.settle_s,
         });
         self.wait_event(events, TickEvent::ApproachDone).await?;
@@ -1530,7 +1530,7 @@ impl Sequencer<'_> {
         ));
         self.set_phase(Phase::Mission {
             placed: placed.clone(),
-            t0: Instant::now(),
+            t0: crate::clock::now(),
         });
         self.timeline.emit(EventKind::Phase {
             phase: "mission".into(),

@@ -2,6 +2,9 @@
 
 use clap::{Parser, Subcommand};
 
+pub mod bench;
+pub mod bench_perf;
+pub mod bench_soak;
 pub mod demo;
 pub mod doctor;
 pub mod fly;
@@ -10,6 +13,7 @@ pub mod identify;
 pub mod mission;
 pub mod sim;
 pub mod sitl;
+pub mod sweep;
 pub mod web;
 
 /// Adaptive dynamic trajectory tracking for quadrotors.
@@ -42,6 +46,17 @@ pub enum Command {
     Identify(identify::IdentifyArgs),
     /// Serve the web view of a finished run directory (replay).
     View(web::ViewArgs),
+    /// Measurements: medians of speed and resources; `faults`, `soak`, `scale`.
+    Bench(bench::BenchArgs),
+    /// A grid or Monte Carlo campaign of offline runs, shardable; `sweep merge` joins the shards.
+    Sweep(sweep::SweepArgs),
+}
+
+impl Cli {
+    /// Parse `args` (without the program name).
+    pub fn try_parse_from_args(args: &[&str]) -> Result<Cli, clap::Error> {
+        Cli::try_parse_from(std::iter::once("quadapt").chain(args.iter().copied()))
+    }
 }
 
 /// Parse the command line, run, and turn the outcome into an exit code.
@@ -65,6 +80,8 @@ pub fn main() -> std::process::ExitCode {
         Command::Plot(a) => sim::plot(a),
         Command::Identify(a) => identify::run(a),
         Command::View(a) => web::view(a),
+        Command::Bench(a) => bench::run(a),
+        Command::Sweep(a) => sweep::run(a),
     };
     match result {
         Ok(()) => std::process::ExitCode::SUCCESS,

@@ -12,6 +12,7 @@
 //! control loop always sees the newest state and can measure its latency.
 
 pub mod ardupilot;
+pub mod offline;
 pub mod px4;
 pub mod setpoint;
 
@@ -309,21 +310,28 @@ impl Drop for MavClient {
     }
 }
 
-impl MavClient {
-    /// Open the link, start receiving and sending our HEARTBEAT.
-    pub async fn connect(cfg: ClientConfig, tap: FrameTap) -> Result<MavClient, BackendError> {
-        let shared = Arc::new(Shared {
-            target_system: AtomicU8::new(cfg.system_id.unwrap_or(0)),
+impl Shared {
+    /// Nothing heard yet; `system_id`: the vehicle's, when configured.
+    fn new(system_id: Option<u8>) -> Shared {
+        Shared {
+            target_system: AtomicU8::new(system_id.unwrap_or(0)),
             sequence: AtomicU8::new(0),
             acks: Mutex::new(HashMap::new()),
             states: AtomicU64::new(0),
             non_finite_states: AtomicU64::new(0),
             observer: Mutex::new(None),
-            epoch: Instant::now(),
+            epoch: crate::clock::now(),
             timesync_out: Mutex::new(std::collections::VecDeque::new()),
             rtt_ms: Mutex::new(Vec::new()),
             texts: Mutex::new(std::collections::VecDeque::new()),
-        });
+        }
+    }
+}
+
+impl MavClient {
+    /// Open the link, start receiving and sending our HEARTBEAT.
+    pub async fn connect(cfg: ClientConfig, tap: FrameTap) -> Result<MavClient, BackendError> {
+        let shared = Arc::new(Shared::new(cfg.system_id));
         let (status_tx, status) = watch::channel(AutopilotStatus::default());
         let (telemetry_tx, telemetry) = watch::channel(None);
         let mut rx = Receiver {
@@ -470,7 +478,7 @@ impl MavClient {
             acks: &self.shared.acks,
             id,
         };
-        let started = Instant::now();
+        let started = crate::clock::now();
         for attempt in 0..self.cfg.command_attempts {
             let msg = MavMessage::COMMAND_LONG(COMMAND_LONG_DATA {
                 param1: params[0],
@@ -582,7 +590,7 @@ fn send_with(tx: &LinkTx, shared: &Shared, cfg: &ClientConfig, tap: &FrameTap, m
     };
     let bytes = encode(MavlinkVersion::V2, header, msg);
     let sent = tx.send(&bytes)?;
-    let at = Instant::now();
+    let at = crate::clock::now();
     if sent == Sent::Written {
         tap(&bytes);
     }
@@ -797,13 +805,13 @@ impl MavVehicle {
         mode_hz: f64,
         say: StatusLine<'_>,
     ) -> Result<Telemetry, BackendError> {
-        let start = Instant::now();
+        let start = crate::clock::now();
         let deadline = timeout.map(|t| start + t);
         let left = |what: &str| -> Result<Duration, BackendError> {
             match deadline {
                 None => Ok(Duration::from_secs(5)),
                 Some(d) => {
-                    let now = Instant::now();
+                    let now = crate::clock::now();
                     if now >= d {
                         Err(BackendError::Timeout {
                             after: timeout.unwrap_or_default(),
@@ -834,7 +842,7 @@ impl MavVehicle {
                 }
                 Err(BackendError::Timeout { .. }) => say(&format!(
                     "still waiting for the autopilot's HEARTBEAT ({:.0} s)",
-                    start.elapsed().as_secs_f64()
+                    crate::clock::since(start).as_secs_f64()
                 )),
                 Err(e) => return Err(e),
             }
@@ -856,7 +864,7 @@ impl MavVehicle {
         };
         request().await;
         let mut telemetry = self.client.telemetry();
-        let mut last_request = Instant::now();
+        let mut last_request = crate::clock::now();
         loop {
             if let Some(t) = *telemetry.borrow_and_update() {
                 say("local position valid");
@@ -869,13 +877,13 @@ impl MavVehicle {
                 Err(_) => {
                     say(&format!(
                         "waiting for a valid local position (EKF): no LOCAL_POSITION_NED yet after {:.0} s",
-                        start.elapsed().as_secs_f64()
+                        crate::clock::since(start).as_secs_f64()
                     ));
                     // ArduPilot streams only when asked and may have been
                     // rebooting when we asked: ask again now and then.
-                    if last_request.elapsed() >= Duration::from_secs(10) {
+                    if crate::clock::since(last_request) >= Duration::from_secs(10) {
                         request().await;
-                        last_request = Instant::now();
+                        last_request = crate::clock::now();
                     }
                 }
             }
@@ -993,18 +1001,7 @@ mod tests {
         watch::Receiver<Option<Telemetry>>,
         Arc<Shared>,
     ) {
-        let shared = Arc::new(Shared {
-            target_system: AtomicU8::new(system_id.unwrap_or(0)),
-            sequence: AtomicU8::new(0),
-            acks: Mutex::new(HashMap::new()),
-            states: AtomicU64::new(0),
-            non_finite_states: AtomicU64::new(0),
-            observer: Mutex::new(None),
-            epoch: Instant::now(),
-            timesync_out: Mutex::new(std::collections::VecDeque::new()),
-            rtt_ms: Mutex::new(Vec::new()),
-            texts: Mutex::new(std::collections::VecDeque::new()),
-        });
+        let shared = Arc::new(Shared::new(system_id));
         let (stx, srx) = watch::channel(AutopilotStatus::default());
         let (ttx, trx) = watch::channel(None);
         let cfg = ClientConfig {
