@@ -6,10 +6,11 @@
 //! last one of its (system, component, link) stream, and for a new stream
 //! not more than a minute older than the newest timestamp seen.
 //!
-//! The crate's own signing (`mav2-message-signing`) needs `sha2`, which this
-//! build does not carry; SHA-256 here is FIPS 180-4, tested on its vectors
-//! and against pymavlink's signed frames (`tests/gcs_mission.rs`).
+//! The hash is the `sha2` crate's; the signing block, the timestamps and
+//! the replay rules here follow the spec and are checked against
+//! pymavlink's signed frames (`tests/gcs_mission.rs`).
 
+use sha2::{Digest, Sha256};
 use std::collections::HashMap;
 use std::path::{Path, PathBuf};
 
@@ -90,7 +91,7 @@ fn signature(key: &[u8; 32], frame_to_timestamp: &[u8]) -> [u8; 6] {
     let mut h = Sha256::new();
     h.update(key);
     h.update(frame_to_timestamp);
-    let d = h.finish();
+    let d = h.finalize();
     let mut s = [0u8; 6];
     s.copy_from_slice(&d[..6]);
     s
@@ -185,88 +186,6 @@ impl Verifier {
     }
 }
 
-/// SHA-256 (FIPS 180-4).
-struct Sha256 {
-    state: [u32; 8],
-    buf: Vec<u8>,
-    len: u64,
-}
-
-const K: [u32; 64] = [
-    0x428a2f98, 0x71374491, 0xb5c0fbcf, 0xe9b5dba5, 0x3956c25b, 0x59f111f1, 0x923f82a4, 0xab1c5ed5, 0xd807aa98, 0x12835b01, 0x243185be,
-    0x550c7dc3, 0x72be5d74, 0x80deb1fe, 0x9bdc06a7, 0xc19bf174, 0xe49b69c1, 0xefbe4786, 0x0fc19dc6, 0x240ca1cc, 0x2de92c6f, 0x4a7484aa,
-    0x5cb0a9dc, 0x76f988da, 0x983e5152, 0xa831c66d, 0xb00327c8, 0xbf597fc7, 0xc6e00bf3, 0xd5a79147, 0x06ca6351, 0x14292967, 0x27b70a85,
-    0x2e1b2138, 0x4d2c6dfc, 0x53380d13, 0x650a7354, 0x766a0abb, 0x81c2c92e, 0x92722c85, 0xa2bfe8a1, 0xa81a664b, 0xc24b8b70, 0xc76c51a3,
-    0xd192e819, 0xd6990624, 0xf40e3585, 0x106aa070, 0x19a4c116, 0x1e376c08, 0x2748774c, 0x34b0bcb5, 0x391c0cb3, 0x4ed8aa4a, 0x5b9cca4f,
-    0x682e6ff3, 0x748f82ee, 0x78a5636f, 0x84c87814, 0x8cc70208, 0x90befffa, 0xa4506ceb, 0xbef9a3f7, 0xc67178f2,
-];
-
-impl Sha256 {
-    fn new() -> Sha256 {
-        Sha256 {
-            state: [
-                0x6a09e667, 0xbb67ae85, 0x3c6ef372, 0xa54ff53a, 0x510e527f, 0x9b05688c, 0x1f83d9ab, 0x5be0cd19,
-            ],
-            buf: Vec::with_capacity(64),
-            len: 0,
-        }
-    }
-
-    fn update(&mut self, data: &[u8]) {
-        self.len += data.len() as u64;
-        for &b in data {
-            self.buf.push(b);
-            if self.buf.len() == 64 {
-                let block: [u8; 64] = self.buf[..].try_into().expect("64 bytes");
-                self.compress(&block);
-                self.buf.clear();
-            }
-        }
-    }
-
-    fn compress(&mut self, block: &[u8; 64]) {
-        let mut w = [0u32; 64];
-        for i in 0..16 {
-            w[i] = u32::from_be_bytes([block[4 * i], block[4 * i + 1], block[4 * i + 2], block[4 * i + 3]]);
-        }
-        for i in 16..64 {
-            let s0 = w[i - 15].rotate_right(7) ^ w[i - 15].rotate_right(18) ^ (w[i - 15] >> 3);
-            let s1 = w[i - 2].rotate_right(17) ^ w[i - 2].rotate_right(19) ^ (w[i - 2] >> 10);
-            w[i] = w[i - 16].wrapping_add(s0).wrapping_add(w[i - 7]).wrapping_add(s1);
-        }
-        let mut v = self.state;
-        for i in 0..64 {
-            let s1 = v[4].rotate_right(6) ^ v[4].rotate_right(11) ^ v[4].rotate_right(25);
-            let ch = (v[4] & v[5]) ^ (!v[4] & v[6]);
-            let t1 = v[7].wrapping_add(s1).wrapping_add(ch).wrapping_add(K[i]).wrapping_add(w[i]);
-            let s0 = v[0].rotate_right(2) ^ v[0].rotate_right(13) ^ v[0].rotate_right(22);
-            let maj = (v[0] & v[1]) ^ (v[0] & v[2]) ^ (v[1] & v[2]);
-            let t2 = s0.wrapping_add(maj);
-            v = [t1.wrapping_add(t2), v[0], v[1], v[2], v[3].wrapping_add(t1), v[4], v[5], v[6]];
-        }
-        for (s, x) in self.state.iter_mut().zip(v) {
-            *s = s.wrapping_add(x);
-        }
-    }
-
-    fn finish(mut self) -> [u8; 32] {
-        let bits = self.len.wrapping_mul(8);
-        let mut pad = vec![0x80u8];
-        while (self.buf.len() + pad.len()) % 64 != 56 {
-            pad.push(0);
-        }
-        pad.extend_from_slice(&bits.to_be_bytes());
-        let len = self.len;
-        self.update(&pad);
-        self.len = len;
-        let mut out = [0u8; 32];
-        for (i, s) in self.state.iter().enumerate() {
-            out[4 * i..4 * i + 4].copy_from_slice(&s.to_be_bytes());
-        }
-        out
-    }
-}
-
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -277,9 +196,7 @@ mod tests {
     }
 
     fn sha(data: &[u8]) -> String {
-        let mut h = Sha256::new();
-        h.update(data);
-        hex(&h.finish())
+        hex(&Sha256::digest(data))
     }
 
     #[test]
