@@ -401,7 +401,14 @@ impl Inner {
     }
 
     /// A frame from ground-station endpoint `k`: ours to handle, or routed on.
-    fn route_from_gcs(&self, k: usize, f: Frame) {
+    /// With signing on, only frames signed with our key may teach routes.
+    fn trusted(&self, f: &Frame) -> bool {
+        self.verifier
+            .as_ref()
+            .is_none_or(|v| v.lock().unwrap_or_else(|p| p.into_inner()).authentic(&f.raw))
+    }
+
+    fn route_from_gcs(&self, k: usize, f: Frame, trusted: bool) {
         let index = k + 1;
         let now = Instant::now();
         let sys = f.header.system_id as u8;
@@ -409,7 +416,9 @@ impl Inner {
         let own = self.own_system();
         if let MavMessage::COMMAND_LONG(c) = &f.message {
             if c.target_component == self.own_component && (c.target_system == own || c.target_system == 0) {
-                self.table.lock().unwrap_or_else(|p| p.into_inner()).learn(index, sys, comp, now);
+                if trusted {
+                    self.table.lock().unwrap_or_else(|p| p.into_inner()).learn(index, sys, comp, now);
+                }
                 self.command(&f, c);
                 return;
             }
@@ -423,7 +432,9 @@ impl Inner {
         all.extend(self.gcs_indices());
         let dests = {
             let mut t = self.table.lock().unwrap_or_else(|p| p.into_inner());
-            t.learn(index, sys, comp, now);
+            if trusted {
+                t.learn(index, sys, comp, now);
+            }
             t.expire(now);
             t.destinations(index, target, &all)
         };
@@ -695,8 +706,11 @@ async fn receive_loop(inner: Arc<Inner>, k: usize) {
                 decode_datagram(&mut decoder, &buf[..n], &mut frames);
                 for f in frames.drain(..) {
                     ep.stats.rx_frames.fetch_add(1, Ordering::Relaxed);
-                    ep.learn_peer(f.header.system_id as u8, f.header.component_id, from);
-                    inner.route_from_gcs(k, f);
+                    let trusted = inner.trusted(&f);
+                    if trusted {
+                        ep.learn_peer(f.header.system_id as u8, f.header.component_id, from);
+                    }
+                    inner.route_from_gcs(k, f, trusted);
                 }
             }
             Err(e) => {

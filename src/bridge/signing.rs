@@ -161,15 +161,26 @@ impl Verifier {
         }
     }
 
+    /// Signed with our key (a replay too): without it a frame teaches the
+    /// router nothing, so a stranger using a ground station's ids cannot
+    /// draw its traffic (our ACKs, telemetry) to itself.
+    pub fn authentic(&self, frame: &[u8]) -> bool {
+        if frame.len() < HEADER_LEN + 2 + SIGNATURE_LEN || frame[0] != 0xFD || frame[2] & IFLAG_SIGNED == 0 {
+            return false;
+        }
+        let sig_at = frame.len() - 6;
+        signature(&self.key, &frame[..sig_at]) == frame[sig_at..]
+    }
+
     /// Check one whole frame (as the decoder returns it: with its signature block).
     pub fn check(&mut self, frame: &[u8]) -> Verdict {
         if frame.len() < HEADER_LEN + 2 + SIGNATURE_LEN || frame[0] != 0xFD || frame[2] & IFLAG_SIGNED == 0 {
             return Verdict::Unsigned;
         }
-        let sig_at = frame.len() - 6;
-        if signature(&self.key, &frame[..sig_at]) != frame[sig_at..] {
+        if !self.authentic(frame) {
             return Verdict::BadSignature;
         }
+        let sig_at = frame.len() - 6;
         let link = frame[sig_at - 7];
         let mut ts_bytes = [0u8; 8];
         ts_bytes[..6].copy_from_slice(&frame[sig_at - 6..sig_at]);
@@ -261,6 +272,9 @@ mod tests {
         let mut old = command_frame();
         Signer::new(key, 9).sign(&mut old, t - 120_000_000);
         assert_eq!(verifier.check(&old), Verdict::Replayed);
+        // What may teach the router: our key's signature, replayed or not.
+        assert!(verifier.authentic(&f) && verifier.authentic(&old));
+        assert!(!verifier.authentic(&bad) && !verifier.authentic(&flipped) && !verifier.authentic(&command_frame()));
     }
 
     #[test]
