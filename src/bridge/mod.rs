@@ -906,30 +906,55 @@ async fn follow_phase(mut phase: watch::Receiver<Phase>, live: LiveFeed) {
     }
 }
 
+/// A flight's run directory and its writers, before the vehicle joins.
+struct RunStart {
+    run_dir: Arc<RunDir>,
+    live: LiveFeed,
+    logger: Logger,
+}
+
+impl RunStart {
+    fn open(out_dir: &Path, overwrite: bool) -> Result<RunStart, RuntimeError> {
+        let run_dir = Arc::new(RunDir::new(out_dir, overwrite)?);
+        // Records only once a display asks for it (`Bridge::live`).
+        let live = LiveFeed::dormant();
+        let logger = Logger::start(run_dir.clone(), live.clone())?;
+        Ok(RunStart { run_dir, live, logger })
+    }
+
+    fn into_bridge(
+        self,
+        cfg: CompanionConfig,
+        vehicle: Arc<Vehicle>,
+        out_dir: &Path,
+        progress_tx: watch::Sender<Option<Progress>>,
+        progress: watch::Receiver<Option<Progress>>,
+    ) -> Result<Bridge, RuntimeError> {
+        let timeline = EventLog::start(self.run_dir.clone()).map_err(io_err("start the event log for", out_dir))?;
+        Ok(Bridge {
+            cfg,
+            vehicle,
+            logger: self.logger,
+            run_dir: self.run_dir,
+            out_dir: out_dir.to_path_buf(),
+            progress_tx,
+            progress,
+            live: self.live,
+            timeline,
+        })
+    }
+}
+
 impl Bridge {
     /// Open the link (nothing is sent to the autopilot yet besides our
     /// HEARTBEAT); the run directory's files appear with their first
     /// record. A directory holding a previous run is refused unless
     /// `overwrite` (see [`RunDir`]).
     pub async fn connect(cfg: CompanionConfig, out_dir: &Path, overwrite: bool) -> Result<Bridge, RuntimeError> {
-        let run_dir = Arc::new(RunDir::new(out_dir, overwrite)?);
-        // Records only once a display asks for it (`Bridge::live`).
-        let live = LiveFeed::dormant();
-        let logger = Logger::start(run_dir.clone(), live.clone())?;
-        let vehicle = Arc::new(Vehicle::connect(&cfg, logger.tap()).await?);
+        let run = RunStart::open(out_dir, overwrite)?;
+        let vehicle = Arc::new(Vehicle::connect(&cfg, run.logger.tap()).await?);
         let (progress_tx, progress) = watch::channel(None);
-        let timeline = EventLog::start(run_dir.clone()).map_err(io_err("start the event log for", out_dir))?;
-        Ok(Bridge {
-            cfg,
-            vehicle,
-            logger,
-            run_dir,
-            out_dir: out_dir.to_path_buf(),
-            progress_tx,
-            progress,
-            live,
-            timeline,
-        })
+        run.into_bridge(cfg, vehicle, out_dir, progress_tx, progress)
     }
 
     /// A bridge for one flight on a vehicle that stays connected between
@@ -943,23 +968,10 @@ impl Bridge {
         out_dir: &Path,
         overwrite: bool,
     ) -> Result<Bridge, RuntimeError> {
-        let run_dir = Arc::new(RunDir::new(out_dir, overwrite)?);
-        let live = LiveFeed::dormant();
-        let logger = Logger::start(run_dir.clone(), live.clone())?;
-        tap.set(Some(logger.tap()));
+        let run = RunStart::open(out_dir, overwrite)?;
+        tap.set(Some(run.logger.tap()));
         let progress = progress_tx.subscribe();
-        let timeline = EventLog::start(run_dir.clone()).map_err(io_err("start the event log for", out_dir))?;
-        Ok(Bridge {
-            cfg,
-            vehicle,
-            logger,
-            run_dir,
-            out_dir: out_dir.to_path_buf(),
-            progress_tx,
-            progress,
-            live,
-            timeline,
-        })
+        run.into_bridge(cfg, vehicle, out_dir, progress_tx, progress)
     }
 
     /// The flight's timeline: subscribe for live events (`events.jsonl` gets them all).
