@@ -84,7 +84,16 @@ fn ten_simulated_minutes_of_soak_keep_rate_memory_and_estimates_steady() {
     let f = &r["flight"];
     assert_eq!(f["ended"], "completed", "{r}");
     assert_eq!(f["non_finite_setpoints"], 0);
-    assert!(f["samples"].as_array().unwrap().len() >= 19, "{r}");
+    let samples = f["samples"].as_array().unwrap();
+    assert!(samples.len() >= 19, "{r}");
+    // Each sample reads the flight as it is then: mission time moves on
+    // between samples (it once froze at the first progress seen).
+    let t: Vec<f64> = samples
+        .iter()
+        .map(|s| s["mission_s"].as_f64().unwrap())
+        .filter(|t| *t >= 0.0)
+        .collect();
+    assert!(t.len() >= 15 && t.windows(2).all(|w| w[1] > w[0] + 20.0), "mission_s {t:?}");
     // --check held the rate band and the memory bound; say what was seen.
     println!(
         "rate {}..{} Hz, RSS {} -> {} kB",

@@ -281,7 +281,9 @@ pub async fn fly_async(spec: &FlightSpec, clock: ClockKind, out: &Path) -> Resul
             r = &mut flight => break r,
             _ = sampler.tick(), if spec.sample_every_s.is_some() => {
                 let st = handle.stats();
-                let p = last_progress.or(*progress.borrow());
+                // The watch holds the newest progress even while its branch
+                // is disabled (no events left): read it, not the last one seen.
+                let p = (*progress.borrow()).or(last_progress);
                 samples.push(Sample {
                     sim_s: st.sim_time_s,
                     mission_s: p.map_or(-1.0, |p| p.t),
