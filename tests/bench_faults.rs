@@ -100,3 +100,27 @@ fn ten_simulated_minutes_of_soak_keep_rate_memory_and_estimates_steady() {
         r["rate_min_hz"], r["rate_max_hz"], r["rss_start_kb"], r["rss_end_kb"]
     );
 }
+
+#[test]
+fn thirty_percent_loss_each_way_still_ends_every_flight_landed() {
+    // Every hand-over command (arm, mode, land, disarm) crosses the lossy
+    // link: four attempts all go unanswered 7 % of the time. Twelve seeds
+    // draw twelve different loss patterns; each flight must still reach
+    // AUTO.LAND and end completed (an ACK lost is settled by the HEARTBEAT,
+    // the stop is asked for again), never strand the vehicle in its own
+    // failsafe.
+    for seed in 1..=12 {
+        let seed = seed.to_string();
+        let cells = bench(&["faults", "--cells", "loss30", "--duration", "20", "--seed", &seed, "--json"]);
+        let c = cells
+            .as_array()
+            .unwrap()
+            .iter()
+            .find(|c| c["name"] == "loss30")
+            .expect("the loss30 cell")
+            .clone();
+        assert_eq!(c["ended"], "completed", "seed {seed}: {c}");
+        assert_eq!(c["final_mode"], "AUTO.LAND", "seed {seed}");
+        assert_eq!(c["non_finite_setpoints"], 0, "seed {seed}");
+    }
+}

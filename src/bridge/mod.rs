@@ -846,6 +846,9 @@ impl Tick {
 
 // ---------------------------------------------------------------- flight
 
+/// Rounds of command attempts the hand-over to HOLD or LAND gets.
+const STOP_ROUNDS: u32 = 3;
+
 /// How a flight ended.
 #[derive(Debug, Clone, PartialEq)]
 pub enum Outcome {
@@ -1576,7 +1579,20 @@ impl Sequencer<'_> {
         if !already_zero {
             let _ = tokio::time::timeout(wait, zeros.wait_for(|(n, zero)| *n > before && *zero)).await;
         }
-        self.vehicle.request_stop(action).await?;
+        // The stop is the one command that must get through: over a lossy
+        // link a round of attempts may all go unanswered, and the vehicle,
+        // without setpoints, would be left to its own failsafe. Zero
+        // setpoints keep flowing meanwhile.
+        let mut round = 1;
+        loop {
+            match self.vehicle.request_stop(action).await {
+                Err(BackendError::NoAck { .. }) if round < STOP_ROUNDS => {
+                    tracing::warn!(round, "the stop command went unanswered; asking again");
+                    round += 1;
+                }
+                r => break r?,
+            }
+        }
         // Accepted: our setpoints have no say any more.
         self.set_phase(Phase::Silent { guarded: false });
         let mode = self.vehicle.wait_stop(action).await?;

@@ -890,7 +890,7 @@ impl MavVehicle {
         }
     }
 
-    /// DO_SET_MODE, then wait until the HEARTBEAT shows the mode (3 s).
+    /// DO_SET_MODE, then wait until the HEARTBEAT shows the mode (`STATUS_WAIT`).
     pub async fn set_mode(&self, mode: Mode) -> Result<AutopilotStatus, BackendError> {
         self.request_mode(mode).await?;
         self.wait_mode(mode).await
@@ -900,36 +900,66 @@ impl MavVehicle {
     pub async fn request_mode(&self, mode: Mode) -> Result<(), BackendError> {
         let armed = self.client.status.borrow().armed;
         let p = self.backend.set_mode_params(mode, armed);
-        self.client
+        let sent = self
+            .client
             .command(MavCmd::MAV_CMD_DO_SET_MODE, [p[0], p[1], p[2], 0.0, 0.0, 0.0, 0.0])
+            .await;
+        self.confirmed_by_heartbeat(sent, |s| self.backend.is_mode(s.custom_mode, mode))
             .await
     }
 
-    /// Wait (3 s) until the HEARTBEAT shows `mode`.
+    /// A command whose every ACK was lost may still have been carried out:
+    /// the HEARTBEAT is the autopilot's own word on the mode and the arming
+    /// state. After `NoAck`, wait one more HEARTBEAT period for it to show
+    /// the wanted state and count that as accepted (on a link losing 30 %
+    /// each way, four round trips all fail 7 % of the time; the HEARTBEAT
+    /// settles it). Any other outcome is returned as it is.
+    async fn confirmed_by_heartbeat(
+        &self,
+        sent: Result<(), BackendError>,
+        done: impl FnMut(&AutopilotStatus) -> bool,
+    ) -> Result<(), BackendError> {
+        match sent {
+            Err(e @ BackendError::NoAck { .. }) => match self.client.wait_status(Some(HEARTBEAT_CONFIRM_WAIT), "", done).await {
+                Ok(_) => {
+                    tracing::info!(error = %e, "no COMMAND_ACK came back, but the HEARTBEAT shows it done");
+                    Ok(())
+                }
+                Err(_) => Err(e),
+            },
+            other => other,
+        }
+    }
+
+    /// Wait until the HEARTBEAT shows `mode` (see [`STATUS_WAIT`]).
     pub async fn wait_mode(&self, mode: Mode) -> Result<AutopilotStatus, BackendError> {
         self.client
-            .wait_status(Some(Duration::from_secs(3)), &format!("the HEARTBEAT to show {mode:?}"), |s| {
+            .wait_status(Some(STATUS_WAIT), &format!("the HEARTBEAT to show {mode:?}"), |s| {
                 self.backend.is_mode(s.custom_mode, mode)
             })
             .await
     }
 
     pub async fn arm(&self) -> Result<(), BackendError> {
-        self.client
+        let sent = self
+            .client
             .command(MavCmd::MAV_CMD_COMPONENT_ARM_DISARM, [1.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0])
-            .await?;
+            .await;
+        self.confirmed_by_heartbeat(sent, |s| s.armed).await?;
         self.client
-            .wait_status(Some(Duration::from_secs(3)), "the HEARTBEAT to show armed", |s| s.armed)
+            .wait_status(Some(STATUS_WAIT), "the HEARTBEAT to show armed", |s| s.armed)
             .await
             .map(|_| ())
     }
 
     pub async fn disarm(&self) -> Result<(), BackendError> {
-        self.client
+        let sent = self
+            .client
             .command(MavCmd::MAV_CMD_COMPONENT_ARM_DISARM, [0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0])
-            .await?;
+            .await;
+        self.confirmed_by_heartbeat(sent, |s| !s.armed).await?;
         self.client
-            .wait_status(Some(Duration::from_secs(3)), "the HEARTBEAT to show disarmed", |s| !s.armed)
+            .wait_status(Some(STATUS_WAIT), "the HEARTBEAT to show disarmed", |s| !s.armed)
             .await
             .map(|_| ())
     }
@@ -945,6 +975,15 @@ impl MavVehicle {
         }
     }
 }
+
+/// How long an accepted arm, disarm or mode command may take to show in the
+/// HEARTBEAT. Autopilots send it at 1 Hz, so this is five of them: over a link
+/// that loses 30 % of the downlink, three in a row go missing 2.7 % of the
+/// time, five 0.2 %.
+const STATUS_WAIT: Duration = Duration::from_secs(5);
+
+/// After a command's ACKs were all lost: one HEARTBEAT period and a half.
+const HEARTBEAT_CONFIRM_WAIT: Duration = Duration::from_millis(1500);
 
 const ATTITUDE_ID: u32 = 30;
 const LOCAL_POSITION_NED_ID: u32 = 32;
