@@ -26,6 +26,7 @@
 pub mod ardrone;
 pub mod ardupilot;
 pub mod faults;
+pub mod mission_server;
 pub mod params;
 pub mod px4;
 pub mod server;
