@@ -1,12 +1,12 @@
 //! SITL vehicles: the plant behind the autopilots' wire protocols, so that
 //! the bridge, the demo and the tests fly a real closed loop over UDP.
 //!
-//! - [`vehicle`]: the autopilot state machine (modes, commands, setpoints,
-//!   parameters, failsafes, telemetry), pure, stepped with explicit time;
+//! - [`mavlink`]: the PX4 / ArduPilot front-end: [`mavlink::vehicle`] (the
+//!   autopilot as its messages show it), [`mavlink::telemetry`] (per-link
+//!   stream scheduler, SET_MESSAGE_INTERVAL) and [`mavlink::server`] (the
+//!   only part with sockets and a clock, tokio UDP);
 //! - [`px4`] / [`ardupilot`]: each flavour's mode encoding and parameters;
-//! - [`telemetry`]: per-link stream scheduler (SET_MESSAGE_INTERVAL);
 //! - [`faults`]: seeded link faults and plant fault overrides;
-//! - [`server`]: the only part with sockets and a clock (tokio UDP);
 //! - [`ardrone`]: the AR.Drone 2.0 emulator (AT / navdata), its own front-end
 //!   over the same plant.
 //!
@@ -26,15 +26,13 @@
 pub mod ardrone;
 pub mod ardupilot;
 pub mod faults;
+pub mod mavlink;
 pub mod params;
 pub mod px4;
-pub mod server;
-pub mod telemetry;
 pub mod url;
-pub mod vehicle;
 
 pub use faults::FaultConfig;
-pub use server::{spawn, SitlHandle, SitlStats};
+pub use self::mavlink::server::{spawn, SitlHandle, SitlStats};
 pub use url::{parse_udp_url, px4_ports, UdpEndpoint, UrlError};
 
 use crate::config::Profile;

@@ -10,11 +10,11 @@
 // SET_MODE, MAV_FRAME_BODY_NED, GET_MESSAGE_INTERVAL): a stand-in must too.
 #![allow(deprecated)]
 
-use super::ardupilot::{self, CopterMode};
-use super::params::{param_name, ParamEncoding, Params};
-use super::px4::{self, ModeRequest, Px4Mode};
+use crate::sitl::ardupilot::{self, CopterMode};
+use crate::sitl::params::{param_name, ParamEncoding, Params};
+use crate::sitl::px4::{self, ModeRequest, Px4Mode};
 use super::telemetry::{ids, IntervalResult, Scheduler};
-use super::Flavour;
+use crate::sitl::Flavour;
 use crate::config::CommandScale;
 use crate::core::autopilot::{AutopilotKind, AutopilotParams};
 use crate::core::frames::{
@@ -309,7 +309,7 @@ impl Vehicle {
 
     /// Apply a fault file's `[vehicle]` section: parameters, estimator and
     /// pre-arm state.
-    pub fn apply_faults(&mut self, f: &crate::sitl::faults::VehicleFaults) -> Result<(), super::params::ParamError> {
+    pub fn apply_faults(&mut self, f: &crate::sitl::faults::VehicleFaults) -> Result<(), crate::sitl::params::ParamError> {
         for (name, value) in &f.params {
             self.params.set(name, *value)?;
         }
@@ -1436,7 +1436,7 @@ impl Vehicle {
 mod tests {
     use super::*;
     use crate::config::{embedded, Profile};
-    use crate::sitl::telemetry::PX4_ONBOARD_DEFAULTS;
+    use crate::sitl::mavlink::telemetry::PX4_ONBOARD_DEFAULTS;
     use std::path::Path;
 
     const DT: f64 = 0.004;
