@@ -6,7 +6,7 @@
 use crate::codec::mavlink::{encode, Frame};
 use crate::config::companion::{AutopilotKind, CompanionConfig};
 use crate::link::{Handled, Link, LinkCounters, LinkError, LinkTx};
-use crate::sitl::params::param_name;
+use crate::sitl::mavlink::params::param_name;
 use ::mavlink::dialects::common::*;
 use ::mavlink::{MavHeader, MavlinkVersion};
 use std::collections::BTreeMap;

@@ -29,10 +29,11 @@ pub mod faults;
 pub mod mavlink;
 pub mod params;
 pub mod px4;
+pub mod sim_vehicle;
 pub mod url;
 
-pub use faults::FaultConfig;
 pub use self::mavlink::server::{spawn, SitlHandle, SitlStats};
+pub use faults::FaultConfig;
 pub use url::{parse_udp_url, px4_ports, UdpEndpoint, UrlError};
 
 use crate::config::Profile;

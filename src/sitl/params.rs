@@ -1,8 +1,7 @@
-//! The parameter protocol's store: named values with defaults and bounds,
-//! encoded as PX4 does (integers bytewise in the float field) or as
-//! ArduPilot does (every value cast to float).
-
-use mavlink::dialects::common::{MavParamType, PARAM_VALUE_DATA};
+//! The firmware's parameter store: named values with defaults and bounds.
+//! How they travel on the wire (PARAM_VALUE, PX4's bytewise integers,
+//! ArduPilot's casts) is the MAVLink front-end's business
+//! ([`super::mavlink::params`]).
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum ParamKind {
@@ -45,15 +44,6 @@ impl ParamDef {
     }
 }
 
-/// How integers travel in PARAM_VALUE.param_value.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub enum ParamEncoding {
-    /// PX4: the integer's bytes reinterpreted as the float.
-    Bytewise,
-    /// ArduPilot: the integer converted to a float.
-    CCast,
-}
-
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
 pub enum ParamError {
     #[error("no parameter {0:?}")]
@@ -73,16 +63,19 @@ pub enum ParamError {
 pub struct Params {
     defs: &'static [ParamDef],
     values: Vec<f64>,
-    encoding: ParamEncoding,
 }
 
 impl Params {
-    pub fn new(defs: &'static [ParamDef], encoding: ParamEncoding) -> Params {
+    pub fn new(defs: &'static [ParamDef]) -> Params {
         Params {
             defs,
             values: defs.iter().map(|d| d.default).collect(),
-            encoding,
         }
+    }
+
+    /// Definition and value at index `i`.
+    pub fn entry(&self, i: usize) -> Option<(&ParamDef, f64)> {
+        Some((self.defs.get(i)?, self.values[i]))
     }
 
     pub fn len(&self) -> usize {
@@ -102,19 +95,6 @@ impl Params {
     /// rather than panicking at run time.
     pub fn get(&self, name: &str) -> f64 {
         self.index_of(name).map_or(f64::NAN, |i| self.values[i])
-    }
-
-    /// Set from the wire form (decoding integers per the encoding).
-    pub fn set_wire(&mut self, name: &str, wire: f32) -> Result<usize, ParamError> {
-        let i = self.index_of(name).ok_or_else(|| ParamError::Unknown(name.to_string()))?;
-        let d = self.defs[i];
-        let value = match (d.kind, self.encoding) {
-            (ParamKind::Int, ParamEncoding::Bytewise) => i32::from_le_bytes(wire.to_le_bytes()) as f64,
-            (ParamKind::Int, ParamEncoding::CCast) => (wire as f64).round(),
-            (ParamKind::Float, _) => wire as f64,
-        };
-        self.set_index(i, value)?;
-        Ok(i)
     }
 
     /// Set by name with a plain value.
@@ -147,30 +127,6 @@ impl Params {
             self.values[i] = value;
         }
     }
-
-    /// PARAM_VALUE for index `i`.
-    pub fn value_message(&self, i: usize) -> Option<PARAM_VALUE_DATA> {
-        let d = self.defs.get(i)?;
-        let v = self.values[i];
-        let (param_value, param_type) = match (d.kind, self.encoding) {
-            (ParamKind::Float, _) => (v as f32, MavParamType::MAV_PARAM_TYPE_REAL32),
-            (ParamKind::Int, ParamEncoding::Bytewise) => (f32::from_le_bytes((v as i32).to_le_bytes()), MavParamType::MAV_PARAM_TYPE_INT32),
-            (ParamKind::Int, ParamEncoding::CCast) => (v as f32, MavParamType::MAV_PARAM_TYPE_INT32),
-        };
-        Some(PARAM_VALUE_DATA {
-            param_value,
-            param_count: self.defs.len() as u16,
-            param_index: i as u16,
-            param_id: d.name.into(),
-            param_type,
-        })
-    }
-}
-
-/// The name in a PARAM_* message's 16-byte id (NUL-padded, maybe unterminated).
-pub fn param_name(id: &[u8]) -> String {
-    let end = id.iter().position(|b| *b == 0).unwrap_or(id.len());
-    String::from_utf8_lossy(&id[..end]).into_owned()
 }
 
 #[cfg(test)]
@@ -183,29 +139,14 @@ mod tests {
     ];
 
     #[test]
-    fn bytewise_integers_round_trip() {
-        let mut p = Params::new(DEFS, ParamEncoding::Bytewise);
-        let wire = f32::from_le_bytes(5i32.to_le_bytes());
-        assert_eq!(p.set_wire("COM_OBL_RC_ACT", wire), Ok(1));
-        assert_eq!(p.get("COM_OBL_RC_ACT"), 5.0);
-        let m = p.value_message(1).unwrap();
-        assert_eq!(m.param_value.to_bits(), 5);
-        assert_eq!(m.param_type, MavParamType::MAV_PARAM_TYPE_INT32);
-        assert_eq!(param_name(&m.param_id[..]), "COM_OBL_RC_ACT");
-        assert_eq!(m.param_count, 2);
-    }
-
-    #[test]
-    fn ccast_and_bounds() {
-        let mut p = Params::new(DEFS, ParamEncoding::CCast);
-        assert_eq!(p.set_wire("COM_OBL_RC_ACT", 4.0), Ok(1));
-        assert_eq!(p.value_message(1).unwrap().param_value, 4.0);
+    fn bounds() {
+        let mut p = Params::new(DEFS);
         assert!(matches!(p.set("COM_OF_LOSS_T", 99.0), Err(ParamError::OutOfRange { .. })));
         assert!(matches!(p.set("COM_OF_LOSS_T", f64::NAN), Err(ParamError::OutOfRange { .. })));
         assert!(matches!(p.set("NOPE", 1.0), Err(ParamError::Unknown(_))));
         assert_eq!(p.get("COM_OF_LOSS_T"), 1.0);
         assert!(p.get("NOPE").is_nan());
-        assert!(p.value_message(2).is_none());
+        assert!(p.entry(2).is_none());
     }
 
     #[test]

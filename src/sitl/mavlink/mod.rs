@@ -7,6 +7,7 @@
 //! - [`telemetry`]: per-link stream scheduler (SET_MESSAGE_INTERVAL);
 //! - [`server`]: the only part with sockets and a clock (tokio UDP).
 
+pub mod params;
 pub mod server;
 pub mod telemetry;
 pub mod vehicle;

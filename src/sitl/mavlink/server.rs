@@ -6,12 +6,12 @@
 //! that are due, and releases delayed datagrams; received datagrams are
 //! decoded and handled at once (or queued when uplink faults delay them).
 
-use crate::sitl::faults::{Direction, LinkFaultStats, LinkFaults};
 use super::telemetry::{Scheduler, ARDUPILOT_DEFAULTS, PX4_NORMAL_DEFAULTS, PX4_ONBOARD_DEFAULTS};
 use super::vehicle::{Vehicle, VehicleStats, AUTOPILOT_COMPONENT};
-use crate::sitl::{Flavour, SitlError, SitlOptions};
 use crate::codec::mavlink::{decode_datagram, encode_into, encode_unknown_command_ack, DecodeStats, Frame, FrameDecoder};
 use crate::core::model::{VehicleState, Xi};
+use crate::sitl::faults::{Direction, LinkFaultStats, LinkFaults};
+use crate::sitl::{Flavour, SitlError, SitlOptions};
 use mavlink::dialects::common::{MavMessage, MavResult};
 use mavlink::{MavHeader, MavlinkVersion};
 use std::net::SocketAddr;

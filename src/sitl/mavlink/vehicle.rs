@@ -1,8 +1,11 @@
-//! The simulated autopilot: flight modes, commands, setpoints, parameters,
-//! failsafes and telemetry around the plant. Pure: every call takes the time,
-//! messages in, messages out; only `server` touches sockets and the clock.
+//! The MAVLink front-end of the simulated autopilot: messages in, replies
+//! and telemetry out, over the protocol-free [`SimVehicle`]. It decodes
+//! commands, setpoints, mode requests and parameters into the vehicle's
+//! typed inputs, answers with COMMAND_ACK, PARAM_VALUE and STATUSTEXT, and
+//! builds the telemetry messages from the vehicle's state. Pure: every call
+//! takes the time; only `server` touches sockets and the clock.
 //!
-//! Frames: the plant works in the paper frame (ENU world, z up, yaw CCW,
+//! Frames: the vehicle works in the paper frame (ENU world, z up, yaw CCW,
 //! body FLU); everything on the wire is NED/FRD. All conversions go through
 //! `crate::core::frames`.
 
@@ -10,19 +13,20 @@
 // SET_MODE, MAV_FRAME_BODY_NED, GET_MESSAGE_INTERVAL): a stand-in must too.
 #![allow(deprecated)]
 
-use crate::sitl::ardupilot::{self, CopterMode};
-use crate::sitl::params::{param_name, ParamEncoding, Params};
-use crate::sitl::px4::{self, ModeRequest, Px4Mode};
+use super::params::{param_name, ParamEncoding};
 use super::telemetry::{ids, IntervalResult, Scheduler};
-use crate::sitl::Flavour;
 use crate::config::CommandScale;
-use crate::core::autopilot::{AutopilotKind, AutopilotParams};
 use crate::core::frames::{
-    body_to_world, body_velocity_from_ned, body_velocity_to_ned, enu_to_ned, flu_to_frd, frd_to_flu, ned_to_enu, wrap_pi, yaw_enu_to_ned,
+    body_to_world, body_velocity_from_ned, body_velocity_to_ned, enu_to_ned, flu_to_frd, frd_to_flu, ned_to_enu, yaw_enu_to_ned,
     yaw_ned_to_enu, Vec4,
 };
 use crate::core::model::{VehicleState, Xi};
-use crate::core::plant::{Plant, PlantConfig};
+use crate::core::plant::PlantConfig;
+use crate::sitl::ardupilot::CopterMode;
+use crate::sitl::params::{ParamError, Params};
+use crate::sitl::px4::{self, ModeRequest, Px4Mode};
+use crate::sitl::sim_vehicle::{Behaviour, Mode, Notice, Outcome, Severity, SimVehicle, Target};
+use crate::sitl::Flavour;
 use mavlink::dialects::common::*;
 use mavlink::MavHeader;
 
@@ -33,72 +37,6 @@ const HOME_LAT_DEG: f64 = 47.397742;
 const HOME_LON_DEG: f64 = 8.545594;
 const HOME_ALT_M: f64 = 488.0;
 const EARTH_RADIUS_M: f64 = 6_371_000.0;
-/// Height below which a vehicle on its way down counts as landed (m).
-const TAKEOFF_DONE_M: f64 = 0.1;
-
-/// A flight mode of either flavour.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub enum Mode {
-    Px4(Px4Mode),
-    Copter(CopterMode),
-}
-
-/// What the vehicle does in a mode.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-enum Behaviour {
-    Hold,
-    Takeoff,
-    Land,
-    External,
-}
-
-impl Mode {
-    pub fn name(self) -> &'static str {
-        match self {
-            Mode::Px4(m) => m.name(),
-            Mode::Copter(m) => m.name(),
-        }
-    }
-
-    pub fn custom_mode(self) -> u32 {
-        match self {
-            Mode::Px4(m) => m.custom_mode(),
-            Mode::Copter(m) => m.number(),
-        }
-    }
-
-    fn behaviour(self) -> Behaviour {
-        match self {
-            Mode::Px4(Px4Mode::Posctl | Px4Mode::Loiter) => Behaviour::Hold,
-            Mode::Px4(Px4Mode::Takeoff) => Behaviour::Takeoff,
-            Mode::Px4(Px4Mode::Land) | Mode::Copter(CopterMode::Land) => Behaviour::Land,
-            Mode::Px4(Px4Mode::Offboard) | Mode::Copter(CopterMode::Guided) => Behaviour::External,
-            Mode::Copter(CopterMode::Stabilize | CopterMode::AltHold | CopterMode::Loiter | CopterMode::Brake) => Behaviour::Hold,
-        }
-    }
-}
-
-/// An accepted setpoint, converted to the paper frame at reception (PX4
-/// rotates body-frame setpoints with the attitude of that moment).
-#[derive(Debug, Clone, Copy, PartialEq, Default)]
-pub struct Target {
-    /// ENU position per axis.
-    pub pos: [Option<f64>; 3],
-    /// ENU world velocity per axis.
-    pub vel: [Option<f64>; 3],
-    /// ENU world acceleration feed-forward per axis.
-    pub acc: [Option<f64>; 3],
-    /// ENU yaw (CCW from east).
-    pub yaw: Option<f64>,
-    /// Paper yaw rate (CCW).
-    pub yaw_rate: Option<f64>,
-}
-
-impl Target {
-    fn has_velocity(&self) -> bool {
-        self.vel.iter().any(Option::is_some)
-    }
-}
 
 /// Counters of what the vehicle accepted and refused.
 #[derive(Debug, Clone, Copy, Default, PartialEq, Eq, serde::Serialize)]
@@ -123,38 +61,35 @@ pub struct VehicleStats {
     pub auto_disarms: u64,
 }
 
-/// The vehicle.
+/// The vehicle as its MAVLink link shows it.
 #[derive(Debug)]
 pub struct Vehicle {
-    flavour: Flavour,
+    sim: SimVehicle,
     sysid: u8,
-    plant: Plant,
-    scale: [f64; 4],
-    params: Params,
-    mode: Mode,
-    armed: bool,
-    armed_at: f64,
-    flown: bool,
-    landed_since: Option<f64>,
-    target: Option<Target>,
-    last_setpoint_t: f64,
-    hold: Vec4,
-    takeoff_alt: f64,
-    guided_takeoff: bool,
-    meas: VehicleState,
-    /// Roll and pitch (FRD, rad) a multicopter needs for the plant's
-    /// acceleration, and their rates: the plant has no attitude of its own.
-    tilt: [f64; 2],
-    tilt_rate: [f64; 2],
-    prev_vel: Vec4,
-    events: Vec<MavMessage>,
+    encoding: ParamEncoding,
+    /// The wire's counters; `failsafes` and `auto_disarms` come from the
+    /// vehicle's own.
     stats: VehicleStats,
-    t: f64,
-    /// Set-up faults (`[vehicle]` of a fault file).
-    position_estimate: bool,
-    ekf_origin: bool,
-    prearm_failures: Vec<String>,
-    last_prearm_t: f64,
+    notices: Vec<Notice>,
+}
+
+/// The MAVLink result for a vehicle's outcome.
+fn result(outcome: Outcome) -> MavResult {
+    match outcome {
+        Outcome::Accepted => MavResult::MAV_RESULT_ACCEPTED,
+        Outcome::TemporarilyRejected => MavResult::MAV_RESULT_TEMPORARILY_REJECTED,
+        Outcome::Denied => MavResult::MAV_RESULT_DENIED,
+        Outcome::Failed => MavResult::MAV_RESULT_FAILED,
+        Outcome::Unsupported => MavResult::MAV_RESULT_UNSUPPORTED,
+    }
+}
+
+fn severity(s: Severity) -> MavSeverity {
+    match s {
+        Severity::Critical => MavSeverity::MAV_SEVERITY_CRITICAL,
+        Severity::Warning => MavSeverity::MAV_SEVERITY_WARNING,
+        Severity::Info => MavSeverity::MAV_SEVERITY_INFO,
+    }
 }
 
 /// Build a COMMAND_ACK to `sender`.
@@ -190,211 +125,92 @@ fn enu_from_ned_axes(v: [Option<f64>; 3]) -> [Option<f64>; 3] {
     std::array::from_fn(|i| flags[i].then_some(vals[i]))
 }
 
-fn clamp_norm2(v: &mut [f64; 3], max: f64) {
-    let n = v[0].hypot(v[1]);
-    if max.is_finite() && max >= 0.0 && n > max {
-        let k = max / n;
-        v[0] *= k;
-        v[1] *= k;
-    }
-}
-
-/// The autopilot model's parameters and the firmware parameters that carry
-/// them: `(name, field, firmware units per model unit)`.
-fn model_params(flavour: Flavour, p: &mut AutopilotParams) -> Vec<(&'static str, &mut f64, f64)> {
-    match flavour {
-        Flavour::Px4 => vec![
-            ("MPC_XY_VEL_P_ACC", &mut p.vel_p_xy, 1.0),
-            ("MPC_XY_VEL_I_ACC", &mut p.vel_i_xy, 1.0),
-            ("MPC_Z_VEL_P_ACC", &mut p.vel_p_z, 1.0),
-            ("MPC_Z_VEL_I_ACC", &mut p.vel_i_z, 1.0),
-            ("MPC_TILTMAX_AIR", &mut p.tilt_max_deg, 1.0),
-            ("MPC_ACC_HOR_MAX", &mut p.acc_max_xy, 1.0),
-            ("MPC_XY_P", &mut p.pos_p_xy, 1.0),
-            ("MPC_Z_P", &mut p.pos_p_z, 1.0),
-            ("MPC_XY_VEL_MAX", &mut p.vel_max_xy, 1.0),
-            ("MPC_Z_VEL_MAX_UP", &mut p.vel_max_up, 1.0),
-            ("MPC_Z_VEL_MAX_DN", &mut p.vel_max_down, 1.0),
-            ("MC_YAW_P", &mut p.yaw_p, 1.0),
-        ],
-        Flavour::ArduPilot => vec![
-            ("WPNAV_ACCEL", &mut p.acc_max_xy, 100.0),
-            ("WPNAV_ACCEL_Z", &mut p.acc_max_z, 100.0),
-            ("PSC_JERK_XY", &mut p.jerk_max_xy, 1.0),
-            ("PSC_JERK_Z", &mut p.jerk_max_z, 1.0),
-            ("PSC_POSXY_P", &mut p.pos_p_xy, 1.0),
-            ("PSC_POSZ_P", &mut p.pos_p_z, 1.0),
-            ("PSC_VELXY_P", &mut p.vel_p_xy, 1.0),
-            ("PSC_VELXY_I", &mut p.vel_i_xy, 1.0),
-            ("PSC_VELXY_D", &mut p.vel_d_xy, 1.0),
-            ("PSC_VELZ_P", &mut p.vel_p_z, 1.0),
-            ("ANGLE_MAX", &mut p.tilt_max_deg, 100.0),
-            ("WPNAV_SPEED", &mut p.vel_max_xy, 100.0),
-            ("WPNAV_SPEED_UP", &mut p.vel_max_up, 100.0),
-            ("WPNAV_SPEED_DN", &mut p.vel_max_down, 100.0),
-            ("ATC_ANG_YAW_P", &mut p.yaw_p, 1.0),
-        ],
-    }
-}
-
 impl Vehicle {
     /// A vehicle of `flavour` around a plant (ground contact is forced on:
-    /// the SITL never flies below z = 0).
-    pub fn new(flavour: Flavour, mut plant: PlantConfig, scale: CommandScale, sysid: u8) -> Vehicle {
-        plant.ground_contact = true;
-        if plant.initial_pose[2] < 0.0 {
-            plant.initial_pose[2] = 0.0;
-        }
-        let kind = match flavour {
-            Flavour::Px4 => AutopilotKind::Px4,
-            Flavour::ArduPilot => AutopilotKind::ArduPilot,
+    /// the SITL never flies below z = 0), system id `sysid`.
+    pub fn new(flavour: Flavour, plant: PlantConfig, scale: CommandScale, sysid: u8) -> Vehicle {
+        let mut sim = SimVehicle::new(flavour, plant, scale);
+        sim.force_param("MAV_SYS_ID", sysid as f64);
+        let encoding = match flavour {
+            Flavour::Px4 => ParamEncoding::Bytewise,
+            Flavour::ArduPilot => ParamEncoding::CCast,
         };
-        // Every SITL flavour flies under its autopilot's own controller; a
-        // profile written for the other autopilot keeps only its response.
-        let mut model = match plant.autopilot {
-            Some(p) if p.kind == kind => p,
-            Some(p) => AutopilotParams {
-                accel_lag_s: p.accel_lag_s,
-                delay_s: p.delay_s,
-                yaw_rate_tau_s: p.yaw_rate_tau_s,
-                ..AutopilotParams::defaults(kind)
-            },
-            None => AutopilotParams::defaults(kind),
-        };
-        plant.autopilot = Some(model);
-        let mut plant = Plant::new(plant);
-        let meas = plant.measure();
-        let (params, mode) = match flavour {
-            Flavour::Px4 => (Params::new(px4::PARAMS, ParamEncoding::Bytewise), Mode::Px4(Px4Mode::Loiter)),
-            Flavour::ArduPilot => (
-                Params::new(ardupilot::PARAMS, ParamEncoding::CCast),
-                Mode::Copter(CopterMode::Stabilize),
-            ),
-        };
-        let mut v = Vehicle {
-            flavour,
+        Vehicle {
+            sim,
             sysid,
-            hold: plant.true_state().pose,
-            plant,
-            scale: scale.per_axis(),
-            params,
-            mode,
-            armed: false,
-            armed_at: 0.0,
-            flown: false,
-            landed_since: None,
-            target: None,
-            last_setpoint_t: f64::NEG_INFINITY,
-            takeoff_alt: 0.0,
-            guided_takeoff: false,
-            meas,
-            tilt: [0.0; 2],
-            tilt_rate: [0.0; 2],
-            prev_vel: Vec4::zeros(),
-            events: Vec::new(),
+            encoding,
             stats: VehicleStats::default(),
-            t: 0.0,
-            position_estimate: true,
-            ekf_origin: true,
-            prearm_failures: Vec::new(),
-            last_prearm_t: f64::NEG_INFINITY,
-        };
-        v.params.force("MAV_SYS_ID", sysid as f64);
-        // The firmware parameters start at the profile's vehicle.
-        for (name, field, k) in model_params(flavour, &mut model) {
-            v.params.force(name, *field * k);
+            notices: Vec::new(),
         }
-        v
     }
 
     /// Apply a fault file's `[vehicle]` section: parameters, estimator and
     /// pre-arm state.
-    pub fn apply_faults(&mut self, f: &crate::sitl::faults::VehicleFaults) -> Result<(), crate::sitl::params::ParamError> {
-        for (name, value) in &f.params {
-            self.params.set(name, *value)?;
-        }
-        self.sync_model_params();
-        self.position_estimate = f.position_estimate;
-        self.ekf_origin = f.ekf_origin;
-        self.prearm_failures = f.prearm_failures.clone();
-        Ok(())
+    pub fn apply_faults(&mut self, f: &crate::sitl::faults::VehicleFaults) -> Result<(), ParamError> {
+        self.sim.apply_faults(f)
+    }
+
+    /// The protocol-free vehicle underneath.
+    pub fn sim(&self) -> &SimVehicle {
+        &self.sim
+    }
+    pub fn sim_mut(&mut self) -> &mut SimVehicle {
+        &mut self.sim
     }
 
     /// The estimator has a local position (ArduPilot: and an EKF origin).
     pub fn has_position(&self) -> bool {
-        self.position_estimate && (self.flavour == Flavour::Px4 || self.ekf_origin)
+        self.sim.has_position()
     }
-
-    /// The autopilot model as the parameters now set it (after PARAM_SET).
-    fn sync_model_params(&mut self) {
-        let Some(mut model) = self.plant.autopilot().map(|a| *a.params()) else {
-            return;
-        };
-        for (name, field, k) in model_params(self.flavour, &mut model) {
-            *field = self.params.get(name) / k;
-        }
-        self.plant.set_autopilot_params(model);
-    }
-
     pub fn flavour(&self) -> Flavour {
-        self.flavour
+        self.sim.flavour()
     }
     pub fn mode(&self) -> Mode {
-        self.mode
+        self.sim.mode()
     }
     pub fn mode_name(&self) -> &'static str {
-        self.mode.name()
+        self.sim.mode_name()
     }
     pub fn armed(&self) -> bool {
-        self.armed
+        self.sim.armed()
     }
     pub fn truth(&self) -> VehicleState {
-        self.plant.true_state()
+        self.sim.truth()
     }
     pub fn true_xi(&self) -> Xi {
-        self.plant.gains().to_xi()
+        self.sim.true_xi()
     }
     pub fn stats(&self) -> VehicleStats {
-        self.stats
+        let c = self.sim.counters();
+        VehicleStats {
+            failsafes: c.failsafes,
+            auto_disarms: c.auto_disarms,
+            ..self.stats
+        }
     }
     pub fn params(&self) -> &Params {
-        &self.params
+        self.sim.params()
     }
     pub fn time(&self) -> f64 {
-        self.t
+        self.sim.time()
     }
     pub fn target(&self) -> Option<Target> {
-        self.target
+        self.sim.target()
     }
 
     /// Messages for every link (failsafe notices); drained by the caller.
     pub fn take_events(&mut self, out: &mut Vec<MavMessage>) {
-        out.append(&mut self.events);
+        self.sim.take_notices(&mut self.notices);
+        out.extend(self.notices.drain(..).map(|n| statustext(severity(n.severity), &n.text)));
+    }
+
+    /// Advance by `dt` to time `t` (the end of the step).
+    pub fn step(&mut self, t: f64, dt: f64) {
+        self.sim.step(t, dt);
     }
 
     fn for_us(&self, system: u8, component: u8) -> bool {
         (system == 0 || system == self.sysid) && (component == 0 || component == AUTOPILOT_COMPONENT)
-    }
-
-    fn landed(&self) -> bool {
-        self.plant.on_ground()
-    }
-
-    fn behaviour(&self) -> Behaviour {
-        match (self.mode.behaviour(), self.guided_takeoff) {
-            (Behaviour::External, true) => Behaviour::Takeoff,
-            (b, _) => b,
-        }
-    }
-
-    fn capture_hold(&mut self) {
-        let mut p = self.plant.true_state().pose;
-        p[2] = p[2].max(0.0);
-        self.hold = p;
-    }
-
-    fn setpoint_fresh(&self, t: f64) -> bool {
-        t - self.last_setpoint_t <= self.params.get("COM_OF_LOSS_T")
     }
 
     // ------------------------------------------------------------------
@@ -403,73 +219,19 @@ impl Vehicle {
 
     /// Enter `mode` if the flavour's rules allow it now.
     pub fn request_mode(&mut self, t: f64, mode: Mode) -> MavResult {
-        if mode == self.mode {
-            return MavResult::MAV_RESULT_ACCEPTED;
-        }
-        match mode {
-            // PX4's offboardCheck: a setpoint younger than COM_OF_LOSS_T
-            // whose estimate (position or velocity) is valid; PX4 says why.
-            Mode::Px4(Px4Mode::Offboard) if !self.has_position() => {
-                self.events.push(statustext(
-                    MavSeverity::MAV_SEVERITY_CRITICAL,
-                    "Offboard not available: no local position",
-                ));
-                return MavResult::MAV_RESULT_TEMPORARILY_REJECTED;
-            }
-            Mode::Px4(Px4Mode::Offboard) if self.target.is_none() || !self.setpoint_fresh(t) => {
-                self.events.push(statustext(
-                    MavSeverity::MAV_SEVERITY_CRITICAL,
-                    "Offboard not available: no offboard signal",
-                ));
-                return MavResult::MAV_RESULT_TEMPORARILY_REJECTED;
-            }
-            Mode::Copter(CopterMode::Guided) if !self.has_position() => {
-                self.events.push(statustext(
-                    MavSeverity::MAV_SEVERITY_WARNING,
-                    "Mode change to GUIDED failed: requires position",
-                ));
-                return MavResult::MAV_RESULT_FAILED;
-            }
-            Mode::Px4(Px4Mode::Takeoff) => {
-                if !self.armed {
-                    return MavResult::MAV_RESULT_TEMPORARILY_REJECTED;
-                }
-                self.takeoff_alt = self.params.get("MIS_TAKEOFF_ALT");
-            }
-            Mode::Copter(CopterMode::Guided) => {
-                // Stale setpoints from before do not fly the vehicle away.
-                self.target = None;
-            }
-            _ => {}
-        }
-        self.set_mode(mode);
-        MavResult::MAV_RESULT_ACCEPTED
-    }
-
-    fn set_mode(&mut self, mode: Mode) {
-        tracing::debug!(from = self.mode.name(), to = mode.name(), "mode change");
-        self.mode = mode;
-        self.guided_takeoff = false;
-        self.capture_hold();
+        result(self.sim.request_mode(t, mode))
     }
 
     /// Mode by name, as a pilot or ground station would pick it.
     pub fn request_mode_by_name(&mut self, t: f64, name: &str) -> MavResult {
-        let mode = match self.flavour {
-            Flavour::Px4 => Px4Mode::from_name(name).map(Mode::Px4),
-            Flavour::ArduPilot => CopterMode::from_name(name).map(Mode::Copter),
-        };
-        match mode {
-            Some(m) => self.request_mode(t, m),
-            None => MavResult::MAV_RESULT_UNSUPPORTED,
-        }
+        result(self.sim.request_mode_by_name(t, name))
     }
 
     fn request_custom_mode(&mut self, t: f64, base_mode: u8, custom_main: f32, custom_sub: f32) -> MavResult {
         if base_mode & MavModeFlag::MAV_MODE_FLAG_CUSTOM_MODE_ENABLED.bits() == 0 {
             return MavResult::MAV_RESULT_UNSUPPORTED;
         }
-        match self.flavour {
+        match self.sim.flavour() {
             Flavour::Px4 => {
                 let main = px4::param_to_byte(custom_main);
                 let sub = px4::param_to_byte(custom_sub);
@@ -532,7 +294,7 @@ impl Vehicle {
                     return;
                 }
                 let base = m.base_mode.bits();
-                let r = match self.flavour {
+                let r = match self.sim.flavour() {
                     Flavour::Px4 => {
                         let (main, sub) = ((m.custom_mode >> 16) as u8, (m.custom_mode >> 24) as u8);
                         self.request_custom_mode(t, base, main as f32, sub as f32)
@@ -548,8 +310,8 @@ impl Vehicle {
                     self.stats.wrong_target += 1;
                     return;
                 }
-                for i in 0..self.params.len() {
-                    if let Some(v) = self.params.value_message(i) {
+                for i in 0..self.sim.params().len() {
+                    if let Some(v) = self.encoding.value_message(self.sim.params(), i) {
                         out.push(MavMessage::PARAM_VALUE(v));
                     }
                 }
@@ -562,9 +324,9 @@ impl Vehicle {
                 let index = if r.param_index >= 0 {
                     Some(r.param_index as usize)
                 } else {
-                    self.params.index_of(&param_name(&r.param_id[..]))
+                    self.sim.params().index_of(&param_name(&r.param_id[..]))
                 };
-                match index.and_then(|i| self.params.value_message(i)) {
+                match index.and_then(|i| self.encoding.value_message(self.sim.params(), i)) {
                     Some(v) => out.push(MavMessage::PARAM_VALUE(v)),
                     None => self.stats.ignored += 1,
                 }
@@ -575,10 +337,13 @@ impl Vehicle {
                     return;
                 }
                 let name = param_name(&s.param_id[..]);
-                match self.params.set_wire(&name, s.param_value) {
+                let set = self
+                    .encoding
+                    .decode(self.sim.params(), &name, s.param_value)
+                    .and_then(|v| self.sim.set_param(&name, v));
+                match set {
                     Ok(i) => {
-                        self.sync_model_params();
-                        if let Some(v) = self.params.value_message(i) {
+                        if let Some(v) = self.encoding.value_message(self.sim.params(), i) {
                             out.push(MavMessage::PARAM_VALUE(v));
                         }
                     }
@@ -586,7 +351,12 @@ impl Vehicle {
                         tracing::debug!(%e, "PARAM_SET refused");
                         out.push(statustext(MavSeverity::MAV_SEVERITY_WARNING, &e.to_string()));
                         // Echo the value in force so the client sees the refusal.
-                        if let Some(v) = self.params.index_of(&name).and_then(|i| self.params.value_message(i)) {
+                        if let Some(v) = self
+                            .sim
+                            .params()
+                            .index_of(&name)
+                            .and_then(|i| self.encoding.value_message(self.sim.params(), i))
+                        {
                             out.push(MavMessage::PARAM_VALUE(v));
                         }
                     }
@@ -614,7 +384,7 @@ impl Vehicle {
                     }));
                 }
             }
-            MavMessage::REQUEST_DATA_STREAM(r) if self.flavour == Flavour::ArduPilot => {
+            MavMessage::REQUEST_DATA_STREAM(r) if self.sim.flavour() == Flavour::ArduPilot => {
                 if !self.for_us(r.target_system, r.target_component) {
                     self.stats.wrong_target += 1;
                     return;
@@ -633,13 +403,12 @@ impl Vehicle {
                 };
                 sched.set_group_rate(t, group, r.req_message_rate as f64, r.start_stop != 0);
             }
-            MavMessage::SET_GPS_GLOBAL_ORIGIN(o) if self.flavour == Flavour::ArduPilot => {
+            MavMessage::SET_GPS_GLOBAL_ORIGIN(o) if self.sim.flavour() == Flavour::ArduPilot => {
                 if o.target_system != 0 && o.target_system != self.sysid {
                     self.stats.wrong_target += 1;
                     return;
                 }
-                if !self.ekf_origin {
-                    self.ekf_origin = true;
+                if self.sim.set_ekf_origin() {
                     out.push(statustext(MavSeverity::MAV_SEVERITY_INFO, "EKF3 IMU0 origin set"));
                 }
             }
@@ -656,17 +425,7 @@ impl Vehicle {
             MavCmd::MAV_CMD_DO_SET_MODE => self.request_custom_mode(t, px4::param_to_byte(p[0]), p[1], p[2]),
             MavCmd::MAV_CMD_COMPONENT_ARM_DISARM => self.arm_disarm(t, p[0], p[1]),
             MavCmd::MAV_CMD_NAV_TAKEOFF => self.takeoff(t, p[6]),
-            MavCmd::MAV_CMD_NAV_LAND => {
-                if self.armed {
-                    let m = match self.flavour {
-                        Flavour::Px4 => Mode::Px4(Px4Mode::Land),
-                        Flavour::ArduPilot => Mode::Copter(CopterMode::Land),
-                    };
-                    self.request_mode(t, m)
-                } else {
-                    MavResult::MAV_RESULT_TEMPORARILY_REJECTED
-                }
-            }
+            MavCmd::MAV_CMD_NAV_LAND => result(self.sim.land(t)),
             MavCmd::MAV_CMD_SET_MESSAGE_INTERVAL => {
                 let id = if p[0].is_finite() && p[0] >= 0.0 { p[0] as u32 } else { u32::MAX };
                 match sched.set_interval_us(t, id, p[1] as f64) {
@@ -699,9 +458,7 @@ impl Vehicle {
             }
             MavCmd::MAV_CMD_RUN_PREARM_CHECKS => {
                 // The result of each check comes as a STATUSTEXT.
-                for text in &self.prearm_failures {
-                    self.events.push(statustext(MavSeverity::MAV_SEVERITY_CRITICAL, text));
-                }
+                self.sim.run_prearm_checks();
                 MavResult::MAV_RESULT_ACCEPTED
             }
             MavCmd::MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES => {
@@ -720,103 +477,42 @@ impl Vehicle {
         }
     }
 
+    /// COMPONENT_ARM_DISARM: param1 1 arms, 0 disarms; param2 21196 forces.
     fn arm_disarm(&mut self, t: f64, p1: f32, p2: f32) -> MavResult {
         let force = p2 == 21196.0;
         if p1 == 1.0 {
-            if self.armed {
-                return MavResult::MAV_RESULT_ACCEPTED;
-            }
-            if self.behaviour() == Behaviour::Land && !force {
-                return MavResult::MAV_RESULT_DENIED;
-            }
-            if !self.prearm_failures.is_empty() && !force {
-                let text = self.prearm_failures[0].clone();
-                self.events.push(statustext(MavSeverity::MAV_SEVERITY_CRITICAL, &text));
-                return MavResult::MAV_RESULT_DENIED;
-            }
-            if let Mode::Px4(Px4Mode::Offboard) = self.mode {
-                if !self.setpoint_fresh(t) && !force {
-                    return MavResult::MAV_RESULT_DENIED;
-                }
-            }
-            self.armed = true;
-            self.armed_at = t;
-            self.flown = false;
-            self.landed_since = None;
-            self.capture_hold();
-            MavResult::MAV_RESULT_ACCEPTED
+            result(self.sim.arm(t, force))
         } else if p1 == 0.0 {
-            if !self.armed {
-                return MavResult::MAV_RESULT_ACCEPTED;
-            }
-            if !self.landed() && !force {
-                return MavResult::MAV_RESULT_DENIED;
-            }
-            self.disarm();
-            MavResult::MAV_RESULT_ACCEPTED
+            result(self.sim.request_disarm(force))
         } else {
             MavResult::MAV_RESULT_DENIED
         }
     }
 
-    fn disarm(&mut self) {
-        self.armed = false;
-        self.guided_takeoff = false;
-        self.landed_since = None;
-    }
-
+    /// NAV_TAKEOFF: param7 is AMSL for PX4 (MAVSDK sends NaN and PX4 then
+    /// uses MIS_TAKEOFF_ALT) and the height for Copter.
     fn takeoff(&mut self, t: f64, p7: f32) -> MavResult {
-        match self.flavour {
-            Flavour::Px4 => {
-                if !self.armed {
-                    return MavResult::MAV_RESULT_TEMPORARILY_REJECTED;
-                }
-                // param7 is AMSL; MAVSDK sends NaN and PX4 then uses MIS_TAKEOFF_ALT.
-                let alt = if p7.is_finite() && (p7 as f64) > HOME_ALT_M {
-                    p7 as f64 - HOME_ALT_M
-                } else {
-                    self.params.get("MIS_TAKEOFF_ALT")
-                };
-                let r = self.request_mode(t, Mode::Px4(Px4Mode::Takeoff));
-                self.takeoff_alt = alt;
-                r
-            }
-            Flavour::ArduPilot => {
-                // Copter: GUIDED, armed, on the ground; param7 is the height.
-                if self.mode != Mode::Copter(CopterMode::Guided) || !self.armed || !self.landed() {
-                    return MavResult::MAV_RESULT_FAILED;
-                }
-                let alt = if p7.is_finite() && p7 > 0.0 {
-                    p7 as f64
-                } else {
-                    let cm = self.params.get("PILOT_TKOFF_ALT");
-                    if cm > 0.0 {
-                        cm / 100.0
-                    } else {
-                        return MavResult::MAV_RESULT_FAILED;
-                    }
-                };
-                self.capture_hold();
-                self.takeoff_alt = alt;
-                self.guided_takeoff = true;
-                MavResult::MAV_RESULT_ACCEPTED
-            }
-        }
+        let altitude = match self.sim.flavour() {
+            Flavour::Px4 => (p7.is_finite() && (p7 as f64) > HOME_ALT_M).then(|| p7 as f64 - HOME_ALT_M),
+            Flavour::ArduPilot => (p7.is_finite() && p7 > 0.0).then_some(p7 as f64),
+        };
+        result(self.sim.takeoff(t, altitude))
     }
 
     fn setpoint(&mut self, t: f64, sp: &SET_POSITION_TARGET_LOCAL_NED_DATA, out: &mut Vec<MavMessage>) {
         use MavFrame::*;
-        if self.flavour == Flavour::ArduPilot && self.mode != Mode::Copter(CopterMode::Guided) {
+        if self.sim.ignores_setpoints_in_this_mode() {
             self.stats.setpoints_wrong_mode += 1;
             return;
         }
         // PX4's mavlink receiver drops external setpoints unless MAV_FWDEXTSP = 1.
-        if self.flavour == Flavour::Px4 && self.params.get("MAV_FWDEXTSP") != 1.0 {
+        let flavour = self.sim.flavour();
+        if flavour == Flavour::Px4 && self.sim.params().get("MAV_FWDEXTSP") != 1.0 {
             self.stats.setpoints_not_forwarded += 1;
             return;
         }
         let frame = sp.coordinate_frame;
-        let frame_ok = match self.flavour {
+        let frame_ok = match flavour {
             Flavour::Px4 => matches!(frame, MAV_FRAME_LOCAL_NED | MAV_FRAME_BODY_NED),
             Flavour::ArduPilot => matches!(
                 frame,
@@ -839,7 +535,7 @@ impl Vehicle {
         let yaw_used = used(1024);
         let rate_used = used(2048);
         let body = matches!(frame, MAV_FRAME_BODY_NED | MAV_FRAME_BODY_OFFSET_NED);
-        if self.flavour == Flavour::Px4 && body && vel_used.iter().any(|u| !u) {
+        if flavour == Flavour::Px4 && body && vel_used.iter().any(|u| !u) {
             // PX4 rotates the whole body velocity or none of it.
             vel_used = [false; 3];
         }
@@ -856,7 +552,7 @@ impl Vehicle {
             tracing::debug!(mask, finite, "setpoint ignored");
             return;
         }
-        let s = self.plant.true_state();
+        let s = self.sim.truth();
         let psi = s.pose[3];
         let pick = |used: [bool; 3], raw: [f32; 3]| -> [Option<f64>; 3] { std::array::from_fn(|i| used[i].then_some(raw[i] as f64)) };
         let pos_in = pick(pos_used, pos_raw);
@@ -885,278 +581,17 @@ impl Vehicle {
         };
         let yaw = yaw_used.then(|| yaw_ned_to_enu(sp.yaw as f64));
         let yaw_rate = rate_used.then(|| body_velocity_from_ned([0.0; 3], sp.yaw_rate as f64, 0.0)[3]);
-        self.target = Some(Target {
-            pos,
-            vel,
-            acc,
-            yaw,
-            yaw_rate,
-        });
-        self.last_setpoint_t = t;
+        self.sim.set_target(
+            t,
+            Target {
+                pos,
+                vel,
+                acc,
+                yaw,
+                yaw_rate,
+            },
+        );
         self.stats.setpoints_accepted += 1;
-    }
-
-    // ------------------------------------------------------------------
-    // Physics and automatic transitions
-    // ------------------------------------------------------------------
-
-    /// Advance by `dt` to time `t` (the end of the step).
-    pub fn step(&mut self, t: f64, dt: f64) {
-        self.failsafes(t - dt);
-        if self.plant.autopilot().is_some() {
-            match self.autopilot_setpoint() {
-                Some(sp) => self.plant.step_setpoint(&sp, dt),
-                None => self.plant.idle(dt),
-            }
-        } else {
-            let u = self.command_u();
-            self.plant.step(&u, dt);
-        }
-        self.t = t;
-        self.after_step(t);
-        self.update_tilt(dt);
-        self.meas = self.plant.measure();
-    }
-
-    fn failsafes(&mut self, t: f64) {
-        match self.mode {
-            Mode::Px4(Px4Mode::Offboard) if !self.setpoint_fresh(t) => {
-                self.stats.failsafes += 1;
-                let land = px4::offboard_loss_action_is_land(self.params.get("COM_OBL_RC_ACT"));
-                let (next, what) = if land {
-                    (Px4Mode::Land, "landing")
-                } else {
-                    (Px4Mode::Loiter, "holding")
-                };
-                tracing::info!(t, "offboard loss: {what}");
-                self.set_mode(Mode::Px4(next));
-                self.events.push(statustext(
-                    MavSeverity::MAV_SEVERITY_WARNING,
-                    &format!("Failsafe: offboard control lost, {what}"),
-                ));
-            }
-            Mode::Copter(CopterMode::Guided) => {
-                let timeout = self.params.get("GUID_TIMEOUT");
-                if let Some(tg) = self.target {
-                    if tg.has_velocity() && t - self.last_setpoint_t > timeout {
-                        // Copter stops when velocity commands stop.
-                        self.target = None;
-                        self.capture_hold();
-                    }
-                }
-            }
-            _ => {}
-        }
-    }
-
-    /// World ENU velocity and yaw rate the autopilot asks of its velocity loop.
-    fn desired(&self) -> (f64, [f64; 3], f64) {
-        let s = self.plant.true_state();
-        let p = s.pose;
-        let (kxy, kz, kyaw, vxy_max, vz_up, vz_dn) = match self.flavour {
-            Flavour::Px4 => (
-                self.params.get("MPC_XY_P"),
-                self.params.get("MPC_Z_P"),
-                self.params.get("MC_YAW_P"),
-                self.params.get("MPC_XY_VEL_MAX"),
-                self.params.get("MPC_Z_VEL_MAX_UP"),
-                self.params.get("MPC_Z_VEL_MAX_DN"),
-            ),
-            Flavour::ArduPilot => (
-                self.params.get("PSC_POSXY_P"),
-                self.params.get("PSC_POSZ_P"),
-                self.params.get("ATC_ANG_YAW_P"),
-                self.params.get("WPNAV_SPEED") / 100.0,
-                self.params.get("WPNAV_SPEED_UP") / 100.0,
-                self.params.get("WPNAV_SPEED_DN") / 100.0,
-            ),
-        };
-        let hold_pos = |target: [f64; 3]| -> [f64; 3] { [kxy * (target[0] - p[0]), kxy * (target[1] - p[1]), kz * (target[2] - p[2])] };
-        let yaw_to = |yaw: f64| kyaw * wrap_pi(yaw - p[3]);
-        let hold3 = [self.hold[0], self.hold[1], self.hold[2]];
-        let (mut v, r) = match self.behaviour() {
-            Behaviour::Hold => (hold_pos(hold3), yaw_to(self.hold[3])),
-            Behaviour::Takeoff => {
-                let speed = match self.flavour {
-                    Flavour::Px4 => self.params.get("MPC_TKO_SPEED"),
-                    Flavour::ArduPilot => self.params.get("WPNAV_SPEED_UP") / 100.0,
-                };
-                let mut v = hold_pos([self.hold[0], self.hold[1], self.takeoff_alt]);
-                // At least 0.3 m/s so that the climb ends instead of creeping up.
-                v[2] = v[2].clamp(0.3f64.min(speed), speed);
-                (v, yaw_to(self.hold[3]))
-            }
-            Behaviour::Land => {
-                let speed = match self.flavour {
-                    Flavour::Px4 => self.params.get("MPC_LAND_SPEED"),
-                    Flavour::ArduPilot => self.params.get("LAND_SPEED") / 100.0,
-                };
-                let mut v = hold_pos(hold3);
-                v[2] = -speed;
-                (v, yaw_to(self.hold[3]))
-            }
-            Behaviour::External => match self.target {
-                Some(tg) => {
-                    let mut v = [0.0; 3];
-                    for i in 0..3 {
-                        let ff = tg.vel[i].unwrap_or(0.0);
-                        let fb = match tg.pos[i] {
-                            Some(x) => (if i < 2 { kxy } else { kz }) * (x - p[i]),
-                            None => 0.0,
-                        };
-                        v[i] = ff + fb;
-                    }
-                    let r = match (tg.yaw_rate, tg.yaw) {
-                        (Some(r), _) => r,
-                        (None, Some(y)) => yaw_to(y),
-                        (None, None) => 0.0,
-                    };
-                    (v, r)
-                }
-                None => (hold_pos(hold3), yaw_to(self.hold[3])),
-            },
-        };
-        clamp_norm2(&mut v, vxy_max);
-        v[2] = v[2].clamp(-vz_dn, vz_up);
-        (p[3], v, r)
-    }
-
-    /// What the vehicle's own position/velocity controller is asked to
-    /// follow (autopilot plants); `None` while it rests on the ground.
-    fn autopilot_setpoint(&self) -> Option<crate::core::autopilot::Setpoint> {
-        use crate::core::autopilot::Setpoint;
-        if !self.armed {
-            // Motors off: a vehicle still in the air falls.
-            return (!self.landed()).then(|| Setpoint::velocity([0.0, 0.0, -5.0], 0.0, None));
-        }
-        let (_, v, r) = self.desired();
-        if self.landed() && v[2] <= 0.05 {
-            // On the ground and not climbing: no sliding, no spinning.
-            return None;
-        }
-        let h = self.hold;
-        let hold_xy_yaw = |vz: f64| Setpoint {
-            pos: [Some(h[0]), Some(h[1]), None],
-            vel: [None, None, Some(vz)],
-            yaw: Some(h[3]),
-            ..Setpoint::default()
-        };
-        Some(match self.behaviour() {
-            Behaviour::Hold => Setpoint::hold(&h),
-            // PX4 climbs at MPC_TKO_SPEED; Copter climbs to a position
-            // target, which its shaping reaches without overshoot.
-            Behaviour::Takeoff if self.flavour == Flavour::Px4 => hold_xy_yaw(v[2]),
-            Behaviour::Takeoff => Setpoint::hold(&Vec4::new(h[0], h[1], self.takeoff_alt, h[3])),
-            Behaviour::Land => hold_xy_yaw(v[2]),
-            Behaviour::External => match self.target {
-                Some(tg) => Setpoint {
-                    pos: tg.pos,
-                    vel: tg.vel,
-                    acc: tg.acc,
-                    yaw: tg.yaw,
-                    yaw_rate: tg.yaw_rate.or(if tg.yaw.is_none() { Some(r) } else { None }),
-                },
-                None => Setpoint::hold(&h),
-            },
-        })
-    }
-
-    /// The plant command: the velocity loop's setpoint scaled per axis
-    /// (u = v_body / v_max), clamped to [-1, 1].
-    fn command_u(&self) -> Vec4 {
-        if !self.armed {
-            // Motors off: a vehicle still in the air falls.
-            return if self.landed() {
-                Vec4::zeros()
-            } else {
-                Vec4::new(0.0, 0.0, -1.0, 0.0)
-            };
-        }
-        let (psi, v, r) = self.desired();
-        if self.landed() && v[2] <= 0.05 {
-            // On the ground and not climbing: no sliding, no spinning.
-            return Vec4::zeros();
-        }
-        let body = crate::core::frames::world_to_body(psi, &Vec4::new(v[0], v[1], v[2], r));
-        Vec4::from_fn(|i, _| (body[i] / self.scale[i]).clamp(-1.0, 1.0))
-    }
-
-    fn after_step(&mut self, t: f64) {
-        if !self.prearm_failures.is_empty() && !self.armed && t - self.last_prearm_t >= 5.0 {
-            self.last_prearm_t = t;
-            for text in &self.prearm_failures {
-                self.events.push(statustext(MavSeverity::MAV_SEVERITY_CRITICAL, text));
-            }
-        }
-        let z = self.plant.true_state().pose[2];
-        if self.behaviour() == Behaviour::Takeoff && z >= self.takeoff_alt - TAKEOFF_DONE_M {
-            match self.flavour {
-                Flavour::Px4 => {
-                    self.set_mode(Mode::Px4(Px4Mode::Loiter));
-                    self.hold[2] = self.takeoff_alt;
-                }
-                Flavour::ArduPilot => {
-                    self.guided_takeoff = false;
-                    self.capture_hold();
-                    self.hold[2] = self.takeoff_alt;
-                }
-            }
-        }
-        if !self.armed {
-            return;
-        }
-        if !self.landed() {
-            self.flown = true;
-            self.landed_since = None;
-            return;
-        }
-        let since = *self.landed_since.get_or_insert(t);
-        let (after_flight, before_flight) = match self.flavour {
-            Flavour::Px4 => (self.params.get("COM_DISARM_LAND"), self.params.get("COM_DISARM_PRFLT")),
-            // Copter disarms as LAND completes and after DISARM_DELAY otherwise.
-            Flavour::ArduPilot => (
-                if self.behaviour() == Behaviour::Land {
-                    0.5
-                } else {
-                    self.params.get("DISARM_DELAY")
-                },
-                self.params.get("DISARM_DELAY"),
-            ),
-        };
-        let disarm = if self.flown {
-            after_flight > 0.0 && t - since >= after_flight
-        } else {
-            before_flight > 0.0 && t - self.armed_at >= before_flight && self.behaviour() != Behaviour::Takeoff
-        };
-        if disarm {
-            tracing::info!(t, "auto-disarm on the ground");
-            self.stats.auto_disarms += 1;
-            self.disarm();
-        }
-    }
-
-    /// Tilt from the body acceleration (including the turn's centripetal
-    /// part): pitch down to speed up forward, roll right to go right;
-    /// low-passed over 50 ms as an attitude loop would.
-    fn update_tilt(&mut self, dt: f64) {
-        const G: f64 = 9.81;
-        const TAU_S: f64 = 0.05;
-        let v = self.plant.true_state().vel_body;
-        let dv = (v - self.prev_vel) / dt;
-        self.prev_vel = v;
-        let (ax, ay_left) = if self.landed() {
-            (0.0, 0.0)
-        } else {
-            (dv[0] - v[3] * v[1], dv[1] + v[3] * v[0])
-        };
-        let a_frd = flu_to_frd([ax, ay_left, 0.0]);
-        let target = [a_frd[1].atan2(G), -a_frd[0].atan2(G)];
-        let k = dt / (TAU_S + dt);
-        for (i, target) in target.iter().enumerate() {
-            let next = self.tilt[i] + k * (target - self.tilt[i]);
-            self.tilt_rate[i] = (next - self.tilt[i]) / dt;
-            self.tilt[i] = next;
-        }
     }
 
     // ------------------------------------------------------------------
@@ -1164,10 +599,10 @@ impl Vehicle {
     // ------------------------------------------------------------------
 
     fn landed_state(&self) -> MavLandedState {
-        if self.landed() {
+        if self.sim.landed() {
             MavLandedState::MAV_LANDED_STATE_ON_GROUND
         } else {
-            match self.behaviour() {
+            match self.sim.behaviour() {
                 Behaviour::Takeoff => MavLandedState::MAV_LANDED_STATE_TAKEOFF,
                 Behaviour::Land => MavLandedState::MAV_LANDED_STATE_LANDING,
                 _ => MavLandedState::MAV_LANDED_STATE_IN_AIR,
@@ -1187,15 +622,16 @@ impl Vehicle {
 
     /// Build message `id` from the current (measured) state, if this vehicle produces it.
     pub fn message(&self, t: f64, id: u32) -> Option<MavMessage> {
-        let m = &self.meas;
+        let m = &self.sim.measured();
+        let (tilt, tilt_rate) = self.sim.tilt();
         let psi = m.pose[3];
         let pos_ned = enu_to_ned([m.pose[0], m.pose[1], m.pose[2]]);
         let (vel_ned, yaw_rate_ned) = body_velocity_to_ned(&m.vel_body, psi);
         let yaw_ned = yaw_enu_to_ned(psi);
         let time_boot_ms = (t * 1000.0) as u32;
         let time_usec = (t * 1e6) as u64;
-        let [roll, pitch] = self.tilt;
-        let [roll_rate, pitch_rate] = self.tilt_rate.map(|r| r as f32);
+        let [roll, pitch] = tilt;
+        let [roll_rate, pitch_rate] = tilt_rate.map(|r| r as f32);
         let (sr, cr) = (0.5 * roll).sin_cos();
         let (sp, cp) = (0.5 * pitch).sin_cos();
         let (sy, cy) = (0.5 * yaw_ned).sin_cos();
@@ -1210,7 +646,7 @@ impl Vehicle {
             id,
             ids::LOCAL_POSITION_NED | ids::GLOBAL_POSITION_INT | ids::ODOMETRY | ids::HOME_POSITION | ids::GPS_GLOBAL_ORIGIN
         );
-        if position_message && !self.has_position() {
+        if position_message && !self.sim.has_position() {
             return None;
         }
         Some(match id {
@@ -1225,18 +661,18 @@ impl Vehicle {
             }
             ids::HEARTBEAT => {
                 let mut base = MavModeFlag::MAV_MODE_FLAG_CUSTOM_MODE_ENABLED;
-                if self.armed {
+                if self.sim.armed() {
                     base |= MavModeFlag::MAV_MODE_FLAG_SAFETY_ARMED;
                 }
                 MavMessage::HEARTBEAT(HEARTBEAT_DATA {
-                    custom_mode: self.mode.custom_mode(),
+                    custom_mode: self.sim.mode().custom_mode(),
                     mavtype: MavType::MAV_TYPE_QUADROTOR,
-                    autopilot: match self.flavour {
+                    autopilot: match self.sim.flavour() {
                         Flavour::Px4 => MavAutopilot::MAV_AUTOPILOT_PX4,
                         Flavour::ArduPilot => MavAutopilot::MAV_AUTOPILOT_ARDUPILOTMEGA,
                     },
                     base_mode: base,
-                    system_status: if self.armed {
+                    system_status: if self.sim.armed() {
                         MavState::MAV_STATE_ACTIVE
                     } else {
                         MavState::MAV_STATE_STANDBY
@@ -1245,8 +681,8 @@ impl Vehicle {
                 })
             }
             ids::CURRENT_MODE => MavMessage::CURRENT_MODE(CURRENT_MODE_DATA {
-                custom_mode: self.mode.custom_mode(),
-                intended_custom_mode: self.mode.custom_mode(),
+                custom_mode: self.sim.mode().custom_mode(),
+                intended_custom_mode: self.sim.mode().custom_mode(),
                 standard_mode: MavStandardMode::MAV_STANDARD_MODE_NON_STANDARD,
             }),
             ids::SYS_STATUS => {
@@ -1270,7 +706,7 @@ impl Vehicle {
                     onboard_control_sensors_health: sensors,
                     load: 50,
                     voltage_battery: 16_200,
-                    current_battery: if self.armed { 1200 } else { 50 },
+                    current_battery: if self.sim.armed() { 1200 } else { 50 },
                     battery_remaining: 100,
                     ..Default::default()
                 })
@@ -1394,7 +830,7 @@ impl Vehicle {
                     | C::MAV_PROTOCOL_CAPABILITY_COMMAND_INT
                     | C::MAV_PROTOCOL_CAPABILITY_SET_POSITION_TARGET_LOCAL_NED
                     | C::MAV_PROTOCOL_CAPABILITY_MISSION_INT;
-                let version = match self.flavour {
+                let version = match self.sim.flavour() {
                     Flavour::Px4 => {
                         caps |= C::MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_BYTEWISE;
                         // v1.15.0, official release.
@@ -1431,7 +867,6 @@ impl Vehicle {
         })
     }
 }
-
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -1685,7 +1120,7 @@ mod tests {
         assert!((q - p).norm() < 0.6, "{p} -> {q}");
         // COM_OBL_RC_ACT = 4 lands instead.
         let mut r = Rig::new(Flavour::Px4);
-        r.v.params.set("COM_OBL_RC_ACT", 4.0).unwrap();
+        r.v.sim_mut().set_param("COM_OBL_RC_ACT", 4.0).unwrap();
         r.takeoff_and_hover();
         r.send(MavMessage::SET_POSITION_TARGET_LOCAL_NED(velocity_sp(0.0, 0.0, 0.0, 0.0)));
         assert_eq!(r.set_mode(6.0, 0.0), MavResult::MAV_RESULT_ACCEPTED);
@@ -1707,7 +1142,7 @@ mod tests {
         assert_eq!(r.v.mode_name(), "AUTO.LAND");
         assert_eq!(r.v.landed_state(), MavLandedState::MAV_LANDED_STATE_LANDING);
         r.run(4.5);
-        assert!(r.v.landed());
+        assert!(r.v.sim().landed());
         assert_eq!(r.v.truth().pose[2], 0.0);
         assert!(r.v.armed(), "disarms COM_DISARM_LAND after touchdown");
         r.run(2.5);
