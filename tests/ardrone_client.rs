@@ -354,3 +354,47 @@ async fn client_stream_and_navdata_filtering_against_a_fake_drone() {
     }
     client.shutdown().await;
 }
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn com_watchdog_gets_comwdg_and_com_lost_a_new_navdata_request() {
+    use quadapt::codec::ardrone::{encode_navdata, parse_datagram, AtKind, Navdata};
+    use std::sync::atomic::Ordering;
+    let at = tokio::net::UdpSocket::bind("127.0.0.1:0").await.unwrap();
+    let nav = tokio::net::UdpSocket::bind("127.0.0.1:0").await.unwrap();
+    let mut cfg = ClientConfig::new("127.0.0.1".parse().unwrap());
+    cfg.at_addr = at.local_addr().unwrap();
+    cfg.navdata_addr = nav.local_addr().unwrap();
+    let client = ArDroneClient::start(cfg).await.unwrap();
+    let mut buf = [0u8; 2048];
+    let (_, client_nav) = tokio::time::timeout(Duration::from_secs(10), nav.recv_from(&mut buf))
+        .await
+        .expect("the client asks for navdata")
+        .unwrap();
+    // The drone reports a lost link: both bits.
+    let lost = encode_navdata(&Navdata {
+        state: state_bits::NAVDATA_DEMO | state_bits::COM_LOST | state_bits::COM_WATCHDOG,
+        sequence: 1,
+        demo: Some(Default::default()),
+        ..Navdata::default()
+    })
+    .unwrap();
+    nav.send_to(&lost, client_nav).await.unwrap();
+    // It asks for navdata again (on the same port, as the SDK does)...
+    let (n, from) = tokio::time::timeout(Duration::from_secs(10), nav.recv_from(&mut buf))
+        .await
+        .expect("a new navdata request")
+        .unwrap();
+    assert_eq!((&buf[..n], from), (&[1u8, 0, 0, 0][..], client_nav));
+    // ...and resets the com watchdog.
+    let end = tokio::time::Instant::now() + Duration::from_secs(10);
+    let mut comwdg = false;
+    while let Ok(Ok(n)) = tokio::time::timeout_at(end, at.recv(&mut buf)).await {
+        if parse_datagram(&buf[..n]).into_iter().flatten().any(|c| c.kind == AtKind::Comwdg) {
+            comwdg = true;
+            break;
+        }
+    }
+    assert!(comwdg, "AT*COMWDG after the watchdog bit");
+    assert_eq!(client.stats().navdata_requests.load(Ordering::Relaxed), 1);
+    client.shutdown().await;
+}

@@ -35,6 +35,7 @@ process.stdin.on('end', () => {
         };
       }
       if (n.time !== undefined) r.time = n.time;
+      if (n.eulerAngles !== undefined) r.eulerAngles = n.eulerAngles;
       return { ok: r };
     } catch (e) {
       return { error: e.message };

@@ -114,6 +114,8 @@ pub struct ClientStats {
     pub navdata: AtomicU64,
     pub navdata_errors: AtomicU64,
     pub navdata_out_of_order: AtomicU64,
+    /// Navdata asked for again because the drone reported COM_LOST.
+    pub navdata_requests: AtomicU64,
     pub send_errors: AtomicU64,
 }
 
@@ -447,13 +449,16 @@ async fn receive_loop(
     let mut last_seq: Option<u32> = None;
     let mut last_rx = Instant::now();
     let mut watchdog_reported = false;
+    let mut com_lost_reported = false;
     let _ = sock.send(&START).await;
+    let mut last_request = Instant::now();
     loop {
         let r = tokio::time::timeout_at(last_rx + STALL, sock.recv(&mut buf)).await;
         let n = match r {
             Err(_) => {
                 let _ = sock.send(&START).await;
                 last_rx = Instant::now();
+                last_request = last_rx;
                 continue;
             }
             // ICMP "port unreachable" while the drone is not up yet.
@@ -485,6 +490,21 @@ async fn receive_loop(
                     let _ = oneshot.send(vec![AtKind::Comwdg]);
                 }
                 watchdog_reported = watchdog;
+                // COM_LOST: the drone saw the link go; the SDK's clients
+                // ask for navdata again (Developer Guide, navdata state):
+                // here as the bit rises, then at most once per stall
+                // period while it stays up.
+                let com_lost = nav.has(state_bits::COM_LOST);
+                let rising = com_lost && !com_lost_reported;
+                if rising {
+                    tracing::warn!("navdata reports COM_LOST: asking for navdata again");
+                }
+                com_lost_reported = com_lost;
+                if rising || (com_lost && received.duration_since(last_request) >= STALL) {
+                    stats.navdata_requests.fetch_add(1, Ordering::Relaxed);
+                    let _ = sock.send(&START).await;
+                    last_request = received;
+                }
                 if tx.send(Some(NavdataSample { navdata: nav, received })).is_err() {
                     return;
                 }

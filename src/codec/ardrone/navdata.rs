@@ -17,6 +17,9 @@ pub const NAVDATA_HEADER: u32 = 0x5566_7788;
 pub const NAVDATA_HEADER_ALT: u32 = 0x5566_7789;
 pub const TAG_DEMO: u16 = 0;
 pub const TAG_TIME: u16 = 1;
+/// `navdata_euler_angles_t`: theta then phi, f32 millidegrees (the full
+/// set's attitude estimate, the same angles as the demo option's).
+pub const TAG_EULER_ANGLES: u16 = 5;
 pub const TAG_CHECKSUM: u16 = 0xFFFF;
 /// Payload bytes of the demo option (148 with its header).
 pub const DEMO_PAYLOAD: usize = 144;
@@ -192,6 +195,28 @@ impl RawOption {
             tag: TAG_TIME,
             data: ((whole << 21) | micros).to_le_bytes().to_vec(),
         }
+    }
+
+    /// The Euler-angles option (tag 5): pitch theta (nose up) and roll phi
+    /// (right wing down), f32 millidegrees; a non-finite angle is sent as 0.
+    pub fn euler_angles(theta_mdeg: f32, phi_mdeg: f32) -> RawOption {
+        let f = |v: f32| if v.is_finite() { v } else { 0.0 };
+        let mut data = f(theta_mdeg).to_le_bytes().to_vec();
+        data.extend_from_slice(&f(phi_mdeg).to_le_bytes());
+        RawOption {
+            tag: TAG_EULER_ANGLES,
+            data,
+        }
+    }
+
+    /// `(theta, phi)` in millidegrees of an Euler-angles option; `None` for
+    /// another tag or size.
+    pub fn euler_angles_mdeg(&self) -> Option<(f32, f32)> {
+        if self.tag != TAG_EULER_ANGLES || self.data.len() != 8 {
+            return None;
+        }
+        let f = |i: usize| f32::from_le_bytes([self.data[i], self.data[i + 1], self.data[i + 2], self.data[i + 3]]);
+        Some((f(0), f(4)))
     }
 
     /// Seconds of a time option; `None` for another tag or size.
@@ -478,6 +503,42 @@ mod tests {
         assert_eq!(back.vel_body_mps, [1.0, 0.25, -0.5]);
         d.vx_mmps = f32::NAN;
         assert_eq!(d.paper(), None);
+    }
+
+    #[test]
+    fn euler_angles_and_unknown_options() {
+        let nav = Navdata {
+            state: 1,
+            options: vec![
+                RawOption::time(2.5),
+                RawOption::euler_angles(-1500.25, 250.5),
+                // An option this parser does not decode is kept, not refused.
+                RawOption {
+                    tag: 22,
+                    data: vec![7; 10],
+                },
+            ],
+            ..Navdata::default()
+        };
+        let bytes = encode_navdata(&nav).unwrap();
+        // Header 16, time 8, euler 12, unknown 14, checksum 8.
+        assert_eq!(bytes.len(), 16 + 8 + 12 + 14 + 8);
+        assert_eq!(&bytes[24..28], &[5, 0, 12, 0]);
+        assert_eq!(&bytes[28..32], &(-1500.25f32).to_le_bytes());
+        let back = parse_navdata(&bytes).unwrap();
+        assert_eq!(back, nav);
+        assert_eq!(back.options[1].euler_angles_mdeg(), Some((-1500.25, 250.5)));
+        assert_eq!(back.options[0].euler_angles_mdeg(), None);
+        assert_eq!(back.options[2].data, vec![7; 10]);
+        let short = RawOption {
+            tag: TAG_EULER_ANGLES,
+            data: vec![0; 4],
+        };
+        assert_eq!(short.euler_angles_mdeg(), None);
+        assert_eq!(
+            RawOption::euler_angles(f32::NAN, f32::INFINITY).euler_angles_mdeg(),
+            Some((0.0, 0.0))
+        );
     }
 
     #[test]

@@ -70,6 +70,9 @@ pub struct FrontEnd {
     /// The ids of an `AT*CONFIG_IDS` that the next command may use.
     pending: Option<Ids>,
     navdata_seq: u32,
+    /// COM_LOST latched: commands stopped for the watchdog time after a
+    /// link that had them.
+    com_lost: bool,
     stats: FrontEndStats,
 }
 
@@ -92,6 +95,7 @@ impl FrontEnd {
             },
             pending: None,
             navdata_seq: 0,
+            com_lost: false,
             stats: FrontEndStats::default(),
         }
     }
@@ -210,6 +214,20 @@ impl FrontEnd {
         self.config.insert(key, value);
     }
 
+    /// COM_LOST (bit 13) as the drone reports it now.
+    pub fn com_lost(&self) -> bool {
+        self.com_lost
+    }
+
+    /// A datagram arrived on the navdata port (the client's request for
+    /// navdata). The SDK's clients answer COM_LOST by asking again, so a
+    /// request while commands flow again clears it.
+    pub fn navdata_requested(&mut self, drone: &Drone) {
+        if !drone.watchdog() {
+            self.com_lost = false;
+        }
+    }
+
     /// The state word the drone reports now.
     pub fn state_word(&self, drone: &Drone) -> u32 {
         let mut s = state_bits::ALTITUDE_CONTROL
@@ -230,6 +248,7 @@ impl FrontEnd {
         set(state_bits::NAVDATA_DEMO, mode == NavdataMode::Demo);
         set(state_bits::NAVDATA_BOOTSTRAP, mode == NavdataMode::Bootstrap);
         set(state_bits::LOW_BATTERY, drone.low_battery());
+        set(state_bits::COM_LOST, self.com_lost);
         set(state_bits::COM_WATCHDOG, drone.watchdog());
         set(state_bits::EMERGENCY, drone.emergency());
         s
@@ -237,6 +256,15 @@ impl FrontEnd {
 
     /// The next navdata datagram for the client's mode.
     pub fn navdata(&mut self, drone: &mut Drone) -> Vec<u8> {
+        // Bit 30 (the com watchdog) follows the commands: up after
+        // `watchdog_s` without one (the drone hovers), down at the next
+        // (AT*COMWDG, which the SDK sends when it sees the bit, or any
+        // other). Bit 13 (com lost) latches with it once a link had
+        // commands, and stays up until the client asks for navdata again
+        // with commands flowing (what the SDK's clients do on seeing it).
+        if drone.watchdog() && self.stats.commands > 0 {
+            self.com_lost = true;
+        }
         self.navdata_seq = self.navdata_seq.wrapping_add(1).max(1);
         let mut nav = Navdata {
             state: self.state_word(drone),
@@ -251,6 +279,8 @@ impl FrontEnd {
         }
         if mode == NavdataMode::Full {
             nav.options.push(RawOption::time(drone.time()));
+            let d = nav.demo.as_ref().map_or((0.0, 0.0), |d| (d.theta_mdeg, d.phi_mdeg));
+            nav.options.push(RawOption::euler_angles(d.0, d.1));
         }
         self.stats.navdata_sent += 1;
         // Only an option over 64 KiB can fail; these never are.
@@ -402,6 +432,36 @@ mod tests {
         assert!(!nav.has(state_bits::NAVDATA_DEMO));
         assert!(nav.demo.is_some());
         assert_eq!(nav.options[0].tag, 1);
+    }
+
+    #[test]
+    fn com_watchdog_and_com_lost() {
+        let (mut fe, mut d) = setup();
+        // No command yet: the watchdog bit is up, but no link was lost.
+        let nav = parse_navdata(&fe.navdata(&mut d)).unwrap();
+        assert!(nav.has(state_bits::COM_WATCHDOG) && !nav.has(state_bits::COM_LOST));
+        send(&mut fe, &mut d, &[(1, config("general:navdata_demo", "FALSE"))]);
+        let nav = parse_navdata(&fe.navdata(&mut d)).unwrap();
+        assert!(!nav.has(state_bits::COM_WATCHDOG) && !nav.has(state_bits::COM_LOST));
+        // The full set carries the attitude again as Euler angles.
+        let demo = nav.demo.unwrap();
+        assert_eq!(nav.options[1].euler_angles_mdeg(), Some((demo.theta_mdeg, demo.phi_mdeg)));
+        // 2 s without a command: both bits.
+        for _ in 0..505 {
+            d.step(0.004);
+        }
+        let nav = parse_navdata(&fe.navdata(&mut d)).unwrap();
+        assert!(nav.has(state_bits::COM_WATCHDOG) && nav.has(state_bits::COM_LOST));
+        // A navdata request while still silent changes nothing.
+        fe.navdata_requested(&d);
+        assert!(fe.com_lost());
+        // AT*COMWDG clears the watchdog; com lost stays until navdata is asked for.
+        send(&mut fe, &mut d, &[(2, AtKind::Comwdg)]);
+        let nav = parse_navdata(&fe.navdata(&mut d)).unwrap();
+        assert!(!nav.has(state_bits::COM_WATCHDOG) && nav.has(state_bits::COM_LOST));
+        fe.navdata_requested(&d);
+        let nav = parse_navdata(&fe.navdata(&mut d)).unwrap();
+        assert!(!nav.has(state_bits::COM_WATCHDOG) && !nav.has(state_bits::COM_LOST));
     }
 
     #[test]

@@ -310,6 +310,7 @@ async fn run(
                         next_navdata = Instant::now();
                     }
                     navdata_client = Some(from);
+                    core.frontend.navdata_requested(&core.drone);
                 }
                 Ok(_) => {}
                 Err(e) => tracing::debug!(%e, "navdata receive error"),

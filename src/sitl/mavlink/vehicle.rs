@@ -493,7 +493,7 @@ impl Vehicle {
     /// uses MIS_TAKEOFF_ALT) and the height for Copter.
     fn takeoff(&mut self, t: f64, p7: f32) -> MavResult {
         let altitude = match self.sim.flavour() {
-            Flavour::Px4 => (p7.is_finite() && (p7 as f64) > HOME_ALT_M).then(|| p7 as f64 - HOME_ALT_M),
+            Flavour::Px4 => (p7.is_finite() && (p7 as f64) > HOME_ALT_M).then_some(p7 as f64 - HOME_ALT_M),
             Flavour::ArduPilot => (p7.is_finite() && p7 > 0.0).then_some(p7 as f64),
         };
         result(self.sim.takeoff(t, altitude))
