@@ -33,31 +33,11 @@ fn emulator(mocap: SocketAddr, dir: &Path) -> (Proc, SocketAddr, SocketAddr) {
 /// [`emulator`] with `extra` arguments; also returns the rest of its stdout.
 fn emulator_with(mocap: SocketAddr, dir: &Path, extra: &[&str]) -> (Proc, SocketAddr, SocketAddr, BufReader<std::process::ChildStdout>) {
     let log = std::fs::File::create(dir.join("sitl.stderr")).unwrap();
-    let mut child = Command::new(bin())
-        .args([
-            "sitl",
-            "--vehicle",
-            "ardrone",
-            "--at-bind",
-            "127.0.0.1:0",
-            "--navdata-bind",
-            "127.0.0.1:0",
-        ])
-        .args(["--mocap", &format!("udpout:{mocap}"), "--duration", "150"])
-        .args(extra)
-        .current_dir(root())
-        .stdout(Stdio::piped())
-        .stderr(log)
-        .spawn()
-        .expect("spawn quadapt sitl");
-    let mut line = String::new();
-    let mut stdout = BufReader::new(child.stdout.take().unwrap());
-    stdout.read_line(&mut line).unwrap();
-    let addr = |key: &str| -> SocketAddr {
-        let v = line.split_whitespace().find_map(|w| w.strip_prefix(key)).expect(key);
-        v.parse().expect("an address")
-    };
-    let (at, navdata) = (addr("at="), addr("navdata="));
+    let mocap = format!("udpout:{mocap}");
+    let args = [&common::ARDRONE_EMULATOR[..], &["--mocap", &mocap, "--duration", "150"], extra].concat();
+    let p = common::spawn_sitl(&args, Stdio::from(log));
+    let (at, navdata) = (p.addr("at="), p.addr("navdata="));
+    let common::SitlProcess { child, stdout, .. } = p;
     let p = Proc {
         child,
         name: "quadapt sitl --vehicle ardrone",
@@ -68,18 +48,13 @@ fn emulator_with(mocap: SocketAddr, dir: &Path, extra: &[&str]) -> (Proc, Socket
 
 /// config/ardrone.toml pointed at the emulator, the pose stream on `pose_port`.
 fn config(dir: &Path, at: SocketAddr, navdata: SocketAddr, pose_port: u16, hold_after_s: &str) -> PathBuf {
+    let [url, pose] = common::ardrone_loopback_edits(at.port(), navdata.port(), pose_port);
     config_with(
         dir,
         "ardrone.toml",
         &[
-            (
-                "url = \"ardrone:192.168.1.1\"",
-                &format!("url = \"ardrone:127.0.0.1?at={}&navdata={}\"", at.port(), navdata.port()),
-            ),
-            (
-                "pose_url = \"udpin:0.0.0.0:14560\"",
-                &format!("pose_url = \"udpin:127.0.0.1:{pose_port}\""),
-            ),
+            (url.0, &url.1),
+            (pose.0, &pose.1),
             ("wait_timeout_s = 0.0", "wait_timeout_s = 20.0"),
             ("hold_after_s = 1.5", &format!("hold_after_s = {hold_after_s}")),
         ],

@@ -21,7 +21,7 @@ use quadapt::codec::ardrone::{
 use quadapt::config::load_profile;
 use quadapt::sitl::ardrone::{self, ArDroneOptions};
 use serde_json::Value;
-use std::io::{BufRead, BufReader, Write};
+use std::io::Write;
 use std::path::{Path, PathBuf};
 use std::process::{Command, Stdio};
 use std::sync::OnceLock;
@@ -33,27 +33,10 @@ fn ar_drone() -> Option<(PathBuf, PathBuf)> {
     static FOUND: OnceLock<Option<(PathBuf, PathBuf)>> = OnceLock::new();
     FOUND
         .get_or_init(|| {
-            let node = PathBuf::from("node");
-            if Command::new(&node).arg("--version").output().is_err() {
+            let Some((node, module)) = common::node_package("ar-drone", "ar-drone@0.3") else {
                 eprintln!("\n!!!!! SKIPPED: `node` is not installed; the node-ar-drone interop tests did not run !!!!!\n");
                 return None;
-            }
-            let prefix = common::root().join("target").join("js");
-            let module = prefix.join("node_modules").join("ar-drone");
-            if !module.join("package.json").exists() {
-                std::fs::create_dir_all(&prefix).expect("create target/js");
-                let lock = std::fs::File::create(common::root().join("target").join("js.lock")).expect("lock file");
-                lock.lock().expect("lock target/js");
-                if !module.join("package.json").exists() {
-                    let st = Command::new("npm")
-                        .args(["install", "--no-audit", "--no-fund", "--prefix"])
-                        .arg(&prefix)
-                        .arg("ar-drone@0.3")
-                        .status()
-                        .expect("run npm (node is installed, npm must be too)");
-                    assert!(st.success(), "npm install ar-drone@0.3 failed");
-                }
-            }
+            };
             let pkg: Value = serde_json::from_str(&std::fs::read_to_string(module.join("package.json")).unwrap()).unwrap();
             let version = pkg["version"].as_str().unwrap_or("");
             assert!(version.starts_with("0.3."), "ar-drone {version}, 0.3.x expected");
@@ -132,9 +115,19 @@ async fn collect_emulator_navdata() -> Vec<Vec<u8>> {
     let mut buf = [0u8; 4096];
     let start = tokio::time::Instant::now();
     let mut next_cmd = start;
-    while start.elapsed() < Duration::from_millis(6000) {
+    let mut asked_again = false;
+    while start.elapsed() < Duration::from_millis(8800) {
         let t = start.elapsed().as_secs_f64();
-        if tokio::time::Instant::now() >= next_cmd {
+        // 6.0..8.3 s: no command at all, the link the drone sees is lost;
+        // then commands again, and a new navdata request clears COM_LOST.
+        let silent = (6.0..8.3).contains(&t);
+        if t > 8.5 && !asked_again {
+            nav.send(&[1, 0, 0, 0]).await.unwrap();
+            asked_again = true;
+        }
+        if silent {
+            next_cmd = tokio::time::Instant::now();
+        } else if tokio::time::Instant::now() >= next_cmd {
             next_cmd += Duration::from_millis(30);
             let mut kinds = Vec::new();
             if (0.5..0.6).contains(&t) {
@@ -204,7 +197,7 @@ fn node_parse_navdata_reads_the_emulator_packets_as_we_do() {
     let decoded = decoded.as_array().unwrap();
     assert_eq!(decoded.len(), packets.len());
 
-    let (mut bootstrap, mut demo, mut full, mut flying) = (0, 0, 0, 0);
+    let (mut bootstrap, mut demo, mut full, mut flying, mut com_lost) = (0, 0, 0, 0, 0);
     let mut max_vx = 0.0f64;
     for (p, js) in packets[..packets.len() - 1].iter().zip(decoded) {
         let ours = parse_navdata(p).unwrap();
@@ -249,8 +242,24 @@ fn node_parse_navdata_reads_the_emulator_packets_as_we_do() {
             let ms = js["time"].as_f64().expect("node reads the time option");
             let ours_s = ours.options[0].time_seconds().unwrap();
             assert!((ms - ours_s * 1000.0).abs() < 1e-6, "time {ms} ms vs {ours_s} s");
+            let (theta, phi) = ours.options[1].euler_angles_mdeg().expect("our Euler angles option");
+            let je = &js["eulerAngles"];
+            assert!(close(je["theta"].as_f64().unwrap(), theta as f64), "theta {je} vs {theta}");
+            assert!(close(je["phi"].as_f64().unwrap(), phi as f64), "phi {je} vs {phi}");
+        }
+        if ours.has(state_bits::COM_LOST) {
+            com_lost += 1;
+            assert!(js["droneState"]["communicationLost"].as_u64() == Some(1));
         }
     }
+    // The pause shows COM_LOST (with the watchdog), and the new request clears it.
+    assert!(com_lost > 5, "{com_lost} datagrams with COM_LOST");
+    let last = parse_navdata(&all[all.len() - 1]).unwrap();
+    assert!(
+        !last.has(state_bits::COM_LOST) && !last.has(state_bits::COM_WATCHDOG),
+        "{:#x}",
+        last.state
+    );
     assert!(
         bootstrap > 0 && demo > 20 && full > 20 && flying > 20,
         "{bootstrap} {demo} {full} {flying}"
@@ -269,33 +278,15 @@ fn node_client_takes_off_moves_and_lands_the_emulator() {
     if ar_drone().is_none() {
         return;
     }
-    let mut sitl = Command::new(common::quadapt_bin())
-        .args([
-            "sitl",
-            "--vehicle",
-            "ardrone",
-            "--at-bind",
-            "127.0.0.1:0",
-            "--navdata-bind",
-            "127.0.0.1:0",
-            "--duration",
-            "90",
-            "--json",
-        ])
-        .current_dir(common::root())
-        .stdout(Stdio::piped())
-        .stderr(Stdio::inherit())
-        .spawn()
-        .expect("start quadapt sitl");
-    let mut stdout = BufReader::new(sitl.stdout.take().unwrap());
-    let mut first = String::new();
-    stdout.read_line(&mut first).unwrap();
+    let args = [&common::ARDRONE_EMULATOR[..], &["--duration", "90", "--json"]].concat();
+    let p = common::spawn_sitl(&args, Stdio::inherit());
     // "sitl at=127.0.0.1:P navdata=127.0.0.1:Q"
-    let port = |key: &str| -> String {
-        let field = first.split_whitespace().find_map(|w| w.strip_prefix(key)).expect(key);
-        field.rsplit(':').next().unwrap().to_string()
-    };
-    let (at, nav) = (port("at="), port("navdata="));
+    let (at, nav) = (p.port("at=").to_string(), p.port("navdata=").to_string());
+    let common::SitlProcess {
+        child: mut sitl,
+        mut stdout,
+        ..
+    } = p;
     let report = run_node("fly.js", &[at, nav], None);
     // SIGINT: the emulator prints its counters and exits.
     unsafe {

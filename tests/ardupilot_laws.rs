@@ -7,41 +7,23 @@
 
 mod common;
 
-use std::io::{BufRead, BufReader};
-use std::process::{Child, Command, Stdio};
+use common::Reaped;
+use std::process::Stdio;
 
-struct Sitl(Child);
-
-impl Drop for Sitl {
-    fn drop(&mut self) {
-        let _ = self.0.kill();
-        let _ = self.0.wait();
-    }
-}
-
-fn sitl(port: u16) -> Sitl {
+fn sitl(port: u16) -> Reaped {
     let api = format!("udpout:127.0.0.1:{port}");
-    let mut child = Command::new(common::quadapt_bin())
-        .args([
-            "sitl",
-            "--vehicle",
-            "ardupilot",
-            "--api",
-            &api,
-            "--api-bind",
-            "127.0.0.1:0",
-            "--gcs",
-            "none",
-        ])
-        .stdout(Stdio::piped())
-        .stderr(Stdio::null())
-        .spawn()
-        .expect("start quadapt sitl");
-    let mut line = String::new();
-    BufReader::new(child.stdout.take().expect("stdout"))
-        .read_line(&mut line)
-        .expect("the SITL's first line");
-    Sitl(child)
+    let args = [
+        "sitl",
+        "--vehicle",
+        "ardupilot",
+        "--api",
+        &api,
+        "--api-bind",
+        "127.0.0.1:0",
+        "--gcs",
+        "none",
+    ];
+    Reaped(common::spawn_sitl(&args, Stdio::null()).child)
 }
 
 #[test]

@@ -5,53 +5,28 @@
 mod common;
 
 use common::*;
-use std::io::{BufRead, BufReader, Read, Write};
+use std::io::{Read, Write};
 use std::net::UdpSocket;
 use std::os::fd::{FromRawFd, OwnedFd};
-use std::process::{Child, Command, Stdio};
+use std::process::{Command, Stdio};
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::Arc;
 use std::time::Duration;
 
-/// A `quadapt sitl` process; killed when dropped.
-struct Sitl(Child);
-
-impl Drop for Sitl {
-    fn drop(&mut self) {
-        let _ = self.0.kill();
-        let _ = self.0.wait();
-    }
-}
-
 /// Start a SITL of `vehicle` with `faults` (a file under sitl/faults) and
 /// `api` (`udpin:127.0.0.1:0`, or `udpout:` to a test socket); returns it and its API address.
-fn sitl(vehicle: &str, faults: Option<&str>, api: &str) -> (Sitl, String) {
-    let mut cmd = Command::new(quadapt_bin());
-    cmd.args(["sitl", "--vehicle", vehicle, "--gcs", "none", "--duration", "60", "--api", api]);
+fn sitl(vehicle: &str, faults: Option<&str>, api: &str) -> (Reaped, String) {
+    let mut args = vec!["sitl", "--vehicle", vehicle, "--gcs", "none", "--duration", "60", "--api", api];
     if api.starts_with("udpout") {
-        cmd.args(["--api-bind", "127.0.0.1:0"]);
+        args.extend(["--api-bind", "127.0.0.1:0"]);
     }
-    if let Some(f) = faults {
-        cmd.arg("--faults").arg(root().join(f));
+    let faults = faults.map(|f| root().join(f));
+    if let Some(f) = &faults {
+        args.extend(["--faults", f.to_str().expect("a UTF-8 path")]);
     }
-    let mut child = cmd
-        .stdout(Stdio::piped())
-        .stderr(Stdio::null())
-        .spawn()
-        .expect("start quadapt sitl");
-    let mut line = String::new();
-    BufReader::new(child.stdout.take().expect("stdout"))
-        .read_line(&mut line)
-        .expect("the SITL's first line");
-    let addr = line
-        .trim()
-        .strip_prefix("sitl api=")
-        .unwrap_or_else(|| panic!("unexpected first line {line:?}"))
-        .split_whitespace()
-        .next()
-        .expect("address")
-        .to_string();
-    (Sitl(child), addr)
+    let p = spawn_sitl(&args, Stdio::null());
+    let addr = p.field("api=").to_string();
+    (Reaped(p.child), addr)
 }
 
 /// Run doctor; (exit success, parsed JSON report).
@@ -253,48 +228,19 @@ fn wrong_baud_case() -> (bool, serde_json::Value) {
 /// doctor with a config pointing at both.
 fn ardrone_case(mocap: bool) -> (bool, serde_json::Value) {
     let pose_port = free_udp_port();
-    let mut cmd = Command::new(quadapt_bin());
-    cmd.args([
-        "sitl",
-        "--vehicle",
-        "ardrone",
-        "--at-bind",
-        "127.0.0.1:0",
-        "--navdata-bind",
-        "127.0.0.1:0",
-    ])
-    .args(["--duration", "60"]);
+    let mocap_arg = format!("udpout:127.0.0.1:{pose_port}");
+    let mut args = [&ARDRONE_EMULATOR[..], &["--duration", "60"]].concat();
     if mocap {
-        cmd.args(["--mocap", &format!("udpout:127.0.0.1:{pose_port}")]);
+        args.extend(["--mocap", mocap_arg.as_str()]);
     }
-    let mut child = cmd
-        .stdout(Stdio::piped())
-        .stderr(Stdio::null())
-        .spawn()
-        .expect("start the emulator");
-    let mut line = String::new();
-    BufReader::new(child.stdout.take().expect("stdout"))
-        .read_line(&mut line)
-        .expect("the emulator's first line");
-    let _emulator = Sitl(child);
-    let port_of = |key: &str| -> String {
-        let rest = line.split(key).nth(1).unwrap_or_else(|| panic!("no {key} in {line:?}"));
-        rest.split_whitespace().next().unwrap().rsplit(':').next().unwrap().to_string()
-    };
-    let (at, navdata) = (port_of("at="), port_of("navdata="));
+    let p = spawn_sitl(&args, Stdio::null());
+    let (at, navdata) = (p.port("at="), p.port("navdata="));
+    let _emulator = Reaped(p.child);
     let dir = tempfile::tempdir().unwrap();
-    let text = std::fs::read_to_string(root().join("config/ardrone.toml"))
-        .unwrap()
-        .replacen(
-            "url = \"ardrone:192.168.1.1\"",
-            &format!("url = \"ardrone:127.0.0.1?at={at}&navdata={navdata}\""),
-            1,
-        )
-        .replacen(
-            "pose_url = \"udpin:0.0.0.0:14560\"",
-            &format!("pose_url = \"udpin:127.0.0.1:{pose_port}\""),
-            1,
-        );
+    let mut text = std::fs::read_to_string(root().join("config/ardrone.toml")).unwrap();
+    for (from, to) in ardrone_loopback_edits(at, navdata, pose_port) {
+        text = text.replacen(from, &to, 1);
+    }
     assert!(
         text.contains(&format!("at={at}")) && text.contains(&format!("127.0.0.1:{pose_port}")),
         "config/ardrone.toml changed its keys"

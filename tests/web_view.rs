@@ -16,10 +16,11 @@
 
 mod common;
 
+use common::Reaped;
 use serde_json::Value;
 use std::io::{BufRead, BufReader, Read, Write};
 use std::path::{Path, PathBuf};
-use std::process::{Child, Command, Stdio};
+use std::process::{Command, Stdio};
 use std::sync::mpsc;
 use std::sync::OnceLock;
 use std::time::{Duration, Instant};
@@ -58,8 +59,8 @@ fn browser() -> Option<(PathBuf, PathBuf)> {
                 .into_iter()
                 .chain(["chromium", "chromium-browser"].iter().filter_map(|n| on_path(n)))
                 .find(|c| works(c, "--version"));
-            let node = works(Path::new("node"), "--version");
-            let Some(chromium) = chromium.filter(|_| node) else {
+            let found = chromium.and_then(|c| common::node_package("puppeteer-core", PUPPETEER_CORE).map(|(_, module)| (c, module)));
+            let Some((chromium, module)) = found else {
                 assert!(
                     !in_ci(),
                     "CI: chromium and node are required for the web-view test (.ci/run installs the Debian packages `chromium` and `nodejs`)"
@@ -67,22 +68,6 @@ fn browser() -> Option<(PathBuf, PathBuf)> {
                 eprintln!("\n!!!!! SKIPPED: `chromium` or `node` is not installed; the headless-browser web-view test did not run !!!!!\n");
                 return None;
             };
-            let prefix = common::root().join("target").join("js");
-            let module = prefix.join("node_modules").join("puppeteer-core");
-            if !module.join("package.json").exists() {
-                std::fs::create_dir_all(&prefix).expect("create target/js");
-                let lock = std::fs::File::create(common::root().join("target").join("js.lock")).expect("lock file");
-                lock.lock().expect("lock target/js");
-                if !module.join("package.json").exists() {
-                    let st = Command::new("npm")
-                        .args(["install", "--no-audit", "--no-fund", "--prefix"])
-                        .arg(&prefix)
-                        .arg(PUPPETEER_CORE)
-                        .status()
-                        .expect("run npm (node is installed, npm must be too)");
-                    assert!(st.success(), "npm install {PUPPETEER_CORE} failed");
-                }
-            }
             Some((chromium, module))
         })
         .clone()
@@ -118,15 +103,6 @@ fn web_url(lines: &mpsc::Receiver<String>, within: Duration) -> (String, Vec<Str
         }
     }
     panic!("no `web view:` line within {within:?}; saw:\n{}", seen.join("\n"));
-}
-
-struct Reaped(Child);
-
-impl Drop for Reaped {
-    fn drop(&mut self) {
-        let _ = self.0.kill();
-        let _ = self.0.wait();
-    }
 }
 
 /// Run the page script: two samples `gap_ms` apart, the errors, a screenshot.

@@ -87,3 +87,118 @@ pub fn run_python(script: &str, args: &[&str]) -> String {
     );
     stdout
 }
+
+/// A child process killed (and reaped) when dropped, so that a failed
+/// assertion leaves nothing running.
+pub struct Reaped(pub std::process::Child);
+
+impl Drop for Reaped {
+    fn drop(&mut self) {
+        let _ = self.0.kill();
+        let _ = self.0.wait();
+    }
+}
+
+/// A started `quadapt sitl` and the first line of its stdout, which names
+/// its endpoints (`sitl api=ADDR ...`, `sitl at=ADDR navdata=ADDR ...`).
+pub struct SitlProcess {
+    pub child: std::process::Child,
+    pub first_line: String,
+    /// The rest of its stdout (the `--json` counters at exit, say).
+    pub stdout: std::io::BufReader<std::process::ChildStdout>,
+}
+
+impl SitlProcess {
+    /// The value of `key` (`api=`, `at=`, `navdata=`) in the first line.
+    pub fn field(&self, key: &str) -> &str {
+        self.first_line
+            .split_whitespace()
+            .find_map(|w| w.strip_prefix(key))
+            .unwrap_or_else(|| panic!("no {key} in {:?}", self.first_line))
+    }
+
+    pub fn addr(&self, key: &str) -> std::net::SocketAddr {
+        let v = self.field(key);
+        v.parse().unwrap_or_else(|e| panic!("{key}{v}: {e}"))
+    }
+
+    pub fn port(&self, key: &str) -> u16 {
+        self.addr(key).port()
+    }
+}
+
+/// `quadapt ARGS` (a `sitl` command) run from the repository root, its
+/// stderr to `stderr`; returns once it printed its first line.
+pub fn spawn_sitl<S: AsRef<std::ffi::OsStr>>(args: &[S], stderr: std::process::Stdio) -> SitlProcess {
+    use std::io::BufRead;
+    let mut child = Command::new(quadapt_bin())
+        .args(args)
+        .current_dir(root())
+        .stdout(std::process::Stdio::piped())
+        .stderr(stderr)
+        .spawn()
+        .expect("start quadapt sitl");
+    let mut stdout = std::io::BufReader::new(child.stdout.take().expect("stdout"));
+    let mut first_line = String::new();
+    if stdout.read_line(&mut first_line).map_or(true, |n| n == 0) {
+        let _ = child.kill();
+        let _ = child.wait();
+        panic!("quadapt sitl printed no first line");
+    }
+    SitlProcess { child, first_line, stdout }
+}
+
+/// `quadapt sitl --vehicle ardrone` on OS-chosen loopback ports (add
+/// `--mocap`, `--duration`, ... after these).
+pub const ARDRONE_EMULATOR: [&str; 7] = [
+    "sitl",
+    "--vehicle",
+    "ardrone",
+    "--at-bind",
+    "127.0.0.1:0",
+    "--navdata-bind",
+    "127.0.0.1:0",
+];
+
+/// The edits that point `config/ardrone.toml` at an emulator on loopback
+/// (AT and navdata ports) and its pose stream at `pose_port`.
+pub fn ardrone_loopback_edits(at_port: u16, navdata_port: u16, pose_port: u16) -> [(&'static str, String); 2] {
+    [
+        (
+            "url = \"ardrone:192.168.1.1\"",
+            format!("url = \"ardrone:127.0.0.1?at={at_port}&navdata={navdata_port}\""),
+        ),
+        (
+            "pose_url = \"udpin:0.0.0.0:14560\"",
+            format!("pose_url = \"udpin:127.0.0.1:{pose_port}\""),
+        ),
+    ]
+}
+
+/// `node` and the npm package `package` in `target/js/node_modules`,
+/// installed there with `npm install SPEC` on first use (under a file lock,
+/// so parallel test processes do not race; `.ci/run` installs it before);
+/// `None` when `node` is not on this machine (the caller says what it skips).
+pub fn node_package(package: &str, spec: &str) -> Option<(PathBuf, PathBuf)> {
+    let node = PathBuf::from("node");
+    if !Command::new(&node).arg("--version").output().is_ok_and(|o| o.status.success()) {
+        return None;
+    }
+    let prefix = root().join("target").join("js");
+    let module = prefix.join("node_modules").join(package);
+    if !module.join("package.json").exists() {
+        std::fs::create_dir_all(&prefix).expect("create target/js");
+        let lock = std::fs::File::create(root().join("target").join("js.lock")).expect("lock file");
+        lock.lock().expect("lock target/js");
+        if !module.join("package.json").exists() {
+            let st = Command::new("npm")
+                .args(["install", "--no-audit", "--no-fund", "--prefix"])
+                .arg(&prefix)
+                .arg(spec)
+                .status()
+                .expect("run npm (node is installed, npm must be too)");
+            assert!(st.success(), "npm install {spec} failed");
+        }
+    }
+    Some((node, module))
+}
