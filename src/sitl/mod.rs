@@ -1,11 +1,16 @@
 //! SITL vehicles: the plant behind the autopilots' wire protocols, so that
 //! the bridge, the demo and the tests fly a real closed loop over UDP.
 //!
-//! - [`mavlink`]: the PX4 / ArduPilot front-end: [`mavlink::vehicle`] (the
-//!   autopilot as its messages show it), [`mavlink::telemetry`] (per-link
-//!   stream scheduler, SET_MESSAGE_INTERVAL) and [`mavlink::server`] (the
-//!   only part with sockets and a clock, tokio UDP);
-//! - [`px4`] / [`ardupilot`]: each flavour's mode encoding and parameters;
+//! - [`sim_vehicle`]: the simulated autopilot, protocol-free (modes,
+//!   arming, take-off, hold, land, offboard/guided targets, failsafes,
+//!   auto-disarm over the plant), stepped with explicit time;
+//! - [`mavlink`]: its PX4 / ArduPilot front-end: [`mavlink::vehicle`] (the
+//!   autopilot as its messages show it), [`mavlink::params`] (PARAM_VALUE
+//!   encodings), [`mavlink::telemetry`] (per-link stream scheduler,
+//!   SET_MESSAGE_INTERVAL) and [`mavlink::server`] (the only part with
+//!   sockets and a clock, tokio UDP);
+//! - [`px4`] / [`ardupilot`]: each firmware's modes and parameters;
+//!   [`params`]: the parameter store;
 //! - [`faults`]: seeded link faults and plant fault overrides;
 //! - [`ardrone`]: the AR.Drone 2.0 emulator (AT / navdata), its own front-end
 //!   over the same plant.
