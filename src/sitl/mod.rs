@@ -1,12 +1,17 @@
 //! SITL vehicles: the plant behind the autopilots' wire protocols, so that
 //! the bridge, the demo and the tests fly a real closed loop over UDP.
 //!
-//! - [`vehicle`]: the autopilot state machine (modes, commands, setpoints,
-//!   parameters, failsafes, telemetry), pure, stepped with explicit time;
-//! - [`px4`] / [`ardupilot`]: each flavour's mode encoding and parameters;
-//! - [`telemetry`]: per-link stream scheduler (SET_MESSAGE_INTERVAL);
+//! - [`sim_vehicle`]: the simulated autopilot, protocol-free (modes,
+//!   arming, take-off, hold, land, offboard/guided targets, failsafes,
+//!   auto-disarm over the plant), stepped with explicit time;
+//! - [`mavlink`]: its PX4 / ArduPilot front-end: [`mavlink::vehicle`] (the
+//!   autopilot as its messages show it), [`mavlink::params`] (PARAM_VALUE
+//!   encodings), [`mavlink::telemetry`] (per-link stream scheduler,
+//!   SET_MESSAGE_INTERVAL) and [`mavlink::server`] (the only part with
+//!   sockets and a clock, tokio UDP);
+//! - [`px4`] / [`ardupilot`]: each firmware's modes and parameters;
+//!   [`params`]: the parameter store;
 //! - [`faults`]: seeded link faults and plant fault overrides;
-//! - [`server`]: the only part with sockets and a clock (tokio UDP);
 //! - [`ardrone`]: the AR.Drone 2.0 emulator (AT / navdata), its own front-end
 //!   over the same plant.
 //!
@@ -14,7 +19,9 @@
 //! - handled: HEARTBEAT (peers, ignored), COMMAND_LONG, COMMAND_INT,
 //!   SET_POSITION_TARGET_LOCAL_NED, SET_MODE, PARAM_REQUEST_LIST,
 //!   PARAM_REQUEST_READ, PARAM_SET, TIMESYNC, PING, REQUEST_DATA_STREAM
-//!   (ArduPilot only); anything else is counted and ignored;
+//!   (ArduPilot only), the mission protocol (MISSION_COUNT, _ITEM_INT,
+//!   _ITEM, _REQUEST_LIST, _REQUEST_INT, _REQUEST, _CLEAR_ALL, _ACK: plans
+//!   are stored, not flown); anything else is counted and ignored;
 //! - commands: DO_SET_MODE, COMPONENT_ARM_DISARM, NAV_TAKEOFF, NAV_LAND,
 //!   SET_MESSAGE_INTERVAL, GET_MESSAGE_INTERVAL, REQUEST_MESSAGE,
 //!   REQUEST_AUTOPILOT_CAPABILITIES; others get COMMAND_ACK UNSUPPORTED;
@@ -26,16 +33,14 @@
 pub mod ardrone;
 pub mod ardupilot;
 pub mod faults;
-pub mod mission_server;
+pub mod mavlink;
 pub mod params;
 pub mod px4;
-pub mod server;
-pub mod telemetry;
+pub mod sim_vehicle;
 pub mod url;
-pub mod vehicle;
 
+pub use self::mavlink::server::{spawn, SitlHandle, SitlStats};
 pub use faults::FaultConfig;
-pub use server::{spawn, SitlHandle, SitlStats};
 pub use url::{parse_udp_url, px4_ports, UdpEndpoint, UrlError};
 
 use crate::config::Profile;
