@@ -95,7 +95,15 @@ fn a_ground_station_commands_the_autopilot_and_the_bridge_through_the_router() {
         r["unsigned_ack"].is_null() && r["wrong_key_ack"].is_null() && r["replayed_ack"].is_null(),
         "{r}"
     );
-    assert_eq!(r["signed_ack"], 0, "{fly_log}");
+    // Sent once, answered once (no resend): the script keeps its own link read
+    // while the other ground stations speak, as a ground station does; an
+    // unread socket overflows with the routed telemetry and the kernel drops
+    // the ACK on the ground station's side (its drop count says so).
+    assert_eq!(
+        r["signed_ack"], 0,
+        "one signed command, one ACKed; socket drops over the exchange: {}\n{fly_log}",
+        r["signed_exchange_socket_drops"]
+    );
     assert_eq!(r["status"], "status: idle; refused 4");
     for what in [
         "system id not in ground.allowed_system_ids",

@@ -43,9 +43,30 @@ def wait(m, pred, timeout, what, types=None):
     raise SystemExit(f"timed out waiting for {what}")
 
 
-def ack_for(m, comp, cmd, timeout=2.0):
+def drain(m):
+    """Read what is queued on `m` now (a ground station reads its link all
+    the time: one left unread overflows its socket's receive buffer with the
+    routed telemetry, and the kernel then drops what comes next, our ACK too)."""
+    for _ in range(10000):
+        if m.recv_match(blocking=False) is None:
+            return
+
+
+def socket_drops(m):
+    """Datagrams the kernel dropped on `m`'s socket (its receive buffer full)."""
+    port = m.port.getsockname()[1]
+    for line in open("/proc/net/udp").read().splitlines()[1:]:
+        f = line.split()
+        if int(f[1].split(":")[1], 16) == port:
+            return int(f[-1])
+    return None
+
+
+def ack_for(m, comp, cmd, timeout=2.0, keep_reading=None):
     end = time.time() + timeout
     while time.time() < end:
+        if keep_reading is not None:
+            drain(keep_reading)
         msg = m.recv_match(type="COMMAND_ACK", blocking=True, timeout=0.2)
         # Addressed to this ground station (ACKs to the others may pass by).
         mine = msg is not None and msg.target_system in (0, m.mav.srcSystem)
@@ -84,30 +105,30 @@ def main():
     m.mav.command_long_send(sysid, 1, 400, 0, 0, 0, 0, 0, 0, 0, 0)
     out["disarm_ack"] = ack_for(m, 1, 400)
     wait(m, lambda x: x.get_type() == "HEARTBEAT" and x.get_srcComponent() == 1 and not x.base_mode & 128, 3, "disarmed")
-    # Who may command.
+    # Who may command. Meanwhile our own link `m` is kept read (keep_reading).
     stranger = conn(a.connect, 77, key)
     beat(stranger)
     time.sleep(0.3)
+    drain(m)
     stranger.mav.command_long_send(sysid, 191, USER_5, 0, 0, 0, 0, 0, 0, 0, 0)
-    out["unlisted_ack"] = ack_for(stranger, 191, USER_5)
+    out["unlisted_ack"] = ack_for(stranger, 191, USER_5, keep_reading=m)
     unsigned = conn(a.connect, 255)
     beat(unsigned)
     unsigned.mav.command_long_send(sysid, 191, USER_5, 0, 0, 0, 0, 0, 0, 0, 0)
-    out["unsigned_ack"] = ack_for(unsigned, 191, USER_5, 1.0)
+    out["unsigned_ack"] = ack_for(unsigned, 191, USER_5, 1.0, keep_reading=m)
     wrong = conn(a.connect, 255, bytes(32))
     wrong.mav.command_long_send(sysid, 191, USER_5, 0, 0, 0, 0, 0, 0, 0, 0)
-    out["wrong_key_ack"] = ack_for(wrong, 191, USER_5, 1.0)
-    # A signed command, then the very same bytes again (a replay).
-    # Resent with `confirmation` counting up, as the command protocol does.
-    out["signed_ack"] = None
-    for attempt in range(3):
-        msg = mavlink2.MAVLink_command_long_message(sysid, 191, USER_5, attempt, 0, 0, 0, 0, 0, 0, 0)
-        buf = msg.pack(m.mav)
-        m.write(buf)
-        out["signed_ack"] = ack_for(m, 191, USER_5)
-        out["signed_attempts"] = attempt + 1
-        if out["signed_ack"] is not None:
-            break
+    out["wrong_key_ack"] = ack_for(wrong, 191, USER_5, 1.0, keep_reading=m)
+    # A signed command, sent once and answered once; then the very same bytes
+    # again (a replay). The drops on our socket over that exchange say
+    # whether anything addressed to us was lost on our side.
+    drain(m)
+    drops_before = socket_drops(m)
+    buf = mavlink2.MAVLink_command_long_message(sysid, 191, USER_5, 0, 0, 0, 0, 0, 0, 0, 0).pack(m.mav)
+    m.write(buf)
+    out["signed_ack"] = ack_for(m, 191, USER_5)
+    drops_after = socket_drops(m)
+    out["signed_exchange_socket_drops"] = None if drops_before is None else drops_after - drops_before
     m.write(buf)
     out["replayed_ack"] = ack_for(m, 191, USER_5, 1.0)
     # The status line counts the refusals.
