@@ -279,7 +279,7 @@ impl GroundStation {
             counters: CommandCounters::default(),
             missions,
             out_root,
-            t0: Instant::now(),
+            t0: crate::clock::now(),
             signer,
             verifier,
         });
@@ -387,7 +387,7 @@ impl Inner {
 
     /// A frame read from the autopilot's link: to the ground stations it is for.
     fn route_from_autopilot(&self, f: &Frame) {
-        let now = Instant::now();
+        let now = crate::clock::now();
         let target = target_of(&f.message);
         let dests = {
             let mut t = self.table.lock().unwrap_or_else(|p| p.into_inner());
@@ -410,7 +410,7 @@ impl Inner {
 
     fn route_from_gcs(&self, k: usize, f: Frame, trusted: bool) {
         let index = k + 1;
-        let now = Instant::now();
+        let now = crate::clock::now();
         let sys = f.header.system_id as u8;
         let comp = f.header.component_id;
         let own = self.own_system();
@@ -764,7 +764,7 @@ async fn telemetry_loop(inner: Arc<Inner>, mut progress: watch::Receiver<Option<
             let mut s = inner.state.lock().unwrap_or_else(|p| p.into_inner());
             s.last_xi = Some(p.xi_hat);
         }
-        let time_boot_ms = inner.t0.elapsed().as_millis() as u32;
+        let time_boot_ms = crate::clock::since(inner.t0).as_millis() as u32;
         let send = |name: &str, value: f64| {
             inner.emit(
                 &MavMessage::NAMED_VALUE_FLOAT(NAMED_VALUE_FLOAT_DATA {
@@ -781,7 +781,7 @@ async fn telemetry_loop(inner: Arc<Inner>, mut progress: watch::Receiver<Option<
         }
         inner.emit(
             &MavMessage::DEBUG_VECT(DEBUG_VECT_DATA {
-                time_usec: inner.t0.elapsed().as_micros() as u64,
+                time_usec: crate::clock::since(inner.t0).as_micros() as u64,
                 x: (p.reference[0] - p.pose[0]) as f32,
                 y: (p.reference[1] - p.pose[1]) as f32,
                 z: (p.reference[2] - p.pose[2]) as f32,

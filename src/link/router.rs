@@ -139,7 +139,7 @@ impl UdpEndpoint {
         let (n, from) = self.socket.recv_from(buf).await?;
         if self.listen {
             let mut peers = self.peers.lock().unwrap_or_else(|p| p.into_inner());
-            if peers.insert(from, Instant::now()).is_none() {
+            if peers.insert(from, crate::clock::now()).is_none() {
                 tracing::info!(%from, "ground station connected");
                 self.stats.peers.store(peers.len() as u64, Ordering::Relaxed);
             }
@@ -173,7 +173,7 @@ impl UdpEndpoint {
                     .lock()
                     .unwrap_or_else(|x| x.into_inner())
                     .get(p)
-                    .is_some_and(|at| at.elapsed() < PEER_EXPIRY)
+                    .is_some_and(|at| crate::clock::since(*at) < PEER_EXPIRY)
             });
             if let Some(p) = live {
                 match self.send.send_to(frame, p) {
@@ -192,7 +192,7 @@ impl UdpEndpoint {
             Some(a) => vec![a],
             None => {
                 let mut peers = self.peers.lock().unwrap_or_else(|p| p.into_inner());
-                let now = Instant::now();
+                let now = crate::clock::now();
                 let before = peers.len();
                 peers.retain(|_, at| now.saturating_duration_since(*at) < PEER_EXPIRY);
                 if peers.len() != before {
@@ -272,6 +272,31 @@ mod tests {
         assert!(!t.heard_on(QGC, 255, 190));
         assert!(t.heard_on(MAVPROXY, 255, 190));
         assert_eq!(t.destinations(AUTOPILOT, Some((255, 190)), &ALL), vec![MAVPROXY]);
+    }
+
+    #[tokio::test(start_paused = true)]
+    async fn quiet_peers_expire_on_the_runtime_clock() {
+        // On a paused runtime (the simulated clock of `quadapt bench`) a peer
+        // goes quiet after PEER_EXPIRY of simulated time, not of wall time.
+        let ep = UdpEndpoint::open("127.0.0.1:0".parse().unwrap(), true).unwrap();
+        let addr = ep.local_addr().unwrap();
+        let peer = std::net::UdpSocket::bind("127.0.0.1:0").unwrap();
+        peer.send_to(b"hi", addr).unwrap();
+        let mut buf = [0u8; 16];
+        ep.recv(&mut buf).await.unwrap();
+        ep.learn_peer(255, 190, peer.local_addr().unwrap());
+        tokio::time::advance(PEER_EXPIRY - Duration::from_secs(1)).await;
+        ep.send_to(b"still", (255, 190));
+        assert_eq!(ep.stats.tx_frames.load(Ordering::Relaxed), 1);
+        tokio::time::advance(Duration::from_secs(2)).await;
+        ep.send_to(b"gone", (255, 190));
+        ep.send(b"gone");
+        assert_eq!(
+            ep.stats.tx_frames.load(Ordering::Relaxed),
+            1,
+            "sent to a peer quiet for longer than PEER_EXPIRY"
+        );
+        assert_eq!(ep.stats.peers.load(Ordering::Relaxed), 0);
     }
 
     #[tokio::test]
