@@ -74,6 +74,8 @@ pub struct FlightSpec {
     pub events: Vec<Event>,
     pub mission_s: f64,
     pub omega: f64,
+    /// A mission to fly instead of the figure-eight of `omega` and `mission_s`.
+    pub mission: Option<Mission>,
     /// Control rate (Hz); `None` keeps the config's 30 Hz.
     pub rate_hz: Option<f64>,
     pub physics_hz: f64,
@@ -89,6 +91,7 @@ impl FlightSpec {
             events: Vec::new(),
             mission_s,
             omega: 1.0,
+            mission: None,
             rate_hz: None,
             physics_hz: 250.0,
             sample_every_s: None,
@@ -246,7 +249,7 @@ pub async fn fly_async(spec: &FlightSpec, clock: ClockKind, out: &Path) -> Resul
             }
         })
     });
-    let mission = Mission::figure8(spec.omega, spec.mission_s);
+    let mission = spec.mission.clone().unwrap_or_else(|| Mission::figure8(spec.omega, spec.mission_s));
     let bridge = Bridge::connect(cfg, out, true).await?;
     let addr = bridge
         .local_addr()

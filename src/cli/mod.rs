@@ -3,6 +3,7 @@
 use clap::{Parser, Subcommand};
 
 pub mod bench;
+pub mod bench_mission;
 pub mod bench_perf;
 pub mod bench_soak;
 pub mod demo;
