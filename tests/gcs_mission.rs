@@ -159,9 +159,24 @@ fn a_ground_station_commands_the_autopilot_and_the_bridge_through_the_router() {
     assert!(ok && stdout.contains("started gcs-test"), "{stdout}{stderr}");
     let (ok, stdout, stderr) = quadapt_mission(&["status", "--connect", &url, "--key-file", k]);
     assert!(ok && stdout.contains("status: flying gcs-test"), "{stdout}{stderr}");
+    // `mission watch` (no name: the mission flying) prints err and xi_hat
+    // live and exits with the mission's result: this one is aborted.
+    let watch = Command::new(bin())
+        .args(["mission", "watch", "--connect", &url, "--key-file", k])
+        .stdout(std::process::Stdio::piped())
+        .stderr(std::process::Stdio::piped())
+        .spawn()
+        .expect("spawn quadapt mission watch");
     std::thread::sleep(Duration::from_secs(6));
     let (ok, stdout, stderr) = quadapt_mission(&["abort", "--connect", &url, "--key-file", k]);
     assert!(ok, "{stdout}{stderr}");
+    let watched = watch.wait_with_output().expect("quadapt mission watch");
+    let (w_out, w_err) = (
+        String::from_utf8_lossy(&watched.stdout).into_owned(),
+        String::from_utf8_lossy(&watched.stderr).into_owned(),
+    );
+    assert!(!watched.status.success() && w_err.contains("did not complete"), "{w_out}{w_err}");
+    assert_watched(&w_out, "aborted");
     // MAVProxy listed the bridge as a component and received its named values.
     let _ = mavproxy.child.kill();
     let _ = mavproxy.child.wait();
@@ -182,6 +197,11 @@ fn a_ground_station_commands_the_autopilot_and_the_bridge_through_the_router() {
         assert!(seen.contains(n), "MAVProxy saw {seen:?}");
     }
 
+    // A third flight started and watched to its end: the exit says it completed.
+    let (ok, stdout, stderr) = quadapt_mission(&["watch", "gcs-test", "--connect", &url, "--key-file", k]);
+    assert!(ok && stdout.contains("started gcs-test"), "{stdout}{stderr}");
+    assert_watched(&stdout, "completed");
+
     // Unsigned from the same tool: refused (no answer).
     let (ok, _, stderr) = quadapt_mission(&["status", "--connect", &url, "--timeout", "3"]);
     assert!(!ok && stderr.contains("no COMMAND_ACK"), "{stderr}");
@@ -190,9 +210,10 @@ fn a_ground_station_commands_the_autopilot_and_the_bridge_through_the_router() {
     let _ = fly.child.wait();
     let fly_log = read(&d.join("fly.stderr"));
     assert_eq!(fly_log.matches("] abort by command").count(), 2, "{fly_log}");
+    // Found at each of the three flights' start: the second after the reboot.
     assert_eq!(
         fly_log.matches("] autopilot px4 found").count(),
-        2,
+        3,
         "found again after the reboot: {fly_log}"
     );
     // Each flight has its own run directory with its summary.
@@ -200,4 +221,29 @@ fn a_ground_station_commands_the_autopilot_and_the_bridge_through_the_router() {
         let s: serde_json::Value = serde_json::from_str(&read(&out.join(run).join("summary.json"))).unwrap();
         assert!(s["runs"][0]["failsafes"].to_string().contains("abort"), "{s}");
     }
+    let third: serde_json::Value = serde_json::from_str(&read(&out.join("03-gcs-test").join("summary.json"))).unwrap();
+    assert!(!third["runs"][0]["failsafes"].to_string().contains("abort"), "{third}");
+}
+
+/// What `quadapt mission watch` printed: live err and xi_hat lines with
+/// finite numbers, then the bridge's result line.
+fn assert_watched(stdout: &str, result: &str) {
+    let errs: Vec<f64> = stdout
+        .lines()
+        .filter_map(|l| l.strip_prefix("err "))
+        .map(|v| v.trim().parse().expect("err value"))
+        .collect();
+    assert!(errs.len() >= 5 && errs.iter().all(|e| e.is_finite() && *e >= 0.0), "{stdout}");
+    let xi_lines: Vec<Vec<f64>> = stdout
+        .lines()
+        .filter_map(|l| l.strip_prefix("xi_hat "))
+        .map(|l| l.split_whitespace().map(|v| v.parse().expect("xi value")).collect())
+        .collect();
+    assert!(xi_lines.len() >= 5, "{stdout}");
+    assert!(
+        xi_lines.iter().all(|x| x.len() == 8 && x.iter().all(|v: &f64| v.is_finite())),
+        "{stdout}"
+    );
+    let last = stdout.lines().last().unwrap_or("");
+    assert!(last.starts_with("bridge: result gcs-test") && last.contains(result), "{stdout}");
 }
