@@ -247,3 +247,52 @@ fn assert_watched(stdout: &str, result: &str) {
     let last = stdout.lines().last().unwrap_or("");
     assert!(last.starts_with("bridge: result gcs-test") && last.contains(result), "{stdout}");
 }
+
+/// TCP ground stations, as QGroundControl and MAVProxy connect: a pymavlink
+/// `tcp:` client of the bridge's `tcpin` endpoint and a pymavlink `tcpin:`
+/// server its `tcpout` endpoint connects to both see the autopilot and the
+/// bridge through the router and read a parameter through it.
+#[test]
+fn tcp_ground_stations_see_the_autopilot_and_the_bridge_through_the_router() {
+    let dir = tempfile::tempdir().unwrap();
+    let d = dir.path();
+    let api = common::free_udp_port();
+    let (listen, connect) = (common::free_tcp_port(), common::free_tcp_port());
+    let cfg = config_with(
+        d,
+        "px4-sitl.toml",
+        &[("url = \"udpin:127.0.0.1:14540\"", &format!("url = \"udpin:127.0.0.1:{api}\""))],
+    );
+    let mut text = std::fs::read_to_string(&cfg).unwrap();
+    text.push_str(&format!(
+        "\n[[gcs]]\nurl = \"tcpin:127.0.0.1:{listen}\"\n\n[[gcs]]\nurl = \"tcp:127.0.0.1:{connect}\"\n\n[ground]\nallowed_system_ids = [255]\n"
+    ));
+    std::fs::write(&cfg, text).unwrap();
+    let _sitl = sitl_process("px4", &format!("udpout:127.0.0.1:{api}"), d);
+    let out = d.join("runs");
+    let mut fly = fly_process(&["--config", cfg.to_str().unwrap(), "--out", out.to_str().unwrap()], d);
+    let py = Command::new(common::python())
+        .arg(root().join("tests/python/gcs_tcp.py"))
+        .args(["--client-of", &format!("127.0.0.1:{listen}")])
+        .args(["--server-at", &format!("127.0.0.1:{connect}")])
+        .output()
+        .expect("run the pymavlink TCP ground stations");
+    let _ = fly.child.kill();
+    let _ = fly.child.wait();
+    let fly_log = read(&d.join("fly.stderr"));
+    assert!(
+        py.status.success(),
+        "pymavlink: {}\n{}\nfly:\n{fly_log}",
+        String::from_utf8_lossy(&py.stdout),
+        String::from_utf8_lossy(&py.stderr)
+    );
+    let r: serde_json::Value = serde_json::from_slice(&py.stdout).expect("JSON from the ground stations");
+    for side in ["client", "server"] {
+        let s = &r[side];
+        assert_eq!(s["autopilot"], 12, "{side}: PX4's HEARTBEAT through the router: {r}\n{fly_log}");
+        assert_eq!(s["bridge"], 18, "{side}: the bridge's HEARTBEAT: {r}");
+        assert_eq!(s["param"], 1.0, "{side}: PARAM_VALUE through the router: {r}");
+    }
+    assert!(fly_log.contains("TCP ground station connected"), "{fly_log}");
+    assert!(fly_log.contains("connected to the TCP ground station"), "{fly_log}");
+}

@@ -26,6 +26,7 @@ use crate::bridge::Progress;
 use crate::codec::mavlink::{decode_datagram, encode, Frame, FrameDecoder};
 use crate::config::ground::{GcsEndpoint, GroundConfig};
 use crate::link::router::{RoutingTable, UdpEndpoint};
+use crate::link::router_tcp::{TcpEndpoint, TcpFrame};
 use crate::link::LinkUrl;
 use ::mavlink::dialects::common::*;
 use ::mavlink::{MavHeader, MavlinkVersion, Message};
@@ -192,7 +193,7 @@ struct Inner {
     own_component: u8,
     fallback_system: u8,
     vehicle: Arc<Vehicle>,
-    endpoints: Vec<(Arc<UdpEndpoint>, GcsEndpoint)>,
+    endpoints: Vec<(Endpoint, GcsEndpoint)>,
     table: Mutex<RoutingTable>,
     sequence: AtomicU8,
     requests: mpsc::UnboundedSender<StartRequest>,
@@ -235,21 +236,27 @@ impl GroundStation {
             return Err(GcsError::NotMavlink);
         };
         let mut endpoints = Vec::new();
+        let mut tcp_frames = Vec::new();
         for e in &cfg.endpoints {
-            let (addr, listen) = match &e.url {
-                LinkUrl::UdpIn(a) => (*a, true),
-                LinkUrl::UdpOut(a) => (*a, false),
+            let bind_err = |source| GcsError::Bind {
+                url: e.url.to_string(),
+                source,
+            };
+            let ep = match &e.url {
+                LinkUrl::UdpIn(a) => Endpoint::Udp(UdpEndpoint::open(*a, true).map_err(bind_err)?),
+                LinkUrl::UdpOut(a) => Endpoint::Udp(UdpEndpoint::open(*a, false).map_err(bind_err)?),
+                LinkUrl::TcpIn(a) | LinkUrl::TcpOut(a) => {
+                    let (ep, rx) = TcpEndpoint::open(*a, matches!(e.url, LinkUrl::TcpIn(_))).await.map_err(bind_err)?;
+                    tcp_frames.push((endpoints.len(), rx));
+                    Endpoint::Tcp(ep)
+                }
                 other => {
                     return Err(GcsError::Bind {
                         url: other.to_string(),
-                        source: std::io::Error::other("only udpin and udpout ground-station endpoints"),
+                        source: std::io::Error::other("ground-station endpoints are UDP or TCP"),
                     })
                 }
             };
-            let ep = UdpEndpoint::open(addr, listen).map_err(|source| GcsError::Bind {
-                url: e.url.to_string(),
-                source,
-            })?;
             endpoints.push((ep, e.clone()));
         }
         let (signer, verifier) = match &cfg.signing_key_file {
@@ -293,7 +300,12 @@ impl GroundStation {
         }
         let mut tasks = Vec::new();
         for k in 0..inner.endpoints.len() {
-            tasks.push(tokio::spawn(receive_loop(inner.clone(), k)));
+            if let Endpoint::Udp(ep) = &inner.endpoints[k].0 {
+                tasks.push(tokio::spawn(receive_loop(inner.clone(), k, ep.clone())));
+            }
+        }
+        for (k, rx) in tcp_frames {
+            tasks.push(tokio::spawn(tcp_receive_loop(inner.clone(), k, rx)));
         }
         tasks.push(tokio::spawn(heartbeat_loop(inner.clone())));
         if inner.cfg.telemetry_hz > 0.0 {
@@ -695,8 +707,7 @@ fn target_of(m: &MavMessage) -> Option<(u8, u8)> {
     m.target_system_id().map(|s| (s, m.target_component_id().unwrap_or(0)))
 }
 
-async fn receive_loop(inner: Arc<Inner>, k: usize) {
-    let ep = inner.endpoints[k].0.clone();
+async fn receive_loop(inner: Arc<Inner>, k: usize, ep: Arc<UdpEndpoint>) {
     let mut buf = vec![0u8; 65_536];
     let mut decoder = FrameDecoder::new();
     let mut frames = Vec::new();
@@ -718,6 +729,48 @@ async fn receive_loop(inner: Arc<Inner>, k: usize) {
                 tracing::debug!(error = %e, "ground-station endpoint receive failed");
                 tokio::time::sleep(Duration::from_millis(20)).await;
             }
+        }
+    }
+}
+
+/// Frames from the clients of TCP endpoint `k` (read by its own tasks).
+async fn tcp_receive_loop(inner: Arc<Inner>, k: usize, mut frames: mpsc::UnboundedReceiver<TcpFrame>) {
+    while let Some(TcpFrame { frame, client }) = frames.recv().await {
+        let trusted = inner.trusted(&frame);
+        if trusted {
+            if let Endpoint::Tcp(ep) = &inner.endpoints[k].0 {
+                ep.learn_peer(frame.header.system_id as u8, frame.header.component_id, client);
+            }
+        }
+        inner.route_from_gcs(k, frame, trusted);
+    }
+}
+
+/// A ground-station endpoint: UDP datagrams or TCP streams.
+enum Endpoint {
+    Udp(Arc<UdpEndpoint>),
+    Tcp(TcpEndpoint),
+}
+
+impl Endpoint {
+    fn send(&self, raw: &[u8]) {
+        match self {
+            Endpoint::Udp(e) => e.send(raw),
+            Endpoint::Tcp(e) => e.send(raw),
+        }
+    }
+
+    fn send_to(&self, raw: &[u8], target: (u8, u8)) {
+        match self {
+            Endpoint::Udp(e) => e.send_to(raw, target),
+            Endpoint::Tcp(e) => e.send_to(raw, target),
+        }
+    }
+
+    fn local_addr(&self) -> Option<std::net::SocketAddr> {
+        match self {
+            Endpoint::Udp(e) => e.local_addr(),
+            Endpoint::Tcp(e) => e.local_addr(),
         }
     }
 }

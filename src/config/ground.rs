@@ -11,7 +11,9 @@ use std::path::PathBuf;
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct GcsEndpointFile {
-    /// `udpin:HOST:PORT` (serves every ground station that sends to it) or `udpout:HOST:PORT`.
+    /// `udpin:HOST:PORT` (serves every ground station that sends to it),
+    /// `udpout:HOST:PORT`, `tcpin:HOST:PORT` (serves every client that
+    /// connects) or `tcpout:HOST:PORT` / `tcp:HOST:PORT` (connects to one).
     pub url: String,
     /// Only these message ids go out to this endpoint (default: all).
     #[serde(default)]
@@ -105,10 +107,10 @@ impl GroundConfig {
             let key = format!("gcs[{i}].url");
             let url = LinkUrl::parse(&g.url).map_err(|e| Invalid::new(&key, &g.url, &e.to_string()))?;
             ensure(
-                matches!(url, LinkUrl::UdpIn(_) | LinkUrl::UdpOut(_)),
+                !matches!(url, LinkUrl::Serial { .. }),
                 &key,
                 &g.url,
-                "ground-station endpoints are udpin:HOST:PORT or udpout:HOST:PORT",
+                "ground-station endpoints are udpin:, udpout:, tcpin: or tcpout: (tcp:) HOST:PORT",
             )?;
             ensure(
                 !endpoints.iter().any(|e: &GcsEndpoint| e.url == url),
@@ -155,7 +157,18 @@ mod tests {
         )
         .unwrap();
         assert!(ok.endpoints[0].passes(0) && !ok.endpoints[0].passes(30));
-        for (url, why) in [("tcpin:127.0.0.1:5760", "udpin"), ("bogus", "SCHEME")] {
+        for url in ["tcpin:127.0.0.1:5760", "tcp:127.0.0.1:5760"] {
+            let tcp = GroundConfig::from_file(
+                &[GcsEndpointFile {
+                    url: url.into(),
+                    allow_out: vec![],
+                    block_out: vec![],
+                }],
+                &GroundFile::default(),
+            );
+            assert!(tcp.is_ok(), "{url}: {tcp:?}");
+        }
+        for (url, why) in [("serial:/dev/ttyUSB0:57600", "tcpin"), ("bogus", "SCHEME")] {
             let e = GroundConfig::from_file(
                 &[GcsEndpointFile {
                     url: url.into(),

@@ -22,6 +22,7 @@ use tokio::net::{TcpListener, TcpStream, UdpSocket};
 use tokio::sync::mpsc;
 
 pub mod router;
+pub mod router_tcp;
 mod serial;
 mod tcp;
 mod udp;

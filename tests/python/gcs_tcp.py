@@ -1,0 +1,52 @@
+"""Two pymavlink ground stations on the bridge's TCP endpoints: one a
+client (`tcp:`) of its `tcpin` endpoint, one a server (`tcpin:`) its
+`tcpout` endpoint connects to. Each sees the autopilot's and the bridge's
+HEARTBEAT through the router and reads a parameter through it. Prints JSON."""
+import argparse
+import json
+import os
+import time
+
+os.environ["MAVLINK20"] = "1"
+from pymavlink import mavutil  # noqa: E402
+
+
+def ground_station(url, sysid):
+    m = mavutil.mavlink_connection(url, source_system=sysid, source_component=190, dialect="common")
+    seen = {}
+    end = time.time() + 15
+    last_beat = 0
+    asked = False
+    while time.time() < end and not ("autopilot" in seen and "bridge" in seen and "param" in seen):
+        if time.time() - last_beat > 0.5:
+            m.mav.heartbeat_send(mavutil.mavlink.MAV_TYPE_GCS, mavutil.mavlink.MAV_AUTOPILOT_INVALID, 0, 0, 0)
+            last_beat = time.time()
+        x = m.recv_match(blocking=True, timeout=0.2)
+        if x is None:
+            continue
+        if x.get_type() == "HEARTBEAT" and x.get_srcComponent() == 1:
+            seen["autopilot"] = x.autopilot
+            if not asked:
+                m.mav.param_request_read_send(x.get_srcSystem(), 1, b"COM_OF_LOSS_T", -1)
+                asked = True
+        elif x.get_type() == "HEARTBEAT" and x.get_srcComponent() == 191:
+            seen["bridge"] = x.type
+        elif x.get_type() == "PARAM_VALUE" and x.param_id == "COM_OF_LOSS_T":
+            seen["param"] = x.param_value
+    m.close()
+    return seen
+
+
+def main():
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--client-of", required=True, help="the bridge's tcpin endpoint, HOST:PORT")
+    ap.add_argument("--server-at", required=True, help="where the bridge's tcpout endpoint connects, HOST:PORT")
+    a = ap.parse_args()
+    print(json.dumps({
+        "client": ground_station("tcp:" + a.client_of, 255),
+        "server": ground_station("tcpin:" + a.server_at, 254),
+    }))
+
+
+if __name__ == "__main__":
+    main()
