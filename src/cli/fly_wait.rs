@@ -70,11 +70,11 @@ pub fn run(args: FlyArgs, cfg: CompanionConfig, once: Option<Mission>) -> anyhow
         .await?;
         let gs = Arc::new(gs);
         for (e, a) in cfg.ground.endpoints.iter().zip(gs.local_addrs()) {
-            print(&format!(
-                "ground-station endpoint {} on {}",
-                e.url,
-                a.map_or("?".into(), |a| a.to_string())
-            ));
+            print(&match a {
+                Some(a) => format!("ground-station endpoint {} on {a}", e.url),
+                // tcpout: no socket of ours until it connects.
+                None => format!("ground-station endpoint {} (connecting)", e.url),
+            });
         }
         let say: SayFn = {
             let gs = gs.clone();
