@@ -1,6 +1,8 @@
 //! Ground stations through the bridge: `quadapt sitl` + `quadapt fly --config F`
 //! (no mission: it waits), a pymavlink ground station on the routed endpoint
-//! (tests/python/gcs_routed.py), then `quadapt mission` doing the same.
+//! (tests/python/gcs_routed.py), then `quadapt mission` doing the same
+//! (`mission watch` to an aborted and to a completed end); and pymavlink
+//! ground stations on TCP endpoints (tests/python/gcs_tcp.py).
 
 mod common;
 #[path = "common/bridge.rs"]
