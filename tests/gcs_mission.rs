@@ -1,6 +1,8 @@
 //! Ground stations through the bridge: `quadapt sitl` + `quadapt fly --config F`
 //! (no mission: it waits), a pymavlink ground station on the routed endpoint
-//! (tests/python/gcs_routed.py), then `quadapt mission` doing the same.
+//! (tests/python/gcs_routed.py), then `quadapt mission` doing the same
+//! (`mission watch` to an aborted and to a completed end); and pymavlink
+//! ground stations on TCP endpoints (tests/python/gcs_tcp.py).
 
 mod common;
 #[path = "common/bridge.rs"]
@@ -95,7 +97,15 @@ fn a_ground_station_commands_the_autopilot_and_the_bridge_through_the_router() {
         r["unsigned_ack"].is_null() && r["wrong_key_ack"].is_null() && r["replayed_ack"].is_null(),
         "{r}"
     );
-    assert_eq!(r["signed_ack"], 0, "{fly_log}");
+    // Sent once, answered once (no resend): the script keeps its own link read
+    // while the other ground stations speak, as a ground station does; an
+    // unread socket overflows with the routed telemetry and the kernel drops
+    // the ACK on the ground station's side (its drop count says so).
+    assert_eq!(
+        r["signed_ack"], 0,
+        "one signed command, one ACKed; socket drops over the exchange: {}\n{fly_log}",
+        r["signed_exchange_socket_drops"]
+    );
     assert_eq!(r["status"], "status: idle; refused 4");
     for what in [
         "system id not in ground.allowed_system_ids",
@@ -151,9 +161,24 @@ fn a_ground_station_commands_the_autopilot_and_the_bridge_through_the_router() {
     assert!(ok && stdout.contains("started gcs-test"), "{stdout}{stderr}");
     let (ok, stdout, stderr) = quadapt_mission(&["status", "--connect", &url, "--key-file", k]);
     assert!(ok && stdout.contains("status: flying gcs-test"), "{stdout}{stderr}");
+    // `mission watch` (no name: the mission flying) prints err and xi_hat
+    // live and exits with the mission's result: this one is aborted.
+    let watch = Command::new(bin())
+        .args(["mission", "watch", "--connect", &url, "--key-file", k])
+        .stdout(std::process::Stdio::piped())
+        .stderr(std::process::Stdio::piped())
+        .spawn()
+        .expect("spawn quadapt mission watch");
     std::thread::sleep(Duration::from_secs(6));
     let (ok, stdout, stderr) = quadapt_mission(&["abort", "--connect", &url, "--key-file", k]);
     assert!(ok, "{stdout}{stderr}");
+    let watched = watch.wait_with_output().expect("quadapt mission watch");
+    let (w_out, w_err) = (
+        String::from_utf8_lossy(&watched.stdout).into_owned(),
+        String::from_utf8_lossy(&watched.stderr).into_owned(),
+    );
+    assert!(!watched.status.success() && w_err.contains("did not complete"), "{w_out}{w_err}");
+    assert_watched(&w_out, "aborted");
     // MAVProxy listed the bridge as a component and received its named values.
     let _ = mavproxy.child.kill();
     let _ = mavproxy.child.wait();
@@ -174,6 +199,11 @@ fn a_ground_station_commands_the_autopilot_and_the_bridge_through_the_router() {
         assert!(seen.contains(n), "MAVProxy saw {seen:?}");
     }
 
+    // A third flight started and watched to its end: the exit says it completed.
+    let (ok, stdout, stderr) = quadapt_mission(&["watch", "gcs-test", "--connect", &url, "--key-file", k]);
+    assert!(ok && stdout.contains("started gcs-test"), "{stdout}{stderr}");
+    assert_watched(&stdout, "completed");
+
     // Unsigned from the same tool: refused (no answer).
     let (ok, _, stderr) = quadapt_mission(&["status", "--connect", &url, "--timeout", "3"]);
     assert!(!ok && stderr.contains("no COMMAND_ACK"), "{stderr}");
@@ -182,9 +212,10 @@ fn a_ground_station_commands_the_autopilot_and_the_bridge_through_the_router() {
     let _ = fly.child.wait();
     let fly_log = read(&d.join("fly.stderr"));
     assert_eq!(fly_log.matches("] abort by command").count(), 2, "{fly_log}");
+    // Found at each of the three flights' start: the second after the reboot.
     assert_eq!(
         fly_log.matches("] autopilot px4 found").count(),
-        2,
+        3,
         "found again after the reboot: {fly_log}"
     );
     // Each flight has its own run directory with its summary.
@@ -192,4 +223,78 @@ fn a_ground_station_commands_the_autopilot_and_the_bridge_through_the_router() {
         let s: serde_json::Value = serde_json::from_str(&read(&out.join(run).join("summary.json"))).unwrap();
         assert!(s["runs"][0]["failsafes"].to_string().contains("abort"), "{s}");
     }
+    let third: serde_json::Value = serde_json::from_str(&read(&out.join("03-gcs-test").join("summary.json"))).unwrap();
+    assert!(!third["runs"][0]["failsafes"].to_string().contains("abort"), "{third}");
+}
+
+/// What `quadapt mission watch` printed: live err and xi_hat lines with
+/// finite numbers, then the bridge's result line.
+fn assert_watched(stdout: &str, result: &str) {
+    let errs: Vec<f64> = stdout
+        .lines()
+        .filter_map(|l| l.strip_prefix("err "))
+        .map(|v| v.trim().parse().expect("err value"))
+        .collect();
+    assert!(errs.len() >= 5 && errs.iter().all(|e| e.is_finite() && *e >= 0.0), "{stdout}");
+    let xi_lines: Vec<Vec<f64>> = stdout
+        .lines()
+        .filter_map(|l| l.strip_prefix("xi_hat "))
+        .map(|l| l.split_whitespace().map(|v| v.parse().expect("xi value")).collect())
+        .collect();
+    assert!(xi_lines.len() >= 5, "{stdout}");
+    assert!(
+        xi_lines.iter().all(|x| x.len() == 8 && x.iter().all(|v: &f64| v.is_finite())),
+        "{stdout}"
+    );
+    let last = stdout.lines().last().unwrap_or("");
+    assert!(last.starts_with("bridge: result gcs-test") && last.contains(result), "{stdout}");
+}
+
+/// TCP ground stations, as QGroundControl and MAVProxy connect: a pymavlink
+/// `tcp:` client of the bridge's `tcpin` endpoint and a pymavlink `tcpin:`
+/// server its `tcpout` endpoint connects to both see the autopilot and the
+/// bridge through the router and read a parameter through it.
+#[test]
+fn tcp_ground_stations_see_the_autopilot_and_the_bridge_through_the_router() {
+    let dir = tempfile::tempdir().unwrap();
+    let d = dir.path();
+    let api = common::free_udp_port();
+    let (listen, connect) = (common::free_tcp_port(), common::free_tcp_port());
+    let cfg = config_with(
+        d,
+        "px4-sitl.toml",
+        &[("url = \"udpin:127.0.0.1:14540\"", &format!("url = \"udpin:127.0.0.1:{api}\""))],
+    );
+    let mut text = std::fs::read_to_string(&cfg).unwrap();
+    text.push_str(&format!(
+        "\n[[gcs]]\nurl = \"tcpin:127.0.0.1:{listen}\"\n\n[[gcs]]\nurl = \"tcp:127.0.0.1:{connect}\"\n\n[ground]\nallowed_system_ids = [255]\n"
+    ));
+    std::fs::write(&cfg, text).unwrap();
+    let _sitl = sitl_process("px4", &format!("udpout:127.0.0.1:{api}"), d);
+    let out = d.join("runs");
+    let mut fly = fly_process(&["--config", cfg.to_str().unwrap(), "--out", out.to_str().unwrap()], d);
+    let py = Command::new(common::python())
+        .arg(root().join("tests/python/gcs_tcp.py"))
+        .args(["--client-of", &format!("127.0.0.1:{listen}")])
+        .args(["--server-at", &format!("127.0.0.1:{connect}")])
+        .output()
+        .expect("run the pymavlink TCP ground stations");
+    let _ = fly.child.kill();
+    let _ = fly.child.wait();
+    let fly_log = read(&d.join("fly.stderr"));
+    assert!(
+        py.status.success(),
+        "pymavlink: {}\n{}\nfly:\n{fly_log}",
+        String::from_utf8_lossy(&py.stdout),
+        String::from_utf8_lossy(&py.stderr)
+    );
+    let r: serde_json::Value = serde_json::from_slice(&py.stdout).expect("JSON from the ground stations");
+    for side in ["client", "server"] {
+        let s = &r[side];
+        assert_eq!(s["autopilot"], 12, "{side}: PX4's HEARTBEAT through the router: {r}\n{fly_log}");
+        assert_eq!(s["bridge"], 18, "{side}: the bridge's HEARTBEAT: {r}");
+        assert_eq!(s["param"], 1.0, "{side}: PARAM_VALUE through the router: {r}");
+    }
+    assert!(fly_log.contains("TCP ground station connected"), "{fly_log}");
+    assert!(fly_log.contains("connected to the TCP ground station"), "{fly_log}");
 }
