@@ -89,6 +89,11 @@ fn a_ground_station_commands_the_autopilot_and_the_bridge_through_the_router() {
     assert_eq!(r["local_position"], true);
     assert_eq!(r["param_before"], 1.0);
     assert_eq!(r["param_after"], 1.5);
+    // The mission protocol through the router: uploaded, read back the same, cleared.
+    assert_eq!(r["plan_upload"], 0, "MAV_MISSION_ACCEPTED");
+    assert_eq!(r["plan_readback"], r["plan_sent"], "{r}");
+    assert_eq!(r["plan_clear"], 0);
+    assert_eq!(r["plan_after_clear"], 0);
     assert_eq!(r["arm_ack"], 0);
     assert_eq!(r["disarm_ack"], 0);
     // Who may command: refused, counted, never acted on; a signed one accepted.

@@ -1,7 +1,8 @@
 """A pymavlink ground station on the bridge's routed endpoint (`quadapt fly`
 waiting, `quadapt sitl` behind it). Checks, in order: the autopilot's
 HEARTBEAT and LOCAL_POSITION_NED arrive through the bridge; a parameter is
-read and set through it; the autopilot arms and disarms through it;
+read and set through it; a mission plan is uploaded, read back and
+cleared through it; the autopilot arms and disarms through it;
 commands from an unlisted system id, unsigned, wrongly signed and replayed
 are refused; a signed one is accepted; a mission started by command streams
 err and xi1..xi8; an abort half-way leaves the vehicle holding. Prints JSON."""
@@ -75,6 +76,36 @@ def ack_for(m, comp, cmd, timeout=2.0, keep_reading=None):
     return None
 
 
+def upload_plan(m, sysid, waypoints):
+    """The mission protocol's upload: MISSION_COUNT, then one
+    MISSION_ITEM_INT per MISSION_REQUEST_INT, until the MISSION_ACK."""
+    m.mav.mission_count_send(sysid, 1, len(waypoints), 0)
+    end = time.time() + 10
+    while time.time() < end:
+        msg = m.recv_match(type=["MISSION_REQUEST_INT", "MISSION_REQUEST", "MISSION_ACK"], blocking=True, timeout=0.5)
+        if msg is None or msg.get_srcComponent() != 1 or msg.target_system != m.mav.srcSystem:
+            continue
+        if msg.get_type() == "MISSION_ACK":
+            return msg.type
+        n, e, d = waypoints[msg.seq]
+        m.mav.mission_item_int_send(
+            sysid, 1, msg.seq, mavutil.mavlink.MAV_FRAME_LOCAL_NED, mavutil.mavlink.MAV_CMD_NAV_WAYPOINT,
+            1 if msg.seq == 0 else 0, 1, 0, 0, 0, float("nan"), int(round(n * 1e4)), int(round(e * 1e4)), d, 0)
+    raise SystemExit("timed out uploading the plan")
+
+
+def download_plan(m, sysid):
+    m.mav.mission_request_list_send(sysid, 1, 0)
+    c = wait(m, lambda x: x.get_type() == "MISSION_COUNT" and x.get_srcComponent() == 1, 3, "MISSION_COUNT")
+    items = []
+    for seq in range(c.count):
+        m.mav.mission_request_int_send(sysid, 1, seq, 0)
+        it = wait(m, lambda x: x.get_type() == "MISSION_ITEM_INT" and x.seq == seq, 3, f"MISSION_ITEM_INT {seq}")
+        items.append([round(it.x / 1e4, 4), round(it.y / 1e4, 4), round(it.z, 4)])
+    m.mav.mission_ack_send(sysid, 1, 0, 0)
+    return items
+
+
 def main():
     ap = argparse.ArgumentParser()
     ap.add_argument("--connect", required=True)
@@ -98,6 +129,15 @@ def main():
     p = wait(m, lambda x: x.get_type() == "PARAM_VALUE" and x.param_id == "COM_OF_LOSS_T" and abs(x.param_value - 1.5) < 1e-6, 3, "PARAM_VALUE 1.5")
     out["param_after"] = p.param_value
     m.mav.param_set_send(sysid, 1, b"COM_OF_LOSS_T", 1.0, mavutil.mavlink.MAV_PARAM_TYPE_REAL32)
+    # A mission plan uploaded through it, read back and cleared, as
+    # QGroundControl does on every connection.
+    plan = [(0.0, 0.0, -2.0), (3.0, 1.5, -2.5), (-1.0, 4.0, -3.0)]
+    out["plan_upload"] = upload_plan(m, sysid, plan)
+    out["plan_readback"] = download_plan(m, sysid)
+    out["plan_sent"] = [[round(v, 4) for v in w] for w in plan]
+    m.mav.mission_clear_all_send(sysid, 1, 0)
+    out["plan_clear"] = wait(m, lambda x: x.get_type() == "MISSION_ACK" and x.get_srcComponent() == 1, 3, "MISSION_ACK of the clear").type
+    out["plan_after_clear"] = len(download_plan(m, sysid))
     # Arm and disarm through it.
     m.mav.command_long_send(sysid, 1, 400, 0, 1, 0, 0, 0, 0, 0, 0)
     out["arm_ack"] = ack_for(m, 1, 400)
