@@ -6,6 +6,7 @@
 
 pub mod faults;
 pub mod flight;
+pub mod latency;
 
 /// Resident memory of this process (kB), where /proc tells it.
 pub fn rss_kb() -> Option<u64> {

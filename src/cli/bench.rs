@@ -35,6 +35,9 @@ pub enum BenchCommand {
     Soak(crate::cli::bench_soak::SoakArgs),
     /// How many SITL + bridge pairs run at 30 Hz with no missed tick.
     Scale(crate::cli::bench_soak::ScaleArgs),
+    /// State -> setpoint latency of `quadapt fly` from outside its process
+    /// (a stand-in autopilot over loopback UDP).
+    Latency(crate::cli::bench_perf::LatencyArgs),
 }
 
 #[derive(Debug, clap::Args)]
@@ -116,6 +119,7 @@ pub fn run(args: BenchArgs) -> anyhow::Result<()> {
         Some(BenchCommand::Faults(a)) => faults(a),
         Some(BenchCommand::Soak(a)) => crate::cli::bench_soak::soak(a),
         Some(BenchCommand::Scale(a)) => crate::cli::bench_soak::scale(a),
+        Some(BenchCommand::Latency(a)) => crate::cli::bench_perf::latency(a),
         None => {
             if !(args.flight_s.is_finite() && (5.0..=3600.0).contains(&args.flight_s)) {
                 bail!("--flight-s {} must be in [5, 3600] s", args.flight_s);

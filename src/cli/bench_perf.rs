@@ -1,10 +1,13 @@
 //! `quadapt bench`: medians of the controller step, the paper sweep as a
 //! whole process, and real-time flights at 30/50/250 Hz (state -> setpoint
 //! latency inside the bridge, CPU and RSS of the process holding bridge and
-//! SITL), optionally the pairs one machine serves.
+//! SITL), optionally the pairs one machine serves; and `quadapt bench
+//! latency`, the state -> setpoint latency of `quadapt fly` timed from
+//! outside its process by a stand-in autopilot (`bench::latency`).
 
 use super::bench::out_dir;
 use crate::bench::flight::{fly, ClockKind, FlightSpec};
+use crate::bench::latency::{measure, LatencyOptions, LatencyRun};
 use crate::bench::{cpu_s, median, rss_kb};
 use crate::config::Profile;
 use crate::core::control::{Controller, ControllerCase, StepFlags};
@@ -12,7 +15,7 @@ use crate::core::model::VehicleState;
 use crate::core::trajectory::Trajectory;
 use anyhow::{bail, Context};
 use std::path::{Path, PathBuf};
-use std::time::Instant;
+use std::time::{Duration, Instant};
 
 /// Nanoseconds per adaptive controller step (one median-able sample).
 pub fn controller_step_ns(steps: u32) -> anyhow::Result<f64> {
@@ -67,6 +70,128 @@ pub struct RatePoint {
     pub cpu_pct: f64,
     pub rss_kb: u64,
     pub missed_ticks: u64,
+    /// From outside: `quadapt fly` against the stand-in autopilot, medians
+    /// over the runs of each run's p50, p99 and max (us).
+    pub outside: OutsideLatency,
+}
+
+/// Medians of repeated from-outside measurements at one rate.
+#[derive(Debug, Clone, serde::Serialize)]
+pub struct OutsideLatency {
+    pub rate_hz: f64,
+    pub runs: usize,
+    pub samples_per_run: usize,
+    pub p50_us: f64,
+    pub p99_us: f64,
+    pub max_us: f64,
+    /// Load average (1 min) before and after, as /proc/loadavg tells it.
+    pub load_before: Option<f64>,
+    pub load_after: Option<f64>,
+    pub each: Vec<LatencyRun>,
+}
+
+/// The 1-minute load average.
+pub fn load_average() -> Option<f64> {
+    std::fs::read_to_string("/proc/loadavg")
+        .ok()?
+        .split_whitespace()
+        .next()?
+        .parse()
+        .ok()
+}
+
+/// `runs` from-outside measurements of `samples` states each at `rate_hz`.
+pub fn outside_latency(rate_hz: f64, runs: usize, samples: usize, dir: &Path, say: &dyn Fn(&str)) -> anyhow::Result<OutsideLatency> {
+    let exe = std::env::current_exe().context("where is quadapt")?;
+    let opts = LatencyOptions {
+        exe,
+        rate_hz,
+        samples,
+        timeout: Duration::from_secs_f64(samples as f64 / rate_hz + 60.0),
+    };
+    let load_before = load_average();
+    let mut each = Vec::new();
+    for k in 0..runs {
+        let r = measure(&opts, &dir.join(format!("outside{rate_hz}-{k}")))?;
+        say(&format!(
+            "    {:>3.0} Hz run {}: p50 {:.0} us, p99 {:.0} us, max {:.0} us ({} states, {} setpoints, {} overtaken)",
+            rate_hz, k, r.p50_us, r.p99_us, r.max_us, r.states_sent, r.setpoints_received, r.overtaken
+        ));
+        each.push(r);
+    }
+    let med = |f: fn(&LatencyRun) -> f64| median(&mut each.iter().map(f).collect::<Vec<_>>());
+    Ok(OutsideLatency {
+        rate_hz,
+        runs,
+        samples_per_run: samples,
+        p50_us: med(|r| r.p50_us),
+        p99_us: med(|r| r.p99_us),
+        max_us: med(|r| r.max_us),
+        load_before,
+        load_after: load_average(),
+        each,
+    })
+}
+
+#[derive(Debug, clap::Args)]
+pub struct LatencyArgs {
+    /// Control (and stream) rates (Hz).
+    #[arg(long, value_delimiter = ',', default_values_t = vec![30.0, 50.0, 250.0])]
+    pub rates: Vec<f64>,
+    /// States timed per run once the bridge is in control.
+    #[arg(long, default_value_t = 600)]
+    pub samples: usize,
+    /// Runs per rate (medians are printed).
+    #[arg(long, default_value_t = 5)]
+    pub repeats: usize,
+    /// Print JSON instead of the table.
+    #[arg(long)]
+    pub json: bool,
+    /// Where the runs' directories go (default: a temporary directory).
+    #[arg(long)]
+    pub out: Option<PathBuf>,
+}
+
+pub fn latency(a: LatencyArgs) -> anyhow::Result<()> {
+    if a.repeats == 0 || a.repeats > 100 {
+        bail!("--repeats {} must be in [1, 100]", a.repeats);
+    }
+    if !(10..=100_000).contains(&a.samples) {
+        bail!("--samples {} must be in [10, 100000]", a.samples);
+    }
+    if let Some(hz) = a.rates.iter().find(|h| !(h.is_finite() && (1.0..=250.0).contains(*h))) {
+        bail!("--rates: {hz} Hz must be in [1, 250]");
+    }
+    let (root, _keep) = out_dir(&a.out)?;
+    let json = a.json;
+    let say = |s: &str| {
+        if !json {
+            eprintln!("{s}");
+        }
+    };
+    let mut points = Vec::new();
+    for &hz in &a.rates {
+        points.push(outside_latency(hz, a.repeats, a.samples, &root, &say)?);
+    }
+    if json {
+        println!("{}", serde_json::to_string_pretty(&points)?);
+    } else {
+        println!("| rate | p50 / p99 / max (median of runs) | runs x states | load average before / after |\n| --- | --- | --- | --- |");
+        for p in &points {
+            println!(
+                "| {:.0} Hz | {:.0} / {:.0} / {:.0} us | {} x {} | {} / {} |",
+                p.rate_hz,
+                p.p50_us,
+                p.p99_us,
+                p.max_us,
+                p.runs,
+                p.samples_per_run,
+                p.load_before.map_or("?".into(), |l| format!("{l:.2}")),
+                p.load_after.map_or("?".into(), |l| format!("{l:.2}"))
+            );
+        }
+    }
+    Ok(())
 }
 
 #[derive(Debug, Clone, serde::Serialize)]
@@ -115,6 +240,7 @@ pub fn perf_with(repeats: usize, json: bool, out: &Option<PathBuf>, rates: &[f64
             rss = rss.max(rss_kb().unwrap_or(0));
             missed += r.missed_ticks;
         }
+        let outside = outside_latency(hz, flights, 600, &root, &say)?;
         let p = RatePoint {
             rate_hz: hz,
             flights,
@@ -124,6 +250,7 @@ pub fn perf_with(repeats: usize, json: bool, out: &Option<PathBuf>, rates: &[f64
             cpu_pct: median(&mut cpu),
             rss_kb: rss,
             missed_ticks: missed,
+            outside,
         };
         say(&format!(
             "  {:>3.0} Hz              latency p50 {:.0} us, p99 {:.0} us, max {:.0} us; CPU {:.1} %; RSS {} kB; missed ticks {} ({} flights)",
@@ -149,8 +276,18 @@ pub fn perf_with(repeats: usize, json: bool, out: &Option<PathBuf>, rates: &[f64
         );
         for p in &report.rates {
             println!(
-                "| {:.0} Hz: latency p50 / p99 / max | {:.0} / {:.0} / {:.0} us |\n| {:.0} Hz: CPU (bridge + SITL, one process) / RSS | {:.1} % / {} kB |",
-                p.rate_hz, p.latency_p50_us, p.latency_p99_us, p.latency_max_us, p.rate_hz, p.cpu_pct, p.rss_kb
+                "| {:.0} Hz: latency p50 / p99 / max (inside the bridge) | {:.0} / {:.0} / {:.0} us |\n| {:.0} Hz: latency p50 / p99 / max (from outside, `quadapt fly` and a stand-in autopilot) | {:.0} / {:.0} / {:.0} us |\n| {:.0} Hz: CPU (bridge + SITL, one process) / RSS | {:.1} % / {} kB |",
+                p.rate_hz,
+                p.latency_p50_us,
+                p.latency_p99_us,
+                p.latency_max_us,
+                p.rate_hz,
+                p.outside.p50_us,
+                p.outside.p99_us,
+                p.outside.max_us,
+                p.rate_hz,
+                p.cpu_pct,
+                p.rss_kb
             );
         }
         println!("(pairs per machine: quadapt bench scale)");
