@@ -16,6 +16,38 @@ pub fn since(earlier: Instant) -> Duration {
     now().saturating_duration_since(earlier)
 }
 
+thread_local! {
+    static SIMULATED: std::cell::Cell<bool> = const { std::cell::Cell::new(false) };
+}
+
+/// Whether this thread runs a paused (simulated-clock) runtime, as marked
+/// by [`SimulatedScope`]. Links read it to keep every receive on the
+/// runtime (a thread of their own would read the socket in wall time, out
+/// of step with the simulated clock). Tokio tells no one whether a runtime
+/// is paused, so the code that builds one says so.
+pub fn simulated() -> bool {
+    SIMULATED.with(|s| s.get())
+}
+
+/// Marks this thread as running a simulated clock until dropped.
+pub struct SimulatedScope {
+    was: bool,
+}
+
+impl SimulatedScope {
+    pub fn enter() -> SimulatedScope {
+        SimulatedScope {
+            was: SIMULATED.with(|s| s.replace(true)),
+        }
+    }
+}
+
+impl Drop for SimulatedScope {
+    fn drop(&mut self) {
+        SIMULATED.with(|s| s.set(self.was));
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

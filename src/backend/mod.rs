@@ -56,6 +56,11 @@ pub struct Telemetry {
     pub time_boot_ms: u32,
 }
 
+/// Called with each new state in the receive path itself (the link's
+/// receive thread), right after it is published: the control loop's hot
+/// path (`bridge`), which steps and answers it there. It must not block.
+pub type StateHook = Box<dyn FnMut(&Telemetry) + Send>;
+
 /// Sees every frame in and out (raw bytes), e.g. to write a `.tlog`.
 pub type FrameTap = Arc<dyn Fn(&[u8]) + Send + Sync>;
 
@@ -195,6 +200,19 @@ impl Vehicle {
     /// The newest state and its arrival instant.
     pub fn telemetry(&self) -> watch::Receiver<Option<Telemetry>> {
         each!(self, v => v.telemetry())
+    }
+
+    /// Install (or, with `None`, remove) the hook each new state is handed
+    /// to where it is received. Returns whether this vehicle calls it
+    /// (MAVLink); an AR.Drone does not, and its states are only watched.
+    pub fn set_state_hook(&self, hook: Option<StateHook>) -> bool {
+        match self {
+            Vehicle::Mavlink(v) => {
+                v.client.set_state_hook(hook);
+                true
+            }
+            Vehicle::ArDrone(_) => false,
+        }
     }
 
     pub fn status(&self) -> StatusWatch {

@@ -228,6 +228,8 @@ pub fn fly(spec: &FlightSpec, clock: ClockKind, out: &Path) -> Result<FlightResu
         source,
     })?;
     let wall = Instant::now();
+    // The links stay on the paused runtime (no receive thread of their own).
+    let _simulated = (clock == ClockKind::Simulated).then(crate::clock::SimulatedScope::enter);
     let mut r = rt.block_on(fly_async(spec, clock, out))?;
     r.wall_s = wall.elapsed().as_secs_f64();
     Ok(r)

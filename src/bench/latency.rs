@@ -302,6 +302,7 @@ pub fn measure(opts: &LatencyOptions, dir: &Path) -> Result<LatencyRun, LatencyE
         if in_control {
             setpoints_received += answered as u64;
             if let Some(&first) = setpoints.first() {
+                overtaken += pending.len().saturating_sub(1) as u64;
                 latencies.extend(pending.iter().map(|t| (first - *t).as_secs_f64() * 1e6));
                 pending.clear();
             }
@@ -323,9 +324,6 @@ pub fn measure(opts: &LatencyOptions, dir: &Path) -> Result<LatencyRun, LatencyE
             vy: s.vel[1],
             vz: s.vel[2],
         });
-        if in_control && !pending.is_empty() {
-            overtaken += pending.len() as u64;
-        }
         let sent_at = Instant::now();
         s.send(&state);
         if in_control && s.bridge.is_some() {
@@ -337,6 +335,7 @@ pub fn measure(opts: &LatencyOptions, dir: &Path) -> Result<LatencyRun, LatencyE
         if s.in_control() {
             setpoints_received += setpoints.len() as u64;
             if let Some(&first) = setpoints.first() {
+                overtaken += pending.len().saturating_sub(1) as u64;
                 latencies.extend(pending.iter().map(|t| (first - *t).as_secs_f64() * 1e6));
                 pending.clear();
             }

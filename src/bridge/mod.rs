@@ -138,47 +138,66 @@ fn io_err<'a>(what: &'static str, path: &'a Path) -> impl FnOnce(io::Error) -> R
 
 // ---------------------------------------------------------------- pure parts
 
-/// When to step: on each new state once the next tick is due (within half
-/// a period), else on a timer half a period after it was due.
+/// When to step. A state is answered when it arrives (the controller takes
+/// its dt from the samples' own clock), unless the stream runs faster than
+/// the control rate: then a credit of steps, earned at `rate_hz` and held
+/// up to [`Schedule::BURST`], decimates it. An early state under jitter is
+/// answered from the credit, never deferred. The timer covers missing
+/// states only: it fires 1.5 periods after the last step, then every period.
 #[derive(Debug, Clone, Copy)]
 pub struct Schedule {
     period: Duration,
-    next_due: Instant,
+    /// Steps the rate allows now (in steps; may dip to `1 - SLACK - 1`).
+    credit: f64,
+    credited_at: Instant,
+    deadline: Instant,
 }
 
 impl Schedule {
+    /// Steps the credit holds at most: a jittered stream at the control
+    /// rate keeps it full and every state is answered while the jitter stays
+    /// under about three quarters of a period.
+    pub const BURST: f64 = 2.0;
+    /// A state is answered with this much credit short of a whole step.
+    const SLACK: f64 = 0.5;
+
     pub fn new(rate_hz: f64, now: Instant) -> Schedule {
+        let period = Duration::from_secs_f64(1.0 / rate_hz);
         Schedule {
-            period: Duration::from_secs_f64(1.0 / rate_hz),
-            next_due: now,
+            period,
+            credit: 1.0,
+            credited_at: now,
+            deadline: now + period / 2,
         }
+    }
+
+    fn earn(&mut self, now: Instant) {
+        let earned = now.saturating_duration_since(self.credited_at).as_secs_f64() / self.period.as_secs_f64();
+        self.credit = (self.credit + earned).min(Self::BURST);
+        self.credited_at = self.credited_at.max(now);
     }
 
     /// A new state arrived at `now`: step?
     pub fn on_state(&mut self, now: Instant) -> bool {
-        if now + self.period / 2 < self.next_due {
+        self.earn(now);
+        if self.credit < 1.0 - Self::SLACK {
             return false;
         }
-        self.advance(now);
+        self.credit -= 1.0;
+        self.deadline = now + self.period + self.period / 2;
         true
     }
 
-    /// The timer fired at `now` (no fresh state in time): always step.
+    /// The timer fired at `now` (no state for 1.5 periods): always step.
+    /// It takes no credit: a state arriving just after is answered too.
     pub fn on_timer(&mut self, now: Instant) {
-        self.advance(now);
-    }
-
-    fn advance(&mut self, now: Instant) {
-        self.next_due += self.period;
-        // Behind by more than half a period (a gap): restart the grid here.
-        if self.next_due + self.period / 2 < now {
-            self.next_due = now + self.period;
-        }
+        self.earn(now);
+        self.deadline = now + self.period;
     }
 
     /// When the timer should fire if no state comes.
     pub fn deadline(&self) -> Instant {
-        self.next_due + self.period / 2
+        self.deadline
     }
 }
 
@@ -487,6 +506,9 @@ struct Tick {
     cursor: control::TimelineCursor,
     flight_control: Option<control::FlightControl>,
     announce: Option<control::Announce>,
+    schedule: Schedule,
+    /// The source clock of the last state the hot path answered.
+    last_answered_ms: Option<u32>,
 }
 
 impl Tick {
@@ -784,33 +806,80 @@ impl Tick {
         }
     }
 
-    async fn run(mut self) -> TickResult {
-        let mut telemetry = self.vehicle.telemetry();
-        let mut schedule = Schedule::new(self.cfg.rate_hz, crate::clock::now());
+    /// The hot path: a new state, handed over by the receive path itself
+    /// (the link's receive thread), stepped and answered right here.
+    fn on_state_received(&mut self, tel: Telemetry) {
+        // The same sample again (a duplicated datagram) has nothing new to answer.
+        if self.last_answered_ms == Some(tel.time_boot_ms) {
+            return;
+        }
+        let now = crate::clock::now();
+        if self.schedule.on_state(now) {
+            self.last_answered_ms = Some(tel.time_boot_ms);
+            self.step(now, Some(tel));
+        }
+    }
+
+    fn finish(&mut self) -> TickResult {
+        TickResult {
+            mission_rows: self.mission_rows,
+            metrics: std::mem::replace(&mut self.metrics, Metrics::with_capacity(0)),
+            latencies_us: std::mem::take(&mut self.latencies_us),
+            setpoints: self.setpoints,
+            failsafes: std::mem::take(&mut self.failsafes),
+            xi_hat: *self.controller.xi_hat(),
+            mission_time: self.mission_time,
+            stale_reactions_ms: std::mem::take(&mut self.stale_reactions_ms),
+            timing: std::mem::take(&mut self.timing),
+        }
+    }
+
+    /// The loop's async side: the timer (missing states), phase and mode
+    /// changes. New states are stepped where they are received when the
+    /// vehicle takes a state hook (MAVLink); otherwise (AR.Drone) this
+    /// task wakes on the telemetry watch and steps them.
+    async fn run(self) -> TickResult {
+        fn lock(t: &std::sync::Mutex<Tick>) -> std::sync::MutexGuard<'_, Tick> {
+            t.lock().unwrap_or_else(|p| p.into_inner())
+        }
+        let vehicle = self.vehicle.clone();
+        let mut telemetry = vehicle.telemetry();
         let mut phase = self.phase.clone();
-        let mut status = self.vehicle.status();
+        let mut status = vehicle.status();
+        let tick = Arc::new(std::sync::Mutex::new(self));
+        let hot = {
+            let tick = tick.clone();
+            vehicle.set_state_hook(Some(Box::new(move |t: &Telemetry| {
+                tick.lock().unwrap_or_else(|p| p.into_inner()).on_state_received(*t)
+            })))
+        };
         loop {
             if matches!(*phase.borrow_and_update(), Phase::Done) {
                 break;
             }
-            let deadline = tokio::time::Instant::from_std(schedule.deadline());
+            let deadline = tokio::time::Instant::from_std(lock(&tick).schedule.deadline());
             tokio::select! {
                 biased;
-                r = telemetry.changed() => {
+                r = telemetry.changed(), if !hot => {
                     if r.is_err() {
                         break;
                     }
                     let now = crate::clock::now();
-                    if schedule.on_state(now) {
+                    let mut k = lock(&tick);
+                    if k.schedule.on_state(now) {
                         let t = *telemetry.borrow_and_update();
-                        self.step(now, t);
+                        k.step(now, t);
                     }
                 }
                 _ = tokio::time::sleep_until(deadline) => {
                     let now = crate::clock::now();
-                    schedule.on_timer(now);
-                    let t = *telemetry.borrow_and_update();
-                    self.step(now, t);
+                    let mut k = lock(&tick);
+                    // The hot path may have stepped meanwhile, moving the deadline on.
+                    if now >= k.schedule.deadline() {
+                        k.schedule.on_timer(now);
+                        let t = *telemetry.borrow_and_update();
+                        k.step(now, t);
+                    }
                 }
                 r = phase.changed() => {
                     if r.is_err() {
@@ -823,24 +892,20 @@ impl Tick {
                         break;
                     }
                     status.mark_seen();
-                    let p = self.phase.borrow().clone();
-                    if !self.stopped && !matches!(p, Phase::Done) {
-                        self.still_ours(&p);
+                    let mut k = lock(&tick);
+                    let p = k.phase.borrow().clone();
+                    if !k.stopped && !matches!(p, Phase::Done) {
+                        k.still_ours(&p);
                     }
                 }
             }
         }
-        TickResult {
-            mission_rows: self.mission_rows,
-            metrics: self.metrics,
-            latencies_us: self.latencies_us,
-            setpoints: self.setpoints,
-            failsafes: self.failsafes,
-            xi_hat: *self.controller.xi_hat(),
-            mission_time: self.mission_time,
-            stale_reactions_ms: self.stale_reactions_ms,
-            timing: self.timing,
+        if hot {
+            // Waits for a step in progress; no state reaches this tick after.
+            vehicle.set_state_hook(None);
         }
+        let result = lock(&tick).finish();
+        result
     }
 }
 
@@ -1068,6 +1133,8 @@ impl Bridge {
             cursor: control::TimelineCursor::default(),
             flight_control: opts.control.clone(),
             announce: opts.say.clone(),
+            schedule: Schedule::new(self.cfg.rate_hz, crate::clock::now()),
+            last_answered_ms: None,
         };
         let tick = tokio::spawn(tick.run());
 
@@ -1622,16 +1689,43 @@ mod tests {
         let mut s = Schedule::new(30.0, t0);
         let steps = (0..300u64).filter(|k| s.on_state(t0 + Duration::from_micros(k * 33_333))).count();
         assert_eq!(steps, 300);
-        // No stream: the timer fires half a period after the due time.
+        // No stream: the timer fires 1.5 periods after the last step, then every period.
         let mut s = Schedule::new(50.0, t0);
         assert!(s.on_state(t0));
         assert_eq!(s.deadline(), ms(30));
         s.on_timer(ms(30));
         assert_eq!(s.deadline(), ms(50));
-        // After a long gap the grid restarts instead of bursting.
+        // A state just after a timer step is answered too.
+        assert!(s.on_state(ms(31)));
+        // After a long gap a burst of queued states steps at most BURST times.
         let mut s = Schedule::new(50.0, t0);
-        assert!(s.on_state(ms(5000)));
-        assert!(!s.on_state(ms(5001)));
+        let burst = (0..10u64).filter(|k| s.on_state(ms(5000) + Duration::from_micros(k * 100))).count();
+        assert_eq!(burst, Schedule::BURST as usize);
+    }
+
+    /// The finding of docs/RELIABILITY.md: with jitter, a state that came
+    /// early was deferred to the timer (up to a period late). Every state
+    /// of a jittered stream at the control rate is now answered on arrival.
+    #[test]
+    fn schedule_answers_every_state_of_a_jittered_stream() {
+        let t0 = Instant::now();
+        for hz in [30.0, 50.0, 250.0] {
+            let period_us = 1e6 / hz;
+            let mut s = Schedule::new(hz, t0);
+            let mut x: u64 = 11;
+            let mut answered = 0;
+            let n = 5_000u64;
+            for k in 0..n {
+                x ^= x << 13;
+                x ^= x >> 7;
+                x ^= x << 17;
+                // Jitter up to +-0.7 of a period, arrivals kept in order.
+                let jitter = ((x % 1_000) as f64 / 1_000.0 - 0.5) * 1.4 * period_us;
+                let at = t0 + Duration::from_micros((period_us * (k as f64 + 1.0) + jitter).max(0.0) as u64);
+                answered += s.on_state(at) as u64;
+            }
+            assert_eq!(answered, n, "{hz} Hz");
+        }
     }
 
     fn fence() -> Geofence {

@@ -1,7 +1,8 @@
 //! Links to the autopilot chosen by URL (UDP, TCP, serial).
 //!
 //! A link owns its socket or device. Received bytes are framed by our codec
-//! (`codec::mavlink`) in the link's own task or thread and handed, with
+//! (`codec::mavlink`) in the link's own task or thread (UDP on a real
+//! clock: a receive thread of its own, the hot path) and handed, with
 //! their arrival instant, to a handler the caller provides; nothing queues
 //! between the socket and the handler, so the arrival time is the time the
 //! bytes left the kernel. Sending never waits: UDP writes with `try_send_to`
@@ -30,7 +31,7 @@ mod url;
 use crate::codec::mavlink::{decode_datagram, Frame, FrameDecoder};
 use serial::serial_threads;
 use tcp::{tcp_connect, tcp_serve};
-use udp::udp_receive;
+use udp::{udp_receive, udp_receive_thread};
 
 pub use url::{LinkUrl, DEFAULT_BAUD};
 
@@ -275,10 +276,17 @@ impl Link {
                     .set_nonblocking(true)
                     .map_err(io(format!("set UDP {bind} non-blocking")))?;
                 let send_socket = std_socket.try_clone().map_err(io(format!("clone UDP {bind}")))?;
-                let socket = Arc::new(UdpSocket::from_std(std_socket).map_err(io(format!("register UDP {bind}")))?);
-                let local = socket.local_addr().map_err(io("UDP local address".into()))?;
+                let local = std_socket.local_addr().map_err(io("UDP local address".into()))?;
                 let peer = Arc::new(RwLock::new(if listen { None } else { Some(*addr) }));
-                let task = tokio::spawn(udp_receive(socket, peer.clone(), listen, handler, stats.clone()));
+                let mut tasks = Vec::new();
+                if crate::clock::simulated() {
+                    let socket = Arc::new(UdpSocket::from_std(std_socket).map_err(io(format!("register UDP {bind}")))?);
+                    tasks.push(tokio::spawn(udp_receive(socket, peer.clone(), listen, handler, stats.clone())));
+                } else {
+                    // The hot path: a receive thread of its own (see `udp`).
+                    udp_receive_thread(std_socket, peer.clone(), listen, handler, stats.clone(), stop.clone())
+                        .map_err(io(format!("start the receive thread of UDP {bind}")))?;
+                }
                 Ok(Link {
                     tx: LinkTx {
                         path: Arc::new(TxPath::Udp { socket: send_socket, peer }),
@@ -286,7 +294,7 @@ impl Link {
                     },
                     stats,
                     local_addr: Some(local),
-                    tasks: vec![task],
+                    tasks,
                     stop,
                     url: url.clone(),
                 })

@@ -9,14 +9,16 @@
 //! The receive side runs inside the link's reader (no queue in between):
 //! each LOCAL_POSITION_NED becomes a [`Telemetry`] published on a
 //! `tokio::sync::watch`, with the instant its datagram was read, so the
-//! control loop always sees the newest state and can measure its latency.
+//! control loop always sees the newest state and can measure its latency;
+//! then it is handed to the state hook ([`MavClient::set_state_hook`]),
+//! where the control loop steps and sends the setpoint in the same thread.
 
 pub mod ardupilot;
 pub mod offline;
 pub mod px4;
 pub mod setpoint;
 
-use super::{BackendError, Command, FrameTap, ReadyOptions, SetpointExtras, StatusLine, TakeoffStyle, Telemetry, VehicleStatus};
+use super::{BackendError, Command, FrameTap, ReadyOptions, SetpointExtras, StateHook, StatusLine, TakeoffStyle, Telemetry, VehicleStatus};
 use crate::codec::mavlink::{encode, Frame};
 use crate::config::companion::{AutopilotKind, SetpointFrame, StopAction};
 use crate::core::frames::{body_velocity_from_ned, pose_from_ned};
@@ -110,6 +112,8 @@ struct Shared {
     rtt_ms: Mutex<Vec<f64>>,
     /// Recent STATUSTEXTs of the autopilot, to explain a refusal.
     texts: Mutex<std::collections::VecDeque<(Instant, String)>>,
+    /// The control loop's hot path, handed each new state where it is read.
+    state_hook: Mutex<Option<StateHook>>,
 }
 
 /// Called with every checked frame the autopilot's link delivers.
@@ -205,12 +209,18 @@ impl Receiver {
                     return false;
                 }
                 let seq = self.shared.states.fetch_add(1, Ordering::Relaxed) + 1;
-                self.telemetry.send_replace(Some(Telemetry {
+                let t = Telemetry {
                     state,
                     arrival: at,
                     seq,
                     time_boot_ms: p.time_boot_ms,
-                }));
+                };
+                self.telemetry.send_replace(Some(t));
+                // The hot path: the control step answers the state here,
+                // before anything else is read or logged.
+                if let Some(hook) = self.shared.state_hook.lock().unwrap_or_else(|p| p.into_inner()).as_mut() {
+                    hook(&t);
+                }
                 return true;
             }
             MavMessage::COMMAND_ACK(ack) => {
@@ -324,6 +334,7 @@ impl Shared {
             timesync_out: Mutex::new(std::collections::VecDeque::new()),
             rtt_ms: Mutex::new(Vec::new()),
             texts: Mutex::new(std::collections::VecDeque::new()),
+            state_hook: Mutex::new(None),
         }
     }
 }
@@ -364,6 +375,14 @@ impl MavClient {
 
     pub fn link(&self) -> &Link {
         &self.link
+    }
+
+    /// Hand each new state to `hook` in the receive path (`None` removes
+    /// it; a hook running now finishes first).
+    pub fn set_state_hook(&self, hook: Option<StateHook>) {
+        let old = std::mem::replace(&mut *self.shared.state_hook.lock().unwrap_or_else(|p| p.into_inner()), hook);
+        // Dropped outside the lock: the hook may own what the caller waits for.
+        drop(old);
     }
 
     /// Route every frame read from the autopilot's link to `observer` too.
