@@ -54,6 +54,20 @@ pub struct LatencyRun {
     pub p50_us: f64,
     pub p99_us: f64,
     pub max_us: f64,
+    /// Whether `quadapt fly` read its link on a receive thread of its own
+    /// (the hot path), as /proc shows its threads' names; `None` where
+    /// there is no /proc.
+    pub receive_thread: Option<bool>,
+}
+
+/// Whether process `pid` has a thread named `name` (Linux /proc).
+fn has_thread(pid: u32, name: &str) -> Option<bool> {
+    let tasks = std::fs::read_dir(format!("/proc/{pid}/task")).ok()?;
+    Some(
+        tasks
+            .flatten()
+            .any(|t| std::fs::read_to_string(t.path().join("comm")).is_ok_and(|c| c.trim_end() == name)),
+    )
 }
 
 /// Percentile `q` (0..1) of sorted `v`, nearest rank.
@@ -267,6 +281,7 @@ pub fn measure(opts: &LatencyOptions, dir: &Path) -> Result<LatencyRun, LatencyE
     let mut setpoints = Vec::new();
     let mut latencies = Vec::with_capacity(opts.samples);
     let (mut states_sent, mut setpoints_received, mut overtaken) = (0u64, 0u64, 0u64);
+    let mut receive_thread = None;
     while latencies.len() < opts.samples {
         if start.elapsed() > opts.timeout {
             return Err(LatencyError::Flight(format!(
@@ -298,6 +313,9 @@ pub fn measure(opts: &LatencyOptions, dir: &Path) -> Result<LatencyRun, LatencyE
         }
         s.receive_until(next_state, &mut setpoints)?;
         let in_control = s.in_control();
+        if in_control && receive_thread.is_none() {
+            receive_thread = Some(has_thread(child.0.id(), "udp-rx"));
+        }
         let answered = setpoints.len();
         if in_control {
             setpoints_received += answered as u64;
@@ -315,8 +333,11 @@ pub fn measure(opts: &LatencyOptions, dir: &Path) -> Result<LatencyRun, LatencyE
         for i in 0..3 {
             s.pos[i] += s.vel[i] * dt;
         }
+        // Stamped with its place on the stream's grid, as an autopilot's
+        // estimator stamps its samples: distinct even when this thread
+        // runs late and sends two in the same millisecond.
         let state = MavMessage::LOCAL_POSITION_NED(LOCAL_POSITION_NED_DATA {
-            time_boot_ms: s.boot_ms(),
+            time_boot_ms: next_state.saturating_duration_since(s.boot).as_millis() as u32,
             x: s.pos[0],
             y: s.pos[1],
             z: s.pos[2],
@@ -374,6 +395,7 @@ pub fn measure(opts: &LatencyOptions, dir: &Path) -> Result<LatencyRun, LatencyE
         p50_us: percentile(&sorted, 0.50),
         p99_us: percentile(&sorted, 0.99),
         max_us: sorted.last().copied().unwrap_or(f64::NAN),
+        receive_thread: receive_thread.flatten(),
     })
 }
 

@@ -3,15 +3,19 @@
 //! It drives a [`Vehicle`] (the seam in `backend`) and knows nothing of the
 //! wire: the same loop flies PX4, ArduPilot and the AR.Drone.
 //!
-//! Two tasks and a logging thread:
-//! - the **tick** task steps the controller. It waits only on a watch
-//!   channel (new state) and a timer, never on a socket: it steps as soon as
-//!   a new state is published (an autopilot's LOCAL_POSITION_NED, requested
-//!   at the control rate; an AR.Drone's motion-capture pose), so the loop
-//!   runs at `rate_hz` with the least latency, decimating a faster stream,
-//!   and steps on the timer when the stream is late, so that stale telemetry
-//!   is noticed and zero velocity (the vehicle's hover) goes out at once.
-//!   Commands go out through the vehicle's non-blocking path.
+//! The control step, a task and a logging thread:
+//! - the **tick** steps the controller. Its hot path runs where a state is
+//!   received: the vehicle hands each new state to the tick's state hook
+//!   ([`Vehicle::set_state_hook`]; MAVLink: on the link's receive thread),
+//!   which steps and writes the setpoint right there, with no channel or
+//!   task wake-up in between; a state is answered when it arrives
+//!   ([`Schedule`] only decimates a stream faster than `rate_hz`). Its
+//!   async side (a task) runs the timer, which covers missing states only,
+//!   so that stale telemetry is noticed and zero velocity (the vehicle's
+//!   hover) goes out at once, and stops the setpoints on a mode change.
+//!   A vehicle without the hook (the AR.Drone) has its states stepped by
+//!   that task from the telemetry watch. Both sides share the tick behind
+//!   a mutex; commands go out through the vehicle's non-blocking path.
 //! - the **sequencer** walks the flight (wait, stream, mode, arm, climb,
 //!   mission, land, disarm) with async commands, and tells the tick what to
 //!   send through a watch of [`Phase`]; the tick reports back through events.

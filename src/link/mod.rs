@@ -464,6 +464,42 @@ mod tests {
         )
     }
 
+    /// On a real clock a UDP link reads on a thread of its own (the hot
+    /// path) and the handler runs there; on a simulated clock it runs on
+    /// the runtime's thread.
+    #[test]
+    fn udp_reads_on_its_own_thread_except_on_a_simulated_clock() {
+        for simulated in [false, true] {
+            let rt = tokio::runtime::Builder::new_current_thread().enable_all().build().unwrap();
+            let _scope = simulated.then(crate::clock::SimulatedScope::enter);
+            let runtime_thread = std::thread::current().id();
+            let (tx, rx) = std::sync::mpsc::channel();
+            let handler: FrameHandler = Box::new(move |_, _| {
+                let _ = tx.send((std::thread::current().id(), std::thread::current().name().map(String::from)));
+                Handled::default()
+            });
+            let (id, name) = rt.block_on(async {
+                let link = Link::open(&parse("udpin:127.0.0.1:0"), handler).await.unwrap();
+                let peer = std::net::UdpSocket::bind("127.0.0.1:0").unwrap();
+                peer.send_to(&heartbeat_bytes(), link.local_addr().unwrap()).unwrap();
+                let t0 = Instant::now();
+                loop {
+                    if let Ok(got) = rx.try_recv() {
+                        break got;
+                    }
+                    assert!(t0.elapsed() < Duration::from_secs(2), "no frame handled");
+                    tokio::time::sleep(Duration::from_millis(2)).await;
+                }
+            });
+            if simulated {
+                assert_eq!(id, runtime_thread);
+            } else {
+                assert_ne!(id, runtime_thread);
+                assert_eq!(name.as_deref(), Some("udp-rx"));
+            }
+        }
+    }
+
     #[tokio::test]
     async fn udpin_replies_to_the_last_sender() {
         let (h, _rx) = collector();

@@ -114,6 +114,11 @@ struct Shared {
     texts: Mutex<std::collections::VecDeque<(Instant, String)>>,
     /// The control loop's hot path, handed each new state where it is read.
     state_hook: Mutex<Option<StateHook>>,
+    /// Held while a frame is written and logged, and while a received one
+    /// is logged: the receive thread runs beside the writers, and an
+    /// autopilot's answer must not reach the `.tlog` before the frame it
+    /// answers.
+    log_order: Mutex<()>,
 }
 
 /// Called with every checked frame the autopilot's link delivers.
@@ -138,14 +143,19 @@ impl Receiver {
     /// Handle one frame: urgent when it published a new state or a mode;
     /// from the peer when the autopilot sent it.
     fn on_frame(&mut self, f: Frame, at: Instant) -> Handled {
+        // Logged first (a copy on the logger's channel, which never blocks):
+        // the `.tlog` then holds each frame before anything it caused, the
+        // setpoint that answers a state, or the step an ACK lets proceed.
+        {
+            let _order = self.shared.log_order.lock().unwrap_or_else(|p| p.into_inner());
+            (self.tap)(&f.raw);
+        }
         let urgent = self.dispatch(&f, at);
         if let Some(o) = self.shared.observer.lock().unwrap_or_else(|p| p.into_inner()).as_ref() {
             o(&f);
         }
         let target = self.shared.target_system.load(Ordering::Acquire);
         let from_peer = target != 0 && f.header.system_id as u8 == target && f.header.component_id == self.cfg.component_id;
-        // Logged after the state is published: the tick need not wait for it.
-        (self.tap)(&f.raw);
         Handled { urgent, from_peer }
     }
 
@@ -335,6 +345,7 @@ impl Shared {
             rtt_ms: Mutex::new(Vec::new()),
             texts: Mutex::new(std::collections::VecDeque::new()),
             state_hook: Mutex::new(None),
+            log_order: Mutex::new(()),
         }
     }
 }
@@ -608,6 +619,7 @@ fn send_with(tx: &LinkTx, shared: &Shared, cfg: &ClientConfig, tap: &FrameTap, m
         sequence: shared.sequence.fetch_add(1, Ordering::Relaxed),
     };
     let bytes = encode(MavlinkVersion::V2, header, msg);
+    let _order = shared.log_order.lock().unwrap_or_else(|p| p.into_inner());
     let sent = tx.send(&bytes)?;
     let at = crate::clock::now();
     if sent == Sent::Written {
