@@ -38,6 +38,9 @@ pub enum BenchCommand {
     /// One mission (the paper's flight experiment, say) on the simulated clock, with
     /// the error variance before and after adaptation is switched on.
     Mission(crate::cli::bench_mission::MissionArgs),
+    /// State -> setpoint latency of `quadapt fly` from outside its process
+    /// (a stand-in autopilot over loopback UDP).
+    Latency(crate::cli::bench_perf::LatencyArgs),
 }
 
 #[derive(Debug, clap::Args)]
@@ -120,6 +123,7 @@ pub fn run(args: BenchArgs) -> anyhow::Result<()> {
         Some(BenchCommand::Soak(a)) => crate::cli::bench_soak::soak(a),
         Some(BenchCommand::Scale(a)) => crate::cli::bench_soak::scale(a),
         Some(BenchCommand::Mission(a)) => crate::cli::bench_mission::mission(a),
+        Some(BenchCommand::Latency(a)) => crate::cli::bench_perf::latency(a),
         None => {
             if !(args.flight_s.is_finite() && (5.0..=3600.0).contains(&args.flight_s)) {
                 bail!("--flight-s {} must be in [5, 3600] s", args.flight_s);

@@ -1,7 +1,8 @@
 //! Links to the autopilot chosen by URL (UDP, TCP, serial).
 //!
 //! A link owns its socket or device. Received bytes are framed by our codec
-//! (`codec::mavlink`) in the link's own task or thread and handed, with
+//! (`codec::mavlink`) in the link's own task or thread (UDP on a real
+//! clock: a receive thread of its own, the hot path) and handed, with
 //! their arrival instant, to a handler the caller provides; nothing queues
 //! between the socket and the handler, so the arrival time is the time the
 //! bytes left the kernel. Sending never waits: UDP writes with `try_send_to`
@@ -31,7 +32,7 @@ mod url;
 use crate::codec::mavlink::{decode_datagram, Frame, FrameDecoder};
 use serial::serial_threads;
 use tcp::{tcp_connect, tcp_serve};
-use udp::udp_receive;
+use udp::{udp_receive, udp_receive_thread};
 
 pub use url::{LinkUrl, DEFAULT_BAUD};
 
@@ -276,10 +277,17 @@ impl Link {
                     .set_nonblocking(true)
                     .map_err(io(format!("set UDP {bind} non-blocking")))?;
                 let send_socket = std_socket.try_clone().map_err(io(format!("clone UDP {bind}")))?;
-                let socket = Arc::new(UdpSocket::from_std(std_socket).map_err(io(format!("register UDP {bind}")))?);
-                let local = socket.local_addr().map_err(io("UDP local address".into()))?;
+                let local = std_socket.local_addr().map_err(io("UDP local address".into()))?;
                 let peer = Arc::new(RwLock::new(if listen { None } else { Some(*addr) }));
-                let task = tokio::spawn(udp_receive(socket, peer.clone(), listen, handler, stats.clone()));
+                let mut tasks = Vec::new();
+                if crate::clock::simulated() {
+                    let socket = Arc::new(UdpSocket::from_std(std_socket).map_err(io(format!("register UDP {bind}")))?);
+                    tasks.push(tokio::spawn(udp_receive(socket, peer.clone(), listen, handler, stats.clone())));
+                } else {
+                    // The hot path: a receive thread of its own (see `udp`).
+                    udp_receive_thread(std_socket, peer.clone(), listen, handler, stats.clone(), stop.clone())
+                        .map_err(io(format!("start the receive thread of UDP {bind}")))?;
+                }
                 Ok(Link {
                     tx: LinkTx {
                         path: Arc::new(TxPath::Udp { socket: send_socket, peer }),
@@ -287,7 +295,7 @@ impl Link {
                     },
                     stats,
                     local_addr: Some(local),
-                    tasks: vec![task],
+                    tasks,
                     stop,
                     url: url.clone(),
                 })
@@ -455,6 +463,42 @@ mod tests {
             }),
             rx,
         )
+    }
+
+    /// On a real clock a UDP link reads on a thread of its own (the hot
+    /// path) and the handler runs there; on a simulated clock it runs on
+    /// the runtime's thread.
+    #[test]
+    fn udp_reads_on_its_own_thread_except_on_a_simulated_clock() {
+        for simulated in [false, true] {
+            let rt = tokio::runtime::Builder::new_current_thread().enable_all().build().unwrap();
+            let _scope = simulated.then(crate::clock::SimulatedScope::enter);
+            let runtime_thread = std::thread::current().id();
+            let (tx, rx) = std::sync::mpsc::channel();
+            let handler: FrameHandler = Box::new(move |_, _| {
+                let _ = tx.send((std::thread::current().id(), std::thread::current().name().map(String::from)));
+                Handled::default()
+            });
+            let (id, name) = rt.block_on(async {
+                let link = Link::open(&parse("udpin:127.0.0.1:0"), handler).await.unwrap();
+                let peer = std::net::UdpSocket::bind("127.0.0.1:0").unwrap();
+                peer.send_to(&heartbeat_bytes(), link.local_addr().unwrap()).unwrap();
+                let t0 = Instant::now();
+                loop {
+                    if let Ok(got) = rx.try_recv() {
+                        break got;
+                    }
+                    assert!(t0.elapsed() < Duration::from_secs(2), "no frame handled");
+                    tokio::time::sleep(Duration::from_millis(2)).await;
+                }
+            });
+            if simulated {
+                assert_eq!(id, runtime_thread);
+            } else {
+                assert_ne!(id, runtime_thread);
+                assert_eq!(name.as_deref(), Some("udp-rx"));
+            }
+        }
     }
 
     #[tokio::test]

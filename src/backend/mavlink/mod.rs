@@ -9,14 +9,16 @@
 //! The receive side runs inside the link's reader (no queue in between):
 //! each LOCAL_POSITION_NED becomes a [`Telemetry`] published on a
 //! `tokio::sync::watch`, with the instant its datagram was read, so the
-//! control loop always sees the newest state and can measure its latency.
+//! control loop always sees the newest state and can measure its latency;
+//! then it is handed to the state hook ([`MavClient::set_state_hook`]),
+//! where the control loop steps and sends the setpoint in the same thread.
 
 pub mod ardupilot;
 pub mod offline;
 pub mod px4;
 pub mod setpoint;
 
-use super::{BackendError, Command, FrameTap, ReadyOptions, SetpointExtras, StatusLine, TakeoffStyle, Telemetry, VehicleStatus};
+use super::{BackendError, Command, FrameTap, ReadyOptions, SetpointExtras, StateHook, StatusLine, TakeoffStyle, Telemetry, VehicleStatus};
 use crate::codec::mavlink::{encode, Frame};
 use crate::config::companion::{AutopilotKind, SetpointFrame, StopAction};
 use crate::core::frames::{body_velocity_from_ned, pose_from_ned};
@@ -110,6 +112,13 @@ struct Shared {
     rtt_ms: Mutex<Vec<f64>>,
     /// Recent STATUSTEXTs of the autopilot, to explain a refusal.
     texts: Mutex<std::collections::VecDeque<(Instant, String)>>,
+    /// The control loop's hot path, handed each new state where it is read.
+    state_hook: Mutex<Option<StateHook>>,
+    /// Held while a frame is written and logged, and while a received one
+    /// is logged: the receive thread runs beside the writers, and an
+    /// autopilot's answer must not reach the `.tlog` before the frame it
+    /// answers.
+    log_order: Mutex<()>,
 }
 
 /// Called with every checked frame the autopilot's link delivers.
@@ -134,14 +143,19 @@ impl Receiver {
     /// Handle one frame: urgent when it published a new state or a mode;
     /// from the peer when the autopilot sent it.
     fn on_frame(&mut self, f: Frame, at: Instant) -> Handled {
+        // Logged first (a copy on the logger's channel, which never blocks):
+        // the `.tlog` then holds each frame before anything it caused, the
+        // setpoint that answers a state, or the step an ACK lets proceed.
+        {
+            let _order = self.shared.log_order.lock().unwrap_or_else(|p| p.into_inner());
+            (self.tap)(&f.raw);
+        }
         let urgent = self.dispatch(&f, at);
         if let Some(o) = self.shared.observer.lock().unwrap_or_else(|p| p.into_inner()).as_ref() {
             o(&f);
         }
         let target = self.shared.target_system.load(Ordering::Acquire);
         let from_peer = target != 0 && f.header.system_id as u8 == target && f.header.component_id == self.cfg.component_id;
-        // Logged after the state is published: the tick need not wait for it.
-        (self.tap)(&f.raw);
         Handled { urgent, from_peer }
     }
 
@@ -205,12 +219,18 @@ impl Receiver {
                     return false;
                 }
                 let seq = self.shared.states.fetch_add(1, Ordering::Relaxed) + 1;
-                self.telemetry.send_replace(Some(Telemetry {
+                let t = Telemetry {
                     state,
                     arrival: at,
                     seq,
                     time_boot_ms: p.time_boot_ms,
-                }));
+                };
+                self.telemetry.send_replace(Some(t));
+                // The hot path: the control step answers the state here,
+                // before anything else is read or logged.
+                if let Some(hook) = self.shared.state_hook.lock().unwrap_or_else(|p| p.into_inner()).as_mut() {
+                    hook(&t);
+                }
                 return true;
             }
             MavMessage::COMMAND_ACK(ack) => {
@@ -324,6 +344,8 @@ impl Shared {
             timesync_out: Mutex::new(std::collections::VecDeque::new()),
             rtt_ms: Mutex::new(Vec::new()),
             texts: Mutex::new(std::collections::VecDeque::new()),
+            state_hook: Mutex::new(None),
+            log_order: Mutex::new(()),
         }
     }
 }
@@ -364,6 +386,14 @@ impl MavClient {
 
     pub fn link(&self) -> &Link {
         &self.link
+    }
+
+    /// Hand each new state to `hook` in the receive path (`None` removes
+    /// it; a hook running now finishes first).
+    pub fn set_state_hook(&self, hook: Option<StateHook>) {
+        let old = std::mem::replace(&mut *self.shared.state_hook.lock().unwrap_or_else(|p| p.into_inner()), hook);
+        // Dropped outside the lock: the hook may own what the caller waits for.
+        drop(old);
     }
 
     /// Route every frame read from the autopilot's link to `observer` too.
@@ -589,6 +619,7 @@ fn send_with(tx: &LinkTx, shared: &Shared, cfg: &ClientConfig, tap: &FrameTap, m
         sequence: shared.sequence.fetch_add(1, Ordering::Relaxed),
     };
     let bytes = encode(MavlinkVersion::V2, header, msg);
+    let _order = shared.log_order.lock().unwrap_or_else(|p| p.into_inner());
     let sent = tx.send(&bytes)?;
     let at = crate::clock::now();
     if sent == Sent::Written {
