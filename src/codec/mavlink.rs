@@ -294,6 +294,24 @@ pub fn encode_into(version: MavlinkVersion, header: MavHeader, message: &MavMess
 }
 
 /// Serialise `message` as one frame.
+/// COMMAND_LONG of `command` with its seven parameters, for `target`
+/// (system, component); `confirmation` counts the resends (0 first).
+pub fn command_long(command: ::mavlink::dialects::common::MavCmd, params: [f32; 7], target: (u8, u8), confirmation: u8) -> MavMessage {
+    MavMessage::COMMAND_LONG(::mavlink::dialects::common::COMMAND_LONG_DATA {
+        param1: params[0],
+        param2: params[1],
+        param3: params[2],
+        param4: params[3],
+        param5: params[4],
+        param6: params[5],
+        param7: params[6],
+        command,
+        target_system: target.0,
+        target_component: target.1,
+        confirmation,
+    })
+}
+
 pub fn encode(version: MavlinkVersion, header: MavHeader, message: &MavMessage) -> Vec<u8> {
     let mut out = Vec::with_capacity(64);
     encode_into(version, header, message, &mut out);

@@ -3,7 +3,7 @@
 //! TIMESYNC, pre-arm checks, the EKF origin), listen, and never arm or
 //! change a mode.
 
-use crate::codec::mavlink::{encode, Frame};
+use crate::codec::mavlink::{command_long, encode, Frame};
 use crate::config::companion::{AutopilotKind, CompanionConfig};
 use crate::link::{Handled, Link, LinkCounters, LinkError, LinkTx};
 use crate::sitl::mavlink::params::param_name;
@@ -145,19 +145,7 @@ impl Session {
     }
 
     fn command(&mut self, command: MavCmd, params: [f32; 7], confirmation: u8) {
-        self.send(&MavMessage::COMMAND_LONG(COMMAND_LONG_DATA {
-            param1: params[0],
-            param2: params[1],
-            param3: params[2],
-            param4: params[3],
-            param5: params[4],
-            param6: params[5],
-            param7: params[6],
-            command,
-            target_system: self.sysid,
-            target_component: self.ap_comp,
-            confirmation,
-        }));
+        self.send(&command_long(command, params, (self.sysid, self.ap_comp), confirmation));
     }
 
     fn timesync(&mut self) {

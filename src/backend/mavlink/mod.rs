@@ -19,7 +19,7 @@ pub mod px4;
 pub mod setpoint;
 
 use super::{BackendError, Command, FrameTap, ReadyOptions, SetpointExtras, StateHook, StatusLine, TakeoffStyle, Telemetry, VehicleStatus};
-use crate::codec::mavlink::{encode, Frame};
+use crate::codec::mavlink::{command_long, encode, Frame};
 use crate::config::companion::{AutopilotKind, SetpointFrame, StopAction};
 use crate::core::frames::{body_velocity_from_ned, pose_from_ned};
 use crate::core::model::VehicleState;
@@ -510,19 +510,8 @@ impl MavClient {
         };
         let started = crate::clock::now();
         for attempt in 0..self.cfg.command_attempts {
-            let msg = MavMessage::COMMAND_LONG(COMMAND_LONG_DATA {
-                param1: params[0],
-                param2: params[1],
-                param3: params[2],
-                param4: params[3],
-                param5: params[4],
-                param6: params[5],
-                param7: params[6],
-                command,
-                target_system: self.target_system(),
-                target_component: self.cfg.component_id,
-                confirmation: attempt.min(255) as u8,
-            });
+            let target = (self.target_system(), self.cfg.component_id);
+            let msg = command_long(command, params, target, attempt.min(255) as u8);
             self.send(&msg)?;
             let mut deadline = tokio::time::Instant::now() + self.cfg.command_timeout;
             let mut in_progress = false;
