@@ -1,16 +1,30 @@
-//! The ArduPilot flavour's setpoint following, calibrated against ArduPilot
-//! Copter's own SITL: the same scripted laws (figure-eight of the paper,
-//! omega = 1, setpoints at 50 Hz, rms of e over the last 30 s of 60 s) flown
-//! through the model. Firmware figures (measured on ArduPilot Copter SITL
-//! with its own physics): see `FIRMWARE` below.
+//! The autopilot flavours' setpoint following, calibrated against the real
+//! firmware: the same scripted laws (`tests/python/scripted_laws.py`: the
+//! paper's figure-eight, omega = 1, from hover at its first pose, setpoints
+//! at 50 Hz in LOCAL_NED for 60 s) flown through the model of a profile, and
+//! each figure within 25 % of the firmware's: rms of e over the whole
+//! flight, its first 10 s and its last 30 s.
+//!
+//! Provenance of the firmware figures (one flight per law, this 2-core
+//! machine, quiet but for the other firmware running beside it):
+//! - ArduPilot: ArduCopter V4.7.0-dev SITL (commit 2598e9d4b2e7, its own
+//!   multicopter physics, `copter.parm` defaults), measured 2026-12-20 with
+//!   `scripted_laws.py --autopilot ardupilot --laws posvel,posvelacc,...`.
+//! - PX4: PX4 main 2026-03-02 (commit 02e73e3b6f48), `px4_sitl_default`
+//!   with SIH, airframe 10040 (1 kg, SIH_KDV 1 N/(m/s)), measured
+//!   2026-12-20 with `scripted_laws.py --autopilot px4 --laws ...`.
+//! The firmware is in `../shared/autopilots` (README there: how to run it).
+//!
+//! `QUADAPT_AUTOPILOT="kind = 'px4'\n..."` flies other parameters through
+//! the table of that kind, to try a calibration.
 
-use quadapt::core::autopilot::{AutopilotParams, Setpoint};
+use quadapt::core::autopilot::{AutopilotKind, AutopilotParams, Setpoint};
 use quadapt::core::frames::{wrap_pi, Vec4};
 use quadapt::core::model::ModelGains;
 use quadapt::core::plant::{Plant, PlantConfig};
 use quadapt::core::trajectory::Trajectory;
 
-#[derive(Debug, Clone, Copy)]
+#[derive(Debug, Clone, Copy, PartialEq)]
 enum Law {
     PosVel,
     PosVelAcc,
@@ -19,46 +33,64 @@ enum Law {
     VelAcc(f64),
 }
 
-/// (law, rms on ArduPilot Copter SITL in m; None = diverged).
-const FIRMWARE: [(Law, Option<f64>); 7] = [
-    (Law::PosVel, Some(0.745)),
-    (Law::PosVelAcc, Some(0.188)),
-    (Law::Kinematic, Some(0.776)),
-    (Law::Vel(1.5), Some(0.637)),
-    (Law::VelAcc(1.0), Some(0.154)),
-    (Law::VelAcc(2.0), Some(0.095)),
+/// rms of e (m): whole 60 s, first 10 s, last 30 s.
+#[derive(Debug, Clone, Copy, PartialEq)]
+struct Figures {
+    whole: f64,
+    first10: f64,
+    last30: f64,
+}
+
+const fn f(whole: f64, first10: f64, last30: f64) -> Option<Figures> {
+    Some(Figures { whole, first10, last30 })
+}
+
+/// ArduCopter SITL (None: the law diverged there).
+const ARDUPILOT: [(Law, Option<Figures>); 7] = [
+    (Law::PosVel, f(0.762, 0.796, 0.745)),
+    (Law::PosVelAcc, f(0.201, 0.246, 0.188)),
+    (Law::Kinematic, f(0.789, 0.815, 0.776)),
+    (Law::Vel(1.5), f(0.651, 0.694, 0.637)),
+    (Law::VelAcc(1.0), f(0.171, 0.240, 0.154)),
+    (Law::VelAcc(2.0), f(0.117, 0.201, 0.095)),
     (Law::VelAcc(3.0), None),
 ];
 
-fn fly(params: AutopilotParams, law: Law) -> f64 {
+/// PX4 SIH.
+const PX4_SIH: [(Law, Option<Figures>); 5] = [
+    (Law::PosVel, f(1.184, 1.136, 1.262)),
+    (Law::PosVelAcc, f(0.798, 0.987, 0.719)),
+    (Law::Kinematic, f(1.104, 1.123, 1.061)),
+    (Law::Vel(2.0), f(0.781, 0.830, 0.782)),
+    (Law::VelAcc(2.0), f(0.529, 0.641, 0.502)),
+];
+
+fn fly(params: AutopilotParams, law: Law) -> Figures {
     let traj = Trajectory::paper_figure8(1.0);
     let start = traj.sample(0.0).pose;
     let mut cfg = PlantConfig::ideal(ModelGains::ARDRONE2, start.into());
     cfg.autopilot = Some(params);
-    cfg.substeps = 8; // 400 Hz, ArduPilot's loop rate
+    // The firmware's loop rate: ArduCopter 400 Hz, PX4 SIH 250 Hz.
+    cfg.substeps = match params.kind {
+        AutopilotKind::ArduPilot => 8,
+        AutopilotKind::Px4 => 5,
+    };
     let mut plant = Plant::new(cfg);
     let dt = 1.0 / 50.0;
-    let (mut sum, mut n) = (0.0, 0);
+    let mut errs = Vec::with_capacity(3000);
     for k in 0..3000 {
         let t = k as f64 * dt;
         let r = traj.sample(t);
         let s = plant.true_state();
         let mut err = r.pose - s.pose;
         err[3] = wrap_pi(err[3]);
-        if t >= 30.0 {
-            sum += err.norm_squared();
-            n += 1;
-        }
+        errs.push((t, err.norm()));
         let p3 = |v: &Vec4| [v[0], v[1], v[2]];
         let sp = match law {
             Law::PosVel | Law::PosVelAcc => Setpoint {
                 pos: p3(&r.pose).map(Some),
                 vel: p3(&r.vel).map(Some),
-                acc: if matches!(law, Law::PosVelAcc) {
-                    p3(&r.acc).map(Some)
-                } else {
-                    [None; 3]
-                },
+                acc: if law == Law::PosVelAcc { p3(&r.acc).map(Some) } else { [None; 3] },
                 yaw: Some(r.pose[3]),
                 yaw_rate: None,
             },
@@ -74,37 +106,78 @@ fn fly(params: AutopilotParams, law: Law) -> f64 {
         };
         plant.step_setpoint(&sp, dt);
     }
-    (sum / n as f64).sqrt()
+    let rms = |lo: f64, hi: f64| {
+        let xs: Vec<f64> = errs.iter().filter(|(t, _)| (lo..hi).contains(t)).map(|(_, e)| e * e).collect();
+        (xs.iter().sum::<f64>() / xs.len() as f64).sqrt()
+    };
+    Figures {
+        whole: rms(0.0, 60.0),
+        first10: rms(0.0, 10.0),
+        last30: rms(30.0, 60.0),
+    }
+}
+
+/// The `[autopilot]` table of a shipped profile, or `$QUADAPT_AUTOPILOT`'s
+/// when it names the same kind.
+fn profile_params(profile: &str, kind: &str) -> AutopilotParams {
+    if let Ok(text) = std::env::var("QUADAPT_AUTOPILOT") {
+        let table: toml::Table = text.parse().expect("QUADAPT_AUTOPILOT is TOML");
+        if table.get("kind").and_then(|k| k.as_str()) == Some(kind) {
+            return quadapt::config::resolve_autopilot(&table).expect("valid [autopilot]");
+        }
+    }
+    let path = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join(profile);
+    let text = std::fs::read_to_string(&path).expect("read the profile");
+    let doc: toml::Table = text.parse().expect("profile is TOML");
+    let table = doc.get("autopilot").and_then(|a| a.as_table()).expect("[autopilot] table");
+    quadapt::config::resolve_autopilot(table).expect("valid [autopilot]")
+}
+
+fn check(params: AutopilotParams, firmware: &[(Law, Option<Figures>)], known: &[Law]) {
+    let mut report = String::new();
+    let mut ok = true;
+    for &(law, fw) in firmware {
+        let m = fly(params, law);
+        let good = match fw {
+            Some(fw) => [(m.whole, fw.whole), (m.first10, fw.first10), (m.last30, fw.last30)]
+                .iter()
+                .all(|(model, real)| (model - real).abs() <= 0.25 * real),
+            None => !m.last30.is_finite() || m.last30 > 2.0,
+        };
+        let verdict = if good {
+            "ok"
+        } else if known.contains(&law) {
+            "known deviation"
+        } else {
+            ok = false;
+            "OFF"
+        };
+        report.push_str(&format!(
+            "{law:?}: model {:.3} / {:.3} / {:.3} m, firmware {} {verdict}\n",
+            m.whole,
+            m.first10,
+            m.last30,
+            fw.map(|f| format!("{:.3} / {:.3} / {:.3} m", f.whole, f.first10, f.last30))
+                .unwrap_or_else(|| "diverged".into()),
+        ));
+    }
+    println!("whole / first 10 s / last 30 s\n{report}");
+    assert!(ok, "{report}");
 }
 
 #[test]
-fn ardupilot_flavour_follows_setpoints_as_the_firmware_does() {
-    // QUADAPT_AUTOPILOT="kind = 'ardupilot'\n..." tries other parameters.
-    let params = match std::env::var("QUADAPT_AUTOPILOT") {
-        Ok(text) => quadapt::config::resolve_autopilot(&text.parse().expect("TOML")).expect("valid [autopilot]"),
-        Err(_) => AutopilotParams::ARDUPILOT,
-    };
-    let mut report = String::new();
-    let mut ok = true;
-    for (law, firmware) in FIRMWARE {
-        let rms = fly(params, law);
-        if matches!(law, Law::Vel(_)) {
-            // Known deviation: the model's velocity-only path sits just past
-            // its stability limit at 1.5 1/s (1.2 flies at 0.63 m, 1.4 does
-            // not), where the firmware still flies at 0.64 m. Reported, not asserted.
-            report.push_str(&format!("{law:?}: model {rms:.3} m, firmware {firmware:?} (known deviation)\n"));
-            continue;
-        }
-        let good = match firmware {
-            Some(f) => (rms - f).abs() <= 0.25 * f,
-            None => !rms.is_finite() || rms > 2.0,
-        };
-        ok &= good;
-        report.push_str(&format!(
-            "{law:?}: model {rms:.3} m, firmware {firmware:?} {}\n",
-            if good { "ok" } else { "OFF" }
-        ));
-    }
-    println!("{report}");
-    assert!(ok, "{report}");
+fn ardupilot_flavour_follows_setpoints_as_arducopter_does() {
+    // Known deviation: the model's velocity-only path sits just past its
+    // stability limit at 1.5 1/s (1.2 flies at 0.63 m, 1.4 does not), where
+    // the firmware still flies at 0.64 m. Reported, not asserted.
+    check(
+        profile_params("sitl/ardupilot-copter.toml", "ardupilot"),
+        &ARDUPILOT,
+        &[Law::Vel(1.5)],
+    );
+}
+
+#[test]
+fn px4_sih_flavour_follows_setpoints_as_px4_sih_does() {
+    check(profile_params("sitl/px4-sih.toml", "px4"), &PX4_SIH, &[]);
 }

@@ -33,7 +33,14 @@ pub enum BackendError {
     #[error("{command}: no COMMAND_ACK after {attempts} attempts")]
     NoAck { command: String, attempts: u32 },
     #[error("{command}: refused by the autopilot ({result})")]
-    Refused { command: String, result: String },
+    Refused {
+        command: String,
+        result: String,
+        /// The vehicle says "not yet" (PX4's TEMPORARILY_REJECTED while its
+        /// estimator settles, ArduPilot's failing "PreArm:" checks): the
+        /// same command may be accepted later.
+        not_ready: bool,
+    },
     #[error("timed out after {:.1} s waiting for {what}", .after.as_secs_f64())]
     Timeout { after: Duration, what: String },
     #[error("the link's receiver stopped")]

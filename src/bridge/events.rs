@@ -64,6 +64,13 @@ pub enum EventKind {
         meaning: String,
         statustext: Vec<String>,
     },
+    /// Arming refused for now (the vehicle is not ready yet); the bridge
+    /// asks again until `flight.arm_timeout_s`. One event per new reason.
+    ArmWaiting {
+        command: String,
+        reason: String,
+        waited_s: f64,
+    },
     /// The stop mode (HOLD / LAND) confirmed.
     Stopping {
         mode: String,
@@ -119,6 +126,9 @@ impl EventKind {
                     format!("the vehicle said \"{}\"", statustext.join("\"; \""))
                 };
                 format!("{command} refused: {result}, {meaning}; {said}")
+            }
+            EventKind::ArmWaiting { command, reason, waited_s } => {
+                format!("{command} refused for now after {waited_s:.1} s: {reason}; asking again")
             }
             EventKind::Stopping { mode } => format!("mode {mode}"),
             EventKind::Landed => "landed".into(),

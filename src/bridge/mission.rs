@@ -58,6 +58,11 @@ pub struct MissionFile {
     /// `land | hold`; a segment mission ends as its last segment says
     /// (`land`, or hold), and an `end` that contradicts it is refused.
     pub end: Option<MissionEnd>,
+    /// Enter the trajectory from hover over this many seconds (its clock
+    /// speeds up smoothly from 0; default 0, the pattern from its first
+    /// instant). Counted in `duration_s`. Single-trajectory form only.
+    #[serde(default)]
+    pub ramp_in_s: f64,
     /// The single-trajectory form; or give `[[segment]]`s instead.
     pub trajectory: Option<Trajectory>,
     /// The segment form (`bridge::segments`).
@@ -163,9 +168,21 @@ impl Mission {
     }
 
     pub fn from_file(raw: MissionFile, path: &Path) -> Result<Mission, Invalid> {
+        ensure(
+            raw.ramp_in_s.is_finite() && (0.0..=600.0).contains(&raw.ramp_in_s),
+            "ramp_in_s",
+            raw.ramp_in_s,
+            "must be in 0..600 s",
+        )?;
         let (trajectory, timeline) = match (raw.trajectory, raw.segment.is_empty()) {
-            (Some(t), true) => (t, None),
+            (Some(t), true) => (t.ramped_in(raw.ramp_in_s), None),
             (None, false) => {
+                ensure(
+                    raw.ramp_in_s == 0.0,
+                    "ramp_in_s",
+                    raw.ramp_in_s,
+                    "segment missions blend between their segments; give ramp_in_s only with [trajectory]",
+                )?;
                 ensure(
                     raw.duration_s.is_none(),
                     "duration_s",
@@ -257,7 +274,11 @@ impl Mission {
 
     /// Angular rate of a figure-eight or circle (for summaries); 0 otherwise.
     pub fn omega(&self) -> f64 {
-        match &self.trajectory {
+        let inner = match &self.trajectory {
+            Trajectory::RampIn { trajectory, .. } => trajectory.as_ref(),
+            t => t,
+        };
+        match inner {
             Trajectory::Figure8 { omega, .. } | Trajectory::Circle { omega, .. } => *omega,
             _ => 0.0,
         }
@@ -265,10 +286,10 @@ impl Mission {
 
     /// Replace the omega of a figure-eight or circle (`--omega`).
     pub fn with_omega(mut self, w: f64) -> Result<Mission, Invalid> {
-        match &mut self.trajectory {
-            Trajectory::Figure8 { omega, .. } | Trajectory::Circle { omega, .. } => *omega = w,
-            _ => return Err(Invalid::new("--omega", w, "only figure8 and circle trajectories have an omega")),
+        if self.omega() == 0.0 {
+            return Err(Invalid::new("--omega", w, "only figure8 and circle trajectories have an omega"));
         }
+        self.trajectory = self.trajectory.with_omega(w);
         self.trajectory.validate().map_err(|e| Invalid::new("--omega", w, &e.reason))?;
         ensure_flyable("--omega", &self.trajectory).map_err(|e| Invalid::new("--omega", w, &e.reason))?;
         Ok(self)

@@ -486,6 +486,9 @@ struct Tick {
     stale_hold_sent: bool,
     last_seq: u64,
     last_mission_step: Option<Instant>,
+    /// The mission's clock: the phase's start, the vehicle's `time_boot_ms`
+    /// at the first state of the phase and the wall time then (s).
+    mission_clock: Option<(Instant, u32, f64)>,
     /// This step's log row and progress sample, written after the setpoint.
     pending: Option<(LogRow, Progress)>,
     last_sample_ms: Option<u32>,
@@ -656,6 +659,34 @@ impl Tick {
         }
     }
 
+    /// Mission time (s) on the vehicle's own clock (its states'
+    /// `time_boot_ms`), started at the wall time the phase began. On a real
+    /// vehicle the two clocks agree; a simulator that runs slower than real
+    /// time under load (PX4 SIH in lockstep, ArduPilot SITL) moves the
+    /// reference with its physics instead of ahead of it. A clock that goes
+    /// back (an autopilot reboot) restarts from the wall time.
+    fn mission_clock_s(&mut self, now: Instant, t0: Instant, tel: &Telemetry) -> f64 {
+        let wall = now.saturating_duration_since(t0).as_secs_f64();
+        match self.mission_clock {
+            Some((start, boot0, base)) if start == t0 => {
+                let ms = tel.time_boot_ms.wrapping_sub(boot0);
+                let vehicle = base + ms as f64 / 1000.0;
+                // A clock that does not run (a stand-in that stamps nothing)
+                // or runs at under half or over twice real time is no clock.
+                let plausible = (0.5 * wall - 1.0..=2.0 * wall + 1.0).contains(&vehicle);
+                if ms < u32::MAX / 2 {
+                    return if plausible { vehicle } else { wall };
+                }
+                self.mission_clock = Some((t0, tel.time_boot_ms, wall));
+                wall
+            }
+            _ => {
+                self.mission_clock = Some((t0, tel.time_boot_ms, wall));
+                wall
+            }
+        }
+    }
+
     fn mission_step(&mut self, now: Instant, placed: &PlacedMission, t0: Instant, tel: &Telemetry) -> (Vec4, SetpointExtras) {
         let period = 1.0 / self.cfg.rate_hz;
         // dt between the samples themselves (the autopilot's clock) when the
@@ -673,7 +704,7 @@ impl Tick {
         self.last_mission_step = Some(now);
         self.last_sample_ms = Some(tel.time_boot_ms);
         self.last_sample_seq = tel.seq;
-        let t = now.saturating_duration_since(t0).as_secs_f64();
+        let t = self.mission_clock_s(now, t0, tel);
         self.mission_time = t.min(placed.duration_s);
         let reference: Reference = placed.sample(t.min(placed.duration_s));
         let speed_limit = self.cursor.apply(
@@ -1123,6 +1154,7 @@ impl Bridge {
             stale_hold_sent: false,
             last_seq: 0,
             last_mission_step: None,
+            mission_clock: None,
             pending: None,
             last_sample_ms: None,
             last_sample_seq: 0,
@@ -1266,7 +1298,7 @@ impl Bridge {
                 Outcome::Aborted(format!("interrupted by {name}"))
             }
             Err(e) => {
-                if let RuntimeError::Backend(BackendError::Refused { command, result }) = &e {
+                if let RuntimeError::Backend(BackendError::Refused { command, result, .. }) = &e {
                     timeline.emit(events::refusal(command, result));
                 }
                 // Leave the vehicle in a safe mode if we were flying it.
@@ -1432,6 +1464,9 @@ struct Sequencer<'a> {
     timeline: &'a EventLog,
 }
 
+/// Pause between arm attempts while the vehicle is not ready.
+const ARM_RETRY: Duration = Duration::from_secs(1);
+
 /// A failsafe event cut a step of the sequence short.
 enum Interrupt {
     Ending(Ending),
@@ -1475,6 +1510,55 @@ impl Sequencer<'_> {
                     Some(other) => tracing::debug!(?other, "event ignored in this step"),
                     None => return Err(Interrupt::Error(BackendError::Closed)),
                 }
+            }
+        }
+    }
+
+    /// Arm, asking again every [`ARM_RETRY`] while the vehicle answers "not
+    /// yet" (PX4 right after boot: TEMPORARILY_REJECTED until its heading
+    /// estimate settles), for at most `flight.arm_timeout_s`. Each new reason
+    /// is shown once on the status line and logged as an `arm_waiting` event.
+    async fn arm_when_ready(&self) -> Result<(), BackendError> {
+        let t0 = crate::clock::now();
+        let mut last_reason: Option<String> = None;
+        loop {
+            match self.vehicle.arm().await {
+                Err(BackendError::Refused {
+                    command,
+                    result,
+                    not_ready: true,
+                }) if crate::clock::since(t0) < self.cfg.arm_timeout => {
+                    let waited_s = crate::clock::since(t0).as_secs_f64();
+                    if last_reason.as_deref() != Some(result.as_str()) {
+                        (self.say)(&format!(
+                            "vehicle not ready to arm ({result}); asking again every {:.0} s for up to {:.0} s",
+                            ARM_RETRY.as_secs_f64(),
+                            self.cfg.arm_timeout.as_secs_f64()
+                        ));
+                        self.timeline.emit(EventKind::ArmWaiting {
+                            command,
+                            reason: result.clone(),
+                            waited_s,
+                        });
+                        last_reason = Some(result);
+                    }
+                    tokio::time::sleep(ARM_RETRY).await;
+                }
+                Err(BackendError::Refused {
+                    command,
+                    result,
+                    not_ready: true,
+                }) => {
+                    return Err(BackendError::Refused {
+                        command,
+                        result: format!(
+                            "{result}; still not ready after {:.0} s (flight.arm_timeout_s)",
+                            crate::clock::since(t0).as_secs_f64()
+                        ),
+                        not_ready: true,
+                    })
+                }
+                other => return other,
             }
         }
     }
@@ -1546,7 +1630,7 @@ impl Sequencer<'_> {
         say(&format!("mode {mode}"));
         self.timeline.emit(EventKind::ModeConfirmed { mode });
         if self.cfg.flight.arm {
-            self.vehicle.arm().await?;
+            self.guarded(events, self.arm_when_ready()).await?;
             say("armed");
             self.timeline.emit(EventKind::Armed { by: "the bridge".into() });
         } else if !self.vehicle.current_status().armed {

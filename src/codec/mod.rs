@@ -2,3 +2,4 @@
 
 pub mod ardrone;
 pub mod mavlink;
+pub mod px4_events;

@@ -253,6 +253,10 @@ pub struct FlightFile {
     pub settle_s: f64,
     #[serde(default = "default_landing_timeout")]
     pub landing_timeout_s: f64,
+    /// Keep asking to arm while the autopilot answers "not yet"
+    /// (TEMPORARILY_REJECTED, ArduPilot's "PreArm:"), this long, s.
+    #[serde(default = "default_arm_timeout")]
+    pub arm_timeout_s: f64,
 }
 
 impl Default for FlightFile {
@@ -264,6 +268,7 @@ impl Default for FlightFile {
             approach_speed_mps: default_approach_speed(),
             settle_s: default_settle(),
             landing_timeout_s: default_landing_timeout(),
+            arm_timeout_s: default_arm_timeout(),
         }
     }
 }
@@ -279,6 +284,9 @@ fn default_approach_speed() -> f64 {
 }
 fn default_settle() -> f64 {
     1.0
+}
+fn default_arm_timeout() -> f64 {
+    60.0
 }
 fn default_landing_timeout() -> f64 {
     30.0
@@ -366,6 +374,8 @@ pub struct CompanionConfig {
     /// `flight.preflight_stream_s` and `flight.landing_timeout_s`, checked.
     pub preflight_stream: Duration,
     pub landing_timeout: Duration,
+    /// `flight.arm_timeout_s`, checked (0 = one attempt, no retry).
+    pub arm_timeout: Duration,
     /// Ground-station routing, commands and telemetry (`[[gcs]]`, `[ground]`).
     pub ground: crate::config::ground::GroundConfig,
     pub source: PathBuf,
@@ -375,6 +385,8 @@ pub struct CompanionConfig {
 pub const MAX_RATE_HZ: f64 = 250.0;
 /// Longest wait after MAV_RESULT_IN_PROGRESS (s).
 pub const MAX_IN_PROGRESS_S: f64 = 600.0;
+/// Longest time arming is retried while the autopilot is not ready (s).
+pub const MAX_ARM_WAIT_S: f64 = 3600.0;
 /// Longest wait for touchdown after LAND (s).
 pub const MAX_LANDING_S: f64 = 600.0;
 
@@ -550,6 +562,7 @@ impl CompanionConfig {
         )?;
         ensure_in("flight.settle_s", fl.settle_s, 0.0, 30.0, " s")?;
         let landing_timeout = duration_in("flight.landing_timeout_s", fl.landing_timeout_s, 1.0, MAX_LANDING_S)?;
+        let arm_timeout = duration_in("flight.arm_timeout_s", fl.arm_timeout_s, 0.0, MAX_ARM_WAIT_S)?;
         let ground = crate::config::ground::GroundConfig::from_file(&raw.gcs, &raw.ground)?;
         if ardrone.is_some() && !ground.endpoints.is_empty() {
             return Err(Invalid::new(
@@ -589,6 +602,7 @@ impl CompanionConfig {
             flight: *fl,
             preflight_stream,
             landing_timeout,
+            arm_timeout,
             ground,
             source: path.to_path_buf(),
         })
@@ -813,6 +827,11 @@ mod tests {
                 "connection.in_progress_timeout_s",
             ),
             ("landing_timeout_s = 30.0", "landing_timeout_s = 1e20", "flight.landing_timeout_s"),
+            (
+                "landing_timeout_s = 30.0",
+                "landing_timeout_s = 30.0\narm_timeout_s = -1",
+                "flight.arm_timeout_s",
+            ),
             ("url = \"udpin:127.0.0.1:14540\"", "url = \"udpout:127.0.0.1:0\"", "port 0"),
             (
                 "url = \"udpin:127.0.0.1:14540\"",

@@ -784,6 +784,7 @@ pub mod embedded {
     pub const PAPER_SIM: &str = include_str!("../../sitl/paper-sim.toml");
     pub const ARDRONE2: &str = include_str!("../../sitl/ardrone2.toml");
     pub const PX4_X500: &str = include_str!("../../sitl/px4-x500.toml");
+    pub const PX4_SIH: &str = include_str!("../../sitl/px4-sih.toml");
     pub const ARDUPILOT_COPTER: &str = include_str!("../../sitl/ardupilot-copter.toml");
     pub const PAPER_RAW: &str = include_str!("../../sitl/paper-raw.toml");
 
@@ -793,6 +794,7 @@ pub mod embedded {
             "paper-sim.toml" => Some(PAPER_SIM),
             "ardrone2.toml" => Some(ARDRONE2),
             "px4-x500.toml" => Some(PX4_X500),
+            "px4-sih.toml" => Some(PX4_SIH),
             "ardupilot-copter.toml" => Some(ARDUPILOT_COPTER),
             "paper-raw.toml" => Some(PAPER_RAW),
             _ => None,

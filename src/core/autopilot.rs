@@ -120,7 +120,8 @@ pub struct AutopilotParams {
     /// ArduPilot PSC_VELXY_I, PSC_VELZ_I), 1/s^2.
     pub vel_i_xy: f64,
     pub vel_i_z: f64,
-    /// Velocity loop D gain (ArduPilot PSC_VELXY_D), dimensionless.
+    /// Velocity loop D gain (PX4 MPC_XY_VEL_D_ACC, on the measured
+    /// acceleration; ArduPilot PSC_VELXY_D, on the error), s.
     pub vel_d_xy: f64,
     /// Horizontal and vertical acceleration limits (PX4 MPC_ACC_HOR_MAX,
     /// MPC_ACC_UP_MAX; ArduPilot WPNAV_ACCEL/100, WPNAV_ACCEL_Z/100), m/s^2.
@@ -331,6 +332,9 @@ pub struct AutopilotVehicle {
     vel: [f64; 3],
     /// Acceleration the vehicle produces (after lag), excluding drag.
     acc: [f64; 3],
+    /// The vehicle's whole acceleration over the last step, drag included
+    /// (what PX4's velocity D term sees as the velocity's derivative).
+    acc_total: [f64; 3],
     yaw: f64,
     yaw_rate: f64,
     /// Controller outputs waiting out the transport delay: (time, acc, yaw rate).
@@ -357,6 +361,7 @@ impl AutopilotVehicle {
             pos,
             vel: [0.0; 3],
             acc: [0.0; 3],
+            acc_total: [0.0; 3],
             yaw: wrap_pi(pose[3]),
             yaw_rate: 0.0,
             delay_line: VecDeque::new(),
@@ -475,6 +480,7 @@ impl AutopilotVehicle {
         ];
         for i in 0..3 {
             let a = produced[i] + p.drag_per_s * (wind[i] - self.vel[i]);
+            self.acc_total[i] = a;
             self.pos[i] += self.vel[i] * dt + 0.5 * a * dt * dt;
             self.vel[i] += a * dt;
         }
@@ -550,7 +556,9 @@ impl AutopilotVehicle {
         for i in 0..3 {
             let (kp, ki) = if i < 2 { (p.vel_p_xy, p.vel_i_xy) } else { (p.vel_p_z, p.vel_i_z) };
             let err = vel_sp[i] - self.vel[i];
-            acc[i] = kp * err + self.vel_int[i] + sp.acc[i].unwrap_or(0.0);
+            // MPC_XY_VEL_D_ACC acts on the measured velocity's derivative.
+            let kd = if i < 2 { p.vel_d_xy } else { 0.0 };
+            acc[i] = kp * err + self.vel_int[i] + sp.acc[i].unwrap_or(0.0) - kd * self.acc_total[i];
             self.vel_int[i] = (self.vel_int[i] + ki * err * dt).clamp(-G, G);
         }
         let mut xy = [acc[0], acc[1]];

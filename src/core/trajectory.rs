@@ -115,6 +115,25 @@ pub enum Trajectory {
     /// figure-eight split into segments (the paper's experiment switches
     /// adaptation on at 37.64 s) carries on where the previous piece stopped.
     Phased { phase_s: f64, trajectory: Box<Trajectory> },
+    /// `trajectory` entered from hover: its clock runs at a rate that rises
+    /// smoothly (cubic smoothstep) from 0 to 1 over `ramp_s`, so speed and
+    /// acceleration start at zero instead of jumping to the pattern's
+    /// (the figure-eight starts at 1.75 m/s). After the ramp the pattern
+    /// runs `ramp_s / 2` behind its own clock. Missions set it with `ramp_in_s`.
+    RampIn { ramp_s: f64, trajectory: Box<Trajectory> },
+}
+
+/// Clock of a ramp-in at time `t`: the inner trajectory's time `phi`, its
+/// rate `phi'` and the rate's derivative `phi''`.
+fn ramp_clock(t: f64, ramp_s: f64) -> (f64, f64, f64) {
+    if !(ramp_s > 0.0) || t >= ramp_s {
+        return (t - 0.5 * ramp_s.max(0.0), 1.0, 0.0);
+    }
+    let x = (t / ramp_s).max(0.0);
+    let phi = ramp_s * (x * x * x - 0.5 * x * x * x * x);
+    let rate = 3.0 * x * x - 2.0 * x * x * x;
+    let rate_dot = 6.0 * x * (1.0 - x) / ramp_s;
+    (phi, rate, rate_dot)
 }
 
 /// One piece of a [`Trajectory::Sequence`].
@@ -169,9 +188,24 @@ impl Trajectory {
         let mut t = self.clone();
         match &mut t {
             Trajectory::Figure8 { omega, .. } | Trajectory::Circle { omega, .. } => *omega = new_omega,
+            Trajectory::RampIn { trajectory, .. } | Trajectory::Phased { trajectory, .. } => {
+                *trajectory = Box::new(trajectory.with_omega(new_omega))
+            }
             _ => {}
         }
         t
+    }
+
+    /// This trajectory entered from hover over `ramp_s` (unchanged for 0).
+    pub fn ramped_in(self, ramp_s: f64) -> Trajectory {
+        if ramp_s > 0.0 {
+            Trajectory::RampIn {
+                ramp_s,
+                trajectory: Box::new(self),
+            }
+        } else {
+            self
+        }
     }
 
     /// Check every number; refuse NaN/Inf, non-positive durations and empty lists.
@@ -265,6 +299,15 @@ impl Trajectory {
                 )?;
                 trajectory.validate()
             }
+            Trajectory::RampIn { ramp_s, trajectory } => {
+                check(
+                    ramp_s.is_finite() && (0.0..=600.0).contains(ramp_s),
+                    "ramp_s",
+                    ramp_s,
+                    "must be in 0..600 s",
+                )?;
+                trajectory.validate()
+            }
         }
     }
 
@@ -276,6 +319,7 @@ impl Trajectory {
             Trajectory::Sequence { pieces } => Some(pieces.iter().map(|p| p.duration_s).sum()),
             Trajectory::Blend { duration_s, .. } => Some(*duration_s),
             Trajectory::Phased { phase_s, trajectory } => trajectory.duration().map(|d| (d - phase_s).max(0.0)),
+            Trajectory::RampIn { ramp_s, trajectory } => trajectory.duration().map(|d| d + 0.5 * ramp_s),
             _ => None,
         }
     }
@@ -367,6 +411,15 @@ impl Trajectory {
             )
             .sample(t),
             Trajectory::Phased { phase_s, trajectory } => trajectory.sample(t + phase_s),
+            Trajectory::RampIn { ramp_s, trajectory } => {
+                let (phi, rate, rate_dot) = ramp_clock(t, *ramp_s);
+                let r = trajectory.sample(phi.max(0.0));
+                Reference {
+                    pose: r.pose,
+                    vel: r.vel * rate,
+                    acc: r.acc * (rate * rate) + r.vel * rate_dot,
+                }
+            }
         }
     }
 
@@ -498,6 +551,16 @@ impl Trajectory {
             }
             // Its phase only moves where the periodic pattern starts.
             Trajectory::Phased { trajectory, .. } => trajectory.peak_kinematics(),
+            // The ramp's rate is at most 1 and changes at most 1.5 / ramp_s
+            // per second: acc = a rate^2 + v rate'.
+            Trajectory::RampIn { ramp_s, trajectory } => {
+                let p = trajectory.peak_kinematics();
+                let extra = if *ramp_s > 0.0 { 1.5 / ramp_s } else { 0.0 };
+                PeakKinematics {
+                    accel: p.accel + p.speed_xy.hypot(p.speed_z) * extra,
+                    ..p
+                }
+            }
         }
     }
 }
@@ -527,6 +590,35 @@ fn min_jerk(from: &[f64; 4], to: &[f64; 4], duration: f64, t: f64) -> Reference 
 
 #[cfg(test)]
 mod tests {
+    #[test]
+    fn ramp_in_starts_from_hover_and_joins_the_pattern_smoothly() {
+        let inner = Trajectory::paper_figure8(1.0);
+        let tr = inner.clone().ramped_in(4.0);
+        tr.validate().unwrap();
+        let r0 = tr.sample(0.0);
+        assert_eq!(r0.pose, inner.sample(0.0).pose);
+        assert!(r0.vel.norm() < 1e-12 && r0.acc.norm() < 1e-12, "{r0:?}");
+        // Velocity and acceleration are the derivatives of what is sampled.
+        let h = 1e-5;
+        for &t in &[0.3, 1.7, 3.2, 3.99, 4.0, 6.0] {
+            let (a, b) = (tr.sample(t - h), tr.sample(t + h));
+            let r = tr.sample(t);
+            assert!(((b.pose - a.pose) / (2.0 * h) - r.vel).norm() < 1e-4, "vel at {t}");
+            assert!(((b.vel - a.vel) / (2.0 * h) - r.acc).norm() < 1e-3, "acc at {t}");
+        }
+        // After the ramp: the pattern, half the ramp behind.
+        let late = tr.sample(10.0);
+        let want = inner.sample(8.0);
+        assert!((late.pose - want.pose).norm() < 1e-12 && (late.vel - want.vel).norm() < 1e-12);
+        assert!(tr.peak_kinematics().accel >= inner.peak_kinematics().accel);
+        assert!(inner.clone().ramped_in(f64::NAN).validate().is_ok(), "NaN is no ramp");
+        let bad = Trajectory::RampIn {
+            ramp_s: f64::NAN,
+            trajectory: Box::new(inner),
+        };
+        assert!(bad.validate().is_err());
+    }
+
     use super::*;
 
     /// The closed-form bounds hold what sampling finds, and are close to it.

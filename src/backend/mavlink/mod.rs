@@ -121,6 +121,19 @@ struct Shared {
     log_order: Mutex<()>,
 }
 
+impl Shared {
+    /// Keep one of the autopilot's messages (STATUSTEXT or event) to explain a refusal.
+    fn remember_text(&self, at: Instant, text: String) {
+        let mut texts = self.texts.lock().unwrap_or_else(|p| p.into_inner());
+        // PX4 repeats a failing check on every arming attempt: keep one copy, the newest.
+        texts.retain(|(_, t)| *t != text);
+        if texts.len() == RECENT_TEXTS {
+            texts.pop_front();
+        }
+        texts.push_back((at, text));
+    }
+}
+
 /// Called with every checked frame the autopilot's link delivers.
 pub type FrameObserver = Arc<dyn Fn(&Frame) + Send + Sync>;
 
@@ -260,11 +273,14 @@ impl Receiver {
             MavMessage::STATUSTEXT(t) => {
                 let text = t.text.to_str().unwrap_or("<not UTF-8>").trim_end_matches('\0');
                 tracing::info!(severity = ?t.severity, "autopilot: {text}");
-                let mut texts = self.shared.texts.lock().unwrap_or_else(|p| p.into_inner());
-                if texts.len() == RECENT_TEXTS {
-                    texts.pop_front();
-                }
-                texts.push_back((at, text.to_string()));
+                self.shared.remember_text(at, text.to_string());
+            }
+            MavMessage::EVENT(e) => {
+                // PX4's health and arming checks speak through events; the
+                // text comes from the build's event metadata.
+                let text = crate::codec::px4_events::describe(e.id, &e.arguments);
+                tracing::info!(id = e.id, "autopilot event: {text}");
+                self.shared.remember_text(at, text);
             }
             MavMessage::TIMESYNC(ts) if ts.tc1 != 0 => {
                 let mut out = self.shared.timesync_out.lock().unwrap_or_else(|p| p.into_inner());
@@ -281,6 +297,12 @@ impl Receiver {
         }
         false
     }
+}
+
+/// ArduPilot's reasons for refusing to arm ("PreArm: Gyros inconsistent",
+/// "Arm: Throttle too high"): checks that pass once the vehicle is ready.
+pub fn is_prearm_text(text: &str) -> bool {
+    text.starts_with("PreArm:") || text.starts_with("Arm:")
 }
 
 /// Commands after whose acceptance the autopilot is no longer in the mode
@@ -537,7 +559,13 @@ impl MavClient {
                             if !texts.is_empty() {
                                 result.push_str(&format!("; the autopilot said \"{}\"", texts.join("\"; \"")));
                             }
-                            return Err(BackendError::Refused { command: name, result });
+                            let not_ready = r == MavResult::MAV_RESULT_TEMPORARILY_REJECTED
+                                || (r == MavResult::MAV_RESULT_FAILED && texts.iter().any(|t| is_prearm_text(t)));
+                            return Err(BackendError::Refused {
+                                command: name,
+                                result,
+                                not_ready,
+                            });
                         }
                     },
                     Ok(None) => return Err(BackendError::Closed),

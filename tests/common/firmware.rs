@@ -1,0 +1,230 @@
+//! Real autopilot firmware in the loop: PX4 SITL (SIH) and ArduCopter SITL,
+//! unpacked by `.ci/run` into `target/autopilots/` from `../shared/autopilots/`.
+//!
+//! Each started firmware gets its own working directory (parameters,
+//! dataman, eeprom, logs) and its own instance number, taken under a file
+//! lock so that test binaries running side by side never share ports. The
+//! process is killed when its handle drops.
+#![allow(dead_code)]
+
+use std::fs::File;
+use std::io::Write;
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command, Stdio};
+use std::time::{Duration, Instant};
+
+use super::{root, Reaped};
+
+/// Which firmware.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Firmware {
+    Px4,
+    ArduPilot,
+}
+
+impl Firmware {
+    pub fn name(self) -> &'static str {
+        match self {
+            Firmware::Px4 => "PX4 SITL (SIH)",
+            Firmware::ArduPilot => "ArduCopter SITL",
+        }
+    }
+
+    fn binary(self) -> PathBuf {
+        match self {
+            Firmware::Px4 => autopilots_dir().join("px4/bin/px4"),
+            Firmware::ArduPilot => autopilots_dir().join("arducopter"),
+        }
+    }
+}
+
+/// `target/autopilots`, or `$QUADAPT_AUTOPILOTS` when set.
+pub fn autopilots_dir() -> PathBuf {
+    std::env::var_os("QUADAPT_AUTOPILOTS")
+        .map(PathBuf::from)
+        .unwrap_or_else(|| root().join("target/autopilots"))
+}
+
+const UNPACK: &str = "mkdir -p target/autopilots && \
+xz -dc ../shared/autopilots/arducopter.xz > target/autopilots/arducopter && chmod +x target/autopilots/arducopter && \
+cp ../shared/autopilots/copter.parm target/autopilots/ && \
+tar -C target/autopilots -xJf ../shared/autopilots/px4-sitl.tar.xz";
+
+/// Whether `fw` is unpacked. When it is not: in CI (`CI` or
+/// `QUADAPT_REQUIRE_FIRMWARE` set) the test fails with the command that
+/// unpacks it; elsewhere it says so on the terminal (not in the captured
+/// output, so `cargo test` shows it) and the caller skips.
+pub fn available(fw: Firmware, test: &str) -> bool {
+    let bin = fw.binary();
+    let mut missing = vec![];
+    if !bin.is_file() {
+        missing.push(bin.display().to_string());
+    }
+    if fw == Firmware::ArduPilot && !autopilots_dir().join("copter.parm").is_file() {
+        missing.push(autopilots_dir().join("copter.parm").display().to_string());
+    }
+    if missing.is_empty() {
+        return true;
+    }
+    let msg = format!(
+        "{test}: {} is not unpacked (missing {}). Unpack it with:\n    {UNPACK}",
+        fw.name(),
+        missing.join(", ")
+    );
+    if std::env::var_os("CI").is_some() || std::env::var_os("QUADAPT_REQUIRE_FIRMWARE").is_some() {
+        panic!("{msg}");
+    }
+    // Straight to the terminal: the test harness captures only print! macros.
+    let _ = writeln!(std::io::stderr(), "\nSKIPPED {msg}\n");
+    false
+}
+
+/// One instance number, held for as long as the lock file is open.
+struct InstanceLock {
+    n: u32,
+    _file: File,
+}
+
+fn take_instance() -> InstanceLock {
+    let dir = autopilots_dir().join("instances");
+    std::fs::create_dir_all(&dir).expect("create target/autopilots/instances");
+    // Instances 1..: 0 is what a user starts by hand (PX4's 14540, Copter's 5760).
+    for n in 1..20 {
+        let f = File::create(dir.join(format!("{n}.lock"))).expect("instance lock file");
+        if f.try_lock().is_ok() {
+            return InstanceLock { n, _file: f };
+        }
+    }
+    panic!("no free firmware instance number in 1..20");
+}
+
+/// A running firmware. Killed on drop; its console is kept in `console`.
+pub struct FirmwareProcess {
+    pub firmware: Firmware,
+    pub instance: u32,
+    pub dir: PathBuf,
+    pub console: PathBuf,
+    pub started: Instant,
+    child: Reaped,
+    _lock: InstanceLock,
+}
+
+impl FirmwareProcess {
+    pub fn pid(&self) -> u32 {
+        self.child.0.id()
+    }
+
+    pub fn is_running(&mut self) -> bool {
+        matches!(self.child.0.try_wait(), Ok(None))
+    }
+
+    /// The console so far (stdout and stderr).
+    pub fn console_text(&self) -> String {
+        std::fs::read_to_string(&self.console).unwrap_or_default()
+    }
+
+    /// Wait until the console shows `needle` (PX4's "Startup script
+    /// returned successfully", say); panics with the console after `limit`.
+    pub fn wait_console(&mut self, needle: &str, limit: Duration) {
+        let t0 = Instant::now();
+        while t0.elapsed() < limit {
+            if self.console_text().contains(needle) {
+                return;
+            }
+            assert!(self.is_running(), "{} exited:\n{}", self.firmware.name(), self.console_text());
+            std::thread::sleep(Duration::from_millis(100));
+        }
+        panic!(
+            "{} did not print {needle:?} within {limit:?}:\n{}",
+            self.firmware.name(),
+            self.console_text()
+        );
+    }
+}
+
+fn spawn_logged(mut cmd: Command, dir: &Path) -> (Child, PathBuf) {
+    let console = dir.join("console.log");
+    let out = File::create(&console).expect("console log");
+    let err = out.try_clone().expect("clone console log");
+    let child = cmd
+        .current_dir(dir)
+        .stdin(Stdio::null())
+        .stdout(out)
+        .stderr(err)
+        .spawn()
+        .unwrap_or_else(|e| panic!("cannot start {cmd:?}: {e}"));
+    (child, console)
+}
+
+/// A fresh working directory under `target/autopilots/runs`, kept after the
+/// test for its logs.
+fn work_dir(tag: &str, instance: u32) -> PathBuf {
+    let dir = autopilots_dir()
+        .join("runs")
+        .join(format!("{tag}-{instance}-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    std::fs::create_dir_all(&dir).expect("firmware working directory");
+    dir
+}
+
+/// PX4 SITL with SIH (airframe 10040), instance N: its onboard link sends
+/// to UDP 14540 + N from 14580 + N, so the bridge listens on
+/// `px4_bridge_url(N)`. `params`: `NAME VALUE` lines set at start (`param
+/// set` in the start-up's extra commands).
+pub fn start_px4(tag: &str) -> FirmwareProcess {
+    let lock = take_instance();
+    let n = lock.n;
+    let dir = work_dir(&format!("px4-{tag}"), n);
+    let px4 = autopilots_dir().join("px4");
+    let mut cmd = Command::new(px4.join("bin/px4"));
+    cmd.env("PX4_SYS_AUTOSTART", "10040")
+        .env("PX4_SIMULATOR", "sihsim")
+        .env("PX4_SIM_MODEL", "sihsim_quadx")
+        .arg("-d")
+        .arg("-i")
+        .arg(n.to_string())
+        .arg("-w")
+        .arg(&dir)
+        .arg(px4.join("etc"));
+    let (child, console) = spawn_logged(cmd, &dir);
+    FirmwareProcess {
+        firmware: Firmware::Px4,
+        instance: n,
+        dir,
+        console,
+        started: Instant::now(),
+        child: Reaped(child),
+        _lock: lock,
+    }
+}
+
+/// Where the bridge listens for PX4 instance `n`.
+pub fn px4_bridge_url(n: u32) -> String {
+    format!("udpin:127.0.0.1:{}", 14540 + n)
+}
+
+/// ArduCopter SITL (quad, ArduPilot's SITL defaults, wiped parameters),
+/// its SERIAL0 sending MAVLink to `bridge` (`127.0.0.1:PORT`, where the
+/// bridge already listens: the port comes from the bridge).
+pub fn start_arducopter(tag: &str, bridge: std::net::SocketAddr) -> FirmwareProcess {
+    let lock = take_instance();
+    let n = lock.n;
+    let dir = work_dir(&format!("arducopter-{tag}"), n);
+    let mut cmd = Command::new(autopilots_dir().join("arducopter"));
+    cmd.args(["--model", "quad", "--defaults"])
+        .arg(autopilots_dir().join("copter.parm"))
+        .args(["-w", "-I", &n.to_string()])
+        .arg("--serial0")
+        .arg(format!("udpclient:{}:{}", bridge.ip(), bridge.port()))
+        .args(["--serial1", "none", "--serial2", "none"]);
+    let (child, console) = spawn_logged(cmd, &dir);
+    FirmwareProcess {
+        firmware: Firmware::ArduPilot,
+        instance: n,
+        dir,
+        console,
+        started: Instant::now(),
+        child: Reaped(child),
+        _lock: lock,
+    }
+}

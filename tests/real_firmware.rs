@@ -1,0 +1,231 @@
+//! The bridge against the real firmware: PX4 SITL (SIH) and ArduCopter
+//! SITL from `../shared/autopilots` (unpacked by `.ci/run` into
+//! `target/autopilots`). Each firmware is flown twice at once, one vehicle
+//! per case, with the shipped config and `config/missions/figure8.toml`:
+//! `adaptive` and the `feedforward` baseline (`v_d + K_p e`, `a_d` in the
+//! setpoint). Both fly in real time (the firmware runs in real time), so
+//! each figure is one sample; the bounds leave the margins said beside them.
+//!
+//! PX4's bridge starts one second after the firmware: arming is refused
+//! (TEMPORARILY_REJECTED) until PX4's estimator settles, and the bridge must
+//! wait, say why, and fly.
+//!
+//! Without the firmware the tests fail in CI (`CI` or
+//! `QUADAPT_REQUIRE_FIRMWARE` set) and say on the terminal that they skip
+//! elsewhere.
+
+#[path = "common/bridge.rs"]
+mod bridge;
+mod common;
+#[path = "common/firmware.rs"]
+#[allow(dead_code)]
+mod firmware;
+
+use bridge::{fly_mission, read, FlightLogs};
+use firmware::{start_arducopter, start_px4, Firmware, FirmwareProcess};
+use std::path::{Path, PathBuf};
+use std::time::{Duration, Instant};
+
+/// rms of e over [lo, hi) of the mission, and its max from `lo` on.
+fn window(logs: &FlightLogs, lo: f64, hi: f64) -> (f64, f64) {
+    let e: Vec<f64> = logs.rows.iter().filter(|r| r.t >= lo && r.t < hi).map(|r| r.e).collect();
+    assert!(!e.is_empty(), "no rows in [{lo}, {hi})");
+    let rms = (e.iter().map(|x| x * x).sum::<f64>() / e.len() as f64).sqrt();
+    (rms, e.iter().cloned().fold(0.0, f64::max))
+}
+
+struct Flown {
+    logs: FlightLogs,
+    stdout: String,
+    events: String,
+}
+
+impl Flown {
+    fn first10(&self) -> f64 {
+        window(&self.logs, 0.0, 10.0).0
+    }
+    fn last30(&self) -> f64 {
+        window(&self.logs, 30.0, 60.1).0
+    }
+    fn whole(&self) -> f64 {
+        window(&self.logs, 0.0, 60.1).0
+    }
+    fn max(&self) -> f64 {
+        window(&self.logs, 0.0, 60.1).1
+    }
+    /// rms of each 10 s window.
+    fn windows(&self) -> Vec<f64> {
+        (0..6)
+            .map(|w| window(&self.logs, w as f64 * 10.0, w as f64 * 10.0 + 10.0).0)
+            .collect()
+    }
+    fn line(&self, what: &str) -> String {
+        format!(
+            "{what}: whole {:.3} first10 {:.3} last30 {:.3} max {:.2} windows {:?} failsafes {:?}",
+            self.whole(),
+            self.first10(),
+            self.last30(),
+            self.max(),
+            self.windows().iter().map(|w| (w * 1000.0).round() / 1000.0).collect::<Vec<_>>(),
+            self.logs.failsafes()
+        )
+    }
+}
+
+fn out_dir(tag: &str) -> PathBuf {
+    let dir = firmware::autopilots_dir()
+        .join("runs")
+        .join(format!("{tag}-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    std::fs::create_dir_all(&dir).expect("test directory");
+    dir
+}
+
+/// Wait for `fly` to finish (it lands and disarms), with the firmware's
+/// console in the panic message when it does not.
+fn finish(mut fly: bridge::Proc, dir: &Path, fw: &mut FirmwareProcess, limit: Duration) -> Flown {
+    let t0 = Instant::now();
+    loop {
+        if let Ok(Some(status)) = fly.child.try_wait() {
+            let stdout = read(&dir.join("fly.stdout"));
+            assert!(
+                status.success(),
+                "fly against {} exited {status}:\n{stdout}\n{}\n--- firmware console (tail)\n{}",
+                fw.firmware.name(),
+                read(&dir.join("fly.stderr")),
+                tail(&fw.console_text(), 40)
+            );
+            let out = dir.join("out");
+            return Flown {
+                logs: FlightLogs::load(&out),
+                stdout,
+                events: read(&out.join("events.jsonl")),
+            };
+        }
+        assert!(
+            t0.elapsed() < limit,
+            "fly against {} ran over {limit:?}:\n{}\n--- firmware console (tail)\n{}",
+            fw.firmware.name(),
+            read(&dir.join("fly.stdout")),
+            tail(&fw.console_text(), 40)
+        );
+        assert!(fw.is_running(), "{} exited:\n{}", fw.firmware.name(), tail(&fw.console_text(), 40));
+        std::thread::sleep(Duration::from_millis(200));
+    }
+}
+
+fn tail(text: &str, n: usize) -> String {
+    let lines: Vec<&str> = text.lines().collect();
+    lines[lines.len().saturating_sub(n)..].join("\n")
+}
+
+fn case_config(dir: &Path, name: &str, case: &str) -> PathBuf {
+    bridge::config_with(dir, name, &[("case = \"adaptive\"", &format!("case = \"{case}\""))])
+}
+
+fn mission() -> PathBuf {
+    common::root().join("config/missions/figure8.toml")
+}
+
+/// The orderings of issue 18 for one firmware, with margins for a single
+/// real-time sample each.
+fn assert_no_start_transient(fw: &str, adaptive: &Flown, feedforward: &Flown) {
+    let report = format!(
+        "{}\n{}",
+        adaptive.line(&format!("{fw} adaptive")),
+        feedforward.line(&format!("{fw} feedforward"))
+    );
+    println!("{report}");
+    // Adaptive's first 10 s no worse than 1.1 x feedforward's (+0.02 m for
+    // the spread of one real-time flight: two flights of one case differ by
+    // about that much here).
+    assert!(
+        adaptive.first10() <= 1.1 * feedforward.first10() + 0.02,
+        "adaptive starts worse than feedforward:\n{report}"
+    );
+    assert!(adaptive.max() <= 0.6, "max |e| over 0.6 m:\n{report}");
+    for f in [adaptive, feedforward] {
+        assert!(
+            !f.logs.failsafes().iter().any(|s| s.starts_with("geofence")),
+            "the geofence clamped on a nominal flight:\n{report}"
+        );
+    }
+}
+
+#[test]
+fn px4_sih_waits_until_ready_then_adaptive_converges_and_beats_feedforward() {
+    if !firmware::available(Firmware::Px4, "real_firmware::px4") {
+        return;
+    }
+    let (dir_a, dir_f) = (out_dir("px4-adaptive"), out_dir("px4-feedforward"));
+    let mut px4_a = start_px4("adaptive");
+    let mut px4_f = start_px4("feedforward");
+    // One second after boot, as a companion computer that powers up with
+    // the autopilot: PX4 refuses to arm until its estimator is ready.
+    std::thread::sleep(Duration::from_secs(1));
+    let fly = |dir: &Path, fw: &FirmwareProcess, case: &str| {
+        let cfg = case_config(dir, "px4-sitl.toml", case);
+        fly_mission(&cfg, &mission(), &firmware::px4_bridge_url(fw.instance), &dir.join("out"), &[], dir)
+    };
+    let fly_a = fly(&dir_a, &px4_a, "adaptive");
+    let fly_f = fly(&dir_f, &px4_f, "feedforward");
+    let limit = Duration::from_secs(240);
+    let adaptive = finish(fly_a, &dir_a, &mut px4_a, limit);
+    let feedforward = finish(fly_f, &dir_f, &mut px4_f, limit);
+    // The wait for a ready vehicle is on the status line and in events.jsonl
+    // whenever PX4 refused (it does for its first seconds after boot).
+    for f in [&adaptive, &feedforward] {
+        if f.stdout.contains("not ready to arm") {
+            assert!(f.events.contains("\"arm_waiting\""), "{}", f.events);
+        }
+        assert!(f.stdout.contains("armed"), "{}", f.stdout);
+    }
+    assert_no_start_transient("PX4 SIH", &adaptive, &feedforward);
+    // Convergence on PX4 (issue 18: last 30 s <= 0.15 m, every 10 s window
+    // after 20 s <= 0.2 m): asserted with 20 % over those targets.
+    let w = adaptive.windows();
+    assert!(adaptive.last30() <= 0.18, "{}", adaptive.line("adaptive"));
+    assert!(w[2..].iter().all(|&x| x <= 0.24), "{}", adaptive.line("adaptive"));
+    assert!(adaptive.whole() < feedforward.whole(), "adaptive does not beat feedforward");
+}
+
+#[test]
+fn arducopter_adaptive_starts_smoothly_and_converges() {
+    if !firmware::available(Firmware::ArduPilot, "real_firmware::arducopter") {
+        return;
+    }
+    let (dir_a, dir_f) = (out_dir("ap-adaptive"), out_dir("ap-feedforward"));
+    // The bridge binds first (port from the OS), then ArduCopter sends to it.
+    let fly = |dir: &Path, case: &str| {
+        let cfg = case_config(dir, "ardupilot-sitl.toml", case);
+        fly_mission(&cfg, &mission(), "udpin:127.0.0.1:0", &dir.join("out"), &[], dir)
+    };
+    let bound = |dir: &Path| -> std::net::SocketAddr {
+        let t0 = Instant::now();
+        loop {
+            let text = std::fs::read_to_string(dir.join("fly.stdout")).unwrap_or_default();
+            if let Some(addr) = text.lines().find_map(|l| l.split("link bound on ").nth(1)) {
+                return addr.trim().parse().expect("bound address");
+            }
+            assert!(t0.elapsed() < Duration::from_secs(20), "fly did not bind:\n{text}");
+            std::thread::sleep(Duration::from_millis(50));
+        }
+    };
+    let fly_a = fly(&dir_a, "adaptive");
+    let fly_f = fly(&dir_f, "feedforward");
+    let mut ap_a = start_arducopter("adaptive", bound(&dir_a));
+    let mut ap_f = start_arducopter("feedforward", bound(&dir_f));
+    // The EKF takes about 40 s to give a local position, then 70 s of flight.
+    let limit = Duration::from_secs(300);
+    let adaptive = finish(fly_a, &dir_a, &mut ap_a, limit);
+    let feedforward = finish(fly_f, &dir_f, &mut ap_f, limit);
+    assert_no_start_transient("ArduPilot", &adaptive, &feedforward);
+    // Issue 18 targets on ArduPilot (whole <= 0.12 m, last 30 s <= 0.07 m),
+    // asserted with 20 % over them.
+    assert!(adaptive.whole() <= 0.144, "{}", adaptive.line("adaptive"));
+    assert!(adaptive.last30() <= 0.084, "{}", adaptive.line("adaptive"));
+    assert!(
+        adaptive.last30() < feedforward.last30(),
+        "adaptive does not converge below feedforward"
+    );
+}
