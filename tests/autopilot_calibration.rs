@@ -47,12 +47,12 @@ const fn f(whole: f64, first10: f64, last30: f64) -> Option<Figures> {
 
 /// ArduCopter SITL (None: the law diverged there).
 const ARDUPILOT: [(Law, Option<Figures>); 7] = [
-    (Law::PosVel, f(0.762, 0.796, 0.745)),
-    (Law::PosVelAcc, f(0.201, 0.246, 0.188)),
-    (Law::Kinematic, f(0.789, 0.815, 0.776)),
-    (Law::Vel(1.5), f(0.651, 0.694, 0.637)),
-    (Law::VelAcc(1.0), f(0.171, 0.240, 0.154)),
-    (Law::VelAcc(2.0), f(0.117, 0.201, 0.095)),
+    (Law::PosVel, f(0.726, 0.736, 0.739)),
+    (Law::PosVelAcc, f(0.225, 0.387, 0.178)),
+    (Law::Kinematic, f(0.763, 0.752, 0.770)),
+    (Law::Vel(1.5), f(2.289, 2.961, 0.617)),
+    (Law::VelAcc(1.0), f(0.196, 0.350, 0.145)),
+    (Law::VelAcc(2.0), f(0.171, 0.366, 0.088)),
     (Law::VelAcc(3.0), None),
 ];
 

@@ -344,7 +344,9 @@ mod tests {
         let m = Mission::parse(embedded::FIGURE8, Path::new("figure8.toml")).unwrap();
         assert_eq!(m.duration_s, 60.0);
         assert_eq!(m.omega(), 1.0);
-        assert_eq!(m.trajectory, Trajectory::paper_figure8(1.0));
+        // Entered from hover over 5 s (no jump to the pattern's 1.75 m/s).
+        assert_eq!(m.trajectory, Trajectory::paper_figure8(1.0).ramped_in(5.0));
+        assert_eq!(m.trajectory.sample(0.0).vel, Vec4::zeros());
         assert_eq!(m.end, MissionEnd::Land);
         // Placed at a vehicle standing at (5, -3, 0.1) facing north (psi = pi/2).
         let start = Vec4::new(5.0, -3.0, 0.1, std::f64::consts::FRAC_PI_2);
@@ -353,6 +355,22 @@ mod tests {
         assert!((s[2] - 1.1).abs() < 1e-12, "1 m above the start: {s}");
         assert!((s[0] - 5.1).abs() < 1e-12);
         assert!((s[3] - std::f64::consts::FRAC_PI_2).abs() < 1e-12);
+    }
+
+    #[test]
+    fn ramp_in_is_checked_and_only_for_a_single_trajectory() {
+        let with = |ramp: &str| format!("duration_s = 30.0\nramp_in_s = {ramp}\n[trajectory]\nkind = \"figure8\"\n");
+        assert!(Mission::parse(&with("3.0"), Path::new("m.toml")).is_ok());
+        for bad in ["-1.0", "nan", "1e9"] {
+            let e = Mission::parse(&with(bad), Path::new("m.toml")).unwrap_err().to_string();
+            assert!(e.contains("ramp_in_s"), "{bad}: {e}");
+        }
+        let seg = "ramp_in_s = 2.0\n[[segment]]\nkind = \"figure8\"\nduration_s = 3.0\n";
+        let e = Mission::parse(seg, Path::new("m.toml")).unwrap_err().to_string();
+        assert!(e.contains("ramp_in_s"), "{e}");
+        // --omega reaches the pattern inside the ramp.
+        let m = Mission::parse(&with("3.0"), Path::new("m.toml")).unwrap().with_omega(0.5).unwrap();
+        assert_eq!(m.omega(), 0.5);
     }
 
     /// Every numeric key of each trajectory kind, for the property test.

@@ -371,10 +371,18 @@ impl ControlOutput {
     }
 }
 
-/// First-order filters of the command, velocity and feed-forward of one
-/// axis, and the two-parameter least-squares state.
+/// Second-order filters (two first-order stages in series) of the command,
+/// velocity and feed-forward of one axis, and the two-parameter
+/// least-squares state. The velocity's derivative is read off the filter
+/// itself (`(v_1 - v_f) / tau`, exact for the continuous cascade) rather
+/// than differenced: a first-order stage's derivative passes white velocity
+/// noise at 1/tau (0.1 m/s^2 at 0.03 m/s, over `min_excitation`), the
+/// cascade's at about a quarter of that.
 #[derive(Debug, Clone, Copy, Default)]
 struct AxisRls {
+    u_1: f64,
+    v_1: f64,
+    ff_1: f64,
     u_f: f64,
     v_f: f64,
     ff_f: f64,
@@ -482,6 +490,11 @@ impl Controller {
     pub fn set_case(&mut self, case: ControllerCase) {
         if case == ControllerCase::Identified && self.cfg.case != ControllerCase::Identified {
             self.xi_hat = Xi::from(self.cfg.xi_identified);
+        }
+        if case != self.cfg.case {
+            // The old case's commands are not this one's: its filter history
+            // and command queue would regress the new law on the old.
+            self.reset_derivative();
         }
         self.cfg.case = case;
     }
@@ -781,11 +794,12 @@ impl Controller {
         let a = self.cfg.adaptation;
         // The least-squares filters run on every step so that they are
         // settled when adaptation starts.
+        let learn = !(self.t < a.enable_after_s || flags.stale || !self.adaptation_on);
         let rls_step = match a.estimator {
             EstimatorKind::Gradient => None,
-            _ => Some(self.rls_update(dt, v_meas)),
+            _ => Some(self.rls_update(dt, v_meas, learn)),
         };
-        if self.t < a.enable_after_s || flags.stale || !self.adaptation_on {
+        if !learn {
             return false;
         }
         // A clipped command is not the one the gradient law assumes; the
@@ -840,7 +854,7 @@ impl Controller {
     /// Filter the (delayed) command and the response alike and take one
     /// least-squares step per axis on `u_f = xi_a (a_f - ff_f) + xi_b v_f`.
     /// Returns the change of `xi_hat`, or `None` while the filters prime.
-    fn rls_update(&mut self, dt: f64, v_meas: &Vec4) -> Option<Xi> {
+    fn rls_update(&mut self, dt: f64, v_meas: &Vec4, learn: bool) -> Option<Xi> {
         let c = self.cfg.adaptation.rls;
         let a = self.cfg.adaptation;
         let (holdoff, escape) = if a.freeze_on_saturation {
@@ -859,9 +873,9 @@ impl Controller {
         if !self.rls.primed {
             for i in 0..4 {
                 let ax = &mut self.rls.axes[i];
-                ax.u_f = u_applied[i];
-                ax.v_f = v_meas[i];
-                ax.ff_f = ff_applied[i];
+                (ax.u_1, ax.u_f) = (u_applied[i], u_applied[i]);
+                (ax.v_1, ax.v_f) = (v_meas[i], v_meas[i]);
+                (ax.ff_1, ax.ff_f) = (ff_applied[i], ff_applied[i]);
             }
             self.rls.primed = true;
             return None;
@@ -873,13 +887,17 @@ impl Controller {
         let mut delta = Xi::zeros();
         for i in 0..4 {
             let ax = &mut self.rls.axes[i];
-            ax.u_f += k * (u_applied[i] - ax.u_f);
-            let v_prev = ax.v_f;
-            ax.v_f += k * (v_meas[i] - ax.v_f);
-            ax.ff_f += k * (ff_applied[i] - ax.ff_f);
-            let a_f = (ax.v_f - v_prev) / dt;
+            ax.u_1 += k * (u_applied[i] - ax.u_1);
+            ax.v_1 += k * (v_meas[i] - ax.v_1);
+            ax.ff_1 += k * (ff_applied[i] - ax.ff_1);
+            ax.u_f += k * (ax.u_1 - ax.u_f);
+            ax.v_f += k * (ax.v_1 - ax.v_f);
+            ax.ff_f += k * (ax.ff_1 - ax.ff_f);
+            let a_f = (ax.v_1 - ax.v_f) / c.filter_tau_s;
             ax.track_clipping(u_applied[i], dt);
-            if holdoff > 0.0 && ax.held_off(holdoff, escape) {
+            // The filters run on every step (settled when learning starts);
+            // the covariance and the estimate move only on steps the law uses.
+            if !learn || (holdoff > 0.0 && ax.held_off(holdoff, escape)) {
                 continue;
             }
             let phi = [a_f - ax.ff_f, ax.v_f];
@@ -1201,6 +1219,69 @@ mod tests {
         assert_eq!(*ctl.xi_hat(), learned, "fixed keeps what was learned");
         ctl.set_case(ControllerCase::Identified);
         assert_eq!(*ctl.xi_hat(), Xi::from(ctl.config().xi_identified));
+    }
+
+    fn rls_config() -> ControllerConfig {
+        let mut cfg = ControllerConfig::paper(ControllerCase::Adaptive);
+        cfg.adaptation.estimator = EstimatorKind::Rls;
+        cfg
+    }
+
+    #[test]
+    fn least_squares_covariance_moves_only_on_steps_it_learns_from() {
+        let mut ctl = Controller::new(rls_config());
+        let r = Reference::hold(Vec4::new(0.5, 0.2, 0.1, 0.0));
+        ctl.set_adaptation(false);
+        let p0 = ctl.rls.axes[0].p;
+        for k in 0..60 {
+            let v = 0.3 * (k as f64 * 0.3).sin();
+            ctl.step(1.0 / 30.0, &state([0.0; 4], [v, v, v, v]), &r, StepFlags::default());
+        }
+        assert_eq!(ctl.rls.axes[0].p, p0, "held: the covariance is not spent on unused data");
+        assert!(ctl.rls.primed, "the filters still run while held");
+        ctl.set_adaptation(true);
+        for k in 60..120 {
+            let v = 0.3 * (k as f64 * 0.3).sin();
+            ctl.step(1.0 / 30.0, &state([0.0; 4], [v, v, v, v]), &r, StepFlags::default());
+        }
+        assert_ne!(ctl.rls.axes[0].p, p0, "learning shrinks it");
+    }
+
+    #[test]
+    fn white_velocity_noise_at_rest_does_not_pass_the_excitation_gate() {
+        use rand::{Rng, SeedableRng};
+        let mut cfg = rls_config();
+        cfg.adaptation.rls.filter_tau_s = 0.3; // the shipped profiles'
+        let mut ctl = Controller::new(cfg);
+        let r = Reference::hold(Vec4::zeros());
+        let mut rng = rand::rngs::StdRng::seed_from_u64(7);
+        // Hovering on the reference: 0.03 m/s of white velocity noise (the
+        // profiles' vel_std) and nothing else to learn from. A first-order
+        // filter's difference (the old a_f, 0.1 m/s^2 rms here) passed the
+        // 0.05 gate on most steps.
+        let mut learned = 0;
+        for _ in 0..900 {
+            let n: f64 = (rng.gen::<f64>() - 0.5) * 0.03 * 12f64.sqrt();
+            let before = ctl.rls.axes[0].p;
+            ctl.step(1.0 / 30.0, &state([0.0; 4], [n, 0.0, 0.0, 0.0]), &r, StepFlags::default());
+            learned += usize::from(ctl.rls.axes[0].p != before);
+        }
+        assert!(learned < 900 / 50, "noise counted as excitation on {learned} of 900 steps");
+    }
+
+    #[test]
+    fn switching_case_starts_the_estimator_filters_afresh() {
+        let mut ctl = Controller::new(rls_config());
+        let r = Reference::hold(Vec4::new(0.5, 0.2, 0.1, 0.0));
+        ctl.step(0.1, &state([0.0; 4], [0.2, 0.0, 0.0, 0.0]), &r, StepFlags::default());
+        ctl.step(0.1, &state([0.0; 4], [0.2, 0.0, 0.0, 0.0]), &r, StepFlags::default());
+        assert!(ctl.rls.primed && !ctl.rls.history.is_empty());
+        ctl.set_case(ControllerCase::Fixed);
+        assert!(!ctl.rls.primed && ctl.rls.history.is_empty());
+        // The same case again changes nothing.
+        ctl.step(0.1, &state([0.0; 4], [0.2, 0.0, 0.0, 0.0]), &r, StepFlags::default());
+        ctl.set_case(ControllerCase::Fixed);
+        assert!(ctl.prev_u_k.is_some());
     }
 
     #[test]

@@ -29,11 +29,48 @@ pub fn evaluate(obs: &Observation, cfg: &CompanionConfig, mission: Option<&Missi
             AutopilotKind::Ardupilot => checks.extend(ardupilot_checks(obs, cfg)),
         }
         checks.extend(stream_checks(obs, cfg));
+        checks.push(arming_check(obs, cfg));
     }
     if let Some(m) = mission {
         checks.extend(mission_checks(obs, cfg, m, true));
     }
     Report { checks }
+}
+
+/// Would the vehicle arm now? SYS_STATUS's pre-arm bit, and the reasons it
+/// gives: PX4's arming-check events, ArduPilot's "PreArm:" texts. A vehicle
+/// that is not ready yet is a warning, not a failure: right after boot PX4
+/// refuses for its first seconds, and `fly` asks again until
+/// `flight.arm_timeout_s`.
+pub fn arming_check(obs: &Observation, cfg: &CompanionConfig) -> Check {
+    let mut reasons: Vec<String> = obs
+        .statustexts
+        .iter()
+        .map(|(_, t)| t)
+        .filter(|t| crate::backend::mavlink::is_prearm_text(t) || t.starts_with("Preflight Fail") || t.starts_with("Arming denied"))
+        .cloned()
+        .collect();
+    reasons.extend(obs.events.iter().cloned());
+    reasons.dedup();
+    let said = if reasons.is_empty() {
+        "it gave no reason".to_string()
+    } else {
+        format!("it says \"{}\"", reasons.join("\"; \""))
+    };
+    let wait = cfg.arm_timeout.as_secs_f64();
+    match obs.prearm_ok {
+        Some(true) => Check::pass("vehicle.armable", "pre-arm checks pass (SYS_STATUS)"),
+        Some(false) => Check::warn(
+            "vehicle.armable",
+            format!("not ready to arm yet (SYS_STATUS pre-arm checks failing); {said}"),
+            format!("wait for the estimator to settle (PX4: ~15 s after boot), or fix what it names; `fly` asks again for up to flight.arm_timeout_s = {wait:.0} s"),
+        ),
+        None => Check::warn(
+            "vehicle.armable",
+            format!("no SYS_STATUS with the pre-arm check bit in the window; {said}"),
+            "check that SYS_STATUS streams on this link (PX4 and ArduPilot send it by default)",
+        ),
+    }
 }
 
 fn param(obs: &Observation, name: &str) -> Option<f64> {

@@ -92,6 +92,11 @@ pub struct Observation {
     pub origin_sent: bool,
     /// Every STATUSTEXT: (severity name, text).
     pub statustexts: Vec<(String, String)>,
+    /// PX4's events (EVENT, id 410) in words, oldest first, each once.
+    pub events: Vec<String>,
+    /// SYS_STATUS's pre-arm check bit: None until a SYS_STATUS that
+    /// reports it; then whether the checks pass (the newest one).
+    pub prearm_ok: Option<bool>,
     pub acks: BTreeMap<u32, String>,
     pub mav_instance: u8,
 }
@@ -244,6 +249,18 @@ impl Session {
             MavMessage::GPS_GLOBAL_ORIGIN(_) => self.obs.origin_known = true,
             MavMessage::COMMAND_ACK(a) => {
                 self.obs.acks.insert(a.command as u32, format!("{:?}", a.result));
+            }
+            MavMessage::SYS_STATUS(st) => {
+                let bit = MavSysStatusSensor::MAV_SYS_STATUS_PREARM_CHECK;
+                if st.onboard_control_sensors_present.contains(bit) {
+                    self.obs.prearm_ok = Some(st.onboard_control_sensors_health.contains(bit));
+                }
+            }
+            MavMessage::EVENT(e) => {
+                let text = crate::codec::px4_events::describe(e.id, &e.arguments);
+                if !self.obs.events.contains(&text) {
+                    self.obs.events.push(text);
+                }
             }
             MavMessage::STATUSTEXT(t) => {
                 let text = t.text.to_str().unwrap_or("<not UTF-8>").trim_end_matches('\0').to_string();
