@@ -181,3 +181,120 @@ fn ardupilot_flavour_follows_setpoints_as_arducopter_does() {
 fn px4_sih_flavour_follows_setpoints_as_px4_sih_does() {
     check(profile_params("sitl/px4-sih.toml", "px4"), &PX4_SIH, &[]);
 }
+
+/// The bridge's own cases, flown by `quadapt fly` with the shipped configs
+/// and `config/missions/figure8.toml` (entered from hover over 5 s) on the
+/// firmware (2026-12-20, two to four firmware processes at once), against
+/// `quadapt sim` of the profile on the same reference. PX4's feedforward
+/// (K_p = 3) sits at its stability limit there: of three flights, 0.349
+/// (machine loaded), 0.376 and 1.864 m (diverging); the median flight is
+/// the row. Its autopilot case: 0.806 m (one flight; 1.340 with the
+/// machine loaded).
+const PX4_SIH_CASES: [(&str, Figures); 2] = [
+    (
+        "feedforward",
+        Figures {
+            whole: 0.376,
+            first10: 0.401,
+            last30: 0.337,
+        },
+    ),
+    (
+        "autopilot",
+        Figures {
+            whole: 0.806,
+            first10: 0.512,
+            last30: 0.831,
+        },
+    ),
+];
+const ARDUPILOT_CASES: [(&str, Figures); 2] = [
+    (
+        "feedforward",
+        Figures {
+            whole: 0.085,
+            first10: 0.072,
+            last30: 0.085,
+        },
+    ),
+    (
+        "autopilot",
+        Figures {
+            whole: 0.173,
+            first10: 0.156,
+            last30: 0.177,
+        },
+    ),
+];
+
+/// Whole flight and last 30 s within 25 % of the firmware's; the first 10 s
+/// are reported, not asserted: `fly` starts the mission after its climb and
+/// a 1 s settle, the vehicle still moving a little, where the sim starts at
+/// rest on the reference (the firmware's first 10 s are 25-30 % worse than
+/// the model's for both ArduPilot cases). `known`: cases reported only.
+fn sim_cases(profile: &str, cases: &[(&str, Figures)], known: &[&str]) {
+    let root = std::path::Path::new(env!("CARGO_MANIFEST_DIR"));
+    let text = std::fs::read_to_string(root.join(profile)).expect("read the profile");
+    let at = text.find("\n[reference]").expect("the profile ends with [reference]");
+    let dir = tempfile::tempdir().expect("temp dir");
+    let scenario = dir.path().join("profile.toml");
+    // The mission's reference: the figure-eight entered from hover over 5 s.
+    let reference = "\n[reference]\nkind = \"ramp_in\"\nramp_s = 5.0\ntrajectory = { kind = \"figure8\", omega = 1.0 }\n";
+    std::fs::write(&scenario, format!("{}{reference}", &text[..at])).expect("write the scenario");
+    let names: Vec<&str> = cases.iter().map(|c| c.0).collect();
+    let out = dir.path().join("out");
+    let status = std::process::Command::new(env!("CARGO_BIN_EXE_quadapt"))
+        .args(["sim", "--omega", "1", "--duration", "60", "--no-plots", "--case"])
+        .arg(names.join(","))
+        .arg("--scenario")
+        .arg(&scenario)
+        .arg("--out")
+        .arg(&out)
+        .stdout(std::process::Stdio::null())
+        .status()
+        .expect("run quadapt sim");
+    assert!(status.success());
+    let mut report = String::new();
+    let mut ok = true;
+    for (case, fw) in cases {
+        let rows = quadapt::log::read_csv(&out.join(format!("{case}_w1")).join("log.csv")).expect("log.csv");
+        let rms = |lo: f64, hi: f64| {
+            let xs: Vec<f64> = rows.iter().filter(|r| r.t >= lo && r.t < hi).map(|r| r.e * r.e).collect();
+            (xs.iter().sum::<f64>() / xs.len() as f64).sqrt()
+        };
+        let m = Figures {
+            whole: rms(0.0, 60.1),
+            first10: rms(0.0, 10.0),
+            last30: rms(30.0, 60.1),
+        };
+        let good = [(m.whole, fw.whole), (m.last30, fw.last30)]
+            .iter()
+            .all(|(model, real)| (model - real).abs() <= 0.25 * real);
+        let verdict = if good {
+            "ok"
+        } else if known.contains(case) {
+            "known deviation"
+        } else {
+            ok = false;
+            "OFF"
+        };
+        report.push_str(&format!(
+            "{case}: model {:.3} / {:.3} / {:.3} m, firmware {:.3} / {:.3} / {:.3} m {verdict}\n",
+            m.whole, m.first10, m.last30, fw.whole, fw.first10, fw.last30,
+        ));
+    }
+    println!("{profile}: whole / first 10 s / last 30 s\n{report}");
+    assert!(ok, "{report}");
+}
+
+#[test]
+fn px4_sih_flavour_flies_the_bridge_cases_as_px4_sih_does() {
+    // Known deviation: PX4's feedforward at its stability limit (0.35 to
+    // 1.86 m over three flights); the model flies it at 0.42.
+    sim_cases("sitl/px4-sih.toml", &PX4_SIH_CASES, &["feedforward"]);
+}
+
+#[test]
+fn ardupilot_flavour_flies_the_bridge_cases_as_arducopter_does() {
+    sim_cases("sitl/ardupilot-copter.toml", &ARDUPILOT_CASES, &[]);
+}

@@ -269,6 +269,7 @@ pub async fn fly_async(spec: &FlightSpec, clock: ClockKind, out: &Path) -> Resul
             handle_signals: false,
             say: Some(std::sync::Arc::new(|s: &str| tracing::debug!("{s}"))),
             control: None,
+            ..Default::default()
         },
     );
     tokio::pin!(flight);

@@ -95,6 +95,17 @@ pub enum EventKind {
 }
 
 impl EventKind {
+    /// Whether a quiet console shows it: what went wrong or changed hands
+    /// (failsafes, refusals, telemetry back, a pilot's takeover). The flight's
+    /// steps are already status lines, and the live timing every 5 s is for
+    /// `events.jsonl`, the web view and `--verbose`.
+    pub fn on_console(&self) -> bool {
+        matches!(
+            self,
+            EventKind::Failsafe { .. } | EventKind::TelemetryBack { .. } | EventKind::PilotTakeover { .. } | EventKind::Refused { .. }
+        )
+    }
+
     /// One line for a human.
     pub fn describe(&self) -> String {
         match self {
@@ -166,7 +177,9 @@ struct Inner {
     tx: broadcast::Sender<Event>,
     file: std::sync::mpsc::Sender<Option<Event>>,
     writer: Mutex<Option<std::thread::JoinHandle<std::io::Result<()>>>>,
-    say: Mutex<Option<Say>>,
+    /// The printer, and whether it takes every event (`--verbose`) or
+    /// only those the status lines do not already say.
+    say: Mutex<Option<(Say, bool)>>,
     history: Mutex<Vec<Event>>,
 }
 
@@ -219,9 +232,11 @@ impl EventLog {
         })
     }
 
-    /// Print every event through `say` from now on.
-    pub fn print_with(&self, say: Say) {
-        *self.inner.say.lock().unwrap_or_else(|p| p.into_inner()) = Some(say);
+    /// Print events through `say` from now on: with `verbose` every one
+    /// (timing included), else those a person needs beside the status lines
+    /// ([`EventKind::on_console`]). `events.jsonl` and the web view get all.
+    pub fn print_with(&self, say: Say, verbose: bool) {
+        *self.inner.say.lock().unwrap_or_else(|p| p.into_inner()) = Some((say, verbose));
     }
 
     /// Every event from now on (a lagging receiver skips the oldest).
@@ -244,8 +259,10 @@ impl EventLog {
             unix_ms,
             kind,
         };
-        if let Some(say) = self.inner.say.lock().unwrap_or_else(|p| p.into_inner()).as_ref() {
-            say(&ev.kind.describe());
+        if let Some((say, verbose)) = self.inner.say.lock().unwrap_or_else(|p| p.into_inner()).as_ref() {
+            if *verbose || ev.kind.on_console() {
+                say(&ev.kind.describe());
+            }
         } else {
             tracing::info!("{}", ev.kind.describe());
         }

@@ -983,6 +983,8 @@ pub struct FlightOptions {
     pub say: Option<SayFn>,
     /// A ground station's abort and adaptation switch (`bridge::control`).
     pub control: Option<control::FlightControl>,
+    /// Every timeline event on the status lines, timing included (`--verbose`).
+    pub verbose_events: bool,
 }
 
 /// A connected bridge, ready to fly.
@@ -1113,7 +1115,8 @@ impl Bridge {
         };
         {
             let say = say.clone();
-            self.timeline.print_with(Arc::new(move |s: &str| say(&format!("event: {s}"))));
+            self.timeline
+                .print_with(Arc::new(move |s: &str| say(&format!("event: {s}"))), opts.verbose_events);
         }
         let timeline = self.timeline.clone();
         let (phase_tx, phase_rx) = watch::channel(Phase::Silent { guarded: false });

@@ -128,6 +128,7 @@ async fn fly_baseline(
                 xi_true: Some(xi_true),
                 handle_signals: false,
                 say: None,
+                ..Default::default()
             },
         )
         .await;
@@ -311,6 +312,7 @@ async fn fly_with_progress(
                     xi_true,
                     handle_signals: true,
                     say: Some(say),
+                    ..Default::default()
                 },
             )
             .await;

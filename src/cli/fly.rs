@@ -45,6 +45,10 @@ pub struct FlyArgs {
     /// go only when this flight writes its first one.
     #[arg(long)]
     pub overwrite: bool,
+    /// Print every timeline event on the console, the live timing every 5 s
+    /// included (always in the run's events.jsonl and the web view).
+    #[arg(long, short)]
+    pub verbose: bool,
     #[command(flatten)]
     pub web: super::web::WebArgs,
 }
@@ -259,6 +263,7 @@ pub fn run(args: FlyArgs) -> anyhow::Result<()> {
                     xi_true: None,
                     handle_signals: true,
                     say: Some(say.clone()),
+                    verbose_events: args.verbose,
                 },
             )
             .await?;

@@ -141,6 +141,7 @@ pub fn run(args: FlyArgs, cfg: CompanionConfig, once: Option<Mission>) -> anyhow
                         handle_signals: true,
                         say: Some(say.clone()),
                         control: Some(control),
+                        verbose_events: args.verbose,
                     },
                 )
                 .await;

@@ -551,15 +551,18 @@ impl Trajectory {
             }
             // Its phase only moves where the periodic pattern starts.
             Trajectory::Phased { trajectory, .. } => trajectory.peak_kinematics(),
-            // The ramp's rate is at most 1 and changes at most 1.5 / ramp_s
-            // per second: acc = a rate^2 + v rate'.
+            // acc = a rate^2 + v rate': bounded by A rate(x)^2 + V rate'(x)
+            // at each point x of the ramp, with the pattern's peaks A and V.
             Trajectory::RampIn { ramp_s, trajectory } => {
                 let p = trajectory.peak_kinematics();
-                let extra = if *ramp_s > 0.0 { 1.5 / ramp_s } else { 0.0 };
-                PeakKinematics {
-                    accel: p.accel + p.speed_xy.hypot(p.speed_z) * extra,
-                    ..p
-                }
+                let speed = p.speed_xy.hypot(p.speed_z);
+                let accel = (0..=200)
+                    .map(|k| {
+                        let (_, rate, rate_dot) = ramp_clock(k as f64 / 200.0 * ramp_s, *ramp_s);
+                        p.accel * rate * rate + speed * rate_dot
+                    })
+                    .fold(p.accel, f64::max);
+                PeakKinematics { accel, ..p }
             }
         }
     }

@@ -2,6 +2,8 @@
 //! Python virtual environment with the third-party clients, free ports.
 #![allow(dead_code)]
 
+pub mod firmware;
+
 use std::net::UdpSocket;
 use std::path::{Path, PathBuf};
 use std::process::Command;
