@@ -13,6 +13,7 @@
 //! - PX4: PX4 main 2026-03-02 (commit 02e73e3b6f48), `px4_sitl_default`
 //!   with SIH, airframe 10040 (1 kg, SIH_KDV 1 N/(m/s)), measured
 //!   2026-12-20 with `scripted_laws.py --autopilot px4 --laws ...`.
+//!
 //! The firmware is in `../shared/autopilots` (README there: how to run it).
 //!
 //! `QUADAPT_AUTOPILOT="kind = 'px4'\n..."` flies other parameters through

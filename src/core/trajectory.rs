@@ -126,7 +126,7 @@ pub enum Trajectory {
 /// Clock of a ramp-in at time `t`: the inner trajectory's time `phi`, its
 /// rate `phi'` and the rate's derivative `phi''`.
 fn ramp_clock(t: f64, ramp_s: f64) -> (f64, f64, f64) {
-    if !(ramp_s > 0.0) || t >= ramp_s {
+    if ramp_s.is_nan() || ramp_s <= 0.0 || t >= ramp_s {
         return (t - 0.5 * ramp_s.max(0.0), 1.0, 0.0);
     }
     let x = (t / ramp_s).max(0.0);
@@ -189,7 +189,7 @@ impl Trajectory {
         match &mut t {
             Trajectory::Figure8 { omega, .. } | Trajectory::Circle { omega, .. } => *omega = new_omega,
             Trajectory::RampIn { trajectory, .. } | Trajectory::Phased { trajectory, .. } => {
-                *trajectory = Box::new(trajectory.with_omega(new_omega))
+                **trajectory = trajectory.with_omega(new_omega)
             }
             _ => {}
         }

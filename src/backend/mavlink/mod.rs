@@ -111,7 +111,8 @@ struct Shared {
     timesync_out: Mutex<std::collections::VecDeque<i64>>,
     rtt_ms: Mutex<Vec<f64>>,
     /// Recent STATUSTEXTs of the autopilot, to explain a refusal.
-    texts: Mutex<std::collections::VecDeque<(Instant, String)>>,
+    /// (arrival, text, whether it is a PX4 event rather than a STATUSTEXT).
+    texts: Mutex<std::collections::VecDeque<(Instant, String, bool)>>,
     /// The control loop's hot path, handed each new state where it is read.
     state_hook: Mutex<Option<StateHook>>,
     /// Held while a frame is written and logged, and while a received one
@@ -123,14 +124,14 @@ struct Shared {
 
 impl Shared {
     /// Keep one of the autopilot's messages (STATUSTEXT or event) to explain a refusal.
-    fn remember_text(&self, at: Instant, text: String) {
+    fn remember_text(&self, at: Instant, text: String, event: bool) {
         let mut texts = self.texts.lock().unwrap_or_else(|p| p.into_inner());
         // PX4 repeats a failing check on every arming attempt: keep one copy, the newest.
-        texts.retain(|(_, t)| *t != text);
+        texts.retain(|(_, t, _)| *t != text);
         if texts.len() == RECENT_TEXTS {
             texts.pop_front();
         }
-        texts.push_back((at, text));
+        texts.push_back((at, text, event));
     }
 }
 
@@ -139,6 +140,8 @@ pub type FrameObserver = Arc<dyn Fn(&Frame) + Send + Sync>;
 
 /// STATUSTEXTs kept to explain a refused command.
 const RECENT_TEXTS: usize = 16;
+/// How long before a command the autopilot's messages may explain its refusal.
+pub const REFUSAL_LOOKBACK: Duration = Duration::from_secs(3);
 /// How long after a refusal the autopilot's explanation may still arrive.
 pub const REFUSAL_TEXT_WAIT: Duration = Duration::from_millis(150);
 
@@ -273,14 +276,21 @@ impl Receiver {
             MavMessage::STATUSTEXT(t) => {
                 let text = t.text.to_str().unwrap_or("<not UTF-8>").trim_end_matches('\0');
                 tracing::info!(severity = ?t.severity, "autopilot: {text}");
-                self.shared.remember_text(at, text.to_string());
+                self.shared.remember_text(at, text.to_string(), false);
             }
             MavMessage::EVENT(e) => {
                 // PX4's health and arming checks speak through events; the
-                // text comes from the build's event metadata.
+                // text comes from the build's event metadata. Only errors
+                // (external log level <= 3: what blocks arming) explain a
+                // refusal; warnings and notes are logged.
                 let text = crate::codec::px4_events::describe(e.id, &e.arguments);
-                tracing::info!(id = e.id, "autopilot event: {text}");
-                self.shared.remember_text(at, text);
+                let level = e.log_levels & 0x0f;
+                if level <= 3 {
+                    tracing::info!(id = e.id, level, "autopilot event: {text}");
+                    self.shared.remember_text(at, text, true);
+                } else {
+                    tracing::debug!(id = e.id, level, "autopilot event: {text}");
+                }
             }
             MavMessage::TIMESYNC(ts) if ts.tc1 != 0 => {
                 let mut out = self.shared.timesync_out.lock().unwrap_or_else(|p| p.into_inner());
@@ -452,7 +462,20 @@ impl MavClient {
     /// The autopilot's STATUSTEXTs since `since`.
     pub fn texts_since(&self, since: Instant) -> Vec<String> {
         let texts = self.shared.texts.lock().unwrap_or_else(|p| p.into_inner());
-        texts.iter().filter(|(at, _)| *at >= since).map(|(_, t)| t.clone()).collect()
+        texts.iter().filter(|(at, _, _)| *at >= since).map(|(_, t, _)| t.clone()).collect()
+    }
+
+    /// What explains a command sent at `sent`: STATUSTEXTs since then, and
+    /// PX4's error events since [`REFUSAL_LOOKBACK`] before it (PX4 reports
+    /// a failing check when it changes, not with each refusal).
+    pub fn texts_explaining(&self, sent: Instant) -> Vec<String> {
+        let events_from = sent.checked_sub(REFUSAL_LOOKBACK).unwrap_or(sent);
+        let texts = self.shared.texts.lock().unwrap_or_else(|p| p.into_inner());
+        texts
+            .iter()
+            .filter(|(at, _, event)| *at >= if *event { events_from } else { sent })
+            .map(|(_, t, _)| t.clone())
+            .collect()
     }
 
     /// Autopilot system id, 0 while unknown.
@@ -549,7 +572,9 @@ impl MavClient {
                             // The autopilot says why in a STATUSTEXT sent with
                             // (or just after) the ACK.
                             tokio::time::sleep(REFUSAL_TEXT_WAIT).await;
-                            let texts = self.texts_since(started);
+                            // PX4 reports its failing checks as they change,
+                            // often just before the command it refuses.
+                            let texts = self.texts_explaining(started);
                             let code = format!("{r:?}");
                             let mut result = format!(
                                 "{}: {}",
