@@ -827,11 +827,8 @@ mod tests {
                 "connection.in_progress_timeout_s",
             ),
             ("landing_timeout_s = 30.0", "landing_timeout_s = 1e20", "flight.landing_timeout_s"),
-            (
-                "landing_timeout_s = 30.0",
-                "landing_timeout_s = 30.0\narm_timeout_s = -1",
-                "flight.arm_timeout_s",
-            ),
+            ("arm_timeout_s = 60.0", "arm_timeout_s = -1", "flight.arm_timeout_s"),
+            ("arm_timeout_s = 60.0", "arm_timeout_s = 1e9", "flight.arm_timeout_s"),
             ("url = \"udpin:127.0.0.1:14540\"", "url = \"udpout:127.0.0.1:0\"", "port 0"),
             (
                 "url = \"udpin:127.0.0.1:14540\"",

@@ -117,8 +117,11 @@ fn fill(template: &str, values: &[f64]) -> String {
     out
 }
 
+/// `N`, then an optional `:`, precision `.P` and unit (`1m_v`, `3:.1`, `1:.1m/s`).
 fn placeholder(spec: &str, values: &[f64]) -> String {
-    let (index, format) = spec.split_once(':').unwrap_or((spec, ""));
+    let digits = spec.chars().take_while(|c| c.is_ascii_digit()).count();
+    let (index, format) = spec.split_at(digits);
+    let format = format.strip_prefix(':').unwrap_or(format);
     let Some(v) = index
         .parse::<usize>()
         .ok()
