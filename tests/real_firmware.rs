@@ -142,7 +142,7 @@ fn assert_no_lurch(fw: &str, adaptive: &Flown, feedforward: &Flown) {
         feedforward.line(&format!("{fw} feedforward"))
     );
     println!("{report}");
-    // Feedforward on PX4 sits at its stability limit (once diverging here):
+    // Feedforward on PX4 sits at its stability limit (diverging in two of five flights here):
     // the fence is asserted for the adaptive flight only.
     assert!(
         !adaptive.logs.failsafes().iter().any(|s| s.starts_with("geofence")),
@@ -183,8 +183,8 @@ fn px4_sih_waits_until_ready_then_flies_adaptive_beside_feedforward() {
     assert_no_lurch("PX4 SIH", &adaptive, &feedforward);
     // What holds on PX4 SIH today, flight after flight (10 flights of the
     // shipped config here, one sample each): adaptive whole 0.21-0.36 m,
-    // first 10 s 0.19-0.33, max 0.41-1.22; feedforward whole 0.34-0.38 but
-    // once diverging (1.86 m). Issue 18's PX4 targets (last 30 s <= 0.15 m,
+    // first 10 s 0.19-0.36, max 0.41-1.22; feedforward whole 0.33-0.38 but
+    // diverging in two of five flights (1.81, 1.86 m). Issue 18's PX4 targets (last 30 s <= 0.15 m,
     // every 10 s window after 20 s <= 0.2 m, ahead of feedforward in every
     // flight) are not met: xi5/xi6 wander by +-0.2 on the firmware, where the
     // calibrated model holds them within 0.03. The bounds here are the
