@@ -1353,4 +1353,110 @@ mod tests {
         assert!(matches!(e, BackendError::NoAck { attempts: 4, .. }), "{e}");
         drop(ap);
     }
+
+    fn send_frame(s: &std::net::UdpSocket, to: std::net::SocketAddr, msg: &MavMessage) {
+        let header = MavHeader {
+            sequence: 0,
+            system_id: 1,
+            component_id: 1,
+        };
+        s.send_to(&encode(MavlinkVersion::V2, header, msg), to).unwrap();
+    }
+
+    fn event(id: u32, log_levels: u8) -> MavMessage {
+        MavMessage::EVENT(EVENT_DATA {
+            id,
+            log_levels,
+            ..Default::default()
+        })
+    }
+
+    #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+    async fn a_refusal_says_whether_the_vehicle_is_only_not_ready_yet_and_why() {
+        let ap = fake_autopilot();
+        let cfg = ClientConfig {
+            url: crate::link::LinkUrl::UdpOut(ap.local_addr().unwrap()),
+            system_id: Some(1),
+            component_id: 1,
+            own_component_id: 191,
+            heartbeat_period: Duration::from_secs(10),
+            command_timeout: Duration::from_millis(300),
+            command_attempts: 2,
+            in_progress_timeout: Duration::from_secs(2),
+        };
+        let client = Arc::new(MavClient::connect(cfg, Arc::new(|_| {})).await.unwrap());
+        let cmd = MavCmd::MAV_CMD_COMPONENT_ARM_DISARM;
+        let arm = |c: Arc<MavClient>| tokio::spawn(async move { c.command(cmd, [1.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0]).await });
+        // PX4 right after boot: TEMPORARILY_REJECTED with its STATUSTEXT.
+        let t = arm(client.clone());
+        let (ap, from) = tokio::task::spawn_blocking(move || {
+            let (_, from) = next_command(&ap);
+            let text = "Arming denied: Resolve system health failures first";
+            send_frame(
+                &ap,
+                from,
+                &MavMessage::STATUSTEXT(STATUSTEXT_DATA {
+                    severity: MavSeverity::MAV_SEVERITY_CRITICAL,
+                    text: text.into(),
+                    ..Default::default()
+                }),
+            );
+            ack(&ap, from, cmd, MavResult::MAV_RESULT_TEMPORARILY_REJECTED);
+            (ap, from)
+        })
+        .await
+        .unwrap();
+        match t.await.unwrap() {
+            Err(BackendError::Refused { not_ready, result, .. }) => {
+                assert!(not_ready, "{result}");
+                assert!(result.contains("Resolve system health failures"), "{result}");
+            }
+            other => panic!("{other:?}"),
+        }
+        // PX4's failing check, reported as an error-level event a second
+        // before the command, explains the next refusal; a notice does not.
+        send_frame(&ap, from, &event(0x01fd_f2ed, 3));
+        send_frame(&ap, from, &event(0x0105_c2d9, 6));
+        tokio::time::sleep(Duration::from_millis(300)).await;
+        let t = arm(client.clone());
+        let ap = tokio::task::spawn_blocking(move || {
+            let (_, from) = next_command(&ap);
+            ack(&ap, from, cmd, MavResult::MAV_RESULT_TEMPORARILY_REJECTED);
+            ap
+        })
+        .await
+        .unwrap();
+        let e = t.await.unwrap().unwrap_err().to_string();
+        assert!(e.contains("Heading estimate not stable"), "{e}");
+        assert!(!e.contains("No valid mission"), "{e}");
+        // ArduPilot: FAILED with a "PreArm:" text is not ready yet; DENIED is final.
+        for (result, text, want) in [
+            (MavResult::MAV_RESULT_FAILED, "PreArm: Gyros inconsistent", true),
+            (MavResult::MAV_RESULT_DENIED, "", false),
+        ] {
+            let t = arm(client.clone());
+            let ap2 = ap.try_clone().unwrap();
+            tokio::task::spawn_blocking(move || {
+                let (_, from) = next_command(&ap2);
+                if !text.is_empty() {
+                    send_frame(
+                        &ap2,
+                        from,
+                        &MavMessage::STATUSTEXT(STATUSTEXT_DATA {
+                            severity: MavSeverity::MAV_SEVERITY_CRITICAL,
+                            text: text.into(),
+                            ..Default::default()
+                        }),
+                    );
+                }
+                ack(&ap2, from, cmd, result);
+            })
+            .await
+            .unwrap();
+            match t.await.unwrap() {
+                Err(BackendError::Refused { not_ready, result: r, .. }) => assert_eq!(not_ready, want, "{r}"),
+                other => panic!("{other:?}"),
+            }
+        }
+    }
 }
