@@ -65,9 +65,16 @@ pub fn arming_check(obs: &Observation, cfg: &CompanionConfig) -> Check {
             format!("not ready to arm yet (SYS_STATUS pre-arm checks failing); {said}"),
             format!("wait for the estimator to settle (PX4: ~15 s after boot), or fix what it names; `fly` asks again for up to flight.arm_timeout_s = {wait:.0} s"),
         ),
+        // The reasons alone say the vehicle is not ready (this PX4 build's
+        // SYS_STATUS carries no pre-arm bit the common dialect decodes).
+        None if !reasons.is_empty() => Check::warn(
+            "vehicle.armable",
+            format!("not ready to arm yet: {said}"),
+            format!("wait for the estimator to settle (PX4: seconds after boot), or fix what it names; `fly` asks again for up to flight.arm_timeout_s = {wait:.0} s"),
+        ),
         None => Check::warn(
             "vehicle.armable",
-            format!("no SYS_STATUS with the pre-arm check bit in the window; {said}"),
+            "no SYS_STATUS with the pre-arm check bit and no arming-check message in the window: readiness unknown",
             "check that SYS_STATUS streams on this link (PX4 and ArduPilot send it by default)",
         ),
     }
@@ -789,5 +796,47 @@ mod tests {
         assert!(wrong.fix.unwrap().starts_with("param set COM_RCL_EXCEPT 6"));
         // No sticks at all: no RC loss to be exempt from.
         assert_eq!(with(2.0, 4.0).verdict, Verdict::Pass);
+    }
+
+    #[test]
+    fn armable_says_why_a_vehicle_is_not_ready_and_never_fails() {
+        let cfg = serial_cfg();
+        let ready = Observation {
+            prearm_ok: Some(true),
+            ..Default::default()
+        };
+        assert_eq!(arming_check(&ready, &cfg).verdict, Verdict::Pass);
+        // PX4 right after boot: its error events name the failing checks.
+        let px4 = Observation {
+            events: vec!["Heading estimate not stable".into()],
+            ..Default::default()
+        };
+        let c = arming_check(&px4, &cfg);
+        assert_eq!(c.verdict, Verdict::Warn);
+        assert!(
+            c.detail.contains("not ready to arm yet") && c.detail.contains("Heading estimate"),
+            "{c:?}"
+        );
+        assert!(c.fix.as_deref().unwrap().contains("arm_timeout_s = 60"), "{c:?}");
+        // ArduPilot: its PreArm text with the pre-arm bit clear; other texts are not reasons.
+        let ap = Observation {
+            prearm_ok: Some(false),
+            statustexts: vec![
+                ("CRITICAL".into(), "PreArm: Gyros inconsistent".into()),
+                ("INFO".into(), "EKF3 IMU0 is using GPS".into()),
+            ],
+            ..Default::default()
+        };
+        let c = arming_check(&ap, &cfg);
+        assert_eq!(c.verdict, Verdict::Warn);
+        assert!(
+            c.detail.contains("PreArm: Gyros inconsistent") && !c.detail.contains("EKF3"),
+            "{c:?}"
+        );
+        let unknown = arming_check(&Observation::default(), &cfg);
+        assert!(
+            unknown.verdict == Verdict::Warn && unknown.detail.contains("readiness unknown"),
+            "{unknown:?}"
+        );
     }
 }

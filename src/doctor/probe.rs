@@ -92,7 +92,7 @@ pub struct Observation {
     pub origin_sent: bool,
     /// Every STATUSTEXT: (severity name, text).
     pub statustexts: Vec<(String, String)>,
-    /// PX4's events (EVENT, id 410) in words, oldest first, each once.
+    /// PX4's error-level events (EVENT, id 410) in words, oldest first, each once.
     pub events: Vec<String>,
     /// SYS_STATUS's pre-arm check bit: None until a SYS_STATUS that
     /// reports it; then whether the checks pass (the newest one).
@@ -256,7 +256,9 @@ impl Session {
                     self.obs.prearm_ok = Some(st.onboard_control_sensors_health.contains(bit));
                 }
             }
-            MavMessage::EVENT(e) => {
+            // Errors only (external log level <= 3): the checks that block
+            // arming; PX4's notes and summaries are not reasons.
+            MavMessage::EVENT(e) if e.log_levels & 0x0f <= 3 => {
                 let text = crate::codec::px4_events::describe(e.id, &e.arguments);
                 if !self.obs.events.contains(&text) {
                     self.obs.events.push(text);
