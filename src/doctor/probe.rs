@@ -258,7 +258,7 @@ impl Session {
             }
             // Errors only (external log level <= 3): the checks that block
             // arming; PX4's notes and summaries are not reasons.
-            MavMessage::EVENT(e) if e.log_levels & 0x0f <= 3 => {
+            MavMessage::EVENT(e) if crate::codec::px4_events::is_error(e.log_levels) => {
                 let text = crate::codec::px4_events::describe(e.id, &e.arguments);
                 if !self.obs.events.contains(&text) {
                     self.obs.events.push(text);

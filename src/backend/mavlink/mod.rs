@@ -285,7 +285,7 @@ impl Receiver {
                 // refusal; warnings and notes are logged.
                 let text = crate::codec::px4_events::describe(e.id, &e.arguments);
                 let level = e.log_levels & 0x0f;
-                if level <= 3 {
+                if crate::codec::px4_events::is_error(e.log_levels) {
                     tracing::info!(id = e.id, level, "autopilot event: {text}");
                     self.shared.remember_text(at, text, true);
                 } else {
@@ -1283,20 +1283,25 @@ mod tests {
         s.send_to(&raw, to).unwrap();
     }
 
-    #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
-    async fn commands_resend_with_confirmation_wait_out_in_progress_and_report_refusal() {
-        let ap = fake_autopilot();
+    /// A client of system 1 sending to the fake autopilot `ap`.
+    async fn client_of(ap: &std::net::UdpSocket, command_timeout: Duration, command_attempts: u32) -> Arc<MavClient> {
         let cfg = ClientConfig {
             url: crate::link::LinkUrl::UdpOut(ap.local_addr().unwrap()),
             system_id: Some(1),
             component_id: 1,
             own_component_id: 191,
             heartbeat_period: Duration::from_secs(10),
-            command_timeout: Duration::from_millis(200),
-            command_attempts: 4,
+            command_timeout,
+            command_attempts,
             in_progress_timeout: Duration::from_secs(2),
         };
-        let client = Arc::new(MavClient::connect(cfg, Arc::new(|_| {})).await.unwrap());
+        Arc::new(MavClient::connect(cfg, Arc::new(|_| {})).await.unwrap())
+    }
+
+    #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+    async fn commands_resend_with_confirmation_wait_out_in_progress_and_report_refusal() {
+        let ap = fake_autopilot();
+        let client = client_of(&ap, Duration::from_millis(200), 4).await;
         let cmd = MavCmd::MAV_CMD_COMPONENT_ARM_DISARM;
         // 1: no answer to the first two sends, ACCEPTED to the third.
         let c = client.clone();
@@ -1363,6 +1368,14 @@ mod tests {
         s.send_to(&encode(MavlinkVersion::V2, header, msg), to).unwrap();
     }
 
+    fn statustext(text: &str) -> MavMessage {
+        MavMessage::STATUSTEXT(STATUSTEXT_DATA {
+            severity: MavSeverity::MAV_SEVERITY_CRITICAL,
+            text: text.into(),
+            ..Default::default()
+        })
+    }
+
     fn event(id: u32, log_levels: u8) -> MavMessage {
         MavMessage::EVENT(EVENT_DATA {
             id,
@@ -1374,17 +1387,7 @@ mod tests {
     #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
     async fn a_refusal_says_whether_the_vehicle_is_only_not_ready_yet_and_why() {
         let ap = fake_autopilot();
-        let cfg = ClientConfig {
-            url: crate::link::LinkUrl::UdpOut(ap.local_addr().unwrap()),
-            system_id: Some(1),
-            component_id: 1,
-            own_component_id: 191,
-            heartbeat_period: Duration::from_secs(10),
-            command_timeout: Duration::from_millis(300),
-            command_attempts: 2,
-            in_progress_timeout: Duration::from_secs(2),
-        };
-        let client = Arc::new(MavClient::connect(cfg, Arc::new(|_| {})).await.unwrap());
+        let client = client_of(&ap, Duration::from_millis(300), 2).await;
         let cmd = MavCmd::MAV_CMD_COMPONENT_ARM_DISARM;
         let arm = |c: Arc<MavClient>| tokio::spawn(async move { c.command(cmd, [1.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0]).await });
         // PX4 right after boot: TEMPORARILY_REJECTED with its STATUSTEXT.
@@ -1392,15 +1395,7 @@ mod tests {
         let (ap, from) = tokio::task::spawn_blocking(move || {
             let (_, from) = next_command(&ap);
             let text = "Arming denied: Resolve system health failures first";
-            send_frame(
-                &ap,
-                from,
-                &MavMessage::STATUSTEXT(STATUSTEXT_DATA {
-                    severity: MavSeverity::MAV_SEVERITY_CRITICAL,
-                    text: text.into(),
-                    ..Default::default()
-                }),
-            );
+            send_frame(&ap, from, &statustext(text));
             ack(&ap, from, cmd, MavResult::MAV_RESULT_TEMPORARILY_REJECTED);
             (ap, from)
         })
@@ -1439,15 +1434,7 @@ mod tests {
             tokio::task::spawn_blocking(move || {
                 let (_, from) = next_command(&ap2);
                 if !text.is_empty() {
-                    send_frame(
-                        &ap2,
-                        from,
-                        &MavMessage::STATUSTEXT(STATUSTEXT_DATA {
-                            severity: MavSeverity::MAV_SEVERITY_CRITICAL,
-                            text: text.into(),
-                            ..Default::default()
-                        }),
-                    );
+                    send_frame(&ap2, from, &statustext(text));
                 }
                 ack(&ap2, from, cmd, result);
             })

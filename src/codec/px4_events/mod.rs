@@ -71,6 +71,12 @@ pub fn lookup(id: u32) -> Option<EventInfo> {
     })
 }
 
+/// Whether an event's `log_levels` byte says error or worse (its external
+/// level, the low 4 bits, at most 3): what blocks arming, not a note.
+pub fn is_error(log_levels: u8) -> bool {
+    log_levels & 0x0f <= 3
+}
+
 /// Whether the event belongs to the health and arming checks (the reasons
 /// an arm command is refused).
 pub fn is_arming_check(id: u32) -> bool {
