@@ -20,29 +20,10 @@ import time
 os.environ["MAVLINK20"] = "1"
 from pymavlink import mavutil  # noqa: E402
 
+from scripted_laws import enu_to_ned, fail, reference, send_law  # noqa: E402
+
 mav = mavutil.mavlink
 GUIDED = 4
-RHO, CX, CY, CZ, YS, ZA, YA = 1.75, 0.1, -0.2, 1.0, 1.25, 0.5, math.pi / 6
-
-
-def reference(t):
-    """Eq. 31 in the paper's frame (ENU, yaw CCW): pose, velocity, acceleration."""
-    s, c = math.sin(t), math.cos(t)
-    sh, ch = math.sin(0.5 * t), math.cos(0.5 * t)
-    ry = YS * RHO
-    pose = [RHO * s + CX, ry * ch + CY, CZ + ZA * s, YA * s]
-    vel = [RHO * c, -0.5 * ry * sh, ZA * c, YA * c]
-    acc = [-RHO * s, -0.25 * ry * ch, -ZA * s, -YA * s]
-    return pose, vel, acc
-
-
-def enu_to_ned(v):
-    return [v[1], v[0], -v[2]]
-
-
-def fail(msg):
-    print(f"FAIL: {msg}", file=sys.stderr, flush=True)
-    sys.exit(1)
 
 
 def main():
@@ -95,7 +76,6 @@ def main():
         m.mav.set_position_target_local_ned_send(0, 1, 1, mav.MAV_FRAME_LOCAL_NED, 0x09F8, n, e, d, 0, 0, 0, 0, 0, 0, yaw_ned, 0)
         pump(0.02)
     law = a.law
-    gain = float(law.split(":")[1]) if ":" in law else 0.0
     t0 = time.monotonic()
     sq, count, worst = 0.0, 0, 0.0
     k = 0
@@ -114,25 +94,7 @@ def main():
             sq += en * en
             count += 1
             worst = max(worst, en)
-        if law in ("posvel", "posvelacc"):
-            mask = 0x09C0 if law == "posvel" else 0x0800  # yaw rate ignored (and acceleration for posvel)
-            pn, pe, pd = enu_to_ned(p[:3])
-            vn, ve, vd = enu_to_ned(v[:3])
-            an, ae, ad = enu_to_ned(acc[:3])
-            m.mav.set_position_target_local_ned_send(0, 1, 1, mav.MAV_FRAME_LOCAL_NED, mask, pn, pe, pd, vn, ve, vd, an, ae, ad, math.pi / 2 - p[3], 0)
-        else:
-            if law == "kinematic":
-                cmd = [v[i] + 1.2 * math.tanh(1.2 * err[i]) for i in range(4)]
-            else:
-                cmd = [v[i] + gain * err[i] for i in range(4)]
-            vn, ve, vd = enu_to_ned(cmd[:3])
-            if law.startswith("velacc"):
-                an, ae, ad = enu_to_ned(acc[:3])
-                mask = 0x0407  # velocity, acceleration and yaw rate
-            else:
-                an, ae, ad = 0.0, 0.0, 0.0
-                mask = 0x05C7  # velocity and yaw rate
-            m.mav.set_position_target_local_ned_send(0, 1, 1, mav.MAV_FRAME_LOCAL_NED, mask, 0, 0, 0, vn, ve, vd, an, ae, ad, 0, -cmd[3])
+        send_law(m, law, p, v, acc, err)
         k += 1
         pump(max(0.0, t0 + k * 0.02 - time.monotonic()))
     rms = math.sqrt(sq / count) if count else float("nan")

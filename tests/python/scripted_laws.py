@@ -47,6 +47,31 @@ def enu_to_ned(v):
     return [v[1], v[0], -v[2]]
 
 
+def send_law(m, law, p, v, acc, err):
+    """One setpoint of a scripted law: reference pose p (local ENU, yaw CCW),
+    velocity v, acceleration acc, pose error err."""
+    gain = float(law.split(":")[1]) if ":" in law else 0.0
+    if law in ("posvel", "posvelacc"):
+        mask = 0x09C0 if law == "posvel" else 0x0800  # yaw rate ignored (and acceleration for posvel)
+        pn, pe, pd = enu_to_ned(p[:3])
+        vn, ve, vd = enu_to_ned(v[:3])
+        an, ae, ad = enu_to_ned(acc[:3])
+        m.mav.set_position_target_local_ned_send(0, 1, 1, mav.MAV_FRAME_LOCAL_NED, mask, pn, pe, pd, vn, ve, vd, an, ae, ad, math.pi / 2 - p[3], 0)
+        return
+    if law == "kinematic":
+        cmd = [v[i] + 1.2 * math.tanh(1.2 * err[i]) for i in range(4)]
+    else:
+        cmd = [v[i] + gain * err[i] for i in range(4)]
+    vn, ve, vd = enu_to_ned(cmd[:3])
+    if law.startswith("velacc"):
+        an, ae, ad = enu_to_ned(acc[:3])
+        mask = 0x0407  # velocity, acceleration and yaw rate
+    else:
+        an, ae, ad = 0.0, 0.0, 0.0
+        mask = 0x05C7  # velocity and yaw rate
+    m.mav.set_position_target_local_ned_send(0, 1, 1, mav.MAV_FRAME_LOCAL_NED, mask, 0, 0, 0, vn, ve, vd, an, ae, ad, 0, -cmd[3])
+
+
 def fail(msg):
     print(f"FAIL: {msg}", file=sys.stderr, flush=True)
     sys.exit(1)
@@ -150,7 +175,6 @@ def main():
     for law in a.laws.split(","):
         start, _, _ = reference(0.0)
         hold_at(start, a.settle)
-        gain = float(law.split(":")[1]) if ":" in law else 0.0
         t0 = time.monotonic()
         errs = []
         k = 0
@@ -165,26 +189,7 @@ def main():
             psi = math.pi / 2 - att.yaw if att is not None else 0.0
             err = [p[i] - x[i] for i in range(3)] + [math.atan2(math.sin(p[3] - psi), math.cos(p[3] - psi))]
             errs.append((t, math.sqrt(sum(e * e for e in err))))
-            ph = [p[i] + home[0][i] for i in range(3)]
-            if law in ("posvel", "posvelacc"):
-                mask = 0x09C0 if law == "posvel" else 0x0800
-                pn, pe, pd = enu_to_ned(ph)
-                vn, ve, vd = enu_to_ned(v[:3])
-                an, ae, ad = enu_to_ned(acc[:3])
-                m.mav.set_position_target_local_ned_send(0, 1, 1, mav.MAV_FRAME_LOCAL_NED, mask, pn, pe, pd, vn, ve, vd, an, ae, ad, math.pi / 2 - p[3], 0)
-            else:
-                if law == "kinematic":
-                    cmd = [v[i] + 1.2 * math.tanh(1.2 * err[i]) for i in range(4)]
-                else:
-                    cmd = [v[i] + gain * err[i] for i in range(4)]
-                vn, ve, vd = enu_to_ned(cmd[:3])
-                if law.startswith("velacc"):
-                    an, ae, ad = enu_to_ned(acc[:3])
-                    mask = 0x0407
-                else:
-                    an, ae, ad = 0.0, 0.0, 0.0
-                    mask = 0x05C7
-                m.mav.set_position_target_local_ned_send(0, 1, 1, mav.MAV_FRAME_LOCAL_NED, mask, 0, 0, 0, vn, ve, vd, an, ae, ad, 0, -cmd[3])
+            send_law(m, law, [p[i] + home[0][i] for i in range(3)] + [p[3]], v, acc, err)
             k += 1
             pump(max(0.0, t0 + k * 0.02 - time.monotonic()))
 
