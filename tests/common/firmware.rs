@@ -167,28 +167,15 @@ fn work_dir(tag: &str, instance: u32) -> PathBuf {
     dir
 }
 
-/// PX4 SITL with SIH (airframe 10040), instance N: its onboard link sends
-/// to UDP 14540 + N from 14580 + N, so the bridge listens on
-/// `px4_bridge_url(N)`. `params`: `NAME VALUE` lines set at start (`param
-/// set` in the start-up's extra commands).
-pub fn start_px4(tag: &str) -> FirmwareProcess {
+/// Take an instance number and a working directory, and start the
+/// command `build` makes for them, its console logged there.
+fn launch(firmware: Firmware, tag: &str, build: impl FnOnce(u32, &Path) -> Command) -> FirmwareProcess {
     let lock = take_instance();
     let n = lock.n;
-    let dir = work_dir(&format!("px4-{tag}"), n);
-    let px4 = autopilots_dir().join("px4");
-    let mut cmd = Command::new(px4.join("bin/px4"));
-    cmd.env("PX4_SYS_AUTOSTART", "10040")
-        .env("PX4_SIMULATOR", "sihsim")
-        .env("PX4_SIM_MODEL", "sihsim_quadx")
-        .arg("-d")
-        .arg("-i")
-        .arg(n.to_string())
-        .arg("-w")
-        .arg(&dir)
-        .arg(px4.join("etc"));
-    let (child, console) = spawn_logged(cmd, &dir);
+    let dir = work_dir(tag, n);
+    let (child, console) = spawn_logged(build(n, &dir), &dir);
     FirmwareProcess {
-        firmware: Firmware::Px4,
+        firmware,
         instance: n,
         dir,
         console,
@@ -196,6 +183,25 @@ pub fn start_px4(tag: &str) -> FirmwareProcess {
         child: Reaped(child),
         _lock: lock,
     }
+}
+
+/// PX4 SITL with SIH (airframe 10040), instance N: its onboard link sends
+/// to UDP 14540 + N from 14580 + N, so the bridge listens on
+/// `px4_bridge_url(N)`.
+pub fn start_px4(tag: &str) -> FirmwareProcess {
+    launch(Firmware::Px4, &format!("px4-{tag}"), |n, dir| {
+        let mut cmd = Command::new(Firmware::Px4.binary());
+        cmd.env("PX4_SYS_AUTOSTART", "10040")
+            .env("PX4_SIMULATOR", "sihsim")
+            .env("PX4_SIM_MODEL", "sihsim_quadx")
+            .arg("-d")
+            .arg("-i")
+            .arg(n.to_string())
+            .arg("-w")
+            .arg(dir)
+            .arg(autopilots_dir().join("px4/etc"));
+        cmd
+    })
 }
 
 /// Where the bridge listens for PX4 instance `n`.
@@ -207,24 +213,14 @@ pub fn px4_bridge_url(n: u32) -> String {
 /// its SERIAL0 sending MAVLink to `bridge` (`127.0.0.1:PORT`, where the
 /// bridge already listens: the port comes from the bridge).
 pub fn start_arducopter(tag: &str, bridge: std::net::SocketAddr) -> FirmwareProcess {
-    let lock = take_instance();
-    let n = lock.n;
-    let dir = work_dir(&format!("arducopter-{tag}"), n);
-    let mut cmd = Command::new(autopilots_dir().join("arducopter"));
-    cmd.args(["--model", "quad", "--defaults"])
-        .arg(autopilots_dir().join("copter.parm"))
-        .args(["-w", "-I", &n.to_string()])
-        .arg("--serial0")
-        .arg(format!("udpclient:{}:{}", bridge.ip(), bridge.port()))
-        .args(["--serial1", "none", "--serial2", "none"]);
-    let (child, console) = spawn_logged(cmd, &dir);
-    FirmwareProcess {
-        firmware: Firmware::ArduPilot,
-        instance: n,
-        dir,
-        console,
-        started: Instant::now(),
-        child: Reaped(child),
-        _lock: lock,
-    }
+    launch(Firmware::ArduPilot, &format!("arducopter-{tag}"), |n, _| {
+        let mut cmd = Command::new(Firmware::ArduPilot.binary());
+        cmd.args(["--model", "quad", "--defaults"])
+            .arg(autopilots_dir().join("copter.parm"))
+            .args(["-w", "-I", &n.to_string()])
+            .arg("--serial0")
+            .arg(format!("udpclient:{}:{}", bridge.ip(), bridge.port()))
+            .args(["--serial1", "none", "--serial2", "none"]);
+        cmd
+    })
 }
