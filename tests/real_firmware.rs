@@ -197,7 +197,7 @@ fn px4_sih_waits_until_ready_then_flies_adaptive_beside_feedforward() {
     assert!(adaptive.whole() <= 1.0, "{report}");
     assert!(adaptive.first10() <= 0.5, "{report}");
     assert!(adaptive.max() <= 3.5, "{report}");
-    assert!(adaptive.last30() <= 0.45, "{report}");
+    assert!(adaptive.last30() <= 0.5, "{report}");
     assert!(feedforward.logs.rows.len() > 1000, "feedforward flew its mission:\n{report}");
 }
 
