@@ -183,17 +183,17 @@ fn px4_sih_waits_until_ready_then_flies_adaptive_beside_feedforward() {
     assert_no_lurch("PX4 SIH", &adaptive, &feedforward);
     // What holds on PX4 SIH today, flight after flight (10 flights of the
     // shipped config here, one sample each): adaptive whole 0.21-0.36 m,
-    // first 10 s 0.19-0.36, max 0.41-2.75; feedforward whole 0.33-0.38 but
+    // first 10 s 0.19-0.36, max 0.41-2.93; feedforward whole 0.33-0.38 but
     // diverging in two of five flights (1.81, 1.86 m). Issue 18's PX4 targets (last 30 s <= 0.15 m,
     // every 10 s window after 20 s <= 0.2 m, ahead of feedforward in every
     // flight) are not met: xi5/xi6 wander by +-0.2 on the firmware, where the
     // calibrated model holds them within 0.03. The bounds here are the
     // spread measured plus a margin for one real-time sample.
     let report = format!("{}\n{}", adaptive.line("adaptive"), feedforward.line("feedforward"));
-    // Two later runs had both vehicles jump at once 10-20 s into the mission
-    // (adaptive whole 0.48 and 0.75 m, max 2.14 and 2.75 m; feedforward's
-    // window 2.1-2.3 m): something in the firmware, not yet understood. The
-    // bounds cover that spread; a flight that never recovers still fails.
+    // The three latest runs had an adaptive excursion 10-20 s into the
+    // mission (whole 0.48, 0.75 and 0.84 m, max 2.14-2.93 m; feedforward's
+    // too in two of them), cause not yet found. The bounds cover that
+    // spread; a flight that never recovers still fails.
     assert!(adaptive.whole() <= 1.0, "{report}");
     assert!(adaptive.first10() <= 0.5, "{report}");
     assert!(adaptive.max() <= 3.5, "{report}");
