@@ -131,6 +131,24 @@ fn mission() -> PathBuf {
     common::root().join("config/missions/figure8.toml")
 }
 
+/// PX4 flies the same figure-eight 2.5 m up: its height estimate on SIH was
+/// measured up to 1.2 m off the truth in the first 30 s after boot (ulog
+/// ground truth, 2026-12-20), and at 1 m the eight's low loop (0.5 m) struck
+/// the ground: PX4 detected a landing 12 s into the mission, the adaptive
+/// estimate learned from the ground's reaction, and the flight swung 2-3 m
+/// for 10 s (the "excursions" of three earlier runs).
+fn outdoor_mission() -> PathBuf {
+    common::root().join("config/missions/figure8-outdoor.toml")
+}
+
+/// Neither vehicle touched the ground during the mission.
+fn assert_airborne(fw: &str, flights: &[(&str, &Flown)]) {
+    for (case, f) in flights {
+        let contact: Vec<String> = f.logs.failsafes().into_iter().filter(|s| s.starts_with("ground_contact")).collect();
+        assert!(contact.is_empty(), "{fw} {case}: {contact:?}\n{}", f.line(case));
+    }
+}
+
 /// No lurch at the start on either firmware: the mission enters the
 /// figure-eight from hover and the geofence never has to clamp on the
 /// adaptive flight. Measured here (2026-12-20): ArduPilot's max |e| 0.16-0.21
@@ -165,7 +183,14 @@ fn px4_sih_waits_until_ready_then_flies_adaptive_beside_feedforward() {
     std::thread::sleep(Duration::from_secs(1));
     let fly = |dir: &Path, fw: &FirmwareProcess, case: &str| {
         let cfg = case_config(dir, "px4-sitl.toml", case);
-        fly_mission(&cfg, &mission(), &firmware::px4_bridge_url(fw.instance), &dir.join("out"), &[], dir)
+        fly_mission(
+            &cfg,
+            &outdoor_mission(),
+            &firmware::px4_bridge_url(fw.instance),
+            &dir.join("out"),
+            &[],
+            dir,
+        )
     };
     let fly_a = fly(&dir_a, &px4_a, "adaptive");
     let fly_f = fly(&dir_f, &px4_f, "feedforward");
@@ -180,6 +205,7 @@ fn px4_sih_waits_until_ready_then_flies_adaptive_beside_feedforward() {
         }
         assert!(f.status.contains("armed"), "{}", f.status);
     }
+    assert_airborne("PX4 SIH", &[("adaptive", &adaptive), ("feedforward", &feedforward)]);
     assert_no_lurch("PX4 SIH", &adaptive, &feedforward);
     // What holds on PX4 SIH today, flight after flight (10 flights of the
     // shipped config here, one sample each): adaptive whole 0.21-0.36 m,
@@ -233,6 +259,7 @@ fn arducopter_adaptive_starts_smoothly_and_converges() {
     let limit = Duration::from_secs(300);
     let adaptive = finish(fly_a, &dir_a, &mut ap_a, limit);
     let feedforward = finish(fly_f, &dir_f, &mut ap_f, limit);
+    assert_airborne("ArduPilot", &[("adaptive", &adaptive), ("feedforward", &feedforward)]);
     assert_no_lurch("ArduPilot", &adaptive, &feedforward);
     // Measured (one flight each): adaptive whole 0.075-0.079 m, last 30 s
     // 0.064-0.079, max 0.18-0.21 (1.6 m before); feedforward last 30 s 0.083.

@@ -132,6 +132,7 @@ pub const MAX_DURATION_S: f64 = 3600.0;
 /// Shipped missions, embedded so the demo runs from any directory.
 pub mod embedded {
     pub const FIGURE8: &str = include_str!("../../config/missions/figure8.toml");
+    pub const FIGURE8_OUTDOOR: &str = include_str!("../../config/missions/figure8-outdoor.toml");
     pub const FIGURE8_W025: &str = include_str!("../../config/missions/paper-figure8-w025.toml");
     pub const FIGURE8_W05: &str = include_str!("../../config/missions/paper-figure8-w05.toml");
     pub const FIGURE8_W1: &str = include_str!("../../config/missions/paper-figure8-w1.toml");
@@ -139,8 +140,9 @@ pub mod embedded {
     pub const TOUR: &str = include_str!("../../config/missions/segments-tour.toml");
     /// Every shipped mission by file name (what `mission list` and a
     /// start-by-name on a waiting bridge offer when no directory is given).
-    pub const ALL: [(&str, &str); 6] = [
+    pub const ALL: [(&str, &str); 7] = [
         ("figure8.toml", FIGURE8),
+        ("figure8-outdoor.toml", FIGURE8_OUTDOOR),
         ("paper-figure8-w025.toml", FIGURE8_W025),
         ("paper-figure8-w05.toml", FIGURE8_W05),
         ("paper-figure8-w1.toml", FIGURE8_W1),

@@ -297,6 +297,9 @@ pub struct StepFlags {
     pub stale: bool,
     /// Age of the state at this step (s): added to the prediction horizon.
     pub state_age_s: f64,
+    /// The autopilot reports the vehicle on the ground: the ground, not the
+    /// model, takes up the commands, so nothing is learned from them.
+    pub grounded: bool,
 }
 
 /// What one controller step produced.
@@ -794,7 +797,7 @@ impl Controller {
         let a = self.cfg.adaptation;
         // The least-squares filters run on every step so that they are
         // settled when adaptation starts.
-        let learn = !(self.t < a.enable_after_s || flags.stale || !self.adaptation_on);
+        let learn = !(self.t < a.enable_after_s || flags.stale || flags.grounded || !self.adaptation_on);
         let rls_step = match a.estimator {
             EstimatorKind::Gradient => None,
             _ => Some(self.rls_update(dt, v_meas, learn)),
@@ -1198,6 +1201,18 @@ mod tests {
             },
         );
         assert!(!out.adapted);
+        let before = *ctl.xi_hat();
+        let out = ctl.step(
+            0.1,
+            &s,
+            &r,
+            StepFlags {
+                grounded: true,
+                ..StepFlags::default()
+            },
+        );
+        assert!(!out.adapted, "learned while the vehicle was on the ground");
+        assert_eq!(*ctl.xi_hat(), before);
         let out = ctl.step(0.1, &s, &r, StepFlags::default());
         assert!(out.adapted);
         assert_ne!(*ctl.xi_hat(), Xi::from([1.0; 8]));

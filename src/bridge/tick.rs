@@ -1,0 +1,694 @@
+//! The tick: the control step on each state (the hot path, in the link's
+//! receive path when the vehicle offers a state hook), the timer for
+//! missing states, and the failsafes the step itself decides (stale
+//! telemetry, control taken over, geofence, non-finite commands, ground
+//! contact).
+
+use super::control;
+use super::events::{EventKind, EventLog};
+use super::logger::LogMsg;
+use super::mission::PlacedMission;
+use super::safety::{finite_or_zero, geofence_clamp};
+use super::schedule::Schedule;
+use super::SetpointExtras;
+use crate::backend::{Command, StatusWatch, Telemetry, Vehicle};
+use crate::config::companion::{CompanionConfig, Geofence};
+use crate::core::control::{Controller, ControllerCase, ControllerConfig, StepFlags};
+use crate::core::frames::{body_to_world, world_to_body, Vec4};
+use crate::core::model::Xi;
+use crate::core::trajectory::{Reference, Trajectory};
+use crate::log::timing::TimingSamples;
+use crate::log::{LogRow, Metrics};
+use std::sync::{Arc, OnceLock};
+use std::time::{Duration, Instant};
+use tokio::sync::{mpsc, watch};
+
+/// What the tick sends, set by the sequencer.
+#[derive(Debug, Clone)]
+pub(super) enum Phase {
+    /// Nothing. `guarded`: the autopilot must stay in the control mode.
+    Silent { guarded: bool },
+    /// Zero velocity (proof of life before OFFBOARD, hover while commanding).
+    Zero { guarded: bool },
+    /// Kinematic tracking of a transfer segment (not logged), then `settle_s` hover.
+    Approach {
+        trajectory: Arc<Trajectory>,
+        t0: Instant,
+        done_after: f64,
+    },
+    /// The mission with the configured controller case, logged.
+    Mission { placed: Arc<PlacedMission>, t0: Instant },
+    /// The tick task ends.
+    Done,
+}
+
+impl Phase {
+    /// What the web view shows.
+    pub(super) fn name(&self) -> &'static str {
+        match self {
+            Phase::Silent { guarded: false } => "waiting",
+            Phase::Silent { guarded: true } => "silent",
+            Phase::Zero { .. } => "hover",
+            Phase::Approach { .. } => "approach",
+            Phase::Mission { .. } => "mission",
+            Phase::Done => "done",
+        }
+    }
+
+    fn guarded(&self) -> bool {
+        match self {
+            Phase::Silent { guarded } | Phase::Zero { guarded } => *guarded,
+            Phase::Approach { .. } | Phase::Mission { .. } => true,
+            Phase::Done => false,
+        }
+    }
+}
+
+/// What the tick reports.
+#[derive(Debug, Clone, PartialEq)]
+pub(super) enum TickEvent {
+    ApproachDone,
+    MissionDone,
+    /// The autopilot left the control mode (or disarmed) by someone else's hand.
+    ControlLost(String),
+    /// Telemetry stale for longer than `hold_after_s`.
+    StaleHold,
+}
+
+/// A progress sample for displays.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Progress {
+    /// Mission time (s); negative before the mission starts.
+    pub t: f64,
+    pub duration_s: f64,
+    pub e: f64,
+    pub xi_hat: [f64; 8],
+    pub pose: [f64; 4],
+    /// The reference pose at `t` (the pose itself before the mission).
+    pub reference: [f64; 4],
+}
+
+pub(super) struct TickResult {
+    pub(super) metrics: Metrics,
+    pub(super) mission_rows: u64,
+    pub(super) latencies_us: Vec<f64>,
+    pub(super) setpoints: u64,
+    pub(super) failsafes: Vec<String>,
+    pub(super) xi_hat: Xi,
+    pub(super) mission_time: f64,
+    pub(super) stale_reactions_ms: Vec<f64>,
+    pub(super) timing: TimingSamples,
+}
+
+/// How often the tick reports live timing on the timeline.
+const TIMING_EVERY: Duration = Duration::from_secs(5);
+
+pub(super) struct Tick {
+    timeline: EventLog,
+    timing: TimingSamples,
+    last_timing: Instant,
+    vehicle: Arc<Vehicle>,
+    status: StatusWatch,
+    cfg: CompanionConfig,
+    controller: Controller,
+    approach: Controller,
+    phase: watch::Receiver<Phase>,
+    events: mpsc::UnboundedSender<TickEvent>,
+    rows: std::sync::mpsc::Sender<LogMsg>,
+    progress: watch::Sender<Option<Progress>>,
+    metrics: Metrics,
+    latencies_us: Vec<f64>,
+    setpoints: u64,
+    failsafes: Vec<String>,
+    stopped: bool,
+    stale_since: Option<Instant>,
+    stale_hold_sent: bool,
+    last_seq: u64,
+    last_mission_step: Option<Instant>,
+    /// The mission's clock: the phase's start, the vehicle's `time_boot_ms`
+    /// at the first state of the phase and the wall time then (s).
+    mission_clock: Option<(Instant, u32, f64)>,
+    /// This step's log row and progress sample, written after the setpoint.
+    pending: Option<(LogRow, Progress)>,
+    last_sample_ms: Option<u32>,
+    last_sample_seq: u64,
+    mission_time: f64,
+    approach_done_sent: bool,
+    mission_done_sent: bool,
+    /// The geofence in the local frame, once home is known.
+    fence: Arc<OnceLock<Geofence>>,
+    /// Setpoints written and whether the last was zero velocity (the
+    /// sequencer waits for a zero one before it changes mode).
+    zeros_sent: watch::Sender<(u64, bool)>,
+    geofence_reported: bool,
+    /// The autopilot reported the vehicle on the ground during the mission.
+    ground_contact: bool,
+    non_finite_reported: bool,
+    send_error_reported: bool,
+    stale_reactions_ms: Vec<f64>,
+    /// Foreign mode commands seen before the guard began.
+    foreign_seen: u64,
+    /// Mission steps logged.
+    mission_rows: u64,
+    /// The mission's timeline and a ground station's overrides (`bridge::control`).
+    cursor: control::TimelineCursor,
+    flight_control: Option<control::FlightControl>,
+    announce: Option<control::Announce>,
+    schedule: Schedule,
+    /// The source clock of the last state the hot path answered.
+    last_answered_ms: Option<u32>,
+}
+
+/// What a tick is connected to: the flight's channels and shared state.
+pub(super) struct TickWiring {
+    pub timeline: EventLog,
+    pub vehicle: Arc<Vehicle>,
+    pub cfg: CompanionConfig,
+    pub phase: watch::Receiver<Phase>,
+    pub events: mpsc::UnboundedSender<TickEvent>,
+    pub rows: std::sync::mpsc::Sender<LogMsg>,
+    pub progress: watch::Sender<Option<Progress>>,
+    pub fence: Arc<OnceLock<Geofence>>,
+    pub zeros_sent: watch::Sender<(u64, bool)>,
+    pub flight_control: Option<control::FlightControl>,
+    pub announce: Option<control::Announce>,
+    /// The mission's length (s), to size the buffers once.
+    pub duration_s: f64,
+}
+
+impl Tick {
+    pub(super) fn new(w: TickWiring) -> Tick {
+        let cfg = w.cfg;
+        let mut approach_cfg: ControllerConfig = cfg.controller;
+        approach_cfg.case = ControllerCase::Kinematic;
+        // On an autopilot u is always a velocity setpoint of full scale
+        // `scale`; the AR.Drone takes the paper's u itself.
+        let controller = Controller::new(ControllerConfig {
+            velocity_scale: if w.vehicle.command_is_velocity() {
+                Some(cfg.scale)
+            } else {
+                cfg.controller.velocity_scale
+            },
+            ..cfg.controller
+        });
+        let steps = (w.duration_s * cfg.rate_hz) as usize + 16;
+        let now = crate::clock::now();
+        Tick {
+            timeline: w.timeline,
+            timing: TimingSamples::default(),
+            last_timing: now,
+            status: w.vehicle.status(),
+            vehicle: w.vehicle,
+            controller,
+            approach: Controller::new(approach_cfg),
+            phase: w.phase,
+            events: w.events,
+            rows: w.rows,
+            progress: w.progress,
+            metrics: Metrics::with_capacity(steps),
+            latencies_us: Vec::with_capacity(steps + steps / 2),
+            setpoints: 0,
+            failsafes: Vec::new(),
+            stopped: false,
+            stale_since: None,
+            stale_hold_sent: false,
+            last_seq: 0,
+            last_mission_step: None,
+            mission_clock: None,
+            pending: None,
+            last_sample_ms: None,
+            last_sample_seq: 0,
+            mission_time: 0.0,
+            approach_done_sent: false,
+            mission_done_sent: false,
+            fence: w.fence,
+            zeros_sent: w.zeros_sent,
+            geofence_reported: false,
+            ground_contact: false,
+            non_finite_reported: false,
+            send_error_reported: false,
+            stale_reactions_ms: Vec::new(),
+            foreign_seen: 0,
+            mission_rows: 0,
+            cursor: control::TimelineCursor::default(),
+            flight_control: w.flight_control,
+            announce: w.announce,
+            schedule: Schedule::new(cfg.rate_hz, now),
+            last_answered_ms: None,
+            cfg,
+        }
+    }
+
+    fn failsafe(&mut self, what: String) {
+        tracing::warn!("failsafe: {what}");
+        self.failsafes.push(what);
+    }
+
+    /// Whether the autopilot is still ours to command; when a guarded phase
+    /// finds it is not (a HEARTBEAT or CURRENT_MODE with another mode, a
+    /// disarm, an accepted mode command from someone else), stop at once
+    /// and never take it back.
+    fn still_ours(&mut self, phase: &Phase) -> bool {
+        let status = self.status.current();
+        if !phase.guarded() {
+            self.foreign_seen = status.foreign_mode_commands;
+            return true;
+        }
+        let foreign = status.foreign_mode_commands > self.foreign_seen;
+        if !foreign && status.in_control && status.armed {
+            return true;
+        }
+        self.stopped = true;
+        let why = if foreign {
+            format!(
+                "mode command from the pilot or ground station ({})",
+                status.foreign_mode_command.as_deref().unwrap_or("?")
+            )
+        } else if status.armed {
+            format!("mode switched to {} by the pilot or ground station", status.mode)
+        } else {
+            "vehicle disarmed by the pilot or ground station".to_string()
+        };
+        self.failsafe(format!("control_lost: {why}"));
+        self.timeline.emit(EventKind::PilotTakeover { why: why.clone() });
+        let _ = self.events.send(TickEvent::ControlLost(why));
+        false
+    }
+
+    fn step(&mut self, now: Instant, telemetry: Option<Telemetry>) {
+        let phase = self.phase.borrow().clone();
+        if self.stopped || matches!(phase, Phase::Done) {
+            return;
+        }
+        if !self.still_ours(&phase) {
+            return;
+        }
+        if let Phase::Silent { .. } = phase {
+            return;
+        }
+        let Some(tel) = telemetry else { return };
+        let fresh = tel.seq != self.last_seq;
+        self.last_seq = tel.seq;
+        let age = now.saturating_duration_since(tel.arrival);
+        if age > self.cfg.stale {
+            let since = *self.stale_since.get_or_insert_with(|| {
+                // Reaction time: from the moment the state became stale to now.
+                let reaction = age.saturating_sub(self.cfg.stale).as_secs_f64() * 1e3;
+                self.stale_reactions_ms.push(reaction);
+                now
+            });
+            if since == now {
+                self.failsafe(format!(
+                    "telemetry_stale: no state for {:.0} ms; zero velocity, adaptation frozen",
+                    age.as_secs_f64() * 1e3
+                ));
+                self.timeline.emit(EventKind::Failsafe {
+                    cause: format!(
+                        "telemetry stale: no state for {:.0} ms (stale_ms {:.0})",
+                        age.as_secs_f64() * 1e3,
+                        self.cfg.stale.as_secs_f64() * 1e3
+                    ),
+                    reaction: "zero velocity, adaptation frozen".into(),
+                    reaction_ms: self.stale_reactions_ms.last().copied(),
+                });
+            }
+            if !self.stale_hold_sent && now.saturating_duration_since(since) >= self.cfg.hold_after {
+                self.stale_hold_sent = true;
+                let _ = self.events.send(TickEvent::StaleHold);
+            }
+            self.controller.reset_derivative();
+            self.approach.reset_derivative();
+            // Time still passes for the mission clock; the loss of it is the failsafe's cost.
+            self.last_mission_step = None;
+            self.last_sample_ms = None;
+            // Exactly zero: the fence must not steer by a position that old.
+            self.send_velocity(Vec4::zeros(), SetpointExtras::default(), &tel, false, false);
+            return;
+        }
+        if let Some(since) = self.stale_since.take() {
+            tracing::info!("telemetry back");
+            let stale_ms = (now.saturating_duration_since(since) + self.cfg.stale).as_secs_f64() * 1e3;
+            self.timeline.emit(EventKind::TelemetryBack { stale_ms });
+        }
+        self.timing.on_state_used(age.as_secs_f64() * 1e3);
+        if now.saturating_duration_since(self.last_timing) >= TIMING_EVERY {
+            self.last_timing = now;
+            if let Some(live) = self.timing.window(self.vehicle.link_rtt_ms().last().copied()) {
+                self.timeline.emit(live);
+            }
+        }
+        let mut extras = SetpointExtras::default();
+        let v_body = match &phase {
+            Phase::Zero { .. } => Vec4::zeros(),
+            Phase::Approach {
+                trajectory,
+                t0,
+                done_after,
+            } => {
+                let t = now.saturating_duration_since(*t0).as_secs_f64();
+                if t >= *done_after && !self.approach_done_sent {
+                    self.approach_done_sent = true;
+                    let _ = self.events.send(TickEvent::ApproachDone);
+                }
+                let reference = trajectory.sample(t);
+                // The transfer treats the autopilot as a velocity follower:
+                // u_k is the velocity (m/s) itself, within the full scale.
+                let (u_k, err) = self.approach.kinematic(&tel.state, &reference);
+                let _ = self.progress.send(Some(Progress {
+                    t: -1.0,
+                    duration_s: 0.0,
+                    e: err.norm(),
+                    xi_hat: (*self.controller.xi_hat()).into(),
+                    pose: tel.state.pose.into(),
+                    reference: reference.pose.into(),
+                }));
+                Vec4::from_fn(|i, _| u_k[i].clamp(-self.cfg.scale[i], self.cfg.scale[i]))
+            }
+            Phase::Mission { placed, t0 } => {
+                let (v, x) = self.mission_step(now, placed, *t0, &tel);
+                extras = x;
+                v
+            }
+            Phase::Silent { .. } | Phase::Done => return,
+        };
+        self.send_velocity(v_body, extras, &tel, fresh, true);
+        if let Some((row, progress)) = self.pending.take() {
+            // The logger outlives the tick; a send error means it died, which close() reports.
+            let _ = self.rows.send(LogMsg::Row(row));
+            let _ = self.progress.send(Some(progress));
+        }
+    }
+
+    /// Mission time (s) on the vehicle's own clock (its states'
+    /// `time_boot_ms`), started at the wall time the phase began. On a real
+    /// vehicle the two clocks agree; a simulator that runs slower than real
+    /// time under load (PX4 SIH in lockstep, ArduPilot SITL) moves the
+    /// reference with its physics instead of ahead of it. A clock that goes
+    /// back (an autopilot reboot) restarts from the wall time.
+    fn mission_clock_s(&mut self, now: Instant, t0: Instant, tel: &Telemetry) -> f64 {
+        let wall = now.saturating_duration_since(t0).as_secs_f64();
+        match self.mission_clock {
+            Some((start, boot0, base)) if start == t0 => {
+                let ms = tel.time_boot_ms.wrapping_sub(boot0);
+                let vehicle = base + ms as f64 / 1000.0;
+                // A clock that does not run (a stand-in that stamps nothing)
+                // or runs at under half or over twice real time is no clock.
+                let plausible = (0.5 * wall - 1.0..=2.0 * wall + 1.0).contains(&vehicle);
+                if ms < u32::MAX / 2 {
+                    return if plausible { vehicle } else { wall };
+                }
+                self.mission_clock = Some((t0, tel.time_boot_ms, wall));
+                wall
+            }
+            _ => {
+                self.mission_clock = Some((t0, tel.time_boot_ms, wall));
+                wall
+            }
+        }
+    }
+
+    fn mission_step(&mut self, now: Instant, placed: &PlacedMission, t0: Instant, tel: &Telemetry) -> (Vec4, SetpointExtras) {
+        let period = 1.0 / self.cfg.rate_hz;
+        // dt between the samples themselves (the autopilot's clock) when the
+        // state is new: the wall-clock gap between ticks carries the network's
+        // jitter, which the backward difference of u_k would turn into noise.
+        let sample_dt = match self.last_sample_ms {
+            Some(prev) if tel.seq != self.last_sample_seq => Some(tel.time_boot_ms.wrapping_sub(prev) as f64 / 1000.0),
+            _ => None,
+        };
+        let dt = match (sample_dt, self.last_mission_step) {
+            (Some(d), _) if (0.25 * period..=4.0 * period).contains(&d) => d,
+            (_, Some(prev)) => now.saturating_duration_since(prev).as_secs_f64().clamp(0.25 * period, 4.0 * period),
+            (_, None) => period,
+        };
+        self.last_mission_step = Some(now);
+        self.last_sample_ms = Some(tel.time_boot_ms);
+        self.last_sample_seq = tel.seq;
+        let t = self.mission_clock_s(now, t0, tel);
+        self.mission_time = t.min(placed.duration_s);
+        let reference: Reference = placed.sample(t.min(placed.duration_s));
+        let speed_limit = self.cursor.apply(
+            t,
+            placed.timeline.as_deref(),
+            self.cfg.case,
+            &mut self.controller,
+            self.flight_control.as_ref(),
+            self.announce.as_ref(),
+        );
+        let grounded = self.status.current().on_ground;
+        self.report_ground_contact(grounded, t);
+        let flags = StepFlags {
+            stale: false,
+            state_age_s: now.saturating_duration_since(tel.arrival).as_secs_f64(),
+            grounded,
+        };
+        let out = self.controller.step(dt, &tel.state, &reference, flags);
+        let xi = *self.controller.xi_hat();
+        if t <= placed.duration_s {
+            self.metrics.push(t, out.error_norm);
+            self.mission_rows += 1;
+            let row = LogRow {
+                t,
+                pose: tel.state.pose,
+                reference: reference.pose,
+                vel_body: tel.state.vel_body,
+                u: out.u,
+                xi,
+                e: out.error_norm,
+            };
+            // Logged after the setpoint is on the wire (see `step`).
+            self.pending = Some((
+                row,
+                Progress {
+                    t,
+                    duration_s: placed.duration_s,
+                    e: out.error_norm,
+                    xi_hat: xi.into(),
+                    pose: tel.state.pose.into(),
+                    reference: reference.pose.into(),
+                },
+            ));
+        } else if !self.mission_done_sent {
+            self.mission_done_sent = true;
+            let _ = self.events.send(TickEvent::MissionDone);
+        }
+        let psi = tel.state.pose[3];
+        let u_body = out.u_body(psi);
+        let extras = SetpointExtras {
+            acc_world: out.acc_ff,
+            position: out.position,
+        };
+        let mut v = Vec4::from_fn(|i, _| u_body[i] * self.cfg.scale[i]);
+        if let Some(max) = speed_limit {
+            // The segment's limit, on the horizontal speed (the same in body and world frames).
+            let mut xy = [v[0], v[1]];
+            if control::limit_horizontal_speed(&mut xy, max) {
+                v[0] = xy[0];
+                v[1] = xy[1];
+            }
+        }
+        (v, extras)
+    }
+
+    /// The autopilot says the vehicle is on the ground in the middle of the
+    /// mission: a low pass of the pattern met the real ground (on PX4 SIH,
+    /// whose height estimate was measured 1.2 m off in the first 30 s after
+    /// boot, the figure-eight's low loop at 0.5 m did). Each contact is on
+    /// the timeline; the summary's failsafes name the first. Adaptation
+    /// stays frozen while it lasts (`StepFlags::grounded`).
+    fn report_ground_contact(&mut self, grounded: bool, mission_t: f64) {
+        if grounded == self.ground_contact {
+            return;
+        }
+        self.ground_contact = grounded;
+        if !grounded {
+            tracing::info!("the autopilot reports the vehicle in the air again at {mission_t:.1} s");
+            return;
+        }
+        let cause = format!("the autopilot reports the vehicle on the ground {mission_t:.1} s into the mission");
+        if !self.failsafes.iter().any(|f| f.starts_with("ground_contact")) {
+            self.failsafe(format!("ground_contact: {cause}; adaptation frozen while it lasts"));
+        }
+        self.timeline.emit(EventKind::Failsafe {
+            cause,
+            reaction: "adaptation frozen until it reports the vehicle in the air".into(),
+            reaction_ms: None,
+        });
+    }
+
+    /// Geofence (when `fence`), finiteness, frame change, encode, write.
+    fn send_velocity(&mut self, mut v_body: Vec4, mut extras: SetpointExtras, tel: &Telemetry, fresh: bool, fence: bool) {
+        let psi = tel.state.pose[3];
+        if let Some(fence) = self.fence.get().copied().filter(|_| fence) {
+            let mut v_world = body_to_world(psi, &v_body);
+            let v_meas = body_to_world(psi, &tel.state.vel_body);
+            let target_outside = extras
+                .position
+                .is_some_and(|p| (0..3).any(|i| !(fence.min[i]..=fence.max[i]).contains(&p[i])));
+            if geofence_clamp(&fence, &tel.state.pose, &v_meas, &mut v_world) || target_outside {
+                v_body = world_to_body(psi, &v_world);
+                // The fence steers by velocity alone: no position target or
+                // feed-forward may pull the vehicle past it.
+                extras = SetpointExtras::default();
+                if !self.geofence_reported {
+                    self.geofence_reported = true;
+                    self.failsafe("geofence: velocity clamped to keep the predicted position inside the box".into());
+                    self.timeline.emit(EventKind::Failsafe {
+                        cause: "geofence: the predicted position would leave the box".into(),
+                        reaction: "velocity clamped (reported once)".into(),
+                        reaction_ms: None,
+                    });
+                }
+            }
+        }
+        let (v, yaw_rate, finite) = finite_or_zero([v_body[0], v_body[1], v_body[2]], v_body[3]);
+        if !finite {
+            extras = SetpointExtras::default();
+            if !self.non_finite_reported {
+                self.non_finite_reported = true;
+                self.failsafe("non_finite_command: zero velocity sent instead".into());
+                self.timeline.emit(EventKind::Failsafe {
+                    cause: "non-finite command from the controller".into(),
+                    reaction: "zero velocity sent instead (reported once)".into(),
+                    reaction_ms: None,
+                });
+            }
+        }
+        let cmd = Command {
+            v_body: Vec4::new(v[0], v[1], v[2], yaw_rate),
+            extras,
+            psi,
+            time_boot_ms: tel.time_boot_ms,
+        };
+        let zero = v == [0.0; 3] && yaw_rate == 0.0;
+        // Zero velocity is the vehicle's hold: the AR.Drone's own hover.
+        let sent = if zero && extras == SetpointExtras::default() {
+            self.vehicle.send_hover(psi, tel.time_boot_ms)
+        } else {
+            self.vehicle.send_command(&cmd)
+        };
+        match sent {
+            Ok(Some(at)) => {
+                self.setpoints += 1;
+                self.timing.on_send(at);
+                self.zeros_sent.send_modify(|(n, last_zero)| {
+                    *n += 1;
+                    *last_zero = zero;
+                });
+                if fresh {
+                    self.latencies_us
+                        .push(at.saturating_duration_since(tel.arrival).as_secs_f64() * 1e6);
+                }
+            }
+            Ok(None) => {}
+            Err(e) => {
+                if !self.send_error_reported {
+                    self.send_error_reported = true;
+                    tracing::warn!(error = %e, "setpoint not sent (reported once; counted in the link stats)");
+                }
+            }
+        }
+    }
+
+    /// The hot path: a new state, handed over by the receive path itself
+    /// (the link's receive thread), stepped and answered right here.
+    fn on_state_received(&mut self, tel: Telemetry) {
+        // The same sample again (a duplicated datagram) has nothing new to answer.
+        if self.last_answered_ms == Some(tel.time_boot_ms) {
+            return;
+        }
+        let now = crate::clock::now();
+        if self.schedule.on_state(now) {
+            self.last_answered_ms = Some(tel.time_boot_ms);
+            self.step(now, Some(tel));
+        }
+    }
+
+    fn finish(&mut self) -> TickResult {
+        TickResult {
+            mission_rows: self.mission_rows,
+            metrics: std::mem::replace(&mut self.metrics, Metrics::with_capacity(0)),
+            latencies_us: std::mem::take(&mut self.latencies_us),
+            setpoints: self.setpoints,
+            failsafes: std::mem::take(&mut self.failsafes),
+            xi_hat: *self.controller.xi_hat(),
+            mission_time: self.mission_time,
+            stale_reactions_ms: std::mem::take(&mut self.stale_reactions_ms),
+            timing: std::mem::take(&mut self.timing),
+        }
+    }
+
+    /// The loop's async side: the timer (missing states), phase and mode
+    /// changes. New states are stepped where they are received when the
+    /// vehicle takes a state hook (MAVLink); otherwise (AR.Drone) this
+    /// task wakes on the telemetry watch and steps them.
+    pub(super) async fn run(self) -> TickResult {
+        fn lock(t: &std::sync::Mutex<Tick>) -> std::sync::MutexGuard<'_, Tick> {
+            t.lock().unwrap_or_else(|p| p.into_inner())
+        }
+        let vehicle = self.vehicle.clone();
+        let mut telemetry = vehicle.telemetry();
+        let mut phase = self.phase.clone();
+        let mut status = vehicle.status();
+        let tick = Arc::new(std::sync::Mutex::new(self));
+        let hot = {
+            let tick = tick.clone();
+            vehicle.set_state_hook(Some(Box::new(move |t: &Telemetry| {
+                tick.lock().unwrap_or_else(|p| p.into_inner()).on_state_received(*t)
+            })))
+        };
+        loop {
+            if matches!(*phase.borrow_and_update(), Phase::Done) {
+                break;
+            }
+            let deadline = tokio::time::Instant::from_std(lock(&tick).schedule.deadline());
+            tokio::select! {
+                biased;
+                r = telemetry.changed(), if !hot => {
+                    if r.is_err() {
+                        break;
+                    }
+                    let now = crate::clock::now();
+                    let mut k = lock(&tick);
+                    if k.schedule.on_state(now) {
+                        let t = *telemetry.borrow_and_update();
+                        k.step(now, t);
+                    }
+                }
+                _ = tokio::time::sleep_until(deadline) => {
+                    let now = crate::clock::now();
+                    let mut k = lock(&tick);
+                    // The hot path may have stepped meanwhile, moving the deadline on.
+                    if now >= k.schedule.deadline() {
+                        k.schedule.on_timer(now);
+                        let t = *telemetry.borrow_and_update();
+                        k.step(now, t);
+                    }
+                }
+                r = phase.changed() => {
+                    if r.is_err() {
+                        break;
+                    }
+                }
+                // A mode change stops the setpoints now, not at the next tick.
+                r = status.changed() => {
+                    if r.is_err() {
+                        break;
+                    }
+                    status.mark_seen();
+                    let mut k = lock(&tick);
+                    let p = k.phase.borrow().clone();
+                    if !k.stopped && !matches!(p, Phase::Done) {
+                        k.still_ours(&p);
+                    }
+                }
+            }
+        }
+        if hot {
+            // Waits for a step in progress; no state reaches this tick after.
+            vehicle.set_state_hook(None);
+        }
+        let result = lock(&tick).finish();
+        result
+    }
+}
