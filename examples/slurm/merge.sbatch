@@ -1,7 +1,21 @@
 #!/bin/bash
-# Merge the job array's parts (refuses a missing or repeated shard).
+# Merge the job array's parts into DIR/campaign.csv, the table the unsharded
+# `quadapt sweep` writes, byte for byte (refuses a missing or repeated shard).
+# Submit it after the array with afterok, so that it runs only when every
+# shard succeeded (a failed shard leaves it DependencyNeverSatisfied):
+#   sbatch --dependency=afterok:<array job id> examples/slurm/merge.sbatch runs/sweep 4
+# With SHARDS given it merges part-0..SHARDS-1 exactly (a stale part of an
+# earlier, wider array in DIR is not picked up); without, every part-*.csv.
 #SBATCH --job-name=quadapt-sweep-merge
 #SBATCH --time=00:05:00
-#SBATCH --output=runs/sweep/%x-%j.log
+#SBATCH --output=%x-%j.out
 set -euo pipefail
-quadapt sweep merge runs/sweep/part-*.csv --out runs/sweep/campaign.csv
+dir="${1:-runs/sweep}"
+shards="${2:-}"
+if [ -n "$shards" ]; then
+  parts=()
+  for ((k = 0; k < shards; k++)); do parts+=("$dir/part-$k.csv"); done
+else
+  parts=("$dir"/part-*.csv)
+fi
+quadapt sweep merge "${parts[@]}" --out "$dir/campaign.csv"
