@@ -175,9 +175,9 @@ for port in "$ctld_port" "$slurmd_port"; do
     fail "port $port is taken (another Slurm?): set QUADAPT_SLURMCTLD_PORT / QUADAPT_SLURMD_PORT"
   fi
 done
-slurmctld -D -i >>"$state/slurmctld.log" 2>&1 &
+slurmctld -D -i >"$state/slurmctld.stderr" 2>&1 &
 echo $! >"$state/slurmctld.pid"
-slurmd -D >>"$state/slurmd.log" 2>&1 &
+slurmd -D >"$state/slurmd.stderr" 2>&1 &
 echo $! >"$state/slurmd.pid"
 node_state=""
 for _ in $(seq 300); do
@@ -203,7 +203,8 @@ export PATH="$state/bin:$PATH"
 fresh_dir "$out"
 say "submitting $campaign in $shards shards"
 t_jobs=$(date +%s.%N)
-read -r array_job merge_job < <(examples/slurm/submit.sh "$campaign" "$shards" "$out/slurm")
+ids="$(examples/slurm/submit.sh "$campaign" "$shards" "$out/slurm")" || fail "submit.sh refused"
+read -r array_job merge_job <<<"$ids"
 [ -n "${merge_job:-}" ] || fail "submit.sh gave no job ids"
 
 job_state() { # JOBID: the state of a job (of every task, for an array)
@@ -217,6 +218,13 @@ while :; do
     PENDING | RUNNING | CONFIGURING | COMPLETING | SUSPENDED | "") ;;
     *) break ;;
   esac
+  # A task pending for a reason that waiting does not clear fails the run now.
+  hopeless="$(scontrol show job "$array_job" -o 2>/dev/null \
+    | grep -o 'Reason=\(PartitionConfig\|PartitionNodeLimit\|PartitionTimeLimit\|BadConstraints\|ReqNodeNotAvail[^ ]*\)' | head -1 || true)"
+  if [ -n "$hopeless" ]; then
+    echo "the array cannot start: $hopeless" >&2
+    break
+  fi
   if [ "$(date +%s)" -ge "$deadline" ]; then
     echo "timed out after $timeout_s s" >&2
     break

@@ -27,7 +27,19 @@ command -v quadapt >/dev/null || { echo "submit.sh: quadapt is not on PATH (the 
 mkdir -p "$dir"
 read -r -a common <<< "${QUADAPT_SBATCH_ARGS:-}"
 cpus=()
-if [ -n "${QUADAPT_CPUS_PER_TASK:-}" ]; then cpus=(--cpus-per-task="$QUADAPT_CPUS_PER_TASK"); fi
+if [ -n "${QUADAPT_CPUS_PER_TASK:-}" ]; then
+  case "$QUADAPT_CPUS_PER_TASK" in
+    *[!0-9]* | 0) echo "submit.sh: QUADAPT_CPUS_PER_TASK must be a whole number >= 1" >&2; exit 2 ;;
+  esac
+  # Slurm accepts a request no node can hold and leaves it PENDING
+  # (PartitionConfig) for ever: refuse it here instead.
+  largest="$(sinfo -h -N -o %c 2>/dev/null | tr -dc '0-9\n' | sort -n | tail -1)"
+  if [ -n "$largest" ] && [ "$QUADAPT_CPUS_PER_TASK" -gt "$largest" ]; then
+    echo "submit.sh: QUADAPT_CPUS_PER_TASK=$QUADAPT_CPUS_PER_TASK but the largest node has $largest CPUs" >&2
+    exit 2
+  fi
+  cpus=(--cpus-per-task="$QUADAPT_CPUS_PER_TASK")
+fi
 array="$(sbatch --parsable "${common[@]}" "${cpus[@]}" --array="0-$((shards - 1))" \
   --output="$dir/%x-%A_%a.out" "$here/sweep.sbatch" "$campaign" "$dir")"
 array="${array%%;*}" # --parsable prints "id;cluster" on a federation
