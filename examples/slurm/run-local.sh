@@ -76,10 +76,26 @@ stop_pidfile() { # FILE NAME
   fi
   rm -f "$1"
 }
+# What the daemons left running: step daemons and job processes of this
+# cluster, known by the private SLURM_CONF in the environment they were
+# started with (jobs carry a SLURM_JOB_ID too; this script's own commands
+# do not).
+stop_jobs() {
+  local f pid
+  { grep -lzx "SLURM_CONF=$state/slurm.conf" /proc/[0-9]*/environ 2>/dev/null || true; } | while read -r f; do
+    pid="${f#/proc/}"
+    pid="${pid%/environ}"
+    if [ "$(cat "/proc/$pid/comm" 2>/dev/null)" = slurmstepd ] || grep -qz '^SLURM_JOB_ID=' "$f" 2>/dev/null; then
+      kill -KILL "$pid" 2>/dev/null || true
+    fi
+  done
+}
 stop_all() {
+  stop_jobs
   stop_pidfile "$state/slurmd.pid" slurmd
   stop_pidfile "$state/slurmctld.pid" slurmctld
   stop_pidfile "$state/munged.pid" munged
+  stop_jobs
 }
 stop_all
 
@@ -128,7 +144,8 @@ munge -n -S "$socket" | unmunge -S "$socket" >/dev/null \
 
 # --- slurm.conf from the node's real CPUs and memory ------------------------
 node_line="$(slurmd -C | grep '^NodeName=')"
-node="$(sed 's/^NodeName=\([^ ]*\).*/\1/' <<<"$node_line")"
+node="${node_line#NodeName=}"
+node="${node%% *}"
 echo "this node: $node_line"
 export SLURM_CONF="$state/slurm.conf"
 cat >"$SLURM_CONF" <<EOF
