@@ -16,6 +16,8 @@
 # The log goes to the submit directory (%x-%A_%a.out): it always exists
 # when the job starts, where a directory named here might not. submit.sh
 # sends it to DIR instead, after making DIR.
+# Run for real on a one-node Slurm by examples/slurm/run-local.sh (times,
+# job states and the merge hash: docs/PERFORMANCE.md).
 #SBATCH --job-name=quadapt-sweep
 #SBATCH --time=00:30:00
 #SBATCH --output=%x-%A_%a.out
