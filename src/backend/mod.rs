@@ -30,8 +30,9 @@ use tokio::sync::watch;
 pub enum BackendError {
     #[error(transparent)]
     Link(#[from] LinkError),
-    #[error("{command}: no COMMAND_ACK after {attempts} attempts")]
-    NoAck { command: String, attempts: u32 },
+    /// The vehicle never answered the command (MAVLink: no COMMAND_ACK).
+    #[error("{command}: no answer from the vehicle after {attempts} attempts (no COMMAND_ACK)")]
+    NoAnswer { command: String, attempts: u32 },
     #[error("{command}: refused by the autopilot ({result})")]
     Refused {
         command: String,
@@ -87,10 +88,11 @@ pub struct VehicleStatus {
     pub on_ground: bool,
     /// Human name of the flight mode or control state.
     pub mode: String,
-    /// Mode commands someone else had accepted, as far as this link sees them.
-    pub foreign_mode_commands: u64,
+    /// Mode changes someone else (a pilot, a ground station) made the
+    /// vehicle accept, as far as this link sees them.
+    pub mode_changes_by_others: u64,
     /// What the last of them was, for the failsafe's message.
-    pub foreign_mode_command: Option<String>,
+    pub last_mode_change_by_other: Option<String>,
 }
 
 /// A velocity command in the paper's frame.
@@ -173,7 +175,26 @@ impl StatusWatch {
     }
 }
 
-/// The vehicle the bridge flies.
+/// What a vehicle offers the bridge, in the bridge's terms.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct Capabilities {
+    /// It takes `u` as a velocity setpoint (an autopilot's velocity loop:
+    /// u = +-1 is the full-scale speed); otherwise the paper's normalised
+    /// command itself (the AR.Drone's tilt, climb and yaw rate).
+    pub velocity_setpoints: bool,
+    /// Its setpoints carry an acceleration feed-forward.
+    pub acceleration_feedforward: bool,
+    /// It hands each new state to a hook where it is received
+    /// ([`Vehicle::set_state_hook`]); otherwise states are only watched.
+    pub state_hook: bool,
+    /// It measures the link's round trip ([`Vehicle::link_rtt_ms`]).
+    pub round_trip_time: bool,
+    /// How it leaves the ground.
+    pub takeoff: TakeoffStyle,
+}
+
+/// The vehicle the bridge flies. Adding a vehicle: a folder under
+/// `backend/` and one variant here, its arms in the methods below.
 pub enum Vehicle {
     Mavlink(mavlink::MavVehicle),
     ArDrone(ardrone::ArDroneVehicle),
@@ -252,15 +273,29 @@ impl Vehicle {
         }
     }
 
-    /// Whether the vehicle takes `u` as a velocity setpoint (an autopilot's
-    /// velocity loop: u = +-1 is the full-scale speed), or as the paper's
-    /// normalised command itself (the AR.Drone's tilt, climb and yaw rate).
-    pub fn command_is_velocity(&self) -> bool {
-        matches!(self, Vehicle::Mavlink(_))
+    /// What this vehicle offers the bridge; the bridge asks this instead
+    /// of asking which kind of vehicle it is.
+    pub fn capabilities(&self) -> Capabilities {
+        match self {
+            Vehicle::Mavlink(v) => Capabilities {
+                velocity_setpoints: true,
+                acceleration_feedforward: true,
+                state_hook: true,
+                round_trip_time: true,
+                takeoff: v.takeoff_style(),
+            },
+            Vehicle::ArDrone(v) => Capabilities {
+                velocity_setpoints: false,
+                acceleration_feedforward: false,
+                state_hook: false,
+                round_trip_time: false,
+                takeoff: v.takeoff_style(),
+            },
+        }
     }
 
     pub fn takeoff_style(&self) -> TakeoffStyle {
-        each!(self, v => v.takeoff_style())
+        self.capabilities().takeoff
     }
 
     /// Wait until the vehicle is heard and a state is published; a status

@@ -4,8 +4,8 @@
 //! paper's flight experiment (adaptation on at 37.64 s) end to end in CI.
 
 use super::flight::{fly, BenchError, ClockKind, FlightResult, FlightSpec};
+use crate::bridge::mission::segments::Timeline;
 use crate::bridge::mission::Mission;
-use crate::bridge::segments::Timeline;
 use serde::Serialize;
 use std::path::Path;
 

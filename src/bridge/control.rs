@@ -3,7 +3,7 @@
 //! bound the speed) and a ground station (abort, adaptation on/off).
 //! The tick consults [`TimelineCursor`] once per mission step.
 
-use crate::bridge::segments::Timeline;
+use crate::bridge::mission::segments::Timeline;
 use crate::core::control::{Controller, ControllerCase};
 use std::sync::Arc;
 use tokio::sync::watch;

@@ -25,7 +25,7 @@
 //! One concept a file: `tick` (the step and its failsafes), `schedule`
 //! (when to step), `safety` (geofence, finiteness), `sequencer` (the
 //! flight's steps), `logger`, `run_dir` (the run's files and `xi.json`),
-//! `signals`; `mission`/`segments` (mission files), `gcs`/`signing`/`control`
+//! `signals`; `mission/` (mission files and their segments), `gcs`/`signing`/`control`
 //! (ground stations); this file wires them into [`Bridge::fly`].
 
 pub mod control;
@@ -36,7 +36,6 @@ pub mod mission;
 pub mod run_dir;
 pub mod safety;
 pub mod schedule;
-pub mod segments;
 mod sequencer;
 mod signals;
 pub mod signing;

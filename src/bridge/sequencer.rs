@@ -312,7 +312,7 @@ impl Sequencer<'_> {
         let mut round = 1;
         loop {
             match self.vehicle.request_stop(action).await {
-                Err(BackendError::NoAck { .. }) if round < STOP_ROUNDS => {
+                Err(BackendError::NoAnswer { .. }) if round < STOP_ROUNDS => {
                     tracing::warn!(round, "the stop command went unanswered; asking again");
                     round += 1;
                 }

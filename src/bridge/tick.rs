@@ -11,7 +11,7 @@ use super::mission::PlacedMission;
 use super::safety::{finite_or_zero, geofence_clamp};
 use super::schedule::Schedule;
 use super::SetpointExtras;
-use crate::backend::{Command, StatusWatch, Telemetry, Vehicle};
+use crate::backend::{Capabilities, Command, StatusWatch, Telemetry, Vehicle};
 use crate::config::companion::{CompanionConfig, Geofence};
 use crate::core::control::{Controller, ControllerCase, ControllerConfig, StepFlags};
 use crate::core::frames::{body_to_world, world_to_body, Vec4};
@@ -104,6 +104,8 @@ pub(super) struct TickResult {
 const TIMING_EVERY: Duration = Duration::from_secs(5);
 
 pub(super) struct Tick {
+    /// What the vehicle offers (velocity setpoints, feed-forward, ...).
+    caps: Capabilities,
     timeline: EventLog,
     timing: TimingSamples,
     last_timing: Instant,
@@ -179,12 +181,13 @@ pub(super) struct TickWiring {
 impl Tick {
     pub(super) fn new(w: TickWiring) -> Tick {
         let cfg = w.cfg;
+        let caps = w.vehicle.capabilities();
         let mut approach_cfg: ControllerConfig = cfg.controller;
         approach_cfg.case = ControllerCase::Kinematic;
         // On an autopilot u is always a velocity setpoint of full scale
         // `scale`; the AR.Drone takes the paper's u itself.
         let controller = Controller::new(ControllerConfig {
-            velocity_scale: if w.vehicle.command_is_velocity() {
+            velocity_scale: if caps.velocity_setpoints {
                 Some(cfg.scale)
             } else {
                 cfg.controller.velocity_scale
@@ -195,6 +198,7 @@ impl Tick {
         let now = crate::clock::now();
         Tick {
             timeline: w.timeline,
+            caps,
             timing: TimingSamples::default(),
             last_timing: now,
             status: w.vehicle.status(),
@@ -251,10 +255,10 @@ impl Tick {
     fn still_ours(&mut self, phase: &Phase) -> bool {
         let status = self.status.current();
         if !phase.guarded() {
-            self.foreign_seen = status.foreign_mode_commands;
+            self.foreign_seen = status.mode_changes_by_others;
             return true;
         }
-        let foreign = status.foreign_mode_commands > self.foreign_seen;
+        let foreign = status.mode_changes_by_others > self.foreign_seen;
         if !foreign && status.in_control && status.armed {
             return true;
         }
@@ -262,7 +266,7 @@ impl Tick {
         let why = if foreign {
             format!(
                 "mode command from the pilot or ground station ({})",
-                status.foreign_mode_command.as_deref().unwrap_or("?")
+                status.last_mode_change_by_other.as_deref().unwrap_or("?")
             )
         } else if status.armed {
             format!("mode switched to {} by the pilot or ground station", status.mode)
@@ -475,7 +479,8 @@ impl Tick {
         let psi = tel.state.pose[3];
         let u_body = out.u_body(psi);
         let extras = SetpointExtras {
-            acc_world: out.acc_ff,
+            // A vehicle without the feed-forward field gets none.
+            acc_world: out.acc_ff.filter(|_| self.caps.acceleration_feedforward),
             position: out.position,
         };
         let mut v = Vec4::from_fn(|i, _| u_body[i] * self.cfg.scale[i]);

@@ -159,8 +159,8 @@ pub fn status_of(sample: Option<&NavdataSample>, takeoff_held: bool) -> VehicleS
         in_control: takeoff_held && !emergency && (flying || major == Some(ctrl_state::TAKEOFF)),
         on_ground: !flying,
         mode,
-        foreign_mode_commands: 0,
-        foreign_mode_command: None,
+        mode_changes_by_others: 0,
+        last_mode_change_by_other: None,
     }
 }
 

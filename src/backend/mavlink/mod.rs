@@ -605,7 +605,7 @@ impl MavClient {
             }
             tracing::debug!(command = %name, attempt, "no ACK; resending");
         }
-        Err(BackendError::NoAck {
+        Err(BackendError::NoAnswer {
             command: name,
             attempts: self.cfg.command_attempts,
         })
@@ -744,8 +744,8 @@ fn vehicle_status(s: &AutopilotStatus, backend: &dyn Backend) -> VehicleStatus {
         in_control: s.last_heartbeat.is_some() && backend.is_mode(s.custom_mode, Mode::Control),
         on_ground: s.on_ground(),
         mode: backend.mode_name(s.custom_mode),
-        foreign_mode_commands: s.foreign_mode_commands,
-        foreign_mode_command: s.foreign_mode_command.clone(),
+        mode_changes_by_others: s.foreign_mode_commands,
+        last_mode_change_by_other: s.foreign_mode_command.clone(),
     }
 }
 
@@ -983,7 +983,7 @@ impl MavVehicle {
 
     /// A command whose every ACK was lost may still have been carried out:
     /// the HEARTBEAT is the autopilot's own word on the mode and the arming
-    /// state. After `NoAck`, wait one more HEARTBEAT period for it to show
+    /// state. After `NoAnswer`, wait one more HEARTBEAT period for it to show
     /// the wanted state and count that as accepted (on a link losing 30 %
     /// each way, four round trips all fail 7 % of the time; the HEARTBEAT
     /// settles it). Any other outcome is returned as it is.
@@ -993,7 +993,7 @@ impl MavVehicle {
         done: impl FnMut(&AutopilotStatus) -> bool,
     ) -> Result<(), BackendError> {
         match sent {
-            Err(e @ BackendError::NoAck { .. }) => match self.client.wait_status(Some(HEARTBEAT_CONFIRM_WAIT), "", done).await {
+            Err(e @ BackendError::NoAnswer { .. }) => match self.client.wait_status(Some(HEARTBEAT_CONFIRM_WAIT), "", done).await {
                 Ok(_) => {
                     tracing::info!(error = %e, "no COMMAND_ACK came back, but the HEARTBEAT shows it done");
                     Ok(())
@@ -1353,9 +1353,9 @@ mod tests {
         .unwrap();
         let e = t.await.unwrap().unwrap_err().to_string();
         assert!(e.contains("ARM_DISARM") && e.contains("DENIED"), "{e}");
-        // 4: silence: NoAck after all the attempts.
+        // 4: silence: NoAnswer after all the attempts.
         let e = client.command(cmd, [0.0; 7]).await.unwrap_err();
-        assert!(matches!(e, BackendError::NoAck { attempts: 4, .. }), "{e}");
+        assert!(matches!(e, BackendError::NoAnswer { attempts: 4, .. }), "{e}");
         drop(ap);
     }
 

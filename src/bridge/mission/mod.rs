@@ -11,10 +11,12 @@
 //! omega = 1.0
 //! ```
 
-use crate::bridge::segments::{SegmentFile, Timeline};
+pub mod segments;
+
 use crate::config::{ensure, ensure_flyable, parse_toml, ConfigError, Invalid};
 use crate::core::frames::Vec4;
 use crate::core::trajectory::{Reference, Trajectory};
+use segments::{SegmentFile, Timeline};
 use serde::{Deserialize, Serialize};
 use std::path::{Path, PathBuf};
 
@@ -65,7 +67,7 @@ pub struct MissionFile {
     pub ramp_in_s: f64,
     /// The single-trajectory form; or give `[[segment]]`s instead.
     pub trajectory: Option<Trajectory>,
-    /// The segment form (`bridge::segments`).
+    /// The segment form (`bridge::mission::segments`).
     #[serde(default)]
     pub segment: Vec<SegmentFile>,
 }
@@ -131,13 +133,13 @@ pub const MAX_DURATION_S: f64 = 3600.0;
 
 /// Shipped missions, embedded so the demo runs from any directory.
 pub mod embedded {
-    pub const FIGURE8: &str = include_str!("../../config/missions/figure8.toml");
-    pub const FIGURE8_OUTDOOR: &str = include_str!("../../config/missions/figure8-outdoor.toml");
-    pub const FIGURE8_W025: &str = include_str!("../../config/missions/paper-figure8-w025.toml");
-    pub const FIGURE8_W05: &str = include_str!("../../config/missions/paper-figure8-w05.toml");
-    pub const FIGURE8_W1: &str = include_str!("../../config/missions/paper-figure8-w1.toml");
-    pub const FLIGHT_EXPERIMENT: &str = include_str!("../../config/missions/paper-flight-experiment.toml");
-    pub const TOUR: &str = include_str!("../../config/missions/segments-tour.toml");
+    pub const FIGURE8: &str = include_str!("../../../config/missions/figure8.toml");
+    pub const FIGURE8_OUTDOOR: &str = include_str!("../../../config/missions/figure8-outdoor.toml");
+    pub const FIGURE8_W025: &str = include_str!("../../../config/missions/paper-figure8-w025.toml");
+    pub const FIGURE8_W05: &str = include_str!("../../../config/missions/paper-figure8-w05.toml");
+    pub const FIGURE8_W1: &str = include_str!("../../../config/missions/paper-figure8-w1.toml");
+    pub const FLIGHT_EXPERIMENT: &str = include_str!("../../../config/missions/paper-flight-experiment.toml");
+    pub const TOUR: &str = include_str!("../../../config/missions/segments-tour.toml");
     /// Every shipped mission by file name (what `mission list` and a
     /// start-by-name on a waiting bridge offer when no directory is given).
     pub const ALL: [(&str, &str); 7] = [
@@ -191,7 +193,7 @@ impl Mission {
                     raw.duration_s,
                     "a segment mission takes its length from its segments",
                 )?;
-                let (t, tl) = crate::bridge::segments::resolve(&raw.segment)?;
+                let (t, tl) = segments::resolve(&raw.segment)?;
                 (t, Some(tl))
             }
             (Some(_), false) => {
