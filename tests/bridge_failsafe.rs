@@ -9,7 +9,7 @@ mod support;
 
 use ::mavlink::dialects::common::MavMessage;
 use quadapt::config::load_profile;
-use quadapt::sitl::{self, Flavour, SitlHandle, SitlOptions};
+use quadapt::sitl::{self, AutopilotKind, SitlHandle, SitlOptions};
 use std::net::SocketAddr;
 use std::path::Path;
 use std::time::{Duration, Instant};
@@ -22,7 +22,7 @@ const SLACK_MS: f64 = 40.0;
 
 fn spawn_sitl(rt: &tokio::runtime::Runtime, api_target: SocketAddr, gcs: Option<(SocketAddr, SocketAddr)>) -> SitlHandle {
     let profile = load_profile(&root().join("sitl/px4-x500.toml")).unwrap();
-    let mut opts = SitlOptions::new(Flavour::Px4, profile, api_target);
+    let mut opts = SitlOptions::new(AutopilotKind::Px4, profile, api_target);
     if let Some((bind, target)) = gcs {
         opts.gcs_bind = Some(bind);
         opts.gcs_target = Some(target);

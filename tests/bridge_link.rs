@@ -8,7 +8,7 @@ mod support;
 
 use quadapt::codec::mavlink::FrameDecoder;
 use quadapt::config::load_profile;
-use quadapt::sitl::{self, Flavour, SitlHandle, SitlOptions};
+use quadapt::sitl::{self, AutopilotKind, SitlHandle, SitlOptions};
 use std::io::{Read, Write};
 use std::net::{SocketAddr, UdpSocket};
 use std::os::fd::{FromRawFd, OwnedFd};
@@ -24,7 +24,7 @@ const RMS_BOUND_M: f64 = 0.65;
 
 fn spawn_sitl(rt: &tokio::runtime::Runtime, api_target: SocketAddr) -> SitlHandle {
     let profile = load_profile(&root().join("sitl/px4-x500.toml")).unwrap();
-    rt.block_on(sitl::spawn(SitlOptions::new(Flavour::Px4, profile, api_target)))
+    rt.block_on(sitl::spawn(SitlOptions::new(AutopilotKind::Px4, profile, api_target)))
         .expect("SITL starts")
 }
 

@@ -8,7 +8,7 @@ mod support;
 
 use ::mavlink::dialects::common::*;
 use quadapt::config::load_profile;
-use quadapt::sitl::{self, Flavour, SitlHandle, SitlOptions};
+use quadapt::sitl::{self, AutopilotKind, SitlHandle, SitlOptions};
 use std::net::{SocketAddr, UdpSocket};
 use std::path::Path;
 use std::process::{Command, Stdio};
@@ -27,7 +27,7 @@ fn quadapt(args: &[&str]) -> (Option<i32>, String) {
     (out.status.code(), String::from_utf8_lossy(&out.stderr).into_owned())
 }
 
-fn spawn_sitl(rt: &tokio::runtime::Runtime, flavour: Flavour, api_target: SocketAddr) -> SitlHandle {
+fn spawn_sitl(rt: &tokio::runtime::Runtime, flavour: AutopilotKind, api_target: SocketAddr) -> SitlHandle {
     let profile = load_profile(&root().join("sitl/px4-x500.toml")).unwrap();
     rt.block_on(sitl::spawn(SitlOptions::new(flavour, profile, api_target)))
         .expect("SITL starts")
@@ -275,7 +275,7 @@ fn a_flood_from_a_second_socket_never_steers_the_setpoints_away_from_the_autopil
     );
     let flood = stranger(port, stop.clone(), sent.clone(), answered.clone());
     std::thread::sleep(Duration::from_millis(500));
-    let handle = spawn_sitl(&rt, Flavour::Px4, SocketAddr::from(([127, 0, 0, 1], port)));
+    let handle = spawn_sitl(&rt, AutopilotKind::Px4, SocketAddr::from(([127, 0, 0, 1], port)));
     let status = fly.wait_for(Duration::from_secs(60));
     stop.store(true, Ordering::Relaxed);
     flood.join().unwrap();
@@ -308,7 +308,7 @@ fn a_flood_from_a_second_socket_never_steers_the_setpoints_away_from_the_autopil
 /// A ground station's mode switch, made inside the SITL: the setpoints
 /// after it, the delay of the last one, and when the bridge first read a
 /// frame showing the new mode.
-fn setpoints_after_a_mode_switch(flavour: Flavour, config: &str, mode: &str) -> (usize, f64, f64) {
+fn setpoints_after_a_mode_switch(flavour: AutopilotKind, config: &str, mode: &str) -> (usize, f64, f64) {
     let dir = tempfile::tempdir().unwrap();
     let rt = runtime();
     let port = common::free_udp_port();
@@ -361,7 +361,7 @@ fn mode_of(m: &MavMessage) -> Option<u32> {
 
 #[test]
 fn a_mode_switch_stops_the_setpoints_within_a_tick_on_px4() {
-    let (n, delay, seen) = setpoints_after_a_mode_switch(Flavour::Px4, "px4-sitl.toml", "POSCTL");
+    let (n, delay, seen) = setpoints_after_a_mode_switch(AutopilotKind::Px4, "px4-sitl.toml", "POSCTL");
     println!("PX4 (CURRENT_MODE at the control rate): mode seen {seen:.1} ms after the switch; {n} setpoints after it, the last at {delay:.1} ms");
     assert!(
         seen <= TICK_MS + SLACK_MS,
@@ -375,7 +375,7 @@ fn a_mode_switch_stops_the_setpoints_within_a_tick_on_px4() {
 
 #[test]
 fn a_mode_switch_stops_the_setpoints_within_a_tick_on_ardupilot() {
-    let (n, delay, seen) = setpoints_after_a_mode_switch(Flavour::ArduPilot, "ardupilot-sitl.toml", "LOITER");
+    let (n, delay, seen) = setpoints_after_a_mode_switch(AutopilotKind::ArduPilot, "ardupilot-sitl.toml", "LOITER");
     println!("ArduPilot (HEARTBEAT at the control rate): mode seen {seen:.1} ms after the switch; {n} setpoints after it, the last at {delay:.1} ms");
     assert!(
         seen <= TICK_MS + SLACK_MS,
@@ -392,7 +392,7 @@ fn sigkill_loses_at_most_the_flush_interval_of_the_logs() {
     let dir = tempfile::tempdir().unwrap();
     let rt = runtime();
     let port = common::free_udp_port();
-    let handle = spawn_sitl(&rt, Flavour::Px4, SocketAddr::from(([127, 0, 0, 1], port)));
+    let handle = spawn_sitl(&rt, AutopilotKind::Px4, SocketAddr::from(([127, 0, 0, 1], port)));
     let cfg = config_with(dir.path(), "px4-sitl.toml", &[]);
     let mission = mission(dir.path(), 30.0, "land");
     let out = dir.path().join("run");

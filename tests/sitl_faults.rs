@@ -10,7 +10,7 @@ use quadapt::codec::mavlink::{decode_datagram, encode, FrameDecoder};
 use quadapt::config::{load_profile, Profile};
 use quadapt::core::plant::ParamStep;
 use quadapt::sitl::faults::{Blackout, Direction};
-use quadapt::sitl::{self, FaultConfig, Flavour, SitlHandle, SitlOptions};
+use quadapt::sitl::{self, AutopilotKind, FaultConfig, SitlHandle, SitlOptions};
 use std::net::SocketAddr;
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
@@ -165,7 +165,7 @@ async fn wait_until(what: &str, timeout_s: f64, mut f: impl FnMut() -> bool) {
 
 async fn start(faults: FaultConfig) -> (SitlHandle, Client) {
     let (mut client, addr) = Client::bind().await;
-    let mut opts = SitlOptions::new(Flavour::Px4, profile(), addr);
+    let mut opts = SitlOptions::new(AutopilotKind::Px4, profile(), addr);
     opts.faults = faults;
     let handle = sitl::spawn(opts).await.expect("spawn SITL");
     client.start(handle.api_local_addr());
@@ -434,7 +434,7 @@ async fn collect(sock: &UdpSocket, secs: f64) -> Vec<(SocketAddr, MavMessage)> {
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn gcs_endpoint_and_udpin_api() {
     let gcs = UdpSocket::bind("127.0.0.1:0").await.unwrap();
-    let mut opts = SitlOptions::new(Flavour::Px4, profile(), "0.0.0.0:0".parse().unwrap());
+    let mut opts = SitlOptions::new(AutopilotKind::Px4, profile(), "0.0.0.0:0".parse().unwrap());
     // udpin-style API: nobody to send to until a client speaks.
     opts.gcs_bind = Some("127.0.0.1:0".parse().unwrap());
     opts.gcs_target = Some(gcs.local_addr().unwrap());
@@ -478,7 +478,7 @@ async fn gcs_endpoint_and_udpin_api() {
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn mavlink1_client_is_answered_in_mavlink1() {
-    let opts = SitlOptions::new(Flavour::Px4, profile(), "0.0.0.0:0".parse().unwrap());
+    let opts = SitlOptions::new(AutopilotKind::Px4, profile(), "0.0.0.0:0".parse().unwrap());
     let h = sitl::spawn(opts).await.expect("spawn");
     let client = UdpSocket::bind("127.0.0.1:0").await.unwrap();
     let vehicle: SocketAddr = format!("127.0.0.1:{}", h.api_local_addr().port()).parse().unwrap();

@@ -10,7 +10,7 @@ use quadapt::codec::mavlink::{decode_datagram, FrameDecoder};
 use quadapt::config::Profile;
 use quadapt::sitl::telemetry::{Scheduler, PX4_ONBOARD_DEFAULTS};
 use quadapt::sitl::vehicle::Vehicle;
-use quadapt::sitl::Flavour;
+use quadapt::sitl::AutopilotKind;
 use std::sync::OnceLock;
 
 fn datagrams(data: &[u8]) -> Vec<&[u8]> {
@@ -37,7 +37,7 @@ fuzz_target!(|data: &[u8]| {
         assert!(t.state.pose.iter().chain(t.state.vel_body.iter()).all(|x| x.is_finite()));
     }
     let p = profile();
-    let mut v = Vehicle::new(Flavour::Px4, p.plant.clone(), p.command, 1);
+    let mut v = Vehicle::new(AutopilotKind::Px4, p.plant.clone(), p.command, 1);
     let mut sched = Scheduler::new(PX4_ONBOARD_DEFAULTS);
     let mut dec = FrameDecoder::new();
     let mut frames = Vec::new();

@@ -22,7 +22,7 @@ use crate::config::companion::{embedded, CompanionConfig};
 use crate::config::Profile;
 use crate::link::LinkUrl;
 use crate::sitl::faults::{FaultConfig, LinkFaultStats};
-use crate::sitl::{self, Flavour, SitlOptions};
+use crate::sitl::{self, AutopilotKind, SitlOptions};
 use mavlink::dialects::common::MavMessage;
 use serde::Serialize;
 use std::path::{Path, PathBuf};
@@ -256,7 +256,7 @@ pub async fn fly_async(spec: &FlightSpec, clock: ClockKind, out: &Path) -> Resul
     let addr = bridge
         .local_addr()
         .ok_or_else(|| BenchError::Setup("the bridge has no local address".into()))?;
-    let mut opts = SitlOptions::new(Flavour::Px4, profile.clone(), addr);
+    let mut opts = SitlOptions::new(AutopilotKind::Px4, profile.clone(), addr);
     opts.faults = spec.faults.clone();
     opts.physics_hz = spec.physics_hz;
     let mut handle = sitl::spawn(opts.clone()).await?;

@@ -94,6 +94,18 @@ pub enum EventKind {
     },
 }
 
+impl From<crate::log::timing::TimingWindow> for EventKind {
+    fn from(w: crate::log::timing::TimingWindow) -> EventKind {
+        EventKind::Timing {
+            setpoint_hz: w.setpoint_hz,
+            setpoint_jitter_ms: w.setpoint_jitter_ms,
+            state_age_ms_p50: w.state_age_ms_p50,
+            state_age_ms_max: w.state_age_ms_max,
+            rtt_ms: w.rtt_ms,
+        }
+    }
+}
+
 impl EventKind {
     /// Whether a quiet console shows it: what went wrong or changed hands
     /// (failsafes, refusals, telemetry back, a pilot's takeover). The flight's

@@ -23,6 +23,7 @@
 //!   so no file write ever happens on the tick or in the receive path.
 
 pub mod control;
+pub mod display;
 pub mod events;
 pub mod gcs;
 pub mod mission;
@@ -39,7 +40,7 @@ use crate::core::trajectory::{Reference, Trajectory};
 use crate::log::timing::TimingSamples;
 use crate::log::tlog::{unix_micros_now, TlogWriter};
 use crate::log::{CsvLog, LatencyStats, LogRow, Metrics, RunSummary, Summary};
-use crate::web::{LiveFeed, RowPublisher};
+use display::{DisplaySlot, FlightDisplay};
 use events::{EventKind, EventLog};
 use std::io;
 use std::net::SocketAddr;
@@ -273,8 +274,8 @@ impl<W> Lazy<W> {
 }
 
 impl Logger {
-    /// `live`: the display feed, published from this thread at its own rate.
-    fn start(dir: Arc<RunDir>, live: LiveFeed) -> Result<Logger, RuntimeError> {
+    /// `live`: the flight's display, offered every row from this thread.
+    fn start(dir: Arc<RunDir>, live: DisplaySlot) -> Result<Logger, RuntimeError> {
         let mut csv = Lazy {
             name: "log.csv",
             open: CsvLog::create,
@@ -302,7 +303,6 @@ impl Logger {
                 // Polled, not blocking: a sender never has to wake this
                 // thread (a futex call per frame on the control path).
                 let mut last_flush = Instant::now();
-                let mut live = RowPublisher::new(live);
                 let flush = |csv: &mut Lazy<CsvLog>, tlog: &mut Lazy<TlogWriter>| -> [io::Result<()>; 2] {
                     [
                         tlog.file.as_mut().map_or(Ok(()), |f| f.flush()),
@@ -315,7 +315,7 @@ impl Logger {
                         match rx.try_recv() {
                             Ok(LogMsg::Frame(ts, bytes)) => keep(tlog.get(&dir).and_then(|f| f.write(ts, &bytes))),
                             Ok(LogMsg::Row(r)) => {
-                                live.offer(&r);
+                                live.offer_row(&r);
                                 keep(csv.get(&dir).and_then(|f| f.write(&r)))
                             }
                             Ok(LogMsg::Flush) => flush(&mut csv, &mut tlog).into_iter().for_each(&mut keep),
@@ -614,7 +614,7 @@ impl Tick {
         if now.saturating_duration_since(self.last_timing) >= TIMING_EVERY {
             self.last_timing = now;
             if let Some(live) = self.timing.window(self.vehicle.link_rtt_ms().last().copied()) {
-                self.timeline.emit(live);
+                self.timeline.emit(live.into());
             }
         }
         let mut extras = SetpointExtras::default();
@@ -996,12 +996,12 @@ pub struct Bridge {
     out_dir: PathBuf,
     progress_tx: watch::Sender<Option<Progress>>,
     progress: watch::Receiver<Option<Progress>>,
-    live: LiveFeed,
+    live: DisplaySlot,
     timeline: EventLog,
 }
 
-/// Show each phase on the live feed until the flight ends.
-async fn follow_phase(mut phase: watch::Receiver<Phase>, live: LiveFeed) {
+/// Show each phase on the display until the flight ends.
+async fn follow_phase(mut phase: watch::Receiver<Phase>, live: DisplaySlot) {
     loop {
         let name = phase.borrow_and_update().name();
         live.set_phase(name);
@@ -1014,15 +1014,15 @@ async fn follow_phase(mut phase: watch::Receiver<Phase>, live: LiveFeed) {
 /// A flight's run directory and its writers, before the vehicle joins.
 struct RunStart {
     run_dir: Arc<RunDir>,
-    live: LiveFeed,
+    live: DisplaySlot,
     logger: Logger,
 }
 
 impl RunStart {
     fn open(out_dir: &Path, overwrite: bool) -> Result<RunStart, RuntimeError> {
         let run_dir = Arc::new(RunDir::new(out_dir, overwrite)?);
-        // Records only once a display asks for it (`Bridge::live`).
-        let live = LiveFeed::dormant();
+        // Shown only once a display attaches (`Bridge::show_on`).
+        let live = DisplaySlot::default();
         let logger = Logger::start(run_dir.clone(), live.clone())?;
         Ok(RunStart { run_dir, live, logger })
     }
@@ -1094,12 +1094,12 @@ impl Bridge {
         self.progress.clone()
     }
 
-    /// The display feed (samples at 10 Hz from the logging thread, the
-    /// phase, the status lines as events) for the web view; it records from
-    /// this call on.
-    pub fn live(&self) -> LiveFeed {
-        self.live.wake();
-        self.live.clone()
+    /// Show the flight on `display` (the web view) from this call on: the
+    /// logged rows, the phase, the status lines. `false` when a display is
+    /// already attached (one per flight).
+    #[must_use]
+    pub fn show_on(&self, display: Arc<dyn FlightDisplay>) -> bool {
+        self.live.attach(display)
     }
 
     /// Fly `mission`; write `summary.json` and `xi.json`; flush the logs.
@@ -1109,7 +1109,7 @@ impl Bridge {
         let say: SayFn = {
             let live = self.live.clone();
             Arc::new(move |s: &str| {
-                live.push_event("status", s);
+                live.status(s);
                 say(s)
             })
         };

@@ -12,7 +12,7 @@ use crate::core::control::ControllerCase;
 use crate::link::LinkUrl;
 use crate::log::{read_csv, CsvLog, LogRow};
 use crate::sim::{self, RunSpec};
-use crate::sitl::{self, Flavour, SitlOptions};
+use crate::sitl::{self, AutopilotKind, SitlOptions};
 use anyhow::{bail, Context};
 use std::io::{IsTerminal, Write};
 use std::path::{Path, PathBuf};
@@ -111,7 +111,7 @@ async fn futures_join_all<F: std::future::Future>(futures: impl IntoIterator<Ite
 async fn fly_baseline(
     cfg: CompanionConfig,
     profile: &crate::config::Profile,
-    flavour: Flavour,
+    flavour: AutopilotKind,
     mission: Mission,
     out: PathBuf,
     overwrite: bool,
@@ -149,8 +149,8 @@ pub fn run(args: DemoArgs) -> anyhow::Result<()> {
     // `None`: the AR.Drone emulator, flown over AT/navdata with its
     // motion-capture pose stream sent to the bridge.
     let (flavour, text, name) = match args.vehicle {
-        VehicleArg::Px4 => (Some(Flavour::Px4), embedded::PX4_SITL, "px4-sitl.toml"),
-        VehicleArg::Ardupilot => (Some(Flavour::ArduPilot), embedded::ARDUPILOT_SITL, "ardupilot-sitl.toml"),
+        VehicleArg::Px4 => (Some(AutopilotKind::Px4), embedded::PX4_SITL, "px4-sitl.toml"),
+        VehicleArg::Ardupilot => (Some(AutopilotKind::ArduPilot), embedded::ARDUPILOT_SITL, "ardupilot-sitl.toml"),
         VehicleArg::Ardrone => (None, embedded::ARDRONE, "ardrone.toml"),
     };
     let vehicle_name = match flavour {

@@ -160,10 +160,7 @@ pub fn apply_overrides(
     }
     // What the mission demands against the command scale and the autopilot's
     // default limits (the bridge does not read its parameters before flight).
-    let autopilot = crate::core::autopilot::AutopilotParams::defaults(match cfg.autopilot {
-        crate::config::companion::AutopilotKind::Px4 => crate::core::autopilot::AutopilotKind::Px4,
-        crate::config::companion::AutopilotKind::Ardupilot => crate::core::autopilot::AutopilotKind::ArduPilot,
-    });
+    let autopilot = crate::core::autopilot::AutopilotParams::defaults(cfg.autopilot);
     let findings = crate::core::feasibility::check(&mission.trajectory.peak_kinematics(), &cfg.scale, Some(&autopilot));
     for f in findings.iter().filter(|f| f.severity == crate::core::feasibility::Severity::Warn) {
         tracing::warn!("mission {}: {f} (default limits assumed)", mission.name);

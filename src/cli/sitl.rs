@@ -3,7 +3,7 @@
 
 use crate::config::load_profile;
 use crate::sitl::ardrone::{self, ArDroneOptions};
-use crate::sitl::{self, parse_udp_url, px4_ports, FaultConfig, Flavour, SitlOptions, UdpEndpoint};
+use crate::sitl::{self, parse_udp_url, px4_ports, AutopilotKind, FaultConfig, SitlOptions, UdpEndpoint};
 use anyhow::{bail, Context};
 use std::io::Write;
 use std::net::SocketAddr;
@@ -132,8 +132,8 @@ pub fn run(args: SitlArgs) -> anyhow::Result<()> {
         None => FaultConfig::default(),
     };
     let flavour = match args.vehicle {
-        VehicleArg::Px4 => Flavour::Px4,
-        VehicleArg::Ardupilot => Flavour::ArduPilot,
+        VehicleArg::Px4 => AutopilotKind::Px4,
+        VehicleArg::Ardupilot => AutopilotKind::ArduPilot,
         VehicleArg::Ardrone => unreachable!("handled by run_ardrone"),
     };
     let sysid = match args.sysid {

@@ -1,7 +1,7 @@
 //! `--web` of `fly`, `demo` and `sitl`, and `quadapt view RUN_DIR`: the
 //! read-only web view (see `crate::web`).
 
-use crate::web::{replay, LiveFeed, LiveSample, WebInfo, WebOptions, WebServer, WebSource};
+use crate::web::{replay, FeedDisplay, LiveFeed, LiveSample, WebInfo, WebOptions, WebServer, WebSource};
 use anyhow::Context;
 use std::net::SocketAddr;
 use std::path::PathBuf;
@@ -70,6 +70,13 @@ impl WebArgs {
         xi_true: Option<[f64; 8]>,
         duration_s: f64,
     ) -> anyhow::Result<Option<WebServer>> {
+        if self.options().is_none() {
+            return Ok(None);
+        }
+        let feed = LiveFeed::new();
+        if !bridge.show_on(std::sync::Arc::new(FeedDisplay::new(feed.clone()))) {
+            anyhow::bail!("--web: this flight is already shown on another view");
+        }
         self.start(
             WebInfo {
                 mode: "live",
@@ -79,7 +86,7 @@ impl WebArgs {
                 xi_identified: None,
                 duration_s: Some(duration_s),
             },
-            WebSource::Live(bridge.live()),
+            WebSource::Live(feed),
         )
     }
 }

@@ -318,10 +318,25 @@ pub fn encode(version: MavlinkVersion, header: MavHeader, message: &MavMessage) 
     out
 }
 
+/// The name in a PARAM_* message's 16-byte id (NUL-padded, maybe unterminated).
+pub fn param_name(id: &[u8]) -> String {
+    let end = id.iter().position(|b| *b == 0).unwrap_or(id.len());
+    String::from_utf8_lossy(&id[..end]).into_owned()
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
     use ::mavlink::dialects::common::*;
+
+    #[test]
+    fn param_names_stop_at_the_first_nul_or_fill_the_id() {
+        let mut id = [0u8; 16];
+        id[..13].copy_from_slice(b"COM_OF_LOSS_T");
+        assert_eq!(param_name(&id), "COM_OF_LOSS_T");
+        // A 16-character name has no terminator.
+        assert_eq!(param_name(b"SYSID_MYGCS_ABCD"), "SYSID_MYGCS_ABCD");
+    }
 
     fn heartbeat() -> MavMessage {
         MavMessage::HEARTBEAT(HEARTBEAT_DATA {

@@ -3,3 +3,4 @@
 pub mod ardrone;
 pub mod mavlink;
 pub mod px4_events;
+pub mod words;

@@ -12,16 +12,8 @@ use serde::{Deserialize, Serialize};
 use std::path::{Path, PathBuf};
 use std::time::Duration;
 
-/// Which autopilot the bridge drives.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
-#[serde(rename_all = "snake_case")]
-pub enum AutopilotKind {
-    /// PX4: OFFBOARD mode.
-    #[default]
-    Px4,
-    /// ArduPilot Copter: GUIDED mode.
-    Ardupilot,
-}
+/// Which autopilot the bridge drives (`autopilot = "px4"` / `"ardupilot"`).
+pub use crate::core::autopilot::AutopilotKind;
 
 /// Frame of the velocity setpoints.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
@@ -744,7 +736,7 @@ mod tests {
         let serial = CompanionConfig::parse(embedded::PX4_SERIAL, Path::new("px4-serial.toml")).unwrap();
         assert!(matches!(serial.client.url, LinkUrl::Serial { baud: 921_600, .. }));
         let ap = CompanionConfig::parse(embedded::ARDUPILOT_SITL, Path::new("ardupilot-sitl.toml")).unwrap();
-        assert_eq!(ap.autopilot, AutopilotKind::Ardupilot);
+        assert_eq!(ap.autopilot, AutopilotKind::ArduPilot);
     }
 
     fn refuse(extra: &str) -> String {

@@ -136,12 +136,6 @@ pub mod limits {
     pub const MAX_GAIN: f64 = 1e6;
     /// Strongest wind or gust (m/s).
     pub const MAX_WIND_MPS: f64 = 30.0;
-    /// Baud rates a serial link accepts: the standard termios rates MAVLink
-    /// radios and autopilot UARTs use.
-    pub const BAUD_RATES: &[u32] = &[
-        1_200, 2_400, 4_800, 9_600, 19_200, 38_400, 57_600, 115_200, 230_400, 460_800, 500_000, 576_000, 921_600, 1_000_000, 1_500_000,
-        2_000_000, 3_000_000,
-    ];
 }
 
 /// `v` finite and in `[lo, hi]`; `unit` completes the reason.

@@ -35,13 +35,39 @@ use std::collections::VecDeque;
 /// Standard gravity (m/s^2).
 pub const G: f64 = 9.80665;
 
-/// Which autopilot's setpoint handling a model follows.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+/// Which autopilot: the one the bridge drives (`autopilot = "px4"` or
+/// `"ardupilot"` in a config file), the one a SITL impersonates, and whose
+/// setpoint handling a model follows. The one type for the idea, here at the
+/// bottom so that every layer can name it.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
 #[serde(rename_all = "snake_case")]
 pub enum AutopilotKind {
+    /// PX4: OFFBOARD mode.
+    #[default]
     Px4,
+    /// ArduPilot Copter: GUIDED mode.
     #[serde(rename = "ardupilot")]
     ArduPilot,
+}
+
+impl AutopilotKind {
+    /// The config-file spelling (`autopilot = "px4"`), also the prefix of
+    /// the doctor's check ids.
+    pub fn name(self) -> &'static str {
+        match self {
+            AutopilotKind::Px4 => "px4",
+            AutopilotKind::ArduPilot => "ardupilot",
+        }
+    }
+}
+
+impl std::fmt::Display for AutopilotKind {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(match self {
+            AutopilotKind::Px4 => "PX4",
+            AutopilotKind::ArduPilot => "ArduPilot",
+        })
+    }
 }
 
 /// A setpoint as the autopilot takes it, in the paper's world frame (ENU,
@@ -653,6 +679,21 @@ impl AutopilotVehicle {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn the_kind_is_spelled_as_config_files_and_the_cli_write_it() {
+        for (kind, name, shown) in [
+            (AutopilotKind::Px4, "px4", "PX4"),
+            (AutopilotKind::ArduPilot, "ardupilot", "ArduPilot"),
+        ] {
+            assert_eq!(kind.name(), name);
+            assert_eq!(kind.to_string(), shown);
+            assert_eq!(serde_json::to_string(&kind).unwrap(), format!("\"{name}\""));
+            assert_eq!(serde_json::from_str::<AutopilotKind>(&format!("\"{name}\"")).unwrap(), kind);
+        }
+        assert!(serde_json::from_str::<AutopilotKind>("\"ArduPilot\"").is_err(), "one spelling");
+        assert_eq!(AutopilotKind::default(), AutopilotKind::Px4);
+    }
 
     fn fly(params: AutopilotParams, sp: Setpoint, seconds: f64) -> AutopilotVehicle {
         let mut v = AutopilotVehicle::new(params, [0.0, 0.0, 5.0, 0.0], false);

@@ -2,11 +2,11 @@
 //! mission) to one [`Check`] per line. Pure.
 
 use super::probe::Observation;
-use super::words;
 use super::{Check, Report, Verdict};
 use crate::bridge::mission::{Mission, PlacedMission};
+use crate::codec::words;
 use crate::config::companion::{AutopilotKind, CompanionConfig};
-use crate::core::autopilot::{AutopilotKind as ModelKind, AutopilotParams};
+use crate::core::autopilot::AutopilotParams;
 use crate::core::feasibility::{self, Severity};
 use crate::core::frames::Vec4;
 use crate::link::LinkUrl;
@@ -26,7 +26,7 @@ pub fn evaluate(obs: &Observation, cfg: &CompanionConfig, mission: Option<&Missi
     if obs.autopilot.is_some() {
         match obs.kind.unwrap_or(cfg.autopilot) {
             AutopilotKind::Px4 => checks.extend(px4_checks(obs, cfg)),
-            AutopilotKind::Ardupilot => checks.extend(ardupilot_checks(obs, cfg)),
+            AutopilotKind::ArduPilot => checks.extend(ardupilot_checks(obs, cfg)),
         }
         checks.extend(stream_checks(obs, cfg));
         checks.push(arming_check(obs, cfg));
@@ -199,7 +199,7 @@ pub fn link_checks(obs: &Observation, cfg: &CompanionConfig) -> Vec<Check> {
     if obs.kind.is_some_and(|k| k != cfg.autopilot) {
         out.push(Check::fail(
             "link.autopilot",
-            format!("the config says {:?} but the vehicle is {}", cfg.autopilot, ap.autopilot),
+            format!("the config says {} but the vehicle is {}", cfg.autopilot, ap.autopilot),
             format!(
                 "set autopilot = \"{}\" in the config",
                 match obs.kind {
@@ -562,10 +562,7 @@ pub fn ardupilot_checks(obs: &Observation, cfg: &CompanionConfig) -> Vec<Check> 
 
 pub fn stream_checks(obs: &Observation, cfg: &CompanionConfig) -> Vec<Check> {
     let mut out = Vec::new();
-    let prefix = match obs.kind.unwrap_or(cfg.autopilot) {
-        AutopilotKind::Px4 => "px4",
-        AutopilotKind::Ardupilot => "ardupilot",
-    };
+    let prefix = obs.kind.unwrap_or(cfg.autopilot).name();
     for s in &obs.streams {
         let id = format!("{prefix}.stream.{}", s.name);
         let ack = s.ack.as_deref().map(|a| a.trim_start_matches("MAV_RESULT_")).unwrap_or("no ACK");
@@ -604,10 +601,7 @@ pub fn stream_checks(obs: &Observation, cfg: &CompanionConfig) -> Vec<Check> {
 
 /// The autopilot model with the limits the vehicle reported.
 fn limits_from(obs: &Observation, kind: AutopilotKind) -> AutopilotParams {
-    let mut ap = AutopilotParams::defaults(match kind {
-        AutopilotKind::Px4 => ModelKind::Px4,
-        AutopilotKind::Ardupilot => ModelKind::ArduPilot,
-    });
+    let mut ap = AutopilotParams::defaults(kind);
     match kind {
         AutopilotKind::Px4 => {
             if let Some(v) = param(obs, "MPC_XY_VEL_MAX") {
@@ -620,7 +614,7 @@ fn limits_from(obs: &Observation, kind: AutopilotKind) -> AutopilotParams {
                 ap.tilt_max_deg = v;
             }
         }
-        AutopilotKind::Ardupilot => {
+        AutopilotKind::ArduPilot => {
             if let Some(v) = param(obs, "WPNAV_SPEED") {
                 ap.vel_max_xy = v / 100.0;
             }
@@ -682,7 +676,7 @@ pub fn mission_checks(obs: &Observation, cfg: &CompanionConfig, mission: &Missio
     }
     // The setpoint shaping: ArduPilot jerk-limits every velocity change.
     let placed = PlacedMission::new(mission, &Vec4::zeros());
-    if autopilot && kind == AutopilotKind::Ardupilot {
+    if autopilot && kind == AutopilotKind::ArduPilot {
         let jerk = peak_jerk_xy(&placed);
         let detail = format!(
             "peak jerk {jerk:.2} m/s^3 against PSC_JERK_XY {:.2} m/s^3; peak acceleration {:.2} m/s^2 against WPNAV_ACCEL {:.0} cm/s^2",

@@ -8,12 +8,12 @@
 //!   trips, STATUSTEXTs;
 //! - [`checks`]: pure rules from an observation (and the config and the
 //!   mission) to one [`Check`] per line, PASS / WARN / FAIL with the fix;
-//! - [`words`]: parameter values and command results said in words.
+//! - parameter values and command results in words are
+//!   [`crate::codec::words`], shared with the backend's refusals.
 
 pub mod ardrone;
 pub mod checks;
 pub mod probe;
-pub mod words;
 
 pub use checks::evaluate;
 pub use probe::{probe, Observation, ProbeOptions};

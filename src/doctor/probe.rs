@@ -3,10 +3,10 @@
 //! TIMESYNC, pre-arm checks, the EKF origin), listen, and never arm or
 //! change a mode.
 
+use crate::codec::mavlink::param_name;
 use crate::codec::mavlink::{command_long, encode, Frame};
 use crate::config::companion::{AutopilotKind, CompanionConfig};
 use crate::link::{Handled, Link, LinkCounters, LinkError, LinkTx};
-use crate::sitl::mavlink::params::param_name;
 use ::mavlink::dialects::common::*;
 use ::mavlink::{MavHeader, MavlinkVersion};
 use std::collections::BTreeMap;
@@ -197,7 +197,7 @@ impl Session {
                 self.sysid = sys;
                 self.obs.kind = match hb.autopilot {
                     MavAutopilot::MAV_AUTOPILOT_PX4 => Some(AutopilotKind::Px4),
-                    MavAutopilot::MAV_AUTOPILOT_ARDUPILOTMEGA => Some(AutopilotKind::Ardupilot),
+                    MavAutopilot::MAV_AUTOPILOT_ARDUPILOTMEGA => Some(AutopilotKind::ArduPilot),
                     _ => None,
                 };
             }
@@ -351,7 +351,7 @@ pub fn wanted_params(kind: AutopilotKind, mav_instance: u8) -> Vec<String> {
             "MPC_Z_VEL_MAX_UP",
             "MPC_Z_VEL_MAX_DN",
         ],
-        AutopilotKind::Ardupilot => &[
+        AutopilotKind::ArduPilot => &[
             "GUID_TIMEOUT",
             "GUID_OPTIONS",
             "FS_GCS_ENABLE",
@@ -420,11 +420,11 @@ pub async fn probe(cfg: &CompanionConfig, opts: &ProbeOptions) -> Result<Observa
     let names = wanted_params(kind, opts.mav_instance);
     // ArduPilot's ground-station id: MAV_GCS_SYSID from 4.7, SYSID_MYGCS before.
     let optional: &[&str] = match kind {
-        AutopilotKind::Ardupilot => &["MAV_GCS_SYSID", "SYSID_MYGCS"],
+        AutopilotKind::ArduPilot => &["MAV_GCS_SYSID", "SYSID_MYGCS"],
         AutopilotKind::Px4 => &[],
     };
     s.read_params(&names, optional).await;
-    if kind == AutopilotKind::Ardupilot {
+    if kind == AutopilotKind::ArduPilot {
         if let Some([lat, lon, alt]) = opts.set_origin {
             // ArduPilot 4.5 takes the message (the command that supersedes it is newer).
             #[allow(deprecated)]

@@ -34,7 +34,7 @@ use serial::serial_threads;
 use tcp::{tcp_connect, tcp_serve};
 use udp::{udp_receive, udp_receive_thread};
 
-pub use url::{LinkUrl, DEFAULT_BAUD};
+pub use url::{LinkUrl, BAUD_RATES, DEFAULT_BAUD};
 
 /// Why a link cannot be opened or used.
 #[derive(Debug, thiserror::Error)]

@@ -21,6 +21,13 @@ pub enum LinkUrl {
 /// Default baud rate when a serial URL does not give one (MAVLink telemetry radios).
 pub const DEFAULT_BAUD: u32 = 57_600;
 
+/// Baud rates a serial link accepts: the standard termios rates MAVLink
+/// radios and autopilot UARTs use.
+pub const BAUD_RATES: &[u32] = &[
+    1_200, 2_400, 4_800, 9_600, 19_200, 38_400, 57_600, 115_200, 230_400, 460_800, 500_000, 576_000, 921_600, 1_000_000, 1_500_000,
+    2_000_000, 3_000_000,
+];
+
 impl std::fmt::Display for LinkUrl {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
         match self {
@@ -65,10 +72,17 @@ fn host_port(url: &str, rest: &str, listen: bool) -> Result<SocketAddr, LinkErro
         "" => return Err(url_err(url, "a host is needed to connect or send")),
         h => h,
     };
-    (host, port)
+    let addrs: Vec<SocketAddr> = (host, port)
         .to_socket_addrs()
         .map_err(|e| url_err(url, format!("cannot resolve {host:?}: {e}")))?
-        .next()
+        .collect();
+    // A name with both families (`localhost`) means its IPv4 address:
+    // autopilots, SITLs and ground stations listen on IPv4.
+    addrs
+        .iter()
+        .find(|a| a.is_ipv4())
+        .or(addrs.first())
+        .copied()
         .ok_or_else(|| url_err(url, format!("{host:?} resolves to no address")))
 }
 
@@ -97,23 +111,17 @@ impl LinkUrl {
                     // ("fast", "57k6"); device names with colons (by-path
                     // links) have '/', '-' or '.' after theirs.
                     Some((_, b)) if !b.is_empty() && !b.contains(['/', '-', '.']) => {
-                        return Err(url_err(
-                            url,
-                            format!("baud {b:?} is not a number: use one of {:?}", crate::config::limits::BAUD_RATES),
-                        ))
+                        return Err(url_err(url, format!("baud {b:?} is not a number: use one of {:?}", BAUD_RATES)))
                     }
                     _ => (rest, DEFAULT_BAUD),
                 };
                 if path.is_empty() {
                     return Err(url_err(url, "expected serial:DEVICE[:BAUD]"));
                 }
-                if !crate::config::limits::BAUD_RATES.contains(&baud) {
+                if !BAUD_RATES.contains(&baud) {
                     return Err(url_err(
                         url,
-                        format!(
-                            "baud {baud} is not a standard rate: use one of {:?}",
-                            crate::config::limits::BAUD_RATES
-                        ),
+                        format!("baud {baud} is not a standard rate: use one of {:?}", BAUD_RATES),
                     ));
                 }
                 Ok(LinkUrl::Serial {

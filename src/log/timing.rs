@@ -4,7 +4,6 @@
 //! when the link, not the controller, limits tracking.
 
 use super::LatencyStats;
-use crate::bridge::events::EventKind;
 use serde::{Deserialize, Serialize};
 use std::time::Instant;
 
@@ -23,6 +22,18 @@ pub struct Timing {
     /// Link round trip by TIMESYNC (ms); zero samples when unanswered.
     pub link_rtt_ms: LatencyStats,
     pub link_rtt_samples: u64,
+}
+
+/// The timing since the previous window, for the live timeline (the bridge
+/// emits it as its `timing` event).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct TimingWindow {
+    pub setpoint_hz: f64,
+    pub setpoint_jitter_ms: f64,
+    pub state_age_ms_p50: f64,
+    pub state_age_ms_max: f64,
+    /// The latest link round trip (ms), when one was measured.
+    pub rtt_ms: Option<f64>,
 }
 
 /// Samples the tick collects, reduced to [`Timing`].
@@ -57,7 +68,7 @@ impl TimingSamples {
     }
 
     /// Live numbers since the last call; `None` when nothing was sent.
-    pub fn window(&mut self, rtt_ms: Option<f64>) -> Option<EventKind> {
+    pub fn window(&mut self, rtt_ms: Option<f64>) -> Option<TimingWindow> {
         let (i0, a0) = self.window_start;
         self.window_start = (self.intervals_ms.len(), self.state_age_ms.len());
         let iv = &self.intervals_ms[i0.min(self.intervals_ms.len())..];
@@ -67,7 +78,7 @@ impl TimingSamples {
         }
         let (mean, sd) = mean_sd(iv);
         let age = LatencyStats::from_samples(&mut ages);
-        Some(EventKind::Timing {
+        Some(TimingWindow {
             setpoint_hz: if mean > 0.0 { 1e3 / mean } else { 0.0 },
             setpoint_jitter_ms: sd,
             state_age_ms_p50: age.p50,
@@ -125,7 +136,8 @@ mod tests {
         assert_eq!(t.state_age_ms.p50, 5.0);
         assert_eq!((t.link_rtt_ms.p50, t.link_rtt_samples), (2.0, 3));
         let live = s.window(Some(2.0)).unwrap();
-        assert!(matches!(live, EventKind::Timing { setpoint_hz, .. } if (setpoint_hz - 50.0).abs() < 0.5));
+        assert!((live.setpoint_hz - 50.0).abs() < 0.5, "{live:?}");
+        assert_eq!(live.rtt_ms, Some(2.0));
         assert!(s.window(None).is_none(), "nothing new since");
         assert_eq!(TimingSamples::default().finish(&[]), Timing::default());
     }

@@ -56,25 +56,12 @@ pub(crate) fn store<T>(shared: &std::sync::Mutex<T>, value: T) {
 use std::net::SocketAddr;
 
 /// Which autopilot the SITL impersonates.
-#[derive(Clone, Copy, Debug, PartialEq, Eq)]
-pub enum Flavour {
-    Px4,
-    ArduPilot,
-}
-
-impl std::fmt::Display for Flavour {
-    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        f.write_str(match self {
-            Flavour::Px4 => "PX4",
-            Flavour::ArduPilot => "ArduPilot",
-        })
-    }
-}
+pub use crate::core::autopilot::AutopilotKind;
 
 /// Everything a SITL instance needs.
 #[derive(Debug, Clone)]
 pub struct SitlOptions {
-    pub flavour: Flavour,
+    pub flavour: AutopilotKind,
     pub profile: Profile,
     pub faults: FaultConfig,
     /// Local address of the offboard-API endpoint (PX4: 14580 + instance).
@@ -93,7 +80,7 @@ pub struct SitlOptions {
 impl SitlOptions {
     /// API endpoint on `127.0.0.1:0` sending to `api_target`, no ground
     /// station, 250 Hz physics, system id 1, no faults.
-    pub fn new(flavour: Flavour, profile: Profile, api_target: SocketAddr) -> SitlOptions {
+    pub fn new(flavour: AutopilotKind, profile: Profile, api_target: SocketAddr) -> SitlOptions {
         SitlOptions {
             flavour,
             profile,

@@ -12,7 +12,6 @@
 use super::ardupilot::{self, CopterMode};
 use super::params::{ParamError, Params};
 use super::px4::{self, Px4Mode};
-use super::Flavour;
 use crate::config::CommandScale;
 use crate::core::autopilot::{AutopilotKind, AutopilotParams};
 use crate::core::frames::{flu_to_frd, wrap_pi, Vec4};
@@ -126,7 +125,7 @@ pub struct SimCounters {
 /// The simulated vehicle.
 #[derive(Debug)]
 pub struct SimVehicle {
-    flavour: Flavour,
+    flavour: AutopilotKind,
     plant: Plant,
     scale: [f64; 4],
     params: Params,
@@ -167,9 +166,9 @@ fn clamp_norm2(v: &mut [f64; 3], max: f64) {
 
 /// The autopilot model's parameters and the firmware parameters that carry
 /// them: `(name, field, firmware units per model unit)`.
-fn model_params(flavour: Flavour, p: &mut AutopilotParams) -> Vec<(&'static str, &mut f64, f64)> {
+fn model_params(flavour: AutopilotKind, p: &mut AutopilotParams) -> Vec<(&'static str, &mut f64, f64)> {
     match flavour {
-        Flavour::Px4 => vec![
+        AutopilotKind::Px4 => vec![
             ("MPC_XY_VEL_P_ACC", &mut p.vel_p_xy, 1.0),
             ("MPC_XY_VEL_I_ACC", &mut p.vel_i_xy, 1.0),
             ("MPC_Z_VEL_P_ACC", &mut p.vel_p_z, 1.0),
@@ -183,7 +182,7 @@ fn model_params(flavour: Flavour, p: &mut AutopilotParams) -> Vec<(&'static str,
             ("MPC_Z_VEL_MAX_DN", &mut p.vel_max_down, 1.0),
             ("MC_YAW_P", &mut p.yaw_p, 1.0),
         ],
-        Flavour::ArduPilot => vec![
+        AutopilotKind::ArduPilot => vec![
             ("WPNAV_ACCEL", &mut p.acc_max_xy, 100.0),
             ("WPNAV_ACCEL_Z", &mut p.acc_max_z, 100.0),
             ("PSC_JERK_XY", &mut p.jerk_max_xy, 1.0),
@@ -206,33 +205,29 @@ fn model_params(flavour: Flavour, p: &mut AutopilotParams) -> Vec<(&'static str,
 impl SimVehicle {
     /// A vehicle of `flavour` around a plant (ground contact is forced on:
     /// the SITL never flies below z = 0).
-    pub fn new(flavour: Flavour, mut plant: PlantConfig, scale: CommandScale) -> SimVehicle {
+    pub fn new(flavour: AutopilotKind, mut plant: PlantConfig, scale: CommandScale) -> SimVehicle {
         plant.ground_contact = true;
         if plant.initial_pose[2] < 0.0 {
             plant.initial_pose[2] = 0.0;
         }
-        let kind = match flavour {
-            Flavour::Px4 => AutopilotKind::Px4,
-            Flavour::ArduPilot => AutopilotKind::ArduPilot,
-        };
         // Every SITL flavour flies under its autopilot's own controller; a
         // profile written for the other autopilot keeps only its response.
         let mut model = match plant.autopilot {
-            Some(p) if p.kind == kind => p,
+            Some(p) if p.kind == flavour => p,
             Some(p) => AutopilotParams {
                 accel_lag_s: p.accel_lag_s,
                 delay_s: p.delay_s,
                 yaw_rate_tau_s: p.yaw_rate_tau_s,
-                ..AutopilotParams::defaults(kind)
+                ..AutopilotParams::defaults(flavour)
             },
-            None => AutopilotParams::defaults(kind),
+            None => AutopilotParams::defaults(flavour),
         };
         plant.autopilot = Some(model);
         let mut plant = Plant::new(plant);
         let meas = plant.measure();
         let (params, mode) = match flavour {
-            Flavour::Px4 => (Params::new(px4::PARAMS), Mode::Px4(Px4Mode::Loiter)),
-            Flavour::ArduPilot => (Params::new(ardupilot::PARAMS), Mode::Copter(CopterMode::Stabilize)),
+            AutopilotKind::Px4 => (Params::new(px4::PARAMS), Mode::Px4(Px4Mode::Loiter)),
+            AutopilotKind::ArduPilot => (Params::new(ardupilot::PARAMS), Mode::Copter(CopterMode::Stabilize)),
         };
         let mut v = SimVehicle {
             flavour,
@@ -283,7 +278,7 @@ impl SimVehicle {
 
     /// The estimator has a local position (ArduPilot: and an EKF origin).
     pub fn has_position(&self) -> bool {
-        self.position_estimate && (self.flavour == Flavour::Px4 || self.ekf_origin)
+        self.position_estimate && (self.flavour == AutopilotKind::Px4 || self.ekf_origin)
     }
 
     /// The EKF gets its origin (ArduPilot); true when it had none before.
@@ -316,7 +311,7 @@ impl SimVehicle {
         self.plant.set_autopilot_params(model);
     }
 
-    pub fn flavour(&self) -> Flavour {
+    pub fn flavour(&self) -> AutopilotKind {
         self.flavour
     }
     pub fn mode(&self) -> Mode {
@@ -439,8 +434,8 @@ impl SimVehicle {
     /// Mode by name, as a pilot or ground station would pick it.
     pub fn request_mode_by_name(&mut self, t: f64, name: &str) -> Outcome {
         let mode = match self.flavour {
-            Flavour::Px4 => Px4Mode::from_name(name).map(Mode::Px4),
-            Flavour::ArduPilot => CopterMode::from_name(name).map(Mode::Copter),
+            AutopilotKind::Px4 => Px4Mode::from_name(name).map(Mode::Px4),
+            AutopilotKind::ArduPilot => CopterMode::from_name(name).map(Mode::Copter),
         };
         match mode {
             Some(m) => self.request_mode(t, m),
@@ -501,7 +496,7 @@ impl SimVehicle {
     /// PILOT_TKOFF_ALT).
     pub fn takeoff(&mut self, t: f64, altitude: Option<f64>) -> Outcome {
         match self.flavour {
-            Flavour::Px4 => {
+            AutopilotKind::Px4 => {
                 if !self.armed {
                     return Outcome::TemporarilyRejected;
                 }
@@ -510,7 +505,7 @@ impl SimVehicle {
                 self.takeoff_alt = alt;
                 r
             }
-            Flavour::ArduPilot => {
+            AutopilotKind::ArduPilot => {
                 // Copter: GUIDED, armed, on the ground.
                 if self.mode != Mode::Copter(CopterMode::Guided) || !self.armed || !self.landed() {
                     return Outcome::Failed;
@@ -540,8 +535,8 @@ impl SimVehicle {
             return Outcome::TemporarilyRejected;
         }
         let m = match self.flavour {
-            Flavour::Px4 => Mode::Px4(Px4Mode::Land),
-            Flavour::ArduPilot => Mode::Copter(CopterMode::Land),
+            AutopilotKind::Px4 => Mode::Px4(Px4Mode::Land),
+            AutopilotKind::ArduPilot => Mode::Copter(CopterMode::Land),
         };
         self.request_mode(t, m)
     }
@@ -555,7 +550,7 @@ impl SimVehicle {
 
     /// Copter outside GUIDED ignores external setpoints.
     pub fn ignores_setpoints_in_this_mode(&self) -> bool {
-        self.flavour == Flavour::ArduPilot && self.mode != Mode::Copter(CopterMode::Guided)
+        self.flavour == AutopilotKind::ArduPilot && self.mode != Mode::Copter(CopterMode::Guided)
     }
 
     /// An external setpoint (already checked finite and converted to the
@@ -620,7 +615,7 @@ impl SimVehicle {
         let s = self.plant.true_state();
         let p = s.pose;
         let (kxy, kz, kyaw, vxy_max, vz_up, vz_dn) = match self.flavour {
-            Flavour::Px4 => (
+            AutopilotKind::Px4 => (
                 self.params.get("MPC_XY_P"),
                 self.params.get("MPC_Z_P"),
                 self.params.get("MC_YAW_P"),
@@ -628,7 +623,7 @@ impl SimVehicle {
                 self.params.get("MPC_Z_VEL_MAX_UP"),
                 self.params.get("MPC_Z_VEL_MAX_DN"),
             ),
-            Flavour::ArduPilot => (
+            AutopilotKind::ArduPilot => (
                 self.params.get("PSC_POSXY_P"),
                 self.params.get("PSC_POSZ_P"),
                 self.params.get("ATC_ANG_YAW_P"),
@@ -644,8 +639,8 @@ impl SimVehicle {
             Behaviour::Hold => (hold_pos(hold3), yaw_to(self.hold[3])),
             Behaviour::Takeoff => {
                 let speed = match self.flavour {
-                    Flavour::Px4 => self.params.get("MPC_TKO_SPEED"),
-                    Flavour::ArduPilot => self.params.get("WPNAV_SPEED_UP") / 100.0,
+                    AutopilotKind::Px4 => self.params.get("MPC_TKO_SPEED"),
+                    AutopilotKind::ArduPilot => self.params.get("WPNAV_SPEED_UP") / 100.0,
                 };
                 let mut v = hold_pos([self.hold[0], self.hold[1], self.takeoff_alt]);
                 // At least 0.3 m/s so that the climb ends instead of creeping up.
@@ -654,8 +649,8 @@ impl SimVehicle {
             }
             Behaviour::Land => {
                 let speed = match self.flavour {
-                    Flavour::Px4 => self.params.get("MPC_LAND_SPEED"),
-                    Flavour::ArduPilot => self.params.get("LAND_SPEED") / 100.0,
+                    AutopilotKind::Px4 => self.params.get("MPC_LAND_SPEED"),
+                    AutopilotKind::ArduPilot => self.params.get("LAND_SPEED") / 100.0,
                 };
                 let mut v = hold_pos(hold3);
                 v[2] = -speed;
@@ -711,7 +706,7 @@ impl SimVehicle {
             Behaviour::Hold => Setpoint::hold(&h),
             // PX4 climbs at MPC_TKO_SPEED; Copter climbs to a position
             // target, which its shaping reaches without overshoot.
-            Behaviour::Takeoff if self.flavour == Flavour::Px4 => hold_xy_yaw(v[2]),
+            Behaviour::Takeoff if self.flavour == AutopilotKind::Px4 => hold_xy_yaw(v[2]),
             Behaviour::Takeoff => Setpoint::hold(&Vec4::new(h[0], h[1], self.takeoff_alt, h[3])),
             Behaviour::Land => hold_xy_yaw(v[2]),
             Behaviour::External => match self.target {
@@ -755,11 +750,11 @@ impl SimVehicle {
         let z = self.plant.true_state().pose[2];
         if self.behaviour() == Behaviour::Takeoff && z >= self.takeoff_alt - TAKEOFF_DONE_M {
             match self.flavour {
-                Flavour::Px4 => {
+                AutopilotKind::Px4 => {
                     self.set_mode(Mode::Px4(Px4Mode::Loiter));
                     self.hold[2] = self.takeoff_alt;
                 }
-                Flavour::ArduPilot => {
+                AutopilotKind::ArduPilot => {
                     self.guided_takeoff = false;
                     self.capture_hold();
                     self.hold[2] = self.takeoff_alt;
@@ -776,9 +771,9 @@ impl SimVehicle {
         }
         let since = *self.landed_since.get_or_insert(t);
         let (after_flight, before_flight) = match self.flavour {
-            Flavour::Px4 => (self.params.get("COM_DISARM_LAND"), self.params.get("COM_DISARM_PRFLT")),
+            AutopilotKind::Px4 => (self.params.get("COM_DISARM_LAND"), self.params.get("COM_DISARM_PRFLT")),
             // Copter disarms as LAND completes and after DISARM_DELAY otherwise.
-            Flavour::ArduPilot => (
+            AutopilotKind::ArduPilot => (
                 if self.behaviour() == Behaviour::Land {
                     0.5
                 } else {
@@ -832,7 +827,7 @@ mod tests {
 
     const DT: f64 = 0.004;
 
-    fn vehicle(flavour: Flavour) -> SimVehicle {
+    fn vehicle(flavour: AutopilotKind) -> SimVehicle {
         let p = Profile::parse(embedded::PX4_X500, Path::new("px4-x500.toml")).unwrap();
         SimVehicle::new(flavour, p.plant, p.command)
     }
@@ -858,7 +853,7 @@ mod tests {
 
     #[test]
     fn typed_inputs_fly_take_off_offboard_and_the_loss_failsafe() {
-        let mut v = vehicle(Flavour::Px4);
+        let mut v = vehicle(AutopilotKind::Px4);
         let mut t = 0.0;
         assert_eq!(v.takeoff(t, None), Outcome::TemporarilyRejected);
         assert_eq!(v.arm(t, false), Outcome::Accepted);
@@ -891,7 +886,7 @@ mod tests {
 
     #[test]
     fn copter_takeoff_rules_and_guided_velocity_timeout() {
-        let mut v = vehicle(Flavour::ArduPilot);
+        let mut v = vehicle(AutopilotKind::ArduPilot);
         let mut t = 0.0;
         assert!(v.ignores_setpoints_in_this_mode());
         assert_eq!(v.request_mode_by_name(t, "GUIDED"), Outcome::Accepted);

@@ -1,13 +1,17 @@
-//! UDP endpoint addresses of the SITL in MAVLink tooling's spelling.
+//! UDP endpoint addresses of the SITL in MAVLink tooling's spelling, read
+//! by the link's parser ([`LinkUrl`]) and narrowed to the two forms a
+//! vehicle endpoint takes.
 //!
 //! `udpout:HOST:PORT` / `udp:HOST:PORT` (and the `//` forms): send to that
-//! peer; `udpin:HOST:PORT`: bind there and answer whoever speaks first. The
-//! bridge has its own, more general link module; the SITL keeps this small
-//! parser so that it depends on nothing but the codec.
+//! peer; `udpin:HOST:PORT`: bind there and answer whoever speaks first.
+//! The SITL is the vehicle's end of the link, so its bare `udp:` sends (the
+//! vehicle speaks first), where the ground side's MAVSDK `udp://` listens.
 
-use std::net::{SocketAddr, ToSocketAddrs};
+use crate::link::{LinkError, LinkUrl};
+use std::net::SocketAddr;
 
-/// Where one MAVLink endpoint of the vehicle binds and whom it talks to.
+/// Where one MAVLink endpoint of the vehicle binds and whom it talks to:
+/// [`LinkUrl::UdpOut`] or [`LinkUrl::UdpIn`].
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum UdpEndpoint {
     /// Send to this peer (from a local port chosen elsewhere).
@@ -16,38 +20,49 @@ pub enum UdpEndpoint {
     In(SocketAddr),
 }
 
+impl From<UdpEndpoint> for LinkUrl {
+    fn from(e: UdpEndpoint) -> LinkUrl {
+        match e {
+            UdpEndpoint::Out(a) => LinkUrl::UdpOut(a),
+            UdpEndpoint::In(a) => LinkUrl::UdpIn(a),
+        }
+    }
+}
+
 /// Why an endpoint address is refused.
 #[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
 pub enum UrlError {
     #[error("{0:?}: expected udpout:HOST:PORT, udp:HOST:PORT or udpin:HOST:PORT")]
     Scheme(String),
-    #[error("{0:?}: cannot resolve HOST:PORT")]
-    Address(String),
+    /// The link's parser refused the address (its reason: a port out of
+    /// range, a host that does not resolve, ...).
+    #[error("{url:?}: {reason}")]
+    Address { url: String, reason: String },
 }
 
 /// Parse `udpout:`, `udp:`, `udpin:` with or without `//`.
 pub fn parse_udp_url(url: &str) -> Result<UdpEndpoint, UrlError> {
-    let (scheme, rest) = url.split_once(':').ok_or_else(|| UrlError::Scheme(url.to_string()))?;
-    let rest = rest.strip_prefix("//").unwrap_or(rest);
-    let addr = resolve(rest).ok_or_else(|| UrlError::Address(url.to_string()))?;
-    match scheme {
-        "udpout" | "udp" => Ok(UdpEndpoint::Out(addr)),
-        "udpin" => Ok(UdpEndpoint::In(addr)),
-        _ => Err(UrlError::Scheme(url.to_string())),
-    }
-}
-
-fn resolve(host_port: &str) -> Option<SocketAddr> {
-    // MAVSDK writes `udpin://:14540` for "every interface".
-    let host_port = if let Some(port) = host_port.strip_prefix(':') {
-        format!("0.0.0.0:{port}")
-    } else {
-        host_port.to_string()
+    let url = url.trim();
+    let scheme_err = || UrlError::Scheme(url.to_string());
+    let (scheme, rest) = url.split_once(':').ok_or_else(scheme_err)?;
+    let spelled = match scheme {
+        "udpout" | "udpin" => url.to_string(),
+        "udp" => format!("udpout:{rest}"),
+        _ => return Err(scheme_err()),
     };
-    if let Ok(a) = host_port.parse::<SocketAddr>() {
-        return Some(a);
+    match LinkUrl::parse(&spelled) {
+        Ok(LinkUrl::UdpOut(a)) => Ok(UdpEndpoint::Out(a)),
+        Ok(LinkUrl::UdpIn(a)) => Ok(UdpEndpoint::In(a)),
+        Ok(_) => Err(scheme_err()),
+        Err(LinkError::Url { reason, .. }) => Err(UrlError::Address {
+            url: url.to_string(),
+            reason,
+        }),
+        Err(e) => Err(UrlError::Address {
+            url: url.to_string(),
+            reason: e.to_string(),
+        }),
     }
-    host_port.to_socket_addrs().ok()?.find(|a| a.is_ipv4())
 }
 
 /// PX4 SITL's ports for instance `i`: (api bind, api target, gcs bind, gcs target).
@@ -64,6 +79,14 @@ pub fn px4_ports(instance: u16) -> (u16, u16, u16, u16) {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn endpoints_are_the_links_udp_urls() {
+        for u in ["udpout:127.0.0.1:14540", "udpin:0.0.0.0:14580"] {
+            let e = parse_udp_url(u).unwrap();
+            assert_eq!(LinkUrl::from(e), LinkUrl::parse(u).unwrap(), "{u}");
+        }
+    }
 
     #[test]
     fn accepts_the_tooling_forms() {
@@ -94,8 +117,20 @@ mod tests {
     fn refuses_other_schemes_and_bad_addresses() {
         assert!(matches!(parse_udp_url("tcpout:127.0.0.1:5760"), Err(UrlError::Scheme(_))));
         assert!(matches!(parse_udp_url("127.0.0.1"), Err(UrlError::Scheme(_))));
-        assert!(matches!(parse_udp_url("udpout:127.0.0.1"), Err(UrlError::Address(_))));
-        assert!(matches!(parse_udp_url("udpout:127.0.0.1:99999"), Err(UrlError::Address(_))));
+        let reason = |u: &str| match parse_udp_url(u) {
+            Err(UrlError::Address { reason, .. }) => reason,
+            other => panic!("{u}: {other:?}"),
+        };
+        assert_eq!(reason("udpout:127.0.0.1"), "expected HOST:PORT");
+        assert!(reason("udpout:127.0.0.1:99999").contains("not a number in 1..65535"));
+        // Listening on port 0 lets the OS choose; nothing can be sent to it.
+        assert!(reason("udpout:127.0.0.1:0").contains("port 0"));
+        assert_eq!(
+            parse_udp_url("udpin:127.0.0.1:0"),
+            Ok(UdpEndpoint::In("127.0.0.1:0".parse().unwrap()))
+        );
+        let e = parse_udp_url("udpout:127.0.0.1:99999").unwrap_err().to_string();
+        assert!(e.starts_with("\"udpout:127.0.0.1:99999\": port"), "{e}");
     }
 
     #[test]

@@ -7,6 +7,7 @@
 //! through a `watch` of a generation counter and take what is new under a
 //! short lock. Publishing never waits on a reader.
 
+use crate::bridge::display::FlightDisplay;
 use crate::log::LogRow;
 use serde::Serialize;
 use std::sync::atomic::{AtomicBool, Ordering};
@@ -277,6 +278,47 @@ impl RowPublisher {
     }
 }
 
+/// A live feed as the display of a bridge's flight
+/// ([`crate::bridge::Bridge::show_on`]): rows reach the feed through a
+/// [`RowPublisher`], status lines become `status` events.
+pub struct FeedDisplay {
+    feed: LiveFeed,
+    // Only the bridge's logging thread offers and polls: never contended.
+    rows: Mutex<RowPublisher>,
+}
+
+impl FeedDisplay {
+    pub fn new(feed: LiveFeed) -> FeedDisplay {
+        FeedDisplay {
+            rows: Mutex::new(RowPublisher::new(feed.clone())),
+            feed,
+        }
+    }
+
+    fn rows(&self) -> MutexGuard<'_, RowPublisher> {
+        // A panicked holder leaves a whole publisher behind.
+        self.rows.lock().unwrap_or_else(|p| p.into_inner())
+    }
+}
+
+impl FlightDisplay for FeedDisplay {
+    fn offer_row(&self, row: &LogRow) {
+        self.rows().offer(row);
+    }
+    fn poll(&self, now: Instant) {
+        self.rows().poll(now);
+    }
+    fn set_phase(&self, phase: &str) {
+        self.feed.set_phase(phase);
+    }
+    fn status(&self, line: &str) {
+        self.feed.push_event("status", line);
+    }
+    fn close(&self) {
+        self.feed.close();
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -338,6 +380,29 @@ mod tests {
         assert!(again.samples.is_empty() && again.events.is_empty());
         feed.close();
         assert!(feed.read_since(d.next_sample, d.next_event).closed);
+    }
+
+    #[test]
+    fn a_feed_display_publishes_rows_at_the_rate_and_status_lines_as_events() {
+        let feed = LiveFeed::new();
+        let display = FeedDisplay::new(feed.clone());
+        let t0 = Instant::now();
+        display.offer_row(&row(0.0));
+        display.poll(t0);
+        display.offer_row(&row(0.02));
+        // Within the period: held back, and replaced by a newer row.
+        display.poll(t0 + Duration::from_millis(20));
+        display.offer_row(&row(0.04));
+        // A period (100 ms) after the first publication.
+        display.poll(t0 + Duration::from_millis(120));
+        display.status("taking off");
+        display.set_phase("mission");
+        display.close();
+        let d = feed.read_since(0, 0);
+        assert_eq!(d.samples.iter().map(|s| s.t).collect::<Vec<_>>(), [0.0, 0.04]);
+        let events: Vec<(&str, &str)> = d.events.iter().map(|e| (e.kind.as_str(), e.text.as_str())).collect();
+        assert_eq!(events, [("status", "taking off"), ("phase", "mission")]);
+        assert!(d.closed);
     }
 
     #[test]

@@ -19,7 +19,7 @@
 pub mod feed;
 pub mod replay;
 
-pub use feed::{LiveDelta, LiveEvent, LiveFeed, LiveSample, RowPublisher};
+pub use feed::{FeedDisplay, LiveDelta, LiveEvent, LiveFeed, LiveSample, RowPublisher};
 
 use axum::extract::State;
 use axum::http::{header, StatusCode};

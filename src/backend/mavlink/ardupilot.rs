@@ -31,7 +31,7 @@ impl ArduPilot {
 
 impl Backend for ArduPilot {
     fn kind(&self) -> AutopilotKind {
-        AutopilotKind::Ardupilot
+        AutopilotKind::ArduPilot
     }
 
     fn set_mode_params(&self, mode: Mode, _armed: bool) -> [f32; 3] {

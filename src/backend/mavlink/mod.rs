@@ -87,7 +87,7 @@ pub trait Backend: Send + Sync + 'static {
 pub fn backend_for(kind: AutopilotKind) -> Box<dyn Backend> {
     match kind {
         AutopilotKind::Px4 => Box::new(px4::Px4),
-        AutopilotKind::Ardupilot => Box::new(ardupilot::ArduPilot),
+        AutopilotKind::ArduPilot => Box::new(ardupilot::ArduPilot),
     }
 }
 
@@ -579,7 +579,7 @@ impl MavClient {
                             let mut result = format!(
                                 "{}: {}",
                                 code.trim_start_matches("MAV_RESULT_"),
-                                crate::doctor::words::command_result(&code)
+                                crate::codec::words::command_result(&code)
                             );
                             if !texts.is_empty() {
                                 result.push_str(&format!("; the autopilot said \"{}\"", texts.join("\"; \"")));
@@ -1060,15 +1060,6 @@ const HEARTBEAT_CONFIRM_WAIT: Duration = Duration::from_millis(1500);
 
 const ATTITUDE_ID: u32 = 30;
 const LOCAL_POSITION_NED_ID: u32 = 32;
-
-impl AutopilotKind {
-    pub fn name(self) -> &'static str {
-        match self {
-            AutopilotKind::Px4 => "px4",
-            AutopilotKind::Ardupilot => "ardupilot",
-        }
-    }
-}
 
 #[cfg(test)]
 mod tests {

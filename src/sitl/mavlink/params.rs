@@ -1,6 +1,7 @@
 //! The parameter protocol over the firmware's store: PARAM_VALUE encoded as
 //! PX4 does (integers bytewise in the float field) or as ArduPilot does
-//! (every value cast to float), and the names in PARAM_* ids.
+//! (every value cast to float). Names in PARAM_* ids are
+//! [`crate::codec::mavlink::param_name`].
 
 use crate::sitl::params::{ParamError, ParamKind, Params};
 use mavlink::dialects::common::{MavParamType, PARAM_VALUE_DATA};
@@ -44,15 +45,10 @@ impl ParamEncoding {
     }
 }
 
-/// The name in a PARAM_* message's 16-byte id (NUL-padded, maybe unterminated).
-pub fn param_name(id: &[u8]) -> String {
-    let end = id.iter().position(|b| *b == 0).unwrap_or(id.len());
-    String::from_utf8_lossy(&id[..end]).into_owned()
-}
-
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::codec::mavlink::param_name;
     use crate::sitl::params::ParamDef;
 
     const DEFS: &[ParamDef] = &[

@@ -11,7 +11,7 @@ use super::vehicle::{Vehicle, VehicleStats, AUTOPILOT_COMPONENT};
 use crate::codec::mavlink::{decode_datagram, encode_into, encode_unknown_command_ack, DecodeStats, Frame, FrameDecoder};
 use crate::core::model::{VehicleState, Xi};
 use crate::sitl::faults::{Direction, LinkFaultStats, LinkFaults};
-use crate::sitl::{Flavour, SitlError, SitlOptions};
+use crate::sitl::{AutopilotKind, SitlError, SitlOptions};
 use mavlink::dialects::common::{MavMessage, MavResult};
 use mavlink::{MavHeader, MavlinkVersion};
 use std::net::SocketAddr;
@@ -165,9 +165,9 @@ impl Link {
             decoder: FrameDecoder::new(),
             // PX4 runs the API instance in onboard mode, the GCS one in normal mode.
             sched: Scheduler::new(match (opts.flavour, gcs) {
-                (Flavour::Px4, false) => PX4_ONBOARD_DEFAULTS,
-                (Flavour::Px4, true) => PX4_NORMAL_DEFAULTS,
-                (Flavour::ArduPilot, _) => ARDUPILOT_DEFAULTS,
+                (AutopilotKind::Px4, false) => PX4_ONBOARD_DEFAULTS,
+                (AutopilotKind::Px4, true) => PX4_NORMAL_DEFAULTS,
+                (AutopilotKind::ArduPilot, _) => ARDUPILOT_DEFAULTS,
             }),
             seq: 0,
             up: LinkFaults::for_stream(&opts.faults, Direction::Uplink, index as u64),

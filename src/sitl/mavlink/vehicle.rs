@@ -14,8 +14,9 @@
 #![allow(deprecated)]
 
 use super::mission_server::MissionServer;
-use super::params::{param_name, ParamEncoding};
+use super::params::ParamEncoding;
 use super::telemetry::{ids, IntervalResult, Scheduler};
+use crate::codec::mavlink::param_name;
 use crate::config::CommandScale;
 use crate::core::frames::{
     body_to_world, body_velocity_from_ned, body_velocity_to_ned, enu_to_ned, flu_to_frd, frd_to_flu, ned_to_enu, yaw_enu_to_ned,
@@ -27,7 +28,7 @@ use crate::sitl::ardupilot::CopterMode;
 use crate::sitl::params::{ParamError, Params};
 use crate::sitl::px4::{self, ModeRequest, Px4Mode};
 use crate::sitl::sim_vehicle::{Behaviour, Mode, Notice, Outcome, Severity, SimVehicle, Target};
-use crate::sitl::Flavour;
+use crate::sitl::AutopilotKind;
 use mavlink::dialects::common::*;
 use mavlink::MavHeader;
 
@@ -133,12 +134,12 @@ fn enu_from_ned_axes(v: [Option<f64>; 3]) -> [Option<f64>; 3] {
 impl Vehicle {
     /// A vehicle of `flavour` around a plant (ground contact is forced on:
     /// the SITL never flies below z = 0), system id `sysid`.
-    pub fn new(flavour: Flavour, plant: PlantConfig, scale: CommandScale, sysid: u8) -> Vehicle {
+    pub fn new(flavour: AutopilotKind, plant: PlantConfig, scale: CommandScale, sysid: u8) -> Vehicle {
         let mut sim = SimVehicle::new(flavour, plant, scale);
         sim.force_param("MAV_SYS_ID", sysid as f64);
         let encoding = match flavour {
-            Flavour::Px4 => ParamEncoding::Bytewise,
-            Flavour::ArduPilot => ParamEncoding::CCast,
+            AutopilotKind::Px4 => ParamEncoding::Bytewise,
+            AutopilotKind::ArduPilot => ParamEncoding::CCast,
         };
         Vehicle {
             sim,
@@ -169,7 +170,7 @@ impl Vehicle {
     pub fn has_position(&self) -> bool {
         self.sim.has_position()
     }
-    pub fn flavour(&self) -> Flavour {
+    pub fn flavour(&self) -> AutopilotKind {
         self.sim.flavour()
     }
     pub fn mode(&self) -> Mode {
@@ -246,7 +247,7 @@ impl Vehicle {
             return MavResult::MAV_RESULT_UNSUPPORTED;
         }
         match self.sim.flavour() {
-            Flavour::Px4 => {
+            AutopilotKind::Px4 => {
                 let main = px4::param_to_byte(custom_main);
                 let sub = px4::param_to_byte(custom_sub);
                 match Px4Mode::request(main, sub) {
@@ -256,7 +257,7 @@ impl Vehicle {
                     ModeRequest::Invalid => MavResult::MAV_RESULT_DENIED,
                 }
             }
-            Flavour::ArduPilot => {
+            AutopilotKind::ArduPilot => {
                 let n = if custom_main.is_finite() && custom_main >= 0.0 {
                     custom_main as u32
                 } else {
@@ -309,11 +310,11 @@ impl Vehicle {
                 }
                 let base = m.base_mode.bits();
                 let r = match self.sim.flavour() {
-                    Flavour::Px4 => {
+                    AutopilotKind::Px4 => {
                         let (main, sub) = ((m.custom_mode >> 16) as u8, (m.custom_mode >> 24) as u8);
                         self.request_custom_mode(t, base, main as f32, sub as f32)
                     }
-                    Flavour::ArduPilot => self.request_custom_mode(t, base, m.custom_mode as f32, 0.0),
+                    AutopilotKind::ArduPilot => self.request_custom_mode(t, base, m.custom_mode as f32, 0.0),
                 };
                 if r != MavResult::MAV_RESULT_ACCEPTED {
                     self.stats.commands_refused += 1;
@@ -398,7 +399,7 @@ impl Vehicle {
                     }));
                 }
             }
-            MavMessage::REQUEST_DATA_STREAM(r) if self.sim.flavour() == Flavour::ArduPilot => {
+            MavMessage::REQUEST_DATA_STREAM(r) if self.sim.flavour() == AutopilotKind::ArduPilot => {
                 if !self.for_us(r.target_system, r.target_component) {
                     self.stats.wrong_target += 1;
                     return;
@@ -417,7 +418,7 @@ impl Vehicle {
                 };
                 sched.set_group_rate(t, group, r.req_message_rate as f64, r.start_stop != 0);
             }
-            MavMessage::SET_GPS_GLOBAL_ORIGIN(o) if self.sim.flavour() == Flavour::ArduPilot => {
+            MavMessage::SET_GPS_GLOBAL_ORIGIN(o) if self.sim.flavour() == AutopilotKind::ArduPilot => {
                 if o.target_system != 0 && o.target_system != self.sysid {
                     self.stats.wrong_target += 1;
                     return;
@@ -519,8 +520,8 @@ impl Vehicle {
     /// uses MIS_TAKEOFF_ALT) and the height for Copter.
     fn takeoff(&mut self, t: f64, p7: f32) -> MavResult {
         let altitude = match self.sim.flavour() {
-            Flavour::Px4 => (p7.is_finite() && (p7 as f64) > HOME_ALT_M).then_some(p7 as f64 - HOME_ALT_M),
-            Flavour::ArduPilot => (p7.is_finite() && p7 > 0.0).then_some(p7 as f64),
+            AutopilotKind::Px4 => (p7.is_finite() && (p7 as f64) > HOME_ALT_M).then_some(p7 as f64 - HOME_ALT_M),
+            AutopilotKind::ArduPilot => (p7.is_finite() && p7 > 0.0).then_some(p7 as f64),
         };
         result(self.sim.takeoff(t, altitude))
     }
@@ -533,14 +534,14 @@ impl Vehicle {
         }
         // PX4's mavlink receiver drops external setpoints unless MAV_FWDEXTSP = 1.
         let flavour = self.sim.flavour();
-        if flavour == Flavour::Px4 && self.sim.params().get("MAV_FWDEXTSP") != 1.0 {
+        if flavour == AutopilotKind::Px4 && self.sim.params().get("MAV_FWDEXTSP") != 1.0 {
             self.stats.setpoints_not_forwarded += 1;
             return;
         }
         let frame = sp.coordinate_frame;
         let frame_ok = match flavour {
-            Flavour::Px4 => matches!(frame, MAV_FRAME_LOCAL_NED | MAV_FRAME_BODY_NED),
-            Flavour::ArduPilot => matches!(
+            AutopilotKind::Px4 => matches!(frame, MAV_FRAME_LOCAL_NED | MAV_FRAME_BODY_NED),
+            AutopilotKind::ArduPilot => matches!(
                 frame,
                 MAV_FRAME_LOCAL_NED | MAV_FRAME_LOCAL_OFFSET_NED | MAV_FRAME_BODY_NED | MAV_FRAME_BODY_OFFSET_NED
             ),
@@ -561,7 +562,7 @@ impl Vehicle {
         let yaw_used = used(1024);
         let rate_used = used(2048);
         let body = matches!(frame, MAV_FRAME_BODY_NED | MAV_FRAME_BODY_OFFSET_NED);
-        if flavour == Flavour::Px4 && body && vel_used.iter().any(|u| !u) {
+        if flavour == AutopilotKind::Px4 && body && vel_used.iter().any(|u| !u) {
             // PX4 rotates the whole body velocity or none of it.
             vel_used = [false; 3];
         }
@@ -694,8 +695,8 @@ impl Vehicle {
                     custom_mode: self.sim.mode().custom_mode(),
                     mavtype: MavType::MAV_TYPE_QUADROTOR,
                     autopilot: match self.sim.flavour() {
-                        Flavour::Px4 => MavAutopilot::MAV_AUTOPILOT_PX4,
-                        Flavour::ArduPilot => MavAutopilot::MAV_AUTOPILOT_ARDUPILOTMEGA,
+                        AutopilotKind::Px4 => MavAutopilot::MAV_AUTOPILOT_PX4,
+                        AutopilotKind::ArduPilot => MavAutopilot::MAV_AUTOPILOT_ARDUPILOTMEGA,
                     },
                     base_mode: base,
                     system_status: if self.sim.armed() {
@@ -857,12 +858,12 @@ impl Vehicle {
                     | C::MAV_PROTOCOL_CAPABILITY_SET_POSITION_TARGET_LOCAL_NED
                     | C::MAV_PROTOCOL_CAPABILITY_MISSION_INT;
                 let version = match self.sim.flavour() {
-                    Flavour::Px4 => {
+                    AutopilotKind::Px4 => {
                         caps |= C::MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_BYTEWISE;
                         // v1.15.0, official release.
                         0x010F_00FF
                     }
-                    Flavour::ArduPilot => {
+                    AutopilotKind::ArduPilot => {
                         caps |= C::MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_C_CAST;
                         // v4.5.0, official release.
                         0x0405_00FF
@@ -922,7 +923,7 @@ mod tests {
     }
 
     impl Rig {
-        fn new(flavour: Flavour) -> Rig {
+        fn new(flavour: AutopilotKind) -> Rig {
             let p = profile();
             Rig {
                 v: Vehicle::new(flavour, p.plant, p.command, 1),
@@ -984,7 +985,7 @@ mod tests {
 
         /// Airborne for PX4 (take-off); ArduPilot stays on the ground.
         fn takeoff_or_skip(&mut self) {
-            if self.v.flavour() == Flavour::Px4 {
+            if self.v.flavour() == AutopilotKind::Px4 {
                 self.takeoff_and_hover();
             }
         }
@@ -1025,7 +1026,7 @@ mod tests {
 
     #[test]
     fn given_ground_when_takeoff_then_climbs_to_mis_takeoff_alt_and_holds() {
-        let mut r = Rig::new(Flavour::Px4);
+        let mut r = Rig::new(AutopilotKind::Px4);
         assert_eq!(r.v.landed_state(), MavLandedState::MAV_LANDED_STATE_ON_GROUND);
         r.takeoff_and_hover();
         let s = r.v.truth();
@@ -1044,7 +1045,7 @@ mod tests {
 
     #[test]
     fn offboard_needs_a_fresh_setpoint_and_follows_velocity() {
-        let mut r = Rig::new(Flavour::Px4);
+        let mut r = Rig::new(AutopilotKind::Px4);
         r.takeoff_and_hover();
         assert_eq!(r.set_mode(6.0, 0.0), MavResult::MAV_RESULT_TEMPORARILY_REJECTED);
         // One setpoint is enough (MAVSDK sends one, then asks).
@@ -1077,7 +1078,7 @@ mod tests {
 
     #[test]
     fn yaw_setpoint_turns_the_vehicle() {
-        let mut r = Rig::new(Flavour::Px4);
+        let mut r = Rig::new(AutopilotKind::Px4);
         r.takeoff_and_hover();
         r.send(MavMessage::SET_POSITION_TARGET_LOCAL_NED(velocity_sp(0.0, 0.0, 0.0, 0.0)));
         assert_eq!(r.set_mode(6.0, 0.0), MavResult::MAV_RESULT_ACCEPTED);
@@ -1093,7 +1094,7 @@ mod tests {
 
     #[test]
     fn attitude_tilts_to_accelerate_and_levels_in_steady_flight() {
-        let mut r = Rig::new(Flavour::Px4);
+        let mut r = Rig::new(AutopilotKind::Px4);
         r.takeoff_and_hover();
         let att = |r: &Rig| match r.v.message(r.t, ids::ATTITUDE) {
             Some(MavMessage::ATTITUDE(a)) => a,
@@ -1128,7 +1129,7 @@ mod tests {
 
     #[test]
     fn offboard_loss_holds_after_com_of_loss_t() {
-        let mut r = Rig::new(Flavour::Px4);
+        let mut r = Rig::new(AutopilotKind::Px4);
         r.takeoff_and_hover();
         r.send(MavMessage::SET_POSITION_TARGET_LOCAL_NED(velocity_sp(0.5, 0.0, 0.0, 0.0)));
         assert_eq!(r.set_mode(6.0, 0.0), MavResult::MAV_RESULT_ACCEPTED);
@@ -1145,7 +1146,7 @@ mod tests {
         let q = r.v.truth().pose;
         assert!((q - p).norm() < 0.6, "{p} -> {q}");
         // COM_OBL_RC_ACT = 4 lands instead.
-        let mut r = Rig::new(Flavour::Px4);
+        let mut r = Rig::new(AutopilotKind::Px4);
         r.v.sim_mut().set_param("COM_OBL_RC_ACT", 4.0).unwrap();
         r.takeoff_and_hover();
         r.send(MavMessage::SET_POSITION_TARGET_LOCAL_NED(velocity_sp(0.0, 0.0, 0.0, 0.0)));
@@ -1156,7 +1157,7 @@ mod tests {
 
     #[test]
     fn hold_land_and_auto_disarm() {
-        let mut r = Rig::new(Flavour::Px4);
+        let mut r = Rig::new(AutopilotKind::Px4);
         r.takeoff_and_hover();
         assert_eq!(r.set_mode(4.0, 3.0), MavResult::MAV_RESULT_ACCEPTED);
         // Disarm in the air is refused.
@@ -1181,7 +1182,7 @@ mod tests {
 
     #[test]
     fn command_results() {
-        let mut r = Rig::new(Flavour::Px4);
+        let mut r = Rig::new(AutopilotKind::Px4);
         let nan = f32::NAN;
         // Take-off while disarmed; an unknown main mode; a mode needing RC.
         assert_eq!(
@@ -1236,7 +1237,7 @@ mod tests {
 
     #[test]
     fn bad_setpoints_never_reach_the_plant() {
-        let mut r = Rig::new(Flavour::Px4);
+        let mut r = Rig::new(AutopilotKind::Px4);
         r.takeoff_and_hover();
         let mut sp = velocity_sp(f32::NAN, 0.0, 0.0, 0.0);
         r.send(MavMessage::SET_POSITION_TARGET_LOCAL_NED(sp.clone()));
@@ -1263,7 +1264,7 @@ mod tests {
 
     #[test]
     fn body_ned_velocity_is_rotated_by_heading() {
-        let mut r = Rig::new(Flavour::Px4);
+        let mut r = Rig::new(AutopilotKind::Px4);
         r.takeoff_and_hover();
         // Heading at boot: ENU yaw 0 (facing east). Forward 1 m/s in FRD = east.
         let sp = SET_POSITION_TARGET_LOCAL_NED_DATA {
@@ -1286,7 +1287,7 @@ mod tests {
 
     #[test]
     fn position_setpoints_are_flown() {
-        let mut r = Rig::new(Flavour::Px4);
+        let mut r = Rig::new(AutopilotKind::Px4);
         r.takeoff_and_hover();
         let sp = SET_POSITION_TARGET_LOCAL_NED_DATA {
             x: 3.0,
@@ -1311,7 +1312,7 @@ mod tests {
 
     #[test]
     fn params_and_timesync_and_ping() {
-        let mut r = Rig::new(Flavour::Px4);
+        let mut r = Rig::new(AutopilotKind::Px4);
         let out = r.send(MavMessage::PARAM_REQUEST_LIST(PARAM_REQUEST_LIST_DATA {
             target_system: 1,
             target_component: 1,
@@ -1352,7 +1353,7 @@ mod tests {
 
     #[test]
     fn ardupilot_guided_takeoff_velocity_timeout_and_land() {
-        let mut r = Rig::new(Flavour::ArduPilot);
+        let mut r = Rig::new(AutopilotKind::ArduPilot);
         assert_eq!(r.v.mode_name(), "STABILIZE");
         // Setpoints outside GUIDED are ignored.
         r.send(MavMessage::SET_POSITION_TARGET_LOCAL_NED(velocity_sp(1.0, 0.0, 0.0, 0.0)));
@@ -1406,7 +1407,7 @@ mod tests {
 
     #[test]
     fn ardupilot_request_data_stream_sets_rates() {
-        let mut r = Rig::new(Flavour::ArduPilot);
+        let mut r = Rig::new(AutopilotKind::ArduPilot);
         r.send(MavMessage::REQUEST_DATA_STREAM(REQUEST_DATA_STREAM_DATA {
             req_message_rate: 20,
             target_system: 1,
@@ -1416,7 +1417,7 @@ mod tests {
         }));
         assert_eq!(r.sched.interval_us(ids::LOCAL_POSITION_NED), 50_000);
         // PX4 does not know the message.
-        let mut p = Rig::new(Flavour::Px4);
+        let mut p = Rig::new(AutopilotKind::Px4);
         p.send(MavMessage::REQUEST_DATA_STREAM(REQUEST_DATA_STREAM_DATA {
             req_message_rate: 20,
             target_system: 1,
@@ -1431,7 +1432,7 @@ mod tests {
     #[test]
     fn every_message_of_the_dialect_is_survived() {
         use mavlink::Message;
-        for flavour in [Flavour::Px4, Flavour::ArduPilot] {
+        for flavour in [AutopilotKind::Px4, AutopilotKind::ArduPilot] {
             let mut r = Rig::new(flavour);
             r.takeoff_or_skip();
             for id in 0..20_000u32 {
@@ -1451,7 +1452,7 @@ mod tests {
 
     #[test]
     fn preflight_disarm_after_com_disarm_prflt() {
-        let mut r = Rig::new(Flavour::Px4);
+        let mut r = Rig::new(AutopilotKind::Px4);
         assert_eq!(r.arm(), MavResult::MAV_RESULT_ACCEPTED);
         r.run(9.9);
         assert!(r.v.armed());

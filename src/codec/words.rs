@@ -1,4 +1,5 @@
-//! Autopilot parameter values and command results, said in words. Pure.
+//! Autopilot parameter values and command results, said in words: the
+//! doctor explains parameters with them, the backend a refused command. Pure.
 
 /// `COM_OBL_RC_ACT`: what PX4 does when the offboard setpoints stop.
 pub fn px4_offboard_loss_action(v: i64) -> &'static str {
