@@ -316,6 +316,25 @@ pub fn refusal(command: &str, result: &str) -> EventKind {
 #[cfg(test)]
 mod tests {
     #[test]
+    fn a_timing_window_is_the_timing_event() {
+        let w = crate::log::timing::TimingWindow {
+            setpoint_hz: 50.0,
+            setpoint_jitter_ms: 1.5,
+            state_age_ms_p50: 4.0,
+            state_age_ms_max: 9.0,
+            rtt_ms: None,
+        };
+        let json = serde_json::to_value(super::EventKind::from(w)).unwrap();
+        assert_eq!(
+            json,
+            serde_json::json!({"event": "timing", "setpoint_hz": 50.0, "setpoint_jitter_ms": 1.5,
+                "state_age_ms_p50": 4.0, "state_age_ms_max": 9.0})
+        );
+        let with_rtt = super::EventKind::from(crate::log::timing::TimingWindow { rtt_ms: Some(3.0), ..w });
+        assert_eq!(serde_json::to_value(with_rtt).unwrap()["rtt_ms"], 3.0);
+    }
+
+    #[test]
     fn a_refusal_is_split_into_result_meaning_and_the_vehicles_words() {
         let e = refusal(
             "MAV_CMD_DO_SET_MODE",
