@@ -94,6 +94,18 @@ pub enum EventKind {
     },
 }
 
+impl From<crate::log::timing::TimingWindow> for EventKind {
+    fn from(w: crate::log::timing::TimingWindow) -> EventKind {
+        EventKind::Timing {
+            setpoint_hz: w.setpoint_hz,
+            setpoint_jitter_ms: w.setpoint_jitter_ms,
+            state_age_ms_p50: w.state_age_ms_p50,
+            state_age_ms_max: w.state_age_ms_max,
+            rtt_ms: w.rtt_ms,
+        }
+    }
+}
+
 impl EventKind {
     /// Whether a quiet console shows it: what went wrong or changed hands
     /// (failsafes, refusals, telemetry back, a pilot's takeover). The flight's
@@ -303,6 +315,25 @@ pub fn refusal(command: &str, result: &str) -> EventKind {
 
 #[cfg(test)]
 mod tests {
+    #[test]
+    fn a_timing_window_is_the_timing_event() {
+        let w = crate::log::timing::TimingWindow {
+            setpoint_hz: 50.0,
+            setpoint_jitter_ms: 1.5,
+            state_age_ms_p50: 4.0,
+            state_age_ms_max: 9.0,
+            rtt_ms: None,
+        };
+        let json = serde_json::to_value(super::EventKind::from(w)).unwrap();
+        assert_eq!(
+            json,
+            serde_json::json!({"event": "timing", "setpoint_hz": 50.0, "setpoint_jitter_ms": 1.5,
+                "state_age_ms_p50": 4.0, "state_age_ms_max": 9.0})
+        );
+        let with_rtt = super::EventKind::from(crate::log::timing::TimingWindow { rtt_ms: Some(3.0), ..w });
+        assert_eq!(serde_json::to_value(with_rtt).unwrap()["rtt_ms"], 3.0);
+    }
+
     #[test]
     fn a_refusal_is_split_into_result_meaning_and_the_vehicles_words() {
         let e = refusal(

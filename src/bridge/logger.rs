@@ -1,12 +1,12 @@
 //! The logging thread: `log.csv` and `flight.tlog`, fed by a channel so
 //! that no file write happens on the tick or in the receive path.
 
+use super::display::{DisplaySlot, FlightDisplay};
 use super::run_dir::{io_err, RunDir};
 use super::RuntimeError;
 use crate::backend::FrameTap;
 use crate::log::tlog::{unix_micros_now, TlogWriter};
 use crate::log::{CsvLog, LogRow};
-use crate::web::{LiveFeed, RowPublisher};
 use std::io;
 use std::path::Path;
 use std::sync::Arc;
@@ -49,8 +49,8 @@ impl<W> Lazy<W> {
 }
 
 impl Logger {
-    /// `live`: the display feed, published from this thread at its own rate.
-    pub(super) fn start(dir: Arc<RunDir>, live: LiveFeed) -> Result<Logger, RuntimeError> {
+    /// `live`: the flight's display, offered every row from this thread.
+    pub(super) fn start(dir: Arc<RunDir>, live: DisplaySlot) -> Result<Logger, RuntimeError> {
         let mut csv = Lazy {
             name: "log.csv",
             open: CsvLog::create,
@@ -78,7 +78,6 @@ impl Logger {
                 // Polled, not blocking: a sender never has to wake this
                 // thread (a futex call per frame on the control path).
                 let mut last_flush = Instant::now();
-                let mut live = RowPublisher::new(live);
                 let flush = |csv: &mut Lazy<CsvLog>, tlog: &mut Lazy<TlogWriter>| -> [io::Result<()>; 2] {
                     [
                         tlog.file.as_mut().map_or(Ok(()), |f| f.flush()),
@@ -91,7 +90,7 @@ impl Logger {
                         match rx.try_recv() {
                             Ok(LogMsg::Frame(ts, bytes)) => keep(tlog.get(&dir).and_then(|f| f.write(ts, &bytes))),
                             Ok(LogMsg::Row(r)) => {
-                                live.offer(&r);
+                                live.offer_row(&r);
                                 keep(csv.get(&dir).and_then(|f| f.write(&r)))
                             }
                             Ok(LogMsg::Flush) => flush(&mut csv, &mut tlog).into_iter().for_each(&mut keep),

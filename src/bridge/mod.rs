@@ -29,6 +29,7 @@
 //! (ground stations); this file wires them into [`Bridge::fly`].
 
 pub mod control;
+pub mod display;
 pub mod events;
 pub mod gcs;
 mod logger;
@@ -51,7 +52,7 @@ pub use tick::Progress;
 use crate::backend::{BackendError, Vehicle};
 use crate::config::companion::{CompanionConfig, StopAction};
 use crate::log::{LatencyStats, RunSummary, Summary};
-use crate::web::LiveFeed;
+use display::{DisplaySlot, FlightDisplay};
 use events::{EventKind, EventLog};
 use logger::Logger;
 use mission::Mission;
@@ -175,12 +176,12 @@ pub struct Bridge {
     out_dir: PathBuf,
     progress_tx: watch::Sender<Option<Progress>>,
     progress: watch::Receiver<Option<Progress>>,
-    live: LiveFeed,
+    live: DisplaySlot,
     timeline: EventLog,
 }
 
-/// Show each phase on the live feed until the flight ends.
-async fn follow_phase(mut phase: watch::Receiver<Phase>, live: LiveFeed) {
+/// Show each phase on the display until the flight ends.
+async fn follow_phase(mut phase: watch::Receiver<Phase>, live: DisplaySlot) {
     loop {
         let name = phase.borrow_and_update().name();
         live.set_phase(name);
@@ -193,15 +194,15 @@ async fn follow_phase(mut phase: watch::Receiver<Phase>, live: LiveFeed) {
 /// A flight's run directory and its writers, before the vehicle joins.
 struct RunStart {
     run_dir: Arc<RunDir>,
-    live: LiveFeed,
+    live: DisplaySlot,
     logger: Logger,
 }
 
 impl RunStart {
     fn open(out_dir: &Path, overwrite: bool) -> Result<RunStart, RuntimeError> {
         let run_dir = Arc::new(RunDir::new(out_dir, overwrite)?);
-        // Records only once a display asks for it (`Bridge::live`).
-        let live = LiveFeed::dormant();
+        // Shown only once a display attaches (`Bridge::show_on`).
+        let live = DisplaySlot::default();
         let logger = Logger::start(run_dir.clone(), live.clone())?;
         Ok(RunStart { run_dir, live, logger })
     }
@@ -273,12 +274,12 @@ impl Bridge {
         self.progress.clone()
     }
 
-    /// The display feed (samples at 10 Hz from the logging thread, the
-    /// phase, the status lines as events) for the web view; it records from
-    /// this call on.
-    pub fn live(&self) -> LiveFeed {
-        self.live.wake();
-        self.live.clone()
+    /// Show the flight on `display` (the web view) from this call on: the
+    /// logged rows, the phase, the status lines. `false` when a display is
+    /// already attached (one per flight).
+    #[must_use]
+    pub fn show_on(&self, display: Arc<dyn FlightDisplay>) -> bool {
+        self.live.attach(display)
     }
 
     /// Fly `mission`; write `summary.json` and `xi.json`; flush the logs.
@@ -348,7 +349,7 @@ impl Bridge {
         let say: SayFn = {
             let live = self.live.clone();
             Arc::new(move |s: &str| {
-                live.push_event("status", s);
+                live.status(s);
                 say(s)
             })
         };

@@ -338,7 +338,7 @@ impl Tick {
         if now.saturating_duration_since(self.last_timing) >= TIMING_EVERY {
             self.last_timing = now;
             if let Some(live) = self.timing.window(self.vehicle.link_rtt_ms().last().copied()) {
-                self.timeline.emit(live);
+                self.timeline.emit(live.into());
             }
         }
         let mut extras = SetpointExtras::default();
