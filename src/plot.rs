@@ -810,31 +810,10 @@ pub fn render_traces_with(dir: &Path, runs: &[RunTraces], opts: PlotOptions) -> 
         groups.entry(key).or_default().push(r);
     }
     let groups: Vec<(String, Vec<&RunTraces>)> = groups.into_iter().collect();
-    // Groups are independent: render them over the cores, in order.
-    let workers = std::thread::available_parallelism()
-        .map(|n| n.get())
-        .unwrap_or(1)
-        .clamp(1, groups.len().max(1));
-    let per_worker = groups.len().div_ceil(workers).max(1);
-    let results: Vec<Result<Vec<PathBuf>, PlotError>> = std::thread::scope(|scope| {
-        let handles: Vec<_> = groups
-            .chunks(per_worker)
-            .map(|chunk| {
-                scope.spawn(move || {
-                    let mut files = Vec::new();
-                    for (key, group) in chunk {
-                        files.extend(render_group(dir, key, group, opts)?);
-                    }
-                    Ok(files)
-                })
-            })
-            .collect();
-        // A worker only panics on a bug; re-raise it rather than hide it.
-        handles
-            .into_iter()
-            .map(|h| h.join().unwrap_or_else(|p| std::panic::resume_unwind(p)))
-            .collect()
-    });
+    // Groups are independent: render them over the cores; collected in
+    // group order, so the file list is the same at any core count.
+    use rayon::prelude::*;
+    let results: Vec<Result<Vec<PathBuf>, PlotError>> = groups.par_iter().map(|(key, group)| render_group(dir, key, group, opts)).collect();
     let mut written = Vec::new();
     for r in results {
         written.extend(r?);

@@ -157,57 +157,43 @@ pub fn sweep_with<S: RowSink + Send>(
 }
 
 /// `fly` every item over `threads` workers (0 = all cores), results in the
-/// items' order.
+/// items' order (rayon's indexed collect keeps it whatever ran first).
 fn sweep_runs<I, R>(items: &[I], threads: usize, fly: &(dyn Fn(I) -> R + Sync), on_done: &(dyn Fn(usize) + Sync)) -> Vec<R>
 where
     I: Copy + Sync,
     R: Send,
 {
-    let workers = if threads == 0 {
-        std::thread::available_parallelism().map(|n| n.get()).unwrap_or(1)
-    } else {
-        threads
-    }
-    .clamp(1, items.len().max(1));
-    if workers == 1 {
-        return items
-            .iter()
-            .enumerate()
-            .map(|(i, item)| {
+    use rayon::prelude::*;
+    let done = AtomicUsize::new(0);
+    in_pool(threads, || {
+        items
+            .par_iter()
+            // One run is milliseconds to minutes: hand them out one at a
+            // time so a long run does not hold back a batch behind it.
+            .with_max_len(1)
+            .map(|item| {
                 let r = fly(*item);
-                on_done(i + 1);
+                on_done(done.fetch_add(1, Ordering::Relaxed) + 1);
                 r
             })
-            .collect();
+            .collect()
+    })
+}
+
+/// Run `work` on a rayon pool of `threads` workers (0 = rayon's global
+/// pool, one worker per core). A pool the OS refuses to start runs `work`
+/// on this thread instead: slower, same results.
+pub fn in_pool<R: Send>(threads: usize, work: impl FnOnce() -> R + Send) -> R {
+    if threads == 0 {
+        return work();
     }
-    let next = AtomicUsize::new(0);
-    let done = AtomicUsize::new(0);
-    let mut results: Vec<Option<R>> = (0..items.len()).map(|_| None).collect();
-    std::thread::scope(|scope| {
-        let handles: Vec<_> = (0..workers)
-            .map(|_| {
-                scope.spawn(|| {
-                    let mut mine = Vec::new();
-                    loop {
-                        let i = next.fetch_add(1, Ordering::Relaxed);
-                        if i >= items.len() {
-                            break;
-                        }
-                        mine.push((i, fly(items[i])));
-                        on_done(done.fetch_add(1, Ordering::Relaxed) + 1);
-                    }
-                    mine
-                })
-            })
-            .collect();
-        for h in handles {
-            // A worker only panics on a bug; re-raise it rather than hide it.
-            for (i, r) in h.join().unwrap_or_else(|p| std::panic::resume_unwind(p)) {
-                results[i] = Some(r);
-            }
+    match rayon::ThreadPoolBuilder::new().num_threads(threads).build() {
+        Ok(pool) => pool.install(work),
+        Err(e) => {
+            tracing::warn!("cannot start {threads} worker threads ({e}); running on one");
+            work()
         }
-    });
-    results.into_iter().flatten().collect()
+    }
 }
 
 #[cfg(test)]

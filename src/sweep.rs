@@ -358,35 +358,25 @@ pub fn fly_run(campaign: &Campaign, profile: &Profile, p: &RunParams) -> Result<
 pub fn run_shard(campaign: &Campaign, shard: Shard, threads: usize, on_done: &(dyn Fn(u64) + Sync)) -> Result<String, SweepError> {
     let profile = resolve_profile(&campaign.profile)?;
     let mine: Vec<u64> = (0..campaign.total_runs()).filter(|i| shard.holds(*i)).collect();
-    let threads = if threads == 0 {
-        std::thread::available_parallelism().map_or(1, |n| n.get())
-    } else {
-        threads
-    };
-    let next = std::sync::atomic::AtomicUsize::new(0);
     let done = std::sync::atomic::AtomicU64::new(0);
-    let mut lines: Vec<Option<Result<String, SweepError>>> = (0..mine.len()).map(|_| None).collect();
-    let slots: Vec<std::sync::Mutex<&mut Option<Result<String, SweepError>>>> = lines.iter_mut().map(std::sync::Mutex::new).collect();
-    std::thread::scope(|s| {
-        for _ in 0..threads.min(mine.len().max(1)) {
-            s.spawn(|| loop {
-                let k = next.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
-                let Some(&i) = mine.get(k) else { break };
+    let lines: Vec<Result<String, SweepError>> = sim::in_pool(threads, || {
+        use rayon::prelude::*;
+        // Collected in run order whichever worker flew a run: the table is
+        // the same at any thread count.
+        mine.par_iter()
+            .with_max_len(1)
+            .map(|&i| {
                 let r = fly_run(campaign, &profile, &campaign.run_params(i));
-                if let Ok(mut slot) = slots[k].lock() {
-                    **slot = Some(r);
-                }
                 on_done(done.fetch_add(1, std::sync::atomic::Ordering::Relaxed) + 1);
-            });
-        }
+                r
+            })
+            .collect()
     });
-    drop(slots);
     let mut out = String::with_capacity(mine.len() * 200 + HEADER.len() + 1);
     out.push_str(HEADER);
     out.push('\n');
     for l in lines {
-        let l = l.ok_or_else(|| SweepError::Merge("a worker stopped before its run".into()))??;
-        out.push_str(&l);
+        out.push_str(&l?);
         out.push('\n');
     }
     Ok(out)
@@ -415,6 +405,45 @@ pub fn fingerprint(text: &str) -> u64 {
     h
 }
 
+/// One line of a campaign table, by [`HEADER`]'s names: read to check
+/// every field, so the merge passes on only whole, well-formed runs.
+#[derive(Debug, Deserialize)]
+#[allow(dead_code)] // Every field is parsed to be checked; the merge reads `run`.
+struct TableRow {
+    run: u64,
+    case: String,
+    omega: f64,
+    wind_mps: f64,
+    wind_dir_rad: f64,
+    gust_std_mps: f64,
+    payload_ratio: f64,
+    gain_scale: f64,
+    noise_seed: u64,
+    iae: f64,
+    rms: f64,
+    rms_last60: f64,
+    max: f64,
+    xi1: f64,
+    xi2: f64,
+    xi3: f64,
+    xi4: f64,
+    xi5: f64,
+    xi6: f64,
+    xi7: f64,
+    xi8: f64,
+}
+
+/// A field of a table line that did not parse, named by its column.
+fn table_field_reason(e: &csv::Error) -> String {
+    match e.kind() {
+        csv::ErrorKind::Deserialize { err, .. } => {
+            let column = err.field().and_then(|i| HEADER.split(',').nth(i as usize)).unwrap_or("?");
+            format!("column `{column}`: {}", err.kind())
+        }
+        _ => e.to_string(),
+    }
+}
+
 struct Part {
     campaign: String,
     fingerprint: String,
@@ -433,20 +462,41 @@ fn parse_part(name: &str, text: &str) -> Result<Part, SweepError> {
     }
     let runs: u64 = f[6].parse().map_err(|_| bad("bad run count"))?;
     let shard = Shard::parse(f[8]).map_err(|_| bad("bad shard"))?;
-    if it.next() != Some(HEADER) {
+    // The rest is the table: read typed, by column name, so a line with a
+    // field out of place or not a number is refused by line and column; the
+    // merge keeps each line's own text, so the merged table is the shards'
+    // bytes.
+    let body: Vec<&str> = it.collect();
+    if body.first() != Some(&HEADER) {
         return Err(bad("the table header differs"));
     }
+    let mut reader = csv::ReaderBuilder::new()
+        .has_headers(true)
+        .from_reader(text.as_bytes()[pre.len()..].trim_ascii_start());
+    let headers = reader.byte_headers().map_err(|e| bad(&format!("line 2: {e}")))?.clone();
     let mut lines = Vec::new();
-    for (k, l) in it.enumerate() {
-        let idx: u64 = l
-            .split(',')
-            .next()
-            .and_then(|x| x.parse().ok())
-            .ok_or_else(|| bad(&format!("line {}: no run index", k + 3)))?;
-        if l.split(',').count() != HEADER.split(',').count() {
-            return Err(bad(&format!("line {}: not {} fields", k + 3, HEADER.split(',').count())));
+    let mut record = csv::ByteRecord::new();
+    loop {
+        let more = reader.read_byte_record(&mut record).map_err(|e| {
+            let line = e.position().map_or(0, |p| p.line() + 1);
+            match e.kind() {
+                csv::ErrorKind::UnequalLengths { len, .. } => bad(&format!("line {line}: {len} fields, not {}", HEADER.split(',').count())),
+                _ => bad(&format!("line {line}: {e}")),
+            }
+        })?;
+        if !more {
+            break;
         }
-        lines.push((idx, l.to_string()));
+        // Line numbers of the file: the `# campaign` line is line 1.
+        let csv_line = record.position().map_or(0, |p| p.line());
+        let row: TableRow = record
+            .deserialize(Some(&headers))
+            .map_err(|e| bad(&format!("line {}: {}", csv_line + 1, table_field_reason(&e))))?;
+        let text = (csv_line as usize)
+            .checked_sub(1)
+            .and_then(|k| body.get(k))
+            .ok_or_else(|| bad(&format!("line {}: not one run per line", csv_line + 1)))?;
+        lines.push((row.run, text.to_string()));
     }
     Ok(Part {
         campaign: f[2].to_string(),
@@ -548,6 +598,25 @@ gain_scale = { lo = 0.8, hi = 1.2 }
         // Runs differ from each other (the draws are used).
         let rms: std::collections::BTreeSet<&str> = whole.lines().skip(2).map(|l| l.split(',').nth(10).unwrap()).collect();
         assert!(rms.len() > 15, "{rms:?}");
+    }
+
+    #[test]
+    fn a_shard_line_with_a_bad_field_is_refused_by_line_and_column() {
+        let small = SMALL.replace("runs = 10", "runs = 2");
+        let whole = run(&small, Shard::WHOLE);
+        assert!(merge(&[("w".into(), whole.clone())]).is_ok());
+        // Line 3 is the first run: its rms (column 11) made garbage.
+        let mut lines: Vec<String> = whole.lines().map(str::to_string).collect();
+        let mut fields: Vec<&str> = lines[2].split(',').collect();
+        fields[10] = "zz";
+        lines[2] = fields.join(",");
+        let e = merge(&[("w".into(), lines.join("\n") + "\n")]).unwrap_err().to_string();
+        assert!(e.contains("w: line 3: column `rms`"), "{e}");
+        // A field short on line 4.
+        let mut lines: Vec<String> = whole.lines().map(str::to_string).collect();
+        lines[3] = lines[3].rsplit_once(',').unwrap().0.to_string();
+        let e = merge(&[("w".into(), lines.join("\n") + "\n")]).unwrap_err().to_string();
+        assert!(e.contains("w: line 4: 20 fields, not 21"), "{e}");
     }
 
     #[test]

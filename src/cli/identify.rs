@@ -4,9 +4,8 @@
 
 use crate::core::control::ModelFrame;
 use crate::core::identify::{identify, AxisFit, Identification, IdentifyOptions, Sample};
-use crate::log::{Summary, CSV_HEADER};
+use crate::log::Summary;
 use anyhow::{bail, Context, Result};
-use std::io::BufRead;
 use std::path::{Path, PathBuf};
 
 #[derive(Debug, clap::Args)]
@@ -114,59 +113,30 @@ struct LogSamples {
     skipped_tail: bool,
 }
 
-/// Read `log.csv`: the header must be quadapt's; a malformed line is an
-/// error with its number, except an unfinished last line (a flight cut
-/// short), which is skipped.
+/// Read `log.csv` ([`crate::log::reader`]): a missing column or a
+/// malformed line is an error naming it, except an unfinished last line (a
+/// flight cut short), which is skipped.
 fn read_log(path: &Path, from: f64, to: f64) -> Result<LogSamples> {
-    let file = std::fs::File::open(path).with_context(|| format!("open {}", path.display()))?;
-    let mut reader = std::io::BufReader::with_capacity(256 * 1024, file);
-    let mut line = String::new();
-    reader.read_line(&mut line).with_context(|| format!("read {}", path.display()))?;
-    if line.trim_end() != CSV_HEADER {
-        bail!("{}: not a quadapt log.csv (the header differs from {CSV_HEADER})", path.display());
-    }
-    let mut out = LogSamples {
-        samples: Vec::new(),
-        xi_hat_final: None,
-        skipped_tail: false,
-    };
-    let mut number = 1;
-    loop {
-        line.clear();
-        let read = reader.read_line(&mut line).with_context(|| format!("read {}", path.display()))?;
-        if read == 0 {
-            return Ok(out);
-        }
-        number += 1;
-        let finished = line.ends_with('\n');
-        let text = line.trim_end();
-        if text.is_empty() {
-            continue;
-        }
-        let values: Result<Vec<f64>, _> = text.split(',').map(|s| s.trim().parse::<f64>()).collect();
-        let v = match values {
-            Ok(v) if v.len() == 26 => v,
-            _ if !finished => {
-                out.skipped_tail = true;
-                return Ok(out);
-            }
-            Ok(v) => bail!("{} line {number}: {} fields, expected 26", path.display(), v.len()),
-            Err(e) => bail!("{} line {number}: {e}", path.display()),
-        };
+    let mut samples = Vec::new();
+    let mut xi_hat_final = None;
+    let stats = crate::log::reader::for_each_row(path, |r| {
         // The flight's final estimate whatever the window.
-        out.xi_hat_final = Some(std::array::from_fn(|j| v[17 + j]));
-        let t = v[0];
-        if t < from || t > to {
-            continue;
+        xi_hat_final = Some(r.xi());
+        if r.t < from || r.t > to {
+            return;
         }
-        let v4 = |i: usize| crate::core::frames::Vec4::new(v[i], v[i + 1], v[i + 2], v[i + 3]);
-        out.samples.push(Sample {
-            t,
-            psi: v[4],
-            vel_body: v4(9),
-            u: v4(13),
+        samples.push(Sample {
+            t: r.t,
+            psi: r.psi,
+            vel_body: r.vel_body(),
+            u: r.u(),
         });
-    }
+    })?;
+    Ok(LogSamples {
+        samples,
+        xi_hat_final,
+        skipped_tail: stats.torn_tail,
+    })
 }
 
 /// The run's entry of `summary.json`, in the log's directory (a flight or
@@ -381,6 +351,7 @@ fn print_table(log: &Path, id: &Identification, frame: FrameArg, rows: usize, xi
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::log::CSV_HEADER;
 
     #[test]
     fn a_sweep_directory_with_several_runs_asks_which() {

@@ -2,6 +2,7 @@
 //! error metrics of DESIGN.md.
 
 pub mod fixed;
+pub mod reader;
 pub mod timing;
 pub mod tlog;
 
@@ -152,7 +153,7 @@ impl Drop for CsvLog {
     }
 }
 
-/// Read a `log.csv` back (for plots). Rows that do not parse are skipped.
+/// Read a `log.csv` back (for plots and tables); see [`reader`].
 pub fn read_csv(path: &Path) -> io::Result<Vec<LogRow>> {
     let mut rows = Vec::new();
     for_each_csv_row(path, |r| rows.push(*r))?;
@@ -160,46 +161,11 @@ pub fn read_csv(path: &Path) -> io::Result<Vec<LogRow>> {
 }
 
 /// Stream the rows of a `log.csv` to `f` without holding the file in
-/// memory; returns how many rows parsed. Rows that do not parse (not 26
-/// numbers, or a last line torn by a crash, without its newline) are skipped.
+/// memory; returns how many rows it read. A last line torn by a crash (no
+/// newline) is left out; a bad header or line is an error naming the column
+/// and the line ([`reader::for_each_row`]).
 pub fn for_each_csv_row(path: &Path, mut f: impl FnMut(&LogRow)) -> io::Result<u64> {
-    use std::io::BufRead as _;
-    let mut reader = io::BufReader::with_capacity(256 * 1024, File::open(path)?);
-    let mut line = String::new();
-    let mut parsed = 0;
-    // The header.
-    if reader.read_line(&mut line)? == 0 {
-        return Ok(0);
-    }
-    loop {
-        line.clear();
-        if reader.read_line(&mut line)? == 0 {
-            return Ok(parsed);
-        }
-        let mut v = [0.0f64; 26];
-        let mut n = 0;
-        for x in line.split(',').filter_map(|s| s.trim().parse::<f64>().ok()) {
-            if n < v.len() {
-                v[n] = x;
-            }
-            n += 1;
-        }
-        // A row without its newline was torn by a crash mid-write.
-        if n != v.len() || !line.ends_with('\n') {
-            continue;
-        }
-        let v4 = |i: usize| Vec4::new(v[i], v[i + 1], v[i + 2], v[i + 3]);
-        f(&LogRow {
-            t: v[0],
-            pose: v4(1),
-            reference: v4(5),
-            vel_body: v4(9),
-            u: v4(13),
-            xi: Xi::from_fn(|j, _| v[17 + j]),
-            e: v[25],
-        });
-        parsed += 1;
-    }
+    Ok(reader::for_each_row(path, |r| f(&LogRow::from(r)))?.rows)
 }
 
 /// Error metrics of a run (DESIGN.md).
