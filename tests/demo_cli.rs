@@ -43,9 +43,17 @@ fn demo_flies_the_figure_eight_then_xi_init_starts_the_next_flight_from_its_xi()
     for needle in ["IAE", "rms |e|", "offline sim", "loop latency", "xi_true", "xi8", "failsafes: none"] {
         assert!(stdout.contains(needle), "no {needle:?} in the table:\n{stdout}");
     }
-    // Not a terminal: sparse progress lines, not a carriage-return display.
-    assert!(!stdout.contains('\r'), "{stdout}");
-    assert!(stdout.contains("t = "), "no progress line:\n{stdout}");
+    // Not a terminal: sparse progress lines on stderr beside the status
+    // lines, no carriage-return display; stdout holds only the table.
+    assert!(!stdout.contains('\r') && !stderr.contains('\r'), "{stdout}\n{stderr}");
+    assert!(stderr.contains("t = "), "no progress line:\n{stderr}");
+    assert!(!stdout.contains("t = "), "a progress line among the table:\n{stdout}");
+    // The phases, not the 5 s timing (events.jsonl has it).
+    assert!(stderr.contains("mission complete"), "{stderr}");
+    assert!(!stderr.contains("timing:"), "a timing line on the console:\n{stderr}");
+    assert!(std::fs::read_to_string(first.join("events.jsonl"))
+        .unwrap()
+        .contains("\"event\":\"timing\""));
     for f in [
         "log.csv",
         "summary.json",

@@ -5,7 +5,7 @@
 use super::fly::{apply_overrides, print_report, status_printer, timestamp};
 use super::sitl::VehicleArg;
 use crate::bridge::mission::Mission;
-use crate::bridge::{Bridge, FlightOptions, FlightReport, Outcome, Progress};
+use crate::bridge::{Bridge, FlightOptions, FlightReport, Outcome};
 use crate::config::companion::{embedded, CompanionConfig};
 use crate::config::load_profile;
 use crate::core::control::ControllerCase;
@@ -14,9 +14,7 @@ use crate::log::{read_csv, CsvLog, LogRow};
 use crate::sim::{self, RunSpec};
 use crate::sitl::{self, Flavour, SitlOptions};
 use anyhow::{bail, Context};
-use std::io::{IsTerminal, Write};
 use std::path::{Path, PathBuf};
-use std::time::Duration;
 
 #[derive(Debug, clap::Args)]
 pub struct DemoArgs {
@@ -55,6 +53,10 @@ pub struct DemoArgs {
     /// Replace the previous run in `--out` (refused otherwise).
     #[arg(long)]
     pub overwrite: bool,
+    /// Print every timeline event on the console, the live timing every 5 s
+    /// included (always in the run's events.jsonl and the web view).
+    #[arg(long, short)]
+    pub verbose: bool,
     #[command(flatten)]
     pub web: super::web::WebArgs,
 }
@@ -66,20 +68,6 @@ fn rms_from(rows: &[LogRow], from: f64) -> f64 {
         return f64::NAN;
     }
     (e.iter().map(|x| x * x).sum::<f64>() / e.len() as f64).sqrt()
-}
-
-fn progress_line(p: &Progress) -> String {
-    if p.t < 0.0 {
-        return format!("climbing to the start pose   |e| = {:.3} m", p.e);
-    }
-    let xi: Vec<String> = p.xi_hat.iter().map(|x| format!("{x:.3}")).collect();
-    format!(
-        "t = {:5.1} / {:.0} s   |e| = {:.3} m   xi_hat = [{}]",
-        p.t,
-        p.duration_s,
-        p.e,
-        xi.join(", ")
-    )
 }
 
 /// Run `futures` concurrently on this task, results in order.
@@ -182,7 +170,6 @@ pub fn run(args: DemoArgs) -> anyhow::Result<()> {
         .build()
         .context("cannot start the tokio runtime")?;
     let say = status_printer();
-    let terminal = std::io::stdout().is_terminal();
     // The baselines users already have, flown at the same time on vehicles
     // of the same profile: the comparison comes from one run. The AR.Drone
     // takes neither (no acceleration field, no position controller).
@@ -233,7 +220,7 @@ pub fn run(args: DemoArgs) -> anyhow::Result<()> {
             let _web = args
                 .web
                 .start_for_bridge(&bridge, format!("demo {}", out.display()), None, mission.duration_s)?;
-            let report = fly_with_progress(bridge, mission, None, say.clone(), terminal).await;
+            let report = fly_with_progress(bridge, mission, None, say.clone(), args.verbose).await;
             handle.shutdown().await;
             return anyhow::Ok((report?, format!("ardrone:{} + udpin:{pose}", handle_addr_text(&conn)), Vec::new()));
         };
@@ -255,7 +242,7 @@ pub fn run(args: DemoArgs) -> anyhow::Result<()> {
             let dir = out.join(c.name());
             async move { (c, fly_baseline(bcfg, profile, flavour, mission, dir, args.overwrite).await) }
         }));
-        let main_flight = fly_with_progress(bridge, mission, Some(xi_true), say.clone(), terminal);
+        let main_flight = fly_with_progress(bridge, mission, Some(xi_true), say.clone(), args.verbose);
         let (report, baselines) = tokio::join!(main_flight, baseline_flights);
         handle.shutdown().await;
         anyhow::Ok((report?, format!("udpin:{addr}"), baselines))
@@ -267,61 +254,30 @@ fn handle_addr_text(c: &crate::config::companion::ArDroneConnection) -> String {
     format!("{}?at={}&navdata={}", c.host, c.at_port, c.navdata_port)
 }
 
-/// Fly with a live progress line (a line every 10 s when not on a terminal).
+/// Fly with a progress line ([`super::progress::FlightProgress`]: live on
+/// a terminal, a plain line every 10 s otherwise).
 async fn fly_with_progress(
     bridge: Bridge,
     mission: Mission,
     xi_true: Option<[f64; 8]>,
     say: crate::bridge::SayFn,
-    terminal: bool,
+    verbose: bool,
 ) -> Result<FlightReport, crate::bridge::RuntimeError> {
-    {
-        let mut progress = bridge.progress();
-        let printer = tokio::spawn(async move {
-            // A live line on a terminal; a line every 10 s otherwise (logs, CI).
-            let mut last_print = tokio::time::Instant::now();
-            let every = if terminal {
-                Duration::from_millis(100)
-            } else {
-                Duration::from_secs(10)
-            };
-            loop {
-                tokio::time::sleep(Duration::from_millis(100)).await;
-                if progress.has_changed().is_err() {
-                    break;
-                }
-                let Some(p) = *progress.borrow_and_update() else { continue };
-                if last_print.elapsed() < every {
-                    continue;
-                }
-                last_print = tokio::time::Instant::now();
-                let mut o = std::io::stdout().lock();
-                // stdout gone (a closed pipe) only costs the progress display.
-                let _ = if terminal {
-                    write!(o, "\r\x1b[2K{}", progress_line(&p)).and_then(|_| o.flush())
-                } else {
-                    writeln!(o, "{}", progress_line(&p))
-                };
-            }
-        });
-        let report = bridge
-            .fly(
-                mission,
-                FlightOptions {
-                    control: None,
-                    xi_true,
-                    handle_signals: true,
-                    say: Some(say),
-                    ..Default::default()
-                },
-            )
-            .await;
-        printer.abort();
-        if terminal {
-            println!();
-        }
-        report
-    }
+    let progress = super::progress::FlightProgress::start(bridge.progress());
+    let report = bridge
+        .fly(
+            mission,
+            FlightOptions {
+                control: None,
+                xi_true,
+                handle_signals: true,
+                say: Some(say),
+                verbose_events: verbose,
+            },
+        )
+        .await;
+    progress.stop();
+    report
 }
 
 /// The offline simulation of the same profile, the table, the plots.

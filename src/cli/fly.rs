@@ -103,10 +103,11 @@ pub fn timestamp() -> String {
     format!("{y:04}{m:02}{d:02}-{:02}{:02}{:02}", rem / 3600, rem / 60 % 60, rem % 60)
 }
 
-/// Status lines on stderr with the time since start.
+/// Status lines on stderr with the time since start, below the live
+/// progress line when there is one ([`super::progress`]).
 pub fn status_printer() -> crate::bridge::SayFn {
     let t0 = Instant::now();
-    Arc::new(move |s: &str| eprintln!("[{:6.1} s] {s}", t0.elapsed().as_secs_f64()))
+    Arc::new(move |s: &str| super::progress::line(&format!("[{:6.1} s] {s}", t0.elapsed().as_secs_f64())))
 }
 
 /// Apply the command-line overrides shared by `fly` and `demo`.
@@ -255,6 +256,7 @@ pub fn run(args: FlyArgs) -> anyhow::Result<()> {
         let _web = args
             .web
             .start_for_bridge(&bridge, format!("fly {}", out.display()), None, mission.duration_s)?;
+        let progress = super::progress::FlightProgress::start(bridge.progress());
         let report = bridge
             .fly(
                 mission,
@@ -266,8 +268,9 @@ pub fn run(args: FlyArgs) -> anyhow::Result<()> {
                     verbose_events: args.verbose,
                 },
             )
-            .await?;
-        anyhow::Ok(report)
+            .await;
+        progress.stop();
+        anyhow::Ok(report?)
     })?;
     if args.json {
         println!(

@@ -12,6 +12,7 @@ pub mod fly;
 mod fly_wait;
 pub mod identify;
 pub mod mission;
+pub mod progress;
 pub mod sim;
 pub mod sitl;
 pub mod sweep;
@@ -67,7 +68,8 @@ pub fn main() -> std::process::ExitCode {
     // Colour only on a terminal: a file or a pipe gets plain text.
     tracing_subscriber::fmt()
         .with_env_filter(filter)
-        .with_writer(std::io::stderr)
+        // Through the console, so a warning never breaks the live progress line.
+        .with_writer(progress::ConsoleWriter::default)
         .with_ansi(std::io::IsTerminal::is_terminal(&std::io::stderr()))
         .init();
     let result = match cli.command {

@@ -6,7 +6,6 @@ use crate::log::{CsvLog, LogRow, Summary};
 use crate::plot::RunTraces;
 use crate::sim::{sweep_with, RowSink, RunSpec};
 use anyhow::{bail, Context, Result};
-use std::io::{IsTerminal, Write};
 use std::path::{Path, PathBuf};
 
 #[derive(Debug, clap::Args)]
@@ -137,15 +136,10 @@ pub fn run(a: SimArgs) -> Result<()> {
     }
     std::fs::create_dir_all(&out).with_context(|| format!("create {}", out.display()))?;
 
-    let show_progress = std::io::stderr().is_terminal() && specs.len() > 1;
-    let total = specs.len();
-    let progress = move |done: usize| {
-        if show_progress {
-            eprint!("\r  {done}/{total} runs");
-            let _ = std::io::stderr().flush();
-        }
-    };
-    let started = std::time::Instant::now();
+    // Runs done and the time left: live on a terminal, a plain line every
+    // 10 % or 5 s otherwise (none for a run of a second or two).
+    let counter = super::progress::RunCounter::new(specs.len() as u64, "runs");
+    let progress = |done: usize| counter.done(done as u64);
     // Which traces the figures draw: xi_hat(t) of the adaptive runs, the
     // reference of the first run of each omega.
     let traces_of = |i: usize| {
@@ -162,8 +156,9 @@ pub fn run(a: SimArgs) -> Result<()> {
     };
     let make_recorder = |i: usize| RunRecorder::open(&out, &specs[i], a.log_every, (!a.no_plots).then(|| traces_of(i)));
     let outcomes = sweep_with(&profile, &specs, a.threads, &make_recorder, &progress);
-    if show_progress {
-        eprintln!("\r  {total}/{total} runs in {:.2} s", started.elapsed().as_secs_f64());
+    let took = counter.finish();
+    if specs.len() > 1 {
+        super::progress::line(&format!("  {} runs in {:.2} s", specs.len(), took.as_secs_f64()));
     }
     let mut summary = Summary { runs: Vec::new() };
     let mut traces = Vec::new();

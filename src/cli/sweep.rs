@@ -83,19 +83,18 @@ pub fn run(args: SweepArgs) -> anyhow::Result<()> {
     let campaign = Campaign::parse(&text, file)?;
     let shard = Shard::parse(&args.shard)?;
     let mine = (0..campaign.total_runs()).filter(|i| shard.holds(*i)).count() as u64;
-    let started = std::time::Instant::now();
-    let table = run_shard(&campaign, shard, args.threads, &|n| {
-        if n % 100 == 0 || n == mine {
-            eprint!("\r  {n}/{mine} runs");
-        }
-    })?;
-    eprintln!(
-        "\r  {mine} runs of {} (shard {}/{}) in {:.2} s",
+    // Live on a terminal, a plain line every 10 % or 5 s otherwise, with
+    // the time left at the pace so far.
+    let counter = super::progress::RunCounter::new(mine, "runs");
+    let table = run_shard(&campaign, shard, args.threads, &|n| counter.done(n))?;
+    let took = counter.finish();
+    super::progress::line(&format!(
+        "  {mine} runs of {} (shard {}/{}) in {:.2} s",
         campaign.total_runs(),
         shard.index,
         shard.count,
-        started.elapsed().as_secs_f64()
-    );
+        took.as_secs_f64()
+    ));
     write_out(&args.out, &(preamble(&campaign, &text, shard) + &table))
 }
 
