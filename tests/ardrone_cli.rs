@@ -47,7 +47,9 @@ fn bad_options_are_refused_with_the_reason() {
 
 #[test]
 fn runs_for_its_duration_and_prints_its_counters() {
-    let port = common::free_udp_port();
+    // The mocap stream's receiver, held for the whole run.
+    let sink = std::net::UdpSocket::bind("127.0.0.1:0").unwrap();
+    let port = sink.local_addr().unwrap().port();
     let out = Command::new(common::quadapt_bin())
         .args([
             "sitl",

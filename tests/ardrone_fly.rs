@@ -46,7 +46,8 @@ fn emulator_with(mocap: SocketAddr, dir: &Path, extra: &[&str]) -> (Proc, Socket
     (p, at, navdata, stdout)
 }
 
-/// config/ardrone.toml pointed at the emulator, the pose stream on `pose_port`.
+/// config/ardrone.toml pointed at the emulator, the pose stream on `pose_port`
+/// (0: the OS chooses; the test reads it back from `link bound on`).
 fn config(dir: &Path, at: SocketAddr, navdata: SocketAddr, pose_port: u16, hold_after_s: &str) -> PathBuf {
     let [url, pose] = common::ardrone_loopback_edits(at.port(), navdata.port(), pose_port);
     config_with(
@@ -117,10 +118,11 @@ fn sim_rms(dir: &Path) -> (f64, f64) {
 #[test]
 fn figure_eight_tracks_as_the_offline_sim() {
     let dir = tempfile::tempdir().unwrap();
-    let pose_port = common::free_udp_port();
-    let (mut sitl, at, navdata) = emulator(SocketAddr::from(([127, 0, 0, 1], pose_port)), dir.path());
-    let cfg = config(dir.path(), at, navdata, pose_port, "1.5");
+    let relay = Relay::start_unrouted();
+    let (mut sitl, at, navdata) = emulator(relay.vehicle_side, dir.path());
+    let cfg = config(dir.path(), at, navdata, 0, "1.5");
     let mut bridge = fly(&cfg, dir.path());
+    relay.route_to(bridge.link_addr(BIND_LIMIT));
     let st = bridge.wait_for(Duration::from_secs(120));
     let stderr = read(&dir.path().join("fly.stderr"));
     assert!(st.success(), "{stderr}");
@@ -151,11 +153,11 @@ fn figure_eight_tracks_as_the_offline_sim() {
 /// The pose stream cut for 2 s, 6 s into the mission, through a relay.
 fn fly_with_a_cut(hold_after_s: &str) -> (tempfile::TempDir, std::process::ExitStatus, String) {
     let dir = tempfile::tempdir().unwrap();
-    let pose_port = common::free_udp_port();
-    let relay = Relay::start(SocketAddr::from(([127, 0, 0, 1], pose_port)));
+    let relay = Relay::start_unrouted();
     let (_sitl, at, navdata) = emulator(relay.vehicle_side, dir.path());
-    let cfg = config(dir.path(), at, navdata, pose_port, hold_after_s);
+    let cfg = config(dir.path(), at, navdata, 0, hold_after_s);
     let mut bridge = fly(&cfg, dir.path());
+    relay.route_to(bridge.link_addr(BIND_LIMIT));
     let stderr_path = dir.path().join("fly.stderr");
     wait_until(Duration::from_secs(60), "the mission to start", || {
         std::fs::read_to_string(&stderr_path)
@@ -264,10 +266,11 @@ fn interrupt(pid: u32) {
 #[test]
 fn a_second_sigint_cuts_the_motors() {
     let dir = tempfile::tempdir().unwrap();
-    let pose_port = common::free_udp_port();
-    let (mut sitl, at, navdata, mut sitl_out) = emulator_with(SocketAddr::from(([127, 0, 0, 1], pose_port)), dir.path(), &["--json"]);
-    let cfg = config(dir.path(), at, navdata, pose_port, "1.5");
+    let relay = Relay::start_unrouted();
+    let (mut sitl, at, navdata, mut sitl_out) = emulator_with(relay.vehicle_side, dir.path(), &["--json"]);
+    let cfg = config(dir.path(), at, navdata, 0, "1.5");
     let mut bridge = fly(&cfg, dir.path());
+    relay.route_to(bridge.link_addr(BIND_LIMIT));
     let stderr_path = dir.path().join("fly.stderr");
     wait_until(Duration::from_secs(60), "the mission to start", || {
         std::fs::read_to_string(&stderr_path)

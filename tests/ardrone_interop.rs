@@ -10,7 +10,8 @@
 //! - our parser reads the navdata fixture shipped in the package to the
 //!   values its own tests expect.
 //!
-//! Only a machine without `node` skips these, loudly.
+//! A machine without `node` fails these with the install command, unless
+//! `QUADAPT_ALLOW_MISSING_DEPS=1` (then each says SKIPPED on the terminal).
 
 mod common;
 
@@ -27,26 +28,26 @@ use std::process::{Command, Stdio};
 use std::sync::OnceLock;
 use std::time::Duration;
 
-/// `node` and the installed package directory, or `None` (with a loud
-/// message) when node is not on this machine.
-fn ar_drone() -> Option<(PathBuf, PathBuf)> {
+/// `node` and the installed package directory. Without node the test
+/// fails with the install command, or, with `QUADAPT_ALLOW_MISSING_DEPS=1`,
+/// says SKIPPED and gets `None`.
+fn ar_drone(test: &str) -> Option<(PathBuf, PathBuf)> {
     static FOUND: OnceLock<Option<(PathBuf, PathBuf)>> = OnceLock::new();
-    FOUND
-        .get_or_init(|| {
-            let Some((node, module)) = common::node_package("ar-drone", "ar-drone@0.3") else {
-                eprintln!("\n!!!!! SKIPPED: `node` is not installed; the node-ar-drone interop tests did not run !!!!!\n");
-                return None;
-            };
-            let pkg: Value = serde_json::from_str(&std::fs::read_to_string(module.join("package.json")).unwrap()).unwrap();
-            let version = pkg["version"].as_str().unwrap_or("");
-            assert!(version.starts_with("0.3."), "ar-drone {version}, 0.3.x expected");
-            Some((node, module))
-        })
-        .clone()
+    let found = FOUND.get_or_init(|| {
+        let (node, module) = common::node_package("ar-drone", "ar-drone@0.3")?;
+        let pkg: Value = serde_json::from_str(&std::fs::read_to_string(module.join("package.json")).unwrap()).unwrap();
+        let version = pkg["version"].as_str().unwrap_or("");
+        assert!(version.starts_with("0.3."), "ar-drone {version}, 0.3.x expected");
+        Some((node, module))
+    });
+    if found.is_none() {
+        common::missing_dependency(test, "node", common::NODE_INSTALL);
+    }
+    found.clone()
 }
 
 fn run_node(script: &str, args: &[String], stdin: Option<&str>) -> Value {
-    let (node, module) = ar_drone().expect("checked by the caller");
+    let (node, module) = ar_drone("ardrone_interop").expect("checked by the caller");
     let mut child = Command::new(node)
         .arg(common::root().join("tests/js").join(script))
         .args(args)
@@ -170,7 +171,7 @@ async fn collect_emulator_navdata() -> Vec<Vec<u8>> {
 
 #[test]
 fn node_parse_navdata_reads_the_emulator_packets_as_we_do() {
-    if ar_drone().is_none() {
+    if ar_drone("ardrone_interop::node_parse_navdata_reads_the_emulator_packets_as_we_do").is_none() {
         return;
     }
     let rt = tokio::runtime::Builder::new_multi_thread()
@@ -275,7 +276,7 @@ fn node_parse_navdata_reads_the_emulator_packets_as_we_do() {
 
 #[test]
 fn node_client_takes_off_moves_and_lands_the_emulator() {
-    if ar_drone().is_none() {
+    if ar_drone("ardrone_interop::node_client_takes_off_moves_and_lands_the_emulator").is_none() {
         return;
     }
     let args = [&common::ARDRONE_EMULATOR[..], &["--duration", "90", "--json"]].concat();
@@ -319,7 +320,7 @@ fn node_client_takes_off_moves_and_lands_the_emulator() {
 
 #[test]
 fn our_encoder_writes_node_bytes() {
-    if ar_drone().is_none() {
+    if ar_drone("ardrone_interop::our_encoder_writes_node_bytes").is_none() {
         return;
     }
     let js = run_node("encode_at.js", &[], None);
@@ -380,7 +381,7 @@ fn our_encoder_writes_node_bytes() {
 
 #[test]
 fn our_parser_reads_the_package_fixture() {
-    let Some((_, module)) = ar_drone() else {
+    let Some((_, module)) = ar_drone("ardrone_interop::our_parser_reads_the_package_fixture") else {
         return;
     };
     // Read from node_modules, not copied into this repository.

@@ -57,8 +57,8 @@ fn no_autopilot_within_wait_timeout_fails_after_status_lines() {
     let dir = tempfile::tempdir().unwrap();
     let cfg = config_with(dir.path(), "px4-sitl.toml", &[("wait_timeout_s = 0.0", "wait_timeout_s = 6.0")]);
     let mission = mission(dir.path(), 10.0, "land");
-    let port = common::free_udp_port();
-    let url = format!("udpin:127.0.0.1:{port}");
+    // Nobody sends to it: any port the OS gives.
+    let url = UDPIN_ANY_PORT;
     let out = dir.path().join("run");
     let t0 = std::time::Instant::now();
     let (ok, err) = fly(&[
@@ -67,7 +67,7 @@ fn no_autopilot_within_wait_timeout_fails_after_status_lines() {
         "--mission",
         mission.to_str().unwrap(),
         "--connect",
-        &url,
+        url,
         "--out",
         out.to_str().unwrap(),
     ]);

@@ -12,18 +12,18 @@ use support::*;
 #[test]
 fn a_refused_offboard_is_decoded_with_the_vehicles_message() {
     let dir = tempfile::tempdir().unwrap();
-    let port = common::free_udp_port();
     let faults = root().join("sitl/faults/setup/px4-setpoints-dropped.toml");
-    let _sitl = sitl_process_with(
-        "px4",
-        &format!("udpout:127.0.0.1:{port}"),
-        dir.path(),
-        &["--faults", faults.to_str().unwrap()],
-    );
     let cfg = config_with(dir.path(), "px4-sitl.toml", &[]);
     let mission = mission(dir.path(), 10.0, "land");
     let out = dir.path().join("run");
-    let mut fly = fly_mission(&cfg, &mission, &format!("udpin:127.0.0.1:{port}"), &out, &[], dir.path());
+    let mut fly = fly_mission(&cfg, &mission, UDPIN_ANY_PORT, &out, &[], dir.path());
+    let link = fly.link_addr(BIND_LIMIT);
+    let _sitl = sitl_process_with(
+        "px4",
+        &format!("udpout:{link}"),
+        dir.path(),
+        &["--faults", faults.to_str().unwrap()],
+    );
     let status = fly.wait_for(Duration::from_secs(30));
     let stderr = read(&dir.path().join("fly.stderr"));
     assert!(!status.success(), "a refused OFFBOARD must fail the flight:\n{stderr}");

@@ -8,27 +8,16 @@ mod common;
 mod support;
 
 use ::mavlink::dialects::common::MavMessage;
-use quadapt::config::load_profile;
-use quadapt::sitl::{self, Flavour, SitlHandle, SitlOptions};
+use quadapt::sitl::Flavour;
 use std::net::SocketAddr;
 use std::path::Path;
 use std::time::{Duration, Instant};
 use support::*;
 
-/// 30 Hz control: one tick.
-const TICK_MS: f64 = 1000.0 / 30.0;
-/// Scheduling slack on 2 shared, noisy cores.
-const SLACK_MS: f64 = 40.0;
-
-fn spawn_sitl(rt: &tokio::runtime::Runtime, api_target: SocketAddr, gcs: Option<(SocketAddr, SocketAddr)>) -> SitlHandle {
-    let profile = load_profile(&root().join("sitl/px4-x500.toml")).unwrap();
-    let mut opts = SitlOptions::new(Flavour::Px4, profile, api_target);
-    if let Some((bind, target)) = gcs {
-        opts.gcs_bind = Some(bind);
-        opts.gcs_target = Some(target);
-    }
-    rt.block_on(sitl::spawn(opts)).expect("SITL starts")
-}
+/// `hold_after_s` in the blackout test. The reaction within one control
+/// period is a timing claim held by `quadapt bench faults` on the simulated
+/// clock; here, on a shared machine's wall clock, the order of events is.
+const HOLD_AFTER_MS: f64 = 500.0;
 
 fn wait_for_mission(dir: &Path, limit: Duration) -> Instant {
     wait_until(limit, "the mission to start", || {
@@ -47,14 +36,12 @@ fn now_us() -> u64 {
 fn telemetry_blackout_of_2_s_zero_velocity_at_once_adaptation_frozen_then_hold() {
     let dir = tempfile::tempdir().unwrap();
     let rt = runtime();
-    let port = common::free_udp_port();
-    let relay = Relay::start(SocketAddr::from(([127, 0, 0, 1], port)));
-    let handle = spawn_sitl(&rt, relay.vehicle_side, None);
     let cfg = config_with(dir.path(), "px4-sitl.toml", &[("hold_after_s = 1.5", "hold_after_s = 0.5")]);
     let mission = mission(dir.path(), 25.0, "land");
     let out = dir.path().join("run");
-    let url = format!("udpin:127.0.0.1:{port}");
-    let mut fly = fly_mission(&cfg, &mission, &url, &out, &[], dir.path());
+    let mut fly = fly_mission(&cfg, &mission, UDPIN_ANY_PORT, &out, &[], dir.path());
+    let relay = Relay::start(fly.link_addr(BIND_LIMIT));
+    let handle = spawn_sitl_in_process(&rt, Flavour::Px4, relay.vehicle_side);
     wait_for_mission(dir.path(), Duration::from_secs(30));
     std::thread::sleep(Duration::from_secs(4));
     let blackout_start = now_us();
@@ -65,7 +52,8 @@ fn telemetry_blackout_of_2_s_zero_velocity_at_once_adaptation_frozen_then_hold()
     let status = fly.wait_for(Duration::from_secs(30));
     let stderr = read(&dir.path().join("fly.stderr"));
     assert!(!status.success(), "a flight ended by the failsafe must not exit 0:\n{stderr}");
-    std::thread::sleep(Duration::from_millis(300));
+    // The HOLD the bridge commanded last reaches the vehicle (or the test fails below).
+    let _ = try_wait_until(Duration::from_secs(3), || handle.flight_mode() == "AUTO.LOITER");
     let mode = handle.flight_mode();
     rt.block_on(handle.shutdown());
 
@@ -86,8 +74,8 @@ fn telemetry_blackout_of_2_s_zero_velocity_at_once_adaptation_frozen_then_hold()
     let reaction_ms = ms(first_zero.0 - stale_at);
     println!("stale reaction: {reaction_ms:.1} ms after stale_ms (300 ms) expired");
     assert!(
-        reaction_ms <= TICK_MS + SLACK_MS,
-        "zero velocity {reaction_ms:.1} ms after going stale"
+        reaction_ms < HOLD_AFTER_MS,
+        "zero velocity {reaction_ms:.1} ms after going stale: not before the hand-over to HOLD"
     );
     // Nothing but zero between then and the hand-over to HOLD.
     let cmds = logs.commands();
@@ -97,7 +85,7 @@ fn telemetry_blackout_of_2_s_zero_velocity_at_once_adaptation_frozen_then_hold()
     let hold_after_ms = ms(hold_at - stale_at);
     println!("HOLD commanded {hold_after_ms:.0} ms after going stale (hold_after_s = 0.5)");
     assert!(
-        (500.0 - 5.0..=500.0 + TICK_MS + SLACK_MS).contains(&hold_after_ms),
+        (HOLD_AFTER_MS - 5.0..=2.0 * HOLD_AFTER_MS).contains(&hold_after_ms),
         "{hold_after_ms}"
     );
     // Zero velocity until HOLD is confirmed (its ACK was lost in the blackout,
@@ -152,7 +140,7 @@ fn telemetry_blackout_of_2_s_zero_velocity_at_once_adaptation_frozen_then_hold()
         .unwrap_or_else(|| panic!("no stale failsafe in {kinds:?}"));
     let reaction = stale["reaction_ms"].as_f64().expect("a reaction time");
     println!("events.jsonl: {} -> {} in {reaction:.1} ms", stale["cause"], stale["reaction"]);
-    assert!((0.0..=TICK_MS + SLACK_MS).contains(&reaction), "{stale}");
+    assert!((0.0..HOLD_AFTER_MS).contains(&reaction), "{stale}");
     assert!(stale["reaction"].as_str().unwrap().contains("zero velocity"), "{stale}");
     let hold = events
         .iter()
@@ -170,41 +158,28 @@ fn telemetry_blackout_of_2_s_zero_velocity_at_once_adaptation_frozen_then_hold()
     let rate = timing["setpoint_rate_hz"].as_f64().expect("timing.setpoint_rate_hz");
     assert!((20.0..=40.0).contains(&rate), "{timing}");
     assert!(timing["link_rtt_samples"].as_u64().unwrap() >= 3, "{timing}");
-    assert!(timing["state_age_ms"]["p50"].as_f64().unwrap() < TICK_MS, "{timing}");
+    // The median state is fresh (younger than stale_ms, 300 ms); how fresh is bench's.
+    assert!(timing["state_age_ms"]["p50"].as_f64().unwrap() < 300.0, "{timing}");
 }
 
 #[test]
 fn a_pilot_switching_out_of_offboard_stops_the_bridge_within_one_tick() {
+    if !common::python_ready("bridge_failsafe::a_pilot_switching_out_of_offboard_stops_the_bridge_within_one_tick") {
+        return;
+    }
     let dir = tempfile::tempdir().unwrap();
     let rt = runtime();
-    let port = common::free_udp_port();
-    let gcs_bind = SocketAddr::from(([127, 0, 0, 1], common::free_udp_port()));
-    let pilot_port = common::free_udp_port();
-    let handle = spawn_sitl(
-        &rt,
-        SocketAddr::from(([127, 0, 0, 1], port)),
-        Some((gcs_bind, SocketAddr::from(([127, 0, 0, 1], pilot_port)))),
-    );
-    let pilot = std::process::Command::new(common::python())
-        .arg(root().join("tests/python/bridge_pilot.py"))
-        .args(["--listen", &format!("udpin:127.0.0.1:{pilot_port}"), "--delay", "6", "--watch", "3"])
-        .stdout(std::process::Stdio::piped())
-        .stderr(std::process::Stdio::piped())
-        .spawn()
-        .expect("spawn the pilot");
     let cfg = config_with(dir.path(), "px4-sitl.toml", &[]);
     let mission = mission(dir.path(), 40.0, "land");
     let out = dir.path().join("run");
-    let url = format!("udpin:127.0.0.1:{port}");
-    let mut fly = fly_mission(&cfg, &mission, &url, &out, &[], dir.path());
-    let pilot_out = pilot.wait_with_output().expect("pilot");
-    assert!(
-        pilot_out.status.success(),
-        "pilot failed: {}\n{}",
-        String::from_utf8_lossy(&pilot_out.stdout),
-        String::from_utf8_lossy(&pilot_out.stderr)
+    let mut fly = fly_mission(&cfg, &mission, UDPIN_ANY_PORT, &out, &[], dir.path());
+    let link = fly.link_addr(BIND_LIMIT);
+    let pilot = common::PythonListener::start(
+        "bridge_pilot.py",
+        &["--listen", "udpin:127.0.0.1:0", "--delay", "6", "--watch", "3"],
     );
-    let pilot: serde_json::Value = serde_json::from_slice(&pilot_out.stdout).expect("pilot JSON");
+    let handle = spawn_sitl_with_gcs(&rt, link, (SocketAddr::from(([127, 0, 0, 1], 0)), pilot.addr));
+    let pilot: serde_json::Value = serde_json::from_str(&pilot.finish()).expect("pilot JSON");
     let status = fly.wait_for(Duration::from_secs(20));
     let stderr = read(&dir.path().join("fly.stderr"));
     assert!(!status.success(), "{stderr}");
@@ -235,10 +210,8 @@ fn a_pilot_switching_out_of_offboard_stops_the_bridge_within_one_tick() {
         .0;
     let after: Vec<u64> = logs.setpoints().iter().map(|s| s.0).filter(|t| *t >= told).collect();
     println!("setpoints after the POSCTL frame: {after:?} (frame at {told})");
+    // Counted in ticks, not wall-clock milliseconds: at most the one in flight.
     assert!(after.len() <= 1, "{} setpoints after the mode switch", after.len());
-    if let Some(t) = after.first() {
-        assert!(ms(t - told) <= TICK_MS + SLACK_MS, "{} ms", ms(t - told));
-    }
     let cmds = logs.commands();
     assert!(
         !cmds.iter().any(|c| c.0 >= told && c.1 == 176),
@@ -253,8 +226,6 @@ fn a_pilot_switching_out_of_offboard_stops_the_bridge_within_one_tick() {
 fn geofence_box_clamps_every_setpoint_and_the_vehicle_stays_inside() {
     let dir = tempfile::tempdir().unwrap();
     let rt = runtime();
-    let port = common::free_udp_port();
-    let handle = std::sync::Arc::new(spawn_sitl(&rt, SocketAddr::from(([127, 0, 0, 1], port)), None));
     // The figure-eight spans x in [-1.65, 1.85]: a box of +-1 m in x cuts it.
     let cfg = config_with(
         dir.path(),
@@ -266,9 +237,9 @@ fn geofence_box_clamps_every_setpoint_and_the_vehicle_stays_inside() {
     );
     let mission = mission(dir.path(), 20.0, "land");
     let out = dir.path().join("run");
-    let url = format!("udpin:127.0.0.1:{port}");
+    let mut fly = fly_mission(&cfg, &mission, UDPIN_ANY_PORT, &out, &[], dir.path());
+    let handle = std::sync::Arc::new(spawn_sitl_in_process(&rt, Flavour::Px4, fly.link_addr(BIND_LIMIT)));
     let start = handle.truth().pose;
-    let mut fly = fly_mission(&cfg, &mission, &url, &out, &[], dir.path());
     let mut worst = (f64::INFINITY, f64::NEG_INFINITY);
     let t0 = Instant::now();
     while fly.child.try_wait().unwrap().is_none() {
@@ -319,13 +290,11 @@ fn sigint_sends_zero_velocity_holds_and_flushes_the_logs() {
 fn signal_sends_zero_velocity_holds_and_flushes_the_logs(signal: libc::c_int, name: &str) {
     let dir = tempfile::tempdir().unwrap();
     let rt = runtime();
-    let port = common::free_udp_port();
-    let handle = spawn_sitl(&rt, SocketAddr::from(([127, 0, 0, 1], port)), None);
     let cfg = config_with(dir.path(), "px4-sitl.toml", &[]);
     let mission = mission(dir.path(), 40.0, "land");
     let out = dir.path().join("run");
-    let url = format!("udpin:127.0.0.1:{port}");
-    let mut fly = fly_mission(&cfg, &mission, &url, &out, &[], dir.path());
+    let mut fly = fly_mission(&cfg, &mission, UDPIN_ANY_PORT, &out, &[], dir.path());
+    let handle = spawn_sitl_in_process(&rt, Flavour::Px4, fly.link_addr(BIND_LIMIT));
     wait_for_mission(dir.path(), Duration::from_secs(30));
     std::thread::sleep(Duration::from_secs(3));
     let killed_at = now_us();
@@ -339,7 +308,8 @@ fn signal_sends_zero_velocity_holds_and_flushes_the_logs(signal: libc::c_int, na
         status.code().is_some(),
         "the bridge died of the signal instead of handling it: {status}"
     );
-    std::thread::sleep(Duration::from_millis(300));
+    // The HOLD the bridge commanded last reaches the vehicle (or the test fails below).
+    let _ = try_wait_until(Duration::from_secs(3), || handle.flight_mode() == "AUTO.LOITER");
     let mode = handle.flight_mode();
     let armed = handle.armed();
     rt.block_on(handle.shutdown());

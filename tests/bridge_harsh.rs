@@ -22,14 +22,12 @@ fn harsh_link_and_a_payload_step_keep_the_estimates_bounded_and_tracking_recover
         .replace("start_s = 90.0", "start_s = 20.0");
     let faults_path = dir.path().join("harsh.toml");
     std::fs::write(&faults_path, faults).unwrap();
-    let port = common::free_udp_port();
-    let api = format!("udpout:127.0.0.1:{port}");
-    let _sitl = sitl_process_with("px4", &api, dir.path(), &["--faults", faults_path.to_str().unwrap()]);
     let cfg = config_with(dir.path(), "px4-sitl.toml", &[]);
     let mission = mission(dir.path(), MISSION_S, "land");
     let out = dir.path().join("run");
-    let url = format!("udpin:127.0.0.1:{port}");
-    let mut fly = fly_mission(&cfg, &mission, &url, &out, &[], dir.path());
+    let mut fly = fly_mission(&cfg, &mission, UDPIN_ANY_PORT, &out, &[], dir.path());
+    let api = format!("udpout:{}", fly.link_addr(BIND_LIMIT));
+    let _sitl = sitl_process_with("px4", &api, dir.path(), &["--faults", faults_path.to_str().unwrap()]);
     let status = fly.wait_for(Duration::from_secs(100));
     let stderr = read(&dir.path().join("fly.stderr"));
     assert!(status.success(), "quadapt fly failed ({status}):\n{stderr}");

@@ -7,11 +7,9 @@ mod common;
 mod support;
 
 use quadapt::codec::mavlink::FrameDecoder;
-use quadapt::config::load_profile;
-use quadapt::sitl::{self, Flavour, SitlHandle, SitlOptions};
+use quadapt::sitl::Flavour;
 use std::io::{Read, Write};
 use std::net::{SocketAddr, UdpSocket};
-use std::os::fd::{FromRawFd, OwnedFd};
 use std::path::Path;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::Arc;
@@ -21,12 +19,6 @@ use support::*;
 const MISSION_S: f64 = 18.0;
 /// See tests/bridge_sitl.rs: the offline sim's figure plus about 40 %.
 const RMS_BOUND_M: f64 = 0.65;
-
-fn spawn_sitl(rt: &tokio::runtime::Runtime, api_target: SocketAddr) -> SitlHandle {
-    let profile = load_profile(&root().join("sitl/px4-x500.toml")).unwrap();
-    rt.block_on(sitl::spawn(SitlOptions::new(Flavour::Px4, profile, api_target)))
-        .expect("SITL starts")
-}
 
 /// Copies frames between a byte stream and the SITL's UDP endpoint until
 /// the stream ends or `stop` is set.
@@ -116,33 +108,6 @@ impl Read for PtyReader {
     }
 }
 
-/// A pty pair in raw mode: (master, slave, slave path).
-fn pty() -> (std::fs::File, OwnedFd, String) {
-    let (mut master, mut slave) = (-1, -1);
-    // SAFETY: openpty writes two fds into the out-pointers; name/termios/winsize may be null.
-    let r = unsafe { libc::openpty(&mut master, &mut slave, std::ptr::null_mut(), std::ptr::null(), std::ptr::null()) };
-    assert_eq!(r, 0, "openpty: {}", std::io::Error::last_os_error());
-    // SAFETY: both fds were just returned by openpty and are owned here only.
-    let (master, slave) = unsafe { (std::fs::File::from_raw_fd(master), OwnedFd::from_raw_fd(slave)) };
-    // Raw mode before the bridge opens it: no echo of the SITL's bytes back to it.
-    // SAFETY: termios is plain data; the fd is valid for the calls.
-    unsafe {
-        use std::os::fd::AsRawFd;
-        let mut t: libc::termios = std::mem::zeroed();
-        assert_eq!(libc::tcgetattr(slave.as_raw_fd(), &mut t), 0);
-        libc::cfmakeraw(&mut t);
-        assert_eq!(libc::tcsetattr(slave.as_raw_fd(), libc::TCSANOW, &t), 0);
-    }
-    let path = std::fs::read_link(format!("/proc/self/fd/{}", {
-        use std::os::fd::AsRawFd;
-        slave.as_raw_fd()
-    }))
-    .expect("pty slave path")
-    .to_string_lossy()
-    .into_owned();
-    (master, slave, path)
-}
-
 fn point(link: &Path, target: &str) {
     let tmp = link.with_extension("new");
     let _ = std::fs::remove_file(&tmp);
@@ -155,7 +120,7 @@ fn serial_link_over_a_pty_with_the_device_unplugged_and_back_mid_flight() {
     let dir = tempfile::tempdir().unwrap();
     let rt = runtime();
     let udp = UdpSocket::bind("127.0.0.1:0").unwrap();
-    let handle = spawn_sitl(&rt, udp.local_addr().unwrap());
+    let handle = spawn_sitl_in_process(&rt, Flavour::Px4, udp.local_addr().unwrap());
     let sitl_addr = Arc::new(std::sync::Mutex::new(None));
     // The device path the bridge opens: a symlink, so the test can "replug"
     // the autopilot as a new pty behind the same name.
@@ -166,8 +131,10 @@ fn serial_link_over_a_pty_with_the_device_unplugged_and_back_mid_flight() {
     let url = format!("serial:{}:921600", dev.display());
     // The bridge starts before the device exists and must wait for it.
     let mut fly = fly_mission(&cfg, &mission, &url, &out, &[], dir.path());
-    std::thread::sleep(Duration::from_millis(1200));
-    let (master, slave, path) = pty();
+    wait_until(Duration::from_secs(20), "the bridge to miss the device", || {
+        std::fs::read_to_string(dir.path().join("fly.stderr")).is_ok_and(|s| s.contains("cannot open serial device"))
+    });
+    let (master, slave, path) = common::pty();
     point(&dev, &path);
     let relay = StreamRelay::start(PtyReader(master.try_clone().unwrap()), master, &udp, sitl_addr.clone());
     wait_until(Duration::from_secs(30), "the mission to start", || {
@@ -184,7 +151,7 @@ fn serial_link_over_a_pty_with_the_device_unplugged_and_back_mid_flight() {
     }
     std::fs::remove_file(&dev).unwrap();
     std::thread::sleep(Duration::from_millis(300));
-    let (master2, slave2, path2) = pty();
+    let (master2, slave2, path2) = common::pty();
     point(&dev, &path2);
     let relay2 = StreamRelay::start(PtyReader(master2.try_clone().unwrap()), master2, &udp, sitl_addr);
     let status = fly.wait_for(Duration::from_secs(45));
@@ -215,19 +182,14 @@ fn tcp_link_tcpin_with_the_autopilot_connecting() {
     let dir = tempfile::tempdir().unwrap();
     let rt = runtime();
     let udp = UdpSocket::bind("127.0.0.1:0").unwrap();
-    let handle = spawn_sitl(&rt, udp.local_addr().unwrap());
-    let port = common::free_tcp_port();
+    let handle = spawn_sitl_in_process(&rt, Flavour::Px4, udp.local_addr().unwrap());
     let cfg = config_with(dir.path(), "px4-sitl.toml", &[]);
     let mission = mission(dir.path(), MISSION_S, "land");
     let out = dir.path().join("run");
-    let url = format!("tcpin:127.0.0.1:{port}");
-    let mut fly = fly_mission(&cfg, &mission, &url, &out, &[], dir.path());
-    let mut stream = None;
-    wait_until(Duration::from_secs(10), "the bridge's TCP listener", || {
-        stream = std::net::TcpStream::connect(("127.0.0.1", port)).ok();
-        stream.is_some()
-    });
-    let stream = stream.unwrap();
+    let mut fly = fly_mission(&cfg, &mission, "tcpin:127.0.0.1:0", &out, &[], dir.path());
+    // The listener is up once it says where it is.
+    let listener = fly.link_addr(BIND_LIMIT);
+    let stream = std::net::TcpStream::connect(listener).expect("connect to the bridge's TCP listener");
     stream.set_nodelay(true).unwrap();
     stream.set_read_timeout(Some(Duration::from_millis(50))).unwrap();
     let relay = StreamRelay::start(stream.try_clone().unwrap(), stream, &udp, Arc::new(std::sync::Mutex::new(None)));

@@ -19,13 +19,11 @@ const MISSION_S: f64 = 18.0;
 
 fn fly_against_sitl(vehicle: &str, config: &str) -> (tempfile::TempDir, FlightLogs, String) {
     let dir = tempfile::tempdir().unwrap();
-    let port = common::free_udp_port();
-    let url = format!("udpin:127.0.0.1:{port}");
-    let _sitl = sitl_process(vehicle, &format!("udpout:127.0.0.1:{port}"), dir.path());
     let cfg = config_with(dir.path(), config, &[]);
     let mission = mission(dir.path(), MISSION_S, "land");
     let out = dir.path().join("run");
-    let mut fly = fly_mission(&cfg, &mission, &url, &out, &["--json"], dir.path());
+    let mut fly = fly_mission(&cfg, &mission, UDPIN_ANY_PORT, &out, &["--json"], dir.path());
+    let _sitl = sitl_process(vehicle, &format!("udpout:{}", fly.link_addr(BIND_LIMIT)), dir.path());
     let status = fly.wait_for(Duration::from_secs(75));
     let stderr = read(&dir.path().join("fly.stderr"));
     assert!(status.success(), "quadapt fly failed ({status}):\n{stderr}");
@@ -66,6 +64,9 @@ fn check_tlog_with_pymavlink(dir: &std::path::Path, logs: &FlightLogs) {
 }
 
 fn check_tlog_frames(dir: &std::path::Path, logs: &FlightLogs, frame: u32) {
+    if !common::python_ready("bridge_sitl: the tlog read by pymavlink") {
+        return;
+    }
     let tlog = dir.join("run").join("flight.tlog");
     let out = common::run_python("bridge_tlog.py", &[tlog.to_str().unwrap()]);
     let py: serde_json::Value = serde_json::from_str(out.trim()).expect("bridge_tlog.py JSON");
@@ -149,13 +150,11 @@ fn ardupilot_whole_sequence_over_udp_against_quadapt_sitl() {
 #[test]
 fn px4_body_ned_setpoints_fly_the_same_figure() {
     let dir = tempfile::tempdir().unwrap();
-    let port = common::free_udp_port();
-    let _sitl = sitl_process("px4", &format!("udpout:127.0.0.1:{port}"), dir.path());
     let cfg = config_with(dir.path(), "px4-sitl.toml", &[("frame = \"local_ned\"", "frame = \"body_ned\"")]);
     let mission = mission(dir.path(), 14.0, "land");
     let out = dir.path().join("run");
-    let url = format!("udpin:127.0.0.1:{port}");
-    let mut fly = fly_mission(&cfg, &mission, &url, &out, &[], dir.path());
+    let mut fly = fly_mission(&cfg, &mission, UDPIN_ANY_PORT, &out, &[], dir.path());
+    let _sitl = sitl_process("px4", &format!("udpout:{}", fly.link_addr(BIND_LIMIT)), dir.path());
     let status = fly.wait_for(Duration::from_secs(60));
     let stderr = read(&dir.path().join("fly.stderr"));
     assert!(status.success(), "{stderr}");
@@ -173,16 +172,17 @@ fn px4_body_ned_setpoints_fly_the_same_figure() {
 #[test]
 fn ardupilot_without_a_position_yet_waits_with_a_status_line_then_flies() {
     let dir = tempfile::tempdir().unwrap();
-    let port = common::free_udp_port();
-    let relay = Relay::start(std::net::SocketAddr::from(([127, 0, 0, 1], port)));
-    relay.hide_position.store(true, std::sync::atomic::Ordering::SeqCst);
-    let _sitl = sitl_process("ardupilot", &format!("udpout:{}", relay.vehicle_side), dir.path());
     let cfg = config_with(dir.path(), "ardupilot-sitl.toml", &[]);
     let mission = mission(dir.path(), 6.0, "land");
     let out = dir.path().join("run");
-    let url = format!("udpin:127.0.0.1:{port}");
-    let mut fly = fly_mission(&cfg, &mission, &url, &out, &[], dir.path());
-    std::thread::sleep(Duration::from_secs(12));
+    let mut fly = fly_mission(&cfg, &mission, UDPIN_ANY_PORT, &out, &[], dir.path());
+    let relay = Relay::start(fly.link_addr(BIND_LIMIT));
+    relay.hide_position.store(true, std::sync::atomic::Ordering::SeqCst);
+    let _sitl = sitl_process("ardupilot", &format!("udpout:{}", relay.vehicle_side), dir.path());
+    // Hidden until the bridge has said it waits for one, then shown.
+    wait_until(Duration::from_secs(40), "the bridge to wait for a local position", || {
+        std::fs::read_to_string(dir.path().join("fly.stderr")).is_ok_and(|s| s.contains("waiting for a valid local position (EKF)"))
+    });
     relay.hide_position.store(false, std::sync::atomic::Ordering::SeqCst);
     let status = fly.wait_for(Duration::from_secs(50));
     let stderr = read(&dir.path().join("fly.stderr"));

@@ -7,7 +7,6 @@ mod common;
 use common::*;
 use std::io::{Read, Write};
 use std::net::UdpSocket;
-use std::os::fd::{FromRawFd, OwnedFd};
 use std::process::{Command, Stdio};
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::Arc;
@@ -100,29 +99,6 @@ fn expect_all_pass(name: &str, ok: bool, report: &serde_json::Value, at_least: u
         report["checks"].as_array().unwrap().len() >= at_least,
         "{name}: too few checks: {report:#}"
     );
-}
-
-/// A pty pair in raw mode: (master, slave (kept open), slave path).
-fn pty() -> (std::fs::File, OwnedFd, String) {
-    use std::os::fd::AsRawFd;
-    let (mut master, mut slave) = (-1, -1);
-    // SAFETY: openpty writes two fds into the out-pointers; name/termios/winsize may be null.
-    let r = unsafe { libc::openpty(&mut master, &mut slave, std::ptr::null_mut(), std::ptr::null(), std::ptr::null()) };
-    assert_eq!(r, 0, "openpty: {}", std::io::Error::last_os_error());
-    // SAFETY: both fds were just returned by openpty and are owned here only.
-    let (master, slave) = unsafe { (std::fs::File::from_raw_fd(master), OwnedFd::from_raw_fd(slave)) };
-    // SAFETY: termios is plain data; the fd is valid for the calls.
-    unsafe {
-        let mut t: libc::termios = std::mem::zeroed();
-        assert_eq!(libc::tcgetattr(slave.as_raw_fd(), &mut t), 0);
-        libc::cfmakeraw(&mut t);
-        assert_eq!(libc::tcsetattr(slave.as_raw_fd(), libc::TCSANOW, &t), 0);
-    }
-    let path = std::fs::read_link(format!("/proc/self/fd/{}", slave.as_raw_fd()))
-        .expect("pty slave path")
-        .to_string_lossy()
-        .into_owned();
-    (master, slave, path)
 }
 
 /// What a UART receiving at `rx_baud` makes of `bytes` sent at `tx_baud`

@@ -4,17 +4,9 @@
 
 mod common;
 
+use common::quadapt;
 use serde_json::Value;
 use std::path::Path;
-use std::process::Command;
-
-fn quadapt(args: &[&str]) -> std::process::Output {
-    Command::new(common::quadapt_bin())
-        .current_dir(common::root())
-        .args(args)
-        .output()
-        .unwrap()
-}
 
 fn sim(out: &Path, scenario: &str, duration: &str) -> Value {
     let o = quadapt(&[

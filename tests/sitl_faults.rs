@@ -152,17 +152,6 @@ fn velocity_east(v: f32) -> SET_POSITION_TARGET_LOCAL_NED_DATA {
     }
 }
 
-async fn wait_until(what: &str, timeout_s: f64, mut f: impl FnMut() -> bool) {
-    let until = Instant::now() + Duration::from_secs_f64(timeout_s);
-    while Instant::now() < until {
-        if f() {
-            return;
-        }
-        tokio::time::sleep(Duration::from_millis(20)).await;
-    }
-    panic!("timed out waiting for {what}");
-}
-
 async fn start(faults: FaultConfig) -> (SitlHandle, Client) {
     let (mut client, addr) = Client::bind().await;
     let mut opts = SitlOptions::new(Flavour::Px4, profile(), addr);
@@ -184,8 +173,11 @@ async fn into_offboard(h: &SitlHandle, c: &Client) {
         c.command(MavCmd::MAV_CMD_NAV_TAKEOFF, [nan; 7]).await,
         Some(MavResult::MAV_RESULT_ACCEPTED)
     );
-    wait_until("take-off", 10.0, || h.truth().pose[2] > 2.35).await;
-    wait_until("hold after take-off", 3.0, || h.flight_mode() == "AUTO.LOITER").await;
+    common::wait_until_async(Duration::from_secs_f64(10.0), "take-off", || h.truth().pose[2] > 2.35).await;
+    common::wait_until_async(Duration::from_secs_f64(3.0), "hold after take-off", || {
+        h.flight_mode() == "AUTO.LOITER"
+    })
+    .await;
     c.stream(Some(velocity_east(1.0)));
     tokio::time::sleep(Duration::from_millis(300)).await;
     let offboard = [129.0, 6.0, 0.0, 0.0, 0.0, 0.0, 0.0];
@@ -194,6 +186,33 @@ async fn into_offboard(h: &SitlHandle, c: &Client) {
         Some(MavResult::MAV_RESULT_ACCEPTED)
     );
     assert_eq!(h.flight_mode(), "OFFBOARD");
+}
+
+/// 1.5 s of simulated time after OFFBOARD (the velocity step settles);
+/// returns the true pose and the simulated time then.
+async fn after_settling(h: &SitlHandle) -> (quadapt::core::frames::Vec4, f64) {
+    let until = h.stats().sim_time_s + 1.5;
+    common::wait_until_async(Duration::from_secs(15), "1.5 s of simulated flight", || {
+        h.stats().sim_time_s >= until
+    })
+    .await;
+    (h.truth().pose, h.stats().sim_time_s)
+}
+
+/// Fly `secs` of simulated time from `from`, the mode OFFBOARD throughout;
+/// returns the simulated time at the end. Velocities are measured on the
+/// simulated clock, so a loaded machine that slows the SITL changes nothing.
+async fn fly_for(h: &SitlHandle, from: f64, secs: f64, what: &str) -> f64 {
+    let t0 = Instant::now();
+    loop {
+        assert_eq!(h.flight_mode(), "OFFBOARD", "{what}");
+        let now = h.stats().sim_time_s;
+        if now >= from + secs {
+            return now;
+        }
+        assert!(t0.elapsed() < Duration::from_secs_f64(10.0 * secs), "the SITL stalled at {now} s");
+        tokio::time::sleep(Duration::from_millis(20)).await;
+    }
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
@@ -206,17 +225,12 @@ async fn thirty_percent_loss_still_follows_streamed_setpoints() {
     faults.downlink.loss_pct = 30.0;
     let (h, c) = start(faults).await;
     into_offboard(&h, &c).await;
-    tokio::time::sleep(Duration::from_millis(1500)).await;
-    let p0 = h.truth().pose;
-    let t0 = Instant::now();
+    let (p0, s0) = after_settling(&h).await;
     // 4 s of flight, checking the mode never leaves OFFBOARD.
-    while t0.elapsed() < Duration::from_secs(4) {
-        assert_eq!(h.flight_mode(), "OFFBOARD", "left OFFBOARD under 30 % loss");
-        tokio::time::sleep(Duration::from_millis(20)).await;
-    }
+    let s1 = fly_for(&h, s0, 4.0, "left OFFBOARD under 30 % loss").await;
     let p1 = h.truth().pose;
-    let ve = (p1[0] - p0[0]) / t0.elapsed().as_secs_f64();
-    let vn = (p1[1] - p0[1]) / t0.elapsed().as_secs_f64();
+    let ve = (p1[0] - p0[0]) / (s1 - s0);
+    let vn = (p1[1] - p0[1]) / (s1 - s0);
     assert!((ve - 1.0).abs() < 0.12, "east {ve} m/s");
     assert!(vn.abs() < 0.12, "north {vn} m/s");
     let s = h.stats();
@@ -248,14 +262,9 @@ async fn delay_jitter_duplicates_reordering_and_corruption_are_survived() {
     };
     let (h, c) = start(faults).await;
     into_offboard(&h, &c).await;
-    tokio::time::sleep(Duration::from_millis(1500)).await;
-    let p0 = h.truth().pose;
-    let t0 = Instant::now();
-    while t0.elapsed() < Duration::from_secs(4) {
-        assert_eq!(h.flight_mode(), "OFFBOARD");
-        tokio::time::sleep(Duration::from_millis(20)).await;
-    }
-    let ve = (h.truth().pose[0] - p0[0]) / t0.elapsed().as_secs_f64();
+    let (p0, s0) = after_settling(&h).await;
+    let s1 = fly_for(&h, s0, 4.0, "left OFFBOARD under delay, jitter and corruption").await;
+    let ve = (h.truth().pose[0] - p0[0]) / (s1 - s0);
     assert!((ve - 1.0).abs() < 0.12, "east {ve} m/s");
     let s = h.stats();
     eprintln!("{s:?}");
@@ -280,7 +289,7 @@ async fn blackout_longer_than_loss_timeout_falls_back_to_hold() {
     let (h, c) = start(faults).await;
     into_offboard(&h, &c).await;
     assert!(h.stats().sim_time_s < 8.5, "too slow to reach OFFBOARD before the blackout");
-    wait_until("blackout", 10.0, || h.stats().sim_time_s >= 9.0).await;
+    common::wait_until_async(Duration::from_secs_f64(10.0), "blackout", || h.stats().sim_time_s >= 9.0).await;
     assert_eq!(h.flight_mode(), "OFFBOARD");
     let mut switched_at = None;
     let until = Instant::now() + Duration::from_secs(3);
@@ -297,7 +306,10 @@ async fn blackout_longer_than_loss_timeout_falls_back_to_hold() {
     // Last setpoint before 9.0 s (20 Hz stream): the switch comes 1 s later.
     assert!((9.9..=10.1).contains(&t), "failsafe at {t} s");
     // Setpoints resume after the blackout; PX4 does not re-enter OFFBOARD on its own.
-    wait_until("end of blackout, braking", 6.0, || h.stats().sim_time_s > 13.5).await;
+    common::wait_until_async(Duration::from_secs_f64(6.0), "end of blackout, braking", || {
+        h.stats().sim_time_s > 13.5
+    })
+    .await;
     assert_eq!(h.flight_mode(), "AUTO.LOITER");
     let v = h.truth().vel_body;
     assert!(v[0].hypot(v[1]) < 0.15, "hold stops the vehicle: {v}");
@@ -319,7 +331,7 @@ fn frame_v2(msg_id: u32, payload: &[u8]) -> Vec<u8> {
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn bad_input_is_counted_and_ignored() {
     let (h, c) = start(FaultConfig::default()).await;
-    wait_until("heartbeat", 3.0, || c.seen.lock().unwrap().heartbeats > 0).await;
+    common::wait_until_async(Duration::from_secs_f64(3.0), "heartbeat", || c.seen.lock().unwrap().heartbeats > 0).await;
     // Garbage, a bad CRC, an unknown message id.
     c.send_raw(&[0x00, 0x13, 0x37, 0xFD, 0x01]).await;
     let mut bad = encode(MavlinkVersion::V2, ME, &MavMessage::HEARTBEAT(HEARTBEAT_DATA::default()));
@@ -344,7 +356,11 @@ async fn bad_input_is_counted_and_ignored() {
     c.send(&MavMessage::SET_POSITION_TARGET_LOCAL_NED(sp)).await;
     // A message the vehicle does not act on.
     c.send(&MavMessage::SYSTEM_TIME(SYSTEM_TIME_DATA::default())).await;
-    tokio::time::sleep(Duration::from_millis(300)).await;
+    // Until the last of them is counted (loopback keeps their order).
+    common::wait_until_async(Duration::from_secs(3), "the bad input to be counted", || {
+        h.stats().vehicle.ignored >= 1
+    })
+    .await;
     let s = h.stats();
     eprintln!("{s:?}");
     assert!(s.decode.garbage_bytes >= 3, "{s:?}");
@@ -369,7 +385,7 @@ async fn bad_input_is_counted_and_ignored() {
         }),
     );
     c.send_raw(&v1).await;
-    wait_until("ACK to a MAVLink 1 command", 2.0, || {
+    common::wait_until_async(Duration::from_secs_f64(2.0), "ACK to a MAVLink 1 command", || {
         c.seen
             .lock()
             .unwrap()
@@ -404,7 +420,7 @@ async fn plant_fault_override_and_external_mode_change() {
     assert!(h.set_mode_external("POSCTL").await);
     assert_eq!(h.flight_mode(), "POSCTL");
     assert!(!h.set_mode_external("NO_SUCH_MODE").await);
-    wait_until("payload step", 3.0, || h.stats().sim_time_s > 1.1).await;
+    common::wait_until_async(Duration::from_secs_f64(3.0), "payload step", || h.stats().sim_time_s > 1.1).await;
     let xi1 = quadapt::core::model::ModelGains { ku: step.ku, kv: step.kv }.to_xi();
     assert!((h.true_xi() - xi1).norm() < 1e-12, "{}", h.true_xi());
     c.stream(Some(velocity_east(0.0)));

@@ -83,6 +83,9 @@ fn json_line(out: &str) -> serde_json::Value {
 
 #[test]
 fn mavsdk_flies_px4_offboard_velocity() {
+    if !common::python_ready("sitl_interop::mavsdk_flies_px4_offboard_velocity") {
+        return;
+    }
     let port = common::free_udp_port();
     let _sitl = Sitl::start("px4", port, &[]);
     let out = common::run_python("sitl_mavsdk.py", &["--port", &port.to_string(), "--vehicle", "px4"]);
@@ -99,6 +102,9 @@ fn mavsdk_flies_px4_offboard_velocity() {
 
 #[test]
 fn mavsdk_flies_ardupilot_guided_velocity() {
+    if !common::python_ready("sitl_interop::mavsdk_flies_ardupilot_guided_velocity") {
+        return;
+    }
     let port = common::free_udp_port();
     let _sitl = Sitl::start("ardupilot", port, &[]);
     let out = common::run_python("sitl_mavsdk.py", &["--port", &port.to_string(), "--vehicle", "ardupilot"]);
@@ -111,9 +117,12 @@ fn mavsdk_flies_ardupilot_guided_velocity() {
 
 #[test]
 fn pymavlink_checks_px4_messages_rates_and_failsafe() {
-    let port = common::free_udp_port();
-    let _sitl = Sitl::start("px4", port, &[]);
-    let out = common::run_python("sitl_pymavlink.py", &["--port", &port.to_string()]);
+    if !common::python_ready("sitl_interop::pymavlink_checks_px4_messages_rates_and_failsafe") {
+        return;
+    }
+    let client = common::PythonListener::start("sitl_pymavlink.py", &["--port", "0"]);
+    let _sitl = Sitl::start("px4", client.addr.port(), &[]);
+    let out = client.finish();
     let r = json_line(&out);
     eprintln!("{r}");
     let fs = r["offboard_loss_statustext_s"].as_f64().unwrap();
@@ -123,9 +132,12 @@ fn pymavlink_checks_px4_messages_rates_and_failsafe() {
 
 #[test]
 fn pymavlink_checks_ardupilot_copter_conventions() {
-    let port = common::free_udp_port();
-    let _sitl = Sitl::start("ardupilot", port, &[]);
-    let out = common::run_python("sitl_pymavlink_ardupilot.py", &["--port", &port.to_string()]);
+    if !common::python_ready("sitl_interop::pymavlink_checks_ardupilot_copter_conventions") {
+        return;
+    }
+    let client = common::PythonListener::start("sitl_pymavlink_ardupilot.py", &["--port", "0"]);
+    let _sitl = Sitl::start("ardupilot", client.addr.port(), &[]);
+    let out = client.finish();
     let r = json_line(&out);
     eprintln!("{r}");
     let stop = r["guided_stop_after_s"].as_f64().unwrap();

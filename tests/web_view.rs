@@ -11,8 +11,9 @@
 //!   read over a raw TCP socket);
 //! - a non-loopback `--web` is refused unless `--web-allow-remote`.
 //!
-//! Only a machine without `chromium` (or `node`) and not in CI skips the
-//! browser test, loudly; in CI (`CI` set) a missing browser fails it.
+//! A machine without `chromium` (or `node`) fails the browser test with the
+//! install command, unless `QUADAPT_ALLOW_MISSING_DEPS=1` (then it says
+//! SKIPPED on the terminal).
 
 mod common;
 
@@ -27,10 +28,6 @@ use std::time::{Duration, Instant};
 
 /// The puppeteer-core release `.ci/run` installs.
 const PUPPETEER_CORE: &str = "puppeteer-core@24.43.1";
-
-fn in_ci() -> bool {
-    std::env::var_os("CI").is_some_and(|v| !v.is_empty() && v != "false" && v != "0")
-}
 
 fn works(cmd: &Path, arg: &str) -> bool {
     Command::new(cmd)
@@ -48,29 +45,28 @@ fn on_path(name: &str) -> Option<PathBuf> {
         .find(|p| p.is_file())
 }
 
-/// (chromium, puppeteer-core's package dir), or `None` with a loud message
-/// when the browser or node is missing outside CI.
-fn browser() -> Option<(PathBuf, PathBuf)> {
-    static FOUND: OnceLock<Option<(PathBuf, PathBuf)>> = OnceLock::new();
-    FOUND
-        .get_or_init(|| {
-            let chromium = std::env::var_os("QUADAPT_CHROMIUM")
-                .map(PathBuf::from)
-                .into_iter()
-                .chain(["chromium", "chromium-browser"].iter().filter_map(|n| on_path(n)))
-                .find(|c| works(c, "--version"));
-            let found = chromium.and_then(|c| common::node_package("puppeteer-core", PUPPETEER_CORE).map(|(_, module)| (c, module)));
-            let Some((chromium, module)) = found else {
-                assert!(
-                    !in_ci(),
-                    "CI: chromium and node are required for the web-view test (.ci/run installs the Debian packages `chromium` and `nodejs`)"
-                );
-                eprintln!("\n!!!!! SKIPPED: `chromium` or `node` is not installed; the headless-browser web-view test did not run !!!!!\n");
-                return None;
-            };
-            Some((chromium, module))
-        })
-        .clone()
+/// (chromium, puppeteer-core's package dir). A missing browser or node
+/// fails the test with the install command, or, with
+/// `QUADAPT_ALLOW_MISSING_DEPS=1`, says SKIPPED and gives `None`.
+fn browser(test: &str) -> Option<(PathBuf, PathBuf)> {
+    static FOUND: OnceLock<Result<(PathBuf, PathBuf), (&'static str, &'static str)>> = OnceLock::new();
+    let found = FOUND.get_or_init(|| {
+        let chromium = std::env::var_os("QUADAPT_CHROMIUM")
+            .map(PathBuf::from)
+            .into_iter()
+            .chain(["chromium", "chromium-browser"].iter().filter_map(|n| on_path(n)))
+            .find(|c| works(c, "--version"))
+            .ok_or(("chromium (or $QUADAPT_CHROMIUM)", "sudo apt-get install chromium"))?;
+        let (_, module) = common::node_package("puppeteer-core", PUPPETEER_CORE).ok_or(("node", common::NODE_INSTALL))?;
+        Ok((chromium, module))
+    });
+    match found {
+        Ok(f) => Some(f.clone()),
+        Err((what, install)) => {
+            common::missing_dependency(test, what, install);
+            None
+        }
+    }
 }
 
 /// Lines of a child's stream, read on a thread.
@@ -140,7 +136,9 @@ fn xi(v: &Value) -> Vec<f64> {
 
 #[test]
 fn the_live_page_updates_during_a_sitl_flight_and_replays_the_run() {
-    let Some((chromium, puppeteer)) = browser() else { return };
+    let Some((chromium, puppeteer)) = browser("web_view::the_live_page_updates_during_a_sitl_flight_and_replays_the_run") else {
+        return;
+    };
     let shots = common::root().join("target").join("web-view");
     std::fs::create_dir_all(&shots).unwrap();
     let dir = tempfile::tempdir().unwrap();

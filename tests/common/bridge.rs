@@ -8,6 +8,7 @@
 use quadapt::codec::mavlink::Frame;
 use quadapt::core::frames::pose_from_ned;
 use quadapt::log::tlog::read_tlog;
+use quadapt::sitl::{self, Flavour, SitlHandle, SitlOptions};
 use std::net::{SocketAddr, UdpSocket};
 use std::path::{Path, PathBuf};
 use std::process::{Child, Command, ExitStatus, Stdio};
@@ -85,7 +86,39 @@ impl Proc {
     pub fn pid(&self) -> u32 {
         self.child.id()
     }
+
+    /// The address `quadapt fly` bound its vehicle link on (its status line
+    /// `link bound on ADDR` in the stderr file): start it on port 0, read the
+    /// port back, then point the vehicle at it. Panics when it exits first
+    /// or has not bound within `limit`.
+    pub fn link_addr(&mut self, limit: Duration) -> SocketAddr {
+        let log = self.log.clone().expect("a process with a stderr file");
+        let t0 = Instant::now();
+        loop {
+            let text = std::fs::read_to_string(&log).unwrap_or_default();
+            if let Some(addr) = text.lines().find_map(|l| l.split("link bound on ").nth(1)) {
+                return addr.trim().parse().unwrap_or_else(|e| panic!("bound address {addr:?}: {e}"));
+            }
+            if let Some(status) = self.child.try_wait().expect("try_wait") {
+                panic!("{} exited ({status}) before binding its link:\n{text}", self.name);
+            }
+            assert!(
+                t0.elapsed() < limit,
+                "{} did not bind its link within {limit:?}:\n{text}",
+                self.name
+            );
+            std::thread::sleep(Duration::from_millis(20));
+        }
+    }
 }
+
+/// A vehicle link URL that lets the OS choose the port (read it back with
+/// [`Proc::link_addr`]).
+pub const UDPIN_ANY_PORT: &str = "udpin:127.0.0.1:0";
+
+/// How long `quadapt fly` may take to bind its link (process start and
+/// config parsing, on a loaded machine).
+pub const BIND_LIMIT: Duration = Duration::from_secs(20);
 
 /// `quadapt sitl` sending its API endpoint to `api_target`.
 pub fn sitl_process(vehicle: &str, api_target: &str, dir: &Path) -> Proc {
@@ -110,7 +143,6 @@ pub fn sitl_process_with(vehicle: &str, api_target: &str, dir: &Path, extra: &[&
     }
 }
 
-/// `quadapt fly` with `args`; stderr to `dir/fly.stderr`, stdout to `dir/fly.stdout`.
 /// A tokio runtime with one worker for an in-process SITL.
 pub fn runtime() -> tokio::runtime::Runtime {
     tokio::runtime::Builder::new_multi_thread()
@@ -118,6 +150,27 @@ pub fn runtime() -> tokio::runtime::Runtime {
         .enable_all()
         .build()
         .expect("tokio runtime")
+}
+
+/// A SITL of `flavour` (the x500 profile) in this process, on `rt`,
+/// sending its API stream to `api_target` (the bridge's bound address:
+/// start the bridge first, [`Proc::link_addr`]).
+pub fn spawn_sitl_in_process(rt: &tokio::runtime::Runtime, flavour: Flavour, api_target: SocketAddr) -> SitlHandle {
+    rt.block_on(sitl::spawn(x500_options(flavour, api_target))).expect("SITL starts")
+}
+
+/// [`spawn_sitl_in_process`] (PX4) with a ground-station link bound on `gcs.0`
+/// and sending to `gcs.1`.
+pub fn spawn_sitl_with_gcs(rt: &tokio::runtime::Runtime, api_target: SocketAddr, gcs: (SocketAddr, SocketAddr)) -> SitlHandle {
+    let mut opts = x500_options(Flavour::Px4, api_target);
+    opts.gcs_bind = Some(gcs.0);
+    opts.gcs_target = Some(gcs.1);
+    rt.block_on(sitl::spawn(opts)).expect("SITL starts")
+}
+
+fn x500_options(flavour: Flavour, api_target: SocketAddr) -> SitlOptions {
+    let profile = quadapt::config::load_profile(&root().join("sitl/px4-x500.toml")).expect("sitl/px4-x500.toml");
+    SitlOptions::new(flavour, profile, api_target)
 }
 
 /// `quadapt fly --config CFG --mission MISSION --connect URL --out OUT` plus
@@ -302,12 +355,27 @@ pub struct Relay {
     /// Drop LOCAL_POSITION_NED only (an EKF without a position yet).
     pub hide_position: Arc<AtomicBool>,
     pub dropped: Arc<AtomicU64>,
+    /// Where the downlink goes; nothing is forwarded before it is set.
+    bridge: Arc<std::sync::Mutex<Option<SocketAddr>>>,
     stop: Arc<AtomicBool>,
     threads: Vec<std::thread::JoinHandle<()>>,
 }
 
 impl Relay {
     pub fn start(bridge: SocketAddr) -> Relay {
+        let relay = Relay::start_unrouted();
+        relay.route_to(bridge);
+        relay
+    }
+
+    /// Forward the downlink to `bridge` from now on (a bridge started after
+    /// the vehicle, on a port the OS chose: [`Proc::link_addr`]).
+    pub fn route_to(&self, bridge: SocketAddr) {
+        *self.bridge.lock().unwrap() = Some(bridge);
+    }
+
+    /// A relay whose vehicle side is bound but whose bridge is not known yet.
+    pub fn start_unrouted() -> Relay {
         let a = UdpSocket::bind("127.0.0.1:0").expect("relay vehicle side");
         let b = UdpSocket::bind("127.0.0.1:0").expect("relay bridge side");
         for s in [&a, &b] {
@@ -319,14 +387,16 @@ impl Relay {
         let dropped = Arc::new(AtomicU64::new(0));
         let stop = Arc::new(AtomicBool::new(false));
         let sitl_addr = Arc::new(std::sync::Mutex::new(None::<SocketAddr>));
+        let bridge = Arc::new(std::sync::Mutex::new(None::<SocketAddr>));
         let (a2, b2) = (a.try_clone().unwrap(), b.try_clone().unwrap());
         let down = {
-            let (blackout, hide, dropped, stop, sitl_addr) = (
+            let (blackout, hide, dropped, stop, sitl_addr, bridge) = (
                 blackout.clone(),
                 hide_position.clone(),
                 dropped.clone(),
                 stop.clone(),
                 sitl_addr.clone(),
+                bridge.clone(),
             );
             std::thread::spawn(move || {
                 let mut buf = [0u8; 65536];
@@ -335,6 +405,7 @@ impl Relay {
                 while !stop.load(Ordering::Relaxed) {
                     if let Ok((n, from)) = a.recv_from(&mut buf) {
                         *sitl_addr.lock().unwrap() = Some(from);
+                        let Some(bridge) = *bridge.lock().unwrap() else { continue };
                         if blackout.load(Ordering::Relaxed) {
                             dropped.fetch_add(1, Ordering::Relaxed);
                         } else if hide.load(Ordering::Relaxed) {
@@ -371,6 +442,7 @@ impl Relay {
             blackout,
             hide_position,
             dropped,
+            bridge,
             stop,
             threads: vec![down, up],
         }
@@ -386,14 +458,9 @@ impl Drop for Relay {
     }
 }
 
-/// Poll `f` every 20 ms until it holds or `limit` passes.
-pub fn wait_until(limit: Duration, what: &str, mut f: impl FnMut() -> bool) {
-    let t0 = Instant::now();
-    while !f() {
-        assert!(t0.elapsed() < limit, "timed out after {limit:?} waiting for {what}");
-        std::thread::sleep(Duration::from_millis(20));
-    }
-}
+// The bridge tests wait as the others do (each test uses some of these).
+#[allow(unused_imports)]
+pub use crate::common::{try_wait_until, wait_until};
 
 pub fn ms(us: u64) -> f64 {
     us as f64 / 1000.0

@@ -19,13 +19,59 @@ pub fn root() -> PathBuf {
     PathBuf::from(env!("CARGO_MANIFEST_DIR"))
 }
 
+/// `quadapt ARGS` run to its end from the repository root (the shipped
+/// configs and profiles are found by relative path).
+pub fn quadapt(args: &[&str]) -> std::process::Output {
+    Command::new(quadapt_bin())
+        .current_dir(root())
+        .args(args)
+        .output()
+        .unwrap_or_else(|e| panic!("cannot run quadapt {args:?}: {e}"))
+}
+
+/// [`quadapt`]'s exit code and stderr.
+pub fn quadapt_stderr(args: &[&str]) -> (Option<i32>, String) {
+    let out = quadapt(args);
+    (out.status.code(), String::from_utf8_lossy(&out.stderr).into_owned())
+}
+
+/// A pty pair in raw mode (no echo of what a peer writes back to it):
+/// (master, slave (keep it open while the pty is in use), slave path).
+pub fn pty() -> (std::fs::File, std::os::fd::OwnedFd, String) {
+    use std::os::fd::{AsRawFd, FromRawFd, OwnedFd};
+    let (mut master, mut slave) = (-1, -1);
+    // SAFETY: openpty writes two fds into the out-pointers; name/termios/winsize may be null.
+    let r = unsafe { libc::openpty(&mut master, &mut slave, std::ptr::null_mut(), std::ptr::null(), std::ptr::null()) };
+    assert_eq!(r, 0, "openpty: {}", std::io::Error::last_os_error());
+    // SAFETY: both fds were just returned by openpty and are owned here only.
+    let (master, slave) = unsafe { (std::fs::File::from_raw_fd(master), OwnedFd::from_raw_fd(slave)) };
+    // SAFETY: termios is plain data; the fd is valid for the calls.
+    unsafe {
+        let mut t: libc::termios = std::mem::zeroed();
+        assert_eq!(libc::tcgetattr(slave.as_raw_fd(), &mut t), 0);
+        libc::cfmakeraw(&mut t);
+        assert_eq!(libc::tcsetattr(slave.as_raw_fd(), libc::TCSANOW, &t), 0);
+    }
+    let path = std::fs::read_link(format!("/proc/self/fd/{}", slave.as_raw_fd()))
+        .expect("pty slave path")
+        .to_string_lossy()
+        .into_owned();
+    (master, slave, path)
+}
+
 /// A UDP port that was free a moment ago on 127.0.0.1 (the OS chose it).
+/// Racy (another process can take it before the child binds it): left for
+/// the tests that still use it (gcs_mission.rs, ardupilot_laws.rs, and the
+/// MAVSDK/pymavlink clients of sitl_interop.rs and doctor's AR.Drone pose
+/// stream, whose listeners cannot report a port). New tests take the port
+/// from the child (`link bound on ADDR`, `sitl api=ADDR`) or keep the socket.
 pub fn free_udp_port() -> u16 {
     let s = UdpSocket::bind("127.0.0.1:0").expect("bind an ephemeral UDP port");
     s.local_addr().expect("local addr").port()
 }
 
-/// A TCP port that was free a moment ago on 127.0.0.1.
+/// A TCP port that was free a moment ago on 127.0.0.1. Racy, as
+/// [`free_udp_port`]; left for gcs_mission.rs.
 pub fn free_tcp_port() -> u16 {
     let s = std::net::TcpListener::bind("127.0.0.1:0").expect("bind an ephemeral TCP port");
     s.local_addr().expect("local addr").port()
@@ -34,42 +80,103 @@ pub fn free_tcp_port() -> u16 {
 /// Python interpreter of a virtual environment holding
 /// `tests/python/requirements.txt`. Uses `$QUADAPT_PYTHON` when set (CI
 /// prepares it); otherwise creates `target/py-venv` once, under a file lock
-/// so parallel test processes do not race.
+/// so parallel test processes do not race. Panics with the install command
+/// when that fails; tests call [`python_ready`] first.
 pub fn python() -> PathBuf {
-    static PY: OnceLock<PathBuf> = OnceLock::new();
+    try_python().unwrap_or_else(|e| panic!("{e}\n{}", install_hint(PYTHON_INSTALL)))
+}
+
+/// How to give this machine the tests' Python environment.
+pub const PYTHON_INSTALL: &str = "sudo apt-get install python3-venv && python3 -m venv target/py-venv && target/py-venv/bin/pip install -r tests/python/requirements.txt (then QUADAPT_PYTHON=target/py-venv/bin/python)";
+
+fn try_python() -> Result<PathBuf, String> {
+    static PY: OnceLock<Result<PathBuf, String>> = OnceLock::new();
     PY.get_or_init(|| {
         if let Ok(p) = std::env::var("QUADAPT_PYTHON") {
-            return PathBuf::from(p);
+            return Ok(PathBuf::from(p));
         }
         let venv = root().join("target").join("py-venv");
-        std::fs::create_dir_all(root().join("target")).expect("create target/");
-        let lock = std::fs::File::create(root().join("target").join("py-venv.lock")).expect("lock file");
-        lock.lock().expect("lock the venv");
+        std::fs::create_dir_all(root().join("target")).map_err(|e| format!("create target/: {e}"))?;
+        let lock = std::fs::File::create(root().join("target").join("py-venv.lock")).map_err(|e| format!("lock file: {e}"))?;
+        lock.lock().map_err(|e| format!("lock the venv: {e}"))?;
         let reqs = root().join("tests/python/requirements.txt");
-        let wanted = std::fs::read_to_string(&reqs).expect("read requirements.txt");
+        let wanted = std::fs::read_to_string(&reqs).map_err(|e| format!("read requirements.txt: {e}"))?;
         let stamp = venv.join("quadapt-requirements.txt");
         let py = venv.join("bin").join("python");
         if std::fs::read_to_string(&stamp).ok().as_deref() != Some(wanted.as_str()) {
-            run(Command::new("python3").args(["-m", "venv"]).arg(&venv));
-            run(Command::new(&py)
-                .args(["-m", "pip", "install", "--quiet", "--disable-pip-version-check", "-r"])
-                .arg(&reqs));
-            std::fs::write(&stamp, &wanted).expect("write venv stamp");
+            try_run(Command::new("python3").args(["-m", "venv"]).arg(&venv))?;
+            try_run(
+                Command::new(&py)
+                    .args(["-m", "pip", "install", "--quiet", "--disable-pip-version-check", "-r"])
+                    .arg(&reqs),
+            )?;
+            std::fs::write(&stamp, &wanted).map_err(|e| format!("write venv stamp: {e}"))?;
         }
-        py
+        Ok(py)
     })
     .clone()
 }
 
-fn run(cmd: &mut Command) {
-    let out = cmd.output().unwrap_or_else(|e| panic!("cannot run {cmd:?}: {e}"));
-    assert!(
-        out.status.success(),
+fn try_run(cmd: &mut Command) -> Result<(), String> {
+    let out = cmd.output().map_err(|e| format!("cannot run {cmd:?}: {e}"))?;
+    if out.status.success() {
+        return Ok(());
+    }
+    Err(format!(
         "{cmd:?} failed:\n{}\n{}",
         String::from_utf8_lossy(&out.stdout),
         String::from_utf8_lossy(&out.stderr)
-    );
+    ))
 }
+
+/// Whether the tests' Python environment (pymavlink, MAVSDK) is here. When
+/// it is not, the test fails with the install command, or with
+/// `QUADAPT_ALLOW_MISSING_DEPS=1` says SKIPPED and the caller returns.
+pub fn python_ready(test: &str) -> bool {
+    let checked = try_python().and_then(|py| {
+        try_run(Command::new(&py).args(["-c", "import pymavlink, mavsdk"]))
+            .map_err(|e| format!("{} lacks pymavlink or mavsdk: {e}", py.display()))
+    });
+    match checked {
+        Ok(()) => true,
+        Err(e) => missing_dependency(test, &format!("the Python environment ({e})"), PYTHON_INSTALL),
+    }
+}
+
+/// The variable that lets a machine without a test's external dependency
+/// skip that test instead of failing it (named in the README).
+pub const ALLOW_MISSING_DEPS: &str = "QUADAPT_ALLOW_MISSING_DEPS";
+
+fn install_hint(install: &str) -> String {
+    format!("install with: {install}\n(or set {ALLOW_MISSING_DEPS}=1 to skip the tests that need it)")
+}
+
+/// `test` cannot run: `what` is missing. Fails the test with `install`
+/// (the exact command), unless `QUADAPT_ALLOW_MISSING_DEPS=1`: then it says
+/// SKIPPED where a person sees it (the terminal, past the test harness's
+/// capture; stderr's file descriptor without one) and returns false, so
+/// that the caller returns. A missing dependency never passes silently.
+pub fn missing_dependency(test: &str, what: &str, install: &str) -> bool {
+    if std::env::var(ALLOW_MISSING_DEPS).as_deref() != Ok("1") {
+        panic!("{test}: {what} is missing\n{}", install_hint(install));
+    }
+    let line = format!("\n!!!!! SKIPPED: {test}: {what} is missing ({ALLOW_MISSING_DEPS}=1); install with: {install}\n");
+    use std::io::Write;
+    match std::fs::OpenOptions::new().write(true).open("/dev/tty") {
+        Ok(mut tty) => {
+            let _ = tty.write_all(line.as_bytes());
+        }
+        Err(_) => {
+            // No terminal (CI logs): the harness captures eprintln!, not
+            // writes to the stderr handle itself.
+            let _ = std::io::stderr().write_all(line.as_bytes());
+        }
+    }
+    false
+}
+
+/// How to give this machine node and npm (the npm packages install themselves).
+pub const NODE_INSTALL: &str = "sudo apt-get install nodejs npm";
 
 /// Run a script under `tests/python/` with `args`; panics with its output
 /// unless it exits 0. Returns its standard output.
@@ -88,6 +195,65 @@ pub fn run_python(script: &str, args: &[&str]) -> String {
         String::from_utf8_lossy(&out.stderr)
     );
     stdout
+}
+
+/// A script under `tests/python/` started with `args` that says where it
+/// listens in its first stderr line (`... bound on ADDR`): start it on port
+/// 0, read the port here, point the vehicle at it.
+pub struct PythonListener {
+    child: Reaped,
+    script: String,
+    pub addr: std::net::SocketAddr,
+    stderr: Option<std::thread::JoinHandle<String>>,
+}
+
+impl PythonListener {
+    pub fn start(script: &str, args: &[&str]) -> PythonListener {
+        use std::io::BufRead;
+        let mut child = Command::new(python())
+            .arg(root().join("tests/python").join(script))
+            .args(args)
+            .stdout(std::process::Stdio::piped())
+            .stderr(std::process::Stdio::piped())
+            .spawn()
+            .unwrap_or_else(|e| panic!("cannot run {script}: {e}"));
+        let mut err = std::io::BufReader::new(child.stderr.take().expect("stderr"));
+        let mut first = String::new();
+        let _ = err.read_line(&mut first);
+        let addr = first.split(" bound on ").nth(1).and_then(|a| a.trim().parse().ok());
+        let rest = std::thread::spawn(move || {
+            let mut rest = String::new();
+            let _ = std::io::Read::read_to_string(&mut err, &mut rest);
+            rest
+        });
+        let Some(addr) = addr else {
+            let _ = child.kill();
+            let rest = rest.join().unwrap_or_default();
+            panic!("{script} did not say where it listens: {first:?}\n{rest}");
+        };
+        PythonListener {
+            child: Reaped(child),
+            script: script.to_string(),
+            addr,
+            stderr: Some(rest),
+        }
+    }
+
+    /// Wait for it; panics with its output unless it exits 0. Returns its stdout.
+    pub fn finish(mut self) -> String {
+        let mut stdout = String::new();
+        if let Some(mut out) = self.child.0.stdout.take() {
+            let _ = std::io::Read::read_to_string(&mut out, &mut stdout);
+        }
+        let status = self.child.0.wait().expect("wait for the script");
+        let stderr = self.stderr.take().and_then(|t| t.join().ok()).unwrap_or_default();
+        assert!(
+            status.success(),
+            "{} failed ({status}):\n--- stdout\n{stdout}\n--- stderr\n{stderr}",
+            self.script
+        );
+        stdout
+    }
 }
 
 /// A child process killed (and reaped) when dropped, so that a failed
@@ -180,7 +346,8 @@ pub fn ardrone_loopback_edits(at_port: u16, navdata_port: u16, pose_port: u16) -
 /// `node` and the npm package `package` in `target/js/node_modules`,
 /// installed there with `npm install SPEC` on first use (under a file lock,
 /// so parallel test processes do not race; `.ci/run` installs it before);
-/// `None` when `node` is not on this machine (the caller says what it skips).
+/// `None` when `node` is not on this machine (the caller passes that to
+/// [`missing_dependency`] with [`NODE_INSTALL`]).
 pub fn node_package(package: &str, spec: &str) -> Option<(PathBuf, PathBuf)> {
     let node = PathBuf::from("node");
     if !Command::new(&node).arg("--version").output().is_ok_and(|o| o.status.success()) {
@@ -203,4 +370,36 @@ pub fn node_package(package: &str, spec: &str) -> Option<(PathBuf, PathBuf)> {
         }
     }
     Some((node, module))
+}
+
+/// Poll `f` every 20 ms until it holds; panics naming `what` when `limit`
+/// passes first. For waiting on something to happen instead of sleeping a
+/// fixed time and hoping it did.
+pub fn wait_until(limit: std::time::Duration, what: &str, f: impl FnMut() -> bool) {
+    assert!(try_wait_until(limit, f), "timed out after {limit:?} waiting for {what}");
+}
+
+/// [`wait_until`] that returns whether `f` held within `limit` (the caller
+/// asserts on the outcome with a message of its own).
+pub fn try_wait_until(limit: std::time::Duration, mut f: impl FnMut() -> bool) -> bool {
+    let t0 = std::time::Instant::now();
+    loop {
+        if f() {
+            return true;
+        }
+        if t0.elapsed() >= limit {
+            return false;
+        }
+        std::thread::sleep(std::time::Duration::from_millis(20));
+    }
+}
+
+/// [`wait_until`] for async tests: polls every 20 ms without blocking the
+/// runtime's worker (an in-process SITL runs on the same runtime).
+pub async fn wait_until_async(limit: std::time::Duration, what: &str, mut f: impl FnMut() -> bool) {
+    let t0 = std::time::Instant::now();
+    while !f() {
+        assert!(t0.elapsed() < limit, "timed out after {limit:?} waiting for {what}");
+        tokio::time::sleep(std::time::Duration::from_millis(20)).await;
+    }
 }

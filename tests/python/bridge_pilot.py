@@ -5,6 +5,7 @@ switches it back. Prints JSON: when the switch was sent and ACKed (Unix s)
 and the modes seen afterwards."""
 import argparse
 import json
+import sys
 import time
 
 from pymavlink import mavutil
@@ -21,6 +22,10 @@ def main():
     ap.add_argument("--timeout", type=float, default=40.0)
     a = ap.parse_args()
     m = mavutil.mavlink_connection(a.listen, source_system=255, source_component=190, dialect="common")
+    # First stderr line: where it listens (--listen udpin:127.0.0.1:0 lets
+    # the OS choose; the test points the vehicle at it).
+    host, port = m.port.getsockname()[:2]
+    print(f"pilot bound on {host}:{port}", file=sys.stderr, flush=True)
     deadline = time.time() + a.timeout
     flying_since = None
     while True:

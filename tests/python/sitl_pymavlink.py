@@ -3,7 +3,7 @@ what a PX4 would answer: mode encoding, COMMAND_ACK results, stream rates
 after SET_MESSAGE_INTERVAL, the offboard-loss failsafe timing, frame refusal,
 parameters, TIMESYNC, PING, REQUEST_MESSAGE, landing and disarm.
 
-Usage: sitl_pymavlink.py --port PORT
+Usage: sitl_pymavlink.py --port PORT (0: the OS chooses; the first stderr line says)
 Prints one JSON line with the measurements; exits non-zero on any failure.
 """
 
@@ -48,6 +48,9 @@ class Client:
         self.m = mavutil.mavlink_connection(
             f"udpin:127.0.0.1:{port}", source_system=245, source_component=190
         )
+        # First stderr line: where it listens (--port 0: the OS chose).
+        host, bound = self.m.port.getsockname()[:2]
+        print(f"client bound on {host}:{bound}", file=sys.stderr, flush=True)
         self.last_hb = None
         self.statustexts = []
         self.setpoint = None

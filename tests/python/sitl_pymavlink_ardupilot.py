@@ -3,7 +3,7 @@ conventions: autopilot id, custom_mode = mode number, GUIDED take-off with
 the height in param7, velocity commands that stop after GUID_TIMEOUT, the
 frames Copter accepts, LAND and disarm.
 
-Usage: sitl_pymavlink_ardupilot.py --port PORT
+Usage: sitl_pymavlink_ardupilot.py --port PORT (0: the OS chooses; the first stderr line says)
 Prints one JSON line with the measurements; exits non-zero on any failure.
 """
 
@@ -38,6 +38,9 @@ class Client:
         self.m = mavutil.mavlink_connection(
             f"udpin:127.0.0.1:{port}", source_system=245, source_component=190
         )
+        # First stderr line: where it listens (--port 0: the OS chose).
+        host, bound = self.m.port.getsockname()[:2]
+        print(f"client bound on {host}:{bound}", file=sys.stderr, flush=True)
         self.local = None
         self.statustexts = []
 
