@@ -179,10 +179,9 @@ fn ardupilot_without_a_position_yet_waits_with_a_status_line_then_flies() {
     let relay = Relay::start(fly.link_addr(BIND_LIMIT));
     relay.hide_position.store(true, std::sync::atomic::Ordering::SeqCst);
     let _sitl = sitl_process("ardupilot", &format!("udpout:{}", relay.vehicle_side), dir.path());
-    // Hidden until the bridge has said it waits for one, then shown.
-    wait_until(Duration::from_secs(40), "the bridge to wait for a local position", || {
-        std::fs::read_to_string(dir.path().join("fly.stderr")).is_ok_and(|s| s.contains("waiting for a valid local position (EKF)"))
-    });
+    // 12 s without a position (an EKF converging): long enough for the
+    // bridge to say it waits and to ask for the streams again.
+    std::thread::sleep(Duration::from_secs(12));
     relay.hide_position.store(false, std::sync::atomic::Ordering::SeqCst);
     let status = fly.wait_for(Duration::from_secs(50));
     let stderr = read(&dir.path().join("fly.stderr"));

@@ -45,11 +45,14 @@ fn on_path(name: &str) -> Option<PathBuf> {
         .find(|p| p.is_file())
 }
 
+/// What is missing and the command that installs it.
+type Missing = (&'static str, &'static str);
+
 /// (chromium, puppeteer-core's package dir). A missing browser or node
 /// fails the test with the install command, or, with
 /// `QUADAPT_ALLOW_MISSING_DEPS=1`, says SKIPPED and gives `None`.
 fn browser(test: &str) -> Option<(PathBuf, PathBuf)> {
-    static FOUND: OnceLock<Result<(PathBuf, PathBuf), (&'static str, &'static str)>> = OnceLock::new();
+    static FOUND: OnceLock<Result<(PathBuf, PathBuf), Missing>> = OnceLock::new();
     let found = FOUND.get_or_init(|| {
         let chromium = std::env::var_os("QUADAPT_CHROMIUM")
             .map(PathBuf::from)
