@@ -34,6 +34,13 @@ impl Sitl {
         Sitl::spawn(&args)
     }
 
+    /// Start with `--api udpin:127.0.0.1:0`: it binds a port the OS
+    /// chooses, says it on its first line, and answers the client that
+    /// speaks to it first.
+    fn listening(vehicle: &str) -> Sitl {
+        Sitl::spawn(&["sitl", "--vehicle", vehicle, "--api", "udpin:127.0.0.1:0", "--gcs", "none"])
+    }
+
     fn spawn(args: &[&str]) -> Sitl {
         let mut child = Command::new(common::quadapt_bin())
             .args(args)
@@ -86,9 +93,8 @@ fn mavsdk_flies_px4_offboard_velocity() {
     if !common::python_ready("sitl_interop::mavsdk_flies_px4_offboard_velocity") {
         return;
     }
-    let port = common::free_udp_port();
-    let _sitl = Sitl::start("px4", port, &[]);
-    let out = common::run_python("sitl_mavsdk.py", &["--port", &port.to_string(), "--vehicle", "px4"]);
+    let sitl = Sitl::listening("px4");
+    let out = common::run_python("sitl_mavsdk.py", &["--connect", &sitl.api.to_string(), "--vehicle", "px4"]);
     let r = json_line(&out);
     eprintln!("{r}");
     // The script fails on its own checks; these restate the key numbers.
@@ -105,9 +111,8 @@ fn mavsdk_flies_ardupilot_guided_velocity() {
     if !common::python_ready("sitl_interop::mavsdk_flies_ardupilot_guided_velocity") {
         return;
     }
-    let port = common::free_udp_port();
-    let _sitl = Sitl::start("ardupilot", port, &[]);
-    let out = common::run_python("sitl_mavsdk.py", &["--port", &port.to_string(), "--vehicle", "ardupilot"]);
+    let sitl = Sitl::listening("ardupilot");
+    let out = common::run_python("sitl_mavsdk.py", &["--connect", &sitl.api.to_string(), "--vehicle", "ardupilot"]);
     let r = json_line(&out);
     eprintln!("{r}");
     let v = r["mean_velocity_ned"].as_array().expect("velocity");

@@ -61,9 +61,9 @@ pub fn pty() -> (std::fs::File, std::os::fd::OwnedFd, String) {
 
 /// A UDP port that was free a moment ago on 127.0.0.1 (the OS chose it).
 /// Racy (another process can take it before the child binds it): left for
-/// the tests that still use it (gcs_mission.rs, ardupilot_laws.rs, and the
-/// MAVSDK/pymavlink clients of sitl_interop.rs and doctor's AR.Drone pose
-/// stream, whose listeners cannot report a port). New tests take the port
+/// the tests that still use it (gcs_mission.rs, ardupilot_laws.rs, and
+/// doctor_cli.rs's AR.Drone pose stream: `quadapt doctor` does not report
+/// the port it listens on). New tests take the port
 /// from the child (`link bound on ADDR`, `sitl api=ADDR`) or keep the socket.
 pub fn free_udp_port() -> u16 {
     let s = UdpSocket::bind("127.0.0.1:0").expect("bind an ephemeral UDP port");

@@ -1,7 +1,8 @@
 """MAVSDK-Python (4.x, in-process C++ library) flies `quadapt sitl`:
 connect, health, arm, take off, offboard velocity, hold, land, disarm.
 
-Usage: sitl_mavsdk.py --port PORT [--vehicle px4|ardupilot]
+Usage: sitl_mavsdk.py --connect HOST:PORT [--vehicle px4|ardupilot]
+(udpout to the SITL's API address; it answers whoever speaks to it)
 Prints one JSON line with the measurements; exits non-zero on any failure.
 """
 
@@ -37,10 +38,10 @@ async def wait_for(what, predicate, timeout_s, period_s=0.1):
     fail(f"timed out after {timeout_s} s waiting for {what} (last: {last!r})")
 
 
-async def fly(port, vehicle):
+async def fly(connect, vehicle):
     config = Configuration.create_with_component_type(ComponentType.GROUND_STATION)
     async with Mavsdk(config) as mavsdk:
-        await mavsdk.add_any_connection(f"udpin://127.0.0.1:{port}")
+        await mavsdk.add_any_connection(f"udpout://{connect}")
         system = await mavsdk.first_autopilot(timeout_s=15.0)
         if system is None:
             fail("no autopilot discovered")
@@ -156,10 +157,10 @@ async def fly(port, vehicle):
 
 def main():
     ap = argparse.ArgumentParser()
-    ap.add_argument("--port", type=int, required=True)
+    ap.add_argument("--connect", required=True)
     ap.add_argument("--vehicle", default="px4", choices=["px4", "ardupilot"])
     args = ap.parse_args()
-    asyncio.run(asyncio.wait_for(fly(args.port, args.vehicle), timeout=90))
+    asyncio.run(asyncio.wait_for(fly(args.connect, args.vehicle), timeout=90))
 
 
 if __name__ == "__main__":
