@@ -34,6 +34,13 @@ impl Sitl {
         Sitl::spawn(&args)
     }
 
+    /// Start with `--api udpin:127.0.0.1:0`: it binds a port the OS
+    /// chooses, says it on its first line, and answers the client that
+    /// speaks to it first.
+    fn listening(vehicle: &str) -> Sitl {
+        Sitl::spawn(&["sitl", "--vehicle", vehicle, "--api", "udpin:127.0.0.1:0", "--gcs", "none"])
+    }
+
     fn spawn(args: &[&str]) -> Sitl {
         let mut child = Command::new(common::quadapt_bin())
             .args(args)
@@ -83,9 +90,11 @@ fn json_line(out: &str) -> serde_json::Value {
 
 #[test]
 fn mavsdk_flies_px4_offboard_velocity() {
-    let port = common::free_udp_port();
-    let _sitl = Sitl::start("px4", port, &[]);
-    let out = common::run_python("sitl_mavsdk.py", &["--port", &port.to_string(), "--vehicle", "px4"]);
+    if !common::python_ready("sitl_interop::mavsdk_flies_px4_offboard_velocity") {
+        return;
+    }
+    let sitl = Sitl::listening("px4");
+    let out = common::run_python("sitl_mavsdk.py", &["--connect", &sitl.api.to_string(), "--vehicle", "px4"]);
     let r = json_line(&out);
     eprintln!("{r}");
     // The script fails on its own checks; these restate the key numbers.
@@ -99,9 +108,11 @@ fn mavsdk_flies_px4_offboard_velocity() {
 
 #[test]
 fn mavsdk_flies_ardupilot_guided_velocity() {
-    let port = common::free_udp_port();
-    let _sitl = Sitl::start("ardupilot", port, &[]);
-    let out = common::run_python("sitl_mavsdk.py", &["--port", &port.to_string(), "--vehicle", "ardupilot"]);
+    if !common::python_ready("sitl_interop::mavsdk_flies_ardupilot_guided_velocity") {
+        return;
+    }
+    let sitl = Sitl::listening("ardupilot");
+    let out = common::run_python("sitl_mavsdk.py", &["--connect", &sitl.api.to_string(), "--vehicle", "ardupilot"]);
     let r = json_line(&out);
     eprintln!("{r}");
     let v = r["mean_velocity_ned"].as_array().expect("velocity");
@@ -111,9 +122,12 @@ fn mavsdk_flies_ardupilot_guided_velocity() {
 
 #[test]
 fn pymavlink_checks_px4_messages_rates_and_failsafe() {
-    let port = common::free_udp_port();
-    let _sitl = Sitl::start("px4", port, &[]);
-    let out = common::run_python("sitl_pymavlink.py", &["--port", &port.to_string()]);
+    if !common::python_ready("sitl_interop::pymavlink_checks_px4_messages_rates_and_failsafe") {
+        return;
+    }
+    let client = common::PythonListener::start("sitl_pymavlink.py", &["--port", "0"]);
+    let _sitl = Sitl::start("px4", client.addr.port(), &[]);
+    let out = client.finish();
     let r = json_line(&out);
     eprintln!("{r}");
     let fs = r["offboard_loss_statustext_s"].as_f64().unwrap();
@@ -123,9 +137,12 @@ fn pymavlink_checks_px4_messages_rates_and_failsafe() {
 
 #[test]
 fn pymavlink_checks_ardupilot_copter_conventions() {
-    let port = common::free_udp_port();
-    let _sitl = Sitl::start("ardupilot", port, &[]);
-    let out = common::run_python("sitl_pymavlink_ardupilot.py", &["--port", &port.to_string()]);
+    if !common::python_ready("sitl_interop::pymavlink_checks_ardupilot_copter_conventions") {
+        return;
+    }
+    let client = common::PythonListener::start("sitl_pymavlink_ardupilot.py", &["--port", "0"]);
+    let _sitl = Sitl::start("ardupilot", client.addr.port(), &[]);
+    let out = client.finish();
     let r = json_line(&out);
     eprintln!("{r}");
     let stop = r["guided_stop_after_s"].as_f64().unwrap();
