@@ -1,0 +1,43 @@
+#!/usr/bin/env bash
+# Long fuzz runs, one target at a time (the machine is shared), each to
+# RUNS inputs or SECONDS of wall time, whichever comes first:
+#
+#     fuzz/run.sh [SECONDS] [RUNS] [TARGET...]     (defaults: 3600 10000000, all three)
+#
+# Builds with cargo-fuzz (nightly; no sanitizer: the fuzzed code is safe
+# Rust, and without ASan each input runs several times faster; debug
+# assertions and overflow checks on), grows fuzz/corpus/<target>/, keeps the
+# libFuzzer log in fuzz/target/logs/<target>.log and prints inputs, exec/s and
+# cov/ft per target. A crash stops that target's run and is saved under
+# fuzz/artifacts/<target>/.
+set -euo pipefail
+cd "$(dirname "$0")"
+seconds=${1:-3600}
+runs=${2:-10000000}
+shift $(( $# > 2 ? 2 : $# ))
+targets=("$@")
+[ ${#targets[@]} -gt 0 ] || targets=(ardrone_codecs config_loaders mavlink_input)
+# NO_BUILD=1: run the binaries already built (a chain of runs that must not
+# rebuild between targets).
+if [ -z "${NO_BUILD:-}" ]; then
+    for t in "${targets[@]}"; do cargo +nightly fuzz build -O -a -s none "$t" >/dev/null; done
+fi
+bin=target/x86_64-unknown-linux-gnu/release
+logs=target/logs
+mkdir -p "$logs"
+for t in "${targets[@]}"; do
+    mkdir -p "corpus/$t" "artifacts/$t"
+    # The shipped config files run to 9 kB; datagrams and navdata fit in 4 kB.
+    case $t in config_loaders) max_len=10000 ;; *) max_len=4096 ;; esac
+    start=$(date +%s)
+    nice -n 15 "$bin/$t" "corpus/$t" -artifact_prefix="artifacts/$t/" -max_len=$max_len \
+        -runs="$runs" -max_total_time="$seconds" -rss_limit_mb=2048 -print_final_stats=1 \
+        >"$logs/$t.log" 2>&1 || echo "$t: exit $? (see fuzz/$logs/$t.log)"
+    end=$(date +%s)
+    inputs=$(sed -n 's/^stat::number_of_executed_units: *//p' "$logs/$t.log")
+    rate=$(sed -n 's/^stat::average_exec_per_sec: *//p' "$logs/$t.log")
+    last=$(grep -E '^#[0-9]+' "$logs/$t.log" | tail -1)
+    cov=$(sed -n 's/.* cov: \([0-9]*\) .*/\1/p' <<<"$last")
+    ft=$(sed -n 's/.* ft: \([0-9]*\) .*/\1/p' <<<"$last")
+    echo "$t: inputs $inputs, exec/s $rate, cov $cov, ft $ft, $((end - start)) s, corpus $(ls "corpus/$t" | wc -l) files"
+done
