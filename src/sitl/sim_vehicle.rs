@@ -123,8 +123,10 @@ pub struct SimCounters {
     pub auto_disarms: u64,
 }
 
-/// The simulated vehicle.
-#[derive(Debug)]
+/// The simulated vehicle. `Clone` lets many runs start from one built
+/// vehicle (the fuzz targets reset to a fresh one per input) without
+/// filling the parameter table again.
+#[derive(Debug, Clone)]
 pub struct SimVehicle {
     flavour: Flavour,
     plant: Plant,

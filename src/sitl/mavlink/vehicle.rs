@@ -62,8 +62,9 @@ pub struct VehicleStats {
     pub auto_disarms: u64,
 }
 
-/// The vehicle as its MAVLink link shows it.
-#[derive(Debug)]
+/// The vehicle as its MAVLink link shows it. A clone of a fresh vehicle is
+/// in the state `new` builds: the cheap reset for runs from one start.
+#[derive(Debug, Clone)]
 pub struct Vehicle {
     sim: SimVehicle,
     sysid: u8,
@@ -1457,5 +1458,46 @@ mod tests {
         assert!(r.v.armed());
         r.run(0.2);
         assert!(!r.v.armed());
+    }
+
+    /// The fuzz targets reset to one fresh vehicle per input with
+    /// `clone_from`: after a flight, a parameter change and a mission, the
+    /// reset vehicle must fly exactly as one just built.
+    #[test]
+    fn a_vehicle_reset_from_a_fresh_clone_flies_as_a_new_one() {
+        let mut used = Rig::new(Flavour::Px4);
+        let fresh = used.v.clone();
+        used.takeoff_and_hover();
+        used.send(MavMessage::PARAM_SET(PARAM_SET_DATA {
+            param_value: 1.0,
+            target_system: 1,
+            target_component: 1,
+            param_id: "MPC_XY_VEL_MAX".into(),
+            param_type: MavParamType::MAV_PARAM_TYPE_REAL32,
+        }));
+        assert_eq!(used.v.params().get("MPC_XY_VEL_MAX"), 1.0);
+        assert!(used.v.armed());
+
+        used.v.clone_from(&fresh);
+        used.sched = Scheduler::new(PX4_ONBOARD_DEFAULTS);
+        used.t = 0.0;
+        let mut new = Rig::new(Flavour::Px4);
+        assert!(!used.v.armed());
+        assert_eq!(used.v.time(), 0.0);
+        assert_eq!(used.v.mode_name(), new.v.mode_name());
+        assert_eq!(used.v.stats(), new.v.stats());
+        assert_eq!(used.v.params().get("MPC_XY_VEL_MAX"), new.v.params().get("MPC_XY_VEL_MAX"));
+        assert_eq!(used.v.truth(), new.v.truth());
+
+        // The same flight on both: the same state to the bit.
+        for r in [&mut used, &mut new] {
+            r.takeoff_and_hover();
+            r.send(MavMessage::SET_POSITION_TARGET_LOCAL_NED(velocity_sp(0.0, 0.0, 0.0, 0.0)));
+            assert_eq!(r.set_mode(6.0, 0.0), MavResult::MAV_RESULT_ACCEPTED);
+            r.run_streaming(2.0, &velocity_sp(3.0, 0.0, 0.0, 0.0));
+        }
+        assert_eq!(used.v.truth(), new.v.truth());
+        assert_eq!(used.v.stats(), new.v.stats());
+        assert_eq!(used.v.mode_name(), "OFFBOARD");
     }
 }
