@@ -11,25 +11,36 @@
 //! | MAV_CMD_USER_2 abort | 31011 | - | ACCEPTED (zero velocity, then hold); DENIED when idle |
 //! | MAV_CMD_USER_3 adaptation | 31012 | param1 = 1 on, 0 off | ACCEPTED; DENIED when idle |
 //! | MAV_CMD_USER_4 save xi_hat | 31013 | - | ACCEPTED, STATUSTEXT with the file; DENIED before any flight |
-//! | MAV_CMD_USER_5 status | 31014 | param1 = 0 status, 1 list missions | ACCEPTED, STATUSTEXT lines |
+//! | MAV_CMD_USER_5 status | 31014 | param1 = 0 status, 1 list missions, 2 refusals per endpoint | ACCEPTED, STATUSTEXT lines |
 //!
 //! Refusals (DENIED) carry a STATUSTEXT saying why. A command from a
 //! system id not in `ground.allowed_system_ids`, or (with signing on) one
 //! unsigned, badly signed or replayed, is refused, counted and logged, and
 //! never acted on; the count is in every status answer.
+//!
+//! Routing is by header: frames of ids our dialect does not know (every
+//! ardupilotmega-only message) go through as broadcasts; known ones go
+//! where their target fields say. With signing on, every frame from a
+//! ground-station endpoint passes [`Guard`] first: unsigned, badly signed
+//! or replayed ones are dropped before routing (unless
+//! `ground.allow_unsigned`), counted per endpoint ([`EndpointRefusals`],
+//! status param1 = 2) and logged once per source; the autopilot's frames
+//! go out signed by us. Acting frames ([`is_acting`]) from a system id not
+//! in `ground.allowed_system_ids` never reach the autopilot.
 
 use crate::backend::{FrameTap, Vehicle};
 use crate::bridge::control::FlightControlHandle;
 use crate::bridge::mission::Mission;
-use crate::bridge::signing::{Signer, Verdict, Verifier};
+use crate::bridge::signing::{Guard, Signer, Verdict};
 use crate::bridge::Progress;
-use crate::codec::mavlink::{decode_datagram, encode, Frame, FrameDecoder};
+use crate::codec::mavlink::{decode_datagram, encode, Frame, FrameDecoder, RawFrame};
 use crate::config::ground::{GcsEndpoint, GroundConfig};
-use crate::link::router::{RoutingTable, UdpEndpoint};
+use crate::link::router::{is_acting, AnyFrame, EndpointStats, RoutingTable, UdpEndpoint};
 use crate::link::router_tcp::{TcpEndpoint, TcpFrame};
 use crate::link::LinkUrl;
 use ::mavlink::dialects::common::*;
 use ::mavlink::{MavHeader, MavlinkVersion, Message};
+use std::collections::HashSet;
 use std::path::{Path, PathBuf};
 use std::sync::atomic::{AtomicU64, AtomicU8, Ordering};
 use std::sync::{Arc, Mutex};
@@ -133,6 +144,17 @@ pub struct StartRequest {
     pub from: (u8, u8),
 }
 
+/// Frames one endpoint's ground stations sent that were not routed, by cause.
+#[derive(Debug, Clone, Default, PartialEq, Eq, serde::Serialize)]
+pub struct EndpointRefusals {
+    pub url: String,
+    pub unsigned: u64,
+    pub bad_signature: u64,
+    pub replayed: u64,
+    /// Acting frames to the autopilot from a system id not allowed.
+    pub system_id: u64,
+}
+
 /// Commands refused and accepted, by cause.
 #[derive(Debug, Default)]
 pub struct CommandCounters {
@@ -174,6 +196,91 @@ impl CommandCounters {
     }
 }
 
+/// What becomes of a frame from a ground station: the pure part of routing.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub enum GcsDecision {
+    /// Dropped at the gate (signing on): unsigned, badly signed or replayed.
+    Refused(Verdict),
+    /// A COMMAND_LONG to the bridge's own component, with its signature's
+    /// verdict when signing is on.
+    Command(Option<Verdict>),
+    /// Something else for the bridge's component: nowhere to route it.
+    OwnComponent,
+    /// Out to these routing indices ([`AUTOPILOT`], then endpoint `k` as
+    /// `k + 1`). `refused_system_id`: an acting frame from a system id not
+    /// allowed, held back from the autopilot.
+    Forward { dests: Vec<usize>, refused_system_id: bool },
+}
+
+/// The routing state of the ground-station side (the table, the signing
+/// gate, who may act on the autopilot). Pure: no I/O; the caller passes
+/// the time. The runtime and the fuzz target (fuzz/fuzz_targets/router_signing.rs) share it.
+#[derive(Debug, Clone)]
+pub struct GcsRouter {
+    pub table: RoutingTable,
+    guard: Option<Guard>,
+    allowed_system_ids: Vec<u8>,
+    endpoints: usize,
+}
+
+impl GcsRouter {
+    /// `guard`: with signing on; `endpoints`: how many ground-station endpoints.
+    pub fn new(guard: Option<Guard>, allowed_system_ids: Vec<u8>, endpoints: usize) -> GcsRouter {
+        GcsRouter {
+            table: RoutingTable::new(),
+            guard,
+            allowed_system_ids,
+            endpoints,
+        }
+    }
+
+    fn gcs_indices(&self) -> Vec<usize> {
+        (1..=self.endpoints).collect()
+    }
+
+    /// The ground-station endpoints a frame from the autopilot goes to.
+    pub fn from_autopilot(&mut self, source: (u8, u8), target: Option<(u8, u8)>, now: Instant) -> Vec<usize> {
+        self.table.learn(AUTOPILOT, source.0, source.1, now);
+        self.table.destinations(AUTOPILOT, target, &self.gcs_indices())
+    }
+
+    /// A frame from ground-station endpoint `k` (0-based), the bridge being
+    /// `own` (system, component). Also returns whether the frame may teach
+    /// where its sender is (signed with our key, with signing on).
+    pub fn from_gcs(&mut self, k: usize, f: &AnyFrame, own: (u8, u8), now: Instant) -> (GcsDecision, bool) {
+        let admission = self.guard.as_mut().map(|g| g.admit(f.raw()));
+        let index = k + 1;
+        let (sys, comp) = f.source();
+        let target = f.target();
+        let ours = target.is_some_and(|(s, c)| c == own.1 && (s == own.0 || s == 0));
+        if let Some(a) = admission.filter(|a| !a.route) {
+            return (GcsDecision::Refused(a.verdict), false);
+        }
+        // Only frames signed with our key (with signing on) teach routes, so
+        // that a stranger using a ground station's ids cannot draw its traffic.
+        let trusted = admission.is_none_or(|a| a.trusted);
+        if trusted {
+            self.table.learn(index, sys, comp, now);
+        }
+        if ours {
+            return match f.message() {
+                Some(MavMessage::COMMAND_LONG(_)) => (GcsDecision::Command(admission.map(|a| a.verdict)), trusted),
+                _ => (GcsDecision::OwnComponent, trusted),
+            };
+        }
+        let mut all = vec![AUTOPILOT];
+        all.extend(self.gcs_indices());
+        self.table.expire(now);
+        let mut dests = self.table.destinations(index, target, &all);
+        let refused_system_id =
+            dests.contains(&AUTOPILOT) && is_acting(f.msg_id()) && !self.allowed_system_ids.contains(&sys);
+        if refused_system_id {
+            dests.retain(|d| *d != AUTOPILOT);
+        }
+        (GcsDecision::Forward { dests, refused_system_id }, trusted)
+    }
+}
+
 struct Flying {
     name: String,
     handle: FlightControlHandle,
@@ -186,7 +293,7 @@ struct State {
 }
 
 /// Routing index of the autopilot's link; ground-station endpoint `k` is `k + 1`.
-const AUTOPILOT: usize = 0;
+pub const AUTOPILOT: usize = 0;
 
 struct Inner {
     cfg: GroundConfig,
@@ -194,7 +301,7 @@ struct Inner {
     fallback_system: u8,
     vehicle: Arc<Vehicle>,
     endpoints: Vec<(Endpoint, GcsEndpoint)>,
-    table: Mutex<RoutingTable>,
+    router: Mutex<GcsRouter>,
     sequence: AtomicU8,
     requests: mpsc::UnboundedSender<StartRequest>,
     state: Mutex<State>,
@@ -203,8 +310,12 @@ struct Inner {
     out_root: PathBuf,
     t0: Instant,
     signer: Option<Mutex<Signer>>,
-    verifier: Option<Mutex<Verifier>>,
+    /// Refusals already logged: (endpoint, system, component, cause).
+    refusals_logged: Mutex<HashSet<(usize, u8, u8, &'static str)>>,
 }
+
+/// Sources whose refusals are logged one by one; beyond, one line says so.
+const REFUSALS_LOGGED: usize = 1024;
 
 /// The running ground-station side; dropping it stops its tasks.
 pub struct GroundStation {
@@ -257,15 +368,26 @@ impl GroundStation {
                     })
                 }
             };
+            // The bound address, for `udpin:HOST:0` / `tcpin:HOST:0` (the OS chose the port).
+            match ep.local_addr() {
+                Some(local) => tracing::info!(url = %e.url, %local, "ground-station endpoint open"),
+                None => tracing::info!(url = %e.url, "ground-station endpoint open"),
+            }
             endpoints.push((ep, e.clone()));
         }
-        let (signer, verifier) = match &cfg.signing_key_file {
+        let (signer, guard) = match &cfg.signing_key_file {
             None => (None, None),
             Some(path) => {
                 let key = crate::bridge::signing::read_key(path)?;
+                if cfg.allow_unsigned {
+                    tracing::warn!(
+                        "ground.allow_unsigned: unsigned and badly signed frames from ground stations are routed \
+                         to the autopilot and to the other ground stations; only the bridge's own commands need a signature"
+                    );
+                }
                 (
                     Some(Mutex::new(Signer::new(key, cfg.signing_link_id))),
-                    Some(Mutex::new(Verifier::new(key))),
+                    Some(Guard::new(key, cfg.allow_unsigned)),
                 )
             }
         };
@@ -276,7 +398,7 @@ impl GroundStation {
             fallback_system,
             vehicle: vehicle.clone(),
             endpoints,
-            table: Mutex::new(RoutingTable::new()),
+            router: Mutex::new(GcsRouter::new(guard, cfg.allowed_system_ids.clone(), endpoints.len())),
             sequence: AtomicU8::new(0),
             requests,
             state: Mutex::new(State {
@@ -288,15 +410,29 @@ impl GroundStation {
             out_root,
             t0: crate::clock::now(),
             signer,
-            verifier,
+            refusals_logged: Mutex::new(HashSet::new()),
         });
         if let Vehicle::Mavlink(v) = &*vehicle {
             let weak = Arc::downgrade(&inner);
             v.client.set_observer(Arc::new(move |f: &Frame| {
                 if let Some(inner) = weak.upgrade() {
-                    inner.route_from_autopilot(f);
+                    inner.route_from_autopilot(
+                        f.raw.clone(),
+                        f.header.system_id as u8,
+                        f.header.component_id,
+                        f.message.message_id(),
+                        target_of(&f.message),
+                    );
                 }
             }));
+            // Ids our dialect does not know (ArduPilot's EKF_STATUS_REPORT...):
+            // forwarded by their header, as broadcasts.
+            let weak = Arc::downgrade(&inner);
+            v.client.link().set_unknown_observer(Some(Arc::new(move |f: &RawFrame| {
+                if let Some(inner) = weak.upgrade() {
+                    inner.route_from_autopilot(f.raw.clone(), f.header.system_id as u8, f.header.component_id, f.msg_id, None);
+                }
+            })));
         }
         let mut tasks = Vec::new();
         for k in 0..inner.endpoints.len() {
@@ -325,6 +461,11 @@ impl GroundStation {
 
     pub fn counts(&self) -> CommandCounts {
         self.inner.counters.snapshot()
+    }
+
+    /// Refusals before routing, per endpoint (in `[[gcs]]` order).
+    pub fn endpoint_refusals(&self) -> Vec<EndpointRefusals> {
+        self.inner.endpoint_refusals()
     }
 
     /// A STATUSTEXT to every ground station.
@@ -397,71 +538,175 @@ impl Inner {
         }
     }
 
-    /// A frame read from the autopilot's link: to the ground stations it is for.
-    fn route_from_autopilot(&self, f: &Frame) {
+    /// A frame read from the autopilot's link: to the ground stations it is
+    /// for, signed by us when signing is on (as our own frames are), so that
+    /// a ground station that requires signatures takes it.
+    fn route_from_autopilot(&self, mut raw: Vec<u8>, sys: u8, comp: u8, msg_id: u32, target: Option<(u8, u8)>) {
         let now = crate::clock::now();
-        let target = target_of(&f.message);
-        let dests = {
-            let mut t = self.table.lock().unwrap_or_else(|p| p.into_inner());
-            t.learn(AUTOPILOT, f.header.system_id as u8, f.header.component_id, now);
-            t.destinations(AUTOPILOT, target, &self.gcs_indices())
-        };
-        let id = f.message.message_id();
-        for d in dests {
-            self.send_to_endpoint(d, id, &f.raw, target);
-        }
-    }
-
-    /// A frame from ground-station endpoint `k`: ours to handle, or routed on.
-    /// With signing on, only frames signed with our key may teach routes.
-    fn trusted(&self, f: &Frame) -> bool {
-        self.verifier
-            .as_ref()
-            .is_none_or(|v| v.lock().unwrap_or_else(|p| p.into_inner()).authentic(&f.raw))
-    }
-
-    fn route_from_gcs(&self, k: usize, f: Frame, trusted: bool) {
-        let index = k + 1;
-        let now = crate::clock::now();
-        let sys = f.header.system_id as u8;
-        let comp = f.header.component_id;
-        let own = self.own_system();
-        if let MavMessage::COMMAND_LONG(c) = &f.message {
-            if c.target_component == self.own_component && (c.target_system == own || c.target_system == 0) {
-                if trusted {
-                    self.table.lock().unwrap_or_else(|p| p.into_inner()).learn(index, sys, comp, now);
-                }
-                self.command(&f, c);
-                return;
-            }
-        }
-        let target = target_of(&f.message);
-        if target.is_some_and(|(s, c)| c == self.own_component && (s == own || s == 0)) {
-            // Something else for our component: nothing to route it to.
+        let dests = self
+            .router
+            .lock()
+            .unwrap_or_else(|p| p.into_inner())
+            .from_autopilot((sys, comp), target, now);
+        if dests.is_empty() {
             return;
         }
-        let mut all = vec![AUTOPILOT];
-        all.extend(self.gcs_indices());
-        let dests = {
-            let mut t = self.table.lock().unwrap_or_else(|p| p.into_inner());
-            if trusted {
-                t.learn(index, sys, comp, now);
-            }
-            t.expire(now);
-            t.destinations(index, target, &all)
+        if let Some(s) = &self.signer {
+            s.lock().unwrap_or_else(|p| p.into_inner()).sign(&mut raw, unix_micros());
+        }
+        for d in dests {
+            self.send_to_endpoint(d, msg_id, &raw, target);
+        }
+    }
+
+    /// What to do with a frame from ground-station endpoint `k`, and whether
+    /// it may teach the endpoint where its sender is.
+    fn decide(&self, k: usize, f: &AnyFrame) -> (GcsDecision, bool) {
+        let own = (self.own_system(), self.own_component);
+        self.router
+            .lock()
+            .unwrap_or_else(|p| p.into_inner())
+            .from_gcs(k, f, own, crate::clock::now())
+    }
+
+    fn endpoint_stats(&self, k: usize) -> Option<&EndpointStats> {
+        self.endpoints.get(k).map(|(e, _)| e.stats())
+    }
+
+    /// Log a refusal once per (endpoint, source, cause).
+    fn first_refusal(&self, k: usize, from: (u8, u8), cause: &'static str) -> bool {
+        let mut seen = self.refusals_logged.lock().unwrap_or_else(|p| p.into_inner());
+        if seen.len() >= REFUSALS_LOGGED {
+            return false;
+        }
+        let first = seen.insert((k, from.0, from.1, cause));
+        if seen.len() == REFUSALS_LOGGED {
+            tracing::warn!("{REFUSALS_LOGGED} ground-station sources refused; further ones are counted, not logged");
+        }
+        first
+    }
+
+    /// Act on the decision about a frame from ground-station endpoint `k`.
+    fn route_from_gcs(&self, k: usize, f: AnyFrame, decision: GcsDecision) {
+        let (sys, comp) = f.source();
+        let id = f.msg_id();
+        let target = f.target();
+        let command = match f.message() {
+            Some(MavMessage::COMMAND_LONG(c)) => Some(c),
+            _ => None,
         };
-        let id = f.message.message_id();
+        let dests = match decision {
+            GcsDecision::Refused(verdict) => {
+                let to_us = command.filter(|_| {
+                    let own = (self.own_system(), self.own_component);
+                    target.is_some_and(|(s, c)| c == own.1 && (s == own.0 || s == 0))
+                });
+                return self.refuse_at_gate(k, (sys, comp), id, verdict, to_us);
+            }
+            GcsDecision::OwnComponent => return,
+            GcsDecision::Command(verdict) => {
+                if let Some(c) = command {
+                    self.command((sys, comp), c, verdict);
+                }
+                return;
+            }
+            GcsDecision::Forward { dests, refused_system_id } => {
+                if refused_system_id {
+                    self.refuse_system_id(k, (sys, comp), id);
+                }
+                dests
+            }
+        };
         for d in dests {
             if d == AUTOPILOT {
                 if let Vehicle::Mavlink(v) = &*self.vehicle {
-                    if let Err(e) = v.client.send_raw(&f.raw) {
+                    if let Err(e) = v.client.send_raw(f.raw()) {
                         tracing::debug!(error = %e, "routed frame not written to the autopilot");
                     }
                 }
             } else {
-                self.send_to_endpoint(d, id, &f.raw, target);
+                self.send_to_endpoint(d, id, f.raw(), target);
             }
         }
+    }
+
+    /// An acting frame to the autopilot from a system id not allowed.
+    fn refuse_system_id(&self, k: usize, from: (u8, u8), msg_id: u32) {
+        let n = self.counters.refused_system_id.fetch_add(1, Ordering::Relaxed) + 1;
+        if let Some(st) = self.endpoint_stats(k) {
+            st.rx_refused_system_id.fetch_add(1, Ordering::Relaxed);
+        }
+        if self.first_refusal(k, from, "system id") {
+            tracing::warn!(
+                endpoint = k,
+                system_id = from.0,
+                component_id = from.1,
+                msg_id,
+                refused = n,
+                "frame to the autopilot from a system id not in ground.allowed_system_ids refused (logged once per source; counted)"
+            );
+        }
+    }
+
+    /// A frame the gate drops (signing on): counted on its endpoint, logged
+    /// once per source; a command to the bridge is also counted as one.
+    fn refuse_at_gate(&self, k: usize, from: (u8, u8), msg_id: u32, verdict: Verdict, command: Option<&COMMAND_LONG_DATA>) {
+        let (what, cause) = match verdict {
+            Verdict::Valid => return,
+            Verdict::Unsigned => ("unsigned", "unsigned"),
+            Verdict::BadSignature => ("badly signed", "bad signature"),
+            Verdict::Replayed => ("replayed", "replayed"),
+        };
+        if let Some(st) = self.endpoint_stats(k) {
+            let c = match verdict {
+                Verdict::Unsigned => &st.rx_unsigned,
+                Verdict::BadSignature => &st.rx_bad_signature,
+                _ => &st.rx_replayed,
+            };
+            c.fetch_add(1, Ordering::Relaxed);
+        }
+        if let Some(c) = command {
+            self.refuse_command(from, c.command, verdict);
+        }
+        if self.first_refusal(k, from, cause) {
+            tracing::warn!(
+                endpoint = k,
+                system_id = from.0,
+                component_id = from.1,
+                msg_id,
+                "{what} frame from a ground station dropped before routing (logged once per source; counted)"
+            );
+        }
+    }
+
+    /// Count and log a command to the bridge refused for its signature.
+    fn refuse_command(&self, from: (u8, u8), command: MavCmd, verdict: Verdict) {
+        let (counter, what) = match verdict {
+            Verdict::Valid => return,
+            Verdict::Unsigned => (&self.counters.refused_unsigned, "unsigned"),
+            Verdict::BadSignature => (&self.counters.refused_bad_signature, "badly signed"),
+            Verdict::Replayed => (&self.counters.refused_replay, "replayed"),
+        };
+        let n = counter.fetch_add(1, Ordering::Relaxed) + 1;
+        // No ACK: an unauthenticated sender learns nothing, and a replay gets no echo.
+        tracing::warn!(system_id = from.0, command = ?command, refused = n, "{what} command refused");
+    }
+
+    fn endpoint_refusals(&self) -> Vec<EndpointRefusals> {
+        let g = |a: &AtomicU64| a.load(Ordering::Relaxed);
+        self.endpoints
+            .iter()
+            .map(|(e, cfg)| {
+                let st = e.stats();
+                EndpointRefusals {
+                    url: cfg.url.to_string(),
+                    unsigned: g(&st.rx_unsigned),
+                    bad_signature: g(&st.rx_bad_signature),
+                    replayed: g(&st.rx_replayed),
+                    system_id: g(&st.rx_refused_system_id),
+                }
+            })
+            .collect()
     }
 
     fn next_header(&self) -> MavHeader {
@@ -483,9 +728,10 @@ impl Inner {
             None => self.gcs_indices(),
             Some(t) => {
                 let d = self
-                    .table
+                    .router
                     .lock()
                     .unwrap_or_else(|p| p.into_inner())
+                    .table
                     .destinations(usize::MAX, Some(t), &self.gcs_indices());
                 if d.is_empty() {
                     self.gcs_indices()
@@ -548,9 +794,10 @@ impl Inner {
         self.ack(command, MavResult::MAV_RESULT_DENIED, 0, to);
     }
 
-    /// Who may command, then what the command does.
-    fn command(&self, f: &Frame, c: &COMMAND_LONG_DATA) {
-        let from = (f.header.system_id as u8, f.header.component_id);
+    /// Who may command, then what the command does. `verdict`: the
+    /// signature's, with signing on (with `ground.allow_unsigned` an
+    /// unsigned command reaches here, and is refused).
+    fn command(&self, from: (u8, u8), c: &COMMAND_LONG_DATA, verdict: Option<Verdict>) {
         if !self.cfg.allowed_system_ids.contains(&from.0) {
             let n = self.counters.refused_system_id.fetch_add(1, Ordering::Relaxed) + 1;
             tracing::warn!(system_id = from.0, command = ?c.command, refused = n, "command from a system id not in ground.allowed_system_ids refused");
@@ -561,20 +808,9 @@ impl Inner {
             self.ack(c.command, MavResult::MAV_RESULT_DENIED, 0, from);
             return;
         }
-        if let Some(v) = &self.verifier {
-            let verdict = v.lock().unwrap_or_else(|p| p.into_inner()).check(&f.raw);
-            let (counter, what) = match verdict {
-                Verdict::Valid => (None, ""),
-                Verdict::Unsigned => (Some(&self.counters.refused_unsigned), "unsigned"),
-                Verdict::BadSignature => (Some(&self.counters.refused_bad_signature), "badly signed"),
-                Verdict::Replayed => (Some(&self.counters.refused_replay), "replayed"),
-            };
-            if let Some(counter) = counter {
-                let n = counter.fetch_add(1, Ordering::Relaxed) + 1;
-                tracing::warn!(system_id = from.0, command = ?c.command, refused = n, "{what} command refused");
-                // No ACK: an unauthenticated sender learns nothing, and a replay gets no echo.
-                return;
-            }
+        if let Some(v) = verdict.filter(|v| *v != Verdict::Valid) {
+            self.refuse_command(from, c.command, v);
+            return;
         }
         self.counters.accepted.fetch_add(1, Ordering::Relaxed);
         let flying = self
@@ -666,7 +902,17 @@ impl Inner {
                 }
             }
             CMD_STATUS => {
-                if c.param1 >= 0.5 {
+                if c.param1 >= 1.5 {
+                    for (i, r) in self.endpoint_refusals().iter().enumerate() {
+                        self.statustext(
+                            &format!(
+                                "gcs{i} refused: unsigned {} badsig {} replay {} sysid {}",
+                                r.unsigned, r.bad_signature, r.replayed, r.system_id
+                            ),
+                            MavSeverity::MAV_SEVERITY_INFO,
+                        );
+                    }
+                } else if c.param1 >= 0.5 {
                     for (i, m) in self.missions.iter().enumerate() {
                         self.statustext(
                             &format!("mission {i}: {} ({:.0} s)", m.name, m.mission.duration_s),
@@ -710,18 +956,27 @@ fn target_of(m: &MavMessage) -> Option<(u8, u8)> {
 async fn receive_loop(inner: Arc<Inner>, k: usize, ep: Arc<UdpEndpoint>) {
     let mut buf = vec![0u8; 65_536];
     let mut decoder = FrameDecoder::new();
+    // Every frame is routed, whether our dialect knows its id or not.
+    decoder.keep_unknown(true);
     let mut frames = Vec::new();
+    let mut unknown = Vec::new();
     loop {
         match ep.recv(&mut buf).await {
             Ok((n, from)) => {
                 decode_datagram(&mut decoder, &buf[..n], &mut frames);
-                for f in frames.drain(..) {
+                decoder.take_unknown_frames(&mut unknown);
+                let all = frames
+                    .drain(..)
+                    .map(AnyFrame::Known)
+                    .chain(unknown.drain(..).map(AnyFrame::Unknown));
+                for f in all {
                     ep.stats.rx_frames.fetch_add(1, Ordering::Relaxed);
-                    let trusted = inner.trusted(&f);
+                    let (decision, trusted) = inner.decide(k, &f);
                     if trusted {
-                        ep.learn_peer(f.header.system_id as u8, f.header.component_id, from);
+                        let (s, c) = f.source();
+                        ep.learn_peer(s, c, from);
                     }
-                    inner.route_from_gcs(k, f, trusted);
+                    inner.route_from_gcs(k, f, decision);
                 }
             }
             Err(e) => {
@@ -736,13 +991,14 @@ async fn receive_loop(inner: Arc<Inner>, k: usize, ep: Arc<UdpEndpoint>) {
 /// Frames from the clients of TCP endpoint `k` (read by its own tasks).
 async fn tcp_receive_loop(inner: Arc<Inner>, k: usize, mut frames: mpsc::UnboundedReceiver<TcpFrame>) {
     while let Some(TcpFrame { frame, client }) = frames.recv().await {
-        let trusted = inner.trusted(&frame);
+        let (decision, trusted) = inner.decide(k, &frame);
         if trusted {
             if let Endpoint::Tcp(ep) = &inner.endpoints[k].0 {
-                ep.learn_peer(frame.header.system_id as u8, frame.header.component_id, client);
+                let (s, c) = frame.source();
+                ep.learn_peer(s, c, client);
             }
         }
-        inner.route_from_gcs(k, frame, trusted);
+        inner.route_from_gcs(k, frame, decision);
     }
 }
 
@@ -771,6 +1027,13 @@ impl Endpoint {
         match self {
             Endpoint::Udp(e) => e.local_addr(),
             Endpoint::Tcp(e) => e.local_addr(),
+        }
+    }
+
+    fn stats(&self) -> &EndpointStats {
+        match self {
+            Endpoint::Udp(e) => &e.stats,
+            Endpoint::Tcp(e) => e.stats(),
         }
     }
 }
@@ -842,5 +1105,117 @@ async fn telemetry_loop(inner: Arc<Inner>, mut progress: watch::Receiver<Option<
             }),
             None,
         );
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::codec::mavlink::command_long;
+
+    const KEY: [u8; 32] = [3u8; 32];
+    const BRIDGE: (u8, u8) = (1, 191);
+
+    fn frame(sys: u8, msg: &MavMessage, signed: bool) -> AnyFrame {
+        let mut raw = encode(
+            MavlinkVersion::V2,
+            MavHeader {
+                system_id: sys as _,
+                component_id: 190,
+                sequence: 0,
+            },
+            msg,
+        );
+        if signed {
+            // Each frame a later timestamp (10 us apart), as a signing ground station sends.
+            static T: AtomicU64 = AtomicU64::new(1_700_000_000_000_000);
+            Signer::new(KEY, 1).sign(&mut raw, T.fetch_add(10, Ordering::Relaxed));
+        }
+        let mut d = FrameDecoder::new();
+        let mut out = Vec::new();
+        decode_datagram(&mut d, &raw, &mut out);
+        AnyFrame::Known(out.remove(0))
+    }
+
+    fn param_set(sys: u8, signed: bool) -> AnyFrame {
+        let p = PARAM_SET_DATA {
+            target_system: 1,
+            target_component: 1,
+            param_value: 1.0,
+            ..Default::default()
+        };
+        frame(sys, &MavMessage::PARAM_SET(p), signed)
+    }
+
+    fn router(signing: bool) -> GcsRouter {
+        let mut r = GcsRouter::new(signing.then(|| Guard::new(KEY, false)), vec![255], 2);
+        r.from_autopilot((1, 1), None, Instant::now());
+        r
+    }
+
+    #[test]
+    fn with_signing_only_valid_frames_are_routed_and_unlisted_ids_do_not_act() {
+        let now = Instant::now();
+        let mut r = router(true);
+        assert_eq!(r.from_gcs(0, &param_set(255, false), BRIDGE, now), (GcsDecision::Refused(Verdict::Unsigned), false));
+        let (d, trusted) = r.from_gcs(0, &param_set(255, true), BRIDGE, now);
+        assert!(trusted);
+        assert_eq!(
+            d,
+            GcsDecision::Forward {
+                dests: vec![AUTOPILOT],
+                refused_system_id: false
+            }
+        );
+        // Signed, but a system id not allowed: held back from the autopilot.
+        let (d, _) = r.from_gcs(1, &param_set(77, true), BRIDGE, now);
+        assert_eq!(
+            d,
+            GcsDecision::Forward {
+                dests: vec![],
+                refused_system_id: true
+            }
+        );
+        // A command to the bridge carries its verdict.
+        let cmd = command_long(CMD_STATUS, [0.0; 7], BRIDGE, 0);
+        assert_eq!(r.from_gcs(0, &frame(255, &cmd, true), BRIDGE, now).0, GcsDecision::Command(Some(Verdict::Valid)));
+        // An id our dialect does not know: a broadcast, to the autopilot and the other endpoint.
+        let mut raw = vec![0xFD, 3, 0, 0, 0, 255, 190, 176, 0, 0, 1, 1, 7, 0, 0];
+        Signer::new(KEY, 1).sign(&mut raw, 1_800_000_000_000_000);
+        let unknown = AnyFrame::Unknown(RawFrame {
+            header: MavHeader {
+                system_id: 255,
+                component_id: 190,
+                sequence: 0,
+            },
+            version: MavlinkVersion::V2,
+            msg_id: 176,
+            raw,
+        });
+        assert_eq!(
+            r.from_gcs(0, &unknown, BRIDGE, now).0,
+            GcsDecision::Forward {
+                dests: vec![AUTOPILOT, 2],
+                refused_system_id: false
+            }
+        );
+    }
+
+    #[test]
+    fn without_signing_everything_is_routed_as_before() {
+        let now = Instant::now();
+        let mut r = router(false);
+        assert_eq!(
+            r.from_gcs(0, &param_set(255, false), BRIDGE, now),
+            (
+                GcsDecision::Forward {
+                    dests: vec![AUTOPILOT],
+                    refused_system_id: false
+                },
+                true
+            )
+        );
+        let cmd = command_long(CMD_STATUS, [0.0; 7], (0, 191), 0);
+        assert_eq!(r.from_gcs(0, &frame(255, &cmd, false), BRIDGE, now).0, GcsDecision::Command(None));
     }
 }

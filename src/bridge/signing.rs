@@ -111,7 +111,9 @@ impl Signer {
     }
 
     /// Turn an unsigned MAVLink 2 frame into a signed one (flag set, CRC
-    /// recomputed, block appended). Other frames are left as they are.
+    /// corrected, block appended). Other frames are left as they are.
+    /// Any message id: the frames of the autopilot we forward include ids
+    /// our dialect does not know (see [`crc_with_signed_flag`]).
     pub fn sign(&mut self, frame: &mut Vec<u8>, unix_micros: u64) {
         if frame.len() < HEADER_LEN + 2 || frame[0] != 0xFD || frame[2] & IFLAG_SIGNED != 0 {
             return;
@@ -121,10 +123,9 @@ impl Signer {
         if frame.len() != crc_at + 2 {
             return;
         }
-        let id = u32::from_le_bytes([frame[7], frame[8], frame[9], 0]);
-        let extra = <::mavlink::dialects::common::MavMessage as ::mavlink::Message>::extra_crc(id);
+        let crc = u16::from_le_bytes([frame[crc_at], frame[crc_at + 1]]);
+        let crc = crc_with_signed_flag(crc, len);
         frame[2] |= IFLAG_SIGNED;
-        let crc = ::mavlink::calculate_crc(&frame[1..crc_at], extra);
         frame[crc_at..crc_at + 2].copy_from_slice(&crc.to_le_bytes());
         let ts = timestamp_of_unix_micros(unix_micros).max(self.last + 1);
         self.last = ts;
@@ -133,6 +134,22 @@ impl Signer {
         let sig = signature(&self.key, frame);
         frame.extend_from_slice(&sig);
     }
+}
+
+/// The CRC of a MAVLink 2 frame of `payload_len` bytes once its
+/// signed flag is set, from its CRC without it, for any message id.
+/// The CRC (X.25, no final xor) is affine over GF(2): for two inputs of
+/// one length, crc(a) ^ crc(b) = crc(a ^ b) ^ crc(0). Setting the flag
+/// flips one bit of the checked bytes, so the CRC moves by the same
+/// amount whatever the message and its CRC extra (unknown to us for
+/// another dialect's message) are.
+fn crc_with_signed_flag(crc: u16, payload_len: usize) -> u16 {
+    // Checked bytes: header from `len` (9), payload, then the CRC extra.
+    let n = HEADER_LEN - 1 + payload_len;
+    let zeros = [0u8; HEADER_LEN - 1 + 255];
+    let mut flag = zeros;
+    flag[1] = IFLAG_SIGNED; // incompat_flags, right after `len`
+    crc ^ ::mavlink::calculate_crc(&flag[..n], 0) ^ ::mavlink::calculate_crc(&zeros[..n], 0)
 }
 
 /// What a received frame's signature says.
@@ -191,9 +208,62 @@ impl Verifier {
             None if ts + NEW_STREAM_WINDOW < self.newest => return Verdict::Replayed,
             _ => {}
         }
+        // Bounded: a flood of forged (system, component, link) streams
+        // would need our key, but keep memory finite regardless.
+        if self.streams.len() >= MAX_STREAMS && !self.streams.contains_key(&stream) {
+            let oldest = self.streams.iter().min_by_key(|(_, t)| **t).map(|(k, _)| *k);
+            if let Some(k) = oldest {
+                self.streams.remove(&k);
+            }
+        }
         self.streams.insert(stream, ts);
         self.newest = self.newest.max(ts);
         Verdict::Valid
+    }
+}
+
+/// Replay-protection streams kept (MAVLink's (system, component, link)).
+const MAX_STREAMS: usize = 4096;
+
+/// What happens to one frame from a ground station.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct Admission {
+    /// The signature's verdict.
+    pub verdict: Verdict,
+    /// Routed on (to the autopilot, other ground stations, the bridge).
+    pub route: bool,
+    /// Signed with our key (a replay too): may teach the router where its
+    /// sender is.
+    pub trusted: bool,
+}
+
+/// The gate in front of the router when signing is on: a frame from a
+/// ground station that is unsigned, badly signed or replayed is dropped
+/// before routing, so that nobody without the key reaches the autopilot
+/// through us (its own link to us is usually unsigned). `allow_unsigned`
+/// routes every frame again (the bridge's own commands still need a
+/// valid signature). Pure: no I/O, no clock.
+#[derive(Debug, Clone)]
+pub struct Guard {
+    verifier: Verifier,
+    allow_unsigned: bool,
+}
+
+impl Guard {
+    pub fn new(key: [u8; 32], allow_unsigned: bool) -> Guard {
+        Guard {
+            verifier: Verifier::new(key),
+            allow_unsigned,
+        }
+    }
+
+    pub fn admit(&mut self, frame: &[u8]) -> Admission {
+        let verdict = self.verifier.check(frame);
+        Admission {
+            verdict,
+            route: verdict == Verdict::Valid || self.allow_unsigned,
+            trusted: matches!(verdict, Verdict::Valid | Verdict::Replayed),
+        }
     }
 }
 
@@ -275,6 +345,58 @@ mod tests {
         // What may teach the router: our key's signature, replayed or not.
         assert!(verifier.authentic(&f) && verifier.authentic(&old));
         assert!(!verifier.authentic(&bad) && !verifier.authentic(&flipped) && !verifier.authentic(&command_frame()));
+    }
+
+    #[test]
+    fn signing_corrects_the_crc_without_knowing_the_message() {
+        // A known message: the CRC our decoder checks with its CRC extra.
+        let key = [5u8; 32];
+        let mut f = command_frame();
+        Signer::new(key, 1).sign(&mut f, (EPOCH_2015_S + 10) * 1_000_000);
+        let crc_at = HEADER_LEN + f[1] as usize;
+        let extra = <MavMessage as ::mavlink::Message>::extra_crc(76);
+        assert_eq!(
+            u16::from_le_bytes([f[crc_at], f[crc_at + 1]]),
+            ::mavlink::calculate_crc(&f[1..crc_at], extra)
+        );
+        // An id of another dialect, CRC extra 0x5A (pretend): the corrected
+        // CRC is the one computed from scratch with that extra, at every length.
+        for len in [1usize, 22, 255] {
+            let mut g = vec![0xFD, len as u8, 0, 0, 4, 1, 1, 193, 0, 0];
+            g.extend((0..len).map(|i| (i * 31 + 7) as u8));
+            let crc = ::mavlink::calculate_crc(&g[1..], 0x5A);
+            g.extend(crc.to_le_bytes());
+            let mut verifier = Verifier::new(key);
+            Signer::new(key, 1).sign(&mut g, (EPOCH_2015_S + 10) * 1_000_000);
+            let at = HEADER_LEN + len;
+            assert_eq!(
+                u16::from_le_bytes([g[at], g[at + 1]]),
+                ::mavlink::calculate_crc(&g[1..at], 0x5A),
+                "len {len}"
+            );
+            assert_eq!(verifier.check(&g), Verdict::Valid);
+        }
+    }
+
+    #[test]
+    fn the_guard_routes_only_valid_frames_unless_told() {
+        let key = [9u8; 32];
+        let t = (EPOCH_2015_S + 1_000) * 1_000_000;
+        let mut signed = command_frame();
+        Signer::new(key, 1).sign(&mut signed, t);
+        let mut wrong = command_frame();
+        Signer::new([1u8; 32], 1).sign(&mut wrong, t);
+        for allow_unsigned in [false, true] {
+            let mut g = Guard::new(key, allow_unsigned);
+            let a = g.admit(&command_frame());
+            assert_eq!((a.verdict, a.route, a.trusted), (Verdict::Unsigned, allow_unsigned, false));
+            let a = g.admit(&wrong);
+            assert_eq!((a.verdict, a.route, a.trusted), (Verdict::BadSignature, allow_unsigned, false));
+            let a = g.admit(&signed);
+            assert_eq!((a.verdict, a.route, a.trusted), (Verdict::Valid, true, true));
+            let a = g.admit(&signed);
+            assert_eq!((a.verdict, a.route, a.trusted), (Verdict::Replayed, allow_unsigned, true));
+        }
     }
 
     #[test]

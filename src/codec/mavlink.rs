@@ -27,6 +27,8 @@ pub struct DecodeStats {
     pub bad_crc: u64,
     pub unknown_message: u64,
     pub bad_payload: u64,
+    /// Frames of unknown ids kept whole for a router ([`FrameDecoder::keep_unknown`]).
+    pub unknown_kept: u64,
 }
 
 impl DecodeStats {
@@ -43,6 +45,18 @@ pub struct Frame {
     pub header: MavHeader,
     pub version: MavlinkVersion,
     pub message: MavMessage,
+    pub raw: Vec<u8>,
+}
+
+/// A frame whose message id the dialect does not know (ArduPilot's
+/// EKF_STATUS_REPORT, any other dialect's message), kept whole so that a
+/// router can forward it by its header, as mavlink-router does. Its CRC
+/// cannot be checked (the CRC extra comes with the message's definition).
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct RawFrame {
+    pub header: MavHeader,
+    pub version: MavlinkVersion,
+    pub msg_id: u32,
     pub raw: Vec<u8>,
 }
 
@@ -72,6 +86,8 @@ pub struct FrameDecoder {
     start: usize,
     stats: DecodeStats,
     unknown_commands: Vec<UnknownCommand>,
+    keep_unknown: bool,
+    unknown_frames: Vec<RawFrame>,
 }
 
 impl FrameDecoder {
@@ -86,6 +102,21 @@ impl FrameDecoder {
     /// Move the commands with unknown ids seen so far into `out`.
     pub fn take_unknown_commands(&mut self, out: &mut Vec<UnknownCommand>) {
         out.append(&mut self.unknown_commands);
+    }
+
+    /// Keep frames of unknown message ids (see [`FrameDecoder::take_unknown_frames`])
+    /// instead of skipping them. Without a CRC to check, such a frame is taken
+    /// only when it ends where the bytes read so far end or where the next
+    /// frame starts, so that a false start byte in a stream does not swallow
+    /// the frames after it.
+    pub fn keep_unknown(&mut self, keep: bool) {
+        self.keep_unknown = keep;
+    }
+
+    /// Move the frames of unknown ids kept so far into `out` (in arrival order;
+    /// each came after the checked frames returned before it was taken).
+    pub fn take_unknown_frames(&mut self, out: &mut Vec<RawFrame>) {
+        out.append(&mut self.unknown_frames);
     }
 
     /// Append received bytes.
@@ -139,19 +170,6 @@ impl FrameDecoder {
             let crc = u16::from_le_bytes([pending[crc_at], pending[crc_at + 1]]);
             let known = MavMessage::default_message_from_id(msg_id).is_some();
             let extra = MavMessage::extra_crc(msg_id);
-            if !known {
-                // Without its CRC extra we cannot tell a frame of an unknown
-                // message from a false start byte: count it, resynchronise.
-                self.stats.unknown_message += 1;
-                self.start += 1;
-                continue;
-            }
-            if ::mavlink::calculate_crc(&pending[1..crc_at], extra) != crc {
-                self.stats.bad_crc += 1;
-                // Resynchronise on the next start byte after this one.
-                self.start += 1;
-                continue;
-            }
             let version = if v2 { MavlinkVersion::V2 } else { MavlinkVersion::V1 };
             let hdr = if v2 {
                 MavHeader {
@@ -166,6 +184,31 @@ impl FrameDecoder {
                     component_id: pending[4],
                 }
             };
+            if !known {
+                let framed = pending.len() == total || matches!(pending[total], STX_V1 | STX_V2);
+                if self.keep_unknown && framed {
+                    self.stats.unknown_kept += 1;
+                    self.unknown_frames.push(RawFrame {
+                        header: hdr,
+                        version,
+                        msg_id,
+                        raw: pending[..total].to_vec(),
+                    });
+                    self.start += total;
+                    continue;
+                }
+                // Without its CRC extra we cannot tell a frame of an unknown
+                // message from a false start byte: count it, resynchronise.
+                self.stats.unknown_message += 1;
+                self.start += 1;
+                continue;
+            }
+            if ::mavlink::calculate_crc(&pending[1..crc_at], extra) != crc {
+                self.stats.bad_crc += 1;
+                // Resynchronise on the next start byte after this one.
+                self.start += 1;
+                continue;
+            }
             let payload = &pending[header..crc_at];
             let raw = pending[..total].to_vec();
             self.start += total;
@@ -399,6 +442,53 @@ mod tests {
         assert_eq!(s.bad_crc, 1);
         assert_eq!(s.unknown_message, 1);
         assert!(s.garbage_bytes >= 3);
+    }
+
+    #[test]
+    fn unknown_ids_are_kept_whole_for_a_router_when_asked() {
+        // EKF_STATUS_REPORT (193, ardupilotmega): 22 payload bytes; the CRC
+        // is whatever it is, the decoder cannot check it.
+        let mut ekf = vec![STX_V2, 22, 0, 0, 9, 1, 1, 193, 0, 0];
+        ekf.extend((0..22u8).map(|i| i.wrapping_mul(7)));
+        ekf.extend([0x12, 0x34]);
+        let mut stream = encode(MavlinkVersion::V2, header(), &heartbeat());
+        stream.extend(&ekf);
+        stream.extend(encode(MavlinkVersion::V2, header(), &setpoint()));
+        for chunk in [1, 5, stream.len()] {
+            let mut d = FrameDecoder::new();
+            d.keep_unknown(true);
+            let mut known = Vec::new();
+            let mut raw = Vec::new();
+            for c in stream.chunks(chunk) {
+                d.push(c);
+                while let Some(f) = d.next_frame() {
+                    known.push(f.message);
+                }
+                d.take_unknown_frames(&mut raw);
+            }
+            assert_eq!(known, vec![heartbeat(), setpoint()], "chunk {chunk}");
+            assert_eq!(raw.len(), 1, "chunk {chunk}");
+            assert_eq!((raw[0].msg_id, raw[0].header.system_id, raw[0].header.sequence), (193, 1, 9));
+            assert_eq!(raw[0].raw, ekf);
+            assert_eq!((d.stats().unknown_kept, d.stats().rejected()), (1, 0));
+        }
+        // Not asked: skipped and counted, as before.
+        let mut d = FrameDecoder::new();
+        let mut out = Vec::new();
+        decode_datagram(&mut d, &stream, &mut out);
+        let mut raw = Vec::new();
+        d.take_unknown_frames(&mut raw);
+        assert_eq!((out.len(), raw.len()), (2, 0));
+        assert_eq!(d.stats().unknown_message, 1);
+        // A false start byte inside garbage does not swallow the frame after it.
+        let mut noisy = vec![STX_V2, 5, 0, 0, 0, 0, 0, 0xEE, 0xEE, 0xEE];
+        noisy.extend(encode(MavlinkVersion::V2, header(), &heartbeat()));
+        let mut d = FrameDecoder::new();
+        d.keep_unknown(true);
+        let mut out = Vec::new();
+        decode_datagram(&mut d, &noisy, &mut out);
+        assert_eq!(out.len(), 1);
+        assert_eq!(out[0].message, heartbeat());
     }
 
     #[test]

@@ -40,6 +40,12 @@ pub struct GroundFile {
     /// Link id our own signed frames carry (default 1).
     #[serde(default = "default_link_id")]
     pub signing_link_id: u8,
+    /// With a signing key: route unsigned, badly signed and replayed frames
+    /// from ground stations to the autopilot and the other ground stations
+    /// anyway (default false: dropped before routing). The bridge's own
+    /// commands still need a valid signature. Warned about at start.
+    #[serde(default)]
+    pub allow_unsigned: bool,
     /// Where `mission start NAME|INDEX` finds missions (default config/missions; the
     /// shipped ones are always offered).
     #[serde(default)]
@@ -53,6 +59,7 @@ impl Default for GroundFile {
             telemetry_hz: default_telemetry_hz(),
             signing_key_file: None,
             signing_link_id: default_link_id(),
+            allow_unsigned: false,
             missions_dir: None,
         }
     }
@@ -91,6 +98,7 @@ pub struct GroundConfig {
     pub telemetry_hz: f64,
     pub signing_key_file: Option<PathBuf>,
     pub signing_link_id: u8,
+    pub allow_unsigned: bool,
     pub missions_dir: Option<PathBuf>,
 }
 
@@ -127,6 +135,12 @@ impl GroundConfig {
         for id in &ground.allowed_system_ids {
             ensure_mav_id("ground.allowed_system_ids", *id)?;
         }
+        ensure(
+            !ground.allow_unsigned || ground.signing_key_file.is_some(),
+            "ground.allow_unsigned",
+            true,
+            "only means something with ground.signing_key_file (without a key nothing is checked); remove it or set a key",
+        )?;
         if ground.telemetry_hz != 0.0 {
             ensure_in("ground.telemetry_hz", ground.telemetry_hz, 0.1, 50.0, " Hz")?;
         }
@@ -136,6 +150,7 @@ impl GroundConfig {
             telemetry_hz: ground.telemetry_hz,
             signing_key_file: ground.signing_key_file.clone(),
             signing_link_id: ground.signing_link_id,
+            allow_unsigned: ground.allow_unsigned,
             missions_dir: ground.missions_dir.clone(),
         })
     }
@@ -189,5 +204,26 @@ mod tests {
         )
         .unwrap_err();
         assert_eq!(e.key, "ground.allowed_system_ids");
+        // allow_unsigned: off by default, and only with a key.
+        assert!(!GroundConfig::default().allow_unsigned);
+        let e = GroundConfig::from_file(
+            &[],
+            &GroundFile {
+                allow_unsigned: true,
+                ..GroundFile::default()
+            },
+        )
+        .unwrap_err();
+        assert!(e.key == "ground.allow_unsigned" && e.reason.contains("signing_key_file"), "{e:?}");
+        let ok = GroundConfig::from_file(
+            &[],
+            &GroundFile {
+                allow_unsigned: true,
+                signing_key_file: Some("/etc/quadapt/signing.key".into()),
+                ..GroundFile::default()
+            },
+        )
+        .unwrap();
+        assert!(ok.allow_unsigned);
     }
 }

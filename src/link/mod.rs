@@ -29,7 +29,7 @@ mod tcp;
 mod udp;
 mod url;
 
-use crate::codec::mavlink::{decode_datagram, Frame, FrameDecoder};
+use crate::codec::mavlink::{decode_datagram, Frame, FrameDecoder, RawFrame};
 use serial::serial_threads;
 use tcp::{tcp_connect, tcp_serve};
 use udp::{udp_receive, udp_receive_thread};
@@ -71,6 +71,45 @@ pub struct LinkStats {
     pub rx_bad_crc: AtomicU64,
     /// Bytes outside any frame.
     pub rx_garbage_bytes: AtomicU64,
+    /// Frames of message ids our dialect does not know, handed whole to
+    /// the router (forwarded by header to the ground stations).
+    pub rx_unknown_forwarded: AtomicU64,
+    /// Not a counter: where those frames go (the ground-station router).
+    unknown: UnknownSlot,
+}
+
+/// Called with every frame of an unknown message id read from the link's
+/// peer, whole (see [`RawFrame`]): the ground-station router forwards it
+/// by its header.
+pub type RawFrameObserver = Arc<dyn Fn(&RawFrame) + Send + Sync>;
+
+#[derive(Default)]
+struct UnknownSlot(RwLock<Option<RawFrameObserver>>);
+
+impl std::fmt::Debug for UnknownSlot {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str("UnknownSlot")
+    }
+}
+
+impl LinkStats {
+    /// Hand the frames of unknown ids `decoder` kept to the router (when
+    /// routing runs and `from_peer`), else drop them.
+    pub(crate) fn forward_unknown(&self, decoder: &mut FrameDecoder, scratch: &mut Vec<RawFrame>, from_peer: bool) {
+        decoder.take_unknown_frames(scratch);
+        if scratch.is_empty() {
+            return;
+        }
+        if from_peer {
+            if let Some(o) = self.unknown.0.read().unwrap_or_else(|p| p.into_inner()).as_ref() {
+                for f in scratch.iter() {
+                    o(f);
+                }
+                self.rx_unknown_forwarded.fetch_add(scratch.len() as u64, Ordering::Relaxed);
+            }
+        }
+        scratch.clear();
+    }
 }
 
 /// Carries a decoder's rejection counters into the link's stats.
@@ -107,6 +146,7 @@ pub struct LinkCounters {
     pub rx_foreign: u64,
     pub rx_bad_crc: u64,
     pub rx_garbage_bytes: u64,
+    pub rx_unknown_forwarded: u64,
 }
 
 impl LinkStats {
@@ -123,6 +163,7 @@ impl LinkStats {
             rx_foreign: g(&self.rx_foreign),
             rx_bad_crc: g(&self.rx_bad_crc),
             rx_garbage_bytes: g(&self.rx_garbage_bytes),
+            rx_unknown_forwarded: g(&self.rx_unknown_forwarded),
         }
     }
 }
@@ -358,6 +399,12 @@ impl Link {
 
     pub fn url(&self) -> &LinkUrl {
         &self.url
+    }
+
+    /// Hand every frame of an unknown message id read from the peer to
+    /// `observer` (the ground-station router; `None` stops it).
+    pub fn set_unknown_observer(&self, observer: Option<RawFrameObserver>) {
+        *self.stats.unknown.0.write().unwrap_or_else(|p| p.into_inner()) = observer;
     }
 }
 

@@ -14,12 +14,64 @@
 //! The table is pure (no I/O, no clock: the caller passes the time for
 //! expiry). [`UdpEndpoint`] is a ground-station socket serving several peers.
 
+use crate::codec::mavlink::{Frame, RawFrame};
+use ::mavlink::dialects::common::MavMessage;
+use ::mavlink::Message;
 use std::collections::HashMap;
 use std::net::SocketAddr;
 use std::sync::atomic::{AtomicU64, Ordering};
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 use tokio::net::UdpSocket;
+
+/// A frame as the router takes it: checked and decoded when our dialect
+/// knows its id, else whole, by its header ([`RawFrame`]), as
+/// mavlink-router forwards ids its tables lack.
+#[derive(Debug, Clone)]
+pub enum AnyFrame {
+    Known(Frame),
+    Unknown(RawFrame),
+}
+
+impl AnyFrame {
+    pub fn raw(&self) -> &[u8] {
+        match self {
+            AnyFrame::Known(f) => &f.raw,
+            AnyFrame::Unknown(f) => &f.raw,
+        }
+    }
+
+    /// (system, component) of the sender.
+    pub fn source(&self) -> (u8, u8) {
+        let h = match self {
+            AnyFrame::Known(f) => &f.header,
+            AnyFrame::Unknown(f) => &f.header,
+        };
+        (h.system_id as u8, h.component_id)
+    }
+
+    pub fn msg_id(&self) -> u32 {
+        match self {
+            AnyFrame::Known(f) => f.message.message_id(),
+            AnyFrame::Unknown(f) => f.msg_id,
+        }
+    }
+
+    /// The decoded message, when our dialect knows it.
+    pub fn message(&self) -> Option<&MavMessage> {
+        match self {
+            AnyFrame::Known(f) => Some(&f.message),
+            AnyFrame::Unknown(_) => None,
+        }
+    }
+
+    /// Where it is addressed: the target fields of its definition when we
+    /// know it; a broadcast (`None`) when it has none or we do not know it.
+    pub fn target(&self) -> Option<(u8, u8)> {
+        self.message()
+            .and_then(|m| m.target_system_id().map(|s| (s, m.target_component_id().unwrap_or(0))))
+    }
+}
 
 /// Which endpoints hear which (system, component).
 #[derive(Debug, Default, Clone)]
@@ -77,6 +129,47 @@ impl RoutingTable {
     }
 }
 
+/// Message ids that act on a vehicle (commands, parameters, modes,
+/// missions, setpoints, fences), for `ground.allowed_system_ids` on frames
+/// routed to the autopilot. Requests that only read (PARAM_REQUEST_*,
+/// MISSION_REQUEST_*), heartbeats and telemetry are not in it, nor ids of
+/// other dialects besides ArduPilot's own acting ones listed here.
+pub const ACTING_MESSAGES: &[(u32, &str)] = &[
+    (11, "SET_MODE"),
+    (23, "PARAM_SET"),
+    (38, "MISSION_WRITE_PARTIAL_LIST"),
+    (39, "MISSION_ITEM"),
+    (41, "MISSION_SET_CURRENT"),
+    (44, "MISSION_COUNT"),
+    (45, "MISSION_CLEAR_ALL"),
+    (48, "SET_GPS_GLOBAL_ORIGIN"),
+    (66, "REQUEST_DATA_STREAM"),
+    (69, "MANUAL_CONTROL"),
+    (70, "RC_CHANNELS_OVERRIDE"),
+    (73, "MISSION_ITEM_INT"),
+    (75, "COMMAND_INT"),
+    (76, "COMMAND_LONG"),
+    (81, "MANUAL_SETPOINT"),
+    (82, "SET_ATTITUDE_TARGET"),
+    (84, "SET_POSITION_TARGET_LOCAL_NED"),
+    (86, "SET_POSITION_TARGET_GLOBAL_INT"),
+    (110, "FILE_TRANSFER_PROTOCOL"),
+    (139, "SET_ACTUATOR_CONTROL_TARGET"),
+    (155, "DIGICAM_CONTROL"),
+    (157, "MOUNT_CONTROL"),
+    (160, "FENCE_POINT"),
+    (175, "RALLY_POINT"),
+    (186, "LED_CONTROL"),
+    (243, "SET_HOME_POSITION"),
+    (323, "PARAM_EXT_SET"),
+    (11002, "DEVICE_OP_WRITE"),
+];
+
+/// Whether message `id` acts on the vehicle (see [`ACTING_MESSAGES`]).
+pub fn is_acting(id: u32) -> bool {
+    ACTING_MESSAGES.iter().any(|(i, _)| *i == id)
+}
+
 /// Counters of one ground-station endpoint.
 #[derive(Debug, Default)]
 pub struct EndpointStats {
@@ -84,6 +177,15 @@ pub struct EndpointStats {
     pub tx_frames: AtomicU64,
     pub tx_errors: AtomicU64,
     pub peers: AtomicU64,
+    /// Frames dropped before routing (signing on): no signature.
+    pub rx_unsigned: AtomicU64,
+    /// ... a signature not made with our key (or a corrupted frame).
+    pub rx_bad_signature: AtomicU64,
+    /// ... a valid signature, timestamp not newer than its stream's.
+    pub rx_replayed: AtomicU64,
+    /// Acting frames (see [`is_acting`]) from a system id not in
+    /// `ground.allowed_system_ids`, not routed to the autopilot.
+    pub rx_refused_system_id: AtomicU64,
 }
 
 /// A ground-station UDP endpoint: `udpin` serves every peer that has sent
@@ -219,6 +321,19 @@ impl UdpEndpoint {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn acting_messages_are_named_as_the_dialect_names_them() {
+        use ::mavlink::dialects::common::MavMessage;
+        use ::mavlink::Message;
+        for (id, name) in ACTING_MESSAGES {
+            // Ids of the common dialect carry its names; ArduPilot's own are not in it.
+            if let Ok(m) = MavMessage::default_message_from_id(*id) {
+                assert_eq!(m.message_name(), *name, "{id}");
+            }
+        }
+        assert!(is_acting(23) && is_acting(76) && !is_acting(0) && !is_acting(20) && !is_acting(193));
+    }
 
     const AUTOPILOT: usize = 0;
     const BRIDGE: usize = 1;

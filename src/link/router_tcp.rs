@@ -9,8 +9,8 @@
 //! queue, and a client too slow to drain it loses frames (counted), as
 //! mavlink-router does, rather than holding up the autopilot's link.
 
-use super::router::EndpointStats;
-use crate::codec::mavlink::{Frame, FrameDecoder};
+use super::router::{AnyFrame, EndpointStats};
+use crate::codec::mavlink::FrameDecoder;
 use std::collections::HashMap;
 use std::net::SocketAddr;
 use std::sync::atomic::{AtomicU64, Ordering};
@@ -41,7 +41,7 @@ struct Shared {
 
 /// A frame read from client `client`.
 pub struct TcpFrame {
-    pub frame: Frame,
+    pub frame: AnyFrame,
     pub client: u64,
 }
 
@@ -206,6 +206,9 @@ async fn session(
     let _ = stream.set_nodelay(true);
     let (mut rd, mut wr) = stream.into_split();
     let mut decoder = FrameDecoder::new();
+    // Every frame is routed, whether our dialect knows its id or not.
+    decoder.keep_unknown(true);
+    let mut unknown = Vec::new();
     let mut buf = vec![0u8; 4096];
     loop {
         tokio::select! {
@@ -213,9 +216,18 @@ async fn session(
                 Ok(0) | Err(_) => break,
                 Ok(n) => {
                     decoder.push(&buf[..n]);
+                    // Known frames keep their order; an unknown one comes after
+                    // the known ones of the same read.
                     while let Some(frame) = decoder.next_frame() {
                         shared.stats.rx_frames.fetch_add(1, Ordering::Relaxed);
-                        if frames.send(TcpFrame { frame, client: id }).is_err() {
+                        if frames.send(TcpFrame { frame: AnyFrame::Known(frame), client: id }).is_err() {
+                            return;
+                        }
+                    }
+                    decoder.take_unknown_frames(&mut unknown);
+                    for frame in unknown.drain(..) {
+                        shared.stats.rx_frames.fetch_add(1, Ordering::Relaxed);
+                        if frames.send(TcpFrame { frame: AnyFrame::Unknown(frame), client: id }).is_err() {
                             return;
                         }
                     }
@@ -276,7 +288,7 @@ mod tests {
         tokio::time::sleep(Duration::from_millis(20)).await;
         a.write_all(&hb[5..]).await.unwrap();
         let got = tokio::time::timeout(Duration::from_secs(2), rx.recv()).await.unwrap().unwrap();
-        assert_eq!(got.frame.header.system_id, 42);
+        assert_eq!(got.frame.source(), (42, 190));
         b.write_all(&heartbeat(43)).await.unwrap();
         let got_b = tokio::time::timeout(Duration::from_secs(2), rx.recv()).await.unwrap().unwrap();
         assert_ne!(got.client, got_b.client);

@@ -69,6 +69,8 @@ pub(super) fn serial_threads(
                 up.store(true, Ordering::Release);
                 stats.connects.fetch_add(1, Ordering::Relaxed);
                 let mut decoder = FrameDecoder::new();
+                decoder.keep_unknown(true);
+                let mut unknown = Vec::new();
                 let mut tally = DecodeTally::default();
                 while !stop.load(Ordering::Acquire) {
                     match port.read(&mut buf) {
@@ -86,6 +88,7 @@ pub(super) fn serial_threads(
                                 let _ = handler(f, at);
                             }
                             tally.update(&decoder, &stats);
+                            stats.forward_unknown(&mut decoder, &mut unknown, true);
                         }
                         Err(e) if e.kind() == std::io::ErrorKind::TimedOut => {}
                         Err(e) if e.kind() == std::io::ErrorKind::Interrupted => {}

@@ -38,6 +38,8 @@ pub(super) async fn stream_session(
     let mut heard_peer = vet.is_none();
     let (mut rd, mut wr) = stream.into_split();
     let mut decoder = FrameDecoder::new();
+    decoder.keep_unknown(true);
+    let mut unknown = Vec::new();
     let mut tally = DecodeTally::default();
     let mut buf = vec![0u8; 4096];
     // Anything queued before this connection is stale.
@@ -68,6 +70,8 @@ pub(super) async fn stream_session(
                     }
                 }
                 tally.update(&decoder, stats);
+                // Unknown ids only from a client that is the autopilot.
+                stats.forward_unknown(&mut decoder, &mut unknown, heard_peer);
                 if urgent {
                     tokio::task::yield_now().await;
                 }

@@ -22,6 +22,7 @@ struct UdpReceive {
     decoder: FrameDecoder,
     tally: DecodeTally,
     frames: Vec<Frame>,
+    unknown: Vec<RawFrame>,
     foreign_reported: bool,
 }
 
@@ -32,9 +33,14 @@ impl UdpReceive {
             listen,
             handler,
             stats,
-            decoder: FrameDecoder::new(),
+            decoder: {
+                let mut d = FrameDecoder::new();
+                d.keep_unknown(true);
+                d
+            },
             tally: DecodeTally::default(),
             frames: Vec::new(),
+            unknown: Vec::new(),
             foreign_reported: false,
         }
     }
@@ -54,6 +60,10 @@ impl UdpReceive {
             urgent |= h.urgent;
             from_peer |= h.from_peer;
         }
+        // Unknown ids are forwarded only from the autopilot's address.
+        let peer_now = *self.peer.read().unwrap_or_else(|p| p.into_inner());
+        let from_autopilot = from_peer || peer_now == Some(from);
+        stats.forward_unknown(&mut self.decoder, &mut self.unknown, from_autopilot);
         if self.listen {
             // udpin: reply to the autopilot, wherever it sends from;
             // never to whoever else writes to the port.

@@ -398,3 +398,20 @@ pub fn wait_until(limit: Duration, what: &str, mut f: impl FnMut() -> bool) {
 pub fn ms(us: u64) -> f64 {
     us as f64 / 1000.0
 }
+
+/// The address of the first ground-station endpoint `quadapt fly` logged
+/// (`udpin:127.0.0.1:0` binds where the OS says).
+pub fn gcs_endpoint_addr(dir: &Path) -> SocketAddr {
+    let mut found = None;
+    wait_until(Duration::from_secs(20), "the ground-station endpoint in fly.stderr", || {
+        let log = read(&dir.join("fly.stderr"));
+        found = log
+            .lines()
+            .find(|l| l.contains("ground-station endpoint open"))
+            .and_then(|l| l.split("local=").nth(1))
+            .and_then(|v| v.split_whitespace().next())
+            .and_then(|v| v.parse().ok());
+        found.is_some()
+    });
+    found.expect("found")
+}
