@@ -38,8 +38,11 @@ fn ekf_status_report(seq: u8) -> Vec<u8> {
     frame
 }
 
-/// Message id, source and payload of each MAVLink 2 frame of a datagram (by header).
-fn frames_of(datagram: &[u8]) -> Vec<(u32, (u8, u8), Vec<u8>)> {
+/// Message id, source and payload of a MAVLink 2 frame.
+type Seen = (u32, (u8, u8), Vec<u8>);
+
+/// Each MAVLink 2 frame of a datagram, read by its header.
+fn frames_of(datagram: &[u8]) -> Vec<Seen> {
     let mut out = Vec::new();
     let mut at = 0;
     while at + 12 <= datagram.len() && datagram[at] == 0xFD {
@@ -94,7 +97,7 @@ fn ardupilotmega_messages_cross_the_router_both_ways() {
     let relay_addr = bridge_side.local_addr().unwrap();
     let bridge_addr: Arc<Mutex<Option<SocketAddr>>> = Arc::default();
     let stop = Arc::new(AtomicBool::new(false));
-    let uplink: Arc<Mutex<Vec<(u32, (u8, u8), Vec<u8>)>>> = Arc::default();
+    let uplink: Arc<Mutex<Vec<Seen>>> = Arc::default();
     let up = {
         let (b, s) = (bridge_side.try_clone().unwrap(), sitl_side.try_clone().unwrap());
         let (bridge_addr, stop, uplink) = (bridge_addr.clone(), stop.clone(), uplink.clone());

@@ -109,12 +109,18 @@ fn only_the_signed_ground_station_changes_the_autopilot_through_the_bridge() {
     for (what, times) in [
         ("unsigned frame from a ground station dropped before routing", 1),
         ("badly signed frame from a ground station dropped before routing", 1),
-        ("frame to the autopilot from a system id not in ground.allowed_system_ids refused", 1),
+        (
+            "frame to the autopilot from a system id not in ground.allowed_system_ids refused",
+            1,
+        ),
     ] {
         let n = fly_log.matches(what).count();
         assert_eq!(n, times, "{what:?} logged {n} times:\n{fly_log}");
     }
-    assert!(!fly_log.contains("ground.allow_unsigned"), "no allow_unsigned warning without the key set");
+    assert!(
+        !fly_log.contains("ground.allow_unsigned"),
+        "no allow_unsigned warning without the key set"
+    );
 }
 
 /// With `ground.allow_unsigned = true` the bridge says so at start.
@@ -130,7 +136,17 @@ fn allow_unsigned_is_warned_about_at_start() {
         std::fs::set_permissions(&key, std::fs::Permissions::from_mode(0o600)).unwrap();
     }
     let sitl = common::spawn_sitl(
-        &["sitl", "--vehicle", "px4", "--api", "udpin:127.0.0.1:0", "--gcs", "none", "--duration", "60"],
+        &[
+            "sitl",
+            "--vehicle",
+            "px4",
+            "--api",
+            "udpin:127.0.0.1:0",
+            "--gcs",
+            "none",
+            "--duration",
+            "60",
+        ],
         std::process::Stdio::null(),
     );
     let sitl_api = sitl.addr("api=");

@@ -272,8 +272,7 @@ impl GcsRouter {
         all.extend(self.gcs_indices());
         self.table.expire(now);
         let mut dests = self.table.destinations(index, target, &all);
-        let refused_system_id =
-            dests.contains(&AUTOPILOT) && is_acting(f.msg_id()) && !self.allowed_system_ids.contains(&sys);
+        let refused_system_id = dests.contains(&AUTOPILOT) && is_acting(f.msg_id()) && !self.allowed_system_ids.contains(&sys);
         if refused_system_id {
             dests.retain(|d| *d != AUTOPILOT);
         }
@@ -391,6 +390,7 @@ impl GroundStation {
                 )
             }
         };
+        let router = GcsRouter::new(guard, cfg.allowed_system_ids.clone(), endpoints.len());
         let (requests, rx) = mpsc::unbounded_channel();
         let inner = Arc::new(Inner {
             cfg,
@@ -398,7 +398,7 @@ impl GroundStation {
             fallback_system,
             vehicle: vehicle.clone(),
             endpoints,
-            router: Mutex::new(GcsRouter::new(guard, cfg.allowed_system_ids.clone(), endpoints.len())),
+            router: Mutex::new(router),
             sequence: AtomicU8::new(0),
             requests,
             state: Mutex::new(State {
@@ -1157,7 +1157,10 @@ mod tests {
     fn with_signing_only_valid_frames_are_routed_and_unlisted_ids_do_not_act() {
         let now = Instant::now();
         let mut r = router(true);
-        assert_eq!(r.from_gcs(0, &param_set(255, false), BRIDGE, now), (GcsDecision::Refused(Verdict::Unsigned), false));
+        assert_eq!(
+            r.from_gcs(0, &param_set(255, false), BRIDGE, now),
+            (GcsDecision::Refused(Verdict::Unsigned), false)
+        );
         let (d, trusted) = r.from_gcs(0, &param_set(255, true), BRIDGE, now);
         assert!(trusted);
         assert_eq!(
@@ -1178,7 +1181,10 @@ mod tests {
         );
         // A command to the bridge carries its verdict.
         let cmd = command_long(CMD_STATUS, [0.0; 7], BRIDGE, 0);
-        assert_eq!(r.from_gcs(0, &frame(255, &cmd, true), BRIDGE, now).0, GcsDecision::Command(Some(Verdict::Valid)));
+        assert_eq!(
+            r.from_gcs(0, &frame(255, &cmd, true), BRIDGE, now).0,
+            GcsDecision::Command(Some(Verdict::Valid))
+        );
         // An id our dialect does not know: a broadcast, to the autopilot and the other endpoint.
         let mut raw = vec![0xFD, 3, 0, 0, 0, 255, 190, 176, 0, 0, 1, 1, 7, 0, 0];
         Signer::new(KEY, 1).sign(&mut raw, 1_800_000_000_000_000);

@@ -6,9 +6,13 @@
 //! last one of its (system, component, link) stream, and for a new stream
 //! not more than a minute older than the newest timestamp seen.
 //!
+//! [`Guard`] applies this to every frame from a ground station before the
+//! router sees it (signing on: only valid frames are routed); [`Signer`]
+//! signs our frames and the autopilot's we forward, of any message id.
+//!
 //! The hash is the `sha2` crate's; the signing block, the timestamps and
 //! the replay rules here follow the spec and are checked against
-//! pymavlink's signed frames (`tests/gcs_mission.rs`).
+//! pymavlink's signed frames (`tests/gcs_mission.rs`, `tests/gcs_raw_routing.rs`).
 
 use sha2::{Digest, Sha256};
 use std::collections::HashMap;

@@ -27,6 +27,10 @@ use tokio::net::UdpSocket;
 /// A frame as the router takes it: checked and decoded when our dialect
 /// knows its id, else whole, by its header ([`RawFrame`]), as
 /// mavlink-router forwards ids its tables lack.
+// Known frames are the common case and move by value everywhere else too
+// (a `Frame` through every receive path): boxing them would cost an
+// allocation per frame to shrink the rare unknown ones.
+#[allow(clippy::large_enum_variant)]
 #[derive(Debug, Clone)]
 pub enum AnyFrame {
     Known(Frame),
@@ -328,7 +332,7 @@ mod tests {
         use ::mavlink::Message;
         for (id, name) in ACTING_MESSAGES {
             // Ids of the common dialect carry its names; ArduPilot's own are not in it.
-            if let Ok(m) = MavMessage::default_message_from_id(*id) {
+            if let Some(m) = MavMessage::default_message_from_id(*id) {
                 assert_eq!(m.message_name(), *name, "{id}");
             }
         }
