@@ -1466,7 +1466,7 @@ mod tests {
     /// reset vehicle must fly exactly as one just built.
     #[test]
     fn a_vehicle_reset_from_a_fresh_clone_flies_as_a_new_one() {
-        let mut used = Rig::new(Flavour::Px4);
+        let mut used = Rig::new(AutopilotKind::Px4);
         let fresh = used.v.clone();
         used.takeoff_and_hover();
         used.send(MavMessage::PARAM_SET(PARAM_SET_DATA {
@@ -1482,7 +1482,7 @@ mod tests {
         used.v.clone_from(&fresh);
         used.sched = Scheduler::new(PX4_ONBOARD_DEFAULTS);
         used.t = 0.0;
-        let mut new = Rig::new(Flavour::Px4);
+        let mut new = Rig::new(AutopilotKind::Px4);
         assert!(!used.v.armed());
         assert_eq!(used.v.time(), 0.0);
         assert_eq!(used.v.mode_name(), new.v.mode_name());
