@@ -228,7 +228,7 @@ pub fn run(args: DemoArgs) -> anyhow::Result<()> {
         let addr = bridge.local_addr().context("the bridge's UDP socket has no local address")?;
         let handle = sitl::spawn(SitlOptions::new(flavour, profile.clone(), addr)).await?;
         say(&format!(
-            "SITL {flavour:?} ({}) on {} -> bridge on udpin:{addr}",
+            "SITL {flavour} ({}) on {} -> bridge on udpin:{addr}",
             profile.name,
             handle.api_local_addr()
         ));
