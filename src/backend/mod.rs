@@ -294,6 +294,16 @@ impl Vehicle {
         }
     }
 
+    /// The vehicle's MAVLink link, for the ground-station router that
+    /// shares it (frames observed and written raw); `None` for a vehicle
+    /// that speaks no MAVLink (the AR.Drone).
+    pub fn mavlink_link(&self) -> Option<&mavlink::MavClient> {
+        match self {
+            Vehicle::Mavlink(v) => Some(&v.client),
+            Vehicle::ArDrone(_) => None,
+        }
+    }
+
     pub fn takeoff_style(&self) -> TakeoffStyle {
         self.capabilities().takeoff
     }

@@ -342,7 +342,7 @@ impl GroundStation {
         missions: Vec<CatalogueEntry>,
         out_root: PathBuf,
     ) -> Result<(GroundStation, mpsc::UnboundedReceiver<StartRequest>), GcsError> {
-        let Vehicle::Mavlink(_) = &*vehicle else {
+        let Some(link) = vehicle.mavlink_link() else {
             return Err(GcsError::NotMavlink);
         };
         let mut endpoints = Vec::new();
@@ -412,9 +412,9 @@ impl GroundStation {
             signer,
             refusals_logged: Mutex::new(HashSet::new()),
         });
-        if let Vehicle::Mavlink(v) = &*vehicle {
+        {
             let weak = Arc::downgrade(&inner);
-            v.client.set_observer(Arc::new(move |f: &Frame| {
+            link.set_observer(Arc::new(move |f: &Frame| {
                 if let Some(inner) = weak.upgrade() {
                     inner.route_from_autopilot(
                         f.raw.clone(),
@@ -428,7 +428,7 @@ impl GroundStation {
             // Ids our dialect does not know (ArduPilot's EKF_STATUS_REPORT...):
             // forwarded by their header, as broadcasts.
             let weak = Arc::downgrade(&inner);
-            v.client.link().set_unknown_observer(Some(Arc::new(move |f: &RawFrame| {
+            link.link().set_unknown_observer(Some(Arc::new(move |f: &RawFrame| {
                 if let Some(inner) = weak.upgrade() {
                     inner.route_from_autopilot(f.raw.clone(), f.header.system_id as u8, f.header.component_id, f.msg_id, None);
                 }
@@ -514,12 +514,9 @@ impl GroundStation {
 
 impl Inner {
     fn own_system(&self) -> u8 {
-        match &*self.vehicle {
-            Vehicle::Mavlink(v) => match v.client.target_system() {
-                0 => self.fallback_system,
-                s => s,
-            },
-            Vehicle::ArDrone(_) => self.fallback_system,
+        match self.vehicle.mavlink_link().map(|l| l.target_system()) {
+            None | Some(0) => self.fallback_system,
+            Some(s) => s,
         }
     }
 
@@ -619,8 +616,8 @@ impl Inner {
         };
         for d in dests {
             if d == AUTOPILOT {
-                if let Vehicle::Mavlink(v) = &*self.vehicle {
-                    if let Err(e) = v.client.send_raw(f.raw()) {
+                if let Some(link) = self.vehicle.mavlink_link() {
+                    if let Err(e) = link.send_raw(f.raw()) {
                         tracing::debug!(error = %e, "routed frame not written to the autopilot");
                     }
                 }
