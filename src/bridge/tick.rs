@@ -11,7 +11,7 @@ use super::mission::PlacedMission;
 use super::safety::{finite_or_zero, geofence_clamp};
 use super::schedule::Schedule;
 use super::SetpointExtras;
-use crate::backend::{Capabilities, Command, StatusWatch, Telemetry, Vehicle};
+use crate::backend::{Capabilities, Command, StatusWatch, Telemetry, Vehicle, VehicleStatus};
 use crate::config::companion::{CompanionConfig, Geofence};
 use crate::core::control::{Controller, ControllerCase, ControllerConfig, StepFlags};
 use crate::core::frames::{body_to_world, world_to_body, Vec4};
@@ -252,8 +252,7 @@ impl Tick {
     /// finds it is not (a HEARTBEAT or CURRENT_MODE with another mode, a
     /// disarm, an accepted mode command from someone else), stop at once
     /// and never take it back.
-    fn still_ours(&mut self, phase: &Phase) -> bool {
-        let status = self.status.current();
+    fn still_ours(&mut self, phase: &Phase, status: &VehicleStatus) -> bool {
         if !phase.guarded() {
             self.foreign_seen = status.mode_changes_by_others;
             return true;
@@ -284,7 +283,9 @@ impl Tick {
         if self.stopped || matches!(phase, Phase::Done) {
             return;
         }
-        if !self.still_ours(&phase) {
+        // Read once a step: the status carries strings, a copy allocates.
+        let status = self.status.current();
+        if !self.still_ours(&phase, &status) {
             return;
         }
         if let Phase::Silent { .. } = phase {
@@ -369,7 +370,7 @@ impl Tick {
                 Vec4::from_fn(|i, _| u_k[i].clamp(-self.cfg.scale[i], self.cfg.scale[i]))
             }
             Phase::Mission { placed, t0 } => {
-                let (v, x) = self.mission_step(now, placed, *t0, &tel);
+                let (v, x) = self.mission_step(now, placed, *t0, &tel, status.on_ground);
                 extras = x;
                 v
             }
@@ -411,7 +412,14 @@ impl Tick {
         }
     }
 
-    fn mission_step(&mut self, now: Instant, placed: &PlacedMission, t0: Instant, tel: &Telemetry) -> (Vec4, SetpointExtras) {
+    fn mission_step(
+        &mut self,
+        now: Instant,
+        placed: &PlacedMission,
+        t0: Instant,
+        tel: &Telemetry,
+        grounded: bool,
+    ) -> (Vec4, SetpointExtras) {
         let period = 1.0 / self.cfg.rate_hz;
         // dt between the samples themselves (the autopilot's clock) when the
         // state is new: the wall-clock gap between ticks carries the network's
@@ -439,7 +447,6 @@ impl Tick {
             self.flight_control.as_ref(),
             self.announce.as_ref(),
         );
-        let grounded = self.status.current().on_ground;
         self.report_ground_contact(grounded, t);
         let flags = StepFlags {
             stale: false,
@@ -684,7 +691,8 @@ impl Tick {
                     let mut k = lock(&tick);
                     let p = k.phase.borrow().clone();
                     if !k.stopped && !matches!(p, Phase::Done) {
-                        k.still_ours(&p);
+                        let now = k.status.current();
+                        k.still_ours(&p, &now);
                     }
                 }
             }
