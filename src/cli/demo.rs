@@ -220,7 +220,7 @@ pub fn run(args: DemoArgs) -> anyhow::Result<()> {
             let _web = args
                 .web
                 .start_for_bridge(&bridge, format!("demo {}", out.display()), None, mission.duration_s)?;
-            let report = fly_with_progress(bridge, mission, None, say.clone(), args.verbose).await;
+            let report = super::progress::fly_with_progress(bridge, mission, None, say.clone(), args.verbose).await;
             handle.shutdown().await;
             return anyhow::Ok((report?, format!("ardrone:{} + udpin:{pose}", handle_addr_text(&conn)), Vec::new()));
         };
@@ -242,7 +242,7 @@ pub fn run(args: DemoArgs) -> anyhow::Result<()> {
             let dir = out.join(c.name());
             async move { (c, fly_baseline(bcfg, profile, flavour, mission, dir, args.overwrite).await) }
         }));
-        let main_flight = fly_with_progress(bridge, mission, Some(xi_true), say.clone(), args.verbose);
+        let main_flight = super::progress::fly_with_progress(bridge, mission, Some(xi_true), say.clone(), args.verbose);
         let (report, baselines) = tokio::join!(main_flight, baseline_flights);
         handle.shutdown().await;
         anyhow::Ok((report?, format!("udpin:{addr}"), baselines))
@@ -252,32 +252,6 @@ pub fn run(args: DemoArgs) -> anyhow::Result<()> {
 
 fn handle_addr_text(c: &crate::config::companion::ArDroneConnection) -> String {
     format!("{}?at={}&navdata={}", c.host, c.at_port, c.navdata_port)
-}
-
-/// Fly with a progress line ([`super::progress::FlightProgress`]: live on
-/// a terminal, a plain line every 10 s otherwise).
-async fn fly_with_progress(
-    bridge: Bridge,
-    mission: Mission,
-    xi_true: Option<[f64; 8]>,
-    say: crate::bridge::SayFn,
-    verbose: bool,
-) -> Result<FlightReport, crate::bridge::RuntimeError> {
-    let progress = super::progress::FlightProgress::start(bridge.progress());
-    let report = bridge
-        .fly(
-            mission,
-            FlightOptions {
-                control: None,
-                xi_true,
-                handle_signals: true,
-                say: Some(say),
-                verbose_events: verbose,
-            },
-        )
-        .await;
-    progress.stop();
-    report
 }
 
 /// The offline simulation of the same profile, the table, the plots.

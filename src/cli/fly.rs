@@ -1,7 +1,7 @@
 //! `quadapt fly`: the companion-computer bridge.
 
 use crate::bridge::mission::{embedded as mission_embedded, Mission};
-use crate::bridge::{read_xi, Bridge, FlightOptions, FlightReport, Outcome};
+use crate::bridge::{read_xi, Bridge, FlightReport, Outcome};
 use crate::config::companion::{embedded as cfg_embedded, CompanionConfig};
 use crate::core::control::ControllerCase;
 use crate::link::LinkUrl;
@@ -253,20 +253,7 @@ pub fn run(args: FlyArgs) -> anyhow::Result<()> {
         let _web = args
             .web
             .start_for_bridge(&bridge, format!("fly {}", out.display()), None, mission.duration_s)?;
-        let progress = super::progress::FlightProgress::start(bridge.progress());
-        let report = bridge
-            .fly(
-                mission,
-                FlightOptions {
-                    control: None,
-                    xi_true: None,
-                    handle_signals: true,
-                    say: Some(say.clone()),
-                    verbose_events: args.verbose,
-                },
-            )
-            .await;
-        progress.stop();
+        let report = super::progress::fly_with_progress(bridge, mission, None, say.clone(), args.verbose).await;
         anyhow::Ok(report?)
     })?;
     if args.json {

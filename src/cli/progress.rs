@@ -329,6 +329,32 @@ impl Drop for FlightProgress {
     }
 }
 
+/// Fly with a progress line ([`FlightProgress`]: live on
+/// a terminal, a plain line every 10 s otherwise).
+pub(super) async fn fly_with_progress(
+    bridge: crate::bridge::Bridge,
+    mission: crate::bridge::mission::Mission,
+    xi_true: Option<[f64; 8]>,
+    say: crate::bridge::SayFn,
+    verbose: bool,
+) -> Result<crate::bridge::FlightReport, crate::bridge::RuntimeError> {
+    let progress = FlightProgress::start(bridge.progress());
+    let report = bridge
+        .fly(
+            mission,
+            crate::bridge::FlightOptions {
+                control: None,
+                xi_true,
+                handle_signals: true,
+                say: Some(say),
+                verbose_events: verbose,
+            },
+        )
+        .await;
+    progress.stop();
+    report
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
