@@ -7,35 +7,16 @@
 mod common;
 
 use std::io::Read;
-use std::os::fd::{FromRawFd, OwnedFd};
 use std::process::{Command, Stdio};
 
 const CLEAR_LINE: &str = "\r\x1b[2K";
 
-/// A pty pair with the slave in raw mode (no "\n" -> "\r\n" translation:
-/// every carriage return read is one the program wrote).
-fn pty() -> (std::fs::File, OwnedFd) {
-    use std::os::fd::AsRawFd;
-    let (mut master, mut slave) = (-1, -1);
-    // SAFETY: openpty writes two fds into the out-pointers; name/termios/winsize may be null.
-    let r = unsafe { libc::openpty(&mut master, &mut slave, std::ptr::null_mut(), std::ptr::null(), std::ptr::null()) };
-    assert_eq!(r, 0, "openpty: {}", std::io::Error::last_os_error());
-    // SAFETY: both fds were just returned by openpty and are owned here only.
-    let (master, slave) = unsafe { (std::fs::File::from_raw_fd(master), OwnedFd::from_raw_fd(slave)) };
-    // SAFETY: termios is plain data; the fd is valid for the calls.
-    unsafe {
-        let mut t: libc::termios = std::mem::zeroed();
-        assert_eq!(libc::tcgetattr(slave.as_raw_fd(), &mut t), 0);
-        libc::cfmakeraw(&mut t);
-        assert_eq!(libc::tcsetattr(slave.as_raw_fd(), libc::TCSANOW, &t), 0);
-    }
-    (master, slave)
-}
-
 /// Run quadapt with stdout and stderr on one terminal; (success, what the
 /// terminal received).
 fn on_terminal(args: &[&str]) -> (bool, String) {
-    let (mut master, slave) = pty();
+    // Raw mode: no "\n" -> "\r\n" translation, so every carriage return
+    // read is one the program wrote.
+    let (mut master, slave, _) = common::pty();
     let mut cmd = Command::new(common::quadapt_bin());
     cmd.args(args)
         .stdin(Stdio::null())

@@ -76,14 +76,7 @@ fn a_ground_station_commands_the_autopilot_and_the_bridge_through_the_router() {
         .output()
         .expect("run the pymavlink ground station");
     let fly_log = read(&d.join("fly.stderr"));
-    assert!(
-        py.status.success(),
-        "pymavlink: {}\n{}\nfly:\n{fly_log}",
-        String::from_utf8_lossy(&py.stdout),
-        String::from_utf8_lossy(&py.stderr)
-    );
-    let r: serde_json::Value = serde_json::from_slice(&py.stdout).expect("JSON from the ground station");
-    eprintln!("{r}");
+    let r = python_json(&py, &fly_log);
     // Through the router: the autopilot's frames, parameters, arming.
     assert_eq!(r["bridge_type"], 18, "MAV_TYPE_ONBOARD_CONTROLLER");
     assert_eq!(r["local_position"], true);
@@ -287,13 +280,7 @@ fn tcp_ground_stations_see_the_autopilot_and_the_bridge_through_the_router() {
     let _ = fly.child.kill();
     let _ = fly.child.wait();
     let fly_log = read(&d.join("fly.stderr"));
-    assert!(
-        py.status.success(),
-        "pymavlink: {}\n{}\nfly:\n{fly_log}",
-        String::from_utf8_lossy(&py.stdout),
-        String::from_utf8_lossy(&py.stderr)
-    );
-    let r: serde_json::Value = serde_json::from_slice(&py.stdout).expect("JSON from the ground stations");
+    let r = python_json(&py, &fly_log);
     for side in ["client", "server"] {
         let s = &r[side];
         assert_eq!(s["autopilot"], 12, "{side}: PX4's HEARTBEAT through the router: {r}\n{fly_log}");

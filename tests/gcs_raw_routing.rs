@@ -63,13 +63,7 @@ fn frames_of(datagram: &[u8]) -> Vec<Seen> {
 fn ardupilotmega_messages_cross_the_router_both_ways() {
     let dir = tempfile::tempdir().unwrap();
     let d = dir.path();
-    let key = d.join("signing.key");
-    std::fs::write(&key, "00112233445566778899aabbccddeeff0123456789abcdef0011223344556677\n").unwrap();
-    #[cfg(unix)]
-    {
-        use std::os::unix::fs::PermissionsExt;
-        std::fs::set_permissions(&key, std::fs::Permissions::from_mode(0o600)).unwrap();
-    }
+    let key = signing_key(d, "00112233445566778899aabbccddeeff0123456789abcdef0011223344556677\n");
     let sitl = common::spawn_sitl(
         &[
             "sitl",
@@ -161,14 +155,7 @@ fn ardupilotmega_messages_cross_the_router_both_ways() {
     up.join().unwrap();
     down.join().unwrap();
     let fly_log = read(&d.join("fly.stderr"));
-    assert!(
-        py.status.success(),
-        "pymavlink: {}\n{}\nfly:\n{fly_log}",
-        String::from_utf8_lossy(&py.stdout),
-        String::from_utf8_lossy(&py.stderr)
-    );
-    let r: serde_json::Value = serde_json::from_slice(&py.stdout).expect("JSON from the ground station");
-    eprintln!("{r}");
+    let r = python_json(&py, &fly_log);
     // Autopilot -> ground station: the report, intact, signed by the bridge
     // (the ground station takes only frames signed with the key).
     let ekf = &r["ekf"];

@@ -22,13 +22,7 @@ const POSCTL: u64 = 3 << 16;
 fn only_the_signed_ground_station_changes_the_autopilot_through_the_bridge() {
     let dir = tempfile::tempdir().unwrap();
     let d = dir.path();
-    let key = d.join("signing.key");
-    std::fs::write(&key, "d1ce0fba5e5a11ed0fba5e5a11ed0fba5e5a11ed0fba5e5a11ed0fba5e5a11ed\n").unwrap();
-    #[cfg(unix)]
-    {
-        use std::os::unix::fs::PermissionsExt;
-        std::fs::set_permissions(&key, std::fs::Permissions::from_mode(0o600)).unwrap();
-    }
+    let key = signing_key(d, "d1ce0fba5e5a11ed0fba5e5a11ed0fba5e5a11ed0fba5e5a11ed0fba5e5a11ed\n");
     let sitl = common::spawn_sitl(
         &[
             "sitl",
@@ -70,14 +64,7 @@ fn only_the_signed_ground_station_changes_the_autopilot_through_the_bridge() {
     let _ = fly.child.kill();
     let _ = fly.child.wait();
     let fly_log = read(&d.join("fly.stderr"));
-    assert!(
-        py.status.success(),
-        "pymavlink: {}\n{}\nfly:\n{fly_log}",
-        String::from_utf8_lossy(&py.stdout),
-        String::from_utf8_lossy(&py.stderr)
-    );
-    let r: serde_json::Value = serde_json::from_slice(&py.stdout).expect("JSON from the probe");
-    eprintln!("{r}");
+    let r = python_json(&py, &fly_log);
     assert_eq!(r["autopilot_through_bridge"], true, "{r}");
     let base = &r["baseline"];
     assert_eq!(base["param"], 12.0, "PX4's default MPC_XY_VEL_MAX: {r}");
@@ -128,13 +115,7 @@ fn only_the_signed_ground_station_changes_the_autopilot_through_the_bridge() {
 fn allow_unsigned_is_warned_about_at_start() {
     let dir = tempfile::tempdir().unwrap();
     let d = dir.path();
-    let key = d.join("signing.key");
-    std::fs::write(&key, [7u8; 32]).unwrap();
-    #[cfg(unix)]
-    {
-        use std::os::unix::fs::PermissionsExt;
-        std::fs::set_permissions(&key, std::fs::Permissions::from_mode(0o600)).unwrap();
-    }
+    let key = signing_key(d, [7u8; 32]);
     let sitl = common::spawn_sitl(
         &[
             "sitl",

@@ -482,3 +482,30 @@ pub fn gcs_endpoint_addr(dir: &Path) -> SocketAddr {
     });
     found.expect("found")
 }
+
+/// A signing key file `signing.key` in `dir` holding `contents`, mode 600
+/// (the bridge refuses a key others can read).
+pub fn signing_key(dir: &Path, contents: impl AsRef<[u8]>) -> PathBuf {
+    let key = dir.join("signing.key");
+    std::fs::write(&key, contents).expect("write the signing key");
+    #[cfg(unix)]
+    {
+        use std::os::unix::fs::PermissionsExt;
+        std::fs::set_permissions(&key, std::fs::Permissions::from_mode(0o600)).expect("key mode 600");
+    }
+    key
+}
+
+/// The JSON a pymavlink script printed on stdout, after asserting it
+/// exited cleanly (its output and `fly`'s log in the message otherwise).
+pub fn python_json(py: &std::process::Output, fly_log: &str) -> serde_json::Value {
+    assert!(
+        py.status.success(),
+        "pymavlink: {}\n{}\nfly:\n{fly_log}",
+        String::from_utf8_lossy(&py.stdout),
+        String::from_utf8_lossy(&py.stderr)
+    );
+    let r: serde_json::Value = serde_json::from_slice(&py.stdout).expect("JSON from the pymavlink script");
+    eprintln!("{r}");
+    r
+}
