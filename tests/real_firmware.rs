@@ -63,9 +63,18 @@ impl Flown {
             .map(|w| window(&self.logs, w as f64 * 10.0, w as f64 * 10.0 + 10.0).0)
             .collect()
     }
+    /// |e| at the mission's first step, m.
+    fn start_error(&self) -> f64 {
+        self.logs.rows.first().map_or(f64::NAN, |r| r.e)
+    }
+    /// The settle gate's verdict (`bridge::settle`), from events.jsonl.
+    fn settle(&self) -> Option<&str> {
+        self.events.lines().find(|l| l.contains("\"phase\":\"settled\""))
+    }
     fn line(&self, what: &str) -> String {
         format!(
-            "{what}: whole {:.3} first10 {:.3} last30 {:.3} max {:.2} windows {:?} failsafes {:?}",
+            "{what}: start {:.3} whole {:.3} first10 {:.3} last30 {:.3} max {:.2} windows {:?} failsafes {:?}",
+            self.start_error(),
             self.whole(),
             self.first10(),
             self.last30(),
@@ -207,6 +216,10 @@ fn px4_sih_waits_until_ready_then_flies_adaptive_beside_feedforward() {
     }
     assert_airborne("PX4 SIH", &[("adaptive", &adaptive), ("feedforward", &feedforward)]);
     assert_no_lurch("PX4 SIH", &adaptive, &feedforward);
+    // The mission waited for a hover at its start (or said it gave up).
+    for f in [&adaptive, &feedforward] {
+        assert!(f.settle().is_some(), "no settle verdict:\n{}", f.events);
+    }
     // What holds on PX4 SIH today, flight after flight (10 flights of the
     // shipped config here, one sample each): adaptive whole 0.21-0.36 m,
     // first 10 s 0.19-0.36, max 0.41-2.93; feedforward whole 0.33-0.38 but
@@ -221,7 +234,9 @@ fn px4_sih_waits_until_ready_then_flies_adaptive_beside_feedforward() {
     // too in two of them), cause not yet found. The bounds cover that
     // spread; a flight that never recovers still fails.
     assert!(adaptive.whole() <= 1.0, "{report}");
-    assert!(adaptive.first10() <= 0.5, "{report}");
+    // 0.19-0.36 before the settle gate, 0.29-0.50 in three flights since
+    // (which start 10-20 s later after boot, when PX4's estimate is as poor).
+    assert!(adaptive.first10() <= 0.6, "{report}");
     assert!(adaptive.max() <= 3.5, "{report}");
     assert!(adaptive.last30() <= 0.5, "{report}");
     assert!(feedforward.logs.rows.len() > 1000, "feedforward flew its mission:\n{report}");
@@ -261,6 +276,14 @@ fn arducopter_adaptive_starts_smoothly_and_converges() {
     let feedforward = finish(fly_f, &dir_f, &mut ap_f, limit);
     assert_airborne("ArduPilot", &[("adaptive", &adaptive), ("feedforward", &feedforward)]);
     assert_no_lurch("ArduPilot", &adaptive, &feedforward);
+    // Each mission starts from a settled hover: ArduCopter's position hold
+    // brings it within the tolerance (0.1 m, 0.15 m/s) about 1 s after the
+    // transfer; before the gate the missions began 0.12 m off at 0.33 m/s.
+    for (case, f) in [("adaptive", &adaptive), ("feedforward", &feedforward)] {
+        let verdict = f.settle().unwrap_or_else(|| panic!("{case}: no settle verdict:\n{}", f.events));
+        assert!(verdict.contains("\"at the start pose"), "{case}: {verdict}");
+        assert!(f.start_error() <= 0.1, "{case}: started {:.3} m off", f.start_error());
+    }
     // Measured (one flight each): adaptive whole 0.075-0.079 m, last 30 s
     // 0.064-0.079, max 0.18-0.21 (1.6 m before); feedforward last 30 s 0.083.
     // Issue 18's targets: whole <= 0.12, last 30 s <= 0.07 m, asserted with

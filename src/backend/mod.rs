@@ -184,6 +184,9 @@ pub struct Capabilities {
     pub velocity_setpoints: bool,
     /// Its setpoints carry an acceleration feed-forward.
     pub acceleration_feedforward: bool,
+    /// Its setpoints may carry a position target that its own position
+    /// controller holds ([`SetpointExtras::position`]).
+    pub position_setpoints: bool,
     /// It hands each new state to a hook where it is received
     /// ([`Vehicle::set_state_hook`]); otherwise states are only watched.
     pub state_hook: bool,
@@ -280,6 +283,7 @@ impl Vehicle {
             Vehicle::Mavlink(v) => Capabilities {
                 velocity_setpoints: true,
                 acceleration_feedforward: true,
+                position_setpoints: v.setpoint_frame() == crate::config::companion::SetpointFrame::LocalNed,
                 state_hook: true,
                 round_trip_time: true,
                 takeoff: v.takeoff_style(),
@@ -287,6 +291,7 @@ impl Vehicle {
             Vehicle::ArDrone(v) => Capabilities {
                 velocity_setpoints: false,
                 acceleration_feedforward: false,
+                position_setpoints: false,
                 state_hook: false,
                 round_trip_time: false,
                 takeoff: v.takeoff_style(),

@@ -38,6 +38,7 @@ pub mod run_dir;
 pub mod safety;
 pub mod schedule;
 mod sequencer;
+pub mod settle;
 mod signals;
 pub mod signing;
 mod tick;

@@ -262,7 +262,7 @@ impl Sequencer<'_> {
         self.set_phase(Phase::Approach {
             trajectory: Arc::new(segment),
             t0: crate::clock::now(),
-            done_after: duration + self.cfg.flight.settle_s,
+            segment_s: duration,
         });
         self.wait_event(events, TickEvent::ApproachDone).await?;
         say(&format!(

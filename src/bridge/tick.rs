@@ -10,9 +10,10 @@ use super::logger::LogMsg;
 use super::mission::PlacedMission;
 use super::safety::{finite_or_zero, geofence_clamp};
 use super::schedule::Schedule;
+use super::settle::{Settle, SettleGate, SettleRule};
 use super::SetpointExtras;
 use crate::backend::{Capabilities, Command, StatusWatch, Telemetry, Vehicle, VehicleStatus};
-use crate::config::companion::{CompanionConfig, Geofence};
+use crate::config::companion::{ApproachLaw, CompanionConfig, Geofence};
 use crate::core::control::{Controller, ControllerCase, ControllerConfig, StepFlags};
 use crate::core::frames::{body_to_world, world_to_body, Vec4};
 use crate::core::model::Xi;
@@ -30,11 +31,12 @@ pub(super) enum Phase {
     Silent { guarded: bool },
     /// Zero velocity (proof of life before OFFBOARD, hover while commanding).
     Zero { guarded: bool },
-    /// Kinematic tracking of a transfer segment (not logged), then `settle_s` hover.
+    /// Kinematic tracking of a transfer segment (not logged), then a hover
+    /// until the vehicle has settled at its end (`bridge::settle`).
     Approach {
         trajectory: Arc<Trajectory>,
         t0: Instant,
-        done_after: f64,
+        segment_s: f64,
     },
     /// The mission with the configured controller case, logged.
     Mission { placed: Arc<PlacedMission>, t0: Instant },
@@ -136,6 +138,8 @@ pub(super) struct Tick {
     last_sample_seq: u64,
     mission_time: f64,
     approach_done_sent: bool,
+    /// The settle gate of the current transfer, by its start.
+    settle: Option<(Instant, SettleGate)>,
     mission_done_sent: bool,
     /// The geofence in the local frame, once home is known.
     fence: Arc<OnceLock<Geofence>>,
@@ -224,6 +228,7 @@ impl Tick {
             last_sample_seq: 0,
             mission_time: 0.0,
             approach_done_sent: false,
+            settle: None,
             mission_done_sent: false,
             fence: w.fence,
             zeros_sent: w.zeros_sent,
@@ -345,20 +350,15 @@ impl Tick {
         let mut extras = SetpointExtras::default();
         let v_body = match &phase {
             Phase::Zero { .. } => Vec4::zeros(),
-            Phase::Approach {
-                trajectory,
-                t0,
-                done_after,
-            } => {
+            Phase::Approach { trajectory, t0, segment_s } => {
                 let t = now.saturating_duration_since(*t0).as_secs_f64();
-                if t >= *done_after && !self.approach_done_sent {
-                    self.approach_done_sent = true;
-                    let _ = self.events.send(TickEvent::ApproachDone);
-                }
                 let reference = trajectory.sample(t);
                 // The transfer treats the autopilot as a velocity follower:
                 // u_k is the velocity (m/s) itself, within the full scale.
                 let (u_k, err) = self.approach.kinematic(&tel.state, &reference);
+                if !self.approach_done_sent {
+                    self.check_settled(*t0, *segment_s, t, &tel, &reference);
+                }
                 let _ = self.progress.send(Some(Progress {
                     t: -1.0,
                     duration_s: 0.0,
@@ -367,7 +367,23 @@ impl Tick {
                     pose: tel.state.pose.into(),
                     reference: reference.pose.into(),
                 }));
-                Vec4::from_fn(|i, _| u_k[i].clamp(-self.cfg.scale[i], self.cfg.scale[i]))
+                let u = if self.caps.position_setpoints && self.cfg.flight.approach == ApproachLaw::Position {
+                    // The autopilot's own position controller flies the
+                    // transfer and holds the start pose (on ArduCopter SITL:
+                    // settled 1.0 s after the transfer, where the kinematic
+                    // law took 2.6 s).
+                    extras = SetpointExtras {
+                        acc_world: self
+                            .caps
+                            .acceleration_feedforward
+                            .then(|| [reference.acc[0], reference.acc[1], reference.acc[2]]),
+                        position: Some(reference.pose),
+                    };
+                    world_to_body(tel.state.pose[3], &reference.vel)
+                } else {
+                    u_k
+                };
+                Vec4::from_fn(|i, _| u[i].clamp(-self.cfg.scale[i], self.cfg.scale[i]))
             }
             Phase::Mission { placed, t0 } => {
                 let (v, x) = self.mission_step(now, placed, *t0, &tel, status.on_ground);
@@ -382,6 +398,50 @@ impl Tick {
             let _ = self.rows.send(LogMsg::Row(row));
             let _ = self.progress.send(Some(progress));
         }
+    }
+
+    /// Steps the settle gate of the transfer that began at `t0`; once it
+    /// opens, tells the sequencer and the timeline.
+    fn check_settled(&mut self, t0: Instant, segment_s: f64, t: f64, tel: &Telemetry, reference: &Reference) {
+        let fl = &self.cfg.flight;
+        let rule = SettleRule {
+            hold_s: fl.settle_s,
+            radius_m: fl.settle_radius_m,
+            speed_mps: fl.settle_speed_mps,
+            timeout_s: fl.settle_timeout_s,
+        };
+        let gate = match &mut self.settle {
+            Some((start, gate)) if *start == t0 => gate,
+            slot => &mut slot.insert((t0, SettleGate::new(rule, segment_s))).1,
+        };
+        let p = &tel.state.pose;
+        let error_m = (0..3).map(|i| (reference.pose[i] - p[i]).powi(2)).sum::<f64>().sqrt();
+        let v = &tel.state.vel_body;
+        let speed_mps = (v[0] * v[0] + v[1] * v[1] + v[2] * v[2]).sqrt();
+        let detail = match gate.step(t, error_m, speed_mps) {
+            Settle::Pending => return,
+            Settle::Settled { after_s } => format!(
+                "at the start pose {after_s:.1} s after the transfer (within {:.2} m and {:.2} m/s for {:.1} s)",
+                rule.radius_m, rule.speed_mps, rule.hold_s
+            ),
+            Settle::TimedOut { error_m, speed_mps } => {
+                let why = format!(
+                    "not settled at the start pose {:.0} s after the transfer ({error_m:.2} m off, {speed_mps:.2} m/s; \
+                     tolerance {:.2} m, {:.2} m/s): the mission starts anyway",
+                    rule.hold_s + rule.timeout_s,
+                    rule.radius_m,
+                    rule.speed_mps
+                );
+                tracing::warn!("{why}");
+                why
+            }
+        };
+        self.timeline.emit(EventKind::Phase {
+            phase: "settled".into(),
+            detail,
+        });
+        self.approach_done_sent = true;
+        let _ = self.events.send(TickEvent::ApproachDone);
     }
 
     /// Mission time (s) on the vehicle's own clock (its states'

@@ -37,6 +37,19 @@ pub enum StopAction {
     Land,
 }
 
+/// `flight.approach`: who flies the transfer to the start pose and holds it.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
+#[serde(rename_all = "snake_case")]
+pub enum ApproachLaw {
+    /// The autopilot's own position controller, given the transfer's
+    /// position, velocity and acceleration (a vehicle without position
+    /// targets, or BODY_NED setpoints, falls back to `kinematic`).
+    #[default]
+    Position,
+    /// The kinematic law (eq. 6) closed around the autopilot's velocity loop.
+    Kinematic,
+}
+
 impl StopAction {
     pub fn name(self) -> &'static str {
         match self {
@@ -241,8 +254,20 @@ pub struct FlightFile {
     pub preflight_stream_s: f64,
     #[serde(default = "default_approach_speed")]
     pub approach_speed_mps: f64,
+    #[serde(default)]
+    pub approach: ApproachLaw,
     #[serde(default = "default_settle")]
     pub settle_s: f64,
+    /// The start pose counts as reached within this distance, m.
+    #[serde(default = "default_settle_radius")]
+    pub settle_radius_m: f64,
+    /// ... and below this speed, m/s.
+    #[serde(default = "default_settle_speed")]
+    pub settle_speed_mps: f64,
+    /// The mission starts anyway (with a warning) this long after the
+    /// transfer ended without a settled hover, s.
+    #[serde(default = "default_settle_timeout")]
+    pub settle_timeout_s: f64,
     #[serde(default = "default_landing_timeout")]
     pub landing_timeout_s: f64,
     /// Keep asking to arm while the autopilot answers "not yet"
@@ -258,7 +283,11 @@ impl Default for FlightFile {
             disarm_on_ground: true,
             preflight_stream_s: default_preflight(),
             approach_speed_mps: default_approach_speed(),
+            approach: ApproachLaw::default(),
             settle_s: default_settle(),
+            settle_radius_m: default_settle_radius(),
+            settle_speed_mps: default_settle_speed(),
+            settle_timeout_s: default_settle_timeout(),
             landing_timeout_s: default_landing_timeout(),
             arm_timeout_s: default_arm_timeout(),
         }
@@ -276,6 +305,15 @@ fn default_approach_speed() -> f64 {
 }
 fn default_settle() -> f64 {
     1.0
+}
+fn default_settle_radius() -> f64 {
+    0.1
+}
+fn default_settle_speed() -> f64 {
+    0.15
+}
+fn default_settle_timeout() -> f64 {
+    10.0
 }
 fn default_arm_timeout() -> f64 {
     60.0
@@ -553,6 +591,9 @@ impl CompanionConfig {
             "must not exceed command.v_max_mps",
         )?;
         ensure_in("flight.settle_s", fl.settle_s, 0.0, 30.0, " s")?;
+        ensure_in("flight.settle_radius_m", fl.settle_radius_m, 0.01, 5.0, " m")?;
+        ensure_in("flight.settle_speed_mps", fl.settle_speed_mps, 0.01, 5.0, " m/s")?;
+        ensure_in("flight.settle_timeout_s", fl.settle_timeout_s, 0.0, 120.0, " s")?;
         let landing_timeout = duration_in("flight.landing_timeout_s", fl.landing_timeout_s, 1.0, MAX_LANDING_S)?;
         let arm_timeout = duration_in("flight.arm_timeout_s", fl.arm_timeout_s, 0.0, MAX_ARM_WAIT_S)?;
         let ground = crate::config::ground::GroundConfig::from_file(&raw.gcs, &raw.ground)?;

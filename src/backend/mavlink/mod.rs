@@ -795,6 +795,11 @@ impl MavVehicle {
         self.client.local_addr()
     }
 
+    /// The frame its velocity setpoints go in (position targets only in LOCAL_NED).
+    pub fn setpoint_frame(&self) -> SetpointFrame {
+        self.frame
+    }
+
     pub fn takeoff_style(&self) -> TakeoffStyle {
         match self.backend.takeoff_params(1.0) {
             Some(_) => TakeoffStyle::ToHeight,
