@@ -41,12 +41,13 @@ fn pymavlink_flies_the_calibration_laws_as_on_ardupilot_copter_sitl() {
     let flights: Vec<_> = laws
         .iter()
         .map(|(law, firmware)| {
-            let port = common::free_udp_port();
-            let vehicle = sitl(port);
+            // The script binds first (port from the OS), then the vehicle sends to it.
+            let client = common::PythonListener::start("ardupilot_laws.py", &["--port", "0", "--law", law]);
+            let vehicle = sitl(client.addr.port());
             let law = law.to_string();
             let firmware = *firmware;
             std::thread::spawn(move || {
-                let out = common::run_python("ardupilot_laws.py", &["--port", &port.to_string(), "--law", &law]);
+                let out = client.finish();
                 drop(vehicle);
                 let v: serde_json::Value = serde_json::from_str(out.lines().last().unwrap_or("")).expect("JSON line");
                 (

@@ -6,7 +6,7 @@ e(t) over the last `--measure` seconds of `--duration`.
 Laws: posvel, posvelacc, kinematic, vel:K (v_d + K e), velacc:K (v_d + K e
 with a_d in the acceleration fields).
 
-Usage: ardupilot_laws.py --port PORT --law LAW [--duration 60] [--measure 30]
+Usage: ardupilot_laws.py --port PORT --law LAW (PORT 0: the OS chooses; stderr's first line names it) [--duration 60] [--measure 30]
 Prints one JSON line {"law", "rms", "max"}; exits non-zero on a failure.
 """
 
@@ -34,6 +34,9 @@ def main():
     ap.add_argument("--measure", type=float, default=30.0)
     a = ap.parse_args()
     m = mavutil.mavlink_connection(f"udpin:127.0.0.1:{a.port}", source_system=245, source_component=190)
+    # --port 0: the OS picks the port; the test reads it here and points the vehicle at it.
+    host, bound = m.port.getsockname()[:2]
+    print(f"client bound on {host}:{bound}", file=sys.stderr, flush=True)
     local = [None]
 
     def pump(seconds):
