@@ -133,6 +133,10 @@ pub fn run(args: FlyArgs, cfg: CompanionConfig, once: Option<Mission>) -> anyhow
             let (handle, control) = FlightControl::new();
             gs.flight_started(&name, starter, handle);
             let bridge = Bridge::attach(fcfg, vehicle.clone(), &tap, progress_tx.clone(), &dir, args.overwrite)?;
+            // The same progress line as a single `fly`, for this flight only
+            // (not the last flight's final state).
+            progress_tx.send_replace(None);
+            let line = super::progress::FlightProgress::start(progress_tx.subscribe());
             let report = bridge
                 .fly(
                     mission,
@@ -145,6 +149,7 @@ pub fn run(args: FlyArgs, cfg: CompanionConfig, once: Option<Mission>) -> anyhow
                     },
                 )
                 .await;
+            line.stop();
             tap.set(None);
             match report {
                 Ok(r) => {
