@@ -9,8 +9,8 @@
 //! valid signature made with the key; every signed autopilot frame verifies.
 #![no_main]
 use libfuzzer_sys::fuzz_target;
-use quadapt::bridge::gcs::{GcsDecision, GcsRouter};
-use quadapt::bridge::signing::{Guard, Signer, Verdict, Verifier};
+use quadapt::bridge::ground::{GcsDecision, GcsRouter};
+use quadapt::bridge::ground::signing::{Guard, Signer, Verdict, Verifier};
 use quadapt::codec::mavlink::{decode_datagram, FrameDecoder};
 use quadapt::link::router::AnyFrame;
 use std::time::{Duration, Instant};

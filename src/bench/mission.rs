@@ -105,7 +105,7 @@ pub fn find_mission(name_or_path: &str) -> Result<Mission, BenchError> {
     if path.is_file() {
         return Mission::load(path).map_err(|e| BenchError::Setup(e.to_string()));
     }
-    let all = crate::bridge::gcs::mission_catalogue(None);
+    let all = crate::bridge::ground::mission_catalogue(None);
     all.iter()
         .find(|m| m.name == name_or_path)
         .map(|m| m.mission.clone())

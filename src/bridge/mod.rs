@@ -25,13 +25,13 @@
 //! One concept a file: `tick` (the step and its failsafes), `schedule`
 //! (when to step), `safety` (geofence, finiteness), `sequencer` (the
 //! flight's steps), `logger`, `run_dir` (the run's files and `xi.json`),
-//! `signals`; `mission/` (mission files and their segments), `gcs`/`signing`/`control`
-//! (ground stations); this file wires them into [`Bridge::fly`].
+//! `signals`; `mission/` (mission files and their segments), `ground/`
+//! (ground stations: routing, commands, signing, a flight's controls);
+//! this file wires them into [`Bridge::fly`].
 
-pub mod control;
 pub mod display;
 pub mod events;
-pub mod gcs;
+pub mod ground;
 mod logger;
 pub mod mission;
 pub mod run_dir;
@@ -39,10 +39,11 @@ pub mod safety;
 pub mod schedule;
 mod sequencer;
 mod signals;
-pub mod signing;
 mod tick;
 
+// The tick and the flight take a ground station's controls as `control`.
 pub use crate::backend::SetpointExtras;
+use ground::control;
 pub use logger::FLUSH_INTERVAL;
 pub use run_dir::{adapted, read_xi, write_xi, RunDir, RUN_FILES};
 pub use safety::{finite_or_zero, geofence_clamp};
@@ -161,7 +162,7 @@ pub struct FlightOptions {
     pub handle_signals: bool,
     /// Status lines for a human.
     pub say: Option<SayFn>,
-    /// A ground station's abort and adaptation switch (`bridge::control`).
+    /// A ground station's abort and adaptation switch (`bridge::ground::control`).
     pub control: Option<control::FlightControl>,
     /// Every timeline event on the status lines, timing included (`--verbose`).
     pub verbose_events: bool,
@@ -248,7 +249,7 @@ impl Bridge {
     pub fn attach(
         cfg: CompanionConfig,
         vehicle: Arc<Vehicle>,
-        tap: &gcs::TapSlot,
+        tap: &ground::TapSlot,
         progress_tx: watch::Sender<Option<Progress>>,
         out_dir: &Path,
         overwrite: bool,

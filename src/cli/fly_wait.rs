@@ -4,8 +4,8 @@
 
 use super::fly::{apply_overrides, print_report, status_printer, timestamp, FlyArgs};
 use crate::backend::Vehicle;
-use crate::bridge::control::FlightControl;
-use crate::bridge::gcs::{mission_catalogue, GroundStation, TapSlot};
+use crate::bridge::ground::control::FlightControl;
+use crate::bridge::ground::{mission_catalogue, GroundStation, TapSlot};
 use crate::bridge::mission::Mission;
 use crate::bridge::{Bridge, FlightOptions, Outcome, SayFn};
 use crate::config::companion::CompanionConfig;

@@ -1,0 +1,92 @@
+//! The signing gate's and the system-id check's refusals: counted per
+//! endpoint and logged once per source.
+
+use super::signing::Verdict;
+use super::station::Inner;
+use crate::link::router::EndpointStats;
+use ::mavlink::dialects::common::*;
+use std::sync::atomic::Ordering;
+
+/// Sources whose refusals are logged one by one; beyond, one line says so.
+const REFUSALS_LOGGED: usize = 1024;
+
+impl Inner {
+    pub(super) fn endpoint_stats(&self, k: usize) -> Option<&EndpointStats> {
+        self.endpoints.get(k).map(|(e, _)| e.stats())
+    }
+
+    /// Log a refusal once per (endpoint, source, cause).
+    pub(super) fn first_refusal(&self, k: usize, from: (u8, u8), cause: &'static str) -> bool {
+        let mut seen = self.refusals_logged.lock().unwrap_or_else(|p| p.into_inner());
+        if seen.len() >= REFUSALS_LOGGED {
+            return false;
+        }
+        let first = seen.insert((k, from.0, from.1, cause));
+        if seen.len() == REFUSALS_LOGGED {
+            tracing::warn!("{REFUSALS_LOGGED} ground-station sources refused; further ones are counted, not logged");
+        }
+        first
+    }
+
+    /// An acting frame to the autopilot from a system id not allowed.
+    pub(super) fn refuse_system_id(&self, k: usize, from: (u8, u8), msg_id: u32) {
+        let n = self.counters.refused_system_id.fetch_add(1, Ordering::Relaxed) + 1;
+        if let Some(st) = self.endpoint_stats(k) {
+            st.rx_refused_system_id.fetch_add(1, Ordering::Relaxed);
+        }
+        if self.first_refusal(k, from, "system id") {
+            tracing::warn!(
+                endpoint = k,
+                system_id = from.0,
+                component_id = from.1,
+                msg_id,
+                refused = n,
+                "frame to the autopilot from a system id not in ground.allowed_system_ids refused (logged once per source; counted)"
+            );
+        }
+    }
+
+    /// A frame the gate drops (signing on): counted on its endpoint, logged
+    /// once per source; a command to the bridge is also counted as one.
+    pub(super) fn refuse_at_gate(&self, k: usize, from: (u8, u8), msg_id: u32, verdict: Verdict, command: Option<&COMMAND_LONG_DATA>) {
+        let (what, cause) = match verdict {
+            Verdict::Valid => return,
+            Verdict::Unsigned => ("unsigned", "unsigned"),
+            Verdict::BadSignature => ("badly signed", "bad signature"),
+            Verdict::Replayed => ("replayed", "replayed"),
+        };
+        if let Some(st) = self.endpoint_stats(k) {
+            let c = match verdict {
+                Verdict::Unsigned => &st.rx_unsigned,
+                Verdict::BadSignature => &st.rx_bad_signature,
+                _ => &st.rx_replayed,
+            };
+            c.fetch_add(1, Ordering::Relaxed);
+        }
+        if let Some(c) = command {
+            self.refuse_command(from, c.command, verdict);
+        }
+        if self.first_refusal(k, from, cause) {
+            tracing::warn!(
+                endpoint = k,
+                system_id = from.0,
+                component_id = from.1,
+                msg_id,
+                "{what} frame from a ground station dropped before routing (logged once per source; counted)"
+            );
+        }
+    }
+
+    /// Count and log a command to the bridge refused for its signature.
+    pub(super) fn refuse_command(&self, from: (u8, u8), command: MavCmd, verdict: Verdict) {
+        let (counter, what) = match verdict {
+            Verdict::Valid => return,
+            Verdict::Unsigned => (&self.counters.refused_unsigned, "unsigned"),
+            Verdict::BadSignature => (&self.counters.refused_bad_signature, "badly signed"),
+            Verdict::Replayed => (&self.counters.refused_replay, "replayed"),
+        };
+        let n = counter.fetch_add(1, Ordering::Relaxed) + 1;
+        // No ACK: an unauthenticated sender learns nothing, and a replay gets no echo.
+        tracing::warn!(system_id = from.0, command = ?command, refused = n, "{what} command refused");
+    }
+}

@@ -1,0 +1,312 @@
+//! Routing by header between the autopilot and the ground-station endpoints:
+//! the pure decision ([`GcsRouter`]) and the runtime acting on it.
+
+use super::signing::{Guard, Verdict};
+use super::station::{unix_micros, Inner};
+use crate::link::router::{is_acting, AnyFrame, RoutingTable};
+use ::mavlink::dialects::common::*;
+use ::mavlink::Message;
+use std::time::Instant;
+
+/// Routing index of the autopilot's link; ground-station endpoint `k` is `k + 1`.
+pub const AUTOPILOT: usize = 0;
+
+/// What becomes of a frame from a ground station: the pure part of routing.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub enum GcsDecision {
+    /// Dropped at the gate (signing on): unsigned, badly signed or replayed.
+    Refused(Verdict),
+    /// A COMMAND_LONG to the bridge's own component, with its signature's
+    /// verdict when signing is on.
+    Command(Option<Verdict>),
+    /// Something else for the bridge's component: nowhere to route it.
+    OwnComponent,
+    /// Out to these routing indices ([`AUTOPILOT`], then endpoint `k` as
+    /// `k + 1`). `refused_system_id`: an acting frame from a system id not
+    /// allowed, held back from the autopilot.
+    Forward { dests: Vec<usize>, refused_system_id: bool },
+}
+
+/// The routing state of the ground-station side (the table, the signing
+/// gate, who may act on the autopilot). Pure: no I/O; the caller passes
+/// the time. The runtime and the fuzz target (fuzz/fuzz_targets/router_signing.rs) share it.
+#[derive(Debug, Clone)]
+pub struct GcsRouter {
+    pub table: RoutingTable,
+    guard: Option<Guard>,
+    allowed_system_ids: Vec<u8>,
+    endpoints: usize,
+}
+
+impl GcsRouter {
+    /// `guard`: with signing on; `endpoints`: how many ground-station endpoints.
+    pub fn new(guard: Option<Guard>, allowed_system_ids: Vec<u8>, endpoints: usize) -> GcsRouter {
+        GcsRouter {
+            table: RoutingTable::new(),
+            guard,
+            allowed_system_ids,
+            endpoints,
+        }
+    }
+
+    fn gcs_indices(&self) -> Vec<usize> {
+        (1..=self.endpoints).collect()
+    }
+
+    /// The ground-station endpoints a frame from the autopilot goes to.
+    pub fn from_autopilot(&mut self, source: (u8, u8), target: Option<(u8, u8)>, now: Instant) -> Vec<usize> {
+        self.table.learn(AUTOPILOT, source.0, source.1, now);
+        self.table.destinations(AUTOPILOT, target, &self.gcs_indices())
+    }
+
+    /// A frame from ground-station endpoint `k` (0-based), the bridge being
+    /// `own` (system, component). Also returns whether the frame may teach
+    /// where its sender is (signed with our key, with signing on).
+    pub fn from_gcs(&mut self, k: usize, f: &AnyFrame, own: (u8, u8), now: Instant) -> (GcsDecision, bool) {
+        let admission = self.guard.as_mut().map(|g| g.admit(f.raw()));
+        let index = k + 1;
+        let (sys, comp) = f.source();
+        let target = f.target();
+        let ours = target.is_some_and(|(s, c)| c == own.1 && (s == own.0 || s == 0));
+        if let Some(a) = admission.filter(|a| !a.route) {
+            return (GcsDecision::Refused(a.verdict), false);
+        }
+        // Only frames signed with our key (with signing on) teach routes, so
+        // that a stranger using a ground station's ids cannot draw its traffic.
+        let trusted = admission.is_none_or(|a| a.trusted);
+        if trusted {
+            self.table.learn(index, sys, comp, now);
+        }
+        if ours {
+            return match f.message() {
+                Some(MavMessage::COMMAND_LONG(_)) => (GcsDecision::Command(admission.map(|a| a.verdict)), trusted),
+                _ => (GcsDecision::OwnComponent, trusted),
+            };
+        }
+        let mut all = vec![AUTOPILOT];
+        all.extend(self.gcs_indices());
+        self.table.expire(now);
+        let mut dests = self.table.destinations(index, target, &all);
+        let refused_system_id = dests.contains(&AUTOPILOT) && is_acting(f.msg_id()) && !self.allowed_system_ids.contains(&sys);
+        if refused_system_id {
+            dests.retain(|d| *d != AUTOPILOT);
+        }
+        (GcsDecision::Forward { dests, refused_system_id }, trusted)
+    }
+}
+
+impl Inner {
+    pub(super) fn send_to_endpoint(&self, index: usize, msg_id: u32, raw: &[u8], target: Option<(u8, u8)>) {
+        if let Some((ep, cfg)) = self.endpoints.get(index.wrapping_sub(1)) {
+            if cfg.passes(msg_id) {
+                match target {
+                    Some(t) => ep.send_to(raw, t),
+                    None => ep.send(raw),
+                }
+            }
+        }
+    }
+
+    /// A frame read from the autopilot's link: to the ground stations it is
+    /// for, signed by us when signing is on (as our own frames are), so that
+    /// a ground station that requires signatures takes it.
+    pub(super) fn route_from_autopilot(&self, mut raw: Vec<u8>, sys: u8, comp: u8, msg_id: u32, target: Option<(u8, u8)>) {
+        let now = crate::clock::now();
+        let dests = self
+            .router
+            .lock()
+            .unwrap_or_else(|p| p.into_inner())
+            .from_autopilot((sys, comp), target, now);
+        if dests.is_empty() {
+            return;
+        }
+        if let Some(s) = &self.signer {
+            s.lock().unwrap_or_else(|p| p.into_inner()).sign(&mut raw, unix_micros());
+        }
+        for d in dests {
+            self.send_to_endpoint(d, msg_id, &raw, target);
+        }
+    }
+
+    /// What to do with a frame from ground-station endpoint `k`, and whether
+    /// it may teach the endpoint where its sender is.
+    pub(super) fn decide(&self, k: usize, f: &AnyFrame) -> (GcsDecision, bool) {
+        let own = (self.own_system(), self.own_component);
+        self.router
+            .lock()
+            .unwrap_or_else(|p| p.into_inner())
+            .from_gcs(k, f, own, crate::clock::now())
+    }
+
+    /// Act on the decision about a frame from ground-station endpoint `k`.
+    pub(super) fn route_from_gcs(&self, k: usize, f: AnyFrame, decision: GcsDecision) {
+        let (sys, comp) = f.source();
+        let id = f.msg_id();
+        let target = f.target();
+        let command = match f.message() {
+            Some(MavMessage::COMMAND_LONG(c)) => Some(c),
+            _ => None,
+        };
+        let dests = match decision {
+            GcsDecision::Refused(verdict) => {
+                let to_us = command.filter(|_| {
+                    let own = (self.own_system(), self.own_component);
+                    target.is_some_and(|(s, c)| c == own.1 && (s == own.0 || s == 0))
+                });
+                return self.refuse_at_gate(k, (sys, comp), id, verdict, to_us);
+            }
+            GcsDecision::OwnComponent => return,
+            GcsDecision::Command(verdict) => {
+                if let Some(c) = command {
+                    self.command((sys, comp), c, verdict);
+                }
+                return;
+            }
+            GcsDecision::Forward { dests, refused_system_id } => {
+                if refused_system_id {
+                    self.refuse_system_id(k, (sys, comp), id);
+                }
+                dests
+            }
+        };
+        for d in dests {
+            if d == AUTOPILOT {
+                if let Some(link) = self.vehicle.mavlink_link() {
+                    if let Err(e) = link.send_raw(f.raw()) {
+                        tracing::debug!(error = %e, "routed frame not written to the autopilot");
+                    }
+                }
+            } else {
+                self.send_to_endpoint(d, id, f.raw(), target);
+            }
+        }
+    }
+}
+
+/// The (system, component) a message is addressed to; `None` for broadcasts.
+pub(super) fn target_of(m: &MavMessage) -> Option<(u8, u8)> {
+    m.target_system_id().map(|s| (s, m.target_component_id().unwrap_or(0)))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::bridge::ground::commands::CMD_STATUS;
+    use crate::bridge::ground::signing::Signer;
+    use crate::codec::mavlink::command_long;
+    use crate::codec::mavlink::{decode_datagram, encode, FrameDecoder, RawFrame};
+    use ::mavlink::{MavHeader, MavlinkVersion};
+    use std::sync::atomic::{AtomicU64, Ordering};
+
+    const KEY: [u8; 32] = [3u8; 32];
+    const BRIDGE: (u8, u8) = (1, 191);
+
+    fn frame(sys: u8, msg: &MavMessage, signed: bool) -> AnyFrame {
+        let mut raw = encode(
+            MavlinkVersion::V2,
+            MavHeader {
+                system_id: sys as _,
+                component_id: 190,
+                sequence: 0,
+            },
+            msg,
+        );
+        if signed {
+            // Each frame a later timestamp (10 us apart), as a signing ground station sends.
+            static T: AtomicU64 = AtomicU64::new(1_700_000_000_000_000);
+            Signer::new(KEY, 1).sign(&mut raw, T.fetch_add(10, Ordering::Relaxed));
+        }
+        let mut d = FrameDecoder::new();
+        let mut out = Vec::new();
+        decode_datagram(&mut d, &raw, &mut out);
+        AnyFrame::Known(out.remove(0))
+    }
+
+    fn param_set(sys: u8, signed: bool) -> AnyFrame {
+        let p = PARAM_SET_DATA {
+            target_system: 1,
+            target_component: 1,
+            param_value: 1.0,
+            ..Default::default()
+        };
+        frame(sys, &MavMessage::PARAM_SET(p), signed)
+    }
+
+    fn router(signing: bool) -> GcsRouter {
+        let mut r = GcsRouter::new(signing.then(|| Guard::new(KEY, false)), vec![255], 2);
+        r.from_autopilot((1, 1), None, Instant::now());
+        r
+    }
+
+    #[test]
+    fn with_signing_only_valid_frames_are_routed_and_unlisted_ids_do_not_act() {
+        let now = Instant::now();
+        let mut r = router(true);
+        assert_eq!(
+            r.from_gcs(0, &param_set(255, false), BRIDGE, now),
+            (GcsDecision::Refused(Verdict::Unsigned), false)
+        );
+        let (d, trusted) = r.from_gcs(0, &param_set(255, true), BRIDGE, now);
+        assert!(trusted);
+        assert_eq!(
+            d,
+            GcsDecision::Forward {
+                dests: vec![AUTOPILOT],
+                refused_system_id: false
+            }
+        );
+        // Signed, but a system id not allowed: held back from the autopilot.
+        let (d, _) = r.from_gcs(1, &param_set(77, true), BRIDGE, now);
+        assert_eq!(
+            d,
+            GcsDecision::Forward {
+                dests: vec![],
+                refused_system_id: true
+            }
+        );
+        // A command to the bridge carries its verdict.
+        let cmd = command_long(CMD_STATUS, [0.0; 7], BRIDGE, 0);
+        assert_eq!(
+            r.from_gcs(0, &frame(255, &cmd, true), BRIDGE, now).0,
+            GcsDecision::Command(Some(Verdict::Valid))
+        );
+        // An id our dialect does not know: a broadcast, to the autopilot and the other endpoint.
+        let mut raw = vec![0xFD, 3, 0, 0, 0, 255, 190, 176, 0, 0, 1, 1, 7, 0, 0];
+        Signer::new(KEY, 1).sign(&mut raw, 1_800_000_000_000_000);
+        let unknown = AnyFrame::Unknown(RawFrame {
+            header: MavHeader {
+                system_id: 255,
+                component_id: 190,
+                sequence: 0,
+            },
+            version: MavlinkVersion::V2,
+            msg_id: 176,
+            raw,
+        });
+        assert_eq!(
+            r.from_gcs(0, &unknown, BRIDGE, now).0,
+            GcsDecision::Forward {
+                dests: vec![AUTOPILOT, 2],
+                refused_system_id: false
+            }
+        );
+    }
+
+    #[test]
+    fn without_signing_everything_is_routed_as_before() {
+        let now = Instant::now();
+        let mut r = router(false);
+        assert_eq!(
+            r.from_gcs(0, &param_set(255, false), BRIDGE, now),
+            (
+                GcsDecision::Forward {
+                    dests: vec![AUTOPILOT],
+                    refused_system_id: false
+                },
+                true
+            )
+        );
+        let cmd = command_long(CMD_STATUS, [0.0; 7], (0, 191), 0);
+        assert_eq!(r.from_gcs(0, &frame(255, &cmd, false), BRIDGE, now).0, GcsDecision::Command(None));
+    }
+}
