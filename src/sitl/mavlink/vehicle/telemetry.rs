@@ -1,0 +1,289 @@
+//! The telemetry messages built from the vehicle's measured state (the
+//! rates at which they go out are `sitl::mavlink::telemetry`'s).
+
+use super::Vehicle;
+use crate::core::frames::{body_velocity_to_ned, enu_to_ned, flu_to_frd, yaw_enu_to_ned};
+use crate::sitl::mavlink::telemetry::ids;
+use crate::sitl::sim_vehicle::Behaviour;
+use crate::sitl::AutopilotKind;
+use mavlink::dialects::common::*;
+
+/// Where the local origin sits on Earth (PX4 SITL's default home, Zurich).
+const HOME_LAT_DEG: f64 = 47.397742;
+const HOME_LON_DEG: f64 = 8.545594;
+pub(super) const HOME_ALT_M: f64 = 488.0;
+const EARTH_RADIUS_M: f64 = 6_371_000.0;
+
+impl Vehicle {
+    // ------------------------------------------------------------------
+    // Telemetry
+    // ------------------------------------------------------------------
+    pub(super) fn landed_state(&self) -> MavLandedState {
+        if self.sim.landed() {
+            MavLandedState::MAV_LANDED_STATE_ON_GROUND
+        } else {
+            match self.sim.behaviour() {
+                Behaviour::Takeoff => MavLandedState::MAV_LANDED_STATE_TAKEOFF,
+                Behaviour::Land => MavLandedState::MAV_LANDED_STATE_LANDING,
+                _ => MavLandedState::MAV_LANDED_STATE_IN_AIR,
+            }
+        }
+    }
+
+    pub(super) fn global(&self, enu: [f64; 3]) -> (i32, i32, i32) {
+        let lat = HOME_LAT_DEG + (enu[1] / EARTH_RADIUS_M).to_degrees();
+        let lon = HOME_LON_DEG + (enu[0] / (EARTH_RADIUS_M * HOME_LAT_DEG.to_radians().cos())).to_degrees();
+        (
+            (lat * 1e7).round() as i32,
+            (lon * 1e7).round() as i32,
+            ((HOME_ALT_M + enu[2]) * 1000.0).round() as i32,
+        )
+    }
+
+    /// Build message `id` from the current (measured) state, if this vehicle produces it.
+    pub fn message(&self, t: f64, id: u32) -> Option<MavMessage> {
+        let m = &self.sim.measured();
+        let (tilt, tilt_rate) = self.sim.tilt();
+        let psi = m.pose[3];
+        let pos_ned = enu_to_ned([m.pose[0], m.pose[1], m.pose[2]]);
+        let (vel_ned, yaw_rate_ned) = body_velocity_to_ned(&m.vel_body, psi);
+        let yaw_ned = yaw_enu_to_ned(psi);
+        let time_boot_ms = (t * 1000.0) as u32;
+        let time_usec = (t * 1e6) as u64;
+        let [roll, pitch] = tilt;
+        let [roll_rate, pitch_rate] = tilt_rate.map(|r| r as f32);
+        let (sr, cr) = (0.5 * roll).sin_cos();
+        let (sp, cp) = (0.5 * pitch).sin_cos();
+        let (sy, cy) = (0.5 * yaw_ned).sin_cos();
+        // ZYX Euler angles to a quaternion (w, x, y, z), as MAVLink carries it.
+        let q = [
+            (cr * cp * cy + sr * sp * sy) as f32,
+            (sr * cp * cy - cr * sp * sy) as f32,
+            (cr * sp * cy + sr * cp * sy) as f32,
+            (cr * cp * sy - sr * sp * cy) as f32,
+        ];
+        let position_message = matches!(
+            id,
+            ids::LOCAL_POSITION_NED | ids::GLOBAL_POSITION_INT | ids::ODOMETRY | ids::HOME_POSITION | ids::GPS_GLOBAL_ORIGIN
+        );
+        if position_message && !self.sim.has_position() {
+            return None;
+        }
+        Some(match id {
+            ids::GPS_GLOBAL_ORIGIN => {
+                let (latitude, longitude, altitude) = self.global([0.0; 3]);
+                MavMessage::GPS_GLOBAL_ORIGIN(GPS_GLOBAL_ORIGIN_DATA {
+                    latitude,
+                    longitude,
+                    altitude,
+                    time_usec,
+                })
+            }
+            ids::HEARTBEAT => {
+                let mut base = MavModeFlag::MAV_MODE_FLAG_CUSTOM_MODE_ENABLED;
+                if self.sim.armed() {
+                    base |= MavModeFlag::MAV_MODE_FLAG_SAFETY_ARMED;
+                }
+                MavMessage::HEARTBEAT(HEARTBEAT_DATA {
+                    custom_mode: self.sim.mode().custom_mode(),
+                    mavtype: MavType::MAV_TYPE_QUADROTOR,
+                    autopilot: match self.sim.flavour() {
+                        AutopilotKind::Px4 => MavAutopilot::MAV_AUTOPILOT_PX4,
+                        AutopilotKind::ArduPilot => MavAutopilot::MAV_AUTOPILOT_ARDUPILOTMEGA,
+                    },
+                    base_mode: base,
+                    system_status: if self.sim.armed() {
+                        MavState::MAV_STATE_ACTIVE
+                    } else {
+                        MavState::MAV_STATE_STANDBY
+                    },
+                    mavlink_version: 3,
+                })
+            }
+            ids::CURRENT_MODE => MavMessage::CURRENT_MODE(CURRENT_MODE_DATA {
+                custom_mode: self.sim.mode().custom_mode(),
+                intended_custom_mode: self.sim.mode().custom_mode(),
+                standard_mode: MavStandardMode::MAV_STANDARD_MODE_NON_STANDARD,
+            }),
+            ids::SYS_STATUS => {
+                use MavSysStatusSensor as S;
+                let sensors = S::MAV_SYS_STATUS_SENSOR_3D_GYRO
+                    | S::MAV_SYS_STATUS_SENSOR_3D_ACCEL
+                    | S::MAV_SYS_STATUS_SENSOR_3D_MAG
+                    | S::MAV_SYS_STATUS_SENSOR_ABSOLUTE_PRESSURE
+                    | S::MAV_SYS_STATUS_SENSOR_GPS
+                    | S::MAV_SYS_STATUS_SENSOR_ANGULAR_RATE_CONTROL
+                    | S::MAV_SYS_STATUS_SENSOR_ATTITUDE_STABILIZATION
+                    | S::MAV_SYS_STATUS_SENSOR_YAW_POSITION
+                    | S::MAV_SYS_STATUS_SENSOR_Z_ALTITUDE_CONTROL
+                    | S::MAV_SYS_STATUS_SENSOR_XY_POSITION_CONTROL
+                    | S::MAV_SYS_STATUS_SENSOR_MOTOR_OUTPUTS
+                    | S::MAV_SYS_STATUS_SENSOR_BATTERY
+                    | S::MAV_SYS_STATUS_PREARM_CHECK;
+                MavMessage::SYS_STATUS(SYS_STATUS_DATA {
+                    onboard_control_sensors_present: sensors,
+                    onboard_control_sensors_enabled: sensors,
+                    onboard_control_sensors_health: sensors,
+                    load: 50,
+                    voltage_battery: 16_200,
+                    current_battery: if self.sim.armed() { 1200 } else { 50 },
+                    battery_remaining: 100,
+                    ..Default::default()
+                })
+            }
+            ids::GPS_RAW_INT => {
+                let (lat, lon, alt) = self.global([m.pose[0], m.pose[1], m.pose[2]]);
+                let ground = vel_ned[0].hypot(vel_ned[1]);
+                MavMessage::GPS_RAW_INT(GPS_RAW_INT_DATA {
+                    time_usec,
+                    lat,
+                    lon,
+                    alt,
+                    eph: 80,
+                    epv: 120,
+                    vel: (ground * 100.0) as u16,
+                    cog: ((vel_ned[1].atan2(vel_ned[0]).to_degrees().rem_euclid(360.0)) * 100.0) as u16,
+                    fix_type: GpsFixType::GPS_FIX_TYPE_3D_FIX,
+                    satellites_visible: 12,
+                    alt_ellipsoid: alt,
+                    h_acc: 500,
+                    v_acc: 800,
+                    vel_acc: 200,
+                    hdg_acc: 0,
+                    yaw: 0,
+                })
+            }
+            ids::ATTITUDE => MavMessage::ATTITUDE(ATTITUDE_DATA {
+                time_boot_ms,
+                roll: roll as f32,
+                pitch: pitch as f32,
+                yaw: yaw_ned as f32,
+                rollspeed: roll_rate,
+                pitchspeed: pitch_rate,
+                yawspeed: yaw_rate_ned as f32,
+            }),
+            ids::ATTITUDE_QUATERNION => MavMessage::ATTITUDE_QUATERNION(ATTITUDE_QUATERNION_DATA {
+                time_boot_ms,
+                q1: q[0],
+                q2: q[1],
+                q3: q[2],
+                q4: q[3],
+                rollspeed: roll_rate,
+                pitchspeed: pitch_rate,
+                yawspeed: yaw_rate_ned as f32,
+                repr_offset_q: [0.0; 4],
+            }),
+            ids::LOCAL_POSITION_NED => MavMessage::LOCAL_POSITION_NED(LOCAL_POSITION_NED_DATA {
+                time_boot_ms,
+                x: pos_ned[0] as f32,
+                y: pos_ned[1] as f32,
+                z: pos_ned[2] as f32,
+                vx: vel_ned[0] as f32,
+                vy: vel_ned[1] as f32,
+                vz: vel_ned[2] as f32,
+            }),
+            ids::GLOBAL_POSITION_INT => {
+                let (lat, lon, alt) = self.global([m.pose[0], m.pose[1], m.pose[2]]);
+                MavMessage::GLOBAL_POSITION_INT(GLOBAL_POSITION_INT_DATA {
+                    time_boot_ms,
+                    lat,
+                    lon,
+                    alt,
+                    relative_alt: (m.pose[2] * 1000.0).round() as i32,
+                    vx: (vel_ned[0] * 100.0).round() as i16,
+                    vy: (vel_ned[1] * 100.0).round() as i16,
+                    vz: (vel_ned[2] * 100.0).round() as i16,
+                    hdg: ((yaw_ned.to_degrees().rem_euclid(360.0)) * 100.0).round() as u16 % 36000,
+                })
+            }
+            ids::ODOMETRY => {
+                let vb = flu_to_frd([m.vel_body[0], m.vel_body[1], m.vel_body[2]]);
+                let mut pose_cov = [0.0f32; 21];
+                let mut vel_cov = [0.0f32; 21];
+                // NaN first element: covariance unknown (MAVLink convention).
+                pose_cov[0] = f32::NAN;
+                vel_cov[0] = f32::NAN;
+                MavMessage::ODOMETRY(ODOMETRY_DATA {
+                    time_usec,
+                    x: pos_ned[0] as f32,
+                    y: pos_ned[1] as f32,
+                    z: pos_ned[2] as f32,
+                    q,
+                    vx: vb[0] as f32,
+                    vy: vb[1] as f32,
+                    vz: vb[2] as f32,
+                    rollspeed: roll_rate,
+                    pitchspeed: pitch_rate,
+                    yawspeed: yaw_rate_ned as f32,
+                    pose_covariance: pose_cov,
+                    velocity_covariance: vel_cov,
+                    frame_id: MavFrame::MAV_FRAME_LOCAL_NED,
+                    child_frame_id: MavFrame::MAV_FRAME_BODY_FRD,
+                    reset_counter: 0,
+                    estimator_type: MavEstimatorType::MAV_ESTIMATOR_TYPE_GPS_INS,
+                    quality: 100,
+                })
+            }
+            ids::EXTENDED_SYS_STATE => MavMessage::EXTENDED_SYS_STATE(EXTENDED_SYS_STATE_DATA {
+                vtol_state: MavVtolState::MAV_VTOL_STATE_UNDEFINED,
+                landed_state: self.landed_state(),
+            }),
+            ids::HOME_POSITION => {
+                let (lat, lon, alt) = self.global([0.0; 3]);
+                MavMessage::HOME_POSITION(HOME_POSITION_DATA {
+                    latitude: lat,
+                    longitude: lon,
+                    altitude: alt,
+                    x: 0.0,
+                    y: 0.0,
+                    z: 0.0,
+                    q: [1.0, 0.0, 0.0, 0.0],
+                    approach_x: 0.0,
+                    approach_y: 0.0,
+                    approach_z: 0.0,
+                    time_usec,
+                })
+            }
+            ids::AUTOPILOT_VERSION => {
+                use MavProtocolCapability as C;
+                let mut caps = C::MAV_PROTOCOL_CAPABILITY_MAVLINK2
+                    | C::MAV_PROTOCOL_CAPABILITY_COMMAND_INT
+                    | C::MAV_PROTOCOL_CAPABILITY_SET_POSITION_TARGET_LOCAL_NED
+                    | C::MAV_PROTOCOL_CAPABILITY_MISSION_INT;
+                let version = match self.sim.flavour() {
+                    AutopilotKind::Px4 => {
+                        caps |= C::MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_BYTEWISE;
+                        // v1.15.0, official release.
+                        0x010F_00FF
+                    }
+                    AutopilotKind::ArduPilot => {
+                        caps |= C::MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_C_CAST;
+                        // v4.5.0, official release.
+                        0x0405_00FF
+                    }
+                };
+                MavMessage::AUTOPILOT_VERSION(AUTOPILOT_VERSION_DATA {
+                    capabilities: caps,
+                    uid: 0x5141_4450_0000_0000 | self.sysid as u64,
+                    flight_sw_version: version,
+                    middleware_sw_version: version,
+                    os_sw_version: 0,
+                    board_version: 0,
+                    vendor_id: 0,
+                    product_id: 0,
+                    flight_custom_version: *b"quadapt\0",
+                    middleware_custom_version: [0; 8],
+                    os_custom_version: [0; 8],
+                    uid2: [0; 18],
+                })
+            }
+            ids::TIMESYNC => MavMessage::TIMESYNC(TIMESYNC_DATA {
+                tc1: 0,
+                ts1: (t * 1e9) as i64,
+                target_system: 0,
+                target_component: 0,
+            }),
+            _ => return None,
+        })
+    }
+}
