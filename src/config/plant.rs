@@ -1,0 +1,75 @@
+//! A profile's `[plant]` and `[velocity_loop]` tables, and the wind and
+//! parameter-step checks shared with the fault files.
+
+use super::error::{ensure, ensure_abs_at_most, ensure_in, ensure_positive_at_most, Invalid};
+use super::limits;
+use crate::core::plant::{Integrator, NoiseConfig, ParamStep, PayloadStep, WindConfig};
+use serde::{Deserialize, Serialize};
+
+/// A PX4-style velocity loop: `Ku = v_max / tau`, `Kv = 1 / tau` per axis.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct VelocityLoopFile {
+    pub v_max_mps: f64,
+    pub vz_max_mps: f64,
+    pub yaw_rate_max_radps: f64,
+    /// Time constants `[x, y, z, yaw]` of the closed velocity loop (s).
+    pub tau_s: [f64; 4],
+}
+
+/// `[plant]` of a profile.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct PlantFile {
+    /// Model gains; give either `ku` + `kv`, `xi`, or `velocity_loop`.
+    pub ku: Option<[f64; 4]>,
+    pub kv: Option<[f64; 4]>,
+    pub xi: Option<[f64; 8]>,
+    pub velocity_loop: Option<VelocityLoopFile>,
+    #[serde(default)]
+    pub integrator: Integrator,
+    #[serde(default = "default_substeps")]
+    pub substeps: u32,
+    #[serde(default)]
+    pub initial_pose: [f64; 4],
+    /// Start hovering at rest at the reference's first pose instead of at
+    /// `initial_pose`: how `fly` starts a mission, after its take-off and
+    /// approach, so that `sim` compares laws on the flight users fly.
+    #[serde(default)]
+    pub start_on_reference: bool,
+    pub lag_tau_s: Option<[f64; 4]>,
+    #[serde(default)]
+    pub delay_s: f64,
+    #[serde(default)]
+    pub ground_contact: bool,
+    #[serde(default)]
+    pub noise: NoiseConfig,
+    #[serde(default)]
+    pub wind: WindConfig,
+    pub param_step: Option<ParamStep>,
+    /// A payload picked up in flight (mass ratio at a time).
+    pub payload_step: Option<PayloadStep>,
+}
+
+fn default_substeps() -> u32 {
+    10
+}
+
+/// `[plant.wind]` of a profile or a fault file.
+pub fn validate_wind(prefix: &str, w: &WindConfig) -> Result<(), Invalid> {
+    ensure_abs_at_most(&format!("{prefix}.mean_mps"), &w.mean_mps, limits::MAX_WIND_MPS)?;
+    ensure_in(&format!("{prefix}.gust_std_mps"), w.gust_std_mps, 0.0, limits::MAX_WIND_MPS, " m/s")?;
+    ensure(
+        w.gust_tau_s.is_finite() && w.gust_tau_s > 0.0 && w.gust_tau_s <= 3600.0,
+        &format!("{prefix}.gust_tau_s"),
+        w.gust_tau_s,
+        "must be in (0, 3600] s",
+    )
+}
+
+/// `[plant.param_step]` of a profile or a fault file.
+pub fn validate_param_step(prefix: &str, step: &ParamStep) -> Result<(), Invalid> {
+    ensure_in(&format!("{prefix}.t_s"), step.t_s, 0.0, limits::MAX_DURATION_S, " s")?;
+    ensure_positive_at_most(&format!("{prefix}.ku"), &step.ku, limits::MAX_GAIN)?;
+    ensure_positive_at_most(&format!("{prefix}.kv"), &step.kv, limits::MAX_GAIN)
+}
