@@ -41,14 +41,15 @@ mod sequencer;
 mod signals;
 mod tick;
 
-// The tick and the flight take a ground station's controls as `control`.
 pub use crate::backend::SetpointExtras;
-use ground::control;
 pub use logger::FLUSH_INTERVAL;
 pub use run_dir::{adapted, read_xi, write_xi, RunDir, RUN_FILES};
 pub use safety::{finite_or_zero, geofence_clamp};
 pub use schedule::Schedule;
 pub use tick::Progress;
+
+// The tick and the flight take a ground station's controls as `control`.
+use ground::control;
 
 use crate::backend::{BackendError, Vehicle};
 use crate::config::companion::{CompanionConfig, StopAction};
