@@ -1,0 +1,42 @@
+//! The two baselines users already have: velocity feed-forward with a
+//! position gain (`v_d + kp e`), and the autopilot's own position
+//! controller given the reference.
+
+use super::{ControlOutput, Controller, ModelFrame};
+use crate::core::frames::{wrap_pi, Vec4};
+use crate::core::model::VehicleState;
+use crate::core::trajectory::Reference;
+
+impl Controller {
+    pub(super) fn feedforward(&self, state: &VehicleState, reference: &Reference) -> ControlOutput {
+        let g = &self.cfg.feedforward;
+        let mut err = reference.pose - state.pose;
+        err[3] = wrap_pi(err[3]);
+        let fold = !g.accel_in_setpoint;
+        let v = Vec4::from_fn(|i, _| reference.vel[i] + g.kp[i] * err[i] + if fold { g.ka[i] * reference.acc[i] } else { 0.0 });
+        let (u, saturated) = Self::clamp_command(&self.scale_down(&v));
+        ControlOutput {
+            u,
+            acc_ff: if fold {
+                None
+            } else {
+                Self::finite_acc([reference.acc[0], reference.acc[1], reference.acc[2]])
+            },
+            u_k: v,
+            saturated,
+            ..ControlOutput::zero(ModelFrame::World)
+        }
+    }
+
+    pub(super) fn autopilot(&self, reference: &Reference) -> ControlOutput {
+        let (u, saturated) = Self::clamp_command(&self.scale_down(&reference.vel));
+        ControlOutput {
+            u,
+            acc_ff: Self::finite_acc([reference.acc[0], reference.acc[1], reference.acc[2]]),
+            position: Some(reference.pose),
+            u_k: reference.vel,
+            saturated,
+            ..ControlOutput::zero(ModelFrame::World)
+        }
+    }
+}

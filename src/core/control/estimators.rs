@@ -1,0 +1,240 @@
+//! The estimators of `xi_hat`: the paper's gradient law (eq. 23) with the
+//! robust options, and least squares on the filtered model's prediction
+//! error (the composite estimator runs both).
+
+use super::{Controller, EstimatorKind, StepFlags};
+use crate::core::frames::Vec4;
+use crate::core::model::Xi;
+
+/// Second-order filters (two first-order stages in series) of the command,
+/// velocity and feed-forward of one axis, and the two-parameter
+/// least-squares state. The velocity's derivative is read off the filter
+/// itself (`(v_1 - v_f) / tau`, exact for the continuous cascade) rather
+/// than differenced: a first-order stage's derivative passes white velocity
+/// noise at 1/tau (0.1 m/s^2 at 0.03 m/s, over `min_excitation`), the
+/// cascade's at about a quarter of that.
+#[derive(Debug, Clone, Copy, Default)]
+pub(super) struct AxisRls {
+    pub(super) u_1: f64,
+    pub(super) v_1: f64,
+    pub(super) ff_1: f64,
+    pub(super) u_f: f64,
+    pub(super) v_f: f64,
+    pub(super) ff_f: f64,
+    pub(super) p: [[f64; 2]; 2],
+    /// Time since the command acting on this axis was last clipped (s).
+    pub(super) since_clipped_s: f64,
+    /// Time clipped, less the time unclipped since, floored at 0 (s).
+    pub(super) clipped_for_s: f64,
+}
+
+impl AxisRls {
+    /// Account one step of the command acting on the axis.
+    pub(super) fn track_clipping(&mut self, u_applied: f64, dt: f64) {
+        if u_applied.abs() >= CLIPPED {
+            self.since_clipped_s = 0.0;
+            self.clipped_for_s += dt;
+        } else {
+            self.since_clipped_s += dt;
+            self.clipped_for_s = (self.clipped_for_s - dt).max(0.0);
+        }
+    }
+
+    /// Within the hold-off after a clipped command, and not persistently clipped.
+    pub(super) fn held_off(&self, holdoff_s: f64, escape_s: f64) -> bool {
+        self.since_clipped_s < holdoff_s && self.clipped_for_s <= escape_s
+    }
+}
+
+/// |u_i| of a command that was clipped to the normalised range.
+const CLIPPED: f64 = 1.0;
+
+/// The estimator's memory: filters, covariances and the command history
+/// that aligns commands with the response they caused.
+#[derive(Debug, Clone)]
+pub(super) struct RlsState {
+    pub(super) axes: [AxisRls; 4],
+    /// Past commands (model-frame, normalised) and feed-forwards, newest last.
+    pub(super) history: std::collections::VecDeque<(Vec4, Vec4)>,
+    pub(super) primed: bool,
+    /// `forgetting_per_s ^ dt` for the last `dt` (a `powf` per step otherwise).
+    pub(super) lambda: (f64, f64),
+}
+
+impl RlsState {
+    pub(super) fn new(p0: f64) -> RlsState {
+        let mut axes = [AxisRls::default(); 4];
+        for a in &mut axes {
+            a.p = [[p0, 0.0], [0.0, p0]];
+            a.since_clipped_s = f64::INFINITY;
+        }
+        RlsState {
+            axes,
+            history: std::collections::VecDeque::new(),
+            primed: false,
+            lambda: (f64::NAN, 1.0),
+        }
+    }
+}
+
+impl Controller {
+    /// The configured law, with the robust options.
+    #[allow(clippy::too_many_arguments)]
+    pub(super) fn adapt(
+        &mut self,
+        dt: f64,
+        v: &Vec4,
+        u_k: &Vec4,
+        u_k_rate: &Vec4,
+        ff: &Vec4,
+        saturated: bool,
+        flags: StepFlags,
+        v_meas: &Vec4,
+    ) -> bool {
+        let a = self.cfg.adaptation;
+        // The least-squares filters run on every step so that they are
+        // settled when adaptation starts.
+        let learn = !(self.t < a.enable_after_s || flags.stale || flags.grounded || !self.adaptation_on);
+        let rls_step = match a.estimator {
+            EstimatorKind::Gradient => None,
+            _ => Some(self.rls_update(dt, v_meas, learn)),
+        };
+        if !learn {
+            return false;
+        }
+        // A clipped command is not the one the gradient law assumes; the
+        // least-squares term regresses on the command actually sent, so it
+        // keeps learning (and is how a vehicle saturated by a poor initial
+        // guess gets out of it).
+        let gradient_frozen = a.freeze_on_saturation && saturated;
+        if gradient_frozen && a.estimator == EstimatorKind::Gradient {
+            return false;
+        }
+        let mut next = self.xi_hat;
+        if a.estimator != EstimatorKind::Rls && !gradient_frozen {
+            let mut e = u_k - v;
+            for i in 0..4 {
+                if e[i].abs() < a.dead_zone[i] {
+                    e[i] = 0.0;
+                }
+            }
+            // G' e, column by column: row i of G has sigma_i at i and v_i at i + 4.
+            for i in 0..4 {
+                if a.freeze_on_saturation
+                    && a.clip_holdoff_s > 0.0
+                    && a.estimator != EstimatorKind::Gradient
+                    && self.rls.axes[i].held_off(a.clip_holdoff_s, a.clip_escape_s)
+                {
+                    continue;
+                }
+                let sigma = u_k_rate[i] - ff[i] + self.cfg.kd[i] * (u_k[i] - v[i]);
+                next[i] += dt * self.gamma_inv[i] * sigma * e[i];
+                next[i + 4] += dt * self.gamma_inv[i + 4] * v[i] * e[i];
+            }
+        }
+        if let Some(Some(delta)) = rls_step {
+            next += delta;
+        }
+        if a.leakage > 0.0 {
+            next -= (self.xi_hat - self.xi_prior) * (a.leakage * dt);
+        }
+        if a.projection {
+            for j in 0..8 {
+                next[j] = next[j].clamp(a.xi_min[j], a.xi_max[j]);
+            }
+        }
+        if next.iter().all(|v| v.is_finite()) && next != self.xi_hat {
+            self.xi_hat = next;
+            true
+        } else {
+            false
+        }
+    }
+
+    /// Filter the (delayed) command and the response alike and take one
+    /// least-squares step per axis on `u_f = xi_a (a_f - ff_f) + xi_b v_f`.
+    /// Returns the change of `xi_hat`, or `None` while the filters prime.
+    pub(super) fn rls_update(&mut self, dt: f64, v_meas: &Vec4, learn: bool) -> Option<Xi> {
+        let c = self.cfg.adaptation.rls;
+        let a = self.cfg.adaptation;
+        let (holdoff, escape) = if a.freeze_on_saturation {
+            (a.clip_holdoff_s, a.clip_escape_s)
+        } else {
+            (0.0, 0.0)
+        };
+        // The command that acts now was sent `command_delay_s` ago.
+        self.rls.history.push_back((self.last_u, self.last_ff));
+        let lag = (c.command_delay_s / dt).round().clamp(0.0, 1000.0) as usize + 1;
+        while self.rls.history.len() > lag {
+            self.rls.history.pop_front();
+        }
+        let (u_applied, ff_applied) = *self.rls.history.front()?;
+        let k = dt / (c.filter_tau_s + dt);
+        if !self.rls.primed {
+            for i in 0..4 {
+                let ax = &mut self.rls.axes[i];
+                (ax.u_1, ax.u_f) = (u_applied[i], u_applied[i]);
+                (ax.v_1, ax.v_f) = (v_meas[i], v_meas[i]);
+                (ax.ff_1, ax.ff_f) = (ff_applied[i], ff_applied[i]);
+            }
+            self.rls.primed = true;
+            return None;
+        }
+        if self.rls.lambda.0 != dt {
+            self.rls.lambda = (dt, c.forgetting_per_s.powf(dt));
+        }
+        let lambda = self.rls.lambda.1;
+        let mut delta = Xi::zeros();
+        for i in 0..4 {
+            let ax = &mut self.rls.axes[i];
+            ax.u_1 += k * (u_applied[i] - ax.u_1);
+            ax.v_1 += k * (v_meas[i] - ax.v_1);
+            ax.ff_1 += k * (ff_applied[i] - ax.ff_1);
+            ax.u_f += k * (ax.u_1 - ax.u_f);
+            ax.v_f += k * (ax.v_1 - ax.v_f);
+            ax.ff_f += k * (ax.ff_1 - ax.ff_f);
+            let a_f = (ax.v_1 - ax.v_f) / c.filter_tau_s;
+            ax.track_clipping(u_applied[i], dt);
+            // The filters run on every step (settled when learning starts);
+            // the covariance and the estimate move only on steps the law uses.
+            if !learn || (holdoff > 0.0 && ax.held_off(holdoff, escape)) {
+                continue;
+            }
+            let phi = [a_f - ax.ff_f, ax.v_f];
+            if phi[0].hypot(phi[1]) < c.min_excitation[i] {
+                continue;
+            }
+            let theta = [self.xi_hat[i], self.xi_hat[i + 4]];
+            let err = ax.u_f - (theta[0] * phi[0] + theta[1] * phi[1]);
+            let p = ax.p;
+            let pphi = [p[0][0] * phi[0] + p[0][1] * phi[1], p[1][0] * phi[0] + p[1][1] * phi[1]];
+            let denom = lambda + phi[0] * pphi[0] + phi[1] * pphi[1];
+            if !(denom.is_finite() && denom > 0.0) {
+                continue;
+            }
+            let gain = [pphi[0] / denom, pphi[1] / denom];
+            let mut np = [[0.0; 2]; 2];
+            for r in 0..2 {
+                for col in 0..2 {
+                    np[r][col] = (p[r][col] - gain[r] * pphi[col]) / lambda;
+                }
+            }
+            // Symmetric, and bounded so that a quiet stretch cannot wind the
+            // covariance up into a burst of gain when excitation returns.
+            let off = 0.5 * (np[0][1] + np[1][0]);
+            np[0][1] = off;
+            np[1][0] = off;
+            let trace = np[0][0] + np[1][1];
+            if trace > c.trace_max {
+                let s = c.trace_max / trace;
+                np.iter_mut().flatten().for_each(|x| *x *= s);
+            }
+            if np.iter().flatten().all(|x| x.is_finite()) && np[0][0] > 0.0 && np[1][1] > 0.0 {
+                ax.p = np;
+                delta[i] = gain[0] * err;
+                delta[i + 4] = gain[1] * err;
+            }
+        }
+        Some(delta)
+    }
+}

@@ -1,0 +1,333 @@
+//! The paper's controller: kinematic law (eq. 6), dynamic compensator
+//! (eqs. 10-14) and gradient adaptation (eq. 23), with the robust options the
+//! paper lacks, a faster estimator on the same parametrisation, and the two
+//! baselines users already have. Pure: every call takes `dt`; no clock, no I/O.
+//!
+//! The hot path avoids 4 x 8 products: every regressor here is two diagonals,
+//! so `G xi` and `G' e` are done per axis, and the estimator is four
+//! independent two-parameter least-squares problems.
+//!
+//! One concept a file: `config` (cases, options, gains, flags, outputs),
+//! this file (the controller: the kinematic law and the compensator),
+//! `estimators` (gradient and least squares), `baselines` (feedforward,
+//! the autopilot's own controller).
+
+mod baselines;
+mod config;
+mod estimators;
+#[cfg(test)]
+mod tests;
+
+pub use config::*;
+#[cfg(test)]
+use estimators::AxisRls;
+use estimators::RlsState;
+
+use crate::core::frames::{body_to_world, world_to_body, wrap_pi, Vec4};
+use crate::core::model::{apply_diag_pair, VehicleState, Xi};
+use crate::core::trajectory::Reference;
+
+/// The controller with its state (`xi_hat`, previous `u_k`, time, filters).
+#[derive(Debug, Clone)]
+pub struct Controller {
+    cfg: ControllerConfig,
+    xi_hat: Xi,
+    xi_prior: Xi,
+    gamma_inv: Xi,
+    prev_u_k: Option<Vec4>,
+    t: f64,
+    /// Filtered velocity (model frame) and its derivative, the acceleration
+    /// estimate used for prediction.
+    vel_f: Option<Vec4>,
+    acc_est: Vec4,
+    rls: RlsState,
+    last_u: Vec4,
+    last_ff: Vec4,
+    /// Adaptation allowed (a mission segment or a ground station may hold it).
+    adaptation_on: bool,
+}
+
+impl Controller {
+    pub fn new(cfg: ControllerConfig) -> Controller {
+        let xi_hat = match cfg.case {
+            ControllerCase::Identified => Xi::from(cfg.xi_identified),
+            _ => Xi::from(cfg.xi_init),
+        };
+        let xi_prior = cfg.adaptation.xi_prior.map(Xi::from).unwrap_or(xi_hat);
+        Controller {
+            gamma_inv: Xi::from_fn(|j, _| 1.0 / cfg.gamma[j]),
+            rls: RlsState::new(cfg.adaptation.rls.p0),
+            cfg,
+            xi_hat,
+            xi_prior,
+            prev_u_k: None,
+            t: 0.0,
+            vel_f: None,
+            acc_est: Vec4::zeros(),
+            last_u: Vec4::zeros(),
+            last_ff: Vec4::zeros(),
+            adaptation_on: true,
+        }
+    }
+
+    /// Switch the controller case in flight (a mission segment): `xi_hat`
+    /// carries over, except that the identified case flies `xi_identified`.
+    pub fn set_case(&mut self, case: ControllerCase) {
+        if case == ControllerCase::Identified && self.cfg.case != ControllerCase::Identified {
+            self.xi_hat = Xi::from(self.cfg.xi_identified);
+        }
+        if case != self.cfg.case {
+            // The old case's commands are not this one's: its filter history
+            // and command queue would regress the new law on the old.
+            self.reset_derivative();
+        }
+        self.cfg.case = case;
+    }
+
+    /// Allow or hold adaptation (the adaptive case then flies with `xi_hat`
+    /// frozen where it is; the least-squares filters keep running, so they
+    /// are settled when it is allowed again).
+    pub fn set_adaptation(&mut self, on: bool) {
+        self.adaptation_on = on;
+    }
+
+    pub fn adaptation_on(&self) -> bool {
+        self.adaptation_on
+    }
+
+    pub fn config(&self) -> &ControllerConfig {
+        &self.cfg
+    }
+
+    pub fn xi_hat(&self) -> &Xi {
+        &self.xi_hat
+    }
+
+    /// Controller time (s): the sum of the `dt`s stepped so far.
+    pub fn time(&self) -> f64 {
+        self.t
+    }
+
+    /// Forget the previous `u_k` and the filters (after a gap in the state
+    /// stream), so neither the backward difference nor the estimator sees
+    /// a jump as a derivative.
+    pub fn reset_derivative(&mut self) {
+        self.prev_u_k = None;
+        self.vel_f = None;
+        self.rls.primed = false;
+        self.rls.history.clear();
+    }
+
+    /// The kinematic law (eq. 6): `u_k = F^-1 (xdot_d + kappa1 tanh(kappa2 xtilde))`,
+    /// in the body frame.
+    #[inline]
+    pub fn kinematic(&self, state: &VehicleState, reference: &Reference) -> (Vec4, Vec4) {
+        let (world, err) = self.kinematic_world(state, reference);
+        (world_to_body(state.pose[3], &world), err)
+    }
+
+    fn kinematic_world(&self, state: &VehicleState, reference: &Reference) -> (Vec4, Vec4) {
+        let mut err = reference.pose - state.pose;
+        err[3] = wrap_pi(err[3]);
+        let k1 = &self.cfg.kappa1;
+        let k2 = &self.cfg.kappa2;
+        (Vec4::from_fn(|i, _| reference.vel[i] + k1[i] * (k2[i] * err[i]).tanh()), err)
+    }
+
+    /// Analytic `d/dt u_k` along the measured motion, in the world frame,
+    /// with the world-frame `u_k`.
+    fn kinematic_rate_world(&self, state: &VehicleState, reference: &Reference, err: &Vec4) -> (Vec4, Vec4) {
+        let xdot_w = body_to_world(state.pose[3], &state.vel_body);
+        let k1 = &self.cfg.kappa1;
+        let k2 = &self.cfg.kappa2;
+        let mut world = Vec4::zeros();
+        let mut world_rate = Vec4::zeros();
+        for i in 0..4 {
+            let th = (k2[i] * err[i]).tanh();
+            world[i] = reference.vel[i] + k1[i] * th;
+            let err_rate = reference.vel[i] - xdot_w[i];
+            world_rate[i] = reference.acc[i] + k1[i] * k2[i] * (1.0 - th * th) * err_rate;
+        }
+        (world, world_rate)
+    }
+
+    /// Analytic `d/dt u_k` in the body frame.
+    fn kinematic_rate(&self, state: &VehicleState, reference: &Reference, err: &Vec4) -> Vec4 {
+        let psi = state.pose[3];
+        let psidot = state.vel_body[3];
+        let (world, world_rate) = self.kinematic_rate_world(state, reference, err);
+        // d/dt [F(-psi) w] = F(-psi) wdot + psidot dF(-psi)/dpsi w.
+        let (s, c) = psi.sin_cos();
+        let mut r = world_to_body(psi, &world_rate);
+        r[0] += psidot * (-s * world[0] + c * world[1]);
+        r[1] += psidot * (-c * world[0] - s * world[1]);
+        r
+    }
+
+    /// Velocity in the model frame.
+    fn model_velocity(&self, state: &VehicleState) -> Vec4 {
+        match self.cfg.frame {
+            ModelFrame::Body => state.vel_body,
+            ModelFrame::World => body_to_world(state.pose[3], &state.vel_body),
+        }
+    }
+
+    /// Update the filtered velocity and the acceleration estimate (model frame).
+    fn filter_velocity(&mut self, dt: f64, v: &Vec4) {
+        let tau = self.cfg.adaptation.rls.filter_tau_s;
+        match self.vel_f {
+            Some(prev) if dt > 0.0 => {
+                let k = dt / (tau + dt);
+                let next = prev + (v - prev) * k;
+                self.acc_est = (v - next) / tau;
+                self.vel_f = Some(next);
+            }
+            Some(_) => {}
+            None => {
+                self.vel_f = Some(*v);
+                self.acc_est = Vec4::zeros();
+            }
+        }
+    }
+
+    /// The state `horizon` s ahead under the estimated acceleration.
+    fn predicted(&self, state: &VehicleState, horizon: f64) -> VehicleState {
+        if !(horizon > 0.0 && horizon.is_finite()) {
+            return *state;
+        }
+        let psi = state.pose[3];
+        let acc_w = match self.cfg.frame {
+            ModelFrame::World => self.acc_est,
+            ModelFrame::Body => body_to_world(psi, &self.acc_est),
+        };
+        let v_w = body_to_world(psi, &state.vel_body);
+        let pose = state.pose + v_w * horizon + acc_w * (0.5 * horizon * horizon);
+        let v_next = v_w + acc_w * horizon;
+        let mut pose = pose;
+        pose[3] = wrap_pi(pose[3]);
+        let out = VehicleState {
+            pose,
+            vel_body: world_to_body(pose[3], &v_next),
+        };
+        if out.is_finite() {
+            out
+        } else {
+            *state
+        }
+    }
+
+    /// One control step of length `dt` (s). Returns a finite command in [-1, 1].
+    /// A non-finite state yields a zero command and leaves `xi_hat` untouched.
+    pub fn step(&mut self, dt: f64, state: &VehicleState, reference: &Reference, flags: StepFlags) -> ControlOutput {
+        let dt = if dt.is_finite() && dt > 0.0 { dt } else { 0.0 };
+        self.t += dt;
+        let frame = match self.cfg.case {
+            ControllerCase::Feedforward | ControllerCase::Autopilot => ModelFrame::World,
+            _ => self.cfg.frame,
+        };
+        if !state.is_finite()
+            || !reference
+                .pose
+                .iter()
+                .chain(reference.vel.iter())
+                .chain(reference.acc.iter())
+                .all(|v| v.is_finite())
+        {
+            self.reset_derivative();
+            return ControlOutput::zero(frame);
+        }
+        let v_meas = self.model_velocity(state);
+        // Prediction (and the acceleration estimate it needs) only when asked
+        // for: the state's age alone is microseconds on a companion computer.
+        let horizon = if self.cfg.predict_s > 0.0 {
+            self.filter_velocity(dt, &v_meas);
+            let age = if flags.state_age_s.is_finite() {
+                flags.state_age_s.clamp(0.0, 1.0)
+            } else {
+                0.0
+            };
+            self.cfg.predict_s + age
+        } else {
+            0.0
+        };
+        let control_state = self.predicted(state, horizon);
+        // The paper's metric uses the measured pose, not the prediction.
+        let mut err_now = reference.pose - state.pose;
+        err_now[3] = wrap_pi(err_now[3]);
+        let error_norm = err_now.norm();
+        let out = match self.cfg.case {
+            ControllerCase::Feedforward => self.feedforward(&control_state, reference),
+            ControllerCase::Autopilot => self.autopilot(reference),
+            _ => self.compensated(dt, &control_state, reference, flags, &v_meas),
+        };
+        ControlOutput {
+            frame,
+            pose_error: err_now,
+            error_norm,
+            ..out
+        }
+    }
+
+    fn scale_down(&self, v: &Vec4) -> Vec4 {
+        match self.cfg.velocity_scale {
+            Some(s) => Vec4::from_fn(|i, _| v[i] / s[i]),
+            None => *v,
+        }
+    }
+
+    fn clamp_command(raw: &Vec4) -> (Vec4, bool) {
+        let saturated = raw.iter().any(|v| v.abs() > 1.0);
+        (
+            Vec4::from_fn(|i, _| if raw[i].is_finite() { raw[i].clamp(-1.0, 1.0) } else { 0.0 }),
+            saturated,
+        )
+    }
+
+    fn finite_acc(a: [f64; 3]) -> Option<[f64; 3]> {
+        a.iter().all(|x| x.is_finite()).then_some(a)
+    }
+
+    fn compensated(&mut self, dt: f64, state: &VehicleState, reference: &Reference, flags: StepFlags, v_meas: &Vec4) -> ControlOutput {
+        let (u_k_world, err) = self.kinematic_world(state, reference);
+        let world = self.cfg.frame == ModelFrame::World;
+        let u_k = if world {
+            u_k_world
+        } else {
+            world_to_body(state.pose[3], &u_k_world)
+        };
+        let v = self.model_velocity(state);
+        let u_k_rate = match (self.cfg.derivative, self.prev_u_k) {
+            (Derivative::Analytic, _) if world => self.kinematic_rate_world(state, reference, &err).1,
+            (Derivative::Analytic, _) => self.kinematic_rate(state, reference, &err),
+            (Derivative::BackwardDifference, Some(prev)) if dt > 0.0 => (u_k - prev) / dt,
+            _ => Vec4::zeros(),
+        };
+        self.prev_u_k = Some(u_k);
+        let ff_model = if self.cfg.accel_feedforward { u_k_rate } else { Vec4::zeros() };
+        let (raw, acc_ff) = if self.cfg.case == ControllerCase::Kinematic {
+            (self.scale_down(&u_k), None)
+        } else {
+            let e = u_k - v;
+            let sigma = Vec4::from_fn(|i, _| u_k_rate[i] - ff_model[i] + self.cfg.kd[i] * e[i]);
+            let acc_ff = self.cfg.accel_feedforward.then(|| {
+                let w = if world { ff_model } else { body_to_world(state.pose[3], &ff_model) };
+                [w[0], w[1], w[2]]
+            });
+            (apply_diag_pair(&sigma, &v, &self.xi_hat), acc_ff.and_then(Self::finite_acc))
+        };
+        let (u, saturated) = Self::clamp_command(&raw);
+        let adapted = self.cfg.case == ControllerCase::Adaptive
+            && dt > 0.0
+            && self.adapt(dt, &v, &u_k, &u_k_rate, &ff_model, saturated, flags, v_meas);
+        self.last_u = u;
+        self.last_ff = ff_model;
+        ControlOutput {
+            u,
+            acc_ff,
+            u_k,
+            saturated,
+            adapted,
+            ..ControlOutput::zero(self.cfg.frame)
+        }
+    }
+}

@@ -1,0 +1,406 @@
+use super::*;
+use crate::core::model::ModelGains;
+use crate::core::plant::{NoiseConfig, Plant, PlantConfig};
+use crate::core::trajectory::Trajectory;
+use proptest::prelude::*;
+
+fn state(pose: [f64; 4], vel: [f64; 4]) -> VehicleState {
+    VehicleState {
+        pose: Vec4::from(pose),
+        vel_body: Vec4::from(vel),
+    }
+}
+
+#[test]
+fn clip_hold_off_ends_after_its_time_or_when_clipping_persists() {
+    let dt = 0.1;
+    let mut ax = AxisRls {
+        since_clipped_s: f64::INFINITY,
+        ..AxisRls::default()
+    };
+    assert!(!ax.held_off(1.0, 2.0), "never clipped");
+    for _ in 0..5 {
+        ax.track_clipping(1.0, dt);
+    }
+    assert!(ax.held_off(1.0, 2.0), "just clipped");
+    for _ in 0..9 {
+        ax.track_clipping(0.5, dt);
+    }
+    assert!(ax.held_off(1.0, 2.0), "0.9 s after");
+    ax.track_clipping(-0.5, dt);
+    ax.track_clipping(-0.5, dt);
+    assert!(!ax.held_off(1.0, 2.0), "1.1 s after");
+    for _ in 0..25 {
+        ax.track_clipping(-1.0, dt);
+    }
+    assert!(!ax.held_off(1.0, 2.0), "clipped 2.5 s: learn to get out");
+    for _ in 0..3 {
+        ax.track_clipping(0.0, dt);
+    }
+    assert!(!ax.held_off(1.0, 2.0), "2.2 s net clipped: still escaping");
+    for _ in 0..3 {
+        ax.track_clipping(0.0, dt);
+    }
+    assert!(ax.held_off(1.0, 2.0), "1.9 s net, 0.6 s after: held off again");
+}
+
+#[test]
+fn kinematic_law_is_eq6() {
+    let c = Controller::new(ControllerConfig::paper(ControllerCase::Kinematic));
+    let s = state([0.0, 0.0, 1.0, 0.5], [0.0; 4]);
+    let r = Reference {
+        pose: Vec4::new(1.0, 0.0, 1.0, 0.5),
+        vel: Vec4::new(0.1, 0.2, 0.0, 0.0),
+        acc: Vec4::zeros(),
+    };
+    let (u_k, err) = c.kinematic(&s, &r);
+    let world = Vec4::new(0.1 + 1.2 * (1.2f64).tanh(), 0.2, 0.0, 0.0);
+    let expect = crate::core::frames::f_inverse(0.5) * world;
+    assert!((u_k - expect).norm() < 1e-12);
+    assert!((err - Vec4::new(1.0, 0.0, 0.0, 0.0)).norm() < 1e-12);
+}
+
+#[test]
+fn yaw_error_is_wrapped() {
+    let c = Controller::new(ControllerConfig::paper(ControllerCase::Kinematic));
+    let s = state([0.0, 0.0, 0.0, 3.1], [0.0; 4]);
+    let r = Reference::hold(Vec4::new(0.0, 0.0, 0.0, -3.1));
+    let (_, err) = c.kinematic(&s, &r);
+    assert!((err[3] - (2.0 * std::f64::consts::PI - 6.2)).abs() < 1e-12);
+}
+
+#[test]
+fn compensator_with_true_parameters_gives_exponential_velocity_error() {
+    // With xi = true xi, analytic du_k/dt and a fine step, e' = -Kd e.
+    let gains = ModelGains::ARDRONE2;
+    let mut cfg = ControllerConfig::paper(ControllerCase::Fixed);
+    cfg.xi_init = gains.to_xi().into();
+    cfg.derivative = Derivative::Analytic;
+    cfg.kappa1 = [0.3; 4]; // keeps u inside [-1, 1]: no saturation in this test
+    cfg.kd = [1.5, 1.0, 2.0, 0.8];
+    let mut ctl = Controller::new(cfg);
+    let traj = Trajectory::paper_figure8(0.3);
+    let mut plant = Plant::new(PlantConfig::ideal(gains, [0.4, 1.7, 0.9, 0.1]));
+    let dt = 1e-3;
+    let mut e0: Option<Vec4> = None;
+    for k in 0..3000 {
+        let t = k as f64 * dt;
+        let s = plant.true_state();
+        let out = ctl.step(dt, &s, &traj.sample(t), StepFlags::default());
+        assert!(!out.saturated);
+        let e = out.u_k - s.vel_body;
+        match e0 {
+            None => e0 = Some(e),
+            Some(e0) => {
+                for i in 0..4 {
+                    let expect = e0[i] * (-cfg.kd[i] * (t - dt)).exp();
+                    assert!(
+                        (e[i] - expect).abs() < 2e-3 * e0[i].abs().max(0.05),
+                        "axis {i} t {t}: {} vs {expect}",
+                        e[i]
+                    );
+                }
+            }
+        }
+        plant.step(&out.u, dt);
+    }
+}
+
+#[test]
+fn lyapunov_function_does_not_increase_on_the_exact_model() {
+    let gains = ModelGains::ARDRONE2;
+    let xi_true = gains.to_xi();
+    let mut cfg = ControllerConfig::paper(ControllerCase::Adaptive);
+    cfg.derivative = Derivative::Analytic;
+    cfg.kappa1 = [0.3; 4];
+    cfg.gamma = [2.0; 8];
+    cfg.xi_init = (xi_true * 1.5).into();
+    cfg.adaptation.projection = false;
+    let mut ctl = Controller::new(cfg);
+    let traj = Trajectory::paper_figure8(0.5);
+    let mut plant = Plant::new(PlantConfig::ideal(gains, [0.1, 1.9, 1.0, 0.0]));
+    let dt = 2e-4;
+    let lyap = |e: &Vec4, xi_hat: &Xi| {
+        let mut v = 0.0;
+        for i in 0..4 {
+            v += 0.5 * xi_true[i] * e[i] * e[i];
+        }
+        for j in 0..8 {
+            let d = xi_hat[j] - xi_true[j];
+            v += 0.5 * cfg.gamma[j] * d * d;
+        }
+        v
+    };
+    let mut prev = f64::INFINITY;
+    let first = {
+        let s = plant.true_state();
+        let (u_k, _) = ctl.kinematic(&s, &traj.sample(0.0));
+        lyap(&(u_k - s.vel_body), ctl.xi_hat())
+    };
+    let mut last = first;
+    for k in 0..50_000 {
+        let t = k as f64 * dt;
+        let s = plant.true_state();
+        let xi_before = *ctl.xi_hat();
+        let out = ctl.step(dt, &s, &traj.sample(t), StepFlags::default());
+        assert!(!out.saturated);
+        let v = lyap(&(out.u_k - s.vel_body), &xi_before);
+        assert!(v <= prev + 1e-6 * (1.0 + prev.abs()), "V rose at t = {t}: {prev} -> {v}");
+        prev = v;
+        last = v;
+        plant.step(&out.u, dt);
+    }
+    assert!(last < first, "V did not decrease: {first} -> {last}");
+}
+
+#[test]
+fn adaptation_identifies_the_plant_with_rich_excitation() {
+    let gains = ModelGains {
+        ku: [3.0, 4.0, 2.5, 2.0],
+        kv: [0.8, 1.0, 2.0, 1.5],
+    };
+    let xi_true = gains.to_xi();
+    let mut cfg = ControllerConfig::paper(ControllerCase::Adaptive);
+    cfg.derivative = Derivative::Analytic;
+    cfg.gamma = [0.05; 8];
+    cfg.xi_init = [1.0; 8];
+    let mut ctl = Controller::new(cfg);
+    // Several incommensurate frequencies per axis: persistently exciting.
+    let traj = |t: f64| {
+        let f = |a: f64, w1: f64, w2: f64, w3: f64| {
+            (
+                a * ((w1 * t).sin() + 0.6 * (w2 * t).sin() + 0.3 * (w3 * t).cos()),
+                a * (w1 * (w1 * t).cos() + 0.6 * w2 * (w2 * t).cos() - 0.3 * w3 * (w3 * t).sin()),
+                a * (-w1 * w1 * (w1 * t).sin() - 0.6 * w2 * w2 * (w2 * t).sin() - 0.3 * w3 * w3 * (w3 * t).cos()),
+            )
+        };
+        let ax = [
+            f(0.4, 0.5, 1.3, 2.1),
+            f(0.4, 0.6, 1.7, 2.3),
+            f(0.2, 0.7, 1.9, 0.4),
+            f(0.2, 0.4, 1.1, 1.9),
+        ];
+        Reference {
+            pose: Vec4::from_fn(|i, _| ax[i].0),
+            vel: Vec4::from_fn(|i, _| ax[i].1),
+            acc: Vec4::from_fn(|i, _| ax[i].2),
+        }
+    };
+    let mut plant = Plant::new(PlantConfig::ideal(gains, [0.0; 4]));
+    let dt = 0.005;
+    for k in 0..(400.0 / dt) as usize {
+        let t = k as f64 * dt;
+        let s = plant.true_state();
+        let out = ctl.step(dt, &s, &traj(t), StepFlags::default());
+        plant.step(&out.u, dt);
+    }
+    for j in 0..8 {
+        let rel = (ctl.xi_hat()[j] - xi_true[j]).abs() / xi_true[j];
+        assert!(
+            rel < 0.05,
+            "xi{}: {} vs {} ({:.1} %)",
+            j + 1,
+            ctl.xi_hat()[j],
+            xi_true[j],
+            rel * 100.0
+        );
+    }
+}
+
+#[test]
+fn projection_keeps_inertia_terms_positive_under_noise_and_delay() {
+    let mut pc = PlantConfig::ideal(ModelGains::ARDRONE2, [0.0, 0.0, 1.0, 0.0]);
+    pc.delay_s = 0.1;
+    pc.lag_tau_s = Some([0.15; 4]);
+    pc.noise = NoiseConfig {
+        pose_std: [0.02, 0.02, 0.02, 0.02],
+        vel_std: [0.3; 4],
+        seed: 3,
+    };
+    let mut cfg = ControllerConfig::paper(ControllerCase::Adaptive);
+    cfg.gamma = [0.01; 8]; // aggressive: the unprotected law drifts here
+    let mut ctl = Controller::new(cfg);
+    let mut plant = Plant::new(pc);
+    let traj = Trajectory::paper_figure8(1.0);
+    let mut min_seen = f64::INFINITY;
+    for k in 0..(120.0 * 30.0) as usize {
+        let t = k as f64 / 30.0;
+        let s = plant.measure();
+        let out = ctl.step(1.0 / 30.0, &s, &traj.sample(t), StepFlags::default());
+        assert!(out.u.iter().all(|v| v.is_finite() && v.abs() <= 1.0));
+        for i in 0..4 {
+            min_seen = min_seen.min(ctl.xi_hat()[i]);
+        }
+        plant.step(&out.u, 1.0 / 30.0);
+    }
+    assert!(min_seen > 0.0, "xi1..4 reached {min_seen}");
+}
+
+#[test]
+fn freezing_options_hold_xi() {
+    let mut cfg = ControllerConfig::paper(ControllerCase::Adaptive);
+    cfg.adaptation.enable_after_s = 1.0;
+    let mut ctl = Controller::new(cfg);
+    let s = state([0.0; 4], [0.1, 0.0, 0.0, 0.0]);
+    let r = Reference::hold(Vec4::new(0.5, 0.2, 0.1, 0.0));
+    let out = ctl.step(0.5, &s, &r, StepFlags::default());
+    assert!(!out.adapted);
+    let out = ctl.step(
+        0.6,
+        &s,
+        &r,
+        StepFlags {
+            stale: true,
+            ..StepFlags::default()
+        },
+    );
+    assert!(!out.adapted);
+    let before = *ctl.xi_hat();
+    let out = ctl.step(
+        0.1,
+        &s,
+        &r,
+        StepFlags {
+            grounded: true,
+            ..StepFlags::default()
+        },
+    );
+    assert!(!out.adapted, "learned while the vehicle was on the ground");
+    assert_eq!(*ctl.xi_hat(), before);
+    let out = ctl.step(0.1, &s, &r, StepFlags::default());
+    assert!(out.adapted);
+    assert_ne!(*ctl.xi_hat(), Xi::from([1.0; 8]));
+}
+
+#[test]
+fn adaptation_held_and_case_switched_in_flight() {
+    let mut ctl = Controller::new(ControllerConfig::paper(ControllerCase::Adaptive));
+    let s = state([0.0; 4], [0.1, 0.0, 0.0, 0.0]);
+    let r = Reference::hold(Vec4::new(0.5, 0.2, 0.1, 0.0));
+    ctl.set_adaptation(false);
+    assert!(!ctl.step(0.1, &s, &r, StepFlags::default()).adapted);
+    assert_eq!(*ctl.xi_hat(), Xi::from([1.0; 8]), "held");
+    ctl.set_adaptation(true);
+    assert!(ctl.step(0.1, &s, &r, StepFlags::default()).adapted);
+    let learned = *ctl.xi_hat();
+    ctl.set_case(ControllerCase::Fixed);
+    assert!(!ctl.step(0.1, &s, &r, StepFlags::default()).adapted);
+    assert_eq!(*ctl.xi_hat(), learned, "fixed keeps what was learned");
+    ctl.set_case(ControllerCase::Identified);
+    assert_eq!(*ctl.xi_hat(), Xi::from(ctl.config().xi_identified));
+}
+
+fn rls_config() -> ControllerConfig {
+    let mut cfg = ControllerConfig::paper(ControllerCase::Adaptive);
+    cfg.adaptation.estimator = EstimatorKind::Rls;
+    cfg
+}
+
+#[test]
+fn least_squares_covariance_moves_only_on_steps_it_learns_from() {
+    let mut ctl = Controller::new(rls_config());
+    let r = Reference::hold(Vec4::new(0.5, 0.2, 0.1, 0.0));
+    ctl.set_adaptation(false);
+    let p0 = ctl.rls.axes[0].p;
+    for k in 0..60 {
+        let v = 0.3 * (k as f64 * 0.3).sin();
+        ctl.step(1.0 / 30.0, &state([0.0; 4], [v, v, v, v]), &r, StepFlags::default());
+    }
+    assert_eq!(ctl.rls.axes[0].p, p0, "held: the covariance is not spent on unused data");
+    assert!(ctl.rls.primed, "the filters still run while held");
+    ctl.set_adaptation(true);
+    for k in 60..120 {
+        let v = 0.3 * (k as f64 * 0.3).sin();
+        ctl.step(1.0 / 30.0, &state([0.0; 4], [v, v, v, v]), &r, StepFlags::default());
+    }
+    assert_ne!(ctl.rls.axes[0].p, p0, "learning shrinks it");
+}
+
+#[test]
+fn white_velocity_noise_at_rest_does_not_pass_the_excitation_gate() {
+    use rand::{Rng, SeedableRng};
+    let mut cfg = rls_config();
+    cfg.adaptation.rls.filter_tau_s = 0.3; // the shipped profiles'
+    let mut ctl = Controller::new(cfg);
+    let r = Reference::hold(Vec4::zeros());
+    let mut rng = rand::rngs::StdRng::seed_from_u64(7);
+    // Hovering on the reference: 0.03 m/s of white velocity noise (the
+    // profiles' vel_std) and nothing else to learn from. A first-order
+    // filter's difference (the old a_f, 0.1 m/s^2 rms here) passed the
+    // 0.05 gate on most steps.
+    let mut learned = 0;
+    for _ in 0..900 {
+        let n: f64 = (rng.gen::<f64>() - 0.5) * 0.03 * 12f64.sqrt();
+        let before = ctl.rls.axes[0].p;
+        ctl.step(1.0 / 30.0, &state([0.0; 4], [n, 0.0, 0.0, 0.0]), &r, StepFlags::default());
+        learned += usize::from(ctl.rls.axes[0].p != before);
+    }
+    assert!(learned < 900 / 50, "noise counted as excitation on {learned} of 900 steps");
+}
+
+#[test]
+fn switching_case_starts_the_estimator_filters_afresh() {
+    let mut ctl = Controller::new(rls_config());
+    let r = Reference::hold(Vec4::new(0.5, 0.2, 0.1, 0.0));
+    ctl.step(0.1, &state([0.0; 4], [0.2, 0.0, 0.0, 0.0]), &r, StepFlags::default());
+    ctl.step(0.1, &state([0.0; 4], [0.2, 0.0, 0.0, 0.0]), &r, StepFlags::default());
+    assert!(ctl.rls.primed && !ctl.rls.history.is_empty());
+    ctl.set_case(ControllerCase::Fixed);
+    assert!(!ctl.rls.primed && ctl.rls.history.is_empty());
+    // The same case again changes nothing.
+    ctl.step(0.1, &state([0.0; 4], [0.2, 0.0, 0.0, 0.0]), &r, StepFlags::default());
+    ctl.set_case(ControllerCase::Fixed);
+    assert!(ctl.prev_u_k.is_some());
+}
+
+#[test]
+fn dead_zone_ignores_small_errors() {
+    let mut cfg = ControllerConfig::paper(ControllerCase::Adaptive);
+    cfg.adaptation.dead_zone = [10.0; 4];
+    let mut ctl = Controller::new(cfg);
+    let s = state([0.0; 4], [0.0; 4]);
+    ctl.step(0.1, &s, &Reference::hold(Vec4::new(0.5, 0.2, 0.1, 0.0)), StepFlags::default());
+    assert_eq!(*ctl.xi_hat(), Xi::from([1.0; 8]));
+}
+
+#[test]
+fn non_finite_state_gives_zero_command() {
+    let mut ctl = Controller::new(ControllerConfig::paper(ControllerCase::Adaptive));
+    let s = state([f64::NAN, 0.0, 0.0, 0.0], [0.0; 4]);
+    let out = ctl.step(0.03, &s, &Reference::hold(Vec4::zeros()), StepFlags::default());
+    assert_eq!(out.u, Vec4::zeros());
+    assert_eq!(*ctl.xi_hat(), Xi::from([1.0; 8]));
+}
+
+fn finite_f64() -> impl Strategy<Value = f64> {
+    prop_oneof![
+        -1e6f64..1e6,
+        -10.0f64..10.0,
+        Just(0.0),
+        Just(f64::NAN),
+        Just(f64::INFINITY),
+        Just(f64::NEG_INFINITY),
+        Just(1e300),
+    ]
+}
+
+proptest! {
+    #[test]
+    fn command_is_always_finite_and_bounded(
+        pose in prop::array::uniform4(finite_f64()),
+        vel in prop::array::uniform4(finite_f64()),
+        rpose in prop::array::uniform4(-100.0f64..100.0),
+        dt in prop_oneof![0.0f64..1.0, Just(f64::NAN), Just(-1.0)],
+        case in 0usize..4,
+        steps in 1usize..5,
+    ) {
+        let mut ctl = Controller::new(ControllerConfig::paper(ControllerCase::ALL[case]));
+        let s = state(pose, vel);
+        for _ in 0..steps {
+            let out = ctl.step(dt, &s, &Reference::hold(Vec4::from(rpose)), StepFlags::default());
+            prop_assert!(out.u.iter().all(|v| v.is_finite() && v.abs() <= 1.0), "{:?}", out.u);
+            prop_assert!(ctl.xi_hat().iter().all(|v| v.is_finite()));
+            prop_assert!((0..4).all(|i| ctl.xi_hat()[i] > 0.0));
+        }
+    }
+}
