@@ -72,7 +72,11 @@ fn check_tlog_frames(dir: &std::path::Path, logs: &FlightLogs, frame: u32) {
     let py: serde_json::Value = serde_json::from_str(out.trim()).expect("bridge_tlog.py JSON");
     assert_eq!(py["bad"], 0, "{py}");
     assert_eq!(py["setpoints"].as_u64().unwrap() as usize, logs.setpoints().len(), "{py}");
-    assert_eq!(py["setpoint_masks"], serde_json::json!([1479]), "{py}");
+    // Velocity + yaw rate (0x05C7); the position-controlled transfer to the
+    // start pose adds the full position target (0x0800).
+    let masks = py["setpoint_masks"].as_array().expect("setpoint_masks");
+    assert!(masks.contains(&serde_json::json!(1479)), "{py}");
+    assert!(masks.iter().all(|m| m == 1479 || m == 2048), "{py}");
     assert_eq!(py["setpoint_frames"], serde_json::json!([frame]), "{py}");
     assert!(py["heartbeats_ours"].as_u64().unwrap() >= 20, "{py}");
     assert!(py["heartbeats_autopilot"].as_u64().unwrap() >= 20, "{py}");

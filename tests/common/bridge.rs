@@ -317,7 +317,8 @@ impl FlightLogs {
     }
 
     /// Checks every flight must pass: our identity, finite setpoints with
-    /// the velocity + yaw-rate mask, commands only with ACK-able ids.
+    /// the velocity + yaw-rate mask (or, for the transfer, the full position
+    /// target), commands only with ACK-able ids.
     pub fn assert_wire_invariants(&self) {
         let mut heartbeats = 0;
         for (_, f) in self.ours() {
@@ -328,12 +329,22 @@ impl FlightLogs {
                     assert_eq!(h.autopilot as u32, 8, "MAV_AUTOPILOT_INVALID");
                     assert_eq!(f.header.system_id, 1, "the autopilot's system id");
                 }
-                MavMessage::SET_POSITION_TARGET_LOCAL_NED(s) => {
-                    assert_eq!(s.type_mask.bits(), 0x05C7);
-                    for v in [s.vx, s.vy, s.vz, s.yaw_rate] {
-                        assert!(v.is_finite(), "non-finite setpoint {s:?}");
+                MavMessage::SET_POSITION_TARGET_LOCAL_NED(s) => match s.type_mask.bits() {
+                    0x05C7 => {
+                        for v in [s.vx, s.vy, s.vz, s.yaw_rate] {
+                            assert!(v.is_finite(), "non-finite setpoint {s:?}");
+                        }
                     }
-                }
+                    // The transfer to the start pose by the autopilot's
+                    // position controller (`flight.approach = "position"`):
+                    // position, velocity, acceleration and yaw.
+                    0x0800 => {
+                        for v in [s.x, s.y, s.z, s.vx, s.vy, s.vz, s.afx, s.afy, s.afz, s.yaw] {
+                            assert!(v.is_finite(), "non-finite position setpoint {s:?}");
+                        }
+                    }
+                    other => panic!("setpoint with type_mask {other:#06x}: {s:?}"),
+                },
                 _ => {}
             }
         }
