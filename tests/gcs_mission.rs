@@ -31,8 +31,7 @@ fn quadapt_mission(args: &[&str]) -> (bool, String, String) {
 fn a_ground_station_commands_the_autopilot_and_the_bridge_through_the_router() {
     let dir = tempfile::tempdir().unwrap();
     let d = dir.path();
-    let api = common::free_udp_port();
-    let gcs = common::free_udp_port();
+    // Both ports from the OS: the bridge binds port 0 and names them.
     let missions = d.join("missions");
     std::fs::create_dir_all(&missions).unwrap();
     std::fs::write(missions.join("gcs-test.toml"), MISSION).unwrap();
@@ -47,11 +46,11 @@ fn a_ground_station_commands_the_autopilot_and_the_bridge_through_the_router() {
     let cfg = config_with(
         d,
         "px4-sitl.toml",
-        &[("url = \"udpin:127.0.0.1:14540\"", &format!("url = \"udpin:127.0.0.1:{api}\""))],
+        &[("url = \"udpin:127.0.0.1:14540\"", "url = \"udpin:127.0.0.1:0\"")],
     );
     let mut text = std::fs::read_to_string(&cfg).unwrap();
     text.push_str(&format!(
-        "\n[[gcs]]\nurl = \"udpin:127.0.0.1:{gcs}\"\n\n[ground]\nallowed_system_ids = [255]\ntelemetry_hz = 5.0\nsigning_key_file = \"{}\"\nmissions_dir = \"{}\"\n",
+        "\n[[gcs]]\nurl = \"udpin:127.0.0.1:0\"\n\n[ground]\nallowed_system_ids = [255]\ntelemetry_hz = 5.0\nsigning_key_file = \"{}\"\nmissions_dir = \"{}\"\n",
         key.display(),
         missions.display()
     ));
@@ -67,8 +66,10 @@ fn a_ground_station_commands_the_autopilot_and_the_bridge_through_the_router() {
         std::fs::set_permissions(&key, std::fs::Permissions::from_mode(0o600)).unwrap();
     }
 
-    let sitl = sitl_process("px4", &format!("udpout:127.0.0.1:{api}"), d);
     let mut fly = fly_process(&["--config", cfg.to_str().unwrap(), "--out", out.to_str().unwrap()], d);
+    let api = bound_addr(&d.join("fly.stderr"), "link bound on ");
+    let gcs = bound_addr(&d.join("fly.stderr"), "ground-station endpoint udpin:127.0.0.1:0 on ").port();
+    let sitl = sitl_process("px4", &format!("udpout:{api}"), d);
     let py = Command::new(common::python())
         .arg(root().join("tests/python/gcs_routed.py"))
         .args(["--connect", &format!("udpout:127.0.0.1:{gcs}"), "--mission", "gcs-test", "--key"])
@@ -132,7 +133,7 @@ fn a_ground_station_commands_the_autopilot_and_the_bridge_through_the_router() {
     // bridge flies the next mission on it. `quadapt mission` does the same, signed.
     drop(sitl);
     std::thread::sleep(Duration::from_millis(500));
-    let _sitl = sitl_process("px4", &format!("udpout:127.0.0.1:{api}"), d);
+    let _sitl = sitl_process("px4", &format!("udpout:{api}"), d);
     let url = format!("udpout:127.0.0.1:{gcs}");
     let k = key.to_str().unwrap();
     let (ok, stdout, stderr) = quadapt_mission(&["list", "--connect", &url, "--key-file", k]);

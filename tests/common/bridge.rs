@@ -194,6 +194,31 @@ fn path_str(p: &Path) -> &str {
     p.to_str().expect("test paths are UTF-8")
 }
 
+/// The address a child names in its log after `marker` (`link bound on `,
+/// `ground-station endpoint udpin:127.0.0.1:0 on `): it bound port 0 and
+/// says which port the OS chose.
+pub fn bound_addr(log: &Path, marker: &str) -> std::net::SocketAddr {
+    let t0 = std::time::Instant::now();
+    loop {
+        let text = std::fs::read_to_string(log).unwrap_or_default();
+        let found = text
+            .lines()
+            .find_map(|l| l.split(marker).nth(1))
+            .and_then(|rest| rest.split_whitespace().next().map(str::to_string));
+        if let Some(addr) = found {
+            return addr
+                .parse()
+                .unwrap_or_else(|e| panic!("{addr:?} after {marker:?} is no address ({e}):\n{text}"));
+        }
+        assert!(
+            t0.elapsed() < Duration::from_secs(30),
+            "no {marker:?} in {}:\n{text}",
+            log.display()
+        );
+        std::thread::sleep(Duration::from_millis(50));
+    }
+}
+
 pub fn fly_process(args: &[&str], dir: &Path) -> Proc {
     let err = std::fs::File::create(dir.join("fly.stderr")).expect("fly stderr");
     let out = std::fs::File::create(dir.join("fly.stdout")).expect("fly stdout");
