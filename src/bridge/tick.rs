@@ -137,8 +137,9 @@ pub(super) struct Tick {
     last_sample_ms: Option<u32>,
     last_sample_seq: u64,
     mission_time: f64,
-    approach_done_sent: bool,
-    /// The settle gate of the current transfer, by its start.
+    /// The tolerances of the settle gate, from `[flight]`.
+    settle_rule: SettleRule,
+    /// The settle gate of the current transfer, by its start (it reports once).
     settle: Option<(Instant, SettleGate)>,
     mission_done_sent: bool,
     /// The geofence in the local frame, once home is known.
@@ -227,7 +228,12 @@ impl Tick {
             last_sample_ms: None,
             last_sample_seq: 0,
             mission_time: 0.0,
-            approach_done_sent: false,
+            settle_rule: SettleRule {
+                hold_s: cfg.flight.settle_s,
+                radius_m: cfg.flight.settle_radius_m,
+                speed_mps: cfg.flight.settle_speed_mps,
+                timeout_s: cfg.flight.settle_timeout_s,
+            },
             settle: None,
             mission_done_sent: false,
             fence: w.fence,
@@ -356,9 +362,7 @@ impl Tick {
                 // The transfer treats the autopilot as a velocity follower:
                 // u_k is the velocity (m/s) itself, within the full scale.
                 let (u_k, err) = self.approach.kinematic(&tel.state, &reference);
-                if !self.approach_done_sent {
-                    self.check_settled(*t0, *segment_s, t, &tel, &reference);
-                }
+                self.check_settled(*t0, *segment_s, t, &tel, &reference);
                 let _ = self.progress.send(Some(Progress {
                     t: -1.0,
                     duration_s: 0.0,
@@ -403,21 +407,13 @@ impl Tick {
     /// Steps the settle gate of the transfer that began at `t0`; once it
     /// opens, tells the sequencer and the timeline.
     fn check_settled(&mut self, t0: Instant, segment_s: f64, t: f64, tel: &Telemetry, reference: &Reference) {
-        let fl = &self.cfg.flight;
-        let rule = SettleRule {
-            hold_s: fl.settle_s,
-            radius_m: fl.settle_radius_m,
-            speed_mps: fl.settle_speed_mps,
-            timeout_s: fl.settle_timeout_s,
-        };
+        let rule = self.settle_rule;
         let gate = match &mut self.settle {
             Some((start, gate)) if *start == t0 => gate,
             slot => &mut slot.insert((t0, SettleGate::new(rule, segment_s))).1,
         };
-        let p = &tel.state.pose;
-        let error_m = (0..3).map(|i| (reference.pose[i] - p[i]).powi(2)).sum::<f64>().sqrt();
-        let v = &tel.state.vel_body;
-        let speed_mps = (v[0] * v[0] + v[1] * v[1] + v[2] * v[2]).sqrt();
+        let error_m = (reference.pose - tel.state.pose).fixed_rows::<3>(0).norm();
+        let speed_mps = tel.state.vel_body.fixed_rows::<3>(0).norm();
         let detail = match gate.step(t, error_m, speed_mps) {
             Settle::Pending => return,
             Settle::Settled { after_s } => format!(
@@ -440,7 +436,6 @@ impl Tick {
             phase: "settled".into(),
             detail,
         });
-        self.approach_done_sent = true;
         let _ = self.events.send(TickEvent::ApproachDone);
     }
 
