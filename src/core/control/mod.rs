@@ -19,8 +19,6 @@ mod estimators;
 mod tests;
 
 pub use config::*;
-#[cfg(test)]
-use estimators::AxisRls;
 use estimators::RlsState;
 
 use crate::core::frames::{body_to_world, world_to_body, wrap_pi, Vec4};

@@ -1,3 +1,4 @@
+use super::estimators::AxisRls;
 use super::*;
 use crate::core::model::ModelGains;
 use crate::core::plant::{NoiseConfig, Plant, PlantConfig};
