@@ -67,8 +67,8 @@ fn a_ground_station_commands_the_autopilot_and_the_bridge_through_the_router() {
     }
 
     let mut fly = fly_process(&["--config", cfg.to_str().unwrap(), "--out", out.to_str().unwrap()], d);
-    let api = bound_addr(&d.join("fly.stderr"), "link bound on ");
-    let gcs = bound_addr(&d.join("fly.stderr"), "ground-station endpoint udpin:127.0.0.1:0 on ").port();
+    let api = fly.link_addr(Duration::from_secs(20));
+    let gcs = gcs_endpoint_addr(d).port();
     let sitl = sitl_process("px4", &format!("udpout:{api}"), d);
     let py = Command::new(common::python())
         .arg(root().join("tests/python/gcs_routed.py"))

@@ -64,20 +64,7 @@ fn ardupilotmega_messages_cross_the_router_both_ways() {
     let dir = tempfile::tempdir().unwrap();
     let d = dir.path();
     let key = signing_key(d, "00112233445566778899aabbccddeeff0123456789abcdef0011223344556677\n");
-    let sitl = common::spawn_sitl(
-        &[
-            "sitl",
-            "--vehicle",
-            "px4",
-            "--api",
-            "udpin:127.0.0.1:0",
-            "--gcs",
-            "none",
-            "--duration",
-            "90",
-        ],
-        std::process::Stdio::null(),
-    );
+    let sitl = px4_sitl_port0("none", 90);
     let sitl_api = sitl.addr("api=");
     let _sitl = common::Reaped(sitl.child);
 
@@ -129,17 +116,14 @@ fn ardupilotmega_messages_cross_the_router_both_ways() {
         })
     };
 
-    let cfg = config_with(
+    let cfg = px4_config_to(
         d,
-        "px4-sitl.toml",
-        &[("url = \"udpin:127.0.0.1:14540\"", &format!("url = \"udpout:{relay_addr}\""))],
+        relay_addr,
+        &format!(
+            "\n[[gcs]]\nurl = \"udpin:127.0.0.1:0\"\n\n[ground]\nallowed_system_ids = [255]\nsigning_key_file = \"{}\"\n",
+            key.display()
+        ),
     );
-    let mut text = std::fs::read_to_string(&cfg).unwrap();
-    text.push_str(&format!(
-        "\n[[gcs]]\nurl = \"udpin:127.0.0.1:0\"\n\n[ground]\nallowed_system_ids = [255]\nsigning_key_file = \"{}\"\n",
-        key.display()
-    ));
-    std::fs::write(&cfg, text).unwrap();
     let out = d.join("runs");
     let mut fly = fly_process(&["--config", cfg.to_str().unwrap(), "--out", out.to_str().unwrap()], d);
     let gcs_addr = gcs_endpoint_addr(d);

@@ -23,33 +23,17 @@ fn only_the_signed_ground_station_changes_the_autopilot_through_the_bridge() {
     let dir = tempfile::tempdir().unwrap();
     let d = dir.path();
     let key = signing_key(d, "d1ce0fba5e5a11ed0fba5e5a11ed0fba5e5a11ed0fba5e5a11ed0fba5e5a11ed\n");
-    let sitl = common::spawn_sitl(
-        &[
-            "sitl",
-            "--vehicle",
-            "px4",
-            "--api",
-            "udpin:127.0.0.1:0",
-            "--gcs",
-            "udpin:127.0.0.1:0",
-            "--duration",
-            "120",
-        ],
-        std::process::Stdio::null(),
-    );
+    let sitl = px4_sitl_port0("udpin:127.0.0.1:0", 120);
     let (sitl_api, sitl_gcs) = (sitl.addr("api="), sitl.addr("gcs="));
     let _sitl = common::Reaped(sitl.child);
-    let cfg = config_with(
+    let cfg = px4_config_to(
         d,
-        "px4-sitl.toml",
-        &[("url = \"udpin:127.0.0.1:14540\"", &format!("url = \"udpout:{sitl_api}\""))],
+        sitl_api,
+        &format!(
+            "\n[[gcs]]\nurl = \"udpin:127.0.0.1:0\"\n\n[ground]\nallowed_system_ids = [255]\nsigning_key_file = \"{}\"\n",
+            key.display()
+        ),
     );
-    let mut text = std::fs::read_to_string(&cfg).unwrap();
-    text.push_str(&format!(
-        "\n[[gcs]]\nurl = \"udpin:127.0.0.1:0\"\n\n[ground]\nallowed_system_ids = [255]\nsigning_key_file = \"{}\"\n",
-        key.display()
-    ));
-    std::fs::write(&cfg, text).unwrap();
     let out = d.join("runs");
     let mut fly = fly_process(&["--config", cfg.to_str().unwrap(), "--out", out.to_str().unwrap()], d);
     let bridge = gcs_endpoint_addr(d);
@@ -116,33 +100,17 @@ fn allow_unsigned_is_warned_about_at_start() {
     let dir = tempfile::tempdir().unwrap();
     let d = dir.path();
     let key = signing_key(d, [7u8; 32]);
-    let sitl = common::spawn_sitl(
-        &[
-            "sitl",
-            "--vehicle",
-            "px4",
-            "--api",
-            "udpin:127.0.0.1:0",
-            "--gcs",
-            "none",
-            "--duration",
-            "60",
-        ],
-        std::process::Stdio::null(),
-    );
+    let sitl = px4_sitl_port0("none", 60);
     let sitl_api = sitl.addr("api=");
     let _sitl = common::Reaped(sitl.child);
-    let cfg = config_with(
+    let cfg = px4_config_to(
         d,
-        "px4-sitl.toml",
-        &[("url = \"udpin:127.0.0.1:14540\"", &format!("url = \"udpout:{sitl_api}\""))],
+        sitl_api,
+        &format!(
+            "\n[[gcs]]\nurl = \"udpin:127.0.0.1:0\"\n\n[ground]\nsigning_key_file = \"{}\"\nallow_unsigned = true\n",
+            key.display()
+        ),
     );
-    let mut text = std::fs::read_to_string(&cfg).unwrap();
-    text.push_str(&format!(
-        "\n[[gcs]]\nurl = \"udpin:127.0.0.1:0\"\n\n[ground]\nsigning_key_file = \"{}\"\nallow_unsigned = true\n",
-        key.display()
-    ));
-    std::fs::write(&cfg, text).unwrap();
     let out = d.join("runs");
     let mut fly = fly_process(&["--config", cfg.to_str().unwrap(), "--out", out.to_str().unwrap()], d);
     gcs_endpoint_addr(d);

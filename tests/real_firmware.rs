@@ -254,22 +254,11 @@ fn arducopter_adaptive_starts_smoothly_and_converges() {
         let cfg = case_config(dir, "ardupilot-sitl.toml", case);
         fly_mission(&cfg, &mission(), "udpin:127.0.0.1:0", &dir.join("out"), &[], dir)
     };
-    let bound = |dir: &Path| -> std::net::SocketAddr {
-        let t0 = Instant::now();
-        loop {
-            // Status lines go to stderr.
-            let text = std::fs::read_to_string(dir.join("fly.stderr")).unwrap_or_default();
-            if let Some(addr) = text.lines().find_map(|l| l.split("link bound on ").nth(1)) {
-                return addr.trim().parse().expect("bound address");
-            }
-            assert!(t0.elapsed() < Duration::from_secs(20), "fly did not bind:\n{text}");
-            std::thread::sleep(Duration::from_millis(50));
-        }
-    };
-    let fly_a = fly(&dir_a, "adaptive");
-    let fly_f = fly(&dir_f, "feedforward");
-    let mut ap_a = start_arducopter("adaptive", bound(&dir_a));
-    let mut ap_f = start_arducopter("feedforward", bound(&dir_f));
+    let mut fly_a = fly(&dir_a, "adaptive");
+    let mut fly_f = fly(&dir_f, "feedforward");
+    let bind_limit = Duration::from_secs(20);
+    let mut ap_a = start_arducopter("adaptive", fly_a.link_addr(bind_limit));
+    let mut ap_f = start_arducopter("feedforward", fly_f.link_addr(bind_limit));
     // The EKF takes about 40 s to give a local position, then 70 s of flight.
     let limit = Duration::from_secs(300);
     let adaptive = finish(fly_a, &dir_a, &mut ap_a, limit);

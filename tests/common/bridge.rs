@@ -194,29 +194,37 @@ fn path_str(p: &Path) -> &str {
     p.to_str().expect("test paths are UTF-8")
 }
 
-/// The address a child names in its log after `marker` (`link bound on `,
-/// `ground-station endpoint udpin:127.0.0.1:0 on `): it bound port 0 and
-/// says which port the OS chose.
-pub fn bound_addr(log: &Path, marker: &str) -> std::net::SocketAddr {
-    let t0 = std::time::Instant::now();
-    loop {
-        let text = std::fs::read_to_string(log).unwrap_or_default();
-        let found = text
-            .lines()
-            .find_map(|l| l.split(marker).nth(1))
-            .and_then(|rest| rest.split_whitespace().next().map(str::to_string));
-        if let Some(addr) = found {
-            return addr
-                .parse()
-                .unwrap_or_else(|e| panic!("{addr:?} after {marker:?} is no address ({e}):\n{text}"));
-        }
-        assert!(
-            t0.elapsed() < Duration::from_secs(30),
-            "no {marker:?} in {}:\n{text}",
-            log.display()
-        );
-        std::thread::sleep(Duration::from_millis(50));
-    }
+/// `quadapt sitl --vehicle px4` with its API on an OS-chosen port and its
+/// ground-station link at `gcs` (`udpin:127.0.0.1:0`, or `none`), for
+/// `duration_s`; read the ports back with `addr("api=")`, `addr("gcs=")`.
+pub fn px4_sitl_port0(gcs: &str, duration_s: u32) -> crate::common::SitlProcess {
+    let duration = duration_s.to_string();
+    let args = [
+        "sitl",
+        "--vehicle",
+        "px4",
+        "--api",
+        "udpin:127.0.0.1:0",
+        "--gcs",
+        gcs,
+        "--duration",
+        &duration,
+    ];
+    crate::common::spawn_sitl(&args, Stdio::null())
+}
+
+/// `config/px4-sitl.toml` in `dir` with its link sending to `api`
+/// (`udpout:`) and `sections` (`[[gcs]]`, `[ground]`, ...) appended.
+pub fn px4_config_to(dir: &Path, api: SocketAddr, sections: &str) -> PathBuf {
+    let cfg = config_with(
+        dir,
+        "px4-sitl.toml",
+        &[("url = \"udpin:127.0.0.1:14540\"", &format!("url = \"udpout:{api}\""))],
+    );
+    let mut text = std::fs::read_to_string(&cfg).expect("read the config");
+    text.push_str(sections);
+    std::fs::write(&cfg, text).expect("write the config");
+    cfg
 }
 
 pub fn fly_process(args: &[&str], dir: &Path) -> Proc {
