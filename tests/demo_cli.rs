@@ -100,7 +100,10 @@ fn demo_flies_the_figure_eight_then_xi_init_starts_the_next_flight_from_its_xi()
     // The paper's "initial guess for other experiments".
     let second = dir.path().join("second");
     let xi_file = first.join("xi.json");
+    // On the simulated clock: what is checked is the start from xi_init.
     demo(&[
+        "--clock",
+        "simulated",
         "--duration",
         "5",
         "--no-plots",
@@ -133,7 +136,11 @@ fn on_the_ardupilot_vehicle_the_demo_ranks_the_cases_as_the_offline_sim_does() {
     // with xi = 1 is unstable under ArduPilot's shaping): compare after that.
     let dir = tempfile::tempdir().unwrap();
     let out = dir.path().join("ap");
+    // The ranking, not real-time behaviour, is under test: the simulated
+    // clock flies the three 45 s flights in about a second.
     let (stdout, _) = demo(&[
+        "--clock",
+        "simulated",
         "--vehicle",
         "ardupilot",
         "--duration",

@@ -194,22 +194,33 @@ fn bad_logs_are_refused_with_a_reason() {
 
 #[test]
 fn a_flight_directory_is_identified_in_place() {
-    // A real-time flight through MAVLink (the embedded PX4 SITL and the
-    // bridge): its run directory holds log.csv and summary.json directly.
+    // A flight through MAVLink (the embedded PX4 SITL and the bridge, on
+    // the simulated clock): its run directory holds log.csv and
+    // summary.json directly.
     let dir = tempfile::tempdir().unwrap();
     let flight = dir.path().join("flight");
-    let o = quadapt(&["demo", "--duration", "30", "--no-plots", "--out", flight.to_str().unwrap()]);
+    let o = quadapt(&[
+        "demo",
+        "--clock",
+        "simulated",
+        "--duration",
+        "30",
+        "--no-plots",
+        "--out",
+        flight.to_str().unwrap(),
+    ]);
     assert!(o.status.success(), "demo: {}", String::from_utf8_lossy(&o.stderr));
     let id = identify(&[flight.to_str().unwrap(), "--frame", "world"]);
     assert!(flight.join("identified.json").is_file());
     let xi_true = floats(&id["xi_true"]);
     assert_eq!(floats(&id["xi_hat_final"]).len(), 8);
     let xi = floats(&id["xi_fitted"]);
-    // Measured: xi5 +3.3 %, xi6 +3.4 %, xi7 -6.6 %, xi8 +2.9 %. The split of
+    // Measured (simulated clock): xi5 +2.1 %, xi6 +3.6 %, xi7 -7.0 %, xi8
+    // +2.7 % (in real time: +3.3, +3.4, -6.6, +2.9 %). The split of
     // the lag between xi1..xi4 and the delay is not determined by 30 s at
     // omega = 1 (their intervals say so; xi3 even came out negative, so
     // `xi` kept the flight's xi3, xi7).
-    for (j, tol) in [(4, 0.10), (5, 0.10), (6, 0.15), (7, 0.10)] {
+    for (j, tol) in [(4, 0.05), (5, 0.06), (6, 0.10), (7, 0.05)] {
         assert!(
             (xi[j] - xi_true[j]).abs() < tol * xi_true[j],
             "xi{}: {} vs nominal {}",

@@ -2,19 +2,8 @@
 //! on a simulated clock or in real time, with what the fault matrix, the
 //! soak and the scale bench read from it.
 //!
-//! The simulated clock is a current-thread tokio runtime started paused:
-//! both sides read time through `tokio::time` (the bridge through
-//! [`crate::clock`]), and when every task is idle tokio moves the clock to
-//! the next timer. The sockets are real: the same link, codec, backend and
-//! SITL handlers run as in `quadapt demo`.
-//!
-//! One caveat of paused time with sockets: tokio polls the sockets once
-//! (zero timeout) before it advances the clock, but a datagram that becomes
-//! readable in that poll is handled at the advanced time, so a datagram in
-//! flight while every task is idle is seen up to one timer period late. A
-//! 1 kHz metronome task keeps that under 1 ms of simulated time (the link
-//! fault layer's own delays are 10-150 ms). Loopback UDP is delivered inside
-//! `sendto` on Linux, so the order of events, and with it the run, repeats.
+//! The simulated clock is [`ClockKind::Simulated`]: the same link, codec,
+//! backend and SITL handlers run as in `quadapt demo`, over real sockets.
 
 use crate::bridge::mission::Mission;
 use crate::bridge::{Bridge, FlightOptions, Outcome, Progress};
@@ -28,35 +17,7 @@ use serde::Serialize;
 use std::path::{Path, PathBuf};
 use std::time::{Duration, Instant};
 
-/// Which clock a flight runs on.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
-#[serde(rename_all = "kebab-case")]
-pub enum ClockKind {
-    /// A paused current-thread runtime: time moves only when all tasks wait.
-    Simulated,
-    /// The machine's clock (a two-worker runtime, as `quadapt demo`).
-    RealTime,
-}
-
-impl ClockKind {
-    pub fn name(self) -> &'static str {
-        match self {
-            ClockKind::Simulated => "simulated",
-            ClockKind::RealTime => "real-time",
-        }
-    }
-
-    /// A runtime of this kind.
-    pub fn runtime(self) -> std::io::Result<tokio::runtime::Runtime> {
-        match self {
-            ClockKind::Simulated => tokio::runtime::Builder::new_current_thread()
-                .enable_all()
-                .start_paused(true)
-                .build(),
-            ClockKind::RealTime => tokio::runtime::Builder::new_multi_thread().worker_threads(2).enable_all().build(),
-        }
-    }
-}
+pub use crate::clock::ClockKind;
 
 /// Something done to the vehicle at a mission time.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize)]
@@ -226,14 +187,11 @@ pub fn px4_setup(rate_hz: Option<f64>) -> Result<(Profile, CompanionConfig), Ben
 
 /// Fly `spec` on a fresh runtime of `clock`, logs into `out`.
 pub fn fly(spec: &FlightSpec, clock: ClockKind, out: &Path) -> Result<FlightResult, BenchError> {
-    let rt = clock.runtime().map_err(|source| BenchError::Io {
+    let wall = Instant::now();
+    let mut r = clock.block_on(fly_async(spec, clock, out)).map_err(|source| BenchError::Io {
         what: "start the tokio runtime".into(),
         source,
-    })?;
-    let wall = Instant::now();
-    // The links stay on the paused runtime (no receive thread of their own).
-    let _simulated = (clock == ClockKind::Simulated).then(crate::clock::SimulatedScope::enter);
-    let mut r = rt.block_on(fly_async(spec, clock, out))?;
+    })??;
     r.wall_s = wall.elapsed().as_secs_f64();
     Ok(r)
 }
@@ -243,14 +201,6 @@ pub async fn fly_async(spec: &FlightSpec, clock: ClockKind, out: &Path) -> Resul
     let (profile, cfg) = px4_setup(spec.rate_hz)?;
     let (xi_min, xi_max) = (cfg.controller.adaptation.xi_min, cfg.controller.adaptation.xi_max);
     let rate_hz = cfg.rate_hz;
-    let metronome = (clock == ClockKind::Simulated).then(|| {
-        tokio::spawn(async {
-            let mut tick = tokio::time::interval(Duration::from_millis(1));
-            loop {
-                tick.tick().await;
-            }
-        })
-    });
     let mission = spec.mission.clone().unwrap_or_else(|| Mission::figure8(spec.omega, spec.mission_s));
     let bridge = Bridge::connect(cfg, out, true).await?;
     let addr = bridge
@@ -341,9 +291,6 @@ pub async fn fly_async(spec: &FlightSpec, clock: ClockKind, out: &Path) -> Resul
     let final_mode = handle.flight_mode();
     let armed_at_end = handle.armed();
     handle.shutdown().await;
-    if let Some(m) = metronome {
-        m.abort();
-    }
     // A flight step that failed (a command unanswered under loss) is a
     // result too: the bridge wrote its summary before returning the error.
     let (ended, summary, stale_reactions) = match report {

@@ -6,6 +6,7 @@ use super::fly::{apply_overrides, print_report, status_printer, timestamp};
 use super::sitl::VehicleArg;
 use crate::bridge::mission::Mission;
 use crate::bridge::{Bridge, FlightOptions, FlightReport, Outcome};
+use crate::clock::ClockKind;
 use crate::config::companion::{embedded, CompanionConfig};
 use crate::config::load_profile;
 use crate::core::control::ControllerCase;
@@ -57,8 +58,28 @@ pub struct DemoArgs {
     /// included (always in the run's events.jsonl and the web view).
     #[arg(long, short)]
     pub verbose: bool,
+    /// The clock the SITL and the bridge keep. `simulated`: as fast as the
+    /// CPU allows, the same flight on every run (PX4 and ArduPilot
+    /// vehicles; no web view, whose page runs on the wall clock).
+    #[arg(long, value_enum, default_value = "real-time")]
+    pub clock: ClockArg,
     #[command(flatten)]
     pub web: super::web::WebArgs,
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+pub enum ClockArg {
+    RealTime,
+    Simulated,
+}
+
+impl ClockArg {
+    fn kind(self) -> ClockKind {
+        match self {
+            ClockArg::RealTime => ClockKind::RealTime,
+            ClockArg::Simulated => ClockKind::Simulated,
+        }
+    }
 }
 
 /// RMS of `e` over rows with `t >= from`.
@@ -126,6 +147,15 @@ async fn fly_baseline(
 
 pub fn run(args: DemoArgs) -> anyhow::Result<()> {
     args.web.check()?;
+    if args.clock == ClockArg::Simulated {
+        // The AR.Drone's link and the web view read the wall clock.
+        if args.vehicle == VehicleArg::Ardrone {
+            bail!("--clock simulated flies the PX4 and ArduPilot vehicles only (the AR.Drone link keeps the wall clock)");
+        }
+        if args.web.web.is_some() {
+            bail!("--clock simulated has no web view (the page follows the wall clock); drop --web or fly in real time");
+        }
+    }
     let profile_path = args.profile.clone().unwrap_or_else(|| {
         PathBuf::from(match args.vehicle {
             VehicleArg::Ardupilot => "sitl/ardupilot-copter.toml",
@@ -164,11 +194,6 @@ pub fn run(args: DemoArgs) -> anyhow::Result<()> {
         .out
         .clone()
         .unwrap_or_else(|| PathBuf::from(format!("runs/demo-{}", timestamp())));
-    let rt = tokio::runtime::Builder::new_multi_thread()
-        .worker_threads(2)
-        .enable_all()
-        .build()
-        .context("cannot start the tokio runtime")?;
     let say = status_printer();
     // The baselines users already have, flown at the same time on vehicles
     // of the same profile: the comparison comes from one run. The AR.Drone
@@ -187,7 +212,7 @@ pub fn run(args: DemoArgs) -> anyhow::Result<()> {
     }
     let baseline_mission = mission.clone();
     type Baselines = Vec<(ControllerCase, anyhow::Result<FlightReport>)>;
-    let (report, link_addr, baselines): (FlightReport, String, Baselines) = rt.block_on(async {
+    let flights = async {
         let Some(flavour) = flavour else {
             // The pose port first: the emulator is told where to send, the
             // bridge where the drone is.
@@ -246,7 +271,9 @@ pub fn run(args: DemoArgs) -> anyhow::Result<()> {
         let (report, baselines) = tokio::join!(main_flight, baseline_flights);
         handle.shutdown().await;
         anyhow::Ok((report?, format!("udpin:{addr}"), baselines))
-    })?;
+    };
+    let (report, link_addr, baselines): (FlightReport, String, Baselines) =
+        args.clock.kind().block_on(flights).context("cannot start the tokio runtime")??;
     finish(&args, &profile, case, &vehicle_name, &out, report, link_addr, &baselines)
 }
 
@@ -303,8 +330,16 @@ fn finish(
     } else {
         println!();
         println!(
-            "quadapt demo: {vehicle_name} ({}) + bridge over {link_addr}, case {case}, omega {} rad/s, {:.0} s at {:.0} Hz",
-            profile.name, args.omega, args.duration, s.rate_hz
+            "quadapt demo: {vehicle_name} ({}) + bridge over {link_addr}, case {case}, omega {} rad/s, {:.0} s at {:.0} Hz{}",
+            profile.name,
+            args.omega,
+            args.duration,
+            s.rate_hz,
+            if args.clock == ClockArg::Simulated {
+                ", simulated clock"
+            } else {
+                ""
+            }
         );
         println!("{:<28} {:>12} {:>14}", "", "flight", "offline sim");
         println!("{:<28} {:>12.3} {:>14.3}", "IAE (m s)", s.iae, o.iae);
@@ -317,14 +352,16 @@ fn finish(
         );
         println!("{:<28} {:>12.4} {:>14.4}", "rms_last60 (m)", s.rms_last60, o.rms_last60);
         println!("{:<28} {:>12.4} {:>14.4}", "max |e| (m)", s.max, o.max);
-        println!(
-            "{:<28} {:>12}",
-            "loop latency p50/p99/max",
+        let latency = if args.clock == ClockArg::Simulated {
+            // Simulated time stands still while the bridge computes.
+            "n/a (simulated)".to_string()
+        } else {
             format!(
                 "{:.0}/{:.0}/{:.0} us",
                 s.loop_latency_us.p50, s.loop_latency_us.p99, s.loop_latency_us.max
             )
-        );
+        };
+        println!("{:<28} {:>12}", "loop latency p50/p99/max", latency);
         println!("{:<28} {:>12}", "setpoints sent", s.setpoints_sent);
         println!("{:<28} {:>12}", "states received", s.states_received);
         println!("{:<6} {:>12} {:>12} {:>14}", "", "xi_hat", "xi_true", "sim xi_hat");
