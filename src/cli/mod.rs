@@ -165,7 +165,7 @@ mod tests {
             d in typed_number(), hz in typed_number(), inst in typed_number(), sys in typed_number()
         ) {
             // --physics-hz and --sysid are the SITL's own to refuse (sitl::spawn,
-            // tested in tests/sitl_interop.rs); here they must only parse or not.
+            // tested in tests/suite/sitl_interop.rs); here they must only parse or not.
             for args in [
                 vec!["sitl", "--duration", &d],
                 vec!["sitl", "--physics-hz", &hz],

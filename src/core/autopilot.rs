@@ -191,7 +191,7 @@ impl AutopilotParams {
     };
 
     /// ArduPilot Copter 4.x defaults (PSC_*, WPNAV_*, ANGLE_MAX). The lag and
-    /// delay are calibrated against Copter's own SITL (tests/autopilot_calibration.rs):
+    /// delay are calibrated against Copter's own SITL (tests/suite/autopilot_calibration.rs):
     /// the attitude loop's feed-forward makes the acceleration answer within
     /// about 50 ms, and that SITL adds no measurable transport delay.
     pub const ARDUPILOT: AutopilotParams = AutopilotParams {

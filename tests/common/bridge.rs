@@ -513,12 +513,19 @@ pub fn ms(us: u64) -> f64 {
 /// The address of the first ground-station endpoint `quadapt fly` logged
 /// (`udpin:127.0.0.1:0` binds where the OS says).
 pub fn gcs_endpoint_addr(dir: &Path) -> SocketAddr {
+    gcs_endpoint_addr_for(dir, "")
+}
+
+/// The bound address of the first ground-station endpoint whose URL starts
+/// with `scheme` (e.g. `"tcpin:"`).
+pub fn gcs_endpoint_addr_for(dir: &Path, scheme: &str) -> SocketAddr {
     let mut found = None;
+    let url = format!("url={scheme}");
     wait_until(Duration::from_secs(20), "the ground-station endpoint in fly.stderr", || {
         let log = read(&dir.join("fly.stderr"));
         found = log
             .lines()
-            .find(|l| l.contains("ground-station endpoint open"))
+            .find(|l| l.contains("ground-station endpoint open") && l.contains(&url))
             .and_then(|l| l.split("local=").nth(1))
             .and_then(|v| v.split_whitespace().next())
             .and_then(|v| v.parse().ok());

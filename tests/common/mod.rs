@@ -39,12 +39,38 @@ pub fn quadapt_stderr(args: &[&str]) -> (Option<i32>, String) {
 /// (master, slave (keep it open while the pty is in use), slave path).
 pub fn pty() -> (std::fs::File, std::os::fd::OwnedFd, String) {
     use std::os::fd::{AsRawFd, FromRawFd, OwnedFd};
-    let (mut master, mut slave) = (-1, -1);
-    // SAFETY: openpty writes two fds into the out-pointers; name/termios/winsize may be null.
-    let r = unsafe { libc::openpty(&mut master, &mut slave, std::ptr::null_mut(), std::ptr::null(), std::ptr::null()) };
-    assert_eq!(r, 0, "openpty: {}", std::io::Error::last_os_error());
-    // SAFETY: both fds were just returned by openpty and are owned here only.
-    let (master, slave) = unsafe { (std::fs::File::from_raw_fd(master), OwnedFd::from_raw_fd(slave)) };
+    use std::os::unix::fs::OpenOptionsExt;
+    // Both ends close-on-exec from the start: the tests share one process,
+    // and a child another test spawns meanwhile must not inherit them (an
+    // inherited master keeps an "unplugged" device alive). openpty(3) gives
+    // fds without the flag, so the pair is made by hand.
+    // SAFETY: posix_openpt returns a new fd or -1; nothing else is touched.
+    let master = unsafe { libc::posix_openpt(libc::O_RDWR | libc::O_NOCTTY | libc::O_CLOEXEC) };
+    assert!(master >= 0, "posix_openpt: {}", std::io::Error::last_os_error());
+    // SAFETY: the fd was just returned by posix_openpt and is owned here only.
+    let master = unsafe { std::fs::File::from_raw_fd(master) };
+    let mut name = [0 as libc::c_char; 128];
+    // SAFETY: a valid master fd; ptsname_r writes at most name.len() bytes.
+    unsafe {
+        assert_eq!(libc::grantpt(master.as_raw_fd()), 0, "grantpt: {}", std::io::Error::last_os_error());
+        assert_eq!(
+            libc::unlockpt(master.as_raw_fd()),
+            0,
+            "unlockpt: {}",
+            std::io::Error::last_os_error()
+        );
+        assert_eq!(libc::ptsname_r(master.as_raw_fd(), name.as_mut_ptr(), name.len()), 0, "ptsname_r");
+    }
+    // SAFETY: ptsname_r wrote a NUL-terminated path into name.
+    let path = unsafe { std::ffi::CStr::from_ptr(name.as_ptr()) }.to_string_lossy().into_owned();
+    // std opens with O_CLOEXEC; O_NOCTTY keeps it from becoming our terminal.
+    let slave: OwnedFd = std::fs::OpenOptions::new()
+        .read(true)
+        .write(true)
+        .custom_flags(libc::O_NOCTTY)
+        .open(&path)
+        .unwrap_or_else(|e| panic!("open {path}: {e}"))
+        .into();
     // SAFETY: termios is plain data; the fd is valid for the calls.
     unsafe {
         let mut t: libc::termios = std::mem::zeroed();
@@ -52,28 +78,17 @@ pub fn pty() -> (std::fs::File, std::os::fd::OwnedFd, String) {
         libc::cfmakeraw(&mut t);
         assert_eq!(libc::tcsetattr(slave.as_raw_fd(), libc::TCSANOW, &t), 0);
     }
-    let path = std::fs::read_link(format!("/proc/self/fd/{}", slave.as_raw_fd()))
-        .expect("pty slave path")
-        .to_string_lossy()
-        .into_owned();
     (master, slave, path)
 }
 
 /// A UDP port that was free a moment ago on 127.0.0.1 (the OS chose it).
 /// Racy (another process can take it before the child binds it): left for
-/// the tests that still use it (gcs_mission.rs, ardupilot_laws.rs, and
-/// doctor_cli.rs's AR.Drone pose stream: `quadapt doctor` does not report
-/// the port it listens on). New tests take the port
+/// doctor_cli.rs's AR.Drone pose stream, the one test that still uses it
+/// (the emulator must know where to send the pose before it starts, and
+/// the doctor needs the emulator's ports first). New tests take the port
 /// from the child (`link bound on ADDR`, `sitl api=ADDR`) or keep the socket.
 pub fn free_udp_port() -> u16 {
     let s = UdpSocket::bind("127.0.0.1:0").expect("bind an ephemeral UDP port");
-    s.local_addr().expect("local addr").port()
-}
-
-/// A TCP port that was free a moment ago on 127.0.0.1. Racy, as
-/// [`free_udp_port`]; left for gcs_mission.rs.
-pub fn free_tcp_port() -> u16 {
-    let s = std::net::TcpListener::bind("127.0.0.1:0").expect("bind an ephemeral TCP port");
     s.local_addr().expect("local addr").port()
 }
 

@@ -1,18 +1,27 @@
 """Two pymavlink ground stations on the bridge's TCP endpoints: one a
 client (`tcp:`) of its `tcpin` endpoint, one a server (`tcpin:`) its
 `tcpout` endpoint connects to. Each sees the autopilot's and the bridge's
-HEARTBEAT through the router and reads a parameter through it. Prints JSON."""
+HEARTBEAT through the router and reads a parameter through it. Prints JSON.
+
+The server binds first (`--server-at HOST:0` lets the OS choose the port)
+and says where on its first line, `{"server_at": "HOST:PORT"}`, so the
+bridge can be told to connect there; without `--client-of` the address of
+the bridge's `tcpin` endpoint is then read from stdin (one line)."""
 import argparse
 import json
 import os
+import sys
 import time
 
 os.environ["MAVLINK20"] = "1"
 from pymavlink import mavutil  # noqa: E402
 
 
-def ground_station(url, sysid):
-    m = mavutil.mavlink_connection(url, source_system=sysid, source_component=190, dialect="common")
+def connect(url, sysid):
+    return mavutil.mavlink_connection(url, source_system=sysid, source_component=190, dialect="common")
+
+
+def ground_station(m):
     seen = {}
     end = time.time() + 15
     last_beat = 0
@@ -39,12 +48,16 @@ def ground_station(url, sysid):
 
 def main():
     ap = argparse.ArgumentParser()
-    ap.add_argument("--client-of", required=True, help="the bridge's tcpin endpoint, HOST:PORT")
-    ap.add_argument("--server-at", required=True, help="where the bridge's tcpout endpoint connects, HOST:PORT")
+    ap.add_argument("--client-of", help="the bridge's tcpin endpoint, HOST:PORT (default: a line on stdin)")
+    ap.add_argument("--server-at", required=True, help="where the bridge's tcpout endpoint connects, HOST:PORT (port 0: any)")
     a = ap.parse_args()
+    server = connect("tcpin:" + a.server_at, 254)
+    host, port = server.listen.getsockname()[:2]
+    print(json.dumps({"server_at": f"{host}:{port}"}), flush=True)
+    client_of = a.client_of or sys.stdin.readline().strip()
     print(json.dumps({
-        "client": ground_station("tcp:" + a.client_of, 255),
-        "server": ground_station("tcpin:" + a.server_at, 254),
+        "client": ground_station(connect("tcp:" + client_of, 255)),
+        "server": ground_station(server),
     }))
 
 

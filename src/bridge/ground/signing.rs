@@ -12,7 +12,7 @@
 //!
 //! The hash is the `sha2` crate's; the signing block, the timestamps and
 //! the replay rules here follow the spec and are checked against
-//! pymavlink's signed frames (`tests/gcs_mission.rs`, `tests/gcs_raw_routing.rs`).
+//! pymavlink's signed frames (`tests/suite/gcs_mission.rs`, `tests/suite/gcs_raw_routing.rs`).
 
 use sha2::{Digest, Sha256};
 use std::collections::HashMap;

@@ -4,7 +4,7 @@
 //!
 //! Shared by the emulator (`sitl::ardrone`) and the client
 //! (`backend::ardrone`); checked against node-ar-drone 0.3 by
-//! `tests/ardrone_interop.rs`.
+//! `tests/suite/ardrone_interop.rs`.
 
 pub mod at;
 pub mod navdata;

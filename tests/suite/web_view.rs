@@ -15,7 +15,7 @@
 //! install command, unless `QUADAPT_ALLOW_MISSING_DEPS=1` (then it says
 //! SKIPPED on the terminal).
 
-mod common;
+use crate::common;
 
 use common::Reaped;
 use serde_json::Value;

@@ -2,7 +2,7 @@
 //! first-order plant: exact) and the PX4 SITL vehicle (not first order:
 //! what holds is the steady-state part of the model).
 
-mod common;
+use crate::common;
 
 use common::quadapt;
 use serde_json::Value;

@@ -4,9 +4,8 @@
 //! (`mission watch` to an aborted and to a completed end); and pymavlink
 //! ground stations on TCP endpoints (tests/python/gcs_tcp.py).
 
-mod common;
-#[path = "common/bridge.rs"]
-mod support;
+use crate::common;
+use crate::support;
 
 use std::process::Command;
 use std::time::Duration;
@@ -252,36 +251,52 @@ fn assert_watched(stdout: &str, result: &str) {
 /// TCP ground stations, as QGroundControl and MAVProxy connect: a pymavlink
 /// `tcp:` client of the bridge's `tcpin` endpoint and a pymavlink `tcpin:`
 /// server its `tcpout` endpoint connects to both see the autopilot and the
-/// bridge through the router and read a parameter through it.
+/// bridge through the router and read a parameter through it. Every port
+/// is chosen by the OS where it is bound: the pymavlink server's, then the
+/// bridge's link and `tcpin` endpoint, each read back from who bound it.
 #[test]
 fn tcp_ground_stations_see_the_autopilot_and_the_bridge_through_the_router() {
+    use std::io::{BufRead, BufReader, Read, Write};
     let dir = tempfile::tempdir().unwrap();
     let d = dir.path();
-    let api = common::free_udp_port();
-    let (listen, connect) = (common::free_tcp_port(), common::free_tcp_port());
+    let mut py = Command::new(common::python())
+        .arg(root().join("tests/python/gcs_tcp.py"))
+        .args(["--server-at", "127.0.0.1:0"])
+        .stdin(std::process::Stdio::piped())
+        .stdout(std::process::Stdio::piped())
+        .stderr(std::process::Stdio::piped())
+        .spawn()
+        .expect("run the pymavlink TCP ground stations");
+    let mut py_out = BufReader::new(py.stdout.take().expect("stdout"));
+    let mut first = String::new();
+    py_out.read_line(&mut first).expect("the server's address");
+    let server: serde_json::Value = serde_json::from_str(&first).unwrap_or_else(|e| panic!("{e}: {first:?}"));
+    let connect = server["server_at"].as_str().expect("server_at").to_string();
     let cfg = config_with(
         d,
         "px4-sitl.toml",
-        &[("url = \"udpin:127.0.0.1:14540\"", &format!("url = \"udpin:127.0.0.1:{api}\""))],
+        &[("url = \"udpin:127.0.0.1:14540\"", "url = \"udpin:127.0.0.1:0\"")],
     );
     let mut text = std::fs::read_to_string(&cfg).unwrap();
     text.push_str(&format!(
-        "\n[[gcs]]\nurl = \"tcpin:127.0.0.1:{listen}\"\n\n[[gcs]]\nurl = \"tcp:127.0.0.1:{connect}\"\n\n[ground]\nallowed_system_ids = [255]\n"
+        "\n[[gcs]]\nurl = \"tcpin:127.0.0.1:0\"\n\n[[gcs]]\nurl = \"tcp:{connect}\"\n\n[ground]\nallowed_system_ids = [255]\n"
     ));
     std::fs::write(&cfg, text).unwrap();
-    let _sitl = sitl_process("px4", &format!("udpout:127.0.0.1:{api}"), d);
     let out = d.join("runs");
     let mut fly = fly_process(&["--config", cfg.to_str().unwrap(), "--out", out.to_str().unwrap()], d);
-    let py = Command::new(common::python())
-        .arg(root().join("tests/python/gcs_tcp.py"))
-        .args(["--client-of", &format!("127.0.0.1:{listen}")])
-        .args(["--server-at", &format!("127.0.0.1:{connect}")])
-        .output()
-        .expect("run the pymavlink TCP ground stations");
+    let api = fly.link_addr(Duration::from_secs(20));
+    let listen = gcs_endpoint_addr_for(d, "tcpin:");
+    let _sitl = sitl_process("px4", &format!("udpout:{api}"), d);
+    writeln!(py.stdin.take().expect("stdin"), "{listen}").expect("tell the client where to connect");
+    let mut stdout = Vec::new();
+    py_out.read_to_end(&mut stdout).expect("the ground stations' JSON");
+    let mut stderr = Vec::new();
+    py.stderr.take().expect("stderr").read_to_end(&mut stderr).expect("stderr");
+    let status = py.wait().expect("wait for pymavlink");
     let _ = fly.child.kill();
     let _ = fly.child.wait();
     let fly_log = read(&d.join("fly.stderr"));
-    let r = python_json(&py, &fly_log);
+    let r = python_json(&std::process::Output { status, stdout, stderr }, &fly_log);
     for side in ["client", "server"] {
         let s = &r[side];
         assert_eq!(s["autopilot"], 12, "{side}: PX4's HEARTBEAT through the router: {r}\n{fly_log}");

@@ -2,9 +2,8 @@
 //! loopback UDP, PX4 and ArduPilot flavours: the whole sequence from waiting
 //! for the autopilot to disarming on the ground, tracking error bounded near
 //! the offline simulation's, and a tlog that pymavlink reads.
-mod common;
-#[path = "common/bridge.rs"]
-mod support;
+use crate::common;
+use crate::support;
 
 use std::time::Duration;
 use support::*;
@@ -12,8 +11,8 @@ use support::*;
 /// A loose bound that catches a broken loop on both autopilots over an
 /// 18 s mission: on PX4 the flight tracks at about 0.03 m by then, on
 /// ArduPilot the estimates are still converging from all ones (they need
-/// about 30 s there). The controller's figures are held by tests/tracking.rs
-/// (offline) and tests/demo_cli.rs (the cases ranked in flight).
+/// about 30 s there). The controller's figures are held by tests/suite/tracking.rs
+/// (offline) and tests/suite/demo_cli.rs (the cases ranked in flight).
 const RMS_BOUND_M: f64 = 0.65;
 const MISSION_S: f64 = 18.0;
 

@@ -8,11 +8,9 @@
 //! the simulated clock (`quadapt::clock::ClockKind::Simulated`), the SITL
 //! vehicle and the bridge in one paused runtime over loopback UDP, with the
 //! same link, fault layer, codec, backend and SITL handlers as `quadapt fly`
-//! against `quadapt sitl --faults` (tests/bridge_sitl.rs flies those two
+//! against `quadapt sitl --faults` (tests/suite/bridge_sitl.rs flies those two
 //! processes in real time).
-mod common;
-#[path = "common/bridge.rs"]
-mod support;
+use crate::support;
 
 use quadapt::bench::flight::{fly, ClockKind, FlightSpec};
 use quadapt::bridge::mission::Mission;

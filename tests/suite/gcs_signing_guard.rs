@@ -8,9 +8,8 @@
 //! station they do. The refusals are counted per endpoint and logged once
 //! per source.
 
-mod common;
-#[path = "common/bridge.rs"]
-mod support;
+use crate::common;
+use crate::support;
 
 use std::time::Duration;
 use support::*;

@@ -8,9 +8,8 @@
 //! Measured on this machine: rms |e| over t in [15, 30] s = 0.403-0.409 m
 //! flown against 0.407 m offline (the sim starts on the ground 2.2 m from the
 //! reference, the flight at the start pose: the first half differs).
-mod common;
-#[path = "common/bridge.rs"]
-mod support;
+use crate::common;
+use crate::support;
 
 use std::io::{BufRead, BufReader};
 use std::net::SocketAddr;

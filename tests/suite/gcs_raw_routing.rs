@@ -7,9 +7,8 @@
 //! that requires signatures (tests/python/gcs_raw.py) receives the report
 //! and sends RALLY_FETCH_POINT (id 176) back.
 
-mod common;
-#[path = "common/bridge.rs"]
-mod support;
+use crate::common;
+use crate::support;
 
 use std::net::{SocketAddr, UdpSocket};
 use std::sync::atomic::{AtomicBool, Ordering};

@@ -2,9 +2,7 @@
 //! every setpoint (PX4's MAV_FWDEXTSP = 0), so PX4 refuses OFFBOARD and says
 //! why; `quadapt fly` fails, and events.jsonl and its stderr carry the ACK's
 //! result in words with the vehicle's STATUSTEXT.
-mod common;
-#[path = "common/bridge.rs"]
-mod support;
+use crate::support;
 
 use std::time::Duration;
 use support::*;

@@ -3,7 +3,7 @@
 //! its bounds, a zero setpoint within a period of the state going stale),
 //! ends the way its fault calls for, and repeats exactly; one real-time
 //! cell agrees with its simulated twin.
-mod common;
+use crate::common;
 
 use std::process::Command;
 

@@ -3,9 +3,8 @@
 //! switch from a pymavlink ground station, the geofence box, SIGTERM and SIGINT.
 //! The SITL runs in this process (its truth and mode are checked); the bridge
 //! is the `quadapt fly` binary.
-mod common;
-#[path = "common/bridge.rs"]
-mod support;
+use crate::common;
+use crate::support;
 
 use ::mavlink::dialects::common::MavMessage;
 use quadapt::sitl::AutopilotKind;

@@ -1,7 +1,7 @@
 //! `quadapt demo`: the embedded SITL and the bridge over loopback UDP, from
 //! the command line as a user runs it; and `--xi-init` carrying xi_hat from
 //! one flight to the next.
-mod common;
+use crate::common;
 
 use std::path::Path;
 use std::process::Command;

@@ -1,7 +1,7 @@
 //! `quadapt sim` and `quadapt check-config` from the command line: the
 //! paper's claims, the output contract, and refusal of bad input.
 
-mod common;
+use crate::common;
 
 use serde_json::Value;
 use std::process::Command;

@@ -2,7 +2,7 @@
 //! injection (30 % loss, a blackout longer than COM_OF_LOSS_T), bad input,
 //! MAVLink 1, plant fault overrides and the handle's accessors.
 
-mod common;
+use crate::common;
 
 use mavlink::dialects::common::*;
 use mavlink::{MavHeader, MavlinkVersion};

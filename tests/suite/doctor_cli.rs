@@ -2,7 +2,7 @@
 //! setting per case FAILs the right check with the right fix, the good
 //! profiles PASS everything. The cases run in parallel, each with its own
 //! SITL on an OS-chosen port; the wrong-baud case runs over a pty pair.
-mod common;
+use crate::common;
 
 use common::*;
 use std::io::{Read, Write};

@@ -13,7 +13,7 @@
 //! A machine without `node` fails these with the install command, unless
 //! `QUADAPT_ALLOW_MISSING_DEPS=1` (then each says SKIPPED on the terminal).
 
-mod common;
+use crate::common;
 
 use quadapt::codec::ardrone::{
     ctrl_state, encode_datagram, parse_datagram, parse_navdata, pcmd_from_paper, state_bits, AtCommand, AtKind, NavdataError, Pcmd,

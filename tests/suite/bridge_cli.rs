@@ -1,9 +1,8 @@
 //! `quadapt fly` refusing what it cannot fly, before and without a vehicle:
 //! invalid configs and missions named by key, value and reason; a bad URL;
 //! a missing xi.json; and no autopilot within `wait_timeout_s`.
-mod common;
-#[path = "common/bridge.rs"]
-mod support;
+use crate::common;
+use crate::support;
 
 use std::process::Command;
 use support::*;

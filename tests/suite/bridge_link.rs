@@ -2,9 +2,8 @@
 //! device disappearing and returning mid-flight, as a USB autopilot does when
 //! it reboots) and TCP. A relay in the test copies between the stream and the
 //! SITL's UDP endpoint, one MAVLink frame per datagram.
-mod common;
-#[path = "common/bridge.rs"]
-mod support;
+use crate::common;
+use crate::support;
 
 use quadapt::codec::mavlink::FrameDecoder;
 use quadapt::sitl::AutopilotKind;
@@ -17,7 +16,7 @@ use std::time::Duration;
 use support::*;
 
 const MISSION_S: f64 = 18.0;
-/// See tests/bridge_sitl.rs: the offline sim's figure plus about 40 %.
+/// See tests/suite/bridge_sitl.rs: the offline sim's figure plus about 40 %.
 const RMS_BOUND_M: f64 = 0.65;
 
 /// Copies frames between a byte stream and the SITL's UDP endpoint until

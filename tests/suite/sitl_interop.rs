@@ -2,7 +2,7 @@
 //! and ArduPilot flavours) and pymavlink, plus the CLI's port layout and the
 //! CPU use of one instance.
 
-mod common;
+use crate::common;
 
 use std::io::{BufRead, BufReader};
 use std::net::SocketAddr;

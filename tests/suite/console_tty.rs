@@ -4,7 +4,7 @@
 //! lines; every status line clears the live line first, so a terminal shows
 //! no half-overwritten line. (The same commands without a terminal are in
 //! demo_cli.rs and cli_sim.rs.)
-mod common;
+use crate::common;
 
 use std::io::Read;
 use std::process::{Command, Stdio};

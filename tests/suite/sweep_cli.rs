@@ -1,7 +1,7 @@
 //! `quadapt sweep` through the CLI: a 40-run campaign split in 4 shards
 //! (as a Slurm array or an indexed Job would run it) merges into the table
 //! of the unsharded run, byte for byte; the merge refuses a missing shard.
-mod common;
+use crate::common;
 
 use std::process::Command;
 

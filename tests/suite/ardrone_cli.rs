@@ -2,7 +2,7 @@
 //! MAVLink vehicles and bad addresses are refused with the reason, and the
 //! `--json` counters come out at the end of `--duration`.
 
-mod common;
+use crate::common;
 
 use std::process::Command;
 

@@ -2,9 +2,8 @@
 //! directory destroyed by a new start, a stranger on the udpin port steering
 //! the setpoints, a pilot's mode switch seen a second late, colour codes in
 //! files and OS errors said twice; plus what a SIGKILL costs the logs.
-mod common;
-#[path = "common/bridge.rs"]
-mod support;
+use crate::common;
+use crate::support;
 
 use ::mavlink::dialects::common::*;
 use quadapt::sitl::AutopilotKind;

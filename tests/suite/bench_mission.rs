@@ -3,7 +3,7 @@
 //! omega = 1, adaptation switched on at 37.64 s) with the real bridge and
 //! the SITL over loopback UDP on the simulated clock, and the error
 //! settles once adaptation is on.
-mod common;
+use crate::common;
 
 use std::process::Command;
 

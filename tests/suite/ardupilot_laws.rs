@@ -2,10 +2,10 @@
 //! the seven scripted laws to `quadapt sitl --vehicle ardupilot` processes
 //! over loopback UDP (all at once, one vehicle each), and each law's rms
 //! must be within 25 % of what the same script measured on ArduPilot
-//! Copter's own SITL (tests/autopilot_calibration.rs has the same table
+//! Copter's own SITL (tests/suite/autopilot_calibration.rs has the same table
 //! offline).
 
-mod common;
+use crate::common;
 
 use common::Reaped;
 use std::process::Stdio;
@@ -64,7 +64,7 @@ fn pymavlink_flies_the_calibration_laws_as_on_ardupilot_copter_sitl() {
     for f in flights {
         let (law, firmware, rms, max) = f.join().expect("flight thread");
         let good = match (law.as_str(), firmware) {
-            // Known deviation (see tests/autopilot_calibration.rs): reported only.
+            // Known deviation (see tests/suite/autopilot_calibration.rs): reported only.
             ("vel:1.5", _) => true,
             (_, Some(fw)) => (rms - fw).abs() <= 0.25 * fw,
             (_, None) => !rms.is_finite() || rms > 2.0 || max > 5.0,
