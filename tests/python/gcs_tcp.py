@@ -25,24 +25,31 @@ def ground_station(m):
     seen = {}
     end = time.time() + 15
     last_beat = 0
-    asked = False
+    autopilot = None
+    last_ask = 0
+    requests = 0
     while time.time() < end and not ("autopilot" in seen and "bridge" in seen and "param" in seen):
         if time.time() - last_beat > 0.5:
             m.mav.heartbeat_send(mavutil.mavlink.MAV_TYPE_GCS, mavutil.mavlink.MAV_AUTOPILOT_INVALID, 0, 0, 0)
             last_beat = time.time()
+        # The parameter protocol's retry, as QGroundControl does: ask again
+        # when no PARAM_VALUE came within 2 s.
+        if autopilot is not None and "param" not in seen and time.time() - last_ask > 2.0:
+            m.mav.param_request_read_send(autopilot, 1, b"COM_OF_LOSS_T", -1)
+            last_ask = time.time()
+            requests += 1
         x = m.recv_match(blocking=True, timeout=0.2)
         if x is None:
             continue
         if x.get_type() == "HEARTBEAT" and x.get_srcComponent() == 1:
             seen["autopilot"] = x.autopilot
-            if not asked:
-                m.mav.param_request_read_send(x.get_srcSystem(), 1, b"COM_OF_LOSS_T", -1)
-                asked = True
+            autopilot = x.get_srcSystem()
         elif x.get_type() == "HEARTBEAT" and x.get_srcComponent() == 191:
             seen["bridge"] = x.type
         elif x.get_type() == "PARAM_VALUE" and x.param_id == "COM_OF_LOSS_T":
             seen["param"] = x.param_value
     m.close()
+    seen["param_requests"] = requests
     return seen
 
 

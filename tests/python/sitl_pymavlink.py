@@ -127,15 +127,40 @@ class Client:
         )
 
 
-def rate(c, msg_type, seconds):
-    n = [0]
+def vehicle_time_s(m):
+    """The vehicle's own clock in a message, if it carries one."""
+    if hasattr(m, "time_boot_ms"):
+        return m.time_boot_ms / 1e3
+    if m.get_type() == "ODOMETRY":
+        return m.time_usec / 1e6
+    return None
 
-    def count(m):
-        if m.get_type() == msg_type:
-            n[0] += 1
 
-    c.pump(seconds, count)
-    return n[0] / seconds
+def rates(c, seconds, types):
+    """Messages per second of the vehicle's clock, for each of `types`.
+
+    Read for `seconds` of wall time, but counted against the vehicle's own
+    timestamps (time_boot_ms / time_usec), from the first stamped message
+    to the last, so a test process starved of CPU on a loaded machine
+    measures the vehicle's schedule, not its own: a message belongs to the
+    window when it comes after the first stamp and no later than the last.
+    """
+    seen = []  # (type, vehicle time of the newest stamp so far)
+    clock = [None]
+
+    def note(m):
+        t = vehicle_time_s(m)
+        if t is not None and m.get_srcComponent() == 1:
+            clock[0] = t if clock[0] is None else max(clock[0], t)
+        if clock[0] is not None:
+            seen.append((m.get_type(), clock[0]))
+
+    c.pump(seconds, note)
+    check(len(seen) > 1, f"no stamped message in {seconds} s")
+    t0, t1 = seen[0][1], seen[-1][1]
+    check(t1 - t0 > 0.5 * seconds, f"the vehicle clock moved {t1 - t0:.2f} s in {seconds} s")
+    counted = [(k, t) for k, t in seen if t > t0]
+    return {k: sum(1 for kk, _ in counted if kk == k) / (t1 - t0) for k in types}
 
 
 def main():
@@ -154,9 +179,7 @@ def main():
     RESULT["boot_custom_mode"] = hb.custom_mode
 
     # --- default rates (PX4 onboard profile), then SET_MESSAGE_INTERVAL
-    RESULT["default_rate_hz"] = {
-        "LOCAL_POSITION_NED": rate(c, "LOCAL_POSITION_NED", 2.0),
-    }
+    RESULT["default_rate_hz"] = rates(c, 2.0, ["LOCAL_POSITION_NED"])
     check(25 <= RESULT["default_rate_hz"]["LOCAL_POSITION_NED"] <= 35, f"default rate {RESULT}")
     r = c.command(mav.MAV_CMD_SET_MESSAGE_INTERVAL, 32, 100_000)
     check(r == ACCEPTED, f"SET_MESSAGE_INTERVAL 32: {r}")
@@ -167,20 +190,12 @@ def main():
     r = c.command(mav.MAV_CMD_SET_MESSAGE_INTERVAL, 12345, 100_000)
     check(r == UNSUPPORTED, f"SET_MESSAGE_INTERVAL unknown id: {r}")
     c.pump(0.3)  # let the new schedule start
-    rates = {}
-    counts = {}
-
-    def count(m):
-        counts[m.get_type()] = counts.get(m.get_type(), 0) + 1
-
-    c.pump(3.0, count)
-    for k in ("LOCAL_POSITION_NED", "ATTITUDE", "HEARTBEAT", "ODOMETRY"):
-        rates[k] = counts.get(k, 0) / 3.0
-    RESULT["rate_after_interval_hz"] = rates
-    check(8.5 <= rates["LOCAL_POSITION_NED"] <= 11.5, f"LOCAL_POSITION_NED at {rates}")
-    check(rates["ATTITUDE"] == 0, f"ATTITUDE still streaming: {rates}")
-    check(8.5 <= rates["HEARTBEAT"] <= 11.5, f"HEARTBEAT at {rates}")
-    check(25 <= rates["ODOMETRY"] <= 35, f"ODOMETRY at {rates}")
+    after = rates(c, 3.0, ["LOCAL_POSITION_NED", "ATTITUDE", "HEARTBEAT", "ODOMETRY"])
+    RESULT["rate_after_interval_hz"] = after
+    check(8.5 <= after["LOCAL_POSITION_NED"] <= 11.5, f"LOCAL_POSITION_NED at {after}")
+    check(after["ATTITUDE"] == 0, f"ATTITUDE still streaming: {after}")
+    check(8.5 <= after["HEARTBEAT"] <= 11.5, f"HEARTBEAT at {after}")
+    check(25 <= after["ODOMETRY"] <= 35, f"ODOMETRY at {after}")
     r = c.command(mav.MAV_CMD_SET_MESSAGE_INTERVAL, 30, 0)
     check(r == ACCEPTED, "ATTITUDE back to default")
 

@@ -99,14 +99,18 @@ def main():
     # REQUEST_DATA_STREAM (ArduPilot's stream groups): position at 20 Hz.
     c.m.mav.request_data_stream_send(1, 1, mav.MAV_DATA_STREAM_POSITION, 20, 1)
     c.pump(0.3)
-    n = [0]
+    # Counted against the vehicle's own clock (time_boot_ms), first stamp to
+    # last, so a starved test process measures the vehicle's schedule.
+    stamps = []
     end = time.monotonic() + 2.0
     while time.monotonic() < end:
         msg = c.recv()
         if msg is not None and msg.get_type() == "LOCAL_POSITION_NED":
-            n[0] += 1
-    RESULT["position_rate_hz"] = n[0] / 2.0
-    check(17 <= n[0] / 2.0 <= 23, f"LOCAL_POSITION_NED at {n[0] / 2.0} Hz after REQUEST_DATA_STREAM")
+            stamps.append(msg.time_boot_ms / 1e3)
+    check(len(stamps) > 2 and stamps[-1] - stamps[0] > 1.0, f"LOCAL_POSITION_NED stamps {stamps}")
+    hz = (len(stamps) - 1) / (stamps[-1] - stamps[0])
+    RESULT["position_rate_hz"] = hz
+    check(17 <= hz <= 23, f"LOCAL_POSITION_NED at {hz:.2f} Hz after REQUEST_DATA_STREAM")
 
     check(c.set_mode(GUIDED) == mav.MAV_RESULT_ACCEPTED, "GUIDED")
     check(c.mode().custom_mode == GUIDED, "HEARTBEAT shows GUIDED (4)")
