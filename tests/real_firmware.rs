@@ -273,14 +273,16 @@ fn arducopter_adaptive_starts_smoothly_and_converges() {
         assert!(verdict.contains("\"at the start pose"), "{case}: {verdict}");
         assert!(f.start_error() <= 0.1, "{case}: started {:.3} m off", f.start_error());
     }
-    // Measured (one flight each): adaptive whole 0.075-0.079 m, last 30 s
-    // 0.064-0.079, max 0.18-0.21 (1.6 m before); feedforward last 30 s 0.083.
-    // Issue 18's targets: whole <= 0.12, last 30 s <= 0.07 m, asserted with
-    // 20 % for one sample. Not met yet: the first 10 s (0.085-0.103 m against
-    // feedforward's 0.061, where the issue asks for at most 1.1 x).
+    // Measured (one flight each, 2026-12-21, least-squares filter 1.5 s and
+    // 2.5 s): adaptive whole 0.056-0.057 m, last 30 s 0.050-0.051, first
+    // 10 s 0.067-0.068 against feedforward's 0.067 (1.00-1.01 x), max
+    // 0.13-0.14; with the old 0.3 s filter the first 10 s were 0.089 (1.33 x).
+    // Issue 18's targets, asserted as they are: whole <= 0.12, last 30 s
+    // <= 0.07, the first 10 s at most 1.1 x feedforward's; max |e| 0.3 m
+    // (the issue's 0.6, halved: the flights reach 0.14).
     let report = format!("{}\n{}", adaptive.line("adaptive"), feedforward.line("feedforward"));
-    assert!(adaptive.whole() <= 0.144, "{report}");
-    assert!(adaptive.last30() <= 0.084, "{report}");
-    assert!(adaptive.max() <= 0.6, "{report}");
-    assert!(adaptive.first10() <= 2.0 * feedforward.first10(), "{report}");
+    assert!(adaptive.whole() <= 0.12, "{report}");
+    assert!(adaptive.last30() <= 0.07, "{report}");
+    assert!(adaptive.max() <= 0.3, "{report}");
+    assert!(adaptive.first10() <= 1.1 * feedforward.first10(), "{report}");
 }
