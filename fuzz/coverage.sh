@@ -7,10 +7,11 @@
 # coverage (-Cinstrument-coverage; a build of its own under
 # fuzz/target/*/coverage), runs every input of fuzz/corpus/<target>/ once
 # and merges the profile; llvm-cov (rustup's llvm-tools component of the
-# nightly toolchain) reports it over the crate's own sources (src/), not
-# the dependencies or the fuzz harness. Prints each target's line, region
-# and function coverage over the files it reaches, and keeps the full
-# per-file report in fuzz/coverage/<target>/report.txt.
+# nightly toolchain) reports it over the crate's own sources, not the
+# dependencies or the fuzz harness: once over all of src/ (most of which no
+# target calls: the CLI, the web view, plots), once over the code the
+# target is for (`own` below). Prints line and function coverage of both,
+# and keeps the per-file reports in fuzz/coverage/<target>/.
 set -euo pipefail
 cd "$(dirname "$0")"
 targets=("$@")
@@ -19,19 +20,27 @@ sysroot=$(rustc +nightly --print sysroot)
 llvm_cov="$sysroot/lib/rustlib/x86_64-unknown-linux-gnu/bin/llvm-cov"
 [ -x "$llvm_cov" ] || { echo "no llvm-cov: rustup component add --toolchain nightly llvm-tools" >&2; exit 1; }
 src=$(cd .. && pwd)/src
+# The code each target is for.
+own() {
+    case $1 in
+        ardrone_codecs) echo "$src/codec/ardrone" ;;
+        config_loaders) echo "$src/config $src/bridge/mission $src/sitl/faults.rs $src/sweep.rs" ;;
+        mavlink_input) echo "$src/codec/mavlink.rs $src/backend/mavlink $src/sitl/mavlink" ;;
+        router_signing) echo "$src/bridge/ground $src/link/router.rs" ;;
+    esac
+}
+# "lines A% of N, functions B% of M" from a report's TOTAL row.
+total() {
+    read -r _ _ _ _ funcs _ fcov lines _ lcov _ < <(grep '^TOTAL' "$1")
+    echo "lines $lcov of $lines, functions $fcov of $funcs"
+}
 for t in "${targets[@]}"; do
     nice -n 15 cargo +nightly fuzz coverage -O -a "$t" "corpus/$t" >"target/coverage-$t.log" 2>&1 \
         || { echo "$t: coverage run failed (see fuzz/target/coverage-$t.log)" >&2; exit 1; }
     bin=target/x86_64-unknown-linux-gnu/coverage/x86_64-unknown-linux-gnu/release/$t
     profile=coverage/$t/coverage.profdata
-    # Only the crate's sources: everything whose path is not under src/.
-    "$llvm_cov" report "$bin" -instr-profile="$profile" -ignore-filename-regex="^(?!$src/)" \
-        >"coverage/$t/report.txt" 2>/dev/null \
-        || "$llvm_cov" report "$bin" -instr-profile="$profile" \
-            -ignore-filename-regex='(/\.cargo/|/rustc/|/fuzz/fuzz_targets/|/\.rustup/)' >"coverage/$t/report.txt"
-    total=$(grep '^TOTAL' "coverage/$t/report.txt")
-    files=$(grep -c "^$src/\|^/.*src/" "coverage/$t/report.txt" || true)
-    # TOTAL columns: regions missed cover, functions missed executed, lines missed cover, branches...
-    read -r _ regions _ rcov funcs _ fcov lines _ lcov _ <<<"$total"
-    echo "$t: lines $lcov of $lines, regions $rcov of $regions, functions $fcov of $funcs, over $files files of src/ ($(ls "corpus/$t" | wc -l) inputs)"
+    "$llvm_cov" report "$bin" -instr-profile="$profile" "$src" >"coverage/$t/src.txt"
+    # shellcheck disable=SC2046 # the list is paths without spaces
+    "$llvm_cov" report "$bin" -instr-profile="$profile" $(own "$t") >"coverage/$t/own.txt"
+    echo "$t ($(ls "corpus/$t" | wc -l) inputs): its own code ($(own "$t" | sed "s|$src/|src/|g")): $(total "coverage/$t/own.txt"); all of src/: $(total "coverage/$t/src.txt")"
 done

@@ -4,6 +4,13 @@
 //! length bytes. Neither may panic; the bridge publishes no non-finite
 //! state; the vehicle's state stays finite.
 //!
+//! Inputs of odd length have the checksum of every frame in them made
+//! right before they are read (each MAVLink 1 or 2 header found, its CRC
+//! recomputed with the message's CRC extra): a mutated payload otherwise
+//! almost never passes the CRC, and the handlers behind it stay unreached
+//! (line coverage of `backend/mavlink/receiver.rs` was 17 % without). Even
+//! lengths keep the bytes as they are, for the decoder's own refusals.
+//!
 //! What does not depend on the input is built once: the client config and
 //! the profile are parsed once, and each input starts from a clone of one
 //! fresh vehicle and scheduler (the same state `Vehicle::new` gives,
@@ -18,6 +25,8 @@ use quadapt::config::Profile;
 use quadapt::sitl::mavlink::telemetry::{Scheduler, PX4_ONBOARD_DEFAULTS};
 use quadapt::sitl::mavlink::vehicle::Vehicle;
 use quadapt::sitl::AutopilotKind;
+use mavlink::dialects::common::MavMessage;
+use mavlink::Message;
 use std::cell::RefCell;
 use std::sync::OnceLock;
 
@@ -33,6 +42,34 @@ fn datagrams(data: &[u8], out: &mut Vec<std::ops::Range<usize>>) {
         let end = (i + 1 + n).min(data.len());
         out.push((i + 1).min(end)..end);
         i = end;
+    }
+}
+
+/// Recompute the CRC of every frame header found in `d`, in place.
+fn fix_checksums(d: &mut [u8]) {
+    let mut i = 0;
+    while i < d.len() {
+        // (header length after the magic byte, message id, signature length)
+        let frame = match d[i] {
+            0xFD if i + 10 <= d.len() => Some((
+                9,
+                u32::from_le_bytes([d[i + 7], d[i + 8], d[i + 9], 0]),
+                if d[i + 2] & 1 != 0 { 13 } else { 0 },
+            )),
+            0xFE if i + 6 <= d.len() => Some((5, d[i + 5] as u32, 0)),
+            _ => None,
+        };
+        let Some((header, id, signature)) = frame else {
+            i += 1;
+            continue;
+        };
+        let crc_at = i + 1 + header + d[i + 1] as usize;
+        if crc_at + 2 > d.len() {
+            return;
+        }
+        let crc = mavlink::calculate_crc(&d[i + 1..crc_at], MavMessage::extra_crc(id));
+        d[crc_at..crc_at + 2].copy_from_slice(&crc.to_le_bytes());
+        i = crc_at + 2 + signature;
     }
 }
 
@@ -63,6 +100,7 @@ struct Work {
     ranges: Vec<std::ops::Range<usize>>,
     frames: Vec<Frame>,
     out: Vec<mavlink::dialects::common::MavMessage>,
+    bytes: Vec<u8>,
 }
 
 thread_local! {
@@ -80,9 +118,18 @@ fuzz_target!(|data: &[u8]| {
             ranges: Vec::new(),
             frames: Vec::new(),
             out: Vec::new(),
+            bytes: Vec::new(),
         });
         datagrams(data, &mut w.ranges);
-        let d: Vec<&[u8]> = w.ranges.iter().map(|r| &data[r.clone()]).collect();
+        let mut bytes = std::mem::take(&mut w.bytes);
+        bytes.clear();
+        bytes.extend_from_slice(data);
+        if data.len() % 2 == 1 {
+            for r in &w.ranges {
+                fix_checksums(&mut bytes[r.clone()]);
+            }
+        }
+        let d: Vec<&[u8]> = w.ranges.iter().map(|r| &bytes[r.clone()]).collect();
 
         let r = offline::receive(fx.client.clone(), &d);
         if let Some(t) = r.telemetry {
@@ -105,5 +152,6 @@ fuzz_target!(|data: &[u8]| {
         }
         let s = w.vehicle.truth();
         assert!(s.pose.iter().chain(s.vel_body.iter()).all(|x| x.is_finite()), "{s:?}");
+        w.bytes = bytes;
     });
 });
