@@ -196,7 +196,9 @@ pub fn fly(spec: &FlightSpec, clock: ClockKind, out: &Path) -> Result<FlightResu
     Ok(r)
 }
 
-/// Fly `spec` inside the current runtime (the scale bench runs many).
+/// Fly `spec` inside the current runtime (the scale bench runs many). On
+/// the simulated clock, run it through [`ClockKind::block_on`], which adds
+/// the metronome the sockets need there.
 pub async fn fly_async(spec: &FlightSpec, clock: ClockKind, out: &Path) -> Result<FlightResult, BenchError> {
     let (profile, cfg) = px4_setup(spec.rate_hz)?;
     let (xi_min, xi_max) = (cfg.controller.adaptation.xi_min, cfg.controller.adaptation.xi_max);

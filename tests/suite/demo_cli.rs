@@ -154,3 +154,32 @@ fn on_the_ardupilot_vehicle_the_demo_ranks_the_cases_as_the_offline_sim_does() {
     let q = second_half_rms(&out.join("autopilot").join("log.csv"), 32.0);
     assert!(a < f && a < q, "adaptive {a}, feedforward {f}, autopilot {q}:\n{stdout}");
 }
+
+#[test]
+fn on_the_simulated_clock_the_demo_repeats_exactly_and_refuses_what_keeps_the_wall_clock() {
+    let dir = tempfile::tempdir().unwrap();
+    let logs: Vec<Vec<u8>> = ["a", "b"]
+        .iter()
+        .map(|name| {
+            let out = dir.path().join(name);
+            let args = ["--clock", "simulated", "--duration", "8", "--no-plots", "--no-baselines", "--out"];
+            let (stdout, _) = demo(&[&args[..], &[out.to_str().unwrap()]].concat());
+            assert!(stdout.contains("simulated clock") && stdout.contains("n/a (simulated)"), "{stdout}");
+            std::fs::read(out.join("log.csv")).expect("log.csv")
+        })
+        .collect();
+    assert!(logs[0].len() > 1000, "{} bytes of log", logs[0].len());
+    assert!(logs[0] == logs[1], "two flights on the simulated clock differ");
+    for (extra, why) in [
+        (&["--vehicle", "ardrone"][..], "AR.Drone link keeps the wall clock"),
+        (&["--web", "127.0.0.1:0"][..], "no web view"),
+    ] {
+        let out = Command::new(common::quadapt_bin())
+            .args(["demo", "--clock", "simulated", "--duration", "5"])
+            .args(extra)
+            .output()
+            .expect("run quadapt demo");
+        let stderr = String::from_utf8_lossy(&out.stderr);
+        assert!(!out.status.success() && stderr.contains(why), "{extra:?}: {stderr}");
+    }
+}
