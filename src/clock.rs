@@ -64,7 +64,7 @@ impl Drop for SimulatedScope {
 /// 1 kHz metronome task keeps that under 1 ms of simulated time (the link
 /// fault layer's own delays are 10-150 ms). Loopback UDP is delivered inside
 /// `sendto` on Linux, so the order of events, and with it the run, repeats.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize, clap::ValueEnum)]
 #[serde(rename_all = "kebab-case")]
 pub enum ClockKind {
     /// A paused current-thread runtime: time moves only when all tasks wait.

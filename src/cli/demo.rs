@@ -62,24 +62,9 @@ pub struct DemoArgs {
     /// CPU allows, the same flight on every run (PX4 and ArduPilot
     /// vehicles; no web view, whose page runs on the wall clock).
     #[arg(long, value_enum, default_value = "real-time")]
-    pub clock: ClockArg,
+    pub clock: ClockKind,
     #[command(flatten)]
     pub web: super::web::WebArgs,
-}
-
-#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
-pub enum ClockArg {
-    RealTime,
-    Simulated,
-}
-
-impl ClockArg {
-    fn kind(self) -> ClockKind {
-        match self {
-            ClockArg::RealTime => ClockKind::RealTime,
-            ClockArg::Simulated => ClockKind::Simulated,
-        }
-    }
 }
 
 /// RMS of `e` over rows with `t >= from`.
@@ -147,7 +132,7 @@ async fn fly_baseline(
 
 pub fn run(args: DemoArgs) -> anyhow::Result<()> {
     args.web.check()?;
-    if args.clock == ClockArg::Simulated {
+    if args.clock == ClockKind::Simulated {
         // The AR.Drone's link and the web view read the wall clock.
         if args.vehicle == VehicleArg::Ardrone {
             bail!("--clock simulated flies the PX4 and ArduPilot vehicles only (the AR.Drone link keeps the wall clock)");
@@ -273,7 +258,7 @@ pub fn run(args: DemoArgs) -> anyhow::Result<()> {
         anyhow::Ok((report?, format!("udpin:{addr}"), baselines))
     };
     let (report, link_addr, baselines): (FlightReport, String, Baselines) =
-        args.clock.kind().block_on(flights).context("cannot start the tokio runtime")??;
+        args.clock.block_on(flights).context("cannot start the tokio runtime")??;
     finish(&args, &profile, case, &vehicle_name, &out, report, link_addr, &baselines)
 }
 
@@ -335,7 +320,7 @@ fn finish(
             args.omega,
             args.duration,
             s.rate_hz,
-            if args.clock == ClockArg::Simulated {
+            if args.clock == ClockKind::Simulated {
                 ", simulated clock"
             } else {
                 ""
@@ -352,7 +337,7 @@ fn finish(
         );
         println!("{:<28} {:>12.4} {:>14.4}", "rms_last60 (m)", s.rms_last60, o.rms_last60);
         println!("{:<28} {:>12.4} {:>14.4}", "max |e| (m)", s.max, o.max);
-        let latency = if args.clock == ClockArg::Simulated {
+        let latency = if args.clock == ClockKind::Simulated {
             // Simulated time stands still while the bridge computes.
             "n/a (simulated)".to_string()
         } else {

@@ -8,15 +8,7 @@ use std::process::Command;
 
 #[test]
 fn bad_options_are_refused_with_the_reason() {
-    let ardrone = [
-        "sitl",
-        "--vehicle",
-        "ardrone",
-        "--at-bind",
-        "127.0.0.1:0",
-        "--navdata-bind",
-        "127.0.0.1:0",
-    ];
+    let ardrone = common::ARDRONE_EMULATOR;
     for (extra, needle) in [
         (vec!["--faults", "sitl/faults/lossy.toml"], "--faults"),
         (vec!["--gcs", "none"], "--gcs"),
@@ -51,15 +43,7 @@ fn runs_for_its_duration_and_prints_its_counters() {
     let sink = std::net::UdpSocket::bind("127.0.0.1:0").unwrap();
     let port = sink.local_addr().unwrap().port();
     let out = Command::new(common::quadapt_bin())
-        .args([
-            "sitl",
-            "--vehicle",
-            "ardrone",
-            "--at-bind",
-            "127.0.0.1:0",
-            "--navdata-bind",
-            "127.0.0.1:0",
-        ])
+        .args(common::ARDRONE_EMULATOR)
         .args(["--mocap", &format!("udpout:127.0.0.1:{port}"), "--duration", "0.5", "--json"])
         .current_dir(common::root())
         .output()
