@@ -59,8 +59,8 @@ pub struct DemoArgs {
     #[arg(long, short)]
     pub verbose: bool,
     /// The clock the SITL and the bridge keep. `simulated`: as fast as the
-    /// CPU allows, the same flight on every run (PX4 and ArduPilot
-    /// vehicles; no web view, whose page runs on the wall clock).
+    /// CPU allows, the same flight on every run (every vehicle; no web
+    /// view, whose page runs on the wall clock).
     #[arg(long, value_enum, default_value = "real-time")]
     pub clock: ClockKind,
     #[command(flatten)]
@@ -133,10 +133,7 @@ async fn fly_baseline(
 pub fn run(args: DemoArgs) -> anyhow::Result<()> {
     args.web.check()?;
     if args.clock == ClockKind::Simulated {
-        // The AR.Drone's link and the web view read the wall clock.
-        if args.vehicle == VehicleArg::Ardrone {
-            bail!("--clock simulated flies the PX4 and ArduPilot vehicles only (the AR.Drone link keeps the wall clock)");
-        }
+        // The web view follows the wall clock.
         if args.web.web.is_some() {
             bail!("--clock simulated has no web view (the page follows the wall clock); drop --web or fly in real time");
         }
@@ -199,16 +196,15 @@ pub fn run(args: DemoArgs) -> anyhow::Result<()> {
     type Baselines = Vec<(ControllerCase, anyhow::Result<FlightReport>)>;
     let flights = async {
         let Some(flavour) = flavour else {
-            // The pose port first: the emulator is told where to send, the
-            // bridge where the drone is.
-            let pose_port = std::net::UdpSocket::bind("127.0.0.1:0")
-                .and_then(|s| s.local_addr())
-                .context("no free loopback UDP port for the pose stream")?
-                .port();
-            let pose = std::net::SocketAddr::from(([127, 0, 0, 1], pose_port));
+            // The emulator serves its pose stream on a port the OS picks;
+            // the bridge dials it, and its HEARTBEAT tells the emulator
+            // where to send.
             let mut opts = sitl::ardrone::ArDroneOptions::loopback(profile.clone());
-            opts.mocap_target = Some(pose);
+            opts.mocap = Some(sitl::ardrone::MocapStream::Serve(std::net::SocketAddr::from(([127, 0, 0, 1], 0))));
             let handle = sitl::ardrone::spawn(opts).await?;
+            let pose = handle
+                .mocap_local_addr()
+                .context("the emulator's pose socket has no local address")?;
             let conn = crate::config::companion::ArDroneConnection {
                 host: handle.at_local_addr().ip(),
                 at_port: handle.at_local_addr().port(),
@@ -217,12 +213,12 @@ pub fn run(args: DemoArgs) -> anyhow::Result<()> {
                 dead_reckoning: false,
             };
             let cfg = cfg
-                .with_url(LinkUrl::UdpIn(pose))
+                .with_url(LinkUrl::UdpOut(pose))
                 .with_ardrone(conn.clone())
                 .map_err(|e| anyhow::anyhow!("{} = {}: {}", e.key, e.value, e.reason))?;
             let bridge = Bridge::connect(cfg, &out, args.overwrite).await?;
             say(&format!(
-                "AR.Drone emulator ({}) AT {} navdata {} -> ATT_POS_MOCAP to the bridge on udpin:{pose}",
+                "AR.Drone emulator ({}) AT {} navdata {}, ATT_POS_MOCAP served on {pose} -> bridge on udpout:{pose}",
                 profile.name,
                 handle.at_local_addr(),
                 handle.navdata_local_addr()
@@ -232,7 +228,7 @@ pub fn run(args: DemoArgs) -> anyhow::Result<()> {
                 .start_for_bridge(&bridge, format!("demo {}", out.display()), None, mission.duration_s)?;
             let report = super::progress::fly_with_progress(bridge, mission, None, say.clone(), args.verbose).await;
             handle.shutdown().await;
-            return anyhow::Ok((report?, format!("ardrone:{} + udpin:{pose}", handle_addr_text(&conn)), Vec::new()));
+            return anyhow::Ok((report?, format!("ardrone:{} + udpout:{pose}", handle_addr_text(&conn)), Vec::new()));
         };
         let bridge = Bridge::connect(cfg, &out, args.overwrite).await?;
         let addr = bridge.local_addr().context("the bridge's UDP socket has no local address")?;

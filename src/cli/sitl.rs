@@ -2,7 +2,7 @@
 //! or the AR.Drone 2.0 emulator behind AT / navdata (`--vehicle ardrone`).
 
 use crate::config::load_profile;
-use crate::sitl::ardrone::{self, ArDroneOptions};
+use crate::sitl::ardrone::{self, ArDroneOptions, MocapStream};
 use crate::sitl::{self, parse_udp_url, px4_ports, AutopilotKind, FaultConfig, SitlOptions, UdpEndpoint};
 use anyhow::{bail, Context};
 use std::io::Write;
@@ -64,8 +64,11 @@ pub struct SitlArgs {
     /// ardrone: local address of the navdata socket (port 0 = any free one).
     #[arg(long, default_value = "127.0.0.1:5554")]
     pub navdata_bind: SocketAddr,
-    /// ardrone: send the true pose as MAVLink ATT_POS_MOCAP at 30 Hz to
-    /// `udpout:HOST:PORT`, as a motion-capture bridge would.
+    /// ardrone: the true pose as MAVLink ATT_POS_MOCAP at 30 Hz, as a
+    /// motion-capture bridge sends it: `udpout:HOST:PORT` sends there;
+    /// `udpin:HOST:PORT` binds there (port 0: the OS picks, printed as
+    /// `mocap=` on the first stdout line) and sends to whoever last sent a
+    /// datagram to it (the bridge's HEARTBEAT on a `udpout:` pose_url).
     #[arg(long)]
     pub mocap: Option<String>,
     #[command(flatten)]
@@ -230,17 +233,17 @@ fn run_ardrone(args: SitlArgs) -> anyhow::Result<()> {
         bail!("{flag}: a MAVLink vehicle option; the AR.Drone emulator takes --at-bind, --navdata-bind and --mocap");
     }
     let profile = load_profile(args.profile.as_deref().unwrap_or(Path::new("sitl/ardrone2.toml")))?;
-    let mocap_target = match &args.mocap {
+    let mocap = match &args.mocap {
         None => None,
         Some(url) => match parse_udp_url(url).with_context(|| "--mocap")? {
-            UdpEndpoint::Out(target) => Some(target),
-            UdpEndpoint::In(_) => bail!("--mocap {url}: the pose stream is sent, use udpout:HOST:PORT"),
+            UdpEndpoint::Out(target) => Some(MocapStream::To(target)),
+            UdpEndpoint::In(at) => Some(MocapStream::Serve(at)),
         },
     };
     let mut opts = ArDroneOptions::loopback(profile);
     opts.at_bind = args.at_bind;
     opts.navdata_bind = args.navdata_bind;
-    opts.mocap_target = mocap_target;
+    opts.mocap = mocap;
     opts.physics_hz = args.physics_hz;
     let rt = tokio::runtime::Builder::new_current_thread()
         .enable_all()
@@ -250,16 +253,21 @@ fn run_ardrone(args: SitlArgs) -> anyhow::Result<()> {
         let handle = ardrone::spawn(opts).await?;
         // First stdout line: where to reach the drone (tests read it).
         let mut out = std::io::stdout().lock();
-        writeln!(out, "sitl at={} navdata={}", handle.at_local_addr(), handle.navdata_local_addr())?;
+        write!(out, "sitl at={} navdata={}", handle.at_local_addr(), handle.navdata_local_addr())?;
+        if let Some(m) = handle.mocap_local_addr() {
+            write!(out, " mocap={m}")?;
+        }
+        writeln!(out)?;
         out.flush()?;
         drop(out);
         eprintln!(
             "quadapt sitl: AR.Drone 2.0, AT {} navdata {}{}",
             handle.at_local_addr(),
             handle.navdata_local_addr(),
-            match mocap_target {
-                Some(t) => format!(", ATT_POS_MOCAP -> {t}"),
-                None => String::new(),
+            match (mocap, handle.mocap_local_addr()) {
+                (Some(MocapStream::To(t)), _) => format!(", ATT_POS_MOCAP -> {t}"),
+                (Some(MocapStream::Serve(_)), Some(at)) => format!(", ATT_POS_MOCAP served on {at} (to whoever sends to it)"),
+                _ => String::new(),
             }
         );
         match args.duration {

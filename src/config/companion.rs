@@ -443,12 +443,13 @@ impl CompanionConfig {
             // Dead reckoning: no socket is opened for the pose.
             (Some(_), None) => LinkUrl::UdpIn(std::net::SocketAddr::from(([127, 0, 0, 1], 0))),
             (Some(_), Some(p)) => match LinkUrl::parse(p).map_err(|e| Invalid::new("connection.pose_url", p, &e.to_string()))? {
-                u @ LinkUrl::UdpIn(_) => u,
+                // udpout: a source that serves whoever calls (our HEARTBEAT).
+                u @ (LinkUrl::UdpIn(_) | LinkUrl::UdpOut(_)) => u,
                 _ => {
                     return Err(Invalid::new(
                         "connection.pose_url",
                         p,
-                        "the pose stream is received: give udpin:HOST:PORT",
+                        "the pose stream comes over UDP: give udpin:HOST:PORT (listen) or udpout:HOST:PORT (dial a source that serves whoever calls)",
                     ))
                 }
             },
@@ -740,13 +741,19 @@ mod tests {
         assert_eq!(shipped.client.url, LinkUrl::parse("udpin:0.0.0.0:14560").unwrap());
         assert!(!a.dead_reckoning);
         // Without a pose stream the pose is dead-reckoned; the stream is
-        // received, and only for an AR.Drone.
+        // UDP (listened for, or dialled), and only for an AR.Drone.
         let without = embedded::ARDRONE.replace("pose_url = \"udpin:0.0.0.0:14560\"", "");
         let dr = CompanionConfig::parse(&without, Path::new("a.toml")).unwrap();
         assert!(dr.ardrone.unwrap().dead_reckoning);
-        let sent = embedded::ARDRONE.replace("pose_url = \"udpin:0.0.0.0:14560\"", "pose_url = \"udpout:127.0.0.1:14560\"");
-        let e = CompanionConfig::parse(&sent, Path::new("a.toml")).unwrap_err().to_string();
-        assert!(e.contains("udpin"), "{e}");
+        let dialled = embedded::ARDRONE.replace("pose_url = \"udpin:0.0.0.0:14560\"", "pose_url = \"udpout:127.0.0.1:14560\"");
+        let d = CompanionConfig::parse(&dialled, Path::new("a.toml")).unwrap();
+        assert_eq!(d.client.url, LinkUrl::parse("udpout:127.0.0.1:14560").unwrap());
+        let tcp = embedded::ARDRONE.replace("pose_url = \"udpin:0.0.0.0:14560\"", "pose_url = \"tcp:127.0.0.1:5760\"");
+        let e = CompanionConfig::parse(&tcp, Path::new("a.toml")).unwrap_err().to_string();
+        assert!(
+            e.contains("connection.pose_url") && e.contains("udpin:HOST:PORT") && e.contains("udpout:HOST:PORT"),
+            "{e}"
+        );
         let mavlink = embedded::ARDRONE.replace("url = \"ardrone:192.168.1.1\"", "url = \"udpin:127.0.0.1:14540\"");
         let e = CompanionConfig::parse(&mavlink, Path::new("a.toml")).unwrap_err().to_string();
         assert!(e.contains("only with"), "{e}");

@@ -1,10 +1,9 @@
 //! Shared helpers of the integration tests: the binary under test, the
-//! Python virtual environment with the third-party clients, free ports.
+//! Python virtual environment with the third-party clients, the SITL children.
 #![allow(dead_code)]
 
 pub mod firmware;
 
-use std::net::UdpSocket;
 use std::path::{Path, PathBuf};
 use std::process::Command;
 use std::sync::OnceLock;
@@ -79,17 +78,6 @@ pub fn pty() -> (std::fs::File, std::os::fd::OwnedFd, String) {
         assert_eq!(libc::tcsetattr(slave.as_raw_fd(), libc::TCSANOW, &t), 0);
     }
     (master, slave, path)
-}
-
-/// A UDP port that was free a moment ago on 127.0.0.1 (the OS chose it).
-/// Racy (another process can take it before the child binds it): left for
-/// doctor_cli.rs's AR.Drone pose stream, the one test that still uses it
-/// (the emulator must know where to send the pose before it starts, and
-/// the doctor needs the emulator's ports first). New tests take the port
-/// from the child (`link bound on ADDR`, `sitl api=ADDR`) or keep the socket.
-pub fn free_udp_port() -> u16 {
-    let s = UdpSocket::bind("127.0.0.1:0").expect("bind an ephemeral UDP port");
-    s.local_addr().expect("local addr").port()
 }
 
 /// Python interpreter of a virtual environment holding
@@ -344,17 +332,14 @@ pub const ARDRONE_EMULATOR: [&str; 7] = [
 ];
 
 /// The edits that point `config/ardrone.toml` at an emulator on loopback
-/// (AT and navdata ports) and its pose stream at `pose_port`.
-pub fn ardrone_loopback_edits(at_port: u16, navdata_port: u16, pose_port: u16) -> [(&'static str, String); 2] {
+/// (AT and navdata ports) and its pose stream at `pose_url`.
+pub fn ardrone_loopback_edits(at_port: u16, navdata_port: u16, pose_url: &str) -> [(&'static str, String); 2] {
     [
         (
             "url = \"ardrone:192.168.1.1\"",
             format!("url = \"ardrone:127.0.0.1?at={at_port}&navdata={navdata_port}\""),
         ),
-        (
-            "pose_url = \"udpin:0.0.0.0:14560\"",
-            format!("pose_url = \"udpin:127.0.0.1:{pose_port}\""),
-        ),
+        ("pose_url = \"udpin:0.0.0.0:14560\"", format!("pose_url = \"{pose_url}\"")),
     ]
 }
 

@@ -178,7 +178,7 @@ async fn pose_stream_is_att_pos_mocap_of_the_true_pose() {
     let mocap = tokio::net::UdpSocket::bind("127.0.0.1:0").await.unwrap();
     let profile = load_profile(Path::new("sitl/ardrone2.toml")).unwrap();
     let mut opts = ArDroneOptions::loopback(profile);
-    opts.mocap_target = Some(mocap.local_addr().unwrap());
+    opts.mocap = Some(ardrone::MocapStream::To(mocap.local_addr().unwrap()));
     let h = ardrone::spawn(opts).await.unwrap();
     let client = ArDroneClient::connect(config(&h)).await.expect("bootstrap");
     client.take_off();

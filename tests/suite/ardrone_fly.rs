@@ -3,7 +3,8 @@
 //! figure-eight (adaptive, omega = 1, 30 s) tracks as the offline `sim` of
 //! the same profile does, and a 2 s cut of the pose stream makes the bridge
 //! hover, then land or (with a longer `hold_after_s`) resume the mission; a
-//! second SIGINT cuts the motors; `quadapt demo --vehicle ardrone`.
+//! second SIGINT cuts the motors; `quadapt demo --vehicle ardrone` (on the
+//! simulated clock).
 //!
 //! Measured on this machine: rms |e| over t in [15, 30] s = 0.403-0.409 m
 //! flown against 0.407 m offline (the sim starts on the ground 2.2 m from the
@@ -45,10 +46,10 @@ fn emulator_with(mocap: SocketAddr, dir: &Path, extra: &[&str]) -> (Proc, Socket
     (p, at, navdata, stdout)
 }
 
-/// config/ardrone.toml pointed at the emulator, the pose stream on `pose_port`
-/// (0: the OS chooses; the test reads it back from `link bound on`).
-fn config(dir: &Path, at: SocketAddr, navdata: SocketAddr, pose_port: u16, hold_after_s: &str) -> PathBuf {
-    let [url, pose] = common::ardrone_loopback_edits(at.port(), navdata.port(), pose_port);
+/// config/ardrone.toml pointed at the emulator, the pose stream on a port
+/// the OS chooses (the test reads it back from `link bound on`).
+fn config(dir: &Path, at: SocketAddr, navdata: SocketAddr, hold_after_s: &str) -> PathBuf {
+    let [url, pose] = common::ardrone_loopback_edits(at.port(), navdata.port(), "udpin:127.0.0.1:0");
     config_with(
         dir,
         "ardrone.toml",
@@ -119,7 +120,7 @@ fn figure_eight_tracks_as_the_offline_sim() {
     let dir = tempfile::tempdir().unwrap();
     let relay = Relay::start_unrouted();
     let (mut sitl, at, navdata) = emulator(relay.vehicle_side, dir.path());
-    let cfg = config(dir.path(), at, navdata, 0, "1.5");
+    let cfg = config(dir.path(), at, navdata, "1.5");
     let mut bridge = fly(&cfg, dir.path());
     relay.route_to(bridge.link_addr(BIND_LIMIT));
     let st = bridge.wait_for(Duration::from_secs(120));
@@ -154,7 +155,7 @@ fn fly_with_a_cut(hold_after_s: &str) -> (tempfile::TempDir, std::process::ExitS
     let dir = tempfile::tempdir().unwrap();
     let relay = Relay::start_unrouted();
     let (_sitl, at, navdata) = emulator(relay.vehicle_side, dir.path());
-    let cfg = config(dir.path(), at, navdata, 0, hold_after_s);
+    let cfg = config(dir.path(), at, navdata, hold_after_s);
     let mut bridge = fly(&cfg, dir.path());
     relay.route_to(bridge.link_addr(BIND_LIMIT));
     let stderr_path = dir.path().join("fly.stderr");
@@ -210,7 +211,9 @@ fn a_pose_cut_shorter_than_hold_after_resumes_the_mission() {
 }
 
 /// `quadapt demo --vehicle ardrone`: the emulator and the bridge in one
-/// process, the profile's own controller, the flight beside its offline twin.
+/// process, the profile's own controller, the flight beside its offline
+/// twin; on the simulated clock (what it flies, not when), with the pose
+/// stream served by the emulator and dialled by the bridge.
 #[test]
 fn demo_flies_the_emulator_beside_its_offline_twin() {
     let dir = tempfile::tempdir().unwrap();
@@ -220,6 +223,8 @@ fn demo_flies_the_emulator_beside_its_offline_twin() {
             "demo",
             "--vehicle",
             "ardrone",
+            "--clock",
+            "simulated",
             "--duration",
             "20",
             "--no-plots",
@@ -232,7 +237,13 @@ fn demo_flies_the_emulator_beside_its_offline_twin() {
     let stdout = String::from_utf8_lossy(&run.stdout);
     let stderr = String::from_utf8_lossy(&run.stderr);
     assert!(run.status.success(), "{stdout}\n{stderr}");
-    for needle in ["AR.Drone 2.0 emulator", "offline sim", "xi_true", "failsafes: none"] {
+    for needle in [
+        "AR.Drone 2.0 emulator",
+        "offline sim",
+        "xi_true",
+        "failsafes: none",
+        "simulated clock",
+    ] {
         assert!(stdout.contains(needle), "{needle}: {stdout}");
     }
     let summary: serde_json::Value = serde_json::from_str(&read(&out.join("summary.json"))).unwrap();
@@ -267,7 +278,7 @@ fn a_second_sigint_cuts_the_motors() {
     let dir = tempfile::tempdir().unwrap();
     let relay = Relay::start_unrouted();
     let (mut sitl, at, navdata, mut sitl_out) = emulator_with(relay.vehicle_side, dir.path(), &["--json"]);
-    let cfg = config(dir.path(), at, navdata, 0, "1.5");
+    let cfg = config(dir.path(), at, navdata, "1.5");
     let mut bridge = fly(&cfg, dir.path());
     relay.route_to(bridge.link_addr(BIND_LIMIT));
     let stderr_path = dir.path().join("fly.stderr");

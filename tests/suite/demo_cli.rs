@@ -158,22 +158,34 @@ fn on_the_ardupilot_vehicle_the_demo_ranks_the_cases_as_the_offline_sim_does() {
 #[test]
 fn on_the_simulated_clock_the_demo_repeats_exactly_and_refuses_what_keeps_the_wall_clock() {
     let dir = tempfile::tempdir().unwrap();
-    let logs: Vec<Vec<u8>> = ["a", "b"]
-        .iter()
-        .map(|name| {
-            let out = dir.path().join(name);
-            let args = ["--clock", "simulated", "--duration", "8", "--no-plots", "--no-baselines", "--out"];
-            let (stdout, _) = demo(&[&args[..], &[out.to_str().unwrap()]].concat());
-            assert!(stdout.contains("simulated clock") && stdout.contains("n/a (simulated)"), "{stdout}");
-            std::fs::read(out.join("log.csv")).expect("log.csv")
-        })
-        .collect();
-    assert!(logs[0].len() > 1000, "{} bytes of log", logs[0].len());
-    assert!(logs[0] == logs[1], "two flights on the simulated clock differ");
-    for (extra, why) in [
-        (&["--vehicle", "ardrone"][..], "AR.Drone link keeps the wall clock"),
-        (&["--web", "127.0.0.1:0"][..], "no web view"),
-    ] {
+    // The PX4 SITL and the AR.Drone emulator (AT/navdata, and the
+    // pose stream it serves to the bridge).
+    for vehicle in ["px4", "ardrone"] {
+        let logs: Vec<Vec<u8>> = ["a", "b"]
+            .iter()
+            .map(|name| {
+                let out = dir.path().join(format!("{vehicle}-{name}"));
+                let args = [
+                    "--vehicle",
+                    vehicle,
+                    "--clock",
+                    "simulated",
+                    "--duration",
+                    "8",
+                    "--no-plots",
+                    "--no-baselines",
+                    "--out",
+                ];
+                let (stdout, _) = demo(&[&args[..], &[out.to_str().unwrap()]].concat());
+                assert!(stdout.contains("simulated clock") && stdout.contains("n/a (simulated)"), "{stdout}");
+                std::fs::read(out.join("log.csv")).expect("log.csv")
+            })
+            .collect();
+        // 8 s at 30 Hz (AR.Drone) or 50 Hz: rows of about 200 bytes.
+        assert!(logs[0].len() > 8 * 30 * 150, "{vehicle}: {} bytes of log", logs[0].len());
+        assert!(logs[0] == logs[1], "{vehicle}: two flights on the simulated clock differ");
+    }
+    for (extra, why) in [(&["--web", "127.0.0.1:0"][..], "no web view")] {
         let out = Command::new(common::quadapt_bin())
             .args(["demo", "--clock", "simulated", "--duration", "5"])
             .args(extra)

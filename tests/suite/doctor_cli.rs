@@ -203,22 +203,27 @@ fn wrong_baud_case() -> (bool, serde_json::Value) {
 /// The AR.Drone emulator, with its motion-capture stream when `mocap`;
 /// doctor with a config pointing at both.
 fn ardrone_case(mocap: bool) -> (bool, serde_json::Value) {
-    let pose_port = free_udp_port();
-    let mocap_arg = format!("udpout:127.0.0.1:{pose_port}");
+    // The emulator serves its pose stream on a port of the OS's choosing
+    // and sends to whoever calls: the doctor's HEARTBEAT on its udpout link.
     let mut args = [&ARDRONE_EMULATOR[..], &["--duration", "60"]].concat();
     if mocap {
-        args.extend(["--mocap", mocap_arg.as_str()]);
+        args.extend(["--mocap", "udpin:127.0.0.1:0"]);
     }
     let p = spawn_sitl(&args, Stdio::null());
     let (at, navdata) = (p.port("at="), p.port("navdata="));
+    let pose_url = if mocap {
+        format!("udpout:127.0.0.1:{}", p.port("mocap="))
+    } else {
+        "udpin:127.0.0.1:0".to_string()
+    };
     let _emulator = Reaped(p.child);
     let dir = tempfile::tempdir().unwrap();
     let mut text = std::fs::read_to_string(root().join("config/ardrone.toml")).unwrap();
-    for (from, to) in ardrone_loopback_edits(at, navdata, pose_port) {
+    for (from, to) in ardrone_loopback_edits(at, navdata, &pose_url) {
         text = text.replacen(from, &to, 1);
     }
     assert!(
-        text.contains(&format!("at={at}")) && text.contains(&format!("127.0.0.1:{pose_port}")),
+        text.contains(&format!("at={at}")) && text.contains(&pose_url),
         "config/ardrone.toml changed its keys"
     );
     let cfg = dir.path().join("ardrone.toml");

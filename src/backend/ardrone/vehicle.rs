@@ -33,6 +33,8 @@ use tokio::sync::watch;
 
 /// Navdata older than this does not vouch for a pose's velocity.
 pub const NAVDATA_FRESH: Duration = Duration::from_millis(300);
+/// The period of our HEARTBEAT on the pose link.
+pub const POSE_LINK_HEARTBEAT: Duration = Duration::from_secs(1);
 /// How long the take-off may take to reach the hover.
 pub const TAKEOFF_TIMEOUT: Duration = Duration::from_secs(15);
 
@@ -64,8 +66,9 @@ pub struct ArDroneVehicle {
 
 /// Where the pose comes from.
 enum PoseSource {
-    /// Motion capture (or any MAVLink pose) on a link, fused with navdata.
-    Stream(Link),
+    /// Motion capture (or any MAVLink pose) on a link, fused with navdata,
+    /// with our HEARTBEAT going out on it (aborted on drop).
+    Stream(Link, tokio::task::JoinHandle<()>),
     /// Navdata alone, integrated by a task (aborted on drop).
     DeadReckoning(tokio::task::JoinHandle<()>),
 }
@@ -73,7 +76,7 @@ enum PoseSource {
 impl PoseSource {
     fn describe(&self) -> String {
         match self {
-            PoseSource::Stream(link) => format!("the pose stream on {}", link.url()),
+            PoseSource::Stream(link, _) => format!("the pose stream on {}", link.url()),
             PoseSource::DeadReckoning(_) => "dead reckoning from navdata".to_string(),
         }
     }
@@ -81,8 +84,41 @@ impl PoseSource {
 
 impl Drop for PoseSource {
     fn drop(&mut self) {
-        if let PoseSource::DeadReckoning(task) = self {
-            task.abort();
+        match self {
+            PoseSource::Stream(_, task) | PoseSource::DeadReckoning(task) => task.abort(),
+        }
+    }
+}
+
+/// Our HEARTBEAT on the pose link, once a second, as every MAVLink
+/// component sends it. A pose source that serves whoever calls (the
+/// emulator's `--mocap udpin:`, mavlink-router's UDP server endpoints)
+/// learns from it where to stream; on `udpin:` it goes to the source once
+/// one has spoken, and before that it is dropped.
+async fn pose_link_heartbeat(tx: crate::link::LinkTx, tap: FrameTap) {
+    use ::mavlink::dialects::common::*;
+    let header = ::mavlink::MavHeader {
+        system_id: 1,
+        component_id: MavComponent::MAV_COMP_ID_ONBOARD_COMPUTER as u8,
+        sequence: 0,
+    };
+    let mut tick = tokio::time::interval(POSE_LINK_HEARTBEAT);
+    tick.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Delay);
+    for sequence in 0u8.. {
+        tick.tick().await;
+        let msg = MavMessage::HEARTBEAT(HEARTBEAT_DATA {
+            custom_mode: 0,
+            mavtype: MavType::MAV_TYPE_ONBOARD_CONTROLLER,
+            autopilot: MavAutopilot::MAV_AUTOPILOT_INVALID,
+            base_mode: MavModeFlag::empty(),
+            system_status: MavState::MAV_STATE_ACTIVE,
+            mavlink_version: 3,
+        });
+        let bytes = crate::codec::mavlink::encode(::mavlink::MavlinkVersion::V2, ::mavlink::MavHeader { sequence, ..header }, &msg);
+        match tx.send(&bytes) {
+            Ok(crate::link::Sent::Written) => tap(&bytes),
+            Ok(_) => {}
+            Err(e) => tracing::debug!(error = %e, "pose link HEARTBEAT not sent"),
         }
     }
 }
@@ -94,7 +130,7 @@ async fn dead_reckon(
     states: Arc<AtomicU64>,
     stats: Arc<PoseStats>,
 ) {
-    let start = Instant::now();
+    let start = crate::clock::now();
     let mut dr = DeadReckoner::new();
     while nav.changed().await.is_ok() {
         let Some((at, demo)) = nav
@@ -274,17 +310,20 @@ impl ArDroneVehicle {
         let pose_stats = Arc::new(PoseStats::default());
         let pose = match pose_url {
             Some(url) => {
+                let hello_tap = tap.clone();
                 let mut fusion = Fusion {
                     nav: client.navdata(),
                     tx,
                     tap,
                     states: states.clone(),
                     stats: pose_stats.clone(),
-                    start: Instant::now(),
+                    start: crate::clock::now(),
                     previous: None,
                 };
                 let handler: FrameHandler = Box::new(move |f, at| fusion.on_frame(f, at));
-                PoseSource::Stream(Link::open(url, handler).await?)
+                let link = Link::open(url, handler).await?;
+                let hello = tokio::spawn(pose_link_heartbeat(link.tx(), hello_tap));
+                PoseSource::Stream(link, hello)
             }
             None => PoseSource::DeadReckoning(tokio::spawn(dead_reckon(client.navdata(), tx, states.clone(), pose_stats.clone()))),
         };
@@ -320,7 +359,7 @@ impl ArDroneVehicle {
 
     pub fn local_addr(&self) -> Option<SocketAddr> {
         match &self.pose {
-            PoseSource::Stream(link) => link.local_addr(),
+            PoseSource::Stream(link, _) => link.local_addr(),
             PoseSource::DeadReckoning(_) => None,
         }
     }
@@ -331,15 +370,15 @@ impl ArDroneVehicle {
 
     /// The navdata bootstrap, then the first fused state; a status line every 5 s.
     pub async fn wait_ready(&self, opts: ReadyOptions, say: StatusLine<'_>) -> Result<Telemetry, BackendError> {
-        let start = Instant::now();
-        let expired = || opts.timeout.is_some_and(|t| start.elapsed() >= t);
+        let start = crate::clock::now();
+        let expired = || opts.timeout.is_some_and(|t| crate::clock::since(start) >= t);
         say("waiting for the AR.Drone's navdata");
         loop {
             match self.client.bootstrap().await {
                 Ok(()) => break,
                 Err(ClientError::Timeout { what, .. }) if !expired() => say(&format!(
                     "still waiting for the AR.Drone ({what}; {:.0} s)",
-                    start.elapsed().as_secs_f64()
+                    crate::clock::since(start).as_secs_f64()
                 )),
                 Err(e) => return Err(e.into()),
             }
@@ -471,12 +510,12 @@ impl ArDroneVehicle {
     pub fn send_command(&self, cmd: &Command) -> Result<Option<Instant>, BackendError> {
         let u: [f64; 4] = std::array::from_fn(|i| cmd.v_body[i] / self.scale[i]);
         self.client.set_command(u);
-        Ok(Some(Instant::now()))
+        Ok(Some(crate::clock::now()))
     }
 
     pub fn send_hover(&self, _psi: f64, _time_boot_ms: u32) -> Result<Option<Instant>, BackendError> {
         self.client.hover();
-        Ok(Some(Instant::now()))
+        Ok(Some(crate::clock::now()))
     }
 
     async fn wait_navdata(&self, timeout: Duration, what: &str, pred: impl Fn(&NavdataSample) -> bool) -> Result<(), BackendError> {

@@ -23,4 +23,4 @@ pub mod server;
 
 pub use drone::{Drone, DroneConfig, Phase};
 pub use frontend::{FrontEnd, FrontEndStats, NavdataMode};
-pub use server::{spawn, ArDroneHandle, ArDroneOptions, ArDroneStats};
+pub use server::{spawn, ArDroneHandle, ArDroneOptions, ArDroneStats, MocapStream};

@@ -35,8 +35,8 @@ pub struct ArDroneOptions {
     pub at_bind: SocketAddr,
     /// Navdata socket (the drone's 5554).
     pub navdata_bind: SocketAddr,
-    /// Where to send ATT_POS_MOCAP of the true pose; `None` = no stream.
-    pub mocap_target: Option<SocketAddr>,
+    /// The ATT_POS_MOCAP stream of the true pose; `None` = no stream.
+    pub mocap: Option<MocapStream>,
     /// Physics rate (Hz), 50..=2000.
     pub physics_hz: f64,
 }
@@ -49,10 +49,22 @@ impl ArDroneOptions {
             drone: DroneConfig::default(),
             at_bind: SocketAddr::from(([127, 0, 0, 1], 0)),
             navdata_bind: SocketAddr::from(([127, 0, 0, 1], 0)),
-            mocap_target: None,
+            mocap: None,
             physics_hz: 250.0,
         }
     }
+}
+
+/// Where the motion-capture stream goes.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum MocapStream {
+    /// Sent to this address from the start (`--mocap udpout:HOST:PORT`).
+    To(SocketAddr),
+    /// Bound here and sent to whoever last sent a datagram to it, as
+    /// mavlink-router's UDP server endpoints do (`--mocap udpin:HOST:PORT`):
+    /// the bridge's HEARTBEAT on its pose link is enough. Port 0 lets the OS
+    /// choose ([`ArDroneHandle::mocap_local_addr`] says which).
+    Serve(SocketAddr),
 }
 
 /// Counters and the state, as the handle shows them.
@@ -74,6 +86,7 @@ pub struct ArDroneStats {
 pub struct ArDroneHandle {
     at_local: SocketAddr,
     navdata_local: SocketAddr,
+    mocap_local: Option<SocketAddr>,
     shared: Arc<Mutex<ArDroneStats>>,
     stop: Option<oneshot::Sender<()>>,
     task: tokio::task::JoinHandle<()>,
@@ -86,6 +99,11 @@ impl ArDroneHandle {
 
     pub fn navdata_local_addr(&self) -> SocketAddr {
         self.navdata_local
+    }
+
+    /// The bound address of a served pose stream ([`MocapStream::Serve`]).
+    pub fn mocap_local_addr(&self) -> Option<SocketAddr> {
+        self.mocap_local
     }
 
     pub fn stats(&self) -> ArDroneStats {
@@ -128,16 +146,34 @@ pub async fn spawn(opts: ArDroneOptions) -> Result<ArDroneHandle, SitlError> {
     }
     let (at, at_local) = bind(opts.at_bind).await?;
     let (nav, navdata_local) = bind(opts.navdata_bind).await?;
-    let mocap = match opts.mocap_target {
-        Some(target) => {
+    let (mocap, mocap_local) = match opts.mocap {
+        Some(MocapStream::To(target)) => {
             let any = if target.is_ipv4() {
                 SocketAddr::from(([0, 0, 0, 0], 0))
             } else {
                 SocketAddr::from(([0u16; 8], 0))
             };
-            Some((bind(any).await?.0, target))
+            (
+                Some(Mocap {
+                    socket: bind(any).await?.0,
+                    target: Some(target),
+                    serve: false,
+                }),
+                None,
+            )
         }
-        None => None,
+        Some(MocapStream::Serve(at)) => {
+            let (socket, local) = bind(at).await?;
+            (
+                Some(Mocap {
+                    socket,
+                    target: None,
+                    serve: true,
+                }),
+                Some(local),
+            )
+        }
+        None => (None, None),
     };
     let core = Core {
         drone: Drone::new(&opts.profile, opts.drone),
@@ -147,15 +183,32 @@ pub async fn spawn(opts: ArDroneOptions) -> Result<ArDroneHandle, SitlError> {
     };
     let shared = Arc::new(Mutex::new(core.snapshot()));
     let (stop, stop_rx) = oneshot::channel();
-    tracing::info!(at = %at_local, navdata = %navdata_local, mocap = ?opts.mocap_target, "AR.Drone emulator up");
+    tracing::info!(at = %at_local, navdata = %navdata_local, mocap = ?opts.mocap, "AR.Drone emulator up");
     let task = tokio::spawn(run(core, at, nav, mocap, opts.physics_hz, shared.clone(), stop_rx));
     Ok(ArDroneHandle {
         at_local,
         navdata_local,
+        mocap_local,
         shared,
         stop: Some(stop),
         task,
     })
+}
+
+/// The pose stream's socket and where it goes now.
+struct Mocap {
+    socket: UdpSocket,
+    /// `None` while a served stream has heard no one.
+    target: Option<SocketAddr>,
+    serve: bool,
+}
+
+/// A datagram on the pose socket, or never when there is none.
+async fn recv_mocap(mocap: &Option<Mocap>, buf: &mut [u8]) -> std::io::Result<(usize, SocketAddr)> {
+    match mocap {
+        Some(m) => m.socket.recv_from(buf).await,
+        None => std::future::pending().await,
+    }
 }
 
 struct Core {
@@ -233,7 +286,7 @@ async fn run(
     mut core: Core,
     at: UdpSocket,
     nav: UdpSocket,
-    mocap: Option<(UdpSocket, SocketAddr)>,
+    mut mocap: Option<Mocap>,
     physics_hz: f64,
     shared: Arc<Mutex<ArDroneStats>>,
     mut stop: oneshot::Receiver<()>,
@@ -251,6 +304,7 @@ async fn run(
     let mut navdata_client: Option<SocketAddr> = None;
     let mut buf_at = vec![0u8; 4096];
     let mut buf_nav = vec![0u8; 512];
+    let mut buf_mocap = vec![0u8; 512];
     loop {
         tokio::select! {
             _ = physics.tick() => {
@@ -279,7 +333,7 @@ async fn run(
                         core.send(&nav, &packet, client);
                     }
                 }
-                if let Some((sock, target)) = &mocap {
+                if let Some(Mocap { socket: sock, target: Some(target), .. }) = &mocap {
                     if wall >= next_mocap {
                         next_mocap += mocap_period;
                         if next_mocap < wall {
@@ -314,6 +368,19 @@ async fn run(
                 }
                 Ok(_) => {}
                 Err(e) => tracing::debug!(%e, "navdata receive error"),
+            },
+            r = recv_mocap(&mocap, &mut buf_mocap) => match (r, mocap.as_mut()) {
+                // A served stream goes to whoever spoke last (the bridge's
+                // HEARTBEAT); a sent one ignores what comes back.
+                (Ok((_, from)), Some(m)) if m.serve => {
+                    if m.target != Some(from) {
+                        tracing::info!(%from, "pose stream client");
+                        next_mocap = Instant::now();
+                    }
+                    m.target = Some(from);
+                }
+                (Ok(_), _) => {}
+                (Err(e), _) => tracing::debug!(%e, "pose socket receive error"),
             },
             _ = &mut stop => break,
         }
