@@ -13,7 +13,7 @@ fn bad_options_are_refused_with_the_reason() {
         (vec!["--faults", "sitl/faults/lossy.toml"], "--faults"),
         (vec!["--gcs", "none"], "--gcs"),
         (vec!["--instance", "2"], "--instance"),
-        (vec!["--mocap", "udpin:127.0.0.1:14560"], "udpout"),
+        (vec!["--mocap", "udpin:127.0.0.1:99999"], "--mocap"),
         (vec!["--mocap", "tcpout:127.0.0.1:5760"], "--mocap"),
         (vec!["--physics-hz", "10"], "physics_hz"),
         (vec!["--profile", "no/such/profile.toml"], "cannot read"),
@@ -63,4 +63,39 @@ fn runs_for_its_duration_and_prints_its_counters() {
     // No client yet: bootstrap, and the watchdog bit for a drone nobody commands.
     assert_eq!(stats["navdata_demo"], serde_json::Value::Null);
     assert_eq!(stats["watchdog"], true);
+}
+
+/// `--mocap udpin:127.0.0.1:0`: the emulator binds the pose socket, names it
+/// (`mocap=`), sends nothing until someone calls, then streams ATT_POS_MOCAP
+/// to the caller.
+#[test]
+fn a_served_pose_stream_goes_to_whoever_calls() {
+    use quadapt::codec::mavlink::{decode_datagram, FrameDecoder};
+    use std::time::Duration;
+    let p = common::spawn_sitl(
+        &[&common::ARDRONE_EMULATOR[..], &["--mocap", "udpin:127.0.0.1:0", "--duration", "20"]].concat(),
+        std::process::Stdio::null(),
+    );
+    let served = p.addr("mocap=");
+    let _emulator = common::Reaped(p.child);
+    let caller = std::net::UdpSocket::bind("127.0.0.1:0").unwrap();
+    caller.set_read_timeout(Some(Duration::from_millis(300))).unwrap();
+    let mut buf = [0u8; 512];
+    assert!(caller.recv_from(&mut buf).is_err(), "a pose before anyone called");
+    // Any datagram will do; the bridge sends its HEARTBEAT.
+    caller.send_to(b"hello", served).unwrap();
+    caller.set_read_timeout(Some(Duration::from_secs(5))).unwrap();
+    let (mut dec, mut frames) = (FrameDecoder::new(), Vec::new());
+    for _ in 0..3 {
+        let (n, from) = caller.recv_from(&mut buf).expect("the pose stream after the call");
+        assert_eq!(from, served);
+        frames.clear();
+        decode_datagram(&mut dec, &buf[..n], &mut frames);
+        assert!(
+            frames
+                .iter()
+                .any(|f| quadapt::backend::ardrone::pose::pose_of(&f.message).is_some()),
+            "{n} bytes, no pose"
+        );
+    }
 }

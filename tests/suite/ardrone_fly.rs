@@ -1,13 +1,18 @@
-//! `quadapt fly --config config/ardrone.toml` against `quadapt sitl
-//! --vehicle ardrone --mocap ...`, both real processes on loopback: the
-//! figure-eight (adaptive, omega = 1, 30 s) tracks as the offline `sim` of
-//! the same profile does, and a 2 s cut of the pose stream makes the bridge
-//! hover, then land or (with a longer `hold_after_s`) resume the mission; a
-//! second SIGINT cuts the motors; `quadapt demo --vehicle ardrone` (on the
-//! simulated clock).
+//! config/ardrone.toml flown against the AR.Drone emulator.
 //!
-//! Measured on this machine: rms |e| over t in [15, 30] s = 0.403-0.409 m
-//! flown against 0.407 m offline (the sim starts on the ground 2.2 m from the
+//! On the simulated clock, the emulator and the bridge in this process
+//! over loopback (what a flight does, not when): the figure-eight
+//! (adaptive, omega = 1, 30 s) tracks as the offline `sim` of the same
+//! profile does; without a pose stream the bridge dead-reckons and its
+//! drift is measured; `quadapt demo --vehicle ardrone`.
+//!
+//! In real time, `quadapt fly` against `quadapt sitl --vehicle ardrone
+//! --mocap ...`, both real processes: a 2 s cut of the pose stream makes the
+//! bridge hover, then land or (with a longer `hold_after_s`) resume the
+//! mission; a second SIGINT cuts the motors.
+//!
+//! Measured on this machine: rms |e| over t in [15, 30] s = 0.402 m flown
+//! on the simulated clock (0.403-0.409 m in real time) against 0.407 m offline (the sim starts on the ground 2.2 m from the
 //! reference, the flight at the start pose: the first half differs).
 use crate::common;
 use crate::support;
@@ -115,19 +120,92 @@ fn sim_rms(dir: &Path) -> (f64, f64) {
     (rms[0], rms[1])
 }
 
+/// What an in-process flight left: the bridge's report, its status lines,
+/// the emulator's counters at the end.
+struct InProcess {
+    report: quadapt::bridge::FlightReport,
+    said: String,
+    emulator: quadapt::sitl::ardrone::ArDroneStats,
+}
+
+/// config/ardrone.toml (the 30 s figure-eight, then land) against the
+/// emulator, both in this process on the simulated clock. With `pose` the
+/// emulator serves its motion-capture stream and the bridge dials it
+/// (`pose_url = "udpout:..."`: its HEARTBEAT names where to send); without,
+/// the config has no `pose_url` and the bridge dead-reckons.
+fn fly_in_process(dir: &Path, pose: bool) -> InProcess {
+    use quadapt::bridge::mission::Mission;
+    use quadapt::bridge::{Bridge, FlightOptions, SayFn};
+    use quadapt::config::companion::CompanionConfig;
+    use quadapt::sitl::ardrone::{self, ArDroneOptions, MocapStream};
+    use std::sync::{Arc, Mutex};
+    let profile = quadapt::config::load_profile(&root().join("sitl/ardrone2.toml")).unwrap();
+    let shipped = read(&root().join("config/ardrone.toml"));
+    let mission = Mission::load(&mission(dir, MISSION_S, "land")).unwrap();
+    let said = Arc::new(Mutex::new(String::new()));
+    let say: SayFn = {
+        let said = said.clone();
+        Arc::new(move |line: &str| {
+            let mut s = said.lock().unwrap();
+            s.push_str(line);
+            s.push('\n');
+        })
+    };
+    let out = dir.join("run");
+    let (report, emulator) = quadapt::clock::ClockKind::Simulated
+        .block_on(async move {
+            let mut opts = ArDroneOptions::loopback(profile);
+            if pose {
+                opts.mocap = Some(MocapStream::Serve(SocketAddr::from(([127, 0, 0, 1], 0))));
+            }
+            let emu = ardrone::spawn(opts).await.expect("the emulator starts");
+            let pose_url = emu.mocap_local_addr().map(|a| format!("udpout:{a}"));
+            let [url, pose_edit] = common::ardrone_loopback_edits(
+                emu.at_local_addr().port(),
+                emu.navdata_local_addr().port(),
+                pose_url.as_deref().unwrap_or(""),
+            );
+            let mut text = shipped.replacen(url.0, &url.1, 1);
+            text = match &pose_url {
+                Some(_) => text.replacen(pose_edit.0, &pose_edit.1, 1),
+                None => text.replacen(pose_edit.0, "", 1),
+            };
+            assert_ne!(text, shipped, "config/ardrone.toml changed its keys");
+            let cfg = CompanionConfig::parse(&text, Path::new("ardrone.toml")).unwrap_or_else(|e| panic!("{e}"));
+            let bridge = Bridge::connect(cfg, &out, false).await.expect("the bridge connects");
+            let report = bridge
+                .fly(
+                    mission,
+                    FlightOptions {
+                        say: Some(say),
+                        ..Default::default()
+                    },
+                )
+                .await
+                .expect("the flight runs");
+            // Let the landing finish on the emulator's side.
+            tokio::time::sleep(Duration::from_secs(2)).await;
+            let stats = emu.stats();
+            emu.shutdown().await;
+            (report, stats)
+        })
+        .expect("a simulated-clock runtime");
+    let said = said.lock().unwrap().clone();
+    InProcess { report, said, emulator }
+}
+
 #[test]
 fn figure_eight_tracks_as_the_offline_sim() {
     let dir = tempfile::tempdir().unwrap();
-    let relay = Relay::start_unrouted();
-    let (mut sitl, at, navdata) = emulator(relay.vehicle_side, dir.path());
-    let cfg = config(dir.path(), at, navdata, "1.5");
-    let mut bridge = fly(&cfg, dir.path());
-    relay.route_to(bridge.link_addr(BIND_LIMIT));
-    let st = bridge.wait_for(Duration::from_secs(120));
-    let stderr = read(&dir.path().join("fly.stderr"));
-    assert!(st.success(), "{stderr}");
+    let flight = fly_in_process(dir.path(), true);
+    let said = &flight.said;
+    assert!(
+        matches!(flight.report.outcome, quadapt::bridge::Outcome::Completed),
+        "{:?}: {said}",
+        flight.report.outcome
+    );
     for needle in ["flat trim", "hovering", "mission figure8", "mission complete", "landed"] {
-        assert!(stderr.contains(needle), "{needle}: {stderr}");
+        assert!(said.contains(needle), "{needle}: {said}");
     }
     let logs = FlightLogs::load(&dir.path().join("run"));
     assert_eq!(logs.failsafes(), Vec::<String>::new());
@@ -143,11 +221,15 @@ fn figure_eight_tracks_as_the_offline_sim() {
         (flown - offline).abs() <= 0.25 * offline,
         "flown {flown:.3} m vs offline {offline:.3} m: more than 25 % apart"
     );
-    // The emulator landed it: its counters at SIGINT say so.
-    let _ = Command::new("kill").args(["-INT", &sitl.pid().to_string()]).status();
-    sitl.wait_for(Duration::from_secs(10));
-    let sitl_err = read(&dir.path().join("sitl.stderr"));
-    assert!(sitl_err.contains("AT commands, 0 refused"), "{sitl_err}");
+    // The emulator's own account: every AT command taken, landed.
+    let fe = flight.emulator.frontend;
+    assert!(fe.commands > 1000 && fe.rejected == 0, "{fe:?}");
+    assert_eq!(
+        flight.emulator.phase,
+        quadapt::sitl::ardrone::Phase::Landed,
+        "{:?}",
+        flight.emulator
+    );
 }
 
 /// The pose stream cut for 2 s, 6 s into the mission, through a relay.
@@ -313,53 +395,19 @@ fn a_second_sigint_cuts_the_motors() {
 
 /// Without a pose stream the bridge dead-reckons from navdata: it flies the
 /// figure-eight and lands, and its drift is measured against the emulator's
-/// true pose (its motion-capture stream, received here and nowhere else).
+/// true pose.
 #[test]
 fn without_a_pose_stream_it_dead_reckons_and_the_drift_is_measured() {
-    use quadapt::backend::ardrone::pose::pose_of;
-    use quadapt::codec::mavlink::{decode_datagram, FrameDecoder};
     let dir = tempfile::tempdir().unwrap();
-    let truth_socket = std::net::UdpSocket::bind("127.0.0.1:0").unwrap();
-    truth_socket.set_read_timeout(Some(Duration::from_millis(200))).unwrap();
-    let truth_addr = truth_socket.local_addr().unwrap();
-    let last_truth = std::sync::Arc::new(std::sync::Mutex::new(None::<[f64; 2]>));
-    let stop = std::sync::Arc::new(std::sync::atomic::AtomicBool::new(false));
-    let reader = {
-        let (last_truth, stop) = (last_truth.clone(), stop.clone());
-        std::thread::spawn(move || {
-            let (mut dec, mut frames, mut buf) = (FrameDecoder::new(), Vec::new(), [0u8; 512]);
-            while !stop.load(std::sync::atomic::Ordering::Relaxed) {
-                let Ok(n) = truth_socket.recv(&mut buf) else { continue };
-                frames.clear();
-                decode_datagram(&mut dec, &buf[..n], &mut frames);
-                for f in &frames {
-                    if let Some(p) = pose_of(&f.message) {
-                        // NED north/east to the paper's x (east) / y (north).
-                        *last_truth.lock().unwrap() = Some([p.p_ned[1], p.p_ned[0]]);
-                    }
-                }
-            }
-        })
-    };
-    let (mut sitl, at, navdata) = emulator(truth_addr, dir.path());
-    let cfg = config_with(
-        dir.path(),
-        "ardrone.toml",
-        &[
-            (
-                "url = \"ardrone:192.168.1.1\"",
-                &format!("url = \"ardrone:127.0.0.1?at={}&navdata={}\"", at.port(), navdata.port()),
-            ),
-            ("pose_url = \"udpin:0.0.0.0:14560\"", ""),
-            ("wait_timeout_s = 0.0", "wait_timeout_s = 20.0"),
-        ],
+    let flight = fly_in_process(dir.path(), false);
+    let said = &flight.said;
+    assert!(
+        matches!(flight.report.outcome, quadapt::bridge::Outcome::Completed),
+        "{:?}: {said}",
+        flight.report.outcome
     );
-    let mut bridge = fly(&cfg, dir.path());
-    let st = bridge.wait_for(Duration::from_secs(120));
-    let stderr = read(&dir.path().join("fly.stderr"));
-    assert!(st.success(), "{stderr}");
     for needle in ["dead-reckoned from navdata", "mission complete", "landed"] {
-        assert!(stderr.contains(needle), "{needle}: {stderr}");
+        assert!(said.contains(needle), "{needle}: {said}");
     }
     // No MAVLink flows without a pose stream, so no flight.tlog is written.
     let run = dir.path().join("run");
@@ -370,11 +418,9 @@ fn without_a_pose_stream_it_dead_reckons_and_the_drift_is_measured() {
         tlog: Vec::new(),
     };
     assert_eq!(logs.failsafes(), Vec::<String>::new());
-    // Landed in place: the last estimate against where the drone really is.
-    std::thread::sleep(Duration::from_millis(500));
-    stop.store(true, std::sync::atomic::Ordering::Relaxed);
-    reader.join().unwrap();
-    let truth = last_truth.lock().unwrap().expect("the emulator's true pose");
+    // Landed in place: the last estimate against where the drone really is
+    // (the emulator's true pose, in the paper's frame).
+    let truth = flight.emulator.pose;
     let last = logs.rows.last().expect("mission rows");
     let drift = ((last.pose[0] - truth[0]).powi(2) + (last.pose[1] - truth[1]).powi(2)).sqrt();
     let flown = logs.rms_from(FROM_S);
@@ -383,6 +429,10 @@ fn without_a_pose_stream_it_dead_reckons_and_the_drift_is_measured() {
         last.t
     );
     assert!(drift.is_finite() && drift < 1.0, "drift {drift:.3} m");
-    let _ = Command::new("kill").args(["-INT", &sitl.pid().to_string()]).status();
-    sitl.wait_for(Duration::from_secs(10));
+    assert_eq!(
+        flight.emulator.phase,
+        quadapt::sitl::ardrone::Phase::Landed,
+        "{:?}",
+        flight.emulator
+    );
 }
