@@ -19,6 +19,12 @@ pub struct ControllerFile {
     pub kappa2: [f64; 4],
     #[serde(default = "default_gain")]
     pub kd: [f64; 4],
+    /// Integral gain on the pose error (1/s^2); 0, the paper's law, by default.
+    #[serde(default)]
+    pub ki: [f64; 4],
+    /// Bound of the integral term (m/s, rad/s).
+    #[serde(default = "default_i_limit")]
+    pub i_limit_mps: [f64; 4],
     #[serde(default = "default_gamma")]
     pub gamma: [f64; 8],
     #[serde(default = "default_xi_init")]
@@ -51,6 +57,8 @@ impl Default for ControllerFile {
             kappa1: default_gain(),
             kappa2: default_gain(),
             kd: default_gain(),
+            ki: [0.0; 4],
+            i_limit_mps: default_i_limit(),
             gamma: default_gamma(),
             xi_init: default_xi_init(),
             xi_identified: None,
@@ -70,6 +78,10 @@ fn default_rate() -> f64 {
 
 fn default_gain() -> [f64; 4] {
     [1.2; 4]
+}
+
+fn default_i_limit() -> [f64; 4] {
+    [0.5; 4]
 }
 
 fn default_gamma() -> [f64; 8] {
@@ -93,6 +105,10 @@ impl ControllerFile {
         ensure_positive_at_most("controller.kappa1", &self.kappa1, max)?;
         ensure_positive_at_most("controller.kappa2", &self.kappa2, max)?;
         ensure_positive_at_most("controller.kd", &self.kd, max)?;
+        ensure_non_negative("controller.ki", &self.ki)?;
+        ensure_abs_at_most("controller.ki", &self.ki, max)?;
+        ensure_non_negative("controller.i_limit_mps", &self.i_limit_mps)?;
+        ensure_abs_at_most("controller.i_limit_mps", &self.i_limit_mps, 10.0)?;
         ensure_positive_at_most("controller.gamma", &self.gamma, max)?;
         ensure_abs_at_most("controller.xi_init", &self.xi_init, max)?;
         ensure_positive("controller.xi_init[0..4]", &self.xi_init[..4])?;
@@ -177,6 +193,8 @@ impl ControllerFile {
                 kappa1: self.kappa1,
                 kappa2: self.kappa2,
                 kd: self.kd,
+                ki: self.ki,
+                i_limit: self.i_limit_mps,
                 gamma: self.gamma,
                 xi_init: self.xi_init,
                 xi_identified,

@@ -237,6 +237,14 @@ pub struct ControllerConfig {
     pub kappa1: [f64; 4],
     pub kappa2: [f64; 4],
     pub kd: [f64; 4],
+    /// Integral gain on the pose error in the kinematic law (1/s^2): `u_k`
+    /// gains `ki * int(xtilde)`. 0 is the paper's law. It takes out a bias
+    /// between the velocity an autopilot regulates (its own estimate) and
+    /// the motion its position estimate shows, which a proportional law
+    /// leaves as a standing error of bias / (kappa1 kappa2).
+    pub ki: [f64; 4],
+    /// The integral term's bound per axis (m/s, rad/s): `|ki * int| <= i_limit`.
+    pub i_limit: [f64; 4],
     /// Diagonal of gamma (the law uses gamma^-1: large entries adapt slowly).
     pub gamma: [f64; 8],
     /// Initial `xi_hat` for the fixed and adaptive cases.
@@ -268,6 +276,8 @@ impl ControllerConfig {
             kappa1: [1.2; 4],
             kappa2: [1.2; 4],
             kd: [1.2; 4],
+            ki: [0.0; 4],
+            i_limit: [0.5; 4],
             gamma: [13.0, 12.4, 0.1, 0.1, 2.0, 2.3, 0.8, 0.5],
             xi_init: [1.0; 8],
             xi_identified: crate::core::model::ModelGains::ARDRONE2.to_xi().into(),

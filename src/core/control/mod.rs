@@ -43,6 +43,11 @@ pub struct Controller {
     last_ff: Vec4,
     /// Adaptation allowed (a mission segment or a ground station may hold it).
     adaptation_on: bool,
+    /// `int(xtilde) dt` of the kinematic law's integral term (world frame),
+    /// held within `i_limit / ki`.
+    err_int: Vec4,
+    /// The last command clipped: the integral holds (anti-windup).
+    last_saturated: bool,
 }
 
 impl Controller {
@@ -65,6 +70,8 @@ impl Controller {
             last_u: Vec4::zeros(),
             last_ff: Vec4::zeros(),
             adaptation_on: true,
+            err_int: Vec4::zeros(),
+            last_saturated: false,
         }
     }
 
@@ -78,6 +85,7 @@ impl Controller {
             // The old case's commands are not this one's: its filter history
             // and command queue would regress the new law on the old.
             self.reset_derivative();
+            self.err_int = Vec4::zeros();
         }
         self.cfg.case = case;
     }
@@ -129,7 +137,32 @@ impl Controller {
         err[3] = wrap_pi(err[3]);
         let k1 = &self.cfg.kappa1;
         let k2 = &self.cfg.kappa2;
-        (Vec4::from_fn(|i, _| reference.vel[i] + k1[i] * (k2[i] * err[i]).tanh()), err)
+        let int = self.integral_term();
+        (
+            Vec4::from_fn(|i, _| reference.vel[i] + k1[i] * (k2[i] * err[i]).tanh() + int[i]),
+            err,
+        )
+    }
+
+    /// `ki * int(xtilde)`, world frame (zero with the paper's `ki = 0`).
+    fn integral_term(&self) -> Vec4 {
+        Vec4::from_fn(|i, _| self.cfg.ki[i] * self.err_int[i])
+    }
+
+    /// Integrate the pose error over `dt`, unless the state is stale or the
+    /// last command clipped (the vehicle could not follow: integrating then
+    /// only winds up), and bound the term to `i_limit`.
+    fn integrate_error(&mut self, dt: f64, err: &Vec4, flags: StepFlags) {
+        if dt <= 0.0 || flags.stale || flags.grounded || self.last_saturated {
+            return;
+        }
+        for i in 0..4 {
+            let ki = self.cfg.ki[i];
+            if ki > 0.0 && err[i].is_finite() {
+                let bound = self.cfg.i_limit[i] / ki;
+                self.err_int[i] = (self.err_int[i] + err[i] * dt).clamp(-bound, bound);
+            }
+        }
     }
 
     /// Analytic `d/dt u_k` along the measured motion, in the world frame,
@@ -138,13 +171,20 @@ impl Controller {
         let xdot_w = body_to_world(state.pose[3], &state.vel_body);
         let k1 = &self.cfg.kappa1;
         let k2 = &self.cfg.kappa2;
+        let int = self.integral_term();
         let mut world = Vec4::zeros();
         let mut world_rate = Vec4::zeros();
         for i in 0..4 {
             let th = (k2[i] * err[i]).tanh();
-            world[i] = reference.vel[i] + k1[i] * th;
+            world[i] = reference.vel[i] + k1[i] * th + int[i];
             let err_rate = reference.vel[i] - xdot_w[i];
-            world_rate[i] = reference.acc[i] + k1[i] * k2[i] * (1.0 - th * th) * err_rate;
+            // d/dt (ki int) = ki xtilde while the integral is inside its bound.
+            let int_rate = if int[i].abs() < self.cfg.i_limit[i] {
+                self.cfg.ki[i] * err[i]
+            } else {
+                0.0
+            };
+            world_rate[i] = reference.acc[i] + k1[i] * k2[i] * (1.0 - th * th) * err_rate + int_rate;
         }
         (world, world_rate)
     }
@@ -286,6 +326,9 @@ impl Controller {
     }
 
     fn compensated(&mut self, dt: f64, state: &VehicleState, reference: &Reference, flags: StepFlags, v_meas: &Vec4) -> ControlOutput {
+        let mut err = reference.pose - state.pose;
+        err[3] = wrap_pi(err[3]);
+        self.integrate_error(dt, &err, flags);
         let (u_k_world, err) = self.kinematic_world(state, reference);
         let world = self.cfg.frame == ModelFrame::World;
         let u_k = if world {
@@ -314,6 +357,7 @@ impl Controller {
             (apply_diag_pair(&sigma, &v, &self.xi_hat), acc_ff.and_then(Self::finite_acc))
         };
         let (u, saturated) = Self::clamp_command(&raw);
+        self.last_saturated = saturated;
         let adapted = self.cfg.case == ControllerCase::Adaptive
             && dt > 0.0
             && self.adapt(dt, &v, &u_k, &u_k_rate, &ff_model, saturated, flags, v_meas);

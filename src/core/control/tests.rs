@@ -61,6 +61,43 @@ fn kinematic_law_is_eq6() {
     assert!((err - Vec4::new(1.0, 0.0, 0.0, 0.0)).norm() < 1e-12);
 }
 
+/// A vehicle whose velocity is the command minus a bias of 0.3 m/s on x
+/// (what an autopilot does when the velocity it regulates is off from the
+/// motion): the end pose error of the kinematic law after 60 s at rest on the
+/// reference.
+fn standing_error_under_a_velocity_bias(ki: f64, i_limit: f64) -> f64 {
+    let mut cfg = ControllerConfig::paper(ControllerCase::Kinematic);
+    cfg.ki = [ki; 4];
+    cfg.i_limit = [i_limit; 4];
+    let mut c = Controller::new(cfg);
+    let r = Reference {
+        pose: Vec4::new(0.0, 0.0, 1.0, 0.0),
+        vel: Vec4::zeros(),
+        acc: Vec4::zeros(),
+    };
+    let dt = 0.02;
+    let mut s = state([0.0, 0.0, 1.0, 0.0], [0.0; 4]);
+    for _ in 0..3000 {
+        let out = c.step(dt, &s, &r, StepFlags::default());
+        let v = Vec4::new(out.u[0] - 0.3, out.u[1], out.u[2], out.u[3]);
+        s.pose += v * dt;
+        s.vel_body = v;
+    }
+    (r.pose - s.pose).norm()
+}
+
+#[test]
+fn the_integral_term_takes_out_a_velocity_bias_within_its_bound() {
+    // The paper's law (ki = 0): tanh(1.2 e) * 1.2 = 0.3, e = 0.213 m.
+    let p = standing_error_under_a_velocity_bias(0.0, 0.5);
+    assert!((p - (0.25f64).atanh() / 1.2).abs() < 1e-3, "{p}");
+    let i = standing_error_under_a_velocity_bias(0.5, 0.5);
+    assert!(i < 0.01, "with the integral: {i}");
+    // Bounded at 0.1 m/s, it takes out 0.1 of the 0.3: e = atanh(0.2 / 1.2) / 1.2.
+    let b = standing_error_under_a_velocity_bias(0.5, 0.1);
+    assert!((b - (0.2f64 / 1.2).atanh() / 1.2).abs() < 2e-3, "bounded: {b}");
+}
+
 #[test]
 fn yaw_error_is_wrapped() {
     let c = Controller::new(ControllerConfig::paper(ControllerCase::Kinematic));
