@@ -220,25 +220,26 @@ fn px4_sih_waits_until_ready_then_flies_adaptive_beside_feedforward() {
     for f in [&adaptive, &feedforward] {
         assert!(f.settle().is_some(), "no settle verdict:\n{}", f.events);
     }
-    // What holds on PX4 SIH today, flight after flight (10 flights of the
-    // shipped config here, one sample each): adaptive whole 0.21-0.36 m,
-    // first 10 s 0.19-0.36, max 0.41-2.93; feedforward whole 0.33-0.38 but
-    // diverging in two of five flights (1.81, 1.86 m). Issue 18's PX4 targets (last 30 s <= 0.15 m,
-    // every 10 s window after 20 s <= 0.2 m, ahead of feedforward in every
-    // flight) are not met: xi5/xi6 wander by +-0.2 on the firmware, where the
-    // calibrated model holds them within 0.03. The bounds here are the
-    // spread measured plus a margin for one real-time sample.
+    // Measured on PX4 SIH with the shipped config (kinematic integral
+    // ki = 1.0), two pairs, one real-time sample each: adaptive whole 0.204 /
+    // 0.205 m, first 10 s 0.313 / 0.313, last 30 s 0.172 / 0.173, every
+    // 10 s window after 10 s 0.16-0.19, max 0.50 / 0.51; feedforward whole
+    // 0.329 / 0.368, first 10 s 0.350 / 0.255. Without the integral (three
+    // pairs) adaptive flew whole 0.272-0.277, last 30 s 0.299-0.319, max
+    // 0.71-0.85. Issue 18's last 30 s <= 0.15 m is not met. The bounds are
+    // the measurements with room for one loaded sample (1.5x), and the
+    // ordering: adaptive ahead of feedforward over the whole mission.
     let report = format!("{}\n{}", adaptive.line("adaptive"), feedforward.line("feedforward"));
-    // The three latest runs had an adaptive excursion 10-20 s into the
-    // mission (whole 0.48, 0.75 and 0.84 m, max 2.14-2.93 m; feedforward's
-    // too in two of them), cause not yet found. The bounds cover that
-    // spread; a flight that never recovers still fails.
-    assert!(adaptive.whole() <= 1.0, "{report}");
-    // 0.19-0.36 before the settle gate, 0.29-0.50 in three flights since
-    // (which start 10-20 s later after boot, when PX4's estimate is as poor).
-    assert!(adaptive.first10() <= 0.6, "{report}");
-    assert!(adaptive.max() <= 3.5, "{report}");
-    assert!(adaptive.last30() <= 0.5, "{report}");
+    assert!(adaptive.whole() <= 0.3, "{report}");
+    assert!(adaptive.whole() < feedforward.whole(), "{report}");
+    assert!(adaptive.first10() <= 0.47, "{report}");
+    assert!(adaptive.last30() <= 0.26, "{report}");
+    assert!(adaptive.max() <= 0.8, "{report}");
+    let windows = adaptive.windows();
+    assert!(
+        windows.iter().skip(2).all(|w| *w <= 0.3),
+        "a 10 s window after 20 s over 0.3 m: {report}"
+    );
     assert!(feedforward.logs.rows.len() > 1000, "feedforward flew its mission:\n{report}");
 }
 

@@ -156,7 +156,7 @@ fn on_the_ardupilot_vehicle_the_demo_ranks_the_cases_as_the_offline_sim_does() {
 }
 
 #[test]
-fn on_the_simulated_clock_the_demo_repeats_exactly_and_refuses_what_keeps_the_wall_clock() {
+fn on_the_simulated_clock_the_demo_repeats_exactly_and_refuses_the_web_view() {
     let dir = tempfile::tempdir().unwrap();
     // The PX4 SITL and the AR.Drone emulator (AT/navdata, and the
     // pose stream it serves to the bridge).
@@ -185,13 +185,11 @@ fn on_the_simulated_clock_the_demo_repeats_exactly_and_refuses_what_keeps_the_wa
         assert!(logs[0].len() > 8 * 30 * 150, "{vehicle}: {} bytes of log", logs[0].len());
         assert!(logs[0] == logs[1], "{vehicle}: two flights on the simulated clock differ");
     }
-    for (extra, why) in [(&["--web", "127.0.0.1:0"][..], "no web view")] {
-        let out = Command::new(common::quadapt_bin())
-            .args(["demo", "--clock", "simulated", "--duration", "5"])
-            .args(extra)
-            .output()
-            .expect("run quadapt demo");
-        let stderr = String::from_utf8_lossy(&out.stderr);
-        assert!(!out.status.success() && stderr.contains(why), "{extra:?}: {stderr}");
-    }
+    // The web view follows the wall clock: refused with the reason.
+    let out = Command::new(common::quadapt_bin())
+        .args(["demo", "--clock", "simulated", "--duration", "5", "--web", "127.0.0.1:0"])
+        .output()
+        .expect("run quadapt demo");
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(!out.status.success() && stderr.contains("no web view"), "{stderr}");
 }
