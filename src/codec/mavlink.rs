@@ -336,7 +336,6 @@ pub fn encode_into(version: MavlinkVersion, header: MavHeader, message: &MavMess
     }
 }
 
-/// Serialise `message` as one frame.
 /// COMMAND_LONG of `command` with its seven parameters, for `target`
 /// (system, component); `confirmation` counts the resends (0 first).
 pub fn command_long(command: ::mavlink::dialects::common::MavCmd, params: [f32; 7], target: (u8, u8), confirmation: u8) -> MavMessage {
@@ -355,6 +354,21 @@ pub fn command_long(command: ::mavlink::dialects::common::MavCmd, params: [f32; 
     })
 }
 
+/// Our HEARTBEAT: an onboard controller (the companion computer), with no
+/// autopilot of its own, active.
+pub fn companion_heartbeat() -> MavMessage {
+    use ::mavlink::dialects::common::{MavAutopilot, MavModeFlag, MavState, MavType, HEARTBEAT_DATA};
+    MavMessage::HEARTBEAT(HEARTBEAT_DATA {
+        custom_mode: 0,
+        mavtype: MavType::MAV_TYPE_ONBOARD_CONTROLLER,
+        autopilot: MavAutopilot::MAV_AUTOPILOT_INVALID,
+        base_mode: MavModeFlag::empty(),
+        system_status: MavState::MAV_STATE_ACTIVE,
+        mavlink_version: 3,
+    })
+}
+
+/// Serialise `message` as one frame.
 pub fn encode(version: MavlinkVersion, header: MavHeader, message: &MavMessage) -> Vec<u8> {
     let mut out = Vec::with_capacity(64);
     encode_into(version, header, message, &mut out);

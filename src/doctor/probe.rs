@@ -139,14 +139,7 @@ impl Session {
     }
 
     fn heartbeat(&mut self) {
-        self.send(&MavMessage::HEARTBEAT(HEARTBEAT_DATA {
-            custom_mode: 0,
-            mavtype: MavType::MAV_TYPE_ONBOARD_CONTROLLER,
-            autopilot: MavAutopilot::MAV_AUTOPILOT_INVALID,
-            base_mode: MavModeFlag::empty(),
-            system_status: MavState::MAV_STATE_ACTIVE,
-            mavlink_version: 3,
-        }));
+        self.send(&crate::codec::mavlink::companion_heartbeat());
     }
 
     fn command(&mut self, command: MavCmd, params: [f32; 7], confirmation: u8) {

@@ -96,25 +96,19 @@ impl Drop for PoseSource {
 /// learns from it where to stream; on `udpin:` it goes to the source once
 /// one has spoken, and before that it is dropped.
 async fn pose_link_heartbeat(tx: crate::link::LinkTx, tap: FrameTap) {
-    use ::mavlink::dialects::common::*;
     let header = ::mavlink::MavHeader {
         system_id: 1,
-        component_id: MavComponent::MAV_COMP_ID_ONBOARD_COMPUTER as u8,
+        component_id: ::mavlink::dialects::common::MavComponent::MAV_COMP_ID_ONBOARD_COMPUTER as u8,
         sequence: 0,
     };
+    let msg = crate::codec::mavlink::companion_heartbeat();
     let mut tick = tokio::time::interval(POSE_LINK_HEARTBEAT);
     tick.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Delay);
-    for sequence in 0u8.. {
+    let mut sequence = 0u8;
+    loop {
         tick.tick().await;
-        let msg = MavMessage::HEARTBEAT(HEARTBEAT_DATA {
-            custom_mode: 0,
-            mavtype: MavType::MAV_TYPE_ONBOARD_CONTROLLER,
-            autopilot: MavAutopilot::MAV_AUTOPILOT_INVALID,
-            base_mode: MavModeFlag::empty(),
-            system_status: MavState::MAV_STATE_ACTIVE,
-            mavlink_version: 3,
-        });
         let bytes = crate::codec::mavlink::encode(::mavlink::MavlinkVersion::V2, ::mavlink::MavHeader { sequence, ..header }, &msg);
+        sequence = sequence.wrapping_add(1);
         match tx.send(&bytes) {
             Ok(crate::link::Sent::Written) => tap(&bytes),
             Ok(_) => {}

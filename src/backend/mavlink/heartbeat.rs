@@ -11,14 +11,7 @@ use std::sync::atomic::Ordering;
 use std::sync::Arc;
 
 pub(super) async fn heartbeat_loop(tx: LinkTx, shared: Arc<Shared>, cfg: ClientConfig, tap: FrameTap) {
-    let msg = MavMessage::HEARTBEAT(HEARTBEAT_DATA {
-        custom_mode: 0,
-        mavtype: MavType::MAV_TYPE_ONBOARD_CONTROLLER,
-        autopilot: MavAutopilot::MAV_AUTOPILOT_INVALID,
-        base_mode: MavModeFlag::empty(),
-        system_status: MavState::MAV_STATE_ACTIVE,
-        mavlink_version: 3,
-    });
+    let msg = crate::codec::mavlink::companion_heartbeat();
     let mut tick = tokio::time::interval(cfg.heartbeat_period);
     tick.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Delay);
     loop {
