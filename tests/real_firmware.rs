@@ -221,17 +221,18 @@ fn px4_sih_waits_until_ready_then_flies_adaptive_beside_feedforward() {
         assert!(f.settle().is_some(), "no settle verdict:\n{}", f.events);
     }
     // Measured on PX4 SIH with the kinematic integral, one real-time
-    // sample per pair, nine pairs at ki = 1.0-2.0 (the shipped ki = 1.0 with
-    // i_limit_mps = 1.0 once; ki = 1.0 at the 0.5 bound five times, one of
-    // them with forgetting 0.97, two in `.ci/run`): adaptive whole 0.173-0.226 m, first 10 s 0.149-0.313,
-    // last 30 s 0.172-0.254, max 0.45-0.63; in six of the nine a late 10 s
-    // window reached 0.29-0.34 m (in the two examined,
-    // the x command at its clip, 14-22 % of the time in one, and xi5
-    // swinging between 0.05 and 0.8), cause not found. Feedforward: whole 0.329-0.368.
-    // Without the integral (three pairs) adaptive flew whole 0.272-0.277,
-    // last 30 s 0.299-0.319, max 0.71-0.85. Issue 18's last 30 s <= 0.15 m
-    // is not met. The bounds are the worst measured with room for one
-    // loaded sample (about 1.3-1.5x), and the ordering.
+    // sample per pair, eleven pairs at ki = 1.0-2.0: the shipped ki = 1.0
+    // with i_limit_mps = 1.0 three times (two in `.ci/run`), adaptive whole
+    // 0.173-0.222 m, first 10 s 0.150-0.230, last 30 s 0.195-0.247, max
+    // 0.45-0.59; over all eleven, whole 0.173-0.226, first 10 s
+    // 0.149-0.313, last 30 s 0.172-0.254, max 0.45-0.63. In seven of them
+    // a late 10 s window reached 0.29-0.34 m (in the two examined, the x
+    // command at its clip, 14-22 % of the time in one, and xi5 swinging
+    // between 0.05 and 0.8), cause not found. Feedforward: whole
+    // 0.329-0.368. Without the integral (three pairs) adaptive flew whole
+    // 0.272-0.277, last 30 s 0.299-0.319, max 0.71-0.85. Issue 18's last
+    // 30 s <= 0.15 m is not met. The bounds are the worst measured with
+    // room for one loaded sample (about 1.3-1.5x), and the ordering.
     let report = format!("{}\n{}", adaptive.line("adaptive"), feedforward.line("feedforward"));
     assert!(adaptive.whole() <= 0.3, "{report}");
     assert!(adaptive.whole() < feedforward.whole(), "{report}");
