@@ -128,6 +128,21 @@ struct InProcess {
     emulator: quadapt::sitl::ardrone::ArDroneStats,
 }
 
+impl InProcess {
+    /// The mission completed, and the status lines said each of `needles`.
+    fn assert_completed_saying(&self, needles: &[&str]) {
+        let said = &self.said;
+        assert!(
+            matches!(self.report.outcome, quadapt::bridge::Outcome::Completed),
+            "{:?}: {said}",
+            self.report.outcome
+        );
+        for needle in needles {
+            assert!(said.contains(needle), "{needle}: {said}");
+        }
+    }
+}
+
 /// config/ardrone.toml (the 30 s figure-eight, then land) against the
 /// emulator, both in this process on the simulated clock. With `pose` the
 /// emulator serves its motion-capture stream and the bridge dials it
@@ -198,15 +213,7 @@ fn fly_in_process(dir: &Path, pose: bool) -> InProcess {
 fn figure_eight_tracks_as_the_offline_sim() {
     let dir = tempfile::tempdir().unwrap();
     let flight = fly_in_process(dir.path(), true);
-    let said = &flight.said;
-    assert!(
-        matches!(flight.report.outcome, quadapt::bridge::Outcome::Completed),
-        "{:?}: {said}",
-        flight.report.outcome
-    );
-    for needle in ["flat trim", "hovering", "mission figure8", "mission complete", "landed"] {
-        assert!(said.contains(needle), "{needle}: {said}");
-    }
+    flight.assert_completed_saying(&["flat trim", "hovering", "mission figure8", "mission complete", "landed"]);
     let logs = FlightLogs::load(&dir.path().join("run"));
     assert_eq!(logs.failsafes(), Vec::<String>::new());
     // One state per pose at 30 Hz: the mission steps at the pose rate.
@@ -400,15 +407,7 @@ fn a_second_sigint_cuts_the_motors() {
 fn without_a_pose_stream_it_dead_reckons_and_the_drift_is_measured() {
     let dir = tempfile::tempdir().unwrap();
     let flight = fly_in_process(dir.path(), false);
-    let said = &flight.said;
-    assert!(
-        matches!(flight.report.outcome, quadapt::bridge::Outcome::Completed),
-        "{:?}: {said}",
-        flight.report.outcome
-    );
-    for needle in ["dead-reckoned from navdata", "mission complete", "landed"] {
-        assert!(said.contains(needle), "{needle}: {said}");
-    }
+    flight.assert_completed_saying(&["dead-reckoned from navdata", "mission complete", "landed"]);
     // No MAVLink flows without a pose stream, so no flight.tlog is written.
     let run = dir.path().join("run");
     assert!(!run.join("flight.tlog").exists());

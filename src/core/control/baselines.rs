@@ -3,15 +3,14 @@
 //! controller given the reference.
 
 use super::{ControlOutput, Controller, ModelFrame};
-use crate::core::frames::{wrap_pi, Vec4};
+use crate::core::frames::Vec4;
 use crate::core::model::VehicleState;
 use crate::core::trajectory::Reference;
 
 impl Controller {
     pub(super) fn feedforward(&self, state: &VehicleState, reference: &Reference) -> ControlOutput {
         let g = &self.cfg.feedforward;
-        let mut err = reference.pose - state.pose;
-        err[3] = wrap_pi(err[3]);
+        let err = super::pose_error(state, reference);
         let fold = !g.accel_in_setpoint;
         let v = Vec4::from_fn(|i, _| reference.vel[i] + g.kp[i] * err[i] + if fold { g.ka[i] * reference.acc[i] } else { 0.0 });
         let (u, saturated) = Self::clamp_command(&self.scale_down(&v));

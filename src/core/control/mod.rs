@@ -50,6 +50,13 @@ pub struct Controller {
     last_saturated: bool,
 }
 
+/// `xtilde = x_d - x`, the yaw error wrapped to (-pi, pi].
+fn pose_error(state: &VehicleState, reference: &Reference) -> Vec4 {
+    let mut err = reference.pose - state.pose;
+    err[3] = wrap_pi(err[3]);
+    err
+}
+
 impl Controller {
     pub fn new(cfg: ControllerConfig) -> Controller {
         let xi_hat = match cfg.case {
@@ -133,15 +140,16 @@ impl Controller {
     }
 
     fn kinematic_world(&self, state: &VehicleState, reference: &Reference) -> (Vec4, Vec4) {
-        let mut err = reference.pose - state.pose;
-        err[3] = wrap_pi(err[3]);
+        let err = pose_error(state, reference);
+        (self.kinematic_law_world(reference, &err), err)
+    }
+
+    /// Eq. 6 in the world frame for the pose error `err`, plus the integral term.
+    fn kinematic_law_world(&self, reference: &Reference, err: &Vec4) -> Vec4 {
         let k1 = &self.cfg.kappa1;
         let k2 = &self.cfg.kappa2;
         let int = self.integral_term();
-        (
-            Vec4::from_fn(|i, _| reference.vel[i] + k1[i] * (k2[i] * err[i]).tanh() + int[i]),
-            err,
-        )
+        Vec4::from_fn(|i, _| reference.vel[i] + k1[i] * (k2[i] * err[i]).tanh() + int[i])
     }
 
     /// `ki * int(xtilde)`, world frame (zero with the paper's `ki = 0`).
@@ -290,8 +298,7 @@ impl Controller {
         };
         let control_state = self.predicted(state, horizon);
         // The paper's metric uses the measured pose, not the prediction.
-        let mut err_now = reference.pose - state.pose;
-        err_now[3] = wrap_pi(err_now[3]);
+        let err_now = pose_error(state, reference);
         let error_norm = err_now.norm();
         let out = match self.cfg.case {
             ControllerCase::Feedforward => self.feedforward(&control_state, reference),
@@ -326,10 +333,9 @@ impl Controller {
     }
 
     fn compensated(&mut self, dt: f64, state: &VehicleState, reference: &Reference, flags: StepFlags, v_meas: &Vec4) -> ControlOutput {
-        let mut err = reference.pose - state.pose;
-        err[3] = wrap_pi(err[3]);
+        let err = pose_error(state, reference);
         self.integrate_error(dt, &err, flags);
-        let (u_k_world, err) = self.kinematic_world(state, reference);
+        let u_k_world = self.kinematic_law_world(reference, &err);
         let world = self.cfg.frame == ModelFrame::World;
         let u_k = if world {
             u_k_world
