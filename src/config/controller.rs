@@ -25,6 +25,12 @@ pub struct ControllerFile {
     /// Bound of the integral term (m/s, rad/s).
     #[serde(default = "default_i_limit")]
     pub i_limit_mps: [f64; 4],
+    /// Bandwidth of the drift observer (rad/s); 0, the paper's law, by default.
+    #[serde(default)]
+    pub drift_observer_radps: [f64; 4],
+    /// Bound of the drift (m/s, rad/s).
+    #[serde(default = "default_drift_limit")]
+    pub drift_limit_mps: [f64; 4],
     #[serde(default = "default_gamma")]
     pub gamma: [f64; 8],
     #[serde(default = "default_xi_init")]
@@ -59,6 +65,8 @@ impl Default for ControllerFile {
             kd: default_gain(),
             ki: [0.0; 4],
             i_limit_mps: default_i_limit(),
+            drift_observer_radps: [0.0; 4],
+            drift_limit_mps: default_drift_limit(),
             gamma: default_gamma(),
             xi_init: default_xi_init(),
             xi_identified: None,
@@ -82,6 +90,10 @@ fn default_gain() -> [f64; 4] {
 
 fn default_i_limit() -> [f64; 4] {
     [0.5; 4]
+}
+
+fn default_drift_limit() -> [f64; 4] {
+    [1.0; 4]
 }
 
 fn default_gamma() -> [f64; 8] {
@@ -109,6 +121,11 @@ impl ControllerFile {
         ensure_abs_at_most("controller.ki", &self.ki, max)?;
         ensure_non_negative("controller.i_limit_mps", &self.i_limit_mps)?;
         ensure_abs_at_most("controller.i_limit_mps", &self.i_limit_mps, 10.0)?;
+        ensure_non_negative("controller.drift_observer_radps", &self.drift_observer_radps)?;
+        // w dt at most 1/3: faster, the discrete observer rings.
+        ensure_abs_at_most("controller.drift_observer_radps", &self.drift_observer_radps, self.rate_hz / 3.0)?;
+        ensure_non_negative("controller.drift_limit_mps", &self.drift_limit_mps)?;
+        ensure_abs_at_most("controller.drift_limit_mps", &self.drift_limit_mps, 10.0)?;
         ensure_positive_at_most("controller.gamma", &self.gamma, max)?;
         ensure_abs_at_most("controller.xi_init", &self.xi_init, max)?;
         ensure_positive("controller.xi_init[0..4]", &self.xi_init[..4])?;
@@ -195,6 +212,8 @@ impl ControllerFile {
                 kd: self.kd,
                 ki: self.ki,
                 i_limit: self.i_limit_mps,
+                drift_observer: self.drift_observer_radps,
+                drift_limit: self.drift_limit_mps,
                 gamma: self.gamma,
                 xi_init: self.xi_init,
                 xi_identified,

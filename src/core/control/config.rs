@@ -245,6 +245,13 @@ pub struct ControllerConfig {
     pub ki: [f64; 4],
     /// The integral term's bound per axis (m/s, rad/s): `|ki * int| <= i_limit`.
     pub i_limit: [f64; 4],
+    /// Bandwidth of the drift observer per axis (rad/s; 0, the paper's law,
+    /// turns it off): the autopilot is asked for `u_k - d`, where `d` is how
+    /// fast its position estimate leaves the integral of its velocity
+    /// estimate (`drift`).
+    pub drift_observer: [f64; 4],
+    /// The drift's bound per axis (m/s, rad/s).
+    pub drift_limit: [f64; 4],
     /// Diagonal of gamma (the law uses gamma^-1: large entries adapt slowly).
     pub gamma: [f64; 8],
     /// Initial `xi_hat` for the fixed and adaptive cases.
@@ -278,6 +285,8 @@ impl ControllerConfig {
             kd: [1.2; 4],
             ki: [0.0; 4],
             i_limit: [0.5; 4],
+            drift_observer: [0.0; 4],
+            drift_limit: [1.0; 4],
             gamma: [13.0, 12.4, 0.1, 0.1, 2.0, 2.3, 0.8, 0.5],
             xi_init: [1.0; 8],
             xi_identified: crate::core::model::ModelGains::ARDRONE2.to_xi().into(),

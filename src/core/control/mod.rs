@@ -14,11 +14,13 @@
 
 mod baselines;
 mod config;
+mod drift;
 mod estimators;
 #[cfg(test)]
 mod tests;
 
 pub use config::*;
+use drift::DriftObserver;
 use estimators::RlsState;
 
 use crate::core::frames::{body_to_world, world_to_body, wrap_pi, Vec4};
@@ -48,6 +50,8 @@ pub struct Controller {
     err_int: Vec4,
     /// The last command clipped: the integral holds (anti-windup).
     last_saturated: bool,
+    /// How fast the position estimate leaves the velocity estimate's integral.
+    drift: DriftObserver,
 }
 
 /// `xtilde = x_d - x`, the yaw error wrapped to (-pi, pi].
@@ -79,6 +83,7 @@ impl Controller {
             adaptation_on: true,
             err_int: Vec4::zeros(),
             last_saturated: false,
+            drift: DriftObserver::default(),
         }
     }
 
@@ -129,6 +134,13 @@ impl Controller {
         self.vel_f = None;
         self.rls.primed = false;
         self.rls.history.clear();
+        self.drift.restart();
+    }
+
+    /// The drift observer's estimate (world frame, m/s and rad/s): the
+    /// velocity the position estimate shows beyond the velocity estimate.
+    pub fn drift(&self) -> Vec4 {
+        self.drift.drift()
     }
 
     /// The kinematic law (eq. 6): `u_k = F^-1 (xdot_d + kappa1 tanh(kappa2 xtilde))`,
@@ -175,8 +187,12 @@ impl Controller {
 
     /// Analytic `d/dt u_k` along the measured motion, in the world frame,
     /// with the world-frame `u_k`.
+    /// With the drift observer on, both are the velocity asked of the
+    /// autopilot (`u_k - d`, and its rate), and the pose moves at `v + d`.
     fn kinematic_rate_world(&self, state: &VehicleState, reference: &Reference, err: &Vec4) -> (Vec4, Vec4) {
-        let xdot_w = body_to_world(state.pose[3], &state.vel_body);
+        let drift = self.drift.drift();
+        let drift_rate = self.drift.rate();
+        let xdot_w = body_to_world(state.pose[3], &state.vel_body) + drift;
         let k1 = &self.cfg.kappa1;
         let k2 = &self.cfg.kappa2;
         let int = self.integral_term();
@@ -192,7 +208,8 @@ impl Controller {
             } else {
                 0.0
             };
-            world_rate[i] = reference.acc[i] + k1[i] * k2[i] * (1.0 - th * th) * err_rate + int_rate;
+            world_rate[i] = reference.acc[i] + k1[i] * k2[i] * (1.0 - th * th) * err_rate + int_rate - drift_rate[i];
+            world[i] -= drift[i];
         }
         (world, world_rate)
     }
@@ -282,6 +299,7 @@ impl Controller {
             self.reset_derivative();
             return ControlOutput::zero(frame);
         }
+        self.observe_drift(dt, state, flags);
         let v_meas = self.model_velocity(state);
         // Prediction (and the acceleration estimate it needs) only when asked
         // for: the state's age alone is microseconds on a companion computer.
@@ -313,6 +331,22 @@ impl Controller {
         }
     }
 
+    /// Update the drift observer on fresh, airborne states; otherwise it
+    /// holds its estimate and restarts from the next pose. `step` does this
+    /// itself; a runtime calls it while another law flies (a transfer).
+    pub fn observe_drift(&mut self, dt: f64, state: &VehicleState, flags: StepFlags) {
+        let omega = self.cfg.drift_observer;
+        if omega.iter().all(|w| *w <= 0.0) {
+            return;
+        }
+        if flags.stale || flags.grounded {
+            self.drift.restart();
+            return;
+        }
+        let v_w = body_to_world(state.pose[3], &state.vel_body);
+        self.drift.update(dt, &state.pose, &v_w, &omega, &self.cfg.drift_limit);
+    }
+
     fn scale_down(&self, v: &Vec4) -> Vec4 {
         match self.cfg.velocity_scale {
             Some(s) => Vec4::from_fn(|i, _| v[i] / s[i]),
@@ -335,7 +369,9 @@ impl Controller {
     fn compensated(&mut self, dt: f64, state: &VehicleState, reference: &Reference, flags: StepFlags, v_meas: &Vec4) -> ControlOutput {
         let err = pose_error(state, reference);
         self.integrate_error(dt, &err, flags);
-        let u_k_world = self.kinematic_law_world(reference, &err);
+        // The velocity asked of the autopilot: what the law wants the pose to
+        // do, less the drift between the autopilot's two estimates.
+        let u_k_world = self.kinematic_law_world(reference, &err) - self.drift.drift();
         let world = self.cfg.frame == ModelFrame::World;
         let u_k = if world {
             u_k_world

@@ -98,6 +98,49 @@ fn the_integral_term_takes_out_a_velocity_bias_within_its_bound() {
     assert!((b - (0.2f64 / 1.2).atanh() / 1.2).abs() < 2e-3, "bounded: {b}");
 }
 
+/// A vehicle whose velocity estimate follows the command exactly while its
+/// position estimate moves at that velocity plus a drift that wanders
+/// (0.4 m/s at 0.05 Hz, PX4 SIH's order; measured there up to 0.7 m/s):
+/// the rms pose error of the kinematic law on x over 60 s at rest on the
+/// reference.
+fn rms_error_under_a_wandering_drift(ki: f64, drift_observer: f64) -> f64 {
+    let mut cfg = ControllerConfig::paper(ControllerCase::Kinematic);
+    cfg.ki = [ki; 4];
+    cfg.i_limit = [1.0; 4];
+    cfg.drift_observer = [drift_observer; 4];
+    let mut c = Controller::new(cfg);
+    let r = Reference::hold(Vec4::new(0.0, 0.0, 1.0, 0.0));
+    let dt = 1.0 / 30.0;
+    let mut s = state([0.0, 0.0, 1.0, 0.0], [0.0; 4]);
+    let mut sum = 0.0;
+    let n = 1800;
+    for k in 0..n {
+        let t = k as f64 * dt;
+        let out = c.step(dt, &s, &r, StepFlags::default());
+        let drift = 0.4 * (2.0 * std::f64::consts::PI * 0.05 * t).sin();
+        s.vel_body = out.u;
+        s.pose += (out.u + Vec4::new(drift, 0.0, 0.0, 0.0)) * dt;
+        sum += (r.pose[0] - s.pose[0]).powi(2);
+    }
+    (sum / n as f64).sqrt()
+}
+
+#[test]
+fn the_drift_observer_takes_out_a_drift_the_integral_lags() {
+    let paper = rms_error_under_a_wandering_drift(0.0, 0.0);
+    let integral = rms_error_under_a_wandering_drift(1.0, 0.0);
+    let observer = rms_error_under_a_wandering_drift(0.0, 2.0);
+    let both = rms_error_under_a_wandering_drift(1.0, 2.0);
+    // Measured: 0.197, 0.085, 0.059 and 0.029 m. The paper's law keeps
+    // e = atanh(d / 1.2) / 1.2.
+    assert!(paper > 0.15, "paper {paper}");
+    assert!(integral < 0.5 * paper, "integral {integral} paper {paper}");
+    // The observer sees the drift without waiting for an error to build,
+    // but lags it by about 2 / w (1 s); the integral takes out what is left.
+    assert!(observer < 0.8 * integral, "observer {observer} integral {integral}");
+    assert!(both < 0.45 * integral, "both {both} integral {integral}");
+}
+
 #[test]
 fn yaw_error_is_wrapped() {
     let c = Controller::new(ControllerConfig::paper(ControllerCase::Kinematic));
