@@ -362,6 +362,18 @@ impl Tick {
                 // The transfer treats the autopilot as a velocity follower:
                 // u_k is the velocity (m/s) itself, within the full scale.
                 let (u_k, err) = self.approach.kinematic(&tel.state, &reference);
+                // The mission's controller watches the drift between the
+                // autopilot's estimates from the transfer on, so that the
+                // mission starts with it known; the transfer asks for the
+                // velocity that gives u_k once the drift is taken out.
+                let dt = self.step_dt(now, &tel);
+                let flags = StepFlags {
+                    stale: false,
+                    state_age_s: 0.0,
+                    grounded: status.on_ground,
+                };
+                self.controller.observe_drift(dt, &tel.state, flags);
+                let u_k = u_k - world_to_body(tel.state.pose[3], &self.controller.drift());
                 self.check_settled(*t0, *segment_s, t, &tel, &reference);
                 let _ = self.progress.send(Some(Progress {
                     t: -1.0,
@@ -413,7 +425,11 @@ impl Tick {
             slot => &mut slot.insert((t0, SettleGate::new(rule, segment_s))).1,
         };
         let error_m = (reference.pose - tel.state.pose).fixed_rows::<3>(0).norm();
-        let speed_mps = tel.state.vel_body.fixed_rows::<3>(0).norm();
+        // The speed the position shows: the velocity estimate plus the
+        // drift observed between the two (on PX4 SIH, hovering, the velocity
+        // estimate read 0.4-0.7 m/s while the position held within 0.1 m).
+        let shown = tel.state.vel_body + world_to_body(tel.state.pose[3], &self.controller.drift());
+        let speed_mps = shown.fixed_rows::<3>(0).norm();
         let detail = match gate.step(t, error_m, speed_mps) {
             Settle::Pending => return,
             Settle::Settled { after_s } => format!(
@@ -467,18 +483,12 @@ impl Tick {
         }
     }
 
-    fn mission_step(
-        &mut self,
-        now: Instant,
-        placed: &PlacedMission,
-        t0: Instant,
-        tel: &Telemetry,
-        grounded: bool,
-    ) -> (Vec4, SetpointExtras) {
+    /// The control step's dt: between the samples themselves (the
+    /// autopilot's clock) when the state is new, since the wall-clock gap
+    /// between ticks carries the network's jitter, which the backward
+    /// difference of u_k would turn into noise.
+    fn step_dt(&mut self, now: Instant, tel: &Telemetry) -> f64 {
         let period = 1.0 / self.cfg.rate_hz;
-        // dt between the samples themselves (the autopilot's clock) when the
-        // state is new: the wall-clock gap between ticks carries the network's
-        // jitter, which the backward difference of u_k would turn into noise.
         let sample_dt = match self.last_sample_ms {
             Some(prev) if tel.seq != self.last_sample_seq => Some(tel.time_boot_ms.wrapping_sub(prev) as f64 / 1000.0),
             _ => None,
@@ -491,6 +501,18 @@ impl Tick {
         self.last_mission_step = Some(now);
         self.last_sample_ms = Some(tel.time_boot_ms);
         self.last_sample_seq = tel.seq;
+        dt
+    }
+
+    fn mission_step(
+        &mut self,
+        now: Instant,
+        placed: &PlacedMission,
+        t0: Instant,
+        tel: &Telemetry,
+        grounded: bool,
+    ) -> (Vec4, SetpointExtras) {
+        let dt = self.step_dt(now, tel);
         let t = self.mission_clock_s(now, t0, tel);
         self.mission_time = t.min(placed.duration_s);
         let reference: Reference = placed.sample(t.min(placed.duration_s));
