@@ -220,29 +220,29 @@ fn px4_sih_waits_until_ready_then_flies_adaptive_beside_feedforward() {
     for f in [&adaptive, &feedforward] {
         assert!(f.settle().is_some(), "no settle verdict:\n{}", f.events);
     }
-    // Measured on PX4 SIH with the kinematic integral, one real-time
-    // sample per pair, eleven pairs at ki = 1.0-2.0: the shipped ki = 1.0
-    // with i_limit_mps = 1.0 three times (two in `.ci/run`), adaptive whole
-    // 0.173-0.222 m, first 10 s 0.150-0.230, last 30 s 0.195-0.247, max
-    // 0.45-0.59; over all eleven, whole 0.173-0.226, first 10 s
-    // 0.149-0.313, last 30 s 0.172-0.254, max 0.45-0.63. In seven of them
-    // a late 10 s window reached 0.29-0.34 m (in the two examined, the x
-    // command at its clip, 14-22 % of the time in one, and xi5 swinging
-    // between 0.05 and 0.8), cause not found. Feedforward: whole
-    // 0.329-0.368. Without the integral (three pairs) adaptive flew whole
-    // 0.272-0.277, last 30 s 0.299-0.319, max 0.71-0.85. Issue 18's last
-    // 30 s <= 0.15 m is not met. The bounds are the worst measured with
-    // room for one loaded sample (about 1.3-1.5x), and the ordering.
+    // Measured on PX4 SIH with the shipped config (drift observer w = 5,
+    // the integral, xi_hat bounds), one real-time sample per flight, four
+    // flights (2026-12-21; two with four PX4 processes at once): adaptive
+    // whole 0.089-0.116 m, first 10 s 0.131-0.183 (0.55-0.66 x
+    // feedforward's 0.240-0.282), last 30 s 0.068-0.091, max 0.23-0.38,
+    // every 10 s window after 20 s 0.06-0.10; feedforward whole 0.33-0.35.
+    // Before the observer (the integral alone, seven pairs) the last 30 s
+    // were 0.17-0.25 and a late window reached 0.34: PX4 SIH's velocity
+    // estimate ran up to 0.7 m/s off the truth for seconds. Issue 18's
+    // targets are asserted as they are: last 30 s <= 0.15 m, every window
+    // after 20 s <= 0.2 m, the first 10 s at most 1.1 x feedforward's, max
+    // |e| <= 0.6 m; the whole mission within 1.5 x the worst measured, and
+    // below feedforward's.
     let report = format!("{}\n{}", adaptive.line("adaptive"), feedforward.line("feedforward"));
-    assert!(adaptive.whole() <= 0.3, "{report}");
+    assert!(adaptive.whole() <= 0.17, "{report}");
     assert!(adaptive.whole() < feedforward.whole(), "{report}");
-    assert!(adaptive.first10() <= 0.45, "{report}");
-    assert!(adaptive.last30() <= 0.34, "{report}");
-    assert!(adaptive.max() <= 0.9, "{report}");
+    assert!(adaptive.first10() <= 1.1 * feedforward.first10(), "{report}");
+    assert!(adaptive.last30() <= 0.15, "{report}");
+    assert!(adaptive.max() <= 0.6, "{report}");
     let windows = adaptive.windows();
     assert!(
-        windows.iter().skip(2).all(|w| *w <= 0.47),
-        "a 10 s window after 20 s over 0.47 m: {report}"
+        windows.iter().skip(2).all(|w| *w <= 0.2),
+        "a 10 s window after 20 s over 0.2 m: {report}"
     );
     assert!(feedforward.logs.rows.len() > 1000, "feedforward flew its mission:\n{report}");
 }

@@ -895,9 +895,13 @@ mod tests {
     #[test]
     fn xi_init_override_reaches_the_controller() {
         let c = CompanionConfig::parse(embedded::PX4_SITL, Path::new("px4-sitl.toml")).unwrap();
-        let c = c.with_xi_init([0.2; 8]).unwrap();
-        assert_eq!(c.controller.xi_init, [0.2; 8]);
+        let xi = [0.2, 0.2, 0.2, 0.2, 0.4, 0.4, 0.7, 0.6];
+        let c = c.with_xi_init(xi).unwrap();
+        assert_eq!(c.controller.xi_init, xi);
         let bad = CompanionConfig::parse(embedded::PX4_SITL, Path::new("px4-sitl.toml")).unwrap();
-        assert!(bad.with_xi_init([f64::NAN; 8]).is_err());
+        assert!(bad.clone().with_xi_init([f64::NAN; 8]).is_err());
+        // Outside the profile's projection bounds (xi7 at least 1/3 there): refused, saying why.
+        let e = bad.with_xi_init([0.2; 8]).unwrap_err();
+        assert!(e.reason.contains("xi_min"), "{e:?}");
     }
 }
