@@ -371,6 +371,7 @@ impl Tick {
                     stale: false,
                     state_age_s: 0.0,
                     grounded: status.on_ground,
+                    repeated: !fresh,
                 };
                 self.controller.observe_drift(dt, &tel.state, flags);
                 let u_k = u_k - world_to_body(tel.state.pose[3], &self.controller.drift());
@@ -402,7 +403,7 @@ impl Tick {
                 Vec4::from_fn(|i, _| u[i].clamp(-self.cfg.scale[i], self.cfg.scale[i]))
             }
             Phase::Mission { placed, t0 } => {
-                let (v, x) = self.mission_step(now, placed, *t0, &tel, status.on_ground);
+                let (v, x) = self.mission_step(now, placed, *t0, &tel, status.on_ground, fresh);
                 extras = x;
                 v
             }
@@ -511,6 +512,7 @@ impl Tick {
         t0: Instant,
         tel: &Telemetry,
         grounded: bool,
+        fresh: bool,
     ) -> (Vec4, SetpointExtras) {
         let dt = self.step_dt(now, tel);
         let t = self.mission_clock_s(now, t0, tel);
@@ -529,6 +531,7 @@ impl Tick {
             stale: false,
             state_age_s: now.saturating_duration_since(tel.arrival).as_secs_f64(),
             grounded,
+            repeated: !fresh,
         };
         let out = self.controller.step(dt, &tel.state, &reference, flags);
         let xi = *self.controller.xi_hat();

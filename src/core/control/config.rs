@@ -311,6 +311,10 @@ pub struct StepFlags {
     /// The autopilot reports the vehicle on the ground: the ground, not the
     /// model, takes up the commands, so nothing is learned from them.
     pub grounded: bool,
+    /// The state is the one the last step already had (a timer step while a
+    /// sample is missing): the drift observer waits for the next sample,
+    /// whose dt then spans the gap.
+    pub repeated: bool,
 }
 
 /// What one controller step produced.

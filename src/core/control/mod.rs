@@ -343,6 +343,9 @@ impl Controller {
             self.drift.restart();
             return;
         }
+        if flags.repeated {
+            return;
+        }
         let v_w = body_to_world(state.pose[3], &state.vel_body);
         self.drift.update(dt, &state.pose, &v_w, &omega, &self.cfg.drift_limit);
     }

@@ -141,6 +141,44 @@ fn the_drift_observer_takes_out_a_drift_the_integral_lags() {
     assert!(both < 0.45 * integral, "both {both} integral {integral}");
 }
 
+/// The drift observer after 6 s of a pose moving at 0.3 m/s on x while the
+/// velocity reads 0; with `gaps`, every tenth sample is missing: the timer
+/// steps again on the old state (`repeated`), and the next sample's dt spans
+/// the gap.
+fn drift_after_samples(gaps: bool) -> f64 {
+    let mut cfg = ControllerConfig::paper(ControllerCase::Kinematic);
+    cfg.drift_observer = [3.0, 3.0, 3.0, 0.0];
+    let mut c = Controller::new(cfg);
+    let r = Reference::hold(Vec4::new(0.0, 0.0, 1.0, 0.0));
+    let dt = 1.0 / 30.0;
+    let mut since_last = 0.0;
+    let mut last = state([0.0, 0.0, 1.0, 0.0], [0.0; 4]);
+    for k in 0..180 {
+        let s = state([0.3 * k as f64 * dt, 0.0, 1.0, 0.0], [0.0; 4]);
+        since_last += dt;
+        if gaps && k % 10 == 5 {
+            let repeated = StepFlags {
+                repeated: true,
+                ..StepFlags::default()
+            };
+            c.step(dt, &last, &r, repeated);
+            continue;
+        }
+        c.step(since_last, &s, &r, StepFlags::default());
+        since_last = 0.0;
+        last = s;
+    }
+    c.drift()[0]
+}
+
+#[test]
+fn a_timer_step_on_an_old_state_does_not_move_the_drift() {
+    let every = drift_after_samples(false);
+    let gaps = drift_after_samples(true);
+    assert!((every - 0.3).abs() < 0.01, "{every}");
+    assert!((gaps - every).abs() < 0.005, "with gaps {gaps}, without {every}");
+}
+
 #[test]
 fn yaw_error_is_wrapped() {
     let c = Controller::new(ControllerConfig::paper(ControllerCase::Kinematic));
