@@ -428,7 +428,7 @@ impl Tick {
         let error_m = (reference.pose - tel.state.pose).fixed_rows::<3>(0).norm();
         // The speed the position shows: the velocity estimate plus the
         // drift observed between the two (on PX4 SIH, hovering, the velocity
-        // estimate read 0.4-0.7 m/s while the position held within 0.1 m).
+        // estimate read 0.3-0.7 m/s while the position held within 0.1 m).
         let shown = tel.state.vel_body + world_to_body(tel.state.pose[3], &self.controller.drift());
         let speed_mps = shown.fixed_rows::<3>(0).norm();
         let detail = match gate.step(t, error_m, speed_mps) {
