@@ -374,7 +374,7 @@ impl Tick {
                     repeated: !fresh,
                 };
                 self.controller.observe_drift(dt, &tel.state, flags);
-                let u_k = u_k - world_to_body(tel.state.pose[3], &self.controller.drift());
+                let u_k = u_k - self.controller.drift_body(tel.state.pose[3]);
                 self.check_settled(*t0, *segment_s, t, &tel, &reference);
                 let _ = self.progress.send(Some(Progress {
                     t: -1.0,
@@ -429,7 +429,7 @@ impl Tick {
         // The speed the position shows: the velocity estimate plus the
         // drift observed between the two (on PX4 SIH, hovering, the velocity
         // estimate read 0.3-0.7 m/s while the position held within 0.1 m).
-        let shown = tel.state.vel_body + world_to_body(tel.state.pose[3], &self.controller.drift());
+        let shown = tel.state.vel_body + self.controller.drift_body(tel.state.pose[3]);
         let speed_mps = shown.fixed_rows::<3>(0).norm();
         let detail = match gate.step(t, error_m, speed_mps) {
             Settle::Pending => return,

@@ -143,6 +143,11 @@ impl Controller {
         self.drift.drift()
     }
 
+    /// The same in the body frame of yaw `psi`, beside a body velocity.
+    pub fn drift_body(&self, psi: f64) -> Vec4 {
+        world_to_body(psi, &self.drift.drift())
+    }
+
     /// The kinematic law (eq. 6): `u_k = F^-1 (xdot_d + kappa1 tanh(kappa2 xtilde))`,
     /// in the body frame.
     #[inline]
@@ -185,22 +190,16 @@ impl Controller {
         }
     }
 
-    /// Analytic `d/dt u_k` along the measured motion, in the world frame,
-    /// with the world-frame `u_k`.
-    /// With the drift observer on, both are the velocity asked of the
-    /// autopilot (`u_k - d`, and its rate), and the pose moves at `v + d`.
-    fn kinematic_rate_world(&self, state: &VehicleState, reference: &Reference, err: &Vec4) -> (Vec4, Vec4) {
-        let drift = self.drift.drift();
+    /// Analytic `d/dt` of the world-frame velocity asked of the autopilot
+    /// (`u_k - d`) along the measured motion: the pose moves at `v + d`.
+    fn kinematic_rate_world(&self, state: &VehicleState, reference: &Reference, err: &Vec4) -> Vec4 {
         let drift_rate = self.drift.rate();
-        let xdot_w = body_to_world(state.pose[3], &state.vel_body) + drift;
+        let xdot_w = body_to_world(state.pose[3], &state.vel_body) + self.drift.drift();
         let k1 = &self.cfg.kappa1;
         let k2 = &self.cfg.kappa2;
         let int = self.integral_term();
-        let mut world = Vec4::zeros();
-        let mut world_rate = Vec4::zeros();
-        for i in 0..4 {
+        Vec4::from_fn(|i, _| {
             let th = (k2[i] * err[i]).tanh();
-            world[i] = reference.vel[i] + k1[i] * th + int[i];
             let err_rate = reference.vel[i] - xdot_w[i];
             // d/dt (ki int) = ki xtilde while the integral is inside its bound.
             let int_rate = if int[i].abs() < self.cfg.i_limit[i] {
@@ -208,17 +207,16 @@ impl Controller {
             } else {
                 0.0
             };
-            world_rate[i] = reference.acc[i] + k1[i] * k2[i] * (1.0 - th * th) * err_rate + int_rate - drift_rate[i];
-            world[i] -= drift[i];
-        }
-        (world, world_rate)
+            reference.acc[i] + k1[i] * k2[i] * (1.0 - th * th) * err_rate + int_rate - drift_rate[i]
+        })
     }
 
-    /// Analytic `d/dt u_k` in the body frame.
-    fn kinematic_rate(&self, state: &VehicleState, reference: &Reference, err: &Vec4) -> Vec4 {
+    /// Analytic `d/dt u_k` in the body frame, for the world-frame velocity
+    /// `world` asked of the autopilot.
+    fn kinematic_rate(&self, state: &VehicleState, reference: &Reference, err: &Vec4, world: &Vec4) -> Vec4 {
         let psi = state.pose[3];
         let psidot = state.vel_body[3];
-        let (world, world_rate) = self.kinematic_rate_world(state, reference, err);
+        let world_rate = self.kinematic_rate_world(state, reference, err);
         // d/dt [F(-psi) w] = F(-psi) wdot + psidot dF(-psi)/dpsi w.
         let (s, c) = psi.sin_cos();
         let mut r = world_to_body(psi, &world_rate);
@@ -383,8 +381,8 @@ impl Controller {
         };
         let v = self.model_velocity(state);
         let u_k_rate = match (self.cfg.derivative, self.prev_u_k) {
-            (Derivative::Analytic, _) if world => self.kinematic_rate_world(state, reference, &err).1,
-            (Derivative::Analytic, _) => self.kinematic_rate(state, reference, &err),
+            (Derivative::Analytic, _) if world => self.kinematic_rate_world(state, reference, &err),
+            (Derivative::Analytic, _) => self.kinematic_rate(state, reference, &err, &u_k_world),
             (Derivative::BackwardDifference, Some(prev)) if dt > 0.0 => (u_k - prev) / dt,
             _ => Vec4::zeros(),
         };
