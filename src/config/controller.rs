@@ -122,7 +122,8 @@ impl ControllerFile {
         ensure_non_negative("controller.i_limit_mps", &self.i_limit_mps)?;
         ensure_abs_at_most("controller.i_limit_mps", &self.i_limit_mps, 10.0)?;
         ensure_non_negative("controller.drift_observer_radps", &self.drift_observer_radps)?;
-        // w dt at most 1/3: faster, the discrete observer rings.
+        // At most a third of the control rate in rad/s: faster, the observer follows
+        // the pose from sample to sample. (Long steps are split: it is stable at any dt.)
         ensure_abs_at_most("controller.drift_observer_radps", &self.drift_observer_radps, self.rate_hz / 3.0)?;
         ensure_non_negative("controller.drift_limit_mps", &self.drift_limit_mps)?;
         ensure_abs_at_most("controller.drift_limit_mps", &self.drift_limit_mps, 10.0)?;

@@ -24,11 +24,20 @@
 
 use crate::core::frames::{wrap_pi, Vec4};
 
+/// Largest `w h` of one observer step: its poles are then 0.59 and 0.85
+/// against the continuous double pole's exp(-0.25) = 0.78.
+const MAX_W_DT: f64 = 0.25;
+/// Sub-steps of one update at most: up to w dt = 10 each stays within
+/// MAX_W_DT (the bridge's dt is at most four control periods).
+const MAX_SUBSTEPS: f64 = 40.0;
+
 /// Observer state, world frame (x, y, z, yaw).
 #[derive(Debug, Clone, Copy, Default)]
 pub(super) struct DriftObserver {
     /// The predicted pose; `None` until the first fresh state, and after a gap.
     p_hat: Option<Vec4>,
+    /// The pose of the last update (where a split step's measurement starts).
+    last_pose: Vec4,
     /// The estimated drift, m/s (rad/s for yaw), within its bound.
     drift: Vec4,
     /// `d/dt drift` at the last update (zero while held or at the bound).
@@ -61,6 +70,7 @@ impl DriftObserver {
         }
         let Some(mut p_hat) = self.p_hat else {
             self.p_hat = Some(*pose);
+            self.last_pose = *pose;
             self.rate = Vec4::zeros();
             return;
         };
@@ -72,21 +82,36 @@ impl DriftObserver {
                 p_hat[i] = pose[i];
                 continue;
             }
-            let mut innovation = pose[i] - p_hat[i];
+            // The semi-implicit step below is stable only for w h < 2 (sqrt 2
+            // - 1) = 0.83; a long dt (a gap, spanned by the next sample) is
+            // split so that w h <= 0.25, the measurement moving linearly from
+            // the last pose to this one (held, it would bias the drift 10 %
+            // at w dt = 1).
+            let n = (w * dt / MAX_W_DT).ceil().clamp(1.0, MAX_SUBSTEPS);
+            let h = dt / n;
+            let mut moved = pose[i] - self.last_pose[i];
             if i == 3 {
-                innovation = wrap_pi(innovation);
+                moved = wrap_pi(moved);
             }
-            // Semi-implicit: the drift first, then the pose with it.
-            let rate = w * w * innovation;
-            let next = (self.drift[i] + rate * dt).clamp(-limit[i], limit[i]);
-            self.rate[i] = if next.abs() < limit[i] { rate } else { 0.0 };
-            self.drift[i] = next;
-            p_hat[i] += (vel_world[i] + next + 2.0 * w * innovation) * dt;
-            if i == 3 {
-                p_hat[i] = wrap_pi(p_hat[i]);
+            for j in 1..=n as usize {
+                let measured = pose[i] - moved * (1.0 - j as f64 / n);
+                let mut innovation = measured - p_hat[i];
+                if i == 3 {
+                    innovation = wrap_pi(innovation);
+                }
+                // Semi-implicit: the drift first, then the pose with it.
+                let rate = w * w * innovation;
+                let next = (self.drift[i] + rate * h).clamp(-limit[i], limit[i]);
+                self.rate[i] = if next.abs() < limit[i] { rate } else { 0.0 };
+                self.drift[i] = next;
+                p_hat[i] += (vel_world[i] + next + 2.0 * w * innovation) * h;
+                if i == 3 {
+                    p_hat[i] = wrap_pi(p_hat[i]);
+                }
             }
         }
         self.p_hat = Some(p_hat);
+        self.last_pose = *pose;
     }
 }
 
@@ -144,6 +169,21 @@ mod tests {
         assert_eq!(o.rate()[0], 0.0);
         // Yaw has omega 0: nothing estimated.
         assert_eq!(o.drift()[3], 0.0);
+    }
+
+    #[test]
+    fn long_steps_are_split_and_stay_stable() {
+        // w dt = 1.0 (w 5 rad/s, 0.2 s samples): one semi-implicit step there
+        // has a pole at -1.6; split, it converges to the drift as at 30 Hz.
+        let mut o = DriftObserver::default();
+        let w = [5.0; 4];
+        let bias = 0.3;
+        let mut p = Vec4::zeros();
+        for _ in 0..100 {
+            o.update(0.2, &p, &Vec4::zeros(), &w, &LIMIT);
+            p[0] += bias * 0.2;
+        }
+        assert!((o.drift()[0] - bias).abs() < 0.01, "{:?}", o.drift());
     }
 
     #[test]
