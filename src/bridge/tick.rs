@@ -164,6 +164,9 @@ pub(super) struct Tick {
     schedule: Schedule,
     /// The source clock of the last state the hot path answered.
     last_answered_ms: Option<u32>,
+    /// The mission step's command (body velocity) before the runtime's
+    /// limits: what the controller asked for.
+    asked_body: Vec4,
 }
 
 /// What a tick is connected to: the flight's channels and shared state.
@@ -250,6 +253,7 @@ impl Tick {
             announce: w.announce,
             schedule: Schedule::new(cfg.rate_hz, now),
             last_answered_ms: None,
+            asked_body: Vec4::zeros(),
             cfg,
         }
     }
@@ -366,12 +370,13 @@ impl Tick {
                 // autopilot's estimates from the transfer on, so that the
                 // mission starts with it known; the transfer asks for the
                 // velocity that gives u_k once the drift is taken out.
-                let dt = self.step_dt(now, &tel);
+                let (dt, sample_dt_s) = self.step_dt(now, &tel);
                 let flags = StepFlags {
                     stale: false,
                     state_age_s: 0.0,
                     grounded: status.on_ground,
                     repeated: !fresh,
+                    sample_dt_s,
                 };
                 self.controller.observe_drift(dt, &tel.state, flags);
                 let u_k = u_k - self.controller.drift_body(tel.state.pose[3]);
@@ -409,7 +414,14 @@ impl Tick {
             }
             Phase::Silent { .. } | Phase::Done => return,
         };
-        self.send_velocity(v_body, extras, &tel, fresh, true);
+        let sent = self.send_velocity(v_body, extras, &tel, fresh, true);
+        if let Phase::Mission { .. } = phase {
+            // What the fence and the segment's limit took off the command,
+            // for the integral's anti-windup.
+            let psi = tel.state.pose[3];
+            self.controller
+                .limited_after(&body_to_world(psi, &self.asked_body), &body_to_world(psi, &sent));
+        }
         if let Some((row, progress)) = self.pending.take() {
             // The logger outlives the tick; a send error means it died, which close() reports.
             let _ = self.rows.send(LogMsg::Row(row));
@@ -484,14 +496,25 @@ impl Tick {
         }
     }
 
-    /// The control step's dt: between the samples themselves (the
-    /// autopilot's clock) when the state is new, since the wall-clock gap
-    /// between ticks carries the network's jitter, which the backward
-    /// difference of u_k would turn into noise.
-    fn step_dt(&mut self, now: Instant, tel: &Telemetry) -> f64 {
+    /// The control step's dt, and the time since the previous fresh
+    /// sample on the vehicle's clock. The step's dt is between the samples
+    /// themselves when the state is new and the interval is near a period,
+    /// since the wall-clock gap between ticks carries the network's jitter,
+    /// which the backward difference of u_k would turn into noise; else the
+    /// wall time since the last step, within a few periods. The sample
+    /// interval is the vehicle's own whatever its length (infinite when the
+    /// previous sample is not known): the drift observer and the integral
+    /// span a gap with it, or start afresh past their limit.
+    fn step_dt(&mut self, now: Instant, tel: &Telemetry) -> (f64, Option<f64>) {
         let period = 1.0 / self.cfg.rate_hz;
+        let fresh = tel.seq != self.last_sample_seq;
         let sample_dt = match self.last_sample_ms {
-            Some(prev) if tel.seq != self.last_sample_seq => Some(tel.time_boot_ms.wrapping_sub(prev) as f64 / 1000.0),
+            Some(prev) if fresh => {
+                let ms = tel.time_boot_ms.wrapping_sub(prev);
+                // A clock that went back (a reboot) is no interval.
+                Some(if ms < u32::MAX / 2 { ms as f64 / 1000.0 } else { f64::INFINITY })
+            }
+            None if fresh => Some(f64::INFINITY),
             _ => None,
         };
         let dt = match (sample_dt, self.last_mission_step) {
@@ -502,7 +525,7 @@ impl Tick {
         self.last_mission_step = Some(now);
         self.last_sample_ms = Some(tel.time_boot_ms);
         self.last_sample_seq = tel.seq;
-        dt
+        (dt, sample_dt)
     }
 
     fn mission_step(
@@ -514,7 +537,7 @@ impl Tick {
         grounded: bool,
         fresh: bool,
     ) -> (Vec4, SetpointExtras) {
-        let dt = self.step_dt(now, tel);
+        let (dt, sample_dt_s) = self.step_dt(now, tel);
         let t = self.mission_clock_s(now, t0, tel);
         self.mission_time = t.min(placed.duration_s);
         let reference: Reference = placed.sample(t.min(placed.duration_s));
@@ -532,6 +555,7 @@ impl Tick {
             state_age_s: now.saturating_duration_since(tel.arrival).as_secs_f64(),
             grounded,
             repeated: !fresh,
+            sample_dt_s,
         };
         let out = self.controller.step(dt, &tel.state, &reference, flags);
         let xi = *self.controller.xi_hat();
@@ -571,6 +595,7 @@ impl Tick {
             position: out.position,
         };
         let mut v = Vec4::from_fn(|i, _| u_body[i] * self.cfg.scale[i]);
+        self.asked_body = v;
         if let Some(max) = speed_limit {
             // The segment's limit, on the horizontal speed (the same in body and world frames).
             let mut xy = [v[0], v[1]];
@@ -609,7 +634,8 @@ impl Tick {
     }
 
     /// Geofence (when `fence`), finiteness, frame change, encode, write.
-    fn send_velocity(&mut self, mut v_body: Vec4, mut extras: SetpointExtras, tel: &Telemetry, fresh: bool, fence: bool) {
+    /// Returns the body velocity (and yaw rate) the setpoint carried.
+    fn send_velocity(&mut self, mut v_body: Vec4, mut extras: SetpointExtras, tel: &Telemetry, fresh: bool, fence: bool) -> Vec4 {
         let psi = tel.state.pose[3];
         if let Some(fence) = self.fence.get().copied().filter(|_| fence) {
             let mut v_world = body_to_world(psi, &v_body);
@@ -646,8 +672,9 @@ impl Tick {
                 });
             }
         }
+        let sent_body = Vec4::new(v[0], v[1], v[2], yaw_rate);
         let cmd = Command {
-            v_body: Vec4::new(v[0], v[1], v[2], yaw_rate),
+            v_body: sent_body,
             extras,
             psi,
             time_boot_ms: tel.time_boot_ms,
@@ -680,6 +707,7 @@ impl Tick {
                 }
             }
         }
+        sent_body
     }
 
     /// The hot path: a new state, handed over by the receive path itself

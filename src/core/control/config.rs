@@ -315,6 +315,12 @@ pub struct StepFlags {
     /// sample is missing): the drift observer waits for the next sample,
     /// whose dt then spans the gap.
     pub repeated: bool,
+    /// The time from the previous fresh state to this one on the vehicle's
+    /// own clock (s), when the runtime knows it: the drift observer and the
+    /// kinematic integral integrate over it, since a step's `dt` is bounded
+    /// to a few control periods and a gap in the samples is longer. `None`:
+    /// the step's `dt` (an offline run, where each step is a sample).
+    pub sample_dt_s: Option<f64>,
 }
 
 /// What one controller step produced.

@@ -28,20 +28,26 @@ use crate::core::frames::{wrap_pi, Vec4};
 /// against the continuous double pole's exp(-0.25) = 0.78.
 const MAX_W_DT: f64 = 0.25;
 /// Sub-steps of one update at most: up to w dt = 10 each stays within
-/// MAX_W_DT (the bridge's dt is at most four control periods).
+/// MAX_W_DT.
 const MAX_SUBSTEPS: f64 = 40.0;
+/// The longest interval between two samples the observer spans (s): over a
+/// longer gap the velocity between them is unknown, so the pose it moved
+/// says nothing about the drift, and the observer starts afresh.
+pub(super) const MAX_SPAN_S: f64 = 1.0;
 
 /// Observer state, world frame (x, y, z, yaw).
 #[derive(Debug, Clone, Copy, Default)]
 pub(super) struct DriftObserver {
-    /// The predicted pose; `None` until the first fresh state, and after a gap.
+    /// The estimated pose at the last sample; `None` until the first fresh
+    /// state, and after a gap.
     p_hat: Option<Vec4>,
-    /// The pose of the last update (where a split step's measurement starts).
+    /// The pose and velocity of the last sample: the measurement of a split
+    /// step moves from the one to the new pose, and the prediction over the
+    /// interval uses the mean of the two velocities.
     last_pose: Vec4,
+    last_vel: Vec4,
     /// The estimated drift, m/s (rad/s for yaw), within its bound.
     drift: Vec4,
-    /// `d/dt drift` at the last update (zero while held or at the bound).
-    rate: Vec4,
 }
 
 impl DriftObserver {
@@ -49,62 +55,75 @@ impl DriftObserver {
         self.drift
     }
 
-    pub(super) fn rate(&self) -> Vec4 {
-        self.rate
-    }
-
-    /// Forget the predicted pose (a gap in the state stream, or a held
+    /// Forget the estimated pose (a gap in the state stream, or a held
     /// step): the next update starts from the measured pose, keeping the drift.
     pub(super) fn restart(&mut self) {
         self.p_hat = None;
-        self.rate = Vec4::zeros();
     }
 
-    /// One step of `dt` with the measured world pose and world velocity.
-    /// Axes with `omega <= 0` stay at zero; `|drift| <= limit`.
+    /// The autopilot moved its estimate by `delta` (an estimator reset, a
+    /// GNSS jump): the observer's pose moves with it, so the step is not
+    /// read as drift.
+    pub(super) fn shift(&mut self, delta: &Vec4) {
+        if let Some(p) = self.p_hat.as_mut() {
+            *p += delta;
+            p[3] = wrap_pi(p[3]);
+        }
+        self.last_pose += delta;
+        self.last_pose[3] = wrap_pi(self.last_pose[3]);
+    }
+
+    /// One interval of `dt` (s, the time between the last sample and this
+    /// one on the vehicle's clock) ending at the measured world pose and
+    /// world velocity. Axes with `omega <= 0` stay at zero; `|drift| <= limit`.
+    /// An interval over [`MAX_SPAN_S`] (infinite: the last sample is not
+    /// known) restarts the observer from this sample.
     pub(super) fn update(&mut self, dt: f64, pose: &Vec4, vel_world: &Vec4, omega: &[f64; 4], limit: &[f64; 4]) {
-        let usable = dt.is_finite() && dt > 0.0 && pose.iter().chain(vel_world.iter()).all(|x| x.is_finite());
+        let usable = dt > 0.0 && pose.iter().chain(vel_world.iter()).all(|x| x.is_finite());
         if !usable {
             self.restart();
             return;
         }
-        let Some(mut p_hat) = self.p_hat else {
-            self.p_hat = Some(*pose);
-            self.last_pose = *pose;
-            self.rate = Vec4::zeros();
-            return;
+        let p_hat = match self.p_hat {
+            Some(p) if dt <= MAX_SPAN_S => p,
+            _ => {
+                self.p_hat = Some(*pose);
+                self.last_pose = *pose;
+                self.last_vel = *vel_world;
+                return;
+            }
         };
+        let mut p_hat = p_hat;
         for i in 0..4 {
             let w = omega[i];
             if w.is_nan() || w <= 0.0 {
                 self.drift[i] = 0.0;
-                self.rate[i] = 0.0;
                 p_hat[i] = pose[i];
                 continue;
             }
-            // The semi-implicit step below is stable only for w h < 2 (sqrt 2
-            // - 1) = 0.83; a long dt (a gap, spanned by the next sample) is
-            // split so that w h <= 0.25, the measurement moving linearly from
-            // the last pose to this one (held, it would bias the drift 10 %
-            // at w dt = 1).
+            // The step below is stable only for w h < 2 (sqrt 2 - 1) = 0.83;
+            // a long dt is split so that w h <= 0.25, the measurement moving
+            // linearly from the last pose to this one (held, it would bias
+            // the drift 10 % at w dt = 1).
             let n = (w * dt / MAX_W_DT).ceil().clamp(1.0, MAX_SUBSTEPS);
             let h = dt / n;
             let mut moved = pose[i] - self.last_pose[i];
             if i == 3 {
                 moved = wrap_pi(moved);
             }
+            // Over this interval (not the last one: the samples' spacing
+            // jitters) the velocity is taken as the mean of its two ends.
+            let v = 0.5 * (self.last_vel[i] + vel_world[i]);
             for j in 1..=n as usize {
                 let measured = pose[i] - moved * (1.0 - j as f64 / n);
-                let mut innovation = measured - p_hat[i];
+                // Predict to the sample, then correct by the innovation there.
+                let predicted = p_hat[i] + (v + self.drift[i]) * h;
+                let mut innovation = measured - predicted;
                 if i == 3 {
                     innovation = wrap_pi(innovation);
                 }
-                // Semi-implicit: the drift first, then the pose with it.
-                let rate = w * w * innovation;
-                let next = (self.drift[i] + rate * h).clamp(-limit[i], limit[i]);
-                self.rate[i] = if next.abs() < limit[i] { rate } else { 0.0 };
-                self.drift[i] = next;
-                p_hat[i] += (vel_world[i] + next + 2.0 * w * innovation) * h;
+                self.drift[i] = (self.drift[i] + w * w * innovation * h).clamp(-limit[i], limit[i]);
+                p_hat[i] = predicted + 2.0 * w * innovation * h;
                 if i == 3 {
                     p_hat[i] = wrap_pi(p_hat[i]);
                 }
@@ -112,6 +131,7 @@ impl DriftObserver {
         }
         self.p_hat = Some(p_hat);
         self.last_pose = *pose;
+        self.last_vel = *vel_world;
     }
 }
 
@@ -126,13 +146,13 @@ mod tests {
     fn run(bias: Vec4, seconds: f64, limit: [f64; 4]) -> DriftObserver {
         let mut o = DriftObserver::default();
         let dt = 1.0 / 30.0;
-        let mut p = Vec4::new(1.0, -2.0, 3.0, 0.5);
         let n = (seconds / dt).round() as usize;
         for k in 0..n {
             let t = k as f64 * dt;
+            // The velocity and its exact integral.
             let v = Vec4::new(1.5 * t.cos(), -0.8 * (2.0 * t).sin(), 0.2, 0.0);
+            let p = Vec4::new(1.0 + 1.5 * t.sin(), -2.4 + 0.4 * (2.0 * t).cos(), 3.0 + 0.2 * t, 0.5) + bias * t;
             o.update(dt, &p, &v, &W, &limit);
-            p += (v + bias) * dt;
         }
         o
     }
@@ -142,8 +162,6 @@ mod tests {
         let bias = Vec4::new(0.3, -0.2, 0.1, 0.0);
         let o = run(bias, 10.0, LIMIT);
         assert!((o.drift() - bias).norm() < 0.02, "{:?}", o.drift());
-        // Settled: it no longer moves.
-        assert!(o.rate().norm() < 0.05, "{:?}", o.rate());
     }
 
     #[test]
@@ -166,7 +184,6 @@ mod tests {
     fn the_drift_stays_within_its_bound_and_off_axes_stay_zero() {
         let o = run(Vec4::new(2.0, 0.0, 0.0, 0.3), 10.0, [0.4; 4]);
         assert!((o.drift()[0] - 0.4).abs() < 1e-12, "{:?}", o.drift());
-        assert_eq!(o.rate()[0], 0.0);
         // Yaw has omega 0: nothing estimated.
         assert_eq!(o.drift()[3], 0.0);
     }
@@ -196,5 +213,76 @@ mod tests {
         o.update(0.033, &Vec4::new(50.0, 0.0, 0.0, 0.0), &Vec4::zeros(), &W, &LIMIT);
         assert_eq!(o.drift(), before);
         assert!(o.drift().iter().all(|x| x.is_finite()));
+    }
+
+    /// A vehicle at 2 m/s whose samples come 20 ms and 46 ms apart in turn
+    /// (a 30 Hz stream with jitter), the position consistent with the
+    /// velocity: the largest |drift| over 10 s after the first 2.
+    fn drift_under_jitter(w: f64) -> f64 {
+        let mut o = DriftObserver::default();
+        let mut p = Vec4::zeros();
+        let mut worst: f64 = 0.0;
+        let v = Vec4::new(2.0, 0.0, 0.0, 0.0);
+        for k in 0..360 {
+            let dt = if k % 2 == 0 { 0.020 } else { 0.046 };
+            p += v * dt;
+            o.update(dt, &p, &v, &[w, w, w, 0.0], &LIMIT);
+            if k > 60 {
+                worst = worst.max(o.drift().norm());
+            }
+        }
+        worst
+    }
+
+    #[test]
+    fn the_forecast_spans_this_interval_so_jitter_is_not_drift() {
+        // Predicting each sample over the interval that ends there, the
+        // jitter cancels exactly; predicting it over the interval before
+        // (the observer's first form) reads 2 m/s x 26 ms, 5 cm, as an
+        // innovation at every step.
+        let worst = drift_under_jitter(5.0);
+        assert!(worst < 1e-6, "{worst}");
+    }
+
+    /// A vehicle flying 1 m/s east whose estimate jumps 3 m after 1 s:
+    /// the largest |drift| over 3 s, the jump told to the observer or not.
+    fn drift_through_a_jump(told: bool) -> f64 {
+        let mut o = DriftObserver::default();
+        let dt = 1.0 / 30.0;
+        let v = Vec4::new(1.0, 0.0, 0.0, 0.0);
+        let mut offset = Vec4::zeros();
+        let mut worst: f64 = 0.0;
+        for k in 0..90 {
+            if k == 30 {
+                let delta = Vec4::new(3.0, 0.0, 0.0, 0.0);
+                offset += delta;
+                if told {
+                    o.shift(&delta);
+                }
+            }
+            let p = v * (k as f64 * dt) + offset;
+            o.update(dt, &p, &v, &W, &LIMIT);
+            worst = worst.max(o.drift().norm());
+        }
+        worst
+    }
+
+    #[test]
+    fn an_estimate_shifted_by_a_reset_is_not_drift() {
+        let told = drift_through_a_jump(true);
+        assert!(told < 1e-9, "{told}");
+        // Untold, the same step is read as drift up to its bound.
+        let untold = drift_through_a_jump(false);
+        assert!(untold > 0.9, "{untold}");
+    }
+
+    #[test]
+    fn an_interval_over_the_span_limit_restarts_instead_of_integrating() {
+        let mut o = run(Vec4::new(0.2, 0.0, 0.0, 0.0), 10.0, LIMIT);
+        let before = o.drift();
+        // 3 s without a sample, the vehicle moved 6 m while its last
+        // velocity said 0: nothing to learn from; the drift is kept.
+        o.update(3.0, &Vec4::new(100.0, 0.0, 3.0, 0.5), &Vec4::zeros(), &W, &LIMIT);
+        assert_eq!(o.drift(), before);
     }
 }

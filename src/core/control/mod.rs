@@ -20,7 +20,7 @@ mod estimators;
 mod tests;
 
 pub use config::*;
-use drift::DriftObserver;
+use drift::{DriftObserver, MAX_SPAN_S};
 use estimators::RlsState;
 
 use crate::core::frames::{body_to_world, world_to_body, wrap_pi, Vec4};
@@ -48,11 +48,21 @@ pub struct Controller {
     /// `int(xtilde) dt` of the kinematic law's integral term (world frame),
     /// held within `i_limit / ki`.
     err_int: Vec4,
-    /// The last command clipped: the integral holds (anti-windup).
-    last_saturated: bool,
+    /// The velocity (world frame, m/s and rad/s) the last step asked for
+    /// beyond what reached the vehicle, per axis: its own clip and the
+    /// runtime's clamps after it (geofence, segment speed limits). The
+    /// integral unwinds by it (back-calculation).
+    windup: Vec4,
     /// How fast the position estimate leaves the velocity estimate's integral.
     drift: DriftObserver,
 }
+
+/// The back-calculation's tracking time (s): a command clipped by `x` m/s
+/// takes `x / T` m/s^2 off the integral term, so a sustained clip unwinds
+/// it within about `T` rather than holding it where it wound up; a clip
+/// then settles where the excess is `ki |xtilde| T` (0.2 m/s at 2 m off
+/// with ki = 1).
+const ANTI_WINDUP_TRACKING_S: f64 = 0.1;
 
 /// `xtilde = x_d - x`, the yaw error wrapped to (-pi, pi].
 fn pose_error(state: &VehicleState, reference: &Reference) -> Vec4 {
@@ -82,7 +92,7 @@ impl Controller {
             last_ff: Vec4::zeros(),
             adaptation_on: true,
             err_int: Vec4::zeros(),
-            last_saturated: false,
+            windup: Vec4::zeros(),
             drift: DriftObserver::default(),
         }
     }
@@ -143,6 +153,27 @@ impl Controller {
         self.drift.drift()
     }
 
+    /// The autopilot moved its position estimate by `delta` (world frame):
+    /// an estimator reset or a GNSS jump. The drift observer moves with it,
+    /// so the step is not read as drift; the runtime shifts the reference
+    /// by the same delta, so it is not flown either.
+    pub fn shift_estimate(&mut self, delta: &Vec4) {
+        if delta.iter().all(|x| x.is_finite()) {
+            self.drift.shift(delta);
+        }
+    }
+
+    /// The runtime limited the last command after the controller (geofence,
+    /// a segment's speed limit): `asked` is the world velocity the
+    /// controller's command stood for, `sent` what went out. The integral
+    /// unwinds by the difference on each axis.
+    pub fn limited_after(&mut self, asked: &Vec4, sent: &Vec4) {
+        let excess = asked - sent;
+        if excess.iter().all(|x| x.is_finite()) {
+            self.windup += excess;
+        }
+    }
+
     /// The same in the body frame of yaw `psi`, beside a body velocity.
     pub fn drift_body(&self, psi: f64) -> Vec4 {
         world_to_body(psi, &self.drift.drift())
@@ -174,26 +205,48 @@ impl Controller {
         Vec4::from_fn(|i, _| self.cfg.ki[i] * self.err_int[i])
     }
 
-    /// Integrate the pose error over `dt`, unless the state is stale or the
-    /// last command clipped (the vehicle could not follow: integrating then
-    /// only winds up), and bound the term to `i_limit`.
+    /// The interval a fresh state covers on the vehicle's clock (the
+    /// step's `dt` when the runtime does not say); `None` for a repeated
+    /// state, which covers nothing the next fresh one will not.
+    fn sample_interval(dt: f64, flags: StepFlags) -> Option<f64> {
+        if flags.repeated {
+            return None;
+        }
+        Some(flags.sample_dt_s.filter(|d| !d.is_nan()).unwrap_or(dt)).filter(|d| *d > 0.0)
+    }
+
+    /// Integrate the pose error over the sample's interval, unless the
+    /// state is stale, grounded or repeated (the next fresh sample spans
+    /// that time), or the interval is a gap; per axis, back-calculation
+    /// takes out what the last command asked beyond what reached the
+    /// vehicle (`windup`), so an axis that clips unwinds while clipped and
+    /// the others integrate on. Bound to `i_limit`.
     fn integrate_error(&mut self, dt: f64, err: &Vec4, flags: StepFlags) {
-        if dt <= 0.0 || flags.stale || flags.grounded || self.last_saturated {
+        let windup = std::mem::take(&mut self.windup);
+        let Some(h) = Self::sample_interval(dt, flags) else { return };
+        if flags.stale || flags.grounded || h > MAX_SPAN_S {
             return;
         }
         for i in 0..4 {
             let ki = self.cfg.ki[i];
             if ki > 0.0 && err[i].is_finite() {
                 let bound = self.cfg.i_limit[i] / ki;
-                self.err_int[i] = (self.err_int[i] + err[i] * dt).clamp(-bound, bound);
+                // Unwind the share `h / T` of the integral that the excess
+                // velocity stands for (all of it within one step at most:
+                // past that, a long interval would overshoot).
+                let unwind = (h / ANTI_WINDUP_TRACKING_S).min(1.0) * windup[i] / ki;
+                self.err_int[i] = (self.err_int[i] + err[i] * h - unwind).clamp(-bound, bound);
             }
         }
     }
 
     /// Analytic `d/dt` of the world-frame velocity asked of the autopilot
     /// (`u_k - d`) along the measured motion: the pose moves at `v + d`.
+    /// The drift itself is taken as constant: it is slow (PX4 SIH's was
+    /// 81-98 % below 0.2 Hz), and the observer's own rate, `w^2` times its
+    /// innovation, passes the position's noise and the samples' timing
+    /// jitter at a flat gain of `w^2` (25 s^-2 at w = 5).
     fn kinematic_rate_world(&self, state: &VehicleState, reference: &Reference, err: &Vec4) -> Vec4 {
-        let drift_rate = self.drift.rate();
         let xdot_w = body_to_world(state.pose[3], &state.vel_body) + self.drift.drift();
         let k1 = &self.cfg.kappa1;
         let k2 = &self.cfg.kappa2;
@@ -207,7 +260,7 @@ impl Controller {
             } else {
                 0.0
             };
-            reference.acc[i] + k1[i] * k2[i] * (1.0 - th * th) * err_rate + int_rate - drift_rate[i]
+            reference.acc[i] + k1[i] * k2[i] * (1.0 - th * th) * err_rate + int_rate
         })
     }
 
@@ -317,8 +370,15 @@ impl Controller {
         let err_now = pose_error(state, reference);
         let error_norm = err_now.norm();
         let out = match self.cfg.case {
-            ControllerCase::Feedforward => self.feedforward(&control_state, reference),
-            ControllerCase::Autopilot => self.autopilot(reference),
+            // Neither has the integral: nothing to unwind.
+            ControllerCase::Feedforward => {
+                self.windup = Vec4::zeros();
+                self.feedforward(&control_state, reference)
+            }
+            ControllerCase::Autopilot => {
+                self.windup = Vec4::zeros();
+                self.autopilot(reference)
+            }
             _ => self.compensated(dt, &control_state, reference, flags, &v_meas),
         };
         ControlOutput {
@@ -341,11 +401,26 @@ impl Controller {
             self.drift.restart();
             return;
         }
-        if flags.repeated {
-            return;
-        }
+        let Some(h) = Self::sample_interval(dt, flags) else { return };
         let v_w = body_to_world(state.pose[3], &state.vel_body);
-        self.drift.update(dt, &state.pose, &v_w, &omega, &self.cfg.drift_limit);
+        self.drift.update(h, &state.pose, &v_w, &omega, &self.cfg.drift_limit);
+    }
+
+    /// What the clip took off the command, as a world velocity (the full
+    /// scale's units; the paper's normalized command without one).
+    fn clip_excess_world(&self, psi: f64, raw: &Vec4, clipped: &Vec4) -> Vec4 {
+        let scale = self.cfg.velocity_scale.unwrap_or([1.0; 4]);
+        let excess = Vec4::from_fn(|i, _| {
+            if raw[i].is_finite() {
+                (raw[i] - clipped[i]) * scale[i]
+            } else {
+                0.0
+            }
+        });
+        match self.cfg.frame {
+            ModelFrame::World => excess,
+            ModelFrame::Body => body_to_world(psi, &excess),
+        }
     }
 
     fn scale_down(&self, v: &Vec4) -> Vec4 {
@@ -400,7 +475,7 @@ impl Controller {
             (apply_diag_pair(&sigma, &v, &self.xi_hat), acc_ff.and_then(Self::finite_acc))
         };
         let (u, saturated) = Self::clamp_command(&raw);
-        self.last_saturated = saturated;
+        self.windup += self.clip_excess_world(state.pose[3], &raw, &u);
         let adapted = self.cfg.case == ControllerCase::Adaptive
             && dt > 0.0
             && self.adapt(dt, &v, &u_k, &u_k_rate, &ff_model, saturated, flags, v_meas);

@@ -523,3 +523,210 @@ proptest! {
         }
     }
 }
+
+/// A vehicle moving steadily at 1.75 m/s on x, its position consistent with
+/// its velocity, sampled at 30 Hz with one gap of 200 ms after 3 s: the
+/// largest |drift| over the second after the gap. The step's dt at the gap
+/// is what the runtime gives the law (at most four periods); the observer
+/// spans the gap by `sample_dt_s` when it is given.
+fn drift_after_a_gap(vehicle_clock: bool) -> f64 {
+    let mut cfg = ControllerConfig::paper(ControllerCase::Kinematic);
+    cfg.drift_observer = [5.0, 5.0, 5.0, 0.0];
+    cfg.drift_limit = [2.0; 4];
+    let mut c = Controller::new(cfg);
+    let period = 1.0 / 30.0;
+    let v = 1.75;
+    let mut t = 0.0;
+    let mut worst: f64 = 0.0;
+    for k in 0..150 {
+        let interval = if k == 90 { 0.2 } else { period };
+        t += interval;
+        let s = state([v * t, 0.0, 1.0, 0.0], [v, 0.0, 0.0, 0.0]);
+        let r = Reference::hold(Vec4::new(v * t, 0.0, 1.0, 0.0));
+        let flags = StepFlags {
+            sample_dt_s: vehicle_clock.then_some(interval),
+            ..StepFlags::default()
+        };
+        c.step(interval.min(period), &s, &r, flags);
+        if k >= 90 {
+            worst = worst.max(c.drift().norm());
+        }
+    }
+    worst
+}
+
+#[test]
+fn the_observer_spans_a_gap_on_the_vehicles_clock() {
+    let spanned = drift_after_a_gap(true);
+    // Integrated over the step's 33 ms while the pose moved over 200 ms,
+    // the 0.29 m between is read as drift.
+    let stepped = drift_after_a_gap(false);
+    assert!(spanned < 0.01, "{spanned}");
+    assert!(stepped > 0.3, "{stepped}");
+}
+
+/// The acceleration feed-forward of the kinematic law's analytic rate at
+/// rest on the reference, under 1 cm of white noise on the position (seeded):
+/// its rms over 20 s, with the drift observer at 5 rad/s.
+fn feedforward_noise_under_position_noise() -> f64 {
+    use rand::SeedableRng;
+    use rand_distr::{Distribution, Normal};
+    let mut cfg = ControllerConfig::paper(ControllerCase::Adaptive);
+    cfg.drift_observer = [5.0, 5.0, 5.0, 0.0];
+    cfg.accel_feedforward = true;
+    cfg.derivative = Derivative::Analytic;
+    cfg.velocity_scale = Some([3.0; 4]);
+    let mut c = Controller::new(cfg);
+    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(7);
+    let noise = Normal::new(0.0, 0.01).unwrap();
+    let r = Reference::hold(Vec4::new(0.0, 0.0, 1.0, 0.0));
+    let dt = 1.0 / 30.0;
+    let (mut sum, mut n) = (0.0, 0);
+    for k in 0..600 {
+        let s = state(
+            [noise.sample(&mut rng), noise.sample(&mut rng), 1.0 + noise.sample(&mut rng), 0.0],
+            [0.0; 4],
+        );
+        let out = c.step(dt, &s, &r, StepFlags::default());
+        if k > 60 {
+            let a = out.acc_ff.expect("feed-forward");
+            sum += a[0] * a[0] + a[1] * a[1];
+            n += 1;
+        }
+    }
+    (sum / n as f64).sqrt()
+}
+
+#[test]
+fn the_analytic_rate_does_not_pass_position_noise_through_the_observer() {
+    // The observer's rate, w^2 times its innovation (25 s^-2 at w = 5),
+    // would pass about w^2 x 1 cm = 0.25 m/s^2 per axis of this noise into
+    // the feed-forward; without it, what is left is the law's slope on the
+    // drift's own (low-passed) noise.
+    let rms = feedforward_noise_under_position_noise();
+    assert!(rms < 0.08, "{rms}");
+}
+
+/// A kinematic law with the integral on x and y, at rest 2 m off the
+/// reference on x and 0.2 m on y, the vehicle not moving: the integral
+/// after `steps` steps.
+fn integral_while_x_clips(steps: usize) -> Controller {
+    let mut cfg = ControllerConfig::paper(ControllerCase::Kinematic);
+    cfg.ki = [1.0, 1.0, 0.0, 0.0];
+    cfg.i_limit = [1.0; 4];
+    cfg.velocity_scale = Some([1.0; 4]);
+    let mut c = Controller::new(cfg);
+    let s = state([0.0, 0.0, 1.0, 0.0], [0.0; 4]);
+    let r = Reference::hold(Vec4::new(2.0, 0.2, 1.0, 0.0));
+    for _ in 0..steps {
+        c.step(0.1, &s, &r, StepFlags::default());
+    }
+    c
+}
+
+#[test]
+fn a_clip_on_one_axis_unwinds_that_axis_and_leaves_the_others_integrating() {
+    // x asks 1.2 tanh(2.4) + ki int > 1 (full scale 1 m/s): clipped from
+    // the first step; y (0.2 m off) is not.
+    let c = integral_while_x_clips(20);
+    // y integrated 0.2 m for the 2 s.
+    assert!((c.err_int[1] - 0.2 * 2.0).abs() < 1e-9, "{:?}", c.err_int);
+    // x: the clip takes the integral's own growth back; it stays near the
+    // level where the command meets the full scale (the law's 1.18 alone
+    // clips, so near zero), not at its bound of 1.
+    assert!(c.err_int[0].abs() < 0.1, "{:?}", c.err_int);
+}
+
+#[test]
+fn the_runtimes_clamp_after_the_controller_unwinds_the_integral() {
+    let mut cfg = ControllerConfig::paper(ControllerCase::Kinematic);
+    cfg.ki = [1.0, 0.0, 0.0, 0.0];
+    cfg.i_limit = [1.0; 4];
+    cfg.velocity_scale = Some([3.0; 4]);
+    let mut c = Controller::new(cfg);
+    let s = state([0.0, 0.0, 1.0, 0.0], [0.0; 4]);
+    let r = Reference::hold(Vec4::new(0.3, 0.0, 1.0, 0.0));
+    for _ in 0..10 {
+        c.step(0.1, &s, &r, StepFlags::default());
+    }
+    let free = c.err_int[0];
+    assert!((free - 0.3 * 1.0).abs() < 1e-9, "{free}");
+    // A geofence then holds x at zero velocity: the command asked
+    // (0.35 m/s + the integral) never reaches the vehicle.
+    for _ in 0..30 {
+        let out = c.step(0.1, &s, &r, StepFlags::default());
+        let asked = out.u * 3.0;
+        c.limited_after(&asked, &Vec4::zeros());
+    }
+    assert!(c.err_int[0] < 0.5 * free, "{} (free {free})", c.err_int[0]);
+}
+
+#[test]
+fn a_repeated_step_does_not_integrate_the_time_twice() {
+    let run = |timer_step: bool| {
+        let mut cfg = ControllerConfig::paper(ControllerCase::Kinematic);
+        cfg.ki = [1.0; 4];
+        cfg.i_limit = [10.0; 4];
+        let mut c = Controller::new(cfg);
+        let s = state([0.0, 0.0, 1.0, 0.0], [0.0; 4]);
+        let r = Reference::hold(Vec4::new(0.1, 0.0, 1.0, 0.0));
+        let fresh = |dt: f64| StepFlags {
+            sample_dt_s: Some(dt),
+            ..StepFlags::default()
+        };
+        c.step(0.05, &s, &r, fresh(0.05));
+        if timer_step {
+            // A sample is late: the timer steps on the old state...
+            let repeated = StepFlags {
+                repeated: true,
+                ..StepFlags::default()
+            };
+            c.step(0.033, &s, &r, repeated);
+        }
+        // ...and the next sample's interval spans the whole 0.1 s.
+        c.step(0.067, &s, &r, fresh(0.1));
+        c.err_int[0]
+    };
+    assert!((run(true) - run(false)).abs() < 1e-12, "{} {}", run(true), run(false));
+    assert!((run(true) - 0.1 * 0.15).abs() < 1e-12, "{}", run(true));
+}
+
+#[test]
+fn a_reset_shifted_out_of_the_observer_and_reference_does_not_kick() {
+    let mut cfg = ControllerConfig::paper(ControllerCase::Kinematic);
+    cfg.drift_observer = [5.0, 5.0, 5.0, 0.0];
+    cfg.drift_limit = [2.0; 4];
+    cfg.velocity_scale = Some([3.0; 4]);
+    let run = |shift: bool| {
+        let mut c = Controller::new(cfg);
+        let dt = 1.0 / 30.0;
+        let mut offset = Vec4::zeros();
+        let mut worst: f64 = 0.0;
+        for k in 0..120 {
+            let t = k as f64 * dt;
+            if k == 60 {
+                let delta = Vec4::new(3.0, -1.0, 0.0, 0.0);
+                offset += delta;
+                if shift {
+                    c.shift_estimate(&delta);
+                }
+            }
+            let s = state([t + offset[0], offset[1], 1.0, 0.0], [1.0, 0.0, 0.0, 0.0]);
+            let r_offset = if shift { offset } else { Vec4::zeros() };
+            let r = Reference {
+                pose: Vec4::new(t, 0.0, 1.0, 0.0) + r_offset,
+                vel: Vec4::new(1.0, 0.0, 0.0, 0.0),
+                acc: Vec4::zeros(),
+            };
+            let out = c.step(dt, &s, &r, StepFlags::default());
+            if k >= 60 {
+                worst = worst.max((out.u * 3.0 - Vec4::new(1.0, 0.0, 0.0, 0.0)).norm());
+            }
+        }
+        worst
+    };
+    let shifted = run(true);
+    let flown = run(false);
+    assert!(shifted < 0.01, "{shifted}");
+    assert!(flown > 1.0, "{flown}");
+}
