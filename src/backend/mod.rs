@@ -62,6 +62,10 @@ pub struct Telemetry {
     /// The source's own clock for the state, ms (autopilot `time_boot_ms`,
     /// motion-capture time stamp): the control step's dt comes from it.
     pub time_boot_ms: u32,
+    /// The estimator's own count of its resets (PX4's ODOMETRY
+    /// `reset_counter`), when the vehicle reports one: a change means the
+    /// position estimate may have stepped without the vehicle moving.
+    pub reset_counter: Option<u8>,
 }
 
 /// Called with each new state in the receive path itself (the link's
@@ -93,6 +97,14 @@ pub struct VehicleStatus {
     pub mode_changes_by_others: u64,
     /// What the last of them was, for the failsafe's message.
     pub last_mode_change_by_other: Option<String>,
+    /// Why the position estimate cannot be flown on now (the GNSS fix
+    /// lost in flight, the estimator reporting no horizontal position), or
+    /// `None` while it can; with the instant it was seen.
+    pub position_invalid: Option<(String, Instant)>,
+    /// Autopilot reboots seen (its clock went back; its HEARTBEAT came back
+    /// after a silence with the vehicle disarmed), and what showed the last.
+    pub reboots: u64,
+    pub last_reboot: Option<String>,
 }
 
 /// A velocity command in the paper's frame.

@@ -48,6 +48,16 @@ pub enum EventKind {
         #[serde(skip_serializing_if = "Option::is_none", default)]
         reaction_ms: Option<f64>,
     },
+    /// The autopilot's position estimate stepped without the vehicle
+    /// moving (an estimator reset, a GNSS jump): the reference, the
+    /// geofence and the drift observer were shifted by `delta_m` (ENU, m).
+    /// `t` is the mission time (s; negative before the mission).
+    EstimatorReset {
+        t: f64,
+        delta_m: [f64; 3],
+        /// `reset_counter` (the autopilot counted it) or `jump_gate`.
+        source: String,
+    },
     /// Telemetry is fresh again after a stale period.
     TelemetryBack {
         stale_ms: f64,
@@ -114,7 +124,11 @@ impl EventKind {
     pub fn on_console(&self) -> bool {
         matches!(
             self,
-            EventKind::Failsafe { .. } | EventKind::TelemetryBack { .. } | EventKind::PilotTakeover { .. } | EventKind::Refused { .. }
+            EventKind::Failsafe { .. }
+                | EventKind::TelemetryBack { .. }
+                | EventKind::PilotTakeover { .. }
+                | EventKind::Refused { .. }
+                | EventKind::EstimatorReset { .. }
         )
     }
 
@@ -135,6 +149,10 @@ impl EventKind {
                 Some(ms) => format!("failsafe: {cause} -> {reaction} ({ms:.0} ms)"),
                 None => format!("failsafe: {cause} -> {reaction}"),
             },
+            EventKind::EstimatorReset { t, delta_m, source } => format!(
+                "the position estimate stepped by ({:.2}, {:.2}, {:.2}) m at {t:.1} s ({source}): reference shifted, not flown",
+                delta_m[0], delta_m[1], delta_m[2]
+            ),
             EventKind::TelemetryBack { stale_ms } => format!("telemetry back after {stale_ms:.0} ms"),
             EventKind::PilotTakeover { why } => format!("pilot takeover: {why}"),
             EventKind::Refused {

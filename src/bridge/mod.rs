@@ -385,7 +385,24 @@ impl Bridge {
             }
             Ok(Ending::StaleHold) => {
                 self.stop_on_stale(seq, say, &mut failsafes).await;
-                Outcome::Aborted("telemetry stale".into())
+                match self.rebooted() {
+                    Some(why) => Outcome::Aborted(format!("autopilot rebooted: {why}")),
+                    None => Outcome::Aborted("telemetry stale".into()),
+                }
+            }
+            Ok(Ending::PositionInvalid(why)) => {
+                say(&format!(
+                    "position invalid: {why}; the bridge has stopped commanding and leaves the vehicle to the autopilot's failsafe"
+                ));
+                self.after_position_loss(seq, say, &mut failsafes).await;
+                Outcome::Aborted(format!("position invalid: {why}"))
+            }
+            Ok(Ending::Rebooted(why)) => {
+                say(&format!(
+                    "the autopilot rebooted ({why}): the bridge commands nothing more and will not re-arm"
+                ));
+                self.logger.flush();
+                Outcome::Aborted(format!("autopilot rebooted: {why}"))
             }
             Ok(Ending::Signal(name)) => {
                 self.stop_on_signal(name, seq, say, opts, &mut failsafes).await;
@@ -428,7 +445,102 @@ impl Bridge {
         }
     }
 
-    /// Telemetry stayed stale past `hold_after_s`: the configured stop action.
+    /// A reboot seen on the link, with what showed it.
+    fn rebooted(&self) -> Option<String> {
+        let s = self.vehicle.current_status();
+        (s.reboots > 0).then(|| s.last_reboot.unwrap_or_else(|| "reboot".into()))
+    }
+
+    /// The stop command, unless the vehicle reboots meanwhile (a restarted
+    /// autopilot is commanded nothing): `None` then.
+    async fn stop_unless_rebooted(&self, seq: &Sequencer<'_>, action: StopAction) -> Option<Result<(), BackendError>> {
+        let mut status = self.vehicle.status();
+        let reboots = status.current().reboots;
+        let stop = seq.stop(action);
+        tokio::pin!(stop);
+        loop {
+            tokio::select! {
+                r = &mut stop => return Some(r),
+                c = status.changed() => {
+                    if c.is_err() || status.current().reboots > reboots {
+                        seq.set_phase(Phase::Silent { guarded: false });
+                        return None;
+                    }
+                }
+            }
+        }
+    }
+
+    /// The position became invalid and the tick went silent: leave the
+    /// vehicle to the autopilot's failsafe for `failsafe.position_wait_s`.
+    /// If the autopilot takes it (another mode, disarmed), that is the
+    /// end; if it reboots, nothing more is commanded; if it is still in the
+    /// mode the bridge left it in once the position is back, or after the
+    /// wait, the bridge commands `stale_action` there.
+    async fn after_position_loss(&self, seq: &Sequencer<'_>, say: &SayFn, failsafes: &mut Vec<String>) {
+        let mut status = self.vehicle.status();
+        let start = status.current();
+        let t0 = crate::clock::now();
+        let why = loop {
+            let now = status.current();
+            if now.reboots > start.reboots {
+                failsafes.push(format!(
+                    "autopilot_reboot: {}; nothing more commanded",
+                    now.last_reboot.unwrap_or_default()
+                ));
+                return;
+            }
+            if !(now.armed && now.in_control) {
+                let what = if now.armed {
+                    format!("the autopilot's failsafe took the vehicle (mode {})", now.mode)
+                } else {
+                    "the vehicle disarmed".to_string()
+                };
+                say(&format!("{what}: left to it"));
+                self.timeline.emit(EventKind::Failsafe {
+                    cause: "position invalid".into(),
+                    reaction: format!("{what}; the bridge left it to the autopilot"),
+                    reaction_ms: Some(crate::clock::since(t0).as_secs_f64() * 1e3),
+                });
+                return;
+            }
+            if now.position_invalid.is_none() {
+                break "the position is valid again";
+            }
+            let left = self.cfg.position_wait.saturating_sub(crate::clock::since(t0));
+            if left.is_zero() {
+                break "the autopilot's failsafe did not act within failsafe.position_wait_s";
+            }
+            match tokio::time::timeout(left, status.changed()).await {
+                Ok(Err(_)) => return,
+                Ok(Ok(())) | Err(_) => {}
+            }
+        };
+        let action = self.cfg.stale_action;
+        say(&format!(
+            "{why}, and the vehicle is still in the mode the bridge left: commanding {}",
+            action.name()
+        ));
+        let asked = crate::clock::now();
+        let stopped = self.stop_unless_rebooted(seq, action).await;
+        self.timeline.emit(EventKind::Failsafe {
+            cause: format!("position invalid; {why}"),
+            reaction: match &stopped {
+                Some(Ok(())) => format!("{} commanded and confirmed", action.name()),
+                Some(Err(e)) => format!("{} command failed: {e}", action.name()),
+                None => "the autopilot rebooted: nothing commanded".into(),
+            },
+            reaction_ms: Some(crate::clock::since(asked).as_secs_f64() * 1e3),
+        });
+        if let Some(Err(e)) = stopped {
+            failsafes.push(format!("stop_command_failed: {e}"));
+        }
+    }
+
+    /// Telemetry stayed stale past `hold_after_s`: the configured stop
+    /// action, in the mode the bridge left the vehicle in. A vehicle the
+    /// autopilot's own failsafe has taken (another mode: PX4's offboard
+    /// loss) is left to it, and a rebooted one is commanded nothing.
     async fn stop_on_stale(&self, seq: &Sequencer<'_>, say: &SayFn, failsafes: &mut Vec<String>) {
         let action = self.cfg.stale_action;
         failsafes.push(format!(
@@ -436,9 +548,36 @@ impl Bridge {
             action.name(),
             self.cfg.hold_after.as_secs_f64()
         ));
+        let status = self.vehicle.current_status();
+        if status.reboots > 0 || !(status.armed && status.in_control) {
+            let what = if status.reboots > 0 {
+                format!("the autopilot rebooted ({})", status.last_reboot.unwrap_or_default())
+            } else {
+                format!("the autopilot's failsafe has the vehicle (mode {})", status.mode)
+            };
+            say(&format!("telemetry lost; {what}: not commanding {}", action.name()));
+            seq.set_phase(Phase::Silent { guarded: false });
+            self.timeline.emit(EventKind::Failsafe {
+                cause: format!(
+                    "telemetry stale for longer than hold_after_s = {:.1} s",
+                    self.cfg.hold_after.as_secs_f64()
+                ),
+                reaction: format!("{what}: left to it, {} not commanded", action.name()),
+                reaction_ms: None,
+            });
+            return;
+        }
         say(&format!("telemetry lost: commanding {}", action.name()));
         let asked = crate::clock::now();
-        let stopped = seq.stop(action).await;
+        let Some(stopped) = self.stop_unless_rebooted(seq, action).await else {
+            say("the autopilot rebooted while the stop was asked: nothing more commanded");
+            self.timeline.emit(EventKind::Failsafe {
+                cause: "autopilot reboot while stopping on stale telemetry".into(),
+                reaction: format!("{} abandoned; nothing more commanded", action.name()),
+                reaction_ms: None,
+            });
+            return;
+        };
         self.timeline.emit(EventKind::Failsafe {
             cause: format!(
                 "telemetry stale for longer than hold_after_s = {:.1} s",
@@ -518,6 +657,7 @@ impl Bridge {
         summary.setpoints_sent = result.setpoints;
         summary.states_received = self.vehicle.states_received();
         summary.failsafes = failsafes;
+        summary.estimator_resets = result.estimator_resets;
         summary.xi_true = opts.xi_true;
         summary.timing = Some(result.timing.finish(&self.vehicle.link_rtt_ms()));
         summary

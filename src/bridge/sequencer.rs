@@ -22,7 +22,22 @@ pub(super) enum Ending {
     Abort,
     ControlLost(String),
     StaleHold,
+    /// The position cannot be flown on (GNSS lost): the tick went silent.
+    PositionInvalid(String),
+    /// The autopilot rebooted: nothing more is commanded.
+    Rebooted(String),
     Signal(&'static str),
+}
+
+/// The tick's events that end the flight, as its ending.
+fn ending_of(event: &TickEvent) -> Option<Ending> {
+    match event {
+        TickEvent::ControlLost(why) => Some(Ending::ControlLost(why.clone())),
+        TickEvent::StaleHold => Some(Ending::StaleHold),
+        TickEvent::PositionInvalid(why) => Some(Ending::PositionInvalid(why.clone())),
+        TickEvent::Rebooted(why) => Some(Ending::Rebooted(why.clone())),
+        TickEvent::ApproachDone | TickEvent::MissionDone => None,
+    }
 }
 
 pub(super) struct Sequencer<'a> {
@@ -76,9 +91,10 @@ impl Sequencer<'_> {
             tokio::select! {
                 r = &mut fut => return r.map_err(Interrupt::Error),
                 ev = events.recv() => match ev {
-                    Some(TickEvent::ControlLost(why)) => return Err(Interrupt::Ending(Ending::ControlLost(why))),
-                    Some(TickEvent::StaleHold) => return Err(Interrupt::Ending(Ending::StaleHold)),
-                    Some(other) => tracing::debug!(?other, "event ignored in this step"),
+                    Some(e) => match ending_of(&e) {
+                        Some(ending) => return Err(Interrupt::Ending(ending)),
+                        None => tracing::debug!(?e, "event ignored in this step"),
+                    },
                     None => return Err(Interrupt::Error(BackendError::Closed)),
                 }
             }
@@ -138,9 +154,10 @@ impl Sequencer<'_> {
         loop {
             match events.recv().await {
                 Some(e) if e == want => return Ok(()),
-                Some(TickEvent::ControlLost(why)) => return Err(Interrupt::Ending(Ending::ControlLost(why))),
-                Some(TickEvent::StaleHold) => return Err(Interrupt::Ending(Ending::StaleHold)),
-                Some(other) => tracing::debug!(?other, "event ignored while waiting"),
+                Some(e) => match ending_of(&e) {
+                    Some(ending) => return Err(Interrupt::Ending(ending)),
+                    None => tracing::debug!(?e, "event ignored while waiting"),
+                },
                 None => return Err(Interrupt::Error(BackendError::Closed)),
             }
         }

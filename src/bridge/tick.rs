@@ -16,6 +16,7 @@ use crate::backend::{Capabilities, Command, StatusWatch, Telemetry, Vehicle, Veh
 use crate::config::companion::{ApproachLaw, CompanionConfig, Geofence};
 use crate::core::control::{Controller, ControllerCase, ControllerConfig, StepFlags};
 use crate::core::frames::{body_to_world, world_to_body, Vec4};
+use crate::core::jump::JumpGate;
 use crate::core::model::Xi;
 use crate::core::trajectory::{Reference, Trajectory};
 use crate::log::timing::TimingSamples;
@@ -75,6 +76,11 @@ pub(super) enum TickEvent {
     ControlLost(String),
     /// Telemetry stale for longer than `hold_after_s`.
     StaleHold,
+    /// The position cannot be flown on (the GNSS fix lost in flight): the
+    /// tick has stopped commanding.
+    PositionInvalid(String),
+    /// The autopilot rebooted: the tick has stopped commanding.
+    Rebooted(String),
 }
 
 /// A progress sample for displays.
@@ -100,6 +106,7 @@ pub(super) struct TickResult {
     pub(super) mission_time: f64,
     pub(super) stale_reactions_ms: Vec<f64>,
     pub(super) timing: TimingSamples,
+    pub(super) estimator_resets: u64,
 }
 
 /// How often the tick reports live timing on the timeline.
@@ -167,6 +174,14 @@ pub(super) struct Tick {
     /// The mission step's command (body velocity) before the runtime's
     /// limits: what the controller asked for.
     asked_body: Vec4,
+    /// Steps of the position estimate the vehicle did not fly.
+    jump_gate: JumpGate,
+    /// Their sum (world, m): added to the reference and the geofence, so
+    /// that the law sees the error the vehicle has, not the estimate's step.
+    estimate_offset: Vec4,
+    estimator_resets: u64,
+    /// Reboots already seen when the flight began.
+    reboots_seen: Option<u64>,
 }
 
 /// What a tick is connected to: the flight's channels and shared state.
@@ -254,6 +269,10 @@ impl Tick {
             schedule: Schedule::new(cfg.rate_hz, now),
             last_answered_ms: None,
             asked_body: Vec4::zeros(),
+            jump_gate: JumpGate::new(cfg.jump_gate_m),
+            estimate_offset: Vec4::zeros(),
+            estimator_resets: 0,
+            reboots_seen: None,
             cfg,
         }
     }
@@ -268,9 +287,39 @@ impl Tick {
     /// disarm, an accepted mode command from someone else), stop at once
     /// and never take it back.
     fn still_ours(&mut self, phase: &Phase, status: &VehicleStatus) -> bool {
+        let reboots_seen = *self.reboots_seen.get_or_insert(status.reboots);
+        if status.reboots > reboots_seen {
+            // Whatever the phase: nothing the bridge knew of the vehicle holds.
+            let why = status.last_reboot.clone().unwrap_or_else(|| "reboot".into());
+            self.stopped = true;
+            self.failsafe(format!(
+                "autopilot_reboot: {why}; the bridge stopped commanding and will neither re-arm nor resume"
+            ));
+            self.timeline.emit(EventKind::Failsafe {
+                cause: format!("autopilot reboot: {why}"),
+                reaction: "setpoints stopped; no command to the vehicle from here on".into(),
+                reaction_ms: None,
+            });
+            let _ = self.events.send(TickEvent::Rebooted(why));
+            return false;
+        }
         if !phase.guarded() {
             self.foreign_seen = status.mode_changes_by_others;
             return true;
+        }
+        if let Some((why, seen)) = &status.position_invalid {
+            self.stopped = true;
+            let reaction_ms = crate::clock::now().saturating_duration_since(*seen).as_secs_f64() * 1e3;
+            self.failsafe(format!(
+                "position_invalid: {why}; setpoints stopped, adaptation frozen, the autopilot's failsafe left to act"
+            ));
+            self.timeline.emit(EventKind::Failsafe {
+                cause: format!("position invalid: {why}"),
+                reaction: "setpoints stopped, adaptation frozen; the autopilot's own failsafe acts".into(),
+                reaction_ms: Some(reaction_ms),
+            });
+            let _ = self.events.send(TickEvent::PositionInvalid(why.clone()));
+            return false;
         }
         let foreign = status.mode_changes_by_others > self.foreign_seen;
         if !foreign && status.in_control && status.armed {
@@ -338,6 +387,7 @@ impl Tick {
             }
             self.controller.reset_derivative();
             self.approach.reset_derivative();
+            self.jump_gate.restart();
             // Time still passes for the mission clock; the loss of it is the failsafe's cost.
             self.last_mission_step = None;
             self.last_sample_ms = None;
@@ -362,7 +412,8 @@ impl Tick {
             Phase::Zero { .. } => Vec4::zeros(),
             Phase::Approach { trajectory, t0, segment_s } => {
                 let t = now.saturating_duration_since(*t0).as_secs_f64();
-                let reference = trajectory.sample(t);
+                self.watch_jumps(&tel, fresh, -1.0);
+                let reference = self.shifted(trajectory.sample(t));
                 // The transfer treats the autopilot as a velocity follower:
                 // u_k is the velocity (m/s) itself, within the full scale.
                 let (u_k, err) = self.approach.kinematic(&tel.state, &reference);
@@ -427,6 +478,56 @@ impl Tick {
             let _ = self.rows.send(LogMsg::Row(row));
             let _ = self.progress.send(Some(progress));
         }
+    }
+
+    /// Feed the jump gate a fresh state; on a step of the estimate the
+    /// vehicle did not fly, shift the reference, the fence and the drift
+    /// observer by it (PX4's and ArduPilot's position controllers shift
+    /// their setpoints by a reset's delta the same way) and say so.
+    fn watch_jumps(&mut self, tel: &Telemetry, fresh: bool, mission_t: f64) {
+        if !fresh {
+            return;
+        }
+        let v_world = body_to_world(tel.state.pose[3], &tel.state.vel_body);
+        let Some(jump) = self
+            .jump_gate
+            .observe(&tel.state.pose, &v_world, tel.time_boot_ms, tel.reset_counter)
+        else {
+            return;
+        };
+        self.estimate_offset += jump.delta;
+        self.controller.shift_estimate(&jump.delta);
+        self.estimator_resets += 1;
+        let d = [jump.delta[0], jump.delta[1], jump.delta[2]];
+        tracing::warn!(
+            "the position estimate stepped by ({:.2}, {:.2}, {:.2}) m ({}): reference shifted, not flown",
+            d[0],
+            d[1],
+            d[2],
+            jump.source.name()
+        );
+        self.timeline.emit(EventKind::EstimatorReset {
+            t: mission_t,
+            delta_m: d,
+            source: jump.source.name().into(),
+        });
+    }
+
+    /// A reference in the estimate's frame: moved by the steps shifted out.
+    fn shifted(&self, mut reference: Reference) -> Reference {
+        for i in 0..3 {
+            reference.pose[i] += self.estimate_offset[i];
+        }
+        reference
+    }
+
+    fn shifted_fence(&self, fence: &Geofence) -> Geofence {
+        let mut f = *fence;
+        for i in 0..3 {
+            f.min[i] += self.estimate_offset[i];
+            f.max[i] += self.estimate_offset[i];
+        }
+        f
     }
 
     /// Steps the settle gate of the transfer that began at `t0`; once it
@@ -540,7 +641,8 @@ impl Tick {
         let (dt, sample_dt_s) = self.step_dt(now, tel);
         let t = self.mission_clock_s(now, t0, tel);
         self.mission_time = t.min(placed.duration_s);
-        let reference: Reference = placed.sample(t.min(placed.duration_s));
+        self.watch_jumps(tel, fresh, t);
+        let reference: Reference = self.shifted(placed.sample(t.min(placed.duration_s)));
         let speed_limit = self.cursor.apply(
             t,
             placed.timeline.as_deref(),
@@ -637,7 +739,7 @@ impl Tick {
     /// Returns the body velocity (and yaw rate) the setpoint carried.
     fn send_velocity(&mut self, mut v_body: Vec4, mut extras: SetpointExtras, tel: &Telemetry, fresh: bool, fence: bool) -> Vec4 {
         let psi = tel.state.pose[3];
-        if let Some(fence) = self.fence.get().copied().filter(|_| fence) {
+        if let Some(fence) = self.fence.get().map(|f| self.shifted_fence(f)).filter(|_| fence) {
             let mut v_world = body_to_world(psi, &v_body);
             let v_meas = body_to_world(psi, &tel.state.vel_body);
             let target_outside = extras
@@ -735,6 +837,7 @@ impl Tick {
             mission_time: self.mission_time,
             stale_reactions_ms: std::mem::take(&mut self.stale_reactions_ms),
             timing: std::mem::take(&mut self.timing),
+            estimator_resets: self.estimator_resets,
         }
     }
 

@@ -202,6 +202,17 @@ pub struct FailsafeFile {
     pub stale_action: StopAction,
     #[serde(default)]
     pub signal_action: StopAction,
+    /// A step of the position estimate the velocity does not explain, over
+    /// this (m), is an estimator reset or a GNSS jump: the reference and the
+    /// drift observer shift by it instead of the vehicle flying it. 0 = off
+    /// (a reset the autopilot counts, PX4's, is still seen).
+    #[serde(default = "default_jump_gate_m")]
+    pub jump_gate_m: f64,
+    /// After the position became invalid (the GNSS fix lost in flight), how
+    /// long the bridge, silent, leaves the vehicle to the autopilot's own
+    /// failsafe before it commands `stale_action` in the mode it left (s).
+    #[serde(default = "default_position_wait_s")]
+    pub position_wait_s: f64,
 }
 
 impl Default for FailsafeFile {
@@ -211,8 +222,17 @@ impl Default for FailsafeFile {
             hold_after_s: default_hold_after(),
             stale_action: StopAction::Hold,
             signal_action: StopAction::Hold,
+            jump_gate_m: default_jump_gate_m(),
+            position_wait_s: default_position_wait_s(),
         }
     }
+}
+
+fn default_jump_gate_m() -> f64 {
+    0.3
+}
+fn default_position_wait_s() -> f64 {
+    10.0
 }
 
 fn default_stale_ms() -> f64 {
@@ -399,6 +419,10 @@ pub struct CompanionConfig {
     pub hold_after: Duration,
     pub stale_action: StopAction,
     pub signal_action: StopAction,
+    /// `failsafe.jump_gate_m` (0 = off).
+    pub jump_gate_m: f64,
+    /// `failsafe.position_wait_s`, checked.
+    pub position_wait: Duration,
     pub geofence: Option<Geofence>,
     pub flight: FlightFile,
     /// `flight.preflight_stream_s` and `flight.landing_timeout_s`, checked.
@@ -532,6 +556,8 @@ impl CompanionConfig {
         )?;
         let stale = duration_in("failsafe.stale_ms", f.stale_ms / 1000.0, 0.02, 10.0)?;
         let hold_after = duration_in("failsafe.hold_after_s", f.hold_after_s, 0.0, 60.0)?;
+        ensure_in("failsafe.jump_gate_m", f.jump_gate_m, 0.0, limits::MAX_JUMP_GATE_M, " m")?;
+        let position_wait = duration_in("failsafe.position_wait_s", f.position_wait_s, 0.0, 120.0)?;
         let geofence = match raw.geofence {
             None => None,
             Some(g) => {
@@ -632,6 +658,8 @@ impl CompanionConfig {
             hold_after,
             stale_action: f.stale_action,
             signal_action: f.signal_action,
+            jump_gate_m: f.jump_gate_m,
+            position_wait,
             geofence,
             flight: *fl,
             preflight_stream,

@@ -9,6 +9,7 @@ pub mod control;
 pub mod feasibility;
 pub mod frames;
 pub mod identify;
+pub mod jump;
 pub mod model;
 pub mod plant;
 pub mod trajectory;

@@ -308,6 +308,11 @@ pub struct RunSummary {
     /// Flights: setpoint rate and jitter, state age, link round trip.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub timing: Option<timing::Timing>,
+    /// Steps of the autopilot's position estimate the vehicle did not fly
+    /// (estimator resets, GNSS jumps), shifted out of the reference; each
+    /// one is an `estimator_reset` event in events.jsonl.
+    #[serde(default)]
+    pub estimator_resets: u64,
 }
 
 impl RunSummary {
@@ -330,6 +335,7 @@ impl RunSummary {
             failsafes: Vec::new(),
             xi_true: None,
             timing: None,
+            estimator_resets: 0,
         }
     }
 }

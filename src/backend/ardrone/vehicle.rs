@@ -146,6 +146,7 @@ async fn dead_reckon(
             arrival: at,
             seq,
             time_boot_ms: at.saturating_duration_since(start).as_millis() as u32,
+            reset_counter: None,
         }));
     }
 }
@@ -191,6 +192,7 @@ pub fn status_of(sample: Option<&NavdataSample>, takeoff_held: bool) -> VehicleS
         mode,
         mode_changes_by_others: 0,
         last_mode_change_by_other: None,
+        ..VehicleStatus::default()
     }
 }
 
@@ -276,6 +278,7 @@ impl Fusion {
             } else {
                 at.saturating_duration_since(self.start).as_millis() as u32
             },
+            reset_counter: None,
         }));
         Handled {
             urgent: true,

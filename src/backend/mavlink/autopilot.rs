@@ -27,6 +27,11 @@ pub trait Backend: Send + Sync + 'static {
     /// The message carrying the flight mode whose rate this autopilot lets
     /// a client raise (SET_MESSAGE_INTERVAL).
     fn mode_message_id(&self) -> u32;
+    /// Messages the bridge asks for (id, Hz, name) to judge the position
+    /// and see estimator resets: GPS_RAW_INT's fix on every autopilot.
+    fn health_streams(&self) -> &'static [(u32, f64, &'static str)] {
+        &[(24, 5.0, "GPS_RAW_INT")]
+    }
 }
 
 /// Build the backend for `kind`.

@@ -48,6 +48,8 @@ impl MavClient {
             status: status_tx,
             telemetry: telemetry_tx,
             attitude: None,
+            health: Default::default(),
+            reset_counter: None,
         };
         let handler: FrameHandler = Box::new(move |f, at| rx.on_frame(f, at));
         let link = Link::open(&cfg.url, handler).await?;

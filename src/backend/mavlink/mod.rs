@@ -16,6 +16,7 @@
 //! One concept a file: `autopilot.rs` (the [`Backend`] trait and the
 //! modes), `status.rs`, `client.rs` ([`MavClient`]), `shared.rs` (what its
 //! senders and receive path share), `receiver.rs` (the telemetry receiver),
+//! `health.rs` (the position's footing and the autopilot's restarts),
 //! `commands.rs` (COMMAND_LONG retries and refusals), `type_mask.rs`
 //! (setpoint type masks), `heartbeat.rs`, `vehicle.rs` ([`MavVehicle`]: the
 //! flight's steps), `setpoint.rs` (the body command as setpoint fields),
@@ -25,6 +26,7 @@ pub mod ardupilot;
 mod autopilot;
 mod client;
 mod commands;
+mod health;
 mod heartbeat;
 pub mod offline;
 pub mod px4;

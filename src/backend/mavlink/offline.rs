@@ -33,6 +33,8 @@ pub fn receive(cfg: ClientConfig, datagrams: &[&[u8]]) -> Received {
         status: status_tx,
         telemetry: telemetry_tx,
         attitude: None,
+        health: Default::default(),
+        reset_counter: None,
     };
     let mut decoder = FrameDecoder::new();
     let mut frames = Vec::new();

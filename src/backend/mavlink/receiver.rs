@@ -2,6 +2,7 @@
 //! the autopilot into status, telemetry (with its arrival instant), ACKs,
 //! texts and the state hook.
 
+use super::health::{Health, HealthNews};
 use super::shared::Shared;
 use super::status::AutopilotStatus;
 use super::ClientConfig;
@@ -24,6 +25,10 @@ pub(super) struct Receiver {
     pub(super) status: watch::Sender<AutopilotStatus>,
     pub(super) telemetry: watch::Sender<Option<Telemetry>>,
     pub(super) attitude: Option<(f32, f32)>,
+    /// The position's footing and the autopilot's restarts.
+    pub(super) health: Health,
+    /// The estimator's reset counter (PX4's ODOMETRY), carried on each state.
+    pub(super) reset_counter: Option<u8>,
 }
 
 impl Receiver {
@@ -64,9 +69,11 @@ impl Receiver {
         match &f.message {
             MavMessage::HEARTBEAT(hb) => {
                 let mut changed = false;
+                let armed = hb.base_mode.contains(MavModeFlag::MAV_MODE_FLAG_SAFETY_ARMED);
+                let news = self.health.on_heartbeat(armed, at);
+                changed |= self.apply(news, at);
                 self.status.send_modify(|s| {
-                    let armed = hb.base_mode.contains(MavModeFlag::MAV_MODE_FLAG_SAFETY_ARMED);
-                    changed = s.custom_mode != hb.custom_mode || s.armed != armed;
+                    changed |= s.custom_mode != hb.custom_mode || s.armed != armed;
                     s.last_heartbeat = Some(at);
                     s.heartbeats += 1;
                     s.system_id = sys;
@@ -94,8 +101,26 @@ impl Receiver {
                     changed
                 });
             }
-            MavMessage::ATTITUDE(a) => self.attitude = Some((a.yaw, a.yawspeed)),
+            MavMessage::ATTITUDE(a) => {
+                self.attitude = Some((a.yaw, a.yawspeed));
+                let news = self.health.on_clock(a.time_boot_ms);
+                return self.apply(news, at);
+            }
+            MavMessage::GPS_RAW_INT(g) => {
+                let news = self.health.on_gnss(g.fix_type as u8, at);
+                return self.apply(news, at);
+            }
+            MavMessage::ESTIMATOR_STATUS(e) => {
+                let news = self.health.on_estimator_flags(e.flags.bits());
+                return self.apply(news, at);
+            }
+            MavMessage::ODOMETRY(o) => self.reset_counter = Some(o.reset_counter),
             MavMessage::LOCAL_POSITION_NED(p) => {
+                let news = self.health.on_clock(p.time_boot_ms);
+                // A restart or a lost position: the tick hears it before this state.
+                if self.apply(news, at) {
+                    return true;
+                }
                 // Without a heading the body velocity cannot be formed.
                 let Some((yaw, yaw_rate)) = self.attitude else { return false };
                 let pose = pose_from_ned([p.x as f64, p.y as f64, p.z as f64], yaw as f64);
@@ -111,6 +136,7 @@ impl Receiver {
                     arrival: at,
                     seq,
                     time_boot_ms: p.time_boot_ms,
+                    reset_counter: self.reset_counter,
                 };
                 self.telemetry.send_replace(Some(t));
                 // The hot path: the control step answers the state here,
@@ -177,6 +203,38 @@ impl Receiver {
             _ => {}
         }
         false
+    }
+}
+
+impl Receiver {
+    /// Bring the status up to date with the health tracker: a restart,
+    /// and the position's footing (a GNSS silence needs no message to
+    /// begin, so it is judged at every call). Whether anything changed.
+    fn apply(&mut self, news: Option<HealthNews>, at: Instant) -> bool {
+        let problem = self.health.position_problem(at);
+        self.status.send_if_modified(|s| {
+            let mut changed = false;
+            if let Some(HealthNews::Rebooted(why)) = &news {
+                tracing::warn!("the autopilot rebooted: {why}");
+                s.reboots += 1;
+                s.last_reboot = Some(why.clone());
+                changed = true;
+            }
+            match (&problem, &s.position_invalid) {
+                (Some(why), None) => {
+                    tracing::warn!("position not to be flown on: {why}");
+                    s.position_invalid = Some((why.clone(), at));
+                    changed = true;
+                }
+                (None, Some(_)) => {
+                    tracing::info!("position valid again");
+                    s.position_invalid = None;
+                    changed = true;
+                }
+                _ => {}
+            }
+            changed
+        })
     }
 }
 
@@ -264,6 +322,8 @@ mod tests {
                 status: stx,
                 telemetry: ttx,
                 attitude: None,
+                health: Health::default(),
+                reset_counter: None,
             },
             srx,
             trx,

@@ -24,6 +24,11 @@ pub struct AutopilotStatus {
     pub foreign_mode_commands: u64,
     /// What the last of them was, for the failsafe's message.
     pub foreign_mode_command: Option<String>,
+    /// Why the position cannot be flown on now (see `receiver::Health`).
+    pub position_invalid: Option<(String, Instant)>,
+    /// Reboots seen and what showed the last.
+    pub reboots: u64,
+    pub last_reboot: Option<String>,
 }
 
 impl AutopilotStatus {
@@ -61,5 +66,8 @@ pub(super) fn vehicle_status(s: &AutopilotStatus, backend: &dyn Backend) -> Vehi
         mode: backend.mode_name(s.custom_mode),
         mode_changes_by_others: s.foreign_mode_commands,
         last_mode_change_by_other: s.foreign_mode_command.clone(),
+        position_invalid: s.position_invalid.clone(),
+        reboots: s.reboots,
+        last_reboot: s.last_reboot.clone(),
     }
 }

@@ -202,6 +202,13 @@ impl MavVehicle {
                     tracing::warn!(error = %e, "SET_MESSAGE_INTERVAL {name} {hz} Hz");
                 }
             }
+            for &(id, hz, name) in self.backend.health_streams() {
+                // Without them the position's loss is seen only through the
+                // autopilot's own failsafe.
+                if let Err(e) = self.client.set_message_interval(id, hz).await {
+                    tracing::info!(error = %e, "SET_MESSAGE_INTERVAL {name} {hz} Hz");
+                }
+            }
         };
         request().await;
         let mut telemetry = self.client.telemetry();
