@@ -131,6 +131,16 @@ impl Sequencer<'_> {
                     }
                     tokio::time::sleep(ARM_RETRY).await;
                 }
+                // Over a lossy link the vehicle's answer (a refusal: PX4
+                // refuses OFFBOARD arming while the setpoints it got are
+                // stale) may be lost four times, and the HEARTBEAT then
+                // shows it unarmed: ask again, as for "not yet".
+                Err(e @ (BackendError::NoAnswer { .. } | BackendError::Timeout { .. }))
+                    if crate::clock::since(t0) < self.cfg.arm_timeout =>
+                {
+                    tracing::warn!(error = %e, "arming unconfirmed; asking again");
+                    tokio::time::sleep(ARM_RETRY).await;
+                }
                 Err(BackendError::Refused {
                     command,
                     result,

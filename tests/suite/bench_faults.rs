@@ -57,11 +57,19 @@ fn the_short_fault_matrix_holds_its_invariants_repeats_exactly_and_agrees_with_r
     assert_eq!(b["ended"], "aborted: telemetry stale", "{b}");
     assert!(b["stale_events"].as_u64().unwrap() >= 1, "{b}");
     assert_eq!(b["final_mode"], "AUTO.LOITER", "{b}");
-    // The reboot: the fresh autopilot is disarmed on the ground; the bridge
-    // stops commanding and does not take it back.
+    // The reboot: the fresh autopilot is disarmed on the ground, its clock
+    // back at zero; the bridge names the reboot, stops commanding and
+    // never takes it back (it is left disarmed).
     let r = by("reboot", "simulated");
-    assert!(r["ended"].as_str().unwrap().starts_with("aborted: control lost"), "{r}");
+    assert!(r["ended"].as_str().unwrap().starts_with("aborted: autopilot rebooted"), "{r}");
     assert!(r["stale_events"].as_u64().unwrap() >= 1, "{r}");
+    let named = r["failsafes"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .any(|f| f.as_str().unwrap().starts_with("autopilot_reboot:"));
+    assert!(named, "{r}");
+    assert_eq!(r["armed_at_end"], false, "{r}");
     // Real time and simulated time fly the same flight: same ending, the
     // same number of mission steps within 3 %, rms within a factor of 1.5
     // (a loaded 2-core machine adds its own delays to the real one).

@@ -30,7 +30,7 @@ pub trait Backend: Send + Sync + 'static {
     /// Messages the bridge asks for (id, Hz, name) to judge the position
     /// and see estimator resets: GPS_RAW_INT's fix on every autopilot.
     fn health_streams(&self) -> &'static [(u32, f64, &'static str)] {
-        &[(24, 5.0, "GPS_RAW_INT")]
+        &[(24, 10.0, "GPS_RAW_INT")]
     }
 }
 

@@ -15,8 +15,12 @@ const ESTIMATOR_POS_HORIZ_ABS: u16 = 16;
 /// between two messages' stamps.
 const CLOCK_BACK_MS: u32 = 1000;
 /// The shortest GNSS silence that counts as its loss; a slower stream
-/// gets four of its own intervals.
-const GNSS_SILENCE_MIN: Duration = Duration::from_millis(600);
+/// gets ten of its own intervals. A lossy link must not look like a lost
+/// receiver: at 30 % loss and 5 Hz, ten messages in a row go missing once
+/// in about 170 000 (in the bench's lossy flights, a limit of four
+/// intervals tripped).
+const GNSS_SILENCE_MIN: Duration = Duration::from_secs(2);
+const GNSS_SILENCE_INTERVALS: u32 = 10;
 /// A HEARTBEAT silence after which a disarmed vehicle, armed before it,
 /// is taken as rebooted (HEARTBEAT comes at 1 Hz).
 const HEARTBEAT_SILENCE: Duration = Duration::from_secs(3);
@@ -105,12 +109,14 @@ impl Health {
         }
     }
 
-    /// The GNSS receiver, once it had a fix, sent none for four of its
+    /// The GNSS receiver, once it had a fix, sent none for ten of its
     /// usual intervals (at least [`GNSS_SILENCE_MIN`]): the autopilot may
     /// stop streaming it with the fix (PX4 streams GPS_RAW_INT on new data).
     fn gnss_silent(&self, now: Instant) -> Option<String> {
         let last = self.last_fix?;
-        let limit = self.fix_interval.map_or(GNSS_SILENCE_MIN, |i| (i * 4).max(GNSS_SILENCE_MIN));
+        let limit = self
+            .fix_interval
+            .map_or(GNSS_SILENCE_MIN, |i| (i * GNSS_SILENCE_INTERVALS).max(GNSS_SILENCE_MIN));
         let quiet = now.saturating_duration_since(last);
         (self.fix_lost.is_none() && quiet > limit).then(|| format!("no GNSS fix reported for {:.1} s", quiet.as_secs_f64()))
     }
@@ -191,16 +197,16 @@ mod tests {
         // A receiver never heard is never silent; one with a fix is, once it stops.
         assert_eq!(h.position_problem(t + Duration::from_secs(9)), None);
         h.on_gnss(3, t);
-        assert_eq!(h.position_problem(t + Duration::from_millis(500)), None);
-        let silent = h.position_problem(t + Duration::from_millis(700));
-        assert!(silent.is_some_and(|w| w.contains("0.7 s")));
-        // At 1 Hz, a second without a fix is the stream's own pace.
+        assert_eq!(h.position_problem(t + Duration::from_millis(1_900)), None);
+        let silent = h.position_problem(t + Duration::from_millis(2_100));
+        assert!(silent.is_some_and(|w| w.contains("2.1 s")));
+        // At 1 Hz, ten seconds are the limit.
         let mut slow = Health::default();
         for k in 0..5 {
             slow.on_gnss(3, t + Duration::from_secs(k));
         }
-        assert_eq!(slow.position_problem(t + Duration::from_secs(6)), None);
-        assert!(slow.position_problem(t + Duration::from_millis(8_100)).is_some());
+        assert_eq!(slow.position_problem(t + Duration::from_secs(13)), None);
+        assert!(slow.position_problem(t + Duration::from_millis(14_100)).is_some());
     }
 
     #[test]

@@ -93,7 +93,7 @@ impl Backend for Px4 {
     /// Besides the fix: EKF2's flags (a horizontal position or none) and
     /// ODOMETRY, whose `reset_counter` counts its resets.
     fn health_streams(&self) -> &'static [(u32, f64, &'static str)] {
-        &[(24, 5.0, "GPS_RAW_INT"), (230, 5.0, "ESTIMATOR_STATUS"), (331, 10.0, "ODOMETRY")]
+        &[(24, 10.0, "GPS_RAW_INT"), (230, 5.0, "ESTIMATOR_STATUS"), (331, 10.0, "ODOMETRY")]
     }
 }
 
