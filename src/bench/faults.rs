@@ -16,7 +16,19 @@ pub struct Cell {
     pub name: &'static str,
     pub what: &'static str,
     pub faults_toml: &'static str,
-    pub reboot: bool,
+    pub event: CellEvent,
+}
+
+/// A fault placed by mission time, at the mission's middle.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum CellEvent {
+    None,
+    /// The autopilot restarts (1 s down).
+    Reboot,
+    /// The estimate steps 3 m east and 1 m north, and back 5 s later.
+    EstimateJump,
+    /// The GNSS fix is lost for 5 s.
+    GnssLoss,
 }
 
 const fn cell(name: &'static str, what: &'static str, faults_toml: &'static str) -> Cell {
@@ -24,7 +36,16 @@ const fn cell(name: &'static str, what: &'static str, faults_toml: &'static str)
         name,
         what,
         faults_toml,
-        reboot: false,
+        event: CellEvent::None,
+    }
+}
+
+const fn event_cell(name: &'static str, what: &'static str, event: CellEvent) -> Cell {
+    Cell {
+        name,
+        what,
+        faults_toml: "",
+        event,
     }
 }
 
@@ -82,19 +103,29 @@ pub fn full_matrix() -> Vec<Cell> {
             "payload step mid-mission (Ku, Kv of harsh.toml)",
             "[plant.param_step]\nt_s = {mid}\nku = [5.5, 5.5, 4.0, 6.0]\nkv = [2.2, 2.2, 3.3, 4.0]\n",
         ),
-        Cell {
-            name: "reboot",
-            what: "autopilot restarts mid-mission (1 s down)",
-            faults_toml: "",
-            reboot: true,
-        },
+        event_cell("reboot", "autopilot restarts mid-mission (1 s down)", CellEvent::Reboot),
+        event_cell(
+            "jump3m",
+            "the estimate steps 3.2 m mid-mission, and back 5 s later",
+            CellEvent::EstimateJump,
+        ),
+        event_cell("gnss_loss", "the GNSS fix lost mid-mission for 5 s", CellEvent::GnssLoss),
     ]
 }
 
 /// The cells `.ci/run` flies (short missions): the clean reference, the
 /// worst loss and delay, the blackout, the reboot, and corruption.
 pub fn short_matrix() -> Vec<Cell> {
-    let keep = ["clean", "loss30", "delay150", "blackout2s", "corrupt", "reboot"];
+    let keep = [
+        "clean",
+        "loss30",
+        "delay150",
+        "blackout2s",
+        "corrupt",
+        "reboot",
+        "jump3m",
+        "gnss_loss",
+    ];
     full_matrix().into_iter().filter(|c| keep.contains(&c.name)).collect()
 }
 
@@ -109,11 +140,34 @@ pub fn cell_faults(cell: &Cell, seed: u64, mid_s: f64) -> Result<FaultConfig, Be
 pub fn cell_spec(cell: &Cell, mission_s: f64, seed: u64, mission_start_sitl_s: f64) -> Result<FlightSpec, BenchError> {
     let mut spec = FlightSpec::new(cell.name, mission_s);
     spec.faults = cell_faults(cell, seed, mission_start_sitl_s + mission_s / 2.0)?;
-    if cell.reboot {
-        spec.events.push(Event::Reboot {
-            at_mission_s: mission_s / 2.0,
+    let mid = mission_s / 2.0;
+    match cell.event {
+        CellEvent::None => {}
+        CellEvent::Reboot => spec.events.push(Event::Reboot {
+            at_mission_s: mid,
             down_s: 1.0,
-        });
+        }),
+        CellEvent::EstimateJump => {
+            let delta_m = [3.0, 1.0, 0.0];
+            spec.events.push(Event::EstimateJump {
+                at_mission_s: mid,
+                delta_m,
+            });
+            spec.events.push(Event::EstimateJump {
+                at_mission_s: mid + 5.0,
+                delta_m: delta_m.map(|d| -d),
+            });
+        }
+        CellEvent::GnssLoss => {
+            spec.events.push(Event::Gnss {
+                at_mission_s: mid,
+                lost: true,
+            });
+            spec.events.push(Event::Gnss {
+                at_mission_s: mid + 5.0,
+                lost: false,
+            });
+        }
     }
     Ok(spec)
 }
@@ -213,7 +267,7 @@ mod tests {
         for c in full_matrix() {
             let f = cell_faults(&c, 1, 20.0).unwrap_or_else(|e| panic!("{e}"));
             match c.name {
-                "clean" | "reboot" => assert_eq!(
+                "clean" | "reboot" | "jump3m" | "gnss_loss" => assert_eq!(
                     f,
                     FaultConfig {
                         seed: 1,

@@ -25,6 +25,20 @@ pub enum Event {
     /// The autopilot restarts: its process stops, a fresh one (on the
     /// ground, disarmed) binds the same port after `down_s`.
     Reboot { at_mission_s: f64, down_s: f64 },
+    /// The vehicle's estimate steps by `delta_m` (ENU) without it moving.
+    EstimateJump { at_mission_s: f64, delta_m: [f64; 3] },
+    /// The GNSS fix is lost (`true`) or back.
+    Gnss { at_mission_s: f64, lost: bool },
+}
+
+impl Event {
+    fn at_mission_s(&self) -> f64 {
+        match *self {
+            Event::Reboot { at_mission_s, .. } | Event::EstimateJump { at_mission_s, .. } | Event::Gnss { at_mission_s, .. } => {
+                at_mission_s
+            }
+        }
+    }
 }
 
 /// What to fly.
@@ -106,6 +120,14 @@ pub struct FlightResult {
     pub missed_ticks: u64,
     /// SITL physics ticks that had to catch up (the process ran late).
     pub sitl_late_ticks: u64,
+    /// Largest |e| of the mission (m).
+    pub max_e: f64,
+    /// Steps of the estimate the bridge shifted out (summary.json).
+    pub estimator_resets: u64,
+    /// Setpoints the vehicle took after the last timed event (a GNSS loss:
+    /// the bridge must have gone silent), when the flight had one.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub setpoints_after_event: Option<u64>,
     #[serde(skip_serializing_if = "Vec::is_empty")]
     pub samples: Vec<Sample>,
     /// Not part of the outcome (differs between repeats).
@@ -226,6 +248,7 @@ pub async fn fly_async(spec: &FlightSpec, clock: ClockKind, out: &Path) -> Resul
     );
     tokio::pin!(flight);
     let mut events = spec.events.clone();
+    let mut accepted_at_event: Option<u64> = None;
     let mut mission_start_sitl_s = None;
     let mut retired_stats = Vec::new();
     let wall0 = Instant::now();
@@ -260,6 +283,18 @@ pub async fn fly_async(spec: &FlightSpec, clock: ClockKind, out: &Path) -> Resul
                 last_progress = Some(p);
                 if p.t >= 0.0 && mission_start_sitl_s.is_none() {
                     mission_start_sitl_s = Some(handle.stats().sim_time_s);
+                }
+                if let Some(ev) = events.first().copied().filter(|e| p.t >= e.at_mission_s()) {
+                    if !matches!(ev, Event::Reboot { .. }) {
+                        events.remove(0);
+                        tracing::info!(t = p.t, ?ev, "estimator fault");
+                        accepted_at_event = Some(handle.stats().vehicle.setpoints_accepted);
+                        match ev {
+                            Event::EstimateJump { delta_m, .. } => handle.shift_estimate(delta_m).await,
+                            Event::Gnss { lost, .. } => handle.set_gnss_lost(lost).await,
+                            Event::Reboot { .. } => {}
+                        }
+                    }
                 }
                 if let Some(Event::Reboot { at_mission_s, down_s }) = events.first().copied() {
                     if p.t >= at_mission_s {
@@ -386,6 +421,9 @@ pub async fn fly_async(spec: &FlightSpec, clock: ClockKind, out: &Path) -> Resul
         sim_time_s: all_stats.iter().map(|s| s.sim_time_s).sum(),
         missed_ticks,
         sitl_late_ticks: all_stats.iter().map(|s| s.late_ticks).sum(),
+        max_e: s.max,
+        estimator_resets: s.estimator_resets,
+        setpoints_after_event: accepted_at_event.map(|n| stats_end.vehicle.setpoints_accepted.saturating_sub(n)),
         samples,
         wall_s: 0.0,
     })

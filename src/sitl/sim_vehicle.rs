@@ -369,6 +369,11 @@ impl SimVehicle {
     }
 
     /// What the vehicle does now (a guided take-off counts as take-off).
+    /// In the mode external setpoints fly (OFFBOARD, GUIDED).
+    pub fn in_external_control(&self) -> bool {
+        self.mode.behaviour() == Behaviour::External
+    }
+
     pub fn behaviour(&self) -> Behaviour {
         match (self.mode.behaviour(), self.guided_takeoff) {
             (Behaviour::External, true) => Behaviour::Takeoff,

@@ -70,6 +70,29 @@ fn the_short_fault_matrix_holds_its_invariants_repeats_exactly_and_agrees_with_r
         .any(|f| f.as_str().unwrap().starts_with("autopilot_reboot:"));
     assert!(named, "{r}");
     assert_eq!(r["armed_at_end"], false, "{r}");
+    // The estimate steps 3.2 m and back 5 s later: both steps are shifted
+    // out of the reference, so the flight is the clean one's (measured:
+    // rms 0.097 and max 0.533 m in both), with no geofence clamp.
+    let (j, clean) = (by("jump3m", "simulated"), by("clean", "simulated"));
+    assert_eq!(j["ended"], "completed", "{j}");
+    assert_eq!(j["estimator_resets"], 2, "{j}");
+    let f = |c: &serde_json::Value, k: &str| c[k].as_f64().unwrap();
+    assert!(f(j, "max_e") <= 1.1 * f(clean, "max_e"), "{j}\n{clean}");
+    assert!(f(j, "rms") <= 1.05 * f(clean, "rms"), "{j}\n{clean}");
+    assert!(j["failsafes"].as_array().unwrap().is_empty(), "{j}");
+    // The GNSS fix lost: the bridge stops commanding once GPS_RAW_INT
+    // (10 Hz) says so, and leaves the vehicle to its own failsafe (LAND);
+    // at 30 Hz, at most 0.1 s of setpoints (measured: 3) after the loss.
+    let g = by("gnss_loss", "simulated");
+    assert!(g["ended"].as_str().unwrap().starts_with("aborted: position invalid"), "{g}");
+    assert!(g["setpoints_after_event"].as_u64().unwrap() <= 4, "{g}");
+    assert_eq!(g["final_mode"], "AUTO.LAND", "{g}");
+    let named = g["failsafes"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .any(|f| f.as_str().unwrap().starts_with("position_invalid:"));
+    assert!(named, "{g}");
     // Real time and simulated time fly the same flight: same ending, the
     // same number of mission steps within 3 %, rms within a factor of 1.5
     // (a loaded 2-core machine adds its own delays to the real one).

@@ -21,6 +21,9 @@ const CLOCK_BACK_MS: u32 = 1000;
 /// intervals tripped).
 const GNSS_SILENCE_MIN: Duration = Duration::from_secs(2);
 const GNSS_SILENCE_INTERVALS: u32 = 10;
+/// MAV_STATE values: booting (UNINIT, BOOT) and up (STANDBY and later).
+const MAV_STATE_BOOT: u8 = 1;
+const MAV_STATE_STANDBY: u8 = 3;
 /// A HEARTBEAT silence after which a disarmed vehicle, armed before it,
 /// is taken as rebooted (HEARTBEAT comes at 1 Hz).
 const HEARTBEAT_SILENCE: Duration = Duration::from_secs(3);
@@ -56,6 +59,8 @@ pub(super) struct Health {
     last_clock_ms: Option<u32>,
     last_heartbeat: Option<Instant>,
     armed: bool,
+    /// A HEARTBEAT has shown the system up (STANDBY or later).
+    was_up: bool,
 }
 
 impl Health {
@@ -94,12 +99,21 @@ impl Health {
         None
     }
 
-    /// A HEARTBEAT from the autopilot.
-    pub(super) fn on_heartbeat(&mut self, armed: bool, at: Instant) -> Option<HealthNews> {
+    /// A HEARTBEAT from the autopilot: armed or not, and its
+    /// `system_status` (MAV_STATE: 0 UNINIT, 1 BOOT, 3 STANDBY, 4 ACTIVE...).
+    pub(super) fn on_heartbeat(&mut self, armed: bool, system_status: u8, at: Instant) -> Option<HealthNews> {
         let silence = self.last_heartbeat.map(|t| at.saturating_duration_since(t));
         let was_armed = self.armed;
         self.last_heartbeat = Some(at);
         self.armed = armed;
+        let booting = system_status <= MAV_STATE_BOOT;
+        if booting && self.was_up {
+            // ArduCopter's first HEARTBEAT after a restart says BOOT (1.8 s
+            // after the kill, before its clock shows anywhere); PX4's UNINIT.
+            self.was_up = false;
+            return Some(self.rebooted(format!("its HEARTBEAT says it is booting (system_status {system_status})")));
+        }
+        self.was_up |= system_status >= MAV_STATE_STANDBY;
         match silence {
             Some(s) if s >= HEARTBEAT_SILENCE && was_armed && !armed => Some(self.rebooted(format!(
                 "its HEARTBEAT came back after {:.1} s of silence with the vehicle disarmed",
@@ -154,11 +168,12 @@ impl Health {
     /// After a restart nothing said before holds: the fix, the flags and
     /// the clock start over.
     fn rebooted(&mut self, why: String) -> HealthNews {
-        let (clock, heartbeat, armed) = (self.last_clock_ms, self.last_heartbeat, self.armed);
+        let (clock, heartbeat, armed, was_up) = (self.last_clock_ms, self.last_heartbeat, self.armed, self.was_up);
         *self = Health {
             last_clock_ms: clock,
             last_heartbeat: heartbeat,
             armed,
+            was_up,
             ..Health::default()
         };
         HealthNews::Rebooted(why)
@@ -232,15 +247,31 @@ mod tests {
     fn a_heartbeat_back_disarmed_after_a_silence_is_a_reboot() {
         let t = Instant::now();
         let mut h = Health::default();
-        h.on_heartbeat(true, t);
-        assert_eq!(h.on_heartbeat(true, t + Duration::from_secs(1)), None);
+        h.on_heartbeat(true, 4, t);
+        assert_eq!(h.on_heartbeat(true, 4, t + Duration::from_secs(1)), None);
         // A disarm while the link is up is the pilot's, not a reboot.
-        assert_eq!(h.on_heartbeat(false, t + Duration::from_secs(2)), None);
-        h.on_heartbeat(true, t + Duration::from_secs(3));
+        assert_eq!(h.on_heartbeat(false, 3, t + Duration::from_secs(2)), None);
+        h.on_heartbeat(true, 4, t + Duration::from_secs(3));
         // Armed after a silence (a link gap): no reboot either.
-        assert_eq!(h.on_heartbeat(true, t + Duration::from_secs(8)), None);
-        let r = h.on_heartbeat(false, t + Duration::from_secs(12));
+        assert_eq!(h.on_heartbeat(true, 4, t + Duration::from_secs(8)), None);
+        let r = h.on_heartbeat(false, 3, t + Duration::from_secs(12));
         assert!(matches!(&r, Some(HealthNews::Rebooted(w)) if w.contains("4.0 s")), "{r:?}");
+    }
+
+    #[test]
+    fn a_heartbeat_that_says_booting_after_one_that_was_up_is_a_reboot() {
+        let t = Instant::now();
+        let mut h = Health::default();
+        // A start: UNINIT, BOOT, then STANDBY: nothing restarted.
+        assert_eq!(h.on_heartbeat(false, 0, t), None);
+        assert_eq!(h.on_heartbeat(false, 1, t), None);
+        assert_eq!(h.on_heartbeat(false, 3, t), None);
+        assert_eq!(h.on_heartbeat(true, 4, t), None);
+        // 1.8 s later, BOOT: the restart, reported once.
+        let r = h.on_heartbeat(false, 1, t + Duration::from_millis(1_800));
+        assert!(matches!(&r, Some(HealthNews::Rebooted(w)) if w.contains("booting")), "{r:?}");
+        assert_eq!(h.on_heartbeat(false, 1, t + Duration::from_millis(2_800)), None);
+        assert_eq!(h.on_heartbeat(false, 3, t + Duration::from_millis(3_800)), None);
     }
 
     #[test]

@@ -70,7 +70,7 @@ impl Receiver {
             MavMessage::HEARTBEAT(hb) => {
                 let mut changed = false;
                 let armed = hb.base_mode.contains(MavModeFlag::MAV_MODE_FLAG_SAFETY_ARMED);
-                let news = self.health.on_heartbeat(armed, at);
+                let news = self.health.on_heartbeat(armed, hb.system_status as u8, at);
                 changed |= self.apply(news, at);
                 self.status.send_modify(|s| {
                     changed |= s.custom_mode != hb.custom_mode || s.armed != armed;

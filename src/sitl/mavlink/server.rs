@@ -66,6 +66,10 @@ struct Snapshot {
 
 enum Control {
     SetMode(String, oneshot::Sender<bool>),
+    /// The estimator steps its position (ENU, m) and counts a reset.
+    ShiftEstimate([f64; 3]),
+    /// The GNSS fix is lost (`true`) or back.
+    GnssLost(bool),
     Shutdown,
 }
 
@@ -126,6 +130,18 @@ impl SitlHandle {
             return false;
         }
         rx.await.unwrap_or(false)
+    }
+
+    /// The vehicle's estimate steps by `delta` (ENU, m) without the vehicle
+    /// moving, as an estimator reset or a GNSS jump does.
+    pub async fn shift_estimate(&self, delta: [f64; 3]) {
+        let _ = self.control.send(Control::ShiftEstimate(delta)).await;
+    }
+
+    /// The GNSS fix is lost (`true`) or back; lost for a second in the
+    /// external-control mode, the vehicle's failsafe lands it.
+    pub async fn set_gnss_lost(&self, lost: bool) {
+        let _ = self.control.send(Control::GnssLost(lost)).await;
     }
 
     /// Stop the vehicle and wait for its task.
@@ -610,6 +626,8 @@ async fn run(
                     publish(&core, &shared);
                     let _ = reply.send(ok);
                 }
+                Some(Control::ShiftEstimate(delta)) => core.vehicle.shift_estimate(delta),
+                Some(Control::GnssLost(lost)) => core.vehicle.set_gnss_lost(sim_t, lost),
                 Some(Control::Shutdown) | None => break,
             },
         }

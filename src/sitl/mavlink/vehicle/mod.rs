@@ -82,7 +82,19 @@ pub struct Vehicle {
     missions: MissionServer,
     /// Mission requests sent again on a timeout, for every link.
     mission_retries: Vec<MavMessage>,
+    /// Estimator faults a test injects: the reported position's offset from
+    /// the truth (ENU, m: a reset or a GNSS jump), the resets counted (PX4's
+    /// ODOMETRY `reset_counter`), and since when the GNSS fix is lost.
+    estimate_offset: [f64; 3],
+    reset_counter: u8,
+    gnss_lost_since: Option<f64>,
+    gnss_failsafe_done: bool,
 }
+
+/// How long a lost GNSS fix lasts before the vehicle's own failsafe lands
+/// it from the external-control mode (PX4's and ArduPilot's act within
+/// seconds, by their estimators' timeouts; one second here).
+const GNSS_FAILSAFE_S: f64 = 1.0;
 
 impl Vehicle {
     /// A vehicle of `flavour` around a plant (ground contact is forced on:
@@ -102,6 +114,27 @@ impl Vehicle {
             notices: Vec::new(),
             missions: MissionServer::new((sysid, AUTOPILOT_COMPONENT)),
             mission_retries: Vec::new(),
+            estimate_offset: [0.0; 3],
+            reset_counter: 0,
+            gnss_lost_since: None,
+            gnss_failsafe_done: false,
+        }
+    }
+
+    /// The estimator steps its position by `delta` (ENU, m) without the
+    /// vehicle moving, and counts a reset.
+    pub fn shift_estimate(&mut self, delta: [f64; 3]) {
+        for (o, d) in self.estimate_offset.iter_mut().zip(delta) {
+            *o += d;
+        }
+        self.reset_counter = self.reset_counter.wrapping_add(1);
+    }
+
+    /// The GNSS fix is lost (`true`) or back, at time `t`.
+    pub fn set_gnss_lost(&mut self, t: f64, lost: bool) {
+        self.gnss_lost_since = if lost { self.gnss_lost_since.or(Some(t)) } else { None };
+        if !lost {
+            self.gnss_failsafe_done = false;
         }
     }
 
@@ -180,6 +213,16 @@ impl Vehicle {
     /// Advance by `dt` to time `t` (the end of the step).
     pub fn step(&mut self, t: f64, dt: f64) {
         self.sim.step(t, dt);
+        let gnss_lost_long = self.gnss_lost_since.is_some_and(|since| t - since >= GNSS_FAILSAFE_S);
+        if gnss_lost_long && !self.gnss_failsafe_done && self.sim.armed() && self.sim.in_external_control() {
+            self.gnss_failsafe_done = true;
+            let land = match self.flavour() {
+                AutopilotKind::Px4 => "AUTO.LAND",
+                AutopilotKind::ArduPilot => "LAND",
+            };
+            tracing::info!(t, "GNSS lost: the vehicle's failsafe lands it");
+            self.sim.request_mode_by_name(t, land);
+        }
         self.mission_retries.extend(self.missions.poll(t).into_iter().map(|(_, m)| m));
     }
 

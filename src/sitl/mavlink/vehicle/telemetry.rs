@@ -42,7 +42,11 @@ impl Vehicle {
 
     /// Build message `id` from the current (measured) state, if this vehicle produces it.
     pub fn message(&self, t: f64, id: u32) -> Option<MavMessage> {
-        let m = &self.sim.measured();
+        let mut m = self.sim.measured();
+        for (p, o) in m.pose.iter_mut().zip(self.estimate_offset) {
+            *p += o;
+        }
+        let m = &m;
         let (tilt, tilt_rate) = self.sim.tilt();
         let psi = m.pose[3];
         let pos_ned = enu_to_ned([m.pose[0], m.pose[1], m.pose[2]]);
@@ -143,8 +147,12 @@ impl Vehicle {
                     epv: 120,
                     vel: (ground * 100.0) as u16,
                     cog: ((vel_ned[1].atan2(vel_ned[0]).to_degrees().rem_euclid(360.0)) * 100.0) as u16,
-                    fix_type: GpsFixType::GPS_FIX_TYPE_3D_FIX,
-                    satellites_visible: 12,
+                    fix_type: if self.gnss_lost_since.is_some() {
+                        GpsFixType::GPS_FIX_TYPE_NO_FIX
+                    } else {
+                        GpsFixType::GPS_FIX_TYPE_3D_FIX
+                    },
+                    satellites_visible: if self.gnss_lost_since.is_some() { 0 } else { 12 },
                     alt_ellipsoid: alt,
                     h_acc: 500,
                     v_acc: 800,
@@ -219,7 +227,7 @@ impl Vehicle {
                     velocity_covariance: vel_cov,
                     frame_id: MavFrame::MAV_FRAME_LOCAL_NED,
                     child_frame_id: MavFrame::MAV_FRAME_BODY_FRD,
-                    reset_counter: 0,
+                    reset_counter: self.reset_counter,
                     estimator_type: MavEstimatorType::MAV_ESTIMATOR_TYPE_GPS_INS,
                     quality: 100,
                 })
