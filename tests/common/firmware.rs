@@ -106,6 +106,12 @@ pub struct FirmwareProcess {
     pub console: PathBuf,
     pub started: Instant,
     child: Reaped,
+    /// How it was started, for [`FirmwareProcess::restart`].
+    program: std::ffi::OsString,
+    args: Vec<std::ffi::OsString>,
+    envs: Vec<(std::ffi::OsString, std::ffi::OsString)>,
+    /// Starts so far (1 + restarts).
+    pub starts: u32,
     _lock: InstanceLock,
 }
 
@@ -116,6 +122,34 @@ impl FirmwareProcess {
 
     pub fn is_running(&mut self) -> bool {
         matches!(self.child.0.try_wait(), Ok(None))
+    }
+
+    /// Kill the process (SIGKILL: a power cut, no shutdown) and wait for it
+    /// to be gone; the instance number stays taken.
+    pub fn kill(&mut self) {
+        let _ = self.child.0.kill();
+        let _ = self.child.0.wait();
+    }
+
+    /// A reboot: kill it, then start the same command again in the same
+    /// working directory with the same instance (same ports). ArduCopter
+    /// restarts without `-w`, so it keeps its parameters as a real
+    /// autopilot does across a reboot. The console of this start goes to
+    /// `console.N.log` (`console` is updated).
+    pub fn restart(&mut self) {
+        self.kill();
+        let mut cmd = Command::new(&self.program);
+        let wipe = self.firmware == Firmware::ArduPilot;
+        cmd.args(self.args.iter().filter(|a| !(wipe && a.to_str() == Some("-w"))));
+        for (k, v) in &self.envs {
+            cmd.env(k, v);
+        }
+        self.starts += 1;
+        let console = self.dir.join(format!("console.{}.log", self.starts));
+        let (child, _) = spawn_logged_to(cmd, &self.dir, &console);
+        self.child = Reaped(child);
+        self.console = console;
+        self.started = Instant::now();
     }
 
     /// The console so far (stdout and stderr).
@@ -142,8 +176,12 @@ impl FirmwareProcess {
     }
 }
 
-fn spawn_logged(mut cmd: Command, dir: &Path) -> (Child, PathBuf) {
-    let console = dir.join("console.log");
+fn spawn_logged(cmd: Command, dir: &Path) -> (Child, PathBuf) {
+    spawn_logged_to(cmd, dir, &dir.join("console.log"))
+}
+
+fn spawn_logged_to(mut cmd: Command, dir: &Path, console: &Path) -> (Child, PathBuf) {
+    let console = console.to_path_buf();
     let out = File::create(&console).expect("console log");
     let err = out.try_clone().expect("clone console log");
     let child = cmd
@@ -173,7 +211,14 @@ fn launch(firmware: Firmware, tag: &str, build: impl FnOnce(u32, &Path) -> Comma
     let lock = take_instance();
     let n = lock.n;
     let dir = work_dir(tag, n);
-    let (child, console) = spawn_logged(build(n, &dir), &dir);
+    let cmd = build(n, &dir);
+    let program = cmd.get_program().to_os_string();
+    let args = cmd.get_args().map(|a| a.to_os_string()).collect();
+    let envs = cmd
+        .get_envs()
+        .filter_map(|(k, v)| Some((k.to_os_string(), v?.to_os_string())))
+        .collect();
+    let (child, console) = spawn_logged(cmd, &dir);
     FirmwareProcess {
         firmware,
         instance: n,
@@ -181,6 +226,10 @@ fn launch(firmware: Firmware, tag: &str, build: impl FnOnce(u32, &Path) -> Comma
         console,
         started: Instant::now(),
         child: Reaped(child),
+        program,
+        args,
+        envs,
+        starts: 1,
         _lock: lock,
     }
 }
@@ -213,14 +262,33 @@ pub fn px4_bridge_url(n: u32) -> String {
 /// its SERIAL0 sending MAVLink to `bridge` (`127.0.0.1:PORT`, where the
 /// bridge already listens: the port comes from the bridge).
 pub fn start_arducopter(tag: &str, bridge: std::net::SocketAddr) -> FirmwareProcess {
+    start_arducopter_with(tag, bridge, None, None)
+}
+
+/// [`start_arducopter`] with a second MAVLink port, SERIAL1 sending to
+/// `serial1` (a socket the test bound), and a second defaults file
+/// (`NAME VALUE` lines) after ArduPilot's own.
+pub fn start_arducopter_with(
+    tag: &str,
+    bridge: std::net::SocketAddr,
+    serial1: Option<std::net::SocketAddr>,
+    extra_defaults: Option<&Path>,
+) -> FirmwareProcess {
     launch(Firmware::ArduPilot, &format!("arducopter-{tag}"), |n, _| {
+        let mut defaults = autopilots_dir().join("copter.parm").into_os_string();
+        if let Some(extra) = extra_defaults {
+            defaults.push(",");
+            defaults.push(extra);
+        }
         let mut cmd = Command::new(Firmware::ArduPilot.binary());
         cmd.args(["--model", "quad", "--defaults"])
-            .arg(autopilots_dir().join("copter.parm"))
+            .arg(defaults)
             .args(["-w", "-I", &n.to_string()])
             .arg("--serial0")
             .arg(format!("udpclient:{}:{}", bridge.ip(), bridge.port()))
-            .args(["--serial1", "none", "--serial2", "none"]);
+            .arg("--serial1")
+            .arg(serial1.map_or("none".to_string(), |a| format!("udpclient:{}:{}", a.ip(), a.port())))
+            .args(["--serial2", "none"]);
         cmd
     })
 }

@@ -2,6 +2,7 @@
 //! Python virtual environment with the third-party clients, the SITL children.
 #![allow(dead_code)]
 
+pub mod faults;
 pub mod firmware;
 
 use std::path::{Path, PathBuf};
