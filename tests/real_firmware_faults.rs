@@ -44,15 +44,18 @@ const HOLD_S: f64 = 5.0;
 /// ArduCopter's custom modes.
 const AP_LOITER: u32 = 5;
 const AP_GUIDED: u32 = 4;
-/// PX4's SIH start latitude (SIH_LOC_LAT0's default), set explicitly before
-/// the flight so that the glitch can put it back exactly.
-const PX4_LAT0: &str = "47.397742";
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
 enum Fault {
-    /// GPS position offset 3 m north held 5 s (ArduCopter SIM_GPS1_GLTCH_X;
-    /// PX4 SIH's SIH_LOC_LAT0 moved by 3 m).
+    /// GPS position offset 3 m north held 5 s (ArduCopter SIM_GPS1_GLTCH_X).
     Glitch,
+    /// An estimator reset (PX4): the GPS gone for 2.5 s, less than EKF2's
+    /// 5 s without aiding, so that no failsafe fires; EKF2 resets its
+    /// position to the GPS when it is back (ODOMETRY reset_counter + 1).
+    /// PX4 SIH has no GPS offset: `failure gps` is not acknowledged by
+    /// this build, and moving SIH_LOC_LAT0 re-initialises the simulated
+    /// vehicle (it lands at the new origin, measured).
+    EkfReset,
     /// GPS gone for 5 s, then back (SIM_GPS1_ENABLE 0; PX4 sensor_gps_sim stopped).
     GpsLost,
     /// Link gaps of 0.2 s at FAULT_T and 1 s at FAULT_T + 8.
@@ -75,7 +78,7 @@ const CASES: [(&str, Firmware, Fault); 14] = [
     ("arducopter_mode_switch", Firmware::ArduPilot, Fault::ModeSwitch),
     ("arducopter_low_battery", Firmware::ArduPilot, Fault::Battery),
     ("arducopter_reboot", Firmware::ArduPilot, Fault::Reboot),
-    ("px4_gps_glitch", Firmware::Px4, Fault::Glitch),
+    ("px4_ekf_reset", Firmware::Px4, Fault::EkfReset),
     ("px4_gps_lost", Firmware::Px4, Fault::GpsLost),
     ("px4_link_gap_short", Firmware::Px4, Fault::LinkShort),
     ("px4_link_gap_3s", Firmware::Px4, Fault::LinkLong),
@@ -274,7 +277,6 @@ fn fly_case(name: &'static str, fw: Firmware, fault: Fault) -> Flight {
             proxy.route_to(fly.link_addr(Duration::from_secs(30)));
             fwp.wait_console("Startup script returned successfully", Duration::from_secs(60));
             px4_param_set(n, "SYS_FAILURE_EN", "1");
-            px4_param_set(n, "SIH_LOC_LAT0", PX4_LAT0);
             // Return at the critical level, land at the emergency level.
             px4_param_set(n, "COM_LOW_BAT_ACT", "3");
             for (msg, hz) in [
@@ -282,6 +284,8 @@ fn fly_case(name: &'static str, fw: Firmware, fault: Fault) -> Flight {
                 ("GPS_RAW_INT", "5"),
                 ("EXTENDED_SYS_STATE", "5"),
                 ("BATTERY_STATUS", "2"),
+                // SIH's truth (sent with time_usec 0: aligned by receipt).
+                ("HIL_STATE_QUATERNION", "10"),
             ] {
                 let (ok, text) = px4_shell(n, "mavlink", &["stream", "-u", &(14580 + n).to_string(), "-s", msg, "-r", hz]);
                 assert!(ok, "px4-mavlink stream {msg}: {text}");
@@ -350,12 +354,16 @@ fn fly_case(name: &'static str, fw: Firmware, fault: Fault) -> Flight {
             fwp.restart();
             fault_times.push((t0, now_us(), mission_t(t0)));
         }
-        (Firmware::Px4, Fault::Glitch) => {
-            let lat = PX4_LAT0.parse::<f64>().unwrap() + THREE_M_DEG;
+        (Firmware::Px4, Fault::Glitch) | (Firmware::ArduPilot, Fault::EkfReset) => {
+            unreachable!("{name}: no such case in CASES")
+        }
+        (Firmware::Px4, Fault::EkfReset) => {
             let t0 = now_us();
-            px4_param_set(n, "SIH_LOC_LAT0", &format!("{lat:.7}"));
-            at(FAULT_T + HOLD_S);
-            px4_param_set(n, "SIH_LOC_LAT0", PX4_LAT0);
+            let (ok, text) = px4_shell(n, "sensor_gps_sim", &["stop"]);
+            assert!(ok, "sensor_gps_sim stop: {text}");
+            at(FAULT_T + 2.5);
+            let (ok, text) = px4_shell(n, "sensor_gps_sim", &["start"]);
+            assert!(ok, "sensor_gps_sim start: {text}");
             fault_times.push((t0, now_us(), mission_t(t0)));
         }
         (Firmware::Px4, Fault::GpsLost) => {
@@ -371,7 +379,18 @@ fn fly_case(name: &'static str, fw: Firmware, fault: Fault) -> Flight {
             let t0 = now_us();
             let (ok, text) = px4_shell(n, "commander", &["mode", "posctl"]);
             notes.push(format!("commander mode posctl: {ok} {}", text.trim()));
-            fault_times.push((t0, now_us(), mission_t(t0)));
+            // PX4 SIH has no manual control input and refuses POSCTL
+            // (measured: "notify negative" on its console, the mode stays):
+            // then HOLD (AUTO.LOITER), as a ground station would.
+            std::thread::sleep(Duration::from_millis(1500));
+            if proxy.heartbeat().is_some_and(|h| h.custom_mode == bridge::px4_mode(6, 0)) {
+                let t1 = now_us();
+                let (ok, text) = px4_shell(n, "commander", &["mode", "auto:loiter"]);
+                notes.push(format!("POSCTL refused; commander mode auto:loiter: {ok} {}", text.trim()));
+                fault_times.push((t1, now_us(), mission_t(t1)));
+            } else {
+                fault_times.push((t0, now_us(), mission_t(t0)));
+            }
         }
         (Firmware::Px4, Fault::Battery) => {
             let t0 = now_us();
@@ -395,8 +414,9 @@ fn fly_case(name: &'static str, fw: Firmware, fault: Fault) -> Flight {
         }
         std::thread::sleep(Duration::from_millis(100));
     };
-    // A second for the proxy to see the autopilot's HEARTBEAT after fly ended.
-    std::thread::sleep(Duration::from_millis(1500));
+    // What the autopilot does next (a failsafe's hold, then its action;
+    // GUIDED's timeout): the proxy keeps listening for 8 s after fly ended.
+    std::thread::sleep(Duration::from_secs(8));
     proxy.flush();
     if let Some(link) = &ap_link {
         link.flush();
@@ -571,8 +591,8 @@ fn arducopter_gps_glitch() {
 }
 
 #[test]
-fn px4_gps_glitch() {
-    if let Some(f) = flown("px4_gps_glitch") {
+fn px4_ekf_reset() {
+    if let Some(f) = flown("px4_ekf_reset") {
         check_position_jump(&f);
     }
 }
@@ -632,12 +652,14 @@ fn check_no_mode_fight(f: &Flight, guided: u32) {
 fn check_link_short(f: &Flight, guided: u32) {
     assert_flying_at_fault(f);
     let (s1, _, t1) = f.faults[1];
-    // 0.2 s: flies on, no kick: the error 0-3 s after it within 2x the rms before.
-    let (t0, before) = (f.fault_t(), f.rms(f.fault_t() - 10.0, f.fault_t()));
-    let max = f.max_e(t0, t0 + 3.0);
+    // 0.2 s: flies on, no kick: max |e| over the 3 s after it at most
+    // 0.15 m over the largest of the 10 s before (issue 28's gap defect
+    // commands about v * gap = 0.35 m extra at 1.75 m/s).
+    let t0 = f.fault_t();
+    let (before, max) = (f.max_e(t0 - 10.0, t0), f.max_e(t0, t0 + 3.0));
     assert!(
-        max <= 3.0 * before.max(0.05),
-        "max |e| {max:.3} m after the 0.2 s gap, rms {before:.3} before\n{}",
+        max <= before + 0.15,
+        "max |e| {max:.3} m in the 3 s after the 0.2 s gap, {before:.3} m in the 10 s before\n{}",
         why(f)
     );
     // No failsafe for the 0.2 s gap (stale_ms is 300): none between the two gaps.
@@ -720,8 +742,9 @@ fn check_control_lost(f: &Flight, offboard: u32) {
     assert!(!f.rearmed_after(f.fault_us()), "re-armed\n{}", why(f));
 }
 
-/// Unix µs of the first autopilot HEARTBEAT after the fault whose mode is
-/// not `offboard`, from the proxy's tlog.
+/// Unix µs of the first autopilot HEARTBEAT or CURRENT_MODE (436: PX4
+/// sends it on each change, and its HEARTBEAT at 1 Hz only) after the fault
+/// whose mode is not `offboard`, from the proxy's tlog.
 fn first_mode_change(f: &Flight, offboard: u32) -> Option<u64> {
     let data = std::fs::read(f.dir.join("proxy.tlog")).ok()?;
     let mut i = 0;
@@ -729,13 +752,17 @@ fn first_mode_change(f: &Flight, offboard: u32) -> Option<u64> {
         let t = u64::from_be_bytes(data[i..i + 8].try_into().unwrap());
         let frames = faults::split_frames(&data[i + 8..]);
         let fr = frames.first()?;
-        if fr.msgid == 0 && fr.compid == 1 && t > f.fault_us() && fr.u32_at(0) != offboard {
+        let mode_msg = fr.msgid == 0 || fr.msgid == CURRENT_MODE;
+        if mode_msg && fr.compid == 1 && t > f.fault_us() && fr.u32_at(0) != offboard {
             return Some(t);
         }
         i += 8 + fr.bytes.len();
     }
     None
 }
+
+/// MAVLink CURRENT_MODE: custom_mode (u32) first on the wire, then intended_custom_mode.
+const CURRENT_MODE: u32 = 436;
 
 #[test]
 fn arducopter_mode_switch() {

@@ -442,10 +442,11 @@ impl ApLink {
 
     /// Ask (MAV_CMD_SET_MESSAGE_INTERVAL) for the messages the fault table
     /// reads at `hz`: SYS_STATUS (1), GPS_RAW_INT (24), LOCAL_POSITION_NED
-    /// (32), GLOBAL_POSITION_INT (33), BATTERY_STATUS (147),
+    /// (32), GLOBAL_POSITION_INT (33), RC_CHANNELS (65), BATTERY_STATUS
+    /// (147), SIMSTATE (164, ardupilotmega: the simulator's truth),
     /// EKF_STATUS_REPORT (193, ardupilotmega), ESTIMATOR_STATUS (230).
     pub fn request_streams(&self, hz: u16) {
-        for id in [1.0, 24.0, 32.0, 33.0, 147.0, 193.0, 230.0] {
+        for id in [1.0, 24.0, 32.0, 33.0, 65.0, 147.0, 164.0, 193.0, 230.0] {
             self.send(&command_long(
                 MavCmd::MAV_CMD_SET_MESSAGE_INTERVAL,
                 [id, 1e6 / hz as f32, 0.0, 0.0, 0.0, 0.0, 0.0],

@@ -21,12 +21,15 @@ EKF_FLAGS = [
     (1, "ATTITUDE"), (2, "VEL_HORIZ"), (4, "VEL_VERT"), (8, "POS_HORIZ_REL"),
     (16, "POS_HORIZ_ABS"), (32, "POS_VERT_ABS"), (64, "POS_VERT_AGL"),
     (128, "CONST_POS_MODE"), (256, "PRED_POS_HORIZ_REL"), (512, "PRED_POS_HORIZ_ABS"),
-    (1024, "UNINITIALIZED"), (32768, "GPS_GLITCHING"),
 ]
+# EKF_STATUS_REPORT (ardupilotmega EKF_STATUS_FLAGS) and ESTIMATOR_STATUS
+# (common ESTIMATOR_STATUS_FLAGS) share bits 1..512, not the higher ones.
+AP_EXTRA = [(1024, "EKF_UNINITIALIZED"), (32768, "EKF_GPS_GLITCHING")]
+PX4_EXTRA = [(1024, "GPS_GLITCH"), (2048, "ACCEL_ERROR")]
 
 
-def flag_names(v):
-    return "|".join(n for b, n in EKF_FLAGS if v & b) or "0"
+def flag_names(v, extra):
+    return "|".join(n for b, n in EKF_FLAGS + extra if v & b) or "0"
 
 
 def main(path, fault, lo=-5.0, hi=60.0):
@@ -80,10 +83,10 @@ def main(path, fault, lo=-5.0, hi=60.0):
         elif k == "GPS_RAW_INT":
             changed("fix", (m.fix_type, m.satellites_visible), t, f"GPS_RAW_INT fix_type {m.fix_type} sats {m.satellites_visible} eph {m.eph}")
         elif k == "EKF_STATUS_REPORT":
-            changed("ekf", m.flags, t, f"EKF_STATUS_REPORT flags {m.flags:#06x} {flag_names(m.flags)} (vel {m.velocity_variance:.2f} pos_h {m.pos_horiz_variance:.2f} pos_v {m.pos_vert_variance:.2f})")
+            changed("ekf", m.flags, t, f"EKF_STATUS_REPORT flags {m.flags:#06x} {flag_names(m.flags, AP_EXTRA)} (vel {m.velocity_variance:.2f} pos_h {m.pos_horiz_variance:.2f} pos_v {m.pos_vert_variance:.2f})")
             changed("ekfvar", m.pos_horiz_variance > 0.5, t, f"EKF_STATUS_REPORT pos_horiz_variance {m.pos_horiz_variance:.2f} vel {m.velocity_variance:.2f}")
         elif k == "ESTIMATOR_STATUS":
-            changed("est", m.flags, t, f"ESTIMATOR_STATUS flags {m.flags:#06x} {flag_names(m.flags)} (pos_horiz_ratio {m.pos_horiz_ratio:.2f} vel_ratio {m.vel_ratio:.2f})")
+            changed("est", m.flags, t, f"ESTIMATOR_STATUS flags {m.flags:#06x} {flag_names(m.flags, PX4_EXTRA)} (pos_horiz_ratio {m.pos_horiz_ratio:.2f} vel_ratio {m.vel_ratio:.2f})")
         elif k == "ODOMETRY":
             changed("reset", m.reset_counter, t, f"ODOMETRY reset_counter {m.reset_counter} pos ({m.x:.2f}, {m.y:.2f}, {m.z:.2f})")
         elif k == "LOCAL_POSITION_NED":
