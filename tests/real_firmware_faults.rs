@@ -103,6 +103,8 @@ struct Flight {
     summary: Option<serde_json::Value>,
     events: Vec<serde_json::Value>,
     setpoints: Vec<faults::SeenSetpoint>,
+    /// The bridge's COMMAND_LONGs: (t_us, command, param 2, dropped).
+    commands: Vec<(u64, u16, f32, bool)>,
     /// The autopilot's HEARTBEAT on the proxy once fly ended, and its armed flag's changes.
     heartbeat_after: Option<faults::SeenHeartbeat>,
     armed_changes: Vec<(u64, bool)>,
@@ -444,6 +446,7 @@ fn fly_case(name: &'static str, fw: Firmware, fault: Fault) -> Flight {
         summary,
         events: faults::events(&out),
         setpoints: proxy.setpoints(),
+        commands: proxy.commands(),
         heartbeat_after: proxy.heartbeat(),
         armed_changes: proxy.armed_changes(),
         notes,
@@ -613,6 +616,11 @@ fn check_gps_lost(f: &Flight) {
     let late = f.setpoints_after(seen_us + 500_000);
     assert_eq!(late, 0, "{late} setpoints more than 0.5 s after the loss was seen\n{}", why(f));
     assert!(matches!(f.exit, Some(c) if c != 0), "fly should exit non-zero\n{}", why(f));
+    assert!(
+        f.stderr.contains("position"),
+        "fly's stderr does not say why (position)\n{}",
+        why(f)
+    );
     assert!(!f.rearmed_after(f.fault_us()), "re-armed after the loss\n{}", why(f));
 }
 
@@ -647,6 +655,41 @@ fn check_no_mode_fight(f: &Flight, guided: u32) {
             why(f)
         );
     }
+    // Every mode command of ours that reached the autopilot after the fault
+    // found it still in the mode we flew in (not in a mode it chose itself).
+    let modes = mode_timeline(f);
+    for (t, command, p2, dropped) in &f.commands {
+        if *dropped || *command != MAV_CMD_DO_SET_MODE || *t < f.fault_us() {
+            continue;
+        }
+        let current = modes.iter().rev().find(|(tm, _)| tm < t).map(|(_, m)| *m);
+        assert_eq!(
+            current,
+            Some(guided),
+            "DO_SET_MODE (param2 {p2}) reached the autopilot in mode {current:?}, which it chose\n{}",
+            why(f)
+        );
+    }
+}
+
+const MAV_CMD_DO_SET_MODE: u16 = 176;
+
+/// The autopilot's mode over the flight, from the proxy's tlog: (t_us,
+/// custom_mode) of each HEARTBEAT and CURRENT_MODE.
+fn mode_timeline(f: &Flight) -> Vec<(u64, u32)> {
+    let data = std::fs::read(f.dir.join("proxy.tlog")).unwrap_or_default();
+    let mut out = vec![];
+    let mut i = 0;
+    while i + 8 < data.len() {
+        let t = u64::from_be_bytes(data[i..i + 8].try_into().unwrap());
+        let frames = faults::split_frames(&data[i + 8..]);
+        let Some(fr) = frames.first() else { break };
+        if (fr.msgid == 0 || fr.msgid == CURRENT_MODE) && fr.compid == 1 {
+            out.push((t, fr.u32_at(0)));
+        }
+        i += 8 + fr.bytes.len();
+    }
+    out
 }
 
 fn check_link_short(f: &Flight, guided: u32) {
@@ -740,25 +783,17 @@ fn check_control_lost(f: &Flight, offboard: u32) {
     assert_eq!(late, 0, "{late} setpoints more than 0.2 s after the switch was visible\n{}", why(f));
     assert!(matches!(f.exit, Some(c) if c != 0), "fly should exit non-zero\n{}", why(f));
     assert!(!f.rearmed_after(f.fault_us()), "re-armed\n{}", why(f));
+    check_no_mode_fight(f, offboard);
 }
 
 /// Unix µs of the first autopilot HEARTBEAT or CURRENT_MODE (436: PX4
 /// sends it on each change, and its HEARTBEAT at 1 Hz only) after the fault
 /// whose mode is not `offboard`, from the proxy's tlog.
 fn first_mode_change(f: &Flight, offboard: u32) -> Option<u64> {
-    let data = std::fs::read(f.dir.join("proxy.tlog")).ok()?;
-    let mut i = 0;
-    while i + 8 < data.len() {
-        let t = u64::from_be_bytes(data[i..i + 8].try_into().unwrap());
-        let frames = faults::split_frames(&data[i + 8..]);
-        let fr = frames.first()?;
-        let mode_msg = fr.msgid == 0 || fr.msgid == CURRENT_MODE;
-        if mode_msg && fr.compid == 1 && t > f.fault_us() && fr.u32_at(0) != offboard {
-            return Some(t);
-        }
-        i += 8 + fr.bytes.len();
-    }
-    None
+    mode_timeline(f)
+        .into_iter()
+        .find(|(t, m)| *t > f.fault_us() && *m != offboard)
+        .map(|(t, _)| t)
 }
 
 /// MAVLink CURRENT_MODE: custom_mode (u32) first on the wire, then intended_custom_mode.

@@ -131,6 +131,8 @@ impl Tlog {
 
 /// MAVLink message id of SET_POSITION_TARGET_LOCAL_NED.
 pub const SET_POSITION_TARGET_LOCAL_NED: u32 = 84;
+/// MAVLink message id of COMMAND_LONG.
+pub const COMMAND_LONG: u32 = 76;
 
 /// A setpoint the bridge sent through the proxy: its receipt time and
 /// whether the proxy dropped it (paused link).
@@ -161,6 +163,8 @@ struct ProxyState {
     bridge: Option<SocketAddr>,
     paused_until: Option<Instant>,
     setpoints: Vec<SeenSetpoint>,
+    /// The bridge's COMMAND_LONGs: (t_us, command id, param 2, dropped).
+    commands: Vec<(u64, u16, f32, bool)>,
     heartbeat: Option<SeenHeartbeat>,
     /// (t_us, armed) at each change of the armed flag.
     armed_changes: Vec<(u64, bool)>,
@@ -247,6 +251,12 @@ impl LinkProxy {
                         if f.msgid == SET_POSITION_TARGET_LOCAL_NED {
                             st.setpoints.push(SeenSetpoint { t_us: t, dropped: paused });
                         }
+                        if f.msgid == COMMAND_LONG {
+                            // params 1-7 (f32), then command (u16) at 28.
+                            let command = u16::from_le_bytes([f.byte(28), f.byte(29)]);
+                            let p2 = f32::from_bits(f.u32_at(4));
+                            st.commands.push((t, command, p2, paused));
+                        }
                     }
                     if paused {
                         st.dropped += 1;
@@ -293,6 +303,12 @@ impl LinkProxy {
         let after = sp.iter().filter(|s| s.t_us > t_us);
         let dropped = after.clone().filter(|s| s.dropped).count();
         (after.count() - dropped, dropped)
+    }
+
+    /// The bridge's COMMAND_LONGs through the proxy: (t_us, command id,
+    /// param 2, dropped by a pause).
+    pub fn commands(&self) -> Vec<(u64, u16, f32, bool)> {
+        self.state.lock().unwrap().commands.clone()
     }
 
     /// The last setpoint the bridge sent, Unix microseconds.
@@ -416,8 +432,8 @@ impl ApLink {
         };
         let header = MavHeader {
             system_id: GCS_SYSID.into(),
-            component_id: GCS_COMPID.into(),
-            sequence: (self.seq.fetch_add(1, Ordering::Relaxed) as u8).into(),
+            component_id: GCS_COMPID,
+            sequence: self.seq.fetch_add(1, Ordering::Relaxed) as u8,
         };
         let bytes = encode(MavlinkVersion::V2, header, msg);
         self.tlog.frames(now_us(), &bytes);
