@@ -41,6 +41,16 @@ const MISSION_S: f64 = 40.0;
 const THREE_M_DEG: f64 = 3.0 / 111_320.0;
 /// How long a glitch and a GPS loss are held, s.
 const HOLD_S: f64 = 5.0;
+/// How long the GPS-lost rows keep the GPS off, s: issue 28's 5 s, or
+/// `QUADAPT_FAULT_GPS_LOST_S` (to find how long each firmware takes to
+/// call its position invalid; docs/faults-firmware.md).
+fn gps_lost_s() -> f64 {
+    std::env::var("QUADAPT_FAULT_GPS_LOST_S")
+        .ok()
+        .and_then(|v| v.parse().ok())
+        .unwrap_or(HOLD_S)
+}
+
 /// ArduCopter's custom modes.
 const AP_LOITER: u32 = 5;
 const AP_GUIDED: u32 = 4;
@@ -319,7 +329,7 @@ fn fly_case(name: &'static str, fw: Firmware, fault: Fault) -> Flight {
         (Firmware::ArduPilot, Fault::GpsLost) => {
             let link = ap_link.as_ref().unwrap();
             let t0 = link.set_param("SIM_GPS1_ENABLE", 0.0, Duration::from_secs(5));
-            at(FAULT_T + HOLD_S);
+            at(FAULT_T + gps_lost_s());
             let t1 = link.set_param("SIM_GPS1_ENABLE", 1.0, Duration::from_secs(5));
             fault_times.push((t0, t1, mission_t(t0)));
         }
@@ -372,7 +382,7 @@ fn fly_case(name: &'static str, fw: Firmware, fault: Fault) -> Flight {
             let t0 = now_us();
             let (ok, text) = px4_shell(n, "sensor_gps_sim", &["stop"]);
             notes.push(format!("sensor_gps_sim stop: {ok} {}", text.trim()));
-            at(FAULT_T + HOLD_S);
+            at(FAULT_T + gps_lost_s());
             let (ok, text) = px4_shell(n, "sensor_gps_sim", &["start"]);
             notes.push(format!("sensor_gps_sim start: {ok} {}", text.trim()));
             fault_times.push((t0, now_us(), mission_t(t0)));
@@ -674,9 +684,9 @@ fn check_no_mode_fight(f: &Flight, guided: u32) {
 
 const MAV_CMD_DO_SET_MODE: u16 = 176;
 
-/// The autopilot's mode over the flight, from the proxy's tlog: (t_us,
-/// custom_mode) of each HEARTBEAT and CURRENT_MODE.
-fn mode_timeline(f: &Flight) -> Vec<(u64, u32)> {
+/// The autopilot's frames in the proxy's tlog: (t_us, message id, the
+/// payload's first u32: custom_mode for HEARTBEAT and CURRENT_MODE).
+fn autopilot_frames(f: &Flight) -> Vec<(u64, u32, u32)> {
     let data = std::fs::read(f.dir.join("proxy.tlog")).unwrap_or_default();
     let mut out = vec![];
     let mut i = 0;
@@ -684,12 +694,22 @@ fn mode_timeline(f: &Flight) -> Vec<(u64, u32)> {
         let t = u64::from_be_bytes(data[i..i + 8].try_into().unwrap());
         let frames = faults::split_frames(&data[i + 8..]);
         let Some(fr) = frames.first() else { break };
-        if (fr.msgid == 0 || fr.msgid == CURRENT_MODE) && fr.compid == 1 {
-            out.push((t, fr.u32_at(0)));
+        if fr.compid == 1 {
+            out.push((t, fr.msgid, fr.u32_at(0)));
         }
         i += 8 + fr.bytes.len();
     }
     out
+}
+
+/// The autopilot's mode over the flight: (t_us, custom_mode) of each
+/// HEARTBEAT and CURRENT_MODE.
+fn mode_timeline(f: &Flight) -> Vec<(u64, u32)> {
+    autopilot_frames(f)
+        .into_iter()
+        .filter(|(_, id, _)| *id == 0 || *id == CURRENT_MODE)
+        .map(|(t, _, m)| (t, m))
+        .collect()
 }
 
 fn check_link_short(f: &Flight, guided: u32) {
@@ -843,6 +863,13 @@ fn check_reboot(f: &Flight) {
         why(f)
     );
     assert!(!f.rearmed_after(f.fault_us()), "re-armed after the reboot\n{}", why(f));
+    // Not resumed on its own: no setpoint to the rebooted autopilot 0.5 s
+    // after its first frame (measured: 20-30 went, for 0.7-1.0 s).
+    let restarted = f.faults[0].1;
+    let first = autopilot_frames(f).into_iter().find(|(t, _, _)| *t > restarted).map(|(t, _, _)| t);
+    let first = first.unwrap_or_else(|| panic!("nothing heard from the restarted firmware\n{}", why(f)));
+    let late = f.setpoints_after(first + 500_000);
+    assert_eq!(late, 0, "{late} setpoints to the rebooted autopilot\n{}", why(f));
     // The restarted firmware is disarmed and was not armed by us.
     if let Some(hb) = f.heartbeat_after {
         assert!(!hb.armed(), "armed after the reboot\n{}", why(f));
