@@ -13,6 +13,13 @@
 //! reaction (events.jsonl), setpoints the bridge sent after the fault (the
 //! proxy's count), the failsafes named (summary.json), fly's exit status.
 //!
+//! Firmware from `$QUADAPT_AUTOPILOTS` (default `target/autopilots`), gated
+//! by `firmware::available` as in tests/real_firmware.rs; each flight's
+//! directory is kept under `runs/fault-<test>-<pid>/` (proxy.tlog,
+//! test-link.tlog, the bridge's out/, the firmware's console), read by
+//! tests/python/fault_timeline.py and fault_truth.py.
+//! `QUADAPT_FAULT_GPS_LOST_S` changes the GPS-lost rows' outage (default 5 s).
+//!
 //! What the firmware does under each fault, measured, is in
 //! docs/faults-firmware.md. The assertions are the companion's contract
 //! of issue 28; tests for behaviour not yet in the companion fail until it
