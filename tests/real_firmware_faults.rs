@@ -352,7 +352,12 @@ fn fly_case(name: &'static str, fw: Firmware, fault: Fault) -> Flight {
             fault_times.push((a, b, mission_t(a)));
         }
         (Firmware::ArduPilot, Fault::ModeSwitch) => {
-            let (sent, seen) = ap_link.as_ref().unwrap().set_mode(AP_LOITER, Duration::from_secs(5));
+            // A pilot takes over with the sticks centred (measured without:
+            // SITL's throttle at 1000 µs took LOITER into the ground at 1.7 m/s).
+            let link = ap_link.as_ref().unwrap();
+            link.hold_sticks_centred();
+            std::thread::sleep(Duration::from_millis(300));
+            let (sent, seen) = link.set_mode(AP_LOITER, Duration::from_secs(5));
             notes.push(format!(
                 "LOITER in HEARTBEAT {:.0} ms after DO_SET_MODE",
                 (seen - sent) as f64 / 1e3

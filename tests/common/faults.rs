@@ -23,7 +23,7 @@ use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant, SystemTime, UNIX_EPOCH};
 
-use ::mavlink::dialects::common::{MavCmd, MavMessage, MavParamType, PARAM_SET_DATA};
+use ::mavlink::dialects::common::{MavCmd, MavMessage, MavParamType, PARAM_SET_DATA, RC_CHANNELS_OVERRIDE_DATA};
 use ::mavlink::{MavHeader, MavlinkVersion};
 use quadapt::codec::mavlink::{command_long, decode_datagram, encode, param_name, FrameDecoder};
 
@@ -360,8 +360,25 @@ pub struct ApLink {
     state: Arc<Mutex<ApState>>,
     seq: AtomicU64,
     tlog: Arc<Tlog>,
+    /// Send RC_CHANNELS_OVERRIDE with the sticks centred at 10 Hz.
+    sticks: Arc<AtomicBool>,
     stop: Arc<AtomicBool>,
     thread: Option<std::thread::JoinHandle<()>>,
+}
+
+/// RC_CHANNELS_OVERRIDE: roll, pitch, throttle, yaw at 1500 µs (a pilot's
+/// sticks centred: LOITER holds its height), channels 5-8 released to the
+/// RC input (0), 9-18 ignored (0).
+fn sticks_centred() -> MavMessage {
+    MavMessage::RC_CHANNELS_OVERRIDE(RC_CHANNELS_OVERRIDE_DATA {
+        chan1_raw: 1500,
+        chan2_raw: 1500,
+        chan3_raw: 1500,
+        chan4_raw: 1500,
+        target_system: 1,
+        target_component: 1,
+        ..RC_CHANNELS_OVERRIDE_DATA::DEFAULT
+    })
 }
 
 /// Our identity on the test link: a ground station (255), Mission Planner's component (190).
@@ -376,15 +393,31 @@ impl ApLink {
         let state = Arc::new(Mutex::new(ApState::default()));
         let stop = Arc::new(AtomicBool::new(false));
         let tlog = Tlog::create(tlog);
+        let sticks = Arc::new(AtomicBool::new(false));
         let thread = {
             let (sock, state, stop, tlog) = (sock.try_clone().unwrap(), state.clone(), stop.clone(), tlog.clone());
+            let sticks = sticks.clone();
             std::thread::spawn(move || {
                 let mut buf = [0u8; 65536];
                 let mut dec = FrameDecoder::new();
                 let mut frames = vec![];
+                let mut last_sticks = Instant::now();
+                let mut seq = 0u8;
                 while !stop.load(Ordering::Relaxed) {
                     let Ok((n, from)) = sock.recv_from(&mut buf) else { continue };
                     let t = now_us();
+                    if sticks.load(Ordering::Relaxed) && last_sticks.elapsed() >= Duration::from_millis(100) {
+                        last_sticks = Instant::now();
+                        seq = seq.wrapping_add(1);
+                        let header = MavHeader {
+                            system_id: GCS_SYSID.into(),
+                            component_id: GCS_COMPID,
+                            sequence: seq,
+                        };
+                        let bytes = encode(MavlinkVersion::V2, header, &sticks_centred());
+                        tlog.frames(t, &bytes);
+                        let _ = sock.send_to(&bytes, from);
+                    }
                     tlog.frames(t, &buf[..n]);
                     decode_datagram(&mut dec, &buf[..n], &mut frames);
                     let mut st = state.lock().unwrap();
@@ -421,6 +454,7 @@ impl ApLink {
             state,
             seq: AtomicU64::new(0),
             tlog,
+            sticks,
             stop,
             thread: Some(thread),
         }
@@ -526,6 +560,14 @@ impl ApLink {
                 "ArduCopter did not switch to mode {custom_mode} within {limit:?}"
             );
         }
+    }
+
+    /// From now on a pilot holds the sticks centred (RC_CHANNELS_OVERRIDE
+    /// at 10 Hz from this ground station, SYSID_MYGCS 255): SITL's own RC
+    /// input holds the throttle at 1000 µs, stick down, and LOITER would
+    /// descend at full rate.
+    pub fn hold_sticks_centred(&self) {
+        self.sticks.store(true, Ordering::Relaxed);
     }
 
     /// STATUSTEXTs heard so far: (Unix microseconds, text).
