@@ -386,7 +386,12 @@ impl Bridge {
             Ok(Ending::StaleHold) => {
                 self.stop_on_stale(seq, say, &mut failsafes).await;
                 match self.rebooted() {
-                    Some(why) => Outcome::Aborted(format!("autopilot rebooted: {why}")),
+                    Some(why) => {
+                        // The silence was a restart: named as one, whether
+                        // the tick saw it before it went quiet or not.
+                        failsafes.push(format!("autopilot_reboot: {why}; nothing more commanded"));
+                        Outcome::Aborted(format!("autopilot rebooted: {why}"))
+                    }
                     None => Outcome::Aborted("telemetry stale".into()),
                 }
             }
@@ -642,6 +647,9 @@ impl Bridge {
     fn summarize(&self, mission: &Mission, opts: &FlightOptions, result: TickResult, more_failsafes: Vec<String>) -> RunSummary {
         let mut failsafes = result.failsafes;
         failsafes.extend(more_failsafes);
+        // A cause is named once, by whichever side saw it first.
+        let mut named = std::collections::HashSet::new();
+        failsafes.retain(|f| !f.starts_with("autopilot_reboot:") || named.insert("autopilot_reboot"));
         let metrics = result.metrics.finish(1.0 / self.cfg.rate_hz);
         let mut summary = RunSummary::new(
             format!("{}_{}", mission.name, self.cfg.case),
