@@ -234,6 +234,29 @@ impl FrameDecoder {
     }
 }
 
+/// The payload of a whole frame (v1 or v2, without CRC and signature), by
+/// its header alone; `None` when the bytes are not one frame.
+pub fn raw_payload(raw: &[u8]) -> Option<&[u8]> {
+    let header = match raw.first()? {
+        &STX_V2 => V2_HEADER,
+        &STX_V1 => V1_HEADER,
+        _ => return None,
+    };
+    let len = *raw.get(1)? as usize;
+    raw.get(header..header + len)
+}
+
+/// The command id of a COMMAND_LONG or COMMAND_INT frame read from its
+/// payload (any command id, in the dialect or not).
+pub fn raw_command_id(msg_id: u32, raw: &[u8]) -> Option<u16> {
+    if msg_id != COMMAND_LONG_ID && msg_id != COMMAND_INT_ID {
+        return None;
+    }
+    let payload = raw_payload(raw)?;
+    let at = |i: usize| payload.get(i).copied().unwrap_or(0);
+    Some(u16::from_le_bytes([at(28), at(29)]))
+}
+
 /// The addressing of a COMMAND_LONG / COMMAND_INT that failed to decode
 /// because its command id is outside the dialect. Wire layout (fields sorted
 /// by size): COMMAND_LONG = 7 x f32, command u16 @28, target_system @30,

@@ -27,7 +27,11 @@ pub struct GcsEndpointFile {
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct GroundFile {
-    /// System ids whose commands the bridge takes (default [255]: QGroundControl, MAVProxy, pymavlink).
+    /// System ids that may command the autopilot through the bridge and the
+    /// bridge itself (default 245..=255: MAVSDK 245, QGroundControl,
+    /// MAVProxy and pymavlink 255, and the ids between, the ground-station
+    /// range). Any other id may send only what a read-only observer needs
+    /// (`link::router::OBSERVER_MESSAGES`).
     #[serde(default = "default_allowed")]
     pub allowed_system_ids: Vec<u8>,
     /// NAMED_VALUE_FLOAT err, xi1..xi8 and DEBUG_VECT rate, Hz (default 5; 0 = off).
@@ -65,8 +69,11 @@ impl Default for GroundFile {
     }
 }
 
+/// The ground-station and SDK system ids (MAVSDK 245 ... QGroundControl 255).
+pub const DEFAULT_ALLOWED_SYSTEM_IDS: std::ops::RangeInclusive<u8> = 245..=255;
+
 fn default_allowed() -> Vec<u8> {
-    vec![255]
+    DEFAULT_ALLOWED_SYSTEM_IDS.collect()
 }
 fn default_telemetry_hz() -> f64 {
     5.0

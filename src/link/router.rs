@@ -61,6 +61,17 @@ impl AnyFrame {
         }
     }
 
+    /// The command id of a COMMAND_LONG or COMMAND_INT (decoded or not:
+    /// a command id outside the dialect is read from the payload).
+    pub fn command_id(&self) -> Option<u16> {
+        match self.message() {
+            Some(MavMessage::COMMAND_LONG(c)) => Some(c.command as u16),
+            Some(MavMessage::COMMAND_INT(c)) => Some(c.command as u16),
+            Some(_) => None,
+            None => crate::codec::mavlink::raw_command_id(self.msg_id(), self.raw()),
+        }
+    }
+
     /// The decoded message, when our dialect knows it.
     pub fn message(&self) -> Option<&MavMessage> {
         match self {
@@ -133,45 +144,41 @@ impl RoutingTable {
     }
 }
 
-/// Message ids that act on a vehicle (commands, parameters, modes,
-/// missions, setpoints, fences), for `ground.allowed_system_ids` on frames
-/// routed to the autopilot. Requests that only read (PARAM_REQUEST_*,
-/// MISSION_REQUEST_*), heartbeats and telemetry are not in it, nor ids of
-/// other dialects besides ArduPilot's own acting ones listed here.
-pub const ACTING_MESSAGES: &[(u32, &str)] = &[
-    (11, "SET_MODE"),
-    (23, "PARAM_SET"),
-    (38, "MISSION_WRITE_PARTIAL_LIST"),
-    (39, "MISSION_ITEM"),
-    (41, "MISSION_SET_CURRENT"),
-    (44, "MISSION_COUNT"),
-    (45, "MISSION_CLEAR_ALL"),
-    (48, "SET_GPS_GLOBAL_ORIGIN"),
+/// What a system id not in `ground.allowed_system_ids` may send to the
+/// autopilot: what a read-only observer needs (its heartbeat, reading
+/// parameters, downloading the mission, asking for telemetry streams and
+/// message intervals, time sync). Everything else from such a system is
+/// held back from the autopilot (an allowlist: ids of other dialects, the
+/// PX4 shell, signing setup, log erase, RTK and vision inputs included).
+pub const OBSERVER_MESSAGES: &[(u32, &str)] = &[
+    (0, "HEARTBEAT"),
+    (2, "SYSTEM_TIME"),
+    (20, "PARAM_REQUEST_READ"),
+    (21, "PARAM_REQUEST_LIST"),
+    (40, "MISSION_REQUEST"),
+    (43, "MISSION_REQUEST_LIST"),
+    (47, "MISSION_ACK"),
+    (51, "MISSION_REQUEST_INT"),
     (66, "REQUEST_DATA_STREAM"),
-    (69, "MANUAL_CONTROL"),
-    (70, "RC_CHANNELS_OVERRIDE"),
-    (73, "MISSION_ITEM_INT"),
-    (75, "COMMAND_INT"),
-    (76, "COMMAND_LONG"),
-    (81, "MANUAL_SETPOINT"),
-    (82, "SET_ATTITUDE_TARGET"),
-    (84, "SET_POSITION_TARGET_LOCAL_NED"),
-    (86, "SET_POSITION_TARGET_GLOBAL_INT"),
-    (110, "FILE_TRANSFER_PROTOCOL"),
-    (139, "SET_ACTUATOR_CONTROL_TARGET"),
-    (155, "DIGICAM_CONTROL"),
-    (157, "MOUNT_CONTROL"),
-    (160, "FENCE_POINT"),
-    (175, "RALLY_POINT"),
-    (186, "LED_CONTROL"),
-    (243, "SET_HOME_POSITION"),
-    (323, "PARAM_EXT_SET"),
-    (11002, "DEVICE_OP_WRITE"),
+    (111, "TIMESYNC"),
 ];
 
-/// Whether message `id` acts on the vehicle (see [`ACTING_MESSAGES`]).
-pub fn is_acting(id: u32) -> bool {
-    ACTING_MESSAGES.iter().any(|(i, _)| *i == id)
+/// The commands (COMMAND_LONG or COMMAND_INT) an observer may send: they
+/// only ask for messages.
+pub const OBSERVER_COMMANDS: &[(u16, &str)] = &[
+    (511, "MAV_CMD_SET_MESSAGE_INTERVAL"),
+    (512, "MAV_CMD_REQUEST_MESSAGE"),
+    (519, "MAV_CMD_REQUEST_PROTOCOL_VERSION"),
+    (520, "MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES"),
+];
+
+/// Whether a system id not allowed to act may send `f` to the autopilot
+/// (see [`OBSERVER_MESSAGES`], [`OBSERVER_COMMANDS`]).
+pub fn observer_may_send(f: &AnyFrame) -> bool {
+    match f.command_id() {
+        Some(c) => OBSERVER_COMMANDS.iter().any(|(i, _)| *i == c),
+        None => OBSERVER_MESSAGES.iter().any(|(i, _)| *i == f.msg_id()),
+    }
 }
 
 /// Counters of one ground-station endpoint.
@@ -187,8 +194,9 @@ pub struct EndpointStats {
     pub rx_bad_signature: AtomicU64,
     /// ... a valid signature, timestamp not newer than its stream's.
     pub rx_replayed: AtomicU64,
-    /// Acting frames (see [`is_acting`]) from a system id not in
-    /// `ground.allowed_system_ids`, not routed to the autopilot.
+    /// Frames to the autopilot from a system id not in
+    /// `ground.allowed_system_ids` beyond what an observer may send
+    /// ([`observer_may_send`]), not routed to the autopilot.
     pub rx_refused_system_id: AtomicU64,
 }
 
@@ -327,16 +335,17 @@ mod tests {
     use super::*;
 
     #[test]
-    fn acting_messages_are_named_as_the_dialect_names_them() {
-        use ::mavlink::dialects::common::MavMessage;
+    fn observer_messages_are_named_as_the_dialect_names_them() {
+        use ::mavlink::dialects::common::{MavCmd, MavMessage};
         use ::mavlink::Message;
-        for (id, name) in ACTING_MESSAGES {
-            // Ids of the common dialect carry its names; ArduPilot's own are not in it.
-            if let Some(m) = MavMessage::default_message_from_id(*id) {
-                assert_eq!(m.message_name(), *name, "{id}");
-            }
+        for (id, name) in OBSERVER_MESSAGES {
+            let m = MavMessage::default_message_from_id(*id).unwrap();
+            assert_eq!(m.message_name(), *name, "{id}");
         }
-        assert!(is_acting(23) && is_acting(76) && !is_acting(0) && !is_acting(20) && !is_acting(193));
+        for (id, name) in OBSERVER_COMMANDS {
+            let c = <MavCmd as num_traits::FromPrimitive>::from_u16(*id).unwrap();
+            assert_eq!(format!("{c:?}"), *name, "{id}");
+        }
     }
 
     const AUTOPILOT: usize = 0;

@@ -2,7 +2,8 @@
 //! endpoint and logged once per source.
 
 use super::signing::Verdict;
-use super::station::Inner;
+use super::station::{unix_micros, Inner};
+use crate::link::router::AnyFrame;
 use crate::link::router::EndpointStats;
 use ::mavlink::dialects::common::*;
 use std::sync::atomic::Ordering;
@@ -43,6 +44,31 @@ impl Inner {
                 refused = n,
                 "frame to the autopilot from a system id not in ground.allowed_system_ids refused (logged once per source; counted)"
             );
+        }
+    }
+
+    /// Answer a frame refused for its system id (see
+    /// [`super::router::refusal_answer`]), back to the endpoint it came from;
+    /// a message without a refusal of its own gets a STATUSTEXT, once per source.
+    pub(super) fn answer_refusal(&self, k: usize, f: &AnyFrame) {
+        let as_target = (self.own_system(), 1);
+        let seq = self.sequence.fetch_add(1, Ordering::Relaxed);
+        match super::router::refusal_answer(f, as_target, seq) {
+            Some(mut bytes) => {
+                if let Some(s) = &self.signer {
+                    s.lock().unwrap_or_else(|p| p.into_inner()).sign(&mut bytes, unix_micros());
+                }
+                let id = if f.command_id().is_some() { 77 } else { 47 };
+                self.send_to_endpoint(k + 1, id, &bytes, Some(f.source()));
+            }
+            None => {
+                if self.first_refusal(k, f.source(), "system id answered") {
+                    self.statustext(
+                        &format!("refused: system {} may only observe (ground.allowed_system_ids)", f.source().0),
+                        MavSeverity::MAV_SEVERITY_WARNING,
+                    );
+                }
+            }
         }
     }
 

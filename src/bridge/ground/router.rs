@@ -3,9 +3,10 @@
 
 use super::signing::{Guard, Verdict};
 use super::station::{unix_micros, Inner};
-use crate::link::router::{is_acting, AnyFrame, RoutingTable};
+use crate::link::router::{observer_may_send, AnyFrame, RoutingTable};
 use ::mavlink::dialects::common::*;
-use ::mavlink::Message;
+use crate::codec::mavlink::{encode, encode_unknown_command_ack, UnknownCommand};
+use ::mavlink::{MavHeader, Message};
 use std::time::Instant;
 
 /// Routing index of the autopilot's link; ground-station endpoint `k` is `k + 1`.
@@ -22,8 +23,9 @@ pub enum GcsDecision {
     /// Something else for the bridge's component: nowhere to route it.
     OwnComponent,
     /// Out to these routing indices ([`AUTOPILOT`], then endpoint `k` as
-    /// `k + 1`). `refused_system_id`: an acting frame from a system id not
-    /// allowed, held back from the autopilot.
+    /// `k + 1`). `refused_system_id`: a frame from a system id not allowed
+    /// beyond what an observer may send, held back from the autopilot (and
+    /// answered, see `Inner::answer_refusal`).
     Forward { dests: Vec<usize>, refused_system_id: bool },
 }
 
@@ -87,7 +89,7 @@ impl GcsRouter {
         all.extend(self.gcs_indices());
         self.table.expire(now);
         let mut dests = self.table.destinations(index, target, &all);
-        let refused_system_id = dests.contains(&AUTOPILOT) && is_acting(f.msg_id()) && !self.allowed_system_ids.contains(&sys);
+        let refused_system_id = dests.contains(&AUTOPILOT) && !self.allowed_system_ids.contains(&sys) && !observer_may_send(f);
         if refused_system_id {
             dests.retain(|d| *d != AUTOPILOT);
         }
@@ -165,6 +167,7 @@ impl Inner {
             GcsDecision::Forward { dests, refused_system_id } => {
                 if refused_system_id {
                     self.refuse_system_id(k, (sys, comp), id);
+                    self.answer_refusal(k, &f);
                 }
                 dests
             }
@@ -181,6 +184,81 @@ impl Inner {
             }
         }
     }
+}
+
+/// The answer to a frame refused by policy (a system id not allowed), so
+/// that the client reports a refusal instead of retrying until it times
+/// out: COMMAND_ACK DENIED for a command (whatever its id), MISSION_ACK
+/// DENIED for a mission upload or change. Sent in the name of the target
+/// (`as_target`: the autopilot when the frame was a broadcast), as the
+/// client matches the answer by its sender. `None`: the message has no
+/// refusal of its own (a STATUSTEXT says it once per source).
+#[allow(deprecated)] // MISSION_ITEM and MISSION_SET_CURRENT: still sent by older ground stations
+pub fn refusal_answer(f: &AnyFrame, as_target: (u8, u8), sequence: u8) -> Option<Vec<u8>> {
+    let to = f.source();
+    let (sys, comp) = match f.target() {
+        Some((s, c)) if s != 0 => (s, if c == 0 { as_target.1 } else { c }),
+        _ => as_target,
+    };
+    let header = MavHeader {
+        system_id: sys as _,
+        component_id: comp,
+        sequence,
+    };
+    let version = match f {
+        AnyFrame::Known(k) => k.version,
+        AnyFrame::Unknown(u) => u.version,
+    };
+    let mission = |mission_type: MavMissionType| {
+        MavMessage::MISSION_ACK(MISSION_ACK_DATA {
+            target_system: to.0,
+            target_component: to.1,
+            mavtype: MavMissionResult::MAV_MISSION_DENIED,
+            mission_type,
+            opaque_id: 0,
+        })
+    };
+    let msg = match f.message() {
+        Some(MavMessage::COMMAND_LONG(c)) => command_denied(c.command, to),
+        Some(MavMessage::COMMAND_INT(c)) => command_denied(c.command, to),
+        Some(MavMessage::MISSION_COUNT(m)) => mission(m.mission_type),
+        Some(MavMessage::MISSION_ITEM(m)) => mission(m.mission_type),
+        Some(MavMessage::MISSION_ITEM_INT(m)) => mission(m.mission_type),
+        Some(MavMessage::MISSION_CLEAR_ALL(m)) => mission(m.mission_type),
+        Some(MavMessage::MISSION_WRITE_PARTIAL_LIST(m)) => mission(m.mission_type),
+        Some(MavMessage::MISSION_SET_CURRENT(_)) => mission(MavMissionType::MAV_MISSION_TYPE_MISSION),
+        Some(_) => return None,
+        None => {
+            // A command id outside the dialect (or a COMMAND_LONG that does not decode).
+            let command = f.command_id()?;
+            let mut out = Vec::new();
+            let cmd = UnknownCommand {
+                header: MavHeader {
+                    system_id: to.0 as _,
+                    component_id: to.1,
+                    sequence: 0,
+                },
+                version,
+                command,
+                target_system: sys,
+                target_component: comp,
+            };
+            encode_unknown_command_ack(header, &cmd, MavResult::MAV_RESULT_DENIED as u8, &mut out);
+            return Some(out);
+        }
+    };
+    Some(encode(version, header, &msg))
+}
+
+fn command_denied(command: MavCmd, to: (u8, u8)) -> MavMessage {
+    MavMessage::COMMAND_ACK(COMMAND_ACK_DATA {
+        command,
+        result: MavResult::MAV_RESULT_DENIED,
+        progress: 0,
+        result_param2: 0,
+        target_system: to.0,
+        target_component: to.1,
+    })
 }
 
 /// The (system, component) a message is addressed to; `None` for broadcasts.
@@ -290,6 +368,96 @@ mod tests {
                 refused_system_id: false
             }
         );
+    }
+
+    fn forward_to_autopilot(r: &mut GcsRouter, f: &AnyFrame) -> bool {
+        match r.from_gcs(0, f, BRIDGE, Instant::now()).0 {
+            GcsDecision::Forward { dests, refused_system_id } => {
+                assert_eq!(dests.contains(&AUTOPILOT), !refused_system_id, "{dests:?}");
+                !refused_system_id
+            }
+            other => panic!("{other:?}"),
+        }
+    }
+
+    #[test]
+    fn the_default_allowlist_lets_sdks_and_ground_stations_act_and_others_observe() {
+        let allowed = crate::config::ground::GroundConfig::default().allowed_system_ids;
+        let mut r = GcsRouter::new(None, allowed, 2);
+        r.from_autopilot((1, 1), None, Instant::now());
+        let arm = command_long(MavCmd::MAV_CMD_COMPONENT_ARM_DISARM, [1.0, 0., 0., 0., 0., 0., 0.], (1, 1), 0);
+        // MAVSDK (245), QGroundControl / MAVProxy / pymavlink (255).
+        for sys in [245, 250, 255] {
+            assert!(forward_to_autopilot(&mut r, &frame(sys, &arm, false)), "system {sys}");
+            assert!(forward_to_autopilot(&mut r, &param_set(sys, false)), "system {sys}");
+        }
+        // Any other id: what a read-only observer needs, nothing else.
+        let interval = command_long(MavCmd::MAV_CMD_SET_MESSAGE_INTERVAL, [33.0, 1e5, 0., 0., 0., 0., 0.], (1, 1), 0);
+        let observer = [
+            MavMessage::HEARTBEAT(HEARTBEAT_DATA::default()),
+            MavMessage::PARAM_REQUEST_LIST(PARAM_REQUEST_LIST_DATA {
+                target_system: 1,
+                target_component: 1,
+            }),
+            MavMessage::MISSION_REQUEST_LIST(MISSION_REQUEST_LIST_DATA {
+                target_system: 1,
+                target_component: 1,
+                ..Default::default()
+            }),
+            interval,
+        ];
+        for m in &observer {
+            assert!(forward_to_autopilot(&mut r, &frame(77, m, false)), "{m:?}");
+        }
+        let serial = MavMessage::SERIAL_CONTROL(SERIAL_CONTROL_DATA {
+            target_system: 1,
+            target_component: 1,
+            ..Default::default()
+        });
+        let signing = MavMessage::SETUP_SIGNING(SETUP_SIGNING_DATA {
+            target_system: 1,
+            target_component: 1,
+            ..Default::default()
+        });
+        let erase = MavMessage::LOG_ERASE(LOG_ERASE_DATA {
+            target_system: 1,
+            target_component: 1,
+        });
+        for m in [arm, serial, signing, erase] {
+            assert!(!forward_to_autopilot(&mut r, &frame(77, &m, false)), "{m:?}");
+        }
+    }
+
+    #[test]
+    fn a_refusal_by_policy_is_answered_in_the_targets_name() {
+        let decode = |raw: Vec<u8>| {
+            let mut d = FrameDecoder::new();
+            let mut out = Vec::new();
+            decode_datagram(&mut d, &raw, &mut out);
+            out.remove(0)
+        };
+        let arm = command_long(MavCmd::MAV_CMD_COMPONENT_ARM_DISARM, [1.0, 0., 0., 0., 0., 0., 0.], (1, 1), 0);
+        let ack = decode(refusal_answer(&frame(77, &arm, false), (1, 1), 0).unwrap());
+        assert_eq!((ack.header.system_id, ack.header.component_id), (1, 1));
+        match ack.message {
+            MavMessage::COMMAND_ACK(a) => {
+                assert_eq!(a.command, MavCmd::MAV_CMD_COMPONENT_ARM_DISARM);
+                assert_eq!(a.result, MavResult::MAV_RESULT_DENIED);
+                assert_eq!((a.target_system, a.target_component), (77, 190));
+            }
+            other => panic!("{other:?}"),
+        }
+        let count = MavMessage::MISSION_COUNT(MISSION_COUNT_DATA {
+            target_system: 1,
+            target_component: 1,
+            count: 3,
+            ..Default::default()
+        });
+        match decode(refusal_answer(&frame(77, &count, false), (1, 1), 0).unwrap()).message {
+            MavMessage::MISSION_ACK(a) => assert_eq!(a.mavtype, MavMissionResult::MAV_MISSION_DENIED),
+            other => panic!("{other:?}"),
+        }
+        assert!(refusal_answer(&param_set(77, false), (1, 1), 0).is_none());
     }
 
     #[test]
