@@ -29,7 +29,15 @@ pub struct DecodeStats {
     pub bad_payload: u64,
     /// Frames of unknown ids kept whole for a router ([`FrameDecoder::keep_unknown`]).
     pub unknown_kept: u64,
+    /// Unknown commands or unknown-id frames not kept because nobody took
+    /// the ones before ([`MAX_PENDING`] wait at most).
+    pub pending_dropped: u64,
 }
+
+/// Unknown commands, and frames of unknown ids, a decoder holds until they
+/// are taken; beyond, further ones are counted and dropped, so that memory
+/// stays flat whatever a sender sends and whether or not anyone takes them.
+pub const MAX_PENDING: usize = 64;
 
 impl DecodeStats {
     /// Frames or bytes refused for any reason.
@@ -187,13 +195,17 @@ impl FrameDecoder {
             if !known {
                 let framed = pending.len() == total || matches!(pending[total], STX_V1 | STX_V2);
                 if self.keep_unknown && framed {
-                    self.stats.unknown_kept += 1;
-                    self.unknown_frames.push(RawFrame {
-                        header: hdr,
-                        version,
-                        msg_id,
-                        raw: pending[..total].to_vec(),
-                    });
+                    if self.unknown_frames.len() < MAX_PENDING {
+                        self.stats.unknown_kept += 1;
+                        self.unknown_frames.push(RawFrame {
+                            header: hdr,
+                            version,
+                            msg_id,
+                            raw: pending[..total].to_vec(),
+                        });
+                    } else {
+                        self.stats.pending_dropped += 1;
+                    }
                     self.start += total;
                     continue;
                 }
@@ -225,7 +237,11 @@ impl FrameDecoder {
                 Err(_) => {
                     self.stats.bad_payload += 1;
                     if let Some(cmd) = unknown_command(msg_id, hdr, version, payload) {
-                        self.unknown_commands.push(cmd);
+                        if self.unknown_commands.len() < MAX_PENDING {
+                            self.unknown_commands.push(cmd);
+                        } else {
+                            self.stats.pending_dropped += 1;
+                        }
                     }
                     continue;
                 }
@@ -541,6 +557,39 @@ mod tests {
         decode_datagram(&mut d, &noisy, &mut out);
         assert_eq!(out.len(), 1);
         assert_eq!(out[0].message, heartbeat());
+    }
+
+    #[test]
+    fn a_flood_nobody_takes_leaves_the_decoder_bounded() {
+        // COMMAND_LONG with a command id outside the dialect (42424) and a
+        // frame of an id outside it, 100 000 each, none taken: the decoder
+        // holds at most MAX_PENDING of each and counts the rest.
+        let mut cmd = COMMAND_LONG_DATA::default();
+        cmd.target_system = 1;
+        let mut frame = encode(MavlinkVersion::V2, header(), &MavMessage::COMMAND_LONG(cmd));
+        let payload_at = V2_HEADER;
+        frame[payload_at + 28..payload_at + 30].copy_from_slice(&42424u16.to_le_bytes());
+        let crc_at = frame.len() - 2;
+        let crc = ::mavlink::calculate_crc(&frame[1..crc_at], MavMessage::extra_crc(76));
+        frame[crc_at..].copy_from_slice(&crc.to_le_bytes());
+        let unknown_id = vec![0xFD, 1, 0, 0, 0, 9, 9, 0x39, 0x30, 0, 7, 0, 0];
+        let mut d = FrameDecoder::new();
+        d.keep_unknown(true);
+        let mut out = Vec::new();
+        for _ in 0..100_000 {
+            decode_datagram(&mut d, &frame, &mut out);
+            decode_datagram(&mut d, &unknown_id, &mut out);
+        }
+        assert!(out.is_empty());
+        assert_eq!(d.unknown_commands.len(), MAX_PENDING);
+        assert_eq!(d.unknown_frames.len(), MAX_PENDING);
+        assert_eq!(d.stats().pending_dropped, 2 * (100_000 - MAX_PENDING as u64));
+        assert!(d.buf.capacity() <= 2 * 4096 + 2 * MAX_FRAME, "{}", d.buf.capacity());
+        // Taken, they make room again.
+        let mut cmds = Vec::new();
+        d.take_unknown_commands(&mut cmds);
+        decode_datagram(&mut d, &frame, &mut out);
+        assert_eq!((cmds.len(), d.unknown_commands.len()), (MAX_PENDING, 1));
     }
 
     #[test]
