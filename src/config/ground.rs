@@ -44,10 +44,11 @@ pub struct GroundFile {
     /// Link id our own signed frames carry (default 1).
     #[serde(default = "default_link_id")]
     pub signing_link_id: u8,
-    /// With a signing key: route unsigned, badly signed and replayed frames
-    /// from ground stations to the autopilot and the other ground stations
-    /// anyway (default false: dropped before routing). The bridge's own
-    /// commands still need a valid signature. Warned about at start.
+    /// With a signing key: route unsigned frames from ground stations to the
+    /// autopilot and the other ground stations anyway (default false:
+    /// dropped before routing). Badly signed and replayed frames are dropped
+    /// regardless; the bridge's own commands still need a valid signature.
+    /// Warned about at start.
     #[serde(default)]
     pub allow_unsigned: bool,
     /// Where `mission start NAME|INDEX` finds missions (default config/missions; the

@@ -114,7 +114,7 @@ fn allow_unsigned_is_warned_about_at_start() {
     let mut fly = fly_process(&["--config", cfg.to_str().unwrap(), "--out", out.to_str().unwrap()], d);
     gcs_endpoint_addr(d);
     wait_until(Duration::from_secs(10), "the allow_unsigned warning", || {
-        read(&d.join("fly.stderr")).contains("ground.allow_unsigned: unsigned and badly signed frames")
+        read(&d.join("fly.stderr")).contains("ground.allow_unsigned: unsigned frames from ground stations are routed")
     });
     let _ = fly.child.kill();
     let _ = fly.child.wait();

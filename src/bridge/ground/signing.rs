@@ -3,8 +3,12 @@
 //! 10 us units since 2015-01-01 UTC, and the first 48 bits of
 //! SHA-256(secret key, header, payload, CRC, link id, timestamp). Frames are
 //! accepted only with a valid signature whose timestamp is newer than the
-//! last one of its (system, component, link) stream, and for a new stream
-//! not more than a minute older than the newest timestamp seen.
+//! last one of its (system, component, link) stream, not more than
+//! [`FUTURE_WINDOW`] ahead of our clock, and for a new stream not more than
+//! a minute behind our clock (so a capture does not replay after a
+//! restart, and one client's far-future timestamp locks nobody out). A
+//! clock before 2015 (a companion without RTC or GPS time) is warned about
+//! at start; the newest timestamp seen is then the reference, as before.
 //!
 //! [`Guard`] applies this to every frame from a ground station before the
 //! router sees it (signing on: only valid frames are routed); [`Signer`]
@@ -25,6 +29,10 @@ const IFLAG_SIGNED: u8 = 0x01;
 const EPOCH_2015_S: u64 = 1_420_070_400;
 /// A new stream may start at most this far (10 us units: 60 s) behind.
 const NEW_STREAM_WINDOW: u64 = 6_000_000;
+/// A timestamp may be at most this far (10 us units: 5 min) ahead of our clock.
+pub const FUTURE_WINDOW: u64 = 30_000_000;
+/// Larger key files are refused unread.
+const KEY_FILE_MAX: u64 = 4096;
 
 /// Why a key file is refused.
 #[derive(Debug, thiserror::Error)]
@@ -42,12 +50,33 @@ pub enum SigningError {
 }
 
 /// Read a 32-byte key: the raw bytes, or 64 hex digits (whitespace ignored).
-/// Refused when the file is readable by group or others.
+/// The file is opened once, without following a symbolic link, and checked
+/// on the open file (a regular file, not readable by group or others), so
+/// that what is checked is what is read.
 pub fn read_key(path: &Path) -> Result<[u8; 32], SigningError> {
-    let meta = std::fs::metadata(path).map_err(|source| SigningError::Read {
+    use std::io::Read;
+    let read_err = |source| SigningError::Read {
         path: path.to_path_buf(),
         source,
+    };
+    let mut open = std::fs::OpenOptions::new();
+    open.read(true);
+    #[cfg(unix)]
+    {
+        use std::os::unix::fs::OpenOptionsExt;
+        open.custom_flags(libc::O_NOFOLLOW | libc::O_CLOEXEC);
+    }
+    let file = open.open(path).map_err(|e| {
+        if e.raw_os_error() == Some(libc::ELOOP) {
+            read_err(std::io::Error::other("a symbolic link (refused: give the key file itself)"))
+        } else {
+            read_err(e)
+        }
     })?;
+    let meta = file.metadata().map_err(read_err)?;
+    if !meta.is_file() {
+        return Err(read_err(std::io::Error::other("not a regular file")));
+    }
     #[cfg(unix)]
     {
         use std::os::unix::fs::PermissionsExt;
@@ -59,10 +88,8 @@ pub fn read_key(path: &Path) -> Result<[u8; 32], SigningError> {
             });
         }
     }
-    let bytes = std::fs::read(path).map_err(|source| SigningError::Read {
-        path: path.to_path_buf(),
-        source,
-    })?;
+    let mut bytes = Vec::new();
+    file.take(KEY_FILE_MAX + 1).read_to_end(&mut bytes).map_err(read_err)?;
     parse_key(&bytes).map_err(|reason| SigningError::Format {
         path: path.to_path_buf(),
         reason,
@@ -91,6 +118,21 @@ pub fn timestamp_of_unix_micros(us: u64) -> u64 {
     us.saturating_sub(EPOCH_2015_S * 1_000_000) / 10
 }
 
+/// The signing timestamp of a Unix time in microseconds, `None` before
+/// 2015 (a clock that was never set: no reference to check timestamps by).
+pub fn clock_timestamp(unix_micros: u64) -> Option<u64> {
+    (unix_micros > EPOCH_2015_S * 1_000_000).then(|| timestamp_of_unix_micros(unix_micros))
+}
+
+/// Equal, in a time that does not depend on where they differ.
+fn constant_time_eq(a: &[u8], b: &[u8]) -> bool {
+    if a.len() != b.len() {
+        return false;
+    }
+    let diff = a.iter().zip(b).fold(0u8, |acc, (x, y)| acc | (x ^ y));
+    std::hint::black_box(diff) == 0
+}
+
 fn signature(key: &[u8; 32], frame_to_timestamp: &[u8]) -> [u8; 6] {
     let mut h = Sha256::new();
     h.update(key);
@@ -101,12 +143,18 @@ fn signature(key: &[u8; 32], frame_to_timestamp: &[u8]) -> [u8; 6] {
     s
 }
 
-/// Signs our frames (monotonic timestamps, one link id).
-#[derive(Debug, Clone)]
+/// Signs our frames (monotonic timestamps, one link id). Prints without its key.
+#[derive(Clone)]
 pub struct Signer {
     key: [u8; 32],
     link_id: u8,
     last: u64,
+}
+
+impl std::fmt::Debug for Signer {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("Signer").field("link_id", &self.link_id).field("last", &self.last).finish_non_exhaustive()
+    }
 }
 
 impl Signer {
@@ -165,12 +213,25 @@ pub enum Verdict {
     Replayed,
 }
 
-/// Checks received frames: signature, then timestamp per stream.
-#[derive(Debug, Clone)]
+/// Checks received frames: signature, then timestamp per stream. Prints
+/// without its key.
+#[derive(Clone)]
 pub struct Verifier {
     key: [u8; 32],
     streams: HashMap<(u8, u8, u8), u64>,
     newest: u64,
+    /// Our clock as a signing timestamp (see [`Verifier::set_clock`]).
+    clock: Option<u64>,
+}
+
+impl std::fmt::Debug for Verifier {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("Verifier")
+            .field("streams", &self.streams.len())
+            .field("newest", &self.newest)
+            .field("clock", &self.clock)
+            .finish_non_exhaustive()
+    }
 }
 
 impl Verifier {
@@ -179,7 +240,16 @@ impl Verifier {
             key,
             streams: HashMap::new(),
             newest: 0,
+            clock: None,
         }
+    }
+
+    /// Our clock now, as a signing timestamp ([`clock_timestamp`]; `None`:
+    /// a clock before 2015). With a clock, a new stream must start within a
+    /// minute of it and no timestamp may be more than [`FUTURE_WINDOW`]
+    /// ahead; without, the newest timestamp seen is the reference.
+    pub fn set_clock(&mut self, now: Option<u64>) {
+        self.clock = now;
     }
 
     /// Signed with our key (a replay too): without it a frame teaches the
@@ -190,7 +260,7 @@ impl Verifier {
             return false;
         }
         let sig_at = frame.len() - 6;
-        signature(&self.key, &frame[..sig_at]) == frame[sig_at..]
+        constant_time_eq(&signature(&self.key, &frame[..sig_at]), &frame[sig_at..])
     }
 
     /// Check one whole frame (as the decoder returns it: with its signature block).
@@ -207,9 +277,13 @@ impl Verifier {
         ts_bytes[..6].copy_from_slice(&frame[sig_at - 6..sig_at]);
         let ts = u64::from_le_bytes(ts_bytes);
         let stream = (frame[5], frame[6], link);
+        if self.clock.is_some_and(|now| ts > now + FUTURE_WINDOW) {
+            return Verdict::Replayed;
+        }
+        let reference = self.clock.unwrap_or(self.newest);
         match self.streams.get(&stream) {
             Some(last) if ts <= *last => return Verdict::Replayed,
-            None if ts + NEW_STREAM_WINDOW < self.newest => return Verdict::Replayed,
+            None if ts + NEW_STREAM_WINDOW < reference => return Verdict::Replayed,
             _ => {}
         }
         // Bounded: a flood of forged (system, component, link) streams
@@ -232,12 +306,14 @@ const MAX_STREAMS: usize = 4096;
 /// What happens to one frame from a ground station.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub struct Admission {
-    /// The signature's verdict.
+    /// The signature's verdict (`Replayed` also for a timestamp out of the
+    /// window around our clock).
     pub verdict: Verdict,
     /// Routed on (to the autopilot, other ground stations, the bridge).
     pub route: bool,
-    /// Signed with our key (a replay too): may teach the router where its
-    /// sender is.
+    /// A valid signature: may teach the router where its sender is (a
+    /// replay may not, or a captured frame resent from elsewhere would draw
+    /// the ground station's traffic there).
     pub trusted: bool,
 }
 
@@ -245,8 +321,9 @@ pub struct Admission {
 /// ground station that is unsigned, badly signed or replayed is dropped
 /// before routing, so that nobody without the key reaches the autopilot
 /// through us (its own link to us is usually unsigned). `allow_unsigned`
-/// routes every frame again (the bridge's own commands still need a
-/// valid signature). Pure: no I/O, no clock.
+/// routes unsigned frames again (badly signed and replayed ones are still
+/// dropped; the bridge's own commands still need a valid signature).
+/// Pure: no I/O, no clock (the caller sets it, [`Guard::set_clock`]).
 #[derive(Debug, Clone)]
 pub struct Guard {
     verifier: Verifier,
@@ -261,12 +338,17 @@ impl Guard {
         }
     }
 
+    /// See [`Verifier::set_clock`].
+    pub fn set_clock(&mut self, now: Option<u64>) {
+        self.verifier.set_clock(now);
+    }
+
     pub fn admit(&mut self, frame: &[u8]) -> Admission {
         let verdict = self.verifier.check(frame);
         Admission {
             verdict,
-            route: verdict == Verdict::Valid || self.allow_unsigned,
-            trusted: matches!(verdict, Verdict::Valid | Verdict::Replayed),
+            route: verdict == Verdict::Valid || (self.allow_unsigned && verdict == Verdict::Unsigned),
+            trusted: verdict == Verdict::Valid,
         }
     }
 }
@@ -346,7 +428,7 @@ mod tests {
         let mut old = command_frame();
         Signer::new(key, 9).sign(&mut old, t - 120_000_000);
         assert_eq!(verifier.check(&old), Verdict::Replayed);
-        // What may teach the router: our key's signature, replayed or not.
+        // Our key's signature, replayed or not.
         assert!(verifier.authentic(&f) && verifier.authentic(&old));
         assert!(!verifier.authentic(&bad) && !verifier.authentic(&flipped) && !verifier.authentic(&command_frame()));
     }
@@ -394,13 +476,69 @@ mod tests {
             let mut g = Guard::new(key, allow_unsigned);
             let a = g.admit(&command_frame());
             assert_eq!((a.verdict, a.route, a.trusted), (Verdict::Unsigned, allow_unsigned, false));
+            // allow_unsigned admits unsigned frames only: a bad signature
+            // or a replay is an attack, not an old ground station.
             let a = g.admit(&wrong);
-            assert_eq!((a.verdict, a.route, a.trusted), (Verdict::BadSignature, allow_unsigned, false));
+            assert_eq!((a.verdict, a.route, a.trusted), (Verdict::BadSignature, false, false));
             let a = g.admit(&signed);
             assert_eq!((a.verdict, a.route, a.trusted), (Verdict::Valid, true, true));
             let a = g.admit(&signed);
-            assert_eq!((a.verdict, a.route, a.trusted), (Verdict::Replayed, allow_unsigned, true));
+            assert_eq!((a.verdict, a.route, a.trusted), (Verdict::Replayed, false, false));
         }
+    }
+
+    #[test]
+    fn after_a_restart_a_capture_does_not_replay_and_the_future_is_bounded() {
+        let key = [4u8; 32];
+        let now_us = (EPOCH_2015_S + 400_000_000) * 1_000_000;
+        let now = clock_timestamp(now_us).unwrap();
+        // A PARAM_SET-like frame captured ten minutes before the restart.
+        let mut capture = command_frame();
+        Signer::new(key, 1).sign(&mut capture, now_us - 600_000_000);
+        // A fresh verifier (the restart), with the clock: refused.
+        let mut v = Verifier::new(key);
+        v.set_clock(Some(now));
+        assert_eq!(v.check(&capture), Verdict::Replayed, "an old capture replayed after a restart");
+        // A client an hour ahead is refused, and locks nobody out.
+        let mut ahead = command_frame();
+        Signer::new(key, 2).sign(&mut ahead, now_us + 3_600_000_000);
+        assert_eq!(v.check(&ahead), Verdict::Replayed, "an hour in the future");
+        let mut fresh = command_frame();
+        Signer::new(key, 3).sign(&mut fresh, now_us);
+        assert_eq!(v.check(&fresh), Verdict::Valid, "a new stream at our clock");
+        // Within FUTURE_WINDOW ahead is taken; a new stream at our clock still is.
+        let mut soon = command_frame();
+        Signer::new(key, 4).sign(&mut soon, now_us + 120_000_000);
+        assert_eq!(v.check(&soon), Verdict::Valid);
+        let mut other = command_frame();
+        Signer::new(key, 5).sign(&mut other, now_us);
+        assert_eq!(v.check(&other), Verdict::Valid, "locked out by a client two minutes ahead");
+        // Without a clock (before 2015) the newest timestamp seen is the reference.
+        assert_eq!(clock_timestamp(1_000_000), None);
+    }
+
+    #[test]
+    fn key_types_print_without_the_key() {
+        let key = [0xABu8; 32];
+        let text = format!("{:?} {:?} {:?}", Signer::new(key, 1), Verifier::new(key), Guard::new(key, false));
+        assert!(!text.contains("171"), "{text}");
+        assert!(constant_time_eq(b"abc", b"abc") && !constant_time_eq(b"abc", b"abd") && !constant_time_eq(b"a", b"ab"));
+    }
+
+    #[cfg(unix)]
+    #[test]
+    fn a_key_file_behind_a_symbolic_link_is_refused() {
+        use std::os::unix::fs::PermissionsExt;
+        let dir = tempfile::tempdir().unwrap();
+        let p = dir.path().join("key");
+        std::fs::write(&p, [1u8; 32]).unwrap();
+        std::fs::set_permissions(&p, std::fs::Permissions::from_mode(0o600)).unwrap();
+        assert_eq!(read_key(&p).unwrap(), [1u8; 32]);
+        let link = dir.path().join("link");
+        std::os::unix::fs::symlink(&p, &link).unwrap();
+        let e = read_key(&link).unwrap_err().to_string();
+        assert!(e.contains("symbolic link"), "{e}");
+        assert!(read_key(dir.path()).is_err(), "a directory");
     }
 
     #[test]
