@@ -121,6 +121,20 @@ impl RoutingTable {
         self.seen.get(&(system, component)).is_some_and(|e| e.contains_key(&endpoint))
     }
 
+    /// Whether any component of `system` has been heard on `endpoint`.
+    pub fn system_heard_on(&self, endpoint: usize, system: u8) -> bool {
+        self.seen.iter().any(|((s, _), eps)| *s == system && eps.contains_key(&endpoint))
+    }
+
+    /// [`RoutingTable::destinations`] of a frame sent by `sender`: never to
+    /// an endpoint that has heard `sender` (a ground station reachable over
+    /// two endpoints does not get its own frames back, as in mavlink-router).
+    pub fn destinations_from(&self, source: usize, sender: (u8, u8), target: Option<(u8, u8)>, all: &[usize]) -> Vec<usize> {
+        let mut out = self.destinations(source, target, all);
+        out.retain(|ep| !self.heard_on(*ep, sender.0, sender.1));
+        out
+    }
+
     /// The endpoints out of `all` a frame from `source` addressed to
     /// (`target_system`, `target_component`) goes to (0 = broadcast),
     /// each once, never `source`.
@@ -198,6 +212,8 @@ pub struct EndpointStats {
     /// `ground.allowed_system_ids` beyond what an observer may send
     /// ([`observer_may_send`]), not routed to the autopilot.
     pub rx_refused_system_id: AtomicU64,
+    /// Frames in the autopilot's (or the bridge's) system id from the ground.
+    pub rx_spoofed: AtomicU64,
 }
 
 /// A ground-station UDP endpoint: `udpin` serves every peer that has sent
@@ -388,6 +404,16 @@ mod tests {
         assert!(t.destinations(QGC, Some((42, 1)), &ALL).is_empty());
         // Never back where it came from, even when the target was heard there.
         assert!(t.destinations(AUTOPILOT, Some((1, 1)), &ALL).is_empty());
+    }
+
+    #[test]
+    fn a_ground_station_on_two_endpoints_does_not_get_its_own_frames_back() {
+        let mut t = table();
+        // QGroundControl (255, 190) is heard on MAVPROXY's endpoint too.
+        t.learn(MAVPROXY, 255, 190, Instant::now());
+        assert_eq!(t.destinations_from(QGC, (255, 190), None, &ALL), vec![AUTOPILOT, BRIDGE]);
+        assert_eq!(t.destinations_from(AUTOPILOT, (1, 1), None, &ALL), vec![BRIDGE, QGC, MAVPROXY]);
+        assert!(t.system_heard_on(AUTOPILOT, 1) && !t.system_heard_on(QGC, 1));
     }
 
     #[test]

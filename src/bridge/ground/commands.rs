@@ -31,18 +31,21 @@ impl Inner {
     /// signature's, with signing on (with `ground.allow_unsigned` an
     /// unsigned command reaches here, and is refused).
     pub(super) fn command(&self, from: (u8, u8), c: &COMMAND_LONG_DATA, verdict: Option<Verdict>) {
+        // The signature first: an unsigned sender gets no answer at all.
+        if let Some(v) = verdict.filter(|v| *v != Verdict::Valid) {
+            self.refuse_command(from, c.command, v);
+            return;
+        }
         if !self.cfg.allowed_system_ids.contains(&from.0) {
             let n = self.counters.refused_system_id.fetch_add(1, Ordering::Relaxed) + 1;
-            tracing::warn!(system_id = from.0, command = ?c.command, refused = n, "command from a system id not in ground.allowed_system_ids refused");
+            if self.first_refusal(usize::MAX, from, "command system id") {
+                tracing::warn!(system_id = from.0, command = ?c.command, refused = n, "command from a system id not in ground.allowed_system_ids refused (logged once per source; counted)");
+            }
             self.statustext(
                 &format!("refused: system {} may not command", from.0),
                 MavSeverity::MAV_SEVERITY_WARNING,
             );
             self.ack(c.command, MavResult::MAV_RESULT_DENIED, 0, from);
-            return;
-        }
-        if let Some(v) = verdict.filter(|v| *v != Verdict::Valid) {
-            self.refuse_command(from, c.command, v);
             return;
         }
         self.counters.accepted.fetch_add(1, Ordering::Relaxed);

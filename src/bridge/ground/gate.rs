@@ -10,17 +10,32 @@ use std::sync::atomic::Ordering;
 
 /// Sources whose refusals are logged one by one; beyond, one line says so.
 const REFUSALS_LOGGED: usize = 1024;
+/// Refusal log lines a second at most (a flood of new sources).
+pub(super) const REFUSAL_LOGS_PER_S: u32 = 10;
 
 impl Inner {
     pub(super) fn endpoint_stats(&self, k: usize) -> Option<&EndpointStats> {
         self.endpoints.get(k).map(|(e, _)| e.stats())
     }
 
-    /// Log a refusal once per (endpoint, source, cause).
+    /// Log a refusal once per (endpoint, source, cause), and at most
+    /// [`REFUSAL_LOGS_PER_S`] a second however many sources there are.
     pub(super) fn first_refusal(&self, k: usize, from: (u8, u8), cause: &'static str) -> bool {
         let mut seen = self.refusals_logged.lock().unwrap_or_else(|p| p.into_inner());
-        if seen.len() >= REFUSALS_LOGGED {
+        if seen.len() >= REFUSALS_LOGGED || seen.contains(&(k, from.0, from.1, cause)) {
             return false;
+        }
+        {
+            let mut rate = self.refusal_rate.lock().unwrap_or_else(|p| p.into_inner());
+            let now = crate::clock::now();
+            if now.saturating_duration_since(rate.0) >= std::time::Duration::from_secs(1) {
+                *rate = (now, 0);
+            }
+            if rate.1 >= REFUSAL_LOGS_PER_S {
+                // Not marked as logged: a later refusal from it may be.
+                return false;
+            }
+            rate.1 += 1;
         }
         let first = seen.insert((k, from.0, from.1, cause));
         if seen.len() == REFUSALS_LOGGED {
@@ -29,7 +44,24 @@ impl Inner {
         first
     }
 
-    /// An acting frame to the autopilot from a system id not allowed.
+    /// A frame from the ground in the autopilot's name or ours: dropped,
+    /// counted with the system-id refusals, logged once per source.
+    pub(super) fn refuse_spoofed(&self, k: usize, from: (u8, u8), msg_id: u32) {
+        if let Some(st) = self.endpoint_stats(k) {
+            st.rx_spoofed.fetch_add(1, Ordering::Relaxed);
+        }
+        if self.first_refusal(k, from, "spoofed") {
+            tracing::warn!(
+                endpoint = k,
+                system_id = from.0,
+                component_id = from.1,
+                msg_id,
+                "frame from a ground station in the autopilot's (or the bridge's) system id dropped (logged once per source; counted)"
+            );
+        }
+    }
+
+    /// A frame to the autopilot from a system id not allowed.
     pub(super) fn refuse_system_id(&self, k: usize, from: (u8, u8), msg_id: u32) {
         let n = self.counters.refused_system_id.fetch_add(1, Ordering::Relaxed) + 1;
         if let Some(st) = self.endpoint_stats(k) {
@@ -113,6 +145,8 @@ impl Inner {
         };
         let n = counter.fetch_add(1, Ordering::Relaxed) + 1;
         // No ACK: an unauthenticated sender learns nothing, and a replay gets no echo.
-        tracing::warn!(system_id = from.0, command = ?command, refused = n, "{what} command refused");
+        if self.first_refusal(usize::MAX, from, what) {
+            tracing::warn!(system_id = from.0, command = ?command, refused = n, "{what} command refused (logged once per source; counted)");
+        }
     }
 }

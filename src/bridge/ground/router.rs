@@ -17,6 +17,10 @@ pub const AUTOPILOT: usize = 0;
 pub enum GcsDecision {
     /// Dropped at the gate (signing on): unsigned, badly signed or replayed.
     Refused(Verdict),
+    /// Dropped: from the ground, yet in the name of the autopilot's system
+    /// (heard on its link) or ours: a spoof, or our own signed frames
+    /// reflected back.
+    Spoofed,
     /// A COMMAND_LONG to the bridge's own component, with its signature's
     /// verdict when signing is on.
     Command(Option<Verdict>),
@@ -55,19 +59,30 @@ impl GcsRouter {
         (1..=self.endpoints).collect()
     }
 
+    /// Our clock as a signing timestamp (`None` before 2015), for the
+    /// signing gate's replay window (see `Verifier::set_clock`).
+    pub fn set_signing_clock(&mut self, now: Option<u64>) {
+        if let Some(g) = &mut self.guard {
+            g.set_clock(now);
+        }
+    }
+
     /// The ground-station endpoints a frame from the autopilot goes to.
     pub fn from_autopilot(&mut self, source: (u8, u8), target: Option<(u8, u8)>, now: Instant) -> Vec<usize> {
         self.table.learn(AUTOPILOT, source.0, source.1, now);
-        self.table.destinations(AUTOPILOT, target, &self.gcs_indices())
+        self.table.destinations_from(AUTOPILOT, source, target, &self.gcs_indices())
     }
 
     /// A frame from ground-station endpoint `k` (0-based), the bridge being
     /// `own` (system, component). Also returns whether the frame may teach
     /// where its sender is (signed with our key, with signing on).
     pub fn from_gcs(&mut self, k: usize, f: &AnyFrame, own: (u8, u8), now: Instant) -> (GcsDecision, bool) {
-        let admission = self.guard.as_mut().map(|g| g.admit(f.raw()));
         let index = k + 1;
         let (sys, comp) = f.source();
+        if sys == own.0 || self.table.system_heard_on(AUTOPILOT, sys) {
+            return (GcsDecision::Spoofed, false);
+        }
+        let admission = self.guard.as_mut().map(|g| g.admit(f.raw()));
         let target = f.target();
         let ours = target.is_some_and(|(s, c)| c == own.1 && (s == own.0 || s == 0));
         if let Some(a) = admission.filter(|a| !a.route) {
@@ -88,7 +103,7 @@ impl GcsRouter {
         let mut all = vec![AUTOPILOT];
         all.extend(self.gcs_indices());
         self.table.expire(now);
-        let mut dests = self.table.destinations(index, target, &all);
+        let mut dests = self.table.destinations_from(index, (sys, comp), target, &all);
         let refused_system_id = dests.contains(&AUTOPILOT) && !self.allowed_system_ids.contains(&sys) && !observer_may_send(f);
         if refused_system_id {
             dests.retain(|d| *d != AUTOPILOT);
@@ -122,8 +137,12 @@ impl Inner {
         if dests.is_empty() {
             return;
         }
-        if let Some(s) = &self.signer {
-            s.lock().unwrap_or_else(|p| p.into_inner()).sign(&mut raw, unix_micros());
+        // Only the autopilot's own frames go out in our name (signed); a
+        // frame of another system heard on its link goes on as it came.
+        if sys == self.own_system() {
+            if let Some(s) = &self.signer {
+                s.lock().unwrap_or_else(|p| p.into_inner()).sign(&mut raw, unix_micros());
+            }
         }
         for d in dests {
             self.send_to_endpoint(d, msg_id, &raw, target);
@@ -134,10 +153,9 @@ impl Inner {
     /// it may teach the endpoint where its sender is.
     pub(super) fn decide(&self, k: usize, f: &AnyFrame) -> (GcsDecision, bool) {
         let own = (self.own_system(), self.own_component);
-        self.router
-            .lock()
-            .unwrap_or_else(|p| p.into_inner())
-            .from_gcs(k, f, own, crate::clock::now())
+        let mut router = self.router.lock().unwrap_or_else(|p| p.into_inner());
+        router.set_signing_clock(super::signing::clock_timestamp(unix_micros()));
+        router.from_gcs(k, f, own, crate::clock::now())
     }
 
     /// Act on the decision about a frame from ground-station endpoint `k`.
@@ -158,6 +176,7 @@ impl Inner {
                 return self.refuse_at_gate(k, (sys, comp), id, verdict, to_us);
             }
             GcsDecision::OwnComponent => return,
+            GcsDecision::Spoofed => return self.refuse_spoofed(k, (sys, comp), id),
             GcsDecision::Command(verdict) => {
                 if let Some(c) = command {
                     self.command((sys, comp), c, verdict);
@@ -458,6 +477,26 @@ mod tests {
             other => panic!("{other:?}"),
         }
         assert!(refusal_answer(&param_set(77, false), (1, 1), 0).is_none());
+    }
+
+    #[test]
+    fn frames_from_the_ground_in_the_autopilots_name_or_ours_are_refused() {
+        for signing in [false, true] {
+            let mut r = router(signing);
+            let now = Instant::now();
+            // The autopilot's system id (heard on its link), signed or not:
+            // a spoof, or our own signed frame sent back to us.
+            let hb = MavMessage::HEARTBEAT(HEARTBEAT_DATA::default());
+            assert_eq!(r.from_gcs(0, &frame(1, &hb, signing), BRIDGE, now), (GcsDecision::Spoofed, false));
+            assert_eq!(r.from_gcs(0, &param_set(1, signing), BRIDGE, now).0, GcsDecision::Spoofed);
+            // Nothing was learnt from it: the autopilot's frames still go to every ground station.
+            assert_eq!(r.from_autopilot((1, 1), None, now), vec![1, 2]);
+            assert!(!r.table.heard_on(1, 1, 190));
+        }
+        // Our own system id before the autopilot is heard.
+        let mut r = GcsRouter::new(None, vec![255], 1);
+        let hb = MavMessage::HEARTBEAT(HEARTBEAT_DATA::default());
+        assert_eq!(r.from_gcs(0, &frame(BRIDGE.0, &hb, false), BRIDGE, Instant::now()).0, GcsDecision::Spoofed);
     }
 
     #[test]

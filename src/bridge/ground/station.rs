@@ -80,6 +80,8 @@ pub(super) struct Inner {
     pub(super) signer: Option<Mutex<Signer>>,
     /// Refusals already logged: (endpoint, system, component, cause).
     pub(super) refusals_logged: Mutex<HashSet<(usize, u8, u8, &'static str)>>,
+    /// Refusal log lines in the current second: (second's start, lines).
+    pub(super) refusal_rate: Mutex<(Instant, u32)>,
 }
 
 /// The running ground-station side; dropping it stops its tasks.
@@ -144,10 +146,17 @@ impl GroundStation {
             None => (None, None),
             Some(path) => {
                 let key = super::signing::read_key(path)?;
+                if super::signing::clock_timestamp(unix_micros()).is_none() {
+                    tracing::warn!(
+                        "the system clock is before 2015 (never set?): signed frames are checked against the newest \
+                         timestamp seen, not the clock, so a capture may replay after a restart; set the clock (NTP, GPS)"
+                    );
+                }
                 if cfg.allow_unsigned {
                     tracing::warn!(
-                        "ground.allow_unsigned: unsigned and badly signed frames from ground stations are routed \
-                         to the autopilot and to the other ground stations; only the bridge's own commands need a signature"
+                        "ground.allow_unsigned: unsigned frames from ground stations are routed to the autopilot and to the \
+                         other ground stations (badly signed and replayed ones are still dropped); only the bridge's own \
+                         commands need a signature"
                     );
                 }
                 (
@@ -177,6 +186,7 @@ impl GroundStation {
             t0: crate::clock::now(),
             signer,
             refusals_logged: Mutex::new(HashSet::new()),
+            refusal_rate: Mutex::new((crate::clock::now(), 0)),
         });
         {
             let weak = Arc::downgrade(&inner);
