@@ -235,7 +235,24 @@ impl FrameDecoder {
                     });
                 }
                 Err(_) => {
-                    self.stats.bad_payload += 1;
+                    // A known id with a value outside the dialect (a command
+                    // id, an enum value of another dialect): its CRC checked,
+                    // kept whole for a router when asked, as an unknown id is.
+                    if self.keep_unknown {
+                        if self.unknown_frames.len() < MAX_PENDING {
+                            self.stats.unknown_kept += 1;
+                            self.unknown_frames.push(RawFrame {
+                                header: hdr,
+                                version,
+                                msg_id,
+                                raw: raw.clone(),
+                            });
+                        } else {
+                            self.stats.pending_dropped += 1;
+                        }
+                    } else {
+                        self.stats.bad_payload += 1;
+                    }
                     if let Some(cmd) = unknown_command(msg_id, hdr, version, payload) {
                         if self.unknown_commands.len() < MAX_PENDING {
                             self.unknown_commands.push(cmd);
@@ -583,13 +600,45 @@ mod tests {
         assert!(out.is_empty());
         assert_eq!(d.unknown_commands.len(), MAX_PENDING);
         assert_eq!(d.unknown_frames.len(), MAX_PENDING);
-        assert_eq!(d.stats().pending_dropped, 2 * (100_000 - MAX_PENDING as u64));
+        // Kept for a router, the 42424 commands are frames too: 300 000 offered to the frame queue and the command queue.
+        assert_eq!(d.stats().pending_dropped, 300_000 - 2 * MAX_PENDING as u64);
         assert!(d.buf.capacity() <= 2 * 4096 + 2 * MAX_FRAME, "{}", d.buf.capacity());
         // Taken, they make room again.
         let mut cmds = Vec::new();
         d.take_unknown_commands(&mut cmds);
         decode_datagram(&mut d, &frame, &mut out);
         assert_eq!((cmds.len(), d.unknown_commands.len()), (MAX_PENDING, 1));
+    }
+
+    #[test]
+    fn a_known_id_that_does_not_decode_is_kept_whole_for_a_router() {
+        // COMMAND_LONG with MAV_CMD_DO_START_MAG_CAL (42424, ardupilotmega):
+        // its CRC is checked, the typed decoder cannot represent it.
+        let cmd = COMMAND_LONG_DATA {
+            target_system: 1,
+            target_component: 1,
+            ..Default::default()
+        };
+        let mut frame = encode(MavlinkVersion::V2, header(), &MavMessage::COMMAND_LONG(cmd));
+        frame[V2_HEADER + 28..V2_HEADER + 30].copy_from_slice(&42424u16.to_le_bytes());
+        let crc_at = frame.len() - 2;
+        let crc = ::mavlink::calculate_crc(&frame[1..crc_at], MavMessage::extra_crc(76));
+        frame[crc_at..].copy_from_slice(&crc.to_le_bytes());
+        let mut d = FrameDecoder::new();
+        d.keep_unknown(true);
+        let mut out = Vec::new();
+        decode_datagram(&mut d, &frame, &mut out);
+        let mut raw = Vec::new();
+        d.take_unknown_frames(&mut raw);
+        assert!(out.is_empty());
+        assert_eq!(raw.len(), 1, "{:?}", d.stats());
+        assert_eq!((raw[0].msg_id, &raw[0].raw), (76, &frame));
+        assert_eq!(raw_command_id(76, &raw[0].raw), Some(42424));
+        assert_eq!(crate::codec::targets::raw_target(76, &raw[0].raw), Some((1, 1)));
+        // Without a router it is a bad payload, as before.
+        let mut d = FrameDecoder::new();
+        decode_datagram(&mut d, &frame, &mut out);
+        assert_eq!(d.stats().bad_payload, 1);
     }
 
     #[test]

@@ -81,10 +81,16 @@ impl AnyFrame {
     }
 
     /// Where it is addressed: the target fields of its definition when we
-    /// know it; a broadcast (`None`) when it has none or we do not know it.
+    /// decode it, else those at the dialect's target offsets (ardupilotmega
+    /// included, `codec::targets`); a broadcast (`None`) when it has none.
     pub fn target(&self) -> Option<(u8, u8)> {
-        self.message()
-            .and_then(|m| m.target_system_id().map(|s| (s, m.target_component_id().unwrap_or(0))))
+        match self {
+            AnyFrame::Known(f) => {
+                let m = &f.message;
+                m.target_system_id().map(|s| (s, m.target_component_id().unwrap_or(0)))
+            }
+            AnyFrame::Unknown(f) => crate::codec::targets::raw_target(f.msg_id, &f.raw),
+        }
     }
 }
 

@@ -367,7 +367,8 @@ mod tests {
             r.from_gcs(0, &frame(255, &cmd, true), BRIDGE, now).0,
             GcsDecision::Command(Some(Verdict::Valid))
         );
-        // An id our dialect does not know: a broadcast, to the autopilot and the other endpoint.
+        // An id our dialect does not know (ArduPilot's RALLY_FETCH_POINT, 176)
+        // to (1, 1): by its target offsets, to the autopilot alone.
         let mut raw = vec![0xFD, 3, 0, 0, 0, 255, 190, 176, 0, 0, 1, 1, 7, 0, 0];
         Signer::new(KEY, 1).sign(&mut raw, 1_800_000_000_000_000);
         let unknown = AnyFrame::Unknown(RawFrame {
@@ -383,7 +384,7 @@ mod tests {
         assert_eq!(
             r.from_gcs(0, &unknown, BRIDGE, now).0,
             GcsDecision::Forward {
-                dests: vec![AUTOPILOT, 2],
+                dests: vec![AUTOPILOT],
                 refused_system_id: false
             }
         );
@@ -497,6 +498,51 @@ mod tests {
         let mut r = GcsRouter::new(None, vec![255], 1);
         let hb = MavMessage::HEARTBEAT(HEARTBEAT_DATA::default());
         assert_eq!(r.from_gcs(0, &frame(BRIDGE.0, &hb, false), BRIDGE, Instant::now()).0, GcsDecision::Spoofed);
+    }
+
+    fn raw(sys: u8, msg_id: u32, payload: &[u8]) -> AnyFrame {
+        let mut raw = vec![0xFD, payload.len() as u8, 0, 0, 0, sys, 190];
+        raw.extend(&msg_id.to_le_bytes()[..3]);
+        raw.extend(payload);
+        raw.extend([0, 0]);
+        AnyFrame::Unknown(RawFrame {
+            header: MavHeader {
+                system_id: sys as _,
+                component_id: 190,
+                sequence: 0,
+            },
+            version: MavlinkVersion::V2,
+            msg_id,
+            raw,
+        })
+    }
+
+    #[test]
+    fn frames_the_dialect_does_not_decode_go_where_their_target_says() {
+        let mut r = router(false);
+        // MAV_CMD_DO_START_MAG_CAL (42424) in a COMMAND_LONG to (1, 1): to
+        // the autopilot only, not broadcast to the other ground station.
+        let mut p = [0u8; 33];
+        p[28..30].copy_from_slice(&42424u16.to_le_bytes());
+        p[30] = 1;
+        p[31] = 1;
+        let mag_cal = raw(255, 76, &p);
+        assert_eq!(mag_cal.target(), Some((1, 1)));
+        assert!(forward_to_autopilot(&mut r, &mag_cal));
+        match r.from_gcs(0, &mag_cal, BRIDGE, Instant::now()).0 {
+            GcsDecision::Forward { dests, .. } => assert_eq!(dests, vec![AUTOPILOT]),
+            other => panic!("{other:?}"),
+        }
+        // From an unlisted id it is refused (not an observer's command) and answered.
+        let from_stranger = raw(77, 76, &p);
+        assert!(!forward_to_autopilot(&mut r, &from_stranger));
+        assert!(refusal_answer(&from_stranger, (1, 1), 0).is_some());
+        // ArduPilot's DEVICE_OP_WRITE (11002) to (1, 1): targeted, and not an observer's.
+        let op = raw(255, 11002, &[0, 0, 0, 0, 1, 1]);
+        match r.from_gcs(0, &op, BRIDGE, Instant::now()).0 {
+            GcsDecision::Forward { dests, .. } => assert_eq!(dests, vec![AUTOPILOT]),
+            other => panic!("{other:?}"),
+        }
     }
 
     #[test]
