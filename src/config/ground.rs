@@ -55,6 +55,23 @@ pub struct GroundFile {
     /// shipped ones are always offered).
     #[serde(default)]
     pub missions_dir: Option<PathBuf>,
+    /// Ground stations one `udpin` endpoint serves at once (default 16);
+    /// further senders are not served (counted) until one goes quiet.
+    #[serde(default = "default_max_peers")]
+    pub max_udp_peers: usize,
+    /// Clients one `tcpin` endpoint serves at once (default 16); further
+    /// connections are closed at once (counted).
+    #[serde(default = "default_max_peers")]
+    pub max_tcp_clients: usize,
+    /// Frames read from a TCP endpoint's clients waiting for the router
+    /// (default 256); when full, the clients are not read (TCP backpressure).
+    #[serde(default = "default_tcp_rx_queue")]
+    pub tcp_rx_queue: usize,
+    /// The autopilot's frames waiting to go out to the ground stations
+    /// (default 1024; the fan-out runs off the autopilot link's reader);
+    /// when full, further ones are dropped and counted, never waited for.
+    #[serde(default = "default_fanout_queue")]
+    pub fanout_queue: usize,
 }
 
 impl Default for GroundFile {
@@ -66,8 +83,22 @@ impl Default for GroundFile {
             signing_link_id: default_link_id(),
             allow_unsigned: false,
             missions_dir: None,
+            max_udp_peers: default_max_peers(),
+            max_tcp_clients: default_max_peers(),
+            tcp_rx_queue: default_tcp_rx_queue(),
+            fanout_queue: default_fanout_queue(),
         }
     }
+}
+
+fn default_max_peers() -> usize {
+    16
+}
+fn default_tcp_rx_queue() -> usize {
+    256
+}
+fn default_fanout_queue() -> usize {
+    1024
 }
 
 /// The ground-station and SDK system ids (MAVSDK 245 ... QGroundControl 255).
@@ -108,6 +139,10 @@ pub struct GroundConfig {
     pub signing_link_id: u8,
     pub allow_unsigned: bool,
     pub missions_dir: Option<PathBuf>,
+    pub max_udp_peers: usize,
+    pub max_tcp_clients: usize,
+    pub tcp_rx_queue: usize,
+    pub fanout_queue: usize,
 }
 
 impl Default for GroundConfig {
@@ -149,6 +184,14 @@ impl GroundConfig {
             true,
             "only means something with ground.signing_key_file (without a key nothing is checked); remove it or set a key",
         )?;
+        for (key, v, lo, hi) in [
+            ("ground.max_udp_peers", ground.max_udp_peers, 1, 1024),
+            ("ground.max_tcp_clients", ground.max_tcp_clients, 1, 1024),
+            ("ground.tcp_rx_queue", ground.tcp_rx_queue, 16, 65_536),
+            ("ground.fanout_queue", ground.fanout_queue, 16, 65_536),
+        ] {
+            ensure((lo..=hi).contains(&v), key, v, &format!("from {lo} to {hi}"))?;
+        }
         if ground.telemetry_hz != 0.0 {
             ensure_in("ground.telemetry_hz", ground.telemetry_hz, 0.1, 50.0, " Hz")?;
         }
@@ -160,6 +203,10 @@ impl GroundConfig {
             signing_link_id: ground.signing_link_id,
             allow_unsigned: ground.allow_unsigned,
             missions_dir: ground.missions_dir.clone(),
+            max_udp_peers: ground.max_udp_peers,
+            max_tcp_clients: ground.max_tcp_clients,
+            tcp_rx_queue: ground.tcp_rx_queue,
+            fanout_queue: ground.fanout_queue,
         })
     }
 }
@@ -233,5 +280,23 @@ mod tests {
         )
         .unwrap();
         assert!(ok.allow_unsigned);
+    }
+
+    #[test]
+    fn caps_and_queues_have_defaults_and_bounds() {
+        let d = GroundConfig::default();
+        assert_eq!((d.max_udp_peers, d.max_tcp_clients, d.tcp_rx_queue, d.fanout_queue), (16, 16, 256, 1024));
+        assert_eq!(d.allowed_system_ids, (245..=255).collect::<Vec<u8>>());
+        let e = GroundConfig::from_file(
+            &[],
+            &GroundFile {
+                max_udp_peers: 0,
+                ..GroundFile::default()
+            },
+        )
+        .unwrap_err();
+        assert_eq!(e.key, "ground.max_udp_peers");
+        let parsed: GroundFile = toml::from_str("max_tcp_clients = 2\nfanout_queue = 64\n").unwrap();
+        assert_eq!((parsed.max_tcp_clients, parsed.fanout_queue, parsed.max_udp_peers), (2, 64, 16));
     }
 }

@@ -220,11 +220,16 @@ pub struct EndpointStats {
     pub rx_refused_system_id: AtomicU64,
     /// Frames in the autopilot's (or the bridge's) system id from the ground.
     pub rx_spoofed: AtomicU64,
+    /// Senders not served: the endpoint served its cap of peers or clients.
+    pub peers_refused: AtomicU64,
 }
 
-/// A ground-station UDP endpoint: `udpin` serves every peer that has sent
-/// a datagram within [`PEER_EXPIRY`] (QGroundControl, MAVProxy and a
-/// script at once); `udpout` sends to one fixed address.
+/// A ground-station UDP endpoint: `udpin` serves every peer admitted
+/// ([`UdpEndpoint::admit_peer`]: a frame the router took from it, with
+/// signing on one validly signed) within [`PEER_EXPIRY`], at most
+/// `max_peers` at once (QGroundControl, MAVProxy and a script); a mere
+/// datagram enrols nobody, so a stranger (or a spoofed source) receives
+/// nothing. `udpout` sends to one fixed address.
 #[derive(Debug)]
 pub struct UdpEndpoint {
     socket: Arc<UdpSocket>,
@@ -235,6 +240,7 @@ pub struct UdpEndpoint {
     /// Which peer each (system, component) speaks from, so that a frame
     /// addressed to one ground station is not sent to the others.
     peer_of: Mutex<HashMap<(u8, u8), SocketAddr>>,
+    max_peers: usize,
     pub stats: EndpointStats,
 }
 
@@ -242,8 +248,9 @@ pub struct UdpEndpoint {
 pub const PEER_EXPIRY: Duration = Duration::from_secs(10);
 
 impl UdpEndpoint {
-    /// Bind `udpin:` at `addr`, or a local socket for `udpout:` to `addr`.
-    pub fn open(addr: SocketAddr, listen: bool) -> std::io::Result<Arc<UdpEndpoint>> {
+    /// Bind `udpin:` at `addr` (serving at most `max_peers`), or a local
+    /// socket for `udpout:` to `addr`.
+    pub fn open(addr: SocketAddr, listen: bool, max_peers: usize) -> std::io::Result<Arc<UdpEndpoint>> {
         let bind: SocketAddr = if listen {
             addr
         } else if addr.ip().is_loopback() {
@@ -262,6 +269,7 @@ impl UdpEndpoint {
             fixed: (!listen).then_some(addr),
             peers: Mutex::new(HashMap::new()),
             peer_of: Mutex::new(HashMap::new()),
+            max_peers,
             stats: EndpointStats::default(),
         }))
     }
@@ -270,17 +278,35 @@ impl UdpEndpoint {
         self.socket.local_addr().ok()
     }
 
-    /// Receive one datagram; the sender becomes (or stays) a peer.
+    /// Receive one datagram (its sender is not served until admitted).
     pub async fn recv(&self, buf: &mut [u8]) -> std::io::Result<(usize, SocketAddr)> {
-        let (n, from) = self.socket.recv_from(buf).await?;
-        if self.listen {
-            let mut peers = self.peers.lock().unwrap_or_else(|p| p.into_inner());
-            if peers.insert(from, crate::clock::now()).is_none() {
-                tracing::info!(%from, "ground station connected");
-                self.stats.peers.store(peers.len() as u64, Ordering::Relaxed);
-            }
+        self.socket.recv_from(buf).await
+    }
+
+    /// Serve `from` (or keep serving it) for [`PEER_EXPIRY`]: the router took
+    /// a frame from it. Returns false when the endpoint serves its cap of
+    /// live peers already (counted; logged once a minute at most).
+    pub fn admit_peer(&self, from: SocketAddr) -> bool {
+        if !self.listen {
+            return true;
         }
-        Ok((n, from))
+        let now = crate::clock::now();
+        let mut peers = self.peers.lock().unwrap_or_else(|p| p.into_inner());
+        if let Some(at) = peers.get_mut(&from) {
+            *at = now;
+            return true;
+        }
+        peers.retain(|_, at| now.saturating_duration_since(*at) < PEER_EXPIRY);
+        if peers.len() >= self.max_peers {
+            if self.stats.peers_refused.fetch_add(1, Ordering::Relaxed) == 0 {
+                tracing::warn!(%from, max = self.max_peers, "ground-station endpoint full (ground.max_udp_peers); further senders counted, not served");
+            }
+            return false;
+        }
+        peers.insert(from, now);
+        tracing::info!(%from, "ground station connected");
+        self.stats.peers.store(peers.len() as u64, Ordering::Relaxed);
+        true
     }
 
     /// (system, component) was heard from `peer`.
@@ -305,6 +331,7 @@ impl UdpEndpoint {
                 }
             };
             let live = peer.filter(|p| {
+                // Admitted and not quiet.
                 self.peers
                     .lock()
                     .unwrap_or_else(|x| x.into_inner())
@@ -438,12 +465,13 @@ mod tests {
     async fn quiet_peers_expire_on_the_runtime_clock() {
         // On a paused runtime (the simulated clock of `quadapt bench`) a peer
         // goes quiet after PEER_EXPIRY of simulated time, not of wall time.
-        let ep = UdpEndpoint::open("127.0.0.1:0".parse().unwrap(), true).unwrap();
+        let ep = UdpEndpoint::open("127.0.0.1:0".parse().unwrap(), true, 16).unwrap();
         let addr = ep.local_addr().unwrap();
         let peer = std::net::UdpSocket::bind("127.0.0.1:0").unwrap();
         peer.send_to(b"hi", addr).unwrap();
         let mut buf = [0u8; 16];
-        ep.recv(&mut buf).await.unwrap();
+        let (_, from) = ep.recv(&mut buf).await.unwrap();
+        assert!(ep.admit_peer(from));
         ep.learn_peer(255, 190, peer.local_addr().unwrap());
         tokio::time::advance(PEER_EXPIRY - Duration::from_secs(1)).await;
         ep.send_to(b"still", (255, 190));
@@ -461,7 +489,7 @@ mod tests {
 
     #[tokio::test]
     async fn udpin_serves_every_peer_that_spoke() {
-        let ep = UdpEndpoint::open("127.0.0.1:0".parse().unwrap(), true).unwrap();
+        let ep = UdpEndpoint::open("127.0.0.1:0".parse().unwrap(), true, 16).unwrap();
         let addr = ep.local_addr().unwrap();
         let a = std::net::UdpSocket::bind("127.0.0.1:0").unwrap();
         let b = std::net::UdpSocket::bind("127.0.0.1:0").unwrap();
@@ -471,7 +499,8 @@ mod tests {
         }
         let mut buf = [0u8; 16];
         for _ in 0..2 {
-            ep.recv(&mut buf).await.unwrap();
+            let (_, from) = ep.recv(&mut buf).await.unwrap();
+            ep.admit_peer(from);
         }
         ep.send(b"frame");
         for s in [&a, &b] {
@@ -486,5 +515,27 @@ mod tests {
         assert_eq!(&buf[..n], b"only-b");
         a.set_read_timeout(Some(Duration::from_millis(200))).unwrap();
         assert!(a.recv_from(&mut buf).is_err(), "a got b's frame");
+    }
+
+    #[tokio::test]
+    async fn a_sender_not_admitted_receives_nothing_and_the_peers_are_capped() {
+        let ep = UdpEndpoint::open("127.0.0.1:0".parse().unwrap(), true, 2).unwrap();
+        let addr = ep.local_addr().unwrap();
+        let socks: Vec<_> = (0..3).map(|_| std::net::UdpSocket::bind("127.0.0.1:0").unwrap()).collect();
+        let mut buf = [0u8; 16];
+        let mut from = Vec::new();
+        for s in &socks {
+            s.send_to(b"stranger", addr).unwrap();
+            from.push(ep.recv(&mut buf).await.unwrap().1);
+        }
+        // Datagrams alone enrol nobody.
+        ep.send(b"telemetry");
+        assert_eq!(ep.stats.tx_frames.load(Ordering::Relaxed), 0, "sent to senders not admitted");
+        assert!(ep.admit_peer(from[0]) && ep.admit_peer(from[1]));
+        assert!(!ep.admit_peer(from[2]), "a third peer beyond max_peers 2");
+        assert!(ep.admit_peer(from[0]), "an admitted peer stays admitted");
+        assert_eq!(ep.stats.peers_refused.load(Ordering::Relaxed), 1);
+        ep.send(b"telemetry");
+        assert_eq!(ep.stats.tx_frames.load(Ordering::Relaxed), 2);
     }
 }

@@ -3,11 +3,16 @@
 //! (each its own byte stream), `tcpout:HOST:PORT` (or `tcp:`) connects to a
 //! ground station that listens and reconnects when it goes away.
 //!
-//! Frames read from any client come out of one channel with the client's
-//! number, so that the router can learn which client speaks for which
-//! (system, component). Writes never wait: each client has a bounded
-//! queue, and a client too slow to drain it loses frames (counted), as
-//! mavlink-router does, rather than holding up the autopilot's link.
+//! Frames read from any client come out of one bounded channel with the
+//! client's number, so that the router can learn which client speaks for
+//! which (system, component); when the router falls behind, the clients are
+//! not read (TCP's own backpressure), so memory stays bounded whatever they
+//! send. Writes never wait: each client has a bounded queue, and a client
+//! too slow to drain it loses frames (counted), as mavlink-router does,
+//! rather than holding up the autopilot's link. `tcpin` serves at most
+//! [`TcpLimits::max_clients`] at once; with `admit_on_connect` false (signing
+//! on) a client receives nothing until the router admits it
+//! ([`TcpEndpoint::admit_client`]: a validly signed frame).
 
 use super::router::{AnyFrame, EndpointStats};
 use crate::codec::mavlink::FrameDecoder;
@@ -28,6 +33,30 @@ pub const RECONNECT: Duration = Duration::from_secs(1);
 struct Client {
     addr: SocketAddr,
     queue: mpsc::Sender<Arc<[u8]>>,
+    /// Sent to (see [`TcpLimits::admit_on_connect`]).
+    admitted: bool,
+}
+
+/// Caps of one TCP endpoint.
+#[derive(Debug, Clone, Copy)]
+pub struct TcpLimits {
+    /// Clients served at once by `tcpin`; further connections are closed.
+    pub max_clients: usize,
+    /// Frames read from the clients waiting for the router.
+    pub rx_queue: usize,
+    /// Whether a client is sent to from its connection on (signing off, or
+    /// `tcpout`: the ground station the operator named), or only once admitted.
+    pub admit_on_connect: bool,
+}
+
+impl Default for TcpLimits {
+    fn default() -> Self {
+        TcpLimits {
+            max_clients: 16,
+            rx_queue: 256,
+            admit_on_connect: true,
+        }
+    }
 }
 
 #[derive(Default)]
@@ -37,6 +66,7 @@ struct Shared {
     peer_of: Mutex<HashMap<(u8, u8), u64>>,
     next_id: AtomicU64,
     stats: EndpointStats,
+    limits: Option<TcpLimits>,
 }
 
 /// A frame read from client `client`.
@@ -68,9 +98,18 @@ impl std::fmt::Debug for TcpEndpoint {
 
 impl TcpEndpoint {
     /// Listen at `addr` (`listen`) or connect to it; frames read come out of the receiver.
-    pub async fn open(addr: SocketAddr, listen: bool) -> std::io::Result<(TcpEndpoint, mpsc::UnboundedReceiver<TcpFrame>)> {
-        let shared = Arc::new(Shared::default());
-        let (frames, rx) = mpsc::unbounded_channel();
+    pub async fn open(addr: SocketAddr, listen: bool, limits: TcpLimits) -> std::io::Result<(TcpEndpoint, mpsc::Receiver<TcpFrame>)> {
+        let limits = TcpLimits {
+            // The ground station we connect to was named by the operator.
+            admit_on_connect: limits.admit_on_connect || !listen,
+            max_clients: limits.max_clients.max(1),
+            rx_queue: limits.rx_queue.max(1),
+        };
+        let shared = Arc::new(Shared {
+            limits: Some(limits),
+            ..Shared::default()
+        });
+        let (frames, rx) = mpsc::channel(limits.rx_queue);
         let (local, task) = if listen {
             let listener = TcpListener::bind(addr).await?;
             let local = listener.local_addr().ok();
@@ -87,6 +126,13 @@ impl TcpEndpoint {
 
     pub fn stats(&self) -> &EndpointStats {
         &self.shared.stats
+    }
+
+    /// Send to `client` from now on (the router took a frame from it).
+    pub fn admit_client(&self, client: u64) {
+        if let Some(c) = self.shared.clients.lock().unwrap_or_else(|p| p.into_inner()).get_mut(&client) {
+            c.admitted = true;
+        }
     }
 
     /// (system, component) was heard from `client`.
@@ -111,7 +157,7 @@ impl TcpEndpoint {
             };
             if let Some(c) = client {
                 let clients = self.shared.clients.lock().unwrap_or_else(|p| p.into_inner());
-                if let Some(cl) = clients.get(&c) {
+                if let Some(cl) = clients.get(&c).filter(|cl| cl.admitted) {
                     self.shared.queue(cl, frame.into());
                     return;
                 }
@@ -124,7 +170,7 @@ impl TcpEndpoint {
     pub fn send(&self, frame: &[u8]) {
         let bytes: Arc<[u8]> = frame.into();
         let clients = self.shared.clients.lock().unwrap_or_else(|p| p.into_inner());
-        for cl in clients.values() {
+        for cl in clients.values().filter(|cl| cl.admitted) {
             self.shared.queue(cl, bytes.clone());
         }
     }
@@ -139,13 +185,32 @@ impl Shared {
         };
     }
 
-    fn add(&self, addr: SocketAddr) -> (u64, mpsc::Receiver<Arc<[u8]>>) {
+    fn limits(&self) -> TcpLimits {
+        self.limits.unwrap_or_default()
+    }
+
+    /// A new client, or `None` when the endpoint serves its cap already.
+    fn add(&self, addr: SocketAddr) -> Option<(u64, mpsc::Receiver<Arc<[u8]>>)> {
+        let limits = self.limits();
+        let mut clients = self.clients.lock().unwrap_or_else(|p| p.into_inner());
+        if clients.len() >= limits.max_clients {
+            if self.stats.peers_refused.fetch_add(1, Ordering::Relaxed) == 0 {
+                tracing::warn!(from = %addr, max = limits.max_clients, "TCP ground-station endpoint full (ground.max_tcp_clients); further connections closed and counted");
+            }
+            return None;
+        }
         let id = self.next_id.fetch_add(1, Ordering::Relaxed);
         let (queue, rx) = mpsc::channel(CLIENT_QUEUE);
-        let mut clients = self.clients.lock().unwrap_or_else(|p| p.into_inner());
-        clients.insert(id, Client { addr, queue });
+        clients.insert(
+            id,
+            Client {
+                addr,
+                queue,
+                admitted: limits.admit_on_connect,
+            },
+        );
         self.stats.peers.store(clients.len() as u64, Ordering::Relaxed);
-        (id, rx)
+        Some((id, rx))
     }
 
     fn remove(&self, id: u64) {
@@ -158,13 +223,15 @@ impl Shared {
     }
 }
 
-async fn serve(listener: TcpListener, shared: Arc<Shared>, frames: mpsc::UnboundedSender<TcpFrame>) {
+async fn serve(listener: TcpListener, shared: Arc<Shared>, frames: mpsc::Sender<TcpFrame>) {
     loop {
         match listener.accept().await {
             Ok((stream, from)) => {
-                tracing::info!(%from, "TCP ground station connected");
-                let (id, queue) = shared.add(from);
-                tokio::spawn(session(stream, id, queue, shared.clone(), frames.clone()));
+                // Beyond the cap the connection is closed at once (dropped).
+                if let Some((id, queue)) = shared.add(from) {
+                    tracing::info!(%from, "TCP ground station connected");
+                    tokio::spawn(session(stream, id, queue, shared.clone(), frames.clone()));
+                }
             }
             Err(e) => {
                 // Out of file descriptors, say: retried, not fatal.
@@ -175,15 +242,16 @@ async fn serve(listener: TcpListener, shared: Arc<Shared>, frames: mpsc::Unbound
     }
 }
 
-async fn connect(addr: SocketAddr, shared: Arc<Shared>, frames: mpsc::UnboundedSender<TcpFrame>) {
+async fn connect(addr: SocketAddr, shared: Arc<Shared>, frames: mpsc::Sender<TcpFrame>) {
     let mut reported = false;
     loop {
         match TcpStream::connect(addr).await {
             Ok(stream) => {
                 tracing::info!(%addr, "connected to the TCP ground station");
                 reported = false;
-                let (id, queue) = shared.add(addr);
-                session(stream, id, queue, shared.clone(), frames.clone()).await;
+                if let Some((id, queue)) = shared.add(addr) {
+                    session(stream, id, queue, shared.clone(), frames.clone()).await;
+                }
             }
             Err(e) if !reported => {
                 tracing::warn!(%addr, error = %e, "TCP ground station not reachable; retrying every second");
@@ -201,7 +269,7 @@ async fn session(
     id: u64,
     mut queue: mpsc::Receiver<Arc<[u8]>>,
     shared: Arc<Shared>,
-    frames: mpsc::UnboundedSender<TcpFrame>,
+    frames: mpsc::Sender<TcpFrame>,
 ) {
     let _ = stream.set_nodelay(true);
     let (mut rd, mut wr) = stream.into_split();
@@ -220,14 +288,15 @@ async fn session(
                     // the known ones of the same read.
                     while let Some(frame) = decoder.next_frame() {
                         shared.stats.rx_frames.fetch_add(1, Ordering::Relaxed);
-                        if frames.send(TcpFrame { frame: AnyFrame::Known(frame), client: id }).is_err() {
+                        // Waits while the router is behind: this client is not read meanwhile.
+                        if frames.send(TcpFrame { frame: AnyFrame::Known(frame), client: id }).await.is_err() {
                             return;
                         }
                     }
                     decoder.take_unknown_frames(&mut unknown);
                     for frame in unknown.drain(..) {
                         shared.stats.rx_frames.fetch_add(1, Ordering::Relaxed);
-                        if frames.send(TcpFrame { frame: AnyFrame::Unknown(frame), client: id }).is_err() {
+                        if frames.send(TcpFrame { frame: AnyFrame::Unknown(frame), client: id }).await.is_err() {
                             return;
                         }
                     }
@@ -277,7 +346,7 @@ mod tests {
 
     #[tokio::test]
     async fn tcpin_serves_each_client_and_addresses_one() {
-        let (ep, mut rx) = TcpEndpoint::open("127.0.0.1:0".parse().unwrap(), true).await.unwrap();
+        let (ep, mut rx) = TcpEndpoint::open("127.0.0.1:0".parse().unwrap(), true, TcpLimits::default()).await.unwrap();
         let addr = ep.local_addr().unwrap();
         let mut a = TcpStream::connect(addr).await.unwrap();
         let mut b = TcpStream::connect(addr).await.unwrap();
@@ -319,7 +388,7 @@ mod tests {
     #[tokio::test]
     async fn tcpout_reconnects_to_a_listening_ground_station() {
         let gcs = TcpListener::bind("127.0.0.1:0").await.unwrap();
-        let (ep, _rx) = TcpEndpoint::open(gcs.local_addr().unwrap(), false).await.unwrap();
+        let (ep, _rx) = TcpEndpoint::open(gcs.local_addr().unwrap(), false, TcpLimits::default()).await.unwrap();
         let (mut s, _) = tokio::time::timeout(Duration::from_secs(3), gcs.accept()).await.unwrap().unwrap();
         // Sent once the connection is registered.
         for _ in 0..100 {
@@ -340,5 +409,52 @@ mod tests {
             tokio::time::sleep(Duration::from_millis(10)).await;
         }
         assert_eq!(read_some(&mut s2).await, b"again");
+    }
+
+    #[tokio::test]
+    async fn tcpin_caps_its_clients_holds_back_a_flood_and_admits_before_sending() {
+        let limits = TcpLimits {
+            max_clients: 2,
+            rx_queue: 16,
+            admit_on_connect: false,
+        };
+        let (ep, mut rx) = TcpEndpoint::open("127.0.0.1:0".parse().unwrap(), true, limits).await.unwrap();
+        let addr = ep.local_addr().unwrap();
+        let mut a = TcpStream::connect(addr).await.unwrap();
+        let mut b = TcpStream::connect(addr).await.unwrap();
+        for _ in 0..100 {
+            if ep.stats().peers.load(Ordering::Relaxed) == 2 {
+                break;
+            }
+            tokio::time::sleep(Duration::from_millis(10)).await;
+        }
+        // A third is closed at once.
+        let mut c = TcpStream::connect(addr).await.unwrap();
+        let mut buf = [0u8; 16];
+        let n = tokio::time::timeout(Duration::from_secs(2), c.read(&mut buf)).await.unwrap();
+        assert!(matches!(n, Ok(0) | Err(_)), "a client beyond max_clients 2 was served: {n:?}");
+        assert_eq!(ep.stats().peers_refused.load(Ordering::Relaxed), 1);
+        // Not admitted: nothing sent to it.
+        ep.send(b"telemetry");
+        assert!(tokio::time::timeout(Duration::from_millis(200), a.read(&mut buf)).await.is_err());
+        // A flood while the router does not read: the queue holds rx_queue
+        // frames and the client is no longer read (backpressure), not buffered.
+        let hb = heartbeat(42);
+        let flood: Vec<u8> = (0..2000).flat_map(|_| hb.clone()).collect();
+        let writer = tokio::spawn(async move {
+            let _ = b.write_all(&flood).await;
+            b
+        });
+        tokio::time::sleep(Duration::from_millis(300)).await;
+        // Read: the queue's 16, and what was decoded of the one read blocked on it.
+        let read = ep.stats().rx_frames.load(Ordering::Relaxed);
+        assert!(read <= 16 + 4096 / hb.len() as u64 + 1, "read {read} frames with nobody taking them");
+        // Admitted (b, the flooder, here): sent to from now on; a still is not.
+        let first = tokio::time::timeout(Duration::from_secs(2), rx.recv()).await.unwrap().unwrap();
+        ep.admit_client(first.client);
+        ep.send(b"admitted");
+        assert_eq!(ep.stats().tx_frames.load(Ordering::Relaxed), 1);
+        assert!(tokio::time::timeout(Duration::from_millis(200), a.read(&mut buf)).await.is_err());
+        writer.abort();
     }
 }

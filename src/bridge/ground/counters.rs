@@ -24,6 +24,9 @@ pub struct CommandCounters {
     pub refused_unsigned: AtomicU64,
     pub refused_bad_signature: AtomicU64,
     pub refused_replay: AtomicU64,
+    /// The autopilot's frames not sent to the ground stations: the fan-out
+    /// queue was full.
+    pub fanout_dropped: AtomicU64,
 }
 
 /// A snapshot of [`CommandCounters`].

@@ -65,7 +65,10 @@ pub(super) async fn receive_loop(inner: Arc<Inner>, k: usize, ep: Arc<UdpEndpoin
                 for f in all {
                     ep.stats.rx_frames.fetch_add(1, Ordering::Relaxed);
                     let (decision, trusted) = inner.decide(k, &f);
-                    if trusted {
+                    // Served from now on only when the router took the frame
+                    // (with signing on: validly signed), and only while the
+                    // endpoint has room; a mere datagram enrols nobody.
+                    if trusted && ep.admit_peer(from) {
                         let (s, c) = f.source();
                         ep.learn_peer(s, c, from);
                     }
@@ -82,12 +85,13 @@ pub(super) async fn receive_loop(inner: Arc<Inner>, k: usize, ep: Arc<UdpEndpoin
 }
 
 /// Frames from the clients of TCP endpoint `k` (read by its own tasks).
-pub(super) async fn tcp_receive_loop(inner: Arc<Inner>, k: usize, mut frames: mpsc::UnboundedReceiver<TcpFrame>) {
+pub(super) async fn tcp_receive_loop(inner: Arc<Inner>, k: usize, mut frames: mpsc::Receiver<TcpFrame>) {
     while let Some(TcpFrame { frame, client }) = frames.recv().await {
         let (decision, trusted) = inner.decide(k, &frame);
         if trusted {
             if let Endpoint::Tcp(ep) = &inner.endpoints[k].0 {
                 let (s, c) = frame.source();
+                ep.admit_client(client);
                 ep.learn_peer(s, c, client);
             }
         }

@@ -16,7 +16,7 @@ use crate::bridge::Progress;
 use crate::codec::mavlink::{encode, Frame, RawFrame};
 use crate::config::ground::{GcsEndpoint, GroundConfig};
 use crate::link::router::UdpEndpoint;
-use crate::link::router_tcp::TcpEndpoint;
+use crate::link::router_tcp::{TcpEndpoint, TcpLimits};
 use crate::link::LinkUrl;
 use ::mavlink::dialects::common::*;
 use ::mavlink::{MavHeader, MavlinkVersion, Message};
@@ -121,10 +121,18 @@ impl GroundStation {
                 source,
             };
             let ep = match &e.url {
-                LinkUrl::UdpIn(a) => Endpoint::Udp(UdpEndpoint::open(*a, true).map_err(bind_err)?),
-                LinkUrl::UdpOut(a) => Endpoint::Udp(UdpEndpoint::open(*a, false).map_err(bind_err)?),
+                LinkUrl::UdpIn(a) => Endpoint::Udp(UdpEndpoint::open(*a, true, cfg.max_udp_peers).map_err(bind_err)?),
+                LinkUrl::UdpOut(a) => Endpoint::Udp(UdpEndpoint::open(*a, false, 1).map_err(bind_err)?),
                 LinkUrl::TcpIn(a) | LinkUrl::TcpOut(a) => {
-                    let (ep, rx) = TcpEndpoint::open(*a, matches!(e.url, LinkUrl::TcpIn(_))).await.map_err(bind_err)?;
+                    let limits = TcpLimits {
+                        max_clients: cfg.max_tcp_clients,
+                        rx_queue: cfg.tcp_rx_queue,
+                        // With signing on, a client is sent to once it has signed.
+                        admit_on_connect: cfg.signing_key_file.is_none(),
+                    };
+                    let (ep, rx) = TcpEndpoint::open(*a, matches!(e.url, LinkUrl::TcpIn(_)), limits)
+                        .await
+                        .map_err(bind_err)?;
                     tcp_frames.push((endpoints.len(), rx));
                     Endpoint::Tcp(ep)
                 }
@@ -188,26 +196,32 @@ impl GroundStation {
             refusals_logged: Mutex::new(HashSet::new()),
             refusal_rate: Mutex::new((crate::clock::now(), 0)),
         });
+        // The autopilot's frames go to the ground stations from a task of
+        // their own, through a bounded queue: the link's reader (the control
+        // loop's input) only queues, never signs nor sends, and never waits.
+        let (fanout, fanout_rx) = mpsc::channel(inner.cfg.fanout_queue);
         {
-            let weak = Arc::downgrade(&inner);
+            let (tx, weak) = (fanout.clone(), Arc::downgrade(&inner));
             link.set_observer(Arc::new(move |f: &Frame| {
-                if let Some(inner) = weak.upgrade() {
-                    inner.route_from_autopilot(
-                        f.raw.clone(),
-                        f.header.system_id as u8,
-                        f.header.component_id,
-                        f.message.message_id(),
-                        target_of(&f.message),
-                    );
-                }
+                let item = FromAutopilot {
+                    raw: f.raw.clone(),
+                    source: (f.header.system_id as u8, f.header.component_id),
+                    msg_id: f.message.message_id(),
+                    target: target_of(&f.message),
+                };
+                offer(&tx, item, &weak);
             }));
             // Ids our dialect does not know (ArduPilot's EKF_STATUS_REPORT...):
-            // forwarded by their header, as broadcasts.
-            let weak = Arc::downgrade(&inner);
+            // forwarded by their header.
+            let (tx, weak) = (fanout, Arc::downgrade(&inner));
             link.link().set_unknown_observer(Some(Arc::new(move |f: &RawFrame| {
-                if let Some(inner) = weak.upgrade() {
-                    inner.route_from_autopilot(f.raw.clone(), f.header.system_id as u8, f.header.component_id, f.msg_id, None);
-                }
+                let item = FromAutopilot {
+                    raw: f.raw.clone(),
+                    source: (f.header.system_id as u8, f.header.component_id),
+                    msg_id: f.msg_id,
+                    target: crate::codec::targets::raw_target(f.msg_id, &f.raw),
+                };
+                offer(&tx, item, &weak);
             })));
         }
         let mut tasks = Vec::new();
@@ -216,6 +230,7 @@ impl GroundStation {
                 tasks.push(tokio::spawn(receive_loop(inner.clone(), k, ep.clone())));
             }
         }
+        tasks.push(tokio::spawn(fanout_loop(inner.clone(), fanout_rx)));
         for (k, rx) in tcp_frames {
             tasks.push(tokio::spawn(tcp_receive_loop(inner.clone(), k, rx)));
         }
@@ -381,6 +396,32 @@ impl Inner {
 
     pub(super) fn flying(&self) -> bool {
         self.state.lock().unwrap_or_else(|p| p.into_inner()).flying.is_some()
+    }
+}
+
+/// A frame read on the autopilot's link, for the ground stations.
+pub(super) struct FromAutopilot {
+    pub(super) raw: Vec<u8>,
+    pub(super) source: (u8, u8),
+    pub(super) msg_id: u32,
+    pub(super) target: Option<(u8, u8)>,
+}
+
+/// Queue a frame for the fan-out without waiting: a full queue (ground
+/// stations slower than the autopilot) drops it, counted.
+fn offer(tx: &mpsc::Sender<FromAutopilot>, item: FromAutopilot, inner: &std::sync::Weak<Inner>) {
+    if tx.try_send(item).is_err() {
+        if let Some(inner) = inner.upgrade() {
+            if inner.counters.fanout_dropped.fetch_add(1, Ordering::Relaxed) == 0 {
+                tracing::warn!("ground-station fan-out behind the autopilot; frames dropped (counted; ground.fanout_queue)");
+            }
+        }
+    }
+}
+
+async fn fanout_loop(inner: Arc<Inner>, mut rx: mpsc::Receiver<FromAutopilot>) {
+    while let Some(f) = rx.recv().await {
+        inner.route_from_autopilot(f.raw, f.source.0, f.source.1, f.msg_id, f.target);
     }
 }
 
