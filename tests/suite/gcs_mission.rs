@@ -137,9 +137,10 @@ fn a_ground_station_commands_the_autopilot_and_the_bridge_through_the_router() {
     let k = key.to_str().unwrap();
     let (ok, stdout, stderr) = quadapt_mission(&["list", "--connect", &url, "--key-file", k]);
     assert!(ok && stdout.contains(": gcs-test ("), "{stdout}{stderr}");
-    // MAVProxy on the same routed endpoint during the second flight (headless; its own
-    // mav.tlog records what it received). Signing on the bridge signs our
-    // frames; MAVProxy without the key still parses them.
+    // MAVProxy without the key on the same routed endpoint during the second
+    // flight (headless; its own mav.tlog records what it received): with
+    // signing on it is a stranger, and a stranger receives nothing, no
+    // telemetry and no ACK, however long it listens (issue 29, item 3).
     let mavproxy_dir = d.join("mavproxy");
     std::fs::create_dir_all(&mavproxy_dir).unwrap();
     let mut mavproxy = Proc {
@@ -177,34 +178,30 @@ fn a_ground_station_commands_the_autopilot_and_the_bridge_through_the_router() {
     );
     assert!(!watched.status.success() && w_err.contains("did not complete"), "{w_out}{w_err}");
     assert_watched(&w_out, "aborted");
-    // MAVProxy listed the bridge as a component and received its named values.
+    // MAVProxy heard neither the autopilot nor the bridge.
     let _ = mavproxy.child.kill();
     let _ = mavproxy.child.wait();
     let said = read(&d.join("mavproxy.out"));
     assert!(
-        said.contains("Detected vehicle 1:191"),
-        "MAVProxy:\n{said}\n{}",
+        !said.contains("Detected vehicle"),
+        "MAVProxy without the key was served:\n{said}\n{}",
         read(&d.join("mavproxy.err"))
     );
-    let tlog = quadapt::log::tlog::read_tlog(&mavproxy_dir.join("mav.tlog")).expect("MAVProxy's mav.tlog");
-    let mut seen = std::collections::BTreeSet::new();
-    for (_, f) in &tlog {
-        if let (::mavlink::dialects::common::MavMessage::NAMED_VALUE_FLOAT(v), 191) = (&f.message, f.header.component_id) {
-            seen.insert(v.name.to_str().unwrap_or("").trim_end_matches('\0').to_string());
-        }
-    }
-    for n in ["err", "xi1", "xi8"] {
-        assert!(seen.contains(n), "MAVProxy saw {seen:?}");
-    }
+    // Its log also records what it sent (system 254).
+    let tlog = quadapt::log::tlog::read_tlog(&mavproxy_dir.join("mav.tlog")).unwrap_or_default();
+    let received = tlog.iter().filter(|(_, f)| f.header.system_id != 254).count();
+    assert_eq!(received, 0, "a stranger received frames with signing on");
 
     // A third flight started and watched to its end: the exit says it completed.
     let (ok, stdout, stderr) = quadapt_mission(&["watch", "gcs-test", "--connect", &url, "--key-file", k]);
     assert!(ok && stdout.contains("started gcs-test"), "{stdout}{stderr}");
     assert_watched(&stdout, "completed");
 
-    // Unsigned from the same tool: refused (no answer).
+    // Unsigned from the same tool: not served at all (with signing on a
+    // client that has not signed receives nothing, the bridge's heartbeat
+    // included), so no answer either.
     let (ok, _, stderr) = quadapt_mission(&["status", "--connect", &url, "--timeout", "3"]);
-    assert!(!ok && stderr.contains("no COMMAND_ACK"), "{stderr}");
+    assert!(!ok && stderr.contains("no bridge HEARTBEAT"), "{stderr}");
     std::thread::sleep(Duration::from_secs(2));
     let _ = fly.child.kill();
     let _ = fly.child.wait();
