@@ -270,9 +270,9 @@ impl FrameDecoder {
 /// The payload of a whole frame (v1 or v2, without CRC and signature), by
 /// its header alone; `None` when the bytes are not one frame.
 pub fn raw_payload(raw: &[u8]) -> Option<&[u8]> {
-    let header = match raw.first()? {
-        &STX_V2 => V2_HEADER,
-        &STX_V1 => V1_HEADER,
+    let header = match *raw.first()? {
+        STX_V2 => V2_HEADER,
+        STX_V1 => V1_HEADER,
         _ => return None,
     };
     let len = *raw.get(1)? as usize;
@@ -581,8 +581,10 @@ mod tests {
         // COMMAND_LONG with a command id outside the dialect (42424) and a
         // frame of an id outside it, 100 000 each, none taken: the decoder
         // holds at most MAX_PENDING of each and counts the rest.
-        let mut cmd = COMMAND_LONG_DATA::default();
-        cmd.target_system = 1;
+        let cmd = COMMAND_LONG_DATA {
+            target_system: 1,
+            ..Default::default()
+        };
         let mut frame = encode(MavlinkVersion::V2, header(), &MavMessage::COMMAND_LONG(cmd));
         let payload_at = V2_HEADER;
         frame[payload_at + 28..payload_at + 30].copy_from_slice(&42424u16.to_le_bytes());

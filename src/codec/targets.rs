@@ -9,100 +9,100 @@
 
 /// (message id, target_system offset, target_component offset or 255 for none).
 pub const TARGET_OFFSETS: &[(u32, u8, u8)] = &[
-    (4, 12, 13), // PING
-    (5, 0, 255), // CHANGE_OPERATOR_CONTROL
-    (11, 4, 255), // SET_MODE
-    (20, 2, 3), // PARAM_REQUEST_READ
-    (21, 0, 1), // PARAM_REQUEST_LIST
-    (23, 4, 5), // PARAM_SET
-    (37, 4, 5), // MISSION_REQUEST_PARTIAL_LIST
-    (38, 4, 5), // MISSION_WRITE_PARTIAL_LIST
-    (39, 32, 33), // MISSION_ITEM
-    (40, 2, 3), // MISSION_REQUEST
-    (41, 2, 3), // MISSION_SET_CURRENT
-    (43, 0, 1), // MISSION_REQUEST_LIST
-    (44, 2, 3), // MISSION_COUNT
-    (45, 0, 1), // MISSION_CLEAR_ALL
-    (47, 0, 1), // MISSION_ACK
-    (48, 12, 255), // SET_GPS_GLOBAL_ORIGIN
-    (50, 18, 19), // PARAM_MAP_RC
-    (51, 2, 3), // MISSION_REQUEST_INT
-    (54, 24, 25), // SAFETY_SET_ALLOWED_AREA
-    (66, 2, 3), // REQUEST_DATA_STREAM
-    (69, 10, 255), // MANUAL_CONTROL (its field is `target`)
-    (70, 16, 17), // RC_CHANNELS_OVERRIDE
-    (73, 32, 33), // MISSION_ITEM_INT
-    (75, 30, 31), // COMMAND_INT
-    (76, 30, 31), // COMMAND_LONG
-    (77, 8, 9), // COMMAND_ACK
-    (82, 36, 37), // SET_ATTITUDE_TARGET
-    (84, 50, 51), // SET_POSITION_TARGET_LOCAL_NED
-    (86, 50, 51), // SET_POSITION_TARGET_GLOBAL_INT
-    (110, 1, 2), // FILE_TRANSFER_PROTOCOL
-    (117, 4, 5), // LOG_REQUEST_LIST
-    (119, 10, 11), // LOG_REQUEST_DATA
-    (121, 0, 1), // LOG_ERASE
-    (122, 0, 1), // LOG_REQUEST_END
-    (123, 0, 1), // GPS_INJECT_DATA
-    (139, 41, 42), // SET_ACTUATOR_CONTROL_TARGET
-    (151, 6, 7), // SET_MAG_OFFSETS
-    (154, 6, 7), // DIGICAM_CONFIGURE
-    (155, 4, 5), // DIGICAM_CONTROL
-    (156, 0, 1), // MOUNT_CONFIGURE
-    (157, 12, 13), // MOUNT_CONTROL
-    (158, 12, 13), // MOUNT_STATUS
-    (160, 8, 9), // FENCE_POINT
-    (161, 0, 1), // FENCE_FETCH_POINT
-    (175, 14, 15), // RALLY_POINT
-    (176, 0, 1), // RALLY_FETCH_POINT
-    (179, 26, 255), // CAMERA_STATUS
-    (180, 42, 255), // CAMERA_FEEDBACK
-    (183, 0, 1), // AUTOPILOT_VERSION_REQUEST
-    (184, 4, 5), // REMOTE_LOG_DATA_BLOCK
-    (185, 4, 5), // REMOTE_LOG_BLOCK_STATUS
-    (186, 0, 1), // LED_CONTROL
-    (200, 40, 41), // GIMBAL_REPORT
-    (201, 12, 13), // GIMBAL_CONTROL
-    (214, 6, 7), // GIMBAL_TORQUE_CMD_REPORT
-    (216, 0, 1), // GOPRO_GET_REQUEST
-    (218, 0, 1), // GOPRO_SET_REQUEST
-    (243, 52, 255), // SET_HOME_POSITION
-    (248, 3, 4), // V2_EXTENSION
-    (256, 8, 9), // SETUP_SIGNING
-    (258, 0, 1), // PLAY_TUNE
-    (266, 2, 3), // LOGGING_DATA
-    (267, 2, 3), // LOGGING_DATA_ACKED
-    (268, 2, 3), // LOGGING_ACK
-    (282, 32, 33), // GIMBAL_MANAGER_SET_ATTITUDE
-    (284, 30, 31), // GIMBAL_DEVICE_SET_ATTITUDE
-    (285, 38, 39), // GIMBAL_DEVICE_ATTITUDE_STATUS
-    (286, 50, 51), // AUTOPILOT_STATE_FOR_GIMBAL_DEVICE
-    (287, 20, 21), // GIMBAL_MANAGER_SET_PITCHYAW
-    (288, 20, 21), // GIMBAL_MANAGER_SET_MANUAL_CONTROL
-    (296, 36, 37), // GLOBAL_POSITION_SENSOR
-    (320, 2, 3), // PARAM_EXT_REQUEST_READ
-    (321, 0, 1), // PARAM_EXT_REQUEST_LIST
-    (323, 0, 1), // PARAM_EXT_SET
-    (345, 2, 3), // PARAM_ERROR
-    (385, 2, 3), // TUNNEL
-    (386, 4, 5), // CAN_FRAME
-    (387, 4, 5), // CANFD_FRAME
-    (388, 32, 33), // CAN_FILTER_MODIFY
-    (11000, 4, 5), // DEVICE_OP_READ
-    (11002, 4, 5), // DEVICE_OP_WRITE
-    (11004, 8, 9), // SECURE_COMMAND
+    (4, 12, 13),     // PING
+    (5, 0, 255),     // CHANGE_OPERATOR_CONTROL
+    (11, 4, 255),    // SET_MODE
+    (20, 2, 3),      // PARAM_REQUEST_READ
+    (21, 0, 1),      // PARAM_REQUEST_LIST
+    (23, 4, 5),      // PARAM_SET
+    (37, 4, 5),      // MISSION_REQUEST_PARTIAL_LIST
+    (38, 4, 5),      // MISSION_WRITE_PARTIAL_LIST
+    (39, 32, 33),    // MISSION_ITEM
+    (40, 2, 3),      // MISSION_REQUEST
+    (41, 2, 3),      // MISSION_SET_CURRENT
+    (43, 0, 1),      // MISSION_REQUEST_LIST
+    (44, 2, 3),      // MISSION_COUNT
+    (45, 0, 1),      // MISSION_CLEAR_ALL
+    (47, 0, 1),      // MISSION_ACK
+    (48, 12, 255),   // SET_GPS_GLOBAL_ORIGIN
+    (50, 18, 19),    // PARAM_MAP_RC
+    (51, 2, 3),      // MISSION_REQUEST_INT
+    (54, 24, 25),    // SAFETY_SET_ALLOWED_AREA
+    (66, 2, 3),      // REQUEST_DATA_STREAM
+    (69, 10, 255),   // MANUAL_CONTROL (its field is `target`)
+    (70, 16, 17),    // RC_CHANNELS_OVERRIDE
+    (73, 32, 33),    // MISSION_ITEM_INT
+    (75, 30, 31),    // COMMAND_INT
+    (76, 30, 31),    // COMMAND_LONG
+    (77, 8, 9),      // COMMAND_ACK
+    (82, 36, 37),    // SET_ATTITUDE_TARGET
+    (84, 50, 51),    // SET_POSITION_TARGET_LOCAL_NED
+    (86, 50, 51),    // SET_POSITION_TARGET_GLOBAL_INT
+    (110, 1, 2),     // FILE_TRANSFER_PROTOCOL
+    (117, 4, 5),     // LOG_REQUEST_LIST
+    (119, 10, 11),   // LOG_REQUEST_DATA
+    (121, 0, 1),     // LOG_ERASE
+    (122, 0, 1),     // LOG_REQUEST_END
+    (123, 0, 1),     // GPS_INJECT_DATA
+    (139, 41, 42),   // SET_ACTUATOR_CONTROL_TARGET
+    (151, 6, 7),     // SET_MAG_OFFSETS
+    (154, 6, 7),     // DIGICAM_CONFIGURE
+    (155, 4, 5),     // DIGICAM_CONTROL
+    (156, 0, 1),     // MOUNT_CONFIGURE
+    (157, 12, 13),   // MOUNT_CONTROL
+    (158, 12, 13),   // MOUNT_STATUS
+    (160, 8, 9),     // FENCE_POINT
+    (161, 0, 1),     // FENCE_FETCH_POINT
+    (175, 14, 15),   // RALLY_POINT
+    (176, 0, 1),     // RALLY_FETCH_POINT
+    (179, 26, 255),  // CAMERA_STATUS
+    (180, 42, 255),  // CAMERA_FEEDBACK
+    (183, 0, 1),     // AUTOPILOT_VERSION_REQUEST
+    (184, 4, 5),     // REMOTE_LOG_DATA_BLOCK
+    (185, 4, 5),     // REMOTE_LOG_BLOCK_STATUS
+    (186, 0, 1),     // LED_CONTROL
+    (200, 40, 41),   // GIMBAL_REPORT
+    (201, 12, 13),   // GIMBAL_CONTROL
+    (214, 6, 7),     // GIMBAL_TORQUE_CMD_REPORT
+    (216, 0, 1),     // GOPRO_GET_REQUEST
+    (218, 0, 1),     // GOPRO_SET_REQUEST
+    (243, 52, 255),  // SET_HOME_POSITION
+    (248, 3, 4),     // V2_EXTENSION
+    (256, 8, 9),     // SETUP_SIGNING
+    (258, 0, 1),     // PLAY_TUNE
+    (266, 2, 3),     // LOGGING_DATA
+    (267, 2, 3),     // LOGGING_DATA_ACKED
+    (268, 2, 3),     // LOGGING_ACK
+    (282, 32, 33),   // GIMBAL_MANAGER_SET_ATTITUDE
+    (284, 30, 31),   // GIMBAL_DEVICE_SET_ATTITUDE
+    (285, 38, 39),   // GIMBAL_DEVICE_ATTITUDE_STATUS
+    (286, 50, 51),   // AUTOPILOT_STATE_FOR_GIMBAL_DEVICE
+    (287, 20, 21),   // GIMBAL_MANAGER_SET_PITCHYAW
+    (288, 20, 21),   // GIMBAL_MANAGER_SET_MANUAL_CONTROL
+    (296, 36, 37),   // GLOBAL_POSITION_SENSOR
+    (320, 2, 3),     // PARAM_EXT_REQUEST_READ
+    (321, 0, 1),     // PARAM_EXT_REQUEST_LIST
+    (323, 0, 1),     // PARAM_EXT_SET
+    (345, 2, 3),     // PARAM_ERROR
+    (385, 2, 3),     // TUNNEL
+    (386, 4, 5),     // CAN_FRAME
+    (387, 4, 5),     // CANFD_FRAME
+    (388, 32, 33),   // CAN_FILTER_MODIFY
+    (11000, 4, 5),   // DEVICE_OP_READ
+    (11002, 4, 5),   // DEVICE_OP_WRITE
+    (11004, 8, 9),   // SECURE_COMMAND
     (11033, 16, 17), // OSD_PARAM_CONFIG
-    (11035, 4, 5), // OSD_PARAM_SHOW_CONFIG
-    (12900, 0, 1), // OPEN_DRONE_ID_BASIC_ID
+    (11035, 4, 5),   // OSD_PARAM_SHOW_CONFIG
+    (12900, 0, 1),   // OPEN_DRONE_ID_BASIC_ID
     (12901, 30, 31), // OPEN_DRONE_ID_LOCATION
-    (12902, 4, 5), // OPEN_DRONE_ID_AUTHENTICATION
-    (12903, 0, 1), // OPEN_DRONE_ID_SELF_ID
+    (12902, 4, 5),   // OPEN_DRONE_ID_AUTHENTICATION
+    (12903, 0, 1),   // OPEN_DRONE_ID_SELF_ID
     (12904, 28, 29), // OPEN_DRONE_ID_SYSTEM
-    (12905, 0, 1), // OPEN_DRONE_ID_OPERATOR_ID
-    (12915, 0, 1), // OPEN_DRONE_ID_MESSAGE_PACK
+    (12905, 0, 1),   // OPEN_DRONE_ID_OPERATOR_ID
+    (12915, 0, 1),   // OPEN_DRONE_ID_MESSAGE_PACK
     (12919, 16, 17), // OPEN_DRONE_ID_SYSTEM_UPDATE
-    (50004, 8, 9), // CUBEPILOT_FIRMWARE_UPDATE_START
-    (50005, 4, 5), // CUBEPILOT_FIRMWARE_UPDATE_RESP
+    (50004, 8, 9),   // CUBEPILOT_FIRMWARE_UPDATE_START
+    (50005, 4, 5),   // CUBEPILOT_FIRMWARE_UPDATE_RESP
 ];
 
 /// The (target system, target component) of a whole frame of message
@@ -114,7 +114,13 @@ pub fn raw_target(msg_id: u32, raw: &[u8]) -> Option<(u8, u8)> {
     let i = TARGET_OFFSETS.binary_search_by_key(&msg_id, |(id, _, _)| *id).ok()?;
     let (_, ts, tc) = TARGET_OFFSETS[i];
     let payload = super::mavlink::raw_payload(raw)?;
-    let at = |o: u8| if o == 255 { 0 } else { payload.get(o as usize).copied().unwrap_or(0) };
+    let at = |o: u8| {
+        if o == 255 {
+            0
+        } else {
+            payload.get(o as usize).copied().unwrap_or(0)
+        }
+    };
     Some((at(ts), at(tc)))
 }
 
@@ -132,7 +138,9 @@ mod tests {
         // targets 42 / 43, read back by offset.
         let mut checked = 0;
         for (id, _, tc) in TARGET_OFFSETS {
-            let Some(mut m) = MavMessage::default_message_from_id(*id) else { continue };
+            let Some(mut m) = MavMessage::default_message_from_id(*id) else {
+                continue;
+            };
             let Some(ts) = m.target_system_id_mut() else { continue };
             *ts = 42;
             if let Some(c) = m.target_component_id_mut() {

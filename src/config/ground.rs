@@ -285,7 +285,10 @@ mod tests {
     #[test]
     fn caps_and_queues_have_defaults_and_bounds() {
         let d = GroundConfig::default();
-        assert_eq!((d.max_udp_peers, d.max_tcp_clients, d.tcp_rx_queue, d.fanout_queue), (16, 16, 256, 1024));
+        assert_eq!(
+            (d.max_udp_peers, d.max_tcp_clients, d.tcp_rx_queue, d.fanout_queue),
+            (16, 16, 256, 1024)
+        );
         assert_eq!(d.allowed_system_ids, (245..=255).collect::<Vec<u8>>());
         let e = GroundConfig::from_file(
             &[],

@@ -264,13 +264,7 @@ async fn connect(addr: SocketAddr, shared: Arc<Shared>, frames: mpsc::Sender<Tcp
 }
 
 /// One client until it disconnects (or the endpoint is dropped).
-async fn session(
-    stream: TcpStream,
-    id: u64,
-    mut queue: mpsc::Receiver<Arc<[u8]>>,
-    shared: Arc<Shared>,
-    frames: mpsc::Sender<TcpFrame>,
-) {
+async fn session(stream: TcpStream, id: u64, mut queue: mpsc::Receiver<Arc<[u8]>>, shared: Arc<Shared>, frames: mpsc::Sender<TcpFrame>) {
     let _ = stream.set_nodelay(true);
     let (mut rd, mut wr) = stream.into_split();
     let mut decoder = FrameDecoder::new();
@@ -346,7 +340,9 @@ mod tests {
 
     #[tokio::test]
     async fn tcpin_serves_each_client_and_addresses_one() {
-        let (ep, mut rx) = TcpEndpoint::open("127.0.0.1:0".parse().unwrap(), true, TcpLimits::default()).await.unwrap();
+        let (ep, mut rx) = TcpEndpoint::open("127.0.0.1:0".parse().unwrap(), true, TcpLimits::default())
+            .await
+            .unwrap();
         let addr = ep.local_addr().unwrap();
         let mut a = TcpStream::connect(addr).await.unwrap();
         let mut b = TcpStream::connect(addr).await.unwrap();
@@ -388,7 +384,9 @@ mod tests {
     #[tokio::test]
     async fn tcpout_reconnects_to_a_listening_ground_station() {
         let gcs = TcpListener::bind("127.0.0.1:0").await.unwrap();
-        let (ep, _rx) = TcpEndpoint::open(gcs.local_addr().unwrap(), false, TcpLimits::default()).await.unwrap();
+        let (ep, _rx) = TcpEndpoint::open(gcs.local_addr().unwrap(), false, TcpLimits::default())
+            .await
+            .unwrap();
         let (mut s, _) = tokio::time::timeout(Duration::from_secs(3), gcs.accept()).await.unwrap().unwrap();
         // Sent once the connection is registered.
         for _ in 0..100 {
@@ -448,7 +446,10 @@ mod tests {
         tokio::time::sleep(Duration::from_millis(300)).await;
         // Read: the queue's 16, and what was decoded of the one read blocked on it.
         let read = ep.stats().rx_frames.load(Ordering::Relaxed);
-        assert!(read <= 16 + 4096 / hb.len() as u64 + 1, "read {read} frames with nobody taking them");
+        assert!(
+            read <= 16 + 4096 / hb.len() as u64 + 1,
+            "read {read} frames with nobody taking them"
+        );
         // Admitted (b, the flooder, here): sent to from now on; a still is not.
         let first = tokio::time::timeout(Duration::from_secs(2), rx.recv()).await.unwrap().unwrap();
         ep.admit_client(first.client);

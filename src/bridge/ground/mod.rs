@@ -51,7 +51,7 @@ mod telemetry;
 pub use catalogue::{mission_catalogue, CatalogueEntry};
 pub use commands::{StartRequest, CMD_ABORT, CMD_ADAPTATION, CMD_SAVE_XI, CMD_START, CMD_STATUS};
 pub use counters::{CommandCounters, CommandCounts, EndpointRefusals};
-pub use router::{GcsDecision, GcsRouter, AUTOPILOT};
+pub use router::{refusal_answer, GcsDecision, GcsRouter, AUTOPILOT};
 pub use station::{GroundStation, TapSlot};
 
 /// Why the ground-station side cannot start.

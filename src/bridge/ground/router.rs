@@ -3,9 +3,9 @@
 
 use super::signing::{Guard, Verdict};
 use super::station::{unix_micros, Inner};
+use crate::codec::mavlink::{encode, encode_unknown_command_ack, UnknownCommand};
 use crate::link::router::{observer_may_send, AnyFrame, RoutingTable};
 use ::mavlink::dialects::common::*;
-use crate::codec::mavlink::{encode, encode_unknown_command_ack, UnknownCommand};
 use ::mavlink::{MavHeader, Message};
 use std::time::Instant;
 
@@ -497,7 +497,10 @@ mod tests {
         // Our own system id before the autopilot is heard.
         let mut r = GcsRouter::new(None, vec![255], 1);
         let hb = MavMessage::HEARTBEAT(HEARTBEAT_DATA::default());
-        assert_eq!(r.from_gcs(0, &frame(BRIDGE.0, &hb, false), BRIDGE, Instant::now()).0, GcsDecision::Spoofed);
+        assert_eq!(
+            r.from_gcs(0, &frame(BRIDGE.0, &hb, false), BRIDGE, Instant::now()).0,
+            GcsDecision::Spoofed
+        );
     }
 
     fn raw(sys: u8, msg_id: u32, payload: &[u8]) -> AnyFrame {

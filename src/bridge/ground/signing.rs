@@ -153,7 +153,10 @@ pub struct Signer {
 
 impl std::fmt::Debug for Signer {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        f.debug_struct("Signer").field("link_id", &self.link_id).field("last", &self.last).finish_non_exhaustive()
+        f.debug_struct("Signer")
+            .field("link_id", &self.link_id)
+            .field("last", &self.last)
+            .finish_non_exhaustive()
     }
 }
 
