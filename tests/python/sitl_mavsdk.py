@@ -20,6 +20,9 @@ from mavsdk.asyncio.plugins.telemetry import FlightMode, TelemetryAsync
 # Commanded velocity (m/s, NED) and the tolerance on the measured mean velocity.
 V_NORTH, V_EAST = 1.0, 0.5
 TOL_MPS = 0.15
+# Seconds the vehicle has to stop in HOLD; altitude kept while flying offboard.
+HOLD_S = 2.0
+ALT_TOL_M = 0.3
 
 
 def fail(msg):
@@ -120,7 +123,7 @@ async def fly(connect, vehicle):
         result["tolerance_mps"] = TOL_MPS
         if abs(vn - V_NORTH) > TOL_MPS or abs(ve - V_EAST) > TOL_MPS:
             fail(f"moved at ({vn:.3f}, {ve:.3f}) m/s, commanded ({V_NORTH}, {V_EAST})")
-        if abs(p1.down_m - result["takeoff_down_m"]) > 0.3:
+        if abs(p1.down_m - result["takeoff_down_m"]) > ALT_TOL_M:
             fail(f"altitude drifted: {p1.down_m} vs {result['takeoff_down_m']}")
 
         await offboard.stop()
@@ -130,11 +133,13 @@ async def fly(connect, vehicle):
 
         await wait_for("HOLD after offboard.stop()", hold_mode, 3.0)
         result["mode_after_offboard_stop"] = (await tel.flight_mode()).name
-        # Hold means the vehicle stops.
-        await asyncio.sleep(2.0)
-        v = (await tel.position_velocity_ned()).velocity
-        if abs(v.north_m_s) > 0.2 or abs(v.east_m_s) > 0.2:
-            fail(f"still moving in hold: {v.north_m_s}, {v.east_m_s}")
+        # Hold means the vehicle stops (within HOLD_S).
+        async def stopped():
+            v = (await tel.position_velocity_ned()).velocity
+            return abs(v.north_m_s) <= 0.2 and abs(v.east_m_s) <= 0.2
+
+        await asyncio.sleep(min(2.0, HOLD_S))
+        await wait_for("stopped in hold", stopped, max(HOLD_S - 2.0, 0.1))
 
         await action.land()
 
@@ -156,10 +161,16 @@ async def fly(connect, vehicle):
 
 
 def main():
+    global TOL_MPS, HOLD_S, ALT_TOL_M
     ap = argparse.ArgumentParser()
     ap.add_argument("--connect", required=True)
     ap.add_argument("--vehicle", default="px4", choices=["px4", "ardupilot"])
+    # Real firmware (PX4 SIH) still accelerates over the measured window.
+    ap.add_argument("--tolerance", type=float, default=TOL_MPS, help="m/s on the mean velocity")
+    ap.add_argument("--hold-s", type=float, default=HOLD_S, help="seconds to stop in HOLD")
+    ap.add_argument("--alt-tol", type=float, default=ALT_TOL_M, help="m of altitude drift in offboard")
     args = ap.parse_args()
+    TOL_MPS, HOLD_S, ALT_TOL_M = args.tolerance, args.hold_s, args.alt_tol
     asyncio.run(asyncio.wait_for(fly(args.connect, args.vehicle), timeout=90))
 
 

@@ -1,0 +1,68 @@
+//! MAVSDK flies real PX4 (SIH) through the companion's router, as a new
+//! user would (issue 29, item 0): `quadapt fly` with the shipped
+//! `config/px4-sitl.toml`, one `[[gcs]] udpin` endpoint and no other key
+//! (no signing, the default `ground.allowed_system_ids`), waiting for a
+//! start; MAVSDK-Python (system id 245) connects to that endpoint and
+//! connects, checks health, arms, takes off, flies offboard velocity, holds
+//! and lands (tests/python/sitl_mavsdk.py). One flight, in real time: about
+//! a minute of wall time here.
+//!
+//! Without the firmware or the Python environment the test fails in CI and
+//! says SKIPPED elsewhere.
+
+#[path = "common/bridge.rs"]
+mod bridge;
+mod common;
+
+use common::firmware::{self, start_px4, Firmware};
+use std::process::Command;
+
+#[test]
+fn mavsdk_flies_px4_sih_through_the_router_with_the_shipped_config() {
+    if !firmware::available(Firmware::Px4, "real_firmware_gcs::mavsdk") || !common::python_ready("real_firmware_gcs::mavsdk") {
+        return;
+    }
+    let dir = tempfile::tempdir().unwrap();
+    let d = dir.path();
+    let mut px4 = start_px4("mavsdk-router");
+    let cfg = bridge::config_with(
+        d,
+        "px4-sitl.toml",
+        &[(
+            "url = \"udpin:127.0.0.1:14540\"",
+            &format!("url = \"{}\"", firmware::px4_bridge_url(px4.instance)),
+        )],
+    );
+    let mut text = std::fs::read_to_string(&cfg).unwrap();
+    text.push_str("\n[[gcs]]\nurl = \"udpin:127.0.0.1:0\"\n");
+    std::fs::write(&cfg, text).unwrap();
+    let out = d.join("runs");
+    let mut fly = bridge::fly_process(&["--config", cfg.to_str().unwrap(), "--out", out.to_str().unwrap()], d);
+    let endpoint = bridge::gcs_endpoint_addr(d);
+    let flown = Command::new(common::python())
+        .arg(common::root().join("tests/python/sitl_mavsdk.py"))
+        // The velocity checks are MAVSDK's offboard and hold reaching the
+        // vehicle; real PX4 still accelerates over the window measured (0.90,
+        // 0.31 m/s of 1.0, 0.5 here) and takes longer than 2 s to stop in
+        // HOLD (0.4 m/s left) and drifts 0.4 m in altitude meanwhile; the
+        // emulator does not.
+        .args(["--connect", &endpoint.to_string(), "--vehicle", "px4"])
+        .args(["--tolerance", "0.3", "--hold-s", "8", "--alt-tol", "0.8"])
+        .output()
+        .expect("run MAVSDK");
+    let _ = fly.child.kill();
+    let _ = fly.child.wait();
+    let fly_log = bridge::read(&d.join("fly.stderr"));
+    let console = px4.console_text();
+    assert!(px4.is_running(), "PX4 exited:\n{console}");
+    assert!(
+        flown.status.success(),
+        "MAVSDK through the router:\n{}\n{}\n--- fly\n{fly_log}",
+        String::from_utf8_lossy(&flown.stdout),
+        String::from_utf8_lossy(&flown.stderr)
+    );
+    assert!(
+        !fly_log.contains("allowed_system_ids"),
+        "the router refused MAVSDK's frames:\n{fly_log}"
+    );
+}
