@@ -2,7 +2,7 @@
 # Long fuzz runs, one target at a time (the machine is shared), each to
 # RUNS inputs or SECONDS of wall time, whichever comes first:
 #
-#     fuzz/run.sh [SECONDS] [RUNS] [TARGET...]     (defaults: 3600 10000000, all three)
+#     fuzz/run.sh [SECONDS] [RUNS] [TARGET...]     (defaults: 3600 10000000, every target in fuzz_targets/)
 #
 # Builds with cargo-fuzz (nightly; no sanitizer: the fuzzed code is safe
 # Rust, and without ASan each input runs several times faster; debug
@@ -16,7 +16,9 @@ seconds=${1:-3600}
 runs=${2:-10000000}
 shift $(( $# > 2 ? 2 : $# ))
 targets=("$@")
-[ ${#targets[@]} -gt 0 ] || targets=(ardrone_codecs config_loaders mavlink_input)
+if [ ${#targets[@]} -eq 0 ]; then
+    for f in fuzz_targets/*.rs; do targets+=("$(basename "$f" .rs)"); done
+fi
 # NO_BUILD=1: run the binaries already built (a chain of runs that must not
 # rebuild between targets).
 if [ -z "${NO_BUILD:-}" ]; then

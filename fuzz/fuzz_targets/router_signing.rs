@@ -38,6 +38,8 @@ fuzz_target!(|data: &[u8]| {
     let mut router = GcsRouter::new(Some(Guard::new(KEY, false)), vec![255], ENDPOINTS);
     // The autopilot has been heard, so that targeted frames have somewhere to go.
     router.from_autopilot((1, 1), None, t0);
+    // Our clock: the run's timestamps (10 us units since 2015).
+    router.set_signing_clock(quadapt::bridge::ground::signing::clock_timestamp(T0_US));
     let checker = Verifier::new(KEY);
     let mut signer = Signer::new(KEY, 7);
     let mut autopilot_signer = Signer::new(KEY, 1);
@@ -85,6 +87,10 @@ fuzz_target!(|data: &[u8]| {
                     true
                 }
                 GcsDecision::OwnComponent => true,
+                GcsDecision::Spoofed => {
+                    assert!(f.source().0 == 1, "refused as spoofed, not the autopilot's id: {:?}", f.source());
+                    false
+                }
                 GcsDecision::Forward { dests, .. } => {
                     assert!(!dests.contains(&(k + 1)), "routed back where it came from");
                     true
