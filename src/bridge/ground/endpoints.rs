@@ -72,7 +72,7 @@ pub(super) async fn receive_loop(inner: Arc<Inner>, k: usize, ep: Arc<UdpEndpoin
                         let (s, c) = f.source();
                         ep.learn_peer(s, c, from);
                     }
-                    inner.route_from_gcs(k, f, decision);
+                    inner.route_from_gcs(k, f, decision, trusted);
                 }
             }
             Err(e) => {
@@ -95,6 +95,6 @@ pub(super) async fn tcp_receive_loop(inner: Arc<Inner>, k: usize, mut frames: mp
                 ep.learn_peer(s, c, client);
             }
         }
-        inner.route_from_gcs(k, frame, decision);
+        inner.route_from_gcs(k, frame, decision, trusted);
     }
 }

@@ -158,8 +158,11 @@ impl Inner {
         router.from_gcs(k, f, own, crate::clock::now())
     }
 
-    /// Act on the decision about a frame from ground-station endpoint `k`.
-    pub(super) fn route_from_gcs(&self, k: usize, f: AnyFrame, decision: GcsDecision) {
+    /// Act on the decision about a frame from ground-station endpoint `k`;
+    /// `trusted`: validly signed, or signing off (only such a sender gets
+    /// an answer to a refusal: with `ground.allow_unsigned` an unsigned one
+    /// is routed, but not answered).
+    pub(super) fn route_from_gcs(&self, k: usize, f: AnyFrame, decision: GcsDecision, trusted: bool) {
         let (sys, comp) = f.source();
         let id = f.msg_id();
         let target = f.target();
@@ -186,7 +189,9 @@ impl Inner {
             GcsDecision::Forward { dests, refused_system_id } => {
                 if refused_system_id {
                     self.refuse_system_id(k, (sys, comp), id);
-                    self.answer_refusal(k, &f);
+                    if trusted {
+                        self.answer_refusal(k, &f);
+                    }
                 }
                 dests
             }
