@@ -14,19 +14,26 @@
 //! | MAV_CMD_USER_5 status | 31014 | param1 = 0 status, 1 list missions, 2 refusals per endpoint | ACCEPTED, STATUSTEXT lines |
 //!
 //! Refusals (DENIED) carry a STATUSTEXT saying why. A command from a
-//! system id not in `ground.allowed_system_ids`, or (with signing on) one
-//! unsigned, badly signed or replayed, is refused, counted and logged, and
-//! never acted on; the count is in every status answer.
+//! system id not in `ground.allowed_system_ids` (default 245..=255), or
+//! (with signing on) one unsigned, badly signed or replayed, is refused,
+//! counted and logged once per source, and never acted on; the count is in
+//! every status answer.
 //!
-//! Routing is by header: frames of ids our dialect does not know (every
-//! ardupilotmega-only message) go through as broadcasts; known ones go
-//! where their target fields say. With signing on, every frame from a
-//! ground-station endpoint passes [`Guard`] first: unsigned, badly signed
-//! or replayed ones are dropped before routing (unless
+//! Routing is by header: a frame our dialect does not decode (an
+//! ardupilotmega-only id, a known id with a value outside the dialect) goes
+//! where its target bytes say (`codec::targets`), a broadcast only when it
+//! has none. Frames from the ground in the autopilot's system id are
+//! dropped. With signing on, every frame from a ground-station endpoint
+//! passes [`signing::Guard`] first: unsigned, badly signed or replayed ones
+//! are dropped before routing (unsigned ones routed with
 //! `ground.allow_unsigned`), counted per endpoint ([`EndpointRefusals`],
-//! status param1 = 2) and logged once per source; the autopilot's frames
-//! go out signed by us. Acting frames ([`is_acting`]) from a system id not
-//! in `ground.allowed_system_ids` never reach the autopilot.
+//! status param1 = 2) and logged once per source; a peer is served only
+//! once it has sent a validly signed frame; the autopilot's frames go out
+//! signed by us, from a task of their own (a bounded queue off the
+//! autopilot link's reader). A system id not in `ground.allowed_system_ids`
+//! may send the autopilot only what an observer needs
+//! (`link::router::observer_may_send`); its other frames are held back and
+//! answered (COMMAND_ACK or MISSION_ACK DENIED).
 //!
 //! One concept a file: `station.rs` (the running side: endpoints opened,
 //! the shared state, our own frames out), `endpoints.rs` (UDP and TCP
