@@ -61,6 +61,17 @@ impl AnyFrame {
         }
     }
 
+    /// The command id of a COMMAND_LONG or COMMAND_INT (decoded or not:
+    /// a command id outside the dialect is read from the payload).
+    pub fn command_id(&self) -> Option<u16> {
+        match self.message() {
+            Some(MavMessage::COMMAND_LONG(c)) => Some(c.command as u16),
+            Some(MavMessage::COMMAND_INT(c)) => Some(c.command as u16),
+            Some(_) => None,
+            None => crate::codec::mavlink::raw_command_id(self.msg_id(), self.raw()),
+        }
+    }
+
     /// The decoded message, when our dialect knows it.
     pub fn message(&self) -> Option<&MavMessage> {
         match self {
@@ -70,10 +81,16 @@ impl AnyFrame {
     }
 
     /// Where it is addressed: the target fields of its definition when we
-    /// know it; a broadcast (`None`) when it has none or we do not know it.
+    /// decode it, else those at the dialect's target offsets (ardupilotmega
+    /// included, `codec::targets`); a broadcast (`None`) when it has none.
     pub fn target(&self) -> Option<(u8, u8)> {
-        self.message()
-            .and_then(|m| m.target_system_id().map(|s| (s, m.target_component_id().unwrap_or(0))))
+        match self {
+            AnyFrame::Known(f) => {
+                let m = &f.message;
+                m.target_system_id().map(|s| (s, m.target_component_id().unwrap_or(0)))
+            }
+            AnyFrame::Unknown(f) => crate::codec::targets::raw_target(f.msg_id, &f.raw),
+        }
     }
 }
 
@@ -110,6 +127,20 @@ impl RoutingTable {
         self.seen.get(&(system, component)).is_some_and(|e| e.contains_key(&endpoint))
     }
 
+    /// Whether any component of `system` has been heard on `endpoint`.
+    pub fn system_heard_on(&self, endpoint: usize, system: u8) -> bool {
+        self.seen.iter().any(|((s, _), eps)| *s == system && eps.contains_key(&endpoint))
+    }
+
+    /// [`RoutingTable::destinations`] of a frame sent by `sender`: never to
+    /// an endpoint that has heard `sender` (a ground station reachable over
+    /// two endpoints does not get its own frames back, as in mavlink-router).
+    pub fn destinations_from(&self, source: usize, sender: (u8, u8), target: Option<(u8, u8)>, all: &[usize]) -> Vec<usize> {
+        let mut out = self.destinations(source, target, all);
+        out.retain(|ep| !self.heard_on(*ep, sender.0, sender.1));
+        out
+    }
+
     /// The endpoints out of `all` a frame from `source` addressed to
     /// (`target_system`, `target_component`) goes to (0 = broadcast),
     /// each once, never `source`.
@@ -133,45 +164,41 @@ impl RoutingTable {
     }
 }
 
-/// Message ids that act on a vehicle (commands, parameters, modes,
-/// missions, setpoints, fences), for `ground.allowed_system_ids` on frames
-/// routed to the autopilot. Requests that only read (PARAM_REQUEST_*,
-/// MISSION_REQUEST_*), heartbeats and telemetry are not in it, nor ids of
-/// other dialects besides ArduPilot's own acting ones listed here.
-pub const ACTING_MESSAGES: &[(u32, &str)] = &[
-    (11, "SET_MODE"),
-    (23, "PARAM_SET"),
-    (38, "MISSION_WRITE_PARTIAL_LIST"),
-    (39, "MISSION_ITEM"),
-    (41, "MISSION_SET_CURRENT"),
-    (44, "MISSION_COUNT"),
-    (45, "MISSION_CLEAR_ALL"),
-    (48, "SET_GPS_GLOBAL_ORIGIN"),
+/// What a system id not in `ground.allowed_system_ids` may send to the
+/// autopilot: what a read-only observer needs (its heartbeat, reading
+/// parameters, downloading the mission, asking for telemetry streams and
+/// message intervals, time sync). Everything else from such a system is
+/// held back from the autopilot (an allowlist: ids of other dialects, the
+/// PX4 shell, signing setup, log erase, RTK and vision inputs included).
+pub const OBSERVER_MESSAGES: &[(u32, &str)] = &[
+    (0, "HEARTBEAT"),
+    (2, "SYSTEM_TIME"),
+    (20, "PARAM_REQUEST_READ"),
+    (21, "PARAM_REQUEST_LIST"),
+    (40, "MISSION_REQUEST"),
+    (43, "MISSION_REQUEST_LIST"),
+    (47, "MISSION_ACK"),
+    (51, "MISSION_REQUEST_INT"),
     (66, "REQUEST_DATA_STREAM"),
-    (69, "MANUAL_CONTROL"),
-    (70, "RC_CHANNELS_OVERRIDE"),
-    (73, "MISSION_ITEM_INT"),
-    (75, "COMMAND_INT"),
-    (76, "COMMAND_LONG"),
-    (81, "MANUAL_SETPOINT"),
-    (82, "SET_ATTITUDE_TARGET"),
-    (84, "SET_POSITION_TARGET_LOCAL_NED"),
-    (86, "SET_POSITION_TARGET_GLOBAL_INT"),
-    (110, "FILE_TRANSFER_PROTOCOL"),
-    (139, "SET_ACTUATOR_CONTROL_TARGET"),
-    (155, "DIGICAM_CONTROL"),
-    (157, "MOUNT_CONTROL"),
-    (160, "FENCE_POINT"),
-    (175, "RALLY_POINT"),
-    (186, "LED_CONTROL"),
-    (243, "SET_HOME_POSITION"),
-    (323, "PARAM_EXT_SET"),
-    (11002, "DEVICE_OP_WRITE"),
+    (111, "TIMESYNC"),
 ];
 
-/// Whether message `id` acts on the vehicle (see [`ACTING_MESSAGES`]).
-pub fn is_acting(id: u32) -> bool {
-    ACTING_MESSAGES.iter().any(|(i, _)| *i == id)
+/// The commands (COMMAND_LONG or COMMAND_INT) an observer may send: they
+/// only ask for messages.
+pub const OBSERVER_COMMANDS: &[(u16, &str)] = &[
+    (511, "MAV_CMD_SET_MESSAGE_INTERVAL"),
+    (512, "MAV_CMD_REQUEST_MESSAGE"),
+    (519, "MAV_CMD_REQUEST_PROTOCOL_VERSION"),
+    (520, "MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES"),
+];
+
+/// Whether a system id not allowed to act may send `f` to the autopilot
+/// (see [`OBSERVER_MESSAGES`], [`OBSERVER_COMMANDS`]).
+pub fn observer_may_send(f: &AnyFrame) -> bool {
+    match f.command_id() {
+        Some(c) => OBSERVER_COMMANDS.iter().any(|(i, _)| *i == c),
+        None => OBSERVER_MESSAGES.iter().any(|(i, _)| *i == f.msg_id()),
+    }
 }
 
 /// Counters of one ground-station endpoint.
@@ -187,14 +214,22 @@ pub struct EndpointStats {
     pub rx_bad_signature: AtomicU64,
     /// ... a valid signature, timestamp not newer than its stream's.
     pub rx_replayed: AtomicU64,
-    /// Acting frames (see [`is_acting`]) from a system id not in
-    /// `ground.allowed_system_ids`, not routed to the autopilot.
+    /// Frames to the autopilot from a system id not in
+    /// `ground.allowed_system_ids` beyond what an observer may send
+    /// ([`observer_may_send`]), not routed to the autopilot.
     pub rx_refused_system_id: AtomicU64,
+    /// Frames in the autopilot's (or the bridge's) system id from the ground.
+    pub rx_spoofed: AtomicU64,
+    /// Senders not served: the endpoint served its cap of peers or clients.
+    pub peers_refused: AtomicU64,
 }
 
-/// A ground-station UDP endpoint: `udpin` serves every peer that has sent
-/// a datagram within [`PEER_EXPIRY`] (QGroundControl, MAVProxy and a
-/// script at once); `udpout` sends to one fixed address.
+/// A ground-station UDP endpoint: `udpin` serves every peer admitted
+/// ([`UdpEndpoint::admit_peer`]: a frame the router took from it, with
+/// signing on one validly signed) within [`PEER_EXPIRY`], at most
+/// `max_peers` at once (QGroundControl, MAVProxy and a script); a mere
+/// datagram enrols nobody, so a stranger (or a spoofed source) receives
+/// nothing. `udpout` sends to one fixed address.
 #[derive(Debug)]
 pub struct UdpEndpoint {
     socket: Arc<UdpSocket>,
@@ -205,6 +240,7 @@ pub struct UdpEndpoint {
     /// Which peer each (system, component) speaks from, so that a frame
     /// addressed to one ground station is not sent to the others.
     peer_of: Mutex<HashMap<(u8, u8), SocketAddr>>,
+    max_peers: usize,
     pub stats: EndpointStats,
 }
 
@@ -212,8 +248,9 @@ pub struct UdpEndpoint {
 pub const PEER_EXPIRY: Duration = Duration::from_secs(10);
 
 impl UdpEndpoint {
-    /// Bind `udpin:` at `addr`, or a local socket for `udpout:` to `addr`.
-    pub fn open(addr: SocketAddr, listen: bool) -> std::io::Result<Arc<UdpEndpoint>> {
+    /// Bind `udpin:` at `addr` (serving at most `max_peers`), or a local
+    /// socket for `udpout:` to `addr`.
+    pub fn open(addr: SocketAddr, listen: bool, max_peers: usize) -> std::io::Result<Arc<UdpEndpoint>> {
         let bind: SocketAddr = if listen {
             addr
         } else if addr.ip().is_loopback() {
@@ -232,6 +269,7 @@ impl UdpEndpoint {
             fixed: (!listen).then_some(addr),
             peers: Mutex::new(HashMap::new()),
             peer_of: Mutex::new(HashMap::new()),
+            max_peers,
             stats: EndpointStats::default(),
         }))
     }
@@ -240,17 +278,35 @@ impl UdpEndpoint {
         self.socket.local_addr().ok()
     }
 
-    /// Receive one datagram; the sender becomes (or stays) a peer.
+    /// Receive one datagram (its sender is not served until admitted).
     pub async fn recv(&self, buf: &mut [u8]) -> std::io::Result<(usize, SocketAddr)> {
-        let (n, from) = self.socket.recv_from(buf).await?;
-        if self.listen {
-            let mut peers = self.peers.lock().unwrap_or_else(|p| p.into_inner());
-            if peers.insert(from, crate::clock::now()).is_none() {
-                tracing::info!(%from, "ground station connected");
-                self.stats.peers.store(peers.len() as u64, Ordering::Relaxed);
-            }
+        self.socket.recv_from(buf).await
+    }
+
+    /// Serve `from` (or keep serving it) for [`PEER_EXPIRY`]: the router took
+    /// a frame from it. Returns false when the endpoint serves its cap of
+    /// live peers already (counted; logged once a minute at most).
+    pub fn admit_peer(&self, from: SocketAddr) -> bool {
+        if !self.listen {
+            return true;
         }
-        Ok((n, from))
+        let now = crate::clock::now();
+        let mut peers = self.peers.lock().unwrap_or_else(|p| p.into_inner());
+        if let Some(at) = peers.get_mut(&from) {
+            *at = now;
+            return true;
+        }
+        peers.retain(|_, at| now.saturating_duration_since(*at) < PEER_EXPIRY);
+        if peers.len() >= self.max_peers {
+            if self.stats.peers_refused.fetch_add(1, Ordering::Relaxed) == 0 {
+                tracing::warn!(%from, max = self.max_peers, "ground-station endpoint full (ground.max_udp_peers); further senders counted, not served");
+            }
+            return false;
+        }
+        peers.insert(from, now);
+        tracing::info!(%from, "ground station connected");
+        self.stats.peers.store(peers.len() as u64, Ordering::Relaxed);
+        true
     }
 
     /// (system, component) was heard from `peer`.
@@ -275,6 +331,7 @@ impl UdpEndpoint {
                 }
             };
             let live = peer.filter(|p| {
+                // Admitted and not quiet.
                 self.peers
                     .lock()
                     .unwrap_or_else(|x| x.into_inner())
@@ -327,16 +384,17 @@ mod tests {
     use super::*;
 
     #[test]
-    fn acting_messages_are_named_as_the_dialect_names_them() {
-        use ::mavlink::dialects::common::MavMessage;
+    fn observer_messages_are_named_as_the_dialect_names_them() {
+        use ::mavlink::dialects::common::{MavCmd, MavMessage};
         use ::mavlink::Message;
-        for (id, name) in ACTING_MESSAGES {
-            // Ids of the common dialect carry its names; ArduPilot's own are not in it.
-            if let Some(m) = MavMessage::default_message_from_id(*id) {
-                assert_eq!(m.message_name(), *name, "{id}");
-            }
+        for (id, name) in OBSERVER_MESSAGES {
+            let m = MavMessage::default_message_from_id(*id).unwrap();
+            assert_eq!(m.message_name(), *name, "{id}");
         }
-        assert!(is_acting(23) && is_acting(76) && !is_acting(0) && !is_acting(20) && !is_acting(193));
+        for (id, name) in OBSERVER_COMMANDS {
+            let c = <MavCmd as num_traits::FromPrimitive>::from_u16(*id).unwrap();
+            assert_eq!(format!("{c:?}"), *name, "{id}");
+        }
     }
 
     const AUTOPILOT: usize = 0;
@@ -382,6 +440,16 @@ mod tests {
     }
 
     #[test]
+    fn a_ground_station_on_two_endpoints_does_not_get_its_own_frames_back() {
+        let mut t = table();
+        // QGroundControl (255, 190) is heard on MAVPROXY's endpoint too.
+        t.learn(MAVPROXY, 255, 190, Instant::now());
+        assert_eq!(t.destinations_from(QGC, (255, 190), None, &ALL), vec![AUTOPILOT, BRIDGE]);
+        assert_eq!(t.destinations_from(AUTOPILOT, (1, 1), None, &ALL), vec![BRIDGE, QGC, MAVPROXY]);
+        assert!(t.system_heard_on(AUTOPILOT, 1) && !t.system_heard_on(QGC, 1));
+    }
+
+    #[test]
     fn routes_expire_when_an_endpoint_goes_quiet() {
         let t0 = Instant::now();
         let mut t = RoutingTable::new();
@@ -397,12 +465,13 @@ mod tests {
     async fn quiet_peers_expire_on_the_runtime_clock() {
         // On a paused runtime (the simulated clock of `quadapt bench`) a peer
         // goes quiet after PEER_EXPIRY of simulated time, not of wall time.
-        let ep = UdpEndpoint::open("127.0.0.1:0".parse().unwrap(), true).unwrap();
+        let ep = UdpEndpoint::open("127.0.0.1:0".parse().unwrap(), true, 16).unwrap();
         let addr = ep.local_addr().unwrap();
         let peer = std::net::UdpSocket::bind("127.0.0.1:0").unwrap();
         peer.send_to(b"hi", addr).unwrap();
         let mut buf = [0u8; 16];
-        ep.recv(&mut buf).await.unwrap();
+        let (_, from) = ep.recv(&mut buf).await.unwrap();
+        assert!(ep.admit_peer(from));
         ep.learn_peer(255, 190, peer.local_addr().unwrap());
         tokio::time::advance(PEER_EXPIRY - Duration::from_secs(1)).await;
         ep.send_to(b"still", (255, 190));
@@ -420,7 +489,7 @@ mod tests {
 
     #[tokio::test]
     async fn udpin_serves_every_peer_that_spoke() {
-        let ep = UdpEndpoint::open("127.0.0.1:0".parse().unwrap(), true).unwrap();
+        let ep = UdpEndpoint::open("127.0.0.1:0".parse().unwrap(), true, 16).unwrap();
         let addr = ep.local_addr().unwrap();
         let a = std::net::UdpSocket::bind("127.0.0.1:0").unwrap();
         let b = std::net::UdpSocket::bind("127.0.0.1:0").unwrap();
@@ -430,7 +499,8 @@ mod tests {
         }
         let mut buf = [0u8; 16];
         for _ in 0..2 {
-            ep.recv(&mut buf).await.unwrap();
+            let (_, from) = ep.recv(&mut buf).await.unwrap();
+            ep.admit_peer(from);
         }
         ep.send(b"frame");
         for s in [&a, &b] {
@@ -445,5 +515,27 @@ mod tests {
         assert_eq!(&buf[..n], b"only-b");
         a.set_read_timeout(Some(Duration::from_millis(200))).unwrap();
         assert!(a.recv_from(&mut buf).is_err(), "a got b's frame");
+    }
+
+    #[tokio::test]
+    async fn a_sender_not_admitted_receives_nothing_and_the_peers_are_capped() {
+        let ep = UdpEndpoint::open("127.0.0.1:0".parse().unwrap(), true, 2).unwrap();
+        let addr = ep.local_addr().unwrap();
+        let socks: Vec<_> = (0..3).map(|_| std::net::UdpSocket::bind("127.0.0.1:0").unwrap()).collect();
+        let mut buf = [0u8; 16];
+        let mut from = Vec::new();
+        for s in &socks {
+            s.send_to(b"stranger", addr).unwrap();
+            from.push(ep.recv(&mut buf).await.unwrap().1);
+        }
+        // Datagrams alone enrol nobody.
+        ep.send(b"telemetry");
+        assert_eq!(ep.stats.tx_frames.load(Ordering::Relaxed), 0, "sent to senders not admitted");
+        assert!(ep.admit_peer(from[0]) && ep.admit_peer(from[1]));
+        assert!(!ep.admit_peer(from[2]), "a third peer beyond max_peers 2");
+        assert!(ep.admit_peer(from[0]), "an admitted peer stays admitted");
+        assert_eq!(ep.stats.peers_refused.load(Ordering::Relaxed), 1);
+        ep.send(b"telemetry");
+        assert_eq!(ep.stats.tx_frames.load(Ordering::Relaxed), 2);
     }
 }

@@ -3,9 +3,10 @@
 
 use super::signing::{Guard, Verdict};
 use super::station::{unix_micros, Inner};
-use crate::link::router::{is_acting, AnyFrame, RoutingTable};
+use crate::codec::mavlink::{encode, encode_unknown_command_ack, UnknownCommand};
+use crate::link::router::{observer_may_send, AnyFrame, RoutingTable};
 use ::mavlink::dialects::common::*;
-use ::mavlink::Message;
+use ::mavlink::{MavHeader, Message};
 use std::time::Instant;
 
 /// Routing index of the autopilot's link; ground-station endpoint `k` is `k + 1`.
@@ -16,14 +17,19 @@ pub const AUTOPILOT: usize = 0;
 pub enum GcsDecision {
     /// Dropped at the gate (signing on): unsigned, badly signed or replayed.
     Refused(Verdict),
+    /// Dropped: from the ground, yet in the name of the autopilot's system
+    /// (heard on its link) or ours: a spoof, or our own signed frames
+    /// reflected back.
+    Spoofed,
     /// A COMMAND_LONG to the bridge's own component, with its signature's
     /// verdict when signing is on.
     Command(Option<Verdict>),
     /// Something else for the bridge's component: nowhere to route it.
     OwnComponent,
     /// Out to these routing indices ([`AUTOPILOT`], then endpoint `k` as
-    /// `k + 1`). `refused_system_id`: an acting frame from a system id not
-    /// allowed, held back from the autopilot.
+    /// `k + 1`). `refused_system_id`: a frame from a system id not allowed
+    /// beyond what an observer may send, held back from the autopilot (and
+    /// answered, see `Inner::answer_refusal`).
     Forward { dests: Vec<usize>, refused_system_id: bool },
 }
 
@@ -53,19 +59,30 @@ impl GcsRouter {
         (1..=self.endpoints).collect()
     }
 
+    /// Our clock as a signing timestamp (`None` before 2015), for the
+    /// signing gate's replay window (see `Verifier::set_clock`).
+    pub fn set_signing_clock(&mut self, now: Option<u64>) {
+        if let Some(g) = &mut self.guard {
+            g.set_clock(now);
+        }
+    }
+
     /// The ground-station endpoints a frame from the autopilot goes to.
     pub fn from_autopilot(&mut self, source: (u8, u8), target: Option<(u8, u8)>, now: Instant) -> Vec<usize> {
         self.table.learn(AUTOPILOT, source.0, source.1, now);
-        self.table.destinations(AUTOPILOT, target, &self.gcs_indices())
+        self.table.destinations_from(AUTOPILOT, source, target, &self.gcs_indices())
     }
 
     /// A frame from ground-station endpoint `k` (0-based), the bridge being
     /// `own` (system, component). Also returns whether the frame may teach
     /// where its sender is (signed with our key, with signing on).
     pub fn from_gcs(&mut self, k: usize, f: &AnyFrame, own: (u8, u8), now: Instant) -> (GcsDecision, bool) {
-        let admission = self.guard.as_mut().map(|g| g.admit(f.raw()));
         let index = k + 1;
         let (sys, comp) = f.source();
+        if sys == own.0 || self.table.system_heard_on(AUTOPILOT, sys) {
+            return (GcsDecision::Spoofed, false);
+        }
+        let admission = self.guard.as_mut().map(|g| g.admit(f.raw()));
         let target = f.target();
         let ours = target.is_some_and(|(s, c)| c == own.1 && (s == own.0 || s == 0));
         if let Some(a) = admission.filter(|a| !a.route) {
@@ -86,8 +103,8 @@ impl GcsRouter {
         let mut all = vec![AUTOPILOT];
         all.extend(self.gcs_indices());
         self.table.expire(now);
-        let mut dests = self.table.destinations(index, target, &all);
-        let refused_system_id = dests.contains(&AUTOPILOT) && is_acting(f.msg_id()) && !self.allowed_system_ids.contains(&sys);
+        let mut dests = self.table.destinations_from(index, (sys, comp), target, &all);
+        let refused_system_id = dests.contains(&AUTOPILOT) && !self.allowed_system_ids.contains(&sys) && !observer_may_send(f);
         if refused_system_id {
             dests.retain(|d| *d != AUTOPILOT);
         }
@@ -120,8 +137,12 @@ impl Inner {
         if dests.is_empty() {
             return;
         }
-        if let Some(s) = &self.signer {
-            s.lock().unwrap_or_else(|p| p.into_inner()).sign(&mut raw, unix_micros());
+        // Only the autopilot's own frames go out in our name (signed); a
+        // frame of another system heard on its link goes on as it came.
+        if sys == self.own_system() {
+            if let Some(s) = &self.signer {
+                s.lock().unwrap_or_else(|p| p.into_inner()).sign(&mut raw, unix_micros());
+            }
         }
         for d in dests {
             self.send_to_endpoint(d, msg_id, &raw, target);
@@ -132,14 +153,16 @@ impl Inner {
     /// it may teach the endpoint where its sender is.
     pub(super) fn decide(&self, k: usize, f: &AnyFrame) -> (GcsDecision, bool) {
         let own = (self.own_system(), self.own_component);
-        self.router
-            .lock()
-            .unwrap_or_else(|p| p.into_inner())
-            .from_gcs(k, f, own, crate::clock::now())
+        let mut router = self.router.lock().unwrap_or_else(|p| p.into_inner());
+        router.set_signing_clock(super::signing::clock_timestamp(unix_micros()));
+        router.from_gcs(k, f, own, crate::clock::now())
     }
 
-    /// Act on the decision about a frame from ground-station endpoint `k`.
-    pub(super) fn route_from_gcs(&self, k: usize, f: AnyFrame, decision: GcsDecision) {
+    /// Act on the decision about a frame from ground-station endpoint `k`;
+    /// `trusted`: validly signed, or signing off (only such a sender gets
+    /// an answer to a refusal: with `ground.allow_unsigned` an unsigned one
+    /// is routed, but not answered).
+    pub(super) fn route_from_gcs(&self, k: usize, f: AnyFrame, decision: GcsDecision, trusted: bool) {
         let (sys, comp) = f.source();
         let id = f.msg_id();
         let target = f.target();
@@ -156,6 +179,7 @@ impl Inner {
                 return self.refuse_at_gate(k, (sys, comp), id, verdict, to_us);
             }
             GcsDecision::OwnComponent => return,
+            GcsDecision::Spoofed => return self.refuse_spoofed(k, (sys, comp), id),
             GcsDecision::Command(verdict) => {
                 if let Some(c) = command {
                     self.command((sys, comp), c, verdict);
@@ -165,6 +189,9 @@ impl Inner {
             GcsDecision::Forward { dests, refused_system_id } => {
                 if refused_system_id {
                     self.refuse_system_id(k, (sys, comp), id);
+                    if trusted {
+                        self.answer_refusal(k, &f);
+                    }
                 }
                 dests
             }
@@ -181,6 +208,81 @@ impl Inner {
             }
         }
     }
+}
+
+/// The answer to a frame refused by policy (a system id not allowed), so
+/// that the client reports a refusal instead of retrying until it times
+/// out: COMMAND_ACK DENIED for a command (whatever its id), MISSION_ACK
+/// DENIED for a mission upload or change. Sent in the name of the target
+/// (`as_target`: the autopilot when the frame was a broadcast), as the
+/// client matches the answer by its sender. `None`: the message has no
+/// refusal of its own (a STATUSTEXT says it once per source).
+#[allow(deprecated)] // MISSION_ITEM and MISSION_SET_CURRENT: still sent by older ground stations
+pub fn refusal_answer(f: &AnyFrame, as_target: (u8, u8), sequence: u8) -> Option<Vec<u8>> {
+    let to = f.source();
+    let (sys, comp) = match f.target() {
+        Some((s, c)) if s != 0 => (s, if c == 0 { as_target.1 } else { c }),
+        _ => as_target,
+    };
+    let header = MavHeader {
+        system_id: sys as _,
+        component_id: comp,
+        sequence,
+    };
+    let version = match f {
+        AnyFrame::Known(k) => k.version,
+        AnyFrame::Unknown(u) => u.version,
+    };
+    let mission = |mission_type: MavMissionType| {
+        MavMessage::MISSION_ACK(MISSION_ACK_DATA {
+            target_system: to.0,
+            target_component: to.1,
+            mavtype: MavMissionResult::MAV_MISSION_DENIED,
+            mission_type,
+            opaque_id: 0,
+        })
+    };
+    let msg = match f.message() {
+        Some(MavMessage::COMMAND_LONG(c)) => command_denied(c.command, to),
+        Some(MavMessage::COMMAND_INT(c)) => command_denied(c.command, to),
+        Some(MavMessage::MISSION_COUNT(m)) => mission(m.mission_type),
+        Some(MavMessage::MISSION_ITEM(m)) => mission(m.mission_type),
+        Some(MavMessage::MISSION_ITEM_INT(m)) => mission(m.mission_type),
+        Some(MavMessage::MISSION_CLEAR_ALL(m)) => mission(m.mission_type),
+        Some(MavMessage::MISSION_WRITE_PARTIAL_LIST(m)) => mission(m.mission_type),
+        Some(MavMessage::MISSION_SET_CURRENT(_)) => mission(MavMissionType::MAV_MISSION_TYPE_MISSION),
+        Some(_) => return None,
+        None => {
+            // A command id outside the dialect (or a COMMAND_LONG that does not decode).
+            let command = f.command_id()?;
+            let mut out = Vec::new();
+            let cmd = UnknownCommand {
+                header: MavHeader {
+                    system_id: to.0 as _,
+                    component_id: to.1,
+                    sequence: 0,
+                },
+                version,
+                command,
+                target_system: sys,
+                target_component: comp,
+            };
+            encode_unknown_command_ack(header, &cmd, MavResult::MAV_RESULT_DENIED as u8, &mut out);
+            return Some(out);
+        }
+    };
+    Some(encode(version, header, &msg))
+}
+
+fn command_denied(command: MavCmd, to: (u8, u8)) -> MavMessage {
+    MavMessage::COMMAND_ACK(COMMAND_ACK_DATA {
+        command,
+        result: MavResult::MAV_RESULT_DENIED,
+        progress: 0,
+        result_param2: 0,
+        target_system: to.0,
+        target_component: to.1,
+    })
 }
 
 /// The (system, component) a message is addressed to; `None` for broadcasts.
@@ -270,7 +372,8 @@ mod tests {
             r.from_gcs(0, &frame(255, &cmd, true), BRIDGE, now).0,
             GcsDecision::Command(Some(Verdict::Valid))
         );
-        // An id our dialect does not know: a broadcast, to the autopilot and the other endpoint.
+        // An id our dialect does not know (ArduPilot's RALLY_FETCH_POINT, 176)
+        // to (1, 1): by its target offsets, to the autopilot alone.
         let mut raw = vec![0xFD, 3, 0, 0, 0, 255, 190, 176, 0, 0, 1, 1, 7, 0, 0];
         Signer::new(KEY, 1).sign(&mut raw, 1_800_000_000_000_000);
         let unknown = AnyFrame::Unknown(RawFrame {
@@ -286,10 +389,168 @@ mod tests {
         assert_eq!(
             r.from_gcs(0, &unknown, BRIDGE, now).0,
             GcsDecision::Forward {
-                dests: vec![AUTOPILOT, 2],
+                dests: vec![AUTOPILOT],
                 refused_system_id: false
             }
         );
+    }
+
+    fn forward_to_autopilot(r: &mut GcsRouter, f: &AnyFrame) -> bool {
+        match r.from_gcs(0, f, BRIDGE, Instant::now()).0 {
+            GcsDecision::Forward { dests, refused_system_id } => {
+                assert_eq!(dests.contains(&AUTOPILOT), !refused_system_id, "{dests:?}");
+                !refused_system_id
+            }
+            other => panic!("{other:?}"),
+        }
+    }
+
+    #[test]
+    fn the_default_allowlist_lets_sdks_and_ground_stations_act_and_others_observe() {
+        let allowed = crate::config::ground::GroundConfig::default().allowed_system_ids;
+        let mut r = GcsRouter::new(None, allowed, 2);
+        r.from_autopilot((1, 1), None, Instant::now());
+        let arm = command_long(MavCmd::MAV_CMD_COMPONENT_ARM_DISARM, [1.0, 0., 0., 0., 0., 0., 0.], (1, 1), 0);
+        // MAVSDK (245), QGroundControl / MAVProxy / pymavlink (255).
+        for sys in [245, 250, 255] {
+            assert!(forward_to_autopilot(&mut r, &frame(sys, &arm, false)), "system {sys}");
+            assert!(forward_to_autopilot(&mut r, &param_set(sys, false)), "system {sys}");
+        }
+        // Any other id: what a read-only observer needs, nothing else.
+        let interval = command_long(MavCmd::MAV_CMD_SET_MESSAGE_INTERVAL, [33.0, 1e5, 0., 0., 0., 0., 0.], (1, 1), 0);
+        let observer = [
+            MavMessage::HEARTBEAT(HEARTBEAT_DATA::default()),
+            MavMessage::PARAM_REQUEST_LIST(PARAM_REQUEST_LIST_DATA {
+                target_system: 1,
+                target_component: 1,
+            }),
+            MavMessage::MISSION_REQUEST_LIST(MISSION_REQUEST_LIST_DATA {
+                target_system: 1,
+                target_component: 1,
+                ..Default::default()
+            }),
+            interval,
+        ];
+        for m in &observer {
+            assert!(forward_to_autopilot(&mut r, &frame(77, m, false)), "{m:?}");
+        }
+        let serial = MavMessage::SERIAL_CONTROL(SERIAL_CONTROL_DATA {
+            target_system: 1,
+            target_component: 1,
+            ..Default::default()
+        });
+        let signing = MavMessage::SETUP_SIGNING(SETUP_SIGNING_DATA {
+            target_system: 1,
+            target_component: 1,
+            ..Default::default()
+        });
+        let erase = MavMessage::LOG_ERASE(LOG_ERASE_DATA {
+            target_system: 1,
+            target_component: 1,
+        });
+        for m in [arm, serial, signing, erase] {
+            assert!(!forward_to_autopilot(&mut r, &frame(77, &m, false)), "{m:?}");
+        }
+    }
+
+    #[test]
+    fn a_refusal_by_policy_is_answered_in_the_targets_name() {
+        let decode = |raw: Vec<u8>| {
+            let mut d = FrameDecoder::new();
+            let mut out = Vec::new();
+            decode_datagram(&mut d, &raw, &mut out);
+            out.remove(0)
+        };
+        let arm = command_long(MavCmd::MAV_CMD_COMPONENT_ARM_DISARM, [1.0, 0., 0., 0., 0., 0., 0.], (1, 1), 0);
+        let ack = decode(refusal_answer(&frame(77, &arm, false), (1, 1), 0).unwrap());
+        assert_eq!((ack.header.system_id, ack.header.component_id), (1, 1));
+        match ack.message {
+            MavMessage::COMMAND_ACK(a) => {
+                assert_eq!(a.command, MavCmd::MAV_CMD_COMPONENT_ARM_DISARM);
+                assert_eq!(a.result, MavResult::MAV_RESULT_DENIED);
+                assert_eq!((a.target_system, a.target_component), (77, 190));
+            }
+            other => panic!("{other:?}"),
+        }
+        let count = MavMessage::MISSION_COUNT(MISSION_COUNT_DATA {
+            target_system: 1,
+            target_component: 1,
+            count: 3,
+            ..Default::default()
+        });
+        match decode(refusal_answer(&frame(77, &count, false), (1, 1), 0).unwrap()).message {
+            MavMessage::MISSION_ACK(a) => assert_eq!(a.mavtype, MavMissionResult::MAV_MISSION_DENIED),
+            other => panic!("{other:?}"),
+        }
+        assert!(refusal_answer(&param_set(77, false), (1, 1), 0).is_none());
+    }
+
+    #[test]
+    fn frames_from_the_ground_in_the_autopilots_name_or_ours_are_refused() {
+        for signing in [false, true] {
+            let mut r = router(signing);
+            let now = Instant::now();
+            // The autopilot's system id (heard on its link), signed or not:
+            // a spoof, or our own signed frame sent back to us.
+            let hb = MavMessage::HEARTBEAT(HEARTBEAT_DATA::default());
+            assert_eq!(r.from_gcs(0, &frame(1, &hb, signing), BRIDGE, now), (GcsDecision::Spoofed, false));
+            assert_eq!(r.from_gcs(0, &param_set(1, signing), BRIDGE, now).0, GcsDecision::Spoofed);
+            // Nothing was learnt from it: the autopilot's frames still go to every ground station.
+            assert_eq!(r.from_autopilot((1, 1), None, now), vec![1, 2]);
+            assert!(!r.table.heard_on(1, 1, 190));
+        }
+        // Our own system id before the autopilot is heard.
+        let mut r = GcsRouter::new(None, vec![255], 1);
+        let hb = MavMessage::HEARTBEAT(HEARTBEAT_DATA::default());
+        assert_eq!(
+            r.from_gcs(0, &frame(BRIDGE.0, &hb, false), BRIDGE, Instant::now()).0,
+            GcsDecision::Spoofed
+        );
+    }
+
+    fn raw(sys: u8, msg_id: u32, payload: &[u8]) -> AnyFrame {
+        let mut raw = vec![0xFD, payload.len() as u8, 0, 0, 0, sys, 190];
+        raw.extend(&msg_id.to_le_bytes()[..3]);
+        raw.extend(payload);
+        raw.extend([0, 0]);
+        AnyFrame::Unknown(RawFrame {
+            header: MavHeader {
+                system_id: sys as _,
+                component_id: 190,
+                sequence: 0,
+            },
+            version: MavlinkVersion::V2,
+            msg_id,
+            raw,
+        })
+    }
+
+    #[test]
+    fn frames_the_dialect_does_not_decode_go_where_their_target_says() {
+        let mut r = router(false);
+        // MAV_CMD_DO_START_MAG_CAL (42424) in a COMMAND_LONG to (1, 1): to
+        // the autopilot only, not broadcast to the other ground station.
+        let mut p = [0u8; 33];
+        p[28..30].copy_from_slice(&42424u16.to_le_bytes());
+        p[30] = 1;
+        p[31] = 1;
+        let mag_cal = raw(255, 76, &p);
+        assert_eq!(mag_cal.target(), Some((1, 1)));
+        assert!(forward_to_autopilot(&mut r, &mag_cal));
+        match r.from_gcs(0, &mag_cal, BRIDGE, Instant::now()).0 {
+            GcsDecision::Forward { dests, .. } => assert_eq!(dests, vec![AUTOPILOT]),
+            other => panic!("{other:?}"),
+        }
+        // From an unlisted id it is refused (not an observer's command) and answered.
+        let from_stranger = raw(77, 76, &p);
+        assert!(!forward_to_autopilot(&mut r, &from_stranger));
+        assert!(refusal_answer(&from_stranger, (1, 1), 0).is_some());
+        // ArduPilot's DEVICE_OP_WRITE (11002) to (1, 1): targeted, and not an observer's.
+        let op = raw(255, 11002, &[0, 0, 0, 0, 1, 1]);
+        match r.from_gcs(0, &op, BRIDGE, Instant::now()).0 {
+            GcsDecision::Forward { dests, .. } => assert_eq!(dests, vec![AUTOPILOT]),
+            other => panic!("{other:?}"),
+        }
     }
 
     #[test]
