@@ -516,9 +516,9 @@ impl Bridge {
             if left.is_zero() {
                 break "the autopilot's failsafe did not act within failsafe.position_wait_s";
             }
-            match tokio::time::timeout(left, status.changed()).await {
-                Ok(Err(_)) => return,
-                Ok(Ok(())) | Err(_) => {}
+            // A timeout is judged at the top of the loop; a vehicle gone ends the wait.
+            if let Ok(Err(_)) = tokio::time::timeout(left, status.changed()).await {
+                return;
             }
         };
         let action = self.cfg.stale_action;
