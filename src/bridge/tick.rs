@@ -269,7 +269,7 @@ impl Tick {
             schedule: Schedule::new(cfg.rate_hz, now),
             last_answered_ms: None,
             asked_body: Vec4::zeros(),
-            jump_gate: JumpGate::new(cfg.jump_gate_m),
+            jump_gate: JumpGate::new(cfg.jump_gate_mps),
             estimate_offset: Vec4::zeros(),
             estimator_resets: 0,
             reboots_seen: None,

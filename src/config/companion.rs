@@ -202,12 +202,14 @@ pub struct FailsafeFile {
     pub stale_action: StopAction,
     #[serde(default)]
     pub signal_action: StopAction,
-    /// A step of the position estimate the velocity does not explain, over
-    /// this (m), is an estimator reset or a GNSS jump: the reference and the
-    /// drift observer shift by it instead of the vehicle flying it. 0 = off
-    /// (a reset the autopilot counts, PX4's, is still seen).
-    #[serde(default = "default_jump_gate_m")]
-    pub jump_gate_m: f64,
+    /// Motion of the position estimate the velocity does not explain,
+    /// faster than this (m/s, over a few samples), is an estimator reset or
+    /// a GNSS jump: the reference and the drift observer shift by it instead
+    /// of the vehicle flying it. 0 = off (a reset the autopilot counts,
+    /// PX4's, is still seen). Above the drift between the estimates the
+    /// drift observer is for (PX4 SIH's, up to 0.7 m/s).
+    #[serde(default = "default_jump_gate_mps")]
+    pub jump_gate_mps: f64,
     /// After the position became invalid (the GNSS fix lost in flight), how
     /// long the bridge, silent, leaves the vehicle to the autopilot's own
     /// failsafe before it commands `stale_action` in the mode it left (s).
@@ -222,14 +224,14 @@ impl Default for FailsafeFile {
             hold_after_s: default_hold_after(),
             stale_action: StopAction::Hold,
             signal_action: StopAction::Hold,
-            jump_gate_m: default_jump_gate_m(),
+            jump_gate_mps: default_jump_gate_mps(),
             position_wait_s: default_position_wait_s(),
         }
     }
 }
 
-fn default_jump_gate_m() -> f64 {
-    0.3
+fn default_jump_gate_mps() -> f64 {
+    1.0
 }
 fn default_position_wait_s() -> f64 {
     10.0
@@ -419,8 +421,8 @@ pub struct CompanionConfig {
     pub hold_after: Duration,
     pub stale_action: StopAction,
     pub signal_action: StopAction,
-    /// `failsafe.jump_gate_m` (0 = off).
-    pub jump_gate_m: f64,
+    /// `failsafe.jump_gate_mps` (0 = off).
+    pub jump_gate_mps: f64,
     /// `failsafe.position_wait_s`, checked.
     pub position_wait: Duration,
     pub geofence: Option<Geofence>,
@@ -556,7 +558,7 @@ impl CompanionConfig {
         )?;
         let stale = duration_in("failsafe.stale_ms", f.stale_ms / 1000.0, 0.02, 10.0)?;
         let hold_after = duration_in("failsafe.hold_after_s", f.hold_after_s, 0.0, 60.0)?;
-        ensure_in("failsafe.jump_gate_m", f.jump_gate_m, 0.0, limits::MAX_JUMP_GATE_M, " m")?;
+        ensure_in("failsafe.jump_gate_mps", f.jump_gate_mps, 0.0, limits::MAX_JUMP_GATE_MPS, " m/s")?;
         let position_wait = duration_in("failsafe.position_wait_s", f.position_wait_s, 0.0, 120.0)?;
         let geofence = match raw.geofence {
             None => None,
@@ -658,7 +660,7 @@ impl CompanionConfig {
             hold_after,
             stale_action: f.stale_action,
             signal_action: f.signal_action,
-            jump_gate_m: f.jump_gate_m,
+            jump_gate_mps: f.jump_gate_mps,
             position_wait,
             geofence,
             flight: *fl,

@@ -20,5 +20,5 @@ pub const MAX_EXTENT_M: f64 = 10_000.0;
 pub const MAX_GAIN: f64 = 1e6;
 /// Strongest wind or gust (m/s).
 pub const MAX_WIND_MPS: f64 = 30.0;
-/// Largest jump gate (m): past it a reset is flown rather than seen.
-pub const MAX_JUMP_GATE_M: f64 = 20.0;
+/// Largest jump gate (m/s): past it a reset is flown rather than seen.
+pub const MAX_JUMP_GATE_MPS: f64 = 50.0;
