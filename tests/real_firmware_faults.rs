@@ -66,13 +66,6 @@ const AP_GUIDED: u32 = 4;
 enum Fault {
     /// GPS position offset 3 m north held 5 s (ArduCopter SIM_GPS1_GLTCH_X).
     Glitch,
-    /// An estimator reset (PX4): the GPS gone for 2.5 s, less than EKF2's
-    /// 5 s without aiding, so that no failsafe fires; EKF2 resets its
-    /// position to the GPS when it is back (ODOMETRY reset_counter + 1).
-    /// PX4 SIH has no GPS offset: `failure gps` is not acknowledged by
-    /// this build, and moving SIH_LOC_LAT0 re-initialises the simulated
-    /// vehicle (it lands at the new origin, measured).
-    EkfReset,
     /// GPS gone for 5 s, then back (SIM_GPS1_ENABLE 0; PX4 sensor_gps_sim stopped).
     GpsLost,
     /// Link gaps of 0.2 s at FAULT_T and 1 s at FAULT_T + 8.
@@ -87,7 +80,7 @@ enum Fault {
     Reboot,
 }
 
-const CASES: [(&str, Firmware, Fault); 14] = [
+const CASES: [(&str, Firmware, Fault); 13] = [
     ("arducopter_gps_glitch", Firmware::ArduPilot, Fault::Glitch),
     ("arducopter_gps_lost", Firmware::ArduPilot, Fault::GpsLost),
     ("arducopter_link_gap_short", Firmware::ArduPilot, Fault::LinkShort),
@@ -95,7 +88,6 @@ const CASES: [(&str, Firmware, Fault); 14] = [
     ("arducopter_mode_switch", Firmware::ArduPilot, Fault::ModeSwitch),
     ("arducopter_low_battery", Firmware::ArduPilot, Fault::Battery),
     ("arducopter_reboot", Firmware::ArduPilot, Fault::Reboot),
-    ("px4_ekf_reset", Firmware::Px4, Fault::EkfReset),
     ("px4_gps_lost", Firmware::Px4, Fault::GpsLost),
     ("px4_link_gap_short", Firmware::Px4, Fault::LinkShort),
     ("px4_link_gap_3s", Firmware::Px4, Fault::LinkLong),
@@ -378,18 +370,7 @@ fn fly_case(name: &'static str, fw: Firmware, fault: Fault) -> Flight {
             fwp.restart();
             fault_times.push((t0, now_us(), mission_t(t0)));
         }
-        (Firmware::Px4, Fault::Glitch) | (Firmware::ArduPilot, Fault::EkfReset) => {
-            unreachable!("{name}: no such case in CASES")
-        }
-        (Firmware::Px4, Fault::EkfReset) => {
-            let t0 = now_us();
-            let (ok, text) = px4_shell(n, "sensor_gps_sim", &["stop"]);
-            assert!(ok, "sensor_gps_sim stop: {text}");
-            at(FAULT_T + 2.5);
-            let (ok, text) = px4_shell(n, "sensor_gps_sim", &["start"]);
-            assert!(ok, "sensor_gps_sim start: {text}");
-            fault_times.push((t0, now_us(), mission_t(t0)));
-        }
+        (Firmware::Px4, Fault::Glitch) => unreachable!("{name}: no such case in CASES"),
         (Firmware::Px4, Fault::GpsLost) => {
             let t0 = now_us();
             let (ok, text) = px4_shell(n, "sensor_gps_sim", &["stop"]);
@@ -597,13 +578,22 @@ fn check_position_jump(f: &Flight) {
     }
     assert!(!f.has_failsafe("geofence"), "the geofence clamped on the jump\n{}", why(f));
     assert_eq!(f.exit, Some(0), "the flight did not complete\n{}", why(f));
-    // Back within 2x the pre-fault rms within 2 s of the jump back (the
-    // rms of the following second, so that one noisy sample does not decide).
+    // ArduCopter walks its estimate to the glitch and back rather than
+    // stepping it; the part faster than the jump gate is shifted out, the
+    // rest (the velocity estimate's own bias, the slow walk back) is flown.
+    // Measured: max |e| 0.875 m from the fault on without the gate, 0.287 m
+    // with it (one flight each); bound 0.45 m.
+    let worst = f.max_e(t, MISSION_S + 1.0);
+    assert!(worst <= 0.45, "max |e| {worst:.3} m from the fault on\n{}", why(f));
+    // Back to the pre-fault level once the estimate is: ArduCopter's comes
+    // back within 0.1 m of the truth 6.6 s after the glitch ends
+    // (docs/faults-firmware.md); the rms 8-10 s after it, against twice the
+    // 10 s before the fault (measured 0.036 against 0.065).
     let before = f.rms(t - 10.0, t);
-    let after = f.rms(t_back + 2.0, t_back + 3.0);
+    let after = f.rms(t_back + 8.0, t_back + 10.0);
     assert!(
         after <= 2.0 * before.max(0.05),
-        "|e| rms {after:.3} m 2-3 s after the jump back, {before:.3} m before the fault\n{}",
+        "|e| rms {after:.3} m 8-10 s after the jump back, {before:.3} m before the fault\n{}",
         why(f)
     );
 }
@@ -615,12 +605,12 @@ fn arducopter_gps_glitch() {
     }
 }
 
-#[test]
-fn px4_ekf_reset() {
-    if let Some(f) = flown("px4_ekf_reset") {
-        check_position_jump(&f);
-    }
-}
+// PX4 has no position-jump row: this SIH build offers no GNSS offset
+// (`failure gps` is not acknowledged; moving SIH_LOC_LAT0 re-initialises the
+// simulated vehicle, which lands at the new origin), and a GPS outage long
+// enough to make EKF2 reset is a lost position (the GPS-lost row). The
+// reset counter PX4 reports is covered by core::jump's tests and the
+// bench's jump3m cell (the SITL counts its resets as PX4 does).
 
 // ---------------------------------------------------------------- GPS lost
 
@@ -633,10 +623,19 @@ fn check_gps_lost(f: &Flight) {
         .into_iter()
         .find(|e| e["cause"].as_str().is_some_and(|c| c.starts_with("position invalid")))
         .unwrap_or_else(|| panic!("no failsafe event 'position invalid ...'\n{}", why(f)));
-    // The loss is visible when the failsafe names it; no setpoint 0.5 s later.
-    let seen_us = ev["unix_ms"].as_u64().unwrap() * 1000;
-    let late = f.setpoints_after(seen_us + 500_000);
-    assert_eq!(late, 0, "{late} setpoints more than 0.5 s after the loss was seen\n{}", why(f));
+    // The loss is visible when the firmware's own GPS_RAW_INT first shows
+    // no 3D fix after the fault (in the proxy's record): no setpoint 0.5 s
+    // later. The failsafe's own time is printed beside it.
+    let visible_us = gps_fix_lost_at(f).unwrap_or_else(|| panic!("no GPS_RAW_INT without a fix after the fault\n{}", why(f)));
+    let named_us = ev["unix_ms"].as_u64().unwrap() * 1000;
+    println!(
+        "{}: fix lost in GPS_RAW_INT {:.0} ms after the fault; failsafe {:.0} ms after that",
+        f.name,
+        (visible_us - f.fault_us()) as f64 / 1e3,
+        (named_us as f64 - visible_us as f64) / 1e3
+    );
+    let late = f.setpoints_after(visible_us + 500_000);
+    assert_eq!(late, 0, "{late} setpoints more than 0.5 s after the loss was visible\n{}", why(f));
     assert!(matches!(f.exit, Some(c) if c != 0), "fly should exit non-zero\n{}", why(f));
     assert!(
         f.stderr.contains("position"),
@@ -698,6 +697,23 @@ const MAV_CMD_DO_SET_MODE: u16 = 176;
 
 /// The autopilot's frames in the proxy's tlog: (t_us, message id, the
 /// payload's first u32: custom_mode for HEARTBEAT and CURRENT_MODE).
+/// When the autopilot's GPS_RAW_INT (id 24) first showed a fix below 3D
+/// after the fault (Unix us, proxy clock): `fix_type` is payload byte 28.
+fn gps_fix_lost_at(f: &Flight) -> Option<u64> {
+    let data = std::fs::read(f.dir.join("proxy.tlog")).unwrap_or_default();
+    let mut i = 0;
+    while i + 8 < data.len() {
+        let t = u64::from_be_bytes(data[i..i + 8].try_into().unwrap());
+        let frames = faults::split_frames(&data[i + 8..]);
+        let fr = frames.first()?;
+        if fr.compid == 1 && fr.msgid == 24 && t > f.fault_us() && fr.byte(28) < 3 {
+            return Some(t);
+        }
+        i += 8 + fr.bytes.len();
+    }
+    None
+}
+
 fn autopilot_frames(f: &Flight) -> Vec<(u64, u32, u32)> {
     let data = std::fs::read(f.dir.join("proxy.tlog")).unwrap_or_default();
     let mut out = vec![];

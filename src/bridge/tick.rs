@@ -180,6 +180,9 @@ pub(super) struct Tick {
     /// that the law sees the error the vehicle has, not the estimate's step.
     estimate_offset: Vec4,
     estimator_resets: u64,
+    /// A jump being taken (the gate open on a ramp): its sum so far, its
+    /// source and the mission time it began, reported once it closes.
+    open_jump: Option<(Vec4, &'static str, f64)>,
     /// Reboots already seen when the flight began.
     reboots_seen: Option<u64>,
 }
@@ -272,6 +275,7 @@ impl Tick {
             jump_gate: JumpGate::new(cfg.jump_gate_mps),
             estimate_offset: Vec4::zeros(),
             estimator_resets: 0,
+            open_jump: None,
             reboots_seen: None,
             cfg,
         }
@@ -489,27 +493,33 @@ impl Tick {
             return;
         }
         let v_world = body_to_world(tel.state.pose[3], &tel.state.vel_body);
-        let Some(jump) = self
+        let seen = self
             .jump_gate
-            .observe(&tel.state.pose, &v_world, tel.time_boot_ms, tel.reset_counter)
-        else {
+            .observe(&tel.state.pose, &v_world, tel.time_boot_ms, tel.reset_counter);
+        if let Some(jump) = seen {
+            self.estimate_offset += jump.delta;
+            self.controller.shift_estimate(&jump.delta);
+            let open = self.open_jump.get_or_insert((Vec4::zeros(), jump.source.name(), mission_t));
+            open.0 += jump.delta;
+        }
+        if self.jump_gate.is_open() {
             return;
-        };
-        self.estimate_offset += jump.delta;
-        self.controller.shift_estimate(&jump.delta);
+        }
+        // Closed: one report for the whole jump (a step, or a ramp taken
+        // sample by sample).
+        let Some((delta, source, t)) = self.open_jump.take() else { return };
         self.estimator_resets += 1;
-        let d = [jump.delta[0], jump.delta[1], jump.delta[2]];
+        let d = [delta[0], delta[1], delta[2]];
         tracing::warn!(
-            "the position estimate stepped by ({:.2}, {:.2}, {:.2}) m ({}): reference shifted, not flown",
+            "the position estimate stepped by ({:.2}, {:.2}, {:.2}) m ({source}): reference shifted, not flown",
             d[0],
             d[1],
-            d[2],
-            jump.source.name()
+            d[2]
         );
         self.timeline.emit(EventKind::EstimatorReset {
-            t: mission_t,
+            t,
             delta_m: d,
-            source: jump.source.name().into(),
+            source: source.into(),
         });
     }
 

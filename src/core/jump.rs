@@ -101,6 +101,12 @@ impl JumpGate {
         }
     }
 
+    /// Whether the gate is open (a ramp running): the runtime reports one
+    /// jump per opening, the sum of what it took.
+    pub fn is_open(&self) -> bool {
+        self.open
+    }
+
     /// Forget the last samples (a gap): the next one only primes the gate.
     pub fn restart(&mut self) {
         self.last = None;
