@@ -105,6 +105,8 @@ pub struct VehicleStatus {
     /// after a silence with the vehicle disarmed), and what showed the last.
     pub reboots: u64,
     pub last_reboot: Option<String>,
+    /// When the vehicle's last HEARTBEAT came (MAVLink; `None` elsewhere).
+    pub last_heartbeat: Option<Instant>,
 }
 
 /// A velocity command in the paper's frame.

@@ -109,6 +109,10 @@ pub(super) struct TickResult {
     pub(super) estimator_resets: u64,
 }
 
+/// A HEARTBEAT silence (they come at 1 Hz) after which a stale vehicle is
+/// taken as gone: the zero setpoints of the stale failsafe stop.
+const HEARTBEAT_SILENT: Duration = Duration::from_secs(2);
+
 /// How often the tick reports live timing on the timeline.
 const TIMING_EVERY: Duration = Duration::from_secs(5);
 
@@ -396,7 +400,16 @@ impl Tick {
             self.last_mission_step = None;
             self.last_sample_ms = None;
             // Exactly zero: the fence must not steer by a position that old.
-            self.send_velocity(Vec4::zeros(), SetpointExtras::default(), &tel, false, false);
+            // Unless the autopilot's HEARTBEAT is silent too: then nobody
+            // listens, and an autopilot that restarts meanwhile must not
+            // find setpoints waiting (ArduCopter SITL sends its first
+            // frames 1.8 s after a kill, its BOOT HEARTBEAT 0.5 s later).
+            let gone = status
+                .last_heartbeat
+                .is_some_and(|t| now.saturating_duration_since(t) > HEARTBEAT_SILENT);
+            if !gone {
+                self.send_velocity(Vec4::zeros(), SetpointExtras::default(), &tel, false, false);
+            }
             return;
         }
         if let Some(since) = self.stale_since.take() {

@@ -69,5 +69,6 @@ pub(super) fn vehicle_status(s: &AutopilotStatus, backend: &dyn Backend) -> Vehi
         position_invalid: s.position_invalid.clone(),
         reboots: s.reboots,
         last_reboot: s.last_reboot.clone(),
+        last_heartbeat: s.last_heartbeat,
     }
 }
