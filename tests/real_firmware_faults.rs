@@ -892,10 +892,17 @@ fn check_reboot(f: &Flight) {
     );
     assert!(!f.rearmed_after(f.fault_us()), "re-armed after the reboot\n{}", why(f));
     // Not resumed on its own: no setpoint to the rebooted autopilot 0.5 s
-    // after its first frame (measured: 20-30 went, for 0.7-1.0 s).
+    // after it shows the restart, in its first HEARTBEAT (BOOT on
+    // ArduCopter, UNINIT on PX4) or its first state with the clock back
+    // (before the companion knew: 20-30 went, for 0.7-1.0 s). ArduCopter
+    // SITL's first frames (STATUSTEXT) come 0.5 s before its HEARTBEAT,
+    // and show nothing of a restart by themselves.
     let restarted = f.faults[0].1;
-    let first = autopilot_frames(f).into_iter().find(|(t, _, _)| *t > restarted).map(|(t, _, _)| t);
-    let first = first.unwrap_or_else(|| panic!("nothing heard from the restarted firmware\n{}", why(f)));
+    let first = autopilot_frames(f)
+        .into_iter()
+        .find(|(t, id, _)| *t > restarted && (*id == 0 || *id == 32))
+        .map(|(t, _, _)| t);
+    let first = first.unwrap_or_else(|| panic!("no HEARTBEAT or state from the restarted firmware\n{}", why(f)));
     let late = f.setpoints_after(first + 500_000);
     assert_eq!(late, 0, "{late} setpoints to the rebooted autopilot\n{}", why(f));
     // The restarted firmware is disarmed and was not armed by us.

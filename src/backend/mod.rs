@@ -107,6 +107,19 @@ pub struct VehicleStatus {
     pub last_reboot: Option<String>,
     /// When the vehicle's last HEARTBEAT came (MAVLink; `None` elsewhere).
     pub last_heartbeat: Option<Instant>,
+    /// In the mode the bridge's `hold` / `land` stop asks for.
+    pub holding: bool,
+    pub landing: bool,
+}
+
+impl VehicleStatus {
+    /// In the mode `action` asks for.
+    pub fn in_stop_mode(&self, action: StopAction) -> bool {
+        match action {
+            StopAction::Hold => self.holding,
+            StopAction::Land => self.landing,
+        }
+    }
 }
 
 /// A velocity command in the paper's frame.

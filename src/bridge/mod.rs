@@ -457,22 +457,43 @@ impl Bridge {
     }
 
     /// The stop command, unless the vehicle reboots meanwhile (a restarted
-    /// autopilot is commanded nothing): `None` then.
-    async fn stop_unless_rebooted(&self, seq: &Sequencer<'_>, action: StopAction) -> Option<Result<(), BackendError>> {
+    /// autopilot is commanded nothing) or its own failsafe takes it (a mode
+    /// neither ours nor the stop's, heard after the stop began: PX4's RTL
+    /// on offboard loss), which the bridge then leaves it to.
+    async fn guarded_stop(&self, seq: &Sequencer<'_>, action: StopAction) -> GuardedStop {
         let mut status = self.vehicle.status();
-        let reboots = status.current().reboots;
+        let start = status.current();
         let stop = seq.stop(action);
         tokio::pin!(stop);
         loop {
             tokio::select! {
-                r = &mut stop => return Some(r),
+                r = &mut stop => return GuardedStop::Done(r),
                 c = status.changed() => {
-                    if c.is_err() || status.current().reboots > reboots {
+                    let now = status.current();
+                    if c.is_err() || now.reboots > start.reboots {
                         seq.set_phase(Phase::Silent { guarded: false });
-                        return None;
+                        return GuardedStop::Rebooted;
+                    }
+                    let heard_since = now.last_heartbeat.is_some_and(|t| start.last_heartbeat.is_none_or(|s| t > s));
+                    if heard_since && !now.in_control && !now.in_stop_mode(action) {
+                        seq.set_phase(Phase::Silent { guarded: false });
+                        return GuardedStop::TakenOver(now.mode);
                     }
                 }
             }
+        }
+    }
+
+    /// What a guarded stop's caller tells the timeline.
+    fn stop_reaction(action: StopAction, stopped: &GuardedStop) -> String {
+        match stopped {
+            GuardedStop::Done(Ok(())) => format!("{} commanded and confirmed", action.name()),
+            GuardedStop::Done(Err(e)) => format!("{} command failed: {e}", action.name()),
+            GuardedStop::Rebooted => format!("the autopilot rebooted: {} abandoned, nothing more commanded", action.name()),
+            GuardedStop::TakenOver(mode) => format!(
+                "the autopilot's failsafe took the vehicle (mode {mode}): {} abandoned, left to it",
+                action.name()
+            ),
         }
     }
 
@@ -527,17 +548,13 @@ impl Bridge {
             action.name()
         ));
         let asked = crate::clock::now();
-        let stopped = self.stop_unless_rebooted(seq, action).await;
+        let stopped = self.guarded_stop(seq, action).await;
         self.timeline.emit(EventKind::Failsafe {
             cause: format!("position invalid; {why}"),
-            reaction: match &stopped {
-                Some(Ok(())) => format!("{} commanded and confirmed", action.name()),
-                Some(Err(e)) => format!("{} command failed: {e}", action.name()),
-                None => "the autopilot rebooted: nothing commanded".into(),
-            },
+            reaction: Self::stop_reaction(action, &stopped),
             reaction_ms: Some(crate::clock::since(asked).as_secs_f64() * 1e3),
         });
-        if let Some(Err(e)) = stopped {
+        if let GuardedStop::Done(Err(e)) = stopped {
             failsafes.push(format!("stop_command_failed: {e}"));
         }
     }
@@ -574,28 +591,20 @@ impl Bridge {
         }
         say(&format!("telemetry lost: commanding {}", action.name()));
         let asked = crate::clock::now();
-        let Some(stopped) = self.stop_unless_rebooted(seq, action).await else {
-            say("the autopilot rebooted while the stop was asked: nothing more commanded");
-            self.timeline.emit(EventKind::Failsafe {
-                cause: "autopilot reboot while stopping on stale telemetry".into(),
-                reaction: format!("{} abandoned; nothing more commanded", action.name()),
-                reaction_ms: None,
-            });
-            return;
-        };
+        let stopped = self.guarded_stop(seq, action).await;
+        let reaction = Self::stop_reaction(action, &stopped);
+        if !matches!(stopped, GuardedStop::Done(Ok(()))) {
+            say(&reaction);
+        }
         self.timeline.emit(EventKind::Failsafe {
             cause: format!(
                 "telemetry stale for longer than hold_after_s = {:.1} s",
                 self.cfg.hold_after.as_secs_f64()
             ),
-            reaction: match &stopped {
-                Ok(()) => format!("{} commanded and confirmed", action.name()),
-                Err(e) => format!("{} command failed: {e}", action.name()),
-            },
+            reaction,
             reaction_ms: Some(crate::clock::since(asked).as_secs_f64() * 1e3),
         });
-        if let Err(e) = stopped {
-            say(&format!("{} command failed: {e}", action.name()));
+        if let GuardedStop::Done(Err(e)) = stopped {
             failsafes.push(format!("stop_command_failed: {e}"));
         }
     }
@@ -695,3 +704,12 @@ impl Bridge {
         Ok(())
     }
 }
+
+/// How a guarded stop ended.
+enum GuardedStop {
+    Done(Result<(), BackendError>),
+    Rebooted,
+    /// The autopilot's own failsafe took the vehicle, in this mode.
+    TakenOver(String),
+}
+

@@ -23,7 +23,11 @@ impl ArduPilot {
     fn number(mode: Mode) -> u32 {
         match mode {
             Mode::Control => GUIDED,
-            Mode::Hold => LOITER,
+            // BRAKE, not LOITER: LOITER flies the pilot's sticks, and with
+            // the throttle low (or no RC at all, as in ArduCopter SITL) it
+            // descends; measured there: the ground hit at 2.2-2.4 m/s after
+            // a stale hold. BRAKE holds the position on its own.
+            Mode::Hold => BRAKE,
             Mode::Land => LAND,
         }
     }
@@ -75,7 +79,7 @@ mod tests {
         let a = ArduPilot;
         assert_eq!(a.set_mode_params(Mode::Control, true), [1.0, 4.0, 0.0]);
         assert_eq!(a.set_mode_params(Mode::Land, true), [1.0, 9.0, 0.0]);
-        assert_eq!(a.set_mode_params(Mode::Hold, false), [1.0, 5.0, 0.0]);
+        assert_eq!(a.set_mode_params(Mode::Hold, false), [1.0, 17.0, 0.0]);
         assert!(a.is_mode(4, Mode::Control));
         assert!(!a.is_mode(5, Mode::Control));
         assert_eq!(a.mode_name(9), "LAND");

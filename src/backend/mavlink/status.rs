@@ -70,5 +70,7 @@ pub(super) fn vehicle_status(s: &AutopilotStatus, backend: &dyn Backend) -> Vehi
         reboots: s.reboots,
         last_reboot: s.last_reboot.clone(),
         last_heartbeat: s.last_heartbeat,
+        holding: s.last_heartbeat.is_some() && backend.is_mode(s.custom_mode, Mode::Hold),
+        landing: s.last_heartbeat.is_some() && backend.is_mode(s.custom_mode, Mode::Land),
     }
 }

@@ -34,6 +34,11 @@ const MAX_SUBSTEPS: f64 = 40.0;
 /// longer gap the velocity between them is unknown, so the pose it moved
 /// says nothing about the drift, and the observer starts afresh.
 pub(super) const MAX_SPAN_S: f64 = 1.0;
+/// The low-pass of the drift's rate (s): the observer's own rate, `w^2`
+/// times its innovation, passes the position's noise and the samples'
+/// timing jitter at a flat gain of `w^2` (25 s^-2 at w = 5); the drift
+/// itself is slow (PX4 SIH's: 81-98 % of its power below 0.2 Hz).
+const RATE_TAU_S: f64 = 1.0;
 
 /// Observer state, world frame (x, y, z, yaw).
 #[derive(Debug, Clone, Copy, Default)]
@@ -48,6 +53,8 @@ pub(super) struct DriftObserver {
     last_vel: Vec4,
     /// The estimated drift, m/s (rad/s for yaw), within its bound.
     drift: Vec4,
+    /// `d/dt drift`, low-passed over [`RATE_TAU_S`] (zero at the bound).
+    rate: Vec4,
 }
 
 impl DriftObserver {
@@ -55,10 +62,15 @@ impl DriftObserver {
         self.drift
     }
 
+    pub(super) fn rate(&self) -> Vec4 {
+        self.rate
+    }
+
     /// Forget the estimated pose (a gap in the state stream, or a held
     /// step): the next update starts from the measured pose, keeping the drift.
     pub(super) fn restart(&mut self) {
         self.p_hat = None;
+        self.rate = Vec4::zeros();
     }
 
     /// The autopilot moved its estimate by `delta` (an estimator reset, a
@@ -98,6 +110,7 @@ impl DriftObserver {
             let w = omega[i];
             if w.is_nan() || w <= 0.0 {
                 self.drift[i] = 0.0;
+                self.rate[i] = 0.0;
                 p_hat[i] = pose[i];
                 continue;
             }
@@ -122,7 +135,10 @@ impl DriftObserver {
                 if i == 3 {
                     innovation = wrap_pi(innovation);
                 }
-                self.drift[i] = (self.drift[i] + w * w * innovation * h).clamp(-limit[i], limit[i]);
+                let next = (self.drift[i] + w * w * innovation * h).clamp(-limit[i], limit[i]);
+                let raw = if next.abs() < limit[i] { w * w * innovation } else { 0.0 };
+                self.rate[i] += (raw - self.rate[i]) * (h / RATE_TAU_S).min(1.0);
+                self.drift[i] = next;
                 p_hat[i] = predicted + 2.0 * w * innovation * h;
                 if i == 3 {
                     p_hat[i] = wrap_pi(p_hat[i]);

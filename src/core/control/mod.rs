@@ -242,11 +242,10 @@ impl Controller {
 
     /// Analytic `d/dt` of the world-frame velocity asked of the autopilot
     /// (`u_k - d`) along the measured motion: the pose moves at `v + d`.
-    /// The drift itself is taken as constant: it is slow (PX4 SIH's was
-    /// 81-98 % below 0.2 Hz), and the observer's own rate, `w^2` times its
-    /// innovation, passes the position's noise and the samples' timing
-    /// jitter at a flat gain of `w^2` (25 s^-2 at w = 5).
+    /// The drift's rate is the observer's, low-passed (`drift::RATE_TAU_S`):
+    /// unfiltered it passes the position's noise at a flat gain of `w^2`.
     fn kinematic_rate_world(&self, state: &VehicleState, reference: &Reference, err: &Vec4) -> Vec4 {
+        let drift_rate = self.drift.rate();
         let xdot_w = body_to_world(state.pose[3], &state.vel_body) + self.drift.drift();
         let k1 = &self.cfg.kappa1;
         let k2 = &self.cfg.kappa2;
@@ -260,7 +259,7 @@ impl Controller {
             } else {
                 0.0
             };
-            reference.acc[i] + k1[i] * k2[i] * (1.0 - th * th) * err_rate + int_rate
+            reference.acc[i] + k1[i] * k2[i] * (1.0 - th * th) * err_rate + int_rate - drift_rate[i]
         })
     }
 

@@ -601,8 +601,7 @@ fn feedforward_noise_under_position_noise() -> f64 {
 fn the_analytic_rate_does_not_pass_position_noise_through_the_observer() {
     // The observer's rate, w^2 times its innovation (25 s^-2 at w = 5),
     // would pass about w^2 x 1 cm = 0.25 m/s^2 per axis of this noise into
-    // the feed-forward; without it, what is left is the law's slope on the
-    // drift's own (low-passed) noise.
+    // the feed-forward; low-passed over 1 s, a seventh of that is left.
     let rms = feedforward_noise_under_position_noise();
     assert!(rms < 0.08, "{rms}");
 }
