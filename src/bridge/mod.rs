@@ -712,4 +712,3 @@ enum GuardedStop {
     /// The autopilot's own failsafe took the vehicle, in this mode.
     TakenOver(String),
 }
-
