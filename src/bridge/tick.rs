@@ -368,48 +368,7 @@ impl Tick {
         self.last_seq = tel.seq;
         let age = now.saturating_duration_since(tel.arrival);
         if age > self.cfg.stale {
-            let since = *self.stale_since.get_or_insert_with(|| {
-                // Reaction time: from the moment the state became stale to now.
-                let reaction = age.saturating_sub(self.cfg.stale).as_secs_f64() * 1e3;
-                self.stale_reactions_ms.push(reaction);
-                now
-            });
-            if since == now {
-                self.failsafe(format!(
-                    "telemetry_stale: no state for {:.0} ms; zero velocity, adaptation frozen",
-                    age.as_secs_f64() * 1e3
-                ));
-                self.timeline.emit(EventKind::Failsafe {
-                    cause: format!(
-                        "telemetry stale: no state for {:.0} ms (stale_ms {:.0})",
-                        age.as_secs_f64() * 1e3,
-                        self.cfg.stale.as_secs_f64() * 1e3
-                    ),
-                    reaction: "zero velocity, adaptation frozen".into(),
-                    reaction_ms: self.stale_reactions_ms.last().copied(),
-                });
-            }
-            if !self.stale_hold_sent && now.saturating_duration_since(since) >= self.cfg.hold_after {
-                self.stale_hold_sent = true;
-                let _ = self.events.send(TickEvent::StaleHold);
-            }
-            self.controller.reset_derivative();
-            self.approach.reset_derivative();
-            self.jump_gate.restart();
-            // Time still passes for the mission clock; the loss of it is the failsafe's cost.
-            self.last_mission_step = None;
-            self.last_sample_ms = None;
-            // Exactly zero: the fence must not steer by a position that old.
-            // Unless the autopilot's HEARTBEAT is silent too: then nobody
-            // listens, and an autopilot that restarts meanwhile must not
-            // find setpoints waiting (ArduCopter SITL sends its first
-            // frames 1.8 s after a kill, its BOOT HEARTBEAT 0.5 s later).
-            let gone = status
-                .last_heartbeat
-                .is_some_and(|t| now.saturating_duration_since(t) > HEARTBEAT_SILENT);
-            if !gone {
-                self.send_velocity(Vec4::zeros(), SetpointExtras::default(), &tel, false, false);
-            }
+            self.hold_on_stale(now, age, &tel, &status);
             return;
         }
         if let Some(since) = self.stale_since.take() {
@@ -551,6 +510,54 @@ impl Tick {
             f.max[i] += self.estimate_offset[i];
         }
         f
+    }
+
+    /// The state is older than `stale_ms`: the failsafe once (its reaction
+    /// time measured), the stale hold after `hold_after_s`, estimators and
+    /// the jump gate restarted, zero velocity.
+    fn hold_on_stale(&mut self, now: Instant, age: Duration, tel: &Telemetry, status: &VehicleStatus) {
+        let since = *self.stale_since.get_or_insert_with(|| {
+            // Reaction time: from the moment the state became stale to now.
+            let reaction = age.saturating_sub(self.cfg.stale).as_secs_f64() * 1e3;
+            self.stale_reactions_ms.push(reaction);
+            now
+        });
+        if since == now {
+            self.failsafe(format!(
+                "telemetry_stale: no state for {:.0} ms; zero velocity, adaptation frozen",
+                age.as_secs_f64() * 1e3
+            ));
+            self.timeline.emit(EventKind::Failsafe {
+                cause: format!(
+                    "telemetry stale: no state for {:.0} ms (stale_ms {:.0})",
+                    age.as_secs_f64() * 1e3,
+                    self.cfg.stale.as_secs_f64() * 1e3
+                ),
+                reaction: "zero velocity, adaptation frozen".into(),
+                reaction_ms: self.stale_reactions_ms.last().copied(),
+            });
+        }
+        if !self.stale_hold_sent && now.saturating_duration_since(since) >= self.cfg.hold_after {
+            self.stale_hold_sent = true;
+            let _ = self.events.send(TickEvent::StaleHold);
+        }
+        self.controller.reset_derivative();
+        self.approach.reset_derivative();
+        self.jump_gate.restart();
+        // Time still passes for the mission clock; the loss of it is the failsafe's cost.
+        self.last_mission_step = None;
+        self.last_sample_ms = None;
+        // Exactly zero: the fence must not steer by a position that old.
+        // Unless the autopilot's HEARTBEAT is silent too: then nobody
+        // listens, and an autopilot that restarts meanwhile must not
+        // find setpoints waiting (ArduCopter SITL sends its first
+        // frames 1.8 s after a kill, its BOOT HEARTBEAT 0.5 s later).
+        let gone = status
+            .last_heartbeat
+            .is_some_and(|t| now.saturating_duration_since(t) > HEARTBEAT_SILENT);
+        if !gone {
+            self.send_velocity(Vec4::zeros(), SetpointExtras::default(), tel, false, false);
+        }
     }
 
     /// Steps the settle gate of the transfer that began at `t0`; once it

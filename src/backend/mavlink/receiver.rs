@@ -67,23 +67,7 @@ impl Receiver {
             return false;
         }
         match &f.message {
-            MavMessage::HEARTBEAT(hb) => {
-                let mut changed = false;
-                let armed = hb.base_mode.contains(MavModeFlag::MAV_MODE_FLAG_SAFETY_ARMED);
-                let news = self.health.on_heartbeat(armed, hb.system_status as u8, at);
-                changed |= self.apply(news, at);
-                self.status.send_modify(|s| {
-                    changed |= s.custom_mode != hb.custom_mode || s.armed != armed;
-                    s.last_heartbeat = Some(at);
-                    s.heartbeats += 1;
-                    s.system_id = sys;
-                    s.custom_mode = hb.custom_mode;
-                    s.base_mode = hb.base_mode.bits();
-                    s.armed = armed;
-                });
-                // A mode change wakes the tick before anything else is read.
-                return changed;
-            }
+            MavMessage::HEARTBEAT(hb) => return self.on_heartbeat(hb, sys, at),
             MavMessage::CURRENT_MODE(m) => {
                 // Only once a HEARTBEAT has been seen (the status is whole then).
                 return self.status.send_if_modified(|s| {
@@ -115,37 +99,7 @@ impl Receiver {
                 return self.apply(news, at);
             }
             MavMessage::ODOMETRY(o) => self.reset_counter = Some(o.reset_counter),
-            MavMessage::LOCAL_POSITION_NED(p) => {
-                let news = self.health.on_clock(p.time_boot_ms);
-                // A restart or a lost position: the tick hears it before this state.
-                if self.apply(news, at) {
-                    return true;
-                }
-                // Without a heading the body velocity cannot be formed.
-                let Some((yaw, yaw_rate)) = self.attitude else { return false };
-                let pose = pose_from_ned([p.x as f64, p.y as f64, p.z as f64], yaw as f64);
-                let vel_body = body_velocity_from_ned([p.vx as f64, p.vy as f64, p.vz as f64], yaw_rate as f64, pose[3]);
-                let state = VehicleState { pose, vel_body };
-                if !state.is_finite() {
-                    self.shared.non_finite_states.fetch_add(1, Ordering::Relaxed);
-                    return false;
-                }
-                let seq = self.shared.states.fetch_add(1, Ordering::Relaxed) + 1;
-                let t = Telemetry {
-                    state,
-                    arrival: at,
-                    seq,
-                    time_boot_ms: p.time_boot_ms,
-                    reset_counter: self.reset_counter,
-                };
-                self.telemetry.send_replace(Some(t));
-                // The hot path: the control step answers the state here,
-                // before anything else is read or logged.
-                if let Some(hook) = self.shared.state_hook.lock().unwrap_or_else(|p| p.into_inner()).as_mut() {
-                    hook(&t);
-                }
-                return true;
-            }
+            MavMessage::LOCAL_POSITION_NED(p) => return self.on_local_position(p, at),
             MavMessage::COMMAND_ACK(ack) => {
                 // ACKs addressed to someone else (a ground station's command)
                 // are not ours; an accepted mode command among them means
@@ -207,6 +161,60 @@ impl Receiver {
 }
 
 impl Receiver {
+    /// The autopilot's HEARTBEAT: mode, arming, restarts. Urgent when the
+    /// mode or arming changed (it wakes the tick before anything else is read).
+    fn on_heartbeat(&mut self, hb: &HEARTBEAT_DATA, sys: u8, at: Instant) -> bool {
+        let mut changed = false;
+        let armed = hb.base_mode.contains(MavModeFlag::MAV_MODE_FLAG_SAFETY_ARMED);
+        let news = self.health.on_heartbeat(armed, hb.system_status as u8, at);
+        changed |= self.apply(news, at);
+        self.status.send_modify(|s| {
+            changed |= s.custom_mode != hb.custom_mode || s.armed != armed;
+            s.last_heartbeat = Some(at);
+            s.heartbeats += 1;
+            s.system_id = sys;
+            s.custom_mode = hb.custom_mode;
+            s.base_mode = hb.base_mode.bits();
+            s.armed = armed;
+        });
+        changed
+    }
+
+    /// A LOCAL_POSITION_NED: the state in the paper's frame, published and
+    /// handed to the hot path; urgent when published (or when its clock
+    /// shows a restart).
+    fn on_local_position(&mut self, p: &LOCAL_POSITION_NED_DATA, at: Instant) -> bool {
+        let news = self.health.on_clock(p.time_boot_ms);
+        // A restart or a lost position: the tick hears it before this state.
+        if self.apply(news, at) {
+            return true;
+        }
+        // Without a heading the body velocity cannot be formed.
+        let Some((yaw, yaw_rate)) = self.attitude else { return false };
+        let pose = pose_from_ned([p.x as f64, p.y as f64, p.z as f64], yaw as f64);
+        let vel_body = body_velocity_from_ned([p.vx as f64, p.vy as f64, p.vz as f64], yaw_rate as f64, pose[3]);
+        let state = VehicleState { pose, vel_body };
+        if !state.is_finite() {
+            self.shared.non_finite_states.fetch_add(1, Ordering::Relaxed);
+            return false;
+        }
+        let seq = self.shared.states.fetch_add(1, Ordering::Relaxed) + 1;
+        let t = Telemetry {
+            state,
+            arrival: at,
+            seq,
+            time_boot_ms: p.time_boot_ms,
+            reset_counter: self.reset_counter,
+        };
+        self.telemetry.send_replace(Some(t));
+        // The hot path: the control step answers the state here,
+        // before anything else is read or logged.
+        if let Some(hook) = self.shared.state_hook.lock().unwrap_or_else(|p| p.into_inner()).as_mut() {
+            hook(&t);
+        }
+        true
+    }
+
     /// Bring the status up to date with the health tracker: a restart,
     /// and the position's footing (a GNSS silence needs no message to
     /// begin, so it is judged at every call). Whether anything changed.
