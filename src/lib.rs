@@ -4,9 +4,12 @@
 //!
 //! `core` (frames, model, control laws and estimators, trajectories, plant,
 //! autopilot models) and `codec` do no I/O and read no clock; `link`,
-//! `backend`, `bridge`, `sitl` and the CLI do. `bridge` knows no wire type:
-//! it drives the one vehicle interface of `backend`. `web` serves the
-//! read-only live and replay page.
+//! `backend`, `ground`, `bridge`, `sitl` and the CLI do. `mission` holds
+//! mission files and what may change a flight. `bridge` knows no wire type:
+//! it drives the vehicle traits of `backend`. `ground` is the
+//! ground-station router, beside the bridge, reaching the autopilot through
+//! the vehicle's raw frames. `web` serves the read-only live and replay page.
+//! `tests/suite/layering.rs` holds the order of the layers.
 
 pub mod backend;
 pub mod bench;
@@ -17,8 +20,10 @@ pub mod codec;
 pub mod config;
 pub mod core;
 pub mod doctor;
+pub mod ground;
 pub mod link;
 pub mod log;
+pub mod mission;
 pub mod plot;
 pub mod sim;
 pub mod sitl;

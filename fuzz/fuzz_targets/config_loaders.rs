@@ -9,7 +9,7 @@ fuzz_target!(|data: &[u8]| {
     let p = Path::new("fuzz.toml");
     let _ = quadapt::config::companion::CompanionConfig::parse(text, p);
     let _ = quadapt::config::Profile::parse(text, p);
-    let _ = quadapt::bridge::mission::Mission::parse(text, p);
+    let _ = quadapt::mission::Mission::parse(text, p);
     let _ = quadapt::sitl::faults::FaultConfig::parse(text, p);
     if let Ok(c) = quadapt::sweep::Campaign::parse(text, p) {
         for i in 0..c.total_runs().min(4) {

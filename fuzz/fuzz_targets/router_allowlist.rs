@@ -9,9 +9,9 @@
 //! endpoint; a policy refusal's answer is one frame that decodes. Never a panic.
 #![no_main]
 use libfuzzer_sys::fuzz_target;
-use quadapt::bridge::ground::{refusal_answer, GcsDecision, GcsRouter, AUTOPILOT};
+use quadapt::ground::{refusal_answer, GcsDecision, GcsRouter, AUTOPILOT};
 use quadapt::codec::mavlink::{decode_datagram, FrameDecoder};
-use quadapt::link::router::AnyFrame;
+use quadapt::ground::AnyFrame;
 use std::time::{Duration, Instant};
 
 const ENDPOINTS: usize = 2;

@@ -9,10 +9,10 @@
 //! valid signature made with the key; every signed autopilot frame verifies.
 #![no_main]
 use libfuzzer_sys::fuzz_target;
-use quadapt::bridge::ground::{GcsDecision, GcsRouter};
-use quadapt::bridge::ground::signing::{Guard, Signer, Verdict, Verifier};
+use quadapt::ground::{GcsDecision, GcsRouter};
+use quadapt::ground::signing::{Guard, Signer, Verdict, Verifier};
 use quadapt::codec::mavlink::{decode_datagram, FrameDecoder};
-use quadapt::link::router::AnyFrame;
+use quadapt::ground::AnyFrame;
 use std::time::{Duration, Instant};
 
 const KEY: [u8; 32] = *b"router-signing fuzz target key!!";
@@ -39,7 +39,7 @@ fuzz_target!(|data: &[u8]| {
     // The autopilot has been heard, so that targeted frames have somewhere to go.
     router.from_autopilot((1, 1), None, t0);
     // Our clock: the run's timestamps (10 us units since 2015).
-    router.set_signing_clock(quadapt::bridge::ground::signing::clock_timestamp(T0_US));
+    router.set_signing_clock(quadapt::ground::signing::clock_timestamp(T0_US));
     let checker = Verifier::new(KEY);
     let mut signer = Signer::new(KEY, 7);
     let mut autopilot_signer = Signer::new(KEY, 1);

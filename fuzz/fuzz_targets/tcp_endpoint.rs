@@ -1,4 +1,4 @@
-//! The TCP ground-station endpoint (`tcpin`, link::router_tcp) over a real
+//! The TCP ground-station endpoint (`tcpin`, ground::tcp) over a real
 //! loopback connection: a client writes the input in chunks of sizes the
 //! input picks, then closes; every frame the endpoint hands to the router
 //! is one whole frame (its length as its header says), no more frames than
@@ -7,7 +7,7 @@
 //! endpoint serve every input.
 #![no_main]
 use libfuzzer_sys::fuzz_target;
-use quadapt::link::router_tcp::{TcpEndpoint, TcpFrame, TcpLimits};
+use quadapt::ground::tcp::{TcpEndpoint, TcpFrame, TcpLimits};
 use std::sync::atomic::Ordering;
 use std::sync::{Mutex, OnceLock};
 use tokio::io::AsyncWriteExt;

@@ -1,13 +1,21 @@
-//! The vehicle seam: one interface the runtime drives, whatever the wire.
+//! The vehicle seam: the traits the runtime drives, whatever the wire.
 //!
-//! [`Vehicle`] is what the bridge's control loop and sequencer talk to:
-//! a telemetry watch in the paper's frame with the instant each state
-//! arrived, a status watch ([`StatusWatch`], [`VehicleStatus`]), the steps
-//! of a flight (wait until ready, take control, arm, take off, hand over /
-//! hold, land, emergency) and the velocity command in the paper's body
-//! frame ([`Command`]). The runtime imports no wire type.
+//! [`Vehicle`] is what the bridge's control loop and sequencer hold (as
+//! `Arc<dyn Vehicle>`), made of capabilities:
+//! - [`PoseSource`]: a telemetry watch in the paper's frame with the
+//!   instant each state arrived, the hook that hands each state to the
+//!   control step where it is received, and a status watch
+//!   ([`StatusWatch`], [`VehicleStatus`]);
+//! - [`SetpointSink`]: the velocity command in the paper's body frame
+//!   ([`Command`]) and the hover, never waiting;
+//! - [`ModeControl`]: the steps of a flight (wait until ready, take
+//!   control, arm, take off, hold, land, disarm, emergency);
+//! - [`RawFramePort`] (optional, [`Vehicle::raw_frames`]): the link's
+//!   frames as bytes, for the ground-station router that shares it.
 //!
-//! Implementations, one folder each:
+//! The runtime imports no wire type. Adding a vehicle: a folder under
+//! `backend/` whose type implements these traits, and a line in
+//! [`connect`]. Implementations, one folder each:
 //! - [`mavlink`]: PX4 and ArduPilot (the MAVLink client, mode numbers,
 //!   COMMAND_ACK, SET_POSITION_TARGET_LOCAL_NED);
 //! - [`ardrone`]: the Parrot AR.Drone 2.0 (AT commands every 30 ms,
@@ -20,7 +28,9 @@ use crate::config::companion::{CompanionConfig, StopAction};
 use crate::core::frames::Vec4;
 use crate::core::model::VehicleState;
 use crate::link::LinkError;
+use std::future::Future;
 use std::net::SocketAddr;
+use std::pin::Pin;
 use std::sync::Arc;
 use std::time::{Duration, Instant};
 use tokio::sync::watch;
@@ -166,39 +176,41 @@ pub struct ReadyOptions {
     pub mode_hz: f64,
 }
 
-/// Status updates of a vehicle, as a watch.
-pub struct StatusWatch {
-    inner: StatusInner,
+/// A vehicle step under way; the traits return it boxed so that the
+/// runtime can hold any vehicle as `dyn Vehicle`.
+pub type BackendFuture<'a, T> = Pin<Box<dyn Future<Output = Result<T, BackendError>> + Send + 'a>>;
+
+/// The status side of a vehicle, as a watch: what [`StatusWatch`] wraps.
+pub trait StatusSource: Send + Sync {
+    /// The status now.
+    fn current(&self) -> VehicleStatus;
+    /// Resolves when the status may have changed; `Err` when the vehicle is gone.
+    fn changed(&mut self) -> BackendFuture<'_, ()>;
+    /// Marks the current status seen.
+    fn mark_seen(&mut self);
 }
 
-enum StatusInner {
-    Mavlink(mavlink::MavStatusWatch),
-    ArDrone(ardrone::ArStatusWatch),
-}
+/// Status updates of a vehicle, as a watch.
+pub struct StatusWatch(Box<dyn StatusSource>);
 
 impl StatusWatch {
+    pub fn new(source: impl StatusSource + 'static) -> StatusWatch {
+        StatusWatch(Box::new(source))
+    }
+
     /// The status now.
     pub fn current(&self) -> VehicleStatus {
-        match &self.inner {
-            StatusInner::Mavlink(w) => w.current(),
-            StatusInner::ArDrone(w) => w.current(),
-        }
+        self.0.current()
     }
 
     /// Resolves when the status may have changed; `Err` when the vehicle is gone.
     pub async fn changed(&mut self) -> Result<(), BackendError> {
-        match &mut self.inner {
-            StatusInner::Mavlink(w) => w.changed().await,
-            StatusInner::ArDrone(w) => w.changed().await,
-        }
+        self.0.changed().await
     }
 
     /// Marks the current status seen.
     pub fn mark_seen(&mut self) {
-        match &mut self.inner {
-            StatusInner::Mavlink(w) => w.mark_seen(),
-            StatusInner::ArDrone(w) => w.mark_seen(),
-        }
+        self.0.mark_seen()
     }
 }
 
@@ -215,7 +227,7 @@ pub struct Capabilities {
     /// controller holds ([`SetpointExtras::position`]).
     pub position_setpoints: bool,
     /// It hands each new state to a hook where it is received
-    /// ([`Vehicle::set_state_hook`]); otherwise states are only watched.
+    /// ([`PoseSource::set_state_hook`]); otherwise states are only watched.
     pub state_hook: bool,
     /// It measures the link's round trip ([`Vehicle::link_rtt_ms`]).
     pub round_trip_time: bool,
@@ -223,181 +235,137 @@ pub struct Capabilities {
     pub takeoff: TakeoffStyle,
 }
 
-/// The vehicle the bridge flies. Adding a vehicle: a folder under
-/// `backend/` and one variant here, its arms in the methods below.
-pub enum Vehicle {
-    Mavlink(mavlink::MavVehicle),
-    ArDrone(ardrone::ArDroneVehicle),
-}
-
-macro_rules! each {
-    ($self:expr, $v:ident => $e:expr) => {
-        match $self {
-            Vehicle::Mavlink($v) => $e,
-            Vehicle::ArDrone($v) => $e,
-        }
-    };
-}
-
-impl Vehicle {
-    /// Open the link `cfg` names (nothing is sent to the vehicle yet but a
-    /// MAVLink HEARTBEAT); every frame in and out goes to `tap`.
-    pub async fn connect(cfg: &CompanionConfig, tap: FrameTap) -> Result<Vehicle, BackendError> {
-        if let Some(conn) = &cfg.ardrone {
-            let v = ardrone::ArDroneVehicle::connect(conn, (!conn.dead_reckoning).then_some(&cfg.client.url), cfg.scale, tap).await?;
-            return Ok(Vehicle::ArDrone(v));
-        }
-        let client = mavlink::MavClient::connect(cfg.client.clone(), tap).await?;
-        Ok(Vehicle::Mavlink(mavlink::MavVehicle::new(
-            client,
-            mavlink::backend_for(cfg.autopilot),
-            cfg.frame,
-        )))
-    }
-
+/// Where the vehicle's state comes from.
+pub trait PoseSource: Send + Sync {
     /// The newest state and its arrival instant.
-    pub fn telemetry(&self) -> watch::Receiver<Option<Telemetry>> {
-        each!(self, v => v.telemetry())
-    }
+    fn telemetry(&self) -> watch::Receiver<Option<Telemetry>>;
 
     /// Install (or, with `None`, remove) the hook each new state is handed
-    /// to where it is received. Returns whether this vehicle calls it
-    /// (MAVLink); an AR.Drone does not, and its states are only watched.
-    pub fn set_state_hook(&self, hook: Option<StateHook>) -> bool {
-        match self {
-            Vehicle::Mavlink(v) => {
-                v.client.set_state_hook(hook);
-                true
-            }
-            Vehicle::ArDrone(_) => false,
-        }
+    /// to where it is received. Returns whether this vehicle calls it; a
+    /// vehicle that does not (the AR.Drone) has its states only watched.
+    fn set_state_hook(&self, hook: Option<StateHook>) -> bool {
+        drop(hook);
+        false
     }
 
-    pub fn status(&self) -> StatusWatch {
-        let inner = match self {
-            Vehicle::Mavlink(v) => StatusInner::Mavlink(v.status_watch()),
-            Vehicle::ArDrone(v) => StatusInner::ArDrone(v.status_watch()),
-        };
-        StatusWatch { inner }
-    }
+    fn status(&self) -> StatusWatch;
 
-    pub fn current_status(&self) -> VehicleStatus {
+    fn current_status(&self) -> VehicleStatus {
         self.status().current()
     }
 
     /// States published so far.
-    pub fn states_received(&self) -> u64 {
-        each!(self, v => v.states_received())
-    }
+    fn states_received(&self) -> u64;
+}
 
-    /// Bound local address of the link (or of the pose stream).
-    pub fn local_addr(&self) -> Option<SocketAddr> {
-        each!(self, v => v.local_addr())
-    }
-
-    /// Link round trips measured so far (ms; MAVLink TIMESYNC, none for the AR.Drone).
-    pub fn link_rtt_ms(&self) -> Vec<f64> {
-        match self {
-            Vehicle::Mavlink(v) => v.client.rtt_samples(),
-            Vehicle::ArDrone(_) => Vec::new(),
-        }
-    }
-
-    /// What this vehicle offers the bridge; the bridge asks this instead
-    /// of asking which kind of vehicle it is.
-    pub fn capabilities(&self) -> Capabilities {
-        match self {
-            Vehicle::Mavlink(v) => Capabilities {
-                velocity_setpoints: true,
-                acceleration_feedforward: true,
-                position_setpoints: v.setpoint_frame() == crate::config::companion::SetpointFrame::LocalNed,
-                state_hook: true,
-                round_trip_time: true,
-                takeoff: v.takeoff_style(),
-            },
-            Vehicle::ArDrone(v) => Capabilities {
-                velocity_setpoints: false,
-                acceleration_feedforward: false,
-                position_setpoints: false,
-                state_hook: false,
-                round_trip_time: false,
-                takeoff: v.takeoff_style(),
-            },
-        }
-    }
-
-    /// The vehicle's MAVLink link, for the ground-station router that
-    /// shares it (frames observed and written raw); `None` for a vehicle
-    /// that speaks no MAVLink (the AR.Drone).
-    pub fn mavlink_link(&self) -> Option<&mavlink::MavClient> {
-        match self {
-            Vehicle::Mavlink(v) => Some(&v.client),
-            Vehicle::ArDrone(_) => None,
-        }
-    }
-
-    pub fn takeoff_style(&self) -> TakeoffStyle {
-        self.capabilities().takeoff
-    }
-
-    /// Wait until the vehicle is heard and a state is published; a status
-    /// line every 5 s while waiting.
-    pub async fn wait_ready(&self, opts: ReadyOptions, say: StatusLine<'_>) -> Result<Telemetry, BackendError> {
-        each!(self, v => v.wait_ready(opts, say).await)
-    }
-
-    /// Put the vehicle where our commands fly it; returns the mode's name.
-    pub async fn take_control(&self) -> Result<String, BackendError> {
-        each!(self, v => v.take_control().await)
-    }
-
-    pub async fn arm(&self) -> Result<(), BackendError> {
-        each!(self, v => v.arm().await)
-    }
-
-    /// Wait (forever) until someone else arms it.
-    pub async fn wait_armed(&self) -> Result<(), BackendError> {
-        each!(self, v => v.wait_armed().await)
-    }
-
-    /// The vehicle's own take-off, if it has one. Returns whether one was commanded.
-    pub async fn take_off(&self, height_m: f64) -> Result<bool, BackendError> {
-        each!(self, v => v.take_off(height_m).await)
-    }
-
-    /// Ask for HOLD or LAND (our commands stop counting once accepted).
-    pub async fn request_stop(&self, action: StopAction) -> Result<(), BackendError> {
-        each!(self, v => v.request_stop(action).await)
-    }
-
-    /// Wait until the vehicle shows HOLD or LAND; returns the mode's name.
-    pub async fn wait_stop(&self, action: StopAction) -> Result<String, BackendError> {
-        each!(self, v => v.wait_stop(action).await)
-    }
-
-    /// Wait until it has touched down (or disarmed).
-    pub async fn wait_landed(&self, timeout: Duration) -> Result<VehicleStatus, BackendError> {
-        each!(self, v => v.wait_landed(timeout).await)
-    }
-
-    pub async fn disarm(&self) -> Result<(), BackendError> {
-        each!(self, v => v.disarm().await)
-    }
-
-    /// Cut the motors now (the operator's second interrupt).
-    pub async fn emergency(&self) -> Result<(), BackendError> {
-        each!(self, v => v.emergency().await)
-    }
-
-    /// Send one command now (never waits): the instant it was written, or
-    /// `None` when the link dropped it.
-    pub fn send_command(&self, cmd: &Command) -> Result<Option<Instant>, BackendError> {
-        each!(self, v => v.send_command(cmd))
-    }
+/// Where the commands go; neither call waits.
+pub trait SetpointSink: Send + Sync {
+    /// Send one command now: the instant it was written, or `None` when
+    /// the link dropped it.
+    fn send_command(&self, cmd: &Command) -> Result<Option<Instant>, BackendError>;
 
     /// The command that holds the vehicle still (zero velocity; the
     /// AR.Drone's own hover).
-    pub fn send_hover(&self, psi: f64, time_boot_ms: u32) -> Result<Option<Instant>, BackendError> {
-        each!(self, v => v.send_hover(psi, time_boot_ms))
+    fn send_hover(&self, psi: f64, time_boot_ms: u32) -> Result<Option<Instant>, BackendError>;
+}
+
+/// The steps of a flight.
+pub trait ModeControl: Send + Sync {
+    /// Wait until the vehicle is heard and a state is published; a status
+    /// line every 5 s while waiting.
+    fn wait_ready<'a>(&'a self, opts: ReadyOptions, say: StatusLine<'a>) -> BackendFuture<'a, Telemetry>;
+
+    /// Put the vehicle where our commands fly it; returns the mode's name.
+    fn take_control(&self) -> BackendFuture<'_, String>;
+
+    fn arm(&self) -> BackendFuture<'_, ()>;
+
+    /// Wait (forever) until someone else arms it.
+    fn wait_armed(&self) -> BackendFuture<'_, ()>;
+
+    /// The vehicle's own take-off, if it has one. Returns whether one was commanded.
+    fn take_off(&self, height_m: f64) -> BackendFuture<'_, bool>;
+
+    /// Ask for HOLD or LAND (our commands stop counting once accepted).
+    fn request_stop(&self, action: StopAction) -> BackendFuture<'_, ()>;
+
+    /// Wait until the vehicle shows HOLD or LAND; returns the mode's name.
+    fn wait_stop(&self, action: StopAction) -> BackendFuture<'_, String>;
+
+    /// Wait until it has touched down (or disarmed).
+    fn wait_landed(&self, timeout: Duration) -> BackendFuture<'_, VehicleStatus>;
+
+    fn disarm(&self) -> BackendFuture<'_, ()>;
+
+    /// Cut the motors now (the operator's second interrupt).
+    fn emergency(&self) -> BackendFuture<'_, ()>;
+}
+
+/// A frame read on the vehicle's link, as bytes, for the ground-station
+/// router: where it came from and where its header and payload say it goes.
+#[derive(Debug, Clone, Copy)]
+pub struct RawFrameIn<'a> {
+    /// The whole frame, signature included.
+    pub raw: &'a [u8],
+    /// (system, component) of the sender.
+    pub source: (u8, u8),
+    pub msg_id: u32,
+    /// (system, component) it is addressed to; `None` for a broadcast.
+    pub target: Option<(u8, u8)>,
+}
+
+/// Called with every frame read on the vehicle's link, on the link's
+/// receive path: it must not block.
+pub type RawFrameObserver = Arc<dyn Fn(&RawFrameIn<'_>) + Send + Sync>;
+
+/// The vehicle's link as frames of bytes: what the ground station routes
+/// through. Only a vehicle whose link carries MAVLink offers it.
+pub trait RawFramePort: Send + Sync {
+    /// Every frame read from the vehicle's link goes to `observer` (`None` stops it).
+    fn observe(&self, observer: Option<RawFrameObserver>);
+    /// Write a frame to the vehicle as it is.
+    fn send_raw(&self, raw: &[u8]) -> Result<(), BackendError>;
+    /// The vehicle's system id, once heard.
+    fn vehicle_system(&self) -> Option<u8>;
+}
+
+/// The vehicle the bridge flies: its capabilities and what it offers.
+pub trait Vehicle: PoseSource + SetpointSink + ModeControl {
+    /// What this vehicle offers the bridge; the bridge asks this instead
+    /// of asking which kind of vehicle it is.
+    fn capabilities(&self) -> Capabilities;
+
+    /// Bound local address of the link (or of the pose stream).
+    fn local_addr(&self) -> Option<SocketAddr>;
+
+    /// Link round trips measured so far (ms; none where the link has no
+    /// round-trip measure).
+    fn link_rtt_ms(&self) -> Vec<f64> {
+        Vec::new()
     }
+
+    /// The link as raw frames, for a ground-station router that shares it;
+    /// `None` for a vehicle whose link carries no MAVLink.
+    fn raw_frames(&self) -> Option<Arc<dyn RawFramePort>> {
+        None
+    }
+
+    fn takeoff_style(&self) -> TakeoffStyle {
+        self.capabilities().takeoff
+    }
+}
+
+/// Open the link `cfg` names (nothing is sent to the vehicle yet but a
+/// MAVLink HEARTBEAT); every frame in and out goes to `tap`.
+pub async fn connect(cfg: &CompanionConfig, tap: FrameTap) -> Result<Arc<dyn Vehicle>, BackendError> {
+    if let Some(conn) = &cfg.ardrone {
+        let v = ardrone::ArDroneVehicle::connect(conn, (!conn.dead_reckoning).then_some(&cfg.client.url), cfg.scale, tap).await?;
+        return Ok(Arc::new(v));
+    }
+    let client = mavlink::MavClient::connect(cfg.client.clone(), tap).await?;
+    Ok(Arc::new(mavlink::MavVehicle::new(
+        client,
+        mavlink::backend_for(cfg.autopilot),
+        cfg.frame,
+    )))
 }

@@ -5,11 +5,11 @@
 //! The simulated clock is [`ClockKind::Simulated`]: the same link, codec,
 //! backend and SITL handlers run as in `quadapt demo`, over real sockets.
 
-use crate::bridge::mission::Mission;
 use crate::bridge::{Bridge, FlightOptions, Outcome, Progress};
 use crate::config::companion::{embedded, CompanionConfig};
 use crate::config::Profile;
 use crate::link::LinkUrl;
+use crate::mission::Mission;
 use crate::sitl::faults::{FaultConfig, LinkFaultStats};
 use crate::sitl::{self, AutopilotKind, SitlOptions};
 use mavlink::dialects::common::MavMessage;

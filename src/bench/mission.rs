@@ -4,8 +4,8 @@
 //! paper's flight experiment (adaptation on at 37.64 s) end to end in CI.
 
 use super::flight::{fly, BenchError, ClockKind, FlightResult, FlightSpec};
-use crate::bridge::mission::segments::Timeline;
-use crate::bridge::mission::Mission;
+use crate::mission::segments::Timeline;
+use crate::mission::Mission;
 use serde::Serialize;
 use std::path::Path;
 
@@ -105,7 +105,7 @@ pub fn find_mission(name_or_path: &str) -> Result<Mission, BenchError> {
     if path.is_file() {
         return Mission::load(path).map_err(|e| BenchError::Setup(e.to_string()));
     }
-    let all = crate::bridge::ground::mission_catalogue(None);
+    let all = crate::mission::mission_catalogue(None);
     all.iter()
         .find(|m| m.name == name_or_path)
         .map(|m| m.mission.clone())

@@ -31,9 +31,7 @@
 
 pub mod display;
 pub mod events;
-pub mod ground;
 mod logger;
-pub mod mission;
 pub mod run_dir;
 pub mod safety;
 pub mod schedule;
@@ -43,22 +41,23 @@ mod signals;
 mod tick;
 
 pub use crate::backend::SetpointExtras;
+pub use crate::log::xi::{read_xi, write_xi};
+pub use crate::mission::Progress;
 pub use logger::FLUSH_INTERVAL;
-pub use run_dir::{adapted, read_xi, write_xi, RunDir, RUN_FILES};
+pub use run_dir::{adapted, RunDir, RUN_FILES};
 pub use safety::{finite_or_zero, geofence_clamp};
 pub use schedule::Schedule;
-pub use tick::Progress;
 
 // The tick and the flight take a ground station's controls as `control`.
-use ground::control;
+use crate::mission::control;
 
 use crate::backend::{BackendError, Vehicle};
 use crate::config::companion::{CompanionConfig, StopAction};
 use crate::log::{LatencyStats, RunSummary, Summary};
+use crate::mission::Mission;
 use display::{DisplaySlot, FlightDisplay};
 use events::{EventKind, EventLog};
 use logger::Logger;
-use mission::Mission;
 use run_dir::io_err;
 use sequencer::{Ending, Sequencer};
 use signals::shutdown_signal;
@@ -164,7 +163,7 @@ pub struct FlightOptions {
     pub handle_signals: bool,
     /// Status lines for a human.
     pub say: Option<SayFn>,
-    /// A ground station's abort and adaptation switch (`bridge::ground::control`).
+    /// A ground station's abort and adaptation switch (`mission::control`).
     pub control: Option<control::FlightControl>,
     /// Every timeline event on the status lines, timing included (`--verbose`).
     pub verbose_events: bool,
@@ -173,7 +172,7 @@ pub struct FlightOptions {
 /// A connected bridge, ready to fly.
 pub struct Bridge {
     cfg: CompanionConfig,
-    vehicle: Arc<Vehicle>,
+    vehicle: Arc<dyn Vehicle>,
     logger: Logger,
     run_dir: Arc<RunDir>,
     out_dir: PathBuf,
@@ -213,7 +212,7 @@ impl RunStart {
     fn into_bridge(
         self,
         cfg: CompanionConfig,
-        vehicle: Arc<Vehicle>,
+        vehicle: Arc<dyn Vehicle>,
         out_dir: &Path,
         progress_tx: watch::Sender<Option<Progress>>,
         progress: watch::Receiver<Option<Progress>>,
@@ -240,7 +239,7 @@ impl Bridge {
     /// `overwrite` (see [`RunDir`]).
     pub async fn connect(cfg: CompanionConfig, out_dir: &Path, overwrite: bool) -> Result<Bridge, RuntimeError> {
         let run = RunStart::open(out_dir, overwrite)?;
-        let vehicle = Arc::new(Vehicle::connect(&cfg, run.logger.tap()).await?);
+        let vehicle = crate::backend::connect(&cfg, run.logger.tap()).await?;
         let (progress_tx, progress) = watch::channel(None);
         run.into_bridge(cfg, vehicle, out_dir, progress_tx, progress)
     }
@@ -250,8 +249,8 @@ impl Bridge {
     /// flight's logger takes over `tap`, its progress goes to `progress`.
     pub fn attach(
         cfg: CompanionConfig,
-        vehicle: Arc<Vehicle>,
-        tap: &ground::TapSlot,
+        vehicle: Arc<dyn Vehicle>,
+        tap: &crate::ground::TapSlot,
         progress_tx: watch::Sender<Option<Progress>>,
         out_dir: &Path,
         overwrite: bool,
@@ -313,7 +312,7 @@ impl Bridge {
         );
         let seq = Sequencer {
             cfg: &self.cfg,
-            vehicle: &self.vehicle,
+            vehicle: &*self.vehicle,
             phase: &phase_tx,
             say: &*say,
             fence: &fence,

@@ -3,12 +3,12 @@
 //! send through a watch of [`Phase`].
 
 use super::events::{EventKind, EventLog};
-use super::mission::{Mission, MissionEnd, PlacedMission};
 use super::tick::{Phase, TickEvent};
 use super::RuntimeError;
 use crate::backend::{BackendError, ReadyOptions, TakeoffStyle, Telemetry, Vehicle};
 use crate::config::companion::{CompanionConfig, Geofence, StopAction};
 use crate::core::trajectory::Trajectory;
+use crate::mission::{Mission, MissionEnd, PlacedMission};
 use std::sync::{Arc, OnceLock};
 use std::time::Duration;
 use tokio::sync::{mpsc, watch};
@@ -42,7 +42,7 @@ fn ending_of(event: &TickEvent) -> Option<Ending> {
 
 pub(super) struct Sequencer<'a> {
     pub(super) cfg: &'a CompanionConfig,
-    pub(super) vehicle: &'a Vehicle,
+    pub(super) vehicle: &'a dyn Vehicle,
     pub(super) phase: &'a watch::Sender<Phase>,
     pub(super) say: &'a (dyn Fn(&str) + Send + Sync),
     pub(super) fence: &'a OnceLock<Geofence>,

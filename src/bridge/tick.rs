@@ -4,10 +4,8 @@
 //! telemetry, control taken over, geofence, non-finite commands, ground
 //! contact).
 
-use super::control;
 use super::events::{EventKind, EventLog};
 use super::logger::LogMsg;
-use super::mission::PlacedMission;
 use super::safety::{finite_or_zero, geofence_clamp};
 use super::schedule::Schedule;
 use super::settle::{Settle, SettleGate, SettleRule};
@@ -21,6 +19,8 @@ use crate::core::model::Xi;
 use crate::core::trajectory::{Reference, Trajectory};
 use crate::log::timing::TimingSamples;
 use crate::log::{LogRow, Metrics};
+use crate::mission::control;
+use crate::mission::{PlacedMission, Progress};
 use std::sync::{Arc, OnceLock};
 use std::time::{Duration, Instant};
 use tokio::sync::{mpsc, watch};
@@ -83,19 +83,6 @@ pub(super) enum TickEvent {
     Rebooted(String),
 }
 
-/// A progress sample for displays.
-#[derive(Debug, Clone, Copy, PartialEq)]
-pub struct Progress {
-    /// Mission time (s); negative before the mission starts.
-    pub t: f64,
-    pub duration_s: f64,
-    pub e: f64,
-    pub xi_hat: [f64; 8],
-    pub pose: [f64; 4],
-    /// The reference pose at `t` (the pose itself before the mission).
-    pub reference: [f64; 4],
-}
-
 pub(super) struct TickResult {
     pub(super) metrics: Metrics,
     pub(super) mission_rows: u64,
@@ -122,7 +109,7 @@ pub(super) struct Tick {
     timeline: EventLog,
     timing: TimingSamples,
     last_timing: Instant,
-    vehicle: Arc<Vehicle>,
+    vehicle: Arc<dyn Vehicle>,
     status: StatusWatch,
     cfg: CompanionConfig,
     controller: Controller,
@@ -194,7 +181,7 @@ pub(super) struct Tick {
 /// What a tick is connected to: the flight's channels and shared state.
 pub(super) struct TickWiring {
     pub timeline: EventLog,
-    pub vehicle: Arc<Vehicle>,
+    pub vehicle: Arc<dyn Vehicle>,
     pub cfg: CompanionConfig,
     pub phase: watch::Receiver<Phase>,
     pub events: mpsc::UnboundedSender<TickEvent>,

@@ -4,7 +4,6 @@
 
 use super::fly::{apply_overrides, print_report, status_printer, timestamp};
 use super::sitl::VehicleArg;
-use crate::bridge::mission::Mission;
 use crate::bridge::{Bridge, FlightOptions, FlightReport, Outcome};
 use crate::clock::ClockKind;
 use crate::config::companion::{embedded, CompanionConfig};
@@ -12,6 +11,7 @@ use crate::config::load_profile;
 use crate::core::control::ControllerCase;
 use crate::link::LinkUrl;
 use crate::log::{read_csv, CsvLog, LogRow};
+use crate::mission::Mission;
 use crate::sim::{self, RunSpec};
 use crate::sitl::{self, AutopilotKind, SitlOptions};
 use anyhow::{bail, Context};

@@ -1,10 +1,10 @@
 //! `quadapt fly`: the companion-computer bridge.
 
-use crate::bridge::mission::{embedded as mission_embedded, Mission};
 use crate::bridge::{read_xi, Bridge, FlightReport, Outcome};
 use crate::config::companion::{embedded as cfg_embedded, CompanionConfig};
 use crate::core::control::ControllerCase;
 use crate::link::LinkUrl;
+use crate::mission::{embedded as mission_embedded, Mission};
 use anyhow::{bail, Context};
 use std::path::{Path, PathBuf};
 use std::sync::Arc;
@@ -127,7 +127,7 @@ pub fn apply_overrides(
             .map_err(|e| anyhow::anyhow!("--case: {} = {}: {}", e.key, e.value, e.reason))?;
     }
     if let Some(d) = duration {
-        if !(d.is_finite() && d > 0.0 && d <= crate::bridge::mission::MAX_DURATION_S) {
+        if !(d.is_finite() && d > 0.0 && d <= crate::mission::MAX_DURATION_S) {
             bail!("--duration {d}: must be in (0, 3600] s");
         }
         mission.duration_s = d;
@@ -145,7 +145,7 @@ pub fn apply_overrides(
     // The fence contains the start point (checked with the config); the
     // mission's own start must be inside it too, or the climb to it is
     // clamped at the wall.
-    if let (Some(g), crate::bridge::mission::MissionOrigin::Start) = (cfg.geofence, mission.origin) {
+    if let (Some(g), crate::mission::MissionOrigin::Start) = (cfg.geofence, mission.origin) {
         let p = mission.trajectory.start_pose();
         if !(0..3).all(|i| (g.min[i]..=g.max[i]).contains(&p[i])) {
             bail!(

@@ -3,12 +3,11 @@
 //! by command (no `--mission`) or once (`--mission`), one run directory each.
 
 use super::fly::{apply_overrides, print_report, status_printer, timestamp, FlyArgs};
-use crate::backend::Vehicle;
-use crate::bridge::ground::control::FlightControl;
-use crate::bridge::ground::{mission_catalogue, GroundStation, TapSlot};
-use crate::bridge::mission::Mission;
 use crate::bridge::{Bridge, FlightOptions, Outcome, SayFn};
 use crate::config::companion::CompanionConfig;
+use crate::ground::{GroundStation, StationSetup, TapSlot};
+use crate::mission::control::FlightControl;
+use crate::mission::{mission_catalogue, Mission};
 use ::mavlink::dialects::common::MavSeverity;
 use anyhow::{bail, Context};
 use std::path::PathBuf;
@@ -47,7 +46,7 @@ pub fn run(args: FlyArgs, cfg: CompanionConfig, once: Option<Mission>) -> anyhow
     let print = status_printer();
     rt.block_on(async move {
         let tap = TapSlot::new();
-        let vehicle = Arc::new(Vehicle::connect(&cfg, tap.tap()).await?);
+        let vehicle = crate::backend::connect(&cfg, tap.tap()).await?;
         if let Some(a) = vehicle.local_addr() {
             print(&format!("link bound on {a}"));
         }
@@ -58,16 +57,13 @@ pub fn run(args: FlyArgs, cfg: CompanionConfig, once: Option<Mission>) -> anyhow
             .clone()
             .or_else(|| Some(PathBuf::from("config/missions")).filter(|d| d.is_dir()));
         let missions = mission_catalogue(dir.as_deref());
-        let (gs, mut starts) = GroundStation::start(
-            cfg.ground.clone(),
-            cfg.client.own_component_id,
-            cfg.client.system_id.unwrap_or(1),
-            vehicle.clone(),
-            progress_rx,
+        let setup = StationSetup {
+            own_component: cfg.client.own_component_id,
+            fallback_system: cfg.client.system_id.unwrap_or(1),
             missions,
-            out_root.clone(),
-        )
-        .await?;
+            out_root: out_root.clone(),
+        };
+        let (gs, mut starts) = GroundStation::start(cfg.ground.clone(), setup, &*vehicle, progress_rx).await?;
         let gs = Arc::new(gs);
         for (e, a) in cfg.ground.endpoints.iter().zip(gs.local_addrs()) {
             print(&match a {

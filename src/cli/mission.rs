@@ -1,9 +1,9 @@
 //! `quadapt mission list|start|abort|status|watch --connect URL [NAME]`:
 //! the ground-station side for scripts, over MAVLink to a running bridge's
-//! `[[gcs]]` endpoint (the commands of `bridge::ground`).
+//! `[[gcs]]` endpoint (the commands of `ground`).
 
-use crate::bridge::ground::{CMD_ABORT, CMD_START, CMD_STATUS};
 use crate::codec::mavlink::{encode, Frame};
+use crate::ground::{CMD_ABORT, CMD_START, CMD_STATUS};
 use crate::link::{FrameHandler, Handled, Link, LinkUrl};
 use ::mavlink::dialects::common::*;
 use ::mavlink::{MavHeader, MavlinkVersion};
@@ -45,7 +45,7 @@ struct Client {
     sys: u8,
     seq: u8,
     bridge: (u8, u8),
-    signer: Option<crate::bridge::ground::signing::Signer>,
+    signer: Option<crate::ground::signing::Signer>,
 }
 
 impl Client {
@@ -217,10 +217,7 @@ pub fn run(a: MissionArgs) -> anyhow::Result<()> {
     }
     let timeout = Duration::from_secs_f64(a.timeout);
     let signer = match &a.key_file {
-        Some(p) => Some(crate::bridge::ground::signing::Signer::new(
-            crate::bridge::ground::signing::read_key(p)?,
-            2,
-        )),
+        Some(p) => Some(crate::ground::signing::Signer::new(crate::ground::signing::read_key(p)?, 2)),
         None => None,
     };
     let rt = tokio::runtime::Builder::new_current_thread()

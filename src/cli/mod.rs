@@ -186,7 +186,7 @@ mod tests {
                 std::path::Path::new("px4-sitl.toml"),
             )
             .unwrap();
-            let mission = crate::bridge::mission::Mission::figure8(1.0, 60.0);
+            let mission = crate::mission::Mission::figure8(1.0, 60.0);
             for args in [vec!["fly", "--config", "c.toml", "--duration", &d, "--omega", &w], vec!["demo", "--duration", &d, "--omega", &w]] {
                 let (duration, omega) = match parse(&args) {
                     Some(Command::Fly(a)) => (a.duration, a.omega),
@@ -194,7 +194,7 @@ mod tests {
                     _ => continue,
                 };
                 if let Ok((_, m)) = fly::apply_overrides(cfg.clone(), mission.clone(), None, duration, omega, None) {
-                    prop_assert!(m.duration_s > 0.0 && m.duration_s <= crate::bridge::mission::MAX_DURATION_S);
+                    prop_assert!(m.duration_s > 0.0 && m.duration_s <= crate::mission::MAX_DURATION_S);
                     prop_assert!(m.omega() > 0.0 && m.omega() <= crate::config::MAX_OMEGA_RADPS);
                 }
             }
@@ -219,7 +219,7 @@ mod tests {
         let text = crate::config::companion::embedded::PX4_SITL.replace("max = [5.0, 5.0, 4.0]", "max = [5.0, 1.0, 4.0]");
         let cfg = crate::config::companion::CompanionConfig::parse(&text, std::path::Path::new("c.toml")).unwrap();
         // The paper's figure-eight starts 1.99 m along y from the start point.
-        let mission = crate::bridge::mission::Mission::figure8(1.0, 60.0);
+        let mission = crate::mission::Mission::figure8(1.0, 60.0);
         let e = fly::apply_overrides(cfg.clone(), mission.clone(), None, None, None, None).unwrap_err();
         assert!(e.to_string().contains("outside geofence"), "{e}");
         let ok =

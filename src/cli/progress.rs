@@ -7,7 +7,7 @@
 //! terminal (a log file, CI, a test) progress comes as occasional plain
 //! lines and no control character is written.
 
-use crate::bridge::Progress as FlightState;
+use crate::mission::Progress as FlightState;
 use std::io::{IsTerminal, Write};
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::{Arc, Mutex, OnceLock};
@@ -333,7 +333,7 @@ impl Drop for FlightProgress {
 /// a terminal, a plain line every 10 s otherwise).
 pub(super) async fn fly_with_progress(
     bridge: crate::bridge::Bridge,
-    mission: crate::bridge::mission::Mission,
+    mission: crate::mission::Mission,
     xi_true: Option<[f64; 8]>,
     say: crate::bridge::SayFn,
     verbose: bool,

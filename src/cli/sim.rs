@@ -301,7 +301,7 @@ pub fn check_config(a: CheckConfigArgs) -> Result<()> {
         return Ok(());
     }
     if table.contains_key("trajectory") || table.contains_key("segment") {
-        let m = crate::bridge::mission::Mission::parse(&text, &a.file)?;
+        let m = crate::mission::Mission::parse(&text, &a.file)?;
         println!("mission {} ({})", m.name, a.file.display());
         match &m.timeline {
             Some(tl) => {

@@ -31,7 +31,7 @@ pub struct GroundFile {
     /// bridge itself (default 245..=255: MAVSDK 245, QGroundControl,
     /// MAVProxy and pymavlink 255, and the ids between, the ground-station
     /// range). Any other id may send only what a read-only observer needs
-    /// (`link::router::OBSERVER_MESSAGES`).
+    /// (`ground::OBSERVER_MESSAGES`).
     #[serde(default = "default_allowed")]
     pub allowed_system_ids: Vec<u8>,
     /// NAMED_VALUE_FLOAT err, xi1..xi8 and DEBUG_VECT rate, Hz (default 5; 0 = off).

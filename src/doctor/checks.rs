@@ -3,13 +3,13 @@
 
 use super::probe::Observation;
 use super::{Check, Report, Verdict};
-use crate::bridge::mission::{Mission, PlacedMission};
 use crate::codec::words;
 use crate::config::companion::{AutopilotKind, CompanionConfig};
 use crate::core::autopilot::AutopilotParams;
 use crate::core::feasibility::{self, Severity};
 use crate::core::frames::Vec4;
 use crate::link::LinkUrl;
+use crate::mission::{Mission, PlacedMission};
 
 /// Bad-CRC share above which the line is called noisy.
 pub const BAD_CRC_WARN: f64 = 0.01;

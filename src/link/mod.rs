@@ -22,8 +22,6 @@ use tokio::io::{AsyncReadExt, AsyncWriteExt};
 use tokio::net::{TcpListener, TcpStream, UdpSocket};
 use tokio::sync::mpsc;
 
-pub mod router;
-pub mod router_tcp;
 mod serial;
 mod tcp;
 mod udp;

@@ -5,6 +5,7 @@ pub mod fixed;
 pub mod reader;
 pub mod timing;
 pub mod tlog;
+pub mod xi;
 
 use crate::core::frames::Vec4;
 use crate::core::model::Xi;

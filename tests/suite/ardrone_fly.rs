@@ -149,9 +149,9 @@ impl InProcess {
 /// (`pose_url = "udpout:..."`: its HEARTBEAT names where to send); without,
 /// the config has no `pose_url` and the bridge dead-reckons.
 fn fly_in_process(dir: &Path, pose: bool) -> InProcess {
-    use quadapt::bridge::mission::Mission;
     use quadapt::bridge::{Bridge, FlightOptions, SayFn};
     use quadapt::config::companion::CompanionConfig;
+    use quadapt::mission::Mission;
     use quadapt::sitl::ardrone::{self, ArDroneOptions, MocapStream};
     use std::sync::{Arc, Mutex};
     let profile = quadapt::config::load_profile(&root().join("sitl/ardrone2.toml")).unwrap();

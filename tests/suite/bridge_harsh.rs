@@ -13,7 +13,7 @@
 use crate::support;
 
 use quadapt::bench::flight::{fly, ClockKind, FlightSpec};
-use quadapt::bridge::mission::Mission;
+use quadapt::mission::Mission;
 use quadapt::sitl::faults::FaultConfig;
 use support::*;
 

@@ -18,6 +18,7 @@
 
 pub mod dead_reckoning;
 pub mod pose;
+mod seam;
 pub mod vehicle;
 
 pub use vehicle::{ArDroneVehicle, ArStatusWatch};

@@ -88,6 +88,11 @@ impl MavClient {
         *self.shared.observer.lock().unwrap_or_else(|p| p.into_inner()) = Some(observer);
     }
 
+    /// Stop handing frames to the observer.
+    pub fn clear_observer(&self) {
+        *self.shared.observer.lock().unwrap_or_else(|p| p.into_inner()) = None;
+    }
+
     /// Write a frame as it is (a ground station's, routed) to the autopilot.
     pub fn send_raw(&self, frame: &[u8]) -> Result<Sent, crate::link::LinkError> {
         self.tx.send(frame)

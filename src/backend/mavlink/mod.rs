@@ -19,7 +19,7 @@
 //! `health.rs` (the position's footing and the autopilot's restarts),
 //! `commands.rs` (COMMAND_LONG retries and refusals), `type_mask.rs`
 //! (setpoint type masks), `heartbeat.rs`, `vehicle.rs` ([`MavVehicle`]: the
-//! flight's steps), `setpoint.rs` (the body command as setpoint fields),
+//! flight's steps), `seam.rs` (both as the vehicle seam's traits), `setpoint.rs` (the body command as setpoint fields),
 //! `px4.rs`, `ardupilot.rs` and `offline.rs`.
 
 pub mod ardupilot;
@@ -31,6 +31,7 @@ mod heartbeat;
 pub mod offline;
 pub mod px4;
 mod receiver;
+mod seam;
 pub mod setpoint;
 mod shared;
 mod status;

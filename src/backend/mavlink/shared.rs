@@ -20,7 +20,7 @@ pub(super) struct Shared {
     pub(super) states: AtomicU64,
     pub(super) non_finite_states: AtomicU64,
     /// Sees every checked frame read from the autopilot's link (the
-    /// ground-station router, `link::router`); set once routing starts.
+    /// ground-station router, `ground`); set once routing starts.
     pub(super) observer: Mutex<Option<FrameObserver>>,
     /// TIMESYNC: our requests' ts1 (ns since `epoch`) and the round trips (ms).
     pub(super) epoch: Instant,

@@ -15,7 +15,7 @@ use tokio::sync::watch;
 
 /// A MAVLink autopilot and its client: the async operations of a flight.
 pub struct MavVehicle {
-    pub client: MavClient,
+    pub client: Arc<MavClient>,
     pub backend: Arc<dyn Backend>,
     frame: SetpointFrame,
 }
@@ -23,7 +23,7 @@ pub struct MavVehicle {
 impl MavVehicle {
     pub fn new(client: MavClient, backend: Box<dyn Backend>, frame: SetpointFrame) -> MavVehicle {
         MavVehicle {
-            client,
+            client: Arc::new(client),
             backend: Arc::from(backend),
             frame,
         }

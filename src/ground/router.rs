@@ -1,12 +1,11 @@
-//! Routing by header between the autopilot and the ground-station endpoints:
-//! the pure decision ([`GcsRouter`]) and the runtime acting on it.
+//! Routing by header between the autopilot and the ground-station
+//! endpoints: the pure decision ([`GcsRouter`]); `forward.rs` acts on it.
 
+use super::allowlist::observer_may_send;
+use super::frame::AnyFrame;
 use super::signing::{Guard, Verdict};
-use super::station::{unix_micros, Inner};
-use crate::codec::mavlink::{encode, encode_unknown_command_ack, UnknownCommand};
-use crate::link::router::{observer_may_send, AnyFrame, RoutingTable};
+use super::table::RoutingTable;
 use ::mavlink::dialects::common::*;
-use ::mavlink::{MavHeader, Message};
 use std::time::Instant;
 
 /// Routing index of the autopilot's link; ground-station endpoint `k` is `k + 1`.
@@ -29,7 +28,7 @@ pub enum GcsDecision {
     /// Out to these routing indices ([`AUTOPILOT`], then endpoint `k` as
     /// `k + 1`). `refused_system_id`: a frame from a system id not allowed
     /// beyond what an observer may send, held back from the autopilot (and
-    /// answered, see `Inner::answer_refusal`).
+    /// answered, see `Refusals::answer`).
     Forward { dests: Vec<usize>, refused_system_id: bool },
 }
 
@@ -112,191 +111,14 @@ impl GcsRouter {
     }
 }
 
-impl Inner {
-    pub(super) fn send_to_endpoint(&self, index: usize, msg_id: u32, raw: &[u8], target: Option<(u8, u8)>) {
-        if let Some((ep, cfg)) = self.endpoints.get(index.wrapping_sub(1)) {
-            if cfg.passes(msg_id) {
-                match target {
-                    Some(t) => ep.send_to(raw, t),
-                    None => ep.send(raw),
-                }
-            }
-        }
-    }
-
-    /// A frame read from the autopilot's link: to the ground stations it is
-    /// for, signed by us when signing is on (as our own frames are), so that
-    /// a ground station that requires signatures takes it.
-    pub(super) fn route_from_autopilot(&self, mut raw: Vec<u8>, sys: u8, comp: u8, msg_id: u32, target: Option<(u8, u8)>) {
-        let now = crate::clock::now();
-        let dests = self
-            .router
-            .lock()
-            .unwrap_or_else(|p| p.into_inner())
-            .from_autopilot((sys, comp), target, now);
-        if dests.is_empty() {
-            return;
-        }
-        // Only the autopilot's own frames go out in our name (signed); a
-        // frame of another system heard on its link goes on as it came.
-        if sys == self.own_system() {
-            if let Some(s) = &self.signer {
-                s.lock().unwrap_or_else(|p| p.into_inner()).sign(&mut raw, unix_micros());
-            }
-        }
-        for d in dests {
-            self.send_to_endpoint(d, msg_id, &raw, target);
-        }
-    }
-
-    /// What to do with a frame from ground-station endpoint `k`, and whether
-    /// it may teach the endpoint where its sender is.
-    pub(super) fn decide(&self, k: usize, f: &AnyFrame) -> (GcsDecision, bool) {
-        let own = (self.own_system(), self.own_component);
-        let mut router = self.router.lock().unwrap_or_else(|p| p.into_inner());
-        router.set_signing_clock(super::signing::clock_timestamp(unix_micros()));
-        router.from_gcs(k, f, own, crate::clock::now())
-    }
-
-    /// Act on the decision about a frame from ground-station endpoint `k`;
-    /// `trusted`: validly signed, or signing off (only such a sender gets
-    /// an answer to a refusal: with `ground.allow_unsigned` an unsigned one
-    /// is routed, but not answered).
-    pub(super) fn route_from_gcs(&self, k: usize, f: AnyFrame, decision: GcsDecision, trusted: bool) {
-        let (sys, comp) = f.source();
-        let id = f.msg_id();
-        let target = f.target();
-        let command = match f.message() {
-            Some(MavMessage::COMMAND_LONG(c)) => Some(c),
-            _ => None,
-        };
-        let dests = match decision {
-            GcsDecision::Refused(verdict) => {
-                let to_us = command.filter(|_| {
-                    let own = (self.own_system(), self.own_component);
-                    target.is_some_and(|(s, c)| c == own.1 && (s == own.0 || s == 0))
-                });
-                return self.refuse_at_gate(k, (sys, comp), id, verdict, to_us);
-            }
-            GcsDecision::OwnComponent => return,
-            GcsDecision::Spoofed => return self.refuse_spoofed(k, (sys, comp), id),
-            GcsDecision::Command(verdict) => {
-                if let Some(c) = command {
-                    self.command((sys, comp), c, verdict);
-                }
-                return;
-            }
-            GcsDecision::Forward { dests, refused_system_id } => {
-                if refused_system_id {
-                    self.refuse_system_id(k, (sys, comp), id);
-                    if trusted {
-                        self.answer_refusal(k, &f);
-                    }
-                }
-                dests
-            }
-        };
-        for d in dests {
-            if d == AUTOPILOT {
-                if let Some(link) = self.vehicle.mavlink_link() {
-                    if let Err(e) = link.send_raw(f.raw()) {
-                        tracing::debug!(error = %e, "routed frame not written to the autopilot");
-                    }
-                }
-            } else {
-                self.send_to_endpoint(d, id, f.raw(), target);
-            }
-        }
-    }
-}
-
-/// The answer to a frame refused by policy (a system id not allowed), so
-/// that the client reports a refusal instead of retrying until it times
-/// out: COMMAND_ACK DENIED for a command (whatever its id), MISSION_ACK
-/// DENIED for a mission upload or change. Sent in the name of the target
-/// (`as_target`: the autopilot when the frame was a broadcast), as the
-/// client matches the answer by its sender. `None`: the message has no
-/// refusal of its own (a STATUSTEXT says it once per source).
-#[allow(deprecated)] // MISSION_ITEM and MISSION_SET_CURRENT: still sent by older ground stations
-pub fn refusal_answer(f: &AnyFrame, as_target: (u8, u8), sequence: u8) -> Option<Vec<u8>> {
-    let to = f.source();
-    let (sys, comp) = match f.target() {
-        Some((s, c)) if s != 0 => (s, if c == 0 { as_target.1 } else { c }),
-        _ => as_target,
-    };
-    let header = MavHeader {
-        system_id: sys as _,
-        component_id: comp,
-        sequence,
-    };
-    let version = match f {
-        AnyFrame::Known(k) => k.version,
-        AnyFrame::Unknown(u) => u.version,
-    };
-    let mission = |mission_type: MavMissionType| {
-        MavMessage::MISSION_ACK(MISSION_ACK_DATA {
-            target_system: to.0,
-            target_component: to.1,
-            mavtype: MavMissionResult::MAV_MISSION_DENIED,
-            mission_type,
-            opaque_id: 0,
-        })
-    };
-    let msg = match f.message() {
-        Some(MavMessage::COMMAND_LONG(c)) => command_denied(c.command, to),
-        Some(MavMessage::COMMAND_INT(c)) => command_denied(c.command, to),
-        Some(MavMessage::MISSION_COUNT(m)) => mission(m.mission_type),
-        Some(MavMessage::MISSION_ITEM(m)) => mission(m.mission_type),
-        Some(MavMessage::MISSION_ITEM_INT(m)) => mission(m.mission_type),
-        Some(MavMessage::MISSION_CLEAR_ALL(m)) => mission(m.mission_type),
-        Some(MavMessage::MISSION_WRITE_PARTIAL_LIST(m)) => mission(m.mission_type),
-        Some(MavMessage::MISSION_SET_CURRENT(_)) => mission(MavMissionType::MAV_MISSION_TYPE_MISSION),
-        Some(_) => return None,
-        None => {
-            // A command id outside the dialect (or a COMMAND_LONG that does not decode).
-            let command = f.command_id()?;
-            let mut out = Vec::new();
-            let cmd = UnknownCommand {
-                header: MavHeader {
-                    system_id: to.0 as _,
-                    component_id: to.1,
-                    sequence: 0,
-                },
-                version,
-                command,
-                target_system: sys,
-                target_component: comp,
-            };
-            encode_unknown_command_ack(header, &cmd, MavResult::MAV_RESULT_DENIED as u8, &mut out);
-            return Some(out);
-        }
-    };
-    Some(encode(version, header, &msg))
-}
-
-fn command_denied(command: MavCmd, to: (u8, u8)) -> MavMessage {
-    MavMessage::COMMAND_ACK(COMMAND_ACK_DATA {
-        command,
-        result: MavResult::MAV_RESULT_DENIED,
-        progress: 0,
-        result_param2: 0,
-        target_system: to.0,
-        target_component: to.1,
-    })
-}
-
-/// The (system, component) a message is addressed to; `None` for broadcasts.
-pub(super) fn target_of(m: &MavMessage) -> Option<(u8, u8)> {
-    m.target_system_id().map(|s| (s, m.target_component_id().unwrap_or(0)))
-}
-
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::bridge::ground::commands::CMD_STATUS;
-    use crate::bridge::ground::signing::Signer;
     use crate::codec::mavlink::command_long;
     use crate::codec::mavlink::{decode_datagram, encode, FrameDecoder, RawFrame};
+    use crate::ground::commands::CMD_STATUS;
+    use crate::ground::refusals::refusal_answer;
+    use crate::ground::signing::Signer;
     use ::mavlink::{MavHeader, MavlinkVersion};
     use std::sync::atomic::{AtomicU64, Ordering};
 

@@ -3,8 +3,8 @@
 //! bound the speed) and a ground station (abort, adaptation on/off).
 //! The tick consults [`TimelineCursor`] once per mission step.
 
-use crate::bridge::mission::segments::Timeline;
 use crate::core::control::{Controller, ControllerCase};
+use crate::mission::segments::Timeline;
 use std::sync::Arc;
 use tokio::sync::watch;
 
@@ -130,7 +130,7 @@ mod tests {
     fn the_timeline_switches_adaptation_and_a_command_overrides_it() {
         let text = "[[segment]]\nkind = \"figure8\"\nduration_s = 10.0\nadaptation = false\n\
                     [[segment]]\nkind = \"figure8\"\ncontinue = true\nduration_s = 10.0\nadaptation = true\nmax_speed_mps = 3.0\n";
-        let m = crate::bridge::mission::Mission::parse(text, std::path::Path::new("m.toml")).unwrap();
+        let m = crate::mission::Mission::parse(text, std::path::Path::new("m.toml")).unwrap();
         let tl = m.timeline.as_ref();
         let mut ctl = Controller::new(ControllerConfig::paper(ControllerCase::Adaptive));
         let (handle, control) = FlightControl::new();

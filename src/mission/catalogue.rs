@@ -1,6 +1,6 @@
 //! The missions a ground station can start, by index.
 
-use crate::bridge::mission::Mission;
+use crate::mission::Mission;
 use std::path::{Path, PathBuf};
 
 /// A mission a ground station can start.
@@ -15,7 +15,7 @@ pub struct CatalogueEntry {
 /// gives. Files that do not load are skipped with a warning.
 pub fn mission_catalogue(dir: Option<&Path>) -> Vec<CatalogueEntry> {
     let mut out: Vec<CatalogueEntry> = Vec::new();
-    for (file, text) in crate::bridge::mission::embedded::ALL {
+    for (file, text) in crate::mission::embedded::ALL {
         match Mission::parse(text, Path::new(file)) {
             Ok(m) => out.push(CatalogueEntry {
                 name: m.name.clone(),

@@ -1,8 +1,30 @@
 //! What the ground-station side counts: refusals per endpoint, commands
 //! accepted and refused by cause.
 
-use super::station::Inner;
 use std::sync::atomic::{AtomicU64, Ordering};
+
+/// Counters of one ground-station endpoint.
+#[derive(Debug, Default)]
+pub struct EndpointStats {
+    pub rx_frames: AtomicU64,
+    pub tx_frames: AtomicU64,
+    pub tx_errors: AtomicU64,
+    pub peers: AtomicU64,
+    /// Frames dropped before routing (signing on): no signature.
+    pub rx_unsigned: AtomicU64,
+    /// ... a signature not made with our key (or a corrupted frame).
+    pub rx_bad_signature: AtomicU64,
+    /// ... a valid signature, timestamp not newer than its stream's.
+    pub rx_replayed: AtomicU64,
+    /// Frames to the autopilot from a system id not in
+    /// `ground.allowed_system_ids` beyond what an observer may send
+    /// ([`super::allowlist::observer_may_send`]), not routed to the autopilot.
+    pub rx_refused_system_id: AtomicU64,
+    /// Frames in the autopilot's (or the bridge's) system id from the ground.
+    pub rx_spoofed: AtomicU64,
+    /// Senders not served: the endpoint served its cap of peers or clients.
+    pub peers_refused: AtomicU64,
+}
 
 /// Frames one endpoint's ground stations sent that were not routed, by cause.
 #[derive(Debug, Clone, Default, PartialEq, Eq, serde::Serialize)]
@@ -53,27 +75,9 @@ impl CommandCounters {
         }
     }
 
-    pub(super) fn refused(&self) -> u64 {
+    /// Commands refused, every cause.
+    pub fn refused(&self) -> u64 {
         let s = self.snapshot();
         s.refused_system_id + s.refused_unsigned + s.refused_bad_signature + s.refused_replay
-    }
-}
-
-impl Inner {
-    pub(super) fn endpoint_refusals(&self) -> Vec<EndpointRefusals> {
-        let g = |a: &AtomicU64| a.load(Ordering::Relaxed);
-        self.endpoints
-            .iter()
-            .map(|(e, cfg)| {
-                let st = e.stats();
-                EndpointRefusals {
-                    url: cfg.url.to_string(),
-                    unsigned: g(&st.rx_unsigned),
-                    bad_signature: g(&st.rx_bad_signature),
-                    replayed: g(&st.rx_replayed),
-                    system_id: g(&st.rx_refused_system_id),
-                }
-            })
-            .collect()
     }
 }

@@ -1,6 +1,8 @@
-//! The ground-station side of the bridge: routing between `[[gcs]]`
-//! endpoints and the autopilot (`link::router`), commands to the bridge's
-//! own component by COMMAND_LONG, STATUSTEXT, and live telemetry.
+//! The ground-station router: routing between `[[gcs]]` endpoints and the
+//! autopilot, commands to the bridge's own component by COMMAND_LONG,
+//! STATUSTEXT, and live telemetry. It reaches the autopilot only through
+//! the vehicle's raw frames ([`crate::backend::RawFramePort`]) and knows
+//! nothing of the flight runtime: the CLI wires it to the bridge.
 //!
 //! Command mapping (COMMAND_LONG to the vehicle's system id, component 191;
 //! each answered with COMMAND_ACK to the sender):
@@ -32,34 +34,46 @@
 //! signed by us, from a task of their own (a bounded queue off the
 //! autopilot link's reader). A system id not in `ground.allowed_system_ids`
 //! may send the autopilot only what an observer needs
-//! (`link::router::observer_may_send`); its other frames are held back and
+//! ([`allowlist::observer_may_send`]); its other frames are held back and
 //! answered (COMMAND_ACK or MISSION_ACK DENIED).
 //!
-//! One concept a file: `station.rs` (the running side: endpoints opened,
-//! the shared state, our own frames out), `endpoints.rs` (UDP and TCP
-//! endpoints and their receive loops), `router.rs` (the routing decision
-//! and acting on it), `gate.rs` (refusals at the signing gate and for
-//! system ids), `counters.rs`, `commands.rs` (the bridge's own commands),
-//! `catalogue.rs` (the missions offered), `telemetry.rs` (heartbeat and
-//! live telemetry), `signing.rs` (MAVLink 2 signing) and `control.rs` (what
-//! a ground station and the mission's timeline may change in a flight).
+//! One concept a file:
+//! - `endpoints.rs` (the `[[gcs]]` endpoints, opened), `udp.rs` and
+//!   `tcp.rs` (the two kinds of endpoint);
+//! - `frame.rs` (a frame as the router takes it), `table.rs` (which
+//!   endpoint hears whom), `allowlist.rs` (what an observer may send),
+//!   `signing.rs` (MAVLink 2 signing and the gate), `router.rs` (the pure
+//!   routing decision), `forward.rs` (acting on it, both ways);
+//! - `outbox.rs` (our own frames out), `refusals.rs` (counted, logged once,
+//!   answered), `counters.rs`, `commands.rs` (the bridge's own commands),
+//!   `flight.rs` (the flight a ground station started), `telemetry.rs`
+//!   (heartbeat and live telemetry), `station.rs` (the parts wired and
+//!   started).
 
-mod catalogue;
+pub mod allowlist;
 mod commands;
-pub mod control;
 mod counters;
 mod endpoints;
-mod gate;
+mod flight;
+mod forward;
+pub mod frame;
+mod outbox;
+mod refusals;
 mod router;
 pub mod signing;
 mod station;
+pub mod table;
+pub mod tcp;
 mod telemetry;
+pub mod udp;
 
-pub use catalogue::{mission_catalogue, CatalogueEntry};
+pub use allowlist::{observer_may_send, OBSERVER_COMMANDS, OBSERVER_MESSAGES};
 pub use commands::{StartRequest, CMD_ABORT, CMD_ADAPTATION, CMD_SAVE_XI, CMD_START, CMD_STATUS};
-pub use counters::{CommandCounters, CommandCounts, EndpointRefusals};
-pub use router::{refusal_answer, GcsDecision, GcsRouter, AUTOPILOT};
-pub use station::{GroundStation, TapSlot};
+pub use counters::{CommandCounters, CommandCounts, EndpointRefusals, EndpointStats};
+pub use frame::AnyFrame;
+pub use refusals::refusal_answer;
+pub use router::{GcsDecision, GcsRouter, AUTOPILOT};
+pub use station::{GroundStation, StationSetup, TapSlot};
 
 /// Why the ground-station side cannot start.
 #[derive(Debug, thiserror::Error)]

@@ -255,7 +255,7 @@ fn present(s: &SegmentFile) -> Vec<&'static str> {
 /// mission is at most `mission::MAX_DURATION_S` long anyway.
 fn positive(k: String, v: f64) -> Result<f64, Invalid> {
     ensure(
-        v.is_finite() && v > 0.0 && v <= crate::bridge::mission::MAX_DURATION_S,
+        v.is_finite() && v > 0.0 && v <= crate::mission::MAX_DURATION_S,
         &k,
         v,
         "must be finite, > 0 and at most 3600",

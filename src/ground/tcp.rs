@@ -14,7 +14,8 @@
 //! on) a client receives nothing until the router admits it
 //! ([`TcpEndpoint::admit_client`]: a validly signed frame).
 
-use super::router::{AnyFrame, EndpointStats};
+use super::counters::EndpointStats;
+use super::frame::AnyFrame;
 use crate::codec::mavlink::FrameDecoder;
 use std::collections::HashMap;
 use std::net::SocketAddr;

@@ -11,7 +11,13 @@
 //! omega = 1.0
 //! ```
 
+pub mod catalogue;
+pub mod control;
+pub mod progress;
 pub mod segments;
+
+pub use catalogue::{mission_catalogue, CatalogueEntry};
+pub use progress::Progress;
 
 use crate::config::{ensure, ensure_flyable, parse_toml, ConfigError, Invalid};
 use crate::core::frames::Vec4;
@@ -133,13 +139,13 @@ pub const MAX_DURATION_S: f64 = 3600.0;
 
 /// Shipped missions, embedded so the demo runs from any directory.
 pub mod embedded {
-    pub const FIGURE8: &str = include_str!("../../../config/missions/figure8.toml");
-    pub const FIGURE8_OUTDOOR: &str = include_str!("../../../config/missions/figure8-outdoor.toml");
-    pub const FIGURE8_W025: &str = include_str!("../../../config/missions/paper-figure8-w025.toml");
-    pub const FIGURE8_W05: &str = include_str!("../../../config/missions/paper-figure8-w05.toml");
-    pub const FIGURE8_W1: &str = include_str!("../../../config/missions/paper-figure8-w1.toml");
-    pub const FLIGHT_EXPERIMENT: &str = include_str!("../../../config/missions/paper-flight-experiment.toml");
-    pub const TOUR: &str = include_str!("../../../config/missions/segments-tour.toml");
+    pub const FIGURE8: &str = include_str!("../../config/missions/figure8.toml");
+    pub const FIGURE8_OUTDOOR: &str = include_str!("../../config/missions/figure8-outdoor.toml");
+    pub const FIGURE8_W025: &str = include_str!("../../config/missions/paper-figure8-w025.toml");
+    pub const FIGURE8_W05: &str = include_str!("../../config/missions/paper-figure8-w05.toml");
+    pub const FIGURE8_W1: &str = include_str!("../../config/missions/paper-figure8-w1.toml");
+    pub const FLIGHT_EXPERIMENT: &str = include_str!("../../config/missions/paper-flight-experiment.toml");
+    pub const TOUR: &str = include_str!("../../config/missions/segments-tour.toml");
     /// Every shipped mission by file name (what `mission list` and a
     /// start-by-name on a waiting bridge offer when no directory is given).
     pub const ALL: [(&str, &str); 7] = [
