@@ -7,6 +7,7 @@ use super::tick::{Phase, TickEvent};
 use super::RuntimeError;
 use crate::backend::{BackendError, ReadyOptions, TakeoffStyle, Telemetry, Vehicle};
 use crate::config::companion::{CompanionConfig, Geofence, StopAction};
+use crate::core::frames::Vec4;
 use crate::core::trajectory::Trajectory;
 use crate::mission::{Mission, MissionEnd, PlacedMission};
 use std::sync::{Arc, OnceLock};
@@ -178,14 +179,37 @@ impl Sequencer<'_> {
     }
 
     async fn sequence(&self, mission: &Mission, events: &mut mpsc::UnboundedReceiver<TickEvent>) -> Result<(), Interrupt> {
-        let say = self.say;
+        let (home, placed) = self.link_up(mission).await?;
+        let start = placed.start_pose();
+        let style = self.vehicle.takeoff_style();
+        self.take_control(style).await?;
+        self.arm(events).await?;
+        match style {
+            TakeoffStyle::OwnHover => self.own_hover(events, start[2] - home[2]).await?,
+            TakeoffStyle::ToHeight => self.take_off_to_height(events, home[2], (start[2] - home[2]).max(0.5)).await?,
+            TakeoffStyle::Setpoints => {}
+        }
+        self.climb_to_start(events, home, start).await?;
+        self.fly_mission(events, mission, placed).await?;
+        let action = match mission.end {
+            MissionEnd::Land => StopAction::Land,
+            MissionEnd::Hold => StopAction::Hold,
+        };
+        self.set_phase(Phase::Zero { guarded: true });
+        self.stop(action).await.map_err(Interrupt::Error)?;
+        Ok(())
+    }
+
+    /// Wait for the vehicle and its first state; place the mission and the
+    /// geofence where it stands.
+    async fn link_up(&self, mission: &Mission) -> Result<(Vec4, Arc<PlacedMission>), Interrupt> {
         let ready = ReadyOptions {
             timeout: self.cfg.wait_timeout,
             position_hz: self.cfg.local_position_hz,
             attitude_hz: self.cfg.attitude_hz,
             mode_hz: self.cfg.mode_hz,
         };
-        let first = self.vehicle.wait_ready(ready, say).await?;
+        let first = self.vehicle.wait_ready(ready, self.say).await?;
         let home = first.state.pose;
         let status = self.vehicle.current_status();
         self.timeline.emit(EventKind::LinkUp {
@@ -206,7 +230,7 @@ impl Sequencer<'_> {
             let _ = self.fence.set(local);
         }
         let start = placed.start_pose();
-        say(&format!(
+        (self.say)(&format!(
             "home at ({:.2}, {:.2}, {:.2}) m, yaw {:.0} deg; mission start at ({:.2}, {:.2}, {:.2}) m",
             home[0],
             home[1],
@@ -216,17 +240,27 @@ impl Sequencer<'_> {
             start[1],
             start[2]
         ));
-        let style = self.vehicle.takeoff_style();
-        // Proof of life: PX4 refuses OFFBOARD without a recent setpoint stream.
+        Ok((home, placed))
+    }
+
+    /// The control mode, after the setpoint stream a vehicle that climbs on
+    /// setpoints needs first (PX4 refuses OFFBOARD without one).
+    async fn take_control(&self, style: TakeoffStyle) -> Result<(), Interrupt> {
         if style == TakeoffStyle::Setpoints {
             self.set_phase(Phase::Zero { guarded: false });
             self.timeline.emit(EventKind::StreamStarted { rate_hz: self.cfg.rate_hz });
-            say(&format!("streaming setpoints for {:.1} s", self.cfg.flight.preflight_stream_s));
+            (self.say)(&format!("streaming setpoints for {:.1} s", self.cfg.flight.preflight_stream_s));
             tokio::time::sleep(self.cfg.preflight_stream).await;
         }
         let mode = self.vehicle.take_control().await?;
-        say(&format!("mode {mode}"));
+        (self.say)(&format!("mode {mode}"));
         self.timeline.emit(EventKind::ModeConfirmed { mode });
+        Ok(())
+    }
+
+    /// Arm, or wait for the pilot to.
+    async fn arm(&self, events: &mut mpsc::UnboundedReceiver<TickEvent>) -> Result<(), Interrupt> {
+        let say = self.say;
         if self.cfg.flight.arm {
             self.guarded(events, self.arm_when_ready()).await?;
             say("armed");
@@ -237,42 +271,47 @@ impl Sequencer<'_> {
             say("armed by the pilot");
             self.timeline.emit(EventKind::Armed { by: "the pilot".into() });
         }
-        if style == TakeoffStyle::OwnHover {
-            // AR.Drone: its own take-off to its own hover height (the
-            // firmware holds it while the take-off bit is set).
-            self.set_phase(Phase::Zero { guarded: false });
-            say("taking off");
-            self.timeline.emit(EventKind::TakeOff {
-                height_m: start[2] - home[2],
-            });
-            self.guarded(events, self.vehicle.take_off(start[2] - home[2])).await?;
-            say("hovering");
-        }
-        if style == TakeoffStyle::ToHeight {
-            // ArduPilot: its own take-off; setpoints now would cancel it.
-            self.set_phase(Phase::Silent { guarded: true });
-            let height = (start[2] - home[2]).max(0.5);
-            self.guarded(events, self.vehicle.take_off(height)).await?;
-            say(&format!("taking off to {height:.2} m"));
-            self.timeline.emit(EventKind::TakeOff { height_m: height });
-            let mut telemetry = self.vehicle.telemetry();
-            let target = home[2] + 0.9 * height;
-            let reached = self.guarded(events, async {
-                tokio::time::timeout(
-                    Duration::from_secs(30),
-                    telemetry.wait_for(|t| t.is_some_and(|t| t.state.pose[2] >= target)),
-                )
-                .await
-                .map_err(|_| BackendError::Timeout {
-                    after: Duration::from_secs(30),
-                    what: "the take-off height".into(),
-                })?
-                .map_err(|_| BackendError::Closed)
-                .map(|_| ())
-            });
-            reached.await?;
-        }
-        // Transfer to the start pose with the kinematic law, then settle.
+        Ok(())
+    }
+
+    /// AR.Drone: its own take-off to its own hover height (the firmware
+    /// holds it while the take-off bit is set).
+    async fn own_hover(&self, events: &mut mpsc::UnboundedReceiver<TickEvent>, height_m: f64) -> Result<(), Interrupt> {
+        self.set_phase(Phase::Zero { guarded: false });
+        (self.say)("taking off");
+        self.timeline.emit(EventKind::TakeOff { height_m });
+        self.guarded(events, self.vehicle.take_off(height_m)).await?;
+        (self.say)("hovering");
+        Ok(())
+    }
+
+    /// ArduPilot: its own take-off, silent until 90 % of the height
+    /// (setpoints now would cancel it).
+    async fn take_off_to_height(&self, events: &mut mpsc::UnboundedReceiver<TickEvent>, home_z: f64, height: f64) -> Result<(), Interrupt> {
+        self.set_phase(Phase::Silent { guarded: true });
+        self.guarded(events, self.vehicle.take_off(height)).await?;
+        (self.say)(&format!("taking off to {height:.2} m"));
+        self.timeline.emit(EventKind::TakeOff { height_m: height });
+        let mut telemetry = self.vehicle.telemetry();
+        let target = home_z + 0.9 * height;
+        let reached = self.guarded(events, async {
+            tokio::time::timeout(
+                Duration::from_secs(30),
+                telemetry.wait_for(|t| t.is_some_and(|t| t.state.pose[2] >= target)),
+            )
+            .await
+            .map_err(|_| BackendError::Timeout {
+                after: Duration::from_secs(30),
+                what: "the take-off height".into(),
+            })?
+            .map_err(|_| BackendError::Closed)
+            .map(|_| ())
+        });
+        reached.await
+    }
+
+    /// Transfer to the start pose with the kinematic law, then settle.
+    async fn climb_to_start(&self, events: &mut mpsc::UnboundedReceiver<TickEvent>, home: Vec4, start: Vec4) -> Result<(), Interrupt> {
         let from = self.newest().map(|t| t.state.pose).unwrap_or(home);
         let dist = ((start[0] - from[0]).powi(2) + (start[1] - from[1]).powi(2) + (start[2] - from[2]).powi(2)).sqrt();
         let duration = (dist / self.cfg.flight.approach_speed_mps).max(2.0);
@@ -281,7 +320,7 @@ impl Sequencer<'_> {
             to: start.into(),
             duration_s: duration,
         };
-        say(&format!("climbing to the start pose ({dist:.2} m in {duration:.1} s)"));
+        (self.say)(&format!("climbing to the start pose ({dist:.2} m in {duration:.1} s)"));
         self.timeline.emit(EventKind::Phase {
             phase: "climb".into(),
             detail: format!("to the start pose, {dist:.2} m in {duration:.1} s"),
@@ -291,31 +330,32 @@ impl Sequencer<'_> {
             t0: crate::clock::now(),
             segment_s: duration,
         });
-        self.wait_event(events, TickEvent::ApproachDone).await?;
-        say(&format!(
-            "mission {} ({:.0} s, case {})",
-            mission.name, mission.duration_s, self.cfg.case
-        ));
+        self.wait_event(events, TickEvent::ApproachDone).await
+    }
+
+    /// The mission itself, from its start pose to its end.
+    async fn fly_mission(
+        &self,
+        events: &mut mpsc::UnboundedReceiver<TickEvent>,
+        mission: &Mission,
+        placed: Arc<PlacedMission>,
+    ) -> Result<(), Interrupt> {
+        let what = format!("{} ({:.0} s, case {})", mission.name, mission.duration_s, self.cfg.case);
+        (self.say)(&format!("mission {what}"));
         self.set_phase(Phase::Mission {
-            placed: placed.clone(),
+            placed,
             t0: crate::clock::now(),
         });
         self.timeline.emit(EventKind::Phase {
             phase: "mission".into(),
-            detail: format!("{} ({:.0} s, case {})", mission.name, mission.duration_s, self.cfg.case),
+            detail: what,
         });
         self.wait_event(events, TickEvent::MissionDone).await?;
-        say("mission complete");
+        (self.say)("mission complete");
         self.timeline.emit(EventKind::Phase {
             phase: "mission_complete".into(),
             detail: mission.name.clone(),
         });
-        let action = match mission.end {
-            MissionEnd::Land => StopAction::Land,
-            MissionEnd::Hold => StopAction::Hold,
-        };
-        self.set_phase(Phase::Zero { guarded: true });
-        self.stop(action).await.map_err(Interrupt::Error)?;
         Ok(())
     }
 

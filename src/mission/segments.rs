@@ -251,272 +251,342 @@ fn present(s: &SegmentFile) -> Vec<&'static str> {
     v
 }
 
-/// A positive number of at most an hour's worth (s, cycles, m/s): a
-/// mission is at most `mission::MAX_DURATION_S` long anyway.
+/// The lowest take-off height (m): below it the vehicle is still in ground effect.
+const MIN_TAKEOFF_M: f64 = 0.3;
+
+/// A positive number of at most a mission's length (s, cycles, m/s):
+/// a mission is at most [`crate::mission::MAX_DURATION_S`] long anyway.
 fn positive(k: String, v: f64) -> Result<f64, Invalid> {
+    let max = crate::mission::MAX_DURATION_S;
     ensure(
-        v.is_finite() && v > 0.0 && v <= crate::mission::MAX_DURATION_S,
+        v.is_finite() && v > 0.0 && v <= max,
         &k,
         v,
-        "must be finite, > 0 and at most 3600",
+        &format!("must be finite, > 0 and at most {max}"),
     )?;
     Ok(v)
 }
 
-/// Resolve `segments` into the trajectory and its timeline.
-pub fn resolve(segments: &[SegmentFile]) -> Result<(Trajectory, Timeline), Invalid> {
-    ensure(!segments.is_empty(), "segment", 0, "a mission needs at least one segment")?;
-    let mut timeline = Timeline::default();
-    let mut pieces: Vec<Piece> = Vec::new();
-    // Where the reference is at the end of what is resolved so far (mission frame).
-    let mut cursor: Option<State> = None;
-    let mut t = 0.0;
-    // The last periodic segment: its trajectory and its phase at its end, for `continue`.
-    let mut last_periodic: Option<(Trajectory, f64)> = None;
-    let n = segments.len();
-    for (i, s) in segments.iter().enumerate() {
-        let kind = s.kind.ok_or_else(|| {
+/// A segment's trajectory and validation errors keyed by the segment.
+fn keyed(i: usize) -> impl Fn(crate::core::trajectory::TrajectoryError) -> Invalid {
+    move |e| Invalid {
+        key: key(i, &e.key),
+        value: e.value,
+        reason: e.reason,
+    }
+}
+
+fn distance(a: &[f64; 4], b: &[f64; 4]) -> f64 {
+    ((b[0] - a[0]).powi(2) + (b[1] - a[1]).powi(2) + (b[2] - a[2]).powi(2)).sqrt()
+}
+
+/// What every segment may carry besides its curve.
+struct Common {
+    case: Option<ControllerCase>,
+    label: String,
+    /// The speed a segment without its own is timed for (m/s).
+    speed_goal: f64,
+}
+
+/// The segment's kind, its keys for that kind, and what every segment may carry.
+fn check_common(i: usize, s: &SegmentFile) -> Result<(SegmentKind, Common), Invalid> {
+    let kind = s.kind.ok_or_else(|| {
+        Invalid::new(
+            &key(i, "kind"),
+            "absent",
+            "give takeoff, hover, goto, figure8, circle, waypoints or land",
+        )
+    })?;
+    for k in present(s) {
+        ensure(
+            allowed(kind).contains(&k),
+            &key(i, k),
+            kind.name(),
+            &format!("not a key of a {} segment (it takes {:?})", kind.name(), allowed(kind)),
+        )?;
+    }
+    let case = match &s.case {
+        None => None,
+        Some(c) => Some(ControllerCase::parse(c).ok_or_else(|| {
             Invalid::new(
-                &key(i, "kind"),
-                "absent",
-                "give takeoff, hover, goto, figure8, circle, waypoints or land",
+                &key(i, "case"),
+                c,
+                "must be kinematic, fixed, adaptive, identified, feedforward or autopilot",
             )
-        })?;
-        for k in present(s) {
-            ensure(
-                allowed(kind).contains(&k),
-                &key(i, k),
-                kind.name(),
-                &format!("not a key of a {} segment (it takes {:?})", kind.name(), allowed(kind)),
-            )?;
-        }
-        let case = match &s.case {
-            None => None,
-            Some(c) => Some(ControllerCase::parse(c).ok_or_else(|| {
-                Invalid::new(
-                    &key(i, "case"),
-                    c,
-                    "must be kinematic, fixed, adaptive, identified, feedforward or autopilot",
-                )
-            })?),
+        })?),
+    };
+    if let Some(v) = s.max_speed_mps {
+        let max = crate::config::limits::MAX_SPEED_MPS;
+        ensure(
+            v.is_finite() && v > 0.0 && v <= max,
+            &key(i, "max_speed_mps"),
+            v,
+            &format!("must be in (0, {max}] m/s"),
+        )?;
+    }
+    if let Some(g) = s.geofence {
+        ensure(
+            g.min.iter().chain(g.max.iter()).all(|x| x.is_finite()) && (0..3).all(|a| g.min[a] < g.max[a]),
+            &key(i, "geofence"),
+            (g.min, g.max),
+            "min must be below max on every axis, all finite",
+        )?;
+    }
+    let common = Common {
+        case,
+        label: s.label.clone().unwrap_or_else(|| kind.name().to_string()),
+        speed_goal: s.max_speed_mps.unwrap_or(DEFAULT_SPEED_MPS),
+    };
+    Ok((kind, common))
+}
+
+/// A figure-eight or circle segment's curve: the paper's figure-eight (or
+/// a unit circle) with the segment's keys.
+fn periodic_curve(kind: SegmentKind, s: &SegmentFile) -> Trajectory {
+    if kind == SegmentKind::Figure8 {
+        let Trajectory::Figure8 {
+            rho,
+            center,
+            y_scale,
+            z_amp,
+            yaw_amp,
+            ..
+        } = Trajectory::paper_figure8(1.0)
+        else {
+            unreachable!("paper_figure8 is a figure8")
         };
-        if let Some(v) = s.max_speed_mps {
-            ensure(
-                v.is_finite() && v > 0.0 && v <= crate::config::limits::MAX_SPEED_MPS,
-                &key(i, "max_speed_mps"),
-                v,
-                "must be in (0, 25] m/s",
-            )?;
+        Trajectory::Figure8 {
+            rho: s.rho.unwrap_or(rho),
+            omega: s.omega.unwrap_or(1.0),
+            center: s.center.unwrap_or(center),
+            y_scale: s.y_scale.unwrap_or(y_scale),
+            z_amp: s.z_amp.unwrap_or(z_amp),
+            yaw_amp: s.yaw_amp.unwrap_or(yaw_amp),
         }
-        if let Some(g) = s.geofence {
-            ensure(
-                g.min.iter().chain(g.max.iter()).all(|x| x.is_finite()) && (0..3).all(|a| g.min[a] < g.max[a]),
+    } else {
+        Trajectory::Circle {
+            center: s.center.unwrap_or([0.0, 0.0, 1.0]),
+            radius: s.radius.unwrap_or(1.0),
+            omega: s.omega.unwrap_or(0.5),
+            yaw: s.yaw.unwrap_or(0.0),
+            face_tangent: s.face_tangent.unwrap_or(false),
+        }
+    }
+}
+
+/// The geofence of a segment holds its whole reference, sampled at 20 Hz
+/// (a loader check; the bridge's own fence still clamps in flight).
+fn check_fence(i: usize, g: &SegmentFence, trajectory: &Trajectory, duration: f64) -> Result<(), Invalid> {
+    let steps = (duration * 20.0).ceil().min(2e6) as usize;
+    for k in 0..=steps {
+        let p = trajectory.sample(k as f64 / 20.0).pose;
+        if !(0..3).all(|a| (g.min[a]..=g.max[a]).contains(&p[a])) {
+            return Err(Invalid::new(
                 &key(i, "geofence"),
                 (g.min, g.max),
-                "min must be below max on every axis, all finite",
-            )?;
+                &format!(
+                    "the segment's reference leaves the box at {:.2} s ({:.2}, {:.2}, {:.2})",
+                    k as f64 / 20.0,
+                    p[0],
+                    p[1],
+                    p[2]
+                ),
+            ));
         }
-        let label = s.label.clone().unwrap_or_else(|| kind.name().to_string());
-        let speed_goal = s.max_speed_mps.unwrap_or(DEFAULT_SPEED_MPS);
-        // The segment's own trajectory (mission frame) and length.
-        let (trajectory, duration): (Trajectory, f64) = match kind {
-            SegmentKind::Takeoff => {
-                ensure(i == 0, &key(i, "kind"), "takeoff", "a takeoff must be the first segment")?;
-                let h = s.height_m.unwrap_or(1.0);
-                ensure(
-                    h.is_finite() && (0.3..=crate::config::limits::MAX_EXTENT_M).contains(&h),
-                    &key(i, "height_m"),
-                    h,
-                    "must be in [0.3, 1000] m",
-                )?;
-                timeline.takeoff_height_m = Some(h);
-                // The bridge climbs to the first pose before t = 0: no piece.
-                cursor = Some(State::new([0.0, 0.0, h, 0.0], [0.0; 4], [0.0; 4]));
-                continue;
+    }
+    Ok(())
+}
+
+/// The segments resolved so far: the pieces, the timeline, where the
+/// reference ends and when.
+#[derive(Default)]
+struct Resolver {
+    timeline: Timeline,
+    pieces: Vec<Piece>,
+    /// Where the reference is at the end of what is resolved so far (mission frame).
+    cursor: Option<State>,
+    t: f64,
+    /// The last periodic segment: its curve and its phase at its end, for `continue`.
+    last_periodic: Option<(Trajectory, f64)>,
+}
+
+impl Resolver {
+    /// A take-off: the bridge climbs to its height before t = 0, so no piece.
+    fn takeoff(&mut self, i: usize, s: &SegmentFile) -> Result<(), Invalid> {
+        ensure(i == 0, &key(i, "kind"), "takeoff", "a takeoff must be the first segment")?;
+        let h = s.height_m.unwrap_or(1.0);
+        let max = crate::config::limits::MAX_EXTENT_M;
+        ensure(
+            h.is_finite() && (MIN_TAKEOFF_M..=max).contains(&h),
+            &key(i, "height_m"),
+            h,
+            &format!("must be in [{MIN_TAKEOFF_M}, {max}] m"),
+        )?;
+        self.timeline.takeoff_height_m = Some(h);
+        self.cursor = Some(State::new([0.0, 0.0, h, 0.0], [0.0; 4], [0.0; 4]));
+        Ok(())
+    }
+
+    fn hover(&self, i: usize, s: &SegmentFile) -> Result<(Trajectory, f64), Invalid> {
+        let d = positive(key(i, "duration_s"), s.duration_s.unwrap_or(f64::NAN)).map_err(|e| Invalid {
+            reason: "a hover needs duration_s > 0".into(),
+            ..e
+        })?;
+        let pose = s.pose.or(self.cursor.map(|c| c.pose)).unwrap_or([0.0, 0.0, 1.0, 0.0]);
+        Ok((Trajectory::Hover { pose }, d))
+    }
+
+    fn goto(&self, i: usize, s: &SegmentFile, speed_goal: f64) -> Result<(Trajectory, f64), Invalid> {
+        let to = s
+            .pose
+            .ok_or_else(|| Invalid::new(&key(i, "pose"), "absent", "a goto needs pose = [x, y, z, yaw]"))?;
+        let from = self.cursor.map(|c| c.pose).unwrap_or(to);
+        let d = match (s.duration_s, s.speed_mps) {
+            (Some(d), None) => positive(key(i, "duration_s"), d)?,
+            (None, speed) => {
+                let v = positive(key(i, "speed_mps"), speed.unwrap_or(speed_goal))?;
+                // Minimum-jerk peaks at 1.875 x the average speed.
+                (1.875 * distance(&from, &to) / v)
+                    .max(1.875 * wrap_pi(to[3] - from[3]).abs() / 0.5)
+                    .max(1.0)
             }
-            SegmentKind::Land => {
-                ensure(i == n - 1, &key(i, "kind"), "land", "a land must be the last segment")?;
-                timeline.lands = true;
-                break;
-            }
-            SegmentKind::Hover => {
-                let d = positive(key(i, "duration_s"), s.duration_s.unwrap_or(f64::NAN)).map_err(|e| Invalid {
-                    reason: "a hover needs duration_s > 0".into(),
-                    ..e
-                })?;
-                let pose = s.pose.or(cursor.map(|c| c.pose)).unwrap_or([0.0, 0.0, 1.0, 0.0]);
-                (Trajectory::Hover { pose }, d)
-            }
-            SegmentKind::Goto => {
-                let to = s
-                    .pose
-                    .ok_or_else(|| Invalid::new(&key(i, "pose"), "absent", "a goto needs pose = [x, y, z, yaw]"))?;
-                let from = cursor.map(|c| c.pose).unwrap_or(to);
-                let dist = ((to[0] - from[0]).powi(2) + (to[1] - from[1]).powi(2) + (to[2] - from[2]).powi(2)).sqrt();
-                let d = match (s.duration_s, s.speed_mps) {
-                    (Some(d), None) => positive(key(i, "duration_s"), d)?,
-                    (None, speed) => {
-                        let v = positive(key(i, "speed_mps"), speed.unwrap_or(speed_goal))?;
-                        // Minimum-jerk peaks at 1.875 x the average speed.
-                        (1.875 * dist / v).max(1.875 * wrap_pi(to[3] - from[3]).abs() / 0.5).max(1.0)
-                    }
-                    (Some(_), Some(_)) => return Err(Invalid::new(&key(i, "speed_mps"), "both", "give speed_mps or duration_s, not both")),
-                };
-                (Trajectory::Segment { from, to, duration_s: d }, d)
-            }
-            SegmentKind::Figure8 | SegmentKind::Circle => {
-                let base = if kind == SegmentKind::Figure8 {
-                    let d = Trajectory::paper_figure8(1.0);
-                    let Trajectory::Figure8 {
-                        rho,
-                        center,
-                        y_scale,
-                        z_amp,
-                        yaw_amp,
-                        ..
-                    } = d
-                    else {
-                        unreachable!("paper_figure8 is a figure8")
-                    };
-                    Trajectory::Figure8 {
-                        rho: s.rho.unwrap_or(rho),
-                        omega: s.omega.unwrap_or(1.0),
-                        center: s.center.unwrap_or(center),
-                        y_scale: s.y_scale.unwrap_or(y_scale),
-                        z_amp: s.z_amp.unwrap_or(z_amp),
-                        yaw_amp: s.yaw_amp.unwrap_or(yaw_amp),
-                    }
-                } else {
-                    Trajectory::Circle {
-                        center: s.center.unwrap_or([0.0, 0.0, 1.0]),
-                        radius: s.radius.unwrap_or(1.0),
-                        omega: s.omega.unwrap_or(0.5),
-                        yaw: s.yaw.unwrap_or(0.0),
-                        face_tangent: s.face_tangent.unwrap_or(false),
-                    }
-                };
-                base.validate().map_err(|e| Invalid {
-                    key: key(i, &e.key),
-                    value: e.value,
-                    reason: e.reason,
-                })?;
-                let omega = match &base {
-                    Trajectory::Figure8 { omega, .. } | Trajectory::Circle { omega, .. } => omega.abs(),
-                    _ => 1.0,
-                };
-                // One cycle of the figure-eight is 4 pi / omega (y runs at omega / 2).
-                let period = if kind == SegmentKind::Figure8 { 4.0 } else { 2.0 } * std::f64::consts::PI / omega;
-                let d = match (s.duration_s, s.cycles) {
-                    (Some(d), None) => positive(key(i, "duration_s"), d)?,
-                    (None, Some(c)) => positive(key(i, "cycles"), c)? * period,
-                    (None, None) => return Err(Invalid::new(&key(i, "duration_s"), "absent", "give duration_s or cycles")),
-                    (Some(_), Some(_)) => return Err(Invalid::new(&key(i, "cycles"), "both", "give duration_s or cycles, not both")),
-                };
-                let phase = if s.continue_ == Some(true) {
-                    match &last_periodic {
-                        Some((prev, phase_end)) if *prev == base => *phase_end,
-                        _ => {
-                            return Err(Invalid::new(
-                                &key(i, "continue"),
-                                true,
-                                "continue needs the segment just before to be the same curve (same kind and keys)",
-                            ))
-                        }
-                    }
-                } else {
-                    0.0
-                };
-                last_periodic = Some((base.clone(), phase + d));
-                let tr = if phase > 0.0 {
-                    Trajectory::Phased {
-                        phase_s: phase,
-                        trajectory: Box::new(base),
-                    }
-                } else {
-                    base
-                };
-                (tr, d)
-            }
-            SegmentKind::Waypoints => {
-                let points = s.points.clone().unwrap_or_default();
-                ensure(
-                    !points.is_empty(),
-                    &key(i, "points"),
-                    points.len(),
-                    "needs at least one [x, y, z, yaw]",
-                )?;
-                let hold_s = s.hold_s.unwrap_or(0.0);
-                ensure(hold_s.is_finite() && hold_s >= 0.0, &key(i, "hold_s"), hold_s, "must be >= 0 s")?;
-                let leg_s = match (s.leg_s, s.speed_mps) {
-                    (Some(l), None) => positive(key(i, "leg_s"), l)?,
-                    (None, speed) => {
-                        let v = positive(key(i, "speed_mps"), speed.unwrap_or(speed_goal))?;
-                        let longest = points
-                            .windows(2)
-                            .map(|w| ((w[1][0] - w[0][0]).powi(2) + (w[1][1] - w[0][1]).powi(2) + (w[1][2] - w[0][2]).powi(2)).sqrt())
-                            .fold(0.0, f64::max);
-                        (1.875 * longest / v).max(1.0)
-                    }
-                    (Some(_), Some(_)) => return Err(Invalid::new(&key(i, "speed_mps"), "both", "give speed_mps or leg_s, not both")),
-                };
-                let tr = Trajectory::Waypoints { points, leg_s, hold_s };
-                let d = tr.duration().unwrap_or(0.0).max(leg_s);
-                (tr, d)
+            (Some(_), Some(_)) => return Err(Invalid::new(&key(i, "speed_mps"), "both", "give speed_mps or duration_s, not both")),
+        };
+        Ok((Trajectory::Segment { from, to, duration_s: d }, d))
+    }
+
+    fn periodic(&mut self, i: usize, kind: SegmentKind, s: &SegmentFile) -> Result<(Trajectory, f64), Invalid> {
+        let base = periodic_curve(kind, s);
+        base.validate().map_err(keyed(i))?;
+        let omega = match &base {
+            Trajectory::Figure8 { omega, .. } | Trajectory::Circle { omega, .. } => omega.abs(),
+            _ => 1.0,
+        };
+        // One cycle of the figure-eight is 4 pi / omega (y runs at omega / 2).
+        let period = if kind == SegmentKind::Figure8 { 4.0 } else { 2.0 } * std::f64::consts::PI / omega;
+        let d = match (s.duration_s, s.cycles) {
+            (Some(d), None) => positive(key(i, "duration_s"), d)?,
+            (None, Some(c)) => positive(key(i, "cycles"), c)? * period,
+            (None, None) => return Err(Invalid::new(&key(i, "duration_s"), "absent", "give duration_s or cycles")),
+            (Some(_), Some(_)) => return Err(Invalid::new(&key(i, "cycles"), "both", "give duration_s or cycles, not both")),
+        };
+        let phase = match (s.continue_ == Some(true), &self.last_periodic) {
+            (false, _) => 0.0,
+            (true, Some((prev, phase_end))) if *prev == base => *phase_end,
+            (true, _) => {
+                return Err(Invalid::new(
+                    &key(i, "continue"),
+                    true,
+                    "continue needs the segment just before to be the same curve (same kind and keys)",
+                ))
             }
         };
-        if kind != SegmentKind::Figure8 && kind != SegmentKind::Circle {
-            last_periodic = None;
+        self.last_periodic = Some((base.clone(), phase + d));
+        let tr = if phase > 0.0 {
+            Trajectory::Phased {
+                phase_s: phase,
+                trajectory: Box::new(base),
+            }
+        } else {
+            base
+        };
+        Ok((tr, d))
+    }
+
+    fn waypoints(&self, i: usize, s: &SegmentFile, speed_goal: f64) -> Result<(Trajectory, f64), Invalid> {
+        let points = s.points.clone().unwrap_or_default();
+        ensure(
+            !points.is_empty(),
+            &key(i, "points"),
+            points.len(),
+            "needs at least one [x, y, z, yaw]",
+        )?;
+        let hold_s = s.hold_s.unwrap_or(0.0);
+        ensure(hold_s.is_finite() && hold_s >= 0.0, &key(i, "hold_s"), hold_s, "must be >= 0 s")?;
+        let leg_s = match (s.leg_s, s.speed_mps) {
+            (Some(l), None) => positive(key(i, "leg_s"), l)?,
+            (None, speed) => {
+                let v = positive(key(i, "speed_mps"), speed.unwrap_or(speed_goal))?;
+                let longest = points.windows(2).map(|w| distance(&w[0], &w[1])).fold(0.0, f64::max);
+                (1.875 * longest / v).max(1.0)
+            }
+            (Some(_), Some(_)) => return Err(Invalid::new(&key(i, "speed_mps"), "both", "give speed_mps or leg_s, not both")),
+        };
+        let tr = Trajectory::Waypoints { points, leg_s, hold_s };
+        let d = tr.duration().unwrap_or(0.0).max(leg_s);
+        Ok((tr, d))
+    }
+
+    /// A timeline entry of segment `i` from now on: `what` (kind, label),
+    /// `span` (duration s, peak horizontal speed m/s).
+    fn entry(&self, i: usize, s: &SegmentFile, common: &Common, what: (&str, String), span: (f64, f64)) -> TimelineEntry {
+        let ((kind, label), (duration_s, peak)) = (what, span);
+        TimelineEntry {
+            start_s: self.t,
+            duration_s,
+            kind: kind.into(),
+            label,
+            segment: i,
+            case: common.case,
+            adaptation: s.adaptation,
+            max_speed_mps: s.max_speed_mps,
+            geofence: s.geofence,
+            peak_speed_mps: peak,
         }
-        trajectory.validate().map_err(|e| Invalid {
-            key: key(i, &e.key),
-            value: e.value,
-            reason: e.reason,
-        })?;
+    }
+
+    fn push(&mut self, entry: TimelineEntry, trajectory: Trajectory) {
+        self.t += entry.duration_s;
+        self.pieces.push(Piece {
+            duration_s: entry.duration_s,
+            trajectory,
+        });
+        self.timeline.entries.push(entry);
+    }
+
+    /// Continuity: blend from where the reference is into where segment `i` starts.
+    fn blend_into(&mut self, i: usize, s: &SegmentFile, kind: SegmentKind, common: &Common, start: &State) -> Result<(), Invalid> {
+        let Some(c) = self.cursor else { return Ok(()) };
+        let gap_pose = distance(&c.pose, &start.pose);
+        let gap_yaw = wrap_pi(start.pose[3] - c.pose[3]).abs();
+        let gap_vel = (0..4).map(|a| (start.vel[a] - c.vel[a]).powi(2)).sum::<f64>().sqrt();
+        if gap_pose <= POSE_TOL && gap_yaw <= POSE_TOL && gap_vel <= VEL_TOL {
+            return Ok(());
+        }
+        let blend = blend_between(&c, start, s.blend_s, common.speed_goal)
+            .map_err(|reason| Invalid::new(&key(i, "blend_s"), s.blend_s, &reason))?;
+        let bt = Trajectory::Blend {
+            from: c.pose,
+            from_vel: c.vel,
+            from_acc: c.acc,
+            to: start.pose,
+            to_vel: start.vel,
+            to_acc: start.acc,
+            duration_s: blend.duration(),
+        };
+        self.timeline.blends.push(format!(
+            "blend of {:.2} s inserted before segment[{i}] ({}): {gap_pose:.2} m, {:.2} rad and {gap_vel:.2} m/s apart",
+            blend.duration(),
+            kind.name(),
+            gap_yaw,
+        ));
+        let peak = bt.peak_kinematics().speed_xy;
+        let entry = self.entry(i, s, common, ("blend", format!("into {}", common.label)), (blend.duration(), peak));
+        self.push(entry, bt);
+        Ok(())
+    }
+
+    /// Segment `i`'s curve, checked (finite, flyable, within its speed
+    /// limit and its fence), after a blend into it if it starts elsewhere.
+    fn add(&mut self, i: usize, s: &SegmentFile, kind: SegmentKind, common: Common, tr: (Trajectory, f64)) -> Result<(), Invalid> {
+        let (trajectory, duration) = tr;
+        if kind != SegmentKind::Figure8 && kind != SegmentKind::Circle {
+            self.last_periodic = None;
+        }
+        trajectory.validate().map_err(keyed(i))?;
         ensure_flyable(&key(i, "kind"), &trajectory)?;
         let start = State::of(&trajectory.sample(0.0));
-        // Continuity: blend from where the reference is into where this segment starts.
-        if let Some(c) = cursor {
-            let gap_pose = (0..3).map(|a| (start.pose[a] - c.pose[a]).powi(2)).sum::<f64>().sqrt();
-            let gap_yaw = wrap_pi(start.pose[3] - c.pose[3]).abs();
-            let gap_vel = (0..4).map(|a| (start.vel[a] - c.vel[a]).powi(2)).sum::<f64>().sqrt();
-            if gap_pose > POSE_TOL || gap_yaw > POSE_TOL || gap_vel > VEL_TOL {
-                let blend = blend_between(&c, &start, s.blend_s, speed_goal)
-                    .map_err(|reason| Invalid::new(&key(i, "blend_s"), s.blend_s, &reason))?;
-                let bt = Trajectory::Blend {
-                    from: c.pose,
-                    from_vel: c.vel,
-                    from_acc: c.acc,
-                    to: start.pose,
-                    to_vel: start.vel,
-                    to_acc: start.acc,
-                    duration_s: blend.duration(),
-                };
-                let peak = bt.peak_kinematics().speed_xy;
-                timeline.blends.push(format!(
-                    "blend of {:.2} s inserted before segment[{i}] ({}): {gap_pose:.2} m, {:.2} rad and {gap_vel:.2} m/s apart",
-                    blend.duration(),
-                    kind.name(),
-                    gap_yaw,
-                ));
-                timeline.entries.push(TimelineEntry {
-                    start_s: t,
-                    duration_s: blend.duration(),
-                    kind: "blend".into(),
-                    label: format!("into {label}"),
-                    segment: i,
-                    case,
-                    adaptation: s.adaptation,
-                    max_speed_mps: s.max_speed_mps,
-                    geofence: s.geofence,
-                    peak_speed_mps: peak,
-                });
-                t += blend.duration();
-                pieces.push(Piece {
-                    duration_s: blend.duration(),
-                    trajectory: bt,
-                });
-            }
-        }
+        self.blend_into(i, s, kind, &common, &start)?;
         let peak = trajectory.peak_kinematics().speed_xy;
         if let Some(v) = s.max_speed_mps {
             ensure(
@@ -526,112 +596,94 @@ pub fn resolve(segments: &[SegmentFile]) -> Result<(Trajectory, Timeline), Inval
                 &format!("the segment's reference peaks at {peak:.2} m/s; slow it down or raise the limit"),
             )?;
         }
-        if let Some(g) = s.geofence {
-            // Sampled at 20 Hz: a loader check; the bridge's own fence still clamps in flight.
-            let steps = (duration * 20.0).ceil().min(2e6) as usize;
-            for k in 0..=steps {
-                let p = trajectory.sample(k as f64 / 20.0).pose;
-                if !(0..3).all(|a| (g.min[a]..=g.max[a]).contains(&p[a])) {
-                    return Err(Invalid::new(
-                        &key(i, "geofence"),
-                        (g.min, g.max),
-                        &format!(
-                            "the segment's reference leaves the box at {:.2} s ({:.2}, {:.2}, {:.2})",
-                            k as f64 / 20.0,
-                            p[0],
-                            p[1],
-                            p[2]
-                        ),
-                    ));
-                }
-            }
+        if let Some(g) = &s.geofence {
+            check_fence(i, g, &trajectory, duration)?;
         }
-        timeline.entries.push(TimelineEntry {
-            start_s: t,
-            duration_s: duration,
-            kind: kind.name().into(),
-            label,
-            segment: i,
-            case,
-            adaptation: s.adaptation,
-            max_speed_mps: s.max_speed_mps,
-            geofence: s.geofence,
-            peak_speed_mps: peak,
-        });
-        t += duration;
-        cursor = Some(State::of(&trajectory.sample(duration)));
-        pieces.push(Piece {
-            duration_s: duration,
-            trajectory,
-        });
+        self.cursor = Some(State::of(&trajectory.sample(duration)));
+        let label = common.label.clone();
+        let entry = self.entry(i, s, &common, (kind.name(), label), (duration, peak));
+        self.push(entry, trajectory);
+        Ok(())
+    }
+
+    /// Ends moving (a figure-eight's last point): come to rest where it is.
+    fn come_to_rest(&mut self) -> Result<(), Invalid> {
+        let Some(c) = self.cursor else { return Ok(()) };
+        let speed = (0..4).map(|a| c.vel[a].powi(2)).sum::<f64>().sqrt();
+        if speed <= VEL_TOL {
+            return Ok(());
+        }
+        let rest = State::new(std::array::from_fn(|a| c.pose[a] + 0.5 * c.vel[a]), [0.0; 4], [0.0; 4]);
+        let blend = blend_between(&c, &rest, None, DEFAULT_SPEED_MPS.max(speed)).map_err(|r| Invalid::new("segment", "end", &r))?;
+        let bt = Trajectory::Blend {
+            from: c.pose,
+            from_vel: c.vel,
+            from_acc: c.acc,
+            to: rest.pose,
+            to_vel: [0.0; 4],
+            to_acc: [0.0; 4],
+            duration_s: blend.duration(),
+        };
+        self.timeline.blends.push(format!(
+            "blend of {:.2} s appended to come to rest from {speed:.2} m/s",
+            blend.duration()
+        ));
+        // The rest keeps what the last segment set.
+        let last = self.timeline.entries.last().cloned();
+        let entry = TimelineEntry {
+            start_s: self.t,
+            duration_s: blend.duration(),
+            kind: "blend".into(),
+            label: "to rest".into(),
+            segment: last.as_ref().map_or(0, |e| e.segment),
+            case: last.as_ref().and_then(|e| e.case),
+            adaptation: last.as_ref().and_then(|e| e.adaptation),
+            max_speed_mps: last.as_ref().and_then(|e| e.max_speed_mps),
+            geofence: last.as_ref().and_then(|e| e.geofence),
+            peak_speed_mps: bt.peak_kinematics().speed_xy,
+        };
+        self.push(entry, bt);
+        Ok(())
+    }
+}
+
+/// Resolve `segments` into the trajectory and its timeline.
+pub fn resolve(segments: &[SegmentFile]) -> Result<(Trajectory, Timeline), Invalid> {
+    ensure(!segments.is_empty(), "segment", 0, "a mission needs at least one segment")?;
+    let mut r = Resolver::default();
+    let n = segments.len();
+    for (i, s) in segments.iter().enumerate() {
+        let (kind, common) = check_common(i, s)?;
+        let tr = match kind {
+            SegmentKind::Takeoff => {
+                r.takeoff(i, s)?;
+                continue;
+            }
+            SegmentKind::Land => {
+                ensure(i == n - 1, &key(i, "kind"), "land", "a land must be the last segment")?;
+                r.timeline.lands = true;
+                break;
+            }
+            SegmentKind::Hover => r.hover(i, s)?,
+            SegmentKind::Goto => r.goto(i, s, common.speed_goal)?,
+            SegmentKind::Figure8 | SegmentKind::Circle => r.periodic(i, kind, s)?,
+            SegmentKind::Waypoints => r.waypoints(i, s, common.speed_goal)?,
+        };
+        r.add(i, s, kind, common, tr)?;
     }
     ensure(
-        !pieces.is_empty(),
+        !r.pieces.is_empty(),
         "segment",
         segments.len(),
         "nothing to fly: give at least one hover, goto, figure8, circle or waypoints segment",
     )?;
-    // Ends moving (a figure-eight's last point): come to rest where it is.
-    if let Some(c) = cursor {
-        let speed = (0..4).map(|a| c.vel[a].powi(2)).sum::<f64>().sqrt();
-        if speed > VEL_TOL {
-            let rest = State::new(
-                [
-                    c.pose[0] + 0.5 * c.vel[0],
-                    c.pose[1] + 0.5 * c.vel[1],
-                    c.pose[2] + 0.5 * c.vel[2],
-                    c.pose[3] + 0.5 * c.vel[3],
-                ],
-                [0.0; 4],
-                [0.0; 4],
-            );
-            let blend = blend_between(&c, &rest, None, DEFAULT_SPEED_MPS.max(speed)).map_err(|r| Invalid::new("segment", "end", &r))?;
-            let bt = Trajectory::Blend {
-                from: c.pose,
-                from_vel: c.vel,
-                from_acc: c.acc,
-                to: rest.pose,
-                to_vel: [0.0; 4],
-                to_acc: [0.0; 4],
-                duration_s: blend.duration(),
-            };
-            timeline.blends.push(format!(
-                "blend of {:.2} s appended to come to rest from {speed:.2} m/s",
-                blend.duration()
-            ));
-            let last = timeline.entries.last().cloned();
-            timeline.entries.push(TimelineEntry {
-                start_s: t,
-                duration_s: blend.duration(),
-                kind: "blend".into(),
-                label: "to rest".into(),
-                segment: last.as_ref().map_or(0, |e| e.segment),
-                peak_speed_mps: bt.peak_kinematics().speed_xy,
-                ..last.unwrap_or_else(|| TimelineEntry {
-                    start_s: 0.0,
-                    duration_s: 0.0,
-                    kind: String::new(),
-                    label: String::new(),
-                    segment: 0,
-                    case: None,
-                    adaptation: None,
-                    max_speed_mps: None,
-                    geofence: None,
-                    peak_speed_mps: 0.0,
-                })
-            });
-            pieces.push(Piece {
-                duration_s: blend.duration(),
-                trajectory: bt,
-            });
-        }
-    }
-    let trajectory = Trajectory::Sequence { pieces };
+    r.come_to_rest()?;
+    let trajectory = Trajectory::Sequence { pieces: r.pieces };
     trajectory
         .validate()
         .map_err(|e| Invalid::new(&format!("segment.{}", e.key), e.value, &e.reason))?;
     ensure_flyable("segment", &trajectory)?;
-    Ok((trajectory, timeline))
+    Ok((trajectory, r.timeline))
 }
 
 /// A blend from `a` to `b`: `given` seconds, or the shortest time from
@@ -704,6 +756,37 @@ mod tests {
             prev = r;
             t += h;
         }
+    }
+
+    #[test]
+    fn limit_messages_name_the_limits_they_check() {
+        let max_extent = crate::config::limits::MAX_EXTENT_M;
+        let e = parse(&format!(
+            "[[segment]]\nkind = \"takeoff\"\nheight_m = {}\n[[segment]]\nkind = \"hover\"\nduration_s = 5.0\n",
+            max_extent + 1.0
+        ))
+        .unwrap_err();
+        assert!(e.reason.contains(&format!("[{MIN_TAKEOFF_M}, {max_extent}]")), "{}", e.reason);
+        let max_speed = crate::config::limits::MAX_SPEED_MPS;
+        let e = parse(&format!(
+            "[[segment]]\nkind = \"hover\"\nduration_s = 5.0\nmax_speed_mps = {}\n",
+            max_speed * 2.0
+        ))
+        .unwrap_err();
+        assert!(e.reason.contains(&format!("(0, {max_speed}]")), "{}", e.reason);
+        let max_s = crate::mission::MAX_DURATION_S;
+        let e = parse(&format!("[[segment]]\nkind = \"hover\"\nduration_s = {}\n", max_s + 1.0)).unwrap_err();
+        assert!(
+            e.reason.contains(&format!("{max_s}")) || e.reason.contains("hover needs"),
+            "{}",
+            e.reason
+        );
+        let e = parse(&format!(
+            "[[segment]]\nkind = \"goto\"\npose = [1.0, 0.0, 1.0, 0.0]\nduration_s = {}\n",
+            max_s + 1.0
+        ))
+        .unwrap_err();
+        assert!(e.reason.contains(&format!("at most {max_s}")), "{}", e.reason);
     }
 
     #[test]
