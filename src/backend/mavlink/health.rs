@@ -21,7 +21,9 @@ const CLOCK_BACK_MS: u32 = 1000;
 /// intervals tripped).
 const GNSS_SILENCE_MIN: Duration = Duration::from_secs(2);
 const GNSS_SILENCE_INTERVALS: u32 = 10;
-/// MAV_STATE values: booting (UNINIT, BOOT) and up (STANDBY and later).
+/// MAV_STATE values: booting (BOOT) and up (STANDBY and later). UNINIT is
+/// not a sign of a restart: PX4 sends it whenever it is disarmed and not
+/// ready to arm, e.g. once it has disarmed itself after a landing.
 const MAV_STATE_BOOT: u8 = 1;
 const MAV_STATE_STANDBY: u8 = 3;
 /// A HEARTBEAT silence after which a disarmed vehicle, armed before it,
@@ -106,10 +108,11 @@ impl Health {
         let was_armed = self.armed;
         self.last_heartbeat = Some(at);
         self.armed = armed;
-        let booting = system_status <= MAV_STATE_BOOT;
+        let booting = system_status == MAV_STATE_BOOT;
         if booting && self.was_up {
             // ArduCopter's first HEARTBEAT after a restart says BOOT (1.8 s
-            // after the kill, before its clock shows anywhere); PX4's UNINIT.
+            // after the kill, before its clock shows anywhere); PX4's
+            // restart shows in its clock going back.
             self.was_up = false;
             return Some(self.rebooted(format!("its HEARTBEAT says it is booting (system_status {system_status})")));
         }
@@ -272,6 +275,18 @@ mod tests {
         assert!(matches!(&r, Some(HealthNews::Rebooted(w)) if w.contains("booting")), "{r:?}");
         assert_eq!(h.on_heartbeat(false, 1, t + Duration::from_millis(2_800)), None);
         assert_eq!(h.on_heartbeat(false, 3, t + Duration::from_millis(3_800)), None);
+    }
+
+    #[test]
+    fn uninit_after_a_landing_is_not_a_reboot() {
+        // PX4 SIH once it has disarmed itself on the ground: UNINIT (not
+        // ready to arm) a second after STANDBY, no silence, its clock going on.
+        let t = Instant::now();
+        let mut h = Health::default();
+        assert_eq!(h.on_heartbeat(true, 4, t), None);
+        assert_eq!(h.on_heartbeat(false, 4, t + Duration::from_secs(1)), None);
+        assert_eq!(h.on_heartbeat(false, 0, t + Duration::from_secs(2)), None);
+        assert_eq!(h.on_heartbeat(false, 0, t + Duration::from_secs(3)), None);
     }
 
     #[test]
