@@ -29,6 +29,7 @@ mod cli_sim;
 mod console_tty;
 mod demo_cli;
 mod doctor_cli;
+mod function_length;
 mod gcs_mission;
 mod gcs_raw_routing;
 mod gcs_signing_guard;
