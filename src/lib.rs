@@ -20,6 +20,7 @@ pub mod doctor;
 pub mod link;
 pub mod log;
 pub mod plot;
+pub mod pool;
 pub mod sim;
 pub mod sitl;
 pub mod sweep;

@@ -165,7 +165,7 @@ where
 {
     use rayon::prelude::*;
     let done = AtomicUsize::new(0);
-    in_pool(threads, || {
+    crate::pool::in_pool(threads, || {
         items
             .par_iter()
             // One run is milliseconds to minutes: hand them out one at a
@@ -178,22 +178,6 @@ where
             })
             .collect()
     })
-}
-
-/// Run `work` on a rayon pool of `threads` workers (0 = rayon's global
-/// pool, one worker per core). A pool the OS refuses to start runs `work`
-/// on this thread instead: slower, same results.
-pub fn in_pool<R: Send>(threads: usize, work: impl FnOnce() -> R + Send) -> R {
-    if threads == 0 {
-        return work();
-    }
-    match rayon::ThreadPoolBuilder::new().num_threads(threads).build() {
-        Ok(pool) => pool.install(work),
-        Err(e) => {
-            tracing::warn!("cannot start {threads} worker threads ({e}); running on one");
-            work()
-        }
-    }
 }
 
 #[cfg(test)]

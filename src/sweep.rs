@@ -359,7 +359,7 @@ pub fn run_shard(campaign: &Campaign, shard: Shard, threads: usize, on_done: &(d
     let profile = resolve_profile(&campaign.profile)?;
     let mine: Vec<u64> = (0..campaign.total_runs()).filter(|i| shard.holds(*i)).collect();
     let done = std::sync::atomic::AtomicU64::new(0);
-    let lines: Vec<Result<String, SweepError>> = sim::in_pool(threads, || {
+    let lines: Vec<Result<String, SweepError>> = crate::pool::in_pool(threads, || {
         use rayon::prelude::*;
         // Collected in run order whichever worker flew a run: the table is
         // the same at any thread count.

@@ -20,8 +20,8 @@ const LAYERS: &[&[&str]] = &[
     &["core"],
     // Wire codecs (MAVLink, AR.Drone, PX4 events, values in words); pure.
     &["codec"],
-    // The wall or simulated clock.
-    &["clock"],
+    // The wall or simulated clock; worker threads for batches of work.
+    &["clock", "pool"],
     // Transports by URL.
     &["link"],
     // Config files and their limits.
