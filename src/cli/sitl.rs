@@ -3,7 +3,7 @@
 
 use crate::config::load_profile;
 use crate::sitl::ardrone::{self, ArDroneOptions, MocapStream};
-use crate::sitl::{self, parse_udp_url, px4_ports, AutopilotKind, FaultConfig, SitlOptions, UdpEndpoint};
+use crate::sitl::{self, parse_udp_url, px4_ports, AutopilotKind, FaultConfig, SitlOptions, SitlUdpAddr};
 use anyhow::{bail, Context};
 use std::io::Write;
 use std::net::SocketAddr;
@@ -78,10 +78,10 @@ pub struct SitlArgs {
 /// (bind, target) of an endpoint from its URL and an explicit bind address.
 fn endpoint(url: &str, bind: Option<SocketAddr>, default_bind: SocketAddr) -> anyhow::Result<(SocketAddr, SocketAddr)> {
     match parse_udp_url(url)? {
-        UdpEndpoint::Out(target) => Ok((bind.unwrap_or(default_bind), target)),
-        UdpEndpoint::In(local) => {
+        SitlUdpAddr::Out(target) => Ok((bind.unwrap_or(default_bind), target)),
+        SitlUdpAddr::In(local) => {
             if bind.is_some() {
-                bail!("{url}: udpin already names the local address; drop the --*-bind option");
+                bail!("{url}: a listening URL (udpin:, udp:) already names the local address; drop the --*-bind option");
             }
             Ok((local, SocketAddr::from(([0, 0, 0, 0], 0))))
         }
@@ -236,8 +236,8 @@ fn run_ardrone(args: SitlArgs) -> anyhow::Result<()> {
     let mocap = match &args.mocap {
         None => None,
         Some(url) => match parse_udp_url(url).with_context(|| "--mocap")? {
-            UdpEndpoint::Out(target) => Some(MocapStream::To(target)),
-            UdpEndpoint::In(at) => Some(MocapStream::Serve(at)),
+            SitlUdpAddr::Out(target) => Some(MocapStream::To(target)),
+            SitlUdpAddr::In(at) => Some(MocapStream::Serve(at)),
         },
     };
     let mut opts = ArDroneOptions::loopback(profile);

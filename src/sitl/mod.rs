@@ -41,7 +41,7 @@ pub mod url;
 
 pub use self::mavlink::server::{spawn, SitlHandle, SitlStats};
 pub use faults::FaultConfig;
-pub use url::{parse_udp_url, px4_ports, UdpEndpoint, UrlError};
+pub use url::{parse_udp_url, px4_ports, SitlUdpAddr, UrlError};
 
 use crate::config::Profile;
 

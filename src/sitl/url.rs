@@ -2,10 +2,10 @@
 //! by the link's parser ([`LinkUrl`]) and narrowed to the two forms a
 //! vehicle endpoint takes.
 //!
-//! `udpout:HOST:PORT` / `udp:HOST:PORT` (and the `//` forms): send to that
-//! peer; `udpin:HOST:PORT`: bind there and answer whoever speaks first.
-//! The SITL is the vehicle's end of the link, so its bare `udp:` sends (the
-//! vehicle speaks first), where the ground side's MAVSDK `udp://` listens.
+//! `udpout:HOST:PORT` (and `udpout://`): send to that peer;
+//! `udpin:HOST:PORT`, `udp:HOST:PORT` (and the `//` forms): bind there and
+//! answer whoever speaks first. `udp:` means what it means to the link
+//! (and to pymavlink, MAVProxy and MAVSDK): listen.
 
 use crate::link::{LinkError, LinkUrl};
 use std::net::SocketAddr;
@@ -13,18 +13,18 @@ use std::net::SocketAddr;
 /// Where one MAVLink endpoint of the vehicle binds and whom it talks to:
 /// [`LinkUrl::UdpOut`] or [`LinkUrl::UdpIn`].
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub enum UdpEndpoint {
+pub enum SitlUdpAddr {
     /// Send to this peer (from a local port chosen elsewhere).
     Out(SocketAddr),
     /// Bind here; reply to the latest sender.
     In(SocketAddr),
 }
 
-impl From<UdpEndpoint> for LinkUrl {
-    fn from(e: UdpEndpoint) -> LinkUrl {
+impl From<SitlUdpAddr> for LinkUrl {
+    fn from(e: SitlUdpAddr) -> LinkUrl {
         match e {
-            UdpEndpoint::Out(a) => LinkUrl::UdpOut(a),
-            UdpEndpoint::In(a) => LinkUrl::UdpIn(a),
+            SitlUdpAddr::Out(a) => LinkUrl::UdpOut(a),
+            SitlUdpAddr::In(a) => LinkUrl::UdpIn(a),
         }
     }
 }
@@ -32,7 +32,7 @@ impl From<UdpEndpoint> for LinkUrl {
 /// Why an endpoint address is refused.
 #[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
 pub enum UrlError {
-    #[error("{0:?}: expected udpout:HOST:PORT, udp:HOST:PORT or udpin:HOST:PORT")]
+    #[error("{0:?}: expected udpout:HOST:PORT (send there) or udpin:HOST:PORT (listen there; udp: is the same)")]
     Scheme(String),
     /// The link's parser refused the address (its reason: a port out of
     /// range, a host that does not resolve, ...).
@@ -40,19 +40,17 @@ pub enum UrlError {
     Address { url: String, reason: String },
 }
 
-/// Parse `udpout:`, `udp:`, `udpin:` with or without `//`.
-pub fn parse_udp_url(url: &str) -> Result<UdpEndpoint, UrlError> {
+/// Parse `udpout:`, `udpin:`, `udp:` (listen) with or without `//`.
+pub fn parse_udp_url(url: &str) -> Result<SitlUdpAddr, UrlError> {
     let url = url.trim();
     let scheme_err = || UrlError::Scheme(url.to_string());
-    let (scheme, rest) = url.split_once(':').ok_or_else(scheme_err)?;
-    let spelled = match scheme {
-        "udpout" | "udpin" => url.to_string(),
-        "udp" => format!("udpout:{rest}"),
-        _ => return Err(scheme_err()),
-    };
-    match LinkUrl::parse(&spelled) {
-        Ok(LinkUrl::UdpOut(a)) => Ok(UdpEndpoint::Out(a)),
-        Ok(LinkUrl::UdpIn(a)) => Ok(UdpEndpoint::In(a)),
+    let (scheme, _) = url.split_once(':').ok_or_else(scheme_err)?;
+    if !matches!(scheme, "udpout" | "udpin" | "udp") {
+        return Err(scheme_err());
+    }
+    match LinkUrl::parse(url) {
+        Ok(LinkUrl::UdpOut(a)) => Ok(SitlUdpAddr::Out(a)),
+        Ok(LinkUrl::UdpIn(a)) => Ok(SitlUdpAddr::In(a)),
         Ok(_) => Err(scheme_err()),
         Err(LinkError::Url { reason, .. }) => Err(UrlError::Address {
             url: url.to_string(),
@@ -82,7 +80,12 @@ mod tests {
 
     #[test]
     fn endpoints_are_the_links_udp_urls() {
-        for u in ["udpout:127.0.0.1:14540", "udpin:0.0.0.0:14580"] {
+        for u in [
+            "udpout:127.0.0.1:14540",
+            "udpin:0.0.0.0:14580",
+            "udp:127.0.0.1:14540",
+            "udp://:14580",
+        ] {
             let e = parse_udp_url(u).unwrap();
             assert_eq!(LinkUrl::from(e), LinkUrl::parse(u).unwrap(), "{u}");
         }
@@ -91,25 +94,24 @@ mod tests {
     #[test]
     fn accepts_the_tooling_forms() {
         let out: SocketAddr = "127.0.0.1:14540".parse().unwrap();
-        for u in [
-            "udpout:127.0.0.1:14540",
-            "udp:127.0.0.1:14540",
-            "udpout://127.0.0.1:14540",
-            "udp://127.0.0.1:14540",
-        ] {
-            assert_eq!(parse_udp_url(u), Ok(UdpEndpoint::Out(out)), "{u}");
+        for u in ["udpout:127.0.0.1:14540", "udpout://127.0.0.1:14540"] {
+            assert_eq!(parse_udp_url(u), Ok(SitlUdpAddr::Out(out)), "{u}");
+        }
+        // `udp:` listens, as it does for the link and for MAVLink tooling.
+        for u in ["udpin:127.0.0.1:14540", "udp:127.0.0.1:14540", "udp://127.0.0.1:14540"] {
+            assert_eq!(parse_udp_url(u), Ok(SitlUdpAddr::In(out)), "{u}");
         }
         assert_eq!(
             parse_udp_url("udpin:0.0.0.0:14580"),
-            Ok(UdpEndpoint::In("0.0.0.0:14580".parse().unwrap()))
+            Ok(SitlUdpAddr::In("0.0.0.0:14580".parse().unwrap()))
         );
         assert_eq!(
             parse_udp_url("udpin://:14580"),
-            Ok(UdpEndpoint::In("0.0.0.0:14580".parse().unwrap()))
+            Ok(SitlUdpAddr::In("0.0.0.0:14580".parse().unwrap()))
         );
         assert_eq!(
             parse_udp_url("udpout:localhost:9"),
-            Ok(UdpEndpoint::Out("127.0.0.1:9".parse().unwrap()))
+            Ok(SitlUdpAddr::Out("127.0.0.1:9".parse().unwrap()))
         );
     }
 
@@ -127,7 +129,7 @@ mod tests {
         assert!(reason("udpout:127.0.0.1:0").contains("port 0"));
         assert_eq!(
             parse_udp_url("udpin:127.0.0.1:0"),
-            Ok(UdpEndpoint::In("127.0.0.1:0".parse().unwrap()))
+            Ok(SitlUdpAddr::In("127.0.0.1:0".parse().unwrap()))
         );
         let e = parse_udp_url("udpout:127.0.0.1:99999").unwrap_err().to_string();
         assert!(e.starts_with("\"udpout:127.0.0.1:99999\": port"), "{e}");
