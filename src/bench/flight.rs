@@ -196,7 +196,7 @@ pub fn px4_setup(rate_hz: Option<f64>) -> Result<(Profile, CompanionConfig), Ben
     }
     let cfg = CompanionConfig::parse(embedded::PX4_SITL, Path::new("px4-sitl.toml"))
         .map_err(setup("config"))?
-        .with_url(LinkUrl::parse("udpin:127.0.0.1:0").map_err(setup("url"))?)
+        .with_url(LinkUrl::LOOPBACK_ANY)
         .with_controller(file)
         .map_err(|e| BenchError::Setup(format!("{} = {}: {}", e.key, e.value, e.reason)))?;
     let mut cfg = cfg;

@@ -2,7 +2,6 @@
 
 use crate::cli::fly::{load_config, load_mission};
 use crate::doctor::{self, ProbeOptions};
-use crate::link::LinkUrl;
 use anyhow::{bail, Context};
 use std::path::PathBuf;
 use std::time::Duration;
@@ -57,14 +56,7 @@ pub fn run(args: DoctorArgs) -> anyhow::Result<()> {
     let config = args.config.clone().unwrap_or_else(|| PathBuf::from("config/px4-sitl.toml"));
     let mut cfg = load_config(&config)?;
     if let Some(url) = &args.connect {
-        cfg = match crate::config::companion::ArDroneConnection::parse(url) {
-            Some(conn) => {
-                let conn = conn.map_err(|e| anyhow::anyhow!("--connect {url}: {e}"))?;
-                cfg.with_ardrone(conn)
-                    .map_err(|e| anyhow::anyhow!("--connect {url}: {} = {}: {}", e.key, e.value, e.reason))?
-            }
-            None => cfg.with_url(LinkUrl::parse(url)?),
-        };
+        cfg = crate::cli::fly::with_connect(cfg, url)?;
     }
     for (name, v, max) in [("--wait", args.wait, 600.0), ("--window", args.window, 60.0)] {
         if !(v.is_finite() && v >= 0.2 && v <= max) {

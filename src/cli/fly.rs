@@ -2,9 +2,9 @@
 
 use crate::bridge::mission::{embedded as mission_embedded, Mission};
 use crate::bridge::{read_xi, Bridge, FlightReport, Outcome};
-use crate::config::companion::{embedded as cfg_embedded, CompanionConfig};
+use crate::config::companion::{embedded as cfg_embedded, ArDroneConnection, CompanionConfig};
 use crate::core::control::ControllerCase;
-use crate::link::LinkUrl;
+use crate::link::VehicleUrl;
 use anyhow::{bail, Context};
 use std::path::{Path, PathBuf};
 use std::sync::Arc;
@@ -63,6 +63,16 @@ fn read_or_embedded(path: &Path, shipped: &[(&str, &'static str)]) -> anyhow::Re
         }
     }
     std::fs::read_to_string(path).with_context(|| format!("cannot read {}", path.display()))
+}
+
+/// `cfg` pointed at `url` (`--connect`): an AR.Drone or a MAVLink link.
+pub fn with_connect(cfg: CompanionConfig, url: &str) -> anyhow::Result<CompanionConfig> {
+    Ok(match VehicleUrl::parse(url)? {
+        VehicleUrl::ArDrone(a) => cfg
+            .with_ardrone(ArDroneConnection::at(a))
+            .map_err(|e| anyhow::anyhow!("--connect {url}: {} = {}: {}", e.key, e.value, e.reason))?,
+        VehicleUrl::Link(u) => cfg.with_url(u),
+    })
 }
 
 pub fn load_config(path: &Path) -> anyhow::Result<CompanionConfig> {
@@ -202,14 +212,7 @@ pub fn run(args: FlyArgs) -> anyhow::Result<()> {
     args.web.check()?;
     let mut cfg = load_config(&args.config)?;
     if let Some(url) = &args.connect {
-        cfg = match crate::config::companion::ArDroneConnection::parse(url) {
-            Some(conn) => {
-                let conn = conn.map_err(|e| anyhow::anyhow!("--connect {url}: {e}"))?;
-                cfg.with_ardrone(conn)
-                    .map_err(|e| anyhow::anyhow!("--connect {url}: {} = {}: {}", e.key, e.value, e.reason))?
-            }
-            None => cfg.with_url(LinkUrl::parse(url)?),
-        };
+        cfg = with_connect(cfg, url)?;
     }
     // With ground stations configured the vehicle stays connected and
     // routed; without --mission the bridge waits for a start command.

@@ -7,7 +7,7 @@ use crate::config::{
     ControllerFile, Invalid,
 };
 use crate::core::control::{ControllerCase, ControllerConfig};
-use crate::link::LinkUrl;
+use crate::link::{ArDroneAddr, LinkUrl, VehicleUrl};
 use serde::{Deserialize, Serialize};
 use std::path::{Path, PathBuf};
 use std::time::Duration;
@@ -110,39 +110,16 @@ pub struct ArDroneConnection {
 }
 
 impl ArDroneConnection {
-    /// Parse `ardrone:HOST[?at=PORT&navdata=PORT]`; `None` when `url` is not
-    /// an `ardrone:` URL at all.
-    pub fn parse(url: &str) -> Option<Result<ArDroneConnection, String>> {
-        let rest = url.strip_prefix("ardrone:")?;
-        Some(Self::parse_rest(rest))
-    }
-
-    fn parse_rest(rest: &str) -> Result<ArDroneConnection, String> {
-        let (host, query) = rest.split_once('?').unwrap_or((rest, ""));
-        let host: std::net::IpAddr = host
-            .parse()
-            .map_err(|_| format!("{host:?} is not an IP address (give ardrone:192.168.1.1)"))?;
-        let mut c = ArDroneConnection {
-            host,
-            at_port: crate::codec::ardrone::AT_PORT,
-            navdata_port: crate::codec::ardrone::NAVDATA_PORT,
+    /// The drone at `addr` ([`VehicleUrl::parse`] reads `ardrone:` URLs),
+    /// demo navdata, with a pose stream.
+    pub fn at(addr: ArDroneAddr) -> ArDroneConnection {
+        ArDroneConnection {
+            host: addr.host,
+            at_port: addr.at_port,
+            navdata_port: addr.navdata_port,
             navdata_demo: true,
             dead_reckoning: false,
-        };
-        for kv in query.split('&').filter(|kv| !kv.is_empty()) {
-            let (k, v) = kv.split_once('=').ok_or_else(|| format!("{kv:?}: give key=value"))?;
-            let port: u16 = v
-                .parse()
-                .ok()
-                .filter(|p| *p != 0)
-                .ok_or_else(|| format!("{k}={v}: a port is 1..65535"))?;
-            match k {
-                "at" => c.at_port = port,
-                "navdata" => c.navdata_port = port,
-                _ => return Err(format!("{k:?}: the keys are at and navdata")),
-            }
         }
-        Ok(c)
     }
 }
 
@@ -439,6 +416,10 @@ pub struct CompanionConfig {
 
 /// Highest control rate the bridge accepts (Hz).
 pub const MAX_RATE_HZ: f64 = 250.0;
+/// Highest rate a stream may be asked at (Hz).
+pub const MAX_STREAM_HZ: f64 = 500.0;
+/// Most times a command is sent before it counts as unanswered.
+pub const MAX_COMMAND_ATTEMPTS: u32 = 20;
 /// Longest wait after MAV_RESULT_IN_PROGRESS (s).
 pub const MAX_IN_PROGRESS_S: f64 = 600.0;
 /// Longest time arming is retried while the autopilot is not ready (s).
@@ -459,63 +440,8 @@ impl CompanionConfig {
 
     pub fn from_file(raw: CompanionFile, path: &Path) -> Result<CompanionConfig, Invalid> {
         let c = &raw.connection;
-        let ardrone = match ArDroneConnection::parse(&c.url) {
-            None => None,
-            Some(r) => Some(r.map_err(|e| Invalid::new("connection.url", &c.url, &e))?),
-        };
-        let url = match (&ardrone, &c.pose_url) {
-            (None, None) => LinkUrl::parse(&c.url).map_err(|e| Invalid::new("connection.url", &c.url, &e.to_string()))?,
-            (None, Some(p)) => return Err(Invalid::new("connection.pose_url", p, "only with url = \"ardrone:HOST\"")),
-            // Dead reckoning: no socket is opened for the pose.
-            (Some(_), None) => LinkUrl::UdpIn(std::net::SocketAddr::from(([127, 0, 0, 1], 0))),
-            (Some(_), Some(p)) => match LinkUrl::parse(p).map_err(|e| Invalid::new("connection.pose_url", p, &e.to_string()))? {
-                // udpout: a source that serves whoever calls (our HEARTBEAT).
-                u @ (LinkUrl::UdpIn(_) | LinkUrl::UdpOut(_)) => u,
-                _ => {
-                    return Err(Invalid::new(
-                        "connection.pose_url",
-                        p,
-                        "the pose stream comes over UDP: give udpin:HOST:PORT (listen) or udpout:HOST:PORT (dial a source that serves whoever calls)",
-                    ))
-                }
-            },
-        };
-        let ardrone = ardrone.map(|a| ArDroneConnection {
-            navdata_demo: c.navdata_demo,
-            dead_reckoning: c.pose_url.is_none(),
-            ..a
-        });
-        if let Some(id) = c.system_id {
-            ensure(
-                id != 0,
-                "connection.system_id",
-                id,
-                "0 is the broadcast id; give 1..255 or leave it out",
-            )?;
-        }
-        ensure_mav_id("connection.component_id", c.component_id)?;
-        ensure_mav_id("connection.own_component_id", c.own_component_id)?;
-        ensure(
-            c.own_component_id != c.component_id,
-            "connection.own_component_id",
-            c.own_component_id,
-            "must differ from connection.component_id (the autopilot's)",
-        )?;
-        ensure_in("connection.heartbeat_hz", c.heartbeat_hz, 0.2, 10.0, " Hz")?;
-        let heartbeat_period = duration_in("connection.heartbeat_hz", 1.0 / c.heartbeat_hz, 0.1, 5.0)?;
-        let command_timeout = duration_in("connection.command_timeout_s", c.command_timeout_s, 0.05, 10.0)?;
-        ensure(
-            (1..=20).contains(&c.command_attempts),
-            "connection.command_attempts",
-            c.command_attempts,
-            "must be in [1, 20]",
-        )?;
-        let in_progress_timeout = duration_in(
-            "connection.in_progress_timeout_s",
-            c.in_progress_timeout_s,
-            c.command_timeout_s,
-            MAX_IN_PROGRESS_S,
-        )?;
+        let (ardrone, url) = vehicle_urls(c)?;
+        let client = client_config(c, url)?;
         let wait_timeout = duration_in("connection.wait_timeout_s", c.wait_timeout_s, 0.0, limits::MAX_DURATION_S)?;
         let case = ControllerCase::parse(&raw.case).ok_or_else(|| {
             Invalid::new(
@@ -524,107 +450,15 @@ impl CompanionConfig {
                 "must be kinematic, fixed, adaptive, identified, feedforward or autopilot",
             )
         })?;
-        let (controller, rate_hz) = raw.controller.resolve(case)?;
-        ensure(
-            rate_hz <= MAX_RATE_HZ,
-            "controller.rate_hz",
-            rate_hz,
-            "the bridge runs at most 250 Hz",
-        )?;
-        let streams = raw.streams.unwrap_or(StreamsFile {
-            local_position_hz: None,
-            attitude_hz: None,
-            mode_hz: None,
-        });
-        let local_position_hz = streams.local_position_hz.unwrap_or(rate_hz);
-        let attitude_hz = streams.attitude_hz.unwrap_or((2.0 * rate_hz).min(MAX_RATE_HZ));
-        let mode_hz = streams.mode_hz.unwrap_or(rate_hz);
-        for (k, v) in [
-            ("streams.local_position_hz", local_position_hz),
-            ("streams.attitude_hz", attitude_hz),
-            ("streams.mode_hz", mode_hz),
-        ] {
-            ensure_in(k, v, 1.0, 500.0, " Hz")?;
-        }
+        let (controller, rate_hz) = resolve_controller(&raw.controller, case)?;
+        let streams = StreamRates::check(raw.streams.as_ref(), rate_hz)?;
         let cmd = &raw.command;
         ensure_speed_scale("command", cmd.v_max_mps, cmd.vz_max_mps, cmd.yaw_rate_max_radps)?;
         let f = &raw.failsafe;
-        ensure_in("failsafe.stale_ms", f.stale_ms, 20.0, 10_000.0, " ms")?;
-        ensure(
-            f.stale_ms >= 2000.0 / local_position_hz,
-            "failsafe.stale_ms",
-            f.stale_ms,
-            "must cover at least two position periods, or every late sample trips it",
-        )?;
-        let stale = duration_in("failsafe.stale_ms", f.stale_ms / 1000.0, 0.02, 10.0)?;
-        let hold_after = duration_in("failsafe.hold_after_s", f.hold_after_s, 0.0, 60.0)?;
-        ensure_in("failsafe.jump_gate_mps", f.jump_gate_mps, 0.0, limits::MAX_JUMP_GATE_MPS, " m/s")?;
-        let position_wait = duration_in("failsafe.position_wait_s", f.position_wait_s, 0.0, 120.0)?;
-        let geofence = match raw.geofence {
-            None => None,
-            Some(g) => {
-                ensure_abs_at_most("geofence.min", &g.min, limits::MAX_EXTENT_M)?;
-                ensure_abs_at_most("geofence.max", &g.max, limits::MAX_EXTENT_M)?;
-                ensure(
-                    (0..3).all(|i| g.min[i] < g.max[i]),
-                    "geofence.min",
-                    g.min,
-                    "must be below geofence.max on every axis",
-                )?;
-                // The box is relative to the start point: a box without it
-                // would clamp every setpoint from the first one on.
-                ensure(
-                    (0..3).all(|i| g.min[i] <= 0.0 && 0.0 <= g.max[i]),
-                    "geofence",
-                    (g.min, g.max),
-                    "must contain the start point [0, 0, 0] (the box is relative to where the vehicle stands)",
-                )?;
-                ensure(
-                    g.lookahead_s.is_finite() && (0.05..=5.0).contains(&g.lookahead_s),
-                    "geofence.lookahead_s",
-                    g.lookahead_s,
-                    "must be in [0.05, 5] s",
-                )?;
-                ensure(
-                    g.brake_s.is_finite() && (0.0..=5.0).contains(&g.brake_s),
-                    "geofence.brake_s",
-                    g.brake_s,
-                    "must be in [0, 5] s",
-                )?;
-                Some(Geofence {
-                    min: g.min,
-                    max: g.max,
-                    lookahead_s: g.lookahead_s,
-                    brake_s: g.brake_s,
-                })
-            }
-        };
+        let failsafe = FailsafeTimes::check(f, streams.local_position_hz)?;
+        let geofence = raw.geofence.as_ref().map(check_geofence).transpose()?;
         let fl = &raw.flight;
-        ensure(
-            fl.preflight_stream_s.is_finite() && (1.0..=10.0).contains(&fl.preflight_stream_s),
-            "flight.preflight_stream_s",
-            fl.preflight_stream_s,
-            "must be in [1, 10] s (PX4 wants setpoints for about 1 s before OFFBOARD)",
-        )?;
-        let preflight_stream = duration_in("flight.preflight_stream_s", fl.preflight_stream_s, 1.0, 10.0)?;
-        ensure(
-            fl.approach_speed_mps.is_finite() && fl.approach_speed_mps >= 0.05,
-            "flight.approach_speed_mps",
-            fl.approach_speed_mps,
-            "must be at least 0.05 m/s",
-        )?;
-        ensure(
-            fl.approach_speed_mps <= cmd.v_max_mps,
-            "flight.approach_speed_mps",
-            fl.approach_speed_mps,
-            "must not exceed command.v_max_mps",
-        )?;
-        ensure_in("flight.settle_s", fl.settle_s, 0.0, 30.0, " s")?;
-        ensure_in("flight.settle_radius_m", fl.settle_radius_m, 0.01, 5.0, " m")?;
-        ensure_in("flight.settle_speed_mps", fl.settle_speed_mps, 0.01, 5.0, " m/s")?;
-        ensure_in("flight.settle_timeout_s", fl.settle_timeout_s, 0.0, 120.0, " s")?;
-        let landing_timeout = duration_in("flight.landing_timeout_s", fl.landing_timeout_s, 1.0, MAX_LANDING_S)?;
-        let arm_timeout = duration_in("flight.arm_timeout_s", fl.arm_timeout_s, 0.0, MAX_ARM_WAIT_S)?;
+        let flight = FlightTimes::check(fl, cmd.v_max_mps)?;
         let ground = crate::config::ground::GroundConfig::from_file(&raw.gcs, &raw.ground)?;
         if ardrone.is_some() && !ground.endpoints.is_empty() {
             return Err(Invalid::new(
@@ -634,39 +468,30 @@ impl CompanionConfig {
             ));
         }
         Ok(CompanionConfig {
-            client: ClientConfig {
-                url,
-                system_id: c.system_id,
-                component_id: c.component_id,
-                own_component_id: c.own_component_id,
-                heartbeat_period,
-                command_timeout,
-                command_attempts: c.command_attempts,
-                in_progress_timeout,
-            },
+            client,
             autopilot: c.autopilot,
             ardrone,
             wait_timeout: (!wait_timeout.is_zero()).then_some(wait_timeout),
-            local_position_hz,
-            attitude_hz,
-            mode_hz,
+            local_position_hz: streams.local_position_hz,
+            attitude_hz: streams.attitude_hz,
+            mode_hz: streams.mode_hz,
             case,
             controller,
             controller_file: raw.controller.clone(),
             rate_hz,
             scale: [cmd.v_max_mps, cmd.v_max_mps, cmd.vz_max_mps, cmd.yaw_rate_max_radps],
             frame: cmd.frame,
-            stale,
-            hold_after,
+            stale: failsafe.stale,
+            hold_after: failsafe.hold_after,
             stale_action: f.stale_action,
             signal_action: f.signal_action,
             jump_gate_mps: f.jump_gate_mps,
-            position_wait,
+            position_wait: failsafe.position_wait,
             geofence,
             flight: *fl,
-            preflight_stream,
-            landing_timeout,
-            arm_timeout,
+            preflight_stream: flight.preflight_stream,
+            landing_timeout: flight.landing_timeout,
+            arm_timeout: flight.arm_timeout,
             ground,
             source: path.to_path_buf(),
         })
@@ -701,13 +526,7 @@ impl CompanionConfig {
     /// Fly with other gains (the demo takes the SITL profile's, so that the
     /// flight and the offline simulation run the same controller).
     pub fn with_controller(mut self, file: ControllerFile) -> Result<CompanionConfig, Invalid> {
-        let (controller, rate_hz) = file.resolve(self.case)?;
-        ensure(
-            rate_hz <= MAX_RATE_HZ,
-            "controller.rate_hz",
-            rate_hz,
-            "the bridge runs at most 250 Hz",
-        )?;
+        let (controller, rate_hz) = resolve_controller(&file, self.case)?;
         self.controller = controller;
         self.controller_file = file;
         self.rate_hz = rate_hz;
@@ -735,6 +554,225 @@ impl CompanionConfig {
     }
 }
 
+/// The AR.Drone (when `connection.url` names one) and the MAVLink URL of
+/// the link: the autopilot's, or the AR.Drone's pose stream.
+fn vehicle_urls(c: &ConnectionFile) -> Result<(Option<ArDroneConnection>, LinkUrl), Invalid> {
+    let vehicle = VehicleUrl::parse(&c.url).map_err(|e| Invalid::new("connection.url", &c.url, &e.to_string()))?;
+    let (addr, url) = match (vehicle, &c.pose_url) {
+        (VehicleUrl::Link(u), None) => (None, u),
+        (VehicleUrl::Link(_), Some(p)) => return Err(Invalid::new("connection.pose_url", p, "only with url = \"ardrone:HOST\"")),
+        // Dead reckoning: no socket is opened for the pose.
+        (VehicleUrl::ArDrone(a), None) => (Some(a), LinkUrl::LOOPBACK_ANY),
+        (VehicleUrl::ArDrone(a), Some(p)) => match LinkUrl::parse(p).map_err(|e| Invalid::new("connection.pose_url", p, &e.to_string()))? {
+            // udpout: a source that serves whoever calls (our HEARTBEAT).
+            u @ (LinkUrl::UdpIn(_) | LinkUrl::UdpOut(_)) => (Some(a), u),
+            _ => {
+                return Err(Invalid::new(
+                    "connection.pose_url",
+                    p,
+                    "the pose stream comes over UDP: give udpin:HOST:PORT (listen) or udpout:HOST:PORT (dial a source that serves whoever calls)",
+                ))
+            }
+        },
+    };
+    let ardrone = addr.map(|a| ArDroneConnection {
+        navdata_demo: c.navdata_demo,
+        dead_reckoning: c.pose_url.is_none(),
+        ..ArDroneConnection::at(a)
+    });
+    Ok((ardrone, url))
+}
+
+/// `[connection]`'s identity and command timing, checked.
+fn client_config(c: &ConnectionFile, url: LinkUrl) -> Result<ClientConfig, Invalid> {
+    if let Some(id) = c.system_id {
+        ensure(
+            id != 0,
+            "connection.system_id",
+            id,
+            "0 is the broadcast id; give 1..255 or leave it out",
+        )?;
+    }
+    ensure_mav_id("connection.component_id", c.component_id)?;
+    ensure_mav_id("connection.own_component_id", c.own_component_id)?;
+    ensure(
+        c.own_component_id != c.component_id,
+        "connection.own_component_id",
+        c.own_component_id,
+        "must differ from connection.component_id (the autopilot's)",
+    )?;
+    ensure_in("connection.heartbeat_hz", c.heartbeat_hz, 0.2, 10.0, " Hz")?;
+    let heartbeat_period = duration_in("connection.heartbeat_hz", 1.0 / c.heartbeat_hz, 0.1, 5.0)?;
+    let command_timeout = duration_in("connection.command_timeout_s", c.command_timeout_s, 0.05, 10.0)?;
+    ensure(
+        (1..=MAX_COMMAND_ATTEMPTS).contains(&c.command_attempts),
+        "connection.command_attempts",
+        c.command_attempts,
+        &format!("must be in [1, {MAX_COMMAND_ATTEMPTS}]"),
+    )?;
+    let in_progress_timeout = duration_in(
+        "connection.in_progress_timeout_s",
+        c.in_progress_timeout_s,
+        c.command_timeout_s,
+        MAX_IN_PROGRESS_S,
+    )?;
+    Ok(ClientConfig {
+        url,
+        system_id: c.system_id,
+        component_id: c.component_id,
+        own_component_id: c.own_component_id,
+        heartbeat_period,
+        command_timeout,
+        command_attempts: c.command_attempts,
+        in_progress_timeout,
+    })
+}
+
+/// The controller of `case` from `[controller]`, and its rate, at most
+/// [`MAX_RATE_HZ`].
+fn resolve_controller(file: &ControllerFile, case: ControllerCase) -> Result<(ControllerConfig, f64), Invalid> {
+    let (controller, rate_hz) = file.resolve(case)?;
+    ensure(
+        rate_hz <= MAX_RATE_HZ,
+        "controller.rate_hz",
+        rate_hz,
+        &format!("the bridge runs at most {MAX_RATE_HZ} Hz"),
+    )?;
+    Ok((controller, rate_hz))
+}
+
+/// The stream rates asked of the autopilot (`[streams]`, defaults from the
+/// control rate), checked.
+struct StreamRates {
+    local_position_hz: f64,
+    attitude_hz: f64,
+    mode_hz: f64,
+}
+
+impl StreamRates {
+    fn check(streams: Option<&StreamsFile>, rate_hz: f64) -> Result<StreamRates, Invalid> {
+        let r = StreamRates {
+            local_position_hz: streams.and_then(|s| s.local_position_hz).unwrap_or(rate_hz),
+            attitude_hz: streams.and_then(|s| s.attitude_hz).unwrap_or((2.0 * rate_hz).min(MAX_RATE_HZ)),
+            mode_hz: streams.and_then(|s| s.mode_hz).unwrap_or(rate_hz),
+        };
+        for (k, v) in [
+            ("streams.local_position_hz", r.local_position_hz),
+            ("streams.attitude_hz", r.attitude_hz),
+            ("streams.mode_hz", r.mode_hz),
+        ] {
+            ensure_in(k, v, 1.0, MAX_STREAM_HZ, " Hz")?;
+        }
+        Ok(r)
+    }
+}
+
+/// `[failsafe]`'s durations, checked.
+struct FailsafeTimes {
+    stale: Duration,
+    hold_after: Duration,
+    position_wait: Duration,
+}
+
+impl FailsafeTimes {
+    fn check(f: &FailsafeFile, local_position_hz: f64) -> Result<FailsafeTimes, Invalid> {
+        ensure_in("failsafe.stale_ms", f.stale_ms, 20.0, 10_000.0, " ms")?;
+        ensure(
+            f.stale_ms >= 2000.0 / local_position_hz,
+            "failsafe.stale_ms",
+            f.stale_ms,
+            "must cover at least two position periods, or every late sample trips it",
+        )?;
+        let stale = duration_in("failsafe.stale_ms", f.stale_ms / 1000.0, 0.02, 10.0)?;
+        let hold_after = duration_in("failsafe.hold_after_s", f.hold_after_s, 0.0, 60.0)?;
+        ensure_in("failsafe.jump_gate_mps", f.jump_gate_mps, 0.0, limits::MAX_JUMP_GATE_MPS, " m/s")?;
+        let position_wait = duration_in("failsafe.position_wait_s", f.position_wait_s, 0.0, 120.0)?;
+        Ok(FailsafeTimes {
+            stale,
+            hold_after,
+            position_wait,
+        })
+    }
+}
+
+/// `[geofence]`, checked: a box around the start point.
+fn check_geofence(g: &GeofenceFile) -> Result<Geofence, Invalid> {
+    ensure_abs_at_most("geofence.min", &g.min, limits::MAX_EXTENT_M)?;
+    ensure_abs_at_most("geofence.max", &g.max, limits::MAX_EXTENT_M)?;
+    ensure(
+        (0..3).all(|i| g.min[i] < g.max[i]),
+        "geofence.min",
+        g.min,
+        "must be below geofence.max on every axis",
+    )?;
+    // The box is relative to the start point: a box without it
+    // would clamp every setpoint from the first one on.
+    ensure(
+        (0..3).all(|i| g.min[i] <= 0.0 && 0.0 <= g.max[i]),
+        "geofence",
+        (g.min, g.max),
+        "must contain the start point [0, 0, 0] (the box is relative to where the vehicle stands)",
+    )?;
+    ensure(
+        g.lookahead_s.is_finite() && (0.05..=5.0).contains(&g.lookahead_s),
+        "geofence.lookahead_s",
+        g.lookahead_s,
+        "must be in [0.05, 5] s",
+    )?;
+    ensure(
+        g.brake_s.is_finite() && (0.0..=5.0).contains(&g.brake_s),
+        "geofence.brake_s",
+        g.brake_s,
+        "must be in [0, 5] s",
+    )?;
+    Ok(Geofence {
+        min: g.min,
+        max: g.max,
+        lookahead_s: g.lookahead_s,
+        brake_s: g.brake_s,
+    })
+}
+
+/// `[flight]`'s durations, checked (with its other numbers).
+struct FlightTimes {
+    preflight_stream: Duration,
+    landing_timeout: Duration,
+    arm_timeout: Duration,
+}
+
+impl FlightTimes {
+    fn check(fl: &FlightFile, v_max_mps: f64) -> Result<FlightTimes, Invalid> {
+        ensure(
+            fl.preflight_stream_s.is_finite() && (1.0..=10.0).contains(&fl.preflight_stream_s),
+            "flight.preflight_stream_s",
+            fl.preflight_stream_s,
+            "must be in [1, 10] s (PX4 wants setpoints for about 1 s before OFFBOARD)",
+        )?;
+        let preflight_stream = duration_in("flight.preflight_stream_s", fl.preflight_stream_s, 1.0, 10.0)?;
+        ensure(
+            fl.approach_speed_mps.is_finite() && fl.approach_speed_mps >= 0.05,
+            "flight.approach_speed_mps",
+            fl.approach_speed_mps,
+            "must be at least 0.05 m/s",
+        )?;
+        ensure(
+            fl.approach_speed_mps <= v_max_mps,
+            "flight.approach_speed_mps",
+            fl.approach_speed_mps,
+            "must not exceed command.v_max_mps",
+        )?;
+        ensure_in("flight.settle_s", fl.settle_s, 0.0, 30.0, " s")?;
+        ensure_in("flight.settle_radius_m", fl.settle_radius_m, 0.01, 5.0, " m")?;
+        ensure_in("flight.settle_speed_mps", fl.settle_speed_mps, 0.01, 5.0, " m/s")?;
+        ensure_in("flight.settle_timeout_s", fl.settle_timeout_s, 0.0, 120.0, " s")?;
+        Ok(FlightTimes {
+            preflight_stream,
+            landing_timeout: duration_in("flight.landing_timeout_s", fl.landing_timeout_s, 1.0, MAX_LANDING_S)?,
+            arm_timeout: duration_in("flight.arm_timeout_s", fl.arm_timeout_s, 0.0, MAX_ARM_WAIT_S)?,
+        })
+    }
+}
+
 /// Shipped sample configs, embedded so `check-config` and the tests need no
 /// working directory.
 pub mod embedded {
@@ -750,21 +788,19 @@ mod tests {
 
     #[test]
     fn ardrone_urls_ports_and_the_pose_stream() {
-        let c = ArDroneConnection::parse("ardrone:192.168.1.1").unwrap().unwrap();
-        assert_eq!((c.at_port, c.navdata_port), (5556, 5554));
-        let c = ArDroneConnection::parse("ardrone:127.0.0.1?at=7000&navdata=7001").unwrap().unwrap();
-        assert_eq!((c.host.to_string().as_str(), c.at_port, c.navdata_port), ("127.0.0.1", 7000, 7001));
-        assert!(ArDroneConnection::parse("udpin:127.0.0.1:14540").is_none());
-        for (bad, needle) in [
-            ("ardrone:drone.local", "IP address"),
-            ("ardrone:127.0.0.1?at=0", "1..65535"),
-            ("ardrone:127.0.0.1?at=x", "1..65535"),
-            ("ardrone:127.0.0.1?video=5555", "at and navdata"),
-            ("ardrone:127.0.0.1?at", "key=value"),
-        ] {
-            let e = ArDroneConnection::parse(bad).unwrap().unwrap_err();
-            assert!(e.contains(needle), "{bad}: {e}");
-        }
+        let drone = |url: &str| match VehicleUrl::parse(url) {
+            Ok(VehicleUrl::ArDrone(a)) => ArDroneConnection::at(a),
+            other => panic!("{url}: {other:?}"),
+        };
+        let c = drone("ardrone:192.168.1.1");
+        assert_eq!((c.at_port, c.navdata_port, c.navdata_demo, c.dead_reckoning), (5556, 5554, true, false));
+        let e = CompanionConfig::parse(
+            &embedded::ARDRONE.replace("url = \"ardrone:192.168.1.1\"", "url = \"ardrone:drone.local\""),
+            Path::new("a.toml"),
+        )
+        .unwrap_err()
+        .to_string();
+        assert!(e.contains("connection.url") && e.contains("IP address"), "{e}");
         let shipped = CompanionConfig::parse(embedded::ARDRONE, Path::new("ardrone.toml")).unwrap();
         let a = shipped.ardrone.as_ref().expect("an AR.Drone");
         assert!(a.navdata_demo);
@@ -788,12 +824,12 @@ mod tests {
         let e = CompanionConfig::parse(&mavlink, Path::new("a.toml")).unwrap_err().to_string();
         assert!(e.contains("only with"), "{e}");
         // --connect ardrone:... keeps the pose stream; a MAVLink config has none.
-        let moved = shipped.with_ardrone(ArDroneConnection::parse("ardrone:127.0.0.1?at=1&navdata=2").unwrap().unwrap());
+        let moved = shipped.with_ardrone(drone("ardrone:127.0.0.1?at=1&navdata=2"));
         assert_eq!(moved.unwrap().ardrone.unwrap().navdata_port, 2);
         let px4 = CompanionConfig::parse(embedded::PX4_SITL, Path::new("px4-sitl.toml")).unwrap();
         assert!(px4.ardrone.is_none());
         assert!(px4
-            .with_ardrone(ArDroneConnection::parse("ardrone:127.0.0.1").unwrap().unwrap())
+            .with_ardrone(drone("ardrone:127.0.0.1"))
             .is_err());
     }
 

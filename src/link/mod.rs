@@ -34,7 +34,7 @@ use serial::serial_threads;
 use tcp::{tcp_connect, tcp_serve};
 use udp::{udp_receive, udp_receive_thread};
 
-pub use url::{LinkUrl, BAUD_RATES, DEFAULT_BAUD};
+pub use url::{ArDroneAddr, LinkUrl, VehicleUrl, BAUD_RATES, DEFAULT_BAUD};
 
 /// Why a link cannot be opened or used.
 #[derive(Debug, thiserror::Error)]
@@ -479,10 +479,40 @@ mod tests {
             ("serial:/dev/ttyS0:12345", "not a standard rate"),
             ("udpout:127.0.0.1:0", "port 0"),
             ("tcpout:127.0.0.1:0", "port 0"),
+            ("ardrone:192.168.1.1", "not a MAVLink link"),
         ] {
             let e = LinkUrl::parse(s).unwrap_err().to_string();
             assert!(e.contains(why), "{s}: {e}");
         }
+    }
+
+    #[test]
+    fn a_vehicle_url_is_a_link_or_an_ardrone() {
+        let drone = |s: &str| match VehicleUrl::parse(s) {
+            Ok(VehicleUrl::ArDrone(a)) => a,
+            other => panic!("{s}: {other:?}"),
+        };
+        let a = drone("ardrone:192.168.1.1");
+        assert_eq!((a.host.to_string().as_str(), a.at_port, a.navdata_port), ("192.168.1.1", 5556, 5554));
+        let a = drone(" ardrone:127.0.0.1?at=7000&navdata=7001");
+        assert_eq!((a.at_port, a.navdata_port), (7000, 7001));
+        assert_eq!(VehicleUrl::parse("udp://:14540").unwrap(), VehicleUrl::Link(parse("udpin::14540")));
+        for (s, why) in [
+            ("ardrone:drone.local", "IP address"),
+            ("ardrone:127.0.0.1?at=0", "1..65535"),
+            ("ardrone:127.0.0.1?at=x", "1..65535"),
+            ("ardrone:127.0.0.1?video=5555", "at and navdata"),
+            ("ardrone:127.0.0.1?at", "key=value"),
+            ("udpin:127.0.0.1", "HOST:PORT"),
+        ] {
+            let e = VehicleUrl::parse(s).unwrap_err().to_string();
+            assert!(e.contains(why) && e.contains(s.trim()), "{s}: {e}");
+        }
+    }
+
+    #[test]
+    fn the_loopback_listener_is_the_url_it_spells() {
+        assert_eq!(LinkUrl::LOOPBACK_ANY, parse("udpin:127.0.0.1:0"));
     }
 
     fn heartbeat_bytes() -> Vec<u8> {

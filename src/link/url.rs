@@ -1,7 +1,12 @@
-//! Connection URLs as MAVLink tooling and MAVSDK write them.
+//! Connection URLs as MAVLink tooling and MAVSDK write them, and the one
+//! non-MAVLink vehicle address, `ardrone:HOST`: every URL a config or a
+//! `--connect` gives is read here.
+//!
+//! `udp:` and `udp://` listen, as `udpin:` does (pymavlink, MAVProxy and
+//! MAVSDK all read them so); `tcp:` and `tcp://` connect, as `tcpout:` does.
 
 use super::LinkError;
-use std::net::{SocketAddr, ToSocketAddrs};
+use std::net::{IpAddr, SocketAddr, ToSocketAddrs};
 
 /// A parsed connection URL.
 #[derive(Debug, Clone, PartialEq, Eq)]
@@ -27,6 +32,62 @@ pub const BAUD_RATES: &[u32] = &[
     1_200, 2_400, 4_800, 9_600, 19_200, 38_400, 57_600, 115_200, 230_400, 460_800, 500_000, 576_000, 921_600, 1_000_000, 1_500_000,
     2_000_000, 3_000_000,
 ];
+
+/// Where an AR.Drone is: `ardrone:HOST`, its standard ports (AT 5556,
+/// navdata 5554) overridable as `ardrone:HOST?at=PORT&navdata=PORT`.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct ArDroneAddr {
+    pub host: IpAddr,
+    pub at_port: u16,
+    pub navdata_port: u16,
+}
+
+/// What a vehicle URL (`connection.url`, `--connect`) names: a MAVLink
+/// link or an AR.Drone.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub enum VehicleUrl {
+    Link(LinkUrl),
+    ArDrone(ArDroneAddr),
+}
+
+impl VehicleUrl {
+    /// Parse a MAVLink link URL or `ardrone:HOST[?at=PORT&navdata=PORT]`.
+    pub fn parse(url: &str) -> Result<VehicleUrl, LinkError> {
+        let url = url.trim();
+        match url.strip_prefix(ARDRONE_SCHEME) {
+            Some(rest) => parse_ardrone(rest).map(VehicleUrl::ArDrone).map_err(|reason| url_err(url, reason)),
+            None => LinkUrl::parse(url).map(VehicleUrl::Link),
+        }
+    }
+}
+
+const ARDRONE_SCHEME: &str = "ardrone:";
+
+fn parse_ardrone(rest: &str) -> Result<ArDroneAddr, String> {
+    let (host, query) = rest.split_once('?').unwrap_or((rest, ""));
+    let host: IpAddr = host
+        .parse()
+        .map_err(|_| format!("{host:?} is not an IP address (give ardrone:192.168.1.1)"))?;
+    let mut a = ArDroneAddr {
+        host,
+        at_port: crate::codec::ardrone::AT_PORT,
+        navdata_port: crate::codec::ardrone::NAVDATA_PORT,
+    };
+    for kv in query.split('&').filter(|kv| !kv.is_empty()) {
+        let (k, v) = kv.split_once('=').ok_or_else(|| format!("{kv:?}: give key=value"))?;
+        let port: u16 = v
+            .parse()
+            .ok()
+            .filter(|p| *p != 0)
+            .ok_or_else(|| format!("{k}={v}: a port is 1..65535"))?;
+        match k {
+            "at" => a.at_port = port,
+            "navdata" => a.navdata_port = port,
+            _ => return Err(format!("{k:?}: the keys are at and navdata")),
+        }
+    }
+    Ok(a)
+}
 
 impl std::fmt::Display for LinkUrl {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
@@ -87,6 +148,11 @@ fn host_port(url: &str, rest: &str, listen: bool) -> Result<SocketAddr, LinkErro
 }
 
 impl LinkUrl {
+    /// A loopback UDP listener on a port the OS chooses: the demo's and the
+    /// bench's SITL link, and the stand-in `client.url` of an AR.Drone
+    /// flown without a pose stream (which opens no socket for it).
+    pub const LOOPBACK_ANY: LinkUrl = LinkUrl::UdpIn(SocketAddr::new(IpAddr::V4(std::net::Ipv4Addr::LOCALHOST), 0));
+
     /// Parse a connection URL (see the module documentation for the forms).
     pub fn parse(url: &str) -> Result<LinkUrl, LinkError> {
         let url = url.trim();
@@ -95,7 +161,7 @@ impl LinkUrl {
             .ok_or_else(|| url_err(url, "expected SCHEME:ADDRESS (udpin:, udpout:, tcpin:, tcpout:, serial:)"))?;
         let rest = rest.strip_prefix("//").unwrap_or(rest);
         match scheme {
-            // MAVSDK's `udp://` listens, like `udpin`.
+            // pymavlink's, MAVProxy's and MAVSDK's `udp:` / `udp://` listen, like `udpin`.
             "udpin" | "udp" => Ok(LinkUrl::UdpIn(host_port(url, rest, true)?)),
             "udpout" => Ok(LinkUrl::UdpOut(host_port(url, rest, false)?)),
             "tcpin" => Ok(LinkUrl::TcpIn(host_port(url, rest, true)?)),
@@ -129,6 +195,10 @@ impl LinkUrl {
                     baud,
                 })
             }
+            "ardrone" => Err(url_err(
+                url,
+                "an AR.Drone is a vehicle, not a MAVLink link: give it as connection.url or --connect",
+            )),
             other => Err(url_err(
                 url,
                 format!("unknown scheme {other:?}: use udpin, udpout, tcpin, tcpout or serial"),
