@@ -793,7 +793,10 @@ mod tests {
             other => panic!("{url}: {other:?}"),
         };
         let c = drone("ardrone:192.168.1.1");
-        assert_eq!((c.at_port, c.navdata_port, c.navdata_demo, c.dead_reckoning), (5556, 5554, true, false));
+        assert_eq!(
+            (c.at_port, c.navdata_port, c.navdata_demo, c.dead_reckoning),
+            (5556, 5554, true, false)
+        );
         let e = CompanionConfig::parse(
             &embedded::ARDRONE.replace("url = \"ardrone:192.168.1.1\"", "url = \"ardrone:drone.local\""),
             Path::new("a.toml"),
@@ -828,9 +831,7 @@ mod tests {
         assert_eq!(moved.unwrap().ardrone.unwrap().navdata_port, 2);
         let px4 = CompanionConfig::parse(embedded::PX4_SITL, Path::new("px4-sitl.toml")).unwrap();
         assert!(px4.ardrone.is_none());
-        assert!(px4
-            .with_ardrone(drone("ardrone:127.0.0.1"))
-            .is_err());
+        assert!(px4.with_ardrone(drone("ardrone:127.0.0.1")).is_err());
     }
 
     #[test]

@@ -493,7 +493,10 @@ mod tests {
             other => panic!("{s}: {other:?}"),
         };
         let a = drone("ardrone:192.168.1.1");
-        assert_eq!((a.host.to_string().as_str(), a.at_port, a.navdata_port), ("192.168.1.1", 5556, 5554));
+        assert_eq!(
+            (a.host.to_string().as_str(), a.at_port, a.navdata_port),
+            ("192.168.1.1", 5556, 5554)
+        );
         let a = drone(" ardrone:127.0.0.1?at=7000&navdata=7001");
         assert_eq!((a.at_port, a.navdata_port), (7000, 7001));
         assert_eq!(VehicleUrl::parse("udp://:14540").unwrap(), VehicleUrl::Link(parse("udpin::14540")));
