@@ -1,7 +1,7 @@
 //! The doctor's rules: an [`Observation`] (with the config and the
 //! mission) to one [`Check`] per line. Pure.
 
-use super::probe::Observation;
+use super::probe::{Observation, Peer};
 use super::{Check, Report, Verdict};
 use crate::bridge::mission::{Mission, PlacedMission};
 use crate::codec::words;
@@ -97,55 +97,81 @@ fn missing(id: &str, name: &str) -> Check {
 }
 
 pub fn link_checks(obs: &Observation, cfg: &CompanionConfig) -> Vec<Check> {
-    let mut out = Vec::new();
-    let l = &obs.link;
     let serial = matches!(cfg.client.url, LinkUrl::Serial { .. });
+    let Some(ap) = obs.autopilot.as_ref() else {
+        return vec![no_autopilot_check(obs, cfg, serial)];
+    };
+    let mut out = vec![frames_check(obs, serial), version_check(obs), heartbeat_check(ap, cfg)];
+    out.extend(autopilot_kind_check(obs, ap, cfg));
+    out.push(peers_check(obs, ap, cfg));
+    out.push(timesync_check(obs));
+    out.push(rtt_check(obs, cfg));
+    out
+}
+
+/// Frames received and the share with a bad CRC.
+struct FrameCounts {
+    frames: u64,
+    bad: u64,
+    crc_share: f64,
+}
+
+fn frame_counts(obs: &Observation) -> FrameCounts {
     let frames = obs.frames_v1 + obs.frames_v2;
-    let bad = l.rx_bad_crc;
+    let bad = obs.link.rx_bad_crc;
     let crc_share = if frames + bad > 0 {
         bad as f64 / (frames + bad) as f64
     } else {
         0.0
     };
-    if obs.autopilot.is_none() {
-        let secs = obs.elapsed_s;
-        let (detail, fix) = if l.rx_bytes == 0 {
-            (
-                format!("no bytes at all in {secs:.1} s on {}", cfg.client.url),
-                if serial {
-                    "nothing arrives: check the wiring (the companion's TX to the autopilot's RX and RX to TX, common ground), that the port is enabled (PX4: MAV_1_CONFIG = TELEM2; ArduPilot: SERIALn_PROTOCOL = 2) and that no other program (a serial console, getty, ModemManager) holds the device".to_string()
-                } else {
-                    "nothing arrives: the autopilot sends elsewhere. PX4 SITL's offboard link sends to port 14540: connect with udpin:0.0.0.0:14540; on hardware check the companion's IP in the autopilot's MAVLink/UDP setup and the firewall".to_string()
-                },
-            )
-        } else if frames == 0 {
-            (
-                format!(
-                    "{} bytes but no valid MAVLink frame in {secs:.1} s ({} frames with a bad CRC, {} stray bytes)",
-                    l.rx_bytes, bad, l.rx_garbage_bytes
-                ),
-                if serial {
-                    "bytes but no frames: the baud rates differ (set the URL's baud to the autopilot's SER_TEL2_BAUD / SERIALn_BAUD, e.g. serial:/dev/ttyAMA0:921600) or the port speaks another protocol (PX4 MAV_1_CONFIG, ArduPilot SERIALn_PROTOCOL = 2)".to_string()
-                } else {
-                    "bytes but no frames: the sender is not MAVLink (another service on this port?) or MAVLink 2 signing is on".to_string()
-                },
-            )
-        } else {
-            (
-                format!(
-                    "{frames} frames but no autopilot HEARTBEAT from component {} (heard: {})",
-                    cfg.client.component_id,
-                    peers_text(obs)
-                ),
-                format!(
-                    "the autopilot is component {} with an autopilot type; set [connection] component_id / system_id to what the autopilot uses",
-                    cfg.client.component_id
-                ),
-            )
-        };
-        out.push(Check::fail("link.frames", detail, fix));
-        return out;
-    }
+    FrameCounts { frames, bad, crc_share }
+}
+
+/// No autopilot heard: why, from what did arrive (nothing, bytes, frames).
+fn no_autopilot_check(obs: &Observation, cfg: &CompanionConfig, serial: bool) -> Check {
+    let l = &obs.link;
+    let FrameCounts { frames, bad, .. } = frame_counts(obs);
+    let secs = obs.elapsed_s;
+    let (detail, fix) = if l.rx_bytes == 0 {
+        (
+            format!("no bytes at all in {secs:.1} s on {}", cfg.client.url),
+            if serial {
+                "nothing arrives: check the wiring (the companion's TX to the autopilot's RX and RX to TX, common ground), that the port is enabled (PX4: MAV_1_CONFIG = TELEM2; ArduPilot: SERIALn_PROTOCOL = 2) and that no other program (a serial console, getty, ModemManager) holds the device".to_string()
+            } else {
+                "nothing arrives: the autopilot sends elsewhere. PX4 SITL's offboard link sends to port 14540: connect with udpin:0.0.0.0:14540; on hardware check the companion's IP in the autopilot's MAVLink/UDP setup and the firewall".to_string()
+            },
+        )
+    } else if frames == 0 {
+        (
+            format!(
+                "{} bytes but no valid MAVLink frame in {secs:.1} s ({} frames with a bad CRC, {} stray bytes)",
+                l.rx_bytes, bad, l.rx_garbage_bytes
+            ),
+            if serial {
+                "bytes but no frames: the baud rates differ (set the URL's baud to the autopilot's SER_TEL2_BAUD / SERIALn_BAUD, e.g. serial:/dev/ttyAMA0:921600) or the port speaks another protocol (PX4 MAV_1_CONFIG, ArduPilot SERIALn_PROTOCOL = 2)".to_string()
+            } else {
+                "bytes but no frames: the sender is not MAVLink (another service on this port?) or MAVLink 2 signing is on".to_string()
+            },
+        )
+    } else {
+        (
+            format!(
+                "{frames} frames but no autopilot HEARTBEAT from component {} (heard: {})",
+                cfg.client.component_id,
+                peers_text(obs)
+            ),
+            format!(
+                "the autopilot is component {} with an autopilot type; set [connection] component_id / system_id to what the autopilot uses",
+                cfg.client.component_id
+            ),
+        )
+    };
+    Check::fail("link.frames", detail, fix)
+}
+
+fn frames_check(obs: &Observation, serial: bool) -> Check {
+    let l = &obs.link;
+    let FrameCounts { frames, bad, crc_share } = frame_counts(obs);
     let detail = format!(
         "{} bytes, {frames} frames in {:.1} s; bad CRC {:.2} % ({bad}), {} stray bytes",
         l.rx_bytes,
@@ -154,7 +180,7 @@ pub fn link_checks(obs: &Observation, cfg: &CompanionConfig) -> Vec<Check> {
         l.rx_garbage_bytes
     );
     if crc_share > BAD_CRC_WARN {
-        out.push(Check::warn(
+        Check::warn(
             "link.frames",
             detail,
             if serial {
@@ -162,89 +188,106 @@ pub fn link_checks(obs: &Observation, cfg: &CompanionConfig) -> Vec<Check> {
             } else {
                 "frames arrive damaged: another sender shares the port, or the network corrupts datagrams"
             },
-        ));
+        )
     } else {
-        out.push(Check::pass("link.frames", detail));
+        Check::pass("link.frames", detail)
     }
+}
+
+fn version_check(obs: &Observation) -> Check {
     if obs.frames_v2 == 0 {
-        out.push(Check::warn(
+        Check::warn(
             "link.version",
             format!(
                 "MAVLink 1 only ({} frames): no message id above 255 (ODOMETRY, CURRENT_MODE)",
                 obs.frames_v1
             ),
             "switch the link to MAVLink 2: PX4 MAV_PROTO_VER = 2, ArduPilot SERIALn_PROTOCOL = 2",
-        ));
+        )
     } else {
-        out.push(Check::pass(
+        Check::pass(
             "link.version",
             format!("MAVLink 2 ({} frames; {} MAVLink 1)", obs.frames_v2, obs.frames_v1),
-        ));
+        )
     }
-    let ap = obs.autopilot.as_ref().expect("checked above");
+}
+
+fn heartbeat_check(ap: &Peer, cfg: &CompanionConfig) -> Check {
     match cfg.client.system_id {
-        Some(id) if id != ap.system_id => out.push(Check::fail(
+        Some(id) if id != ap.system_id => Check::fail(
             "link.heartbeat",
             format!("the autopilot is system {} but the config expects {id}", ap.system_id),
             format!("set [connection] system_id = {} (or leave it out to discover it)", ap.system_id),
-        )),
-        _ => out.push(Check::pass(
+        ),
+        _ => Check::pass(
             "link.heartbeat",
             format!(
                 "autopilot {} {} at system {} component {}; we speak as {}.{} (onboard controller)",
                 ap.autopilot, ap.mav_type, ap.system_id, ap.component_id, ap.system_id, cfg.client.own_component_id
             ),
-        )),
+        ),
     }
-    if obs.kind.is_some_and(|k| k != cfg.autopilot) {
-        out.push(Check::fail(
+}
+
+fn autopilot_kind_check(obs: &Observation, ap: &Peer, cfg: &CompanionConfig) -> Option<Check> {
+    obs.kind.filter(|k| *k != cfg.autopilot).map(|kind| {
+        Check::fail(
             "link.autopilot",
             format!("the config says {} but the vehicle is {}", cfg.autopilot, ap.autopilot),
             format!(
                 "set autopilot = \"{}\" in the config",
-                match obs.kind {
-                    Some(AutopilotKind::Px4) => "px4",
-                    _ => "ardupilot",
+                match kind {
+                    AutopilotKind::Px4 => "px4",
+                    AutopilotKind::ArduPilot => "ardupilot",
                 }
             ),
-        ));
-    }
+        )
+    })
+}
+
+fn peers_check(obs: &Observation, ap: &Peer, cfg: &CompanionConfig) -> Check {
     let others: Vec<_> = obs.peers.iter().filter(|p| !p.is_autopilot).collect();
     let rival = others
         .iter()
         .find(|p| p.system_id == ap.system_id && p.component_id == cfg.client.own_component_id);
     if let Some(r) = rival {
-        out.push(Check::fail(
+        Check::fail(
             "link.peers",
             format!(
                 "another {} already uses {}.{}, our identity",
                 r.mav_type, r.system_id, r.component_id
             ),
             "stop the other companion program (MAVROS, MAVSDK server, a second quadapt) or give this one another own_component_id",
-        ));
+        )
     } else if others.is_empty() {
-        out.push(Check::pass("link.peers", "no other component or ground station on this link"));
+        Check::pass("link.peers", "no other component or ground station on this link")
     } else {
-        out.push(Check::pass("link.peers", format!("also on this link: {}", peers_text_of(&others))));
+        Check::pass("link.peers", format!("also on this link: {}", peers_text_of(&others)))
     }
+}
+
+fn timesync_check(obs: &Observation) -> Check {
     if obs.timesync_peers.is_empty() {
-        out.push(Check::pass("link.timesync", "no other TIMESYNC requester"));
+        Check::pass("link.timesync", "no other TIMESYNC requester")
     } else {
         let who: Vec<String> = obs.timesync_peers.iter().map(|(s, c)| format!("{s}.{c}")).collect();
-        out.push(Check::warn(
+        Check::warn(
             "link.timesync",
             format!("competing TIMESYNC requesters: {}", who.join(", ")),
             "two time-sync peers make the autopilot's offset jump: disable it in the other (MAVROS: timesync_rate 0; MAVSDK: one connection only)",
-        ));
+        )
     }
+}
+
+fn rtt_check(obs: &Observation, cfg: &CompanionConfig) -> Check {
     let mut rtt = obs.rtt_ms.clone();
     rtt.sort_by(|a, b| a.total_cmp(b));
     if rtt.is_empty() {
-        out.push(Check::warn(
+        Check::warn(
             "link.rtt",
             format!("no TIMESYNC answer to {} requests", obs.timesync_sent),
             "the round trip is unknown: PX4 answers TIMESYNC always, ArduPilot from 4.1; update the firmware",
-        ));
+        )
     } else {
         let p50 = rtt[rtt.len() / 2];
         let max = rtt[rtt.len() - 1];
@@ -255,18 +298,17 @@ pub fn link_checks(obs: &Observation, cfg: &CompanionConfig) -> Vec<Check> {
         );
         let period_ms = 1e3 / cfg.rate_hz;
         if p50 > RTT_WARN_MS || p50 > period_ms {
-            out.push(Check::warn(
+            Check::warn(
                 "link.rtt",
                 detail,
                 format!(
                     "the link, not the controller, limits tracking (control period {period_ms:.0} ms): use a wired or faster link, raise the baud rate, or lower the stream load"
                 ),
-            ));
+            )
         } else {
-            out.push(Check::pass("link.rtt", detail));
+            Check::pass("link.rtt", detail)
         }
     }
-    out
 }
 
 fn peers_text(obs: &Observation) -> String {
@@ -278,7 +320,7 @@ fn peers_text(obs: &Observation) -> String {
     }
 }
 
-fn peers_text_of(peers: &[&super::probe::Peer]) -> String {
+fn peers_text_of(peers: &[&Peer]) -> String {
     peers
         .iter()
         .map(|p| {
@@ -306,90 +348,114 @@ fn firmware_check(obs: &Observation, id: &str) -> Check {
 }
 
 pub fn px4_checks(obs: &Observation, cfg: &CompanionConfig) -> Vec<Check> {
-    let mut out = vec![firmware_check(obs, "px4.firmware")];
+    let rc_mode = int(obs, "COM_RC_IN_MODE");
+    vec![
+        firmware_check(obs, "px4.firmware"),
+        px4_setpoint_forwarding(obs),
+        px4_link_mode(obs),
+        px4_link_forwarding(obs),
+        px4_offboard_loss(obs, cfg),
+        px4_rc_loss_exceptions(obs, rc_mode),
+        px4_link_loss_exceptions(obs),
+        px4_rc_in_mode(rc_mode),
+        px4_position(obs),
+    ]
+}
+
+/// MAV_FWDEXTSP: are the companion's setpoints passed on at all.
+fn px4_setpoint_forwarding(obs: &Observation) -> Check {
     match int(obs, "MAV_FWDEXTSP") {
-        Some(1) => out.push(Check::pass(
-            "px4.MAV_FWDEXTSP",
-            "1: external setpoints are forwarded to the controller",
-        )),
-        Some(v) => out.push(Check::fail(
+        Some(1) => Check::pass("px4.MAV_FWDEXTSP", "1: external setpoints are forwarded to the controller"),
+        Some(v) => Check::fail(
             "px4.MAV_FWDEXTSP",
             format!("{v}: PX4 drops every SET_POSITION_TARGET_LOCAL_NED from the companion; OFFBOARD never sees a setpoint"),
             "param set MAV_FWDEXTSP 1",
-        )),
-        None => out.push(missing("px4.MAV_FWDEXTSP", "MAV_FWDEXTSP")),
+        ),
+        None => missing("px4.MAV_FWDEXTSP", "MAV_FWDEXTSP"),
     }
+}
+
+/// MAV_n_MODE of the companion's link: the Onboard stream profile.
+fn px4_link_mode(obs: &Observation) -> Check {
     let n = obs.mav_instance;
     let mode_name = format!("MAV_{n}_MODE");
     match int(obs, &mode_name) {
-        Some(2) | Some(11) => out.push(Check::pass(
+        Some(2) | Some(11) => Check::pass(
             format!("px4.{mode_name}"),
             format!(
                 "{}: the companion's link streams at onboard rates",
                 words::px4_mavlink_mode(int(obs, &mode_name).unwrap_or(2))
             ),
-        )),
-        Some(v) => out.push(Check::warn(
+        ),
+        Some(v) => Check::warn(
             format!("px4.{mode_name}"),
             format!(
                 "{v} ({}): not the Onboard profile, so LOCAL_POSITION_NED and ATTITUDE stream slowly unless requested",
                 words::px4_mavlink_mode(v)
             ),
             format!("param set {mode_name} 2 (Onboard), then reboot"),
-        )),
-        None => out.push(missing(&format!("px4.{mode_name}"), &mode_name)),
+        ),
+        None => missing(&format!("px4.{mode_name}"), &mode_name),
     }
-    let fwd_name = format!("MAV_{n}_FORWARD");
+}
+
+/// MAV_n_FORWARD: does a ground station see the companion.
+fn px4_link_forwarding(obs: &Observation) -> Check {
+    let fwd_name = format!("MAV_{}_FORWARD", obs.mav_instance);
     match int(obs, &fwd_name) {
-        Some(0) if obs.peers.iter().any(|p| p.is_gcs) => out.push(Check::warn(
+        Some(0) if obs.peers.iter().any(|p| p.is_gcs) => Check::warn(
             format!("px4.{fwd_name}"),
             "0: this link's messages are not forwarded, yet a ground station is present",
             format!("param set {fwd_name} 1 so the ground station sees the companion"),
-        )),
-        Some(v) => out.push(Check::pass(
+        ),
+        Some(v) => Check::pass(
             format!("px4.{fwd_name}"),
             if v == 0 {
                 "0: the companion's messages stay on this link (set 1 for a ground station on TELEM1 to see them)".to_string()
             } else {
                 "1: forwarded to the other links".to_string()
             },
-        )),
-        None => out.push(missing(&format!("px4.{fwd_name}"), &fwd_name)),
+        ),
+        None => missing(&format!("px4.{fwd_name}"), &fwd_name),
     }
+}
+
+/// COM_OF_LOSS_T / COM_OBL_RC_ACT: how soon and how OFFBOARD ends when setpoints stop.
+fn px4_offboard_loss(obs: &Observation, cfg: &CompanionConfig) -> Check {
     match (param(obs, "COM_OF_LOSS_T"), int(obs, "COM_OBL_RC_ACT")) {
         (Some(t), Some(act)) => {
             let action = words::px4_offboard_loss_action(act);
             let detail = format!("offboard loss after {t:.2} s of no setpoint (COM_OF_LOSS_T) -> {action} (COM_OBL_RC_ACT {act})");
             let period = 1.0 / cfg.rate_hz;
             if t < 3.0 * period {
-                out.push(Check::fail(
+                Check::fail(
                     "px4.COM_OF_LOSS_T",
                     format!("{detail}: shorter than three control periods ({:.3} s)", 3.0 * period),
                     format!("param set COM_OF_LOSS_T {:.1}", (5.0 * period).max(0.5)),
-                ));
+                )
             } else if act == 6 || act == 7 {
-                out.push(Check::warn(
+                Check::warn(
                     "px4.COM_OF_LOSS_T",
                     detail,
                     "param set COM_OBL_RC_ACT 5 (Hold) or 4 (Land): a lost companion should not cut the motors",
-                ));
+                )
             } else {
-                out.push(Check::pass("px4.COM_OF_LOSS_T", detail));
+                Check::pass("px4.COM_OF_LOSS_T", detail)
             }
         }
-        _ => out.push(missing("px4.COM_OF_LOSS_T", "COM_OF_LOSS_T / COM_OBL_RC_ACT")),
+        _ => missing("px4.COM_OF_LOSS_T", "COM_OF_LOSS_T / COM_OBL_RC_ACT"),
     }
-    let rc_mode = int(obs, "COM_RC_IN_MODE");
+}
+
+/// COM_RCL_EXCEPT: does an RC loss end an offboard flight.
+fn px4_rc_loss_exceptions(obs: &Observation, rc_mode: Option<i64>) -> Check {
     match int(obs, "COM_RCL_EXCEPT") {
         Some(v) => {
             let detail = format!("{v} ({}): modes exempt from the RC-loss failsafe", words::exception_bits(v));
             if rc_mode == Some(4) {
-                out.push(Check::pass(
-                    "px4.COM_RCL_EXCEPT",
-                    format!("{detail}; stick input is disabled, so no RC loss"),
-                ));
+                Check::pass("px4.COM_RCL_EXCEPT", format!("{detail}; stick input is disabled, so no RC loss"))
             } else if v != 0 && v & words::OFFBOARD_EXCEPTION_BIT == 0 {
-                out.push(Check::fail(
+                Check::fail(
                     "px4.COM_RCL_EXCEPT",
                     format!("{detail}, but not Offboard: without an RC link an offboard flight ends in the RC-loss failsafe"),
                     format!(
@@ -398,23 +464,24 @@ pub fn px4_checks(obs: &Observation, cfg: &CompanionConfig) -> Vec<Check> {
                         words::exception_bits(v),
                         v
                     ),
-                ));
+                )
             } else if v & words::OFFBOARD_EXCEPTION_BIT != 0 {
-                out.push(Check::pass(
-                    "px4.COM_RCL_EXCEPT",
-                    format!("{detail}: an RC loss does not end OFFBOARD"),
-                ));
+                Check::pass("px4.COM_RCL_EXCEPT", format!("{detail}: an RC loss does not end OFFBOARD"))
             } else {
-                out.push(Check::pass(
+                Check::pass(
                     "px4.COM_RCL_EXCEPT",
                     format!("{detail}: an RC loss in OFFBOARD triggers the RC-loss failsafe (keep the transmitter on, or set 4)"),
-                ));
+                )
             }
         }
-        None => out.push(missing("px4.COM_RCL_EXCEPT", "COM_RCL_EXCEPT")),
+        None => missing("px4.COM_RCL_EXCEPT", "COM_RCL_EXCEPT"),
     }
+}
+
+/// COM_DLL_EXCEPT: does a ground-station link loss end an offboard flight.
+fn px4_link_loss_exceptions(obs: &Observation) -> Check {
     match int(obs, "COM_DLL_EXCEPT") {
-        Some(v) if v != 0 && v & words::OFFBOARD_EXCEPTION_BIT == 0 => out.push(Check::warn(
+        Some(v) if v != 0 && v & words::OFFBOARD_EXCEPTION_BIT == 0 => Check::warn(
             "px4.COM_DLL_EXCEPT",
             format!(
                 "{v} ({}): exempt from the ground-station link-loss failsafe, but not Offboard",
@@ -424,33 +491,40 @@ pub fn px4_checks(obs: &Observation, cfg: &CompanionConfig) -> Vec<Check> {
                 "param set COM_DLL_EXCEPT {} (Offboard is value 4)",
                 v | words::OFFBOARD_EXCEPTION_BIT
             ),
-        )),
-        Some(v) => out.push(Check::pass(
+        ),
+        Some(v) => Check::pass(
             "px4.COM_DLL_EXCEPT",
             format!(
                 "{v} ({}): modes exempt from the ground-station link-loss failsafe",
                 words::exception_bits(v)
             ),
-        )),
-        None => out.push(missing("px4.COM_DLL_EXCEPT", "COM_DLL_EXCEPT")),
+        ),
+        None => missing("px4.COM_DLL_EXCEPT", "COM_DLL_EXCEPT"),
     }
+}
+
+/// COM_RC_IN_MODE, for the record.
+fn px4_rc_in_mode(rc_mode: Option<i64>) -> Check {
     match rc_mode {
-        Some(v) => out.push(Check::pass("px4.COM_RC_IN_MODE", format!("{v}: {}", words::px4_rc_in_mode(v)))),
-        None => out.push(missing("px4.COM_RC_IN_MODE", "COM_RC_IN_MODE")),
+        Some(v) => Check::pass("px4.COM_RC_IN_MODE", format!("{v}: {}", words::px4_rc_in_mode(v))),
+        None => missing("px4.COM_RC_IN_MODE", "COM_RC_IN_MODE"),
     }
+}
+
+/// A local position estimate, without which PX4 refuses OFFBOARD.
+fn px4_position(obs: &Observation) -> Check {
     if obs.local_positions > 0 {
-        out.push(Check::pass(
+        Check::pass(
             "px4.position",
             format!("valid local position ({} LOCAL_POSITION_NED)", obs.local_positions),
-        ));
+        )
     } else {
-        out.push(Check::fail(
+        Check::fail(
             "px4.position",
             "no LOCAL_POSITION_NED: PX4 has no valid local position estimate, and refuses OFFBOARD without one",
             "give EKF2 a position: a GPS fix outdoors, or indoors vision/motion capture as VISION_POSITION_ESTIMATE or ODOMETRY with EKF2_EV_CTRL = 15 (EKF2_HGT_REF = 3)",
-        ));
+        )
     }
-    out
 }
 
 pub fn ardupilot_checks(obs: &Observation, cfg: &CompanionConfig) -> Vec<Check> {
