@@ -885,6 +885,41 @@ mod tests {
         assert!(e.contains("connection.url"), "{e}");
     }
 
+    #[test]
+    fn a_limits_message_names_the_constants_value() {
+        for (extra, key, limit) in [
+            ("[controller]\nrate_hz = 400.0\n", "controller.rate_hz", MAX_RATE_HZ.to_string()),
+            ("[streams]\nattitude_hz = 900.0\n", "streams.attitude_hz", MAX_STREAM_HZ.to_string()),
+            (
+                "[flight]\nlanding_timeout_s = 1e5\n",
+                "flight.landing_timeout_s",
+                MAX_LANDING_S.to_string(),
+            ),
+            (
+                "[flight]\narm_timeout_s = 1e5\n",
+                "flight.arm_timeout_s",
+                MAX_ARM_WAIT_S.to_string(),
+            ),
+            (
+                "[failsafe]\njump_gate_mps = 1e3\n",
+                "failsafe.jump_gate_mps",
+                limits::MAX_JUMP_GATE_MPS.to_string(),
+            ),
+        ] {
+            let e = refuse(extra);
+            assert!(e.contains(key) && e.contains(&limit), "{key}: {e}");
+        }
+        let attempts = MAX_COMMAND_ATTEMPTS + 1;
+        let text = format!(
+            "[connection]\nurl = \"udpin:127.0.0.1:14540\"\ncommand_attempts = {attempts}\n[command]\nv_max_mps = 3.0\nvz_max_mps = 1.5\nyaw_rate_max_radps = 1.75\n"
+        );
+        let e = CompanionConfig::parse(&text, Path::new("c.toml")).unwrap_err().to_string();
+        assert!(e.contains(&format!("[1, {MAX_COMMAND_ATTEMPTS}]")), "{e}");
+        let text = "[connection]\nurl = \"udpin:127.0.0.1:14540\"\nin_progress_timeout_s = 1e4\n[command]\nv_max_mps = 3.0\nvz_max_mps = 1.5\nyaw_rate_max_radps = 1.75\n";
+        let e = CompanionConfig::parse(text, Path::new("c.toml")).unwrap_err().to_string();
+        assert!(e.contains(&MAX_IN_PROGRESS_S.to_string()), "{e}");
+    }
+
     /// Every numeric key of a bridge config (the PX4 sample plus the keys
     /// it leaves at their defaults).
     fn full_config() -> &'static str {

@@ -3,7 +3,7 @@
 
 use super::error::{ensure, ensure_abs_at_most, ensure_in, ensure_non_negative, ensure_positive, ensure_positive_at_most, Invalid};
 use super::limits;
-use crate::core::control::{AdaptationConfig, ControllerCase, ControllerConfig, Derivative, FeedforwardGains, ModelFrame};
+use crate::core::control::{AdaptationConfig, ControllerCase, ControllerConfig, Derivative, FeedforwardGains, ModelFrame, RlsConfig};
 use crate::core::model::ModelGains;
 use serde::{Deserialize, Serialize};
 
@@ -113,6 +113,47 @@ impl ControllerFile {
             self.rate_hz,
             "must be in [1, 1000] Hz",
         )?;
+        let xi_identified = self.check_gains()?;
+        let a = &self.adaptation;
+        self.check_adaptation()?;
+        check_rls(&a.rls)?;
+        ensure(
+            self.predict_s.is_finite() && (0.0..=1.0).contains(&self.predict_s),
+            "controller.predict_s",
+            self.predict_s,
+            "must be in [0, 1] s",
+        )?;
+        ensure_non_negative("controller.feedforward.kp", &self.feedforward.kp)?;
+        ensure_non_negative("controller.feedforward.ka", &self.feedforward.ka)?;
+        ensure_abs_at_most("controller.adaptation.dead_zone", &a.dead_zone, 10.0)?;
+        Ok((
+            ControllerConfig {
+                case,
+                kappa1: self.kappa1,
+                kappa2: self.kappa2,
+                kd: self.kd,
+                ki: self.ki,
+                i_limit: self.i_limit_mps,
+                drift_observer: self.drift_observer_radps,
+                drift_limit: self.drift_limit_mps,
+                gamma: self.gamma,
+                xi_init: self.xi_init,
+                xi_identified,
+                derivative: self.derivative,
+                adaptation: *a,
+                frame: self.frame,
+                velocity_scale: None,
+                accel_feedforward: self.accel_feedforward,
+                predict_s: self.predict_s,
+                feedforward: self.feedforward,
+            },
+            self.rate_hz,
+        ))
+    }
+
+    /// The gains, limits and initial parameters; the identified model's
+    /// parameters (the AR.Drone 2.0's unless given).
+    fn check_gains(&self) -> Result<[f64; 8], Invalid> {
         let max = limits::MAX_GAIN;
         ensure_positive_at_most("controller.kappa1", &self.kappa1, max)?;
         ensure_positive_at_most("controller.kappa2", &self.kappa2, max)?;
@@ -133,6 +174,12 @@ impl ControllerFile {
         let xi_identified = self.xi_identified.unwrap_or_else(|| ModelGains::ARDRONE2.to_xi().into());
         ensure_abs_at_most("controller.xi_identified", &xi_identified, max)?;
         ensure_positive("controller.xi_identified[0..4]", &xi_identified[..4])?;
+        Ok(xi_identified)
+    }
+
+    /// `[controller.adaptation]` but its `rls` table.
+    fn check_adaptation(&self) -> Result<(), Invalid> {
+        let max = limits::MAX_GAIN;
         let a = &self.adaptation;
         ensure_in(
             "controller.adaptation.enable_after_s",
@@ -170,63 +217,36 @@ impl ControllerFile {
             a.clip_escape_s,
             "must be in (0, 60] s",
         )?;
-        let r = &a.rls;
-        ensure(
-            r.forgetting_per_s.is_finite() && r.forgetting_per_s > 0.0 && r.forgetting_per_s <= 1.0,
-            "controller.adaptation.rls.forgetting_per_s",
-            r.forgetting_per_s,
-            "must be in (0, 1]",
-        )?;
-        ensure(
-            r.p0.is_finite() && r.p0 > 0.0 && r.trace_max.is_finite() && r.trace_max >= r.p0 && r.trace_max <= 1e6,
-            "controller.adaptation.rls.p0",
-            [r.p0, r.trace_max],
-            "p0 must be > 0 and trace_max in [p0, 1e6]",
-        )?;
-        ensure(
-            r.filter_tau_s.is_finite() && (1e-3..=10.0).contains(&r.filter_tau_s),
-            "controller.adaptation.rls.filter_tau_s",
-            r.filter_tau_s,
-            "must be in [0.001, 10] s",
-        )?;
-        ensure(
-            r.command_delay_s.is_finite() && (0.0..=2.0).contains(&r.command_delay_s),
-            "controller.adaptation.rls.command_delay_s",
-            r.command_delay_s,
-            "must be in [0, 2] s",
-        )?;
-        ensure_non_negative("controller.adaptation.rls.min_excitation", &r.min_excitation)?;
-        ensure(
-            self.predict_s.is_finite() && (0.0..=1.0).contains(&self.predict_s),
-            "controller.predict_s",
-            self.predict_s,
-            "must be in [0, 1] s",
-        )?;
-        ensure_non_negative("controller.feedforward.kp", &self.feedforward.kp)?;
-        ensure_non_negative("controller.feedforward.ka", &self.feedforward.ka)?;
-        ensure_abs_at_most("controller.adaptation.dead_zone", &a.dead_zone, 10.0)?;
-        Ok((
-            ControllerConfig {
-                case,
-                kappa1: self.kappa1,
-                kappa2: self.kappa2,
-                kd: self.kd,
-                ki: self.ki,
-                i_limit: self.i_limit_mps,
-                drift_observer: self.drift_observer_radps,
-                drift_limit: self.drift_limit_mps,
-                gamma: self.gamma,
-                xi_init: self.xi_init,
-                xi_identified,
-                derivative: self.derivative,
-                adaptation: *a,
-                frame: self.frame,
-                velocity_scale: None,
-                accel_feedforward: self.accel_feedforward,
-                predict_s: self.predict_s,
-                feedforward: self.feedforward,
-            },
-            self.rate_hz,
-        ))
+        Ok(())
     }
+}
+
+/// `[controller.adaptation.rls]`.
+fn check_rls(r: &RlsConfig) -> Result<(), Invalid> {
+    ensure(
+        r.forgetting_per_s.is_finite() && r.forgetting_per_s > 0.0 && r.forgetting_per_s <= 1.0,
+        "controller.adaptation.rls.forgetting_per_s",
+        r.forgetting_per_s,
+        "must be in (0, 1]",
+    )?;
+    ensure(
+        r.p0.is_finite() && r.p0 > 0.0 && r.trace_max.is_finite() && r.trace_max >= r.p0 && r.trace_max <= limits::MAX_GAIN,
+        "controller.adaptation.rls.p0",
+        [r.p0, r.trace_max],
+        &format!("p0 must be > 0 and trace_max in [p0, {:e}]", limits::MAX_GAIN),
+    )?;
+    ensure(
+        r.filter_tau_s.is_finite() && (1e-3..=10.0).contains(&r.filter_tau_s),
+        "controller.adaptation.rls.filter_tau_s",
+        r.filter_tau_s,
+        "must be in [0.001, 10] s",
+    )?;
+    ensure(
+        r.command_delay_s.is_finite() && (0.0..=2.0).contains(&r.command_delay_s),
+        "controller.adaptation.rls.command_delay_s",
+        r.command_delay_s,
+        "must be in [0, 2] s",
+    )?;
+    ensure_non_negative("controller.adaptation.rls.min_excitation", &r.min_excitation)?;
+    Ok(())
 }

@@ -159,132 +159,12 @@ impl Profile {
             Some(t) => Some(resolve_autopilot(t)?),
             None => None,
         };
-        if autopilot.is_some() {
-            ensure(
-                p.lag_tau_s.is_none() && p.delay_s == 0.0,
-                "plant.lag_tau_s",
-                (p.lag_tau_s, p.delay_s),
-                "under an autopilot the lag and delay are [autopilot] accel_lag_s and delay_s",
-            )?;
-        }
-        if let Some(s) = p.payload_step {
-            ensure(s.t_s.is_finite() && s.t_s >= 0.0, "plant.payload_step.t_s", s.t_s, "must be >= 0 s")?;
-            ensure(
-                s.mass_ratio.is_finite() && (0.2..=5.0).contains(&s.mass_ratio),
-                "plant.payload_step.mass_ratio",
-                s.mass_ratio,
-                "must be in [0.2, 5]",
-            )?;
-        }
-        let (gains, derived_scale) = match (p.ku, p.kv, p.xi, p.velocity_loop) {
-            (Some(ku), Some(kv), None, None) => {
-                ensure_positive_at_most("plant.ku", &ku, limits::MAX_GAIN)?;
-                ensure_positive_at_most("plant.kv", &kv, limits::MAX_GAIN)?;
-                (ModelGains { ku, kv }, None)
-            }
-            (None, None, Some(xi), None) => {
-                ensure_abs_at_most("plant.xi", &xi, limits::MAX_GAIN)?;
-                let g = ModelGains::from_xi(&xi.into()).ok_or_else(|| Invalid::new("plant.xi", xi, "xi1..xi4 must be > 0"))?;
-                ensure_positive("plant.xi[4..8]", &xi[4..])?;
-                (g, None)
-            }
-            (None, None, None, Some(vl)) => {
-                let scale = CommandScale {
-                    v_max_mps: vl.v_max_mps,
-                    vz_max_mps: vl.vz_max_mps,
-                    yaw_rate_max_radps: vl.yaw_rate_max_radps,
-                };
-                scale.validate("plant.velocity_loop")?;
-                ensure(
-                    vl.tau_s.iter().all(|t| t.is_finite() && (1e-3..=100.0).contains(t)),
-                    "plant.velocity_loop.tau_s",
-                    vl.tau_s,
-                    "every entry must be in [0.001, 100] s",
-                )?;
-                let s = scale.per_axis();
-                (
-                    ModelGains {
-                        ku: std::array::from_fn(|i| s[i] / vl.tau_s[i]),
-                        kv: std::array::from_fn(|i| 1.0 / vl.tau_s[i]),
-                    },
-                    Some(scale),
-                )
-            }
-            _ => {
-                return Err(Invalid::new(
-                    "plant",
-                    "ku/kv/xi/velocity_loop",
-                    "give exactly one of: ku and kv, xi, or [plant.velocity_loop]",
-                ))
-            }
-        };
-        ensure(
-            (1..=10_000).contains(&p.substeps),
-            "plant.substeps",
-            p.substeps,
-            "must be in [1, 10000]",
-        )?;
-        ensure_abs_at_most("plant.initial_pose", &p.initial_pose, limits::MAX_EXTENT_M)?;
-        if let Some(lag) = p.lag_tau_s {
-            ensure_positive_at_most("plant.lag_tau_s", &lag, 100.0)?;
-        }
-        ensure(
-            p.delay_s.is_finite() && (0.0..=2.0).contains(&p.delay_s),
-            "plant.delay_s",
-            p.delay_s,
-            "must be in [0, 2] s",
-        )?;
-        ensure_non_negative("plant.noise.pose_std", &p.noise.pose_std)?;
-        ensure_abs_at_most("plant.noise.pose_std", &p.noise.pose_std, 10.0)?;
-        ensure_non_negative("plant.noise.vel_std", &p.noise.vel_std)?;
-        ensure_abs_at_most("plant.noise.vel_std", &p.noise.vel_std, 10.0)?;
-        validate_wind("plant.wind", &p.wind)?;
-        if let Some(step) = p.param_step {
-            validate_param_step("plant.param_step", &step)?;
-        }
-        let command = match (raw.command, derived_scale) {
-            (Some(c), _) => {
-                c.validate("command")?;
-                c
-            }
-            (None, Some(s)) => s,
-            // The steady-state speed at full command; x and y share the smaller.
-            (None, None) => {
-                let s = gains.steady_state_speed();
-                // A normalised model (the paper's) may be faster than a
-                // real vehicle; it only has to be a number.
-                ensure_positive("plant.ku / plant.kv (speed at full command)", &s)?;
-                CommandScale {
-                    v_max_mps: s[0].min(s[1]),
-                    vz_max_mps: s[2],
-                    yaw_rate_max_radps: s[3],
-                }
-            }
-        };
+        check_plant_steps(p, autopilot.is_some())?;
+        let (gains, derived_scale) = model_gains(p)?;
+        check_plant_numbers(p)?;
+        let command = command_scale(raw.command, derived_scale, &gains)?;
         let (_, rate_hz) = raw.controller.resolve(ControllerCase::Adaptive)?;
-        let reference = raw.reference.clone().unwrap_or_else(|| Trajectory::paper_figure8(1.0));
-        reference.validate().map_err(|e| Invalid {
-            key: format!("reference.{}", e.key),
-            value: e.value,
-            reason: e.reason,
-        })?;
-        ensure_flyable("reference", &reference)?;
-        ensure(
-            raw.sim.duration_s.is_finite() && raw.sim.duration_s > 0.0 && raw.sim.duration_s <= limits::MAX_DURATION_S,
-            "sim.duration_s",
-            raw.sim.duration_s,
-            "must be in (0, 86400] s",
-        )?;
-        ensure(
-            !raw.sim.omegas.is_empty(),
-            "sim.omegas",
-            &raw.sim.omegas,
-            "needs at least one value",
-        )?;
-        ensure_positive_at_most("sim.omegas", &raw.sim.omegas, MAX_OMEGA_RADPS)?;
-        for w in &raw.sim.omegas {
-            ensure_flyable("sim.omegas", &reference.with_omega(*w))?;
-        }
+        let reference = check_reference_and_sim(&raw)?;
         Ok(Profile {
             name: raw.name,
             description: raw.description,
@@ -312,6 +192,155 @@ impl Profile {
             start_on_reference: p.start_on_reference,
         })
     }
+}
+
+/// The lag and delay under an autopilot, and `plant.payload_step`.
+fn check_plant_steps(p: &PlantFile, under_autopilot: bool) -> Result<(), Invalid> {
+    if under_autopilot {
+        ensure(
+            p.lag_tau_s.is_none() && p.delay_s == 0.0,
+            "plant.lag_tau_s",
+            (p.lag_tau_s, p.delay_s),
+            "under an autopilot the lag and delay are [autopilot] accel_lag_s and delay_s",
+        )?;
+    }
+    if let Some(s) = p.payload_step {
+        ensure(s.t_s.is_finite() && s.t_s >= 0.0, "plant.payload_step.t_s", s.t_s, "must be >= 0 s")?;
+        ensure(
+            s.mass_ratio.is_finite() && (0.2..=5.0).contains(&s.mass_ratio),
+            "plant.payload_step.mass_ratio",
+            s.mass_ratio,
+            "must be in [0.2, 5]",
+        )?;
+    }
+    Ok(())
+}
+
+/// The model's gains from exactly one of `ku` + `kv`, `xi` or
+/// `[plant.velocity_loop]` (which also gives the command scale).
+fn model_gains(p: &PlantFile) -> Result<(ModelGains, Option<CommandScale>), Invalid> {
+    Ok(match (p.ku, p.kv, p.xi, p.velocity_loop) {
+        (Some(ku), Some(kv), None, None) => {
+            ensure_positive_at_most("plant.ku", &ku, limits::MAX_GAIN)?;
+            ensure_positive_at_most("plant.kv", &kv, limits::MAX_GAIN)?;
+            (ModelGains { ku, kv }, None)
+        }
+        (None, None, Some(xi), None) => {
+            ensure_abs_at_most("plant.xi", &xi, limits::MAX_GAIN)?;
+            let g = ModelGains::from_xi(&xi.into()).ok_or_else(|| Invalid::new("plant.xi", xi, "xi1..xi4 must be > 0"))?;
+            ensure_positive("plant.xi[4..8]", &xi[4..])?;
+            (g, None)
+        }
+        (None, None, None, Some(vl)) => {
+            let scale = CommandScale {
+                v_max_mps: vl.v_max_mps,
+                vz_max_mps: vl.vz_max_mps,
+                yaw_rate_max_radps: vl.yaw_rate_max_radps,
+            };
+            scale.validate("plant.velocity_loop")?;
+            ensure(
+                vl.tau_s.iter().all(|t| t.is_finite() && (1e-3..=100.0).contains(t)),
+                "plant.velocity_loop.tau_s",
+                vl.tau_s,
+                "every entry must be in [0.001, 100] s",
+            )?;
+            let s = scale.per_axis();
+            (
+                ModelGains {
+                    ku: std::array::from_fn(|i| s[i] / vl.tau_s[i]),
+                    kv: std::array::from_fn(|i| 1.0 / vl.tau_s[i]),
+                },
+                Some(scale),
+            )
+        }
+        _ => {
+            return Err(Invalid::new(
+                "plant",
+                "ku/kv/xi/velocity_loop",
+                "give exactly one of: ku and kv, xi, or [plant.velocity_loop]",
+            ))
+        }
+    })
+}
+
+/// The plant's integration, lag, delay, noise, wind and parameter step.
+fn check_plant_numbers(p: &PlantFile) -> Result<(), Invalid> {
+    ensure(
+        (1..=10_000).contains(&p.substeps),
+        "plant.substeps",
+        p.substeps,
+        "must be in [1, 10000]",
+    )?;
+    ensure_abs_at_most("plant.initial_pose", &p.initial_pose, limits::MAX_EXTENT_M)?;
+    if let Some(lag) = p.lag_tau_s {
+        ensure_positive_at_most("plant.lag_tau_s", &lag, 100.0)?;
+    }
+    ensure(
+        p.delay_s.is_finite() && (0.0..=2.0).contains(&p.delay_s),
+        "plant.delay_s",
+        p.delay_s,
+        "must be in [0, 2] s",
+    )?;
+    ensure_non_negative("plant.noise.pose_std", &p.noise.pose_std)?;
+    ensure_abs_at_most("plant.noise.pose_std", &p.noise.pose_std, 10.0)?;
+    ensure_non_negative("plant.noise.vel_std", &p.noise.vel_std)?;
+    ensure_abs_at_most("plant.noise.vel_std", &p.noise.vel_std, 10.0)?;
+    validate_wind("plant.wind", &p.wind)?;
+    if let Some(step) = p.param_step {
+        validate_param_step("plant.param_step", &step)?;
+    }
+    Ok(())
+}
+
+/// `[command]`, or the scale the velocity loop or the gains imply.
+fn command_scale(file: Option<CommandScale>, derived_scale: Option<CommandScale>, gains: &ModelGains) -> Result<CommandScale, Invalid> {
+    Ok(match (file, derived_scale) {
+        (Some(c), _) => {
+            c.validate("command")?;
+            c
+        }
+        (None, Some(s)) => s,
+        // The steady-state speed at full command; x and y share the smaller.
+        (None, None) => {
+            let s = gains.steady_state_speed();
+            // A normalised model (the paper's) may be faster than a
+            // real vehicle; it only has to be a number.
+            ensure_positive("plant.ku / plant.kv (speed at full command)", &s)?;
+            CommandScale {
+                v_max_mps: s[0].min(s[1]),
+                vz_max_mps: s[2],
+                yaw_rate_max_radps: s[3],
+            }
+        }
+    })
+}
+
+/// The reference (the paper's figure eight by default) and `[sim]`, checked.
+fn check_reference_and_sim(raw: &ProfileFile) -> Result<Trajectory, Invalid> {
+    let reference = raw.reference.clone().unwrap_or_else(|| Trajectory::paper_figure8(1.0));
+    reference.validate().map_err(|e| Invalid {
+        key: format!("reference.{}", e.key),
+        value: e.value,
+        reason: e.reason,
+    })?;
+    ensure_flyable("reference", &reference)?;
+    ensure(
+        raw.sim.duration_s.is_finite() && raw.sim.duration_s > 0.0 && raw.sim.duration_s <= limits::MAX_DURATION_S,
+        "sim.duration_s",
+        raw.sim.duration_s,
+        &format!("must be in (0, {}] s", limits::MAX_DURATION_S),
+    )?;
+    ensure(
+        !raw.sim.omegas.is_empty(),
+        "sim.omegas",
+        &raw.sim.omegas,
+        "needs at least one value",
+    )?;
+    ensure_positive_at_most("sim.omegas", &raw.sim.omegas, MAX_OMEGA_RADPS)?;
+    for w in &raw.sim.omegas {
+        ensure_flyable("sim.omegas", &reference.with_omega(*w))?;
+    }
+    Ok(reference)
 }
 
 /// `[autopilot]`: the named autopilot's defaults with the file's keys over them.

@@ -170,3 +170,14 @@ fn invalid_files_name_key_value_and_reason() {
     ));
     assert!(e.contains("xi_min"), "{e}");
 }
+
+#[test]
+fn a_limits_message_names_the_constants_value() {
+    let e = refuse(&format!("{KU_KV_PROFILE}[sim]\nduration_s = 1e9\n"));
+    assert!(
+        e.contains("sim.duration_s") && e.contains(&format!("(0, {}]", limits::MAX_DURATION_S)),
+        "{e}"
+    );
+    let e = refuse(&format!("{KU_KV_PROFILE}[controller.adaptation.rls]\ntrace_max = 1e9\n"));
+    assert!(e.contains("rls.p0") && e.contains(&format!("[p0, {:e}]", limits::MAX_GAIN)), "{e}");
+}
