@@ -130,6 +130,9 @@ async fn fly_baseline(
     Ok(report?)
 }
 
+/// The baselines' flights, in case order.
+type Baselines = Vec<(ControllerCase, anyhow::Result<FlightReport>)>;
+
 pub fn run(args: DemoArgs) -> anyhow::Result<()> {
     args.web.check()?;
     if args.clock == ClockKind::Simulated {
@@ -176,61 +179,101 @@ pub fn run(args: DemoArgs) -> anyhow::Result<()> {
         .out
         .clone()
         .unwrap_or_else(|| PathBuf::from(format!("runs/demo-{}", timestamp())));
-    let say = status_printer();
-    // The baselines users already have, flown at the same time on vehicles
-    // of the same profile: the comparison comes from one run. The AR.Drone
-    // takes neither (no acceleration field, no position controller).
-    let baseline_cases: Vec<ControllerCase> = if args.no_baselines || !case.compensated() || flavour.is_none() {
-        Vec::new()
-    } else {
-        vec![ControllerCase::Feedforward, ControllerCase::Autopilot]
+    let demo = Demo {
+        args: &args,
+        profile: &profile,
+        out: &out,
+        say: status_printer(),
     };
-    let mut baseline_cfgs = Vec::new();
-    for c in &baseline_cases {
-        baseline_cfgs.push((
-            *c,
-            cfg.clone().with_case(*c).map_err(|e| anyhow::anyhow!("{}: {}", e.key, e.reason))?,
-        ));
-    }
-    let baseline_mission = mission.clone();
-    type Baselines = Vec<(ControllerCase, anyhow::Result<FlightReport>)>;
+    // The AR.Drone takes no baselines (no acceleration field, no position controller).
+    let baselines = match flavour {
+        Some(_) => baseline_configs(&args, &cfg)?,
+        None => Vec::new(),
+    };
     let flights = async {
-        let Some(flavour) = flavour else {
-            // The emulator serves its pose stream on a port the OS picks;
-            // the bridge dials it, and its HEARTBEAT tells the emulator
-            // where to send.
-            let mut opts = sitl::ardrone::ArDroneOptions::loopback(profile.clone());
-            opts.mocap = Some(sitl::ardrone::MocapStream::Serve(std::net::SocketAddr::from(([127, 0, 0, 1], 0))));
-            let handle = sitl::ardrone::spawn(opts).await?;
-            let pose = handle
-                .mocap_local_addr()
-                .context("the emulator's pose socket has no local address")?;
-            let conn = crate::config::companion::ArDroneConnection {
-                host: handle.at_local_addr().ip(),
-                at_port: handle.at_local_addr().port(),
-                navdata_port: handle.navdata_local_addr().port(),
-                navdata_demo: true,
-                dead_reckoning: false,
-            };
-            let cfg = cfg
-                .with_url(LinkUrl::UdpOut(pose))
-                .with_ardrone(conn.clone())
-                .map_err(|e| anyhow::anyhow!("{} = {}: {}", e.key, e.value, e.reason))?;
-            let bridge = Bridge::connect(cfg, &out, args.overwrite).await?;
-            say(&format!(
-                "AR.Drone emulator ({}) AT {} navdata {}, ATT_POS_MOCAP served on {pose} -> bridge on udpout:{pose}",
-                profile.name,
-                handle.at_local_addr(),
-                handle.navdata_local_addr()
-            ));
-            let _web = args
-                .web
-                .start_for_bridge(&bridge, format!("demo {}", out.display()), None, mission.duration_s)?;
-            let report = super::progress::fly_with_progress(bridge, mission, None, say.clone(), args.verbose).await;
-            handle.shutdown().await;
-            return anyhow::Ok((report?, format!("ardrone:{} + udpout:{pose}", handle_addr_text(&conn)), Vec::new()));
+        match flavour {
+            None => demo.fly_ardrone(cfg, mission).await,
+            Some(flavour) => demo.fly_sitl(cfg, mission, flavour, baselines).await,
+        }
+    };
+    let (report, link_addr, baselines): (FlightReport, String, Baselines) =
+        args.clock.block_on(flights).context("cannot start the tokio runtime")??;
+    finish(&args, &profile, case, &vehicle_name, &out, report, link_addr, &baselines)
+}
+
+/// The baselines users already have, flown at the same time on vehicles
+/// of the same profile: the comparison comes from one run.
+fn baseline_configs(args: &DemoArgs, cfg: &CompanionConfig) -> anyhow::Result<Vec<(ControllerCase, CompanionConfig)>> {
+    if args.no_baselines || !cfg.case.compensated() {
+        return Ok(Vec::new());
+    }
+    [ControllerCase::Feedforward, ControllerCase::Autopilot]
+        .into_iter()
+        .map(|c| {
+            let bcfg = cfg.clone().with_case(c).map_err(|e| anyhow::anyhow!("{}: {}", e.key, e.reason))?;
+            Ok((c, bcfg))
+        })
+        .collect()
+}
+
+/// What every flight of one demo shares.
+struct Demo<'a> {
+    args: &'a DemoArgs,
+    profile: &'a crate::config::Profile,
+    out: &'a Path,
+    say: crate::bridge::SayFn,
+}
+
+impl Demo<'_> {
+    /// The AR.Drone emulator and the bridge: the flight and the link's description.
+    async fn fly_ardrone(&self, cfg: CompanionConfig, mission: Mission) -> anyhow::Result<(FlightReport, String, Baselines)> {
+        let (args, profile, out, say) = (self.args, self.profile, self.out, &self.say);
+        // The emulator serves its pose stream on a port the OS picks;
+        // the bridge dials it, and its HEARTBEAT tells the emulator
+        // where to send.
+        let mut opts = sitl::ardrone::ArDroneOptions::loopback(profile.clone());
+        opts.mocap = Some(sitl::ardrone::MocapStream::Serve(std::net::SocketAddr::from(([127, 0, 0, 1], 0))));
+        let handle = sitl::ardrone::spawn(opts).await?;
+        let pose = handle
+            .mocap_local_addr()
+            .context("the emulator's pose socket has no local address")?;
+        let conn = crate::config::companion::ArDroneConnection {
+            host: handle.at_local_addr().ip(),
+            at_port: handle.at_local_addr().port(),
+            navdata_port: handle.navdata_local_addr().port(),
+            navdata_demo: true,
+            dead_reckoning: false,
         };
-        let bridge = Bridge::connect(cfg, &out, args.overwrite).await?;
+        let cfg = cfg
+            .with_url(LinkUrl::UdpOut(pose))
+            .with_ardrone(conn.clone())
+            .map_err(|e| anyhow::anyhow!("{} = {}: {}", e.key, e.value, e.reason))?;
+        let bridge = Bridge::connect(cfg, out, args.overwrite).await?;
+        say(&format!(
+            "AR.Drone emulator ({}) AT {} navdata {}, ATT_POS_MOCAP served on {pose} -> bridge on udpout:{pose}",
+            profile.name,
+            handle.at_local_addr(),
+            handle.navdata_local_addr()
+        ));
+        let _web = args
+            .web
+            .start_for_bridge(&bridge, format!("demo {}", out.display()), None, mission.duration_s)?;
+        let report = super::progress::fly_with_progress(bridge, mission, None, say.clone(), args.verbose).await;
+        handle.shutdown().await;
+        Ok((report?, format!("ardrone:{} + udpout:{pose}", handle_addr_text(&conn)), Vec::new()))
+    }
+
+    /// The MAVLink SITL and the bridge, with the baselines beside them on
+    /// vehicles of their own.
+    async fn fly_sitl(
+        &self,
+        cfg: CompanionConfig,
+        mission: Mission,
+        flavour: AutopilotKind,
+        baseline_cfgs: Vec<(ControllerCase, CompanionConfig)>,
+    ) -> anyhow::Result<(FlightReport, String, Baselines)> {
+        let (args, profile, out, say) = (self.args, self.profile, self.out, &self.say);
+        let bridge = Bridge::connect(cfg, out, args.overwrite).await?;
         let addr = bridge.local_addr().context("the bridge's UDP socket has no local address")?;
         let handle = sitl::spawn(SitlOptions::new(flavour, profile.clone(), addr)).await?;
         say(&format!(
@@ -243,19 +286,15 @@ pub fn run(args: DemoArgs) -> anyhow::Result<()> {
             .web
             .start_for_bridge(&bridge, format!("demo {}", out.display()), Some(xi_true), mission.duration_s)?;
         let baseline_flights = futures_join_all(baseline_cfgs.into_iter().map(|(c, bcfg)| {
-            let profile = &profile;
-            let mission = baseline_mission.clone();
+            let mission = mission.clone();
             let dir = out.join(c.name());
             async move { (c, fly_baseline(bcfg, profile, flavour, mission, dir, args.overwrite).await) }
         }));
-        let main_flight = super::progress::fly_with_progress(bridge, mission, Some(xi_true), say.clone(), args.verbose);
+        let main_flight = super::progress::fly_with_progress(bridge, mission.clone(), Some(xi_true), say.clone(), args.verbose);
         let (report, baselines) = tokio::join!(main_flight, baseline_flights);
         handle.shutdown().await;
-        anyhow::Ok((report?, format!("udpin:{addr}"), baselines))
-    };
-    let (report, link_addr, baselines): (FlightReport, String, Baselines) =
-        args.clock.block_on(flights).context("cannot start the tokio runtime")??;
-    finish(&args, &profile, case, &vehicle_name, &out, report, link_addr, &baselines)
+        Ok((report?, format!("udpin:{addr}"), baselines))
+    }
 }
 
 fn handle_addr_text(c: &crate::config::companion::ArDroneConnection) -> String {
@@ -281,17 +320,65 @@ fn finish(
         duration_s: args.duration,
     };
     let offline = sim::run(profile, spec, true);
+    write_offline(out, &offline, spec)?;
+    write_summary(out, &report, &offline, spec, baselines)?;
+    let flight_rows = read_csv(&out.join("log.csv")).context("read the flight's log.csv")?;
+    if args.json {
+        println!(
+            "{}",
+            crate::log::Summary {
+                runs: vec![report.summary.clone()]
+            }
+            .to_json()
+        );
+    } else {
+        let table = Comparison {
+            args,
+            profile,
+            case,
+            flight: &report.summary,
+            offline: &offline,
+            flight_rows: &flight_rows,
+            half: args.duration / 2.0,
+        };
+        table.print(vehicle_name, &link_addr);
+        table.print_baselines(out, baselines);
+    }
+    if !args.no_plots {
+        let files = crate::plot::render_run(out).context("render the plots")?;
+        eprintln!(
+            "plots: {}",
+            files.iter().map(|p| p.display().to_string()).collect::<Vec<_>>().join(", ")
+        );
+    }
+    print_report(&report);
+    match &report.outcome {
+        Outcome::Completed => Ok(()),
+        Outcome::Aborted(why) => bail!("demo flight aborted: {why}"),
+    }
+}
+
+/// The offline run's log.csv in `out/sim-<spec>/`.
+fn write_offline(out: &Path, offline: &sim::RunOutcome, spec: RunSpec) -> anyhow::Result<()> {
     let sim_dir = out.join(format!("sim-{}", spec.name()));
     std::fs::create_dir_all(&sim_dir).with_context(|| format!("create {}", sim_dir.display()))?;
-    {
-        let p = sim_dir.join("log.csv");
-        let mut csv = CsvLog::create(&p).with_context(|| format!("create {}", p.display()))?;
-        for r in &offline.rows {
-            csv.write(r).with_context(|| format!("write {}", p.display()))?;
-        }
-        csv.flush().with_context(|| format!("write {}", p.display()))?;
+    let p = sim_dir.join("log.csv");
+    let mut csv = CsvLog::create(&p).with_context(|| format!("create {}", p.display()))?;
+    for r in &offline.rows {
+        csv.write(r).with_context(|| format!("write {}", p.display()))?;
     }
-    // Both runs in summary.json, so the plots overlay them.
+    csv.flush().with_context(|| format!("write {}", p.display()))?;
+    Ok(())
+}
+
+/// Every run in summary.json (flight, offline sim, baselines), so the plots overlay them.
+fn write_summary(
+    out: &Path,
+    report: &FlightReport,
+    offline: &sim::RunOutcome,
+    spec: RunSpec,
+    baselines: &[(ControllerCase, anyhow::Result<FlightReport>)],
+) -> anyhow::Result<()> {
     let mut sim_summary = offline.summary.clone();
     sim_summary.name = format!("sim-{}", spec.name());
     // The plots label series by case: keep the two apart.
@@ -301,18 +388,30 @@ fn finish(
     runs.extend(baselines.iter().filter_map(|(_, r)| r.as_ref().ok()).map(|r| r.summary.clone()));
     crate::log::Summary { runs }
         .write(&summary_path)
-        .with_context(|| format!("write {}", summary_path.display()))?;
-    let flight_rows = read_csv(&out.join("log.csv")).context("read the flight's log.csv")?;
-    let half = args.duration / 2.0;
-    let s = &report.summary;
-    let o = &offline.summary;
-    if args.json {
-        println!("{}", crate::log::Summary { runs: vec![s.clone()] }.to_json());
-    } else {
+        .with_context(|| format!("write {}", summary_path.display()))
+}
+
+/// The flight beside the offline simulation of the same profile.
+struct Comparison<'a> {
+    args: &'a DemoArgs,
+    profile: &'a crate::config::Profile,
+    case: ControllerCase,
+    flight: &'a crate::log::RunSummary,
+    offline: &'a sim::RunOutcome,
+    flight_rows: &'a [LogRow],
+    /// The second half starts here (s).
+    half: f64,
+}
+
+impl Comparison<'_> {
+    /// The table: errors, latency, counts, parameters, failsafes.
+    fn print(&self, vehicle_name: &str, link_addr: &str) {
+        let (args, s, o, half) = (self.args, self.flight, &self.offline.summary, self.half);
         println!();
         println!(
-            "quadapt demo: {vehicle_name} ({}) + bridge over {link_addr}, case {case}, omega {} rad/s, {:.0} s at {:.0} Hz{}",
-            profile.name,
+            "quadapt demo: {vehicle_name} ({}) + bridge over {link_addr}, case {}, omega {} rad/s, {:.0} s at {:.0} Hz{}",
+            self.profile.name,
+            self.case,
             args.omega,
             args.duration,
             s.rate_hz,
@@ -328,8 +427,8 @@ fn finish(
         println!(
             "{:<28} {:>12.4} {:>14.4}",
             format!("rms |e|, t >= {half:.0} s (m)"),
-            rms_from(&flight_rows, half),
-            rms_from(&offline.rows, half)
+            rms_from(self.flight_rows, half),
+            rms_from(&self.offline.rows, half)
         );
         println!("{:<28} {:>12.4} {:>14.4}", "rms_last60 (m)", s.rms_last60, o.rms_last60);
         println!("{:<28} {:>12.4} {:>14.4}", "max |e| (m)", s.max, o.max);
@@ -345,12 +444,7 @@ fn finish(
         println!("{:<28} {:>12}", "loop latency p50/p99/max", latency);
         println!("{:<28} {:>12}", "setpoints sent", s.setpoints_sent);
         println!("{:<28} {:>12}", "states received", s.states_received);
-        println!("{:<6} {:>12} {:>12} {:>14}", "", "xi_hat", "xi_true", "sim xi_hat");
-        // The emulator does not report its plant; the sim of the same profile does.
-        let xt = s.xi_true.or(o.xi_true).unwrap_or([f64::NAN; 8]);
-        for (j, ((hat, truth), sim)) in s.xi_final.iter().zip(xt.iter()).zip(o.xi_final.iter()).enumerate() {
-            println!("{:<6} {:>12.4} {:>12.4} {:>14.4}", format!("xi{}", j + 1), hat, truth, sim);
-        }
+        self.print_xi();
         println!(
             "failsafes: {}",
             if s.failsafes.is_empty() {
@@ -359,35 +453,45 @@ fn finish(
                 s.failsafes.join("; ")
             }
         );
-        if !profile.start_on_reference {
+        if !self.profile.start_on_reference {
             println!("(the offline sim starts on the ground at the origin, the flight at the start pose: compare the second half)");
         }
-        if !baselines.is_empty() {
-            println!();
-            println!("flown at the same time, each on its own SITL vehicle of this profile:");
-            println!("{:<16} {:>10} {:>18}", "case", "rms (m)", format!("rms t >= {half:.0} s (m)"));
-            println!("{:<16} {:>10.4} {:>18.4}", case.name(), s.rms, rms_from(&flight_rows, half));
-            for (c, r) in baselines {
-                match r {
-                    Ok(r) => {
-                        let rows = read_csv(&out.join(c.name()).join("log.csv")).unwrap_or_default();
-                        println!("{:<16} {:>10.4} {:>18.4}", c.name(), r.summary.rms, rms_from(&rows, half));
-                    }
-                    Err(e) => println!("{:<16} failed: {e:#}", c.name()),
-                }
-            }
+    }
+
+    /// The parameter estimates of the flight and the sim, beside the truth.
+    fn print_xi(&self) {
+        let (s, o) = (self.flight, &self.offline.summary);
+        println!("{:<6} {:>12} {:>12} {:>14}", "", "xi_hat", "xi_true", "sim xi_hat");
+        // The emulator does not report its plant; the sim of the same profile does.
+        let xt = s.xi_true.or(o.xi_true).unwrap_or([f64::NAN; 8]);
+        for (j, ((hat, truth), sim)) in s.xi_final.iter().zip(xt.iter()).zip(o.xi_final.iter()).enumerate() {
+            println!("{:<6} {:>12.4} {:>12.4} {:>14.4}", format!("xi{}", j + 1), hat, truth, sim);
         }
     }
-    if !args.no_plots {
-        let files = crate::plot::render_run(out).context("render the plots")?;
-        eprintln!(
-            "plots: {}",
-            files.iter().map(|p| p.display().to_string()).collect::<Vec<_>>().join(", ")
+
+    /// The baselines flown beside the flight, from their logs under `out`.
+    fn print_baselines(&self, out: &Path, baselines: &[(ControllerCase, anyhow::Result<FlightReport>)]) {
+        if baselines.is_empty() {
+            return;
+        }
+        let half = self.half;
+        println!();
+        println!("flown at the same time, each on its own SITL vehicle of this profile:");
+        println!("{:<16} {:>10} {:>18}", "case", "rms (m)", format!("rms t >= {half:.0} s (m)"));
+        println!(
+            "{:<16} {:>10.4} {:>18.4}",
+            self.case.name(),
+            self.flight.rms,
+            rms_from(self.flight_rows, half)
         );
-    }
-    print_report(&report);
-    match &report.outcome {
-        Outcome::Completed => Ok(()),
-        Outcome::Aborted(why) => bail!("demo flight aborted: {why}"),
+        for (c, r) in baselines {
+            match r {
+                Ok(r) => {
+                    let rows = read_csv(&out.join(c.name()).join("log.csv")).unwrap_or_default();
+                    println!("{:<16} {:>10.4} {:>18.4}", c.name(), r.summary.rms, rms_from(&rows, half));
+                }
+                Err(e) => println!("{:<16} failed: {e:#}", c.name()),
+            }
+        }
     }
 }
