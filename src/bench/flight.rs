@@ -233,9 +233,9 @@ pub async fn fly_async(spec: &FlightSpec, clock: ClockKind, out: &Path) -> Resul
     let mut opts = SitlOptions::new(AutopilotKind::Px4, profile.clone(), addr);
     opts.faults = spec.faults.clone();
     opts.physics_hz = spec.physics_hz;
-    let mut handle = sitl::spawn(opts.clone()).await?;
+    let handle = sitl::spawn(opts.clone()).await?;
     let xi_true: [f64; 8] = handle.true_xi().into();
-    let mut progress = bridge.progress();
+    let progress = bridge.progress();
     let flight = bridge.fly(
         mission,
         FlightOptions {
@@ -246,148 +246,35 @@ pub async fn fly_async(spec: &FlightSpec, clock: ClockKind, out: &Path) -> Resul
             ..Default::default()
         },
     );
-    tokio::pin!(flight);
-    let mut events = spec.events.clone();
-    let mut accepted_at_event: Option<u64> = None;
-    let mut mission_start_sitl_s = None;
-    let mut retired_stats = Vec::new();
-    let wall0 = Instant::now();
-    let mut samples = Vec::new();
-    let mut last_progress: Option<Progress> = None;
-    let sample_every = Duration::from_secs_f64(spec.sample_every_s.unwrap_or(3600.0).max(0.1));
-    let mut sampler = tokio::time::interval(sample_every);
-    sampler.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Delay);
-    let report = loop {
-        tokio::select! {
-            r = &mut flight => break r,
-            _ = sampler.tick(), if spec.sample_every_s.is_some() => {
-                let st = handle.stats();
-                // The watch holds the newest progress even while its branch
-                // is disabled (no events left): read it, not the last one seen.
-                let p = (*progress.borrow()).or(last_progress);
-                samples.push(Sample {
-                    sim_s: st.sim_time_s,
-                    mission_s: p.map_or(-1.0, |p| p.t),
-                    rss_kb: super::rss_kb().unwrap_or(0),
-                    setpoints_accepted: st.vehicle.setpoints_accepted,
-                    wall_s: wall0.elapsed().as_secs_f64(),
-                    e: p.map_or(0.0, |p| p.e),
-                    xi_hat: p.map_or([0.0; 8], |p| p.xi_hat),
-                });
-            }
-            c = progress.changed(), if !(events.is_empty() && mission_start_sitl_s.is_some()) => {
-                if c.is_err() {
-                    break (&mut flight).await;
-                }
-                let Some(p) = *progress.borrow_and_update() else { continue };
-                last_progress = Some(p);
-                if p.t >= 0.0 && mission_start_sitl_s.is_none() {
-                    mission_start_sitl_s = Some(handle.stats().sim_time_s);
-                }
-                if let Some(ev) = events.first().copied().filter(|e| p.t >= e.at_mission_s()) {
-                    if !matches!(ev, Event::Reboot { .. }) {
-                        events.remove(0);
-                        tracing::info!(t = p.t, ?ev, "estimator fault");
-                        accepted_at_event = Some(handle.stats().vehicle.setpoints_accepted);
-                        match ev {
-                            Event::EstimateJump { delta_m, .. } => handle.shift_estimate(delta_m).await,
-                            Event::Gnss { lost, .. } => handle.set_gnss_lost(lost).await,
-                            Event::Reboot { .. } => {}
-                        }
-                    }
-                }
-                if let Some(Event::Reboot { at_mission_s, down_s }) = events.first().copied() {
-                    if p.t >= at_mission_s {
-                        events.remove(0);
-                        tracing::info!(t = p.t, "autopilot reboot");
-                        let api = handle.api_local_addr();
-                        retired_stats.push(handle.stats());
-                        handle.shutdown().await;
-                        // The flight goes on meanwhile: it must notice the silence.
-                        let (r, slept) = {
-                            let sleep = tokio::time::sleep(Duration::from_secs_f64(down_s));
-                            tokio::pin!(sleep);
-                            tokio::select! {
-                                r = &mut flight => (Some(r), false),
-                                _ = &mut sleep => (None, true),
-                            }
-                        };
-                        let mut again = opts.clone();
-                        again.api_bind = api;
-                        handle = sitl::spawn(again).await?;
-                        if let Some(r) = r {
-                            break r;
-                        }
-                        debug_assert!(slept);
-                    }
-                }
-            }
-        }
+    let watch = Watch {
+        events: spec.events.clone(),
+        accepted_at_event: None,
+        mission_start_sitl_s: None,
+        retired_stats: Vec::new(),
+        wall0: Instant::now(),
+        samples: Vec::new(),
+        last_progress: None,
+        handle,
+        opts,
     };
+    let (watch, report) = watch.run(spec.sample_every_s, progress, flight).await?;
+    let Watch {
+        handle,
+        retired_stats,
+        accepted_at_event,
+        mission_start_sitl_s,
+        samples,
+        ..
+    } = watch;
     let stats_end = handle.stats();
     let final_mode = handle.flight_mode();
     let armed_at_end = handle.armed();
     handle.shutdown().await;
-    // A flight step that failed (a command unanswered under loss) is a
-    // result too: the bridge wrote its summary before returning the error.
-    let (ended, summary, stale_reactions) = match report {
-        Ok(r) => (
-            match &r.outcome {
-                Outcome::Completed => "completed".to_string(),
-                Outcome::Aborted(why) => format!("aborted: {why}"),
-            },
-            r.summary,
-            r.stale_reactions_ms,
-        ),
-        Err(crate::bridge::RuntimeError::Backend(e)) => {
-            let summary = crate::log::Summary::read(&out.join("summary.json"))
-                .ok()
-                .and_then(|s| s.runs.into_iter().next())
-                .ok_or_else(|| BenchError::Setup(format!("{e} (and no summary.json)")))?;
-            // The reactions are in the failsafe list only as text; none here.
-            (format!("error: {e}"), summary, Vec::new())
-        }
-        Err(e) => return Err(e.into()),
-    };
+    let (ended, summary, stale_reactions) = flight_outcome(report, out)?;
     let mut all_stats = retired_stats;
     all_stats.push(stats_end);
-    let mut uplink = LinkFaultStats::default();
-    let mut downlink = LinkFaultStats::default();
-    let mut rejected = 0;
-    let mut invalid = 0;
-    for s in &all_stats {
-        add(&mut uplink, s.uplink_faults);
-        add(&mut downlink, s.downlink_faults);
-        rejected += s.rejected_input();
-        invalid += s.vehicle.setpoints_invalid;
-    }
-    let rows = crate::log::read_csv(&out.join("log.csv")).unwrap_or_default();
-    let mut in_bounds = true;
-    let mut on_bound = 0u64;
-    for r in &rows {
-        let mut any = false;
-        for j in 0..8 {
-            let x = r.xi[j];
-            // log.csv keeps 6 decimals: a bound is met within rounding.
-            if !(x.is_finite() && x >= xi_min[j] - 5e-7 && x <= xi_max[j] + 5e-7) {
-                in_bounds = false;
-            }
-            if x <= xi_min[j] + 1e-6 || x >= xi_max[j] - 1e-6 {
-                any = true;
-            }
-        }
-        on_bound += any as u64;
-    }
-    let half = summary.duration_s / 2.0;
-    let tail: Vec<f64> = rows.iter().filter(|r| r.t >= half).map(|r| r.e).collect();
-    let rms_last_half = if tail.is_empty() {
-        f64::NAN
-    } else {
-        (tail.iter().map(|e| e * e).sum::<f64>() / tail.len() as f64).sqrt()
-    };
-    let period = 1.0 / rate_hz;
-    let missed_ticks = rows.windows(2).filter(|w| w[1].t - w[0].t > 1.9 * period).count() as u64;
-    let non_finite_sent = count_non_finite_setpoints(&out.join("flight.tlog"));
+    let totals = SitlTotals::of(&all_stats);
+    let log = LogFacts::read(out, (&xi_min, &xi_max), summary.duration_s, rate_hz);
     let s = &summary;
     Ok(FlightResult {
         name: spec.name.clone(),
@@ -396,37 +283,264 @@ pub async fn fly_async(spec: &FlightSpec, clock: ClockKind, out: &Path) -> Resul
         final_mode,
         armed_at_end,
         setpoints_sent: s.setpoints_sent,
-        non_finite_setpoints: non_finite_sent,
-        vehicle_refused_setpoints: invalid,
-        xi_in_bounds: in_bounds,
-        xi_on_bound_frac: if rows.is_empty() {
-            0.0
-        } else {
-            on_bound as f64 / rows.len() as f64
-        },
+        non_finite_setpoints: count_non_finite_setpoints(&out.join("flight.tlog")),
+        vehicle_refused_setpoints: totals.invalid,
+        xi_in_bounds: log.xi_in_bounds,
+        xi_on_bound_frac: log.xi_on_bound_frac,
         xi_final: s.xi_final,
         stale_events: stale_reactions.len(),
         stale_reaction_ms_max: stale_reactions.iter().copied().reduce(f64::max),
         failsafes: s.failsafes.clone(),
         mission_time_s: s.duration_s,
-        rows: rows.len() as u64,
+        rows: log.rows,
         rms: s.rms,
-        rms_last_half,
+        rms_last_half: log.rms_last_half,
         states_received: s.states_received,
         latency_us: [s.loop_latency_us.p50, s.loop_latency_us.p99, s.loop_latency_us.max],
-        uplink,
-        downlink,
-        vehicle_rejected_input: rejected,
+        uplink: totals.uplink,
+        downlink: totals.downlink,
+        vehicle_rejected_input: totals.rejected,
         mission_start_sitl_s,
-        sim_time_s: all_stats.iter().map(|s| s.sim_time_s).sum(),
-        missed_ticks,
-        sitl_late_ticks: all_stats.iter().map(|s| s.late_ticks).sum(),
+        sim_time_s: totals.sim_time_s,
+        missed_ticks: log.missed_ticks,
+        sitl_late_ticks: totals.late_ticks,
         max_e: s.max,
         estimator_resets: s.estimator_resets,
         setpoints_after_event: accepted_at_event.map(|n| stats_end.vehicle.setpoints_accepted.saturating_sub(n)),
         samples,
         wall_s: 0.0,
     })
+}
+
+/// What the bench watches while a flight runs: the events still to come,
+/// the samples taken, the SITL (and those retired by a reboot).
+struct Watch {
+    events: Vec<Event>,
+    /// Setpoints the vehicle had accepted when the last estimator event struck.
+    accepted_at_event: Option<u64>,
+    mission_start_sitl_s: Option<f64>,
+    retired_stats: Vec<sitl::SitlStats>,
+    wall0: Instant,
+    samples: Vec<Sample>,
+    last_progress: Option<Progress>,
+    handle: sitl::SitlHandle,
+    opts: SitlOptions,
+}
+
+impl Watch {
+    /// Drive `flight` to its end, sampling every `sample_every_s` and
+    /// striking the events at their mission times.
+    async fn run<F: std::future::Future>(
+        mut self,
+        sample_every_s: Option<f64>,
+        mut progress: tokio::sync::watch::Receiver<Option<Progress>>,
+        flight: F,
+    ) -> Result<(Watch, F::Output), BenchError> {
+        tokio::pin!(flight);
+        let sample_every = Duration::from_secs_f64(sample_every_s.unwrap_or(3600.0).max(0.1));
+        let mut sampler = tokio::time::interval(sample_every);
+        sampler.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Delay);
+        loop {
+            tokio::select! {
+                r = &mut flight => return Ok((self, r)),
+                _ = sampler.tick(), if sample_every_s.is_some() => {
+                    // The watch holds the newest progress even while its branch
+                    // is disabled (no events left): read it, not the last one seen.
+                    let p = (*progress.borrow()).or(self.last_progress);
+                    self.sample(p);
+                }
+                c = progress.changed(), if !(self.events.is_empty() && self.mission_start_sitl_s.is_some()) => {
+                    if c.is_err() {
+                        let r = (&mut flight).await;
+                        return Ok((self, r));
+                    }
+                    let Some(p) = *progress.borrow_and_update() else { continue };
+                    self.last_progress = Some(p);
+                    if p.t >= 0.0 && self.mission_start_sitl_s.is_none() {
+                        self.mission_start_sitl_s = Some(self.handle.stats().sim_time_s);
+                    }
+                    self.strike_estimator_event(p.t).await;
+                    if let Some(Event::Reboot { at_mission_s, down_s }) = self.events.first().copied() {
+                        if p.t >= at_mission_s {
+                            self.events.remove(0);
+                            tracing::info!(t = p.t, "autopilot reboot");
+                            self.retired_stats.push(self.handle.stats());
+                            let (handle, ended) = reboot(self.handle, &self.opts, down_s, &mut flight).await?;
+                            self.handle = handle;
+                            if let Some(r) = ended {
+                                return Ok((self, r));
+                            }
+                        }
+                    }
+                }
+            }
+        }
+    }
+
+    fn sample(&mut self, p: Option<Progress>) {
+        let st = self.handle.stats();
+        self.samples.push(Sample {
+            sim_s: st.sim_time_s,
+            mission_s: p.map_or(-1.0, |p| p.t),
+            rss_kb: super::rss_kb().unwrap_or(0),
+            setpoints_accepted: st.vehicle.setpoints_accepted,
+            wall_s: self.wall0.elapsed().as_secs_f64(),
+            e: p.map_or(0.0, |p| p.e),
+            xi_hat: p.map_or([0.0; 8], |p| p.xi_hat),
+        });
+    }
+
+    /// The next event when it is due at mission time `t` and touches the
+    /// estimate (a jump, the GNSS fix); a reboot is the caller's.
+    async fn strike_estimator_event(&mut self, t: f64) {
+        let Some(ev) = self.events.first().copied().filter(|e| t >= e.at_mission_s()) else {
+            return;
+        };
+        if matches!(ev, Event::Reboot { .. }) {
+            return;
+        }
+        self.events.remove(0);
+        tracing::info!(t, ?ev, "estimator fault");
+        self.accepted_at_event = Some(self.handle.stats().vehicle.setpoints_accepted);
+        match ev {
+            Event::EstimateJump { delta_m, .. } => self.handle.shift_estimate(delta_m).await,
+            Event::Gnss { lost, .. } => self.handle.set_gnss_lost(lost).await,
+            Event::Reboot { .. } => {}
+        }
+    }
+}
+
+/// The autopilot `handle` goes down for `down_s` and a fresh one binds its
+/// port. The flight goes on meanwhile (it must notice the silence): its
+/// result when it ended during the wait.
+async fn reboot<F: std::future::Future + Unpin>(
+    handle: sitl::SitlHandle,
+    opts: &SitlOptions,
+    down_s: f64,
+    flight: &mut F,
+) -> Result<(sitl::SitlHandle, Option<F::Output>), BenchError> {
+    let api = handle.api_local_addr();
+    handle.shutdown().await;
+    let ended = {
+        let sleep = tokio::time::sleep(Duration::from_secs_f64(down_s));
+        tokio::pin!(sleep);
+        tokio::select! {
+            r = &mut *flight => Some(r),
+            _ = &mut sleep => None,
+        }
+    };
+    let mut again = opts.clone();
+    again.api_bind = api;
+    Ok((sitl::spawn(again).await?, ended))
+}
+
+/// How the flight ended, its summary and its stale reactions. A flight
+/// step that failed (a command unanswered under loss) is a result too: the
+/// bridge wrote its summary before returning the error.
+fn flight_outcome(
+    report: Result<crate::bridge::FlightReport, crate::bridge::RuntimeError>,
+    out: &Path,
+) -> Result<(String, crate::log::RunSummary, Vec<f64>), BenchError> {
+    match report {
+        Ok(r) => Ok((
+            match &r.outcome {
+                Outcome::Completed => "completed".to_string(),
+                Outcome::Aborted(why) => format!("aborted: {why}"),
+            },
+            r.summary,
+            r.stale_reactions_ms,
+        )),
+        Err(crate::bridge::RuntimeError::Backend(e)) => {
+            let summary = crate::log::Summary::read(&out.join("summary.json"))
+                .ok()
+                .and_then(|s| s.runs.into_iter().next())
+                .ok_or_else(|| BenchError::Setup(format!("{e} (and no summary.json)")))?;
+            // The reactions are in the failsafe list only as text; none here.
+            Ok((format!("error: {e}"), summary, Vec::new()))
+        }
+        Err(e) => Err(e.into()),
+    }
+}
+
+/// The SITL's counters summed over every process of the flight (one per reboot).
+struct SitlTotals {
+    uplink: LinkFaultStats,
+    downlink: LinkFaultStats,
+    rejected: u64,
+    invalid: u64,
+    sim_time_s: f64,
+    late_ticks: u64,
+}
+
+impl SitlTotals {
+    fn of(all: &[sitl::SitlStats]) -> SitlTotals {
+        let mut t = SitlTotals {
+            uplink: LinkFaultStats::default(),
+            downlink: LinkFaultStats::default(),
+            rejected: 0,
+            invalid: 0,
+            sim_time_s: all.iter().map(|s| s.sim_time_s).sum(),
+            late_ticks: all.iter().map(|s| s.late_ticks).sum(),
+        };
+        for s in all {
+            add(&mut t.uplink, s.uplink_faults);
+            add(&mut t.downlink, s.downlink_faults);
+            t.rejected += s.rejected_input();
+            t.invalid += s.vehicle.setpoints_invalid;
+        }
+        t
+    }
+}
+
+/// What the flight's log.csv shows: the estimate against its bounds, the
+/// second half's error, the control steps missed.
+struct LogFacts {
+    rows: u64,
+    xi_in_bounds: bool,
+    xi_on_bound_frac: f64,
+    rms_last_half: f64,
+    missed_ticks: u64,
+}
+
+impl LogFacts {
+    fn read(out: &Path, (xi_min, xi_max): (&[f64; 8], &[f64; 8]), duration_s: f64, rate_hz: f64) -> LogFacts {
+        let rows = crate::log::read_csv(&out.join("log.csv")).unwrap_or_default();
+        let mut in_bounds = true;
+        let mut on_bound = 0u64;
+        for r in &rows {
+            let mut any = false;
+            for j in 0..8 {
+                let x = r.xi[j];
+                // log.csv keeps 6 decimals: a bound is met within rounding.
+                if !(x.is_finite() && x >= xi_min[j] - 5e-7 && x <= xi_max[j] + 5e-7) {
+                    in_bounds = false;
+                }
+                if x <= xi_min[j] + 1e-6 || x >= xi_max[j] - 1e-6 {
+                    any = true;
+                }
+            }
+            on_bound += any as u64;
+        }
+        let half = duration_s / 2.0;
+        let tail: Vec<f64> = rows.iter().filter(|r| r.t >= half).map(|r| r.e).collect();
+        let rms_last_half = if tail.is_empty() {
+            f64::NAN
+        } else {
+            (tail.iter().map(|e| e * e).sum::<f64>() / tail.len() as f64).sqrt()
+        };
+        let period = 1.0 / rate_hz;
+        LogFacts {
+            rows: rows.len() as u64,
+            xi_in_bounds: in_bounds,
+            xi_on_bound_frac: if rows.is_empty() {
+                0.0
+            } else {
+                on_bound as f64 / rows.len() as f64
+            },
+            rms_last_half,
+            missed_ticks: rows.windows(2).filter(|w| w[1].t - w[0].t > 1.9 * period).count() as u64,
+        }
+    }
 }
 
 fn add(a: &mut LinkFaultStats, b: LinkFaultStats) {
