@@ -25,6 +25,7 @@ pub mod link;
 pub mod log;
 pub mod mission;
 pub mod plot;
+pub mod pool;
 pub mod sim;
 pub mod sitl;
 pub mod sweep;
