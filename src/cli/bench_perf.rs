@@ -7,7 +7,7 @@
 
 use super::bench::out_dir;
 use crate::bench::flight::{fly, ClockKind, FlightSpec};
-use crate::bench::latency::{measure, LatencyOptions, LatencyRun};
+use crate::bench::latency::{measure, GroundCase, LatencyOptions, LatencyRun};
 use crate::bench::{cpu_s, median, rss_kb};
 use crate::config::Profile;
 use crate::core::control::{Controller, ControllerCase, StepFlags};
@@ -108,6 +108,7 @@ pub fn outside_latency(rate_hz: f64, runs: usize, samples: usize, dir: &Path, sa
         rate_hz,
         samples,
         timeout: Duration::from_secs_f64(samples as f64 / rate_hz + 60.0),
+        ground: None,
     };
     let load_before = load_average();
     let mut each = Vec::new();
@@ -133,6 +134,107 @@ pub fn outside_latency(rate_hz: f64, runs: usize, samples: usize, dir: &Path, sa
     })
 }
 
+/// The same flight with a quiet and with a flooded ground-station endpoint,
+/// pair by pair.
+#[derive(Debug, Clone, serde::Serialize)]
+pub struct FloodComparison {
+    pub rate_hz: f64,
+    pub pairs: usize,
+    pub samples_per_run: usize,
+    pub frames_per_s: f64,
+    /// Medians over the runs of each run's p50, p99 and max (us).
+    pub quiet: [f64; 3],
+    pub flood: [f64; 3],
+    /// flood / quiet of each median.
+    pub ratio: [f64; 3],
+    pub load_before: Option<f64>,
+    pub load_after: Option<f64>,
+    /// In flight order: quiet, flood, quiet, flood, ...
+    pub each: Vec<LatencyRun>,
+}
+
+/// `pairs` x (quiet, flooded) from-outside measurements at `rate_hz`,
+/// alternating (ABAB) so that both cases see the same machine.
+pub fn flood_comparison(
+    rate_hz: f64,
+    pairs: usize,
+    samples: usize,
+    frames_per_s: f64,
+    dir: &Path,
+    say: &dyn Fn(&str),
+) -> anyhow::Result<FloodComparison> {
+    let exe = std::env::current_exe().context("where is quadapt")?;
+    let load_before = load_average();
+    let mut each = Vec::new();
+    for k in 0..pairs {
+        for case in [GroundCase::Quiet, GroundCase::Flood { frames_per_s }] {
+            let opts = LatencyOptions {
+                exe: exe.clone(),
+                rate_hz,
+                samples,
+                timeout: Duration::from_secs_f64(samples as f64 / rate_hz + 60.0),
+                ground: Some(case),
+            };
+            let name = if case == GroundCase::Quiet { "quiet" } else { "flood" };
+            let r = measure(&opts, &dir.join(format!("gcs{rate_hz}-{k}-{name}")))?;
+            let flood = r.flood.as_ref().map_or(String::new(), |f| {
+                format!(
+                    "; flood sent {}, bridge received-to-flooder {}, refused unsigned/badsig/replay/sysid {:?}/{:?}/{:?}/{:?}, kernel drops {:?}",
+                    f.sent_total,
+                    f.received,
+                    f.refused_unsigned,
+                    f.refused_bad_signature,
+                    f.refused_replay,
+                    f.refused_system_id,
+                    f.kernel_dropped
+                )
+            });
+            say(&format!(
+                "    {rate_hz:>3.0} Hz pair {k} {name}: p50 {:.0} us, p99 {:.0} us, max {:.0} us ({} states, {} setpoints){flood}",
+                r.p50_us, r.p99_us, r.max_us, r.states_sent, r.setpoints_received
+            ));
+            each.push(r);
+        }
+    }
+    let med = |flooded: bool, f: fn(&LatencyRun) -> f64| {
+        median(&mut each.iter().filter(|r| r.flood.is_some() == flooded).map(f).collect::<Vec<_>>())
+    };
+    let quiet = [med(false, |r| r.p50_us), med(false, |r| r.p99_us), med(false, |r| r.max_us)];
+    let flood = [med(true, |r| r.p50_us), med(true, |r| r.p99_us), med(true, |r| r.max_us)];
+    Ok(FloodComparison {
+        rate_hz,
+        pairs,
+        samples_per_run: samples,
+        frames_per_s,
+        quiet,
+        flood,
+        ratio: std::array::from_fn(|i| flood[i] / quiet[i]),
+        load_before,
+        load_after: load_average(),
+        each,
+    })
+}
+
+fn print_flood_table(points: &[FloodComparison]) {
+    println!("| rate | ground station | p50 / p99 / max (median of runs) | runs x states | load average before / after |\n| --- | --- | --- | --- | --- |");
+    let load = |l: Option<f64>| l.map_or("?".into(), |l| format!("{l:.2}"));
+    for p in points {
+        let [a, b, c] = p.quiet;
+        let [d, e, f] = p.flood;
+        let [x, y, z] = p.ratio;
+        let (lb, la) = (load(p.load_before), load(p.load_after));
+        println!(
+            "| {:.0} Hz | endpoint open, quiet | {a:.0} / {b:.0} / {c:.0} us | {} x {} | {lb} / {la} |",
+            p.rate_hz, p.pairs, p.samples_per_run
+        );
+        println!(
+            "| {:.0} Hz | flooding, {:.0} frames/s | {d:.0} / {e:.0} / {f:.0} us | {} x {} | |",
+            p.rate_hz, p.frames_per_s, p.pairs, p.samples_per_run
+        );
+        println!("| {:.0} Hz | ratio flood / quiet | {x:.2} / {y:.2} / {z:.2} | | |", p.rate_hz);
+    }
+}
+
 #[derive(Debug, clap::Args)]
 pub struct LatencyArgs {
     /// Control (and stream) rates (Hz).
@@ -150,6 +252,15 @@ pub struct LatencyArgs {
     /// Where the runs' directories go (default: a temporary directory).
     #[arg(long)]
     pub out: Option<PathBuf>,
+    /// Instead: a `[[gcs]]` endpoint with signing on, quiet against flooded
+    /// by a ground station (signed, unsigned, badly signed and replayed
+    /// frames, commands outside the dialect, garbage), `--repeats` pairs
+    /// flown alternately.
+    #[arg(long)]
+    pub gcs_flood: bool,
+    /// Frames per second of the flood.
+    #[arg(long, default_value_t = 5000.0)]
+    pub flood_rate: f64,
 }
 
 pub fn latency(a: LatencyArgs) -> anyhow::Result<()> {
@@ -169,6 +280,21 @@ pub fn latency(a: LatencyArgs) -> anyhow::Result<()> {
             eprintln!("{s}");
         }
     };
+    if a.gcs_flood {
+        if !(a.flood_rate.is_finite() && (1.0..=1e6).contains(&a.flood_rate)) {
+            bail!("--flood-rate {} must be in [1, 1000000] frames/s", a.flood_rate);
+        }
+        let mut points = Vec::new();
+        for &hz in &a.rates {
+            points.push(flood_comparison(hz, a.repeats, a.samples, a.flood_rate, &root, &say)?);
+        }
+        if json {
+            println!("{}", serde_json::to_string_pretty(&points)?);
+        } else {
+            print_flood_table(&points);
+        }
+        return Ok(());
+    }
     let mut points = Vec::new();
     for &hz in &a.rates {
         points.push(outside_latency(hz, a.repeats, a.samples, &root, &say)?);
