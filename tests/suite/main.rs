@@ -31,6 +31,7 @@ mod demo_cli;
 mod doctor_cli;
 mod gcs_mission;
 mod gcs_raw_routing;
+mod gcs_replay;
 mod gcs_signing_guard;
 mod hardening;
 mod hot_path;
