@@ -4,7 +4,8 @@
 #
 #     fuzz/run.sh [SECONDS] [RUNS] [TARGET...]     (defaults: 3600 10000000, every target in fuzz_targets/)
 #
-# Builds with cargo-fuzz (nightly; no sanitizer: the fuzzed code is safe
+# Builds with cargo-fuzz, or cargo's own build with its flags when it is
+# not installed (nightly; no sanitizer: the fuzzed code is safe
 # Rust, and without ASan each input runs several times faster; debug
 # assertions and overflow checks on), grows fuzz/corpus/<target>/, keeps the
 # libFuzzer log in fuzz/target/logs/<target>.log and prints inputs, exec/s and
@@ -21,8 +22,22 @@ if [ ${#targets[@]} -eq 0 ]; then
 fi
 # NO_BUILD=1: run the binaries already built (a chain of runs that must not
 # rebuild between targets).
+# Without cargo-fuzz, the same build by cargo itself: the flags
+# `cargo fuzz build -O -a -s none` passes (coverage instrumentation for
+# libFuzzer, debug assertions, overflow checks; --target keeps them off the
+# build scripts).
 if [ -z "${NO_BUILD:-}" ]; then
-    for t in "${targets[@]}"; do cargo +nightly fuzz build -O -a -s none "$t" >/dev/null; done
+    for t in "${targets[@]}"; do
+        if cargo +nightly fuzz --version >/dev/null 2>&1; then
+            cargo +nightly fuzz build -O -a -s none "$t" >/dev/null
+        else
+            RUSTFLAGS="-Cpasses=sancov-module -Cllvm-args=-sanitizer-coverage-level=4 \
+-Cllvm-args=-sanitizer-coverage-inline-8bit-counters -Cllvm-args=-sanitizer-coverage-pc-table \
+-Cllvm-args=-sanitizer-coverage-trace-compares --cfg fuzzing -Cllvm-args=-sanitizer-coverage-stack-depth \
+-Cdebug-assertions -Coverflow_checks" \
+                cargo +nightly build --release --target x86_64-unknown-linux-gnu --bin "$t" >/dev/null
+        fi
+    done
 fi
 bin=target/x86_64-unknown-linux-gnu/release
 logs=target/logs
