@@ -7,15 +7,24 @@
 //! and lands (tests/python/sitl_mavsdk.py). One flight, in real time: about
 //! a minute of wall time here.
 //!
-//! Without the firmware or the Python environment the test fails in CI and
-//! says SKIPPED elsewhere.
+//! And ArduPilot's compass calibration through the router to real
+//! ArduCopter SITL (issue 29, item 7): a pymavlink ground station in the
+//! ardupilotmega dialect sends MAV_CMD_DO_START_MAG_CAL (42424, outside the
+//! common dialect the bridge decodes) through `quadapt fly`'s `[[gcs]]`
+//! endpoint and receives ArduCopter's COMMAND_ACK and its MAG_CAL_PROGRESS
+//! frames back through the router, then cancels (MAV_CMD_DO_CANCEL_MAG_CAL)
+//! and receives that ACK (tests/python/gcs_magcal.py).
+//!
+//! Without the firmware or the Python environment the tests fail in CI and
+//! say SKIPPED elsewhere.
 
 #[path = "common/bridge.rs"]
 mod bridge;
 mod common;
 
-use common::firmware::{self, start_px4, Firmware};
+use common::firmware::{self, start_arducopter, start_px4, Firmware};
 use std::process::Command;
+use std::time::Duration;
 
 #[test]
 fn mavsdk_flies_px4_sih_through_the_router_with_the_shipped_config() {
@@ -64,5 +73,55 @@ fn mavsdk_flies_px4_sih_through_the_router_with_the_shipped_config() {
     assert!(
         !fly_log.contains("allowed_system_ids"),
         "the router refused MAVSDK's frames:\n{fly_log}"
+    );
+}
+
+#[test]
+fn arducopter_compass_calibration_passes_through_the_router() {
+    if !firmware::available(Firmware::ArduPilot, "real_firmware_gcs::magcal") || !common::python_ready("real_firmware_gcs::magcal") {
+        return;
+    }
+    let dir = tempfile::tempdir().unwrap();
+    let d = dir.path();
+    let cfg = bridge::config_with(
+        d,
+        "ardupilot-sitl.toml",
+        &[("url = \"udpin:127.0.0.1:14550\"", &format!("url = \"{}\"", bridge::UDPIN_ANY_PORT))],
+    );
+    let mut text = std::fs::read_to_string(&cfg).unwrap();
+    text.push_str("\n[[gcs]]\nurl = \"udpin:127.0.0.1:0\"\n");
+    std::fs::write(&cfg, text).unwrap();
+    let out = d.join("runs");
+    // Waiting for a start command: the vehicle stays disarmed on the ground,
+    // where ArduPilot calibrates.
+    let mut fly = bridge::fly_process(&["--config", cfg.to_str().unwrap(), "--out", out.to_str().unwrap()], d);
+    let mut ap = start_arducopter("magcal", fly.link_addr(Duration::from_secs(20)));
+    let endpoint = bridge::gcs_endpoint_addr(d);
+    let py = Command::new(common::python())
+        .arg(common::root().join("tests/python/gcs_magcal.py"))
+        .args(["--connect", &format!("udpout:{endpoint}"), "--watch-s", "8"])
+        .output()
+        .expect("run the pymavlink ground station");
+    let _ = fly.child.kill();
+    let _ = fly.child.wait();
+    let fly_log = bridge::read(&d.join("fly.stderr"));
+    let console = ap.console_text();
+    assert!(ap.is_running(), "ArduCopter exited:\n{console}");
+    let r = bridge::python_json(&py, &fly_log);
+    assert_eq!(
+        r["autopilot_heartbeat"], true,
+        "no ArduCopter HEARTBEAT through the router: {r}\n{fly_log}"
+    );
+    assert_eq!(r["autopilot_type"], 3, "MAV_AUTOPILOT_ARDUPILOTMEGA: {r}");
+    // MAV_RESULT_ACCEPTED (0) for the start, from ArduCopter itself.
+    assert_eq!(r["start_acks"][0], 0, "DO_START_MAG_CAL through the router: {r}\n{fly_log}");
+    assert!(
+        r["progress"].as_u64().unwrap() > 0,
+        "no MAG_CAL_PROGRESS back through the router: {r}"
+    );
+    assert_eq!(r["cancel_acks"][0], 0, "DO_CANCEL_MAG_CAL through the router: {r}\n{fly_log}");
+    assert!(
+        !fly_log.contains("allowed_system_ids"),
+        "the router refused the ground station's frames:\n{fly_log}"
     );
 }

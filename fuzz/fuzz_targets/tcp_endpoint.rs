@@ -60,7 +60,11 @@ fn world() -> &'static World {
         World {
             rt,
             ep,
-            state: Mutex::new(State { rx, client: None, inputs: 0 }),
+            state: Mutex::new(State {
+                rx,
+                client: None,
+                inputs: 0,
+            }),
         }
     })
 }
@@ -153,7 +157,11 @@ fuzz_target!(|data: &[u8]| {
             check_whole(f.frame.raw());
         }
         if !resent {
-            assert_eq!(st.rx.try_recv().ok().map(|f| f.frame.raw().to_vec()), None, "a frame after the marker");
+            assert_eq!(
+                st.rx.try_recv().ok().map(|f| f.frame.raw().to_vec()),
+                None,
+                "a frame after the marker"
+            );
         }
         if cuts.first() != Some(&0xA5) {
             return;
