@@ -113,13 +113,21 @@ fn arducopter_compass_calibration_passes_through_the_router() {
         "no ArduCopter HEARTBEAT through the router: {r}\n{fly_log}"
     );
     assert_eq!(r["autopilot_type"], 3, "MAV_AUTOPILOT_ARDUPILOTMEGA: {r}");
-    // MAV_RESULT_ACCEPTED (0) for the start, from ArduCopter itself.
-    assert_eq!(r["start_acks"][0], 0, "DO_START_MAG_CAL through the router: {r}\n{fly_log}");
+    // MAV_RESULT_ACCEPTED (0) for the start, from ArduCopter itself (after
+    // FAILED answers while its sensors come up, each one back through the router).
+    let acks = r["start_acks"].as_array().unwrap();
+    assert_eq!(
+        acks.last(),
+        Some(&serde_json::json!(0)),
+        "DO_START_MAG_CAL through the router: {r}\n{fly_log}"
+    );
     assert!(
         r["progress"].as_u64().unwrap() > 0,
         "no MAG_CAL_PROGRESS back through the router: {r}"
     );
     assert_eq!(r["cancel_acks"][0], 0, "DO_CANCEL_MAG_CAL through the router: {r}\n{fly_log}");
+    // One path, in order: no progress after the cancel's ACK.
+    assert_eq!(r["progress_after_cancel"], 0, "{r}");
     assert!(
         !fly_log.contains("allowed_system_ids"),
         "the router refused the ground station's frames:\n{fly_log}"
