@@ -107,6 +107,42 @@ def blocklisted(link):
     }
 
 
+def udp_drops(port):
+    """Datagrams the kernel dropped at the socket bound to 127.0.0.1:port."""
+    for line in open("/proc/net/udp").read().splitlines()[1:]:
+        f = line.split()
+        if f[1] == "0100007F:%04X" % port:
+            return int(f[-1])
+
+
+def refusal_counters(bridge, key):
+    """The bridge's own counters for the endpoint (MAV_CMD_USER_5, param1 = 2,
+    signed): the line "gcs0 refused: unsigned N badsig N replay N sysid N"."""
+    link = signed_link(key, 255)
+    s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    s.settimeout(0.2)
+    rx = mav.MAVLink(None)
+    rx.robust_parsing = True
+    parts, end = {}, time.time() + 5
+    while time.time() < end:
+        s.sendto(mav.MAVLink_command_long_message(1, 191, 31014, 0, 2, 0, 0, 0, 0, 0, 0).pack(link), bridge)
+        t_ask = time.time()
+        while time.time() < t_ask + 0.5:
+            try:
+                data = s.recv(65536)
+            except socket.timeout:
+                continue
+            for m in rx.parse_buffer(data) or []:
+                if m.get_type() != "STATUSTEXT":
+                    continue
+                text = parts.pop(m.id, "") + m.text
+                if m.id and len(m.text) == 50:
+                    parts[m.id] = text
+                elif text.startswith("gcs0 refused: "):
+                    w = text.split()[2:]
+                    return {w[i]: int(w[i + 1]) for i in range(0, len(w) - 1, 2)}
+
+
 def main():
     ap = argparse.ArgumentParser()
     ap.add_argument("--bin", required=True)
@@ -185,7 +221,9 @@ def main():
                 if i % 2000 == 0:
                     time.sleep(0.002)  # paced, so that the kernel does not drop most of them
             time.sleep(2)
-            out[name] = {"frames": a.frames, "rss_kb_before": before, "rss_kb_after": rss_kb(fly.pid)}
+            out[name] = {"frames": a.frames, "rss_kb_before": before, "rss_kb_after": rss_kb(fly.pid),
+                         "kernel_drops_so_far": udp_drops(bridge[1]),
+                         "refused_so_far": refusal_counters(bridge, bytes(range(32)))}
     finally:
         relay.stop = True
         fly.kill()
