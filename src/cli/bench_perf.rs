@@ -179,7 +179,7 @@ pub fn flood_comparison(
             let r = measure(&opts, &dir.join(format!("gcs{rate_hz}-{k}-{name}")))?;
             let flood = r.flood.as_ref().map_or(String::new(), |f| {
                 format!(
-                    "; flood sent {}, bridge received-to-flooder {}, refused unsigned/badsig/replay/sysid {:?}/{:?}/{:?}/{:?}, kernel drops {:?}",
+                    "; flood sent {}, datagrams to the flooder {}, refused unsigned/badsig/replay/sysid {:?}/{:?}/{:?}/{:?}, kernel drops {:?}",
                     f.sent_total,
                     f.received,
                     f.refused_unsigned,
