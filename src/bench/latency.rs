@@ -577,9 +577,16 @@ fn unix_micros() -> u64 {
 }
 
 /// The flooding ground station: its own thread, a plain UDP socket.
+/// Dropped without [`Flooder::finish`] (a flight that failed), it stops.
 struct Flooder {
     stop: std::sync::Arc<std::sync::atomic::AtomicBool>,
-    thread: std::thread::JoinHandle<FloodState>,
+    thread: Option<std::thread::JoinHandle<FloodState>>,
+}
+
+impl Drop for Flooder {
+    fn drop(&mut self) {
+        self.stop.store(true, std::sync::atomic::Ordering::Relaxed);
+    }
 }
 
 struct FloodState {
@@ -720,13 +727,16 @@ impl Flooder {
             let _ = st.socket.set_nonblocking(false);
             st
         })?;
-        Ok(Flooder { stop, thread })
+        Ok(Flooder {
+            stop,
+            thread: Some(thread),
+        })
     }
 
     /// Stop flooding; the bridge's counters for the endpoint.
-    fn finish(self, port: u16) -> FloodReport {
+    fn finish(mut self, port: u16) -> FloodReport {
         self.stop.store(true, std::sync::atomic::Ordering::Relaxed);
-        let Ok(mut st) = self.thread.join() else {
+        let Some(Ok(mut st)) = self.thread.take().map(|t| t.join()) else {
             return FloodReport::default();
         };
         st.report.kernel_dropped = udp_drops(port);
