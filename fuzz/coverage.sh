@@ -24,9 +24,11 @@ src=$(cd .. && pwd)/src
 own() {
     case $1 in
         ardrone_codecs) echo "$src/codec/ardrone" ;;
-        config_loaders) echo "$src/config $src/bridge/mission $src/sitl/faults.rs $src/sweep.rs" ;;
+        config_loaders) echo "$src/config $src/mission $src/sitl/faults.rs $src/sweep.rs" ;;
         mavlink_input) echo "$src/codec/mavlink.rs $src/backend/mavlink $src/sitl/mavlink" ;;
-        router_signing) echo "$src/bridge/ground $src/link/router.rs" ;;
+        router_signing) echo "$src/ground" ;;
+        router_allowlist) echo "$src/ground/router.rs $src/ground/allowlist.rs $src/ground/refusals.rs $src/codec/targets.rs" ;;
+        tcp_endpoint) echo "$src/ground/tcp.rs" ;;
     esac
 }
 # "lines A% of N, functions B% of M" from a report's TOTAL row.

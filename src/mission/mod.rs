@@ -73,7 +73,7 @@ pub struct MissionFile {
     pub ramp_in_s: f64,
     /// The single-trajectory form; or give `[[segment]]`s instead.
     pub trajectory: Option<Trajectory>,
-    /// The segment form (`bridge::mission::segments`).
+    /// The segment form (`mission::segments`).
     #[serde(default)]
     pub segment: Vec<SegmentFile>,
 }

@@ -32,6 +32,7 @@ mod doctor_cli;
 mod function_length;
 mod gcs_mission;
 mod gcs_raw_routing;
+mod gcs_replay;
 mod gcs_signing_guard;
 mod hardening;
 mod hot_path;
