@@ -1,6 +1,6 @@
 //! The bridge against the real firmware: PX4 SITL (SIH) and ArduCopter
-//! SITL from `../shared/autopilots` (unpacked by `.ci/run` into
-//! `target/autopilots`). Each firmware is flown twice at once, one vehicle
+//! SITL from `../shared/autopilots` (unpacked into `target/autopilots` by
+//! `scripts/test` or by the first test that needs it). Each firmware is flown twice at once, one vehicle
 //! per case, with the shipped config and `config/missions/figure8.toml`:
 //! `adaptive` and the `feedforward` baseline (`v_d + K_p e`, `a_d` in the
 //! setpoint). Both fly in real time (the firmware runs in real time), so
@@ -10,9 +10,9 @@
 //! (TEMPORARILY_REJECTED) until PX4's estimator settles, and the bridge must
 //! wait, say why, and fly.
 //!
-//! Without the firmware the tests fail in CI (`CI` or
-//! `QUADAPT_REQUIRE_FIRMWARE` set) and say on the terminal that they skip
-//! elsewhere.
+//! Without the firmware (neither unpacked nor in `../shared/autopilots`)
+//! the tests fail with the reason, unless `QUADAPT_ALLOW_MISSING_FIRMWARE=1`
+//! (then each says SKIPPED on the terminal).
 
 #[path = "common/bridge.rs"]
 mod bridge;

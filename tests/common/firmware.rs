@@ -1,5 +1,6 @@
 //! Real autopilot firmware in the loop: PX4 SITL (SIH) and ArduCopter SITL,
-//! unpacked by `.ci/run` into `target/autopilots/` from `../shared/autopilots/`.
+//! unpacked into `target/autopilots/` from `../shared/autopilots/` by
+//! `scripts/test`, or by the first test that needs it.
 //!
 //! Each started firmware gets its own working directory (parameters,
 //! dataman, eeprom, logs) and its own instance number, taken under a file
@@ -45,37 +46,120 @@ pub fn autopilots_dir() -> PathBuf {
         .unwrap_or_else(|| root().join("target/autopilots"))
 }
 
-const UNPACK: &str = "mkdir -p target/autopilots && \
-xz -dc ../shared/autopilots/arducopter.xz > target/autopilots/arducopter && chmod +x target/autopilots/arducopter && \
-cp ../shared/autopilots/copter.parm target/autopilots/ && \
-tar -C target/autopilots -xJf ../shared/autopilots/px4-sitl.tar.xz";
+/// The variable that lets a machine without the firmware skip the firmware
+/// tests instead of failing them (named in the README).
+pub const ALLOW_MISSING_FIRMWARE: &str = "QUADAPT_ALLOW_MISSING_FIRMWARE";
 
-/// Whether `fw` is unpacked. When it is not: in CI (`CI` or
-/// `QUADAPT_REQUIRE_FIRMWARE` set) the test fails with the command that
-/// unpacks it; elsewhere it says so on the terminal (not in the captured
-/// output, so `cargo test` shows it) and the caller skips.
-pub fn available(fw: Firmware, test: &str) -> bool {
-    let bin = fw.binary();
+/// Where the packed firmware comes from: `$QUADAPT_FIRMWARE_SRC`, or
+/// `../shared/autopilots` beside the clone.
+pub fn firmware_source() -> PathBuf {
+    std::env::var_os("QUADAPT_FIRMWARE_SRC")
+        .map(PathBuf::from)
+        .unwrap_or_else(|| root().join("../shared/autopilots"))
+}
+
+/// The packed files [`unpack`] reads from [`firmware_source`].
+const PACKED: [&str; 3] = ["arducopter.xz", "copter.parm", "px4-sitl.tar.xz"];
+
+/// What is missing for `fw` in [`autopilots_dir`] (empty when unpacked).
+fn missing(fw: Firmware) -> Vec<String> {
     let mut missing = vec![];
+    let bin = fw.binary();
     if !bin.is_file() {
         missing.push(bin.display().to_string());
     }
-    if fw == Firmware::ArduPilot && !autopilots_dir().join("copter.parm").is_file() {
-        missing.push(autopilots_dir().join("copter.parm").display().to_string());
+    let parm = autopilots_dir().join("copter.parm");
+    if fw == Firmware::ArduPilot && !parm.is_file() {
+        missing.push(parm.display().to_string());
     }
-    if missing.is_empty() {
+    missing
+}
+
+/// Whether `packed` is newer than what was unpacked from it (`unpacked`
+/// missing counts as older), so a new `../shared/autopilots` is unpacked again.
+fn stale(packed: &Path, unpacked: &Path) -> bool {
+    let time = |p: &Path| std::fs::metadata(p).and_then(|m| m.modified()).ok();
+    match (time(packed), time(unpacked)) {
+        (Some(src), Some(dst)) => src > dst,
+        _ => true,
+    }
+}
+
+fn run(cmd: &mut Command) -> Result<(), String> {
+    let out = cmd.output().map_err(|e| format!("cannot run {cmd:?}: {e}"))?;
+    if out.status.success() {
+        Ok(())
+    } else {
+        Err(format!("{cmd:?} failed ({}): {}", out.status, String::from_utf8_lossy(&out.stderr).trim()))
+    }
+}
+
+/// Unpack the firmware from [`firmware_source`] into [`autopilots_dir`] (the
+/// steps `scripts/test` takes), under a file lock so that test binaries
+/// starting side by side unpack it once. Leaves an up-to-date unpack alone.
+pub fn unpack() -> Result<(), String> {
+    let src = firmware_source();
+    let absent: Vec<String> = PACKED
+        .iter()
+        .map(|f| src.join(f))
+        .filter(|p| !p.is_file())
+        .map(|p| p.display().to_string())
+        .collect();
+    if !absent.is_empty() {
+        return Err(format!(
+            "the packed firmware is not there either (missing {}; clone beside ../shared or set QUADAPT_FIRMWARE_SRC)",
+            absent.join(", ")
+        ));
+    }
+    let dir = autopilots_dir();
+    std::fs::create_dir_all(&dir).map_err(|e| format!("create {}: {e}", dir.display()))?;
+    let lock = File::create(dir.join("unpack.lock")).map_err(|e| format!("unpack lock file: {e}"))?;
+    lock.lock().map_err(|e| format!("lock {}: {e}", dir.display()))?;
+    if run(Command::new("xz").arg("--version")).is_err() {
+        return Err("xz is missing (install with: sudo apt-get install xz-utils)".to_string());
+    }
+    let copter = dir.join("arducopter");
+    if stale(&src.join("arducopter.xz"), &copter) {
+        // Into a part file first: a test starting meanwhile never runs half a binary.
+        let part = dir.join("arducopter.part");
+        let out = File::create(&part).map_err(|e| format!("create {}: {e}", part.display()))?;
+        run(Command::new("xz").arg("-dc").arg(src.join("arducopter.xz")).stdout(out))?;
+        run(Command::new("chmod").arg("+x").arg(&part))?;
+        std::fs::rename(&part, &copter).map_err(|e| format!("rename {}: {e}", part.display()))?;
+    }
+    std::fs::copy(src.join("copter.parm"), dir.join("copter.parm")).map_err(|e| format!("copy copter.parm: {e}"))?;
+    if stale(&src.join("px4-sitl.tar.xz"), &Firmware::Px4.binary()) {
+        let _ = std::fs::remove_dir_all(dir.join("px4"));
+        // -m: the files take the time of unpacking, which `stale` compares.
+        run(Command::new("tar").arg("-C").arg(&dir).arg("-xmJf").arg(src.join("px4-sitl.tar.xz")))?;
+    }
+    Ok(())
+}
+
+/// Whether `fw` can run. When it is not unpacked in [`autopilots_dir`] it is
+/// unpacked from [`firmware_source`]; when that fails the test fails with the
+/// reason, unless `QUADAPT_ALLOW_MISSING_FIRMWARE=1`: then it says SKIPPED on
+/// the terminal (not in the captured output, so `cargo test` shows it) and
+/// the caller returns. Missing firmware never passes silently.
+pub fn available(fw: Firmware, test: &str) -> bool {
+    if missing(fw).is_empty() {
         return true;
     }
+    let reason = match unpack() {
+        Ok(()) if missing(fw).is_empty() => return true,
+        Ok(()) => format!("unpacking left {} missing", missing(fw).join(", ")),
+        Err(e) => e,
+    };
     let msg = format!(
-        "{test}: {} is not unpacked (missing {}). Unpack it with:\n    {UNPACK}",
+        "{test}: {} is not unpacked in {} and cannot be: {reason}",
         fw.name(),
-        missing.join(", ")
+        autopilots_dir().display()
     );
-    if std::env::var_os("CI").is_some() || std::env::var_os("QUADAPT_REQUIRE_FIRMWARE").is_some() {
-        panic!("{msg}");
+    if std::env::var(ALLOW_MISSING_FIRMWARE).as_deref() != Ok("1") {
+        panic!("{msg}\n(or set {ALLOW_MISSING_FIRMWARE}=1 to skip the firmware tests)");
     }
     // Straight to the terminal: the test harness captures only print! macros.
-    let _ = writeln!(std::io::stderr(), "\nSKIPPED {msg}\n");
+    let _ = writeln!(std::io::stderr(), "\n!!!!! SKIPPED ({ALLOW_MISSING_FIRMWARE}=1) {msg}\n");
     false
 }
 

@@ -346,7 +346,7 @@ pub fn ardrone_loopback_edits(at_port: u16, navdata_port: u16, pose_url: &str) -
 
 /// `node` and the npm package `package` in `target/js/node_modules`,
 /// installed there with `npm install SPEC` on first use (under a file lock,
-/// so parallel test processes do not race; `.ci/run` installs it before);
+/// so parallel test processes do not race; `scripts/test` installs it before);
 /// `None` when `node` is not on this machine (the caller passes that to
 /// [`missing_dependency`] with [`NODE_INSTALL`]).
 pub fn node_package(package: &str, spec: &str) -> Option<(PathBuf, PathBuf)> {

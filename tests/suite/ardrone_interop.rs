@@ -1,5 +1,5 @@
 //! The AR.Drone codec and emulator against an independent implementation:
-//! the npm package `ar-drone` (node-ar-drone 0.3), installed by `.ci/run`
+//! the npm package `ar-drone` (node-ar-drone 0.3), installed by `scripts/test`
 //! into `target/js` (or here, on first use, the same way).
 //!
 //! - its `parseNavdata` decodes the emulator's datagrams (bootstrap, demo,

@@ -1,7 +1,7 @@
 //! The web view in a real browser and over plain HTTP.
 //!
-//! - headless Chromium (the distribution's package, installed by `.ci/run`)
-//!   driven by puppeteer-core (npm, installed into `target/js` by `.ci/run`
+//! - headless Chromium (the distribution's package, installed by `scripts/test`)
+//!   driven by puppeteer-core (npm, installed into `target/js` by `scripts/test`
 //!   or here on first use) opens the page of `quadapt demo --web
 //!   127.0.0.1:0` during its SITL flight, samples it twice and sees the
 //!   plots' data and values move, finds no console or page error and no
@@ -26,7 +26,7 @@ use std::sync::mpsc;
 use std::sync::OnceLock;
 use std::time::{Duration, Instant};
 
-/// The puppeteer-core release `.ci/run` installs.
+/// The puppeteer-core release `scripts/test` installs.
 const PUPPETEER_CORE: &str = "puppeteer-core@24.43.1";
 
 fn works(cmd: &Path, arg: &str) -> bool {
