@@ -90,7 +90,11 @@ fn run(cmd: &mut Command) -> Result<(), String> {
     if out.status.success() {
         Ok(())
     } else {
-        Err(format!("{cmd:?} failed ({}): {}", out.status, String::from_utf8_lossy(&out.stderr).trim()))
+        Err(format!(
+            "{cmd:?} failed ({}): {}",
+            out.status,
+            String::from_utf8_lossy(&out.stderr).trim()
+        ))
     }
 }
 
@@ -131,7 +135,11 @@ pub fn unpack() -> Result<(), String> {
     if stale(&src.join("px4-sitl.tar.xz"), &Firmware::Px4.binary()) {
         let _ = std::fs::remove_dir_all(dir.join("px4"));
         // -m: the files take the time of unpacking, which `stale` compares.
-        run(Command::new("tar").arg("-C").arg(&dir).arg("-xmJf").arg(src.join("px4-sitl.tar.xz")))?;
+        run(Command::new("tar")
+            .arg("-C")
+            .arg(&dir)
+            .arg("-xmJf")
+            .arg(src.join("px4-sitl.tar.xz")))?;
     }
     Ok(())
 }
