@@ -399,6 +399,8 @@ pub struct Relay {
     /// Drop LOCAL_POSITION_NED only (an EKF without a position yet).
     pub hide_position: Arc<AtomicBool>,
     pub dropped: Arc<AtomicU64>,
+    /// COMMAND_LONG SET_MESSAGE_INTERVAL frames the bridge sent up.
+    pub intervals_up: Arc<AtomicU64>,
     /// Where the downlink goes; nothing is forwarded before it is set.
     bridge: Arc<std::sync::Mutex<Option<SocketAddr>>>,
     stop: Arc<AtomicBool>,
@@ -429,6 +431,7 @@ impl Relay {
         let blackout = Arc::new(AtomicBool::new(false));
         let hide_position = Arc::new(AtomicBool::new(false));
         let dropped = Arc::new(AtomicU64::new(0));
+        let intervals_up = Arc::new(AtomicU64::new(0));
         let stop = Arc::new(AtomicBool::new(false));
         let sitl_addr = Arc::new(std::sync::Mutex::new(None::<SocketAddr>));
         let bridge = Arc::new(std::sync::Mutex::new(None::<SocketAddr>));
@@ -469,11 +472,21 @@ impl Relay {
             })
         };
         let up = {
-            let stop = stop.clone();
+            let (stop, intervals_up) = (stop.clone(), intervals_up.clone());
             std::thread::spawn(move || {
                 let mut buf = [0u8; 65536];
+                let mut dec = quadapt::codec::mavlink::FrameDecoder::new();
+                let mut frames = Vec::new();
                 while !stop.load(Ordering::Relaxed) {
                     if let Ok((n, _)) = b2.recv_from(&mut buf) {
+                        quadapt::codec::mavlink::decode_datagram(&mut dec, &buf[..n], &mut frames);
+                        for f in frames.drain(..) {
+                            if let MavMessage::COMMAND_LONG(c) = f.message {
+                                if c.command == ::mavlink::dialects::common::MavCmd::MAV_CMD_SET_MESSAGE_INTERVAL {
+                                    intervals_up.fetch_add(1, Ordering::Relaxed);
+                                }
+                            }
+                        }
                         if let Some(to) = *sitl_addr.lock().unwrap() {
                             a2.send_to(&buf[..n], to).expect("relay to the SITL");
                         }
@@ -486,6 +499,7 @@ impl Relay {
             blackout,
             hide_position,
             dropped,
+            intervals_up,
             bridge,
             stop,
             threads: vec![down, up],
@@ -500,6 +514,26 @@ impl Drop for Relay {
             let _ = t.join();
         }
     }
+}
+
+/// Wait until the flight writing `out/log.csv` has flown `t_s` of its
+/// mission (the last row written out; the log is written out every 32 rows,
+/// so the flight may be up to that many rows further): "N s into the
+/// mission" on the flight's own clock, however slowly a loaded machine
+/// started it. Panics after `limit`, with the last mission time seen.
+pub fn wait_mission_time(out: &Path, t_s: f64, limit: Duration) {
+    let csv = out.join("log.csv");
+    let mut last = None;
+    let reached = try_wait_until(limit, || {
+        // A log being created (no header yet) reads as an error: not yet.
+        last = quadapt::log::read_csv(&csv).ok().and_then(|rows| rows.last().map(|r| r.t)).or(last);
+        last.is_some_and(|t| t >= t_s)
+    });
+    assert!(
+        reached,
+        "the flight did not reach {t_s} s of its mission within {limit:?} (last row written: {last:?} s, {})",
+        csv.display()
+    );
 }
 
 // The bridge tests wait as the others do (each test uses some of these).

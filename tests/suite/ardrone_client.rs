@@ -3,6 +3,7 @@
 //! trim, take-off, a forward command seen in navdata velocity and attitude,
 //! a yaw command seen in the heading, landing, and the emergency cut.
 
+use crate::common;
 use quadapt::backend::ardrone::{ArDroneClient, ClientConfig, ConfigIds, NavdataSample};
 use quadapt::codec::ardrone::{ctrl_state, state_bits};
 use quadapt::config::load_profile;
@@ -186,11 +187,12 @@ async fn pose_stream_is_att_pos_mocap_of_the_true_pose() {
         .wait_for("hovering", |n| n.control_state() == Some(ctrl_state::HOVERING))
         .await
         .unwrap();
-    // Counter-clockwise yaw for a while: the NED yaw of the stream falls.
+    // Counter-clockwise yaw until the true (ENU) yaw has turned 0.3 rad: the
+    // NED yaw of the stream falls.
     client.set_command([0.0, 0.0, 0.0, 0.5]);
-    tokio::time::sleep(Duration::from_millis(1000)).await;
+    common::wait_until_async(Duration::from_secs(10), "0.3 rad of yaw", || h.stats().pose[3] > 0.3).await;
     client.hover();
-    tokio::time::sleep(Duration::from_millis(1500)).await;
+    common::wait_until_async(Duration::from_secs(10), "the yaw to stop", || h.stats().vel_body[3].abs() < 0.05).await;
     let mut dec = FrameDecoder::new();
     let mut buf = [0u8; 512];
     let mut frames = Vec::new();
@@ -248,7 +250,7 @@ async fn garbage_on_both_ports_is_counted_and_the_drone_still_flies() {
             .collect();
         junk.send_to(&bytes, h.at_local_addr()).await.unwrap();
         if i % 20 == 19 {
-            // Loopback drops a burst beyond the socket buffer; pace it.
+            // Loopback drops a burst beyond the socket buffer; pace it (not a wait).
             tokio::time::sleep(Duration::from_millis(5)).await;
         }
     }
@@ -260,7 +262,12 @@ async fn garbage_on_both_ports_is_counted_and_the_drone_still_flies() {
     for bytes in [&[][..], &[0xde, 0xad][..], &[0xff; 600][..]] {
         junk.send_to(bytes, h.navdata_local_addr()).await.unwrap();
     }
-    tokio::time::sleep(Duration::from_millis(300)).await;
+    // The emulator took the last datagram (the navdata port's junk names a
+    // client, which it then streams to): what arrived before is counted.
+    common::wait_until_async(Duration::from_secs(5), "navdata to the junk's address", || {
+        h.stats().frontend.navdata_sent > 0
+    })
+    .await;
     let s = h.stats();
     // Every datagram that arrived holds at least one refused command (the
     // empty one holds none).
@@ -317,6 +324,8 @@ async fn client_stream_and_navdata_filtering_against_a_fake_drone() {
     bad_sum[30] ^= 1;
     for bytes in [vec![0xAB; 40], packet(5), packet(3), bad_sum, vec![], packet(7)] {
         nav.send_to(&bytes, client_nav).await.unwrap();
+        // Spaced so each arrives on its own, in this order (the subject: late
+        // and bad datagrams among good ones), not a wait.
         tokio::time::sleep(Duration::from_millis(20)).await;
     }
     let got = client.wait_for("navdata 7", |s| s.navdata.sequence == 7).await.unwrap();

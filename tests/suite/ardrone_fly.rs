@@ -198,8 +198,16 @@ fn fly_in_process(dir: &Path, pose: bool) -> InProcess {
                 )
                 .await
                 .expect("the flight runs");
-            // Let the landing finish on the emulator's side.
-            tokio::time::sleep(Duration::from_secs(2)).await;
+            // The landing finishes on the emulator's side (simulated time).
+            let t0 = tokio::time::Instant::now();
+            while emu.stats().phase != quadapt::sitl::ardrone::Phase::Landed {
+                assert!(
+                    t0.elapsed() < Duration::from_secs(20),
+                    "the emulated drone did not land: {:?}",
+                    emu.stats()
+                );
+                tokio::time::sleep(Duration::from_millis(20)).await;
+            }
             let stats = emu.stats();
             emu.shutdown().await;
             (report, stats)
@@ -253,8 +261,9 @@ fn fly_with_a_cut(hold_after_s: &str) -> (tempfile::TempDir, std::process::ExitS
             .unwrap_or_default()
             .contains("mission figure8")
     });
-    std::thread::sleep(Duration::from_secs(6));
+    wait_mission_time(&dir.path().join("run"), 6.0, Duration::from_secs(30));
     relay.blackout.store(true, std::sync::atomic::Ordering::Relaxed);
+    // The cut's length is the test's subject: 2 s without a pose.
     std::thread::sleep(Duration::from_secs(2));
     relay.blackout.store(false, std::sync::atomic::Ordering::Relaxed);
     assert!(
@@ -376,7 +385,7 @@ fn a_second_sigint_cuts_the_motors() {
             .unwrap_or_default()
             .contains("mission figure8")
     });
-    std::thread::sleep(Duration::from_secs(2));
+    wait_mission_time(&dir.path().join("run"), 2.0, Duration::from_secs(30));
     interrupt(bridge.pid());
     wait_until(Duration::from_secs(5), "the first SIGINT's land", || {
         std::fs::read_to_string(&stderr_path)

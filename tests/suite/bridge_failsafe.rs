@@ -42,9 +42,10 @@ fn telemetry_blackout_of_2_s_zero_velocity_at_once_adaptation_frozen_then_hold()
     let relay = Relay::start(fly.link_addr(BIND_LIMIT));
     let handle = spawn_sitl_in_process(&rt, AutopilotKind::Px4, relay.vehicle_side);
     wait_for_mission(dir.path(), Duration::from_secs(30));
-    std::thread::sleep(Duration::from_secs(4));
+    wait_mission_time(&out, 4.0, Duration::from_secs(30));
     let blackout_start = now_us();
     relay.blackout.store(true, std::sync::atomic::Ordering::SeqCst);
+    // The blackout's length is the test's subject: a 2 s gap in telemetry.
     std::thread::sleep(Duration::from_secs(2));
     relay.blackout.store(false, std::sync::atomic::Ordering::SeqCst);
     let blackout_end = now_us();
@@ -245,6 +246,7 @@ fn geofence_box_clamps_every_setpoint_and_the_vehicle_stays_inside() {
         assert!(t0.elapsed() < Duration::from_secs(60), "the flight did not end");
         let x = handle.truth().pose[0] - start[0];
         worst = (worst.0.min(x), worst.1.max(x));
+        // The sampling period of the true position (a wait on the flight's end).
         std::thread::sleep(Duration::from_millis(10));
     }
     let status = fly.wait_for(Duration::from_secs(1));
@@ -295,7 +297,7 @@ fn signal_sends_zero_velocity_holds_and_flushes_the_logs(signal: libc::c_int, na
     let mut fly = fly_mission(&cfg, &mission, UDPIN_ANY_PORT, &out, &[], dir.path());
     let handle = spawn_sitl_in_process(&rt, AutopilotKind::Px4, fly.link_addr(BIND_LIMIT));
     wait_for_mission(dir.path(), Duration::from_secs(30));
-    std::thread::sleep(Duration::from_secs(3));
+    wait_mission_time(&out, 3.0, Duration::from_secs(30));
     let killed_at = now_us();
     // SAFETY: kill(2) on our own child's pid with a valid signal number.
     let r = unsafe { libc::kill(fly.pid() as libc::pid_t, signal) };

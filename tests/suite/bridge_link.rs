@@ -141,7 +141,7 @@ fn serial_link_over_a_pty_with_the_device_unplugged_and_back_mid_flight() {
             .map(|s| s.contains("mission figure8"))
             .unwrap_or(false)
     });
-    std::thread::sleep(Duration::from_secs(4));
+    wait_mission_time(&out, 4.0, Duration::from_secs(30));
     // Unplug: the pty goes away (both ends closed), then a new one appears.
     let threads = relay.stop();
     drop(slave);
@@ -149,6 +149,8 @@ fn serial_link_over_a_pty_with_the_device_unplugged_and_back_mid_flight() {
         t.join().unwrap();
     }
     std::fs::remove_file(&dev).unwrap();
+    // How long the device is gone is the test's subject (a cable unplugged
+    // for a moment; the bridge holds and must reopen the new device).
     std::thread::sleep(Duration::from_millis(300));
     let (master2, slave2, path2) = common::pty();
     point(&dev, &path2);

@@ -182,9 +182,18 @@ fn ardupilot_without_a_position_yet_waits_with_a_status_line_then_flies() {
     let relay = Relay::start(fly.link_addr(BIND_LIMIT));
     relay.hide_position.store(true, std::sync::atomic::Ordering::SeqCst);
     let _sitl = sitl_process("ardupilot", &format!("udpout:{}", relay.vehicle_side), dir.path());
-    // 12 s without a position (an EKF converging): long enough for the
-    // bridge to say it waits and to ask for the streams again.
-    std::thread::sleep(Duration::from_secs(12));
+    // No position (an EKF converging) until the bridge said it waits and
+    // asked for the streams again (a second burst of SET_MESSAGE_INTERVAL
+    // after the first, seen on the relay's uplink).
+    let stderr_path = dir.path().join("fly.stderr");
+    wait_until(Duration::from_secs(30), "the bridge to say it waits for a position", || {
+        read(&stderr_path).contains("waiting for a valid local position (EKF)")
+    });
+    let first_burst = relay.intervals_up.load(std::sync::atomic::Ordering::SeqCst);
+    assert!(first_burst > 0, "no SET_MESSAGE_INTERVAL before the bridge waited");
+    wait_until(Duration::from_secs(30), "the bridge to ask for the streams again", || {
+        relay.intervals_up.load(std::sync::atomic::Ordering::SeqCst) > first_burst
+    });
     relay.hide_position.store(false, std::sync::atomic::Ordering::SeqCst);
     let status = fly.wait_for(Duration::from_secs(50));
     let stderr = read(&dir.path().join("fly.stderr"));

@@ -131,6 +131,8 @@ fn a_ground_station_commands_the_autopilot_and_the_bridge_through_the_router() {
     // The autopilot reboots (a new process, from another port); the waiting
     // bridge flies the next mission on it. `quadapt mission` does the same, signed.
     drop(sitl);
+    // The reboot's dead time is the test's subject: the autopilot is gone
+    // for a moment before the new process speaks.
     std::thread::sleep(Duration::from_millis(500));
     let _sitl = sitl_process("px4", &format!("udpout:{api}"), d);
     let url = format!("udpout:127.0.0.1:{gcs}");
@@ -162,21 +164,51 @@ fn a_ground_station_commands_the_autopilot_and_the_bridge_through_the_router() {
     assert!(ok && stdout.contains("status: flying gcs-test"), "{stdout}{stderr}");
     // `mission watch` (no name: the mission flying) prints err and xi_hat
     // live and exits with the mission's result: this one is aborted.
-    let watch = Command::new(bin())
+    let mut watch = Command::new(bin())
         .args(["mission", "watch", "--connect", &url, "--key-file", k])
         .stdout(std::process::Stdio::piped())
         .stderr(std::process::Stdio::piped())
         .spawn()
         .expect("spawn quadapt mission watch");
-    std::thread::sleep(Duration::from_secs(6));
+    // Its output read as it comes, so the abort waits for live lines.
+    let seen = std::sync::Arc::new(std::sync::Mutex::new(String::new()));
+    let reader = {
+        let (seen, out) = (seen.clone(), watch.stdout.take().expect("watch stdout"));
+        std::thread::spawn(move || {
+            use std::io::BufRead;
+            for line in std::io::BufReader::new(out).lines().map_while(Result::ok) {
+                let mut s = seen.lock().unwrap();
+                s.push_str(&line);
+                s.push('\n');
+            }
+        })
+    };
+    let errors = {
+        let mut err = watch.stderr.take().expect("watch stderr");
+        std::thread::spawn(move || {
+            let mut s = String::new();
+            let _ = std::io::Read::read_to_string(&mut err, &mut s);
+            s
+        })
+    };
+    // Five err and five xi_hat lines are what assert_watched asks of it.
+    let live = |prefix: &str| seen.lock().unwrap().lines().filter(|l| l.starts_with(prefix)).count();
+    let streamed = try_wait_until(Duration::from_secs(30), || live("err ") >= 5 && live("xi_hat ") >= 5);
+    if !streamed {
+        let _ = watch.kill();
+    }
+    assert!(
+        streamed,
+        "mission watch printed no live telemetry in 30 s:\n{}",
+        seen.lock().unwrap()
+    );
     let (ok, stdout, stderr) = quadapt_mission(&["abort", "--connect", &url, "--key-file", k]);
     assert!(ok, "{stdout}{stderr}");
-    let watched = watch.wait_with_output().expect("quadapt mission watch");
-    let (w_out, w_err) = (
-        String::from_utf8_lossy(&watched.stdout).into_owned(),
-        String::from_utf8_lossy(&watched.stderr).into_owned(),
-    );
-    assert!(!watched.status.success() && w_err.contains("did not complete"), "{w_out}{w_err}");
+    let status = watch.wait().expect("quadapt mission watch");
+    reader.join().expect("the watch reader");
+    let w_out = seen.lock().unwrap().clone();
+    let w_err = errors.join().expect("the watch stderr reader");
+    assert!(!status.success() && w_err.contains("did not complete"), "{w_out}{w_err}");
     assert_watched(&w_out, "aborted");
     // MAVProxy heard neither the autopilot nor the bridge.
     let _ = mavproxy.child.kill();
@@ -202,7 +234,11 @@ fn a_ground_station_commands_the_autopilot_and_the_bridge_through_the_router() {
     // included), so no answer either.
     let (ok, _, stderr) = quadapt_mission(&["status", "--connect", &url, "--timeout", "3"]);
     assert!(!ok && stderr.contains("no bridge HEARTBEAT"), "{stderr}");
-    std::thread::sleep(Duration::from_secs(2));
+    // The third flight's run directory is complete before the bridge stops.
+    let third_summary = out.join("03-gcs-test").join("summary.json");
+    wait_until(Duration::from_secs(20), "the third flight's summary.json", || {
+        std::fs::read_to_string(&third_summary).is_ok_and(|s| serde_json::from_str::<serde_json::Value>(&s).is_ok())
+    });
     let _ = fly.child.kill();
     let _ = fly.child.wait();
     let fly_log = read(&d.join("fly.stderr"));

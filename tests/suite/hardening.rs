@@ -237,6 +237,7 @@ fn stranger(target: SocketAddr, stop: Arc<AtomicBool>, sent: Arc<AtomicU64>, ans
             while s.recv_from(&mut buf).is_ok() {
                 answered.fetch_add(1, Ordering::Relaxed);
             }
+            // The flood's pacing (8 datagrams every 2 ms), not a wait.
             std::thread::sleep(Duration::from_millis(2));
         }
     })
@@ -304,7 +305,7 @@ fn setpoints_after_a_mode_switch(flavour: AutopilotKind, config: &str, mode: &st
     let mut fly = fly_mission(&cfg, &mission, UDPIN_ANY_PORT, &out, &[], dir.path());
     let handle = spawn_sitl_in_process(&rt, flavour, fly.link_addr(BIND_LIMIT));
     wait_for_line(dir.path(), "mission figure8", Duration::from_secs(60));
-    std::thread::sleep(Duration::from_secs(3));
+    wait_mission_time(&out, 3.0, Duration::from_secs(30));
     let switched = quadapt::log::tlog::unix_micros_now();
     assert!(rt.block_on(handle.set_mode_external(mode)), "{mode} refused");
     let status = fly.wait_for(Duration::from_secs(20));
@@ -377,6 +378,9 @@ fn sigkill_loses_at_most_the_flush_interval_of_the_logs() {
     let handle = spawn_sitl_in_process(&rt, AutopilotKind::Px4, fly.link_addr(BIND_LIMIT));
     wait_for_line(dir.path(), "mission figure8", Duration::from_secs(60));
     let mission_seen = Instant::now();
+    // The kill's moment is the test's subject: a wall-clock instant in the
+    // flight, off the log's write-out boundaries, measured against the rows
+    // on disk.
     std::thread::sleep(Duration::from_millis(4300));
     let killed_us = quadapt::log::tlog::unix_micros_now();
     let flown = mission_seen.elapsed().as_secs_f64();

@@ -178,8 +178,13 @@ async fn into_offboard(h: &SitlHandle, c: &Client) {
         h.flight_mode() == "AUTO.LOITER"
     })
     .await;
+    let accepted = h.stats().vehicle.setpoints_accepted;
     c.stream(Some(velocity_east(1.0)));
-    tokio::time::sleep(Duration::from_millis(300)).await;
+    // OFFBOARD needs a setpoint first.
+    common::wait_until_async(Duration::from_secs(5), "a streamed setpoint", || {
+        h.stats().vehicle.setpoints_accepted > accepted
+    })
+    .await;
     let offboard = [129.0, 6.0, 0.0, 0.0, 0.0, 0.0, 0.0];
     assert_eq!(
         c.command(MavCmd::MAV_CMD_DO_SET_MODE, offboard).await,
@@ -423,8 +428,12 @@ async fn plant_fault_override_and_external_mode_change() {
     common::wait_until_async(Duration::from_secs_f64(3.0), "payload step", || h.stats().sim_time_s > 1.1).await;
     let xi1 = quadapt::core::model::ModelGains { ku: step.ku, kv: step.kv }.to_xi();
     assert!((h.true_xi() - xi1).norm() < 1e-12, "{}", h.true_xi());
+    let accepted = h.stats().vehicle.setpoints_accepted;
     c.stream(Some(velocity_east(0.0)));
-    tokio::time::sleep(Duration::from_millis(200)).await;
+    common::wait_until_async(Duration::from_secs(5), "a streamed setpoint", || {
+        h.stats().vehicle.setpoints_accepted > accepted
+    })
+    .await;
     assert!(h.set_mode_external("OFFBOARD").await);
     h.shutdown().await;
 }

@@ -176,10 +176,14 @@ fn cpu_use_of_one_instance_is_small() {
     let port = sink.local_addr().unwrap().port();
     sink.set_read_timeout(Some(Duration::from_millis(100))).unwrap();
     let sitl = Sitl::start("px4", port, &[]);
-    std::thread::sleep(Duration::from_secs(1));
+    // Started (its start-up is not what is measured) once it streams.
+    let mut buf = [0u8; 2048];
+    let started = Instant::now();
+    while sink.recv_from(&mut buf).is_err() {
+        assert!(started.elapsed() < Duration::from_secs(20), "the SITL sent nothing within 20 s");
+    }
     let (c0, t0) = (sitl.cpu_seconds(), Instant::now());
     // Drain what it sends so the socket buffer never fills.
-    let mut buf = [0u8; 2048];
     let mut datagrams = 0u64;
     while t0.elapsed() < Duration::from_secs(10) {
         if sink.recv_from(&mut buf).is_ok() {
