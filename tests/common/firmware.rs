@@ -131,7 +131,11 @@ pub fn unpack() -> Result<(), String> {
         run(Command::new("chmod").arg("+x").arg(&part))?;
         std::fs::rename(&part, &copter).map_err(|e| format!("rename {}: {e}", part.display()))?;
     }
-    std::fs::copy(src.join("copter.parm"), dir.join("copter.parm")).map_err(|e| format!("copy copter.parm: {e}"))?;
+    // Only when out of date: a test that took the lock after another one
+    // unpacked must not rewrite a file a running ArduCopter is reading.
+    if stale(&src.join("copter.parm"), &dir.join("copter.parm")) {
+        std::fs::copy(src.join("copter.parm"), dir.join("copter.parm")).map_err(|e| format!("copy copter.parm: {e}"))?;
+    }
     if stale(&src.join("px4-sitl.tar.xz"), &Firmware::Px4.binary()) {
         let _ = std::fs::remove_dir_all(dir.join("px4"));
         // -m: the files take the time of unpacking, which `stale` compares.
