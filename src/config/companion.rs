@@ -184,7 +184,8 @@ pub struct FailsafeFile {
     /// a GNSS jump: the reference and the drift observer shift by it instead
     /// of the vehicle flying it. 0 = off (a reset the autopilot counts,
     /// PX4's, is still seen). Above the drift between the estimates the
-    /// drift observer is for (PX4 SIH's, up to 0.7 m/s).
+    /// drift observer is for (how much PX4 SIH's drift: docs/firmware.md;
+    /// the gate must not take a slow drift for a jump).
     #[serde(default = "default_jump_gate_mps")]
     pub jump_gate_mps: f64,
     /// After the position became invalid (the GNSS fix lost in flight), how

@@ -678,14 +678,13 @@ mod tests {
         let xi = g.to_xi();
         // 0.03 m/s white velocity noise, as the PX4 profile's estimator.
         let samples = flight(&g, 30.0, 300.0, 0, 0.03, 3);
-        // At the default 1 Hz every parameter is within 5 % (measured: 2.8 %
-        // on xi3, the least excited; the rest below 0.4 %). The noise in the
-        // differenced velocity biases the gains low, growing as the cube of
-        // the cut-off (xi3: 9 % at 2 Hz, 26 % at 3 Hz).
+        // At the default 1 Hz every parameter is within 5 % (xi3, the least
+        // excited, the furthest off; the figures: docs/tracking.md, "Figures
+        // behind the code's defaults"). The noise in the differenced
+        // velocity biases the gains low, growing as the cube of the cut-off.
         let id = identify(&samples, &IdentifyOptions::default()).unwrap();
         assert_recovers(&id, &xi, 0.05);
-        // At 0.5 Hz the bias is gone (measured below 0.2 %) and the
-        // intervals cover the truth.
+        // At 0.5 Hz the bias is gone and the intervals cover the truth.
         let slow = IdentifyOptions {
             cutoff_hz: 0.5,
             ..IdentifyOptions::default()

@@ -4,12 +4,12 @@
 //! Between two samples the position should move by the integral of the
 //! velocity (the mean of the two samples' velocities times their interval).
 //! What it moves beyond that is unexplained. The estimates' slow drift
-//! against each other leaves little (PX4 SIH's worst, measured 0.7 m/s for
-//! seconds); a reset leaves the reset in one sample (PX4's EKF2, our SITL);
-//! a GNSS glitch on ArduCopter walks the estimate to the offset with the
-//! position running 0.9-1.8 m/s ahead of its velocity for about 1.3 s, and
-//! PX4's EKF2 takes a returning GNSS in at about 3 m/s for 0.8 s. So the
-//! gate is on speed: over the last [`WINDOW_SAMPLES`] samples, unexplained
+//! against each other leaves little; a reset leaves the reset in one
+//! sample (PX4's EKF2, our SITL); a GNSS glitch on ArduCopter walks the
+//! estimate to the offset with the position running ahead of its velocity
+//! for about a second, and PX4's EKF2 takes a returning GNSS in over a
+//! similar time (the rates and durations, measured on the firmware:
+//! docs/faults-firmware.md, "Position jump"). So the gate is on speed: over the last [`WINDOW_SAMPLES`] samples, unexplained
 //! motion faster than the gate is a jump, and all of it in the window that
 //! was not taken yet is taken. A reset the autopilot counts (PX4's
 //! ODOMETRY `reset_counter`) takes any step over [`RESET_STEP_M`] in the
@@ -229,7 +229,8 @@ mod tests {
     fn motion_the_velocity_explains_is_no_jump() {
         let mut g = JumpGate::new(1.0);
         assert!(fly(&mut g, Vec4::zeros(), None).is_empty());
-        // A drift of 0.7 m/s between the estimates, PX4 SIH's worst: none either.
+        // A slow drift between the estimates, as large as PX4 SIH's worst
+        // (docs/faults.md): none either.
         let mut g = JumpGate::new(1.0);
         let v = Vec4::new(1.0, 0.0, 0.0, 0.0);
         for k in 0..300u32 {
@@ -249,8 +250,9 @@ mod tests {
         assert!((j.delta - Vec4::new(-3.0, 1.0, 0.0, 0.0)).norm() < 1e-9, "{:?}", j.delta);
     }
 
-    /// ArduCopter's GNSS glitch as measured: the position runs `ahead` m/s
-    /// ahead of the velocity for 1.3 s. What the gate takes, and the first
+    /// ArduCopter's GNSS glitch (its shape: docs/faults-firmware.md,
+    /// "Position jump"): the position runs `ahead` m/s ahead of the
+    /// velocity for 1.3 s. What the gate takes, and the first
     /// and last sample it takes at.
     fn ramp(ahead: f64) -> (f64, Option<u32>, Option<u32>) {
         let mut g = JumpGate::new(1.0);

@@ -191,7 +191,7 @@ impl Default for AdaptationConfig {
             projection: true,
             // xi5..xi8 = Kv/Ku >= 0: no vehicle has negative damping. Bounding
             // them at 0 keeps noise from driving the damping estimate negative
-            // (measured: IAE -16 % on the paper plant at omega = 1).
+            // (what that gains: docs/tracking.md, "Figures behind the code's defaults").
             xi_min: [1e-3, 1e-3, 1e-3, 1e-3, 0.0, 0.0, 0.0, 0.0],
             xi_max: [20.0, 20.0, 20.0, 20.0, 20.0, 20.0, 20.0, 20.0],
             leakage: 0.0,

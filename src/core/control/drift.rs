@@ -2,9 +2,9 @@
 //! from the integral of its velocity estimate.
 //!
 //! An autopilot regulates its own velocity estimate, but the tracking error
-//! is measured on its position estimate. When the two disagree (on PX4 SIH
-//! the velocity estimate was measured 0.2 m/s rms off the truth, up to
-//! 0.7 m/s for seconds at a time, while the position stays near it), the
+//! is measured on its position estimate. When the two disagree (PX4 SIH's
+//! velocity estimate runs off the truth for seconds at a time while its
+//! position stays near it; by how much: docs/firmware.md), the
 //! position drifts from what the commanded velocity should give, and the
 //! kinematic law only sees that once a position error has built up.
 //!

@@ -100,7 +100,7 @@ fn the_integral_term_takes_out_a_velocity_bias_within_its_bound() {
 
 /// A vehicle whose velocity estimate follows the command exactly while its
 /// position estimate moves at that velocity plus a drift that wanders
-/// (0.4 m/s at 0.05 Hz, PX4 SIH's order; measured there up to 0.7 m/s):
+/// (0.4 m/s at 0.05 Hz, PX4 SIH's order; its size there: docs/firmware.md):
 /// the rms pose error of the kinematic law on x over 60 s at rest on the
 /// reference.
 fn rms_error_under_a_wandering_drift(ki: f64, drift_observer: f64) -> f64 {
@@ -131,8 +131,8 @@ fn the_drift_observer_takes_out_a_drift_the_integral_lags() {
     let integral = rms_error_under_a_wandering_drift(1.0, 0.0);
     let observer = rms_error_under_a_wandering_drift(0.0, 2.0);
     let both = rms_error_under_a_wandering_drift(1.0, 2.0);
-    // Measured: 0.197, 0.085, 0.059 and 0.029 m. The paper's law keeps
-    // e = atanh(d / 1.2) / 1.2.
+    // The four values: docs/tracking.md, "Figures behind the code's
+    // defaults". The paper's law keeps e = atanh(d / 1.2) / 1.2.
     assert!(paper > 0.15, "paper {paper}");
     assert!(integral < 0.5 * paper, "integral {integral} paper {paper}");
     // The observer sees the drift without waiting for an error to build,
