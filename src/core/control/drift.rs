@@ -37,7 +37,7 @@ pub(super) const MAX_SPAN_S: f64 = 1.0;
 /// The low-pass of the drift's rate (s): the observer's own rate, `w^2`
 /// times its innovation, passes the position's noise and the samples'
 /// timing jitter at a flat gain of `w^2` (25 s^-2 at w = 5); the drift
-/// itself is slow (PX4 SIH's: 81-98 % of its power below 0.2 Hz).
+/// itself is slow (PX4 SIH's spectrum: docs/firmware.md).
 const RATE_TAU_S: f64 = 1.0;
 
 /// Observer state, world frame (x, y, z, yaw).
