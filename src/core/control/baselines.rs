@@ -1,6 +1,8 @@
 //! The two baselines users already have: velocity feed-forward with a
 //! position gain (`v_d + kp e`), and the autopilot's own position
-//! controller given the reference.
+//! controller given the reference. The feedforward baseline flies on the
+//! drift observer too (`FeedforwardGains::observer`), so that it differs
+//! from the compensated cases by the law alone.
 
 use super::{ControlOutput, Controller, ModelFrame};
 use crate::core::frames::Vec4;
@@ -12,7 +14,10 @@ impl Controller {
         let g = &self.cfg.feedforward;
         let err = super::pose_error(state, reference);
         let fold = !g.accel_in_setpoint;
-        let v = Vec4::from_fn(|i, _| reference.vel[i] + g.kp[i] * err[i] + if fold { g.ka[i] * reference.acc[i] } else { 0.0 });
+        // The same layer beneath the law as the compensated cases: the
+        // drift between the autopilot's two estimates taken out.
+        let drift = if g.observer { self.drift.drift() } else { Vec4::zeros() };
+        let v = Vec4::from_fn(|i, _| reference.vel[i] + g.kp[i] * err[i] + if fold { g.ka[i] * reference.acc[i] } else { 0.0 } - drift[i]);
         let (u, saturated) = Self::clamp_command(&self.scale_down(&v));
         ControlOutput {
             u,

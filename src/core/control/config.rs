@@ -218,6 +218,12 @@ pub struct FeedforwardGains {
     /// Send `a_d` in the setpoint's acceleration fields (PX4 and ArduPilot
     /// take them) instead of folding it in.
     pub accel_in_setpoint: bool,
+    /// Ask for `v - d`, where `d` is the drift observer's estimate
+    /// (`drift_observer`; nothing while its bandwidth is 0), as the
+    /// compensated cases do: the observer corrects the autopilot's
+    /// estimate, not the law, so a comparison of laws has it under both.
+    /// `false` is the bare baseline, `v_d + kp e` as users fly it.
+    pub observer: bool,
 }
 
 impl Default for FeedforwardGains {
@@ -226,6 +232,7 @@ impl Default for FeedforwardGains {
             kp: [2.0; 4],
             ka: [0.0; 4],
             accel_in_setpoint: true,
+            observer: true,
         }
     }
 }

@@ -141,6 +141,45 @@ fn the_drift_observer_takes_out_a_drift_the_integral_lags() {
     assert!(both < 0.45 * integral, "both {both} integral {integral}");
 }
 
+/// The feedforward baseline (`v_d + kp e`) on the vehicle of
+/// [`rms_error_under_a_wandering_drift`], with the drift observer beneath
+/// it or without: the rms pose error on x over 60 s at rest.
+fn feedforward_rms_under_a_wandering_drift(observer: bool) -> f64 {
+    let mut cfg = ControllerConfig::paper(ControllerCase::Feedforward);
+    cfg.drift_observer = [5.0, 5.0, 5.0, 0.0];
+    cfg.drift_limit = [2.0; 4];
+    cfg.feedforward.kp = [2.0; 4];
+    cfg.feedforward.observer = observer;
+    let mut c = Controller::new(cfg);
+    let r = Reference::hold(Vec4::new(0.0, 0.0, 1.0, 0.0));
+    let dt = 1.0 / 30.0;
+    let mut s = state([0.0, 0.0, 1.0, 0.0], [0.0; 4]);
+    let mut sum = 0.0;
+    let n = 1800;
+    for k in 0..n {
+        let t = k as f64 * dt;
+        let out = c.step(dt, &s, &r, StepFlags::default());
+        let drift = 0.4 * (2.0 * std::f64::consts::PI * 0.05 * t).sin();
+        // World frame at yaw 0: the body velocity is the command.
+        s.vel_body = out.u;
+        s.pose += (out.u + Vec4::new(drift, 0.0, 0.0, 0.0)) * dt;
+        sum += (r.pose[0] - s.pose[0]).powi(2);
+    }
+    (sum / n as f64).sqrt()
+}
+
+#[test]
+fn the_feedforward_baseline_flies_on_the_drift_observer_too() {
+    let bare = feedforward_rms_under_a_wandering_drift(false);
+    let observed = feedforward_rms_under_a_wandering_drift(true);
+    // Without it the drift stands as e = d / kp (0.2 m at its peak, 0.14 rms);
+    // the observer takes out all but its lag.
+    assert!(bare > 0.1, "bare {bare}");
+    assert!(observed < 0.5 * bare, "observed {observed} bare {bare}");
+    // It is on unless a config turns it off.
+    assert!(FeedforwardGains::default().observer);
+}
+
 /// The drift observer after 6 s of a pose moving at 0.3 m/s on x while the
 /// velocity reads 0; with `gaps`, every tenth sample is missing: the timer
 /// steps again on the old state (`repeated`), and the next sample's dt spans
