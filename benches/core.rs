@@ -119,6 +119,7 @@ fn output(c: &mut Criterion) {
         u: Vec4::new(0.2, -0.1, 0.05, 0.3),
         xi: Xi::from([0.0679, 0.1605, 0.3774, 0.4202, 0.019, 0.0851, 0.9736, 0.6387]),
         e: 0.0451,
+        truth: None,
     };
     let mut buf = Vec::with_capacity(1 << 16);
     c.bench_function("csv_row_26_fields", |b| {

@@ -105,6 +105,7 @@ pub fn run_with<S: RowSink>(profile: &Profile, spec: RunSpec, sink: &mut S) -> R
             u: out.u,
             xi: *ctl.xi_hat(),
             e,
+            truth: None,
         });
         if profile.plant.autopilot.is_some() {
             plant.step_setpoint(&out.setpoint(&scale, measured.pose[3]), dt);

@@ -68,6 +68,22 @@ pub struct Telemetry {
     pub reset_counter: Option<u8>,
 }
 
+/// The simulator's ground truth of the vehicle (a SITL only: PX4 SIH's
+/// HIL_STATE_QUATERNION, ArduPilot's SIM_STATE), in the paper's frame and
+/// the local frame of the autopilot's own position estimate, with the
+/// instant it arrived: the simulator's stamps are not on the vehicle's
+/// clock (PX4 sends 0), so it is aligned with a state by arrival.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Truth {
+    /// x, y, z (ENU, m) and psi (rad, CCW from east).
+    pub pose: Vec4,
+    /// World velocity (ENU, m/s).
+    pub vel_world: [f64; 3],
+    pub arrival: Instant,
+    /// Count of truths published so far (1 for the first).
+    pub seq: u64,
+}
+
 /// Called with each new state in the receive path itself (the link's
 /// receive thread), right after it is published: the control loop's hot
 /// path (`bridge`), which steps and answers it there. It must not block.
@@ -258,6 +274,15 @@ impl Vehicle {
     /// The newest state and its arrival instant.
     pub fn telemetry(&self) -> watch::Receiver<Option<Telemetry>> {
         each!(self, v => v.telemetry())
+    }
+
+    /// The newest ground truth, when the vehicle is a simulator that sends
+    /// it (never set otherwise).
+    pub fn truth(&self) -> watch::Receiver<Option<Truth>> {
+        match self {
+            Vehicle::Mavlink(v) => v.client.truth(),
+            Vehicle::ArDrone(_) => watch::channel(None).1,
+        }
     }
 
     /// Install (or, with `None`, remove) the hook each new state is handed

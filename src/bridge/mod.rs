@@ -675,6 +675,7 @@ impl Bridge {
         summary.states_received = self.vehicle.states_received();
         summary.failsafes = failsafes;
         summary.estimator_resets = result.estimator_resets;
+        summary.truth = result.truth;
         summary.xi_true = opts.xi_true;
         summary.timing = Some(result.timing.finish(&self.vehicle.link_rtt_ms()));
         summary

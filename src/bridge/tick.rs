@@ -107,6 +107,8 @@ pub(super) struct TickResult {
     pub(super) stale_reactions_ms: Vec<f64>,
     pub(super) timing: TimingSamples,
     pub(super) estimator_resets: u64,
+    /// Against the simulator's ground truth, when it sent one.
+    pub(super) truth: Option<crate::log::truth::TruthSummary>,
 }
 
 /// A HEARTBEAT silence (they come at 1 Hz) after which a stale vehicle is
@@ -189,6 +191,10 @@ pub(super) struct Tick {
     open_jump: Option<(Vec4, &'static str, f64)>,
     /// Reboots already seen when the flight began.
     reboots_seen: Option<u64>,
+    /// The simulator's ground truth (never set on a real vehicle) and the
+    /// mission's error against it.
+    truth_rx: watch::Receiver<Option<crate::backend::Truth>>,
+    truth_metrics: crate::log::truth::TruthMetrics,
 }
 
 /// What a tick is connected to: the flight's channels and shared state.
@@ -232,6 +238,8 @@ impl Tick {
             timing: TimingSamples::default(),
             last_timing: now,
             status: w.vehicle.status(),
+            truth_rx: w.vehicle.truth(),
+            truth_metrics: Default::default(),
             vehicle: w.vehicle,
             controller,
             approach: Controller::new(approach_cfg),
@@ -496,6 +504,18 @@ impl Tick {
     }
 
     /// A reference in the estimate's frame: moved by the steps shifted out.
+    /// The simulator's truth beside `tel`, against the mission's own
+    /// reference: the jump gate's shift follows the estimate, which the
+    /// truth does not.
+    fn truth_beside(&self, tel: &Telemetry, reference: &Reference) -> Option<crate::log::truth::TruthRow> {
+        let pose = self.truth_rx.borrow().as_ref()?.pose_at(tel.arrival)?;
+        let mut mission = reference.pose;
+        for i in 0..3 {
+            mission[i] -= self.estimate_offset[i];
+        }
+        Some(crate::log::truth::TruthRow::new(pose, &mission))
+    }
+
     fn shifted(&self, mut reference: Reference) -> Reference {
         for i in 0..3 {
             reference.pose[i] += self.estimate_offset[i];
@@ -694,6 +714,8 @@ impl Tick {
         if t <= placed.duration_s {
             self.metrics.push(t, out.error_norm);
             self.mission_rows += 1;
+            let truth = self.truth_beside(tel, &reference);
+            self.truth_metrics.push(t, &tel.state.pose, out.error_norm, truth.as_ref());
             let row = LogRow {
                 t,
                 pose: tel.state.pose,
@@ -702,6 +724,7 @@ impl Tick {
                 u: out.u,
                 xi,
                 e: out.error_norm,
+                truth,
             };
             // Logged after the setpoint is on the wire (see `step`).
             self.pending = Some((
@@ -868,6 +891,7 @@ impl Tick {
             stale_reactions_ms: std::mem::take(&mut self.stale_reactions_ms),
             timing: std::mem::take(&mut self.timing),
             estimator_resets: self.estimator_resets,
+            truth: self.truth_metrics.finish(1.0 / self.cfg.rate_hz),
         }
     }
 

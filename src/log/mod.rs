@@ -5,6 +5,7 @@ pub mod fixed;
 pub mod reader;
 pub mod timing;
 pub mod tlog;
+pub mod truth;
 
 use crate::core::frames::Vec4;
 use crate::core::model::Xi;
@@ -14,7 +15,9 @@ use std::fs::File;
 use std::io::{self, Write};
 use std::path::Path;
 
-/// Header of `log.csv`; the column order is part of the output contract.
+/// Columns every `log.csv` has; the column order is part of the output
+/// contract. A log written now has [`truth::CSV_TRUTH_COLUMNS`] after them
+/// ([`csv_header`]); a reader asks only for these.
 pub const CSV_HEADER: &str = "t,x,y,z,psi,x_d,y_d,z_d,psi_d,vx_b,vy_b,vz_b,psidot,u1,u2,u3,u4,xi1,xi2,xi3,xi4,xi5,xi6,xi7,xi8,e";
 
 /// One control step.
@@ -27,6 +30,27 @@ pub struct LogRow {
     pub u: Vec4,
     pub xi: Xi,
     pub e: f64,
+    /// The simulator's ground truth at this step, when there is one.
+    pub truth: Option<truth::TruthRow>,
+}
+
+/// The header line a `log.csv` is written with: [`CSV_HEADER`], then the truth columns.
+pub fn csv_header() -> String {
+    format!("{CSV_HEADER},{}", truth::CSV_TRUTH_COLUMNS)
+}
+
+/// The truth columns of a row (empty cells without a truth).
+#[inline]
+fn push_truth_cells(out: &mut Vec<u8>, truth: Option<&truth::TruthRow>) {
+    match truth {
+        None => out.extend_from_slice(b",,,,,"),
+        Some(t) => {
+            for v in t.pose.iter().chain(std::iter::once(&t.e)) {
+                out.push(b',');
+                fixed::push_fixed(out, *v, CSV_DECIMALS);
+            }
+        }
+    }
 }
 
 /// Digits after the point in `log.csv`: `t` to 0.1 ms, every other column
@@ -68,6 +92,7 @@ pub fn push_csv_row(out: &mut Vec<u8>, r: &LogRow) {
             }
             fixed::push_fixed(out, *v, if i == 0 { CSV_T_DECIMALS } else { CSV_DECIMALS });
         }
+        push_truth_cells(out, r.truth.as_ref());
         out.push(b'\n');
         return;
     }
@@ -78,8 +103,9 @@ pub fn push_csv_row(out: &mut Vec<u8>, r: &LogRow) {
         line[pos] = b',';
         pos = fixed::write_fast::<CSV_DECIMALS>(&mut line, pos + 1, *v);
     }
-    line[pos] = b'\n';
-    out.extend_from_slice(&line[..pos + 1]);
+    out.extend_from_slice(&line[..pos]);
+    push_truth_cells(out, r.truth.as_ref());
+    out.push(b'\n');
 }
 
 /// `log.csv` writer. Whole rows only ever reach the file. A flight log
@@ -116,7 +142,7 @@ impl CsvLog {
 
     fn open(path: &Path, flush_every: usize, block: usize) -> io::Result<CsvLog> {
         let mut file = File::create(path)?;
-        file.write_all(CSV_HEADER.as_bytes())?;
+        file.write_all(csv_header().as_bytes())?;
         file.write_all(b"\n")?;
         Ok(CsvLog {
             file,
@@ -203,6 +229,22 @@ pub struct Metrics {
 impl Metrics {
     pub fn new() -> Metrics {
         Metrics::default()
+    }
+
+    /// RMS of the samples in the last `window_s` s (at most 60: the
+    /// samples kept), 0 without samples.
+    pub fn rms_last(&self, window_s: f64) -> f64 {
+        let cutoff = self.t_last - window_s.min(LAST_WINDOW_S);
+        let (mut sq, mut n) = (0.0, 0usize);
+        for &(_, e) in self.last_window.iter().filter(|(t, _)| *t > cutoff) {
+            sq += e * e;
+            n += 1;
+        }
+        if n > 0 {
+            (sq / n as f64).sqrt()
+        } else {
+            0.0
+        }
     }
 
     /// `n` is the expected number of samples: only the last 60 s of them are
@@ -313,6 +355,11 @@ pub struct RunSummary {
     /// one is an `estimator_reset` event in events.jsonl.
     #[serde(default)]
     pub estimator_resets: u64,
+    /// The tracking error against the simulator's ground truth and the
+    /// estimate's distance from it; absent when the vehicle sent no truth
+    /// (a real vehicle, the offline simulation whose state is its truth).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub truth: Option<truth::TruthSummary>,
 }
 
 impl RunSummary {
@@ -336,6 +383,7 @@ impl RunSummary {
             xi_true: None,
             timing: None,
             estimator_resets: 0,
+            truth: None,
         }
     }
 }
@@ -489,6 +537,7 @@ mod tests {
                 u: Vec4::new(-0.0, 1e-9, if k % 2 == 0 { f64::NAN } else { -3.25 }, 0.0078125),
                 xi: Xi::from_fn(|j, _| 1.0 / (j as f64 + 14.72)),
                 e: k as f64 * 1e-3,
+                truth: None,
             };
             // The formatting `log.csv` had before the fixed-point writer.
             let mut want = format!("{:.4}", r.t);
@@ -502,7 +551,8 @@ mod tests {
             {
                 want.push_str(&format!(",{v:.6}"));
             }
-            want.push_str(&format!(",{:.6}\n", r.e));
+            // No truth: its columns empty.
+            want.push_str(&format!(",{:.6},,,,,\n", r.e));
             let mut got = Vec::new();
             push_csv_row(&mut got, &r);
             assert_eq!(String::from_utf8(got).unwrap(), want);
@@ -521,6 +571,7 @@ mod tests {
             u: Vec4::zeros(),
             xi: Xi::from_element(1.0),
             e: 0.25,
+            truth: None,
         };
         let mut log = CsvLog::create(&path).unwrap();
         let lines = || std::fs::read_to_string(&path).unwrap().lines().count();
@@ -562,6 +613,7 @@ mod tests {
             u: Vec4::new(-1.0, 1.0, 0.0, 0.25),
             xi: Xi::from([1.0, 2.0, 3.0, 4.0, 5.0, 6.0, 7.0, 8.0]),
             e: 0.2,
+            truth: None,
         };
         {
             let mut log = CsvLog::create(&path).unwrap();

@@ -45,6 +45,18 @@ pub struct CsvRow {
     pub xi7: f64,
     pub xi8: f64,
     pub e: f64,
+    /// The truth columns (`log::truth`): absent in logs written before
+    /// them, empty on a row without truth.
+    #[serde(default)]
+    pub x_true: Option<f64>,
+    #[serde(default)]
+    pub y_true: Option<f64>,
+    #[serde(default)]
+    pub z_true: Option<f64>,
+    #[serde(default)]
+    pub psi_true: Option<f64>,
+    #[serde(default)]
+    pub e_true: Option<f64>,
 }
 
 impl CsvRow {
@@ -64,6 +76,14 @@ impl CsvRow {
         Vec4::new(self.u1, self.u2, self.u3, self.u4)
     }
 
+    /// The truth of the row, when all its columns are there.
+    pub fn truth(&self) -> Option<crate::log::truth::TruthRow> {
+        Some(crate::log::truth::TruthRow {
+            pose: Vec4::new(self.x_true?, self.y_true?, self.z_true?, self.psi_true?),
+            e: self.e_true?,
+        })
+    }
+
     pub fn xi(&self) -> [f64; 8] {
         [self.xi1, self.xi2, self.xi3, self.xi4, self.xi5, self.xi6, self.xi7, self.xi8]
     }
@@ -79,6 +99,7 @@ impl From<&CsvRow> for LogRow {
             u: r.u(),
             xi: Xi::from(r.xi()),
             e: r.e,
+            truth: r.truth(),
         }
     }
 }
@@ -289,15 +310,26 @@ mod tests {
             u: Vec4::new(-1.0, 0.75, 0.0, 0.5),
             xi: Xi::from([1.0, 2.0, 3.0, 4.0, 5.0, 6.0, 7.0, 8.0]),
             e: 0.625,
+            truth: None,
+        };
+        // A row with the simulator's truth, and one without (its cells empty).
+        let with_truth = LogRow {
+            t: 2.75,
+            truth: Some(crate::log::truth::TruthRow {
+                pose: Vec4::new(1.25, -2.125, 3.25, 0.375),
+                e: 0.5,
+            }),
+            ..written
         };
         {
             let mut log = CsvLog::create(&p).unwrap();
             log.write(&written).unwrap();
+            log.write(&with_truth).unwrap();
         }
         let mut back = Vec::new();
         for_each_row(&p, |r| back.push(LogRow::from(r))).unwrap();
         // Every value above is exact in the writer's 4 / 6 decimals.
-        assert_eq!(back, vec![written]);
+        assert_eq!(back, vec![written, with_truth]);
     }
 
     #[test]

@@ -194,6 +194,7 @@ mod tests {
                 u: crate::core::frames::Vec4::zeros(),
                 xi: crate::core::model::Xi::repeat(1.0 - 0.002 * k as f64),
                 e: 0.5 * (-t).exp(),
+                truth: None,
             })
             .unwrap();
         }

@@ -333,6 +333,7 @@ mod tests {
             u: Vec4::zeros(),
             xi: crate::core::model::Xi::zeros(),
             e: 0.1,
+            truth: None,
         }
     }
 

@@ -159,6 +159,7 @@ mod tests {
                 u: Vec4::zeros(),
                 xi: crate::core::model::Xi::repeat(0.5),
                 e: 0.25,
+                truth: None,
             })
             .unwrap();
         }

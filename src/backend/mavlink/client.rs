@@ -50,6 +50,7 @@ impl MavClient {
             attitude: None,
             health: Default::default(),
             reset_counter: None,
+            truth_origin: None,
         };
         let handler: FrameHandler = Box::new(move |f, at| rx.on_frame(f, at));
         let link = Link::open(&cfg.url, handler).await?;
@@ -99,6 +100,11 @@ impl MavClient {
 
     pub fn telemetry(&self) -> watch::Receiver<Option<Telemetry>> {
         self.telemetry.clone()
+    }
+
+    /// The simulator's ground truth (`truth.rs`); never set by a real vehicle.
+    pub fn truth(&self) -> watch::Receiver<Option<crate::backend::Truth>> {
+        self.shared.truth.subscribe()
     }
 
     pub fn states_received(&self) -> u64 {

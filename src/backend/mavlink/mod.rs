@@ -34,6 +34,7 @@ mod receiver;
 pub mod setpoint;
 mod shared;
 mod status;
+pub mod truth;
 mod type_mask;
 mod vehicle;
 

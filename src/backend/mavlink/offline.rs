@@ -35,6 +35,7 @@ pub fn receive(cfg: ClientConfig, datagrams: &[&[u8]]) -> Received {
         attitude: None,
         health: Default::default(),
         reset_counter: None,
+        truth_origin: None,
     };
     let mut decoder = FrameDecoder::new();
     let mut frames = Vec::new();

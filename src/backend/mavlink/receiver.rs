@@ -29,6 +29,9 @@ pub(super) struct Receiver {
     pub(super) health: Health,
     /// The estimator's reset counter (PX4's ODOMETRY), carried on each state.
     pub(super) reset_counter: Option<u8>,
+    /// The origin of the autopilot's local frame, which places the
+    /// simulator's truth (`truth.rs`).
+    pub(super) truth_origin: Option<super::truth::GeoOrigin>,
 }
 
 impl Receiver {
@@ -100,6 +103,13 @@ impl Receiver {
             }
             MavMessage::ODOMETRY(o) => self.reset_counter = Some(o.reset_counter),
             MavMessage::LOCAL_POSITION_NED(p) => return self.on_local_position(p, at),
+            MavMessage::GPS_GLOBAL_ORIGIN(o) => {
+                if let Some(origin) = super::truth::GeoOrigin::from_message(o) {
+                    self.truth_origin = Some(origin);
+                }
+            }
+            MavMessage::HIL_STATE_QUATERNION(m) => self.on_truth(super::truth::from_hil_state_quaternion(m), at),
+            MavMessage::SIM_STATE(m) => self.on_truth(super::truth::from_sim_state(m), at),
             MavMessage::COMMAND_ACK(ack) => {
                 // ACKs addressed to someone else (a ground station's command)
                 // are not ours; an accepted mode command among them means
@@ -213,6 +223,16 @@ impl Receiver {
             hook(&t);
         }
         true
+    }
+
+    /// A truth sample from the simulator: published once the local frame's
+    /// origin is known. Never urgent: nothing is flown on it.
+    fn on_truth(&mut self, fix: Option<super::truth::GeoFix>, at: Instant) {
+        let (Some(fix), Some(origin)) = (fix, self.truth_origin) else { return };
+        let seq = self.shared.truth.borrow().map_or(0, |t| t.seq) + 1;
+        if let Some(t) = fix.place(&origin, at, seq) {
+            self.shared.truth.send_replace(Some(t));
+        }
     }
 
     /// Bring the status up to date with the health tracker: a restart,
@@ -332,6 +352,7 @@ mod tests {
                 attitude: None,
                 health: Health::default(),
                 reset_counter: None,
+                truth_origin: None,
             },
             srx,
             trx,

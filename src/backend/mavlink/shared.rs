@@ -4,6 +4,7 @@
 use crate::backend::StateHook;
 use crate::codec::mavlink::Frame;
 use ::mavlink::dialects::common::*;
+use tokio::sync::watch;
 use std::collections::HashMap;
 use std::sync::atomic::{AtomicU64, AtomicU8};
 use std::sync::{Arc, Mutex};
@@ -36,6 +37,8 @@ pub(super) struct Shared {
     /// autopilot's answer must not reach the `.tlog` before the frame it
     /// answers.
     pub(super) log_order: Mutex<()>,
+    /// The simulator's ground truth (`truth.rs`), when it sends one.
+    pub(super) truth: watch::Sender<Option<crate::backend::Truth>>,
 }
 
 impl Shared {
@@ -54,6 +57,7 @@ impl Shared {
             texts: Mutex::new(std::collections::VecDeque::new()),
             state_hook: Mutex::new(None),
             log_order: Mutex::new(()),
+            truth: watch::Sender::new(None),
         }
     }
 }

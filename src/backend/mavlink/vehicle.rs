@@ -136,6 +136,24 @@ impl MavVehicle {
         })
     }
 
+    /// Ask for the simulator's ground truth (`truth.rs`) at `hz` and for the
+    /// origin that places it. Only a SITL has it: a real autopilot refuses
+    /// the stream or never sends it, and the summary then has no truth.
+    async fn request_truth(&self, hz: f64) {
+        let (id, name) = super::truth::truth_message(self.backend.kind());
+        if let Err(e) = self.client.set_message_interval(id, hz).await {
+            tracing::debug!(error = %e, "SET_MESSAGE_INTERVAL {name} {hz} Hz: no ground truth from this autopilot");
+        }
+        self.request_truth_origin().await;
+    }
+
+    async fn request_truth_origin(&self) {
+        let params = [super::truth::GPS_GLOBAL_ORIGIN_ID as f32, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0];
+        if let Err(e) = self.client.command(MavCmd::MAV_CMD_REQUEST_MESSAGE, params).await {
+            tracing::debug!(error = %e, "REQUEST_MESSAGE GPS_GLOBAL_ORIGIN");
+        }
+    }
+
     /// Wait for the autopilot's HEARTBEAT, request the streams, then wait for
     /// a position; a status line every 5 s while waiting. `timeout` None = forever.
     pub async fn wait_ready_with(
@@ -209,13 +227,18 @@ impl MavVehicle {
                     tracing::info!(error = %e, "SET_MESSAGE_INTERVAL {name} {hz} Hz");
                 }
             }
+            self.request_truth(local_position_hz).await;
         };
         request().await;
         let mut telemetry = self.client.telemetry();
         let mut last_request = crate::clock::now();
         loop {
-            if let Some(t) = *telemetry.borrow_and_update() {
+            let newest = *telemetry.borrow_and_update();
+            if let Some(t) = newest {
                 say("local position valid");
+                // The estimator's origin is set by now (ArduPilot sets it
+                // with its first GNSS fix, after the first request).
+                self.request_truth_origin().await;
                 return Ok(t);
             }
             let wait = left("a valid local position")?;

@@ -13,7 +13,11 @@ pub mod ids {
     pub const GLOBAL_POSITION_INT: u32 = 33;
     /// On request only (REQUEST_MESSAGE): present once the EKF has an origin.
     pub const GPS_GLOBAL_ORIGIN: u32 = 49;
+    /// The simulator's ground truth, on request only: PX4 SIH's
+    /// HIL_STATE_QUATERNION and ArduPilot SITL's SIM_STATE.
+    pub const SIM_STATE: u32 = 108;
     pub const TIMESYNC: u32 = 111;
+    pub const HIL_STATE_QUATERNION: u32 = 115;
     pub const AUTOPILOT_VERSION: u32 = 148;
     pub const HOME_POSITION: u32 = 242;
     pub const EXTENDED_SYS_STATE: u32 = 245;
@@ -38,6 +42,7 @@ pub const PX4_ONBOARD_DEFAULTS: &[(u32, f64)] = &[
     (ids::EXTENDED_SYS_STATE, 5.0),
     (ids::ODOMETRY, 30.0),
     (ids::CURRENT_MODE, 0.0),
+    (ids::HIL_STATE_QUATERNION, 0.0),
 ];
 
 /// PX4's "normal" link profile (the ground-station instance): lower rates.
@@ -72,6 +77,7 @@ pub const ARDUPILOT_DEFAULTS: &[(u32, f64)] = &[
     (ids::HOME_POSITION, 0.5),
     (ids::EXTENDED_SYS_STATE, 2.0),
     (ids::ODOMETRY, 0.0),
+    (ids::SIM_STATE, 0.0),
 ];
 
 #[derive(Debug, Clone, Copy)]
