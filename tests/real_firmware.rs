@@ -71,17 +71,61 @@ impl Flown {
     fn settle(&self) -> Option<&str> {
         self.events.lines().find(|l| l.contains("\"phase\":\"settled\""))
     }
+    /// summary.json's `truth` (the error against the simulator's ground truth).
+    fn truth(&self) -> &serde_json::Value {
+        &self.logs.run()["truth"]
+    }
+    fn truth_line(&self) -> String {
+        let t = self.truth();
+        let d = &t["estimate_drift"];
+        let f = |v: &serde_json::Value| v.as_f64().unwrap_or(f64::NAN);
+        format!(
+            "against the truth: whole {:.3} last30 {:.3} max {:.2}; the estimate off the truth: horizontal rms {:.3} max {:.2}, vertical rms {:.3} max {:.2}",
+            f(&t["rms"]),
+            f(&t["rms_last30"]),
+            f(&t["max"]),
+            f(&d["rms_horizontal"]),
+            f(&d["max_horizontal"]),
+            f(&d["rms_vertical"]),
+            f(&d["max_vertical"])
+        )
+    }
     fn line(&self, what: &str) -> String {
         format!(
-            "{what}: start {:.3} whole {:.3} first10 {:.3} last30 {:.3} max {:.2} windows {:?} failsafes {:?}",
+            "{what}: start {:.3} whole {:.3} first10 {:.3} last30 {:.3} max {:.2} windows {:?} failsafes {:?}\n    {}",
             self.start_error(),
             self.whole(),
             self.first10(),
             self.last30(),
             self.max(),
             self.windows().iter().map(|w| (w * 1000.0).round() / 1000.0).collect::<Vec<_>>(),
-            self.logs.failsafes()
+            self.logs.failsafes(),
+            self.truth_line()
         )
+    }
+}
+
+/// The firmware's simulator sent its ground truth (PX4 SIH's
+/// HIL_STATE_QUATERNION, ArduCopter SITL's SIM_STATE, asked for by the
+/// bridge): summary.json has `truth`, nearly every mission step carries it,
+/// and on each row the error against the truth differs from the estimate's
+/// by at most the estimate's distance from the truth (the same reference
+/// while no estimator reset shifted it).
+fn assert_truth(fw: &str, case: &str, f: &Flown) {
+    let t = f.truth();
+    let rows = f.logs.rows.len() as f64;
+    assert!(
+        t["samples"].as_f64().is_some_and(|n| n > 0.9 * rows),
+        "{fw} {case}: truth on too few steps ({} of {rows}): {t}",
+        t["samples"]
+    );
+    if f.logs.run()["estimator_resets"].as_u64() == Some(0) {
+        for r in f.logs.rows.iter() {
+            let Some(truth) = r.truth else { continue };
+            let mut d = r.pose - truth.pose;
+            d[3] = (d[3] + std::f64::consts::PI).rem_euclid(2.0 * std::f64::consts::PI) - std::f64::consts::PI;
+            assert!((truth.e - r.e).abs() <= d.norm() + 1e-5, "{fw} {case} at {:.2} s: {r:?}", r.t);
+        }
     }
 }
 
@@ -216,6 +260,8 @@ fn px4_sih_waits_until_ready_then_flies_adaptive_beside_feedforward() {
     }
     assert_airborne("PX4 SIH", &[("adaptive", &adaptive), ("feedforward", &feedforward)]);
     assert_no_lurch("PX4 SIH", &adaptive, &feedforward);
+    assert_truth("PX4 SIH", "adaptive", &adaptive);
+    assert_truth("PX4 SIH", "feedforward", &feedforward);
     // The mission waited for a hover at its start (or said it gave up).
     for f in [&adaptive, &feedforward] {
         assert!(f.settle().is_some(), "no settle verdict:\n{}", f.events);
@@ -276,6 +322,8 @@ fn arducopter_adaptive_starts_smoothly_and_converges() {
     let feedforward = finish(fly_f, &dir_f, &mut ap_f, limit);
     assert_airborne("ArduPilot", &[("adaptive", &adaptive), ("feedforward", &feedforward)]);
     assert_no_lurch("ArduPilot", &adaptive, &feedforward);
+    assert_truth("ArduPilot", "adaptive", &adaptive);
+    assert_truth("ArduPilot", "feedforward", &feedforward);
     // Each mission starts from a settled hover: ArduCopter's position hold
     // brings it within the tolerance (0.1 m, 0.15 m/s) about 1 s after the
     // transfer; before the gate the missions began 0.12 m off at 0.33 m/s.

@@ -109,6 +109,8 @@ pub async fn publish_truth(handle: &crate::sitl::SitlHandle, feed: Option<LiveFe
             e: None,
             xi_hat: None,
             xi_true: Some(handle.true_xi().into()),
+            truth: None,
+            e_true: None,
         });
         let armed = if handle.armed() { "armed" } else { "disarmed" };
         feed.set_phase(&format!("{} {armed}", handle.flight_mode()));

@@ -29,6 +29,7 @@ pub fn evaluate(obs: &Observation, cfg: &CompanionConfig, mission: Option<&Missi
             AutopilotKind::ArduPilot => checks.extend(ardupilot_checks(obs, cfg)),
         }
         checks.extend(stream_checks(obs, cfg));
+        checks.push(super::truth::truth_check(obs, cfg));
         checks.push(arming_check(obs, cfg));
     }
     if let Some(m) = mission {

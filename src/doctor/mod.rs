@@ -14,6 +14,7 @@
 pub mod ardrone;
 pub mod checks;
 pub mod probe;
+pub mod truth;
 
 pub use checks::evaluate;
 pub use probe::{probe, Observation, ProbeOptions};

@@ -85,6 +85,9 @@ pub struct Observation {
     pub params: BTreeMap<String, f64>,
     pub missing_params: Vec<String>,
     pub streams: Vec<StreamResult>,
+    /// The simulator's ground-truth stream (`doctor::truth`), asked for at
+    /// the local position's rate.
+    pub truth: Option<StreamResult>,
     pub local_positions: u64,
     /// ArduPilot: GPS_GLOBAL_ORIGIN heard.
     pub origin_known: bool,
@@ -450,6 +453,14 @@ pub async fn probe(cfg: &CompanionConfig, opts: &ProbeOptions) -> Result<Observa
             .await;
         streams.push((id, name, hz, ack));
     }
+    let (truth_id, truth_name) = crate::backend::mavlink::truth::truth_message(s.obs.kind.unwrap_or_default());
+    let truth_us = (1e6 / cfg.local_position_hz).round() as f32;
+    let truth_ack = s
+        .command_acked(
+            MavCmd::MAV_CMD_SET_MESSAGE_INTERVAL,
+            [truth_id as f32, truth_us, 0., 0., 0., 0., 0.],
+        )
+        .await;
     // Measure, a TIMESYNC every 200 ms.
     let start = Instant::now() + Duration::from_millis(200);
     let end = start + opts.window;
@@ -472,6 +483,13 @@ pub async fn probe(cfg: &CompanionConfig, opts: &ProbeOptions) -> Result<Observa
             measured_hz: *s.counts.get(&id).unwrap_or(&0) as f64 / window,
         })
         .collect();
+    s.obs.truth = Some(StreamResult {
+        message_id: truth_id,
+        name: truth_name,
+        requested_hz: cfg.local_position_hz,
+        ack: truth_ack,
+        measured_hz: *s.counts.get(&truth_id).unwrap_or(&0) as f64 / window,
+    });
     // A request read before the autopilot's first HEARTBEAT may be its own.
     if let Some(ap) = &s.obs.autopilot {
         let me = (ap.system_id, ap.component_id);

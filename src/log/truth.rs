@@ -145,7 +145,11 @@ mod tests {
         // east; every other step has no truth.
         for k in 0..900 {
             let t = k as f64 * 0.1;
-            let off = if t < 60.0 { Vec4::new(0.3, 0.0, -0.4, 0.0) } else { Vec4::new(0.1, 0.0, 0.0, 0.0) };
+            let off = if t < 60.0 {
+                Vec4::new(0.3, 0.0, -0.4, 0.0)
+            } else {
+                Vec4::new(0.1, 0.0, 0.0, 0.0)
+            };
             let truth = (k % 2 == 0).then(|| TruthRow::new(reference + off, &reference));
             m.push(t, &reference, 0.0, truth.as_ref());
         }

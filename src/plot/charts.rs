@@ -73,56 +73,11 @@ pub fn chart(title: &str, xlabel: &str, ylabel: &str, series: &[Series], equal_a
     let series = match y_scale {
         YScale::Linear => series,
         YScale::Log => {
-            logged = series
-                .iter()
-                .map(|s| Series {
-                    name: s.name.clone(),
-                    points: s
-                        .points
-                        .iter()
-                        .map(|&(x, y)| (x, if y > 0.0 && y.is_finite() { y.log10() } else { f64::NAN }))
-                        .collect(),
-                    dashed: s.dashed,
-                })
-                .collect();
+            logged = series.iter().map(log10_series).collect();
             &logged
         }
     };
-    let pts = || {
-        series
-            .iter()
-            .flat_map(|s| s.points.iter())
-            .filter(|(x, y)| x.is_finite() && y.is_finite())
-    };
-    let (mut x0, mut x1, mut y0, mut y1) = (f64::INFINITY, f64::NEG_INFINITY, f64::INFINITY, f64::NEG_INFINITY);
-    for &(x, y) in pts() {
-        x0 = x0.min(x);
-        x1 = x1.max(x);
-        y0 = y0.min(y);
-        y1 = y1.max(y);
-    }
-    if !x0.is_finite() {
-        (x0, x1, y0, y1) = (0.0, 1.0, 0.0, 1.0);
-    }
-    if x1 - x0 < 1e-9 {
-        x1 = x0 + 1.0;
-    }
-    if y1 - y0 < 1e-9 {
-        y0 -= 0.5;
-        y1 += 0.5;
-    }
-    let pad = 0.04 * (y1 - y0);
-    y0 -= pad;
-    y1 += pad;
-    let (pw, ph) = (W - LEFT - RIGHT, H - TOP - BOTTOM);
-    if equal_aspect {
-        let scale = ((x1 - x0) / pw).max((y1 - y0) / ph);
-        let (cx, cy) = (0.5 * (x0 + x1), 0.5 * (y0 + y1));
-        (x0, x1) = (cx - 0.5 * scale * pw, cx + 0.5 * scale * pw);
-        (y0, y1) = (cy - 0.5 * scale * ph, cy + 0.5 * scale * ph);
-    }
-    let sx = |x: f64| LEFT + (x - x0) / (x1 - x0) * pw;
-    let sy = |y: f64| TOP + ph - (y - y0) / (y1 - y0) * ph;
+    let area = Area::fit(series, equal_aspect);
     let mut svg = String::new();
     let _ = writeln!(
         svg,
@@ -132,89 +87,184 @@ pub fn chart(title: &str, xlabel: &str, ylabel: &str, series: &[Series], equal_a
     let _ = writeln!(
         svg,
         r#"<text x="{}" y="22" text-anchor="middle" font-size="15">{}</text>"#,
-        LEFT + pw / 2.0,
+        LEFT + area.pw / 2.0,
         escape(title)
     );
-    for t in nice_ticks(x0, x1, 8) {
-        let x = sx(t);
-        let _ = writeln!(
-            svg,
-            r##"<line x1="{x:.1}" y1="{TOP}" x2="{x:.1}" y2="{:.1}" stroke="#e6e6e6"/>"##,
-            TOP + ph
-        );
-        let _ = writeln!(
-            svg,
-            r#"<text x="{x:.1}" y="{:.1}" text-anchor="middle">{}</text>"#,
-            TOP + ph + 16.0,
-            fmt_tick(t)
-        );
+    area.draw_x_grid(&mut svg);
+    area.draw_y_grid(&mut svg, y_scale);
+    area.draw_frame(&mut svg, xlabel, ylabel);
+    for (i, s) in series.iter().enumerate() {
+        area.draw_series(&mut svg, i, s);
     }
-    let y_ticks = match y_scale {
-        YScale::Linear => nice_ticks(y0, y1, 6),
-        YScale::Log => {
-            // The decades, thinned to at most 8; minor lines at 2..9 of each.
-            let (lo, hi) = (y0.ceil() as i64, y1.floor() as i64);
-            let every = ((hi - lo) / 8 + 1).max(1);
-            for k in (y0.floor() as i64)..=(hi.max(lo)) {
-                for m in 2..10 {
-                    let v = k as f64 + (m as f64).log10();
-                    if (y0..=y1).contains(&v) {
-                        let _ = writeln!(
-                            svg,
-                            r##"<line x1="{LEFT}" y1="{:.1}" x2="{:.1}" y2="{:.1}" stroke="#f3f3f3"/>"##,
-                            sy(v),
-                            LEFT + pw,
-                            sy(v)
-                        );
+    svg.push_str("</svg>\n");
+    svg
+}
+
+/// `s` with each y as its log10 (a gap where it is not positive).
+fn log10_series(s: &Series) -> Series {
+    Series {
+        name: s.name.clone(),
+        points: s
+            .points
+            .iter()
+            .map(|&(x, y)| (x, if y > 0.0 && y.is_finite() { y.log10() } else { f64::NAN }))
+            .collect(),
+        dashed: s.dashed,
+    }
+}
+
+/// The plotting area: the data range it shows and its size in pixels.
+struct Area {
+    x0: f64,
+    x1: f64,
+    y0: f64,
+    y1: f64,
+    pw: f64,
+    ph: f64,
+}
+
+impl Area {
+    /// The range of every finite point, padded; with `equal_aspect`, one
+    /// scale for x and y.
+    fn fit(series: &[Series], equal_aspect: bool) -> Area {
+        let (mut x0, mut x1, mut y0, mut y1) = (f64::INFINITY, f64::NEG_INFINITY, f64::INFINITY, f64::NEG_INFINITY);
+        for &(x, y) in series
+            .iter()
+            .flat_map(|s| s.points.iter())
+            .filter(|(x, y)| x.is_finite() && y.is_finite())
+        {
+            x0 = x0.min(x);
+            x1 = x1.max(x);
+            y0 = y0.min(y);
+            y1 = y1.max(y);
+        }
+        if !x0.is_finite() {
+            (x0, x1, y0, y1) = (0.0, 1.0, 0.0, 1.0);
+        }
+        if x1 - x0 < 1e-9 {
+            x1 = x0 + 1.0;
+        }
+        if y1 - y0 < 1e-9 {
+            y0 -= 0.5;
+            y1 += 0.5;
+        }
+        let pad = 0.04 * (y1 - y0);
+        y0 -= pad;
+        y1 += pad;
+        let (pw, ph) = (W - LEFT - RIGHT, H - TOP - BOTTOM);
+        if equal_aspect {
+            let scale = ((x1 - x0) / pw).max((y1 - y0) / ph);
+            let (cx, cy) = (0.5 * (x0 + x1), 0.5 * (y0 + y1));
+            (x0, x1) = (cx - 0.5 * scale * pw, cx + 0.5 * scale * pw);
+            (y0, y1) = (cy - 0.5 * scale * ph, cy + 0.5 * scale * ph);
+        }
+        Area { x0, x1, y0, y1, pw, ph }
+    }
+
+    fn sx(&self, x: f64) -> f64 {
+        LEFT + (x - self.x0) / (self.x1 - self.x0) * self.pw
+    }
+
+    fn sy(&self, y: f64) -> f64 {
+        TOP + self.ph - (y - self.y0) / (self.y1 - self.y0) * self.ph
+    }
+
+    fn draw_x_grid(&self, svg: &mut String) {
+        for t in nice_ticks(self.x0, self.x1, 8) {
+            let x = self.sx(t);
+            let _ = writeln!(
+                svg,
+                r##"<line x1="{x:.1}" y1="{TOP}" x2="{x:.1}" y2="{:.1}" stroke="#e6e6e6"/>"##,
+                TOP + self.ph
+            );
+            let _ = writeln!(
+                svg,
+                r#"<text x="{x:.1}" y="{:.1}" text-anchor="middle">{}</text>"#,
+                TOP + self.ph + 16.0,
+                fmt_tick(t)
+            );
+        }
+    }
+
+    /// The y ticks: round values, or the decades of a log axis (thinned
+    /// to at most 8, minor lines at 2..9 of each).
+    fn y_ticks(&self, svg: &mut String, y_scale: YScale) -> Vec<f64> {
+        let (y0, y1) = (self.y0, self.y1);
+        match y_scale {
+            YScale::Linear => nice_ticks(y0, y1, 6),
+            YScale::Log => {
+                let (lo, hi) = (y0.ceil() as i64, y1.floor() as i64);
+                let every = ((hi - lo) / 8 + 1).max(1);
+                for k in (y0.floor() as i64)..=(hi.max(lo)) {
+                    for m in 2..10 {
+                        let v = k as f64 + (m as f64).log10();
+                        if (y0..=y1).contains(&v) {
+                            let _ = writeln!(
+                                svg,
+                                r##"<line x1="{LEFT}" y1="{:.1}" x2="{:.1}" y2="{:.1}" stroke="#f3f3f3"/>"##,
+                                self.sy(v),
+                                LEFT + self.pw,
+                                self.sy(v)
+                            );
+                        }
                     }
                 }
-            }
-            let decades: Vec<f64> = (lo..=hi).filter(|k| (k - lo) % every == 0).map(|k| k as f64).collect();
-            if decades.len() >= 2 {
-                decades
-            } else {
-                nice_ticks(y0, y1, 4)
+                let decades: Vec<f64> = (lo..=hi).filter(|k| (k - lo) % every == 0).map(|k| k as f64).collect();
+                if decades.len() >= 2 {
+                    decades
+                } else {
+                    nice_ticks(y0, y1, 4)
+                }
             }
         }
-    };
-    for t in y_ticks {
-        let y = sy(t);
+    }
+
+    fn draw_y_grid(&self, svg: &mut String, y_scale: YScale) {
+        for t in self.y_ticks(svg, y_scale) {
+            let y = self.sy(t);
+            let _ = writeln!(
+                svg,
+                r##"<line x1="{LEFT}" y1="{y:.1}" x2="{:.1}" y2="{y:.1}" stroke="#e6e6e6"/>"##,
+                LEFT + self.pw
+            );
+            let _ = writeln!(
+                svg,
+                r#"<text x="{:.1}" y="{:.1}" text-anchor="end">{}</text>"#,
+                LEFT - 6.0,
+                y + 4.0,
+                match y_scale {
+                    YScale::Linear => fmt_tick(t),
+                    YScale::Log if (t - t.round()).abs() < 1e-9 => fmt_decade(t),
+                    YScale::Log => fmt_tick(10f64.powf(t)),
+                }
+            );
+        }
+    }
+
+    fn draw_frame(&self, svg: &mut String, xlabel: &str, ylabel: &str) {
+        let (pw, ph) = (self.pw, self.ph);
         let _ = writeln!(
             svg,
-            r##"<line x1="{LEFT}" y1="{y:.1}" x2="{:.1}" y2="{y:.1}" stroke="#e6e6e6"/>"##,
-            LEFT + pw
+            r##"<rect x="{LEFT}" y="{TOP}" width="{pw}" height="{ph}" fill="none" stroke="#333"/>"##
         );
         let _ = writeln!(
             svg,
-            r#"<text x="{:.1}" y="{:.1}" text-anchor="end">{}</text>"#,
-            LEFT - 6.0,
-            y + 4.0,
-            match y_scale {
-                YScale::Linear => fmt_tick(t),
-                YScale::Log if (t - t.round()).abs() < 1e-9 => fmt_decade(t),
-                YScale::Log => fmt_tick(10f64.powf(t)),
-            }
+            r#"<text x="{:.1}" y="{:.1}" text-anchor="middle">{}</text>"#,
+            LEFT + pw / 2.0,
+            H - 14.0,
+            escape(xlabel)
+        );
+        let _ = writeln!(
+            svg,
+            r#"<text x="18" y="{:.1}" text-anchor="middle" transform="rotate(-90 18 {:.1})">{}</text>"#,
+            TOP + ph / 2.0,
+            TOP + ph / 2.0,
+            escape(ylabel)
         );
     }
-    let _ = writeln!(
-        svg,
-        r##"<rect x="{LEFT}" y="{TOP}" width="{pw}" height="{ph}" fill="none" stroke="#333"/>"##
-    );
-    let _ = writeln!(
-        svg,
-        r#"<text x="{:.1}" y="{:.1}" text-anchor="middle">{}</text>"#,
-        LEFT + pw / 2.0,
-        H - 14.0,
-        escape(xlabel)
-    );
-    let _ = writeln!(
-        svg,
-        r#"<text x="18" y="{:.1}" text-anchor="middle" transform="rotate(-90 18 {:.1})">{}</text>"#,
-        TOP + ph / 2.0,
-        TOP + ph / 2.0,
-        escape(ylabel)
-    );
-    for (i, s) in series.iter().enumerate() {
+
+    /// Series `i`: its path (a gap at each non-finite point) and its legend entry.
+    fn draw_series(&self, svg: &mut String, i: usize, s: &Series) {
         let color = COLORS[i % COLORS.len()];
         let mut d: Vec<u8> = Vec::new();
         let mut pen_down = false;
@@ -224,9 +274,9 @@ pub fn chart(title: &str, xlabel: &str, ylabel: &str, series: &[Series], equal_a
                 continue;
             }
             d.push(if pen_down { b'L' } else { b'M' });
-            push_coordinate(&mut d, sx(x));
+            push_coordinate(&mut d, self.sx(x));
             d.push(b',');
-            push_coordinate(&mut d, sy(y));
+            push_coordinate(&mut d, self.sy(y));
             d.push(b' ');
             pen_down = true;
         }
@@ -234,7 +284,7 @@ pub fn chart(title: &str, xlabel: &str, ylabel: &str, series: &[Series], equal_a
         let dash = if s.dashed { r#" stroke-dasharray="6 4""# } else { "" };
         let _ = writeln!(svg, r#"<path d="{d}" fill="none" stroke="{color}" stroke-width="1.4"{dash}/>"#);
         let ly = TOP + 14.0 + 18.0 * i as f64;
-        let lx = LEFT + pw + 12.0;
+        let lx = LEFT + self.pw + 12.0;
         let _ = writeln!(
             svg,
             r#"<line x1="{lx}" y1="{ly}" x2="{}" y2="{ly}" stroke="{color}" stroke-width="2"{dash}/>"#,
@@ -242,8 +292,6 @@ pub fn chart(title: &str, xlabel: &str, ylabel: &str, series: &[Series], equal_a
         );
         let _ = writeln!(svg, r#"<text x="{}" y="{}">{}</text>"#, lx + 28.0, ly + 4.0, escape(&s.name));
     }
-    svg.push_str("</svg>\n");
-    svg
 }
 
 /// An SVG coordinate to 0.1 px (what `{:.1}` prints, without its cost).

@@ -91,12 +91,21 @@ fn render_group(dir: &Path, key: &str, group: &[&RunTraces], opts: PlotOptions) 
     } else {
         format!(" (omega = {} rad/s)", &key[1..])
     };
+    // Each run's error on its estimate, and against the truth (dashed) where the simulator sent one.
     let errors: Vec<Series> = group
         .iter()
-        .map(|r| Series {
-            name: r.case.clone(),
-            points: r.error.points(SERIES_POINTS),
-            dashed: false,
+        .flat_map(|r| {
+            let truth = r.has_truth().then(|| Series {
+                name: format!("{} (truth)", r.case),
+                points: r.truth_error.points(SERIES_POINTS),
+                dashed: true,
+            });
+            std::iter::once(Series {
+                name: r.case.clone(),
+                points: r.error.points(SERIES_POINTS),
+                dashed: false,
+            })
+            .chain(truth)
         })
         .collect();
     let (scale, scale_label) = if opts.log_error {
@@ -168,6 +177,11 @@ fn render_group(dir: &Path, key: &str, group: &[&RunTraces], opts: PlotOptions) 
         points: r.path.points(PATH_POINTS),
         dashed: false,
     }));
+    paths.extend(group.iter().filter(|r| r.has_truth()).map(|r| Series {
+        name: format!("{} (truth)", r.case),
+        points: r.truth_path.points(PATH_POINTS),
+        dashed: true,
+    }));
     write(
         format!("fig5_xy{suffix}.svg"),
         line_chart(&format!("XY path{label}"), "x [m]", "y [m]", &paths, true),
@@ -194,7 +208,11 @@ mod tests {
                 u: crate::core::frames::Vec4::zeros(),
                 xi: crate::core::model::Xi::repeat(1.0 - 0.002 * k as f64),
                 e: 0.5 * (-t).exp(),
-                truth: None,
+                // The simulator's truth from 5 s on.
+                truth: (k >= 150).then(|| crate::log::truth::TruthRow {
+                    pose: crate::core::frames::Vec4::new(t.cos() + 0.1, t.sin(), 1.0, 0.0),
+                    e: 0.1,
+                }),
             })
             .unwrap();
         }
@@ -213,5 +231,9 @@ mod tests {
         assert!(panels.contains("true 0.25") && panels.contains("identified 0.3"));
         let fig3 = std::fs::read_to_string(dir.path().join("fig3_error_w1.svg")).unwrap();
         assert!(fig3.contains("log scale") && fig3.contains(">0.01<"), "the log-scale |e(t)|");
+        // Against the truth too, dashed, in the error and the path.
+        assert!(fig3.contains(">flight (truth)<") && fig3.contains("stroke-dasharray"), "{fig3}");
+        let fig5 = std::fs::read_to_string(dir.path().join("fig5_xy_w1.svg")).unwrap();
+        assert!(fig5.contains(">flight (truth)<"));
     }
 }

@@ -20,6 +20,11 @@ pub struct RunTraces {
     pub xi_true: Option<[f64; 8]>,
     /// An identified xi (identified.json beside the log), drawn beside xi_hat.
     pub xi_identified: Option<[f64; 8]>,
+    /// The error and the path against the simulator's ground truth
+    /// (`log::truth`), from the first row that has one.
+    pub(super) truth_error: Decimator,
+    pub(super) truth_path: Decimator,
+    pub(super) has_truth: bool,
 }
 
 impl RunTraces {
@@ -38,9 +43,12 @@ impl RunTraces {
             error: d.clone(),
             xi: Some(Box::new(std::array::from_fn(|_| d.clone()))),
             path: path.clone(),
+            truth_error: d.clone(),
+            truth_path: path.clone(),
             reference: Some(path),
             xi_true: None,
             xi_identified: None,
+            has_truth: false,
         }
     }
 
@@ -73,6 +81,24 @@ impl RunTraces {
         if let Some(reference) = &mut self.reference {
             reference.push(r.reference[0], r.reference[1]);
         }
+        match &r.truth {
+            Some(t) => {
+                self.has_truth = true;
+                self.truth_error.push(r.t, t.e);
+                self.truth_path.push(t.pose[0], t.pose[1]);
+            }
+            // A row without truth after some with it: a gap.
+            None if self.has_truth => {
+                self.truth_error.push(r.t, f64::NAN);
+                self.truth_path.push(f64::NAN, f64::NAN);
+            }
+            None => {}
+        }
+    }
+
+    /// Whether some row had the simulator's truth.
+    pub fn has_truth(&self) -> bool {
+        self.has_truth
     }
 
     /// Rows seen.

@@ -37,6 +37,12 @@ pub struct LiveSample {
     pub xi_hat: Option<[f64; 8]>,
     /// The plant's true xi at this instant, when the source knows it.
     pub xi_true: Option<[f64; 8]>,
+    /// The simulator's ground truth beside an estimated pose (`log::truth`),
+    /// and |e| against it; absent without one.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub truth: Option<[f64; 4]>,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub e_true: Option<f64>,
 }
 
 impl LiveSample {
@@ -49,6 +55,8 @@ impl LiveSample {
             e: Some(r.e),
             xi_hat: Some(r.xi.into()),
             xi_true: None,
+            truth: r.truth.map(|t| t.pose.into()),
+            e_true: r.truth.map(|t| t.e),
         }
     }
 }
@@ -423,5 +431,36 @@ mod tests {
         r.e = f64::NAN;
         let json = serde_json::to_string(&LiveSample::from_row(&r)).unwrap();
         assert!(json.contains("\"e\":null"), "{json}");
+    }
+}
+
+#[cfg(test)]
+mod truth_tests {
+    use super::*;
+    use crate::core::frames::Vec4;
+
+    #[test]
+    fn a_row_with_the_simulators_truth_carries_it_to_the_page() {
+        let mut r = LogRow {
+            t: 1.0,
+            pose: Vec4::new(1.0, 2.0, 3.0, 0.0),
+            reference: Vec4::zeros(),
+            vel_body: Vec4::zeros(),
+            u: Vec4::zeros(),
+            xi: crate::core::model::Xi::zeros(),
+            e: 0.1,
+            truth: None,
+        };
+        let without = serde_json::to_string(&LiveSample::from_row(&r)).unwrap();
+        assert!(!without.contains("truth"), "{without}");
+        r.truth = Some(crate::log::truth::TruthRow {
+            pose: Vec4::new(1.5, 2.0, 3.0, 0.0),
+            e: 0.25,
+        });
+        let with = serde_json::to_string(&LiveSample::from_row(&r)).unwrap();
+        assert!(
+            with.contains(r#""truth":[1.5,2.0,3.0,0.0]"#) && with.contains(r#""e_true":0.25"#),
+            "{with}"
+        );
     }
 }

@@ -292,3 +292,27 @@ pub fn start_arducopter_with(
         cmd
     })
 }
+
+/// ArduCopter SITL of another frame (`--model hexa|y6|octa|...`), with
+/// `frame_params` (`NAME VALUE` lines: the `FRAME_CLASS` / `FRAME_TYPE`
+/// the model needs, as ArduPilot's `Tools/autotest` pairs them) in a
+/// defaults file after ArduPilot's own; otherwise as [`start_arducopter`].
+pub fn start_arducopter_frame(tag: &str, bridge: std::net::SocketAddr, model: &str, frame_params: &str) -> FirmwareProcess {
+    let model = model.to_string();
+    let frame_params = frame_params.to_string();
+    launch(Firmware::ArduPilot, &format!("arducopter-{tag}"), move |n, dir| {
+        let extra = dir.join("frame.parm");
+        std::fs::write(&extra, frame_params).expect("frame defaults file");
+        let mut defaults = autopilots_dir().join("copter.parm").into_os_string();
+        defaults.push(",");
+        defaults.push(&extra);
+        let mut cmd = Command::new(Firmware::ArduPilot.binary());
+        cmd.args(["--model", &model, "--defaults"])
+            .arg(defaults)
+            .args(["-w", "-I", &n.to_string()])
+            .arg("--serial0")
+            .arg(format!("udpclient:{}:{}", bridge.ip(), bridge.port()))
+            .args(["--serial1", "none", "--serial2", "none"]);
+        cmd
+    })
+}

@@ -52,6 +52,12 @@ fn check_tracking_and_wire(logs: &FlightLogs, stderr: &str) {
         xi.iter().all(|x| x.is_finite()) && xi != vec![1.0; 8],
         "adaptation did not move: {xi:?}"
     );
+    // The SITL sends its truth: nearly every step carries it, and the estimate
+    // differs from it by the sensors' noise alone.
+    let truth = &run["truth"];
+    assert!(truth["samples"].as_f64().unwrap() > 0.9 * n, "{truth}");
+    assert!(logs.rows.iter().filter(|r| r.truth.is_some()).count() as f64 > 0.9 * n);
+    assert!(truth["estimate_drift"]["max_horizontal"].as_f64().unwrap() < 0.1, "{truth}");
     for line in ["local position valid", "armed", "mission complete", "landed"] {
         assert!(stderr.contains(line), "no {line:?} in the status lines:\n{stderr}");
     }

@@ -228,7 +228,9 @@ impl Receiver {
     /// A truth sample from the simulator: published once the local frame's
     /// origin is known. Never urgent: nothing is flown on it.
     fn on_truth(&mut self, fix: Option<super::truth::GeoFix>, at: Instant) {
-        let (Some(fix), Some(origin)) = (fix, self.truth_origin) else { return };
+        let (Some(fix), Some(origin)) = (fix, self.truth_origin) else {
+            return;
+        };
         let seq = self.shared.truth.borrow().map_or(0, |t| t.seq) + 1;
         if let Some(t) = fix.place(&origin, at, seq) {
             self.shared.truth.send_replace(Some(t));

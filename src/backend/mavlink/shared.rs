@@ -4,12 +4,12 @@
 use crate::backend::StateHook;
 use crate::codec::mavlink::Frame;
 use ::mavlink::dialects::common::*;
-use tokio::sync::watch;
 use std::collections::HashMap;
 use std::sync::atomic::{AtomicU64, AtomicU8};
 use std::sync::{Arc, Mutex};
 use std::time::Instant;
 use tokio::sync::mpsc;
+use tokio::sync::watch;
 
 pub(super) type AckWaiters = Mutex<HashMap<u32, mpsc::UnboundedSender<COMMAND_ACK_DATA>>>;
 

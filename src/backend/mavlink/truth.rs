@@ -247,7 +247,11 @@ mod tests {
         assert_eq!(t.vel_world, [0.5, 0.0, -0.0]);
         // Without the integer fields the floats are read as degE7: the
         // float's 24-bit mantissa is some decimetres here.
-        let floats = SIM_STATE_DATA { lat_int: 0, lon_int: 0, ..m };
+        let floats = SIM_STATE_DATA {
+            lat_int: 0,
+            lon_int: 0,
+            ..m
+        };
         let t = from_sim_state(&floats).unwrap().place(&origin, Instant::now(), 1).unwrap();
         assert!(t.pose.fixed_rows::<3>(0).norm() < 1.0, "{}", t.pose);
         // Floats in degrees, as the spec has them.

@@ -5,6 +5,8 @@
   const XI_NAMES = ["xi1", "xi2", "xi3", "xi4", "xi5", "xi6", "xi7", "xi8"];
   const d = {
     t: [], x: [], y: [], z: [], xd: [], yd: [], zd: [], e: [],
+    // The simulator's ground truth beside the estimate, when it sends one.
+    xt: [], yt: [], eTrue: [], hasTruth: false,
     xi: XI_NAMES.map(() => []),
     xiTrue: null,
   };
@@ -36,7 +38,8 @@
   function errData() {
     const log = $("elog").checked;
     // A log scale has no place for zero: such a point is a gap.
-    return [d.t, log ? d.e.map((v) => (v !== null && v > 0 ? v : null)) : d.e];
+    const pos = (a) => (log ? a.map((v) => (v !== null && v > 0 ? v : null)) : a);
+    return [d.t, pos(d.e), pos(d.eTrue)];
   }
 
   function makeErr() {
@@ -47,7 +50,7 @@
       width: width(el), height: 180,
       scales: { x: { time: false }, y: log ? { distr: 3, log: 10 } : { range: (u, lo, hi) => [0, Math.max(hi, 1e-3)] } },
       axes: [{ label: "t (s)" }, { label: "|e| (m)" }],
-      series: [{ label: "t" }, { label: "|e|", stroke: "#c0392b", width: 1.5 }],
+      series: [{ label: "t" }, { label: "|e|", stroke: "#c0392b", width: 1.5 }, { label: "|e| truth", stroke: "#2d7d46", dash: [6, 4], width: 1.5 }],
       legend: { show: false },
     }, errData(), el);
   }
@@ -103,7 +106,7 @@
         x0 = Math.min(x0, x); x1 = Math.max(x1, x); y0 = Math.min(y0, y); y1 = Math.max(y1, y);
       }
     };
-    grow(d.x, d.y); grow(d.xd, d.yd);
+    grow(d.x, d.y); grow(d.xd, d.yd); grow(d.xt, d.yt);
     if (!isFinite(x0)) { x0 = -1; x1 = 1; y0 = -1; y1 = 1; }
     // Equal aspect: one metre is as long on both axes.
     const span = Math.max(x1 - x0, y1 - y0, 0.5) * 1.1;
@@ -139,6 +142,7 @@
     };
     path(d.xd, d.yd, "#9aa0aa", [6, 4]);
     path(d.x, d.y, "#1f5fbf", []);
+    if (d.hasTruth) path(d.xt, d.yt, "#2d7d46", [3, 3]);
     const n = d.x.length;
     if (n > 0 && isFinite(d.x[n - 1]) && isFinite(d.y[n - 1])) {
       ctx.fillStyle = "#1f5fbf";
@@ -160,7 +164,7 @@
     const n = d.t.length;
     const last = n ? n - 1 : -1;
     $("r-t").textContent = last >= 0 ? fmt(d.t[last], 1) : "–";
-    $("r-e").textContent = last >= 0 ? fmt(d.e[last], 3) : "–";
+    $("r-e").textContent = last >= 0 ? fmt(d.e[last], 3) + (d.hasTruth ? " (truth " + fmt(d.eTrue[last], 3) + ")" : "") : "–";
     $("r-n").textContent = String(n);
     const rows = document.querySelectorAll("#xi-table tbody tr");
     rows.forEach((tr, j) => {
@@ -172,6 +176,7 @@
     q.samples = n; q.updates = st.updates; q.redraws = st.redraws; q.phase = st.phase; q.closed = st.closed;
     q.t = last >= 0 ? d.t[last] : null;
     q.e = last >= 0 ? d.e[last] : null;
+    q.eTrue = last >= 0 && d.hasTruth ? d.eTrue[last] : null;
     q.xi = last >= 0 ? d.xi.map((s) => s[last]) : null;
   }
 
@@ -205,6 +210,10 @@
       const r = s.reference;
       d.xd.push(r ? val(r[0]) : null); d.yd.push(r ? val(r[1]) : null); d.zd.push(r ? val(r[2]) : null);
       d.e.push(val(s.e));
+      const tr = s.truth;
+      if (tr) d.hasTruth = true;
+      d.xt.push(tr ? val(tr[0]) : null); d.yt.push(tr ? val(tr[1]) : null);
+      d.eTrue.push(val(s.e_true));
       for (let j = 0; j < 8; j++) d.xi[j].push(s.xi_hat ? val(s.xi_hat[j]) : null);
       if (s.xi_true) d.xiTrue = s.xi_true;
     }

@@ -95,12 +95,8 @@ impl Vehicle {
                 Some(self.system_message(t, id))
             }
             ids::AUTOPILOT_VERSION => Some(self.autopilot_version()),
-            ids::GPS_GLOBAL_ORIGIN | ids::GPS_RAW_INT | ids::GLOBAL_POSITION_INT | ids::HOME_POSITION => {
-                Some(self.global_message(&s, id))
-            }
-            ids::ATTITUDE | ids::ATTITUDE_QUATERNION | ids::LOCAL_POSITION_NED | ids::ODOMETRY => {
-                Some(self.local_message(&s, id))
-            }
+            ids::GPS_GLOBAL_ORIGIN | ids::GPS_RAW_INT | ids::GLOBAL_POSITION_INT | ids::HOME_POSITION => Some(self.global_message(&s, id)),
+            ids::ATTITUDE | ids::ATTITUDE_QUATERNION | ids::LOCAL_POSITION_NED | ids::ODOMETRY => Some(self.local_message(&s, id)),
             ids::HIL_STATE_QUATERNION | ids::SIM_STATE => self.truth_message(id),
             _ => None,
         }
@@ -422,4 +418,69 @@ fn quaternion(tilt: [f64; 2], yaw_ned: f64) -> [f32; 4] {
         (cr * sp * cy + sr * cp * sy) as f32,
         (cr * cp * sy - sr * sp * cy) as f32,
     ]
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::backend::mavlink::truth::{from_hil_state_quaternion, from_sim_state, GeoOrigin};
+    use crate::config::{embedded, Profile};
+
+    fn vehicle(flavour: AutopilotKind) -> Vehicle {
+        let p = Profile::parse(embedded::PX4_X500, std::path::Path::new("px4-x500.toml")).unwrap();
+        let mut v = Vehicle::new(flavour, p.plant, p.command, 1);
+        // Past the estimator's start-up, when a position (and the origin) exist.
+        for k in 1..=5000 {
+            v.step(k as f64 * 0.004, 0.004);
+        }
+        v
+    }
+
+    #[test]
+    fn the_geodetic_projection_is_the_one_the_bridge_reads_back() {
+        let v = vehicle(AutopilotKind::Px4);
+        let Some(MavMessage::GPS_GLOBAL_ORIGIN(o)) = v.message(20.0, ids::GPS_GLOBAL_ORIGIN) else {
+            panic!("no origin")
+        };
+        let origin = GeoOrigin::from_message(&o).unwrap();
+        for enu in [[12.0, -7.5, 3.25], [-150.0, 240.0, 30.0]] {
+            let (lat, lon, alt) = v.global(enu);
+            let ned = origin.ned_of(lat as f64 * 1e-7, lon as f64 * 1e-7, alt as f64 * 1e-3);
+            // Within the degE7 quantum (1.1 cm of latitude, 0.75 cm of longitude here).
+            assert!(
+                (ned[0] - enu[1]).abs() < 6e-3 && (ned[1] - enu[0]).abs() < 4e-3,
+                "{enu:?} -> {ned:?}"
+            );
+            assert!((ned[2] + enu[2]).abs() < 1e-3);
+        }
+    }
+
+    #[test]
+    fn each_flavour_sends_its_simulator_truth_from_the_true_state() {
+        for flavour in [AutopilotKind::Px4, AutopilotKind::ArduPilot] {
+            let mut v = vehicle(flavour);
+            // An estimator jump moves the estimate, never the truth.
+            v.estimate_offset = [0.5, -0.25, 0.0];
+            let Some(MavMessage::GPS_GLOBAL_ORIGIN(o)) = v.message(20.0, ids::GPS_GLOBAL_ORIGIN) else {
+                panic!("no origin")
+            };
+            let origin = GeoOrigin::from_message(&o).unwrap();
+            let fix = match (flavour, v.message(20.0, ids::HIL_STATE_QUATERNION), v.message(20.0, ids::SIM_STATE)) {
+                (AutopilotKind::Px4, Some(MavMessage::HIL_STATE_QUATERNION(m)), None) => {
+                    assert_eq!(m.time_usec, 0, "PX4 stamps it 0");
+                    from_hil_state_quaternion(&m)
+                }
+                (AutopilotKind::ArduPilot, None, Some(MavMessage::SIM_STATE(m))) => {
+                    assert!(m.lat.abs() > 180.0, "degE7 in the floats, as ArduPilot sends them");
+                    from_sim_state(&m)
+                }
+                other => panic!("{flavour:?}: {other:?}"),
+            };
+            let truth = fix.unwrap().place(&origin, std::time::Instant::now(), 1).unwrap();
+            let want = v.sim.truth().pose;
+            let d = truth.pose - want;
+            assert!(d.fixed_rows::<3>(0).norm() < 0.01, "{flavour:?}: {} vs {want}", truth.pose);
+            assert!(crate::core::frames::wrap_pi(d[3]).abs() < 1e-4, "{flavour:?}");
+        }
+    }
 }
