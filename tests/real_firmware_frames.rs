@@ -1,6 +1,6 @@
 //! Other airframes on the real firmware, each flown with the one shipped
 //! config of its firmware (not retuned): ArduCopter SITL's `hexa`
-//! (`FRAME_CLASS` 2) and `y6` (`FRAME_CLASS` 5, `FRAME_TYPE` 10), PX4 SIH
+//! (`FRAME_CLASS` 2) and `y6` (`FRAME_CLASS` 5, `FRAME_TYPE` 0), PX4 SIH
 //! with 30 % more mass (`SIH_MASS` 1.3) and twice the drag (`SIH_KDV` 2).
 //! Every frame flies `adaptive` and the `feedforward` baseline side by
 //! side, one firmware process each, and the table of both against the
@@ -90,6 +90,7 @@ struct Row {
     truth_whole: f64,
     truth_last30: f64,
     drift_h: f64,
+    drift_v: f64,
     failsafes: Vec<String>,
 }
 
@@ -110,13 +111,14 @@ impl Row {
             truth_whole: rms(logs, 0.0, end, |r| r.truth.map(|t| t.e)),
             truth_last30: rms(logs, end - 30.1, end, |r| r.truth.map(|t| t.e)),
             drift_h: t["estimate_drift"]["rms_horizontal"].as_f64().unwrap_or(f64::NAN),
+            drift_v: t["estimate_drift"]["rms_vertical"].as_f64().unwrap_or(f64::NAN),
             failsafes: logs.failsafes(),
         }
     }
 
     fn line(&self) -> String {
         format!(
-            "| {} | {} | {:.3} / {:.3} | {:.2} | {:.3} | {:.3} / {:.3} | {:.3} | {} |",
+            "| {} | {} | {:.3} / {:.3} | {:.2} | {:.3} | {:.3} / {:.3} | {:.3} / {:.3} | {} |",
             self.frame,
             self.case,
             self.whole,
@@ -126,6 +128,7 @@ impl Row {
             self.truth_whole,
             self.truth_last30,
             self.drift_h,
+            self.drift_v,
             if self.failsafes.is_empty() {
                 "-".to_string()
             } else {
@@ -138,7 +141,7 @@ impl Row {
 fn print_table(fw: &str, rows: &[Row]) -> String {
     let mut t = format!(
         "{fw}, shipped config, one real-time flight each:\n\
-         | frame | case | e rms whole / last 30 s (m) | max (m) | yaw rms (rad) | against the truth: whole / last 30 s (m) | estimate off the truth, horizontal rms (m) | failsafes |\n\
+         | frame | case | e rms whole / last 30 s (m) | max (m) | yaw rms (rad) | against the truth: whole / last 30 s (m) | estimate off the truth, rms horizontal / vertical (m) | failsafes |\n\
          | --- | --- | --- | --- | --- | --- | --- | --- |\n"
     );
     for r in rows {
@@ -174,8 +177,13 @@ fn arducopter_hexa_and_y6_fly_on_the_shipped_config() {
         return;
     }
     let _turn = ONE_FIRMWARE_AT_A_TIME.lock().unwrap_or_else(|p| p.into_inner());
-    // The pairs of ArduPilot's Tools/autotest (default_params/copter-hexa.parm, copter-y6.parm).
-    let frames = [("hexa", "FRAME_CLASS 2\nFRAME_TYPE 1\n"), ("y6", "FRAME_CLASS 5\nFRAME_TYPE 10\n")];
+    // The frame classes ArduPilot's Tools/autotest gives these models
+    // (default_params/copter-hexa.parm, copter-y6.parm), without the
+    // attitude tuning those files add: the firmware's own loops stay as
+    // copter.parm sets them for the quad. Y6 with FRAME_TYPE 10 (Y6B)
+    // was measured here to mix the motors wrongly for the `y6` model: it
+    // struck the ground again and again after take-off.
+    let frames = [("hexa", "FRAME_CLASS 2\nFRAME_TYPE 1\n"), ("y6", "FRAME_CLASS 5\nFRAME_TYPE 0\n")];
     let mission = common::root().join("config/missions/figure8.toml");
     let mut running = Vec::new();
     for (model, params) in frames {
