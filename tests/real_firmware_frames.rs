@@ -1,6 +1,6 @@
 //! Other airframes on the real firmware, each flown with the one shipped
 //! config of its firmware (not retuned): ArduCopter SITL's `hexa`
-//! (`FRAME_CLASS` 2) and `y6` (`FRAME_CLASS` 5, `FRAME_TYPE` 0), PX4 SIH
+//! (`FRAME_CLASS` 2, `FRAME_TYPE` 0) and `y6` (`FRAME_CLASS` 5, `FRAME_TYPE` 0), PX4 SIH
 //! with 30 % more mass (`SIH_MASS` 1.3) and twice the drag (`SIH_KDV` 2).
 //! Every frame flies `adaptive` and the `feedforward` baseline side by
 //! side, one firmware process each, and the table of both against the
@@ -177,13 +177,16 @@ fn arducopter_hexa_and_y6_fly_on_the_shipped_config() {
         return;
     }
     let _turn = ONE_FIRMWARE_AT_A_TIME.lock().unwrap_or_else(|p| p.into_inner());
-    // The frame classes ArduPilot's Tools/autotest gives these models
-    // (default_params/copter-hexa.parm, copter-y6.parm), without the
-    // attitude tuning those files add: the firmware's own loops stay as
-    // copter.parm sets them for the quad. Y6 with FRAME_TYPE 10 (Y6B)
-    // was measured here to mix the motors wrongly for the `y6` model: it
-    // struck the ground again and again after take-off.
-    let frames = [("hexa", "FRAME_CLASS 2\nFRAME_TYPE 1\n"), ("y6", "FRAME_CLASS 5\nFRAME_TYPE 0\n")];
+    // The frame class and type ArduPilot's Tools/autotest gives these
+    // models (default_params/copter-hexa.parm, copter-y6.parm; FRAME_TYPE
+    // 0 as copter.parm sets it: SITL's `quad` and `hexa` are + frames),
+    // without the attitude tuning those files add: the firmware's own
+    // loops stay as copter.parm sets them for the quad. Measured here, a
+    // type that does not match the model mixes its motors wrongly: `y6`
+    // with FRAME_TYPE 10 struck the ground again and again after take-off,
+    // `hexa` with FRAME_TYPE 1 (X) flew with a standing yaw error
+    // (docs/airframes.md).
+    let frames = [("hexa", "FRAME_CLASS 2\nFRAME_TYPE 0\n"), ("y6", "FRAME_CLASS 5\nFRAME_TYPE 0\n")];
     let mission = common::root().join("config/missions/figure8.toml");
     let mut running = Vec::new();
     for (model, params) in frames {
