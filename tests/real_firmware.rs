@@ -3,7 +3,9 @@
 //! `target/autopilots`). Each firmware is flown twice at once, one vehicle
 //! per case, with the shipped config and `config/missions/figure8.toml`:
 //! `adaptive` and the `feedforward` baseline (`v_d + K_p e`, `a_d` in the
-//! setpoint). Both fly in real time (the firmware runs in real time), so
+//! setpoint, on the drift observer as the adaptive case where the config
+//! has one). Each flight is also checked against the simulator's ground
+//! truth (summary.json's `truth`). Both fly in real time (the firmware runs in real time), so
 //! each figure is one sample; the bounds leave the margins said beside them.
 //!
 //! PX4's bridge starts one second after the firmware: arming is refused
@@ -285,6 +287,9 @@ fn px4_sih_waits_until_ready_then_flies_adaptive_beside_feedforward() {
     assert!(adaptive.first10() <= 1.1 * feedforward.first10(), "{report}");
     assert!(adaptive.last30() <= 0.15, "{report}");
     assert!(adaptive.max() <= 0.6, "{report}");
+    // With the observer beneath feedforward too (2026-12-24,
+    // docs/airframes.md): feedforward whole 0.304-0.318, first 10 s
+    // 0.256-0.259, adaptive 0.110-0.112 / 0.083-0.098 (two pairs).
     // With the observer and integral of 2026-12-24 (vehicle-clock dt,
     // per-axis anti-windup, the jump gate): five flights here, whole
     // 0.125-0.138, last 30 s 0.125-0.134, the last window 0.166-0.181,

@@ -17,6 +17,8 @@ use std::time::{Duration, Instant};
 /// (plus the rows of the current 20 ms poll).
 pub const FLUSH_INTERVAL: Duration = Duration::from_secs(1);
 
+// Rows are nearly every message: boxing them would allocate on each step.
+#[allow(clippy::large_enum_variant)]
 pub(super) enum LogMsg {
     Frame(u64, Vec<u8>),
     Row(LogRow),

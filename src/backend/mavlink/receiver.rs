@@ -232,7 +232,7 @@ impl Receiver {
             return;
         };
         let seq = self.shared.truth.borrow().map_or(0, |t| t.seq) + 1;
-        if let Some(t) = fix.place(&origin, at, seq) {
+        if let Some(t) = super::truth::place(&fix, &origin, at, seq) {
             self.shared.truth.send_replace(Some(t));
         }
     }

@@ -423,7 +423,7 @@ fn quaternion(tilt: [f64; 2], yaw_ned: f64) -> [f32; 4] {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::backend::mavlink::truth::{from_hil_state_quaternion, from_sim_state, GeoOrigin};
+    use crate::codec::truth::{from_hil_state_quaternion, from_sim_state, GeoOrigin};
     use crate::config::{embedded, Profile};
 
     fn vehicle(flavour: AutopilotKind) -> Vehicle {
@@ -476,10 +476,10 @@ mod tests {
                 }
                 other => panic!("{flavour:?}: {other:?}"),
             };
-            let truth = fix.unwrap().place(&origin, std::time::Instant::now(), 1).unwrap();
+            let (pose, _) = fix.unwrap().local(&origin).unwrap();
             let want = v.sim.truth().pose;
-            let d = truth.pose - want;
-            assert!(d.fixed_rows::<3>(0).norm() < 0.01, "{flavour:?}: {} vs {want}", truth.pose);
+            let d = pose - want;
+            assert!(d.fixed_rows::<3>(0).norm() < 0.01, "{flavour:?}: {pose} vs {want}");
             assert!(crate::core::frames::wrap_pi(d[3]).abs() < 1e-4, "{flavour:?}");
         }
     }
