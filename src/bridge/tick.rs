@@ -503,7 +503,6 @@ impl Tick {
         });
     }
 
-    /// A reference in the estimate's frame: moved by the steps shifted out.
     /// The simulator's truth beside `tel`, against the mission's own
     /// reference: the jump gate's shift follows the estimate, which the
     /// truth does not.
@@ -516,6 +515,7 @@ impl Tick {
         Some(crate::log::truth::TruthRow::new(pose, &mission))
     }
 
+    /// A reference in the estimate's frame: moved by the steps shifted out.
     fn shifted(&self, mut reference: Reference) -> Reference {
         for i in 0..3 {
             reference.pose[i] += self.estimate_offset[i];
