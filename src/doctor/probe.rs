@@ -85,6 +85,9 @@ pub struct Observation {
     pub params: BTreeMap<String, f64>,
     pub missing_params: Vec<String>,
     pub streams: Vec<StreamResult>,
+    /// The simulator's ground-truth stream (`doctor::truth`), asked for at
+    /// the local position's rate.
+    pub truth: Option<StreamResult>,
     pub local_positions: u64,
     /// ArduPilot: GPS_GLOBAL_ORIGIN heard.
     pub origin_known: bool,
@@ -362,6 +365,84 @@ pub fn wanted_params(kind: AutopilotKind, mav_instance: u8) -> Vec<String> {
     v
 }
 
+impl Session {
+    /// ArduPilot: the origin set when asked, read back, and its pre-arm
+    /// checks run (they report through STATUSTEXT).
+    async fn ardupilot_origin_and_prearm(&mut self, set_origin: Option<[f64; 3]>) {
+        if let Some([lat, lon, alt]) = set_origin {
+            // ArduPilot 4.5 takes the message (the command that supersedes it is newer).
+            #[allow(deprecated)]
+            self.send(&MavMessage::SET_GPS_GLOBAL_ORIGIN(SET_GPS_GLOBAL_ORIGIN_DATA {
+                latitude: (lat * 1e7).round() as i32,
+                longitude: (lon * 1e7).round() as i32,
+                altitude: (alt * 1e3).round() as i32,
+                target_system: self.sysid,
+                time_usec: 0,
+            }));
+            self.obs.origin_sent = true;
+        }
+        self.command_acked(
+            MavCmd::MAV_CMD_REQUEST_MESSAGE,
+            [GPS_GLOBAL_ORIGIN_ID as f32, 0., 0., 0., 0., 0., 0.],
+        )
+        .await;
+        self.command_acked(MavCmd::MAV_CMD_RUN_PREARM_CHECKS, [0.0; 7]).await;
+    }
+
+    /// Ask for the streams the bridge asks for (and the simulator's truth),
+    /// at its rates, then count what comes over `window`, a TIMESYNC every 200 ms.
+    async fn measure_streams(&mut self, cfg: &CompanionConfig, window: Duration) {
+        let mut streams = Vec::new();
+        for (id, name, hz) in [
+            (LOCAL_POSITION_NED_ID, "LOCAL_POSITION_NED", cfg.local_position_hz),
+            (ATTITUDE_ID, "ATTITUDE", cfg.attitude_hz),
+        ] {
+            let interval_us = (1e6 / hz).round() as f32;
+            let ack = self
+                .command_acked(MavCmd::MAV_CMD_SET_MESSAGE_INTERVAL, [id as f32, interval_us, 0., 0., 0., 0., 0.])
+                .await;
+            streams.push((id, name, hz, ack));
+        }
+        let (truth_id, truth_name) = crate::backend::mavlink::truth::truth_message(self.obs.kind.unwrap_or_default());
+        let truth_us = (1e6 / cfg.local_position_hz).round() as f32;
+        let truth_ack = self
+            .command_acked(
+                MavCmd::MAV_CMD_SET_MESSAGE_INTERVAL,
+                [truth_id as f32, truth_us, 0., 0., 0., 0., 0.],
+            )
+            .await;
+        let start = Instant::now() + Duration::from_millis(200);
+        let end = start + window;
+        self.counting = Some((start, end));
+        while Instant::now() < end {
+            self.timesync();
+            let next = (Instant::now() + Duration::from_millis(200)).min(end);
+            self.pump_until(next, |_| false).await;
+        }
+        // Late TIMESYNC replies.
+        self.pump_until(Instant::now() + Duration::from_millis(200), |_| false).await;
+        let window = window.as_secs_f64();
+        let measured = |counts: &BTreeMap<u32, u64>, id: u32| *counts.get(&id).unwrap_or(&0) as f64 / window;
+        self.obs.streams = streams
+            .into_iter()
+            .map(|(id, name, hz, ack)| StreamResult {
+                message_id: id,
+                name,
+                requested_hz: hz,
+                ack,
+                measured_hz: measured(&self.counts, id),
+            })
+            .collect();
+        self.obs.truth = Some(StreamResult {
+            message_id: truth_id,
+            name: truth_name,
+            requested_hz: cfg.local_position_hz,
+            ack: truth_ack,
+            measured_hz: measured(&self.counts, truth_id),
+        });
+    }
+}
+
 /// Connect with `cfg`'s link and identity and gather an observation.
 pub async fn probe(cfg: &CompanionConfig, opts: &ProbeOptions) -> Result<Observation, ProbeError> {
     let (ftx, rx) = mpsc::unbounded_channel();
@@ -418,60 +499,9 @@ pub async fn probe(cfg: &CompanionConfig, opts: &ProbeOptions) -> Result<Observa
     };
     s.read_params(&names, optional).await;
     if kind == AutopilotKind::ArduPilot {
-        if let Some([lat, lon, alt]) = opts.set_origin {
-            // ArduPilot 4.5 takes the message (the command that supersedes it is newer).
-            #[allow(deprecated)]
-            s.send(&MavMessage::SET_GPS_GLOBAL_ORIGIN(SET_GPS_GLOBAL_ORIGIN_DATA {
-                latitude: (lat * 1e7).round() as i32,
-                longitude: (lon * 1e7).round() as i32,
-                altitude: (alt * 1e3).round() as i32,
-                target_system: s.sysid,
-                time_usec: 0,
-            }));
-            s.obs.origin_sent = true;
-        }
-        s.command_acked(
-            MavCmd::MAV_CMD_REQUEST_MESSAGE,
-            [GPS_GLOBAL_ORIGIN_ID as f32, 0., 0., 0., 0., 0., 0.],
-        )
-        .await;
-        // Its pre-arm checks report through STATUSTEXT.
-        s.command_acked(MavCmd::MAV_CMD_RUN_PREARM_CHECKS, [0.0; 7]).await;
+        s.ardupilot_origin_and_prearm(opts.set_origin).await;
     }
-    // The streams the bridge asks for, at its rates.
-    let mut streams = Vec::new();
-    for (id, name, hz) in [
-        (LOCAL_POSITION_NED_ID, "LOCAL_POSITION_NED", cfg.local_position_hz),
-        (ATTITUDE_ID, "ATTITUDE", cfg.attitude_hz),
-    ] {
-        let interval_us = (1e6 / hz).round() as f32;
-        let ack = s
-            .command_acked(MavCmd::MAV_CMD_SET_MESSAGE_INTERVAL, [id as f32, interval_us, 0., 0., 0., 0., 0.])
-            .await;
-        streams.push((id, name, hz, ack));
-    }
-    // Measure, a TIMESYNC every 200 ms.
-    let start = Instant::now() + Duration::from_millis(200);
-    let end = start + opts.window;
-    s.counting = Some((start, end));
-    while Instant::now() < end {
-        s.timesync();
-        let next = (Instant::now() + Duration::from_millis(200)).min(end);
-        s.pump_until(next, |_| false).await;
-    }
-    // Late TIMESYNC replies.
-    s.pump_until(Instant::now() + Duration::from_millis(200), |_| false).await;
-    let window = opts.window.as_secs_f64();
-    s.obs.streams = streams
-        .into_iter()
-        .map(|(id, name, hz, ack)| StreamResult {
-            message_id: id,
-            name,
-            requested_hz: hz,
-            ack,
-            measured_hz: *s.counts.get(&id).unwrap_or(&0) as f64 / window,
-        })
-        .collect();
+    s.measure_streams(cfg, opts.window).await;
     // A request read before the autopilot's first HEARTBEAT may be its own.
     if let Some(ap) = &s.obs.autopilot {
         let me = (ap.system_id, ap.component_id);

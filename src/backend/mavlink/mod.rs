@@ -35,6 +35,7 @@ mod seam;
 pub mod setpoint;
 mod shared;
 mod status;
+pub mod truth;
 mod type_mask;
 mod vehicle;
 

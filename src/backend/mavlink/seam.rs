@@ -7,7 +7,7 @@ use super::status::MavStatusWatch;
 use super::vehicle::MavVehicle;
 use crate::backend::{
     BackendError, BackendFuture, Capabilities, Command, ModeControl, PoseSource, RawFrameIn, RawFrameObserver, RawFramePort, ReadyOptions,
-    SetpointSink, StateHook, StatusLine, StatusSource, StatusWatch, Telemetry, Vehicle, VehicleStatus,
+    SetpointSink, StateHook, StatusLine, StatusSource, StatusWatch, Telemetry, Truth, Vehicle, VehicleStatus,
 };
 use crate::codec::mavlink::{Frame, RawFrame};
 use crate::config::companion::{SetpointFrame, StopAction};
@@ -34,6 +34,10 @@ impl StatusSource for MavStatusWatch {
 impl PoseSource for MavVehicle {
     fn telemetry(&self) -> watch::Receiver<Option<Telemetry>> {
         self.client.telemetry()
+    }
+
+    fn truth(&self) -> watch::Receiver<Option<Truth>> {
+        self.client.truth()
     }
 
     fn set_state_hook(&self, hook: Option<StateHook>) -> bool {

@@ -9,6 +9,7 @@ use std::sync::atomic::{AtomicU64, AtomicU8};
 use std::sync::{Arc, Mutex};
 use std::time::Instant;
 use tokio::sync::mpsc;
+use tokio::sync::watch;
 
 pub(super) type AckWaiters = Mutex<HashMap<u32, mpsc::UnboundedSender<COMMAND_ACK_DATA>>>;
 
@@ -36,6 +37,8 @@ pub(super) struct Shared {
     /// autopilot's answer must not reach the `.tlog` before the frame it
     /// answers.
     pub(super) log_order: Mutex<()>,
+    /// The simulator's ground truth (`truth.rs`), when it sends one.
+    pub(super) truth: watch::Sender<Option<crate::backend::Truth>>,
 }
 
 impl Shared {
@@ -54,6 +57,7 @@ impl Shared {
             texts: Mutex::new(std::collections::VecDeque::new()),
             state_hook: Mutex::new(None),
             log_order: Mutex::new(()),
+            truth: watch::Sender::new(None),
         }
     }
 }
