@@ -152,8 +152,23 @@ fn print_table(fw: &str, rows: &[Row]) -> String {
     t
 }
 
-/// Every flight flew its mission, on the truth as well as the estimate.
+/// Every flight flew its mission, on the truth as well as the estimate,
+/// and on every frame the adaptive law tracks the estimate closer than the
+/// feed-forward baseline flown beside it (measured 1.5-3 x closer,
+/// docs/airframes.md).
 fn assert_flown(table: &str, rows: &[Row], logs: &[FlightLogs]) {
+    for pair in rows.chunks(2) {
+        if let [a, f] = pair {
+            assert!(a.case == "adaptive" && f.case == "feedforward", "rows out of order\n{table}");
+            assert!(
+                a.whole < f.whole,
+                "{}: adaptive {:.3} m against feedforward {:.3} m\n{table}",
+                a.frame,
+                a.whole,
+                f.whole
+            );
+        }
+    }
     for (r, l) in rows.iter().zip(logs) {
         assert!(l.rows.len() > 1000, "{} {}: {} rows\n{table}", r.frame, r.case, l.rows.len());
         assert!(
