@@ -3,8 +3,8 @@
 //! The transfer segment ends at rest, but an autopilot's velocity loop
 //! (ArduPilot's setpoint shaping, PX4's lag behind its estimator) is still
 //! moving the vehicle when the reference stops: flown on the firmware, every
-//! mission used to start 0.11-0.28 m off the start pose and moving at
-//! 0.14-0.85 m/s. The adaptive law then learns from a motion that no command
+//! mission used to start off the start pose and still moving
+//! (docs/tracking.md). The adaptive law then learns from a motion that no command
 //! of its own caused. The gate holds the mission back until the vehicle has
 //! hovered inside a tolerance for the settle time, and gives up (the mission
 //! starts anyway, with a warning) after a timeout. Pure: the caller passes

@@ -577,8 +577,9 @@ impl Tick {
         };
         let error_m = (reference.pose - tel.state.pose).fixed_rows::<3>(0).norm();
         // The speed the position shows: the velocity estimate plus the
-        // drift observed between the two (on PX4 SIH, hovering, the velocity
-        // estimate read 0.3-0.7 m/s while the position held within 0.1 m).
+        // drift observed between the two (PX4 SIH's velocity estimate reads
+        // a speed while the position holds; docs/tracking.md, "Figures
+        // behind the code's defaults").
         let shown = tel.state.vel_body + self.controller.drift_body(tel.state.pose[3]);
         let speed_mps = shown.fixed_rows::<3>(0).norm();
         let detail = match gate.step(t, error_m, speed_mps) {
@@ -750,9 +751,9 @@ impl Tick {
     }
 
     /// The autopilot says the vehicle is on the ground in the middle of the
-    /// mission: a low pass of the pattern met the real ground (on PX4 SIH,
-    /// whose height estimate was measured 1.2 m off in the first 30 s after
-    /// boot, the figure-eight's low loop at 0.5 m did). Each contact is on
+    /// mission: a low pass of the pattern met the real ground (PX4 SIH's
+    /// height estimate is off by more than the figure-eight's low loop in
+    /// the first half minute after boot; docs/tracking.md). Each contact is on
     /// the timeline; the summary's failsafes name the first. Adaptation
     /// stays frozen while it lasts (`StepFlags::grounded`).
     fn report_ground_contact(&mut self, grounded: bool, mission_t: f64) {

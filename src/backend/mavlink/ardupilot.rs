@@ -25,8 +25,8 @@ impl ArduPilot {
             Mode::Control => GUIDED,
             // BRAKE, not LOITER: LOITER flies the pilot's sticks, and with
             // the throttle low (or no RC at all, as in ArduCopter SITL) it
-            // descends; measured there: the ground hit at 2.2-2.4 m/s after
-            // a stale hold. BRAKE holds the position on its own.
+            // descends into the ground (docs/faults-firmware.md). BRAKE holds
+            // the position on its own.
             Mode::Hold => BRAKE,
             Mode::Land => LAND,
         }
