@@ -183,6 +183,15 @@ fn assert_flown(table: &str, rows: &[Row], logs: &[FlightLogs]) {
             r.frame,
             r.case
         );
+        // No fault is injected: a reset taken here is a motion the vehicle
+        // flew, which the jump gate would shift out of the reference (it did
+        // on PX4 SIH before the gate read the observed drift: 1-6 a flight).
+        let resets = l.summary["runs"][0]["estimator_resets"].as_u64().unwrap_or(0);
+        assert_eq!(
+            resets, 0,
+            "{} {}: {resets} estimator resets taken without a fault\n{table}",
+            r.frame, r.case
+        );
     }
 }
 

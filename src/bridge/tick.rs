@@ -459,7 +459,12 @@ impl Tick {
         if !fresh {
             return;
         }
-        let v_world = body_to_world(tel.state.pose[3], &tel.state.vel_body);
+        // The motion the vehicle's estimates explain: the velocity estimate
+        // plus the drift observed between it and the position (the observer's
+        // value before this state). Without the drift, a fast stretch where
+        // PX4's velocity estimate lags its position was taken for a jump and
+        // the reference shifted by a motion the vehicle really flew.
+        let v_world = body_to_world(tel.state.pose[3], &tel.state.vel_body) + self.controller.drift();
         let seen = self
             .jump_gate
             .observe(&tel.state.pose, &v_world, tel.time_boot_ms, tel.reset_counter);
