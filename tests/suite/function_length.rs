@@ -12,7 +12,8 @@
 //! brace), then each `fn` item's body is found by brace matching. A nested
 //! `fn` is listed on its own and also counts in the body around it.
 
-use std::path::{Path, PathBuf};
+use super::source_text::{blank_literals, sources};
+use std::path::Path;
 
 /// The longest body a function may have, in lines.
 const MAX_LINES: usize = 120;
@@ -24,102 +25,6 @@ struct Func {
     line: usize,
     name: String,
     lines: usize,
-}
-
-/// `text` with comments, string and character literals replaced by spaces
-/// (newlines kept, so lines still count). The same rules as `layering.rs`.
-fn blank_literals(text: &str) -> String {
-    let c: Vec<char> = text.chars().collect();
-    let mut out = String::with_capacity(text.len());
-    let mut i = 0;
-    let blank = |out: &mut String, from: &[char]| {
-        for ch in from {
-            out.push(if *ch == '\n' { '\n' } else { ' ' });
-        }
-    };
-    while i < c.len() {
-        let rest = &c[i..];
-        let end = literal_end(rest, i > 0 && (c[i - 1].is_alphanumeric() || c[i - 1] == '_'));
-        match end {
-            Some(end) => {
-                let end = end.min(rest.len());
-                blank(&mut out, &rest[..end]);
-                i += end;
-            }
-            None => {
-                out.push(c[i]);
-                i += 1;
-            }
-        }
-    }
-    out
-}
-
-/// If `rest` starts a comment or a literal, how many characters it spans.
-/// `ident_before`: the previous character continues an identifier (so `r"`
-/// in `bar"` is no raw string).
-fn literal_end(rest: &[char], ident_before: bool) -> Option<usize> {
-    let at = |k: usize| rest.get(k).copied().unwrap_or('\0');
-    // Line comment (doc comments too).
-    if at(0) == '/' && at(1) == '/' {
-        return Some(rest.iter().position(|ch| *ch == '\n').unwrap_or(rest.len()));
-    }
-    // Block comment, nested.
-    if at(0) == '/' && at(1) == '*' {
-        let (mut depth, mut k) = (0usize, 0usize);
-        while k < rest.len() {
-            if rest[k] == '/' && at(k + 1) == '*' {
-                depth += 1;
-                k += 2;
-            } else if rest[k] == '*' && at(k + 1) == '/' {
-                depth -= 1;
-                k += 2;
-                if depth == 0 {
-                    break;
-                }
-            } else {
-                k += 1;
-            }
-        }
-        return Some(k);
-    }
-    // Raw strings: r"..", r#".."#, br#".."#.
-    let raw_start = match (at(0), at(1)) {
-        ('r', '"' | '#') if !ident_before => Some(1),
-        ('b', 'r') if !ident_before && matches!(at(2), '"' | '#') => Some(2),
-        _ => None,
-    };
-    if let Some(skip) = raw_start {
-        let hashes = rest[skip..].iter().take_while(|ch| **ch == '#').count();
-        if at(skip + hashes) == '"' {
-            let mut k = skip + hashes + 1;
-            while k < rest.len() {
-                if rest[k] == '"' && rest[k + 1..].iter().take(hashes).filter(|ch| **ch == '#').count() == hashes {
-                    return Some(k + 1 + hashes);
-                }
-                k += 1;
-            }
-            return Some(k);
-        }
-    }
-    // Strings and byte strings with escapes.
-    if at(0) == '"' || (at(0) == 'b' && at(1) == '"' && !ident_before) {
-        let mut k = if at(0) == 'b' { 2 } else { 1 };
-        while k < rest.len() && rest[k] != '"' {
-            k += if rest[k] == '\\' { 2 } else { 1 };
-        }
-        return Some(k + 1);
-    }
-    // Character literals ('{', '\n', '\''); a lifetime or label keeps its quote.
-    if at(0) == '\'' {
-        if at(1) == '\\' {
-            return rest[2..].iter().position(|ch| *ch == '\'').map(|p| p + 3);
-        }
-        if at(2) == '\'' {
-            return Some(3);
-        }
-    }
-    None
 }
 
 /// Every `fn` item with a body in `source`, in order of its `fn` line.
@@ -202,22 +107,6 @@ fn function_at(code: &[char], line_at: &[usize], fn_at: usize, after: usize) -> 
         name,
         lines: line_at[close] - line_at[fn_at] + 1,
     })
-}
-
-/// Every `.rs` file under `dir`, sorted.
-fn sources(dir: &Path, out: &mut Vec<PathBuf>) {
-    let mut entries: Vec<_> = std::fs::read_dir(dir)
-        .unwrap_or_else(|e| panic!("read {}: {e}", dir.display()))
-        .map(|e| e.expect("directory entry").path())
-        .collect();
-    entries.sort();
-    for p in entries {
-        if p.is_dir() {
-            sources(&p, out);
-        } else if p.extension().is_some_and(|x| x == "rs") {
-            out.push(p);
-        }
-    }
 }
 
 #[test]

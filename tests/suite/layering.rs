@@ -17,6 +17,7 @@
 //! import), then paths are read from the tokens, so a `use crate::{...}`
 //! group over several lines counts each module it names.
 
+use super::source_text::{blank_literals, sources};
 use std::collections::BTreeSet;
 use std::path::{Path, PathBuf};
 
@@ -133,104 +134,6 @@ impl Use {
             in_tests: false,
         }
     }
-}
-
-/// `text` with comments, string and character literals replaced by spaces
-/// (newlines kept, so lines still count).
-fn blank_literals(text: &str) -> String {
-    let c: Vec<char> = text.chars().collect();
-    let mut out = String::with_capacity(text.len());
-    let mut i = 0;
-    let blank = |out: &mut String, from: &[char]| {
-        for ch in from {
-            out.push(if *ch == '\n' { '\n' } else { ' ' });
-        }
-    };
-    while i < c.len() {
-        let rest = &c[i..];
-        let at = |k: usize| rest.get(k).copied().unwrap_or('\0');
-        // Line comment (doc comments too).
-        if at(0) == '/' && at(1) == '/' {
-            let end = rest.iter().position(|ch| *ch == '\n').unwrap_or(rest.len());
-            blank(&mut out, &rest[..end]);
-            i += end;
-            continue;
-        }
-        // Block comment, nested.
-        if at(0) == '/' && at(1) == '*' {
-            let (mut depth, mut k) = (0usize, 0usize);
-            while k < rest.len() {
-                if rest[k] == '/' && rest.get(k + 1) == Some(&'*') {
-                    depth += 1;
-                    k += 2;
-                } else if rest[k] == '*' && rest.get(k + 1) == Some(&'/') {
-                    depth -= 1;
-                    k += 2;
-                    if depth == 0 {
-                        break;
-                    }
-                } else {
-                    k += 1;
-                }
-            }
-            blank(&mut out, &rest[..k.min(rest.len())]);
-            i += k.min(rest.len());
-            continue;
-        }
-        let ident_before = i > 0 && (c[i - 1].is_alphanumeric() || c[i - 1] == '_');
-        // Raw strings: r"..", r#".."#, br#".."#.
-        let raw_start = match (at(0), at(1)) {
-            ('r', '"' | '#') if !ident_before => Some(1),
-            ('b', 'r') if !ident_before && matches!(at(2), '"' | '#') => Some(2),
-            _ => None,
-        };
-        if let Some(skip) = raw_start {
-            let hashes = rest[skip..].iter().take_while(|ch| **ch == '#').count();
-            if at(skip + hashes) == '"' {
-                let body = skip + hashes + 1;
-                let mut k = body;
-                while k < rest.len() {
-                    if rest[k] == '"' && rest[k + 1..].iter().take(hashes).filter(|ch| **ch == '#').count() == hashes {
-                        k += 1 + hashes;
-                        break;
-                    }
-                    k += 1;
-                }
-                blank(&mut out, &rest[..k.min(rest.len())]);
-                i += k.min(rest.len());
-                continue;
-            }
-        }
-        // Strings and byte strings with escapes.
-        if at(0) == '"' || (at(0) == 'b' && at(1) == '"' && !ident_before) {
-            let mut k = if at(0) == 'b' { 2 } else { 1 };
-            while k < rest.len() && rest[k] != '"' {
-                k += if rest[k] == '\\' { 2 } else { 1 };
-            }
-            let end = (k + 1).min(rest.len());
-            blank(&mut out, &rest[..end]);
-            i += end;
-            continue;
-        }
-        // Character literals ('{', '\n', '\''); a lifetime or label keeps its quote.
-        if at(0) == '\'' {
-            let end = if at(1) == '\\' {
-                rest[2..].iter().position(|ch| *ch == '\'').map(|p| p + 3)
-            } else if at(2) == '\'' {
-                Some(3)
-            } else {
-                None
-            };
-            if let Some(end) = end {
-                blank(&mut out, &rest[..end.min(rest.len())]);
-                i += end.min(rest.len());
-                continue;
-            }
-        }
-        out.push(c[i]);
-        i += 1;
-    }
-    out
 }
 
 #[derive(Debug, Clone, PartialEq, Eq)]
@@ -509,22 +412,6 @@ fn macro_calls(source: &str, macros: &[(String, String)]) -> Vec<(usize, String)
         }
     }
     out
-}
-
-/// Every `.rs` file under `dir`.
-fn sources(dir: &Path, out: &mut Vec<PathBuf>) {
-    let mut entries: Vec<_> = std::fs::read_dir(dir)
-        .unwrap_or_else(|e| panic!("read {}: {e}", dir.display()))
-        .map(|e| e.expect("directory entry").path())
-        .collect();
-    entries.sort();
-    for p in entries {
-        if p.is_dir() {
-            sources(&p, out);
-        } else if p.extension().is_some_and(|x| x == "rs") {
-            out.push(p);
-        }
-    }
 }
 
 /// The module path of a file under `src/`: `bridge/events.rs` is

@@ -40,6 +40,7 @@ mod identify_cli;
 mod layering;
 mod sitl_faults;
 mod sitl_interop;
+mod source_text;
 mod sweep_cli;
 mod tracking;
 mod web_view;
