@@ -105,6 +105,13 @@ pub const TARGET_OFFSETS: &[(u32, u8, u8)] = &[
     (50005, 4, 5),   // CUBEPILOT_FIRMWARE_UPDATE_RESP
 ];
 
+/// The (target system, target component) a decoded message is addressed
+/// to (a component 0 when it names none); `None` for a broadcast.
+pub fn message_target(m: &::mavlink::dialects::common::MavMessage) -> Option<(u8, u8)> {
+    use ::mavlink::Message;
+    m.target_system_id().map(|s| (s, m.target_component_id().unwrap_or(0)))
+}
+
 /// The (target system, target component) of a whole frame of message
 /// `msg_id`, read from its payload ([`TARGET_OFFSETS`]; a component 0 when
 /// the message has none); `None` for a message without a target (a

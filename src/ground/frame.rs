@@ -65,10 +65,7 @@ impl AnyFrame {
     /// included, `codec::targets`); a broadcast (`None`) when it has none.
     pub fn target(&self) -> Option<(u8, u8)> {
         match self {
-            AnyFrame::Known(f) => {
-                let m = &f.message;
-                m.target_system_id().map(|s| (s, m.target_component_id().unwrap_or(0)))
-            }
+            AnyFrame::Known(f) => crate::codec::targets::message_target(&f.message),
             AnyFrame::Unknown(f) => crate::codec::targets::raw_target(f.msg_id, &f.raw),
         }
     }

@@ -131,13 +131,6 @@ impl Vehicle for MavVehicle {
     }
 }
 
-/// The (system, component) a decoded message is addressed to; `None` for broadcasts.
-fn target_of(f: &Frame) -> Option<(u8, u8)> {
-    f.message
-        .target_system_id()
-        .map(|s| (s, f.message.target_component_id().unwrap_or(0)))
-}
-
 impl RawFramePort for MavClient {
     fn observe(&self, observer: Option<RawFrameObserver>) {
         match observer {
@@ -152,7 +145,7 @@ impl RawFramePort for MavClient {
                         raw: &f.raw,
                         source: (f.header.system_id as u8, f.header.component_id),
                         msg_id: f.message.message_id(),
-                        target: target_of(f),
+                        target: crate::codec::targets::message_target(&f.message),
                     })
                 }));
                 // Ids our dialect does not know (ArduPilot's EKF_STATUS_REPORT...):
