@@ -324,13 +324,7 @@ fn finish(
     write_summary(out, &report, &offline, spec, baselines)?;
     let flight_rows = read_csv(&out.join("log.csv")).context("read the flight's log.csv")?;
     if args.json {
-        println!(
-            "{}",
-            crate::log::Summary {
-                runs: vec![report.summary.clone()]
-            }
-            .to_json()
-        );
+        super::fly::print_summary_json(&report);
     } else {
         let table = Comparison {
             args,

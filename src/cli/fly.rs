@@ -189,6 +189,14 @@ pub fn apply_overrides(
 }
 
 /// One line per number of the flight's summary.
+/// The flight's `summary.json` record on stdout (`--json`).
+pub fn print_summary_json(report: &FlightReport) {
+    let summary = crate::log::Summary {
+        runs: vec![report.summary.clone()],
+    };
+    println!("{}", summary.to_json());
+}
+
 pub fn print_report(r: &FlightReport) {
     let s = &r.summary;
     eprintln!(
@@ -260,13 +268,7 @@ pub fn run(args: FlyArgs) -> anyhow::Result<()> {
         anyhow::Ok(report?)
     })?;
     if args.json {
-        println!(
-            "{}",
-            crate::log::Summary {
-                runs: vec![report.summary.clone()]
-            }
-            .to_json()
-        );
+        print_summary_json(&report);
     }
     print_report(&report);
     match &report.outcome {
