@@ -190,14 +190,14 @@ fn setup<E: std::fmt::Display>(what: &str) -> impl FnOnce(E) -> BenchError + '_ 
 /// The shipped PX4 profile and bridge config the benches fly.
 pub fn px4_setup(rate_hz: Option<f64>) -> Result<(Profile, CompanionConfig), BenchError> {
     let profile = Profile::parse(crate::config::embedded::PX4_X500, Path::new("sitl/px4-x500.toml")).map_err(setup("profile"))?;
-    let mut file = profile.controller.clone();
+    let mut flown = profile.clone();
     if let Some(hz) = rate_hz {
-        file.rate_hz = hz;
+        flown.controller.rate_hz = hz;
     }
     let cfg = CompanionConfig::parse(embedded::PX4_SITL, Path::new("px4-sitl.toml"))
         .map_err(setup("config"))?
         .with_url(LinkUrl::LOOPBACK_ANY)
-        .with_controller(file)
+        .with_profile(&flown)
         .map_err(|e| BenchError::Setup(format!("{} = {}: {}", e.key, e.value, e.reason)))?;
     let mut cfg = cfg;
     if let Some(hz) = rate_hz {

@@ -163,7 +163,7 @@ pub fn run(args: DemoArgs) -> anyhow::Result<()> {
     // The bridge listens on a port the OS picks; the SITL is told to send there.
     let cfg = CompanionConfig::parse(text, Path::new(name))?
         .with_url(LinkUrl::LOOPBACK_ANY)
-        .with_controller(profile.controller.clone())
+        .with_profile(&profile)
         .map_err(|e| anyhow::anyhow!("{}: {} = {}: {}", profile_path.display(), e.key, e.value, e.reason))?;
     let mission = Mission::figure8(args.omega, args.duration);
     let (cfg, mission) = apply_overrides(

@@ -534,6 +534,19 @@ impl CompanionConfig {
         Ok(self)
     }
 
+    /// Fly a SITL profile's own controller at the profile's own command
+    /// scale. The profile's `xi_init`, `xi_min`, `xi_max` and `gamma` are in
+    /// units of its full scale (xi5 = 1 / v_max), so they hold only at that
+    /// scale: the shipped bridge config may choose another (config/px4-sitl.toml
+    /// flies 5 m/s for headroom, the profiles' vehicles 3 m/s).
+    pub fn with_profile(self, profile: &crate::config::Profile) -> Result<CompanionConfig, Invalid> {
+        let mut cfg = self.with_controller(profile.controller.clone())?;
+        if profile.velocity_commands {
+            cfg.scale = profile.command.per_axis();
+        }
+        Ok(cfg)
+    }
+
     /// Fly another controller case (`--case`), same gains.
     pub fn with_case(mut self, case: ControllerCase) -> Result<CompanionConfig, Invalid> {
         let (controller, _) = self.controller_file.resolve(case)?;
@@ -978,7 +991,7 @@ mod tests {
                 "url = \"serial:/dev/ttyS0:fast\"",
                 "\"fast\" is not a number",
             ),
-            ("v_max_mps = 3.0", "v_max_mps = 1e300", "command.v_max_mps"),
+            ("v_max_mps = 5.0", "v_max_mps = 1e300", "command.v_max_mps"),
             ("own_component_id = 191", "own_component_id = 0", "connection.own_component_id"),
             (
                 "min = [-5.0, -5.0, -0.5]",

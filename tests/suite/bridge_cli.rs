@@ -27,9 +27,9 @@ fn invalid_inputs_are_refused_with_key_value_and_reason() {
         !ok && err.contains("failsafe.stale_ms") && err.contains("5.0") && err.contains("[20, 10000]"),
         "{err}"
     );
-    let bad = config_with(dir.path(), "px4-sitl.toml", &[("v_max_mps = 3.0", "v_max_mps = -3.0")]);
+    let bad = config_with(dir.path(), "px4-sitl.toml", &[("v_max_mps = 5.0", "v_max_mps = -5.0")]);
     let (ok, err) = fly(&["--config", bad.to_str().unwrap(), "--mission", m]);
-    assert!(!ok && err.contains("command.v_max_mps") && err.contains("-3.0"), "{err}");
+    assert!(!ok && err.contains("command.v_max_mps") && err.contains("-5.0"), "{err}");
     let bad = config_with(
         dir.path(),
         "px4-sitl.toml",
@@ -88,14 +88,14 @@ fn a_mission_faster_than_the_command_scale_is_refused_before_connecting() {
     let mission = mission(dir.path(), 10.0, "land");
     let cfg = config_with(dir.path(), "px4-sitl.toml", &[]);
     let out = dir.path().join("run");
-    // omega 2: 4.1 m/s peak against v_max_mps = 3 (and 7.6 m/s^2).
+    // omega 3: 6.2 m/s peak against v_max_mps = 5 (and 17 m/s^2).
     let (ok, err) = fly(&[
         "--config",
         cfg.to_str().unwrap(),
         "--mission",
         mission.to_str().unwrap(),
         "--omega",
-        "2",
+        "3",
         "--out",
         out.to_str().unwrap(),
     ]);

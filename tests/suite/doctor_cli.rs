@@ -306,7 +306,7 @@ fn doctor_fails_each_bad_setting_with_its_fix_and_passes_the_good_profiles() {
                 &[],
             ),
         ),
-        ("mission-too-fast", against("px4", None, "config/px4-sitl.toml", &["--omega", "2"])),
+        ("mission-too-fast", against("px4", None, "config/px4-sitl.toml", &["--omega", "3"])),
         ("wrong-baud", Box::new(wrong_baud_case)),
         ("ardrone-good", Box::new(|| ardrone_case(true))),
         ("ardrone-no-pose", Box::new(|| ardrone_case(false))),

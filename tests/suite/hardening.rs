@@ -52,7 +52,7 @@ fn values_that_panicked_or_slipped_through_are_refused_with_key_value_and_reason
             "url = \"serial:/dev/ttyS0:fast\"",
             "\"fast\" is not a number",
         ),
-        ("v_max_mps = 3.0", "v_max_mps = 1e300", "command.v_max_mps"),
+        ("v_max_mps = 5.0", "v_max_mps = 1e300", "command.v_max_mps"),
         ("own_component_id = 191", "own_component_id = 0", "connection.own_component_id"),
         ("min = [-5.0, -5.0, -0.5]", "min = [1.0, 1.0, 0.5]", "must contain the start point"),
     ] {
