@@ -182,6 +182,17 @@ pub struct AdaptationConfig {
     /// Which law (default: eq. 23).
     pub estimator: EstimatorKind,
     pub rls: RlsConfig,
+    /// With `projection`, also keep each axis's `xi_b >= kd * xi_a` (xi5 >=
+    /// kd1 xi1, ...): the command `xi_a (u_k' + kd u_k) + (xi_b - kd xi_a) v`
+    /// then never feeds the measured velocity back negatively, so the
+    /// compensator never raises the gain of the autopilot's own velocity
+    /// loop. A model learned with a time constant above 1 / kd does raise
+    /// it, and with the attitude lag the model leaves out, the two loops
+    /// can oscillate, which teaches a still slower model (measured: PX4 SIH
+    /// with more roll and pitch inertia, docs/airframes.md). The set is a
+    /// half-plane, so the projection keeps the law's Lyapunov argument.
+    /// Default false: the paper's law.
+    pub guard_inner_loop: bool,
 }
 
 impl Default for AdaptationConfig {
@@ -202,6 +213,7 @@ impl Default for AdaptationConfig {
             clip_escape_s: 2.0,
             estimator: EstimatorKind::Gradient,
             rls: RlsConfig::default(),
+            guard_inner_loop: false,
         }
     }
 }

@@ -46,6 +46,23 @@ impl AxisRls {
     }
 }
 
+/// The point of `{xi_b >= kd xi_a}` within the box `bounds` (`[min_a,
+/// min_b], [max_a, max_b]`) nearest `(xi_a, xi_b)`: unchanged inside it,
+/// else moved along the half-plane's normal, then back into the box along
+/// its edge. A box wholly outside the half-plane is left to the box.
+pub(super) fn guard_inner_loop(xi_a: f64, xi_b: f64, kd: f64, bounds: ([f64; 2], [f64; 2])) -> (f64, f64) {
+    let ([min_a, min_b], [max_a, max_b]) = bounds;
+    let excess = kd * xi_a - xi_b;
+    if !(excess > 0.0) || !(kd > 0.0) || kd * min_a > max_b {
+        return (xi_a, xi_b);
+    }
+    let n2 = kd * kd + 1.0;
+    let b = (xi_b + excess / n2).clamp(min_b, max_b);
+    let a = (xi_a - kd * excess / n2).clamp(min_a, max_a);
+    // On the clamped edge, the largest xi_a the half-plane allows.
+    (a.min(b / kd).max(min_a), b.max(kd * min_a))
+}
+
 /// |u_i| of a command that was clipped to the normalised range.
 const CLIPPED: f64 = 1.0;
 
@@ -142,6 +159,12 @@ impl Controller {
             for j in 0..8 {
                 next[j] = next[j].clamp(a.xi_min[j], a.xi_max[j]);
             }
+            if a.guard_inner_loop {
+                for i in 0..4 {
+                    let bounds = ([a.xi_min[i], a.xi_min[i + 4]], [a.xi_max[i], a.xi_max[i + 4]]);
+                    (next[i], next[i + 4]) = guard_inner_loop(next[i], next[i + 4], self.cfg.kd[i], bounds);
+                }
+            }
         }
         if next.iter().all(|v| v.is_finite()) && next != self.xi_hat {
             self.xi_hat = next;
@@ -236,5 +259,50 @@ impl Controller {
             }
         }
         Some(delta)
+    }
+}
+
+#[cfg(test)]
+mod guard_tests {
+    use super::guard_inner_loop;
+
+    const BOX: ([f64; 2], [f64; 2]) = ([0.03, 0.1], [0.6, 0.4]);
+
+    #[test]
+    fn a_model_inside_the_half_plane_is_left_alone() {
+        assert_eq!(guard_inner_loop(0.1, 0.2, 1.2, BOX), (0.1, 0.2));
+        assert_eq!(guard_inner_loop(0.5, 0.6, 1.2, BOX), (0.5, 0.6), "the box is the box's business");
+    }
+
+    #[test]
+    fn a_slow_high_gain_model_is_moved_onto_the_boundary_nearest_it() {
+        // What PX4 SIH with twice the inertia taught: xi1 0.35, xi5 0.10.
+        let (a, b) = guard_inner_loop(0.35, 0.10, 1.2, BOX);
+        assert!((b - 1.2 * a).abs() < 1e-12, "on the boundary: {a} {b}");
+        // The nearest point of the line is along its normal (1.2, -1).
+        let (da, db) = (a - 0.35, b - 0.10);
+        assert!((da * 1.0 + db * 1.2).abs() < 1e-12, "moved along the normal: {da} {db}");
+        assert!(a >= BOX.0[0] && a <= BOX.1[0] && b >= BOX.0[1] && b <= BOX.1[1]);
+    }
+
+    #[test]
+    fn the_result_stays_in_the_box_and_in_the_half_plane_everywhere() {
+        for ia in 0..=40 {
+            for ib in 0..=40 {
+                let (xa, xb) = (0.03 + 0.57 * ia as f64 / 40.0, 0.1 + 0.3 * ib as f64 / 40.0);
+                let (a, b) = guard_inner_loop(xa, xb, 1.2, BOX);
+                assert!(a >= BOX.0[0] - 1e-12 && a <= BOX.1[0] + 1e-12, "{xa} {xb} -> {a}");
+                assert!(b >= BOX.0[1] - 1e-12 && b <= BOX.1[1] + 1e-12, "{xa} {xb} -> {b}");
+                assert!(b >= 1.2 * a - 1e-12, "{xa} {xb} -> {a} {b}");
+            }
+        }
+    }
+
+    #[test]
+    fn nan_and_an_infeasible_box_pass_through_unharmed() {
+        let (a, b) = guard_inner_loop(f64::NAN, 0.2, 1.2, BOX);
+        assert!(a.is_nan() && b == 0.2, "the caller refuses a non-finite xi");
+        // kd * min_a > max_b: no point of the box satisfies the guard.
+        assert_eq!(guard_inner_loop(0.5, 0.2, 100.0, BOX), (0.5, 0.2));
     }
 }
