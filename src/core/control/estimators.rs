@@ -53,7 +53,9 @@ impl AxisRls {
 pub(super) fn guard_inner_loop(xi_a: f64, xi_b: f64, kd: f64, bounds: ([f64; 2], [f64; 2])) -> (f64, f64) {
     let ([min_a, min_b], [max_a, max_b]) = bounds;
     let excess = kd * xi_a - xi_b;
-    if !(excess > 0.0) || !(kd > 0.0) || kd * min_a > max_b {
+    // NaN compares false: a non-finite xi passes through to the caller's check.
+    let inside = excess.is_nan() || excess <= 0.0;
+    if inside || kd.is_nan() || kd <= 0.0 || kd * min_a > max_b {
         return (xi_a, xi_b);
     }
     let n2 = kd * kd + 1.0;
