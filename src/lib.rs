@@ -20,6 +20,7 @@ pub mod codec;
 pub mod config;
 pub mod core;
 pub mod doctor;
+pub mod firmware;
 pub mod ground;
 pub mod link;
 pub mod log;

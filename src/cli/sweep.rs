@@ -1,8 +1,10 @@
-//! `quadapt sweep FILE [--shard I/N]` and `quadapt sweep merge`.
+//! `quadapt sweep FILE [--shard I/N]`, `quadapt sweep merge` and
+//! `quadapt sweep table`.
 
-use crate::sweep::{merge, preamble, run_shard, Campaign, Shard};
+use crate::sweep::firmware::{self, FirmwareCampaign};
+use crate::sweep::{merge, preamble, preamble_of, run_shard, AnyCampaign, Campaign, Shard};
 use anyhow::{bail, Context};
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 
 #[derive(Debug, clap::Args)]
 #[command(args_conflicts_with_subcommands = true)]
@@ -15,9 +17,18 @@ pub struct SweepArgs {
     /// Kubernetes JOB_COMPLETION_INDEX); the runs with index % N == I.
     #[arg(long, default_value = "0/1")]
     pub shard: String,
-    /// Worker threads (0 = all cores).
+    /// Worker threads of an offline campaign (0 = all cores).
     #[arg(long, default_value_t = 0)]
     pub threads: usize,
+    /// Firmware campaigns: flights at once, each its own firmware process
+    /// and instance number (default 1; a firmware runs in real time, so at
+    /// most about half the cores).
+    #[arg(long)]
+    pub parallel: Option<usize>,
+    /// Firmware campaigns: where each run's directory goes (logs, the
+    /// firmware's console); default runs/<campaign name>.
+    #[arg(long)]
+    pub runs: Option<PathBuf>,
     /// Where the shard's table goes (default: stdout).
     #[arg(long)]
     pub out: Option<PathBuf>,
@@ -31,6 +42,15 @@ pub enum SweepCommand {
         #[arg(required = true)]
         parts: Vec<PathBuf>,
         /// Where the merged table goes (default: stdout).
+        #[arg(long)]
+        out: Option<PathBuf>,
+    },
+    /// The markdown table of a firmware campaign's merged table: a line per
+    /// vehicle and case (median of the repeats), grouped by firmware.
+    Table {
+        /// The merged table (or one shard's).
+        merged: PathBuf,
+        /// Where the markdown goes (default: stdout).
         #[arg(long)]
         out: Option<PathBuf>,
     },
@@ -61,32 +81,51 @@ fn write_out(out: &Option<PathBuf>, text: &str) -> anyhow::Result<()> {
     }
 }
 
+fn read(p: &Path) -> anyhow::Result<String> {
+    std::fs::read_to_string(p).with_context(|| format!("read {}", p.display()))
+}
+
 pub fn run(args: SweepArgs) -> anyhow::Result<()> {
-    if let Some(SweepCommand::Merge { parts, out }) = &args.merge {
-        let mut texts = Vec::new();
-        for p in parts {
-            texts.push((
-                p.display().to_string(),
-                std::fs::read_to_string(p).with_context(|| format!("read {}", p.display()))?,
-            ));
+    match &args.merge {
+        Some(SweepCommand::Merge { parts, out }) => {
+            let mut texts = Vec::new();
+            for p in parts {
+                texts.push((p.display().to_string(), read(p)?));
+            }
+            let merged = merge(&texts)?;
+            let runs = merged.lines().count().saturating_sub(2);
+            write_out(out, &merged)?;
+            eprintln!("merged {} parts: {runs} runs", parts.len());
+            return Ok(());
         }
-        let merged = merge(&texts)?;
-        let runs = merged.lines().count().saturating_sub(2);
-        write_out(out, &merged)?;
-        eprintln!("merged {} parts: {runs} runs", parts.len());
-        return Ok(());
+        Some(SweepCommand::Table { merged, out }) => {
+            let rows = firmware::read_rows(&read(merged)?).with_context(|| merged.display().to_string())?;
+            return write_out(out, &crate::sweep::table::markdown(&rows));
+        }
+        None => {}
     }
     let Some(file) = &args.file else {
-        bail!("give a campaign file (quadapt sweep FILE) or `quadapt sweep merge PARTS...`");
+        bail!("give a campaign file (quadapt sweep FILE), `quadapt sweep merge PARTS...` or `quadapt sweep table MERGED`");
     };
-    let text = std::fs::read_to_string(file).with_context(|| format!("read {}", file.display()))?;
-    let campaign = Campaign::parse(&text, file)?;
+    let text = read(file)?;
     let shard = Shard::parse(&args.shard)?;
+    match AnyCampaign::parse(&text, file)? {
+        AnyCampaign::Offline(c) => {
+            if args.parallel.is_some() || args.runs.is_some() {
+                bail!("--parallel and --runs are for firmware campaigns (kind = \"firmware\"); an offline campaign takes --threads");
+            }
+            run_offline(&args, &c, &text, shard)
+        }
+        AnyCampaign::Firmware(c) => run_firmware(&args, &c, &text, shard),
+    }
+}
+
+fn run_offline(args: &SweepArgs, campaign: &Campaign, text: &str, shard: Shard) -> anyhow::Result<()> {
     let mine = (0..campaign.total_runs()).filter(|i| shard.holds(*i)).count() as u64;
     // Live on a terminal, a plain line every 10 % or 5 s otherwise, with
     // the time left at the pace so far.
     let counter = super::progress::RunCounter::new(mine, "runs");
-    let table = run_shard(&campaign, shard, args.threads, &|n| counter.done(n))?;
+    let table = run_shard(campaign, shard, args.threads, &|n| counter.done(n))?;
     let took = counter.finish();
     super::progress::line(&format!(
         "  {mine} runs of {} (shard {}/{}) in {:.2} s",
@@ -95,7 +134,35 @@ pub fn run(args: SweepArgs) -> anyhow::Result<()> {
         shard.count,
         took.as_secs_f64()
     ));
-    write_out(&args.out, &(preamble(&campaign, &text, shard) + &table))
+    write_out(&args.out, &(preamble(campaign, text, shard) + &table))
+}
+
+fn run_firmware(args: &SweepArgs, campaign: &FirmwareCampaign, text: &str, shard: Shard) -> anyhow::Result<()> {
+    let mine = campaign.shard_runs(shard).len() as u64;
+    let runs = args.runs.clone().unwrap_or_else(|| PathBuf::from("runs").join(&campaign.name));
+    let parallel = args.parallel.unwrap_or(1);
+    if parallel == 0 {
+        bail!("--parallel 0: give at least 1 flight at once");
+    }
+    super::progress::line(&format!(
+        "  {mine} firmware flights of {} (shard {}/{}), {parallel} at once, run directories in {}",
+        campaign.total_runs(),
+        shard.index,
+        shard.count,
+        runs.display()
+    ));
+    let counter = super::progress::RunCounter::new(mine, "flights");
+    let table = firmware::run_shard(campaign, shard, parallel, &runs, &|n| counter.done(n))?;
+    let took = counter.finish();
+    let failed = firmware::read_rows(&table).map_or(0, |rows| rows.iter().filter(|r| !r.completed).count());
+    super::progress::line(&format!(
+        "  {mine} flights in {:.0} s, {failed} did not complete (their rows say why)",
+        took.as_secs_f64()
+    ));
+    write_out(
+        &args.out,
+        &(preamble_of(&campaign.name, text, campaign.total_runs(), shard) + &table),
+    )
 }
 
 #[cfg(test)]
@@ -107,8 +174,10 @@ mod tests {
         crate::cli::Cli::command().debug_assert();
         let parse = |args: &[&str]| crate::cli::Cli::try_parse_from_args(args);
         assert!(parse(&["sweep", "c.toml", "--shard", "1/4"]).is_ok());
+        assert!(parse(&["sweep", "c.toml", "--shard", "1/4", "--parallel", "2", "--runs", "r"]).is_ok());
         assert!(parse(&["sweep", "merge", "a.csv", "b.csv", "--out", "m.csv"]).is_ok());
         assert!(parse(&["sweep", "merge"]).is_err(), "merge needs parts");
+        assert!(parse(&["sweep", "table", "m.csv"]).is_ok());
         assert!(parse(&["bench", "faults", "--short", "--check"]).is_ok());
         assert!(parse(&["bench", "--repeats", "3"]).is_ok());
     }

@@ -18,7 +18,6 @@ use std::fs::File;
 use std::io::{BufWriter, Write};
 use std::net::{SocketAddr, UdpSocket};
 use std::path::Path;
-use std::process::Command;
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant, SystemTime, UNIX_EPOCH};
@@ -26,8 +25,6 @@ use std::time::{Duration, Instant, SystemTime, UNIX_EPOCH};
 use ::mavlink::dialects::common::{MavCmd, MavMessage, MavParamType, PARAM_SET_DATA, RC_CHANNELS_OVERRIDE_DATA};
 use ::mavlink::{MavHeader, MavlinkVersion};
 use quadapt::codec::mavlink::{command_long, decode_datagram, encode, param_name, FrameDecoder};
-
-use super::firmware::autopilots_dir;
 
 /// Microseconds since the Unix epoch (the clock `events.jsonl`'s `unix_ms` uses).
 pub fn now_us() -> u64 {
@@ -593,15 +590,9 @@ impl Drop for ApLink {
 /// `px4-<cmd> --instance N ARGS` (the PX4 shell's client for that
 /// instance's server); returns its exit success and its output.
 pub fn px4_shell(instance: u32, cmd: &str, args: &[&str]) -> (bool, String) {
-    let bin = autopilots_dir().join("px4/bin").join(format!("px4-{cmd}"));
-    let out = Command::new(&bin)
-        .arg("--instance")
-        .arg(instance.to_string())
-        .args(args)
-        .output()
-        .unwrap_or_else(|e| panic!("cannot run {}: {e}", bin.display()));
-    let text = format!("{}{}", String::from_utf8_lossy(&out.stdout), String::from_utf8_lossy(&out.stderr));
-    (out.status.success(), text)
+    super::firmware::autopilots()
+        .px4_shell(instance, cmd, args)
+        .unwrap_or_else(|e| panic!("{e}"))
 }
 
 /// `param set NAME VALUE` on PX4 instance `n`, checked with `param show`.

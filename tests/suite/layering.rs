@@ -32,8 +32,9 @@ const LAYERS: &[&[&str]] = &[
     &["codec"],
     // The wall or simulated clock; worker threads for batches of work.
     &["clock", "pool"],
-    // Transports by URL.
-    &["link"],
+    // Transports by URL; the real firmware as processes under instance
+    // locks (I/O, below any config: the campaign and the tests say what to fly).
+    &["link", "firmware"],
     // Config files and their limits.
     &["config"],
     // Run records: log.csv, summary.json, the tlog, xi.json, timing.

@@ -1,6 +1,8 @@
 //! Campaigns: a grid or Monte Carlo set of offline runs (the sim engine,
 //! [`crate::sim`]) over controller case, omega, wind, gusts, a payload step,
-//! model error and noise seed, split into shards that merge into one table.
+//! model error and noise seed, or a matrix of flights against the real
+//! firmware ([`firmware`]: vehicles x cases x repeats), split into shards
+//! that merge into one table.
 //!
 //! Run `i`'s parameters depend only on the campaign and `i` (its own ChaCha
 //! stream), so shard `k/N` (the runs with `i % N == k`) computes exactly the
@@ -17,6 +19,10 @@ use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
 use std::fmt::Write as _;
 use std::path::{Path, PathBuf};
+
+pub mod firmware;
+mod flight;
+pub mod table;
 
 /// A closed range `[lo, hi]` drawn uniformly (Monte Carlo) or split into
 /// `steps` values (grid).
@@ -82,6 +88,8 @@ fn default_profile() -> String {
 pub enum SweepError {
     #[error(transparent)]
     Config(#[from] ConfigError),
+    #[error(transparent)]
+    Firmware(#[from] crate::firmware::FirmwareError),
     #[error("campaign {key}: {reason}")]
     Invalid { key: String, reason: String },
     #[error("--shard {0}: expected I/N with 0 <= I < N (N >= 1)")]
@@ -126,6 +134,33 @@ impl Shard {
 
     pub fn holds(&self, run: u64) -> bool {
         run % self.count as u64 == self.index as u64
+    }
+}
+
+/// A campaign file of either kind: offline runs (no `kind` key, as every
+/// campaign before the firmware ones) or firmware flights (`kind = "firmware"`).
+#[derive(Debug, Clone, PartialEq)]
+pub enum AnyCampaign {
+    Offline(Campaign),
+    Firmware(firmware::FirmwareCampaign),
+}
+
+impl AnyCampaign {
+    pub fn parse(text: &str, path: &Path) -> Result<AnyCampaign, SweepError> {
+        let table: toml::Table = crate::config::parse_toml(text, path)?;
+        match table.get("kind") {
+            None => Ok(AnyCampaign::Offline(Campaign::parse(text, path)?)),
+            Some(toml::Value::String(k)) if k == firmware::KIND => {
+                Ok(AnyCampaign::Firmware(firmware::FirmwareCampaign::parse(text, path)?))
+            }
+            Some(other) => Err(invalid(
+                "kind",
+                format!(
+                    "{other}: \"{}\" for a firmware campaign; an offline campaign has no kind",
+                    firmware::KIND
+                ),
+            )),
+        }
     }
 }
 
@@ -385,11 +420,14 @@ pub fn run_shard(campaign: &Campaign, shard: Shard, threads: usize, on_done: &(d
 /// The `# campaign` line that heads every shard's table: what it is a
 /// part of, so that the merge refuses parts of different campaigns.
 pub fn preamble(campaign: &Campaign, campaign_text: &str, shard: Shard) -> String {
+    preamble_of(&campaign.name, campaign_text, campaign.total_runs(), shard)
+}
+
+/// The `# campaign` line of campaign `name` of `runs` runs (any kind).
+pub fn preamble_of(name: &str, campaign_text: &str, runs: u64, shard: Shard) -> String {
     format!(
-        "# campaign {} fingerprint {:016x} runs {} shard {}/{}\n",
-        campaign.name,
+        "# campaign {name} fingerprint {:016x} runs {runs} shard {}/{}\n",
         fingerprint(campaign_text),
-        campaign.total_runs(),
         shard.index,
         shard.count
     )
@@ -433,11 +471,11 @@ struct TableRow {
     xi8: f64,
 }
 
-/// A field of a table line that did not parse, named by its column.
-fn table_field_reason(e: &csv::Error) -> String {
+/// A field of a table line that did not parse, named by its column of `header`.
+fn table_field_reason(e: &csv::Error, header: &str) -> String {
     match e.kind() {
         csv::ErrorKind::Deserialize { err, .. } => {
-            let column = err.field().and_then(|i| HEADER.split(',').nth(i as usize)).unwrap_or("?");
+            let column = err.field().and_then(|i| header.split(',').nth(i as usize)).unwrap_or("?");
             format!("column `{column}`: {}", err.kind())
         }
         _ => e.to_string(),
@@ -445,6 +483,8 @@ fn table_field_reason(e: &csv::Error) -> String {
 }
 
 struct Part {
+    /// The table's header: an offline campaign's or a firmware campaign's.
+    header: &'static str,
     campaign: String,
     fingerprint: String,
     runs: u64,
@@ -467,9 +507,10 @@ fn parse_part(name: &str, text: &str) -> Result<Part, SweepError> {
     // merge keeps each line's own text, so the merged table is the shards'
     // bytes.
     let body: Vec<&str> = it.collect();
-    if body.first() != Some(&HEADER) {
-        return Err(bad("the table header differs"));
-    }
+    let header = [HEADER, firmware::HEADER]
+        .into_iter()
+        .find(|h| body.first() == Some(h))
+        .ok_or_else(|| bad("the table header differs"))?;
     let mut reader = csv::ReaderBuilder::new()
         .has_headers(true)
         .from_reader(text.as_bytes()[pre.len()..].trim_ascii_start());
@@ -480,7 +521,7 @@ fn parse_part(name: &str, text: &str) -> Result<Part, SweepError> {
         let more = reader.read_byte_record(&mut record).map_err(|e| {
             let line = e.position().map_or(0, |p| p.line() + 1);
             match e.kind() {
-                csv::ErrorKind::UnequalLengths { len, .. } => bad(&format!("line {line}: {len} fields, not {}", HEADER.split(',').count())),
+                csv::ErrorKind::UnequalLengths { len, .. } => bad(&format!("line {line}: {len} fields, not {}", header.split(',').count())),
                 _ => bad(&format!("line {line}: {e}")),
             }
         })?;
@@ -489,16 +530,20 @@ fn parse_part(name: &str, text: &str) -> Result<Part, SweepError> {
         }
         // Line numbers of the file: the `# campaign` line is line 1.
         let csv_line = record.position().map_or(0, |p| p.line());
-        let row: TableRow = record
-            .deserialize(Some(&headers))
-            .map_err(|e| bad(&format!("line {}: {}", csv_line + 1, table_field_reason(&e))))?;
+        let field_error = |e: csv::Error| bad(&format!("line {}: {}", csv_line + 1, table_field_reason(&e, header)));
+        let run = if header == HEADER {
+            record.deserialize::<TableRow>(Some(&headers)).map_err(field_error)?.run
+        } else {
+            record.deserialize::<firmware::FlightRow>(Some(&headers)).map_err(field_error)?.run
+        };
         let text = (csv_line as usize)
             .checked_sub(1)
             .and_then(|k| body.get(k))
             .ok_or_else(|| bad(&format!("line {}: not one run per line", csv_line + 1)))?;
-        lines.push((row.run, text.to_string()));
+        lines.push((run, text.to_string()));
     }
     Ok(Part {
+        header,
         campaign: f[2].to_string(),
         fingerprint: f[4].to_string(),
         runs,
@@ -513,7 +558,7 @@ pub fn merge(parts: &[(String, String)]) -> Result<String, SweepError> {
     let parts: Vec<Part> = parts.iter().map(|(n, t)| parse_part(n, t)).collect::<Result<_, _>>()?;
     let first = parts.first().ok_or_else(|| SweepError::Merge("nothing to merge".into()))?;
     for p in &parts {
-        if p.campaign != first.campaign || p.fingerprint != first.fingerprint || p.runs != first.runs {
+        if p.header != first.header || p.campaign != first.campaign || p.fingerprint != first.fingerprint || p.runs != first.runs {
             return Err(SweepError::Merge(format!(
                 "parts of different campaigns ({} {} and {} {})",
                 first.campaign, first.fingerprint, p.campaign, p.fingerprint
@@ -541,8 +586,8 @@ pub fn merge(parts: &[(String, String)]) -> Result<String, SweepError> {
         )));
     }
     let mut out = format!(
-        "# campaign {} fingerprint {} runs {} shard 0/1\n{HEADER}\n",
-        first.campaign, first.fingerprint, first.runs
+        "# campaign {} fingerprint {} runs {} shard 0/1\n{}\n",
+        first.campaign, first.fingerprint, first.runs, first.header
     );
     for (_, l) in all {
         out.push_str(&l);
