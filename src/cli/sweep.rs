@@ -17,9 +17,9 @@ pub struct SweepArgs {
     /// Kubernetes JOB_COMPLETION_INDEX); the runs with index % N == I.
     #[arg(long, default_value = "0/1")]
     pub shard: String,
-    /// Worker threads of an offline campaign (0 = all cores).
-    #[arg(long, default_value_t = 0)]
-    pub threads: usize,
+    /// Worker threads of an offline campaign (default 0 = all cores).
+    #[arg(long)]
+    pub threads: Option<usize>,
     /// Firmware campaigns: flights at once, each its own firmware process
     /// and instance number (default 1; a firmware runs in real time, so at
     /// most about half the cores).
@@ -116,7 +116,12 @@ pub fn run(args: SweepArgs) -> anyhow::Result<()> {
             }
             run_offline(&args, &c, &text, shard)
         }
-        AnyCampaign::Firmware(c) => run_firmware(&args, &c, &text, shard),
+        AnyCampaign::Firmware(c) => {
+            if args.threads.is_some() {
+                bail!("--threads is for offline campaigns; a firmware campaign takes --parallel (flights at once)");
+            }
+            run_firmware(&args, &c, &text, shard)
+        }
     }
 }
 
@@ -125,7 +130,7 @@ fn run_offline(args: &SweepArgs, campaign: &Campaign, text: &str, shard: Shard) 
     // Live on a terminal, a plain line every 10 % or 5 s otherwise, with
     // the time left at the pace so far.
     let counter = super::progress::RunCounter::new(mine, "runs");
-    let table = run_shard(campaign, shard, args.threads, &|n| counter.done(n))?;
+    let table = run_shard(campaign, shard, args.threads.unwrap_or(0), &|n| counter.done(n))?;
     let took = counter.finish();
     super::progress::line(&format!(
         "  {mine} runs of {} (shard {}/{}) in {:.2} s",

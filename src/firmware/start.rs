@@ -63,6 +63,8 @@ fn udp_client(a: SocketAddr) -> String {
 impl Autopilots {
     /// A fresh working directory `ROOT/TAG-N-PID` (kept afterwards for its logs).
     fn work_dir(root: &Path, tag: &str, instance: u32) -> Result<PathBuf, FirmwareError> {
+        // Absolute: the firmware runs in it, and reads the files named here from there.
+        let root = std::path::absolute(root).map_err(io(format!("the absolute path of {}", root.display())))?;
         let dir = root.join(format!("{tag}-{instance}-{}", std::process::id()));
         let _ = std::fs::remove_dir_all(&dir);
         std::fs::create_dir_all(&dir).map_err(io(format!("create {}", dir.display())))?;

@@ -376,3 +376,31 @@ pub fn run_shard(
     }
     Ok(out)
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_header_names_the_rows_fields_in_order() {
+        let mut w = csv::Writer::from_writer(Vec::new());
+        let plan = FlightPlan {
+            index: 3,
+            vehicle: VehicleSpec {
+                name: "v".into(),
+                firmware: "px4".into(),
+                model: None,
+                params: BTreeMap::new(),
+                config: "c.toml".into(),
+                mission: "m.toml".into(),
+                nominal: false,
+            },
+            case: "adaptive".into(),
+            repeat: 0,
+            mission_s: 60.0,
+        };
+        w.serialize(FlightRow::failed(&plan, "why")).unwrap();
+        let text = String::from_utf8(w.into_inner().unwrap()).unwrap();
+        assert_eq!(text.lines().next(), Some(HEADER));
+    }
+}

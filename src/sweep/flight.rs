@@ -232,7 +232,9 @@ fn wait_flight(mut fly: FlyChild, mut fw: FirmwareProcess, limit: Duration) -> R
             let text = std::fs::read_to_string(&fly.stderr).unwrap_or_default();
             return Err(format!("fly exited ({status}): {}", last_line(&text)));
         }
-        if !fw.is_running() {
+        // ArduPilot's PANIC (a defaults file it cannot read, say) leaves the
+        // process up, trying to dump its stack.
+        if !fw.is_running() || fw.console_text().contains("PANIC:") {
             return Err(format!(
                 "{} (instance {}) exited during the flight: {}",
                 fw.firmware.name(),

@@ -42,5 +42,6 @@ mod sitl_faults;
 mod sitl_interop;
 mod source_text;
 mod sweep_cli;
+mod sweep_firmware;
 mod tracking;
 mod web_view;
