@@ -1,267 +1,163 @@
-//! Other airframes on the real firmware, each flown with the one shipped
-//! config of its firmware (not retuned): ArduCopter SITL's `hexa`
-//! (`FRAME_CLASS` 2, `FRAME_TYPE` 0) and `y6` (`FRAME_CLASS` 5, `FRAME_TYPE` 0), PX4 SIH
-//! with 30 % more mass (`SIH_MASS` 1.3) and twice the drag (`SIH_KDV` 2).
-//! Every frame flies `adaptive` and the `feedforward` baseline side by
-//! side, one firmware process each, and the table of both against the
-//! estimate and against the simulator's ground truth is printed
-//! (docs/airframes.md keeps it with the command that flew it).
+//! Other airframes on the real firmware, flown through the campaign
+//! machinery as a cluster would fly the whole matrix: the CI subset of
+//! issue 30's matrix (`examples/campaigns/firmware-ci.toml`: ArduCopter
+//! SITL's `hexa` and `y6`, PX4 SIH with 30 % more mass and twice the drag,
+//! each `adaptive` and `feedforward` with the one shipped config of its
+//! firmware, not retuned) as two shards side by side, each a `quadapt
+//! sweep --shard k/2 --parallel 2` process (four firmware processes at a
+//! time at most), then `quadapt sweep merge` and `quadapt sweep table`.
 //!
-//! The two firmware take turns (four processes at a time), so that this
-//! file fits beside tests/real_firmware.rs, which flies its own pairs.
-//! Each figure is one real-time sample on a shared machine.
+//! Run i is (vehicle, case): shard 0 flies the adaptive runs, shard 1 the
+//! feedforward ones, so every vehicle's pair flies at the same time, and
+//! the two ArduCopter vehicles fly before the two PX4 ones. Each figure is
+//! one real-time sample on a shared machine (docs/airframes.md keeps the
+//! table with the command that flew it).
 
-#[path = "common/bridge.rs"]
-mod bridge;
 mod common;
 
-use bridge::{fly_mission, read, FlightLogs};
-use common::faults::px4_param_set;
-use common::firmware::{self, start_arducopter_frame, start_px4, Firmware, FirmwareProcess};
+use common::firmware::{self, Firmware};
+use quadapt::sweep::firmware::{read_rows, FlightRow};
 use std::path::{Path, PathBuf};
+use std::process::{Command, Stdio};
 use std::time::{Duration, Instant};
 
-static ONE_FIRMWARE_AT_A_TIME: std::sync::Mutex<()> = std::sync::Mutex::new(());
-
-const CASES: [&str; 2] = ["adaptive", "feedforward"];
-
-fn out_dir(tag: &str) -> PathBuf {
+fn test_dir() -> PathBuf {
     let dir = firmware::autopilots_dir()
         .join("runs")
-        .join(format!("frames-{tag}-{}", std::process::id()));
+        .join(format!("frames-campaign-{}", std::process::id()));
     let _ = std::fs::remove_dir_all(&dir);
     std::fs::create_dir_all(&dir).expect("test directory");
     dir
 }
 
-fn case_config(dir: &Path, name: &str, case: &str) -> PathBuf {
-    bridge::config_with(dir, name, &[("case = \"adaptive\"", &format!("case = \"{case}\""))])
+/// `quadapt ARGS` from the repository root (the campaign's paths are from
+/// there), pointed at the same firmware and instance locks as this test.
+fn quadapt(args: &[&str]) -> Command {
+    let a = firmware::autopilots();
+    let mut cmd = Command::new(common::quadapt_bin());
+    cmd.current_dir(common::root())
+        .args(args)
+        .env("QUADAPT_AUTOPILOTS", &a.dir)
+        .env("QUADAPT_FIRMWARE_SRC", &a.source);
+    cmd
 }
 
-fn tail(text: &str, n: usize) -> String {
-    let lines: Vec<&str> = text.lines().collect();
-    lines[lines.len().saturating_sub(n)..].join("\n")
+fn path(p: &Path) -> &str {
+    p.to_str().expect("test paths are UTF-8")
 }
 
-/// Wait for `fly` to land and exit; the firmware's console in the panic message otherwise.
-fn finish(mut fly: bridge::Proc, dir: &Path, fw: &mut FirmwareProcess, limit: Duration) -> FlightLogs {
+/// Both shards side by side; each one's stderr in `dir/shard-K.stderr`.
+fn fly_shards(dir: &Path, limit: Duration) {
+    let campaign = "examples/campaigns/firmware-ci.toml";
+    let runs = dir.join("runs");
+    let mut shards: Vec<(u32, common::Reaped)> = (0..2)
+        .map(|k| {
+            let err = std::fs::File::create(dir.join(format!("shard-{k}.stderr"))).expect("stderr file");
+            let child = quadapt(&["sweep", campaign, "--shard", &format!("{k}/2"), "--parallel", "2"])
+                .args(["--runs", path(&runs), "--out", path(&dir.join(format!("part-{k}.csv")))])
+                .stdout(Stdio::null())
+                .stderr(err)
+                .spawn()
+                .expect("start quadapt sweep");
+            (k, common::Reaped(child))
+        })
+        .collect();
     let t0 = Instant::now();
-    loop {
-        if let Ok(Some(status)) = fly.child.try_wait() {
-            assert!(
-                status.success(),
-                "fly against {} exited {status}:\n{}\n--- firmware console (tail)\n{}",
-                fw.firmware.name(),
-                read(&dir.join("fly.stderr")),
-                tail(&fw.console_text(), 40)
-            );
-            return FlightLogs::load(&dir.join("out"));
-        }
-        assert!(
-            t0.elapsed() < limit,
-            "fly against {} ran over {limit:?}:\n{}",
-            fw.firmware.name(),
-            read(&dir.join("fly.stderr"))
-        );
-        assert!(fw.is_running(), "{} exited:\n{}", fw.firmware.name(), tail(&fw.console_text(), 40));
-        std::thread::sleep(Duration::from_millis(200));
-    }
-}
-
-/// rms of `f(row)` over rows with `lo <= t < hi`.
-fn rms(logs: &FlightLogs, lo: f64, hi: f64, f: impl Fn(&quadapt::log::LogRow) -> Option<f64>) -> f64 {
-    let v: Vec<f64> = logs.rows.iter().filter(|r| r.t >= lo && r.t < hi).filter_map(f).collect();
-    if v.is_empty() {
-        return f64::NAN;
-    }
-    (v.iter().map(|x| x * x).sum::<f64>() / v.len() as f64).sqrt()
-}
-
-/// One row of the table: the estimate's error whole / last 30 s / max and
-/// its yaw rms, the same against the truth, and the estimate's horizontal
-/// distance from the truth.
-struct Row {
-    frame: String,
-    case: &'static str,
-    whole: f64,
-    last30: f64,
-    max: f64,
-    yaw: f64,
-    truth_whole: f64,
-    truth_last30: f64,
-    drift_h: f64,
-    drift_v: f64,
-    failsafes: Vec<String>,
-}
-
-impl Row {
-    fn of(frame: &str, case: &'static str, logs: &FlightLogs) -> Row {
-        let end = logs.rows.last().map_or(0.0, |r| r.t) + 0.1;
-        let t = &logs.run()["truth"];
-        Row {
-            frame: frame.to_string(),
-            case,
-            whole: rms(logs, 0.0, end, |r| Some(r.e)),
-            last30: rms(logs, end - 30.1, end, |r| Some(r.e)),
-            max: logs.rows.iter().map(|r| r.e).fold(0.0, f64::max),
-            yaw: rms(logs, 0.0, end, |r| {
-                let d = r.reference[3] - r.pose[3];
-                Some((d + std::f64::consts::PI).rem_euclid(2.0 * std::f64::consts::PI) - std::f64::consts::PI)
-            }),
-            truth_whole: rms(logs, 0.0, end, |r| r.truth.map(|t| t.e)),
-            truth_last30: rms(logs, end - 30.1, end, |r| r.truth.map(|t| t.e)),
-            drift_h: t["estimate_drift"]["rms_horizontal"].as_f64().unwrap_or(f64::NAN),
-            drift_v: t["estimate_drift"]["rms_vertical"].as_f64().unwrap_or(f64::NAN),
-            failsafes: logs.failsafes(),
-        }
-    }
-
-    fn line(&self) -> String {
-        format!(
-            "| {} | {} | {:.3} / {:.3} | {:.2} | {:.3} | {:.3} / {:.3} | {:.3} / {:.3} | {} |",
-            self.frame,
-            self.case,
-            self.whole,
-            self.last30,
-            self.max,
-            self.yaw,
-            self.truth_whole,
-            self.truth_last30,
-            self.drift_h,
-            self.drift_v,
-            if self.failsafes.is_empty() {
-                "-".to_string()
-            } else {
-                self.failsafes.join("; ")
+    while !shards.is_empty() {
+        let stderr = |k: u32| std::fs::read_to_string(dir.join(format!("shard-{k}.stderr"))).unwrap_or_default();
+        for (k, s) in &mut shards {
+            if let Ok(Some(status)) = s.0.try_wait() {
+                assert!(status.success(), "shard {k}/2 exited {status}:\n{}", stderr(*k));
             }
-        )
+        }
+        shards.retain_mut(|(_, s)| matches!(s.0.try_wait(), Ok(None)));
+        assert!(t0.elapsed() < limit, "the shards ran over {limit:?}");
+        std::thread::sleep(Duration::from_millis(500));
     }
 }
 
-fn print_table(fw: &str, rows: &[Row]) -> String {
-    let mut t = format!(
-        "{fw}, shipped config, one real-time flight each:\n\
-         | frame | case | e rms whole / last 30 s (m) | max (m) | yaw rms (rad) | against the truth: whole / last 30 s (m) | estimate off the truth, rms horizontal / vertical (m) | failsafes |\n\
-         | --- | --- | --- | --- | --- | --- | --- | --- |\n"
-    );
+/// When a run's flight began and ended (Unix ms of its first and last
+/// timeline events): runs whose windows overlap flew at the same time.
+fn flight_window(r: &FlightRow) -> (u64, u64) {
+    let text = std::fs::read_to_string(Path::new(&r.run_dir).join("fly/events.jsonl")).unwrap_or_default();
+    let ms: Vec<u64> = text
+        .lines()
+        .filter_map(|l| serde_json::from_str::<serde_json::Value>(l).ok())
+        .filter_map(|e| e["unix_ms"].as_u64())
+        .collect();
+    (ms.first().copied().unwrap_or(0), ms.last().copied().unwrap_or(0))
+}
+
+/// Every run once, completed, with an instance number of its own among
+/// the runs flying beside it and its firmware's directory named by it.
+fn assert_every_run_once_on_its_own_instance(rows: &[FlightRow], table: &str) {
+    let runs: Vec<u64> = rows.iter().map(|r| r.run).collect();
+    assert_eq!(runs, (0..8).collect::<Vec<u64>>(), "the merge holds every run once\n{table}");
     for r in rows {
-        t.push_str(&r.line());
-        t.push('\n');
+        assert!(r.completed, "run {} ({} {}) did not complete: {}\n{table}", r.run, r.vehicle, r.case, r.reason);
+        let n = r.instance.unwrap_or_else(|| panic!("run {}: no instance\n{table}", r.run));
+        let prefix = format!("{}-{n}-", if r.firmware == "px4" { "px4" } else { "arducopter" });
+        let named = std::fs::read_dir(&r.run_dir)
+            .expect("run directory")
+            .filter_map(Result::ok)
+            .any(|e| e.file_name().to_string_lossy().starts_with(&prefix));
+        assert!(named, "run {}: no {prefix}* firmware directory in {}", r.run, r.run_dir);
     }
-    println!("{t}");
-    t
+    for (k, a) in rows.iter().enumerate() {
+        for b in &rows[k + 1..] {
+            let (wa, wb) = (flight_window(a), flight_window(b));
+            if wa.0 < wb.1 && wb.0 < wa.1 {
+                assert_ne!(a.instance, b.instance, "runs {} and {} flew at once on one instance\n{table}", a.run, b.run);
+            }
+        }
+    }
 }
 
 /// Every flight flew its mission, on the truth as well as the estimate,
-/// and on every frame the adaptive law tracks the estimate closer than the
-/// feed-forward baseline flown beside it (measured 1.5-3 x closer,
-/// docs/airframes.md).
-fn assert_flown(table: &str, rows: &[Row], logs: &[FlightLogs]) {
+/// without touching the ground or taking an estimator reset (no fault is
+/// injected: a reset here is a motion the vehicle flew, which the jump
+/// gate would shift out of the reference), and on every vehicle the
+/// adaptive law tracks the estimate closer than the feed-forward baseline
+/// flown beside it (measured 1.5-3 x closer, docs/airframes.md).
+fn assert_flown(rows: &[FlightRow], table: &str) {
     for pair in rows.chunks(2) {
-        if let [a, f] = pair {
-            assert!(a.case == "adaptive" && f.case == "feedforward", "rows out of order\n{table}");
-            assert!(
-                a.whole < f.whole,
-                "{}: adaptive {:.3} m against feedforward {:.3} m\n{table}",
-                a.frame,
-                a.whole,
-                f.whole
-            );
-        }
+        let [a, f] = pair else { panic!("an odd row count\n{table}") };
+        assert!(a.case == "adaptive" && f.case == "feedforward" && a.vehicle == f.vehicle, "rows out of order\n{table}");
+        let (ea, ef) = (a.e_rms.unwrap_or(f64::NAN), f.e_rms.unwrap_or(f64::NAN));
+        assert!(ea < ef, "{}: adaptive {ea:.3} m against feedforward {ef:.3} m\n{table}", a.vehicle);
     }
-    for (r, l) in rows.iter().zip(logs) {
-        assert!(l.rows.len() > 1000, "{} {}: {} rows\n{table}", r.frame, r.case, l.rows.len());
-        assert!(
-            r.whole.is_finite() && r.truth_whole.is_finite(),
-            "{} {}: no truth\n{table}",
-            r.frame,
-            r.case
-        );
-        assert!(
-            !r.failsafes.iter().any(|f| f.starts_with("ground_contact")),
-            "{} {} touched the ground\n{table}",
-            r.frame,
-            r.case
-        );
-        // No fault is injected: a reset taken here is a motion the vehicle
-        // flew, which the jump gate would shift out of the reference (it did
-        // on PX4 SIH before the gate read the observed drift: 1-6 a flight).
-        let resets = l.summary["runs"][0]["estimator_resets"].as_u64().unwrap_or(0);
+    for r in rows {
+        let log = std::fs::read_to_string(Path::new(&r.run_dir).join("fly/log.csv")).unwrap_or_default();
+        assert!(log.lines().count() > 1000, "{} {}: {} log rows\n{table}", r.vehicle, r.case, log.lines().count());
+        assert!(r.truth_rms.is_some_and(f64::is_finite), "{} {}: no truth\n{table}", r.vehicle, r.case);
+        assert!(!r.failsafes.contains("ground_contact"), "{} {} touched the ground\n{table}", r.vehicle, r.case);
         assert_eq!(
-            resets, 0,
-            "{} {}: {resets} estimator resets taken without a fault\n{table}",
-            r.frame, r.case
+            r.estimator_resets,
+            Some(0),
+            "{} {}: estimator resets taken without a fault\n{table}",
+            r.vehicle,
+            r.case
         );
     }
 }
 
 #[test]
-fn arducopter_hexa_and_y6_fly_on_the_shipped_config() {
-    if !firmware::available(Firmware::ArduPilot, "real_firmware_frames::arducopter") {
+fn the_ci_matrix_flies_as_two_shards_side_by_side_and_merges() {
+    if !firmware::available(Firmware::ArduPilot, "real_firmware_frames") || !firmware::available(Firmware::Px4, "real_firmware_frames") {
         return;
     }
-    let _turn = ONE_FIRMWARE_AT_A_TIME.lock().unwrap_or_else(|p| p.into_inner());
-    // The frame class and type ArduPilot's Tools/autotest gives these
-    // models (default_params/copter-hexa.parm, copter-y6.parm; FRAME_TYPE
-    // 0 as copter.parm sets it: SITL's `quad` and `hexa` are + frames),
-    // without the attitude tuning those files add: the firmware's own
-    // loops stay as copter.parm sets them for the quad. Measured here, a
-    // type that does not match the model mixes its motors wrongly: `y6`
-    // with FRAME_TYPE 10 struck the ground again and again after take-off,
-    // `hexa` with FRAME_TYPE 1 (X) flew with a standing yaw error
-    // (docs/airframes.md).
-    let frames = [("hexa", "FRAME_CLASS 2\nFRAME_TYPE 0\n"), ("y6", "FRAME_CLASS 5\nFRAME_TYPE 0\n")];
-    let mission = common::root().join("config/missions/figure8.toml");
-    let mut running = Vec::new();
-    for (model, params) in frames {
-        for case in CASES {
-            let dir = out_dir(&format!("ap-{model}-{case}"));
-            let cfg = case_config(&dir, "ardupilot-sitl.toml", case);
-            let mut fly = fly_mission(&cfg, &mission, "udpin:127.0.0.1:0", &dir.join("out"), &[], &dir);
-            let fw = start_arducopter_frame(&format!("{model}-{case}"), fly.link_addr(Duration::from_secs(20)), model, params);
-            running.push((model, case, dir, fly, fw));
-        }
-    }
-    let mut rows = Vec::new();
-    let mut logs = Vec::new();
-    for (model, case, dir, fly, mut fw) in running {
-        let l = finish(fly, &dir, &mut fw, Duration::from_secs(300));
-        rows.push(Row::of(&format!("ArduCopter `{model}`"), case, &l));
-        logs.push(l);
-    }
-    let table = print_table("ArduCopter SITL", &rows);
-    assert_flown(&table, &rows, &logs);
-}
-
-#[test]
-fn px4_sih_heavier_and_draggier_fly_on_the_shipped_config() {
-    if !firmware::available(Firmware::Px4, "real_firmware_frames::px4") {
-        return;
-    }
-    let _turn = ONE_FIRMWARE_AT_A_TIME.lock().unwrap_or_else(|p| p.into_inner());
-    let variants = [("SIH_MASS", "1.3"), ("SIH_KDV", "2.0")];
-    let mission = common::root().join("config/missions/figure8-outdoor.toml");
-    let mut running = Vec::new();
-    for (name, value) in variants {
-        for case in CASES {
-            let dir = out_dir(&format!("px4-{name}-{case}"));
-            let mut fw = start_px4(&format!("{name}-{case}"));
-            fw.wait_console("Startup script returned successfully", Duration::from_secs(30));
-            // SIH reads its parameters again when one changes: the vehicle
-            // is the changed one from here on, before the bridge connects.
-            px4_param_set(fw.instance, name, value);
-            let cfg = case_config(&dir, "px4-sitl.toml", case);
-            let fly = fly_mission(&cfg, &mission, &firmware::px4_bridge_url(fw.instance), &dir.join("out"), &[], &dir);
-            running.push((name, value, case, dir, fly, fw));
-        }
-    }
-    let mut rows = Vec::new();
-    let mut logs = Vec::new();
-    for (name, value, case, dir, fly, mut fw) in running {
-        let l = finish(fly, &dir, &mut fw, Duration::from_secs(240));
-        rows.push(Row::of(&format!("PX4 SIH, `{name}` {value}"), case, &l));
-        logs.push(l);
-    }
-    let table = print_table("PX4 SIH", &rows);
-    assert_flown(&table, &rows, &logs);
+    let dir = test_dir();
+    fly_shards(&dir, Duration::from_secs(900));
+    let merged = dir.join("merged.csv");
+    let out = quadapt(&["sweep", "merge", path(&dir.join("part-0.csv")), path(&dir.join("part-1.csv")), "--out", path(&merged)])
+        .output()
+        .expect("run quadapt sweep merge");
+    assert!(out.status.success(), "merge: {}", String::from_utf8_lossy(&out.stderr));
+    let out = quadapt(&["sweep", "table", path(&merged)]).output().expect("run quadapt sweep table");
+    assert!(out.status.success(), "table: {}", String::from_utf8_lossy(&out.stderr));
+    let table = String::from_utf8_lossy(&out.stdout).into_owned();
+    println!("firmware-ci, shipped configs, one real-time flight each:\n\n{table}");
+    let rows = read_rows(&std::fs::read_to_string(&merged).expect("merged table")).expect("merged rows");
+    assert_every_run_once_on_its_own_instance(&rows, &table);
+    assert_flown(&rows, &table);
 }

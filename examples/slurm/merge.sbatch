@@ -1,6 +1,7 @@
 #!/bin/bash
 # Merge the job array's parts into DIR/campaign.csv, the table the unsharded
-# `quadapt sweep` writes, byte for byte (refuses a missing or repeated shard).
+# `quadapt sweep` writes, byte for byte (refuses a missing or repeated shard);
+# for a firmware campaign also DIR/campaign.md, its markdown table.
 # Submit it after the array with afterok, so that it runs only when every
 # shard succeeded (a failed shard leaves it DependencyNeverSatisfied):
 #   sbatch --dependency=afterok:<array job id> examples/slurm/merge.sbatch runs/sweep 4
@@ -19,3 +20,7 @@ else
   parts=("$dir"/part-*.csv)
 fi
 quadapt sweep merge "${parts[@]}" --out "$dir/campaign.csv"
+# A firmware campaign's table also as markdown (a line per vehicle and case).
+if head -2 "$dir/campaign.csv" | grep -q '^run,vehicle,firmware,'; then
+  quadapt sweep table "$dir/campaign.csv" --out "$dir/campaign.md"
+fi

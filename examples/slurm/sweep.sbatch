@@ -13,6 +13,18 @@
 # the allocation (SLURM_CPUS_PER_TASK, else the CPUs Slurm gave the job,
 # else nproc), or set QUADAPT_THREADS.
 #
+# A firmware campaign (kind = "firmware", e.g. firmware-frames.toml) is
+# flown the same way, one task per shard: each task flies its runs against
+# the real firmware, --parallel of them at once (half the task's CPUs, at
+# least 1: a firmware and its bridge keep about a core busy in real time;
+# or set QUADAPT_PARALLEL), each run's logs under DIR/runs. Every firmware
+# takes an instance number (its ports) under a lock in
+# $QUADAPT_AUTOPILOTS/instances, so the tasks of one node must share that
+# directory and the nodes must not: it defaults here to a node-local
+# /var/tmp/quadapt-$USER/autopilots (not /tmp, which Slurm may make private
+# to each job), unpacked there by the first task from QUADAPT_FIRMWARE_SRC
+# (default ../shared/autopilots beside the clone, on a shared filesystem).
+#
 # The log goes to the submit directory (%x-%A_%a.out): it always exists
 # when the job starts, where a directory named here might not. submit.sh
 # sends it to DIR instead, after making DIR.
@@ -38,6 +50,18 @@ per_node="${SLURM_JOB_CPUS_PER_NODE:-}"
 per_node="${per_node%%[!0-9]*}"
 cpus="${QUADAPT_THREADS:-${SLURM_CPUS_PER_TASK:-${per_node:-$(nproc)}}}"
 mkdir -p "$dir"
+if grep -Eq '^[[:space:]]*kind[[:space:]]*=[[:space:]]*"firmware"' "$campaign"; then
+  parallel="${QUADAPT_PARALLEL:-$((cpus / 2))}"
+  [ "$parallel" -ge 1 ] || parallel=1
+  export QUADAPT_AUTOPILOTS="${QUADAPT_AUTOPILOTS:-/var/tmp/quadapt-${USER:-$(id -un)}/autopilots}"
+  echo "shard $task/$shards of $campaign on $(hostname), firmware flights at once: $parallel, instances in $QUADAPT_AUTOPILOTS/instances"
+  quadapt sweep "$campaign" \
+    --shard "$task/$shards" \
+    --parallel "$parallel" \
+    --runs "$dir/runs" \
+    --out "$dir/part-$task.csv"
+  exit
+fi
 echo "shard $task/$shards of $campaign on $(hostname), threads: $cpus"
 quadapt sweep "$campaign" \
   --shard "$task/$shards" \
