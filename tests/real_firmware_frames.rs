@@ -94,7 +94,11 @@ fn assert_every_run_once_on_its_own_instance(rows: &[FlightRow], table: &str) {
     let runs: Vec<u64> = rows.iter().map(|r| r.run).collect();
     assert_eq!(runs, (0..8).collect::<Vec<u64>>(), "the merge holds every run once\n{table}");
     for r in rows {
-        assert!(r.completed, "run {} ({} {}) did not complete: {}\n{table}", r.run, r.vehicle, r.case, r.reason);
+        assert!(
+            r.completed,
+            "run {} ({} {}) did not complete: {}\n{table}",
+            r.run, r.vehicle, r.case, r.reason
+        );
         let n = r.instance.unwrap_or_else(|| panic!("run {}: no instance\n{table}", r.run));
         let prefix = format!("{}-{n}-", if r.firmware == "px4" { "px4" } else { "arducopter" });
         let named = std::fs::read_dir(&r.run_dir)
@@ -107,7 +111,11 @@ fn assert_every_run_once_on_its_own_instance(rows: &[FlightRow], table: &str) {
         for b in &rows[k + 1..] {
             let (wa, wb) = (flight_window(a), flight_window(b));
             if wa.0 < wb.1 && wb.0 < wa.1 {
-                assert_ne!(a.instance, b.instance, "runs {} and {} flew at once on one instance\n{table}", a.run, b.run);
+                assert_ne!(
+                    a.instance, b.instance,
+                    "runs {} and {} flew at once on one instance\n{table}",
+                    a.run, b.run
+                );
             }
         }
     }
@@ -122,15 +130,34 @@ fn assert_every_run_once_on_its_own_instance(rows: &[FlightRow], table: &str) {
 fn assert_flown(rows: &[FlightRow], table: &str) {
     for pair in rows.chunks(2) {
         let [a, f] = pair else { panic!("an odd row count\n{table}") };
-        assert!(a.case == "adaptive" && f.case == "feedforward" && a.vehicle == f.vehicle, "rows out of order\n{table}");
+        assert!(
+            a.case == "adaptive" && f.case == "feedforward" && a.vehicle == f.vehicle,
+            "rows out of order\n{table}"
+        );
         let (ea, ef) = (a.e_rms.unwrap_or(f64::NAN), f.e_rms.unwrap_or(f64::NAN));
         assert!(ea < ef, "{}: adaptive {ea:.3} m against feedforward {ef:.3} m\n{table}", a.vehicle);
     }
     for r in rows {
         let log = std::fs::read_to_string(Path::new(&r.run_dir).join("fly/log.csv")).unwrap_or_default();
-        assert!(log.lines().count() > 1000, "{} {}: {} log rows\n{table}", r.vehicle, r.case, log.lines().count());
-        assert!(r.truth_rms.is_some_and(f64::is_finite), "{} {}: no truth\n{table}", r.vehicle, r.case);
-        assert!(!r.failsafes.contains("ground_contact"), "{} {} touched the ground\n{table}", r.vehicle, r.case);
+        assert!(
+            log.lines().count() > 1000,
+            "{} {}: {} log rows\n{table}",
+            r.vehicle,
+            r.case,
+            log.lines().count()
+        );
+        assert!(
+            r.truth_rms.is_some_and(f64::is_finite),
+            "{} {}: no truth\n{table}",
+            r.vehicle,
+            r.case
+        );
+        assert!(
+            !r.failsafes.contains("ground_contact"),
+            "{} {} touched the ground\n{table}",
+            r.vehicle,
+            r.case
+        );
         assert_eq!(
             r.estimator_resets,
             Some(0),
@@ -149,11 +176,20 @@ fn the_ci_matrix_flies_as_two_shards_side_by_side_and_merges() {
     let dir = test_dir();
     fly_shards(&dir, Duration::from_secs(900));
     let merged = dir.join("merged.csv");
-    let out = quadapt(&["sweep", "merge", path(&dir.join("part-0.csv")), path(&dir.join("part-1.csv")), "--out", path(&merged)])
-        .output()
-        .expect("run quadapt sweep merge");
+    let out = quadapt(&[
+        "sweep",
+        "merge",
+        path(&dir.join("part-0.csv")),
+        path(&dir.join("part-1.csv")),
+        "--out",
+        path(&merged),
+    ])
+    .output()
+    .expect("run quadapt sweep merge");
     assert!(out.status.success(), "merge: {}", String::from_utf8_lossy(&out.stderr));
-    let out = quadapt(&["sweep", "table", path(&merged)]).output().expect("run quadapt sweep table");
+    let out = quadapt(&["sweep", "table", path(&merged)])
+        .output()
+        .expect("run quadapt sweep table");
     assert!(out.status.success(), "table: {}", String::from_utf8_lossy(&out.stderr));
     let table = String::from_utf8_lossy(&out.stdout).into_owned();
     println!("firmware-ci, shipped configs, one real-time flight each:\n\n{table}");

@@ -50,7 +50,7 @@ pub enum Command {
     View(web::ViewArgs),
     /// Measurements: medians of speed and resources; `faults`, `soak`, `scale`.
     Bench(bench::BenchArgs),
-    /// A grid or Monte Carlo campaign of offline runs, shardable; `sweep merge` joins the shards.
+    /// A campaign of offline runs (grid or Monte Carlo) or of firmware flights, shardable; `sweep merge` joins the shards.
     Sweep(sweep::SweepArgs),
 }
 

@@ -146,7 +146,8 @@ pub fn markdown(rows: &[FlightRow]) -> String {
             if failsafes.is_empty() {
                 "-".to_string()
             } else {
-                failsafes.join("; ")
+                // A `|` of a failsafe's text would end the cell.
+                failsafes.join("; ").replace('|', "/")
             },
         );
     }
