@@ -3,7 +3,9 @@
 
 use super::error::{ensure, ensure_abs_at_most, ensure_in, ensure_non_negative, ensure_positive, ensure_positive_at_most, Invalid};
 use super::limits;
-use crate::core::control::{AdaptationConfig, ControllerCase, ControllerConfig, Derivative, FeedforwardGains, ModelFrame, RlsConfig};
+use crate::core::control::{
+    AdaptationConfig, ControllerCase, ControllerConfig, Derivative, EstimatorKind, FeedforwardGains, ModelFrame, RlsConfig,
+};
 use crate::core::model::ModelGains;
 use serde::{Deserialize, Serialize};
 
@@ -217,6 +219,19 @@ impl ControllerFile {
             a.clip_escape_s,
             "must be in (0, 60] s",
         )?;
+        ensure(
+            a.unexplained_factor == 0.0 || (a.unexplained_factor >= 1.0 && a.unexplained_factor <= 100.0),
+            "controller.adaptation.unexplained_factor",
+            a.unexplained_factor,
+            "must be 0 (off) or in [1, 100]",
+        )?;
+        ensure(
+            a.unexplained_factor == 0.0 || a.estimator == EstimatorKind::Composite,
+            "controller.adaptation.unexplained_factor",
+            a.unexplained_factor,
+            "holds the gradient term by the least-squares prediction error: needs estimator = \"composite\"",
+        )?;
+        ensure_in("controller.adaptation.unexplained_hold_s", a.unexplained_hold_s, 0.0, 60.0, " s")?;
         Ok(())
     }
 }

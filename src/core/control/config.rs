@@ -179,6 +179,21 @@ pub struct AdaptationConfig {
     /// fit, and least squares on the commands actually sent is how a poor
     /// initial guess gets out of saturation.
     pub clip_escape_s: f64,
+    /// Composite estimator only: hold the gradient term on an axis while the
+    /// least-squares prediction error there is more than this many times its
+    /// running rms, and for `unexplained_hold_s` after (0 = off). The
+    /// gradient law reads every velocity error as a parameter error; a
+    /// disturbance the model does not describe (an autopilot's own loops
+    /// retrimming after a change of the vehicle, a gust) drives it through
+    /// the regressor's sign changes into swings of xi_hat that outlast the
+    /// disturbance. Least squares keeps learning meanwhile, so a lasting
+    /// change is still learned, and once its model explains the data again
+    /// the gradient term resumes. The running rms has the least-squares
+    /// memory (`-1 / ln forgetting_per_s`, 1..60 s), is taken from the steps
+    /// the gate passes, and the gate opens only after one memory of them; a
+    /// hold longer than one memory takes the new level as the normal one.
+    pub unexplained_factor: f64,
+    pub unexplained_hold_s: f64,
     /// Which law (default: eq. 23).
     pub estimator: EstimatorKind,
     pub rls: RlsConfig,
@@ -200,6 +215,8 @@ impl Default for AdaptationConfig {
             freeze_on_saturation: false,
             clip_holdoff_s: 0.0,
             clip_escape_s: 2.0,
+            unexplained_factor: 0.0,
+            unexplained_hold_s: 2.0,
             estimator: EstimatorKind::Gradient,
             rls: RlsConfig::default(),
         }

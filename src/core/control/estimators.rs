@@ -26,6 +26,16 @@ pub(super) struct AxisRls {
     pub(super) since_clipped_s: f64,
     /// Time clipped, less the time unclipped since, floored at 0 (s).
     pub(super) clipped_for_s: f64,
+    /// The prediction error's running mean square on the steps the
+    /// unexplained-error gate passed, and how long it has been taken (s).
+    pub(super) pe_ms: f64,
+    pub(super) pe_age_s: f64,
+    /// Time since the prediction error last left its running level (s),
+    /// and how long the gate has held without a pause (s).
+    pub(super) unexplained_since_s: f64,
+    pub(super) unexplained_for_s: f64,
+    /// The gate holds the gradient term on this axis.
+    pub(super) unexplained: bool,
 }
 
 impl AxisRls {
@@ -43,6 +53,44 @@ impl AxisRls {
     /// Within the hold-off after a clipped command, and not persistently clipped.
     pub(super) fn held_off(&self, holdoff_s: f64, escape_s: f64) -> bool {
         self.since_clipped_s < holdoff_s && self.clipped_for_s <= escape_s
+    }
+
+    /// Account one step's prediction error `err` for the unexplained-error
+    /// gate (`AdaptationConfig::unexplained_factor`): it holds from an error
+    /// beyond `factor` times the running rms until `hold_s` after the last
+    /// one. The running level is taken only from passed steps, so the
+    /// disturbance does not raise the bar it is measured against, except
+    /// after a hold of more than `memory_s`: then the new level is the
+    /// vehicle's and is learned, so the gate cannot hold for good.
+    pub(super) fn track_prediction_error(&mut self, err: f64, dt: f64, factor: f64, hold_s: f64, memory_s: f64) {
+        if !(err.is_finite() && dt > 0.0) {
+            return;
+        }
+        let ready = self.pe_age_s >= memory_s;
+        if ready && err * err > factor * factor * self.pe_ms {
+            self.unexplained_since_s = 0.0;
+        } else {
+            self.unexplained_since_s += dt;
+        }
+        self.unexplained = ready && self.unexplained_since_s < hold_s;
+        self.unexplained_for_s = if self.unexplained { self.unexplained_for_s + dt } else { 0.0 };
+        if !self.unexplained || self.unexplained_for_s > memory_s {
+            self.pe_age_s += dt;
+            // A plain mean over the first memory, exponential after it.
+            let w = (dt / memory_s.min(self.pe_age_s)).min(1.0);
+            self.pe_ms += w * (err * err - self.pe_ms);
+        }
+    }
+}
+
+/// The least-squares memory for a forgetting factor per second, s: the
+/// time constant of its exponential weighting, within [1, 60] s.
+fn memory_s(forgetting_per_s: f64) -> f64 {
+    let ln = forgetting_per_s.ln();
+    if ln < 0.0 {
+        (-1.0 / ln).clamp(1.0, 60.0)
+    } else {
+        60.0
     }
 }
 
@@ -67,6 +115,7 @@ impl RlsState {
         for a in &mut axes {
             a.p = [[p0, 0.0], [0.0, p0]];
             a.since_clipped_s = f64::INFINITY;
+            a.unexplained_since_s = f64::INFINITY;
         }
         RlsState {
             axes,
@@ -127,6 +176,9 @@ impl Controller {
                 {
                     continue;
                 }
+                if a.estimator == EstimatorKind::Composite && self.rls.axes[i].unexplained {
+                    continue;
+                }
                 let sigma = u_k_rate[i] - ff[i] + self.cfg.kd[i] * (u_k[i] - v[i]);
                 next[i] += dt * self.gamma_inv[i] * sigma * e[i];
                 next[i + 4] += dt * self.gamma_inv[i + 4] * v[i] * e[i];
@@ -184,6 +236,8 @@ impl Controller {
             self.rls.lambda = (dt, c.forgetting_per_s.powf(dt));
         }
         let lambda = self.rls.lambda.1;
+        let gate = (a.unexplained_factor > 0.0 && a.estimator == EstimatorKind::Composite)
+            .then(|| (a.unexplained_factor, a.unexplained_hold_s, memory_s(c.forgetting_per_s)));
         let mut delta = Xi::zeros();
         for i in 0..4 {
             let ax = &mut self.rls.axes[i];
@@ -195,17 +249,20 @@ impl Controller {
             ax.ff_f += k * (ax.ff_1 - ax.ff_f);
             let a_f = (ax.v_1 - ax.v_f) / c.filter_tau_s;
             ax.track_clipping(u_applied[i], dt);
+            let phi = [a_f - ax.ff_f, ax.v_f];
+            let theta = [self.xi_hat[i], self.xi_hat[i + 4]];
+            let err = ax.u_f - (theta[0] * phi[0] + theta[1] * phi[1]);
+            if let (Some((factor, hold_s, memory)), true) = (gate, learn) {
+                ax.track_prediction_error(err, dt, factor, hold_s, memory);
+            }
             // The filters run on every step (settled when learning starts);
             // the covariance and the estimate move only on steps the law uses.
             if !learn || (holdoff > 0.0 && ax.held_off(holdoff, escape)) {
                 continue;
             }
-            let phi = [a_f - ax.ff_f, ax.v_f];
             if phi[0].hypot(phi[1]) < c.min_excitation[i] {
                 continue;
             }
-            let theta = [self.xi_hat[i], self.xi_hat[i + 4]];
-            let err = ax.u_f - (theta[0] * phi[0] + theta[1] * phi[1]);
             let p = ax.p;
             let pphi = [p[0][0] * phi[0] + p[0][1] * phi[1], p[1][0] * phi[0] + p[1][1] * phi[1]];
             let denom = lambda + phi[0] * pphi[0] + phi[1] * pphi[1];

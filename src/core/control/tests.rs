@@ -768,3 +768,155 @@ fn a_reset_shifted_out_of_the_observer_and_reference_does_not_kick() {
     assert!(shifted < 0.01, "{shifted}");
     assert!(flown > 1.0, "{flown}");
 }
+
+/// A velocity follower like ArduCopter's GUIDED as the shipped config models
+/// it (xi about [0.2, 0.2, 0.12, 0.08, 0.3, 0.33, 0.64, 0.55]).
+const GUIDED_LIKE: ModelGains = ModelGains {
+    ku: [5.0, 5.0, 8.33, 12.5],
+    kv: [1.5, 1.65, 5.33, 6.875],
+};
+
+/// The composite estimator of config/ardupilot-sitl.toml flying the eight
+/// on its true model, with `input(t, u)` what reaches the plant instead of
+/// `u`; returns the mean of |xi_hat - xi_true| / xi_true over xi1 and xi5
+/// from `from_s` to the end (60 s), and the final xi_hat.
+fn composite_excursion(unexplained_factor: f64, input: impl Fn(f64, Vec4) -> Vec4, from_s: f64) -> (f64, Xi) {
+    let xi_true = GUIDED_LIKE.to_xi();
+    let mut cfg = ControllerConfig::paper(ControllerCase::Adaptive);
+    cfg.xi_init = xi_true.into();
+    cfg.derivative = Derivative::Analytic;
+    cfg.kappa1 = [1.5; 4];
+    cfg.kappa2 = [1.0; 4];
+    cfg.gamma = [13.0, 12.4, 2.0, 2.0, 2.0, 2.3, 0.8, 0.5];
+    let a = &mut cfg.adaptation;
+    a.estimator = EstimatorKind::Composite;
+    a.dead_zone = [0.05; 4];
+    a.freeze_on_saturation = true;
+    a.clip_holdoff_s = 1.0;
+    a.rls = RlsConfig {
+        p0: 1.0,
+        filter_tau_s: 1.5,
+        command_delay_s: 0.0,
+        ..RlsConfig::default()
+    };
+    a.unexplained_factor = unexplained_factor;
+    let mut ctl = Controller::new(cfg);
+    let traj = Trajectory::paper_figure8(1.0);
+    let mut plant = Plant::new(PlantConfig::ideal(GUIDED_LIKE, [0.0; 4]));
+    let dt = 1.0 / 30.0;
+    let (mut sum, mut n) = (0.0, 0);
+    for k in 0..(60.0 / dt) as usize {
+        let t = k as f64 * dt;
+        let out = ctl.step(dt, &plant.true_state(), &traj.sample(t), StepFlags::default());
+        plant.step(&input(t, out.u), dt);
+        if t >= from_s {
+            sum += [0, 4]
+                .iter()
+                .map(|&j| (ctl.xi_hat()[j] - xi_true[j]).abs() / xi_true[j])
+                .sum::<f64>()
+                / 2.0;
+            n += 1;
+        }
+    }
+    (sum / n.max(1) as f64, *ctl.xi_hat())
+}
+
+/// An input disturbance on x of `amp` (normalised command) from 30 s,
+/// fading out over 3 s: an autopilot's own loops retrimming.
+fn retrim(amp: f64) -> impl Fn(f64, Vec4) -> Vec4 {
+    move |t: f64, u: Vec4| {
+        let mut u = u;
+        if (30.0..33.0).contains(&t) {
+            u[0] += amp * (1.0 - (t - 30.0) / 3.0);
+        }
+        u
+    }
+}
+
+/// Steps of the eight (from 10 s on) on which the gate held the x axis's
+/// gradient term, before the disturbance at 30 s and during its 3 s.
+fn gate_holds(input: impl Fn(f64, Vec4) -> Vec4) -> (usize, usize) {
+    let xi_true = GUIDED_LIKE.to_xi();
+    let mut cfg = ControllerConfig::paper(ControllerCase::Adaptive);
+    cfg.xi_init = xi_true.into();
+    cfg.derivative = Derivative::Analytic;
+    cfg.kappa1 = [1.5; 4];
+    cfg.kappa2 = [1.0; 4];
+    cfg.adaptation.estimator = EstimatorKind::Composite;
+    cfg.adaptation.rls.filter_tau_s = 1.5;
+    cfg.adaptation.unexplained_factor = 3.0;
+    let mut ctl = Controller::new(cfg);
+    let traj = Trajectory::paper_figure8(1.0);
+    let mut plant = Plant::new(PlantConfig::ideal(GUIDED_LIKE, [0.0; 4]));
+    let dt = 1.0 / 30.0;
+    let (mut before, mut during) = (0, 0);
+    for k in 0..(33.0 / dt) as usize {
+        let t = k as f64 * dt;
+        let out = ctl.step(dt, &plant.true_state(), &traj.sample(t), StepFlags::default());
+        plant.step(&input(t, out.u), dt);
+        let held = usize::from(ctl.rls.axes[0].unexplained);
+        match t {
+            t if (10.0..30.0).contains(&t) => before += held,
+            t if t >= 30.0 => during += held,
+            _ => {}
+        }
+    }
+    (before, during)
+}
+
+#[test]
+fn the_gradient_term_holds_while_the_model_does_not_explain_the_data() {
+    // GIVEN the composite estimator on its true model with the
+    // unexplained-error gate, WHEN nothing disturbs it, THEN the gate never
+    // holds; WHEN an input disturbance hits (an autopilot retrimming), THEN
+    // it holds, and xi_hat strays no further than without it.
+    let (before, during) = gate_holds(retrim(0.2));
+    assert_eq!(before, 0, "held on {before} undisturbed steps");
+    assert!(during > 0, "never held during the disturbance");
+    let (with, _) = composite_excursion(3.0, retrim(0.2), 30.0);
+    let (without, _) = composite_excursion(0.0, retrim(0.2), 30.0);
+    assert!(with <= without, "xi1/xi5 {with:.3} off with the gate, {without:.3} without");
+}
+
+#[test]
+fn a_lasting_change_is_still_learned_with_the_gate() {
+    // GIVEN the gate, WHEN the vehicle's actuators lose 20 % for good, THEN
+    // xi_hat still goes to the new model: least squares learns on, and the
+    // gradient term resumes once the model explains the data again.
+    let weak = |t: f64, u: Vec4| if t >= 20.0 { u * 0.8 } else { u };
+    let xi_new = GUIDED_LIKE.to_xi() / 0.8;
+    let (_, xi) = composite_excursion(3.0, weak, 20.0);
+    for j in [0, 4] {
+        let off = (xi[j] - xi_new[j]).abs() / xi_new[j];
+        assert!(off < 0.05, "xi{} {:.3} against the new model's {:.3}", j + 1, xi[j], xi_new[j]);
+    }
+}
+
+#[test]
+fn the_gate_ignores_prediction_errors_until_it_has_their_level() {
+    // A hold before one memory of data would measure the error against
+    // nothing; a hold longer than one memory takes the new level.
+    let mut ax = AxisRls {
+        unexplained_since_s: f64::INFINITY,
+        ..AxisRls::default()
+    };
+    let dt = 0.1;
+    for k in 0..50 {
+        ax.track_prediction_error(if k % 10 == 9 { 1.0 } else { 0.01 }, dt, 3.0, 2.0, 10.0);
+        assert!(!ax.unexplained, "held before its level was known");
+    }
+    for _ in 0..100 {
+        ax.track_prediction_error(0.01, dt, 3.0, 2.0, 10.0);
+    }
+    ax.track_prediction_error(1.0, dt, 3.0, 2.0, 10.0);
+    assert!(ax.unexplained, "a 100-fold error passed");
+    let mut held_for = 0.0;
+    while ax.unexplained && held_for < 60.0 {
+        ax.track_prediction_error(1.0, dt, 3.0, 2.0, 10.0);
+        held_for += dt;
+    }
+    assert!(held_for < 30.0, "still held after {held_for:.1} s of the new level");
+    let before = ax.pe_ms;
+    ax.track_prediction_error(f64::NAN, dt, 3.0, 2.0, 10.0);
+    assert_eq!(ax.pe_ms, before, "a NaN error is ignored");
+}
