@@ -1049,9 +1049,8 @@ enum Contract {
     /// Issue 30's target: the 2 s rms of e back under 1.5 x its converged
     /// value within 10 s, and under it from 10 s after the change on.
     Recovers,
-    /// Flown, bounded, the target not met (docs/model-change.md): peak |e|
-    /// under 1 m and the last 5 s within 2.5 x the converged rms.
-    Bounded,
+    /// The same, and peak |e| after the change under this many metres.
+    RecoversBelow(f64),
 }
 
 /// The adaptive flight's contract after the change; its feed-forward twin
@@ -1072,31 +1071,20 @@ fn check_model_change(f: &Flight, twin: Option<Arc<Flight>>, contract: Contract)
         why(f)
     );
     assert_eq!(f.exit, Some(0), "the flight did not complete\n{}", why(f));
-    match contract {
-        Contract::Recovers => {
-            assert!(
-                recovered.is_some_and(|s| s <= 10.0),
-                "the error was not back under 1.5 x its converged value within 10 s (recovered after {recovered:?})\n{}",
-                why(f)
-            );
-            assert!(
-                after <= bound,
-                "rms {after:.3} m from 10 s after the change on, against 1.5 x converged {bound:.3} m\n{}",
-                why(f)
-            );
-        }
-        Contract::Bounded => {
-            let t = f.fault_t();
-            let peak = f.max_e(t, MISSION_S);
-            let last = f.rms(MISSION_S - 5.0, MISSION_S);
-            assert!(peak < 1.0, "peak |e| {peak:.3} m after the change\n{}", why(f));
-            assert!(
-                last <= 2.5 * converged,
-                "rms {last:.3} m over the last 5 s against 2.5 x converged {converged:.3} m\n{}",
-                why(f)
-            );
-        }
+    if let Contract::RecoversBelow(limit) = contract {
+        let peak = f.max_e(f.fault_t(), MISSION_S);
+        assert!(peak < limit, "peak |e| {peak:.3} m after the change, against {limit} m\n{}", why(f));
     }
+    assert!(
+        recovered.is_some_and(|s| s <= 10.0),
+        "the error was not back under 1.5 x its converged value within 10 s (recovered after {recovered:?})\n{}",
+        why(f)
+    );
+    assert!(
+        after <= bound,
+        "rms {after:.3} m from 10 s after the change on, against 1.5 x converged {bound:.3} m\n{}",
+        why(f)
+    );
 }
 
 /// The feed-forward twin of `name`, when this run flies it.
@@ -1115,9 +1103,11 @@ fn px4_mass_up_30_percent() {
 #[test]
 fn arducopter_motor_at_80_percent() {
     if let Some(f) = flown("arducopter_motor_at_80_percent") {
-        // Issue 30's 10 s is not met here (10.5 s and not within the
-        // mission in the two flights of docs/model-change.md): what holds is checked.
-        check_model_change(&f, twin(f.name), Contract::Bounded);
+        // docs/model-change.md: since the gradient term holds while the
+        // least-squares model does not explain the data, back after 6.75 s
+        // with peaks of 0.37 m in each of two flights (10.25-10.5 s and
+        // 0.72-0.80 m before, flown beside them).
+        check_model_change(&f, twin(f.name), Contract::RecoversBelow(0.6));
     }
 }
 
