@@ -1105,8 +1105,8 @@ fn arducopter_motor_at_80_percent() {
     if let Some(f) = flown("arducopter_motor_at_80_percent") {
         // docs/model-change.md: since the gradient term holds while the
         // least-squares model does not explain the data, back after 6.75 s
-        // with peaks of 0.37 m in each of two flights (10.25-10.5 s and
-        // 0.72-0.80 m before, flown beside them).
+        // with peaks of 0.37-0.39 m in each of four flights (10.25-10.5 s
+        // and 0.72-0.80 m without it in the three flown beside them).
         check_model_change(&f, twin(f.name), Contract::RecoversBelow(0.6));
     }
 }
