@@ -31,12 +31,12 @@ fn the_shipped_firmware_campaigns_parse_and_their_files_check() {
     let (_, ci) = shipped("firmware-ci.toml");
     assert_eq!(ci.total_runs(), 8);
     let (_, frames) = shipped("firmware-frames.toml");
-    assert_eq!(frames.total_runs(), 14 * 3);
+    assert_eq!(frames.total_runs(), 15 * 3);
     assert_eq!(frames.vehicles.iter().filter(|v| v.nominal).count(), 2, "one nominal per firmware");
     // From the repository root, where cargo runs the tests: every config
     // and mission is there, valid, and drives its firmware.
     assert_eq!(ci.check_files().unwrap(), vec![60.0; 4]);
-    assert_eq!(frames.check_files().unwrap().len(), 14);
+    assert_eq!(frames.check_files().unwrap().len(), 15);
     // The offline campaign still parses as one.
     let mc = common::root().join("examples/campaigns/mc-1000.toml");
     assert!(matches!(
@@ -253,11 +253,11 @@ fn the_markdown_table_takes_medians_and_ratios_per_vehicle_and_case() {
         md.lines()
             .filter(|l| l.starts_with("| arducopter-") || l.starts_with("| px4-"))
             .count(),
-        42
+        45
     );
     // A failed flight is counted, left out of the figures, and listed.
     let mut some_failed = rows.clone();
-    some_failed[0] = FlightRow::failed(&c.plans(&[0], &[60.0; 14]).remove(0), "PX4 did not boot");
+    some_failed[0] = FlightRow::failed(&c.plans(&[0], &[60.0; 15]).remove(0), "PX4 did not boot");
     let md = quadapt::sweep::table::markdown(&some_failed);
     assert!(
         md.contains("| arducopter-quad (nominal) | adaptive | 2 / 3 | 0.052 (0.051-0.052)"),
