@@ -7,6 +7,7 @@ use crate::core::control::{Controller, ControllerCase, StepFlags};
 use crate::core::frames::wrap_pi;
 use crate::core::plant::Plant;
 use crate::core::trajectory::Trajectory;
+use crate::log::truth::{TruthMetrics, TruthRow};
 use crate::log::{LogRow, Metrics, RunSummary};
 use std::sync::atomic::{AtomicUsize, Ordering};
 
@@ -73,8 +74,12 @@ pub fn run(profile: &Profile, spec: RunSpec, record: bool) -> RunOutcome {
 }
 
 /// Fly one run, handing each row to `sink` (the outcome's `rows` stay
-/// empty). The metric `e` uses the true pose (not the noisy measurement the
-/// controller sees), sampled at the control ticks.
+/// empty). The metric `e` uses the autopilot's estimate without its white
+/// noise (not the noisy measurement the controller sees), sampled at the
+/// control ticks: the true pose, unless the profile has an
+/// `[plant.estimate_error]`. With one, `e` is measured on the estimate as a
+/// flight's is, and each row and the summary carry the truth beside it
+/// (`e_true`, the estimate's drift), as a flight with a simulator's truth does.
 pub fn run_with<S: RowSink>(profile: &Profile, spec: RunSpec, sink: &mut S) -> RunOutcome {
     let dt = 1.0 / profile.rate_hz;
     let ticks = (spec.duration_s * profile.rate_hz).round() as usize;
@@ -87,25 +92,30 @@ pub fn run_with<S: RowSink>(profile: &Profile, spec: RunSpec, sink: &mut S) -> R
     let mut ctl = Controller::new(profile.controller_config(spec.case));
     let scale = profile.command.per_axis();
     let mut metrics = Metrics::with_capacity(ticks);
+    let mut truth_metrics = TruthMetrics::new();
     for k in 0..ticks {
         let t = k as f64 * dt;
         let measured = plant.measure();
         let reference = traj.sample(t);
         let out = ctl.step(dt, &measured, &reference, StepFlags::default());
-        let truth = plant.true_state();
-        let mut err = reference.pose - truth.pose;
+        let estimate = plant.estimate();
+        let mut err = reference.pose - estimate.pose;
         err[3] = wrap_pi(err[3]);
         let e = err.norm();
         metrics.push(t, e);
+        let truth = plant
+            .has_estimate_error()
+            .then(|| TruthRow::new(plant.true_state().pose, &reference.pose));
+        truth_metrics.push(t, &estimate.pose, e, truth.as_ref());
         sink.push(&LogRow {
             t,
-            pose: truth.pose,
+            pose: estimate.pose,
             reference: reference.pose,
-            vel_body: truth.vel_body,
+            vel_body: estimate.vel_body,
             u: out.u,
             xi: *ctl.xi_hat(),
             e,
-            truth: None,
+            truth,
         });
         if profile.plant.autopilot.is_some() {
             plant.step_setpoint(&out.setpoint(&scale, measured.pose[3]), dt);
@@ -124,6 +134,7 @@ pub fn run_with<S: RowSink>(profile: &Profile, spec: RunSpec, sink: &mut S) -> R
         (*ctl.xi_hat()).into(),
     );
     summary.xi_true = Some(plant.gains().to_xi().into());
+    summary.truth = truth_metrics.finish(dt);
     RunOutcome {
         spec,
         summary,

@@ -9,9 +9,13 @@ use anyhow::{bail, Context, Result};
 use std::path::{Path, PathBuf};
 
 #[derive(Debug, clap::Args)]
+#[command(args_conflicts_with_subcommands = true, subcommand_negates_reqs = true)]
 pub struct IdentifyArgs {
+    #[command(subcommand)]
+    pub what: Option<IdentifyWhat>,
     /// A run directory (from `sim`, `fly` or `demo`) or its `log.csv`.
-    pub run: PathBuf,
+    #[arg(required = true)]
+    pub run: Option<PathBuf>,
     /// Print identified.json to stdout instead of the table.
     #[arg(long)]
     pub json: bool,
@@ -34,6 +38,14 @@ pub struct IdentifyArgs {
     /// Which run of a sweep directory holding several (its sub-directory name).
     #[arg(long)]
     pub run_name: Option<String>,
+}
+
+/// What else `identify` measures besides xi.
+#[derive(Debug, clap::Subcommand)]
+pub enum IdentifyWhat {
+    /// The firmware's estimate against its simulator's truth over flights'
+    /// missions, and the `[plant.estimate_error]` it gives (docs/estimate-model.md).
+    EstimateError(crate::cli::estimate_error::EstimateErrorArgs),
 }
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
@@ -155,6 +167,11 @@ fn find_summary(log: &Path) -> Option<crate::log::RunSummary> {
 }
 
 pub fn run(a: IdentifyArgs) -> Result<()> {
+    let run = match (a.what, &a.run) {
+        (Some(IdentifyWhat::EstimateError(e)), _) => return crate::cli::estimate_error::run(e),
+        (None, Some(run)) => run.clone(),
+        (None, None) => bail!("identify: give a run directory"),
+    };
     let from = a.from.unwrap_or(f64::NEG_INFINITY);
     let to = a.to.unwrap_or(f64::INFINITY);
     if from.is_nan() || to.is_nan() || from >= to {
@@ -166,7 +183,7 @@ pub fn run(a: IdentifyArgs) -> Result<()> {
         max_delay_s: a.max_delay,
     };
     opts.check()?;
-    let log = locate_log(&a.run, a.run_name.as_deref())?;
+    let log = locate_log(&run, a.run_name.as_deref())?;
     let read = read_log(&log, from, to)?;
     if read.skipped_tail {
         tracing::warn!(log = %log.display(), "the last line is unfinished; skipped");

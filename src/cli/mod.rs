@@ -8,6 +8,7 @@ pub mod bench_perf;
 pub mod bench_soak;
 pub mod demo;
 pub mod doctor;
+pub mod estimate_error;
 pub mod fly;
 mod fly_wait;
 pub mod identify;

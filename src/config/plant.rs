@@ -3,6 +3,7 @@
 
 use super::error::{ensure, ensure_abs_at_most, ensure_in, ensure_positive_at_most, Invalid};
 use super::limits;
+use crate::core::estimate_error::EstimateErrorConfig;
 use crate::core::plant::{Integrator, NoiseConfig, ParamStep, PayloadStep, WindConfig};
 use serde::{Deserialize, Serialize};
 
@@ -44,6 +45,9 @@ pub struct PlantFile {
     pub ground_contact: bool,
     #[serde(default)]
     pub noise: NoiseConfig,
+    /// The autopilot's estimate off the truth, slowly (absent: the
+    /// estimate is the truth, plus `noise`).
+    pub estimate_error: Option<EstimateErrorConfig>,
     #[serde(default)]
     pub wind: WindConfig,
     pub param_step: Option<ParamStep>,
@@ -72,4 +76,10 @@ pub fn validate_param_step(prefix: &str, step: &ParamStep) -> Result<(), Invalid
     ensure_in(&format!("{prefix}.t_s"), step.t_s, 0.0, limits::MAX_DURATION_S, " s")?;
     ensure_positive_at_most(&format!("{prefix}.ku"), &step.ku, limits::MAX_GAIN)?;
     ensure_positive_at_most(&format!("{prefix}.kv"), &step.kv, limits::MAX_GAIN)
+}
+
+/// `[plant.estimate_error]` of a profile.
+pub fn validate_estimate_error(prefix: &str, e: &EstimateErrorConfig) -> Result<(), Invalid> {
+    e.check()
+        .map_err(|(key, value, reason)| Invalid::new(&format!("{prefix}.{key}"), value, reason))
 }

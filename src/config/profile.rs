@@ -6,7 +6,7 @@ use super::error::{
     ensure, ensure_abs_at_most, ensure_flyable, ensure_non_negative, ensure_positive, ensure_positive_at_most, ConfigError, Invalid,
 };
 use super::files::{parse_toml, read_toml};
-use super::plant::{validate_param_step, validate_wind, PlantFile};
+use super::plant::{validate_estimate_error, validate_param_step, validate_wind, PlantFile};
 use super::{embedded, limits};
 use crate::core::autopilot::{AutopilotKind, AutopilotParams};
 use crate::core::control::{ControllerCase, ControllerConfig};
@@ -175,6 +175,7 @@ impl Profile {
                 lag_tau_s: p.lag_tau_s,
                 delay_s: p.delay_s,
                 noise: p.noise,
+                estimate_error: p.estimate_error,
                 wind: p.wind,
                 param_step: p.param_step,
                 payload_step: p.payload_step,
@@ -286,6 +287,9 @@ fn check_plant_numbers(p: &PlantFile) -> Result<(), Invalid> {
     ensure_non_negative("plant.noise.vel_std", &p.noise.vel_std)?;
     ensure_abs_at_most("plant.noise.vel_std", &p.noise.vel_std, 10.0)?;
     validate_wind("plant.wind", &p.wind)?;
+    if let Some(e) = &p.estimate_error {
+        validate_estimate_error("plant.estimate_error", e)?;
+    }
     if let Some(step) = p.param_step {
         validate_param_step("plant.param_step", &step)?;
     }

@@ -6,6 +6,7 @@
 pub mod autopilot;
 pub mod blend;
 pub mod control;
+pub mod estimate_error;
 pub mod feasibility;
 pub mod frames;
 pub mod identify;

@@ -12,7 +12,8 @@
 //! or wind the plant falls back to RK4 with `substeps` sub-steps.
 
 use crate::core::autopilot::{AutopilotParams, AutopilotVehicle, Setpoint};
-use crate::core::frames::{body_to_world, wrap_pi, Vec4};
+use crate::core::estimate_error::{EstimateError, EstimateErrorConfig};
+use crate::core::frames::{body_to_world, world_to_body, wrap_pi, Vec4};
 use crate::core::model::{ModelGains, VehicleState};
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
@@ -103,6 +104,9 @@ pub struct PlantConfig {
     /// Transport delay of the command (s).
     pub delay_s: f64,
     pub noise: NoiseConfig,
+    /// The autopilot's estimate off the truth (slow; the white `noise`
+    /// comes on top of it); `None` = the estimate is the truth.
+    pub estimate_error: Option<EstimateErrorConfig>,
     pub wind: WindConfig,
     pub param_step: Option<ParamStep>,
     pub payload_step: Option<PayloadStep>,
@@ -125,6 +129,7 @@ impl PlantConfig {
             lag_tau_s: None,
             delay_s: 0.0,
             noise: NoiseConfig::default(),
+            estimate_error: None,
             wind: WindConfig::default(),
             param_step: None,
             payload_step: None,
@@ -199,6 +204,7 @@ pub struct Plant {
     cache: Option<ExactCache>,
     autopilot: Option<AutopilotVehicle>,
     payload_applied: bool,
+    estimate_error: Option<EstimateError>,
 }
 
 impl Plant {
@@ -219,6 +225,7 @@ impl Plant {
                 .autopilot
                 .map(|p| AutopilotVehicle::new(p, config.initial_pose, config.ground_contact)),
             payload_applied: false,
+            estimate_error: config.estimate_error.map(EstimateError::new),
             config,
         }
     }
@@ -247,8 +254,12 @@ impl Plant {
         let wind = self.wind_world();
         let n = self.config.substeps.max(1);
         let h = dt / n as f64;
+        let sp = self.setpoint_on_truth(sp);
+        if let Some(e) = self.estimate_error.as_mut() {
+            e.advance(dt);
+        }
         if let Some(a) = self.autopilot.as_mut() {
-            a.set_setpoint(*sp);
+            a.set_setpoint(sp);
             for _ in 0..n {
                 a.step(h, wind);
             }
@@ -259,11 +270,30 @@ impl Plant {
         self.t += dt;
     }
 
+    /// The setpoint as the autopilot's loops act on the true state: they
+    /// regulate the estimate, so a velocity setpoint `v` is flown as `v - b`
+    /// (velocity error `b`) and a position setpoint `p` as `p - e_p`.
+    /// A field the setpoint leaves out stays out: a position-only setpoint
+    /// is flown on the estimated position, its velocity loop on the truth.
+    fn setpoint_on_truth(&self, sp: &Setpoint) -> Setpoint {
+        let Some(e) = &self.estimate_error else { return *sp };
+        let (b, ep) = (e.velocity(), e.position());
+        let mut out = *sp;
+        for i in 0..3 {
+            out.vel[i] = sp.vel[i].map(|v| v - b[i]);
+            out.pos[i] = sp.pos[i].map(|p| p - ep[i]);
+        }
+        out
+    }
+
     /// Time passes under the autopilot with the vehicle resting (motors
     /// idle on the ground): steps of the model still happen on time.
     pub fn idle(&mut self, dt: f64) {
         if dt.is_finite() && dt > 0.0 {
             self.apply_model_steps(dt);
+            if let Some(e) = self.estimate_error.as_mut() {
+                e.advance(dt);
+            }
             self.t += dt;
         }
     }
@@ -341,9 +371,28 @@ impl Plant {
         self.config.ground_contact && self.pose[2] <= 0.0 && self.vel_body[2] <= 0.0
     }
 
-    /// What a sensor would report: the true state plus seeded Gaussian noise.
-    pub fn measure(&mut self) -> VehicleState {
+    /// The autopilot's estimate without the white noise: the true state
+    /// plus the estimate error (the true state when there is none).
+    pub fn estimate(&self) -> VehicleState {
         let mut s = self.true_state();
+        if let Some(e) = &self.estimate_error {
+            let (b, ep) = (e.velocity(), e.position());
+            for i in 0..3 {
+                s.pose[i] += ep[i];
+            }
+            s.vel_body += world_to_body(s.pose[3], &Vec4::new(b[0], b[1], b[2], 0.0));
+        }
+        s
+    }
+
+    /// The estimate error is on: [`Plant::estimate`] differs from the truth.
+    pub fn has_estimate_error(&self) -> bool {
+        self.estimate_error.is_some()
+    }
+
+    /// What a sensor would report: the estimate plus seeded Gaussian noise.
+    pub fn measure(&mut self) -> VehicleState {
+        let mut s = self.estimate();
         let n = self.config.noise;
         for i in 0..4 {
             if n.pose_std[i] > 0.0 {
@@ -369,6 +418,9 @@ impl Plant {
         }
         let u = Vec4::from_fn(|i, _| if u[i].is_finite() { u[i].clamp(-1.0, 1.0) } else { 0.0 });
         self.apply_model_steps(dt);
+        if let Some(e) = self.estimate_error.as_mut() {
+            e.advance(dt);
+        }
         if self.config.is_ideal() {
             self.step_exact(&u, dt);
         } else {
