@@ -31,6 +31,8 @@ pub struct EstimateErrorArgs {
 
 /// Frequencies below this carry "most" of a slow error (issue 30: "mostly below 0.2 Hz").
 const LOW_HZ: f64 = 0.2;
+/// The interval of [`SeriesStats::change`] (s).
+const CHANGE_S: f64 = 0.1;
 /// A truth sample older than this at a position's arrival is not its truth.
 const MAX_TRUTH_AGE_S: f64 = 0.1;
 
@@ -43,6 +45,8 @@ pub struct SeriesStats {
     pub tau_s: f64,
     /// Share of the de-meaned variance below [`LOW_HZ`].
     pub low_share: f64,
+    /// rms of the change over [`CHANGE_S`]: how smooth the series is.
+    pub change: f64,
 }
 
 /// How the position error follows the velocity error on one axis.
@@ -161,11 +165,14 @@ pub fn series_stats(x: &[f64], dt: f64) -> SeriesStats {
         low += 2.0 * (re * re + im * im) / nf;
     }
     let low_share = if var > 0.0 { low / (var * nf) } else { 0.0 };
+    let lag = ((CHANGE_S / dt).round() as usize).clamp(1, n - 1);
+    let change = (x.iter().zip(&x[lag..]).map(|(a, b)| (b - a).powi(2)).sum::<f64>() / (n - lag) as f64).sqrt();
     SeriesStats {
         rms,
         mean,
         tau_s,
         low_share,
+        change,
     }
 }
 
@@ -180,8 +187,34 @@ fn interpolate(samples: &[(f64, [f64; 3])], t: f64, axis: usize) -> f64 {
     }
 }
 
-/// Fit `p - p0 = follow * int(b) - leak * int(p)` over the mission; the
-/// rest is the position error minus the kept integral run from zero.
+/// Least squares of `y = follow * ib - leak * ip`, or of `y = follow * ib`
+/// without the leak; `(follow, leak, residual sum of squares)`.
+fn solve_follow(y: &[f64], ib: &[f64], ip: &[f64], with_leak: bool) -> Option<(f64, f64, f64)> {
+    let dot = |a: &[f64], c: &[f64]| a.iter().zip(c).map(|(x, z)| x * z).sum::<f64>();
+    let (follow, leak) = if with_leak {
+        let (a11, a12, a22) = (dot(ib, ib), -dot(ib, ip), dot(ip, ip));
+        let (r1, r2) = (dot(ib, y), -dot(ip, y));
+        let det = a11 * a22 - a12 * a12;
+        if det.abs() < 1e-12 {
+            return None;
+        }
+        ((r1 * a22 - r2 * a12) / det, (a11 * r2 - a12 * r1) / det)
+    } else {
+        let a = dot(ib, ib);
+        if a < 1e-12 {
+            return None;
+        }
+        (dot(ib, y) / a, 0.0)
+    };
+    let ss: f64 = (0..y.len()).map(|k| (y[k] - follow * ib[k] + leak * ip[k]).powi(2)).sum();
+    Some((follow, leak, ss))
+}
+
+/// Fit `p - p0 = follow * int(b) - leak * int(p)` over the mission, with
+/// neither negative (a negative leak is an integral that runs away, a
+/// negative follow a position error against its velocity error: neither is
+/// an estimator; the best fit within the bounds is taken, at worst none).
+/// The rest is the position error minus the kept integral run from zero.
 pub fn follow_fit(t: &[f64], p: &[f64], b: &[f64], dt: f64) -> FollowFit {
     let n = t.len();
     if n < 3 {
@@ -194,17 +227,15 @@ pub fn follow_fit(t: &[f64], p: &[f64], b: &[f64], dt: f64) -> FollowFit {
         ip[k] = ip[k - 1] + 0.5 * h * (p[k] + p[k - 1]);
     }
     let y: Vec<f64> = p.iter().map(|v| v - p[0]).collect();
-    let dot = |a: &[f64], c: &[f64]| a.iter().zip(c).map(|(x, z)| x * z).sum::<f64>();
-    let (a11, a12, a22) = (dot(&ib, &ib), -dot(&ib, &ip), dot(&ip, &ip));
-    let (r1, r2) = (dot(&ib, &y), -dot(&ip, &y));
-    let det = a11 * a22 - a12 * a12;
-    if det.abs() < 1e-12 {
-        return FollowFit::default();
-    }
-    let follow = (r1 * a22 - r2 * a12) / det;
-    let leak = (a11 * r2 - a12 * r1) / det;
+    let none = (0.0, 0.0, y.iter().map(|v| v * v).sum::<f64>());
+    let (follow, leak, ss_res) = [solve_follow(&y, &ib, &ip, true), solve_follow(&y, &ib, &ip, false)]
+        .into_iter()
+        .flatten()
+        .filter(|(f, l, _)| *f >= 0.0 && *l >= 0.0)
+        .chain([none])
+        .min_by(|a, c| a.2.total_cmp(&c.2))
+        .unwrap_or(none);
     let mean_y = y.iter().sum::<f64>() / n as f64;
-    let ss_res: f64 = (0..n).map(|k| (y[k] - follow * ib[k] + leak * ip[k]).powi(2)).sum();
     let ss_tot: f64 = y.iter().map(|v| (v - mean_y).powi(2)).sum();
     let mut q = 0.0;
     let mut rest = Vec::with_capacity(n);
@@ -278,7 +309,7 @@ pub fn analyse(dir: &Path) -> Result<FlightEstimateError> {
 
 /// The `[plant.estimate_error]` these flights give: each number the mean
 /// over the flights (the velocity error's random part its rms about the
-/// mean; a negative fitted leak or follow taken as 0).
+/// mean).
 pub fn profile_of(flights: &[FlightEstimateError]) -> EstimateErrorConfig {
     let n = flights.len().max(1) as f64;
     let mean = |f: &dyn Fn(&FlightEstimateError, usize) -> f64| -> [f64; 3] {
@@ -292,8 +323,8 @@ pub fn profile_of(flights: &[FlightEstimateError]) -> EstimateErrorConfig {
         ),
         vel_tau_s: round(mean(&|f, i| f.velocity[i].tau_s), 100.0),
         vel_mean_mps: round(mean(&|f, i| f.velocity[i].mean), 1000.0),
-        pos_follow: round(mean(&|f, i| f.follow[i].follow.max(0.0)), 100.0),
-        pos_leak_per_s: round(mean(&|f, i| f.follow[i].leak_per_s.max(0.0)), 100.0),
+        pos_follow: round(mean(&|f, i| f.follow[i].follow), 100.0),
+        pos_leak_per_s: round(mean(&|f, i| f.follow[i].leak_per_s), 100.0),
         pos_std_m: round(mean(&|f, i| f.follow[i].rest.rms), 1000.0),
         pos_tau_s: round(mean(&|f, i| f.follow[i].rest.tau_s), 100.0),
         seed: 0,
@@ -309,7 +340,8 @@ fn print_flight(f: &FlightEstimateError) {
         let (v, p, fit) = (f.velocity[i], f.position[i], f.follow[i]);
         println!(
             "  {axis}: velocity error rms {:.3} m/s (mean {:+.3}), tau {:.2} s, {:.0} % below {LOW_HZ} Hz; \
-             position error rms {:.3} m (mean {:+.3}), tau {:.2} s; follow {:.2}, leak {:.2} 1/s (R2 {:.2}), rest {:.3} m, tau {:.2} s",
+             position error rms {:.3} m (mean {:+.3}), tau {:.2} s, change over {CHANGE_S} s {:.3} m; \
+             follow {:.2}, leak {:.2} 1/s (R2 {:.2}), rest {:.3} m, tau {:.2} s",
             v.rms,
             v.mean,
             v.tau_s,
@@ -317,6 +349,7 @@ fn print_flight(f: &FlightEstimateError) {
             p.rms,
             p.mean,
             p.tau_s,
+            p.change,
             fit.follow,
             fit.leak_per_s,
             fit.r2,

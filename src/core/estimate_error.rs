@@ -14,17 +14,28 @@
 //! Per world axis (x, y, z; yaw has none):
 //!
 //! ```text
-//! b  = mean + g,   g  first-order Gauss-Markov (vel_std, vel_tau)
+//! b  = mean + g,   g  smooth Gauss-Markov (vel_std, vel_tau)
 //! q' = follow * b - leak * q          (the part of the velocity error the position keeps)
-//! w                first-order Gauss-Markov (pos_std, pos_tau), bounded
+//! w                smooth Gauss-Markov (pos_std, pos_tau), bounded
 //! velocity estimate = v + b,   position estimate = p + q + w
 //! ```
 //!
 //! With `follow = 1, leak = 0` the position estimate is the integral of the
 //! velocity estimate; `follow < 1` or `leak > 0` is the disagreement the
-//! drift observer measures. Each Gauss-Markov step is the exact discrete
-//! form (`a = exp(-dt / tau)`, innovation `std * sqrt(1 - a^2)`), so the
-//! statistics do not depend on the step. Pure: time advances only through
+//! drift observer measures.
+//!
+//! "Smooth": a first-order Gauss-Markov process passed through a first-order
+//! low-pass of the same time constant (autocorrelation `(1 + u) exp(-u)`,
+//! `u = |lag| / tau_inner`), not the first-order process alone. Both have the
+//! configured rms and 1/e correlation time, but a first-order path is
+//! rough: its change over 0.1 s grows as the square root of the interval.
+//! PX4's estimate error is smooth, as an estimator's output is: on PX4 SIH
+//! its position error changed by 0.009-0.012 m rms over 0.1 s, against
+//! 0.025-0.055 m for a first-order process of the measured rms and
+//! correlation time (docs/estimate-model.md), and the companion's position
+//! loop chases that roughness. The inner process steps in its exact
+//! discrete form (`a = exp(-dt / tau)`, innovation `std * sqrt(1 - a^2)`),
+//! the low-pass on the step's mean input. Pure: time advances only through
 //! [`EstimateError::advance`], the generator is seeded ChaCha of its own
 //! (the plant's measurement noise keeps its stream).
 
@@ -96,10 +107,37 @@ impl EstimateErrorConfig {
     }
 }
 
-/// One Gauss-Markov step of `x` over `dt`: exact for any `dt`.
-fn gauss_markov(x: f64, std: f64, tau: f64, dt: f64, n: f64) -> f64 {
-    let a = (-dt / tau).exp();
-    a * x + std * (1.0 - a * a).sqrt() * n
+/// `u` where `(1 + u) exp(-u) = 1/e`: the 1/e lag of the smooth process in
+/// units of its inner time constant.
+const SMOOTH_TAU_RATIO: f64 = 2.146_193_220_620_582_6;
+
+/// A smooth Gauss-Markov process: `inner`, first-order with time constant
+/// `tau / SMOOTH_TAU_RATIO` and rms `std sqrt 2`, low-passed into `value`
+/// with the same time constant, so that `value` has rms `std` and 1/e
+/// correlation time `tau`.
+#[derive(Debug, Clone, Copy, Default)]
+struct Smooth {
+    inner: f64,
+    value: f64,
+}
+
+impl Smooth {
+    /// A draw from the stationary distribution: `Var value = std^2`,
+    /// `Var inner = 2 std^2`, `Cov = std^2`.
+    fn stationary(std: f64, n1: f64, n2: f64) -> Smooth {
+        let value = std * n1;
+        Smooth {
+            inner: value + std * n2,
+            value,
+        }
+    }
+
+    fn step(&mut self, std: f64, tau: f64, dt: f64, n: f64) {
+        let a = (-dt * SMOOTH_TAU_RATIO / tau).exp();
+        let before = self.inner;
+        self.inner = a * before + std * std::f64::consts::SQRT_2 * (1.0 - a * a).sqrt() * n;
+        self.value = a * self.value + (1.0 - a) * 0.5 * (before + self.inner);
+    }
 }
 
 /// The error process's state.
@@ -108,11 +146,11 @@ pub struct EstimateError {
     cfg: EstimateErrorConfig,
     rng: ChaCha8Rng,
     /// Random part of the velocity error.
-    vel_random: [f64; 3],
+    vel_random: [Smooth; 3],
     /// The kept integral of the velocity error.
     pos_integral: [f64; 3],
     /// The bounded position error.
-    pos_random: [f64; 3],
+    pos_random: [Smooth; 3],
 }
 
 impl EstimateError {
@@ -122,13 +160,15 @@ impl EstimateError {
         let mut e = EstimateError {
             cfg,
             rng: ChaCha8Rng::seed_from_u64(cfg.seed),
-            vel_random: [0.0; 3],
+            vel_random: [Smooth::default(); 3],
             pos_integral: [0.0; 3],
-            pos_random: [0.0; 3],
+            pos_random: [Smooth::default(); 3],
         };
         for i in 0..3 {
-            e.vel_random[i] = cfg.vel_std_mps[i] * e.gaussian();
-            e.pos_random[i] = cfg.pos_std_m[i] * e.gaussian();
+            let (n1, n2) = (e.gaussian(), e.gaussian());
+            e.vel_random[i] = Smooth::stationary(cfg.vel_std_mps[i], n1, n2);
+            let (n1, n2) = (e.gaussian(), e.gaussian());
+            e.pos_random[i] = Smooth::stationary(cfg.pos_std_m[i], n1, n2);
         }
         e
     }
@@ -150,8 +190,8 @@ impl EstimateError {
         for i in 0..3 {
             let b0 = self.velocity()[i];
             let (nv, np) = (self.gaussian(), self.gaussian());
-            self.vel_random[i] = gauss_markov(self.vel_random[i], c.vel_std_mps[i], c.vel_tau_s[i], dt, nv);
-            self.pos_random[i] = gauss_markov(self.pos_random[i], c.pos_std_m[i], c.pos_tau_s[i], dt, np);
+            self.vel_random[i].step(c.vel_std_mps[i], c.vel_tau_s[i], dt, nv);
+            self.pos_random[i].step(c.pos_std_m[i], c.pos_tau_s[i], dt, np);
             // The velocity error's mean over the step drives the integral
             // (trapezoid), decaying at the leak: exact for a linear b.
             let b = 0.5 * (b0 + self.velocity()[i]);
@@ -164,12 +204,12 @@ impl EstimateError {
 
     /// The velocity estimate minus the truth, world frame (m/s).
     pub fn velocity(&self) -> [f64; 3] {
-        std::array::from_fn(|i| self.cfg.vel_mean_mps[i] + self.vel_random[i])
+        std::array::from_fn(|i| self.cfg.vel_mean_mps[i] + self.vel_random[i].value)
     }
 
     /// The position estimate minus the truth, world frame (m).
     pub fn position(&self) -> [f64; 3] {
-        std::array::from_fn(|i| self.pos_integral[i] + self.pos_random[i])
+        std::array::from_fn(|i| self.pos_integral[i] + self.pos_random[i].value)
     }
 }
 
@@ -222,6 +262,28 @@ mod tests {
         }
         // No position part configured: the position estimate is the truth.
         assert!(p.iter().all(|s| *s == [0.0; 3]));
+    }
+
+    #[test]
+    fn the_error_is_smooth_as_an_estimator_output_is() {
+        // rms change over h of the smooth process: sigma * sqrt(2 (1 - (1 + u) e^-u)),
+        // u = h * SMOOTH_TAU_RATIO / tau (about sigma * u for a short h),
+        // where a first-order process moves by sigma * sqrt(2 h / tau).
+        let cfg = EstimateErrorConfig {
+            pos_std_m: [0.15, 0.0, 0.0],
+            pos_tau_s: [3.0, 1.0, 1.0],
+            seed: 13,
+            ..EstimateErrorConfig::default()
+        };
+        let dt = 0.02;
+        let (_, p) = sample(cfg, dt, 500_000);
+        let lag = 5;
+        let n = (p.len() - lag) as f64;
+        let change = (p.iter().zip(&p[lag..]).map(|(a, b)| (b[0] - a[0]).powi(2)).sum::<f64>() / n).sqrt();
+        let u = lag as f64 * dt * SMOOTH_TAU_RATIO / 3.0;
+        let expected = 0.15 * (2.0 * (1.0 - (1.0 + u) * (-u).exp())).sqrt();
+        assert!((change - expected).abs() < 0.1 * expected, "{change} vs {expected}");
+        assert!(change < 0.35 * 0.15 * (2.0 * 0.1 / 3.0f64).sqrt(), "{change}");
     }
 
     #[test]

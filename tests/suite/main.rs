@@ -29,6 +29,7 @@ mod cli_sim;
 mod console_tty;
 mod demo_cli;
 mod doctor_cli;
+mod estimate_model;
 mod function_length;
 mod gcs_mission;
 mod gcs_raw_routing;
