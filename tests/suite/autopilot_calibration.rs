@@ -291,7 +291,9 @@ fn sim_cases(profile: &str, cases: &[(&str, Figures)], known: &[&str]) {
 #[test]
 fn px4_sih_flavour_flies_the_bridge_cases_as_px4_sih_does() {
     // Known deviation: PX4's feedforward at its stability limit (0.35 to
-    // 1.86 m over three flights); the model flies it at 0.42.
+    // 1.86 m over three flights); the model flies it at 0.42 with the
+    // estimate as the truth, 0.50 with the profile's estimate error (its
+    // autopilot case 0.82 and 0.92).
     sim_cases("sitl/px4-sih.toml", &PX4_SIH_CASES, &["feedforward"]);
 }
 
