@@ -83,3 +83,27 @@ pub fn validate_estimate_error(prefix: &str, e: &EstimateErrorConfig) -> Result<
     e.check()
         .map_err(|(key, value, reason)| Invalid::new(&format!("{prefix}.{key}"), value, reason))
 }
+
+#[cfg(test)]
+mod tests {
+    use crate::config::{embedded, Profile};
+    use std::path::Path;
+
+    #[test]
+    fn an_estimate_error_out_of_range_is_refused_with_its_key() {
+        let good = Profile::parse(embedded::PX4_SIH, Path::new("px4-sih.toml")).expect("the shipped profile");
+        assert!(good.plant.estimate_error.is_some());
+        for (from, to, key) in [
+            ("vel_tau_s = [4.06,", "vel_tau_s = [0.0,", "plant.estimate_error.vel_tau_s"),
+            ("pos_follow = [0.35,", "pos_follow = [-0.35,", "plant.estimate_error.pos_follow"),
+            ("pos_std_m = [0.099,", "pos_std_m = [nan,", "plant.estimate_error.pos_std_m"),
+        ] {
+            assert!(embedded::PX4_SIH.contains(from), "{from}");
+            let text = embedded::PX4_SIH.replace(from, to);
+            let err = Profile::parse(&text, Path::new("px4-sih.toml")).unwrap_err().to_string();
+            assert!(err.contains(key), "{err}");
+        }
+        let unknown = embedded::PX4_SIH.replace("seed = 30", "seed = 30\nwobble = 1.0");
+        assert!(Profile::parse(&unknown, Path::new("px4-sih.toml")).is_err());
+    }
+}

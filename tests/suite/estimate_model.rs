@@ -3,24 +3,25 @@
 //! controller (config/px4-sitl.toml: drift observer, integral, xi_hat
 //! bounds) flown offline on the profile's vehicle, the outdoor eight of
 //! config/missions/figure8-outdoor.toml, on the simulated clock, and its
-//! figures within 25 % of flights held out of the calibration: the rms of
-//! e over the whole mission and its last 30 s (on the estimate, as the
-//! bridge measures it), and the estimate's horizontal rms distance from the
-//! truth. The error against the truth (`e_true`) is printed beside them.
+//! figures against flights held out of the calibration: the rms of e over
+//! the whole mission and its last 30 s (on the estimate, as the bridge
+//! measures it), the estimate's horizontal rms distance from the truth, and
+//! the error against the truth (`e_true`).
 //!
 //! The model is stochastic, as the firmware's estimator is: each figure is
 //! the mean over [`SEEDS`] seeds of the error process, against the mean
 //! over the held-out flights.
 //!
 //! Held-out flights (PX4 main 2026-03-02, `px4_sitl_default` SIH, airframe
-//! 10040, SIH_KDV 1; the bridge of this repository at 54f64398 with the
-//! shipped config; one real-time sample each on this 2-core machine with
+//! 10040, SIH_KDV 1; the bridge built from 54f64398 with the shipped
+//! config; one real-time sample each on this 2-core machine with
 //! other firmware running, two PX4 processes per pair), flown 2026-12-24
-//! 05:41-05:47 UTC with `QUADAPT_REQUIRE_FIRMWARE=1 cargo test --release
+//! 05:41-05:46 UTC with `QUADAPT_REQUIRE_FIRMWARE=1 cargo test --release
 //! --test real_firmware px4 -- --nocapture`, run directories
 //! `target/autopilots/runs/px4-{adaptive,feedforward}-N` for the N below,
 //! figures by `quadapt identify estimate-error` (docs/estimate-model.md).
-//! The calibration flights are named there; none of them is here.
+//! The calibration flights (their figures below are printed beside the
+//! model's, not asserted) are other pairs: none is held out.
 
 use quadapt::config::Profile;
 use quadapt::core::control::ControllerCase;
@@ -146,14 +147,15 @@ fn check(case: ControllerCase, flights: &[(&str, Figures)], set: &str) -> (bool,
 }
 
 /// Asserted: the estimate's drift from the truth within 25 % of the
-/// held-out flights'. Reported, not asserted (a known deviation of the
-/// vehicle model, not of its estimate error): e. The profile's vehicle
-/// flies the shipped controller 2.6 x worse than the firmware with no
-/// estimate error at all (adaptive 0.326 m against 0.12; its y and z axes
-/// oscillate), and its adaptive figure moves from 0.326 to 0.076 m with
-/// `[autopilot] delay_s` from 0.2 to 0.1 s (docs/estimate-model.md): the
-/// latency sits inside the model's velocity loop, where the firmware's
-/// velocity loop has none.
+/// held-out flights'. Reported, not asserted: e, which the model does not
+/// predict within 25 %, and not because of the estimate error. The
+/// profile's vehicle flies the shipped controller far worse than the
+/// firmware with no estimate error at all (adaptive 0.326 m, feedforward
+/// 0.421, against the firmware's 0.12 and 0.32 with its error; the model's
+/// adaptive y and z axes oscillate), and the adaptive figure swings with
+/// `[autopilot] delay_s`, which the scripted-law calibration fixed at 0.2 s
+/// (0.1 s: 0.076 m; 0.15 s: 0.071; 0.25 s: 0.403). The numbers and what the
+/// vehicle model lacks: docs/estimate-model.md.
 #[test]
 fn px4_sih_estimate_error_predicts_the_shipped_config_on_held_out_flights() {
     let mut report = String::new();
