@@ -377,9 +377,7 @@ impl Plant {
         let mut s = self.true_state();
         if let Some(e) = &self.estimate_error {
             let (b, ep) = (e.velocity(), e.position());
-            for i in 0..3 {
-                s.pose[i] += ep[i];
-            }
+            s.pose += Vec4::new(ep[0], ep[1], ep[2], 0.0);
             s.vel_body += world_to_body(s.pose[3], &Vec4::new(b[0], b[1], b[2], 0.0));
         }
         s

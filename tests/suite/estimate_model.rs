@@ -51,6 +51,8 @@ const fn fig(e: f64, e_last30: f64, drift: f64, e_true: f64) -> Figures {
 }
 
 /// Held-out adaptive flights: pairs 24584 (05:43 UTC), 25747 (05:44), 26564 (05:45).
+// Measured figures (0.318 m), not an approximation of 1/pi.
+#[allow(clippy::approx_constant)]
 const HELD_OUT_ADAPTIVE: &[(&str, Figures)] = &[
     ("24584", fig(0.132, 0.095, 0.269, 0.734)),
     ("25747", fig(0.105, 0.088, 0.214, 0.446)),
@@ -73,6 +75,8 @@ const CALIBRATION_ADAPTIVE: &[(&str, Figures)] = &[
     ("28199", fig(0.125, 0.111, 0.253, 0.520)),
     ("29924", fig(0.135, 0.119, 0.236, 0.459)),
 ];
+// Measured figures (0.318 m), not an approximation of 1/pi.
+#[allow(clippy::approx_constant)]
 const CALIBRATION_FEEDFORWARD: &[(&str, Figures)] = &[
     ("21469", fig(0.318, 0.333, 0.273, 0.484)),
     ("26102", fig(0.342, 0.339, 0.288, 0.567)),
