@@ -56,6 +56,8 @@ const HELD_OUT_ADAPTIVE: &[(&str, Figures)] = &[
     ("4656", fig(0.095, 0.076, 0.202, 0.288)),
 ];
 /// Held-out feedforward flights (beside the adaptive ones).
+// Measured figures (0.318 m), not an approximation of 1/pi.
+#[allow(clippy::approx_constant)]
 const HELD_OUT_FEEDFORWARD: &[(&str, Figures)] = &[
     ("1711", fig(0.311, 0.318, 0.264, 0.480)),
     ("3675", fig(0.314, 0.333, 0.238, 0.547)),
@@ -68,6 +70,8 @@ const HELD_OUT_FEEDFORWARD: &[(&str, Figures)] = &[
 /// The drift is PX4's estimator's, not the law's (the two laws flown side
 /// by side drift alike, and the model's error does not depend on the
 /// motion), so these count for it; their e, of another config, does not.
+// Measured figures (0.318 m), not an approximation of 1/pi.
+#[allow(clippy::approx_constant)]
 const HELD_OUT_EARLIER_DRIFT: &[(&str, f64)] = &[
     ("24584 adaptive", 0.269),
     ("24584 feedforward", 0.235),
