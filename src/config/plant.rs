@@ -3,6 +3,7 @@
 
 use super::error::{ensure, ensure_abs_at_most, ensure_in, ensure_positive_at_most, Invalid};
 use super::limits;
+use crate::core::estimate_error::EstimateErrorConfig;
 use crate::core::plant::{Integrator, NoiseConfig, ParamStep, PayloadStep, WindConfig};
 use serde::{Deserialize, Serialize};
 
@@ -44,6 +45,9 @@ pub struct PlantFile {
     pub ground_contact: bool,
     #[serde(default)]
     pub noise: NoiseConfig,
+    /// The autopilot's estimate off the truth, slowly (absent: the
+    /// estimate is the truth, plus `noise`).
+    pub estimate_error: Option<EstimateErrorConfig>,
     #[serde(default)]
     pub wind: WindConfig,
     pub param_step: Option<ParamStep>,
@@ -72,4 +76,34 @@ pub fn validate_param_step(prefix: &str, step: &ParamStep) -> Result<(), Invalid
     ensure_in(&format!("{prefix}.t_s"), step.t_s, 0.0, limits::MAX_DURATION_S, " s")?;
     ensure_positive_at_most(&format!("{prefix}.ku"), &step.ku, limits::MAX_GAIN)?;
     ensure_positive_at_most(&format!("{prefix}.kv"), &step.kv, limits::MAX_GAIN)
+}
+
+/// `[plant.estimate_error]` of a profile.
+pub fn validate_estimate_error(prefix: &str, e: &EstimateErrorConfig) -> Result<(), Invalid> {
+    e.check()
+        .map_err(|(key, value, reason)| Invalid::new(&format!("{prefix}.{key}"), value, reason))
+}
+
+#[cfg(test)]
+mod tests {
+    use crate::config::{embedded, Profile};
+    use std::path::Path;
+
+    #[test]
+    fn an_estimate_error_out_of_range_is_refused_with_its_key() {
+        let good = Profile::parse(embedded::PX4_SIH, Path::new("px4-sih.toml")).expect("the shipped profile");
+        assert!(good.plant.estimate_error.is_some());
+        for (from, to, key) in [
+            ("vel_tau_s = [4.06,", "vel_tau_s = [0.0,", "plant.estimate_error.vel_tau_s"),
+            ("pos_follow = [0.35,", "pos_follow = [-0.35,", "plant.estimate_error.pos_follow"),
+            ("pos_std_m = [0.099,", "pos_std_m = [nan,", "plant.estimate_error.pos_std_m"),
+        ] {
+            assert!(embedded::PX4_SIH.contains(from), "{from}");
+            let text = embedded::PX4_SIH.replace(from, to);
+            let err = Profile::parse(&text, Path::new("px4-sih.toml")).unwrap_err().to_string();
+            assert!(err.contains(key), "{err}");
+        }
+        let unknown = embedded::PX4_SIH.replace("seed = 30", "seed = 30\nwobble = 1.0");
+        assert!(Profile::parse(&unknown, Path::new("px4-sih.toml")).is_err());
+    }
 }
