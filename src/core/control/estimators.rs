@@ -113,6 +113,14 @@ pub(super) fn guard_inner_loop(xi_a: f64, xi_b: f64, kd: f64, bounds: ([f64; 2],
     (a.min(b / kd).max(min_a), b.max(kd * min_a))
 }
 
+impl Controller {
+    /// Within one least-squares memory of the last estimate jump.
+    pub(super) fn estimate_recently_shifted(&self) -> bool {
+        let memory = memory_s(self.cfg.adaptation.rls.forgetting_per_s);
+        self.estimate_shifted_at.is_some_and(|t0| self.t - t0 < memory)
+    }
+}
+
 /// |u_i| of a command that was clipped to the normalised range.
 const CLIPPED: f64 = 1.0;
 
@@ -195,7 +203,12 @@ impl Controller {
                 {
                     continue;
                 }
-                if a.estimator == EstimatorKind::Composite && self.rls.axes[i].unexplained {
+                // After an estimate jump the model's misfit is the
+                // estimator's walk (a GNSS glitch), not a change of the
+                // vehicle: there the gradient term is what keeps the
+                // tracking (measured on ArduCopter's 3 m glitch: max |e|
+                // 0.461 m with the gate holding it, 0.285 m without).
+                if a.estimator == EstimatorKind::Composite && self.rls.axes[i].unexplained && !self.estimate_recently_shifted() {
                     continue;
                 }
                 let sigma = u_k_rate[i] - ff[i] + self.cfg.kd[i] * (u_k[i] - v[i]);

@@ -36,6 +36,10 @@ pub struct Controller {
     gamma_inv: Xi,
     prev_u_k: Option<Vec4>,
     t: f64,
+    /// Controller time of the last [`Controller::shift_estimate`]: the
+    /// unexplained-error gate stands aside for a least-squares memory after
+    /// it (the error it sees then is the estimator's, not the vehicle's).
+    estimate_shifted_at: Option<f64>,
     /// Filtered velocity (model frame) and its derivative, the acceleration
     /// estimate used for prediction.
     vel_f: Option<Vec4>,
@@ -86,6 +90,7 @@ impl Controller {
             xi_prior,
             prev_u_k: None,
             t: 0.0,
+            estimate_shifted_at: None,
             vel_f: None,
             acc_est: Vec4::zeros(),
             last_u: Vec4::zeros(),
@@ -160,6 +165,7 @@ impl Controller {
     pub fn shift_estimate(&mut self, delta: &Vec4) {
         if delta.iter().all(|x| x.is_finite()) {
             self.drift.shift(delta);
+            self.estimate_shifted_at = Some(self.t);
         }
     }
 

@@ -920,3 +920,22 @@ fn the_gate_ignores_prediction_errors_until_it_has_their_level() {
     ax.track_prediction_error(f64::NAN, dt, 3.0, 2.0, 10.0);
     assert_eq!(ax.pe_ms, before, "a NaN error is ignored");
 }
+
+#[test]
+fn after_an_estimate_jump_the_unexplained_gate_stands_aside_for_one_memory() {
+    let mut cfg = ControllerConfig::paper(ControllerCase::Adaptive);
+    cfg.adaptation.estimator = EstimatorKind::Composite;
+    cfg.adaptation.unexplained_factor = 3.0;
+    let memory = -1.0 / cfg.adaptation.rls.forgetting_per_s.ln();
+    let mut ctl = Controller::new(cfg);
+    assert!(!ctl.estimate_recently_shifted(), "no jump yet");
+    ctl.shift_estimate(&Vec4::new(0.0, f64::NAN, 0.0, 0.0));
+    assert!(!ctl.estimate_recently_shifted(), "a non-finite shift is refused");
+    ctl.t = 5.0;
+    ctl.shift_estimate(&Vec4::new(0.0, 3.0, 0.0, 0.0));
+    assert!(ctl.estimate_recently_shifted());
+    ctl.t = 5.0 + memory - 0.1;
+    assert!(ctl.estimate_recently_shifted(), "still within the memory ({memory:.1} s)");
+    ctl.t = 5.0 + memory + 0.1;
+    assert!(!ctl.estimate_recently_shifted(), "the gate is back one memory after");
+}
