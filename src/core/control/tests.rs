@@ -800,15 +800,8 @@ fn composite_excursion(unexplained_factor: f64, input: impl Fn(f64, Vec4) -> Vec
         ..RlsConfig::default()
     };
     a.unexplained_factor = unexplained_factor;
-    let mut ctl = Controller::new(cfg);
-    let traj = Trajectory::paper_figure8(1.0);
-    let mut plant = Plant::new(PlantConfig::ideal(GUIDED_LIKE, [0.0; 4]));
-    let dt = 1.0 / 30.0;
     let (mut sum, mut n) = (0.0, 0);
-    for k in 0..(60.0 / dt) as usize {
-        let t = k as f64 * dt;
-        let out = ctl.step(dt, &plant.true_state(), &traj.sample(t), StepFlags::default());
-        plant.step(&input(t, out.u), dt);
+    let ctl = fly_guided_eight(cfg, input, 60.0, |t, ctl| {
         if t >= from_s {
             sum += [0, 4]
                 .iter()
@@ -817,8 +810,30 @@ fn composite_excursion(unexplained_factor: f64, input: impl Fn(f64, Vec4) -> Vec
                 / 2.0;
             n += 1;
         }
-    }
+    });
     (sum / n.max(1) as f64, *ctl.xi_hat())
+}
+
+/// Fly the paper's eight (omega 1, 30 Hz) for `seconds` on the ideal
+/// GUIDED-like plant, `input(t, u)` reaching the plant instead of `u`;
+/// `each(t, controller)` after every step. Returns the controller.
+fn fly_guided_eight(
+    cfg: ControllerConfig,
+    input: impl Fn(f64, Vec4) -> Vec4,
+    seconds: f64,
+    mut each: impl FnMut(f64, &Controller),
+) -> Controller {
+    let mut ctl = Controller::new(cfg);
+    let traj = Trajectory::paper_figure8(1.0);
+    let mut plant = Plant::new(PlantConfig::ideal(GUIDED_LIKE, [0.0; 4]));
+    let dt = 1.0 / 30.0;
+    for k in 0..(seconds / dt) as usize {
+        let t = k as f64 * dt;
+        let out = ctl.step(dt, &plant.true_state(), &traj.sample(t), StepFlags::default());
+        plant.step(&input(t, out.u), dt);
+        each(t, &ctl);
+    }
+    ctl
 }
 
 /// An input disturbance on x of `amp` (normalised command) from 30 s,
@@ -845,22 +860,15 @@ fn gate_holds(input: impl Fn(f64, Vec4) -> Vec4) -> (usize, usize) {
     cfg.adaptation.estimator = EstimatorKind::Composite;
     cfg.adaptation.rls.filter_tau_s = 1.5;
     cfg.adaptation.unexplained_factor = 3.0;
-    let mut ctl = Controller::new(cfg);
-    let traj = Trajectory::paper_figure8(1.0);
-    let mut plant = Plant::new(PlantConfig::ideal(GUIDED_LIKE, [0.0; 4]));
-    let dt = 1.0 / 30.0;
     let (mut before, mut during) = (0, 0);
-    for k in 0..(33.0 / dt) as usize {
-        let t = k as f64 * dt;
-        let out = ctl.step(dt, &plant.true_state(), &traj.sample(t), StepFlags::default());
-        plant.step(&input(t, out.u), dt);
+    fly_guided_eight(cfg, input, 33.0, |t, ctl| {
         let held = usize::from(ctl.rls.axes[0].unexplained);
         match t {
             t if (10.0..30.0).contains(&t) => before += held,
             t if t >= 30.0 => during += held,
             _ => {}
         }
-    }
+    });
     (before, during)
 }
 
