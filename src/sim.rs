@@ -97,7 +97,9 @@ pub fn run_with<S: RowSink>(profile: &Profile, spec: RunSpec, sink: &mut S) -> R
         let t = k as f64 * dt;
         let measured = plant.measure();
         let reference = traj.sample(t);
-        let out = ctl.step(dt, &measured, &reference, StepFlags::default());
+        let flags = StepFlags::default();
+        let ahead = ctl.reference_ahead(&flags, |h| traj.sample(t + h));
+        let out = ctl.step_ahead(dt, &measured, &reference, ahead.as_ref(), flags);
         let estimate = plant.estimate();
         let mut err = reference.pose - estimate.pose;
         err[3] = wrap_pi(err[3]);

@@ -702,7 +702,11 @@ impl Tick {
             repeated: !fresh,
             sample_dt_s,
         };
-        let out = self.controller.step(dt, &tel.state, &reference, flags);
+        // The law's prediction looks ahead: it is given the mission then.
+        let ahead = self
+            .controller
+            .reference_ahead(&flags, |h| self.shifted(placed.sample((t + h).min(placed.duration_s))));
+        let out = self.controller.step_ahead(dt, &tel.state, &reference, ahead.as_ref(), flags);
         let xi = *self.controller.xi_hat();
         if t <= placed.duration_s {
             self.metrics.push(t, out.error_norm);

@@ -4,7 +4,7 @@
 use super::error::{ensure, ensure_abs_at_most, ensure_in, ensure_non_negative, ensure_positive, ensure_positive_at_most, Invalid};
 use super::limits;
 use crate::core::control::{
-    AdaptationConfig, ControllerCase, ControllerConfig, Derivative, EstimatorKind, FeedforwardGains, ModelFrame, RlsConfig,
+    AdaptationConfig, ControllerCase, ControllerConfig, Derivative, EstimatorKind, FeedforwardGains, ModelFrame, Predictor, RlsConfig,
 };
 use crate::core::model::ModelGains;
 use serde::{Deserialize, Serialize};
@@ -50,12 +50,39 @@ pub struct ControllerFile {
     /// Send an acceleration feed-forward in the setpoint (autopilots that take it).
     #[serde(default)]
     pub accel_feedforward: bool,
-    /// Prediction horizon before the law, s (the vehicle's lag and delay).
+    /// Prediction horizon before the law, s: one for every axis or one
+    /// per axis `[x, y, z, yaw]` (the vehicle's delay; 0 is off).
     #[serde(default)]
-    pub predict_s: f64,
+    pub predict_s: PerAxis,
+    /// How the state is carried over that horizon: acceleration | model.
+    #[serde(default)]
+    pub predictor: Predictor,
     /// Gains of the `feedforward` baseline.
     #[serde(default)]
     pub feedforward: FeedforwardGains,
+}
+
+/// A value for every axis, or one per axis `[x, y, z, yaw]`.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(untagged)]
+pub enum PerAxis {
+    All(f64),
+    Each([f64; 4]),
+}
+
+impl Default for PerAxis {
+    fn default() -> Self {
+        PerAxis::All(0.0)
+    }
+}
+
+impl PerAxis {
+    pub fn axes(&self) -> [f64; 4] {
+        match *self {
+            PerAxis::All(v) => [v; 4],
+            PerAxis::Each(v) => v,
+        }
+    }
 }
 
 impl Default for ControllerFile {
@@ -76,7 +103,8 @@ impl Default for ControllerFile {
             adaptation: AdaptationConfig::default(),
             frame: ModelFrame::default(),
             accel_feedforward: false,
-            predict_s: 0.0,
+            predict_s: PerAxis::All(0.0),
+            predictor: Predictor::default(),
             feedforward: FeedforwardGains::default(),
         }
     }
@@ -119,11 +147,12 @@ impl ControllerFile {
         let a = &self.adaptation;
         self.check_adaptation()?;
         check_rls(&a.rls)?;
+        let predict_s = self.predict_s.axes();
         ensure(
-            self.predict_s.is_finite() && (0.0..=1.0).contains(&self.predict_s),
+            predict_s.iter().all(|h| h.is_finite() && (0.0..=1.0).contains(h)),
             "controller.predict_s",
-            self.predict_s,
-            "must be in [0, 1] s",
+            predict_s,
+            "every entry must be in [0, 1] s",
         )?;
         ensure_non_negative("controller.feedforward.kp", &self.feedforward.kp)?;
         ensure_non_negative("controller.feedforward.ka", &self.feedforward.ka)?;
@@ -146,7 +175,8 @@ impl ControllerFile {
                 frame: self.frame,
                 velocity_scale: None,
                 accel_feedforward: self.accel_feedforward,
-                predict_s: self.predict_s,
+                predict_s,
+                predictor: self.predictor,
                 feedforward: self.feedforward,
             },
             self.rate_hz,

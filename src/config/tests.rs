@@ -2,7 +2,7 @@
 //! every shipped profile.
 
 use super::*;
-use crate::core::control::ControllerCase;
+use crate::core::control::{ControllerCase, Predictor};
 use proptest::prelude::*;
 use std::path::Path;
 
@@ -169,6 +169,28 @@ fn invalid_files_name_key_value_and_reason() {
         "{base}[controller.adaptation]\nxi_min = [0.0, 0.1, 0.1, 0.1, 0, 0, 0, 0]\n"
     ));
     assert!(e.contains("xi_min"), "{e}");
+}
+
+#[test]
+fn the_prediction_horizon_is_one_for_every_axis_or_one_per_axis() {
+    let base = "name = \"t\"\n[plant]\nku = [1.0, 1.0, 1.0, 1.0]\nkv = [1.0, 1.0, 1.0, 1.0]\n";
+    let horizons = |text: &str| {
+        let p = Profile::parse(&format!("{base}[controller]\n{text}\n"), Path::new("t.toml")).unwrap();
+        let c = p.controller_config(ControllerCase::Adaptive);
+        (c.predict_s, c.predictor)
+    };
+    assert_eq!(horizons(""), ([0.0; 4], Predictor::Acceleration));
+    assert_eq!(horizons("predict_s = 0.2"), ([0.2; 4], Predictor::Acceleration));
+    assert_eq!(
+        horizons("predict_s = [0.2, 0.2, 0.0, 0.0]\npredictor = \"model\""),
+        ([0.2, 0.2, 0.0, 0.0], Predictor::Model)
+    );
+    for bad in ["predict_s = 1.5", "predict_s = [0.2, -0.1, 0.0, 0.0]", "predict_s = nan"] {
+        let e = refuse(&format!("{base}[controller]\n{bad}\n"));
+        assert!(e.contains("controller.predict_s") && e.contains("[0, 1] s"), "{bad}: {e}");
+    }
+    let e = refuse(&format!("{base}[controller]\npredictor = \"smith\"\n"));
+    assert!(e.contains("predictor") || e.contains("smith"), "{e}");
 }
 
 #[test]

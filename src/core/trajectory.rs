@@ -24,6 +24,35 @@ impl Reference {
         }
     }
 
+    /// The reference `h` s later, continued at constant acceleration: what
+    /// a state predicted `h` s ahead is to be compared with. Over the
+    /// fractions of a second a prediction spans, the jerk it leaves out is
+    /// sub-millimetre on the shipped missions.
+    pub fn ahead(&self, h: f64) -> Reference {
+        if !(h > 0.0 && h.is_finite()) {
+            return *self;
+        }
+        let mut pose = self.pose + self.vel * h + self.acc * (0.5 * h * h);
+        pose[3] = wrap_pi(pose[3]);
+        Reference {
+            pose,
+            vel: self.vel + self.acc * h,
+            acc: self.acc,
+        }
+    }
+
+    /// [`Reference::ahead`] per axis: axis `i` `h[i]` s later.
+    pub fn ahead_per_axis(&self, h: &Vec4) -> Reference {
+        let mut out = *self;
+        for i in 0..4 {
+            let a = self.ahead(h[i]);
+            out.pose[i] = a.pose[i];
+            out.vel[i] = a.vel[i];
+            out.acc[i] = a.acc[i];
+        }
+        out
+    }
+
     /// Shift the position part by `offset` (`[dx, dy, dz]`) and yaw by `dpsi`.
     pub fn shifted(mut self, offset: [f64; 3], dpsi: f64) -> Reference {
         for (i, o) in offset.iter().enumerate() {
@@ -792,5 +821,25 @@ mod tests {
         let tr: Trajectory = toml::from_str("kind = \"figure8\"\nomega = 0.5\n").unwrap();
         assert_eq!(tr, Trajectory::paper_figure8(0.5));
         assert!(toml::from_str::<Trajectory>("kind = \"figure8\"\nomegaa = 0.5\n").is_err());
+    }
+
+    #[test]
+    fn a_reference_ahead_matches_the_trajectory_over_a_prediction_horizon() {
+        let tr = Trajectory::paper_figure8(0.5);
+        for i in 0..200 {
+            let t = i as f64 * 0.37;
+            for h in [0.05, 0.2, 0.3] {
+                let ahead = tr.sample(t).ahead(h);
+                let later = tr.sample(t + h);
+                let mut d = ahead.pose - later.pose;
+                d[3] = wrap_pi(d[3]);
+                assert!(d.norm() < 2e-3, "t {t} h {h}: {d:?}");
+                assert!((ahead.vel - later.vel).norm() < 2e-2, "t {t} h {h}");
+            }
+        }
+        let r = tr.sample(1.0);
+        for h in [0.0, -1.0, f64::NAN] {
+            assert_eq!(r.ahead(h), r);
+        }
     }
 }

@@ -81,6 +81,21 @@ pub enum Derivative {
     Analytic,
 }
 
+/// How the state is carried over the prediction horizon (`predict_s` plus
+/// the state's age) before the law sees it.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
+#[serde(rename_all = "snake_case")]
+pub enum Predictor {
+    /// Constant acceleration, from the filtered velocity's derivative.
+    #[default]
+    Acceleration,
+    /// The estimated model (`xi_hat`) driven by the commands already sent
+    /// within the horizon: those the measured state cannot show yet. A
+    /// velocity-setpoint autopilot's delay is then outside the loop the law
+    /// closes (a Smith predictor on the adapted model).
+    Model,
+}
+
 /// The frame of the compensator's model (`u = D xddot + eta`).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
 #[serde(rename_all = "snake_case")]
@@ -305,9 +320,10 @@ pub struct ControllerConfig {
     /// compensated cases send `d/dt u_k` there and keep only the feedback part
     /// of sigma (`u = D Kd e + eta`); the feedforward case sends `a_d`.
     pub accel_feedforward: bool,
-    /// Predict the state this far ahead (s) before the law, plus the state's
-    /// age the runtime passes in: the vehicle's lag and delay.
-    pub predict_s: f64,
+    /// Predict the state this far ahead (s) per axis before the law, plus
+    /// the state's age the runtime passes in: the vehicle's delay (0: off).
+    pub predict_s: [f64; 4],
+    pub predictor: Predictor,
     pub feedforward: FeedforwardGains,
 }
 
@@ -331,7 +347,8 @@ impl ControllerConfig {
             frame: ModelFrame::Body,
             velocity_scale: None,
             accel_feedforward: false,
-            predict_s: 0.0,
+            predict_s: [0.0; 4],
+            predictor: Predictor::Acceleration,
             feedforward: FeedforwardGains::default(),
         }
     }

@@ -22,6 +22,7 @@ mod tests;
 pub use config::*;
 use drift::{DriftObserver, MAX_SPAN_S};
 use estimators::RlsState;
+use std::collections::VecDeque;
 
 use crate::core::frames::{body_to_world, world_to_body, wrap_pi, Vec4};
 use crate::core::model::{apply_diag_pair, VehicleState, Xi};
@@ -44,6 +45,12 @@ pub struct Controller {
     /// estimate used for prediction.
     vel_f: Option<Vec4>,
     acc_est: Vec4,
+    /// The commands of the last steps (model frame) with how long each was
+    /// held, newest last: what the model predictor drives the model with.
+    sent: VecDeque<(f64, Vec4)>,
+    /// The command of the last step (model frame), until the next step says
+    /// how long it was held.
+    last_sent: Option<Vec4>,
     rls: RlsState,
     last_u: Vec4,
     last_ff: Vec4,
@@ -67,6 +74,30 @@ pub struct Controller {
 /// then settles where the excess is `ki |xtilde| T` (0.2 m/s at 2 m off
 /// with ki = 1).
 const ANTI_WINDUP_TRACKING_S: f64 = 0.1;
+
+/// The longest span of commands the model predictor keeps (s): the
+/// horizon's bound (1 s) plus the state age's (1 s).
+const MAX_PREDICTION_S: f64 = 2.0;
+
+/// The model's velocity after holding command `u` for `h` s from `v`, on
+/// one axis of `u = xi_a vdot + xi_b v`: a first-order lag of time constant
+/// `xi_a / xi_b` towards `u / xi_b` (a pure integrator when `xi_b` is 0).
+/// A degenerate model (`xi_a <= 0`) holds the velocity.
+fn held_response(v: f64, u: f64, xi_a: f64, xi_b: f64, h: f64) -> f64 {
+    if !(xi_a > 0.0 && xi_a.is_finite() && xi_b.is_finite()) {
+        return v;
+    }
+    if xi_b > 0.0 {
+        let target = u / xi_b;
+        target + (v - target) * (-h * xi_b / xi_a).exp()
+    } else {
+        v + u / xi_a * h
+    }
+}
+
+fn finite_reference(r: &Reference) -> bool {
+    r.pose.iter().chain(r.vel.iter()).chain(r.acc.iter()).all(|v| v.is_finite())
+}
 
 /// `xtilde = x_d - x`, the yaw error wrapped to (-pi, pi].
 fn pose_error(state: &VehicleState, reference: &Reference) -> Vec4 {
@@ -93,6 +124,8 @@ impl Controller {
             estimate_shifted_at: None,
             vel_f: None,
             acc_est: Vec4::zeros(),
+            sent: VecDeque::new(),
+            last_sent: None,
             last_u: Vec4::zeros(),
             last_ff: Vec4::zeros(),
             adaptation_on: true,
@@ -147,6 +180,8 @@ impl Controller {
     pub fn reset_derivative(&mut self) {
         self.prev_u_k = None;
         self.vel_f = None;
+        self.sent.clear();
+        self.last_sent = None;
         self.rls.primed = false;
         self.rls.history.clear();
         self.drift.restart();
@@ -309,11 +344,123 @@ impl Controller {
         }
     }
 
-    /// The state `horizon` s ahead under the estimated acceleration.
+    /// The state with each axis `horizons[i]` s ahead: a prediction per
+    /// distinct horizon, each axis's pose and model-frame velocity taken
+    /// from its own (an autopilot's horizontal loop lags its attitude loop;
+    /// its vertical and yaw loops do not).
+    fn predicted_per_axis(&self, state: &VehicleState, horizons: &Vec4) -> VehicleState {
+        if horizons.iter().all(|h| *h <= 0.0) {
+            return *state;
+        }
+        let mut pose = state.pose;
+        let mut v = self.model_velocity(state);
+        let mut done: [Option<(f64, VehicleState)>; 4] = [None; 4];
+        for i in 0..4 {
+            let h = horizons[i];
+            let ahead = match done.iter().flatten().find(|(k, _)| *k == h) {
+                Some((_, s)) => *s,
+                None => self.predicted(state, h),
+            };
+            done[i] = Some((h, ahead));
+            pose[i] = ahead.pose[i];
+            v[i] = self.model_velocity(&ahead)[i];
+        }
+        VehicleState {
+            pose,
+            vel_body: match self.cfg.frame {
+                ModelFrame::Body => v,
+                ModelFrame::World => world_to_body(pose[3], &v),
+            },
+        }
+    }
+
+    /// The state `horizon` s ahead, by the configured predictor.
     fn predicted(&self, state: &VehicleState, horizon: f64) -> VehicleState {
         if !(horizon > 0.0 && horizon.is_finite()) {
             return *state;
         }
+        let out = match self.cfg.predictor {
+            Predictor::Acceleration => self.predicted_by_acceleration(state, horizon),
+            Predictor::Model => self.predicted_by_model(state, horizon),
+        };
+        if out.is_finite() {
+            out
+        } else {
+            *state
+        }
+    }
+
+    /// Remember how long the last command was held (`dt`), keeping what
+    /// the longest horizon (1 s ahead plus 1 s of age) can use.
+    fn record_sent(&mut self, dt: f64) {
+        if let Some(u) = self.last_sent.take() {
+            if dt > 0.0 {
+                self.sent.push_back((dt, u));
+            }
+        }
+        let mut span: f64 = self.sent.iter().map(|(h, _)| h).sum();
+        while span > MAX_PREDICTION_S {
+            match self.sent.pop_front() {
+                Some((h, _)) => span -= h,
+                None => break,
+            }
+        }
+    }
+
+    /// The command `out` in the model frame, for the model predictor.
+    fn remember_sent(&mut self, out: &ControlOutput, psi: f64) {
+        self.last_sent = match (out.position, out.frame, self.cfg.frame) {
+            // The autopilot's own controller flies a position: no model.
+            (Some(_), _, _) => None,
+            (None, ModelFrame::World, ModelFrame::Body) => Some(world_to_body(psi, &out.u)),
+            (None, _, _) => Some(out.u),
+        };
+    }
+
+    /// The state `horizon` s ahead under the estimated model (`xi_hat`)
+    /// driven by the commands sent within the horizon, oldest first: the
+    /// measured state has not seen them yet. Where the record is shorter
+    /// than the horizon (the first steps), the velocity is held. Each
+    /// command is held exactly (a first-order lag per axis); the pose
+    /// moves by the mean velocity of each interval, plus the drift.
+    fn predicted_by_model(&self, state: &VehicleState, horizon: f64) -> VehicleState {
+        let mut v = self.model_velocity(state);
+        let mut pose = state.pose;
+        let to_world = |psi: f64, v: &Vec4| match self.cfg.frame {
+            ModelFrame::World => *v,
+            ModelFrame::Body => body_to_world(psi, v),
+        };
+        // The newest commands that cover the horizon; the oldest of them
+        // was held partly before it.
+        let mut start = self.sent.len();
+        let mut covered = 0.0;
+        while start > 0 && covered < horizon {
+            start -= 1;
+            covered += self.sent[start].0;
+        }
+        pose += to_world(pose[3], &v) * (horizon - covered).max(0.0);
+        let mut before_horizon = (covered - horizon).max(0.0);
+        for (held, u) in self.sent.iter().skip(start) {
+            let h = held - before_horizon;
+            before_horizon = 0.0;
+            let next = Vec4::from_fn(|i, _| held_response(v[i], u[i], self.xi_hat[i], self.xi_hat[i + 4], h));
+            let mid_psi = pose[3] + 0.25 * (v[3] + next[3]) * h;
+            pose += to_world(mid_psi, &((v + next) * 0.5)) * h;
+            v = next;
+        }
+        pose += self.drift.drift() * horizon;
+        pose[3] = wrap_pi(pose[3]);
+        VehicleState {
+            pose,
+            vel_body: match self.cfg.frame {
+                ModelFrame::Body => v,
+                ModelFrame::World => world_to_body(pose[3], &v),
+            },
+        }
+    }
+
+    /// The state `horizon` s ahead under the estimated acceleration.
+    fn predicted_by_acceleration(&self, state: &VehicleState, horizon: f64) -> VehicleState {
         let psi = state.pose[3];
         let acc_w = match self.cfg.frame {
             ModelFrame::World => self.acc_est,
@@ -324,53 +471,94 @@ impl Controller {
         let v_next = v_w + acc_w * horizon;
         let mut pose = pose;
         pose[3] = wrap_pi(pose[3]);
-        let out = VehicleState {
+        VehicleState {
             pose,
             vel_body: world_to_body(pose[3], &v_next),
-        };
-        if out.is_finite() {
-            out
-        } else {
-            *state
         }
+    }
+
+    /// How far ahead the law looks at this step, per axis (s): `predict_s`
+    /// plus the state's age, 0 on an axis whose prediction is off. A
+    /// caller that has the trajectory gives [`Controller::step_ahead`] the
+    /// reference this much later ([`Controller::reference_ahead`]).
+    pub fn prediction_horizons(&self, flags: &StepFlags) -> Vec4 {
+        let age = if flags.state_age_s.is_finite() {
+            flags.state_age_s.clamp(0.0, 1.0)
+        } else {
+            0.0
+        };
+        Vec4::from_fn(|i, _| {
+            if self.cfg.predict_s[i] > 0.0 {
+                self.cfg.predict_s[i] + age
+            } else {
+                0.0
+            }
+        })
+    }
+
+    /// The reference each axis's prediction is compared with: axis `i` of
+    /// `sample(h)` at its horizon `h` ([`Controller::prediction_horizons`]).
+    /// `None` while prediction is off.
+    pub fn reference_ahead(&self, flags: &StepFlags, sample: impl Fn(f64) -> Reference) -> Option<Reference> {
+        let horizons = self.prediction_horizons(flags);
+        if horizons.iter().all(|h| *h <= 0.0) {
+            return None;
+        }
+        let mut out = sample(horizons[0]);
+        for i in 1..4 {
+            let r = if horizons[i] == horizons[0] { out } else { sample(horizons[i]) };
+            out.pose[i] = r.pose[i];
+            out.vel[i] = r.vel[i];
+            out.acc[i] = r.acc[i];
+        }
+        Some(out)
     }
 
     /// One control step of length `dt` (s). Returns a finite command in [-1, 1].
     /// A non-finite state yields a zero command and leaves `xi_hat` untouched.
+    /// With prediction on, the reference over each axis's horizon is
+    /// extrapolated at constant acceleration; [`Controller::step_ahead`]
+    /// takes it from the trajectory instead.
     pub fn step(&mut self, dt: f64, state: &VehicleState, reference: &Reference, flags: StepFlags) -> ControlOutput {
+        self.step_ahead(dt, state, reference, None, flags)
+    }
+
+    /// [`Controller::step`] with `ahead`, the reference over the prediction
+    /// horizons ([`Controller::reference_ahead`]; ignored while prediction
+    /// is off, and a non-finite one is extrapolated from `reference`).
+    pub fn step_ahead(
+        &mut self,
+        dt: f64,
+        state: &VehicleState,
+        reference: &Reference,
+        ahead: Option<&Reference>,
+        flags: StepFlags,
+    ) -> ControlOutput {
         let dt = if dt.is_finite() && dt > 0.0 { dt } else { 0.0 };
         self.t += dt;
         let frame = match self.cfg.case {
             ControllerCase::Feedforward | ControllerCase::Autopilot => ModelFrame::World,
             _ => self.cfg.frame,
         };
-        if !state.is_finite()
-            || !reference
-                .pose
-                .iter()
-                .chain(reference.vel.iter())
-                .chain(reference.acc.iter())
-                .all(|v| v.is_finite())
-        {
+        if !state.is_finite() || !finite_reference(reference) {
             self.reset_derivative();
             return ControlOutput::zero(frame);
         }
         self.observe_drift(dt, state, flags);
+        self.record_sent(dt);
         let v_meas = self.model_velocity(state);
         // Prediction (and the acceleration estimate it needs) only when asked
         // for: the state's age alone is microseconds on a companion computer.
-        let horizon = if self.cfg.predict_s > 0.0 {
+        let horizons = self.prediction_horizons(&flags);
+        let predicting = horizons.iter().any(|h| *h > 0.0);
+        if predicting {
             self.filter_velocity(dt, &v_meas);
-            let age = if flags.state_age_s.is_finite() {
-                flags.state_age_s.clamp(0.0, 1.0)
-            } else {
-                0.0
-            };
-            self.cfg.predict_s + age
-        } else {
-            0.0
+        }
+        let control_state = self.predicted_per_axis(state, &horizons);
+        let control_reference = match ahead {
+            Some(r) if predicting && finite_reference(r) => *r,
+            _ => reference.ahead_per_axis(&horizons),
         };
-        let control_state = self.predicted(state, horizon);
         // The paper's metric uses the measured pose, not the prediction.
         let err_now = pose_error(state, reference);
         let error_norm = err_now.norm();
@@ -378,14 +566,16 @@ impl Controller {
             // Neither has the integral: nothing to unwind.
             ControllerCase::Feedforward => {
                 self.windup = Vec4::zeros();
-                self.feedforward(&control_state, reference)
+                self.feedforward(&control_state, &control_reference)
             }
+            // The firmware's own controller flies the reference as it is.
             ControllerCase::Autopilot => {
                 self.windup = Vec4::zeros();
                 self.autopilot(reference)
             }
-            _ => self.compensated(dt, &control_state, reference, flags, &v_meas),
+            _ => self.compensated(dt, &control_state, &control_reference, flags, &v_meas),
         };
+        self.remember_sent(&out, state.pose[3]);
         ControlOutput {
             frame,
             pose_error: err_now,

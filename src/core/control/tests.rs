@@ -947,3 +947,142 @@ fn after_an_estimate_jump_the_unexplained_gate_stands_aside_for_one_memory() {
     ctl.t = 5.0 + memory + 0.1;
     assert!(!ctl.estimate_recently_shifted(), "the gate is back one memory after");
 }
+
+#[test]
+fn a_held_command_moves_the_velocity_along_the_first_order_lag() {
+    // tau = xi_a / xi_b = 0.5 s towards u / xi_b = 2 m/s.
+    let v = held_response(0.0, 0.4, 0.1, 0.2, 0.5);
+    assert!((v - 2.0 * (1.0 - (-1.0f64).exp())).abs() < 1e-12, "{v}");
+    // No damping: an integrator of u / xi_a.
+    assert!((held_response(1.0, 0.3, 0.1, 0.0, 0.2) - 1.6).abs() < 1e-12);
+    // A degenerate model holds the velocity rather than inventing one.
+    for xi_a in [0.0, -1.0, f64::NAN, f64::INFINITY] {
+        assert_eq!(held_response(0.7, 1.0, xi_a, 0.2, 0.1), 0.7);
+    }
+    assert_eq!(held_response(0.7, 1.0, 0.1, f64::NAN, 0.1), 0.7);
+}
+
+/// A delayed first-order world-frame plant flown by `case` with the
+/// PX4 config's command scale and `xi_hat` the plant's own: the largest
+/// distance between the predictor's pose `delay_steps * dt` ahead and the
+/// pose the plant then has, the largest distance the plant moves over that
+/// span, and the rms tracking error after the first 10 s.
+fn fly_over_a_delay(case: ControllerCase, predictor: Predictor, delay_steps: usize, predict: bool) -> (f64, f64, f64) {
+    let dt = 1.0 / 30.0;
+    let xi = [0.06, 0.06, 0.2, 0.171429, 0.2, 0.2, 0.666667, 0.571429];
+    let mut cfg = ControllerConfig::paper(case);
+    cfg.frame = ModelFrame::World;
+    cfg.derivative = Derivative::Analytic;
+    cfg.velocity_scale = Some([5.0, 5.0, 1.5, 1.75]);
+    cfg.xi_init = xi;
+    cfg.predict_s = [if predict { delay_steps as f64 * dt } else { 0.0 }; 4];
+    cfg.predictor = predictor;
+    let mut c = Controller::new(cfg);
+    let traj = Trajectory::paper_figure8(1.0);
+    let mut pose = traj.start_pose();
+    let mut vel = Vec4::zeros();
+    let mut in_flight: VecDeque<Vec4> = std::iter::repeat_n(Vec4::zeros(), delay_steps).collect();
+    let mut predictions: Vec<(usize, Vec4)> = Vec::new();
+    let mut poses = Vec::new();
+    let (mut sq, mut n) = (0.0, 0);
+    for k in 0..1200 {
+        let measured = VehicleState {
+            pose,
+            vel_body: world_to_body(pose[3], &vel),
+        };
+        poses.push(pose);
+        let t = k as f64 * dt;
+        let flags = StepFlags::default();
+        let ahead = c.reference_ahead(&flags, |h| traj.sample(t + h));
+        let out = c.step_ahead(dt, &measured, &traj.sample(t), ahead.as_ref(), flags);
+        if k >= 300 {
+            sq += out.error_norm * out.error_norm;
+            n += 1;
+        }
+        predictions.push((k + delay_steps, c.predicted(&measured, delay_steps as f64 * dt).pose));
+        in_flight.push_back(out.u);
+        let u = in_flight.pop_front().unwrap();
+        let next = Vec4::from_fn(|i, _| held_response(vel[i], u[i], xi[i], xi[i + 4], dt));
+        pose += (vel + next) * (0.5 * dt);
+        vel = next;
+    }
+    let mut worst = 0.0f64;
+    let mut moved = 0.0f64;
+    for (k, predicted) in predictions.iter().skip(30) {
+        if let Some(actual) = poses.get(*k) {
+            worst = worst.max((predicted - actual).fixed_rows::<3>(0).norm());
+            moved = moved.max((actual - poses[k - delay_steps]).fixed_rows::<3>(0).norm());
+        }
+    }
+    (worst, moved, (sq / n as f64).sqrt())
+}
+
+#[test]
+fn the_model_predictor_sees_the_commands_in_flight_over_a_delay() {
+    // 0.2 s of delay (PX4 SIH measured 0.19-0.22 s from a velocity setpoint
+    // to its local position): over that the vehicle moves tens of cm.
+    let (error, moved, _) = fly_over_a_delay(ControllerCase::Feedforward, Predictor::Model, 6, true);
+    assert!(moved > 0.2, "the plant moved {moved} m over the delay");
+    assert!(
+        error < 1e-3,
+        "predicted {error} m off the pose the delayed plant reached (moved {moved} m)"
+    );
+    // Constant acceleration from the filtered velocity cannot know them.
+    let (by_acceleration, _, _) = fly_over_a_delay(ControllerCase::Feedforward, Predictor::Acceleration, 6, true);
+    assert!(
+        by_acceleration > 10.0 * error.max(1e-4),
+        "acceleration {by_acceleration} m, model {error} m"
+    );
+}
+
+#[test]
+fn predicting_over_the_delay_takes_it_out_of_the_compensated_loop() {
+    // The compensator with the plant's own model: without the delay it
+    // tracks the eight exactly but for the start; with 0.3 s of delay its
+    // error grows, and predicting over the delay (against the reference as
+    // far ahead) brings it back to the undelayed figure.
+    let (_, _, undelayed) = fly_over_a_delay(ControllerCase::Fixed, Predictor::Model, 0, false);
+    let (_, _, delayed) = fly_over_a_delay(ControllerCase::Fixed, Predictor::Model, 9, false);
+    let (_, _, predicted) = fly_over_a_delay(ControllerCase::Fixed, Predictor::Model, 9, true);
+    assert!(delayed > 10.0 * undelayed, "delay costs: {delayed} against {undelayed}");
+    assert!(
+        (predicted - undelayed).abs() < 0.05 * undelayed,
+        "predicted {predicted} against {undelayed} undelayed"
+    );
+}
+
+#[test]
+fn an_axis_without_a_horizon_keeps_its_measured_state_and_reference() {
+    let mut cfg = ControllerConfig::paper(ControllerCase::Fixed);
+    cfg.frame = ModelFrame::World;
+    cfg.predict_s = [0.2, 0.2, 0.0, 0.0];
+    cfg.predictor = Predictor::Model;
+    let mut c = Controller::new(cfg);
+    let moving = state([0.0, 0.0, 1.0, 0.3], [1.0, -0.5, 0.4, 0.2]);
+    let r = Reference {
+        pose: Vec4::new(0.0, 0.0, 1.0, 0.3),
+        vel: Vec4::new(1.0, 0.5, -0.2, 0.1),
+        acc: Vec4::zeros(),
+    };
+    for _ in 0..10 {
+        c.step(0.05, &moving, &r, StepFlags::default());
+    }
+    let h = c.prediction_horizons(&StepFlags::default());
+    assert_eq!(h, Vec4::new(0.2, 0.2, 0.0, 0.0));
+    let ahead = c.predicted_per_axis(&moving, &h);
+    assert!((ahead.pose[0] - moving.pose[0]).abs() > 0.05, "x moves: {ahead:?}");
+    assert_eq!(ahead.pose[2], moving.pose[2]);
+    assert_eq!(ahead.pose[3], moving.pose[3]);
+    let v_now = c.model_velocity(&moving);
+    let v_ahead = c.model_velocity(&ahead);
+    assert!((v_ahead[2] - v_now[2]).abs() < 1e-12 && (v_ahead[3] - v_now[3]).abs() < 1e-12);
+    let reference = c.reference_ahead(&StepFlags::default(), |h| r.ahead(h)).unwrap();
+    assert!((reference.pose[0] - 0.2).abs() < 1e-12 && (reference.pose[1] - 0.1).abs() < 1e-12);
+    assert_eq!((reference.pose[2], reference.pose[3]), (1.0, 0.3));
+    // The state's age lengthens only the axes that predict.
+    let aged = StepFlags {
+        state_age_s: 0.05,
+        ..StepFlags::default()
+    };
+    assert_eq!(c.prediction_horizons(&aged), Vec4::new(0.25, 0.25, 0.0, 0.0));
+}
