@@ -3,7 +3,7 @@
 
 use criterion::{black_box, criterion_group, criterion_main, Criterion};
 use quadapt::config::{embedded, Profile};
-use quadapt::core::control::{Controller, ControllerCase, ControllerConfig, StepFlags};
+use quadapt::core::control::{Controller, ControllerCase, ControllerConfig, Predictor, StepFlags};
 use quadapt::core::frames::Vec4;
 use quadapt::core::model::Xi;
 use quadapt::core::model::{ModelGains, VehicleState};
@@ -48,6 +48,22 @@ fn controller_step(c: &mut Criterion) {
     let x500 = Profile::parse(embedded::PX4_X500, Path::new("px4-x500.toml")).expect("shipped profile");
     let mut ctl = Controller::new(x500.controller_config(ControllerCase::Adaptive));
     c.bench_function("controller_step_composite_world", |b| {
+        b.iter(|| {
+            black_box(ctl.step(
+                black_box(1.0 / 30.0),
+                black_box(&state),
+                black_box(&reference),
+                StepFlags::default(),
+            ))
+        })
+    });
+    // The same with the shipped PX4 config's prediction: the model
+    // predictor over 0.2 s horizontally (six held commands at 30 Hz).
+    let mut cfg = x500.controller_config(ControllerCase::Adaptive);
+    cfg.predict_s = [0.2, 0.2, 0.0, 0.0];
+    cfg.predictor = Predictor::Model;
+    let mut ctl = Controller::new(cfg);
+    c.bench_function("controller_step_composite_world_model_predictor", |b| {
         b.iter(|| {
             black_box(ctl.step(
                 black_box(1.0 / 30.0),

@@ -1,15 +1,15 @@
 //! Other airframes on the real firmware, flown through the campaign
 //! machinery as a cluster would fly the whole matrix: the CI subset of
 //! issue 30's matrix (`examples/campaigns/firmware-ci.toml`: ArduCopter
-//! SITL's `hexa` and `y6`, PX4 SIH with 30 % more mass and twice the drag,
-//! each `adaptive` and `feedforward` with the one shipped config of its
+//! SITL's `hexa` and `y6`, PX4 SIH with 30 % more mass, twice the drag
+//! and twice the roll and pitch inertia, each `adaptive` and `feedforward` with the one shipped config of its
 //! firmware, not retuned) as two shards side by side, each a `quadapt
 //! sweep --shard k/2 --parallel 2` process (four firmware processes at a
 //! time at most), then `quadapt sweep merge` and `quadapt sweep table`.
 //!
 //! Run i is (vehicle, case): shard 0 flies the adaptive runs, shard 1 the
 //! feedforward ones, so every vehicle's pair flies at the same time, and
-//! the two ArduCopter vehicles fly before the two PX4 ones. Each figure is
+//! the two ArduCopter vehicles fly before the three PX4 ones. Each figure is
 //! one real-time sample on a shared machine (docs/airframes.md keeps the
 //! table with the command that flew it).
 
@@ -92,7 +92,7 @@ fn flight_window(r: &FlightRow) -> (u64, u64) {
 /// the runs flying beside it and its firmware's directory named by it.
 fn assert_every_run_once_on_its_own_instance(rows: &[FlightRow], table: &str) {
     let runs: Vec<u64> = rows.iter().map(|r| r.run).collect();
-    assert_eq!(runs, (0..8).collect::<Vec<u64>>(), "the merge holds every run once\n{table}");
+    assert_eq!(runs, (0..10).collect::<Vec<u64>>(), "the merge holds every run once\n{table}");
     for r in rows {
         assert!(
             r.completed,

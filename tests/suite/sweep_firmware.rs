@@ -29,13 +29,13 @@ fn parse(text: &str) -> Result<FirmwareCampaign, String> {
 #[test]
 fn the_shipped_firmware_campaigns_parse_and_their_files_check() {
     let (_, ci) = shipped("firmware-ci.toml");
-    assert_eq!(ci.total_runs(), 8);
+    assert_eq!(ci.total_runs(), 10);
     let (_, frames) = shipped("firmware-frames.toml");
     assert_eq!(frames.total_runs(), 15 * 3);
     assert_eq!(frames.vehicles.iter().filter(|v| v.nominal).count(), 2, "one nominal per firmware");
     // From the repository root, where cargo runs the tests: every config
     // and mission is there, valid, and drives its firmware.
-    assert_eq!(ci.check_files().unwrap(), vec![60.0; 4]);
+    assert_eq!(ci.check_files().unwrap(), vec![60.0; 5]);
     assert_eq!(frames.check_files().unwrap().len(), 15);
     // The offline campaign still parses as one.
     let mc = common::root().join("examples/campaigns/mc-1000.toml");
@@ -49,7 +49,7 @@ fn the_shipped_firmware_campaigns_parse_and_their_files_check() {
 fn runs_are_ordered_repeats_innermost_and_shards_split_them_exactly() {
     let (text, _) = shipped("firmware-ci.toml");
     let c = parse(&text.replace("repeats = 1", "repeats = 3")).unwrap();
-    assert_eq!(c.total_runs(), 4 * 2 * 3);
+    assert_eq!(c.total_runs(), 5 * 2 * 3);
     let order: Vec<(usize, usize, u32)> = (0..c.total_runs()).map(|i| c.run_of(i)).collect();
     assert_eq!(
         &order[..7],
@@ -76,7 +76,7 @@ fn runs_are_ordered_repeats_innermost_and_shards_split_them_exactly() {
             .iter()
             .map(|&i| ci.run_of(i).1)
             .collect();
-        assert_eq!(cases, vec![k as usize; 4]);
+        assert_eq!(cases, vec![k as usize; 5]);
     }
 }
 
@@ -159,7 +159,7 @@ fn firmware_shards_merge_like_offline_ones_and_a_failed_flight_is_a_row() {
     let failed_run = 5;
     let rows = |i: u64| {
         if i == failed_run {
-            let plan = c.plans(&[i], &[60.0; 4]).remove(0);
+            let plan = c.plans(&[i], &[60.0; 5]).remove(0);
             FlightRow::failed(&plan, "fly exited (exit status: 1): flight aborted: geofence, \"x\"\nsecond line")
         } else {
             row(&c, i, 0.05 + i as f64 / 100.0)
