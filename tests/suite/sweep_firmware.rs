@@ -189,7 +189,7 @@ fn firmware_shards_merge_like_offline_ones_and_a_failed_flight_is_a_row() {
     assert!(merge(&kinds).unwrap_err().to_string().contains("different campaigns"));
     // The failed flight: its row is there, says so and why, on one line.
     let back = quadapt::sweep::firmware::read_rows(&whole).unwrap();
-    assert_eq!(back.len(), 8);
+    assert_eq!(back.len(), 10);
     let f = &back[failed_run as usize];
     assert!(!f.completed && f.e_rms.is_none() && f.instance.is_none());
     assert_eq!(f.reason, "fly exited (exit status: 1): flight aborted: geofence, \"x\" second line");
