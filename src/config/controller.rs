@@ -262,6 +262,12 @@ impl ControllerFile {
             "holds the gradient term by the least-squares prediction error: needs estimator = \"composite\"",
         )?;
         ensure_in("controller.adaptation.unexplained_hold_s", a.unexplained_hold_s, 0.0, 60.0, " s")?;
+        ensure(
+            !a.relearn_on_unexplained || a.unexplained_factor > 0.0,
+            "controller.adaptation.relearn_on_unexplained",
+            a.relearn_on_unexplained,
+            "restarts the covariance when the unexplained-error gate holds: needs unexplained_factor > 0",
+        )?;
         Ok(())
     }
 }

@@ -189,6 +189,8 @@ fn the_prediction_horizon_is_one_for_every_axis_or_one_per_axis() {
         let e = refuse(&format!("{base}[controller]\n{bad}\n"));
         assert!(e.contains("controller.predict_s") && e.contains("[0, 1] s"), "{bad}: {e}");
     }
+    let e = refuse(&format!("{base}[controller.adaptation]\nrelearn_on_unexplained = true\n"));
+    assert!(e.contains("relearn_on_unexplained") && e.contains("unexplained_factor > 0"), "{e}");
     let e = refuse(&format!("{base}[controller]\npredictor = \"smith\"\n"));
     assert!(e.contains("predictor") || e.contains("smith"), "{e}");
 }

@@ -209,6 +209,12 @@ pub struct AdaptationConfig {
     /// hold longer than one memory takes the new level as the normal one.
     pub unexplained_factor: f64,
     pub unexplained_hold_s: f64,
+    /// With the gate: when it first holds an axis, restart that axis's
+    /// least-squares covariance at `rls.p0`, so the new vehicle is learned
+    /// within seconds rather than over the forgetting memory (covariance
+    /// resetting). Not after an estimate jump (a GNSS glitch is not a new
+    /// vehicle). Default false.
+    pub relearn_on_unexplained: bool,
     /// Which law (default: eq. 23).
     pub estimator: EstimatorKind,
     pub rls: RlsConfig,
@@ -243,6 +249,7 @@ impl Default for AdaptationConfig {
             clip_escape_s: 2.0,
             unexplained_factor: 0.0,
             unexplained_hold_s: 2.0,
+            relearn_on_unexplained: false,
             estimator: EstimatorKind::Gradient,
             rls: RlsConfig::default(),
             guard_inner_loop: false,

@@ -276,6 +276,7 @@ impl Controller {
         let lambda = self.rls.lambda.1;
         let gate = (a.unexplained_factor > 0.0 && a.estimator == EstimatorKind::Composite)
             .then(|| (a.unexplained_factor, a.unexplained_hold_s, memory_s(c.forgetting_per_s)));
+        let relearn = a.relearn_on_unexplained && !self.estimate_recently_shifted();
         let mut delta = Xi::zeros();
         for i in 0..4 {
             let ax = &mut self.rls.axes[i];
@@ -291,7 +292,12 @@ impl Controller {
             let theta = [self.xi_hat[i], self.xi_hat[i + 4]];
             let err = ax.u_f - (theta[0] * phi[0] + theta[1] * phi[1]);
             if let (Some((factor, hold_s, memory)), true) = (gate, learn) {
+                let held = ax.unexplained;
                 ax.track_prediction_error(err, dt, factor, hold_s, memory);
+                if relearn && ax.unexplained && !held {
+                    let p0 = c.p0.min(0.5 * c.trace_max);
+                    ax.p = [[p0, 0.0], [0.0, p0]];
+                }
             }
             // The filters run on every step (settled when learning starts);
             // the covariance and the estimate move only on steps the law uses.

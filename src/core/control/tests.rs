@@ -1086,3 +1086,52 @@ fn an_axis_without_a_horizon_keeps_its_measured_state_and_reference() {
     };
     assert_eq!(c.prediction_horizons(&aged), Vec4::new(0.25, 0.25, 0.0, 0.0));
 }
+
+/// Seconds after x's command authority falls to 80 % at 30 s until the x
+/// axis's xi (1 and 5) stay within 5 % of the new vehicle's, or `None`
+/// within the 40 s after: the composite estimator with the gate, and the
+/// covariance restarted when it first holds (`relearn`) or not.
+fn relearning_time(relearn: bool) -> Option<f64> {
+    let mut cfg = ControllerConfig::paper(ControllerCase::Adaptive);
+    cfg.xi_init = GUIDED_LIKE.to_xi().into();
+    cfg.derivative = Derivative::Analytic;
+    cfg.kappa1 = [1.5; 4];
+    cfg.kappa2 = [1.0; 4];
+    cfg.adaptation.estimator = EstimatorKind::Composite;
+    cfg.adaptation.rls.filter_tau_s = 1.5;
+    cfg.adaptation.rls.forgetting_per_s = 0.9;
+    cfg.adaptation.rls.p0 = 1.0;
+    cfg.adaptation.unexplained_factor = 3.0;
+    cfg.adaptation.relearn_on_unexplained = relearn;
+    let after = GUIDED_LIKE.to_xi() / 0.8;
+    let mut settled_at: Option<f64> = None;
+    let weak = |t: f64, u: Vec4| {
+        let mut u = u;
+        if t >= 30.0 {
+            u[0] *= 0.8;
+        }
+        u
+    };
+    fly_guided_eight(cfg, weak, 70.0, |t, ctl| {
+        if t < 30.0 {
+            return;
+        }
+        let xi = ctl.xi_hat();
+        let near = [0, 4].iter().all(|&j| (xi[j] - after[j]).abs() <= 0.05 * after[j]);
+        match (near, settled_at) {
+            (true, None) => settled_at = Some(t - 30.0),
+            (false, Some(_)) => settled_at = None,
+            _ => {}
+        }
+    });
+    settled_at
+}
+
+#[test]
+fn restarting_the_covariance_when_the_gate_holds_learns_a_new_vehicle_sooner() {
+    let without = relearning_time(false);
+    let with = relearning_time(true);
+    // Measured: 7.8 s without, 3.5 s with.
+    let with = with.expect("relearned within 40 s");
+    assert!(without.is_none_or(|w| with < 0.5 * w), "with {with} s against without {without:?}");
+}
