@@ -21,58 +21,33 @@ fn controller_step(c: &mut Criterion) {
         pose: Vec4::new(0.3, 1.2, 0.9, 0.1),
         vel_body: Vec4::new(0.5, -0.2, 0.1, 0.05),
     };
-    let mut ctl = Controller::new(ControllerConfig::paper(ControllerCase::Adaptive));
-    c.bench_function("controller_step_adaptive", |b| {
-        b.iter(|| {
-            black_box(ctl.step(
-                black_box(1.0 / 30.0),
-                black_box(&state),
-                black_box(&reference),
-                StepFlags::default(),
-            ))
-        })
-    });
-    let mut ctl = Controller::new(ControllerConfig::paper(ControllerCase::Fixed));
-    c.bench_function("controller_step_fixed", |b| {
-        b.iter(|| {
-            black_box(ctl.step(
-                black_box(1.0 / 30.0),
-                black_box(&state),
-                black_box(&reference),
-                StepFlags::default(),
-            ))
-        })
-    });
     // The autopilot profiles' default: world frame, composite estimator
-    // (eq. 23 plus four two-parameter least-squares steps).
+    // (eq. 23 plus four two-parameter least-squares steps); and the same
+    // with the shipped PX4 config's prediction: the model predictor over
+    // 0.2 s horizontally (six held commands at 30 Hz).
     let x500 = Profile::parse(embedded::PX4_X500, Path::new("px4-x500.toml")).expect("shipped profile");
-    let mut ctl = Controller::new(x500.controller_config(ControllerCase::Adaptive));
-    c.bench_function("controller_step_composite_world", |b| {
-        b.iter(|| {
-            black_box(ctl.step(
-                black_box(1.0 / 30.0),
-                black_box(&state),
-                black_box(&reference),
-                StepFlags::default(),
-            ))
-        })
-    });
-    // The same with the shipped PX4 config's prediction: the model
-    // predictor over 0.2 s horizontally (six held commands at 30 Hz).
-    let mut cfg = x500.controller_config(ControllerCase::Adaptive);
-    cfg.predict_s = [0.2, 0.2, 0.0, 0.0];
-    cfg.predictor = Predictor::Model;
-    let mut ctl = Controller::new(cfg);
-    c.bench_function("controller_step_composite_world_model_predictor", |b| {
-        b.iter(|| {
-            black_box(ctl.step(
-                black_box(1.0 / 30.0),
-                black_box(&state),
-                black_box(&reference),
-                StepFlags::default(),
-            ))
-        })
-    });
+    let mut predicting = x500.controller_config(ControllerCase::Adaptive);
+    predicting.predict_s = [0.2, 0.2, 0.0, 0.0];
+    predicting.predictor = Predictor::Model;
+    let cases = [
+        ("controller_step_adaptive", ControllerConfig::paper(ControllerCase::Adaptive)),
+        ("controller_step_fixed", ControllerConfig::paper(ControllerCase::Fixed)),
+        ("controller_step_composite_world", x500.controller_config(ControllerCase::Adaptive)),
+        ("controller_step_composite_world_model_predictor", predicting),
+    ];
+    for (name, cfg) in cases {
+        let mut ctl = Controller::new(cfg);
+        c.bench_function(name, |b| {
+            b.iter(|| {
+                black_box(ctl.step(
+                    black_box(1.0 / 30.0),
+                    black_box(&state),
+                    black_box(&reference),
+                    StepFlags::default(),
+                ))
+            })
+        });
+    }
     c.bench_function("trajectory_sample_figure8", |b| b.iter(|| black_box(traj.sample(black_box(12.3)))));
 }
 

@@ -365,11 +365,16 @@ impl Controller {
             pose[i] = ahead.pose[i];
             v[i] = self.model_velocity(&ahead)[i];
         }
+        self.state_from_model(pose, &v)
+    }
+
+    /// The state of pose `pose` and model-frame velocity `v`.
+    fn state_from_model(&self, pose: Vec4, v: &Vec4) -> VehicleState {
         VehicleState {
             pose,
             vel_body: match self.cfg.frame {
-                ModelFrame::Body => v,
-                ModelFrame::World => world_to_body(pose[3], &v),
+                ModelFrame::Body => *v,
+                ModelFrame::World => world_to_body(pose[3], v),
             },
         }
     }
@@ -450,13 +455,7 @@ impl Controller {
         }
         pose += self.drift.drift() * horizon;
         pose[3] = wrap_pi(pose[3]);
-        VehicleState {
-            pose,
-            vel_body: match self.cfg.frame {
-                ModelFrame::Body => v,
-                ModelFrame::World => world_to_body(pose[3], &v),
-            },
-        }
+        self.state_from_model(pose, &v)
     }
 
     /// The state `horizon` s ahead under the estimated acceleration.
