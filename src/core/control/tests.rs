@@ -776,20 +776,28 @@ const GUIDED_LIKE: ModelGains = ModelGains {
     kv: [1.5, 1.65, 5.33, 6.875],
 };
 
+/// The adaptive case on the GUIDED-like plant's true model with the
+/// composite estimator and config/ardupilot-sitl.toml's kinematic gains:
+/// what the gate and relearning scenarios below change one option of.
+fn composite_on_guided() -> ControllerConfig {
+    let mut cfg = ControllerConfig::paper(ControllerCase::Adaptive);
+    cfg.xi_init = GUIDED_LIKE.to_xi().into();
+    cfg.derivative = Derivative::Analytic;
+    cfg.kappa1 = [1.5; 4];
+    cfg.kappa2 = [1.0; 4];
+    cfg.adaptation.estimator = EstimatorKind::Composite;
+    cfg
+}
+
 /// The composite estimator of config/ardupilot-sitl.toml flying the eight
 /// on its true model, with `input(t, u)` what reaches the plant instead of
 /// `u`; returns the mean of |xi_hat - xi_true| / xi_true over xi1 and xi5
 /// from `from_s` to the end (60 s), and the final xi_hat.
 fn composite_excursion(unexplained_factor: f64, input: impl Fn(f64, Vec4) -> Vec4, from_s: f64) -> (f64, Xi) {
     let xi_true = GUIDED_LIKE.to_xi();
-    let mut cfg = ControllerConfig::paper(ControllerCase::Adaptive);
-    cfg.xi_init = xi_true.into();
-    cfg.derivative = Derivative::Analytic;
-    cfg.kappa1 = [1.5; 4];
-    cfg.kappa2 = [1.0; 4];
+    let mut cfg = composite_on_guided();
     cfg.gamma = [13.0, 12.4, 2.0, 2.0, 2.0, 2.3, 0.8, 0.5];
     let a = &mut cfg.adaptation;
-    a.estimator = EstimatorKind::Composite;
     a.dead_zone = [0.05; 4];
     a.freeze_on_saturation = true;
     a.clip_holdoff_s = 1.0;
@@ -851,13 +859,7 @@ fn retrim(amp: f64) -> impl Fn(f64, Vec4) -> Vec4 {
 /// Steps of the eight (from 10 s on) on which the gate held the x axis's
 /// gradient term, before the disturbance at 30 s and during its 3 s.
 fn gate_holds(input: impl Fn(f64, Vec4) -> Vec4) -> (usize, usize) {
-    let xi_true = GUIDED_LIKE.to_xi();
-    let mut cfg = ControllerConfig::paper(ControllerCase::Adaptive);
-    cfg.xi_init = xi_true.into();
-    cfg.derivative = Derivative::Analytic;
-    cfg.kappa1 = [1.5; 4];
-    cfg.kappa2 = [1.0; 4];
-    cfg.adaptation.estimator = EstimatorKind::Composite;
+    let mut cfg = composite_on_guided();
     cfg.adaptation.rls.filter_tau_s = 1.5;
     cfg.adaptation.unexplained_factor = 3.0;
     let (mut before, mut during) = (0, 0);
@@ -1092,12 +1094,7 @@ fn an_axis_without_a_horizon_keeps_its_measured_state_and_reference() {
 /// within the 40 s after: the composite estimator with the gate, and the
 /// covariance restarted when it first holds (`relearn`) or not.
 fn relearning_time(relearn: bool) -> Option<f64> {
-    let mut cfg = ControllerConfig::paper(ControllerCase::Adaptive);
-    cfg.xi_init = GUIDED_LIKE.to_xi().into();
-    cfg.derivative = Derivative::Analytic;
-    cfg.kappa1 = [1.5; 4];
-    cfg.kappa2 = [1.0; 4];
-    cfg.adaptation.estimator = EstimatorKind::Composite;
+    let mut cfg = composite_on_guided();
     cfg.adaptation.rls.filter_tau_s = 1.5;
     cfg.adaptation.rls.forgetting_per_s = 0.9;
     cfg.adaptation.rls.p0 = 1.0;
