@@ -43,12 +43,21 @@ impl Reference {
 
     /// [`Reference::ahead`] per axis: axis `i` `h[i]` s later.
     pub fn ahead_per_axis(&self, h: &Vec4) -> Reference {
-        let mut out = *self;
-        for i in 0..4 {
-            let a = self.ahead(h[i]);
-            out.pose[i] = a.pose[i];
-            out.vel[i] = a.vel[i];
-            out.acc[i] = a.acc[i];
+        Reference::per_axis(h, |hi| self.ahead(hi))
+    }
+
+    /// Axis `i` of `sample(h[i])`, sampling once per distinct horizon: the
+    /// reference each axis's prediction is compared with.
+    pub fn per_axis(h: &Vec4, sample: impl Fn(f64) -> Reference) -> Reference {
+        let mut out = sample(h[0]);
+        let mut last = (h[0], out);
+        for i in 1..4 {
+            if h[i] != last.0 {
+                last = (h[i], sample(h[i]));
+            }
+            out.pose[i] = last.1.pose[i];
+            out.vel[i] = last.1.vel[i];
+            out.acc[i] = last.1.acc[i];
         }
         out
     }

@@ -48,6 +48,8 @@ pub struct Controller {
     /// The commands of the last steps (model frame) with how long each was
     /// held, newest last: what the model predictor drives the model with.
     sent: VecDeque<(f64, Vec4)>,
+    /// The sum of `sent`'s hold times (s).
+    sent_span_s: f64,
     /// The command of the last step (model frame), until the next step says
     /// how long it was held.
     last_sent: Option<Vec4>,
@@ -125,6 +127,7 @@ impl Controller {
             vel_f: None,
             acc_est: Vec4::zeros(),
             sent: VecDeque::new(),
+            sent_span_s: 0.0,
             last_sent: None,
             last_u: Vec4::zeros(),
             last_ff: Vec4::zeros(),
@@ -181,6 +184,7 @@ impl Controller {
         self.prev_u_k = None;
         self.vel_f = None;
         self.sent.clear();
+        self.sent_span_s = 0.0;
         self.last_sent = None;
         self.rls.primed = false;
         self.rls.history.clear();
@@ -401,15 +405,23 @@ impl Controller {
         if let Some(u) = self.last_sent.take() {
             if dt > 0.0 {
                 self.sent.push_back((dt, u));
+                self.sent_span_s += dt;
             }
         }
-        let mut span: f64 = self.sent.iter().map(|(h, _)| h).sum();
-        while span > MAX_PREDICTION_S {
+        while self.sent_span_s > MAX_PREDICTION_S {
             match self.sent.pop_front() {
-                Some((h, _)) => span -= h,
-                None => break,
+                Some((h, _)) => self.sent_span_s -= h,
+                None => {
+                    self.sent_span_s = 0.0;
+                    break;
+                }
             }
         }
+    }
+
+    /// The model predictor is on: only then are the commands recorded.
+    fn predicts_by_model(&self) -> bool {
+        self.cfg.predictor == Predictor::Model && self.cfg.predict_s.iter().any(|h| *h > 0.0)
     }
 
     /// The command `out` in the model frame, for the model predictor.
@@ -503,14 +515,7 @@ impl Controller {
         if horizons.iter().all(|h| *h <= 0.0) {
             return None;
         }
-        let mut out = sample(horizons[0]);
-        for i in 1..4 {
-            let r = if horizons[i] == horizons[0] { out } else { sample(horizons[i]) };
-            out.pose[i] = r.pose[i];
-            out.vel[i] = r.vel[i];
-            out.acc[i] = r.acc[i];
-        }
-        Some(out)
+        Some(Reference::per_axis(&horizons, sample))
     }
 
     /// One control step of length `dt` (s). Returns a finite command in [-1, 1].
@@ -544,13 +549,16 @@ impl Controller {
             return ControlOutput::zero(frame);
         }
         self.observe_drift(dt, state, flags);
-        self.record_sent(dt);
+        let by_model = self.predicts_by_model();
+        if by_model {
+            self.record_sent(dt);
+        }
         let v_meas = self.model_velocity(state);
         // Prediction (and the acceleration estimate it needs) only when asked
         // for: the state's age alone is microseconds on a companion computer.
         let horizons = self.prediction_horizons(&flags);
         let predicting = horizons.iter().any(|h| *h > 0.0);
-        if predicting {
+        if predicting && self.cfg.predictor == Predictor::Acceleration {
             self.filter_velocity(dt, &v_meas);
         }
         let control_state = self.predicted_per_axis(state, &horizons);
@@ -574,7 +582,9 @@ impl Controller {
             }
             _ => self.compensated(dt, &control_state, &control_reference, flags, &v_meas),
         };
-        self.remember_sent(&out, state.pose[3]);
+        if by_model {
+            self.remember_sent(&out, state.pose[3]);
+        }
         ControlOutput {
             frame,
             pose_error: err_now,
