@@ -126,8 +126,12 @@ pub struct AutopilotParams {
     pub accel_lag_s: [f64; 3],
     /// Yaw-rate response time constant, s.
     pub yaw_rate_tau_s: f64,
-    /// Transport delay of the controller's output (estimator, bus), s.
-    pub delay_s: f64,
+    /// Transport delay of the controller's output per axis `[x, y, z, yaw]`
+    /// (estimator, attitude loop, bus), s. A profile gives one value for
+    /// every axis or four: PX4 SIH answers a horizontal setpoint 0.2 s late
+    /// and a vertical one at once (docs/estimate-model.md).
+    #[serde(deserialize_with = "one_or_per_axis")]
+    pub delay_s: [f64; 4],
     /// Largest tilt in flight (PX4 MPC_TILTMAX_AIR; ArduPilot ANGLE_MAX), deg.
     pub tilt_max_deg: f64,
     /// Horizontal speed limit (PX4 MPC_XY_VEL_MAX; ArduPilot WPNAV_SPEED/100), m/s.
@@ -169,7 +173,7 @@ impl AutopilotParams {
         kind: AutopilotKind::Px4,
         accel_lag_s: [0.08, 0.08, 0.08],
         yaw_rate_tau_s: 0.25,
-        delay_s: 0.02,
+        delay_s: [0.02; 4],
         tilt_max_deg: 45.0,
         vel_max_xy: 12.0,
         vel_max_up: 3.0,
@@ -198,7 +202,7 @@ impl AutopilotParams {
         kind: AutopilotKind::ArduPilot,
         accel_lag_s: [0.05, 0.05, 0.1],
         yaw_rate_tau_s: 0.2,
-        delay_s: 0.0,
+        delay_s: [0.0; 4],
         tilt_max_deg: 30.0,
         vel_max_xy: 10.0,
         vel_max_up: 2.5,
@@ -260,7 +264,10 @@ impl AutopilotParams {
             }
         }
         let non_negative = [
-            ("delay_s", self.delay_s),
+            ("delay_s[0]", self.delay_s[0]),
+            ("delay_s[1]", self.delay_s[1]),
+            ("delay_s[2]", self.delay_s[2]),
+            ("delay_s[3]", self.delay_s[3]),
             ("pos_p_xy", self.pos_p_xy),
             ("pos_p_z", self.pos_p_z),
             ("vel_i_xy", self.vel_i_xy),
@@ -275,8 +282,8 @@ impl AutopilotParams {
                 return Err((k, v, "must be finite, >= 0 and < 1000"));
             }
         }
-        if self.delay_s > 2.0 {
-            return Err(("delay_s", self.delay_s, "must be at most 2 s"));
+        if let Some(&d) = self.delay_s.iter().find(|d| **d > 2.0) {
+            return Err(("delay_s", d, "must be at most 2 s"));
         }
         if !(self.tilt_max_deg.is_finite() && self.tilt_max_deg > 1.0 && self.tilt_max_deg < 89.0) {
             return Err(("tilt_max_deg", self.tilt_max_deg, "must be in (1, 89) deg"));
@@ -286,6 +293,24 @@ impl AutopilotParams {
         }
         Ok(())
     }
+}
+
+/// `delay_s = 0.2` (every axis) or `delay_s = [x, y, z, yaw]`.
+fn one_or_per_axis<'de, D: serde::Deserializer<'de>>(d: D) -> Result<[f64; 4], D::Error> {
+    #[derive(Deserialize)]
+    #[serde(untagged)]
+    enum OneOrFour {
+        One(f64),
+        Four([f64; 4]),
+    }
+    Ok(
+        match OneOrFour::deserialize(d)
+            .map_err(|_| serde::de::Error::custom("expected one number (s, every axis) or four [x, y, z, yaw]"))?
+        {
+            OneOrFour::One(v) => [v; 4],
+            OneOrFour::Four(v) => v,
+        },
+    )
 }
 
 impl Default for AutopilotParams {
@@ -363,9 +388,11 @@ pub struct AutopilotVehicle {
     acc_total: [f64; 3],
     yaw: f64,
     yaw_rate: f64,
-    /// Controller outputs waiting out the transport delay: (time, acc, yaw rate).
-    delay_line: VecDeque<(f64, [f64; 3], f64)>,
-    delayed: ([f64; 3], f64),
+    /// Controller outputs waiting out the transport delay: (time,
+    /// `[acc x, acc y, acc z, yaw rate]`).
+    delay_line: VecDeque<(f64, [f64; 4])>,
+    /// The delayed output per axis (zero before anything arrives).
+    delayed: [f64; 4],
     shaper: Shaper,
     /// The setpoint as the autopilot integrates it between updates.
     input: Setpoint,
@@ -391,7 +418,7 @@ impl AutopilotVehicle {
             yaw: wrap_pi(pose[3]),
             yaw_rate: 0.0,
             delay_line: VecDeque::new(),
-            delayed: ([0.0; 3], 0.0),
+            delayed: [0.0; 4],
             shaper: Shaper { pos, ..Shaper::default() },
             input: Setpoint::hold(&Vec4::from(pose)),
             vel_int: [0.0; 3],
@@ -525,19 +552,32 @@ impl AutopilotVehicle {
     }
 
     fn delay(&mut self, out: ([f64; 3], f64)) -> ([f64; 3], f64) {
-        if self.params.delay_s <= 0.0 {
+        let delays = self.params.delay_s;
+        let longest = delays.iter().copied().fold(0.0, f64::max);
+        if longest <= 0.0 {
             return out;
         }
-        self.delay_line.push_back((self.t, out.0, out.1));
-        let due = self.t - self.params.delay_s + 1e-12;
-        while let Some(&(ts, a, r)) = self.delay_line.front() {
-            if ts > due {
-                break;
+        let now = [out.0[0], out.0[1], out.0[2], out.1];
+        self.delay_line.push_back((self.t, now));
+        for (i, d) in delays.iter().enumerate() {
+            if *d <= 0.0 {
+                self.delayed[i] = now[i];
+                continue;
             }
-            self.delayed = (a, r);
+            let due = self.t - d + 1e-12;
+            let sent = self.delay_line.partition_point(|e| e.0 <= due);
+            if sent > 0 {
+                self.delayed[i] = self.delay_line[sent - 1].1[i];
+            }
+        }
+        // Keep the newest output at or before the longest axis's due time:
+        // no axis reads anything older.
+        let due = self.t - longest + 1e-12;
+        while self.delay_line.len() > 1 && self.delay_line[1].0 <= due {
             self.delay_line.pop_front();
         }
-        self.delayed
+        let d = self.delayed;
+        ([d[0], d[1], d[2]], d[3])
     }
 
     fn yaw_rate_command(&self) -> f64 {
@@ -731,11 +771,47 @@ mod tests {
     }
 
     #[test]
+    fn each_axis_waits_out_its_own_delay() {
+        let mut p = AutopilotParams::PX4;
+        p.delay_s = [0.2, 0.2, 0.0, 0.35];
+        let sp = Setpoint::velocity([1.0, 0.0, 0.5], 0.0, None);
+        let sp = Setpoint { yaw_rate: Some(1.0), ..sp };
+        // Before the horizontal delay has passed only z moves.
+        let early = fly(p, sp, 0.15);
+        assert_eq!(early.velocity_world()[0], 0.0);
+        assert!(early.velocity_world()[2] > 0.05, "{:?}", early.velocity_world());
+        assert_eq!(early.yaw_rate, 0.0);
+        // Past it x moves; yaw still waits out its longer delay.
+        let later = fly(p, sp, 0.3);
+        assert!(later.velocity_world()[0] > 0.01, "{:?}", later.velocity_world());
+        assert_eq!(later.yaw_rate, 0.0);
+        assert!(fly(p, sp, 0.45).yaw_rate > 0.1);
+        // One delay for every axis (a profile's scalar) holds z back too.
+        p.delay_s = [0.2; 4];
+        assert_eq!(fly(p, sp, 0.15).velocity_world()[2], 0.0);
+    }
+
+    #[test]
+    fn a_profile_gives_one_delay_or_four() {
+        let one: AutopilotParams = toml::from_str("delay_s = 0.1").expect("one value");
+        assert_eq!(one.delay_s, [0.1; 4]);
+        let four: AutopilotParams = toml::from_str("delay_s = [0.2, 0.2, 0.0, 0.35]").expect("four values");
+        assert_eq!(four.delay_s, [0.2, 0.2, 0.0, 0.35]);
+        let err = toml::from_str::<AutopilotParams>("delay_s = [0.2, 0.2]").expect_err("two values");
+        assert!(err.to_string().contains("[x, y, z, yaw]"), "{err}");
+        let mut bad = AutopilotParams::PX4;
+        bad.delay_s[3] = 2.5;
+        assert_eq!(bad.check().map_err(|e| e.0), Err("delay_s"));
+        bad.delay_s[3] = f64::NAN;
+        assert_eq!(bad.check().map_err(|e| e.0), Err("delay_s[3]"));
+    }
+
+    #[test]
     fn px4_first_order_loop_has_its_time_constant() {
         let mut p = AutopilotParams::PX4;
         p.vel_i_xy = 0.0;
         p.accel_lag_s = [1e-3; 3];
-        p.delay_s = 0.0;
+        p.delay_s = [0.0; 4];
         p.drag_per_s = 0.0;
         let tau = 1.0 / p.vel_p_xy;
         let v = fly(p, Setpoint::velocity([1.0, 0.0, 0.0], 0.0, None), tau);

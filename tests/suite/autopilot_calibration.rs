@@ -3,7 +3,11 @@
 //! paper's figure-eight, omega = 1, from hover at its first pose, setpoints
 //! at 50 Hz in LOCAL_NED for 60 s) flown through the model of a profile, and
 //! each figure within 25 % of the firmware's: rms of e over the whole
-//! flight, its first 10 s and its last 30 s.
+//! flight, its first 10 s and its last 30 s. The laws close their loop on
+//! the autopilot's estimate and the firmware's e is measured on it
+//! (`LOCAL_POSITION_NED`), so a profile with `[plant.estimate_error]`
+//! (PX4 SIH) is flown and measured on its estimate too, each figure the
+//! mean over the error's seeds.
 //!
 //! Provenance of the firmware figures (one flight per law, this 2-core
 //! machine, quiet but for the other firmware running beside it):
@@ -20,6 +24,7 @@
 //! the table of that kind, to try a calibration.
 
 use quadapt::core::autopilot::{AutopilotKind, AutopilotParams, Setpoint};
+use quadapt::core::estimate_error::EstimateErrorConfig;
 use quadapt::core::frames::{wrap_pi, Vec4};
 use quadapt::core::model::ModelGains;
 use quadapt::core::plant::{Plant, PlantConfig};
@@ -66,11 +71,34 @@ const PX4_SIH: [(Law, Option<Figures>); 5] = [
     (Law::VelAcc(2.0), f(0.529, 0.641, 0.502)),
 ];
 
-fn fly(params: AutopilotParams, law: Law) -> Figures {
+/// Seeds of a profile's estimate error each law's figures are the mean over.
+const ESTIMATE_ERROR_SEEDS: u64 = 6;
+
+/// The law flown through `params`, on the estimate when `estimate_error`
+/// is given (mean over [`ESTIMATE_ERROR_SEEDS`] of its seeds), as the
+/// firmware's scripted laws fly and are measured on the autopilot's
+/// estimate (`LOCAL_POSITION_NED`), not on the simulator's truth.
+fn fly(params: AutopilotParams, law: Law, estimate_error: Option<EstimateErrorConfig>) -> Figures {
+    let Some(error) = estimate_error else {
+        return fly_once(params, law, None);
+    };
+    let runs: Vec<Figures> = (0..ESTIMATE_ERROR_SEEDS)
+        .map(|seed| fly_once(params, law, Some(EstimateErrorConfig { seed, ..error })))
+        .collect();
+    let mean = |f: fn(&Figures) -> f64| runs.iter().map(f).sum::<f64>() / runs.len() as f64;
+    Figures {
+        whole: mean(|f| f.whole),
+        first10: mean(|f| f.first10),
+        last30: mean(|f| f.last30),
+    }
+}
+
+fn fly_once(params: AutopilotParams, law: Law, estimate_error: Option<EstimateErrorConfig>) -> Figures {
     let traj = Trajectory::paper_figure8(1.0);
     let start = traj.sample(0.0).pose;
     let mut cfg = PlantConfig::ideal(ModelGains::ARDRONE2, start.into());
     cfg.autopilot = Some(params);
+    cfg.estimate_error = estimate_error;
     // The firmware's loop rate: ArduCopter 400 Hz, PX4 SIH 250 Hz.
     cfg.substeps = match params.kind {
         AutopilotKind::ArduPilot => 8,
@@ -82,7 +110,7 @@ fn fly(params: AutopilotParams, law: Law) -> Figures {
     for k in 0..3000 {
         let t = k as f64 * dt;
         let r = traj.sample(t);
-        let s = plant.true_state();
+        let s = plant.estimate();
         let mut err = r.pose - s.pose;
         err[3] = wrap_pi(err[3]);
         errs.push((t, err.norm()));
@@ -119,26 +147,34 @@ fn fly(params: AutopilotParams, law: Law) -> Figures {
 }
 
 /// The `[autopilot]` table of a shipped profile, or `$QUADAPT_AUTOPILOT`'s
-/// when it names the same kind.
-fn profile_params(profile: &str, kind: &str) -> AutopilotParams {
-    if let Ok(text) = std::env::var("QUADAPT_AUTOPILOT") {
-        let table: toml::Table = text.parse().expect("QUADAPT_AUTOPILOT is TOML");
-        if table.get("kind").and_then(|k| k.as_str()) == Some(kind) {
-            return quadapt::config::resolve_autopilot(&table).expect("valid [autopilot]");
-        }
-    }
+/// when it names the same kind, and the profile's `[plant.estimate_error]`.
+fn profile_model(profile: &str, kind: &str) -> (AutopilotParams, Option<EstimateErrorConfig>) {
     let path = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join(profile);
     let text = std::fs::read_to_string(&path).expect("read the profile");
     let doc: toml::Table = text.parse().expect("profile is TOML");
+    let estimate_error = doc
+        .get("plant")
+        .and_then(|p| p.get("estimate_error"))
+        .map(|e| e.clone().try_into().expect("valid [plant.estimate_error]"));
+    if let Ok(text) = std::env::var("QUADAPT_AUTOPILOT") {
+        let table: toml::Table = text.parse().expect("QUADAPT_AUTOPILOT is TOML");
+        if table.get("kind").and_then(|k| k.as_str()) == Some(kind) {
+            let params = quadapt::config::resolve_autopilot(&table).expect("valid [autopilot]");
+            return (params, estimate_error);
+        }
+    }
     let table = doc.get("autopilot").and_then(|a| a.as_table()).expect("[autopilot] table");
-    quadapt::config::resolve_autopilot(table).expect("valid [autopilot]")
+    (
+        quadapt::config::resolve_autopilot(table).expect("valid [autopilot]"),
+        estimate_error,
+    )
 }
 
-fn check(params: AutopilotParams, firmware: &[(Law, Option<Figures>)], known: &[Law]) {
+fn check((params, estimate_error): (AutopilotParams, Option<EstimateErrorConfig>), firmware: &[(Law, Option<Figures>)], known: &[Law]) {
     let mut report = String::new();
     let mut ok = true;
     for &(law, fw) in firmware {
-        let m = fly(params, law);
+        let m = fly(params, law, estimate_error);
         let good = match fw {
             Some(fw) => [(m.whole, fw.whole), (m.first10, fw.first10), (m.last30, fw.last30)]
                 .iter()
@@ -172,7 +208,7 @@ fn ardupilot_flavour_follows_setpoints_as_arducopter_does() {
     // stability limit at 1.5 1/s (1.2 flies at 0.63 m, 1.4 does not), where
     // the firmware still flies at 0.64 m. Reported, not asserted.
     check(
-        profile_params("sitl/ardupilot-copter.toml", "ardupilot"),
+        profile_model("sitl/ardupilot-copter.toml", "ardupilot"),
         &ARDUPILOT,
         &[Law::Vel(1.5)],
     );
@@ -180,7 +216,7 @@ fn ardupilot_flavour_follows_setpoints_as_arducopter_does() {
 
 #[test]
 fn px4_sih_flavour_follows_setpoints_as_px4_sih_does() {
-    check(profile_params("sitl/px4-sih.toml", "px4"), &PX4_SIH, &[]);
+    check(profile_model("sitl/px4-sih.toml", "px4"), &PX4_SIH, &[]);
 }
 
 /// The bridge's own cases, flown by `quadapt fly` with the shipped configs
@@ -290,11 +326,11 @@ fn sim_cases(profile: &str, cases: &[(&str, Figures)], known: &[&str]) {
 
 #[test]
 fn px4_sih_flavour_flies_the_bridge_cases_as_px4_sih_does() {
-    // Known deviation: PX4's feedforward at its stability limit (0.35 to
-    // 1.86 m over three flights); the model flies it at 0.42 with the
-    // estimate as the truth, 0.50 with the profile's estimate error (its
-    // autopilot case 0.82 and 0.92).
-    sim_cases("sitl/px4-sih.toml", &PX4_SIH_CASES, &["feedforward"]);
+    // PX4's feedforward sits at its stability limit here (0.35 to 1.86 m
+    // over three flights). With one 0.2 s delay on every axis the model
+    // flew it at 0.50 m (a known deviation); with the firmware's delay per
+    // axis (`[autopilot] delay_s`), at 0.37.
+    sim_cases("sitl/px4-sih.toml", &PX4_SIH_CASES, &[]);
 }
 
 #[test]

@@ -13,14 +13,15 @@
 //! over the held-out flights.
 //!
 //! Held-out flights (PX4 main 2026-03-02, `px4_sitl_default` SIH, airframe
-//! 10040, SIH_KDV 1; the shipped config of 8d5c4ea7, 5 m/s full scale; one
-//! real-time sample each on this 2-core machine with other firmware
-//! running, two PX4 processes per pair), flown 2026-12-24 06:30-06:34 UTC
-//! with `QUADAPT_REQUIRE_FIRMWARE=1 cargo test --release --test
-//! real_firmware px4 -- --nocapture`, run directories
-//! `target/autopilots/runs/px4-{adaptive,feedforward}-N` for the N below,
-//! figures by `quadapt identify estimate-error`. The calibration flights
-//! are other pairs (docs/estimate-model.md): none is held out.
+//! 10040, SIH_KDV 1; the shipped config of 2026-12-24, with its model
+//! predictor; one real-time sample each on this 2-core machine, four PX4
+//! processes at once), set C of docs/estimate-model.md: flown 2026-12-24
+//! 11:45-11:48 UTC as one campaign of three adaptive and three feedforward
+//! flights (`quadapt sweep` of a campaign with the one nominal PX4
+//! vehicle, `repeats = 3`, `--parallel 4`), figures by `quadapt identify
+//! estimate-error`. Neither the estimate error (calibrated on other
+//! flights) nor the vehicle's response per axis (calibrated on the scripted
+//! laws and on a first-order-plus-delay fit of an earlier flight) saw them.
 
 use quadapt::config::Profile;
 use quadapt::core::control::ControllerCase;
@@ -49,36 +50,43 @@ const fn fig(e: f64, e_last30: f64, drift: f64, e_true: f64) -> Figures {
     }
 }
 
-/// Held-out adaptive flights: pairs 1711 (06:31 UTC), 3675 (06:33), 4656 (06:34).
+/// Held-out adaptive flights of set C (runs 0-2 of the campaign).
 const HELD_OUT_ADAPTIVE: &[(&str, Figures)] = &[
-    ("1711", fig(0.128, 0.082, 0.216, 0.478)),
-    ("3675", fig(0.095, 0.079, 0.255, 0.340)),
-    ("4656", fig(0.095, 0.076, 0.202, 0.288)),
+    ("C run 0", fig(0.146, 0.122, 0.256, 0.486)),
+    ("C run 1", fig(0.115, 0.107, 0.258, 0.373)),
+    ("C run 2", fig(0.118, 0.113, 0.265, 0.336)),
 ];
-/// Held-out feedforward flights (beside the adaptive ones).
+/// Held-out feedforward flights of set C (runs 3-5, beside the adaptive ones).
 // Measured figures (0.318 m), not an approximation of 1/pi.
 #[allow(clippy::approx_constant)]
 const HELD_OUT_FEEDFORWARD: &[(&str, Figures)] = &[
-    ("1711", fig(0.311, 0.318, 0.264, 0.480)),
-    ("3675", fig(0.314, 0.333, 0.238, 0.547)),
-    ("4656", fig(0.311, 0.320, 0.287, 0.532)),
+    ("C run 3", fig(0.314, 0.326, 0.247, 0.453)),
+    ("C run 4", fig(0.306, 0.318, 0.263, 0.457)),
+    ("C run 5", fig(0.302, 0.319, 0.249, 0.468)),
 ];
 
-/// The estimate's drift (rms horizontal, m) on the first held-out set:
-/// pairs 24584 (05:43 UTC), 25747 (05:44) and 26564 (05:45), adaptive then
-/// feedforward, flown with the config before 8d5c4ea7 (3 m/s full scale).
-/// The drift is PX4's estimator's, not the law's (the two laws flown side
-/// by side drift alike, and the model's error does not depend on the
-/// motion), so these count for it; their e, of another config, does not.
+/// The estimate's drift (rms horizontal, m) on the earlier held-out sets,
+/// flown with earlier configs: set A, pairs 24584 (05:43 UTC), 25747
+/// (05:44) and 26564 (05:45), and set B, pairs 1711 (06:31), 3675 (06:33)
+/// and 4656 (06:34), adaptive then feedforward. The drift is PX4's
+/// estimator's, not the law's (the two laws flown side by side drift
+/// alike, and the model's error does not depend on the motion), so these
+/// count for it; their e, of other configs, does not.
 // Measured figures (0.318 m), not an approximation of 1/pi.
 #[allow(clippy::approx_constant)]
 const HELD_OUT_EARLIER_DRIFT: &[(&str, f64)] = &[
-    ("24584 adaptive", 0.269),
-    ("24584 feedforward", 0.235),
-    ("25747 adaptive", 0.214),
-    ("25747 feedforward", 0.216),
-    ("26564 adaptive", 0.318),
-    ("26564 feedforward", 0.316),
+    ("A 24584 adaptive", 0.269),
+    ("A 24584 feedforward", 0.235),
+    ("A 25747 adaptive", 0.214),
+    ("A 25747 feedforward", 0.216),
+    ("A 26564 adaptive", 0.318),
+    ("A 26564 feedforward", 0.316),
+    ("B 1711 adaptive", 0.216),
+    ("B 1711 feedforward", 0.264),
+    ("B 3675 adaptive", 0.255),
+    ("B 3675 feedforward", 0.238),
+    ("B 4656 adaptive", 0.202),
+    ("B 4656 feedforward", 0.287),
 ];
 
 fn mean(xs: impl Iterator<Item = Figures>) -> Figures {
@@ -128,11 +136,15 @@ fn model(case: ControllerCase) -> Figures {
     }))
 }
 
-/// The model's mean figures against `flights`: `(model, the line)`.
-fn compare(case: ControllerCase, flights: &[(&str, Figures)]) -> (Figures, String) {
+/// Within 25 % of the firmware's figure.
+fn within(model: f64, firmware: f64) -> bool {
+    (model - firmware).abs() <= 0.25 * firmware
+}
+
+/// The model's mean figures against `flights`: `(model, firmware, the line)`.
+fn compare(case: ControllerCase, flights: &[(&str, Figures)]) -> (Figures, Figures, String) {
     let m = model(case);
     let fw = mean(flights.iter().map(|h| h.1));
-    let within = |model: f64, real: f64| (model - real).abs() <= 0.25 * real;
     let verdict = |ok: bool| if ok { "within 25 %" } else { "OFF" };
     let line = format!(
         "{case} (model: mean of {SEEDS} seeds; firmware: mean of {} held-out flights):\n  \
@@ -151,24 +163,23 @@ fn compare(case: ControllerCase, flights: &[(&str, Figures)]) -> (Figures, Strin
         fw.e_true,
         verdict(within(m.e_true, fw.e_true)),
     );
-    (m, line)
+    (m, fw, line)
 }
 
-/// Asserted: the estimate's drift from the truth within 25 % of the mean
-/// over every held-out flight (both laws, both sets: it is the estimator's).
-/// Reported, not asserted: the figures per law, and e, which the model
-/// does not predict within 25 %, and not because of the estimate error.
-/// The profile's vehicle flies the shipped controller far worse than the
-/// firmware with no estimate error at all (adaptive 0.321 m, feedforward
-/// 0.402, against the firmware's 0.11 and 0.31 with its error; the model's
-/// adaptive y and z axes oscillate), and the adaptive figure swings with
-/// `[autopilot] delay_s`, which the scripted-law calibration fixed at 0.2 s
-/// (0.1 s: 0.069 m; 0.15 s: 0.068; 0.25 s: 0.406). The numbers and what the
-/// vehicle model lacks: docs/estimate-model.md.
+/// Asserted, each within 25 % of the mean over the held-out flights:
+/// - the shipped config's e, whole mission and last 30 s, adaptive and
+///   feedforward (set C: the flights of today's config);
+/// - the estimate's drift from the truth, over every held-out flight (both
+///   laws, all three sets: it is the estimator's).
+///
+/// Reported, not asserted: e against the truth. The model's truth is
+/// further from the reference than the firmware's (adaptive 1.24 x,
+/// feedforward 1.30 x when this was written): its estimate error and its
+/// tracking error add more than the firmware's do (docs/estimate-model.md).
 #[test]
 fn px4_sih_estimate_error_predicts_the_shipped_config_on_held_out_flights() {
-    let (adaptive, a) = compare(ControllerCase::Adaptive, HELD_OUT_ADAPTIVE);
-    let (_, f) = compare(ControllerCase::Feedforward, HELD_OUT_FEEDFORWARD);
+    let (adaptive, adaptive_fw, a) = compare(ControllerCase::Adaptive, HELD_OUT_ADAPTIVE);
+    let (feedforward, feedforward_fw, f) = compare(ControllerCase::Feedforward, HELD_OUT_FEEDFORWARD);
     let drifts: Vec<f64> = HELD_OUT_ADAPTIVE
         .iter()
         .chain(HELD_OUT_FEEDFORWARD)
@@ -182,7 +193,10 @@ fn px4_sih_estimate_error_predicts_the_shipped_config_on_held_out_flights() {
         adaptive.drift
     );
     println!("{report}");
-    assert!((adaptive.drift - firmware).abs() <= 0.25 * firmware, "{report}");
+    for (m, fw) in [(adaptive, adaptive_fw), (feedforward, feedforward_fw)] {
+        assert!(within(m.e, fw.e) && within(m.e_last30, fw.e_last30), "{report}");
+    }
+    assert!(within(adaptive.drift, firmware), "{report}");
 }
 
 #[test]
