@@ -37,6 +37,11 @@ fn the_shipped_firmware_campaigns_parse_and_their_files_check() {
     // and mission is there, valid, and drives its firmware.
     assert_eq!(ci.check_files().unwrap(), vec![60.0; 5]);
     assert_eq!(frames.check_files().unwrap().len(), 15);
+    // The PX4 half of the matrix, three flights per cell.
+    let (_, repeats) = shipped("firmware-px4-repeats.toml");
+    assert_eq!(repeats.total_runs(), 9 * 3 * 3);
+    assert_eq!(repeats.vehicles.iter().filter(|v| v.nominal).count(), 1);
+    assert_eq!(repeats.check_files().unwrap(), vec![60.0; 9]);
     // The offline campaign still parses as one.
     let mc = common::root().join("examples/campaigns/mc-1000.toml");
     assert!(matches!(
