@@ -53,8 +53,14 @@ fn controller_step(c: &mut Criterion) {
 
 fn autopilot_step(c: &mut Criterion) {
     use quadapt::core::autopilot::{AutopilotParams, AutopilotVehicle, Setpoint};
+    // PX4 SIH's response per axis (sitl/px4-sih.toml): a delay per axis.
+    let px4_sih = AutopilotParams {
+        delay_s: [0.2, 0.2, 0.0, 0.35],
+        ..AutopilotParams::PX4
+    };
     for (name, params) in [
         ("autopilot_step_px4_4ms", AutopilotParams::PX4),
+        ("autopilot_step_px4_delay_per_axis_4ms", px4_sih),
         ("autopilot_step_ardupilot_4ms", AutopilotParams::ARDUPILOT),
     ] {
         let mut v = AutopilotVehicle::new(params, [0.0, 0.0, 2.0, 0.0], false);

@@ -391,6 +391,9 @@ pub struct AutopilotVehicle {
     /// Controller outputs waiting out the transport delay: (time,
     /// `[acc x, acc y, acc z, yaw rate]`).
     delay_line: VecDeque<(f64, [f64; 4])>,
+    /// Per axis, how many entries at the front of `delay_line` have come
+    /// due (an entry leaves once every axis has read it).
+    delay_read: [usize; 4],
     /// The delayed output per axis (zero before anything arrives).
     delayed: [f64; 4],
     shaper: Shaper,
@@ -418,6 +421,7 @@ impl AutopilotVehicle {
             yaw: wrap_pi(pose[3]),
             yaw_rate: 0.0,
             delay_line: VecDeque::new(),
+            delay_read: [0; 4],
             delayed: [0.0; 4],
             shaper: Shaper { pos, ..Shaper::default() },
             input: Setpoint::hold(&Vec4::from(pose)),
@@ -553,28 +557,39 @@ impl AutopilotVehicle {
 
     fn delay(&mut self, out: ([f64; 3], f64)) -> ([f64; 3], f64) {
         let delays = self.params.delay_s;
-        let longest = delays.iter().copied().fold(0.0, f64::max);
-        if longest <= 0.0 {
+        if delays.iter().all(|d| *d <= 0.0) {
             return out;
         }
-        let now = [out.0[0], out.0[1], out.0[2], out.1];
-        self.delay_line.push_back((self.t, now));
-        for (i, d) in delays.iter().enumerate() {
-            if *d <= 0.0 {
-                self.delayed[i] = now[i];
-                continue;
+        self.delay_line.push_back((self.t, [out.0[0], out.0[1], out.0[2], out.1]));
+        if delays.iter().all(|d| *d == delays[0]) {
+            // One delay for every axis (a profile's single value): one read.
+            let due = self.t - delays[0] + 1e-12;
+            while let Some(&(ts, value)) = self.delay_line.front() {
+                if ts > due {
+                    break;
+                }
+                self.delayed = value;
+                self.delay_line.pop_front();
             }
-            let due = self.t - d + 1e-12;
-            let sent = self.delay_line.partition_point(|e| e.0 <= due);
-            if sent > 0 {
-                self.delayed[i] = self.delay_line[sent - 1].1[i];
+            let d = self.delayed;
+            return ([d[0], d[1], d[2]], d[3]);
+        }
+        // Each axis's due time only moves forward: it reads on from where it
+        // stopped, so a step costs a few comparisons per axis.
+        for (i, d) in delays.iter().enumerate() {
+            let due = self.t - d.max(0.0) + 1e-12;
+            let read = &mut self.delay_read[i];
+            while let Some(&(ts, value)) = self.delay_line.get(*read) {
+                if ts > due {
+                    break;
+                }
+                self.delayed[i] = value[i];
+                *read += 1;
             }
         }
-        // Keep the newest output at or before the longest axis's due time:
-        // no axis reads anything older.
-        let due = self.t - longest + 1e-12;
-        while self.delay_line.len() > 1 && self.delay_line[1].0 <= due {
+        while self.delay_read.iter().all(|r| *r > 0) {
             self.delay_line.pop_front();
+            self.delay_read.iter_mut().for_each(|r| *r -= 1);
         }
         let d = self.delayed;
         ([d[0], d[1], d[2]], d[3])
