@@ -6,6 +6,7 @@ use super::limits;
 use crate::core::control::{
     AdaptationConfig, ControllerCase, ControllerConfig, Derivative, EstimatorKind, FeedforwardGains, ModelFrame, Predictor, RlsConfig,
 };
+use crate::core::frames::PerAxis;
 use crate::core::model::ModelGains;
 use serde::{Deserialize, Serialize};
 
@@ -60,29 +61,6 @@ pub struct ControllerFile {
     /// Gains of the `feedforward` baseline.
     #[serde(default)]
     pub feedforward: FeedforwardGains,
-}
-
-/// A value for every axis, or one per axis `[x, y, z, yaw]`.
-#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
-#[serde(untagged)]
-pub enum PerAxis {
-    All(f64),
-    Each([f64; 4]),
-}
-
-impl Default for PerAxis {
-    fn default() -> Self {
-        PerAxis::All(0.0)
-    }
-}
-
-impl PerAxis {
-    pub fn axes(&self) -> [f64; 4] {
-        match *self {
-            PerAxis::All(v) => [v; 4],
-            PerAxis::Each(v) => v,
-        }
-    }
 }
 
 impl Default for ControllerFile {

@@ -11,7 +11,40 @@
 //! Body: `x_frd = x_flu`, `y_frd = -y_flu`, `z_frd = -z_flu`, yaw rate negated.
 
 use nalgebra::{Matrix4, Vector4};
+use serde::{Deserialize, Serialize};
 use std::f64::consts::{FRAC_PI_2, PI, TAU};
+
+/// A value for every axis, or one per axis `[x, y, z, yaw]`, as a file gives
+/// it (`0.2` or `[0.2, 0.2, 0.0, 0.35]`).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(untagged)]
+pub enum PerAxis {
+    All(f64),
+    Each([f64; 4]),
+}
+
+impl Default for PerAxis {
+    fn default() -> Self {
+        PerAxis::All(0.0)
+    }
+}
+
+impl PerAxis {
+    pub fn axes(&self) -> [f64; 4] {
+        match *self {
+            PerAxis::All(v) => [v; 4],
+            PerAxis::Each(v) => v,
+        }
+    }
+
+    /// `deserialize_with` for an `[f64; 4]` field a file may give as one
+    /// value or four.
+    pub fn deserialize_axes<'de, D: serde::Deserializer<'de>>(d: D) -> Result<[f64; 4], D::Error> {
+        PerAxis::deserialize(d)
+            .map(|p| p.axes())
+            .map_err(|_| serde::de::Error::custom("expected one number (every axis) or four [x, y, z, yaw]"))
+    }
+}
 
 /// Pose `[x, y, z, psi]` or velocity `[vx, vy, vz, psidot]` as a 4-vector.
 pub type Vec4 = Vector4<f64>;

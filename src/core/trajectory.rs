@@ -46,8 +46,9 @@ impl Reference {
         Reference::per_axis(h, |hi| self.ahead(hi))
     }
 
-    /// Axis `i` of `sample(h[i])`, sampling once per distinct horizon: the
-    /// reference each axis's prediction is compared with.
+    /// Axis `i` of `sample(h[i])`, sampling again only where an axis's
+    /// horizon differs from the axis before it: the reference each axis's
+    /// prediction is compared with.
     pub fn per_axis(h: &Vec4, sample: impl Fn(f64) -> Reference) -> Reference {
         let mut out = sample(h[0]);
         let mut last = (h[0], out);

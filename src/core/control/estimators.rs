@@ -39,6 +39,11 @@ pub(super) struct AxisRls {
 }
 
 impl AxisRls {
+    /// Start the covariance over: `p0` on both parameters, uncorrelated.
+    pub(super) fn restart_covariance(&mut self, p0: f64) {
+        self.p = [[p0, 0.0], [0.0, p0]];
+    }
+
     /// Account one step of the command acting on the axis.
     pub(super) fn track_clipping(&mut self, u_applied: f64, dt: f64) {
         if u_applied.abs() >= CLIPPED {
@@ -140,7 +145,7 @@ impl RlsState {
     pub(super) fn new(p0: f64) -> RlsState {
         let mut axes = [AxisRls::default(); 4];
         for a in &mut axes {
-            a.p = [[p0, 0.0], [0.0, p0]];
+            a.restart_covariance(p0);
             a.since_clipped_s = f64::INFINITY;
             a.unexplained_since_s = f64::INFINITY;
         }
@@ -295,8 +300,7 @@ impl Controller {
                 let held = ax.unexplained;
                 ax.track_prediction_error(err, dt, factor, hold_s, memory);
                 if relearn && ax.unexplained && !held {
-                    let p0 = c.p0.min(0.5 * c.trace_max);
-                    ax.p = [[p0, 0.0], [0.0, p0]];
+                    ax.restart_covariance(c.p0.min(0.5 * c.trace_max));
                 }
             }
             // The filters run on every step (settled when learning starts);
