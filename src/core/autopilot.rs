@@ -27,7 +27,7 @@
 //! Position setpoints are shaped the same way with `shape_pos_vel_accel`.
 //! Vertically the same with WPNAV_ACCEL_Z, PSC_JERK_Z, PSC_POSZ_P, PSC_VELZ_P.
 
-use crate::core::frames::{wrap_pi, Vec4};
+use crate::core::frames::{wrap_pi, PerAxis, Vec4};
 use crate::core::model::VehicleState;
 use serde::{Deserialize, Serialize};
 use std::collections::VecDeque;
@@ -130,7 +130,7 @@ pub struct AutopilotParams {
     /// (estimator, attitude loop, bus), s. A profile gives one value for
     /// every axis or four: PX4 SIH answers a horizontal setpoint 0.2 s late
     /// and a vertical one at once (docs/estimate-model.md).
-    #[serde(deserialize_with = "one_or_per_axis")]
+    #[serde(deserialize_with = "PerAxis::deserialize_axes")]
     pub delay_s: [f64; 4],
     /// Largest tilt in flight (PX4 MPC_TILTMAX_AIR; ArduPilot ANGLE_MAX), deg.
     pub tilt_max_deg: f64,
@@ -295,24 +295,6 @@ impl AutopilotParams {
     }
 }
 
-/// `delay_s = 0.2` (every axis) or `delay_s = [x, y, z, yaw]`.
-fn one_or_per_axis<'de, D: serde::Deserializer<'de>>(d: D) -> Result<[f64; 4], D::Error> {
-    #[derive(Deserialize)]
-    #[serde(untagged)]
-    enum OneOrFour {
-        One(f64),
-        Four([f64; 4]),
-    }
-    Ok(
-        match OneOrFour::deserialize(d)
-            .map_err(|_| serde::de::Error::custom("expected one number (s, every axis) or four [x, y, z, yaw]"))?
-        {
-            OneOrFour::One(v) => [v; 4],
-            OneOrFour::Four(v) => v,
-        },
-    )
-}
-
 impl Default for AutopilotParams {
     fn default() -> Self {
         AutopilotParams::PX4
@@ -391,9 +373,6 @@ pub struct AutopilotVehicle {
     /// Controller outputs waiting out the transport delay: (time,
     /// `[acc x, acc y, acc z, yaw rate]`).
     delay_line: VecDeque<(f64, [f64; 4])>,
-    /// Per axis, how many entries at the front of `delay_line` have come
-    /// due (an entry leaves once every axis has read it).
-    delay_read: [usize; 4],
     /// The delayed output per axis (zero before anything arrives).
     delayed: [f64; 4],
     shaper: Shaper,
@@ -421,7 +400,6 @@ impl AutopilotVehicle {
             yaw: wrap_pi(pose[3]),
             yaw_rate: 0.0,
             delay_line: VecDeque::new(),
-            delay_read: [0; 4],
             delayed: [0.0; 4],
             shaper: Shaper { pos, ..Shaper::default() },
             input: Setpoint::hold(&Vec4::from(pose)),
@@ -557,39 +535,31 @@ impl AutopilotVehicle {
 
     fn delay(&mut self, out: ([f64; 3], f64)) -> ([f64; 3], f64) {
         let delays = self.params.delay_s;
-        if delays.iter().all(|d| *d <= 0.0) {
+        let longest = delays.iter().copied().fold(0.0, f64::max);
+        if longest <= 0.0 {
             return out;
         }
         self.delay_line.push_back((self.t, [out.0[0], out.0[1], out.0[2], out.1]));
-        if delays.iter().all(|d| *d == delays[0]) {
-            // One delay for every axis (a profile's single value): one read.
-            let due = self.t - delays[0] + 1e-12;
-            while let Some(&(ts, value)) = self.delay_line.front() {
-                if ts > due {
-                    break;
-                }
-                self.delayed = value;
-                self.delay_line.pop_front();
-            }
-            let d = self.delayed;
-            return ([d[0], d[1], d[2]], d[3]);
-        }
-        // Each axis's due time only moves forward: it reads on from where it
-        // stopped, so a step costs a few comparisons per axis.
-        for (i, d) in delays.iter().enumerate() {
-            let due = self.t - d.max(0.0) + 1e-12;
-            let read = &mut self.delay_read[i];
-            while let Some(&(ts, value)) = self.delay_line.get(*read) {
-                if ts > due {
-                    break;
-                }
-                self.delayed[i] = value[i];
-                *read += 1;
-            }
-        }
-        while self.delay_read.iter().all(|r| *r > 0) {
+        // No axis reads older than the newest output due for the longest delay.
+        let oldest_due = self.t - longest + 1e-12;
+        while self.delay_line.len() > 1 && self.delay_line[1].0 <= oldest_due {
             self.delay_line.pop_front();
-            self.delay_read.iter_mut().for_each(|r| *r -= 1);
+        }
+        // Axes with the delay of the axis before them (one value in the
+        // profile: every axis) share its search.
+        let mut searched: Option<(f64, usize)> = None;
+        for (i, d) in delays.iter().enumerate() {
+            let sent = match searched {
+                Some((prev, n)) if prev == *d => n,
+                _ => {
+                    let due = self.t - d.max(0.0) + 1e-12;
+                    self.delay_line.partition_point(|e| e.0 <= due)
+                }
+            };
+            searched = Some((*d, sent));
+            if sent > 0 {
+                self.delayed[i] = self.delay_line[sent - 1].1[i];
+            }
         }
         let d = self.delayed;
         ([d[0], d[1], d[2]], d[3])

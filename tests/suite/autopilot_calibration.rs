@@ -146,28 +146,21 @@ fn fly_once(params: AutopilotParams, law: Law, estimate_error: Option<EstimateEr
     }
 }
 
-/// The `[autopilot]` table of a shipped profile, or `$QUADAPT_AUTOPILOT`'s
-/// when it names the same kind, and the profile's `[plant.estimate_error]`.
+/// A shipped profile's autopilot model (or `$QUADAPT_AUTOPILOT`'s `[autopilot]`
+/// table when it names the same kind) and its `[plant.estimate_error]`.
 fn profile_model(profile: &str, kind: &str) -> (AutopilotParams, Option<EstimateErrorConfig>) {
     let path = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join(profile);
-    let text = std::fs::read_to_string(&path).expect("read the profile");
-    let doc: toml::Table = text.parse().expect("profile is TOML");
-    let estimate_error = doc
-        .get("plant")
-        .and_then(|p| p.get("estimate_error"))
-        .map(|e| e.clone().try_into().expect("valid [plant.estimate_error]"));
-    if let Ok(text) = std::env::var("QUADAPT_AUTOPILOT") {
-        let table: toml::Table = text.parse().expect("QUADAPT_AUTOPILOT is TOML");
-        if table.get("kind").and_then(|k| k.as_str()) == Some(kind) {
-            let params = quadapt::config::resolve_autopilot(&table).expect("valid [autopilot]");
-            return (params, estimate_error);
-        }
-    }
-    let table = doc.get("autopilot").and_then(|a| a.as_table()).expect("[autopilot] table");
-    (
-        quadapt::config::resolve_autopilot(table).expect("valid [autopilot]"),
-        estimate_error,
-    )
+    let plant = quadapt::config::load_profile(&path).expect("a valid profile").plant;
+    let shipped = plant.autopilot.expect("the profile has [autopilot]");
+    let override_table = std::env::var("QUADAPT_AUTOPILOT")
+        .ok()
+        .map(|text| text.parse::<toml::Table>().expect("QUADAPT_AUTOPILOT is TOML"))
+        .filter(|table| table.get("kind").and_then(|k| k.as_str()) == Some(kind));
+    let params = match override_table {
+        Some(table) => quadapt::config::resolve_autopilot(&table).expect("valid [autopilot]"),
+        None => shipped,
+    };
+    (params, plant.estimate_error)
 }
 
 fn check((params, estimate_error): (AutopilotParams, Option<EstimateErrorConfig>), firmware: &[(Law, Option<Figures>)], known: &[Law]) {
