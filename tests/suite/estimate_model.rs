@@ -20,8 +20,9 @@
 //! flights (`quadapt sweep` of a campaign with the one nominal PX4
 //! vehicle, `repeats = 3`, `--parallel 4`), figures by `quadapt identify
 //! estimate-error`. Neither the estimate error (calibrated on other
-//! flights) nor the vehicle's response per axis (calibrated on the scripted
-//! laws and on a first-order-plus-delay fit of an earlier flight) saw them.
+//! flights) nor the vehicle's response per axis (matched to a first-order-
+//! plus-delay fit of an earlier flight, the drag to the scripted laws) was
+//! fitted to them (docs/estimate-model.md says what was seen of them when).
 
 use quadapt::config::Profile;
 use quadapt::core::control::ControllerCase;
