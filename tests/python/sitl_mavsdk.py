@@ -13,7 +13,7 @@ import sys
 import time
 
 from mavsdk.asyncio import ComponentType, Configuration, Mavsdk
-from mavsdk.asyncio.plugins.action import ActionAsync
+from mavsdk.asyncio.plugins.action import ActionAsync, ActionError
 from mavsdk.asyncio.plugins.offboard import OffboardAsync, VelocityNedYaw
 from mavsdk.asyncio.plugins.telemetry import FlightMode, TelemetryAsync
 
@@ -76,16 +76,32 @@ async def fly(connect, vehicle):
         if vehicle == "ardupilot":
             # Copter flies offboard in GUIDED: take off from GUIDED.
             await action.set_takeoff_altitude(2.5)
-        await action.arm()
+        # PX4 refuses to arm for its first seconds (SIH: "heading estimate
+        # not stable") after MAVSDK's health is all ok: ask again, as a
+        # ground station's pilot would, for up to 15 s.
+        deadline = time.monotonic() + 15.0
+        while True:
+            try:
+                await action.arm()
+                break
+            except ActionError as e:
+                if time.monotonic() > deadline:
+                    fail(f"arming refused for 15 s: {e}")
+                await asyncio.sleep(0.5)
 
         async def armed():
             return await tel.armed()
 
         await wait_for("armed", armed, 5.0)
+        # The climb is measured from where the vehicle armed: PX4's local
+        # origin can sit tenths of a metre off the ground when its estimator
+        # has just come good (SIH: "position valid again" a second before).
+        ground_down = await down()
+        result["ground_down_m"] = ground_down
         await action.takeoff()
 
         async def at_altitude():
-            return await down() < -2.2
+            return await down() < ground_down - 2.2
 
         await wait_for("take-off to 2.5 m", at_altitude, 15.0)
 
