@@ -134,8 +134,9 @@ const CLIPPED: f64 = 1.0;
 #[derive(Debug, Clone)]
 pub(super) struct RlsState {
     pub(super) axes: [AxisRls; 4],
-    /// Past commands (model-frame, normalised) and feed-forwards, newest last.
-    pub(super) history: std::collections::VecDeque<(Vec4, Vec4)>,
+    /// Past commands (model-frame, normalised) and feed-forwards, newest
+    /// last; `None` for a step before the law's first command.
+    pub(super) history: std::collections::VecDeque<Option<(Vec4, Vec4)>>,
     pub(super) primed: bool,
     /// `forgetting_per_s ^ dt` for the last `dt` (a `powf` per step otherwise).
     pub(super) lambda: (f64, f64),
@@ -257,18 +258,31 @@ impl Controller {
         } else {
             (0.0, 0.0)
         };
-        // The command that acts now was sent `command_delay_s` ago.
-        self.rls.history.push_back((self.last_u, self.last_ff));
+        // The command that acts now was sent `command_delay_s` ago; the
+        // filters start once the first of this law's own commands acts.
+        self.rls.history.push_back(self.last_command);
         let lag = (c.command_delay_s / dt).round().clamp(0.0, 1000.0) as usize + 1;
         while self.rls.history.len() > lag {
             self.rls.history.pop_front();
         }
-        let (u_applied, ff_applied) = *self.rls.history.front()?;
+        let (u_applied, ff_applied) = (*self.rls.history.front()?)?;
         let k = dt / (c.filter_tau_s + dt);
         if !self.rls.primed {
+            // The filters start at rest on the velocity now and on the
+            // command the current model says holds it (`xi_b v`), not the
+            // command that acts: the vehicle is rarely at rest on the
+            // command when a law takes over (the transfer's deceleration,
+            // the estimate's own drift), and a filter primed at rest on
+            // both reads the difference as the steady state, a gain far
+            // from the vehicle's. Thirty PX4 SIH flight logs, least squares
+            // replayed on them alone: primed on the command (zero, before
+            // the law's first), 14 put xi7 within 0.1 of its floor in the
+            // first 4 s (a vertical gain of 2 against the firmware's 0.95);
+            // primed on the model, none did (lowest 0.58).
             for i in 0..4 {
                 let ax = &mut self.rls.axes[i];
-                (ax.u_1, ax.u_f) = (u_applied[i], u_applied[i]);
+                let held = self.xi_hat[i + 4] * v_meas[i];
+                (ax.u_1, ax.u_f) = (held, held);
                 (ax.v_1, ax.v_f) = (v_meas[i], v_meas[i]);
                 (ax.ff_1, ax.ff_f) = (ff_applied[i], ff_applied[i]);
             }

@@ -54,8 +54,12 @@ pub struct Controller {
     /// how long it was held.
     last_sent: Option<Vec4>,
     rls: RlsState,
-    last_u: Vec4,
-    last_ff: Vec4,
+    /// The command (model frame, normalised) and feed-forward this law
+    /// produced on its last step; `None` until it has produced one since
+    /// it started or lost the state stream. Before that the vehicle flew
+    /// someone else's commands (the transfer's, the runtime's zero while
+    /// stale), which the least squares must not take for this law's.
+    last_command: Option<(Vec4, Vec4)>,
     /// Adaptation allowed (a mission segment or a ground station may hold it).
     adaptation_on: bool,
     /// `int(xtilde) dt` of the kinematic law's integral term (world frame),
@@ -129,8 +133,7 @@ impl Controller {
             sent: VecDeque::new(),
             sent_span_s: 0.0,
             last_sent: None,
-            last_u: Vec4::zeros(),
-            last_ff: Vec4::zeros(),
+            last_command: None,
             adaptation_on: true,
             err_int: Vec4::zeros(),
             windup: Vec4::zeros(),
@@ -188,6 +191,7 @@ impl Controller {
         self.last_sent = None;
         self.rls.primed = false;
         self.rls.history.clear();
+        self.last_command = None;
         self.drift.restart();
     }
 
@@ -683,8 +687,7 @@ impl Controller {
         let adapted = self.cfg.case == ControllerCase::Adaptive
             && dt > 0.0
             && self.adapt(dt, &v, &u_k, &u_k_rate, &ff_model, saturated, flags, v_meas);
-        self.last_u = u;
-        self.last_ff = ff_model;
+        self.last_command = Some((u, ff_model));
         ControlOutput {
             u,
             acc_ff,

@@ -496,6 +496,38 @@ fn white_velocity_noise_at_rest_does_not_pass_the_excitation_gate() {
     assert!(learned < 900 / 50, "noise counted as excitation on {learned} of 900 steps");
 }
 
+/// Climb at `v0` on a law whose every command is the one the prior model
+/// says holds `v0`, from the first step; the least-squares estimate after
+/// `steps` steps of 1/30 s.
+fn least_squares_after_a_steady_climb(v0: f64, steps: usize) -> Xi {
+    let mut ctl = Controller::new(rls_config());
+    let dt = 1.0 / 30.0;
+    for k in 0..steps {
+        let t = k as f64 * dt;
+        let pose = Vec4::new(0.0, 0.0, v0 * t, 0.0);
+        let r = Reference {
+            pose,
+            vel: Vec4::new(0.0, 0.0, v0, 0.0),
+            acc: Vec4::zeros(),
+        };
+        ctl.step(dt, &state(pose.into(), [0.0, 0.0, v0, 0.0]), &r, StepFlags::default());
+    }
+    *ctl.xi_hat()
+}
+
+#[test]
+fn a_mission_that_begins_in_motion_teaches_the_least_squares_nothing_false() {
+    // On the reference at 0.3 m/s the paper's law with xi = 1 asks for
+    // exactly 0.3 m/s: the prior explains everything, so the estimate must
+    // stay. Filters primed on the command at rest (zero before the law's
+    // first command; or the command while the vehicle still decelerated)
+    // read the climb as a velocity no command caused: xi7 fell to 0.36.
+    let xi = least_squares_after_a_steady_climb(0.3, 90);
+    for (j, x) in xi.iter().enumerate() {
+        assert!((x - 1.0).abs() < 1e-3, "xi{} moved to {x} on data the prior explains", j + 1);
+    }
+}
+
 #[test]
 fn switching_case_starts_the_estimator_filters_afresh() {
     let mut ctl = Controller::new(rls_config());
