@@ -277,5 +277,11 @@ fn check_rls(r: &RlsConfig) -> Result<(), Invalid> {
         "must be in [0, 2] s",
     )?;
     ensure_non_negative("controller.adaptation.rls.min_excitation", &r.min_excitation)?;
+    ensure(
+        r.gradient_relax_s.is_finite() && (0.0..=600.0).contains(&r.gradient_relax_s),
+        "controller.adaptation.rls.gradient_relax_s",
+        r.gradient_relax_s,
+        "must be in [0, 600] s (0: one shared estimate)",
+    )?;
     Ok(())
 }

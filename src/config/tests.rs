@@ -169,6 +169,10 @@ fn invalid_files_name_key_value_and_reason() {
         "{base}[controller.adaptation]\nxi_min = [0.0, 0.1, 0.1, 0.1, 0, 0, 0, 0]\n"
     ));
     assert!(e.contains("xi_min"), "{e}");
+    for bad in ["-1.0", "nan", "1e9"] {
+        let e = refuse(&format!("{base}[controller.adaptation.rls]\ngradient_relax_s = {bad}\n"));
+        assert!(e.contains("rls.gradient_relax_s") && e.contains("[0, 600] s"), "{bad}: {e}");
+    }
 }
 
 #[test]

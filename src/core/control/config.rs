@@ -142,6 +142,12 @@ pub struct RlsConfig {
     /// No update while the filtered regressor's norm is below this, per axis
     /// (m/s and m/s^2 alike): data without excitation teach nothing but noise.
     pub min_excitation: [f64; 4],
+    /// Composite only. 0: one estimate, which the gradient term moves and
+    /// the least squares corrects (its prediction error then includes the
+    /// gradient's steps). Above 0: the least squares keeps its own estimate
+    /// from its own data, and `xi_hat` (its estimate plus what the gradient
+    /// term added) relaxes to it with this time constant, s.
+    pub gradient_relax_s: f64,
 }
 
 impl Default for RlsConfig {
@@ -153,6 +159,7 @@ impl Default for RlsConfig {
             filter_tau_s: 0.1,
             command_delay_s: 0.0,
             min_excitation: [0.05; 4],
+            gradient_relax_s: 0.0,
         }
     }
 }

@@ -22,6 +22,9 @@ pub(super) struct AxisRls {
     pub(super) v_f: f64,
     pub(super) ff_f: f64,
     pub(super) p: [[f64; 2]; 2],
+    /// The least squares' own estimate `[xi_a, xi_b]` (`rls.gradient_relax_s`
+    /// above 0), from the filters' start on.
+    pub(super) theta: [f64; 2],
     /// Time since the command acting on this axis was last clipped (s).
     pub(super) since_clipped_s: f64,
     /// Time clipped, less the time unclipped since, floored at 0 (s).
@@ -126,6 +129,36 @@ impl Controller {
     }
 }
 
+/// One least-squares step of a two-parameter covariance `p` on the
+/// regressor `phi` with forgetting `lambda`: the next covariance and the
+/// gain, or `None` when the step is not a valid one (a non-positive or
+/// non-finite denominator or diagonal).
+fn covariance_step(p: &[[f64; 2]; 2], phi: &[f64; 2], lambda: f64, trace_max: f64) -> Option<([[f64; 2]; 2], [f64; 2])> {
+    let pphi = [p[0][0] * phi[0] + p[0][1] * phi[1], p[1][0] * phi[0] + p[1][1] * phi[1]];
+    let denom = lambda + phi[0] * pphi[0] + phi[1] * pphi[1];
+    if !(denom.is_finite() && denom > 0.0) {
+        return None;
+    }
+    let gain = [pphi[0] / denom, pphi[1] / denom];
+    let mut np = [[0.0; 2]; 2];
+    for r in 0..2 {
+        for col in 0..2 {
+            np[r][col] = (p[r][col] - gain[r] * pphi[col]) / lambda;
+        }
+    }
+    // Symmetric, and bounded so that a quiet stretch cannot wind the
+    // covariance up into a burst of gain when excitation returns.
+    let off = 0.5 * (np[0][1] + np[1][0]);
+    np[0][1] = off;
+    np[1][0] = off;
+    let trace = np[0][0] + np[1][1];
+    if trace > trace_max {
+        let s = trace_max / trace;
+        np.iter_mut().flatten().for_each(|x| *x *= s);
+    }
+    (np.iter().flatten().all(|x| x.is_finite()) && np[0][0] > 0.0 && np[1][1] > 0.0).then_some((np, gain))
+}
+
 /// |u_i| of a command that was clipped to the normalised range.
 const CLIPPED: f64 = 1.0;
 
@@ -224,6 +257,17 @@ impl Controller {
         }
         if let Some(Some(delta)) = rls_step {
             next += delta;
+            let relax_s = a.rls.gradient_relax_s;
+            if a.estimator == EstimatorKind::Composite && relax_s > 0.0 {
+                // What the gradient term added decays; the least squares'
+                // estimate stays.
+                let k = (dt / relax_s).min(1.0);
+                for i in 0..4 {
+                    let theta = self.rls.axes[i].theta;
+                    next[i] -= k * (self.xi_hat[i] - theta[0]);
+                    next[i + 4] -= k * (self.xi_hat[i + 4] - theta[1]);
+                }
+            }
         }
         if a.leakage > 0.0 {
             next -= (self.xi_hat - self.xi_prior) * (a.leakage * dt);
@@ -283,6 +327,7 @@ impl Controller {
                 let ax = &mut self.rls.axes[i];
                 let held = self.xi_hat[i + 4] * v_meas[i];
                 (ax.u_1, ax.u_f) = (held, held);
+                ax.theta = [self.xi_hat[i], self.xi_hat[i + 4]];
                 (ax.v_1, ax.v_f) = (v_meas[i], v_meas[i]);
                 (ax.ff_1, ax.ff_f) = (ff_applied[i], ff_applied[i]);
             }
@@ -296,6 +341,7 @@ impl Controller {
         let gate = (a.unexplained_factor > 0.0 && a.estimator == EstimatorKind::Composite)
             .then(|| (a.unexplained_factor, a.unexplained_hold_s, memory_s(c.forgetting_per_s)));
         let relearn = a.relearn_on_unexplained && !self.estimate_recently_shifted();
+        let own_estimate = a.estimator == EstimatorKind::Composite && c.gradient_relax_s > 0.0;
         let mut delta = Xi::zeros();
         for i in 0..4 {
             let ax = &mut self.rls.axes[i];
@@ -308,7 +354,11 @@ impl Controller {
             let a_f = (ax.v_1 - ax.v_f) / c.filter_tau_s;
             ax.track_clipping(u_applied[i], dt);
             let phi = [a_f - ax.ff_f, ax.v_f];
-            let theta = [self.xi_hat[i], self.xi_hat[i + 4]];
+            let theta = if own_estimate {
+                ax.theta
+            } else {
+                [self.xi_hat[i], self.xi_hat[i + 4]]
+            };
             let err = ax.u_f - (theta[0] * phi[0] + theta[1] * phi[1]);
             if let (Some((factor, hold_s, memory)), true) = (gate, learn) {
                 let held = ax.unexplained;
@@ -325,31 +375,21 @@ impl Controller {
             if phi[0].hypot(phi[1]) < c.min_excitation[i] {
                 continue;
             }
-            let p = ax.p;
-            let pphi = [p[0][0] * phi[0] + p[0][1] * phi[1], p[1][0] * phi[0] + p[1][1] * phi[1]];
-            let denom = lambda + phi[0] * pphi[0] + phi[1] * pphi[1];
-            if !(denom.is_finite() && denom > 0.0) {
+            let Some((np, gain)) = covariance_step(&ax.p, &phi, lambda, c.trace_max) else {
                 continue;
-            }
-            let gain = [pphi[0] / denom, pphi[1] / denom];
-            let mut np = [[0.0; 2]; 2];
-            for r in 0..2 {
-                for col in 0..2 {
-                    np[r][col] = (p[r][col] - gain[r] * pphi[col]) / lambda;
+            };
+            ax.p = np;
+            if own_estimate {
+                let next = [
+                    (theta[0] + gain[0] * err).clamp(a.xi_min[i], a.xi_max[i]),
+                    (theta[1] + gain[1] * err).clamp(a.xi_min[i + 4], a.xi_max[i + 4]),
+                ];
+                if next.iter().all(|x| x.is_finite()) {
+                    delta[i] = next[0] - theta[0];
+                    delta[i + 4] = next[1] - theta[1];
+                    ax.theta = next;
                 }
-            }
-            // Symmetric, and bounded so that a quiet stretch cannot wind the
-            // covariance up into a burst of gain when excitation returns.
-            let off = 0.5 * (np[0][1] + np[1][0]);
-            np[0][1] = off;
-            np[1][0] = off;
-            let trace = np[0][0] + np[1][1];
-            if trace > c.trace_max {
-                let s = c.trace_max / trace;
-                np.iter_mut().flatten().for_each(|x| *x *= s);
-            }
-            if np.iter().flatten().all(|x| x.is_finite()) && np[0][0] > 0.0 && np[1][1] > 0.0 {
-                ax.p = np;
+            } else {
                 delta[i] = gain[0] * err;
                 delta[i + 4] = gain[1] * err;
             }

@@ -528,6 +528,45 @@ fn a_mission_that_begins_in_motion_teaches_the_least_squares_nothing_false() {
     }
 }
 
+/// A composite controller hovering on its reference (nothing for the least
+/// squares to learn from) whose `xi5` the gradient term raised by `kick`,
+/// after `seconds`: `(xi5, the least squares' own xi5)`.
+fn a_gradient_kick_after(relax_s: f64, kick: f64, seconds: f64) -> (f64, f64) {
+    let mut cfg = rls_config();
+    cfg.adaptation.estimator = EstimatorKind::Composite;
+    cfg.adaptation.dead_zone = [1e3; 4]; // no gradient step of its own
+    cfg.adaptation.rls.gradient_relax_s = relax_s;
+    let mut ctl = Controller::new(cfg);
+    let r = Reference::hold(Vec4::zeros());
+    let dt = 1.0 / 30.0;
+    let hover = state([0.0; 4], [0.0; 4]);
+    for _ in 0..10 {
+        ctl.step(dt, &hover, &r, StepFlags::default());
+    }
+    ctl.xi_hat[4] += kick;
+    for _ in 0..(seconds / dt).round() as usize {
+        ctl.step(dt, &hover, &r, StepFlags::default());
+    }
+    (ctl.xi_hat[4], ctl.rls.axes[0].theta[1])
+}
+
+#[test]
+fn what_the_gradient_added_relaxes_to_the_least_squares_own_estimate() {
+    let (xi5, own) = a_gradient_kick_after(2.0, 0.1, 2.0);
+    assert_eq!(own, 1.0, "the least squares' estimate is its own data's");
+    // One time constant: e^-1 of the kick left ((1 - dt / T)^(T / dt) at 30 Hz).
+    let left = (xi5 - own) / 0.1;
+    assert!(
+        (left - (-1.0f64).exp()).abs() < 0.01,
+        "{left} of the kick left after one time constant"
+    );
+    let (xi5, _) = a_gradient_kick_after(2.0, 0.1, 20.0);
+    assert!((xi5 - 1.0).abs() < 1e-5, "gone after ten: {xi5}");
+    // Off (the default): a kick stays until data say otherwise.
+    let (xi5, _) = a_gradient_kick_after(0.0, 0.1, 20.0);
+    assert!((xi5 - 1.1).abs() < 1e-12, "{xi5}");
+}
+
 #[test]
 fn switching_case_starts_the_estimator_filters_afresh() {
     let mut ctl = Controller::new(rls_config());
