@@ -110,13 +110,15 @@ async def fly(connect, vehicle):
 
         await wait_for("in_air", in_air, 5.0)
 
-        # Within 0.3 m of the take-off altitude the vehicle is still in
-        # TAKEOFF for a moment: PX4 (and `quadapt sitl`) hold once it is
-        # done, which is what the next step needs.
-        async def holding():
-            return (await tel.flight_mode()) == FlightMode.HOLD
+        # Within 0.3 m of the take-off altitude PX4 (and `quadapt sitl
+        # --vehicle px4`) is still in TAKEOFF for a moment, and holds once it
+        # is done; Copter stays in GUIDED.
+        if vehicle == "px4":
 
-        await wait_for("HOLD after the take-off", holding, 10.0)
+            async def holding():
+                return (await tel.flight_mode()) == FlightMode.HOLD
+
+            await wait_for("HOLD after the take-off", holding, 10.0)
         await asyncio.sleep(1.0)
         result["takeoff_down_m"] = await down()
         result["mode_after_takeoff"] = (await tel.flight_mode()).name
