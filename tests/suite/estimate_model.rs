@@ -23,6 +23,9 @@
 //! flights) nor the vehicle's response per axis (matched to a first-order-
 //! plus-delay fit of an earlier flight, the drag to the scripted laws) was
 //! fitted to them (docs/estimate-model.md says what was seen of them when).
+//! Set D: the nominal vehicle's six flights of the PX4 repeats run of
+//! 16:31-17:01 UTC, the config with `rls.gradient_relax_s`, flown after the
+//! model was last changed.
 
 use quadapt::config::Profile;
 use quadapt::core::control::ControllerCase;
@@ -64,6 +67,22 @@ const HELD_OUT_FEEDFORWARD: &[(&str, Figures)] = &[
     ("C run 3", fig(0.314, 0.326, 0.247, 0.453)),
     ("C run 4", fig(0.306, 0.318, 0.263, 0.457)),
     ("C run 5", fig(0.302, 0.319, 0.249, 0.468)),
+];
+
+/// Held-out adaptive flights of set D: the nominal vehicle's three
+/// adaptive flights of the repeats run of 2026-12-24 16:31-17:01 UTC (today's config, with
+/// `rls.gradient_relax_s` 5 s), flown four at a time beside the other
+/// vehicles (`examples/campaigns/firmware-px4-repeats.toml`).
+const HELD_OUT_D_ADAPTIVE: &[(&str, Figures)] = &[
+    ("D run 0", fig(0.135, 0.118, 0.235, 0.431)),
+    ("D run 1", fig(0.128, 0.114, 0.258, 0.543)),
+    ("D run 2", fig(0.126, 0.108, 0.210, 0.509)),
+];
+/// Held-out feedforward flights of set D (runs 3-5 of the same run).
+const HELD_OUT_D_FEEDFORWARD: &[(&str, Figures)] = &[
+    ("D run 3", fig(0.317, 0.338, 0.227, 0.496)),
+    ("D run 4", fig(0.312, 0.336, 0.241, 0.531)),
+    ("D run 5", fig(0.315, 0.327, 0.252, 0.462)),
 ];
 
 /// The estimate's drift (rms horizontal, m) on the earlier held-out sets,
@@ -120,8 +139,19 @@ fn shipped_px4_profile() -> Profile {
     Profile::parse(&text, Path::new("px4-sih+px4-sitl.toml")).expect("the spliced profile parses")
 }
 
-fn model(case: ControllerCase) -> Figures {
+/// The shipped config as a held-out set flew it: set C before
+/// `rls.gradient_relax_s` (0), set D with today's.
+#[derive(Debug, Clone, Copy)]
+enum ConfigOf {
+    SetC,
+    Shipped,
+}
+
+fn model(case: ControllerCase, config: ConfigOf) -> Figures {
     let mut profile = shipped_px4_profile();
+    if let ConfigOf::SetC = config {
+        profile.controller.adaptation.rls.gradient_relax_s = 0.0;
+    }
     let spec = RunSpec {
         case,
         omega: 1.0,
@@ -143,12 +173,12 @@ fn within(model: f64, firmware: f64) -> bool {
 }
 
 /// The model's mean figures against `flights`: `(model, firmware, the line)`.
-fn compare(case: ControllerCase, flights: &[(&str, Figures)]) -> (Figures, Figures, String) {
-    let m = model(case);
+fn compare(case: ControllerCase, flights: &[(&str, Figures)], config: ConfigOf) -> (Figures, Figures, String) {
+    let m = model(case, config);
     let fw = mean(flights.iter().map(|h| h.1));
     let verdict = |ok: bool| if ok { "within 25 %" } else { "OFF" };
     let line = format!(
-        "{case} (model: mean of {SEEDS} seeds; firmware: mean of {} held-out flights):\n  \
+        "{case}, {config:?} (model: mean of {SEEDS} seeds; firmware: mean of {} held-out flights):\n  \
          e {:.3} / last 30 s {:.3} m against {:.3} / {:.3} {}; drift {:.3} m against {:.3} {}; \
          e_true {:.3} m against {:.3} {}\n",
         flights.len(),
@@ -169,35 +199,48 @@ fn compare(case: ControllerCase, flights: &[(&str, Figures)]) -> (Figures, Figur
 
 /// Asserted, each within 25 % of the mean over the held-out flights:
 /// - the shipped config's e, whole mission and last 30 s, adaptive and
-///   feedforward (set C: the flights of today's config);
+///   feedforward, on set C (flown before `rls.gradient_relax_s`: the model
+///   flies it at 0) and on set D (today's config);
 /// - the estimate's drift from the truth, over every held-out flight (both
-///   laws, all three sets: it is the estimator's).
+///   laws, all four sets: it is the estimator's).
 ///
 /// Reported, not asserted: e against the truth. The model's truth is
 /// further from the reference than the firmware's (adaptive 1.24 x,
-/// feedforward 1.30 x when this was written): its estimate error and its
-/// tracking error add more than the firmware's do (docs/estimate-model.md).
+/// feedforward 1.30 x on set C when this was written): its estimate error
+/// and its tracking error add more than the firmware's do
+/// (docs/estimate-model.md).
 #[test]
 fn px4_sih_estimate_error_predicts_the_shipped_config_on_held_out_flights() {
-    let (adaptive, adaptive_fw, a) = compare(ControllerCase::Adaptive, HELD_OUT_ADAPTIVE);
-    let (feedforward, feedforward_fw, f) = compare(ControllerCase::Feedforward, HELD_OUT_FEEDFORWARD);
-    let drifts: Vec<f64> = HELD_OUT_ADAPTIVE
+    let mut report = String::new();
+    let mut pairs = Vec::new();
+    let mut adaptive_drift = Vec::new();
+    for (config, adaptive, feedforward) in [
+        (ConfigOf::SetC, HELD_OUT_ADAPTIVE, HELD_OUT_FEEDFORWARD),
+        (ConfigOf::Shipped, HELD_OUT_D_ADAPTIVE, HELD_OUT_D_FEEDFORWARD),
+    ] {
+        let (a, a_fw, a_line) = compare(ControllerCase::Adaptive, adaptive, config);
+        let (f, f_fw, f_line) = compare(ControllerCase::Feedforward, feedforward, config);
+        report.push_str(&a_line);
+        report.push_str(&f_line);
+        pairs.extend([(a, a_fw), (f, f_fw)]);
+        adaptive_drift.push(a.drift);
+    }
+    let drifts: Vec<f64> = [HELD_OUT_ADAPTIVE, HELD_OUT_FEEDFORWARD, HELD_OUT_D_ADAPTIVE, HELD_OUT_D_FEEDFORWARD]
         .iter()
-        .chain(HELD_OUT_FEEDFORWARD)
-        .map(|h| h.1.drift)
+        .flat_map(|set| set.iter().map(|h| h.1.drift))
         .chain(HELD_OUT_EARLIER_DRIFT.iter().map(|h| h.1))
         .collect();
     let firmware = drifts.iter().sum::<f64>() / drifts.len() as f64;
-    let report = format!(
-        "{a}{f}drift over all {} held-out flights: model {:.3} m against {firmware:.3}\n",
-        drifts.len(),
-        adaptive.drift
-    );
+    let model_drift = adaptive_drift.iter().sum::<f64>() / adaptive_drift.len() as f64;
+    report.push_str(&format!(
+        "drift over all {} held-out flights: model {model_drift:.3} m against {firmware:.3}\n",
+        drifts.len()
+    ));
     println!("{report}");
-    for (m, fw) in [(adaptive, adaptive_fw), (feedforward, feedforward_fw)] {
+    for (m, fw) in pairs {
         assert!(within(m.e, fw.e) && within(m.e_last30, fw.e_last30), "{report}");
     }
-    assert!(within(adaptive.drift, firmware), "{report}");
+    assert!(within(model_drift, firmware), "{report}");
 }
 
 #[test]
