@@ -29,11 +29,16 @@ fn controller_step(c: &mut Criterion) {
     let mut predicting = x500.controller_config(ControllerCase::Adaptive);
     predicting.predict_s = [0.2, 0.2, 0.0, 0.0];
     predicting.predictor = Predictor::Model;
+    // And with the least squares' own estimate (config/px4-sitl.toml's
+    // `rls.gradient_relax_s`).
+    let mut own_estimate = predicting;
+    own_estimate.adaptation.rls.gradient_relax_s = 5.0;
     let cases = [
         ("controller_step_adaptive", ControllerConfig::paper(ControllerCase::Adaptive)),
         ("controller_step_fixed", ControllerConfig::paper(ControllerCase::Fixed)),
         ("controller_step_composite_world", x500.controller_config(ControllerCase::Adaptive)),
         ("controller_step_composite_world_model_predictor", predicting),
+        ("controller_step_composite_world_model_predictor_own_estimate", own_estimate),
     ];
     for (name, cfg) in cases {
         let mut ctl = Controller::new(cfg);
