@@ -164,6 +164,14 @@ impl Default for RlsConfig {
     }
 }
 
+impl AdaptationConfig {
+    /// The least squares keeps its own estimate, which `xi_hat` relaxes to
+    /// (`rls.gradient_relax_s` above 0, composite estimator only).
+    pub fn least_squares_own_estimate(&self) -> bool {
+        self.estimator == EstimatorKind::Composite && self.rls.gradient_relax_s > 0.0
+    }
+}
+
 /// Options of the adaptation law. Defaults: the paper's law plus projection.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]

@@ -257,11 +257,10 @@ impl Controller {
         }
         if let Some(Some(delta)) = rls_step {
             next += delta;
-            let relax_s = a.rls.gradient_relax_s;
-            if a.estimator == EstimatorKind::Composite && relax_s > 0.0 {
+            if a.least_squares_own_estimate() {
                 // What the gradient term added decays; the least squares'
                 // estimate stays.
-                let k = (dt / relax_s).min(1.0);
+                let k = (dt / a.rls.gradient_relax_s).min(1.0);
                 for i in 0..4 {
                     let theta = self.rls.axes[i].theta;
                     next[i] -= k * (self.xi_hat[i] - theta[0]);
@@ -341,7 +340,7 @@ impl Controller {
         let gate = (a.unexplained_factor > 0.0 && a.estimator == EstimatorKind::Composite)
             .then(|| (a.unexplained_factor, a.unexplained_hold_s, memory_s(c.forgetting_per_s)));
         let relearn = a.relearn_on_unexplained && !self.estimate_recently_shifted();
-        let own_estimate = a.estimator == EstimatorKind::Composite && c.gradient_relax_s > 0.0;
+        let own_estimate = a.least_squares_own_estimate();
         let mut delta = Xi::zeros();
         for i in 0..4 {
             let ax = &mut self.rls.axes[i];
