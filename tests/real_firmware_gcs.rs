@@ -51,12 +51,15 @@ fn mavsdk_flies_px4_sih_through_the_router_with_the_shipped_config() {
     let flown = Command::new(common::python())
         .arg(common::root().join("tests/python/sitl_mavsdk.py"))
         // The velocity checks are MAVSDK's offboard and hold reaching the
-        // vehicle; real PX4 still accelerates over the window measured (0.90,
-        // 0.31 m/s of 1.0, 0.5 here) and takes longer than 2 s to stop in
-        // HOLD (0.4 m/s left) and drifts 0.4 m in altitude meanwhile; the
-        // emulator does not.
+        // vehicle. The mean is of PX4's own velocity over the window, not
+        // distance over wall time (PX4 SIH's lockstep runs below real time
+        // on a loaded machine). Real PX4 flies 0.82-0.86, 0.40-0.43 m/s of
+        // 1.0, 0.5 over the window (its velocity loop still converging), brakes to a
+        // stop in HOLD within 1.0-1.3 s, then creeps back at up to 0.68 m/s
+        // as its estimator moves the held position on; it drifts 0.4 m in
+        // altitude meanwhile. The emulator does none of this.
         .args(["--connect", &endpoint.to_string(), "--vehicle", "px4"])
-        .args(["--tolerance", "0.3", "--hold-s", "8", "--alt-tol", "0.8"])
+        .args(["--tolerance", "0.3", "--hold-s", "8", "--hold-creep", "1.0", "--alt-tol", "0.8"])
         .output()
         .expect("run MAVSDK");
     let _ = fly.child.kill();
@@ -74,6 +77,9 @@ fn mavsdk_flies_px4_sih_through_the_router_with_the_shipped_config() {
         !fly_log.contains("allowed_system_ids"),
         "the router refused MAVSDK's frames:\n{fly_log}"
     );
+    // The script checks its own bounds; the log keeps what it measured.
+    let measured: serde_json::Value = serde_json::from_slice(&flown.stdout).expect("JSON from the MAVSDK script");
+    eprintln!("MAVSDK through the router measured: {measured}");
 }
 
 #[test]
