@@ -868,6 +868,20 @@ mod tests {
         assert_eq!(ap.autopilot, AutopilotKind::ArduPilot);
     }
 
+    #[test]
+    fn px4_serial_flies_the_px4_sitl_law_word_for_word() {
+        // One config per firmware: the serial companion differs from SITL's
+        // in its link alone, so a figure flown on SITL is the serial law's.
+        let below_connection = |text: &'static str| &text[text.find("[streams]").expect("a [streams] table")..];
+        assert_eq!(below_connection(embedded::PX4_SERIAL), below_connection(embedded::PX4_SITL));
+        // And above it (the case): the parsed configs differ in the link alone.
+        let mut serial = CompanionConfig::parse(embedded::PX4_SERIAL, Path::new("px4.toml")).unwrap();
+        let sitl = CompanionConfig::parse(embedded::PX4_SITL, Path::new("px4.toml")).unwrap();
+        assert_ne!(serial.client.url, sitl.client.url);
+        serial.client = sitl.client.clone();
+        assert_eq!(format!("{serial:?}"), format!("{sitl:?}"));
+    }
+
     fn refuse(extra: &str) -> String {
         let text = format!(
             "case = \"adaptive\"\n[connection]\nurl = \"udpin:127.0.0.1:14540\"\n[command]\nv_max_mps = 3.0\nvz_max_mps = 1.5\nyaw_rate_max_radps = 1.75\n{extra}"
