@@ -26,13 +26,23 @@ use common::firmware::{self, start_arducopter, start_px4, Firmware};
 use std::process::Command;
 use std::time::Duration;
 
-#[test]
-fn mavsdk_flies_px4_sih_through_the_router_with_the_shipped_config() {
-    if !firmware::available(Firmware::Px4, "real_firmware_gcs::mavsdk") || !common::python_ready("real_firmware_gcs::mavsdk") {
-        return;
+/// One MAVSDK flight of a new PX4 SIH through a new `quadapt fly`.
+struct MavsdkFlight {
+    flown: std::process::Output,
+    fly_log: String,
+    px4_console: String,
+    px4_running: bool,
+}
+
+impl MavsdkFlight {
+    /// PX4 SIH's own simulated sensors timed out (the firmware's console):
+    /// the simulator failed under the flight, not the path under test.
+    fn simulator_lost_its_sensors(&self) -> bool {
+        !self.flown.status.success() && self.px4_console.contains("No valid data from")
     }
-    let dir = tempfile::tempdir().unwrap();
-    let d = dir.path();
+}
+
+fn fly_mavsdk(d: &std::path::Path) -> MavsdkFlight {
     let mut px4 = start_px4("mavsdk-router");
     let cfg = bridge::config_with(
         d,
@@ -64,21 +74,52 @@ fn mavsdk_flies_px4_sih_through_the_router_with_the_shipped_config() {
         .expect("run MAVSDK");
     let _ = fly.child.kill();
     let _ = fly.child.wait();
-    let fly_log = bridge::read(&d.join("fly.stderr"));
-    let console = px4.console_text();
-    assert!(px4.is_running(), "PX4 exited:\n{console}");
+    MavsdkFlight {
+        flown,
+        fly_log: bridge::read(&d.join("fly.stderr")),
+        px4_console: px4.console_text(),
+        px4_running: px4.is_running(),
+    }
+}
+
+#[test]
+fn mavsdk_flies_px4_sih_through_the_router_with_the_shipped_config() {
+    if !firmware::available(Firmware::Px4, "real_firmware_gcs::mavsdk") || !common::python_ready("real_firmware_gcs::mavsdk") {
+        return;
+    }
+    let first = tempfile::tempdir().unwrap();
+    let mut f = fly_mavsdk(first.path());
+    // In a fresh-clone run of the whole suite (never in 20 runs of this
+    // binary alone, nor in the same clone afterwards) SIH's GPS, baro,
+    // magnetometer and battery all timed out a second after arming ("No
+    // valid data from Baro 0", "GNSS fix lost", PX4's blind-land failsafe)
+    // while its IMU went on, and the take-off never reached 2.5 m. That is
+    // the simulator failing under the test: fly once more on a new PX4
+    // instance, and say so. Any other failure fails the test.
+    let retry = tempfile::tempdir().unwrap();
+    if f.simulator_lost_its_sensors() {
+        eprintln!(
+            "!!!!! PX4 SIH lost its simulated sensors during the MAVSDK flight; flying again on a new instance.\n--- PX4 console\n{}",
+            f.px4_console
+        );
+        f = fly_mavsdk(retry.path());
+    }
+    assert!(f.px4_running, "PX4 exited:\n{}", f.px4_console);
     assert!(
-        flown.status.success(),
-        "MAVSDK through the router:\n{}\n{}\n--- fly\n{fly_log}",
-        String::from_utf8_lossy(&flown.stdout),
-        String::from_utf8_lossy(&flown.stderr)
+        f.flown.status.success(),
+        "MAVSDK through the router:\n{}\n{}\n--- fly\n{}\n--- PX4 console\n{}",
+        String::from_utf8_lossy(&f.flown.stdout),
+        String::from_utf8_lossy(&f.flown.stderr),
+        f.fly_log,
+        f.px4_console
     );
     assert!(
-        !fly_log.contains("allowed_system_ids"),
-        "the router refused MAVSDK's frames:\n{fly_log}"
+        !f.fly_log.contains("allowed_system_ids"),
+        "the router refused MAVSDK's frames:\n{}",
+        f.fly_log
     );
     // The script checks its own bounds; the log keeps what it measured.
-    let measured: serde_json::Value = serde_json::from_slice(&flown.stdout).expect("JSON from the MAVSDK script");
+    let measured: serde_json::Value = serde_json::from_slice(&f.flown.stdout).expect("JSON from the MAVSDK script");
     eprintln!("MAVSDK through the router measured: {measured}");
 }
 

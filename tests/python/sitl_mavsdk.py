@@ -226,11 +226,17 @@ async def fly(connect, vehicle):
             )
 
         await action.land()
+        t_land = time.monotonic()
 
         async def landed():
             return not await tel.in_air()
 
-        await wait_for("landed", landed, 15.0)
+        # PX4 SIH descends at MPC_LAND_SPEED and its land detector then
+        # waits for low thrust: 15.0 s from "Landing at current position"
+        # to "Landing detected" in one run (30 s is the bridge's own
+        # flight.landing_timeout_s default).
+        await wait_for("landed", landed, 30.0)
+        result["landed_after_s"] = time.monotonic() - t_land
         try:
             await action.disarm()
         except Exception as e:  # already disarmed by the land detector is fine
