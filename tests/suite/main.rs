@@ -39,6 +39,7 @@ mod hardening;
 mod hot_path;
 mod identify_cli;
 mod layering;
+mod mission_lines;
 mod sitl_faults;
 mod sitl_interop;
 mod source_text;
