@@ -4,11 +4,13 @@ the rest.
 Usage: mission_lines.py [--omega RAD_S] LOG.csv [LOG.csv ...]
 
 For each `log.csv` of `quadapt fly` (or `quadapt sim`), resampled to a
-uniform 30 Hz grid over a whole number of the mission's periods: the rms of e (x + y + z, m) on the mission's lines
-(k x omega for k = 1..4, within 0.025 Hz: what the law fails to track of
-the reference itself), elsewhere below 0.7 Hz (its answer to everything
-else: the autopilot's estimate moving, wind, the adaptation's own
-transients) and above 0.7 Hz (noise); and, where the log has the
+uniform 30 Hz grid over a whole number of the mission's periods: the rms
+of e (x + y + z, m) on the mission's lines (k x omega for k = 1..4,
+within 0.025 Hz: the reference's own frequencies, where its tracking
+error falls, with the share of any disturbance that falls there too),
+elsewhere below 0.7 Hz (the law's answer to everything else: the
+autopilot's estimate moving, wind, the adaptation's own transients) and
+above 0.7 Hz (noise); and, where the log has the
 simulator's truth, the same split of the estimate's own distance from the
 truth. The figure-eight of config/missions flies omega 1 rad/s: x at
 omega, y at 2 omega. Needs numpy (the test environment's
