@@ -42,10 +42,11 @@ fn the_shipped_firmware_campaigns_parse_and_their_files_check() {
     assert_eq!(repeats.total_runs(), 9 * 3 * 3);
     assert_eq!(repeats.vehicles.iter().filter(|v| v.nominal).count(), 1);
     assert_eq!(repeats.check_files().unwrap(), vec![60.0; 9]);
-    // The low-drag pair (docs/airframes.md, "Where the adaptive error is left").
-    let (_, low_drag) = shipped("firmware-px4-low-drag.toml");
-    assert_eq!(low_drag.total_runs(), 2 * 2 * 2);
-    assert_eq!(low_drag.check_files().unwrap(), vec![60.0; 2]);
+    // Where the adaptive error is left (docs/airframes.md): three vehicles, one nominal per firmware.
+    let (_, residual) = shipped("firmware-residual.toml");
+    assert_eq!(residual.total_runs(), 3 * 2 * 2);
+    assert_eq!(residual.vehicles.iter().filter(|v| v.nominal).count(), 2);
+    assert_eq!(residual.check_files().unwrap(), vec![60.0; 3]);
     // The offline campaign still parses as one.
     let mc = common::root().join("examples/campaigns/mc-1000.toml");
     assert!(matches!(
