@@ -23,6 +23,7 @@ mod bridge;
 mod common;
 
 use common::firmware::{self, start_arducopter, start_px4, Firmware};
+use std::io::Write;
 use std::process::Command;
 use std::time::Duration;
 
@@ -98,8 +99,11 @@ fn mavsdk_flies_px4_sih_through_the_router_with_the_shipped_config() {
     // instance, and say so. Any other failure fails the test.
     let retry = tempfile::tempdir().unwrap();
     if f.simulator_lost_its_sensors() {
-        eprintln!(
-            "!!!!! PX4 SIH lost its simulated sensors during the MAVSDK flight; flying again on a new instance.\n--- PX4 console\n{}",
+        // Straight to the terminal, so that a passing run's log shows it
+        // too (the harness captures only the print macros).
+        let _ = writeln!(
+            std::io::stderr(),
+            "\n!!!!! PX4 SIH lost its simulated sensors during the MAVSDK flight; flying again on a new instance.\n--- PX4 console\n{}",
             f.px4_console
         );
         f = fly_mavsdk(retry.path());
