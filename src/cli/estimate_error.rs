@@ -152,19 +152,10 @@ pub fn series_stats(x: &[f64], dt: f64) -> SeriesStats {
             break;
         }
     }
-    // The DFT bins below LOW_HZ (k / (n dt) < LOW_HZ), each counted twice
-    // (its negative frequency), against the whole variance (Parseval).
+    // The DFT bins below LOW_HZ (k / (n dt) < LOW_HZ) against the whole variance.
     let bins = (LOW_HZ * nf * dt).ceil() as usize;
-    let mut low = 0.0;
-    for k in 1..bins.min(n / 2) {
-        let w = 2.0 * std::f64::consts::PI * k as f64 / nf;
-        let (re, im) = d.iter().enumerate().fold((0.0, 0.0), |(re, im), (j, v)| {
-            let (s, c) = (w * j as f64).sin_cos();
-            (re + v * c, im - v * s)
-        });
-        low += 2.0 * (re * re + im * im) / nf;
-    }
-    let low_share = if var > 0.0 { low / (var * nf) } else { 0.0 };
+    let low: f64 = (1..bins.min(n / 2)).map(|k| bin_mean_square(&d, k)).sum();
+    let low_share = if var > 0.0 { low / var } else { 0.0 };
     let lag = ((CHANGE_S / dt).round() as usize).clamp(1, n - 1);
     let change = (x.iter().zip(&x[lag..]).map(|(a, b)| (b - a).powi(2)).sum::<f64>() / (n - lag) as f64).sqrt();
     SeriesStats {
@@ -176,8 +167,21 @@ pub fn series_stats(x: &[f64], dt: f64) -> SeriesStats {
     }
 }
 
+/// What DFT bin `k` (0 < k < n / 2) of the de-meaned series `d` holds of its
+/// mean square, counted twice for its negative frequency (Parseval: the
+/// bins add up to the variance).
+pub(crate) fn bin_mean_square(d: &[f64], k: usize) -> f64 {
+    let nf = d.len() as f64;
+    let w = 2.0 * std::f64::consts::PI * k as f64 / nf;
+    let (re, im) = d.iter().enumerate().fold((0.0, 0.0), |(re, im), (j, v)| {
+        let (s, c) = (w * j as f64).sin_cos();
+        (re + v * c, im - v * s)
+    });
+    2.0 * (re * re + im * im) / (nf * nf)
+}
+
 /// Linear interpolation of `(t, v)` samples at `t`.
-fn interpolate(samples: &[(f64, [f64; 3])], t: f64, axis: usize) -> f64 {
+pub(crate) fn interpolate(samples: &[(f64, [f64; 3])], t: f64, axis: usize) -> f64 {
     let i = samples.partition_point(|s| s.0 <= t);
     match (i.checked_sub(1).map(|j| samples[j]), samples.get(i)) {
         (Some(a), Some(b)) if b.0 > a.0 => a.1[axis] + (b.1[axis] - a.1[axis]) * (t - a.0) / (b.0 - a.0),

@@ -46,6 +46,10 @@ pub enum IdentifyWhat {
     /// The firmware's estimate against its simulator's truth over flights'
     /// missions, and the `[plant.estimate_error]` it gives (docs/estimate-model.md).
     EstimateError(crate::cli::estimate_error::EstimateErrorArgs),
+    /// A flight's tracking error split into the mission's own frequencies
+    /// and the rest, and the estimate's distance from the truth likewise
+    /// (docs/airframes.md, "Where the adaptive error is left").
+    MissionLines(crate::cli::mission_lines::MissionLinesArgs),
 }
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
@@ -169,6 +173,7 @@ fn find_summary(log: &Path) -> Option<crate::log::RunSummary> {
 pub fn run(a: IdentifyArgs) -> Result<()> {
     let run = match (a.what, &a.run) {
         (Some(IdentifyWhat::EstimateError(e)), _) => return crate::cli::estimate_error::run(e),
+        (Some(IdentifyWhat::MissionLines(m)), _) => return crate::cli::mission_lines::run(m),
         (None, Some(run)) => run.clone(),
         (None, None) => bail!("identify: give a run directory"),
     };

@@ -13,6 +13,7 @@ pub mod fly;
 mod fly_wait;
 pub mod identify;
 pub mod mission;
+pub mod mission_lines;
 pub mod progress;
 pub mod sim;
 pub mod sitl;

@@ -1,5 +1,6 @@
-//! examples/mission_lines.py: the split of a flight's e into the mission's
-//! own lines and the rest, on a synthetic log whose parts are known.
+//! `quadapt identify mission-lines`: the split of a flight's e into the
+//! mission's own lines and the rest, on a synthetic `log.csv` whose parts
+//! are known.
 use crate::common;
 use std::fmt::Write as _;
 use std::process::Command;
@@ -10,47 +11,56 @@ fn the_split_recovers_a_line_and_an_off_line_tone_and_the_truth() {
     // y by 0.05 m at 0.55 Hz (off the lines), z by 0.02 m at 2 Hz; the
     // estimate is off the truth by 0.03 m at 0.55 Hz in x.
     let omega = 1.0_f64;
-    let mut log = String::from("t,x,y,z,x_d,y_d,z_d,x_true,y_true,z_true\n");
+    let tau = std::f64::consts::TAU;
+    let mut log = quadapt::log::csv_header();
+    log.push('\n');
     for i in 0..1800 {
         let t = i as f64 / 30.0;
-        let tau = std::f64::consts::TAU;
         let (ex, ey, ez) = (0.1 * (omega * t).sin(), 0.05 * (tau * 0.55 * t).sin(), 0.02 * (tau * 2.0 * t).sin());
         let n = 0.03 * (tau * 0.55 * t).cos();
         let (xd, yd, zd) = (1.75 * (omega * t).sin(), 0.5 * (2.0 * omega * t).sin(), 2.5);
-        writeln!(
-            log,
-            "{t},{},{},{},{xd},{yd},{zd},{},{},{}",
-            xd + ex,
-            yd + ey,
-            zd + ez,
-            xd + ex - n,
-            yd + ey,
-            zd + ez
-        )
-        .unwrap();
+        let (x, y, z) = (xd + ex, yd + ey, zd + ez);
+        // t, pose, reference, then body velocity, command, xi and e at zero;
+        // the truth's pose and e.
+        write!(log, "{t},{x},{y},{z},0,{xd},{yd},{zd},0").unwrap();
+        log.push_str(&",0".repeat(4 + 4 + 8 + 1));
+        writeln!(log, ",{},{y},{z},0,0", x - n).unwrap();
     }
     let dir = tempfile::tempdir().unwrap();
     let path = dir.path().join("log.csv");
     std::fs::write(&path, log).unwrap();
-    let o = Command::new(common::python())
-        .arg(common::root().join("examples/mission_lines.py"))
-        .arg(&path)
+    let o = Command::new(common::quadapt_bin())
+        .args(["identify", "mission-lines"])
+        .arg(dir.path())
         .output()
         .unwrap();
     let stdout = String::from_utf8_lossy(&o.stdout);
     assert!(o.status.success(), "{stdout}\n{}", String::from_utf8_lossy(&o.stderr));
     let row = stdout.lines().find(|l| l.contains("log.csv")).expect("a row for the log");
+    // The three figures (x + y + z) of each part: e, then the estimate's.
     let numbers: Vec<f64> = row
         .split('|')
         .skip(1)
-        .flat_map(|part| part.split_whitespace().map(|v| v.parse::<f64>().unwrap()))
+        .flat_map(|part| part.split_whitespace().take(3).map(|v| v.parse::<f64>().unwrap()))
         .collect();
-    // A sine of amplitude a has rms a / sqrt 2; the 60 s window holds
-    // whole periods of each tone but leaks a little at its edges.
+    // A sine of amplitude a has rms a / sqrt 2; the split runs over whole
+    // periods of omega, so the off-line tones leak a little at its edges.
     let rms = |a: f64| a / 2f64.sqrt();
     let expected = [rms(0.1), rms(0.05), rms(0.02), 0.0, rms(0.03), 0.0];
     assert_eq!(numbers.len(), expected.len(), "{row}");
     for (got, want) in numbers.iter().zip(expected) {
         assert!((got - want).abs() <= 0.004, "{row}: {got} against {want}");
     }
+    // Bad input: a clear error, not a panic.
+    let o = Command::new(common::quadapt_bin())
+        .args(["identify", "mission-lines", "--omega=-1"])
+        .arg(&path)
+        .output()
+        .unwrap();
+    assert!(!o.status.success());
+    assert!(
+        String::from_utf8_lossy(&o.stderr).contains("omega"),
+        "{}",
+        String::from_utf8_lossy(&o.stderr)
+    );
 }
