@@ -66,7 +66,7 @@ fn fly_mavsdk(d: &std::path::Path) -> MavsdkFlight {
         // distance over wall time (PX4 SIH's lockstep runs below real time
         // on a loaded machine). Real PX4 flies 0.82-0.86, 0.40-0.43 m/s of
         // 1.0, 0.5 over the window (its velocity loop still converging), brakes to a
-        // stop in HOLD within 1.0-1.3 s, then creeps back at up to 0.68 m/s
+        // stop in HOLD within 0.9-1.3 s, then creeps back at up to 0.68 m/s
         // as its estimator moves the held position on; it drifts 0.4 m in
         // altitude meanwhile. The emulator does none of this.
         .args(["--connect", &endpoint.to_string(), "--vehicle", "px4"])
@@ -91,13 +91,13 @@ fn mavsdk_flies_px4_sih_through_the_router_with_the_shipped_config() {
     let first = tempfile::tempdir().unwrap();
     let mut f = fly_mavsdk(first.path());
     // In a fresh-clone run of the whole suite (never in 20 runs of this
-    // binary alone, nor in the same clone afterwards) SIH's GPS, baro,
+    // binary alone, nor in the same clone afterwards, nor after the frames
+    // binary) SIH's GPS, baro,
     // magnetometer and battery all timed out a second after arming ("No
     // valid data from Baro 0", "GNSS fix lost", PX4's blind-land failsafe)
     // while its IMU went on, and the take-off never reached 2.5 m. That is
     // the simulator failing under the test: fly once more on a new PX4
     // instance, and say so. Any other failure fails the test.
-    let retry = tempfile::tempdir().unwrap();
     if f.simulator_lost_its_sensors() {
         // Straight to the terminal, so that a passing run's log shows it
         // too (the harness captures only the print macros).
@@ -106,6 +106,7 @@ fn mavsdk_flies_px4_sih_through_the_router_with_the_shipped_config() {
             "\n!!!!! PX4 SIH lost its simulated sensors during the MAVSDK flight; flying again on a new instance.\n--- PX4 console\n{}",
             f.px4_console
         );
+        let retry = tempfile::tempdir().unwrap();
         f = fly_mavsdk(retry.path());
     }
     assert!(f.px4_running, "PX4 exited:\n{}", f.px4_console);
