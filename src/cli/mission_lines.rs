@@ -4,12 +4,14 @@
 //!
 //! Each `log.csv` (of `quadapt fly` or `quadapt sim`) is resampled to a
 //! uniform 30 Hz grid over a whole number of the mission's periods, so that
-//! its lines fall on the transform's own frequencies. For x + y + z, the
+//! its lines fall on the transform's own frequencies. The figure-eight flies
+//! x, z and yaw at omega and y at omega / 2, so it repeats every 4 pi /
+//! omega and its lines are the harmonics of omega / 2. For x + y + z, the
 //! mean square of the pose's error against the reference is split into the
-//! mission's lines (k x omega for k = 1..4, within 0.025 Hz: where the
-//! tracking error of the reference falls, with the share of any disturbance
-//! at those frequencies), the rest below 0.7 Hz (the law's answer to
-//! everything else: the autopilot's estimate moving, wind, the adaptation's
+//! mission's lines (k x omega / 2 for k = 1..8, up to 4 omega, each the
+//! one bin of its frequency: where the tracking error of the reference
+//! falls, with the share of any disturbance at those frequencies), the
+//! rest below 0.7 Hz (the law's answer to everything else: the autopilot's estimate moving, wind, the adaptation's
 //! transients) and what is above (noise); where every row has the
 //! simulator's truth, the estimate's own distance from it likewise.
 
@@ -24,10 +26,12 @@ pub struct MissionLinesArgs {
     #[arg(required = true)]
     pub logs: Vec<PathBuf>,
     /// The mission's rate, rad/s (the figure-eights of config/missions fly 1:
-    /// x at omega, y at 2 omega).
+    /// x, z and yaw at omega, y at omega / 2).
     #[arg(long, default_value_t = 1.0)]
     pub omega: f64,
-    /// Use only rows from this mission time on (s).
+    /// Use only rows from this mission time on (s). The figure-eights of
+    /// config/missions speed their clock up over the first 5 s (`ramp_in_s`),
+    /// which smears their lines into the bins beside them: `--from 5`.
     #[arg(long)]
     pub from: Option<f64>,
     /// Use only rows up to this mission time (s).
@@ -37,10 +41,13 @@ pub struct MissionLinesArgs {
 
 /// Grid the logs are resampled to (Hz).
 const RATE_HZ: f64 = 30.0;
-/// Half-width of a mission line (Hz).
-const LINE_HALF_WIDTH_HZ: f64 = 0.025;
-/// Harmonics of omega that are lines.
-const LINES: usize = 4;
+/// Harmonics of the fundamental omega / 2 that are lines (up to 4 omega).
+const LINES: usize = 8;
+
+/// The figure-eight's fundamental, rad/s: y's rate, half of x's.
+fn fundamental(omega: f64) -> f64 {
+    0.5 * omega
+}
 /// Where "elsewhere" ends and noise begins (Hz).
 const SPLIT_HZ: f64 = 0.7;
 
@@ -53,7 +60,7 @@ pub struct LineSplit {
 }
 
 /// Mean squares of the series `x`, sampled at [`RATE_HZ`], on the lines of
-/// `omega`, elsewhere below [`SPLIT_HZ`], and above it.
+/// the figure-eight of rate `omega`, elsewhere below [`SPLIT_HZ`], and above it.
 fn mean_squares(x: &[f64], omega: f64) -> [f64; 3] {
     let n = x.len();
     if n < 2 {
@@ -63,11 +70,17 @@ fn mean_squares(x: &[f64], omega: f64) -> [f64; 3] {
     let d: Vec<f64> = x.iter().map(|v| v - mean).collect();
     let var = d.iter().map(|v| v * v).sum::<f64>() / n as f64;
     let hz_of = |k: usize| k as f64 * RATE_HZ / n as f64;
-    let on_line = |f: f64| (1..=LINES).any(|k| (f - k as f64 * omega / std::f64::consts::TAU).abs() < LINE_HALF_WIDTH_HZ);
+    // Over whole periods each line is one bin of the transform: the bin of
+    // its own frequency, nothing either side (a slow disturbance's share of
+    // the lines is then the share of its bins, not a band).
+    let line_hz = fundamental(omega) / std::f64::consts::TAU;
+    let line_bins: Vec<usize> = (1..=LINES)
+        .map(|k| (k as f64 * line_hz * n as f64 / RATE_HZ).round() as usize)
+        .collect();
     let (mut lines, mut elsewhere) = (0.0, 0.0);
     for k in (1..n.div_ceil(2)).take_while(|&k| hz_of(k) < SPLIT_HZ) {
         let m = bin_mean_square(&d, k);
-        if on_line(hz_of(k)) {
+        if line_bins.contains(&k) {
             lines += m;
         } else {
             elsewhere += m;
@@ -109,7 +122,7 @@ pub fn analyse(rows: &[LogRow], omega: f64) -> Result<(AxesSplit, Option<AxesSpl
     let (Some(first), Some(last)) = (rows.first(), rows.last()) else {
         bail!("no rows");
     };
-    let period_s = std::f64::consts::TAU / omega;
+    let period_s = std::f64::consts::TAU / fundamental(omega);
     let periods = ((last.t - first.t) / period_s).floor();
     if periods < 1.0 {
         bail!("shorter than one period of the mission ({period_s:.1} s)");
@@ -172,17 +185,19 @@ mod tests {
 
     #[test]
     fn a_line_an_off_line_tone_and_noise_land_each_in_their_own_part() {
-        // Whole periods of omega 1 at 30 Hz: 0.1 m at omega (a line), 0.05 m
-        // at 0.55 Hz (off the lines), 0.02 m at 2 Hz (above).
-        let n = (9.0 * TAU * RATE_HZ).round() as usize;
+        // Four periods of the figure-eight of omega 1 (4 pi s each) at 30 Hz:
+        // 0.1 m at omega (x's line) and 0.04 m at omega / 2 (y's), 0.05 m
+        // halfway between the lines 6 and 7 (6.5 x omega / 2, off the lines),
+        // 0.02 m at 2 Hz (above).
+        let n = (8.0 * TAU * RATE_HZ).round() as usize;
         let x: Vec<f64> = (0..n)
             .map(|i| {
                 let t = i as f64 / RATE_HZ;
-                0.1 * t.sin() + 0.05 * (TAU * 0.55 * t).sin() + 0.02 * (TAU * 2.0 * t).sin()
+                0.1 * t.sin() + 0.04 * (0.5 * t).cos() + 0.05 * (3.25 * t).sin() + 0.02 * (TAU * 2.0 * t).sin()
             })
             .collect();
         let [lines, elsewhere, above] = mean_squares(&x, 1.0).map(f64::sqrt);
-        assert!((lines - rms(0.1)).abs() < 0.002, "{lines}");
+        assert!((lines - rms(0.1f64.hypot(0.04))).abs() < 0.002, "{lines}");
         assert!((elsewhere - rms(0.05)).abs() < 0.002, "{elsewhere}");
         assert!((above - rms(0.02)).abs() < 0.002, "{above}");
     }
@@ -215,7 +230,7 @@ mod tests {
         assert!(analyse(&short, f64::NAN).unwrap_err().to_string().contains("omega"));
         assert!(analyse(&short, -1.0).is_err());
         assert!(analyse(&[], 1.0).is_err());
-        let long: Vec<LogRow> = (0..300).map(|i| row(i as f64 / 30.0)).collect();
+        let long: Vec<LogRow> = (0..400).map(|i| row(i as f64 / 30.0)).collect();
         let (e, truth) = analyse(&long, 1.0).unwrap();
         assert_eq!((e, truth), (AxesSplit::default(), None));
     }
