@@ -617,13 +617,33 @@ fn check_position_jump(f: &Flight) {
     }
     assert!(!f.has_failsafe("geofence"), "the geofence clamped on the jump\n{}", why(f));
     assert_eq!(f.exit, Some(0), "the flight did not complete\n{}", why(f));
+    // The adaptation learns nothing while the estimate settles: from the
+    // first step to failsafe.reset_learn_hold_s (5 s) after the last one's
+    // start (4.5 s here: the gate closes a few samples after it), xi_hat
+    // stays where it was. Without the hold xi2 went from 0.16 to 0.45 over
+    // the glitch and the mission's last 10 s swung up to 0.71 m (one flight).
+    let at = |r: &serde_json::Value| r["t"].as_f64().unwrap_or(f64::NAN);
+    let (first, last) = (at(resets[0]), at(resets[resets.len() - 1]));
+    let held: Vec<&LogRow> = f.rows.iter().filter(|r| r.t >= first && r.t <= last + 4.5).collect();
+    assert!(
+        held.len() > 100,
+        "{} rows from {first:.2} s to {:.2} s\n{}",
+        held.len(),
+        last + 4.5,
+        why(f)
+    );
+    let moved = held.iter().map(|r| (r.xi - held[0].xi).amax()).fold(0.0, f64::max);
+    assert!(moved == 0.0, "xi_hat moved by {moved:.4} while the estimate settled\n{}", why(f));
     // ArduCopter walks its estimate to the glitch and back rather than
     // stepping it; the part faster than the jump gate is shifted out, the
     // rest (the velocity estimate's own bias, the slow walk back) is flown.
-    // Measured: max |e| 0.875 m from the fault on without the gate, 0.287 m
-    // with it (one flight each); bound 0.45 m.
+    // Measured (position gain 3.0, the learning hold): max |e| 0.471 m from
+    // the fault on, twice, at the walk back 3 s after the glitch ends (0.874
+    // at gain 1.5 with the hold; 0.710 at 3.0 without it, the mission's end
+    // swinging on what was learned during the glitch; one flight each);
+    // bound 0.6 m.
     let worst = f.max_e(t, MISSION_S + 1.0);
-    assert!(worst <= 0.45, "max |e| {worst:.3} m from the fault on\n{}", why(f));
+    assert!(worst <= 0.6, "max |e| {worst:.3} m from the fault on\n{}", why(f));
     // Back to the pre-fault level once the estimate is: ArduCopter's comes
     // back within 0.1 m of the truth 6.6 s after the glitch ends
     // (docs/faults-firmware.md); the rms 8-10 s after it, against twice the

@@ -386,6 +386,10 @@ pub struct StepFlags {
     /// The autopilot reports the vehicle on the ground: the ground, not the
     /// model, takes up the commands, so nothing is learned from them.
     pub grounded: bool,
+    /// The position estimate stepped a moment ago (an estimator reset) and
+    /// is still settling: its motion is not the vehicle's, so nothing is
+    /// learned from it (the law flies on with the parameters it has).
+    pub estimate_settling: bool,
     /// The state is the one the last step already had (a timer step while a
     /// sample is missing): the drift observer waits for the next sample,
     /// whose dt then spans the gap.

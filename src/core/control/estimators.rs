@@ -209,7 +209,7 @@ impl Controller {
         let a = self.cfg.adaptation;
         // The least-squares filters run on every step so that they are
         // settled when adaptation starts.
-        let learn = !(self.t < a.enable_after_s || flags.stale || flags.grounded || !self.adaptation_on);
+        let learn = !(self.t < a.enable_after_s || flags.stale || flags.grounded || flags.estimate_settling || !self.adaptation_on);
         let rls_step = match a.estimator {
             EstimatorKind::Gradient => None,
             _ => Some(self.rls_update(dt, v_meas, learn)),

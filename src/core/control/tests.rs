@@ -425,6 +425,17 @@ fn freezing_options_hold_xi() {
     );
     assert!(!out.adapted, "learned while the vehicle was on the ground");
     assert_eq!(*ctl.xi_hat(), before);
+    let out = ctl.step(
+        0.1,
+        &s,
+        &r,
+        StepFlags {
+            estimate_settling: true,
+            ..StepFlags::default()
+        },
+    );
+    assert!(!out.adapted, "learned from an estimate still settling after a reset");
+    assert_eq!(*ctl.xi_hat(), before);
     let out = ctl.step(0.1, &s, &r, StepFlags::default());
     assert!(out.adapted);
     assert_ne!(*ctl.xi_hat(), Xi::from([1.0; 8]));
