@@ -337,16 +337,19 @@ fn arducopter_adaptive_starts_smoothly_and_converges() {
         assert!(verdict.contains("\"at the start pose"), "{case}: {verdict}");
         assert!(f.start_error() <= 0.1, "{case}: started {:.3} m off", f.start_error());
     }
-    // Measured (one flight each, 2026-12-21, least-squares filter 1.5 s and
-    // 2.5 s): adaptive whole 0.056-0.057 m, last 30 s 0.050-0.051, first
-    // 10 s 0.067-0.068 against feedforward's 0.067 (1.00-1.01 x), max
-    // 0.13-0.14; with the old 0.3 s filter the first 10 s were 0.089 (1.33 x).
-    // Issue 18's targets, asserted as they are: whole <= 0.12, last 30 s
-    // <= 0.07, the first 10 s at most 1.1 x feedforward's; max |e| 0.3 m
-    // (the issue's 0.6, halved: the flights reach 0.14).
+    // Measured (one flight each, 2026-12-24, both laws at the position gain
+    // 3.0, kd from the prior's lag): adaptive whole 0.031 m, last 30 s
+    // 0.030, first 10 s 0.033 against feedforward's 0.048 (0.69 x), max
+    // 0.06; feedforward whole 0.056. At kd 1.2: 0.037 / 0.034, first 10 s
+    // 0.043 (0.90 x), max 0.08; at gain 1.5 (2026-12-21) 0.056-0.057 /
+    // 0.050-0.051, first 10 s 1.00-1.01 x, max 0.13-0.14. Issue 18's
+    // targets (whole <= 0.12, last 30 s <= 0.07, max 0.6, the first 10 s at
+    // most 1.1 x feedforward's), the first three tightened to what these
+    // flights leave room for on a loaded machine: whole <= 0.05, last 30 s
+    // <= 0.05, max |e| <= 0.15.
     let report = format!("{}\n{}", adaptive.line("adaptive"), feedforward.line("feedforward"));
-    assert!(adaptive.whole() <= 0.12, "{report}");
-    assert!(adaptive.last30() <= 0.07, "{report}");
-    assert!(adaptive.max() <= 0.3, "{report}");
+    assert!(adaptive.whole() <= 0.05, "{report}");
+    assert!(adaptive.last30() <= 0.05, "{report}");
+    assert!(adaptive.max() <= 0.15, "{report}");
     assert!(adaptive.first10() <= 1.1 * feedforward.first10(), "{report}");
 }

@@ -637,13 +637,14 @@ fn check_position_jump(f: &Flight) {
     // ArduCopter walks its estimate to the glitch and back rather than
     // stepping it; the part faster than the jump gate is shifted out, the
     // rest (the velocity estimate's own bias, the slow walk back) is flown.
-    // Measured (position gain 3.0, the learning hold): max |e| 0.471 m from
-    // the fault on, twice, at the walk back 3 s after the glitch ends (0.874
-    // at gain 1.5 with the hold; 0.710 at 3.0 without it, the mission's end
-    // swinging on what was learned during the glitch; one flight each);
-    // bound 0.6 m.
+    // Measured with the learning hold: max |e| 0.251 m from the fault on
+    // with today's config (kd from the prior's lag), 0.471 m twice at kd
+    // 1.2 (at the walk back 3 s after the glitch ends), 0.874 m at position
+    // gain 1.5; 0.710 m at gain 3.0 without the hold, the mission's end
+    // swinging on what was learned during the glitch (one flight each);
+    // bound 0.4 m.
     let worst = f.max_e(t, MISSION_S + 1.0);
-    assert!(worst <= 0.6, "max |e| {worst:.3} m from the fault on\n{}", why(f));
+    assert!(worst <= 0.4, "max |e| {worst:.3} m from the fault on\n{}", why(f));
     // Back to the pre-fault level once the estimate is: ArduCopter's comes
     // back within 0.1 m of the truth 6.6 s after the glitch ends
     // (docs/faults-firmware.md); the rms 8-10 s after it, against twice the
