@@ -618,7 +618,7 @@ fn check_position_jump(f: &Flight) {
     assert!(!f.has_failsafe("geofence"), "the geofence clamped on the jump\n{}", why(f));
     assert_eq!(f.exit, Some(0), "the flight did not complete\n{}", why(f));
     // The adaptation learns nothing while the estimate settles: from the
-    // first step to failsafe.reset_learn_hold_s (5 s) after the last one's
+    // first step to controller.adaptation.reset_hold_s (5 s) after the last one's
     // start (4.5 s here: the gate closes a few samples after it), xi_hat
     // stays where it was. Without the hold xi2 went from 0.16 to 0.45 over
     // the glitch and the mission's last 10 s swung up to 0.71 m (one flight).

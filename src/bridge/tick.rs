@@ -176,9 +176,6 @@ pub(super) struct Tick {
     /// A jump being taken (the gate open on a ramp): its sum so far, its
     /// source and the mission time it began, reported once it closes.
     open_jump: Option<(Vec4, &'static str, f64)>,
-    /// Until when the adaptation learns nothing after the estimate's last
-    /// step (`failsafe.reset_learn_hold_s`).
-    learn_hold_until: Option<Instant>,
     /// Reboots already seen when the flight began.
     reboots_seen: Option<u64>,
     /// The simulator's ground truth (never set on a real vehicle) and the
@@ -278,7 +275,6 @@ impl Tick {
             estimate_offset: Vec4::zeros(),
             estimator_resets: 0,
             open_jump: None,
-            learn_hold_until: None,
             reboots_seen: None,
             cfg,
         }
@@ -387,7 +383,7 @@ impl Tick {
             Phase::Zero { .. } => Vec4::zeros(),
             Phase::Approach { trajectory, t0, segment_s } => {
                 let t = now.saturating_duration_since(*t0).as_secs_f64();
-                self.watch_jumps(now, &tel, fresh, -1.0);
+                self.watch_jumps(&tel, fresh, -1.0);
                 let reference = self.shifted(trajectory.sample(t));
                 // The transfer treats the autopilot as a velocity follower:
                 // u_k is the velocity (m/s) itself, within the full scale.
@@ -401,7 +397,6 @@ impl Tick {
                     stale: false,
                     state_age_s: 0.0,
                     grounded: status.on_ground,
-                    estimate_settling: self.estimate_settling(now),
                     repeated: !fresh,
                     sample_dt_s,
                 };
@@ -460,7 +455,7 @@ impl Tick {
     /// vehicle did not fly, shift the reference, the fence and the drift
     /// observer by it (PX4's and ArduPilot's position controllers shift
     /// their setpoints by a reset's delta the same way) and say so.
-    fn watch_jumps(&mut self, now: Instant, tel: &Telemetry, fresh: bool, mission_t: f64) {
+    fn watch_jumps(&mut self, tel: &Telemetry, fresh: bool, mission_t: f64) {
         if !fresh {
             return;
         }
@@ -474,7 +469,6 @@ impl Tick {
             .jump_gate
             .observe(&tel.state.pose, &v_world, tel.time_boot_ms, tel.reset_counter);
         if let Some(jump) = seen {
-            self.learn_hold_until = Some(now + self.cfg.reset_learn_hold);
             self.estimate_offset += jump.delta;
             self.controller.shift_estimate(&jump.delta);
             let open = self.open_jump.get_or_insert((Vec4::zeros(), jump.source.name(), mission_t));
@@ -499,12 +493,6 @@ impl Tick {
             delta_m: d,
             source: source.into(),
         });
-    }
-
-    /// The estimate stepped less than `reset_learn_hold_s` ago, or is
-    /// stepping (the gate open on a ramp): learn nothing from its motion.
-    fn estimate_settling(&self, now: Instant) -> bool {
-        self.jump_gate.is_open() || self.learn_hold_until.is_some_and(|until| now < until)
     }
 
     /// The simulator's truth beside `tel`, against the mission's own
@@ -696,7 +684,7 @@ impl Tick {
         let (dt, sample_dt_s) = self.step_dt(now, tel);
         let t = self.mission_clock_s(now, t0, tel);
         self.mission_time = t.min(placed.duration_s);
-        self.watch_jumps(now, tel, fresh, t);
+        self.watch_jumps(tel, fresh, t);
         let reference: Reference = self.shifted(placed.sample(t.min(placed.duration_s)));
         let speed_limit = self.cursor.apply(
             t,
@@ -711,7 +699,6 @@ impl Tick {
             stale: false,
             state_age_s: now.saturating_duration_since(tel.arrival).as_secs_f64(),
             grounded,
-            estimate_settling: self.estimate_settling(now),
             repeated: !fresh,
             sample_dt_s,
         };

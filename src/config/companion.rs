@@ -188,14 +188,6 @@ pub struct FailsafeFile {
     /// the gate must not take a slow drift for a jump).
     #[serde(default = "default_jump_gate_mps")]
     pub jump_gate_mps: f64,
-    /// After a step of the position estimate (a reset the autopilot counts
-    /// or one the jump gate sees), the adaptation learns nothing for this
-    /// long after the last step (s; 0 = off): an EKF that stepped walks the
-    /// rest of the way over seconds, its velocity and position disagreeing
-    /// meanwhile, and a model learned from that motion is not the vehicle's.
-    /// The law keeps flying with the parameters it had.
-    #[serde(default = "default_reset_learn_hold_s")]
-    pub reset_learn_hold_s: f64,
     /// After the position became invalid (the GNSS fix lost in flight), how
     /// long the bridge, silent, leaves the vehicle to the autopilot's own
     /// failsafe before it commands `stale_action` in the mode it left (s).
@@ -211,7 +203,6 @@ impl Default for FailsafeFile {
             stale_action: StopAction::Hold,
             signal_action: StopAction::Hold,
             jump_gate_mps: default_jump_gate_mps(),
-            reset_learn_hold_s: default_reset_learn_hold_s(),
             position_wait_s: default_position_wait_s(),
         }
     }
@@ -219,9 +210,6 @@ impl Default for FailsafeFile {
 
 fn default_jump_gate_mps() -> f64 {
     1.0
-}
-fn default_reset_learn_hold_s() -> f64 {
-    5.0
 }
 fn default_position_wait_s() -> f64 {
     10.0
@@ -413,8 +401,6 @@ pub struct CompanionConfig {
     pub signal_action: StopAction,
     /// `failsafe.jump_gate_mps` (0 = off).
     pub jump_gate_mps: f64,
-    /// `failsafe.reset_learn_hold_s`, checked (zero = off).
-    pub reset_learn_hold: Duration,
     /// `failsafe.position_wait_s`, checked.
     pub position_wait: Duration,
     pub geofence: Option<Geofence>,
@@ -501,7 +487,6 @@ impl CompanionConfig {
             stale_action: f.stale_action,
             signal_action: f.signal_action,
             jump_gate_mps: f.jump_gate_mps,
-            reset_learn_hold: failsafe.reset_learn_hold,
             position_wait: failsafe.position_wait,
             geofence,
             flight: *fl,
@@ -700,7 +685,6 @@ impl StreamRates {
 struct FailsafeTimes {
     stale: Duration,
     hold_after: Duration,
-    reset_learn_hold: Duration,
     position_wait: Duration,
 }
 
@@ -716,12 +700,10 @@ impl FailsafeTimes {
         let stale = duration_in("failsafe.stale_ms", f.stale_ms / 1000.0, 0.02, 10.0)?;
         let hold_after = duration_in("failsafe.hold_after_s", f.hold_after_s, 0.0, 60.0)?;
         ensure_in("failsafe.jump_gate_mps", f.jump_gate_mps, 0.0, limits::MAX_JUMP_GATE_MPS, " m/s")?;
-        let reset_learn_hold = duration_in("failsafe.reset_learn_hold_s", f.reset_learn_hold_s, 0.0, 60.0)?;
         let position_wait = duration_in("failsafe.position_wait_s", f.position_wait_s, 0.0, 120.0)?;
         Ok(FailsafeTimes {
             stale,
             hold_after,
-            reset_learn_hold,
             position_wait,
         })
     }

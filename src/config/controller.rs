@@ -240,6 +240,7 @@ impl ControllerFile {
             "holds the gradient term by the least-squares prediction error: needs estimator = \"composite\"",
         )?;
         ensure_in("controller.adaptation.unexplained_hold_s", a.unexplained_hold_s, 0.0, 60.0, " s")?;
+        ensure_in("controller.adaptation.reset_hold_s", a.reset_hold_s, 0.0, 60.0, " s")?;
         ensure(
             !a.relearn_on_unexplained || a.unexplained_factor > 0.0,
             "controller.adaptation.relearn_on_unexplained",

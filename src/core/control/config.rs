@@ -230,6 +230,15 @@ pub struct AdaptationConfig {
     /// resetting). Not after an estimate jump (a GNSS glitch is not a new
     /// vehicle). Default false.
     pub relearn_on_unexplained: bool,
+    /// After the runtime shifts an estimate jump out (`shift_estimate`: an
+    /// estimator reset the autopilot counts or the jump gate sees), learn
+    /// nothing for this long after the last shift, s (0 = off; default 5).
+    /// An EKF that stepped walks the rest of the way over seconds, its
+    /// velocity and position disagreeing meanwhile, and a model learned
+    /// from that motion is not the vehicle's (ArduCopter SITL's 3 m GPS
+    /// glitch: docs/faults-firmware.md). The law flies on with the
+    /// parameters it has.
+    pub reset_hold_s: f64,
     /// Which law (default: eq. 23).
     pub estimator: EstimatorKind,
     pub rls: RlsConfig,
@@ -265,6 +274,7 @@ impl Default for AdaptationConfig {
             unexplained_factor: 0.0,
             unexplained_hold_s: 2.0,
             relearn_on_unexplained: false,
+            reset_hold_s: 5.0,
             estimator: EstimatorKind::Gradient,
             rls: RlsConfig::default(),
             guard_inner_loop: false,
@@ -386,10 +396,6 @@ pub struct StepFlags {
     /// The autopilot reports the vehicle on the ground: the ground, not the
     /// model, takes up the commands, so nothing is learned from them.
     pub grounded: bool,
-    /// The position estimate stepped a moment ago (an estimator reset) and
-    /// is still settling: its motion is not the vehicle's, so nothing is
-    /// learned from it (the law flies on with the parameters it has).
-    pub estimate_settling: bool,
     /// The state is the one the last step already had (a timer step while a
     /// sample is missing): the drift observer waits for the next sample,
     /// whose dt then spans the gap.

@@ -122,6 +122,13 @@ pub(super) fn guard_inner_loop(xi_a: f64, xi_b: f64, kd: f64, bounds: ([f64; 2],
 }
 
 impl Controller {
+    /// Within `adaptation.reset_hold_s` of the last estimate jump: its
+    /// motion is still the estimator's, not the vehicle's.
+    fn estimate_settling(&self) -> bool {
+        let hold = self.cfg.adaptation.reset_hold_s;
+        self.estimate_shifted_at.is_some_and(|t0| self.t - t0 < hold)
+    }
+
     /// Within one least-squares memory of the last estimate jump.
     pub(super) fn estimate_recently_shifted(&self) -> bool {
         let memory = memory_s(self.cfg.adaptation.rls.forgetting_per_s);
@@ -209,7 +216,7 @@ impl Controller {
         let a = self.cfg.adaptation;
         // The least-squares filters run on every step so that they are
         // settled when adaptation starts.
-        let learn = !(self.t < a.enable_after_s || flags.stale || flags.grounded || flags.estimate_settling || !self.adaptation_on);
+        let learn = !(self.t < a.enable_after_s || flags.stale || flags.grounded || self.estimate_settling() || !self.adaptation_on);
         let rls_step = match a.estimator {
             EstimatorKind::Gradient => None,
             _ => Some(self.rls_update(dt, v_meas, learn)),

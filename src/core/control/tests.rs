@@ -425,20 +425,42 @@ fn freezing_options_hold_xi() {
     );
     assert!(!out.adapted, "learned while the vehicle was on the ground");
     assert_eq!(*ctl.xi_hat(), before);
-    let out = ctl.step(
-        0.1,
-        &s,
-        &r,
-        StepFlags {
-            estimate_settling: true,
-            ..StepFlags::default()
-        },
-    );
-    assert!(!out.adapted, "learned from an estimate still settling after a reset");
-    assert_eq!(*ctl.xi_hat(), before);
     let out = ctl.step(0.1, &s, &r, StepFlags::default());
     assert!(out.adapted);
     assert_ne!(*ctl.xi_hat(), Xi::from([1.0; 8]));
+}
+
+#[test]
+fn nothing_is_learned_for_reset_hold_s_after_an_estimate_jump() {
+    let s = state([0.0; 4], [0.1, 0.0, 0.0, 0.0]);
+    let r = Reference::hold(Vec4::new(0.5, 0.2, 0.1, 0.0));
+    let jump = Vec4::new(0.0, 3.0, 0.0, 0.0);
+    let mut ctl = Controller::new(ControllerConfig::paper(ControllerCase::Adaptive));
+    assert_eq!(ctl.config().adaptation.reset_hold_s, 5.0, "the default");
+    assert!(ctl.step(0.1, &s, &r, StepFlags::default()).adapted);
+    ctl.shift_estimate(&jump);
+    let before = *ctl.xi_hat();
+    // 4.9 s of steps after the shift: held.
+    for _ in 0..49 {
+        assert!(
+            !ctl.step(0.1, &s, &r, StepFlags::default()).adapted,
+            "learned from a settling estimate"
+        );
+    }
+    assert_eq!(*ctl.xi_hat(), before);
+    ctl.step(0.1, &s, &r, StepFlags::default());
+    assert!(
+        ctl.step(0.1, &s, &r, StepFlags::default()).adapted,
+        "still held 5.1 s after the shift"
+    );
+    // A shift that is not finite is not a jump; 0 turns the hold off.
+    ctl.shift_estimate(&Vec4::new(f64::NAN, 0.0, 0.0, 0.0));
+    assert!(ctl.step(0.1, &s, &r, StepFlags::default()).adapted);
+    let mut cfg = ControllerConfig::paper(ControllerCase::Adaptive);
+    cfg.adaptation.reset_hold_s = 0.0;
+    let mut off = Controller::new(cfg);
+    off.shift_estimate(&jump);
+    assert!(off.step(0.1, &s, &r, StepFlags::default()).adapted);
 }
 
 #[test]
