@@ -25,7 +25,8 @@
 //! fitted to them (docs/estimate-model.md says what was seen of them when).
 //! Set D: the nominal vehicle's six flights of the PX4 repeats run of
 //! 16:31-17:01 UTC, the config with `rls.gradient_relax_s`, flown after the
-//! model was last changed.
+//! model was last changed. Set E: the same six of the repeats run of
+//! 2026-12-25 01:35-02:05 UTC, the config with compensator gain kd 2.0.
 
 use quadapt::config::Profile;
 use quadapt::core::control::ControllerCase;
@@ -85,6 +86,26 @@ const HELD_OUT_D_FEEDFORWARD: &[(&str, Figures)] = &[
     ("D run 5", fig(0.315, 0.327, 0.252, 0.462)),
 ];
 
+/// Held-out adaptive flights of set E: the nominal vehicle's three
+/// adaptive flights of the repeats run of 2026-12-25 01:35-02:05 UTC, the
+/// config with compensator gain kd 2.0 (four at a time beside the other
+/// vehicles, `examples/campaigns/firmware-px4-repeats.toml`), flown after
+/// the model was last changed.
+const HELD_OUT_E_ADAPTIVE: &[(&str, Figures)] = &[
+    ("E run 0", fig(0.107, 0.107, 0.259, 0.360)),
+    ("E run 1", fig(0.095, 0.087, 0.254, 0.307)),
+    ("E run 2", fig(0.099, 0.090, 0.217, 0.459)),
+];
+/// Held-out feedforward flights of set E (runs 3-5 of the same run; kd is
+/// not in the feed-forward law, so these fly the config sets C and D did).
+// Measured figures (0.318 m), not an approximation of 1/pi.
+#[allow(clippy::approx_constant)]
+const HELD_OUT_E_FEEDFORWARD: &[(&str, Figures)] = &[
+    ("E run 3", fig(0.318, 0.338, 0.241, 0.511)),
+    ("E run 4", fig(0.301, 0.316, 0.253, 0.531)),
+    ("E run 5", fig(0.309, 0.325, 0.293, 0.560)),
+];
+
 /// The estimate's drift (rms horizontal, m) on the earlier held-out sets,
 /// flown with earlier configs: set A, pairs 24584 (05:43 UTC), 25747
 /// (05:44) and 26564 (05:45), and set B, pairs 1711 (06:31), 3675 (06:33)
@@ -140,17 +161,25 @@ fn shipped_px4_profile() -> Profile {
 }
 
 /// The shipped config as a held-out set flew it: set C before
-/// `rls.gradient_relax_s` (0), set D with today's.
+/// `rls.gradient_relax_s` (0) and at compensator gain kd 1.2, set D with
+/// the relaxation at kd 1.2, set E today's (kd 2.0).
 #[derive(Debug, Clone, Copy)]
 enum ConfigOf {
     SetC,
+    SetD,
     Shipped,
 }
+
+/// The compensator gain sets C and D flew with (every axis).
+const KD_OF_SETS_C_AND_D: f64 = 1.2;
 
 fn model(case: ControllerCase, config: ConfigOf) -> Figures {
     let mut profile = shipped_px4_profile();
     if let ConfigOf::SetC = config {
         profile.controller.adaptation.rls.gradient_relax_s = 0.0;
+    }
+    if let ConfigOf::SetC | ConfigOf::SetD = config {
+        profile.controller.kd = [KD_OF_SETS_C_AND_D; 4];
     }
     let spec = RunSpec {
         case,
@@ -199,10 +228,11 @@ fn compare(case: ControllerCase, flights: &[(&str, Figures)], config: ConfigOf) 
 
 /// Asserted, each within 25 % of the mean over the held-out flights:
 /// - the shipped config's e, whole mission and last 30 s, adaptive and
-///   feedforward, on set C (flown before `rls.gradient_relax_s`: the model
-///   flies it at 0) and on set D (today's config);
+///   feedforward, on set C (flown before `rls.gradient_relax_s` and at kd
+///   1.2: the model flies it so), set D (kd 1.2) and set E (today's
+///   config);
 /// - the estimate's drift from the truth, over every held-out flight (both
-///   laws, all four sets: it is the estimator's).
+///   laws, all five sets: it is the estimator's).
 ///
 /// Reported, not asserted: e against the truth. The model's truth is
 /// further from the reference than the firmware's (adaptive 1.24 x,
@@ -216,7 +246,8 @@ fn px4_sih_estimate_error_predicts_the_shipped_config_on_held_out_flights() {
     let mut adaptive_drift = Vec::new();
     for (config, adaptive, feedforward) in [
         (ConfigOf::SetC, HELD_OUT_ADAPTIVE, HELD_OUT_FEEDFORWARD),
-        (ConfigOf::Shipped, HELD_OUT_D_ADAPTIVE, HELD_OUT_D_FEEDFORWARD),
+        (ConfigOf::SetD, HELD_OUT_D_ADAPTIVE, HELD_OUT_D_FEEDFORWARD),
+        (ConfigOf::Shipped, HELD_OUT_E_ADAPTIVE, HELD_OUT_E_FEEDFORWARD),
     ] {
         let (a, a_fw, a_line) = compare(ControllerCase::Adaptive, adaptive, config);
         let (f, f_fw, f_line) = compare(ControllerCase::Feedforward, feedforward, config);
@@ -225,11 +256,18 @@ fn px4_sih_estimate_error_predicts_the_shipped_config_on_held_out_flights() {
         pairs.extend([(a, a_fw), (f, f_fw)]);
         adaptive_drift.push(a.drift);
     }
-    let drifts: Vec<f64> = [HELD_OUT_ADAPTIVE, HELD_OUT_FEEDFORWARD, HELD_OUT_D_ADAPTIVE, HELD_OUT_D_FEEDFORWARD]
-        .iter()
-        .flat_map(|set| set.iter().map(|h| h.1.drift))
-        .chain(HELD_OUT_EARLIER_DRIFT.iter().map(|h| h.1))
-        .collect();
+    let drifts: Vec<f64> = [
+        HELD_OUT_ADAPTIVE,
+        HELD_OUT_FEEDFORWARD,
+        HELD_OUT_D_ADAPTIVE,
+        HELD_OUT_D_FEEDFORWARD,
+        HELD_OUT_E_ADAPTIVE,
+        HELD_OUT_E_FEEDFORWARD,
+    ]
+    .iter()
+    .flat_map(|set| set.iter().map(|h| h.1.drift))
+    .chain(HELD_OUT_EARLIER_DRIFT.iter().map(|h| h.1))
+    .collect();
     let firmware = drifts.iter().sum::<f64>() / drifts.len() as f64;
     let model_drift = adaptive_drift.iter().sum::<f64>() / adaptive_drift.len() as f64;
     report.push_str(&format!(
