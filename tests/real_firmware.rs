@@ -269,37 +269,29 @@ fn px4_sih_waits_until_ready_then_flies_adaptive_beside_feedforward() {
         assert!(f.settle().is_some(), "no settle verdict:\n{}", f.events);
     }
     // Measured on PX4 SIH with the shipped config (drift observer w = 5,
-    // the integral, xi_hat bounds), one real-time sample per flight, four
-    // flights (2026-12-21; two with four PX4 processes at once): adaptive
-    // whole 0.089-0.116 m, first 10 s 0.131-0.183 (0.55-0.66 x
-    // feedforward's 0.240-0.282), last 30 s 0.068-0.091, max 0.23-0.38,
-    // every 10 s window after 20 s 0.06-0.10; feedforward whole 0.33-0.35.
-    // Before the observer (the integral alone, seven pairs) the last 30 s
-    // were 0.17-0.25 and a late window reached 0.34: PX4 SIH's velocity
-    // estimate ran up to 0.7 m/s off the truth for seconds. Issue 18's
-    // targets are asserted as they are: last 30 s <= 0.15 m, every window
-    // after 20 s <= 0.2 m, the first 10 s at most 1.1 x feedforward's, max
-    // |e| <= 0.6 m; the whole mission within 1.5 x the worst measured, and
-    // below feedforward's.
+    // the integral, xi_hat bounds, compensator gain kd 2.0), one real-time
+    // sample per flight, the nominal vehicle's three pairs of the repeats
+    // run of 2026-12-25 01:35 UTC (four PX4 processes at once) and the
+    // pair of this test at 00:19: adaptive whole 0.095-0.107 m, first 10 s
+    // 0.108-0.119 (0.45 x feedforward's 0.250-0.265), last 30 s
+    // 0.087-0.107, every 10 s window after 20 s 0.075-0.141, max
+    // 0.21-0.33; feedforward whole 0.301-0.318 (adaptive 0.30-0.35 x). At
+    // kd 1.2 the same config flew whole 0.125-0.138 and late windows up
+    // to 0.18 (docs/airframes.md, "PX4: the compensator's gain"). Asserted:
+    // issue 18's targets (last 30 s <= 0.15 m, every window after 20 s <=
+    // 0.2 m), issue 30's 0.6 x feedforward for the whole mission, the first
+    // 10 s at most 0.7 x feedforward's, the whole mission <= 0.15 m and max
+    // |e| <= 0.5 m (about 1.4-1.5 x the worst measured).
     let report = format!("{}\n{}", adaptive.line("adaptive"), feedforward.line("feedforward"));
-    assert!(adaptive.whole() <= 0.17, "{report}");
-    assert!(adaptive.whole() < feedforward.whole(), "{report}");
-    assert!(adaptive.first10() <= 1.1 * feedforward.first10(), "{report}");
+    assert!(adaptive.whole() <= 0.15, "{report}");
+    assert!(adaptive.whole() <= 0.6 * feedforward.whole(), "{report}");
+    assert!(adaptive.first10() <= 0.7 * feedforward.first10(), "{report}");
     assert!(adaptive.last30() <= 0.15, "{report}");
-    assert!(adaptive.max() <= 0.6, "{report}");
-    // With the observer beneath feedforward too (2026-12-24,
-    // docs/airframes.md): feedforward whole 0.304-0.318, first 10 s
-    // 0.256-0.259, adaptive 0.110-0.112 / 0.083-0.098 (two pairs).
-    // With the observer and integral of 2026-12-24 (vehicle-clock dt,
-    // per-axis anti-windup, the jump gate): five flights here, whole
-    // 0.125-0.138, last 30 s 0.125-0.134, the last window 0.166-0.181,
-    // where the earlier binary flew 0.115 / 0.099 / 0.128 the same hour
-    // (docs/faults.md, "PX4 nominal"). The window bound is 0.25 until the
-    // difference is found.
+    assert!(adaptive.max() <= 0.5, "{report}");
     let windows = adaptive.windows();
     assert!(
-        windows.iter().skip(2).all(|w| *w <= 0.25),
-        "a 10 s window after 20 s over 0.25 m: {report}"
+        windows.iter().skip(2).all(|w| *w <= 0.2),
+        "a 10 s window after 20 s over 0.2 m: {report}"
     );
     assert!(feedforward.logs.rows.len() > 1000, "feedforward flew its mission:\n{report}");
 }

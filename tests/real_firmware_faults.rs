@@ -1064,19 +1064,12 @@ fn change_line(f: &Flight) -> (f64, Option<f64>, f64) {
     (converged, recovered, after)
 }
 
-/// What an adaptive flight must show after a change of the vehicle.
-#[derive(Debug, Clone, Copy, PartialEq)]
-enum Contract {
-    /// Issue 30's target: the 2 s rms of e back under 1.5 x its converged
-    /// value within 10 s, and under it from 10 s after the change on.
-    Recovers,
-    /// The same, and peak |e| after the change under this many metres.
-    RecoversBelow(f64),
-}
-
-/// The adaptive flight's contract after the change; its feed-forward twin
-/// (flown beside it) is printed for comparison.
-fn check_model_change(f: &Flight, twin: Option<Arc<Flight>>, contract: Contract) {
+/// What an adaptive flight must show after a change of the vehicle (issue
+/// 30's target): the 2 s rms of e back under 1.5 x its converged value
+/// within 10 s and under it from 10 s after the change on, and peak |e|
+/// after the change under `peak_limit_m`. Its feed-forward twin (flown
+/// beside it) is printed for comparison.
+fn check_model_change(f: &Flight, twin: Option<Arc<Flight>>, peak_limit_m: f64) {
     assert_flying_at_fault(f);
     if let Some(b) = &twin {
         change_line(b);
@@ -1092,10 +1085,12 @@ fn check_model_change(f: &Flight, twin: Option<Arc<Flight>>, contract: Contract)
         why(f)
     );
     assert_eq!(f.exit, Some(0), "the flight did not complete\n{}", why(f));
-    if let Contract::RecoversBelow(limit) = contract {
-        let peak = f.max_e(f.fault_t(), MISSION_S);
-        assert!(peak < limit, "peak |e| {peak:.3} m after the change, against {limit} m\n{}", why(f));
-    }
+    let peak = f.max_e(f.fault_t(), MISSION_S);
+    assert!(
+        peak < peak_limit_m,
+        "peak |e| {peak:.3} m after the change, against {peak_limit_m} m\n{}",
+        why(f)
+    );
     assert!(
         recovered.is_some_and(|s| s <= 10.0),
         "the error was not back under 1.5 x its converged value within 10 s (recovered after {recovered:?})\n{}",
@@ -1117,18 +1112,23 @@ fn twin(name: &str) -> Option<Arc<Flight>> {
 #[test]
 fn px4_mass_up_30_percent() {
     if let Some(f) = flown("px4_mass_up_30_percent") {
-        check_model_change(&f, twin(f.name), Contract::Recovers);
+        // Today's config (kd 2.0), one flight each: converged 0.110 m,
+        // peak 0.240, back under 1.5 x after 0.50 s (at kd 1.2: 0.108,
+        // peak 0.206, never above 1.5 x); docs/model-change.md.
+        check_model_change(&f, twin(f.name), 0.45);
     }
 }
 
 #[test]
 fn arducopter_motor_at_80_percent() {
     if let Some(f) = flown("arducopter_motor_at_80_percent") {
-        // docs/model-change.md: since the gradient term holds while the
-        // least-squares model does not explain the data, back after 6.75 s
-        // with peaks of 0.37-0.39 m in each of four flights (10.25-10.5 s
-        // and 0.72-0.80 m without it in the three flown beside them).
-        check_model_change(&f, twin(f.name), Contract::RecoversBelow(0.6));
+        // docs/model-change.md: today's config (position gain 3.0, kd from
+        // the prior's lag) peaked at 0.151 and 0.159 m in two flights, back
+        // under 1.5 x after 7.25 s; feedforward beside it 0.383 m. At gain
+        // 1.5 the peaks were 0.37-0.39 m (four flights), 0.72-0.80 m before
+        // the gradient term held while the least squares did not explain
+        // the data.
+        check_model_change(&f, twin(f.name), 0.3);
     }
 }
 

@@ -125,8 +125,12 @@ fn assert_every_run_once_on_its_own_instance(rows: &[FlightRow], table: &str) {
 /// without touching the ground or taking an estimator reset (no fault is
 /// injected: a reset here is a motion the vehicle flew, which the jump
 /// gate would shift out of the reference), and on every vehicle the
-/// adaptive law tracks the estimate closer than the feed-forward baseline
-/// flown beside it (measured 1.5-3 x closer, docs/airframes.md).
+/// adaptive law's error is at most 0.7 x the feed-forward baseline's
+/// flown beside it (one sample per vehicle; measured in the repeats and
+/// frames runs: ArduCopter `hexa` and `y6` 0.56-0.57 x, PX4 `SIH_MASS` 1.3
+/// 0.45-0.53 x, `SIH_KDV` 2 0.20-0.21 x, inertia 2 x 0.34-0.38 x;
+/// docs/airframes.md). Issue 30's 0.6 x is a target for the medians of
+/// the full matrix, which docs/airframes.md reports.
 fn assert_flown(rows: &[FlightRow], table: &str) {
     for pair in rows.chunks(2) {
         let [a, f] = pair else { panic!("an odd row count\n{table}") };
@@ -135,7 +139,11 @@ fn assert_flown(rows: &[FlightRow], table: &str) {
             "rows out of order\n{table}"
         );
         let (ea, ef) = (a.e_rms.unwrap_or(f64::NAN), f.e_rms.unwrap_or(f64::NAN));
-        assert!(ea < ef, "{}: adaptive {ea:.3} m against feedforward {ef:.3} m\n{table}", a.vehicle);
+        assert!(
+            ea <= 0.7 * ef,
+            "{}: adaptive {ea:.3} m against feedforward {ef:.3} m\n{table}",
+            a.vehicle
+        );
     }
     for r in rows {
         let log = std::fs::read_to_string(Path::new(&r.run_dir).join("fly/log.csv")).unwrap_or_default();
