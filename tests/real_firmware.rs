@@ -272,8 +272,8 @@ fn px4_sih_waits_until_ready_then_flies_adaptive_beside_feedforward() {
     // the integral, xi_hat bounds, compensator gain kd 2.0), one real-time
     // sample per flight, the nominal vehicle's three pairs of the repeats
     // run of 2026-12-25 01:35 UTC (four PX4 processes at once) and the
-    // pairs of this test at 00:19 and 02:08: adaptive whole 0.095-0.107 m, first 10 s
-    // 0.102-0.119 (0.41-0.47 x feedforward's 0.248-0.265), last 30 s
+    // pairs of this test at 00:19 and 02:08: adaptive whole 0.095-0.107 m,
+    // first 10 s 0.102-0.119 (0.41-0.47 x feedforward's 0.248-0.265), last 30 s
     // 0.087-0.107, every 10 s window after 20 s 0.075-0.141, max
     // 0.21-0.33; feedforward whole 0.301-0.318 (adaptive 0.31-0.34 x). At
     // kd 1.2 the same config flew whole 0.125-0.138 and late windows up

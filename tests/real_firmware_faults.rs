@@ -1112,9 +1112,10 @@ fn twin(name: &str) -> Option<Arc<Flight>> {
 #[test]
 fn px4_mass_up_30_percent() {
     if let Some(f) = flown("px4_mass_up_30_percent") {
-        // Today's config (kd 2.0), one flight each: converged 0.110 m,
-        // peak 0.240, back under 1.5 x after 0.50 s (at kd 1.2: 0.108,
-        // peak 0.206, never above 1.5 x); docs/model-change.md.
+        // Today's config (kd 2.0), two flights: converged 0.110 and 0.092
+        // m, peak 0.240 and 0.198, back under 1.5 x after 0.50 and 7.00 s
+        // (at kd 1.2: 0.108, peak 0.206, never above 1.5 x);
+        // docs/model-change.md.
         check_model_change(&f, twin(f.name), 0.45);
     }
 }

@@ -1007,6 +1007,9 @@ mod tests {
             ),
             ("v_max_mps = 5.0", "v_max_mps = 1e300", "command.v_max_mps"),
             ("own_component_id = 191", "own_component_id = 0", "connection.own_component_id"),
+            ("reset_hold_s = 5.0", "reset_hold_s = -1.0", "controller.adaptation.reset_hold_s"),
+            ("reset_hold_s = 5.0", "reset_hold_s = nan", "controller.adaptation.reset_hold_s"),
+            ("reset_hold_s = 5.0", "reset_hold_s = 1e9", "controller.adaptation.reset_hold_s"),
             (
                 "min = [-5.0, -5.0, -0.5]",
                 "min = [1.0, -5.0, -0.5]",

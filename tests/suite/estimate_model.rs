@@ -170,6 +170,16 @@ enum ConfigOf {
     Shipped,
 }
 
+/// Each held-out set with the config it flew and its adaptive and
+/// feed-forward flights: what the check compares, and the flights whose
+/// drift it pools.
+type HeldOutSet = (ConfigOf, &'static [(&'static str, Figures)], &'static [(&'static str, Figures)]);
+const HELD_OUT_SETS: &[HeldOutSet] = &[
+    (ConfigOf::SetC, HELD_OUT_ADAPTIVE, HELD_OUT_FEEDFORWARD),
+    (ConfigOf::SetD, HELD_OUT_D_ADAPTIVE, HELD_OUT_D_FEEDFORWARD),
+    (ConfigOf::Shipped, HELD_OUT_E_ADAPTIVE, HELD_OUT_E_FEEDFORWARD),
+];
+
 /// The compensator gain sets C and D flew with (every axis).
 const KD_OF_SETS_C_AND_D: f64 = 1.2;
 
@@ -244,11 +254,7 @@ fn px4_sih_estimate_error_predicts_the_shipped_config_on_held_out_flights() {
     let mut report = String::new();
     let mut pairs = Vec::new();
     let mut adaptive_drift = Vec::new();
-    for (config, adaptive, feedforward) in [
-        (ConfigOf::SetC, HELD_OUT_ADAPTIVE, HELD_OUT_FEEDFORWARD),
-        (ConfigOf::SetD, HELD_OUT_D_ADAPTIVE, HELD_OUT_D_FEEDFORWARD),
-        (ConfigOf::Shipped, HELD_OUT_E_ADAPTIVE, HELD_OUT_E_FEEDFORWARD),
-    ] {
+    for &(config, adaptive, feedforward) in HELD_OUT_SETS {
         let (a, a_fw, a_line) = compare(ControllerCase::Adaptive, adaptive, config);
         let (f, f_fw, f_line) = compare(ControllerCase::Feedforward, feedforward, config);
         report.push_str(&a_line);
@@ -256,18 +262,11 @@ fn px4_sih_estimate_error_predicts_the_shipped_config_on_held_out_flights() {
         pairs.extend([(a, a_fw), (f, f_fw)]);
         adaptive_drift.push(a.drift);
     }
-    let drifts: Vec<f64> = [
-        HELD_OUT_ADAPTIVE,
-        HELD_OUT_FEEDFORWARD,
-        HELD_OUT_D_ADAPTIVE,
-        HELD_OUT_D_FEEDFORWARD,
-        HELD_OUT_E_ADAPTIVE,
-        HELD_OUT_E_FEEDFORWARD,
-    ]
-    .iter()
-    .flat_map(|set| set.iter().map(|h| h.1.drift))
-    .chain(HELD_OUT_EARLIER_DRIFT.iter().map(|h| h.1))
-    .collect();
+    let drifts: Vec<f64> = HELD_OUT_SETS
+        .iter()
+        .flat_map(|&(_, adaptive, feedforward)| adaptive.iter().chain(feedforward).map(|h| h.1.drift))
+        .chain(HELD_OUT_EARLIER_DRIFT.iter().map(|h| h.1))
+        .collect();
     let firmware = drifts.iter().sum::<f64>() / drifts.len() as f64;
     let model_drift = adaptive_drift.iter().sum::<f64>() / adaptive_drift.len() as f64;
     report.push_str(&format!(
